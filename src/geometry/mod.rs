@@ -1,0 +1,1 @@
+//! Geometry stage: surface sampling, ellipsoids, skinning, warp, Chamfer.

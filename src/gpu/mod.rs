@@ -1,0 +1,361 @@
+//! GPU context, buffers, the compute pipeline cache and the dispatch helper.
+//!
+//! Only this module (and `web.rs`) acquires adapters and devices; every other stage receives a
+//! `&Gpu` and records its work through `Gpu::dispatch`. Limits requested are WebGPU's defaults,
+//! so what passes natively on lavapipe also fits a browser.
+
+mod kernel;
+
+pub use kernel::Kernel;
+
+use std::collections::HashMap;
+use std::sync::{Arc, Mutex};
+
+use wgpu::util::DeviceExt;
+
+/// Errors of the GPU layer. `NoAdapter` maps to exit status 3 in the CLI.
+#[derive(Debug, Clone, PartialEq)]
+pub enum GpuError {
+    NoAdapter(String),
+    Device(String),
+    /// A limit the input would exceed (names the limit and the size asked for).
+    Limit(String),
+    /// Validation or out-of-memory errors reported by wgpu, or a lost device.
+    Failed(String),
+}
+
+impl std::fmt::Display for GpuError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            GpuError::NoAdapter(m) => write!(f, "no usable GPU adapter: {m}"),
+            GpuError::Device(m) => write!(f, "could not create a GPU device: {m}"),
+            GpuError::Limit(m) => write!(f, "over a GPU limit: {m}"),
+            GpuError::Failed(m) => write!(f, "GPU failure: {m}"),
+        }
+    }
+}
+
+impl std::error::Error for GpuError {}
+
+/// Optional capabilities the kernels may choose variants by (never by adapter name).
+#[derive(Clone, Copy, Debug, Default)]
+pub struct Caps {
+    pub subgroups: bool,
+    pub shader_f16: bool,
+    pub timestamps: bool,
+}
+
+pub struct Gpu {
+    pub device: wgpu::Device,
+    pub queue: wgpu::Queue,
+    pub info: wgpu::AdapterInfo,
+    pub caps: Caps,
+    pipelines: Mutex<HashMap<(&'static str, &'static str), Arc<wgpu::ComputePipeline>>>,
+    modules: Mutex<HashMap<&'static str, Arc<wgpu::ShaderModule>>>,
+    errors: Arc<Mutex<Vec<String>>>,
+}
+
+impl Gpu {
+    /// Picks an adapter (high performance first; lavapipe is accepted) and creates a device with
+    /// WebGPU's default limits and the optional features the adapter has.
+    pub async fn new() -> Result<Gpu, GpuError> {
+        let instance =
+            wgpu::Instance::new(wgpu::InstanceDescriptor::new_without_display_handle_from_env());
+        let adapter = instance
+            .request_adapter(&wgpu::RequestAdapterOptions {
+                power_preference: wgpu::PowerPreference::HighPerformance,
+                force_fallback_adapter: false,
+                compatible_surface: None,
+                apply_limit_buckets: false,
+            })
+            .await
+            .map_err(|e| GpuError::NoAdapter(no_adapter_hint(&e.to_string())))?;
+        Self::from_adapter(&adapter).await
+    }
+
+    /// Native convenience: blocks on `new`.
+    #[cfg(not(target_arch = "wasm32"))]
+    pub fn new_blocking() -> Result<Gpu, GpuError> {
+        pollster::block_on(Self::new())
+    }
+
+    pub async fn from_adapter(adapter: &wgpu::Adapter) -> Result<Gpu, GpuError> {
+        let available = adapter.features();
+        let wanted =
+            wgpu::Features::SUBGROUP | wgpu::Features::SHADER_F16 | wgpu::Features::TIMESTAMP_QUERY;
+        let features = available & wanted;
+        let caps = Caps {
+            subgroups: features.contains(wgpu::Features::SUBGROUP),
+            shader_f16: features.contains(wgpu::Features::SHADER_F16),
+            timestamps: features.contains(wgpu::Features::TIMESTAMP_QUERY),
+        };
+        let (device, queue) = adapter
+            .request_device(&wgpu::DeviceDescriptor {
+                label: Some("stylenet"),
+                required_features: features,
+                required_limits: wgpu::Limits::default(),
+                experimental_features: wgpu::ExperimentalFeatures::disabled(),
+                memory_hints: wgpu::MemoryHints::Performance,
+                trace: wgpu::Trace::Off,
+            })
+            .await
+            .map_err(|e| GpuError::Device(e.to_string()))?;
+        let errors = Arc::new(Mutex::new(Vec::new()));
+        let sink = errors.clone();
+        device.on_uncaptured_error(Arc::new(move |e: wgpu::Error| {
+            if let Ok(mut v) = sink.lock() {
+                v.push(e.to_string());
+            }
+        }));
+        let sink = errors.clone();
+        device.set_device_lost_callback(move |reason, msg| {
+            if let Ok(mut v) = sink.lock() {
+                v.push(format!("device lost ({reason:?}): {msg}"));
+            }
+        });
+        Ok(Gpu {
+            device,
+            queue,
+            info: adapter.get_info(),
+            caps,
+            pipelines: Mutex::new(HashMap::new()),
+            modules: Mutex::new(HashMap::new()),
+            errors,
+        })
+    }
+
+    /// One line naming the adapter, for logs and `--json` output.
+    pub fn describe(&self) -> String {
+        format!(
+            "{} ({:?}, {})",
+            self.info.name, self.info.backend, self.info.driver_info
+        )
+    }
+
+    /// Returns and clears the errors wgpu reported outside any error scope. Tests fail on any.
+    pub fn take_errors(&self) -> Result<(), GpuError> {
+        let mut v = self
+            .errors
+            .lock()
+            .map_err(|_| GpuError::Failed("error sink poisoned".into()))?;
+        if v.is_empty() {
+            Ok(())
+        } else {
+            Err(GpuError::Failed(std::mem::take(&mut *v).join("; ")))
+        }
+    }
+
+    /// The compute pipeline for `entry` in `kernel`, compiled once per device.
+    pub fn pipeline(&self, kernel: &Kernel, entry: &'static str) -> Arc<wgpu::ComputePipeline> {
+        let mut pipelines = self.pipelines.lock().unwrap_or_else(|p| p.into_inner());
+        if let Some(p) = pipelines.get(&(kernel.name, entry)) {
+            return p.clone();
+        }
+        let module = {
+            let mut modules = self.modules.lock().unwrap_or_else(|p| p.into_inner());
+            modules
+                .entry(kernel.name)
+                .or_insert_with(|| {
+                    Arc::new(
+                        self.device
+                            .create_shader_module(wgpu::ShaderModuleDescriptor {
+                                label: Some(kernel.name),
+                                source: wgpu::ShaderSource::Wgsl(kernel.source.into()),
+                            }),
+                    )
+                })
+                .clone()
+        };
+        let pipeline = Arc::new(self.device.create_compute_pipeline(
+            &wgpu::ComputePipelineDescriptor {
+                label: Some(entry),
+                layout: None,
+                module: &module,
+                entry_point: Some(entry),
+                compilation_options: Default::default(),
+                cache: None,
+            },
+        ));
+        pipelines.insert((kernel.name, entry), pipeline.clone());
+        pipeline
+    }
+
+    /// Records one dispatch of `entry` with `bindings` bound in order to @group(0) @binding(0..).
+    /// `invocations` is the number of threads wanted along x; it is split over a 2D grid when it
+    /// exceeds 65,535 workgroups, so kernels index with `linear_id(gid, nwg)` (see kernels).
+    pub fn dispatch(
+        &self,
+        encoder: &mut wgpu::CommandEncoder,
+        kernel: &Kernel,
+        entry: &'static str,
+        bindings: &[&wgpu::Buffer],
+        invocations: u32,
+    ) {
+        let pipeline = self.pipeline(kernel, entry);
+        let layout = pipeline.get_bind_group_layout(0);
+        let entries: Vec<wgpu::BindGroupEntry> = bindings
+            .iter()
+            .enumerate()
+            .map(|(i, b)| wgpu::BindGroupEntry {
+                binding: i as u32,
+                resource: b.as_entire_binding(),
+            })
+            .collect();
+        let bind_group = self.device.create_bind_group(&wgpu::BindGroupDescriptor {
+            label: Some(entry),
+            layout: &layout,
+            entries: &entries,
+        });
+        let [x, y] = grid_2d(invocations.div_ceil(kernel.workgroup_size));
+        let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor {
+            label: Some(entry),
+            timestamp_writes: None,
+        });
+        pass.set_pipeline(&pipeline);
+        pass.set_bind_group(0, &bind_group, &[]);
+        pass.dispatch_workgroups(x, y, 1);
+    }
+
+    pub fn encoder(&self) -> wgpu::CommandEncoder {
+        self.device
+            .create_command_encoder(&wgpu::CommandEncoderDescriptor { label: None })
+    }
+
+    pub fn submit(&self, encoder: wgpu::CommandEncoder) {
+        self.queue.submit(Some(encoder.finish()));
+    }
+
+    /// Checks a buffer size against the device's limits before allocating, so oversized input
+    /// becomes a message instead of a validation error.
+    pub fn check_storage_size(&self, what: &str, bytes: u64) -> Result<(), GpuError> {
+        let limits = self.device.limits();
+        let max = (limits.max_storage_buffer_binding_size as u64).min(limits.max_buffer_size);
+        if bytes > max {
+            return Err(GpuError::Limit(format!(
+                "{what} needs {:.1} MiB, over the {:.0} MiB storage binding limit",
+                bytes as f64 / 1048576.0,
+                max as f64 / 1048576.0
+            )));
+        }
+        Ok(())
+    }
+
+    /// A storage buffer holding `data` (never empty: a zero-length binding is invalid, so an
+    /// empty slice gets one zeroed element's worth of bytes).
+    pub fn storage<T: bytemuck::Pod>(
+        &self,
+        label: &str,
+        data: &[T],
+    ) -> Result<wgpu::Buffer, GpuError> {
+        let bytes: &[u8] = bytemuck::cast_slice(data);
+        self.check_storage_size(label, bytes.len() as u64)?;
+        let padded;
+        let contents = if bytes.len() < 4 {
+            padded = [0u8; 4];
+            &padded[..]
+        } else {
+            bytes
+        };
+        Ok(self
+            .device
+            .create_buffer_init(&wgpu::util::BufferInitDescriptor {
+                label: Some(label),
+                contents,
+                usage: wgpu::BufferUsages::STORAGE
+                    | wgpu::BufferUsages::COPY_SRC
+                    | wgpu::BufferUsages::COPY_DST,
+            }))
+    }
+
+    /// A zero-filled storage buffer of `bytes` bytes, readable back.
+    pub fn storage_zeroed(&self, label: &str, bytes: u64) -> Result<wgpu::Buffer, GpuError> {
+        self.check_storage_size(label, bytes)?;
+        Ok(self.device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some(label),
+            size: bytes.max(4).next_multiple_of(4),
+            usage: wgpu::BufferUsages::STORAGE
+                | wgpu::BufferUsages::COPY_SRC
+                | wgpu::BufferUsages::COPY_DST,
+            mapped_at_creation: false,
+        }))
+    }
+
+    /// A uniform buffer holding one params struct.
+    pub fn uniform<T: bytemuck::Pod>(&self, label: &str, value: &T) -> wgpu::Buffer {
+        self.device
+            .create_buffer_init(&wgpu::util::BufferInitDescriptor {
+                label: Some(label),
+                contents: bytemuck::bytes_of(value),
+                usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
+            })
+    }
+
+    /// Copies `buffer` back to the CPU. Await it in the browser; natively it polls until done.
+    pub async fn read<T: bytemuck::Pod>(&self, buffer: &wgpu::Buffer) -> Result<Vec<T>, GpuError> {
+        let size = buffer.size();
+        let staging = self.device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("readback"),
+            size,
+            usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
+            mapped_at_creation: false,
+        });
+        let mut encoder = self.encoder();
+        encoder.copy_buffer_to_buffer(buffer, 0, &staging, 0, size);
+        self.submit(encoder);
+        let (tx, rx) = futures_channel::oneshot::channel();
+        staging.slice(..).map_async(wgpu::MapMode::Read, move |r| {
+            let _ = tx.send(r);
+        });
+        #[cfg(not(target_arch = "wasm32"))]
+        self.device
+            .poll(wgpu::PollType::Wait {
+                submission_index: None,
+                timeout: None,
+            })
+            .map_err(|e| GpuError::Failed(e.to_string()))?;
+        rx.await
+            .map_err(|_| GpuError::Failed("readback dropped".into()))?
+            .map_err(|e| GpuError::Failed(format!("readback failed: {e}")))?;
+        let data = staging
+            .slice(..)
+            .get_mapped_range()
+            .map_err(|e| GpuError::Failed(format!("readback map failed: {e}")))?;
+        let elems = data.len() / std::mem::size_of::<T>();
+        let out = bytemuck::cast_slice::<u8, T>(&data[..elems * std::mem::size_of::<T>()]).to_vec();
+        drop(data);
+        staging.unmap();
+        self.take_errors()?;
+        Ok(out)
+    }
+
+    /// Native convenience: blocks on `read`.
+    #[cfg(not(target_arch = "wasm32"))]
+    pub fn read_blocking<T: bytemuck::Pod>(
+        &self,
+        buffer: &wgpu::Buffer,
+    ) -> Result<Vec<T>, GpuError> {
+        pollster::block_on(self.read(buffer))
+    }
+}
+
+/// Splits a workgroup count over x and y so neither exceeds WebGPU's 65,535 per dimension.
+pub fn grid_2d(groups: u32) -> [u32; 2] {
+    const MAX: u32 = 65_535;
+    if groups <= MAX {
+        [groups.max(1), 1]
+    } else {
+        let y = groups.div_ceil(MAX);
+        [groups.div_ceil(y), y]
+    }
+}
+
+fn no_adapter_hint(err: &str) -> String {
+    #[cfg(not(target_arch = "wasm32"))]
+    {
+        format!("{err}. On Debian/Ubuntu without a GPU install Mesa lavapipe: apt-get install -y mesa-vulkan-drivers libvulkan1")
+    }
+    #[cfg(target_arch = "wasm32")]
+    {
+        format!("{err}. This browser has no WebGPU: use a recent Chrome, Edge or Firefox with WebGPU enabled")
+    }
+}

@@ -1,0 +1,16 @@
+//! StyleNet for the web: 3DStyleNet (ICCV 2021) as one crate that runs natively and in the
+//! browser on WebGPU. Data flows one way: bytes -> `io` (glTF to `Mesh`) -> `gpu` buffers ->
+//! `geometry` and `texture` -> `render` -> `loss` -> `optim` -> back to `io` (GLB bytes).
+
+pub mod demo;
+pub mod geometry;
+pub mod gpu;
+pub mod io;
+pub mod mesh;
+pub mod reference;
+pub mod render;
+
+#[cfg(target_arch = "wasm32")]
+mod web;
+
+pub use mesh::Mesh;

@@ -1,0 +1,1 @@
+//! CPU references of every GPU op, same names and argument order as the GPU versions.

@@ -1,0 +1,1 @@
+//! Rendering: previews now; the differentiable rasterizer later.
