@@ -98,10 +98,7 @@ fn creature(name: &str, parts: &[Part], coat: Image) -> Mesh {
     for (pi, part) in parts.iter().enumerate() {
         for face in 0..6 {
             let cell = (pi * 6 + face) as u32;
-            let origin = [
-                (cell % cols) as f32 * cell_size,
-                (cell / cols) as f32 * cell_size,
-            ];
+            let origin = [(cell % cols) as f32 * cell_size, (cell / cols) as f32 * cell_size];
             add_face(&mut mesh, part, face, origin, cell_size);
         }
     }

@@ -108,11 +108,7 @@ impl Mesh {
     }
 
     pub fn welded_count(&self) -> usize {
-        self.welded
-            .iter()
-            .map(|&w| w as usize + 1)
-            .max()
-            .unwrap_or(0)
+        self.welded.iter().map(|&w| w as usize + 1).max().unwrap_or(0)
     }
 
     /// Axis-aligned bounds (min, max); zeros for an empty mesh.
@@ -145,17 +141,11 @@ impl Mesh {
 
     /// Total surface area.
     pub fn surface_area(&self) -> f32 {
-        (0..self.triangles.len())
-            .map(|t| self.triangle_area(t))
-            .sum()
+        (0..self.triangles.len()).map(|t| self.triangle_area(t)).sum()
     }
 
     /// Area-weighted vertex normals from the triangles, for vertices in `range`.
-    pub fn compute_normals(
-        &mut self,
-        vertices: std::ops::Range<usize>,
-        triangles: std::ops::Range<usize>,
-    ) {
+    pub fn compute_normals(&mut self, vertices: std::ops::Range<usize>, triangles: std::ops::Range<usize>) {
         let mut acc = vec![glam::Vec3::ZERO; vertices.len()];
         for tri in &self.triangles[triangles] {
             let [a, b, c] = tri.map(|i| glam::Vec3::from(self.positions[i as usize]));

@@ -15,12 +15,7 @@ macro_rules! kernel {
     ($path:literal, $wg:expr) => {
         $crate::gpu::Kernel {
             name: $path,
-            source: include_str!(concat!(
-                env!("CARGO_MANIFEST_DIR"),
-                "/shaders/",
-                $path,
-                ".wgsl"
-            )),
+            source: include_str!(concat!(env!("CARGO_MANIFEST_DIR"), "/shaders/", $path, ".wgsl")),
             workgroup_size: $wg,
         }
     };

@@ -59,8 +59,7 @@ impl Gpu {
     /// Picks an adapter (high performance first; lavapipe is accepted) and creates a device with
     /// WebGPU's default limits and the optional features the adapter has.
     pub async fn new() -> Result<Gpu, GpuError> {
-        let instance =
-            wgpu::Instance::new(wgpu::InstanceDescriptor::new_without_display_handle_from_env());
+        let instance = wgpu::Instance::new(wgpu::InstanceDescriptor::new_without_display_handle_from_env());
         let adapter = instance
             .request_adapter(&wgpu::RequestAdapterOptions {
                 power_preference: wgpu::PowerPreference::HighPerformance,
@@ -81,8 +80,7 @@ impl Gpu {
 
     pub async fn from_adapter(adapter: &wgpu::Adapter) -> Result<Gpu, GpuError> {
         let available = adapter.features();
-        let wanted =
-            wgpu::Features::SUBGROUP | wgpu::Features::SHADER_F16 | wgpu::Features::TIMESTAMP_QUERY;
+        let wanted = wgpu::Features::SUBGROUP | wgpu::Features::SHADER_F16 | wgpu::Features::TIMESTAMP_QUERY;
         let features = available & wanted;
         let caps = Caps {
             subgroups: features.contains(wgpu::Features::SUBGROUP),
@@ -156,26 +154,24 @@ impl Gpu {
             modules
                 .entry(kernel.name)
                 .or_insert_with(|| {
-                    Arc::new(
-                        self.device
-                            .create_shader_module(wgpu::ShaderModuleDescriptor {
-                                label: Some(kernel.name),
-                                source: wgpu::ShaderSource::Wgsl(kernel.source.into()),
-                            }),
-                    )
+                    Arc::new(self.device.create_shader_module(wgpu::ShaderModuleDescriptor {
+                        label: Some(kernel.name),
+                        source: wgpu::ShaderSource::Wgsl(kernel.source.into()),
+                    }))
                 })
                 .clone()
         };
-        let pipeline = Arc::new(self.device.create_compute_pipeline(
-            &wgpu::ComputePipelineDescriptor {
-                label: Some(entry),
-                layout: None,
-                module: &module,
-                entry_point: Some(entry),
-                compilation_options: Default::default(),
-                cache: None,
-            },
-        ));
+        let pipeline = Arc::new(
+            self.device
+                .create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+                    label: Some(entry),
+                    layout: None,
+                    module: &module,
+                    entry_point: Some(entry),
+                    compilation_options: Default::default(),
+                    cache: None,
+                }),
+        );
         pipelines.insert((kernel.name, entry), pipeline.clone());
         pipeline
     }
@@ -242,11 +238,7 @@ impl Gpu {
 
     /// A storage buffer holding `data` (never empty: a zero-length binding is invalid, so an
     /// empty slice gets one zeroed element's worth of bytes).
-    pub fn storage<T: bytemuck::Pod>(
-        &self,
-        label: &str,
-        data: &[T],
-    ) -> Result<wgpu::Buffer, GpuError> {
+    pub fn storage<T: bytemuck::Pod>(&self, label: &str, data: &[T]) -> Result<wgpu::Buffer, GpuError> {
         let bytes: &[u8] = bytemuck::cast_slice(data);
         self.check_storage_size(label, bytes.len() as u64)?;
         let padded;
@@ -256,15 +248,11 @@ impl Gpu {
         } else {
             bytes
         };
-        Ok(self
-            .device
-            .create_buffer_init(&wgpu::util::BufferInitDescriptor {
-                label: Some(label),
-                contents,
-                usage: wgpu::BufferUsages::STORAGE
-                    | wgpu::BufferUsages::COPY_SRC
-                    | wgpu::BufferUsages::COPY_DST,
-            }))
+        Ok(self.device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+            label: Some(label),
+            contents,
+            usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_SRC | wgpu::BufferUsages::COPY_DST,
+        }))
     }
 
     /// A zero-filled storage buffer of `bytes` bytes, readable back.
@@ -273,21 +261,18 @@ impl Gpu {
         Ok(self.device.create_buffer(&wgpu::BufferDescriptor {
             label: Some(label),
             size: bytes.max(4).next_multiple_of(4),
-            usage: wgpu::BufferUsages::STORAGE
-                | wgpu::BufferUsages::COPY_SRC
-                | wgpu::BufferUsages::COPY_DST,
+            usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_SRC | wgpu::BufferUsages::COPY_DST,
             mapped_at_creation: false,
         }))
     }
 
     /// A uniform buffer holding one params struct.
     pub fn uniform<T: bytemuck::Pod>(&self, label: &str, value: &T) -> wgpu::Buffer {
-        self.device
-            .create_buffer_init(&wgpu::util::BufferInitDescriptor {
-                label: Some(label),
-                contents: bytemuck::bytes_of(value),
-                usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
-            })
+        self.device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+            label: Some(label),
+            contents: bytemuck::bytes_of(value),
+            usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
+        })
     }
 
     /// Copies `buffer` back to the CPU. Await it in the browser; natively it polls until done.
@@ -330,10 +315,7 @@ impl Gpu {
 
     /// Native convenience: blocks on `read`.
     #[cfg(not(target_arch = "wasm32"))]
-    pub fn read_blocking<T: bytemuck::Pod>(
-        &self,
-        buffer: &wgpu::Buffer,
-    ) -> Result<Vec<T>, GpuError> {
+    pub fn read_blocking<T: bytemuck::Pod>(&self, buffer: &wgpu::Buffer) -> Result<Vec<T>, GpuError> {
         pollster::block_on(self.read(buffer))
     }
 }

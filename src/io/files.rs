@@ -126,14 +126,8 @@ mod tests {
             Resolved::Missing(_) => None,
         };
         assert_eq!(found(fs.resolve("Duck/Duck.gltf", "Duck0.bin")), Some(1));
-        assert_eq!(
-            found(fs.resolve("Duck/Duck.gltf", "./My%20Tex.png")),
-            Some(2)
-        );
-        assert_eq!(
-            found(fs.resolve("truck.glb", "Textures/colormap.png")),
-            Some(3)
-        );
+        assert_eq!(found(fs.resolve("Duck/Duck.gltf", "./My%20Tex.png")), Some(2));
+        assert_eq!(found(fs.resolve("truck.glb", "Textures/colormap.png")), Some(3));
         match fs.resolve("Duck/Duck.gltf", "missing/x.bin") {
             Resolved::Missing(p) => assert_eq!(p, "Duck/missing/x.bin"),
             Resolved::Found(_) => panic!("resolved a file that is not there"),
