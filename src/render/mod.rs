@@ -1,1 +1,2 @@
 //! Rendering: previews now; the differentiable rasterizer later.
+pub mod preview;
