@@ -1,4 +1,409 @@
-fn main() {
-    let (s, t) = stylenet::demo::demo_pair();
-    println!("{} {}", s.triangle_count(), t.triangle_count());
+//! The native command line: `stylenet <subcommand>`. A contract (DESIGN.md section 6): exit 0
+//! success, 1 bad input (`error: <file>: <problem>`), 2 usage, 3 no usable GPU or a GPU failure.
+//! With `--json` one JSON object goes to stdout at the end; progress goes to stderr.
+
+use clap::{Parser, Subcommand};
+use serde_json::{json, Value};
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+use std::time::Instant;
+use stylenet::gpu::GpuError;
+use stylenet::io::{self, LoadError};
+
+#[derive(Parser)]
+#[command(
+    name = "stylenet",
+    version,
+    about = "3DStyleNet for glTF models: inspect, convert, preview, stylize"
+)]
+struct Cli {
+    /// Print one JSON object with figures, timings (ms) and warnings to stdout at the end.
+    #[arg(long, global = true)]
+    json: bool,
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// The built-in procedural pair (for now: the demo source exported as GLB).
+    Demo {
+        #[arg(short, long, value_name = "OUT.glb")]
+        output: PathBuf,
+        /// Also write the demo target here.
+        #[arg(long, value_name = "TARGET.glb")]
+        target_output: Option<PathBuf>,
+    },
+    /// Meshes, triangles, vertices, textures and extensions of glTF/GLB files.
+    Inspect {
+        #[arg(required = true, value_name = "FILE")]
+        files: Vec<PathBuf>,
+    },
+    /// Import and export again as a self-contained GLB.
+    Convert {
+        input: PathBuf,
+        #[arg(value_name = "OUT.glb")]
+        output: PathBuf,
+    },
+    /// Serve the built page on 127.0.0.1.
+    Serve {
+        #[arg(long, default_value_t = 8080)]
+        port: u16,
+        /// Folder holding index.html (default: the current folder if it has one, else the
+        /// source tree this binary was built from).
+        #[arg(long)]
+        root: Option<PathBuf>,
+    },
+    /// Print performance figures (import, preview, kernels).
+    Bench {
+        #[arg(long, default_value = "small")]
+        preset: String,
+        /// Folder of the shared test models (default: $STYLENET_ASSETS or ../shared/assets/gltf).
+        #[arg(long)]
+        assets: Option<PathBuf>,
+    },
+}
+
+/// A failure with the exit status it maps to.
+enum Failure {
+    Input(LoadError),
+    Gpu(GpuError),
+    Other(String),
+    /// Bad input already reported per file on stderr (exit 1).
+    Reported(String),
+}
+
+impl From<LoadError> for Failure {
+    fn from(e: LoadError) -> Self {
+        Failure::Input(e)
+    }
+}
+impl From<GpuError> for Failure {
+    fn from(e: GpuError) -> Self {
+        Failure::Gpu(e)
+    }
+}
+
+fn main() -> ExitCode {
+    let cli = match Cli::try_parse() {
+        Ok(c) => c,
+        Err(e) => {
+            let _ = e.print();
+            return ExitCode::from(if e.use_stderr() { 2 } else { 0 });
+        }
+    };
+    env_logger::Builder::from_env(env_logger::Env::default().default_filter_or("warn")).init();
+    let mut report = json!({});
+    let result = match &cli.command {
+        Command::Demo {
+            output,
+            target_output,
+        } => demo(output, target_output.as_deref(), &mut report),
+        Command::Inspect { files } => inspect(files, cli.json, &mut report),
+        Command::Convert { input, output } => convert(input, output, &mut report),
+        Command::Serve { port, root } => serve(*port, root.as_deref()),
+        Command::Bench { preset, assets } => bench(preset, assets.as_deref(), &mut report),
+    };
+    let code = match result {
+        Ok(()) => 0,
+        Err(f) => {
+            let f_kind = if matches!(f, Failure::Reported(_)) {
+                Kind::Reported
+            } else {
+                Kind::Fresh
+            };
+            let (code, msg) = match f {
+                Failure::Input(e) => (1, format!("{}: {}", e.file, e.problem)),
+                Failure::Gpu(e) => (3, e.to_string()),
+                Failure::Other(m) => (1, m),
+                Failure::Reported(m) => (1, m),
+            };
+            if !matches!(f_kind, Kind::Reported) {
+                eprintln!("error: {msg}");
+            }
+            report["error"] = json!(msg);
+            code
+        }
+    };
+    if cli.json {
+        report["exit_code"] = json!(code);
+        println!("{}", serde_json::to_string_pretty(&report).unwrap_or_default());
+    }
+    ExitCode::from(code)
+}
+
+enum Kind {
+    Fresh,
+    Reported,
+}
+
+fn ms(t: Instant) -> f64 {
+    (t.elapsed().as_secs_f64() * 1e5).round() / 100.0
+}
+
+/// Reads a model from disk; external URIs resolve against its folder.
+fn load_path(path: &Path) -> Result<io::LoadedModel, LoadError> {
+    let name = path
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    let shown = path.display().to_string();
+    let bytes = std::fs::read(path).map_err(|e| LoadError::new(&shown, format!("cannot read ({e})")))?;
+    let folder = path.parent().map(Path::to_path_buf).unwrap_or_default();
+    let mut files = io::FileSet::from_folder(folder);
+    files.insert(&name, bytes);
+    io::load(&files, &name).map_err(|e| LoadError::new(&shown, e.problem))
+}
+
+/// Writes through a temporary file and a rename, so a crash never leaves half a GLB.
+fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), Failure> {
+    let shown = path.display().to_string();
+    let tmp = path.with_extension("glb.partial");
+    std::fs::write(&tmp, bytes)
+        .and_then(|_| std::fs::rename(&tmp, path))
+        .map_err(|e| Failure::Other(format!("{shown}: cannot write ({e})")))
+}
+
+fn warn_all(file: &str, warnings: &[String]) {
+    for w in warnings {
+        eprintln!("warning: {file}: {w}");
+    }
+}
+
+fn demo(output: &Path, target_output: Option<&Path>, report: &mut Value) -> Result<(), Failure> {
+    let t = Instant::now();
+    let (source, target) = stylenet::demo::demo_pair();
+    let glb = io::export_glb(&source).map_err(Failure::Other)?;
+    write_atomic(output, &glb)?;
+    if let Some(p) = target_output {
+        write_atomic(p, &io::export_glb(&target).map_err(Failure::Other)?)?;
+    }
+    eprintln!(
+        "wrote {} ({} triangles, {} bytes)",
+        output.display(),
+        source.triangle_count(),
+        glb.len()
+    );
+    *report =
+        json!({ "output": output, "triangles": source.triangle_count(), "bytes": glb.len(), "ms": ms(t) });
+    Ok(())
+}
+
+fn model_summary(m: &io::LoadedModel) -> Value {
+    let mesh = &m.mesh;
+    json!({
+        "file": m.info.file,
+        "format": m.info.format,
+        "generator": m.info.generator,
+        "meshes": m.info.meshes,
+        "nodes": m.info.nodes,
+        "primitives": mesh.primitives.len(),
+        "triangles": mesh.triangle_count(),
+        "vertices": mesh.vertex_count(),
+        "welded_vertices": mesh.welded_count(),
+        "has_uvs": mesh.has_uvs,
+        "materials": mesh.materials.len(),
+        "textures": mesh.images.iter().map(|i| json!({"name": i.name, "width": i.width, "height": i.height})).collect::<Vec<_>>(),
+        "extensions_used": m.info.extensions_used,
+        "extensions_required": m.info.extensions_required,
+        "skins": m.info.skins,
+        "animations": m.info.animations,
+        "bounds": mesh.bounds(),
+        "warnings": m.warnings,
+    })
+}
+
+fn inspect(files: &[PathBuf], json_out: bool, report: &mut Value) -> Result<(), Failure> {
+    let mut models = Vec::new();
+    let mut first_error = None;
+    for path in files {
+        let t = Instant::now();
+        match load_path(path) {
+            Ok(m) => {
+                let shown = path.display().to_string();
+                warn_all(&shown, &m.warnings);
+                let mut s = model_summary(&m);
+                s["load_ms"] = json!(ms(t));
+                if !json_out {
+                    let mesh = &m.mesh;
+                    println!("{shown}");
+                    println!(
+                        "  {} {} meshes, {} primitives, {} triangles, {} vertices ({} welded)",
+                        m.info.format,
+                        m.info.meshes,
+                        mesh.primitives.len(),
+                        mesh.triangle_count(),
+                        mesh.vertex_count(),
+                        mesh.welded_count()
+                    );
+                    for i in &mesh.images {
+                        println!("  texture {} {}x{}", i.name, i.width, i.height);
+                    }
+                    if !m.info.extensions_used.is_empty() {
+                        println!("  extensions {}", m.info.extensions_used.join(", "));
+                    }
+                    let (lo, hi) = mesh.bounds();
+                    println!("  bounds {lo:?} .. {hi:?}");
+                }
+                models.push(s);
+            }
+            Err(e) => {
+                eprintln!("error: {e}");
+                models.push(json!({ "file": path, "error": e.problem }));
+                first_error.get_or_insert(e);
+            }
+        }
+    }
+    *report = json!({ "models": models });
+    match first_error {
+        Some(e) => Err(Failure::Reported(e.to_string())),
+        None => Ok(()),
+    }
+}
+
+fn convert(input: &Path, output: &Path, report: &mut Value) -> Result<(), Failure> {
+    let t = Instant::now();
+    let m = load_path(input)?;
+    let shown = input.display().to_string();
+    warn_all(&shown, &m.warnings);
+    let load_ms = ms(t);
+    let t = Instant::now();
+    let glb = io::export_glb(&m.mesh).map_err(|e| Failure::Other(format!("{}: {e}", output.display())))?;
+    write_atomic(output, &glb)?;
+    eprintln!(
+        "wrote {} ({} triangles, {} bytes)",
+        output.display(),
+        m.mesh.triangle_count(),
+        glb.len()
+    );
+    *report = json!({
+        "input": model_summary(&m),
+        "output": output,
+        "bytes": glb.len(),
+        "load_ms": load_ms,
+        "export_ms": ms(t),
+        "warnings": m.warnings,
+    });
+    Ok(())
+}
+
+/// The folder holding index.html that `serve` and tests use.
+fn page_root(root: Option<&Path>) -> Result<PathBuf, Failure> {
+    let candidates: Vec<PathBuf> = match root {
+        Some(r) => vec![r.to_path_buf()],
+        None => vec![PathBuf::from("."), PathBuf::from(env!("CARGO_MANIFEST_DIR"))],
+    };
+    for c in &candidates {
+        if c.join("index.html").is_file() {
+            if !c.join("web/pkg").is_dir() {
+                eprintln!(
+                    "warning: {}: web/pkg is missing; build the page first with tools/build-web.sh",
+                    c.display()
+                );
+            }
+            return Ok(c.clone());
+        }
+    }
+    Err(Failure::Other(format!(
+        "{}: no index.html there (pass --root)",
+        candidates[0].display()
+    )))
+}
+
+fn mime(path: &Path) -> &'static str {
+    match path.extension().and_then(|e| e.to_str()).unwrap_or("") {
+        "html" => "text/html; charset=utf-8",
+        "js" | "mjs" => "text/javascript; charset=utf-8",
+        "css" => "text/css; charset=utf-8",
+        "wasm" => "application/wasm",
+        "json" => "application/json",
+        "png" => "image/png",
+        "jpg" | "jpeg" => "image/jpeg",
+        "glb" => "model/gltf-binary",
+        "gltf" => "model/gltf+json",
+        "bin" => "application/octet-stream",
+        "svg" => "image/svg+xml",
+        _ => "application/octet-stream",
+    }
+}
+
+fn serve(port: u16, root: Option<&Path>) -> Result<(), Failure> {
+    let root = page_root(root)?;
+    let root = root
+        .canonicalize()
+        .map_err(|e| Failure::Other(format!("{}: {e}", root.display())))?;
+    let server = tiny_http::Server::http(("127.0.0.1", port))
+        .map_err(|e| Failure::Other(format!("127.0.0.1:{port}: cannot listen ({e})")))?;
+    // The URL line is what scripts wait for; keep its format.
+    eprintln!("serving {} at http://127.0.0.1:{port}/", root.display());
+    for request in server.incoming_requests() {
+        let url = request.url().split(['?', '#']).next().unwrap_or("/").to_string();
+        let rel = percent_encoding::percent_decode_str(url.trim_start_matches('/'))
+            .decode_utf8_lossy()
+            .into_owned();
+        let mut path = root.join(if rel.is_empty() {
+            "index.html"
+        } else {
+            rel.as_str()
+        });
+        if path.is_dir() {
+            path = path.join("index.html");
+        }
+        // Never serve outside the root (.. in the URL).
+        let inside = path.canonicalize().map(|p| p.starts_with(&root)).unwrap_or(false);
+        let response = match (inside, std::fs::read(&path)) {
+            (true, Ok(bytes)) => {
+                let ct = tiny_http::Header::from_bytes("Content-Type", mime(&path)).ok();
+                let nc = tiny_http::Header::from_bytes("Cache-Control", "no-cache").ok();
+                let mut r = tiny_http::Response::from_data(bytes);
+                for h in [ct, nc].into_iter().flatten() {
+                    r.add_header(h);
+                }
+                r
+            }
+            _ => tiny_http::Response::from_string("not found").with_status_code(404),
+        };
+        let _ = request.respond(response);
+    }
+    Ok(())
+}
+
+fn assets_dir(arg: Option<&Path>) -> Option<PathBuf> {
+    let dir = arg
+        .map(Path::to_path_buf)
+        .or_else(|| std::env::var_os("STYLENET_ASSETS").map(PathBuf::from))
+        .unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../shared/assets/gltf"));
+    dir.is_dir().then_some(dir)
+}
+
+fn bench(preset: &str, assets: Option<&Path>, report: &mut Value) -> Result<(), Failure> {
+    if !matches!(preset, "small" | "paper") {
+        return Err(Failure::Other(format!(
+            "--preset {preset}: expected small or paper"
+        )));
+    }
+    let mut figures = serde_json::Map::new();
+    let t = Instant::now();
+    let gpu = stylenet::gpu::Gpu::new_blocking()?;
+    eprintln!("adapter: {} (device in {:.0} ms)", gpu.describe(), ms(t));
+    figures.insert("adapter".into(), json!(gpu.describe()));
+    match assets_dir(assets) {
+        Some(dir) => {
+            for name in ["Fox.glb", "GlassVaseFlowers.glb"] {
+                let path = dir.join(name);
+                let t = Instant::now();
+                let m = load_path(&path)?;
+                let import_ms = ms(t);
+                eprintln!(
+                    "{name}: import {import_ms:.1} ms ({} triangles)",
+                    m.mesh.triangle_count()
+                );
+                figures.insert(format!("{name} import_ms"), json!(import_ms));
+            }
+        }
+        None => eprintln!("warning: shared models not found (set STYLENET_ASSETS); model figures skipped"),
+    }
+    gpu.take_errors()?;
+    *report = json!({ "preset": preset, "figures": figures });
+    Ok(())
 }

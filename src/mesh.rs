@@ -49,6 +49,9 @@ pub struct Material {
     pub base_color_factor: [f32; 4],
     /// Index into `Mesh::images`, with the sampler it is read through.
     pub base_color_texture: Option<(usize, Sampler)>,
+    /// Kept only so export writes them back (viewers render metallic 1.0 as dark).
+    pub metallic_factor: f32,
+    pub roughness_factor: f32,
     pub alpha_mode: AlphaMode,
     pub alpha_cutoff: f32,
     pub double_sided: bool,
@@ -60,6 +63,8 @@ impl Default for Material {
             name: String::new(),
             base_color_factor: [1.0; 4],
             base_color_texture: None,
+            metallic_factor: 0.0,
+            roughness_factor: 1.0,
             alpha_mode: AlphaMode::Opaque,
             alpha_cutoff: 0.5,
             double_sided: false,

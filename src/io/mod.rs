@@ -6,11 +6,13 @@
 
 mod export;
 mod files;
+mod images;
 mod import;
 
 pub use export::export_glb;
 pub use files::FileSet;
-pub use import::{load, LoadedModel, ModelInfo};
+pub use images::{decode_image, encode_png};
+pub use import::{load, load_bytes, LoadedModel, ModelInfo};
 
 /// A bad input: which file, and what is wrong with it, in words a user can act on.
 #[derive(Debug, Clone, PartialEq)]
