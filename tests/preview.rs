@@ -199,3 +199,51 @@ fn preview_downscales_textures_over_the_device_limit() {
     );
     gpu.take_errors().unwrap_or_else(|e| panic!("wgpu reported: {e}"));
 }
+
+/// The shared sample models (`STYLENET_ASSETS`, or `../shared/assets/gltf` beside the repo).
+fn assets() -> Option<std::path::PathBuf> {
+    let dir = std::env::var_os("STYLENET_ASSETS")
+        .map(std::path::PathBuf::from)
+        .unwrap_or_else(|| std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/assets/gltf"));
+    if dir.is_dir() {
+        return Some(dir);
+    }
+    if std::env::var("CI").as_deref() == Ok("true") {
+        panic!(
+            "sample models not found at {} (set STYLENET_ASSETS)",
+            dir.display()
+        );
+    }
+    eprintln!(
+        "\n*** SKIPPED: sample models not found at {} (set STYLENET_ASSETS) ***\n",
+        dir.display()
+    );
+    None
+}
+
+#[test]
+fn preview_draws_sample_models() {
+    let Some(dir) = assets() else { return };
+    let gpu = gpu();
+    for name in ["Fox.glb", "Duck/Duck.gltf"] {
+        let path = dir.join(name);
+        let folder = path.parent().unwrap_or(&dir).to_path_buf();
+        let main = path.file_name().and_then(|f| f.to_str()).unwrap_or(name);
+        let mut files = stylenet::io::FileSet::from_folder(&folder);
+        let bytes = std::fs::read(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+        files.insert(main, bytes);
+        let model = stylenet::io::load(&files, main).unwrap_or_else(|e| panic!("{e}"));
+        let image = render_to_rgba(&gpu, &model.mesh, &OrbitCamera::default(), WIDTH, HEIGHT)
+            .unwrap_or_else(|e| panic!("{name}: {e}"));
+        if let Some(out) = std::env::var_os("STYLENET_PREVIEW_DUMP") {
+            let png = std::path::Path::new(&out).join(format!("preview-{}.png", main.replace('.', "-")));
+            image::save_buffer(&png, &image.rgba, WIDTH, HEIGHT, image::ColorType::Rgba8)
+                .unwrap_or_else(|e| panic!("{}: {e}", png.display()));
+        }
+        let cover = coverage(&image);
+        assert!((0.05..0.8).contains(&cover), "{name}: coverage {cover:.3}");
+        let colours = distinct_colours(&image);
+        assert!(colours >= 20, "{name}: only {colours} distinct colours");
+    }
+    gpu.take_errors().unwrap_or_else(|e| panic!("wgpu reported: {e}"));
+}
