@@ -240,6 +240,7 @@ async function main() {
     for (const [i, slot] of SLOTS.entries()) {
       draw(slot);
       document.getElementById(`${slot}-info`).textContent = describe(infos[i]);
+      document.body.dataset[`loaded${slot === 'source' ? 'Source' : 'Target'}`] = infos[i].file;
     }
     showStatus(`Showing the built-in demo pair on ${viewer.describe() || 'WebGPU'}. Drop models to replace it.`);
     document.body.dataset.demoMs = String(Math.round(performance.now()));

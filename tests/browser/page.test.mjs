@@ -1,0 +1,328 @@
+// Browser test of the page in headless Chromium (WebGPU on SwiftShader, no GPU needed).
+// Serves the repo root, waits for the demo pair, loads Fox.glb and the three Duck files through
+// the file inputs, checks both previews show real images, downloads the re-exported GLB and
+// validates it, then feeds a corrupt file and checks the error names it and nothing is lost.
+//
+// Usage: tools/build-web.sh && npm run test:browser
+// Env: STYLENET_ASSETS (default ../shared/assets/gltf beside the repo), CI=true makes missing
+// assets a failure, CHROMIUM (default /usr/bin/chromium).
+import http from 'node:http';
+import { mkdtemp, readFile, rm, writeFile, stat } from 'node:fs/promises';
+import { existsSync } from 'node:fs';
+import os from 'node:os';
+import path from 'node:path';
+import { fileURLToPath } from 'node:url';
+import { randomBytes } from 'node:crypto';
+import zlib from 'node:zlib';
+import { chromium } from 'playwright-core';
+import validator from 'gltf-validator';
+
+const ROOT = path.resolve(path.dirname(fileURLToPath(import.meta.url)), '../..');
+const ASSETS = process.env.STYLENET_ASSETS ?? path.resolve(ROOT, '../shared/assets/gltf');
+const CI = process.env.CI === 'true';
+// Matches render::preview::BACKGROUND_SRGB8.
+const BACKGROUND = [28, 31, 38];
+
+const MIME = {
+  '.html': 'text/html; charset=utf-8',
+  '.js': 'text/javascript; charset=utf-8',
+  '.mjs': 'text/javascript; charset=utf-8',
+  '.css': 'text/css; charset=utf-8',
+  '.wasm': 'application/wasm',
+  '.json': 'application/json',
+  '.png': 'image/png',
+  '.glb': 'model/gltf-binary',
+  '.gltf': 'model/gltf+json',
+  '.bin': 'application/octet-stream',
+  '.ts': 'text/plain; charset=utf-8',
+};
+
+function serve(root) {
+  const server = http.createServer(async (req, res) => {
+    try {
+      const url = new URL(req.url, 'http://localhost');
+      let rel = decodeURIComponent(url.pathname);
+      if (rel.endsWith('/')) rel += 'index.html';
+      const file = path.resolve(root, `.${rel}`);
+      // Never serve outside the root.
+      if (!file.startsWith(root + path.sep)) throw Object.assign(new Error('outside root'), { code: 'ENOENT' });
+      const body = await readFile(file);
+      res.writeHead(200, {
+        'content-type': MIME[path.extname(file)] ?? 'application/octet-stream',
+        'cache-control': 'no-store',
+      });
+      res.end(body);
+    } catch (e) {
+      res.writeHead(e.code === 'ENOENT' || e.code === 'EISDIR' ? 404 : 500);
+      res.end(String(e.message));
+    }
+  });
+  return new Promise((resolve) => server.listen(0, '127.0.0.1', () => resolve(server)));
+}
+
+// Minimal PNG decoder for Playwright's screenshots: 8-bit RGB or RGBA, not interlaced.
+function decodePng(buf) {
+  if (buf.readUInt32BE(0) !== 0x89504e47) throw new Error('screenshot is not a PNG');
+  let offset = 8;
+  let width, height, colourType, bitDepth, interlace;
+  const idat = [];
+  while (offset < buf.length) {
+    const length = buf.readUInt32BE(offset);
+    const type = buf.toString('latin1', offset + 4, offset + 8);
+    const data = buf.subarray(offset + 8, offset + 8 + length);
+    if (type === 'IHDR') {
+      width = data.readUInt32BE(0);
+      height = data.readUInt32BE(4);
+      bitDepth = data[8];
+      colourType = data[9];
+      interlace = data[12];
+    } else if (type === 'IDAT') idat.push(data);
+    else if (type === 'IEND') break;
+    offset += 12 + length;
+  }
+  const channels = { 2: 3, 6: 4 }[colourType];
+  if (bitDepth !== 8 || !channels || interlace !== 0) {
+    throw new Error(`unsupported PNG: depth ${bitDepth}, colour type ${colourType}, interlace ${interlace}`);
+  }
+  const raw = zlib.inflateSync(Buffer.concat(idat));
+  const stride = width * channels;
+  const out = Buffer.alloc(width * height * 4);
+  let prev = Buffer.alloc(stride);
+  for (let y = 0; y < height; y++) {
+    const filter = raw[y * (stride + 1)];
+    const line = Buffer.from(raw.subarray(y * (stride + 1) + 1, (y + 1) * (stride + 1)));
+    for (let i = 0; i < stride; i++) {
+      const a = i >= channels ? line[i - channels] : 0;
+      const b = prev[i];
+      const c = i >= channels ? prev[i - channels] : 0;
+      let add = 0;
+      if (filter === 1) add = a;
+      else if (filter === 2) add = b;
+      else if (filter === 3) add = (a + b) >> 1;
+      else if (filter === 4) {
+        const p = a + b - c;
+        const pa = Math.abs(p - a), pb = Math.abs(p - b), pc = Math.abs(p - c);
+        add = pa <= pb && pa <= pc ? a : pb <= pc ? b : c;
+      }
+      line[i] = (line[i] + add) & 0xff;
+    }
+    for (let x = 0; x < width; x++) {
+      for (let k = 0; k < 3; k++) out[(y * width + x) * 4 + k] = line[x * channels + k];
+      out[(y * width + x) * 4 + 3] = channels === 4 ? line[x * channels + 3] : 255;
+    }
+    prev = line;
+  }
+  return { width, height, rgba: out };
+}
+
+// What a canvas shows on screen, and whether it is a real render: the right size, background
+// at the corners, a plausible share of model pixels, and many distinct colours (texture and
+// lighting). A blank, uniform or unpainted canvas fails every one of these but the size.
+async function inspectCanvas(page, slot) {
+  const canvas = page.locator(`#${slot}-canvas`);
+  const dims = await canvas.evaluate((c) => ({
+    width: c.width,
+    height: c.height,
+    expectWidth: Math.max(1, Math.round(c.clientWidth * devicePixelRatio)),
+    expectHeight: Math.max(1, Math.round(c.clientHeight * devicePixelRatio)),
+  }));
+  const png = decodePng(await canvas.screenshot());
+  let covered = 0;
+  const colours = new Set();
+  let hash = 0;
+  for (let i = 0; i < png.rgba.length; i += 4) {
+    const px = [png.rgba[i], png.rgba[i + 1], png.rgba[i + 2]];
+    if (px.some((v, k) => Math.abs(v - BACKGROUND[k]) > 3)) {
+      covered++;
+      colours.add((px[0] >> 4) * 256 + (px[1] >> 4) * 16 + (px[2] >> 4));
+    }
+    hash = (hash * 31 + px[0] + px[1] * 7 + px[2] * 13) >>> 0;
+  }
+  const corner = [png.rgba[0], png.rgba[1], png.rgba[2]];
+  return {
+    ...dims,
+    shotWidth: png.width,
+    shotHeight: png.height,
+    coverage: covered / (png.width * png.height),
+    colours: colours.size,
+    corner,
+    hash,
+  };
+}
+
+function assertRendered(stats, what) {
+  const problems = [];
+  if (stats.width !== stats.expectWidth || stats.height !== stats.expectHeight) {
+    problems.push(`canvas is ${stats.width}x${stats.height}, layout wants ${stats.expectWidth}x${stats.expectHeight}`);
+  }
+  if (Math.abs(stats.shotWidth - stats.width) > 1 || Math.abs(stats.shotHeight - stats.height) > 1) {
+    problems.push(`on screen ${stats.shotWidth}x${stats.shotHeight}, canvas ${stats.width}x${stats.height}`);
+  }
+  if (stats.corner.some((v, k) => Math.abs(v - BACKGROUND[k]) > 3)) {
+    problems.push(`corner ${stats.corner} is not the preview background ${BACKGROUND} (nothing drawn?)`);
+  }
+  if (!(stats.coverage > 0.02 && stats.coverage < 0.9)) problems.push(`coverage ${stats.coverage.toFixed(3)}`);
+  if (stats.colours < 20) problems.push(`only ${stats.colours} distinct colours`);
+  if (problems.length) throw new Error(`${what}: ${problems.join('; ')}`);
+  console.log(
+    `  ok ${what}: ${stats.width}x${stats.height}, coverage ${stats.coverage.toFixed(3)}, ${stats.colours} colours`,
+  );
+}
+
+const bodyData = (page, key) => page.evaluate((k) => document.body.dataset[k] ?? null, key);
+
+async function main() {
+  if (!existsSync(path.join(ROOT, 'web/pkg/stylenet.js'))) {
+    throw new Error('web/pkg is missing: build the page first with tools/build-web.sh');
+  }
+  const haveAssets = existsSync(path.join(ASSETS, 'Fox.glb')) && existsSync(path.join(ASSETS, 'Duck/Duck.gltf'));
+  if (!haveAssets) {
+    if (CI) throw new Error(`sample models not found at ${ASSETS} (set STYLENET_ASSETS)`);
+    console.log(`\n*** SKIPPING the Fox/Duck steps: sample models not found at ${ASSETS} (set STYLENET_ASSETS) ***\n`);
+  }
+
+  const server = await serve(ROOT);
+  const url = `http://127.0.0.1:${server.address().port}/index.html`;
+  const tmp = await mkdtemp(path.join(os.tmpdir(), 'stylenet-page-'));
+  const context = await chromium.launchPersistentContext(path.join(tmp, 'profile'), {
+    executablePath: process.env.CHROMIUM ?? '/usr/bin/chromium',
+    // The flags below ask for new headless mode themselves; Playwright must not add its own.
+    headless: false,
+    args: [
+      '--headless=new',
+      '--no-sandbox',
+      '--enable-unsafe-webgpu',
+      '--disable-quic',
+      '--no-first-run',
+      '--disable-background-networking',
+      '--disable-component-update',
+      '--disable-sync',
+      '--enable-features=Vulkan',
+      '--use-vulkan=swiftshader',
+      '--use-angle=swiftshader',
+      '--enable-unsafe-swiftshader',
+    ],
+    viewport: { width: 1100, height: 800 },
+    acceptDownloads: true,
+  });
+  const logs = [];
+  const timings = {};
+  try {
+    const page = context.pages()[0] ?? (await context.newPage());
+    page.on('console', (m) => logs.push(`console.${m.type()}: ${m.text()}`));
+    page.on('pageerror', (e) => logs.push(`pageerror: ${e.message}`));
+
+    console.log(`page: ${url}`);
+    const t0 = Date.now();
+    await page.goto(url);
+    await page.waitForFunction(() => document.body.dataset.ready, null, { timeout: 120_000 });
+    const ready = await bodyData(page, 'ready');
+    if (ready !== '1') throw new Error(`page not ready (${ready}): ${await page.textContent('#status')}`);
+    timings.demo = Date.now() - t0;
+    timings.demoInPage = Number(await bodyData(page, 'demoMs'));
+    console.log(`  ok demo drawn: ${timings.demo} ms from goto (${timings.demoInPage} ms after navigation start, in page)`);
+    const ids = await page.$$eval('input[type=file]', (els) => els.map((e) => e.id));
+    if (ids.join() !== 'source-input,target-input') throw new Error(`file inputs in DOM order: ${ids}`);
+    const demoSource = await inspectCanvas(page, 'source');
+    assertRendered(demoSource, 'demo source preview');
+    assertRendered(await inspectCanvas(page, 'target'), 'demo target preview');
+
+    let expectSource = await bodyData(page, 'loadedSource');
+    if (haveAssets) {
+      let t = Date.now();
+      await page.setInputFiles('#source-input', path.join(ASSETS, 'Fox.glb'));
+      await waitLoaded(page, 'loadedSource', 'Fox.glb');
+      timings.fox = Date.now() - t;
+      timings.foxInPage = Number(await bodyData(page, 'loadMsSource'));
+      console.log(`  ok Fox.glb loaded and drawn: ${timings.fox} ms (${timings.foxInPage} ms in page)`);
+      t = Date.now();
+      await page.setInputFiles(
+        '#target-input',
+        ['Duck.gltf', 'Duck0.bin', 'DuckCM.png'].map((f) => path.join(ASSETS, 'Duck', f)),
+      );
+      await waitLoaded(page, 'loadedTarget', 'Duck.gltf');
+      timings.duck = Date.now() - t;
+      console.log(`  ok Duck (3 files) loaded and drawn: ${timings.duck} ms`);
+      const fox = await inspectCanvas(page, 'source');
+      assertRendered(fox, 'Fox preview');
+      if (fox.hash === demoSource.hash) throw new Error('source preview did not change after loading Fox.glb');
+      assertRendered(await inspectCanvas(page, 'target'), 'Duck preview');
+      const status = await page.textContent('#status');
+      if (!/Duck\.gltf: \d+ triangles, \d+ vertices/.test(status)) throw new Error(`status: ${status}`);
+      expectSource = 'Fox.glb';
+    }
+
+    // Download the re-exported source and validate it.
+    const [download] = await Promise.all([page.waitForEvent('download', { timeout: 60_000 }), page.click('#download')]);
+    if (download.suggestedFilename() !== 'stylenet-source.glb') {
+      throw new Error(`download named ${download.suggestedFilename()}`);
+    }
+    const saved = path.join(tmp, 'stylenet-source.glb');
+    await download.saveAs(saved);
+    const glb = new Uint8Array(await readFile(saved));
+    const report = await validator.validateBytes(glb, {
+      maxIssues: 20,
+      externalResourceFunction: () => Promise.reject(new Error('a downloaded GLB must be self-contained')),
+    });
+    const { numErrors, numWarnings } = report.issues;
+    if (numErrors !== 0) {
+      const errors = report.issues.messages.filter((m) => m.severity === 0);
+      throw new Error(`downloaded GLB has ${numErrors} validator errors: ${JSON.stringify(errors.slice(0, 5))}`);
+    }
+    console.log(`  ok download: ${(await stat(saved)).size} bytes, 0 validator errors, ${numWarnings} warnings`);
+
+    // A corrupt file: the error names it and the previous models stay.
+    const bad = path.join(tmp, 'bad.glb');
+    await writeFile(bad, randomBytes(4096));
+    const before = await inspectCanvas(page, 'source');
+    await page.setInputFiles('#source-input', bad);
+    await page.waitForFunction(
+      () => {
+        const s = document.getElementById('status');
+        return s.classList.contains('error') && s.textContent.includes('bad.glb');
+      },
+      null,
+      { timeout: 30_000 },
+    );
+    const errorText = await page.textContent('#status');
+    if (!errorText.startsWith('error: bad.glb: ')) throw new Error(`error message: ${errorText}`);
+    console.log(`  ok corrupt file reported: "${errorText}"`);
+    const loaded = await bodyData(page, 'loadedSource');
+    if (loaded !== expectSource) throw new Error(`data-loaded-source is ${loaded} after a failed load, want ${expectSource}`);
+    const after = await inspectCanvas(page, 'source');
+    assertRendered(after, 'source preview after the failed load');
+    if (after.hash !== before.hash) console.log('  note: source preview changed slightly after the failed load');
+    assertRendered(await inspectCanvas(page, 'target'), 'target preview after the failed load');
+
+    const errors = logs.filter((l) => l.startsWith('pageerror') || l.startsWith('console.error'));
+    if (errors.length) throw new Error(`page reported errors:\n${errors.join('\n')}`);
+
+    if (process.env.STYLENET_PAGE_SHOT) await page.screenshot({ path: process.env.STYLENET_PAGE_SHOT, fullPage: true });
+
+    console.log('\ntimings (headless Chromium, WebGPU on SwiftShader):');
+    console.log(`  page load to demo drawn: ${timings.demo} ms`);
+    if (haveAssets) console.log(`  Fox.glb load + draw: ${timings.fox} ms; Duck: ${timings.duck} ms`);
+    console.log(haveAssets ? '\nPASS' : '\nPASS (Fox/Duck steps SKIPPED)');
+  } catch (e) {
+    console.error(`\nFAIL: ${e.message}`);
+    if (logs.length) console.error(`page log:\n  ${logs.slice(-40).join('\n  ')}`);
+    process.exitCode = 1;
+  } finally {
+    await context.close().catch(() => {});
+    server.close();
+    await rm(tmp, { recursive: true, force: true }).catch(() => {});
+  }
+}
+
+async function waitLoaded(page, key, name) {
+  try {
+    await page.waitForFunction(([k, n]) => document.body.dataset[k] === n, [key, name], { timeout: 120_000 });
+  } catch (e) {
+    throw new Error(`${name} did not load: ${await page.textContent('#status')}`);
+  }
+}
+
+main().catch((e) => {
+  console.error(`FAIL: ${e.stack ?? e}`);
+  process.exitCode = 1;
+});
