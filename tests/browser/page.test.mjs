@@ -249,7 +249,48 @@ async function main() {
       assertRendered(await inspectCanvas(page, 'target'), 'Duck preview');
       const status = await page.textContent('#status');
       if (!/Duck\.gltf: \d+ triangles, \d+ vertices/.test(status)) throw new Error(`status: ${status}`);
+
+      // The same three files dropped on the target zone (a synthetic drop: Chromium gives such
+      // drops no file-system entries, so this exercises the flat-files path of the handler).
+      const duckFiles = await Promise.all(
+        ['Duck.gltf', 'Duck0.bin', 'DuckCM.png'].map(async (name) => ({
+          name,
+          base64: (await readFile(path.join(ASSETS, 'Duck', name))).toString('base64'),
+        })),
+      );
+      await page.evaluate((files) => {
+        delete document.body.dataset.loadedTarget;
+        const dt = new DataTransfer();
+        for (const { name, base64 } of files) {
+          const bytes = Uint8Array.from(atob(base64), (c) => c.charCodeAt(0));
+          dt.items.add(new File([bytes], name));
+        }
+        const zone = document.getElementById('target-drop');
+        zone.dispatchEvent(new DragEvent('drop', { dataTransfer: dt, bubbles: true, cancelable: true }));
+      }, duckFiles);
+      await waitLoaded(page, 'loadedTarget', 'Duck.gltf');
+      console.log('  ok Duck dropped on the target zone loads');
       expectSource = 'Fox.glb';
+    }
+
+    // Orbit (drag) and zoom (wheel) redraw the source preview from elsewhere.
+    {
+      const still = await inspectCanvas(page, 'source');
+      const box = await page.locator('#source-canvas').boundingBox();
+      const [cx, cy] = [box.x + box.width / 2, box.y + box.height / 2];
+      await page.mouse.move(cx, cy);
+      await page.mouse.down();
+      await page.mouse.move(cx + 80, cy + 20, { steps: 4 });
+      await page.mouse.up();
+      await page.mouse.wheel(0, -300);
+      // Redraws happen on the next animation frame.
+      await page.evaluate(() => new Promise((r) => requestAnimationFrame(() => requestAnimationFrame(r))));
+      const moved = await inspectCanvas(page, 'source');
+      assertRendered(moved, 'source preview after orbit and zoom');
+      if (moved.hash === still.hash) throw new Error('dragging and scrolling did not change the source preview');
+      // Double-click resets the view, so later comparisons see the framed model again.
+      await page.mouse.dblclick(cx, cy);
+      await page.evaluate(() => new Promise((r) => requestAnimationFrame(() => requestAnimationFrame(r))));
     }
 
     // Download the re-exported source and validate it.
@@ -296,6 +337,17 @@ async function main() {
 
     const errors = logs.filter((l) => l.startsWith('pageerror') || l.startsWith('console.error'));
     if (errors.length) throw new Error(`page reported errors:\n${errors.join('\n')}`);
+
+    // Without WebGPU the page must say so in the status area.
+    const bare = await context.newPage();
+    await bare.addInitScript(() => Object.defineProperty(Navigator.prototype, 'gpu', { get: () => undefined }));
+    await bare.goto(url);
+    await bare.waitForFunction(() => document.body.dataset.ready, null, { timeout: 30_000 });
+    const noGpu = await bare.textContent('#status');
+    const noGpuIsError = await bare.$eval('#status', (s) => s.classList.contains('error'));
+    if (!noGpuIsError || !noGpu.includes('WebGPU is not available')) throw new Error(`without WebGPU: ${noGpu}`);
+    await bare.close();
+    console.log('  ok without WebGPU the status says so');
 
     if (process.env.STYLENET_PAGE_SHOT) await page.screenshot({ path: process.env.STYLENET_PAGE_SHOT, fullPage: true });
 
