@@ -183,3 +183,13 @@ impl Mesh {
             .collect();
     }
 }
+
+/// `v` scaled to unit length, +Y when it has none. Vectors already unit to 1e-6 are returned
+/// bit for bit, so import and export can normalize without drifting on every round trip.
+pub fn unit_normal(v: glam::Vec3) -> glam::Vec3 {
+    if (v.length_squared() - 1.0).abs() < 2e-6 {
+        v
+    } else {
+        v.try_normalize().unwrap_or(glam::Vec3::Y)
+    }
+}

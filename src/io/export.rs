@@ -142,12 +142,7 @@ pub fn export_glb(mesh: &Mesh) -> Result<Vec<u8>, String> {
         // The validator requires unit normals; computed ones already are, file ones may drift.
         let normals: Vec<[f32; 3]> = mesh.normals[vr.clone()]
             .iter()
-            .map(|n| {
-                glam::Vec3::from(*n)
-                    .try_normalize()
-                    .unwrap_or(glam::Vec3::Y)
-                    .to_array()
-            })
+            .map(|&n| crate::mesh::unit_normal(n.into()).to_array())
             .collect();
         let view = b.view(bytemuck::cast_slice(&normals), Some(ARRAY_BUFFER));
         let nrm = b.accessor(view, FLOAT, normals.len(), "VEC3", None);

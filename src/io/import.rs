@@ -520,7 +520,7 @@ impl<'a> Loader<'a> {
             for (k, nrm) in normals.iter_mut().enumerate() {
                 let m = per_vertex.as_ref().map_or(transform, |v| v[k]);
                 let normal_matrix = Mat3::from_mat4(m).inverse().transpose();
-                *nrm = (normal_matrix * *nrm).try_normalize().unwrap_or(Vec3::Y);
+                *nrm = crate::mesh::unit_normal(normal_matrix * *nrm);
             }
         }
         if per_vertex.is_some() {
