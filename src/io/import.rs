@@ -89,7 +89,11 @@ pub fn load_bytes(files: &FileSet, main: &str, bytes: &[u8]) -> Result<LoadedMod
     use gltf::json::validation::Validate;
     let mut problems = Vec::new();
     json.validate(json, gltf::json::Path::new, &mut |path, e| {
-        problems.push(format!("{} ({e})", path()))
+        let path = path().to_string();
+        // Many exporters omit POSITION min/max; bounds are computed here, so do not refuse.
+        if !(path.ends_with("[\"POSITION\"].min") || path.ends_with("[\"POSITION\"].max")) {
+            problems.push(format!("{path} ({e})"));
+        }
     });
     if !problems.is_empty() {
         let more = if problems.len() > 3 {

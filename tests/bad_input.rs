@@ -1,0 +1,351 @@
+//! Bad input, natively: every case gives `<file>: <specific problem>` from the library and
+//! `error: <file>: <problem>` with exit status 1 from the CLI, never a panic.
+
+mod common;
+
+use common::{tiny_gltf, QUAD, QUAD_INDICES};
+use serde_json::json;
+use std::path::PathBuf;
+use stylenet::io::{self, FileSet};
+
+/// (file name, bytes, companion files, expected fragment of the problem).
+type Case = (&'static str, Vec<u8>, Vec<(&'static str, Vec<u8>)>, &'static str);
+
+fn glb_of(json: &[u8], bin: &[u8]) -> Vec<u8> {
+    let mut j = json.to_vec();
+    while j.len() % 4 != 0 {
+        j.push(b' ');
+    }
+    let mut b = bin.to_vec();
+    while b.len() % 4 != 0 {
+        b.push(0);
+    }
+    let total = 12 + 8 + j.len() + if b.is_empty() { 0 } else { 8 + b.len() };
+    let mut out = b"glTF".to_vec();
+    out.extend(2u32.to_le_bytes());
+    out.extend((total as u32).to_le_bytes());
+    out.extend((j.len() as u32).to_le_bytes());
+    out.extend(b"JSON");
+    out.extend(&j);
+    if !b.is_empty() {
+        out.extend((b.len() as u32).to_le_bytes());
+        out.extend(b"BIN\0");
+        out.extend(&b);
+    }
+    out
+}
+
+fn required(ext: &str) -> Vec<u8> {
+    tiny_gltf(
+        &QUAD,
+        Some(&QUAD_INDICES),
+        4,
+        json!({ "extensionsUsed": [ext], "extensionsRequired": [ext] }),
+    )
+}
+
+fn cases() -> Vec<Case> {
+    let (demo, _) = stylenet::demo::demo_pair();
+    let good_glb = io::export_glb(&demo).unwrap();
+    let mut random = Vec::new();
+    let mut x = 0x9e3779b9u32;
+    for _ in 0..4096 {
+        x ^= x << 13;
+        x ^= x >> 17;
+        x ^= x << 5;
+        random.push(x as u8);
+    }
+    let duck_json = br#"{"asset":{"version":"2.0"},"scene":0,"scenes":[{"nodes":[0]}],"nodes":[{"mesh":0}],
+        "meshes":[{"primitives":[{"attributes":{"POSITION":0,"TEXCOORD_0":1},"indices":2,"material":0}]}],
+        "materials":[{"pbrMetallicRoughness":{"baseColorTexture":{"index":0}}}],
+        "textures":[{"source":0}],"images":[{"uri":"tex.png"}],
+        "accessors":[{"bufferView":0,"componentType":5126,"count":4,"type":"VEC3"},
+                     {"bufferView":1,"componentType":5126,"count":4,"type":"VEC2"},
+                     {"bufferView":2,"componentType":5125,"count":6,"type":"SCALAR"}],
+        "bufferViews":[{"buffer":0,"byteOffset":0,"byteLength":48},{"buffer":0,"byteOffset":48,"byteLength":32},
+                       {"buffer":0,"byteOffset":80,"byteLength":24}],
+        "buffers":[{"byteLength":104,"uri":"quad.bin"}]}"#
+        .to_vec();
+    let mut quad_bin: Vec<u8> = bytemuck::cast_slice(&QUAD).to_vec();
+    quad_bin.extend(bytemuck::cast_slice(&[
+        [0.0f32, 0.0],
+        [1.0, 0.0],
+        [1.0, 1.0],
+        [0.0, 1.0],
+    ]));
+    quad_bin.extend(bytemuck::cast_slice(&QUAD_INDICES));
+    let nan = [
+        [0.0, 0.0, 0.0],
+        [f32::NAN, 0.0, 0.0],
+        [1.0, 1.0, 0.0],
+        [0.0, 1.0, 0.0],
+    ];
+    let inf = [
+        [0.0, 0.0, 0.0],
+        [f32::INFINITY, 0.0, 0.0],
+        [1.0, 1.0, 0.0],
+        [0.0, 1.0, 0.0],
+    ];
+    let degenerate = [[0.0, 0.0, 0.0], [1.0, 1.0, 1.0], [2.0, 2.0, 2.0], [3.0, 3.0, 3.0]];
+    let mut bad_view = String::from_utf8(tiny_gltf(&QUAD, Some(&QUAD_INDICES), 4, json!({}))).unwrap();
+    bad_view = bad_view.replace("\"byteLength\":24", "\"byteLength\":2400");
+    let short_buffer = String::from_utf8(tiny_gltf(&QUAD, Some(&QUAD_INDICES), 4, json!({})))
+        .unwrap()
+        .replace("{\"byteLength\":72,", "{\"byteLength\":7200,");
+    let mut v = vec![
+        ("empty.glb", vec![], vec![], "the file is empty"),
+        ("random.glb", random.clone(), vec![], "not a glTF or GLB file"),
+        (
+            "random-with-magic.glb",
+            [b"glTF".as_slice(), &random].concat(),
+            vec![],
+            "corrupt or truncated GLB",
+        ),
+        (
+            "truncated-12.glb",
+            good_glb[..12].to_vec(),
+            vec![],
+            "corrupt or truncated GLB",
+        ),
+        (
+            "truncated-100.glb",
+            good_glb[..100].to_vec(),
+            vec![],
+            "corrupt or truncated GLB",
+        ),
+        (
+            "truncated-half.glb",
+            good_glb[..good_glb.len() / 2].to_vec(),
+            vec![],
+            "corrupt or truncated GLB",
+        ),
+        (
+            "truncated-end.glb",
+            good_glb[..good_glb.len() - 4].to_vec(),
+            vec![],
+            "corrupt or truncated GLB",
+        ),
+        (
+            "not-gltf.gltf",
+            br#"{"hello": "world"}"#.to_vec(),
+            vec![],
+            "not valid glTF JSON",
+        ),
+        (
+            "broken-json.gltf",
+            b"{\"asset\": {\"version\": ".to_vec(),
+            vec![],
+            "not valid glTF JSON",
+        ),
+        (
+            "missing-bin.gltf",
+            duck_json.clone(),
+            vec![],
+            "buffer 'quad.bin' is missing",
+        ),
+        (
+            "missing-image.gltf",
+            duck_json.clone(),
+            vec![("quad.bin", quad_bin.clone())],
+            "image 'tex.png' is missing",
+        ),
+        (
+            "bad-image.gltf",
+            duck_json,
+            vec![
+                ("quad.bin", quad_bin),
+                ("tex.png", b"\x89PNG\r\n\x1a\nnope".to_vec()),
+            ],
+            "tex.png: corrupt",
+        ),
+        (
+            "draco.gltf",
+            required("KHR_draco_mesh_compression"),
+            vec![],
+            "requires the extension KHR_draco_mesh_compression",
+        ),
+        (
+            "meshopt.gltf",
+            required("EXT_meshopt_compression"),
+            vec![],
+            "requires the extension EXT_meshopt_compression",
+        ),
+        (
+            "basisu.gltf",
+            required("KHR_texture_basisu"),
+            vec![],
+            "requires the extension KHR_texture_basisu",
+        ),
+        (
+            "points.gltf",
+            tiny_gltf(&QUAD, None, 0, json!({})),
+            vec![],
+            "no triangles",
+        ),
+        (
+            "lines.gltf",
+            tiny_gltf(&QUAD, Some(&QUAD_INDICES), 1, json!({})),
+            vec![],
+            "no triangles",
+        ),
+        (
+            "degenerate.gltf",
+            tiny_gltf(&degenerate, Some(&QUAD_INDICES), 4, json!({})),
+            vec![],
+            "all 2 triangles are degenerate",
+        ),
+        (
+            "nan.gltf",
+            tiny_gltf(&nan, Some(&QUAD_INDICES), 4, json!({})),
+            vec![],
+            "1 of 4 positions that are NaN or infinite",
+        ),
+        (
+            "inf.gltf",
+            tiny_gltf(&inf, Some(&QUAD_INDICES), 4, json!({})),
+            vec![],
+            "NaN or infinite",
+        ),
+        (
+            "index-range.gltf",
+            tiny_gltf(&QUAD, Some(&[0, 1, 2, 0, 2, 7]), 4, json!({})),
+            vec![],
+            "index 7 is out of range (4 vertices)",
+        ),
+        (
+            "view-oob.gltf",
+            bad_view.into_bytes(),
+            vec![],
+            "bufferView 1 lies outside its buffer",
+        ),
+        (
+            "buffer-short.gltf",
+            short_buffer.into_bytes(),
+            vec![],
+            "buffer 0 is truncated: 7200 bytes declared, 72 present",
+        ),
+        (
+            "cycle.gltf",
+            tiny_gltf(
+                &QUAD,
+                Some(&QUAD_INDICES),
+                4,
+                json!({"nodes": [{"mesh": 0, "children": [1]}, {"children": [0]}]}),
+            ),
+            vec![],
+            "cycle",
+        ),
+    ];
+    // A GLB whose JSON says there is a BIN chunk that is not there.
+    let json_only = tiny_gltf(&QUAD, Some(&QUAD_INDICES), 4, json!({}));
+    let as_glb = String::from_utf8(json_only).unwrap();
+    let start = as_glb.find("\"uri\":").unwrap();
+    let end = as_glb[start..].find('}').unwrap() + start;
+    let no_uri = format!("{}\"_\":0{}", &as_glb[..start], &as_glb[end..]);
+    v.push((
+        "no-bin-chunk.glb",
+        glb_of(no_uri.as_bytes(), &[]),
+        vec![],
+        "GLB binary chunk, which is missing",
+    ));
+    v
+}
+
+#[test]
+fn every_bad_input_gets_a_specific_error_and_no_panic() {
+    let cases = cases();
+    assert!(cases.len() >= 20);
+    for (name, bytes, companions, expected) in cases {
+        let mut files = FileSet::new();
+        files.insert(name, bytes);
+        for (n, b) in companions {
+            files.insert(n, b);
+        }
+        let result = std::panic::catch_unwind(|| io::load(&files, name).map(|m| m.mesh.triangle_count()));
+        match result {
+            Err(_) => panic!("{name}: the loader panicked"),
+            Ok(Ok(t)) => panic!("{name}: loaded ({t} triangles) but should fail with '{expected}'"),
+            Ok(Err(e)) => {
+                eprintln!("{name}: {}", e.problem);
+                assert_eq!(e.file, name);
+                assert!(
+                    e.problem.contains(expected),
+                    "{name}: got '{}', expected '{expected}'",
+                    e.problem
+                );
+            }
+        }
+    }
+}
+
+#[test]
+fn no_uvs_and_no_texture_load_with_warnings() {
+    let mut files = FileSet::new();
+    files.insert("plain.gltf", tiny_gltf(&QUAD, Some(&QUAD_INDICES), 4, json!({})));
+    let m = io::load(&files, "plain.gltf").unwrap();
+    assert_eq!(m.mesh.triangle_count(), 2);
+    assert!(!m.mesh.has_uvs);
+    assert!(
+        m.warnings.iter().any(|w| w.contains("no texture coordinates")),
+        "{:?}",
+        m.warnings
+    );
+    // Normals were computed (the quad faces +Z).
+    assert!(m.mesh.normals.iter().all(|n| (n[2] - 1.0).abs() < 1e-6));
+}
+
+#[test]
+fn strips_fans_and_non_indexed_primitives_load() {
+    for (mode, tris) in [(5u32, 2usize), (6, 2)] {
+        let mut files = FileSet::new();
+        files.insert("s.gltf", tiny_gltf(&QUAD, Some(&[0, 1, 3, 2]), mode, json!({})));
+        assert_eq!(io::load(&files, "s.gltf").unwrap().mesh.triangle_count(), tris);
+    }
+    let soup = [QUAD[0], QUAD[1], QUAD[2], QUAD[0], QUAD[2], QUAD[3]];
+    let mut files = FileSet::new();
+    files.insert("soup.gltf", tiny_gltf(&soup, None, 4, json!({})));
+    let m = io::load(&files, "soup.gltf").unwrap().mesh;
+    assert_eq!(m.triangle_count(), 2);
+    // Six vertices, four distinct positions: welding finds the shared diagonal.
+    assert_eq!(m.welded_count(), 4);
+}
+
+/// The CLI prints `error: <file>: <problem>` and exits 1 for each case; no panic message.
+#[test]
+fn cli_reports_bad_input_with_exit_status_1() {
+    let dir = common::out_dir("bad-input-cli");
+    for (name, bytes, companions, expected) in cases() {
+        let sub = dir.join(name.replace('.', "_"));
+        std::fs::create_dir_all(&sub).unwrap();
+        let path: PathBuf = sub.join(name);
+        std::fs::write(&path, bytes).unwrap();
+        for (n, b) in companions {
+            std::fs::write(sub.join(n), b).unwrap();
+        }
+        let out = std::process::Command::new(env!("CARGO_BIN_EXE_stylenet"))
+            .arg("inspect")
+            .arg(&path)
+            .output()
+            .unwrap();
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(1), "{name}: {stderr}");
+        let want = format!("error: {}: ", path.display());
+        assert!(
+            stderr.contains(&want) && stderr.contains(expected),
+            "{name}: stderr was {stderr}"
+        );
+        assert!(!stderr.contains("panicked"), "{name}: {stderr}");
+    }
+    // Usage errors exit 2; a missing file is bad input (1).
+    let usage = std::process::Command::new(env!("CARGO_BIN_EXE_stylenet"))
+        .arg("inspect")
+        .output()
+        .unwrap();
+    assert_eq!(usage.status.code(), Some(2));
+    let missing = std::process::Command::new(env!("CARGO_BIN_EXE_stylenet"))
+        .args(["convert", "/nonexistent/x.glb", "/tmp/y.glb"])
+        .output()
+        .unwrap();
+    assert_eq!(missing.status.code(), Some(1));
+    assert!(String::from_utf8_lossy(&missing.stderr).contains("error: /nonexistent/x.glb: cannot read"));
+}
