@@ -187,7 +187,27 @@ fn hint_for_extensions(exts: &[&str]) -> &'static str {
 
 fn describe_gltf_error(e: &gltf::Error) -> String {
     match e {
-        gltf::Error::Binary(b) => format!("corrupt or truncated GLB ({b:?})"),
+        gltf::Error::Binary(b) => {
+            use gltf::binary::Error as E;
+            let what = match b {
+                E::Length { length, length_read } => {
+                    format!("the header declares {length} bytes, the file has {length_read}")
+                }
+                E::ChunkLength {
+                    ty,
+                    length,
+                    length_read,
+                } => {
+                    format!("the {ty:?} chunk declares {length} bytes, {length_read} are present")
+                }
+                E::Version(v) => format!("GLB version {v}, expected 2"),
+                E::Magic(m) => format!("bad magic {m:?}"),
+                E::ChunkType(t) => format!("unexpected {t:?} chunk"),
+                E::UnknownChunkType(t) => format!("unknown chunk type {t:?}"),
+                E::Io(e) => e.to_string(),
+            };
+            format!("corrupt or truncated GLB: {what}")
+        }
         gltf::Error::Deserialize(d) => format!("not valid glTF JSON ({d})"),
         gltf::Error::Validation(v) => format!("invalid glTF: {v:?}"),
         other => format!("{other}"),
