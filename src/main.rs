@@ -152,7 +152,9 @@ fn load_path(path: &Path) -> Result<io::LoadedModel, LoadError> {
     let folder = path.parent().map(Path::to_path_buf).unwrap_or_default();
     let mut files = io::FileSet::from_folder(folder);
     files.insert(&name, bytes);
-    io::load(&files, &name).map_err(|e| LoadError::new(&shown, e.problem))
+    let mut m = io::load(&files, &name).map_err(|e| LoadError::new(&shown, e.problem))?;
+    m.info.file = shown;
+    Ok(m)
 }
 
 /// Writes through a temporary file and a rename, so a crash never leaves half a GLB.
