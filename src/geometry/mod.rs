@@ -1,1 +1,2 @@
 //! Geometry stage: surface sampling, ellipsoids, skinning, warp, Chamfer.
+pub mod sample;
