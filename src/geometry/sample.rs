@@ -428,7 +428,9 @@ pub fn grid_mesh(cols: u32, rows: u32) -> Mesh {
 
 /// Times the forward and backward on a 100,000-triangle grid for 16,384 and 1,048,576 samples
 /// (and the reference forward for comparison). Compile and first-run time is excluded and
-/// reported as its own figure; each figure is the median of 5 runs, in milliseconds.
+/// reported as its own figure; each figure is the median of 5 runs, in milliseconds, from
+/// recording to the queue going idle, so the forward includes allocating its output buffers
+/// and the backward its accumulator, as every caller pays them.
 #[cfg(not(target_arch = "wasm32"))]
 pub fn bench_sample_surface(gpu: &Gpu) -> Result<Vec<(String, f64)>, GpuError> {
     use std::time::Instant;
