@@ -405,6 +405,10 @@ fn bench(preset: &str, assets: Option<&Path>, report: &mut Value) -> Result<(), 
         }
         None => eprintln!("warning: shared models not found (set STYLENET_ASSETS); model figures skipped"),
     }
+    for (name, value) in stylenet::geometry::sample::bench_sample_surface(&gpu)? {
+        eprintln!("{name}: {value:.2}");
+        figures.insert(name, json!(value));
+    }
     gpu.take_errors()?;
     *report = json!({ "preset": preset, "figures": figures });
     Ok(())

@@ -8,6 +8,9 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
+# Mesa's Vulkan loader warns on every device creation without it.
+export XDG_RUNTIME_DIR="${XDG_RUNTIME_DIR:-$(mktemp -d)}"
+
 log() { printf '\033[1m== %s\033[0m\n' "$*" >&2; }
 
 as_root() {
