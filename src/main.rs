@@ -152,7 +152,9 @@ fn load_path(path: &Path) -> Result<io::LoadedModel, LoadError> {
     let folder = path.parent().map(Path::to_path_buf).unwrap_or_default();
     let mut files = io::FileSet::from_folder(folder);
     files.insert(&name, bytes);
-    io::load(&files, &name).map_err(|e| LoadError::new(&shown, e.problem))
+    let mut m = io::load(&files, &name).map_err(|e| LoadError::new(&shown, e.problem))?;
+    m.info.file = shown;
+    Ok(m)
 }
 
 /// Writes through a temporary file and a rename, so a crash never leaves half a GLB.
@@ -402,6 +404,10 @@ fn bench(preset: &str, assets: Option<&Path>, report: &mut Value) -> Result<(), 
             }
         }
         None => eprintln!("warning: shared models not found (set STYLENET_ASSETS); model figures skipped"),
+    }
+    for (name, value) in stylenet::geometry::sample::bench_sample_surface(&gpu)? {
+        eprintln!("{name}: {value:.2}");
+        figures.insert(name, json!(value));
     }
     gpu.take_errors()?;
     *report = json!({ "preset": preset, "figures": figures });

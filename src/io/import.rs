@@ -89,7 +89,11 @@ pub fn load_bytes(files: &FileSet, main: &str, bytes: &[u8]) -> Result<LoadedMod
     use gltf::json::validation::Validate;
     let mut problems = Vec::new();
     json.validate(json, gltf::json::Path::new, &mut |path, e| {
-        problems.push(format!("{} ({e})", path()))
+        let path = path().to_string();
+        // Many exporters omit POSITION min/max; bounds are computed here, so do not refuse.
+        if !(path.ends_with("[\"POSITION\"].min") || path.ends_with("[\"POSITION\"].max")) {
+            problems.push(format!("{path} ({e})"));
+        }
     });
     if !problems.is_empty() {
         let more = if problems.len() > 3 {
@@ -183,7 +187,27 @@ fn hint_for_extensions(exts: &[&str]) -> &'static str {
 
 fn describe_gltf_error(e: &gltf::Error) -> String {
     match e {
-        gltf::Error::Binary(b) => format!("corrupt or truncated GLB ({b:?})"),
+        gltf::Error::Binary(b) => {
+            use gltf::binary::Error as E;
+            let what = match b {
+                E::Length { length, length_read } => {
+                    format!("the header declares {length} bytes, the file has {length_read}")
+                }
+                E::ChunkLength {
+                    ty,
+                    length,
+                    length_read,
+                } => {
+                    format!("the {ty:?} chunk declares {length} bytes, {length_read} are present")
+                }
+                E::Version(v) => format!("GLB version {v}, expected 2"),
+                E::Magic(m) => format!("bad magic {m:?}"),
+                E::ChunkType(t) => format!("unexpected {t:?} chunk"),
+                E::UnknownChunkType(t) => format!("unknown chunk type {t:?}"),
+                E::Io(e) => e.to_string(),
+            };
+            format!("corrupt or truncated GLB: {what}")
+        }
         gltf::Error::Deserialize(d) => format!("not valid glTF JSON ({d})"),
         gltf::Error::Validation(v) => format!("invalid glTF: {v:?}"),
         other => format!("{other}"),
@@ -520,7 +544,7 @@ impl<'a> Loader<'a> {
             for (k, nrm) in normals.iter_mut().enumerate() {
                 let m = per_vertex.as_ref().map_or(transform, |v| v[k]);
                 let normal_matrix = Mat3::from_mat4(m).inverse().transpose();
-                *nrm = (normal_matrix * *nrm).try_normalize().unwrap_or(Vec3::Y);
+                *nrm = crate::mesh::unit_normal(normal_matrix * *nrm);
             }
         }
         if per_vertex.is_some() {
