@@ -916,6 +916,30 @@ mod tests {
     }
 
     #[test]
+    fn preview_wgsl_validates_and_its_uniforms_match_rust() {
+        let module = naga::front::wgsl::parse_str(SHADER).unwrap_or_else(|e| panic!("preview.wgsl: {e}"));
+        naga::valid::Validator::new(
+            naga::valid::ValidationFlags::all(),
+            naga::valid::Capabilities::empty(),
+        )
+        .validate(&module)
+        .unwrap_or_else(|e| panic!("preview.wgsl: {e:?}"));
+        let size = |name: &str| {
+            module
+                .types
+                .iter()
+                .find(|(_, t)| t.name.as_deref() == Some(name))
+                .map(|(_, t)| t.inner.size(module.to_ctx()) as usize)
+                .unwrap_or_else(|| panic!("{name} missing from preview.wgsl"))
+        };
+        assert_eq!(size("FrameUniforms"), std::mem::size_of::<FrameUniforms>());
+        assert_eq!(size("MaterialUniforms"), std::mem::size_of::<MaterialUniforms>());
+        assert_eq!(std::mem::size_of::<Vertex>(), 32);
+        let entries: Vec<&str> = module.entry_points.iter().map(|e| e.name.as_str()).collect();
+        assert_eq!(entries, ["preview_vertex", "preview_fragment"]);
+    }
+
+    #[test]
     fn downscale_fits_and_averages() {
         let image = Image {
             name: "t".into(),
