@@ -6,16 +6,19 @@
 // Usage: tools/build-web.sh && npm run test:browser
 // Env: STYLENET_ASSETS (default ../shared/assets/gltf beside the repo), CI=true makes missing
 // assets a failure, CHROMIUM (default /usr/bin/chromium).
-import http from 'node:http';
+import net from 'node:net';
+import { spawn } from 'node:child_process';
 import { mkdtemp, readFile, rm, writeFile, stat } from 'node:fs/promises';
 import { existsSync } from 'node:fs';
 import os from 'node:os';
 import path from 'node:path';
 import { fileURLToPath } from 'node:url';
 import { randomBytes } from 'node:crypto';
-import zlib from 'node:zlib';
+import pngjs from 'pngjs';
 import { chromium } from 'playwright-core';
 import validator from 'gltf-validator';
+
+const { PNG } = pngjs;
 
 const ROOT = path.resolve(path.dirname(fileURLToPath(import.meta.url)), '../..');
 const ASSETS = process.env.STYLENET_ASSETS ?? path.resolve(ROOT, '../shared/assets/gltf');
@@ -23,96 +26,37 @@ const CI = process.env.CI === 'true';
 // Matches render::preview::BACKGROUND_SRGB8.
 const BACKGROUND = [28, 31, 38];
 
-const MIME = {
-  '.html': 'text/html; charset=utf-8',
-  '.js': 'text/javascript; charset=utf-8',
-  '.mjs': 'text/javascript; charset=utf-8',
-  '.css': 'text/css; charset=utf-8',
-  '.wasm': 'application/wasm',
-  '.json': 'application/json',
-  '.png': 'image/png',
-  '.glb': 'model/gltf-binary',
-  '.gltf': 'model/gltf+json',
-  '.bin': 'application/octet-stream',
-  '.ts': 'text/plain; charset=utf-8',
-};
-
-function serve(root) {
-  const server = http.createServer(async (req, res) => {
-    try {
-      const url = new URL(req.url, 'http://localhost');
-      let rel = decodeURIComponent(url.pathname);
-      if (rel.endsWith('/')) rel += 'index.html';
-      const file = path.resolve(root, `.${rel}`);
-      // Never serve outside the root.
-      if (!file.startsWith(root + path.sep)) throw Object.assign(new Error('outside root'), { code: 'ENOENT' });
-      const body = await readFile(file);
-      res.writeHead(200, {
-        'content-type': MIME[path.extname(file)] ?? 'application/octet-stream',
-        'cache-control': 'no-store',
-      });
-      res.end(body);
-    } catch (e) {
-      res.writeHead(e.code === 'ENOENT' || e.code === 'EISDIR' ? 404 : 500);
-      res.end(String(e.message));
-    }
+// The page is served by the CLI's own `stylenet serve`, so the test covers it too.
+async function serve(root) {
+  const bin = path.join(root, 'target/release/stylenet');
+  if (!existsSync(bin)) throw new Error(`${bin} is missing: cargo build --release`);
+  // A free port: bind 0, read it, release it.
+  const port = await new Promise((resolve) => {
+    const probe = net.createServer().listen(0, '127.0.0.1', () => {
+      const p = probe.address().port;
+      probe.close(() => resolve(p));
+    });
   });
-  return new Promise((resolve) => server.listen(0, '127.0.0.1', () => resolve(server)));
+  const child = spawn(bin, ['serve', '--port', String(port), '--root', root], { stdio: ['ignore', 'ignore', 'pipe'] });
+  await new Promise((resolve, reject) => {
+    let err = '';
+    const timer = setTimeout(() => reject(new Error(`stylenet serve did not start: ${err}`)), 10_000);
+    child.stderr.on('data', (d) => {
+      err += d;
+      if (err.includes('serving ')) {
+        clearTimeout(timer);
+        resolve();
+      }
+    });
+    child.on('exit', (code) => reject(new Error(`stylenet serve exited ${code}: ${err}`)));
+  });
+  return { port, close: () => child.kill() };
 }
 
-// Minimal PNG decoder for Playwright's screenshots: 8-bit RGB or RGBA, not interlaced.
+// Playwright's screenshots, decoded to RGBA.
 function decodePng(buf) {
-  if (buf.readUInt32BE(0) !== 0x89504e47) throw new Error('screenshot is not a PNG');
-  let offset = 8;
-  let width, height, colourType, bitDepth, interlace;
-  const idat = [];
-  while (offset < buf.length) {
-    const length = buf.readUInt32BE(offset);
-    const type = buf.toString('latin1', offset + 4, offset + 8);
-    const data = buf.subarray(offset + 8, offset + 8 + length);
-    if (type === 'IHDR') {
-      width = data.readUInt32BE(0);
-      height = data.readUInt32BE(4);
-      bitDepth = data[8];
-      colourType = data[9];
-      interlace = data[12];
-    } else if (type === 'IDAT') idat.push(data);
-    else if (type === 'IEND') break;
-    offset += 12 + length;
-  }
-  const channels = { 2: 3, 6: 4 }[colourType];
-  if (bitDepth !== 8 || !channels || interlace !== 0) {
-    throw new Error(`unsupported PNG: depth ${bitDepth}, colour type ${colourType}, interlace ${interlace}`);
-  }
-  const raw = zlib.inflateSync(Buffer.concat(idat));
-  const stride = width * channels;
-  const out = Buffer.alloc(width * height * 4);
-  let prev = Buffer.alloc(stride);
-  for (let y = 0; y < height; y++) {
-    const filter = raw[y * (stride + 1)];
-    const line = Buffer.from(raw.subarray(y * (stride + 1) + 1, (y + 1) * (stride + 1)));
-    for (let i = 0; i < stride; i++) {
-      const a = i >= channels ? line[i - channels] : 0;
-      const b = prev[i];
-      const c = i >= channels ? prev[i - channels] : 0;
-      let add = 0;
-      if (filter === 1) add = a;
-      else if (filter === 2) add = b;
-      else if (filter === 3) add = (a + b) >> 1;
-      else if (filter === 4) {
-        const p = a + b - c;
-        const pa = Math.abs(p - a), pb = Math.abs(p - b), pc = Math.abs(p - c);
-        add = pa <= pb && pa <= pc ? a : pb <= pc ? b : c;
-      }
-      line[i] = (line[i] + add) & 0xff;
-    }
-    for (let x = 0; x < width; x++) {
-      for (let k = 0; k < 3; k++) out[(y * width + x) * 4 + k] = line[x * channels + k];
-      out[(y * width + x) * 4 + 3] = channels === 4 ? line[x * channels + 3] : 255;
-    }
-    prev = line;
-  }
-  return { width, height, rgba: out };
+  const png = PNG.sync.read(buf);
+  return { width: png.width, height: png.height, rgba: png.data };
 }
 
 // What a canvas shows on screen, and whether it is a real render: the right size, background
@@ -182,7 +126,7 @@ async function main() {
   }
 
   const server = await serve(ROOT);
-  const url = `http://127.0.0.1:${server.address().port}/index.html`;
+  const url = `http://127.0.0.1:${server.port}/index.html`;
   const tmp = await mkdtemp(path.join(os.tmpdir(), 'stylenet-page-'));
   const context = await chromium.launchPersistentContext(path.join(tmp, 'profile'), {
     executablePath: process.env.CHROMIUM ?? '/usr/bin/chromium',
