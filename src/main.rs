@@ -396,11 +396,26 @@ fn bench(preset: &str, assets: Option<&Path>, report: &mut Value) -> Result<(), 
                 let t = Instant::now();
                 let m = load_path(&path)?;
                 let import_ms = ms(t);
+                // The first preview includes pipeline creation and texture upload; the second
+                // is what a later frame (plus its readback) costs.
+                let camera = stylenet::render::preview::OrbitCamera::default();
+                let t = Instant::now();
+                stylenet::render::preview::render_to_rgba(&gpu, &m.mesh, &camera, 512, 384)?;
+                let first_ms = ms(t);
+                let t = Instant::now();
+                stylenet::render::preview::render_to_rgba(&gpu, &m.mesh, &camera, 512, 384)?;
+                let again_ms = ms(t);
                 eprintln!(
-                    "{name}: import {import_ms:.1} ms ({} triangles)",
+                    "{name}: import {import_ms:.1} ms ({} triangles), first preview 512x384 {first_ms:.1} ms, \
+                     again {again_ms:.1} ms",
                     m.mesh.triangle_count()
                 );
-                figures.insert(format!("{name} import_ms"), json!(import_ms));
+                figures.insert(format!("{name} import ms"), json!(import_ms));
+                figures.insert(
+                    format!("{name} import + first preview 512x384 ms"),
+                    json!(import_ms + first_ms),
+                );
+                figures.insert(format!("{name} preview again 512x384 ms"), json!(again_ms));
             }
         }
         None => eprintln!("warning: shared models not found (set STYLENET_ASSETS); model figures skipped"),

@@ -124,10 +124,17 @@ impl Gpu {
 
     /// One line naming the adapter, for logs and `--json` output.
     pub fn describe(&self) -> String {
-        format!(
-            "{} ({:?}, {})",
-            self.info.name, self.info.backend, self.info.driver_info
-        )
+        // In the browser the adapter info can be empty: say what is known.
+        let name = if self.info.name.is_empty() {
+            "unnamed adapter"
+        } else {
+            &self.info.name
+        };
+        match self.info.backend {
+            wgpu::Backend::BrowserWebGpu => format!("WebGPU ({name})"),
+            b if self.info.driver_info.is_empty() => format!("{name} ({b:?})"),
+            b => format!("{name} ({b:?}, {})", self.info.driver_info),
+        }
     }
 
     /// Returns and clears the errors wgpu reported outside any error scope. Tests fail on any.
