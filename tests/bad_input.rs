@@ -35,6 +35,47 @@ fn glb_of(json: &[u8], bin: &[u8]) -> Vec<u8> {
     out
 }
 
+/// The quad file with one edit applied to its JSON.
+fn tweak(edit: impl FnOnce(&mut serde_json::Value)) -> Vec<u8> {
+    let mut doc: serde_json::Value =
+        serde_json::from_slice(&tiny_gltf(&QUAD, Some(&QUAD_INDICES), 4, json!({}))).unwrap();
+    edit(&mut doc);
+    serde_json::to_vec(&doc).unwrap()
+}
+
+/// The quad with UVs and a base-colour texture whose image is `png`, inline.
+fn with_image(png: &[u8]) -> Vec<u8> {
+    use base64::Engine;
+    let uri = format!(
+        "data:image/png;base64,{}",
+        base64::engine::general_purpose::STANDARD.encode(png)
+    );
+    tweak(|d| {
+        d["meshes"][0]["primitives"][0]["material"] = json!(0);
+        d["materials"] = json!([{ "pbrMetallicRoughness": { "baseColorTexture": { "index": 0 } } }]);
+        d["textures"] = json!([{ "source": 0 }]);
+        d["images"] = json!([{ "uri": uri }]);
+    })
+}
+
+/// A real 1x1 PNG whose IHDR (CRC fixed up) declares `w` x `h`: what a decompression bomb
+/// looks like to a decoder that trusts the header.
+fn png_header_only(w: u32, h: u32) -> Vec<u8> {
+    let tiny = stylenet::mesh::Image {
+        name: "1px".into(),
+        width: 1,
+        height: 1,
+        rgba: vec![255; 4],
+    };
+    let mut png = io::encode_png(&tiny).unwrap();
+    // Signature (8), IHDR length (4), then "IHDR" + 13 bytes of data, then the CRC.
+    png[16..20].copy_from_slice(&w.to_be_bytes());
+    png[20..24].copy_from_slice(&h.to_be_bytes());
+    let crc = crc32fast::hash(&png[12..29]);
+    png[29..33].copy_from_slice(&crc.to_be_bytes());
+    png
+}
+
 fn required(ext: &str) -> Vec<u8> {
     tiny_gltf(
         &QUAD,
@@ -236,6 +277,70 @@ fn cases() -> Vec<Case> {
             "cycle",
         ),
     ];
+    // Hostile sizes and structures, each made by editing a valid file.
+    let huge_count = tweak(|d| d["accessors"][0]["count"] = json!(1_000_000_000u64));
+    let huge_buffer = tweak(|d| d["buffers"][0]["byteLength"] = json!(4_000_000_000u64));
+    let negative = tweak(|d| d["bufferViews"][0]["byteOffset"] = json!(-16));
+    let accessor_oob = tweak(|d| d["accessors"][0]["byteOffset"] = json!(40));
+    let small_stride = tweak(|d| d["bufferViews"][0]["byteStride"] = json!(4));
+    let float_indices = tweak(|d| d["accessors"][1]["componentType"] = json!(5126));
+    let sparse = tweak(|d| {
+        d["accessors"][0]["sparse"] = json!({"count": 1, "indices": {"bufferView": 1, "componentType": 5125},
+                                              "values": {"bufferView": 0}})
+    });
+    let deep = tweak(|d| {
+        let n = 1000;
+        let mut nodes: Vec<serde_json::Value> = (0..n).map(|i| json!({ "children": [i + 1] })).collect();
+        nodes.push(json!({ "mesh": 0 }));
+        d["nodes"] = json!(nodes);
+    });
+    let deep_json = format!("{}{}", "[".repeat(100_000), "]".repeat(100_000)).into_bytes();
+    let huge_png = with_image(&png_header_only(30_000, 30_000));
+    let same = [[0.5f32, 0.5, 0.5]; 4];
+    v.extend([
+        (
+            "huge-count.gltf",
+            huge_count,
+            vec![],
+            "declares 1000000000 elements, over the limit",
+        ),
+        (
+            "huge-buffer.gltf",
+            huge_buffer,
+            vec![],
+            "4000000000 bytes declared, 72 present",
+        ),
+        ("negative-offset.gltf", negative, vec![], "not valid glTF JSON"),
+        (
+            "accessor-oob.gltf",
+            accessor_oob,
+            vec![],
+            "reads past the end of bufferView 0",
+        ),
+        ("small-stride.gltf", small_stride, vec![], "byteStride"),
+        ("float-indices.gltf", float_indices, vec![], "indices"),
+        ("sparse.gltf", sparse, vec![], "is sparse, which is not supported"),
+        ("deep-nodes.gltf", deep, vec![], "deeper than 256 levels"),
+        ("deep-json.gltf", deep_json, vec![], "not a glTF or GLB file"),
+        (
+            "huge-image.gltf",
+            huge_png,
+            vec![],
+            "image of 30000x30000 pixels is over the limit of 64 Mpx",
+        ),
+        (
+            "same-vertex.gltf",
+            tiny_gltf(&same, Some(&QUAD_INDICES), 4, json!({})),
+            vec![],
+            "all 2 triangles are degenerate",
+        ),
+        (
+            "line-strip.gltf",
+            tiny_gltf(&QUAD, Some(&QUAD_INDICES), 3, json!({})),
+            vec![],
+            "no triangles",
+        ),
+    ]);
     // A GLB whose JSON says there is a BIN chunk that is not there.
     let json_only = tiny_gltf(&QUAD, Some(&QUAD_INDICES), 4, json!({}));
     let as_glb = String::from_utf8(json_only).unwrap();
@@ -254,7 +359,7 @@ fn cases() -> Vec<Case> {
 #[test]
 fn every_bad_input_gets_a_specific_error_and_no_panic() {
     let cases = cases();
-    assert!(cases.len() >= 20);
+    assert!(cases.len() >= 36);
     for (name, bytes, companions, expected) in cases {
         let mut files = FileSet::new();
         files.insert(name, bytes);

@@ -378,8 +378,30 @@ impl<'a> Loader<'a> {
             .collect())
     }
 
-    /// Bounds-checks an accessor before the reader touches it (counts, strides, view range).
+    /// Bounds- and type-checks an accessor before the reader touches it (the gltf crate's
+    /// readers assume the spec's component types and hit `unreachable!` on others).
     fn check_accessor(&self, acc: &gltf::Accessor, what: &str) -> Result<(), LoadError> {
+        use gltf::accessor::{DataType as T, Dimensions as D};
+        let (types, dims): (&[T], D) = match what {
+            "POSITION" | "NORMAL" => (&[T::F32], D::Vec3),
+            "TEXCOORD" => (&[T::F32, T::U8, T::U16], D::Vec2),
+            "indices" => (&[T::U8, T::U16, T::U32], D::Scalar),
+            "JOINTS" => (&[T::U8, T::U16], D::Vec4),
+            "WEIGHTS" => (&[T::F32, T::U8, T::U16], D::Vec4),
+            _ => (&[T::F32], D::Mat4), // inverseBindMatrices
+        };
+        if !types.contains(&acc.data_type()) || acc.dimensions() != dims {
+            return Err(self.err(format!(
+                "accessor {} ({what}) is {:?} {:?}; glTF requires {dims:?} of {types:?}",
+                acc.index(),
+                acc.dimensions(),
+                acc.data_type()
+            )));
+        }
+        self.check_accessor_range(acc, what)
+    }
+
+    fn check_accessor_range(&self, acc: &gltf::Accessor, what: &str) -> Result<(), LoadError> {
         if acc.count() == 0 {
             return Err(self.err(format!("accessor {} ({what}) has count 0", acc.index())));
         }
