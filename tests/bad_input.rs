@@ -294,7 +294,13 @@ fn cases() -> Vec<Case> {
         nodes.push(json!({ "mesh": 0 }));
         d["nodes"] = json!(nodes);
     });
-    let deep_json = format!("{}{}", "[".repeat(100_000), "]".repeat(100_000)).into_bytes();
+    // Nesting past serde_json's recursion limit inside an otherwise valid header: no stack overflow.
+    let deep_json = format!(
+        r#"{{"asset":{{"version":"2.0"}},"extras":{}{}}}"#,
+        "[".repeat(100_000),
+        "]".repeat(100_000)
+    )
+    .into_bytes();
     let huge_png = with_image(&png_header_only(30_000, 30_000));
     let same = [[0.5f32, 0.5, 0.5]; 4];
     v.extend([
@@ -321,7 +327,7 @@ fn cases() -> Vec<Case> {
         ("float-indices.gltf", float_indices, vec![], "indices"),
         ("sparse.gltf", sparse, vec![], "is sparse, which is not supported"),
         ("deep-nodes.gltf", deep, vec![], "deeper than 256 levels"),
-        ("deep-json.gltf", deep_json, vec![], "not a glTF or GLB file"),
+        ("deep-json.gltf", deep_json, vec![], "recursion limit exceeded"),
         (
             "huge-image.gltf",
             huge_png,
