@@ -294,7 +294,8 @@ fn cases() -> Vec<Case> {
         nodes.push(json!({ "mesh": 0 }));
         d["nodes"] = json!(nodes);
     });
-    // Nesting past serde_json's recursion limit inside an otherwise valid header: no stack overflow.
+    // 100,000 levels of nesting in extras (kept as raw JSON, never recursed into): no stack overflow,
+    // and the file is judged on what it lacks.
     let deep_json = format!(
         r#"{{"asset":{{"version":"2.0"}},"extras":{}{}}}"#,
         "[".repeat(100_000),
@@ -327,7 +328,7 @@ fn cases() -> Vec<Case> {
         ("float-indices.gltf", float_indices, vec![], "indices"),
         ("sparse.gltf", sparse, vec![], "is sparse, which is not supported"),
         ("deep-nodes.gltf", deep, vec![], "deeper than 256 levels"),
-        ("deep-json.gltf", deep_json, vec![], "recursion limit exceeded"),
+        ("deep-json.gltf", deep_json, vec![], "no triangles"),
         (
             "huge-image.gltf",
             huge_png,
