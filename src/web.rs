@@ -128,6 +128,18 @@ impl Viewer {
         self.gpu.describe()
     }
 
+    /// The reason, once the GPU device is lost (driver reset, tab in the background too long,
+    /// GPU process crash). The page then recreates the viewer and reloads its models.
+    pub fn device_lost(&self) -> Option<String> {
+        self.gpu.lost()
+    }
+
+    /// Test hook: panics inside the module, so the browser test can check that the page
+    /// recovers (re-instantiates the module and reloads its models).
+    pub fn panic_for_tests(&self) {
+        panic!("panic requested by the page's test hook");
+    }
+
     /// Shows the built-in demo pair in both previews. Returns [source info, target info].
     pub fn load_demo(&mut self) -> Result<JsValue, JsError> {
         let (source, target) = crate::demo::demo_pair();

@@ -426,7 +426,15 @@ fn strips_fans_and_non_indexed_primitives_load() {
 #[test]
 fn cli_reports_bad_input_with_exit_status_1() {
     let dir = common::out_dir("bad-input-cli");
+    // The same corpus on disk, with a manifest the browser test reads to drop every case on the
+    // page (tests/browser/page.test.mjs).
+    let mut manifest = Vec::new();
     for (name, bytes, companions, expected) in cases() {
+        let mut files = vec![name.to_string()];
+        files.extend(companions.iter().map(|(n, _)| n.to_string()));
+        manifest.push(serde_json::json!({
+            "dir": name.replace('.', "_"), "main": name, "files": files, "expected": expected,
+        }));
         let sub = dir.join(name.replace('.', "_"));
         std::fs::create_dir_all(&sub).unwrap();
         let path: PathBuf = sub.join(name);
@@ -448,6 +456,11 @@ fn cli_reports_bad_input_with_exit_status_1() {
         );
         assert!(!stderr.contains("panicked"), "{name}: {stderr}");
     }
+    std::fs::write(
+        dir.join("manifest.json"),
+        serde_json::to_vec_pretty(&manifest).unwrap(),
+    )
+    .unwrap();
     // Usage errors exit 2; a missing file is bad input (1).
     let usage = std::process::Command::new(env!("CARGO_BIN_EXE_stylenet"))
         .arg("inspect")

@@ -2,7 +2,8 @@
 // Test hooks are data attributes on <body>: data-ready="1" once the demo pair drew,
 // data-loaded-source / data-loaded-target naming the model each preview shows,
 // data-demo-ms and data-load-ms-<slot> with timings.
-import init, { Viewer } from './pkg/stylenet.js';
+// The module is imported dynamically so that a fresh instance can replace one that crashed.
+const MODULE = './pkg/stylenet.js';
 
 const SLOTS = ['source', 'target'];
 const statusEl = document.getElementById('status');
@@ -30,6 +31,13 @@ function message(e) {
 const DEFAULT_VIEW = { yaw: 0.6, pitch: 0.35, zoom: 1, panX: 0, panY: 0 };
 const views = { source: { ...DEFAULT_VIEW }, target: { ...DEFAULT_VIEW } };
 let viewer = null;
+// The files each slot last loaded successfully, kept in JS: a panic leaves the wasm instance
+// unusable, and a lost device loses every GPU buffer, so recovery reloads from these.
+const kept = { source: null, target: null };
+let generation = 0;
+
+// A trap (a Rust panic ends in `unreachable`) leaves the instance unusable.
+const isCrash = (e) => e instanceof WebAssembly.RuntimeError;
 
 function draw(slot) {
   const v = views[slot];
@@ -46,8 +54,11 @@ function requestDraw(slot) {
       for (const s of slots) {
         try {
           draw(s);
+          const lost = viewer.device_lost();
+          if (lost) loadFiles(null, [], lost);
         } catch (e) {
-          showStatus(`error: ${s} preview: ${message(e)}`, true);
+          if (isCrash(e)) loadFiles(null, [], `the stylizer crashed (${message(e)})`);
+          else showStatus(`error: ${s} preview: ${message(e)}`, true);
         }
       }
     });
@@ -139,8 +150,8 @@ function filesFromInput(input) {
 
 // Loads run one at a time, in the order the user gave them.
 let queue = Promise.resolve();
-function loadFiles(slot, files) {
-  queue = queue.then(() => loadNow(slot, files));
+function loadFiles(slot, files, recoverReason = null) {
+  queue = queue.then(() => (recoverReason ? recover(recoverReason) : loadNow(slot, files)));
   return queue;
 }
 
@@ -155,6 +166,7 @@ async function loadNow(slot, files) {
     showStatus(`${slot}: loading ${label}…`);
     await yieldToBrowser();
     const info = viewer.load(slot, files.map((f) => f.path), bytes);
+    kept[slot] = files;
     await yieldToBrowser();
     views[slot] = { ...DEFAULT_VIEW };
     draw(slot);
@@ -164,6 +176,10 @@ async function loadNow(slot, files) {
     document.body.dataset[`loadMs${slot === 'source' ? 'Source' : 'Target'}`] = String(ms);
     document.body.dataset[`loaded${slot === 'source' ? 'Source' : 'Target'}`] = info.file;
   } catch (e) {
+    if (isCrash(e) || viewer.device_lost()) {
+      await recover(isCrash(e) ? `the stylizer crashed (${message(e)})` : viewer.device_lost());
+      return;
+    }
     // The viewer kept the previous model; redraw it so the preview is never left blank.
     showStatus(`error: ${message(e)}`, true);
     try {
@@ -212,9 +228,61 @@ function download() {
     a.remove();
     setTimeout(() => URL.revokeObjectURL(url), 10_000);
   } catch (e) {
-    showStatus(`error: ${message(e)}`, true);
+    if (isCrash(e)) loadFiles(null, [], `the stylizer crashed (${message(e)})`);
+    else showStatus(`error: ${message(e)}`, true);
   }
 }
+
+// A new module instance and viewer on the same canvases, showing the demo pair.
+async function startViewer() {
+  const mod = await import(generation === 0 ? MODULE : `${MODULE}?instance=${generation}`);
+  await mod.default();
+  await yieldToBrowser();
+  viewer = await mod.Viewer.create(document.getElementById('source-canvas'), document.getElementById('target-canvas'));
+  for (const slot of SLOTS) sizeCanvas(slot);
+  await yieldToBrowser();
+  const infos = viewer.load_demo();
+  for (const [i, slot] of SLOTS.entries()) {
+    views[slot] = { ...DEFAULT_VIEW };
+    draw(slot);
+    document.getElementById(`${slot}-info`).textContent = describe(infos[i]);
+    document.body.dataset[`loaded${slot === 'source' ? 'Source' : 'Target'}`] = infos[i].file;
+  }
+}
+
+// After a crash or a lost device: restart the module and reload what the user had loaded.
+async function recover(reason) {
+  generation += 1;
+  showStatus(`error: ${reason}. Restarting and reloading your models…`, true);
+  try {
+    await startViewer();
+    for (const slot of SLOTS) {
+      const files = kept[slot];
+      if (!files) continue;
+      const bytes = await Promise.all(files.map(({ file }) => file.arrayBuffer().then((b) => new Uint8Array(b))));
+      const info = viewer.load(slot, files.map((f) => f.path), bytes);
+      draw(slot);
+      document.getElementById(`${slot}-info`).textContent = describe(info);
+      document.body.dataset[`loaded${slot === 'source' ? 'Source' : 'Target'}`] = info.file;
+    }
+    showStatus(`error: ${reason}. The page restarted its WebAssembly module and reloaded your models.`, true);
+  } catch (e) {
+    showStatus(`error: ${reason}; restarting failed too (${message(e)}). Reload the page.`, true);
+  }
+  document.body.dataset.recoveries = String(generation);
+}
+
+// Test hook for the browser test: forces a panic inside the module.
+window.stylenetTestHooks = {
+  panic: () => {
+    try {
+      viewer.panic_for_tests();
+    } catch (e) {
+      if (!isCrash(e)) throw e;
+      return loadFiles(null, [], `the stylizer crashed (${message(e)})`);
+    }
+  },
+};
 
 async function main() {
   if (!navigator.gpu) {
@@ -228,20 +296,7 @@ async function main() {
   }
   try {
     showStatus('Loading the WebAssembly module…');
-    await init();
-    await yieldToBrowser();
-    viewer = await Viewer.create(
-      document.getElementById('source-canvas'),
-      document.getElementById('target-canvas'),
-    );
-    for (const slot of SLOTS) sizeCanvas(slot);
-    await yieldToBrowser();
-    const infos = viewer.load_demo();
-    for (const [i, slot] of SLOTS.entries()) {
-      draw(slot);
-      document.getElementById(`${slot}-info`).textContent = describe(infos[i]);
-      document.body.dataset[`loaded${slot === 'source' ? 'Source' : 'Target'}`] = infos[i].file;
-    }
+    await startViewer();
     showStatus(`Showing the built-in demo pair on ${viewer.describe() || 'WebGPU'}. Drop models to replace it.`);
     document.body.dataset.demoMs = String(Math.round(performance.now()));
     document.body.dataset.ready = '1';

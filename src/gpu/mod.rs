@@ -53,6 +53,8 @@ pub struct Gpu {
     pipelines: Mutex<HashMap<(&'static str, &'static str), Arc<wgpu::ComputePipeline>>>,
     modules: Mutex<HashMap<&'static str, Arc<wgpu::ShaderModule>>>,
     errors: Arc<Mutex<Vec<String>>>,
+    /// Set once by the device-lost callback; a lost device never comes back.
+    lost: Arc<Mutex<Option<String>>>,
 }
 
 impl Gpu {
@@ -105,10 +107,15 @@ impl Gpu {
                 v.push(e.to_string());
             }
         }));
-        let sink = errors.clone();
+        let lost = Arc::new(Mutex::new(None));
+        let (sink, lost_sink) = (errors.clone(), lost.clone());
         device.set_device_lost_callback(move |reason, msg| {
+            let text = format!("the GPU device was lost ({reason:?}): {msg}");
             if let Ok(mut v) = sink.lock() {
-                v.push(format!("device lost ({reason:?}): {msg}"));
+                v.push(text.clone());
+            }
+            if let Ok(mut l) = lost_sink.lock() {
+                *l = Some(text);
             }
         });
         Ok(Gpu {
@@ -119,6 +126,7 @@ impl Gpu {
             pipelines: Mutex::new(HashMap::new()),
             modules: Mutex::new(HashMap::new()),
             errors,
+            lost,
         })
     }
 
@@ -135,6 +143,11 @@ impl Gpu {
             b if self.info.driver_info.is_empty() => format!("{name} ({b:?})"),
             b => format!("{name} ({b:?}, {})", self.info.driver_info),
         }
+    }
+
+    /// Why the device was lost, once it is.
+    pub fn lost(&self) -> Option<String> {
+        self.lost.lock().ok().and_then(|l| l.clone())
     }
 
     /// Returns and clears the errors wgpu reported outside any error scope. Tests fail on any.

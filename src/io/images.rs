@@ -27,9 +27,12 @@ pub fn decode_image(bytes: &[u8], name: &str) -> Result<(Image, Option<String>),
             "{format:?} images are not supported (use PNG, JPEG or WebP)"
         ));
     }
-    let (w, h) = reader
-        .into_dimensions()
-        .map_err(|e| format!("corrupt {format:?} header ({e})"))?;
+    // The header alone, before any decoder runs: a 30000^2 header must be refused by our own
+    // budget and message on every target (the png decoder's limits say "Memory limit exceeded"
+    // on wasm32, where its size arithmetic is 32-bit).
+    let size = imagesize::blob_size(bytes).map_err(|e| format!("corrupt {format:?} header ({e})"))?;
+    let clamp = |v: usize| v.min(u32::MAX as usize) as u32;
+    let (w, h) = (clamp(size.width), clamp(size.height));
     if w == 0 || h == 0 || (w as u64) * (h as u64) > MAX_PIXELS {
         return Err(format!(
             "image of {w}x{h} pixels is over the limit of {} Mpx",

@@ -279,8 +279,56 @@ async function main() {
     if (after.hash !== before.hash) console.log('  note: source preview changed slightly after the failed load');
     assertRendered(await inspectCanvas(page, 'target'), 'target preview after the failed load');
 
+    // Every case of the native bad-input corpus (written by `cargo test --test bad_input`):
+    // a specific message naming the file, and the page keeps what it had.
+    const corpusDir = path.join(ROOT, 'target/tmp/bad-input-cli');
+    if (!existsSync(path.join(corpusDir, 'manifest.json'))) {
+      if (CI) throw new Error(`${corpusDir}/manifest.json missing: run cargo test --release --test bad_input first`);
+      console.log('\n*** SKIPPING the bad-input corpus: run cargo test --release --test bad_input first ***\n');
+    } else {
+      const corpus = JSON.parse(await readFile(path.join(corpusDir, 'manifest.json'), 'utf8'));
+      for (const c of corpus) {
+        await page.setInputFiles('#source-input', c.files.map((f) => path.join(corpusDir, c.dir, f)));
+        const want = `error: ${c.main}: `;
+        try {
+          await page.waitForFunction((w) => document.getElementById('status').textContent.startsWith(w), want, {
+            timeout: 30_000,
+          });
+        } catch (e) {
+          throw new Error(`${c.main}: no error shown; status: ${await page.textContent('#status')}`);
+        }
+        const text = await page.textContent('#status');
+        if (!text.includes(c.expected)) throw new Error(`${c.main}: status "${text}" lacks "${c.expected}"`);
+        const still = await bodyData(page, 'loadedSource');
+        if (still !== expectSource) throw new Error(`${c.main}: data-loaded-source became ${still}`);
+      }
+      assertRendered(await inspectCanvas(page, 'source'), `source preview after ${corpus.length} bad inputs`);
+      assertRendered(await inspectCanvas(page, 'target'), `target preview after ${corpus.length} bad inputs`);
+      console.log(`  ok ${corpus.length} bad inputs each reported with its file and problem; models kept`);
+    }
+
     const errors = logs.filter((l) => l.startsWith('pageerror') || l.startsWith('console.error'));
     if (errors.length) throw new Error(`page reported errors:\n${errors.join('\n')}`);
+
+    // A panic inside the module: the page re-instantiates it and reloads the user's models.
+    const expectTarget = await bodyData(page, 'loadedTarget');
+    await page.evaluate(() => window.stylenetTestHooks.panic());
+    await page.waitForFunction(() => document.body.dataset.recoveries === '1', null, { timeout: 60_000 });
+    const recovered = [await bodyData(page, 'loadedSource'), await bodyData(page, 'loadedTarget')];
+    if (recovered[0] !== expectSource || recovered[1] !== expectTarget) {
+      throw new Error(`after the panic the page shows ${recovered}, want ${[expectSource, expectTarget]}`);
+    }
+    const recoveredStatus = await page.textContent('#status');
+    if (!recoveredStatus.includes('crashed') || !recoveredStatus.includes('reloaded your models')) {
+      throw new Error(`after the panic the status says: ${recoveredStatus}`);
+    }
+    assertRendered(await inspectCanvas(page, 'source'), 'source preview after the panic');
+    assertRendered(await inspectCanvas(page, 'target'), 'target preview after the panic');
+    if (haveAssets) {
+      await page.setInputFiles('#source-input', path.join(ASSETS, 'KenneyAlien.glb'));
+      await waitLoaded(page, 'loadedSource', 'KenneyAlien.glb');
+    }
+    console.log('  ok a panic in the module: restarted, models reloaded, loading works again');
 
     // Without WebGPU the page must say so in the status area.
     const bare = await context.newPage();
