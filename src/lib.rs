@@ -9,6 +9,7 @@ pub mod io;
 pub mod mesh;
 pub mod reference;
 pub mod render;
+pub mod texture;
 
 #[cfg(target_arch = "wasm32")]
 mod web;
