@@ -19,7 +19,8 @@ as_root() {
 }
 
 setup() {
-  local pkgs=(mesa-vulkan-drivers libvulkan1 chromium chromium-driver) missing=()
+  # python3-venv: tools/weights.sh converts the style network's weights in a venv of its own.
+  local pkgs=(mesa-vulkan-drivers libvulkan1 chromium chromium-driver python3-venv) missing=()
   for p in "${pkgs[@]}"; do dpkg -s "$p" >/dev/null 2>&1 || missing+=("$p"); done
   if [ ${#missing[@]} -gt 0 ]; then
     log "apt: installing ${missing[*]}"
@@ -64,6 +65,8 @@ case "${1:-}" in
   test)
     start=$(date +%s)
     setup; build
+    log "style network weights and onnxruntime reference fixtures"
+    tools/weights.sh fixtures
     log "native tests (lavapipe)"
     cargo test --release --locked
     log "browser tests (headless Chromium)"

@@ -211,8 +211,11 @@ def main():
             content = load_texture(args.assets, c, 384)
             y8 = t8.run(None, {"content_image": content, "mobilenet_conv/Conv/BiasAdd": code8})[0]
             y32 = transform.run(None, {"content_image": content, "mobilenet_conv/Conv/BiasAdd": codes[s].reshape(1, 1, 1, 100)})[0]
+            # The same f32 code into the int8 transformer: how much is the transformer's own.
+            y8_code32 = t8.run(None, {"content_image": content, "mobilenet_conv/Conv/BiasAdd": codes[s].reshape(1, 1, 1, 100)})[0]
             cos = float(np.dot(code8.ravel(), codes[s]) / (np.linalg.norm(code8) * np.linalg.norm(codes[s])))
-            print(f"int8 vs f32 {c}_{s}: style code cosine {cos:.5f}, output PSNR {psnr(y8, y32):.2f} dB")
+            print(f"int8 vs f32 {c}_{s}: style code cosine {cos:.5f}, output PSNR {psnr(y8, y32):.2f} dB "
+                  f"(transformer alone, same f32 code: {psnr(y8_code32, y32):.2f} dB)")
     else:
         print(f"(int8 graphs not in {args.graphs}: skipped the int8-vs-f32 PSNR)")
 
