@@ -376,7 +376,11 @@ pub fn style_transform_forward(
     content: &FeatureMap,
     code: &[f32],
 ) -> Result<FeatureMap, ForwardError> {
-    if content.height % 4 != 0 || content.width % 4 != 0 || content.height < 8 || content.width < 8 {
+    if !content.height.is_multiple_of(4)
+        || !content.width.is_multiple_of(4)
+        || content.height < 8
+        || content.width < 8
+    {
         return Err(ForwardError(format!(
             "{}: content is {}x{}; sides must be divisible by 4 and at least 8",
             net.name, content.height, content.width

@@ -119,6 +119,9 @@ pub struct Conv2d {
     pub residual_from: Option<usize>,
 }
 
+// Unboxed: a network is a few dozen layers built once, so the pool variant's wasted bytes
+// cost nothing and direct `Layer::Conv(c)` matches read better.
+#[allow(clippy::large_enum_variant)]
 #[derive(Debug, Clone, PartialEq)]
 pub enum Layer {
     Conv(Conv2d),
