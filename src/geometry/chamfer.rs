@@ -1,0 +1,402 @@
+//! Chamfer-L1 on the GPU (`shaders/geometry/chamfer.wgsl`): the averaged two-way distance
+//! Ch(A, B) = 0.5 (mean_a min_b |a - b| + mean_b min_a |a - b|), the part-aware
+//! D_part(A, B) = Ch(A, B) + sum_i Ch(A_i, B_i) over parts non-empty on both sides, and the
+//! symmetry term D_sym(X) = Ch(X, mirror(X)) (`shaders/geometry/mirror.wgsl`). Forward:
+//! nearest index and distance per point in both directions, then the loss; backward to both
+//! clouds as a gather (bit-reproducible without atomics). The CPU reference is
+//! `crate::reference::chamfer`.
+//!
+//! Brute force, O(NA NB), the other cloud read through 64-point workgroup-memory tiles.
+//! Measured on lavapipe (2 cores) by `bench_geometry`; see that function for the figures.
+
+use crate::geometry::fixed_point::check_binding;
+use crate::gpu::{Gpu, GpuError, Kernel};
+
+pub static CHAMFER_KERNEL: Kernel = crate::prefixed_kernel!("geometry/chamfer", 64, ["geometry/fixed_point"]);
+pub static MIRROR_KERNEL: Kernel = crate::prefixed_kernel!("geometry/mirror", 64, ["geometry/fixed_point"]);
+
+/// Every kernel this module dispatches (a test checks them against their WGSL).
+pub fn kernels() -> [&'static Kernel; 2] {
+    [&CHAMFER_KERNEL, &MIRROR_KERNEL]
+}
+
+/// No neighbour (a part empty in the other cloud, or an unlabelled point).
+pub const NONE: u32 = u32::MAX;
+/// Default eps in r = sqrt(d^2 + eps): 1e-10 is a 1e-5 floor on r, far below the spacing of
+/// a few thousand samples of a unit-diagonal shape, and keeps the gradient finite at d = 0.
+pub const DEFAULT_EPS: f32 = 1e-10;
+
+/// Mirrors `ChamferParams` in the WGSL (a test checks the sizes agree).
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, bytemuck::Pod, bytemuck::Zeroable)]
+pub struct ChamferParams {
+    /// input: points in the self cloud (A for the counts and loss passes)
+    pub self_count: u32,
+    /// input: points in the other cloud (B for the counts and loss passes)
+    pub other_count: u32,
+    /// input: K; 0 = plain Chamfer
+    pub part_count: u32,
+    /// input: 0 when self is A, 1 when self is B
+    pub self_side: u32,
+    /// input: r = sqrt(d^2 + eps)
+    pub eps: f32,
+    /// input: gradient of the caller's loss with respect to D_part (backward only)
+    pub d_loss: f32,
+    pub _pad0: u32,
+    pub _pad1: u32,
+}
+
+/// Mirrors `MirrorParams` in the WGSL (a test checks the sizes agree).
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, bytemuck::Pod, bytemuck::Zeroable)]
+pub struct MirrorParams {
+    /// input: unit plane normal
+    pub normal: [f32; 3],
+    /// input: n . x on the plane
+    pub offset: f32,
+    /// input: N
+    pub point_count: u32,
+    pub _pad: [u32; 3],
+}
+
+/// A mirror plane {x : normal . x = offset}; `normal` is normalized on use.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Plane {
+    pub normal: [f32; 3],
+    pub offset: f32,
+}
+
+impl Plane {
+    /// The plane with a unit normal, or an error for a zero or non-finite one.
+    pub fn normalized(&self) -> Result<Plane, GpuError> {
+        let n = glam::Vec3::from(self.normal);
+        let len = n.length();
+        if !(len > 0.0 && len.is_finite() && self.offset.is_finite()) {
+            return Err(GpuError::Limit(format!("mirror plane {self:?} has no direction")));
+        }
+        Ok(Plane {
+            normal: (n / len).into(),
+            offset: self.offset / len,
+        })
+    }
+}
+
+/// The forward's outputs on the GPU.
+pub struct ChamferMatches {
+    pub count_a: u32,
+    pub count_b: u32,
+    pub part_count: u32,
+    pub eps: f32,
+    /// [NA, 4] u32: nearest in B, nearest in B of the same part (NONE if none), coef_g and
+    /// coef_p as f32 bits (the point's weight in D_part)
+    pub matches_a: wgpu::Buffer,
+    /// [NA, 2] f32: r to the nearest, r to the part nearest (0 if none)
+    pub distances_a: wgpu::Buffer,
+    /// [NB, 4] u32, as matches_a with A and B swapped
+    pub matches_b: wgpu::Buffer,
+    /// [NB, 2] f32
+    pub distances_b: wgpu::Buffer,
+    /// [2, K] u32 (at least 1 element): points per part in A, then in B
+    pub counts: wgpu::Buffer,
+    /// [2] f32: D_part, and its global term Ch(A, B)
+    pub loss: wgpu::Buffer,
+}
+
+fn params(
+    self_count: u32,
+    other_count: u32,
+    part_count: u32,
+    self_side: u32,
+    eps: f32,
+    d_loss: f32,
+) -> ChamferParams {
+    ChamferParams {
+        self_count,
+        other_count,
+        part_count,
+        self_side,
+        eps,
+        d_loss,
+        _pad0: 0,
+        _pad1: 0,
+    }
+}
+
+/// Records the forward of D_part(A, B) (plain Chamfer when `part_count` is 0, labels then
+/// unused and may be None). `a` [NA, 3] f32, `labels_a` [NA] u32 (a label >= K is "no part"),
+/// likewise for B. Both clouds must be non-empty.
+#[allow(clippy::too_many_arguments)]
+pub fn chamfer_forward(
+    gpu: &Gpu,
+    encoder: &mut wgpu::CommandEncoder,
+    a: &wgpu::Buffer,
+    labels_a: Option<&wgpu::Buffer>,
+    count_a: u32,
+    b: &wgpu::Buffer,
+    labels_b: Option<&wgpu::Buffer>,
+    count_b: u32,
+    part_count: u32,
+    eps: f32,
+) -> Result<ChamferMatches, GpuError> {
+    if count_a == 0 || count_b == 0 {
+        return Err(GpuError::Limit(format!(
+            "Chamfer needs two non-empty clouds, got {count_a} and {count_b} points"
+        )));
+    }
+    if !(eps >= 0.0 && eps.is_finite()) {
+        return Err(GpuError::Limit(format!(
+            "Chamfer eps = {eps} must be finite and >= 0"
+        )));
+    }
+    let (na, nb) = (count_a as u64, count_b as u64);
+    check_binding("Chamfer A [NA, 3] f32", a, na * 12)?;
+    check_binding("Chamfer B [NB, 3] f32", b, nb * 12)?;
+    let dummy;
+    let (la, lb) = match (labels_a, labels_b) {
+        (Some(la), Some(lb)) => {
+            check_binding("labels A [NA] u32", la, na * 4)?;
+            check_binding("labels B [NB] u32", lb, nb * 4)?;
+            (la, lb)
+        }
+        _ if part_count == 0 => {
+            dummy = gpu.storage_zeroed("Chamfer unused labels", na.max(nb) * 4)?;
+            (&dummy, &dummy)
+        }
+        _ => {
+            return Err(GpuError::Limit(
+                "part-aware Chamfer needs labels for both clouds".into(),
+            ))
+        }
+    };
+    let out = ChamferMatches {
+        count_a,
+        count_b,
+        part_count,
+        eps,
+        matches_a: gpu.storage_zeroed("Chamfer matches A [NA, 4]", na * 16)?,
+        distances_a: gpu.storage_zeroed("Chamfer distances A [NA, 2]", na * 8)?,
+        matches_b: gpu.storage_zeroed("Chamfer matches B [NB, 4]", nb * 16)?,
+        distances_b: gpu.storage_zeroed("Chamfer distances B [NB, 2]", nb * 8)?,
+        counts: gpu.storage_zeroed("Chamfer part counts [2, K]", 2 * part_count as u64 * 4)?,
+        loss: gpu.storage_zeroed("Chamfer loss [2]", 8)?,
+    };
+    let pa = gpu.uniform(
+        "Chamfer params A",
+        &params(count_a, count_b, part_count, 0, eps, 0.0),
+    );
+    let pb = gpu.uniform(
+        "Chamfer params B",
+        &params(count_b, count_a, part_count, 1, eps, 0.0),
+    );
+    let k = &CHAMFER_KERNEL;
+    gpu.dispatch(
+        encoder,
+        k,
+        "chamfer_forward",
+        &[&pa, a, la, b, lb, &out.matches_a, &out.distances_a],
+        count_a,
+    );
+    gpu.dispatch(
+        encoder,
+        k,
+        "chamfer_forward",
+        &[&pb, b, lb, a, la, &out.matches_b, &out.distances_b],
+        count_b,
+    );
+    if part_count > 0 {
+        gpu.dispatch(
+            encoder,
+            k,
+            "chamfer_forward_counts",
+            &[&pa, la, lb, &out.counts],
+            part_count,
+        );
+    }
+    gpu.dispatch(
+        encoder,
+        k,
+        "chamfer_forward_coefficients",
+        &[&pa, la, &out.counts, &out.matches_a],
+        count_a,
+    );
+    gpu.dispatch(
+        encoder,
+        k,
+        "chamfer_forward_coefficients",
+        &[&pb, lb, &out.counts, &out.matches_b],
+        count_b,
+    );
+    gpu.dispatch(
+        encoder,
+        k,
+        "chamfer_forward_loss",
+        &[
+            &pa,
+            &out.matches_a,
+            &out.distances_a,
+            &out.matches_b,
+            &out.distances_b,
+            &out.loss,
+        ],
+        1,
+    );
+    Ok(out)
+}
+
+/// Records the backward of `d_loss * D_part(A, B)`: adds to `d_a` [NA, 3] and `d_b` [NB, 3].
+pub fn chamfer_backward(
+    gpu: &Gpu,
+    encoder: &mut wgpu::CommandEncoder,
+    a: &wgpu::Buffer,
+    b: &wgpu::Buffer,
+    matches: &ChamferMatches,
+    d_loss: f32,
+    d_a: &wgpu::Buffer,
+    d_b: &wgpu::Buffer,
+) -> Result<(), GpuError> {
+    let (na, nb) = (matches.count_a as u64, matches.count_b as u64);
+    check_binding("Chamfer A [NA, 3] f32", a, na * 12)?;
+    check_binding("Chamfer B [NB, 3] f32", b, nb * 12)?;
+    check_binding("d_a [NA, 3] f32", d_a, na * 12)?;
+    check_binding("d_b [NB, 3] f32", d_b, nb * 12)?;
+    let m = matches;
+    let pa = gpu.uniform(
+        "Chamfer params A",
+        &params(m.count_a, m.count_b, m.part_count, 0, m.eps, d_loss),
+    );
+    let pb = gpu.uniform(
+        "Chamfer params B",
+        &params(m.count_b, m.count_a, m.part_count, 1, m.eps, d_loss),
+    );
+    gpu.dispatch(
+        encoder,
+        &CHAMFER_KERNEL,
+        "chamfer_backward",
+        &[&pa, a, b, &m.matches_a, &m.matches_b, d_a],
+        m.count_a,
+    );
+    gpu.dispatch(
+        encoder,
+        &CHAMFER_KERNEL,
+        "chamfer_backward",
+        &[&pb, b, a, &m.matches_b, &m.matches_a, d_b],
+        m.count_b,
+    );
+    Ok(())
+}
+
+fn mirror_params(plane: Plane, point_count: u32) -> Result<MirrorParams, GpuError> {
+    let p = plane.normalized()?;
+    Ok(MirrorParams {
+        normal: p.normal,
+        offset: p.offset,
+        point_count,
+        _pad: [0; 3],
+    })
+}
+
+/// Records the reflection of `points` ([N, 3] f32) over `plane`; returns the [N, 3] result.
+pub fn mirror_forward(
+    gpu: &Gpu,
+    encoder: &mut wgpu::CommandEncoder,
+    points: &wgpu::Buffer,
+    point_count: u32,
+    plane: Plane,
+) -> Result<wgpu::Buffer, GpuError> {
+    check_binding("points [N, 3] f32", points, point_count as u64 * 12)?;
+    let params = gpu.uniform("mirror params", &mirror_params(plane, point_count)?);
+    let out = gpu.storage_zeroed("mirrored points [N, 3]", point_count as u64 * 12)?;
+    gpu.dispatch(
+        encoder,
+        &MIRROR_KERNEL,
+        "mirror_forward",
+        &[&params, points, &out],
+        point_count,
+    );
+    Ok(out)
+}
+
+/// Records the reflection's backward: adds H d_mirrored to `d_points` (both [N, 3] f32).
+pub fn mirror_backward(
+    gpu: &Gpu,
+    encoder: &mut wgpu::CommandEncoder,
+    d_mirrored: &wgpu::Buffer,
+    point_count: u32,
+    plane: Plane,
+    d_points: &wgpu::Buffer,
+) -> Result<(), GpuError> {
+    check_binding("d_mirrored [N, 3] f32", d_mirrored, point_count as u64 * 12)?;
+    check_binding("d_points [N, 3] f32", d_points, point_count as u64 * 12)?;
+    let params = gpu.uniform("mirror params", &mirror_params(plane, point_count)?);
+    gpu.dispatch(
+        encoder,
+        &MIRROR_KERNEL,
+        "mirror_backward",
+        &[&params, d_mirrored, d_points],
+        point_count,
+    );
+    Ok(())
+}
+
+/// D_sym(X) = Ch(X, mirror(X)) as recorded by `symmetry_forward`.
+pub struct Symmetry {
+    pub plane: Plane,
+    /// [N, 3] f32
+    pub mirrored: wgpu::Buffer,
+    /// loss[0] (= loss[1]) is D_sym
+    pub matches: ChamferMatches,
+}
+
+/// Records D_sym of `points` ([N, 3] f32) over `plane`.
+pub fn symmetry_forward(
+    gpu: &Gpu,
+    encoder: &mut wgpu::CommandEncoder,
+    points: &wgpu::Buffer,
+    point_count: u32,
+    plane: Plane,
+    eps: f32,
+) -> Result<Symmetry, GpuError> {
+    let mirrored = mirror_forward(gpu, encoder, points, point_count, plane)?;
+    let matches = chamfer_forward(
+        gpu,
+        encoder,
+        points,
+        None,
+        point_count,
+        &mirrored,
+        None,
+        point_count,
+        0,
+        eps,
+    )?;
+    Ok(Symmetry {
+        plane,
+        mirrored,
+        matches,
+    })
+}
+
+/// Records the backward of `d_loss * D_sym`: adds to `d_points` [N, 3] through both the cloud
+/// and its mirror image.
+pub fn symmetry_backward(
+    gpu: &Gpu,
+    encoder: &mut wgpu::CommandEncoder,
+    points: &wgpu::Buffer,
+    symmetry: &Symmetry,
+    d_loss: f32,
+    d_points: &wgpu::Buffer,
+) -> Result<(), GpuError> {
+    let n = symmetry.matches.count_a;
+    let d_mirrored = gpu.storage_zeroed("d_mirrored [N, 3]", n as u64 * 12)?;
+    chamfer_backward(
+        gpu,
+        encoder,
+        points,
+        &symmetry.mirrored,
+        &symmetry.matches,
+        d_loss,
+        d_points,
+        &d_mirrored,
+    )?;
+    mirror_backward(gpu, encoder, &d_mirrored, n, symmetry.plane, d_points)
+}
