@@ -7,6 +7,7 @@ pub mod geometry;
 pub mod gpu;
 pub mod io;
 pub mod mesh;
+pub mod optim;
 pub mod reference;
 pub mod render;
 

@@ -1,2 +1,6 @@
 //! CPU references of every GPU op, same names and argument order as the GPU versions.
+pub mod chamfer;
+pub mod ellipsoid_surface;
 pub mod sample;
+pub mod skinning;
+pub mod warp;
