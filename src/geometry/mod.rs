@@ -1,6 +1,7 @@
 //! Geometry stage: surface sampling, ellipsoids, skinning, warp, Chamfer.
 pub mod chamfer;
 pub mod ellipsoid_surface;
+pub mod fit;
 pub mod fixed_point;
 pub mod sample;
 pub mod skinning;

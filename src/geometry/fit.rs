@@ -1,0 +1,667 @@
+//! Fit mode of the geometric style transfer (`--geometry-init fit`): no network weights. Each
+//! shape gets K ellipsoids from an EM Gaussian-mixture fit of its surface samples; the source's
+//! parts are matched to the target's by optimal assignment (centre distance plus log-volume
+//! difference); the affines start as the maps between matched ellipsoids; then the source's
+//! ellipsoid and affine parameters are optimized with Adam on the loss of DESIGN.md 2.1:
+//!     D_part(phi(P), Q) + D_part(xi(P), P) + 0.1 (D_sym(phi(P)) + D_sym(xi(P))),
+//! every term and gradient on the GPU, the K x 22 parameters updated on the CPU.
+//!
+//! Not done here (owned by the pipeline around it): the target's yaw alignment. Both shapes are
+//! normalized (bounding-box centre, unit diagonal) and the result is returned in the source's
+//! own frame and scale.
+
+use crate::geometry::chamfer::{self, Plane, DEFAULT_EPS};
+use crate::geometry::ellipsoid_surface::{self, unit_sphere_samples};
+use crate::geometry::sample::sample_mesh_blocking;
+use crate::geometry::skinning::{self, ellipsoid, ELLIPSOID_STRIDE, LAMBDA, MAX_PARTS};
+use crate::geometry::warp::{self, AFFINE_STRIDE};
+use crate::gpu::{Gpu, GpuError};
+use crate::mesh::Mesh;
+use crate::optim::Adam;
+use glam::{DMat3, DVec3, Mat3, Quat, Vec3};
+
+/// Settings of `fit_warp`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct FitParams {
+    /// K, the number of parts (1..=16)
+    pub parts: u32,
+    /// surface samples per shape, and ellipsoid samples in all
+    pub points: u32,
+    /// Adam steps
+    pub steps: u32,
+    pub lr: f32,
+    pub em_iterations: u32,
+    /// sampling seed
+    pub seed: u32,
+    /// alpha, the weight of the symmetry terms
+    pub symmetry_weight: f32,
+}
+
+impl Default for FitParams {
+    fn default() -> Self {
+        FitParams {
+            parts: 8,
+            points: 2048,
+            steps: 100,
+            lr: 5e-3,
+            em_iterations: 40,
+            seed: 1,
+            symmetry_weight: 0.1,
+        }
+    }
+}
+
+/// Bounding-box centre and 1 / diagonal: x_normalized = (x - centre) * scale.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Normalization {
+    pub centre: [f32; 3],
+    pub scale: f32,
+}
+
+impl Normalization {
+    pub fn of(mesh: &Mesh) -> Result<Normalization, GpuError> {
+        let (lo, hi) = mesh.bounds();
+        let d = mesh.diagonal();
+        if !(d > 0.0 && d.is_finite()) {
+            return Err(GpuError::Limit(format!(
+                "a mesh with bounding-box diagonal {d} cannot be normalized"
+            )));
+        }
+        Ok(Normalization {
+            centre: [
+                0.5 * (lo[0] + hi[0]),
+                0.5 * (lo[1] + hi[1]),
+                0.5 * (lo[2] + hi[2]),
+            ],
+            scale: 1.0 / d,
+        })
+    }
+    pub fn apply(&self, p: [f32; 3]) -> [f32; 3] {
+        ((Vec3::from(p) - Vec3::from(self.centre)) * self.scale).into()
+    }
+    pub fn invert(&self, p: [f32; 3]) -> [f32; 3] {
+        (Vec3::from(p) / self.scale + Vec3::from(self.centre)).into()
+    }
+}
+
+/// Eigen-decomposition of a symmetric 3x3 matrix by cyclic Jacobi rotations: (eigenvalues,
+/// eigenvectors as columns), sorted by decreasing eigenvalue, right-handed.
+pub fn symmetric_eigen(m: DMat3) -> ([f64; 3], DMat3) {
+    let mut a = m.to_cols_array_2d();
+    let mut v = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
+    for _ in 0..50 {
+        let off = a[0][1].powi(2) + a[0][2].powi(2) + a[1][2].powi(2);
+        if off < 1e-30 {
+            break;
+        }
+        for (p, q) in [(0, 1), (0, 2), (1, 2)] {
+            if a[p][q].abs() < 1e-300 {
+                continue;
+            }
+            let theta = (a[q][q] - a[p][p]) / (2.0 * a[p][q]);
+            let t = theta.signum() / (theta.abs() + (theta * theta + 1.0).sqrt());
+            let t = if theta == 0.0 { 1.0 } else { t };
+            let c = 1.0 / (t * t + 1.0).sqrt();
+            let s = t * c;
+            for k in 0..3 {
+                let (akp, akq) = (a[k][p], a[k][q]);
+                a[k][p] = c * akp - s * akq;
+                a[k][q] = s * akp + c * akq;
+            }
+            for k in 0..3 {
+                let (apk, aqk) = (a[p][k], a[q][k]);
+                a[p][k] = c * apk - s * aqk;
+                a[q][k] = s * apk + c * aqk;
+            }
+            for row in v.iter_mut() {
+                let (vp, vq) = (row[p], row[q]);
+                row[p] = c * vp - s * vq;
+                row[q] = s * vp + c * vq;
+            }
+        }
+    }
+    let mut order = [0usize, 1, 2];
+    order.sort_by(|&i, &j| a[j][j].total_cmp(&a[i][i]));
+    let col = |i: usize| DVec3::new(v[0][i], v[1][i], v[2][i]);
+    let (c0, c1) = (col(order[0]), col(order[1]));
+    let values = [
+        a[order[0]][order[0]],
+        a[order[1]][order[1]],
+        a[order[2]][order[2]],
+    ];
+    (values, DMat3::from_cols(c0, c1, c0.cross(c1)))
+}
+
+/// Quaternion (w, x, y, z) of a rotation matrix.
+fn quaternion_of(r: Mat3) -> [f32; 4] {
+    let q = Quat::from_mat3(&r).normalize();
+    [q.w, q.x, q.y, q.z]
+}
+
+/// EM fit of a K-component Gaussian mixture (full covariances) to `points`, returned as
+/// ellipsoids [K, 10]: centre = mean, axes along the covariance's eigenvectors with semi-axes
+/// sqrt(3 eigenvalue) (a surface sample of an ellipsoid of semi-axis a has variance a^2 / 3
+/// along it), largest first. Initial means by farthest-point sampling, so the fit is
+/// deterministic.
+pub fn fit_gaussian_mixture(points: &[[f32; 3]], parts: u32, iterations: u32) -> Result<Vec<f32>, GpuError> {
+    let k = parts as usize;
+    if k == 0 || k > MAX_PARTS as usize || points.len() < k {
+        return Err(GpuError::Limit(format!(
+            "cannot fit {k} parts to {} points",
+            points.len()
+        )));
+    }
+    let x: Vec<DVec3> = points.iter().map(|p| Vec3::from(*p).as_dvec3()).collect();
+    let n = x.len();
+    let centroid = x.iter().sum::<DVec3>() / n as f64;
+    let mut means = Vec::with_capacity(k);
+    let mut nearest = vec![f64::INFINITY; n];
+    let mut next = (0..n)
+        .min_by(|&i, &j| (x[i] - centroid).length().total_cmp(&(x[j] - centroid).length()))
+        .unwrap_or(0);
+    for _ in 0..k {
+        means.push(x[next]);
+        for (d, p) in nearest.iter_mut().zip(&x) {
+            *d = d.min((*p - x[next]).length_squared());
+        }
+        next = (0..n)
+            .max_by(|&i, &j| nearest[i].total_cmp(&nearest[j]))
+            .unwrap_or(0);
+    }
+    // Regularizes near-flat parts (a cube's face) so the covariance stays invertible.
+    let reg = DMat3::from_diagonal(DVec3::splat(1e-5));
+    let spread = (0.25 / (k as f64).cbrt()).powi(2);
+    let mut covs = vec![DMat3::from_diagonal(DVec3::splat(spread)); k];
+    let mut mix = vec![1.0 / k as f64; k];
+    let mut resp = vec![0.0f64; n * k];
+    for _ in 0..iterations.max(1) {
+        let inv: Vec<(DMat3, f64)> = covs
+            .iter()
+            .map(|c| (c.inverse(), c.determinant().max(1e-300).ln()))
+            .collect();
+        for i in 0..n {
+            let row = &mut resp[i * k..(i + 1) * k];
+            for j in 0..k {
+                let d = x[i] - means[j];
+                row[j] = mix[j].max(1e-300).ln() - 0.5 * (d.dot(inv[j].0 * d) + inv[j].1);
+            }
+            let best = row.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+            let total: f64 = row.iter().map(|l| (l - best).exp()).sum();
+            for l in row.iter_mut() {
+                *l = (*l - best).exp() / total;
+            }
+        }
+        for j in 0..k {
+            let w: f64 = (0..n).map(|i| resp[i * k + j]).sum();
+            if w < 1e-9 {
+                continue;
+            }
+            let mean = (0..n).map(|i| resp[i * k + j] * x[i]).sum::<DVec3>() / w;
+            let mut c = DMat3::ZERO;
+            for i in 0..n {
+                let d = x[i] - mean;
+                c += DMat3::from_cols(d * d.x, d * d.y, d * d.z) * resp[i * k + j];
+            }
+            means[j] = mean;
+            covs[j] = c * (1.0 / w) + reg;
+            mix[j] = w / n as f64;
+        }
+    }
+    let mut out = Vec::with_capacity(k * ELLIPSOID_STRIDE);
+    for j in 0..k {
+        let (values, vectors) = symmetric_eigen(covs[j]);
+        let log_scale = values.map(|v| (0.5 * (3.0 * v.max(1e-8)).ln()) as f32);
+        out.extend(ellipsoid(
+            means[j].as_vec3().into(),
+            quaternion_of(vectors.as_mat3()),
+            log_scale,
+        ));
+    }
+    Ok(out)
+}
+
+/// Minimum-cost perfect assignment (Hungarian algorithm, O(K^3)): `result[i]` is the column
+/// given to row i of the square `cost`.
+pub fn optimal_assignment(cost: &[Vec<f64>]) -> Vec<usize> {
+    let n = cost.len();
+    let inf = f64::INFINITY;
+    let (mut u, mut v) = (vec![0.0; n + 1], vec![0.0; n + 1]);
+    let (mut p, mut way) = (vec![0usize; n + 1], vec![0usize; n + 1]);
+    for i in 1..=n {
+        p[0] = i;
+        let mut j0 = 0;
+        let mut minv = vec![inf; n + 1];
+        let mut used = vec![false; n + 1];
+        loop {
+            used[j0] = true;
+            let i0 = p[j0];
+            let mut delta = inf;
+            let mut j1 = 0;
+            for j in 1..=n {
+                if !used[j] {
+                    let cur = cost[i0 - 1][j - 1] - u[i0] - v[j];
+                    if cur < minv[j] {
+                        minv[j] = cur;
+                        way[j] = j0;
+                    }
+                    if minv[j] < delta {
+                        delta = minv[j];
+                        j1 = j;
+                    }
+                }
+            }
+            for j in 0..=n {
+                if used[j] {
+                    u[p[j]] += delta;
+                    v[j] -= delta;
+                } else {
+                    minv[j] -= delta;
+                }
+            }
+            j0 = j1;
+            if p[j0] == 0 {
+                break;
+            }
+        }
+        loop {
+            let j1 = way[j0];
+            p[j0] = p[j1];
+            j0 = j1;
+            if j0 == 0 {
+                break;
+            }
+        }
+    }
+    let mut result = vec![0; n];
+    for j in 1..=n {
+        if p[j] > 0 {
+            result[p[j] - 1] = j - 1;
+        }
+    }
+    result
+}
+
+/// Matches source part i to target part `result[i]`: optimal assignment on centre distance
+/// plus |log-volume difference| (log-volume = sum of log-scales, up to a constant), both in
+/// the normalized frame.
+pub fn match_parts(source: &[f32], target: &[f32]) -> Vec<usize> {
+    let cost: Vec<Vec<f64>> = source
+        .chunks_exact(ELLIPSOID_STRIDE)
+        .map(|s| {
+            target
+                .chunks_exact(ELLIPSOID_STRIDE)
+                .map(|t| {
+                    let d = (Vec3::from_slice(&s[0..3]) - Vec3::from_slice(&t[0..3])).length() as f64;
+                    let v = (s[7..10].iter().sum::<f32>() - t[7..10].iter().sum::<f32>()).abs() as f64;
+                    d + v
+                })
+                .collect()
+        })
+        .collect();
+    optimal_assignment(&cost)
+}
+
+/// Per matched pair the affine taking source ellipsoid i onto target ellipsoid i, [K, 12]:
+/// L = R_Q diag(a_Q / a_P) R_P^T (axis j to axis j, sorted by size, signs of R_Q's axes chosen
+/// to agree with R_P's so the map turns as little as possible), ratios clamped to [1/4, 4] so
+/// a badly matched part cannot blow up the blend; t = T_Q - L T_P.
+pub fn affines_between(source: &[f32], target: &[f32]) -> Vec<f32> {
+    let mut out = Vec::new();
+    for (s, t) in source
+        .chunks_exact(ELLIPSOID_STRIDE)
+        .zip(target.chunks_exact(ELLIPSOID_STRIDE))
+    {
+        let rp = crate::reference::skinning::quat_rotation([s[3], s[4], s[5], s[6]]);
+        let rq = crate::reference::skinning::quat_rotation([t[3], t[4], t[5], t[6]]);
+        let mut cols = [rq.x_axis, rq.y_axis, rq.z_axis];
+        let p_cols = [rp.x_axis, rp.y_axis, rp.z_axis];
+        for j in 0..3 {
+            if cols[j].dot(p_cols[j]) < 0.0 {
+                cols[j] = -cols[j];
+            }
+        }
+        if cols[0].cross(cols[1]).dot(cols[2]) < 0.0 {
+            // Undo the flip that agrees least, so L keeps orientation.
+            let j = (0..3)
+                .min_by(|&a, &b| {
+                    cols[a]
+                        .dot(p_cols[a])
+                        .abs()
+                        .total_cmp(&cols[b].dot(p_cols[b]).abs())
+                })
+                .unwrap_or(2);
+            cols[j] = -cols[j];
+        }
+        let ratio = Vec3::new(
+            (t[7] - s[7]).exp().clamp(0.25, 4.0),
+            (t[8] - s[8]).exp().clamp(0.25, 4.0),
+            (t[9] - s[9]).exp().clamp(0.25, 4.0),
+        );
+        let l = Mat3::from_cols(cols[0], cols[1], cols[2]) * Mat3::from_diagonal(ratio) * rp.transpose();
+        let tr = Vec3::from_slice(&t[0..3]) - l * Vec3::from_slice(&s[0..3]);
+        for r in 0..3 {
+            let row = l.row(r);
+            out.extend([row.x, row.y, row.z, tr[r]]);
+        }
+    }
+    out
+}
+
+/// The best of four vertical planes through the centroid (normals x, z and the two diagonals)
+/// by mirror Chamfer, as DESIGN.md 2 says (symmetry is detected, not assumed).
+pub fn detect_symmetry_plane(points: &[[f32; 3]]) -> Result<Plane, GpuError> {
+    let c = points.iter().map(|p| Vec3::from(*p)).sum::<Vec3>() / points.len().max(1) as f32;
+    let h = std::f32::consts::FRAC_1_SQRT_2;
+    let mut best: Option<(f32, Plane)> = None;
+    for n in [[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [h, 0.0, h], [h, 0.0, -h]] {
+        let plane = Plane {
+            normal: n,
+            offset: Vec3::from(n).dot(c),
+        };
+        let (_, data) = crate::reference::chamfer::symmetry_forward(points, plane, DEFAULT_EPS)?;
+        if best.is_none_or(|(l, _)| data.loss[0] < l) {
+            best = Some((data.loss[0], plane));
+        }
+    }
+    best.map(|(_, p)| p)
+        .ok_or_else(|| GpuError::Limit("no symmetry plane candidates".into()))
+}
+
+fn samples(
+    gpu: &Gpu,
+    mesh: &Mesh,
+    count: u32,
+    seed: u32,
+    norm: &Normalization,
+) -> Result<Vec<[f32; 3]>, GpuError> {
+    Ok(sample_mesh_blocking(gpu, mesh, count, seed)?
+        .points
+        .iter()
+        .map(|p| norm.apply(*p))
+        .collect())
+}
+
+/// One evaluation of the fit loss and its gradient on the GPU: (loss terms, d_ellipsoids,
+/// d_affines). Terms: [D_part(phi(P), Q), D_part(xi(P), P), D_sym(phi(P)), D_sym(xi(P))].
+struct Problem<'a> {
+    gpu: &'a Gpu,
+    parts: u32,
+    count: u32,
+    source: wgpu::Buffer,
+    normals: wgpu::Buffer,
+    target: wgpu::Buffer,
+    target_labels: wgpu::Buffer,
+    target_count: u32,
+    sphere: wgpu::Buffer,
+    per_part: u32,
+    plane: Plane,
+    alpha: f32,
+}
+
+impl Problem<'_> {
+    fn evaluate(
+        &self,
+        e: &[f32],
+        a: &[f32],
+        gradients: bool,
+    ) -> Result<([f32; 4], Vec<f32>, Vec<f32>), GpuError> {
+        let gpu = self.gpu;
+        let (k, n) = (self.parts, self.count);
+        let eb = gpu.storage("fit ellipsoids", e)?;
+        let ab = gpu.storage("fit affines", a)?;
+        let mut enc = gpu.encoder();
+        let skin = skinning::skinning_forward(gpu, &mut enc, &self.source, n, &eb, k, LAMBDA)?;
+        let warped = warp::warp_forward(
+            gpu,
+            &mut enc,
+            &self.source,
+            &self.normals,
+            &skin.weights,
+            &ab,
+            n,
+            k,
+        )?;
+        let fit = chamfer::chamfer_forward(
+            gpu,
+            &mut enc,
+            &warped.points,
+            Some(&skin.labels),
+            n,
+            &self.target,
+            Some(&self.target_labels),
+            self.target_count,
+            k,
+            DEFAULT_EPS,
+        )?;
+        let xi =
+            ellipsoid_surface::ellipsoid_surface_forward(gpu, &mut enc, &eb, k, &self.sphere, self.per_part)?;
+        let cover = chamfer::chamfer_forward(
+            gpu,
+            &mut enc,
+            &xi.points,
+            Some(&xi.labels),
+            xi.count,
+            &self.source,
+            Some(&skin.labels),
+            n,
+            k,
+            DEFAULT_EPS,
+        )?;
+        let sym_warped =
+            chamfer::symmetry_forward(gpu, &mut enc, &warped.points, n, self.plane, DEFAULT_EPS)?;
+        let sym_xi = chamfer::symmetry_forward(gpu, &mut enc, &xi.points, xi.count, self.plane, DEFAULT_EPS)?;
+        let d_e = gpu.storage_zeroed("fit d_ellipsoids", k as u64 * 40)?;
+        let d_a = gpu.storage_zeroed("fit d_affines", k as u64 * 48)?;
+        if gradients {
+            let d_warped = gpu.storage_zeroed("fit d_warped", n as u64 * 12)?;
+            let d_xi = gpu.storage_zeroed("fit d_xi", xi.count as u64 * 12)?;
+            let unused = gpu.storage_zeroed("fit unused gradient", n.max(self.target_count) as u64 * 12)?;
+            let d_weights = gpu.storage_zeroed("fit d_weights", (n * k) as u64 * 4)?;
+            chamfer::chamfer_backward(
+                gpu,
+                &mut enc,
+                &warped.points,
+                &self.target,
+                &fit,
+                1.0,
+                &d_warped,
+                &unused,
+            )?;
+            chamfer::symmetry_backward(gpu, &mut enc, &warped.points, &sym_warped, self.alpha, &d_warped)?;
+            chamfer::chamfer_backward(
+                gpu,
+                &mut enc,
+                &xi.points,
+                &self.source,
+                &cover,
+                1.0,
+                &d_xi,
+                &unused,
+            )?;
+            chamfer::symmetry_backward(gpu, &mut enc, &xi.points, &sym_xi, self.alpha, &d_xi)?;
+            ellipsoid_surface::ellipsoid_surface_backward(
+                gpu,
+                &mut enc,
+                &eb,
+                k,
+                &self.sphere,
+                self.per_part,
+                &d_xi,
+                &d_e,
+            )?;
+            warp::warp_backward(
+                gpu,
+                &mut enc,
+                &self.source,
+                &skin.weights,
+                &ab,
+                &d_warped,
+                n,
+                k,
+                &d_weights,
+                &d_a,
+            )?;
+            skinning::skinning_backward(gpu, &mut enc, &self.source, &eb, &skin, &d_weights, &d_e)?;
+        }
+        gpu.submit(enc);
+        let mut terms = [0.0f32; 4];
+        for (t, b) in terms.iter_mut().zip([
+            &fit.loss,
+            &cover.loss,
+            &sym_warped.matches.loss,
+            &sym_xi.matches.loss,
+        ]) {
+            *t = gpu.read_blocking::<f32>(b)?.first().copied().unwrap_or(f32::NAN);
+        }
+        let mut de: Vec<f32> = gpu.read_blocking(&d_e)?;
+        let mut da: Vec<f32> = gpu.read_blocking(&d_a)?;
+        de.truncate(e.len());
+        da.truncate(a.len());
+        Ok((terms, de, da))
+    }
+
+    fn total(&self, terms: [f32; 4]) -> f32 {
+        terms[0] + terms[1] + self.alpha * (terms[2] + terms[3])
+    }
+}
+
+/// What `fit_warp_traced` reports besides the mesh.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct FitTrace {
+    /// the total loss before each step, then after the last
+    pub losses: Vec<f32>,
+    /// the symmetry plane used, in the normalized frame
+    pub plane: Option<Plane>,
+    /// true when the matched-ellipsoid affines started lower than identity affines
+    pub matched_init: bool,
+}
+
+/// Fit mode: warps `source` towards `target` and returns the warped source, in the source's
+/// own frame and scale, with its topology, UVs and materials unchanged.
+pub fn fit_warp(gpu: &Gpu, source: &Mesh, target: &Mesh, params: FitParams) -> Result<Mesh, GpuError> {
+    fit_warp_traced(gpu, source, target, params).map(|(m, _)| m)
+}
+
+/// `fit_warp`, also returning the loss curve.
+pub fn fit_warp_traced(
+    gpu: &Gpu,
+    source: &Mesh,
+    target: &Mesh,
+    params: FitParams,
+) -> Result<(Mesh, FitTrace), GpuError> {
+    let k = params.parts;
+    skinning::validate_parts(k, LAMBDA)?;
+    if params.points < 16 * k {
+        return Err(GpuError::Limit(format!(
+            "{} points are too few for {k} parts",
+            params.points
+        )));
+    }
+    let ns = Normalization::of(source)?;
+    let nt = Normalization::of(target)?;
+    let p = samples(gpu, source, params.points, params.seed, &ns)?;
+    let q = samples(gpu, target, params.points, params.seed.wrapping_add(1), &nt)?;
+    let e_source = fit_gaussian_mixture(&p, k, params.em_iterations)?;
+    let e_target = fit_gaussian_mixture(&q, k, params.em_iterations)?;
+    let assignment = match_parts(&e_source, &e_target);
+    // Target part i is the one matched to source part i.
+    let e_matched: Vec<f32> = assignment
+        .iter()
+        .flat_map(|&j| e_target[j * ELLIPSOID_STRIDE..(j + 1) * ELLIPSOID_STRIDE].to_vec())
+        .collect();
+    let (_, target_labels) = crate::reference::skinning::skinning_forward(&q, &e_matched, LAMBDA)?;
+    let plane = detect_symmetry_plane(&p)?;
+    let per_part = (params.points / k).max(1);
+    let problem = Problem {
+        gpu,
+        parts: k,
+        count: params.points,
+        source: gpu.storage("fit source samples", &p)?,
+        normals: gpu.storage("fit source normals", &vec![[0.0f32, 1.0, 0.0]; p.len()])?,
+        target: gpu.storage("fit target samples", &q)?,
+        target_labels: gpu.storage("fit target labels", &target_labels)?,
+        target_count: q.len() as u32,
+        sphere: gpu.storage("fit unit sphere", &unit_sphere_samples(per_part))?,
+        per_part,
+        plane,
+        alpha: params.symmetry_weight,
+    };
+    let mut e = e_source;
+    let identity = warp::identity_affines(k as usize);
+    let matched = affines_between(&e, &e_matched);
+    let (t_identity, _, _) = problem.evaluate(&e, &identity, false)?;
+    let (t_matched, _, _) = problem.evaluate(&e, &matched, false)?;
+    let matched_init = problem.total(t_matched) < problem.total(t_identity);
+    let mut a = if matched_init { matched } else { identity };
+
+    let mut adam_e = Adam::new(e.len(), params.lr);
+    let mut adam_a = Adam::new(a.len(), params.lr);
+    let mut losses = Vec::with_capacity(params.steps as usize + 1);
+    for _ in 0..params.steps {
+        let (terms, de, da) = problem.evaluate(&e, &a, true)?;
+        losses.push(problem.total(terms));
+        adam_e
+            .step(&mut e, &de)
+            .map_err(|err| GpuError::Failed(err.to_string()))?;
+        adam_a
+            .step(&mut a, &da)
+            .map_err(|err| GpuError::Failed(err.to_string()))?;
+        for part in e.chunks_exact_mut(ELLIPSOID_STRIDE) {
+            // Keep the quaternion near unit length (its gradient is tangent, so the norm only
+            // drifts) and the scales within the shape.
+            let n = (part[3..7].iter().map(|v| v * v).sum::<f32>()).sqrt().max(1e-6);
+            part[3..7].iter_mut().for_each(|v| *v /= n);
+            part[7..10].iter_mut().for_each(|v| *v = v.clamp(-7.0, 0.5));
+        }
+    }
+    let (terms, _, _) = problem.evaluate(&e, &a, false)?;
+    losses.push(problem.total(terms));
+
+    let mesh = warp_mesh(gpu, source, &ns, &e, &a)?;
+    Ok((
+        mesh,
+        FitTrace {
+            losses,
+            plane: Some(plane),
+            matched_init,
+        },
+    ))
+}
+
+/// Applies the fitted field to every vertex of `source` (normalized by `norm`), returning the
+/// mesh in the source's frame.
+pub fn warp_mesh(
+    gpu: &Gpu,
+    source: &Mesh,
+    norm: &Normalization,
+    ellipsoids: &[f32],
+    affines: &[f32],
+) -> Result<Mesh, GpuError> {
+    let k = (ellipsoids.len() / ELLIPSOID_STRIDE) as u32;
+    if affines.len() != k as usize * AFFINE_STRIDE {
+        return Err(GpuError::Limit(format!(
+            "{} affine floats for {k} parts",
+            affines.len()
+        )));
+    }
+    let n = crate::geometry::fixed_point::count_u32("source vertices", source.vertex_count())?;
+    let mut out = source.clone();
+    if n == 0 {
+        return Ok(out);
+    }
+    let positions: Vec<[f32; 3]> = source.positions.iter().map(|p| norm.apply(*p)).collect();
+    let pb = gpu.storage("warp vertices", &positions)?;
+    let nb = gpu.storage("warp vertex normals", &source.normals)?;
+    let eb = gpu.storage("warp ellipsoids", ellipsoids)?;
+    let ab = gpu.storage("warp affines", affines)?;
+    let mut enc = gpu.encoder();
+    let skin = skinning::skinning_forward(gpu, &mut enc, &pb, n, &eb, k, LAMBDA)?;
+    let warped = warp::warp_forward(gpu, &mut enc, &pb, &nb, &skin.weights, &ab, n, k)?;
+    gpu.submit(enc);
+    let p: Vec<[f32; 3]> = gpu.read_blocking(&warped.points)?;
+    let nrm: Vec<[f32; 3]> = gpu.read_blocking(&warped.normals)?;
+    out.positions = p.iter().take(n as usize).map(|x| norm.invert(*x)).collect();
+    out.normals = nrm.into_iter().take(n as usize).collect();
+    gpu.take_errors()?;
+    Ok(out)
+}
