@@ -885,3 +885,22 @@ fn geometry_kernel_sizes_match_wgsl() {
     }
     assert_eq!(found, sizes.len());
 }
+
+#[test]
+fn chamfer_backward_overflow_gives_nan_like_the_reference() {
+    let gpu = common::gpu();
+    let mut rng = Rng(14);
+    let a = rng.points(40, 0.5);
+    let b = rng.points(30, 0.5);
+    let got = gpu_chamfer(&gpu, &a, None, &b, None, 0, 1e30);
+    let data = reference::chamfer::chamfer_forward(&a, None, &b, None, 0, DEFAULT_EPS).unwrap();
+    let mut want_a = vec![[0.0f32; 3]; 40];
+    let mut want_b = vec![[0.0f32; 3]; 30];
+    reference::chamfer::chamfer_backward(&a, &b, &data, 1e30, &mut want_a, &mut want_b).unwrap();
+    assert!(
+        got.d_a.iter().chain(&got.d_b).all(|x| x.is_nan()),
+        "GPU must flag the overflow with NaN"
+    );
+    assert!(want_a.iter().chain(&want_b).flatten().all(|x| x.is_nan()));
+    gpu.take_errors().expect("wgpu errors");
+}

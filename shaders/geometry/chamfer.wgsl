@@ -13,9 +13,12 @@
 // coef_p = 0.5 / |own part| (0 when the part is skipped). With part_count = 0 it is the plain
 // Chamfer. matches hold (nearest_g, nearest_p, coef_g bits, coef_p bits) per point.
 //
-// Backward of d_loss * D_part, as a gather (no atomics, fixed order, so bit-reproducible):
-//   d_self[a] += d_loss (coef_g(a) dr/da to its nearest + coef_p(a) dr/da to its part nearest
-//               + sum over other points b whose nearest (global or part) is a of coef(b) (a - b) / r).
+// Backward of d_loss * D_part: each matched pair (a, b) of either direction, weight coef of
+// the point it belongs to, adds d_loss coef (a - b) / r to a and its negative to b. The adds
+// are scattered in 64-bit fixed point (fixed_point.wgsl: exact, order-independent, so
+// bit-reproducible), O(NA + NB) rather than the O(NA NB) of a gather, and a finalize pass per
+// cloud converts and adds to d_a / d_b. A slot gets at most 2 max(NA, NB) + 2 contributions;
+// any of 2^23 / that or more, NaN or Inf makes the whole cloud's gradient NaN.
 //
 // Brute force: the forward reads the other cloud through 64-point workgroup-memory tiles.
 //
@@ -27,7 +30,8 @@
 //   chamfer_forward_loss          0 params, 1 matches_a, 2 distances_a, 3 matches_b,
 //                                 4 distances_b, 5 loss (out)
 //   chamfer_backward              0 params, 1 self_points, 2 other_points, 3 self_matches,
-//                                 4 other_matches, 5 d_self (+=)
+//                                 4 self_accumulator (atomic), 5 other_accumulator (atomic)
+//   chamfer_backward_finalize     0 params, 1 accumulator, 2 d_self (+=)
 
 struct ChamferParams {
     self_count: u32,  // input: points in the self cloud (A for the counts and loss passes)
@@ -36,7 +40,7 @@ struct ChamferParams {
     self_side: u32,   // input: 0 when self is A, 1 when self is B (offset into counts)
     eps: f32,         // input: r = sqrt(d^2 + eps)
     d_loss: f32,      // input: gradient of the caller's loss with respect to D_part
-    _pad0: u32,
+    max_contribution_bits: u32, // input: bits of the f32 2^23 / (2 max(NA, NB) + 2) (backward)
     _pad1: u32,
 }
 
@@ -206,17 +210,43 @@ fn chamfer_forward_loss(@builtin(global_invocation_id) gid: vec3<u32>) {
 @group(0) @binding(1) var<storage, read> grad_self_points: array<f32>;      // [S, 3] f32
 @group(0) @binding(2) var<storage, read> grad_other_points: array<f32>;     // [O, 3] f32
 @group(0) @binding(3) var<storage, read> self_matches: array<vec4<u32>>;    // [S, 4] u32
-@group(0) @binding(4) var<storage, read> other_matches: array<vec4<u32>>;   // [O, 4] u32
-@group(0) @binding(5) var<storage, read_write> d_self: array<f32>;          // [S, 3] f32, +=
+// [S, 3, 2] and [O, 3, 2] (lo, hi) fixed point, each followed by 1 overflow flag word.
+@group(0) @binding(4) var<storage, read_write> self_accumulator: array<atomic<u32>>;
+@group(0) @binding(5) var<storage, read_write> other_accumulator: array<atomic<u32>>;
+
+fn accumulate_self(slot: u32, x: f32) {
+    if ((bitcast<u32>(x) & 0x7fffffffu) >= params.max_contribution_bits) {
+        atomicOr(&self_accumulator[6u * params.self_count], 1u);
+        return;
+    }
+    let v = to_fixed(x);
+    let old = atomicAdd(&self_accumulator[2u * slot], v.x);
+    atomicAdd(&self_accumulator[2u * slot + 1u], v.y + select(0u, 1u, old + v.x < old));
+}
+
+fn accumulate_other(slot: u32, x: f32) {
+    if ((bitcast<u32>(x) & 0x7fffffffu) >= params.max_contribution_bits) {
+        atomicOr(&other_accumulator[6u * params.other_count], 1u);
+        return;
+    }
+    let v = to_fixed(x);
+    let old = atomicAdd(&other_accumulator[2u * slot], v.x);
+    atomicAdd(&other_accumulator[2u * slot + 1u], v.y + select(0u, 1u, old + v.x < old));
+}
 
 fn other_point(j: u32) -> vec3<f32> {
     return vec3<f32>(grad_other_points[3u * j], grad_other_points[3u * j + 1u], grad_other_points[3u * j + 2u]);
 }
 
-// d r(a, b) / d a.
-fn dr(a: vec3<f32>, b: vec3<f32>) -> vec3<f32> {
-    let d = a - b;
-    return d / sqrt(dot(d, d) + params.eps);
+// For one matched pair (a, b) with weight coef: d_loss coef (a - b) / r goes to a, its
+// negative to b.
+fn pair(s: u32, a: vec3<f32>, j: u32, coef: f32) {
+    let d = a - other_point(j);
+    let g = (params.d_loss * coef / sqrt(dot(d, d) + params.eps)) * d;
+    for (var c = 0u; c < 3u; c++) {
+        accumulate_self(3u * s + c, g[c]);
+        accumulate_other(3u * j + c, -g[c]);
+    }
 }
 
 @compute @workgroup_size(64)
@@ -230,26 +260,30 @@ fn chamfer_backward(
     }
     let a = vec3<f32>(grad_self_points[3u * s], grad_self_points[3u * s + 1u], grad_self_points[3u * s + 2u]);
     let m = self_matches[s];
-    var g = vec3<f32>(0.0);
     if (m.x != NONE) {
-        g += bitcast<f32>(m.z) * dr(a, other_point(m.x));
+        pair(s, a, m.x, bitcast<f32>(m.z));
     }
     if (m.y != NONE) {
-        g += bitcast<f32>(m.w) * dr(a, other_point(m.y));
+        pair(s, a, m.y, bitcast<f32>(m.w));
     }
-    for (var j = 0u; j < params.other_count; j++) {
-        let o = other_matches[j];
-        if (o.x == s || o.y == s) {
-            let d = dr(a, other_point(j));
-            if (o.x == s) {
-                g += bitcast<f32>(o.z) * d;
-            }
-            if (o.y == s) {
-                g += bitcast<f32>(o.w) * d;
-            }
-        }
+}
+
+@group(0) @binding(1) var<storage, read> fixed_gradients: array<u32>;       // [S, 3, 2] + 1
+@group(0) @binding(2) var<storage, read_write> d_self: array<f32>;          // [S, 3] f32, +=
+
+@compute @workgroup_size(64)
+fn chamfer_backward_finalize(
+    @builtin(global_invocation_id) gid: vec3<u32>,
+    @builtin(num_workgroups) nwg: vec3<u32>,
+) {
+    let i = linear_id(gid, nwg);
+    if (i >= 3u * params.self_count) {
+        return;
     }
-    for (var c = 0u; c < 3u; c++) {
-        d_self[3u * s + c] += params.d_loss * g[c];
+    let overflow = fixed_gradients[6u * params.self_count];
+    if (overflow != 0u) {
+        d_self[i] = overflow_nan(overflow);
+        return;
     }
+    d_self[i] += fixed_to_f32(fixed_gradients[2u * i], fixed_gradients[2u * i + 1u]);
 }

@@ -3,7 +3,7 @@
 //! D_part(A, B) = Ch(A, B) + sum_i Ch(A_i, B_i) over parts non-empty on both sides, and the
 //! symmetry term D_sym(X) = Ch(X, mirror(X)) (`shaders/geometry/mirror.wgsl`). Forward:
 //! nearest index and distance per point in both directions, then the loss; backward to both
-//! clouds as a gather (bit-reproducible without atomics). The CPU reference is
+//! clouds, scattered in 64-bit fixed point (exact, so bit-reproducible). The CPU reference is
 //! `crate::reference::chamfer`.
 //!
 //! Brute force, O(NA NB), the other cloud read through 64-point workgroup-memory tiles.
@@ -42,7 +42,8 @@ pub struct ChamferParams {
     pub eps: f32,
     /// input: gradient of the caller's loss with respect to D_part (backward only)
     pub d_loss: f32,
-    pub _pad0: u32,
+    /// input: bits of the f32 `chamfer_max_contribution(NA, NB)` (backward only)
+    pub max_contribution_bits: u32,
     pub _pad1: u32,
 }
 
@@ -117,9 +118,16 @@ fn params(
         self_side,
         eps,
         d_loss,
-        _pad0: 0,
+        max_contribution_bits: chamfer_max_contribution(self_count, other_count).to_bits(),
         _pad1: 0,
     }
+}
+
+/// The largest |contribution| the backward's fixed point takes: a point's gradient slot gets
+/// at most 2 max(NA, NB) + 2 of them (its own two matches and being matched by every point of
+/// the other cloud, globally and within its part).
+pub fn chamfer_max_contribution(count_a: u32, count_b: u32) -> f32 {
+    crate::geometry::fixed_point::max_contribution(2 * count_a.max(count_b) + 2)
 }
 
 /// Records the forward of D_part(A, B) (plain Chamfer when `part_count` is 0, labels then
@@ -244,6 +252,8 @@ pub fn chamfer_forward(
 }
 
 /// Records the backward of `d_loss * D_part(A, B)`: adds to `d_a` [NA, 3] and `d_b` [NB, 3].
+/// Exact and order-independent (64-bit fixed point); a contribution of
+/// `chamfer_max_contribution` or more, NaN or Inf makes that cloud's whole gradient NaN.
 pub fn chamfer_backward(
     gpu: &Gpu,
     encoder: &mut wgpu::CommandEncoder,
@@ -260,6 +270,8 @@ pub fn chamfer_backward(
     check_binding("d_a [NA, 3] f32", d_a, na * 12)?;
     check_binding("d_b [NB, 3] f32", d_b, nb * 12)?;
     let m = matches;
+    let acc_a = gpu.storage_zeroed("Chamfer accumulator A [NA, 3, 2] u32", na * 24 + 4)?;
+    let acc_b = gpu.storage_zeroed("Chamfer accumulator B [NB, 3, 2] u32", nb * 24 + 4)?;
     let pa = gpu.uniform(
         "Chamfer params A",
         &params(m.count_a, m.count_b, m.part_count, 0, m.eps, d_loss),
@@ -268,19 +280,34 @@ pub fn chamfer_backward(
         "Chamfer params B",
         &params(m.count_b, m.count_a, m.part_count, 1, m.eps, d_loss),
     );
+    let k = &CHAMFER_KERNEL;
     gpu.dispatch(
         encoder,
-        &CHAMFER_KERNEL,
+        k,
         "chamfer_backward",
-        &[&pa, a, b, &m.matches_a, &m.matches_b, d_a],
+        &[&pa, a, b, &m.matches_a, &acc_a, &acc_b],
         m.count_a,
     );
     gpu.dispatch(
         encoder,
-        &CHAMFER_KERNEL,
+        k,
         "chamfer_backward",
-        &[&pb, b, a, &m.matches_b, &m.matches_a, d_b],
+        &[&pb, b, a, &m.matches_b, &acc_b, &acc_a],
         m.count_b,
+    );
+    gpu.dispatch(
+        encoder,
+        k,
+        "chamfer_backward_finalize",
+        &[&pa, &acc_a, d_a],
+        3 * m.count_a,
+    );
+    gpu.dispatch(
+        encoder,
+        k,
+        "chamfer_backward_finalize",
+        &[&pb, &acc_b, d_b],
+        3 * m.count_b,
     );
     Ok(())
 }

@@ -1,4 +1,5 @@
 //! Geometry stage: surface sampling, ellipsoids, skinning, warp, Chamfer.
+pub mod bench;
 pub mod chamfer;
 pub mod ellipsoid_surface;
 pub mod fit;

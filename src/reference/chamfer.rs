@@ -1,8 +1,9 @@
 //! CPU reference of `geometry::chamfer`: the same nearest-neighbour rule (first of equal
-//! squared distances), coefficients, loss and gather-order backward, in f32; and the mirror.
+//! squared distances), coefficients and loss in f32, the backward's fixed-point scatter; and
+//! the mirror.
 
-use crate::geometry::chamfer::{Plane, NONE};
-use crate::geometry::fixed_point::check_len;
+use crate::geometry::chamfer::{chamfer_max_contribution, Plane, NONE};
+use crate::geometry::fixed_point::{check_len, fixed_to_f32, to_fixed};
 use crate::gpu::GpuError;
 use glam::Vec3;
 
@@ -139,47 +140,41 @@ pub fn chamfer_forward(
     })
 }
 
-fn one_way_backward(
+/// One direction's pairs: d_loss coef (x - y) / r to x's slot, its negative to y's.
+#[allow(clippy::too_many_arguments)]
+fn scatter(
     me: &[[f32; 3]],
     other: &[[f32; 3]],
     my_matches: &[[u32; 4]],
-    other_matches: &[[u32; 4]],
     eps: f32,
     d_loss: f32,
-    d_me: &mut [[f32; 3]],
+    limit: f32,
+    acc_me: &mut [[i64; 3]],
+    acc_other: &mut [[i64; 3]],
+    overflow: &mut bool,
 ) {
-    let dr = |a: Vec3, b: Vec3| {
-        let d = a - b;
-        d / (d.dot(d) + eps).sqrt()
-    };
-    for (s, a) in me.iter().enumerate() {
-        let a = Vec3::from(*a);
-        let m = my_matches[s];
-        let mut g = Vec3::ZERO;
-        if m[0] != NONE {
-            g += f32::from_bits(m[2]) * dr(a, Vec3::from(other[m[0] as usize]));
-        }
-        if m[1] != NONE {
-            g += f32::from_bits(m[3]) * dr(a, Vec3::from(other[m[1] as usize]));
-        }
-        for (j, o) in other_matches.iter().enumerate() {
-            if o[0] == s as u32 || o[1] == s as u32 {
-                let d = dr(a, Vec3::from(other[j]));
-                if o[0] == s as u32 {
-                    g += f32::from_bits(o[2]) * d;
-                }
-                if o[1] == s as u32 {
-                    g += f32::from_bits(o[3]) * d;
-                }
+    for (s, (x, m)) in me.iter().zip(my_matches).enumerate() {
+        for side in 0..2 {
+            if m[side] == NONE {
+                continue;
             }
-        }
-        for c in 0..3 {
-            d_me[s][c] += d_loss * g[c];
+            let j = m[side] as usize;
+            let d = Vec3::from(*x) - Vec3::from(other[j]);
+            let g = (d_loss * f32::from_bits(m[2 + side]) / (d.dot(d) + eps).sqrt()) * d;
+            for c in 0..3 {
+                if !(g[c].abs() < limit) {
+                    *overflow = true;
+                    continue;
+                }
+                acc_me[s][c] = acc_me[s][c].wrapping_add(to_fixed(g[c]));
+                acc_other[j][c] = acc_other[j][c].wrapping_add(to_fixed(-g[c]));
+            }
         }
     }
 }
 
-/// Reference of `geometry::chamfer::chamfer_backward`: adds to `d_a` [NA, 3] and `d_b` [NB, 3].
+/// Reference of `geometry::chamfer::chamfer_backward`: adds to `d_a` [NA, 3] and `d_b` [NB, 3],
+/// through the same fixed-point scatter (and overflow rule) as the GPU.
 pub fn chamfer_backward(
     a: &[[f32; 3]],
     b: &[[f32; 3]],
@@ -201,24 +196,44 @@ pub fn chamfer_backward(
             "Chamfer matches index past the other cloud".into(),
         ));
     }
-    one_way_backward(
+    let limit = chamfer_max_contribution(a.len() as u32, b.len() as u32);
+    let mut acc_a = vec![[0i64; 3]; a.len()];
+    let mut acc_b = vec![[0i64; 3]; b.len()];
+    // A pair's two adds have equal magnitude, so an overflow flags both clouds at once.
+    let mut overflow = false;
+    scatter(
         a,
         b,
         &matches.matches_a,
-        &matches.matches_b,
         matches.eps,
         d_loss,
-        d_a,
+        limit,
+        &mut acc_a,
+        &mut acc_b,
+        &mut overflow,
     );
-    one_way_backward(
+    scatter(
         b,
         a,
         &matches.matches_b,
-        &matches.matches_a,
         matches.eps,
         d_loss,
-        d_b,
+        limit,
+        &mut acc_b,
+        &mut acc_a,
+        &mut overflow,
     );
+    for (d, acc) in [(d_a, &acc_a), (d_b, &acc_b)] {
+        for (dv, av) in d.iter_mut().zip(acc) {
+            for c in 0..3 {
+                dv[c] = if overflow {
+                    f32::NAN
+                } else {
+                    dv[c] + fixed_to_f32(av[c])
+                };
+            }
+        }
+    }
     Ok(())
 }
 

@@ -1,0 +1,216 @@
+//! Timings of the geometry kernels (skinning, warp, ellipsoid samples, Chamfer) and of the fit
+//! mode's optimization step, for `stylenet bench`. Figures only; correctness is the tests'.
+
+use crate::geometry::chamfer::{self, DEFAULT_EPS};
+use crate::geometry::ellipsoid_surface::{self, unit_sphere_samples};
+use crate::geometry::fit::{fit_warp_traced, FitParams};
+use crate::geometry::skinning::{self, ellipsoid, LAMBDA};
+use crate::geometry::warp;
+use crate::gpu::{Gpu, GpuError};
+
+/// Milliseconds, median of 5 runs after a warm-up (compile and first run, reported as its own
+/// figure), each from recording to the queue going idle (so output and accumulator
+/// allocation is included, as every caller pays it), for P = 2,048 and 8,192 points and K = 8
+/// parts; Chamfer between two clouds of P points each. Then one fit step (every forward and
+/// backward of the fit loss plus the Adam update and its readback) on the demo pair at 2,048
+/// points, from the difference of a 0-step and a 5-step fit.
+#[cfg(not(target_arch = "wasm32"))]
+pub fn bench_geometry(gpu: &Gpu) -> Result<Vec<(String, f64)>, GpuError> {
+    use std::time::Instant;
+
+    fn wait(gpu: &Gpu) -> Result<(), GpuError> {
+        gpu.device
+            .poll(wgpu::PollType::Wait {
+                submission_index: None,
+                timeout: None,
+            })
+            .map_err(|e| GpuError::Failed(e.to_string()))?;
+        Ok(())
+    }
+
+    fn time(
+        gpu: &Gpu,
+        runs: usize,
+        f: &mut dyn FnMut(&mut wgpu::CommandEncoder) -> Result<(), GpuError>,
+    ) -> Result<f64, GpuError> {
+        let mut v = Vec::new();
+        for _ in 0..runs {
+            let start = Instant::now();
+            let mut encoder = gpu.encoder();
+            f(&mut encoder)?;
+            gpu.submit(encoder);
+            wait(gpu)?;
+            v.push(start.elapsed().as_secs_f64() * 1e3);
+        }
+        v.sort_by(|a, b| a.total_cmp(b));
+        Ok(v[v.len() / 2])
+    }
+
+    const K: u32 = 8;
+    let mut figures = Vec::new();
+    // A deterministic cloud and ellipsoids spread over it.
+    let cloud = |n: u32, phase: f32| -> Vec<[f32; 3]> {
+        (0..n)
+            .map(|i| {
+                let t = i as f32 * 0.618_034 + phase;
+                [
+                    0.5 * (t * 1.3).sin(),
+                    0.5 * (t * 0.7).cos(),
+                    0.5 * (t * 2.1).sin(),
+                ]
+            })
+            .collect()
+    };
+    let ellipsoids: Vec<f32> = (0..K)
+        .flat_map(|k| {
+            let t = k as f32;
+            ellipsoid(
+                [0.3 * t.sin(), 0.3 * t.cos(), 0.1 * t - 0.35],
+                [1.0, 0.1 * t, 0.0, 0.2],
+                [-1.5, -1.2, -1.0],
+            )
+        })
+        .collect();
+    let affines = warp::identity_affines(K as usize);
+    let e = gpu.storage("bench ellipsoids", &ellipsoids)?;
+    let a = gpu.storage("bench affines", &affines)?;
+    let d_e = gpu.storage_zeroed("bench d_ellipsoids", K as u64 * 40)?;
+    let d_a = gpu.storage_zeroed("bench d_affines", K as u64 * 48)?;
+
+    let mut first = true;
+    for n in [2048u32, 8192] {
+        let p = gpu.storage("bench points", &cloud(n, 0.0))?;
+        let q = gpu.storage("bench target", &cloud(n, 0.37))?;
+        let normals = gpu.storage("bench normals", &vec![[0.0f32, 1.0, 0.0]; n as usize])?;
+        let d_p = gpu.storage_zeroed("bench d_points", n as u64 * 12)?;
+        let d_q = gpu.storage_zeroed("bench d_target", n as u64 * 12)?;
+        let d_w = gpu.storage_zeroed("bench d_weights", (n * K) as u64 * 4)?;
+        let mut encoder = gpu.encoder();
+        let skin = skinning::skinning_forward(gpu, &mut encoder, &p, n, &e, K, LAMBDA)?;
+        let q_skin = skinning::skinning_forward(gpu, &mut encoder, &q, n, &e, K, LAMBDA)?;
+        let warped = warp::warp_forward(gpu, &mut encoder, &p, &normals, &skin.weights, &a, n, K)?;
+        gpu.submit(encoder);
+        wait(gpu)?;
+        let chamfer_part = |encoder: &mut wgpu::CommandEncoder| {
+            chamfer::chamfer_forward(
+                gpu,
+                encoder,
+                &warped.points,
+                Some(&skin.labels),
+                n,
+                &q,
+                Some(&q_skin.labels),
+                n,
+                K,
+                DEFAULT_EPS,
+            )
+        };
+        let matches = {
+            let mut encoder = gpu.encoder();
+            let m = chamfer_part(&mut encoder)?;
+            gpu.submit(encoder);
+            m
+        };
+        let per_part = n / K;
+        let sphere = gpu.storage("bench sphere", &unit_sphere_samples(per_part))?;
+        if first {
+            // The runs above compiled most pipelines; the backward ones compile here.
+            let start = Instant::now();
+            let mut encoder = gpu.encoder();
+            skinning::skinning_backward(gpu, &mut encoder, &p, &e, &skin, &d_w, &d_e)?;
+            warp::warp_backward(gpu, &mut encoder, &p, &skin.weights, &a, &d_p, n, K, &d_w, &d_a)?;
+            chamfer::chamfer_backward(gpu, &mut encoder, &warped.points, &q, &matches, 1.0, &d_p, &d_q)?;
+            let xi =
+                ellipsoid_surface::ellipsoid_surface_forward(gpu, &mut encoder, &e, K, &sphere, per_part)?;
+            ellipsoid_surface::ellipsoid_surface_backward(
+                gpu,
+                &mut encoder,
+                &e,
+                K,
+                &sphere,
+                per_part,
+                &xi.points,
+                &d_e,
+            )?;
+            gpu.submit(encoder);
+            wait(gpu)?;
+            figures.push((
+                "geometry backward warm-up (compile + first run) ms".to_string(),
+                start.elapsed().as_secs_f64() * 1e3,
+            ));
+            first = false;
+        }
+        let label = format!("P={n} K={K}");
+        let mut add = |name: &str, ms: f64| figures.push((format!("{name} {label} ms"), ms));
+        add(
+            "skinning_forward",
+            time(gpu, 5, &mut |enc| {
+                skinning::skinning_forward(gpu, enc, &p, n, &e, K, LAMBDA).map(|_| ())
+            })?,
+        );
+        add(
+            "skinning_backward",
+            time(gpu, 5, &mut |enc| {
+                skinning::skinning_backward(gpu, enc, &p, &e, &skin, &d_w, &d_e)
+            })?,
+        );
+        add(
+            "warp_forward",
+            time(gpu, 5, &mut |enc| {
+                warp::warp_forward(gpu, enc, &p, &normals, &skin.weights, &a, n, K).map(|_| ())
+            })?,
+        );
+        add(
+            "warp_backward",
+            time(gpu, 5, &mut |enc| {
+                warp::warp_backward(gpu, enc, &p, &skin.weights, &a, &d_p, n, K, &d_w, &d_a)
+            })?,
+        );
+        add(
+            &format!("chamfer_forward (per part, NA=NB={n})"),
+            time(gpu, 5, &mut |enc| chamfer_part(enc).map(|_| ()))?,
+        );
+        add(
+            &format!("chamfer_backward (per part, NA=NB={n})"),
+            time(gpu, 5, &mut |enc| {
+                chamfer::chamfer_backward(gpu, enc, &warped.points, &q, &matches, 1.0, &d_p, &d_q)
+            })?,
+        );
+        add(
+            "ellipsoid_surface forward+backward",
+            time(gpu, 5, &mut |enc| {
+                let xi = ellipsoid_surface::ellipsoid_surface_forward(gpu, enc, &e, K, &sphere, per_part)?;
+                ellipsoid_surface::ellipsoid_surface_backward(
+                    gpu, enc, &e, K, &sphere, per_part, &xi.points, &d_e,
+                )
+            })?,
+        );
+    }
+
+    let (source, target) = crate::demo::demo_pair();
+    let fit_ms = |steps: u32| -> Result<f64, GpuError> {
+        let start = Instant::now();
+        fit_warp_traced(
+            gpu,
+            &source,
+            &target,
+            FitParams {
+                steps,
+                ..FitParams::default()
+            },
+        )?;
+        Ok(start.elapsed().as_secs_f64() * 1e3)
+    };
+    let setup = fit_ms(0)?;
+    let five = fit_ms(5)?;
+    figures.push((
+        "fit_warp setup (sampling, EM, matching, final warp) demo pair P=2048 K=8 ms".to_string(),
+        setup,
+    ));
+    figures.push((
+        "fit_warp one optimization step demo pair P=2048 K=8 ms".to_string(),
+        (five - setup) / 5.0,
+    ));
+    gpu.take_errors()?;
+    Ok(figures)
+}
