@@ -4,7 +4,7 @@
 
 mod common;
 
-use stylenet::geometry::chamfer::{self, Plane, DEFAULT_EPS, NONE};
+use stylenet::geometry::chamfer::{self, ChamferVariant, Plane, DEFAULT_EPS, NONE};
 use stylenet::geometry::ellipsoid_surface::{self, unit_sphere_samples};
 use stylenet::geometry::skinning::{self, ellipsoid, LAMBDA};
 use stylenet::geometry::warp::{self, identity_affines};
@@ -446,6 +446,7 @@ fn gpu_chamfer(
     lb: Option<&[u32]>,
     k: u32,
     d_loss: f32,
+    variant: ChamferVariant,
 ) -> ChamferRun {
     let ab = gpu.storage("a", a).unwrap();
     let bb = gpu.storage("b", b).unwrap();
@@ -454,7 +455,7 @@ fn gpu_chamfer(
     let da = gpu.storage_zeroed("d_a", a.len() as u64 * 12).unwrap();
     let db = gpu.storage_zeroed("d_b", b.len() as u64 * 12).unwrap();
     let mut enc = gpu.encoder();
-    let m = chamfer::chamfer_forward(
+    let m = chamfer::chamfer_forward_with(
         gpu,
         &mut enc,
         &ab,
@@ -465,6 +466,7 @@ fn gpu_chamfer(
         b.len() as u32,
         k,
         DEFAULT_EPS,
+        variant,
     )
     .expect("forward");
     chamfer::chamfer_backward(gpu, &mut enc, &ab, &bb, &m, d_loss, &da, &db).expect("backward");
@@ -501,7 +503,36 @@ fn check_chamfer(gpu: &Gpu, rng: &mut Rng, na: usize, nb: usize, k: u32) {
     } else {
         (None, None)
     };
-    let got = gpu_chamfer(gpu, &a, la.as_deref(), &b, lb.as_deref(), k, 0.7);
+    let got = gpu_chamfer(
+        gpu,
+        &a,
+        la.as_deref(),
+        &b,
+        lb.as_deref(),
+        k,
+        0.7,
+        ChamferVariant::Tiled,
+    );
+    // Every variant gives the same outputs bit for bit (same formula, same tie rule).
+    assert!(
+        ChamferVariant::Subgroup.available(gpu),
+        "lavapipe has 8-lane subgroups; the subgroup variant must be tested"
+    );
+    let sub = gpu_chamfer(
+        gpu,
+        &a,
+        la.as_deref(),
+        &b,
+        lb.as_deref(),
+        k,
+        0.7,
+        ChamferVariant::Subgroup,
+    );
+    assert_eq!(sub.matches_a, got.matches_a, "subgroup variant: matches A");
+    assert_eq!(sub.matches_b, got.matches_b, "subgroup variant: matches B");
+    assert_eq!(bits(&sub.loss), bits(&got.loss));
+    assert_eq!(bits(&sub.d_a), bits(&got.d_a));
+    assert_eq!(bits(&sub.d_b), bits(&got.d_b));
     let want =
         reference::chamfer::chamfer_forward(&a, la.as_deref(), &b, lb.as_deref(), k, DEFAULT_EPS).unwrap();
     // Nearest indices may differ only between candidates at equal distance up to rounding.
@@ -849,16 +880,21 @@ fn geometry_kernel_sizes_match_wgsl() {
         ("ChamferParams", std::mem::size_of::<chamfer::ChamferParams>()),
         ("MirrorParams", std::mem::size_of::<chamfer::MirrorParams>()),
     ];
-    let mut found = 0;
+    let mut found = std::collections::HashSet::new();
     for kernel in kernels {
         let module =
             naga::front::wgsl::parse_str(kernel.source).unwrap_or_else(|e| panic!("{}: {e}", kernel.name));
-        naga::valid::Validator::new(
-            naga::valid::ValidationFlags::all(),
-            naga::valid::Capabilities::empty(),
-        )
-        .validate(&module)
-        .unwrap_or_else(|e| panic!("{}: {e:?}", kernel.name));
+        // Only the subgroup variants may use subgroups; the rest must validate without.
+        let caps = if kernel.name.ends_with("_subgroup") {
+            naga::valid::Capabilities::SUBGROUP
+        } else {
+            naga::valid::Capabilities::empty()
+        };
+        naga::valid::Validator::new(naga::valid::ValidationFlags::all(), caps)
+            .subgroup_stages(naga::valid::ShaderStages::COMPUTE)
+            .subgroup_operations(naga::valid::SubgroupOperationSet::all())
+            .validate(&module)
+            .unwrap_or_else(|e| panic!("{}: {e:?}", kernel.name));
         assert!(!module.entry_points.is_empty());
         for entry in &module.entry_points {
             assert_eq!(
@@ -879,11 +915,12 @@ fn geometry_kernel_sizes_match_wgsl() {
         for (name, size) in sizes {
             if let Some((_, t)) = module.types.iter().find(|(_, t)| t.name.as_deref() == Some(name)) {
                 assert_eq!(t.inner.size(module.to_ctx()) as usize, size, "{name}");
-                found += 1;
+                found.insert(name);
             }
         }
     }
-    assert_eq!(found, sizes.len());
+    // Every params struct is mirrored somewhere (ChamferParams in both Chamfer kernels).
+    assert_eq!(found.len(), sizes.len());
 }
 
 #[test]
@@ -892,7 +929,7 @@ fn chamfer_backward_overflow_gives_nan_like_the_reference() {
     let mut rng = Rng(14);
     let a = rng.points(40, 0.5);
     let b = rng.points(30, 0.5);
-    let got = gpu_chamfer(&gpu, &a, None, &b, None, 0, 1e30);
+    let got = gpu_chamfer(&gpu, &a, None, &b, None, 0, 1e30, ChamferVariant::Tiled);
     let data = reference::chamfer::chamfer_forward(&a, None, &b, None, 0, DEFAULT_EPS).unwrap();
     let mut want_a = vec![[0.0f32; 3]; 40];
     let mut want_b = vec![[0.0f32; 3]; 30];

@@ -1,5 +1,6 @@
 //! Timings of the geometry kernels (skinning, warp, ellipsoid samples, Chamfer) and of the fit
 //! mode's optimization step, for `stylenet bench`. Figures only; correctness is the tests'.
+#![cfg(not(target_arch = "wasm32"))]
 
 use crate::geometry::chamfer::{self, DEFAULT_EPS};
 use crate::geometry::ellipsoid_surface::{self, unit_sphere_samples};
@@ -14,7 +15,6 @@ use crate::gpu::{Gpu, GpuError};
 /// parts; Chamfer between two clouds of P points each. Then one fit step (every forward and
 /// backward of the fit loss plus the Adam update and its readback) on the demo pair at 2,048
 /// points, from the difference of a 0-step and a 5-step fit.
-#[cfg(not(target_arch = "wasm32"))]
 pub fn bench_geometry(gpu: &Gpu) -> Result<Vec<(String, f64)>, GpuError> {
     use std::time::Instant;
 

@@ -6,7 +6,8 @@
 //! clouds, scattered in 64-bit fixed point (exact, so bit-reproducible). The CPU reference is
 //! `crate::reference::chamfer`.
 //!
-//! Brute force, O(NA NB), the other cloud read through 64-point workgroup-memory tiles.
+//! Brute force, O(NA NB): the other cloud read through 64-point workgroup-memory tiles, or
+//! shared by subgroup broadcast (`ChamferVariant`).
 //! Measured on lavapipe (2 cores) by `bench_geometry`; see that function for the figures.
 
 use crate::geometry::fixed_point::check_binding;
@@ -14,10 +15,56 @@ use crate::gpu::{Gpu, GpuError, Kernel};
 
 pub static CHAMFER_KERNEL: Kernel = crate::prefixed_kernel!("geometry/chamfer", 64, ["geometry/fixed_point"]);
 pub static MIRROR_KERNEL: Kernel = crate::prefixed_kernel!("geometry/mirror", 64, ["geometry/fixed_point"]);
+/// The nearest-neighbour pass sharing points by subgroup broadcast (see its WGSL for why).
+/// Browsers require `enable subgroups;` before subgroup builtins, while naga 30 (native wgpu)
+/// rejects that directive as not yet implemented and accepts the builtins whenever the
+/// device has the feature; so the directive is prepended on wasm32 only.
+#[cfg(target_arch = "wasm32")]
+pub static CHAMFER_SUBGROUP_KERNEL: Kernel = crate::prefixed_kernel!(
+    "geometry/chamfer_subgroup",
+    64,
+    ["geometry/enable_subgroups", "geometry/fixed_point"]
+);
+#[cfg(not(target_arch = "wasm32"))]
+pub static CHAMFER_SUBGROUP_KERNEL: Kernel =
+    crate::prefixed_kernel!("geometry/chamfer_subgroup", 64, ["geometry/fixed_point"]);
+
+/// Variants of the nearest-neighbour pass; every one gives identical outputs (tests force
+/// each against the same reference).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ChamferVariant {
+    /// 64-point workgroup-memory tiles: portable, and the right shape for GPUs.
+    Tiled,
+    /// 8-lane subgroup broadcast: 2.2x (2,048 points) to 3x (8,192) faster on lavapipe.
+    Subgroup,
+}
+
+impl ChamferVariant {
+    /// Whether `gpu` can run this variant: the subgroup one needs the feature and subgroups
+    /// of at least 8 lanes.
+    pub fn available(self, gpu: &Gpu) -> bool {
+        match self {
+            ChamferVariant::Tiled => true,
+            ChamferVariant::Subgroup => gpu.caps.subgroups && gpu.info.subgroup_min_size >= 8,
+        }
+    }
+
+    /// The variant to use on `gpu`, from capabilities (never the adapter's name). Subgroup
+    /// broadcast wins on CPU rasterizers, where tile loads are the cost; on GPUs, whose
+    /// workgroup memory is cheap, the tiled pass is the textbook choice, so the subgroup one
+    /// is picked only for CPU devices until it is timed on GPUs.
+    pub fn best(gpu: &Gpu) -> ChamferVariant {
+        if gpu.info.device_type == wgpu::DeviceType::Cpu && ChamferVariant::Subgroup.available(gpu) {
+            ChamferVariant::Subgroup
+        } else {
+            ChamferVariant::Tiled
+        }
+    }
+}
 
 /// Every kernel this module dispatches (a test checks them against their WGSL).
-pub fn kernels() -> [&'static Kernel; 2] {
-    [&CHAMFER_KERNEL, &MIRROR_KERNEL]
+pub fn kernels() -> [&'static Kernel; 3] {
+    [&CHAMFER_KERNEL, &MIRROR_KERNEL, &CHAMFER_SUBGROUP_KERNEL]
 }
 
 /// No neighbour (a part empty in the other cloud, or an unlabelled point).
@@ -132,7 +179,7 @@ pub fn chamfer_max_contribution(count_a: u32, count_b: u32) -> f32 {
 
 /// Records the forward of D_part(A, B) (plain Chamfer when `part_count` is 0, labels then
 /// unused and may be None). `a` [NA, 3] f32, `labels_a` [NA] u32 (a label >= K is "no part"),
-/// likewise for B. Both clouds must be non-empty.
+/// likewise for B. Both clouds must be non-empty. Uses `ChamferVariant::best(gpu)`.
 #[allow(clippy::too_many_arguments)]
 pub fn chamfer_forward(
     gpu: &Gpu,
@@ -146,6 +193,32 @@ pub fn chamfer_forward(
     part_count: u32,
     eps: f32,
 ) -> Result<ChamferMatches, GpuError> {
+    let variant = ChamferVariant::best(gpu);
+    chamfer_forward_with(
+        gpu, encoder, a, labels_a, count_a, b, labels_b, count_b, part_count, eps, variant,
+    )
+}
+
+/// `chamfer_forward` with the nearest-neighbour variant named (tests force each).
+#[allow(clippy::too_many_arguments)]
+pub fn chamfer_forward_with(
+    gpu: &Gpu,
+    encoder: &mut wgpu::CommandEncoder,
+    a: &wgpu::Buffer,
+    labels_a: Option<&wgpu::Buffer>,
+    count_a: u32,
+    b: &wgpu::Buffer,
+    labels_b: Option<&wgpu::Buffer>,
+    count_b: u32,
+    part_count: u32,
+    eps: f32,
+    variant: ChamferVariant,
+) -> Result<ChamferMatches, GpuError> {
+    if !variant.available(gpu) {
+        return Err(GpuError::Limit(format!(
+            "this device cannot run the {variant:?} Chamfer variant"
+        )));
+    }
     if count_a == 0 || count_b == 0 {
         return Err(GpuError::Limit(format!(
             "Chamfer needs two non-empty clouds, got {count_a} and {count_b} points"

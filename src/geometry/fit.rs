@@ -12,7 +12,7 @@
 
 use crate::geometry::chamfer::{self, Plane, DEFAULT_EPS};
 use crate::geometry::ellipsoid_surface::{self, unit_sphere_samples};
-use crate::geometry::sample::sample_mesh_blocking;
+use crate::geometry::sample::sample_mesh;
 use crate::geometry::skinning::{self, ellipsoid, ELLIPSOID_STRIDE, LAMBDA, MAX_PARTS};
 use crate::geometry::warp::{self, AFFINE_STRIDE};
 use crate::gpu::{Gpu, GpuError};
@@ -367,14 +367,15 @@ pub fn detect_symmetry_plane(points: &[[f32; 3]]) -> Result<Plane, GpuError> {
         .ok_or_else(|| GpuError::Limit("no symmetry plane candidates".into()))
 }
 
-fn samples(
+async fn samples(
     gpu: &Gpu,
     mesh: &Mesh,
     count: u32,
     seed: u32,
     norm: &Normalization,
 ) -> Result<Vec<[f32; 3]>, GpuError> {
-    Ok(sample_mesh_blocking(gpu, mesh, count, seed)?
+    Ok(sample_mesh(gpu, mesh, count, seed)
+        .await?
         .points
         .iter()
         .map(|p| norm.apply(*p))
@@ -399,7 +400,7 @@ struct Problem<'a> {
 }
 
 impl Problem<'_> {
-    fn evaluate(
+    async fn evaluate(
         &self,
         e: &[f32],
         a: &[f32],
@@ -511,10 +512,10 @@ impl Problem<'_> {
             &sym_warped.matches.loss,
             &sym_xi.matches.loss,
         ]) {
-            *t = gpu.read_blocking::<f32>(b)?.first().copied().unwrap_or(f32::NAN);
+            *t = gpu.read::<f32>(b).await?.first().copied().unwrap_or(f32::NAN);
         }
-        let mut de: Vec<f32> = gpu.read_blocking(&d_e)?;
-        let mut da: Vec<f32> = gpu.read_blocking(&d_a)?;
+        let mut de: Vec<f32> = gpu.read(&d_e).await?;
+        let mut da: Vec<f32> = gpu.read(&d_a).await?;
         de.truncate(e.len());
         da.truncate(a.len());
         Ok((terms, de, da))
@@ -537,13 +538,27 @@ pub struct FitTrace {
 }
 
 /// Fit mode: warps `source` towards `target` and returns the warped source, in the source's
-/// own frame and scale, with its topology, UVs and materials unchanged.
+/// own frame and scale, with its topology, UVs and materials unchanged. Native: blocks on
+/// `fit_warp_async`.
+#[cfg(not(target_arch = "wasm32"))]
 pub fn fit_warp(gpu: &Gpu, source: &Mesh, target: &Mesh, params: FitParams) -> Result<Mesh, GpuError> {
     fit_warp_traced(gpu, source, target, params).map(|(m, _)| m)
 }
 
-/// `fit_warp`, also returning the loss curve.
+/// Native: blocks on `fit_warp_async`, also returning the loss curve.
+#[cfg(not(target_arch = "wasm32"))]
 pub fn fit_warp_traced(
+    gpu: &Gpu,
+    source: &Mesh,
+    target: &Mesh,
+    params: FitParams,
+) -> Result<(Mesh, FitTrace), GpuError> {
+    pollster::block_on(fit_warp_async(gpu, source, target, params))
+}
+
+/// `fit_warp` for the browser (await it; it reads back a few scalars per step), with the
+/// loss curve.
+pub async fn fit_warp_async(
     gpu: &Gpu,
     source: &Mesh,
     target: &Mesh,
@@ -559,8 +574,8 @@ pub fn fit_warp_traced(
     }
     let ns = Normalization::of(source)?;
     let nt = Normalization::of(target)?;
-    let p = samples(gpu, source, params.points, params.seed, &ns)?;
-    let q = samples(gpu, target, params.points, params.seed.wrapping_add(1), &nt)?;
+    let p = samples(gpu, source, params.points, params.seed, &ns).await?;
+    let q = samples(gpu, target, params.points, params.seed.wrapping_add(1), &nt).await?;
     let e_source = fit_gaussian_mixture(&p, k, params.em_iterations)?;
     let e_target = fit_gaussian_mixture(&q, k, params.em_iterations)?;
     let assignment = match_parts(&e_source, &e_target);
@@ -589,8 +604,8 @@ pub fn fit_warp_traced(
     let mut e = e_source;
     let identity = warp::identity_affines(k as usize);
     let matched = affines_between(&e, &e_matched);
-    let (t_identity, _, _) = problem.evaluate(&e, &identity, false)?;
-    let (t_matched, _, _) = problem.evaluate(&e, &matched, false)?;
+    let (t_identity, _, _) = problem.evaluate(&e, &identity, false).await?;
+    let (t_matched, _, _) = problem.evaluate(&e, &matched, false).await?;
     let matched_init = problem.total(t_matched) < problem.total(t_identity);
     let mut a = if matched_init { matched } else { identity };
 
@@ -598,7 +613,7 @@ pub fn fit_warp_traced(
     let mut adam_a = Adam::new(a.len(), params.lr);
     let mut losses = Vec::with_capacity(params.steps as usize + 1);
     for _ in 0..params.steps {
-        let (terms, de, da) = problem.evaluate(&e, &a, true)?;
+        let (terms, de, da) = problem.evaluate(&e, &a, true).await?;
         losses.push(problem.total(terms));
         adam_e
             .step(&mut e, &de)
@@ -614,10 +629,10 @@ pub fn fit_warp_traced(
             part[7..10].iter_mut().for_each(|v| *v = v.clamp(-7.0, 0.5));
         }
     }
-    let (terms, _, _) = problem.evaluate(&e, &a, false)?;
+    let (terms, _, _) = problem.evaluate(&e, &a, false).await?;
     losses.push(problem.total(terms));
 
-    let mesh = warp_mesh(gpu, source, &ns, &e, &a)?;
+    let mesh = warp_mesh(gpu, source, &ns, &e, &a).await?;
     Ok((
         mesh,
         FitTrace {
@@ -630,7 +645,7 @@ pub fn fit_warp_traced(
 
 /// Applies the fitted field to every vertex of `source` (normalized by `norm`), returning the
 /// mesh in the source's frame.
-pub fn warp_mesh(
+pub async fn warp_mesh(
     gpu: &Gpu,
     source: &Mesh,
     norm: &Normalization,
@@ -658,8 +673,8 @@ pub fn warp_mesh(
     let skin = skinning::skinning_forward(gpu, &mut enc, &pb, n, &eb, k, LAMBDA)?;
     let warped = warp::warp_forward(gpu, &mut enc, &pb, &nb, &skin.weights, &ab, n, k)?;
     gpu.submit(enc);
-    let p: Vec<[f32; 3]> = gpu.read_blocking(&warped.points)?;
-    let nrm: Vec<[f32; 3]> = gpu.read_blocking(&warped.normals)?;
+    let p: Vec<[f32; 3]> = gpu.read(&warped.points).await?;
+    let nrm: Vec<[f32; 3]> = gpu.read(&warped.normals).await?;
     out.positions = p.iter().take(n as usize).map(|x| norm.invert(*x)).collect();
     out.normals = nrm.into_iter().take(n as usize).collect();
     gpu.take_errors()?;
