@@ -104,10 +104,7 @@ fn normalized_chamfer(gpu: &stylenet::gpu::Gpu, a: &stylenet::Mesh, b: &stylenet
 fn fit_warp_brings_the_demo_source_closer_to_its_target() {
     let gpu = common::gpu();
     let (source, target) = stylenet::demo::demo_pair();
-    let params = FitParams {
-        steps: 60,
-        ..FitParams::default()
-    };
+    let params = FitParams::default();
     let start = std::time::Instant::now();
     let (result, trace) = fit::fit_warp_traced(&gpu, &source, &target, params).expect("fit");
     let elapsed = start.elapsed().as_secs_f64();

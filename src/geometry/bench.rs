@@ -2,7 +2,7 @@
 //! mode's optimization step, for `stylenet bench`. Figures only; correctness is the tests'.
 #![cfg(not(target_arch = "wasm32"))]
 
-use crate::geometry::chamfer::{self, DEFAULT_EPS};
+use crate::geometry::chamfer::{self, ChamferVariant, DEFAULT_EPS};
 use crate::geometry::ellipsoid_surface::{self, unit_sphere_samples};
 use crate::geometry::fit::{fit_warp_traced, FitParams};
 use crate::geometry::skinning::{self, ellipsoid, LAMBDA};
@@ -166,10 +166,30 @@ pub fn bench_geometry(gpu: &Gpu) -> Result<Vec<(String, f64)>, GpuError> {
                 warp::warp_backward(gpu, enc, &p, &skin.weights, &a, &d_p, n, K, &d_w, &d_a)
             })?,
         );
-        add(
-            &format!("chamfer_forward (per part, NA=NB={n})"),
-            time(gpu, 5, &mut |enc| chamfer_part(enc).map(|_| ()))?,
-        );
+        for variant in [ChamferVariant::Tiled, ChamferVariant::Subgroup] {
+            if !variant.available(gpu) {
+                continue;
+            }
+            add(
+                &format!("chamfer_forward {variant:?} (per part, NA=NB={n})"),
+                time(gpu, 5, &mut |enc| {
+                    chamfer::chamfer_forward_with(
+                        gpu,
+                        enc,
+                        &warped.points,
+                        Some(&skin.labels),
+                        n,
+                        &q,
+                        Some(&q_skin.labels),
+                        n,
+                        K,
+                        DEFAULT_EPS,
+                        variant,
+                    )
+                    .map(|_| ())
+                })?,
+            );
+        }
         add(
             &format!("chamfer_backward (per part, NA=NB={n})"),
             time(gpu, 5, &mut |enc| {

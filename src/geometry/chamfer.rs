@@ -8,7 +8,10 @@
 //!
 //! Brute force, O(NA NB): the other cloud read through 64-point workgroup-memory tiles, or
 //! shared by subgroup broadcast (`ChamferVariant`).
-//! Measured on lavapipe (2 cores) by `bench_geometry`; see that function for the figures.
+//! Measured on lavapipe (2 shared cores, `geometry::bench::bench_geometry`), D_part of two
+//! clouds of P points: forward 7.5 ms (subgroup) / 46-67 ms (tiled) at P = 2,048, 105 / 760-1075
+//! ms at P = 8,192; backward 1.0 / 3.5 ms. The forward grows as NA NB, so one fit step stays
+//! interactive up to about 8,192 points a side; beyond that use a spatial structure.
 
 use crate::geometry::fixed_point::check_binding;
 use crate::gpu::{Gpu, GpuError, Kernel};
@@ -29,13 +32,17 @@ pub static CHAMFER_SUBGROUP_KERNEL: Kernel = crate::prefixed_kernel!(
 pub static CHAMFER_SUBGROUP_KERNEL: Kernel =
     crate::prefixed_kernel!("geometry/chamfer_subgroup", 64, ["geometry/fixed_point"]);
 
+/// `R` in chamfer_subgroup.wgsl: self points per invocation of the subgroup pass.
+pub const SUBGROUP_POINTS_PER_INVOCATION: u32 = 16;
+
 /// Variants of the nearest-neighbour pass; every one gives identical outputs (tests force
 /// each against the same reference).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum ChamferVariant {
     /// 64-point workgroup-memory tiles: portable, and the right shape for GPUs.
     Tiled,
-    /// 8-lane subgroup broadcast: 2.2x (2,048 points) to 3x (8,192) faster on lavapipe.
+    /// 8-lane subgroup broadcast, 16 self points per invocation: 6x (2,048 points a side) to
+    /// 8x (8,192) faster than `Tiled` on lavapipe.
     Subgroup,
 }
 
@@ -270,19 +277,28 @@ pub fn chamfer_forward_with(
         &params(count_b, count_a, part_count, 1, eps, 0.0),
     );
     let k = &CHAMFER_KERNEL;
+    // The subgroup pass handles SUBGROUP_POINTS_PER_INVOCATION self points per invocation.
+    let (nearest, entry, per) = match variant {
+        ChamferVariant::Tiled => (&CHAMFER_KERNEL, "chamfer_forward", 1),
+        ChamferVariant::Subgroup => (
+            &CHAMFER_SUBGROUP_KERNEL,
+            "chamfer_subgroup_forward",
+            SUBGROUP_POINTS_PER_INVOCATION,
+        ),
+    };
     gpu.dispatch(
         encoder,
-        k,
-        "chamfer_forward",
+        nearest,
+        entry,
         &[&pa, a, la, b, lb, &out.matches_a, &out.distances_a],
-        count_a,
+        count_a.div_ceil(per),
     );
     gpu.dispatch(
         encoder,
-        k,
-        "chamfer_forward",
+        nearest,
+        entry,
         &[&pb, b, lb, a, la, &out.matches_b, &out.distances_b],
-        count_b,
+        count_b.div_ceil(per),
     );
     if part_count > 0 {
         gpu.dispatch(
