@@ -43,7 +43,7 @@ fn optimal_assignment_beats_every_permutation() {
         }
         for i in 0..k {
             heap(k - 1, perm, f);
-            let j = if k % 2 == 0 { i } else { 0 };
+            let j = if k.is_multiple_of(2) { i } else { 0 };
             perm.swap(j, k - 1);
         }
     }
@@ -125,5 +125,28 @@ fn fit_warp_brings_the_demo_source_closer_to_its_target() {
     assert_eq!(result.uvs, source.uvs);
     assert!(result.positions.iter().flatten().all(|v| v.is_finite()));
     assert!(after < 0.7 * before, "Chamfer {before} -> {after}");
+    gpu.take_errors().expect("wgpu errors");
+}
+
+#[test]
+fn fit_warp_runs_are_bit_identical() {
+    let gpu = common::gpu();
+    let (source, target) = stylenet::demo::demo_pair();
+    let params = FitParams {
+        steps: 5,
+        points: 1024,
+        ..FitParams::default()
+    };
+    let a = fit::fit_warp(&gpu, &source, &target, params).expect("fit");
+    let b = fit::fit_warp(&gpu, &source, &target, params).expect("fit");
+    let bits = |m: &stylenet::Mesh| {
+        m.positions
+            .iter()
+            .flatten()
+            .map(|v| v.to_bits())
+            .collect::<Vec<_>>()
+    };
+    assert_eq!(bits(&a), bits(&b));
+    assert_ne!(bits(&a), bits(&source), "five steps must move the mesh");
     gpu.take_errors().expect("wgpu errors");
 }

@@ -343,6 +343,7 @@ pub fn chamfer_forward_with(
 /// Records the backward of `d_loss * D_part(A, B)`: adds to `d_a` [NA, 3] and `d_b` [NB, 3].
 /// Exact and order-independent (64-bit fixed point); a contribution of
 /// `chamfer_max_contribution` or more, NaN or Inf makes that cloud's whole gradient NaN.
+#[allow(clippy::too_many_arguments)]
 pub fn chamfer_backward(
     gpu: &Gpu,
     encoder: &mut wgpu::CommandEncoder,

@@ -86,6 +86,7 @@ impl Normalization {
 
 /// Eigen-decomposition of a symmetric 3x3 matrix by cyclic Jacobi rotations: (eigenvalues,
 /// eigenvectors as columns), sorted by decreasing eigenvalue, right-handed.
+#[allow(clippy::needless_range_loop)] // the rotation reads as the textbook writes it
 pub fn symmetric_eigen(m: DMat3) -> ([f64; 3], DMat3) {
     let mut a = m.to_cols_array_2d();
     let mut v = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];

@@ -162,6 +162,8 @@ fn scatter(
             let d = Vec3::from(*x) - Vec3::from(other[j]);
             let g = (d_loss * f32::from_bits(m[2 + side]) / (d.dot(d) + eps).sqrt()) * d;
             for c in 0..3 {
+                // Negated so NaN counts as overflow, as the GPU's integer compare of the bits does.
+                #[allow(clippy::neg_cmp_op_on_partial_ord)]
                 if !(g[c].abs() < limit) {
                     *overflow = true;
                     continue;

@@ -66,7 +66,7 @@ fn local_coords(f: &Frame, p: Vec3) -> Vec3 {
 }
 
 fn validate(points: usize, ellipsoids: &[f32], lambda: f32) -> Result<u32, GpuError> {
-    if ellipsoids.len() % ELLIPSOID_STRIDE != 0 {
+    if !ellipsoids.len().is_multiple_of(ELLIPSOID_STRIDE) {
         return Err(GpuError::Limit(format!(
             "ellipsoids hold {} floats, not a multiple of {ELLIPSOID_STRIDE}",
             ellipsoids.len()
@@ -131,6 +131,8 @@ pub fn skinning_backward(
     let mut acc = vec![[0i64; 15]; k];
     let mut overflow = false;
     let mut add = |slot: &mut i64, x: f32| {
+        // Negated so NaN counts as overflow, as the GPU's integer compare of the bits does.
+        #[allow(clippy::neg_cmp_op_on_partial_ord)]
         if !(x.abs() < limit) {
             overflow = true;
         } else {

@@ -6,9 +6,12 @@ use crate::geometry::warp::AFFINE_STRIDE;
 use crate::gpu::GpuError;
 use glam::{Vec3, Vec4};
 
+/// Warped points and normals, [P, 3] each.
+pub type WarpedPoints = (Vec<[f32; 3]>, Vec<[f32; 3]>);
+
 fn parts(affines: &[f32], points: usize, weights: usize) -> Result<usize, GpuError> {
     let k = affines.len() / AFFINE_STRIDE;
-    if k == 0 || affines.len() % AFFINE_STRIDE != 0 {
+    if k == 0 || !affines.len().is_multiple_of(AFFINE_STRIDE) {
         return Err(GpuError::Limit(format!(
             "affines hold {} floats: need a positive multiple of {AFFINE_STRIDE}",
             affines.len()
@@ -28,7 +31,7 @@ pub fn warp_forward(
     normals: &[[f32; 3]],
     weights: &[f32],
     affines: &[f32],
-) -> Result<(Vec<[f32; 3]>, Vec<[f32; 3]>), GpuError> {
+) -> Result<WarpedPoints, GpuError> {
     let k = parts(affines, points.len(), weights.len())?;
     check_len("normals [P, 3]", normals.len(), points.len())?;
     let mut out_p = Vec::with_capacity(points.len());
@@ -92,6 +95,8 @@ pub fn warp_backward(
             for r in 0..3 {
                 for c in 0..4 {
                     let v = w * g[r] * h[c];
+                    // Negated so NaN counts as overflow, as the GPU's integer compare of the bits does.
+                    #[allow(clippy::neg_cmp_op_on_partial_ord)]
                     if !(v.abs() < limit) {
                         overflow = true;
                     } else {
