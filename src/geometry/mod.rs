@@ -1,2 +1,9 @@
 //! Geometry stage: surface sampling, ellipsoids, skinning, warp, Chamfer.
+pub mod bench;
+pub mod chamfer;
+pub mod ellipsoid_surface;
+pub mod fit;
+pub mod fixed_point;
 pub mod sample;
+pub mod skinning;
+pub mod warp;
