@@ -34,6 +34,32 @@ enum Command {
         #[arg(long, value_name = "TARGET.glb")]
         target_output: Option<PathBuf>,
     },
+    /// Restyle SOURCE after TARGET. Experimental: only the geometric stage exists, in fit mode
+    /// (ellipsoids fitted to each shape, matched, optimized), and its quality is not yet
+    /// measured; pass --no-texture.
+    Stylize {
+        source: PathBuf,
+        target: PathBuf,
+        #[arg(short, long, value_name = "OUT.glb")]
+        output: PathBuf,
+        /// Keep the source's texture (required until the texture stage lands).
+        #[arg(long)]
+        no_texture: bool,
+        /// Keep the source's shape.
+        #[arg(long)]
+        no_geometry: bool,
+        /// Parts (ellipsoids) per shape.
+        #[arg(long, default_value_t = 8)]
+        parts: u32,
+        /// Optimization steps.
+        #[arg(long, default_value_t = 100)]
+        steps: u32,
+        /// Surface samples per shape.
+        #[arg(long, default_value_t = 2048)]
+        points: u32,
+        #[arg(long, default_value_t = 1)]
+        seed: u32,
+    },
     /// Meshes, triangles, vertices, textures and extensions of glTF/GLB files.
     Inspect {
         #[arg(required = true, value_name = "FILE")]
@@ -71,6 +97,8 @@ enum Failure {
     Other(String),
     /// Bad input already reported per file on stderr (exit 1).
     Reported(String),
+    /// Options that cannot be honoured (exit 2).
+    Usage(String),
 }
 
 impl From<LoadError> for Failure {
@@ -99,6 +127,34 @@ fn main() -> ExitCode {
             output,
             target_output,
         } => demo(output, target_output.as_deref(), &mut report),
+        Command::Stylize {
+            source,
+            target,
+            output,
+            no_texture,
+            no_geometry,
+            parts,
+            steps,
+            points,
+            seed,
+        } => {
+            let params = stylenet::geometry::fit::FitParams {
+                parts: *parts,
+                steps: *steps,
+                points: *points,
+                seed: *seed,
+                ..Default::default()
+            };
+            stylize(
+                source,
+                target,
+                output,
+                *no_texture,
+                *no_geometry,
+                params,
+                &mut report,
+            )
+        }
         Command::Inspect { files } => inspect(files, cli.json, &mut report),
         Command::Convert { input, output } => convert(input, output, &mut report),
         Command::Serve { port, root } => serve(*port, root.as_deref()),
@@ -117,6 +173,7 @@ fn main() -> ExitCode {
                 Failure::Gpu(e) => (3, e.to_string()),
                 Failure::Other(m) => (1, m),
                 Failure::Reported(m) => (1, m),
+                Failure::Usage(m) => (2, m),
             };
             if !matches!(f_kind, Kind::Reported) {
                 eprintln!("error: {msg}");
@@ -173,6 +230,8 @@ fn warn_all(file: &str, warnings: &[String]) {
 }
 
 fn demo(output: &Path, target_output: Option<&Path>, report: &mut Value) -> Result<(), Failure> {
+    // The pipeline's stages land issue by issue; until geometry and texture meet their quality
+    // bars, the demo writes the source as the page shows it (see README, Status).
     let t = Instant::now();
     let (source, target) = stylenet::demo::demo_pair();
     let glb = io::export_glb(&source).map_err(Failure::Other)?;
@@ -188,6 +247,89 @@ fn demo(output: &Path, target_output: Option<&Path>, report: &mut Value) -> Resu
     );
     *report =
         json!({ "output": output, "triangles": source.triangle_count(), "bytes": glb.len(), "ms": ms(t) });
+    Ok(())
+}
+
+/// Fit-mode geometric stylization with a progress bar on stderr.
+fn fit_with_progress(
+    gpu: &stylenet::gpu::Gpu,
+    source: &stylenet::Mesh,
+    target: &stylenet::Mesh,
+    params: stylenet::geometry::fit::FitParams,
+) -> Result<(stylenet::Mesh, stylenet::geometry::fit::FitTrace), Failure> {
+    let bar = indicatif::ProgressBar::new(params.steps as u64);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template("geometry {bar:30} {pos}/{len} steps  loss {msg}  {elapsed}")
+            .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+    );
+    let result = pollster::block_on(stylenet::geometry::fit::fit_warp_async(
+        gpu,
+        source,
+        target,
+        params,
+        &mut |step, loss| {
+            bar.set_position(step as u64);
+            bar.set_message(format!("{loss:.4}"));
+        },
+    ));
+    bar.finish_and_clear();
+    let (mesh, trace) = result?;
+    if let (Some(a), Some(b)) = (trace.losses.first(), trace.losses.last()) {
+        eprintln!("geometry: {} steps, loss {a:.4} -> {b:.4}", params.steps);
+    }
+    gpu.take_errors()?;
+    Ok((mesh, trace))
+}
+
+fn stylize(
+    source: &Path,
+    target: &Path,
+    output: &Path,
+    no_texture: bool,
+    no_geometry: bool,
+    params: stylenet::geometry::fit::FitParams,
+    report: &mut Value,
+) -> Result<(), Failure> {
+    if !no_texture {
+        return Err(Failure::Usage(
+            "the texture stage (style network, joint fine-tuning) is not built yet: pass --no-texture for \
+             geometric stylization only"
+                .into(),
+        ));
+    }
+    if no_geometry {
+        return Err(Failure::Usage(
+            "--no-geometry with --no-texture leaves nothing to do".into(),
+        ));
+    }
+    let t = Instant::now();
+    let src = load_path(source)?;
+    warn_all(&source.display().to_string(), &src.warnings);
+    let tgt = load_path(target)?;
+    warn_all(&target.display().to_string(), &tgt.warnings);
+    let gpu = stylenet::gpu::Gpu::new_blocking()?;
+    eprintln!("adapter: {}", gpu.describe());
+    let (result, trace) = fit_with_progress(&gpu, &src.mesh, &tgt.mesh, params)?;
+    let glb = io::export_glb(&result).map_err(|e| Failure::Other(format!("{}: {e}", output.display())))?;
+    write_atomic(output, &glb)?;
+    eprintln!(
+        "wrote {} ({} triangles, {} bytes)",
+        output.display(),
+        result.triangle_count(),
+        glb.len()
+    );
+    *report = json!({
+        "source": model_summary(&src),
+        "target": model_summary(&tgt),
+        "output": output,
+        "mode": "geometry, fit",
+        "parts": params.parts,
+        "steps": params.steps,
+        "losses": trace.losses,
+        "matched_init": trace.matched_init,
+        "bytes": glb.len(),
+        "ms": ms(t),
+    });
     Ok(())
 }
 
@@ -420,7 +562,11 @@ fn bench(preset: &str, assets: Option<&Path>, report: &mut Value) -> Result<(), 
         }
         None => eprintln!("warning: shared models not found (set STYLENET_ASSETS); model figures skipped"),
     }
-    for (name, value) in stylenet::geometry::sample::bench_sample_surface(&gpu)? {
+    let geometry = stylenet::geometry::bench::bench_geometry(&gpu)?;
+    for (name, value) in stylenet::geometry::sample::bench_sample_surface(&gpu)?
+        .into_iter()
+        .chain(geometry)
+    {
         eprintln!("{name}: {value:.2}");
         figures.insert(name, json!(value));
     }

@@ -554,16 +554,18 @@ pub fn fit_warp_traced(
     target: &Mesh,
     params: FitParams,
 ) -> Result<(Mesh, FitTrace), GpuError> {
-    pollster::block_on(fit_warp_async(gpu, source, target, params))
+    pollster::block_on(fit_warp_async(gpu, source, target, params, &mut |_, _| {}))
 }
 
 /// `fit_warp` for the browser (await it; it reads back a few scalars per step), with the
-/// loss curve.
+/// loss curve. `on_step(step, loss)` is called after each of the `params.steps` steps (for
+/// progress bars and live loss plots).
 pub async fn fit_warp_async(
     gpu: &Gpu,
     source: &Mesh,
     target: &Mesh,
     params: FitParams,
+    on_step: &mut dyn FnMut(u32, f32),
 ) -> Result<(Mesh, FitTrace), GpuError> {
     let k = params.parts;
     skinning::validate_parts(k, LAMBDA)?;
@@ -613,9 +615,10 @@ pub async fn fit_warp_async(
     let mut adam_e = Adam::new(e.len(), params.lr);
     let mut adam_a = Adam::new(a.len(), params.lr);
     let mut losses = Vec::with_capacity(params.steps as usize + 1);
-    for _ in 0..params.steps {
+    for step in 0..params.steps {
         let (terms, de, da) = problem.evaluate(&e, &a, true).await?;
         losses.push(problem.total(terms));
+        on_step(step + 1, problem.total(terms));
         adam_e
             .step(&mut e, &de)
             .map_err(|err| GpuError::Failed(err.to_string()))?;

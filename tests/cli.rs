@@ -1,0 +1,85 @@
+//! The command line as users and scripts call it: outputs, `--json`, exit statuses.
+
+mod common;
+
+use std::process::Command;
+
+fn stylenet(args: &[&str]) -> std::process::Output {
+    Command::new(env!("CARGO_BIN_EXE_stylenet"))
+        .args(args)
+        .output()
+        .expect("runs")
+}
+
+#[test]
+fn demo_convert_and_inspect_write_valid_files_and_json() {
+    let dir = common::out_dir("cli");
+    let (src, tgt) = (dir.join("demo.glb"), dir.join("demo-target.glb"));
+    let out = stylenet(&[
+        "--json",
+        "demo",
+        "-o",
+        src.to_str().unwrap(),
+        "--target-output",
+        tgt.to_str().unwrap(),
+    ]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let report: serde_json::Value = serde_json::from_slice(&out.stdout).expect("one JSON object on stdout");
+    assert_eq!(report["exit_code"], 0);
+    assert_eq!(report["triangles"], 3024);
+
+    let converted = dir.join("converted.glb");
+    let out = stylenet(&["convert", tgt.to_str().unwrap(), converted.to_str().unwrap()]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+
+    let out = stylenet(&["--json", "inspect", converted.to_str().unwrap()]);
+    let report: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(report["models"][0]["triangles"], 3456);
+    assert_eq!(report["models"][0]["textures"][0]["width"], 256);
+    common::validate_with_khronos(&[src, tgt, converted]).unwrap();
+}
+
+#[test]
+fn stylize_geometry_only_in_fit_mode() {
+    let dir = common::out_dir("cli-stylize");
+    let (src, tgt, out_path) = (dir.join("s.glb"), dir.join("t.glb"), dir.join("out.glb"));
+    assert!(stylenet(&[
+        "demo",
+        "-o",
+        src.to_str().unwrap(),
+        "--target-output",
+        tgt.to_str().unwrap()
+    ])
+    .status
+    .success());
+    // Without --no-texture: a usage error (exit 2) that says why, not a silent partial result.
+    let out = stylenet(&[
+        "stylize",
+        src.to_str().unwrap(),
+        tgt.to_str().unwrap(),
+        "-o",
+        out_path.to_str().unwrap(),
+    ]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--no-texture"));
+    assert!(!out_path.exists());
+
+    let out = stylenet(&[
+        "--json",
+        "stylize",
+        src.to_str().unwrap(),
+        tgt.to_str().unwrap(),
+        "-o",
+        out_path.to_str().unwrap(),
+        "--no-texture",
+        "--steps",
+        "30",
+    ]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let report: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let losses = report["losses"].as_array().unwrap();
+    assert_eq!(losses.len(), 31);
+    let (first, last) = (losses[0].as_f64().unwrap(), losses[30].as_f64().unwrap());
+    assert!(last < first, "loss {first} -> {last}");
+    common::validate_with_khronos(&[out_path]).unwrap();
+}
