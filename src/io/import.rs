@@ -86,6 +86,22 @@ pub fn load_bytes(files: &FileSet, main: &str, bytes: &[u8]) -> Result<LoadedMod
             hint_for_extensions(&unsupported)
         )));
     }
+    // gltf-json's validator indexes the POSITION accessor without a bounds check (found by
+    // fuzzing: it panics), so check that index first.
+    for (m, mesh) in json.meshes.iter().enumerate() {
+        for (p, prim) in mesh.primitives.iter().enumerate() {
+            let position = gltf::json::validation::Checked::Valid(gltf::Semantic::Positions);
+            if let Some(i) = prim.attributes.get(&position) {
+                if i.value() >= json.accessors.len() {
+                    return Err(err(format!(
+                        "invalid glTF: meshes[{m}].primitives[{p}] POSITION refers to accessor {}, of {}",
+                        i.value(),
+                        json.accessors.len()
+                    )));
+                }
+            }
+        }
+    }
     use gltf::json::validation::Validate;
     let mut problems = Vec::new();
     json.validate(json, gltf::json::Path::new, &mut |path, e| {
