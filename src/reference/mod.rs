@@ -1,1 +1,2 @@
 //! CPU references of every GPU op, same names and argument order as the GPU versions.
+pub mod camera;

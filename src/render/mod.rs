@@ -1,1 +1,3 @@
 //! Rendering: previews now; the differentiable rasterizer later.
+
+pub mod camera;
