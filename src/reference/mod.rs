@@ -1,2 +1,3 @@
 //! CPU references of every GPU op, same names and argument order as the GPU versions.
 pub mod camera;
+pub mod rasterize;

@@ -1,3 +1,6 @@
 //! Rendering: previews now; the differentiable rasterizer later.
 
+pub mod bench;
 pub mod camera;
+pub mod fixed_point;
+pub mod rasterize;

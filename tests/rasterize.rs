@@ -1,0 +1,212 @@
+//! Rasterize forward and backward against the CPU reference (identical triangle ids,
+//! barycentrics within 1e-4), reproducibility, and coverage against wgpu's raster pipeline.
+
+mod common;
+mod raster_common;
+
+use raster_common::{load, random_mesh, scene, Rng, Scene};
+use stylenet::gpu::Gpu;
+use stylenet::reference;
+use stylenet::render::bench::{read_ids_blocking, RasterPipeline};
+use stylenet::render::camera::CameraRig;
+use stylenet::render::rasterize::{self, RasterParams};
+
+fn gpu_forward(gpu: &Gpu, s: &Scene) -> Vec<[f32; 4]> {
+    let mut enc = gpu.encoder();
+    let r = rasterize::rasterize_forward(gpu, &mut enc, &s.clip_gpu, &s.triangles_gpu, s.shape).unwrap();
+    gpu.submit(enc);
+    gpu.read_blocking(&r.rast).unwrap()
+}
+
+/// Ids identical everywhere; u, v, z/w within 1e-4. Returns the covered pixel count.
+fn check_forward(name: &str, gpu: &Gpu, s: &Scene) -> usize {
+    let got = gpu_forward(gpu, s);
+    let want = reference::rasterize::rasterize_forward(&s.clip, &s.triangles, s.shape).unwrap();
+    assert_eq!(got.len(), want.len());
+    let mut id_mismatch = 0;
+    let mut max_diff = 0.0f32;
+    let mut covered = 0;
+    for (g, w) in got.iter().zip(&want) {
+        if g[3] != w[3] {
+            id_mismatch += 1;
+            continue;
+        }
+        covered += (w[3] > 0.0) as usize;
+        for k in 0..3 {
+            max_diff = max_diff.max((g[k] - w[k]).abs());
+        }
+    }
+    eprintln!(
+        "{name}: {covered} covered pixels, {id_mismatch} id mismatches, max bary/depth diff {max_diff:e}"
+    );
+    assert_eq!(id_mismatch, 0, "{name}: triangle ids differ");
+    assert!(max_diff < 1e-4, "{name}: barycentric diff {max_diff}");
+    assert!(covered > 0, "{name}: nothing drawn");
+    covered
+}
+
+#[test]
+fn rasterize_forward_matches_reference() {
+    let gpu = common::gpu();
+    let mut rng = Rng(0x9E3779B97F4A7C15);
+    let rig = CameraRig::default();
+    for (i, (count, w, h)) in [
+        (300, 96, 80),
+        (2000, 128, 128),
+        (40, 33, 47),
+        (4000, 160, 120),
+        (4000, 128, 128),
+    ]
+    .into_iter()
+    .enumerate()
+    {
+        let mesh = random_mesh(&mut rng, count);
+        check_forward(&format!("random {i}"), &gpu, &scene(&gpu, &mesh, &rig, w, h));
+    }
+    for name in ["Fox.glb", "Duck/Duck.gltf"] {
+        if let Some(mesh) = load(name) {
+            check_forward(name, &gpu, &scene(&gpu, &mesh, &rig, 192, 160));
+        }
+    }
+    gpu.take_errors().unwrap();
+}
+
+#[test]
+fn rasterize_forward_two_runs_identical() {
+    let gpu = common::gpu();
+    let mesh = random_mesh(&mut Rng(7), 3000);
+    let s = scene(&gpu, &mesh, &CameraRig::default(), 128, 128);
+    let a = gpu_forward(&gpu, &s);
+    let b = gpu_forward(&gpu, &s);
+    assert!(a
+        .iter()
+        .flatten()
+        .zip(b.iter().flatten())
+        .all(|(x, y)| x.to_bits() == y.to_bits()));
+    gpu.take_errors().unwrap();
+}
+
+#[test]
+fn rasterize_backward_matches_reference() {
+    let gpu = common::gpu();
+    let mut rng = Rng(42);
+    let mesh = random_mesh(&mut rng, 500);
+    let s = scene(&gpu, &mesh, &CameraRig::orbit(3, 1.6, 45.0), 64, 64);
+    let rast = reference::rasterize::rasterize_forward(&s.clip, &s.triangles, s.shape).unwrap();
+    let drast: Vec<[f32; 4]> = (0..rast.len())
+        .map(|_| {
+            [
+                rng.range(-1.0, 1.0),
+                rng.range(-1.0, 1.0),
+                rng.range(-1.0, 1.0),
+                0.0,
+            ]
+        })
+        .collect();
+    let want = reference::rasterize::rasterize_backward(&s.clip, &s.triangles, &rast, &drast, s.shape);
+    let run = || -> Vec<[f32; 4]> {
+        let rast_gpu = gpu.storage("rast", &rast).unwrap();
+        let drast_gpu = gpu.storage("drast", &drast).unwrap();
+        let mut enc = gpu.encoder();
+        let d = rasterize::rasterize_backward(
+            &gpu,
+            &mut enc,
+            &s.clip_gpu,
+            &s.triangles_gpu,
+            &rast_gpu,
+            &drast_gpu,
+            s.shape,
+        )
+        .unwrap();
+        gpu.submit(enc);
+        gpu.read_blocking(&d).unwrap()
+    };
+    let got = run();
+    let scale = want.iter().flatten().fold(0.0f32, |m, x| m.max(x.abs()));
+    let err = got
+        .iter()
+        .flatten()
+        .zip(want.iter().flatten())
+        .map(|(g, w)| (g - w).abs())
+        .fold(0.0f32, f32::max);
+    eprintln!("rasterize backward: max |d| {scale:e}, max diff {err:e}");
+    assert!(scale > 0.0);
+    assert!(err <= 1e-3 * scale + 1e-2, "max diff {err} (scale {scale})");
+    let again = run();
+    assert!(got
+        .iter()
+        .flatten()
+        .zip(again.iter().flatten())
+        .all(|(a, b)| a.to_bits() == b.to_bits()));
+    gpu.take_errors().unwrap();
+}
+
+#[test]
+fn rasterize_coverage_matches_raster_pipeline() {
+    let gpu = common::gpu();
+    let pipeline = RasterPipeline::new(&gpu);
+    for name in ["Fox.glb", "Duck/Duck.gltf"] {
+        let Some(mesh) = load(name) else { continue };
+        let s = scene(&gpu, &mesh, &CameraRig::default(), 256, 256);
+        let ours = gpu_forward(&gpu, &s);
+        let targets = pipeline.targets(&gpu, s.shape).unwrap();
+        let mut enc = gpu.encoder();
+        pipeline.draw(&gpu, &mut enc, &s.clip_gpu, &s.triangles_gpu, &targets);
+        gpu.submit(enc);
+        let theirs = read_ids_blocking(&gpu, &targets).unwrap();
+        let (mut inter, mut union, mut same_id) = (0usize, 0usize, 0usize);
+        for (o, &t) in ours.iter().zip(&theirs) {
+            let (a, b) = (o[3] > 0.0, t > 0);
+            inter += (a && b) as usize;
+            union += (a || b) as usize;
+            same_id += (a && b && o[3] as u32 == t) as usize;
+        }
+        let iou = inter as f64 / union.max(1) as f64;
+        eprintln!(
+            "{name}: coverage IoU {iou:.5} ({inter}/{union}), same id on {:.4} of the overlap",
+            same_id as f64 / inter.max(1) as f64
+        );
+        assert!(iou >= 0.995, "{name}: IoU {iou}");
+    }
+    gpu.take_errors().unwrap();
+}
+
+#[test]
+fn raster_params_size_matches_wgsl() {
+    assert_eq!(std::mem::size_of::<RasterParams>(), 32);
+    assert_eq!(
+        wgsl_struct_size(include_str!("../shaders/render/rasterize.wgsl"), "RasterParams"),
+        32
+    );
+    assert_eq!(
+        wgsl_struct_size(
+            include_str!("../shaders/render/raster_pipeline.wgsl"),
+            "RasterPipelineParams"
+        ),
+        std::mem::size_of::<stylenet::render::bench::RasterPipelineParams>()
+    );
+    assert_eq!(
+        wgsl_struct_size(include_str!("../shaders/render/fixed_point.wgsl"), "FixedParams"),
+        std::mem::size_of::<stylenet::render::fixed_point::FixedParams>()
+    );
+    assert_eq!(
+        wgsl_struct_size(include_str!("../shaders/render/camera.wgsl"), "CameraParams"),
+        std::mem::size_of::<stylenet::render::camera::CameraParams>()
+    );
+}
+
+/// Size of a WGSL struct made of 4-byte scalars (all params structs are), counted from its text.
+pub fn wgsl_struct_size(source: &str, name: &str) -> usize {
+    let start = source
+        .find(&format!("struct {name} {{"))
+        .expect("struct in shader");
+    let body = &source[start..source[start..].find('}').unwrap() + start];
+    for line in body.lines().skip(1) {
+        let ty = line.split(':').nth(1).map(|t| t.trim().trim_end_matches(','));
+        assert!(
+            matches!(ty, Some("u32" | "i32" | "f32") | None),
+            "{name}: only 4-byte scalars are counted, found {line}"
+        );
+    }
+    body.lines().skip(1).filter(|l| l.contains(':')).count() * 4
+}
