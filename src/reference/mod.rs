@@ -1,3 +1,4 @@
 //! CPU references of every GPU op, same names and argument order as the GPU versions.
 pub mod camera;
+pub mod interpolate;
 pub mod rasterize;

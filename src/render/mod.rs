@@ -3,4 +3,5 @@
 pub mod bench;
 pub mod camera;
 pub mod fixed_point;
+pub mod interpolate;
 pub mod rasterize;
