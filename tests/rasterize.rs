@@ -210,3 +210,15 @@ pub fn wgsl_struct_size(source: &str, name: &str) -> usize {
     }
     body.lines().skip(1).filter(|l| l.contains(':')).count() * 4
 }
+
+/// Not a correctness test: prints the benchmark figures (`cargo test --release --test
+/// rasterize print_bench -- --ignored --nocapture`) until `stylenet bench` prints them.
+#[test]
+#[ignore]
+fn print_bench() {
+    let gpu = common::gpu();
+    for (name, value) in stylenet::render::bench::bench_raster(&gpu) {
+        println!("{name}: {value:.2}");
+    }
+    gpu.take_errors().unwrap();
+}

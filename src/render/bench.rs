@@ -231,3 +231,177 @@ pub fn read_ids_blocking(gpu: &Gpu, targets: &RasterTargets) -> Result<Vec<u32>,
         .flat_map(|r| r[..shape.width as usize].iter().copied())
         .collect())
 }
+
+/// A UV sphere of radius 0.5 with about `faces` triangles: a closed, evenly tessellated
+/// stand-in for a scanned model of that size.
+pub fn sphere(faces: usize) -> (Vec<[f32; 3]>, Vec<[u32; 3]>) {
+    let rings = ((faces as f32 / 2.0).sqrt().round() as usize).max(3);
+    let segments = rings;
+    let mut positions = Vec::new();
+    for r in 0..=rings {
+        let theta = std::f32::consts::PI * r as f32 / rings as f32;
+        for s in 0..=segments {
+            let phi = std::f32::consts::TAU * s as f32 / segments as f32;
+            positions.push([
+                0.5 * theta.sin() * phi.cos(),
+                0.5 * theta.cos(),
+                0.5 * theta.sin() * phi.sin(),
+            ]);
+        }
+    }
+    let row = segments as u32 + 1;
+    let mut triangles = Vec::new();
+    for r in 0..rings as u32 {
+        for s in 0..segments as u32 {
+            let (a, b) = (r * row + s, (r + 1) * row + s);
+            triangles.push([a, b, a + 1]);
+            triangles.push([a + 1, b, b + 1]);
+        }
+    }
+    (positions, triangles)
+}
+
+#[cfg(not(target_arch = "wasm32"))]
+fn wait(gpu: &Gpu) -> Result<(), GpuError> {
+    gpu.device
+        .poll(wgpu::PollType::Wait {
+            submission_index: None,
+            timeout: None,
+        })
+        .map(|_| ())
+        .map_err(|e| GpuError::Failed(e.to_string()))
+}
+
+/// Milliseconds of `record` submitted and waited for: (first run, median of `runs` after it).
+/// The first run includes shader compilation, so it is reported apart.
+#[cfg(not(target_arch = "wasm32"))]
+fn time_ms(
+    gpu: &Gpu,
+    runs: usize,
+    mut record: impl FnMut(&mut wgpu::CommandEncoder) -> Result<(), GpuError>,
+) -> Result<(f64, f64), GpuError> {
+    let mut times = Vec::new();
+    for _ in 0..=runs {
+        let start = std::time::Instant::now();
+        let mut encoder = gpu.encoder();
+        record(&mut encoder)?;
+        gpu.submit(encoder);
+        wait(gpu)?;
+        times.push(start.elapsed().as_secs_f64() * 1e3);
+    }
+    let first = times.remove(0);
+    times.sort_by(f64::total_cmp);
+    Ok((first, times[times.len() / 2]))
+}
+
+/// Timings (milliseconds unless the name says otherwise) of rasterize forward, interpolate
+/// forward and backward (with rasterize backward) and wgpu's raster pipeline doing the same
+/// visibility pass, for a ~20K-face sphere in 8 views at 256^2 and 512^2, plus rasterize
+/// forward at 5K and 80K faces for the scaling. Medians of 5 runs after a warm-up run.
+#[cfg(not(target_arch = "wasm32"))]
+pub fn bench_raster(gpu: &Gpu) -> Vec<(String, f64)> {
+    let mut out = Vec::new();
+    for (faces, side) in [(20_000, 256), (20_000, 512), (5_000, 256), (80_000, 256)] {
+        let full = faces == 20_000;
+        if let Err(e) = bench_case(gpu, faces, side, full, &mut out) {
+            out.push((format!("error {faces} faces {side}^2: {e}"), f64::NAN));
+        }
+    }
+    out
+}
+
+#[cfg(not(target_arch = "wasm32"))]
+fn bench_case(
+    gpu: &Gpu,
+    faces: usize,
+    side: u32,
+    full: bool,
+    out: &mut Vec<(String, f64)>,
+) -> Result<(), GpuError> {
+    use crate::render::camera::{matrices_f32, transform_forward, CameraRig};
+    use crate::render::{interpolate, rasterize};
+    const RUNS: usize = 5;
+    const ATTRIBUTES: u32 = 3;
+    let (positions, triangles) = sphere(faces);
+    let rig = CameraRig::default();
+    let mats = rig.view_projections(glam::Mat4::IDENTITY);
+    let shape = RasterShape {
+        views: mats.len() as u32,
+        vertices: positions.len() as u32,
+        triangles: triangles.len() as u32,
+        width: side,
+        height: side,
+    };
+    let tag = format!(
+        "{}K faces, {} views at {side}^2",
+        triangles.len() / 1000,
+        shape.views
+    );
+    let positions_gpu = gpu.storage("positions", &positions)?;
+    let triangles_gpu = gpu.storage("triangles", &triangles)?;
+    let matrices_gpu = gpu.storage("matrices", &matrices_f32(&mats))?;
+    let clip = gpu.storage_zeroed("clip", shape.views as u64 * shape.vertices as u64 * 16)?;
+    let mut encoder = gpu.encoder();
+    transform_forward(
+        gpu,
+        &mut encoder,
+        &matrices_gpu,
+        &positions_gpu,
+        &clip,
+        shape.views,
+        shape.vertices,
+    )?;
+    gpu.submit(encoder);
+
+    let raster = rasterize::Raster::new(gpu, shape)?;
+    let (first, ms) = time_ms(gpu, RUNS, |e| {
+        rasterize::rasterize_forward_into(gpu, e, &clip, &triangles_gpu, &raster)
+    })?;
+    out.push((format!("rasterize forward, {tag}"), ms));
+    if !full {
+        return Ok(());
+    }
+    out.push((format!("rasterize forward first run (compile), {tag}"), first));
+
+    let pipeline = RasterPipeline::new(gpu);
+    let targets = pipeline.targets(gpu, shape)?;
+    let (_, hw) = time_ms(gpu, RUNS, |e| {
+        pipeline.draw(gpu, e, &clip, &triangles_gpu, &targets);
+        Ok(())
+    })?;
+    out.push((format!("wgpu raster pipeline visibility, {tag}"), hw));
+    out.push((
+        format!("rasterize forward / raster pipeline (ratio), {tag}"),
+        ms / hw,
+    ));
+
+    let attr: Vec<f32> = (0..positions.len() * ATTRIBUTES as usize)
+        .map(|i| (i % 7) as f32 * 0.1)
+        .collect();
+    let attr_gpu = gpu.storage("attributes", &attr)?;
+    let (_, ms) = time_ms(gpu, RUNS, |e| {
+        interpolate::interpolate_forward(gpu, e, &attr_gpu, &triangles_gpu, &raster.rast, shape, ATTRIBUTES)
+            .map(|_| ())
+    })?;
+    out.push((format!("interpolate forward A=3, {tag}"), ms));
+    let dout = gpu.storage_zeroed("dout", shape.pixels() * ATTRIBUTES as u64 * 4)?;
+    let (_, ms) = time_ms(gpu, RUNS, |e| {
+        let g = interpolate::interpolate_backward(
+            gpu,
+            e,
+            &attr_gpu,
+            &triangles_gpu,
+            &raster.rast,
+            &dout,
+            shape,
+            ATTRIBUTES,
+        )?;
+        rasterize::rasterize_backward(gpu, e, &clip, &triangles_gpu, &raster.rast, &g.drast, shape)
+            .map(|_| ())
+    })?;
+    out.push((
+        format!("interpolate backward + rasterize backward A=3, {tag}"),
+        ms,
+    ));
+    Ok(())
+}
