@@ -4,7 +4,7 @@
 mod common;
 mod raster_common;
 
-use raster_common::{load, random_mesh, scene, Rng, Scene};
+use raster_common::{load, random_mesh, scene, scene_with_model, Rng, Scene};
 use stylenet::gpu::Gpu;
 use stylenet::reference;
 use stylenet::render::bench::{read_ids_blocking, RasterPipeline};
@@ -69,6 +69,65 @@ fn rasterize_forward_matches_reference() {
         }
     }
     gpu.take_errors().unwrap();
+}
+
+/// Triangles reaching behind the camera, past the near plane and out of the guard band are
+/// culled the same way on both sides.
+#[test]
+fn rasterize_forward_culling_matches_reference() {
+    let gpu = common::gpu();
+    let mesh = random_mesh(&mut Rng(5), 3000);
+    let s = scene_with_model(
+        &gpu,
+        &mesh,
+        &CameraRig::default(),
+        128,
+        96,
+        glam::Mat4::from_scale(glam::Vec3::splat(5.0)),
+    );
+    let culled = (0..s.shape.views as usize)
+        .flat_map(|v| s.triangles.iter().map(move |t| (v, t)))
+        .filter(|(v, t)| {
+            t.iter().any(|&i| {
+                let [x, y, z, w] = s.clip[v * s.shape.vertices as usize + i as usize];
+                !(w > 0.0 && z >= 0.0 && z <= w && x.abs() <= 2.0 * w && y.abs() <= 2.0 * w)
+            })
+        })
+        .count();
+    eprintln!(
+        "{culled} of {} view-triangles culled",
+        s.shape.views * s.shape.triangles
+    );
+    assert!(culled > 1000, "the scene must exercise culling");
+    check_forward("culling", &gpu, &s);
+    gpu.take_errors().unwrap();
+}
+
+#[test]
+fn kernels_declare_their_workgroup_size() {
+    use stylenet::render::{camera, fixed_point, interpolate};
+    for k in [
+        &rasterize::RASTERIZE,
+        &interpolate::INTERPOLATE,
+        &camera::CAMERA,
+        &fixed_point::FIXED_POINT,
+    ] {
+        let sizes: Vec<&str> = k
+            .source
+            .split("@workgroup_size(")
+            .skip(1)
+            .map(|r| &r[..r.find(')').unwrap()])
+            .collect();
+        assert!(!sizes.is_empty(), "{}", k.name);
+        for size in sizes {
+            assert_eq!(
+                size.trim().parse::<u32>().ok(),
+                Some(k.workgroup_size),
+                "{}",
+                k.name
+            );
+        }
+    }
 }
 
 #[test]

@@ -91,6 +91,12 @@ impl RasterShape {
                 self.views, self.width, self.height, self.triangles
             )));
         }
+        if self.triangles >= 1 << 24 {
+            return Err(GpuError::Limit(format!(
+                "{} triangles: ids are stored in an f32 channel, exact below 2^24",
+                self.triangles
+            )));
+        }
         Ok(())
     }
 

@@ -66,9 +66,19 @@ pub struct Scene {
 }
 
 pub fn scene(gpu: &Gpu, mesh: &Mesh, rig: &CameraRig, width: u32, height: u32) -> Scene {
+    scene_with_model(gpu, mesh, rig, width, height, normalize_transform(mesh))
+}
+
+pub fn scene_with_model(
+    gpu: &Gpu,
+    mesh: &Mesh,
+    rig: &CameraRig,
+    width: u32,
+    height: u32,
+    model: Mat4,
+) -> Scene {
     let mut rig = rig.clone();
     rig.aspect = width as f32 / height as f32;
-    let model: Mat4 = normalize_transform(mesh);
     let mats = rig.view_projections(model);
     let clip = reference::camera::transform_forward(&mats, &mesh.positions);
     let shape = RasterShape {
