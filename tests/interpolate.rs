@@ -41,6 +41,7 @@ fn gpu_run(gpu: &Gpu, s: &Scene, attr: &[f32], dout: &[f32], ddepth: &[f32]) -> 
         &dout_gpu,
         s.shape,
         A,
+        interpolate::ATTR_GRAD_SCALE,
     )
     .unwrap();
     gpu.submit(enc);
@@ -59,6 +60,7 @@ fn gpu_run(gpu: &Gpu, s: &Scene, attr: &[f32], dout: &[f32], ddepth: &[f32]) -> 
         &r.rast,
         &drast_gpu,
         s.shape,
+        rasterize::CLIP_GRAD_SCALE,
     )
     .unwrap();
     gpu.submit(enc);

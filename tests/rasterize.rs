@@ -175,6 +175,7 @@ fn rasterize_backward_matches_reference() {
             &rast_gpu,
             &drast_gpu,
             s.shape,
+            rasterize::CLIP_GRAD_SCALE,
         )
         .unwrap();
         gpu.submit(enc);

@@ -395,9 +395,20 @@ fn bench_case(
             &dout,
             shape,
             ATTRIBUTES,
+            interpolate::ATTR_GRAD_SCALE,
         )?;
-        rasterize::rasterize_backward(gpu, e, &clip, &triangles_gpu, &raster.rast, &g.drast, shape)
-            .map(|_| ())
+        let scale = rasterize::CLIP_GRAD_SCALE;
+        rasterize::rasterize_backward(
+            gpu,
+            e,
+            &clip,
+            &triangles_gpu,
+            &raster.rast,
+            &g.drast,
+            shape,
+            scale,
+        )
+        .map(|_| ())
     })?;
     out.push((
         format!("interpolate backward + rasterize backward A=3, {tag}"),

@@ -4,14 +4,15 @@
 //!
 //! Contract: `out[v, y, x] = u * a[i0] + v * a[i1] + (1 - u - v) * a[i2]` for the triangle
 //! (i0, i1, i2) covering the pixel, zeros where none does. The attributes are shared by all
-//! views. Attribute gradients are summed in fixed point (ATTR_GRAD_SCALE): exact and
+//! views. Attribute gradients are summed in fixed point (`grad_scale`, default ATTR_GRAD_SCALE): exact and
 //! independent of scheduling, so two runs give identical bits.
 
 use crate::gpu::{Gpu, GpuError, Kernel};
 use crate::render::fixed_point;
 use crate::render::rasterize::RasterShape;
 
-/// Fixed-point scale of attribute gradients: resolution 2^-16, range +-2^15 per element.
+/// Default fixed-point scale of attribute gradients: resolution 2^-16, range +-2^15 per
+/// element, right for per-pixel gradients of order 1 (sum-reduced losses).
 pub const ATTR_GRAD_SCALE: f32 = 65536.0;
 
 pub const INTERPOLATE: Kernel = crate::kernel!("render/interpolate", 64);
@@ -37,8 +38,9 @@ pub struct InterpolateParams {
     pub _pad: u32,
 }
 
-fn params(shape: RasterShape, attributes: u32) -> Result<InterpolateParams, GpuError> {
+fn params(shape: RasterShape, attributes: u32, grad_scale: f32) -> Result<InterpolateParams, GpuError> {
     shape.validate()?;
+    crate::render::rasterize::check_scale(grad_scale)?;
     if attributes == 0 || shape.pixels() * attributes as u64 > u32::MAX as u64 {
         return Err(GpuError::Limit(format!(
             "{attributes} attributes per pixel over {} pixels: need 1.. and 32-bit indexing",
@@ -52,7 +54,7 @@ fn params(shape: RasterShape, attributes: u32) -> Result<InterpolateParams, GpuE
         width: shape.width,
         height: shape.height,
         attributes,
-        grad_scale: ATTR_GRAD_SCALE,
+        grad_scale,
         _pad: 0,
     })
 }
@@ -67,7 +69,7 @@ pub fn interpolate_forward(
     shape: RasterShape,
     attribute_count: u32,
 ) -> Result<wgpu::Buffer, GpuError> {
-    let p = params(shape, attribute_count)?;
+    let p = params(shape, attribute_count, ATTR_GRAD_SCALE)?;
     let out = gpu.storage_zeroed("interpolated", shape.pixels() * attribute_count as u64 * 4)?;
     let params = gpu.uniform("interpolate params", &p);
     gpu.dispatch(
@@ -98,8 +100,9 @@ pub fn interpolate_backward(
     dout: &wgpu::Buffer,       // [V, H, W, A]
     shape: RasterShape,
     attribute_count: u32,
+    grad_scale: f32,
 ) -> Result<InterpolateGradients, GpuError> {
-    let p = params(shape, attribute_count)?;
+    let p = params(shape, attribute_count, grad_scale)?;
     let count = shape.vertices as u64 * attribute_count as u64;
     let fixed = fixed_point::accumulator(gpu, "dattributes fixed", count)?; // [N, A] i32
     let drast = gpu.storage_zeroed("drast", shape.pixels() * 16)?;
@@ -112,6 +115,6 @@ pub fn interpolate_backward(
         shape.pixels() as u32,
     );
     let dattributes =
-        fixed_point::fixed_to_float(gpu, encoder, &fixed, count as u32, ATTR_GRAD_SCALE, "dattributes")?;
+        fixed_point::fixed_to_float(gpu, encoder, &fixed, count as u32, grad_scale, "dattributes")?;
     Ok(InterpolateGradients { dattributes, drast })
 }

@@ -29,7 +29,8 @@
 //!
 //! `rasterize_backward` maps d(loss)/d(u, v, z/w) per pixel to d(loss)/d(clip) [V, N, 4]
 //! through the winners' barycentrics (coverage is piecewise constant; its gradient belongs to
-//! antialias). Sums are fixed point (CLIP_GRAD_SCALE), exact and order-independent.
+//! antialias). Sums are fixed point (`grad_scale`, default CLIP_GRAD_SCALE), exact and
+//! order-independent.
 
 use crate::gpu::{Gpu, GpuError, Kernel};
 use crate::render::fixed_point;
@@ -38,7 +39,9 @@ use crate::render::fixed_point;
 pub const SUBPIXEL_BITS: i32 = 8;
 /// Largest image side: 2 x 1024 x 2^8 = 2^19, the operand bound of the exact edge functions.
 pub const MAX_SIDE: u32 = 1024;
-/// Fixed-point scale of clip-position gradients: resolution 2^-12, range +-2^19 per element.
+/// Default fixed-point scale of clip-position gradients: resolution 2^-12, range +-2^19 per
+/// element, right for per-pixel gradients of order 1 (sum-reduced losses). With mean-reduced
+/// losses raise it (or scale the loss), or small gradients round to zero.
 pub const CLIP_GRAD_SCALE: f32 = 4096.0;
 
 pub const RASTERIZE: Kernel = crate::kernel!("render/rasterize", 64);
@@ -189,12 +192,14 @@ pub fn rasterize_backward(
     rast: &wgpu::Buffer,      // [V, H, W, 4] from rasterize_forward
     drast: &wgpu::Buffer,     // [V, H, W, 4] (d u, d v, d z/w, ignored)
     shape: RasterShape,
+    grad_scale: f32,
 ) -> Result<wgpu::Buffer, GpuError> {
     shape.validate()?;
+    check_scale(grad_scale)?;
     let count = shape.views as u64 * shape.vertices as u64 * 4;
     let fixed = fixed_point::accumulator(gpu, "dclip fixed", count)?; // [V, N, 4] i32
     if shape.vertices > 0 && shape.triangles > 0 {
-        let params = gpu.uniform("raster params", &shape.params(CLIP_GRAD_SCALE));
+        let params = gpu.uniform("raster params", &shape.params(grad_scale));
         gpu.dispatch(
             encoder,
             &RASTERIZE,
@@ -203,5 +208,16 @@ pub fn rasterize_backward(
             shape.pixels() as u32,
         );
     }
-    fixed_point::fixed_to_float(gpu, encoder, &fixed, count as u32, CLIP_GRAD_SCALE, "dclip")
+    fixed_point::fixed_to_float(gpu, encoder, &fixed, count as u32, grad_scale, "dclip")
+}
+
+/// A fixed-point scale must be a positive finite number.
+pub fn check_scale(grad_scale: f32) -> Result<(), GpuError> {
+    if grad_scale.is_finite() && grad_scale > 0.0 {
+        Ok(())
+    } else {
+        Err(GpuError::Limit(format!(
+            "gradient scale {grad_scale} must be positive and finite"
+        )))
+    }
 }
