@@ -2,3 +2,4 @@
 pub mod camera;
 pub mod interpolate;
 pub mod rasterize;
+pub mod texture;

@@ -5,3 +5,4 @@ pub mod camera;
 pub mod fixed_point;
 pub mod interpolate;
 pub mod rasterize;
+pub mod texture;
