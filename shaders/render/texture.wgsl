@@ -110,10 +110,14 @@ fn texture_backward(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_
         let h = tex[t.t11 + k];
         d.x += g * ((1.0 - fy) * (b - a) + fy * (h - e));
         d.y += g * (mix(e, h, fx) - mix(a, b, fx));
-        add_fixed(t.t00 + k, g * (1.0 - fx) * (1.0 - fy));
-        add_fixed(t.t10 + k, g * fx * (1.0 - fy));
-        add_fixed(t.t01 + k, g * (1.0 - fx) * fy);
-        add_fixed(t.t11 + k, g * fx * fy);
+        // Masked losses leave most pixels (the background, all at one uv) with zero gradient:
+        // skipping them keeps every such pixel from contending for the same four texels.
+        if (g != 0.0) {
+            add_fixed(t.t00 + k, g * (1.0 - fx) * (1.0 - fy));
+            add_fixed(t.t10 + k, g * fx * (1.0 - fy));
+            add_fixed(t.t01 + k, g * (1.0 - fx) * fy);
+            add_fixed(t.t11 + k, g * fx * fy);
+        }
     }
     duv[p] = d * vec2<f32>(f32(params.width), f32(params.height));
 }

@@ -297,7 +297,7 @@ fn time_ms(
 /// Timings (milliseconds unless the name says otherwise) of rasterize forward, interpolate
 /// forward and backward (with rasterize backward) and wgpu's raster pipeline doing the same
 /// visibility pass, for a ~20K-face sphere in 8 views at 256^2 and 512^2, plus rasterize
-/// forward at 5K and 80K faces for the scaling. Medians of 5 runs after a warm-up run.
+/// forward at 5K and 80K faces for the scaling, and texture forward/backward of a 512^2 texture. Medians of 5 runs after a warm-up run.
 #[cfg(not(target_arch = "wasm32"))]
 pub fn bench_raster(gpu: &Gpu) -> Vec<(String, f64)> {
     let mut out = Vec::new();
@@ -384,7 +384,14 @@ fn bench_case(
             .map(|_| ())
     })?;
     out.push((format!("interpolate forward A=3, {tag}"), ms));
-    let dout = gpu.storage_zeroed("dout", shape.pixels() * ATTRIBUTES as u64 * 4)?;
+    // Gradients as a masked loss gives them: non-zero on covered pixels only.
+    let rast: Vec<[f32; 4]> = gpu.read_blocking(&raster.rast)?;
+    let masked = |channels: usize| -> Vec<f32> {
+        rast.iter()
+            .flat_map(|r| std::iter::repeat_n(if r[3] > 0.0 { 0.5 } else { 0.0 }, channels))
+            .collect()
+    };
+    let dout = gpu.storage("dout", &masked(ATTRIBUTES as usize))?;
     let (_, ms) = time_ms(gpu, RUNS, |e| {
         let g = interpolate::interpolate_backward(
             gpu,
@@ -414,5 +421,40 @@ fn bench_case(
         format!("interpolate backward + rasterize backward A=3, {tag}"),
         ms,
     ));
+    // Texture: a 512^2 RGBA texture sampled at the interpolated UVs (the attributes above).
+    use crate::render::texture::{texture_backward, texture_forward, TextureShape, TEXTURE_GRAD_SCALE};
+    let sphere_uvs: Vec<f32> = (0..positions.len() * 2)
+        .map(|i| (i % 101) as f32 / 101.0)
+        .collect();
+    let uv_attributes = gpu.storage("uv attributes", &sphere_uvs)?;
+    let mut encoder = gpu.encoder();
+    let uv = interpolate::interpolate_forward(
+        gpu,
+        &mut encoder,
+        &uv_attributes,
+        &triangles_gpu,
+        &raster.rast,
+        shape,
+        2,
+    )?;
+    gpu.submit(encoder);
+    let texture = gpu.storage_zeroed("texture", 512 * 512 * 4 * 4)?;
+    let ts = TextureShape {
+        pixels: shape.pixels() as u32,
+        width: 512,
+        height: 512,
+        channels: 4,
+        wrap_s: crate::mesh::Wrap::Repeat,
+        wrap_t: crate::mesh::Wrap::Repeat,
+    };
+    let (_, ms) = time_ms(gpu, RUNS, |e| {
+        texture_forward(gpu, e, &texture, &uv, ts).map(|_| ())
+    })?;
+    out.push((format!("texture forward 512^2 RGBA, {tag}"), ms));
+    let dtex_out = gpu.storage("dout", &masked(4))?;
+    let (_, ms) = time_ms(gpu, RUNS, |e| {
+        texture_backward(gpu, e, &texture, &uv, &dtex_out, ts, TEXTURE_GRAD_SCALE).map(|_| ())
+    })?;
+    out.push((format!("texture backward 512^2 RGBA, {tag}"), ms));
     Ok(())
 }
