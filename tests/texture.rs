@@ -89,6 +89,50 @@ fn texture_forward_backward_matches_reference() {
 }
 
 #[test]
+fn texture_forward_variants_match_reference() {
+    use stylenet::render::texture::TextureVariant;
+    let gpu = common::gpu();
+    let mut rng = Rng(8);
+    let (w, h) = (17u32, 6u32);
+    let tex: Vec<f32> = (0..w * h * 4).map(|_| rng.range(0.0, 1.0)).collect();
+    let uv: Vec<[f32; 2]> = (0..5000)
+        .map(|_| [rng.range(-1.5, 2.5), rng.range(-1.5, 2.5)])
+        .collect();
+    let tex_gpu = gpu.storage("texture", &tex).unwrap();
+    let uv_gpu = gpu.storage("uv", &uv).unwrap();
+    for ws in MODES {
+        let s = TextureShape {
+            pixels: uv.len() as u32,
+            width: w,
+            height: h,
+            channels: 4,
+            wrap_s: ws,
+            wrap_t: Wrap::ClampToEdge,
+        };
+        let want = reference::texture::texture_forward(&tex, &uv, s);
+        for variant in [TextureVariant::Scalar, TextureVariant::Rgba] {
+            let mut enc = gpu.encoder();
+            let out =
+                texture::texture_forward_variant(&gpu, &mut enc, &tex_gpu, &uv_gpu, s, variant).unwrap();
+            gpu.submit(enc);
+            let got: Vec<f32> = gpu.read_blocking(&out).unwrap();
+            let e = max_diff(&got, &want);
+            assert!(e < 1e-5, "{variant:?} {ws:?}: {e}");
+        }
+    }
+    let s3 = TextureShape {
+        channels: 3,
+        ..shape(10, Wrap::Repeat, Wrap::Repeat)
+    };
+    let mut enc = gpu.encoder();
+    assert!(
+        texture::texture_forward_variant(&gpu, &mut enc, &tex_gpu, &uv_gpu, s3, TextureVariant::Rgba)
+            .is_err()
+    );
+    gpu.take_errors().unwrap();
+}
+
+#[test]
 fn texture_backward_two_runs_identical() {
     let gpu = common::gpu();
     let (tex, uv, dout) = inputs(&mut Rng(3), 20000);
@@ -207,5 +251,5 @@ fn texture_params_size_matches_wgsl() {
     let body = &src[start..start + src[start..].find('}').unwrap()];
     assert_eq!(body.lines().filter(|l| l.contains(':')).count() * 4, 32);
     let k = &texture::TEXTURE;
-    assert!(k.source.matches("@workgroup_size(64)").count() == 2 && k.workgroup_size == 64);
+    assert!(k.source.matches("@workgroup_size(64)").count() == 3 && k.workgroup_size == 64);
 }

@@ -4,6 +4,8 @@
 // Bindings, texture_forward:
 //   0 params (uniform TextureParams), 1 texture [Ht, Wt, C] f32 (read), 2 uv [P, 2] (read),
 //   3 out [P, C] (write)
+// texture_forward_rgba: the same for C = 4 with one vec4 load per tap (on lavapipe each load is
+//   a per-lane loop, so 4 loads instead of 16 matter): 1 texture [Ht, Wt, 4] as vec4, 3 out [P, 4]
 // Bindings, texture_backward (0-2 as above):
 //   3 dout [P, C] (read), 4 dtexture [Ht, Wt, C] atomic i32 fixed point scaled by
 //   params.grad_scale (accumulated), 5 duv [P, 2] (write)
@@ -25,6 +27,9 @@ const WG: u32 = 64u;
 @group(0) @binding(1) var<storage, read> tex: array<f32>;                   // [Ht, Wt, C]
 @group(0) @binding(2) var<storage, read> uv: array<vec2<f32>>;              // [P, 2]
 @group(0) @binding(3) var<storage, read_write> out: array<f32>;             // [P, C]
+
+@group(0) @binding(1) var<storage, read> tex4: array<vec4<f32>>;           // [Ht, Wt, 4]
+@group(0) @binding(3) var<storage, read_write> out4: array<vec4<f32>>;      // [P, 4]
 
 @group(0) @binding(3) var<storage, read> dout: array<f32>;                  // [P, C]
 @group(0) @binding(4) var<storage, read_write> dtex: array<atomic<i32>>;    // [Ht, Wt, C]
@@ -79,6 +84,21 @@ fn texture_forward(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_w
         }
         out[p * c + k] = value;
     }
+}
+
+@compute @workgroup_size(64)
+fn texture_forward_rgba(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
+    let p = gid.x + gid.y * nwg.x * WG;
+    if (p >= params.pixels) { return; }
+    let t = taps(uv[p]);
+    if (!t.ok) {
+        out4[p] = vec4<f32>(0.0);
+        return;
+    }
+    // Offsets from taps() count scalars; C = 4 makes them multiples of 4.
+    let top = mix(tex4[t.t00 / 4u], tex4[t.t10 / 4u], t.f.x);
+    let bottom = mix(tex4[t.t01 / 4u], tex4[t.t11 / 4u], t.f.x);
+    out4[p] = mix(top, bottom, t.f.y);
 }
 
 fn add_fixed(slot: u32, g: f32) {

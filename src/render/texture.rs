@@ -89,7 +89,16 @@ impl TextureShape {
     }
 }
 
-/// Records the sampling; returns the new [P, C] buffer.
+/// Kernel variants of `texture_forward`, all tested against the same reference.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum TextureVariant {
+    /// Any channel count, one scalar load per channel and tap.
+    Scalar,
+    /// C = 4 only: one vec4 load per tap (measurably faster on lavapipe, where loads dominate).
+    Rgba,
+}
+
+/// Records the sampling; returns the new [P, C] buffer. Picks the RGBA variant for C = 4.
 pub fn texture_forward(
     gpu: &Gpu,
     encoder: &mut wgpu::CommandEncoder,
@@ -97,7 +106,34 @@ pub fn texture_forward(
     uv: &wgpu::Buffer,      // [P, 2]
     shape: TextureShape,
 ) -> Result<wgpu::Buffer, GpuError> {
+    let variant = if shape.channels == 4 {
+        TextureVariant::Rgba
+    } else {
+        TextureVariant::Scalar
+    };
+    texture_forward_variant(gpu, encoder, texture, uv, shape, variant)
+}
+
+/// `texture_forward` with the kernel variant chosen by the caller (tests force each one).
+pub fn texture_forward_variant(
+    gpu: &Gpu,
+    encoder: &mut wgpu::CommandEncoder,
+    texture: &wgpu::Buffer, // [Ht, Wt, C]
+    uv: &wgpu::Buffer,      // [P, 2]
+    shape: TextureShape,
+    variant: TextureVariant,
+) -> Result<wgpu::Buffer, GpuError> {
     shape.validate()?;
+    if variant == TextureVariant::Rgba && shape.channels != 4 {
+        return Err(GpuError::Limit(format!(
+            "the RGBA texture kernel needs 4 channels, not {}",
+            shape.channels
+        )));
+    }
+    let entry = match variant {
+        TextureVariant::Scalar => "texture_forward",
+        TextureVariant::Rgba => "texture_forward_rgba",
+    };
     let out = gpu.storage_zeroed("textured", shape.pixels as u64 * shape.channels as u64 * 4)?;
     let params = gpu.uniform("texture params", &shape.params(TEXTURE_GRAD_SCALE));
     gpu.dispatch(
