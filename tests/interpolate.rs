@@ -75,7 +75,8 @@ fn max_diff(a: &[f32], b: &[f32]) -> f32 {
     a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0.0, f32::max)
 }
 
-fn check(name: &str, gpu: &Gpu, s: &Scene, rng: &mut Rng) {
+/// Checks the forward output (`backward` false) or the gradients (`backward` true).
+fn check(name: &str, gpu: &Gpu, s: &Scene, rng: &mut Rng, backward: bool) {
     let attr = attributes(rng, s.shape.vertices as usize);
     let px = s.shape.pixels() as usize;
     let dout: Vec<f32> = (0..px * A as usize).map(|_| rng.range(-1.0, 1.0)).collect();
@@ -90,21 +91,45 @@ fn check(name: &str, gpu: &Gpu, s: &Scene, rng: &mut Rng) {
     let scale = dclip.iter().flatten().fold(0.0f32, |m, x| m.max(x.abs()));
     let e_clip = max_diff(got.dclip.as_flattened(), dclip.as_flattened());
     eprintln!("{name}: forward {e_out:e}, dattributes {e_attr:e}, dclip {e_clip:e} (max |dclip| {scale:e})");
-    assert!(e_out < 1e-4, "{name}: forward diff {e_out}");
-    assert!(e_attr < 1e-3, "{name}: dattributes diff {e_attr}");
-    assert!(e_clip <= 1e-3 * scale + 1e-2, "{name}: dclip diff {e_clip}");
+    if backward {
+        assert!(e_attr < 1e-3, "{name}: dattributes diff {e_attr}");
+        assert!(e_clip <= 1e-3 * scale + 1e-2, "{name}: dclip diff {e_clip}");
+    } else {
+        assert!(e_out < 1e-4, "{name}: forward diff {e_out}");
+    }
 }
 
 #[test]
-fn interpolate_forward_backward_matches_reference() {
+fn interpolate_forward_matches_reference() {
+    run_checks(false);
+}
+
+#[test]
+fn interpolate_backward_matches_reference() {
+    run_checks(true);
+}
+
+fn run_checks(backward: bool) {
     let gpu = common::gpu();
     let mut rng = Rng(1234);
     let rig = CameraRig::default();
     let mesh = random_mesh(&mut rng, 1500);
-    check("random", &gpu, &scene(&gpu, &mesh, &rig, 96, 64), &mut rng);
+    check(
+        "random",
+        &gpu,
+        &scene(&gpu, &mesh, &rig, 96, 64),
+        &mut rng,
+        backward,
+    );
     for name in ["Fox.glb", "Duck/Duck.gltf"] {
         if let Some(mesh) = load(name) {
-            check(name, &gpu, &scene(&gpu, &mesh, &rig, 128, 128), &mut rng);
+            check(
+                name,
+                &gpu,
+                &scene(&gpu, &mesh, &rig, 128, 128),
+                &mut rng,
+                backward,
+            );
         }
     }
     gpu.take_errors().unwrap();

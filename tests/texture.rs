@@ -63,7 +63,17 @@ fn inputs(rng: &mut Rng, pixels: usize) -> (Vec<f32>, Vec<[f32; 2]>, Vec<f32>) {
 }
 
 #[test]
-fn texture_forward_backward_matches_reference() {
+fn texture_forward_matches_reference() {
+    texture_checks(false);
+}
+
+#[test]
+fn texture_backward_matches_reference() {
+    texture_checks(true);
+}
+
+/// Every wrap-mode pair; the forward output (`backward` false) or the gradients.
+fn texture_checks(backward: bool) {
     let gpu = common::gpu();
     let mut rng = Rng(77);
     for ws in MODES {
@@ -82,7 +92,11 @@ fn texture_forward_backward_matches_reference() {
                 "{ws:?}/{wt:?}: forward {:e}, dtexture {:e}, duv {:e}",
                 e[0], e[1], e[2]
             );
-            assert!(e[0] < 1e-5 && e[1] < 1e-3 && e[2] < 1e-3, "{ws:?}/{wt:?}: {e:?}");
+            if backward {
+                assert!(e[1] < 1e-3 && e[2] < 1e-3, "{ws:?}/{wt:?}: {e:?}");
+            } else {
+                assert!(e[0] < 1e-5, "{ws:?}/{wt:?}: {e:?}");
+            }
         }
     }
     gpu.take_errors().unwrap();
