@@ -35,13 +35,23 @@ const WG: u32 = 64u;
 @group(0) @binding(4) var<storage, read_write> dtex: array<atomic<i32>>;    // [Ht, Wt, C]
 @group(0) @binding(5) var<storage, read_write> duv: array<vec2<f32>>;       // [P, 2]
 
+// i mod n in [0, n) without integer division, which CPU backends cannot vectorize (measured on
+// lavapipe: the RGBA forward ran about 2x faster without `%`). |i| < 2^24 (taps() bounds it), so
+// the conversions are exact and the rounded quotient is off by at most one, which the selects fix.
+fn modulo(i: i32, n: i32) -> i32 {
+    let q = i32(floor(f32(i) / f32(n)));
+    let m = i - q * n;
+    let r = select(m, m + n, m < 0);
+    return select(r, r - n, r >= n);
+}
+
 fn wrap(i: i32, n: i32, mode: u32) -> i32 {
     if (mode == 2u) { return clamp(i, 0, n - 1); }
     if (mode == 1u) {
-        let m = ((i % (2 * n)) + 2 * n) % (2 * n);
+        let m = modulo(i, 2 * n);
         return select(m, 2 * n - 1 - m, m >= n);
     }
-    return ((i % n) + n) % n;
+    return modulo(i, n);
 }
 
 // The four texel offsets (row-major, times channels) and the fractions.

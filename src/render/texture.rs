@@ -139,7 +139,7 @@ pub fn texture_forward_variant(
     gpu.dispatch(
         encoder,
         &TEXTURE,
-        "texture_forward",
+        entry,
         &[&params, texture, uv, &out],
         shape.pixels,
     );
