@@ -109,8 +109,12 @@ fn texture_forward_variants_match_reference() {
     let mut rng = Rng(8);
     let (w, h) = (17u32, 6u32);
     let tex: Vec<f32> = (0..w * h * 4).map(|_| rng.range(0.0, 1.0)).collect();
+    // Near the unit square and far from it (the wrap arithmetic must stay exact).
     let uv: Vec<[f32; 2]> = (0..5000)
-        .map(|_| [rng.range(-1.5, 2.5), rng.range(-1.5, 2.5)])
+        .map(|i| {
+            let r = if i % 2 == 0 { 2.0 } else { 4000.0 };
+            [rng.range(-r, r), rng.range(-r, r)]
+        })
         .collect();
     let tex_gpu = gpu.storage("texture", &tex).unwrap();
     let uv_gpu = gpu.storage("uv", &uv).unwrap();
