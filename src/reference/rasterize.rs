@@ -274,6 +274,7 @@ pub fn rasterize_backward(
 /// d(loss)/d(clip position of each corner) for one pixel, given d(loss)/d(u, v, z/w).
 /// The chain: clip -> q = xy/w -> a = q - r -> area_i (cross products) -> t_i = area_i/w_i ->
 /// (u, v) = (t0, t1)/sum t, and z/w = sum area_i d_i / sum area_i with d_i = z_i/w_i.
+#[allow(clippy::needless_range_loop)] // three corners, indexed in parallel arrays
 pub(crate) fn pixel_clip_gradient(c: [[f32; 4]; 3], r: [f32; 2], g: [f32; 4]) -> [[f32; 4]; 3] {
     let b = bary(c, r);
     let gb = [g[0], g[1], 0.0];

@@ -91,6 +91,7 @@ pub struct InterpolateGradients {
     pub drast: wgpu::Buffer,
 }
 
+#[allow(clippy::too_many_arguments)]
 pub fn interpolate_backward(
     gpu: &Gpu,
     encoder: &mut wgpu::CommandEncoder,

@@ -1,5 +1,6 @@
 //! Rendering: previews now; the differentiable rasterizer later.
 
+pub mod antialias;
 pub mod bench;
 pub mod camera;
 pub mod fixed_point;

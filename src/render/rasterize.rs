@@ -184,6 +184,7 @@ pub fn rasterize_forward_into(
 }
 
 /// Records d(loss)/d(u, v, z/w) [V, H, W, 4] -> d(loss)/d(clip) [V, N, 4] (new f32 buffer).
+#[allow(clippy::too_many_arguments)]
 pub fn rasterize_backward(
     gpu: &Gpu,
     encoder: &mut wgpu::CommandEncoder,
