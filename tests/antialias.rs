@@ -231,6 +231,6 @@ fn antialias_params_size_matches_wgsl() {
     assert_eq!(body.lines().filter(|l| l.contains(':')).count() * 4, 32);
     assert_eq!(
         antialias::ANTIALIAS.source.matches("@workgroup_size(64)").count(),
-        2
+        3
     );
 }

@@ -4,8 +4,10 @@
 // in the forward and none for the colour gradient.
 // Bindings, antialias_forward:
 //   0 params (uniform AntialiasParams), 1 color [V, H, W, C] (read), 2 rast [V, H, W, 4] (read),
-//   3 clip [V, N, 4] (read), 4 triangles [F, 3] u32 (read), 5 neighbors [F, 3] u32 (read),
-//   6 out [V, H, W, C] (write)
+//   3 clip [V, N, 4] (read), 4 triangles [F, 3] u32 (read), 5 silhouettes [V, F] u32 (read,
+//   from antialias_silhouettes), 6 out [V, H, W, C] (write)
+// Bindings, antialias_silhouettes: 0 params, 3 clip, 4 triangles, 9 neighbors [F, 3] u32 (read),
+//   10 silhouettes [V, F] u32 (write)
 // Bindings, antialias_backward (0-5 as above):
 //   6 dout [V, H, W, C] (read), 7 dcolor [V, H, W, C] (write),
 //   8 dclip [V, N, 4] atomic i32 fixed point scaled by params.grad_scale (accumulated)
@@ -29,12 +31,20 @@ const NO_NEIGHBOR: u32 = 0xffffffffu;
 @group(0) @binding(2) var<storage, read> rast: array<vec4<f32>>;            // [V, H, W, 4]
 @group(0) @binding(3) var<storage, read> clip: array<vec4<f32>>;            // [V, N, 4]
 @group(0) @binding(4) var<storage, read> triangles: array<u32>;             // [F, 3]
-@group(0) @binding(5) var<storage, read> neighbors: array<u32>;             // [F, 3]
+@group(0) @binding(5) var<storage, read> silhouettes: array<u32>;           // [V, F] bits, see below
 @group(0) @binding(6) var<storage, read_write> out: array<f32>;             // [V, H, W, C]
 
 @group(0) @binding(6) var<storage, read> dout: array<f32>;                  // [V, H, W, C]
 @group(0) @binding(7) var<storage, read_write> dcolor: array<f32>;          // [V, H, W, C]
 @group(0) @binding(8) var<storage, read_write> dclip: array<atomic<i32>>;   // [V, N, 4]
+
+// antialias_silhouettes, one invocation per (view, triangle): bit i set when edge i (corners i,
+// i + 1) is a silhouette in that view, bit 3 when the triangle is drawn (snapped, not culled or
+// degenerate). Classifying once per triangle instead of per pixel pair: on the 20K-face sphere
+// at 256^2 almost every pair straddles two triangles, and the per-pair classification (four
+// orientations, 24 loads) was most of the time.
+@group(0) @binding(9) var<storage, read> neighbors: array<u32>;             // [F, 3]
+@group(0) @binding(10) var<storage, read_write> silhouettes_out: array<u32>; // [V, F]
 
 // snap and edge_sign: the same arithmetic as rasterize.wgsl (orientation must agree exactly
 // with the reference, which uses the rasterizer's functions).
@@ -77,6 +87,26 @@ fn orientation(f: u32, view: u32) -> i32 {
     return edge_sign(s0.p, s1.p, s2.p);
 }
 
+@compute @workgroup_size(64)
+fn antialias_silhouettes(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
+    let i = gid.x + gid.y * nwg.x * WG;
+    if (i >= params.views * params.triangles) { return; }
+    let view = i / params.triangles;
+    let f = i % params.triangles;
+    let sign = orientation(f, view);
+    var bits = 0u;
+    if (sign != 0) {
+        bits = 8u;
+        for (var e = 0u; e < 3u; e++) {
+            let nb = neighbors[3u * f + e];
+            if (nb == NO_NEIGHBOR || orientation(nb, view) != sign) {
+                bits |= 1u << e;
+            }
+        }
+    }
+    silhouettes_out[i] = bits;
+}
+
 fn pixel_xy(c: vec4<f32>) -> vec2<f32> {
     return vec2<f32>((c.x / c.w + 1.0) * (f32(params.width) * 0.5),
                      (1.0 - c.y / c.w) * (f32(params.height) * 0.5));
@@ -116,8 +146,9 @@ fn pair(view: u32, x: u32, y: u32, axis: u32) -> Hit {
     hit.occluder = select(ib, ia, a_occludes);
     hit.other = select(ia, ib, a_occludes);
     let f = u32(select(rb.w, ra.w, a_occludes)) - 1u;
-    let sign = orientation(f, view);
-    if (sign == 0) { return hit; }
+    if (f >= params.triangles) { return hit; }
+    let bits = silhouettes[view * params.triangles + f];
+    if ((bits & 8u) == 0u) { return hit; }
     hit.dir = select(-1.0, 1.0, a_occludes);
     hit.axis = axis;
     let centre = select(vec2<f32>(f32(xb) + 0.5, f32(yb) + 0.5), vec2<f32>(f32(x) + 0.5, f32(y) + 0.5), a_occludes);
@@ -125,9 +156,7 @@ fn pair(view: u32, x: u32, y: u32, axis: u32) -> Hit {
     let j = 1u - axis;
     let n = params.vertices;
     for (var i = 0u; i < 3u; i++) {
-        let nb = neighbors[3u * f + i];
-        let silhouette = nb == NO_NEIGHBOR || orientation(nb, view) != sign;
-        if (!silhouette) { continue; }
+        if ((bits & (1u << i)) == 0u) { continue; }
         let va = triangles[3u * f + i];
         let vb = triangles[3u * f + (i + 1u) % 3u];
         let a = pixel_xy(clip[view * n + va]);

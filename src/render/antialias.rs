@@ -123,13 +123,62 @@ pub fn antialias_forward(
     let out = gpu.storage_zeroed("antialiased", shape.pixels() * channels as u64 * 4)?;
     let params = gpu.uniform("antialias params", &p);
     let i = inputs;
+    let silhouettes = silhouettes(gpu, encoder, &params, inputs, shape)?;
+    let bind = [&params, i.color, i.rast, i.clip, i.triangles, &silhouettes, &out];
     gpu.dispatch(
         encoder,
         &ANTIALIAS,
         "antialias_forward",
-        &[&params, i.color, i.rast, i.clip, i.triangles, i.neighbors, &out],
+        &bind,
         shape.pixels() as u32,
     );
+    Ok(out)
+}
+
+/// Records the per-(view, triangle) silhouette classification; returns [V, F] u32 bits.
+fn silhouettes(
+    gpu: &Gpu,
+    encoder: &mut wgpu::CommandEncoder,
+    params: &wgpu::Buffer,
+    inputs: &AntialiasInputs,
+    shape: RasterShape,
+) -> Result<wgpu::Buffer, GpuError> {
+    let work = shape.views as u64 * shape.triangles as u64;
+    let out = gpu.storage_zeroed("silhouettes", work * 4)?; // [V, F] u32
+    if work == 0 || shape.vertices == 0 {
+        return Ok(out);
+    }
+    // Its bindings are not a prefix of the file's list (0, 3, 4, 9, 10), so bound by number.
+    let entry = "antialias_silhouettes";
+    let pipeline = gpu.pipeline(&ANTIALIAS, entry);
+    let layout = pipeline.get_bind_group_layout(0);
+    let bound: [(u32, &wgpu::Buffer); 5] = [
+        (0, params),
+        (3, inputs.clip),
+        (4, inputs.triangles),
+        (9, inputs.neighbors),
+        (10, &out),
+    ];
+    let entries: Vec<wgpu::BindGroupEntry> = bound
+        .iter()
+        .map(|&(binding, buffer)| wgpu::BindGroupEntry {
+            binding,
+            resource: buffer.as_entire_binding(),
+        })
+        .collect();
+    let bind_group = gpu.device.create_bind_group(&wgpu::BindGroupDescriptor {
+        label: Some(entry),
+        layout: &layout,
+        entries: &entries,
+    });
+    let [x, y] = crate::gpu::grid_2d((work as u32).div_ceil(ANTIALIAS.workgroup_size));
+    let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor {
+        label: Some(entry),
+        timestamp_writes: None,
+    });
+    pass.set_pipeline(&pipeline);
+    pass.set_bind_group(0, &bind_group, &[]);
+    pass.dispatch_workgroups(x, y, 1);
     Ok(out)
 }
 
@@ -156,21 +205,23 @@ pub fn antialias_backward(
     let dcolor = gpu.storage_zeroed("dcolor", shape.pixels() * channels as u64 * 4)?;
     let params = gpu.uniform("antialias params", &p);
     let i = inputs;
+    let silhouettes = silhouettes(gpu, encoder, &params, inputs, shape)?;
+    let bind = [
+        &params,
+        i.color,
+        i.rast,
+        i.clip,
+        i.triangles,
+        &silhouettes,
+        dout,
+        &dcolor,
+        &fixed,
+    ];
     gpu.dispatch(
         encoder,
         &ANTIALIAS,
         "antialias_backward",
-        &[
-            &params,
-            i.color,
-            i.rast,
-            i.clip,
-            i.triangles,
-            i.neighbors,
-            dout,
-            &dcolor,
-            &fixed,
-        ],
+        &bind,
         shape.pixels() as u32,
     );
     let dclip =

@@ -297,7 +297,8 @@ fn time_ms(
 /// Timings (milliseconds unless the name says otherwise) of rasterize forward, interpolate
 /// forward and backward (with rasterize backward) and wgpu's raster pipeline doing the same
 /// visibility pass, for a ~20K-face sphere in 8 views at 256^2 and 512^2, plus rasterize
-/// forward at 5K and 80K faces for the scaling, and texture forward/backward of a 512^2 texture. Medians of 5 runs after a warm-up run.
+/// forward at 5K and 80K faces for the scaling, texture forward/backward of a 512^2 texture and
+/// antialias forward/backward. Medians of 5 runs after a warm-up run.
 #[cfg(not(target_arch = "wasm32"))]
 pub fn bench_raster(gpu: &Gpu) -> Vec<(String, f64)> {
     let mut out = Vec::new();
@@ -456,5 +457,34 @@ fn bench_case(
         texture_backward(gpu, e, &texture, &uv, &dtex_out, ts, TEXTURE_GRAD_SCALE).map(|_| ())
     })?;
     out.push((format!("texture backward 512^2 RGBA, {tag}"), ms));
+
+    // Antialias of the textured colour over the sphere's welded adjacency.
+    use crate::render::antialias::{self, AntialiasInputs, ANTIALIAS_GRAD_SCALE};
+    let mut mesh = crate::Mesh {
+        positions: positions.clone(),
+        triangles: triangles.clone(),
+        ..Default::default()
+    };
+    mesh.weld();
+    let neighbors = gpu.storage(
+        "neighbors",
+        &antialias::antialias_neighbors(&triangles, &mesh.welded),
+    )?;
+    let color = gpu.storage_zeroed("color", shape.pixels() * 16)?;
+    let inputs = AntialiasInputs {
+        color: &color,
+        rast: &raster.rast,
+        clip: &clip,
+        triangles: &triangles_gpu,
+        neighbors: &neighbors,
+    };
+    let (_, ms) = time_ms(gpu, RUNS, |e| {
+        antialias::antialias_forward(gpu, e, &inputs, shape, 4).map(|_| ())
+    })?;
+    out.push((format!("antialias forward RGBA, {tag}"), ms));
+    let (_, ms) = time_ms(gpu, RUNS, |e| {
+        antialias::antialias_backward(gpu, e, &inputs, &dtex_out, shape, 4, ANTIALIAS_GRAD_SCALE).map(|_| ())
+    })?;
+    out.push((format!("antialias backward RGBA, {tag}"), ms));
     Ok(())
 }
