@@ -130,17 +130,25 @@ fn component(v: vec2<f32>, k: u32) -> f32 {
     return select(v.x, v.y, k == 1u);
 }
 
-// The pair (x, y) and its neighbour along `axis` (see the reference's `pair`).
-fn pair(view: u32, x: u32, y: u32, axis: u32) -> Hit {
+// Pair q of pixel (x, y) (0 right, 1 left, 2 down, 3 up: the reference's order), whose first
+// pixel is A and second B along the axis (see the reference's `pair`). `own` is rast at (x, y),
+// loaded once by the caller for all four pairs; one call site keeps the inlined code small.
+fn pair(view: u32, x: u32, y: u32, q: u32, own: vec4<f32>) -> Hit {
     var hit: Hit;
     hit.ok = false;
-    let xb = select(x + 1u, x, axis == 1u);
-    let yb = select(y, y + 1u, axis == 1u);
+    let axis = q / 2u;
+    let own_first = q % 2u == 0u;
+    if (!own_first && select(x, y, axis == 1u) == 0u) { return hit; }
+    let xa = select(x, x - select(1u, 0u, axis == 1u), !own_first);
+    let ya = select(y, y - select(0u, 1u, axis == 1u), !own_first);
+    let xb = select(xa + 1u, xa, axis == 1u);
+    let yb = select(ya, ya + 1u, axis == 1u);
     if (xb >= params.width || yb >= params.height) { return hit; }
-    let ia = (view * params.height + y) * params.width + x;
+    let ia = (view * params.height + ya) * params.width + xa;
     let ib = (view * params.height + yb) * params.width + xb;
-    let ra = rast[ia];
-    let rb = rast[ib];
+    let other = rast[select(ia, ib, own_first)];
+    let ra = select(other, own, own_first);
+    let rb = select(own, other, own_first);
     if (ra.w == rb.w) { return hit; }
     let a_occludes = rb.w == 0.0 || (ra.w != 0.0 && (ra.z < rb.z || (ra.z == rb.z && ra.w < rb.w)));
     hit.occluder = select(ib, ia, a_occludes);
@@ -151,7 +159,7 @@ fn pair(view: u32, x: u32, y: u32, axis: u32) -> Hit {
     if ((bits & 8u) == 0u) { return hit; }
     hit.dir = select(-1.0, 1.0, a_occludes);
     hit.axis = axis;
-    let centre = select(vec2<f32>(f32(xb) + 0.5, f32(yb) + 0.5), vec2<f32>(f32(x) + 0.5, f32(y) + 0.5), a_occludes);
+    let centre = select(vec2<f32>(f32(xb) + 0.5, f32(yb) + 0.5), vec2<f32>(f32(xa) + 0.5, f32(ya) + 0.5), a_occludes);
     let k = axis;
     let j = 1u - axis;
     let n = params.vertices;
@@ -200,14 +208,9 @@ fn antialias_forward(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num
     for (var k = 0u; k < c; k++) {
         out[p * c + k] = color[p * c + k];
     }
-    // The four pairs of this pixel, in the reference's order: right, left, down, up.
+    let own = rast[p];
     for (var q = 0u; q < 4u; q++) {
-        var h: Hit;
-        h.ok = false;
-        if (q == 0u) { h = pair(view, x, y, 0u); }
-        if (q == 1u && x > 0u) { h = pair(view, x - 1u, y, 0u); }
-        if (q == 2u) { h = pair(view, x, y, 1u); }
-        if (q == 3u && y > 0u) { h = pair(view, x, y - 1u, 1u); }
+        let h = pair(view, x, y, q, own);
         if (!h.ok) { continue; }
         let b = blend(h);
         if (b.blended != p) { continue; }
@@ -268,13 +271,9 @@ fn antialias_backward(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(nu
     for (var k = 0u; k < c; k++) {
         dcolor[p * c + k] = dout[p * c + k];
     }
+    let own = rast[p];
     for (var q = 0u; q < 4u; q++) {
-        var h: Hit;
-        h.ok = false;
-        if (q == 0u) { h = pair(view, x, y, 0u); }
-        if (q == 1u && x > 0u) { h = pair(view, x - 1u, y, 0u); }
-        if (q == 2u) { h = pair(view, x, y, 1u); }
-        if (q == 3u && y > 0u) { h = pair(view, x, y - 1u, 1u); }
+        let h = pair(view, x, y, q, own);
         if (!h.ok) { continue; }
         let b = blend(h);
         for (var k = 0u; k < c; k++) {
