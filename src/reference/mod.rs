@@ -1,7 +1,12 @@
 //! CPU references of every GPU op, same names and argument order as the GPU versions.
+pub mod antialias;
+pub mod camera;
 pub mod chamfer;
 pub mod ellipsoid_surface;
+pub mod interpolate;
+pub mod rasterize;
 pub mod sample;
 pub mod skinning;
 pub mod style;
+pub mod texture;
 pub mod warp;
