@@ -60,6 +60,17 @@ enum Command {
         #[arg(long, default_value_t = 1)]
         seed: u32,
     },
+    /// A contact sheet of V albedo views from the differentiable rasterizer.
+    Render {
+        input: PathBuf,
+        #[arg(value_name = "OUT.png")]
+        output: PathBuf,
+        #[arg(long, default_value_t = 8)]
+        views: usize,
+        /// Side of each view in pixels (up to 1024).
+        #[arg(long, default_value_t = 256)]
+        size: u32,
+    },
     /// Meshes, triangles, vertices, textures and extensions of glTF/GLB files.
     Inspect {
         #[arg(required = true, value_name = "FILE")]
@@ -155,6 +166,12 @@ fn main() -> ExitCode {
                 &mut report,
             )
         }
+        Command::Render {
+            input,
+            output,
+            views,
+            size,
+        } => render(input, output, *views, *size, &mut report),
         Command::Inspect { files } => inspect(files, cli.json, &mut report),
         Command::Convert { input, output } => convert(input, output, &mut report),
         Command::Serve { port, root } => serve(*port, root.as_deref()),
@@ -329,6 +346,52 @@ fn stylize(
         "matched_init": trace.matched_init,
         "bytes": glb.len(),
         "ms": ms(t),
+    });
+    Ok(())
+}
+
+fn render(input: &Path, output: &Path, views: usize, size: u32, report: &mut Value) -> Result<(), Failure> {
+    if views == 0 || views > 64 {
+        return Err(Failure::Usage(format!("--views {views}: expected 1 to 64")));
+    }
+    if size == 0 || size > 1024 {
+        return Err(Failure::Usage(format!(
+            "--size {size}: expected 1 to 1024 (the rasterizer's limit)"
+        )));
+    }
+    let t = Instant::now();
+    let m = load_path(input)?;
+    warn_all(&input.display().to_string(), &m.warnings);
+    let load_ms = ms(t);
+    let gpu = stylenet::gpu::Gpu::new_blocking()?;
+    let rig = stylenet::render::camera::CameraRig::orbit(views, 1.6, 45.0);
+    // The first render compiles the kernels; time a second one for the steady-state figure.
+    let t = Instant::now();
+    let rendered = stylenet::render::albedo::render_albedo_blocking(&gpu, &m.mesh, &rig, size, size)?;
+    let first_ms = ms(t);
+    let t = Instant::now();
+    stylenet::render::albedo::render_albedo_blocking(&gpu, &m.mesh, &rig, size, size)?;
+    let again_ms = ms(t);
+    let sheet = stylenet::render::albedo::contact_sheet(&rendered, [245, 245, 245]);
+    let png = io::encode_png(&sheet).map_err(Failure::Other)?;
+    let shown = output.display().to_string();
+    let tmp = output.with_extension("png.partial");
+    std::fs::write(&tmp, &png)
+        .and_then(|_| std::fs::rename(&tmp, output))
+        .map_err(|e| Failure::Other(format!("{shown}: cannot write ({e})")))?;
+    let covered = rendered.coverage.iter().filter(|&&c| c > 0.0).count();
+    eprintln!(
+        "wrote {shown} ({views} views of {size}x{size}; first render {first_ms:.0} ms incl. compile, again {again_ms:.0} ms)"
+    );
+    *report = json!({
+        "input": model_summary(&m),
+        "output": output,
+        "views": views,
+        "size": size,
+        "coverage": covered as f64 / rendered.coverage.len().max(1) as f64,
+        "load_ms": load_ms,
+        "render_first_ms": first_ms,
+        "render_ms": again_ms,
     });
     Ok(())
 }
@@ -563,9 +626,11 @@ fn bench(preset: &str, assets: Option<&Path>, report: &mut Value) -> Result<(), 
         None => eprintln!("warning: shared models not found (set STYLENET_ASSETS); model figures skipped"),
     }
     let geometry = stylenet::geometry::bench::bench_geometry(&gpu)?;
+    let raster = stylenet::render::bench::bench_raster(&gpu);
     for (name, value) in stylenet::geometry::sample::bench_sample_surface(&gpu)?
         .into_iter()
         .chain(geometry)
+        .chain(raster)
     {
         eprintln!("{name}: {value:.2}");
         figures.insert(name, json!(value));

@@ -83,3 +83,40 @@ fn stylize_geometry_only_in_fit_mode() {
     assert!(last < first, "loss {first} -> {last}");
     common::validate_with_khronos(&[out_path]).unwrap();
 }
+
+#[test]
+fn render_writes_a_contact_sheet_of_the_views() {
+    let dir = common::out_dir("cli-render");
+    let (glb, png) = (dir.join("demo.glb"), dir.join("sheet.png"));
+    assert!(stylenet(&["demo", "-o", glb.to_str().unwrap()]).status.success());
+    let out = stylenet(&[
+        "--json",
+        "render",
+        glb.to_str().unwrap(),
+        png.to_str().unwrap(),
+        "--views",
+        "4",
+        "--size",
+        "64",
+    ]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let report: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let coverage = report["coverage"].as_f64().unwrap();
+    assert!(coverage > 0.05 && coverage < 0.9, "coverage {coverage}");
+    let (img, _) = stylenet::io::decode_image(&std::fs::read(&png).unwrap(), "sheet.png").unwrap();
+    // Four views in a 2 x 2 grid; the corner is background, the sheet shows the coat's colours.
+    assert_eq!((img.width, img.height), (128, 128));
+    assert_eq!(&img.rgba[..3], &[245, 245, 245]);
+    assert!(
+        img.rgba.chunks_exact(4).any(|p| p[0] > 150 && p[2] < 100),
+        "no ochre coat pixels"
+    );
+    let bad = stylenet(&[
+        "render",
+        glb.to_str().unwrap(),
+        png.to_str().unwrap(),
+        "--size",
+        "4096",
+    ]);
+    assert_eq!(bad.status.code(), Some(2));
+}

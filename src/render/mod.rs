@@ -1,6 +1,7 @@
 //! Rendering: the textured preview (raster pipeline) and the differentiable compute
 //! rasterizer in nvdiffrast's modular split (rasterize, interpolate, texture, antialias).
 
+pub mod albedo;
 pub mod antialias;
 pub mod bench;
 pub mod camera;
