@@ -736,15 +736,24 @@ impl<'a> Loader<'a> {
             return Ok(i);
         }
         let what = format!("image {}", img.index());
-        let (bytes, label) = match img.source() {
-            gltf::image::Source::View { view, .. } => {
+        // Read the JSON directly: gltf's `Image::source` unwraps a missing uri or mimeType
+        // (found by fuzzing: it panics on an image with neither uri nor bufferView).
+        let json = &self.doc.as_json().images[img.index()];
+        let (bytes, label) = match (&json.buffer_view, &json.uri) {
+            (Some(v), _) => {
+                let view = self.doc.views().nth(v.value()).ok_or_else(|| {
+                    self.err(format!(
+                        "{what} refers to bufferView {}, which does not exist",
+                        v.value()
+                    ))
+                })?;
                 let buf = &self.buffers[view.buffer().index()];
                 (
                     buf[view.offset()..view.offset() + view.length()].to_vec(),
                     what.clone(),
                 )
             }
-            gltf::image::Source::Uri { uri, .. } => {
+            (None, Some(uri)) => {
                 let label = if uri.starts_with("data:") {
                     what.clone()
                 } else {
@@ -752,6 +761,7 @@ impl<'a> Loader<'a> {
                 };
                 (fetch_uri(self.files, self.main, uri, "image")?, label)
             }
+            (None, None) => return Err(self.err(format!("{what} has neither a uri nor a bufferView"))),
         };
         let name = img.name().map(str::to_string).unwrap_or(label.clone());
         let (image, notice) = images::decode(&bytes, &name).map_err(|p| self.err(format!("{label}: {p}")))?;
