@@ -287,6 +287,7 @@ fn fit_with_progress(
         &mut |step, loss| {
             bar.set_position(step as u64);
             bar.set_message(format!("{loss:.4}"));
+            true
         },
     ));
     bar.finish_and_clear();

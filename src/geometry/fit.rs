@@ -554,18 +554,20 @@ pub fn fit_warp_traced(
     target: &Mesh,
     params: FitParams,
 ) -> Result<(Mesh, FitTrace), GpuError> {
-    pollster::block_on(fit_warp_async(gpu, source, target, params, &mut |_, _| {}))
+    pollster::block_on(fit_warp_async(gpu, source, target, params, &mut |_, _| true))
 }
 
 /// `fit_warp` for the browser (await it; it reads back a few scalars per step), with the
 /// loss curve. `on_step(step, loss)` is called after each of the `params.steps` steps (for
-/// progress bars and live loss plots).
+/// progress bars and live loss plots); returning false cancels the fit
+/// (`GpuError::Cancelled`). In the browser each step ends by yielding to the event loop, so
+/// the page paints and handles a Cancel click between steps.
 pub async fn fit_warp_async(
     gpu: &Gpu,
     source: &Mesh,
     target: &Mesh,
     params: FitParams,
-    on_step: &mut dyn FnMut(u32, f32),
+    on_step: &mut dyn FnMut(u32, f32) -> bool,
 ) -> Result<(Mesh, FitTrace), GpuError> {
     let k = params.parts;
     skinning::validate_parts(k, LAMBDA)?;
@@ -618,7 +620,10 @@ pub async fn fit_warp_async(
     for step in 0..params.steps {
         let (terms, de, da) = problem.evaluate(&e, &a, true).await?;
         losses.push(problem.total(terms));
-        on_step(step + 1, problem.total(terms));
+        if !on_step(step + 1, problem.total(terms)) {
+            return Err(GpuError::Cancelled);
+        }
+        crate::gpu::yield_now().await;
         adam_e
             .step(&mut e, &de)
             .map_err(|err| GpuError::Failed(err.to_string()))?;

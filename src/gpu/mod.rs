@@ -22,6 +22,8 @@ pub enum GpuError {
     Limit(String),
     /// Validation or out-of-memory errors reported by wgpu, or a lost device.
     Failed(String),
+    /// The caller asked long work to stop (a Cancel button).
+    Cancelled,
 }
 
 impl std::fmt::Display for GpuError {
@@ -31,6 +33,7 @@ impl std::fmt::Display for GpuError {
             GpuError::Device(m) => write!(f, "could not create a GPU device: {m}"),
             GpuError::Limit(m) => write!(f, "over a GPU limit: {m}"),
             GpuError::Failed(m) => write!(f, "GPU failure: {m}"),
+            GpuError::Cancelled => write!(f, "cancelled"),
         }
     }
 }
@@ -337,6 +340,27 @@ impl Gpu {
     #[cfg(not(target_arch = "wasm32"))]
     pub fn read_blocking<T: bytemuck::Pod>(&self, buffer: &wgpu::Buffer) -> Result<Vec<T>, GpuError> {
         pollster::block_on(self.read(buffer))
+    }
+}
+
+/// Lets the browser run its event loop (paint, input) between steps of long work: a
+/// macrotask (setTimeout 0), since resolving a promise only queues a microtask and the page
+/// would never repaint. Natively there is nothing to yield to.
+pub async fn yield_now() {
+    #[cfg(target_arch = "wasm32")]
+    {
+        let promise = js_sys::Promise::new(&mut |resolve, _reject| {
+            let global = js_sys::global();
+            // setTimeout exists on Window and WorkerGlobalScope alike; call it reflectively.
+            if let Ok(set_timeout) = js_sys::Reflect::get(&global, &"setTimeout".into()) {
+                if let Ok(f) = wasm_bindgen::JsCast::dyn_into::<js_sys::Function>(set_timeout) {
+                    let _ = f.call2(&global, &resolve, &0.into());
+                    return;
+                }
+            }
+            let _ = resolve.call0(&wasm_bindgen::JsValue::UNDEFINED);
+        });
+        let _ = wasm_bindgen_futures::JsFuture::from(promise).await;
     }
 }
 
