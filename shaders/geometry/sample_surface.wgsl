@@ -1,3 +1,5 @@
+// Prefixed with geometry/fixed_point.wgsl (to_fixed, fixed_to_f32, overflow_nan, linear_id).
+//
 // Area-weighted surface point sampling: forward (sample points, then their attributes) and
 // backward (gradients of the sampled points to vertex positions).
 //
@@ -94,10 +96,6 @@ fn position(v: u32) -> vec3<f32> {
     return vec3<f32>(positions[3u * v], positions[3u * v + 1u], positions[3u * v + 2u]);
 }
 
-// Row-major linear index over the 2D grid Gpu::dispatch splits large dispatches into.
-fn linear_id(gid: vec3<u32>, nwg: vec3<u32>) -> u32 {
-    return gid.x + gid.y * nwg.x * 64u;
-}
 
 @compute @workgroup_size(64)
 fn sample_surface_forward(
@@ -183,36 +181,6 @@ fn sample_surface_forward_attributes(
 // [N, 3, 2] (lo, hi) of 64-bit fixed point in 2^-40 units, then 1 overflow flag word.
 @group(0) @binding(5) var<storage, read_write> accumulator: array<atomic<u32>>;
 
-// x as a 64-bit two's-complement integer of 2^-40 units, truncated toward zero: (lo, hi).
-// Integer operations only, so the CPU reference reproduces it bit for bit. The caller has
-// checked |x| < 2^23, so the shift is at most 39 and hi stays below 2^31.
-fn to_fixed(x: f32) -> vec2<u32> {
-    let bits = bitcast<u32>(x);
-    let exponent = (bits >> 23u) & 0xffu;
-    if (exponent == 0u) {
-        // Zero or subnormal: far below the 2^-40 resolution.
-        return vec2<u32>(0u, 0u);
-    }
-    let mantissa = (bits & 0x7fffffu) | 0x800000u; // |x| = mantissa * 2^(exponent - 150)
-    let shift = i32(exponent) - 110; // - 150 + 40
-    var lo = 0u;
-    var hi = 0u;
-    if (shift >= 32) {
-        hi = mantissa << u32(shift - 32);
-    } else if (shift > 0) {
-        lo = mantissa << u32(shift);
-        hi = mantissa >> u32(32 - shift);
-    } else if (shift == 0) {
-        lo = mantissa;
-    } else if (shift > -24) {
-        lo = mantissa >> u32(-shift);
-    }
-    if ((bits >> 31u) != 0u) {
-        lo = ~lo + 1u;
-        hi = ~hi + select(0u, 1u, lo == 0u);
-    }
-    return vec2<u32>(lo, hi);
-}
 
 fn accumulate(slot: u32, x: f32) {
     let magnitude_bits = bitcast<u32>(x) & 0x7fffffffu;
@@ -250,64 +218,6 @@ fn sample_surface_backward(
 @group(0) @binding(1) var<storage, read> fixed_gradients: array<u32>;       // [N, 3, 2] + 1
 @group(0) @binding(2) var<storage, read_write> d_positions: array<f32>;     // [N, 3] f32, +=
 
-// The 64-bit fixed-point (lo, hi) as the nearest f32 (ties to even), built from integer
-// operations. A float formula (f32(hi) * 2^-8 + f32(lo) * 2^-40, then + d_positions) would do
-// too, but Mesa reassociates float adds it has not been told are exact, which measured 1 to 10
-// ulps off the reference; with this only one float add remains.
-fn fixed_to_f32(lo_in: u32, hi_in: u32) -> f32 {
-    var lo = lo_in;
-    var hi = hi_in;
-    let negative = (hi >> 31u) != 0u;
-    if (negative) {
-        lo = ~lo + 1u;
-        hi = ~hi + select(0u, 1u, lo == 0u);
-    }
-    if (hi == 0u && lo == 0u) {
-        return 0.0;
-    }
-    // The highest set bit; at most 62, since |sum| < 2^63.
-    var top: u32;
-    if (hi != 0u) {
-        top = 63u - countLeadingZeros(hi);
-    } else {
-        top = 31u - countLeadingZeros(lo);
-    }
-    var mantissa: u32;
-    if (top <= 23u) {
-        mantissa = lo << (23u - top);
-    } else {
-        let k = top - 23u; // bits dropped, 1..39
-        var kept: u32;
-        var rem_hi = 0u;
-        var rem_lo: u32;
-        var half_hi = 0u;
-        var half_lo = 0u;
-        if (k < 32u) {
-            kept = (lo >> k) | (hi << (32u - k));
-            rem_lo = lo & ((1u << k) - 1u);
-            half_lo = 1u << (k - 1u);
-        } else if (k == 32u) {
-            kept = hi;
-            rem_lo = lo;
-            half_lo = 0x80000000u;
-        } else {
-            kept = hi >> (k - 32u);
-            rem_hi = hi & ((1u << (k - 32u)) - 1u);
-            rem_lo = lo;
-            half_hi = 1u << (k - 33u);
-        }
-        let above = rem_hi > half_hi || (rem_hi == half_hi && rem_lo > half_lo);
-        let tie = rem_hi == half_hi && rem_lo == half_lo;
-        mantissa = kept + select(0u, 1u, above || (tie && (kept & 1u) == 1u));
-        if (mantissa == 0x1000000u) {
-            mantissa = 0x800000u;
-            top += 1u;
-        }
-    }
-    // value = mantissa * 2^(top - 23) * 2^-40: biased exponent top - 40 + 127, always normal.
-    let sign = select(0u, 0x80000000u, negative);
-    return bitcast<f32>(sign | ((top + 87u) << 23u) | (mantissa & 0x7fffffu));
-}
 
 @compute @workgroup_size(64)
 fn sample_surface_backward_finalize(
@@ -320,8 +230,7 @@ fn sample_surface_backward_finalize(
     }
     let overflow = fixed_gradients[6u * params.vertex_count];
     if (overflow != 0u) {
-        // Built at run time: a NaN constant is rejected by WGSL's constant evaluation.
-        d_positions[i] = bitcast<f32>(0x7fbfffffu + overflow);
+        d_positions[i] = overflow_nan(overflow);
         return;
     }
     d_positions[i] = d_positions[i] + fixed_to_f32(fixed_gradients[2u * i], fixed_gradients[2u * i + 1u]);

@@ -11,7 +11,8 @@ use crate::gpu::{Gpu, GpuError, Kernel};
 use crate::mesh::Mesh;
 
 /// The sampling kernels; `workgroup_size` matches every entry point's `@workgroup_size`.
-pub static SAMPLE_SURFACE_KERNEL: Kernel = crate::kernel!("geometry/sample_surface", 64);
+pub static SAMPLE_SURFACE_KERNEL: Kernel =
+    crate::prefixed_kernel!("geometry/sample_surface", 64, ["geometry/fixed_point"]);
 
 /// Every kernel this module dispatches (a test checks them against their WGSL).
 pub fn kernels() -> [&'static Kernel; 1] {
