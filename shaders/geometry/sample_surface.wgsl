@@ -181,7 +181,6 @@ fn sample_surface_forward_attributes(
 // [N, 3, 2] (lo, hi) of 64-bit fixed point in 2^-40 units, then 1 overflow flag word.
 @group(0) @binding(5) var<storage, read_write> accumulator: array<atomic<u32>>;
 
-
 fn accumulate(slot: u32, x: f32) {
     let magnitude_bits = bitcast<u32>(x) & 0x7fffffffu;
     // An integer compare of the bits also catches NaN and Inf, which float compares may not.
