@@ -2,13 +2,24 @@
 //! becomes a JS Error; nothing panics across the boundary.
 //!
 //! Owns the browser-side objects (canvases, surfaces) and the one `Gpu`; all work is delegated
-//! to `io` (loading, export) and `render::preview` (drawing). A failed load leaves the slot's
-//! previous model in place, so the page loses nothing it had.
+//! to `io` (loading, export), `geometry::fit` (stylize) and `render::preview` (drawing). A
+//! failed load or stylize leaves the slots' previous models in place, so the page loses nothing
+//! it had.
+//!
+//! Two classes: `Viewer` (the page: three canvases, previews) and `Stylizer` (the embedding
+//! API: no canvas, load, fit, export). Both run a stylize as a Promise whose future owns clones
+//! of what it needs (`Rc<Gpu>`, the meshes) rather than a borrow of the object: JS keeps
+//! calling `draw` and `cancel` while it runs, and wasm-bindgen refuses a call into an object
+//! that an unfinished async method still borrows.
+
+use std::cell::{Cell, RefCell};
+use std::rc::Rc;
 
 use js_sys::{Array, Uint8Array};
 use wasm_bindgen::prelude::*;
 use web_sys::HtmlCanvasElement;
 
+use crate::geometry::fit::{fit_warp_async, FitParams, FitTrace};
 use crate::gpu::{Gpu, GpuError};
 use crate::io::{self, FileSet};
 use crate::mesh::Mesh;
@@ -36,19 +47,35 @@ struct Slot {
 
 #[wasm_bindgen]
 pub struct Viewer {
-    gpu: Gpu,
-    renderer: PreviewRenderer,
-    /// [source, target]
-    slots: [Slot; 2],
+    gpu: Rc<Gpu>,
+    /// Shared with a running stylize, which uploads its result (draw needs it mutably).
+    renderer: Rc<RefCell<PreviewRenderer>>,
+    /// [source, target, result]
+    slots: [Slot; 3],
+    run: Rc<RunFlags>,
+    /// The model a finished stylize made, moved into the result slot by the next call that
+    /// looks at it (the run's future cannot reach the Viewer itself; see the module comment).
+    finished: Rc<RefCell<Option<Model>>>,
 }
+
+const RESULT: usize = 2;
 
 fn slot_index(slot: &str) -> Result<usize, JsError> {
     match slot {
         "source" => Ok(0),
         "target" => Ok(1),
+        "result" => Ok(RESULT),
         other => Err(js_error(format!(
-            "unknown slot '{other}': use \"source\" or \"target\""
+            "unknown slot '{other}': use \"source\", \"target\" or \"result\""
         ))),
+    }
+}
+
+/// Source and target only: the result slot is written by `stylize`.
+fn input_slot_index(slot: &str) -> Result<usize, JsError> {
+    match slot_index(slot)? {
+        RESULT => Err(js_error("the result slot is written by stylize, not loaded")),
+        i => Ok(i),
     }
 }
 
@@ -56,7 +83,11 @@ fn slot_index(slot: &str) -> Result<usize, JsError> {
 impl Viewer {
     /// Creates the GPU device and one surface per canvas. (A static async factory, since
     /// wasm-bindgen constructors cannot be async: `await Viewer.create(src, tgt)`.)
-    pub async fn create(source: HtmlCanvasElement, target: HtmlCanvasElement) -> Result<Viewer, JsError> {
+    pub async fn create(
+        source: HtmlCanvasElement,
+        target: HtmlCanvasElement,
+        result: HtmlCanvasElement,
+    ) -> Result<Viewer, JsError> {
         static HOOK: std::sync::Once = std::sync::Once::new();
         HOOK.call_once(console_error_panic_hook::set_once);
 
@@ -68,6 +99,7 @@ impl Viewer {
         };
         let source_surface = make_surface(&source)?;
         let target_surface = make_surface(&target)?;
+        let result_surface = make_surface(&result)?;
         let adapter = instance
             .request_adapter(&wgpu::RequestAdapterOptions {
                 power_preference: wgpu::PowerPreference::HighPerformance,
@@ -118,9 +150,16 @@ impl Viewer {
         let slots = [
             make_slot(source, source_surface)?,
             make_slot(target, target_surface)?,
+            make_slot(result, result_surface)?,
         ];
         gpu.take_errors().map_err(js_error)?;
-        Ok(Viewer { gpu, renderer, slots })
+        Ok(Viewer {
+            gpu: Rc::new(gpu),
+            renderer: Rc::new(RefCell::new(renderer)),
+            slots,
+            run: Rc::new(RunFlags::default()),
+            finished: Rc::new(RefCell::new(None)),
+        })
     }
 
     /// One line naming the adapter, for the status area.
@@ -142,6 +181,7 @@ impl Viewer {
 
     /// Shows the built-in demo pair in both previews. Returns [source info, target info].
     pub fn load_demo(&mut self) -> Result<JsValue, JsError> {
+        self.run.refuse_while_running()?;
         let (source, target) = crate::demo::demo_pair();
         let infos = Array::new();
         for (i, (mesh, name)) in [(source, "demo source"), (target, "demo target")]
@@ -152,6 +192,7 @@ impl Viewer {
             infos.push(&to_js(&model.info)?);
             self.slots[i].model = Some(model);
         }
+        self.clear_result();
         Ok(infos.into())
     }
 
@@ -159,35 +200,75 @@ impl Viewer {
     /// paths, `bytes` their contents (Uint8Array), in the same order. The main .glb/.gltf is
     /// picked among them; the rest resolve its external URIs. Returns the model's summary
     /// (file, triangles, vertices, warnings). On failure the slot keeps its previous model.
+    /// A new input makes the old result stale, so a successful load clears the result. Refused
+    /// while a stylize runs (the run works on copies, but the result would then not match
+    /// what the previews show).
     pub fn load(&mut self, slot: &str, names: Array, bytes: Array) -> Result<JsValue, JsError> {
-        let index = slot_index(slot)?;
-        if names.length() != bytes.length() {
-            return Err(js_error(format!(
-                "{} names for {} files",
-                names.length(),
-                bytes.length()
-            )));
-        }
-        let mut files = FileSet::new();
-        let mut paths = Vec::with_capacity(names.length() as usize);
-        for (name, data) in names.iter().zip(bytes.iter()) {
-            let name = name
-                .as_string()
-                .ok_or_else(|| js_error("a file name is not a string"))?;
-            let data = data
-                .dyn_into::<Uint8Array>()
-                .map_err(|_| js_error(format!("{name}: contents are not a Uint8Array")))?;
-            files.insert(&name, data.to_vec());
-            paths.push(name);
-        }
-        let (main, mut warnings) = pick_main(&paths)?;
-        let loaded = io::load(&files, &main).map_err(js_error)?;
-        warnings.extend(loaded.warnings);
+        let index = input_slot_index(slot)?;
+        self.run.refuse_while_running()?;
+        let (main, loaded, warnings) = load_files(&names, &bytes)?;
         let info = serde_json::to_value(&loaded.info).unwrap_or(serde_json::Value::Null);
         let model = self.model(loaded.mesh, &main, info, warnings)?;
         let summary = to_js(&model.info)?;
         self.slots[index].model = Some(model);
+        self.clear_result();
         Ok(summary)
+    }
+
+    /// Fits the source's shape to the target's (the geometric stage, fit mode; the texture is
+    /// kept) and resolves to the result's summary once the result slot holds it. `options` is
+    /// a JSON object: {"parts": 1..16, "steps", "points", "seed"} (each optional).
+    /// `on_progress(step, steps, loss)` is called after every step. Rejects with an Error
+    /// named "AbortError" after `cancel()`, with the error otherwise; the inputs and the
+    /// previous result are kept either way.
+    pub fn stylize(
+        &mut self,
+        options: &str,
+        on_progress: js_sys::Function,
+    ) -> Result<js_sys::Promise, JsError> {
+        self.run.refuse_while_running()?;
+        let params = parse_options(options)?;
+        let mesh_of = |i: usize, what: &str| {
+            self.slots[i]
+                .model
+                .as_ref()
+                .map(|m| m.mesh.clone())
+                .ok_or_else(|| js_error(format!("no {what} model loaded")))
+        };
+        let (source, target) = (mesh_of(0, "source")?, mesh_of(1, "target")?);
+        let (gpu, renderer, run, finished) = (
+            self.gpu.clone(),
+            self.renderer.clone(),
+            self.run.clone(),
+            self.finished.clone(),
+        );
+        run.start();
+        Ok(wasm_bindgen_futures::future_to_promise(async move {
+            let outcome = fit_with_progress(&gpu, &source, &target, params, &run, &on_progress).await;
+            run.finish();
+            let (mesh, trace) = outcome?;
+            let details = result_details(&params, &trace);
+            let model = make_model(&gpu, &renderer.borrow(), mesh, "result", details, Vec::new())?;
+            let summary = to_js(&model.info)?;
+            *finished.borrow_mut() = Some(model);
+            Ok(summary)
+        }))
+    }
+
+    /// Asks a running stylize to stop after its current step. No effect when none runs.
+    pub fn cancel(&self) {
+        self.run.cancel.set(true);
+    }
+
+    /// True while a stylize runs.
+    pub fn running(&self) -> bool {
+        self.run.running.get()
+    }
+
+    /// True once a stylize finished and its result is still current.
+    pub fn has_result(&mut self) -> bool {
+        self.adopt_finished();
+        self.slots[RESULT].model.is_some()
     }
 
     /// Draws `slot`'s model. `yaw`, `pitch` in radians; `zoom` a distance factor (1 frames the
@@ -202,6 +283,7 @@ impl Viewer {
         pan_y: f32,
     ) -> Result<(), JsError> {
         let index = slot_index(slot)?;
+        self.adopt_finished();
         let camera = OrbitCamera {
             yaw,
             pitch,
@@ -235,6 +317,7 @@ impl Viewer {
         let view = frame.texture.create_view(&Default::default());
         let (format, width, height) = (slot.config.format, slot.config.width, slot.config.height);
         self.renderer
+            .borrow_mut()
             .draw(&self.gpu, &model.gpu_mesh, &camera, &view, format, width, height)
             .map_err(js_error)?;
         self.gpu.queue.present(frame);
@@ -259,9 +342,22 @@ impl Viewer {
         Ok(Uint8Array::from(&bytes[..]))
     }
 
+    /// The stylized model as a self-contained GLB (the source's texture and materials).
+    pub fn export_result_glb(&mut self) -> Result<Uint8Array, JsError> {
+        self.adopt_finished();
+        let model = self.slots[RESULT]
+            .model
+            .as_ref()
+            .ok_or_else(|| js_error("no result yet: run Stylize first"))?;
+        let bytes = io::export_glb(&model.mesh).map_err(|e| js_error(format!("export failed: {e}")))?;
+        Ok(Uint8Array::from(&bytes[..]))
+    }
+
     /// The summary of `slot`'s model (null when none).
-    pub fn info(&self, slot: &str) -> Result<JsValue, JsError> {
-        match &self.slots[slot_index(slot)?].model {
+    pub fn info(&mut self, slot: &str) -> Result<JsValue, JsError> {
+        let index = slot_index(slot)?;
+        self.adopt_finished();
+        match &self.slots[index].model {
             Some(model) => to_js(&model.info),
             None => Ok(JsValue::NULL),
         }
@@ -269,32 +365,287 @@ impl Viewer {
 }
 
 impl Viewer {
-    /// Uploads `mesh` and builds its summary; a GPU limit it exceeds is an error naming the file.
     fn model(
         &self,
         mesh: Mesh,
         file: &str,
         details: serde_json::Value,
-        mut warnings: Vec<String>,
+        warnings: Vec<String>,
     ) -> Result<Model, JsError> {
-        let gpu_mesh = self
-            .renderer
-            .upload(&self.gpu, &mesh)
-            .map_err(|e| js_error(format!("{file}: {e}")))?;
-        self.gpu
-            .take_errors()
-            .map_err(|e| js_error(format!("{file}: {e}")))?;
-        warnings.extend(gpu_mesh.warnings.iter().cloned());
-        let info = serde_json::json!({
-            "file": file,
-            "triangles": mesh.triangle_count(),
-            "vertices": mesh.vertex_count(),
-            "has_uvs": mesh.has_uvs,
-            "textures": mesh.images.len(),
+        make_model(&self.gpu, &self.renderer.borrow(), mesh, file, details, warnings)
+    }
+
+    /// Moves a finished run's model into the result slot.
+    fn adopt_finished(&mut self) {
+        if let Some(model) = self.finished.borrow_mut().take() {
+            self.slots[RESULT].model = Some(model);
+        }
+    }
+
+    fn clear_result(&mut self) {
+        self.finished.borrow_mut().take();
+        self.slots[RESULT].model = None;
+    }
+}
+
+/// Uploads `mesh` and builds its summary; a GPU limit it exceeds is an error naming the file.
+fn make_model(
+    gpu: &Gpu,
+    renderer: &PreviewRenderer,
+    mesh: Mesh,
+    file: &str,
+    details: serde_json::Value,
+    mut warnings: Vec<String>,
+) -> Result<Model, JsError> {
+    let gpu_mesh = renderer
+        .upload(gpu, &mesh)
+        .map_err(|e| js_error(format!("{file}: {e}")))?;
+    gpu.take_errors().map_err(|e| js_error(format!("{file}: {e}")))?;
+    warnings.extend(gpu_mesh.warnings.iter().cloned());
+    let info = serde_json::json!({
+        "file": file,
+        "triangles": mesh.triangle_count(),
+        "vertices": mesh.vertex_count(),
+        "has_uvs": mesh.has_uvs,
+        "textures": mesh.images.len(),
+        "warnings": warnings,
+        "details": details,
+    });
+    Ok(Model { mesh, gpu_mesh, info })
+}
+
+/// Whether a stylize runs and whether it was asked to stop; shared by the object and the run's
+/// future.
+#[derive(Default)]
+struct RunFlags {
+    running: Cell<bool>,
+    cancel: Cell<bool>,
+}
+
+impl RunFlags {
+    fn refuse_while_running(&self) -> Result<(), JsError> {
+        if self.running.get() {
+            Err(js_error(
+                "a stylize is running: cancel it or wait for it to finish, then load again",
+            ))
+        } else {
+            Ok(())
+        }
+    }
+
+    fn start(&self) {
+        self.running.set(true);
+        self.cancel.set(false);
+    }
+
+    fn finish(&self) {
+        self.running.set(false);
+        self.cancel.set(false);
+    }
+}
+
+/// The options of `stylize` as the page and the embedding API pass them (JSON). Unknown keys
+/// are errors, so a misspelt option is not silently ignored.
+#[derive(serde::Deserialize, Default)]
+#[serde(deny_unknown_fields)]
+struct StylizeOptions {
+    parts: Option<u32>,
+    steps: Option<u32>,
+    points: Option<u32>,
+    seed: Option<u32>,
+}
+
+/// Steps and points above these take minutes per step on a software adapter (SwiftShader runs
+/// 2048 points at a few steps per second) and only help on a real GPU up to about here.
+const MAX_STEPS: u32 = 10_000;
+const MAX_POINTS: u32 = 16_384;
+
+fn parse_options(json: &str) -> Result<FitParams, JsError> {
+    let json = if json.trim().is_empty() { "{}" } else { json };
+    let options: StylizeOptions =
+        serde_json::from_str(json).map_err(|e| js_error(format!("stylize options: {e}")))?;
+    let mut params = FitParams::default();
+    params.parts = options.parts.unwrap_or(params.parts);
+    params.steps = options.steps.unwrap_or(params.steps);
+    params.points = options.points.unwrap_or(params.points);
+    params.seed = options.seed.unwrap_or(params.seed);
+    let problem = if !(1..=16).contains(&params.parts) {
+        Some(format!("parts is {}: use 1 to 16", params.parts))
+    } else if !(1..=MAX_STEPS).contains(&params.steps) {
+        Some(format!("steps is {}: use 1 to {MAX_STEPS}", params.steps))
+    } else if params.points < 16 * params.parts || params.points > MAX_POINTS {
+        Some(format!(
+            "points is {}: use {} (16 per part) to {MAX_POINTS}",
+            params.points,
+            16 * params.parts
+        ))
+    } else {
+        None
+    };
+    match problem {
+        Some(p) => Err(js_error(format!("stylize options: {p}"))),
+        None => Ok(params),
+    }
+}
+
+/// Runs the fit, calling `on_progress(step, steps, loss)` after each step and stopping at the
+/// next step once `run.cancel` is set. A throwing `on_progress` stops the run with its error.
+async fn fit_with_progress(
+    gpu: &Gpu,
+    source: &Mesh,
+    target: &Mesh,
+    params: FitParams,
+    run: &RunFlags,
+    on_progress: &js_sys::Function,
+) -> Result<(Mesh, FitTrace), JsValue> {
+    let steps = JsValue::from(params.steps);
+    let mut callback_error = None;
+    let mut on_step = |step: u32, loss: f32| {
+        if let Err(e) = on_progress.call3(&JsValue::NULL, &step.into(), &steps, &loss.into()) {
+            callback_error = Some(e);
+            return false;
+        }
+        !run.cancel.get()
+    };
+    let outcome = fit_warp_async(gpu, source, target, params, &mut on_step).await;
+    match (outcome, callback_error) {
+        (Ok(done), _) => Ok(done),
+        (Err(GpuError::Cancelled), Some(e)) => Err(e),
+        (Err(GpuError::Cancelled), None) => {
+            // The DOM's name for a cancelled operation, so callers can tell it from a failure.
+            let e = js_sys::Error::new("stylize cancelled");
+            e.set_name("AbortError");
+            Err(e.into())
+        }
+        (Err(e), _) => Err(js_error(format!("stylize failed: {e}")).into()),
+    }
+}
+
+/// What the result's summary says about the run that made it.
+fn result_details(params: &FitParams, trace: &FitTrace) -> serde_json::Value {
+    serde_json::json!({
+        "mode": "fit (geometric stage only; the source's texture is kept)",
+        "parts": params.parts,
+        "steps": params.steps,
+        "points": params.points,
+        "seed": params.seed,
+        "loss_first": trace.losses.first(),
+        "loss_last": trace.losses.last(),
+        "matched_init": trace.matched_init,
+    })
+}
+
+/// Reads the files of one drop or pick (`names[i]` the relative path of `bytes[i]`) and loads
+/// the model among them: (its path, the model, warnings).
+fn load_files(names: &Array, bytes: &Array) -> Result<(String, io::LoadedModel, Vec<String>), JsError> {
+    if names.length() != bytes.length() {
+        return Err(js_error(format!(
+            "{} names for {} files",
+            names.length(),
+            bytes.length()
+        )));
+    }
+    let mut files = FileSet::new();
+    let mut paths = Vec::with_capacity(names.length() as usize);
+    for (name, data) in names.iter().zip(bytes.iter()) {
+        let name = name
+            .as_string()
+            .ok_or_else(|| js_error("a file name is not a string"))?;
+        let data = data
+            .dyn_into::<Uint8Array>()
+            .map_err(|_| js_error(format!("{name}: contents are not a Uint8Array")))?;
+        files.insert(&name, data.to_vec());
+        paths.push(name);
+    }
+    let (main, mut warnings) = pick_main(&paths)?;
+    let mut loaded = io::load(&files, &main).map_err(js_error)?;
+    warnings.append(&mut loaded.warnings);
+    Ok((main, loaded, warnings))
+}
+
+/// The embedding API's engine: no canvas and no previews, only load, fit and export. Used by
+/// web/stylenet.js; the page uses `Viewer`.
+#[wasm_bindgen]
+pub struct Stylizer {
+    gpu: Rc<Gpu>,
+    /// [source, target]
+    meshes: [Option<Mesh>; 2],
+    run: Rc<RunFlags>,
+}
+
+#[wasm_bindgen]
+impl Stylizer {
+    /// Creates a GPU device with no surface (`await Stylizer.create()`); works where an
+    /// OffscreenCanvas would, and needs none.
+    pub async fn create() -> Result<Stylizer, JsError> {
+        static HOOK: std::sync::Once = std::sync::Once::new();
+        HOOK.call_once(console_error_panic_hook::set_once);
+        let gpu = Gpu::new().await.map_err(|e| {
+            js_error(format!(
+                "{e}. This browser has no usable WebGPU: use a recent Chrome, Edge or Firefox with \
+                 WebGPU enabled"
+            ))
+        })?;
+        Ok(Stylizer {
+            gpu: Rc::new(gpu),
+            meshes: [None, None],
+            run: Rc::new(RunFlags::default()),
+        })
+    }
+
+    pub fn describe(&self) -> String {
+        self.gpu.describe()
+    }
+
+    /// The reason, once the GPU device is lost; the caller then makes a new Stylizer.
+    pub fn device_lost(&self) -> Option<String> {
+        self.gpu.lost()
+    }
+
+    /// Loads "source" or "target" from the files of one model (as `Viewer::load`). Returns its
+    /// summary (file, triangles, vertices, warnings).
+    pub fn load(&mut self, slot: &str, names: Array, bytes: Array) -> Result<JsValue, JsError> {
+        let index = input_slot_index(slot)?;
+        self.run.refuse_while_running()?;
+        let (main, loaded, warnings) = load_files(&names, &bytes)?;
+        let summary = serde_json::json!({
+            "file": main,
+            "triangles": loaded.mesh.triangle_count(),
+            "vertices": loaded.mesh.vertex_count(),
             "warnings": warnings,
-            "details": details,
         });
-        Ok(Model { mesh, gpu_mesh, info })
+        self.meshes[index] = Some(loaded.mesh);
+        to_js(&summary)
+    }
+
+    /// As `Viewer::stylize`, but resolves to the result as GLB bytes (Uint8Array).
+    pub fn stylize(
+        &mut self,
+        options: &str,
+        on_progress: js_sys::Function,
+    ) -> Result<js_sys::Promise, JsError> {
+        self.run.refuse_while_running()?;
+        let params = parse_options(options)?;
+        let mesh_of = |i: usize, what: &str| {
+            self.meshes[i]
+                .clone()
+                .ok_or_else(|| js_error(format!("no {what} model loaded")))
+        };
+        let (source, target) = (mesh_of(0, "source")?, mesh_of(1, "target")?);
+        let (gpu, run) = (self.gpu.clone(), self.run.clone());
+        run.start();
+        Ok(wasm_bindgen_futures::future_to_promise(async move {
+            let outcome = fit_with_progress(&gpu, &source, &target, params, &run, &on_progress).await;
+            run.finish();
+            let (mesh, _) = outcome?;
+            let bytes = io::export_glb(&mesh).map_err(|e| js_error(format!("export failed: {e}")))?;
+            Ok(Uint8Array::from(&bytes[..]).into())
+        }))
+    }
+
+    /// Asks a running stylize to stop after its current step.
+    pub fn cancel(&self) {
+        self.run.cancel.set(true);
     }
 }
 

@@ -1,13 +1,21 @@
-// The page: two drop zones and orbit previews over the wasm Viewer (src/web.rs).
-// Test hooks are data attributes on <body>: data-ready="1" once the demo pair drew,
-// data-loaded-source / data-loaded-target naming the model each preview shows,
-// data-demo-ms and data-load-ms-<slot> with timings.
+// The page: two drop zones, three orbit previews and the Stylize controls over the wasm Viewer
+// (src/web.rs). Test hooks are data attributes on <body>: data-ready="1" once the demo pair
+// drew, data-loaded-source / data-loaded-target naming the model each preview shows,
+// data-demo-ms and data-load-ms-<slot> with timings; data-stylize ("running", "done",
+// "cancelled", "failed"), data-stylize-step, data-loss-points, data-stylize-ms and
+// data-steps-per-second for the last run.
 // The module is imported dynamically so that a fresh instance can replace one that crashed.
 const MODULE = './pkg/stylenet.js';
 
+// Slots the user loads, and every preview.
 const SLOTS = ['source', 'target'];
+const PREVIEWS = [...SLOTS, 'result'];
 const statusEl = document.getElementById('status');
 const downloadEl = document.getElementById('download');
+const stylizeEl = document.getElementById('stylize');
+const progressEl = document.getElementById('progress');
+const progressTextEl = document.getElementById('progress-text');
+const lossPlotEl = document.getElementById('loss-plot');
 
 // A macrotask, not a microtask: only a macrotask lets the browser paint between heavy steps.
 const yieldToBrowser = () => new Promise((resolve) => setTimeout(resolve, 0));
@@ -29,12 +37,16 @@ function message(e) {
 
 // Per-slot camera: yaw/pitch in radians, zoom a distance factor, pan in bounding radii.
 const DEFAULT_VIEW = { yaw: 0.6, pitch: 0.35, zoom: 1, panX: 0, panY: 0 };
-const views = { source: { ...DEFAULT_VIEW }, target: { ...DEFAULT_VIEW } };
+const views = { source: { ...DEFAULT_VIEW }, target: { ...DEFAULT_VIEW }, result: { ...DEFAULT_VIEW } };
 let viewer = null;
 // The files each slot last loaded successfully, kept in JS: a panic leaves the wasm instance
 // unusable, and a lost device loses every GPU buffer, so recovery reloads from these.
 const kept = { source: null, target: null };
 let generation = 0;
+// The stylize in progress: { id, cancelled } or null. A crash ends it from outside (see
+// endRunOnCrash), so its own promise may never settle; the id tells a stale ending apart.
+let run = null;
+let runCount = 0;
 
 // A trap (a Rust panic ends in `unreachable`) leaves the instance unusable.
 const isCrash = (e) => e instanceof WebAssembly.RuntimeError;
@@ -157,6 +169,11 @@ function loadFiles(slot, files, recoverReason = null) {
 
 async function loadNow(slot, files) {
   if (!viewer || files.length === 0) return;
+  if (run) {
+    // The run fits copies of the inputs, but its result would not match the new previews.
+    showStatus('error: a stylize is running: Cancel it or wait for it to finish, then load again.', true);
+    return;
+  }
   const started = performance.now();
   const label = files.length === 1 ? files[0].path : `${files.length} files`;
   showStatus(`${slot}: reading ${label}…`);
@@ -167,6 +184,8 @@ async function loadNow(slot, files) {
     await yieldToBrowser();
     const info = viewer.load(slot, files.map((f) => f.path), bytes);
     kept[slot] = files;
+    // The viewer dropped the result: it was made from the previous inputs.
+    showResult(null);
     await yieldToBrowser();
     views[slot] = { ...DEFAULT_VIEW };
     draw(slot);
@@ -218,11 +237,12 @@ function attachInputs(slot) {
 
 function download() {
   try {
-    const bytes = viewer.export_source_glb();
+    const haveResult = viewer.has_result();
+    const bytes = haveResult ? viewer.export_result_glb() : viewer.export_source_glb();
     const url = URL.createObjectURL(new Blob([bytes], { type: 'model/gltf-binary' }));
     const a = document.createElement('a');
     a.href = url;
-    a.download = 'stylenet-source.glb';
+    a.download = haveResult ? 'stylenet-result.glb' : 'stylenet-source.glb';
     document.body.append(a);
     a.click();
     a.remove();
@@ -238,8 +258,14 @@ async function startViewer() {
   const mod = await import(generation === 0 ? MODULE : `${MODULE}?instance=${generation}`);
   await mod.default();
   await yieldToBrowser();
-  viewer = await mod.Viewer.create(document.getElementById('source-canvas'), document.getElementById('target-canvas'));
-  for (const slot of SLOTS) sizeCanvas(slot);
+  viewer = await mod.Viewer.create(
+    document.getElementById('source-canvas'),
+    document.getElementById('target-canvas'),
+    document.getElementById('result-canvas'),
+  );
+  for (const slot of PREVIEWS) sizeCanvas(slot);
+  // A new instance has no result.
+  showResult(null);
   await yieldToBrowser();
   const infos = viewer.load_demo();
   for (const [i, slot] of SLOTS.entries()) {
@@ -253,6 +279,7 @@ async function startViewer() {
 // After a crash or a lost device: restart the module and reload what the user had loaded.
 async function recover(reason) {
   generation += 1;
+  if (run) endRun(run.id, 'failed');
   showStatus(`error: ${reason}. Restarting and reloading your models…`, true);
   try {
     await startViewer();
@@ -271,6 +298,154 @@ async function recover(reason) {
   }
   document.body.dataset.recoveries = String(generation);
 }
+
+// The result preview and its summary; null hides them (no result, or a stale one).
+function showResult(info) {
+  document.querySelector('#result-slot .preview').classList.toggle('has-result', !!info);
+  document.getElementById('result-info').textContent = info ? describeResult(info) : '';
+  if (info) document.body.dataset.resultShown = '1';
+  else delete document.body.dataset.resultShown;
+}
+
+function describeResult(info) {
+  const d = info.details ?? {};
+  const loss = Number.isFinite(d.loss_first) && Number.isFinite(d.loss_last)
+    ? `, loss ${d.loss_first.toFixed(4)} → ${d.loss_last.toFixed(4)}` : '';
+  return `${info.triangles} triangles; ${d.parts} parts, ${d.steps} steps, ${d.points} points${loss}\n` +
+    'geometry only (fit mode); texture kept';
+}
+
+function readOptions() {
+  const int = (id) => Number.parseInt(document.getElementById(id).value, 10);
+  return { parts: int('opt-parts'), steps: int('opt-steps'), points: int('opt-points'), seed: int('opt-seed') };
+}
+
+// The loss per step as a polyline, scaled to the range seen so far.
+function drawLossPlot(losses, steps) {
+  const ctx = lossPlotEl.getContext('2d');
+  const dpr = window.devicePixelRatio || 1;
+  const w = Math.round(lossPlotEl.clientWidth * dpr) || lossPlotEl.width;
+  const h = Math.round(lossPlotEl.clientHeight * dpr) || lossPlotEl.height;
+  if (lossPlotEl.width !== w || lossPlotEl.height !== h) {
+    lossPlotEl.width = w;
+    lossPlotEl.height = h;
+  }
+  ctx.fillStyle = '#1c1f26';
+  ctx.fillRect(0, 0, w, h);
+  ctx.font = `${11 * dpr}px system-ui, sans-serif`;
+  ctx.fillStyle = '#9aa3b2';
+  const finite = losses.filter(Number.isFinite);
+  if (finite.length === 0) {
+    ctx.fillText('loss per step', 6 * dpr, 14 * dpr);
+    return;
+  }
+  const lo = Math.min(...finite);
+  const hi = Math.max(...finite);
+  const pad = 6 * dpr;
+  const x = (i) => pad + ((w - 2 * pad) * i) / Math.max(1, steps - 1);
+  const y = (v) => h - pad - ((h - 2 * pad - 14 * dpr) * (v - lo)) / Math.max(1e-12, hi - lo);
+  ctx.strokeStyle = '#6aa7ff';
+  ctx.lineWidth = 1.5 * dpr;
+  ctx.beginPath();
+  losses.forEach((v, i) => (i === 0 ? ctx.moveTo(x(i), y(v)) : ctx.lineTo(x(i), y(v))));
+  ctx.stroke();
+  ctx.fillText(`loss ${finite[0].toFixed(4)} → ${finite[finite.length - 1].toFixed(4)}  (step ${losses.length})`, pad, 14 * dpr);
+}
+
+function setProgress(step, steps, text) {
+  progressEl.max = steps;
+  progressEl.value = step;
+  progressEl.setAttribute('aria-valuenow', String(step));
+  progressEl.setAttribute('aria-valuemax', String(steps));
+  progressTextEl.textContent = text;
+}
+
+// Stylize toggles to Cancel while a run is in progress.
+async function onStylizeClick() {
+  if (run) {
+    run.cancelled = true;
+    viewer.cancel();
+    stylizeEl.disabled = true;
+    showStatus('Cancelling after the current step…');
+    return;
+  }
+  // Loads already asked for go first, so the run fits what the previews show.
+  await queue;
+  const options = readOptions();
+  runCount += 1;
+  const id = runCount;
+  run = { id, cancelled: false };
+  stylizeEl.textContent = 'Cancel';
+  stylizeEl.classList.add('running');
+  document.body.dataset.stylize = 'running';
+  document.body.dataset.stylizeStep = '0';
+  document.body.dataset.lossPoints = '0';
+  const losses = [];
+  drawLossPlot(losses, options.steps);
+  setProgress(0, Math.max(1, options.steps || 1), 'preparing: sampling both shapes, fitting parts…');
+  showStatus('Stylizing (geometric stage, fit mode)…');
+  await yieldToBrowser();
+  const started = performance.now();
+  let firstStepAt = null;
+  try {
+    const info = await viewer.stylize(JSON.stringify(options), (step, steps, loss) => {
+      if (run?.id !== id) return;
+      firstStepAt ??= performance.now();
+      losses.push(loss);
+      setProgress(step, steps, `step ${step} / ${steps}`);
+      drawLossPlot(losses, steps);
+      document.body.dataset.stylizeStep = String(step);
+      document.body.dataset.lossPoints = String(losses.length);
+    });
+    if (run?.id !== id) return;
+    const ms = performance.now() - started;
+    // Steps per second over the steps only (the first callback ends step 1, hence steps - 1).
+    const stepMs = performance.now() - (firstStepAt ?? started);
+    const perSecond = losses.length > 1 ? ((losses.length - 1) * 1000) / stepMs : 0;
+    views.result = { ...DEFAULT_VIEW };
+    sizeCanvas('result');
+    draw('result');
+    showResult(info);
+    document.body.dataset.stylizeMs = String(Math.round(ms));
+    document.body.dataset.stepsPerSecond = perSecond.toFixed(2);
+    showStatus(
+      `Stylized in ${(ms / 1000).toFixed(1)} s (${perSecond.toFixed(1)} steps/s after ` +
+        `${((firstStepAt - started) / 1000).toFixed(1)} s of preparation). Download GLB saves the result.`,
+    );
+    endRun(id, 'done');
+  } catch (e) {
+    if (run?.id !== id) return;
+    if (e?.name === 'AbortError') {
+      endRun(id, 'cancelled');
+      showStatus('Stylize cancelled; your models and the previous result are kept.');
+      setProgress(0, progressEl.max, 'cancelled');
+    } else if (isCrash(e) || viewer.device_lost()) {
+      endRun(id, 'failed');
+      loadFiles(null, [], isCrash(e) ? `the stylizer crashed (${message(e)})` : viewer.device_lost());
+    } else {
+      endRun(id, 'failed');
+      showStatus(`error: ${message(e)}`, true);
+      setProgress(0, progressEl.max, 'failed');
+    }
+  }
+}
+
+function endRun(id, state) {
+  if (run?.id !== id) return;
+  run = null;
+  stylizeEl.textContent = 'Stylize';
+  stylizeEl.classList.remove('running');
+  stylizeEl.disabled = false;
+  document.body.dataset.stylize = state;
+}
+
+// A panic inside a running stylize traps in a promise callback of wasm-bindgen-futures, not
+// in our await, so the run's promise never settles: end the run here and restart the module.
+function endRunOnCrash(error) {
+  if (run && isCrash(error)) loadFiles(null, [], `the stylizer crashed (${message(error)})`);
+}
+window.addEventListener('error', (e) => endRunOnCrash(e.error));
+window.addEventListener('unhandledrejection', (e) => endRunOnCrash(e.reason));
 
 // Test hook for the browser test: forces a panic inside the module.
 window.stylenetTestHooks = {
@@ -305,9 +480,9 @@ async function main() {
     document.body.dataset.ready = 'failed';
     return;
   }
-  for (const slot of SLOTS) {
+  for (const slot of SLOTS) attachInputs(slot);
+  for (const slot of PREVIEWS) {
     attachOrbit(slot);
-    attachInputs(slot);
     new ResizeObserver(() => {
       try {
         sizeCanvas(slot);
@@ -319,6 +494,9 @@ async function main() {
   }
   downloadEl.disabled = false;
   downloadEl.addEventListener('click', download);
+  stylizeEl.disabled = false;
+  stylizeEl.addEventListener('click', onStylizeClick);
+  drawLossPlot([], 1);
 }
 
 main();

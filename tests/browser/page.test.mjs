@@ -1,5 +1,7 @@
 // Browser test of the page in headless Chromium (WebGPU on SwiftShader, no GPU needed).
-// Serves the repo root, waits for the demo pair, loads Fox.glb and the three Duck files through
+// Serves the repo root, waits for the demo pair, stylizes it (progress, loss plot, result
+// preview, result download), cancels a second run (and a load during it is refused), then
+// runs the embedding API's test page (embed.test.mjs), loads Fox.glb and the three Duck files through
 // the file inputs, checks both previews show real images, downloads the re-exported GLB and
 // validates it, then feeds a corrupt file and checks the error names it and nothing is lost.
 //
@@ -171,6 +173,9 @@ async function main() {
     assertRendered(demoSource, 'demo source preview');
     assertRendered(await inspectCanvas(page, 'target'), 'demo target preview');
 
+    timings.stylize = await testStylize(page, tmp, demoSource);
+    await testCancel(page, tmp);
+
     let expectSource = await bodyData(page, 'loadedSource');
     if (haveAssets) {
       let t = Date.now();
@@ -237,9 +242,12 @@ async function main() {
       await page.evaluate(() => new Promise((r) => requestAnimationFrame(() => requestAnimationFrame(r))));
     }
 
-    // Download the re-exported source and validate it.
+    // Download the re-exported source and validate it (loading Fox dropped the demo's result;
+    // without the sample models the result is still there and is what Download gives).
+    if (haveAssets && (await bodyData(page, 'resultShown'))) throw new Error('loading Fox.glb kept the stale result');
+    const wantName = (await bodyData(page, 'resultShown')) ? 'stylenet-result.glb' : 'stylenet-source.glb';
     const [download] = await Promise.all([page.waitForEvent('download', { timeout: 60_000 }), page.click('#download')]);
-    if (download.suggestedFilename() !== 'stylenet-source.glb') {
+    if (download.suggestedFilename() !== wantName) {
       throw new Error(`download named ${download.suggestedFilename()}`);
     }
     const saved = path.join(tmp, 'stylenet-source.glb');
@@ -345,6 +353,11 @@ async function main() {
 
     console.log('\ntimings (headless Chromium, WebGPU on SwiftShader):');
     console.log(`  page load to demo drawn: ${timings.demo} ms`);
+    const st = timings.stylize;
+    console.log(
+      `  stylize of the demo pair (${st.steps} steps, ${st.points} points, ${st.parts} parts): ` +
+        `${st.ms} ms in page, ${st.stepsPerSecond} steps/s after preparation`,
+    );
     if (haveAssets) console.log(`  Fox.glb load + draw: ${timings.fox} ms; Duck: ${timings.duck} ms`);
     console.log(haveAssets ? '\nPASS' : '\nPASS (Fox/Duck steps SKIPPED)');
   } catch (e) {
@@ -356,6 +369,121 @@ async function main() {
     server.close();
     await rm(tmp, { recursive: true, force: true }).catch(() => {});
   }
+}
+
+// Options for the browser runs: SwiftShader is slow, so few steps and points.
+const QUICK = { steps: 15, points: 512, parts: 8, seed: 3 };
+
+async function setOptions(page, options) {
+  for (const [key, value] of Object.entries(options)) await page.fill(`#opt-${key}`, String(value));
+}
+
+async function validateGlb(bytes, what) {
+  const report = await validator.validateBytes(bytes, {
+    maxIssues: 20,
+    externalResourceFunction: () => Promise.reject(new Error('a downloaded GLB must be self-contained')),
+  });
+  const { numErrors, numWarnings } = report.issues;
+  if (numErrors !== 0) {
+    const errors = report.issues.messages.filter((m) => m.severity === 0);
+    throw new Error(`${what} has ${numErrors} validator errors: ${JSON.stringify(errors.slice(0, 5))}`);
+  }
+  return numWarnings;
+}
+
+// Stylize on what the page shows: the progress reaches its max, the loss plot drew, the
+// result preview is a real render that differs from the source's, Download gives the result.
+async function testStylize(page, tmp, sourceStats) {
+  await setOptions(page, QUICK);
+  const t = Date.now();
+  await page.click('#stylize');
+  if ((await page.textContent('#stylize')).trim() !== 'Cancel') throw new Error('Stylize did not become Cancel');
+  try {
+    await page.waitForFunction(() => ['done', 'failed', 'cancelled'].includes(document.body.dataset.stylize), null, {
+      timeout: 120_000,
+    });
+  } catch (e) {
+    throw new Error(`stylize did not finish: ${await page.textContent('#status')}`);
+  }
+  const state = await bodyData(page, 'stylize');
+  if (state !== 'done') throw new Error(`stylize ended ${state}: ${await page.textContent('#status')}`);
+  const wall = Date.now() - t;
+  const progress = await page.$eval('#progress', (p) => ({ value: p.value, max: p.max }));
+  if (progress.max !== QUICK.steps || progress.value !== QUICK.steps) {
+    throw new Error(`progress ${progress.value}/${progress.max}, want ${QUICK.steps}/${QUICK.steps}`);
+  }
+  const progressText = await page.textContent('#progress-text');
+  if (progressText !== `step ${QUICK.steps} / ${QUICK.steps}`) throw new Error(`progress text: ${progressText}`);
+  if ((await page.textContent('#stylize')).trim() !== 'Stylize') throw new Error('Cancel did not turn back into Stylize');
+  // The plot's stroke is the accent colour (#6aa7ff); count its pixels and the columns they span.
+  const plot = await page.$eval('#loss-plot', (c) => {
+    const { data, width } = c.getContext('2d').getImageData(0, 0, c.width, c.height);
+    const columns = new Set();
+    let stroke = 0;
+    for (let i = 0; i < data.length; i += 4) {
+      if (data[i + 2] > 180 && data[i] < 160 && data[i + 1] > 120) {
+        stroke++;
+        columns.add((i / 4) % width);
+      }
+    }
+    return { stroke, columns: columns.size, width };
+  });
+  if (Number(await bodyData(page, 'lossPoints')) !== QUICK.steps) {
+    throw new Error(`loss plot has ${await bodyData(page, 'lossPoints')} points, want ${QUICK.steps}`);
+  }
+  if (plot.columns < plot.width / 2) throw new Error(`loss plot line spans ${plot.columns} of ${plot.width} columns`);
+  const result = await inspectCanvas(page, 'result');
+  assertRendered(result, 'result preview');
+  if (result.hash === sourceStats.hash) throw new Error('the result preview is identical to the source preview');
+  const status = await page.textContent('#status');
+  if (!status.startsWith('Stylized in')) throw new Error(`status after stylize: ${status}`);
+  const ms = Number(await bodyData(page, 'stylizeMs'));
+  const stepsPerSecond = Number(await bodyData(page, 'stepsPerSecond'));
+  console.log(
+    `  ok stylize ${QUICK.steps} steps: progress ${progress.value}/${progress.max}, loss plot over ` +
+      `${plot.columns} columns, result differs from source (${wall} ms wall, ${stepsPerSecond} steps/s)`,
+  );
+
+  const [download] = await Promise.all([page.waitForEvent('download', { timeout: 60_000 }), page.click('#download')]);
+  if (download.suggestedFilename() !== 'stylenet-result.glb') {
+    throw new Error(`result download named ${download.suggestedFilename()}`);
+  }
+  const saved = path.join(tmp, 'stylenet-result.glb');
+  await download.saveAs(saved);
+  const warnings = await validateGlb(new Uint8Array(await readFile(saved)), 'the result GLB');
+  console.log(`  ok result download: ${(await stat(saved)).size} bytes, 0 validator errors, ${warnings} warnings`);
+  return { ms, stepsPerSecond, ...QUICK };
+}
+
+// A second, long run: a load during it is refused, Cancel stops it, and the page keeps its
+// models and the previous result and can stylize again.
+async function testCancel(page, tmp) {
+  await setOptions(page, { ...QUICK, steps: 2000 });
+  const before = await inspectCanvas(page, 'result');
+  await page.click('#stylize');
+  await page.waitForFunction(() => Number(document.body.dataset.stylizeStep) >= 2, null, { timeout: 60_000 });
+  const loadedBefore = await bodyData(page, 'loadedSource');
+  const early = path.join(tmp, 'during-run.glb');
+  await writeFile(early, randomBytes(64));
+  await page.setInputFiles('#source-input', early);
+  await page.waitForFunction(() => document.getElementById('status').textContent.includes('a stylize is running'), null, {
+    timeout: 10_000,
+  });
+  if ((await bodyData(page, 'loadedSource')) !== loadedBefore) throw new Error('a load during a stylize changed the source');
+  await page.click('#stylize');
+  await page.waitForFunction(() => document.body.dataset.stylize !== 'running', null, { timeout: 30_000 });
+  const state = await bodyData(page, 'stylize');
+  if (state !== 'cancelled') throw new Error(`after Cancel the run is ${state}: ${await page.textContent('#status')}`);
+  const status = await page.textContent('#status');
+  if (!status.includes('cancelled')) throw new Error(`status after Cancel: ${status}`);
+  if (Number(await bodyData(page, 'stylizeStep')) >= 2000) throw new Error('Cancel did not stop the run early');
+  if ((await page.textContent('#stylize')).trim() !== 'Stylize') throw new Error('Cancel did not turn back into Stylize');
+  if ((await bodyData(page, 'resultShown')) !== '1') throw new Error('the previous result was dropped by Cancel');
+  const after = await inspectCanvas(page, 'result');
+  assertRendered(after, 'result preview after Cancel');
+  if (after.hash !== before.hash) console.log('  note: result preview changed slightly after Cancel');
+  console.log(`  ok Cancel at step ${await bodyData(page, 'stylizeStep')}: load during the run refused, models and result kept`);
+  await setOptions(page, QUICK);
 }
 
 async function waitLoaded(page, key, name) {
