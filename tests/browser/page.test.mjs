@@ -19,6 +19,7 @@ import { randomBytes } from 'node:crypto';
 import pngjs from 'pngjs';
 import { chromium } from 'playwright-core';
 import validator from 'gltf-validator';
+import { testEmbed } from './embed.checks.mjs';
 
 const { PNG } = pngjs;
 
@@ -175,6 +176,7 @@ async function main() {
 
     timings.stylize = await testStylize(page, tmp, demoSource);
     await testCancel(page, tmp);
+    timings.embed = await testEmbed({ context, origin: `http://127.0.0.1:${server.port}`, root: ROOT, validateGlb, logs });
 
     let expectSource = await bodyData(page, 'loadedSource');
     if (haveAssets) {
@@ -357,6 +359,10 @@ async function main() {
     console.log(
       `  stylize of the demo pair (${st.steps} steps, ${st.points} points, ${st.parts} parts): ` +
         `${st.ms} ms in page, ${st.stepsPerSecond} steps/s after preparation`,
+    );
+    console.log(
+      `  embedding API: first stylize() (engine start + 10 steps, 256 points) ${timings.embed.firstMs} ms, ` +
+        `second ${timings.embed.blobMs} ms`,
     );
     if (haveAssets) console.log(`  Fox.glb load + draw: ${timings.fox} ms; Duck: ${timings.duck} ms`);
     console.log(haveAssets ? '\nPASS' : '\nPASS (Fox/Duck steps SKIPPED)');

@@ -1,0 +1,111 @@
+// The embedding API's checks, run by page.test.mjs in its browser: tests/browser/embed.html
+// (under a strict CSP) calls stylize() from web/stylenet.js on two Uint8Arrays, a Blob and a
+// File, aborts a run, feeds bad input and options; then this drives <stylenet-stylizer>
+// through its own file inputs, Stylize and Cancel. Every GLB that comes back must validate.
+import { execFile } from 'node:child_process';
+import { mkdir } from 'node:fs/promises';
+import path from 'node:path';
+import { promisify } from 'node:util';
+
+const run = promisify(execFile);
+
+export async function testEmbed({ context, origin, root, validateGlb, logs }) {
+  // The demo pair as GLBs, served from target/ beside the page.
+  const dir = path.join(root, 'target/tmp/embed');
+  await mkdir(dir, { recursive: true });
+  const [sourcePath, targetPath] = [path.join(dir, 'source.glb'), path.join(dir, 'target.glb')];
+  await run(path.join(root, 'target/release/stylenet'), ['demo', '-o', sourcePath, '--target-output', targetPath]);
+  const rel = (p) => `/${path.relative(root, p)}`;
+  const url = `${origin}/tests/browser/embed.html?source=${rel(sourcePath)}&target=${rel(targetPath)}`;
+
+  const page = await context.newPage();
+  const pageLogs = [];
+  page.on('console', (m) => pageLogs.push(`console.${m.type()}: ${m.text()}`));
+  page.on('pageerror', (e) => pageLogs.push(`pageerror: ${e.message}`));
+  try {
+    console.log(`embed page: ${url}`);
+    await page.goto(url);
+    await page.waitForFunction(() => document.body.dataset.done, null, { timeout: 120_000 });
+    const r = await page.evaluate(() => window.embedResults);
+    if (r.error) throw new Error(`embed page: ${r.error}`);
+    if (r.violations.length) throw new Error(`CSP violations: ${r.violations.join('; ')}`);
+
+    if (!r.first.isUint8Array) throw new Error('stylize() did not resolve to a Uint8Array');
+    const steps = r.first.progress.map((p) => p.step);
+    if (steps.length !== 10 || steps[9] !== 10 || r.first.progress.some((p) => p.steps !== 10 || !Number.isFinite(p.loss))) {
+      throw new Error(`onProgress calls: ${JSON.stringify(r.first.progress)}`);
+    }
+    const glb = new Uint8Array(Buffer.from(r.first.glb, 'base64'));
+    const warnings = await validateGlb(glb, 'the GLB from stylize()');
+    console.log(
+      `  ok stylize() on two Uint8Arrays: ${glb.byteLength} bytes, 0 validator errors, ${warnings} warnings; ` +
+        `onProgress 1..10 (${Math.round(r.first.ms)} ms, engine start included)`,
+    );
+    if (!(r.blob.bytes > 0)) throw new Error(`Blob/File input gave ${r.blob.bytes} bytes`);
+    console.log(`  ok stylize() on a Blob and a File (${Math.round(r.blob.ms)} ms)`);
+
+    if (r.abort.name !== 'AbortError') throw new Error(`abort gave ${JSON.stringify(r.abort)}`);
+    if (r.abort.lastStep > 5) throw new Error(`abort at step 3 stopped only at step ${r.abort.lastStep}`);
+    if (r.preAborted.name !== 'AbortError') throw new Error(`pre-aborted signal gave ${JSON.stringify(r.preAborted)}`);
+    console.log(`  ok abort rejects with an AbortError (stopped at step ${r.abort.lastStep}); a pre-aborted signal too`);
+    const expectations = [
+      ['badInput', 'source.glb: '],
+      ['badOptions', 'parts is 40'],
+      ['typo', 'unknown field `stpes`'],
+    ];
+    for (const [key, text] of expectations) {
+      if (r[key].name === 'resolved' || !r[key].message?.includes(text)) {
+        throw new Error(`${key}: ${JSON.stringify(r[key])}, want a message with "${text}"`);
+      }
+    }
+    if (!(r.afterErrors > 0)) throw new Error('stylize() failed after the rejected calls');
+    console.log(`  ok bad input and options reject with their message ("${r.badInput.message}"); stylize() works after`);
+
+    // The custom element, through its own inputs and button.
+    const element = page.locator('stylenet-stylizer');
+    await element.locator('input[name=source]').setInputFiles(sourcePath);
+    await element.locator('input[name=target]').setInputFiles(targetPath);
+    await element.locator('button').click();
+    await page.waitForFunction(() => document.querySelector('stylenet-stylizer').state !== 'running', null, {
+      timeout: 120_000,
+    });
+    const state = await element.getAttribute('state');
+    if (state !== 'done') throw new Error(`<stylenet-stylizer> ended ${state}: ${await element.locator('.status').textContent()}`);
+    // The bytes as the element's `stylenet-done` event gave them (the page's CSP forbids
+    // fetching the link's blob: URL, as a portal's might).
+    const fromLink = await element.locator('a').evaluate((a) => ({ href: a.href, hidden: a.hidden, download: a.download }));
+    if (fromLink.hidden || !fromLink.href.startsWith('blob:') || fromLink.download !== 'stylenet-result.glb') {
+      throw new Error(`download link: ${JSON.stringify(fromLink)}`);
+    }
+    const events = await page.evaluate(() => window.embedElementEvents);
+    if (!events.done || events.progress !== 8) throw new Error(`element events: ${events.progress} progress, done ${!!events.done}`);
+    const elementGlb = new Uint8Array(Buffer.from(events.done, 'base64'));
+    await validateGlb(elementGlb, 'the GLB from <stylenet-stylizer>');
+    const progress = await element.locator('progress').evaluate((p) => [p.value, p.max]);
+    if (progress[0] !== 8 || progress[1] !== 8) throw new Error(`element progress ${progress}`);
+    console.log(`  ok <stylenet-stylizer>: inputs, Stylize, progress 8/8, download link with a valid GLB (${elementGlb.byteLength} bytes)`);
+
+    // Cancel through the element's button.
+    await element.evaluate((e) => e.setAttribute('steps', '2000'));
+    await element.locator('button').click();
+    await page.waitForFunction(() => document.querySelector('stylenet-stylizer').shadowRoot.querySelector('progress').value >= 2, null, {
+      timeout: 60_000,
+    });
+    if ((await element.locator('button').textContent()) !== 'Cancel') throw new Error('the element button did not become Cancel');
+    await element.locator('button').click();
+    await page.waitForFunction(() => document.querySelector('stylenet-stylizer').state !== 'running', null, { timeout: 30_000 });
+    const cancelled = await element.getAttribute('state');
+    if (cancelled !== 'cancelled') throw new Error(`<stylenet-stylizer> after Cancel: ${cancelled}`);
+    const afterCancel = await page.evaluate(() => window.embedElementEvents.errors);
+    if (afterCancel.join() !== 'AbortError') throw new Error(`stylenet-error events: ${afterCancel}`);
+    if ((await element.locator('button').textContent()) !== 'Stylize') throw new Error('the element button stayed Cancel');
+    console.log('  ok <stylenet-stylizer> Cancel: state "cancelled", button back to Stylize');
+
+    const errors = pageLogs.filter((l) => l.startsWith('pageerror') || l.startsWith('console.error'));
+    if (errors.length) throw new Error(`embed page reported errors:\n${errors.join('\n')}`);
+    return { firstMs: Math.round(r.first.ms), blobMs: Math.round(r.blob.ms) };
+  } finally {
+    logs.push(...pageLogs.map((l) => `[embed] ${l}`));
+    await page.close();
+  }
+}

@@ -1,0 +1,136 @@
+// StyleNet's embedding API: one ES module, no globals, no canvas.
+//
+//   import { stylize } from './web/stylenet.js';
+//   const glb = await stylize({ source, target, options: { steps: 100 }, onProgress, signal });
+//
+// Runs the geometric stage only for now (fit mode): the source is reshaped towards the target's
+// parts and keeps its own texture. Needs WebGPU and, under a Content Security Policy,
+// `script-src 'self' 'wasm-unsafe-eval'` (compiling the module) and `connect-src 'self'`
+// (fetching stylenet_bg.wasm). Everything it loads is found relative to this file
+// (import.meta.url), so it works from any static host and any page path.
+
+const PKG = new URL('./pkg/stylenet.js', import.meta.url).href;
+
+// One wasm instance and one GPU device for every call, made on first use. A crash (a trap
+// leaves the instance unusable) or a lost device drops them, and the next call makes new ones.
+let engine = null;
+let generation = 0;
+// Calls run one at a time: they share the device and the Stylizer's loaded models.
+let chain = Promise.resolve();
+
+function getEngine() {
+  if (!engine) {
+    engine = (async () => {
+      if (!globalThis.navigator?.gpu) {
+        throw new Error(
+          'WebGPU is not available in this browser: use a recent Chrome, Edge or Safari, or Firefox with ' +
+            'WebGPU enabled (and a secure context: https or localhost)',
+        );
+      }
+      // A fresh URL is a fresh module instance (the old one may have trapped).
+      const mod = await import(generation === 0 ? PKG : `${PKG}?instance=${generation}`);
+      await mod.default();
+      return mod.Stylizer.create();
+    })();
+    // A failed start is not cached: the next call tries again.
+    engine.catch(() => {
+      engine = null;
+    });
+  }
+  return engine;
+}
+
+function dropEngine() {
+  engine = null;
+  generation += 1;
+}
+
+const abortError = (signal) => signal.reason ?? new DOMException('stylize aborted', 'AbortError');
+
+// One model's files as [{ name, bytes }]: a Uint8Array or ArrayBuffer (a .glb), a File or Blob
+// (a .glb or a self-contained .gltf), or an array (or FileList) of Files making up one .gltf
+// with its buffers and images, named by their relative paths.
+async function modelFiles(input, what) {
+  const bytesOf = async (blob) => new Uint8Array(await blob.arrayBuffer());
+  if (input instanceof Uint8Array) return [{ name: `${what}.glb`, bytes: input }];
+  if (input instanceof ArrayBuffer) return [{ name: `${what}.glb`, bytes: new Uint8Array(input) }];
+  if (input instanceof Blob) {
+    // A Blob has no name; a File's name says whether it is .glb or .gltf.
+    return [{ name: input.name || `${what}.glb`, bytes: await bytesOf(input) }];
+  }
+  const list = typeof FileList !== 'undefined' && input instanceof FileList ? [...input] : input;
+  if (Array.isArray(list) && list.length > 0 && list.every((f) => f instanceof Blob)) {
+    return Promise.all(
+      list.map(async (f, i) => ({ name: f.webkitRelativePath || f.name || `${what}-${i}`, bytes: await bytesOf(f) })),
+    );
+  }
+  throw new TypeError(`${what}: expected a File, Blob, Uint8Array or ArrayBuffer, or an array of Files`);
+}
+
+/**
+ * Reshapes `source` towards `target` and resolves to the result as GLB bytes.
+ * @param {object} args
+ * @param {File|Blob|Uint8Array|ArrayBuffer|File[]|FileList} args.source the model to restyle
+ * @param {File|Blob|Uint8Array|ArrayBuffer|File[]|FileList} args.target the model whose style to take
+ * @param {{parts?: number, steps?: number, points?: number, seed?: number}} [args.options]
+ *   parts 1..16 (default 8), steps (100), points (2048), seed (1)
+ * @param {(p: {step: number, steps: number, loss: number}) => void} [args.onProgress] after each step
+ * @param {AbortSignal} [args.signal] aborting stops the run after its current step and rejects
+ *   with the signal's reason (an AbortError DOMException unless given another)
+ * @returns {Promise<Uint8Array>} a self-contained GLB
+ */
+export async function stylize({ source, target, textureTarget, options = {}, onProgress, signal } = {}) {
+  if (textureTarget !== undefined) {
+    throw new TypeError('textureTarget is not supported yet: only the geometric stage runs, and the texture is kept');
+  }
+  if (source === undefined || target === undefined) throw new TypeError('stylize needs both source and target');
+  signal?.throwIfAborted();
+  const [sourceFiles, targetFiles] = await Promise.all([modelFiles(source, 'source'), modelFiles(target, 'target')]);
+  const optionsJson = JSON.stringify(options ?? {});
+  const job = chain.then(() => run(sourceFiles, targetFiles, optionsJson, onProgress, signal));
+  chain = job.catch(() => {});
+  return job;
+}
+
+async function run(sourceFiles, targetFiles, optionsJson, onProgress, signal) {
+  signal?.throwIfAborted();
+  const stylizer = await getEngine();
+  signal?.throwIfAborted();
+  const onAbort = () => stylizer.cancel();
+  let onCrash = null;
+  try {
+    for (const [slot, files] of [
+      ['source', sourceFiles],
+      ['target', targetFiles],
+    ]) {
+      stylizer.load(
+        slot,
+        files.map((f) => f.name),
+        files.map((f) => f.bytes),
+      );
+    }
+    signal?.addEventListener('abort', onAbort, { once: true });
+    // A panic traps inside a promise callback of the module, not in this await, so the run's
+    // promise would never settle: listen for the trap while the run lasts and reject with it.
+    const crashed = new Promise((_, reject) => {
+      onCrash = (event) => {
+        const error = event.error ?? event.reason;
+        if (error instanceof WebAssembly.RuntimeError) reject(error);
+      };
+    });
+    globalThis.addEventListener('error', onCrash);
+    globalThis.addEventListener('unhandledrejection', onCrash);
+    const progress = onProgress ? (step, steps, loss) => onProgress({ step, steps, loss }) : () => {};
+    return await Promise.race([stylizer.stylize(optionsJson, progress), crashed]);
+  } catch (e) {
+    if (e instanceof WebAssembly.RuntimeError || stylizer.device_lost?.()) dropEngine();
+    if (signal?.aborted) throw abortError(signal);
+    throw e;
+  } finally {
+    signal?.removeEventListener('abort', onAbort);
+    if (onCrash) {
+      globalThis.removeEventListener('error', onCrash);
+      globalThis.removeEventListener('unhandledrejection', onCrash);
+    }
+  }
+}
