@@ -455,8 +455,10 @@ struct StylizeOptions {
     seed: Option<u32>,
 }
 
-/// Steps and points above these take minutes per step on a software adapter (SwiftShader runs
-/// 2048 points at a few steps per second) and only help on a real GPU up to about here.
+/// Caps that keep a typo from hanging the tab. A step's cost grows about with points squared:
+/// measured on SwiftShader (headless Chromium, 2 cores), 512 points run 14.5 steps/s and 2048
+/// points 1.1 steps/s, so 16,384 would take about a minute per step there; a real GPU is the
+/// only place where the top of this range is worth asking for.
 const MAX_STEPS: u32 = 10_000;
 const MAX_POINTS: u32 = 16_384;
 

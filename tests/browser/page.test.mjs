@@ -489,6 +489,22 @@ async function testCancel(page, tmp) {
   assertRendered(after, 'result preview after Cancel');
   if (after.hash !== before.hash) console.log('  note: result preview changed slightly after Cancel');
   console.log(`  ok Cancel at step ${await bodyData(page, 'stylizeStep')}: load during the run refused, models and result kept`);
+
+  // A run that fails (bad options) shows the error and keeps everything; the next run works.
+  await setOptions(page, { ...QUICK, parts: 0 });
+  await page.click('#stylize');
+  await page.waitForFunction(() => document.body.dataset.stylize === 'failed', null, { timeout: 10_000 });
+  const failed = await page.textContent('#status');
+  if (!failed.startsWith('error: stylize options: parts is 0')) throw new Error(`status after bad options: ${failed}`);
+  if ((await bodyData(page, 'resultShown')) !== '1') throw new Error('the previous result was dropped by a failed run');
+  await setOptions(page, { ...QUICK, steps: 3 });
+  await page.click('#stylize');
+  await page.waitForFunction(() => ['done', 'failed', 'cancelled'].includes(document.body.dataset.stylize), null, {
+    timeout: 60_000,
+  });
+  if ((await bodyData(page, 'stylize')) !== 'done') throw new Error(`run after Cancel: ${await page.textContent('#status')}`);
+  assertRendered(await inspectCanvas(page, 'result'), 'result preview of the run after Cancel');
+  console.log(`  ok bad options reported ("${failed}"), result kept; a 3-step run after them works`);
   await setOptions(page, QUICK);
 }
 
