@@ -179,6 +179,11 @@ impl Viewer {
         panic!("panic requested by the page's test hook");
     }
 
+    /// Test hook: makes the next stylize step panic (see `RunFlags::panic_for_tests`).
+    pub fn panic_in_next_step_for_tests(&self) {
+        self.run.panic_for_tests.set(true);
+    }
+
     /// Shows the built-in demo pair in both previews. Returns [source info, target info].
     pub fn load_demo(&mut self) -> Result<JsValue, JsError> {
         self.run.refuse_while_running()?;
@@ -420,6 +425,9 @@ fn make_model(
 struct RunFlags {
     running: Cell<bool>,
     cancel: Cell<bool>,
+    /// Test hook: the next step panics, so the page's recovery from a trap inside a running
+    /// stylize (whose promise then never settles) can be tested.
+    panic_for_tests: Cell<bool>,
 }
 
 impl RunFlags {
@@ -506,6 +514,9 @@ async fn fit_with_progress(
         if let Err(e) = on_progress.call3(&JsValue::NULL, &step.into(), &steps, &loss.into()) {
             callback_error = Some(e);
             return false;
+        }
+        if run.panic_for_tests.replace(false) {
+            panic!("panic requested by the page's test hook, at step {step}");
         }
         !run.cancel.get()
     };

@@ -449,6 +449,8 @@ window.addEventListener('unhandledrejection', (e) => endRunOnCrash(e.reason));
 
 // Test hook for the browser test: forces a panic inside the module.
 window.stylenetTestHooks = {
+  // The next stylize step panics: the run's promise never settles, so endRunOnCrash recovers.
+  panicInNextStep: () => viewer.panic_in_next_step_for_tests(),
   panic: () => {
     try {
       viewer.panic_for_tests();

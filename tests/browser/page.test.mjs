@@ -340,6 +340,25 @@ async function main() {
     }
     console.log('  ok a panic in the module: restarted, models reloaded, loading works again');
 
+    // A panic inside a running stylize: the run ends, the module restarts with the models, and
+    // Stylize works again.
+    const loadedNow = [await bodyData(page, 'loadedSource'), await bodyData(page, 'loadedTarget')];
+    await setOptions(page, { ...QUICK, steps: 3 });
+    await page.evaluate(() => window.stylenetTestHooks.panicInNextStep());
+    await page.click('#stylize');
+    await page.waitForFunction(() => document.body.dataset.recoveries === '2', null, { timeout: 60_000 });
+    if ((await bodyData(page, 'stylize')) !== 'failed') throw new Error(`run state after its panic: ${await bodyData(page, 'stylize')}`);
+    if ((await page.textContent('#stylize')).trim() !== 'Stylize') throw new Error('the button stayed Cancel after the panic');
+    const reloaded = [await bodyData(page, 'loadedSource'), await bodyData(page, 'loadedTarget')];
+    if (reloaded.join() !== loadedNow.join()) throw new Error(`after the in-run panic the page shows ${reloaded}`);
+    await page.click('#stylize');
+    await page.waitForFunction(() => ['done', 'failed', 'cancelled'].includes(document.body.dataset.stylize), null, {
+      timeout: 60_000,
+    });
+    if ((await bodyData(page, 'stylize')) !== 'done') throw new Error(`run after the panic: ${await page.textContent('#status')}`);
+    assertRendered(await inspectCanvas(page, 'result'), 'result preview after the in-run panic');
+    console.log('  ok a panic inside a running stylize: run ended, module restarted, models kept, Stylize works again');
+
     // Without WebGPU the page must say so in the status area.
     const bare = await context.newPage();
     await bare.addInitScript(() => Object.defineProperty(Navigator.prototype, 'gpu', { get: () => undefined }));
