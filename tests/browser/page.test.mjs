@@ -1,7 +1,7 @@
 // Browser test of the page in headless Chromium (WebGPU on SwiftShader, no GPU needed).
 // Serves the repo root, waits for the demo pair, stylizes it (progress, loss plot, result
 // preview, result download), cancels a second run (and a load during it is refused), then
-// runs the embedding API's test page (embed.test.mjs), loads Fox.glb and the three Duck files through
+// runs the embedding API's test page (embed.checks.mjs), loads Fox.glb and the three Duck files through
 // the file inputs, checks both previews show real images, downloads the re-exported GLB and
 // validates it, then feeds a corrupt file and checks the error names it and nothing is lost.
 //
