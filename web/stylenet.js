@@ -89,7 +89,17 @@ export async function stylize({ source, target, textureTarget, options = {}, onP
   const optionsJson = JSON.stringify(options ?? {});
   const job = chain.then(() => run(sourceFiles, targetFiles, optionsJson, onProgress, signal));
   chain = job.catch(() => {});
-  return job;
+  return signal ? abortable(job, signal) : job;
+}
+
+// Rejects as soon as `signal` aborts, also while the job still waits for an earlier call (it
+// then sees the aborted signal when its turn comes and does no work).
+function abortable(job, signal) {
+  return new Promise((resolve, reject) => {
+    const onAbort = () => reject(abortError(signal));
+    signal.addEventListener('abort', onAbort, { once: true });
+    job.then(resolve, reject).finally(() => signal.removeEventListener('abort', onAbort));
+  });
 }
 
 async function run(sourceFiles, targetFiles, optionsJson, onProgress, signal) {
