@@ -180,7 +180,15 @@ async function main() {
 
     let expectSource = await bodyData(page, 'loadedSource');
     if (haveAssets) {
+      // The heaviest shared model (14K triangles, 4 textures), timed first: import + preview.
       let t = Date.now();
+      await page.setInputFiles('#source-input', path.join(ASSETS, 'GlassVaseFlowers.glb'));
+      await waitLoaded(page, 'loadedSource', 'GlassVaseFlowers.glb');
+      timings.vase = Date.now() - t;
+      timings.vaseInPage = Number(await bodyData(page, 'loadMsSource'));
+      assertRendered(await inspectCanvas(page, 'source'), 'GlassVaseFlowers preview');
+      console.log(`  ok GlassVaseFlowers.glb loaded and drawn: ${timings.vase} ms (${timings.vaseInPage} ms in page)`);
+      t = Date.now();
       await page.setInputFiles('#source-input', path.join(ASSETS, 'Fox.glb'));
       await waitLoaded(page, 'loadedSource', 'Fox.glb');
       timings.fox = Date.now() - t;
@@ -383,7 +391,9 @@ async function main() {
       `  embedding API: first stylize() (engine start + 10 steps, 256 points) ${timings.embed.firstMs} ms, ` +
         `second ${timings.embed.blobMs} ms`,
     );
-    if (haveAssets) console.log(`  Fox.glb load + draw: ${timings.fox} ms; Duck: ${timings.duck} ms`);
+    if (haveAssets) {
+      console.log(`  Fox.glb load + draw: ${timings.fox} ms; Duck: ${timings.duck} ms; GlassVaseFlowers: ${timings.vase} ms`);
+    }
     console.log(haveAssets ? '\nPASS' : '\nPASS (Fox/Duck steps SKIPPED)');
   } catch (e) {
     console.error(`\nFAIL: ${e.message}`);
