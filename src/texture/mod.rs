@@ -6,6 +6,11 @@
 //! `reference::style`; the WGSL kernels build on the same layer structs. May not read files in
 //! the wasm build: weights arrive as bytes (the page fetches them).
 
+pub mod conv2d;
+pub mod gpu_map;
+pub mod instance_norm;
+pub mod network;
+pub mod pool;
 pub mod weights;
 
 pub use weights::{StyleNetwork, StyleWeights, WeightsError};

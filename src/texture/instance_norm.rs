@@ -1,0 +1,150 @@
+//! Conditional instance norm on the GPU (`shaders/texture/instance_norm.wgsl`):
+//! `y = act((x - mean) * gamma / sqrt(var + eps) + beta) [+ skip]`, in place, statistics per
+//! channel over H, W (a fixed-order tree: deterministic), gamma and beta projected from the
+//! style code on the GPU (so a code made by the predictor never leaves it). The CPU reference
+//! is `reference::style::conditional_instance_norm_forward` (+ `style_projection_forward`).
+
+use crate::gpu::{Gpu, GpuError, Kernel};
+use crate::texture::gpu_map::GpuMap;
+use crate::texture::weights::{Activation, ConditionalInstanceNorm};
+
+pub static INSTANCE_NORM_KERNEL: Kernel = crate::kernel!("texture/instance_norm", 64);
+
+pub fn kernels() -> [&'static Kernel; 1] {
+    [&INSTANCE_NORM_KERNEL]
+}
+
+/// Mirrors `NormParams` in instance_norm.wgsl (a test checks the sizes agree).
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, bytemuck::Pod, bytemuck::Zeroable)]
+pub struct NormParams {
+    /// input: H * W
+    pub pixels: u32,
+    /// input: C
+    pub channels: u32,
+    /// input: D, the style code's length
+    pub style_dim: u32,
+    /// input: 0 none, 1 relu, 2 relu6, 3 sigmoid
+    pub activation: u32,
+    /// input: 1 adds the skip map after the activation
+    pub has_skip: u32,
+    pub epsilon: f32,
+    pub _pad: [u32; 2],
+}
+
+/// One norm layer's style projections on the GPU.
+pub struct GpuNorm {
+    pub channels: u32,
+    pub style_dim: u32,
+    pub epsilon: f32,
+    /// [2 (gamma, beta), D + 1 (weights, then bias), C]
+    projection: wgpu::Buffer,
+}
+
+impl GpuNorm {
+    pub fn upload(gpu: &Gpu, label: &str, norm: &ConditionalInstanceNorm) -> Result<GpuNorm, GpuError> {
+        let c = norm.gamma.bias.len();
+        let d = norm.gamma.weight.len() / c.max(1);
+        let shapes_ok = c > 0
+            && norm.gamma.weight.len() == d * c
+            && norm.beta.weight.len() == d * c
+            && norm.beta.bias.len() == c;
+        if !shapes_ok || !(norm.epsilon > 0.0) {
+            return Err(GpuError::Limit(format!(
+                "norm '{label}': projection shapes or epsilon invalid"
+            )));
+        }
+        let mut packed = Vec::with_capacity(2 * (d + 1) * c);
+        for p in [&norm.gamma, &norm.beta] {
+            packed.extend_from_slice(&p.weight);
+            packed.extend_from_slice(&p.bias);
+        }
+        Ok(GpuNorm {
+            channels: c as u32,
+            style_dim: d as u32,
+            epsilon: norm.epsilon,
+            projection: gpu.storage(&format!("{label}.projection"), &packed)?,
+        })
+    }
+}
+
+/// Records the norm of `x` in place, then `activation`, then `+ skip` when given. `code` is
+/// the style code buffer, [D] f32.
+pub fn instance_norm_forward(
+    gpu: &Gpu,
+    encoder: &mut wgpu::CommandEncoder,
+    norm: &GpuNorm,
+    x: &GpuMap,
+    code: &wgpu::Buffer,
+    activation: Activation,
+    skip: Option<&GpuMap>,
+) -> Result<(), GpuError> {
+    if x.channels != norm.channels {
+        return Err(GpuError::Limit(format!(
+            "norm over {} channels on a {}-channel map",
+            norm.channels, x.channels
+        )));
+    }
+    if code.size() < norm.style_dim as u64 * 4 {
+        return Err(GpuError::Limit(format!(
+            "style code of {} bytes, the norm needs {} values",
+            code.size(),
+            norm.style_dim
+        )));
+    }
+    if let Some(s) = skip {
+        if (s.height, s.width, s.channels) != (x.height, x.width, x.channels) {
+            return Err(GpuError::Limit(format!(
+                "residual {}x{}x{} onto a {}x{}x{} map",
+                s.height, s.width, s.channels, x.height, x.width, x.channels
+            )));
+        }
+    }
+    let pixels = x.height * x.width;
+    let values =
+        u32::try_from(x.len()).map_err(|_| GpuError::Limit(format!("norm over {} values", x.len())))?;
+    let params = gpu.uniform(
+        "norm params",
+        &NormParams {
+            pixels,
+            channels: x.channels,
+            style_dim: norm.style_dim,
+            activation: match activation {
+                Activation::None => 0,
+                Activation::Relu => 1,
+                Activation::Relu6 => 2,
+                Activation::Sigmoid => 3,
+            },
+            has_skip: skip.is_some() as u32,
+            epsilon: norm.epsilon,
+            _pad: [0; 2],
+        },
+    );
+    let scale_shift = gpu.storage_zeroed("norm scale_shift", x.channels as u64 * 8)?;
+    // One workgroup per channel: the stats entry indexes channels by workgroup.
+    gpu.dispatch(
+        encoder,
+        &INSTANCE_NORM_KERNEL,
+        "instance_norm_forward_stats",
+        &[&params, &x.buffer, code, &norm.projection, &scale_shift],
+        x.channels * INSTANCE_NORM_KERNEL.workgroup_size,
+    );
+    // Without a skip the binding still needs a buffer (never read); not the map itself, which
+    // is bound writable in the same dispatch.
+    let none;
+    let skip = match skip {
+        Some(s) => &s.buffer,
+        None => {
+            none = gpu.storage_zeroed("no skip", 4)?;
+            &none
+        }
+    };
+    gpu.dispatch(
+        encoder,
+        &INSTANCE_NORM_KERNEL,
+        "instance_norm_forward_apply",
+        &[&params, &x.buffer, &scale_shift, skip],
+        values,
+    );
+    Ok(())
+}

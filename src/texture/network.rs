@@ -1,0 +1,203 @@
+//! The style predictor and transformer forward on the GPU: the weights uploaded once
+//! (`GpuStyleNet::upload`), then each network recorded into the caller's encoder from the op
+//! kernels (conv2d, instance_norm, pool). The CPU reference is
+//! `reference::style::network_forward`; tests/style_gpu.rs checks both against onnxruntime.
+
+use crate::gpu::{Gpu, GpuError};
+use crate::texture::conv2d::{conv2d_forward, ConvVariant, GpuConv};
+use crate::texture::gpu_map::GpuMap;
+use crate::texture::instance_norm::{instance_norm_forward, GpuNorm};
+use crate::texture::pool::{global_average_pool_forward, residual_add_forward};
+use crate::texture::weights::{Activation, Layer, StyleNetwork, StyleWeights};
+
+/// One layer on the GPU, in execution order.
+pub enum GpuLayer {
+    Conv {
+        conv: GpuConv,
+        norm: Option<GpuNorm>,
+        activation: Activation,
+        /// The layer whose input is added to this layer's output.
+        residual_from: Option<usize>,
+    },
+    GlobalAveragePool,
+}
+
+pub struct GpuNetwork {
+    pub name: String,
+    pub style_dim: u32,
+    pub input_channels: u32,
+    pub layers: Vec<GpuLayer>,
+}
+
+impl GpuNetwork {
+    pub fn upload(gpu: &Gpu, net: &StyleNetwork) -> Result<GpuNetwork, GpuError> {
+        let mut layers = Vec::with_capacity(net.layers.len());
+        for layer in &net.layers {
+            layers.push(match layer {
+                Layer::GlobalAveragePool => GpuLayer::GlobalAveragePool,
+                Layer::Conv(c) => GpuLayer::Conv {
+                    conv: GpuConv::upload(gpu, c)?,
+                    norm: c
+                        .norm
+                        .as_ref()
+                        .map(|n| GpuNorm::upload(gpu, &c.name, n))
+                        .transpose()?,
+                    activation: c.activation,
+                    residual_from: c.residual_from,
+                },
+            });
+        }
+        Ok(GpuNetwork {
+            name: net.name.clone(),
+            style_dim: net.style_dim as u32,
+            input_channels: net.input_channels as u32,
+            layers,
+        })
+    }
+
+    pub fn convs(&self) -> impl Iterator<Item = &GpuConv> {
+        self.layers.iter().filter_map(|l| match l {
+            GpuLayer::Conv { conv, .. } => Some(conv),
+            GpuLayer::GlobalAveragePool => None,
+        })
+    }
+
+    /// Records every layer on `x`; `taps`, when given, receives each conv layer's output
+    /// (after its norm, activation and residual), named as in the weight file.
+    pub fn forward(
+        &self,
+        gpu: &Gpu,
+        encoder: &mut wgpu::CommandEncoder,
+        x: &GpuMap,
+        code: Option<&wgpu::Buffer>,
+        variant: ConvVariant,
+        mut taps: Option<&mut Vec<(String, GpuMap)>>,
+    ) -> Result<GpuMap, GpuError> {
+        if x.channels != self.input_channels {
+            return Err(GpuError::Limit(format!(
+                "{}: input has {} channels, the network takes {}",
+                self.name, x.channels, self.input_channels
+            )));
+        }
+        let kept: std::collections::HashSet<usize> = self
+            .layers
+            .iter()
+            .filter_map(|l| match l {
+                GpuLayer::Conv { residual_from, .. } => *residual_from,
+                GpuLayer::GlobalAveragePool => None,
+            })
+            .collect();
+        let mut saved = std::collections::HashMap::new();
+        let mut cur = x.clone();
+        for (i, layer) in self.layers.iter().enumerate() {
+            if kept.contains(&i) {
+                saved.insert(i, cur.clone());
+            }
+            cur = match layer {
+                GpuLayer::GlobalAveragePool => global_average_pool_forward(gpu, encoder, &cur)?,
+                GpuLayer::Conv {
+                    conv,
+                    norm,
+                    activation,
+                    residual_from,
+                } => {
+                    let skip = residual_from.and_then(|j| saved.get(&j));
+                    let y = match norm {
+                        Some(norm) => {
+                            let code = code.ok_or_else(|| {
+                                GpuError::Limit(format!("{}: needs a style code", self.name))
+                            })?;
+                            let y = conv2d_forward(gpu, encoder, conv, &cur, Activation::None, variant)?;
+                            instance_norm_forward(gpu, encoder, norm, &y, code, *activation, skip)?;
+                            y
+                        }
+                        None => {
+                            let y = conv2d_forward(gpu, encoder, conv, &cur, *activation, variant)?;
+                            if let Some(skip) = skip {
+                                residual_add_forward(gpu, encoder, &y, skip)?;
+                            }
+                            y
+                        }
+                    };
+                    if let Some(t) = taps.as_deref_mut() {
+                        t.push((conv.name.clone(), y.clone()));
+                    }
+                    y
+                }
+            };
+        }
+        Ok(cur)
+    }
+}
+
+/// Both networks on the GPU, and the conv variant they run with.
+pub struct GpuStyleNet {
+    pub predictor: GpuNetwork,
+    pub transformer: GpuNetwork,
+    pub variant: ConvVariant,
+}
+
+impl GpuStyleNet {
+    /// Uploads both networks' weights (once), with the conv variant chosen for `gpu`.
+    pub fn upload(gpu: &Gpu, weights: &StyleWeights) -> Result<GpuStyleNet, GpuError> {
+        Ok(GpuStyleNet {
+            predictor: GpuNetwork::upload(gpu, &weights.predictor)?,
+            transformer: GpuNetwork::upload(gpu, &weights.transformer)?,
+            variant: ConvVariant::best(gpu),
+        })
+    }
+
+    /// Style code of a style image: `image` [H, W, 3] RGB in [0, 1], resized to 256^2 by the
+    /// caller (the size the predictor was trained at). Returns the code, [style_dim] f32.
+    pub fn predict_style(
+        &self,
+        gpu: &Gpu,
+        encoder: &mut wgpu::CommandEncoder,
+        image: &GpuMap,
+    ) -> Result<wgpu::Buffer, GpuError> {
+        let code = self
+            .predictor
+            .forward(gpu, encoder, image, None, self.variant, None)?;
+        if code.len() != self.transformer.style_dim as u64 {
+            return Err(GpuError::Failed(format!(
+                "the predictor made {} values on a {}x{} image, the style code has {}",
+                code.len(),
+                image.height,
+                image.width,
+                self.transformer.style_dim
+            )));
+        }
+        Ok(code.buffer)
+    }
+
+    /// Stylized image: `content` [H, W, 3] RGB in [0, 1] with H and W divisible by 4 (and at
+    /// least 8), `code` [style_dim] f32 (from `predict_style`). Returns [H, W, 3] in (0, 1).
+    pub fn transform(
+        &self,
+        gpu: &Gpu,
+        encoder: &mut wgpu::CommandEncoder,
+        content: &GpuMap,
+        code: &wgpu::Buffer,
+    ) -> Result<GpuMap, GpuError> {
+        self.transform_with_taps(gpu, encoder, content, code, None)
+    }
+
+    /// `transform`, with each conv layer's output pushed to `taps` (for tests).
+    pub fn transform_with_taps(
+        &self,
+        gpu: &Gpu,
+        encoder: &mut wgpu::CommandEncoder,
+        content: &GpuMap,
+        code: &wgpu::Buffer,
+        taps: Option<&mut Vec<(String, GpuMap)>>,
+    ) -> Result<GpuMap, GpuError> {
+        let (h, w) = (content.height, content.width);
+        if h % 4 != 0 || w % 4 != 0 || h < 8 || w < 8 {
+            return Err(GpuError::Limit(format!(
+                "transformer input is {h}x{w}; sides must be divisible by 4 and at least 8"
+            )));
+        }
+        self.transformer
+            .forward(gpu, encoder, content, Some(code), self.variant, taps)
+    }
+}

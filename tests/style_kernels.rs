@@ -1,0 +1,361 @@
+//! The style network's GPU ops against the CPU reference (`reference::style`) on random
+//! inputs and small shapes: odd sizes, channel counts not a multiple of 4 or 8, 1x1 maps,
+//! every conv variant forced.
+
+mod common;
+
+use stylenet::gpu::Gpu;
+use stylenet::reference::style as reference;
+use stylenet::texture::conv2d::{self, conv2d_forward, ConvVariant, GpuConv};
+use stylenet::texture::gpu_map::GpuMap;
+use stylenet::texture::instance_norm::{self, instance_norm_forward, GpuNorm};
+use stylenet::texture::pool::{self, global_average_pool_forward, residual_add_forward};
+use stylenet::texture::weights::{
+    Activation, ConditionalInstanceNorm, Conv2d, Pad, PadMode, StyleProjection,
+};
+use stylenet::texture::FeatureMap;
+
+struct Rng(u64);
+
+impl Rng {
+    fn next(&mut self) -> f32 {
+        self.0 = self
+            .0
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        ((self.0 >> 40) as f32 / (1u64 << 24) as f32) * 2.0 - 1.0
+    }
+
+    fn vec(&mut self, n: usize, scale: f32) -> Vec<f32> {
+        (0..n).map(|_| self.next() * scale).collect()
+    }
+
+    fn map(&mut self, h: usize, w: usize, c: usize) -> FeatureMap {
+        FeatureMap::from_vec(h, w, c, self.vec(h * w * c, 1.0)).expect("sizes match")
+    }
+}
+
+/// Worst |a - b| relative to the reference's largest magnitude.
+fn rel_diff(got: &[f32], want: &[f32]) -> f32 {
+    assert_eq!(got.len(), want.len());
+    let scale = want.iter().fold(1e-6f32, |m, v| m.max(v.abs()));
+    got.iter()
+        .zip(want)
+        .map(|(a, b)| (a - b).abs())
+        .fold(0.0, f32::max)
+        / scale
+}
+
+fn pad(all: usize) -> Pad {
+    Pad {
+        top: all,
+        left: all,
+        bottom: all,
+        right: all,
+    }
+}
+
+const TF_SAME: Pad = Pad {
+    top: 0,
+    left: 0,
+    bottom: 1,
+    right: 1,
+};
+
+#[allow(clippy::too_many_arguments)]
+fn layer(
+    rng: &mut Rng,
+    depthwise: bool,
+    cin: usize,
+    cout: usize,
+    kernel: usize,
+    stride: usize,
+    pad_mode: PadMode,
+    pad: Pad,
+    upsample_before: bool,
+    activation: Activation,
+) -> Conv2d {
+    let n = if depthwise {
+        kernel * kernel * cout
+    } else {
+        kernel * kernel * cin * cout
+    };
+    // Scaled so outputs stay O(1) and the activations' kinks are exercised.
+    let scale = 1.0 / ((kernel * kernel * if depthwise { 1 } else { cin }) as f32).sqrt();
+    Conv2d {
+        name: format!("test_k{kernel}_s{stride}_{cin}_{cout}"),
+        depthwise,
+        kernel,
+        stride,
+        in_channels: cin,
+        out_channels: cout,
+        pad_mode,
+        pad,
+        upsample_before,
+        weight: rng.vec(n, 1.5 * scale),
+        bias: rng.vec(cout, 0.3),
+        norm: None,
+        activation,
+        residual_from: None,
+    }
+}
+
+fn run_conv(gpu: &Gpu, l: &Conv2d, x: &FeatureMap, variant: ConvVariant) -> FeatureMap {
+    let conv = GpuConv::upload(gpu, l).unwrap_or_else(|e| panic!("{e}"));
+    let xg = GpuMap::upload(gpu, "x", x).unwrap_or_else(|e| panic!("{e}"));
+    let mut enc = gpu.encoder();
+    let y =
+        conv2d_forward(gpu, &mut enc, &conv, &xg, l.activation, variant).unwrap_or_else(|e| panic!("{e}"));
+    gpu.submit(enc);
+    y.download_blocking(gpu).unwrap_or_else(|e| panic!("{e}"))
+}
+
+#[test]
+fn conv2d_forward_matches_reference() {
+    let gpu = common::gpu();
+    let mut rng = Rng(5);
+    use Activation::{Relu, Relu6, Sigmoid};
+    use PadMode::*;
+    let none = Activation::None;
+    // (h, w, cin, cout, k, stride, pad mode, pad, upsample, activation)
+    let cases = [
+        (7, 9, 3, 5, 3, 1, Reflect, pad(1), false, Relu),
+        (9, 7, 5, 12, 3, 2, Zero, TF_SAME, false, Relu6),
+        (8, 8, 3, 16, 3, 2, Zero, TF_SAME, false, Relu6),
+        (6, 5, 8, 3, 9, 1, Reflect, pad(4), false, Sigmoid),
+        (13, 11, 3, 8, 9, 1, Reflect, pad(4), false, Relu),
+        (5, 6, 13, 10, 1, 1, Zero, pad(0), false, none),
+        (1, 1, 20, 9, 1, 1, Zero, pad(0), false, Relu6),
+        (1, 1, 6, 7, 3, 1, Zero, pad(1), false, none),
+        (5, 4, 16, 8, 3, 1, Reflect, pad(1), true, Relu),
+        (3, 5, 8, 3, 9, 1, Reflect, pad(4), true, Sigmoid),
+        (19, 21, 3, 32, 3, 2, Reflect, pad(1), false, Relu),
+        (34, 20, 32, 17, 3, 1, Reflect, pad(1), false, none),
+        // A predictor-like wide 1x1 whose co-lanes weights exceed 64 KiB (storage binding).
+        (4, 3, 160, 120, 1, 1, Zero, pad(0), false, Relu6),
+    ];
+    for variant in ConvVariant::ALL {
+        if !variant.available(&gpu) {
+            eprintln!("SKIPPED conv2d {variant:?}: not available on {}", gpu.describe());
+            continue;
+        }
+        for &(h, w, cin, cout, k, s, mode, p, up, act) in &cases {
+            let l = layer(&mut rng, false, cin, cout, k, s, mode, p, up, act);
+            let x = rng.map(h, w, cin);
+            let want = reference::conv_layer_forward(&l, &x, None, None);
+            let got = run_conv(&gpu, &l, &x, variant);
+            assert_eq!((got.height, got.width), (want.height, want.width), "{}", l.name);
+            let d = rel_diff(&got.data, &want.data);
+            eprintln!("conv2d {variant:?} {h}x{w} {} up {up}: rel diff {d:.2e}", l.name);
+            assert!(d < 1e-5, "{variant:?} {} on {h}x{w}: {d}", l.name);
+        }
+    }
+    gpu.take_errors().expect("wgpu errors");
+}
+
+#[test]
+fn depthwise_conv2d_forward_matches_reference() {
+    let gpu = common::gpu();
+    let mut rng = Rng(6);
+    let cases = [
+        (7, 9, 7, 1, pad(1)),
+        (9, 7, 7, 2, TF_SAME),
+        (8, 8, 32, 2, TF_SAME),
+        (1, 1, 5, 1, pad(1)),
+        (16, 16, 96, 1, pad(1)),
+    ];
+    for &(h, w, c, s, p) in &cases {
+        let l = layer(
+            &mut rng,
+            true,
+            c,
+            c,
+            3,
+            s,
+            PadMode::Zero,
+            p,
+            false,
+            Activation::Relu6,
+        );
+        let x = rng.map(h, w, c);
+        let want = reference::conv_layer_forward(&l, &x, None, None);
+        let got = run_conv(&gpu, &l, &x, ConvVariant::Tiled);
+        assert_eq!((got.height, got.width), (want.height, want.width));
+        let d = rel_diff(&got.data, &want.data);
+        assert!(d < 1e-5, "depthwise {h}x{w}x{c} s{s}: {d}");
+    }
+    gpu.take_errors().expect("wgpu errors");
+}
+
+#[test]
+fn instance_norm_forward_matches_reference() {
+    let gpu = common::gpu();
+    let mut rng = Rng(7);
+    // (h, w, c, style dim, activation, with skip)
+    let cases = [
+        (7, 5, 6, 10, Activation::Relu, true),
+        (9, 11, 3, 100, Activation::Sigmoid, false),
+        (1, 1, 3, 4, Activation::None, false),
+        (40, 33, 32, 100, Activation::None, true),
+    ];
+    for &(h, w, c, d, act, with_skip) in &cases {
+        let proj = |rng: &mut Rng, centre: f32| StyleProjection {
+            weight: rng.vec(d * c, 0.2),
+            bias: rng.vec(c, 0.5).iter().map(|v| v + centre).collect(),
+        };
+        let norm = ConditionalInstanceNorm {
+            gamma: proj(&mut rng, 1.0),
+            beta: proj(&mut rng, 0.0),
+            epsilon: 1e-5,
+        };
+        // An offset, so the mean is far from zero (the two-pass variance matters).
+        let mut x = rng.map(h, w, c);
+        x.data.iter_mut().for_each(|v| *v = *v * 2.0 + 3.0);
+        let code = rng.vec(d, 1.0);
+        let skip = rng.map(h, w, c);
+        let gamma = reference::style_projection_forward(&code, &norm.gamma);
+        let beta = reference::style_projection_forward(&code, &norm.beta);
+        let mut want = reference::conditional_instance_norm_forward(&x, &gamma, &beta, norm.epsilon);
+        reference::activation_forward(&mut want, act);
+        if with_skip {
+            reference::residual_add_forward(&mut want, &skip);
+        }
+        let g = GpuNorm::upload(&gpu, "norm", &norm).unwrap_or_else(|e| panic!("{e}"));
+        let xg = GpuMap::upload(&gpu, "x", &x).unwrap_or_else(|e| panic!("{e}"));
+        let sg = GpuMap::upload(&gpu, "skip", &skip).unwrap_or_else(|e| panic!("{e}"));
+        let cg = gpu.storage("code", &code).unwrap_or_else(|e| panic!("{e}"));
+        let mut enc = gpu.encoder();
+        instance_norm_forward(&gpu, &mut enc, &g, &xg, &cg, act, with_skip.then_some(&sg))
+            .unwrap_or_else(|e| panic!("{e}"));
+        gpu.submit(enc);
+        let got = xg.download_blocking(&gpu).unwrap_or_else(|e| panic!("{e}"));
+        let diff = rel_diff(&got.data, &want.data);
+        eprintln!("instance norm {h}x{w}x{c}: rel diff {diff:.2e}");
+        assert!(diff < 2e-5, "instance norm {h}x{w}x{c}: {diff}");
+    }
+    gpu.take_errors().expect("wgpu errors");
+}
+
+#[test]
+fn global_average_pool_forward_matches_reference() {
+    let gpu = common::gpu();
+    let mut rng = Rng(8);
+    for &(h, w, c) in &[(8, 8, 1280), (3, 5, 7), (1, 1, 3)] {
+        let x = rng.map(h, w, c);
+        let want = reference::global_average_pool_forward(&x);
+        let xg = GpuMap::upload(&gpu, "x", &x).unwrap_or_else(|e| panic!("{e}"));
+        let mut enc = gpu.encoder();
+        let y = global_average_pool_forward(&gpu, &mut enc, &xg).unwrap_or_else(|e| panic!("{e}"));
+        gpu.submit(enc);
+        let got = y.download_blocking(&gpu).unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!((got.height, got.width, got.channels), (1, 1, c));
+        assert!(rel_diff(&got.data, &want.data) < 1e-5);
+    }
+    gpu.take_errors().expect("wgpu errors");
+}
+
+#[test]
+fn residual_add_forward_matches_reference() {
+    let gpu = common::gpu();
+    let mut rng = Rng(9);
+    let (mut y, skip) = (rng.map(5, 7, 3), rng.map(5, 7, 3));
+    let yg = GpuMap::upload(&gpu, "y", &y).unwrap_or_else(|e| panic!("{e}"));
+    let sg = GpuMap::upload(&gpu, "skip", &skip).unwrap_or_else(|e| panic!("{e}"));
+    let mut enc = gpu.encoder();
+    residual_add_forward(&gpu, &mut enc, &yg, &sg).unwrap_or_else(|e| panic!("{e}"));
+    let wrong = GpuMap::upload(&gpu, "wrong", &rng.map(5, 7, 4)).unwrap_or_else(|e| panic!("{e}"));
+    assert!(residual_add_forward(&gpu, &mut enc, &yg, &wrong).is_err());
+    gpu.submit(enc);
+    reference::residual_add_forward(&mut y, &skip);
+    let got = yg.download_blocking(&gpu).unwrap_or_else(|e| panic!("{e}"));
+    assert_eq!(got.data, y.data);
+    gpu.take_errors().expect("wgpu errors");
+}
+
+#[test]
+fn conv2d_refuses_inputs_too_small_or_of_the_wrong_depth() {
+    let gpu = common::gpu();
+    let mut rng = Rng(10);
+    let l = layer(
+        &mut rng,
+        false,
+        3,
+        8,
+        9,
+        1,
+        PadMode::Reflect,
+        pad(4),
+        false,
+        Activation::Relu,
+    );
+    let conv = GpuConv::upload(&gpu, &l).unwrap_or_else(|e| panic!("{e}"));
+    let mut enc = gpu.encoder();
+    // Reflect padding 4 needs at least 5 pixels a side.
+    let small = GpuMap::upload(&gpu, "x", &rng.map(4, 9, 3)).unwrap_or_else(|e| panic!("{e}"));
+    let e = conv2d_forward(
+        &gpu,
+        &mut enc,
+        &conv,
+        &small,
+        Activation::Relu,
+        ConvVariant::Tiled,
+    )
+    .err();
+    assert!(e.is_some_and(|e| e.to_string().contains("too small")));
+    let deep = GpuMap::upload(&gpu, "x", &rng.map(9, 9, 4)).unwrap_or_else(|e| panic!("{e}"));
+    assert!(conv2d_forward(&gpu, &mut enc, &conv, &deep, Activation::Relu, ConvVariant::Tiled).is_err());
+    drop(enc);
+    gpu.take_errors().expect("wgpu errors");
+}
+
+#[test]
+fn style_kernel_sizes_match_wgsl() {
+    let mut kernels: Vec<&stylenet::gpu::Kernel> = Vec::new();
+    kernels.extend(conv2d::kernels());
+    kernels.extend(instance_norm::kernels());
+    kernels.extend(pool::kernels());
+    let sizes = [
+        ("ConvParams", std::mem::size_of::<conv2d::ConvParams>()),
+        ("NormParams", std::mem::size_of::<instance_norm::NormParams>()),
+        ("PoolParams", std::mem::size_of::<pool::PoolParams>()),
+    ];
+    let mut found = std::collections::HashSet::new();
+    for kernel in kernels {
+        let module =
+            naga::front::wgsl::parse_str(kernel.source).unwrap_or_else(|e| panic!("{}: {e}", kernel.name));
+        // Only the co-lanes kernels may use subgroups; the rest must validate without.
+        let caps = if kernel.name.contains("colanes") {
+            naga::valid::Capabilities::SUBGROUP
+        } else {
+            naga::valid::Capabilities::empty()
+        };
+        naga::valid::Validator::new(naga::valid::ValidationFlags::all(), caps)
+            .subgroup_stages(naga::valid::ShaderStages::COMPUTE)
+            .subgroup_operations(naga::valid::SubgroupOperationSet::all())
+            .validate(&module)
+            .unwrap_or_else(|e| panic!("{}: {e:?}", kernel.name));
+        assert!(!module.entry_points.is_empty());
+        for entry in &module.entry_points {
+            assert_eq!(
+                entry.workgroup_size,
+                [kernel.workgroup_size, 1, 1],
+                "{} {}",
+                kernel.name,
+                entry.name
+            );
+            let op = kernel
+                .name
+                .trim_start_matches("texture/")
+                .trim_end_matches("_uniform")
+                .trim_end_matches("_storage");
+            assert!(entry.name.starts_with(&format!("{op}_forward")), "{}", entry.name);
+        }
+        for (name, size) in sizes {
+            if let Some((_, t)) = module.types.iter().find(|(_, t)| t.name.as_deref() == Some(name)) {
+                assert_eq!(t.inner.size(module.to_ctx()) as usize, size, "{name}");
+                found.insert(name);
+            }
+        }
+    }
+    assert_eq!(found.len(), sizes.len());
+}
