@@ -7,7 +7,7 @@
 //! both forced against the reference in tests/style_kernels.rs. Measured on lavapipe (2 shared
 //! cores; `texture::bench::bench_style` prints the per-layer figures): see the README table.
 
-use crate::gpu::{grid_2d, Gpu, GpuError, Kernel};
+use crate::gpu::{Gpu, GpuError, Kernel};
 use crate::reference::style::conv_output_len;
 use crate::texture::gpu_map::GpuMap;
 use crate::texture::weights::{Activation, Conv2d, Pad, PadMode};
@@ -427,11 +427,8 @@ fn dispatch_groups(
     bindings: &[&wgpu::Buffer],
     groups: u32,
 ) {
-    // Gpu::dispatch rounds invocations up to whole workgroups and splits the same way.
-    debug_assert_eq!(
-        grid_2d(groups)[0] as u64 * grid_2d(groups)[1] as u64 >= groups as u64,
-        true
-    );
+    // Gpu::dispatch rounds invocations up to whole workgroups and splits them over 2D as
+    // `gpu::grid_2d` does; the kernels skip the groups past the end.
     gpu.dispatch(
         encoder,
         kernel,

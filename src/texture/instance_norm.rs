@@ -49,7 +49,8 @@ impl GpuNorm {
             && norm.gamma.weight.len() == d * c
             && norm.beta.weight.len() == d * c
             && norm.beta.bias.len() == c;
-        if !shapes_ok || !(norm.epsilon > 0.0) {
+        // Written so a NaN epsilon is refused too.
+        if !shapes_ok || norm.epsilon.is_nan() || norm.epsilon <= 0.0 {
             return Err(GpuError::Limit(format!(
                 "norm '{label}': projection shapes or epsilon invalid"
             )));

@@ -10,7 +10,8 @@ use crate::texture::instance_norm::{instance_norm_forward, GpuNorm};
 use crate::texture::pool::{global_average_pool_forward, residual_add_forward};
 use crate::texture::weights::{Activation, Layer, StyleNetwork, StyleWeights};
 
-/// One layer on the GPU, in execution order.
+/// One layer on the GPU, in execution order. Unboxed for the reason `weights::Layer` is.
+#[allow(clippy::large_enum_variant)]
 pub enum GpuLayer {
     Conv {
         conv: GpuConv,

@@ -1,0 +1,165 @@
+//! Timings of the style network on the GPU (native): whole-network forwards and every real
+//! conv layer alone, per conv variant. Warm-up (shader compile at the first dispatch) is timed
+//! apart and never mixed into the medians. Printed by whoever calls it (the CLI's bench).
+
+use std::time::Instant;
+
+use crate::gpu::{Gpu, GpuError};
+use crate::texture::conv2d::{conv2d_forward, ConvVariant};
+use crate::texture::gpu_map::GpuMap;
+use crate::texture::network::{GpuLayer, GpuNetwork, GpuStyleNet};
+use crate::texture::weights::{Activation, StyleWeights};
+use crate::texture::FeatureMap;
+
+/// Runs per median: the machines are shared and noisy, so a few runs and their median.
+const RUNS: usize = 5;
+
+fn wait(gpu: &Gpu) -> Result<(), GpuError> {
+    gpu.device
+        .poll(wgpu::PollType::Wait {
+            submission_index: None,
+            timeout: None,
+        })
+        .map_err(|e| GpuError::Failed(e.to_string()))?;
+    gpu.take_errors()
+}
+
+/// Milliseconds of one recorded-and-submitted job, waited for.
+fn time_once(
+    gpu: &Gpu,
+    job: &mut dyn FnMut(&mut wgpu::CommandEncoder) -> Result<(), GpuError>,
+) -> Result<f64, GpuError> {
+    let t = Instant::now();
+    let mut enc = gpu.encoder();
+    job(&mut enc)?;
+    gpu.submit(enc);
+    wait(gpu)?;
+    Ok(t.elapsed().as_secs_f64() * 1e3)
+}
+
+/// (first run, median of `runs` after it) in ms.
+fn time_median(
+    gpu: &Gpu,
+    runs: usize,
+    job: &mut dyn FnMut(&mut wgpu::CommandEncoder) -> Result<(), GpuError>,
+) -> Result<(f64, f64), GpuError> {
+    let first = time_once(gpu, job)?;
+    let mut t: Vec<f64> = (0..runs).map(|_| time_once(gpu, job)).collect::<Result<_, _>>()?;
+    t.sort_by(f64::total_cmp);
+    Ok((first, t[t.len() / 2]))
+}
+
+/// A smooth test image in [0, 1] (the network's cost does not depend on content).
+fn test_image(h: usize, w: usize) -> FeatureMap {
+    let mut m = FeatureMap::zeros(h, w, 3);
+    for y in 0..h {
+        for x in 0..w {
+            let i = (y * w + x) * 3;
+            m.data[i] = x as f32 / w as f32;
+            m.data[i + 1] = y as f32 / h as f32;
+            m.data[i + 2] = ((x * 7 + y * 13) % 64) as f32 / 64.0;
+        }
+    }
+    m
+}
+
+/// Every conv of `net` alone on an input of the shape it sees at `h` x `w`, per variant.
+fn bench_layers(
+    gpu: &Gpu,
+    net: &GpuNetwork,
+    h: u32,
+    w: u32,
+    variants: &[ConvVariant],
+    out: &mut Vec<(String, f64)>,
+) -> Result<(), GpuError> {
+    let (mut h, mut w, mut c) = (h, w, net.input_channels);
+    for layer in &net.layers {
+        let GpuLayer::Conv { conv, .. } = layer else {
+            (h, w) = (1, 1);
+            continue;
+        };
+        let x = GpuMap::zeroed(gpu, "bench input", h, w, c)?;
+        let (oh, ow) = conv.output_size(h, w)?;
+        // Depthwise has one kernel: time it once.
+        let vs: &[ConvVariant] = if conv.depthwise {
+            &[ConvVariant::Tiled]
+        } else {
+            variants
+        };
+        for &v in vs {
+            let (_, ms) = time_median(gpu, 3, &mut |enc| {
+                conv2d_forward(gpu, enc, conv, &x, Activation::None, v).map(|_| ())
+            })?;
+            let kind = if conv.depthwise { "depthwise" } else { v.name() };
+            out.push((
+                format!(
+                    "conv {}/{} {h}x{w}{} {}->{} k{} s{} ({kind}) ms",
+                    net.name,
+                    conv.name,
+                    if conv.upsample_before { " up2" } else { "" },
+                    conv.in_channels,
+                    conv.out_channels,
+                    conv.kernel,
+                    conv.stride
+                ),
+                ms,
+            ));
+        }
+        (h, w, c) = (oh, ow, conv.out_channels);
+    }
+    Ok(())
+}
+
+/// Predictor at 256^2, transformer at 384^2 and 1024^2, per available conv variant (warm-up
+/// apart, median of runs), then every real conv layer alone. Weights from
+/// `StyleWeights::default_dir()`; missing weights are a `GpuError::Failed` naming the command.
+#[cfg(not(target_arch = "wasm32"))]
+pub fn bench_style(gpu: &Gpu) -> Result<Vec<(String, f64)>, GpuError> {
+    let weights =
+        StyleWeights::load_dir(&StyleWeights::default_dir()).map_err(|e| GpuError::Failed(e.to_string()))?;
+    let mut net = GpuStyleNet::upload(gpu, &weights)?;
+    let variants: Vec<ConvVariant> = ConvVariant::ALL
+        .into_iter()
+        .filter(|v| v.available(gpu))
+        .collect();
+    let mut out = vec![(
+        format!(
+            "style conv variant chosen: {:?} (1 = co-lanes)",
+            ConvVariant::best(gpu)
+        ),
+        (ConvVariant::best(gpu) == ConvVariant::CoLanes) as u8 as f64,
+    )];
+    let style = GpuMap::upload(gpu, "style", &test_image(256, 256))?;
+    for &v in &variants {
+        net.variant = v;
+        let code = {
+            let mut enc = gpu.encoder();
+            let code = net.predict_style(gpu, &mut enc, &style)?;
+            gpu.submit(enc);
+            wait(gpu)?;
+            code
+        };
+        let (first, ms) = time_median(gpu, RUNS, &mut |enc| {
+            net.predict_style(gpu, enc, &style).map(|_| ())
+        })?;
+        out.push((format!("predictor 256^2 forward ({}) ms", v.name()), ms));
+        out.push((
+            format!("predictor 256^2 first run incl. compile ({}) ms", v.name()),
+            first,
+        ));
+        for (size, runs) in [(384usize, RUNS), (1024, 3)] {
+            let content = GpuMap::upload(gpu, "content", &test_image(size, size))?;
+            let (first, ms) = time_median(gpu, runs, &mut |enc| {
+                net.transform(gpu, enc, &content, &code).map(|_| ())
+            })?;
+            out.push((format!("transformer {size}^2 forward ({}) ms", v.name()), ms));
+            out.push((
+                format!("transformer {size}^2 first run incl. compile ({}) ms", v.name()),
+                first,
+            ));
+        }
+    }
+    bench_layers(gpu, &net.predictor, 256, 256, &variants, &mut out)?;
+    bench_layers(gpu, &net.transformer, 384, 384, &variants, &mut out)?;
+    Ok(out)
+}
