@@ -326,3 +326,48 @@ fn transform_refuses_sizes_not_divisible_by_4() {
     drop(enc);
     gpu.take_errors().expect("wgpu errors");
 }
+
+#[test]
+fn stylize_texture_keeps_size_and_alpha_and_changes_colours() {
+    use stylenet::mesh::Image;
+    use stylenet::texture::stylize::{stylize_texture_blocking, working_size};
+    assert_eq!(working_size(50, 30, 64), (64, 40));
+    assert_eq!(working_size(1000, 10, 512), (512, 8));
+    let Some(w) = weights() else { return };
+    let gpu = common::gpu();
+    let n = GpuStyleNet::upload(&gpu, &w).unwrap_or_else(|e| panic!("{e}"));
+    let image = |name: &str, w: u32, h: u32, f: &dyn Fn(u32, u32) -> [u8; 4]| Image {
+        name: name.into(),
+        width: w,
+        height: h,
+        rgba: (0..h).flat_map(|y| (0..w).flat_map(move |x| f(x, y))).collect(),
+    };
+    let content = image("content", 50, 30, &|x, y| {
+        [(x * 5) as u8, (y * 8) as u8, 128, (x + y) as u8]
+    });
+    let style = image("style", 40, 40, &|x, y| {
+        if (x / 5 + y / 5) % 2 == 0 {
+            [230, 40, 30, 255]
+        } else {
+            [20, 30, 200, 255]
+        }
+    });
+    let out = stylize_texture_blocking(&gpu, &n, &content, &style, 64).unwrap_or_else(|e| panic!("{e}"));
+    assert_eq!((out.width, out.height, out.rgba.len()), (50, 30, 50 * 30 * 4));
+    let alpha_kept = out
+        .rgba
+        .chunks_exact(4)
+        .zip(content.rgba.chunks_exact(4))
+        .all(|(a, b)| a[3] == b[3]);
+    assert!(alpha_kept);
+    let changed = out.rgba.iter().zip(&content.rgba).filter(|(a, b)| a != b).count();
+    assert!(changed > out.rgba.len() / 2, "only {changed} bytes changed");
+    let empty = Image {
+        name: "empty".into(),
+        width: 0,
+        height: 0,
+        rgba: vec![],
+    };
+    assert!(stylize_texture_blocking(&gpu, &n, &empty, &style, 64).is_err());
+    gpu.take_errors().expect("wgpu errors");
+}

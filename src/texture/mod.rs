@@ -13,6 +13,7 @@ pub mod gpu_map;
 pub mod instance_norm;
 pub mod network;
 pub mod pool;
+pub mod stylize;
 pub mod weights;
 
 pub use weights::{StyleNetwork, StyleWeights, WeightsError};
