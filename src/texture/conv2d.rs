@@ -5,7 +5,8 @@
 //!
 //! Dense convs dominate the style network's cost and come in two variants (`ConvVariant`),
 //! both forced against the reference in tests/style_kernels.rs. Measured on lavapipe (2 shared
-//! cores; `texture::bench::bench_style` prints the per-layer figures): see the README table.
+//! cores, load average about 5): the transformer at 384^2 in 1.57 s co-lanes vs 12.9 s tiled;
+//! a 32 -> 32 3x3 layer at 96^2 in 54-124 ms vs 400-1110 ms (`texture::bench::bench_style`).
 
 use crate::gpu::{Gpu, GpuError, Kernel};
 use crate::reference::style::conv_output_len;
