@@ -6,6 +6,14 @@
 //! `reference::style`; the WGSL kernels build on the same layer structs. May not read files in
 //! the wasm build: weights arrive as bytes (the page fetches them).
 
+#[cfg(not(target_arch = "wasm32"))]
+pub mod bench;
+pub mod conv2d;
+pub mod gpu_map;
+pub mod instance_norm;
+pub mod network;
+pub mod pool;
+pub mod stylize;
 pub mod weights;
 
 pub use weights::{StyleNetwork, StyleWeights, WeightsError};
