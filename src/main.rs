@@ -60,6 +60,17 @@ enum Command {
         #[arg(long, default_value_t = 1)]
         seed: u32,
     },
+    /// The 2D style network alone: CONTENT restyled after STYLE (Magenta's arbitrary image
+    /// stylization, on the GPU). Weights from tools/weights.sh.
+    StylizeTexture {
+        content: PathBuf,
+        style: PathBuf,
+        #[arg(short, long, value_name = "OUT.png")]
+        output: PathBuf,
+        /// Working resolution of the long side (a multiple of 4; the result is resized back).
+        #[arg(long, default_value_t = 512)]
+        size: u32,
+    },
     /// A contact sheet of V albedo views from the differentiable rasterizer.
     Render {
         input: PathBuf,
@@ -166,6 +177,12 @@ fn main() -> ExitCode {
                 &mut report,
             )
         }
+        Command::StylizeTexture {
+            content,
+            style,
+            output,
+            size,
+        } => stylize_texture(content, style, output, *size, &mut report),
         Command::Render {
             input,
             output,
@@ -351,6 +368,71 @@ fn stylize(
     Ok(())
 }
 
+fn read_image(path: &Path) -> Result<stylenet::mesh::Image, Failure> {
+    let shown = path.display().to_string();
+    let bytes = std::fs::read(path).map_err(|e| LoadError::new(&shown, format!("cannot read ({e})")))?;
+    let (img, notice) = io::decode_image(&bytes, &shown).map_err(|p| LoadError::new(&shown, p))?;
+    if let Some(n) = notice {
+        eprintln!("warning: {shown}: {n}");
+    }
+    Ok(img)
+}
+
+fn write_png(path: &Path, img: &stylenet::mesh::Image) -> Result<(), Failure> {
+    let shown = path.display().to_string();
+    let png = io::encode_png(img).map_err(Failure::Other)?;
+    let tmp = path.with_extension("png.partial");
+    std::fs::write(&tmp, &png)
+        .and_then(|_| std::fs::rename(&tmp, path))
+        .map_err(|e| Failure::Other(format!("{shown}: cannot write ({e})")))
+}
+
+fn stylize_texture(
+    content: &Path,
+    style: &Path,
+    output: &Path,
+    size: u32,
+    report: &mut Value,
+) -> Result<(), Failure> {
+    if !(4..=4096).contains(&size) || size % 4 != 0 {
+        return Err(Failure::Usage(format!(
+            "--size {size}: expected a multiple of 4 from 4 to 4096"
+        )));
+    }
+    let content_img = read_image(content)?;
+    let style_img = read_image(style)?;
+    let dir = stylenet::texture::weights::StyleWeights::default_dir();
+    let weights = stylenet::texture::weights::StyleWeights::load_dir(&dir)
+        .map_err(|e| Failure::Input(LoadError::new(e.file.clone(), e.problem.clone())))?;
+    let gpu = stylenet::gpu::Gpu::new_blocking()?;
+    eprintln!("adapter: {}", gpu.describe());
+    let t = Instant::now();
+    let net = stylenet::texture::network::GpuStyleNet::upload(&gpu, &weights)?;
+    let upload_ms = ms(t);
+    let t = Instant::now();
+    let out =
+        stylenet::texture::stylize::stylize_texture_blocking(&gpu, &net, &content_img, &style_img, size)?;
+    let stylize_ms = ms(t);
+    write_png(output, &out)?;
+    gpu.take_errors()?;
+    eprintln!(
+        "wrote {} ({}x{}, {stylize_ms:.0} ms on the GPU)",
+        output.display(),
+        out.width,
+        out.height
+    );
+    *report = json!({
+        "output": output,
+        "width": out.width,
+        "height": out.height,
+        "size": size,
+        "variant": net.variant.name(),
+        "upload_ms": upload_ms,
+        "stylize_ms": stylize_ms,
+    });
+    Ok(())
+}
+
 fn render(input: &Path, output: &Path, views: usize, size: u32, report: &mut Value) -> Result<(), Failure> {
     if views == 0 || views > 64 {
         return Err(Failure::Usage(format!("--views {views}: expected 1 to 64")));
@@ -374,12 +456,8 @@ fn render(input: &Path, output: &Path, views: usize, size: u32, report: &mut Val
     stylenet::render::albedo::render_albedo_blocking(&gpu, &m.mesh, &rig, size, size)?;
     let again_ms = ms(t);
     let sheet = stylenet::render::albedo::contact_sheet(&rendered, [245, 245, 245]);
-    let png = io::encode_png(&sheet).map_err(Failure::Other)?;
+    write_png(output, &sheet)?;
     let shown = output.display().to_string();
-    let tmp = output.with_extension("png.partial");
-    std::fs::write(&tmp, &png)
-        .and_then(|_| std::fs::rename(&tmp, output))
-        .map_err(|e| Failure::Other(format!("{shown}: cannot write ({e})")))?;
     let covered = rendered.coverage.iter().filter(|&&c| c > 0.0).count();
     eprintln!(
         "wrote {shown} ({views} views of {size}x{size}; first render {first_ms:.0} ms incl. compile, again {again_ms:.0} ms)"
@@ -628,10 +706,18 @@ fn bench(preset: &str, assets: Option<&Path>, report: &mut Value) -> Result<(), 
     }
     let geometry = stylenet::geometry::bench::bench_geometry(&gpu)?;
     let raster = stylenet::render::bench::bench_raster(&gpu);
+    let style = match stylenet::texture::bench::bench_style(&gpu, preset == "paper") {
+        Ok(f) => f,
+        Err(e) => {
+            eprintln!("warning: style network figures skipped: {e}");
+            Vec::new()
+        }
+    };
     for (name, value) in stylenet::geometry::sample::bench_sample_surface(&gpu)?
         .into_iter()
         .chain(geometry)
         .chain(raster)
+        .chain(style)
     {
         eprintln!("{name}: {value:.2}");
         figures.insert(name, json!(value));

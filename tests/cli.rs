@@ -120,3 +120,52 @@ fn render_writes_a_contact_sheet_of_the_views() {
     ]);
     assert_eq!(bad.status.code(), Some(2));
 }
+
+#[test]
+fn stylize_texture_restyles_an_image_with_the_style_network() {
+    let weights =
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("weights/style_transform.safetensors");
+    if !weights.exists() {
+        assert!(
+            !common::in_ci(),
+            "weights missing: run tools/weights.sh (required in CI)"
+        );
+        eprintln!("SKIPPED: weights missing (run tools/weights.sh)");
+        return;
+    }
+    let dir = common::out_dir("cli-stylize-texture");
+    let (content, style, out) = (
+        dir.join("content.png"),
+        dir.join("style.png"),
+        dir.join("out.png"),
+    );
+    let (src, tgt) = stylenet::demo::demo_pair();
+    std::fs::write(&content, stylenet::io::encode_png(&src.images[0]).unwrap()).unwrap();
+    std::fs::write(&style, stylenet::io::encode_png(&tgt.images[0]).unwrap()).unwrap();
+    let run = Command::new(env!("CARGO_BIN_EXE_stylenet"))
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .args(["--json", "stylize-texture"])
+        .args([&content, &style])
+        .arg("-o")
+        .arg(&out)
+        .args(["--size", "128"])
+        .output()
+        .unwrap();
+    assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+    let (img, _) = stylenet::io::decode_image(&std::fs::read(&out).unwrap(), "out.png").unwrap();
+    // The content's size comes back, and the ochre coat has moved toward the blue stripes.
+    assert_eq!((img.width, img.height), (256, 256));
+    let mean = |rgba: &[u8], k: usize| {
+        rgba.chunks_exact(4).map(|p| p[k] as f64).sum::<f64>() / (rgba.len() / 4) as f64
+    };
+    let (r0, b0) = (mean(&src.images[0].rgba, 0), mean(&src.images[0].rgba, 2));
+    let (r1, b1) = (mean(&img.rgba, 0), mean(&img.rgba, 2));
+    assert!(
+        b1 - r1 > b0 - r0 + 20.0,
+        "blue-red balance {:.0} -> {:.0}",
+        b0 - r0,
+        b1 - r1
+    );
+    let bad = stylenet(&["stylize-texture", "a.png", "b.png", "-o", "c.png", "--size", "30"]);
+    assert_eq!(bad.status.code(), Some(2));
+}

@@ -110,18 +110,24 @@ fn bench_layers(
     Ok(())
 }
 
-/// Predictor at 256^2, transformer at 384^2 and 1024^2, per available conv variant (warm-up
-/// apart, median of runs), then every real conv layer alone. Weights from
-/// `StyleWeights::default_dir()`; missing weights are a `GpuError::Failed` naming the command.
+/// Predictor at 256^2, transformer at 384^2 (and with `full`, 1024^2, every available conv
+/// variant and then every real conv layer alone; the portable variant at 1024^2 takes minutes
+/// on lavapipe). Warm-up apart, median of runs. Weights from `StyleWeights::default_dir()`;
+/// missing weights are a `GpuError::Failed` naming the command.
 #[cfg(not(target_arch = "wasm32"))]
-pub fn bench_style(gpu: &Gpu) -> Result<Vec<(String, f64)>, GpuError> {
+pub fn bench_style(gpu: &Gpu, full: bool) -> Result<Vec<(String, f64)>, GpuError> {
     let weights =
         StyleWeights::load_dir(&StyleWeights::default_dir()).map_err(|e| GpuError::Failed(e.to_string()))?;
     let mut net = GpuStyleNet::upload(gpu, &weights)?;
     let variants: Vec<ConvVariant> = ConvVariant::ALL
         .into_iter()
-        .filter(|v| v.available(gpu))
+        .filter(|v| v.available(gpu) && (full || *v == ConvVariant::best(gpu)))
         .collect();
+    let sizes: &[(usize, usize)] = if full {
+        &[(384, RUNS), (1024, 3)]
+    } else {
+        &[(384, RUNS)]
+    };
     let mut out = vec![(
         format!(
             "style conv variant chosen: {:?} (1 = co-lanes)",
@@ -147,7 +153,7 @@ pub fn bench_style(gpu: &Gpu) -> Result<Vec<(String, f64)>, GpuError> {
             format!("predictor 256^2 first run incl. compile ({}) ms", v.name()),
             first,
         ));
-        for (size, runs) in [(384usize, RUNS), (1024, 3)] {
+        for &(size, runs) in sizes {
             let content = GpuMap::upload(gpu, "content", &test_image(size, size))?;
             let (first, ms) = time_median(gpu, runs, &mut |enc| {
                 net.transform(gpu, enc, &content, &code).map(|_| ())
@@ -159,7 +165,9 @@ pub fn bench_style(gpu: &Gpu) -> Result<Vec<(String, f64)>, GpuError> {
             ));
         }
     }
-    bench_layers(gpu, &net.predictor, 256, 256, &variants, &mut out)?;
-    bench_layers(gpu, &net.transformer, 384, 384, &variants, &mut out)?;
+    if full {
+        bench_layers(gpu, &net.predictor, 256, 256, &variants, &mut out)?;
+        bench_layers(gpu, &net.transformer, 384, 384, &variants, &mut out)?;
+    }
     Ok(out)
 }
