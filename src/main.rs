@@ -35,8 +35,8 @@ enum Command {
         target_output: Option<PathBuf>,
     },
     /// Restyle SOURCE after TARGET. Experimental: only the geometric stage exists, in fit mode
-    /// (ellipsoids fitted to each shape, matched, optimized), and its quality is not yet
-    /// measured; pass --no-texture.
+    /// (ellipsoids fitted to each shape, matched, optimized; quality measured in
+    /// docs/geometry-quality.md); pass --no-texture.
     Stylize {
         source: PathBuf,
         target: PathBuf,
@@ -59,6 +59,22 @@ enum Command {
         points: u32,
         #[arg(long, default_value_t = 1)]
         seed: u32,
+        /// Turn the target by DEG about +Y instead of searching for the best yaw.
+        #[arg(long, value_name = "DEG", allow_hyphen_values = true)]
+        target_yaw: Option<f32>,
+    },
+    /// Quality of a geometric stylization: Chamfer-L1 ratios of RESULT and of the best global
+    /// affine of SOURCE to TARGET, and their detail change (mean |dihedral change|, radians).
+    Eval {
+        source: PathBuf,
+        target: PathBuf,
+        result: PathBuf,
+        /// Surface samples per shape.
+        #[arg(long, default_value_t = 4096)]
+        points: u32,
+        /// Turn the target by DEG about +Y instead of searching for the best yaw.
+        #[arg(long, value_name = "DEG", allow_hyphen_values = true)]
+        target_yaw: Option<f32>,
     },
     /// Meshes, triangles, vertices, textures and extensions of glTF/GLB files.
     Inspect {
@@ -137,12 +153,14 @@ fn main() -> ExitCode {
             steps,
             points,
             seed,
+            target_yaw,
         } => {
             let params = stylenet::geometry::fit::FitParams {
                 parts: *parts,
                 steps: *steps,
                 points: *points,
                 seed: *seed,
+                target_yaw: target_yaw.map(f32::to_radians),
                 ..Default::default()
             };
             stylize(
@@ -155,6 +173,13 @@ fn main() -> ExitCode {
                 &mut report,
             )
         }
+        Command::Eval {
+            source,
+            target,
+            result,
+            points,
+            target_yaw,
+        } => eval(source, target, result, *points, *target_yaw, &mut report),
         Command::Inspect { files } => inspect(files, cli.json, &mut report),
         Command::Convert { input, output } => convert(input, output, &mut report),
         Command::Serve { port, root } => serve(*port, root.as_deref()),
@@ -281,6 +306,47 @@ fn fit_with_progress(
     Ok((mesh, trace))
 }
 
+/// `stylenet eval`: CPU only, so it also runs where no GPU is.
+fn eval(
+    source: &Path,
+    target: &Path,
+    result: &Path,
+    points: u32,
+    target_yaw: Option<f32>,
+    report: &mut Value,
+) -> Result<(), Failure> {
+    let t = Instant::now();
+    let models = [source, target, result].map(load_path);
+    let mut meshes = Vec::new();
+    for (path, m) in [source, target, result].iter().zip(models) {
+        let m = m?;
+        warn_all(&path.display().to_string(), &m.warnings);
+        meshes.push(m.mesh);
+    }
+    let params = stylenet::geometry::eval::EvalParams {
+        points,
+        target_yaw: target_yaw.map(f32::to_radians),
+        ..Default::default()
+    };
+    let q = stylenet::geometry::eval::evaluate(&meshes[0], &meshes[1], &meshes[2], params)
+        .map_err(|e| Failure::Other(format!("{}: {e}", result.display())))?;
+    eprintln!("target yaw {:.1} deg", q.target_yaw_degrees);
+    eprintln!(
+        "chamfer-L1: source {:.5}  result {:.5} (ratio {:.3})  global affine {:.5} (ratio {:.3})",
+        q.chamfer_source, q.chamfer_result, q.ratio_result, q.chamfer_affine, q.ratio_affine
+    );
+    eprintln!(
+        "detail change: result {:.4} rad  global affine {:.4} rad (allowance {:.4})",
+        q.detail_change_result,
+        q.detail_change_affine,
+        stylenet::geometry::eval::detail_allowance(q.detail_change_affine)
+    );
+    eprintln!("bar: {}", if q.passes_bar { "passes" } else { "fails" });
+    *report = serde_json::to_value(&q).map_err(|e| Failure::Other(e.to_string()))?;
+    report["ms"] = json!(ms(t));
+    Ok(())
+}
+
 fn stylize(
     source: &Path,
     target: &Path,
@@ -327,6 +393,7 @@ fn stylize(
         "steps": params.steps,
         "losses": trace.losses,
         "matched_init": trace.matched_init,
+        "target_yaw_degrees": trace.target_yaw.to_degrees(),
         "bytes": glb.len(),
         "ms": ms(t),
     });

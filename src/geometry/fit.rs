@@ -1,24 +1,38 @@
-//! Fit mode of the geometric style transfer (`--geometry-init fit`): no network weights. Each
-//! shape gets K ellipsoids from an EM Gaussian-mixture fit of its surface samples; the source's
-//! parts are matched to the target's by optimal assignment (centre distance plus log-volume
-//! difference); the affines start as the maps between matched ellipsoids; then the source's
-//! ellipsoid and affine parameters are optimized with Adam on the loss of DESIGN.md 2.1:
-//!     D_part(phi(P), Q) + D_part(xi(P), P) + 0.1 (D_sym(phi(P)) + D_sym(xi(P))),
-//! every term and gradient on the GPU, the K x 22 parameters updated on the CPU.
+//! Fit mode of the geometric style transfer (`--geometry-init fit`): no network weights.
 //!
-//! Not done here (owned by the pipeline around it): the target's yaw alignment. Both shapes are
-//! normalized (bounding-box centre, unit diagonal) and the result is returned in the source's
-//! own frame and scale.
+//! 1. Both shapes are normalized and the target turned to its best yaw (`align`); the
+//!    symmetry plane of each is detected there.
+//! 2. The best single global affine A_g (source to target, Chamfer-L1 by IRLS, `eval`) is the
+//!    start of every part's affine, so the field starts as the baseline the result is judged
+//!    against, free of rotations between parts.
+//! 3. The source gets K ellipsoids by EM on its samples; the target's EM starts from those
+//!    ellipsoids carried by A_g, so the target's parts come out in corresponding order; then
+//!    the optimal assignment (centre distance plus log-volume difference, after A_g) matches
+//!    them.
+//! 4. Adam on the affines for the loss of DESIGN.md 2.1,
+//!        D_part(phi(P), Q) + D_part(xi(P), P) + 0.1 (D_sym(phi(P)) + D_sym(xi(P))),
+//!    every term and gradient on the GPU, plus beta sum_i |L_i - L_g|^2 on the CPU
+//!    (`regularize`); the iterate with the lowest Ch(phi(P), Q) is kept.
+//!
+//! Why these choices (measured in docs/geometry-quality.md): with farthest-point EM on each
+//! shape separately, matched-ellipsoid affines (with their rotations), lr 5e-3 and free
+//! ellipsoids, the demo creature came out twisted and torn (detail change 0.29 rad); parts of
+//! two shapes with different part counts do not correspond, and D_part then pulls a part
+//! across the body. The result is returned in the source's own frame and scale.
 
 use crate::geometry::chamfer::{self, Plane, DEFAULT_EPS};
 use crate::geometry::ellipsoid_surface::{self, unit_sphere_samples};
 use crate::geometry::sample::sample_mesh;
 use crate::geometry::skinning::{self, ellipsoid, ELLIPSOID_STRIDE, LAMBDA, MAX_PARTS};
 use crate::geometry::warp::{self, AFFINE_STRIDE};
+use crate::geometry::{align, eval};
 use crate::gpu::{Gpu, GpuError};
 use crate::mesh::Mesh;
 use crate::optim::Adam;
 use glam::{DMat3, DVec3, Mat3, Quat, Vec3};
+
+/// Samples per shape of the global-affine fit (CPU).
+pub const GLOBAL_AFFINE_POINTS: u32 = 4096;
 
 /// Settings of `fit_warp`.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -35,6 +49,26 @@ pub struct FitParams {
     pub seed: u32,
     /// alpha, the weight of the symmetry terms
     pub symmetry_weight: f32,
+    /// the target's yaw about +Y in radians; None: found by `align::align_target`
+    pub target_yaw: Option<f32>,
+    /// Adam's learning rate for the ellipsoids (0: keep the EM fit)
+    pub ellipsoid_lr: f32,
+    /// beta of `regularize`
+    pub affine_regularization: f32,
+    pub init: FitInit,
+    /// start the target's EM from the source's ellipsoids carried by the global affine
+    pub carried_em: bool,
+    /// return the iterate of lowest Ch(phi(P), Q) rather than the last
+    pub keep_best: bool,
+}
+
+/// How the part affines start.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum FitInit {
+    /// every part at the best global affine
+    Global,
+    /// the matched-ellipsoid affines when their loss is lower than the global affine's
+    Best,
 }
 
 impl Default for FitParams {
@@ -43,10 +77,21 @@ impl Default for FitParams {
             parts: 8,
             points: 2048,
             steps: 100,
-            lr: 5e-3,
+            // Measured on docs/geometry-quality.md's pairs: 5e-3 folds limbs within 100 steps
+            // on the demo pair (detail change 0.29 rad against the bar's 0.14).
+            lr: 2e-3,
             em_iterations: 40,
             seed: 1,
             symmetry_weight: 0.1,
+            target_yaw: None,
+            // The EM fit already covers P (it minimizes what D_part(xi(P), P) measures, up to
+            // the surface/volume difference); moving the ellipsoids as well sharpened the
+            // weights and raised the detail change (demo pair 0.24 -> 0.19 rad without).
+            ellipsoid_lr: 0.0,
+            affine_regularization: 0.3,
+            init: FitInit::Global,
+            carried_em: true,
+            keep_best: true,
         }
     }
 }
@@ -73,6 +118,25 @@ impl Normalization {
                 0.5 * (lo[1] + hi[1]),
                 0.5 * (lo[2] + hi[2]),
             ],
+            scale: 1.0 / d,
+        })
+    }
+    /// The normalization of a point set's bounding box (a turned mesh's vertices).
+    pub fn of_points(points: &[[f32; 3]]) -> Result<Normalization, GpuError> {
+        let mut lo = Vec3::splat(f32::INFINITY);
+        let mut hi = Vec3::splat(f32::NEG_INFINITY);
+        for p in points {
+            lo = lo.min(Vec3::from(*p));
+            hi = hi.max(Vec3::from(*p));
+        }
+        let d = (hi - lo).length();
+        if !(d > 0.0 && d.is_finite()) {
+            return Err(GpuError::Limit(format!(
+                "a shape with bounding-box diagonal {d} cannot be normalized"
+            )));
+        }
+        Ok(Normalization {
+            centre: (0.5 * (lo + hi)).into(),
             scale: 1.0 / d,
         })
     }
@@ -145,6 +209,19 @@ fn quaternion_of(r: Mat3) -> [f32; 4] {
 /// along it), largest first. Initial means by farthest-point sampling, so the fit is
 /// deterministic.
 pub fn fit_gaussian_mixture(points: &[[f32; 3]], parts: u32, iterations: u32) -> Result<Vec<f32>, GpuError> {
+    fit_gaussian_mixture_from(points, parts, None, iterations)
+}
+
+/// `fit_gaussian_mixture` started from `start` ellipsoids [K, 10] (means at their centres,
+/// covariances M M^T / 3, the inverse of the output mapping) instead of farthest points, so
+/// component i of the result is the one that grew from ellipsoid i: started from the source's
+/// ellipsoids carried onto the target, the target's parts come out in the source's order.
+pub fn fit_gaussian_mixture_from(
+    points: &[[f32; 3]],
+    parts: u32,
+    start: Option<&[f32]>,
+    iterations: u32,
+) -> Result<Vec<f32>, GpuError> {
     let k = parts as usize;
     if k == 0 || k > MAX_PARTS as usize || points.len() < k {
         return Err(GpuError::Limit(format!(
@@ -173,6 +250,20 @@ pub fn fit_gaussian_mixture(points: &[[f32; 3]], parts: u32, iterations: u32) ->
     let reg = DMat3::from_diagonal(DVec3::splat(1e-5));
     let spread = (0.25 / (k as f64).cbrt()).powi(2);
     let mut covs = vec![DMat3::from_diagonal(DVec3::splat(spread)); k];
+    if let Some(start) = start {
+        if start.len() != k * ELLIPSOID_STRIDE {
+            return Err(GpuError::Limit(format!(
+                "{} start floats for {k} parts",
+                start.len()
+            )));
+        }
+        for (j, e) in start.chunks_exact(ELLIPSOID_STRIDE).enumerate() {
+            let f = crate::reference::skinning::frame(e);
+            let m = (f.rotation * Mat3::from_diagonal(f.log_scale.exp())).as_dmat3();
+            means[j] = Vec3::from_slice(&e[0..3]).as_dvec3();
+            covs[j] = m * m.transpose() * (1.0 / 3.0) + reg;
+        }
+    }
     let mut mix = vec![1.0 / k as f64; k];
     let mut resp = vec![0.0f64; n * k];
     for _ in 0..iterations.max(1) {
@@ -348,26 +439,6 @@ pub fn affines_between(source: &[f32], target: &[f32]) -> Vec<f32> {
     out
 }
 
-/// The best of four vertical planes through the centroid (normals x, z and the two diagonals)
-/// by mirror Chamfer, as DESIGN.md 2 says (symmetry is detected, not assumed).
-pub fn detect_symmetry_plane(points: &[[f32; 3]]) -> Result<Plane, GpuError> {
-    let c = points.iter().map(|p| Vec3::from(*p)).sum::<Vec3>() / points.len().max(1) as f32;
-    let h = std::f32::consts::FRAC_1_SQRT_2;
-    let mut best: Option<(f32, Plane)> = None;
-    for n in [[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [h, 0.0, h], [h, 0.0, -h]] {
-        let plane = Plane {
-            normal: n,
-            offset: Vec3::from(n).dot(c),
-        };
-        let (_, data) = crate::reference::chamfer::symmetry_forward(points, plane, DEFAULT_EPS)?;
-        if best.is_none_or(|(l, _)| data.loss[0] < l) {
-            best = Some((data.loss[0], plane));
-        }
-    }
-    best.map(|(_, p)| p)
-        .ok_or_else(|| GpuError::Limit("no symmetry plane candidates".into()))
-}
-
 async fn samples(
     gpu: &Gpu,
     mesh: &Mesh,
@@ -384,7 +455,8 @@ async fn samples(
 }
 
 /// One evaluation of the fit loss and its gradient on the GPU: (loss terms, d_ellipsoids,
-/// d_affines). Terms: [D_part(phi(P), Q), D_part(xi(P), P), D_sym(phi(P)), D_sym(xi(P))].
+/// d_affines). Terms: [D_part(phi(P), Q), D_part(xi(P), P), D_sym(phi(P)), D_sym(xi(P)),
+/// Ch(phi(P), Q)].
 struct Problem<'a> {
     gpu: &'a Gpu,
     parts: u32,
@@ -396,7 +468,10 @@ struct Problem<'a> {
     target_count: u32,
     sphere: wgpu::Buffer,
     per_part: u32,
-    plane: Plane,
+    /// the target's symmetry plane, for D_sym(phi(P)) (the warped cloud lives in the target's
+    /// frame) and the source's, for D_sym(xi(P)) (the ellipsoids live in the source's)
+    target_plane: Plane,
+    source_plane: Plane,
     alpha: f32,
 }
 
@@ -406,7 +481,7 @@ impl Problem<'_> {
         e: &[f32],
         a: &[f32],
         gradients: bool,
-    ) -> Result<([f32; 4], Vec<f32>, Vec<f32>), GpuError> {
+    ) -> Result<([f32; 5], Vec<f32>, Vec<f32>), GpuError> {
         let gpu = self.gpu;
         let (k, n) = (self.parts, self.count);
         let eb = gpu.storage("fit ellipsoids", e)?;
@@ -450,8 +525,15 @@ impl Problem<'_> {
             DEFAULT_EPS,
         )?;
         let sym_warped =
-            chamfer::symmetry_forward(gpu, &mut enc, &warped.points, n, self.plane, DEFAULT_EPS)?;
-        let sym_xi = chamfer::symmetry_forward(gpu, &mut enc, &xi.points, xi.count, self.plane, DEFAULT_EPS)?;
+            chamfer::symmetry_forward(gpu, &mut enc, &warped.points, n, self.target_plane, DEFAULT_EPS)?;
+        let sym_xi = chamfer::symmetry_forward(
+            gpu,
+            &mut enc,
+            &xi.points,
+            xi.count,
+            self.source_plane,
+            DEFAULT_EPS,
+        )?;
         let d_e = gpu.storage_zeroed("fit d_ellipsoids", k as u64 * 40)?;
         let d_a = gpu.storage_zeroed("fit d_affines", k as u64 * 48)?;
         if gradients {
@@ -506,7 +588,7 @@ impl Problem<'_> {
             skinning::skinning_backward(gpu, &mut enc, &self.source, &eb, &skin, &d_weights, &d_e)?;
         }
         gpu.submit(enc);
-        let mut terms = [0.0f32; 4];
+        let mut terms = [0.0f32; 5];
         for (t, b) in terms.iter_mut().zip([
             &fit.loss,
             &cover.loss,
@@ -515,6 +597,13 @@ impl Problem<'_> {
         ]) {
             *t = gpu.read::<f32>(b).await?.first().copied().unwrap_or(f32::NAN);
         }
+        // D_part's global term, Ch(phi(P), Q): what picks the iterate that is returned.
+        terms[4] = gpu
+            .read::<f32>(&fit.loss)
+            .await?
+            .get(1)
+            .copied()
+            .unwrap_or(f32::NAN);
         let mut de: Vec<f32> = gpu.read(&d_e).await?;
         let mut da: Vec<f32> = gpu.read(&d_a).await?;
         de.truncate(e.len());
@@ -522,7 +611,7 @@ impl Problem<'_> {
         Ok((terms, de, da))
     }
 
-    fn total(&self, terms: [f32; 4]) -> f32 {
+    fn total(&self, terms: [f32; 5]) -> f32 {
         terms[0] + terms[1] + self.alpha * (terms[2] + terms[3])
     }
 }
@@ -532,10 +621,16 @@ impl Problem<'_> {
 pub struct FitTrace {
     /// the total loss before each step, then after the last
     pub losses: Vec<f32>,
-    /// the symmetry plane used, in the normalized frame
+    /// the target's symmetry plane, in the common frame
     pub plane: Option<Plane>,
-    /// true when the matched-ellipsoid affines started lower than identity affines
+    /// the source's symmetry plane, in its normalized frame
+    pub source_plane: Option<Plane>,
+    /// true when the matched-ellipsoid affines started lower than the global affine
     pub matched_init: bool,
+    /// the yaw (radians) the target was turned by
+    pub target_yaw: f32,
+    /// the best global affine, normalized source to aligned target (rows of [L | t])
+    pub global_affine: [f32; 12],
 }
 
 /// Fit mode: warps `source` towards `target` and returns the warped source, in the source's
@@ -576,19 +671,52 @@ pub async fn fit_warp_async(
         )));
     }
     let ns = Normalization::of(source)?;
-    let nt = Normalization::of(target)?;
     let p = samples(gpu, source, params.points, params.seed, &ns).await?;
-    let q = samples(gpu, target, params.points, params.seed.wrapping_add(1), &nt).await?;
+    let q_raw = samples(
+        gpu,
+        target,
+        params.points,
+        params.seed.wrapping_add(1),
+        &Normalization {
+            centre: [0.0; 3],
+            scale: 1.0,
+        },
+    )
+    .await?;
+    let frame = align::align_target(&p, &target.positions, &q_raw, params.target_yaw)?;
+    let q: Vec<[f32; 3]> = q_raw.iter().map(|x| frame.apply(*x)).collect();
+    // The global affine, the start of every part's, from a denser cloud than the GPU's (the
+    // IRLS fit settles to within the sampling noise of the cloud it sees, and with 2,048
+    // points that noise is as large as what the parts then gain).
+    let dense = |mesh: &Mesh, salt: u32| -> Result<Vec<[f32; 3]>, GpuError> {
+        let n = params.points.max(GLOBAL_AFFINE_POINTS);
+        Ok(crate::reference::sample::sample_surface(mesh, n, params.seed.wrapping_add(salt))?.points)
+    };
+    let p_dense: Vec<[f32; 3]> = dense(source, 2)?.iter().map(|x| ns.apply(*x)).collect();
+    let q_dense: Vec<[f32; 3]> = dense(target, 3)?.iter().map(|x| frame.apply(*x)).collect();
+    let (global, _) = eval::fit_affine(&p_dense, &q_dense, 50);
     let e_source = fit_gaussian_mixture(&p, k, params.em_iterations)?;
-    let e_target = fit_gaussian_mixture(&q, k, params.em_iterations)?;
-    let assignment = match_parts(&e_source, &e_target);
+    let carried = map_ellipsoids(&e_source, &global);
+    // EM on the target started from the source's parts carried over by the global affine:
+    // farthest-point starts on two different shapes give two unrelated decompositions (a
+    // head against half a neck), and the per-part Chamfer then pulls parts across the body.
+    let e_target = if params.carried_em {
+        fit_gaussian_mixture_from(&q, k, Some(&carried), params.em_iterations)?
+    } else {
+        fit_gaussian_mixture(&q, k, params.em_iterations)?
+    };
+    // Parts are matched after the global affine has taken the source's proportions to the
+    // target's, so centre distances compare like with like (a stocky body's legs against a
+    // tall one's), not the raw normalized frames.
+    let assignment = match_parts(&carried, &e_target);
     // Target part i is the one matched to source part i.
     let e_matched: Vec<f32> = assignment
         .iter()
         .flat_map(|&j| e_target[j * ELLIPSOID_STRIDE..(j + 1) * ELLIPSOID_STRIDE].to_vec())
         .collect();
     let (_, target_labels) = crate::reference::skinning::skinning_forward(&q, &e_matched, LAMBDA)?;
-    let plane = detect_symmetry_plane(&p)?;
+    let (source_plane, _) = align::detect_symmetry_plane(&p)?;
+    let (target_plane, _) = align::detect_symmetry_plane(&q)?;
     let per_part = (params.points / k).max(1);
     let problem = Problem {
         gpu,
@@ -601,27 +729,39 @@ pub async fn fit_warp_async(
         target_count: q.len() as u32,
         sphere: gpu.storage("fit unit sphere", &unit_sphere_samples(per_part))?,
         per_part,
-        plane,
+        target_plane,
+        source_plane,
         alpha: params.symmetry_weight,
     };
     let mut e = e_source;
-    let identity = warp::identity_affines(k as usize);
+    let globals: Vec<f32> = (0..k).flat_map(|_| global).collect();
     let matched = affines_between(&e, &e_matched);
-    let (t_identity, _, _) = problem.evaluate(&e, &identity, false).await?;
+    let (t_global, _, _) = problem.evaluate(&e, &globals, false).await?;
     let (t_matched, _, _) = problem.evaluate(&e, &matched, false).await?;
-    let matched_init = problem.total(t_matched) < problem.total(t_identity);
-    let mut a = if matched_init { matched } else { identity };
+    let matched_init = params.init == FitInit::Best && problem.total(t_matched) < problem.total(t_global);
+    let mut a = if matched_init { matched } else { globals.clone() };
 
-    let mut adam_e = Adam::new(e.len(), params.lr);
+    let mut adam_e = Adam::new(e.len(), params.ellipsoid_lr);
     let mut adam_a = Adam::new(a.len(), params.lr);
     let mut losses = Vec::with_capacity(params.steps as usize + 1);
+    // The iterate with the lowest Ch(phi(P), Q) is the one returned (the start included). With
+    // parts that do not correspond one to one (a stocky animal's 8 parts against a
+    // giraffe's), D_part can keep falling while the shape as a whole drifts from the target;
+    // the global term is the one a user sees.
+    let mut best: Option<(f32, Vec<f32>, Vec<f32>)> = None;
     for step in 0..params.steps {
-        let (terms, de, da) = problem.evaluate(&e, &a, true).await?;
-        losses.push(problem.total(terms));
-        on_step(step + 1, problem.total(terms));
-        adam_e
-            .step(&mut e, &de)
-            .map_err(|err| GpuError::Failed(err.to_string()))?;
+        let (terms, de, mut da) = problem.evaluate(&e, &a, true).await?;
+        if params.keep_best && best.as_ref().is_none_or(|b| terms[4] < b.0) {
+            best = Some((terms[4], e.clone(), a.clone()));
+        }
+        let reg = regularize(&a, &globals, params.affine_regularization, &mut da);
+        losses.push(problem.total(terms) + reg);
+        on_step(step + 1, problem.total(terms) + reg);
+        if params.ellipsoid_lr > 0.0 {
+            adam_e
+                .step(&mut e, &de)
+                .map_err(|err| GpuError::Failed(err.to_string()))?;
+        }
         adam_a
             .step(&mut a, &da)
             .map_err(|err| GpuError::Failed(err.to_string()))?;
@@ -634,17 +774,65 @@ pub async fn fit_warp_async(
         }
     }
     let (terms, _, _) = problem.evaluate(&e, &a, false).await?;
-    losses.push(problem.total(terms));
+    if let Some((c, be, ba)) = best {
+        if c < terms[4] {
+            (e, a) = (be, ba);
+        }
+    }
+    let (terms, _, _) = problem.evaluate(&e, &a, false).await?;
+    let mut unused = vec![0.0; a.len()];
+    losses.push(problem.total(terms) + regularize(&a, &globals, params.affine_regularization, &mut unused));
 
     let mesh = warp_mesh(gpu, source, &ns, &e, &a).await?;
     Ok((
         mesh,
         FitTrace {
             losses,
-            plane: Some(plane),
+            plane: Some(target_plane),
+            source_plane: Some(source_plane),
             matched_init,
+            target_yaw: frame.yaw,
+            global_affine: global,
         },
     ))
+}
+
+/// The regularizer beta * sum_i |L_i - L_g|_F^2 on the affines' linear parts (L_g the global
+/// affine's): returns its value and adds its gradient to `grad`. It keeps each part's affine
+/// near the shape-wide one, so parts stretch and shift but do not turn or shear against their
+/// neighbours, which is what folds the surface where two parts' weights cross.
+fn regularize(a: &[f32], globals: &[f32], beta: f32, grad: &mut [f32]) -> f32 {
+    let mut total = 0.0;
+    for (i, ((x, g), d)) in a.iter().zip(globals).zip(grad.iter_mut()).enumerate() {
+        if i % AFFINE_STRIDE % 4 == 3 {
+            continue; // translations are free
+        }
+        total += beta * (x - g) * (x - g);
+        *d += 2.0 * beta * (x - g);
+    }
+    total
+}
+
+/// Ellipsoids [K, 10] mapped by an affine (rows of [L | t]): centre A c, and the ellipsoid
+/// L M (M = R S) re-expressed as rotation and axis scales (eigen-decomposition of L M M^T L^T).
+pub fn map_ellipsoids(ellipsoids: &[f32], affine: &[f32; 12]) -> Vec<f32> {
+    let l = Mat3::from_cols_array(&[
+        affine[0], affine[4], affine[8], affine[1], affine[5], affine[9], affine[2], affine[6], affine[10],
+    ])
+    .as_dmat3();
+    let mut out = Vec::with_capacity(ellipsoids.len());
+    for e in ellipsoids.chunks_exact(ELLIPSOID_STRIDE) {
+        let f = crate::reference::skinning::frame(e);
+        let m = l * (f.rotation * Mat3::from_diagonal(f.log_scale.exp())).as_dmat3();
+        let (values, vectors) = symmetric_eigen(m * m.transpose());
+        let log_scale = values.map(|v| (0.5 * v.max(1e-16).ln()) as f32);
+        out.extend(ellipsoid(
+            eval::apply_affine(affine, [e[0], e[1], e[2]]),
+            quaternion_of(vectors.as_mat3()),
+            log_scale,
+        ));
+    }
+    out
 }
 
 /// Applies the fitted field to every vertex of `source` (normalized by `norm`), returning the

@@ -1,7 +1,9 @@
 //! Geometry stage: surface sampling, ellipsoids, skinning, warp, Chamfer.
+pub mod align;
 pub mod bench;
 pub mod chamfer;
 pub mod ellipsoid_surface;
+pub mod eval;
 pub mod fit;
 pub mod fixed_point;
 pub mod sample;

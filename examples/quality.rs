@@ -1,0 +1,153 @@
+//! The quality table of docs/geometry-quality.md: fit mode against the global-affine baseline
+//! on the demo pair and ordered pairs of the shared models.
+//!     cargo run --release --example quality -- OUT_DIR [PAIR_NAME...]
+//! Writes OUT_DIR/<pair>.result.glb and .affine.glb, prints one line per pair and a Markdown
+//! table. Fit settings come from FitParams::default(), overridable for experiments through
+//! STYLENET_FIT_{PARTS,STEPS,POINTS,LR,ELR,REG,INIT(global|best),ALPHA}.
+
+use std::path::{Path, PathBuf};
+use stylenet::geometry::eval::{self, EvalParams};
+use stylenet::geometry::fit::{self, FitInit, FitParams};
+use stylenet::io::{self, FileSet};
+
+fn load(path: &Path) -> Result<stylenet::Mesh, String> {
+    let name = path
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .ok_or_else(|| format!("{}: no file name", path.display()))?;
+    let bytes = std::fs::read(path).map_err(|e| format!("{}: {e}", path.display()))?;
+    let mut files = FileSet::from_folder(path.parent().map(Path::to_path_buf).unwrap_or_default());
+    files.insert(&name, bytes);
+    io::load(&files, &name)
+        .map(|m| m.mesh)
+        .map_err(|e| format!("{}: {}", path.display(), e.problem))
+}
+
+fn env<T: std::str::FromStr>(name: &str) -> Option<T> {
+    std::env::var(format!("STYLENET_FIT_{name}")).ok()?.parse().ok()
+}
+
+/// (name, source, target), paths under the shared assets folder.
+const PAIRS: &[(&str, &str, &str)] = &[
+    ("fox-to-cesiumman", "Fox.glb", "CesiumMan.glb"),
+    (
+        "kenneycharacter-to-kenneyalien",
+        "KenneyCharacter/character.glb",
+        "KenneyAlien.glb",
+    ),
+    ("kenneyalien-to-cesiumman", "KenneyAlien.glb", "CesiumMan.glb"),
+    ("duck-to-fox", "Duck/Duck.gltf", "Fox.glb"),
+    (
+        "milktruck-to-kenneytruck",
+        "CesiumMilkTruck.gltf",
+        "KenneyTruckRed/vehicle-truck-red.glb",
+    ),
+    (
+        "kenneytruck-to-milktruck",
+        "KenneyTruckRed/vehicle-truck-red.glb",
+        "CesiumMilkTruck.gltf",
+    ),
+    (
+        "vase-to-candleholder",
+        "GlassVaseFlowers.glb",
+        "GlassHurricaneCandleHolder.glb",
+    ),
+    (
+        "candleholder-to-wicker",
+        "GlassHurricaneCandleHolder.glb",
+        "ClearcoatWicker.glb",
+    ),
+];
+
+fn main() -> Result<(), String> {
+    let args: Vec<String> = std::env::args().skip(1).collect();
+    let out = PathBuf::from(args.first().ok_or("usage: quality OUT_DIR [PAIR...]")?);
+    std::fs::create_dir_all(&out).map_err(|e| e.to_string())?;
+    let wanted = &args[1..];
+    let assets = std::env::var_os("STYLENET_ASSETS")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../shared/assets/gltf"));
+    let d = FitParams::default();
+    let params = FitParams {
+        parts: env("PARTS").unwrap_or(d.parts),
+        steps: env("STEPS").unwrap_or(d.steps),
+        points: env("POINTS").unwrap_or(d.points),
+        lr: env("LR").unwrap_or(d.lr),
+        ellipsoid_lr: env("ELR").unwrap_or(d.ellipsoid_lr),
+        affine_regularization: env("REG").unwrap_or(d.affine_regularization),
+        symmetry_weight: env("ALPHA").unwrap_or(d.symmetry_weight),
+        init: match std::env::var("STYLENET_FIT_INIT").as_deref() {
+            Ok("global") => FitInit::Global,
+            Ok("best") => FitInit::Best,
+            _ => d.init,
+        },
+        carried_em: env::<u32>("CARRIED").map(|v| v != 0).unwrap_or(d.carried_em),
+        keep_best: env::<u32>("KEEP").map(|v| v != 0).unwrap_or(d.keep_best),
+        ..d
+    };
+    eprintln!("{params:?}");
+    let gpu = stylenet::gpu::Gpu::new_blocking().map_err(|e| e.to_string())?;
+    let mut jobs: Vec<(String, stylenet::Mesh, stylenet::Mesh)> = Vec::new();
+    if wanted.is_empty() || wanted.iter().any(|w| w == "demo") {
+        let (s, t) = stylenet::demo::demo_pair();
+        jobs.push(("demo".into(), s, t));
+    }
+    for (name, s, t) in PAIRS {
+        if wanted.is_empty() || wanted.iter().any(|w| w == name) {
+            jobs.push((name.to_string(), load(&assets.join(s))?, load(&assets.join(t))?));
+        }
+    }
+    let mut rows = Vec::new();
+    for (name, source, target) in &jobs {
+        let t0 = std::time::Instant::now();
+        let (result, trace) =
+            fit::fit_warp_traced(&gpu, source, target, params).map_err(|e| e.to_string())?;
+        let fit_s = t0.elapsed().as_secs_f32();
+        let q = eval::evaluate(
+            source,
+            target,
+            &result,
+            EvalParams {
+                target_yaw: Some(trace.target_yaw),
+                ..Default::default()
+            },
+        )
+        .map_err(|e| e.to_string())?;
+        let affine = eval::affine_baseline_mesh(source, &q.affine).map_err(|e| e.to_string())?;
+        for (suffix, mesh) in [
+            ("source", source),
+            ("target", target),
+            ("result", &result),
+            ("affine", &affine),
+        ] {
+            let glb = io::export_glb(mesh)?;
+            std::fs::write(out.join(format!("{name}.{suffix}.glb")), glb).map_err(|e| e.to_string())?;
+        }
+        let line = format!(
+            "| {name} | {:.0} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} | {} |",
+            q.target_yaw_degrees,
+            q.ratio_result,
+            q.ratio_affine,
+            q.detail_change_result,
+            q.detail_change_affine,
+            eval::detail_allowance(q.detail_change_affine),
+            if q.passes_bar { "yes" } else { "no" }
+        );
+        eprintln!(
+            "{line}  chamfer src {:.4} res {:.4} aff {:.4}; loss {:.4} -> {:.4}; matched_init {}; {fit_s:.1}s",
+            q.chamfer_source,
+            q.chamfer_result,
+            q.chamfer_affine,
+            trace.losses.first().copied().unwrap_or(f32::NAN),
+            trace.losses.last().copied().unwrap_or(f32::NAN),
+            trace.matched_init
+        );
+        rows.push(line);
+    }
+    println!("| pair | target yaw (deg) | fit ratio | affine ratio | fit detail (rad) | affine detail (rad) | allowance (rad) | bar |");
+    println!("|---|---|---|---|---|---|---|---|");
+    for r in rows {
+        println!("{r}");
+    }
+    Ok(())
+}
