@@ -36,6 +36,12 @@ fn main() -> Result<(), String> {
         },
         OrbitCamera::default(),
     ];
+    // STYLENET_SHEET_VIEWS=1: the three-quarter view only (the docs' small sheets).
+    let views = if std::env::var("STYLENET_SHEET_VIEWS").as_deref() == Ok("1") {
+        &views[1..]
+    } else {
+        &views[..]
+    };
     let models = &args[2..];
     let mut sheet = image::RgbaImage::new(size * models.len() as u32, size * views.len() as u32);
     for (i, m) in models.iter().enumerate() {
