@@ -112,7 +112,10 @@ fn similarity_affine(s: f64, t: DVec3) -> [f32; 12] {
 /// Correspondence pairs (x, y, weight) of the warped `x` against `q` both ways, weighted for
 /// IRLS of the Euclidean (not squared) distances; the weights of each direction sum to 1, as
 /// each is a mean in the Chamfer.
-fn pairs(x: &[[f32; 3]], warped: &[[f32; 3]], q: &[[f32; 3]]) -> Vec<(DVec3, DVec3, f64)> {
+/// One correspondence of an IRLS step: (x, y, weight).
+type Pair = (DVec3, DVec3, f64);
+
+fn pairs(x: &[[f32; 3]], warped: &[[f32; 3]], q: &[[f32; 3]]) -> Vec<Pair> {
     let w = |d: f32, n: usize| 1.0 / (d as f64).max(1e-4) / n as f64;
     let mut out = Vec::with_capacity(x.len() + q.len());
     for (i, (j, d)) in nearest(warped, q).into_iter().enumerate() {
@@ -139,7 +142,7 @@ fn irls(
     q: &[[f32; 3]],
     start: [f32; 12],
     iterations: u32,
-    solve: &dyn Fn(&[(DVec3, DVec3, f64)]) -> Option<[f32; 12]>,
+    solve: &dyn Fn(&[Pair]) -> Option<[f32; 12]>,
 ) -> ([f32; 12], f32) {
     let warp = |a: &[f32; 12]| -> Vec<[f32; 3]> { x.iter().map(|p| apply_affine(a, *p)).collect() };
     let mut best = start;
@@ -152,6 +155,7 @@ fn irls(
         let next_warped = warp(&next);
         let loss = chamfer_l1(&next_warped, q);
         // A NaN loss compares false and ends the fit too.
+        #[allow(clippy::neg_cmp_op_on_partial_ord)]
         if !(loss < best_loss - 1e-7) {
             break;
         }
@@ -162,7 +166,7 @@ fn irls(
 
 /// The uniform scale + translation of `x` that best fits `q` by Chamfer-L1: (affine, Chamfer).
 pub fn fit_similarity(x: &[[f32; 3]], q: &[[f32; 3]], iterations: u32) -> ([f32; 12], f32) {
-    let solve = |pairs: &[(DVec3, DVec3, f64)]| -> Option<[f32; 12]> {
+    let solve = |pairs: &[Pair]| -> Option<[f32; 12]> {
         let total: f64 = pairs.iter().map(|p| p.2).sum();
         let mx = pairs.iter().map(|p| p.0 * p.2).sum::<DVec3>() / total;
         let my = pairs.iter().map(|p| p.1 * p.2).sum::<DVec3>() / total;
@@ -179,7 +183,7 @@ pub fn fit_similarity(x: &[[f32; 3]], q: &[[f32; 3]], iterations: u32) -> ([f32;
 /// similarity: (affine, Chamfer).
 pub fn fit_affine(x: &[[f32; 3]], q: &[[f32; 3]], iterations: u32) -> ([f32; 12], f32) {
     let (start, _) = fit_similarity(x, q, iterations);
-    let solve = |pairs: &[(DVec3, DVec3, f64)]| -> Option<[f32; 12]> {
+    let solve = |pairs: &[Pair]| -> Option<[f32; 12]> {
         // Normal equations of min sum w |A [x; 1] - y|^2: M A^T = B, M = sum w x~ x~^T.
         let mut m = DMat4::ZERO;
         let mut b = [DVec4::ZERO; 3];

@@ -10,7 +10,7 @@
 //!    the optimal assignment (centre distance plus log-volume difference, after A_g) matches
 //!    them.
 //! 4. Adam on the affines for the loss of DESIGN.md 2.1,
-//!        D_part(phi(P), Q) + D_part(xi(P), P) + 0.1 (D_sym(phi(P)) + D_sym(xi(P))),
+//!    `D_part(phi(P), Q) + D_part(xi(P), P) + 0.1 (D_sym(phi(P)) + D_sym(xi(P)))`,
 //!    every term and gradient on the GPU, plus beta sum_i |L_i - L_g|^2 on the CPU
 //!    (`regularize`); the iterate with the lowest Ch(phi(P), Q) is kept.
 //!
