@@ -26,13 +26,16 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
-    /// The built-in procedural pair (for now: the demo source exported as GLB).
+    /// The built-in procedural pair, stylized (for now the geometric stage only, fit mode).
     Demo {
         #[arg(short, long, value_name = "OUT.glb")]
         output: PathBuf,
         /// Also write the demo target here.
         #[arg(long, value_name = "TARGET.glb")]
         target_output: Option<PathBuf>,
+        /// Write the demo source as it is, without stylizing it (inputs for other commands).
+        #[arg(long)]
+        unstyled: bool,
     },
     /// Restyle SOURCE after TARGET. Experimental: only the geometric stage exists, in fit mode
     /// (ellipsoids fitted to each shape, matched, optimized; quality measured in
@@ -164,7 +167,8 @@ fn main() -> ExitCode {
         Command::Demo {
             output,
             target_output,
-        } => demo(output, target_output.as_deref(), &mut report),
+            unstyled,
+        } => demo(output, target_output.as_deref(), *unstyled, &mut report),
         Command::Stylize {
             source,
             target,
@@ -288,24 +292,48 @@ fn warn_all(file: &str, warnings: &[String]) {
     }
 }
 
-fn demo(output: &Path, target_output: Option<&Path>, report: &mut Value) -> Result<(), Failure> {
-    // The pipeline's stages land issue by issue; until geometry and texture meet their quality
-    // bars, the demo writes the source as the page shows it (see README, Status).
+fn demo(
+    output: &Path,
+    target_output: Option<&Path>,
+    unstyled: bool,
+    report: &mut Value,
+) -> Result<(), Failure> {
     let t = Instant::now();
     let (source, target) = stylenet::demo::demo_pair();
-    let glb = io::export_glb(&source).map_err(Failure::Other)?;
-    write_atomic(output, &glb)?;
     if let Some(p) = target_output {
         write_atomic(p, &io::export_glb(&target).map_err(Failure::Other)?)?;
     }
+    // The stages land issue by issue: for now the demo runs the geometric stage (fit mode) and
+    // keeps the source's texture (see README, Status).
+    let (result, losses) = if unstyled {
+        (source, Vec::new())
+    } else {
+        let gpu = stylenet::gpu::Gpu::new_blocking()?;
+        eprintln!("adapter: {}", gpu.describe());
+        let (mesh, trace) = fit_with_progress(
+            &gpu,
+            &source,
+            &target,
+            stylenet::geometry::fit::FitParams::default(),
+        )?;
+        (mesh, trace.losses)
+    };
+    let glb = io::export_glb(&result).map_err(Failure::Other)?;
+    write_atomic(output, &glb)?;
     eprintln!(
         "wrote {} ({} triangles, {} bytes)",
         output.display(),
-        source.triangle_count(),
+        result.triangle_count(),
         glb.len()
     );
-    *report =
-        json!({ "output": output, "triangles": source.triangle_count(), "bytes": glb.len(), "ms": ms(t) });
+    *report = json!({
+        "output": output,
+        "stylized": if unstyled { "no" } else { "geometry (fit mode); texture kept" },
+        "triangles": result.triangle_count(),
+        "bytes": glb.len(),
+        "losses": losses,
+        "ms": ms(t),
+    });
     Ok(())
 }
 

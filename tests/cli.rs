@@ -27,6 +27,10 @@ fn demo_convert_and_inspect_write_valid_files_and_json() {
     let report: serde_json::Value = serde_json::from_slice(&out.stdout).expect("one JSON object on stdout");
     assert_eq!(report["exit_code"], 0);
     assert_eq!(report["triangles"], 3024);
+    // The demo runs the geometric stage: its loss falls.
+    let losses = report["losses"].as_array().expect("losses");
+    assert!(losses.len() > 10);
+    assert!(losses.last().unwrap().as_f64() < losses[0].as_f64());
 
     let converted = dir.join("converted.glb");
     let out = stylenet(&["convert", tgt.to_str().unwrap(), converted.to_str().unwrap()]);
@@ -45,6 +49,7 @@ fn stylize_geometry_only_in_fit_mode() {
     let (src, tgt, out_path) = (dir.join("s.glb"), dir.join("t.glb"), dir.join("out.glb"));
     assert!(stylenet(&[
         "demo",
+        "--unstyled",
         "-o",
         src.to_str().unwrap(),
         "--target-output",
@@ -88,7 +93,9 @@ fn stylize_geometry_only_in_fit_mode() {
 fn render_writes_a_contact_sheet_of_the_views() {
     let dir = common::out_dir("cli-render");
     let (glb, png) = (dir.join("demo.glb"), dir.join("sheet.png"));
-    assert!(stylenet(&["demo", "-o", glb.to_str().unwrap()]).status.success());
+    assert!(stylenet(&["demo", "--unstyled", "-o", glb.to_str().unwrap()])
+        .status
+        .success());
     let out = stylenet(&[
         "--json",
         "render",

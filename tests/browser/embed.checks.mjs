@@ -14,7 +14,7 @@ export async function testEmbed({ context, origin, root, validateGlb, logs }) {
   const dir = path.join(root, 'target/tmp/embed');
   await mkdir(dir, { recursive: true });
   const [sourcePath, targetPath] = [path.join(dir, 'source.glb'), path.join(dir, 'target.glb')];
-  await run(path.join(root, 'target/release/stylenet'), ['demo', '-o', sourcePath, '--target-output', targetPath]);
+  await run(path.join(root, 'target/release/stylenet'), ['demo', '--unstyled', '-o', sourcePath, '--target-output', targetPath]);
   const rel = (p) => `/${path.relative(root, p)}`;
   const url = `${origin}/tests/browser/embed.html?source=${rel(sourcePath)}&target=${rel(targetPath)}`;
 
