@@ -7,125 +7,17 @@
 //! elsewhere (as tests/style_reference.rs).
 
 mod common;
+mod style_common;
 
-use common::in_ci;
 use std::collections::HashMap;
-use std::path::PathBuf;
+use style_common::{cosine, fixture, max_abs_diff, psnr, weights, Fixture};
 use stylenet::gpu::Gpu;
 use stylenet::reference::style::network_forward;
 use stylenet::texture::conv2d::ConvVariant;
 use stylenet::texture::gpu_map::GpuMap;
 use stylenet::texture::network::GpuStyleNet;
-use stylenet::texture::weights::{StyleNetwork, StyleWeights, PREDICT_FILE};
+use stylenet::texture::weights::{StyleNetwork, StyleWeights};
 use stylenet::texture::FeatureMap;
-
-fn root() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-}
-
-fn weights() -> Option<StyleWeights> {
-    let dir = std::env::var_os("STYLENET_WEIGHTS")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| root().join("weights"));
-    if !dir.join(PREDICT_FILE).is_file() {
-        assert!(
-            !in_ci(),
-            "style weights missing in {}: run tools/weights.sh (required in CI)",
-            dir.display()
-        );
-        eprintln!(
-            "SKIPPED: style weights missing in {}: run tools/weights.sh",
-            dir.display()
-        );
-        return None;
-    }
-    Some(StyleWeights::load_dir(&dir).unwrap_or_else(|e| panic!("{e}")))
-}
-
-struct Fixture {
-    tensors: HashMap<String, (Vec<usize>, Vec<f32>)>,
-    meta: serde_json::Value,
-}
-
-fn fixture(name: &str) -> Option<Fixture> {
-    let path = root().join("target/fixtures").join(name);
-    let Ok(bytes) = std::fs::read(&path) else {
-        assert!(
-            !in_ci(),
-            "fixture {} missing: run tools/weights.sh fixtures (required in CI)",
-            path.display()
-        );
-        eprintln!(
-            "SKIPPED: fixture {} missing: run tools/weights.sh fixtures",
-            path.display()
-        );
-        return None;
-    };
-    let st =
-        safetensors::SafeTensors::deserialize(&bytes).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
-    let (_, header) = safetensors::SafeTensors::read_metadata(&bytes).unwrap_or_else(|e| panic!("{e}"));
-    let meta = header
-        .metadata()
-        .as_ref()
-        .and_then(|m| m.get("stylenet.fixtures"))
-        .map(|s| serde_json::from_str(s).expect("fixture metadata is JSON"))
-        .unwrap_or(serde_json::Value::Null);
-    let tensors = st
-        .tensors()
-        .into_iter()
-        .map(|(k, v)| {
-            let data = v
-                .data()
-                .chunks_exact(4)
-                .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
-                .collect();
-            (k, (v.shape().to_vec(), data))
-        })
-        .collect();
-    Some(Fixture { tensors, meta })
-}
-
-impl Fixture {
-    fn vec(&self, name: &str) -> &[f32] {
-        &self
-            .tensors
-            .get(name)
-            .unwrap_or_else(|| panic!("fixture tensor {name} missing"))
-            .1
-    }
-
-    fn map(&self, name: &str) -> FeatureMap {
-        let (shape, data) = self
-            .tensors
-            .get(name)
-            .unwrap_or_else(|| panic!("fixture tensor {name} missing"));
-        assert_eq!(shape.len(), 3, "{name}: expected [H, W, C]");
-        FeatureMap::from_vec(shape[0], shape[1], shape[2], data.clone()).expect("shape matches data")
-    }
-}
-
-fn max_abs_diff(a: &[f32], b: &[f32]) -> f32 {
-    assert_eq!(a.len(), b.len());
-    a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0.0, f32::max)
-}
-
-fn cosine(a: &[f32], b: &[f32]) -> f64 {
-    let dot: f64 = a.iter().zip(b).map(|(x, y)| *x as f64 * *y as f64).sum();
-    let na: f64 = a.iter().map(|x| (*x as f64).powi(2)).sum::<f64>().sqrt();
-    let nb: f64 = b.iter().map(|x| (*x as f64).powi(2)).sum::<f64>().sqrt();
-    dot / (na * nb)
-}
-
-fn psnr(a: &[f32], b: &[f32]) -> f64 {
-    assert_eq!(a.len(), b.len());
-    let mse = a
-        .iter()
-        .zip(b)
-        .map(|(x, y)| (*x as f64 - *y as f64).powi(2))
-        .sum::<f64>()
-        / a.len() as f64;
-    10.0 * (1.0 / mse.max(1e-300)).log10()
-}
 
 /// The variants this device can run; co-lanes must be among them on lavapipe (CI).
 fn variants(gpu: &Gpu) -> Vec<ConvVariant> {

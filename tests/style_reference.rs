@@ -6,131 +6,13 @@
 //! elsewhere. The loader's error tests need neither.
 
 mod common;
+mod style_common;
 
-use common::in_ci;
-use std::path::PathBuf;
 use std::time::Instant;
+use style_common::{cosine, fixture, max_abs_diff, psnr, weights, Fixture};
 use stylenet::reference::style::{network_forward, style_predict_forward, style_transform_forward};
 use stylenet::texture::weights::{StyleNetwork, StyleWeights, MANIFEST_KEY, PREDICT_FILE};
 use stylenet::texture::FeatureMap;
-
-fn root() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-}
-
-/// The converted weights, or None (a loud skip) outside CI when they are missing.
-fn weights() -> Option<StyleWeights> {
-    let dir = std::env::var_os("STYLENET_WEIGHTS")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| root().join("weights"));
-    if !dir.join(PREDICT_FILE).is_file() {
-        assert!(
-            !in_ci(),
-            "style weights missing in {}: run tools/weights.sh (required in CI)",
-            dir.display()
-        );
-        eprintln!(
-            "SKIPPED: style weights missing in {}: run tools/weights.sh",
-            dir.display()
-        );
-        return None;
-    }
-    match StyleWeights::load_dir(&dir) {
-        Ok(w) => Some(w),
-        Err(e) => panic!("{e}"),
-    }
-}
-
-/// A fixture file's tensors by name, with its metadata, or None (a loud skip) outside CI.
-struct Fixture {
-    tensors: std::collections::HashMap<String, (Vec<usize>, Vec<f32>)>,
-    meta: Option<serde_json::Value>,
-}
-
-fn fixture(name: &str) -> Option<Fixture> {
-    let path = root().join("target/fixtures").join(name);
-    let Ok(bytes) = std::fs::read(&path) else {
-        assert!(
-            !in_ci(),
-            "fixture {} missing: run tools/weights.sh fixtures (required in CI)",
-            path.display()
-        );
-        eprintln!(
-            "SKIPPED: fixture {} missing: run tools/weights.sh fixtures",
-            path.display()
-        );
-        return None;
-    };
-    let st =
-        safetensors::SafeTensors::deserialize(&bytes).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
-    let (_, header) =
-        safetensors::SafeTensors::read_metadata(&bytes).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
-    let meta = header
-        .metadata()
-        .as_ref()
-        .and_then(|m| m.get("stylenet.fixtures"))
-        .map(|s| serde_json::from_str(s).expect("fixture metadata is JSON"));
-    let tensors = st
-        .tensors()
-        .into_iter()
-        .map(|(k, v)| {
-            let data = v
-                .data()
-                .chunks_exact(4)
-                .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
-                .collect();
-            (k, (v.shape().to_vec(), data))
-        })
-        .collect();
-    Some(Fixture { tensors, meta })
-}
-
-impl Fixture {
-    fn vec(&self, name: &str) -> &[f32] {
-        &self
-            .tensors
-            .get(name)
-            .unwrap_or_else(|| panic!("fixture tensor {name} missing"))
-            .1
-    }
-
-    fn map(&self, name: &str) -> FeatureMap {
-        let (shape, data) = self
-            .tensors
-            .get(name)
-            .unwrap_or_else(|| panic!("fixture tensor {name} missing"));
-        assert_eq!(shape.len(), 3, "{name}: expected [H, W, C]");
-        FeatureMap::from_vec(shape[0], shape[1], shape[2], data.clone()).expect("shape matches data")
-    }
-}
-
-fn max_abs_diff(a: &[f32], b: &[f32]) -> f32 {
-    assert_eq!(a.len(), b.len());
-    a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0.0, f32::max)
-}
-
-fn cosine(a: &[f32], b: &[f32]) -> f64 {
-    let dot: f64 = a.iter().zip(b).map(|(x, y)| *x as f64 * *y as f64).sum();
-    let na: f64 = a.iter().map(|x| (*x as f64).powi(2)).sum::<f64>().sqrt();
-    let nb: f64 = b.iter().map(|x| (*x as f64).powi(2)).sum::<f64>().sqrt();
-    dot / (na * nb)
-}
-
-/// PSNR for images in [0, 1].
-fn psnr(a: &[f32], b: &[f32]) -> f64 {
-    assert_eq!(a.len(), b.len());
-    let mse = a
-        .iter()
-        .zip(b)
-        .map(|(x, y)| (*x as f64 - *y as f64).powi(2))
-        .sum::<f64>()
-        / a.len() as f64;
-    if mse == 0.0 {
-        f64::INFINITY
-    } else {
-        10.0 * (1.0 / mse).log10()
-    }
-}
 
 /// Compares the CPU forward's taps with the fixture's "<prefix>after.<layer>" activations;
 /// returns the worst error relative to each activation's largest magnitude.
@@ -194,7 +76,7 @@ fn style_predict_forward_matches_onnxruntime() {
     let (Some(w), Some(fx)) = (weights(), fixture("style_predict.safetensors")) else {
         return;
     };
-    let meta = fx.meta.as_ref().expect("fixture metadata");
+    let meta = &fx.meta;
     let styles: Vec<String> = serde_json::from_value(meta["styles"].clone()).expect("styles list");
     assert!(styles.len() >= 3);
     let worst_tap = check_taps(
@@ -247,7 +129,7 @@ fn style_transform_forward_matches_onnxruntime_at_384() {
     let (Some(w), Some(fx)) = (weights(), fixture("style_transform_384.safetensors")) else {
         return;
     };
-    let meta = fx.meta.as_ref().expect("fixture metadata");
+    let meta = &fx.meta;
     let pairs = meta["pairs"].as_array().expect("pairs list");
     assert!(pairs.len() >= 3);
     for pair in pairs {
