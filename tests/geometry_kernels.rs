@@ -4,6 +4,8 @@
 
 mod common;
 
+use common::Rng;
+
 use stylenet::geometry::chamfer::{self, ChamferVariant, Plane, DEFAULT_EPS, NONE};
 use stylenet::geometry::ellipsoid_surface::{self, unit_sphere_samples};
 use stylenet::geometry::skinning::{self, ellipsoid, LAMBDA};
@@ -11,26 +13,8 @@ use stylenet::geometry::warp::{self, identity_affines};
 use stylenet::gpu::Gpu;
 use stylenet::reference;
 
-/// SplitMix64: deterministic test inputs.
-struct Rng(u64);
-
+/// Test inputs for this file's kernels, on the shared PRNG.
 impl Rng {
-    fn next_u64(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9e3779b97f4a7c15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xbf58476d1ce4e5b9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94d049bb133111eb);
-        z ^ (z >> 31)
-    }
-    fn f32(&mut self) -> f32 {
-        (self.next_u64() >> 40) as f32 / (1u64 << 24) as f32
-    }
-    fn range(&mut self, lo: f32, hi: f32) -> f32 {
-        lo + (hi - lo) * self.f32()
-    }
-    fn below(&mut self, n: u32) -> u32 {
-        (self.next_u64() % n as u64) as u32
-    }
     fn points(&mut self, n: usize, half: f32) -> Vec<[f32; 3]> {
         (0..n)
             .map(|_| {

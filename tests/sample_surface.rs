@@ -1,6 +1,9 @@
 //! Area-weighted surface sampling on lavapipe against the CPU reference (`reference::sample`).
 //! No adapter is a failure, never a skip.
 
+mod common;
+
+use common::{gpu, Rng};
 use stylenet::geometry::sample::{
     self, max_contribution, read_samples, sample_surface, sample_surface_backward, GpuSurface, SampleParams,
     SurfaceSampleData,
@@ -8,36 +11,6 @@ use stylenet::geometry::sample::{
 use stylenet::gpu::Gpu;
 use stylenet::reference::sample as reference;
 use stylenet::Mesh;
-
-fn gpu() -> Gpu {
-    match Gpu::new_blocking() {
-        Ok(gpu) => gpu,
-        Err(e) => panic!("GPU tests need an adapter (lavapipe on CI): {e}"),
-    }
-}
-
-/// SplitMix64: a small deterministic generator for test inputs.
-struct Rng(u64);
-
-impl Rng {
-    fn next_u64(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9e3779b97f4a7c15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xbf58476d1ce4e5b9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94d049bb133111eb);
-        z ^ (z >> 31)
-    }
-    /// Uniform in [0, 1).
-    fn f32(&mut self) -> f32 {
-        (self.next_u64() >> 40) as f32 / (1u64 << 24) as f32
-    }
-    fn range(&mut self, lo: f32, hi: f32) -> f32 {
-        lo + (hi - lo) * self.f32()
-    }
-    fn below(&mut self, n: u32) -> u32 {
-        (self.next_u64() % n as u64) as u32
-    }
-}
 
 /// A triangle soup in [-1, 1]^3 with about one triangle in 8 degenerate: repeated indices, or
 /// vertices that are exact copies of one position. Normals lie in the +z hemisphere (so
