@@ -399,30 +399,8 @@ fn sample_surface_rejects_bad_input() {
 #[test]
 fn sample_surface_kernel_sizes_match_wgsl() {
     for kernel in sample::kernels() {
-        let module =
-            naga::front::wgsl::parse_str(kernel.source).unwrap_or_else(|e| panic!("{}: {e}", kernel.name));
-        naga::valid::Validator::new(
-            naga::valid::ValidationFlags::all(),
-            naga::valid::Capabilities::empty(),
-        )
-        .validate(&module)
-        .unwrap_or_else(|e| panic!("{}: {e:?}", kernel.name));
-        assert!(!module.entry_points.is_empty());
-        for entry in &module.entry_points {
-            assert_eq!(
-                entry.workgroup_size,
-                [kernel.workgroup_size, 1, 1],
-                "{} {}: Rust workgroup_size differs from @workgroup_size",
-                kernel.name,
-                entry.name
-            );
-        }
-        let params = module
-            .types
-            .iter()
-            .find(|(_, t)| t.name.as_deref() == Some("SampleParams"))
-            .map(|(_, t)| t.inner.size(module.to_ctx()))
-            .expect("SampleParams in the WGSL");
-        assert_eq!(params as usize, std::mem::size_of::<SampleParams>());
+        let module = common::checked_module(kernel, false);
+        let params = common::wgsl_struct_size(&module, "SampleParams").expect("SampleParams in the WGSL");
+        assert_eq!(params, std::mem::size_of::<SampleParams>());
     }
 }

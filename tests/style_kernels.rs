@@ -321,28 +321,9 @@ fn style_kernel_sizes_match_wgsl() {
     ];
     let mut found = std::collections::HashSet::new();
     for kernel in kernels {
-        let module =
-            naga::front::wgsl::parse_str(kernel.source).unwrap_or_else(|e| panic!("{}: {e}", kernel.name));
         // Only the co-lanes kernels may use subgroups; the rest must validate without.
-        let caps = if kernel.name.contains("colanes") {
-            naga::valid::Capabilities::SUBGROUP
-        } else {
-            naga::valid::Capabilities::empty()
-        };
-        naga::valid::Validator::new(naga::valid::ValidationFlags::all(), caps)
-            .subgroup_stages(naga::valid::ShaderStages::COMPUTE)
-            .subgroup_operations(naga::valid::SubgroupOperationSet::all())
-            .validate(&module)
-            .unwrap_or_else(|e| panic!("{}: {e:?}", kernel.name));
-        assert!(!module.entry_points.is_empty());
+        let module = common::checked_module(kernel, kernel.name.contains("colanes"));
         for entry in &module.entry_points {
-            assert_eq!(
-                entry.workgroup_size,
-                [kernel.workgroup_size, 1, 1],
-                "{} {}",
-                kernel.name,
-                entry.name
-            );
             let op = kernel
                 .name
                 .trim_start_matches("texture/")
@@ -351,8 +332,8 @@ fn style_kernel_sizes_match_wgsl() {
             assert!(entry.name.starts_with(&format!("{op}_forward")), "{}", entry.name);
         }
         for (name, size) in sizes {
-            if let Some((_, t)) = module.types.iter().find(|(_, t)| t.name.as_deref() == Some(name)) {
-                assert_eq!(t.inner.size(module.to_ctx()) as usize, size, "{name}");
+            if let Some(wgsl) = common::wgsl_struct_size(&module, name) {
+                assert_eq!(wgsl, size, "{name}");
                 found.insert(name);
             }
         }

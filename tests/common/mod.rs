@@ -174,3 +174,46 @@ impl Rng {
         (self.next_u64() % n as u64) as u32
     }
 }
+
+/// Parses and validates a kernel's WGSL with naga (subgroup operations allowed only when
+/// `subgroups`), and checks every entry point's `@workgroup_size` against the Rust side, which
+/// `Gpu::dispatch` derives its workgroup counts from. Returns the module for further checks.
+pub fn checked_module(kernel: &stylenet::gpu::Kernel, subgroups: bool) -> naga::Module {
+    let module =
+        naga::front::wgsl::parse_str(kernel.source).unwrap_or_else(|e| panic!("{}: {e}", kernel.name));
+    let caps = if subgroups {
+        naga::valid::Capabilities::SUBGROUP
+    } else {
+        naga::valid::Capabilities::empty()
+    };
+    naga::valid::Validator::new(naga::valid::ValidationFlags::all(), caps)
+        .subgroup_stages(naga::valid::ShaderStages::COMPUTE)
+        .subgroup_operations(naga::valid::SubgroupOperationSet::all())
+        .validate(&module)
+        .unwrap_or_else(|e| panic!("{}: {e:?}", kernel.name));
+    assert!(
+        !module.entry_points.is_empty(),
+        "{}: no entry points",
+        kernel.name
+    );
+    for entry in &module.entry_points {
+        assert_eq!(
+            entry.workgroup_size,
+            [kernel.workgroup_size, 1, 1],
+            "{} {}: Rust workgroup_size differs from @workgroup_size",
+            kernel.name,
+            entry.name
+        );
+    }
+    module
+}
+
+/// The size naga gives the WGSL struct `name`, if the module declares it (params structs are
+/// mirrored in Rust as #[repr(C)], and the two must agree).
+pub fn wgsl_struct_size(module: &naga::Module, name: &str) -> Option<usize> {
+    module
+        .types
+        .iter()
+        .find(|(_, t)| t.name.as_deref() == Some(name))
+        .map(|(_, t)| t.inner.size(module.to_ctx()) as usize)
+}
