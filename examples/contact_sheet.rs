@@ -4,20 +4,11 @@
 //! Each model is framed on its own bounds (the renderer's automatic framing).
 
 use std::path::Path;
-use stylenet::io::{self, FileSet};
+use stylenet::io;
 use stylenet::render::preview::{render_to_rgba, OrbitCamera};
 
 fn load(path: &Path) -> Result<stylenet::Mesh, String> {
-    let name = path
-        .file_name()
-        .map(|n| n.to_string_lossy().into_owned())
-        .ok_or_else(|| format!("{}: no file name", path.display()))?;
-    let bytes = std::fs::read(path).map_err(|e| format!("{}: {e}", path.display()))?;
-    let mut files = FileSet::from_folder(path.parent().map(Path::to_path_buf).unwrap_or_default());
-    files.insert(&name, bytes);
-    io::load(&files, &name)
-        .map(|m| m.mesh)
-        .map_err(|e| format!("{}: {}", path.display(), e.problem))
+    io::load_path(path).map(|m| m.mesh).map_err(|e| e.to_string())
 }
 
 fn main() -> Result<(), String> {

@@ -8,19 +8,10 @@
 use std::path::{Path, PathBuf};
 use stylenet::geometry::eval::{self, EvalParams};
 use stylenet::geometry::fit::{self, FitInit, FitParams};
-use stylenet::io::{self, FileSet};
+use stylenet::io;
 
 fn load(path: &Path) -> Result<stylenet::Mesh, String> {
-    let name = path
-        .file_name()
-        .map(|n| n.to_string_lossy().into_owned())
-        .ok_or_else(|| format!("{}: no file name", path.display()))?;
-    let bytes = std::fs::read(path).map_err(|e| format!("{}: {e}", path.display()))?;
-    let mut files = FileSet::from_folder(path.parent().map(Path::to_path_buf).unwrap_or_default());
-    files.insert(&name, bytes);
-    io::load(&files, &name)
-        .map(|m| m.mesh)
-        .map_err(|e| format!("{}: {}", path.display(), e.problem))
+    io::load_path(path).map(|m| m.mesh).map_err(|e| e.to_string())
 }
 
 fn env<T: std::str::FromStr>(name: &str) -> Option<T> {

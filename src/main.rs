@@ -261,22 +261,6 @@ fn ms(t: Instant) -> f64 {
     (t.elapsed().as_secs_f64() * 1e5).round() / 100.0
 }
 
-/// Reads a model from disk; external URIs resolve against its folder.
-fn load_path(path: &Path) -> Result<io::LoadedModel, LoadError> {
-    let name = path
-        .file_name()
-        .map(|n| n.to_string_lossy().into_owned())
-        .unwrap_or_default();
-    let shown = path.display().to_string();
-    let bytes = std::fs::read(path).map_err(|e| LoadError::new(&shown, format!("cannot read ({e})")))?;
-    let folder = path.parent().map(Path::to_path_buf).unwrap_or_default();
-    let mut files = io::FileSet::from_folder(folder);
-    files.insert(&name, bytes);
-    let mut m = io::load(&files, &name).map_err(|e| LoadError::new(&shown, e.problem))?;
-    m.info.file = shown;
-    Ok(m)
-}
-
 /// Writes through a temporary file and a rename, so a crash never leaves half a GLB.
 fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), Failure> {
     let shown = path.display().to_string();
@@ -379,7 +363,7 @@ fn eval(
     report: &mut Value,
 ) -> Result<(), Failure> {
     let t = Instant::now();
-    let models = [source, target, result].map(load_path);
+    let models = [source, target, result].map(io::load_path);
     let mut meshes = Vec::new();
     for (path, m) in [source, target, result].iter().zip(models) {
         let m = m?;
@@ -432,9 +416,9 @@ fn stylize(
         ));
     }
     let t = Instant::now();
-    let src = load_path(source)?;
+    let src = io::load_path(source)?;
     warn_all(&source.display().to_string(), &src.warnings);
-    let tgt = load_path(target)?;
+    let tgt = io::load_path(target)?;
     warn_all(&target.display().to_string(), &tgt.warnings);
     let gpu = stylenet::gpu::Gpu::new_blocking()?;
     eprintln!("adapter: {}", gpu.describe());
@@ -538,7 +522,7 @@ fn render(input: &Path, output: &Path, views: usize, size: u32, report: &mut Val
         )));
     }
     let t = Instant::now();
-    let m = load_path(input)?;
+    let m = io::load_path(input)?;
     warn_all(&input.display().to_string(), &m.warnings);
     let load_ms = ms(t);
     let gpu = stylenet::gpu::Gpu::new_blocking()?;
@@ -599,7 +583,7 @@ fn inspect(files: &[PathBuf], json_out: bool, report: &mut Value) -> Result<(), 
     let mut first_error = None;
     for path in files {
         let t = Instant::now();
-        match load_path(path) {
+        match io::load_path(path) {
             Ok(m) => {
                 let shown = path.display().to_string();
                 warn_all(&shown, &m.warnings);
@@ -644,7 +628,7 @@ fn inspect(files: &[PathBuf], json_out: bool, report: &mut Value) -> Result<(), 
 
 fn convert(input: &Path, output: &Path, report: &mut Value) -> Result<(), Failure> {
     let t = Instant::now();
-    let m = load_path(input)?;
+    let m = io::load_path(input)?;
     let shown = input.display().to_string();
     warn_all(&shown, &m.warnings);
     let load_ms = ms(t);
@@ -773,7 +757,7 @@ fn bench(preset: &str, assets: Option<&Path>, report: &mut Value) -> Result<(), 
             for name in ["Fox.glb", "GlassVaseFlowers.glb"] {
                 let path = dir.join(name);
                 let t = Instant::now();
-                let m = load_path(&path)?;
+                let m = io::load_path(&path)?;
                 let import_ms = ms(t);
                 // The first preview includes pipeline creation and texture upload; the second
                 // is what a later frame (plus its readback) costs.

@@ -227,12 +227,8 @@ fn preview_draws_sample_models() {
     let gpu = gpu();
     for name in ["Fox.glb", "Duck/Duck.gltf"] {
         let path = dir.join(name);
-        let folder = path.parent().unwrap_or(&dir).to_path_buf();
         let main = path.file_name().and_then(|f| f.to_str()).unwrap_or(name);
-        let mut files = stylenet::io::FileSet::from_folder(&folder);
-        let bytes = std::fs::read(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
-        files.insert(main, bytes);
-        let model = stylenet::io::load(&files, main).unwrap_or_else(|e| panic!("{e}"));
+        let model = stylenet::io::load_path(&path).unwrap_or_else(|e| panic!("{e}"));
         let image = render_to_rgba(&gpu, &model.mesh, &OrbitCamera::default(), WIDTH, HEIGHT)
             .unwrap_or_else(|e| panic!("{name}: {e}"));
         if let Some(out) = std::env::var_os("STYLENET_PREVIEW_DUMP") {

@@ -85,7 +85,7 @@ fn every_shared_model_round_trips_and_validates() {
     let mut written = Vec::new();
     for path in &models {
         let name = path.strip_prefix(&dir).unwrap().display().to_string();
-        let first = common::load_path(path).unwrap_or_else(|e| panic!("{e}"));
+        let first = stylenet::io::load_path(path).unwrap_or_else(|e| panic!("{e}"));
         let glb = io::export_glb(&first.mesh).unwrap_or_else(|e| panic!("{name}: export: {e}"));
         let second = reimport(&glb);
         assert_same(&name, &first.mesh, &second);
@@ -128,7 +128,7 @@ fn demo_pair_round_trips_and_validates() {
 #[test]
 fn shared_models_load_as_gltf_defines_them() {
     let Some(dir) = common::assets() else { return };
-    let man = common::load_path(&dir.join("CesiumMan.glb")).unwrap();
+    let man = stylenet::io::load_path(&dir.join("CesiumMan.glb")).unwrap();
     let (lo, hi) = man.mesh.bounds();
     // Upright: about 1.5 m tall along +Y, feet at 0, much thinner along X and Z.
     assert!(
@@ -138,21 +138,21 @@ fn shared_models_load_as_gltf_defines_them() {
     assert!(hi[0] - lo[0] < hi[1] - lo[1] && hi[2] - lo[2] < hi[1] - lo[1]);
     assert!(man.warnings.iter().any(|w| w.contains("skin")));
 
-    let truck = common::load_path(&dir.join("CesiumMilkTruck.gltf")).unwrap();
+    let truck = stylenet::io::load_path(&dir.join("CesiumMilkTruck.gltf")).unwrap();
     // 2856 unique triangles, 3624 once the instanced wheels are repeated.
     assert_eq!(truck.mesh.triangle_count(), 3624);
 
-    let kenney = common::load_path(&dir.join("KenneyTruckRed/vehicle-truck-red.glb")).unwrap();
+    let kenney = stylenet::io::load_path(&dir.join("KenneyTruckRed/vehicle-truck-red.glb")).unwrap();
     assert_eq!(kenney.mesh.images.len(), 1);
     assert_eq!(
         (kenney.mesh.images[0].width, kenney.mesh.images[0].height),
         (512, 512)
     );
 
-    let alien = common::load_path(&dir.join("KenneyAlien.glb")).unwrap();
+    let alien = stylenet::io::load_path(&dir.join("KenneyAlien.glb")).unwrap();
     assert!(alien.mesh.images.is_empty() && alien.mesh.materials.len() == 5);
 
-    let duck = common::load_path(&dir.join("Duck/Duck.gltf")).unwrap();
+    let duck = stylenet::io::load_path(&dir.join("Duck/Duck.gltf")).unwrap();
     assert_eq!(duck.mesh.triangle_count(), 4212);
     assert!(
         duck.mesh.has_uvs && duck.warnings.is_empty(),

@@ -56,6 +56,27 @@ pub fn load(files: &FileSet, main: &str) -> Result<LoadedModel, LoadError> {
     load_bytes(files, main, bytes)
 }
 
+/// Natively: reads the model at `path`, resolving its external URIs from its folder. Errors
+/// and `info.file` name the path as given.
+#[cfg(not(target_arch = "wasm32"))]
+pub fn load_path(path: &std::path::Path) -> Result<LoadedModel, LoadError> {
+    let shown = path.display().to_string();
+    let name = path
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    let bytes = std::fs::read(path).map_err(|e| LoadError::new(&shown, format!("cannot read ({e})")))?;
+    let mut files = FileSet::from_folder(
+        path.parent()
+            .map(std::path::Path::to_path_buf)
+            .unwrap_or_default(),
+    );
+    files.insert(&name, bytes);
+    let mut m = load(&files, &name).map_err(|e| LoadError::new(&shown, e.problem))?;
+    m.info.file = shown;
+    Ok(m)
+}
+
 /// Loads `bytes` (named `main`), resolving external URIs through `files`.
 pub fn load_bytes(files: &FileSet, main: &str, bytes: &[u8]) -> Result<LoadedModel, LoadError> {
     let err = |p: String| LoadError::new(main, p);

@@ -12,6 +12,8 @@ mod import;
 pub use export::export_glb;
 pub use files::FileSet;
 pub use images::{decode_image, encode_png};
+#[cfg(not(target_arch = "wasm32"))]
+pub use import::load_path;
 pub use import::{load, load_bytes, LoadedModel, ModelInfo};
 
 /// A bad input: which file, and what is wrong with it, in words a user can act on.

@@ -3,7 +3,6 @@
 #![allow(dead_code)]
 
 use std::path::PathBuf;
-use stylenet::io::{self, FileSet, LoadError, LoadedModel};
 
 pub fn in_ci() -> bool {
     std::env::var("CI").is_ok_and(|v| !v.is_empty() && v != "false" && v != "0")
@@ -48,14 +47,6 @@ pub fn shared_models(dir: &std::path::Path) -> Vec<PathBuf> {
     }
     out.sort();
     out
-}
-
-/// Loads a model from disk the way the CLI does (companions from its folder).
-pub fn load_path(path: &std::path::Path) -> Result<LoadedModel, LoadError> {
-    let name = path.file_name().unwrap().to_string_lossy().into_owned();
-    let mut files = FileSet::from_folder(path.parent().unwrap());
-    files.insert(&name, std::fs::read(path).expect("readable model"));
-    io::load(&files, &name)
 }
 
 /// The GPU for tests: lavapipe in CI. No adapter is a failure, never a skip.

@@ -51,7 +51,7 @@ pub fn random_mesh(rng: &mut Rng, count: usize) -> Mesh {
 pub fn load(name: &str) -> Option<Mesh> {
     let dir = super::common::assets()?;
     Some(
-        super::common::load_path(&dir.join(name))
+        stylenet::io::load_path(&dir.join(name))
             .unwrap_or_else(|e| panic!("{name}: {e}"))
             .mesh,
     )
