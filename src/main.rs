@@ -26,7 +26,7 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
-    /// The built-in procedural pair, stylized (for now the geometric stage only, fit mode).
+    /// The built-in procedural pair, stylized (geometry in fit mode, then texture).
     Demo {
         #[arg(short, long, value_name = "OUT.glb")]
         output: PathBuf,
@@ -37,17 +37,27 @@ enum Command {
         #[arg(long)]
         unstyled: bool,
     },
-    /// Restyle SOURCE after TARGET. Experimental: only the geometric stage exists, in fit mode
-    /// (ellipsoids fitted to each shape, matched, optimized; quality measured in
-    /// docs/geometry-quality.md); pass --no-texture.
+    /// Restyle SOURCE after TARGET: its shape warped toward the target's part proportions
+    /// (geometric stage, fit mode) and its texture restyled after the target's texture (the
+    /// pretrained style network on each UV atlas). Joint fine-tuning is not built yet.
     Stylize {
         source: PathBuf,
         target: PathBuf,
         #[arg(short, long, value_name = "OUT.glb")]
         output: PathBuf,
-        /// Keep the source's texture (required until the texture stage lands).
+        /// Take the texture style from this image or model instead of TARGET.
+        #[arg(long, value_name = "T")]
+        texture_target: Option<PathBuf>,
+        /// Keep the source's texture.
         #[arg(long)]
         no_texture: bool,
+        /// Skip joint fine-tuning through the renderer (not built yet; the default result is
+        /// the two stages run one after the other).
+        #[arg(long)]
+        no_finetune: bool,
+        /// Working resolution of the texture stage's long side (a multiple of 4).
+        #[arg(long, default_value_t = 512)]
+        size: u32,
         /// Keep the source's shape.
         #[arg(long)]
         no_geometry: bool,
@@ -173,7 +183,10 @@ fn main() -> ExitCode {
             source,
             target,
             output,
+            texture_target,
             no_texture,
+            no_finetune,
+            size,
             no_geometry,
             parts,
             steps,
@@ -189,15 +202,14 @@ fn main() -> ExitCode {
                 target_yaw: target_yaw.map(f32::to_radians),
                 ..Default::default()
             };
-            stylize(
-                source,
-                target,
-                output,
-                *no_texture,
-                *no_geometry,
-                params,
-                &mut report,
-            )
+            let stages = Stages {
+                geometry: !*no_geometry,
+                texture: !*no_texture,
+                finetune: !*no_finetune,
+                texture_target: texture_target.clone(),
+                size: *size,
+            };
+            stylize(source, target, output, &stages, params, &mut report)
         }
         Command::StylizeTexture {
             content,
@@ -287,20 +299,35 @@ fn demo(
     if let Some(p) = target_output {
         write_atomic(p, &io::export_glb(&target).map_err(Failure::Other)?)?;
     }
-    // The stages land issue by issue: for now the demo runs the geometric stage (fit mode) and
-    // keeps the source's texture (see README, Status).
-    let (result, losses) = if unstyled {
-        (source, Vec::new())
+    let mut warnings = Vec::new();
+    let (result, stages_report) = if unstyled {
+        (source, json!("no"))
     } else {
-        let gpu = stylenet::gpu::Gpu::new_blocking()?;
-        eprintln!("adapter: {}", gpu.describe());
-        let (mesh, trace) = fit_with_progress(
-            &gpu,
+        let stages = Stages {
+            geometry: true,
+            texture: true,
+            finetune: true,
+            texture_target: None,
+            size: stylenet::texture::stylize::DEFAULT_SIZE,
+        };
+        let plan = plan_texture(
+            &source,
+            "demo source",
+            &target,
+            "demo target",
+            None,
+            &mut warnings,
+        )?;
+        let out = run_stages(
             &source,
             &target,
+            plan,
+            &stages,
             stylenet::geometry::fit::FitParams::default(),
+            &mut warnings,
         )?;
-        (mesh, trace.losses)
+        let r = json!({"geometry": out.geometry, "texture": out.texture, "finetune": out.finetune});
+        (out.mesh, r)
     };
     let glb = io::export_glb(&result).map_err(Failure::Other)?;
     write_atomic(output, &glb)?;
@@ -312,10 +339,10 @@ fn demo(
     );
     *report = json!({
         "output": output,
-        "stylized": if unstyled { "no" } else { "geometry (fit mode); texture kept" },
+        "stylized": stages_report,
+        "warnings": warnings,
         "triangles": result.triangle_count(),
         "bytes": glb.len(),
-        "losses": losses,
         "ms": ms(t),
     });
     Ok(())
@@ -394,57 +421,281 @@ fn eval(
     Ok(())
 }
 
+/// Which stages `stylize` runs.
+struct Stages {
+    geometry: bool,
+    texture: bool,
+    finetune: bool,
+    texture_target: Option<PathBuf>,
+    size: u32,
+}
+
+fn check_size(size: u32) -> Result<(), Failure> {
+    if !(8..=4096).contains(&size) || size % 4 != 0 {
+        return Err(Failure::Usage(format!(
+            "--size {size}: expected a multiple of 4 from 8 to 4096"
+        )));
+    }
+    Ok(())
+}
+
+fn load_style_weights() -> Result<stylenet::texture::StyleWeights, Failure> {
+    let dir = stylenet::texture::weights::StyleWeights::default_dir();
+    stylenet::texture::weights::StyleWeights::load_dir(&dir)
+        .map_err(|e| Failure::Input(LoadError::new(e.file.clone(), e.problem.clone())))
+}
+
+/// The texture stage's style: the predictor's input, its report and warnings.
+type StylePlan = (stylenet::texture::FeatureMap, Value, Vec<String>);
+
+/// The predictor's input for the texture stage: from `--texture-target` (an image, or a model
+/// whose main texture is used) or else from the target model. Err(message) when there is none.
+fn style_source(
+    target: &stylenet::Mesh,
+    target_name: &str,
+    texture_target: Option<&Path>,
+) -> Result<Result<StylePlan, String>, Failure> {
+    use stylenet::texture::stylize::{style_input, target_style_input};
+    let from_model = |m: &stylenet::Mesh, shown: &str| match target_style_input(m) {
+        Some((input, report, warnings)) => Ok((input, json!(report), warnings)),
+        None if !m.has_uvs => Err(format!(
+            "{shown} has no UVs, so it has no texture to take a style from"
+        )),
+        None => Err(format!("{shown} has no base-colour texture to take a style from")),
+    };
+    let Some(path) = texture_target else {
+        return Ok(from_model(target, target_name));
+    };
+    let shown = path.display().to_string();
+    let ext = path
+        .extension()
+        .and_then(|e| e.to_str())
+        .unwrap_or("")
+        .to_ascii_lowercase();
+    if matches!(ext.as_str(), "glb" | "gltf") {
+        let m = io::load_path(path)?;
+        warn_all(&shown, &m.warnings);
+        return Ok(from_model(&m.mesh, &shown));
+    }
+    let image = read_image(path)?;
+    let input =
+        style_input(&image, None, 1).map_err(|e| Failure::Input(LoadError::new(&shown, e.to_string())))?;
+    let report = json!({"name": shown, "width": image.width, "height": image.height, "covered": 1.0, "palette": false});
+    Ok(Ok((input, report, Vec::new())))
+}
+
+/// The texture stage's plan, made before any GPU work so bad input fails early: the style and
+/// the weights, or None with a warning saying why the source's texture is kept.
+fn plan_texture(
+    source: &stylenet::Mesh,
+    source_name: &str,
+    target: &stylenet::Mesh,
+    target_name: &str,
+    texture_target: Option<&Path>,
+    warnings: &mut Vec<String>,
+) -> Result<Option<(StylePlan, stylenet::texture::StyleWeights)>, Failure> {
+    if !source.has_uvs {
+        warnings.push(format!(
+            "{source_name}: no UVs, so its texture cannot be restyled (kept as it is)"
+        ));
+        return Ok(None);
+    }
+    if stylenet::texture::atlas::used_images(source).is_empty() {
+        warnings.push(format!(
+            "{source_name}: no base-colour texture, so there is nothing to restyle (kept as it is)"
+        ));
+        return Ok(None);
+    }
+    match style_source(target, target_name, texture_target)? {
+        Ok(style) => Ok(Some((style, load_style_weights()?))),
+        Err(why) => {
+            warnings.push(format!(
+                "{why}: the source's texture is kept (--texture-target IMAGE gives one)"
+            ));
+            Ok(None)
+        }
+    }
+}
+
+/// What `run_stages` made: the result and the reports of each stage.
+struct StageOutput {
+    mesh: stylenet::Mesh,
+    geometry: Value,
+    texture: Value,
+    finetune: Value,
+}
+
+/// The stages of `stylize` on loaded meshes (also the demo's), warnings appended to `warnings`
+/// and printed as they come.
+fn run_stages(
+    source: &stylenet::Mesh,
+    target: &stylenet::Mesh,
+    texture_plan: Option<(StylePlan, stylenet::texture::StyleWeights)>,
+    stages: &Stages,
+    params: stylenet::geometry::fit::FitParams,
+    warnings: &mut Vec<String>,
+) -> Result<StageOutput, Failure> {
+    for w in warnings.iter() {
+        eprintln!("warning: {w}");
+    }
+    let gpu = stylenet::gpu::Gpu::new_blocking()?;
+    eprintln!("adapter: {}", gpu.describe());
+    let mut mesh = source.clone();
+    let mut geometry = json!("skipped (--no-geometry)");
+    if stages.geometry {
+        let tg = Instant::now();
+        let (warped, trace) = fit_with_progress(&gpu, source, target, params)?;
+        mesh = warped;
+        geometry = json!({
+            "mode": "fit",
+            "parts": params.parts,
+            "steps": params.steps,
+            "losses": trace.losses,
+            "matched_init": trace.matched_init,
+            "target_yaw_degrees": trace.target_yaw.to_degrees(),
+            "ms": ms(tg),
+        });
+    }
+    let mut texture = json!(if stages.texture {
+        "kept (see warnings)"
+    } else {
+        "skipped (--no-texture)"
+    });
+    if let Some(((style_input, style_report, style_warnings), weights)) = texture_plan {
+        let tt = Instant::now();
+        for w in &style_warnings {
+            eprintln!("warning: {w}");
+        }
+        warnings.extend(style_warnings);
+        let (images, image_reports, code_norm, image_warnings) =
+            texture_with_progress(&gpu, &weights, &mesh, &style_input, stages.size)?;
+        for w in &image_warnings {
+            eprintln!("warning: {w}");
+        }
+        warnings.extend(image_warnings);
+        mesh.images = images;
+        texture = json!({
+            "style": style_report,
+            "images": image_reports,
+            "size": stages.size,
+            "style_code_norm": code_norm,
+            "ms": ms(tt),
+        });
+    }
+    let mut finetune = json!("skipped (--no-finetune)");
+    if stages.finetune {
+        let note = "joint fine-tuning through the renderer (DESIGN 2.3) is not built yet: the result is the \
+                    stages above, one after the other (--no-finetune says so explicitly)";
+        eprintln!("note: {note}");
+        warnings.push(note.into());
+        finetune = json!("not built yet");
+    }
+    Ok(StageOutput {
+        mesh,
+        geometry,
+        texture,
+        finetune,
+    })
+}
+
 fn stylize(
     source: &Path,
     target: &Path,
     output: &Path,
-    no_texture: bool,
-    no_geometry: bool,
+    stages: &Stages,
     params: stylenet::geometry::fit::FitParams,
     report: &mut Value,
 ) -> Result<(), Failure> {
-    if !no_texture {
-        return Err(Failure::Usage(
-            "the texture stage (style network, joint fine-tuning) is not built yet: pass --no-texture for \
-             geometric stylization only"
-                .into(),
-        ));
-    }
-    if no_geometry {
+    if !stages.geometry && !stages.texture {
         return Err(Failure::Usage(
             "--no-geometry with --no-texture leaves nothing to do".into(),
         ));
     }
+    check_size(stages.size)?;
     let t = Instant::now();
+    let (source_name, target_name) = (source.display().to_string(), target.display().to_string());
     let src = io::load_path(source)?;
-    warn_all(&source.display().to_string(), &src.warnings);
+    warn_all(&source_name, &src.warnings);
     let tgt = io::load_path(target)?;
-    warn_all(&target.display().to_string(), &tgt.warnings);
-    let gpu = stylenet::gpu::Gpu::new_blocking()?;
-    eprintln!("adapter: {}", gpu.describe());
-    let (result, trace) = fit_with_progress(&gpu, &src.mesh, &tgt.mesh, params)?;
-    let glb = io::export_glb(&result).map_err(|e| Failure::Other(format!("{}: {e}", output.display())))?;
+    warn_all(&target_name, &tgt.warnings);
+    let mut warnings = Vec::new();
+    let plan = if stages.texture {
+        plan_texture(
+            &src.mesh,
+            &source_name,
+            &tgt.mesh,
+            &target_name,
+            stages.texture_target.as_deref(),
+            &mut warnings,
+        )?
+    } else {
+        None
+    };
+    let out = run_stages(&src.mesh, &tgt.mesh, plan, stages, params, &mut warnings)?;
+    let glb = io::export_glb(&out.mesh).map_err(|e| Failure::Other(format!("{}: {e}", output.display())))?;
     write_atomic(output, &glb)?;
     eprintln!(
         "wrote {} ({} triangles, {} bytes)",
         output.display(),
-        result.triangle_count(),
+        out.mesh.triangle_count(),
         glb.len()
     );
     *report = json!({
         "source": model_summary(&src),
         "target": model_summary(&tgt),
         "output": output,
-        "mode": "geometry, fit",
-        "parts": params.parts,
-        "steps": params.steps,
-        "losses": trace.losses,
-        "matched_init": trace.matched_init,
-        "target_yaw_degrees": trace.target_yaw.to_degrees(),
+        "geometry": out.geometry,
+        "texture": out.texture,
+        "finetune": out.finetune,
+        "warnings": warnings,
         "bytes": glb.len(),
         "ms": ms(t),
     });
     Ok(())
+}
+
+/// The texture stage (feed-forward): the style code of `style`, then every base-colour image
+/// of `mesh` restyled, with a progress bar on stderr.
+fn texture_with_progress(
+    gpu: &stylenet::gpu::Gpu,
+    weights: &stylenet::texture::StyleWeights,
+    mesh: &stylenet::Mesh,
+    style: &stylenet::texture::FeatureMap,
+    size: u32,
+) -> Result<
+    (
+        Vec<stylenet::mesh::Image>,
+        Vec<stylenet::texture::stylize::ImageReport>,
+        f32,
+        Vec<String>,
+    ),
+    Failure,
+> {
+    use stylenet::texture::stylize::{style_code, stylize_mesh_images};
+    let net = stylenet::texture::network::GpuStyleNet::upload(gpu, weights)?;
+    let code = pollster::block_on(style_code(gpu, &net, style))?;
+    let norm = code.iter().map(|v| v * v).sum::<f32>().sqrt();
+    let bar = indicatif::ProgressBar::new(1);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template("texture  {bar:30} {pos}/{len} images  {elapsed}")
+            .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+    );
+    let out = pollster::block_on(stylize_mesh_images(
+        gpu,
+        &net,
+        mesh,
+        &code,
+        size,
+        &mut |done, of| {
+            bar.set_length(of as u64);
+            bar.set_position(done as u64);
+        },
+    ));
+    bar.finish_and_clear();
+    let (images, reports, warnings) = out?;
+    gpu.take_errors()?;
+    eprintln!("texture: {} image(s) restyled at {size} px", reports.len());
+    Ok((images, reports, norm, warnings))
 }
 
 fn read_image(path: &Path) -> Result<stylenet::mesh::Image, Failure> {

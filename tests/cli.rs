@@ -27,10 +27,16 @@ fn demo_convert_and_inspect_write_valid_files_and_json() {
     let report: serde_json::Value = serde_json::from_slice(&out.stdout).expect("one JSON object on stdout");
     assert_eq!(report["exit_code"], 0);
     assert_eq!(report["triangles"], 3024);
-    // The demo runs the geometric stage: its loss falls.
-    let losses = report["losses"].as_array().expect("losses");
+    // The demo runs the geometric stage (its loss falls), then the texture stage.
+    let losses = report["stylized"]["geometry"]["losses"]
+        .as_array()
+        .expect("losses");
     assert!(losses.len() > 10);
     assert!(losses.last().unwrap().as_f64() < losses[0].as_f64());
+    assert_eq!(
+        report["stylized"]["texture"]["images"].as_array().map(Vec::len),
+        Some(1)
+    );
 
     let converted = dir.join("converted.glb");
     let out = stylenet(&["convert", tgt.to_str().unwrap(), converted.to_str().unwrap()]);
@@ -57,18 +63,6 @@ fn stylize_geometry_only_in_fit_mode() {
     ])
     .status
     .success());
-    // Without --no-texture: a usage error (exit 2) that says why, not a silent partial result.
-    let out = stylenet(&[
-        "stylize",
-        src.to_str().unwrap(),
-        tgt.to_str().unwrap(),
-        "-o",
-        out_path.to_str().unwrap(),
-    ]);
-    assert_eq!(out.status.code(), Some(2));
-    assert!(String::from_utf8_lossy(&out.stderr).contains("--no-texture"));
-    assert!(!out_path.exists());
-
     let out = stylenet(&[
         "--json",
         "stylize",
@@ -82,11 +76,159 @@ fn stylize_geometry_only_in_fit_mode() {
     ]);
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let report: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
-    let losses = report["losses"].as_array().unwrap();
+    let losses = report["geometry"]["losses"].as_array().unwrap();
     assert_eq!(losses.len(), 31);
+    assert_eq!(report["texture"], "skipped (--no-texture)");
     let (first, last) = (losses[0].as_f64().unwrap(), losses[30].as_f64().unwrap());
     assert!(last < first, "loss {first} -> {last}");
-    common::validate_with_khronos(&[out_path]).unwrap();
+    common::validate_with_khronos(&[out_path.clone()]).unwrap();
+    // The texture is the source's, bit for bit.
+    let (before, after) = (load(&src), load(&out_path));
+    assert_eq!(before.images, after.images);
+    // --no-geometry with --no-texture: nothing to do, a usage error.
+    let out = stylenet(&[
+        "stylize",
+        "a.glb",
+        "b.glb",
+        "-o",
+        "c.glb",
+        "--no-geometry",
+        "--no-texture",
+    ]);
+    assert_eq!(out.status.code(), Some(2));
+}
+
+fn load(path: &std::path::Path) -> stylenet::Mesh {
+    stylenet::io::load_path(path).unwrap().mesh
+}
+
+fn weights_present() -> bool {
+    let weights =
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("weights/style_transform.safetensors");
+    if !weights.exists() {
+        assert!(
+            !common::in_ci(),
+            "weights missing: run tools/weights.sh (required in CI)"
+        );
+        eprintln!("SKIPPED: weights missing (run tools/weights.sh)");
+        return false;
+    }
+    true
+}
+
+/// Mean of channel `k` over an RGBA8 image.
+fn mean(rgba: &[u8], k: usize) -> f64 {
+    rgba.chunks_exact(4).map(|p| p[k] as f64).sum::<f64>() / (rgba.len() / 4) as f64
+}
+
+#[test]
+fn stylize_restyles_the_texture_after_the_target_and_says_what_it_skips() {
+    if !weights_present() {
+        return;
+    }
+    let dir = common::out_dir("cli-stylize-texture-stage");
+    let (src, tgt, out_path) = (dir.join("s.glb"), dir.join("t.glb"), dir.join("out.glb"));
+    assert!(stylenet(&[
+        "demo",
+        "--unstyled",
+        "-o",
+        src.to_str().unwrap(),
+        "--target-output",
+        tgt.to_str().unwrap()
+    ])
+    .status
+    .success());
+    // Texture only: the shape is kept exactly, the ochre coat turns toward the blue stripes.
+    let out = stylenet(&[
+        "--json",
+        "stylize",
+        src.to_str().unwrap(),
+        tgt.to_str().unwrap(),
+        "-o",
+        out_path.to_str().unwrap(),
+        "--no-geometry",
+        "--no-finetune",
+        "--size",
+        "128",
+    ]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let report: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(report["geometry"], "skipped (--no-geometry)");
+    assert_eq!(report["finetune"], "skipped (--no-finetune)");
+    assert_eq!(report["texture"]["images"][0]["palette"], false);
+    let covered = report["texture"]["style"]["covered"].as_f64().unwrap();
+    assert!(covered > 0.5 && covered <= 1.0, "covered {covered}");
+    common::validate_with_khronos(&[out_path.clone()]).unwrap();
+    let (before, after) = (load(&src), load(&out_path));
+    assert_eq!(before.positions, after.positions);
+    assert_eq!(before.uvs, after.uvs);
+    let (b, a) = (&before.images[0], &after.images[0]);
+    assert_eq!((a.width, a.height), (b.width, b.height));
+    assert!(
+        mean(&a.rgba, 2) - mean(&a.rgba, 0) > mean(&b.rgba, 2) - mean(&b.rgba, 0) + 20.0,
+        "blue-red balance did not move toward the target"
+    );
+
+    // A palette source (Kenney) is restyled with a warning that says why no pattern can show;
+    // a target without a texture keeps the source's, with a warning, and still succeeds.
+    let Some(assets) = common::assets() else { return };
+    let kenney = assets.join("KenneyCharacter/character.glb");
+    let out = stylenet(&[
+        "--json",
+        "stylize",
+        kenney.to_str().unwrap(),
+        tgt.to_str().unwrap(),
+        "-o",
+        out_path.to_str().unwrap(),
+        "--no-geometry",
+        "--no-finetune",
+        "--size",
+        "64",
+    ]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(stderr.contains("is a colour palette"), "{stderr}");
+    let report: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(report["texture"]["images"][0]["palette"], true);
+
+    let alien = assets.join("KenneyAlien.glb");
+    let out = stylenet(&[
+        "--json",
+        "stylize",
+        src.to_str().unwrap(),
+        alien.to_str().unwrap(),
+        "-o",
+        out_path.to_str().unwrap(),
+        "--no-geometry",
+    ]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        stderr.contains("has no base-colour texture to take a style from"),
+        "{stderr}"
+    );
+    assert_eq!(load(&out_path).images, before.images);
+
+    // Missing weights: exit 1, naming the file and the command that makes it, nothing written.
+    let missing = dir.join("missing.glb");
+    let out = Command::new(env!("CARGO_BIN_EXE_stylenet"))
+        .env("STYLENET_WEIGHTS", dir.join("no-weights-here"))
+        .args([
+            "stylize",
+            src.to_str().unwrap(),
+            tgt.to_str().unwrap(),
+            "-o",
+            missing.to_str().unwrap(),
+        ])
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(1));
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        stderr.contains("style_predict.safetensors") && stderr.contains("tools/weights.sh"),
+        "{stderr}"
+    );
+    assert!(!missing.exists());
 }
 
 #[test]
@@ -130,14 +272,7 @@ fn render_writes_a_contact_sheet_of_the_views() {
 
 #[test]
 fn stylize_texture_restyles_an_image_with_the_style_network() {
-    let weights =
-        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("weights/style_transform.safetensors");
-    if !weights.exists() {
-        assert!(
-            !common::in_ci(),
-            "weights missing: run tools/weights.sh (required in CI)"
-        );
-        eprintln!("SKIPPED: weights missing (run tools/weights.sh)");
+    if !weights_present() {
         return;
     }
     let dir = common::out_dir("cli-stylize-texture");
@@ -162,9 +297,6 @@ fn stylize_texture_restyles_an_image_with_the_style_network() {
     let (img, _) = stylenet::io::decode_image(&std::fs::read(&out).unwrap(), "out.png").unwrap();
     // The content's size comes back, and the ochre coat has moved toward the blue stripes.
     assert_eq!((img.width, img.height), (256, 256));
-    let mean = |rgba: &[u8], k: usize| {
-        rgba.chunks_exact(4).map(|p| p[k] as f64).sum::<f64>() / (rgba.len() / 4) as f64
-    };
     let (r0, b0) = (mean(&src.images[0].rgba, 0), mean(&src.images[0].rgba, 2));
     let (r1, b1) = (mean(&img.rgba, 0), mean(&img.rgba, 2));
     assert!(

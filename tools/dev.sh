@@ -55,10 +55,11 @@ build() {
 case "${1:-}" in
   setup) setup ;;
   serve)
-    setup; build
+    setup; tools/weights.sh; build
     exec target/release/stylenet serve --port "${PORT:-8080}" --root . ;;
   demo)
     setup
+    tools/weights.sh
     cargo build --release --locked
     mkdir -p out
     exec target/release/stylenet demo -o out/demo.glb ;;

@@ -3,7 +3,8 @@
 //! small images per call; the networks are the cost).
 
 use crate::gpu::{Gpu, GpuError};
-use crate::mesh::Image;
+use crate::mesh::{Image, Mesh};
+use crate::texture::atlas::{self, Coverage};
 use crate::texture::gpu_map::GpuMap;
 use crate::texture::network::GpuStyleNet;
 use crate::texture::FeatureMap;
@@ -64,25 +65,53 @@ pub fn working_size(w: u32, h: u32, size: u32) -> (u32, u32) {
     (round4(w as f64 * scale), round4(h as f64 * scale))
 }
 
-/// `content` restyled after `style`: content resized so its long side is `size` (see
-/// `working_size`), style resized to 256^2, the transformer run, the result resized back to
-/// the content's size. The content's alpha is kept.
-pub async fn stylize_texture(
+/// The predictor's input: `style` resized to 256^2 RGB, with the texels no island covers
+/// (`coverage`, on the same 256^2 grid) filled by patches of covered ones.
+pub fn style_input(style: &Image, coverage: Option<&Coverage>, seed: u64) -> Result<FeatureMap, GpuError> {
+    let rgb = resize_bilinear(&image_to_rgb(style)?, STYLE_SIZE, STYLE_SIZE);
+    Ok(match coverage {
+        Some(c) => atlas::fill_by_patches(&rgb, &c.covered, seed),
+        None => rgb,
+    })
+}
+
+/// The transformer's input: `content` resized to its working size for `size`, with uncovered
+/// texels (`coverage`, on the working grid) filled by a smooth extension of the islands.
+pub fn content_input(
+    content: &Image,
+    coverage: Option<&Coverage>,
+    size: u32,
+) -> Result<FeatureMap, GpuError> {
+    let (ww, wh) = working_size(content.width, content.height, size);
+    let work = resize_bilinear(&image_to_rgb(content)?, wh as usize, ww as usize);
+    Ok(match coverage {
+        Some(c) => atlas::fill_push_pull(&work, &c.covered),
+        None => work,
+    })
+}
+
+/// The 100-d style code of a prepared style input (see `style_input`), read back.
+pub async fn style_code(gpu: &Gpu, net: &GpuStyleNet, style: &FeatureMap) -> Result<Vec<f32>, GpuError> {
+    let style_map = GpuMap::upload(gpu, "style", style)?;
+    let mut encoder = gpu.encoder();
+    let code = net.predict_style(gpu, &mut encoder, &style_map)?;
+    gpu.submit(encoder);
+    gpu.read::<f32>(&code).await
+}
+
+/// A prepared content input (see `content_input`) restyled with `code`, resized back to
+/// `content`'s size; the content's alpha is kept.
+pub async fn transform_image(
     gpu: &Gpu,
     net: &GpuStyleNet,
     content: &Image,
-    style: &Image,
-    size: u32,
+    input: &FeatureMap,
+    code: &[f32],
 ) -> Result<Image, GpuError> {
-    let content_rgb = image_to_rgb(content)?;
-    let style_rgb = resize_bilinear(&image_to_rgb(style)?, STYLE_SIZE, STYLE_SIZE);
-    let (ww, wh) = working_size(content.width, content.height, size);
-    let work = resize_bilinear(&content_rgb, wh as usize, ww as usize);
-    let style_map = GpuMap::upload(gpu, "style", &style_rgb)?;
-    let content_map = GpuMap::upload(gpu, "content", &work)?;
+    let code_gpu = gpu.storage("style code", code)?;
+    let content_map = GpuMap::upload(gpu, "content", input)?;
     let mut encoder = gpu.encoder();
-    let code = net.predict_style(gpu, &mut encoder, &style_map)?;
-    let out = net.transform(gpu, &mut encoder, &content_map, &code)?;
+    let out = net.transform(gpu, &mut encoder, &content_map, &code_gpu)?;
     gpu.submit(encoder);
     let out = out.download(gpu).await?;
     let back = resize_bilinear(&out, content.height as usize, content.width as usize);
@@ -93,11 +122,123 @@ pub async fn stylize_texture(
         }
     }
     Ok(Image {
-        name: format!("{} (stylized)", content.name),
+        name: content.name.clone(),
         width: content.width,
         height: content.height,
         rgba,
     })
+}
+
+/// `content` restyled after `style`, two plain images (no atlas masks): style resized to
+/// 256^2, content to its working size (see `working_size`), the transformer run, the result
+/// resized back to the content's size. The content's alpha is kept.
+pub async fn stylize_texture(
+    gpu: &Gpu,
+    net: &GpuStyleNet,
+    content: &Image,
+    style: &Image,
+    size: u32,
+) -> Result<Image, GpuError> {
+    let code = style_code(gpu, net, &style_input(style, None, 0)?).await?;
+    let input = content_input(content, None, size)?;
+    let mut out = transform_image(gpu, net, content, &input, &code).await?;
+    out.name = format!("{} (stylized)", content.name);
+    Ok(out)
+}
+
+/// What the texture stage did to one image.
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct ImageReport {
+    pub name: String,
+    pub width: u32,
+    pub height: u32,
+    /// Fraction of texels the UV islands cover (after a 2-texel dilation).
+    pub covered: f32,
+    pub palette: bool,
+}
+
+/// What the texture stage did: the style image, every restyled source image, and warnings.
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct TextureReport {
+    pub style: ImageReport,
+    pub images: Vec<ImageReport>,
+    pub style_code_norm: f32,
+    pub warnings: Vec<String>,
+}
+
+fn palette_warning(what: &str, name: &str, c: &Coverage) -> String {
+    format!(
+        "{what} texture '{name}' is a colour palette ({} of {} triangles cover under one texel): its colours \
+         are restyled, but no pattern can appear on these UVs",
+        c.sub_texel_triangles, c.triangles
+    )
+}
+
+/// The style image of a target mesh prepared for the predictor (its main base-colour image,
+/// uncovered texels filled), with its report. None when the target has no UVs or no texture.
+pub fn target_style_input(target: &Mesh) -> Option<(FeatureMap, ImageReport, Vec<String>)> {
+    let index = atlas::main_image(target)?;
+    let image = &target.images[index];
+    let grid = atlas::uv_coverage(target, index, STYLE_SIZE, STYLE_SIZE, (image.width, image.height));
+    let own = atlas::uv_coverage(target, index, 1, 1, (image.width, image.height));
+    let input = style_input(image, Some(&grid), 1).ok()?;
+    let mut warnings = Vec::new();
+    if own.is_palette() {
+        warnings.push(palette_warning("the target's", &image.name, &own));
+    }
+    let report = ImageReport {
+        name: image.name.clone(),
+        width: image.width,
+        height: image.height,
+        covered: grid.fraction(),
+        palette: own.is_palette(),
+    };
+    Some((input, report, warnings))
+}
+
+/// The texture stage without fine-tuning: every base-colour image of `source` restyled with
+/// `code`, each on its own UV coverage (uncovered texels filled before the network sees them).
+/// Returns the restyled images (same order and sizes as `source.images`; images no triangle
+/// reads are kept) and a report per restyled image.
+pub async fn stylize_mesh_images(
+    gpu: &Gpu,
+    net: &GpuStyleNet,
+    source: &Mesh,
+    code: &[f32],
+    size: u32,
+    on_image: &mut dyn FnMut(usize, usize),
+) -> Result<(Vec<Image>, Vec<ImageReport>, Vec<String>), GpuError> {
+    let mut images = source.images.clone();
+    let mut reports = Vec::new();
+    let mut warnings = Vec::new();
+    let used = atlas::used_images(source);
+    for (n, &index) in used.iter().enumerate() {
+        on_image(n, used.len());
+        let image = &source.images[index];
+        let (ww, wh) = working_size(image.width, image.height, size);
+        let grid = atlas::uv_coverage(
+            source,
+            index,
+            ww as usize,
+            wh as usize,
+            (image.width, image.height),
+        );
+        let own = atlas::uv_coverage(source, index, 1, 1, (image.width, image.height));
+        if own.is_palette() {
+            warnings.push(palette_warning("the source's", &image.name, &own));
+        }
+        let input = content_input(image, Some(&grid), size)?;
+        images[index] = transform_image(gpu, net, image, &input, code).await?;
+        reports.push(ImageReport {
+            name: image.name.clone(),
+            width: image.width,
+            height: image.height,
+            covered: grid.fraction(),
+            palette: own.is_palette(),
+        });
+    }
+    on_image(used.len(), used.len());
+    Ok((images, reports, warnings))
 }
 
 #[cfg(not(target_arch = "wasm32"))]
