@@ -456,12 +456,8 @@ fn style_source(
     texture_target: Option<&Path>,
 ) -> Result<Result<StylePlan, String>, Failure> {
     use stylenet::texture::stylize::{style_input, target_style_input};
-    let from_model = |m: &stylenet::Mesh, shown: &str| match target_style_input(m) {
-        Some((input, report, warnings)) => Ok((input, json!(report), warnings)),
-        None if !m.has_uvs => Err(format!(
-            "{shown} has no UVs, so it has no texture to take a style from"
-        )),
-        None => Err(format!("{shown} has no base-colour texture to take a style from")),
+    let from_model = |m: &stylenet::Mesh, shown: &str| {
+        target_style_input(m, shown).map(|(input, report, warnings)| (input, json!(report), warnings))
     };
     let Some(path) = texture_target else {
         return Ok(from_model(target, target_name));
@@ -494,16 +490,8 @@ fn plan_texture(
     texture_target: Option<&Path>,
     warnings: &mut Vec<String>,
 ) -> Result<Option<(StylePlan, stylenet::texture::StyleWeights)>, Failure> {
-    if !source.has_uvs {
-        warnings.push(format!(
-            "{source_name}: no UVs, so its texture cannot be restyled (kept as it is)"
-        ));
-        return Ok(None);
-    }
-    if stylenet::texture::atlas::used_images(source).is_empty() {
-        warnings.push(format!(
-            "{source_name}: no base-colour texture, so there is nothing to restyle (kept as it is)"
-        ));
+    if let Some(problem) = stylenet::texture::stylize::source_problem(source, source_name) {
+        warnings.push(problem);
         return Ok(None);
     }
     match style_source(target, target_name, texture_target)? {

@@ -2,7 +2,8 @@
 //! becomes a JS Error; nothing panics across the boundary.
 //!
 //! Owns the browser-side objects (canvases, surfaces) and the one `Gpu`; all work is delegated
-//! to `io` (loading, export), `geometry::fit` (stylize) and `render::preview` (drawing). A
+//! to `io` (loading, export), `geometry::fit` and `texture::stylize` (the two stages of
+//! stylize) and `render::preview` (drawing). A
 //! failed load or stylize leaves the slots' previous models in place, so the page loses nothing
 //! it had.
 //!
@@ -24,6 +25,9 @@ use crate::gpu::{Gpu, GpuError};
 use crate::io::{self, FileSet};
 use crate::mesh::Mesh;
 use crate::render::preview::{GpuMesh, OrbitCamera, PreviewRenderer, DEFAULT_SAMPLES};
+use crate::texture::network::GpuStyleNet;
+use crate::texture::stylize::{source_problem, style_code, stylize_mesh_images, target_style_input};
+use crate::texture::StyleWeights;
 
 fn js_error(message: impl std::fmt::Display) -> JsError {
     JsError::new(&message.to_string())
@@ -56,6 +60,8 @@ pub struct Viewer {
     /// The model a finished stylize made, moved into the result slot by the next call that
     /// looks at it (the run's future cannot reach the Viewer itself; see the module comment).
     finished: Rc<RefCell<Option<Model>>>,
+    /// The texture style network, once the page has handed over its weights.
+    style_net: Option<Rc<GpuStyleNet>>,
 }
 
 const RESULT: usize = 2;
@@ -159,7 +165,20 @@ impl Viewer {
             slots,
             run: Rc::new(RunFlags::default()),
             finished: Rc::new(RefCell::new(None)),
+            style_net: None,
         })
+    }
+
+    /// Hands over the style network's two weight files (fetched by the page from the served
+    /// weights folder) and uploads them. Needed once before a stylize with the texture stage.
+    pub fn set_style_weights(&mut self, predict: &[u8], transform: &[u8]) -> Result<(), JsError> {
+        self.style_net = Some(upload_style_net(&self.gpu, predict, transform)?);
+        Ok(())
+    }
+
+    /// True once `set_style_weights` succeeded.
+    pub fn has_style_weights(&self) -> bool {
+        self.style_net.is_some()
     }
 
     /// One line naming the adapter, for the status area.
@@ -220,12 +239,15 @@ impl Viewer {
         Ok(summary)
     }
 
-    /// Fits the source's shape to the target's (the geometric stage, fit mode; the texture is
-    /// kept) and resolves to the result's summary once the result slot holds it. `options` is
-    /// a JSON object: {"parts": 1..16, "steps", "points", "seed"} (each optional).
-    /// `on_progress(step, steps, loss)` is called after every step. Rejects with an Error
-    /// named "AbortError" after `cancel()`, with the error otherwise; the inputs and the
-    /// previous result are kept either way.
+    /// Restyles the source after the target: its shape fitted to the target's parts (the
+    /// geometric stage, fit mode), then its texture restyled after the target's (the texture
+    /// stage; needs `set_style_weights`), and resolves to the result's summary once the result
+    /// slot holds it. `options` is a JSON object (each key optional): {"parts": 1..16,
+    /// "steps", "points", "seed", "geometry": bool, "texture": bool, "size": texture working
+    /// size}. `on_progress(step, steps, loss, phase)` is called after every geometry step
+    /// (phase "geometry") and every restyled image (phase "texture", loss NaN). Rejects with
+    /// an Error named "AbortError" after `cancel()`, with the error otherwise; the inputs and
+    /// the previous result are kept either way.
     pub fn stylize(
         &mut self,
         options: &str,
@@ -241,6 +263,7 @@ impl Viewer {
                 .ok_or_else(|| js_error(format!("no {what} model loaded")))
         };
         let (source, target) = (mesh_of(0, "source")?, mesh_of(1, "target")?);
+        let net = params.style_net(&self.style_net)?;
         let (gpu, renderer, run, finished) = (
             self.gpu.clone(),
             self.renderer.clone(),
@@ -249,11 +272,10 @@ impl Viewer {
         );
         run.start();
         Ok(wasm_bindgen_futures::future_to_promise(async move {
-            let outcome = fit_with_progress(&gpu, &source, &target, params, &run, &on_progress).await;
+            let outcome = run_stages(&gpu, net.as_deref(), &source, &target, &params, &run, &on_progress).await;
             run.finish();
-            let (mesh, trace) = outcome?;
-            let details = result_details(&params, &trace);
-            let model = make_model(&gpu, &renderer.borrow(), mesh, "result", details, Vec::new())?;
+            let (mesh, details, warnings) = outcome?;
+            let model = make_model(&gpu, &renderer.borrow(), mesh, "result", details, warnings)?;
             let summary = to_js(&model.info)?;
             *finished.borrow_mut() = Some(model);
             Ok(summary)
@@ -461,6 +483,9 @@ struct StylizeOptions {
     steps: Option<u32>,
     points: Option<u32>,
     seed: Option<u32>,
+    geometry: Option<bool>,
+    texture: Option<bool>,
+    size: Option<u32>,
 }
 
 /// Caps that keep a typo from hanging the tab. A step's cost grows about with points squared:
@@ -469,8 +494,34 @@ struct StylizeOptions {
 /// only place where the top of this range is worth asking for.
 const MAX_STEPS: u32 = 10_000;
 const MAX_POINTS: u32 = 16_384;
+/// The texture stage's working size: 2048 is what WebGPU's binding limits allow untiled.
+const MAX_TEXTURE_SIZE: u32 = 2048;
 
-fn parse_options(json: &str) -> Result<FitParams, JsError> {
+/// What a stylize runs: the stages and their parameters.
+struct RunParams {
+    fit: FitParams,
+    geometry: bool,
+    texture: bool,
+    size: u32,
+}
+
+impl RunParams {
+    /// The style network when the texture stage runs; an error when it should but the weights
+    /// were never handed over.
+    fn style_net(&self, net: &Option<Rc<GpuStyleNet>>) -> Result<Option<Rc<GpuStyleNet>>, JsError> {
+        match (self.texture, net) {
+            (false, _) => Ok(None),
+            (true, Some(n)) => Ok(Some(n.clone())),
+            (true, None) => Err(js_error(
+                "the texture stage needs the style network's weights (weights/style_predict.safetensors and \
+                 weights/style_transform.safetensors, made by tools/weights.sh), which were not loaded; \
+                 pass texture: false for the geometric stage alone",
+            )),
+        }
+    }
+}
+
+fn parse_options(json: &str) -> Result<RunParams, JsError> {
     let json = if json.trim().is_empty() { "{}" } else { json };
     let options: StylizeOptions =
         serde_json::from_str(json).map_err(|e| js_error(format!("stylize options: {e}")))?;
@@ -479,6 +530,12 @@ fn parse_options(json: &str) -> Result<FitParams, JsError> {
     params.steps = options.steps.unwrap_or(params.steps);
     params.points = options.points.unwrap_or(params.points);
     params.seed = options.seed.unwrap_or(params.seed);
+    let run = RunParams {
+        fit: params,
+        geometry: options.geometry.unwrap_or(true),
+        texture: options.texture.unwrap_or(true),
+        size: options.size.unwrap_or(crate::texture::stylize::DEFAULT_SIZE),
+    };
     let problem = if !(1..=16).contains(&params.parts) {
         Some(format!("parts is {}: use 1 to 16", params.parts))
     } else if !(1..=MAX_STEPS).contains(&params.steps) {
@@ -489,17 +546,39 @@ fn parse_options(json: &str) -> Result<FitParams, JsError> {
             params.points,
             16 * params.parts
         ))
+    } else if !(8..=MAX_TEXTURE_SIZE).contains(&run.size) || run.size % 4 != 0 {
+        Some(format!(
+            "size is {}: use a multiple of 4 from 8 to {MAX_TEXTURE_SIZE}",
+            run.size
+        ))
+    } else if !run.geometry && !run.texture {
+        Some("geometry and texture are both false: there is nothing to do".into())
     } else {
         None
     };
     match problem {
         Some(p) => Err(js_error(format!("stylize options: {p}"))),
-        None => Ok(params),
+        None => Ok(run),
     }
 }
 
-/// Runs the fit, calling `on_progress(step, steps, loss)` after each step and stopping at the
-/// next step once `run.cancel` is set. A throwing `on_progress` stops the run with its error.
+fn upload_style_net(gpu: &Gpu, predict: &[u8], transform: &[u8]) -> Result<Rc<GpuStyleNet>, JsError> {
+    let weights = StyleWeights::from_bytes(predict, transform).map_err(js_error)?;
+    let net = GpuStyleNet::upload(gpu, &weights).map_err(|e| js_error(format!("style network: {e}")))?;
+    gpu.take_errors().map_err(|e| js_error(format!("style network: {e}")))?;
+    Ok(Rc::new(net))
+}
+
+/// The DOM's name for a cancelled operation, so callers can tell it from a failure.
+fn abort_error() -> JsValue {
+    let e = js_sys::Error::new("stylize cancelled");
+    e.set_name("AbortError");
+    e.into()
+}
+
+/// Runs the fit, calling `on_progress(step, steps, loss, "geometry")` after each step and
+/// stopping at the next step once `run.cancel` is set. A throwing `on_progress` stops the run
+/// with its error.
 async fn fit_with_progress(
     gpu: &Gpu,
     source: &Mesh,
@@ -509,9 +588,11 @@ async fn fit_with_progress(
     on_progress: &js_sys::Function,
 ) -> Result<(Mesh, FitTrace), JsValue> {
     let steps = JsValue::from(params.steps);
+    let phase = JsValue::from_str("geometry");
     let mut callback_error = None;
     let mut on_step = |step: u32, loss: f32| {
-        if let Err(e) = on_progress.call3(&JsValue::NULL, &step.into(), &steps, &loss.into()) {
+        let args = Array::of4(&step.into(), &steps, &loss.into(), &phase);
+        if let Err(e) = on_progress.apply(&JsValue::NULL, &args) {
             callback_error = Some(e);
             return false;
         }
@@ -524,20 +605,84 @@ async fn fit_with_progress(
     match (outcome, callback_error) {
         (Ok(done), _) => Ok(done),
         (Err(GpuError::Cancelled), Some(e)) => Err(e),
-        (Err(GpuError::Cancelled), None) => {
-            // The DOM's name for a cancelled operation, so callers can tell it from a failure.
-            let e = js_sys::Error::new("stylize cancelled");
-            e.set_name("AbortError");
-            Err(e.into())
-        }
+        (Err(GpuError::Cancelled), None) => Err(abort_error()),
         (Err(e), _) => Err(js_error(format!("stylize failed: {e}")).into()),
     }
 }
 
-/// What the result's summary says about the run that made it.
-fn result_details(params: &FitParams, trace: &FitTrace) -> serde_json::Value {
+/// The stages of a stylize, one after the other: geometry (fit mode) then texture (the style
+/// network on each source atlas, styled after the target's main texture). Returns the result,
+/// the details its summary shows, and warnings (what the texture stage could not do and why).
+async fn run_stages(
+    gpu: &Gpu,
+    net: Option<&GpuStyleNet>,
+    source: &Mesh,
+    target: &Mesh,
+    params: &RunParams,
+    run: &RunFlags,
+    on_progress: &js_sys::Function,
+) -> Result<(Mesh, serde_json::Value, Vec<String>), JsValue> {
+    let mut mesh = source.clone();
+    let mut warnings = Vec::new();
+    let mut details = serde_json::json!({"geometry": "skipped", "texture": "skipped"});
+    if params.geometry {
+        let (warped, trace) = fit_with_progress(gpu, source, target, params.fit, run, on_progress).await?;
+        mesh = warped;
+        details["geometry"] = geometry_details(&params.fit, &trace);
+    }
+    if let Some(net) = net {
+        let style = match source_problem(source, "the source") {
+            Some(problem) => Err(problem),
+            None => target_style_input(target, "the target")
+                .map_err(|why| format!("{why}: the source's texture is kept")),
+        };
+        match style {
+            Err(why) => {
+                details["texture"] = serde_json::json!(format!("kept: {why}"));
+                warnings.push(why);
+            }
+            Ok((input, style_report, style_warnings)) => {
+                warnings.extend(style_warnings);
+                let phase = JsValue::from_str("texture");
+                let mut callback_error = None;
+                let mut report = |done: usize, of: usize| {
+                    let args = Array::of4(&(done as u32).into(), &(of as u32).into(), &f32::NAN.into(), &phase);
+                    if let Err(e) = on_progress.apply(&JsValue::NULL, &args) {
+                        callback_error.get_or_insert(e);
+                    }
+                };
+                report(0, 1);
+                crate::gpu::yield_now().await;
+                let code = style_code(gpu, net, &input)
+                    .await
+                    .map_err(|e| js_error(format!("texture stage failed: {e}")))?;
+                if run.cancel.get() {
+                    return Err(abort_error());
+                }
+                let (images, image_reports, image_warnings) =
+                    stylize_mesh_images(gpu, net, &mesh, &code, params.size, &mut report)
+                        .await
+                        .map_err(|e| js_error(format!("texture stage failed: {e}")))?;
+                if let Some(e) = callback_error {
+                    return Err(e);
+                }
+                mesh.images = images;
+                warnings.extend(image_warnings);
+                details["texture"] = serde_json::json!({
+                    "style": style_report,
+                    "images": image_reports,
+                    "size": params.size,
+                });
+            }
+        }
+    }
+    Ok((mesh, details, warnings))
+}
+
+/// What the result's summary says about the geometric stage that made it.
+fn geometry_details(params: &FitParams, trace: &FitTrace) -> serde_json::Value {
     serde_json::json!({
-        "mode": "fit (geometric stage only; the source's texture is kept)",
+        "mode": "fit",
         "parts": params.parts,
         "steps": params.steps,
         "points": params.points,
@@ -576,7 +721,7 @@ fn load_files(names: &Array, bytes: &Array) -> Result<(String, io::LoadedModel, 
     Ok((main, loaded, warnings))
 }
 
-/// The embedding API's engine: no canvas and no previews, only load, fit and export. Used by
+/// The embedding API's engine: no canvas and no previews, only load, stylize and export. Used by
 /// web/stylenet.js; the page uses `Viewer`.
 #[wasm_bindgen]
 pub struct Stylizer {
@@ -584,6 +729,7 @@ pub struct Stylizer {
     /// [source, target]
     meshes: [Option<Mesh>; 2],
     run: Rc<RunFlags>,
+    style_net: Option<Rc<GpuStyleNet>>,
 }
 
 #[wasm_bindgen]
@@ -603,7 +749,18 @@ impl Stylizer {
             gpu: Rc::new(gpu),
             meshes: [None, None],
             run: Rc::new(RunFlags::default()),
+            style_net: None,
         })
+    }
+
+    /// As `Viewer::set_style_weights`.
+    pub fn set_style_weights(&mut self, predict: &[u8], transform: &[u8]) -> Result<(), JsError> {
+        self.style_net = Some(upload_style_net(&self.gpu, predict, transform)?);
+        Ok(())
+    }
+
+    pub fn has_style_weights(&self) -> bool {
+        self.style_net.is_some()
     }
 
     pub fn describe(&self) -> String {
@@ -645,12 +802,13 @@ impl Stylizer {
                 .ok_or_else(|| js_error(format!("no {what} model loaded")))
         };
         let (source, target) = (mesh_of(0, "source")?, mesh_of(1, "target")?);
+        let net = params.style_net(&self.style_net)?;
         let (gpu, run) = (self.gpu.clone(), self.run.clone());
         run.start();
         Ok(wasm_bindgen_futures::future_to_promise(async move {
-            let outcome = fit_with_progress(&gpu, &source, &target, params, &run, &on_progress).await;
+            let outcome = run_stages(&gpu, net.as_deref(), &source, &target, &params, &run, &on_progress).await;
             run.finish();
-            let (mesh, _) = outcome?;
+            let (mesh, _, _) = outcome?;
             let bytes = io::export_glb(&mesh).map_err(|e| js_error(format!("export failed: {e}")))?;
             Ok(Uint8Array::from(&bytes[..]).into())
         }))

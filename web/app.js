@@ -308,16 +308,70 @@ function showResult(info) {
 }
 
 function describeResult(info) {
-  const d = info.details ?? {};
-  const loss = Number.isFinite(d.loss_first) && Number.isFinite(d.loss_last)
-    ? `, loss ${d.loss_first.toFixed(4)} → ${d.loss_last.toFixed(4)}` : '';
-  return `${info.triangles} triangles; ${d.parts} parts, ${d.steps} steps, ${d.points} points${loss}\n` +
-    'geometry only (fit mode); texture kept';
+  const lines = [`${info.triangles} triangles`];
+  const g = info.details?.geometry;
+  if (g && typeof g === 'object') {
+    const loss = Number.isFinite(g.loss_first) && Number.isFinite(g.loss_last)
+      ? `, loss ${g.loss_first.toFixed(4)} → ${g.loss_last.toFixed(4)}` : '';
+    lines.push(`geometry: fit mode, ${g.parts} parts, ${g.steps} steps, ${g.points} points${loss}`);
+  } else {
+    lines.push('geometry: kept');
+  }
+  const t = info.details?.texture;
+  if (t && typeof t === 'object') {
+    const pct = (v) => `${Math.round(100 * v)}%`;
+    lines.push(
+      `texture: ${t.images.length} image(s) restyled at ${t.size} px after '${t.style.name}' ` +
+        `(${pct(t.style.covered)} of it covered by UV islands)`,
+    );
+  } else {
+    lines.push(`texture: ${t ?? 'kept'}`);
+  }
+  for (const w of info.warnings ?? []) lines.push(`warning: ${w}`);
+  return lines.join('\n');
 }
 
 function readOptions() {
   const int = (id) => Number.parseInt(document.getElementById(id).value, 10);
-  return { parts: int('opt-parts'), steps: int('opt-steps'), points: int('opt-points'), seed: int('opt-seed') };
+  const checked = (id) => document.getElementById(id).checked;
+  return {
+    parts: int('opt-parts'),
+    steps: int('opt-steps'),
+    points: int('opt-points'),
+    seed: int('opt-seed'),
+    geometry: checked('opt-geometry'),
+    texture: checked('opt-texture'),
+    size: int('opt-size'),
+  };
+}
+
+// The style network's weights, fetched once from the served weights folder (build output of
+// tools/weights.sh, about 10 MB) when a stylize first needs the texture stage.
+const WEIGHTS = new URL('../weights/', import.meta.url);
+async function ensureStyleWeights() {
+  if (viewer.has_style_weights()) return;
+  showStatus('Fetching the style network (about 10 MB, once)…');
+  const fetchFile = async (name) => {
+    const url = new URL(name, WEIGHTS);
+    let response;
+    try {
+      response = await fetch(url);
+    } catch (e) {
+      throw new Error(`${url}: cannot fetch (${message(e)})`);
+    }
+    if (!response.ok) {
+      throw new Error(
+        `${url}: HTTP ${response.status}: the style network's weights are not served here (tools/weights.sh makes ` +
+          'them); untick Texture to run the geometric stage alone',
+      );
+    }
+    return new Uint8Array(await response.arrayBuffer());
+  };
+  const [predict, transform] = await Promise.all([
+    fetchFile('style_predict.safetensors'),
+    fetchFile('style_transform.safetensors'),
+  ]);
+  viewer.set_style_weights(predict, transform);
 }
 
 // The loss per step as a polyline, scaled to the range seen so far.
@@ -382,14 +436,22 @@ async function onStylizeClick() {
   document.body.dataset.lossPoints = '0';
   const losses = [];
   drawLossPlot(losses, options.steps);
-  setProgress(0, Math.max(1, options.steps || 1), 'preparing: sampling both shapes, fitting parts…');
-  showStatus('Stylizing (geometric stage, fit mode)…');
-  await yieldToBrowser();
   const started = performance.now();
   let firstStepAt = null;
   try {
-    const info = await viewer.stylize(JSON.stringify(options), (step, steps, loss) => {
+    if (options.texture) await ensureStyleWeights();
+    const stages = [options.geometry && 'geometry (fit mode)', options.texture && 'texture'].filter(Boolean);
+    setProgress(0, Math.max(1, options.steps || 1), options.geometry ? 'preparing: sampling both shapes, fitting parts…' : 'preparing…');
+    showStatus(`Stylizing: ${stages.join(', then ') || 'nothing'}…`);
+    await yieldToBrowser();
+    const info = await viewer.stylize(JSON.stringify(options), (step, steps, loss, phase) => {
       if (run?.id !== id) return;
+      if (phase === 'texture') {
+        // The texture stage reports images restyled, not steps; the loss plot stays as it is.
+        document.body.dataset.textureImages = `${step}/${steps}`;
+        progressTextEl.textContent = step < steps ? `texture: restyling image ${step + 1} of ${steps}` : `texture: ${steps} image(s) restyled`;
+        return;
+      }
       firstStepAt ??= performance.now();
       losses.push(loss);
       setProgress(step, steps, `step ${step} / ${steps}`);
@@ -402,6 +464,7 @@ async function onStylizeClick() {
     // Steps per second over the steps only (the first callback ends step 1, hence steps - 1).
     const stepMs = performance.now() - (firstStepAt ?? started);
     const perSecond = losses.length > 1 ? ((losses.length - 1) * 1000) / stepMs : 0;
+    const preparation = firstStepAt === null ? '' : ` (${perSecond.toFixed(1)} steps/s after ${((firstStepAt - started) / 1000).toFixed(1)} s of preparation)`;
     views.result = { ...DEFAULT_VIEW };
     sizeCanvas('result');
     draw('result');
@@ -409,8 +472,7 @@ async function onStylizeClick() {
     document.body.dataset.stylizeMs = String(Math.round(ms));
     document.body.dataset.stepsPerSecond = perSecond.toFixed(2);
     showStatus(
-      `Stylized in ${(ms / 1000).toFixed(1)} s (${perSecond.toFixed(1)} steps/s after ` +
-        `${((firstStepAt - started) / 1000).toFixed(1)} s of preparation). Download GLB saves the result.`,
+      `Stylized in ${(ms / 1000).toFixed(1)} s${preparation}. Download GLB saves the result.`,
     );
     endRun(id, 'done');
   } catch (e) {

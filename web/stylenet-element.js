@@ -5,15 +5,19 @@
 //
 // Two file inputs (source, target; several files at once are one multi-file .gltf), a Stylize
 // button that becomes Cancel while running, a progress bar and a download link for the result.
-// Attributes: parts, steps, points, seed (the options of stylize; absent ones take its
-// defaults). Events (bubbling): `stylenet-progress` {step, steps, loss}, `stylenet-done`
+// Attributes: parts, steps, points, seed, size (numbers), geometry and texture ("false" turns a
+// stage off), weights (the folder of the style network's files): the options of stylize;
+// absent ones take its defaults. Events (bubbling): `stylenet-progress` {step, steps, loss,
+// phase}, `stylenet-done`
 // {glb: Uint8Array, url}, `stylenet-error` {error} (also after a cancel, with an AbortError).
 // State for scripts and tests: the `state` property and attribute ("idle", "running", "done",
 // "cancelled", "failed"). Styles come from a constructed stylesheet, not a <style> element, so
 // a CSP without 'unsafe-inline' styles is fine; see stylenet.js for the CSP the module needs.
 import { stylize } from './stylenet.js';
 
-const OPTION_ATTRIBUTES = ['parts', 'steps', 'points', 'seed'];
+const NUMBER_ATTRIBUTES = ['parts', 'steps', 'points', 'seed', 'size'];
+const STAGE_ATTRIBUTES = ['geometry', 'texture'];
+const OPTION_ATTRIBUTES = [...NUMBER_ATTRIBUTES, ...STAGE_ATTRIBUTES, 'weights'];
 
 const SHEET_TEXT = `
   :host { display: block; font: inherit; }
@@ -67,7 +71,7 @@ export class StylenetStylizer extends HTMLElement {
       el('div', { className: 'row' }, el('label', {}, 'Source ', source), el('label', {}, 'Target ', target)),
       el('div', { className: 'row' }, button, progress, link),
       status,
-      el('p', { className: 'note' }, 'Geometric stage only (fit mode): the source keeps its texture.'),
+      el('p', { className: 'note' }, "Geometry (fit mode), then texture (restyled after the target's)."),
     );
     this.#ui = { source, target, button, progress, status, link };
     button.addEventListener('click', () => (this.#controller ? this.cancel() : this.run()));
@@ -85,9 +89,12 @@ export class StylenetStylizer extends HTMLElement {
   /** The options the attributes give (absent or non-numeric ones are left to stylize's defaults). */
   get options() {
     const options = {};
-    for (const name of OPTION_ATTRIBUTES) {
+    for (const name of NUMBER_ATTRIBUTES) {
       const value = Number.parseInt(this.getAttribute(name) ?? '', 10);
       if (Number.isFinite(value)) options[name] = value;
+    }
+    for (const name of STAGE_ATTRIBUTES) {
+      if (this.hasAttribute(name)) options[name] = this.getAttribute(name) !== 'false';
     }
     return options;
   }
@@ -124,12 +131,15 @@ export class StylenetStylizer extends HTMLElement {
         source: one(source),
         target: one(target),
         options: this.options,
+        weights: this.getAttribute('weights') ?? undefined,
         signal: controller.signal,
-        onProgress: ({ step, steps, loss }) => {
+        onProgress: ({ step, steps, loss, phase }) => {
           progress.max = steps;
           progress.value = step;
-          this.#show(`step ${step} / ${steps}, loss ${loss.toFixed(4)}`);
-          this.dispatchEvent(new CustomEvent('stylenet-progress', { detail: { step, steps, loss }, bubbles: true }));
+          this.#show(
+            phase === 'texture' ? `texture: ${step} of ${steps} image(s) restyled` : `step ${step} / ${steps}, loss ${loss.toFixed(4)}`,
+          );
+          this.dispatchEvent(new CustomEvent('stylenet-progress', { detail: { step, steps, loss, phase }, bubbles: true }));
         },
       });
       if (this.#url) URL.revokeObjectURL(this.#url);

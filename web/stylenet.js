@@ -3,13 +3,16 @@
 //   import { stylize } from './web/stylenet.js';
 //   const glb = await stylize({ source, target, options: { steps: 100 }, onProgress, signal });
 //
-// Runs the geometric stage only for now (fit mode): the source is reshaped towards the target's
-// parts and keeps its own texture. Needs WebGPU and, under a Content Security Policy,
+// Runs two stages one after the other: geometry (fit mode: the source is reshaped towards the
+// target's parts) and texture (the source's texture restyled after the target's by the style
+// network, whose weights, about 10 MB, are fetched once from `weights`, by default the
+// weights/ folder beside web/). Needs WebGPU and, under a Content Security Policy,
 // `script-src 'self' 'wasm-unsafe-eval'` (compiling the module) and `connect-src 'self'`
-// (fetching stylenet_bg.wasm). Everything it loads is found relative to this file
-// (import.meta.url), so it works from any static host and any page path.
+// (fetching stylenet_bg.wasm and the weights). Everything it loads is found relative to this
+// file (import.meta.url), so it works from any static host and any page path.
 
 const PKG = new URL('./pkg/stylenet.js', import.meta.url).href;
+const DEFAULT_WEIGHTS = new URL('../weights/', import.meta.url).href;
 
 // One wasm instance and one GPU device for every call, made on first use. A crash (a trap
 // leaves the instance unusable) or a lost device drops them, and the next call makes new ones.
@@ -72,22 +75,28 @@ async function modelFiles(input, what) {
  * @param {object} args
  * @param {File|Blob|Uint8Array|ArrayBuffer|File[]|FileList} args.source the model to restyle
  * @param {File|Blob|Uint8Array|ArrayBuffer|File[]|FileList} args.target the model whose style to take
- * @param {{parts?: number, steps?: number, points?: number, seed?: number}} [args.options]
- *   parts 1..16 (default 8), steps (100), points (2048), seed (1)
- * @param {(p: {step: number, steps: number, loss: number}) => void} [args.onProgress] after each step
+ * @param {{parts?: number, steps?: number, points?: number, seed?: number, geometry?: boolean,
+ *   texture?: boolean, size?: number}} [args.options] parts 1..16 (default 8), steps (100),
+ *   points (2048), seed (1), geometry (true), texture (true), size: the texture stage's working
+ *   size (512)
+ * @param {(p: {step: number, steps: number, loss: number, phase: string}) => void} [args.onProgress]
+ *   after each geometry step (phase "geometry") and each restyled image (phase "texture", loss NaN)
+ * @param {string|URL} [args.weights] the folder serving style_predict.safetensors and
+ *   style_transform.safetensors (default: weights/ beside web/)
  * @param {AbortSignal} [args.signal] aborting stops the run after its current step and rejects
  *   with the signal's reason (an AbortError DOMException unless given another)
  * @returns {Promise<Uint8Array>} a self-contained GLB
  */
-export async function stylize({ source, target, textureTarget, options = {}, onProgress, signal } = {}) {
+export async function stylize({ source, target, textureTarget, options = {}, onProgress, signal, weights } = {}) {
   if (textureTarget !== undefined) {
-    throw new TypeError('textureTarget is not supported yet: only the geometric stage runs, and the texture is kept');
+    throw new TypeError("textureTarget is not supported yet: the texture style comes from the target's texture");
   }
   if (source === undefined || target === undefined) throw new TypeError('stylize needs both source and target');
   signal?.throwIfAborted();
   const [sourceFiles, targetFiles] = await Promise.all([modelFiles(source, 'source'), modelFiles(target, 'target')]);
   const optionsJson = JSON.stringify(options ?? {});
-  const job = chain.then(() => run(sourceFiles, targetFiles, optionsJson, onProgress, signal));
+  const weightsUrl = options?.texture === false ? null : new URL(weights ?? DEFAULT_WEIGHTS, location.href).href;
+  const job = chain.then(() => run(sourceFiles, targetFiles, optionsJson, weightsUrl, onProgress, signal));
   chain = job.catch(() => {});
   return signal ? abortable(job, signal) : job;
 }
@@ -102,9 +111,34 @@ function abortable(job, signal) {
   });
 }
 
-async function run(sourceFiles, targetFiles, optionsJson, onProgress, signal) {
+// The style network's two files from `base` (a folder URL), handed to the engine once.
+async function loadWeights(stylizer, base) {
+  if (stylizer.has_style_weights()) return;
+  const fetchFile = async (name) => {
+    const url = new URL(name, base.endsWith('/') ? base : `${base}/`);
+    const response = await fetch(url).catch((e) => {
+      throw new Error(`${url}: cannot fetch the style network (${e.message})`);
+    });
+    if (!response.ok) {
+      throw new Error(
+        `${url}: HTTP ${response.status}: the style network's weights are not served there (tools/weights.sh makes ` +
+          'them; pass `weights` with their folder, or options.texture = false)',
+      );
+    }
+    return new Uint8Array(await response.arrayBuffer());
+  };
+  const [predict, transform] = await Promise.all([
+    fetchFile('style_predict.safetensors'),
+    fetchFile('style_transform.safetensors'),
+  ]);
+  stylizer.set_style_weights(predict, transform);
+}
+
+async function run(sourceFiles, targetFiles, optionsJson, weightsUrl, onProgress, signal) {
   signal?.throwIfAborted();
   const stylizer = await getEngine();
+  signal?.throwIfAborted();
+  if (weightsUrl) await loadWeights(stylizer, weightsUrl);
   signal?.throwIfAborted();
   const onAbort = () => stylizer.cancel();
   let onCrash = null;
@@ -130,7 +164,7 @@ async function run(sourceFiles, targetFiles, optionsJson, onProgress, signal) {
     });
     globalThis.addEventListener('error', onCrash);
     globalThis.addEventListener('unhandledrejection', onCrash);
-    const progress = onProgress ? (step, steps, loss) => onProgress({ step, steps, loss }) : () => {};
+    const progress = onProgress ? (step, steps, loss, phase) => onProgress({ step, steps, loss, phase }) : () => {};
     return await Promise.race([stylizer.stylize(optionsJson, progress), crashed]);
   } catch (e) {
     if (e instanceof WebAssembly.RuntimeError || stylizer.device_lost?.()) dropEngine();

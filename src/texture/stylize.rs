@@ -175,13 +175,23 @@ fn palette_warning(what: &str, name: &str, c: &Coverage) -> String {
 }
 
 /// The style image of a target mesh prepared for the predictor (its main base-colour image,
-/// uncovered texels filled), with its report. None when the target has no UVs or no texture.
-pub fn target_style_input(target: &Mesh) -> Option<(FeatureMap, ImageReport, Vec<String>)> {
-    let index = atlas::main_image(target)?;
+/// uncovered texels filled), with its report and warnings. Err says why there is none (no UVs,
+/// no texture), naming the model as `name`.
+pub fn target_style_input(
+    target: &Mesh,
+    name: &str,
+) -> Result<(FeatureMap, ImageReport, Vec<String>), String> {
+    if !target.has_uvs {
+        return Err(format!(
+            "{name} has no UVs, so it has no texture to take a style from"
+        ));
+    }
+    let index = atlas::main_image(target)
+        .ok_or_else(|| format!("{name} has no base-colour texture to take a style from"))?;
     let image = &target.images[index];
     let grid = atlas::uv_coverage(target, index, STYLE_SIZE, STYLE_SIZE, (image.width, image.height));
     let own = atlas::uv_coverage(target, index, 1, 1, (image.width, image.height));
-    let input = style_input(image, Some(&grid), 1).ok()?;
+    let input = style_input(image, Some(&grid), 1).map_err(|e| format!("{name}: {e}"))?;
     let mut warnings = Vec::new();
     if own.is_palette() {
         warnings.push(palette_warning("the target's", &image.name, &own));
@@ -193,7 +203,23 @@ pub fn target_style_input(target: &Mesh) -> Option<(FeatureMap, ImageReport, Vec
         covered: grid.fraction(),
         palette: own.is_palette(),
     };
-    Some((input, report, warnings))
+    Ok((input, report, warnings))
+}
+
+/// Why the texture stage cannot restyle `source` (named `name`), if it cannot: no UVs, or no
+/// base-colour texture. The caller keeps the source's texture and says so.
+pub fn source_problem(source: &Mesh, name: &str) -> Option<String> {
+    if !source.has_uvs {
+        Some(format!(
+            "{name}: no UVs, so its texture cannot be restyled (kept as it is)"
+        ))
+    } else if atlas::used_images(source).is_empty() {
+        Some(format!(
+            "{name}: no base-colour texture, so there is nothing to restyle (kept as it is)"
+        ))
+    } else {
+        None
+    }
 }
 
 /// The texture stage without fine-tuning: every base-colour image of `source` restyled with

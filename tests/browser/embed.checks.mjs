@@ -61,6 +61,25 @@ export async function testEmbed({ context, origin, root, validateGlb, logs }) {
     if (!(r.afterErrors > 0)) throw new Error('stylize() failed after the rejected calls');
     console.log(`  ok bad input and options reject with their message ("${r.badInput.message}"); stylize() works after`);
 
+    // Both stages through the module API.
+    const phases = r.texture.phases;
+    const geometry = phases.filter((p) => p.startsWith('geometry:'));
+    if (geometry.join() !== 'geometry:1/3,geometry:2/3,geometry:3/3' || phases.at(-1) !== 'texture:1/1') {
+      throw new Error(`phases of a stylize with texture: ${phases.join(', ')}`);
+    }
+    if (!r.texture.differs) throw new Error('the texture stage left the GLB as the geometry-only run made it');
+    const texturedGlb = new Uint8Array(Buffer.from(r.texture.glb, 'base64'));
+    await validateGlb(texturedGlb, 'the GLB from stylize() with the texture stage');
+    console.log(
+      `  ok stylize() with the texture stage: weights fetched, progress ${phases.length} calls ending texture:1/1, ` +
+        `texture differs from the geometry-only run, valid GLB (${Math.round(r.texture.ms)} ms incl. weights)`,
+    );
+    if (r.noWeights.name === 'resolved' || !r.noWeights.message?.includes('/no-such-folder/style_') ||
+        !r.noWeights.message?.includes('tools/weights.sh')) {
+      throw new Error(`a weights folder that is not there: ${JSON.stringify(r.noWeights)}`);
+    }
+    console.log(`  ok a missing weights folder: "${r.noWeights.message.slice(0, 90)}…"`);
+
     // The custom element, through its own inputs and button.
     const element = page.locator('stylenet-stylizer');
     await element.locator('input[name=source]').setInputFiles(sourcePath);
@@ -78,12 +97,17 @@ export async function testEmbed({ context, origin, root, validateGlb, logs }) {
       throw new Error(`download link: ${JSON.stringify(fromLink)}`);
     }
     const events = await page.evaluate(() => window.embedElementEvents);
-    if (!events.done || events.progress !== 8) throw new Error(`element events: ${events.progress} progress, done ${!!events.done}`);
+    if (!events.done || events.progress !== 8 || events.textureProgress < 1) {
+      throw new Error(`element events: ${events.progress} geometry and ${events.textureProgress} texture progress, done ${!!events.done}`);
+    }
     const elementGlb = new Uint8Array(Buffer.from(events.done, 'base64'));
     await validateGlb(elementGlb, 'the GLB from <stylenet-stylizer>');
     const progress = await element.locator('progress').evaluate((p) => [p.value, p.max]);
-    if (progress[0] !== 8 || progress[1] !== 8) throw new Error(`element progress ${progress}`);
-    console.log(`  ok <stylenet-stylizer>: inputs, Stylize, progress 8/8, download link with a valid GLB (${elementGlb.byteLength} bytes)`);
+    if (progress[0] !== 1 || progress[1] !== 1) throw new Error(`element progress ${progress} (want 1/1: the texture stage's one image)`);
+    console.log(
+      `  ok <stylenet-stylizer>: inputs, Stylize, 8 geometry steps then the texture stage, download link with a valid GLB ` +
+        `(${elementGlb.byteLength} bytes)`,
+    );
 
     // Cancel through the element's button.
     await element.evaluate((e) => e.setAttribute('steps', '2000'));
@@ -101,7 +125,10 @@ export async function testEmbed({ context, origin, root, validateGlb, logs }) {
     if ((await element.locator('button').textContent()) !== 'Stylize') throw new Error('the element button stayed Cancel');
     console.log('  ok <stylenet-stylizer> Cancel: state "cancelled", button back to Stylize');
 
-    const errors = pageLogs.filter((l) => l.startsWith('pageerror') || l.startsWith('console.error'));
+    // The two 404s of the missing-weights check are expected; nothing else may show.
+    const expected404 = (l) => l.includes('status of 404');
+    if (pageLogs.filter(expected404).length !== 2) throw new Error(`want the 2 weights 404s:\n${pageLogs.join('\n')}`);
+    const errors = pageLogs.filter((l) => (l.startsWith('pageerror') || l.startsWith('console.error')) && !expected404(l));
     if (errors.length) throw new Error(`embed page reported errors:\n${errors.join('\n')}`);
     return { firstMs: Math.round(r.first.ms), blobMs: Math.round(r.blob.ms) };
   } finally {

@@ -5,7 +5,8 @@ import { stylize } from '../../web/stylenet.js';
 import '../../web/stylenet-element.js';
 
 const params = new URLSearchParams(location.search);
-const QUICK = { steps: 10, points: 256, parts: 4, seed: 2 };
+// Geometry only for most calls (SwiftShader is slow); one call below runs the texture stage.
+const QUICK = { steps: 10, points: 256, parts: 4, seed: 2, texture: false };
 const violations = [];
 document.addEventListener('securitypolicyviolation', (e) => violations.push(`${e.violatedDirective}: ${e.blockedURI}`));
 
@@ -34,11 +35,14 @@ async function outcome(f) {
 }
 
 // What <stylenet-stylizer> hands its page (embed.checks.mjs drives the element itself).
-const elementEvents = { done: null, progress: 0, errors: [] };
+const elementEvents = { done: null, progress: 0, textureProgress: 0, errors: [] };
 window.embedElementEvents = elementEvents;
 const element = document.querySelector('stylenet-stylizer');
 element.addEventListener('stylenet-done', (e) => (elementEvents.done = base64(e.detail.glb)));
-element.addEventListener('stylenet-progress', () => (elementEvents.progress += 1));
+element.addEventListener('stylenet-progress', (e) => {
+  if (e.detail.phase === 'texture') elementEvents.textureProgress += 1;
+  else elementEvents.progress += 1;
+});
 element.addEventListener('stylenet-error', (e) => elementEvents.errors.push(e.detail.error?.name));
 
 async function main() {
@@ -84,6 +88,27 @@ async function main() {
   out.badOptions = await outcome(() => stylize({ source, target, options: { parts: 40 } }));
   out.typo = await outcome(() => stylize({ source, target, options: { stpes: 5 } }));
   out.afterErrors = (await stylize({ source, target, options: { ...QUICK, steps: 2 } })).byteLength;
+
+  // Both stages: the weights are fetched from the default folder, progress reports the
+  // geometry steps then the restyled image, and the GLB differs from the geometry-only one
+  // (same seed, so the same shape) only by its texture.
+  const phases = [];
+  const withTexture = { ...QUICK, steps: 3, texture: true, size: 64 };
+  started = performance.now();
+  const textured = await stylize({ source, target, options: withTexture, onProgress: (p) => phases.push(p) });
+  const textureMs = performance.now() - started;
+  const plain = await stylize({ source, target, options: { ...withTexture, texture: false } });
+  out.texture = {
+    ms: textureMs,
+    phases: phases.map((p) => `${p.phase}:${p.step}/${p.steps}`),
+    glb: base64(textured),
+    differs: textured.byteLength !== plain.byteLength || textured.some((v, i) => v !== plain[i]),
+  };
+  // A folder without the weights: a message naming the URL and the command that makes them.
+  out.noWeights = await outcome(async () => {
+    const mod = await import('../../web/stylenet.js?no-weights');
+    await mod.stylize({ source, target, options: { ...withTexture }, weights: '/no-such-folder/' });
+  });
   log('module API done');
   window.embedResults = out;
   document.body.dataset.done = '1';

@@ -351,7 +351,7 @@ async function main() {
     // A panic inside a running stylize: the run ends, the module restarts with the models, and
     // Stylize works again.
     const loadedNow = [await bodyData(page, 'loadedSource'), await bodyData(page, 'loadedTarget')];
-    await setOptions(page, { ...QUICK, steps: 3 });
+    await setOptions(page, { ...QUICK, steps: 3, texture: false });
     await page.evaluate(() => window.stylenetTestHooks.panicInNextStep());
     await page.click('#stylize');
     await page.waitForFunction(() => document.body.dataset.recoveries === '2', null, { timeout: 60_000 });
@@ -407,10 +407,14 @@ async function main() {
 }
 
 // Options for the browser runs: SwiftShader is slow, so few steps and points.
-const QUICK = { steps: 15, points: 512, parts: 8, seed: 3 };
+const QUICK = { steps: 15, points: 512, parts: 8, seed: 3, geometry: true, texture: true, size: 256 };
 
 async function setOptions(page, options) {
-  for (const [key, value] of Object.entries(options)) await page.fill(`#opt-${key}`, String(value));
+  for (const [key, value] of Object.entries(options)) {
+    if (typeof value === 'boolean') await page.setChecked(`#opt-${key}`, value);
+    else if (key === 'size') await page.selectOption(`#opt-${key}`, String(value));
+    else await page.fill(`#opt-${key}`, String(value));
+  }
 }
 
 async function validateGlb(bytes, what) {
@@ -447,8 +451,15 @@ async function testStylize(page, tmp, sourceStats) {
   if (progress.max !== QUICK.steps || progress.value !== QUICK.steps) {
     throw new Error(`progress ${progress.value}/${progress.max}, want ${QUICK.steps}/${QUICK.steps}`);
   }
+  // The texture stage ran after the geometric one: its progress text, and the result says what
+  // it restyled.
   const progressText = await page.textContent('#progress-text');
-  if (progressText !== `step ${QUICK.steps} / ${QUICK.steps}`) throw new Error(`progress text: ${progressText}`);
+  if (progressText !== 'texture: 1 image(s) restyled') throw new Error(`progress text: ${progressText}`);
+  if ((await bodyData(page, 'textureImages')) !== '1/1') throw new Error(`texture progress ${await bodyData(page, 'textureImages')}`);
+  const resultInfo = await page.textContent('#result-info');
+  if (!resultInfo.includes('texture: 1 image(s) restyled at 256 px') || !resultInfo.includes('geometry: fit mode')) {
+    throw new Error(`result info: ${resultInfo}`);
+  }
   if ((await page.textContent('#stylize')).trim() !== 'Stylize') throw new Error('Cancel did not turn back into Stylize');
   // The plot's stroke is the accent colour (#6aa7ff); count its pixels and the columns they span.
   const plot = await page.$eval('#loss-plot', (c) => {
@@ -493,7 +504,7 @@ async function testStylize(page, tmp, sourceStats) {
 // A second, long run: a load during it is refused, Cancel stops it, and the page keeps its
 // models and the previous result and can stylize again.
 async function testCancel(page, tmp) {
-  await setOptions(page, { ...QUICK, steps: 2000 });
+  await setOptions(page, { ...QUICK, steps: 2000, texture: false });
   const before = await inspectCanvas(page, 'result');
   await page.click('#stylize');
   await page.waitForFunction(() => Number(document.body.dataset.stylizeStep) >= 2, null, { timeout: 60_000 });
@@ -526,7 +537,7 @@ async function testCancel(page, tmp) {
   const failed = await page.textContent('#status');
   if (!failed.startsWith('error: stylize options: parts is 0')) throw new Error(`status after bad options: ${failed}`);
   if ((await bodyData(page, 'resultShown')) !== '1') throw new Error('the previous result was dropped by a failed run');
-  await setOptions(page, { ...QUICK, steps: 3 });
+  await setOptions(page, { ...QUICK, steps: 3, texture: false });
   await page.click('#stylize');
   await page.waitForFunction(() => ['done', 'failed', 'cancelled'].includes(document.body.dataset.stylize), null, {
     timeout: 60_000,
