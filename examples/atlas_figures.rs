@@ -104,6 +104,7 @@ fn main() -> Result<(), String> {
     let content = demo_source.images[0].clone();
     let content_in = content_input(&content, None, 256).map_err(|e| e.to_string())?;
     let side = STYLE_SIZE as u32;
+    const PANEL: u32 = 160;
 
     println!("| model | texture | covered | sub-texel triangles | palette | result colour error, raw atlas | filled |");
     println!("|---|---|---|---|---|---|---|");
@@ -158,16 +159,16 @@ fn main() -> Result<(), String> {
                 .flat_map(|&c| if c { [255, 255, 255, 255] } else { [0, 0, 0, 255] })
                 .collect(),
         };
-        let sheet = strip(
-            &[
-                resized(image, STYLE_SIZE),
-                mask,
-                to_image(&filled, "filled"),
-                results[0].clone(),
-                results[1].clone(),
-            ],
-            side,
-        );
+        // Panels of 160 px keep the docs' images small.
+        let panels = [
+            resized(image, STYLE_SIZE),
+            mask,
+            to_image(&filled, "filled"),
+            results[0].clone(),
+            results[1].clone(),
+        ]
+        .map(|p| resized(&p, PANEL as usize));
+        let sheet = strip(&panels, PANEL);
         let png = stylenet::io::encode_png(&sheet)?;
         let file = out_dir.join(format!("atlas-{name}.png"));
         std::fs::write(&file, png).map_err(|e| format!("{}: {e}", file.display()))?;

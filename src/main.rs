@@ -431,9 +431,13 @@ struct Stages {
 }
 
 fn check_size(size: u32) -> Result<(), Failure> {
-    if !(8..=4096).contains(&size) || size % 4 != 0 {
+    // 2048^2 is the largest that runs untiled within WebGPU's default 128 MiB storage binding:
+    // its largest activation is 8 channels at full resolution, exactly 128 MiB.
+    if !(8..=stylenet::texture::stylize::MAX_SIZE).contains(&size) || size % 4 != 0 {
         return Err(Failure::Usage(format!(
-            "--size {size}: expected a multiple of 4 from 8 to 4096"
+            "--size {size}: expected a multiple of 4 from 8 to {} (the style network's largest activation \
+             must fit WebGPU's 128 MiB storage binding)",
+            stylenet::texture::stylize::MAX_SIZE
         )));
     }
     Ok(())
@@ -712,11 +716,7 @@ fn stylize_texture(
     size: u32,
     report: &mut Value,
 ) -> Result<(), Failure> {
-    if !(4..=4096).contains(&size) || size % 4 != 0 {
-        return Err(Failure::Usage(format!(
-            "--size {size}: expected a multiple of 4 from 4 to 4096"
-        )));
-    }
+    check_size(size)?;
     let content_img = read_image(content)?;
     let style_img = read_image(style)?;
     let dir = stylenet::texture::weights::StyleWeights::default_dir();

@@ -495,7 +495,7 @@ struct StylizeOptions {
 const MAX_STEPS: u32 = 10_000;
 const MAX_POINTS: u32 = 16_384;
 /// The texture stage's working size: 2048 is what WebGPU's binding limits allow untiled.
-const MAX_TEXTURE_SIZE: u32 = 2048;
+const MAX_TEXTURE_SIZE: u32 = crate::texture::stylize::MAX_SIZE;
 
 /// What a stylize runs: the stages and their parameters.
 struct RunParams {

@@ -11,6 +11,10 @@ use crate::texture::FeatureMap;
 
 /// The working size's default long side (DESIGN: `--size`, default 512).
 pub const DEFAULT_SIZE: u32 = 512;
+/// The largest working size: the transformer's largest activation (8 channels at full
+/// resolution) is then 2048 * 2048 * 8 * 4 bytes, exactly WebGPU's default 128 MiB storage
+/// binding limit, so it runs untiled on every WebGPU device (measured: 46 s on lavapipe).
+pub const MAX_SIZE: u32 = 2048;
 /// The predictor's training size.
 pub const STYLE_SIZE: usize = 256;
 
