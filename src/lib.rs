@@ -8,6 +8,7 @@ pub mod gpu;
 pub mod io;
 pub mod mesh;
 pub mod optim;
+pub mod pipeline;
 pub mod reference;
 pub mod render;
 pub mod texture;

@@ -10,6 +10,10 @@ use std::time::Instant;
 use stylenet::gpu::GpuError;
 use stylenet::io::{self, LoadError};
 
+mod cli {
+    pub mod stylize;
+}
+
 #[derive(Parser)]
 #[command(
     name = "stylenet",
@@ -142,7 +146,7 @@ enum Command {
 }
 
 /// A failure with the exit status it maps to.
-enum Failure {
+pub(crate) enum Failure {
     Input(LoadError),
     Gpu(GpuError),
     Other(String),
@@ -178,7 +182,7 @@ fn main() -> ExitCode {
             output,
             target_output,
             unstyled,
-        } => demo(output, target_output.as_deref(), *unstyled, &mut report),
+        } => cli::stylize::demo(output, target_output.as_deref(), *unstyled, &mut report),
         Command::Stylize {
             source,
             target,
@@ -194,22 +198,28 @@ fn main() -> ExitCode {
             seed,
             target_yaw,
         } => {
-            let params = stylenet::geometry::fit::FitParams {
-                parts: *parts,
-                steps: *steps,
-                points: *points,
-                seed: *seed,
-                target_yaw: target_yaw.map(f32::to_radians),
-                ..Default::default()
-            };
-            let stages = Stages {
+            let options = stylenet::pipeline::Options {
                 geometry: !*no_geometry,
                 texture: !*no_texture,
                 finetune: !*no_finetune,
-                texture_target: texture_target.clone(),
                 size: *size,
+                fit: stylenet::geometry::fit::FitParams {
+                    parts: *parts,
+                    steps: *steps,
+                    points: *points,
+                    seed: *seed,
+                    target_yaw: target_yaw.map(f32::to_radians),
+                    ..Default::default()
+                },
             };
-            stylize(source, target, output, &stages, params, &mut report)
+            cli::stylize::stylize(
+                source,
+                target,
+                output,
+                texture_target.as_deref(),
+                &options,
+                &mut report,
+            )
         }
         Command::StylizeTexture {
             content,
@@ -269,12 +279,12 @@ enum Kind {
     Reported,
 }
 
-fn ms(t: Instant) -> f64 {
+pub(crate) fn ms(t: Instant) -> f64 {
     (t.elapsed().as_secs_f64() * 1e5).round() / 100.0
 }
 
 /// Writes through a temporary file and a rename, so a crash never leaves half a GLB.
-fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), Failure> {
+pub(crate) fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), Failure> {
     let shown = path.display().to_string();
     let tmp = path.with_extension("glb.partial");
     std::fs::write(&tmp, bytes)
@@ -282,102 +292,10 @@ fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), Failure> {
         .map_err(|e| Failure::Other(format!("{shown}: cannot write ({e})")))
 }
 
-fn warn_all(file: &str, warnings: &[String]) {
+pub(crate) fn warn_all(file: &str, warnings: &[String]) {
     for w in warnings {
         eprintln!("warning: {file}: {w}");
     }
-}
-
-fn demo(
-    output: &Path,
-    target_output: Option<&Path>,
-    unstyled: bool,
-    report: &mut Value,
-) -> Result<(), Failure> {
-    let t = Instant::now();
-    let (source, target) = stylenet::demo::demo_pair();
-    if let Some(p) = target_output {
-        write_atomic(p, &io::export_glb(&target).map_err(Failure::Other)?)?;
-    }
-    let mut warnings = Vec::new();
-    let (result, stages_report) = if unstyled {
-        (source, json!("no"))
-    } else {
-        let stages = Stages {
-            geometry: true,
-            texture: true,
-            finetune: true,
-            texture_target: None,
-            size: stylenet::texture::stylize::DEFAULT_SIZE,
-        };
-        let plan = plan_texture(
-            &source,
-            "demo source",
-            &target,
-            "demo target",
-            None,
-            &mut warnings,
-        )?;
-        let out = run_stages(
-            &source,
-            &target,
-            plan,
-            &stages,
-            stylenet::geometry::fit::FitParams::default(),
-            &mut warnings,
-        )?;
-        let r = json!({"geometry": out.geometry, "texture": out.texture, "finetune": out.finetune});
-        (out.mesh, r)
-    };
-    let glb = io::export_glb(&result).map_err(Failure::Other)?;
-    write_atomic(output, &glb)?;
-    eprintln!(
-        "wrote {} ({} triangles, {} bytes)",
-        output.display(),
-        result.triangle_count(),
-        glb.len()
-    );
-    *report = json!({
-        "output": output,
-        "stylized": stages_report,
-        "warnings": warnings,
-        "triangles": result.triangle_count(),
-        "bytes": glb.len(),
-        "ms": ms(t),
-    });
-    Ok(())
-}
-
-/// Fit-mode geometric stylization with a progress bar on stderr.
-fn fit_with_progress(
-    gpu: &stylenet::gpu::Gpu,
-    source: &stylenet::Mesh,
-    target: &stylenet::Mesh,
-    params: stylenet::geometry::fit::FitParams,
-) -> Result<(stylenet::Mesh, stylenet::geometry::fit::FitTrace), Failure> {
-    let bar = indicatif::ProgressBar::new(params.steps as u64);
-    bar.set_style(
-        indicatif::ProgressStyle::with_template("geometry {bar:30} {pos}/{len} steps  loss {msg}  {elapsed}")
-            .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
-    );
-    let result = pollster::block_on(stylenet::geometry::fit::fit_warp_async(
-        gpu,
-        source,
-        target,
-        params,
-        &mut |step, loss| {
-            bar.set_position(step as u64);
-            bar.set_message(format!("{loss:.4}"));
-            true
-        },
-    ));
-    bar.finish_and_clear();
-    let (mesh, trace) = result?;
-    if let (Some(a), Some(b)) = (trace.losses.first(), trace.losses.last()) {
-        eprintln!("geometry: {} steps, loss {a:.4} -> {b:.4}", params.steps);
-    }
-    gpu.take_errors()?;
-    Ok((mesh, trace))
 }
 
 /// `stylenet eval`: CPU only, so it also runs where no GPU is.
@@ -421,276 +339,7 @@ fn eval(
     Ok(())
 }
 
-/// Which stages `stylize` runs.
-struct Stages {
-    geometry: bool,
-    texture: bool,
-    finetune: bool,
-    texture_target: Option<PathBuf>,
-    size: u32,
-}
-
-fn check_size(size: u32) -> Result<(), Failure> {
-    // 2048^2 is the largest that runs untiled within WebGPU's default 128 MiB storage binding:
-    // its largest activation is 8 channels at full resolution, exactly 128 MiB.
-    if !(8..=stylenet::texture::stylize::MAX_SIZE).contains(&size) || size % 4 != 0 {
-        return Err(Failure::Usage(format!(
-            "--size {size}: expected a multiple of 4 from 8 to {} (the style network's largest activation \
-             must fit WebGPU's 128 MiB storage binding)",
-            stylenet::texture::stylize::MAX_SIZE
-        )));
-    }
-    Ok(())
-}
-
-fn load_style_weights() -> Result<stylenet::texture::StyleWeights, Failure> {
-    let dir = stylenet::texture::weights::StyleWeights::default_dir();
-    stylenet::texture::weights::StyleWeights::load_dir(&dir)
-        .map_err(|e| Failure::Input(LoadError::new(e.file.clone(), e.problem.clone())))
-}
-
-/// The texture stage's style: the predictor's input, its report and warnings.
-type StylePlan = (stylenet::texture::FeatureMap, Value, Vec<String>);
-
-/// The predictor's input for the texture stage: from `--texture-target` (an image, or a model
-/// whose main texture is used) or else from the target model. Err(message) when there is none.
-fn style_source(
-    target: &stylenet::Mesh,
-    target_name: &str,
-    texture_target: Option<&Path>,
-) -> Result<Result<StylePlan, String>, Failure> {
-    use stylenet::texture::stylize::{style_input, target_style_input};
-    let from_model = |m: &stylenet::Mesh, shown: &str| {
-        target_style_input(m, shown).map(|(input, report, warnings)| (input, json!(report), warnings))
-    };
-    let Some(path) = texture_target else {
-        return Ok(from_model(target, target_name));
-    };
-    let shown = path.display().to_string();
-    let ext = path
-        .extension()
-        .and_then(|e| e.to_str())
-        .unwrap_or("")
-        .to_ascii_lowercase();
-    if matches!(ext.as_str(), "glb" | "gltf") {
-        let m = io::load_path(path)?;
-        warn_all(&shown, &m.warnings);
-        return Ok(from_model(&m.mesh, &shown));
-    }
-    let image = read_image(path)?;
-    let input =
-        style_input(&image, None, 1).map_err(|e| Failure::Input(LoadError::new(&shown, e.to_string())))?;
-    let report = json!({"name": shown, "width": image.width, "height": image.height, "covered": 1.0, "palette": false});
-    Ok(Ok((input, report, Vec::new())))
-}
-
-/// The texture stage's plan, made before any GPU work so bad input fails early: the style and
-/// the weights, or None with a warning saying why the source's texture is kept.
-fn plan_texture(
-    source: &stylenet::Mesh,
-    source_name: &str,
-    target: &stylenet::Mesh,
-    target_name: &str,
-    texture_target: Option<&Path>,
-    warnings: &mut Vec<String>,
-) -> Result<Option<(StylePlan, stylenet::texture::StyleWeights)>, Failure> {
-    if let Some(problem) = stylenet::texture::stylize::source_problem(source, source_name) {
-        warnings.push(problem);
-        return Ok(None);
-    }
-    match style_source(target, target_name, texture_target)? {
-        Ok(style) => Ok(Some((style, load_style_weights()?))),
-        Err(why) => {
-            warnings.push(format!(
-                "{why}: the source's texture is kept (--texture-target IMAGE gives one)"
-            ));
-            Ok(None)
-        }
-    }
-}
-
-/// What `run_stages` made: the result and the reports of each stage.
-struct StageOutput {
-    mesh: stylenet::Mesh,
-    geometry: Value,
-    texture: Value,
-    finetune: Value,
-}
-
-/// The stages of `stylize` on loaded meshes (also the demo's), warnings appended to `warnings`
-/// and printed as they come.
-fn run_stages(
-    source: &stylenet::Mesh,
-    target: &stylenet::Mesh,
-    texture_plan: Option<(StylePlan, stylenet::texture::StyleWeights)>,
-    stages: &Stages,
-    params: stylenet::geometry::fit::FitParams,
-    warnings: &mut Vec<String>,
-) -> Result<StageOutput, Failure> {
-    for w in warnings.iter() {
-        eprintln!("warning: {w}");
-    }
-    let gpu = stylenet::gpu::Gpu::new_blocking()?;
-    eprintln!("adapter: {}", gpu.describe());
-    let mut mesh = source.clone();
-    let mut geometry = json!("skipped (--no-geometry)");
-    if stages.geometry {
-        let tg = Instant::now();
-        let (warped, trace) = fit_with_progress(&gpu, source, target, params)?;
-        mesh = warped;
-        geometry = json!({
-            "mode": "fit",
-            "parts": params.parts,
-            "steps": params.steps,
-            "losses": trace.losses,
-            "matched_init": trace.matched_init,
-            "target_yaw_degrees": trace.target_yaw.to_degrees(),
-            "ms": ms(tg),
-        });
-    }
-    let mut texture = json!(if stages.texture {
-        "kept (see warnings)"
-    } else {
-        "skipped (--no-texture)"
-    });
-    if let Some(((style_input, style_report, style_warnings), weights)) = texture_plan {
-        let tt = Instant::now();
-        for w in &style_warnings {
-            eprintln!("warning: {w}");
-        }
-        warnings.extend(style_warnings);
-        let (images, image_reports, code_norm, image_warnings) =
-            texture_with_progress(&gpu, &weights, &mesh, &style_input, stages.size)?;
-        for w in &image_warnings {
-            eprintln!("warning: {w}");
-        }
-        warnings.extend(image_warnings);
-        mesh.images = images;
-        texture = json!({
-            "style": style_report,
-            "images": image_reports,
-            "size": stages.size,
-            "style_code_norm": code_norm,
-            "ms": ms(tt),
-        });
-    }
-    let mut finetune = json!("skipped (--no-finetune)");
-    if stages.finetune {
-        let note = "joint fine-tuning through the renderer (DESIGN 2.3) is not built yet: the result is the \
-                    stages above, one after the other (--no-finetune says so explicitly)";
-        eprintln!("note: {note}");
-        warnings.push(note.into());
-        finetune = json!("not built yet");
-    }
-    Ok(StageOutput {
-        mesh,
-        geometry,
-        texture,
-        finetune,
-    })
-}
-
-fn stylize(
-    source: &Path,
-    target: &Path,
-    output: &Path,
-    stages: &Stages,
-    params: stylenet::geometry::fit::FitParams,
-    report: &mut Value,
-) -> Result<(), Failure> {
-    if !stages.geometry && !stages.texture {
-        return Err(Failure::Usage(
-            "--no-geometry with --no-texture leaves nothing to do".into(),
-        ));
-    }
-    check_size(stages.size)?;
-    let t = Instant::now();
-    let (source_name, target_name) = (source.display().to_string(), target.display().to_string());
-    let src = io::load_path(source)?;
-    warn_all(&source_name, &src.warnings);
-    let tgt = io::load_path(target)?;
-    warn_all(&target_name, &tgt.warnings);
-    let mut warnings = Vec::new();
-    let plan = if stages.texture {
-        plan_texture(
-            &src.mesh,
-            &source_name,
-            &tgt.mesh,
-            &target_name,
-            stages.texture_target.as_deref(),
-            &mut warnings,
-        )?
-    } else {
-        None
-    };
-    let out = run_stages(&src.mesh, &tgt.mesh, plan, stages, params, &mut warnings)?;
-    let glb = io::export_glb(&out.mesh).map_err(|e| Failure::Other(format!("{}: {e}", output.display())))?;
-    write_atomic(output, &glb)?;
-    eprintln!(
-        "wrote {} ({} triangles, {} bytes)",
-        output.display(),
-        out.mesh.triangle_count(),
-        glb.len()
-    );
-    *report = json!({
-        "source": model_summary(&src),
-        "target": model_summary(&tgt),
-        "output": output,
-        "geometry": out.geometry,
-        "texture": out.texture,
-        "finetune": out.finetune,
-        "warnings": warnings,
-        "bytes": glb.len(),
-        "ms": ms(t),
-    });
-    Ok(())
-}
-
-/// The texture stage (feed-forward): the style code of `style`, then every base-colour image
-/// of `mesh` restyled, with a progress bar on stderr.
-fn texture_with_progress(
-    gpu: &stylenet::gpu::Gpu,
-    weights: &stylenet::texture::StyleWeights,
-    mesh: &stylenet::Mesh,
-    style: &stylenet::texture::FeatureMap,
-    size: u32,
-) -> Result<
-    (
-        Vec<stylenet::mesh::Image>,
-        Vec<stylenet::texture::stylize::ImageReport>,
-        f32,
-        Vec<String>,
-    ),
-    Failure,
-> {
-    use stylenet::texture::stylize::{style_code, stylize_mesh_images};
-    let net = stylenet::texture::network::GpuStyleNet::upload(gpu, weights)?;
-    let code = pollster::block_on(style_code(gpu, &net, style))?;
-    let norm = code.iter().map(|v| v * v).sum::<f32>().sqrt();
-    let bar = indicatif::ProgressBar::new(1);
-    bar.set_style(
-        indicatif::ProgressStyle::with_template("texture  {bar:30} {pos}/{len} images  {elapsed}")
-            .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
-    );
-    let out = pollster::block_on(stylize_mesh_images(
-        gpu,
-        &net,
-        mesh,
-        &code,
-        size,
-        &mut |done, of| {
-            bar.set_length(of as u64);
-            bar.set_position(done as u64);
-        },
-    ));
-    bar.finish_and_clear();
-    let (images, reports, warnings) = out?;
-    gpu.take_errors()?;
-    eprintln!("texture: {} image(s) restyled at {size} px", reports.len());
-    Ok((images, reports, norm, warnings))
-}
-
-fn read_image(path: &Path) -> Result<stylenet::mesh::Image, Failure> {
+pub(crate) fn read_image(path: &Path) -> Result<stylenet::mesh::Image, Failure> {
     let shown = path.display().to_string();
     let bytes = std::fs::read(path).map_err(|e| LoadError::new(&shown, format!("cannot read ({e})")))?;
     let (img, notice) = io::decode_image(&bytes, &shown).map_err(|p| LoadError::new(&shown, p))?;
@@ -716,7 +365,7 @@ fn stylize_texture(
     size: u32,
     report: &mut Value,
 ) -> Result<(), Failure> {
-    check_size(size)?;
+    cli::stylize::check_size(size)?;
     let content_img = read_image(content)?;
     let style_img = read_image(style)?;
     let dir = stylenet::texture::weights::StyleWeights::default_dir();
@@ -793,7 +442,7 @@ fn render(input: &Path, output: &Path, views: usize, size: u32, report: &mut Val
     Ok(())
 }
 
-fn model_summary(m: &io::LoadedModel) -> Value {
+pub(crate) fn model_summary(m: &io::LoadedModel) -> Value {
     let mesh = &m.mesh;
     json!({
         "file": m.info.file,

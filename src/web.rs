@@ -20,13 +20,13 @@ use js_sys::{Array, Uint8Array};
 use wasm_bindgen::prelude::*;
 use web_sys::HtmlCanvasElement;
 
-use crate::geometry::fit::{fit_warp_async, FitParams, FitTrace};
+use crate::geometry::fit::FitParams;
 use crate::gpu::{Gpu, GpuError};
 use crate::io::{self, FileSet};
 use crate::mesh::Mesh;
+use crate::pipeline::{self, Progress};
 use crate::render::preview::{GpuMesh, OrbitCamera, PreviewRenderer, DEFAULT_SAMPLES};
 use crate::texture::network::GpuStyleNet;
-use crate::texture::stylize::{source_problem, style_code, stylize_mesh_images, target_style_input};
 use crate::texture::StyleWeights;
 
 fn js_error(message: impl std::fmt::Display) -> JsError {
@@ -272,7 +272,16 @@ impl Viewer {
         );
         run.start();
         Ok(wasm_bindgen_futures::future_to_promise(async move {
-            let outcome = run_stages(&gpu, net.as_deref(), &source, &target, &params, &run, &on_progress).await;
+            let outcome = run_stages(
+                &gpu,
+                net.as_deref(),
+                &source,
+                &target,
+                &params,
+                &run,
+                &on_progress,
+            )
+            .await;
             run.finish();
             let (mesh, details, warnings) = outcome?;
             let model = make_model(&gpu, &renderer.borrow(), mesh, "result", details, warnings)?;
@@ -565,7 +574,8 @@ fn parse_options(json: &str) -> Result<RunParams, JsError> {
 fn upload_style_net(gpu: &Gpu, predict: &[u8], transform: &[u8]) -> Result<Rc<GpuStyleNet>, JsError> {
     let weights = StyleWeights::from_bytes(predict, transform).map_err(js_error)?;
     let net = GpuStyleNet::upload(gpu, &weights).map_err(|e| js_error(format!("style network: {e}")))?;
-    gpu.take_errors().map_err(|e| js_error(format!("style network: {e}")))?;
+    gpu.take_errors()
+        .map_err(|e| js_error(format!("style network: {e}")))?;
     Ok(Rc::new(net))
 }
 
@@ -576,43 +586,10 @@ fn abort_error() -> JsValue {
     e.into()
 }
 
-/// Runs the fit, calling `on_progress(step, steps, loss, "geometry")` after each step and
-/// stopping at the next step once `run.cancel` is set. A throwing `on_progress` stops the run
-/// with its error.
-async fn fit_with_progress(
-    gpu: &Gpu,
-    source: &Mesh,
-    target: &Mesh,
-    params: FitParams,
-    run: &RunFlags,
-    on_progress: &js_sys::Function,
-) -> Result<(Mesh, FitTrace), JsValue> {
-    let steps = JsValue::from(params.steps);
-    let phase = JsValue::from_str("geometry");
-    let mut callback_error = None;
-    let mut on_step = |step: u32, loss: f32| {
-        let args = Array::of4(&step.into(), &steps, &loss.into(), &phase);
-        if let Err(e) = on_progress.apply(&JsValue::NULL, &args) {
-            callback_error = Some(e);
-            return false;
-        }
-        if run.panic_for_tests.replace(false) {
-            panic!("panic requested by the page's test hook, at step {step}");
-        }
-        !run.cancel.get()
-    };
-    let outcome = fit_warp_async(gpu, source, target, params, &mut on_step).await;
-    match (outcome, callback_error) {
-        (Ok(done), _) => Ok(done),
-        (Err(GpuError::Cancelled), Some(e)) => Err(e),
-        (Err(GpuError::Cancelled), None) => Err(abort_error()),
-        (Err(e), _) => Err(js_error(format!("stylize failed: {e}")).into()),
-    }
-}
-
-/// The stages of a stylize, one after the other: geometry (fit mode) then texture (the style
-/// network on each source atlas, styled after the target's main texture). Returns the result,
-/// the details its summary shows, and warnings (what the texture stage could not do and why).
+/// The stages of a stylize (`pipeline::run`), calling `on_progress(step, steps, loss, phase)`
+/// after every geometry step (phase "geometry") and restyled image (phase "texture", loss NaN),
+/// and stopping at the next of those once `run.cancel` is set. A throwing `on_progress` stops
+/// the run with its error. Returns the result, the details its summary shows, and warnings.
 async fn run_stages(
     gpu: &Gpu,
     net: Option<&GpuStyleNet>,
@@ -622,75 +599,63 @@ async fn run_stages(
     run: &RunFlags,
     on_progress: &js_sys::Function,
 ) -> Result<(Mesh, serde_json::Value, Vec<String>), JsValue> {
-    let mut mesh = source.clone();
-    let mut warnings = Vec::new();
-    let mut details = serde_json::json!({"geometry": "skipped", "texture": "skipped"});
-    if params.geometry {
-        let (warped, trace) = fit_with_progress(gpu, source, target, params.fit, run, on_progress).await?;
-        mesh = warped;
-        details["geometry"] = geometry_details(&params.fit, &trace);
-    }
-    if let Some(net) = net {
-        let style = match source_problem(source, "the source") {
-            Some(problem) => Err(problem),
-            None => target_style_input(target, "the target")
-                .map_err(|why| format!("{why}: the source's texture is kept")),
+    let style = if net.is_some() {
+        pipeline::plan_style(source, "the source", target, "the target")
+    } else {
+        Err(String::new())
+    };
+    let (geometry, texture) = (JsValue::from_str("geometry"), JsValue::from_str("texture"));
+    let mut callback_error = None;
+    let mut on_step = |p: Progress| {
+        let args = match p {
+            Progress::Geometry { step, steps, loss } => {
+                Array::of4(&step.into(), &steps.into(), &loss.into(), &geometry)
+            }
+            Progress::Texture { done, of } => Array::of4(
+                &(done as u32).into(),
+                &(of as u32).into(),
+                &f32::NAN.into(),
+                &texture,
+            ),
         };
-        match style {
-            Err(why) => {
-                details["texture"] = serde_json::json!(format!("kept: {why}"));
-                warnings.push(why);
-            }
-            Ok((input, style_report, style_warnings)) => {
-                warnings.extend(style_warnings);
-                let phase = JsValue::from_str("texture");
-                let mut callback_error = None;
-                let mut report = |done: usize, of: usize| {
-                    let args = Array::of4(&(done as u32).into(), &(of as u32).into(), &f32::NAN.into(), &phase);
-                    if let Err(e) = on_progress.apply(&JsValue::NULL, &args) {
-                        callback_error.get_or_insert(e);
-                    }
-                };
-                report(0, 1);
-                crate::gpu::yield_now().await;
-                let code = style_code(gpu, net, &input)
-                    .await
-                    .map_err(|e| js_error(format!("texture stage failed: {e}")))?;
-                if run.cancel.get() {
-                    return Err(abort_error());
-                }
-                let (images, image_reports, image_warnings) =
-                    stylize_mesh_images(gpu, net, &mesh, &code, params.size, &mut report)
-                        .await
-                        .map_err(|e| js_error(format!("texture stage failed: {e}")))?;
-                if let Some(e) = callback_error {
-                    return Err(e);
-                }
-                mesh.images = images;
-                warnings.extend(image_warnings);
-                details["texture"] = serde_json::json!({
-                    "style": style_report,
-                    "images": image_reports,
-                    "size": params.size,
-                });
-            }
+        if let Err(e) = on_progress.apply(&JsValue::NULL, &args) {
+            callback_error = Some(e);
+            return false;
         }
-    }
-    Ok((mesh, details, warnings))
-}
-
-/// What the result's summary says about the geometric stage that made it.
-fn geometry_details(params: &FitParams, trace: &FitTrace) -> serde_json::Value {
-    serde_json::json!({
-        "mode": "fit",
-        "parts": params.parts,
-        "steps": params.steps,
-        "points": params.points,
-        "seed": params.seed,
-        "loss_first": trace.losses.first(),
-        "loss_last": trace.losses.last(),
-        "matched_init": trace.matched_init,
-    })
+        if run.panic_for_tests.replace(false) {
+            panic!("panic requested by the page's test hook, at {p:?}");
+        }
+        !run.cancel.get()
+    };
+    let options = pipeline::Options {
+        geometry: params.geometry,
+        texture: params.texture,
+        finetune: false,
+        fit: params.fit,
+        size: params.size,
+    };
+    let outcome = pipeline::run(gpu, net, source, target, style, &options, &mut on_step).await;
+    let outcome = match (outcome, callback_error) {
+        (Ok(done), _) => done,
+        (Err(GpuError::Cancelled), Some(e)) => return Err(e),
+        (Err(GpuError::Cancelled), None) => return Err(abort_error()),
+        (Err(e), _) => return Err(js_error(format!("stylize failed: {e}")).into()),
+    };
+    let kept = |on: bool| serde_json::json!(if on { "kept (see warnings)" } else { "skipped" });
+    let details = serde_json::json!({
+        "geometry": outcome.geometry.as_ref().map_or_else(|| kept(params.geometry), |g| serde_json::json!({
+            "mode": g.mode,
+            "parts": g.parts,
+            "steps": g.steps,
+            "points": g.points,
+            "seed": g.seed,
+            "loss_first": g.losses.first(),
+            "loss_last": g.losses.last(),
+            "matched_init": g.matched_init,
+        })),
+        "texture": outcome.texture.as_ref().map_or_else(|| kept(params.texture), |t| serde_json::json!(t)),
+    });
+    Ok((outcome.mesh, details, outcome.warnings))
 }
 
 /// Reads the files of one drop or pick (`names[i]` the relative path of `bytes[i]`) and loads
@@ -806,7 +771,16 @@ impl Stylizer {
         let (gpu, run) = (self.gpu.clone(), self.run.clone());
         run.start();
         Ok(wasm_bindgen_futures::future_to_promise(async move {
-            let outcome = run_stages(&gpu, net.as_deref(), &source, &target, &params, &run, &on_progress).await;
+            let outcome = run_stages(
+                &gpu,
+                net.as_deref(),
+                &source,
+                &target,
+                &params,
+                &run,
+                &on_progress,
+            )
+            .await;
             run.finish();
             let (mesh, _, _) = outcome?;
             let bytes = io::export_glb(&mesh).map_err(|e| js_error(format!("export failed: {e}")))?;

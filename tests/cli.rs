@@ -308,7 +308,15 @@ fn stylize_texture_restyles_an_image_with_the_style_network() {
     let bad = stylenet(&["stylize-texture", "a.png", "b.png", "-o", "c.png", "--size", "30"]);
     assert_eq!(bad.status.code(), Some(2));
     // Over 2048 the largest activation no longer fits WebGPU's storage binding: said up front.
-    let bad = stylenet(&["stylize-texture", "a.png", "b.png", "-o", "c.png", "--size", "2052"]);
+    let bad = stylenet(&[
+        "stylize-texture",
+        "a.png",
+        "b.png",
+        "-o",
+        "c.png",
+        "--size",
+        "2052",
+    ]);
     assert_eq!(bad.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&bad.stderr).contains("128 MiB"));
 }

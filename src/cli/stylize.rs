@@ -1,0 +1,278 @@
+//! `stylize` and `demo`: the pipeline (`stylenet::pipeline`) with progress bars on stderr and a
+//! JSON report. `batch` (cli/batch.rs) runs the same per pair.
+
+use crate::{ms, read_image, warn_all, write_atomic, Failure};
+use serde_json::{json, Value};
+use std::path::Path;
+use std::time::Instant;
+use stylenet::gpu::Gpu;
+use stylenet::io::{self, LoadError};
+use stylenet::pipeline::{self, Options, Outcome, Progress, Style};
+use stylenet::texture::network::GpuStyleNet;
+use stylenet::texture::stylize::{source_problem, style_input, ImageReport, MAX_SIZE};
+
+pub fn check_size(size: u32) -> Result<(), Failure> {
+    // 2048^2 is the largest that runs untiled within WebGPU's default 128 MiB storage binding:
+    // its largest activation is 8 channels at full resolution, exactly 128 MiB.
+    if !(8..=MAX_SIZE).contains(&size) || size % 4 != 0 {
+        return Err(Failure::Usage(format!(
+            "--size {size}: expected a multiple of 4 from 8 to {MAX_SIZE} (the style network's largest \
+             activation must fit WebGPU's 128 MiB storage binding)"
+        )));
+    }
+    Ok(())
+}
+
+pub fn check_options(options: &Options) -> Result<(), Failure> {
+    if !options.geometry && !options.texture {
+        return Err(Failure::Usage(
+            "--no-geometry with --no-texture leaves nothing to do".into(),
+        ));
+    }
+    check_size(options.size)
+}
+
+pub fn load_style_weights() -> Result<stylenet::texture::StyleWeights, Failure> {
+    let dir = stylenet::texture::weights::StyleWeights::default_dir();
+    stylenet::texture::weights::StyleWeights::load_dir(&dir)
+        .map_err(|e| Failure::Input(LoadError::new(e.file.clone(), e.problem.clone())))
+}
+
+/// The GPU device and, when the texture stage may run, the style network: made once per
+/// command (a batch reuses them for every pair).
+pub struct Engine {
+    pub gpu: Gpu,
+    pub net: Option<GpuStyleNet>,
+}
+
+impl Engine {
+    /// The weights are read first: a missing file is bad input (exit 1) that needs no GPU.
+    pub fn new(texture: bool) -> Result<Engine, Failure> {
+        let weights = if texture {
+            Some(load_style_weights()?)
+        } else {
+            None
+        };
+        let gpu = Gpu::new_blocking()?;
+        eprintln!("adapter: {}", gpu.describe());
+        let net = weights.map(|w| GpuStyleNet::upload(&gpu, &w)).transpose()?;
+        Ok(Engine { gpu, net })
+    }
+}
+
+/// The texture stage's style for a pair: from `texture_target` (an image, or a model whose
+/// main texture is used) or else the target's main texture. Ok(Err(why)) when there is none
+/// or the source cannot take one (the source's texture is then kept, with that warning).
+pub fn style_for(
+    source: &stylenet::Mesh,
+    source_name: &str,
+    target: &stylenet::Mesh,
+    target_name: &str,
+    texture_target: Option<&Path>,
+) -> Result<Result<Style, String>, Failure> {
+    if let Some(problem) = source_problem(source, source_name) {
+        return Ok(Err(problem));
+    }
+    let Some(path) = texture_target else {
+        return Ok(pipeline::style_of(target, target_name));
+    };
+    let shown = path.display().to_string();
+    let ext = path
+        .extension()
+        .and_then(|e| e.to_str())
+        .unwrap_or("")
+        .to_ascii_lowercase();
+    if matches!(ext.as_str(), "glb" | "gltf") {
+        let m = io::load_path(path)?;
+        warn_all(&shown, &m.warnings);
+        return Ok(pipeline::style_of(&m.mesh, &shown));
+    }
+    let image = read_image(path)?;
+    let input =
+        style_input(&image, None, 1).map_err(|e| Failure::Input(LoadError::new(&shown, e.to_string())))?;
+    let report = ImageReport {
+        name: shown,
+        width: image.width,
+        height: image.height,
+        covered: 1.0,
+        palette: false,
+    };
+    Ok(Ok(Style {
+        input,
+        report,
+        warnings: Vec::new(),
+    }))
+}
+
+/// Runs the pipeline with a progress bar on stderr, then prints what each stage did, its
+/// warnings and notes.
+pub fn run_with_progress(
+    engine: &Engine,
+    source: &stylenet::Mesh,
+    target: &stylenet::Mesh,
+    style: Result<Style, String>,
+    options: &Options,
+) -> Result<Outcome, Failure> {
+    let bar = indicatif::ProgressBar::new(options.fit.steps as u64);
+    let style_bar = |template: &str| {
+        indicatif::ProgressStyle::with_template(template)
+            .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar())
+    };
+    bar.set_style(style_bar(
+        "geometry {bar:30} {pos}/{len} steps  loss {msg}  {elapsed}",
+    ));
+    let mut texture_started = false;
+    let mut on_progress = |p| {
+        match p {
+            Progress::Geometry { step, loss, .. } => {
+                bar.set_position(step as u64);
+                bar.set_message(format!("{loss:.4}"));
+            }
+            Progress::Texture { done, of } => {
+                if !texture_started {
+                    texture_started = true;
+                    bar.set_style(style_bar("texture  {bar:30} {pos}/{len} images  {elapsed}"));
+                }
+                bar.set_length(of as u64);
+                bar.set_position(done as u64);
+            }
+        }
+        true
+    };
+    let run = pipeline::run(
+        &engine.gpu,
+        engine.net.as_ref(),
+        source,
+        target,
+        style,
+        options,
+        &mut on_progress,
+    );
+    let outcome = pollster::block_on(run);
+    bar.finish_and_clear();
+    let outcome = outcome?;
+    engine.gpu.take_errors()?;
+    if let Some(g) = &outcome.geometry {
+        if let (Some(a), Some(b)) = (g.losses.first(), g.losses.last()) {
+            eprintln!("geometry: {} steps, loss {a:.4} -> {b:.4}", g.steps);
+        }
+    }
+    if let Some(t) = &outcome.texture {
+        eprintln!(
+            "texture: {} image(s) restyled at {} px after '{}'",
+            t.images.len(),
+            t.size,
+            t.style.name
+        );
+    }
+    for w in &outcome.warnings {
+        eprintln!("warning: {w}");
+    }
+    for n in &outcome.notes {
+        eprintln!("note: {n}");
+    }
+    Ok(outcome)
+}
+
+/// The stages' part of a JSON report.
+pub fn outcome_json(outcome: &Outcome, options: &Options) -> Value {
+    let skipped = |on: bool, flag: &str, not_done: &str| {
+        json!(if on {
+            not_done.to_string()
+        } else {
+            format!("skipped ({flag})")
+        })
+    };
+    json!({
+        "geometry": outcome.geometry.as_ref().map_or_else(
+            || skipped(options.geometry, "--no-geometry", "not run"),
+            |g| json!(g),
+        ),
+        "texture": outcome.texture.as_ref().map_or_else(
+            || skipped(options.texture, "--no-texture", "kept (see warnings)"),
+            |t| json!(t),
+        ),
+        "finetune": if options.finetune { "not built yet" } else { "skipped (--no-finetune)" },
+        "warnings": outcome.warnings,
+        "notes": outcome.notes,
+    })
+}
+
+pub fn stylize(
+    source: &Path,
+    target: &Path,
+    output: &Path,
+    texture_target: Option<&Path>,
+    options: &Options,
+    report: &mut Value,
+) -> Result<(), Failure> {
+    check_options(options)?;
+    let t = Instant::now();
+    let (source_name, target_name) = (source.display().to_string(), target.display().to_string());
+    let src = io::load_path(source)?;
+    warn_all(&source_name, &src.warnings);
+    let tgt = io::load_path(target)?;
+    warn_all(&target_name, &tgt.warnings);
+    let style = if options.texture {
+        style_for(&src.mesh, &source_name, &tgt.mesh, &target_name, texture_target)?
+    } else {
+        Err(String::new())
+    };
+    let engine = Engine::new(options.texture && style.is_ok())?;
+    let outcome = run_with_progress(&engine, &src.mesh, &tgt.mesh, style, options)?;
+    let glb =
+        io::export_glb(&outcome.mesh).map_err(|e| Failure::Other(format!("{}: {e}", output.display())))?;
+    write_atomic(output, &glb)?;
+    eprintln!(
+        "wrote {} ({} triangles, {} bytes)",
+        output.display(),
+        outcome.mesh.triangle_count(),
+        glb.len()
+    );
+    *report = outcome_json(&outcome, options);
+    report["source"] = crate::model_summary(&src);
+    report["target"] = crate::model_summary(&tgt);
+    report["output"] = json!(output);
+    report["bytes"] = json!(glb.len());
+    report["ms"] = json!(ms(t));
+    Ok(())
+}
+
+pub fn demo(
+    output: &Path,
+    target_output: Option<&Path>,
+    unstyled: bool,
+    report: &mut Value,
+) -> Result<(), Failure> {
+    let t = Instant::now();
+    let (source, target) = stylenet::demo::demo_pair();
+    if let Some(p) = target_output {
+        write_atomic(p, &io::export_glb(&target).map_err(Failure::Other)?)?;
+    }
+    let (result, stages) = if unstyled {
+        (source, json!("no"))
+    } else {
+        let options = Options::default();
+        let style = pipeline::plan_style(&source, "the demo source", &target, "the demo target");
+        let engine = Engine::new(style.is_ok())?;
+        let outcome = run_with_progress(&engine, &source, &target, style, &options)?;
+        let stages = outcome_json(&outcome, &options);
+        (outcome.mesh, stages)
+    };
+    let glb = io::export_glb(&result).map_err(Failure::Other)?;
+    write_atomic(output, &glb)?;
+    eprintln!(
+        "wrote {} ({} triangles, {} bytes)",
+        output.display(),
+        result.triangle_count(),
+        glb.len()
+    );
+    *report = json!({
+        "output": output,
+        "stylized": stages,
+        "triangles": result.triangle_count(),
+        "bytes": glb.len(),
+        "ms": ms(t),
+    });
+    Ok(())
+}
