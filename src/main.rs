@@ -11,6 +11,7 @@ use stylenet::gpu::GpuError;
 use stylenet::io::{self, LoadError};
 
 mod cli {
+    pub mod batch;
     pub mod stylize;
 }
 
@@ -49,36 +50,27 @@ enum Command {
         target: PathBuf,
         #[arg(short, long, value_name = "OUT.glb")]
         output: PathBuf,
-        /// Take the texture style from this image or model instead of TARGET.
-        #[arg(long, value_name = "T")]
-        texture_target: Option<PathBuf>,
-        /// Keep the source's texture.
-        #[arg(long)]
-        no_texture: bool,
-        /// Skip joint fine-tuning through the renderer (not built yet; the default result is
-        /// the two stages run one after the other).
-        #[arg(long)]
-        no_finetune: bool,
-        /// Working resolution of the texture stage's long side (a multiple of 4).
-        #[arg(long, default_value_t = 512)]
-        size: u32,
-        /// Keep the source's shape.
-        #[arg(long)]
-        no_geometry: bool,
-        /// Parts (ellipsoids) per shape.
-        #[arg(long, default_value_t = 8)]
-        parts: u32,
-        /// Optimization steps.
-        #[arg(long, default_value_t = 100)]
-        steps: u32,
-        /// Surface samples per shape.
-        #[arg(long, default_value_t = 2048)]
-        points: u32,
-        #[arg(long, default_value_t = 1)]
-        seed: u32,
-        /// Turn the target by DEG about +Y instead of searching for the best yaw.
-        #[arg(long, value_name = "DEG", allow_hyphen_values = true)]
-        target_yaw: Option<f32>,
+        #[command(flatten)]
+        stages: StageArgs,
+    },
+    /// `stylize` over many pairs (3D data augmentation): one OUT/<source>__<target>.glb per pair,
+    /// written atomically, skipped when already there (resumable), shard I of N (a Kubernetes
+    /// Indexed Job or Slurm array: see docs/batch.md). Exit 1 when some pair failed.
+    Batch {
+        /// CSV of source,target[,output] rows (paths relative to the CSV's folder).
+        #[arg(long, value_name = "PAIRS.csv", conflicts_with = "models")]
+        pairs: Option<PathBuf>,
+        /// Every ordered pair of the models in DIR (and one folder down) instead of a CSV.
+        #[arg(long, value_name = "DIR")]
+        models: Option<PathBuf>,
+        /// Output folder (also holds manifest-I-of-N.jsonl, one JSON line per finished pair).
+        #[arg(long, value_name = "DIR")]
+        out: PathBuf,
+        /// This process's shard: pairs k with k mod N = I.
+        #[arg(long, value_name = "I/N", default_value = "0/1")]
+        shard: String,
+        #[command(flatten)]
+        stages: StageArgs,
     },
     /// Quality of a geometric stylization: Chamfer-L1 ratios of RESULT and of the best global
     /// affine of SOURCE to TARGET, and their detail change (mean |dihedral change|, radians).
@@ -145,6 +137,60 @@ enum Command {
     },
 }
 
+/// The options of `stylize` and `batch`: which stages run and their parameters.
+#[derive(clap::Args)]
+struct StageArgs {
+    /// Take the texture style from this image or model instead of TARGET.
+    #[arg(long, value_name = "T")]
+    texture_target: Option<PathBuf>,
+    /// Keep the source's texture.
+    #[arg(long)]
+    no_texture: bool,
+    /// Skip joint fine-tuning through the renderer (not built yet; the default result is the
+    /// two stages run one after the other).
+    #[arg(long)]
+    no_finetune: bool,
+    /// Working resolution of the texture stage's long side (a multiple of 4, up to 2048).
+    #[arg(long, default_value_t = 512)]
+    size: u32,
+    /// Keep the source's shape.
+    #[arg(long)]
+    no_geometry: bool,
+    /// Parts (ellipsoids) per shape.
+    #[arg(long, default_value_t = 8)]
+    parts: u32,
+    /// Optimization steps.
+    #[arg(long, default_value_t = 100)]
+    steps: u32,
+    /// Surface samples per shape.
+    #[arg(long, default_value_t = 2048)]
+    points: u32,
+    #[arg(long, default_value_t = 1)]
+    seed: u32,
+    /// Turn the target by DEG about +Y instead of searching for the best yaw.
+    #[arg(long, value_name = "DEG", allow_hyphen_values = true)]
+    target_yaw: Option<f32>,
+}
+
+impl StageArgs {
+    fn options(&self) -> stylenet::pipeline::Options {
+        stylenet::pipeline::Options {
+            geometry: !self.no_geometry,
+            texture: !self.no_texture,
+            finetune: !self.no_finetune,
+            size: self.size,
+            fit: stylenet::geometry::fit::FitParams {
+                parts: self.parts,
+                steps: self.steps,
+                points: self.points,
+                seed: self.seed,
+                target_yaw: self.target_yaw.map(f32::to_radians),
+                ..Default::default()
+            },
+        }
+    }
+}
+
 /// A failure with the exit status it maps to.
 pub(crate) enum Failure {
     Input(LoadError),
@@ -187,40 +233,32 @@ fn main() -> ExitCode {
             source,
             target,
             output,
-            texture_target,
-            no_texture,
-            no_finetune,
-            size,
-            no_geometry,
-            parts,
-            steps,
-            points,
-            seed,
-            target_yaw,
-        } => {
-            let options = stylenet::pipeline::Options {
-                geometry: !*no_geometry,
-                texture: !*no_texture,
-                finetune: !*no_finetune,
-                size: *size,
-                fit: stylenet::geometry::fit::FitParams {
-                    parts: *parts,
-                    steps: *steps,
-                    points: *points,
-                    seed: *seed,
-                    target_yaw: target_yaw.map(f32::to_radians),
-                    ..Default::default()
-                },
-            };
-            cli::stylize::stylize(
-                source,
-                target,
-                output,
-                texture_target.as_deref(),
-                &options,
-                &mut report,
-            )
-        }
+            stages,
+        } => cli::stylize::stylize(
+            source,
+            target,
+            output,
+            stages.texture_target.as_deref(),
+            &stages.options(),
+            &mut report,
+        ),
+        Command::Batch {
+            pairs,
+            models,
+            out,
+            shard,
+            stages,
+        } => cli::batch::batch(
+            &cli::batch::BatchArgs {
+                pairs: pairs.as_deref(),
+                models: models.as_deref(),
+                out,
+                shard,
+                texture_target: stages.texture_target.as_deref(),
+                options: stages.options(),
+            },
+            &mut report,
+        ),
         Command::StylizeTexture {
             content,
             style,

@@ -320,3 +320,124 @@ fn stylize_texture_restyles_an_image_with_the_style_network() {
     assert_eq!(bad.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&bad.stderr).contains("128 MiB"));
 }
+
+#[test]
+fn batch_writes_one_result_per_pair_by_shard_resumes_and_reports_bad_pairs() {
+    if !weights_present() {
+        return;
+    }
+    let dir = common::out_dir("cli-batch");
+    let models = dir.join("models");
+    std::fs::create_dir_all(&models).unwrap();
+    let (src, tgt) = (models.join("spotted.glb"), models.join("striped.glb"));
+    assert!(stylenet(&[
+        "demo",
+        "--unstyled",
+        "-o",
+        src.to_str().unwrap(),
+        "--target-output",
+        tgt.to_str().unwrap()
+    ])
+    .status
+    .success());
+    // A header, a comment, a quoted name with a comma, a pair whose target is missing.
+    let pairs = dir.join("pairs.csv");
+    std::fs::write(
+        &pairs,
+        "source,target,output\n# demo pair both ways\nmodels/spotted.glb,models/striped.glb\n\
+         models/striped.glb,models/spotted.glb,\"back, again.glb\"\nmodels/spotted.glb,models/none.glb\n",
+    )
+    .unwrap();
+    let out = dir.join("out");
+    let quick = ["--steps", "3", "--points", "256", "--size", "64"];
+    let run = |shard: &str| {
+        let mut args = vec![
+            "--json",
+            "batch",
+            "--pairs",
+            pairs.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+        ];
+        args.extend(["--shard", shard]);
+        args.extend(quick);
+        let o = stylenet(&args);
+        let report: serde_json::Value = serde_json::from_slice(&o.stdout).expect("JSON report");
+        (
+            o.status.code(),
+            report,
+            String::from_utf8_lossy(&o.stderr).to_string(),
+        )
+    };
+    // Shard 0 of 2 has pairs 1 and 3 (the bad one): one written, one failed, exit 1.
+    let (code, report, stderr) = run("0/2");
+    assert_eq!(code, Some(1), "{stderr}");
+    assert_eq!(
+        (report["in_shard"].as_u64(), report["done"].as_u64()),
+        (Some(2), Some(1))
+    );
+    assert_eq!(report["failed"][0]["pair"], 3);
+    assert!(stderr.contains("none.glb: cannot read"), "{stderr}");
+    let first = out.join("spotted__striped.glb");
+    assert!(first.exists() && !out.join("back, again.glb").exists());
+    // Shard 1 of 2: the other pair, with its own output name.
+    let (code, report, stderr) = run("1/2");
+    assert_eq!(code, Some(0), "{stderr}");
+    assert_eq!(report["done"], 1);
+    common::validate_with_khronos(&[first.clone(), out.join("back, again.glb")]).unwrap();
+    // The manifest has a line per finished pair, with the stages' reports.
+    let manifest = std::fs::read_to_string(out.join("manifest-1-of-2.jsonl")).unwrap();
+    let line: serde_json::Value = serde_json::from_str(manifest.lines().next().unwrap()).unwrap();
+    assert_eq!(line["texture"]["images"].as_array().map(Vec::len), Some(1));
+    assert_eq!(line["geometry"]["losses"].as_array().map(Vec::len), Some(4));
+    // Rerun: nothing to do, the written results are kept as they are.
+    let before = std::fs::metadata(&first).unwrap().modified().unwrap();
+    let (code, report, _) = run("1/2");
+    assert_eq!(
+        (code, report["skipped"].as_u64(), report["done"].as_u64()),
+        (Some(0), Some(1), Some(0))
+    );
+    assert_eq!(std::fs::metadata(&first).unwrap().modified().unwrap(), before);
+
+    // --models: every ordered pair of a folder; geometry only here, and already-written
+    // outputs are skipped.
+    let o = stylenet(&[
+        "--json",
+        "batch",
+        "--models",
+        models.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "--no-texture",
+        "--steps",
+        "3",
+        "--points",
+        "256",
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let report: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(
+        (
+            report["pairs"].as_u64(),
+            report["skipped"].as_u64(),
+            report["done"].as_u64()
+        ),
+        (Some(2), Some(1), Some(1))
+    );
+    assert!(out.join("striped__spotted.glb").exists());
+
+    // Usage errors: a bad shard, both or neither list.
+    for args in [
+        vec!["batch", "--models", "m", "--out", "o", "--shard", "2/2"],
+        vec!["batch", "--out", "o"],
+    ] {
+        assert_eq!(stylenet(&args).status.code(), Some(2), "{args:?}");
+    }
+    // The Kubernetes manifest's arguments are this command line (with the index filled in).
+    let manifest = std::fs::read_to_string(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/deploy/batch-indexed-job.yaml"
+    ))
+    .unwrap();
+    assert!(manifest.contains("- batch") && manifest.contains("$(JOB_COMPLETION_INDEX)/8"));
+}
