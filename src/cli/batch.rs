@@ -211,12 +211,6 @@ pub fn batch(args: &BatchArgs, report: &mut Value) -> Result<(), Failure> {
     let t = Instant::now();
     check_options(&args.options)?;
     let (shard, shards) = parse_shard(args.shard).map_err(Failure::Usage)?;
-    std::fs::create_dir_all(args.out).map_err(|e| {
-        Failure::Other(format!(
-            "{}: cannot create the output folder ({e})",
-            args.out.display()
-        ))
-    })?;
     let pairs = match (args.pairs, args.models) {
         (Some(csv), None) => read_pairs(csv, args.out)?,
         (None, Some(dir)) => all_pairs(dir, args.out)?,
@@ -226,6 +220,12 @@ pub fn batch(args: &BatchArgs, report: &mut Value) -> Result<(), Failure> {
             ))
         }
     };
+    std::fs::create_dir_all(args.out).map_err(|e| {
+        Failure::Other(format!(
+            "{}: cannot create the output folder ({e})",
+            args.out.display()
+        ))
+    })?;
     check_unique_outputs(&pairs)?;
     let mine: Vec<(usize, &Pair)> = pairs
         .iter()
