@@ -8,5 +8,6 @@ pub mod rasterize;
 pub mod sample;
 pub mod skinning;
 pub mod style;
+pub mod style_backward;
 pub mod texture;
 pub mod warp;
