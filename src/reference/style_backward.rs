@@ -10,10 +10,12 @@
 //! differences of those forwards.
 
 use crate::reference::style::{
-    activation_forward, channel_moments, conv2d_forward, pad_reflect_forward, style_projection_forward,
-    upsample_nearest2x_forward, ForwardError,
+    activation_forward, channel_moments, conditional_instance_norm_forward, conv2d_forward,
+    pad_reflect_forward, style_projection_forward, upsample_nearest2x_forward, ForwardError,
 };
-use crate::texture::weights::{Activation, Conv2d, Layer, Pad, PadMode, StyleNetwork, StyleProjection};
+use crate::texture::weights::{
+    Activation, ConditionalInstanceNorm, Conv2d, Layer, Pad, PadMode, StyleNetwork, StyleProjection,
+};
 use crate::texture::FeatureMap;
 
 /// Mirror index of `pad_reflect_forward` (-1 reads 1, n reads n - 2).
@@ -273,6 +275,57 @@ const ZERO_PAD: Pad = Pad {
     right: 0,
 };
 
+/// Backward of `y = activation(conditional_instance_norm(z))` with gamma and beta projected
+/// from `code`: returns dz, accumulates into `dprojection` and `dcode`. (The GPU's
+/// `instance_norm_backward` overwrites dprojection: the same when it starts at zero.)
+pub fn instance_norm_backward(
+    norm: &ConditionalInstanceNorm,
+    z: &FeatureMap,
+    code: &[f32],
+    activation: Activation,
+    dy: &FeatureMap,
+    dprojection: &mut ProjectionGrads,
+    dcode: &mut [f32],
+) -> FeatureMap {
+    let gamma = style_projection_forward(code, &norm.gamma);
+    let beta = style_projection_forward(code, &norm.beta);
+    let mut y = conditional_instance_norm_forward(z, &gamma, &beta, norm.epsilon);
+    activation_forward(&mut y, activation);
+    let mut dn = dy.clone();
+    activation_backward(&mut dn, &y, activation);
+    let (dz, dgamma, dbeta) = conditional_instance_norm_backward(&dn, z, &gamma, norm.epsilon);
+    style_projection_backward(&dgamma, code, &norm.gamma, dcode, &mut dprojection.dgamma);
+    style_projection_backward(&dbeta, code, &norm.beta, dcode, &mut dprojection.dbeta);
+    dz
+}
+
+/// Input gradient of a conv layer's linear part ([upsample] -> pad -> conv), weights frozen:
+/// dx [in_height, in_width, Cin] (physical, before the upsample) from dy [OH, OW, Cout].
+pub fn conv_layer_backward_input(
+    layer: &Conv2d,
+    dy: &FeatureMap,
+    in_height: usize,
+    in_width: usize,
+) -> FeatureMap {
+    let up = if layer.upsample_before { 2 } else { 1 };
+    let (lh, lw) = (in_height * up, in_width * up);
+    let p = layer.pad;
+    let (k, s, cin) = (layer.kernel, layer.stride, layer.in_channels);
+    let dx = match layer.pad_mode {
+        PadMode::Zero => conv2d_backward_input(dy, &layer.weight, k, s, p, lh, lw, cin),
+        PadMode::Reflect => {
+            let (ph, pw) = (lh + p.top + p.bottom, lw + p.left + p.right);
+            let dpad = conv2d_backward_input(dy, &layer.weight, k, s, ZERO_PAD, ph, pw, cin);
+            pad_reflect_backward(&dpad, p, lh, lw)
+        }
+    };
+    if layer.upsample_before {
+        upsample_nearest2x_backward(&dx)
+    } else {
+        dx
+    }
+}
+
 /// Backward of one layer from `dy` (its output's gradient): accumulates into `dcode` and
 /// `dprojection` (when it has a norm) and returns the input's gradient when `need_dx`. The
 /// residual's skip gradient (`dy` itself) is the caller's to route.
@@ -285,55 +338,17 @@ pub fn conv_layer_backward(
     dcode: &mut [f32],
     dprojection: Option<&mut ProjectionGrads>,
 ) -> Option<FeatureMap> {
-    let mut dn = dy.clone();
-    activation_backward(&mut dn, &tape.activated, layer.activation);
     let dz = match (&layer.norm, code, &tape.conv_output, dprojection) {
         (Some(norm), Some(code), Some(z), Some(dp)) => {
-            let gamma = style_projection_forward(code, &norm.gamma);
-            let (dz, dgamma, dbeta) = conditional_instance_norm_backward(&dn, z, &gamma, norm.epsilon);
-            style_projection_backward(&dgamma, code, &norm.gamma, dcode, &mut dp.dgamma);
-            style_projection_backward(&dbeta, code, &norm.beta, dcode, &mut dp.dbeta);
-            dz
+            instance_norm_backward(norm, z, code, layer.activation, dy, dp, dcode)
         }
-        _ => dn,
-    };
-    if !need_dx {
-        return None;
-    }
-    let up = if layer.upsample_before { 2 } else { 1 };
-    let (lh, lw) = (tape.in_height * up, tape.in_width * up);
-    let p = layer.pad;
-    let dx = match layer.pad_mode {
-        PadMode::Zero => conv2d_backward_input(
-            &dz,
-            &layer.weight,
-            layer.kernel,
-            layer.stride,
-            p,
-            lh,
-            lw,
-            layer.in_channels,
-        ),
-        PadMode::Reflect => {
-            let (ph, pw) = (lh + p.top + p.bottom, lw + p.left + p.right);
-            let dpad = conv2d_backward_input(
-                &dz,
-                &layer.weight,
-                layer.kernel,
-                layer.stride,
-                ZERO_PAD,
-                ph,
-                pw,
-                layer.in_channels,
-            );
-            pad_reflect_backward(&dpad, p, lh, lw)
+        _ => {
+            let mut dn = dy.clone();
+            activation_backward(&mut dn, &tape.activated, layer.activation);
+            dn
         }
     };
-    Some(if layer.upsample_before {
-        upsample_nearest2x_backward(&dx)
-    } else {
-        dx
-    })
+    need_dx.then(|| conv_layer_backward_input(layer, &dz, tape.in_height, tape.in_width))
 }
 
 /// Everything the transformer's backward needs from its forward.

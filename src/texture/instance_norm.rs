@@ -55,18 +55,43 @@ impl GpuNorm {
                 "norm '{label}': projection shapes or epsilon invalid"
             )));
         }
-        let mut packed = Vec::with_capacity(2 * (d + 1) * c);
-        for p in [&norm.gamma, &norm.beta] {
-            packed.extend_from_slice(&p.weight);
-            packed.extend_from_slice(&p.bias);
-        }
         Ok(GpuNorm {
             channels: c as u32,
             style_dim: d as u32,
             epsilon: norm.epsilon,
-            projection: gpu.storage(&format!("{label}.projection"), &packed)?,
+            projection: gpu.storage(&format!("{label}.projection"), &pack_projection(norm))?,
         })
     }
+
+    /// The projections, [2 (gamma, beta), D + 1 (weights, then bias), C].
+    pub fn projection(&self) -> &wgpu::Buffer {
+        &self.projection
+    }
+
+    /// Replaces the projections (fine-tuning updates them): `packed` as `pack_projection`.
+    pub fn write_projection(&self, gpu: &Gpu, packed: &[f32]) -> Result<(), GpuError> {
+        let want = 2 * (self.style_dim as usize + 1) * self.channels as usize;
+        if packed.len() != want {
+            return Err(GpuError::Limit(format!(
+                "projection of {} values, the norm has {want}",
+                packed.len()
+            )));
+        }
+        gpu.queue
+            .write_buffer(&self.projection, 0, bytemuck::cast_slice(packed));
+        Ok(())
+    }
+}
+
+/// A norm's projections in the GPU layout: [2 (gamma, beta), D + 1 (weights [D, C], then bias
+/// [C]), C].
+pub fn pack_projection(norm: &ConditionalInstanceNorm) -> Vec<f32> {
+    let mut packed = Vec::with_capacity(2 * (norm.gamma.weight.len() + norm.gamma.bias.len()));
+    for p in [&norm.gamma, &norm.beta] {
+        packed.extend_from_slice(&p.weight);
+        packed.extend_from_slice(&p.bias);
+    }
+    packed
 }
 
 /// Records the norm of `x` in place, then `activation`, then `+ skip` when given. `code` is

@@ -10,11 +10,14 @@ pub mod atlas;
 #[cfg(not(target_arch = "wasm32"))]
 pub mod bench;
 pub mod conv2d;
+pub mod conv2d_backward;
 pub mod gpu_map;
 pub mod instance_norm;
+pub mod instance_norm_backward;
 pub mod network;
 pub mod pool;
 pub mod stylize;
+pub mod train;
 pub mod weights;
 
 pub use weights::{StyleNetwork, StyleWeights, WeightsError};

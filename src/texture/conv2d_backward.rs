@@ -1,0 +1,205 @@
+//! Input gradient of a conv layer on the GPU, weights frozen (`shaders/texture/
+//! conv2d_backward.wgsl`): the backward of [nearest x2] -> pad (reflect / zero / TF-"SAME") ->
+//! k x k conv at stride 1 or 2. The CPU reference is
+//! `reference::style_backward::conv_layer_backward_input`.
+//!
+//! The hot part is a gather: the gradient of the padded map is a stride-1 conv of dy with the
+//! weights flipped and transposed (`[k-1-ky, k-1-kx, out, in]`) and zero padding k - 1, so it
+//! runs on the forward conv kernels (`conv2d::conv2d_forward`, either `ConvVariant`), and gets
+//! whatever speed they have. Stride 2 first spreads dy onto every other pixel (a strided
+//! transposed conv as a dilated one: 4x the multiply-adds of a polyphase split, but only the
+//! contracting layers have stride 2, and the transformer's backward never reaches them).
+//! `conv2d_backward_fold` then sums the padded gradient back onto the physical input (mirror
+//! images and 2x2 upsample blocks included): no atomics, deterministic.
+
+use crate::gpu::{Gpu, GpuError, Kernel};
+use crate::texture::conv2d::{conv2d_forward, ConvVariant, GpuConv};
+use crate::texture::gpu_map::GpuMap;
+use crate::texture::weights::{Activation, Conv2d, Pad, PadMode};
+
+pub static CONV2D_BACKWARD_KERNEL: Kernel = crate::kernel!("texture/conv2d_backward", 64);
+
+pub fn kernels() -> [&'static Kernel; 1] {
+    [&CONV2D_BACKWARD_KERNEL]
+}
+
+/// Mirrors `ConvBackwardParams` in conv2d_backward.wgsl (a test checks the sizes agree).
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, bytemuck::Pod, bytemuck::Zeroable)]
+pub struct ConvBackwardParams {
+    /// input: the layer's physical input rows (before the x2 upsample)
+    pub in_height: u32,
+    pub in_width: u32,
+    /// input: dilate: dy's channels; fold: the layer input's channels
+    pub channels: u32,
+    /// input: 1 the layer upsampled x2 before its pad
+    pub upsample: u32,
+    /// input: 1 reflect, 0 zeros
+    pub reflect: u32,
+    pub pad_top: u32,
+    pub pad_left: u32,
+    /// input: rows and columns of the padded gradient (the transposed conv's output)
+    pub grad_height: u32,
+    pub grad_width: u32,
+    /// input: dilate: the layer's stride
+    pub stride: u32,
+    /// input: dilate: dy's rows and columns
+    pub src_height: u32,
+    pub src_width: u32,
+}
+
+/// One frozen conv layer's backward: the transposed conv (as a forward `GpuConv`) and the
+/// layer's geometry.
+pub struct GpuConvBackward {
+    pub name: String,
+    pub stride: u32,
+    pub kernel: u32,
+    pub in_channels: u32,
+    pub out_channels: u32,
+    pub pad_mode: PadMode,
+    pub pad: Pad,
+    pub upsample_before: bool,
+    /// `out_channels -> in_channels`, k x k, stride 1, zero padding k - 1, no bias.
+    transposed: GpuConv,
+}
+
+impl GpuConvBackward {
+    /// Uploads the flipped, transposed weights of `layer` (dense convs only).
+    pub fn upload(gpu: &Gpu, layer: &Conv2d) -> Result<GpuConvBackward, GpuError> {
+        let (k, cin, cout) = (layer.kernel, layer.in_channels, layer.out_channels);
+        if layer.depthwise || layer.weight.len() != k * k * cin * cout {
+            return Err(GpuError::Limit(format!(
+                "conv '{}': backward takes dense convs with k*k*in*out weights",
+                layer.name
+            )));
+        }
+        let mut weight = vec![0f32; k * k * cin * cout];
+        for ky in 0..k {
+            for kx in 0..k {
+                let src = (ky * k + kx) * cin * cout;
+                let dst = ((k - 1 - ky) * k + (k - 1 - kx)) * cout * cin;
+                for ci in 0..cin {
+                    for co in 0..cout {
+                        weight[dst + co * cin + ci] = layer.weight[src + ci * cout + co];
+                    }
+                }
+            }
+        }
+        let transposed = Conv2d {
+            name: format!("{}.backward", layer.name),
+            depthwise: false,
+            kernel: k,
+            stride: 1,
+            in_channels: cout,
+            out_channels: cin,
+            pad_mode: PadMode::Zero,
+            pad: Pad {
+                top: k - 1,
+                left: k - 1,
+                bottom: k - 1,
+                right: k - 1,
+            },
+            upsample_before: false,
+            weight,
+            bias: vec![0.0; cin],
+            norm: None,
+            activation: Activation::None,
+            residual_from: None,
+        };
+        Ok(GpuConvBackward {
+            name: layer.name.clone(),
+            stride: layer.stride as u32,
+            kernel: k as u32,
+            in_channels: cin as u32,
+            out_channels: cout as u32,
+            pad_mode: layer.pad_mode,
+            pad: layer.pad,
+            upsample_before: layer.upsample_before,
+            transposed: GpuConv::upload(gpu, &transposed)?,
+        })
+    }
+}
+
+/// Records dx = d(loss)/d(input) of the conv layer `conv` (its linear part: upsample, pad,
+/// conv; the activation's and norm's backward come before) from `dy` [OH, OW, Cout], for an
+/// input of `in_height` x `in_width` (physical, before any upsample). Returns dx [in_height,
+/// in_width, Cin]. `variant` picks the forward conv kernel the transposed conv runs on.
+pub fn conv_layer_backward_input(
+    gpu: &Gpu,
+    encoder: &mut wgpu::CommandEncoder,
+    conv: &GpuConvBackward,
+    dy: &GpuMap,
+    in_height: u32,
+    in_width: u32,
+    variant: ConvVariant,
+) -> Result<GpuMap, GpuError> {
+    let up = conv.upsample_before as u32;
+    let (lh, lw) = (in_height << up, in_width << up);
+    let p = conv.pad;
+    let (ph, pw) = (lh + (p.top + p.bottom) as u32, lw + (p.left + p.right) as u32);
+    let (k, s) = (conv.kernel, conv.stride);
+    let expect = |n: u32| n.checked_sub(k).map(|d| d / s + 1);
+    if dy.channels != conv.out_channels
+        || expect(ph) != Some(dy.height)
+        || expect(pw) != Some(dy.width)
+        || in_height == 0
+        || in_width == 0
+    {
+        return Err(GpuError::Limit(format!(
+            "conv '{}' backward: dy is {}x{}x{}, not the output of a {in_height}x{in_width} input",
+            conv.name, dy.height, dy.width, dy.channels
+        )));
+    }
+    let mut params = ConvBackwardParams {
+        in_height,
+        in_width,
+        upsample: up,
+        reflect: (conv.pad_mode == PadMode::Reflect) as u32,
+        pad_top: p.top as u32,
+        pad_left: p.left as u32,
+        stride: s,
+        src_height: dy.height,
+        src_width: dy.width,
+        ..Default::default()
+    };
+    let count = |n: u64| {
+        u32::try_from(n).map_err(|_| GpuError::Limit(format!("conv '{}' backward: {n} values", conv.name)))
+    };
+    let spread = if s == 1 {
+        dy.clone()
+    } else {
+        let (dh, dw) = ((dy.height - 1) * s + 1, (dy.width - 1) * s + 1);
+        let d = GpuMap::zeroed(gpu, &format!("{}.dilated", conv.name), dh, dw, dy.channels)?;
+        params.channels = dy.channels;
+        let u = gpu.uniform("conv backward params", &params);
+        gpu.dispatch(
+            encoder,
+            &CONV2D_BACKWARD_KERNEL,
+            "conv2d_backward_dilate",
+            &[&u, &dy.buffer, &d.buffer],
+            count(d.len())?,
+        );
+        d
+    };
+    let dpad = conv2d_forward(gpu, encoder, &conv.transposed, &spread, Activation::None, variant)?;
+    debug_assert!(dpad.height <= ph && dpad.width <= pw);
+    let dx = GpuMap::zeroed(
+        gpu,
+        &format!("{}.dx", conv.name),
+        in_height,
+        in_width,
+        conv.in_channels,
+    )?;
+    params.channels = conv.in_channels;
+    params.grad_height = dpad.height;
+    params.grad_width = dpad.width;
+    let u = gpu.uniform("conv backward params", &params);
+    gpu.dispatch(
+        encoder,
+        &CONV2D_BACKWARD_KERNEL,
+        "conv2d_backward_fold",
+        &[&u, &dpad.buffer, &dx.buffer],
+        count(dx.len())?,
+    );
+    Ok(dx)
+}
