@@ -480,3 +480,30 @@ fn fitting_style_code_and_projections_by_adam_lowers_the_loss() {
     assert!(last < first / 10.0, "loss {first} -> {last}");
     gpu.take_errors().expect("wgpu errors");
 }
+
+#[test]
+fn transform_backward_refuses_a_gradient_of_the_wrong_shape() {
+    let Some(w) = style_common::weights() else { return };
+    let gpu = common::gpu();
+    let net = GpuStyleNet::upload(&gpu, &w).unwrap_or_else(|e| panic!("{e}"));
+    let trainer = GpuTransformTrainer::upload(&gpu, &w.transformer).unwrap_or_else(|e| panic!("{e}"));
+    let mut rng = Rng(25);
+    let x = GpuMap::upload(&gpu, "content", &test_image(&mut rng, 16)).unwrap_or_else(|e| panic!("{e}"));
+    let c = gpu
+        .storage("code", &vec(&mut rng, w.transformer.style_dim, 1.0))
+        .unwrap_or_else(|e| panic!("{e}"));
+    let mut enc = gpu.encoder();
+    let (_, tape) = trainer
+        .transform_train(&gpu, &mut enc, &net, &x, &c)
+        .unwrap_or_else(|e| panic!("{e}"));
+    let wrong = GpuMap::upload(&gpu, "d_output", &map(&mut rng, 16, 12, 3)).unwrap_or_else(|e| panic!("{e}"));
+    let e = trainer
+        .transform_backward(&gpu, &mut enc, &net, &tape, &wrong)
+        .err();
+    assert!(e.is_some_and(|e| e.to_string().contains("output gradient 16x12x3")));
+    // Sizes the forward refuses are refused in training too.
+    let odd = GpuMap::upload(&gpu, "content", &map(&mut rng, 18, 16, 3)).unwrap_or_else(|e| panic!("{e}"));
+    assert!(trainer.transform_train(&gpu, &mut enc, &net, &odd, &c).is_err());
+    drop(enc);
+    gpu.take_errors().expect("wgpu errors");
+}

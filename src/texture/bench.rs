@@ -8,6 +8,7 @@ use crate::gpu::{Gpu, GpuError};
 use crate::texture::conv2d::{conv2d_forward, ConvVariant};
 use crate::texture::gpu_map::GpuMap;
 use crate::texture::network::{GpuLayer, GpuNetwork, GpuStyleNet};
+use crate::texture::train::GpuTransformTrainer;
 use crate::texture::weights::{Activation, StyleWeights};
 use crate::texture::FeatureMap;
 
@@ -112,8 +113,10 @@ fn bench_layers(
 
 /// Predictor at 256^2, transformer at 384^2 (and with `full`, 1024^2, every available conv
 /// variant and then every real conv layer alone; the portable variant at 1024^2 takes minutes
-/// on lavapipe). Warm-up apart, median of runs. Weights from `StyleWeights::default_dir()`;
-/// missing weights are a `GpuError::Failed` naming the command.
+/// on lavapipe); the transformer's training forward + backward (`train`) at 256^2 and 384^2
+/// (and 1024^2 with `full`) beside its forward alone, and the memory its tape keeps at 512^2.
+/// Warm-up apart, median of runs. Weights from `StyleWeights::default_dir()`; missing weights
+/// are a `GpuError::Failed` naming the command.
 #[cfg(not(target_arch = "wasm32"))]
 pub fn bench_style(gpu: &Gpu, full: bool) -> Result<Vec<(String, f64)>, GpuError> {
     let weights =
@@ -165,9 +168,73 @@ pub fn bench_style(gpu: &Gpu, full: bool) -> Result<Vec<(String, f64)>, GpuError
             ));
         }
     }
+    bench_training(gpu, &weights, &mut net, &variants, full, &mut out)?;
     if full {
         bench_layers(gpu, &net.predictor, 256, 256, &variants, &mut out)?;
         bench_layers(gpu, &net.transformer, 384, 384, &variants, &mut out)?;
     }
     Ok(out)
+}
+
+/// Forward alone, and training forward + `transform_backward` (the fine-tuning step's GPU
+/// work), per variant and size; the tape's memory at 512^2.
+#[cfg(not(target_arch = "wasm32"))]
+fn bench_training(
+    gpu: &Gpu,
+    weights: &StyleWeights,
+    net: &mut GpuStyleNet,
+    variants: &[ConvVariant],
+    full: bool,
+    out: &mut Vec<(String, f64)>,
+) -> Result<(), GpuError> {
+    let trainer = GpuTransformTrainer::upload(gpu, &weights.transformer)?;
+    let code = gpu.storage("code", &vec![0.1f32; weights.transformer.style_dim])?;
+    let sizes: &[(usize, usize)] = if full {
+        &[(256, RUNS), (384, RUNS), (1024, 3)]
+    } else {
+        &[(256, RUNS), (384, RUNS)]
+    };
+    for &v in variants {
+        net.variant = v;
+        for &(size, runs) in sizes {
+            let content = GpuMap::upload(gpu, "content", &test_image(size, size))?;
+            let d_output = GpuMap::upload(gpu, "d_output", &test_image(size, size))?;
+            let (_, forward) = time_median(gpu, runs, &mut |enc| {
+                net.transform(gpu, enc, &content, &code).map(|_| ())
+            })?;
+            let (first, both) = time_median(gpu, runs, &mut |enc| {
+                let (_, tape) = trainer.transform_train(gpu, enc, net, &content, &code)?;
+                trainer
+                    .transform_backward(gpu, enc, net, &tape, &d_output)
+                    .map(|_| ())
+            })?;
+            let name = v.name();
+            out.push((
+                format!("transformer {size}^2 forward, beside training ({name}) ms"),
+                forward,
+            ));
+            out.push((
+                format!("transformer {size}^2 training forward+backward ({name}) ms"),
+                both,
+            ));
+            out.push((
+                format!("transformer {size}^2 training first run incl. compile ({name}) ms"),
+                first,
+            ));
+        }
+    }
+    let content = GpuMap::upload(gpu, "content", &test_image(512, 512))?;
+    let mut enc = gpu.encoder();
+    let (_, tape) = trainer.transform_train(gpu, &mut enc, net, &content, &code)?;
+    drop(enc);
+    let mib = |b: u64| b as f64 / 1048576.0;
+    out.push((
+        "transformer 512^2 training tape, all kept activations MiB".into(),
+        mib(tape.kept_bytes()),
+    ));
+    out.push((
+        "transformer 512^2 training tape, largest kept buffer MiB".into(),
+        mib(tape.largest_kept_bytes()),
+    ));
+    Ok(())
 }

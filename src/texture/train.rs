@@ -6,7 +6,7 @@
 //! style_transform_backward}`; tests/style_backward_gpu.rs compares the two.
 //!
 //! Kept per norm layer: its conv's output before the in-place norm (the forward's own kernels
-//! run unchanged; the copy is one buffer copy). At 512^2 that is 36 MiB in all, the largest
+//! run unchanged; the copy is one buffer copy). At 512^2 that is 35 MiB in all, the largest
 //! 8 MiB (expand2); see `GpuTransformTape::kept_bytes`. The backward visits layers from the
 //! first norm layer on: earlier layers hold nothing trainable.
 
