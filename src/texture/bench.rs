@@ -197,6 +197,10 @@ fn bench_training(
     for &v in variants {
         net.variant = v;
         for &(size, runs) in sizes {
+            // 1024^2 with the chosen variant only: the portable one takes minutes there.
+            if size > 384 && v != ConvVariant::best(gpu) {
+                continue;
+            }
             let content = GpuMap::upload(gpu, "content", &test_image(size, size))?;
             let d_output = GpuMap::upload(gpu, "d_output", &test_image(size, size))?;
             let (_, forward) = time_median(gpu, runs, &mut |enc| {

@@ -7,11 +7,17 @@
 //!
 //! Kept per norm layer: its conv's output before the in-place norm (the forward's own kernels
 //! run unchanged; the copy is one buffer copy). At 512^2 that is 35 MiB in all, the largest
-//! 8 MiB (expand2); see `GpuTransformTape::kept_bytes`. The backward visits layers from the
-//! first norm layer on: earlier layers hold nothing trainable.
+//! 8 MiB (expand2); at 1024^2, 140 MiB and 32 MiB (`GpuTransformTape::kept_bytes`), so every
+//! binding stays under WebGPU's 128 MiB. The largest transient buffer is expand2's padded input
+//! gradient, (H + 2)(W + 2) x 16 f32: under 128 MiB up to 1444^2; 2048^2 would need the
+//! backward tiled by rows (not done). The backward visits layers from the first norm layer
+//! on: earlier layers hold nothing trainable. Measured on lavapipe (2 shared cores, load
+//! average 5-7): at 384^2 forward 2.0 s, training forward + backward 4.0 s.
 
 use crate::gpu::{Gpu, GpuError};
-use crate::reference::style_backward::{ProjectionGrads, StyleGrads};
+use crate::reference::style_backward::ProjectionGrads;
+#[cfg(not(target_arch = "wasm32"))]
+use crate::reference::style_backward::StyleGrads;
 use crate::texture::conv2d::conv2d_forward;
 use crate::texture::conv2d_backward::{conv_layer_backward_input, GpuConvBackward};
 use crate::texture::gpu_map::GpuMap;
