@@ -90,6 +90,45 @@ pub fn conv2d_backward_input(
     dx
 }
 
+/// Input gradient of `depthwise_conv2d_forward` (zero padding `pad`, any stride): dx
+/// [in_height, in_width, C] from dy [OH, OW, C]; weight [k, k, C]. Each channel is its own
+/// conv, so this is `conv2d_backward_input` without the sum over output channels. Scatter
+/// form, as that one.
+pub fn depthwise_conv2d_backward_input(
+    dy: &FeatureMap,
+    weight: &[f32],
+    kernel: usize,
+    stride: usize,
+    pad: Pad,
+    in_height: usize,
+    in_width: usize,
+) -> FeatureMap {
+    let c = dy.channels;
+    debug_assert_eq!(weight.len(), kernel * kernel * c);
+    let mut dx = FeatureMap::zeros(in_height, in_width, c);
+    for oy in 0..dy.height {
+        for ox in 0..dy.width {
+            let g = dy.pixel(oy, ox);
+            for ky in 0..kernel {
+                let Some(iy) = (oy * stride + ky).checked_sub(pad.top).filter(|&i| i < in_height) else {
+                    continue;
+                };
+                for kx in 0..kernel {
+                    let Some(ix) = (ox * stride + kx).checked_sub(pad.left).filter(|&i| i < in_width) else {
+                        continue;
+                    };
+                    let w = &weight[(ky * kernel + kx) * c..][..c];
+                    let d = &mut dx.data[(iy * in_width + ix) * c..][..c];
+                    for ((dv, gv), wv) in d.iter_mut().zip(g).zip(w) {
+                        *dv += gv * wv;
+                    }
+                }
+            }
+        }
+    }
+    dx
+}
+
 /// Adjoint of `upsample_nearest2x_forward`: each pixel gets the sum of its 2x2 block.
 pub fn upsample_nearest2x_backward(dy: &FeatureMap) -> FeatureMap {
     let (h, w, c) = (dy.height / 2, dy.width / 2, dy.channels);
@@ -299,7 +338,8 @@ pub fn instance_norm_backward(
     dz
 }
 
-/// Input gradient of a conv layer's linear part ([upsample] -> pad -> conv), weights frozen:
+/// Input gradient of a conv layer's linear part ([upsample] -> pad -> conv, dense or
+/// depthwise), weights frozen:
 /// dx [in_height, in_width, Cin] (physical, before the upsample) from dy [OH, OW, Cout].
 pub fn conv_layer_backward_input(
     layer: &Conv2d,
@@ -311,11 +351,18 @@ pub fn conv_layer_backward_input(
     let (lh, lw) = (in_height * up, in_width * up);
     let p = layer.pad;
     let (k, s, cin) = (layer.kernel, layer.stride, layer.in_channels);
+    let input_grad = |pad: Pad, h: usize, w: usize| {
+        if layer.depthwise {
+            depthwise_conv2d_backward_input(dy, &layer.weight, k, s, pad, h, w)
+        } else {
+            conv2d_backward_input(dy, &layer.weight, k, s, pad, h, w, cin)
+        }
+    };
     let dx = match layer.pad_mode {
-        PadMode::Zero => conv2d_backward_input(dy, &layer.weight, k, s, p, lh, lw, cin),
+        PadMode::Zero => input_grad(p, lh, lw),
         PadMode::Reflect => {
             let (ph, pw) = (lh + p.top + p.bottom, lw + p.left + p.right);
-            let dpad = conv2d_backward_input(dy, &layer.weight, k, s, ZERO_PAD, ph, pw, cin);
+            let dpad = input_grad(ZERO_PAD, ph, pw);
             pad_reflect_backward(&dpad, p, lh, lw)
         }
     };

@@ -10,7 +10,9 @@
 //! transposed conv as a dilated one: 4x the multiply-adds of a polyphase split, but only the
 //! contracting layers have stride 2, and the transformer's backward never reaches them).
 //! `conv2d_backward_fold` then sums the padded gradient back onto the physical input (mirror
-//! images and 2x2 upsample blocks included): no atomics, deterministic.
+//! images and 2x2 upsample blocks included): no atomics, deterministic. Depthwise layers (the
+//! style predictor's, for the perceptual loss) take the same path: their transposed conv is a
+//! depthwise conv with each channel's filter flipped, on the depthwise forward kernel.
 
 use crate::gpu::{Gpu, GpuError, Kernel};
 use crate::texture::conv2d::{conv2d_forward, ConvVariant, GpuConv};
@@ -59,25 +61,37 @@ pub struct GpuConvBackward {
     pub pad_mode: PadMode,
     pub pad: Pad,
     pub upsample_before: bool,
-    /// `out_channels -> in_channels`, k x k, stride 1, zero padding k - 1, no bias.
+    /// `out_channels -> in_channels`, k x k, stride 1, zero padding k - 1, no bias (depthwise
+    /// when the layer is).
     transposed: GpuConv,
 }
 
 impl GpuConvBackward {
-    /// Uploads the flipped, transposed weights of `layer` (dense convs only).
+    /// Uploads the flipped, transposed weights of `layer`. A depthwise layer's transposed conv
+    /// is itself depthwise (each channel's filter flipped), and runs on the depthwise kernel.
     pub fn upload(gpu: &Gpu, layer: &Conv2d) -> Result<GpuConvBackward, GpuError> {
         let (k, cin, cout) = (layer.kernel, layer.in_channels, layer.out_channels);
-        if layer.depthwise || layer.weight.len() != k * k * cin * cout {
+        let expected = if layer.depthwise {
+            k * k * cout
+        } else {
+            k * k * cin * cout
+        };
+        if layer.weight.len() != expected || (layer.depthwise && cin != cout) {
             return Err(GpuError::Limit(format!(
-                "conv '{}': backward takes dense convs with k*k*in*out weights",
+                "conv '{}': backward takes dense convs with k*k*in*out weights or depthwise \
+                 ones with k*k*channels",
                 layer.name
             )));
         }
-        let mut weight = vec![0f32; k * k * cin * cout];
+        let mut weight = vec![0f32; expected];
         for ky in 0..k {
             for kx in 0..k {
-                let src = (ky * k + kx) * cin * cout;
-                let dst = ((k - 1 - ky) * k + (k - 1 - kx)) * cout * cin;
+                let (src, dst) = ((ky * k + kx), ((k - 1 - ky) * k + (k - 1 - kx)));
+                if layer.depthwise {
+                    weight[dst * cout..][..cout].copy_from_slice(&layer.weight[src * cout..][..cout]);
+                    continue;
+                }
+                let (src, dst) = (src * cin * cout, dst * cout * cin);
                 for ci in 0..cin {
                     for co in 0..cout {
                         weight[dst + co * cin + ci] = layer.weight[src + ci * cout + co];
@@ -87,7 +101,7 @@ impl GpuConvBackward {
         }
         let transposed = Conv2d {
             name: format!("{}.backward", layer.name),
-            depthwise: false,
+            depthwise: layer.depthwise,
             kernel: k,
             stride: 1,
             in_channels: cout,

@@ -6,6 +6,7 @@
 //! `reference::style`; the WGSL kernels build on the same layer structs. May not read files in
 //! the wasm build: weights arrive as bytes (the page fetches them).
 
+pub mod activation_backward;
 pub mod atlas;
 #[cfg(not(target_arch = "wasm32"))]
 pub mod bench;
