@@ -6,6 +6,7 @@ pub mod demo;
 pub mod geometry;
 pub mod gpu;
 pub mod io;
+pub mod loss;
 pub mod mesh;
 pub mod optim;
 pub mod pipeline;

@@ -718,11 +718,19 @@ fn bench(preset: &str, assets: Option<&Path>, report: &mut Value) -> Result<(), 
             Vec::new()
         }
     };
+    let perceptual = match stylenet::loss::bench::bench_loss(&gpu) {
+        Ok(f) => f,
+        Err(e) => {
+            eprintln!("warning: perceptual loss figures skipped: {e}");
+            Vec::new()
+        }
+    };
     for (name, value) in stylenet::geometry::sample::bench_sample_surface(&gpu)?
         .into_iter()
         .chain(geometry)
         .chain(raster)
         .chain(style)
+        .chain(perceptual)
     {
         eprintln!("{name}: {value:.2}");
         figures.insert(name, json!(value));

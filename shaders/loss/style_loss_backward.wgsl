@@ -1,0 +1,44 @@
+// Backward of the style loss of one tap with respect to its features (CPU reference:
+// reference::loss::style_loss_backward): with D = G - G_target (symmetric),
+//   dF_pk += dloss * 4 w_p sum_j D_kj F_pj
+// one invocation per value, accumulating into dF (the content loss's backward wrote first).
+//
+// Bind group layout (group 0, bound in order by Gpu::dispatch):
+//   style_loss_backward  0 params, 1 features, 2 weights, 3 gram, 4 target gram, 5 d features (in/out)
+
+struct StyleParams {
+    pixels: u32,
+    channels: u32,
+    slot: u32,
+    _pad0: u32,
+    dloss: f32,
+    _pad1: u32,
+    _pad2: u32,
+    _pad3: u32,
+}
+
+@group(0) @binding(0) var<uniform> params: StyleParams;
+@group(0) @binding(1) var<storage, read> features: array<f32>;     // [h, w, C]
+@group(0) @binding(2) var<storage, read> weights: array<f32>;      // [h, w]
+@group(0) @binding(3) var<storage, read> gram: array<f32>;         // [C, C]
+@group(0) @binding(4) var<storage, read> target_gram: array<f32>;  // [C, C]
+@group(0) @binding(5) var<storage, read_write> dfeatures: array<f32>; // [h, w, C]
+
+@compute @workgroup_size(64)
+fn style_loss_backward(
+    @builtin(global_invocation_id) gid: vec3<u32>,
+    @builtin(num_workgroups) nwg: vec3<u32>,
+) {
+    let i = gid.x + gid.y * nwg.x * 64u;
+    let c_n = params.channels;
+    if (i >= params.pixels * c_n) {
+        return;
+    }
+    let p = i / c_n;
+    let k = i % c_n;
+    var s = 0.0;
+    for (var j = 0u; j < c_n; j++) {
+        s += (gram[k * c_n + j] - target_gram[k * c_n + j]) * features[p * c_n + j];
+    }
+    dfeatures[i] += params.dloss * 4.0 * weights[p] * s;
+}
