@@ -66,11 +66,15 @@ pub fn bench_loss(gpu: &Gpu) -> Result<Vec<(String, f64)>, GpuError> {
     let both = median(&mut || {
         let r = loss.loss_and_grad_blocking(gpu, &images, &masks)?;
         // The readback waited for the losses; the gradients come after them in the queue.
-        gpu.read_blocking::<f32>(&r.d_rendered[VIEWS - 1].buffer).map(|_| ())
+        gpu.read_blocking::<f32>(&r.d_rendered[VIEWS - 1].buffer)
+            .map(|_| ())
     })?;
     let tag = format!("perceptual loss {VIEWS}x{SIZE}^2");
     Ok(vec![
-        (format!("{tag} targets + first forward+backward (warm-up) ms"), warm),
+        (
+            format!("{tag} targets + first forward+backward (warm-up) ms"),
+            warm,
+        ),
         (format!("{tag} forward ms"), forward),
         (format!("{tag} forward+backward ms"), both),
     ])

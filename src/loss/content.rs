@@ -87,7 +87,13 @@ pub fn content_loss_backward(
         encoder,
         &CONTENT_LOSS_KERNEL,
         "content_loss_backward",
-        &[&p, &features.buffer, &target.buffer, &weights.buffer, &dfeatures.buffer],
+        &[
+            &p,
+            &features.buffer,
+            &target.buffer,
+            &weights.buffer,
+            &dfeatures.buffer,
+        ],
         values,
     );
     Ok(())

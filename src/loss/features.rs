@@ -31,7 +31,11 @@ pub struct GpuFeatureExtractor {
 impl GpuFeatureExtractor {
     /// Uploads the layers of `predictor` up to the last of `taps` (forward and backward
     /// weights, about 0.3 MB for block9).
-    pub fn upload(gpu: &Gpu, predictor: &StyleNetwork, taps: &[&str]) -> Result<GpuFeatureExtractor, GpuError> {
+    pub fn upload(
+        gpu: &Gpu,
+        predictor: &StyleNetwork,
+        taps: &[&str],
+    ) -> Result<GpuFeatureExtractor, GpuError> {
         let tap_layers = crate::reference::loss::tap_layers(predictor, taps)
             .map_err(|e| GpuError::Limit(e.to_string()))?;
         let last = tap_layers.iter().copied().max().unwrap_or(0);
@@ -207,7 +211,8 @@ pub fn perceptual_features_backward(
             activation_backward(gpu, encoder, &d, y, *activation)?;
         }
         let (h, w) = tape.in_sizes[i];
-        let dx = conv_layer_backward_input(gpu, encoder, &extractor.backward[i], &d, h, w, extractor.variant)?;
+        let dx =
+            conv_layer_backward_input(gpu, encoder, &extractor.backward[i], &d, h, w, extractor.variant)?;
         if let Some(s) = skip_grads.remove(&i) {
             residual_add_forward(gpu, encoder, &dx, &s)?;
         }

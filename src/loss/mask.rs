@@ -57,7 +57,8 @@ fn masked(
         )));
     }
     let out = GpuMap::zeroed(gpu, entry, x.height, x.width, x.channels)?;
-    let values = u32::try_from(x.len()).map_err(|_| GpuError::Limit(format!("{entry}: {} values", x.len())))?;
+    let values =
+        u32::try_from(x.len()).map_err(|_| GpuError::Limit(format!("{entry}: {} values", x.len())))?;
     let params = gpu.uniform(
         "composite params",
         &CompositeParams {

@@ -43,7 +43,12 @@ use crate::texture::weights::StyleWeights;
 use features::{perceptual_features_backward, perceptual_features_forward_train, GpuFeatureExtractor};
 
 /// The predictor layers tapped, at 1/2, 1/4, 1/8 and 1/16 resolution (see the module doc).
-pub const PERCEPTUAL_TAPS: [&str; 4] = ["block0.project", "block2.project", "block5.project", "block9.project"];
+pub const PERCEPTUAL_TAPS: [&str; 4] = [
+    "block0.project",
+    "block2.project",
+    "block5.project",
+    "block9.project",
+];
 /// The largest tap stride: image sides must be multiples of it.
 pub const SIDE_MULTIPLE: u32 = 16;
 /// beta and gamma of DESIGN 2.3.
@@ -148,7 +153,14 @@ impl PerceptualLoss {
             let (feats, _) = perceptual_features_forward_train(gpu, &mut enc, &self.extractor, &x)?;
             let mut grams = Vec::with_capacity(feats.len());
             for f in &feats {
-                let w = mask::mask_weights_forward(gpu, &mut enc, mask, None, mask.height / f.height, f.channels)?;
+                let w = mask::mask_weights_forward(
+                    gpu,
+                    &mut enc,
+                    mask,
+                    None,
+                    mask.height / f.height,
+                    f.channels,
+                )?;
                 grams.push(style::gram_forward(gpu, &mut enc, f, &w)?);
             }
             targets.style_grams.push(grams);
@@ -170,7 +182,12 @@ impl PerceptualLoss {
     }
 
     /// `loss_and_grad` without the backward (no tape kept past each view).
-    pub async fn loss(&self, gpu: &Gpu, rendered: &[GpuMap], masks: &[GpuMap]) -> Result<LossAndGrad, GpuError> {
+    pub async fn loss(
+        &self,
+        gpu: &Gpu,
+        rendered: &[GpuMap],
+        masks: &[GpuMap],
+    ) -> Result<LossAndGrad, GpuError> {
         self.evaluate(gpu, rendered, masks, false).await
     }
 
@@ -185,7 +202,12 @@ impl PerceptualLoss {
     }
 
     #[cfg(not(target_arch = "wasm32"))]
-    pub fn loss_blocking(&self, gpu: &Gpu, rendered: &[GpuMap], masks: &[GpuMap]) -> Result<LossAndGrad, GpuError> {
+    pub fn loss_blocking(
+        &self,
+        gpu: &Gpu,
+        rendered: &[GpuMap],
+        masks: &[GpuMap],
+    ) -> Result<LossAndGrad, GpuError> {
         pollster::block_on(self.loss(gpu, rendered, masks))
     }
 
@@ -230,7 +252,8 @@ impl PerceptualLoss {
                 let factor = mask.height / f.height;
                 let slot = ((i * taps + t) * 2) as u32;
                 let target = &targets.content[i][t];
-                let cw = mask::mask_weights_forward(gpu, &mut enc, mask, Some(target_mask), factor, f.channels)?;
+                let cw =
+                    mask::mask_weights_forward(gpu, &mut enc, mask, Some(target_mask), factor, f.channels)?;
                 let sw = mask::mask_weights_forward(gpu, &mut enc, mask, None, factor, f.channels)?;
                 let tg = &targets.style_grams[i][t];
                 content::content_loss_forward(gpu, &mut enc, f, target, &cw, &losses, slot)?;

@@ -76,7 +76,9 @@ pub fn style_loss_forward(
 ) -> Result<(), GpuError> {
     let bytes = channels as u64 * channels as u64 * 4;
     if gram.size() < bytes || target_gram.size() < bytes {
-        return Err(GpuError::Limit(format!("style loss: Grams smaller than {channels}^2")));
+        return Err(GpuError::Limit(format!(
+            "style loss: Grams smaller than {channels}^2"
+        )));
     }
     let u = gpu.uniform(
         "style params",
@@ -120,7 +122,14 @@ pub fn style_loss_backward(
         encoder,
         &STYLE_LOSS_BACKWARD_KERNEL,
         "style_loss_backward",
-        &[&u, &features.buffer, &weights.buffer, gram, target_gram, &dfeatures.buffer],
+        &[
+            &u,
+            &features.buffer,
+            &weights.buffer,
+            gram,
+            target_gram,
+            &dfeatures.buffer,
+        ],
         values,
     );
     Ok(())

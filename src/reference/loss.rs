@@ -25,7 +25,11 @@ pub fn tap_layers(net: &StyleNetwork, taps: &[&str]) -> Result<Vec<usize>, Forwa
         out.push(i);
     }
     let last = out.iter().copied().max().unwrap_or(0);
-    if out.is_empty() || net.layers[..=last].iter().any(|l| matches!(l, Layer::GlobalAveragePool)) {
+    if out.is_empty()
+        || net.layers[..=last]
+            .iter()
+            .any(|l| matches!(l, Layer::GlobalAveragePool))
+    {
         return Err(ForwardError(format!(
             "{}: taps {taps:?} must be conv layers before the pool",
             net.name
@@ -61,7 +65,8 @@ pub fn perceptual_features_forward_train(
     taps: &[&str],
 ) -> Result<(Vec<FeatureMap>, FeatureTape), ForwardError> {
     let tap_at = tap_layers(net, taps)?;
-    if image.channels != net.input_channels || image.data.len() != image.height * image.width * image.channels {
+    if image.channels != net.input_channels || image.data.len() != image.height * image.width * image.channels
+    {
         return Err(ForwardError(format!(
             "{}: image is {}x{}x{}, the network takes {} channels",
             net.name, image.height, image.width, image.channels, net.input_channels
@@ -97,7 +102,10 @@ pub fn perceptual_features_forward_train(
         }
         cur = y;
     }
-    let outputs = outputs.into_iter().map(|o| o.expect("every tap visited")).collect();
+    let outputs = outputs
+        .into_iter()
+        .map(|o| o.expect("every tap visited"))
+        .collect();
     Ok((
         outputs,
         FeatureTape {
@@ -110,7 +118,11 @@ pub fn perceptual_features_forward_train(
 /// Backward of the extractor: d(image) [H, W, 3] from `d_taps` (one per tap, each the tap's
 /// shape). Layer backwards in reverse order; each tap's gradient joins the running gradient at
 /// its layer's output, residual gradients go to the input of the layer they skipped from.
-pub fn perceptual_features_backward(net: &StyleNetwork, tape: &FeatureTape, d_taps: &[FeatureMap]) -> FeatureMap {
+pub fn perceptual_features_backward(
+    net: &StyleNetwork,
+    tape: &FeatureTape,
+    d_taps: &[FeatureMap],
+) -> FeatureMap {
     debug_assert_eq!(d_taps.len(), tape.tap_layers.len());
     let last = tape.layers.len() - 1;
     let mut skip_grads: std::collections::HashMap<usize, FeatureMap> = Default::default();
@@ -139,8 +151,8 @@ pub fn perceptual_features_backward(net: &StyleNetwork, tape: &FeatureTape, d_ta
                 }
             }
         }
-        let mut dx = conv_layer_backward(c, &tape.layers[i], None, &d, true, &mut [], None)
-            .expect("need_dx is set");
+        let mut dx =
+            conv_layer_backward(c, &tape.layers[i], None, &d, true, &mut [], None).expect("need_dx is set");
         if let Some(s) = skip_grads.remove(&i) {
             add_into(&mut dx, &s);
         }
@@ -221,7 +233,11 @@ pub fn content_loss_forward(features: &FeatureMap, target: &FeatureMap, weights:
         .zip(target.data.chunks_exact(c))
         .zip(&weights.data)
     {
-        let d2: f64 = f.iter().zip(t).map(|(a, b)| (*a as f64 - *b as f64).powi(2)).sum();
+        let d2: f64 = f
+            .iter()
+            .zip(t)
+            .map(|(a, b)| (*a as f64 - *b as f64).powi(2))
+            .sum();
         s += wp as f64 * d2;
     }
     s as f32
@@ -290,7 +306,11 @@ pub fn style_loss_backward(
 ) -> FeatureMap {
     let c = features.channels;
     let mut d = FeatureMap::zeros(features.height, features.width, c);
-    let diff: Vec<f64> = gram.iter().zip(target_gram).map(|(a, b)| *a as f64 - *b as f64).collect();
+    let diff: Vec<f64> = gram
+        .iter()
+        .zip(target_gram)
+        .map(|(a, b)| *a as f64 - *b as f64)
+        .collect();
     for ((dp, f), &m) in d
         .data
         .chunks_exact_mut(c)
@@ -353,7 +373,12 @@ pub fn perceptual_targets(
         let feats = view_features(net, taps, image, mask)?.0;
         let grams = feats
             .iter()
-            .map(|f| gram_forward(f, &mask_weights_forward(mask, None, mask.height / f.height, f.channels)))
+            .map(|f| {
+                gram_forward(
+                    f,
+                    &mask_weights_forward(mask, None, mask.height / f.height, f.channels),
+                )
+            })
             .collect();
         style_grams.push(grams);
     }
