@@ -21,7 +21,7 @@ struct ContentParams {
 
 @group(0) @binding(0) var<uniform> params: ContentParams;
 @group(0) @binding(1) var<storage, read> features: array<f32>;  // [h, w, C]
-@group(0) @binding(2) var<storage, read> target: array<f32>;    // [h, w, C]
+@group(0) @binding(2) var<storage, read> target_features: array<f32>;  // [h, w, C]
 @group(0) @binding(3) var<storage, read> weights: array<f32>;   // [h, w]
 @group(0) @binding(4) var<storage, read_write> dst: array<f32>; // forward: losses; backward: dF [h, w, C]
 
@@ -34,7 +34,7 @@ fn content_loss_forward(@builtin(local_invocation_index) lane: u32) {
     for (var p = lane; p < params.pixels; p += 64u) {
         var d2 = 0.0;
         for (var c = 0u; c < c_n; c++) {
-            let d = features[p * c_n + c] - target[p * c_n + c];
+            let d = features[p * c_n + c] - target_features[p * c_n + c];
             d2 += d * d;
         }
         s += weights[p] * d2;
@@ -62,5 +62,5 @@ fn content_loss_backward(
         return;
     }
     let w = weights[i / params.channels];
-    dst[i] += params.dloss * 2.0 * w * (features[i] - target[i]);
+    dst[i] += params.dloss * 2.0 * w * (features[i] - target_features[i]);
 }

@@ -1,0 +1,467 @@
+//! The perceptual losses on the GPU (`loss`, `texture::{conv2d_backward, activation_backward}`
+//! for the predictor's layers) against the CPU reference (`reference::loss`, itself
+//! finite-difference checked in tests/loss_reference.rs): each kernel on random inputs, the
+//! feature extractor forward and backward with every conv variant forced, the composed loss
+//! (bit-identical on a second run), and an Adam fit of an image to a style image's Grams.
+//!
+//! The extractor tests need weights/ from tools/weights.sh (a failure in CI, a loud skip
+//! elsewhere).
+
+mod common;
+mod style_common;
+
+use common::Rng;
+use stylenet::gpu::Gpu;
+use stylenet::loss::features::{
+    perceptual_features_backward, perceptual_features_forward_train, GpuFeatureExtractor,
+};
+use stylenet::loss::{self as gpu_loss, content, mask, style, PerceptualLoss, PERCEPTUAL_TAPS};
+use stylenet::optim::Adam;
+use stylenet::reference::loss as ls;
+use stylenet::reference::style as fwd;
+use stylenet::reference::style_backward as bwd;
+use stylenet::texture::activation_backward::{self, activation_backward};
+use stylenet::texture::conv2d::ConvVariant;
+use stylenet::texture::conv2d_backward::{conv_layer_backward_input, GpuConvBackward};
+use stylenet::texture::gpu_map::GpuMap;
+use stylenet::texture::weights::{Activation, Conv2d, Pad, PadMode};
+use stylenet::texture::FeatureMap;
+
+fn vec(rng: &mut Rng, n: usize, scale: f32) -> Vec<f32> {
+    (0..n).map(|_| rng.range(-scale, scale)).collect()
+}
+
+fn map(rng: &mut Rng, h: usize, w: usize, c: usize) -> FeatureMap {
+    FeatureMap::from_vec(h, w, c, vec(rng, h * w * c, 1.0)).expect("sizes match")
+}
+
+/// Worst |a - b| relative to the reference's largest magnitude.
+fn rel_diff(got: &[f32], want: &[f32]) -> f32 {
+    assert_eq!(got.len(), want.len());
+    let scale = want.iter().fold(1e-30f32, |m, v| m.max(v.abs()));
+    got.iter()
+        .zip(want)
+        .map(|(a, b)| (a - b).abs())
+        .fold(0.0, f32::max)
+        / scale
+}
+
+fn up(gpu: &Gpu, m: &FeatureMap) -> GpuMap {
+    GpuMap::upload(gpu, "test", m).unwrap()
+}
+
+fn down(gpu: &Gpu, m: &GpuMap) -> FeatureMap {
+    m.download_blocking(gpu).unwrap()
+}
+
+fn variants(gpu: &Gpu) -> Vec<ConvVariant> {
+    let v: Vec<ConvVariant> = ConvVariant::ALL
+        .into_iter()
+        .filter(|v| v.available(gpu))
+        .collect();
+    if v.len() < ConvVariant::ALL.len() {
+        eprintln!("NOTE: only {v:?} available on {}", gpu.describe());
+    }
+    v
+}
+
+#[test]
+fn loss_kernel_sizes_match_wgsl() {
+    let sizes = [
+        ("CompositeParams", std::mem::size_of::<mask::CompositeParams>()),
+        (
+            "MaskWeightsParams",
+            std::mem::size_of::<mask::MaskWeightsParams>(),
+        ),
+        ("ContentParams", std::mem::size_of::<content::ContentParams>()),
+        ("StyleParams", std::mem::size_of::<style::StyleParams>()),
+        (
+            "ActivationParams",
+            std::mem::size_of::<activation_backward::ActivationParams>(),
+        ),
+    ];
+    let mut found = std::collections::HashSet::new();
+    for kernel in mask::kernels()
+        .into_iter()
+        .chain(content::kernels())
+        .chain(style::kernels())
+        .chain(activation_backward::kernels())
+    {
+        let module = common::checked_module(kernel, false);
+        for (name, size) in sizes {
+            if let Some(wgsl) = common::wgsl_struct_size(&module, name) {
+                assert_eq!(wgsl, size, "{} {name}", kernel.name);
+                found.insert(name);
+            }
+        }
+    }
+    assert_eq!(found.len(), sizes.len());
+}
+
+const TF_SAME: Pad = Pad {
+    top: 0,
+    left: 0,
+    bottom: 1,
+    right: 1,
+};
+const ONE: Pad = Pad {
+    top: 1,
+    left: 1,
+    bottom: 1,
+    right: 1,
+};
+
+#[test]
+fn depthwise_conv_backward_input_matches_reference() {
+    let gpu = common::gpu();
+    let mut rng = Rng(11);
+    for &(h, w, c, stride, pad) in &[
+        (9, 7, 12, 1, ONE),
+        (10, 12, 20, 2, TF_SAME),
+        (7, 7, 8, 2, TF_SAME),
+    ] {
+        let layer = Conv2d {
+            name: format!("dw{h}x{w}s{stride}"),
+            depthwise: true,
+            kernel: 3,
+            stride,
+            in_channels: c,
+            out_channels: c,
+            pad_mode: PadMode::Zero,
+            pad,
+            upsample_before: false,
+            weight: vec(&mut rng, 9 * c, 0.5),
+            bias: vec(&mut rng, c, 0.3),
+            norm: None,
+            activation: Activation::Relu6,
+            residual_from: None,
+        };
+        let y = fwd::depthwise_conv2d_forward(
+            &map(&mut rng, h, w, c),
+            &layer.weight,
+            &layer.bias,
+            3,
+            stride,
+            pad,
+        );
+        let dy = map(&mut rng, y.height, y.width, c);
+        let want = bwd::conv_layer_backward_input(&layer, &dy, h, w);
+        let back = GpuConvBackward::upload(&gpu, &layer).unwrap();
+        for variant in variants(&gpu) {
+            let mut enc = gpu.encoder();
+            let dx =
+                conv_layer_backward_input(&gpu, &mut enc, &back, &up(&gpu, &dy), h as u32, w as u32, variant)
+                    .unwrap();
+            gpu.submit(enc);
+            let got = down(&gpu, &dx);
+            let e = rel_diff(&got.data, &want.data);
+            eprintln!("depthwise {h}x{w}x{c} s{stride} {variant:?}: rel diff {e:.2e}");
+            assert!(e < 1e-5, "rel diff {e:.2e}");
+        }
+    }
+}
+
+#[test]
+fn activation_backward_matches_reference() {
+    let gpu = common::gpu();
+    let mut rng = Rng(12);
+    for act in [Activation::Relu6, Activation::Relu, Activation::Sigmoid] {
+        let mut y = map(&mut rng, 5, 7, 9);
+        y.data.iter_mut().for_each(|v| *v *= 8.0);
+        fwd::activation_forward(&mut y, act);
+        let dy = map(&mut rng, 5, 7, 9);
+        let mut want = dy.clone();
+        bwd::activation_backward(&mut want, &y, act);
+        let g = up(&gpu, &dy);
+        let mut enc = gpu.encoder();
+        activation_backward(&gpu, &mut enc, &g, &up(&gpu, &y), act).unwrap();
+        gpu.submit(enc);
+        assert_eq!(down(&gpu, &g).data, want.data, "{act:?}");
+    }
+}
+
+fn fractional_mask(rng: &mut Rng, h: usize, w: usize) -> FeatureMap {
+    let data = (0..h * w)
+        .map(|_| match rng.below(3) {
+            0 => 0.0,
+            1 => rng.f32(),
+            _ => 1.0,
+        })
+        .collect();
+    FeatureMap::from_vec(h, w, 1, data).unwrap()
+}
+
+#[test]
+fn masked_losses_match_reference() {
+    let gpu = common::gpu();
+    let mut rng = Rng(13);
+    // A tap of 1/4 resolution: 40x24 masks, 10x6 features, 24 channels; then a 1/2 tap whose
+    // feature count crosses the 64-lane reduction many times.
+    for &(factor, h, w, c) in &[(4usize, 10usize, 6usize, 24usize), (2, 33, 20, 16)] {
+        let m = fractional_mask(&mut rng, h * factor, w * factor);
+        let tm = fractional_mask(&mut rng, h * factor, w * factor);
+        let f = map(&mut rng, h, w, c);
+        let t = map(&mut rng, h, w, c);
+        let cw = ls::mask_weights_forward(&m, Some(&tm), factor, c);
+        let sw = ls::mask_weights_forward(&m, None, factor, c);
+        let gram = ls::gram_forward(&f, &sw);
+        let tgram = ls::gram_forward(&t, &sw);
+        let (gm, gtm, gf, gt) = (up(&gpu, &m), up(&gpu, &tm), up(&gpu, &f), up(&gpu, &t));
+        let mut enc = gpu.encoder();
+        let gcw =
+            mask::mask_weights_forward(&gpu, &mut enc, &gm, Some(&gtm), factor as u32, c as u32).unwrap();
+        let gsw = mask::mask_weights_forward(&gpu, &mut enc, &gm, None, factor as u32, c as u32).unwrap();
+        let losses = gpu.storage_zeroed("losses", 8).unwrap();
+        content::content_loss_forward(&gpu, &mut enc, &gf, &gt, &gcw, &losses, 0).unwrap();
+        let ggram = style::gram_forward(&gpu, &mut enc, &gf, &gsw).unwrap();
+        let gtgram = gpu.storage("target gram", &tgram).unwrap();
+        style::style_loss_forward(&gpu, &mut enc, &ggram, &gtgram, c as u32, &losses, 1).unwrap();
+        let d = GpuMap::zeroed(&gpu, "d", h as u32, w as u32, c as u32).unwrap();
+        content::content_loss_backward(&gpu, &mut enc, &gf, &gt, &gcw, 0.3, &d).unwrap();
+        style::style_loss_backward(&gpu, &mut enc, &gf, &gsw, &ggram, &gtgram, 2.0, &d).unwrap();
+        gpu.submit(enc);
+        let tag = format!("1/{factor} {h}x{w}x{c}");
+        let e = rel_diff(&down(&gpu, &gcw).data, &cw.data);
+        assert!(e < 1e-5, "{tag} content weights: {e:.2e}");
+        let e = rel_diff(&down(&gpu, &gsw).data, &sw.data);
+        assert!(e < 1e-5, "{tag} style weights: {e:.2e}");
+        let e = rel_diff(&gpu.read_blocking::<f32>(&ggram).unwrap(), &gram);
+        assert!(e < 1e-5, "{tag} gram: {e:.2e}");
+        let l: Vec<f32> = gpu.read_blocking(&losses).unwrap();
+        let (wc, ws) = (
+            ls::content_loss_forward(&f, &t, &cw),
+            ls::style_loss_forward(&gram, &tgram),
+        );
+        eprintln!("{tag}: content {} vs {wc}, style {} vs {ws}", l[0], l[1]);
+        assert!((l[0] - wc).abs() < 1e-5 * wc && wc > 0.0, "{tag} content");
+        assert!((l[1] - ws).abs() < 1e-4 * ws && ws > 0.0, "{tag} style");
+        let mut want = ls::content_loss_backward(&f, &t, &cw, 0.3);
+        let s = ls::style_loss_backward(&f, &sw, &gram, &tgram, 2.0);
+        want.data.iter_mut().zip(&s.data).for_each(|(a, b)| *a += b);
+        let e = rel_diff(&down(&gpu, &d).data, &want.data);
+        eprintln!("{tag}: d features rel diff {e:.2e}");
+        assert!(e < 1e-4, "{tag} d features: {e:.2e}");
+    }
+}
+
+#[test]
+fn composite_matches_reference() {
+    let gpu = common::gpu();
+    let mut rng = Rng(14);
+    let (x, m) = (map(&mut rng, 6, 5, 3), fractional_mask(&mut rng, 6, 5));
+    let mut enc = gpu.encoder();
+    let gm = up(&gpu, &m);
+    let y = mask::composite_forward(&gpu, &mut enc, &up(&gpu, &x), &gm).unwrap();
+    let d = mask::composite_backward(&gpu, &mut enc, &up(&gpu, &x), &gm).unwrap();
+    gpu.submit(enc);
+    assert_eq!(down(&gpu, &y).data, ls::composite_forward(&x, &m).data);
+    assert_eq!(down(&gpu, &d).data, ls::composite_backward(&x, &m).data);
+}
+
+#[test]
+fn perceptual_features_match_reference() {
+    let Some(w) = style_common::weights() else { return };
+    let gpu = common::gpu();
+    let mut rng = Rng(15);
+    let mut ex = GpuFeatureExtractor::upload(&gpu, &w.predictor, &PERCEPTUAL_TAPS).unwrap();
+    for (h, wd) in [(64usize, 64usize), (48, 32)] {
+        let mut image = map(&mut rng, h, wd, 3);
+        image.data.iter_mut().for_each(|v| *v = 0.5 + 0.5 * *v);
+        let (feats, tape) =
+            ls::perceptual_features_forward_train(&w.predictor, &image, &PERCEPTUAL_TAPS).unwrap();
+        let d_taps: Vec<FeatureMap> = feats
+            .iter()
+            .map(|f| map(&mut rng, f.height, f.width, f.channels))
+            .collect();
+        let want = ls::perceptual_features_backward(&w.predictor, &tape, &d_taps);
+        let gd: Vec<GpuMap> = d_taps.iter().map(|d| up(&gpu, d)).collect();
+        for variant in variants(&gpu) {
+            ex.variant = variant;
+            let mut enc = gpu.encoder();
+            let (gf, gtape) =
+                perceptual_features_forward_train(&gpu, &mut enc, &ex, &up(&gpu, &image)).unwrap();
+            let dx = perceptual_features_backward(&gpu, &mut enc, &ex, &gtape, &gd).unwrap();
+            gpu.submit(enc);
+            for (t, (g, f)) in gf.iter().zip(&feats).enumerate() {
+                let e = rel_diff(&down(&gpu, g).data, &f.data);
+                eprintln!(
+                    "{h}x{wd} {variant:?} tap {}: rel diff {e:.2e}",
+                    PERCEPTUAL_TAPS[t]
+                );
+                assert!(e < 1e-4, "tap {t}: {e:.2e}");
+            }
+            let got = down(&gpu, &dx);
+            let e = rel_diff(&got.data, &want.data);
+            eprintln!("{h}x{wd} {variant:?} d image: rel diff {e:.2e}");
+            assert!(e < 1e-4, "d image: {e:.2e}");
+            // The tap gradients are inputs: left unchanged.
+            assert_eq!(down(&gpu, &gd[3]).data, d_taps[3].data);
+        }
+    }
+}
+
+/// A render-like view: a smooth image inside a disc with a soft edge, black outside.
+fn disc_view(rng: &mut Rng, n: usize, radius: f32, phase: f32) -> (FeatureMap, FeatureMap) {
+    let mut image = FeatureMap::zeros(n, n, 3);
+    let mut mask = FeatureMap::zeros(n, n, 1);
+    let cx = n as f32 / 2.0 + rng.range(-1.0, 1.0);
+    for y in 0..n {
+        for x in 0..n {
+            let d = ((x as f32 + 0.5 - cx).powi(2) + (y as f32 + 0.5 - n as f32 / 2.0).powi(2)).sqrt();
+            let m = (radius - d + 0.5).clamp(0.0, 1.0);
+            mask.data[y * n + x] = m;
+            for c in 0..3 {
+                let t = (x as f32 * 0.4 + y as f32 * 0.25 * (c + 1) as f32 + phase).sin();
+                image.data[(y * n + x) * 3 + c] = m * (0.5 + 0.4 * t + 0.05 * rng.range(-1.0, 1.0));
+            }
+        }
+    }
+    (image, mask)
+}
+
+#[test]
+fn perceptual_loss_and_grad_matches_reference() {
+    let Some(w) = style_common::weights() else { return };
+    let gpu = common::gpu();
+    let mut rng = Rng(16);
+    let n = 48;
+    let views: Vec<_> = (0..2).map(|k| disc_view(&mut rng, n, 18.0, k as f32)).collect();
+    let content: Vec<_> = (0..2)
+        .map(|k| disc_view(&mut rng, n, 16.0, 2.0 + k as f32))
+        .collect();
+    let styles: Vec<_> = (0..2)
+        .map(|k| disc_view(&mut rng, n, 20.0, 5.0 + k as f32))
+        .collect();
+    let cpu = |v: &[(FeatureMap, FeatureMap)]| -> (Vec<FeatureMap>, Vec<FeatureMap>) {
+        (
+            v.iter().map(|p| p.0.clone()).collect(),
+            v.iter().map(|p| p.1.clone()).collect(),
+        )
+    };
+    let ((ri, rm), (ci, cm), (si, sm)) = (cpu(&views), cpu(&content), cpu(&styles));
+    let targets = ls::perceptual_targets(&w.predictor, &PERCEPTUAL_TAPS, &ci, &cm, &si, &sm).unwrap();
+    let (wc, ws, wd) = ls::perceptual_loss_and_grad(
+        &w.predictor,
+        &PERCEPTUAL_TAPS,
+        &targets,
+        &ri,
+        &rm,
+        gpu_loss::CONTENT_WEIGHT,
+        gpu_loss::STYLE_WEIGHT,
+    )
+    .unwrap();
+    let g = |v: &[FeatureMap]| -> Vec<GpuMap> { v.iter().map(|m| up(&gpu, m)).collect() };
+    let mut loss = PerceptualLoss::new(&gpu, &w).unwrap();
+    loss.targets(&gpu, &g(&ci), &g(&cm), &g(&si), &g(&sm)).unwrap();
+    let (gri, grm) = (g(&ri), g(&rm));
+    let r = loss.loss_and_grad_blocking(&gpu, &gri, &grm).unwrap();
+    eprintln!("content {} vs {wc}, style {} vs {ws}", r.content, r.style);
+    assert!(wc > 0.0 && ws > 0.0);
+    assert!(
+        (r.content - wc).abs() < 1e-4 * wc,
+        "content {} vs {wc}",
+        r.content
+    );
+    assert!((r.style - ws).abs() < 1e-4 * ws, "style {} vs {ws}", r.style);
+    let again = loss.loss_and_grad_blocking(&gpu, &gri, &grm).unwrap();
+    assert_eq!(
+        (again.content, again.style),
+        (r.content, r.style),
+        "not deterministic"
+    );
+    for (v, (d, want)) in r.d_rendered.iter().zip(&wd).enumerate() {
+        let got = down(&gpu, d);
+        let e = rel_diff(&got.data, &want.data);
+        eprintln!("view {v}: d rendered rel diff {e:.2e}");
+        assert!(e < 1e-3, "view {v}: {e:.2e}");
+        assert_eq!(
+            got.data,
+            down(&gpu, &again.d_rendered[v]).data,
+            "not deterministic"
+        );
+        for (p, &m) in rm[v].data.iter().enumerate() {
+            if m == 0.0 {
+                assert_eq!(&got.data[p * 3..p * 3 + 3], &[0.0; 3], "background pixel {p}");
+            }
+        }
+    }
+    assert!(loss
+        .loss_blocking(&gpu, &gri, &grm)
+        .unwrap()
+        .d_rendered
+        .is_empty());
+}
+
+/// An image optimized by Adam on the GPU gradient toward a style image's Grams (content
+/// weight 0): the style loss falls by a large factor, and background pixels never move.
+#[test]
+fn adam_on_style_loss_matches_style_grams() {
+    let Some(w) = style_common::weights() else { return };
+    let gpu = common::gpu();
+    let mut rng = Rng(17);
+    let n = 64;
+    let (start, m) = disc_view(&mut rng, n, 26.0, 0.0);
+    // The style: stripes of saturated colours, a Gram far from the start's.
+    let (mut style_img, sm) = disc_view(&mut rng, n, 28.0, 1.0);
+    for y in 0..n {
+        for x in 0..n {
+            let stripe = ((x + 2 * y) / 5) % 3;
+            let px = &mut style_img.data[(y * n + x) * 3..][..3];
+            let m = sm.data[y * n + x];
+            px.iter_mut()
+                .enumerate()
+                .for_each(|(c, v)| *v = m * if c == stripe { 0.95 } else { 0.05 });
+        }
+    }
+    let mut loss = PerceptualLoss::new(&gpu, &w).unwrap();
+    loss.content_weight = 0.0;
+    loss.style_weight = 1.0;
+    let gm = up(&gpu, &m);
+    loss.targets(
+        &gpu,
+        &[up(&gpu, &start)],
+        &[gm.clone()],
+        &[up(&gpu, &style_img)],
+        &[up(&gpu, &sm)],
+    )
+    .unwrap();
+    let mut x = start.data.clone();
+    let mut adam = Adam::new(x.len(), 0.05);
+    let mut first = None;
+    let mut last = 0.0;
+    for step in 0..50 {
+        let image = FeatureMap::from_vec(n, n, 3, x.clone()).unwrap();
+        let r = loss
+            .loss_and_grad_blocking(&gpu, &[up(&gpu, &image)], &[gm.clone()])
+            .unwrap();
+        let d = down(&gpu, &r.d_rendered[0]);
+        for (p, &mv) in m.data.iter().enumerate() {
+            if mv == 0.0 {
+                assert_eq!(
+                    &d.data[p * 3..p * 3 + 3],
+                    &[0.0; 3],
+                    "step {step}: background pixel {p}"
+                );
+            }
+        }
+        if step % 10 == 0 {
+            eprintln!("step {step}: style loss {:.4e}", r.style);
+        }
+        first.get_or_insert(r.style);
+        last = r.style;
+        adam.step(&mut x, &d.data).unwrap();
+        x.iter_mut().for_each(|v| *v = v.clamp(0.0, 1.0));
+    }
+    let first = first.unwrap();
+    eprintln!("style loss {first:.4e} -> {last:.4e} ({:.1}x)", first / last);
+    assert!(last < first / 10.0, "style loss {first:.4e} -> {last:.4e}");
+    for (p, &mv) in m.data.iter().enumerate() {
+        if mv == 0.0 {
+            assert_eq!(
+                &x[p * 3..p * 3 + 3],
+                &start.data[p * 3..p * 3 + 3],
+                "background pixel {p} moved"
+            );
+        }
+    }
+}
