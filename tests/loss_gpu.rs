@@ -420,7 +420,7 @@ fn adam_on_style_loss_matches_style_grams() {
     loss.targets(
         &gpu,
         &[up(&gpu, &start)],
-        &[gm.clone()],
+        std::slice::from_ref(&gm),
         &[up(&gpu, &style_img)],
         &[up(&gpu, &sm)],
     )
@@ -432,7 +432,7 @@ fn adam_on_style_loss_matches_style_grams() {
     for step in 0..50 {
         let image = FeatureMap::from_vec(n, n, 3, x.clone()).unwrap();
         let r = loss
-            .loss_and_grad_blocking(&gpu, &[up(&gpu, &image)], &[gm.clone()])
+            .loss_and_grad_blocking(&gpu, &[up(&gpu, &image)], std::slice::from_ref(&gm))
             .unwrap();
         let d = down(&gpu, &r.d_rendered[0]);
         for (p, &mv) in m.data.iter().enumerate() {

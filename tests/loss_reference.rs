@@ -392,8 +392,8 @@ fn perceptual_loss_and_grad_matches_finite_differences() {
         &net,
         &PERCEPTUAL_TAPS,
         &targets,
-        &[r_img.clone()],
-        &[r_mask.clone()],
+        std::slice::from_ref(&r_img),
+        std::slice::from_ref(&r_mask),
         cw,
         sw,
     )
@@ -408,9 +408,16 @@ fn perceptual_loss_and_grad_matches_finite_differences() {
     }
     let loss = |v: &[f32]| {
         let im = FeatureMap::from_vec(n, n, 3, v.to_vec()).unwrap();
-        let (c, s, _) =
-            ls::perceptual_loss_and_grad(&net, &PERCEPTUAL_TAPS, &targets, &[im], &[r_mask.clone()], cw, sw)
-                .unwrap();
+        let (c, s, _) = ls::perceptual_loss_and_grad(
+            &net,
+            &PERCEPTUAL_TAPS,
+            &targets,
+            &[im],
+            std::slice::from_ref(&r_mask),
+            cw,
+            sw,
+        )
+        .unwrap();
         cw as f64 * c as f64 + sw as f64 * s as f64
     };
     let dirs = directions(&mut rng, d.data.len(), 4, 0);

@@ -111,8 +111,8 @@ pub fn mask_weights_forward(
     let shape = |m: &GpuMap| (m.height, m.width, m.channels);
     if mask.channels != 1
         || factor == 0
-        || mask.height % factor != 0
-        || mask.width % factor != 0
+        || !mask.height.is_multiple_of(factor)
+        || !mask.width.is_multiple_of(factor)
         || target_mask.is_some_and(|t| shape(t) != shape(mask))
     {
         return Err(GpuError::Limit(format!(

@@ -101,8 +101,8 @@ impl PerceptualLoss {
         let m = SIDE_MULTIPLE;
         if image.channels != 3
             || (mask.height, mask.width, mask.channels) != (image.height, image.width, 1)
-            || image.height % m != 0
-            || image.width % m != 0
+            || !image.height.is_multiple_of(m)
+            || !image.width.is_multiple_of(m)
             || image.height == 0
             || image.width == 0
         {
