@@ -22,7 +22,7 @@ use stylenet::reference::style as fwd;
 use stylenet::reference::style_backward as bwd;
 use stylenet::texture::activation_backward::{self, activation_backward};
 use stylenet::texture::conv2d::ConvVariant;
-use stylenet::texture::conv2d_backward::{conv_layer_backward_input, GpuConvBackward};
+use stylenet::texture::conv2d_backward::{self, conv_layer_backward_input, GpuConvBackward};
 use stylenet::texture::gpu_map::GpuMap;
 use stylenet::texture::weights::{Activation, Conv2d, Pad, PadMode};
 use stylenet::texture::FeatureMap;
@@ -79,6 +79,10 @@ fn loss_kernel_sizes_match_wgsl() {
             "ActivationParams",
             std::mem::size_of::<activation_backward::ActivationParams>(),
         ),
+        (
+            "DepthwiseBackwardParams",
+            std::mem::size_of::<conv2d_backward::DepthwiseBackwardParams>(),
+        ),
     ];
     let mut found = std::collections::HashSet::new();
     for kernel in mask::kernels()
@@ -86,6 +90,7 @@ fn loss_kernel_sizes_match_wgsl() {
         .chain(content::kernels())
         .chain(style::kernels())
         .chain(activation_backward::kernels())
+        .chain(conv2d_backward::kernels())
     {
         let module = common::checked_module(kernel, false);
         for (name, size) in sizes {
@@ -115,10 +120,13 @@ const ONE: Pad = Pad {
 fn depthwise_conv_backward_input_matches_reference() {
     let gpu = common::gpu();
     let mut rng = Rng(11);
-    for &(h, w, c, stride, pad) in &[
-        (9, 7, 12, 1, ONE),
-        (10, 12, 20, 2, TF_SAME),
-        (7, 7, 8, 2, TF_SAME),
+    // Zero padding runs the direct gather; reflect padding the transposed depthwise conv + fold.
+    for &(h, w, c, stride, pad, pad_mode) in &[
+        (9, 7, 12, 1, ONE, PadMode::Zero),
+        (10, 12, 20, 2, TF_SAME, PadMode::Zero),
+        (7, 7, 8, 2, TF_SAME, PadMode::Zero),
+        (8, 6, 5, 1, ONE, PadMode::Reflect),
+        (9, 8, 4, 2, ONE, PadMode::Reflect),
     ] {
         let layer = Conv2d {
             name: format!("dw{h}x{w}s{stride}"),
@@ -127,7 +135,7 @@ fn depthwise_conv_backward_input_matches_reference() {
             stride,
             in_channels: c,
             out_channels: c,
-            pad_mode: PadMode::Zero,
+            pad_mode,
             pad,
             upsample_before: false,
             weight: vec(&mut rng, 9 * c, 0.5),
@@ -136,14 +144,7 @@ fn depthwise_conv_backward_input_matches_reference() {
             activation: Activation::Relu6,
             residual_from: None,
         };
-        let y = fwd::depthwise_conv2d_forward(
-            &map(&mut rng, h, w, c),
-            &layer.weight,
-            &layer.bias,
-            3,
-            stride,
-            pad,
-        );
+        let y = fwd::conv_layer_forward(&layer, &map(&mut rng, h, w, c), None, None);
         let dy = map(&mut rng, y.height, y.width, c);
         let want = bwd::conv_layer_backward_input(&layer, &dy, h, w);
         let back = GpuConvBackward::upload(&gpu, &layer).unwrap();
@@ -155,7 +156,7 @@ fn depthwise_conv_backward_input_matches_reference() {
             gpu.submit(enc);
             let got = down(&gpu, &dx);
             let e = rel_diff(&got.data, &want.data);
-            eprintln!("depthwise {h}x{w}x{c} s{stride} {variant:?}: rel diff {e:.2e}");
+            eprintln!("depthwise {h}x{w}x{c} s{stride} {pad_mode:?} {variant:?}: rel diff {e:.2e}");
             assert!(e < 1e-5, "rel diff {e:.2e}");
         }
     }

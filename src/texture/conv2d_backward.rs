@@ -10,9 +10,15 @@
 //! transposed conv as a dilated one: 4x the multiply-adds of a polyphase split, but only the
 //! contracting layers have stride 2, and the transformer's backward never reaches them).
 //! `conv2d_backward_fold` then sums the padded gradient back onto the physical input (mirror
-//! images and 2x2 upsample blocks included): no atomics, deterministic. Depthwise layers (the
-//! style predictor's, for the perceptual loss) take the same path: their transposed conv is a
-//! depthwise conv with each channel's filter flipped, on the depthwise forward kernel.
+//! images and 2x2 upsample blocks included): no atomics, deterministic.
+//!
+//! Depthwise layers (the style predictor's, for the perceptual loss) with zero padding run a
+//! direct gather instead (`depthwise_conv2d_backward.wgsl`): with no channel sum to share, the
+//! transposed conv's dilation and fold only add work. Measured on lavapipe (2 shared cores,
+//! load average 7): the predictor's block1.depthwise (stride 2, 96 channels, 128^2 input) took
+//! 487 ms on the transposed path. Reflect-padded or upsampled depthwise layers (none in our
+//! networks) take the transposed path: a depthwise conv with each filter flipped, on the
+//! depthwise forward kernel, then the fold.
 
 use crate::gpu::{Gpu, GpuError, Kernel};
 use crate::texture::conv2d::{conv2d_forward, ConvVariant, GpuConv};
@@ -20,9 +26,28 @@ use crate::texture::gpu_map::GpuMap;
 use crate::texture::weights::{Activation, Conv2d, Pad, PadMode};
 
 pub static CONV2D_BACKWARD_KERNEL: Kernel = crate::kernel!("texture/conv2d_backward", 64);
+pub static DEPTHWISE_CONV2D_BACKWARD_KERNEL: Kernel = crate::kernel!("texture/depthwise_conv2d_backward", 64);
 
-pub fn kernels() -> [&'static Kernel; 1] {
-    [&CONV2D_BACKWARD_KERNEL]
+pub fn kernels() -> [&'static Kernel; 2] {
+    [&CONV2D_BACKWARD_KERNEL, &DEPTHWISE_CONV2D_BACKWARD_KERNEL]
+}
+
+/// Mirrors `DepthwiseBackwardParams` in depthwise_conv2d_backward.wgsl (a test checks).
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, bytemuck::Pod, bytemuck::Zeroable)]
+pub struct DepthwiseBackwardParams {
+    /// input: dx's rows and columns (the layer's input)
+    pub in_height: u32,
+    pub in_width: u32,
+    pub channels: u32,
+    /// input: dy's rows and columns
+    pub out_height: u32,
+    pub out_width: u32,
+    pub kernel: u32,
+    pub stride: u32,
+    pub pad_top: u32,
+    pub pad_left: u32,
+    pub _pad: [u32; 3],
 }
 
 /// Mirrors `ConvBackwardParams` in conv2d_backward.wgsl (a test checks the sizes agree).
@@ -64,6 +89,10 @@ pub struct GpuConvBackward {
     /// `out_channels -> in_channels`, k x k, stride 1, zero padding k - 1, no bias (depthwise
     /// when the layer is).
     transposed: GpuConv,
+    /// Depthwise layers with zero padding and no upsample: the layer's own weights [k, k, C],
+    /// for the direct gather (`depthwise_conv2d_backward.wgsl`) that replaces the transposed
+    /// conv there.
+    depthwise_gather: Option<wgpu::Buffer>,
 }
 
 impl GpuConvBackward {
@@ -130,6 +159,9 @@ impl GpuConvBackward {
             pad: layer.pad,
             upsample_before: layer.upsample_before,
             transposed: GpuConv::upload(gpu, &transposed)?,
+            depthwise_gather: (layer.depthwise && layer.pad_mode == PadMode::Zero && !layer.upsample_before)
+                .then(|| gpu.storage(&format!("{}.weight", layer.name), &layer.weight))
+                .transpose()?,
         })
     }
 }
@@ -179,6 +211,38 @@ pub fn conv_layer_backward_input(
     let count = |n: u64| {
         u32::try_from(n).map_err(|_| GpuError::Limit(format!("conv '{}' backward: {n} values", conv.name)))
     };
+    if let Some(weights) = &conv.depthwise_gather {
+        let dx = GpuMap::zeroed(
+            gpu,
+            &format!("{}.dx", conv.name),
+            in_height,
+            in_width,
+            conv.in_channels,
+        )?;
+        let u = gpu.uniform(
+            "depthwise backward params",
+            &DepthwiseBackwardParams {
+                in_height,
+                in_width,
+                channels: conv.in_channels,
+                out_height: dy.height,
+                out_width: dy.width,
+                kernel: k,
+                stride: s,
+                pad_top: p.top as u32,
+                pad_left: p.left as u32,
+                _pad: [0; 3],
+            },
+        );
+        gpu.dispatch(
+            encoder,
+            &DEPTHWISE_CONV2D_BACKWARD_KERNEL,
+            "depthwise_conv2d_backward_input",
+            &[&u, &dy.buffer, weights, &dx.buffer],
+            count(dx.len())?,
+        );
+        return Ok(dx);
+    }
     let spread = if s == 1 {
         dy.clone()
     } else {
