@@ -7,7 +7,8 @@
 //! perceptual_features_backward}`; tests/loss_gpu.rs compares the two.
 //!
 //! Kept per view for the backward: every ReLU6 layer's output (the mask of its derivative);
-//! the linear projections keep nothing. At 256^2 up to block9 that is about 14 MiB per view.
+//! the linear projections keep nothing. At 256^2 up to block9 that is 6.5M floats, 25 MiB per
+//! view (the largest, block1.expand, 6 MiB); `PerceptualLoss` records one view at a time.
 
 use crate::gpu::{Gpu, GpuError};
 use crate::texture::activation_backward::activation_backward;
