@@ -466,3 +466,40 @@ fn adam_on_style_loss_matches_style_grams() {
         }
     }
 }
+
+/// Nothing covered: the content loss and the whole gradient are exactly zero (the style loss
+/// is then the target Grams' own size); sides that are not multiples of 16 are refused.
+#[test]
+fn empty_coverage_gives_zero_gradient_and_bad_sizes_are_refused() {
+    let Some(w) = style_common::weights() else { return };
+    let gpu = common::gpu();
+    let mut rng = Rng(18);
+    let n = 32;
+    let (image, m) = disc_view(&mut rng, n, 12.0, 0.0);
+    let mut loss = PerceptualLoss::new(&gpu, &w).unwrap();
+    let (gi, gm) = (up(&gpu, &image), up(&gpu, &m));
+    loss.targets(
+        &gpu,
+        std::slice::from_ref(&gi),
+        std::slice::from_ref(&gm),
+        std::slice::from_ref(&gi),
+        std::slice::from_ref(&gm),
+    )
+    .unwrap();
+    let empty = up(&gpu, &FeatureMap::zeros(n, n, 1));
+    let r = loss
+        .loss_and_grad_blocking(&gpu, std::slice::from_ref(&gi), std::slice::from_ref(&empty))
+        .unwrap();
+    assert_eq!(r.content, 0.0);
+    assert!(r.style > 0.0, "the target's Grams are not zero");
+    assert!(down(&gpu, &r.d_rendered[0]).data.iter().all(|&v| v == 0.0));
+    // The same view as its own target: both losses exactly zero.
+    let r = loss
+        .loss_and_grad_blocking(&gpu, std::slice::from_ref(&gi), std::slice::from_ref(&gm))
+        .unwrap();
+    assert_eq!((r.content, r.style), (0.0, 0.0));
+    let odd = up(&gpu, &FeatureMap::zeros(24, 24, 3));
+    let odd_mask = up(&gpu, &FeatureMap::zeros(24, 24, 1));
+    assert!(loss.loss_and_grad_blocking(&gpu, &[odd], &[odd_mask]).is_err());
+    assert!(loss.loss_and_grad_blocking(&gpu, &[], &[]).is_err());
+}
