@@ -5,6 +5,7 @@ pub mod albedo;
 pub mod antialias;
 pub mod bench;
 pub mod camera;
+pub mod differentiable;
 pub mod fixed_point;
 pub mod interpolate;
 pub mod preview;
