@@ -3,6 +3,7 @@
 //! `geometry` and `texture` -> `render` -> `loss` -> `optim` -> back to `io` (GLB bytes).
 
 pub mod demo;
+pub mod finetune;
 pub mod geometry;
 pub mod gpu;
 pub mod io;

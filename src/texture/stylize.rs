@@ -133,6 +133,17 @@ pub async fn transform_image(
     })
 }
 
+#[cfg(not(target_arch = "wasm32"))]
+pub fn transform_image_blocking(
+    gpu: &Gpu,
+    net: &GpuStyleNet,
+    content: &Image,
+    input: &FeatureMap,
+    code: &[f32],
+) -> Result<Image, GpuError> {
+    pollster::block_on(transform_image(gpu, net, content, input, code))
+}
+
 /// `content` restyled after `style`, two plain images (no atlas masks): style resized to
 /// 256^2, content to its working size (see `working_size`), the transformer run, the result
 /// resized back to the content's size. The content's alpha is kept.

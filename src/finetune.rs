@@ -1,0 +1,245 @@
+//! Joint fine-tuning at test time (DESIGN 2.3), the texture path: the stylized source (its
+//! warped shape, its texture made by the style transformer) is rendered from V views with the
+//! differentiable renderer, a loss on those renders (a `ViewLoss`: the perceptual content and
+//! style terms, masked by coverage) is sent back through the renderer to the texture, through
+//! the transformer to its "transform module" (the style code and the conditional-norm
+//! projections), and those are optimized by Adam for a few steps (the paper: about 20).
+//!
+//! The transformer's conv weights stay frozen. The projections live on the GPU inside the
+//! `GpuStyleNet`; `finetune_texture` restores them when it returns, so a net can be reused
+//! (batch mode). The geometry path (gradients to the warp's parameters) is not built yet.
+
+use crate::gpu::{Gpu, GpuError};
+use crate::mesh::{Image, Mesh};
+use crate::optim::Adam;
+use crate::render::camera::CameraRig;
+use crate::render::differentiable::{DiffRenderer, Texture};
+use crate::texture::gpu_map::GpuMap;
+use crate::texture::network::{GpuLayer, GpuStyleNet};
+use crate::texture::train::GpuTransformTrainer;
+use crate::texture::FeatureMap;
+
+/// A loss on the rendered views, and its gradient with respect to them.
+pub trait ViewLoss {
+    /// `rgba` [V, H, W, 4] (antialiased albedo, premultiplied by coverage) and `coverage`
+    /// [V, H, W]. Returns the total, its named terms (for reports) and d(total)/d(rgba).
+    fn loss_and_grad(
+        &mut self,
+        gpu: &Gpu,
+        rgba: &[[f32; 4]],
+        coverage: &[f32],
+    ) -> Result<(f32, Vec<(&'static str, f32)>, Vec<[f32; 4]>), GpuError>;
+}
+
+/// The fine-tuning's settings.
+#[derive(Clone, Debug)]
+pub struct FinetuneOptions {
+    pub steps: u32,
+    pub rig: CameraRig,
+    /// Side of each rendered view.
+    pub view_size: u32,
+    pub lr_code: f32,
+    pub lr_projections: f32,
+}
+
+impl Default for FinetuneOptions {
+    fn default() -> Self {
+        FinetuneOptions {
+            // The paper: about 20 steps converge.
+            steps: 20,
+            rig: CameraRig::orbit(8, 1.6, 45.0),
+            view_size: 256,
+            lr_code: 0.05,
+            lr_projections: 1e-3,
+        }
+    }
+}
+
+/// Progress: after step `step` of `steps`, the loss of the renders that step saw.
+pub type OnStep<'a> = dyn FnMut(u32, u32, f32) -> bool + 'a;
+
+/// What the fine-tuning did.
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct FinetuneReport {
+    pub steps: u32,
+    pub views: usize,
+    pub view_size: u32,
+    /// The loss at each step, before its update (so `losses[0]` is the feed-forward result's).
+    pub losses: Vec<f32>,
+    /// The named terms at the first and the best step.
+    pub first_terms: Vec<(String, f32)>,
+    pub best_terms: Vec<(String, f32)>,
+    /// The step whose texture is returned (the lowest loss; 0 = the feed-forward texture).
+    pub best_step: u32,
+}
+
+/// The norms' projections, in layer order, read from the GPU.
+async fn read_projections(gpu: &Gpu, net: &GpuStyleNet) -> Result<Vec<Vec<f32>>, GpuError> {
+    let mut out = Vec::new();
+    for layer in &net.transformer.layers {
+        if let GpuLayer::Conv { norm: Some(n), .. } = layer {
+            out.push(gpu.read::<f32>(n.projection()).await?);
+        }
+    }
+    Ok(out)
+}
+
+fn write_projections(gpu: &Gpu, net: &GpuStyleNet, packed: &[Vec<f32>]) -> Result<(), GpuError> {
+    let norms = net.transformer.layers.iter().filter_map(|l| match l {
+        GpuLayer::Conv { norm: Some(n), .. } => Some(n),
+        _ => None,
+    });
+    for (n, p) in norms.zip(packed) {
+        n.write_projection(gpu, p)?;
+    }
+    Ok(())
+}
+
+/// [H, W, 3] in (0, 1) -> an RGBA texture (alpha 1).
+fn to_texture(map: &FeatureMap) -> Texture {
+    Texture {
+        width: map.width as u32,
+        height: map.height as u32,
+        rgba: map
+            .data
+            .chunks_exact(3)
+            .flat_map(|p| [p[0], p[1], p[2], 1.0])
+            .collect(),
+    }
+}
+
+/// Fine-tunes the texture of `mesh` (the stylized source: its positions already warped) at
+/// image `index`, whose transformer input is `content` (see `texture::stylize::content_input`)
+/// and whose starting style code is `code`. `loss` judges the renders. Returns the best texture
+/// at the working size, [H, W, 3], and the report. Other images of `mesh` are rendered as
+/// they are.
+#[allow(clippy::too_many_arguments)]
+pub async fn finetune_texture(
+    gpu: &Gpu,
+    net: &GpuStyleNet,
+    trainer: &GpuTransformTrainer,
+    mesh: &Mesh,
+    index: usize,
+    content: &FeatureMap,
+    code: &[f32],
+    loss: &mut dyn ViewLoss,
+    options: &FinetuneOptions,
+    on_step: &mut OnStep<'_>,
+) -> Result<(FeatureMap, FinetuneReport), GpuError> {
+    if index >= mesh.images.len() {
+        return Err(GpuError::Limit(format!(
+            "fine-tuning image {index} of {}",
+            mesh.images.len()
+        )));
+    }
+    let renderer = DiffRenderer::new(gpu, mesh, &options.rig, options.view_size, options.view_size)?;
+    let mut textures: Vec<Texture> = mesh.images.iter().map(Texture::from_image).collect();
+    let content_map = GpuMap::upload(gpu, "finetune content", content)?;
+    let original = read_projections(gpu, net).await?;
+    let mut projections = original.clone();
+    let mut code = code.to_vec();
+    let mut adam_code = Adam::new(code.len(), options.lr_code);
+    let mut adam_proj: Vec<Adam> = projections
+        .iter()
+        .map(|p| Adam::new(p.len(), options.lr_projections))
+        .collect();
+    let mut report = FinetuneReport {
+        steps: options.steps,
+        views: options.rig.views(),
+        view_size: options.view_size,
+        losses: Vec::new(),
+        first_terms: Vec::new(),
+        best_terms: Vec::new(),
+        best_step: 0,
+    };
+    let mut best: Option<(f32, FeatureMap)> = None;
+    let result = async {
+        // Step k renders the texture made with the parameters after k updates; the last
+        // iteration only evaluates (so `steps` updates are each judged).
+        for step in 0..=options.steps {
+            let code_gpu = gpu.storage("finetune code", &code)?;
+            let mut enc = gpu.encoder();
+            let (out, tape) = trainer.transform_train(gpu, &mut enc, net, &content_map, &code_gpu)?;
+            gpu.submit(enc);
+            let texture = out.download(gpu).await?;
+            textures[index] = to_texture(&texture);
+            let (rendered, render_tape) = renderer.forward(gpu, &mesh.positions, &textures).await?;
+            let (total, terms, d_rgba) = loss.loss_and_grad(gpu, &rendered.rgba, &rendered.coverage)?;
+            if !total.is_finite() {
+                return Err(GpuError::Failed(format!(
+                    "fine-tuning: the loss is {total} at step {step}"
+                )));
+            }
+            report.losses.push(total);
+            let named = || terms.iter().map(|(n, v)| (n.to_string(), *v)).collect::<Vec<_>>();
+            if step == 0 {
+                report.first_terms = named();
+            }
+            if best.as_ref().is_none_or(|(b, _)| total < *b) {
+                best = Some((total, texture));
+                report.best_step = step;
+                report.best_terms = named();
+            }
+            if !on_step(step, options.steps, total) {
+                return Err(GpuError::Cancelled);
+            }
+            if step == options.steps {
+                break;
+            }
+            // Back through the renderer to the texture, then through the transformer.
+            let grads = renderer.backward(gpu, &render_tape, &d_rgba).await?;
+            let dtex = &grads.dtextures[index];
+            let d_output: Vec<f32> = dtex.chunks_exact(4).flat_map(|p| [p[0], p[1], p[2]]).collect();
+            let d_map = GpuMap::upload(
+                gpu,
+                "finetune d texture",
+                &FeatureMap::from_vec(out.height as usize, out.width as usize, 3, d_output)
+                    .ok_or_else(|| GpuError::Failed("fine-tuning: texture gradient size".into()))?,
+            )?;
+            let mut enc = gpu.encoder();
+            let g = trainer.transform_backward(gpu, &mut enc, net, &tape, &d_map)?;
+            gpu.submit(enc);
+            let mut dcode: Vec<f32> = gpu.read(&g.dstyle_code).await?;
+            dcode.truncate(code.len());
+            adam_code
+                .step(&mut code, &dcode)
+                .map_err(|e| GpuError::Failed(e.to_string()))?;
+            for ((p, (_, gbuf)), adam) in projections
+                .iter_mut()
+                .zip(&g.dprojections)
+                .zip(adam_proj.iter_mut())
+            {
+                let gp: Vec<f32> = gpu.read(gbuf).await?;
+                let len = p.len();
+                adam.step(p, &gp[..len])
+                    .map_err(|e| GpuError::Failed(e.to_string()))?;
+            }
+            write_projections(gpu, net, &projections)?;
+            crate::gpu::yield_now().await;
+        }
+        Ok(())
+    }
+    .await;
+    // The net is shared: put its projections back whatever happened.
+    write_projections(gpu, net, &original)?;
+    result?;
+    let (_, texture) = best.ok_or_else(|| GpuError::Failed("fine-tuning ran no step".into()))?;
+    Ok((texture, report))
+}
+
+/// The fine-tuned texture at the working size resized back to `like`'s size, alpha kept.
+pub fn texture_image(texture: &FeatureMap, like: &Image) -> Image {
+    let back = crate::texture::stylize::resize_bilinear(texture, like.height as usize, like.width as usize);
+    let mut rgba = like.rgba.clone();
+    for (px, v) in rgba.chunks_exact_mut(4).zip(back.data.chunks_exact(3)) {
+        for k in 0..3 {
+            px[k] = (v[k].clamp(0.0, 1.0) * 255.0).round() as u8;
+        }
+    }
+    Image {
+        name: like.name.clone(),
+        width: like.width,
+        height: like.height,
+        rgba,
+    }
+}
