@@ -103,11 +103,150 @@ fn rasterize_forward_culling_matches_reference() {
     gpu.take_errors().unwrap();
 }
 
+/// Every variant against the reference: identical ids, barycentrics within 1e-4, and
+/// identical bits between the variants. The scenes cover sides that are not multiples of the
+/// tile, big triangles over many tiles (the large lists), many small ones (the tile lists),
+/// culling, and an empty image.
+#[test]
+fn rasterize_forward_variants_match_reference() {
+    use rasterize::{RasterVariant, MAX_TILES, TILE};
+    let gpu = common::gpu();
+    let mut rng = Rng(0xB1A5);
+    let rig = CameraRig::default();
+    let mut scenes = vec![
+        (
+            "random 300 at 61x45",
+            scene(&gpu, &random_mesh(&mut rng, 300), &rig, 61, 45),
+        ),
+        (
+            "random 4000 at 200x136",
+            scene(&gpu, &random_mesh(&mut rng, 4000), &rig, 200, 136),
+        ),
+        (
+            "random 20 at 1x9",
+            scene(&gpu, &random_mesh(&mut rng, 20), &rig, 1, 9),
+        ),
+        (
+            "random 3000 scaled x5 (culling, big triangles)",
+            scene_with_model(
+                &gpu,
+                &random_mesh(&mut rng, 3000),
+                &rig,
+                128,
+                96,
+                glam::Mat4::from_scale(glam::Vec3::splat(5.0)),
+            ),
+        ),
+    ];
+    if let Some(mesh) = load("Fox.glb") {
+        scenes.push(("Fox at 256x256", scene(&gpu, &mesh, &rig, 256, 256)));
+    }
+    let mut large_per_scene = Vec::new();
+    for (name, s) in &scenes {
+        // How many view-triangles take the large-list path, so the scenes are seen to use both.
+        let large = (0..s.shape.views as usize)
+            .flat_map(|v| s.triangles.iter().map(move |t| (v, t)))
+            .filter(|(v, t)| {
+                let c = t.map(|i| s.clip[v * s.shape.vertices as usize + i as usize]);
+                let px: Vec<[f32; 2]> = c
+                    .iter()
+                    .map(|c| {
+                        [
+                            (c[0] / c[3] + 1.0) * 0.5 * s.shape.width as f32,
+                            (1.0 - c[1] / c[3]) * 0.5 * s.shape.height as f32,
+                        ]
+                    })
+                    .collect();
+                let span = |k: usize| {
+                    let lo = px.iter().map(|p| p[k]).fold(f32::MAX, f32::min).max(0.0);
+                    let hi = px.iter().map(|p| p[k]).fold(f32::MIN, f32::max);
+                    ((hi - lo) / TILE as f32).max(0.0) + 1.0
+                };
+                c.iter().all(|c| c[3] > 0.0) && span(0) * span(1) > MAX_TILES as f32 + 2.0
+            })
+            .count();
+        eprintln!("{name}: about {large} view-triangles over {MAX_TILES} tiles");
+        large_per_scene.push(large);
+        let want = reference::rasterize::rasterize_forward(&s.clip, &s.triangles, s.shape).unwrap();
+        let mut outputs = Vec::new();
+        for variant in [RasterVariant::Binned, RasterVariant::Atomic] {
+            let mut enc = gpu.encoder();
+            let r = rasterize::rasterize_forward_variant(
+                &gpu,
+                &mut enc,
+                &s.clip_gpu,
+                &s.triangles_gpu,
+                s.shape,
+                variant,
+            )
+            .unwrap();
+            gpu.submit(enc);
+            let got: Vec<[f32; 4]> = gpu.read_blocking(&r.rast).unwrap();
+            let ids = got.iter().zip(&want).filter(|(g, w)| g[3] != w[3]).count();
+            let diff = got
+                .iter()
+                .zip(&want)
+                .filter(|(g, w)| g[3] == w[3])
+                .flat_map(|(g, w)| (0..3).map(move |k| (g[k] - w[k]).abs()))
+                .fold(0.0f32, f32::max);
+            let covered = want.iter().filter(|w| w[3] > 0.0).count();
+            eprintln!("{name} {variant:?}: {covered} covered, {ids} id mismatches, max diff {diff:e}");
+            assert_eq!(ids, 0, "{name} {variant:?}: triangle ids differ");
+            assert!(diff < 1e-4, "{name} {variant:?}: barycentric diff {diff}");
+            outputs.push(got);
+        }
+        assert!(
+            outputs[0]
+                .iter()
+                .flatten()
+                .zip(outputs[1].iter().flatten())
+                .all(|(a, b)| a.to_bits() == b.to_bits()),
+            "{name}: variants differ"
+        );
+    }
+    // Scenes drawn through the tile lists only and through many large-list triangles.
+    assert!(large_per_scene.contains(&0));
+    assert!(large_per_scene.iter().any(|&n| n > 1000));
+    gpu.take_errors().unwrap();
+}
+
+/// Later calls into the same buffers (the bins are cleared and rebuilt) give the same output,
+/// also after a call that drew a different scene of the same shape.
+#[test]
+fn rasterize_forward_into_reuses_bins() {
+    let gpu = common::gpu();
+    let rig = CameraRig::default();
+    let a = scene(&gpu, &random_mesh(&mut Rng(11), 2000), &rig, 96, 72);
+    let b = scene(&gpu, &random_mesh(&mut Rng(12), 2000), &rig, 96, 72);
+    assert_eq!(a.shape, b.shape);
+    let raster = rasterize::Raster::with_variant(&gpu, a.shape, rasterize::RasterVariant::Binned).unwrap();
+    let mut runs = Vec::new();
+    for s in [&a, &b, &a] {
+        let mut enc = gpu.encoder();
+        rasterize::rasterize_forward_into(&gpu, &mut enc, &s.clip_gpu, &s.triangles_gpu, &raster).unwrap();
+        gpu.submit(enc);
+        runs.push(gpu.read_blocking::<[f32; 4]>(&raster.rast).unwrap());
+    }
+    let want = reference::rasterize::rasterize_forward(&a.clip, &a.triangles, a.shape).unwrap();
+    assert!(runs[0].iter().zip(&want).all(|(g, w)| g[3] == w[3]));
+    assert!(
+        runs[1].iter().zip(&runs[0]).any(|(g, w)| g[3] != w[3]),
+        "the scenes must differ"
+    );
+    assert!(runs[2]
+        .iter()
+        .flatten()
+        .zip(runs[0].iter().flatten())
+        .all(|(x, y)| x.to_bits() == y.to_bits()));
+    gpu.take_errors().unwrap();
+}
+
 #[test]
 fn kernels_declare_their_workgroup_size() {
     use stylenet::render::{camera, fixed_point, interpolate};
     for k in [
         &rasterize::RASTERIZE,
+        &rasterize::RASTERIZE_BINNED,
         &interpolate::INTERPOLATE,
         &camera::CAMERA,
         &fixed_point::FIXED_POINT,

@@ -210,13 +210,27 @@ impl Gpu {
         bindings: &[&wgpu::Buffer],
         invocations: u32,
     ) {
+        let numbered: Vec<(u32, &wgpu::Buffer)> =
+            bindings.iter().enumerate().map(|(i, &b)| (i as u32, b)).collect();
+        self.dispatch_numbered(encoder, kernel, entry, &numbered, invocations);
+    }
+
+    /// As `dispatch`, for an entry that uses only some of its file's bindings: each buffer is
+    /// bound to the @binding number paired with it.
+    pub fn dispatch_numbered(
+        &self,
+        encoder: &mut wgpu::CommandEncoder,
+        kernel: &Kernel,
+        entry: &'static str,
+        bindings: &[(u32, &wgpu::Buffer)],
+        invocations: u32,
+    ) {
         let pipeline = self.pipeline(kernel, entry);
         let layout = pipeline.get_bind_group_layout(0);
         let entries: Vec<wgpu::BindGroupEntry> = bindings
             .iter()
-            .enumerate()
-            .map(|(i, b)| wgpu::BindGroupEntry {
-                binding: i as u32,
+            .map(|&(i, b)| wgpu::BindGroupEntry {
+                binding: i,
                 resource: b.as_entire_binding(),
             })
             .collect();

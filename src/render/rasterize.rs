@@ -45,6 +45,53 @@ pub const MAX_SIDE: u32 = 1024;
 pub const CLIP_GRAD_SCALE: f32 = 4096.0;
 
 pub const RASTERIZE: Kernel = crate::kernel!("render/rasterize", 64);
+/// The binned variant's passes; compiled after rasterize.wgsl, whose arithmetic it shares.
+pub const RASTERIZE_BINNED: Kernel =
+    crate::prefixed_kernel!("render/rasterize_binned", 64, ["render/rasterize"]);
+
+/// `TILE` in rasterize_binned.wgsl: screen tiles are TILE x TILE pixels, one workgroup each.
+pub const TILE: u32 = 8;
+/// `MAX_TILES` in rasterize_binned.wgsl: a triangle whose bounding box spans more tiles goes to
+/// its view's large list (walked by every tile of the view) instead of the tile lists.
+pub const MAX_TILES: u32 = 8;
+
+/// The two ways to the same output (bit for bit: tests force each against the reference).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum RasterVariant {
+    /// Screen tiles: per-tile triangle lists (one atomic per triangle-tile), then one
+    /// workgroup per tile keeping its pixels' nearest cover in registers. The default.
+    Binned,
+    /// Per-pixel 32-bit atomics over each triangle's bounding box: a depth pass, an id pass
+    /// and a resolve. Needs only the output and two [V, H, W] planes, so it is kept for
+    /// shapes whose bin buffers (about 84 bytes per view-triangle) exceed a storage binding.
+    Atomic,
+}
+
+impl RasterVariant {
+    /// The variant to use for `shape` on `gpu`: binned unless its buffers would not fit.
+    pub fn best(gpu: &Gpu, shape: RasterShape) -> RasterVariant {
+        if binned_sizes(shape)
+            .iter()
+            .all(|&b| gpu.check_storage_size("bins", b).is_ok())
+        {
+            RasterVariant::Binned
+        } else {
+            RasterVariant::Atomic
+        }
+    }
+}
+
+/// Bytes of the binned variant's scratch: setups, tiles, entries, large lists.
+fn binned_sizes(shape: RasterShape) -> [u64; 4] {
+    let vf = shape.views as u64 * shape.triangles as u64;
+    let tiles = shape.views as u64 * shape.width.div_ceil(TILE) as u64 * shape.height.div_ceil(TILE) as u64;
+    [
+        vf * 48,
+        (2 * tiles + 1) * 4,
+        vf * MAX_TILES as u64 * 4,
+        (shape.views as u64 + vf) * 4,
+    ]
+}
 
 /// Mirrors `struct RasterParams` in shaders/render/rasterize.wgsl; shared by every entry.
 #[repr(C)]
@@ -116,26 +163,48 @@ impl RasterShape {
     }
 }
 
-/// What the forward keeps: the output and the two atomic planes (reused by later calls of the
+/// What the forward keeps: the output and the variant's scratch (reused by later calls of the
 /// same shape through `rasterize_forward_into`).
 pub struct Raster {
     /// [V, H, W, 4] (u, v, z/w, tri+1)
     pub rast: wgpu::Buffer,
-    /// [V, H, W] u32 scratch: ~bits(z/w) of the nearest cover
-    pub depth: wgpu::Buffer,
-    /// [V, H, W] u32 scratch: ~triangle id of the nearest cover
-    pub ids: wgpu::Buffer,
     pub shape: RasterShape,
+    pub variant: RasterVariant,
+    /// Atomic: [V, H, W] ~bits(z/w) and [V, H, W] ~id of the nearest cover. Binned: setups
+    /// [V, F, 3] vec4, tiles [2 V T + 1], entries [V F MAX_TILES], large [V + V F] (see
+    /// rasterize_binned.wgsl).
+    scratch: Vec<wgpu::Buffer>,
 }
 
 impl Raster {
+    /// Buffers for `shape` with the variant `RasterVariant::best` picks.
     pub fn new(gpu: &Gpu, shape: RasterShape) -> Result<Raster, GpuError> {
         shape.validate()?;
+        Raster::with_variant(gpu, shape, RasterVariant::best(gpu, shape))
+    }
+
+    pub fn with_variant(gpu: &Gpu, shape: RasterShape, variant: RasterVariant) -> Result<Raster, GpuError> {
+        shape.validate()?;
+        let scratch = match variant {
+            RasterVariant::Atomic => vec![
+                gpu.storage_zeroed("raster depth", shape.pixels() * 4)?,
+                gpu.storage_zeroed("raster ids", shape.pixels() * 4)?,
+            ],
+            RasterVariant::Binned => {
+                let names = ["raster setups", "raster tiles", "raster entries", "raster large"];
+                let sizes = binned_sizes(shape);
+                names
+                    .iter()
+                    .zip(sizes)
+                    .map(|(name, bytes)| gpu.storage_zeroed(name, bytes))
+                    .collect::<Result<_, _>>()?
+            }
+        };
         Ok(Raster {
             rast: gpu.storage_zeroed("rast", shape.pixels() * 16)?,
-            depth: gpu.storage_zeroed("raster depth", shape.pixels() * 4)?,
-            ids: gpu.storage_zeroed("raster ids", shape.pixels() * 4)?,
             shape,
+            variant,
+            scratch,
         })
     }
 }
@@ -153,6 +222,20 @@ pub fn rasterize_forward(
     Ok(raster)
 }
 
+/// As `rasterize_forward` with the variant chosen by the caller (tests force each).
+pub fn rasterize_forward_variant(
+    gpu: &Gpu,
+    encoder: &mut wgpu::CommandEncoder,
+    clip: &wgpu::Buffer,      // [V, N, 4]
+    triangles: &wgpu::Buffer, // [F, 3] u32
+    shape: RasterShape,
+    variant: RasterVariant,
+) -> Result<Raster, GpuError> {
+    let raster = Raster::with_variant(gpu, shape, variant)?;
+    rasterize_forward_into(gpu, encoder, clip, triangles, &raster)?;
+    Ok(raster)
+}
+
 /// As `rasterize_forward`, writing into buffers allocated before (for loops of the same shape).
 pub fn rasterize_forward_into(
     gpu: &Gpu,
@@ -163,23 +246,73 @@ pub fn rasterize_forward_into(
 ) -> Result<(), GpuError> {
     let shape = raster.shape;
     shape.validate()?;
-    encoder.clear_buffer(&raster.depth, 0, None);
-    encoder.clear_buffer(&raster.ids, 0, None);
     let params = gpu.uniform("raster params", &shape.params(CLIP_GRAD_SCALE));
-    if shape.vertices > 0 && shape.triangles > 0 {
-        let work = shape.views * shape.triangles;
-        let bind = [&params, clip, triangles, &raster.depth, &raster.ids];
-        gpu.dispatch(encoder, &RASTERIZE, "rasterize_forward_depth", &bind[..4], work);
-        gpu.dispatch(encoder, &RASTERIZE, "rasterize_forward_id", &bind, work);
+    let work = shape.views * shape.triangles;
+    let drawn = shape.vertices > 0 && shape.triangles > 0;
+    match raster.variant {
+        RasterVariant::Atomic => {
+            let [depth, ids] = &raster.scratch[..] else {
+                unreachable!("atomic scratch is two planes")
+            };
+            encoder.clear_buffer(depth, 0, None);
+            encoder.clear_buffer(ids, 0, None);
+            if drawn {
+                let bind = [&params, clip, triangles, depth, ids];
+                gpu.dispatch(encoder, &RASTERIZE, "rasterize_forward_depth", &bind[..4], work);
+                gpu.dispatch(encoder, &RASTERIZE, "rasterize_forward_id", &bind, work);
+            }
+            let bind = [&params, clip, triangles, depth, ids, &raster.rast];
+            gpu.dispatch(
+                encoder,
+                &RASTERIZE,
+                "rasterize_forward_resolve",
+                &bind,
+                shape.pixels() as u32,
+            );
+        }
+        RasterVariant::Binned => {
+            let [setups, tiles, entries, large] = &raster.scratch[..] else {
+                unreachable!("binned scratch is four buffers")
+            };
+            encoder.clear_buffer(tiles, 0, None);
+            encoder.clear_buffer(large, 0, Some(shape.views as u64 * 4));
+            let k = &RASTERIZE_BINNED;
+            let tile_count = shape.views * shape.width.div_ceil(TILE) * shape.height.div_ceil(TILE);
+            if drawn {
+                let bind = [
+                    (0, &params),
+                    (1, clip),
+                    (2, triangles),
+                    (3, setups),
+                    (4, tiles),
+                    (6, large),
+                ];
+                gpu.dispatch_numbered(encoder, k, "rasterize_forward_bin", &bind, work);
+                let bind = [(0, &params), (4, tiles)];
+                gpu.dispatch_numbered(encoder, k, "rasterize_forward_bin_scan", &bind, 64);
+                let bind = [(0, &params), (3, setups), (4, tiles), (5, entries)];
+                gpu.dispatch_numbered(encoder, k, "rasterize_forward_bin_fill", &bind, work);
+            }
+            let bind = [
+                (0, &params),
+                (1, clip),
+                (2, triangles),
+                (3, setups),
+                (4, tiles),
+                (5, entries),
+                (6, large),
+                (7, &raster.rast),
+            ];
+            // One workgroup per tile (tile_count may exceed 65,535: the grid is split in 2D).
+            gpu.dispatch_numbered(
+                encoder,
+                k,
+                "rasterize_forward_tile",
+                &bind,
+                tile_count * k.workgroup_size,
+            );
+        }
     }
-    let bind = [&params, clip, triangles, &raster.depth, &raster.ids, &raster.rast];
-    gpu.dispatch(
-        encoder,
-        &RASTERIZE,
-        "rasterize_forward_resolve",
-        &bind,
-        shape.pixels() as u32,
-    );
     Ok(())
 }
 
