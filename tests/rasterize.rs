@@ -109,7 +109,9 @@ fn rasterize_forward_culling_matches_reference() {
 /// culling, and an empty image.
 #[test]
 fn rasterize_forward_variants_match_reference() {
-    use rasterize::{RasterVariant, MAX_TILES, TILE};
+    use rasterize::{RasterVariant, TILE};
+    // A box over more tiles than this counts as big (it puts one entry in each).
+    const BIG: f32 = 16.0;
     let gpu = common::gpu();
     let mut rng = Rng(0xB1A5);
     let rig = CameraRig::default();
@@ -162,14 +164,14 @@ fn rasterize_forward_variants_match_reference() {
                     let hi = px.iter().map(|p| p[k]).fold(f32::MIN, f32::max);
                     ((hi - lo) / TILE as f32).max(0.0) + 1.0
                 };
-                c.iter().all(|c| c[3] > 0.0) && span(0) * span(1) > MAX_TILES as f32 + 2.0
+                c.iter().all(|c| c[3] > 0.0) && span(0) * span(1) > BIG
             })
             .count();
-        eprintln!("{name}: about {large} view-triangles over {MAX_TILES} tiles");
+        eprintln!("{name}: about {large} view-triangles over {BIG} tiles");
         large_per_scene.push(large);
         let want = reference::rasterize::rasterize_forward(&s.clip, &s.triangles, s.shape).unwrap();
         let mut outputs = Vec::new();
-        for variant in [RasterVariant::Binned, RasterVariant::Atomic] {
+        for variant in RasterVariant::ALL {
             let mut enc = gpu.encoder();
             let r = rasterize::rasterize_forward_variant(
                 &gpu,
@@ -204,9 +206,50 @@ fn rasterize_forward_variants_match_reference() {
             "{name}: variants differ"
         );
     }
-    // Scenes drawn through the tile lists only and through many large-list triangles.
+    // Scenes of small triangles only and of many big ones.
     assert!(large_per_scene.contains(&0));
     assert!(large_per_scene.iter().any(|&n| n > 1000));
+    gpu.take_errors().unwrap();
+}
+
+/// Tile lists far too small for the scene: the triangles that do not fit spill to the per-view
+/// lists every tile walks, and the output is still the reference's, bit for bit the same as
+/// with the default capacity.
+#[test]
+fn rasterize_forward_binned_spill_matches_reference() {
+    use rasterize::RasterVariant;
+    let gpu = common::gpu();
+    let s = scene(
+        &gpu,
+        &random_mesh(&mut Rng(21), 3000),
+        &CameraRig::default(),
+        120,
+        88,
+    );
+    let want = reference::rasterize::rasterize_forward(&s.clip, &s.triangles, s.shape).unwrap();
+    for variant in [RasterVariant::BinnedPixels, RasterVariant::BinnedColumns] {
+        let mut outputs = Vec::new();
+        for capacity in [None, Some(1000), Some(1)] {
+            let raster = rasterize::Raster::with_entry_capacity(&gpu, s.shape, variant, capacity).unwrap();
+            let mut enc = gpu.encoder();
+            rasterize::rasterize_forward_into(&gpu, &mut enc, &s.clip_gpu, &s.triangles_gpu, &raster)
+                .unwrap();
+            gpu.submit(enc);
+            let got: Vec<[f32; 4]> = gpu.read_blocking(&raster.rast).unwrap();
+            let ids = got.iter().zip(&want).filter(|(g, w)| g[3] != w[3]).count();
+            eprintln!("{variant:?} capacity {capacity:?}: {ids} id mismatches");
+            assert_eq!(ids, 0, "{variant:?} capacity {capacity:?}");
+            outputs.push(got);
+        }
+        for o in &outputs[1..] {
+            assert!(o
+                .iter()
+                .flatten()
+                .zip(outputs[0].iter().flatten())
+                .all(|(a, b)| a.to_bits() == b.to_bits()));
+        }
+    }
+    assert!(want.iter().filter(|w| w[3] > 0.0).count() > 1000);
     gpu.take_errors().unwrap();
 }
 
@@ -219,7 +262,8 @@ fn rasterize_forward_into_reuses_bins() {
     let a = scene(&gpu, &random_mesh(&mut Rng(11), 2000), &rig, 96, 72);
     let b = scene(&gpu, &random_mesh(&mut Rng(12), 2000), &rig, 96, 72);
     assert_eq!(a.shape, b.shape);
-    let raster = rasterize::Raster::with_variant(&gpu, a.shape, rasterize::RasterVariant::Binned).unwrap();
+    let raster =
+        rasterize::Raster::with_variant(&gpu, a.shape, rasterize::RasterVariant::BinnedPixels).unwrap();
     let mut runs = Vec::new();
     for s in [&a, &b, &a] {
         let mut enc = gpu.encoder();

@@ -3,45 +3,47 @@
 // with the per-pixel global atomics replaced by screen tiles of TILE x TILE pixels:
 //
 //   1. rasterize_forward_bin (one invocation per view-triangle): triangle setup, stored once;
-//      a triangle whose bounding box spans at most MAX_TILES tiles adds 1 to each of their
-//      counts (one atomic per tile, not per pixel); a larger one is appended to its view's
-//      large list instead.
+//      1 added to the count of each tile its bounding box spans (one atomic per tile, not per
+//      pixel: a triangle over the whole of a 1024^2 image costs 16K, where the atomic
+//      variant's one invocation loops over its 1M pixels twice).
 //   2. rasterize_forward_bin_scan (one workgroup): exclusive prefix sum of the counts, giving
 //      each tile its range of the entry list; the counts become fill cursors.
-//   3. rasterize_forward_bin_fill (one invocation per view-triangle): the small triangles'
-//      ids into their tiles' ranges (order within a range is arbitrary: step 4 does not
-//      depend on it).
-//   4. rasterize_forward_tile (one workgroup per tile, one invocation per pixel): each
-//      invocation walks its tile's range, then its view's large list, keeping the nearest
-//      (depth bits, triangle id) in registers; the minimum of that total order does not
-//      depend on the walk order, so the result equals the atomic variant's bit for bit. It
-//      writes (u, v, z/w, id + 1) directly: no per-pixel atomics, no resolve pass.
-//
-// All invocations of a tile read the same list entry and setup at the same time (uniform
-// loads), and a whole tile row skips a triangle whose bounding box misses that row.
+//   3. rasterize_forward_bin_fill (one invocation per view-triangle): each triangle's packed
+//      setup and id into its tiles' ranges (order within a range is arbitrary: step 4 does
+//      not depend on it). `entries` has a fixed capacity (arrayLength): a triangle any of
+//      whose slots falls past it is appended to its view's spill list once instead, so
+//      overflow costs time, never correctness (a triangle seen twice by a tile cannot change
+//      a minimum).
+//   4. The tile pass, in one of two forms, both walking the tile's range then its view's
+//      spill list and keeping the nearest (depth bits, triangle id) per pixel in registers;
+//      the minimum of that total order does not depend on the walk order, so the result
+//      equals the atomic variant's bit for bit. Both write (u, v, z/w, id + 1) directly: no
+//      per-pixel atomics, no resolve pass.
+//      - rasterize_forward_tile: one workgroup per tile, one invocation per pixel; all
+//        invocations read the same entry at once (broadcast loads on GPUs).
+//      - rasterize_forward_tile_by_column: 8 invocations per tile, each owning a column of
+//        8 pixels, stepping the edge functions down it (for CPU rasterizers: see there).
 //
 // Bindings (after rasterize.wgsl's 0 params, 1 clip, 2 triangles):
 //   3 setups [V, F, 3] vec4<u32>: per view-triangle setup (see store_setup); flip 0 = culled
 //   4 tiles [2 V T + 1] atomic u32: [0, VT) counts, then cursors (= range ends after fill);
 //     [VT, 2VT) range starts; zero-cleared before the bin pass. T = tiles per view.
-//   5 entries [V F MAX_TILES] u32: triangle ids by tile range
-//   6 large [V + V F] atomic u32: [0, V) count per view (zero-cleared), then V lists of F ids
+//   5 entries [capacity, 2] vec4<u32>: by tile range, each a packed setup and triangle id (see
+//     pack_entry: what the tile passes need in two loads instead of four); slots past the
+//     capacity are not stored
+//   6 spill [V + V F] atomic u32: [0, V) count per view (zero-cleared), then V lists of F ids
 //   7 rast_out [V, H, W, 4] f32 (write; tile pass): u, v, z/w, triangle id + 1
 
 const TILE: u32 = 8u;
 const TILE_SHIFT: u32 = 3u;
-// Bounding boxes of at most this many tiles go to tile lists (so `entries` needs V F MAX_TILES
-// slots); the rest to the large list, which every tile of the view walks.
-const MAX_TILES: u32 = 8u;
-
 @group(0) @binding(3) var<storage, read_write> setups: array<vec4<u32>>;      // [V, F, 3]
 @group(0) @binding(4) var<storage, read_write> tiles: array<atomic<u32>>;     // [2 V T + 1]
-@group(0) @binding(5) var<storage, read_write> entries: array<u32>;           // [V F MAX_TILES]
-@group(0) @binding(6) var<storage, read_write> large: array<atomic<u32>>;     // [V + V F]
+@group(0) @binding(5) var<storage, read_write> entries: array<vec4<u32>>;     // [capacity, 2]
+@group(0) @binding(6) var<storage, read_write> spill: array<atomic<u32>>;     // [V + V F]
 @group(0) @binding(7) var<storage, read_write> rast_out: array<vec4<f32>>;    // [V, H, W, 4]
 
 @group(0) @binding(3) var<storage, read> setups_in: array<vec4<u32>>;         // [V, F, 3]
-@group(0) @binding(5) var<storage, read> entries_in: array<u32>;              // [V F MAX_TILES]
+@group(0) @binding(5) var<storage, read> entries_in: array<vec4<u32>>;        // [capacity, 2]
 
 fn tiles_x() -> u32 { return (params.width + TILE - 1u) >> TILE_SHIFT; }
 fn tiles_per_view() -> u32 { return tiles_x() * ((params.height + TILE - 1u) >> TILE_SHIFT); }
@@ -59,9 +61,10 @@ fn store_setup(slot: u32, t: Setup) {
 }
 
 fn load_setup(slot: u32) -> Setup {
-    let a = setups_in[3u * slot];
-    let b = setups_in[3u * slot + 1u];
-    let c = setups_in[3u * slot + 2u];
+    return unpack_setup(setups_in[3u * slot], setups_in[3u * slot + 1u], setups_in[3u * slot + 2u]);
+}
+
+fn unpack_setup(a: vec4<u32>, b: vec4<u32>, c: vec4<u32>) -> Setup {
     var t: Setup;
     t.p0 = bitcast<vec2<i32>>(a.xy);
     t.p1 = bitcast<vec2<i32>>(a.zw);
@@ -74,13 +77,53 @@ fn load_setup(slot: u32) -> Setup {
     return t;
 }
 
-struct TileBox { lo: vec2<u32>, hi: vec2<u32>, count: u32 }
+// Snapped coordinates lie in [-W 2^7, 3 W 2^7] (the guard band) within (-2^18, 2^20 - 2^18)
+// for W <= MAX_SIDE: 20 bits each once biased.
+const COORD_BIAS: i32 = 262144;
+const COORD_MASK: u32 = 0xfffffu;
+
+struct Entry { t: Setup, f: u32 }
+
+// A tile-list entry: the six snapped coordinates (20 bits each), the orientation bit, the
+// three depths and the triangle id. The bounds are recomputed by unpack_entry.
+fn pack_entry(t: Setup, f: u32) -> array<vec4<u32>, 2> {
+    let q0 = vec2<u32>(t.p0 + vec2<i32>(COORD_BIAS));
+    let q1 = vec2<u32>(t.p1 + vec2<i32>(COORD_BIAS));
+    let q2 = vec2<u32>(t.p2 + vec2<i32>(COORD_BIAS));
+    let flip = select(0u, 1u, t.flip > 0);
+    let a = vec4<u32>(
+        q0.x | (q0.y << 20u),
+        (q0.y >> 12u) | (q1.x << 8u) | (q1.y << 28u),
+        (q1.y >> 4u) | (q2.x << 16u),
+        (q2.x >> 16u) | (q2.y << 4u) | (flip << 24u),
+    );
+    return array<vec4<u32>, 2>(a, vec4<u32>(bitcast<vec3<u32>>(t.d), f));
+}
+
+fn unpack_entry(a: vec4<u32>, b: vec4<u32>) -> Entry {
+    let q0 = vec2<u32>(a.x & COORD_MASK, (a.x >> 20u) | ((a.y & 0xffu) << 12u));
+    let q1 = vec2<u32>((a.y >> 8u) & COORD_MASK, (a.y >> 28u) | ((a.z & 0xffffu) << 4u));
+    let q2 = vec2<u32>((a.z >> 16u) | ((a.w & 0xfu) << 16u), (a.w >> 4u) & COORD_MASK);
+    var t: Setup;
+    t.p0 = vec2<i32>(q0) - vec2<i32>(COORD_BIAS);
+    t.p1 = vec2<i32>(q1) - vec2<i32>(COORD_BIAS);
+    t.p2 = vec2<i32>(q2) - vec2<i32>(COORD_BIAS);
+    t.flip = select(-1, 1, ((a.w >> 24u) & 1u) == 1u);
+    // The bounds as `setup` computes them.
+    let mn = min(min(t.p0, t.p1), t.p2);
+    let mx = max(max(t.p0, t.p1), t.p2);
+    let size = vec2<i32>(i32(params.width), i32(params.height));
+    t.lo = max((mn - vec2<i32>(HALF_PIXEL) + vec2<i32>(255)) >> vec2<u32>(SUBPIXEL_BITS), vec2<i32>(0));
+    t.hi = min((mx - vec2<i32>(HALF_PIXEL)) >> vec2<u32>(SUBPIXEL_BITS), size - vec2<i32>(1));
+    t.d = bitcast<vec3<f32>>(b.xyz);
+    t.ok = true;
+    return Entry(t, b.w);
+}
+
+struct TileBox { lo: vec2<u32>, hi: vec2<u32> }
 
 fn tile_box(t: Setup) -> TileBox {
-    let lo = vec2<u32>(t.lo) >> vec2<u32>(TILE_SHIFT);
-    let hi = vec2<u32>(t.hi) >> vec2<u32>(TILE_SHIFT);
-    let n = hi - lo + vec2<u32>(1u);
-    return TileBox(lo, hi, n.x * n.y);
+    return TileBox(vec2<u32>(t.lo) >> vec2<u32>(TILE_SHIFT), vec2<u32>(t.hi) >> vec2<u32>(TILE_SHIFT));
 }
 
 // Pass 1, one invocation per (view, triangle).
@@ -93,11 +136,6 @@ fn rasterize_forward_bin(@builtin(global_invocation_id) gid: vec3<u32>, @builtin
     store_setup(i, t);
     if (!t.ok) { return; }
     let b = tile_box(t);
-    if (b.count > MAX_TILES) {
-        let slot = atomicAdd(&large[view], 1u);
-        atomicStore(&large[params.views + view * params.triangles + slot], i % params.triangles);
-        return;
-    }
     let base = view * tiles_per_view();
     let tx = tiles_x();
     for (var y = b.lo.y; y <= b.hi.y; y++) {
@@ -143,15 +181,27 @@ fn rasterize_forward_bin_fill(@builtin(global_invocation_id) gid: vec3<u32>, @bu
     let t = load_setup(i);
     if (!t.ok) { return; }
     let b = tile_box(t);
-    if (b.count > MAX_TILES) { return; }
     let view = i / params.triangles;
     let f = i % params.triangles;
     let base = view * tiles_per_view();
     let tx = tiles_x();
+    let capacity = arrayLength(&entries) / 2u;
+    let packed = pack_entry(t, f);
+    var spilled = false;
     for (var y = b.lo.y; y <= b.hi.y; y++) {
         for (var x = b.lo.x; x <= b.hi.x; x++) {
-            entries[atomicAdd(&tiles[base + y * tx + x], 1u)] = f;
+            let slot = atomicAdd(&tiles[base + y * tx + x], 1u);
+            if (slot < capacity) {
+                entries[2u * slot] = packed[0];
+                entries[2u * slot + 1u] = packed[1];
+            } else {
+                spilled = true;
+            }
         }
+    }
+    if (spilled) {
+        let slot = atomicAdd(&spill[view], 1u);
+        atomicStore(&spill[params.views + view * params.triangles + slot], f);
     }
 }
 
@@ -189,23 +239,175 @@ fn rasterize_forward_tile(
     if (u32(x) >= params.width || u32(y) >= params.height) { return; }
     var best = Best(0xffffffffu, 0xffffffffu);
     let first = view * params.triangles;
-    let end = atomicLoad(&tiles[tile]);
-    for (var k = atomicLoad(&tiles[n + tile]); k < end; k++) {
-        let f = entries_in[k];
-        let t = load_setup(first + f);
-        if (y >= t.lo.y && y <= t.hi.y) {
-            best = consider(best, t, f, x, y);
+    let capacity = arrayLength(&entries_in) / 2u;
+    let end = min(atomicLoad(&tiles[tile]), capacity);
+    for (var k = min(atomicLoad(&tiles[n + tile]), capacity); k < end; k++) {
+        let e = unpack_entry(entries_in[2u * k], entries_in[2u * k + 1u]);
+        if (y >= e.t.lo.y && y <= e.t.hi.y) {
+            best = consider(best, e.t, e.f, x, y);
         }
     }
-    let large_count = atomicLoad(&large[view]);
+    let spill_count = atomicLoad(&spill[view]);
     let list = params.views + first;
-    for (var k = 0u; k < large_count; k++) {
-        let f = atomicLoad(&large[list + k]);
+    for (var k = 0u; k < spill_count; k++) {
+        let f = atomicLoad(&spill[list + k]);
         let t = load_setup(first + f);
         if (y >= t.lo.y && y <= t.hi.y) {
             best = consider(best, t, f, x, y);
         }
     }
+    let pix = (view * params.height + u32(y)) * params.width + u32(x);
+    if (best.f == 0xffffffffu) {
+        rast_out[pix] = vec4<f32>(0.0);
+        return;
+    }
+    let b = bary(corners(view, best.f), pixel_ndc(u32(x), u32(y)));
+    rast_out[pix] = vec4<f32>(b.u, b.v, b.depth, f32(best.f + 1u));
+}
+
+// A triangle's three edge functions at one pixel centre, exactly, as hi * 2^10 + lo with
+// 0 <= lo < 2^10: the unique split that `edge` computes, so signs and f32 values equal its.
+// Stepping down a column adds ex * 2^SUBPIXEL_BITS (< 2^28) with a carry.
+struct Edges { hi: vec3<i32>, lo: vec3<i32> }
+
+fn edges_at(t: Setup, x: i32, y: i32) -> Edges {
+    let s = vec2<i32>((x << SUBPIXEL_BITS) + HALF_PIXEL, (y << SUBPIXEL_BITS) + HALF_PIXEL);
+    // Edges (p1, p2), (p2, p0), (p0, p1) side by side, as `cover` orders them.
+    let ax = vec3<i32>(t.p1.x, t.p2.x, t.p0.x);
+    let ay = vec3<i32>(t.p1.y, t.p2.y, t.p0.y);
+    let ex = vec3<i32>(t.p2.x, t.p0.x, t.p1.x) - ax;
+    let ey = vec3<i32>(t.p2.y, t.p0.y, t.p1.y) - ay;
+    let dx = vec3<i32>(s.x) - ax;
+    let dy = vec3<i32>(s.y) - ay;
+    let split = vec3<u32>(SPLIT_BITS);
+    let mask = vec3<i32>(SPLIT_MASK);
+    let t1 = ex * (dy >> split) - ey * (dx >> split);
+    let t2 = ex * (dy & mask) - ey * (dx & mask);
+    return Edges(t1 + (t2 >> split), t2 & mask);
+}
+
+fn step_down(e: Edges, step: vec3<i32>) -> Edges {
+    let lo = e.lo + (step & vec3<i32>(SPLIT_MASK));
+    return Edges(e.hi + (step >> vec3<u32>(SPLIT_BITS)) + (lo >> vec3<u32>(SPLIT_BITS)), lo & vec3<i32>(SPLIT_MASK));
+}
+
+// Per-triangle constants of the column walk.
+struct Column { step: vec3<i32>, top_left: vec3<bool>, flip: i32 }
+
+fn column_of(t: Setup) -> Column {
+    // Moving one pixel down adds ex * 256 to (b - a) x (p - a).
+    let ex = vec3<i32>(t.p2.x - t.p1.x, t.p0.x - t.p2.x, t.p1.x - t.p0.x);
+    let tl = vec3<bool>(top_left(t.p1, t.p2, t.flip), top_left(t.p2, t.p0, t.flip), top_left(t.p0, t.p1, t.flip));
+    return Column(ex << vec3<u32>(SUBPIXEL_BITS), tl, t.flip);
+}
+
+// `cover` from the edges: the same tests and the same f32 operations in the same order, so
+// the same value (-1 where the centre is outside).
+fn cover_edges(e: Edges, c: Column, t: Setup) -> f32 {
+    let sign = select(select(vec3<i32>(0), vec3<i32>(1), e.lo != vec3<i32>(0)), sign(e.hi), e.hi != vec3<i32>(0));
+    let inside = (sign * c.flip > vec3<i32>(0)) | ((sign == vec3<i32>(0)) & c.top_left);
+    let v = vec3<f32>(e.hi) * 1024.0 + vec3<f32>(e.lo);
+    let sum = v.x + v.y + v.z;
+    let b0 = v.x / sum;
+    let b1 = v.y / sum;
+    let b2 = v.z / sum;
+    let d = b2 * t.d.z + (b1 * t.d.y + b0 * t.d.x);
+    return select(-1.0, select(0.0, d, d > 0.0), all(inside));
+}
+
+struct ColumnWinners { bits_lo: vec4<u32>, bits_hi: vec4<u32>, ids_lo: vec4<u32>, ids_hi: vec4<u32> }
+
+// One triangle against the column at x of the tile whose top row is y0.
+fn column_triangle(best: ColumnWinners, w: Entry, x: i32, y0: i32) -> ColumnWinners {
+    let t = w.t;
+    let f = vec4<u32>(w.f);
+    if (x < t.lo.x || x > t.hi.x) { return best; }
+    var b = best;
+    // Only the rows of the tile the box spans. On lavapipe a loop's trip count is the only
+    // work that is really skipped (both sides of an `if` run, masked), so the rows are a loop
+    // and the winner of row r is updated by selects, which keeps all eight in registers (an
+    // indexed array would not stay there).
+    let ys = max(t.lo.y, y0);
+    let ye = min(t.hi.y, y0 + 7);
+    let c = column_of(t);
+    var e = edges_at(t, x, ys);
+    for (var y = ys; y <= ye; y++) {
+        let d = cover_edges(e, c, t);
+        e = step_down(e, c.step);
+        let bits = vec4<u32>(bitcast<u32>(d));
+        let r = vec4<i32>(y - y0);
+        let ok = vec4<bool>(d >= 0.0);
+        let lo = ok & (r == vec4<i32>(0, 1, 2, 3)) & ((bits < b.bits_lo) | ((bits == b.bits_lo) & (f < b.ids_lo)));
+        let hi = ok & (r == vec4<i32>(4, 5, 6, 7)) & ((bits < b.bits_hi) | ((bits == b.bits_hi) & (f < b.ids_hi)));
+        b.bits_lo = select(b.bits_lo, bits, lo);
+        b.ids_lo = select(b.ids_lo, f, lo);
+        b.bits_hi = select(b.bits_hi, bits, hi);
+        b.ids_hi = select(b.ids_hi, f, hi);
+    }
+    return b;
+}
+
+// Pass 4, column form (for CPU rasterizers): 8 invocations per tile, each owning a column of 8
+// pixels in registers, so each triangle's entry and setup are loaded once per 8 pixels (on
+// lavapipe each load is a loop over the lanes: shared/LAVAPIPE.md) where the pixel form loads
+// them once per pixel row. A workgroup is 8 tiles in a row of the tile grid (ids past the
+// last tile idle). Same tests, same (depth bits, id) minimum, so the same output.
+@compute @workgroup_size(64)
+fn rasterize_forward_tile_by_column(
+    @builtin(workgroup_id) wid: vec3<u32>,
+    @builtin(num_workgroups) nwg: vec3<u32>,
+    @builtin(local_invocation_index) lid: u32,
+) {
+    let tile = (wid.x + wid.y * nwg.x) * 8u + (lid >> TILE_SHIFT);
+    let per_view = tiles_per_view();
+    let n = params.views * per_view;
+    if (tile >= n) { return; }
+    let view = tile / per_view;
+    let in_view = tile % per_view;
+    let tx = tiles_x();
+    let x = i32(((in_view % tx) << TILE_SHIFT) + (lid & (TILE - 1u)));
+    let y0 = i32((in_view / tx) << TILE_SHIFT);
+    if (u32(x) >= params.width) { return; }
+    let capacity = arrayLength(&entries_in) / 2u;
+    let start = min(atomicLoad(&tiles[n + tile]), capacity);
+    let small = min(atomicLoad(&tiles[tile]), capacity) - start;
+    let total = small + atomicLoad(&spill[view]);
+    let first = view * params.triangles;
+    let list = params.views + first;
+    // The column's eight winners, rows 0-3 and 4-7: (depth bits, id), all ones = none.
+    var w = ColumnWinners(vec4<u32>(0xffffffffu), vec4<u32>(0xffffffffu), vec4<u32>(0xffffffffu), vec4<u32>(0xffffffffu));
+    // Two loops, not one with a branch: on lavapipe both sides of an `if` run (masked).
+    for (var k = start; k < start + small; k++) {
+        w = column_triangle(w, unpack_entry(entries_in[2u * k], entries_in[2u * k + 1u]), x, y0);
+    }
+    for (var k = small; k < total; k++) {
+        let f = atomicLoad(&spill[list + k - small]);
+        w = column_triangle(w, Entry(load_setup(first + f), f), x, y0);
+    }
+    let bits_lo = w.bits_lo;
+    let bits_hi = w.bits_hi;
+    let ids_lo = w.ids_lo;
+    let ids_hi = w.ids_hi;
+    let b0 = Best(bits_lo.x, ids_lo.x);
+    let b1 = Best(bits_lo.y, ids_lo.y);
+    let b2 = Best(bits_lo.z, ids_lo.z);
+    let b3 = Best(bits_lo.w, ids_lo.w);
+    let b4 = Best(bits_hi.x, ids_hi.x);
+    let b5 = Best(bits_hi.y, ids_hi.y);
+    let b6 = Best(bits_hi.z, ids_hi.z);
+    let b7 = Best(bits_hi.w, ids_hi.w);
+    write_winner(view, x, y0, b0);
+    write_winner(view, x, y0 + 1, b1);
+    write_winner(view, x, y0 + 2, b2);
+    write_winner(view, x, y0 + 3, b3);
+    write_winner(view, x, y0 + 4, b4);
+    write_winner(view, x, y0 + 5, b5);
+    write_winner(view, x, y0 + 6, b6);
+    write_winner(view, x, y0 + 7, b7);
+}
+
+fn write_winner(view: u32, x: i32, y: i32, best: Best) {
+    if (u32(y) >= params.height) { return; }
     let pix = (view * params.height + u32(y)) * params.width + u32(x);
     if (best.f == 0xffffffffu) {
         rast_out[pix] = vec4<f32>(0.0);

@@ -27,6 +27,11 @@
 //! exactly on backends that do not contract a * b + c into a fused multiply-add (lavapipe
 //! does not; where one does, ties within one ulp of depth may resolve differently).
 //!
+//! Every `RasterVariant` (binned: tile lists and a per-tile pass with no per-pixel atomics, in
+//! a pixel form for GPUs and a column form for CPU rasterizers; or the original per-pixel
+//! atomics) gives this output bit for bit; `RasterVariant::best` picks one from the device
+//! type and the shape, and tests force each.
+//!
 //! `rasterize_backward` maps d(loss)/d(u, v, z/w) per pixel to d(loss)/d(clip) [V, N, 4]
 //! through the winners' barycentrics (coverage is piecewise constant; its gradient belongs to
 //! antialias). Sums are fixed point (`grad_scale`, default CLIP_GRAD_SCALE), exact and
@@ -51,44 +56,78 @@ pub const RASTERIZE_BINNED: Kernel =
 
 /// `TILE` in rasterize_binned.wgsl: screen tiles are TILE x TILE pixels, one workgroup each.
 pub const TILE: u32 = 8;
-/// `MAX_TILES` in rasterize_binned.wgsl: a triangle whose bounding box spans more tiles goes to
-/// its view's large list (walked by every tile of the view) instead of the tile lists.
-pub const MAX_TILES: u32 = 8;
+/// Tile-list slots allocated per view-triangle, plus ENTRIES_PER_TILE per tile (big triangles
+/// take a slot in every tile of their box); where a list runs past the capacity, triangles
+/// spill to a per-view list every tile walks, which is slower but exact. The 20K-face
+/// benchmark sphere needs 1.5 (256^2) to 2.5 (512^2) per triangle.
+pub const ENTRIES_PER_TRIANGLE: u64 = 3;
+pub const ENTRIES_PER_TILE: u64 = 8;
 
-/// The two ways to the same output (bit for bit: tests force each against the reference).
+/// See `RasterVariant::best`: the image pixels per triangle from which CPU devices bin.
+pub const CPU_BINNED_MIN_PIXELS: u64 = 8;
+
+/// Ways to the same output (bit for bit: tests force each against the reference).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum RasterVariant {
     /// Screen tiles: per-tile triangle lists (one atomic per triangle-tile), then one
-    /// workgroup per tile keeping its pixels' nearest cover in registers. The default.
-    Binned,
-    /// Per-pixel 32-bit atomics over each triangle's bounding box: a depth pass, an id pass
-    /// and a resolve. Needs only the output and two [V, H, W] planes, so it is kept for
-    /// shapes whose bin buffers (about 84 bytes per view-triangle) exceed a storage binding.
+    /// workgroup per tile, one invocation per pixel, keeping the nearest cover in registers:
+    /// no atomics per pixel. Every invocation of a tile reads the same setups at once, which
+    /// GPUs broadcast. The default on GPUs.
+    BinnedPixels,
+    /// The same bins; the tile pass gives each invocation a column of 8 pixels of a tile, so
+    /// each triangle is loaded once per 8 pixels (see rasterize_forward_tile_by_column). For
+    /// CPU rasterizers (lavapipe), where every load is a loop over the lanes.
+    BinnedColumns,
+    /// Per-pixel 32-bit atomics over each triangle's bounding box in [V, H, W] storage planes:
+    /// a depth pass, an id pass and a resolve. Needs no bins, so it is kept for shapes whose
+    /// bin setups (48 bytes per view-triangle) exceed a storage binding.
     Atomic,
 }
 
 impl RasterVariant {
-    /// The variant to use for `shape` on `gpu`: binned unless its buffers would not fit.
+    pub const ALL: [RasterVariant; 3] = [
+        RasterVariant::BinnedPixels,
+        RasterVariant::BinnedColumns,
+        RasterVariant::Atomic,
+    ];
+
+    /// The variant to use for `shape` on `gpu`, from the device type (never the adapter's
+    /// name) and the shape: binned unless its buffers would not fit; on CPU devices the
+    /// column form where triangles are big (at least `CPU_BINNED_MIN_PIXELS` image pixels per
+    /// triangle) and the atomic one where they are small.
+    ///
+    /// Measured on lavapipe (2 cores, busy machine, UV spheres, 8 views), column form /
+    /// atomic time: 500 faces at 256^2 and 512^2 (131 and 524 pixels per triangle) 0.6; 5K
+    /// at 256^2 (13) 0.8; 20K at 512^2 (13) 0.95; 20K at 256^2 (3.3) 1.25; 80K at 256^2
+    /// (0.8) 1.7. The pixel form was 2-3x slower than the column form there.
     pub fn best(gpu: &Gpu, shape: RasterShape) -> RasterVariant {
-        if binned_sizes(shape)
+        let fits = binned_sizes(gpu, shape)
             .iter()
-            .all(|&b| gpu.check_storage_size("bins", b).is_ok())
-        {
-            RasterVariant::Binned
+            .all(|&b| gpu.check_storage_size("bins", b).is_ok());
+        let pixels_per_triangle =
+            (shape.width as u64 * shape.height as u64) / (shape.triangles.max(1) as u64);
+        if !fits {
+            RasterVariant::Atomic
+        } else if gpu.info.device_type != wgpu::DeviceType::Cpu {
+            RasterVariant::BinnedPixels
+        } else if pixels_per_triangle >= CPU_BINNED_MIN_PIXELS {
+            RasterVariant::BinnedColumns
         } else {
             RasterVariant::Atomic
         }
     }
 }
 
-/// Bytes of the binned variant's scratch: setups, tiles, entries, large lists.
-fn binned_sizes(shape: RasterShape) -> [u64; 4] {
+/// Bytes of the binned variants' scratch: setups, tiles, entries, spill lists.
+fn binned_sizes(gpu: &Gpu, shape: RasterShape) -> [u64; 4] {
     let vf = shape.views as u64 * shape.triangles as u64;
     let tiles = shape.views as u64 * shape.width.div_ceil(TILE) as u64 * shape.height.div_ceil(TILE) as u64;
+    let limits = gpu.device.limits();
+    let max = limits.max_storage_buffer_binding_size.min(limits.max_buffer_size);
     [
         vf * 48,
         (2 * tiles + 1) * 4,
-        vf * MAX_TILES as u64 * 4,
+        ((vf * ENTRIES_PER_TRIANGLE + tiles * ENTRIES_PER_TILE) * 32).min(max / 32 * 32),
         (shape.views as u64 + vf) * 4,
     ]
 }
@@ -171,7 +210,7 @@ pub struct Raster {
     pub shape: RasterShape,
     pub variant: RasterVariant,
     /// Atomic: [V, H, W] ~bits(z/w) and [V, H, W] ~id of the nearest cover. Binned: setups
-    /// [V, F, 3] vec4, tiles [2 V T + 1], entries [V F MAX_TILES], large [V + V F] (see
+    /// [V, F, 3] vec4, tiles [2 V T + 1], entries [capacity, 2] vec4, spill [V + V F] (see
     /// rasterize_binned.wgsl).
     scratch: Vec<wgpu::Buffer>,
 }
@@ -183,16 +222,31 @@ impl Raster {
         Raster::with_variant(gpu, shape, RasterVariant::best(gpu, shape))
     }
 
+    /// Buffers for `shape` drawn with `variant`.
     pub fn with_variant(gpu: &Gpu, shape: RasterShape, variant: RasterVariant) -> Result<Raster, GpuError> {
+        Raster::with_entry_capacity(gpu, shape, variant, None)
+    }
+
+    /// As `with_variant`, with the binned variants' tile-list capacity set to `entries` slots
+    /// instead of the default (tests use a small one to exercise the spill path).
+    pub fn with_entry_capacity(
+        gpu: &Gpu,
+        shape: RasterShape,
+        variant: RasterVariant,
+        entries: Option<u64>,
+    ) -> Result<Raster, GpuError> {
         shape.validate()?;
         let scratch = match variant {
             RasterVariant::Atomic => vec![
                 gpu.storage_zeroed("raster depth", shape.pixels() * 4)?,
                 gpu.storage_zeroed("raster ids", shape.pixels() * 4)?,
             ],
-            RasterVariant::Binned => {
-                let names = ["raster setups", "raster tiles", "raster entries", "raster large"];
-                let sizes = binned_sizes(shape);
+            RasterVariant::BinnedPixels | RasterVariant::BinnedColumns => {
+                let names = ["raster setups", "raster tiles", "raster entries", "raster spill"];
+                let mut sizes = binned_sizes(gpu, shape);
+                if let Some(n) = entries {
+                    sizes[2] = n.max(1) * 32;
+                }
                 names
                     .iter()
                     .zip(sizes)
@@ -270,27 +324,20 @@ pub fn rasterize_forward_into(
                 shape.pixels() as u32,
             );
         }
-        RasterVariant::Binned => {
-            let [setups, tiles, entries, large] = &raster.scratch[..] else {
+        RasterVariant::BinnedPixels | RasterVariant::BinnedColumns => {
+            let [setups, tiles, entries, spill] = &raster.scratch[..] else {
                 unreachable!("binned scratch is four buffers")
             };
             encoder.clear_buffer(tiles, 0, None);
-            encoder.clear_buffer(large, 0, Some(shape.views as u64 * 4));
+            encoder.clear_buffer(spill, 0, Some(shape.views as u64 * 4));
             let k = &RASTERIZE_BINNED;
             let tile_count = shape.views * shape.width.div_ceil(TILE) * shape.height.div_ceil(TILE);
             if drawn {
-                let bind = [
-                    (0, &params),
-                    (1, clip),
-                    (2, triangles),
-                    (3, setups),
-                    (4, tiles),
-                    (6, large),
-                ];
+                let bind = [(0, &params), (1, clip), (2, triangles), (3, setups), (4, tiles)];
                 gpu.dispatch_numbered(encoder, k, "rasterize_forward_bin", &bind, work);
                 let bind = [(0, &params), (4, tiles)];
                 gpu.dispatch_numbered(encoder, k, "rasterize_forward_bin_scan", &bind, 64);
-                let bind = [(0, &params), (3, setups), (4, tiles), (5, entries)];
+                let bind = [(0, &params), (3, setups), (4, tiles), (5, entries), (6, spill)];
                 gpu.dispatch_numbered(encoder, k, "rasterize_forward_bin_fill", &bind, work);
             }
             let bind = [
@@ -300,17 +347,16 @@ pub fn rasterize_forward_into(
                 (3, setups),
                 (4, tiles),
                 (5, entries),
-                (6, large),
+                (6, spill),
                 (7, &raster.rast),
             ];
-            // One workgroup per tile (tile_count may exceed 65,535: the grid is split in 2D).
-            gpu.dispatch_numbered(
-                encoder,
-                k,
-                "rasterize_forward_tile",
-                &bind,
-                tile_count * k.workgroup_size,
-            );
+            // One workgroup per tile, or per 8 tiles in the column form (the grid is split in 2D
+            // past 65,535 workgroups).
+            let (entry, groups) = match raster.variant {
+                RasterVariant::BinnedColumns => ("rasterize_forward_tile_by_column", tile_count.div_ceil(8)),
+                _ => ("rasterize_forward_tile", tile_count),
+            };
+            gpu.dispatch_numbered(encoder, k, entry, &bind, groups * k.workgroup_size);
         }
     }
     Ok(())
