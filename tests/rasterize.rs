@@ -285,6 +285,15 @@ fn rasterize_forward_into_reuses_bins() {
     gpu.take_errors().unwrap();
 }
 
+/// naga validates both raster kernels (no subgroup operations) and their workgroup sizes.
+#[test]
+fn rasterize_kernels_validate() {
+    for k in [&rasterize::RASTERIZE, &rasterize::RASTERIZE_BINNED] {
+        let module = common::checked_module(k, false);
+        assert!(module.entry_points.len() >= 4, "{}", k.name);
+    }
+}
+
 #[test]
 fn kernels_declare_their_workgroup_size() {
     use stylenet::render::{camera, fixed_point, interpolate};

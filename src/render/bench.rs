@@ -298,7 +298,8 @@ fn time_ms(
 /// forward and backward (with rasterize backward) and wgpu's raster pipeline doing the same
 /// visibility pass, for a ~20K-face sphere in 8 views at 256^2 and 512^2, plus rasterize
 /// forward at 5K and 80K faces for the scaling, texture forward/backward of a 512^2 texture and
-/// antialias forward/backward. Medians of 5 runs after a warm-up run.
+/// antialias forward/backward, each rasterize variant forced, and the render stage's sum.
+/// Medians of 5 runs after a warm-up run.
 #[cfg(not(target_arch = "wasm32"))]
 pub fn bench_raster(gpu: &Gpu) -> Vec<(String, f64)> {
     let mut out = Vec::new();
@@ -359,10 +360,22 @@ fn bench_case(
         rasterize::rasterize_forward_into(gpu, e, &clip, &triangles_gpu, &raster)
     })?;
     out.push((format!("rasterize forward, {tag}"), ms));
+    out.push((
+        format!("rasterize forward variant used ({:?}), {tag}", raster.variant),
+        ms,
+    ));
     if !full {
         return Ok(());
     }
     out.push((format!("rasterize forward first run (compile), {tag}"), first));
+    let mut stage = ms;
+    for variant in rasterize::RasterVariant::ALL {
+        let r = rasterize::Raster::with_variant(gpu, shape, variant)?;
+        let (_, ms) = time_ms(gpu, RUNS, |e| {
+            rasterize::rasterize_forward_into(gpu, e, &clip, &triangles_gpu, &r)
+        })?;
+        out.push((format!("rasterize forward {variant:?}, {tag}"), ms));
+    }
 
     let pipeline = RasterPipeline::new(gpu);
     let targets = pipeline.targets(gpu, shape)?;
@@ -385,6 +398,7 @@ fn bench_case(
             .map(|_| ())
     })?;
     out.push((format!("interpolate forward A=3, {tag}"), ms));
+    stage += ms;
     // Gradients as a masked loss gives them: non-zero on covered pixels only.
     let rast: Vec<[f32; 4]> = gpu.read_blocking(&raster.rast)?;
     let masked = |channels: usize| -> Vec<f32> {
@@ -422,6 +436,7 @@ fn bench_case(
         format!("interpolate backward + rasterize backward A=3, {tag}"),
         ms,
     ));
+    stage += ms;
     // Texture: a 512^2 RGBA texture sampled at the interpolated UVs (the attributes above).
     use crate::render::texture::{texture_backward, texture_forward, TextureShape, TEXTURE_GRAD_SCALE};
     let sphere_uvs: Vec<f32> = (0..positions.len() * 2)
@@ -452,11 +467,13 @@ fn bench_case(
         texture_forward(gpu, e, &texture, &uv, ts).map(|_| ())
     })?;
     out.push((format!("texture forward 512^2 RGBA, {tag}"), ms));
+    stage += ms;
     let dtex_out = gpu.storage("dout", &masked(4))?;
     let (_, ms) = time_ms(gpu, RUNS, |e| {
         texture_backward(gpu, e, &texture, &uv, &dtex_out, ts, TEXTURE_GRAD_SCALE).map(|_| ())
     })?;
     out.push((format!("texture backward 512^2 RGBA, {tag}"), ms));
+    stage += ms;
 
     // Antialias of the textured colour over the sphere's welded adjacency.
     use crate::render::antialias::{self, AntialiasInputs, ANTIALIAS_GRAD_SCALE};
@@ -482,9 +499,15 @@ fn bench_case(
         antialias::antialias_forward(gpu, e, &inputs, shape, 4).map(|_| ())
     })?;
     out.push((format!("antialias forward RGBA, {tag}"), ms));
+    stage += ms;
     let (_, ms) = time_ms(gpu, RUNS, |e| {
         antialias::antialias_backward(gpu, e, &inputs, &dtex_out, shape, 4, ANTIALIAS_GRAD_SCALE).map(|_| ())
     })?;
     out.push((format!("antialias backward RGBA, {tag}"), ms));
+    stage += ms;
+    out.push((
+        format!("render stage forward+backward (sum of the figures above), {tag}"),
+        stage,
+    ));
     Ok(())
 }
