@@ -54,13 +54,14 @@ pub const RASTERIZE: Kernel = crate::kernel!("render/rasterize", 64);
 pub const RASTERIZE_BINNED: Kernel =
     crate::prefixed_kernel!("render/rasterize_binned", 64, ["render/rasterize"]);
 
-/// `TILE` in rasterize_binned.wgsl: screen tiles are TILE x TILE pixels, one workgroup each.
+/// `TILE` in rasterize_binned.wgsl: screen tiles are TILE x TILE pixels.
 pub const TILE: u32 = 8;
 /// Tile-list slots allocated per view-triangle, plus ENTRIES_PER_TILE per tile (big triangles
 /// take a slot in every tile of their box); where a list runs past the capacity, triangles
 /// spill to a per-view list every tile walks, which is slower but exact. The 20K-face
 /// benchmark sphere needs 1.5 (256^2) to 2.5 (512^2) per triangle.
 pub const ENTRIES_PER_TRIANGLE: u64 = 3;
+/// See `ENTRIES_PER_TRIANGLE`.
 pub const ENTRIES_PER_TILE: u64 = 8;
 
 /// See `RasterVariant::best`: the image pixels per triangle from which CPU devices bin.
