@@ -20,10 +20,11 @@ use crate::texture::train::GpuTransformTrainer;
 use crate::texture::FeatureMap;
 
 /// A loss on the rendered views, and its gradient with respect to them.
+#[allow(async_fn_in_trait)] // used through generics only, on one thread (wasm or pollster)
 pub trait ViewLoss {
     /// `rgba` [V, H, W, 4] (antialiased albedo, premultiplied by coverage) and `coverage`
     /// [V, H, W]. Returns the total, its named terms (for reports) and d(total)/d(rgba).
-    fn loss_and_grad(
+    async fn loss_and_grad(
         &mut self,
         gpu: &Gpu,
         rgba: &[[f32; 4]],
@@ -114,7 +115,7 @@ fn to_texture(map: &FeatureMap) -> Texture {
 /// at the working size, [H, W, 3], and the report. Other images of `mesh` are rendered as
 /// they are.
 #[allow(clippy::too_many_arguments)]
-pub async fn finetune_texture(
+pub async fn finetune_texture<L: ViewLoss>(
     gpu: &Gpu,
     net: &GpuStyleNet,
     trainer: &GpuTransformTrainer,
@@ -122,7 +123,7 @@ pub async fn finetune_texture(
     index: usize,
     content: &FeatureMap,
     code: &[f32],
-    loss: &mut dyn ViewLoss,
+    loss: &mut L,
     options: &FinetuneOptions,
     on_step: &mut OnStep<'_>,
 ) -> Result<(FeatureMap, FinetuneReport), GpuError> {
@@ -164,7 +165,7 @@ pub async fn finetune_texture(
             let texture = out.download(gpu).await?;
             textures[index] = to_texture(&texture);
             let (rendered, render_tape) = renderer.forward(gpu, &mesh.positions, &textures).await?;
-            let (total, terms, d_rgba) = loss.loss_and_grad(gpu, &rendered.rgba, &rendered.coverage)?;
+            let (total, terms, d_rgba) = loss.loss_and_grad(gpu, &rendered.rgba, &rendered.coverage).await?;
             if !total.is_finite() {
                 return Err(GpuError::Failed(format!(
                     "fine-tuning: the loss is {total} at step {step}"

@@ -19,7 +19,7 @@ struct MatchRenders {
 }
 
 impl ViewLoss for MatchRenders {
-    fn loss_and_grad(
+    async fn loss_and_grad(
         &mut self,
         _gpu: &Gpu,
         rgba: &[[f32; 4]],
