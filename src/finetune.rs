@@ -165,7 +165,9 @@ pub async fn finetune_texture<L: ViewLoss>(
             let texture = out.download(gpu).await?;
             textures[index] = to_texture(&texture);
             let (rendered, render_tape) = renderer.forward(gpu, &mesh.positions, &textures).await?;
-            let (total, terms, d_rgba) = loss.loss_and_grad(gpu, &rendered.rgba, &rendered.coverage).await?;
+            let (total, terms, d_rgba) = loss
+                .loss_and_grad(gpu, &rendered.rgba, &rendered.coverage)
+                .await?;
             if !total.is_finite() {
                 return Err(GpuError::Failed(format!(
                     "fine-tuning: the loss is {total} at step {step}"

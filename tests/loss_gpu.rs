@@ -503,3 +503,89 @@ fn empty_coverage_gives_zero_gradient_and_bad_sizes_are_refused() {
     assert!(loss.loss_and_grad_blocking(&gpu, &[odd], &[odd_mask]).is_err());
     assert!(loss.loss_and_grad_blocking(&gpu, &[], &[]).is_err());
 }
+
+/// The fine-tuning seam: `PerceptualViewLoss` on premultiplied RGBA slices gives the CPU
+/// reference's loss, and its gradient is the reference's d(rendered) / coverage (the chain
+/// rule through un-premultiplying), zero on uncovered pixels and for alpha.
+#[test]
+fn view_loss_matches_reference_on_premultiplied_renders() {
+    use stylenet::finetune::ViewLoss;
+    use stylenet::loss::view::PerceptualViewLoss;
+    let Some(w) = style_common::weights() else { return };
+    let gpu = common::gpu();
+    let mut rng = Rng(19);
+    let n = 32;
+    let premultiplied = |views: &[(FeatureMap, FeatureMap)]| -> (Vec<[f32; 4]>, Vec<f32>) {
+        let mut rgba = Vec::new();
+        let mut cov = Vec::new();
+        for (image, mask) in views {
+            for (p, &m) in image.data.chunks_exact(3).zip(&mask.data) {
+                rgba.push([p[0], p[1], p[2], m]);
+                cov.push(m);
+            }
+        }
+        (rgba, cov)
+    };
+    // disc_view's images are already premultiplied by their coverage.
+    let render: Vec<_> = (0..2).map(|k| disc_view(&mut rng, n, 12.0, k as f32)).collect();
+    let content: Vec<_> = (0..2)
+        .map(|k| disc_view(&mut rng, n, 11.0, 3.0 + k as f32))
+        .collect();
+    let styles: Vec<_> = (0..2)
+        .map(|k| disc_view(&mut rng, n, 13.0, 6.0 + k as f32))
+        .collect();
+    let (rr, rc) = premultiplied(&render);
+    let (cr, cc) = premultiplied(&content);
+    let (sr, sc) = premultiplied(&styles);
+    let mut view_loss = PerceptualViewLoss::new(&gpu, &w, n as u32, n as u32, &cr, &cc, &sr, &sc).unwrap();
+    let (total, terms, d) = pollster::block_on(view_loss.loss_and_grad(&gpu, &rr, &rc)).unwrap();
+    // The reference on un-premultiplied colour.
+    let unpremultiply = |views: &[(FeatureMap, FeatureMap)]| -> (Vec<FeatureMap>, Vec<FeatureMap>) {
+        let images = views
+            .iter()
+            .map(|(im, m)| {
+                let mut u = im.clone();
+                for (p, &mv) in u.data.chunks_exact_mut(3).zip(&m.data) {
+                    let inv = if mv > 0.0 { 1.0 / mv } else { 0.0 };
+                    p.iter_mut().for_each(|v| *v *= inv);
+                }
+                u
+            })
+            .collect();
+        (images, views.iter().map(|v| v.1.clone()).collect())
+    };
+    let ((ri, rm), (ci, cm), (si, sm)) = (
+        unpremultiply(&render),
+        unpremultiply(&content),
+        unpremultiply(&styles),
+    );
+    let targets = ls::perceptual_targets(&w.predictor, &PERCEPTUAL_TAPS, &ci, &cm, &si, &sm).unwrap();
+    let (beta, gamma) = (gpu_loss::CONTENT_WEIGHT, gpu_loss::STYLE_WEIGHT);
+    let (c, s, wd) =
+        ls::perceptual_loss_and_grad(&w.predictor, &PERCEPTUAL_TAPS, &targets, &ri, &rm, beta, gamma)
+            .unwrap();
+    let want = beta * c + gamma * s;
+    eprintln!("view loss {total} vs {want}, terms {terms:?}");
+    assert!(
+        (total - want).abs() < 1e-4 * want && want > 0.0,
+        "{total} vs {want}"
+    );
+    assert_eq!(d.len(), rr.len());
+    let mut expect = Vec::new();
+    let mut got = Vec::new();
+    for (v, g) in wd.iter().enumerate() {
+        for (p, (gp, &m)) in g.data.chunks_exact(3).zip(&rm[v].data).enumerate() {
+            let dv = d[v * n * n + p];
+            assert_eq!(dv[3], 0.0);
+            if m == 0.0 {
+                assert_eq!(&dv[..3], &[0.0; 3], "view {v} pixel {p}");
+                continue;
+            }
+            expect.extend(gp.iter().map(|x| x / m));
+            got.extend_from_slice(&dv[..3]);
+        }
+    }
+    let e = rel_diff(&got, &expect);
+    eprintln!("view loss d rgba rel diff {e:.2e}");
+    assert!(e < 1e-3, "rel diff {e:.2e}");
+}

@@ -36,6 +36,7 @@ pub mod content;
 pub mod features;
 pub mod mask;
 pub mod style;
+pub mod view;
 
 use crate::gpu::{Gpu, GpuError};
 use crate::texture::gpu_map::GpuMap;
