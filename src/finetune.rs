@@ -230,6 +230,34 @@ pub async fn finetune_texture<L: ViewLoss>(
     Ok((texture, report))
 }
 
+/// What the joint stage needs besides the style network: the weights (the perceptual loss is
+/// made from the predictor's) and the transformer's training mode. Made once per process.
+pub struct Finetuner {
+    pub weights: crate::texture::StyleWeights,
+    pub trainer: GpuTransformTrainer,
+}
+
+impl Finetuner {
+    pub fn new(gpu: &Gpu, weights: crate::texture::StyleWeights) -> Result<Finetuner, GpuError> {
+        let trainer = GpuTransformTrainer::upload(gpu, &weights.transformer)?;
+        Ok(Finetuner { weights, trainer })
+    }
+}
+
+/// Renders `mesh` as it is (its own textures) from `options`' rig: the perceptual loss's
+/// content (the source) and style (the target) targets. Returns RGBA and coverage.
+pub async fn render_as_is(
+    gpu: &Gpu,
+    mesh: &Mesh,
+    options: &FinetuneOptions,
+) -> Result<(Vec<[f32; 4]>, Vec<f32>), GpuError> {
+    let side = options.view_size;
+    let r = DiffRenderer::new(gpu, mesh, &options.rig, side, side)?;
+    let textures: Vec<Texture> = mesh.images.iter().map(Texture::from_image).collect();
+    let (out, _) = r.forward(gpu, &mesh.positions, &textures).await?;
+    Ok((out.rgba, out.coverage))
+}
+
 /// The fine-tuned texture at the working size resized back to `like`'s size, alpha kept.
 pub fn texture_image(texture: &FeatureMap, like: &Image) -> Image {
     let back = crate::texture::stylize::resize_bilinear(texture, like.height as usize, like.width as usize);

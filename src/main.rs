@@ -41,10 +41,15 @@ enum Command {
         /// Write the demo source as it is, without stylizing it (inputs for other commands).
         #[arg(long)]
         unstyled: bool,
+        /// Skip joint fine-tuning (the demo's is light: 10 steps over 4 views of 128^2, about
+        /// a minute on a 2-core CPU without a GPU).
+        #[arg(long)]
+        no_finetune: bool,
     },
     /// Restyle SOURCE after TARGET: its shape warped toward the target's part proportions
-    /// (geometric stage, fit mode) and its texture restyled after the target's texture (the
-    /// pretrained style network on each UV atlas). Joint fine-tuning is not built yet.
+    /// (geometric stage, fit mode), its texture restyled after the target's texture (the
+    /// pretrained style network on each UV atlas), then the texture fine-tuned jointly through
+    /// renders of the result (perceptual content and style losses, the paper's 3.3).
     Stylize {
         source: PathBuf,
         target: PathBuf,
@@ -146,10 +151,19 @@ struct StageArgs {
     /// Keep the source's texture.
     #[arg(long)]
     no_texture: bool,
-    /// Skip joint fine-tuning through the renderer (not built yet; the default result is the
-    /// two stages run one after the other).
+    /// Skip joint fine-tuning through the renderer (then the two stages run one after the
+    /// other and that is the result).
     #[arg(long)]
     no_finetune: bool,
+    /// Fine-tuning steps (Adam on the style code and norm projections; the paper: about 20).
+    #[arg(long, default_value_t = 20)]
+    finetune_steps: u32,
+    /// Views the fine-tuning renders.
+    #[arg(long, default_value_t = 8)]
+    views: usize,
+    /// Side of each fine-tuning view (a multiple of 16).
+    #[arg(long, default_value_t = 256)]
+    view_size: u32,
     /// Working resolution of the texture stage's long side (a multiple of 4, up to 2048).
     #[arg(long, default_value_t = 512)]
     size: u32,
@@ -178,6 +192,9 @@ impl StageArgs {
             geometry: !self.no_geometry,
             texture: !self.no_texture,
             finetune: !self.no_finetune,
+            finetune_steps: self.finetune_steps,
+            views: self.views,
+            view_size: self.view_size,
             size: self.size,
             fit: stylenet::geometry::fit::FitParams {
                 parts: self.parts,
@@ -228,7 +245,14 @@ fn main() -> ExitCode {
             output,
             target_output,
             unstyled,
-        } => cli::stylize::demo(output, target_output.as_deref(), *unstyled, &mut report),
+            no_finetune,
+        } => cli::stylize::demo(
+            output,
+            target_output.as_deref(),
+            *unstyled,
+            *no_finetune,
+            &mut report,
+        ),
         Command::Stylize {
             source,
             target,

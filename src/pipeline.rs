@@ -3,12 +3,16 @@
 //! with the style code of the target's texture). The CLI (`stylize`, `demo`, `batch`) and the
 //! page (`web.rs`) all run this; they differ only in how they show progress.
 //!
-//! Joint fine-tuning through the renderer (DESIGN 2.3) is not built yet: `Outcome::notes`
-//! says so whenever it was asked for.
+//! Then, unless turned off, joint fine-tuning (DESIGN 2.3, `finetune.rs`): the texture's
+//! transform module optimized through renders of the result; its geometry path is not built
+//! yet (`Outcome::notes` says so).
 
+use crate::finetune::{finetune_texture, render_as_is, texture_image, FinetuneOptions, Finetuner};
 use crate::geometry::fit::{fit_warp_async, FitParams, FitTrace};
 use crate::gpu::{Gpu, GpuError};
+use crate::loss::view::PerceptualViewLoss;
 use crate::mesh::Mesh;
+use crate::render::camera::CameraRig;
 use crate::texture::network::GpuStyleNet;
 use crate::texture::stylize::{
     source_problem, style_code, stylize_mesh_images, target_style_input, ImageReport, DEFAULT_SIZE,
@@ -20,8 +24,12 @@ use crate::texture::FeatureMap;
 pub struct Options {
     pub geometry: bool,
     pub texture: bool,
-    /// Asked for joint fine-tuning (not built yet: a note says so).
+    /// Joint fine-tuning through the renderer (the texture path; needs the texture stage).
     pub finetune: bool,
+    /// Its Adam steps, views and view side (a multiple of 16).
+    pub finetune_steps: u32,
+    pub views: usize,
+    pub view_size: u32,
     pub fit: FitParams,
     /// The texture stage's working size (long side, a multiple of 4, up to
     /// `texture::stylize::MAX_SIZE`).
@@ -34,6 +42,9 @@ impl Default for Options {
             geometry: true,
             texture: true,
             finetune: true,
+            finetune_steps: 20,
+            views: 8,
+            view_size: 256,
             fit: FitParams::default(),
             size: DEFAULT_SIZE,
         }
@@ -48,6 +59,9 @@ pub enum Progress {
     Geometry { step: u32, steps: u32, loss: f32 },
     /// `done` of `of` source images restyled (reported once before the first, with done = 0).
     Texture { done: usize, of: usize },
+    /// After fine-tuning step `step` of `steps` (0 = the feed-forward texture judged), with
+    /// the perceptual loss of the renders that step saw.
+    Finetune { step: u32, steps: u32, loss: f32 },
 }
 
 /// The texture stage's style: the predictor's input (an image already prepared: resized to
@@ -128,22 +142,91 @@ pub struct Outcome {
     pub mesh: Mesh,
     pub geometry: Option<GeometryReport>,
     pub texture: Option<TextureReport>,
+    pub finetune: Option<crate::finetune::FinetuneReport>,
     /// What the texture stage could not do and why, palette warnings, and the like.
     pub warnings: Vec<String>,
     /// Notes on what was asked for and is not built (fine-tuning).
     pub notes: Vec<String>,
 }
 
-/// The note a run asked to fine-tune carries.
-pub const FINETUNE_NOTE: &str = "joint fine-tuning through the renderer (DESIGN 2.3) is not built yet: the \
-                                 result is the geometric and texture stages run one after the other";
+/// Notes on what fine-tuning does not do yet.
+pub const GEOMETRY_PATH_NOTE: &str = "fine-tuning optimized the texture's transform module (style code and \
+                                      norm projections) through the renderer; its geometry path (the warp's \
+                                      parameters) is not built yet";
+pub const NO_TEXTURE_NOTE: &str =
+    "joint fine-tuning needs the texture stage (it optimizes the style network's \
+                                   transform module); without it only the geometric stage ran";
+
+/// The joint stage on the texture the texture stage made: the source's main image (the one
+/// read by the largest share of its surface) fine-tuned through renders of the warped result
+/// against renders of the source (content) and the target (style).
+#[allow(clippy::too_many_arguments)]
+async fn finetune_stage(
+    gpu: &Gpu,
+    net: &GpuStyleNet,
+    finetuner: &Finetuner,
+    source: &Mesh,
+    target: &Mesh,
+    outcome: &mut Outcome,
+    code: &[f32],
+    options: &Options,
+    on_progress: &mut dyn FnMut(Progress) -> bool,
+) -> Result<crate::finetune::FinetuneReport, GpuError> {
+    let index = crate::texture::atlas::main_image(source)
+        .ok_or_else(|| GpuError::Failed("fine-tuning: the source has no texture".into()))?;
+    let image = &source.images[index];
+    let (ww, wh) = crate::texture::stylize::working_size(image.width, image.height, options.size);
+    let grid = crate::texture::atlas::uv_coverage(
+        source,
+        index,
+        ww as usize,
+        wh as usize,
+        (image.width, image.height),
+    );
+    let content = crate::texture::stylize::content_input(image, Some(&grid), options.size)?;
+    let fopts = FinetuneOptions {
+        steps: options.finetune_steps,
+        rig: CameraRig::orbit(options.views, 1.6, 45.0),
+        view_size: options.view_size,
+        ..Default::default()
+    };
+    let (content_rgba, content_coverage) = render_as_is(gpu, source, &fopts).await?;
+    let (style_rgba, style_coverage) = render_as_is(gpu, target, &fopts).await?;
+    let mut loss = PerceptualViewLoss::new(
+        gpu,
+        &finetuner.weights,
+        fopts.view_size,
+        fopts.view_size,
+        &content_rgba,
+        &content_coverage,
+        &style_rgba,
+        &style_coverage,
+    )?;
+    let (texture, report) = finetune_texture(
+        gpu,
+        net,
+        &finetuner.trainer,
+        &outcome.mesh,
+        index,
+        &content,
+        code,
+        &mut loss,
+        &fopts,
+        &mut |step, steps, loss| on_progress(Progress::Finetune { step, steps, loss }),
+    )
+    .await?;
+    outcome.mesh.images[index] = texture_image(&texture, image);
+    Ok(report)
+}
 
 /// Runs the stages. `style` is the texture stage's style (from `plan_style`, or an image the
 /// caller prepared); `Err(why)` or no `net` skips the texture stage, `why` becoming a warning.
 /// `net` must be given when `options.texture` is set and `style` is Ok.
+#[allow(clippy::too_many_arguments)]
 pub async fn run(
     gpu: &Gpu,
     net: Option<&GpuStyleNet>,
+    finetuner: Option<&Finetuner>,
     source: &Mesh,
     target: &Mesh,
     style: Result<Style, String>,
@@ -154,9 +237,11 @@ pub async fn run(
         mesh: source.clone(),
         geometry: None,
         texture: None,
+        finetune: None,
         warnings: Vec::new(),
         notes: Vec::new(),
     };
+    let mut style_code_used = None;
     if options.geometry {
         let steps = options.fit.steps;
         let (warped, trace) = fit_warp_async(gpu, source, target, options.fit, &mut |step, loss| {
@@ -189,6 +274,7 @@ pub async fn run(
                 }
                 outcome.mesh.images = images;
                 outcome.warnings.extend(warnings);
+                style_code_used = Some(code.clone());
                 outcome.texture = Some(TextureReport {
                     style: style.report,
                     images: reports,
@@ -199,7 +285,26 @@ pub async fn run(
         }
     }
     if options.finetune {
-        outcome.notes.push(FINETUNE_NOTE.into());
+        match (finetuner, net, style_code_used) {
+            (Some(ft), Some(net), Some(code)) if options.finetune_steps > 0 => {
+                let report = finetune_stage(
+                    gpu,
+                    net,
+                    ft,
+                    source,
+                    target,
+                    &mut outcome,
+                    &code,
+                    options,
+                    on_progress,
+                )
+                .await?;
+                outcome.finetune = Some(report);
+                outcome.notes.push(GEOMETRY_PATH_NOTE.into());
+            }
+            (_, _, None) => outcome.notes.push(NO_TEXTURE_NOTE.into()),
+            _ => {}
+        }
     }
     Ok(outcome)
 }

@@ -617,6 +617,12 @@ async fn run_stages(
                 &f32::NAN.into(),
                 &texture,
             ),
+            Progress::Finetune { step, steps, loss } => Array::of4(
+                &step.into(),
+                &steps.into(),
+                &loss.into(),
+                &JsValue::from_str("finetune"),
+            ),
         };
         if let Err(e) = on_progress.apply(&JsValue::NULL, &args) {
             callback_error = Some(e);
@@ -631,10 +637,13 @@ async fn run_stages(
         geometry: params.geometry,
         texture: params.texture,
         finetune: false,
+        finetune_steps: 0,
+        views: 8,
+        view_size: 256,
         fit: params.fit,
         size: params.size,
     };
-    let outcome = pipeline::run(gpu, net, source, target, style, &options, &mut on_step).await;
+    let outcome = pipeline::run(gpu, net, None, source, target, style, &options, &mut on_step).await;
     let outcome = match (outcome, callback_error) {
         (Ok(done), _) => done,
         (Err(GpuError::Cancelled), Some(e)) => return Err(e),

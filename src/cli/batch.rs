@@ -244,7 +244,8 @@ pub fn batch(args: &BatchArgs, report: &mut Value) -> Result<(), Failure> {
     let mut failed = Vec::new();
     let mut done = 0;
     if !todo.is_empty() {
-        let engine = Engine::new(args.options.texture)?;
+        let o = &args.options;
+        let engine = Engine::new(o.texture, o.texture && o.finetune && o.finetune_steps > 0)?;
         let mut manifest = std::fs::OpenOptions::new()
             .create(true)
             .append(true)

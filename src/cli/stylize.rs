@@ -5,6 +5,7 @@ use crate::{ms, read_image, warn_all, write_atomic, Failure};
 use serde_json::{json, Value};
 use std::path::Path;
 use std::time::Instant;
+use stylenet::finetune::Finetuner;
 use stylenet::gpu::Gpu;
 use stylenet::io::{self, LoadError};
 use stylenet::pipeline::{self, Options, Outcome, Progress, Style};
@@ -29,6 +30,20 @@ pub fn check_options(options: &Options) -> Result<(), Failure> {
             "--no-geometry with --no-texture leaves nothing to do".into(),
         ));
     }
+    if options.finetune {
+        if !(1..=64).contains(&options.views) {
+            return Err(Failure::Usage(format!(
+                "--views {}: expected 1 to 64",
+                options.views
+            )));
+        }
+        if !(16..=1024).contains(&options.view_size) || options.view_size % 16 != 0 {
+            return Err(Failure::Usage(format!(
+                "--view-size {}: expected a multiple of 16 from 16 to 1024 (the perceptual features go down to 1/16)",
+                options.view_size
+            )));
+        }
+    }
     check_size(options.size)
 }
 
@@ -38,16 +53,18 @@ pub fn load_style_weights() -> Result<stylenet::texture::StyleWeights, Failure> 
         .map_err(|e| Failure::Input(LoadError::new(e.file.clone(), e.problem.clone())))
 }
 
-/// The GPU device and, when the texture stage may run, the style network: made once per
-/// command (a batch reuses them for every pair).
+/// The GPU device and, when the texture stage may run, the style network (and, for
+/// fine-tuning, its training mode and the perceptual loss's weights): made once per command
+/// (a batch reuses them for every pair).
 pub struct Engine {
     pub gpu: Gpu,
     pub net: Option<GpuStyleNet>,
+    pub finetuner: Option<Finetuner>,
 }
 
 impl Engine {
     /// The weights are read first: a missing file is bad input (exit 1) that needs no GPU.
-    pub fn new(texture: bool) -> Result<Engine, Failure> {
+    pub fn new(texture: bool, finetune: bool) -> Result<Engine, Failure> {
         let weights = if texture {
             Some(load_style_weights()?)
         } else {
@@ -55,8 +72,15 @@ impl Engine {
         };
         let gpu = Gpu::new_blocking()?;
         eprintln!("adapter: {}", gpu.describe());
-        let net = weights.map(|w| GpuStyleNet::upload(&gpu, &w)).transpose()?;
-        Ok(Engine { gpu, net })
+        let net = weights
+            .as_ref()
+            .map(|w| GpuStyleNet::upload(&gpu, w))
+            .transpose()?;
+        let finetuner = match weights {
+            Some(w) if finetune => Some(Finetuner::new(&gpu, w)?),
+            _ => None,
+        };
+        Ok(Engine { gpu, net, finetuner })
     }
 }
 
@@ -122,6 +146,7 @@ pub fn run_with_progress(
         "geometry {bar:30} {pos}/{len} steps  loss {msg}  {elapsed}",
     ));
     let mut texture_started = false;
+    let mut finetune_started = false;
     let mut on_progress = |p| {
         match p {
             Progress::Geometry { step, loss, .. } => {
@@ -136,12 +161,24 @@ pub fn run_with_progress(
                 bar.set_length(of as u64);
                 bar.set_position(done as u64);
             }
+            Progress::Finetune { step, steps, loss } => {
+                if !finetune_started {
+                    finetune_started = true;
+                    bar.set_style(style_bar(
+                        "finetune {bar:30} {pos}/{len} steps  loss {msg}  {elapsed}",
+                    ));
+                    bar.set_length(steps as u64);
+                }
+                bar.set_position(step as u64);
+                bar.set_message(format!("{loss:.4}"));
+            }
         }
         true
     };
     let run = pipeline::run(
         &engine.gpu,
         engine.net.as_ref(),
+        engine.finetuner.as_ref(),
         source,
         target,
         style,
@@ -192,7 +229,10 @@ pub fn outcome_json(outcome: &Outcome, options: &Options) -> Value {
             || skipped(options.texture, "--no-texture", "kept (see warnings)"),
             |t| json!(t),
         ),
-        "finetune": if options.finetune { "not built yet" } else { "skipped (--no-finetune)" },
+        "finetune": outcome.finetune.as_ref().map_or_else(
+            || skipped(options.finetune && options.finetune_steps > 0, "--no-finetune", "not run (see notes)"),
+            |f| json!(f),
+        ),
         "warnings": outcome.warnings,
         "notes": outcome.notes,
     })
@@ -218,7 +258,11 @@ pub fn stylize(
     } else {
         Err(String::new())
     };
-    let engine = Engine::new(options.texture && style.is_ok())?;
+    let textured = options.texture && style.is_ok();
+    let engine = Engine::new(
+        textured,
+        textured && options.finetune && options.finetune_steps > 0,
+    )?;
     let outcome = run_with_progress(&engine, &src.mesh, &tgt.mesh, style, options)?;
     let glb =
         io::export_glb(&outcome.mesh).map_err(|e| Failure::Other(format!("{}: {e}", output.display())))?;
@@ -238,10 +282,15 @@ pub fn stylize(
     Ok(())
 }
 
+/// The demo's fine-tuning: lighter than `stylize`'s (20 steps over 8 views of 256^2), so the
+/// built-in pair runs in about a minute on a CPU (lavapipe) and seconds on a GPU.
+pub const DEMO_FINETUNE: (u32, usize, u32) = (10, 4, 128);
+
 pub fn demo(
     output: &Path,
     target_output: Option<&Path>,
     unstyled: bool,
+    no_finetune: bool,
     report: &mut Value,
 ) -> Result<(), Failure> {
     let t = Instant::now();
@@ -252,9 +301,16 @@ pub fn demo(
     let (result, stages) = if unstyled {
         (source, json!("no"))
     } else {
-        let options = Options::default();
+        let (finetune_steps, views, view_size) = DEMO_FINETUNE;
+        let options = Options {
+            finetune: !no_finetune,
+            finetune_steps,
+            views,
+            view_size,
+            ..Options::default()
+        };
         let style = pipeline::plan_style(&source, "the demo source", &target, "the demo target");
-        let engine = Engine::new(style.is_ok())?;
+        let engine = Engine::new(style.is_ok(), style.is_ok() && options.finetune)?;
         let outcome = run_with_progress(&engine, &source, &target, style, &options)?;
         let stages = outcome_json(&outcome, &options);
         (outcome.mesh, stages)
