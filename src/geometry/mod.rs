@@ -7,5 +7,6 @@ pub mod eval;
 pub mod fit;
 pub mod fixed_point;
 pub mod sample;
+pub mod shapes;
 pub mod skinning;
 pub mod warp;
