@@ -6,6 +6,7 @@ pub mod ellipsoid_surface;
 pub mod eval;
 pub mod fit;
 pub mod fixed_point;
+pub mod network;
 pub mod sample;
 pub mod shapes;
 pub mod skinning;

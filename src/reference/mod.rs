@@ -4,6 +4,7 @@ pub mod camera;
 pub mod chamfer;
 pub mod ellipsoid_surface;
 pub mod interpolate;
+pub mod network;
 pub mod rasterize;
 pub mod sample;
 pub mod skinning;
