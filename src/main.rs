@@ -121,6 +121,44 @@ enum Command {
         #[arg(long)]
         root: Option<PathBuf>,
     },
+    /// Train the geometry network on procedural labelled shape pairs (self-supervised, the
+    /// paper's section 3.1); resumable from --checkpoint with --resume.
+    TrainGeometry {
+        #[arg(long, default_value_t = 2000)]
+        iterations: u32,
+        /// Shape pairs per iteration.
+        #[arg(long, default_value_t = 8)]
+        batch: u32,
+        /// Surface samples per shape (for the loss).
+        #[arg(long, default_value_t = 512)]
+        points: u32,
+        /// Of which the encoder sees this many.
+        #[arg(long, default_value_t = 256)]
+        encoder_points: u32,
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Initial learning rate (halved every 20% of the iterations).
+        #[arg(long, default_value_t = 1e-3)]
+        lr: f32,
+        /// Checkpoint file (parameters, Adam state, iteration, data RNG), written atomically.
+        #[arg(long, value_name = "PATH")]
+        checkpoint: Option<PathBuf>,
+        /// Continue from --checkpoint if it exists.
+        #[arg(long)]
+        resume: bool,
+        /// Weights file (safetensors) written with every checkpoint.
+        #[arg(short, long, value_name = "PATH")]
+        output: Option<PathBuf>,
+        /// Minutes between checkpoints.
+        #[arg(long, default_value_t = 3.0)]
+        checkpoint_minutes: f64,
+        /// Stop after this many minutes (writing a checkpoint first); 0: no limit.
+        #[arg(long, default_value_t = 0.0)]
+        max_minutes: f64,
+        /// A progress line every this many iterations.
+        #[arg(long, default_value_t = 10)]
+        log_every: u32,
+    },
     /// Print performance figures (import, preview, kernels).
     Bench {
         #[arg(long, default_value = "small")]
@@ -222,6 +260,37 @@ fn main() -> ExitCode {
         Command::Convert { input, output } => convert(input, output, &mut report),
         Command::Serve { port, root } => serve(*port, root.as_deref()),
         Command::Bench { preset, assets } => bench(preset, assets.as_deref(), &mut report),
+        Command::TrainGeometry {
+            iterations,
+            batch,
+            points,
+            encoder_points,
+            seed,
+            lr,
+            checkpoint,
+            resume,
+            output,
+            checkpoint_minutes,
+            max_minutes,
+            log_every,
+        } => {
+            let params = stylenet::geometry::train::TrainParams {
+                iterations: *iterations,
+                batch: *batch,
+                points: *points,
+                encoder_points: *encoder_points,
+                seed: *seed,
+                lr: *lr,
+                checkpoint: checkpoint.clone(),
+                resume: *resume,
+                output: output.clone(),
+                checkpoint_seconds: checkpoint_minutes * 60.0,
+                max_seconds: max_minutes * 60.0,
+                log_every: *log_every,
+                ..Default::default()
+            };
+            train_geometry(&params, &mut report)
+        }
     };
     let code = match result {
         Ok(()) => 0,
@@ -351,6 +420,24 @@ fn fit_with_progress(
     }
     gpu.take_errors()?;
     Ok((mesh, trace))
+}
+
+fn train_geometry(
+    params: &stylenet::geometry::train::TrainParams,
+    report: &mut Value,
+) -> Result<(), Failure> {
+    let t = Instant::now();
+    let gpu = stylenet::gpu::Gpu::new_blocking()?;
+    eprintln!("adapter: {}", gpu.describe());
+    let (state, reports) = stylenet::geometry::train::train(&gpu, params).map_err(Failure::Other)?;
+    *report = json!({
+        "iteration": state.iteration,
+        "iterations_run": reports.len(),
+        "first_loss": reports.first().map(|r| r.loss),
+        "last_loss": reports.last().map(|r| r.loss),
+        "ms": ms(t),
+    });
+    Ok(())
 }
 
 /// `stylenet eval`: CPU only, so it also runs where no GPU is.

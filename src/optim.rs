@@ -39,6 +39,28 @@ impl Adam {
         }
     }
 
+    /// Adam with saved state (a resumed training run): `step` steps taken, moments `m`, `v`.
+    pub fn from_state(lr: f32, step: u32, m: Vec<f32>, v: Vec<f32>) -> Result<Adam, OptimError> {
+        if m.len() != v.len() {
+            return Err(OptimError(format!(
+                "{} first and {} second moments",
+                m.len(),
+                v.len()
+            )));
+        }
+        Ok(Adam {
+            step,
+            m,
+            v,
+            ..Adam::new(0, lr)
+        })
+    }
+
+    /// (steps, first moments, second moments), for a checkpoint.
+    pub fn state(&self) -> (u32, &[f32], &[f32]) {
+        (self.step, &self.m, &self.v)
+    }
+
     /// Steps taken so far.
     pub fn steps(&self) -> u32 {
         self.step

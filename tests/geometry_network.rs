@@ -96,7 +96,21 @@ fn gpu_linear(
 fn linear_forward_and_backward_match_reference() {
     let gpu = common::gpu();
     let mut rng = Rng(1);
-    for (rows, inputs, outputs, relu) in [(37, 5, 9, true), (130, 24, 7, false), (3, 64, 70, true)] {
+    // Shapes for both variants (vec4 needs inputs and outputs multiples of 4).
+    let shapes = [
+        (37, 5, 9, true),
+        (130, 24, 7, false),
+        (3, 64, 70, true),
+        (50, 16, 12, true),
+        (7, 32, 8, false),
+        (300, 64, 128, true),
+    ];
+    let vec4 = shapes
+        .iter()
+        .filter(|s| network::LinearVariant::for_shape(s.1, s.2) == network::LinearVariant::Vec4)
+        .count();
+    assert_eq!(vec4, 3);
+    for (rows, inputs, outputs, relu) in shapes {
         let x = vec(&mut rng, rows * inputs, -1.0, 1.0);
         let w = vec(&mut rng, outputs * inputs, -0.5, 0.5);
         let b = vec(&mut rng, outputs, -0.2, 0.2);

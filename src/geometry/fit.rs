@@ -456,27 +456,64 @@ async fn samples(
 
 /// One evaluation of the fit loss and its gradient on the GPU: (loss terms, d_ellipsoids,
 /// d_affines). Terms: [D_part(phi(P), Q), D_part(xi(P), P), D_sym(phi(P)), D_sym(xi(P)),
-/// Ch(phi(P), Q)].
-struct Problem<'a> {
-    gpu: &'a Gpu,
-    parts: u32,
-    count: u32,
-    source: wgpu::Buffer,
-    normals: wgpu::Buffer,
-    target: wgpu::Buffer,
-    target_labels: wgpu::Buffer,
-    target_count: u32,
-    sphere: wgpu::Buffer,
-    per_part: u32,
+/// Ch(phi(P), Q)]. Also the geometry network's training loss (`train`), where the source's
+/// part labels are given (`source_labels`) instead of taken from the skinning weights' argmax.
+pub(crate) struct Problem<'a> {
+    pub(crate) gpu: &'a Gpu,
+    pub(crate) parts: u32,
+    pub(crate) count: u32,
+    pub(crate) source: wgpu::Buffer,
+    pub(crate) source_labels: Option<wgpu::Buffer>,
+    pub(crate) normals: wgpu::Buffer,
+    pub(crate) target: wgpu::Buffer,
+    pub(crate) target_labels: wgpu::Buffer,
+    pub(crate) target_count: u32,
+    pub(crate) sphere: wgpu::Buffer,
+    pub(crate) per_part: u32,
     /// the target's symmetry plane, for D_sym(phi(P)) (the warped cloud lives in the target's
     /// frame) and the source's, for D_sym(xi(P)) (the ellipsoids live in the source's)
-    target_plane: Plane,
-    source_plane: Plane,
-    alpha: f32,
+    pub(crate) target_plane: Plane,
+    pub(crate) source_plane: Plane,
+    pub(crate) alpha: f32,
 }
 
-impl Problem<'_> {
-    async fn evaluate(
+impl<'a> Problem<'a> {
+    /// The problem for source samples `p` (labels `p_labels`, or None for the skinning
+    /// argmax) and target samples `q` with labels `q_labels`, all in one frame.
+    #[allow(clippy::too_many_arguments)]
+    pub(crate) fn new(
+        gpu: &'a Gpu,
+        parts: u32,
+        p: &[[f32; 3]],
+        p_labels: Option<&[u32]>,
+        q: &[[f32; 3]],
+        q_labels: &[u32],
+        planes: (Plane, Plane),
+        alpha: f32,
+    ) -> Result<Problem<'a>, GpuError> {
+        let count = crate::geometry::fixed_point::count_u32("source samples", p.len())?;
+        let per_part = (count / parts).max(1);
+        Ok(Problem {
+            gpu,
+            parts,
+            count,
+            source: gpu.storage("fit source samples", p)?,
+            source_labels: p_labels
+                .map(|l| gpu.storage("fit source labels", l))
+                .transpose()?,
+            normals: gpu.storage("fit source normals", &vec![[0.0f32, 1.0, 0.0]; p.len()])?,
+            target: gpu.storage("fit target samples", q)?,
+            target_labels: gpu.storage("fit target labels", q_labels)?,
+            target_count: crate::geometry::fixed_point::count_u32("target samples", q.len())?,
+            sphere: gpu.storage("fit unit sphere", &unit_sphere_samples(per_part))?,
+            per_part,
+            source_plane: planes.0,
+            target_plane: planes.1,
+            alpha,
+        })
+    }
+
+    pub(crate) async fn evaluate(
         &self,
         e: &[f32],
         a: &[f32],
@@ -488,6 +525,7 @@ impl Problem<'_> {
         let ab = gpu.storage("fit affines", a)?;
         let mut enc = gpu.encoder();
         let skin = skinning::skinning_forward(gpu, &mut enc, &self.source, n, &eb, k, LAMBDA)?;
+        let source_labels = self.source_labels.as_ref().unwrap_or(&skin.labels);
         let warped = warp::warp_forward(
             gpu,
             &mut enc,
@@ -502,7 +540,7 @@ impl Problem<'_> {
             gpu,
             &mut enc,
             &warped.points,
-            Some(&skin.labels),
+            Some(source_labels),
             n,
             &self.target,
             Some(&self.target_labels),
@@ -519,7 +557,7 @@ impl Problem<'_> {
             Some(&xi.labels),
             xi.count,
             &self.source,
-            Some(&skin.labels),
+            Some(source_labels),
             n,
             k,
             DEFAULT_EPS,
@@ -611,7 +649,7 @@ impl Problem<'_> {
         Ok((terms, de, da))
     }
 
-    fn total(&self, terms: [f32; 5]) -> f32 {
+    pub(crate) fn total(&self, terms: [f32; 5]) -> f32 {
         terms[0] + terms[1] + self.alpha * (terms[2] + terms[3])
     }
 }
@@ -725,6 +763,7 @@ pub async fn fit_warp_async(
         parts: k,
         count: params.points,
         source: gpu.storage("fit source samples", &p)?,
+        source_labels: None,
         normals: gpu.storage("fit source normals", &vec![[0.0f32, 1.0, 0.0]; p.len()])?,
         target: gpu.storage("fit target samples", &q)?,
         target_labels: gpu.storage("fit target labels", &target_labels)?,

@@ -10,4 +10,5 @@ pub mod network;
 pub mod sample;
 pub mod shapes;
 pub mod skinning;
+pub mod train;
 pub mod warp;

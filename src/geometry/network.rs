@@ -110,14 +110,43 @@ pub fn linear_forward(
     check_binding("linear b [O] f32", b, (outputs * 4) as u64)?;
     let y = gpu.storage_zeroed("linear y [R, O]", (rows * outputs * 4) as u64)?;
     let params = linear_params(gpu, rows, inputs, outputs, relu)?;
-    gpu.dispatch(
-        encoder,
-        &LINEAR_KERNEL,
-        "linear_forward",
-        &[&params, x, w, b, &y],
-        count("linear rows x outputs", rows * outputs)?,
-    );
+    if LinearVariant::for_shape(inputs, outputs) == LinearVariant::Vec4 {
+        gpu.dispatch(
+            encoder,
+            &LINEAR_KERNEL,
+            "linear_forward_vec4",
+            &[&params, x, w, b, &y],
+            count("linear rows x outputs / 4", rows * outputs / 4)?,
+        );
+    } else {
+        gpu.dispatch(
+            encoder,
+            &LINEAR_KERNEL,
+            "linear_forward",
+            &[&params, x, w, b, &y],
+            count("linear rows x outputs", rows * outputs)?,
+        );
+    }
     Ok(y)
+}
+
+/// Which linear kernels run: chosen by the layer's shape (never by adapter).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum LinearVariant {
+    /// one output (or weight) per invocation, scalar loads: any shape
+    Scalar,
+    /// vec4 loads and 4 x 4 register tiles: inputs and outputs multiples of 4
+    Vec4,
+}
+
+impl LinearVariant {
+    pub fn for_shape(inputs: usize, outputs: usize) -> LinearVariant {
+        if inputs % 4 == 0 && outputs % 4 == 0 && inputs > 0 {
+            LinearVariant::Vec4
+        } else {
+            LinearVariant::Scalar
+        }
+    }
 }
 
 fn linear_params(
@@ -164,6 +193,40 @@ pub fn linear_backward(
     check_binding("linear dw [O, I] f32", dw, (outputs * inputs * 4) as u64)?;
     check_binding("linear db [O] f32", db, (outputs * 4) as u64)?;
     let params = linear_params(gpu, rows, inputs, outputs, relu)?;
+    if LinearVariant::for_shape(inputs, outputs) == LinearVariant::Vec4 {
+        let masked;
+        let dz = if relu {
+            masked = gpu.storage_zeroed("linear dz [R, O]", (rows * outputs * 4) as u64)?;
+            gpu.dispatch(
+                encoder,
+                &LINEAR_KERNEL,
+                "linear_backward_mask",
+                &[&params, y, dy, &masked],
+                count("linear rows x outputs", rows * outputs)?,
+            );
+            &masked
+        } else {
+            dy
+        };
+        if let Some(dx) = dx {
+            check_binding("linear dx [R, I] f32", dx, (rows * inputs * 4) as u64)?;
+            gpu.dispatch(
+                encoder,
+                &LINEAR_KERNEL,
+                "linear_backward_input_vec4",
+                &[&params, w, dz, dx],
+                count("linear rows x inputs / 4", rows * inputs / 4)?,
+            );
+        }
+        gpu.dispatch(
+            encoder,
+            &LINEAR_KERNEL,
+            "linear_backward_weights_vec4",
+            &[&params, x, dz, dw, db],
+            count("linear weight tiles", outputs / 4 * (inputs / 4 + 1))?,
+        );
+        return Ok(());
+    }
     if let Some(dx) = dx {
         check_binding("linear dx [R, I] f32", dx, (rows * inputs * 4) as u64)?;
         gpu.dispatch(
@@ -552,6 +615,21 @@ impl GeometryNetwork {
         extra.sort_by(|a, b| a.0.cmp(&b.0));
         Ok((GeometryNetwork { config, params }, meta, extra))
     }
+}
+
+/// Points per cloud the encoder sees by default (training and test time alike): a strided
+/// subset of the loss's samples (`subsample`). The encoder's cost is linear in it and was
+/// 90% of a training iteration at 512 (measured, docs/geometry-network.md); a global
+/// max-pooled embedding of 256 samples already fixes the proportions it has to encode.
+pub const ENCODER_POINTS: usize = 256;
+
+/// Every (n / count)-th point of `cloud` (all of it when shorter): an unbiased subset of
+/// i.i.d. samples that keeps their order.
+pub fn subsample(cloud: &[[f32; 3]], count: usize) -> Vec<[f32; 3]> {
+    if cloud.len() <= count || count == 0 {
+        return cloud.to_vec();
+    }
+    (0..count).map(|i| cloud[i * cloud.len() / count]).collect()
 }
 
 /// Splits the network's output row for one pair into (ellipsoids [N, 10], affines [N, 12]).

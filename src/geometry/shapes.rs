@@ -549,7 +549,7 @@ pub fn generate(category: Category, count: usize, rng: &mut ShapeRng) -> Labelle
         Category::Object => object(rng),
     };
     // Every primitive gets at least a few samples (a thin tail is still a part), the rest by
-    // area.
+    // area; few, so the cloud stays close to the area-uniform samples of a real mesh.
     let areas: Vec<f32> = prims.iter().map(|p| p.area().max(1e-6)).collect();
     let total: f32 = areas.iter().sum();
     let mut cumulative = Vec::with_capacity(areas.len());
@@ -558,7 +558,7 @@ pub fn generate(category: Category, count: usize, rng: &mut ShapeRng) -> Labelle
         acc += a / total;
         cumulative.push(acc);
     }
-    let floor = (count / (4 * prims.len())).min(16);
+    let floor = (count / (16 * prims.len())).min(8);
     let mut points = Vec::with_capacity(count);
     let mut labels = Vec::with_capacity(count);
     for i in 0..count {
