@@ -65,6 +65,18 @@ enum Command {
         /// Turn the target by DEG about +Y instead of searching for the best yaw.
         #[arg(long, value_name = "DEG", allow_hyphen_values = true)]
         target_yaw: Option<f32>,
+        /// Where the part field starts: "fit" (ellipsoids fitted to each shape, then the
+        /// affines optimized directly) or "network" (the trained geometry network's
+        /// prediction, then its MLP head optimized).
+        #[arg(long, default_value = "fit", value_parser = ["fit", "network"])]
+        geometry_init: String,
+        /// Geometry network weights for --geometry-init network (default: the built-in
+        /// models/geometry-v1.safetensors).
+        #[arg(long, value_name = "PATH")]
+        weights: Option<PathBuf>,
+        /// Adam's learning rate for the network's head (--geometry-init network).
+        #[arg(long, default_value_t = stylenet::geometry::network_init::HEAD_LR)]
+        network_lr: f32,
     },
     /// Quality of a geometric stylization: Chamfer-L1 ratios of RESULT and of the best global
     /// affine of SOURCE to TARGET, and their detail change (mean |dihedral change|, radians).
@@ -169,6 +181,12 @@ enum Command {
     },
 }
 
+/// Where `stylize`'s part field starts.
+enum GeometryInit {
+    Fit,
+    Network { weights: Option<PathBuf>, lr: f32 },
+}
+
 /// A failure with the exit status it maps to.
 enum Failure {
     Input(LoadError),
@@ -218,7 +236,17 @@ fn main() -> ExitCode {
             points,
             seed,
             target_yaw,
+            geometry_init,
+            weights,
+            network_lr,
         } => {
+            let init = match geometry_init.as_str() {
+                "network" => GeometryInit::Network {
+                    weights: weights.clone(),
+                    lr: *network_lr,
+                },
+                _ => GeometryInit::Fit,
+            };
             let params = stylenet::geometry::fit::FitParams {
                 parts: *parts,
                 steps: *steps,
@@ -234,6 +262,7 @@ fn main() -> ExitCode {
                 *no_texture,
                 *no_geometry,
                 params,
+                &init,
                 &mut report,
             )
         }
@@ -488,6 +517,7 @@ fn stylize(
     no_texture: bool,
     no_geometry: bool,
     params: stylenet::geometry::fit::FitParams,
+    init: &GeometryInit,
     report: &mut Value,
 ) -> Result<(), Failure> {
     if !no_texture {
@@ -509,7 +539,33 @@ fn stylize(
     warn_all(&target.display().to_string(), &tgt.warnings);
     let gpu = stylenet::gpu::Gpu::new_blocking()?;
     eprintln!("adapter: {}", gpu.describe());
-    let (result, trace) = fit_with_progress(&gpu, &src.mesh, &tgt.mesh, params)?;
+    let (result, trace) = match init {
+        GeometryInit::Fit => fit_with_progress(&gpu, &src.mesh, &tgt.mesh, params)?,
+        GeometryInit::Network { weights, lr } => {
+            let net = match weights {
+                Some(path) => {
+                    let bytes = std::fs::read(path).map_err(|e| Failure::Other(format!("{}: {e}", path.display())))?;
+                    stylenet::geometry::network::GeometryNetwork::from_safetensors(&bytes)
+                        .map_err(|e| Failure::Other(format!("{}: {e}", path.display())))?
+                        .0
+                }
+                None => stylenet::geometry::network::trained().map_err(Failure::Other)?,
+            };
+            let (mesh, trace) = pollster::block_on(stylenet::geometry::network_init::network_warp_async(
+                &gpu,
+                &src.mesh,
+                &tgt.mesh,
+                &net,
+                params,
+                *lr,
+                &mut |_, _| true,
+            ))?;
+            if let (Some(a), Some(b)) = (trace.losses.first(), trace.losses.last()) {
+                eprintln!("geometry (network): {} steps, loss {a:.4} -> {b:.4}", params.steps);
+            }
+            (mesh, trace)
+        }
+    };
     let glb = io::export_glb(&result).map_err(|e| Failure::Other(format!("{}: {e}", output.display())))?;
     write_atomic(output, &glb)?;
     eprintln!(
@@ -522,7 +578,7 @@ fn stylize(
         "source": model_summary(&src),
         "target": model_summary(&tgt),
         "output": output,
-        "mode": "geometry, fit",
+        "mode": match init { GeometryInit::Fit => "geometry, fit", GeometryInit::Network { .. } => "geometry, network" },
         "parts": params.parts,
         "steps": params.steps,
         "losses": trace.losses,

@@ -439,7 +439,7 @@ pub fn affines_between(source: &[f32], target: &[f32]) -> Vec<f32> {
     out
 }
 
-async fn samples(
+pub(crate) async fn samples(
     gpu: &Gpu,
     mesh: &Mesh,
     count: u32,

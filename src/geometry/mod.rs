@@ -7,6 +7,7 @@ pub mod eval;
 pub mod fit;
 pub mod fixed_point;
 pub mod network;
+pub mod network_init;
 pub mod sample;
 pub mod shapes;
 pub mod skinning;

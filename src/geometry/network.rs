@@ -869,3 +869,12 @@ pub fn pack_pairs(pairs: &[(&[[f32; 3]], &[[f32; 3]])]) -> Result<Vec<[f32; 3]>,
     }
     Ok(out)
 }
+
+/// The committed trained weights (how they were made: docs/geometry-network.md). Compiled in,
+/// so the page needs no fetch.
+pub const TRAINED_WEIGHTS: &[u8] = include_bytes!("../../models/geometry-v1.safetensors");
+
+/// The committed trained network.
+pub fn trained() -> Result<GeometryNetwork, String> {
+    GeometryNetwork::from_safetensors(TRAINED_WEIGHTS).map(|(n, _, _)| n)
+}
