@@ -544,7 +544,8 @@ fn stylize(
         GeometryInit::Network { weights, lr } => {
             let net = match weights {
                 Some(path) => {
-                    let bytes = std::fs::read(path).map_err(|e| Failure::Other(format!("{}: {e}", path.display())))?;
+                    let bytes = std::fs::read(path)
+                        .map_err(|e| Failure::Other(format!("{}: {e}", path.display())))?;
                     stylenet::geometry::network::GeometryNetwork::from_safetensors(&bytes)
                         .map_err(|e| Failure::Other(format!("{}: {e}", path.display())))?
                         .0
@@ -561,7 +562,10 @@ fn stylize(
                 &mut |_, _| true,
             ))?;
             if let (Some(a), Some(b)) = (trace.losses.first(), trace.losses.last()) {
-                eprintln!("geometry (network): {} steps, loss {a:.4} -> {b:.4}", params.steps);
+                eprintln!(
+                    "geometry (network): {} steps, loss {a:.4} -> {b:.4}",
+                    params.steps
+                );
             }
             (mesh, trace)
         }
@@ -885,9 +889,9 @@ fn assets_dir(arg: Option<&Path>) -> Option<PathBuf> {
 }
 
 fn bench(preset: &str, assets: Option<&Path>, report: &mut Value) -> Result<(), Failure> {
-    if !matches!(preset, "small" | "paper") {
+    if !matches!(preset, "small" | "paper" | "geometry-network") {
         return Err(Failure::Other(format!(
-            "--preset {preset}: expected small or paper"
+            "--preset {preset}: expected small, paper or geometry-network"
         )));
     }
     let mut figures = serde_json::Map::new();
@@ -895,6 +899,15 @@ fn bench(preset: &str, assets: Option<&Path>, report: &mut Value) -> Result<(), 
     let gpu = stylenet::gpu::Gpu::new_blocking()?;
     eprintln!("adapter: {} (device in {:.0} ms)", gpu.describe(), ms(t));
     figures.insert("adapter".into(), json!(gpu.describe()));
+    if preset == "geometry-network" {
+        // The geometry network's figures alone (they are also part of every other preset).
+        for (name, value) in stylenet::geometry::bench::bench_network(&gpu)? {
+            eprintln!("{name}: {value:.2}");
+            figures.insert(name, json!(value));
+        }
+        *report = json!({ "preset": preset, "figures": figures });
+        return Ok(());
+    }
     match assets_dir(assets) {
         Some(dir) => {
             for name in ["Fox.glb", "GlassVaseFlowers.glb"] {
@@ -926,7 +939,8 @@ fn bench(preset: &str, assets: Option<&Path>, report: &mut Value) -> Result<(), 
         }
         None => eprintln!("warning: shared models not found (set STYLENET_ASSETS); model figures skipped"),
     }
-    let geometry = stylenet::geometry::bench::bench_geometry(&gpu)?;
+    let mut geometry = stylenet::geometry::bench::bench_geometry(&gpu)?;
+    geometry.extend(stylenet::geometry::bench::bench_network(&gpu)?);
     let raster = stylenet::render::bench::bench_raster(&gpu);
     let style = match stylenet::texture::bench::bench_style(&gpu, preset == "paper") {
         Ok(f) => f,

@@ -234,3 +234,109 @@ pub fn bench_geometry(gpu: &Gpu) -> Result<Vec<(String, f64)>, GpuError> {
     gpu.take_errors()?;
     Ok(figures)
 }
+
+/// Timings of the geometry network (`network`, `network_init`), milliseconds: the forward of
+/// the built-in network on one pair with the encoder on all P points and on the
+/// `ENCODER_POINTS` subset network mode uses, the full backward, and network mode on the demo
+/// pair (sampling, alignment, the (Q, Q) prediction and the first loss: "setup"; then one
+/// and 20 head-optimization steps, each a head forward, every loss term and gradient of the
+/// fit loss at P points, the head backward, readbacks and Adam), for P = 2,048 and 8,192.
+/// Forward and backward figures are medians of 5 after a warm-up run.
+pub fn bench_network(gpu: &Gpu) -> Result<Vec<(String, f64)>, GpuError> {
+    use crate::geometry::network::{self, GpuWeights, ENCODER_POINTS};
+    use crate::geometry::network_init::{network_warp_async, HEAD_LR};
+    use std::time::Instant;
+
+    let net = network::trained().map_err(GpuError::Failed)?;
+    let weights = GpuWeights::upload(gpu, &net)?;
+    let mut figures = Vec::new();
+    let median = |f: &mut dyn FnMut() -> Result<(), GpuError>| -> Result<f64, GpuError> {
+        f()?;
+        let mut v = Vec::new();
+        for _ in 0..5 {
+            let start = Instant::now();
+            f()?;
+            v.push(start.elapsed().as_secs_f64() * 1e3);
+        }
+        v.sort_by(|a, b| a.total_cmp(b));
+        Ok(v[2])
+    };
+    let cloud = |n: usize, phase: f32| -> Vec<[f32; 3]> {
+        (0..n)
+            .map(|i| {
+                let t = i as f32 * 0.618_034 + phase;
+                [
+                    0.5 * (t * 1.3).sin(),
+                    0.5 * (t * 0.7).cos(),
+                    0.5 * (t * 2.1).sin(),
+                ]
+            })
+            .collect()
+    };
+    for n in [ENCODER_POINTS, 2048, 8192] {
+        let (p, q) = (cloud(n, 0.0), cloud(n, 0.37));
+        let clouds = gpu.storage("bench clouds", &network::pack_pairs(&[(&p, &q)])?)?;
+        let d_out = gpu.storage("bench d_out", &vec![1e-3f32; net.config.outputs()])?;
+        let forward = median(&mut || {
+            let mut enc = gpu.encoder();
+            let (_, head) = network::network_forward(gpu, &mut enc, &weights, &clouds, 1, n)?;
+            gpu.submit(enc);
+            pollster::block_on(gpu.read::<f32>(&head.out)).map(|_| ())
+        })?;
+        figures.push((
+            format!("network forward (encoder on {n} points per cloud) + readback ms"),
+            forward,
+        ));
+        let backward = median(&mut || {
+            let grads = GpuWeights::zeroed_like(gpu, net.config)?;
+            let mut enc = gpu.encoder();
+            let (e, h) = network::network_forward(gpu, &mut enc, &weights, &clouds, 1, n)?;
+            network::network_backward(gpu, &mut enc, &weights, &clouds, &e, &h, &d_out, &grads, false)?;
+            gpu.submit(enc);
+            pollster::block_on(grads.read_flat(gpu)).map(|_| ())
+        })?;
+        figures.push((
+            format!("network forward + full backward (encoder on {n} points) + gradient readback ms"),
+            backward,
+        ));
+    }
+    let (source, target) = crate::demo::demo_pair();
+    for points in [2048u32, 8192] {
+        // Steps are timed between calls of the progress callback (each interval: the head
+        // backward, readbacks, Adam, then the next head forward and every loss term with its
+        // gradient), so the CPU setup (sampling, yaw search, symmetry planes) stays out.
+        let mut stamps = Vec::new();
+        let start = Instant::now();
+        pollster::block_on(network_warp_async(
+            gpu,
+            &source,
+            &target,
+            &net,
+            FitParams {
+                steps: 21,
+                points,
+                ..FitParams::default()
+            },
+            HEAD_LR,
+            &mut |_, _| {
+                stamps.push(start.elapsed().as_secs_f64() * 1e3);
+                true
+            },
+        ))?;
+        let mut steps: Vec<f64> = stamps.windows(2).map(|w| w[1] - w[0]).collect();
+        let twenty = stamps[20] - stamps[0];
+        steps.sort_by(|a, b| a.total_cmp(b));
+        let label = format!(
+            "demo pair ({} source triangles) P={points}",
+            source.triangle_count()
+        );
+        figures.push((format!("network mode setup + first loss {label} ms"), stamps[0]));
+        figures.push((
+            format!("network mode one optimization step (median of 20) {label} ms"),
+            steps[steps.len() / 2],
+        ));
+        figures.push((format!("network mode 20 optimization steps {label} ms"), twenty));
+    }
+    gpu.take_errors()?;
+    Ok(figures)
+}

@@ -28,9 +28,14 @@ pub async fn predict(
     p: &[[f32; 3]],
     q: &[[f32; 3]],
 ) -> Result<(Vec<f32>, Vec<f32>), GpuError> {
-    let (ps, qs) = (network::subsample(p, ENCODER_POINTS), network::subsample(q, ENCODER_POINTS));
+    let (ps, qs) = (
+        network::subsample(p, ENCODER_POINTS),
+        network::subsample(q, ENCODER_POINTS),
+    );
     if ps.len() != qs.len() {
-        return Err(GpuError::Limit("the two clouds need the same sample count".into()));
+        return Err(GpuError::Limit(
+            "the two clouds need the same sample count".into(),
+        ));
     }
     let weights = GpuWeights::upload(gpu, net)?;
     let clouds = gpu.storage("network clouds", &network::pack_pairs(&[(&ps, &qs)])?)?;
@@ -85,7 +90,10 @@ pub async fn network_warp_async(
         params.symmetry_weight,
     )?;
 
-    let (ps, qs) = (network::subsample(&p, ENCODER_POINTS), network::subsample(&q, ENCODER_POINTS));
+    let (ps, qs) = (
+        network::subsample(&p, ENCODER_POINTS),
+        network::subsample(&q, ENCODER_POINTS),
+    );
     let clouds = gpu.storage("network clouds", &network::pack_pairs(&[(&ps, &qs)])?)?;
     let mut net = net.clone();
     let mut adam = Adam::new(net.params.len(), lr);
@@ -119,7 +127,9 @@ pub async fn network_warp_async(
         let d_out = gpu.storage("network d_out", &d_out)?;
         let grads = GpuWeights::zeroed_like(gpu, net.config)?;
         let mut enc = gpu.encoder();
-        network::network_backward(gpu, &mut enc, &weights, &clouds, &enc_acts, &head, &d_out, &grads, true)?;
+        network::network_backward(
+            gpu, &mut enc, &weights, &clouds, &enc_acts, &head, &d_out, &grads, true,
+        )?;
         gpu.submit(enc);
         let g = grads.read_flat(gpu).await?;
         adam.step(&mut net.params, &g)
