@@ -4,6 +4,9 @@
 //! Writes OUT_DIR/<pair>.result.glb and .affine.glb, prints one line per pair and a Markdown
 //! table. Fit settings come from FitParams::default(), overridable for experiments through
 //! STYLENET_FIT_{PARTS,STEPS,POINTS,LR,ELR,REG,INIT(global|best),ALPHA}.
+//! STYLENET_GEOMETRY_INIT=network runs network mode instead (the committed geometry network,
+//! then STEPS head-optimization steps at STYLENET_NETWORK_LR, default `HEAD_LR`); its columns
+//! are then the network's.
 
 use std::path::{Path, PathBuf};
 use stylenet::geometry::eval::{self, EvalParams};
@@ -91,8 +94,25 @@ fn main() -> Result<(), String> {
     let mut rows = Vec::new();
     for (name, source, target) in &jobs {
         let t0 = std::time::Instant::now();
-        let (result, trace) =
-            fit::fit_warp_traced(&gpu, source, target, params).map_err(|e| e.to_string())?;
+        let (result, trace) = if std::env::var("STYLENET_GEOMETRY_INIT").as_deref() == Ok("network") {
+            let net = stylenet::geometry::network::trained()?;
+            let lr = std::env::var("STYLENET_NETWORK_LR")
+                .ok()
+                .and_then(|v| v.parse().ok())
+                .unwrap_or(stylenet::geometry::network_init::HEAD_LR);
+            pollster::block_on(stylenet::geometry::network_init::network_warp_async(
+                &gpu,
+                source,
+                target,
+                &net,
+                params,
+                lr,
+                &mut |_, _| true,
+            ))
+            .map_err(|e| e.to_string())?
+        } else {
+            fit::fit_warp_traced(&gpu, source, target, params).map_err(|e| e.to_string())?
+        };
         let fit_s = t0.elapsed().as_secs_f32();
         let q = eval::evaluate(
             source,

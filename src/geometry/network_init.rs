@@ -21,6 +21,38 @@ use crate::optim::Adam;
 /// docs/geometry-quality.md's pairs, see docs/geometry-network.md).
 pub const HEAD_LR: f32 = 1e-4;
 
+/// beta sum_i |L_i - mean_j L_j|_F^2 over the affines' linear parts: returns its value and adds
+/// its gradient to `grad`. Fit mode's regularizer (`fit::regularize`) with the parts' mean in
+/// place of the global affine: parts may stretch and move, but turning or shearing against
+/// each other is what folds the surface where their weights cross (measured in
+/// docs/geometry-network.md).
+pub fn stiffness(a: &[f32], beta: f32, grad: &mut [f32]) -> f32 {
+    use crate::geometry::warp::AFFINE_STRIDE;
+    let k = a.len() / AFFINE_STRIDE;
+    if k == 0 || beta == 0.0 {
+        return 0.0;
+    }
+    let mut mean = [0.0f32; AFFINE_STRIDE];
+    for part in a.chunks_exact(AFFINE_STRIDE) {
+        for (m, v) in mean.iter_mut().zip(part) {
+            *m += v / k as f32;
+        }
+    }
+    let mut total = 0.0;
+    for (part, g) in a.chunks_exact(AFFINE_STRIDE).zip(grad.chunks_exact_mut(AFFINE_STRIDE)) {
+        for c in 0..AFFINE_STRIDE {
+            if c % 4 == 3 {
+                continue; // translations are free
+            }
+            let d = part[c] - mean[c];
+            total += beta * d * d;
+            // The mean's own dependence on part[c] contributes sum_j -2 beta d_j / k = 0.
+            g[c] += 2.0 * beta * d;
+        }
+    }
+    total
+}
+
 /// The network's prediction for one pair (clouds in the common frame): (ellipsoids, affines).
 pub async fn predict(
     gpu: &Gpu,
@@ -108,8 +140,9 @@ pub async fn network_warp_async(
         let out: Vec<f32> = gpu.read(&head.out).await?;
         let (e, a) = network::split_output(&net.config, &out);
         let last = step == params.steps;
-        let (terms, de, da) = problem.evaluate(&e, &a, !last).await?;
-        losses.push(problem.total(terms));
+        let (terms, de, mut da) = problem.evaluate(&e, &a, !last).await?;
+        let reg = stiffness(&a, params.affine_regularization, &mut da);
+        losses.push(problem.total(terms) + reg);
         if params.keep_best && best.as_ref().is_none_or(|b| terms[4] < b.0) {
             best = Some((terms[4], e.clone(), a.clone()));
         }
@@ -117,7 +150,7 @@ pub async fn network_warp_async(
             break (e, a);
         }
         step += 1;
-        if !on_step(step, problem.total(terms)) {
+        if !on_step(step, problem.total(terms) + reg) {
             return Err(GpuError::Cancelled);
         }
         crate::gpu::yield_now().await;
@@ -151,4 +184,34 @@ pub async fn network_warp_async(
             global_affine: [1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0],
         },
     ))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn stiffness_gradient_matches_finite_differences() {
+        let mut s = crate::geometry::shapes::ShapeRng::new(3);
+        let a: Vec<f32> = (0..36).map(|_| s.range(-1.0, 1.0)).collect();
+        let mut grad = vec![0.0; 36];
+        let value = stiffness(&a, 0.7, &mut grad);
+        assert!(value > 0.0);
+        let h = 1e-3;
+        for i in 0..36 {
+            let (mut p, mut m) = (a.clone(), a.clone());
+            p[i] += h;
+            m[i] -= h;
+            let mut unused = vec![0.0; 36];
+            let fd = (stiffness(&p, 0.7, &mut unused) - stiffness(&m, 0.7, &mut unused)) / (2.0 * h);
+            assert!((fd - grad[i]).abs() <= 1e-2 * fd.abs().max(1e-2), "{i}: {fd} vs {}", grad[i]);
+            if i % 4 == 3 {
+                assert_eq!(grad[i], 0.0);
+            }
+        }
+        // Equal linear parts cost nothing, whatever the translations.
+        let mut same = crate::geometry::warp::identity_affines(3);
+        same[3] = 5.0;
+        assert_eq!(stiffness(&same, 0.7, &mut vec![0.0; 36]), 0.0);
+    }
 }

@@ -270,6 +270,50 @@ pub fn train_step(gpu: &Gpu, state: &mut TrainState, params: &TrainParams) -> Re
     Ok(report)
 }
 
+/// The mean loss of `net` (no update) on `pairs` pairs drawn from `seed` with `points`
+/// samples each (the encoder on `encoder_points` of them): a validation figure, on shapes the
+/// training run never drew when `seed` differs from its data seed.
+pub fn validation_loss(
+    gpu: &Gpu,
+    net: &GeometryNetwork,
+    pairs: u32,
+    points: u32,
+    encoder_points: u32,
+    seed: u64,
+) -> Result<StepReport, GpuError> {
+    let mut rng = ShapeRng::new(seed);
+    let (n, m) = (points as usize, (encoder_points as usize).min(points as usize));
+    let config = net.config;
+    let mut report = StepReport::default();
+    for _ in 0..pairs {
+        let (p, q) = shapes::draw_pair(n, &mut rng);
+        let (ps, qs) = (network::subsample(&p.points, m), network::subsample(&q.points, m));
+        let weights = GpuWeights::upload(gpu, net)?;
+        let clouds = gpu.storage("validation clouds", &network::pack_pairs(&[(&ps, &qs)])?)?;
+        let mut enc = gpu.encoder();
+        let (_, head) = network::network_forward(gpu, &mut enc, &weights, &clouds, 1, m)?;
+        gpu.submit(enc);
+        let out: Vec<f32> = pollster::block_on(gpu.read(&head.out))?;
+        let (e, a) = network::split_output(&config, &out);
+        let problem = Problem::new(
+            gpu,
+            config.parts,
+            &p.points,
+            Some(&p.labels),
+            &q.points,
+            &q.labels,
+            (MIDPLANE, MIDPLANE),
+            0.1,
+        )?;
+        let (terms, _, _) = pollster::block_on(problem.evaluate(&e, &a, false))?;
+        for (t, v) in report.terms.iter_mut().zip(terms) {
+            *t += v / pairs as f32;
+        }
+        report.loss += problem.total(terms) / pairs as f32;
+    }
+    Ok(report)
+}
+
 /// Runs (or resumes) training to `params.iterations`, printing progress to stderr, writing
 /// the checkpoint and weights as the module doc says. Returns the final state and the reports
 /// of the iterations run.
