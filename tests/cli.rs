@@ -90,6 +90,97 @@ fn stylize_geometry_only_in_fit_mode() {
 }
 
 #[test]
+fn stylize_geometry_in_network_mode() {
+    let dir = common::out_dir("cli-stylize-network");
+    let (src, tgt, out_path) = (dir.join("s.glb"), dir.join("t.glb"), dir.join("out.glb"));
+    assert!(stylenet(&[
+        "demo",
+        "--unstyled",
+        "-o",
+        src.to_str().unwrap(),
+        "--target-output",
+        tgt.to_str().unwrap()
+    ])
+    .status
+    .success());
+    let out = stylenet(&[
+        "--json",
+        "stylize",
+        src.to_str().unwrap(),
+        tgt.to_str().unwrap(),
+        "-o",
+        out_path.to_str().unwrap(),
+        "--no-texture",
+        "--geometry-init",
+        "network",
+        "--steps",
+        "10",
+    ]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let report: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(report["mode"], "geometry, network");
+    assert_eq!(report["losses"].as_array().unwrap().len(), 11);
+    common::validate_with_khronos(&[out_path.clone()]).unwrap();
+    // Weights that are not a geometry network: bad input (exit 1), nothing written.
+    let bad = dir.join("bad.safetensors");
+    std::fs::write(&bad, b"not weights").unwrap();
+    let other = dir.join("other.glb");
+    let out = stylenet(&[
+        "stylize",
+        src.to_str().unwrap(),
+        tgt.to_str().unwrap(),
+        "-o",
+        other.to_str().unwrap(),
+        "--no-texture",
+        "--geometry-init",
+        "network",
+        "--weights",
+        bad.to_str().unwrap(),
+    ]);
+    assert_eq!(out.status.code(), Some(1));
+    assert!(!other.exists());
+}
+
+#[test]
+fn train_geometry_writes_weights_and_resumes_from_its_checkpoint() {
+    let dir = common::out_dir("cli-train");
+    let (ck, w) = (dir.join("ck.safetensors"), dir.join("w.safetensors"));
+    let run = |iterations: &str| {
+        stylenet(&[
+            "--json",
+            "train-geometry",
+            "--iterations",
+            iterations,
+            "--batch",
+            "1",
+            "--points",
+            "128",
+            "--encoder-points",
+            "64",
+            "--checkpoint",
+            ck.to_str().unwrap(),
+            "--output",
+            w.to_str().unwrap(),
+            "--resume",
+        ])
+    };
+    let out = run("2");
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let report: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(report["iteration"], 2);
+    assert!(ck.exists() && w.exists());
+    let out = run("3");
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("resumed from"));
+    let report: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(report["iteration"], 3);
+    assert_eq!(report["iterations_run"], 1);
+    // --resume without --checkpoint is refused.
+    let out = stylenet(&["train-geometry", "--iterations", "1", "--resume"]);
+    assert_eq!(out.status.code(), Some(1));
+}
+
+#[test]
 fn render_writes_a_contact_sheet_of_the_views() {
     let dir = common::out_dir("cli-render");
     let (glb, png) = (dir.join("demo.glb"), dir.join("sheet.png"));

@@ -20,7 +20,12 @@ fn trained_network_beats_its_initialization_on_unseen_pairs() {
     let after = train::validation_loss(&gpu, &trained, 16, 512, 256, 991).unwrap();
     let before = train::validation_loss(&gpu, &untrained, 16, 512, 256, 991).unwrap();
     println!("validation loss: untrained {before:?}\ntrained {after:?}");
-    assert!(after.loss < 0.6 * before.loss, "{} vs {}", after.loss, before.loss);
+    assert!(
+        after.loss < 0.6 * before.loss,
+        "{} vs {}",
+        after.loss,
+        before.loss
+    );
     // Both D_part terms improve: the ellipsoids cover their parts and the warp fits Q.
     assert!(after.terms[0] < before.terms[0] && after.terms[1] < before.terms[1]);
     gpu.take_errors().unwrap();
@@ -57,7 +62,10 @@ fn network_mode_meets_the_bar_on_the_demo_pair() {
     .unwrap();
     println!("demo pair, network mode: {q:?}");
     assert!(q.ratio_result < q.ratio_affine, "{q:?}");
-    assert!(q.detail_change_result <= eval::detail_allowance(q.detail_change_affine), "{q:?}");
+    assert!(
+        q.detail_change_result <= eval::detail_allowance(q.detail_change_affine),
+        "{q:?}"
+    );
     assert!(q.passes_bar);
     gpu.take_errors().unwrap();
 }

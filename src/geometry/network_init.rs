@@ -39,7 +39,10 @@ pub fn stiffness(a: &[f32], beta: f32, grad: &mut [f32]) -> f32 {
         }
     }
     let mut total = 0.0;
-    for (part, g) in a.chunks_exact(AFFINE_STRIDE).zip(grad.chunks_exact_mut(AFFINE_STRIDE)) {
+    for (part, g) in a
+        .chunks_exact(AFFINE_STRIDE)
+        .zip(grad.chunks_exact_mut(AFFINE_STRIDE))
+    {
         for c in 0..AFFINE_STRIDE {
             if c % 4 == 3 {
                 continue; // translations are free
@@ -204,7 +207,11 @@ mod tests {
             m[i] -= h;
             let mut unused = vec![0.0; 36];
             let fd = (stiffness(&p, 0.7, &mut unused) - stiffness(&m, 0.7, &mut unused)) / (2.0 * h);
-            assert!((fd - grad[i]).abs() <= 1e-2 * fd.abs().max(1e-2), "{i}: {fd} vs {}", grad[i]);
+            assert!(
+                (fd - grad[i]).abs() <= 1e-2 * fd.abs().max(1e-2),
+                "{i}: {fd} vs {}",
+                grad[i]
+            );
             if i % 4 == 3 {
                 assert_eq!(grad[i], 0.0);
             }
