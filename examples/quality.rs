@@ -5,8 +5,9 @@
 //! table. Fit settings come from FitParams::default(), overridable for experiments through
 //! STYLENET_FIT_{PARTS,STEPS,POINTS,LR,ELR,REG,INIT(global|best),ALPHA}.
 //! STYLENET_GEOMETRY_INIT=network runs network mode instead (the committed geometry network,
-//! then STEPS head-optimization steps at STYLENET_NETWORK_LR, default `HEAD_LR`); its columns
-//! are then the network's.
+//! then STEPS head-optimization steps at STYLENET_NETWORK_LR, default `HEAD_LR`, stiffness
+//! REG towards the parts' mean, or towards the global affine with STYLENET_NETWORK_ANCHOR=global);
+//! its columns are then the network's.
 
 use std::path::{Path, PathBuf};
 use stylenet::geometry::eval::{self, EvalParams};
@@ -107,6 +108,11 @@ fn main() -> Result<(), String> {
                 &net,
                 params,
                 lr,
+                if std::env::var("STYLENET_NETWORK_ANCHOR").as_deref() == Ok("global") {
+                    stylenet::geometry::network_init::Anchor::GlobalAffine
+                } else {
+                    stylenet::geometry::network_init::Anchor::Mean
+                },
                 &mut |_, _| true,
             ))
             .map_err(|e| e.to_string())?

@@ -559,6 +559,7 @@ fn stylize(
                 &net,
                 params,
                 *lr,
+                stylenet::geometry::network_init::Anchor::Mean,
                 &mut |_, _| true,
             ))?;
             if let (Some(a), Some(b)) = (trace.losses.first(), trace.losses.last()) {

@@ -43,6 +43,7 @@ fn network_mode_meets_the_bar_on_the_demo_pair() {
         &net,
         FitParams::default(),
         HEAD_LR,
+        stylenet::geometry::network_init::Anchor::Mean,
         &mut |_, _| true,
     ))
     .unwrap();

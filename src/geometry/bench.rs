@@ -318,6 +318,7 @@ pub fn bench_network(gpu: &Gpu) -> Result<Vec<(String, f64)>, GpuError> {
                 ..FitParams::default()
             },
             HEAD_LR,
+            crate::geometry::network_init::Anchor::Mean,
             &mut |_, _| {
                 stamps.push(start.elapsed().as_secs_f64() * 1e3);
                 true

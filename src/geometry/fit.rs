@@ -845,7 +845,7 @@ pub async fn fit_warp_async(
 /// affine's): returns its value and adds its gradient to `grad`. It keeps each part's affine
 /// near the shape-wide one, so parts stretch and shift but do not turn or shear against their
 /// neighbours, which is what folds the surface where two parts' weights cross.
-fn regularize(a: &[f32], globals: &[f32], beta: f32, grad: &mut [f32]) -> f32 {
+pub(crate) fn regularize(a: &[f32], globals: &[f32], beta: f32, grad: &mut [f32]) -> f32 {
     let mut total = 0.0;
     for (i, ((x, g), d)) in a.iter().zip(globals).zip(grad.iter_mut()).enumerate() {
         if i % AFFINE_STRIDE % 4 == 3 {

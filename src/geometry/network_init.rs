@@ -10,12 +10,23 @@
 //! are fit mode's (`fit`); the iterate with the lowest Ch(phi(P), Q) is kept, as there.
 
 use crate::geometry::align;
-use crate::geometry::fit::{samples, warp_mesh, FitParams, FitTrace, Normalization, Problem};
+use crate::geometry::fit::{
+    regularize, samples, warp_mesh, FitParams, FitTrace, Normalization, Problem, GLOBAL_AFFINE_POINTS,
+};
 use crate::geometry::network::{self, GeometryNetwork, GpuWeights, ENCODER_POINTS};
 use crate::geometry::skinning::LAMBDA;
 use crate::gpu::{Gpu, GpuError};
 use crate::mesh::Mesh;
 use crate::optim::Adam;
+
+/// What the stiffness regularizer pulls each part's linear part towards.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Anchor {
+    /// the parts' mean (`stiffness`)
+    Mean,
+    /// the best global affine of P to Q, as fit mode (`fit::regularize`)
+    GlobalAffine,
+}
 
 /// Adam's learning rate for the head during test-time optimization (measured on
 /// docs/geometry-quality.md's pairs, see docs/geometry-network.md).
@@ -91,6 +102,7 @@ pub async fn network_warp_async(
     net: &GeometryNetwork,
     params: FitParams,
     lr: f32,
+    anchor: Anchor,
     on_step: &mut dyn FnMut(u32, f32) -> bool,
 ) -> Result<(Mesh, FitTrace), GpuError> {
     let k = net.config.parts;
@@ -109,6 +121,20 @@ pub async fn network_warp_async(
     .await?;
     let frame = align::align_target(&p, &target.positions, &q_raw, params.target_yaw)?;
     let q: Vec<[f32; 3]> = q_raw.iter().map(|x| frame.apply(*x)).collect();
+    let global = match anchor {
+        Anchor::Mean => None,
+        Anchor::GlobalAffine => {
+            // As fit mode: from denser clouds than the GPU's.
+            let dense = |mesh: &Mesh, salt: u32| -> Result<Vec<[f32; 3]>, GpuError> {
+                let n = params.points.max(GLOBAL_AFFINE_POINTS);
+                Ok(crate::reference::sample::sample_surface(mesh, n, params.seed.wrapping_add(salt))?.points)
+            };
+            let p_dense: Vec<[f32; 3]> = dense(source, 2)?.iter().map(|x| ns.apply(*x)).collect();
+            let q_dense: Vec<[f32; 3]> = dense(target, 3)?.iter().map(|x| frame.apply(*x)).collect();
+            let (g, _) = crate::geometry::eval::fit_affine(&p_dense, &q_dense, 50);
+            Some((0..k).flat_map(|_| g).collect::<Vec<f32>>())
+        }
+    };
     let (source_plane, _) = align::detect_symmetry_plane(&p)?;
     let (target_plane, _) = align::detect_symmetry_plane(&q)?;
     // The target's parts: its own ellipsoids, from the pair (Q, Q).
@@ -144,7 +170,10 @@ pub async fn network_warp_async(
         let (e, a) = network::split_output(&net.config, &out);
         let last = step == params.steps;
         let (terms, de, mut da) = problem.evaluate(&e, &a, !last).await?;
-        let reg = stiffness(&a, params.affine_regularization, &mut da);
+        let reg = match &global {
+            None => stiffness(&a, params.affine_regularization, &mut da),
+            Some(g) => regularize(&a, g, params.affine_regularization, &mut da),
+        };
         losses.push(problem.total(terms) + reg);
         if params.keep_best && best.as_ref().is_none_or(|b| terms[4] < b.0) {
             best = Some((terms[4], e.clone(), a.clone()));
