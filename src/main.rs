@@ -38,8 +38,9 @@ enum Command {
         unstyled: bool,
     },
     /// Restyle SOURCE after TARGET. Experimental: only the geometric stage exists, in fit mode
-    /// (ellipsoids fitted to each shape, matched, optimized; quality measured in
-    /// docs/geometry-quality.md); pass --no-texture.
+    /// (ellipsoids fitted to each shape, matched, optimized) or network mode (the geometry
+    /// network's prediction, then its head optimized); quality measured in
+    /// docs/geometry-quality.md; pass --no-texture.
     Stylize {
         source: PathBuf,
         target: PathBuf,
@@ -171,7 +172,8 @@ enum Command {
         #[arg(long, default_value_t = 10)]
         log_every: u32,
     },
-    /// Print performance figures (import, preview, kernels).
+    /// Print performance figures (import, preview, kernels; --preset geometry-network: the
+    /// geometry network's alone).
     Bench {
         #[arg(long, default_value = "small")]
         preset: String,
