@@ -512,6 +512,7 @@ fn eval(
     Ok(())
 }
 
+#[allow(clippy::too_many_arguments)]
 fn stylize(
     source: &Path,
     target: &Path,

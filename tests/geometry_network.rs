@@ -119,7 +119,7 @@ fn linear_forward_and_backward_match_reference() {
         let want_y = cpu::linear_forward(&x, &w, &b, rows, inputs, outputs, relu);
         if relu {
             // Some outputs are clipped and some pass: both paths are tested.
-            assert!(want_y.iter().any(|&v| v == 0.0) && want_y.iter().any(|&v| v > 0.0));
+            assert!(want_y.contains(&0.0) && want_y.iter().any(|&v| v > 0.0));
         }
         let mut want_dx = vec![0.5f32; rows * inputs];
         let mut want_dw = vec![0.25f32; outputs * inputs];

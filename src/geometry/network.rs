@@ -141,7 +141,7 @@ pub enum LinearVariant {
 
 impl LinearVariant {
     pub fn for_shape(inputs: usize, outputs: usize) -> LinearVariant {
-        if inputs % 4 == 0 && outputs % 4 == 0 && inputs > 0 {
+        if inputs.is_multiple_of(4) && outputs.is_multiple_of(4) && inputs > 0 {
             LinearVariant::Vec4
         } else {
             LinearVariant::Scalar
@@ -852,8 +852,11 @@ pub fn network_backward(
     back(encoder, ENC1, clouds, &enc.enc1, &d_enc1, rows, None)
 }
 
+/// One pair of clouds (P, Q).
+pub type CloudPair<'a> = (&'a [[f32; 3]], &'a [[f32; 3]]);
+
 /// Interleaves pairs into the encoder's input [2B, N, 3]: P_0, Q_0, P_1, Q_1, ...
-pub fn pack_pairs(pairs: &[(&[[f32; 3]], &[[f32; 3]])]) -> Result<Vec<[f32; 3]>, GpuError> {
+pub fn pack_pairs(pairs: &[CloudPair]) -> Result<Vec<[f32; 3]>, GpuError> {
     let n = pairs.first().map(|p| p.0.len()).unwrap_or(0);
     let mut out = Vec::with_capacity(2 * n * pairs.len());
     for (p, q) in pairs {

@@ -94,7 +94,9 @@ pub async fn predict(
 
 /// Network mode: warps `source` towards `target` and returns it in the source's own frame,
 /// with the loss curve. `params.parts` is ignored (the network's N rules); `params.steps`
-/// head-optimization steps at `lr`. `on_step` as in `fit::fit_warp_async`.
+/// head-optimization steps at `lr`, stiffness `params.affine_regularization` towards `anchor`.
+/// `on_step` as in `fit::fit_warp_async`.
+#[allow(clippy::too_many_arguments)]
 pub async fn network_warp_async(
     gpu: &Gpu,
     source: &Mesh,
@@ -248,6 +250,6 @@ mod tests {
         // Equal linear parts cost nothing, whatever the translations.
         let mut same = crate::geometry::warp::identity_affines(3);
         same[3] = 5.0;
-        assert_eq!(stiffness(&same, 0.7, &mut vec![0.0; 36]), 0.0);
+        assert_eq!(stiffness(&same, 0.7, &mut [0.0; 36]), 0.0);
     }
 }

@@ -37,7 +37,7 @@ impl ShapeRng {
         lo + (hi - lo) * self.f32()
     }
     pub fn below(&mut self, n: u32) -> u32 {
-        ((self.next_u64() >> 32) * n as u64 >> 32) as u32
+        (((self.next_u64() >> 32) * n as u64) >> 32) as u32
     }
 }
 

@@ -205,7 +205,7 @@ pub fn train_step(gpu: &Gpu, state: &mut TrainState, params: &TrainParams) -> Re
         .iter()
         .map(|(p, q)| (network::subsample(&p.points, m), network::subsample(&q.points, m)))
         .collect();
-    let pairs: Vec<(&[[f32; 3]], &[[f32; 3]])> = subsets.iter().map(|(p, q)| (&p[..], &q[..])).collect();
+    let pairs: Vec<network::CloudPair> = subsets.iter().map(|(p, q)| (&p[..], &q[..])).collect();
     let t_net = std::time::Instant::now();
     let clouds = gpu.storage("train clouds [2B, N, 3]", &network::pack_pairs(&pairs)?)?;
     let weights = GpuWeights::upload(gpu, &state.net)?;
