@@ -3,11 +3,14 @@
 //! `geometry` and `texture` -> `render` -> `loss` -> `optim` -> back to `io` (GLB bytes).
 
 pub mod demo;
+pub mod finetune;
 pub mod geometry;
 pub mod gpu;
 pub mod io;
+pub mod loss;
 pub mod mesh;
 pub mod optim;
+pub mod pipeline;
 pub mod reference;
 pub mod render;
 pub mod texture;

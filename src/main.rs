@@ -10,6 +10,11 @@ use std::time::Instant;
 use stylenet::gpu::GpuError;
 use stylenet::io::{self, LoadError};
 
+mod cli {
+    pub mod batch;
+    pub mod stylize;
+}
+
 #[derive(Parser)]
 #[command(
     name = "stylenet",
@@ -26,7 +31,7 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
-    /// The built-in procedural pair, stylized (for now the geometric stage only, fit mode).
+    /// The built-in procedural pair, stylized (geometry in fit mode, then texture).
     Demo {
         #[arg(short, long, value_name = "OUT.glb")]
         output: PathBuf,
@@ -37,47 +42,35 @@ enum Command {
         #[arg(long)]
         unstyled: bool,
     },
-    /// Restyle SOURCE after TARGET. Experimental: only the geometric stage exists, in fit mode
-    /// (ellipsoids fitted to each shape, matched, optimized) or network mode (the geometry
-    /// network's prediction, then its head optimized); quality measured in
-    /// docs/geometry-quality.md; pass --no-texture.
+    /// Restyle SOURCE after TARGET: its shape warped toward the target's part proportions
+    /// (geometric stage, fit mode) and its texture restyled after the target's texture (the
+    /// pretrained style network on each UV atlas). Joint fine-tuning is not built yet.
     Stylize {
         source: PathBuf,
         target: PathBuf,
         #[arg(short, long, value_name = "OUT.glb")]
         output: PathBuf,
-        /// Keep the source's texture (required until the texture stage lands).
-        #[arg(long)]
-        no_texture: bool,
-        /// Keep the source's shape.
-        #[arg(long)]
-        no_geometry: bool,
-        /// Parts (ellipsoids) per shape.
-        #[arg(long, default_value_t = 8)]
-        parts: u32,
-        /// Optimization steps.
-        #[arg(long, default_value_t = 100)]
-        steps: u32,
-        /// Surface samples per shape.
-        #[arg(long, default_value_t = 2048)]
-        points: u32,
-        #[arg(long, default_value_t = 1)]
-        seed: u32,
-        /// Turn the target by DEG about +Y instead of searching for the best yaw.
-        #[arg(long, value_name = "DEG", allow_hyphen_values = true)]
-        target_yaw: Option<f32>,
-        /// Where the part field starts: "fit" (ellipsoids fitted to each shape, then the
-        /// affines optimized directly) or "network" (the trained geometry network's
-        /// prediction, then its MLP head optimized).
-        #[arg(long, default_value = "fit", value_parser = ["fit", "network"])]
-        geometry_init: String,
-        /// Geometry network weights for --geometry-init network (default: the built-in
-        /// models/geometry-v1.safetensors).
-        #[arg(long, value_name = "PATH")]
-        weights: Option<PathBuf>,
-        /// Adam's learning rate for the network's head (--geometry-init network).
-        #[arg(long, default_value_t = stylenet::geometry::network_init::HEAD_LR)]
-        network_lr: f32,
+        #[command(flatten)]
+        stages: StageArgs,
+    },
+    /// `stylize` over many pairs (3D data augmentation): one OUT/<source>__<target>.glb per pair,
+    /// written atomically, skipped when already there (resumable), shard I of N (a Kubernetes
+    /// Indexed Job or Slurm array: see docs/batch.md). Exit 1 when some pair failed.
+    Batch {
+        /// CSV of source,target[,output] rows (paths relative to the CSV's folder).
+        #[arg(long, value_name = "PAIRS.csv", conflicts_with = "models")]
+        pairs: Option<PathBuf>,
+        /// Every ordered pair of the models in DIR (and one folder down) instead of a CSV.
+        #[arg(long, value_name = "DIR")]
+        models: Option<PathBuf>,
+        /// Output folder (also holds manifest-I-of-N.jsonl, one JSON line per finished pair).
+        #[arg(long, value_name = "DIR")]
+        out: PathBuf,
+        /// This process's shard: pairs k with k mod N = I.
+        #[arg(long, value_name = "I/N", default_value = "0/1")]
+        shard: String,
+        #[command(flatten)]
+        stages: StageArgs,
     },
     /// Quality of a geometric stylization: Chamfer-L1 ratios of RESULT and of the best global
     /// affine of SOURCE to TARGET, and their detail change (mean |dihedral change|, radians).
@@ -183,14 +176,74 @@ enum Command {
     },
 }
 
-/// Where `stylize`'s part field starts.
-enum GeometryInit {
-    Fit,
-    Network { weights: Option<PathBuf>, lr: f32 },
+/// The options of `stylize` and `batch`: which stages run and their parameters.
+#[derive(clap::Args)]
+struct StageArgs {
+    /// Take the texture style from this image or model instead of TARGET.
+    #[arg(long, value_name = "T")]
+    texture_target: Option<PathBuf>,
+    /// Keep the source's texture.
+    #[arg(long)]
+    no_texture: bool,
+    /// Skip joint fine-tuning through the renderer (not built yet; the default result is the
+    /// two stages run one after the other).
+    #[arg(long)]
+    no_finetune: bool,
+    /// Working resolution of the texture stage's long side (a multiple of 4, up to 2048).
+    #[arg(long, default_value_t = 512)]
+    size: u32,
+    /// Keep the source's shape.
+    #[arg(long)]
+    no_geometry: bool,
+    /// Parts (ellipsoids) per shape.
+    #[arg(long, default_value_t = 8)]
+    parts: u32,
+    /// Optimization steps.
+    #[arg(long, default_value_t = 100)]
+    steps: u32,
+    /// Surface samples per shape.
+    #[arg(long, default_value_t = 2048)]
+    points: u32,
+    #[arg(long, default_value_t = 1)]
+    seed: u32,
+    /// Turn the target by DEG about +Y instead of searching for the best yaw.
+    #[arg(long, value_name = "DEG", allow_hyphen_values = true)]
+    target_yaw: Option<f32>,
+    /// Where the geometric stage starts: "fit" (ellipsoids fitted to each shape, then the
+    /// affines optimized directly) or "network" (the built-in geometry network's prediction,
+    /// models/geometry-v1.safetensors, then its MLP head optimized; docs/geometry-network.md).
+    #[arg(long, default_value = "fit", value_parser = ["fit", "network"])]
+    geometry_init: String,
+    /// Adam's learning rate for the network's head (--geometry-init network).
+    #[arg(long, default_value_t = stylenet::geometry::network_init::HEAD_LR)]
+    network_lr: f32,
+}
+
+impl StageArgs {
+    fn options(&self) -> stylenet::pipeline::Options {
+        stylenet::pipeline::Options {
+            geometry: !self.no_geometry,
+            texture: !self.no_texture,
+            finetune: !self.no_finetune,
+            size: self.size,
+            fit: stylenet::geometry::fit::FitParams {
+                parts: self.parts,
+                steps: self.steps,
+                points: self.points,
+                seed: self.seed,
+                target_yaw: self.target_yaw.map(f32::to_radians),
+                ..Default::default()
+            },
+            geometry_init: match self.geometry_init.as_str() {
+                "network" => stylenet::pipeline::GeometryInit::Network { lr: self.network_lr },
+                _ => stylenet::pipeline::GeometryInit::Fit,
+            },
+        }
+    }
 }
 
 /// A failure with the exit status it maps to.
-enum Failure {
+pub(crate) enum Failure {
     Input(LoadError),
     Gpu(GpuError),
     Other(String),
@@ -226,48 +279,37 @@ fn main() -> ExitCode {
             output,
             target_output,
             unstyled,
-        } => demo(output, target_output.as_deref(), *unstyled, &mut report),
+        } => cli::stylize::demo(output, target_output.as_deref(), *unstyled, &mut report),
         Command::Stylize {
             source,
             target,
             output,
-            no_texture,
-            no_geometry,
-            parts,
-            steps,
-            points,
-            seed,
-            target_yaw,
-            geometry_init,
-            weights,
-            network_lr,
-        } => {
-            let init = match geometry_init.as_str() {
-                "network" => GeometryInit::Network {
-                    weights: weights.clone(),
-                    lr: *network_lr,
-                },
-                _ => GeometryInit::Fit,
-            };
-            let params = stylenet::geometry::fit::FitParams {
-                parts: *parts,
-                steps: *steps,
-                points: *points,
-                seed: *seed,
-                target_yaw: target_yaw.map(f32::to_radians),
-                ..Default::default()
-            };
-            stylize(
-                source,
-                target,
-                output,
-                *no_texture,
-                *no_geometry,
-                params,
-                &init,
-                &mut report,
-            )
-        }
+            stages,
+        } => cli::stylize::stylize(
+            source,
+            target,
+            output,
+            stages.texture_target.as_deref(),
+            &stages.options(),
+            &mut report,
+        ),
+        Command::Batch {
+            pairs,
+            models,
+            out,
+            shard,
+            stages,
+        } => cli::batch::batch(
+            &cli::batch::BatchArgs {
+                pairs: pairs.as_deref(),
+                models: models.as_deref(),
+                out,
+                shard,
+                texture_target: stages.texture_target.as_deref(),
+                options: stages.options(),
+            },
+            &mut report,
+        ),
         Command::StylizeTexture {
             content,
             style,
@@ -357,12 +399,12 @@ enum Kind {
     Reported,
 }
 
-fn ms(t: Instant) -> f64 {
+pub(crate) fn ms(t: Instant) -> f64 {
     (t.elapsed().as_secs_f64() * 1e5).round() / 100.0
 }
 
 /// Writes through a temporary file and a rename, so a crash never leaves half a GLB.
-fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), Failure> {
+pub(crate) fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), Failure> {
     let shown = path.display().to_string();
     let tmp = path.with_extension("glb.partial");
     std::fs::write(&tmp, bytes)
@@ -370,105 +412,10 @@ fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), Failure> {
         .map_err(|e| Failure::Other(format!("{shown}: cannot write ({e})")))
 }
 
-fn warn_all(file: &str, warnings: &[String]) {
+pub(crate) fn warn_all(file: &str, warnings: &[String]) {
     for w in warnings {
         eprintln!("warning: {file}: {w}");
     }
-}
-
-fn demo(
-    output: &Path,
-    target_output: Option<&Path>,
-    unstyled: bool,
-    report: &mut Value,
-) -> Result<(), Failure> {
-    let t = Instant::now();
-    let (source, target) = stylenet::demo::demo_pair();
-    if let Some(p) = target_output {
-        write_atomic(p, &io::export_glb(&target).map_err(Failure::Other)?)?;
-    }
-    // The stages land issue by issue: for now the demo runs the geometric stage (fit mode) and
-    // keeps the source's texture (see README, Status).
-    let (result, losses) = if unstyled {
-        (source, Vec::new())
-    } else {
-        let gpu = stylenet::gpu::Gpu::new_blocking()?;
-        eprintln!("adapter: {}", gpu.describe());
-        let (mesh, trace) = fit_with_progress(
-            &gpu,
-            &source,
-            &target,
-            stylenet::geometry::fit::FitParams::default(),
-        )?;
-        (mesh, trace.losses)
-    };
-    let glb = io::export_glb(&result).map_err(Failure::Other)?;
-    write_atomic(output, &glb)?;
-    eprintln!(
-        "wrote {} ({} triangles, {} bytes)",
-        output.display(),
-        result.triangle_count(),
-        glb.len()
-    );
-    *report = json!({
-        "output": output,
-        "stylized": if unstyled { "no" } else { "geometry (fit mode); texture kept" },
-        "triangles": result.triangle_count(),
-        "bytes": glb.len(),
-        "losses": losses,
-        "ms": ms(t),
-    });
-    Ok(())
-}
-
-/// Fit-mode geometric stylization with a progress bar on stderr.
-fn fit_with_progress(
-    gpu: &stylenet::gpu::Gpu,
-    source: &stylenet::Mesh,
-    target: &stylenet::Mesh,
-    params: stylenet::geometry::fit::FitParams,
-) -> Result<(stylenet::Mesh, stylenet::geometry::fit::FitTrace), Failure> {
-    let bar = indicatif::ProgressBar::new(params.steps as u64);
-    bar.set_style(
-        indicatif::ProgressStyle::with_template("geometry {bar:30} {pos}/{len} steps  loss {msg}  {elapsed}")
-            .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
-    );
-    let result = pollster::block_on(stylenet::geometry::fit::fit_warp_async(
-        gpu,
-        source,
-        target,
-        params,
-        &mut |step, loss| {
-            bar.set_position(step as u64);
-            bar.set_message(format!("{loss:.4}"));
-            true
-        },
-    ));
-    bar.finish_and_clear();
-    let (mesh, trace) = result?;
-    if let (Some(a), Some(b)) = (trace.losses.first(), trace.losses.last()) {
-        eprintln!("geometry: {} steps, loss {a:.4} -> {b:.4}", params.steps);
-    }
-    gpu.take_errors()?;
-    Ok((mesh, trace))
-}
-
-fn train_geometry(
-    params: &stylenet::geometry::train::TrainParams,
-    report: &mut Value,
-) -> Result<(), Failure> {
-    let t = Instant::now();
-    let gpu = stylenet::gpu::Gpu::new_blocking()?;
-    eprintln!("adapter: {}", gpu.describe());
-    let (state, reports) = stylenet::geometry::train::train(&gpu, params).map_err(Failure::Other)?;
-    *report = json!({
-        "iteration": state.iteration,
-        "iterations_run": reports.len(),
-        "first_loss": reports.first().map(|r| r.loss),
-        "last_loss": reports.last().map(|r| r.loss),
-        "ms": ms(t),
-    });
-    Ok(())
 }
 
 /// `stylenet eval`: CPU only, so it also runs where no GPU is.
@@ -512,93 +459,7 @@ fn eval(
     Ok(())
 }
 
-#[allow(clippy::too_many_arguments)]
-fn stylize(
-    source: &Path,
-    target: &Path,
-    output: &Path,
-    no_texture: bool,
-    no_geometry: bool,
-    params: stylenet::geometry::fit::FitParams,
-    init: &GeometryInit,
-    report: &mut Value,
-) -> Result<(), Failure> {
-    if !no_texture {
-        return Err(Failure::Usage(
-            "the texture stage (style network, joint fine-tuning) is not built yet: pass --no-texture for \
-             geometric stylization only"
-                .into(),
-        ));
-    }
-    if no_geometry {
-        return Err(Failure::Usage(
-            "--no-geometry with --no-texture leaves nothing to do".into(),
-        ));
-    }
-    let t = Instant::now();
-    let src = io::load_path(source)?;
-    warn_all(&source.display().to_string(), &src.warnings);
-    let tgt = io::load_path(target)?;
-    warn_all(&target.display().to_string(), &tgt.warnings);
-    let gpu = stylenet::gpu::Gpu::new_blocking()?;
-    eprintln!("adapter: {}", gpu.describe());
-    let (result, trace) = match init {
-        GeometryInit::Fit => fit_with_progress(&gpu, &src.mesh, &tgt.mesh, params)?,
-        GeometryInit::Network { weights, lr } => {
-            let net = match weights {
-                Some(path) => {
-                    let bytes = std::fs::read(path)
-                        .map_err(|e| Failure::Other(format!("{}: {e}", path.display())))?;
-                    stylenet::geometry::network::GeometryNetwork::from_safetensors(&bytes)
-                        .map_err(|e| Failure::Other(format!("{}: {e}", path.display())))?
-                        .0
-                }
-                None => stylenet::geometry::network::trained().map_err(Failure::Other)?,
-            };
-            let (mesh, trace) = pollster::block_on(stylenet::geometry::network_init::network_warp_async(
-                &gpu,
-                &src.mesh,
-                &tgt.mesh,
-                &net,
-                params,
-                *lr,
-                stylenet::geometry::network_init::Anchor::Mean,
-                &mut |_, _| true,
-            ))?;
-            if let (Some(a), Some(b)) = (trace.losses.first(), trace.losses.last()) {
-                eprintln!(
-                    "geometry (network): {} steps, loss {a:.4} -> {b:.4}",
-                    params.steps
-                );
-            }
-            (mesh, trace)
-        }
-    };
-    let glb = io::export_glb(&result).map_err(|e| Failure::Other(format!("{}: {e}", output.display())))?;
-    write_atomic(output, &glb)?;
-    eprintln!(
-        "wrote {} ({} triangles, {} bytes)",
-        output.display(),
-        result.triangle_count(),
-        glb.len()
-    );
-    *report = json!({
-        "source": model_summary(&src),
-        "target": model_summary(&tgt),
-        "output": output,
-        "mode": match init { GeometryInit::Fit => "geometry, fit", GeometryInit::Network { .. } => "geometry, network" },
-        "parts": params.parts,
-        "steps": params.steps,
-        "losses": trace.losses,
-        "matched_init": trace.matched_init,
-        "target_yaw_degrees": trace.target_yaw.to_degrees(),
-        "bytes": glb.len(),
-        "ms": ms(t),
-    });
-    Ok(())
-}
-
-fn read_image(path: &Path) -> Result<stylenet::mesh::Image, Failure> {
+pub(crate) fn read_image(path: &Path) -> Result<stylenet::mesh::Image, Failure> {
     let shown = path.display().to_string();
     let bytes = std::fs::read(path).map_err(|e| LoadError::new(&shown, format!("cannot read ({e})")))?;
     let (img, notice) = io::decode_image(&bytes, &shown).map_err(|p| LoadError::new(&shown, p))?;
@@ -624,11 +485,7 @@ fn stylize_texture(
     size: u32,
     report: &mut Value,
 ) -> Result<(), Failure> {
-    if !(4..=4096).contains(&size) || size % 4 != 0 {
-        return Err(Failure::Usage(format!(
-            "--size {size}: expected a multiple of 4 from 4 to 4096"
-        )));
-    }
+    cli::stylize::check_size(size)?;
     let content_img = read_image(content)?;
     let style_img = read_image(style)?;
     let dir = stylenet::texture::weights::StyleWeights::default_dir();
@@ -705,7 +562,7 @@ fn render(input: &Path, output: &Path, views: usize, size: u32, report: &mut Val
     Ok(())
 }
 
-fn model_summary(m: &io::LoadedModel) -> Value {
+pub(crate) fn model_summary(m: &io::LoadedModel) -> Value {
     let mesh = &m.mesh;
     json!({
         "file": m.info.file,
@@ -892,6 +749,24 @@ fn assets_dir(arg: Option<&Path>) -> Option<PathBuf> {
     dir.is_dir().then_some(dir)
 }
 
+fn train_geometry(
+    params: &stylenet::geometry::train::TrainParams,
+    report: &mut Value,
+) -> Result<(), Failure> {
+    let t = Instant::now();
+    let gpu = stylenet::gpu::Gpu::new_blocking()?;
+    eprintln!("adapter: {}", gpu.describe());
+    let (state, reports) = stylenet::geometry::train::train(&gpu, params).map_err(Failure::Other)?;
+    *report = json!({
+        "iteration": state.iteration,
+        "iterations_run": reports.len(),
+        "first_loss": reports.first().map(|r| r.loss),
+        "last_loss": reports.last().map(|r| r.loss),
+        "ms": ms(t),
+    });
+    Ok(())
+}
+
 fn bench(preset: &str, assets: Option<&Path>, report: &mut Value) -> Result<(), Failure> {
     if !matches!(preset, "small" | "paper" | "geometry-network") {
         return Err(Failure::Other(format!(
@@ -953,11 +828,19 @@ fn bench(preset: &str, assets: Option<&Path>, report: &mut Value) -> Result<(), 
             Vec::new()
         }
     };
+    let perceptual = match stylenet::loss::bench::bench_loss(&gpu) {
+        Ok(f) => f,
+        Err(e) => {
+            eprintln!("warning: perceptual loss figures skipped: {e}");
+            Vec::new()
+        }
+    };
     for (name, value) in stylenet::geometry::sample::bench_sample_surface(&gpu)?
         .into_iter()
         .chain(geometry)
         .chain(raster)
         .chain(style)
+        .chain(perceptual)
     {
         eprintln!("{name}: {value:.2}");
         figures.insert(name, json!(value));

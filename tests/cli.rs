@@ -27,10 +27,16 @@ fn demo_convert_and_inspect_write_valid_files_and_json() {
     let report: serde_json::Value = serde_json::from_slice(&out.stdout).expect("one JSON object on stdout");
     assert_eq!(report["exit_code"], 0);
     assert_eq!(report["triangles"], 3024);
-    // The demo runs the geometric stage: its loss falls.
-    let losses = report["losses"].as_array().expect("losses");
+    // The demo runs the geometric stage (its loss falls), then the texture stage.
+    let losses = report["stylized"]["geometry"]["losses"]
+        .as_array()
+        .expect("losses");
     assert!(losses.len() > 10);
     assert!(losses.last().unwrap().as_f64() < losses[0].as_f64());
+    assert_eq!(
+        report["stylized"]["texture"]["images"].as_array().map(Vec::len),
+        Some(1)
+    );
 
     let converted = dir.join("converted.glb");
     let out = stylenet(&["convert", tgt.to_str().unwrap(), converted.to_str().unwrap()]);
@@ -57,18 +63,6 @@ fn stylize_geometry_only_in_fit_mode() {
     ])
     .status
     .success());
-    // Without --no-texture: a usage error (exit 2) that says why, not a silent partial result.
-    let out = stylenet(&[
-        "stylize",
-        src.to_str().unwrap(),
-        tgt.to_str().unwrap(),
-        "-o",
-        out_path.to_str().unwrap(),
-    ]);
-    assert_eq!(out.status.code(), Some(2));
-    assert!(String::from_utf8_lossy(&out.stderr).contains("--no-texture"));
-    assert!(!out_path.exists());
-
     let out = stylenet(&[
         "--json",
         "stylize",
@@ -82,11 +76,159 @@ fn stylize_geometry_only_in_fit_mode() {
     ]);
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let report: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
-    let losses = report["losses"].as_array().unwrap();
+    let losses = report["geometry"]["losses"].as_array().unwrap();
     assert_eq!(losses.len(), 31);
+    assert_eq!(report["texture"], "skipped (--no-texture)");
     let (first, last) = (losses[0].as_f64().unwrap(), losses[30].as_f64().unwrap());
     assert!(last < first, "loss {first} -> {last}");
-    common::validate_with_khronos(&[out_path]).unwrap();
+    common::validate_with_khronos(&[out_path.clone()]).unwrap();
+    // The texture is the source's, bit for bit.
+    let (before, after) = (load(&src), load(&out_path));
+    assert_eq!(before.images, after.images);
+    // --no-geometry with --no-texture: nothing to do, a usage error.
+    let out = stylenet(&[
+        "stylize",
+        "a.glb",
+        "b.glb",
+        "-o",
+        "c.glb",
+        "--no-geometry",
+        "--no-texture",
+    ]);
+    assert_eq!(out.status.code(), Some(2));
+}
+
+fn load(path: &std::path::Path) -> stylenet::Mesh {
+    stylenet::io::load_path(path).unwrap().mesh
+}
+
+fn weights_present() -> bool {
+    let weights =
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("weights/style_transform.safetensors");
+    if !weights.exists() {
+        assert!(
+            !common::in_ci(),
+            "weights missing: run tools/weights.sh (required in CI)"
+        );
+        eprintln!("SKIPPED: weights missing (run tools/weights.sh)");
+        return false;
+    }
+    true
+}
+
+/// Mean of channel `k` over an RGBA8 image.
+fn mean(rgba: &[u8], k: usize) -> f64 {
+    rgba.chunks_exact(4).map(|p| p[k] as f64).sum::<f64>() / (rgba.len() / 4) as f64
+}
+
+#[test]
+fn stylize_restyles_the_texture_after_the_target_and_says_what_it_skips() {
+    if !weights_present() {
+        return;
+    }
+    let dir = common::out_dir("cli-stylize-texture-stage");
+    let (src, tgt, out_path) = (dir.join("s.glb"), dir.join("t.glb"), dir.join("out.glb"));
+    assert!(stylenet(&[
+        "demo",
+        "--unstyled",
+        "-o",
+        src.to_str().unwrap(),
+        "--target-output",
+        tgt.to_str().unwrap()
+    ])
+    .status
+    .success());
+    // Texture only: the shape is kept exactly, the ochre coat turns toward the blue stripes.
+    let out = stylenet(&[
+        "--json",
+        "stylize",
+        src.to_str().unwrap(),
+        tgt.to_str().unwrap(),
+        "-o",
+        out_path.to_str().unwrap(),
+        "--no-geometry",
+        "--no-finetune",
+        "--size",
+        "128",
+    ]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let report: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(report["geometry"], "skipped (--no-geometry)");
+    assert_eq!(report["finetune"], "skipped (--no-finetune)");
+    assert_eq!(report["texture"]["images"][0]["palette"], false);
+    let covered = report["texture"]["style"]["covered"].as_f64().unwrap();
+    assert!(covered > 0.5 && covered <= 1.0, "covered {covered}");
+    common::validate_with_khronos(&[out_path.clone()]).unwrap();
+    let (before, after) = (load(&src), load(&out_path));
+    assert_eq!(before.positions, after.positions);
+    assert_eq!(before.uvs, after.uvs);
+    let (b, a) = (&before.images[0], &after.images[0]);
+    assert_eq!((a.width, a.height), (b.width, b.height));
+    assert!(
+        mean(&a.rgba, 2) - mean(&a.rgba, 0) > mean(&b.rgba, 2) - mean(&b.rgba, 0) + 20.0,
+        "blue-red balance did not move toward the target"
+    );
+
+    // A palette source (Kenney) is restyled with a warning that says why no pattern can show;
+    // a target without a texture keeps the source's, with a warning, and still succeeds.
+    let Some(assets) = common::assets() else { return };
+    let kenney = assets.join("KenneyCharacter/character.glb");
+    let out = stylenet(&[
+        "--json",
+        "stylize",
+        kenney.to_str().unwrap(),
+        tgt.to_str().unwrap(),
+        "-o",
+        out_path.to_str().unwrap(),
+        "--no-geometry",
+        "--no-finetune",
+        "--size",
+        "64",
+    ]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(stderr.contains("is a colour palette"), "{stderr}");
+    let report: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(report["texture"]["images"][0]["palette"], true);
+
+    let alien = assets.join("KenneyAlien.glb");
+    let out = stylenet(&[
+        "--json",
+        "stylize",
+        src.to_str().unwrap(),
+        alien.to_str().unwrap(),
+        "-o",
+        out_path.to_str().unwrap(),
+        "--no-geometry",
+    ]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        stderr.contains("has no base-colour texture to take a style from"),
+        "{stderr}"
+    );
+    assert_eq!(load(&out_path).images, before.images);
+
+    // Missing weights: exit 1, naming the file and the command that makes it, nothing written.
+    let missing = dir.join("missing.glb");
+    let out = Command::new(env!("CARGO_BIN_EXE_stylenet"))
+        .env("STYLENET_WEIGHTS", dir.join("no-weights-here"))
+        .args([
+            "stylize",
+            src.to_str().unwrap(),
+            tgt.to_str().unwrap(),
+            "-o",
+            missing.to_str().unwrap(),
+        ])
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(1));
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        stderr.contains("style_predict.safetensors") && stderr.contains("tools/weights.sh"),
+        "{stderr}"
+    );
+    assert!(!missing.exists());
 }
 
 #[test]
@@ -118,27 +260,9 @@ fn stylize_geometry_in_network_mode() {
     ]);
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let report: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
-    assert_eq!(report["mode"], "geometry, network");
-    assert_eq!(report["losses"].as_array().unwrap().len(), 11);
-    common::validate_with_khronos(&[out_path.clone()]).unwrap();
-    // Weights that are not a geometry network: bad input (exit 1), nothing written.
-    let bad = dir.join("bad.safetensors");
-    std::fs::write(&bad, b"not weights").unwrap();
-    let other = dir.join("other.glb");
-    let out = stylenet(&[
-        "stylize",
-        src.to_str().unwrap(),
-        tgt.to_str().unwrap(),
-        "-o",
-        other.to_str().unwrap(),
-        "--no-texture",
-        "--geometry-init",
-        "network",
-        "--weights",
-        bad.to_str().unwrap(),
-    ]);
-    assert_eq!(out.status.code(), Some(1));
-    assert!(!other.exists());
+    assert_eq!(report["geometry"]["mode"], "network");
+    assert_eq!(report["geometry"]["losses"].as_array().unwrap().len(), 11);
+    common::validate_with_khronos(&[out_path]).unwrap();
 }
 
 #[test]
@@ -221,14 +345,7 @@ fn render_writes_a_contact_sheet_of_the_views() {
 
 #[test]
 fn stylize_texture_restyles_an_image_with_the_style_network() {
-    let weights =
-        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("weights/style_transform.safetensors");
-    if !weights.exists() {
-        assert!(
-            !common::in_ci(),
-            "weights missing: run tools/weights.sh (required in CI)"
-        );
-        eprintln!("SKIPPED: weights missing (run tools/weights.sh)");
+    if !weights_present() {
         return;
     }
     let dir = common::out_dir("cli-stylize-texture");
@@ -253,9 +370,6 @@ fn stylize_texture_restyles_an_image_with_the_style_network() {
     let (img, _) = stylenet::io::decode_image(&std::fs::read(&out).unwrap(), "out.png").unwrap();
     // The content's size comes back, and the ochre coat has moved toward the blue stripes.
     assert_eq!((img.width, img.height), (256, 256));
-    let mean = |rgba: &[u8], k: usize| {
-        rgba.chunks_exact(4).map(|p| p[k] as f64).sum::<f64>() / (rgba.len() / 4) as f64
-    };
     let (r0, b0) = (mean(&src.images[0].rgba, 0), mean(&src.images[0].rgba, 2));
     let (r1, b1) = (mean(&img.rgba, 0), mean(&img.rgba, 2));
     assert!(
@@ -266,4 +380,137 @@ fn stylize_texture_restyles_an_image_with_the_style_network() {
     );
     let bad = stylenet(&["stylize-texture", "a.png", "b.png", "-o", "c.png", "--size", "30"]);
     assert_eq!(bad.status.code(), Some(2));
+    // Over 2048 the largest activation no longer fits WebGPU's storage binding: said up front.
+    let bad = stylenet(&[
+        "stylize-texture",
+        "a.png",
+        "b.png",
+        "-o",
+        "c.png",
+        "--size",
+        "2052",
+    ]);
+    assert_eq!(bad.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&bad.stderr).contains("128 MiB"));
+}
+
+#[test]
+fn batch_writes_one_result_per_pair_by_shard_resumes_and_reports_bad_pairs() {
+    if !weights_present() {
+        return;
+    }
+    let dir = common::out_dir("cli-batch");
+    let models = dir.join("models");
+    std::fs::create_dir_all(&models).unwrap();
+    let (src, tgt) = (models.join("spotted.glb"), models.join("striped.glb"));
+    assert!(stylenet(&[
+        "demo",
+        "--unstyled",
+        "-o",
+        src.to_str().unwrap(),
+        "--target-output",
+        tgt.to_str().unwrap()
+    ])
+    .status
+    .success());
+    // A header, a comment, a quoted name with a comma, a pair whose target is missing.
+    let pairs = dir.join("pairs.csv");
+    std::fs::write(
+        &pairs,
+        "source,target,output\n# demo pair both ways\nmodels/spotted.glb,models/striped.glb\n\
+         models/striped.glb,models/spotted.glb,\"back, again.glb\"\nmodels/spotted.glb,models/none.glb\n",
+    )
+    .unwrap();
+    let out = dir.join("out");
+    let quick = ["--steps", "3", "--points", "256", "--size", "64"];
+    let run = |shard: &str| {
+        let mut args = vec![
+            "--json",
+            "batch",
+            "--pairs",
+            pairs.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+        ];
+        args.extend(["--shard", shard]);
+        args.extend(quick);
+        let o = stylenet(&args);
+        let report: serde_json::Value = serde_json::from_slice(&o.stdout).expect("JSON report");
+        (
+            o.status.code(),
+            report,
+            String::from_utf8_lossy(&o.stderr).to_string(),
+        )
+    };
+    // Shard 0 of 2 has pairs 1 and 3 (the bad one): one written, one failed, exit 1.
+    let (code, report, stderr) = run("0/2");
+    assert_eq!(code, Some(1), "{stderr}");
+    assert_eq!(
+        (report["in_shard"].as_u64(), report["done"].as_u64()),
+        (Some(2), Some(1))
+    );
+    assert_eq!(report["failed"][0]["pair"], 3);
+    assert!(stderr.contains("none.glb: cannot read"), "{stderr}");
+    let first = out.join("spotted__striped.glb");
+    assert!(first.exists() && !out.join("back, again.glb").exists());
+    // Shard 1 of 2: the other pair, with its own output name.
+    let (code, report, stderr) = run("1/2");
+    assert_eq!(code, Some(0), "{stderr}");
+    assert_eq!(report["done"], 1);
+    common::validate_with_khronos(&[first.clone(), out.join("back, again.glb")]).unwrap();
+    // The manifest has a line per finished pair, with the stages' reports.
+    let manifest = std::fs::read_to_string(out.join("manifest-1-of-2.jsonl")).unwrap();
+    let line: serde_json::Value = serde_json::from_str(manifest.lines().next().unwrap()).unwrap();
+    assert_eq!(line["texture"]["images"].as_array().map(Vec::len), Some(1));
+    assert_eq!(line["geometry"]["losses"].as_array().map(Vec::len), Some(4));
+    // Rerun: nothing to do, the written results are kept as they are.
+    let before = std::fs::metadata(&first).unwrap().modified().unwrap();
+    let (code, report, _) = run("1/2");
+    assert_eq!(
+        (code, report["skipped"].as_u64(), report["done"].as_u64()),
+        (Some(0), Some(1), Some(0))
+    );
+    assert_eq!(std::fs::metadata(&first).unwrap().modified().unwrap(), before);
+
+    // --models: every ordered pair of a folder; geometry only here, and already-written
+    // outputs are skipped.
+    let o = stylenet(&[
+        "--json",
+        "batch",
+        "--models",
+        models.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "--no-texture",
+        "--steps",
+        "3",
+        "--points",
+        "256",
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let report: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(
+        (
+            report["pairs"].as_u64(),
+            report["skipped"].as_u64(),
+            report["done"].as_u64()
+        ),
+        (Some(2), Some(1), Some(1))
+    );
+    assert!(out.join("striped__spotted.glb").exists());
+
+    // Usage errors: a bad shard, both or neither list.
+    for args in [
+        vec!["batch", "--models", "m", "--out", "o", "--shard", "2/2"],
+        vec!["batch", "--out", "o"],
+    ] {
+        assert_eq!(stylenet(&args).status.code(), Some(2), "{args:?}");
+    }
+    // The Kubernetes manifest's arguments are this command line (with the index filled in).
+    let manifest = std::fs::read_to_string(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/deploy/batch-indexed-job.yaml"
+    ))
+    .unwrap();
+    assert!(manifest.contains("- batch") && manifest.contains("$(JOB_COMPLETION_INDEX)/8"));
 }

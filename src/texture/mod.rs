@@ -6,14 +6,19 @@
 //! `reference::style`; the WGSL kernels build on the same layer structs. May not read files in
 //! the wasm build: weights arrive as bytes (the page fetches them).
 
+pub mod activation_backward;
+pub mod atlas;
 #[cfg(not(target_arch = "wasm32"))]
 pub mod bench;
 pub mod conv2d;
+pub mod conv2d_backward;
 pub mod gpu_map;
 pub mod instance_norm;
+pub mod instance_norm_backward;
 pub mod network;
 pub mod pool;
 pub mod stylize;
+pub mod train;
 pub mod weights;
 
 pub use weights::{StyleNetwork, StyleWeights, WeightsError};
