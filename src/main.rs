@@ -132,7 +132,46 @@ enum Command {
         #[arg(long)]
         root: Option<PathBuf>,
     },
-    /// Print performance figures (import, preview, kernels).
+    /// Train the geometry network on procedural labelled shape pairs (self-supervised, the
+    /// paper's section 3.1); resumable from --checkpoint with --resume.
+    TrainGeometry {
+        #[arg(long, default_value_t = 2000)]
+        iterations: u32,
+        /// Shape pairs per iteration.
+        #[arg(long, default_value_t = 8)]
+        batch: u32,
+        /// Surface samples per shape (for the loss).
+        #[arg(long, default_value_t = 512)]
+        points: u32,
+        /// Of which the encoder sees this many.
+        #[arg(long, default_value_t = 256)]
+        encoder_points: u32,
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Initial learning rate (halved every 20% of the iterations).
+        #[arg(long, default_value_t = 1e-3)]
+        lr: f32,
+        /// Checkpoint file (parameters, Adam state, iteration, data RNG), written atomically.
+        #[arg(long, value_name = "PATH")]
+        checkpoint: Option<PathBuf>,
+        /// Continue from --checkpoint if it exists.
+        #[arg(long)]
+        resume: bool,
+        /// Weights file (safetensors) written with every checkpoint.
+        #[arg(short, long, value_name = "PATH")]
+        output: Option<PathBuf>,
+        /// Minutes between checkpoints.
+        #[arg(long, default_value_t = 3.0)]
+        checkpoint_minutes: f64,
+        /// Stop after this many minutes (writing a checkpoint first); 0: no limit.
+        #[arg(long, default_value_t = 0.0)]
+        max_minutes: f64,
+        /// A progress line every this many iterations.
+        #[arg(long, default_value_t = 10)]
+        log_every: u32,
+    },
+    /// Print performance figures (import, preview, kernels; --preset geometry-network: the
+    /// geometry network's alone).
     Bench {
         #[arg(long, default_value = "small")]
         preset: String,
@@ -184,6 +223,14 @@ struct StageArgs {
     /// Turn the target by DEG about +Y instead of searching for the best yaw.
     #[arg(long, value_name = "DEG", allow_hyphen_values = true)]
     target_yaw: Option<f32>,
+    /// Where the geometric stage starts: "fit" (ellipsoids fitted to each shape, then the
+    /// affines optimized directly) or "network" (the built-in geometry network's prediction,
+    /// models/geometry-v1.safetensors, then its MLP head optimized; docs/geometry-network.md).
+    #[arg(long, default_value = "fit", value_parser = ["fit", "network"])]
+    geometry_init: String,
+    /// Adam's learning rate for the network's head (--geometry-init network).
+    #[arg(long, default_value_t = stylenet::geometry::network_init::HEAD_LR)]
+    network_lr: f32,
 }
 
 impl StageArgs {
@@ -203,6 +250,10 @@ impl StageArgs {
                 seed: self.seed,
                 target_yaw: self.target_yaw.map(f32::to_radians),
                 ..Default::default()
+            },
+            geometry_init: match self.geometry_init.as_str() {
+                "network" => stylenet::pipeline::GeometryInit::Network { lr: self.network_lr },
+                _ => stylenet::pipeline::GeometryInit::Fit,
             },
         }
     }
@@ -306,6 +357,37 @@ fn main() -> ExitCode {
         Command::Convert { input, output } => convert(input, output, &mut report),
         Command::Serve { port, root } => serve(*port, root.as_deref()),
         Command::Bench { preset, assets } => bench(preset, assets.as_deref(), &mut report),
+        Command::TrainGeometry {
+            iterations,
+            batch,
+            points,
+            encoder_points,
+            seed,
+            lr,
+            checkpoint,
+            resume,
+            output,
+            checkpoint_minutes,
+            max_minutes,
+            log_every,
+        } => {
+            let params = stylenet::geometry::train::TrainParams {
+                iterations: *iterations,
+                batch: *batch,
+                points: *points,
+                encoder_points: *encoder_points,
+                seed: *seed,
+                lr: *lr,
+                checkpoint: checkpoint.clone(),
+                resume: *resume,
+                output: output.clone(),
+                checkpoint_seconds: checkpoint_minutes * 60.0,
+                max_seconds: max_minutes * 60.0,
+                log_every: *log_every,
+                ..Default::default()
+            };
+            train_geometry(&params, &mut report)
+        }
     };
     let code = match result {
         Ok(()) => 0,
@@ -691,10 +773,28 @@ fn assets_dir(arg: Option<&Path>) -> Option<PathBuf> {
     dir.is_dir().then_some(dir)
 }
 
+fn train_geometry(
+    params: &stylenet::geometry::train::TrainParams,
+    report: &mut Value,
+) -> Result<(), Failure> {
+    let t = Instant::now();
+    let gpu = stylenet::gpu::Gpu::new_blocking()?;
+    eprintln!("adapter: {}", gpu.describe());
+    let (state, reports) = stylenet::geometry::train::train(&gpu, params).map_err(Failure::Other)?;
+    *report = json!({
+        "iteration": state.iteration,
+        "iterations_run": reports.len(),
+        "first_loss": reports.first().map(|r| r.loss),
+        "last_loss": reports.last().map(|r| r.loss),
+        "ms": ms(t),
+    });
+    Ok(())
+}
+
 fn bench(preset: &str, assets: Option<&Path>, report: &mut Value) -> Result<(), Failure> {
-    if !matches!(preset, "small" | "paper") {
+    if !matches!(preset, "small" | "paper" | "geometry-network") {
         return Err(Failure::Other(format!(
-            "--preset {preset}: expected small or paper"
+            "--preset {preset}: expected small, paper or geometry-network"
         )));
     }
     let mut figures = serde_json::Map::new();
@@ -702,6 +802,15 @@ fn bench(preset: &str, assets: Option<&Path>, report: &mut Value) -> Result<(), 
     let gpu = stylenet::gpu::Gpu::new_blocking()?;
     eprintln!("adapter: {} (device in {:.0} ms)", gpu.describe(), ms(t));
     figures.insert("adapter".into(), json!(gpu.describe()));
+    if preset == "geometry-network" {
+        // The geometry network's figures alone (they are also part of every other preset).
+        for (name, value) in stylenet::geometry::bench::bench_network(&gpu)? {
+            eprintln!("{name}: {value:.2}");
+            figures.insert(name, json!(value));
+        }
+        *report = json!({ "preset": preset, "figures": figures });
+        return Ok(());
+    }
     match assets_dir(assets) {
         Some(dir) => {
             for name in ["Fox.glb", "GlassVaseFlowers.glb"] {
@@ -733,7 +842,8 @@ fn bench(preset: &str, assets: Option<&Path>, report: &mut Value) -> Result<(), 
         }
         None => eprintln!("warning: shared models not found (set STYLENET_ASSETS); model figures skipped"),
     }
-    let geometry = stylenet::geometry::bench::bench_geometry(&gpu)?;
+    let mut geometry = stylenet::geometry::bench::bench_geometry(&gpu)?;
+    geometry.extend(stylenet::geometry::bench::bench_network(&gpu)?);
     let raster = stylenet::render::bench::bench_raster(&gpu);
     let style = match stylenet::texture::bench::bench_style(&gpu, preset == "paper") {
         Ok(f) => f,

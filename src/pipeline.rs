@@ -1,4 +1,4 @@
-//! The stages of `stylize` on loaded meshes, one after the other: geometry (fit mode: the
+//! The stages of `stylize` on loaded meshes, one after the other: geometry (fit or network mode: the
 //! source's shape warped toward the target's parts) then texture (each source atlas restyled
 //! with the style code of the target's texture). The CLI (`stylize`, `demo`, `batch`) and the
 //! page (`web.rs`) all run this; they differ only in how they show progress.
@@ -31,6 +31,8 @@ pub struct Options {
     pub views: usize,
     pub view_size: u32,
     pub fit: FitParams,
+    /// Where the geometric stage's part field starts.
+    pub geometry_init: GeometryInit,
     /// The texture stage's working size (long side, a multiple of 4, up to
     /// `texture::stylize::MAX_SIZE`).
     pub size: u32,
@@ -46,9 +48,20 @@ impl Default for Options {
             views: 8,
             view_size: 256,
             fit: FitParams::default(),
+            geometry_init: GeometryInit::Fit,
             size: DEFAULT_SIZE,
         }
     }
+}
+
+/// Where the geometric stage starts (`--geometry-init`).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum GeometryInit {
+    /// fit mode: ellipsoids fitted to each shape, the affines optimized directly
+    Fit,
+    /// network mode: the built-in geometry network's prediction, then its MLP head optimized
+    /// at learning rate `lr` (`geometry::network_init`)
+    Network { lr: f32 },
 }
 
 /// Progress of a run, reported after each unit of work. Returning false from the callback
@@ -244,12 +257,32 @@ pub async fn run(
     let mut style_code_used = None;
     if options.geometry {
         let steps = options.fit.steps;
-        let (warped, trace) = fit_warp_async(gpu, source, target, options.fit, &mut |step, loss| {
-            on_progress(Progress::Geometry { step, steps, loss })
-        })
-        .await?;
+        let mut on_step = |step, loss| on_progress(Progress::Geometry { step, steps, loss });
+        let (warped, trace, mode) = match options.geometry_init {
+            GeometryInit::Fit => {
+                let (m, t) = fit_warp_async(gpu, source, target, options.fit, &mut on_step).await?;
+                (m, t, "fit")
+            }
+            GeometryInit::Network { lr } => {
+                let net = crate::geometry::network::trained().map_err(GpuError::Failed)?;
+                let (m, t) = crate::geometry::network_init::network_warp_async(
+                    gpu,
+                    source,
+                    target,
+                    &net,
+                    options.fit,
+                    lr,
+                    crate::geometry::network_init::Anchor::Mean,
+                    &mut on_step,
+                )
+                .await?;
+                (m, t, "network")
+            }
+        };
         outcome.mesh = warped;
-        outcome.geometry = Some(GeometryReport::new(&options.fit, &trace));
+        let mut report = GeometryReport::new(&options.fit, &trace);
+        report.mode = mode;
+        outcome.geometry = Some(report);
     }
     if options.texture {
         match style {

@@ -641,6 +641,7 @@ async fn run_stages(
         views: 8,
         view_size: 256,
         fit: params.fit,
+        geometry_init: pipeline::GeometryInit::Fit,
         size: params.size,
     };
     let outcome = pipeline::run(gpu, net, None, source, target, style, &options, &mut on_step).await;

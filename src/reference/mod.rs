@@ -5,6 +5,7 @@ pub mod chamfer;
 pub mod ellipsoid_surface;
 pub mod interpolate;
 pub mod loss;
+pub mod network;
 pub mod rasterize;
 pub mod sample;
 pub mod skinning;
