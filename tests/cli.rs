@@ -37,6 +37,21 @@ fn demo_convert_and_inspect_write_valid_files_and_json() {
         report["stylized"]["texture"]["images"].as_array().map(Vec::len),
         Some(1)
     );
+    // Then joint fine-tuning (the demo's light preset: 10 steps over 4 views of 128^2): the
+    // perceptual loss of the returned texture is below the feed-forward one's.
+    let f = &report["stylized"]["finetune"];
+    let losses: Vec<f64> = f["losses"]
+        .as_array()
+        .expect("fine-tuning losses")
+        .iter()
+        .map(|v| v.as_f64().unwrap())
+        .collect();
+    assert_eq!(
+        (losses.len(), f["views"].as_u64(), f["view_size"].as_u64()),
+        (11, Some(4), Some(128))
+    );
+    let best = losses[f["best_step"].as_u64().unwrap() as usize];
+    assert!(best < 0.95 * losses[0], "fine-tuning: {losses:?}");
 
     let converted = dir.join("converted.glb");
     let out = stylenet(&["convert", tgt.to_str().unwrap(), converted.to_str().unwrap()]);
@@ -422,7 +437,7 @@ fn batch_writes_one_result_per_pair_by_shard_resumes_and_reports_bad_pairs() {
     )
     .unwrap();
     let out = dir.join("out");
-    let quick = ["--steps", "3", "--points", "256", "--size", "64"];
+    let quick = ["--steps", "3", "--points", "256", "--size", "64", "--no-finetune"];
     let run = |shard: &str| {
         let mut args = vec![
             "--json",
