@@ -20,6 +20,7 @@ use js_sys::{Array, Uint8Array};
 use wasm_bindgen::prelude::*;
 use web_sys::HtmlCanvasElement;
 
+use crate::finetune::Finetuner;
 use crate::geometry::fit::FitParams;
 use crate::gpu::{Gpu, GpuError};
 use crate::io::{self, FileSet};
@@ -62,6 +63,8 @@ pub struct Viewer {
     finished: Rc<RefCell<Option<Model>>>,
     /// The texture style network, once the page has handed over its weights.
     style_net: Option<Rc<GpuStyleNet>>,
+    /// The joint stage's training mode and loss weights, made with the style network.
+    finetuner: Option<Rc<Finetuner>>,
 }
 
 const RESULT: usize = 2;
@@ -166,13 +169,16 @@ impl Viewer {
             run: Rc::new(RunFlags::default()),
             finished: Rc::new(RefCell::new(None)),
             style_net: None,
+            finetuner: None,
         })
     }
 
     /// Hands over the style network's two weight files (fetched by the page from the served
     /// weights folder) and uploads them. Needed once before a stylize with the texture stage.
     pub fn set_style_weights(&mut self, predict: &[u8], transform: &[u8]) -> Result<(), JsError> {
-        self.style_net = Some(upload_style_net(&self.gpu, predict, transform)?);
+        let (net, finetuner) = upload_style_net(&self.gpu, predict, transform)?;
+        self.style_net = Some(net);
+        self.finetuner = Some(finetuner);
         Ok(())
     }
 
@@ -264,6 +270,11 @@ impl Viewer {
         };
         let (source, target) = (mesh_of(0, "source")?, mesh_of(1, "target")?);
         let net = params.style_net(&self.style_net)?;
+        let finetuner = if params.texture && params.finetune_steps > 0 {
+            self.finetuner.clone()
+        } else {
+            None
+        };
         let (gpu, renderer, run, finished) = (
             self.gpu.clone(),
             self.renderer.clone(),
@@ -275,6 +286,7 @@ impl Viewer {
             let outcome = run_stages(
                 &gpu,
                 net.as_deref(),
+                finetuner.as_deref(),
                 &source,
                 &target,
                 &params,
@@ -495,6 +507,7 @@ struct StylizeOptions {
     geometry: Option<bool>,
     texture: Option<bool>,
     size: Option<u32>,
+    finetune_steps: Option<u32>,
 }
 
 /// Caps that keep a typo from hanging the tab. A step's cost grows about with points squared:
@@ -512,7 +525,17 @@ struct RunParams {
     geometry: bool,
     texture: bool,
     size: u32,
+    /// Joint fine-tuning steps (0: none), over the page's light rig (`PAGE_VIEWS` views of
+    /// `PAGE_VIEW_SIZE`^2).
+    finetune_steps: u32,
 }
+
+/// The page's fine-tuning: `stylenet demo`'s light preset (10 steps over 4 views of 128^2);
+/// `stylize` in the CLI defaults to the paper's 20 steps over 8 views of 256^2.
+const PAGE_FINETUNE_STEPS: u32 = 10;
+const PAGE_VIEWS: usize = 4;
+const PAGE_VIEW_SIZE: u32 = 128;
+const MAX_FINETUNE_STEPS: u32 = 200;
 
 impl RunParams {
     /// The style network when the texture stage runs; an error when it should but the weights
@@ -544,6 +567,7 @@ fn parse_options(json: &str) -> Result<RunParams, JsError> {
         geometry: options.geometry.unwrap_or(true),
         texture: options.texture.unwrap_or(true),
         size: options.size.unwrap_or(crate::texture::stylize::DEFAULT_SIZE),
+        finetune_steps: options.finetune_steps.unwrap_or(PAGE_FINETUNE_STEPS),
     };
     let problem = if !(1..=16).contains(&params.parts) {
         Some(format!("parts is {}: use 1 to 16", params.parts))
@@ -560,6 +584,11 @@ fn parse_options(json: &str) -> Result<RunParams, JsError> {
             "size is {}: use a multiple of 4 from 8 to {MAX_TEXTURE_SIZE}",
             run.size
         ))
+    } else if run.finetune_steps > MAX_FINETUNE_STEPS {
+        Some(format!(
+            "finetune_steps is {}: use 0 (none) to {MAX_FINETUNE_STEPS}",
+            run.finetune_steps
+        ))
     } else if !run.geometry && !run.texture {
         Some("geometry and texture are both false: there is nothing to do".into())
     } else {
@@ -571,12 +600,17 @@ fn parse_options(json: &str) -> Result<RunParams, JsError> {
     }
 }
 
-fn upload_style_net(gpu: &Gpu, predict: &[u8], transform: &[u8]) -> Result<Rc<GpuStyleNet>, JsError> {
+fn upload_style_net(
+    gpu: &Gpu,
+    predict: &[u8],
+    transform: &[u8],
+) -> Result<(Rc<GpuStyleNet>, Rc<Finetuner>), JsError> {
     let weights = StyleWeights::from_bytes(predict, transform).map_err(js_error)?;
     let net = GpuStyleNet::upload(gpu, &weights).map_err(|e| js_error(format!("style network: {e}")))?;
+    let finetuner = Finetuner::new(gpu, weights).map_err(|e| js_error(format!("style network: {e}")))?;
     gpu.take_errors()
         .map_err(|e| js_error(format!("style network: {e}")))?;
-    Ok(Rc::new(net))
+    Ok((Rc::new(net), Rc::new(finetuner)))
 }
 
 /// The DOM's name for a cancelled operation, so callers can tell it from a failure.
@@ -590,9 +624,11 @@ fn abort_error() -> JsValue {
 /// after every geometry step (phase "geometry") and restyled image (phase "texture", loss NaN),
 /// and stopping at the next of those once `run.cancel` is set. A throwing `on_progress` stops
 /// the run with its error. Returns the result, the details its summary shows, and warnings.
+#[allow(clippy::too_many_arguments)]
 async fn run_stages(
     gpu: &Gpu,
     net: Option<&GpuStyleNet>,
+    finetuner: Option<&Finetuner>,
     source: &Mesh,
     target: &Mesh,
     params: &RunParams,
@@ -636,15 +672,15 @@ async fn run_stages(
     let options = pipeline::Options {
         geometry: params.geometry,
         texture: params.texture,
-        finetune: false,
-        finetune_steps: 0,
-        views: 8,
-        view_size: 256,
+        finetune: params.finetune_steps > 0,
+        finetune_steps: params.finetune_steps,
+        views: PAGE_VIEWS,
+        view_size: PAGE_VIEW_SIZE,
         fit: params.fit,
         geometry_init: pipeline::GeometryInit::Fit,
         size: params.size,
     };
-    let outcome = pipeline::run(gpu, net, None, source, target, style, &options, &mut on_step).await;
+    let outcome = pipeline::run(gpu, net, finetuner, source, target, style, &options, &mut on_step).await;
     let outcome = match (outcome, callback_error) {
         (Ok(done), _) => done,
         (Err(GpuError::Cancelled), Some(e)) => return Err(e),
@@ -664,6 +700,7 @@ async fn run_stages(
             "matched_init": g.matched_init,
         })),
         "texture": outcome.texture.as_ref().map_or_else(|| kept(params.texture), |t| serde_json::json!(t)),
+        "finetune": outcome.finetune.as_ref().map_or_else(|| serde_json::json!("skipped"), |f| serde_json::json!(f)),
     });
     Ok((outcome.mesh, details, outcome.warnings))
 }
@@ -705,6 +742,8 @@ pub struct Stylizer {
     meshes: [Option<Mesh>; 2],
     run: Rc<RunFlags>,
     style_net: Option<Rc<GpuStyleNet>>,
+    /// The joint stage's training mode and loss weights, made with the style network.
+    finetuner: Option<Rc<Finetuner>>,
 }
 
 #[wasm_bindgen]
@@ -725,12 +764,15 @@ impl Stylizer {
             meshes: [None, None],
             run: Rc::new(RunFlags::default()),
             style_net: None,
+            finetuner: None,
         })
     }
 
     /// As `Viewer::set_style_weights`.
     pub fn set_style_weights(&mut self, predict: &[u8], transform: &[u8]) -> Result<(), JsError> {
-        self.style_net = Some(upload_style_net(&self.gpu, predict, transform)?);
+        let (net, finetuner) = upload_style_net(&self.gpu, predict, transform)?;
+        self.style_net = Some(net);
+        self.finetuner = Some(finetuner);
         Ok(())
     }
 
@@ -778,12 +820,18 @@ impl Stylizer {
         };
         let (source, target) = (mesh_of(0, "source")?, mesh_of(1, "target")?);
         let net = params.style_net(&self.style_net)?;
+        let finetuner = if params.texture && params.finetune_steps > 0 {
+            self.finetuner.clone()
+        } else {
+            None
+        };
         let (gpu, run) = (self.gpu.clone(), self.run.clone());
         run.start();
         Ok(wasm_bindgen_futures::future_to_promise(async move {
             let outcome = run_stages(
                 &gpu,
                 net.as_deref(),
+                finetuner.as_deref(),
                 &source,
                 &target,
                 &params,

@@ -327,6 +327,14 @@ function describeResult(info) {
   } else {
     lines.push(`texture: ${t ?? 'kept'}`);
   }
+  const f = info.details?.finetune;
+  if (f && typeof f === 'object' && f.losses?.length) {
+    const best = f.losses[f.best_step];
+    lines.push(
+      `fine-tuning: ${f.steps} steps over ${f.views} views of ${f.view_size} px, ` +
+        `perceptual loss ${f.losses[0].toFixed(3)} → ${best.toFixed(3)}`,
+    );
+  }
   for (const w of info.warnings ?? []) lines.push(`warning: ${w}`);
   return lines.join('\n');
 }
@@ -342,6 +350,7 @@ function readOptions() {
     geometry: checked('opt-geometry'),
     texture: checked('opt-texture'),
     size: int('opt-size'),
+    finetune_steps: int('opt-finetune'),
   };
 }
 
@@ -438,14 +447,24 @@ async function onStylizeClick() {
   drawLossPlot(losses, options.steps);
   const started = performance.now();
   let firstStepAt = null;
+  let lastStepAt = null;
   try {
     if (options.texture) await ensureStyleWeights();
-    const stages = [options.geometry && 'geometry (fit mode)', options.texture && 'texture'].filter(Boolean);
+    const stages = [
+      options.geometry && 'geometry (fit mode)',
+      options.texture && 'texture',
+      options.texture && options.finetune_steps > 0 && 'fine-tuning',
+    ].filter(Boolean);
     setProgress(0, Math.max(1, options.steps || 1), options.geometry ? 'preparing: sampling both shapes, fitting parts…' : 'preparing…');
     showStatus(`Stylizing: ${stages.join(', then ') || 'nothing'}…`);
     await yieldToBrowser();
     const info = await viewer.stylize(JSON.stringify(options), (step, steps, loss, phase) => {
       if (run?.id !== id) return;
+      if (phase === 'finetune') {
+        document.body.dataset.finetuneStep = `${step}/${steps}`;
+        progressTextEl.textContent = `fine-tuning: step ${step} / ${steps}, loss ${loss.toFixed(3)}`;
+        return;
+      }
       if (phase === 'texture') {
         // The texture stage reports images restyled, not steps; the loss plot stays as it is.
         document.body.dataset.textureImages = `${step}/${steps}`;
@@ -453,6 +472,7 @@ async function onStylizeClick() {
         return;
       }
       firstStepAt ??= performance.now();
+      lastStepAt = performance.now();
       losses.push(loss);
       setProgress(step, steps, `step ${step} / ${steps}`);
       drawLossPlot(losses, steps);
@@ -462,9 +482,9 @@ async function onStylizeClick() {
     if (run?.id !== id) return;
     const ms = performance.now() - started;
     // Steps per second over the steps only (the first callback ends step 1, hence steps - 1).
-    const stepMs = performance.now() - (firstStepAt ?? started);
+    const stepMs = (lastStepAt ?? started) - (firstStepAt ?? started);
     const perSecond = losses.length > 1 ? ((losses.length - 1) * 1000) / stepMs : 0;
-    const preparation = firstStepAt === null ? '' : ` (${perSecond.toFixed(1)} steps/s after ${((firstStepAt - started) / 1000).toFixed(1)} s of preparation)`;
+    const preparation = firstStepAt === null ? '' : ` (geometry ${perSecond.toFixed(1)} steps/s after ${((firstStepAt - started) / 1000).toFixed(1)} s of preparation)`;
     views.result = { ...DEFAULT_VIEW };
     sizeCanvas('result');
     draw('result');

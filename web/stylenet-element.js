@@ -5,7 +5,7 @@
 //
 // Two file inputs (source, target; several files at once are one multi-file .gltf), a Stylize
 // button that becomes Cancel while running, a progress bar and a download link for the result.
-// Attributes: parts, steps, points, seed, size (numbers), geometry and texture ("false" turns a
+// Attributes: parts, steps, points, seed, size, finetune-steps (numbers), geometry and texture ("false" turns a
 // stage off), weights (the folder of the style network's files): the options of stylize;
 // absent ones take its defaults. Events (bubbling): `stylenet-progress` {step, steps, loss,
 // phase}, `stylenet-done`
@@ -15,7 +15,7 @@
 // a CSP without 'unsafe-inline' styles is fine; see stylenet.js for the CSP the module needs.
 import { stylize } from './stylenet.js';
 
-const NUMBER_ATTRIBUTES = ['parts', 'steps', 'points', 'seed', 'size'];
+const NUMBER_ATTRIBUTES = ['parts', 'steps', 'points', 'seed', 'size', 'finetune-steps'];
 const STAGE_ATTRIBUTES = ['geometry', 'texture'];
 const OPTION_ATTRIBUTES = [...NUMBER_ATTRIBUTES, ...STAGE_ATTRIBUTES, 'weights'];
 
@@ -91,7 +91,7 @@ export class StylenetStylizer extends HTMLElement {
     const options = {};
     for (const name of NUMBER_ATTRIBUTES) {
       const value = Number.parseInt(this.getAttribute(name) ?? '', 10);
-      if (Number.isFinite(value)) options[name] = value;
+      if (Number.isFinite(value)) options[name.replace('-', '_')] = value;
     }
     for (const name of STAGE_ATTRIBUTES) {
       if (this.hasAttribute(name)) options[name] = this.getAttribute(name) !== 'false';
@@ -137,7 +137,9 @@ export class StylenetStylizer extends HTMLElement {
           progress.max = steps;
           progress.value = step;
           this.#show(
-            phase === 'texture' ? `texture: ${step} of ${steps} image(s) restyled` : `step ${step} / ${steps}, loss ${loss.toFixed(4)}`,
+            phase === 'texture'
+              ? `texture: ${step} of ${steps} image(s) restyled`
+              : `${phase === 'finetune' ? 'fine-tuning ' : ''}step ${step} / ${steps}, loss ${loss.toFixed(4)}`,
           );
           this.dispatchEvent(new CustomEvent('stylenet-progress', { detail: { step, steps, loss, phase }, bubbles: true }));
         },

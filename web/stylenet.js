@@ -76,11 +76,13 @@ async function modelFiles(input, what) {
  * @param {File|Blob|Uint8Array|ArrayBuffer|File[]|FileList} args.source the model to restyle
  * @param {File|Blob|Uint8Array|ArrayBuffer|File[]|FileList} args.target the model whose style to take
  * @param {{parts?: number, steps?: number, points?: number, seed?: number, geometry?: boolean,
- *   texture?: boolean, size?: number}} [args.options] parts 1..16 (default 8), steps (100),
- *   points (2048), seed (1), geometry (true), texture (true), size: the texture stage's working
- *   size (512)
+ *   texture?: boolean, size?: number, finetune_steps?: number}} [args.options] parts 1..16
+ *   (default 8), steps (100), points (2048), seed (1), geometry (true), texture (true), size:
+ *   the texture stage's working size (512), finetune_steps: joint fine-tuning of the texture
+ *   through renders of the result (10, over 4 views of 128^2; 0 turns it off)
  * @param {(p: {step: number, steps: number, loss: number, phase: string}) => void} [args.onProgress]
- *   after each geometry step (phase "geometry") and each restyled image (phase "texture", loss NaN)
+ *   after each geometry step (phase "geometry"), each restyled image (phase "texture", loss NaN)
+ *   and each fine-tuning step (phase "finetune")
  * @param {string|URL} [args.weights] the folder serving style_predict.safetensors and
  *   style_transform.safetensors (default: weights/ beside web/)
  * @param {AbortSignal} [args.signal] aborting stops the run after its current step and rejects

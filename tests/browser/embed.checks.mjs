@@ -97,15 +97,18 @@ export async function testEmbed({ context, origin, root, validateGlb, logs }) {
       throw new Error(`download link: ${JSON.stringify(fromLink)}`);
     }
     const events = await page.evaluate(() => window.embedElementEvents);
-    if (!events.done || events.progress !== 8 || events.textureProgress < 1) {
-      throw new Error(`element events: ${events.progress} geometry and ${events.textureProgress} texture progress, done ${!!events.done}`);
+    if (!events.done || events.progress !== 8 || events.textureProgress < 1 || events.finetuneProgress !== 2) {
+      throw new Error(
+        `element events: ${events.progress} geometry, ${events.textureProgress} texture and ${events.finetuneProgress} ` +
+          `fine-tuning progress, done ${!!events.done}`,
+      );
     }
     const elementGlb = new Uint8Array(Buffer.from(events.done, 'base64'));
     await validateGlb(elementGlb, 'the GLB from <stylenet-stylizer>');
     const progress = await element.locator('progress').evaluate((p) => [p.value, p.max]);
-    if (progress[0] !== 1 || progress[1] !== 1) throw new Error(`element progress ${progress} (want 1/1: the texture stage's one image)`);
+    if (progress[0] !== 1 || progress[1] !== 1) throw new Error(`element progress ${progress} (want 1/1: the one fine-tuning step)`);
     console.log(
-      `  ok <stylenet-stylizer>: inputs, Stylize, 8 geometry steps then the texture stage, download link with a valid GLB ` +
+      `  ok <stylenet-stylizer>: inputs, Stylize, 8 geometry steps, the texture stage, 1 fine-tuning step, download link with a valid GLB ` +
         `(${elementGlb.byteLength} bytes)`,
     );
 

@@ -35,12 +35,13 @@ async function outcome(f) {
 }
 
 // What <stylenet-stylizer> hands its page (embed.checks.mjs drives the element itself).
-const elementEvents = { done: null, progress: 0, textureProgress: 0, errors: [] };
+const elementEvents = { done: null, progress: 0, textureProgress: 0, finetuneProgress: 0, errors: [] };
 window.embedElementEvents = elementEvents;
 const element = document.querySelector('stylenet-stylizer');
 element.addEventListener('stylenet-done', (e) => (elementEvents.done = base64(e.detail.glb)));
 element.addEventListener('stylenet-progress', (e) => {
   if (e.detail.phase === 'texture') elementEvents.textureProgress += 1;
+  else if (e.detail.phase === 'finetune') elementEvents.finetuneProgress += 1;
   else elementEvents.progress += 1;
 });
 element.addEventListener('stylenet-error', (e) => elementEvents.errors.push(e.detail.error?.name));
@@ -93,7 +94,7 @@ async function main() {
   // geometry steps then the restyled image, and the GLB differs from the geometry-only one
   // (same seed, so the same shape) only by its texture.
   const phases = [];
-  const withTexture = { ...QUICK, steps: 3, texture: true, size: 64 };
+  const withTexture = { ...QUICK, steps: 3, texture: true, size: 64, finetune_steps: 0 };
   started = performance.now();
   const textured = await stylize({ source, target, options: withTexture, onProgress: (p) => phases.push(p) });
   const textureMs = performance.now() - started;

@@ -407,7 +407,7 @@ async function main() {
 }
 
 // Options for the browser runs: SwiftShader is slow, so few steps and points.
-const QUICK = { steps: 15, points: 512, parts: 8, seed: 3, geometry: true, texture: true, size: 256 };
+const QUICK = { steps: 15, points: 512, parts: 8, seed: 3, geometry: true, texture: true, size: 256, finetune: 1 };
 
 async function setOptions(page, options) {
   for (const [key, value] of Object.entries(options)) {
@@ -454,10 +454,15 @@ async function testStylize(page, tmp, sourceStats) {
   // The texture stage ran after the geometric one: its progress text, and the result says what
   // it restyled.
   const progressText = await page.textContent('#progress-text');
-  if (progressText !== 'texture: 1 image(s) restyled') throw new Error(`progress text: ${progressText}`);
+  if (!progressText.startsWith('fine-tuning: step 1 / 1, loss ')) throw new Error(`progress text: ${progressText}`);
+  if ((await bodyData(page, 'finetuneStep')) !== '1/1') throw new Error(`fine-tuning progress ${await bodyData(page, 'finetuneStep')}`);
   if ((await bodyData(page, 'textureImages')) !== '1/1') throw new Error(`texture progress ${await bodyData(page, 'textureImages')}`);
   const resultInfo = await page.textContent('#result-info');
-  if (!resultInfo.includes('texture: 1 image(s) restyled at 256 px') || !resultInfo.includes('geometry: fit mode')) {
+  if (
+    !resultInfo.includes('texture: 1 image(s) restyled at 256 px') ||
+    !resultInfo.includes('geometry: fit mode') ||
+    !resultInfo.includes('fine-tuning: 1 steps over 4 views of 128 px')
+  ) {
     throw new Error(`result info: ${resultInfo}`);
   }
   if ((await page.textContent('#stylize')).trim() !== 'Stylize') throw new Error('Cancel did not turn back into Stylize');
