@@ -10,7 +10,7 @@
 //! (batch mode). The geometry path (gradients to the warp's parameters) is not built yet.
 
 use crate::gpu::{Gpu, GpuError};
-use crate::mesh::{Image, Mesh};
+use crate::mesh::Mesh;
 use crate::optim::Adam;
 use crate::render::camera::CameraRig;
 use crate::render::differentiable::{DiffRenderer, Texture};
@@ -256,21 +256,4 @@ pub async fn render_as_is(
     let textures: Vec<Texture> = mesh.images.iter().map(Texture::from_image).collect();
     let (out, _) = r.forward(gpu, &mesh.positions, &textures).await?;
     Ok((out.rgba, out.coverage))
-}
-
-/// The fine-tuned texture at the working size resized back to `like`'s size, alpha kept.
-pub fn texture_image(texture: &FeatureMap, like: &Image) -> Image {
-    let back = crate::texture::stylize::resize_bilinear(texture, like.height as usize, like.width as usize);
-    let mut rgba = like.rgba.clone();
-    for (px, v) in rgba.chunks_exact_mut(4).zip(back.data.chunks_exact(3)) {
-        for k in 0..3 {
-            px[k] = (v[k].clamp(0.0, 1.0) * 255.0).round() as u8;
-        }
-    }
-    Image {
-        name: like.name.clone(),
-        width: like.width,
-        height: like.height,
-        rgba,
-    }
 }

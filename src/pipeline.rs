@@ -7,7 +7,7 @@
 //! transform module optimized through renders of the result; its geometry path is not built
 //! yet (`Outcome::notes` says so).
 
-use crate::finetune::{finetune_texture, render_as_is, texture_image, FinetuneOptions, Finetuner};
+use crate::finetune::{finetune_texture, render_as_is, FinetuneOptions, Finetuner};
 use crate::geometry::fit::{fit_warp_async, FitParams, FitTrace};
 use crate::gpu::{Gpu, GpuError};
 use crate::loss::view::PerceptualViewLoss;
@@ -228,7 +228,7 @@ async fn finetune_stage(
         &mut |step, steps, loss| on_progress(Progress::Finetune { step, steps, loss }),
     )
     .await?;
-    outcome.mesh.images[index] = texture_image(&texture, image);
+    outcome.mesh.images[index] = crate::texture::stylize::resized_into(&texture, image);
     Ok(report)
 }
 

@@ -117,20 +117,25 @@ pub async fn transform_image(
     let mut encoder = gpu.encoder();
     let out = net.transform(gpu, &mut encoder, &content_map, &code_gpu)?;
     gpu.submit(encoder);
-    let out = out.download(gpu).await?;
-    let back = resize_bilinear(&out, content.height as usize, content.width as usize);
-    let mut rgba = content.rgba.clone();
+    Ok(resized_into(&out.download(gpu).await?, content))
+}
+
+/// A stylized RGB map (any size, values in (0, 1)) resized back to `like`'s size as RGBA8,
+/// `like`'s alpha kept.
+pub fn resized_into(map: &FeatureMap, like: &Image) -> Image {
+    let back = resize_bilinear(map, like.height as usize, like.width as usize);
+    let mut rgba = like.rgba.clone();
     for (px, v) in rgba.chunks_exact_mut(4).zip(back.data.chunks_exact(3)) {
         for k in 0..3 {
             px[k] = (v[k].clamp(0.0, 1.0) * 255.0).round() as u8;
         }
     }
-    Ok(Image {
-        name: content.name.clone(),
-        width: content.width,
-        height: content.height,
+    Image {
+        name: like.name.clone(),
+        width: like.width,
+        height: like.height,
         rgba,
-    })
+    }
 }
 
 #[cfg(not(target_arch = "wasm32"))]
