@@ -171,7 +171,8 @@ enum Command {
         log_every: u32,
     },
     /// Print performance figures (import, preview, kernels; --preset geometry-network: the
-    /// geometry network's alone).
+    /// geometry network's alone; --preset style: the style network's forward, per layer, and
+    /// onnxruntime's beside it).
     Bench {
         #[arg(long, default_value = "small")]
         preset: String,
@@ -791,10 +792,41 @@ fn train_geometry(
     Ok(())
 }
 
+/// onnxruntime's figures from tools/ort_bench.py in the weights venv (2 threads, the f32
+/// reference graphs), as (name, ms); empty, with a warning, when the venv or graphs are missing.
+fn ort_peer() -> Vec<(String, f64)> {
+    let python = Path::new("target/venv-weights/bin/python");
+    let script = Path::new("tools/ort_bench.py");
+    if !python.exists() || !script.exists() {
+        eprintln!("warning: no onnxruntime peer (run tools/weights.sh from the repo root first)");
+        return Vec::new();
+    }
+    let out = match std::process::Command::new(python).arg(script).output() {
+        Ok(o) if o.status.success() => o.stdout,
+        Ok(o) => {
+            eprintln!("warning: tools/ort_bench.py failed: {}", String::from_utf8_lossy(&o.stderr));
+            return Vec::new();
+        }
+        Err(e) => {
+            eprintln!("warning: tools/ort_bench.py did not start: {e}");
+            return Vec::new();
+        }
+    };
+    // "onnxruntime V f32 2 threads: NAME ms: MEDIAN (best B)"
+    String::from_utf8_lossy(&out)
+        .lines()
+        .filter_map(|l| {
+            let (name, rest) = l.split_once(" ms: ")?;
+            let value = rest.split_whitespace().next()?.parse().ok()?;
+            Some((format!("{name} ms"), value))
+        })
+        .collect()
+}
+
 fn bench(preset: &str, assets: Option<&Path>, report: &mut Value) -> Result<(), Failure> {
-    if !matches!(preset, "small" | "paper" | "geometry-network") {
+    if !matches!(preset, "small" | "paper" | "geometry-network" | "style") {
         return Err(Failure::Other(format!(
-            "--preset {preset}: expected small, paper or geometry-network"
+            "--preset {preset}: expected small, paper, geometry-network or style"
         )));
     }
     let mut figures = serde_json::Map::new();
@@ -805,6 +837,20 @@ fn bench(preset: &str, assets: Option<&Path>, report: &mut Value) -> Result<(), 
     if preset == "geometry-network" {
         // The geometry network's figures alone (they are also part of every other preset).
         for (name, value) in stylenet::geometry::bench::bench_network(&gpu)? {
+            eprintln!("{name}: {value:.2}");
+            figures.insert(name, json!(value));
+        }
+        *report = json!({ "preset": preset, "figures": figures });
+        return Ok(());
+    }
+    if preset == "style" {
+        // The style network's forward figures alone, then onnxruntime's beside them when the
+        // weights venv (tools/weights.sh) is there.
+        for (name, value) in stylenet::texture::bench::bench_style_forward(&gpu)? {
+            eprintln!("{name}: {value:.2}");
+            figures.insert(name, json!(value));
+        }
+        for (name, value) in ort_peer() {
             eprintln!("{name}: {value:.2}");
             figures.insert(name, json!(value));
         }

@@ -7,6 +7,7 @@ use std::time::Instant;
 use crate::gpu::{Gpu, GpuError};
 use crate::texture::conv2d::{conv2d_forward, ConvVariant};
 use crate::texture::gpu_map::GpuMap;
+use crate::texture::instance_norm::instance_norm_forward;
 use crate::texture::network::{GpuLayer, GpuNetwork, GpuStyleNet};
 use crate::texture::train::GpuTransformTrainer;
 use crate::texture::weights::{Activation, StyleWeights};
@@ -241,4 +242,92 @@ fn bench_training(
         mib(tape.largest_kept_bytes()),
     ));
     Ok(())
+}
+
+/// Where the transformer's forward goes: each layer's conv and its norm (statistics + apply,
+/// with the activation and residual add it fuses) timed alone at `size`^2 with the chosen conv
+/// variant, on inputs of the shapes the layer sees. Names "transformer {size}^2 layer ...".
+#[cfg(not(target_arch = "wasm32"))]
+pub fn bench_transformer_layers(
+    gpu: &Gpu,
+    net: &GpuStyleNet,
+    size: u32,
+) -> Result<Vec<(String, f64)>, GpuError> {
+    let t = &net.transformer;
+    let code = gpu.storage("code", &vec![0.1f32; t.style_dim as usize])?;
+    let (mut h, mut w, mut c) = (size, size, t.input_channels);
+    let mut out = Vec::new();
+    for (i, layer) in t.layers.iter().enumerate() {
+        let GpuLayer::Conv {
+            conv,
+            norm,
+            activation,
+            residual_from,
+        } = layer
+        else {
+            continue;
+        };
+        let x = GpuMap::zeroed(gpu, "bench input", h, w, c)?;
+        let (oh, ow) = conv.output_size(h, w)?;
+        let act = if norm.is_some() { Activation::None } else { *activation };
+        let (_, conv_ms) = time_median(gpu, RUNS, &mut |enc| {
+            conv2d_forward(gpu, enc, conv, &x, act, net.variant).map(|_| ())
+        })?;
+        let shape = format!(
+            "{i:02} {} {h}x{w}{} {}->{} k{} s{}",
+            conv.name,
+            if conv.upsample_before { " up2" } else { "" },
+            conv.in_channels,
+            conv.out_channels,
+            conv.kernel,
+            conv.stride
+        );
+        out.push((format!("transformer {size}^2 layer {shape} conv ms"), conv_ms));
+        if let Some(norm) = norm {
+            let y = GpuMap::zeroed(gpu, "bench conv output", oh, ow, conv.out_channels)?;
+            let skip = match residual_from {
+                Some(_) => Some(GpuMap::zeroed(gpu, "bench skip", oh, ow, conv.out_channels)?),
+                None => None,
+            };
+            let (_, norm_ms) = time_median(gpu, RUNS, &mut |enc| {
+                instance_norm_forward(gpu, enc, norm, &y, &code, *activation, skip.as_ref())
+            })?;
+            out.push((format!("transformer {size}^2 layer {shape} norm ms"), norm_ms));
+        }
+        (h, w, c) = (oh, ow, conv.out_channels);
+    }
+    Ok(out)
+}
+
+/// The style network's forward figures alone (`stylenet bench --preset style`): predictor
+/// 256^2, transformer 384^2 and 1024^2 with the chosen conv variant, then the per-layer
+/// breakdown at 384^2.
+#[cfg(not(target_arch = "wasm32"))]
+pub fn bench_style_forward(gpu: &Gpu) -> Result<Vec<(String, f64)>, GpuError> {
+    let weights =
+        StyleWeights::load_dir(&StyleWeights::default_dir()).map_err(|e| GpuError::Failed(e.to_string()))?;
+    let net = GpuStyleNet::upload(gpu, &weights)?;
+    let v = net.variant.name();
+    let mut out = Vec::new();
+    let style = GpuMap::upload(gpu, "style", &test_image(256, 256))?;
+    let code = {
+        let mut enc = gpu.encoder();
+        let code = net.predict_style(gpu, &mut enc, &style)?;
+        gpu.submit(enc);
+        wait(gpu)?;
+        code
+    };
+    let (_, ms) = time_median(gpu, RUNS, &mut |enc| {
+        net.predict_style(gpu, enc, &style).map(|_| ())
+    })?;
+    out.push((format!("predictor 256^2 forward ({v}) ms"), ms));
+    for (size, runs) in [(384, RUNS), (1024, 3)] {
+        let content = GpuMap::upload(gpu, "content", &test_image(size, size))?;
+        let (_, ms) = time_median(gpu, runs, &mut |enc| {
+            net.transform(gpu, enc, &content, &code).map(|_| ())
+        })?;
+        out.push((format!("transformer {size}^2 forward ({v}) ms"), ms));
+    }
+    out.extend(bench_transformer_layers(gpu, &net, 384)?);
+    Ok(out)
 }
