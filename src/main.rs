@@ -804,7 +804,10 @@ fn ort_peer() -> Vec<(String, f64)> {
     let out = match std::process::Command::new(python).arg(script).output() {
         Ok(o) if o.status.success() => o.stdout,
         Ok(o) => {
-            eprintln!("warning: tools/ort_bench.py failed: {}", String::from_utf8_lossy(&o.stderr));
+            eprintln!(
+                "warning: tools/ort_bench.py failed: {}",
+                String::from_utf8_lossy(&o.stderr)
+            );
             return Vec::new();
         }
         Err(e) => {

@@ -131,6 +131,15 @@ fn conv2d_forward_matches_reference() {
         (3, 5, 8, 3, 9, 1, Reflect, pad(4), true, Sigmoid),
         (19, 21, 3, 32, 3, 2, Reflect, pad(1), false, Relu),
         (34, 20, 32, 17, 3, 1, Reflect, pad(1), false, none),
+        // Several tiles with partial ones at the right and bottom, for each unrolled entry
+        // (tile rows 2, 4 or 8; 16 columns), with more than one 8-channel block.
+        (37, 35, 3, 8, 9, 1, Reflect, pad(4), false, Relu),
+        (11, 19, 2, 11, 9, 1, Zero, pad(4), false, none),
+        (21, 18, 8, 3, 9, 1, Reflect, pad(4), true, Sigmoid),
+        (23, 37, 12, 19, 3, 1, Reflect, pad(1), false, Relu),
+        (22, 35, 3, 16, 3, 2, Zero, TF_SAME, false, Relu6),
+        (26, 41, 9, 20, 3, 2, Reflect, pad(1), false, Relu),
+        (19, 34, 24, 17, 1, 1, Zero, pad(0), false, Relu6),
         // A predictor-like wide 1x1 whose co-lanes weights exceed 64 KiB (storage binding).
         (4, 3, 160, 120, 1, 1, Zero, pad(0), false, Relu6),
     ];
@@ -329,7 +338,13 @@ fn style_kernel_sizes_match_wgsl() {
                 .trim_start_matches("texture/")
                 .trim_end_matches("_uniform")
                 .trim_end_matches("_storage");
-            assert!(entry.name.starts_with(&format!("{op}_forward")), "{}", entry.name);
+            // The unrolled co-lanes module holds the generic entry and one per (k, stride).
+            let op = op.trim_end_matches("_unrolled");
+            assert!(
+                entry.name.starts_with(&format!("{op}_")) && entry.name.contains("_forward"),
+                "{}",
+                entry.name
+            );
         }
         for (name, size) in sizes {
             if let Some(wgsl) = common::wgsl_struct_size(&module, name) {

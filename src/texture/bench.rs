@@ -134,10 +134,13 @@ pub fn bench_style(gpu: &Gpu, full: bool) -> Result<Vec<(String, f64)>, GpuError
     };
     let mut out = vec![(
         format!(
-            "style conv variant chosen: {:?} (1 = co-lanes)",
+            "style conv variant chosen: {:?} (0 tiled, 1 co-lanes, 2 co-lanes unrolled)",
             ConvVariant::best(gpu)
         ),
-        (ConvVariant::best(gpu) == ConvVariant::CoLanes) as u8 as f64,
+        ConvVariant::ALL
+            .iter()
+            .position(|v| *v == ConvVariant::best(gpu))
+            .unwrap_or(0) as f64,
     )];
     let style = GpuMap::upload(gpu, "style", &test_image(256, 256))?;
     for &v in &variants {
@@ -269,7 +272,11 @@ pub fn bench_transformer_layers(
         };
         let x = GpuMap::zeroed(gpu, "bench input", h, w, c)?;
         let (oh, ow) = conv.output_size(h, w)?;
-        let act = if norm.is_some() { Activation::None } else { *activation };
+        let act = if norm.is_some() {
+            Activation::None
+        } else {
+            *activation
+        };
         let (_, conv_ms) = time_median(gpu, RUNS, &mut |enc| {
             conv2d_forward(gpu, enc, conv, &x, act, net.variant).map(|_| ())
         })?;
