@@ -36,7 +36,7 @@ fn main() {
                         conv,
                         &x,
                         Activation::None,
-                        ConvVariant::ALL[mode as usize],
+                        ConvVariant::ALL[(mode % 10) as usize],
                     )
                     .unwrap();
                     gpu.submit(enc);

@@ -140,6 +140,10 @@ fn conv2d_forward_matches_reference() {
         (22, 35, 3, 16, 3, 2, Zero, TF_SAME, false, Relu6),
         (26, 41, 9, 20, 3, 2, Reflect, pad(1), false, Relu),
         (19, 34, 24, 17, 1, 1, Zero, pad(0), false, Relu6),
+        // 9x9 on channel counts that are not quads (scalar loads), 8-lane and <= 4 outputs.
+        (17, 20, 5, 6, 9, 1, Reflect, pad(4), false, Relu),
+        (10, 37, 6, 3, 9, 1, Reflect, pad(4), false, Sigmoid),
+        (12, 33, 16, 11, 9, 1, Zero, pad(4), false, none),
         // A predictor-like wide 1x1 whose co-lanes weights exceed 64 KiB (storage binding).
         (4, 3, 160, 120, 1, 1, Zero, pad(0), false, Relu6),
     ];

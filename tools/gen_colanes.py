@@ -24,14 +24,37 @@ SHAPES = [
     (9, 1, 2, 8),
     (9, 1, 2, 3),
 ]
+# Layers of at most 4 output channels (the transformer's last, 8 -> 3): lanes 0-3 and 4-7 take
+# output channels 0-3 of two halves of a 32-column tile, so 6 of 8 lanes work instead of 3.
+SPLIT = [(9, 1, 2, 8)]
+# Entries reading the input as vec4s, for inputs of a multiple of 4 channels.
+V4 = [(1, 1, 8, 8), (3, 1, 4, 8), (3, 2, 4, 8), (9, 1, 2, 8)]
 TW = 16  # output columns per tile, as the generic kernel
 
 
-def entry(k, s, th, lanes):
-    name = f"conv2d_colanes_k{k}s{s}" + ("" if lanes == 8 else f"c{lanes}") + "_forward"
+def entry(k, s, th, lanes, split=False, v4=False):
+    name = (
+        f"conv2d_colanes_k{k}s{s}"
+        + ("" if lanes == 8 else f"c{lanes}")
+        + ("o4" if split else "")
+        + ("v4" if v4 else "")
+        + "_forward"
+    )
     row = s * (TW - 1) + k
+    # Columns loaded per row: a split tile is two 16-column halves side by side.
+    loaded = row + (s * TW if split else 0)
+    tw = 2 * TW if split else TW
+    wlane = "(lane & 3u)" if split else "lane"
     o = []
     w = o.append
+
+    def bcast(l, i):
+        """Padded column l of the row, input channel i of the chunk, on every lane."""
+        if v4:
+            # Lane 2p + h holds channels 4h..4h+3 of column 4m + p in q{m}.
+            return f"subgroupBroadcast(q{l // 4}.{'xyzw'[i % 4]}, {(l % 4) * 2 + i // 4}u)"
+        return f"subgroupBroadcast(v{l}, {i}u)"
+
     w(f"// k {k}, stride {s}, {th} x {TW} output tile, input channels {'< ' + str(lanes + 1) if lanes < 8 else 'any'}.")
     w("@compute @workgroup_size(8)")
     w(f"fn {name}(")
@@ -47,7 +70,10 @@ def entry(k, s, th, lanes):
     w("    let block = group % params.co_blocks;")
     w("    let tile = group / params.co_blocks;")
     w(f"    let oy0 = (tile / params.tiles_x) * {th}u;")
-    w(f"    let ox0 = (tile % params.tiles_x) * {TW}u;")
+    w(f"    let ox0 = (tile % params.tiles_x) * {tw}u;")
+    if split:
+        w("    // Lanes 4-7 take the right half of the tile.")
+        w("    let right = lane >= 4u;")
     w("    let cin = params.in_channels;")
     w("    let hl = logical_height();")
     w("    let wl = logical_width();")
@@ -55,7 +81,12 @@ def entry(k, s, th, lanes):
     w("    // Rows and columns past the map's end compute on the last ones and are not written.")
     w("    let last_oy = params.out_height - 1u;")
     w(f"    let last_col = i32(params.out_width - 1u) * {s} + {k - 1};")
-    for l in range(row):
+    quads = (loaded + 3) // 4
+    if v4:
+        w("    let half = lane & 1u;")
+        for m in range(quads):
+            w(f"    let pc{m} = source_index(min(i32(ox0 * {s}u) + {4 * m} + i32(lane >> 1u), last_col) - i32(params.pad_left), wl);")
+    for l in range(loaded if not v4 else 0):
         w(f"    let col{l} = source_index(min(i32(ox0 * {s}u) + {l}, last_col) - i32(params.pad_left), wl);")
     w("    let chunks = (cin + 7u) / 8u;")
     w(f"    var acc: array<f32, {th * TW}>;")
@@ -63,7 +94,7 @@ def entry(k, s, th, lanes):
     w("        let ci = chunk * 8u + lane;")
     w("        let ci_ok = ci < cin;")
     w(f"        for (var ky = 0u; ky < {k}u; ky++) {{")
-    w(f"            let wbase = (((block * {k}u + ky) * {k}u) * chunks + chunk) * 8u + lane;")
+    w(f"            let wbase = (((block * {k}u + ky) * {k}u) * chunks + chunk) * 8u + {wlane};")
     for kx in range(k):
         w(f"            let wa{kx} = weights[(wbase + {kx}u * chunks * 8u) * 2u];")
         if lanes > 4:
@@ -73,8 +104,16 @@ def entry(k, s, th, lanes):
         w(f"                let iy = source_index(i32(min(oy0 + {r}u, last_oy) * {s}u + ky) - pad_top, hl);")
         w("                let ok = ci_ok && iy >= 0;")
         w("                let row_base = iy * i32(params.in_width);")
-        for l in range(row):
+        if v4:
+            w("                let okq = iy >= 0 && chunk * 8u + half * 4u < cin;")
+            for m in range(quads):
+                w(f"                let q{m} = select(vec4<f32>(0.0), x4[select(0u, u32(row_base + pc{m}) * (cin / 4u) + chunk * 2u + half, okq && pc{m} >= 0)], okq && pc{m} >= 0);")
+        for l in range(loaded if not v4 else 0):
             w(f"                let v{l} = select(0.0, x[select(0u, u32(row_base + col{l}) * cin + ci, ok && col{l} >= 0)], ok && col{l} >= 0);")
+        if split:
+            for l in range(row):
+                for i in range(lanes):
+                    w(f"                let b{l}_{i} = select({bcast(l, i)}, {bcast(l + s * TW, i)}, right);")
         for kx in range(k):
             for c in range(TW):
                 a = f"acc[{r * TW + c}]"
@@ -82,20 +121,27 @@ def entry(k, s, th, lanes):
                 expr = a
                 comps = [f"wa{kx}.{x}" for x in "xyzw"] + [f"wb{kx}.{x}" for x in "xyzw"]
                 for i in range(lanes):
-                    expr = f"fma(subgroupBroadcast({v}, {i}u), {comps[i]}, {expr})"
+                    bc = f"b{c * s + kx}_{i}" if split else bcast(c * s + kx, i)
+                    expr = f"fma({bc}, {comps[i]}, {expr})"
                 w(f"                {a} = {expr};")
         w("            }")
     w("        }")
     w("    }")
-    w("    let co = block * 8u + lane;")
+    w(f"    let co = block * 8u + {wlane};")
     w("    if (co < params.out_channels) {")
     w("        let b = bias[co];")
     w("        let rows = min(" + f"{th}u, params.out_height - oy0);")
-    w(f"        let cols_n = min({TW}u, params.out_width - ox0);")
+    w(f"        let cols_n = min({tw}u, params.out_width - ox0);")
+    if split:
+        w(f"        let x0 = ox0 + select(0u, {TW}u, right);")
+        w(f"        let cols_here = select(min({TW}u, cols_n), cols_n - min({TW}u, cols_n), right);")
+    else:
+        w("        let x0 = ox0;")
+        w("        let cols_here = cols_n;")
     for r in range(th):
         for c in range(TW):
-            w(f"        if ({r}u < rows && {c}u < cols_n) {{")
-            w(f"            y[((oy0 + {r}u) * params.out_width + ox0 + {c}u) * params.out_channels + co] = activate(acc[{r * TW + c}] + b, params.activation);")
+            w(f"        if ({r}u < rows && {c}u < cols_here) {{")
+            w(f"            y[((oy0 + {r}u) * params.out_width + x0 + {c}u) * params.out_channels + co] = activate(acc[{r * TW + c}] + b, params.activation);")
             w("        }")
     w("    }")
     w("}")
@@ -109,10 +155,20 @@ def main():
         "// The co-lanes conv of conv2d_colanes.wgsl (same bindings, weight layout and output contract:",
         "// y = activation(conv(pad(upsample?(x))) + bias)), one entry point per (k, stride) with the",
         "// loops inside a (chunk, ky) step unrolled so every register index is a literal. Entry",
-        "// conv2d_colanes_k{K}s{S}[c{L}]_forward; a c{L} entry needs in_channels <= L. Tile: TH x 16.",
+        "// conv2d_colanes_k{K}s{S}[c{L}][o4]_forward; a c{L} entry needs in_channels <= L, an o4 entry",
+        "// out_channels <= 4 (tile TH x 32, lanes 4-7 on its right half); others tile TH x 16.",
     ]
     for k, s, th, lanes in SHAPES:
         parts.append(entry(k, s, th, lanes)[1])
+    for k, s, th, lanes in SPLIT:
+        parts.append(entry(k, s, th, lanes, split=True)[1])
+    parts.append("// The same input as vec4s (entries ..v4: in_channels divisible by 4): one storage load")
+    parts.append("// per lane fetches 4 channels, so a row of 8-channel chunks takes a quarter of the loads.")
+    parts.append("@group(0) @binding(1) var<storage, read> x4: array<vec4<f32>>; // [H, W, Cin / 4]")
+    for k, s, th, lanes in V4:
+        parts.append(entry(k, s, th, lanes, v4=True)[1])
+    for k, s, th, lanes in SPLIT:
+        parts.append(entry(k, s, th, lanes, split=True, v4=True)[1])
     text = "\n".join(parts) + "\n"
     if "--check" in sys.argv:
         sys.exit(0 if open(out).read() == text else 1)

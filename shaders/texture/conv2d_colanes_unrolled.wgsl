@@ -2,7 +2,8 @@
 // The co-lanes conv of conv2d_colanes.wgsl (same bindings, weight layout and output contract:
 // y = activation(conv(pad(upsample?(x))) + bias)), one entry point per (k, stride) with the
 // loops inside a (chunk, ky) step unrolled so every register index is a literal. Entry
-// conv2d_colanes_k{K}s{S}[c{L}]_forward; a c{L} entry needs in_channels <= L. Tile: TH x 16.
+// conv2d_colanes_k{K}s{S}[c{L}][o4]_forward; a c{L} entry needs in_channels <= L, an o4 entry
+// out_channels <= 4 (tile TH x 32, lanes 4-7 on its right half); others tile TH x 16.
 // k 1, stride 1, 8 x 16 output tile, input channels any.
 @compute @workgroup_size(8)
 fn conv2d_colanes_k1s1_forward(
@@ -354,389 +355,391 @@ fn conv2d_colanes_k1s1_forward(
         let b = bias[co];
         let rows = min(8u, params.out_height - oy0);
         let cols_n = min(16u, params.out_width - ox0);
-        if (0u < rows && 0u < cols_n) {
-            y[((oy0 + 0u) * params.out_width + ox0 + 0u) * params.out_channels + co] = activate(acc[0] + b, params.activation);
+        let x0 = ox0;
+        let cols_here = cols_n;
+        if (0u < rows && 0u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 0u) * params.out_channels + co] = activate(acc[0] + b, params.activation);
         }
-        if (0u < rows && 1u < cols_n) {
-            y[((oy0 + 0u) * params.out_width + ox0 + 1u) * params.out_channels + co] = activate(acc[1] + b, params.activation);
+        if (0u < rows && 1u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 1u) * params.out_channels + co] = activate(acc[1] + b, params.activation);
         }
-        if (0u < rows && 2u < cols_n) {
-            y[((oy0 + 0u) * params.out_width + ox0 + 2u) * params.out_channels + co] = activate(acc[2] + b, params.activation);
+        if (0u < rows && 2u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 2u) * params.out_channels + co] = activate(acc[2] + b, params.activation);
         }
-        if (0u < rows && 3u < cols_n) {
-            y[((oy0 + 0u) * params.out_width + ox0 + 3u) * params.out_channels + co] = activate(acc[3] + b, params.activation);
+        if (0u < rows && 3u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 3u) * params.out_channels + co] = activate(acc[3] + b, params.activation);
         }
-        if (0u < rows && 4u < cols_n) {
-            y[((oy0 + 0u) * params.out_width + ox0 + 4u) * params.out_channels + co] = activate(acc[4] + b, params.activation);
+        if (0u < rows && 4u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 4u) * params.out_channels + co] = activate(acc[4] + b, params.activation);
         }
-        if (0u < rows && 5u < cols_n) {
-            y[((oy0 + 0u) * params.out_width + ox0 + 5u) * params.out_channels + co] = activate(acc[5] + b, params.activation);
+        if (0u < rows && 5u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 5u) * params.out_channels + co] = activate(acc[5] + b, params.activation);
         }
-        if (0u < rows && 6u < cols_n) {
-            y[((oy0 + 0u) * params.out_width + ox0 + 6u) * params.out_channels + co] = activate(acc[6] + b, params.activation);
+        if (0u < rows && 6u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 6u) * params.out_channels + co] = activate(acc[6] + b, params.activation);
         }
-        if (0u < rows && 7u < cols_n) {
-            y[((oy0 + 0u) * params.out_width + ox0 + 7u) * params.out_channels + co] = activate(acc[7] + b, params.activation);
+        if (0u < rows && 7u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 7u) * params.out_channels + co] = activate(acc[7] + b, params.activation);
         }
-        if (0u < rows && 8u < cols_n) {
-            y[((oy0 + 0u) * params.out_width + ox0 + 8u) * params.out_channels + co] = activate(acc[8] + b, params.activation);
+        if (0u < rows && 8u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 8u) * params.out_channels + co] = activate(acc[8] + b, params.activation);
         }
-        if (0u < rows && 9u < cols_n) {
-            y[((oy0 + 0u) * params.out_width + ox0 + 9u) * params.out_channels + co] = activate(acc[9] + b, params.activation);
+        if (0u < rows && 9u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 9u) * params.out_channels + co] = activate(acc[9] + b, params.activation);
         }
-        if (0u < rows && 10u < cols_n) {
-            y[((oy0 + 0u) * params.out_width + ox0 + 10u) * params.out_channels + co] = activate(acc[10] + b, params.activation);
+        if (0u < rows && 10u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 10u) * params.out_channels + co] = activate(acc[10] + b, params.activation);
         }
-        if (0u < rows && 11u < cols_n) {
-            y[((oy0 + 0u) * params.out_width + ox0 + 11u) * params.out_channels + co] = activate(acc[11] + b, params.activation);
+        if (0u < rows && 11u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 11u) * params.out_channels + co] = activate(acc[11] + b, params.activation);
         }
-        if (0u < rows && 12u < cols_n) {
-            y[((oy0 + 0u) * params.out_width + ox0 + 12u) * params.out_channels + co] = activate(acc[12] + b, params.activation);
+        if (0u < rows && 12u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 12u) * params.out_channels + co] = activate(acc[12] + b, params.activation);
         }
-        if (0u < rows && 13u < cols_n) {
-            y[((oy0 + 0u) * params.out_width + ox0 + 13u) * params.out_channels + co] = activate(acc[13] + b, params.activation);
+        if (0u < rows && 13u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 13u) * params.out_channels + co] = activate(acc[13] + b, params.activation);
         }
-        if (0u < rows && 14u < cols_n) {
-            y[((oy0 + 0u) * params.out_width + ox0 + 14u) * params.out_channels + co] = activate(acc[14] + b, params.activation);
+        if (0u < rows && 14u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 14u) * params.out_channels + co] = activate(acc[14] + b, params.activation);
         }
-        if (0u < rows && 15u < cols_n) {
-            y[((oy0 + 0u) * params.out_width + ox0 + 15u) * params.out_channels + co] = activate(acc[15] + b, params.activation);
+        if (0u < rows && 15u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 15u) * params.out_channels + co] = activate(acc[15] + b, params.activation);
         }
-        if (1u < rows && 0u < cols_n) {
-            y[((oy0 + 1u) * params.out_width + ox0 + 0u) * params.out_channels + co] = activate(acc[16] + b, params.activation);
+        if (1u < rows && 0u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 0u) * params.out_channels + co] = activate(acc[16] + b, params.activation);
         }
-        if (1u < rows && 1u < cols_n) {
-            y[((oy0 + 1u) * params.out_width + ox0 + 1u) * params.out_channels + co] = activate(acc[17] + b, params.activation);
+        if (1u < rows && 1u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 1u) * params.out_channels + co] = activate(acc[17] + b, params.activation);
         }
-        if (1u < rows && 2u < cols_n) {
-            y[((oy0 + 1u) * params.out_width + ox0 + 2u) * params.out_channels + co] = activate(acc[18] + b, params.activation);
+        if (1u < rows && 2u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 2u) * params.out_channels + co] = activate(acc[18] + b, params.activation);
         }
-        if (1u < rows && 3u < cols_n) {
-            y[((oy0 + 1u) * params.out_width + ox0 + 3u) * params.out_channels + co] = activate(acc[19] + b, params.activation);
+        if (1u < rows && 3u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 3u) * params.out_channels + co] = activate(acc[19] + b, params.activation);
         }
-        if (1u < rows && 4u < cols_n) {
-            y[((oy0 + 1u) * params.out_width + ox0 + 4u) * params.out_channels + co] = activate(acc[20] + b, params.activation);
+        if (1u < rows && 4u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 4u) * params.out_channels + co] = activate(acc[20] + b, params.activation);
         }
-        if (1u < rows && 5u < cols_n) {
-            y[((oy0 + 1u) * params.out_width + ox0 + 5u) * params.out_channels + co] = activate(acc[21] + b, params.activation);
+        if (1u < rows && 5u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 5u) * params.out_channels + co] = activate(acc[21] + b, params.activation);
         }
-        if (1u < rows && 6u < cols_n) {
-            y[((oy0 + 1u) * params.out_width + ox0 + 6u) * params.out_channels + co] = activate(acc[22] + b, params.activation);
+        if (1u < rows && 6u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 6u) * params.out_channels + co] = activate(acc[22] + b, params.activation);
         }
-        if (1u < rows && 7u < cols_n) {
-            y[((oy0 + 1u) * params.out_width + ox0 + 7u) * params.out_channels + co] = activate(acc[23] + b, params.activation);
+        if (1u < rows && 7u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 7u) * params.out_channels + co] = activate(acc[23] + b, params.activation);
         }
-        if (1u < rows && 8u < cols_n) {
-            y[((oy0 + 1u) * params.out_width + ox0 + 8u) * params.out_channels + co] = activate(acc[24] + b, params.activation);
+        if (1u < rows && 8u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 8u) * params.out_channels + co] = activate(acc[24] + b, params.activation);
         }
-        if (1u < rows && 9u < cols_n) {
-            y[((oy0 + 1u) * params.out_width + ox0 + 9u) * params.out_channels + co] = activate(acc[25] + b, params.activation);
+        if (1u < rows && 9u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 9u) * params.out_channels + co] = activate(acc[25] + b, params.activation);
         }
-        if (1u < rows && 10u < cols_n) {
-            y[((oy0 + 1u) * params.out_width + ox0 + 10u) * params.out_channels + co] = activate(acc[26] + b, params.activation);
+        if (1u < rows && 10u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 10u) * params.out_channels + co] = activate(acc[26] + b, params.activation);
         }
-        if (1u < rows && 11u < cols_n) {
-            y[((oy0 + 1u) * params.out_width + ox0 + 11u) * params.out_channels + co] = activate(acc[27] + b, params.activation);
+        if (1u < rows && 11u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 11u) * params.out_channels + co] = activate(acc[27] + b, params.activation);
         }
-        if (1u < rows && 12u < cols_n) {
-            y[((oy0 + 1u) * params.out_width + ox0 + 12u) * params.out_channels + co] = activate(acc[28] + b, params.activation);
+        if (1u < rows && 12u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 12u) * params.out_channels + co] = activate(acc[28] + b, params.activation);
         }
-        if (1u < rows && 13u < cols_n) {
-            y[((oy0 + 1u) * params.out_width + ox0 + 13u) * params.out_channels + co] = activate(acc[29] + b, params.activation);
+        if (1u < rows && 13u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 13u) * params.out_channels + co] = activate(acc[29] + b, params.activation);
         }
-        if (1u < rows && 14u < cols_n) {
-            y[((oy0 + 1u) * params.out_width + ox0 + 14u) * params.out_channels + co] = activate(acc[30] + b, params.activation);
+        if (1u < rows && 14u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 14u) * params.out_channels + co] = activate(acc[30] + b, params.activation);
         }
-        if (1u < rows && 15u < cols_n) {
-            y[((oy0 + 1u) * params.out_width + ox0 + 15u) * params.out_channels + co] = activate(acc[31] + b, params.activation);
+        if (1u < rows && 15u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 15u) * params.out_channels + co] = activate(acc[31] + b, params.activation);
         }
-        if (2u < rows && 0u < cols_n) {
-            y[((oy0 + 2u) * params.out_width + ox0 + 0u) * params.out_channels + co] = activate(acc[32] + b, params.activation);
+        if (2u < rows && 0u < cols_here) {
+            y[((oy0 + 2u) * params.out_width + x0 + 0u) * params.out_channels + co] = activate(acc[32] + b, params.activation);
         }
-        if (2u < rows && 1u < cols_n) {
-            y[((oy0 + 2u) * params.out_width + ox0 + 1u) * params.out_channels + co] = activate(acc[33] + b, params.activation);
+        if (2u < rows && 1u < cols_here) {
+            y[((oy0 + 2u) * params.out_width + x0 + 1u) * params.out_channels + co] = activate(acc[33] + b, params.activation);
         }
-        if (2u < rows && 2u < cols_n) {
-            y[((oy0 + 2u) * params.out_width + ox0 + 2u) * params.out_channels + co] = activate(acc[34] + b, params.activation);
+        if (2u < rows && 2u < cols_here) {
+            y[((oy0 + 2u) * params.out_width + x0 + 2u) * params.out_channels + co] = activate(acc[34] + b, params.activation);
         }
-        if (2u < rows && 3u < cols_n) {
-            y[((oy0 + 2u) * params.out_width + ox0 + 3u) * params.out_channels + co] = activate(acc[35] + b, params.activation);
+        if (2u < rows && 3u < cols_here) {
+            y[((oy0 + 2u) * params.out_width + x0 + 3u) * params.out_channels + co] = activate(acc[35] + b, params.activation);
         }
-        if (2u < rows && 4u < cols_n) {
-            y[((oy0 + 2u) * params.out_width + ox0 + 4u) * params.out_channels + co] = activate(acc[36] + b, params.activation);
+        if (2u < rows && 4u < cols_here) {
+            y[((oy0 + 2u) * params.out_width + x0 + 4u) * params.out_channels + co] = activate(acc[36] + b, params.activation);
         }
-        if (2u < rows && 5u < cols_n) {
-            y[((oy0 + 2u) * params.out_width + ox0 + 5u) * params.out_channels + co] = activate(acc[37] + b, params.activation);
+        if (2u < rows && 5u < cols_here) {
+            y[((oy0 + 2u) * params.out_width + x0 + 5u) * params.out_channels + co] = activate(acc[37] + b, params.activation);
         }
-        if (2u < rows && 6u < cols_n) {
-            y[((oy0 + 2u) * params.out_width + ox0 + 6u) * params.out_channels + co] = activate(acc[38] + b, params.activation);
+        if (2u < rows && 6u < cols_here) {
+            y[((oy0 + 2u) * params.out_width + x0 + 6u) * params.out_channels + co] = activate(acc[38] + b, params.activation);
         }
-        if (2u < rows && 7u < cols_n) {
-            y[((oy0 + 2u) * params.out_width + ox0 + 7u) * params.out_channels + co] = activate(acc[39] + b, params.activation);
+        if (2u < rows && 7u < cols_here) {
+            y[((oy0 + 2u) * params.out_width + x0 + 7u) * params.out_channels + co] = activate(acc[39] + b, params.activation);
         }
-        if (2u < rows && 8u < cols_n) {
-            y[((oy0 + 2u) * params.out_width + ox0 + 8u) * params.out_channels + co] = activate(acc[40] + b, params.activation);
+        if (2u < rows && 8u < cols_here) {
+            y[((oy0 + 2u) * params.out_width + x0 + 8u) * params.out_channels + co] = activate(acc[40] + b, params.activation);
         }
-        if (2u < rows && 9u < cols_n) {
-            y[((oy0 + 2u) * params.out_width + ox0 + 9u) * params.out_channels + co] = activate(acc[41] + b, params.activation);
+        if (2u < rows && 9u < cols_here) {
+            y[((oy0 + 2u) * params.out_width + x0 + 9u) * params.out_channels + co] = activate(acc[41] + b, params.activation);
         }
-        if (2u < rows && 10u < cols_n) {
-            y[((oy0 + 2u) * params.out_width + ox0 + 10u) * params.out_channels + co] = activate(acc[42] + b, params.activation);
+        if (2u < rows && 10u < cols_here) {
+            y[((oy0 + 2u) * params.out_width + x0 + 10u) * params.out_channels + co] = activate(acc[42] + b, params.activation);
         }
-        if (2u < rows && 11u < cols_n) {
-            y[((oy0 + 2u) * params.out_width + ox0 + 11u) * params.out_channels + co] = activate(acc[43] + b, params.activation);
+        if (2u < rows && 11u < cols_here) {
+            y[((oy0 + 2u) * params.out_width + x0 + 11u) * params.out_channels + co] = activate(acc[43] + b, params.activation);
         }
-        if (2u < rows && 12u < cols_n) {
-            y[((oy0 + 2u) * params.out_width + ox0 + 12u) * params.out_channels + co] = activate(acc[44] + b, params.activation);
+        if (2u < rows && 12u < cols_here) {
+            y[((oy0 + 2u) * params.out_width + x0 + 12u) * params.out_channels + co] = activate(acc[44] + b, params.activation);
         }
-        if (2u < rows && 13u < cols_n) {
-            y[((oy0 + 2u) * params.out_width + ox0 + 13u) * params.out_channels + co] = activate(acc[45] + b, params.activation);
+        if (2u < rows && 13u < cols_here) {
+            y[((oy0 + 2u) * params.out_width + x0 + 13u) * params.out_channels + co] = activate(acc[45] + b, params.activation);
         }
-        if (2u < rows && 14u < cols_n) {
-            y[((oy0 + 2u) * params.out_width + ox0 + 14u) * params.out_channels + co] = activate(acc[46] + b, params.activation);
+        if (2u < rows && 14u < cols_here) {
+            y[((oy0 + 2u) * params.out_width + x0 + 14u) * params.out_channels + co] = activate(acc[46] + b, params.activation);
         }
-        if (2u < rows && 15u < cols_n) {
-            y[((oy0 + 2u) * params.out_width + ox0 + 15u) * params.out_channels + co] = activate(acc[47] + b, params.activation);
+        if (2u < rows && 15u < cols_here) {
+            y[((oy0 + 2u) * params.out_width + x0 + 15u) * params.out_channels + co] = activate(acc[47] + b, params.activation);
         }
-        if (3u < rows && 0u < cols_n) {
-            y[((oy0 + 3u) * params.out_width + ox0 + 0u) * params.out_channels + co] = activate(acc[48] + b, params.activation);
+        if (3u < rows && 0u < cols_here) {
+            y[((oy0 + 3u) * params.out_width + x0 + 0u) * params.out_channels + co] = activate(acc[48] + b, params.activation);
         }
-        if (3u < rows && 1u < cols_n) {
-            y[((oy0 + 3u) * params.out_width + ox0 + 1u) * params.out_channels + co] = activate(acc[49] + b, params.activation);
+        if (3u < rows && 1u < cols_here) {
+            y[((oy0 + 3u) * params.out_width + x0 + 1u) * params.out_channels + co] = activate(acc[49] + b, params.activation);
         }
-        if (3u < rows && 2u < cols_n) {
-            y[((oy0 + 3u) * params.out_width + ox0 + 2u) * params.out_channels + co] = activate(acc[50] + b, params.activation);
+        if (3u < rows && 2u < cols_here) {
+            y[((oy0 + 3u) * params.out_width + x0 + 2u) * params.out_channels + co] = activate(acc[50] + b, params.activation);
         }
-        if (3u < rows && 3u < cols_n) {
-            y[((oy0 + 3u) * params.out_width + ox0 + 3u) * params.out_channels + co] = activate(acc[51] + b, params.activation);
+        if (3u < rows && 3u < cols_here) {
+            y[((oy0 + 3u) * params.out_width + x0 + 3u) * params.out_channels + co] = activate(acc[51] + b, params.activation);
         }
-        if (3u < rows && 4u < cols_n) {
-            y[((oy0 + 3u) * params.out_width + ox0 + 4u) * params.out_channels + co] = activate(acc[52] + b, params.activation);
+        if (3u < rows && 4u < cols_here) {
+            y[((oy0 + 3u) * params.out_width + x0 + 4u) * params.out_channels + co] = activate(acc[52] + b, params.activation);
         }
-        if (3u < rows && 5u < cols_n) {
-            y[((oy0 + 3u) * params.out_width + ox0 + 5u) * params.out_channels + co] = activate(acc[53] + b, params.activation);
+        if (3u < rows && 5u < cols_here) {
+            y[((oy0 + 3u) * params.out_width + x0 + 5u) * params.out_channels + co] = activate(acc[53] + b, params.activation);
         }
-        if (3u < rows && 6u < cols_n) {
-            y[((oy0 + 3u) * params.out_width + ox0 + 6u) * params.out_channels + co] = activate(acc[54] + b, params.activation);
+        if (3u < rows && 6u < cols_here) {
+            y[((oy0 + 3u) * params.out_width + x0 + 6u) * params.out_channels + co] = activate(acc[54] + b, params.activation);
         }
-        if (3u < rows && 7u < cols_n) {
-            y[((oy0 + 3u) * params.out_width + ox0 + 7u) * params.out_channels + co] = activate(acc[55] + b, params.activation);
+        if (3u < rows && 7u < cols_here) {
+            y[((oy0 + 3u) * params.out_width + x0 + 7u) * params.out_channels + co] = activate(acc[55] + b, params.activation);
         }
-        if (3u < rows && 8u < cols_n) {
-            y[((oy0 + 3u) * params.out_width + ox0 + 8u) * params.out_channels + co] = activate(acc[56] + b, params.activation);
+        if (3u < rows && 8u < cols_here) {
+            y[((oy0 + 3u) * params.out_width + x0 + 8u) * params.out_channels + co] = activate(acc[56] + b, params.activation);
         }
-        if (3u < rows && 9u < cols_n) {
-            y[((oy0 + 3u) * params.out_width + ox0 + 9u) * params.out_channels + co] = activate(acc[57] + b, params.activation);
+        if (3u < rows && 9u < cols_here) {
+            y[((oy0 + 3u) * params.out_width + x0 + 9u) * params.out_channels + co] = activate(acc[57] + b, params.activation);
         }
-        if (3u < rows && 10u < cols_n) {
-            y[((oy0 + 3u) * params.out_width + ox0 + 10u) * params.out_channels + co] = activate(acc[58] + b, params.activation);
+        if (3u < rows && 10u < cols_here) {
+            y[((oy0 + 3u) * params.out_width + x0 + 10u) * params.out_channels + co] = activate(acc[58] + b, params.activation);
         }
-        if (3u < rows && 11u < cols_n) {
-            y[((oy0 + 3u) * params.out_width + ox0 + 11u) * params.out_channels + co] = activate(acc[59] + b, params.activation);
+        if (3u < rows && 11u < cols_here) {
+            y[((oy0 + 3u) * params.out_width + x0 + 11u) * params.out_channels + co] = activate(acc[59] + b, params.activation);
         }
-        if (3u < rows && 12u < cols_n) {
-            y[((oy0 + 3u) * params.out_width + ox0 + 12u) * params.out_channels + co] = activate(acc[60] + b, params.activation);
+        if (3u < rows && 12u < cols_here) {
+            y[((oy0 + 3u) * params.out_width + x0 + 12u) * params.out_channels + co] = activate(acc[60] + b, params.activation);
         }
-        if (3u < rows && 13u < cols_n) {
-            y[((oy0 + 3u) * params.out_width + ox0 + 13u) * params.out_channels + co] = activate(acc[61] + b, params.activation);
+        if (3u < rows && 13u < cols_here) {
+            y[((oy0 + 3u) * params.out_width + x0 + 13u) * params.out_channels + co] = activate(acc[61] + b, params.activation);
         }
-        if (3u < rows && 14u < cols_n) {
-            y[((oy0 + 3u) * params.out_width + ox0 + 14u) * params.out_channels + co] = activate(acc[62] + b, params.activation);
+        if (3u < rows && 14u < cols_here) {
+            y[((oy0 + 3u) * params.out_width + x0 + 14u) * params.out_channels + co] = activate(acc[62] + b, params.activation);
         }
-        if (3u < rows && 15u < cols_n) {
-            y[((oy0 + 3u) * params.out_width + ox0 + 15u) * params.out_channels + co] = activate(acc[63] + b, params.activation);
+        if (3u < rows && 15u < cols_here) {
+            y[((oy0 + 3u) * params.out_width + x0 + 15u) * params.out_channels + co] = activate(acc[63] + b, params.activation);
         }
-        if (4u < rows && 0u < cols_n) {
-            y[((oy0 + 4u) * params.out_width + ox0 + 0u) * params.out_channels + co] = activate(acc[64] + b, params.activation);
+        if (4u < rows && 0u < cols_here) {
+            y[((oy0 + 4u) * params.out_width + x0 + 0u) * params.out_channels + co] = activate(acc[64] + b, params.activation);
         }
-        if (4u < rows && 1u < cols_n) {
-            y[((oy0 + 4u) * params.out_width + ox0 + 1u) * params.out_channels + co] = activate(acc[65] + b, params.activation);
+        if (4u < rows && 1u < cols_here) {
+            y[((oy0 + 4u) * params.out_width + x0 + 1u) * params.out_channels + co] = activate(acc[65] + b, params.activation);
         }
-        if (4u < rows && 2u < cols_n) {
-            y[((oy0 + 4u) * params.out_width + ox0 + 2u) * params.out_channels + co] = activate(acc[66] + b, params.activation);
+        if (4u < rows && 2u < cols_here) {
+            y[((oy0 + 4u) * params.out_width + x0 + 2u) * params.out_channels + co] = activate(acc[66] + b, params.activation);
         }
-        if (4u < rows && 3u < cols_n) {
-            y[((oy0 + 4u) * params.out_width + ox0 + 3u) * params.out_channels + co] = activate(acc[67] + b, params.activation);
+        if (4u < rows && 3u < cols_here) {
+            y[((oy0 + 4u) * params.out_width + x0 + 3u) * params.out_channels + co] = activate(acc[67] + b, params.activation);
         }
-        if (4u < rows && 4u < cols_n) {
-            y[((oy0 + 4u) * params.out_width + ox0 + 4u) * params.out_channels + co] = activate(acc[68] + b, params.activation);
+        if (4u < rows && 4u < cols_here) {
+            y[((oy0 + 4u) * params.out_width + x0 + 4u) * params.out_channels + co] = activate(acc[68] + b, params.activation);
         }
-        if (4u < rows && 5u < cols_n) {
-            y[((oy0 + 4u) * params.out_width + ox0 + 5u) * params.out_channels + co] = activate(acc[69] + b, params.activation);
+        if (4u < rows && 5u < cols_here) {
+            y[((oy0 + 4u) * params.out_width + x0 + 5u) * params.out_channels + co] = activate(acc[69] + b, params.activation);
         }
-        if (4u < rows && 6u < cols_n) {
-            y[((oy0 + 4u) * params.out_width + ox0 + 6u) * params.out_channels + co] = activate(acc[70] + b, params.activation);
+        if (4u < rows && 6u < cols_here) {
+            y[((oy0 + 4u) * params.out_width + x0 + 6u) * params.out_channels + co] = activate(acc[70] + b, params.activation);
         }
-        if (4u < rows && 7u < cols_n) {
-            y[((oy0 + 4u) * params.out_width + ox0 + 7u) * params.out_channels + co] = activate(acc[71] + b, params.activation);
+        if (4u < rows && 7u < cols_here) {
+            y[((oy0 + 4u) * params.out_width + x0 + 7u) * params.out_channels + co] = activate(acc[71] + b, params.activation);
         }
-        if (4u < rows && 8u < cols_n) {
-            y[((oy0 + 4u) * params.out_width + ox0 + 8u) * params.out_channels + co] = activate(acc[72] + b, params.activation);
+        if (4u < rows && 8u < cols_here) {
+            y[((oy0 + 4u) * params.out_width + x0 + 8u) * params.out_channels + co] = activate(acc[72] + b, params.activation);
         }
-        if (4u < rows && 9u < cols_n) {
-            y[((oy0 + 4u) * params.out_width + ox0 + 9u) * params.out_channels + co] = activate(acc[73] + b, params.activation);
+        if (4u < rows && 9u < cols_here) {
+            y[((oy0 + 4u) * params.out_width + x0 + 9u) * params.out_channels + co] = activate(acc[73] + b, params.activation);
         }
-        if (4u < rows && 10u < cols_n) {
-            y[((oy0 + 4u) * params.out_width + ox0 + 10u) * params.out_channels + co] = activate(acc[74] + b, params.activation);
+        if (4u < rows && 10u < cols_here) {
+            y[((oy0 + 4u) * params.out_width + x0 + 10u) * params.out_channels + co] = activate(acc[74] + b, params.activation);
         }
-        if (4u < rows && 11u < cols_n) {
-            y[((oy0 + 4u) * params.out_width + ox0 + 11u) * params.out_channels + co] = activate(acc[75] + b, params.activation);
+        if (4u < rows && 11u < cols_here) {
+            y[((oy0 + 4u) * params.out_width + x0 + 11u) * params.out_channels + co] = activate(acc[75] + b, params.activation);
         }
-        if (4u < rows && 12u < cols_n) {
-            y[((oy0 + 4u) * params.out_width + ox0 + 12u) * params.out_channels + co] = activate(acc[76] + b, params.activation);
+        if (4u < rows && 12u < cols_here) {
+            y[((oy0 + 4u) * params.out_width + x0 + 12u) * params.out_channels + co] = activate(acc[76] + b, params.activation);
         }
-        if (4u < rows && 13u < cols_n) {
-            y[((oy0 + 4u) * params.out_width + ox0 + 13u) * params.out_channels + co] = activate(acc[77] + b, params.activation);
+        if (4u < rows && 13u < cols_here) {
+            y[((oy0 + 4u) * params.out_width + x0 + 13u) * params.out_channels + co] = activate(acc[77] + b, params.activation);
         }
-        if (4u < rows && 14u < cols_n) {
-            y[((oy0 + 4u) * params.out_width + ox0 + 14u) * params.out_channels + co] = activate(acc[78] + b, params.activation);
+        if (4u < rows && 14u < cols_here) {
+            y[((oy0 + 4u) * params.out_width + x0 + 14u) * params.out_channels + co] = activate(acc[78] + b, params.activation);
         }
-        if (4u < rows && 15u < cols_n) {
-            y[((oy0 + 4u) * params.out_width + ox0 + 15u) * params.out_channels + co] = activate(acc[79] + b, params.activation);
+        if (4u < rows && 15u < cols_here) {
+            y[((oy0 + 4u) * params.out_width + x0 + 15u) * params.out_channels + co] = activate(acc[79] + b, params.activation);
         }
-        if (5u < rows && 0u < cols_n) {
-            y[((oy0 + 5u) * params.out_width + ox0 + 0u) * params.out_channels + co] = activate(acc[80] + b, params.activation);
+        if (5u < rows && 0u < cols_here) {
+            y[((oy0 + 5u) * params.out_width + x0 + 0u) * params.out_channels + co] = activate(acc[80] + b, params.activation);
         }
-        if (5u < rows && 1u < cols_n) {
-            y[((oy0 + 5u) * params.out_width + ox0 + 1u) * params.out_channels + co] = activate(acc[81] + b, params.activation);
+        if (5u < rows && 1u < cols_here) {
+            y[((oy0 + 5u) * params.out_width + x0 + 1u) * params.out_channels + co] = activate(acc[81] + b, params.activation);
         }
-        if (5u < rows && 2u < cols_n) {
-            y[((oy0 + 5u) * params.out_width + ox0 + 2u) * params.out_channels + co] = activate(acc[82] + b, params.activation);
+        if (5u < rows && 2u < cols_here) {
+            y[((oy0 + 5u) * params.out_width + x0 + 2u) * params.out_channels + co] = activate(acc[82] + b, params.activation);
         }
-        if (5u < rows && 3u < cols_n) {
-            y[((oy0 + 5u) * params.out_width + ox0 + 3u) * params.out_channels + co] = activate(acc[83] + b, params.activation);
+        if (5u < rows && 3u < cols_here) {
+            y[((oy0 + 5u) * params.out_width + x0 + 3u) * params.out_channels + co] = activate(acc[83] + b, params.activation);
         }
-        if (5u < rows && 4u < cols_n) {
-            y[((oy0 + 5u) * params.out_width + ox0 + 4u) * params.out_channels + co] = activate(acc[84] + b, params.activation);
+        if (5u < rows && 4u < cols_here) {
+            y[((oy0 + 5u) * params.out_width + x0 + 4u) * params.out_channels + co] = activate(acc[84] + b, params.activation);
         }
-        if (5u < rows && 5u < cols_n) {
-            y[((oy0 + 5u) * params.out_width + ox0 + 5u) * params.out_channels + co] = activate(acc[85] + b, params.activation);
+        if (5u < rows && 5u < cols_here) {
+            y[((oy0 + 5u) * params.out_width + x0 + 5u) * params.out_channels + co] = activate(acc[85] + b, params.activation);
         }
-        if (5u < rows && 6u < cols_n) {
-            y[((oy0 + 5u) * params.out_width + ox0 + 6u) * params.out_channels + co] = activate(acc[86] + b, params.activation);
+        if (5u < rows && 6u < cols_here) {
+            y[((oy0 + 5u) * params.out_width + x0 + 6u) * params.out_channels + co] = activate(acc[86] + b, params.activation);
         }
-        if (5u < rows && 7u < cols_n) {
-            y[((oy0 + 5u) * params.out_width + ox0 + 7u) * params.out_channels + co] = activate(acc[87] + b, params.activation);
+        if (5u < rows && 7u < cols_here) {
+            y[((oy0 + 5u) * params.out_width + x0 + 7u) * params.out_channels + co] = activate(acc[87] + b, params.activation);
         }
-        if (5u < rows && 8u < cols_n) {
-            y[((oy0 + 5u) * params.out_width + ox0 + 8u) * params.out_channels + co] = activate(acc[88] + b, params.activation);
+        if (5u < rows && 8u < cols_here) {
+            y[((oy0 + 5u) * params.out_width + x0 + 8u) * params.out_channels + co] = activate(acc[88] + b, params.activation);
         }
-        if (5u < rows && 9u < cols_n) {
-            y[((oy0 + 5u) * params.out_width + ox0 + 9u) * params.out_channels + co] = activate(acc[89] + b, params.activation);
+        if (5u < rows && 9u < cols_here) {
+            y[((oy0 + 5u) * params.out_width + x0 + 9u) * params.out_channels + co] = activate(acc[89] + b, params.activation);
         }
-        if (5u < rows && 10u < cols_n) {
-            y[((oy0 + 5u) * params.out_width + ox0 + 10u) * params.out_channels + co] = activate(acc[90] + b, params.activation);
+        if (5u < rows && 10u < cols_here) {
+            y[((oy0 + 5u) * params.out_width + x0 + 10u) * params.out_channels + co] = activate(acc[90] + b, params.activation);
         }
-        if (5u < rows && 11u < cols_n) {
-            y[((oy0 + 5u) * params.out_width + ox0 + 11u) * params.out_channels + co] = activate(acc[91] + b, params.activation);
+        if (5u < rows && 11u < cols_here) {
+            y[((oy0 + 5u) * params.out_width + x0 + 11u) * params.out_channels + co] = activate(acc[91] + b, params.activation);
         }
-        if (5u < rows && 12u < cols_n) {
-            y[((oy0 + 5u) * params.out_width + ox0 + 12u) * params.out_channels + co] = activate(acc[92] + b, params.activation);
+        if (5u < rows && 12u < cols_here) {
+            y[((oy0 + 5u) * params.out_width + x0 + 12u) * params.out_channels + co] = activate(acc[92] + b, params.activation);
         }
-        if (5u < rows && 13u < cols_n) {
-            y[((oy0 + 5u) * params.out_width + ox0 + 13u) * params.out_channels + co] = activate(acc[93] + b, params.activation);
+        if (5u < rows && 13u < cols_here) {
+            y[((oy0 + 5u) * params.out_width + x0 + 13u) * params.out_channels + co] = activate(acc[93] + b, params.activation);
         }
-        if (5u < rows && 14u < cols_n) {
-            y[((oy0 + 5u) * params.out_width + ox0 + 14u) * params.out_channels + co] = activate(acc[94] + b, params.activation);
+        if (5u < rows && 14u < cols_here) {
+            y[((oy0 + 5u) * params.out_width + x0 + 14u) * params.out_channels + co] = activate(acc[94] + b, params.activation);
         }
-        if (5u < rows && 15u < cols_n) {
-            y[((oy0 + 5u) * params.out_width + ox0 + 15u) * params.out_channels + co] = activate(acc[95] + b, params.activation);
+        if (5u < rows && 15u < cols_here) {
+            y[((oy0 + 5u) * params.out_width + x0 + 15u) * params.out_channels + co] = activate(acc[95] + b, params.activation);
         }
-        if (6u < rows && 0u < cols_n) {
-            y[((oy0 + 6u) * params.out_width + ox0 + 0u) * params.out_channels + co] = activate(acc[96] + b, params.activation);
+        if (6u < rows && 0u < cols_here) {
+            y[((oy0 + 6u) * params.out_width + x0 + 0u) * params.out_channels + co] = activate(acc[96] + b, params.activation);
         }
-        if (6u < rows && 1u < cols_n) {
-            y[((oy0 + 6u) * params.out_width + ox0 + 1u) * params.out_channels + co] = activate(acc[97] + b, params.activation);
+        if (6u < rows && 1u < cols_here) {
+            y[((oy0 + 6u) * params.out_width + x0 + 1u) * params.out_channels + co] = activate(acc[97] + b, params.activation);
         }
-        if (6u < rows && 2u < cols_n) {
-            y[((oy0 + 6u) * params.out_width + ox0 + 2u) * params.out_channels + co] = activate(acc[98] + b, params.activation);
+        if (6u < rows && 2u < cols_here) {
+            y[((oy0 + 6u) * params.out_width + x0 + 2u) * params.out_channels + co] = activate(acc[98] + b, params.activation);
         }
-        if (6u < rows && 3u < cols_n) {
-            y[((oy0 + 6u) * params.out_width + ox0 + 3u) * params.out_channels + co] = activate(acc[99] + b, params.activation);
+        if (6u < rows && 3u < cols_here) {
+            y[((oy0 + 6u) * params.out_width + x0 + 3u) * params.out_channels + co] = activate(acc[99] + b, params.activation);
         }
-        if (6u < rows && 4u < cols_n) {
-            y[((oy0 + 6u) * params.out_width + ox0 + 4u) * params.out_channels + co] = activate(acc[100] + b, params.activation);
+        if (6u < rows && 4u < cols_here) {
+            y[((oy0 + 6u) * params.out_width + x0 + 4u) * params.out_channels + co] = activate(acc[100] + b, params.activation);
         }
-        if (6u < rows && 5u < cols_n) {
-            y[((oy0 + 6u) * params.out_width + ox0 + 5u) * params.out_channels + co] = activate(acc[101] + b, params.activation);
+        if (6u < rows && 5u < cols_here) {
+            y[((oy0 + 6u) * params.out_width + x0 + 5u) * params.out_channels + co] = activate(acc[101] + b, params.activation);
         }
-        if (6u < rows && 6u < cols_n) {
-            y[((oy0 + 6u) * params.out_width + ox0 + 6u) * params.out_channels + co] = activate(acc[102] + b, params.activation);
+        if (6u < rows && 6u < cols_here) {
+            y[((oy0 + 6u) * params.out_width + x0 + 6u) * params.out_channels + co] = activate(acc[102] + b, params.activation);
         }
-        if (6u < rows && 7u < cols_n) {
-            y[((oy0 + 6u) * params.out_width + ox0 + 7u) * params.out_channels + co] = activate(acc[103] + b, params.activation);
+        if (6u < rows && 7u < cols_here) {
+            y[((oy0 + 6u) * params.out_width + x0 + 7u) * params.out_channels + co] = activate(acc[103] + b, params.activation);
         }
-        if (6u < rows && 8u < cols_n) {
-            y[((oy0 + 6u) * params.out_width + ox0 + 8u) * params.out_channels + co] = activate(acc[104] + b, params.activation);
+        if (6u < rows && 8u < cols_here) {
+            y[((oy0 + 6u) * params.out_width + x0 + 8u) * params.out_channels + co] = activate(acc[104] + b, params.activation);
         }
-        if (6u < rows && 9u < cols_n) {
-            y[((oy0 + 6u) * params.out_width + ox0 + 9u) * params.out_channels + co] = activate(acc[105] + b, params.activation);
+        if (6u < rows && 9u < cols_here) {
+            y[((oy0 + 6u) * params.out_width + x0 + 9u) * params.out_channels + co] = activate(acc[105] + b, params.activation);
         }
-        if (6u < rows && 10u < cols_n) {
-            y[((oy0 + 6u) * params.out_width + ox0 + 10u) * params.out_channels + co] = activate(acc[106] + b, params.activation);
+        if (6u < rows && 10u < cols_here) {
+            y[((oy0 + 6u) * params.out_width + x0 + 10u) * params.out_channels + co] = activate(acc[106] + b, params.activation);
         }
-        if (6u < rows && 11u < cols_n) {
-            y[((oy0 + 6u) * params.out_width + ox0 + 11u) * params.out_channels + co] = activate(acc[107] + b, params.activation);
+        if (6u < rows && 11u < cols_here) {
+            y[((oy0 + 6u) * params.out_width + x0 + 11u) * params.out_channels + co] = activate(acc[107] + b, params.activation);
         }
-        if (6u < rows && 12u < cols_n) {
-            y[((oy0 + 6u) * params.out_width + ox0 + 12u) * params.out_channels + co] = activate(acc[108] + b, params.activation);
+        if (6u < rows && 12u < cols_here) {
+            y[((oy0 + 6u) * params.out_width + x0 + 12u) * params.out_channels + co] = activate(acc[108] + b, params.activation);
         }
-        if (6u < rows && 13u < cols_n) {
-            y[((oy0 + 6u) * params.out_width + ox0 + 13u) * params.out_channels + co] = activate(acc[109] + b, params.activation);
+        if (6u < rows && 13u < cols_here) {
+            y[((oy0 + 6u) * params.out_width + x0 + 13u) * params.out_channels + co] = activate(acc[109] + b, params.activation);
         }
-        if (6u < rows && 14u < cols_n) {
-            y[((oy0 + 6u) * params.out_width + ox0 + 14u) * params.out_channels + co] = activate(acc[110] + b, params.activation);
+        if (6u < rows && 14u < cols_here) {
+            y[((oy0 + 6u) * params.out_width + x0 + 14u) * params.out_channels + co] = activate(acc[110] + b, params.activation);
         }
-        if (6u < rows && 15u < cols_n) {
-            y[((oy0 + 6u) * params.out_width + ox0 + 15u) * params.out_channels + co] = activate(acc[111] + b, params.activation);
+        if (6u < rows && 15u < cols_here) {
+            y[((oy0 + 6u) * params.out_width + x0 + 15u) * params.out_channels + co] = activate(acc[111] + b, params.activation);
         }
-        if (7u < rows && 0u < cols_n) {
-            y[((oy0 + 7u) * params.out_width + ox0 + 0u) * params.out_channels + co] = activate(acc[112] + b, params.activation);
+        if (7u < rows && 0u < cols_here) {
+            y[((oy0 + 7u) * params.out_width + x0 + 0u) * params.out_channels + co] = activate(acc[112] + b, params.activation);
         }
-        if (7u < rows && 1u < cols_n) {
-            y[((oy0 + 7u) * params.out_width + ox0 + 1u) * params.out_channels + co] = activate(acc[113] + b, params.activation);
+        if (7u < rows && 1u < cols_here) {
+            y[((oy0 + 7u) * params.out_width + x0 + 1u) * params.out_channels + co] = activate(acc[113] + b, params.activation);
         }
-        if (7u < rows && 2u < cols_n) {
-            y[((oy0 + 7u) * params.out_width + ox0 + 2u) * params.out_channels + co] = activate(acc[114] + b, params.activation);
+        if (7u < rows && 2u < cols_here) {
+            y[((oy0 + 7u) * params.out_width + x0 + 2u) * params.out_channels + co] = activate(acc[114] + b, params.activation);
         }
-        if (7u < rows && 3u < cols_n) {
-            y[((oy0 + 7u) * params.out_width + ox0 + 3u) * params.out_channels + co] = activate(acc[115] + b, params.activation);
+        if (7u < rows && 3u < cols_here) {
+            y[((oy0 + 7u) * params.out_width + x0 + 3u) * params.out_channels + co] = activate(acc[115] + b, params.activation);
         }
-        if (7u < rows && 4u < cols_n) {
-            y[((oy0 + 7u) * params.out_width + ox0 + 4u) * params.out_channels + co] = activate(acc[116] + b, params.activation);
+        if (7u < rows && 4u < cols_here) {
+            y[((oy0 + 7u) * params.out_width + x0 + 4u) * params.out_channels + co] = activate(acc[116] + b, params.activation);
         }
-        if (7u < rows && 5u < cols_n) {
-            y[((oy0 + 7u) * params.out_width + ox0 + 5u) * params.out_channels + co] = activate(acc[117] + b, params.activation);
+        if (7u < rows && 5u < cols_here) {
+            y[((oy0 + 7u) * params.out_width + x0 + 5u) * params.out_channels + co] = activate(acc[117] + b, params.activation);
         }
-        if (7u < rows && 6u < cols_n) {
-            y[((oy0 + 7u) * params.out_width + ox0 + 6u) * params.out_channels + co] = activate(acc[118] + b, params.activation);
+        if (7u < rows && 6u < cols_here) {
+            y[((oy0 + 7u) * params.out_width + x0 + 6u) * params.out_channels + co] = activate(acc[118] + b, params.activation);
         }
-        if (7u < rows && 7u < cols_n) {
-            y[((oy0 + 7u) * params.out_width + ox0 + 7u) * params.out_channels + co] = activate(acc[119] + b, params.activation);
+        if (7u < rows && 7u < cols_here) {
+            y[((oy0 + 7u) * params.out_width + x0 + 7u) * params.out_channels + co] = activate(acc[119] + b, params.activation);
         }
-        if (7u < rows && 8u < cols_n) {
-            y[((oy0 + 7u) * params.out_width + ox0 + 8u) * params.out_channels + co] = activate(acc[120] + b, params.activation);
+        if (7u < rows && 8u < cols_here) {
+            y[((oy0 + 7u) * params.out_width + x0 + 8u) * params.out_channels + co] = activate(acc[120] + b, params.activation);
         }
-        if (7u < rows && 9u < cols_n) {
-            y[((oy0 + 7u) * params.out_width + ox0 + 9u) * params.out_channels + co] = activate(acc[121] + b, params.activation);
+        if (7u < rows && 9u < cols_here) {
+            y[((oy0 + 7u) * params.out_width + x0 + 9u) * params.out_channels + co] = activate(acc[121] + b, params.activation);
         }
-        if (7u < rows && 10u < cols_n) {
-            y[((oy0 + 7u) * params.out_width + ox0 + 10u) * params.out_channels + co] = activate(acc[122] + b, params.activation);
+        if (7u < rows && 10u < cols_here) {
+            y[((oy0 + 7u) * params.out_width + x0 + 10u) * params.out_channels + co] = activate(acc[122] + b, params.activation);
         }
-        if (7u < rows && 11u < cols_n) {
-            y[((oy0 + 7u) * params.out_width + ox0 + 11u) * params.out_channels + co] = activate(acc[123] + b, params.activation);
+        if (7u < rows && 11u < cols_here) {
+            y[((oy0 + 7u) * params.out_width + x0 + 11u) * params.out_channels + co] = activate(acc[123] + b, params.activation);
         }
-        if (7u < rows && 12u < cols_n) {
-            y[((oy0 + 7u) * params.out_width + ox0 + 12u) * params.out_channels + co] = activate(acc[124] + b, params.activation);
+        if (7u < rows && 12u < cols_here) {
+            y[((oy0 + 7u) * params.out_width + x0 + 12u) * params.out_channels + co] = activate(acc[124] + b, params.activation);
         }
-        if (7u < rows && 13u < cols_n) {
-            y[((oy0 + 7u) * params.out_width + ox0 + 13u) * params.out_channels + co] = activate(acc[125] + b, params.activation);
+        if (7u < rows && 13u < cols_here) {
+            y[((oy0 + 7u) * params.out_width + x0 + 13u) * params.out_channels + co] = activate(acc[125] + b, params.activation);
         }
-        if (7u < rows && 14u < cols_n) {
-            y[((oy0 + 7u) * params.out_width + ox0 + 14u) * params.out_channels + co] = activate(acc[126] + b, params.activation);
+        if (7u < rows && 14u < cols_here) {
+            y[((oy0 + 7u) * params.out_width + x0 + 14u) * params.out_channels + co] = activate(acc[126] + b, params.activation);
         }
-        if (7u < rows && 15u < cols_n) {
-            y[((oy0 + 7u) * params.out_width + ox0 + 15u) * params.out_channels + co] = activate(acc[127] + b, params.activation);
+        if (7u < rows && 15u < cols_here) {
+            y[((oy0 + 7u) * params.out_width + x0 + 15u) * params.out_channels + co] = activate(acc[127] + b, params.activation);
         }
     }
 }
@@ -1085,197 +1088,199 @@ fn conv2d_colanes_k3s1_forward(
         let b = bias[co];
         let rows = min(4u, params.out_height - oy0);
         let cols_n = min(16u, params.out_width - ox0);
-        if (0u < rows && 0u < cols_n) {
-            y[((oy0 + 0u) * params.out_width + ox0 + 0u) * params.out_channels + co] = activate(acc[0] + b, params.activation);
+        let x0 = ox0;
+        let cols_here = cols_n;
+        if (0u < rows && 0u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 0u) * params.out_channels + co] = activate(acc[0] + b, params.activation);
         }
-        if (0u < rows && 1u < cols_n) {
-            y[((oy0 + 0u) * params.out_width + ox0 + 1u) * params.out_channels + co] = activate(acc[1] + b, params.activation);
+        if (0u < rows && 1u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 1u) * params.out_channels + co] = activate(acc[1] + b, params.activation);
         }
-        if (0u < rows && 2u < cols_n) {
-            y[((oy0 + 0u) * params.out_width + ox0 + 2u) * params.out_channels + co] = activate(acc[2] + b, params.activation);
+        if (0u < rows && 2u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 2u) * params.out_channels + co] = activate(acc[2] + b, params.activation);
         }
-        if (0u < rows && 3u < cols_n) {
-            y[((oy0 + 0u) * params.out_width + ox0 + 3u) * params.out_channels + co] = activate(acc[3] + b, params.activation);
+        if (0u < rows && 3u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 3u) * params.out_channels + co] = activate(acc[3] + b, params.activation);
         }
-        if (0u < rows && 4u < cols_n) {
-            y[((oy0 + 0u) * params.out_width + ox0 + 4u) * params.out_channels + co] = activate(acc[4] + b, params.activation);
+        if (0u < rows && 4u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 4u) * params.out_channels + co] = activate(acc[4] + b, params.activation);
         }
-        if (0u < rows && 5u < cols_n) {
-            y[((oy0 + 0u) * params.out_width + ox0 + 5u) * params.out_channels + co] = activate(acc[5] + b, params.activation);
+        if (0u < rows && 5u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 5u) * params.out_channels + co] = activate(acc[5] + b, params.activation);
         }
-        if (0u < rows && 6u < cols_n) {
-            y[((oy0 + 0u) * params.out_width + ox0 + 6u) * params.out_channels + co] = activate(acc[6] + b, params.activation);
+        if (0u < rows && 6u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 6u) * params.out_channels + co] = activate(acc[6] + b, params.activation);
         }
-        if (0u < rows && 7u < cols_n) {
-            y[((oy0 + 0u) * params.out_width + ox0 + 7u) * params.out_channels + co] = activate(acc[7] + b, params.activation);
+        if (0u < rows && 7u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 7u) * params.out_channels + co] = activate(acc[7] + b, params.activation);
         }
-        if (0u < rows && 8u < cols_n) {
-            y[((oy0 + 0u) * params.out_width + ox0 + 8u) * params.out_channels + co] = activate(acc[8] + b, params.activation);
+        if (0u < rows && 8u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 8u) * params.out_channels + co] = activate(acc[8] + b, params.activation);
         }
-        if (0u < rows && 9u < cols_n) {
-            y[((oy0 + 0u) * params.out_width + ox0 + 9u) * params.out_channels + co] = activate(acc[9] + b, params.activation);
+        if (0u < rows && 9u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 9u) * params.out_channels + co] = activate(acc[9] + b, params.activation);
         }
-        if (0u < rows && 10u < cols_n) {
-            y[((oy0 + 0u) * params.out_width + ox0 + 10u) * params.out_channels + co] = activate(acc[10] + b, params.activation);
+        if (0u < rows && 10u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 10u) * params.out_channels + co] = activate(acc[10] + b, params.activation);
         }
-        if (0u < rows && 11u < cols_n) {
-            y[((oy0 + 0u) * params.out_width + ox0 + 11u) * params.out_channels + co] = activate(acc[11] + b, params.activation);
+        if (0u < rows && 11u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 11u) * params.out_channels + co] = activate(acc[11] + b, params.activation);
         }
-        if (0u < rows && 12u < cols_n) {
-            y[((oy0 + 0u) * params.out_width + ox0 + 12u) * params.out_channels + co] = activate(acc[12] + b, params.activation);
+        if (0u < rows && 12u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 12u) * params.out_channels + co] = activate(acc[12] + b, params.activation);
         }
-        if (0u < rows && 13u < cols_n) {
-            y[((oy0 + 0u) * params.out_width + ox0 + 13u) * params.out_channels + co] = activate(acc[13] + b, params.activation);
+        if (0u < rows && 13u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 13u) * params.out_channels + co] = activate(acc[13] + b, params.activation);
         }
-        if (0u < rows && 14u < cols_n) {
-            y[((oy0 + 0u) * params.out_width + ox0 + 14u) * params.out_channels + co] = activate(acc[14] + b, params.activation);
+        if (0u < rows && 14u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 14u) * params.out_channels + co] = activate(acc[14] + b, params.activation);
         }
-        if (0u < rows && 15u < cols_n) {
-            y[((oy0 + 0u) * params.out_width + ox0 + 15u) * params.out_channels + co] = activate(acc[15] + b, params.activation);
+        if (0u < rows && 15u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 15u) * params.out_channels + co] = activate(acc[15] + b, params.activation);
         }
-        if (1u < rows && 0u < cols_n) {
-            y[((oy0 + 1u) * params.out_width + ox0 + 0u) * params.out_channels + co] = activate(acc[16] + b, params.activation);
+        if (1u < rows && 0u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 0u) * params.out_channels + co] = activate(acc[16] + b, params.activation);
         }
-        if (1u < rows && 1u < cols_n) {
-            y[((oy0 + 1u) * params.out_width + ox0 + 1u) * params.out_channels + co] = activate(acc[17] + b, params.activation);
+        if (1u < rows && 1u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 1u) * params.out_channels + co] = activate(acc[17] + b, params.activation);
         }
-        if (1u < rows && 2u < cols_n) {
-            y[((oy0 + 1u) * params.out_width + ox0 + 2u) * params.out_channels + co] = activate(acc[18] + b, params.activation);
+        if (1u < rows && 2u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 2u) * params.out_channels + co] = activate(acc[18] + b, params.activation);
         }
-        if (1u < rows && 3u < cols_n) {
-            y[((oy0 + 1u) * params.out_width + ox0 + 3u) * params.out_channels + co] = activate(acc[19] + b, params.activation);
+        if (1u < rows && 3u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 3u) * params.out_channels + co] = activate(acc[19] + b, params.activation);
         }
-        if (1u < rows && 4u < cols_n) {
-            y[((oy0 + 1u) * params.out_width + ox0 + 4u) * params.out_channels + co] = activate(acc[20] + b, params.activation);
+        if (1u < rows && 4u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 4u) * params.out_channels + co] = activate(acc[20] + b, params.activation);
         }
-        if (1u < rows && 5u < cols_n) {
-            y[((oy0 + 1u) * params.out_width + ox0 + 5u) * params.out_channels + co] = activate(acc[21] + b, params.activation);
+        if (1u < rows && 5u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 5u) * params.out_channels + co] = activate(acc[21] + b, params.activation);
         }
-        if (1u < rows && 6u < cols_n) {
-            y[((oy0 + 1u) * params.out_width + ox0 + 6u) * params.out_channels + co] = activate(acc[22] + b, params.activation);
+        if (1u < rows && 6u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 6u) * params.out_channels + co] = activate(acc[22] + b, params.activation);
         }
-        if (1u < rows && 7u < cols_n) {
-            y[((oy0 + 1u) * params.out_width + ox0 + 7u) * params.out_channels + co] = activate(acc[23] + b, params.activation);
+        if (1u < rows && 7u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 7u) * params.out_channels + co] = activate(acc[23] + b, params.activation);
         }
-        if (1u < rows && 8u < cols_n) {
-            y[((oy0 + 1u) * params.out_width + ox0 + 8u) * params.out_channels + co] = activate(acc[24] + b, params.activation);
+        if (1u < rows && 8u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 8u) * params.out_channels + co] = activate(acc[24] + b, params.activation);
         }
-        if (1u < rows && 9u < cols_n) {
-            y[((oy0 + 1u) * params.out_width + ox0 + 9u) * params.out_channels + co] = activate(acc[25] + b, params.activation);
+        if (1u < rows && 9u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 9u) * params.out_channels + co] = activate(acc[25] + b, params.activation);
         }
-        if (1u < rows && 10u < cols_n) {
-            y[((oy0 + 1u) * params.out_width + ox0 + 10u) * params.out_channels + co] = activate(acc[26] + b, params.activation);
+        if (1u < rows && 10u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 10u) * params.out_channels + co] = activate(acc[26] + b, params.activation);
         }
-        if (1u < rows && 11u < cols_n) {
-            y[((oy0 + 1u) * params.out_width + ox0 + 11u) * params.out_channels + co] = activate(acc[27] + b, params.activation);
+        if (1u < rows && 11u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 11u) * params.out_channels + co] = activate(acc[27] + b, params.activation);
         }
-        if (1u < rows && 12u < cols_n) {
-            y[((oy0 + 1u) * params.out_width + ox0 + 12u) * params.out_channels + co] = activate(acc[28] + b, params.activation);
+        if (1u < rows && 12u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 12u) * params.out_channels + co] = activate(acc[28] + b, params.activation);
         }
-        if (1u < rows && 13u < cols_n) {
-            y[((oy0 + 1u) * params.out_width + ox0 + 13u) * params.out_channels + co] = activate(acc[29] + b, params.activation);
+        if (1u < rows && 13u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 13u) * params.out_channels + co] = activate(acc[29] + b, params.activation);
         }
-        if (1u < rows && 14u < cols_n) {
-            y[((oy0 + 1u) * params.out_width + ox0 + 14u) * params.out_channels + co] = activate(acc[30] + b, params.activation);
+        if (1u < rows && 14u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 14u) * params.out_channels + co] = activate(acc[30] + b, params.activation);
         }
-        if (1u < rows && 15u < cols_n) {
-            y[((oy0 + 1u) * params.out_width + ox0 + 15u) * params.out_channels + co] = activate(acc[31] + b, params.activation);
+        if (1u < rows && 15u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 15u) * params.out_channels + co] = activate(acc[31] + b, params.activation);
         }
-        if (2u < rows && 0u < cols_n) {
-            y[((oy0 + 2u) * params.out_width + ox0 + 0u) * params.out_channels + co] = activate(acc[32] + b, params.activation);
+        if (2u < rows && 0u < cols_here) {
+            y[((oy0 + 2u) * params.out_width + x0 + 0u) * params.out_channels + co] = activate(acc[32] + b, params.activation);
         }
-        if (2u < rows && 1u < cols_n) {
-            y[((oy0 + 2u) * params.out_width + ox0 + 1u) * params.out_channels + co] = activate(acc[33] + b, params.activation);
+        if (2u < rows && 1u < cols_here) {
+            y[((oy0 + 2u) * params.out_width + x0 + 1u) * params.out_channels + co] = activate(acc[33] + b, params.activation);
         }
-        if (2u < rows && 2u < cols_n) {
-            y[((oy0 + 2u) * params.out_width + ox0 + 2u) * params.out_channels + co] = activate(acc[34] + b, params.activation);
+        if (2u < rows && 2u < cols_here) {
+            y[((oy0 + 2u) * params.out_width + x0 + 2u) * params.out_channels + co] = activate(acc[34] + b, params.activation);
         }
-        if (2u < rows && 3u < cols_n) {
-            y[((oy0 + 2u) * params.out_width + ox0 + 3u) * params.out_channels + co] = activate(acc[35] + b, params.activation);
+        if (2u < rows && 3u < cols_here) {
+            y[((oy0 + 2u) * params.out_width + x0 + 3u) * params.out_channels + co] = activate(acc[35] + b, params.activation);
         }
-        if (2u < rows && 4u < cols_n) {
-            y[((oy0 + 2u) * params.out_width + ox0 + 4u) * params.out_channels + co] = activate(acc[36] + b, params.activation);
+        if (2u < rows && 4u < cols_here) {
+            y[((oy0 + 2u) * params.out_width + x0 + 4u) * params.out_channels + co] = activate(acc[36] + b, params.activation);
         }
-        if (2u < rows && 5u < cols_n) {
-            y[((oy0 + 2u) * params.out_width + ox0 + 5u) * params.out_channels + co] = activate(acc[37] + b, params.activation);
+        if (2u < rows && 5u < cols_here) {
+            y[((oy0 + 2u) * params.out_width + x0 + 5u) * params.out_channels + co] = activate(acc[37] + b, params.activation);
         }
-        if (2u < rows && 6u < cols_n) {
-            y[((oy0 + 2u) * params.out_width + ox0 + 6u) * params.out_channels + co] = activate(acc[38] + b, params.activation);
+        if (2u < rows && 6u < cols_here) {
+            y[((oy0 + 2u) * params.out_width + x0 + 6u) * params.out_channels + co] = activate(acc[38] + b, params.activation);
         }
-        if (2u < rows && 7u < cols_n) {
-            y[((oy0 + 2u) * params.out_width + ox0 + 7u) * params.out_channels + co] = activate(acc[39] + b, params.activation);
+        if (2u < rows && 7u < cols_here) {
+            y[((oy0 + 2u) * params.out_width + x0 + 7u) * params.out_channels + co] = activate(acc[39] + b, params.activation);
         }
-        if (2u < rows && 8u < cols_n) {
-            y[((oy0 + 2u) * params.out_width + ox0 + 8u) * params.out_channels + co] = activate(acc[40] + b, params.activation);
+        if (2u < rows && 8u < cols_here) {
+            y[((oy0 + 2u) * params.out_width + x0 + 8u) * params.out_channels + co] = activate(acc[40] + b, params.activation);
         }
-        if (2u < rows && 9u < cols_n) {
-            y[((oy0 + 2u) * params.out_width + ox0 + 9u) * params.out_channels + co] = activate(acc[41] + b, params.activation);
+        if (2u < rows && 9u < cols_here) {
+            y[((oy0 + 2u) * params.out_width + x0 + 9u) * params.out_channels + co] = activate(acc[41] + b, params.activation);
         }
-        if (2u < rows && 10u < cols_n) {
-            y[((oy0 + 2u) * params.out_width + ox0 + 10u) * params.out_channels + co] = activate(acc[42] + b, params.activation);
+        if (2u < rows && 10u < cols_here) {
+            y[((oy0 + 2u) * params.out_width + x0 + 10u) * params.out_channels + co] = activate(acc[42] + b, params.activation);
         }
-        if (2u < rows && 11u < cols_n) {
-            y[((oy0 + 2u) * params.out_width + ox0 + 11u) * params.out_channels + co] = activate(acc[43] + b, params.activation);
+        if (2u < rows && 11u < cols_here) {
+            y[((oy0 + 2u) * params.out_width + x0 + 11u) * params.out_channels + co] = activate(acc[43] + b, params.activation);
         }
-        if (2u < rows && 12u < cols_n) {
-            y[((oy0 + 2u) * params.out_width + ox0 + 12u) * params.out_channels + co] = activate(acc[44] + b, params.activation);
+        if (2u < rows && 12u < cols_here) {
+            y[((oy0 + 2u) * params.out_width + x0 + 12u) * params.out_channels + co] = activate(acc[44] + b, params.activation);
         }
-        if (2u < rows && 13u < cols_n) {
-            y[((oy0 + 2u) * params.out_width + ox0 + 13u) * params.out_channels + co] = activate(acc[45] + b, params.activation);
+        if (2u < rows && 13u < cols_here) {
+            y[((oy0 + 2u) * params.out_width + x0 + 13u) * params.out_channels + co] = activate(acc[45] + b, params.activation);
         }
-        if (2u < rows && 14u < cols_n) {
-            y[((oy0 + 2u) * params.out_width + ox0 + 14u) * params.out_channels + co] = activate(acc[46] + b, params.activation);
+        if (2u < rows && 14u < cols_here) {
+            y[((oy0 + 2u) * params.out_width + x0 + 14u) * params.out_channels + co] = activate(acc[46] + b, params.activation);
         }
-        if (2u < rows && 15u < cols_n) {
-            y[((oy0 + 2u) * params.out_width + ox0 + 15u) * params.out_channels + co] = activate(acc[47] + b, params.activation);
+        if (2u < rows && 15u < cols_here) {
+            y[((oy0 + 2u) * params.out_width + x0 + 15u) * params.out_channels + co] = activate(acc[47] + b, params.activation);
         }
-        if (3u < rows && 0u < cols_n) {
-            y[((oy0 + 3u) * params.out_width + ox0 + 0u) * params.out_channels + co] = activate(acc[48] + b, params.activation);
+        if (3u < rows && 0u < cols_here) {
+            y[((oy0 + 3u) * params.out_width + x0 + 0u) * params.out_channels + co] = activate(acc[48] + b, params.activation);
         }
-        if (3u < rows && 1u < cols_n) {
-            y[((oy0 + 3u) * params.out_width + ox0 + 1u) * params.out_channels + co] = activate(acc[49] + b, params.activation);
+        if (3u < rows && 1u < cols_here) {
+            y[((oy0 + 3u) * params.out_width + x0 + 1u) * params.out_channels + co] = activate(acc[49] + b, params.activation);
         }
-        if (3u < rows && 2u < cols_n) {
-            y[((oy0 + 3u) * params.out_width + ox0 + 2u) * params.out_channels + co] = activate(acc[50] + b, params.activation);
+        if (3u < rows && 2u < cols_here) {
+            y[((oy0 + 3u) * params.out_width + x0 + 2u) * params.out_channels + co] = activate(acc[50] + b, params.activation);
         }
-        if (3u < rows && 3u < cols_n) {
-            y[((oy0 + 3u) * params.out_width + ox0 + 3u) * params.out_channels + co] = activate(acc[51] + b, params.activation);
+        if (3u < rows && 3u < cols_here) {
+            y[((oy0 + 3u) * params.out_width + x0 + 3u) * params.out_channels + co] = activate(acc[51] + b, params.activation);
         }
-        if (3u < rows && 4u < cols_n) {
-            y[((oy0 + 3u) * params.out_width + ox0 + 4u) * params.out_channels + co] = activate(acc[52] + b, params.activation);
+        if (3u < rows && 4u < cols_here) {
+            y[((oy0 + 3u) * params.out_width + x0 + 4u) * params.out_channels + co] = activate(acc[52] + b, params.activation);
         }
-        if (3u < rows && 5u < cols_n) {
-            y[((oy0 + 3u) * params.out_width + ox0 + 5u) * params.out_channels + co] = activate(acc[53] + b, params.activation);
+        if (3u < rows && 5u < cols_here) {
+            y[((oy0 + 3u) * params.out_width + x0 + 5u) * params.out_channels + co] = activate(acc[53] + b, params.activation);
         }
-        if (3u < rows && 6u < cols_n) {
-            y[((oy0 + 3u) * params.out_width + ox0 + 6u) * params.out_channels + co] = activate(acc[54] + b, params.activation);
+        if (3u < rows && 6u < cols_here) {
+            y[((oy0 + 3u) * params.out_width + x0 + 6u) * params.out_channels + co] = activate(acc[54] + b, params.activation);
         }
-        if (3u < rows && 7u < cols_n) {
-            y[((oy0 + 3u) * params.out_width + ox0 + 7u) * params.out_channels + co] = activate(acc[55] + b, params.activation);
+        if (3u < rows && 7u < cols_here) {
+            y[((oy0 + 3u) * params.out_width + x0 + 7u) * params.out_channels + co] = activate(acc[55] + b, params.activation);
         }
-        if (3u < rows && 8u < cols_n) {
-            y[((oy0 + 3u) * params.out_width + ox0 + 8u) * params.out_channels + co] = activate(acc[56] + b, params.activation);
+        if (3u < rows && 8u < cols_here) {
+            y[((oy0 + 3u) * params.out_width + x0 + 8u) * params.out_channels + co] = activate(acc[56] + b, params.activation);
         }
-        if (3u < rows && 9u < cols_n) {
-            y[((oy0 + 3u) * params.out_width + ox0 + 9u) * params.out_channels + co] = activate(acc[57] + b, params.activation);
+        if (3u < rows && 9u < cols_here) {
+            y[((oy0 + 3u) * params.out_width + x0 + 9u) * params.out_channels + co] = activate(acc[57] + b, params.activation);
         }
-        if (3u < rows && 10u < cols_n) {
-            y[((oy0 + 3u) * params.out_width + ox0 + 10u) * params.out_channels + co] = activate(acc[58] + b, params.activation);
+        if (3u < rows && 10u < cols_here) {
+            y[((oy0 + 3u) * params.out_width + x0 + 10u) * params.out_channels + co] = activate(acc[58] + b, params.activation);
         }
-        if (3u < rows && 11u < cols_n) {
-            y[((oy0 + 3u) * params.out_width + ox0 + 11u) * params.out_channels + co] = activate(acc[59] + b, params.activation);
+        if (3u < rows && 11u < cols_here) {
+            y[((oy0 + 3u) * params.out_width + x0 + 11u) * params.out_channels + co] = activate(acc[59] + b, params.activation);
         }
-        if (3u < rows && 12u < cols_n) {
-            y[((oy0 + 3u) * params.out_width + ox0 + 12u) * params.out_channels + co] = activate(acc[60] + b, params.activation);
+        if (3u < rows && 12u < cols_here) {
+            y[((oy0 + 3u) * params.out_width + x0 + 12u) * params.out_channels + co] = activate(acc[60] + b, params.activation);
         }
-        if (3u < rows && 13u < cols_n) {
-            y[((oy0 + 3u) * params.out_width + ox0 + 13u) * params.out_channels + co] = activate(acc[61] + b, params.activation);
+        if (3u < rows && 13u < cols_here) {
+            y[((oy0 + 3u) * params.out_width + x0 + 13u) * params.out_channels + co] = activate(acc[61] + b, params.activation);
         }
-        if (3u < rows && 14u < cols_n) {
-            y[((oy0 + 3u) * params.out_width + ox0 + 14u) * params.out_channels + co] = activate(acc[62] + b, params.activation);
+        if (3u < rows && 14u < cols_here) {
+            y[((oy0 + 3u) * params.out_width + x0 + 14u) * params.out_channels + co] = activate(acc[62] + b, params.activation);
         }
-        if (3u < rows && 15u < cols_n) {
-            y[((oy0 + 3u) * params.out_width + ox0 + 15u) * params.out_channels + co] = activate(acc[63] + b, params.activation);
+        if (3u < rows && 15u < cols_here) {
+            y[((oy0 + 3u) * params.out_width + x0 + 15u) * params.out_channels + co] = activate(acc[63] + b, params.activation);
         }
     }
 }
@@ -1699,197 +1704,199 @@ fn conv2d_colanes_k3s2_forward(
         let b = bias[co];
         let rows = min(4u, params.out_height - oy0);
         let cols_n = min(16u, params.out_width - ox0);
-        if (0u < rows && 0u < cols_n) {
-            y[((oy0 + 0u) * params.out_width + ox0 + 0u) * params.out_channels + co] = activate(acc[0] + b, params.activation);
+        let x0 = ox0;
+        let cols_here = cols_n;
+        if (0u < rows && 0u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 0u) * params.out_channels + co] = activate(acc[0] + b, params.activation);
         }
-        if (0u < rows && 1u < cols_n) {
-            y[((oy0 + 0u) * params.out_width + ox0 + 1u) * params.out_channels + co] = activate(acc[1] + b, params.activation);
+        if (0u < rows && 1u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 1u) * params.out_channels + co] = activate(acc[1] + b, params.activation);
         }
-        if (0u < rows && 2u < cols_n) {
-            y[((oy0 + 0u) * params.out_width + ox0 + 2u) * params.out_channels + co] = activate(acc[2] + b, params.activation);
+        if (0u < rows && 2u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 2u) * params.out_channels + co] = activate(acc[2] + b, params.activation);
         }
-        if (0u < rows && 3u < cols_n) {
-            y[((oy0 + 0u) * params.out_width + ox0 + 3u) * params.out_channels + co] = activate(acc[3] + b, params.activation);
+        if (0u < rows && 3u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 3u) * params.out_channels + co] = activate(acc[3] + b, params.activation);
         }
-        if (0u < rows && 4u < cols_n) {
-            y[((oy0 + 0u) * params.out_width + ox0 + 4u) * params.out_channels + co] = activate(acc[4] + b, params.activation);
+        if (0u < rows && 4u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 4u) * params.out_channels + co] = activate(acc[4] + b, params.activation);
         }
-        if (0u < rows && 5u < cols_n) {
-            y[((oy0 + 0u) * params.out_width + ox0 + 5u) * params.out_channels + co] = activate(acc[5] + b, params.activation);
+        if (0u < rows && 5u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 5u) * params.out_channels + co] = activate(acc[5] + b, params.activation);
         }
-        if (0u < rows && 6u < cols_n) {
-            y[((oy0 + 0u) * params.out_width + ox0 + 6u) * params.out_channels + co] = activate(acc[6] + b, params.activation);
+        if (0u < rows && 6u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 6u) * params.out_channels + co] = activate(acc[6] + b, params.activation);
         }
-        if (0u < rows && 7u < cols_n) {
-            y[((oy0 + 0u) * params.out_width + ox0 + 7u) * params.out_channels + co] = activate(acc[7] + b, params.activation);
+        if (0u < rows && 7u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 7u) * params.out_channels + co] = activate(acc[7] + b, params.activation);
         }
-        if (0u < rows && 8u < cols_n) {
-            y[((oy0 + 0u) * params.out_width + ox0 + 8u) * params.out_channels + co] = activate(acc[8] + b, params.activation);
+        if (0u < rows && 8u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 8u) * params.out_channels + co] = activate(acc[8] + b, params.activation);
         }
-        if (0u < rows && 9u < cols_n) {
-            y[((oy0 + 0u) * params.out_width + ox0 + 9u) * params.out_channels + co] = activate(acc[9] + b, params.activation);
+        if (0u < rows && 9u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 9u) * params.out_channels + co] = activate(acc[9] + b, params.activation);
         }
-        if (0u < rows && 10u < cols_n) {
-            y[((oy0 + 0u) * params.out_width + ox0 + 10u) * params.out_channels + co] = activate(acc[10] + b, params.activation);
+        if (0u < rows && 10u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 10u) * params.out_channels + co] = activate(acc[10] + b, params.activation);
         }
-        if (0u < rows && 11u < cols_n) {
-            y[((oy0 + 0u) * params.out_width + ox0 + 11u) * params.out_channels + co] = activate(acc[11] + b, params.activation);
+        if (0u < rows && 11u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 11u) * params.out_channels + co] = activate(acc[11] + b, params.activation);
         }
-        if (0u < rows && 12u < cols_n) {
-            y[((oy0 + 0u) * params.out_width + ox0 + 12u) * params.out_channels + co] = activate(acc[12] + b, params.activation);
+        if (0u < rows && 12u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 12u) * params.out_channels + co] = activate(acc[12] + b, params.activation);
         }
-        if (0u < rows && 13u < cols_n) {
-            y[((oy0 + 0u) * params.out_width + ox0 + 13u) * params.out_channels + co] = activate(acc[13] + b, params.activation);
+        if (0u < rows && 13u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 13u) * params.out_channels + co] = activate(acc[13] + b, params.activation);
         }
-        if (0u < rows && 14u < cols_n) {
-            y[((oy0 + 0u) * params.out_width + ox0 + 14u) * params.out_channels + co] = activate(acc[14] + b, params.activation);
+        if (0u < rows && 14u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 14u) * params.out_channels + co] = activate(acc[14] + b, params.activation);
         }
-        if (0u < rows && 15u < cols_n) {
-            y[((oy0 + 0u) * params.out_width + ox0 + 15u) * params.out_channels + co] = activate(acc[15] + b, params.activation);
+        if (0u < rows && 15u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 15u) * params.out_channels + co] = activate(acc[15] + b, params.activation);
         }
-        if (1u < rows && 0u < cols_n) {
-            y[((oy0 + 1u) * params.out_width + ox0 + 0u) * params.out_channels + co] = activate(acc[16] + b, params.activation);
+        if (1u < rows && 0u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 0u) * params.out_channels + co] = activate(acc[16] + b, params.activation);
         }
-        if (1u < rows && 1u < cols_n) {
-            y[((oy0 + 1u) * params.out_width + ox0 + 1u) * params.out_channels + co] = activate(acc[17] + b, params.activation);
+        if (1u < rows && 1u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 1u) * params.out_channels + co] = activate(acc[17] + b, params.activation);
         }
-        if (1u < rows && 2u < cols_n) {
-            y[((oy0 + 1u) * params.out_width + ox0 + 2u) * params.out_channels + co] = activate(acc[18] + b, params.activation);
+        if (1u < rows && 2u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 2u) * params.out_channels + co] = activate(acc[18] + b, params.activation);
         }
-        if (1u < rows && 3u < cols_n) {
-            y[((oy0 + 1u) * params.out_width + ox0 + 3u) * params.out_channels + co] = activate(acc[19] + b, params.activation);
+        if (1u < rows && 3u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 3u) * params.out_channels + co] = activate(acc[19] + b, params.activation);
         }
-        if (1u < rows && 4u < cols_n) {
-            y[((oy0 + 1u) * params.out_width + ox0 + 4u) * params.out_channels + co] = activate(acc[20] + b, params.activation);
+        if (1u < rows && 4u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 4u) * params.out_channels + co] = activate(acc[20] + b, params.activation);
         }
-        if (1u < rows && 5u < cols_n) {
-            y[((oy0 + 1u) * params.out_width + ox0 + 5u) * params.out_channels + co] = activate(acc[21] + b, params.activation);
+        if (1u < rows && 5u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 5u) * params.out_channels + co] = activate(acc[21] + b, params.activation);
         }
-        if (1u < rows && 6u < cols_n) {
-            y[((oy0 + 1u) * params.out_width + ox0 + 6u) * params.out_channels + co] = activate(acc[22] + b, params.activation);
+        if (1u < rows && 6u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 6u) * params.out_channels + co] = activate(acc[22] + b, params.activation);
         }
-        if (1u < rows && 7u < cols_n) {
-            y[((oy0 + 1u) * params.out_width + ox0 + 7u) * params.out_channels + co] = activate(acc[23] + b, params.activation);
+        if (1u < rows && 7u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 7u) * params.out_channels + co] = activate(acc[23] + b, params.activation);
         }
-        if (1u < rows && 8u < cols_n) {
-            y[((oy0 + 1u) * params.out_width + ox0 + 8u) * params.out_channels + co] = activate(acc[24] + b, params.activation);
+        if (1u < rows && 8u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 8u) * params.out_channels + co] = activate(acc[24] + b, params.activation);
         }
-        if (1u < rows && 9u < cols_n) {
-            y[((oy0 + 1u) * params.out_width + ox0 + 9u) * params.out_channels + co] = activate(acc[25] + b, params.activation);
+        if (1u < rows && 9u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 9u) * params.out_channels + co] = activate(acc[25] + b, params.activation);
         }
-        if (1u < rows && 10u < cols_n) {
-            y[((oy0 + 1u) * params.out_width + ox0 + 10u) * params.out_channels + co] = activate(acc[26] + b, params.activation);
+        if (1u < rows && 10u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 10u) * params.out_channels + co] = activate(acc[26] + b, params.activation);
         }
-        if (1u < rows && 11u < cols_n) {
-            y[((oy0 + 1u) * params.out_width + ox0 + 11u) * params.out_channels + co] = activate(acc[27] + b, params.activation);
+        if (1u < rows && 11u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 11u) * params.out_channels + co] = activate(acc[27] + b, params.activation);
         }
-        if (1u < rows && 12u < cols_n) {
-            y[((oy0 + 1u) * params.out_width + ox0 + 12u) * params.out_channels + co] = activate(acc[28] + b, params.activation);
+        if (1u < rows && 12u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 12u) * params.out_channels + co] = activate(acc[28] + b, params.activation);
         }
-        if (1u < rows && 13u < cols_n) {
-            y[((oy0 + 1u) * params.out_width + ox0 + 13u) * params.out_channels + co] = activate(acc[29] + b, params.activation);
+        if (1u < rows && 13u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 13u) * params.out_channels + co] = activate(acc[29] + b, params.activation);
         }
-        if (1u < rows && 14u < cols_n) {
-            y[((oy0 + 1u) * params.out_width + ox0 + 14u) * params.out_channels + co] = activate(acc[30] + b, params.activation);
+        if (1u < rows && 14u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 14u) * params.out_channels + co] = activate(acc[30] + b, params.activation);
         }
-        if (1u < rows && 15u < cols_n) {
-            y[((oy0 + 1u) * params.out_width + ox0 + 15u) * params.out_channels + co] = activate(acc[31] + b, params.activation);
+        if (1u < rows && 15u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 15u) * params.out_channels + co] = activate(acc[31] + b, params.activation);
         }
-        if (2u < rows && 0u < cols_n) {
-            y[((oy0 + 2u) * params.out_width + ox0 + 0u) * params.out_channels + co] = activate(acc[32] + b, params.activation);
+        if (2u < rows && 0u < cols_here) {
+            y[((oy0 + 2u) * params.out_width + x0 + 0u) * params.out_channels + co] = activate(acc[32] + b, params.activation);
         }
-        if (2u < rows && 1u < cols_n) {
-            y[((oy0 + 2u) * params.out_width + ox0 + 1u) * params.out_channels + co] = activate(acc[33] + b, params.activation);
+        if (2u < rows && 1u < cols_here) {
+            y[((oy0 + 2u) * params.out_width + x0 + 1u) * params.out_channels + co] = activate(acc[33] + b, params.activation);
         }
-        if (2u < rows && 2u < cols_n) {
-            y[((oy0 + 2u) * params.out_width + ox0 + 2u) * params.out_channels + co] = activate(acc[34] + b, params.activation);
+        if (2u < rows && 2u < cols_here) {
+            y[((oy0 + 2u) * params.out_width + x0 + 2u) * params.out_channels + co] = activate(acc[34] + b, params.activation);
         }
-        if (2u < rows && 3u < cols_n) {
-            y[((oy0 + 2u) * params.out_width + ox0 + 3u) * params.out_channels + co] = activate(acc[35] + b, params.activation);
+        if (2u < rows && 3u < cols_here) {
+            y[((oy0 + 2u) * params.out_width + x0 + 3u) * params.out_channels + co] = activate(acc[35] + b, params.activation);
         }
-        if (2u < rows && 4u < cols_n) {
-            y[((oy0 + 2u) * params.out_width + ox0 + 4u) * params.out_channels + co] = activate(acc[36] + b, params.activation);
+        if (2u < rows && 4u < cols_here) {
+            y[((oy0 + 2u) * params.out_width + x0 + 4u) * params.out_channels + co] = activate(acc[36] + b, params.activation);
         }
-        if (2u < rows && 5u < cols_n) {
-            y[((oy0 + 2u) * params.out_width + ox0 + 5u) * params.out_channels + co] = activate(acc[37] + b, params.activation);
+        if (2u < rows && 5u < cols_here) {
+            y[((oy0 + 2u) * params.out_width + x0 + 5u) * params.out_channels + co] = activate(acc[37] + b, params.activation);
         }
-        if (2u < rows && 6u < cols_n) {
-            y[((oy0 + 2u) * params.out_width + ox0 + 6u) * params.out_channels + co] = activate(acc[38] + b, params.activation);
+        if (2u < rows && 6u < cols_here) {
+            y[((oy0 + 2u) * params.out_width + x0 + 6u) * params.out_channels + co] = activate(acc[38] + b, params.activation);
         }
-        if (2u < rows && 7u < cols_n) {
-            y[((oy0 + 2u) * params.out_width + ox0 + 7u) * params.out_channels + co] = activate(acc[39] + b, params.activation);
+        if (2u < rows && 7u < cols_here) {
+            y[((oy0 + 2u) * params.out_width + x0 + 7u) * params.out_channels + co] = activate(acc[39] + b, params.activation);
         }
-        if (2u < rows && 8u < cols_n) {
-            y[((oy0 + 2u) * params.out_width + ox0 + 8u) * params.out_channels + co] = activate(acc[40] + b, params.activation);
+        if (2u < rows && 8u < cols_here) {
+            y[((oy0 + 2u) * params.out_width + x0 + 8u) * params.out_channels + co] = activate(acc[40] + b, params.activation);
         }
-        if (2u < rows && 9u < cols_n) {
-            y[((oy0 + 2u) * params.out_width + ox0 + 9u) * params.out_channels + co] = activate(acc[41] + b, params.activation);
+        if (2u < rows && 9u < cols_here) {
+            y[((oy0 + 2u) * params.out_width + x0 + 9u) * params.out_channels + co] = activate(acc[41] + b, params.activation);
         }
-        if (2u < rows && 10u < cols_n) {
-            y[((oy0 + 2u) * params.out_width + ox0 + 10u) * params.out_channels + co] = activate(acc[42] + b, params.activation);
+        if (2u < rows && 10u < cols_here) {
+            y[((oy0 + 2u) * params.out_width + x0 + 10u) * params.out_channels + co] = activate(acc[42] + b, params.activation);
         }
-        if (2u < rows && 11u < cols_n) {
-            y[((oy0 + 2u) * params.out_width + ox0 + 11u) * params.out_channels + co] = activate(acc[43] + b, params.activation);
+        if (2u < rows && 11u < cols_here) {
+            y[((oy0 + 2u) * params.out_width + x0 + 11u) * params.out_channels + co] = activate(acc[43] + b, params.activation);
         }
-        if (2u < rows && 12u < cols_n) {
-            y[((oy0 + 2u) * params.out_width + ox0 + 12u) * params.out_channels + co] = activate(acc[44] + b, params.activation);
+        if (2u < rows && 12u < cols_here) {
+            y[((oy0 + 2u) * params.out_width + x0 + 12u) * params.out_channels + co] = activate(acc[44] + b, params.activation);
         }
-        if (2u < rows && 13u < cols_n) {
-            y[((oy0 + 2u) * params.out_width + ox0 + 13u) * params.out_channels + co] = activate(acc[45] + b, params.activation);
+        if (2u < rows && 13u < cols_here) {
+            y[((oy0 + 2u) * params.out_width + x0 + 13u) * params.out_channels + co] = activate(acc[45] + b, params.activation);
         }
-        if (2u < rows && 14u < cols_n) {
-            y[((oy0 + 2u) * params.out_width + ox0 + 14u) * params.out_channels + co] = activate(acc[46] + b, params.activation);
+        if (2u < rows && 14u < cols_here) {
+            y[((oy0 + 2u) * params.out_width + x0 + 14u) * params.out_channels + co] = activate(acc[46] + b, params.activation);
         }
-        if (2u < rows && 15u < cols_n) {
-            y[((oy0 + 2u) * params.out_width + ox0 + 15u) * params.out_channels + co] = activate(acc[47] + b, params.activation);
+        if (2u < rows && 15u < cols_here) {
+            y[((oy0 + 2u) * params.out_width + x0 + 15u) * params.out_channels + co] = activate(acc[47] + b, params.activation);
         }
-        if (3u < rows && 0u < cols_n) {
-            y[((oy0 + 3u) * params.out_width + ox0 + 0u) * params.out_channels + co] = activate(acc[48] + b, params.activation);
+        if (3u < rows && 0u < cols_here) {
+            y[((oy0 + 3u) * params.out_width + x0 + 0u) * params.out_channels + co] = activate(acc[48] + b, params.activation);
         }
-        if (3u < rows && 1u < cols_n) {
-            y[((oy0 + 3u) * params.out_width + ox0 + 1u) * params.out_channels + co] = activate(acc[49] + b, params.activation);
+        if (3u < rows && 1u < cols_here) {
+            y[((oy0 + 3u) * params.out_width + x0 + 1u) * params.out_channels + co] = activate(acc[49] + b, params.activation);
         }
-        if (3u < rows && 2u < cols_n) {
-            y[((oy0 + 3u) * params.out_width + ox0 + 2u) * params.out_channels + co] = activate(acc[50] + b, params.activation);
+        if (3u < rows && 2u < cols_here) {
+            y[((oy0 + 3u) * params.out_width + x0 + 2u) * params.out_channels + co] = activate(acc[50] + b, params.activation);
         }
-        if (3u < rows && 3u < cols_n) {
-            y[((oy0 + 3u) * params.out_width + ox0 + 3u) * params.out_channels + co] = activate(acc[51] + b, params.activation);
+        if (3u < rows && 3u < cols_here) {
+            y[((oy0 + 3u) * params.out_width + x0 + 3u) * params.out_channels + co] = activate(acc[51] + b, params.activation);
         }
-        if (3u < rows && 4u < cols_n) {
-            y[((oy0 + 3u) * params.out_width + ox0 + 4u) * params.out_channels + co] = activate(acc[52] + b, params.activation);
+        if (3u < rows && 4u < cols_here) {
+            y[((oy0 + 3u) * params.out_width + x0 + 4u) * params.out_channels + co] = activate(acc[52] + b, params.activation);
         }
-        if (3u < rows && 5u < cols_n) {
-            y[((oy0 + 3u) * params.out_width + ox0 + 5u) * params.out_channels + co] = activate(acc[53] + b, params.activation);
+        if (3u < rows && 5u < cols_here) {
+            y[((oy0 + 3u) * params.out_width + x0 + 5u) * params.out_channels + co] = activate(acc[53] + b, params.activation);
         }
-        if (3u < rows && 6u < cols_n) {
-            y[((oy0 + 3u) * params.out_width + ox0 + 6u) * params.out_channels + co] = activate(acc[54] + b, params.activation);
+        if (3u < rows && 6u < cols_here) {
+            y[((oy0 + 3u) * params.out_width + x0 + 6u) * params.out_channels + co] = activate(acc[54] + b, params.activation);
         }
-        if (3u < rows && 7u < cols_n) {
-            y[((oy0 + 3u) * params.out_width + ox0 + 7u) * params.out_channels + co] = activate(acc[55] + b, params.activation);
+        if (3u < rows && 7u < cols_here) {
+            y[((oy0 + 3u) * params.out_width + x0 + 7u) * params.out_channels + co] = activate(acc[55] + b, params.activation);
         }
-        if (3u < rows && 8u < cols_n) {
-            y[((oy0 + 3u) * params.out_width + ox0 + 8u) * params.out_channels + co] = activate(acc[56] + b, params.activation);
+        if (3u < rows && 8u < cols_here) {
+            y[((oy0 + 3u) * params.out_width + x0 + 8u) * params.out_channels + co] = activate(acc[56] + b, params.activation);
         }
-        if (3u < rows && 9u < cols_n) {
-            y[((oy0 + 3u) * params.out_width + ox0 + 9u) * params.out_channels + co] = activate(acc[57] + b, params.activation);
+        if (3u < rows && 9u < cols_here) {
+            y[((oy0 + 3u) * params.out_width + x0 + 9u) * params.out_channels + co] = activate(acc[57] + b, params.activation);
         }
-        if (3u < rows && 10u < cols_n) {
-            y[((oy0 + 3u) * params.out_width + ox0 + 10u) * params.out_channels + co] = activate(acc[58] + b, params.activation);
+        if (3u < rows && 10u < cols_here) {
+            y[((oy0 + 3u) * params.out_width + x0 + 10u) * params.out_channels + co] = activate(acc[58] + b, params.activation);
         }
-        if (3u < rows && 11u < cols_n) {
-            y[((oy0 + 3u) * params.out_width + ox0 + 11u) * params.out_channels + co] = activate(acc[59] + b, params.activation);
+        if (3u < rows && 11u < cols_here) {
+            y[((oy0 + 3u) * params.out_width + x0 + 11u) * params.out_channels + co] = activate(acc[59] + b, params.activation);
         }
-        if (3u < rows && 12u < cols_n) {
-            y[((oy0 + 3u) * params.out_width + ox0 + 12u) * params.out_channels + co] = activate(acc[60] + b, params.activation);
+        if (3u < rows && 12u < cols_here) {
+            y[((oy0 + 3u) * params.out_width + x0 + 12u) * params.out_channels + co] = activate(acc[60] + b, params.activation);
         }
-        if (3u < rows && 13u < cols_n) {
-            y[((oy0 + 3u) * params.out_width + ox0 + 13u) * params.out_channels + co] = activate(acc[61] + b, params.activation);
+        if (3u < rows && 13u < cols_here) {
+            y[((oy0 + 3u) * params.out_width + x0 + 13u) * params.out_channels + co] = activate(acc[61] + b, params.activation);
         }
-        if (3u < rows && 14u < cols_n) {
-            y[((oy0 + 3u) * params.out_width + ox0 + 14u) * params.out_channels + co] = activate(acc[62] + b, params.activation);
+        if (3u < rows && 14u < cols_here) {
+            y[((oy0 + 3u) * params.out_width + x0 + 14u) * params.out_channels + co] = activate(acc[62] + b, params.activation);
         }
-        if (3u < rows && 15u < cols_n) {
-            y[((oy0 + 3u) * params.out_width + ox0 + 15u) * params.out_channels + co] = activate(acc[63] + b, params.activation);
+        if (3u < rows && 15u < cols_here) {
+            y[((oy0 + 3u) * params.out_width + x0 + 15u) * params.out_channels + co] = activate(acc[63] + b, params.activation);
         }
     }
 }
@@ -2310,197 +2317,199 @@ fn conv2d_colanes_k3s2c3_forward(
         let b = bias[co];
         let rows = min(4u, params.out_height - oy0);
         let cols_n = min(16u, params.out_width - ox0);
-        if (0u < rows && 0u < cols_n) {
-            y[((oy0 + 0u) * params.out_width + ox0 + 0u) * params.out_channels + co] = activate(acc[0] + b, params.activation);
+        let x0 = ox0;
+        let cols_here = cols_n;
+        if (0u < rows && 0u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 0u) * params.out_channels + co] = activate(acc[0] + b, params.activation);
         }
-        if (0u < rows && 1u < cols_n) {
-            y[((oy0 + 0u) * params.out_width + ox0 + 1u) * params.out_channels + co] = activate(acc[1] + b, params.activation);
+        if (0u < rows && 1u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 1u) * params.out_channels + co] = activate(acc[1] + b, params.activation);
         }
-        if (0u < rows && 2u < cols_n) {
-            y[((oy0 + 0u) * params.out_width + ox0 + 2u) * params.out_channels + co] = activate(acc[2] + b, params.activation);
+        if (0u < rows && 2u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 2u) * params.out_channels + co] = activate(acc[2] + b, params.activation);
         }
-        if (0u < rows && 3u < cols_n) {
-            y[((oy0 + 0u) * params.out_width + ox0 + 3u) * params.out_channels + co] = activate(acc[3] + b, params.activation);
+        if (0u < rows && 3u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 3u) * params.out_channels + co] = activate(acc[3] + b, params.activation);
         }
-        if (0u < rows && 4u < cols_n) {
-            y[((oy0 + 0u) * params.out_width + ox0 + 4u) * params.out_channels + co] = activate(acc[4] + b, params.activation);
+        if (0u < rows && 4u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 4u) * params.out_channels + co] = activate(acc[4] + b, params.activation);
         }
-        if (0u < rows && 5u < cols_n) {
-            y[((oy0 + 0u) * params.out_width + ox0 + 5u) * params.out_channels + co] = activate(acc[5] + b, params.activation);
+        if (0u < rows && 5u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 5u) * params.out_channels + co] = activate(acc[5] + b, params.activation);
         }
-        if (0u < rows && 6u < cols_n) {
-            y[((oy0 + 0u) * params.out_width + ox0 + 6u) * params.out_channels + co] = activate(acc[6] + b, params.activation);
+        if (0u < rows && 6u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 6u) * params.out_channels + co] = activate(acc[6] + b, params.activation);
         }
-        if (0u < rows && 7u < cols_n) {
-            y[((oy0 + 0u) * params.out_width + ox0 + 7u) * params.out_channels + co] = activate(acc[7] + b, params.activation);
+        if (0u < rows && 7u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 7u) * params.out_channels + co] = activate(acc[7] + b, params.activation);
         }
-        if (0u < rows && 8u < cols_n) {
-            y[((oy0 + 0u) * params.out_width + ox0 + 8u) * params.out_channels + co] = activate(acc[8] + b, params.activation);
+        if (0u < rows && 8u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 8u) * params.out_channels + co] = activate(acc[8] + b, params.activation);
         }
-        if (0u < rows && 9u < cols_n) {
-            y[((oy0 + 0u) * params.out_width + ox0 + 9u) * params.out_channels + co] = activate(acc[9] + b, params.activation);
+        if (0u < rows && 9u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 9u) * params.out_channels + co] = activate(acc[9] + b, params.activation);
         }
-        if (0u < rows && 10u < cols_n) {
-            y[((oy0 + 0u) * params.out_width + ox0 + 10u) * params.out_channels + co] = activate(acc[10] + b, params.activation);
+        if (0u < rows && 10u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 10u) * params.out_channels + co] = activate(acc[10] + b, params.activation);
         }
-        if (0u < rows && 11u < cols_n) {
-            y[((oy0 + 0u) * params.out_width + ox0 + 11u) * params.out_channels + co] = activate(acc[11] + b, params.activation);
+        if (0u < rows && 11u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 11u) * params.out_channels + co] = activate(acc[11] + b, params.activation);
         }
-        if (0u < rows && 12u < cols_n) {
-            y[((oy0 + 0u) * params.out_width + ox0 + 12u) * params.out_channels + co] = activate(acc[12] + b, params.activation);
+        if (0u < rows && 12u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 12u) * params.out_channels + co] = activate(acc[12] + b, params.activation);
         }
-        if (0u < rows && 13u < cols_n) {
-            y[((oy0 + 0u) * params.out_width + ox0 + 13u) * params.out_channels + co] = activate(acc[13] + b, params.activation);
+        if (0u < rows && 13u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 13u) * params.out_channels + co] = activate(acc[13] + b, params.activation);
         }
-        if (0u < rows && 14u < cols_n) {
-            y[((oy0 + 0u) * params.out_width + ox0 + 14u) * params.out_channels + co] = activate(acc[14] + b, params.activation);
+        if (0u < rows && 14u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 14u) * params.out_channels + co] = activate(acc[14] + b, params.activation);
         }
-        if (0u < rows && 15u < cols_n) {
-            y[((oy0 + 0u) * params.out_width + ox0 + 15u) * params.out_channels + co] = activate(acc[15] + b, params.activation);
+        if (0u < rows && 15u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 15u) * params.out_channels + co] = activate(acc[15] + b, params.activation);
         }
-        if (1u < rows && 0u < cols_n) {
-            y[((oy0 + 1u) * params.out_width + ox0 + 0u) * params.out_channels + co] = activate(acc[16] + b, params.activation);
+        if (1u < rows && 0u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 0u) * params.out_channels + co] = activate(acc[16] + b, params.activation);
         }
-        if (1u < rows && 1u < cols_n) {
-            y[((oy0 + 1u) * params.out_width + ox0 + 1u) * params.out_channels + co] = activate(acc[17] + b, params.activation);
+        if (1u < rows && 1u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 1u) * params.out_channels + co] = activate(acc[17] + b, params.activation);
         }
-        if (1u < rows && 2u < cols_n) {
-            y[((oy0 + 1u) * params.out_width + ox0 + 2u) * params.out_channels + co] = activate(acc[18] + b, params.activation);
+        if (1u < rows && 2u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 2u) * params.out_channels + co] = activate(acc[18] + b, params.activation);
         }
-        if (1u < rows && 3u < cols_n) {
-            y[((oy0 + 1u) * params.out_width + ox0 + 3u) * params.out_channels + co] = activate(acc[19] + b, params.activation);
+        if (1u < rows && 3u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 3u) * params.out_channels + co] = activate(acc[19] + b, params.activation);
         }
-        if (1u < rows && 4u < cols_n) {
-            y[((oy0 + 1u) * params.out_width + ox0 + 4u) * params.out_channels + co] = activate(acc[20] + b, params.activation);
+        if (1u < rows && 4u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 4u) * params.out_channels + co] = activate(acc[20] + b, params.activation);
         }
-        if (1u < rows && 5u < cols_n) {
-            y[((oy0 + 1u) * params.out_width + ox0 + 5u) * params.out_channels + co] = activate(acc[21] + b, params.activation);
+        if (1u < rows && 5u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 5u) * params.out_channels + co] = activate(acc[21] + b, params.activation);
         }
-        if (1u < rows && 6u < cols_n) {
-            y[((oy0 + 1u) * params.out_width + ox0 + 6u) * params.out_channels + co] = activate(acc[22] + b, params.activation);
+        if (1u < rows && 6u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 6u) * params.out_channels + co] = activate(acc[22] + b, params.activation);
         }
-        if (1u < rows && 7u < cols_n) {
-            y[((oy0 + 1u) * params.out_width + ox0 + 7u) * params.out_channels + co] = activate(acc[23] + b, params.activation);
+        if (1u < rows && 7u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 7u) * params.out_channels + co] = activate(acc[23] + b, params.activation);
         }
-        if (1u < rows && 8u < cols_n) {
-            y[((oy0 + 1u) * params.out_width + ox0 + 8u) * params.out_channels + co] = activate(acc[24] + b, params.activation);
+        if (1u < rows && 8u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 8u) * params.out_channels + co] = activate(acc[24] + b, params.activation);
         }
-        if (1u < rows && 9u < cols_n) {
-            y[((oy0 + 1u) * params.out_width + ox0 + 9u) * params.out_channels + co] = activate(acc[25] + b, params.activation);
+        if (1u < rows && 9u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 9u) * params.out_channels + co] = activate(acc[25] + b, params.activation);
         }
-        if (1u < rows && 10u < cols_n) {
-            y[((oy0 + 1u) * params.out_width + ox0 + 10u) * params.out_channels + co] = activate(acc[26] + b, params.activation);
+        if (1u < rows && 10u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 10u) * params.out_channels + co] = activate(acc[26] + b, params.activation);
         }
-        if (1u < rows && 11u < cols_n) {
-            y[((oy0 + 1u) * params.out_width + ox0 + 11u) * params.out_channels + co] = activate(acc[27] + b, params.activation);
+        if (1u < rows && 11u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 11u) * params.out_channels + co] = activate(acc[27] + b, params.activation);
         }
-        if (1u < rows && 12u < cols_n) {
-            y[((oy0 + 1u) * params.out_width + ox0 + 12u) * params.out_channels + co] = activate(acc[28] + b, params.activation);
+        if (1u < rows && 12u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 12u) * params.out_channels + co] = activate(acc[28] + b, params.activation);
         }
-        if (1u < rows && 13u < cols_n) {
-            y[((oy0 + 1u) * params.out_width + ox0 + 13u) * params.out_channels + co] = activate(acc[29] + b, params.activation);
+        if (1u < rows && 13u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 13u) * params.out_channels + co] = activate(acc[29] + b, params.activation);
         }
-        if (1u < rows && 14u < cols_n) {
-            y[((oy0 + 1u) * params.out_width + ox0 + 14u) * params.out_channels + co] = activate(acc[30] + b, params.activation);
+        if (1u < rows && 14u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 14u) * params.out_channels + co] = activate(acc[30] + b, params.activation);
         }
-        if (1u < rows && 15u < cols_n) {
-            y[((oy0 + 1u) * params.out_width + ox0 + 15u) * params.out_channels + co] = activate(acc[31] + b, params.activation);
+        if (1u < rows && 15u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 15u) * params.out_channels + co] = activate(acc[31] + b, params.activation);
         }
-        if (2u < rows && 0u < cols_n) {
-            y[((oy0 + 2u) * params.out_width + ox0 + 0u) * params.out_channels + co] = activate(acc[32] + b, params.activation);
+        if (2u < rows && 0u < cols_here) {
+            y[((oy0 + 2u) * params.out_width + x0 + 0u) * params.out_channels + co] = activate(acc[32] + b, params.activation);
         }
-        if (2u < rows && 1u < cols_n) {
-            y[((oy0 + 2u) * params.out_width + ox0 + 1u) * params.out_channels + co] = activate(acc[33] + b, params.activation);
+        if (2u < rows && 1u < cols_here) {
+            y[((oy0 + 2u) * params.out_width + x0 + 1u) * params.out_channels + co] = activate(acc[33] + b, params.activation);
         }
-        if (2u < rows && 2u < cols_n) {
-            y[((oy0 + 2u) * params.out_width + ox0 + 2u) * params.out_channels + co] = activate(acc[34] + b, params.activation);
+        if (2u < rows && 2u < cols_here) {
+            y[((oy0 + 2u) * params.out_width + x0 + 2u) * params.out_channels + co] = activate(acc[34] + b, params.activation);
         }
-        if (2u < rows && 3u < cols_n) {
-            y[((oy0 + 2u) * params.out_width + ox0 + 3u) * params.out_channels + co] = activate(acc[35] + b, params.activation);
+        if (2u < rows && 3u < cols_here) {
+            y[((oy0 + 2u) * params.out_width + x0 + 3u) * params.out_channels + co] = activate(acc[35] + b, params.activation);
         }
-        if (2u < rows && 4u < cols_n) {
-            y[((oy0 + 2u) * params.out_width + ox0 + 4u) * params.out_channels + co] = activate(acc[36] + b, params.activation);
+        if (2u < rows && 4u < cols_here) {
+            y[((oy0 + 2u) * params.out_width + x0 + 4u) * params.out_channels + co] = activate(acc[36] + b, params.activation);
         }
-        if (2u < rows && 5u < cols_n) {
-            y[((oy0 + 2u) * params.out_width + ox0 + 5u) * params.out_channels + co] = activate(acc[37] + b, params.activation);
+        if (2u < rows && 5u < cols_here) {
+            y[((oy0 + 2u) * params.out_width + x0 + 5u) * params.out_channels + co] = activate(acc[37] + b, params.activation);
         }
-        if (2u < rows && 6u < cols_n) {
-            y[((oy0 + 2u) * params.out_width + ox0 + 6u) * params.out_channels + co] = activate(acc[38] + b, params.activation);
+        if (2u < rows && 6u < cols_here) {
+            y[((oy0 + 2u) * params.out_width + x0 + 6u) * params.out_channels + co] = activate(acc[38] + b, params.activation);
         }
-        if (2u < rows && 7u < cols_n) {
-            y[((oy0 + 2u) * params.out_width + ox0 + 7u) * params.out_channels + co] = activate(acc[39] + b, params.activation);
+        if (2u < rows && 7u < cols_here) {
+            y[((oy0 + 2u) * params.out_width + x0 + 7u) * params.out_channels + co] = activate(acc[39] + b, params.activation);
         }
-        if (2u < rows && 8u < cols_n) {
-            y[((oy0 + 2u) * params.out_width + ox0 + 8u) * params.out_channels + co] = activate(acc[40] + b, params.activation);
+        if (2u < rows && 8u < cols_here) {
+            y[((oy0 + 2u) * params.out_width + x0 + 8u) * params.out_channels + co] = activate(acc[40] + b, params.activation);
         }
-        if (2u < rows && 9u < cols_n) {
-            y[((oy0 + 2u) * params.out_width + ox0 + 9u) * params.out_channels + co] = activate(acc[41] + b, params.activation);
+        if (2u < rows && 9u < cols_here) {
+            y[((oy0 + 2u) * params.out_width + x0 + 9u) * params.out_channels + co] = activate(acc[41] + b, params.activation);
         }
-        if (2u < rows && 10u < cols_n) {
-            y[((oy0 + 2u) * params.out_width + ox0 + 10u) * params.out_channels + co] = activate(acc[42] + b, params.activation);
+        if (2u < rows && 10u < cols_here) {
+            y[((oy0 + 2u) * params.out_width + x0 + 10u) * params.out_channels + co] = activate(acc[42] + b, params.activation);
         }
-        if (2u < rows && 11u < cols_n) {
-            y[((oy0 + 2u) * params.out_width + ox0 + 11u) * params.out_channels + co] = activate(acc[43] + b, params.activation);
+        if (2u < rows && 11u < cols_here) {
+            y[((oy0 + 2u) * params.out_width + x0 + 11u) * params.out_channels + co] = activate(acc[43] + b, params.activation);
         }
-        if (2u < rows && 12u < cols_n) {
-            y[((oy0 + 2u) * params.out_width + ox0 + 12u) * params.out_channels + co] = activate(acc[44] + b, params.activation);
+        if (2u < rows && 12u < cols_here) {
+            y[((oy0 + 2u) * params.out_width + x0 + 12u) * params.out_channels + co] = activate(acc[44] + b, params.activation);
         }
-        if (2u < rows && 13u < cols_n) {
-            y[((oy0 + 2u) * params.out_width + ox0 + 13u) * params.out_channels + co] = activate(acc[45] + b, params.activation);
+        if (2u < rows && 13u < cols_here) {
+            y[((oy0 + 2u) * params.out_width + x0 + 13u) * params.out_channels + co] = activate(acc[45] + b, params.activation);
         }
-        if (2u < rows && 14u < cols_n) {
-            y[((oy0 + 2u) * params.out_width + ox0 + 14u) * params.out_channels + co] = activate(acc[46] + b, params.activation);
+        if (2u < rows && 14u < cols_here) {
+            y[((oy0 + 2u) * params.out_width + x0 + 14u) * params.out_channels + co] = activate(acc[46] + b, params.activation);
         }
-        if (2u < rows && 15u < cols_n) {
-            y[((oy0 + 2u) * params.out_width + ox0 + 15u) * params.out_channels + co] = activate(acc[47] + b, params.activation);
+        if (2u < rows && 15u < cols_here) {
+            y[((oy0 + 2u) * params.out_width + x0 + 15u) * params.out_channels + co] = activate(acc[47] + b, params.activation);
         }
-        if (3u < rows && 0u < cols_n) {
-            y[((oy0 + 3u) * params.out_width + ox0 + 0u) * params.out_channels + co] = activate(acc[48] + b, params.activation);
+        if (3u < rows && 0u < cols_here) {
+            y[((oy0 + 3u) * params.out_width + x0 + 0u) * params.out_channels + co] = activate(acc[48] + b, params.activation);
         }
-        if (3u < rows && 1u < cols_n) {
-            y[((oy0 + 3u) * params.out_width + ox0 + 1u) * params.out_channels + co] = activate(acc[49] + b, params.activation);
+        if (3u < rows && 1u < cols_here) {
+            y[((oy0 + 3u) * params.out_width + x0 + 1u) * params.out_channels + co] = activate(acc[49] + b, params.activation);
         }
-        if (3u < rows && 2u < cols_n) {
-            y[((oy0 + 3u) * params.out_width + ox0 + 2u) * params.out_channels + co] = activate(acc[50] + b, params.activation);
+        if (3u < rows && 2u < cols_here) {
+            y[((oy0 + 3u) * params.out_width + x0 + 2u) * params.out_channels + co] = activate(acc[50] + b, params.activation);
         }
-        if (3u < rows && 3u < cols_n) {
-            y[((oy0 + 3u) * params.out_width + ox0 + 3u) * params.out_channels + co] = activate(acc[51] + b, params.activation);
+        if (3u < rows && 3u < cols_here) {
+            y[((oy0 + 3u) * params.out_width + x0 + 3u) * params.out_channels + co] = activate(acc[51] + b, params.activation);
         }
-        if (3u < rows && 4u < cols_n) {
-            y[((oy0 + 3u) * params.out_width + ox0 + 4u) * params.out_channels + co] = activate(acc[52] + b, params.activation);
+        if (3u < rows && 4u < cols_here) {
+            y[((oy0 + 3u) * params.out_width + x0 + 4u) * params.out_channels + co] = activate(acc[52] + b, params.activation);
         }
-        if (3u < rows && 5u < cols_n) {
-            y[((oy0 + 3u) * params.out_width + ox0 + 5u) * params.out_channels + co] = activate(acc[53] + b, params.activation);
+        if (3u < rows && 5u < cols_here) {
+            y[((oy0 + 3u) * params.out_width + x0 + 5u) * params.out_channels + co] = activate(acc[53] + b, params.activation);
         }
-        if (3u < rows && 6u < cols_n) {
-            y[((oy0 + 3u) * params.out_width + ox0 + 6u) * params.out_channels + co] = activate(acc[54] + b, params.activation);
+        if (3u < rows && 6u < cols_here) {
+            y[((oy0 + 3u) * params.out_width + x0 + 6u) * params.out_channels + co] = activate(acc[54] + b, params.activation);
         }
-        if (3u < rows && 7u < cols_n) {
-            y[((oy0 + 3u) * params.out_width + ox0 + 7u) * params.out_channels + co] = activate(acc[55] + b, params.activation);
+        if (3u < rows && 7u < cols_here) {
+            y[((oy0 + 3u) * params.out_width + x0 + 7u) * params.out_channels + co] = activate(acc[55] + b, params.activation);
         }
-        if (3u < rows && 8u < cols_n) {
-            y[((oy0 + 3u) * params.out_width + ox0 + 8u) * params.out_channels + co] = activate(acc[56] + b, params.activation);
+        if (3u < rows && 8u < cols_here) {
+            y[((oy0 + 3u) * params.out_width + x0 + 8u) * params.out_channels + co] = activate(acc[56] + b, params.activation);
         }
-        if (3u < rows && 9u < cols_n) {
-            y[((oy0 + 3u) * params.out_width + ox0 + 9u) * params.out_channels + co] = activate(acc[57] + b, params.activation);
+        if (3u < rows && 9u < cols_here) {
+            y[((oy0 + 3u) * params.out_width + x0 + 9u) * params.out_channels + co] = activate(acc[57] + b, params.activation);
         }
-        if (3u < rows && 10u < cols_n) {
-            y[((oy0 + 3u) * params.out_width + ox0 + 10u) * params.out_channels + co] = activate(acc[58] + b, params.activation);
+        if (3u < rows && 10u < cols_here) {
+            y[((oy0 + 3u) * params.out_width + x0 + 10u) * params.out_channels + co] = activate(acc[58] + b, params.activation);
         }
-        if (3u < rows && 11u < cols_n) {
-            y[((oy0 + 3u) * params.out_width + ox0 + 11u) * params.out_channels + co] = activate(acc[59] + b, params.activation);
+        if (3u < rows && 11u < cols_here) {
+            y[((oy0 + 3u) * params.out_width + x0 + 11u) * params.out_channels + co] = activate(acc[59] + b, params.activation);
         }
-        if (3u < rows && 12u < cols_n) {
-            y[((oy0 + 3u) * params.out_width + ox0 + 12u) * params.out_channels + co] = activate(acc[60] + b, params.activation);
+        if (3u < rows && 12u < cols_here) {
+            y[((oy0 + 3u) * params.out_width + x0 + 12u) * params.out_channels + co] = activate(acc[60] + b, params.activation);
         }
-        if (3u < rows && 13u < cols_n) {
-            y[((oy0 + 3u) * params.out_width + ox0 + 13u) * params.out_channels + co] = activate(acc[61] + b, params.activation);
+        if (3u < rows && 13u < cols_here) {
+            y[((oy0 + 3u) * params.out_width + x0 + 13u) * params.out_channels + co] = activate(acc[61] + b, params.activation);
         }
-        if (3u < rows && 14u < cols_n) {
-            y[((oy0 + 3u) * params.out_width + ox0 + 14u) * params.out_channels + co] = activate(acc[62] + b, params.activation);
+        if (3u < rows && 14u < cols_here) {
+            y[((oy0 + 3u) * params.out_width + x0 + 14u) * params.out_channels + co] = activate(acc[62] + b, params.activation);
         }
-        if (3u < rows && 15u < cols_n) {
-            y[((oy0 + 3u) * params.out_width + ox0 + 15u) * params.out_channels + co] = activate(acc[63] + b, params.activation);
+        if (3u < rows && 15u < cols_here) {
+            y[((oy0 + 3u) * params.out_width + x0 + 15u) * params.out_channels + co] = activate(acc[63] + b, params.activation);
         }
     }
 }
@@ -2929,101 +2938,103 @@ fn conv2d_colanes_k9s1_forward(
         let b = bias[co];
         let rows = min(2u, params.out_height - oy0);
         let cols_n = min(16u, params.out_width - ox0);
-        if (0u < rows && 0u < cols_n) {
-            y[((oy0 + 0u) * params.out_width + ox0 + 0u) * params.out_channels + co] = activate(acc[0] + b, params.activation);
+        let x0 = ox0;
+        let cols_here = cols_n;
+        if (0u < rows && 0u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 0u) * params.out_channels + co] = activate(acc[0] + b, params.activation);
         }
-        if (0u < rows && 1u < cols_n) {
-            y[((oy0 + 0u) * params.out_width + ox0 + 1u) * params.out_channels + co] = activate(acc[1] + b, params.activation);
+        if (0u < rows && 1u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 1u) * params.out_channels + co] = activate(acc[1] + b, params.activation);
         }
-        if (0u < rows && 2u < cols_n) {
-            y[((oy0 + 0u) * params.out_width + ox0 + 2u) * params.out_channels + co] = activate(acc[2] + b, params.activation);
+        if (0u < rows && 2u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 2u) * params.out_channels + co] = activate(acc[2] + b, params.activation);
         }
-        if (0u < rows && 3u < cols_n) {
-            y[((oy0 + 0u) * params.out_width + ox0 + 3u) * params.out_channels + co] = activate(acc[3] + b, params.activation);
+        if (0u < rows && 3u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 3u) * params.out_channels + co] = activate(acc[3] + b, params.activation);
         }
-        if (0u < rows && 4u < cols_n) {
-            y[((oy0 + 0u) * params.out_width + ox0 + 4u) * params.out_channels + co] = activate(acc[4] + b, params.activation);
+        if (0u < rows && 4u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 4u) * params.out_channels + co] = activate(acc[4] + b, params.activation);
         }
-        if (0u < rows && 5u < cols_n) {
-            y[((oy0 + 0u) * params.out_width + ox0 + 5u) * params.out_channels + co] = activate(acc[5] + b, params.activation);
+        if (0u < rows && 5u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 5u) * params.out_channels + co] = activate(acc[5] + b, params.activation);
         }
-        if (0u < rows && 6u < cols_n) {
-            y[((oy0 + 0u) * params.out_width + ox0 + 6u) * params.out_channels + co] = activate(acc[6] + b, params.activation);
+        if (0u < rows && 6u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 6u) * params.out_channels + co] = activate(acc[6] + b, params.activation);
         }
-        if (0u < rows && 7u < cols_n) {
-            y[((oy0 + 0u) * params.out_width + ox0 + 7u) * params.out_channels + co] = activate(acc[7] + b, params.activation);
+        if (0u < rows && 7u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 7u) * params.out_channels + co] = activate(acc[7] + b, params.activation);
         }
-        if (0u < rows && 8u < cols_n) {
-            y[((oy0 + 0u) * params.out_width + ox0 + 8u) * params.out_channels + co] = activate(acc[8] + b, params.activation);
+        if (0u < rows && 8u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 8u) * params.out_channels + co] = activate(acc[8] + b, params.activation);
         }
-        if (0u < rows && 9u < cols_n) {
-            y[((oy0 + 0u) * params.out_width + ox0 + 9u) * params.out_channels + co] = activate(acc[9] + b, params.activation);
+        if (0u < rows && 9u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 9u) * params.out_channels + co] = activate(acc[9] + b, params.activation);
         }
-        if (0u < rows && 10u < cols_n) {
-            y[((oy0 + 0u) * params.out_width + ox0 + 10u) * params.out_channels + co] = activate(acc[10] + b, params.activation);
+        if (0u < rows && 10u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 10u) * params.out_channels + co] = activate(acc[10] + b, params.activation);
         }
-        if (0u < rows && 11u < cols_n) {
-            y[((oy0 + 0u) * params.out_width + ox0 + 11u) * params.out_channels + co] = activate(acc[11] + b, params.activation);
+        if (0u < rows && 11u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 11u) * params.out_channels + co] = activate(acc[11] + b, params.activation);
         }
-        if (0u < rows && 12u < cols_n) {
-            y[((oy0 + 0u) * params.out_width + ox0 + 12u) * params.out_channels + co] = activate(acc[12] + b, params.activation);
+        if (0u < rows && 12u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 12u) * params.out_channels + co] = activate(acc[12] + b, params.activation);
         }
-        if (0u < rows && 13u < cols_n) {
-            y[((oy0 + 0u) * params.out_width + ox0 + 13u) * params.out_channels + co] = activate(acc[13] + b, params.activation);
+        if (0u < rows && 13u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 13u) * params.out_channels + co] = activate(acc[13] + b, params.activation);
         }
-        if (0u < rows && 14u < cols_n) {
-            y[((oy0 + 0u) * params.out_width + ox0 + 14u) * params.out_channels + co] = activate(acc[14] + b, params.activation);
+        if (0u < rows && 14u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 14u) * params.out_channels + co] = activate(acc[14] + b, params.activation);
         }
-        if (0u < rows && 15u < cols_n) {
-            y[((oy0 + 0u) * params.out_width + ox0 + 15u) * params.out_channels + co] = activate(acc[15] + b, params.activation);
+        if (0u < rows && 15u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 15u) * params.out_channels + co] = activate(acc[15] + b, params.activation);
         }
-        if (1u < rows && 0u < cols_n) {
-            y[((oy0 + 1u) * params.out_width + ox0 + 0u) * params.out_channels + co] = activate(acc[16] + b, params.activation);
+        if (1u < rows && 0u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 0u) * params.out_channels + co] = activate(acc[16] + b, params.activation);
         }
-        if (1u < rows && 1u < cols_n) {
-            y[((oy0 + 1u) * params.out_width + ox0 + 1u) * params.out_channels + co] = activate(acc[17] + b, params.activation);
+        if (1u < rows && 1u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 1u) * params.out_channels + co] = activate(acc[17] + b, params.activation);
         }
-        if (1u < rows && 2u < cols_n) {
-            y[((oy0 + 1u) * params.out_width + ox0 + 2u) * params.out_channels + co] = activate(acc[18] + b, params.activation);
+        if (1u < rows && 2u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 2u) * params.out_channels + co] = activate(acc[18] + b, params.activation);
         }
-        if (1u < rows && 3u < cols_n) {
-            y[((oy0 + 1u) * params.out_width + ox0 + 3u) * params.out_channels + co] = activate(acc[19] + b, params.activation);
+        if (1u < rows && 3u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 3u) * params.out_channels + co] = activate(acc[19] + b, params.activation);
         }
-        if (1u < rows && 4u < cols_n) {
-            y[((oy0 + 1u) * params.out_width + ox0 + 4u) * params.out_channels + co] = activate(acc[20] + b, params.activation);
+        if (1u < rows && 4u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 4u) * params.out_channels + co] = activate(acc[20] + b, params.activation);
         }
-        if (1u < rows && 5u < cols_n) {
-            y[((oy0 + 1u) * params.out_width + ox0 + 5u) * params.out_channels + co] = activate(acc[21] + b, params.activation);
+        if (1u < rows && 5u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 5u) * params.out_channels + co] = activate(acc[21] + b, params.activation);
         }
-        if (1u < rows && 6u < cols_n) {
-            y[((oy0 + 1u) * params.out_width + ox0 + 6u) * params.out_channels + co] = activate(acc[22] + b, params.activation);
+        if (1u < rows && 6u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 6u) * params.out_channels + co] = activate(acc[22] + b, params.activation);
         }
-        if (1u < rows && 7u < cols_n) {
-            y[((oy0 + 1u) * params.out_width + ox0 + 7u) * params.out_channels + co] = activate(acc[23] + b, params.activation);
+        if (1u < rows && 7u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 7u) * params.out_channels + co] = activate(acc[23] + b, params.activation);
         }
-        if (1u < rows && 8u < cols_n) {
-            y[((oy0 + 1u) * params.out_width + ox0 + 8u) * params.out_channels + co] = activate(acc[24] + b, params.activation);
+        if (1u < rows && 8u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 8u) * params.out_channels + co] = activate(acc[24] + b, params.activation);
         }
-        if (1u < rows && 9u < cols_n) {
-            y[((oy0 + 1u) * params.out_width + ox0 + 9u) * params.out_channels + co] = activate(acc[25] + b, params.activation);
+        if (1u < rows && 9u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 9u) * params.out_channels + co] = activate(acc[25] + b, params.activation);
         }
-        if (1u < rows && 10u < cols_n) {
-            y[((oy0 + 1u) * params.out_width + ox0 + 10u) * params.out_channels + co] = activate(acc[26] + b, params.activation);
+        if (1u < rows && 10u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 10u) * params.out_channels + co] = activate(acc[26] + b, params.activation);
         }
-        if (1u < rows && 11u < cols_n) {
-            y[((oy0 + 1u) * params.out_width + ox0 + 11u) * params.out_channels + co] = activate(acc[27] + b, params.activation);
+        if (1u < rows && 11u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 11u) * params.out_channels + co] = activate(acc[27] + b, params.activation);
         }
-        if (1u < rows && 12u < cols_n) {
-            y[((oy0 + 1u) * params.out_width + ox0 + 12u) * params.out_channels + co] = activate(acc[28] + b, params.activation);
+        if (1u < rows && 12u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 12u) * params.out_channels + co] = activate(acc[28] + b, params.activation);
         }
-        if (1u < rows && 13u < cols_n) {
-            y[((oy0 + 1u) * params.out_width + ox0 + 13u) * params.out_channels + co] = activate(acc[29] + b, params.activation);
+        if (1u < rows && 13u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 13u) * params.out_channels + co] = activate(acc[29] + b, params.activation);
         }
-        if (1u < rows && 14u < cols_n) {
-            y[((oy0 + 1u) * params.out_width + ox0 + 14u) * params.out_channels + co] = activate(acc[30] + b, params.activation);
+        if (1u < rows && 14u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 14u) * params.out_channels + co] = activate(acc[30] + b, params.activation);
         }
-        if (1u < rows && 15u < cols_n) {
-            y[((oy0 + 1u) * params.out_width + ox0 + 15u) * params.out_channels + co] = activate(acc[31] + b, params.activation);
+        if (1u < rows && 15u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 15u) * params.out_channels + co] = activate(acc[31] + b, params.activation);
         }
     }
 }
@@ -3443,101 +3454,4033 @@ fn conv2d_colanes_k9s1c3_forward(
         let b = bias[co];
         let rows = min(2u, params.out_height - oy0);
         let cols_n = min(16u, params.out_width - ox0);
-        if (0u < rows && 0u < cols_n) {
-            y[((oy0 + 0u) * params.out_width + ox0 + 0u) * params.out_channels + co] = activate(acc[0] + b, params.activation);
+        let x0 = ox0;
+        let cols_here = cols_n;
+        if (0u < rows && 0u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 0u) * params.out_channels + co] = activate(acc[0] + b, params.activation);
         }
-        if (0u < rows && 1u < cols_n) {
-            y[((oy0 + 0u) * params.out_width + ox0 + 1u) * params.out_channels + co] = activate(acc[1] + b, params.activation);
+        if (0u < rows && 1u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 1u) * params.out_channels + co] = activate(acc[1] + b, params.activation);
         }
-        if (0u < rows && 2u < cols_n) {
-            y[((oy0 + 0u) * params.out_width + ox0 + 2u) * params.out_channels + co] = activate(acc[2] + b, params.activation);
+        if (0u < rows && 2u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 2u) * params.out_channels + co] = activate(acc[2] + b, params.activation);
         }
-        if (0u < rows && 3u < cols_n) {
-            y[((oy0 + 0u) * params.out_width + ox0 + 3u) * params.out_channels + co] = activate(acc[3] + b, params.activation);
+        if (0u < rows && 3u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 3u) * params.out_channels + co] = activate(acc[3] + b, params.activation);
         }
-        if (0u < rows && 4u < cols_n) {
-            y[((oy0 + 0u) * params.out_width + ox0 + 4u) * params.out_channels + co] = activate(acc[4] + b, params.activation);
+        if (0u < rows && 4u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 4u) * params.out_channels + co] = activate(acc[4] + b, params.activation);
         }
-        if (0u < rows && 5u < cols_n) {
-            y[((oy0 + 0u) * params.out_width + ox0 + 5u) * params.out_channels + co] = activate(acc[5] + b, params.activation);
+        if (0u < rows && 5u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 5u) * params.out_channels + co] = activate(acc[5] + b, params.activation);
         }
-        if (0u < rows && 6u < cols_n) {
-            y[((oy0 + 0u) * params.out_width + ox0 + 6u) * params.out_channels + co] = activate(acc[6] + b, params.activation);
+        if (0u < rows && 6u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 6u) * params.out_channels + co] = activate(acc[6] + b, params.activation);
         }
-        if (0u < rows && 7u < cols_n) {
-            y[((oy0 + 0u) * params.out_width + ox0 + 7u) * params.out_channels + co] = activate(acc[7] + b, params.activation);
+        if (0u < rows && 7u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 7u) * params.out_channels + co] = activate(acc[7] + b, params.activation);
         }
-        if (0u < rows && 8u < cols_n) {
-            y[((oy0 + 0u) * params.out_width + ox0 + 8u) * params.out_channels + co] = activate(acc[8] + b, params.activation);
+        if (0u < rows && 8u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 8u) * params.out_channels + co] = activate(acc[8] + b, params.activation);
         }
-        if (0u < rows && 9u < cols_n) {
-            y[((oy0 + 0u) * params.out_width + ox0 + 9u) * params.out_channels + co] = activate(acc[9] + b, params.activation);
+        if (0u < rows && 9u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 9u) * params.out_channels + co] = activate(acc[9] + b, params.activation);
         }
-        if (0u < rows && 10u < cols_n) {
-            y[((oy0 + 0u) * params.out_width + ox0 + 10u) * params.out_channels + co] = activate(acc[10] + b, params.activation);
+        if (0u < rows && 10u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 10u) * params.out_channels + co] = activate(acc[10] + b, params.activation);
         }
-        if (0u < rows && 11u < cols_n) {
-            y[((oy0 + 0u) * params.out_width + ox0 + 11u) * params.out_channels + co] = activate(acc[11] + b, params.activation);
+        if (0u < rows && 11u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 11u) * params.out_channels + co] = activate(acc[11] + b, params.activation);
         }
-        if (0u < rows && 12u < cols_n) {
-            y[((oy0 + 0u) * params.out_width + ox0 + 12u) * params.out_channels + co] = activate(acc[12] + b, params.activation);
+        if (0u < rows && 12u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 12u) * params.out_channels + co] = activate(acc[12] + b, params.activation);
         }
-        if (0u < rows && 13u < cols_n) {
-            y[((oy0 + 0u) * params.out_width + ox0 + 13u) * params.out_channels + co] = activate(acc[13] + b, params.activation);
+        if (0u < rows && 13u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 13u) * params.out_channels + co] = activate(acc[13] + b, params.activation);
         }
-        if (0u < rows && 14u < cols_n) {
-            y[((oy0 + 0u) * params.out_width + ox0 + 14u) * params.out_channels + co] = activate(acc[14] + b, params.activation);
+        if (0u < rows && 14u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 14u) * params.out_channels + co] = activate(acc[14] + b, params.activation);
         }
-        if (0u < rows && 15u < cols_n) {
-            y[((oy0 + 0u) * params.out_width + ox0 + 15u) * params.out_channels + co] = activate(acc[15] + b, params.activation);
+        if (0u < rows && 15u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 15u) * params.out_channels + co] = activate(acc[15] + b, params.activation);
         }
-        if (1u < rows && 0u < cols_n) {
-            y[((oy0 + 1u) * params.out_width + ox0 + 0u) * params.out_channels + co] = activate(acc[16] + b, params.activation);
+        if (1u < rows && 0u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 0u) * params.out_channels + co] = activate(acc[16] + b, params.activation);
         }
-        if (1u < rows && 1u < cols_n) {
-            y[((oy0 + 1u) * params.out_width + ox0 + 1u) * params.out_channels + co] = activate(acc[17] + b, params.activation);
+        if (1u < rows && 1u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 1u) * params.out_channels + co] = activate(acc[17] + b, params.activation);
         }
-        if (1u < rows && 2u < cols_n) {
-            y[((oy0 + 1u) * params.out_width + ox0 + 2u) * params.out_channels + co] = activate(acc[18] + b, params.activation);
+        if (1u < rows && 2u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 2u) * params.out_channels + co] = activate(acc[18] + b, params.activation);
         }
-        if (1u < rows && 3u < cols_n) {
-            y[((oy0 + 1u) * params.out_width + ox0 + 3u) * params.out_channels + co] = activate(acc[19] + b, params.activation);
+        if (1u < rows && 3u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 3u) * params.out_channels + co] = activate(acc[19] + b, params.activation);
         }
-        if (1u < rows && 4u < cols_n) {
-            y[((oy0 + 1u) * params.out_width + ox0 + 4u) * params.out_channels + co] = activate(acc[20] + b, params.activation);
+        if (1u < rows && 4u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 4u) * params.out_channels + co] = activate(acc[20] + b, params.activation);
         }
-        if (1u < rows && 5u < cols_n) {
-            y[((oy0 + 1u) * params.out_width + ox0 + 5u) * params.out_channels + co] = activate(acc[21] + b, params.activation);
+        if (1u < rows && 5u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 5u) * params.out_channels + co] = activate(acc[21] + b, params.activation);
         }
-        if (1u < rows && 6u < cols_n) {
-            y[((oy0 + 1u) * params.out_width + ox0 + 6u) * params.out_channels + co] = activate(acc[22] + b, params.activation);
+        if (1u < rows && 6u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 6u) * params.out_channels + co] = activate(acc[22] + b, params.activation);
         }
-        if (1u < rows && 7u < cols_n) {
-            y[((oy0 + 1u) * params.out_width + ox0 + 7u) * params.out_channels + co] = activate(acc[23] + b, params.activation);
+        if (1u < rows && 7u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 7u) * params.out_channels + co] = activate(acc[23] + b, params.activation);
         }
-        if (1u < rows && 8u < cols_n) {
-            y[((oy0 + 1u) * params.out_width + ox0 + 8u) * params.out_channels + co] = activate(acc[24] + b, params.activation);
+        if (1u < rows && 8u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 8u) * params.out_channels + co] = activate(acc[24] + b, params.activation);
         }
-        if (1u < rows && 9u < cols_n) {
-            y[((oy0 + 1u) * params.out_width + ox0 + 9u) * params.out_channels + co] = activate(acc[25] + b, params.activation);
+        if (1u < rows && 9u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 9u) * params.out_channels + co] = activate(acc[25] + b, params.activation);
         }
-        if (1u < rows && 10u < cols_n) {
-            y[((oy0 + 1u) * params.out_width + ox0 + 10u) * params.out_channels + co] = activate(acc[26] + b, params.activation);
+        if (1u < rows && 10u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 10u) * params.out_channels + co] = activate(acc[26] + b, params.activation);
         }
-        if (1u < rows && 11u < cols_n) {
-            y[((oy0 + 1u) * params.out_width + ox0 + 11u) * params.out_channels + co] = activate(acc[27] + b, params.activation);
+        if (1u < rows && 11u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 11u) * params.out_channels + co] = activate(acc[27] + b, params.activation);
         }
-        if (1u < rows && 12u < cols_n) {
-            y[((oy0 + 1u) * params.out_width + ox0 + 12u) * params.out_channels + co] = activate(acc[28] + b, params.activation);
+        if (1u < rows && 12u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 12u) * params.out_channels + co] = activate(acc[28] + b, params.activation);
         }
-        if (1u < rows && 13u < cols_n) {
-            y[((oy0 + 1u) * params.out_width + ox0 + 13u) * params.out_channels + co] = activate(acc[29] + b, params.activation);
+        if (1u < rows && 13u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 13u) * params.out_channels + co] = activate(acc[29] + b, params.activation);
         }
-        if (1u < rows && 14u < cols_n) {
-            y[((oy0 + 1u) * params.out_width + ox0 + 14u) * params.out_channels + co] = activate(acc[30] + b, params.activation);
+        if (1u < rows && 14u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 14u) * params.out_channels + co] = activate(acc[30] + b, params.activation);
         }
-        if (1u < rows && 15u < cols_n) {
-            y[((oy0 + 1u) * params.out_width + ox0 + 15u) * params.out_channels + co] = activate(acc[31] + b, params.activation);
+        if (1u < rows && 15u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 15u) * params.out_channels + co] = activate(acc[31] + b, params.activation);
+        }
+    }
+}
+// k 9, stride 1, 2 x 16 output tile, input channels any.
+@compute @workgroup_size(8)
+fn conv2d_colanes_k9s1o4_forward(
+    @builtin(workgroup_id) wid: vec3<u32>,
+    @builtin(num_workgroups) nwg: vec3<u32>,
+    @builtin(subgroup_invocation_id) lane: u32,
+) {
+    let group = wid.x + wid.y * nwg.x;
+    let tiles_y = (params.out_height + 1u) / 2u;
+    if (group >= params.tiles_x * tiles_y * params.co_blocks) {
+        return;
+    }
+    let block = group % params.co_blocks;
+    let tile = group / params.co_blocks;
+    let oy0 = (tile / params.tiles_x) * 2u;
+    let ox0 = (tile % params.tiles_x) * 32u;
+    // Lanes 4-7 take the right half of the tile.
+    let right = lane >= 4u;
+    let cin = params.in_channels;
+    let hl = logical_height();
+    let wl = logical_width();
+    let pad_top = i32(params.pad_top);
+    // Rows and columns past the map's end compute on the last ones and are not written.
+    let last_oy = params.out_height - 1u;
+    let last_col = i32(params.out_width - 1u) * 1 + 8;
+    let col0 = source_index(min(i32(ox0 * 1u) + 0, last_col) - i32(params.pad_left), wl);
+    let col1 = source_index(min(i32(ox0 * 1u) + 1, last_col) - i32(params.pad_left), wl);
+    let col2 = source_index(min(i32(ox0 * 1u) + 2, last_col) - i32(params.pad_left), wl);
+    let col3 = source_index(min(i32(ox0 * 1u) + 3, last_col) - i32(params.pad_left), wl);
+    let col4 = source_index(min(i32(ox0 * 1u) + 4, last_col) - i32(params.pad_left), wl);
+    let col5 = source_index(min(i32(ox0 * 1u) + 5, last_col) - i32(params.pad_left), wl);
+    let col6 = source_index(min(i32(ox0 * 1u) + 6, last_col) - i32(params.pad_left), wl);
+    let col7 = source_index(min(i32(ox0 * 1u) + 7, last_col) - i32(params.pad_left), wl);
+    let col8 = source_index(min(i32(ox0 * 1u) + 8, last_col) - i32(params.pad_left), wl);
+    let col9 = source_index(min(i32(ox0 * 1u) + 9, last_col) - i32(params.pad_left), wl);
+    let col10 = source_index(min(i32(ox0 * 1u) + 10, last_col) - i32(params.pad_left), wl);
+    let col11 = source_index(min(i32(ox0 * 1u) + 11, last_col) - i32(params.pad_left), wl);
+    let col12 = source_index(min(i32(ox0 * 1u) + 12, last_col) - i32(params.pad_left), wl);
+    let col13 = source_index(min(i32(ox0 * 1u) + 13, last_col) - i32(params.pad_left), wl);
+    let col14 = source_index(min(i32(ox0 * 1u) + 14, last_col) - i32(params.pad_left), wl);
+    let col15 = source_index(min(i32(ox0 * 1u) + 15, last_col) - i32(params.pad_left), wl);
+    let col16 = source_index(min(i32(ox0 * 1u) + 16, last_col) - i32(params.pad_left), wl);
+    let col17 = source_index(min(i32(ox0 * 1u) + 17, last_col) - i32(params.pad_left), wl);
+    let col18 = source_index(min(i32(ox0 * 1u) + 18, last_col) - i32(params.pad_left), wl);
+    let col19 = source_index(min(i32(ox0 * 1u) + 19, last_col) - i32(params.pad_left), wl);
+    let col20 = source_index(min(i32(ox0 * 1u) + 20, last_col) - i32(params.pad_left), wl);
+    let col21 = source_index(min(i32(ox0 * 1u) + 21, last_col) - i32(params.pad_left), wl);
+    let col22 = source_index(min(i32(ox0 * 1u) + 22, last_col) - i32(params.pad_left), wl);
+    let col23 = source_index(min(i32(ox0 * 1u) + 23, last_col) - i32(params.pad_left), wl);
+    let col24 = source_index(min(i32(ox0 * 1u) + 24, last_col) - i32(params.pad_left), wl);
+    let col25 = source_index(min(i32(ox0 * 1u) + 25, last_col) - i32(params.pad_left), wl);
+    let col26 = source_index(min(i32(ox0 * 1u) + 26, last_col) - i32(params.pad_left), wl);
+    let col27 = source_index(min(i32(ox0 * 1u) + 27, last_col) - i32(params.pad_left), wl);
+    let col28 = source_index(min(i32(ox0 * 1u) + 28, last_col) - i32(params.pad_left), wl);
+    let col29 = source_index(min(i32(ox0 * 1u) + 29, last_col) - i32(params.pad_left), wl);
+    let col30 = source_index(min(i32(ox0 * 1u) + 30, last_col) - i32(params.pad_left), wl);
+    let col31 = source_index(min(i32(ox0 * 1u) + 31, last_col) - i32(params.pad_left), wl);
+    let col32 = source_index(min(i32(ox0 * 1u) + 32, last_col) - i32(params.pad_left), wl);
+    let col33 = source_index(min(i32(ox0 * 1u) + 33, last_col) - i32(params.pad_left), wl);
+    let col34 = source_index(min(i32(ox0 * 1u) + 34, last_col) - i32(params.pad_left), wl);
+    let col35 = source_index(min(i32(ox0 * 1u) + 35, last_col) - i32(params.pad_left), wl);
+    let col36 = source_index(min(i32(ox0 * 1u) + 36, last_col) - i32(params.pad_left), wl);
+    let col37 = source_index(min(i32(ox0 * 1u) + 37, last_col) - i32(params.pad_left), wl);
+    let col38 = source_index(min(i32(ox0 * 1u) + 38, last_col) - i32(params.pad_left), wl);
+    let col39 = source_index(min(i32(ox0 * 1u) + 39, last_col) - i32(params.pad_left), wl);
+    let chunks = (cin + 7u) / 8u;
+    var acc: array<f32, 32>;
+    for (var chunk = 0u; chunk < chunks; chunk++) {
+        let ci = chunk * 8u + lane;
+        let ci_ok = ci < cin;
+        for (var ky = 0u; ky < 9u; ky++) {
+            let wbase = (((block * 9u + ky) * 9u) * chunks + chunk) * 8u + (lane & 3u);
+            let wa0 = weights[(wbase + 0u * chunks * 8u) * 2u];
+            let wb0 = weights[(wbase + 0u * chunks * 8u) * 2u + 1u];
+            let wa1 = weights[(wbase + 1u * chunks * 8u) * 2u];
+            let wb1 = weights[(wbase + 1u * chunks * 8u) * 2u + 1u];
+            let wa2 = weights[(wbase + 2u * chunks * 8u) * 2u];
+            let wb2 = weights[(wbase + 2u * chunks * 8u) * 2u + 1u];
+            let wa3 = weights[(wbase + 3u * chunks * 8u) * 2u];
+            let wb3 = weights[(wbase + 3u * chunks * 8u) * 2u + 1u];
+            let wa4 = weights[(wbase + 4u * chunks * 8u) * 2u];
+            let wb4 = weights[(wbase + 4u * chunks * 8u) * 2u + 1u];
+            let wa5 = weights[(wbase + 5u * chunks * 8u) * 2u];
+            let wb5 = weights[(wbase + 5u * chunks * 8u) * 2u + 1u];
+            let wa6 = weights[(wbase + 6u * chunks * 8u) * 2u];
+            let wb6 = weights[(wbase + 6u * chunks * 8u) * 2u + 1u];
+            let wa7 = weights[(wbase + 7u * chunks * 8u) * 2u];
+            let wb7 = weights[(wbase + 7u * chunks * 8u) * 2u + 1u];
+            let wa8 = weights[(wbase + 8u * chunks * 8u) * 2u];
+            let wb8 = weights[(wbase + 8u * chunks * 8u) * 2u + 1u];
+            {
+                let iy = source_index(i32(min(oy0 + 0u, last_oy) * 1u + ky) - pad_top, hl);
+                let ok = ci_ok && iy >= 0;
+                let row_base = iy * i32(params.in_width);
+                let v0 = select(0.0, x[select(0u, u32(row_base + col0) * cin + ci, ok && col0 >= 0)], ok && col0 >= 0);
+                let v1 = select(0.0, x[select(0u, u32(row_base + col1) * cin + ci, ok && col1 >= 0)], ok && col1 >= 0);
+                let v2 = select(0.0, x[select(0u, u32(row_base + col2) * cin + ci, ok && col2 >= 0)], ok && col2 >= 0);
+                let v3 = select(0.0, x[select(0u, u32(row_base + col3) * cin + ci, ok && col3 >= 0)], ok && col3 >= 0);
+                let v4 = select(0.0, x[select(0u, u32(row_base + col4) * cin + ci, ok && col4 >= 0)], ok && col4 >= 0);
+                let v5 = select(0.0, x[select(0u, u32(row_base + col5) * cin + ci, ok && col5 >= 0)], ok && col5 >= 0);
+                let v6 = select(0.0, x[select(0u, u32(row_base + col6) * cin + ci, ok && col6 >= 0)], ok && col6 >= 0);
+                let v7 = select(0.0, x[select(0u, u32(row_base + col7) * cin + ci, ok && col7 >= 0)], ok && col7 >= 0);
+                let v8 = select(0.0, x[select(0u, u32(row_base + col8) * cin + ci, ok && col8 >= 0)], ok && col8 >= 0);
+                let v9 = select(0.0, x[select(0u, u32(row_base + col9) * cin + ci, ok && col9 >= 0)], ok && col9 >= 0);
+                let v10 = select(0.0, x[select(0u, u32(row_base + col10) * cin + ci, ok && col10 >= 0)], ok && col10 >= 0);
+                let v11 = select(0.0, x[select(0u, u32(row_base + col11) * cin + ci, ok && col11 >= 0)], ok && col11 >= 0);
+                let v12 = select(0.0, x[select(0u, u32(row_base + col12) * cin + ci, ok && col12 >= 0)], ok && col12 >= 0);
+                let v13 = select(0.0, x[select(0u, u32(row_base + col13) * cin + ci, ok && col13 >= 0)], ok && col13 >= 0);
+                let v14 = select(0.0, x[select(0u, u32(row_base + col14) * cin + ci, ok && col14 >= 0)], ok && col14 >= 0);
+                let v15 = select(0.0, x[select(0u, u32(row_base + col15) * cin + ci, ok && col15 >= 0)], ok && col15 >= 0);
+                let v16 = select(0.0, x[select(0u, u32(row_base + col16) * cin + ci, ok && col16 >= 0)], ok && col16 >= 0);
+                let v17 = select(0.0, x[select(0u, u32(row_base + col17) * cin + ci, ok && col17 >= 0)], ok && col17 >= 0);
+                let v18 = select(0.0, x[select(0u, u32(row_base + col18) * cin + ci, ok && col18 >= 0)], ok && col18 >= 0);
+                let v19 = select(0.0, x[select(0u, u32(row_base + col19) * cin + ci, ok && col19 >= 0)], ok && col19 >= 0);
+                let v20 = select(0.0, x[select(0u, u32(row_base + col20) * cin + ci, ok && col20 >= 0)], ok && col20 >= 0);
+                let v21 = select(0.0, x[select(0u, u32(row_base + col21) * cin + ci, ok && col21 >= 0)], ok && col21 >= 0);
+                let v22 = select(0.0, x[select(0u, u32(row_base + col22) * cin + ci, ok && col22 >= 0)], ok && col22 >= 0);
+                let v23 = select(0.0, x[select(0u, u32(row_base + col23) * cin + ci, ok && col23 >= 0)], ok && col23 >= 0);
+                let v24 = select(0.0, x[select(0u, u32(row_base + col24) * cin + ci, ok && col24 >= 0)], ok && col24 >= 0);
+                let v25 = select(0.0, x[select(0u, u32(row_base + col25) * cin + ci, ok && col25 >= 0)], ok && col25 >= 0);
+                let v26 = select(0.0, x[select(0u, u32(row_base + col26) * cin + ci, ok && col26 >= 0)], ok && col26 >= 0);
+                let v27 = select(0.0, x[select(0u, u32(row_base + col27) * cin + ci, ok && col27 >= 0)], ok && col27 >= 0);
+                let v28 = select(0.0, x[select(0u, u32(row_base + col28) * cin + ci, ok && col28 >= 0)], ok && col28 >= 0);
+                let v29 = select(0.0, x[select(0u, u32(row_base + col29) * cin + ci, ok && col29 >= 0)], ok && col29 >= 0);
+                let v30 = select(0.0, x[select(0u, u32(row_base + col30) * cin + ci, ok && col30 >= 0)], ok && col30 >= 0);
+                let v31 = select(0.0, x[select(0u, u32(row_base + col31) * cin + ci, ok && col31 >= 0)], ok && col31 >= 0);
+                let v32 = select(0.0, x[select(0u, u32(row_base + col32) * cin + ci, ok && col32 >= 0)], ok && col32 >= 0);
+                let v33 = select(0.0, x[select(0u, u32(row_base + col33) * cin + ci, ok && col33 >= 0)], ok && col33 >= 0);
+                let v34 = select(0.0, x[select(0u, u32(row_base + col34) * cin + ci, ok && col34 >= 0)], ok && col34 >= 0);
+                let v35 = select(0.0, x[select(0u, u32(row_base + col35) * cin + ci, ok && col35 >= 0)], ok && col35 >= 0);
+                let v36 = select(0.0, x[select(0u, u32(row_base + col36) * cin + ci, ok && col36 >= 0)], ok && col36 >= 0);
+                let v37 = select(0.0, x[select(0u, u32(row_base + col37) * cin + ci, ok && col37 >= 0)], ok && col37 >= 0);
+                let v38 = select(0.0, x[select(0u, u32(row_base + col38) * cin + ci, ok && col38 >= 0)], ok && col38 >= 0);
+                let v39 = select(0.0, x[select(0u, u32(row_base + col39) * cin + ci, ok && col39 >= 0)], ok && col39 >= 0);
+                let b0_0 = select(subgroupBroadcast(v0, 0u), subgroupBroadcast(v16, 0u), right);
+                let b0_1 = select(subgroupBroadcast(v0, 1u), subgroupBroadcast(v16, 1u), right);
+                let b0_2 = select(subgroupBroadcast(v0, 2u), subgroupBroadcast(v16, 2u), right);
+                let b0_3 = select(subgroupBroadcast(v0, 3u), subgroupBroadcast(v16, 3u), right);
+                let b0_4 = select(subgroupBroadcast(v0, 4u), subgroupBroadcast(v16, 4u), right);
+                let b0_5 = select(subgroupBroadcast(v0, 5u), subgroupBroadcast(v16, 5u), right);
+                let b0_6 = select(subgroupBroadcast(v0, 6u), subgroupBroadcast(v16, 6u), right);
+                let b0_7 = select(subgroupBroadcast(v0, 7u), subgroupBroadcast(v16, 7u), right);
+                let b1_0 = select(subgroupBroadcast(v1, 0u), subgroupBroadcast(v17, 0u), right);
+                let b1_1 = select(subgroupBroadcast(v1, 1u), subgroupBroadcast(v17, 1u), right);
+                let b1_2 = select(subgroupBroadcast(v1, 2u), subgroupBroadcast(v17, 2u), right);
+                let b1_3 = select(subgroupBroadcast(v1, 3u), subgroupBroadcast(v17, 3u), right);
+                let b1_4 = select(subgroupBroadcast(v1, 4u), subgroupBroadcast(v17, 4u), right);
+                let b1_5 = select(subgroupBroadcast(v1, 5u), subgroupBroadcast(v17, 5u), right);
+                let b1_6 = select(subgroupBroadcast(v1, 6u), subgroupBroadcast(v17, 6u), right);
+                let b1_7 = select(subgroupBroadcast(v1, 7u), subgroupBroadcast(v17, 7u), right);
+                let b2_0 = select(subgroupBroadcast(v2, 0u), subgroupBroadcast(v18, 0u), right);
+                let b2_1 = select(subgroupBroadcast(v2, 1u), subgroupBroadcast(v18, 1u), right);
+                let b2_2 = select(subgroupBroadcast(v2, 2u), subgroupBroadcast(v18, 2u), right);
+                let b2_3 = select(subgroupBroadcast(v2, 3u), subgroupBroadcast(v18, 3u), right);
+                let b2_4 = select(subgroupBroadcast(v2, 4u), subgroupBroadcast(v18, 4u), right);
+                let b2_5 = select(subgroupBroadcast(v2, 5u), subgroupBroadcast(v18, 5u), right);
+                let b2_6 = select(subgroupBroadcast(v2, 6u), subgroupBroadcast(v18, 6u), right);
+                let b2_7 = select(subgroupBroadcast(v2, 7u), subgroupBroadcast(v18, 7u), right);
+                let b3_0 = select(subgroupBroadcast(v3, 0u), subgroupBroadcast(v19, 0u), right);
+                let b3_1 = select(subgroupBroadcast(v3, 1u), subgroupBroadcast(v19, 1u), right);
+                let b3_2 = select(subgroupBroadcast(v3, 2u), subgroupBroadcast(v19, 2u), right);
+                let b3_3 = select(subgroupBroadcast(v3, 3u), subgroupBroadcast(v19, 3u), right);
+                let b3_4 = select(subgroupBroadcast(v3, 4u), subgroupBroadcast(v19, 4u), right);
+                let b3_5 = select(subgroupBroadcast(v3, 5u), subgroupBroadcast(v19, 5u), right);
+                let b3_6 = select(subgroupBroadcast(v3, 6u), subgroupBroadcast(v19, 6u), right);
+                let b3_7 = select(subgroupBroadcast(v3, 7u), subgroupBroadcast(v19, 7u), right);
+                let b4_0 = select(subgroupBroadcast(v4, 0u), subgroupBroadcast(v20, 0u), right);
+                let b4_1 = select(subgroupBroadcast(v4, 1u), subgroupBroadcast(v20, 1u), right);
+                let b4_2 = select(subgroupBroadcast(v4, 2u), subgroupBroadcast(v20, 2u), right);
+                let b4_3 = select(subgroupBroadcast(v4, 3u), subgroupBroadcast(v20, 3u), right);
+                let b4_4 = select(subgroupBroadcast(v4, 4u), subgroupBroadcast(v20, 4u), right);
+                let b4_5 = select(subgroupBroadcast(v4, 5u), subgroupBroadcast(v20, 5u), right);
+                let b4_6 = select(subgroupBroadcast(v4, 6u), subgroupBroadcast(v20, 6u), right);
+                let b4_7 = select(subgroupBroadcast(v4, 7u), subgroupBroadcast(v20, 7u), right);
+                let b5_0 = select(subgroupBroadcast(v5, 0u), subgroupBroadcast(v21, 0u), right);
+                let b5_1 = select(subgroupBroadcast(v5, 1u), subgroupBroadcast(v21, 1u), right);
+                let b5_2 = select(subgroupBroadcast(v5, 2u), subgroupBroadcast(v21, 2u), right);
+                let b5_3 = select(subgroupBroadcast(v5, 3u), subgroupBroadcast(v21, 3u), right);
+                let b5_4 = select(subgroupBroadcast(v5, 4u), subgroupBroadcast(v21, 4u), right);
+                let b5_5 = select(subgroupBroadcast(v5, 5u), subgroupBroadcast(v21, 5u), right);
+                let b5_6 = select(subgroupBroadcast(v5, 6u), subgroupBroadcast(v21, 6u), right);
+                let b5_7 = select(subgroupBroadcast(v5, 7u), subgroupBroadcast(v21, 7u), right);
+                let b6_0 = select(subgroupBroadcast(v6, 0u), subgroupBroadcast(v22, 0u), right);
+                let b6_1 = select(subgroupBroadcast(v6, 1u), subgroupBroadcast(v22, 1u), right);
+                let b6_2 = select(subgroupBroadcast(v6, 2u), subgroupBroadcast(v22, 2u), right);
+                let b6_3 = select(subgroupBroadcast(v6, 3u), subgroupBroadcast(v22, 3u), right);
+                let b6_4 = select(subgroupBroadcast(v6, 4u), subgroupBroadcast(v22, 4u), right);
+                let b6_5 = select(subgroupBroadcast(v6, 5u), subgroupBroadcast(v22, 5u), right);
+                let b6_6 = select(subgroupBroadcast(v6, 6u), subgroupBroadcast(v22, 6u), right);
+                let b6_7 = select(subgroupBroadcast(v6, 7u), subgroupBroadcast(v22, 7u), right);
+                let b7_0 = select(subgroupBroadcast(v7, 0u), subgroupBroadcast(v23, 0u), right);
+                let b7_1 = select(subgroupBroadcast(v7, 1u), subgroupBroadcast(v23, 1u), right);
+                let b7_2 = select(subgroupBroadcast(v7, 2u), subgroupBroadcast(v23, 2u), right);
+                let b7_3 = select(subgroupBroadcast(v7, 3u), subgroupBroadcast(v23, 3u), right);
+                let b7_4 = select(subgroupBroadcast(v7, 4u), subgroupBroadcast(v23, 4u), right);
+                let b7_5 = select(subgroupBroadcast(v7, 5u), subgroupBroadcast(v23, 5u), right);
+                let b7_6 = select(subgroupBroadcast(v7, 6u), subgroupBroadcast(v23, 6u), right);
+                let b7_7 = select(subgroupBroadcast(v7, 7u), subgroupBroadcast(v23, 7u), right);
+                let b8_0 = select(subgroupBroadcast(v8, 0u), subgroupBroadcast(v24, 0u), right);
+                let b8_1 = select(subgroupBroadcast(v8, 1u), subgroupBroadcast(v24, 1u), right);
+                let b8_2 = select(subgroupBroadcast(v8, 2u), subgroupBroadcast(v24, 2u), right);
+                let b8_3 = select(subgroupBroadcast(v8, 3u), subgroupBroadcast(v24, 3u), right);
+                let b8_4 = select(subgroupBroadcast(v8, 4u), subgroupBroadcast(v24, 4u), right);
+                let b8_5 = select(subgroupBroadcast(v8, 5u), subgroupBroadcast(v24, 5u), right);
+                let b8_6 = select(subgroupBroadcast(v8, 6u), subgroupBroadcast(v24, 6u), right);
+                let b8_7 = select(subgroupBroadcast(v8, 7u), subgroupBroadcast(v24, 7u), right);
+                let b9_0 = select(subgroupBroadcast(v9, 0u), subgroupBroadcast(v25, 0u), right);
+                let b9_1 = select(subgroupBroadcast(v9, 1u), subgroupBroadcast(v25, 1u), right);
+                let b9_2 = select(subgroupBroadcast(v9, 2u), subgroupBroadcast(v25, 2u), right);
+                let b9_3 = select(subgroupBroadcast(v9, 3u), subgroupBroadcast(v25, 3u), right);
+                let b9_4 = select(subgroupBroadcast(v9, 4u), subgroupBroadcast(v25, 4u), right);
+                let b9_5 = select(subgroupBroadcast(v9, 5u), subgroupBroadcast(v25, 5u), right);
+                let b9_6 = select(subgroupBroadcast(v9, 6u), subgroupBroadcast(v25, 6u), right);
+                let b9_7 = select(subgroupBroadcast(v9, 7u), subgroupBroadcast(v25, 7u), right);
+                let b10_0 = select(subgroupBroadcast(v10, 0u), subgroupBroadcast(v26, 0u), right);
+                let b10_1 = select(subgroupBroadcast(v10, 1u), subgroupBroadcast(v26, 1u), right);
+                let b10_2 = select(subgroupBroadcast(v10, 2u), subgroupBroadcast(v26, 2u), right);
+                let b10_3 = select(subgroupBroadcast(v10, 3u), subgroupBroadcast(v26, 3u), right);
+                let b10_4 = select(subgroupBroadcast(v10, 4u), subgroupBroadcast(v26, 4u), right);
+                let b10_5 = select(subgroupBroadcast(v10, 5u), subgroupBroadcast(v26, 5u), right);
+                let b10_6 = select(subgroupBroadcast(v10, 6u), subgroupBroadcast(v26, 6u), right);
+                let b10_7 = select(subgroupBroadcast(v10, 7u), subgroupBroadcast(v26, 7u), right);
+                let b11_0 = select(subgroupBroadcast(v11, 0u), subgroupBroadcast(v27, 0u), right);
+                let b11_1 = select(subgroupBroadcast(v11, 1u), subgroupBroadcast(v27, 1u), right);
+                let b11_2 = select(subgroupBroadcast(v11, 2u), subgroupBroadcast(v27, 2u), right);
+                let b11_3 = select(subgroupBroadcast(v11, 3u), subgroupBroadcast(v27, 3u), right);
+                let b11_4 = select(subgroupBroadcast(v11, 4u), subgroupBroadcast(v27, 4u), right);
+                let b11_5 = select(subgroupBroadcast(v11, 5u), subgroupBroadcast(v27, 5u), right);
+                let b11_6 = select(subgroupBroadcast(v11, 6u), subgroupBroadcast(v27, 6u), right);
+                let b11_7 = select(subgroupBroadcast(v11, 7u), subgroupBroadcast(v27, 7u), right);
+                let b12_0 = select(subgroupBroadcast(v12, 0u), subgroupBroadcast(v28, 0u), right);
+                let b12_1 = select(subgroupBroadcast(v12, 1u), subgroupBroadcast(v28, 1u), right);
+                let b12_2 = select(subgroupBroadcast(v12, 2u), subgroupBroadcast(v28, 2u), right);
+                let b12_3 = select(subgroupBroadcast(v12, 3u), subgroupBroadcast(v28, 3u), right);
+                let b12_4 = select(subgroupBroadcast(v12, 4u), subgroupBroadcast(v28, 4u), right);
+                let b12_5 = select(subgroupBroadcast(v12, 5u), subgroupBroadcast(v28, 5u), right);
+                let b12_6 = select(subgroupBroadcast(v12, 6u), subgroupBroadcast(v28, 6u), right);
+                let b12_7 = select(subgroupBroadcast(v12, 7u), subgroupBroadcast(v28, 7u), right);
+                let b13_0 = select(subgroupBroadcast(v13, 0u), subgroupBroadcast(v29, 0u), right);
+                let b13_1 = select(subgroupBroadcast(v13, 1u), subgroupBroadcast(v29, 1u), right);
+                let b13_2 = select(subgroupBroadcast(v13, 2u), subgroupBroadcast(v29, 2u), right);
+                let b13_3 = select(subgroupBroadcast(v13, 3u), subgroupBroadcast(v29, 3u), right);
+                let b13_4 = select(subgroupBroadcast(v13, 4u), subgroupBroadcast(v29, 4u), right);
+                let b13_5 = select(subgroupBroadcast(v13, 5u), subgroupBroadcast(v29, 5u), right);
+                let b13_6 = select(subgroupBroadcast(v13, 6u), subgroupBroadcast(v29, 6u), right);
+                let b13_7 = select(subgroupBroadcast(v13, 7u), subgroupBroadcast(v29, 7u), right);
+                let b14_0 = select(subgroupBroadcast(v14, 0u), subgroupBroadcast(v30, 0u), right);
+                let b14_1 = select(subgroupBroadcast(v14, 1u), subgroupBroadcast(v30, 1u), right);
+                let b14_2 = select(subgroupBroadcast(v14, 2u), subgroupBroadcast(v30, 2u), right);
+                let b14_3 = select(subgroupBroadcast(v14, 3u), subgroupBroadcast(v30, 3u), right);
+                let b14_4 = select(subgroupBroadcast(v14, 4u), subgroupBroadcast(v30, 4u), right);
+                let b14_5 = select(subgroupBroadcast(v14, 5u), subgroupBroadcast(v30, 5u), right);
+                let b14_6 = select(subgroupBroadcast(v14, 6u), subgroupBroadcast(v30, 6u), right);
+                let b14_7 = select(subgroupBroadcast(v14, 7u), subgroupBroadcast(v30, 7u), right);
+                let b15_0 = select(subgroupBroadcast(v15, 0u), subgroupBroadcast(v31, 0u), right);
+                let b15_1 = select(subgroupBroadcast(v15, 1u), subgroupBroadcast(v31, 1u), right);
+                let b15_2 = select(subgroupBroadcast(v15, 2u), subgroupBroadcast(v31, 2u), right);
+                let b15_3 = select(subgroupBroadcast(v15, 3u), subgroupBroadcast(v31, 3u), right);
+                let b15_4 = select(subgroupBroadcast(v15, 4u), subgroupBroadcast(v31, 4u), right);
+                let b15_5 = select(subgroupBroadcast(v15, 5u), subgroupBroadcast(v31, 5u), right);
+                let b15_6 = select(subgroupBroadcast(v15, 6u), subgroupBroadcast(v31, 6u), right);
+                let b15_7 = select(subgroupBroadcast(v15, 7u), subgroupBroadcast(v31, 7u), right);
+                let b16_0 = select(subgroupBroadcast(v16, 0u), subgroupBroadcast(v32, 0u), right);
+                let b16_1 = select(subgroupBroadcast(v16, 1u), subgroupBroadcast(v32, 1u), right);
+                let b16_2 = select(subgroupBroadcast(v16, 2u), subgroupBroadcast(v32, 2u), right);
+                let b16_3 = select(subgroupBroadcast(v16, 3u), subgroupBroadcast(v32, 3u), right);
+                let b16_4 = select(subgroupBroadcast(v16, 4u), subgroupBroadcast(v32, 4u), right);
+                let b16_5 = select(subgroupBroadcast(v16, 5u), subgroupBroadcast(v32, 5u), right);
+                let b16_6 = select(subgroupBroadcast(v16, 6u), subgroupBroadcast(v32, 6u), right);
+                let b16_7 = select(subgroupBroadcast(v16, 7u), subgroupBroadcast(v32, 7u), right);
+                let b17_0 = select(subgroupBroadcast(v17, 0u), subgroupBroadcast(v33, 0u), right);
+                let b17_1 = select(subgroupBroadcast(v17, 1u), subgroupBroadcast(v33, 1u), right);
+                let b17_2 = select(subgroupBroadcast(v17, 2u), subgroupBroadcast(v33, 2u), right);
+                let b17_3 = select(subgroupBroadcast(v17, 3u), subgroupBroadcast(v33, 3u), right);
+                let b17_4 = select(subgroupBroadcast(v17, 4u), subgroupBroadcast(v33, 4u), right);
+                let b17_5 = select(subgroupBroadcast(v17, 5u), subgroupBroadcast(v33, 5u), right);
+                let b17_6 = select(subgroupBroadcast(v17, 6u), subgroupBroadcast(v33, 6u), right);
+                let b17_7 = select(subgroupBroadcast(v17, 7u), subgroupBroadcast(v33, 7u), right);
+                let b18_0 = select(subgroupBroadcast(v18, 0u), subgroupBroadcast(v34, 0u), right);
+                let b18_1 = select(subgroupBroadcast(v18, 1u), subgroupBroadcast(v34, 1u), right);
+                let b18_2 = select(subgroupBroadcast(v18, 2u), subgroupBroadcast(v34, 2u), right);
+                let b18_3 = select(subgroupBroadcast(v18, 3u), subgroupBroadcast(v34, 3u), right);
+                let b18_4 = select(subgroupBroadcast(v18, 4u), subgroupBroadcast(v34, 4u), right);
+                let b18_5 = select(subgroupBroadcast(v18, 5u), subgroupBroadcast(v34, 5u), right);
+                let b18_6 = select(subgroupBroadcast(v18, 6u), subgroupBroadcast(v34, 6u), right);
+                let b18_7 = select(subgroupBroadcast(v18, 7u), subgroupBroadcast(v34, 7u), right);
+                let b19_0 = select(subgroupBroadcast(v19, 0u), subgroupBroadcast(v35, 0u), right);
+                let b19_1 = select(subgroupBroadcast(v19, 1u), subgroupBroadcast(v35, 1u), right);
+                let b19_2 = select(subgroupBroadcast(v19, 2u), subgroupBroadcast(v35, 2u), right);
+                let b19_3 = select(subgroupBroadcast(v19, 3u), subgroupBroadcast(v35, 3u), right);
+                let b19_4 = select(subgroupBroadcast(v19, 4u), subgroupBroadcast(v35, 4u), right);
+                let b19_5 = select(subgroupBroadcast(v19, 5u), subgroupBroadcast(v35, 5u), right);
+                let b19_6 = select(subgroupBroadcast(v19, 6u), subgroupBroadcast(v35, 6u), right);
+                let b19_7 = select(subgroupBroadcast(v19, 7u), subgroupBroadcast(v35, 7u), right);
+                let b20_0 = select(subgroupBroadcast(v20, 0u), subgroupBroadcast(v36, 0u), right);
+                let b20_1 = select(subgroupBroadcast(v20, 1u), subgroupBroadcast(v36, 1u), right);
+                let b20_2 = select(subgroupBroadcast(v20, 2u), subgroupBroadcast(v36, 2u), right);
+                let b20_3 = select(subgroupBroadcast(v20, 3u), subgroupBroadcast(v36, 3u), right);
+                let b20_4 = select(subgroupBroadcast(v20, 4u), subgroupBroadcast(v36, 4u), right);
+                let b20_5 = select(subgroupBroadcast(v20, 5u), subgroupBroadcast(v36, 5u), right);
+                let b20_6 = select(subgroupBroadcast(v20, 6u), subgroupBroadcast(v36, 6u), right);
+                let b20_7 = select(subgroupBroadcast(v20, 7u), subgroupBroadcast(v36, 7u), right);
+                let b21_0 = select(subgroupBroadcast(v21, 0u), subgroupBroadcast(v37, 0u), right);
+                let b21_1 = select(subgroupBroadcast(v21, 1u), subgroupBroadcast(v37, 1u), right);
+                let b21_2 = select(subgroupBroadcast(v21, 2u), subgroupBroadcast(v37, 2u), right);
+                let b21_3 = select(subgroupBroadcast(v21, 3u), subgroupBroadcast(v37, 3u), right);
+                let b21_4 = select(subgroupBroadcast(v21, 4u), subgroupBroadcast(v37, 4u), right);
+                let b21_5 = select(subgroupBroadcast(v21, 5u), subgroupBroadcast(v37, 5u), right);
+                let b21_6 = select(subgroupBroadcast(v21, 6u), subgroupBroadcast(v37, 6u), right);
+                let b21_7 = select(subgroupBroadcast(v21, 7u), subgroupBroadcast(v37, 7u), right);
+                let b22_0 = select(subgroupBroadcast(v22, 0u), subgroupBroadcast(v38, 0u), right);
+                let b22_1 = select(subgroupBroadcast(v22, 1u), subgroupBroadcast(v38, 1u), right);
+                let b22_2 = select(subgroupBroadcast(v22, 2u), subgroupBroadcast(v38, 2u), right);
+                let b22_3 = select(subgroupBroadcast(v22, 3u), subgroupBroadcast(v38, 3u), right);
+                let b22_4 = select(subgroupBroadcast(v22, 4u), subgroupBroadcast(v38, 4u), right);
+                let b22_5 = select(subgroupBroadcast(v22, 5u), subgroupBroadcast(v38, 5u), right);
+                let b22_6 = select(subgroupBroadcast(v22, 6u), subgroupBroadcast(v38, 6u), right);
+                let b22_7 = select(subgroupBroadcast(v22, 7u), subgroupBroadcast(v38, 7u), right);
+                let b23_0 = select(subgroupBroadcast(v23, 0u), subgroupBroadcast(v39, 0u), right);
+                let b23_1 = select(subgroupBroadcast(v23, 1u), subgroupBroadcast(v39, 1u), right);
+                let b23_2 = select(subgroupBroadcast(v23, 2u), subgroupBroadcast(v39, 2u), right);
+                let b23_3 = select(subgroupBroadcast(v23, 3u), subgroupBroadcast(v39, 3u), right);
+                let b23_4 = select(subgroupBroadcast(v23, 4u), subgroupBroadcast(v39, 4u), right);
+                let b23_5 = select(subgroupBroadcast(v23, 5u), subgroupBroadcast(v39, 5u), right);
+                let b23_6 = select(subgroupBroadcast(v23, 6u), subgroupBroadcast(v39, 6u), right);
+                let b23_7 = select(subgroupBroadcast(v23, 7u), subgroupBroadcast(v39, 7u), right);
+                acc[0] = fma(b0_7, wb0.w, fma(b0_6, wb0.z, fma(b0_5, wb0.y, fma(b0_4, wb0.x, fma(b0_3, wa0.w, fma(b0_2, wa0.z, fma(b0_1, wa0.y, fma(b0_0, wa0.x, acc[0]))))))));
+                acc[1] = fma(b1_7, wb0.w, fma(b1_6, wb0.z, fma(b1_5, wb0.y, fma(b1_4, wb0.x, fma(b1_3, wa0.w, fma(b1_2, wa0.z, fma(b1_1, wa0.y, fma(b1_0, wa0.x, acc[1]))))))));
+                acc[2] = fma(b2_7, wb0.w, fma(b2_6, wb0.z, fma(b2_5, wb0.y, fma(b2_4, wb0.x, fma(b2_3, wa0.w, fma(b2_2, wa0.z, fma(b2_1, wa0.y, fma(b2_0, wa0.x, acc[2]))))))));
+                acc[3] = fma(b3_7, wb0.w, fma(b3_6, wb0.z, fma(b3_5, wb0.y, fma(b3_4, wb0.x, fma(b3_3, wa0.w, fma(b3_2, wa0.z, fma(b3_1, wa0.y, fma(b3_0, wa0.x, acc[3]))))))));
+                acc[4] = fma(b4_7, wb0.w, fma(b4_6, wb0.z, fma(b4_5, wb0.y, fma(b4_4, wb0.x, fma(b4_3, wa0.w, fma(b4_2, wa0.z, fma(b4_1, wa0.y, fma(b4_0, wa0.x, acc[4]))))))));
+                acc[5] = fma(b5_7, wb0.w, fma(b5_6, wb0.z, fma(b5_5, wb0.y, fma(b5_4, wb0.x, fma(b5_3, wa0.w, fma(b5_2, wa0.z, fma(b5_1, wa0.y, fma(b5_0, wa0.x, acc[5]))))))));
+                acc[6] = fma(b6_7, wb0.w, fma(b6_6, wb0.z, fma(b6_5, wb0.y, fma(b6_4, wb0.x, fma(b6_3, wa0.w, fma(b6_2, wa0.z, fma(b6_1, wa0.y, fma(b6_0, wa0.x, acc[6]))))))));
+                acc[7] = fma(b7_7, wb0.w, fma(b7_6, wb0.z, fma(b7_5, wb0.y, fma(b7_4, wb0.x, fma(b7_3, wa0.w, fma(b7_2, wa0.z, fma(b7_1, wa0.y, fma(b7_0, wa0.x, acc[7]))))))));
+                acc[8] = fma(b8_7, wb0.w, fma(b8_6, wb0.z, fma(b8_5, wb0.y, fma(b8_4, wb0.x, fma(b8_3, wa0.w, fma(b8_2, wa0.z, fma(b8_1, wa0.y, fma(b8_0, wa0.x, acc[8]))))))));
+                acc[9] = fma(b9_7, wb0.w, fma(b9_6, wb0.z, fma(b9_5, wb0.y, fma(b9_4, wb0.x, fma(b9_3, wa0.w, fma(b9_2, wa0.z, fma(b9_1, wa0.y, fma(b9_0, wa0.x, acc[9]))))))));
+                acc[10] = fma(b10_7, wb0.w, fma(b10_6, wb0.z, fma(b10_5, wb0.y, fma(b10_4, wb0.x, fma(b10_3, wa0.w, fma(b10_2, wa0.z, fma(b10_1, wa0.y, fma(b10_0, wa0.x, acc[10]))))))));
+                acc[11] = fma(b11_7, wb0.w, fma(b11_6, wb0.z, fma(b11_5, wb0.y, fma(b11_4, wb0.x, fma(b11_3, wa0.w, fma(b11_2, wa0.z, fma(b11_1, wa0.y, fma(b11_0, wa0.x, acc[11]))))))));
+                acc[12] = fma(b12_7, wb0.w, fma(b12_6, wb0.z, fma(b12_5, wb0.y, fma(b12_4, wb0.x, fma(b12_3, wa0.w, fma(b12_2, wa0.z, fma(b12_1, wa0.y, fma(b12_0, wa0.x, acc[12]))))))));
+                acc[13] = fma(b13_7, wb0.w, fma(b13_6, wb0.z, fma(b13_5, wb0.y, fma(b13_4, wb0.x, fma(b13_3, wa0.w, fma(b13_2, wa0.z, fma(b13_1, wa0.y, fma(b13_0, wa0.x, acc[13]))))))));
+                acc[14] = fma(b14_7, wb0.w, fma(b14_6, wb0.z, fma(b14_5, wb0.y, fma(b14_4, wb0.x, fma(b14_3, wa0.w, fma(b14_2, wa0.z, fma(b14_1, wa0.y, fma(b14_0, wa0.x, acc[14]))))))));
+                acc[15] = fma(b15_7, wb0.w, fma(b15_6, wb0.z, fma(b15_5, wb0.y, fma(b15_4, wb0.x, fma(b15_3, wa0.w, fma(b15_2, wa0.z, fma(b15_1, wa0.y, fma(b15_0, wa0.x, acc[15]))))))));
+                acc[0] = fma(b1_7, wb1.w, fma(b1_6, wb1.z, fma(b1_5, wb1.y, fma(b1_4, wb1.x, fma(b1_3, wa1.w, fma(b1_2, wa1.z, fma(b1_1, wa1.y, fma(b1_0, wa1.x, acc[0]))))))));
+                acc[1] = fma(b2_7, wb1.w, fma(b2_6, wb1.z, fma(b2_5, wb1.y, fma(b2_4, wb1.x, fma(b2_3, wa1.w, fma(b2_2, wa1.z, fma(b2_1, wa1.y, fma(b2_0, wa1.x, acc[1]))))))));
+                acc[2] = fma(b3_7, wb1.w, fma(b3_6, wb1.z, fma(b3_5, wb1.y, fma(b3_4, wb1.x, fma(b3_3, wa1.w, fma(b3_2, wa1.z, fma(b3_1, wa1.y, fma(b3_0, wa1.x, acc[2]))))))));
+                acc[3] = fma(b4_7, wb1.w, fma(b4_6, wb1.z, fma(b4_5, wb1.y, fma(b4_4, wb1.x, fma(b4_3, wa1.w, fma(b4_2, wa1.z, fma(b4_1, wa1.y, fma(b4_0, wa1.x, acc[3]))))))));
+                acc[4] = fma(b5_7, wb1.w, fma(b5_6, wb1.z, fma(b5_5, wb1.y, fma(b5_4, wb1.x, fma(b5_3, wa1.w, fma(b5_2, wa1.z, fma(b5_1, wa1.y, fma(b5_0, wa1.x, acc[4]))))))));
+                acc[5] = fma(b6_7, wb1.w, fma(b6_6, wb1.z, fma(b6_5, wb1.y, fma(b6_4, wb1.x, fma(b6_3, wa1.w, fma(b6_2, wa1.z, fma(b6_1, wa1.y, fma(b6_0, wa1.x, acc[5]))))))));
+                acc[6] = fma(b7_7, wb1.w, fma(b7_6, wb1.z, fma(b7_5, wb1.y, fma(b7_4, wb1.x, fma(b7_3, wa1.w, fma(b7_2, wa1.z, fma(b7_1, wa1.y, fma(b7_0, wa1.x, acc[6]))))))));
+                acc[7] = fma(b8_7, wb1.w, fma(b8_6, wb1.z, fma(b8_5, wb1.y, fma(b8_4, wb1.x, fma(b8_3, wa1.w, fma(b8_2, wa1.z, fma(b8_1, wa1.y, fma(b8_0, wa1.x, acc[7]))))))));
+                acc[8] = fma(b9_7, wb1.w, fma(b9_6, wb1.z, fma(b9_5, wb1.y, fma(b9_4, wb1.x, fma(b9_3, wa1.w, fma(b9_2, wa1.z, fma(b9_1, wa1.y, fma(b9_0, wa1.x, acc[8]))))))));
+                acc[9] = fma(b10_7, wb1.w, fma(b10_6, wb1.z, fma(b10_5, wb1.y, fma(b10_4, wb1.x, fma(b10_3, wa1.w, fma(b10_2, wa1.z, fma(b10_1, wa1.y, fma(b10_0, wa1.x, acc[9]))))))));
+                acc[10] = fma(b11_7, wb1.w, fma(b11_6, wb1.z, fma(b11_5, wb1.y, fma(b11_4, wb1.x, fma(b11_3, wa1.w, fma(b11_2, wa1.z, fma(b11_1, wa1.y, fma(b11_0, wa1.x, acc[10]))))))));
+                acc[11] = fma(b12_7, wb1.w, fma(b12_6, wb1.z, fma(b12_5, wb1.y, fma(b12_4, wb1.x, fma(b12_3, wa1.w, fma(b12_2, wa1.z, fma(b12_1, wa1.y, fma(b12_0, wa1.x, acc[11]))))))));
+                acc[12] = fma(b13_7, wb1.w, fma(b13_6, wb1.z, fma(b13_5, wb1.y, fma(b13_4, wb1.x, fma(b13_3, wa1.w, fma(b13_2, wa1.z, fma(b13_1, wa1.y, fma(b13_0, wa1.x, acc[12]))))))));
+                acc[13] = fma(b14_7, wb1.w, fma(b14_6, wb1.z, fma(b14_5, wb1.y, fma(b14_4, wb1.x, fma(b14_3, wa1.w, fma(b14_2, wa1.z, fma(b14_1, wa1.y, fma(b14_0, wa1.x, acc[13]))))))));
+                acc[14] = fma(b15_7, wb1.w, fma(b15_6, wb1.z, fma(b15_5, wb1.y, fma(b15_4, wb1.x, fma(b15_3, wa1.w, fma(b15_2, wa1.z, fma(b15_1, wa1.y, fma(b15_0, wa1.x, acc[14]))))))));
+                acc[15] = fma(b16_7, wb1.w, fma(b16_6, wb1.z, fma(b16_5, wb1.y, fma(b16_4, wb1.x, fma(b16_3, wa1.w, fma(b16_2, wa1.z, fma(b16_1, wa1.y, fma(b16_0, wa1.x, acc[15]))))))));
+                acc[0] = fma(b2_7, wb2.w, fma(b2_6, wb2.z, fma(b2_5, wb2.y, fma(b2_4, wb2.x, fma(b2_3, wa2.w, fma(b2_2, wa2.z, fma(b2_1, wa2.y, fma(b2_0, wa2.x, acc[0]))))))));
+                acc[1] = fma(b3_7, wb2.w, fma(b3_6, wb2.z, fma(b3_5, wb2.y, fma(b3_4, wb2.x, fma(b3_3, wa2.w, fma(b3_2, wa2.z, fma(b3_1, wa2.y, fma(b3_0, wa2.x, acc[1]))))))));
+                acc[2] = fma(b4_7, wb2.w, fma(b4_6, wb2.z, fma(b4_5, wb2.y, fma(b4_4, wb2.x, fma(b4_3, wa2.w, fma(b4_2, wa2.z, fma(b4_1, wa2.y, fma(b4_0, wa2.x, acc[2]))))))));
+                acc[3] = fma(b5_7, wb2.w, fma(b5_6, wb2.z, fma(b5_5, wb2.y, fma(b5_4, wb2.x, fma(b5_3, wa2.w, fma(b5_2, wa2.z, fma(b5_1, wa2.y, fma(b5_0, wa2.x, acc[3]))))))));
+                acc[4] = fma(b6_7, wb2.w, fma(b6_6, wb2.z, fma(b6_5, wb2.y, fma(b6_4, wb2.x, fma(b6_3, wa2.w, fma(b6_2, wa2.z, fma(b6_1, wa2.y, fma(b6_0, wa2.x, acc[4]))))))));
+                acc[5] = fma(b7_7, wb2.w, fma(b7_6, wb2.z, fma(b7_5, wb2.y, fma(b7_4, wb2.x, fma(b7_3, wa2.w, fma(b7_2, wa2.z, fma(b7_1, wa2.y, fma(b7_0, wa2.x, acc[5]))))))));
+                acc[6] = fma(b8_7, wb2.w, fma(b8_6, wb2.z, fma(b8_5, wb2.y, fma(b8_4, wb2.x, fma(b8_3, wa2.w, fma(b8_2, wa2.z, fma(b8_1, wa2.y, fma(b8_0, wa2.x, acc[6]))))))));
+                acc[7] = fma(b9_7, wb2.w, fma(b9_6, wb2.z, fma(b9_5, wb2.y, fma(b9_4, wb2.x, fma(b9_3, wa2.w, fma(b9_2, wa2.z, fma(b9_1, wa2.y, fma(b9_0, wa2.x, acc[7]))))))));
+                acc[8] = fma(b10_7, wb2.w, fma(b10_6, wb2.z, fma(b10_5, wb2.y, fma(b10_4, wb2.x, fma(b10_3, wa2.w, fma(b10_2, wa2.z, fma(b10_1, wa2.y, fma(b10_0, wa2.x, acc[8]))))))));
+                acc[9] = fma(b11_7, wb2.w, fma(b11_6, wb2.z, fma(b11_5, wb2.y, fma(b11_4, wb2.x, fma(b11_3, wa2.w, fma(b11_2, wa2.z, fma(b11_1, wa2.y, fma(b11_0, wa2.x, acc[9]))))))));
+                acc[10] = fma(b12_7, wb2.w, fma(b12_6, wb2.z, fma(b12_5, wb2.y, fma(b12_4, wb2.x, fma(b12_3, wa2.w, fma(b12_2, wa2.z, fma(b12_1, wa2.y, fma(b12_0, wa2.x, acc[10]))))))));
+                acc[11] = fma(b13_7, wb2.w, fma(b13_6, wb2.z, fma(b13_5, wb2.y, fma(b13_4, wb2.x, fma(b13_3, wa2.w, fma(b13_2, wa2.z, fma(b13_1, wa2.y, fma(b13_0, wa2.x, acc[11]))))))));
+                acc[12] = fma(b14_7, wb2.w, fma(b14_6, wb2.z, fma(b14_5, wb2.y, fma(b14_4, wb2.x, fma(b14_3, wa2.w, fma(b14_2, wa2.z, fma(b14_1, wa2.y, fma(b14_0, wa2.x, acc[12]))))))));
+                acc[13] = fma(b15_7, wb2.w, fma(b15_6, wb2.z, fma(b15_5, wb2.y, fma(b15_4, wb2.x, fma(b15_3, wa2.w, fma(b15_2, wa2.z, fma(b15_1, wa2.y, fma(b15_0, wa2.x, acc[13]))))))));
+                acc[14] = fma(b16_7, wb2.w, fma(b16_6, wb2.z, fma(b16_5, wb2.y, fma(b16_4, wb2.x, fma(b16_3, wa2.w, fma(b16_2, wa2.z, fma(b16_1, wa2.y, fma(b16_0, wa2.x, acc[14]))))))));
+                acc[15] = fma(b17_7, wb2.w, fma(b17_6, wb2.z, fma(b17_5, wb2.y, fma(b17_4, wb2.x, fma(b17_3, wa2.w, fma(b17_2, wa2.z, fma(b17_1, wa2.y, fma(b17_0, wa2.x, acc[15]))))))));
+                acc[0] = fma(b3_7, wb3.w, fma(b3_6, wb3.z, fma(b3_5, wb3.y, fma(b3_4, wb3.x, fma(b3_3, wa3.w, fma(b3_2, wa3.z, fma(b3_1, wa3.y, fma(b3_0, wa3.x, acc[0]))))))));
+                acc[1] = fma(b4_7, wb3.w, fma(b4_6, wb3.z, fma(b4_5, wb3.y, fma(b4_4, wb3.x, fma(b4_3, wa3.w, fma(b4_2, wa3.z, fma(b4_1, wa3.y, fma(b4_0, wa3.x, acc[1]))))))));
+                acc[2] = fma(b5_7, wb3.w, fma(b5_6, wb3.z, fma(b5_5, wb3.y, fma(b5_4, wb3.x, fma(b5_3, wa3.w, fma(b5_2, wa3.z, fma(b5_1, wa3.y, fma(b5_0, wa3.x, acc[2]))))))));
+                acc[3] = fma(b6_7, wb3.w, fma(b6_6, wb3.z, fma(b6_5, wb3.y, fma(b6_4, wb3.x, fma(b6_3, wa3.w, fma(b6_2, wa3.z, fma(b6_1, wa3.y, fma(b6_0, wa3.x, acc[3]))))))));
+                acc[4] = fma(b7_7, wb3.w, fma(b7_6, wb3.z, fma(b7_5, wb3.y, fma(b7_4, wb3.x, fma(b7_3, wa3.w, fma(b7_2, wa3.z, fma(b7_1, wa3.y, fma(b7_0, wa3.x, acc[4]))))))));
+                acc[5] = fma(b8_7, wb3.w, fma(b8_6, wb3.z, fma(b8_5, wb3.y, fma(b8_4, wb3.x, fma(b8_3, wa3.w, fma(b8_2, wa3.z, fma(b8_1, wa3.y, fma(b8_0, wa3.x, acc[5]))))))));
+                acc[6] = fma(b9_7, wb3.w, fma(b9_6, wb3.z, fma(b9_5, wb3.y, fma(b9_4, wb3.x, fma(b9_3, wa3.w, fma(b9_2, wa3.z, fma(b9_1, wa3.y, fma(b9_0, wa3.x, acc[6]))))))));
+                acc[7] = fma(b10_7, wb3.w, fma(b10_6, wb3.z, fma(b10_5, wb3.y, fma(b10_4, wb3.x, fma(b10_3, wa3.w, fma(b10_2, wa3.z, fma(b10_1, wa3.y, fma(b10_0, wa3.x, acc[7]))))))));
+                acc[8] = fma(b11_7, wb3.w, fma(b11_6, wb3.z, fma(b11_5, wb3.y, fma(b11_4, wb3.x, fma(b11_3, wa3.w, fma(b11_2, wa3.z, fma(b11_1, wa3.y, fma(b11_0, wa3.x, acc[8]))))))));
+                acc[9] = fma(b12_7, wb3.w, fma(b12_6, wb3.z, fma(b12_5, wb3.y, fma(b12_4, wb3.x, fma(b12_3, wa3.w, fma(b12_2, wa3.z, fma(b12_1, wa3.y, fma(b12_0, wa3.x, acc[9]))))))));
+                acc[10] = fma(b13_7, wb3.w, fma(b13_6, wb3.z, fma(b13_5, wb3.y, fma(b13_4, wb3.x, fma(b13_3, wa3.w, fma(b13_2, wa3.z, fma(b13_1, wa3.y, fma(b13_0, wa3.x, acc[10]))))))));
+                acc[11] = fma(b14_7, wb3.w, fma(b14_6, wb3.z, fma(b14_5, wb3.y, fma(b14_4, wb3.x, fma(b14_3, wa3.w, fma(b14_2, wa3.z, fma(b14_1, wa3.y, fma(b14_0, wa3.x, acc[11]))))))));
+                acc[12] = fma(b15_7, wb3.w, fma(b15_6, wb3.z, fma(b15_5, wb3.y, fma(b15_4, wb3.x, fma(b15_3, wa3.w, fma(b15_2, wa3.z, fma(b15_1, wa3.y, fma(b15_0, wa3.x, acc[12]))))))));
+                acc[13] = fma(b16_7, wb3.w, fma(b16_6, wb3.z, fma(b16_5, wb3.y, fma(b16_4, wb3.x, fma(b16_3, wa3.w, fma(b16_2, wa3.z, fma(b16_1, wa3.y, fma(b16_0, wa3.x, acc[13]))))))));
+                acc[14] = fma(b17_7, wb3.w, fma(b17_6, wb3.z, fma(b17_5, wb3.y, fma(b17_4, wb3.x, fma(b17_3, wa3.w, fma(b17_2, wa3.z, fma(b17_1, wa3.y, fma(b17_0, wa3.x, acc[14]))))))));
+                acc[15] = fma(b18_7, wb3.w, fma(b18_6, wb3.z, fma(b18_5, wb3.y, fma(b18_4, wb3.x, fma(b18_3, wa3.w, fma(b18_2, wa3.z, fma(b18_1, wa3.y, fma(b18_0, wa3.x, acc[15]))))))));
+                acc[0] = fma(b4_7, wb4.w, fma(b4_6, wb4.z, fma(b4_5, wb4.y, fma(b4_4, wb4.x, fma(b4_3, wa4.w, fma(b4_2, wa4.z, fma(b4_1, wa4.y, fma(b4_0, wa4.x, acc[0]))))))));
+                acc[1] = fma(b5_7, wb4.w, fma(b5_6, wb4.z, fma(b5_5, wb4.y, fma(b5_4, wb4.x, fma(b5_3, wa4.w, fma(b5_2, wa4.z, fma(b5_1, wa4.y, fma(b5_0, wa4.x, acc[1]))))))));
+                acc[2] = fma(b6_7, wb4.w, fma(b6_6, wb4.z, fma(b6_5, wb4.y, fma(b6_4, wb4.x, fma(b6_3, wa4.w, fma(b6_2, wa4.z, fma(b6_1, wa4.y, fma(b6_0, wa4.x, acc[2]))))))));
+                acc[3] = fma(b7_7, wb4.w, fma(b7_6, wb4.z, fma(b7_5, wb4.y, fma(b7_4, wb4.x, fma(b7_3, wa4.w, fma(b7_2, wa4.z, fma(b7_1, wa4.y, fma(b7_0, wa4.x, acc[3]))))))));
+                acc[4] = fma(b8_7, wb4.w, fma(b8_6, wb4.z, fma(b8_5, wb4.y, fma(b8_4, wb4.x, fma(b8_3, wa4.w, fma(b8_2, wa4.z, fma(b8_1, wa4.y, fma(b8_0, wa4.x, acc[4]))))))));
+                acc[5] = fma(b9_7, wb4.w, fma(b9_6, wb4.z, fma(b9_5, wb4.y, fma(b9_4, wb4.x, fma(b9_3, wa4.w, fma(b9_2, wa4.z, fma(b9_1, wa4.y, fma(b9_0, wa4.x, acc[5]))))))));
+                acc[6] = fma(b10_7, wb4.w, fma(b10_6, wb4.z, fma(b10_5, wb4.y, fma(b10_4, wb4.x, fma(b10_3, wa4.w, fma(b10_2, wa4.z, fma(b10_1, wa4.y, fma(b10_0, wa4.x, acc[6]))))))));
+                acc[7] = fma(b11_7, wb4.w, fma(b11_6, wb4.z, fma(b11_5, wb4.y, fma(b11_4, wb4.x, fma(b11_3, wa4.w, fma(b11_2, wa4.z, fma(b11_1, wa4.y, fma(b11_0, wa4.x, acc[7]))))))));
+                acc[8] = fma(b12_7, wb4.w, fma(b12_6, wb4.z, fma(b12_5, wb4.y, fma(b12_4, wb4.x, fma(b12_3, wa4.w, fma(b12_2, wa4.z, fma(b12_1, wa4.y, fma(b12_0, wa4.x, acc[8]))))))));
+                acc[9] = fma(b13_7, wb4.w, fma(b13_6, wb4.z, fma(b13_5, wb4.y, fma(b13_4, wb4.x, fma(b13_3, wa4.w, fma(b13_2, wa4.z, fma(b13_1, wa4.y, fma(b13_0, wa4.x, acc[9]))))))));
+                acc[10] = fma(b14_7, wb4.w, fma(b14_6, wb4.z, fma(b14_5, wb4.y, fma(b14_4, wb4.x, fma(b14_3, wa4.w, fma(b14_2, wa4.z, fma(b14_1, wa4.y, fma(b14_0, wa4.x, acc[10]))))))));
+                acc[11] = fma(b15_7, wb4.w, fma(b15_6, wb4.z, fma(b15_5, wb4.y, fma(b15_4, wb4.x, fma(b15_3, wa4.w, fma(b15_2, wa4.z, fma(b15_1, wa4.y, fma(b15_0, wa4.x, acc[11]))))))));
+                acc[12] = fma(b16_7, wb4.w, fma(b16_6, wb4.z, fma(b16_5, wb4.y, fma(b16_4, wb4.x, fma(b16_3, wa4.w, fma(b16_2, wa4.z, fma(b16_1, wa4.y, fma(b16_0, wa4.x, acc[12]))))))));
+                acc[13] = fma(b17_7, wb4.w, fma(b17_6, wb4.z, fma(b17_5, wb4.y, fma(b17_4, wb4.x, fma(b17_3, wa4.w, fma(b17_2, wa4.z, fma(b17_1, wa4.y, fma(b17_0, wa4.x, acc[13]))))))));
+                acc[14] = fma(b18_7, wb4.w, fma(b18_6, wb4.z, fma(b18_5, wb4.y, fma(b18_4, wb4.x, fma(b18_3, wa4.w, fma(b18_2, wa4.z, fma(b18_1, wa4.y, fma(b18_0, wa4.x, acc[14]))))))));
+                acc[15] = fma(b19_7, wb4.w, fma(b19_6, wb4.z, fma(b19_5, wb4.y, fma(b19_4, wb4.x, fma(b19_3, wa4.w, fma(b19_2, wa4.z, fma(b19_1, wa4.y, fma(b19_0, wa4.x, acc[15]))))))));
+                acc[0] = fma(b5_7, wb5.w, fma(b5_6, wb5.z, fma(b5_5, wb5.y, fma(b5_4, wb5.x, fma(b5_3, wa5.w, fma(b5_2, wa5.z, fma(b5_1, wa5.y, fma(b5_0, wa5.x, acc[0]))))))));
+                acc[1] = fma(b6_7, wb5.w, fma(b6_6, wb5.z, fma(b6_5, wb5.y, fma(b6_4, wb5.x, fma(b6_3, wa5.w, fma(b6_2, wa5.z, fma(b6_1, wa5.y, fma(b6_0, wa5.x, acc[1]))))))));
+                acc[2] = fma(b7_7, wb5.w, fma(b7_6, wb5.z, fma(b7_5, wb5.y, fma(b7_4, wb5.x, fma(b7_3, wa5.w, fma(b7_2, wa5.z, fma(b7_1, wa5.y, fma(b7_0, wa5.x, acc[2]))))))));
+                acc[3] = fma(b8_7, wb5.w, fma(b8_6, wb5.z, fma(b8_5, wb5.y, fma(b8_4, wb5.x, fma(b8_3, wa5.w, fma(b8_2, wa5.z, fma(b8_1, wa5.y, fma(b8_0, wa5.x, acc[3]))))))));
+                acc[4] = fma(b9_7, wb5.w, fma(b9_6, wb5.z, fma(b9_5, wb5.y, fma(b9_4, wb5.x, fma(b9_3, wa5.w, fma(b9_2, wa5.z, fma(b9_1, wa5.y, fma(b9_0, wa5.x, acc[4]))))))));
+                acc[5] = fma(b10_7, wb5.w, fma(b10_6, wb5.z, fma(b10_5, wb5.y, fma(b10_4, wb5.x, fma(b10_3, wa5.w, fma(b10_2, wa5.z, fma(b10_1, wa5.y, fma(b10_0, wa5.x, acc[5]))))))));
+                acc[6] = fma(b11_7, wb5.w, fma(b11_6, wb5.z, fma(b11_5, wb5.y, fma(b11_4, wb5.x, fma(b11_3, wa5.w, fma(b11_2, wa5.z, fma(b11_1, wa5.y, fma(b11_0, wa5.x, acc[6]))))))));
+                acc[7] = fma(b12_7, wb5.w, fma(b12_6, wb5.z, fma(b12_5, wb5.y, fma(b12_4, wb5.x, fma(b12_3, wa5.w, fma(b12_2, wa5.z, fma(b12_1, wa5.y, fma(b12_0, wa5.x, acc[7]))))))));
+                acc[8] = fma(b13_7, wb5.w, fma(b13_6, wb5.z, fma(b13_5, wb5.y, fma(b13_4, wb5.x, fma(b13_3, wa5.w, fma(b13_2, wa5.z, fma(b13_1, wa5.y, fma(b13_0, wa5.x, acc[8]))))))));
+                acc[9] = fma(b14_7, wb5.w, fma(b14_6, wb5.z, fma(b14_5, wb5.y, fma(b14_4, wb5.x, fma(b14_3, wa5.w, fma(b14_2, wa5.z, fma(b14_1, wa5.y, fma(b14_0, wa5.x, acc[9]))))))));
+                acc[10] = fma(b15_7, wb5.w, fma(b15_6, wb5.z, fma(b15_5, wb5.y, fma(b15_4, wb5.x, fma(b15_3, wa5.w, fma(b15_2, wa5.z, fma(b15_1, wa5.y, fma(b15_0, wa5.x, acc[10]))))))));
+                acc[11] = fma(b16_7, wb5.w, fma(b16_6, wb5.z, fma(b16_5, wb5.y, fma(b16_4, wb5.x, fma(b16_3, wa5.w, fma(b16_2, wa5.z, fma(b16_1, wa5.y, fma(b16_0, wa5.x, acc[11]))))))));
+                acc[12] = fma(b17_7, wb5.w, fma(b17_6, wb5.z, fma(b17_5, wb5.y, fma(b17_4, wb5.x, fma(b17_3, wa5.w, fma(b17_2, wa5.z, fma(b17_1, wa5.y, fma(b17_0, wa5.x, acc[12]))))))));
+                acc[13] = fma(b18_7, wb5.w, fma(b18_6, wb5.z, fma(b18_5, wb5.y, fma(b18_4, wb5.x, fma(b18_3, wa5.w, fma(b18_2, wa5.z, fma(b18_1, wa5.y, fma(b18_0, wa5.x, acc[13]))))))));
+                acc[14] = fma(b19_7, wb5.w, fma(b19_6, wb5.z, fma(b19_5, wb5.y, fma(b19_4, wb5.x, fma(b19_3, wa5.w, fma(b19_2, wa5.z, fma(b19_1, wa5.y, fma(b19_0, wa5.x, acc[14]))))))));
+                acc[15] = fma(b20_7, wb5.w, fma(b20_6, wb5.z, fma(b20_5, wb5.y, fma(b20_4, wb5.x, fma(b20_3, wa5.w, fma(b20_2, wa5.z, fma(b20_1, wa5.y, fma(b20_0, wa5.x, acc[15]))))))));
+                acc[0] = fma(b6_7, wb6.w, fma(b6_6, wb6.z, fma(b6_5, wb6.y, fma(b6_4, wb6.x, fma(b6_3, wa6.w, fma(b6_2, wa6.z, fma(b6_1, wa6.y, fma(b6_0, wa6.x, acc[0]))))))));
+                acc[1] = fma(b7_7, wb6.w, fma(b7_6, wb6.z, fma(b7_5, wb6.y, fma(b7_4, wb6.x, fma(b7_3, wa6.w, fma(b7_2, wa6.z, fma(b7_1, wa6.y, fma(b7_0, wa6.x, acc[1]))))))));
+                acc[2] = fma(b8_7, wb6.w, fma(b8_6, wb6.z, fma(b8_5, wb6.y, fma(b8_4, wb6.x, fma(b8_3, wa6.w, fma(b8_2, wa6.z, fma(b8_1, wa6.y, fma(b8_0, wa6.x, acc[2]))))))));
+                acc[3] = fma(b9_7, wb6.w, fma(b9_6, wb6.z, fma(b9_5, wb6.y, fma(b9_4, wb6.x, fma(b9_3, wa6.w, fma(b9_2, wa6.z, fma(b9_1, wa6.y, fma(b9_0, wa6.x, acc[3]))))))));
+                acc[4] = fma(b10_7, wb6.w, fma(b10_6, wb6.z, fma(b10_5, wb6.y, fma(b10_4, wb6.x, fma(b10_3, wa6.w, fma(b10_2, wa6.z, fma(b10_1, wa6.y, fma(b10_0, wa6.x, acc[4]))))))));
+                acc[5] = fma(b11_7, wb6.w, fma(b11_6, wb6.z, fma(b11_5, wb6.y, fma(b11_4, wb6.x, fma(b11_3, wa6.w, fma(b11_2, wa6.z, fma(b11_1, wa6.y, fma(b11_0, wa6.x, acc[5]))))))));
+                acc[6] = fma(b12_7, wb6.w, fma(b12_6, wb6.z, fma(b12_5, wb6.y, fma(b12_4, wb6.x, fma(b12_3, wa6.w, fma(b12_2, wa6.z, fma(b12_1, wa6.y, fma(b12_0, wa6.x, acc[6]))))))));
+                acc[7] = fma(b13_7, wb6.w, fma(b13_6, wb6.z, fma(b13_5, wb6.y, fma(b13_4, wb6.x, fma(b13_3, wa6.w, fma(b13_2, wa6.z, fma(b13_1, wa6.y, fma(b13_0, wa6.x, acc[7]))))))));
+                acc[8] = fma(b14_7, wb6.w, fma(b14_6, wb6.z, fma(b14_5, wb6.y, fma(b14_4, wb6.x, fma(b14_3, wa6.w, fma(b14_2, wa6.z, fma(b14_1, wa6.y, fma(b14_0, wa6.x, acc[8]))))))));
+                acc[9] = fma(b15_7, wb6.w, fma(b15_6, wb6.z, fma(b15_5, wb6.y, fma(b15_4, wb6.x, fma(b15_3, wa6.w, fma(b15_2, wa6.z, fma(b15_1, wa6.y, fma(b15_0, wa6.x, acc[9]))))))));
+                acc[10] = fma(b16_7, wb6.w, fma(b16_6, wb6.z, fma(b16_5, wb6.y, fma(b16_4, wb6.x, fma(b16_3, wa6.w, fma(b16_2, wa6.z, fma(b16_1, wa6.y, fma(b16_0, wa6.x, acc[10]))))))));
+                acc[11] = fma(b17_7, wb6.w, fma(b17_6, wb6.z, fma(b17_5, wb6.y, fma(b17_4, wb6.x, fma(b17_3, wa6.w, fma(b17_2, wa6.z, fma(b17_1, wa6.y, fma(b17_0, wa6.x, acc[11]))))))));
+                acc[12] = fma(b18_7, wb6.w, fma(b18_6, wb6.z, fma(b18_5, wb6.y, fma(b18_4, wb6.x, fma(b18_3, wa6.w, fma(b18_2, wa6.z, fma(b18_1, wa6.y, fma(b18_0, wa6.x, acc[12]))))))));
+                acc[13] = fma(b19_7, wb6.w, fma(b19_6, wb6.z, fma(b19_5, wb6.y, fma(b19_4, wb6.x, fma(b19_3, wa6.w, fma(b19_2, wa6.z, fma(b19_1, wa6.y, fma(b19_0, wa6.x, acc[13]))))))));
+                acc[14] = fma(b20_7, wb6.w, fma(b20_6, wb6.z, fma(b20_5, wb6.y, fma(b20_4, wb6.x, fma(b20_3, wa6.w, fma(b20_2, wa6.z, fma(b20_1, wa6.y, fma(b20_0, wa6.x, acc[14]))))))));
+                acc[15] = fma(b21_7, wb6.w, fma(b21_6, wb6.z, fma(b21_5, wb6.y, fma(b21_4, wb6.x, fma(b21_3, wa6.w, fma(b21_2, wa6.z, fma(b21_1, wa6.y, fma(b21_0, wa6.x, acc[15]))))))));
+                acc[0] = fma(b7_7, wb7.w, fma(b7_6, wb7.z, fma(b7_5, wb7.y, fma(b7_4, wb7.x, fma(b7_3, wa7.w, fma(b7_2, wa7.z, fma(b7_1, wa7.y, fma(b7_0, wa7.x, acc[0]))))))));
+                acc[1] = fma(b8_7, wb7.w, fma(b8_6, wb7.z, fma(b8_5, wb7.y, fma(b8_4, wb7.x, fma(b8_3, wa7.w, fma(b8_2, wa7.z, fma(b8_1, wa7.y, fma(b8_0, wa7.x, acc[1]))))))));
+                acc[2] = fma(b9_7, wb7.w, fma(b9_6, wb7.z, fma(b9_5, wb7.y, fma(b9_4, wb7.x, fma(b9_3, wa7.w, fma(b9_2, wa7.z, fma(b9_1, wa7.y, fma(b9_0, wa7.x, acc[2]))))))));
+                acc[3] = fma(b10_7, wb7.w, fma(b10_6, wb7.z, fma(b10_5, wb7.y, fma(b10_4, wb7.x, fma(b10_3, wa7.w, fma(b10_2, wa7.z, fma(b10_1, wa7.y, fma(b10_0, wa7.x, acc[3]))))))));
+                acc[4] = fma(b11_7, wb7.w, fma(b11_6, wb7.z, fma(b11_5, wb7.y, fma(b11_4, wb7.x, fma(b11_3, wa7.w, fma(b11_2, wa7.z, fma(b11_1, wa7.y, fma(b11_0, wa7.x, acc[4]))))))));
+                acc[5] = fma(b12_7, wb7.w, fma(b12_6, wb7.z, fma(b12_5, wb7.y, fma(b12_4, wb7.x, fma(b12_3, wa7.w, fma(b12_2, wa7.z, fma(b12_1, wa7.y, fma(b12_0, wa7.x, acc[5]))))))));
+                acc[6] = fma(b13_7, wb7.w, fma(b13_6, wb7.z, fma(b13_5, wb7.y, fma(b13_4, wb7.x, fma(b13_3, wa7.w, fma(b13_2, wa7.z, fma(b13_1, wa7.y, fma(b13_0, wa7.x, acc[6]))))))));
+                acc[7] = fma(b14_7, wb7.w, fma(b14_6, wb7.z, fma(b14_5, wb7.y, fma(b14_4, wb7.x, fma(b14_3, wa7.w, fma(b14_2, wa7.z, fma(b14_1, wa7.y, fma(b14_0, wa7.x, acc[7]))))))));
+                acc[8] = fma(b15_7, wb7.w, fma(b15_6, wb7.z, fma(b15_5, wb7.y, fma(b15_4, wb7.x, fma(b15_3, wa7.w, fma(b15_2, wa7.z, fma(b15_1, wa7.y, fma(b15_0, wa7.x, acc[8]))))))));
+                acc[9] = fma(b16_7, wb7.w, fma(b16_6, wb7.z, fma(b16_5, wb7.y, fma(b16_4, wb7.x, fma(b16_3, wa7.w, fma(b16_2, wa7.z, fma(b16_1, wa7.y, fma(b16_0, wa7.x, acc[9]))))))));
+                acc[10] = fma(b17_7, wb7.w, fma(b17_6, wb7.z, fma(b17_5, wb7.y, fma(b17_4, wb7.x, fma(b17_3, wa7.w, fma(b17_2, wa7.z, fma(b17_1, wa7.y, fma(b17_0, wa7.x, acc[10]))))))));
+                acc[11] = fma(b18_7, wb7.w, fma(b18_6, wb7.z, fma(b18_5, wb7.y, fma(b18_4, wb7.x, fma(b18_3, wa7.w, fma(b18_2, wa7.z, fma(b18_1, wa7.y, fma(b18_0, wa7.x, acc[11]))))))));
+                acc[12] = fma(b19_7, wb7.w, fma(b19_6, wb7.z, fma(b19_5, wb7.y, fma(b19_4, wb7.x, fma(b19_3, wa7.w, fma(b19_2, wa7.z, fma(b19_1, wa7.y, fma(b19_0, wa7.x, acc[12]))))))));
+                acc[13] = fma(b20_7, wb7.w, fma(b20_6, wb7.z, fma(b20_5, wb7.y, fma(b20_4, wb7.x, fma(b20_3, wa7.w, fma(b20_2, wa7.z, fma(b20_1, wa7.y, fma(b20_0, wa7.x, acc[13]))))))));
+                acc[14] = fma(b21_7, wb7.w, fma(b21_6, wb7.z, fma(b21_5, wb7.y, fma(b21_4, wb7.x, fma(b21_3, wa7.w, fma(b21_2, wa7.z, fma(b21_1, wa7.y, fma(b21_0, wa7.x, acc[14]))))))));
+                acc[15] = fma(b22_7, wb7.w, fma(b22_6, wb7.z, fma(b22_5, wb7.y, fma(b22_4, wb7.x, fma(b22_3, wa7.w, fma(b22_2, wa7.z, fma(b22_1, wa7.y, fma(b22_0, wa7.x, acc[15]))))))));
+                acc[0] = fma(b8_7, wb8.w, fma(b8_6, wb8.z, fma(b8_5, wb8.y, fma(b8_4, wb8.x, fma(b8_3, wa8.w, fma(b8_2, wa8.z, fma(b8_1, wa8.y, fma(b8_0, wa8.x, acc[0]))))))));
+                acc[1] = fma(b9_7, wb8.w, fma(b9_6, wb8.z, fma(b9_5, wb8.y, fma(b9_4, wb8.x, fma(b9_3, wa8.w, fma(b9_2, wa8.z, fma(b9_1, wa8.y, fma(b9_0, wa8.x, acc[1]))))))));
+                acc[2] = fma(b10_7, wb8.w, fma(b10_6, wb8.z, fma(b10_5, wb8.y, fma(b10_4, wb8.x, fma(b10_3, wa8.w, fma(b10_2, wa8.z, fma(b10_1, wa8.y, fma(b10_0, wa8.x, acc[2]))))))));
+                acc[3] = fma(b11_7, wb8.w, fma(b11_6, wb8.z, fma(b11_5, wb8.y, fma(b11_4, wb8.x, fma(b11_3, wa8.w, fma(b11_2, wa8.z, fma(b11_1, wa8.y, fma(b11_0, wa8.x, acc[3]))))))));
+                acc[4] = fma(b12_7, wb8.w, fma(b12_6, wb8.z, fma(b12_5, wb8.y, fma(b12_4, wb8.x, fma(b12_3, wa8.w, fma(b12_2, wa8.z, fma(b12_1, wa8.y, fma(b12_0, wa8.x, acc[4]))))))));
+                acc[5] = fma(b13_7, wb8.w, fma(b13_6, wb8.z, fma(b13_5, wb8.y, fma(b13_4, wb8.x, fma(b13_3, wa8.w, fma(b13_2, wa8.z, fma(b13_1, wa8.y, fma(b13_0, wa8.x, acc[5]))))))));
+                acc[6] = fma(b14_7, wb8.w, fma(b14_6, wb8.z, fma(b14_5, wb8.y, fma(b14_4, wb8.x, fma(b14_3, wa8.w, fma(b14_2, wa8.z, fma(b14_1, wa8.y, fma(b14_0, wa8.x, acc[6]))))))));
+                acc[7] = fma(b15_7, wb8.w, fma(b15_6, wb8.z, fma(b15_5, wb8.y, fma(b15_4, wb8.x, fma(b15_3, wa8.w, fma(b15_2, wa8.z, fma(b15_1, wa8.y, fma(b15_0, wa8.x, acc[7]))))))));
+                acc[8] = fma(b16_7, wb8.w, fma(b16_6, wb8.z, fma(b16_5, wb8.y, fma(b16_4, wb8.x, fma(b16_3, wa8.w, fma(b16_2, wa8.z, fma(b16_1, wa8.y, fma(b16_0, wa8.x, acc[8]))))))));
+                acc[9] = fma(b17_7, wb8.w, fma(b17_6, wb8.z, fma(b17_5, wb8.y, fma(b17_4, wb8.x, fma(b17_3, wa8.w, fma(b17_2, wa8.z, fma(b17_1, wa8.y, fma(b17_0, wa8.x, acc[9]))))))));
+                acc[10] = fma(b18_7, wb8.w, fma(b18_6, wb8.z, fma(b18_5, wb8.y, fma(b18_4, wb8.x, fma(b18_3, wa8.w, fma(b18_2, wa8.z, fma(b18_1, wa8.y, fma(b18_0, wa8.x, acc[10]))))))));
+                acc[11] = fma(b19_7, wb8.w, fma(b19_6, wb8.z, fma(b19_5, wb8.y, fma(b19_4, wb8.x, fma(b19_3, wa8.w, fma(b19_2, wa8.z, fma(b19_1, wa8.y, fma(b19_0, wa8.x, acc[11]))))))));
+                acc[12] = fma(b20_7, wb8.w, fma(b20_6, wb8.z, fma(b20_5, wb8.y, fma(b20_4, wb8.x, fma(b20_3, wa8.w, fma(b20_2, wa8.z, fma(b20_1, wa8.y, fma(b20_0, wa8.x, acc[12]))))))));
+                acc[13] = fma(b21_7, wb8.w, fma(b21_6, wb8.z, fma(b21_5, wb8.y, fma(b21_4, wb8.x, fma(b21_3, wa8.w, fma(b21_2, wa8.z, fma(b21_1, wa8.y, fma(b21_0, wa8.x, acc[13]))))))));
+                acc[14] = fma(b22_7, wb8.w, fma(b22_6, wb8.z, fma(b22_5, wb8.y, fma(b22_4, wb8.x, fma(b22_3, wa8.w, fma(b22_2, wa8.z, fma(b22_1, wa8.y, fma(b22_0, wa8.x, acc[14]))))))));
+                acc[15] = fma(b23_7, wb8.w, fma(b23_6, wb8.z, fma(b23_5, wb8.y, fma(b23_4, wb8.x, fma(b23_3, wa8.w, fma(b23_2, wa8.z, fma(b23_1, wa8.y, fma(b23_0, wa8.x, acc[15]))))))));
+            }
+            {
+                let iy = source_index(i32(min(oy0 + 1u, last_oy) * 1u + ky) - pad_top, hl);
+                let ok = ci_ok && iy >= 0;
+                let row_base = iy * i32(params.in_width);
+                let v0 = select(0.0, x[select(0u, u32(row_base + col0) * cin + ci, ok && col0 >= 0)], ok && col0 >= 0);
+                let v1 = select(0.0, x[select(0u, u32(row_base + col1) * cin + ci, ok && col1 >= 0)], ok && col1 >= 0);
+                let v2 = select(0.0, x[select(0u, u32(row_base + col2) * cin + ci, ok && col2 >= 0)], ok && col2 >= 0);
+                let v3 = select(0.0, x[select(0u, u32(row_base + col3) * cin + ci, ok && col3 >= 0)], ok && col3 >= 0);
+                let v4 = select(0.0, x[select(0u, u32(row_base + col4) * cin + ci, ok && col4 >= 0)], ok && col4 >= 0);
+                let v5 = select(0.0, x[select(0u, u32(row_base + col5) * cin + ci, ok && col5 >= 0)], ok && col5 >= 0);
+                let v6 = select(0.0, x[select(0u, u32(row_base + col6) * cin + ci, ok && col6 >= 0)], ok && col6 >= 0);
+                let v7 = select(0.0, x[select(0u, u32(row_base + col7) * cin + ci, ok && col7 >= 0)], ok && col7 >= 0);
+                let v8 = select(0.0, x[select(0u, u32(row_base + col8) * cin + ci, ok && col8 >= 0)], ok && col8 >= 0);
+                let v9 = select(0.0, x[select(0u, u32(row_base + col9) * cin + ci, ok && col9 >= 0)], ok && col9 >= 0);
+                let v10 = select(0.0, x[select(0u, u32(row_base + col10) * cin + ci, ok && col10 >= 0)], ok && col10 >= 0);
+                let v11 = select(0.0, x[select(0u, u32(row_base + col11) * cin + ci, ok && col11 >= 0)], ok && col11 >= 0);
+                let v12 = select(0.0, x[select(0u, u32(row_base + col12) * cin + ci, ok && col12 >= 0)], ok && col12 >= 0);
+                let v13 = select(0.0, x[select(0u, u32(row_base + col13) * cin + ci, ok && col13 >= 0)], ok && col13 >= 0);
+                let v14 = select(0.0, x[select(0u, u32(row_base + col14) * cin + ci, ok && col14 >= 0)], ok && col14 >= 0);
+                let v15 = select(0.0, x[select(0u, u32(row_base + col15) * cin + ci, ok && col15 >= 0)], ok && col15 >= 0);
+                let v16 = select(0.0, x[select(0u, u32(row_base + col16) * cin + ci, ok && col16 >= 0)], ok && col16 >= 0);
+                let v17 = select(0.0, x[select(0u, u32(row_base + col17) * cin + ci, ok && col17 >= 0)], ok && col17 >= 0);
+                let v18 = select(0.0, x[select(0u, u32(row_base + col18) * cin + ci, ok && col18 >= 0)], ok && col18 >= 0);
+                let v19 = select(0.0, x[select(0u, u32(row_base + col19) * cin + ci, ok && col19 >= 0)], ok && col19 >= 0);
+                let v20 = select(0.0, x[select(0u, u32(row_base + col20) * cin + ci, ok && col20 >= 0)], ok && col20 >= 0);
+                let v21 = select(0.0, x[select(0u, u32(row_base + col21) * cin + ci, ok && col21 >= 0)], ok && col21 >= 0);
+                let v22 = select(0.0, x[select(0u, u32(row_base + col22) * cin + ci, ok && col22 >= 0)], ok && col22 >= 0);
+                let v23 = select(0.0, x[select(0u, u32(row_base + col23) * cin + ci, ok && col23 >= 0)], ok && col23 >= 0);
+                let v24 = select(0.0, x[select(0u, u32(row_base + col24) * cin + ci, ok && col24 >= 0)], ok && col24 >= 0);
+                let v25 = select(0.0, x[select(0u, u32(row_base + col25) * cin + ci, ok && col25 >= 0)], ok && col25 >= 0);
+                let v26 = select(0.0, x[select(0u, u32(row_base + col26) * cin + ci, ok && col26 >= 0)], ok && col26 >= 0);
+                let v27 = select(0.0, x[select(0u, u32(row_base + col27) * cin + ci, ok && col27 >= 0)], ok && col27 >= 0);
+                let v28 = select(0.0, x[select(0u, u32(row_base + col28) * cin + ci, ok && col28 >= 0)], ok && col28 >= 0);
+                let v29 = select(0.0, x[select(0u, u32(row_base + col29) * cin + ci, ok && col29 >= 0)], ok && col29 >= 0);
+                let v30 = select(0.0, x[select(0u, u32(row_base + col30) * cin + ci, ok && col30 >= 0)], ok && col30 >= 0);
+                let v31 = select(0.0, x[select(0u, u32(row_base + col31) * cin + ci, ok && col31 >= 0)], ok && col31 >= 0);
+                let v32 = select(0.0, x[select(0u, u32(row_base + col32) * cin + ci, ok && col32 >= 0)], ok && col32 >= 0);
+                let v33 = select(0.0, x[select(0u, u32(row_base + col33) * cin + ci, ok && col33 >= 0)], ok && col33 >= 0);
+                let v34 = select(0.0, x[select(0u, u32(row_base + col34) * cin + ci, ok && col34 >= 0)], ok && col34 >= 0);
+                let v35 = select(0.0, x[select(0u, u32(row_base + col35) * cin + ci, ok && col35 >= 0)], ok && col35 >= 0);
+                let v36 = select(0.0, x[select(0u, u32(row_base + col36) * cin + ci, ok && col36 >= 0)], ok && col36 >= 0);
+                let v37 = select(0.0, x[select(0u, u32(row_base + col37) * cin + ci, ok && col37 >= 0)], ok && col37 >= 0);
+                let v38 = select(0.0, x[select(0u, u32(row_base + col38) * cin + ci, ok && col38 >= 0)], ok && col38 >= 0);
+                let v39 = select(0.0, x[select(0u, u32(row_base + col39) * cin + ci, ok && col39 >= 0)], ok && col39 >= 0);
+                let b0_0 = select(subgroupBroadcast(v0, 0u), subgroupBroadcast(v16, 0u), right);
+                let b0_1 = select(subgroupBroadcast(v0, 1u), subgroupBroadcast(v16, 1u), right);
+                let b0_2 = select(subgroupBroadcast(v0, 2u), subgroupBroadcast(v16, 2u), right);
+                let b0_3 = select(subgroupBroadcast(v0, 3u), subgroupBroadcast(v16, 3u), right);
+                let b0_4 = select(subgroupBroadcast(v0, 4u), subgroupBroadcast(v16, 4u), right);
+                let b0_5 = select(subgroupBroadcast(v0, 5u), subgroupBroadcast(v16, 5u), right);
+                let b0_6 = select(subgroupBroadcast(v0, 6u), subgroupBroadcast(v16, 6u), right);
+                let b0_7 = select(subgroupBroadcast(v0, 7u), subgroupBroadcast(v16, 7u), right);
+                let b1_0 = select(subgroupBroadcast(v1, 0u), subgroupBroadcast(v17, 0u), right);
+                let b1_1 = select(subgroupBroadcast(v1, 1u), subgroupBroadcast(v17, 1u), right);
+                let b1_2 = select(subgroupBroadcast(v1, 2u), subgroupBroadcast(v17, 2u), right);
+                let b1_3 = select(subgroupBroadcast(v1, 3u), subgroupBroadcast(v17, 3u), right);
+                let b1_4 = select(subgroupBroadcast(v1, 4u), subgroupBroadcast(v17, 4u), right);
+                let b1_5 = select(subgroupBroadcast(v1, 5u), subgroupBroadcast(v17, 5u), right);
+                let b1_6 = select(subgroupBroadcast(v1, 6u), subgroupBroadcast(v17, 6u), right);
+                let b1_7 = select(subgroupBroadcast(v1, 7u), subgroupBroadcast(v17, 7u), right);
+                let b2_0 = select(subgroupBroadcast(v2, 0u), subgroupBroadcast(v18, 0u), right);
+                let b2_1 = select(subgroupBroadcast(v2, 1u), subgroupBroadcast(v18, 1u), right);
+                let b2_2 = select(subgroupBroadcast(v2, 2u), subgroupBroadcast(v18, 2u), right);
+                let b2_3 = select(subgroupBroadcast(v2, 3u), subgroupBroadcast(v18, 3u), right);
+                let b2_4 = select(subgroupBroadcast(v2, 4u), subgroupBroadcast(v18, 4u), right);
+                let b2_5 = select(subgroupBroadcast(v2, 5u), subgroupBroadcast(v18, 5u), right);
+                let b2_6 = select(subgroupBroadcast(v2, 6u), subgroupBroadcast(v18, 6u), right);
+                let b2_7 = select(subgroupBroadcast(v2, 7u), subgroupBroadcast(v18, 7u), right);
+                let b3_0 = select(subgroupBroadcast(v3, 0u), subgroupBroadcast(v19, 0u), right);
+                let b3_1 = select(subgroupBroadcast(v3, 1u), subgroupBroadcast(v19, 1u), right);
+                let b3_2 = select(subgroupBroadcast(v3, 2u), subgroupBroadcast(v19, 2u), right);
+                let b3_3 = select(subgroupBroadcast(v3, 3u), subgroupBroadcast(v19, 3u), right);
+                let b3_4 = select(subgroupBroadcast(v3, 4u), subgroupBroadcast(v19, 4u), right);
+                let b3_5 = select(subgroupBroadcast(v3, 5u), subgroupBroadcast(v19, 5u), right);
+                let b3_6 = select(subgroupBroadcast(v3, 6u), subgroupBroadcast(v19, 6u), right);
+                let b3_7 = select(subgroupBroadcast(v3, 7u), subgroupBroadcast(v19, 7u), right);
+                let b4_0 = select(subgroupBroadcast(v4, 0u), subgroupBroadcast(v20, 0u), right);
+                let b4_1 = select(subgroupBroadcast(v4, 1u), subgroupBroadcast(v20, 1u), right);
+                let b4_2 = select(subgroupBroadcast(v4, 2u), subgroupBroadcast(v20, 2u), right);
+                let b4_3 = select(subgroupBroadcast(v4, 3u), subgroupBroadcast(v20, 3u), right);
+                let b4_4 = select(subgroupBroadcast(v4, 4u), subgroupBroadcast(v20, 4u), right);
+                let b4_5 = select(subgroupBroadcast(v4, 5u), subgroupBroadcast(v20, 5u), right);
+                let b4_6 = select(subgroupBroadcast(v4, 6u), subgroupBroadcast(v20, 6u), right);
+                let b4_7 = select(subgroupBroadcast(v4, 7u), subgroupBroadcast(v20, 7u), right);
+                let b5_0 = select(subgroupBroadcast(v5, 0u), subgroupBroadcast(v21, 0u), right);
+                let b5_1 = select(subgroupBroadcast(v5, 1u), subgroupBroadcast(v21, 1u), right);
+                let b5_2 = select(subgroupBroadcast(v5, 2u), subgroupBroadcast(v21, 2u), right);
+                let b5_3 = select(subgroupBroadcast(v5, 3u), subgroupBroadcast(v21, 3u), right);
+                let b5_4 = select(subgroupBroadcast(v5, 4u), subgroupBroadcast(v21, 4u), right);
+                let b5_5 = select(subgroupBroadcast(v5, 5u), subgroupBroadcast(v21, 5u), right);
+                let b5_6 = select(subgroupBroadcast(v5, 6u), subgroupBroadcast(v21, 6u), right);
+                let b5_7 = select(subgroupBroadcast(v5, 7u), subgroupBroadcast(v21, 7u), right);
+                let b6_0 = select(subgroupBroadcast(v6, 0u), subgroupBroadcast(v22, 0u), right);
+                let b6_1 = select(subgroupBroadcast(v6, 1u), subgroupBroadcast(v22, 1u), right);
+                let b6_2 = select(subgroupBroadcast(v6, 2u), subgroupBroadcast(v22, 2u), right);
+                let b6_3 = select(subgroupBroadcast(v6, 3u), subgroupBroadcast(v22, 3u), right);
+                let b6_4 = select(subgroupBroadcast(v6, 4u), subgroupBroadcast(v22, 4u), right);
+                let b6_5 = select(subgroupBroadcast(v6, 5u), subgroupBroadcast(v22, 5u), right);
+                let b6_6 = select(subgroupBroadcast(v6, 6u), subgroupBroadcast(v22, 6u), right);
+                let b6_7 = select(subgroupBroadcast(v6, 7u), subgroupBroadcast(v22, 7u), right);
+                let b7_0 = select(subgroupBroadcast(v7, 0u), subgroupBroadcast(v23, 0u), right);
+                let b7_1 = select(subgroupBroadcast(v7, 1u), subgroupBroadcast(v23, 1u), right);
+                let b7_2 = select(subgroupBroadcast(v7, 2u), subgroupBroadcast(v23, 2u), right);
+                let b7_3 = select(subgroupBroadcast(v7, 3u), subgroupBroadcast(v23, 3u), right);
+                let b7_4 = select(subgroupBroadcast(v7, 4u), subgroupBroadcast(v23, 4u), right);
+                let b7_5 = select(subgroupBroadcast(v7, 5u), subgroupBroadcast(v23, 5u), right);
+                let b7_6 = select(subgroupBroadcast(v7, 6u), subgroupBroadcast(v23, 6u), right);
+                let b7_7 = select(subgroupBroadcast(v7, 7u), subgroupBroadcast(v23, 7u), right);
+                let b8_0 = select(subgroupBroadcast(v8, 0u), subgroupBroadcast(v24, 0u), right);
+                let b8_1 = select(subgroupBroadcast(v8, 1u), subgroupBroadcast(v24, 1u), right);
+                let b8_2 = select(subgroupBroadcast(v8, 2u), subgroupBroadcast(v24, 2u), right);
+                let b8_3 = select(subgroupBroadcast(v8, 3u), subgroupBroadcast(v24, 3u), right);
+                let b8_4 = select(subgroupBroadcast(v8, 4u), subgroupBroadcast(v24, 4u), right);
+                let b8_5 = select(subgroupBroadcast(v8, 5u), subgroupBroadcast(v24, 5u), right);
+                let b8_6 = select(subgroupBroadcast(v8, 6u), subgroupBroadcast(v24, 6u), right);
+                let b8_7 = select(subgroupBroadcast(v8, 7u), subgroupBroadcast(v24, 7u), right);
+                let b9_0 = select(subgroupBroadcast(v9, 0u), subgroupBroadcast(v25, 0u), right);
+                let b9_1 = select(subgroupBroadcast(v9, 1u), subgroupBroadcast(v25, 1u), right);
+                let b9_2 = select(subgroupBroadcast(v9, 2u), subgroupBroadcast(v25, 2u), right);
+                let b9_3 = select(subgroupBroadcast(v9, 3u), subgroupBroadcast(v25, 3u), right);
+                let b9_4 = select(subgroupBroadcast(v9, 4u), subgroupBroadcast(v25, 4u), right);
+                let b9_5 = select(subgroupBroadcast(v9, 5u), subgroupBroadcast(v25, 5u), right);
+                let b9_6 = select(subgroupBroadcast(v9, 6u), subgroupBroadcast(v25, 6u), right);
+                let b9_7 = select(subgroupBroadcast(v9, 7u), subgroupBroadcast(v25, 7u), right);
+                let b10_0 = select(subgroupBroadcast(v10, 0u), subgroupBroadcast(v26, 0u), right);
+                let b10_1 = select(subgroupBroadcast(v10, 1u), subgroupBroadcast(v26, 1u), right);
+                let b10_2 = select(subgroupBroadcast(v10, 2u), subgroupBroadcast(v26, 2u), right);
+                let b10_3 = select(subgroupBroadcast(v10, 3u), subgroupBroadcast(v26, 3u), right);
+                let b10_4 = select(subgroupBroadcast(v10, 4u), subgroupBroadcast(v26, 4u), right);
+                let b10_5 = select(subgroupBroadcast(v10, 5u), subgroupBroadcast(v26, 5u), right);
+                let b10_6 = select(subgroupBroadcast(v10, 6u), subgroupBroadcast(v26, 6u), right);
+                let b10_7 = select(subgroupBroadcast(v10, 7u), subgroupBroadcast(v26, 7u), right);
+                let b11_0 = select(subgroupBroadcast(v11, 0u), subgroupBroadcast(v27, 0u), right);
+                let b11_1 = select(subgroupBroadcast(v11, 1u), subgroupBroadcast(v27, 1u), right);
+                let b11_2 = select(subgroupBroadcast(v11, 2u), subgroupBroadcast(v27, 2u), right);
+                let b11_3 = select(subgroupBroadcast(v11, 3u), subgroupBroadcast(v27, 3u), right);
+                let b11_4 = select(subgroupBroadcast(v11, 4u), subgroupBroadcast(v27, 4u), right);
+                let b11_5 = select(subgroupBroadcast(v11, 5u), subgroupBroadcast(v27, 5u), right);
+                let b11_6 = select(subgroupBroadcast(v11, 6u), subgroupBroadcast(v27, 6u), right);
+                let b11_7 = select(subgroupBroadcast(v11, 7u), subgroupBroadcast(v27, 7u), right);
+                let b12_0 = select(subgroupBroadcast(v12, 0u), subgroupBroadcast(v28, 0u), right);
+                let b12_1 = select(subgroupBroadcast(v12, 1u), subgroupBroadcast(v28, 1u), right);
+                let b12_2 = select(subgroupBroadcast(v12, 2u), subgroupBroadcast(v28, 2u), right);
+                let b12_3 = select(subgroupBroadcast(v12, 3u), subgroupBroadcast(v28, 3u), right);
+                let b12_4 = select(subgroupBroadcast(v12, 4u), subgroupBroadcast(v28, 4u), right);
+                let b12_5 = select(subgroupBroadcast(v12, 5u), subgroupBroadcast(v28, 5u), right);
+                let b12_6 = select(subgroupBroadcast(v12, 6u), subgroupBroadcast(v28, 6u), right);
+                let b12_7 = select(subgroupBroadcast(v12, 7u), subgroupBroadcast(v28, 7u), right);
+                let b13_0 = select(subgroupBroadcast(v13, 0u), subgroupBroadcast(v29, 0u), right);
+                let b13_1 = select(subgroupBroadcast(v13, 1u), subgroupBroadcast(v29, 1u), right);
+                let b13_2 = select(subgroupBroadcast(v13, 2u), subgroupBroadcast(v29, 2u), right);
+                let b13_3 = select(subgroupBroadcast(v13, 3u), subgroupBroadcast(v29, 3u), right);
+                let b13_4 = select(subgroupBroadcast(v13, 4u), subgroupBroadcast(v29, 4u), right);
+                let b13_5 = select(subgroupBroadcast(v13, 5u), subgroupBroadcast(v29, 5u), right);
+                let b13_6 = select(subgroupBroadcast(v13, 6u), subgroupBroadcast(v29, 6u), right);
+                let b13_7 = select(subgroupBroadcast(v13, 7u), subgroupBroadcast(v29, 7u), right);
+                let b14_0 = select(subgroupBroadcast(v14, 0u), subgroupBroadcast(v30, 0u), right);
+                let b14_1 = select(subgroupBroadcast(v14, 1u), subgroupBroadcast(v30, 1u), right);
+                let b14_2 = select(subgroupBroadcast(v14, 2u), subgroupBroadcast(v30, 2u), right);
+                let b14_3 = select(subgroupBroadcast(v14, 3u), subgroupBroadcast(v30, 3u), right);
+                let b14_4 = select(subgroupBroadcast(v14, 4u), subgroupBroadcast(v30, 4u), right);
+                let b14_5 = select(subgroupBroadcast(v14, 5u), subgroupBroadcast(v30, 5u), right);
+                let b14_6 = select(subgroupBroadcast(v14, 6u), subgroupBroadcast(v30, 6u), right);
+                let b14_7 = select(subgroupBroadcast(v14, 7u), subgroupBroadcast(v30, 7u), right);
+                let b15_0 = select(subgroupBroadcast(v15, 0u), subgroupBroadcast(v31, 0u), right);
+                let b15_1 = select(subgroupBroadcast(v15, 1u), subgroupBroadcast(v31, 1u), right);
+                let b15_2 = select(subgroupBroadcast(v15, 2u), subgroupBroadcast(v31, 2u), right);
+                let b15_3 = select(subgroupBroadcast(v15, 3u), subgroupBroadcast(v31, 3u), right);
+                let b15_4 = select(subgroupBroadcast(v15, 4u), subgroupBroadcast(v31, 4u), right);
+                let b15_5 = select(subgroupBroadcast(v15, 5u), subgroupBroadcast(v31, 5u), right);
+                let b15_6 = select(subgroupBroadcast(v15, 6u), subgroupBroadcast(v31, 6u), right);
+                let b15_7 = select(subgroupBroadcast(v15, 7u), subgroupBroadcast(v31, 7u), right);
+                let b16_0 = select(subgroupBroadcast(v16, 0u), subgroupBroadcast(v32, 0u), right);
+                let b16_1 = select(subgroupBroadcast(v16, 1u), subgroupBroadcast(v32, 1u), right);
+                let b16_2 = select(subgroupBroadcast(v16, 2u), subgroupBroadcast(v32, 2u), right);
+                let b16_3 = select(subgroupBroadcast(v16, 3u), subgroupBroadcast(v32, 3u), right);
+                let b16_4 = select(subgroupBroadcast(v16, 4u), subgroupBroadcast(v32, 4u), right);
+                let b16_5 = select(subgroupBroadcast(v16, 5u), subgroupBroadcast(v32, 5u), right);
+                let b16_6 = select(subgroupBroadcast(v16, 6u), subgroupBroadcast(v32, 6u), right);
+                let b16_7 = select(subgroupBroadcast(v16, 7u), subgroupBroadcast(v32, 7u), right);
+                let b17_0 = select(subgroupBroadcast(v17, 0u), subgroupBroadcast(v33, 0u), right);
+                let b17_1 = select(subgroupBroadcast(v17, 1u), subgroupBroadcast(v33, 1u), right);
+                let b17_2 = select(subgroupBroadcast(v17, 2u), subgroupBroadcast(v33, 2u), right);
+                let b17_3 = select(subgroupBroadcast(v17, 3u), subgroupBroadcast(v33, 3u), right);
+                let b17_4 = select(subgroupBroadcast(v17, 4u), subgroupBroadcast(v33, 4u), right);
+                let b17_5 = select(subgroupBroadcast(v17, 5u), subgroupBroadcast(v33, 5u), right);
+                let b17_6 = select(subgroupBroadcast(v17, 6u), subgroupBroadcast(v33, 6u), right);
+                let b17_7 = select(subgroupBroadcast(v17, 7u), subgroupBroadcast(v33, 7u), right);
+                let b18_0 = select(subgroupBroadcast(v18, 0u), subgroupBroadcast(v34, 0u), right);
+                let b18_1 = select(subgroupBroadcast(v18, 1u), subgroupBroadcast(v34, 1u), right);
+                let b18_2 = select(subgroupBroadcast(v18, 2u), subgroupBroadcast(v34, 2u), right);
+                let b18_3 = select(subgroupBroadcast(v18, 3u), subgroupBroadcast(v34, 3u), right);
+                let b18_4 = select(subgroupBroadcast(v18, 4u), subgroupBroadcast(v34, 4u), right);
+                let b18_5 = select(subgroupBroadcast(v18, 5u), subgroupBroadcast(v34, 5u), right);
+                let b18_6 = select(subgroupBroadcast(v18, 6u), subgroupBroadcast(v34, 6u), right);
+                let b18_7 = select(subgroupBroadcast(v18, 7u), subgroupBroadcast(v34, 7u), right);
+                let b19_0 = select(subgroupBroadcast(v19, 0u), subgroupBroadcast(v35, 0u), right);
+                let b19_1 = select(subgroupBroadcast(v19, 1u), subgroupBroadcast(v35, 1u), right);
+                let b19_2 = select(subgroupBroadcast(v19, 2u), subgroupBroadcast(v35, 2u), right);
+                let b19_3 = select(subgroupBroadcast(v19, 3u), subgroupBroadcast(v35, 3u), right);
+                let b19_4 = select(subgroupBroadcast(v19, 4u), subgroupBroadcast(v35, 4u), right);
+                let b19_5 = select(subgroupBroadcast(v19, 5u), subgroupBroadcast(v35, 5u), right);
+                let b19_6 = select(subgroupBroadcast(v19, 6u), subgroupBroadcast(v35, 6u), right);
+                let b19_7 = select(subgroupBroadcast(v19, 7u), subgroupBroadcast(v35, 7u), right);
+                let b20_0 = select(subgroupBroadcast(v20, 0u), subgroupBroadcast(v36, 0u), right);
+                let b20_1 = select(subgroupBroadcast(v20, 1u), subgroupBroadcast(v36, 1u), right);
+                let b20_2 = select(subgroupBroadcast(v20, 2u), subgroupBroadcast(v36, 2u), right);
+                let b20_3 = select(subgroupBroadcast(v20, 3u), subgroupBroadcast(v36, 3u), right);
+                let b20_4 = select(subgroupBroadcast(v20, 4u), subgroupBroadcast(v36, 4u), right);
+                let b20_5 = select(subgroupBroadcast(v20, 5u), subgroupBroadcast(v36, 5u), right);
+                let b20_6 = select(subgroupBroadcast(v20, 6u), subgroupBroadcast(v36, 6u), right);
+                let b20_7 = select(subgroupBroadcast(v20, 7u), subgroupBroadcast(v36, 7u), right);
+                let b21_0 = select(subgroupBroadcast(v21, 0u), subgroupBroadcast(v37, 0u), right);
+                let b21_1 = select(subgroupBroadcast(v21, 1u), subgroupBroadcast(v37, 1u), right);
+                let b21_2 = select(subgroupBroadcast(v21, 2u), subgroupBroadcast(v37, 2u), right);
+                let b21_3 = select(subgroupBroadcast(v21, 3u), subgroupBroadcast(v37, 3u), right);
+                let b21_4 = select(subgroupBroadcast(v21, 4u), subgroupBroadcast(v37, 4u), right);
+                let b21_5 = select(subgroupBroadcast(v21, 5u), subgroupBroadcast(v37, 5u), right);
+                let b21_6 = select(subgroupBroadcast(v21, 6u), subgroupBroadcast(v37, 6u), right);
+                let b21_7 = select(subgroupBroadcast(v21, 7u), subgroupBroadcast(v37, 7u), right);
+                let b22_0 = select(subgroupBroadcast(v22, 0u), subgroupBroadcast(v38, 0u), right);
+                let b22_1 = select(subgroupBroadcast(v22, 1u), subgroupBroadcast(v38, 1u), right);
+                let b22_2 = select(subgroupBroadcast(v22, 2u), subgroupBroadcast(v38, 2u), right);
+                let b22_3 = select(subgroupBroadcast(v22, 3u), subgroupBroadcast(v38, 3u), right);
+                let b22_4 = select(subgroupBroadcast(v22, 4u), subgroupBroadcast(v38, 4u), right);
+                let b22_5 = select(subgroupBroadcast(v22, 5u), subgroupBroadcast(v38, 5u), right);
+                let b22_6 = select(subgroupBroadcast(v22, 6u), subgroupBroadcast(v38, 6u), right);
+                let b22_7 = select(subgroupBroadcast(v22, 7u), subgroupBroadcast(v38, 7u), right);
+                let b23_0 = select(subgroupBroadcast(v23, 0u), subgroupBroadcast(v39, 0u), right);
+                let b23_1 = select(subgroupBroadcast(v23, 1u), subgroupBroadcast(v39, 1u), right);
+                let b23_2 = select(subgroupBroadcast(v23, 2u), subgroupBroadcast(v39, 2u), right);
+                let b23_3 = select(subgroupBroadcast(v23, 3u), subgroupBroadcast(v39, 3u), right);
+                let b23_4 = select(subgroupBroadcast(v23, 4u), subgroupBroadcast(v39, 4u), right);
+                let b23_5 = select(subgroupBroadcast(v23, 5u), subgroupBroadcast(v39, 5u), right);
+                let b23_6 = select(subgroupBroadcast(v23, 6u), subgroupBroadcast(v39, 6u), right);
+                let b23_7 = select(subgroupBroadcast(v23, 7u), subgroupBroadcast(v39, 7u), right);
+                acc[16] = fma(b0_7, wb0.w, fma(b0_6, wb0.z, fma(b0_5, wb0.y, fma(b0_4, wb0.x, fma(b0_3, wa0.w, fma(b0_2, wa0.z, fma(b0_1, wa0.y, fma(b0_0, wa0.x, acc[16]))))))));
+                acc[17] = fma(b1_7, wb0.w, fma(b1_6, wb0.z, fma(b1_5, wb0.y, fma(b1_4, wb0.x, fma(b1_3, wa0.w, fma(b1_2, wa0.z, fma(b1_1, wa0.y, fma(b1_0, wa0.x, acc[17]))))))));
+                acc[18] = fma(b2_7, wb0.w, fma(b2_6, wb0.z, fma(b2_5, wb0.y, fma(b2_4, wb0.x, fma(b2_3, wa0.w, fma(b2_2, wa0.z, fma(b2_1, wa0.y, fma(b2_0, wa0.x, acc[18]))))))));
+                acc[19] = fma(b3_7, wb0.w, fma(b3_6, wb0.z, fma(b3_5, wb0.y, fma(b3_4, wb0.x, fma(b3_3, wa0.w, fma(b3_2, wa0.z, fma(b3_1, wa0.y, fma(b3_0, wa0.x, acc[19]))))))));
+                acc[20] = fma(b4_7, wb0.w, fma(b4_6, wb0.z, fma(b4_5, wb0.y, fma(b4_4, wb0.x, fma(b4_3, wa0.w, fma(b4_2, wa0.z, fma(b4_1, wa0.y, fma(b4_0, wa0.x, acc[20]))))))));
+                acc[21] = fma(b5_7, wb0.w, fma(b5_6, wb0.z, fma(b5_5, wb0.y, fma(b5_4, wb0.x, fma(b5_3, wa0.w, fma(b5_2, wa0.z, fma(b5_1, wa0.y, fma(b5_0, wa0.x, acc[21]))))))));
+                acc[22] = fma(b6_7, wb0.w, fma(b6_6, wb0.z, fma(b6_5, wb0.y, fma(b6_4, wb0.x, fma(b6_3, wa0.w, fma(b6_2, wa0.z, fma(b6_1, wa0.y, fma(b6_0, wa0.x, acc[22]))))))));
+                acc[23] = fma(b7_7, wb0.w, fma(b7_6, wb0.z, fma(b7_5, wb0.y, fma(b7_4, wb0.x, fma(b7_3, wa0.w, fma(b7_2, wa0.z, fma(b7_1, wa0.y, fma(b7_0, wa0.x, acc[23]))))))));
+                acc[24] = fma(b8_7, wb0.w, fma(b8_6, wb0.z, fma(b8_5, wb0.y, fma(b8_4, wb0.x, fma(b8_3, wa0.w, fma(b8_2, wa0.z, fma(b8_1, wa0.y, fma(b8_0, wa0.x, acc[24]))))))));
+                acc[25] = fma(b9_7, wb0.w, fma(b9_6, wb0.z, fma(b9_5, wb0.y, fma(b9_4, wb0.x, fma(b9_3, wa0.w, fma(b9_2, wa0.z, fma(b9_1, wa0.y, fma(b9_0, wa0.x, acc[25]))))))));
+                acc[26] = fma(b10_7, wb0.w, fma(b10_6, wb0.z, fma(b10_5, wb0.y, fma(b10_4, wb0.x, fma(b10_3, wa0.w, fma(b10_2, wa0.z, fma(b10_1, wa0.y, fma(b10_0, wa0.x, acc[26]))))))));
+                acc[27] = fma(b11_7, wb0.w, fma(b11_6, wb0.z, fma(b11_5, wb0.y, fma(b11_4, wb0.x, fma(b11_3, wa0.w, fma(b11_2, wa0.z, fma(b11_1, wa0.y, fma(b11_0, wa0.x, acc[27]))))))));
+                acc[28] = fma(b12_7, wb0.w, fma(b12_6, wb0.z, fma(b12_5, wb0.y, fma(b12_4, wb0.x, fma(b12_3, wa0.w, fma(b12_2, wa0.z, fma(b12_1, wa0.y, fma(b12_0, wa0.x, acc[28]))))))));
+                acc[29] = fma(b13_7, wb0.w, fma(b13_6, wb0.z, fma(b13_5, wb0.y, fma(b13_4, wb0.x, fma(b13_3, wa0.w, fma(b13_2, wa0.z, fma(b13_1, wa0.y, fma(b13_0, wa0.x, acc[29]))))))));
+                acc[30] = fma(b14_7, wb0.w, fma(b14_6, wb0.z, fma(b14_5, wb0.y, fma(b14_4, wb0.x, fma(b14_3, wa0.w, fma(b14_2, wa0.z, fma(b14_1, wa0.y, fma(b14_0, wa0.x, acc[30]))))))));
+                acc[31] = fma(b15_7, wb0.w, fma(b15_6, wb0.z, fma(b15_5, wb0.y, fma(b15_4, wb0.x, fma(b15_3, wa0.w, fma(b15_2, wa0.z, fma(b15_1, wa0.y, fma(b15_0, wa0.x, acc[31]))))))));
+                acc[16] = fma(b1_7, wb1.w, fma(b1_6, wb1.z, fma(b1_5, wb1.y, fma(b1_4, wb1.x, fma(b1_3, wa1.w, fma(b1_2, wa1.z, fma(b1_1, wa1.y, fma(b1_0, wa1.x, acc[16]))))))));
+                acc[17] = fma(b2_7, wb1.w, fma(b2_6, wb1.z, fma(b2_5, wb1.y, fma(b2_4, wb1.x, fma(b2_3, wa1.w, fma(b2_2, wa1.z, fma(b2_1, wa1.y, fma(b2_0, wa1.x, acc[17]))))))));
+                acc[18] = fma(b3_7, wb1.w, fma(b3_6, wb1.z, fma(b3_5, wb1.y, fma(b3_4, wb1.x, fma(b3_3, wa1.w, fma(b3_2, wa1.z, fma(b3_1, wa1.y, fma(b3_0, wa1.x, acc[18]))))))));
+                acc[19] = fma(b4_7, wb1.w, fma(b4_6, wb1.z, fma(b4_5, wb1.y, fma(b4_4, wb1.x, fma(b4_3, wa1.w, fma(b4_2, wa1.z, fma(b4_1, wa1.y, fma(b4_0, wa1.x, acc[19]))))))));
+                acc[20] = fma(b5_7, wb1.w, fma(b5_6, wb1.z, fma(b5_5, wb1.y, fma(b5_4, wb1.x, fma(b5_3, wa1.w, fma(b5_2, wa1.z, fma(b5_1, wa1.y, fma(b5_0, wa1.x, acc[20]))))))));
+                acc[21] = fma(b6_7, wb1.w, fma(b6_6, wb1.z, fma(b6_5, wb1.y, fma(b6_4, wb1.x, fma(b6_3, wa1.w, fma(b6_2, wa1.z, fma(b6_1, wa1.y, fma(b6_0, wa1.x, acc[21]))))))));
+                acc[22] = fma(b7_7, wb1.w, fma(b7_6, wb1.z, fma(b7_5, wb1.y, fma(b7_4, wb1.x, fma(b7_3, wa1.w, fma(b7_2, wa1.z, fma(b7_1, wa1.y, fma(b7_0, wa1.x, acc[22]))))))));
+                acc[23] = fma(b8_7, wb1.w, fma(b8_6, wb1.z, fma(b8_5, wb1.y, fma(b8_4, wb1.x, fma(b8_3, wa1.w, fma(b8_2, wa1.z, fma(b8_1, wa1.y, fma(b8_0, wa1.x, acc[23]))))))));
+                acc[24] = fma(b9_7, wb1.w, fma(b9_6, wb1.z, fma(b9_5, wb1.y, fma(b9_4, wb1.x, fma(b9_3, wa1.w, fma(b9_2, wa1.z, fma(b9_1, wa1.y, fma(b9_0, wa1.x, acc[24]))))))));
+                acc[25] = fma(b10_7, wb1.w, fma(b10_6, wb1.z, fma(b10_5, wb1.y, fma(b10_4, wb1.x, fma(b10_3, wa1.w, fma(b10_2, wa1.z, fma(b10_1, wa1.y, fma(b10_0, wa1.x, acc[25]))))))));
+                acc[26] = fma(b11_7, wb1.w, fma(b11_6, wb1.z, fma(b11_5, wb1.y, fma(b11_4, wb1.x, fma(b11_3, wa1.w, fma(b11_2, wa1.z, fma(b11_1, wa1.y, fma(b11_0, wa1.x, acc[26]))))))));
+                acc[27] = fma(b12_7, wb1.w, fma(b12_6, wb1.z, fma(b12_5, wb1.y, fma(b12_4, wb1.x, fma(b12_3, wa1.w, fma(b12_2, wa1.z, fma(b12_1, wa1.y, fma(b12_0, wa1.x, acc[27]))))))));
+                acc[28] = fma(b13_7, wb1.w, fma(b13_6, wb1.z, fma(b13_5, wb1.y, fma(b13_4, wb1.x, fma(b13_3, wa1.w, fma(b13_2, wa1.z, fma(b13_1, wa1.y, fma(b13_0, wa1.x, acc[28]))))))));
+                acc[29] = fma(b14_7, wb1.w, fma(b14_6, wb1.z, fma(b14_5, wb1.y, fma(b14_4, wb1.x, fma(b14_3, wa1.w, fma(b14_2, wa1.z, fma(b14_1, wa1.y, fma(b14_0, wa1.x, acc[29]))))))));
+                acc[30] = fma(b15_7, wb1.w, fma(b15_6, wb1.z, fma(b15_5, wb1.y, fma(b15_4, wb1.x, fma(b15_3, wa1.w, fma(b15_2, wa1.z, fma(b15_1, wa1.y, fma(b15_0, wa1.x, acc[30]))))))));
+                acc[31] = fma(b16_7, wb1.w, fma(b16_6, wb1.z, fma(b16_5, wb1.y, fma(b16_4, wb1.x, fma(b16_3, wa1.w, fma(b16_2, wa1.z, fma(b16_1, wa1.y, fma(b16_0, wa1.x, acc[31]))))))));
+                acc[16] = fma(b2_7, wb2.w, fma(b2_6, wb2.z, fma(b2_5, wb2.y, fma(b2_4, wb2.x, fma(b2_3, wa2.w, fma(b2_2, wa2.z, fma(b2_1, wa2.y, fma(b2_0, wa2.x, acc[16]))))))));
+                acc[17] = fma(b3_7, wb2.w, fma(b3_6, wb2.z, fma(b3_5, wb2.y, fma(b3_4, wb2.x, fma(b3_3, wa2.w, fma(b3_2, wa2.z, fma(b3_1, wa2.y, fma(b3_0, wa2.x, acc[17]))))))));
+                acc[18] = fma(b4_7, wb2.w, fma(b4_6, wb2.z, fma(b4_5, wb2.y, fma(b4_4, wb2.x, fma(b4_3, wa2.w, fma(b4_2, wa2.z, fma(b4_1, wa2.y, fma(b4_0, wa2.x, acc[18]))))))));
+                acc[19] = fma(b5_7, wb2.w, fma(b5_6, wb2.z, fma(b5_5, wb2.y, fma(b5_4, wb2.x, fma(b5_3, wa2.w, fma(b5_2, wa2.z, fma(b5_1, wa2.y, fma(b5_0, wa2.x, acc[19]))))))));
+                acc[20] = fma(b6_7, wb2.w, fma(b6_6, wb2.z, fma(b6_5, wb2.y, fma(b6_4, wb2.x, fma(b6_3, wa2.w, fma(b6_2, wa2.z, fma(b6_1, wa2.y, fma(b6_0, wa2.x, acc[20]))))))));
+                acc[21] = fma(b7_7, wb2.w, fma(b7_6, wb2.z, fma(b7_5, wb2.y, fma(b7_4, wb2.x, fma(b7_3, wa2.w, fma(b7_2, wa2.z, fma(b7_1, wa2.y, fma(b7_0, wa2.x, acc[21]))))))));
+                acc[22] = fma(b8_7, wb2.w, fma(b8_6, wb2.z, fma(b8_5, wb2.y, fma(b8_4, wb2.x, fma(b8_3, wa2.w, fma(b8_2, wa2.z, fma(b8_1, wa2.y, fma(b8_0, wa2.x, acc[22]))))))));
+                acc[23] = fma(b9_7, wb2.w, fma(b9_6, wb2.z, fma(b9_5, wb2.y, fma(b9_4, wb2.x, fma(b9_3, wa2.w, fma(b9_2, wa2.z, fma(b9_1, wa2.y, fma(b9_0, wa2.x, acc[23]))))))));
+                acc[24] = fma(b10_7, wb2.w, fma(b10_6, wb2.z, fma(b10_5, wb2.y, fma(b10_4, wb2.x, fma(b10_3, wa2.w, fma(b10_2, wa2.z, fma(b10_1, wa2.y, fma(b10_0, wa2.x, acc[24]))))))));
+                acc[25] = fma(b11_7, wb2.w, fma(b11_6, wb2.z, fma(b11_5, wb2.y, fma(b11_4, wb2.x, fma(b11_3, wa2.w, fma(b11_2, wa2.z, fma(b11_1, wa2.y, fma(b11_0, wa2.x, acc[25]))))))));
+                acc[26] = fma(b12_7, wb2.w, fma(b12_6, wb2.z, fma(b12_5, wb2.y, fma(b12_4, wb2.x, fma(b12_3, wa2.w, fma(b12_2, wa2.z, fma(b12_1, wa2.y, fma(b12_0, wa2.x, acc[26]))))))));
+                acc[27] = fma(b13_7, wb2.w, fma(b13_6, wb2.z, fma(b13_5, wb2.y, fma(b13_4, wb2.x, fma(b13_3, wa2.w, fma(b13_2, wa2.z, fma(b13_1, wa2.y, fma(b13_0, wa2.x, acc[27]))))))));
+                acc[28] = fma(b14_7, wb2.w, fma(b14_6, wb2.z, fma(b14_5, wb2.y, fma(b14_4, wb2.x, fma(b14_3, wa2.w, fma(b14_2, wa2.z, fma(b14_1, wa2.y, fma(b14_0, wa2.x, acc[28]))))))));
+                acc[29] = fma(b15_7, wb2.w, fma(b15_6, wb2.z, fma(b15_5, wb2.y, fma(b15_4, wb2.x, fma(b15_3, wa2.w, fma(b15_2, wa2.z, fma(b15_1, wa2.y, fma(b15_0, wa2.x, acc[29]))))))));
+                acc[30] = fma(b16_7, wb2.w, fma(b16_6, wb2.z, fma(b16_5, wb2.y, fma(b16_4, wb2.x, fma(b16_3, wa2.w, fma(b16_2, wa2.z, fma(b16_1, wa2.y, fma(b16_0, wa2.x, acc[30]))))))));
+                acc[31] = fma(b17_7, wb2.w, fma(b17_6, wb2.z, fma(b17_5, wb2.y, fma(b17_4, wb2.x, fma(b17_3, wa2.w, fma(b17_2, wa2.z, fma(b17_1, wa2.y, fma(b17_0, wa2.x, acc[31]))))))));
+                acc[16] = fma(b3_7, wb3.w, fma(b3_6, wb3.z, fma(b3_5, wb3.y, fma(b3_4, wb3.x, fma(b3_3, wa3.w, fma(b3_2, wa3.z, fma(b3_1, wa3.y, fma(b3_0, wa3.x, acc[16]))))))));
+                acc[17] = fma(b4_7, wb3.w, fma(b4_6, wb3.z, fma(b4_5, wb3.y, fma(b4_4, wb3.x, fma(b4_3, wa3.w, fma(b4_2, wa3.z, fma(b4_1, wa3.y, fma(b4_0, wa3.x, acc[17]))))))));
+                acc[18] = fma(b5_7, wb3.w, fma(b5_6, wb3.z, fma(b5_5, wb3.y, fma(b5_4, wb3.x, fma(b5_3, wa3.w, fma(b5_2, wa3.z, fma(b5_1, wa3.y, fma(b5_0, wa3.x, acc[18]))))))));
+                acc[19] = fma(b6_7, wb3.w, fma(b6_6, wb3.z, fma(b6_5, wb3.y, fma(b6_4, wb3.x, fma(b6_3, wa3.w, fma(b6_2, wa3.z, fma(b6_1, wa3.y, fma(b6_0, wa3.x, acc[19]))))))));
+                acc[20] = fma(b7_7, wb3.w, fma(b7_6, wb3.z, fma(b7_5, wb3.y, fma(b7_4, wb3.x, fma(b7_3, wa3.w, fma(b7_2, wa3.z, fma(b7_1, wa3.y, fma(b7_0, wa3.x, acc[20]))))))));
+                acc[21] = fma(b8_7, wb3.w, fma(b8_6, wb3.z, fma(b8_5, wb3.y, fma(b8_4, wb3.x, fma(b8_3, wa3.w, fma(b8_2, wa3.z, fma(b8_1, wa3.y, fma(b8_0, wa3.x, acc[21]))))))));
+                acc[22] = fma(b9_7, wb3.w, fma(b9_6, wb3.z, fma(b9_5, wb3.y, fma(b9_4, wb3.x, fma(b9_3, wa3.w, fma(b9_2, wa3.z, fma(b9_1, wa3.y, fma(b9_0, wa3.x, acc[22]))))))));
+                acc[23] = fma(b10_7, wb3.w, fma(b10_6, wb3.z, fma(b10_5, wb3.y, fma(b10_4, wb3.x, fma(b10_3, wa3.w, fma(b10_2, wa3.z, fma(b10_1, wa3.y, fma(b10_0, wa3.x, acc[23]))))))));
+                acc[24] = fma(b11_7, wb3.w, fma(b11_6, wb3.z, fma(b11_5, wb3.y, fma(b11_4, wb3.x, fma(b11_3, wa3.w, fma(b11_2, wa3.z, fma(b11_1, wa3.y, fma(b11_0, wa3.x, acc[24]))))))));
+                acc[25] = fma(b12_7, wb3.w, fma(b12_6, wb3.z, fma(b12_5, wb3.y, fma(b12_4, wb3.x, fma(b12_3, wa3.w, fma(b12_2, wa3.z, fma(b12_1, wa3.y, fma(b12_0, wa3.x, acc[25]))))))));
+                acc[26] = fma(b13_7, wb3.w, fma(b13_6, wb3.z, fma(b13_5, wb3.y, fma(b13_4, wb3.x, fma(b13_3, wa3.w, fma(b13_2, wa3.z, fma(b13_1, wa3.y, fma(b13_0, wa3.x, acc[26]))))))));
+                acc[27] = fma(b14_7, wb3.w, fma(b14_6, wb3.z, fma(b14_5, wb3.y, fma(b14_4, wb3.x, fma(b14_3, wa3.w, fma(b14_2, wa3.z, fma(b14_1, wa3.y, fma(b14_0, wa3.x, acc[27]))))))));
+                acc[28] = fma(b15_7, wb3.w, fma(b15_6, wb3.z, fma(b15_5, wb3.y, fma(b15_4, wb3.x, fma(b15_3, wa3.w, fma(b15_2, wa3.z, fma(b15_1, wa3.y, fma(b15_0, wa3.x, acc[28]))))))));
+                acc[29] = fma(b16_7, wb3.w, fma(b16_6, wb3.z, fma(b16_5, wb3.y, fma(b16_4, wb3.x, fma(b16_3, wa3.w, fma(b16_2, wa3.z, fma(b16_1, wa3.y, fma(b16_0, wa3.x, acc[29]))))))));
+                acc[30] = fma(b17_7, wb3.w, fma(b17_6, wb3.z, fma(b17_5, wb3.y, fma(b17_4, wb3.x, fma(b17_3, wa3.w, fma(b17_2, wa3.z, fma(b17_1, wa3.y, fma(b17_0, wa3.x, acc[30]))))))));
+                acc[31] = fma(b18_7, wb3.w, fma(b18_6, wb3.z, fma(b18_5, wb3.y, fma(b18_4, wb3.x, fma(b18_3, wa3.w, fma(b18_2, wa3.z, fma(b18_1, wa3.y, fma(b18_0, wa3.x, acc[31]))))))));
+                acc[16] = fma(b4_7, wb4.w, fma(b4_6, wb4.z, fma(b4_5, wb4.y, fma(b4_4, wb4.x, fma(b4_3, wa4.w, fma(b4_2, wa4.z, fma(b4_1, wa4.y, fma(b4_0, wa4.x, acc[16]))))))));
+                acc[17] = fma(b5_7, wb4.w, fma(b5_6, wb4.z, fma(b5_5, wb4.y, fma(b5_4, wb4.x, fma(b5_3, wa4.w, fma(b5_2, wa4.z, fma(b5_1, wa4.y, fma(b5_0, wa4.x, acc[17]))))))));
+                acc[18] = fma(b6_7, wb4.w, fma(b6_6, wb4.z, fma(b6_5, wb4.y, fma(b6_4, wb4.x, fma(b6_3, wa4.w, fma(b6_2, wa4.z, fma(b6_1, wa4.y, fma(b6_0, wa4.x, acc[18]))))))));
+                acc[19] = fma(b7_7, wb4.w, fma(b7_6, wb4.z, fma(b7_5, wb4.y, fma(b7_4, wb4.x, fma(b7_3, wa4.w, fma(b7_2, wa4.z, fma(b7_1, wa4.y, fma(b7_0, wa4.x, acc[19]))))))));
+                acc[20] = fma(b8_7, wb4.w, fma(b8_6, wb4.z, fma(b8_5, wb4.y, fma(b8_4, wb4.x, fma(b8_3, wa4.w, fma(b8_2, wa4.z, fma(b8_1, wa4.y, fma(b8_0, wa4.x, acc[20]))))))));
+                acc[21] = fma(b9_7, wb4.w, fma(b9_6, wb4.z, fma(b9_5, wb4.y, fma(b9_4, wb4.x, fma(b9_3, wa4.w, fma(b9_2, wa4.z, fma(b9_1, wa4.y, fma(b9_0, wa4.x, acc[21]))))))));
+                acc[22] = fma(b10_7, wb4.w, fma(b10_6, wb4.z, fma(b10_5, wb4.y, fma(b10_4, wb4.x, fma(b10_3, wa4.w, fma(b10_2, wa4.z, fma(b10_1, wa4.y, fma(b10_0, wa4.x, acc[22]))))))));
+                acc[23] = fma(b11_7, wb4.w, fma(b11_6, wb4.z, fma(b11_5, wb4.y, fma(b11_4, wb4.x, fma(b11_3, wa4.w, fma(b11_2, wa4.z, fma(b11_1, wa4.y, fma(b11_0, wa4.x, acc[23]))))))));
+                acc[24] = fma(b12_7, wb4.w, fma(b12_6, wb4.z, fma(b12_5, wb4.y, fma(b12_4, wb4.x, fma(b12_3, wa4.w, fma(b12_2, wa4.z, fma(b12_1, wa4.y, fma(b12_0, wa4.x, acc[24]))))))));
+                acc[25] = fma(b13_7, wb4.w, fma(b13_6, wb4.z, fma(b13_5, wb4.y, fma(b13_4, wb4.x, fma(b13_3, wa4.w, fma(b13_2, wa4.z, fma(b13_1, wa4.y, fma(b13_0, wa4.x, acc[25]))))))));
+                acc[26] = fma(b14_7, wb4.w, fma(b14_6, wb4.z, fma(b14_5, wb4.y, fma(b14_4, wb4.x, fma(b14_3, wa4.w, fma(b14_2, wa4.z, fma(b14_1, wa4.y, fma(b14_0, wa4.x, acc[26]))))))));
+                acc[27] = fma(b15_7, wb4.w, fma(b15_6, wb4.z, fma(b15_5, wb4.y, fma(b15_4, wb4.x, fma(b15_3, wa4.w, fma(b15_2, wa4.z, fma(b15_1, wa4.y, fma(b15_0, wa4.x, acc[27]))))))));
+                acc[28] = fma(b16_7, wb4.w, fma(b16_6, wb4.z, fma(b16_5, wb4.y, fma(b16_4, wb4.x, fma(b16_3, wa4.w, fma(b16_2, wa4.z, fma(b16_1, wa4.y, fma(b16_0, wa4.x, acc[28]))))))));
+                acc[29] = fma(b17_7, wb4.w, fma(b17_6, wb4.z, fma(b17_5, wb4.y, fma(b17_4, wb4.x, fma(b17_3, wa4.w, fma(b17_2, wa4.z, fma(b17_1, wa4.y, fma(b17_0, wa4.x, acc[29]))))))));
+                acc[30] = fma(b18_7, wb4.w, fma(b18_6, wb4.z, fma(b18_5, wb4.y, fma(b18_4, wb4.x, fma(b18_3, wa4.w, fma(b18_2, wa4.z, fma(b18_1, wa4.y, fma(b18_0, wa4.x, acc[30]))))))));
+                acc[31] = fma(b19_7, wb4.w, fma(b19_6, wb4.z, fma(b19_5, wb4.y, fma(b19_4, wb4.x, fma(b19_3, wa4.w, fma(b19_2, wa4.z, fma(b19_1, wa4.y, fma(b19_0, wa4.x, acc[31]))))))));
+                acc[16] = fma(b5_7, wb5.w, fma(b5_6, wb5.z, fma(b5_5, wb5.y, fma(b5_4, wb5.x, fma(b5_3, wa5.w, fma(b5_2, wa5.z, fma(b5_1, wa5.y, fma(b5_0, wa5.x, acc[16]))))))));
+                acc[17] = fma(b6_7, wb5.w, fma(b6_6, wb5.z, fma(b6_5, wb5.y, fma(b6_4, wb5.x, fma(b6_3, wa5.w, fma(b6_2, wa5.z, fma(b6_1, wa5.y, fma(b6_0, wa5.x, acc[17]))))))));
+                acc[18] = fma(b7_7, wb5.w, fma(b7_6, wb5.z, fma(b7_5, wb5.y, fma(b7_4, wb5.x, fma(b7_3, wa5.w, fma(b7_2, wa5.z, fma(b7_1, wa5.y, fma(b7_0, wa5.x, acc[18]))))))));
+                acc[19] = fma(b8_7, wb5.w, fma(b8_6, wb5.z, fma(b8_5, wb5.y, fma(b8_4, wb5.x, fma(b8_3, wa5.w, fma(b8_2, wa5.z, fma(b8_1, wa5.y, fma(b8_0, wa5.x, acc[19]))))))));
+                acc[20] = fma(b9_7, wb5.w, fma(b9_6, wb5.z, fma(b9_5, wb5.y, fma(b9_4, wb5.x, fma(b9_3, wa5.w, fma(b9_2, wa5.z, fma(b9_1, wa5.y, fma(b9_0, wa5.x, acc[20]))))))));
+                acc[21] = fma(b10_7, wb5.w, fma(b10_6, wb5.z, fma(b10_5, wb5.y, fma(b10_4, wb5.x, fma(b10_3, wa5.w, fma(b10_2, wa5.z, fma(b10_1, wa5.y, fma(b10_0, wa5.x, acc[21]))))))));
+                acc[22] = fma(b11_7, wb5.w, fma(b11_6, wb5.z, fma(b11_5, wb5.y, fma(b11_4, wb5.x, fma(b11_3, wa5.w, fma(b11_2, wa5.z, fma(b11_1, wa5.y, fma(b11_0, wa5.x, acc[22]))))))));
+                acc[23] = fma(b12_7, wb5.w, fma(b12_6, wb5.z, fma(b12_5, wb5.y, fma(b12_4, wb5.x, fma(b12_3, wa5.w, fma(b12_2, wa5.z, fma(b12_1, wa5.y, fma(b12_0, wa5.x, acc[23]))))))));
+                acc[24] = fma(b13_7, wb5.w, fma(b13_6, wb5.z, fma(b13_5, wb5.y, fma(b13_4, wb5.x, fma(b13_3, wa5.w, fma(b13_2, wa5.z, fma(b13_1, wa5.y, fma(b13_0, wa5.x, acc[24]))))))));
+                acc[25] = fma(b14_7, wb5.w, fma(b14_6, wb5.z, fma(b14_5, wb5.y, fma(b14_4, wb5.x, fma(b14_3, wa5.w, fma(b14_2, wa5.z, fma(b14_1, wa5.y, fma(b14_0, wa5.x, acc[25]))))))));
+                acc[26] = fma(b15_7, wb5.w, fma(b15_6, wb5.z, fma(b15_5, wb5.y, fma(b15_4, wb5.x, fma(b15_3, wa5.w, fma(b15_2, wa5.z, fma(b15_1, wa5.y, fma(b15_0, wa5.x, acc[26]))))))));
+                acc[27] = fma(b16_7, wb5.w, fma(b16_6, wb5.z, fma(b16_5, wb5.y, fma(b16_4, wb5.x, fma(b16_3, wa5.w, fma(b16_2, wa5.z, fma(b16_1, wa5.y, fma(b16_0, wa5.x, acc[27]))))))));
+                acc[28] = fma(b17_7, wb5.w, fma(b17_6, wb5.z, fma(b17_5, wb5.y, fma(b17_4, wb5.x, fma(b17_3, wa5.w, fma(b17_2, wa5.z, fma(b17_1, wa5.y, fma(b17_0, wa5.x, acc[28]))))))));
+                acc[29] = fma(b18_7, wb5.w, fma(b18_6, wb5.z, fma(b18_5, wb5.y, fma(b18_4, wb5.x, fma(b18_3, wa5.w, fma(b18_2, wa5.z, fma(b18_1, wa5.y, fma(b18_0, wa5.x, acc[29]))))))));
+                acc[30] = fma(b19_7, wb5.w, fma(b19_6, wb5.z, fma(b19_5, wb5.y, fma(b19_4, wb5.x, fma(b19_3, wa5.w, fma(b19_2, wa5.z, fma(b19_1, wa5.y, fma(b19_0, wa5.x, acc[30]))))))));
+                acc[31] = fma(b20_7, wb5.w, fma(b20_6, wb5.z, fma(b20_5, wb5.y, fma(b20_4, wb5.x, fma(b20_3, wa5.w, fma(b20_2, wa5.z, fma(b20_1, wa5.y, fma(b20_0, wa5.x, acc[31]))))))));
+                acc[16] = fma(b6_7, wb6.w, fma(b6_6, wb6.z, fma(b6_5, wb6.y, fma(b6_4, wb6.x, fma(b6_3, wa6.w, fma(b6_2, wa6.z, fma(b6_1, wa6.y, fma(b6_0, wa6.x, acc[16]))))))));
+                acc[17] = fma(b7_7, wb6.w, fma(b7_6, wb6.z, fma(b7_5, wb6.y, fma(b7_4, wb6.x, fma(b7_3, wa6.w, fma(b7_2, wa6.z, fma(b7_1, wa6.y, fma(b7_0, wa6.x, acc[17]))))))));
+                acc[18] = fma(b8_7, wb6.w, fma(b8_6, wb6.z, fma(b8_5, wb6.y, fma(b8_4, wb6.x, fma(b8_3, wa6.w, fma(b8_2, wa6.z, fma(b8_1, wa6.y, fma(b8_0, wa6.x, acc[18]))))))));
+                acc[19] = fma(b9_7, wb6.w, fma(b9_6, wb6.z, fma(b9_5, wb6.y, fma(b9_4, wb6.x, fma(b9_3, wa6.w, fma(b9_2, wa6.z, fma(b9_1, wa6.y, fma(b9_0, wa6.x, acc[19]))))))));
+                acc[20] = fma(b10_7, wb6.w, fma(b10_6, wb6.z, fma(b10_5, wb6.y, fma(b10_4, wb6.x, fma(b10_3, wa6.w, fma(b10_2, wa6.z, fma(b10_1, wa6.y, fma(b10_0, wa6.x, acc[20]))))))));
+                acc[21] = fma(b11_7, wb6.w, fma(b11_6, wb6.z, fma(b11_5, wb6.y, fma(b11_4, wb6.x, fma(b11_3, wa6.w, fma(b11_2, wa6.z, fma(b11_1, wa6.y, fma(b11_0, wa6.x, acc[21]))))))));
+                acc[22] = fma(b12_7, wb6.w, fma(b12_6, wb6.z, fma(b12_5, wb6.y, fma(b12_4, wb6.x, fma(b12_3, wa6.w, fma(b12_2, wa6.z, fma(b12_1, wa6.y, fma(b12_0, wa6.x, acc[22]))))))));
+                acc[23] = fma(b13_7, wb6.w, fma(b13_6, wb6.z, fma(b13_5, wb6.y, fma(b13_4, wb6.x, fma(b13_3, wa6.w, fma(b13_2, wa6.z, fma(b13_1, wa6.y, fma(b13_0, wa6.x, acc[23]))))))));
+                acc[24] = fma(b14_7, wb6.w, fma(b14_6, wb6.z, fma(b14_5, wb6.y, fma(b14_4, wb6.x, fma(b14_3, wa6.w, fma(b14_2, wa6.z, fma(b14_1, wa6.y, fma(b14_0, wa6.x, acc[24]))))))));
+                acc[25] = fma(b15_7, wb6.w, fma(b15_6, wb6.z, fma(b15_5, wb6.y, fma(b15_4, wb6.x, fma(b15_3, wa6.w, fma(b15_2, wa6.z, fma(b15_1, wa6.y, fma(b15_0, wa6.x, acc[25]))))))));
+                acc[26] = fma(b16_7, wb6.w, fma(b16_6, wb6.z, fma(b16_5, wb6.y, fma(b16_4, wb6.x, fma(b16_3, wa6.w, fma(b16_2, wa6.z, fma(b16_1, wa6.y, fma(b16_0, wa6.x, acc[26]))))))));
+                acc[27] = fma(b17_7, wb6.w, fma(b17_6, wb6.z, fma(b17_5, wb6.y, fma(b17_4, wb6.x, fma(b17_3, wa6.w, fma(b17_2, wa6.z, fma(b17_1, wa6.y, fma(b17_0, wa6.x, acc[27]))))))));
+                acc[28] = fma(b18_7, wb6.w, fma(b18_6, wb6.z, fma(b18_5, wb6.y, fma(b18_4, wb6.x, fma(b18_3, wa6.w, fma(b18_2, wa6.z, fma(b18_1, wa6.y, fma(b18_0, wa6.x, acc[28]))))))));
+                acc[29] = fma(b19_7, wb6.w, fma(b19_6, wb6.z, fma(b19_5, wb6.y, fma(b19_4, wb6.x, fma(b19_3, wa6.w, fma(b19_2, wa6.z, fma(b19_1, wa6.y, fma(b19_0, wa6.x, acc[29]))))))));
+                acc[30] = fma(b20_7, wb6.w, fma(b20_6, wb6.z, fma(b20_5, wb6.y, fma(b20_4, wb6.x, fma(b20_3, wa6.w, fma(b20_2, wa6.z, fma(b20_1, wa6.y, fma(b20_0, wa6.x, acc[30]))))))));
+                acc[31] = fma(b21_7, wb6.w, fma(b21_6, wb6.z, fma(b21_5, wb6.y, fma(b21_4, wb6.x, fma(b21_3, wa6.w, fma(b21_2, wa6.z, fma(b21_1, wa6.y, fma(b21_0, wa6.x, acc[31]))))))));
+                acc[16] = fma(b7_7, wb7.w, fma(b7_6, wb7.z, fma(b7_5, wb7.y, fma(b7_4, wb7.x, fma(b7_3, wa7.w, fma(b7_2, wa7.z, fma(b7_1, wa7.y, fma(b7_0, wa7.x, acc[16]))))))));
+                acc[17] = fma(b8_7, wb7.w, fma(b8_6, wb7.z, fma(b8_5, wb7.y, fma(b8_4, wb7.x, fma(b8_3, wa7.w, fma(b8_2, wa7.z, fma(b8_1, wa7.y, fma(b8_0, wa7.x, acc[17]))))))));
+                acc[18] = fma(b9_7, wb7.w, fma(b9_6, wb7.z, fma(b9_5, wb7.y, fma(b9_4, wb7.x, fma(b9_3, wa7.w, fma(b9_2, wa7.z, fma(b9_1, wa7.y, fma(b9_0, wa7.x, acc[18]))))))));
+                acc[19] = fma(b10_7, wb7.w, fma(b10_6, wb7.z, fma(b10_5, wb7.y, fma(b10_4, wb7.x, fma(b10_3, wa7.w, fma(b10_2, wa7.z, fma(b10_1, wa7.y, fma(b10_0, wa7.x, acc[19]))))))));
+                acc[20] = fma(b11_7, wb7.w, fma(b11_6, wb7.z, fma(b11_5, wb7.y, fma(b11_4, wb7.x, fma(b11_3, wa7.w, fma(b11_2, wa7.z, fma(b11_1, wa7.y, fma(b11_0, wa7.x, acc[20]))))))));
+                acc[21] = fma(b12_7, wb7.w, fma(b12_6, wb7.z, fma(b12_5, wb7.y, fma(b12_4, wb7.x, fma(b12_3, wa7.w, fma(b12_2, wa7.z, fma(b12_1, wa7.y, fma(b12_0, wa7.x, acc[21]))))))));
+                acc[22] = fma(b13_7, wb7.w, fma(b13_6, wb7.z, fma(b13_5, wb7.y, fma(b13_4, wb7.x, fma(b13_3, wa7.w, fma(b13_2, wa7.z, fma(b13_1, wa7.y, fma(b13_0, wa7.x, acc[22]))))))));
+                acc[23] = fma(b14_7, wb7.w, fma(b14_6, wb7.z, fma(b14_5, wb7.y, fma(b14_4, wb7.x, fma(b14_3, wa7.w, fma(b14_2, wa7.z, fma(b14_1, wa7.y, fma(b14_0, wa7.x, acc[23]))))))));
+                acc[24] = fma(b15_7, wb7.w, fma(b15_6, wb7.z, fma(b15_5, wb7.y, fma(b15_4, wb7.x, fma(b15_3, wa7.w, fma(b15_2, wa7.z, fma(b15_1, wa7.y, fma(b15_0, wa7.x, acc[24]))))))));
+                acc[25] = fma(b16_7, wb7.w, fma(b16_6, wb7.z, fma(b16_5, wb7.y, fma(b16_4, wb7.x, fma(b16_3, wa7.w, fma(b16_2, wa7.z, fma(b16_1, wa7.y, fma(b16_0, wa7.x, acc[25]))))))));
+                acc[26] = fma(b17_7, wb7.w, fma(b17_6, wb7.z, fma(b17_5, wb7.y, fma(b17_4, wb7.x, fma(b17_3, wa7.w, fma(b17_2, wa7.z, fma(b17_1, wa7.y, fma(b17_0, wa7.x, acc[26]))))))));
+                acc[27] = fma(b18_7, wb7.w, fma(b18_6, wb7.z, fma(b18_5, wb7.y, fma(b18_4, wb7.x, fma(b18_3, wa7.w, fma(b18_2, wa7.z, fma(b18_1, wa7.y, fma(b18_0, wa7.x, acc[27]))))))));
+                acc[28] = fma(b19_7, wb7.w, fma(b19_6, wb7.z, fma(b19_5, wb7.y, fma(b19_4, wb7.x, fma(b19_3, wa7.w, fma(b19_2, wa7.z, fma(b19_1, wa7.y, fma(b19_0, wa7.x, acc[28]))))))));
+                acc[29] = fma(b20_7, wb7.w, fma(b20_6, wb7.z, fma(b20_5, wb7.y, fma(b20_4, wb7.x, fma(b20_3, wa7.w, fma(b20_2, wa7.z, fma(b20_1, wa7.y, fma(b20_0, wa7.x, acc[29]))))))));
+                acc[30] = fma(b21_7, wb7.w, fma(b21_6, wb7.z, fma(b21_5, wb7.y, fma(b21_4, wb7.x, fma(b21_3, wa7.w, fma(b21_2, wa7.z, fma(b21_1, wa7.y, fma(b21_0, wa7.x, acc[30]))))))));
+                acc[31] = fma(b22_7, wb7.w, fma(b22_6, wb7.z, fma(b22_5, wb7.y, fma(b22_4, wb7.x, fma(b22_3, wa7.w, fma(b22_2, wa7.z, fma(b22_1, wa7.y, fma(b22_0, wa7.x, acc[31]))))))));
+                acc[16] = fma(b8_7, wb8.w, fma(b8_6, wb8.z, fma(b8_5, wb8.y, fma(b8_4, wb8.x, fma(b8_3, wa8.w, fma(b8_2, wa8.z, fma(b8_1, wa8.y, fma(b8_0, wa8.x, acc[16]))))))));
+                acc[17] = fma(b9_7, wb8.w, fma(b9_6, wb8.z, fma(b9_5, wb8.y, fma(b9_4, wb8.x, fma(b9_3, wa8.w, fma(b9_2, wa8.z, fma(b9_1, wa8.y, fma(b9_0, wa8.x, acc[17]))))))));
+                acc[18] = fma(b10_7, wb8.w, fma(b10_6, wb8.z, fma(b10_5, wb8.y, fma(b10_4, wb8.x, fma(b10_3, wa8.w, fma(b10_2, wa8.z, fma(b10_1, wa8.y, fma(b10_0, wa8.x, acc[18]))))))));
+                acc[19] = fma(b11_7, wb8.w, fma(b11_6, wb8.z, fma(b11_5, wb8.y, fma(b11_4, wb8.x, fma(b11_3, wa8.w, fma(b11_2, wa8.z, fma(b11_1, wa8.y, fma(b11_0, wa8.x, acc[19]))))))));
+                acc[20] = fma(b12_7, wb8.w, fma(b12_6, wb8.z, fma(b12_5, wb8.y, fma(b12_4, wb8.x, fma(b12_3, wa8.w, fma(b12_2, wa8.z, fma(b12_1, wa8.y, fma(b12_0, wa8.x, acc[20]))))))));
+                acc[21] = fma(b13_7, wb8.w, fma(b13_6, wb8.z, fma(b13_5, wb8.y, fma(b13_4, wb8.x, fma(b13_3, wa8.w, fma(b13_2, wa8.z, fma(b13_1, wa8.y, fma(b13_0, wa8.x, acc[21]))))))));
+                acc[22] = fma(b14_7, wb8.w, fma(b14_6, wb8.z, fma(b14_5, wb8.y, fma(b14_4, wb8.x, fma(b14_3, wa8.w, fma(b14_2, wa8.z, fma(b14_1, wa8.y, fma(b14_0, wa8.x, acc[22]))))))));
+                acc[23] = fma(b15_7, wb8.w, fma(b15_6, wb8.z, fma(b15_5, wb8.y, fma(b15_4, wb8.x, fma(b15_3, wa8.w, fma(b15_2, wa8.z, fma(b15_1, wa8.y, fma(b15_0, wa8.x, acc[23]))))))));
+                acc[24] = fma(b16_7, wb8.w, fma(b16_6, wb8.z, fma(b16_5, wb8.y, fma(b16_4, wb8.x, fma(b16_3, wa8.w, fma(b16_2, wa8.z, fma(b16_1, wa8.y, fma(b16_0, wa8.x, acc[24]))))))));
+                acc[25] = fma(b17_7, wb8.w, fma(b17_6, wb8.z, fma(b17_5, wb8.y, fma(b17_4, wb8.x, fma(b17_3, wa8.w, fma(b17_2, wa8.z, fma(b17_1, wa8.y, fma(b17_0, wa8.x, acc[25]))))))));
+                acc[26] = fma(b18_7, wb8.w, fma(b18_6, wb8.z, fma(b18_5, wb8.y, fma(b18_4, wb8.x, fma(b18_3, wa8.w, fma(b18_2, wa8.z, fma(b18_1, wa8.y, fma(b18_0, wa8.x, acc[26]))))))));
+                acc[27] = fma(b19_7, wb8.w, fma(b19_6, wb8.z, fma(b19_5, wb8.y, fma(b19_4, wb8.x, fma(b19_3, wa8.w, fma(b19_2, wa8.z, fma(b19_1, wa8.y, fma(b19_0, wa8.x, acc[27]))))))));
+                acc[28] = fma(b20_7, wb8.w, fma(b20_6, wb8.z, fma(b20_5, wb8.y, fma(b20_4, wb8.x, fma(b20_3, wa8.w, fma(b20_2, wa8.z, fma(b20_1, wa8.y, fma(b20_0, wa8.x, acc[28]))))))));
+                acc[29] = fma(b21_7, wb8.w, fma(b21_6, wb8.z, fma(b21_5, wb8.y, fma(b21_4, wb8.x, fma(b21_3, wa8.w, fma(b21_2, wa8.z, fma(b21_1, wa8.y, fma(b21_0, wa8.x, acc[29]))))))));
+                acc[30] = fma(b22_7, wb8.w, fma(b22_6, wb8.z, fma(b22_5, wb8.y, fma(b22_4, wb8.x, fma(b22_3, wa8.w, fma(b22_2, wa8.z, fma(b22_1, wa8.y, fma(b22_0, wa8.x, acc[30]))))))));
+                acc[31] = fma(b23_7, wb8.w, fma(b23_6, wb8.z, fma(b23_5, wb8.y, fma(b23_4, wb8.x, fma(b23_3, wa8.w, fma(b23_2, wa8.z, fma(b23_1, wa8.y, fma(b23_0, wa8.x, acc[31]))))))));
+            }
+        }
+    }
+    let co = block * 8u + (lane & 3u);
+    if (co < params.out_channels) {
+        let b = bias[co];
+        let rows = min(2u, params.out_height - oy0);
+        let cols_n = min(32u, params.out_width - ox0);
+        let x0 = ox0 + select(0u, 16u, right);
+        let cols_here = select(min(16u, cols_n), cols_n - min(16u, cols_n), right);
+        if (0u < rows && 0u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 0u) * params.out_channels + co] = activate(acc[0] + b, params.activation);
+        }
+        if (0u < rows && 1u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 1u) * params.out_channels + co] = activate(acc[1] + b, params.activation);
+        }
+        if (0u < rows && 2u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 2u) * params.out_channels + co] = activate(acc[2] + b, params.activation);
+        }
+        if (0u < rows && 3u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 3u) * params.out_channels + co] = activate(acc[3] + b, params.activation);
+        }
+        if (0u < rows && 4u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 4u) * params.out_channels + co] = activate(acc[4] + b, params.activation);
+        }
+        if (0u < rows && 5u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 5u) * params.out_channels + co] = activate(acc[5] + b, params.activation);
+        }
+        if (0u < rows && 6u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 6u) * params.out_channels + co] = activate(acc[6] + b, params.activation);
+        }
+        if (0u < rows && 7u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 7u) * params.out_channels + co] = activate(acc[7] + b, params.activation);
+        }
+        if (0u < rows && 8u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 8u) * params.out_channels + co] = activate(acc[8] + b, params.activation);
+        }
+        if (0u < rows && 9u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 9u) * params.out_channels + co] = activate(acc[9] + b, params.activation);
+        }
+        if (0u < rows && 10u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 10u) * params.out_channels + co] = activate(acc[10] + b, params.activation);
+        }
+        if (0u < rows && 11u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 11u) * params.out_channels + co] = activate(acc[11] + b, params.activation);
+        }
+        if (0u < rows && 12u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 12u) * params.out_channels + co] = activate(acc[12] + b, params.activation);
+        }
+        if (0u < rows && 13u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 13u) * params.out_channels + co] = activate(acc[13] + b, params.activation);
+        }
+        if (0u < rows && 14u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 14u) * params.out_channels + co] = activate(acc[14] + b, params.activation);
+        }
+        if (0u < rows && 15u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 15u) * params.out_channels + co] = activate(acc[15] + b, params.activation);
+        }
+        if (1u < rows && 0u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 0u) * params.out_channels + co] = activate(acc[16] + b, params.activation);
+        }
+        if (1u < rows && 1u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 1u) * params.out_channels + co] = activate(acc[17] + b, params.activation);
+        }
+        if (1u < rows && 2u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 2u) * params.out_channels + co] = activate(acc[18] + b, params.activation);
+        }
+        if (1u < rows && 3u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 3u) * params.out_channels + co] = activate(acc[19] + b, params.activation);
+        }
+        if (1u < rows && 4u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 4u) * params.out_channels + co] = activate(acc[20] + b, params.activation);
+        }
+        if (1u < rows && 5u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 5u) * params.out_channels + co] = activate(acc[21] + b, params.activation);
+        }
+        if (1u < rows && 6u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 6u) * params.out_channels + co] = activate(acc[22] + b, params.activation);
+        }
+        if (1u < rows && 7u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 7u) * params.out_channels + co] = activate(acc[23] + b, params.activation);
+        }
+        if (1u < rows && 8u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 8u) * params.out_channels + co] = activate(acc[24] + b, params.activation);
+        }
+        if (1u < rows && 9u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 9u) * params.out_channels + co] = activate(acc[25] + b, params.activation);
+        }
+        if (1u < rows && 10u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 10u) * params.out_channels + co] = activate(acc[26] + b, params.activation);
+        }
+        if (1u < rows && 11u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 11u) * params.out_channels + co] = activate(acc[27] + b, params.activation);
+        }
+        if (1u < rows && 12u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 12u) * params.out_channels + co] = activate(acc[28] + b, params.activation);
+        }
+        if (1u < rows && 13u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 13u) * params.out_channels + co] = activate(acc[29] + b, params.activation);
+        }
+        if (1u < rows && 14u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 14u) * params.out_channels + co] = activate(acc[30] + b, params.activation);
+        }
+        if (1u < rows && 15u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 15u) * params.out_channels + co] = activate(acc[31] + b, params.activation);
+        }
+    }
+}
+// The same input as vec4s (entries ..v4: in_channels divisible by 4): one storage load
+// per lane fetches 4 channels, so a row of 8-channel chunks takes a quarter of the loads.
+@group(0) @binding(1) var<storage, read> x4: array<vec4<f32>>; // [H, W, Cin / 4]
+// k 1, stride 1, 8 x 16 output tile, input channels any.
+@compute @workgroup_size(8)
+fn conv2d_colanes_k1s1v4_forward(
+    @builtin(workgroup_id) wid: vec3<u32>,
+    @builtin(num_workgroups) nwg: vec3<u32>,
+    @builtin(subgroup_invocation_id) lane: u32,
+) {
+    let group = wid.x + wid.y * nwg.x;
+    let tiles_y = (params.out_height + 7u) / 8u;
+    if (group >= params.tiles_x * tiles_y * params.co_blocks) {
+        return;
+    }
+    let block = group % params.co_blocks;
+    let tile = group / params.co_blocks;
+    let oy0 = (tile / params.tiles_x) * 8u;
+    let ox0 = (tile % params.tiles_x) * 16u;
+    let cin = params.in_channels;
+    let hl = logical_height();
+    let wl = logical_width();
+    let pad_top = i32(params.pad_top);
+    // Rows and columns past the map's end compute on the last ones and are not written.
+    let last_oy = params.out_height - 1u;
+    let last_col = i32(params.out_width - 1u) * 1 + 0;
+    let half = lane & 1u;
+    let pc0 = source_index(min(i32(ox0 * 1u) + 0 + i32(lane >> 1u), last_col) - i32(params.pad_left), wl);
+    let pc1 = source_index(min(i32(ox0 * 1u) + 4 + i32(lane >> 1u), last_col) - i32(params.pad_left), wl);
+    let pc2 = source_index(min(i32(ox0 * 1u) + 8 + i32(lane >> 1u), last_col) - i32(params.pad_left), wl);
+    let pc3 = source_index(min(i32(ox0 * 1u) + 12 + i32(lane >> 1u), last_col) - i32(params.pad_left), wl);
+    let chunks = (cin + 7u) / 8u;
+    var acc: array<f32, 128>;
+    for (var chunk = 0u; chunk < chunks; chunk++) {
+        let ci = chunk * 8u + lane;
+        let ci_ok = ci < cin;
+        for (var ky = 0u; ky < 1u; ky++) {
+            let wbase = (((block * 1u + ky) * 1u) * chunks + chunk) * 8u + lane;
+            let wa0 = weights[(wbase + 0u * chunks * 8u) * 2u];
+            let wb0 = weights[(wbase + 0u * chunks * 8u) * 2u + 1u];
+            {
+                let iy = source_index(i32(min(oy0 + 0u, last_oy) * 1u + ky) - pad_top, hl);
+                let ok = ci_ok && iy >= 0;
+                let row_base = iy * i32(params.in_width);
+                let okq = iy >= 0 && chunk * 8u + half * 4u < cin;
+                let q0 = select(vec4<f32>(0.0), x4[select(0u, u32(row_base + pc0) * (cin / 4u) + chunk * 2u + half, okq && pc0 >= 0)], okq && pc0 >= 0);
+                let q1 = select(vec4<f32>(0.0), x4[select(0u, u32(row_base + pc1) * (cin / 4u) + chunk * 2u + half, okq && pc1 >= 0)], okq && pc1 >= 0);
+                let q2 = select(vec4<f32>(0.0), x4[select(0u, u32(row_base + pc2) * (cin / 4u) + chunk * 2u + half, okq && pc2 >= 0)], okq && pc2 >= 0);
+                let q3 = select(vec4<f32>(0.0), x4[select(0u, u32(row_base + pc3) * (cin / 4u) + chunk * 2u + half, okq && pc3 >= 0)], okq && pc3 >= 0);
+                acc[0] = fma(subgroupBroadcast(q0.w, 1u), wb0.w, fma(subgroupBroadcast(q0.z, 1u), wb0.z, fma(subgroupBroadcast(q0.y, 1u), wb0.y, fma(subgroupBroadcast(q0.x, 1u), wb0.x, fma(subgroupBroadcast(q0.w, 0u), wa0.w, fma(subgroupBroadcast(q0.z, 0u), wa0.z, fma(subgroupBroadcast(q0.y, 0u), wa0.y, fma(subgroupBroadcast(q0.x, 0u), wa0.x, acc[0]))))))));
+                acc[1] = fma(subgroupBroadcast(q0.w, 3u), wb0.w, fma(subgroupBroadcast(q0.z, 3u), wb0.z, fma(subgroupBroadcast(q0.y, 3u), wb0.y, fma(subgroupBroadcast(q0.x, 3u), wb0.x, fma(subgroupBroadcast(q0.w, 2u), wa0.w, fma(subgroupBroadcast(q0.z, 2u), wa0.z, fma(subgroupBroadcast(q0.y, 2u), wa0.y, fma(subgroupBroadcast(q0.x, 2u), wa0.x, acc[1]))))))));
+                acc[2] = fma(subgroupBroadcast(q0.w, 5u), wb0.w, fma(subgroupBroadcast(q0.z, 5u), wb0.z, fma(subgroupBroadcast(q0.y, 5u), wb0.y, fma(subgroupBroadcast(q0.x, 5u), wb0.x, fma(subgroupBroadcast(q0.w, 4u), wa0.w, fma(subgroupBroadcast(q0.z, 4u), wa0.z, fma(subgroupBroadcast(q0.y, 4u), wa0.y, fma(subgroupBroadcast(q0.x, 4u), wa0.x, acc[2]))))))));
+                acc[3] = fma(subgroupBroadcast(q0.w, 7u), wb0.w, fma(subgroupBroadcast(q0.z, 7u), wb0.z, fma(subgroupBroadcast(q0.y, 7u), wb0.y, fma(subgroupBroadcast(q0.x, 7u), wb0.x, fma(subgroupBroadcast(q0.w, 6u), wa0.w, fma(subgroupBroadcast(q0.z, 6u), wa0.z, fma(subgroupBroadcast(q0.y, 6u), wa0.y, fma(subgroupBroadcast(q0.x, 6u), wa0.x, acc[3]))))))));
+                acc[4] = fma(subgroupBroadcast(q1.w, 1u), wb0.w, fma(subgroupBroadcast(q1.z, 1u), wb0.z, fma(subgroupBroadcast(q1.y, 1u), wb0.y, fma(subgroupBroadcast(q1.x, 1u), wb0.x, fma(subgroupBroadcast(q1.w, 0u), wa0.w, fma(subgroupBroadcast(q1.z, 0u), wa0.z, fma(subgroupBroadcast(q1.y, 0u), wa0.y, fma(subgroupBroadcast(q1.x, 0u), wa0.x, acc[4]))))))));
+                acc[5] = fma(subgroupBroadcast(q1.w, 3u), wb0.w, fma(subgroupBroadcast(q1.z, 3u), wb0.z, fma(subgroupBroadcast(q1.y, 3u), wb0.y, fma(subgroupBroadcast(q1.x, 3u), wb0.x, fma(subgroupBroadcast(q1.w, 2u), wa0.w, fma(subgroupBroadcast(q1.z, 2u), wa0.z, fma(subgroupBroadcast(q1.y, 2u), wa0.y, fma(subgroupBroadcast(q1.x, 2u), wa0.x, acc[5]))))))));
+                acc[6] = fma(subgroupBroadcast(q1.w, 5u), wb0.w, fma(subgroupBroadcast(q1.z, 5u), wb0.z, fma(subgroupBroadcast(q1.y, 5u), wb0.y, fma(subgroupBroadcast(q1.x, 5u), wb0.x, fma(subgroupBroadcast(q1.w, 4u), wa0.w, fma(subgroupBroadcast(q1.z, 4u), wa0.z, fma(subgroupBroadcast(q1.y, 4u), wa0.y, fma(subgroupBroadcast(q1.x, 4u), wa0.x, acc[6]))))))));
+                acc[7] = fma(subgroupBroadcast(q1.w, 7u), wb0.w, fma(subgroupBroadcast(q1.z, 7u), wb0.z, fma(subgroupBroadcast(q1.y, 7u), wb0.y, fma(subgroupBroadcast(q1.x, 7u), wb0.x, fma(subgroupBroadcast(q1.w, 6u), wa0.w, fma(subgroupBroadcast(q1.z, 6u), wa0.z, fma(subgroupBroadcast(q1.y, 6u), wa0.y, fma(subgroupBroadcast(q1.x, 6u), wa0.x, acc[7]))))))));
+                acc[8] = fma(subgroupBroadcast(q2.w, 1u), wb0.w, fma(subgroupBroadcast(q2.z, 1u), wb0.z, fma(subgroupBroadcast(q2.y, 1u), wb0.y, fma(subgroupBroadcast(q2.x, 1u), wb0.x, fma(subgroupBroadcast(q2.w, 0u), wa0.w, fma(subgroupBroadcast(q2.z, 0u), wa0.z, fma(subgroupBroadcast(q2.y, 0u), wa0.y, fma(subgroupBroadcast(q2.x, 0u), wa0.x, acc[8]))))))));
+                acc[9] = fma(subgroupBroadcast(q2.w, 3u), wb0.w, fma(subgroupBroadcast(q2.z, 3u), wb0.z, fma(subgroupBroadcast(q2.y, 3u), wb0.y, fma(subgroupBroadcast(q2.x, 3u), wb0.x, fma(subgroupBroadcast(q2.w, 2u), wa0.w, fma(subgroupBroadcast(q2.z, 2u), wa0.z, fma(subgroupBroadcast(q2.y, 2u), wa0.y, fma(subgroupBroadcast(q2.x, 2u), wa0.x, acc[9]))))))));
+                acc[10] = fma(subgroupBroadcast(q2.w, 5u), wb0.w, fma(subgroupBroadcast(q2.z, 5u), wb0.z, fma(subgroupBroadcast(q2.y, 5u), wb0.y, fma(subgroupBroadcast(q2.x, 5u), wb0.x, fma(subgroupBroadcast(q2.w, 4u), wa0.w, fma(subgroupBroadcast(q2.z, 4u), wa0.z, fma(subgroupBroadcast(q2.y, 4u), wa0.y, fma(subgroupBroadcast(q2.x, 4u), wa0.x, acc[10]))))))));
+                acc[11] = fma(subgroupBroadcast(q2.w, 7u), wb0.w, fma(subgroupBroadcast(q2.z, 7u), wb0.z, fma(subgroupBroadcast(q2.y, 7u), wb0.y, fma(subgroupBroadcast(q2.x, 7u), wb0.x, fma(subgroupBroadcast(q2.w, 6u), wa0.w, fma(subgroupBroadcast(q2.z, 6u), wa0.z, fma(subgroupBroadcast(q2.y, 6u), wa0.y, fma(subgroupBroadcast(q2.x, 6u), wa0.x, acc[11]))))))));
+                acc[12] = fma(subgroupBroadcast(q3.w, 1u), wb0.w, fma(subgroupBroadcast(q3.z, 1u), wb0.z, fma(subgroupBroadcast(q3.y, 1u), wb0.y, fma(subgroupBroadcast(q3.x, 1u), wb0.x, fma(subgroupBroadcast(q3.w, 0u), wa0.w, fma(subgroupBroadcast(q3.z, 0u), wa0.z, fma(subgroupBroadcast(q3.y, 0u), wa0.y, fma(subgroupBroadcast(q3.x, 0u), wa0.x, acc[12]))))))));
+                acc[13] = fma(subgroupBroadcast(q3.w, 3u), wb0.w, fma(subgroupBroadcast(q3.z, 3u), wb0.z, fma(subgroupBroadcast(q3.y, 3u), wb0.y, fma(subgroupBroadcast(q3.x, 3u), wb0.x, fma(subgroupBroadcast(q3.w, 2u), wa0.w, fma(subgroupBroadcast(q3.z, 2u), wa0.z, fma(subgroupBroadcast(q3.y, 2u), wa0.y, fma(subgroupBroadcast(q3.x, 2u), wa0.x, acc[13]))))))));
+                acc[14] = fma(subgroupBroadcast(q3.w, 5u), wb0.w, fma(subgroupBroadcast(q3.z, 5u), wb0.z, fma(subgroupBroadcast(q3.y, 5u), wb0.y, fma(subgroupBroadcast(q3.x, 5u), wb0.x, fma(subgroupBroadcast(q3.w, 4u), wa0.w, fma(subgroupBroadcast(q3.z, 4u), wa0.z, fma(subgroupBroadcast(q3.y, 4u), wa0.y, fma(subgroupBroadcast(q3.x, 4u), wa0.x, acc[14]))))))));
+                acc[15] = fma(subgroupBroadcast(q3.w, 7u), wb0.w, fma(subgroupBroadcast(q3.z, 7u), wb0.z, fma(subgroupBroadcast(q3.y, 7u), wb0.y, fma(subgroupBroadcast(q3.x, 7u), wb0.x, fma(subgroupBroadcast(q3.w, 6u), wa0.w, fma(subgroupBroadcast(q3.z, 6u), wa0.z, fma(subgroupBroadcast(q3.y, 6u), wa0.y, fma(subgroupBroadcast(q3.x, 6u), wa0.x, acc[15]))))))));
+            }
+            {
+                let iy = source_index(i32(min(oy0 + 1u, last_oy) * 1u + ky) - pad_top, hl);
+                let ok = ci_ok && iy >= 0;
+                let row_base = iy * i32(params.in_width);
+                let okq = iy >= 0 && chunk * 8u + half * 4u < cin;
+                let q0 = select(vec4<f32>(0.0), x4[select(0u, u32(row_base + pc0) * (cin / 4u) + chunk * 2u + half, okq && pc0 >= 0)], okq && pc0 >= 0);
+                let q1 = select(vec4<f32>(0.0), x4[select(0u, u32(row_base + pc1) * (cin / 4u) + chunk * 2u + half, okq && pc1 >= 0)], okq && pc1 >= 0);
+                let q2 = select(vec4<f32>(0.0), x4[select(0u, u32(row_base + pc2) * (cin / 4u) + chunk * 2u + half, okq && pc2 >= 0)], okq && pc2 >= 0);
+                let q3 = select(vec4<f32>(0.0), x4[select(0u, u32(row_base + pc3) * (cin / 4u) + chunk * 2u + half, okq && pc3 >= 0)], okq && pc3 >= 0);
+                acc[16] = fma(subgroupBroadcast(q0.w, 1u), wb0.w, fma(subgroupBroadcast(q0.z, 1u), wb0.z, fma(subgroupBroadcast(q0.y, 1u), wb0.y, fma(subgroupBroadcast(q0.x, 1u), wb0.x, fma(subgroupBroadcast(q0.w, 0u), wa0.w, fma(subgroupBroadcast(q0.z, 0u), wa0.z, fma(subgroupBroadcast(q0.y, 0u), wa0.y, fma(subgroupBroadcast(q0.x, 0u), wa0.x, acc[16]))))))));
+                acc[17] = fma(subgroupBroadcast(q0.w, 3u), wb0.w, fma(subgroupBroadcast(q0.z, 3u), wb0.z, fma(subgroupBroadcast(q0.y, 3u), wb0.y, fma(subgroupBroadcast(q0.x, 3u), wb0.x, fma(subgroupBroadcast(q0.w, 2u), wa0.w, fma(subgroupBroadcast(q0.z, 2u), wa0.z, fma(subgroupBroadcast(q0.y, 2u), wa0.y, fma(subgroupBroadcast(q0.x, 2u), wa0.x, acc[17]))))))));
+                acc[18] = fma(subgroupBroadcast(q0.w, 5u), wb0.w, fma(subgroupBroadcast(q0.z, 5u), wb0.z, fma(subgroupBroadcast(q0.y, 5u), wb0.y, fma(subgroupBroadcast(q0.x, 5u), wb0.x, fma(subgroupBroadcast(q0.w, 4u), wa0.w, fma(subgroupBroadcast(q0.z, 4u), wa0.z, fma(subgroupBroadcast(q0.y, 4u), wa0.y, fma(subgroupBroadcast(q0.x, 4u), wa0.x, acc[18]))))))));
+                acc[19] = fma(subgroupBroadcast(q0.w, 7u), wb0.w, fma(subgroupBroadcast(q0.z, 7u), wb0.z, fma(subgroupBroadcast(q0.y, 7u), wb0.y, fma(subgroupBroadcast(q0.x, 7u), wb0.x, fma(subgroupBroadcast(q0.w, 6u), wa0.w, fma(subgroupBroadcast(q0.z, 6u), wa0.z, fma(subgroupBroadcast(q0.y, 6u), wa0.y, fma(subgroupBroadcast(q0.x, 6u), wa0.x, acc[19]))))))));
+                acc[20] = fma(subgroupBroadcast(q1.w, 1u), wb0.w, fma(subgroupBroadcast(q1.z, 1u), wb0.z, fma(subgroupBroadcast(q1.y, 1u), wb0.y, fma(subgroupBroadcast(q1.x, 1u), wb0.x, fma(subgroupBroadcast(q1.w, 0u), wa0.w, fma(subgroupBroadcast(q1.z, 0u), wa0.z, fma(subgroupBroadcast(q1.y, 0u), wa0.y, fma(subgroupBroadcast(q1.x, 0u), wa0.x, acc[20]))))))));
+                acc[21] = fma(subgroupBroadcast(q1.w, 3u), wb0.w, fma(subgroupBroadcast(q1.z, 3u), wb0.z, fma(subgroupBroadcast(q1.y, 3u), wb0.y, fma(subgroupBroadcast(q1.x, 3u), wb0.x, fma(subgroupBroadcast(q1.w, 2u), wa0.w, fma(subgroupBroadcast(q1.z, 2u), wa0.z, fma(subgroupBroadcast(q1.y, 2u), wa0.y, fma(subgroupBroadcast(q1.x, 2u), wa0.x, acc[21]))))))));
+                acc[22] = fma(subgroupBroadcast(q1.w, 5u), wb0.w, fma(subgroupBroadcast(q1.z, 5u), wb0.z, fma(subgroupBroadcast(q1.y, 5u), wb0.y, fma(subgroupBroadcast(q1.x, 5u), wb0.x, fma(subgroupBroadcast(q1.w, 4u), wa0.w, fma(subgroupBroadcast(q1.z, 4u), wa0.z, fma(subgroupBroadcast(q1.y, 4u), wa0.y, fma(subgroupBroadcast(q1.x, 4u), wa0.x, acc[22]))))))));
+                acc[23] = fma(subgroupBroadcast(q1.w, 7u), wb0.w, fma(subgroupBroadcast(q1.z, 7u), wb0.z, fma(subgroupBroadcast(q1.y, 7u), wb0.y, fma(subgroupBroadcast(q1.x, 7u), wb0.x, fma(subgroupBroadcast(q1.w, 6u), wa0.w, fma(subgroupBroadcast(q1.z, 6u), wa0.z, fma(subgroupBroadcast(q1.y, 6u), wa0.y, fma(subgroupBroadcast(q1.x, 6u), wa0.x, acc[23]))))))));
+                acc[24] = fma(subgroupBroadcast(q2.w, 1u), wb0.w, fma(subgroupBroadcast(q2.z, 1u), wb0.z, fma(subgroupBroadcast(q2.y, 1u), wb0.y, fma(subgroupBroadcast(q2.x, 1u), wb0.x, fma(subgroupBroadcast(q2.w, 0u), wa0.w, fma(subgroupBroadcast(q2.z, 0u), wa0.z, fma(subgroupBroadcast(q2.y, 0u), wa0.y, fma(subgroupBroadcast(q2.x, 0u), wa0.x, acc[24]))))))));
+                acc[25] = fma(subgroupBroadcast(q2.w, 3u), wb0.w, fma(subgroupBroadcast(q2.z, 3u), wb0.z, fma(subgroupBroadcast(q2.y, 3u), wb0.y, fma(subgroupBroadcast(q2.x, 3u), wb0.x, fma(subgroupBroadcast(q2.w, 2u), wa0.w, fma(subgroupBroadcast(q2.z, 2u), wa0.z, fma(subgroupBroadcast(q2.y, 2u), wa0.y, fma(subgroupBroadcast(q2.x, 2u), wa0.x, acc[25]))))))));
+                acc[26] = fma(subgroupBroadcast(q2.w, 5u), wb0.w, fma(subgroupBroadcast(q2.z, 5u), wb0.z, fma(subgroupBroadcast(q2.y, 5u), wb0.y, fma(subgroupBroadcast(q2.x, 5u), wb0.x, fma(subgroupBroadcast(q2.w, 4u), wa0.w, fma(subgroupBroadcast(q2.z, 4u), wa0.z, fma(subgroupBroadcast(q2.y, 4u), wa0.y, fma(subgroupBroadcast(q2.x, 4u), wa0.x, acc[26]))))))));
+                acc[27] = fma(subgroupBroadcast(q2.w, 7u), wb0.w, fma(subgroupBroadcast(q2.z, 7u), wb0.z, fma(subgroupBroadcast(q2.y, 7u), wb0.y, fma(subgroupBroadcast(q2.x, 7u), wb0.x, fma(subgroupBroadcast(q2.w, 6u), wa0.w, fma(subgroupBroadcast(q2.z, 6u), wa0.z, fma(subgroupBroadcast(q2.y, 6u), wa0.y, fma(subgroupBroadcast(q2.x, 6u), wa0.x, acc[27]))))))));
+                acc[28] = fma(subgroupBroadcast(q3.w, 1u), wb0.w, fma(subgroupBroadcast(q3.z, 1u), wb0.z, fma(subgroupBroadcast(q3.y, 1u), wb0.y, fma(subgroupBroadcast(q3.x, 1u), wb0.x, fma(subgroupBroadcast(q3.w, 0u), wa0.w, fma(subgroupBroadcast(q3.z, 0u), wa0.z, fma(subgroupBroadcast(q3.y, 0u), wa0.y, fma(subgroupBroadcast(q3.x, 0u), wa0.x, acc[28]))))))));
+                acc[29] = fma(subgroupBroadcast(q3.w, 3u), wb0.w, fma(subgroupBroadcast(q3.z, 3u), wb0.z, fma(subgroupBroadcast(q3.y, 3u), wb0.y, fma(subgroupBroadcast(q3.x, 3u), wb0.x, fma(subgroupBroadcast(q3.w, 2u), wa0.w, fma(subgroupBroadcast(q3.z, 2u), wa0.z, fma(subgroupBroadcast(q3.y, 2u), wa0.y, fma(subgroupBroadcast(q3.x, 2u), wa0.x, acc[29]))))))));
+                acc[30] = fma(subgroupBroadcast(q3.w, 5u), wb0.w, fma(subgroupBroadcast(q3.z, 5u), wb0.z, fma(subgroupBroadcast(q3.y, 5u), wb0.y, fma(subgroupBroadcast(q3.x, 5u), wb0.x, fma(subgroupBroadcast(q3.w, 4u), wa0.w, fma(subgroupBroadcast(q3.z, 4u), wa0.z, fma(subgroupBroadcast(q3.y, 4u), wa0.y, fma(subgroupBroadcast(q3.x, 4u), wa0.x, acc[30]))))))));
+                acc[31] = fma(subgroupBroadcast(q3.w, 7u), wb0.w, fma(subgroupBroadcast(q3.z, 7u), wb0.z, fma(subgroupBroadcast(q3.y, 7u), wb0.y, fma(subgroupBroadcast(q3.x, 7u), wb0.x, fma(subgroupBroadcast(q3.w, 6u), wa0.w, fma(subgroupBroadcast(q3.z, 6u), wa0.z, fma(subgroupBroadcast(q3.y, 6u), wa0.y, fma(subgroupBroadcast(q3.x, 6u), wa0.x, acc[31]))))))));
+            }
+            {
+                let iy = source_index(i32(min(oy0 + 2u, last_oy) * 1u + ky) - pad_top, hl);
+                let ok = ci_ok && iy >= 0;
+                let row_base = iy * i32(params.in_width);
+                let okq = iy >= 0 && chunk * 8u + half * 4u < cin;
+                let q0 = select(vec4<f32>(0.0), x4[select(0u, u32(row_base + pc0) * (cin / 4u) + chunk * 2u + half, okq && pc0 >= 0)], okq && pc0 >= 0);
+                let q1 = select(vec4<f32>(0.0), x4[select(0u, u32(row_base + pc1) * (cin / 4u) + chunk * 2u + half, okq && pc1 >= 0)], okq && pc1 >= 0);
+                let q2 = select(vec4<f32>(0.0), x4[select(0u, u32(row_base + pc2) * (cin / 4u) + chunk * 2u + half, okq && pc2 >= 0)], okq && pc2 >= 0);
+                let q3 = select(vec4<f32>(0.0), x4[select(0u, u32(row_base + pc3) * (cin / 4u) + chunk * 2u + half, okq && pc3 >= 0)], okq && pc3 >= 0);
+                acc[32] = fma(subgroupBroadcast(q0.w, 1u), wb0.w, fma(subgroupBroadcast(q0.z, 1u), wb0.z, fma(subgroupBroadcast(q0.y, 1u), wb0.y, fma(subgroupBroadcast(q0.x, 1u), wb0.x, fma(subgroupBroadcast(q0.w, 0u), wa0.w, fma(subgroupBroadcast(q0.z, 0u), wa0.z, fma(subgroupBroadcast(q0.y, 0u), wa0.y, fma(subgroupBroadcast(q0.x, 0u), wa0.x, acc[32]))))))));
+                acc[33] = fma(subgroupBroadcast(q0.w, 3u), wb0.w, fma(subgroupBroadcast(q0.z, 3u), wb0.z, fma(subgroupBroadcast(q0.y, 3u), wb0.y, fma(subgroupBroadcast(q0.x, 3u), wb0.x, fma(subgroupBroadcast(q0.w, 2u), wa0.w, fma(subgroupBroadcast(q0.z, 2u), wa0.z, fma(subgroupBroadcast(q0.y, 2u), wa0.y, fma(subgroupBroadcast(q0.x, 2u), wa0.x, acc[33]))))))));
+                acc[34] = fma(subgroupBroadcast(q0.w, 5u), wb0.w, fma(subgroupBroadcast(q0.z, 5u), wb0.z, fma(subgroupBroadcast(q0.y, 5u), wb0.y, fma(subgroupBroadcast(q0.x, 5u), wb0.x, fma(subgroupBroadcast(q0.w, 4u), wa0.w, fma(subgroupBroadcast(q0.z, 4u), wa0.z, fma(subgroupBroadcast(q0.y, 4u), wa0.y, fma(subgroupBroadcast(q0.x, 4u), wa0.x, acc[34]))))))));
+                acc[35] = fma(subgroupBroadcast(q0.w, 7u), wb0.w, fma(subgroupBroadcast(q0.z, 7u), wb0.z, fma(subgroupBroadcast(q0.y, 7u), wb0.y, fma(subgroupBroadcast(q0.x, 7u), wb0.x, fma(subgroupBroadcast(q0.w, 6u), wa0.w, fma(subgroupBroadcast(q0.z, 6u), wa0.z, fma(subgroupBroadcast(q0.y, 6u), wa0.y, fma(subgroupBroadcast(q0.x, 6u), wa0.x, acc[35]))))))));
+                acc[36] = fma(subgroupBroadcast(q1.w, 1u), wb0.w, fma(subgroupBroadcast(q1.z, 1u), wb0.z, fma(subgroupBroadcast(q1.y, 1u), wb0.y, fma(subgroupBroadcast(q1.x, 1u), wb0.x, fma(subgroupBroadcast(q1.w, 0u), wa0.w, fma(subgroupBroadcast(q1.z, 0u), wa0.z, fma(subgroupBroadcast(q1.y, 0u), wa0.y, fma(subgroupBroadcast(q1.x, 0u), wa0.x, acc[36]))))))));
+                acc[37] = fma(subgroupBroadcast(q1.w, 3u), wb0.w, fma(subgroupBroadcast(q1.z, 3u), wb0.z, fma(subgroupBroadcast(q1.y, 3u), wb0.y, fma(subgroupBroadcast(q1.x, 3u), wb0.x, fma(subgroupBroadcast(q1.w, 2u), wa0.w, fma(subgroupBroadcast(q1.z, 2u), wa0.z, fma(subgroupBroadcast(q1.y, 2u), wa0.y, fma(subgroupBroadcast(q1.x, 2u), wa0.x, acc[37]))))))));
+                acc[38] = fma(subgroupBroadcast(q1.w, 5u), wb0.w, fma(subgroupBroadcast(q1.z, 5u), wb0.z, fma(subgroupBroadcast(q1.y, 5u), wb0.y, fma(subgroupBroadcast(q1.x, 5u), wb0.x, fma(subgroupBroadcast(q1.w, 4u), wa0.w, fma(subgroupBroadcast(q1.z, 4u), wa0.z, fma(subgroupBroadcast(q1.y, 4u), wa0.y, fma(subgroupBroadcast(q1.x, 4u), wa0.x, acc[38]))))))));
+                acc[39] = fma(subgroupBroadcast(q1.w, 7u), wb0.w, fma(subgroupBroadcast(q1.z, 7u), wb0.z, fma(subgroupBroadcast(q1.y, 7u), wb0.y, fma(subgroupBroadcast(q1.x, 7u), wb0.x, fma(subgroupBroadcast(q1.w, 6u), wa0.w, fma(subgroupBroadcast(q1.z, 6u), wa0.z, fma(subgroupBroadcast(q1.y, 6u), wa0.y, fma(subgroupBroadcast(q1.x, 6u), wa0.x, acc[39]))))))));
+                acc[40] = fma(subgroupBroadcast(q2.w, 1u), wb0.w, fma(subgroupBroadcast(q2.z, 1u), wb0.z, fma(subgroupBroadcast(q2.y, 1u), wb0.y, fma(subgroupBroadcast(q2.x, 1u), wb0.x, fma(subgroupBroadcast(q2.w, 0u), wa0.w, fma(subgroupBroadcast(q2.z, 0u), wa0.z, fma(subgroupBroadcast(q2.y, 0u), wa0.y, fma(subgroupBroadcast(q2.x, 0u), wa0.x, acc[40]))))))));
+                acc[41] = fma(subgroupBroadcast(q2.w, 3u), wb0.w, fma(subgroupBroadcast(q2.z, 3u), wb0.z, fma(subgroupBroadcast(q2.y, 3u), wb0.y, fma(subgroupBroadcast(q2.x, 3u), wb0.x, fma(subgroupBroadcast(q2.w, 2u), wa0.w, fma(subgroupBroadcast(q2.z, 2u), wa0.z, fma(subgroupBroadcast(q2.y, 2u), wa0.y, fma(subgroupBroadcast(q2.x, 2u), wa0.x, acc[41]))))))));
+                acc[42] = fma(subgroupBroadcast(q2.w, 5u), wb0.w, fma(subgroupBroadcast(q2.z, 5u), wb0.z, fma(subgroupBroadcast(q2.y, 5u), wb0.y, fma(subgroupBroadcast(q2.x, 5u), wb0.x, fma(subgroupBroadcast(q2.w, 4u), wa0.w, fma(subgroupBroadcast(q2.z, 4u), wa0.z, fma(subgroupBroadcast(q2.y, 4u), wa0.y, fma(subgroupBroadcast(q2.x, 4u), wa0.x, acc[42]))))))));
+                acc[43] = fma(subgroupBroadcast(q2.w, 7u), wb0.w, fma(subgroupBroadcast(q2.z, 7u), wb0.z, fma(subgroupBroadcast(q2.y, 7u), wb0.y, fma(subgroupBroadcast(q2.x, 7u), wb0.x, fma(subgroupBroadcast(q2.w, 6u), wa0.w, fma(subgroupBroadcast(q2.z, 6u), wa0.z, fma(subgroupBroadcast(q2.y, 6u), wa0.y, fma(subgroupBroadcast(q2.x, 6u), wa0.x, acc[43]))))))));
+                acc[44] = fma(subgroupBroadcast(q3.w, 1u), wb0.w, fma(subgroupBroadcast(q3.z, 1u), wb0.z, fma(subgroupBroadcast(q3.y, 1u), wb0.y, fma(subgroupBroadcast(q3.x, 1u), wb0.x, fma(subgroupBroadcast(q3.w, 0u), wa0.w, fma(subgroupBroadcast(q3.z, 0u), wa0.z, fma(subgroupBroadcast(q3.y, 0u), wa0.y, fma(subgroupBroadcast(q3.x, 0u), wa0.x, acc[44]))))))));
+                acc[45] = fma(subgroupBroadcast(q3.w, 3u), wb0.w, fma(subgroupBroadcast(q3.z, 3u), wb0.z, fma(subgroupBroadcast(q3.y, 3u), wb0.y, fma(subgroupBroadcast(q3.x, 3u), wb0.x, fma(subgroupBroadcast(q3.w, 2u), wa0.w, fma(subgroupBroadcast(q3.z, 2u), wa0.z, fma(subgroupBroadcast(q3.y, 2u), wa0.y, fma(subgroupBroadcast(q3.x, 2u), wa0.x, acc[45]))))))));
+                acc[46] = fma(subgroupBroadcast(q3.w, 5u), wb0.w, fma(subgroupBroadcast(q3.z, 5u), wb0.z, fma(subgroupBroadcast(q3.y, 5u), wb0.y, fma(subgroupBroadcast(q3.x, 5u), wb0.x, fma(subgroupBroadcast(q3.w, 4u), wa0.w, fma(subgroupBroadcast(q3.z, 4u), wa0.z, fma(subgroupBroadcast(q3.y, 4u), wa0.y, fma(subgroupBroadcast(q3.x, 4u), wa0.x, acc[46]))))))));
+                acc[47] = fma(subgroupBroadcast(q3.w, 7u), wb0.w, fma(subgroupBroadcast(q3.z, 7u), wb0.z, fma(subgroupBroadcast(q3.y, 7u), wb0.y, fma(subgroupBroadcast(q3.x, 7u), wb0.x, fma(subgroupBroadcast(q3.w, 6u), wa0.w, fma(subgroupBroadcast(q3.z, 6u), wa0.z, fma(subgroupBroadcast(q3.y, 6u), wa0.y, fma(subgroupBroadcast(q3.x, 6u), wa0.x, acc[47]))))))));
+            }
+            {
+                let iy = source_index(i32(min(oy0 + 3u, last_oy) * 1u + ky) - pad_top, hl);
+                let ok = ci_ok && iy >= 0;
+                let row_base = iy * i32(params.in_width);
+                let okq = iy >= 0 && chunk * 8u + half * 4u < cin;
+                let q0 = select(vec4<f32>(0.0), x4[select(0u, u32(row_base + pc0) * (cin / 4u) + chunk * 2u + half, okq && pc0 >= 0)], okq && pc0 >= 0);
+                let q1 = select(vec4<f32>(0.0), x4[select(0u, u32(row_base + pc1) * (cin / 4u) + chunk * 2u + half, okq && pc1 >= 0)], okq && pc1 >= 0);
+                let q2 = select(vec4<f32>(0.0), x4[select(0u, u32(row_base + pc2) * (cin / 4u) + chunk * 2u + half, okq && pc2 >= 0)], okq && pc2 >= 0);
+                let q3 = select(vec4<f32>(0.0), x4[select(0u, u32(row_base + pc3) * (cin / 4u) + chunk * 2u + half, okq && pc3 >= 0)], okq && pc3 >= 0);
+                acc[48] = fma(subgroupBroadcast(q0.w, 1u), wb0.w, fma(subgroupBroadcast(q0.z, 1u), wb0.z, fma(subgroupBroadcast(q0.y, 1u), wb0.y, fma(subgroupBroadcast(q0.x, 1u), wb0.x, fma(subgroupBroadcast(q0.w, 0u), wa0.w, fma(subgroupBroadcast(q0.z, 0u), wa0.z, fma(subgroupBroadcast(q0.y, 0u), wa0.y, fma(subgroupBroadcast(q0.x, 0u), wa0.x, acc[48]))))))));
+                acc[49] = fma(subgroupBroadcast(q0.w, 3u), wb0.w, fma(subgroupBroadcast(q0.z, 3u), wb0.z, fma(subgroupBroadcast(q0.y, 3u), wb0.y, fma(subgroupBroadcast(q0.x, 3u), wb0.x, fma(subgroupBroadcast(q0.w, 2u), wa0.w, fma(subgroupBroadcast(q0.z, 2u), wa0.z, fma(subgroupBroadcast(q0.y, 2u), wa0.y, fma(subgroupBroadcast(q0.x, 2u), wa0.x, acc[49]))))))));
+                acc[50] = fma(subgroupBroadcast(q0.w, 5u), wb0.w, fma(subgroupBroadcast(q0.z, 5u), wb0.z, fma(subgroupBroadcast(q0.y, 5u), wb0.y, fma(subgroupBroadcast(q0.x, 5u), wb0.x, fma(subgroupBroadcast(q0.w, 4u), wa0.w, fma(subgroupBroadcast(q0.z, 4u), wa0.z, fma(subgroupBroadcast(q0.y, 4u), wa0.y, fma(subgroupBroadcast(q0.x, 4u), wa0.x, acc[50]))))))));
+                acc[51] = fma(subgroupBroadcast(q0.w, 7u), wb0.w, fma(subgroupBroadcast(q0.z, 7u), wb0.z, fma(subgroupBroadcast(q0.y, 7u), wb0.y, fma(subgroupBroadcast(q0.x, 7u), wb0.x, fma(subgroupBroadcast(q0.w, 6u), wa0.w, fma(subgroupBroadcast(q0.z, 6u), wa0.z, fma(subgroupBroadcast(q0.y, 6u), wa0.y, fma(subgroupBroadcast(q0.x, 6u), wa0.x, acc[51]))))))));
+                acc[52] = fma(subgroupBroadcast(q1.w, 1u), wb0.w, fma(subgroupBroadcast(q1.z, 1u), wb0.z, fma(subgroupBroadcast(q1.y, 1u), wb0.y, fma(subgroupBroadcast(q1.x, 1u), wb0.x, fma(subgroupBroadcast(q1.w, 0u), wa0.w, fma(subgroupBroadcast(q1.z, 0u), wa0.z, fma(subgroupBroadcast(q1.y, 0u), wa0.y, fma(subgroupBroadcast(q1.x, 0u), wa0.x, acc[52]))))))));
+                acc[53] = fma(subgroupBroadcast(q1.w, 3u), wb0.w, fma(subgroupBroadcast(q1.z, 3u), wb0.z, fma(subgroupBroadcast(q1.y, 3u), wb0.y, fma(subgroupBroadcast(q1.x, 3u), wb0.x, fma(subgroupBroadcast(q1.w, 2u), wa0.w, fma(subgroupBroadcast(q1.z, 2u), wa0.z, fma(subgroupBroadcast(q1.y, 2u), wa0.y, fma(subgroupBroadcast(q1.x, 2u), wa0.x, acc[53]))))))));
+                acc[54] = fma(subgroupBroadcast(q1.w, 5u), wb0.w, fma(subgroupBroadcast(q1.z, 5u), wb0.z, fma(subgroupBroadcast(q1.y, 5u), wb0.y, fma(subgroupBroadcast(q1.x, 5u), wb0.x, fma(subgroupBroadcast(q1.w, 4u), wa0.w, fma(subgroupBroadcast(q1.z, 4u), wa0.z, fma(subgroupBroadcast(q1.y, 4u), wa0.y, fma(subgroupBroadcast(q1.x, 4u), wa0.x, acc[54]))))))));
+                acc[55] = fma(subgroupBroadcast(q1.w, 7u), wb0.w, fma(subgroupBroadcast(q1.z, 7u), wb0.z, fma(subgroupBroadcast(q1.y, 7u), wb0.y, fma(subgroupBroadcast(q1.x, 7u), wb0.x, fma(subgroupBroadcast(q1.w, 6u), wa0.w, fma(subgroupBroadcast(q1.z, 6u), wa0.z, fma(subgroupBroadcast(q1.y, 6u), wa0.y, fma(subgroupBroadcast(q1.x, 6u), wa0.x, acc[55]))))))));
+                acc[56] = fma(subgroupBroadcast(q2.w, 1u), wb0.w, fma(subgroupBroadcast(q2.z, 1u), wb0.z, fma(subgroupBroadcast(q2.y, 1u), wb0.y, fma(subgroupBroadcast(q2.x, 1u), wb0.x, fma(subgroupBroadcast(q2.w, 0u), wa0.w, fma(subgroupBroadcast(q2.z, 0u), wa0.z, fma(subgroupBroadcast(q2.y, 0u), wa0.y, fma(subgroupBroadcast(q2.x, 0u), wa0.x, acc[56]))))))));
+                acc[57] = fma(subgroupBroadcast(q2.w, 3u), wb0.w, fma(subgroupBroadcast(q2.z, 3u), wb0.z, fma(subgroupBroadcast(q2.y, 3u), wb0.y, fma(subgroupBroadcast(q2.x, 3u), wb0.x, fma(subgroupBroadcast(q2.w, 2u), wa0.w, fma(subgroupBroadcast(q2.z, 2u), wa0.z, fma(subgroupBroadcast(q2.y, 2u), wa0.y, fma(subgroupBroadcast(q2.x, 2u), wa0.x, acc[57]))))))));
+                acc[58] = fma(subgroupBroadcast(q2.w, 5u), wb0.w, fma(subgroupBroadcast(q2.z, 5u), wb0.z, fma(subgroupBroadcast(q2.y, 5u), wb0.y, fma(subgroupBroadcast(q2.x, 5u), wb0.x, fma(subgroupBroadcast(q2.w, 4u), wa0.w, fma(subgroupBroadcast(q2.z, 4u), wa0.z, fma(subgroupBroadcast(q2.y, 4u), wa0.y, fma(subgroupBroadcast(q2.x, 4u), wa0.x, acc[58]))))))));
+                acc[59] = fma(subgroupBroadcast(q2.w, 7u), wb0.w, fma(subgroupBroadcast(q2.z, 7u), wb0.z, fma(subgroupBroadcast(q2.y, 7u), wb0.y, fma(subgroupBroadcast(q2.x, 7u), wb0.x, fma(subgroupBroadcast(q2.w, 6u), wa0.w, fma(subgroupBroadcast(q2.z, 6u), wa0.z, fma(subgroupBroadcast(q2.y, 6u), wa0.y, fma(subgroupBroadcast(q2.x, 6u), wa0.x, acc[59]))))))));
+                acc[60] = fma(subgroupBroadcast(q3.w, 1u), wb0.w, fma(subgroupBroadcast(q3.z, 1u), wb0.z, fma(subgroupBroadcast(q3.y, 1u), wb0.y, fma(subgroupBroadcast(q3.x, 1u), wb0.x, fma(subgroupBroadcast(q3.w, 0u), wa0.w, fma(subgroupBroadcast(q3.z, 0u), wa0.z, fma(subgroupBroadcast(q3.y, 0u), wa0.y, fma(subgroupBroadcast(q3.x, 0u), wa0.x, acc[60]))))))));
+                acc[61] = fma(subgroupBroadcast(q3.w, 3u), wb0.w, fma(subgroupBroadcast(q3.z, 3u), wb0.z, fma(subgroupBroadcast(q3.y, 3u), wb0.y, fma(subgroupBroadcast(q3.x, 3u), wb0.x, fma(subgroupBroadcast(q3.w, 2u), wa0.w, fma(subgroupBroadcast(q3.z, 2u), wa0.z, fma(subgroupBroadcast(q3.y, 2u), wa0.y, fma(subgroupBroadcast(q3.x, 2u), wa0.x, acc[61]))))))));
+                acc[62] = fma(subgroupBroadcast(q3.w, 5u), wb0.w, fma(subgroupBroadcast(q3.z, 5u), wb0.z, fma(subgroupBroadcast(q3.y, 5u), wb0.y, fma(subgroupBroadcast(q3.x, 5u), wb0.x, fma(subgroupBroadcast(q3.w, 4u), wa0.w, fma(subgroupBroadcast(q3.z, 4u), wa0.z, fma(subgroupBroadcast(q3.y, 4u), wa0.y, fma(subgroupBroadcast(q3.x, 4u), wa0.x, acc[62]))))))));
+                acc[63] = fma(subgroupBroadcast(q3.w, 7u), wb0.w, fma(subgroupBroadcast(q3.z, 7u), wb0.z, fma(subgroupBroadcast(q3.y, 7u), wb0.y, fma(subgroupBroadcast(q3.x, 7u), wb0.x, fma(subgroupBroadcast(q3.w, 6u), wa0.w, fma(subgroupBroadcast(q3.z, 6u), wa0.z, fma(subgroupBroadcast(q3.y, 6u), wa0.y, fma(subgroupBroadcast(q3.x, 6u), wa0.x, acc[63]))))))));
+            }
+            {
+                let iy = source_index(i32(min(oy0 + 4u, last_oy) * 1u + ky) - pad_top, hl);
+                let ok = ci_ok && iy >= 0;
+                let row_base = iy * i32(params.in_width);
+                let okq = iy >= 0 && chunk * 8u + half * 4u < cin;
+                let q0 = select(vec4<f32>(0.0), x4[select(0u, u32(row_base + pc0) * (cin / 4u) + chunk * 2u + half, okq && pc0 >= 0)], okq && pc0 >= 0);
+                let q1 = select(vec4<f32>(0.0), x4[select(0u, u32(row_base + pc1) * (cin / 4u) + chunk * 2u + half, okq && pc1 >= 0)], okq && pc1 >= 0);
+                let q2 = select(vec4<f32>(0.0), x4[select(0u, u32(row_base + pc2) * (cin / 4u) + chunk * 2u + half, okq && pc2 >= 0)], okq && pc2 >= 0);
+                let q3 = select(vec4<f32>(0.0), x4[select(0u, u32(row_base + pc3) * (cin / 4u) + chunk * 2u + half, okq && pc3 >= 0)], okq && pc3 >= 0);
+                acc[64] = fma(subgroupBroadcast(q0.w, 1u), wb0.w, fma(subgroupBroadcast(q0.z, 1u), wb0.z, fma(subgroupBroadcast(q0.y, 1u), wb0.y, fma(subgroupBroadcast(q0.x, 1u), wb0.x, fma(subgroupBroadcast(q0.w, 0u), wa0.w, fma(subgroupBroadcast(q0.z, 0u), wa0.z, fma(subgroupBroadcast(q0.y, 0u), wa0.y, fma(subgroupBroadcast(q0.x, 0u), wa0.x, acc[64]))))))));
+                acc[65] = fma(subgroupBroadcast(q0.w, 3u), wb0.w, fma(subgroupBroadcast(q0.z, 3u), wb0.z, fma(subgroupBroadcast(q0.y, 3u), wb0.y, fma(subgroupBroadcast(q0.x, 3u), wb0.x, fma(subgroupBroadcast(q0.w, 2u), wa0.w, fma(subgroupBroadcast(q0.z, 2u), wa0.z, fma(subgroupBroadcast(q0.y, 2u), wa0.y, fma(subgroupBroadcast(q0.x, 2u), wa0.x, acc[65]))))))));
+                acc[66] = fma(subgroupBroadcast(q0.w, 5u), wb0.w, fma(subgroupBroadcast(q0.z, 5u), wb0.z, fma(subgroupBroadcast(q0.y, 5u), wb0.y, fma(subgroupBroadcast(q0.x, 5u), wb0.x, fma(subgroupBroadcast(q0.w, 4u), wa0.w, fma(subgroupBroadcast(q0.z, 4u), wa0.z, fma(subgroupBroadcast(q0.y, 4u), wa0.y, fma(subgroupBroadcast(q0.x, 4u), wa0.x, acc[66]))))))));
+                acc[67] = fma(subgroupBroadcast(q0.w, 7u), wb0.w, fma(subgroupBroadcast(q0.z, 7u), wb0.z, fma(subgroupBroadcast(q0.y, 7u), wb0.y, fma(subgroupBroadcast(q0.x, 7u), wb0.x, fma(subgroupBroadcast(q0.w, 6u), wa0.w, fma(subgroupBroadcast(q0.z, 6u), wa0.z, fma(subgroupBroadcast(q0.y, 6u), wa0.y, fma(subgroupBroadcast(q0.x, 6u), wa0.x, acc[67]))))))));
+                acc[68] = fma(subgroupBroadcast(q1.w, 1u), wb0.w, fma(subgroupBroadcast(q1.z, 1u), wb0.z, fma(subgroupBroadcast(q1.y, 1u), wb0.y, fma(subgroupBroadcast(q1.x, 1u), wb0.x, fma(subgroupBroadcast(q1.w, 0u), wa0.w, fma(subgroupBroadcast(q1.z, 0u), wa0.z, fma(subgroupBroadcast(q1.y, 0u), wa0.y, fma(subgroupBroadcast(q1.x, 0u), wa0.x, acc[68]))))))));
+                acc[69] = fma(subgroupBroadcast(q1.w, 3u), wb0.w, fma(subgroupBroadcast(q1.z, 3u), wb0.z, fma(subgroupBroadcast(q1.y, 3u), wb0.y, fma(subgroupBroadcast(q1.x, 3u), wb0.x, fma(subgroupBroadcast(q1.w, 2u), wa0.w, fma(subgroupBroadcast(q1.z, 2u), wa0.z, fma(subgroupBroadcast(q1.y, 2u), wa0.y, fma(subgroupBroadcast(q1.x, 2u), wa0.x, acc[69]))))))));
+                acc[70] = fma(subgroupBroadcast(q1.w, 5u), wb0.w, fma(subgroupBroadcast(q1.z, 5u), wb0.z, fma(subgroupBroadcast(q1.y, 5u), wb0.y, fma(subgroupBroadcast(q1.x, 5u), wb0.x, fma(subgroupBroadcast(q1.w, 4u), wa0.w, fma(subgroupBroadcast(q1.z, 4u), wa0.z, fma(subgroupBroadcast(q1.y, 4u), wa0.y, fma(subgroupBroadcast(q1.x, 4u), wa0.x, acc[70]))))))));
+                acc[71] = fma(subgroupBroadcast(q1.w, 7u), wb0.w, fma(subgroupBroadcast(q1.z, 7u), wb0.z, fma(subgroupBroadcast(q1.y, 7u), wb0.y, fma(subgroupBroadcast(q1.x, 7u), wb0.x, fma(subgroupBroadcast(q1.w, 6u), wa0.w, fma(subgroupBroadcast(q1.z, 6u), wa0.z, fma(subgroupBroadcast(q1.y, 6u), wa0.y, fma(subgroupBroadcast(q1.x, 6u), wa0.x, acc[71]))))))));
+                acc[72] = fma(subgroupBroadcast(q2.w, 1u), wb0.w, fma(subgroupBroadcast(q2.z, 1u), wb0.z, fma(subgroupBroadcast(q2.y, 1u), wb0.y, fma(subgroupBroadcast(q2.x, 1u), wb0.x, fma(subgroupBroadcast(q2.w, 0u), wa0.w, fma(subgroupBroadcast(q2.z, 0u), wa0.z, fma(subgroupBroadcast(q2.y, 0u), wa0.y, fma(subgroupBroadcast(q2.x, 0u), wa0.x, acc[72]))))))));
+                acc[73] = fma(subgroupBroadcast(q2.w, 3u), wb0.w, fma(subgroupBroadcast(q2.z, 3u), wb0.z, fma(subgroupBroadcast(q2.y, 3u), wb0.y, fma(subgroupBroadcast(q2.x, 3u), wb0.x, fma(subgroupBroadcast(q2.w, 2u), wa0.w, fma(subgroupBroadcast(q2.z, 2u), wa0.z, fma(subgroupBroadcast(q2.y, 2u), wa0.y, fma(subgroupBroadcast(q2.x, 2u), wa0.x, acc[73]))))))));
+                acc[74] = fma(subgroupBroadcast(q2.w, 5u), wb0.w, fma(subgroupBroadcast(q2.z, 5u), wb0.z, fma(subgroupBroadcast(q2.y, 5u), wb0.y, fma(subgroupBroadcast(q2.x, 5u), wb0.x, fma(subgroupBroadcast(q2.w, 4u), wa0.w, fma(subgroupBroadcast(q2.z, 4u), wa0.z, fma(subgroupBroadcast(q2.y, 4u), wa0.y, fma(subgroupBroadcast(q2.x, 4u), wa0.x, acc[74]))))))));
+                acc[75] = fma(subgroupBroadcast(q2.w, 7u), wb0.w, fma(subgroupBroadcast(q2.z, 7u), wb0.z, fma(subgroupBroadcast(q2.y, 7u), wb0.y, fma(subgroupBroadcast(q2.x, 7u), wb0.x, fma(subgroupBroadcast(q2.w, 6u), wa0.w, fma(subgroupBroadcast(q2.z, 6u), wa0.z, fma(subgroupBroadcast(q2.y, 6u), wa0.y, fma(subgroupBroadcast(q2.x, 6u), wa0.x, acc[75]))))))));
+                acc[76] = fma(subgroupBroadcast(q3.w, 1u), wb0.w, fma(subgroupBroadcast(q3.z, 1u), wb0.z, fma(subgroupBroadcast(q3.y, 1u), wb0.y, fma(subgroupBroadcast(q3.x, 1u), wb0.x, fma(subgroupBroadcast(q3.w, 0u), wa0.w, fma(subgroupBroadcast(q3.z, 0u), wa0.z, fma(subgroupBroadcast(q3.y, 0u), wa0.y, fma(subgroupBroadcast(q3.x, 0u), wa0.x, acc[76]))))))));
+                acc[77] = fma(subgroupBroadcast(q3.w, 3u), wb0.w, fma(subgroupBroadcast(q3.z, 3u), wb0.z, fma(subgroupBroadcast(q3.y, 3u), wb0.y, fma(subgroupBroadcast(q3.x, 3u), wb0.x, fma(subgroupBroadcast(q3.w, 2u), wa0.w, fma(subgroupBroadcast(q3.z, 2u), wa0.z, fma(subgroupBroadcast(q3.y, 2u), wa0.y, fma(subgroupBroadcast(q3.x, 2u), wa0.x, acc[77]))))))));
+                acc[78] = fma(subgroupBroadcast(q3.w, 5u), wb0.w, fma(subgroupBroadcast(q3.z, 5u), wb0.z, fma(subgroupBroadcast(q3.y, 5u), wb0.y, fma(subgroupBroadcast(q3.x, 5u), wb0.x, fma(subgroupBroadcast(q3.w, 4u), wa0.w, fma(subgroupBroadcast(q3.z, 4u), wa0.z, fma(subgroupBroadcast(q3.y, 4u), wa0.y, fma(subgroupBroadcast(q3.x, 4u), wa0.x, acc[78]))))))));
+                acc[79] = fma(subgroupBroadcast(q3.w, 7u), wb0.w, fma(subgroupBroadcast(q3.z, 7u), wb0.z, fma(subgroupBroadcast(q3.y, 7u), wb0.y, fma(subgroupBroadcast(q3.x, 7u), wb0.x, fma(subgroupBroadcast(q3.w, 6u), wa0.w, fma(subgroupBroadcast(q3.z, 6u), wa0.z, fma(subgroupBroadcast(q3.y, 6u), wa0.y, fma(subgroupBroadcast(q3.x, 6u), wa0.x, acc[79]))))))));
+            }
+            {
+                let iy = source_index(i32(min(oy0 + 5u, last_oy) * 1u + ky) - pad_top, hl);
+                let ok = ci_ok && iy >= 0;
+                let row_base = iy * i32(params.in_width);
+                let okq = iy >= 0 && chunk * 8u + half * 4u < cin;
+                let q0 = select(vec4<f32>(0.0), x4[select(0u, u32(row_base + pc0) * (cin / 4u) + chunk * 2u + half, okq && pc0 >= 0)], okq && pc0 >= 0);
+                let q1 = select(vec4<f32>(0.0), x4[select(0u, u32(row_base + pc1) * (cin / 4u) + chunk * 2u + half, okq && pc1 >= 0)], okq && pc1 >= 0);
+                let q2 = select(vec4<f32>(0.0), x4[select(0u, u32(row_base + pc2) * (cin / 4u) + chunk * 2u + half, okq && pc2 >= 0)], okq && pc2 >= 0);
+                let q3 = select(vec4<f32>(0.0), x4[select(0u, u32(row_base + pc3) * (cin / 4u) + chunk * 2u + half, okq && pc3 >= 0)], okq && pc3 >= 0);
+                acc[80] = fma(subgroupBroadcast(q0.w, 1u), wb0.w, fma(subgroupBroadcast(q0.z, 1u), wb0.z, fma(subgroupBroadcast(q0.y, 1u), wb0.y, fma(subgroupBroadcast(q0.x, 1u), wb0.x, fma(subgroupBroadcast(q0.w, 0u), wa0.w, fma(subgroupBroadcast(q0.z, 0u), wa0.z, fma(subgroupBroadcast(q0.y, 0u), wa0.y, fma(subgroupBroadcast(q0.x, 0u), wa0.x, acc[80]))))))));
+                acc[81] = fma(subgroupBroadcast(q0.w, 3u), wb0.w, fma(subgroupBroadcast(q0.z, 3u), wb0.z, fma(subgroupBroadcast(q0.y, 3u), wb0.y, fma(subgroupBroadcast(q0.x, 3u), wb0.x, fma(subgroupBroadcast(q0.w, 2u), wa0.w, fma(subgroupBroadcast(q0.z, 2u), wa0.z, fma(subgroupBroadcast(q0.y, 2u), wa0.y, fma(subgroupBroadcast(q0.x, 2u), wa0.x, acc[81]))))))));
+                acc[82] = fma(subgroupBroadcast(q0.w, 5u), wb0.w, fma(subgroupBroadcast(q0.z, 5u), wb0.z, fma(subgroupBroadcast(q0.y, 5u), wb0.y, fma(subgroupBroadcast(q0.x, 5u), wb0.x, fma(subgroupBroadcast(q0.w, 4u), wa0.w, fma(subgroupBroadcast(q0.z, 4u), wa0.z, fma(subgroupBroadcast(q0.y, 4u), wa0.y, fma(subgroupBroadcast(q0.x, 4u), wa0.x, acc[82]))))))));
+                acc[83] = fma(subgroupBroadcast(q0.w, 7u), wb0.w, fma(subgroupBroadcast(q0.z, 7u), wb0.z, fma(subgroupBroadcast(q0.y, 7u), wb0.y, fma(subgroupBroadcast(q0.x, 7u), wb0.x, fma(subgroupBroadcast(q0.w, 6u), wa0.w, fma(subgroupBroadcast(q0.z, 6u), wa0.z, fma(subgroupBroadcast(q0.y, 6u), wa0.y, fma(subgroupBroadcast(q0.x, 6u), wa0.x, acc[83]))))))));
+                acc[84] = fma(subgroupBroadcast(q1.w, 1u), wb0.w, fma(subgroupBroadcast(q1.z, 1u), wb0.z, fma(subgroupBroadcast(q1.y, 1u), wb0.y, fma(subgroupBroadcast(q1.x, 1u), wb0.x, fma(subgroupBroadcast(q1.w, 0u), wa0.w, fma(subgroupBroadcast(q1.z, 0u), wa0.z, fma(subgroupBroadcast(q1.y, 0u), wa0.y, fma(subgroupBroadcast(q1.x, 0u), wa0.x, acc[84]))))))));
+                acc[85] = fma(subgroupBroadcast(q1.w, 3u), wb0.w, fma(subgroupBroadcast(q1.z, 3u), wb0.z, fma(subgroupBroadcast(q1.y, 3u), wb0.y, fma(subgroupBroadcast(q1.x, 3u), wb0.x, fma(subgroupBroadcast(q1.w, 2u), wa0.w, fma(subgroupBroadcast(q1.z, 2u), wa0.z, fma(subgroupBroadcast(q1.y, 2u), wa0.y, fma(subgroupBroadcast(q1.x, 2u), wa0.x, acc[85]))))))));
+                acc[86] = fma(subgroupBroadcast(q1.w, 5u), wb0.w, fma(subgroupBroadcast(q1.z, 5u), wb0.z, fma(subgroupBroadcast(q1.y, 5u), wb0.y, fma(subgroupBroadcast(q1.x, 5u), wb0.x, fma(subgroupBroadcast(q1.w, 4u), wa0.w, fma(subgroupBroadcast(q1.z, 4u), wa0.z, fma(subgroupBroadcast(q1.y, 4u), wa0.y, fma(subgroupBroadcast(q1.x, 4u), wa0.x, acc[86]))))))));
+                acc[87] = fma(subgroupBroadcast(q1.w, 7u), wb0.w, fma(subgroupBroadcast(q1.z, 7u), wb0.z, fma(subgroupBroadcast(q1.y, 7u), wb0.y, fma(subgroupBroadcast(q1.x, 7u), wb0.x, fma(subgroupBroadcast(q1.w, 6u), wa0.w, fma(subgroupBroadcast(q1.z, 6u), wa0.z, fma(subgroupBroadcast(q1.y, 6u), wa0.y, fma(subgroupBroadcast(q1.x, 6u), wa0.x, acc[87]))))))));
+                acc[88] = fma(subgroupBroadcast(q2.w, 1u), wb0.w, fma(subgroupBroadcast(q2.z, 1u), wb0.z, fma(subgroupBroadcast(q2.y, 1u), wb0.y, fma(subgroupBroadcast(q2.x, 1u), wb0.x, fma(subgroupBroadcast(q2.w, 0u), wa0.w, fma(subgroupBroadcast(q2.z, 0u), wa0.z, fma(subgroupBroadcast(q2.y, 0u), wa0.y, fma(subgroupBroadcast(q2.x, 0u), wa0.x, acc[88]))))))));
+                acc[89] = fma(subgroupBroadcast(q2.w, 3u), wb0.w, fma(subgroupBroadcast(q2.z, 3u), wb0.z, fma(subgroupBroadcast(q2.y, 3u), wb0.y, fma(subgroupBroadcast(q2.x, 3u), wb0.x, fma(subgroupBroadcast(q2.w, 2u), wa0.w, fma(subgroupBroadcast(q2.z, 2u), wa0.z, fma(subgroupBroadcast(q2.y, 2u), wa0.y, fma(subgroupBroadcast(q2.x, 2u), wa0.x, acc[89]))))))));
+                acc[90] = fma(subgroupBroadcast(q2.w, 5u), wb0.w, fma(subgroupBroadcast(q2.z, 5u), wb0.z, fma(subgroupBroadcast(q2.y, 5u), wb0.y, fma(subgroupBroadcast(q2.x, 5u), wb0.x, fma(subgroupBroadcast(q2.w, 4u), wa0.w, fma(subgroupBroadcast(q2.z, 4u), wa0.z, fma(subgroupBroadcast(q2.y, 4u), wa0.y, fma(subgroupBroadcast(q2.x, 4u), wa0.x, acc[90]))))))));
+                acc[91] = fma(subgroupBroadcast(q2.w, 7u), wb0.w, fma(subgroupBroadcast(q2.z, 7u), wb0.z, fma(subgroupBroadcast(q2.y, 7u), wb0.y, fma(subgroupBroadcast(q2.x, 7u), wb0.x, fma(subgroupBroadcast(q2.w, 6u), wa0.w, fma(subgroupBroadcast(q2.z, 6u), wa0.z, fma(subgroupBroadcast(q2.y, 6u), wa0.y, fma(subgroupBroadcast(q2.x, 6u), wa0.x, acc[91]))))))));
+                acc[92] = fma(subgroupBroadcast(q3.w, 1u), wb0.w, fma(subgroupBroadcast(q3.z, 1u), wb0.z, fma(subgroupBroadcast(q3.y, 1u), wb0.y, fma(subgroupBroadcast(q3.x, 1u), wb0.x, fma(subgroupBroadcast(q3.w, 0u), wa0.w, fma(subgroupBroadcast(q3.z, 0u), wa0.z, fma(subgroupBroadcast(q3.y, 0u), wa0.y, fma(subgroupBroadcast(q3.x, 0u), wa0.x, acc[92]))))))));
+                acc[93] = fma(subgroupBroadcast(q3.w, 3u), wb0.w, fma(subgroupBroadcast(q3.z, 3u), wb0.z, fma(subgroupBroadcast(q3.y, 3u), wb0.y, fma(subgroupBroadcast(q3.x, 3u), wb0.x, fma(subgroupBroadcast(q3.w, 2u), wa0.w, fma(subgroupBroadcast(q3.z, 2u), wa0.z, fma(subgroupBroadcast(q3.y, 2u), wa0.y, fma(subgroupBroadcast(q3.x, 2u), wa0.x, acc[93]))))))));
+                acc[94] = fma(subgroupBroadcast(q3.w, 5u), wb0.w, fma(subgroupBroadcast(q3.z, 5u), wb0.z, fma(subgroupBroadcast(q3.y, 5u), wb0.y, fma(subgroupBroadcast(q3.x, 5u), wb0.x, fma(subgroupBroadcast(q3.w, 4u), wa0.w, fma(subgroupBroadcast(q3.z, 4u), wa0.z, fma(subgroupBroadcast(q3.y, 4u), wa0.y, fma(subgroupBroadcast(q3.x, 4u), wa0.x, acc[94]))))))));
+                acc[95] = fma(subgroupBroadcast(q3.w, 7u), wb0.w, fma(subgroupBroadcast(q3.z, 7u), wb0.z, fma(subgroupBroadcast(q3.y, 7u), wb0.y, fma(subgroupBroadcast(q3.x, 7u), wb0.x, fma(subgroupBroadcast(q3.w, 6u), wa0.w, fma(subgroupBroadcast(q3.z, 6u), wa0.z, fma(subgroupBroadcast(q3.y, 6u), wa0.y, fma(subgroupBroadcast(q3.x, 6u), wa0.x, acc[95]))))))));
+            }
+            {
+                let iy = source_index(i32(min(oy0 + 6u, last_oy) * 1u + ky) - pad_top, hl);
+                let ok = ci_ok && iy >= 0;
+                let row_base = iy * i32(params.in_width);
+                let okq = iy >= 0 && chunk * 8u + half * 4u < cin;
+                let q0 = select(vec4<f32>(0.0), x4[select(0u, u32(row_base + pc0) * (cin / 4u) + chunk * 2u + half, okq && pc0 >= 0)], okq && pc0 >= 0);
+                let q1 = select(vec4<f32>(0.0), x4[select(0u, u32(row_base + pc1) * (cin / 4u) + chunk * 2u + half, okq && pc1 >= 0)], okq && pc1 >= 0);
+                let q2 = select(vec4<f32>(0.0), x4[select(0u, u32(row_base + pc2) * (cin / 4u) + chunk * 2u + half, okq && pc2 >= 0)], okq && pc2 >= 0);
+                let q3 = select(vec4<f32>(0.0), x4[select(0u, u32(row_base + pc3) * (cin / 4u) + chunk * 2u + half, okq && pc3 >= 0)], okq && pc3 >= 0);
+                acc[96] = fma(subgroupBroadcast(q0.w, 1u), wb0.w, fma(subgroupBroadcast(q0.z, 1u), wb0.z, fma(subgroupBroadcast(q0.y, 1u), wb0.y, fma(subgroupBroadcast(q0.x, 1u), wb0.x, fma(subgroupBroadcast(q0.w, 0u), wa0.w, fma(subgroupBroadcast(q0.z, 0u), wa0.z, fma(subgroupBroadcast(q0.y, 0u), wa0.y, fma(subgroupBroadcast(q0.x, 0u), wa0.x, acc[96]))))))));
+                acc[97] = fma(subgroupBroadcast(q0.w, 3u), wb0.w, fma(subgroupBroadcast(q0.z, 3u), wb0.z, fma(subgroupBroadcast(q0.y, 3u), wb0.y, fma(subgroupBroadcast(q0.x, 3u), wb0.x, fma(subgroupBroadcast(q0.w, 2u), wa0.w, fma(subgroupBroadcast(q0.z, 2u), wa0.z, fma(subgroupBroadcast(q0.y, 2u), wa0.y, fma(subgroupBroadcast(q0.x, 2u), wa0.x, acc[97]))))))));
+                acc[98] = fma(subgroupBroadcast(q0.w, 5u), wb0.w, fma(subgroupBroadcast(q0.z, 5u), wb0.z, fma(subgroupBroadcast(q0.y, 5u), wb0.y, fma(subgroupBroadcast(q0.x, 5u), wb0.x, fma(subgroupBroadcast(q0.w, 4u), wa0.w, fma(subgroupBroadcast(q0.z, 4u), wa0.z, fma(subgroupBroadcast(q0.y, 4u), wa0.y, fma(subgroupBroadcast(q0.x, 4u), wa0.x, acc[98]))))))));
+                acc[99] = fma(subgroupBroadcast(q0.w, 7u), wb0.w, fma(subgroupBroadcast(q0.z, 7u), wb0.z, fma(subgroupBroadcast(q0.y, 7u), wb0.y, fma(subgroupBroadcast(q0.x, 7u), wb0.x, fma(subgroupBroadcast(q0.w, 6u), wa0.w, fma(subgroupBroadcast(q0.z, 6u), wa0.z, fma(subgroupBroadcast(q0.y, 6u), wa0.y, fma(subgroupBroadcast(q0.x, 6u), wa0.x, acc[99]))))))));
+                acc[100] = fma(subgroupBroadcast(q1.w, 1u), wb0.w, fma(subgroupBroadcast(q1.z, 1u), wb0.z, fma(subgroupBroadcast(q1.y, 1u), wb0.y, fma(subgroupBroadcast(q1.x, 1u), wb0.x, fma(subgroupBroadcast(q1.w, 0u), wa0.w, fma(subgroupBroadcast(q1.z, 0u), wa0.z, fma(subgroupBroadcast(q1.y, 0u), wa0.y, fma(subgroupBroadcast(q1.x, 0u), wa0.x, acc[100]))))))));
+                acc[101] = fma(subgroupBroadcast(q1.w, 3u), wb0.w, fma(subgroupBroadcast(q1.z, 3u), wb0.z, fma(subgroupBroadcast(q1.y, 3u), wb0.y, fma(subgroupBroadcast(q1.x, 3u), wb0.x, fma(subgroupBroadcast(q1.w, 2u), wa0.w, fma(subgroupBroadcast(q1.z, 2u), wa0.z, fma(subgroupBroadcast(q1.y, 2u), wa0.y, fma(subgroupBroadcast(q1.x, 2u), wa0.x, acc[101]))))))));
+                acc[102] = fma(subgroupBroadcast(q1.w, 5u), wb0.w, fma(subgroupBroadcast(q1.z, 5u), wb0.z, fma(subgroupBroadcast(q1.y, 5u), wb0.y, fma(subgroupBroadcast(q1.x, 5u), wb0.x, fma(subgroupBroadcast(q1.w, 4u), wa0.w, fma(subgroupBroadcast(q1.z, 4u), wa0.z, fma(subgroupBroadcast(q1.y, 4u), wa0.y, fma(subgroupBroadcast(q1.x, 4u), wa0.x, acc[102]))))))));
+                acc[103] = fma(subgroupBroadcast(q1.w, 7u), wb0.w, fma(subgroupBroadcast(q1.z, 7u), wb0.z, fma(subgroupBroadcast(q1.y, 7u), wb0.y, fma(subgroupBroadcast(q1.x, 7u), wb0.x, fma(subgroupBroadcast(q1.w, 6u), wa0.w, fma(subgroupBroadcast(q1.z, 6u), wa0.z, fma(subgroupBroadcast(q1.y, 6u), wa0.y, fma(subgroupBroadcast(q1.x, 6u), wa0.x, acc[103]))))))));
+                acc[104] = fma(subgroupBroadcast(q2.w, 1u), wb0.w, fma(subgroupBroadcast(q2.z, 1u), wb0.z, fma(subgroupBroadcast(q2.y, 1u), wb0.y, fma(subgroupBroadcast(q2.x, 1u), wb0.x, fma(subgroupBroadcast(q2.w, 0u), wa0.w, fma(subgroupBroadcast(q2.z, 0u), wa0.z, fma(subgroupBroadcast(q2.y, 0u), wa0.y, fma(subgroupBroadcast(q2.x, 0u), wa0.x, acc[104]))))))));
+                acc[105] = fma(subgroupBroadcast(q2.w, 3u), wb0.w, fma(subgroupBroadcast(q2.z, 3u), wb0.z, fma(subgroupBroadcast(q2.y, 3u), wb0.y, fma(subgroupBroadcast(q2.x, 3u), wb0.x, fma(subgroupBroadcast(q2.w, 2u), wa0.w, fma(subgroupBroadcast(q2.z, 2u), wa0.z, fma(subgroupBroadcast(q2.y, 2u), wa0.y, fma(subgroupBroadcast(q2.x, 2u), wa0.x, acc[105]))))))));
+                acc[106] = fma(subgroupBroadcast(q2.w, 5u), wb0.w, fma(subgroupBroadcast(q2.z, 5u), wb0.z, fma(subgroupBroadcast(q2.y, 5u), wb0.y, fma(subgroupBroadcast(q2.x, 5u), wb0.x, fma(subgroupBroadcast(q2.w, 4u), wa0.w, fma(subgroupBroadcast(q2.z, 4u), wa0.z, fma(subgroupBroadcast(q2.y, 4u), wa0.y, fma(subgroupBroadcast(q2.x, 4u), wa0.x, acc[106]))))))));
+                acc[107] = fma(subgroupBroadcast(q2.w, 7u), wb0.w, fma(subgroupBroadcast(q2.z, 7u), wb0.z, fma(subgroupBroadcast(q2.y, 7u), wb0.y, fma(subgroupBroadcast(q2.x, 7u), wb0.x, fma(subgroupBroadcast(q2.w, 6u), wa0.w, fma(subgroupBroadcast(q2.z, 6u), wa0.z, fma(subgroupBroadcast(q2.y, 6u), wa0.y, fma(subgroupBroadcast(q2.x, 6u), wa0.x, acc[107]))))))));
+                acc[108] = fma(subgroupBroadcast(q3.w, 1u), wb0.w, fma(subgroupBroadcast(q3.z, 1u), wb0.z, fma(subgroupBroadcast(q3.y, 1u), wb0.y, fma(subgroupBroadcast(q3.x, 1u), wb0.x, fma(subgroupBroadcast(q3.w, 0u), wa0.w, fma(subgroupBroadcast(q3.z, 0u), wa0.z, fma(subgroupBroadcast(q3.y, 0u), wa0.y, fma(subgroupBroadcast(q3.x, 0u), wa0.x, acc[108]))))))));
+                acc[109] = fma(subgroupBroadcast(q3.w, 3u), wb0.w, fma(subgroupBroadcast(q3.z, 3u), wb0.z, fma(subgroupBroadcast(q3.y, 3u), wb0.y, fma(subgroupBroadcast(q3.x, 3u), wb0.x, fma(subgroupBroadcast(q3.w, 2u), wa0.w, fma(subgroupBroadcast(q3.z, 2u), wa0.z, fma(subgroupBroadcast(q3.y, 2u), wa0.y, fma(subgroupBroadcast(q3.x, 2u), wa0.x, acc[109]))))))));
+                acc[110] = fma(subgroupBroadcast(q3.w, 5u), wb0.w, fma(subgroupBroadcast(q3.z, 5u), wb0.z, fma(subgroupBroadcast(q3.y, 5u), wb0.y, fma(subgroupBroadcast(q3.x, 5u), wb0.x, fma(subgroupBroadcast(q3.w, 4u), wa0.w, fma(subgroupBroadcast(q3.z, 4u), wa0.z, fma(subgroupBroadcast(q3.y, 4u), wa0.y, fma(subgroupBroadcast(q3.x, 4u), wa0.x, acc[110]))))))));
+                acc[111] = fma(subgroupBroadcast(q3.w, 7u), wb0.w, fma(subgroupBroadcast(q3.z, 7u), wb0.z, fma(subgroupBroadcast(q3.y, 7u), wb0.y, fma(subgroupBroadcast(q3.x, 7u), wb0.x, fma(subgroupBroadcast(q3.w, 6u), wa0.w, fma(subgroupBroadcast(q3.z, 6u), wa0.z, fma(subgroupBroadcast(q3.y, 6u), wa0.y, fma(subgroupBroadcast(q3.x, 6u), wa0.x, acc[111]))))))));
+            }
+            {
+                let iy = source_index(i32(min(oy0 + 7u, last_oy) * 1u + ky) - pad_top, hl);
+                let ok = ci_ok && iy >= 0;
+                let row_base = iy * i32(params.in_width);
+                let okq = iy >= 0 && chunk * 8u + half * 4u < cin;
+                let q0 = select(vec4<f32>(0.0), x4[select(0u, u32(row_base + pc0) * (cin / 4u) + chunk * 2u + half, okq && pc0 >= 0)], okq && pc0 >= 0);
+                let q1 = select(vec4<f32>(0.0), x4[select(0u, u32(row_base + pc1) * (cin / 4u) + chunk * 2u + half, okq && pc1 >= 0)], okq && pc1 >= 0);
+                let q2 = select(vec4<f32>(0.0), x4[select(0u, u32(row_base + pc2) * (cin / 4u) + chunk * 2u + half, okq && pc2 >= 0)], okq && pc2 >= 0);
+                let q3 = select(vec4<f32>(0.0), x4[select(0u, u32(row_base + pc3) * (cin / 4u) + chunk * 2u + half, okq && pc3 >= 0)], okq && pc3 >= 0);
+                acc[112] = fma(subgroupBroadcast(q0.w, 1u), wb0.w, fma(subgroupBroadcast(q0.z, 1u), wb0.z, fma(subgroupBroadcast(q0.y, 1u), wb0.y, fma(subgroupBroadcast(q0.x, 1u), wb0.x, fma(subgroupBroadcast(q0.w, 0u), wa0.w, fma(subgroupBroadcast(q0.z, 0u), wa0.z, fma(subgroupBroadcast(q0.y, 0u), wa0.y, fma(subgroupBroadcast(q0.x, 0u), wa0.x, acc[112]))))))));
+                acc[113] = fma(subgroupBroadcast(q0.w, 3u), wb0.w, fma(subgroupBroadcast(q0.z, 3u), wb0.z, fma(subgroupBroadcast(q0.y, 3u), wb0.y, fma(subgroupBroadcast(q0.x, 3u), wb0.x, fma(subgroupBroadcast(q0.w, 2u), wa0.w, fma(subgroupBroadcast(q0.z, 2u), wa0.z, fma(subgroupBroadcast(q0.y, 2u), wa0.y, fma(subgroupBroadcast(q0.x, 2u), wa0.x, acc[113]))))))));
+                acc[114] = fma(subgroupBroadcast(q0.w, 5u), wb0.w, fma(subgroupBroadcast(q0.z, 5u), wb0.z, fma(subgroupBroadcast(q0.y, 5u), wb0.y, fma(subgroupBroadcast(q0.x, 5u), wb0.x, fma(subgroupBroadcast(q0.w, 4u), wa0.w, fma(subgroupBroadcast(q0.z, 4u), wa0.z, fma(subgroupBroadcast(q0.y, 4u), wa0.y, fma(subgroupBroadcast(q0.x, 4u), wa0.x, acc[114]))))))));
+                acc[115] = fma(subgroupBroadcast(q0.w, 7u), wb0.w, fma(subgroupBroadcast(q0.z, 7u), wb0.z, fma(subgroupBroadcast(q0.y, 7u), wb0.y, fma(subgroupBroadcast(q0.x, 7u), wb0.x, fma(subgroupBroadcast(q0.w, 6u), wa0.w, fma(subgroupBroadcast(q0.z, 6u), wa0.z, fma(subgroupBroadcast(q0.y, 6u), wa0.y, fma(subgroupBroadcast(q0.x, 6u), wa0.x, acc[115]))))))));
+                acc[116] = fma(subgroupBroadcast(q1.w, 1u), wb0.w, fma(subgroupBroadcast(q1.z, 1u), wb0.z, fma(subgroupBroadcast(q1.y, 1u), wb0.y, fma(subgroupBroadcast(q1.x, 1u), wb0.x, fma(subgroupBroadcast(q1.w, 0u), wa0.w, fma(subgroupBroadcast(q1.z, 0u), wa0.z, fma(subgroupBroadcast(q1.y, 0u), wa0.y, fma(subgroupBroadcast(q1.x, 0u), wa0.x, acc[116]))))))));
+                acc[117] = fma(subgroupBroadcast(q1.w, 3u), wb0.w, fma(subgroupBroadcast(q1.z, 3u), wb0.z, fma(subgroupBroadcast(q1.y, 3u), wb0.y, fma(subgroupBroadcast(q1.x, 3u), wb0.x, fma(subgroupBroadcast(q1.w, 2u), wa0.w, fma(subgroupBroadcast(q1.z, 2u), wa0.z, fma(subgroupBroadcast(q1.y, 2u), wa0.y, fma(subgroupBroadcast(q1.x, 2u), wa0.x, acc[117]))))))));
+                acc[118] = fma(subgroupBroadcast(q1.w, 5u), wb0.w, fma(subgroupBroadcast(q1.z, 5u), wb0.z, fma(subgroupBroadcast(q1.y, 5u), wb0.y, fma(subgroupBroadcast(q1.x, 5u), wb0.x, fma(subgroupBroadcast(q1.w, 4u), wa0.w, fma(subgroupBroadcast(q1.z, 4u), wa0.z, fma(subgroupBroadcast(q1.y, 4u), wa0.y, fma(subgroupBroadcast(q1.x, 4u), wa0.x, acc[118]))))))));
+                acc[119] = fma(subgroupBroadcast(q1.w, 7u), wb0.w, fma(subgroupBroadcast(q1.z, 7u), wb0.z, fma(subgroupBroadcast(q1.y, 7u), wb0.y, fma(subgroupBroadcast(q1.x, 7u), wb0.x, fma(subgroupBroadcast(q1.w, 6u), wa0.w, fma(subgroupBroadcast(q1.z, 6u), wa0.z, fma(subgroupBroadcast(q1.y, 6u), wa0.y, fma(subgroupBroadcast(q1.x, 6u), wa0.x, acc[119]))))))));
+                acc[120] = fma(subgroupBroadcast(q2.w, 1u), wb0.w, fma(subgroupBroadcast(q2.z, 1u), wb0.z, fma(subgroupBroadcast(q2.y, 1u), wb0.y, fma(subgroupBroadcast(q2.x, 1u), wb0.x, fma(subgroupBroadcast(q2.w, 0u), wa0.w, fma(subgroupBroadcast(q2.z, 0u), wa0.z, fma(subgroupBroadcast(q2.y, 0u), wa0.y, fma(subgroupBroadcast(q2.x, 0u), wa0.x, acc[120]))))))));
+                acc[121] = fma(subgroupBroadcast(q2.w, 3u), wb0.w, fma(subgroupBroadcast(q2.z, 3u), wb0.z, fma(subgroupBroadcast(q2.y, 3u), wb0.y, fma(subgroupBroadcast(q2.x, 3u), wb0.x, fma(subgroupBroadcast(q2.w, 2u), wa0.w, fma(subgroupBroadcast(q2.z, 2u), wa0.z, fma(subgroupBroadcast(q2.y, 2u), wa0.y, fma(subgroupBroadcast(q2.x, 2u), wa0.x, acc[121]))))))));
+                acc[122] = fma(subgroupBroadcast(q2.w, 5u), wb0.w, fma(subgroupBroadcast(q2.z, 5u), wb0.z, fma(subgroupBroadcast(q2.y, 5u), wb0.y, fma(subgroupBroadcast(q2.x, 5u), wb0.x, fma(subgroupBroadcast(q2.w, 4u), wa0.w, fma(subgroupBroadcast(q2.z, 4u), wa0.z, fma(subgroupBroadcast(q2.y, 4u), wa0.y, fma(subgroupBroadcast(q2.x, 4u), wa0.x, acc[122]))))))));
+                acc[123] = fma(subgroupBroadcast(q2.w, 7u), wb0.w, fma(subgroupBroadcast(q2.z, 7u), wb0.z, fma(subgroupBroadcast(q2.y, 7u), wb0.y, fma(subgroupBroadcast(q2.x, 7u), wb0.x, fma(subgroupBroadcast(q2.w, 6u), wa0.w, fma(subgroupBroadcast(q2.z, 6u), wa0.z, fma(subgroupBroadcast(q2.y, 6u), wa0.y, fma(subgroupBroadcast(q2.x, 6u), wa0.x, acc[123]))))))));
+                acc[124] = fma(subgroupBroadcast(q3.w, 1u), wb0.w, fma(subgroupBroadcast(q3.z, 1u), wb0.z, fma(subgroupBroadcast(q3.y, 1u), wb0.y, fma(subgroupBroadcast(q3.x, 1u), wb0.x, fma(subgroupBroadcast(q3.w, 0u), wa0.w, fma(subgroupBroadcast(q3.z, 0u), wa0.z, fma(subgroupBroadcast(q3.y, 0u), wa0.y, fma(subgroupBroadcast(q3.x, 0u), wa0.x, acc[124]))))))));
+                acc[125] = fma(subgroupBroadcast(q3.w, 3u), wb0.w, fma(subgroupBroadcast(q3.z, 3u), wb0.z, fma(subgroupBroadcast(q3.y, 3u), wb0.y, fma(subgroupBroadcast(q3.x, 3u), wb0.x, fma(subgroupBroadcast(q3.w, 2u), wa0.w, fma(subgroupBroadcast(q3.z, 2u), wa0.z, fma(subgroupBroadcast(q3.y, 2u), wa0.y, fma(subgroupBroadcast(q3.x, 2u), wa0.x, acc[125]))))))));
+                acc[126] = fma(subgroupBroadcast(q3.w, 5u), wb0.w, fma(subgroupBroadcast(q3.z, 5u), wb0.z, fma(subgroupBroadcast(q3.y, 5u), wb0.y, fma(subgroupBroadcast(q3.x, 5u), wb0.x, fma(subgroupBroadcast(q3.w, 4u), wa0.w, fma(subgroupBroadcast(q3.z, 4u), wa0.z, fma(subgroupBroadcast(q3.y, 4u), wa0.y, fma(subgroupBroadcast(q3.x, 4u), wa0.x, acc[126]))))))));
+                acc[127] = fma(subgroupBroadcast(q3.w, 7u), wb0.w, fma(subgroupBroadcast(q3.z, 7u), wb0.z, fma(subgroupBroadcast(q3.y, 7u), wb0.y, fma(subgroupBroadcast(q3.x, 7u), wb0.x, fma(subgroupBroadcast(q3.w, 6u), wa0.w, fma(subgroupBroadcast(q3.z, 6u), wa0.z, fma(subgroupBroadcast(q3.y, 6u), wa0.y, fma(subgroupBroadcast(q3.x, 6u), wa0.x, acc[127]))))))));
+            }
+        }
+    }
+    let co = block * 8u + lane;
+    if (co < params.out_channels) {
+        let b = bias[co];
+        let rows = min(8u, params.out_height - oy0);
+        let cols_n = min(16u, params.out_width - ox0);
+        let x0 = ox0;
+        let cols_here = cols_n;
+        if (0u < rows && 0u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 0u) * params.out_channels + co] = activate(acc[0] + b, params.activation);
+        }
+        if (0u < rows && 1u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 1u) * params.out_channels + co] = activate(acc[1] + b, params.activation);
+        }
+        if (0u < rows && 2u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 2u) * params.out_channels + co] = activate(acc[2] + b, params.activation);
+        }
+        if (0u < rows && 3u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 3u) * params.out_channels + co] = activate(acc[3] + b, params.activation);
+        }
+        if (0u < rows && 4u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 4u) * params.out_channels + co] = activate(acc[4] + b, params.activation);
+        }
+        if (0u < rows && 5u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 5u) * params.out_channels + co] = activate(acc[5] + b, params.activation);
+        }
+        if (0u < rows && 6u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 6u) * params.out_channels + co] = activate(acc[6] + b, params.activation);
+        }
+        if (0u < rows && 7u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 7u) * params.out_channels + co] = activate(acc[7] + b, params.activation);
+        }
+        if (0u < rows && 8u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 8u) * params.out_channels + co] = activate(acc[8] + b, params.activation);
+        }
+        if (0u < rows && 9u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 9u) * params.out_channels + co] = activate(acc[9] + b, params.activation);
+        }
+        if (0u < rows && 10u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 10u) * params.out_channels + co] = activate(acc[10] + b, params.activation);
+        }
+        if (0u < rows && 11u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 11u) * params.out_channels + co] = activate(acc[11] + b, params.activation);
+        }
+        if (0u < rows && 12u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 12u) * params.out_channels + co] = activate(acc[12] + b, params.activation);
+        }
+        if (0u < rows && 13u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 13u) * params.out_channels + co] = activate(acc[13] + b, params.activation);
+        }
+        if (0u < rows && 14u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 14u) * params.out_channels + co] = activate(acc[14] + b, params.activation);
+        }
+        if (0u < rows && 15u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 15u) * params.out_channels + co] = activate(acc[15] + b, params.activation);
+        }
+        if (1u < rows && 0u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 0u) * params.out_channels + co] = activate(acc[16] + b, params.activation);
+        }
+        if (1u < rows && 1u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 1u) * params.out_channels + co] = activate(acc[17] + b, params.activation);
+        }
+        if (1u < rows && 2u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 2u) * params.out_channels + co] = activate(acc[18] + b, params.activation);
+        }
+        if (1u < rows && 3u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 3u) * params.out_channels + co] = activate(acc[19] + b, params.activation);
+        }
+        if (1u < rows && 4u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 4u) * params.out_channels + co] = activate(acc[20] + b, params.activation);
+        }
+        if (1u < rows && 5u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 5u) * params.out_channels + co] = activate(acc[21] + b, params.activation);
+        }
+        if (1u < rows && 6u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 6u) * params.out_channels + co] = activate(acc[22] + b, params.activation);
+        }
+        if (1u < rows && 7u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 7u) * params.out_channels + co] = activate(acc[23] + b, params.activation);
+        }
+        if (1u < rows && 8u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 8u) * params.out_channels + co] = activate(acc[24] + b, params.activation);
+        }
+        if (1u < rows && 9u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 9u) * params.out_channels + co] = activate(acc[25] + b, params.activation);
+        }
+        if (1u < rows && 10u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 10u) * params.out_channels + co] = activate(acc[26] + b, params.activation);
+        }
+        if (1u < rows && 11u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 11u) * params.out_channels + co] = activate(acc[27] + b, params.activation);
+        }
+        if (1u < rows && 12u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 12u) * params.out_channels + co] = activate(acc[28] + b, params.activation);
+        }
+        if (1u < rows && 13u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 13u) * params.out_channels + co] = activate(acc[29] + b, params.activation);
+        }
+        if (1u < rows && 14u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 14u) * params.out_channels + co] = activate(acc[30] + b, params.activation);
+        }
+        if (1u < rows && 15u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 15u) * params.out_channels + co] = activate(acc[31] + b, params.activation);
+        }
+        if (2u < rows && 0u < cols_here) {
+            y[((oy0 + 2u) * params.out_width + x0 + 0u) * params.out_channels + co] = activate(acc[32] + b, params.activation);
+        }
+        if (2u < rows && 1u < cols_here) {
+            y[((oy0 + 2u) * params.out_width + x0 + 1u) * params.out_channels + co] = activate(acc[33] + b, params.activation);
+        }
+        if (2u < rows && 2u < cols_here) {
+            y[((oy0 + 2u) * params.out_width + x0 + 2u) * params.out_channels + co] = activate(acc[34] + b, params.activation);
+        }
+        if (2u < rows && 3u < cols_here) {
+            y[((oy0 + 2u) * params.out_width + x0 + 3u) * params.out_channels + co] = activate(acc[35] + b, params.activation);
+        }
+        if (2u < rows && 4u < cols_here) {
+            y[((oy0 + 2u) * params.out_width + x0 + 4u) * params.out_channels + co] = activate(acc[36] + b, params.activation);
+        }
+        if (2u < rows && 5u < cols_here) {
+            y[((oy0 + 2u) * params.out_width + x0 + 5u) * params.out_channels + co] = activate(acc[37] + b, params.activation);
+        }
+        if (2u < rows && 6u < cols_here) {
+            y[((oy0 + 2u) * params.out_width + x0 + 6u) * params.out_channels + co] = activate(acc[38] + b, params.activation);
+        }
+        if (2u < rows && 7u < cols_here) {
+            y[((oy0 + 2u) * params.out_width + x0 + 7u) * params.out_channels + co] = activate(acc[39] + b, params.activation);
+        }
+        if (2u < rows && 8u < cols_here) {
+            y[((oy0 + 2u) * params.out_width + x0 + 8u) * params.out_channels + co] = activate(acc[40] + b, params.activation);
+        }
+        if (2u < rows && 9u < cols_here) {
+            y[((oy0 + 2u) * params.out_width + x0 + 9u) * params.out_channels + co] = activate(acc[41] + b, params.activation);
+        }
+        if (2u < rows && 10u < cols_here) {
+            y[((oy0 + 2u) * params.out_width + x0 + 10u) * params.out_channels + co] = activate(acc[42] + b, params.activation);
+        }
+        if (2u < rows && 11u < cols_here) {
+            y[((oy0 + 2u) * params.out_width + x0 + 11u) * params.out_channels + co] = activate(acc[43] + b, params.activation);
+        }
+        if (2u < rows && 12u < cols_here) {
+            y[((oy0 + 2u) * params.out_width + x0 + 12u) * params.out_channels + co] = activate(acc[44] + b, params.activation);
+        }
+        if (2u < rows && 13u < cols_here) {
+            y[((oy0 + 2u) * params.out_width + x0 + 13u) * params.out_channels + co] = activate(acc[45] + b, params.activation);
+        }
+        if (2u < rows && 14u < cols_here) {
+            y[((oy0 + 2u) * params.out_width + x0 + 14u) * params.out_channels + co] = activate(acc[46] + b, params.activation);
+        }
+        if (2u < rows && 15u < cols_here) {
+            y[((oy0 + 2u) * params.out_width + x0 + 15u) * params.out_channels + co] = activate(acc[47] + b, params.activation);
+        }
+        if (3u < rows && 0u < cols_here) {
+            y[((oy0 + 3u) * params.out_width + x0 + 0u) * params.out_channels + co] = activate(acc[48] + b, params.activation);
+        }
+        if (3u < rows && 1u < cols_here) {
+            y[((oy0 + 3u) * params.out_width + x0 + 1u) * params.out_channels + co] = activate(acc[49] + b, params.activation);
+        }
+        if (3u < rows && 2u < cols_here) {
+            y[((oy0 + 3u) * params.out_width + x0 + 2u) * params.out_channels + co] = activate(acc[50] + b, params.activation);
+        }
+        if (3u < rows && 3u < cols_here) {
+            y[((oy0 + 3u) * params.out_width + x0 + 3u) * params.out_channels + co] = activate(acc[51] + b, params.activation);
+        }
+        if (3u < rows && 4u < cols_here) {
+            y[((oy0 + 3u) * params.out_width + x0 + 4u) * params.out_channels + co] = activate(acc[52] + b, params.activation);
+        }
+        if (3u < rows && 5u < cols_here) {
+            y[((oy0 + 3u) * params.out_width + x0 + 5u) * params.out_channels + co] = activate(acc[53] + b, params.activation);
+        }
+        if (3u < rows && 6u < cols_here) {
+            y[((oy0 + 3u) * params.out_width + x0 + 6u) * params.out_channels + co] = activate(acc[54] + b, params.activation);
+        }
+        if (3u < rows && 7u < cols_here) {
+            y[((oy0 + 3u) * params.out_width + x0 + 7u) * params.out_channels + co] = activate(acc[55] + b, params.activation);
+        }
+        if (3u < rows && 8u < cols_here) {
+            y[((oy0 + 3u) * params.out_width + x0 + 8u) * params.out_channels + co] = activate(acc[56] + b, params.activation);
+        }
+        if (3u < rows && 9u < cols_here) {
+            y[((oy0 + 3u) * params.out_width + x0 + 9u) * params.out_channels + co] = activate(acc[57] + b, params.activation);
+        }
+        if (3u < rows && 10u < cols_here) {
+            y[((oy0 + 3u) * params.out_width + x0 + 10u) * params.out_channels + co] = activate(acc[58] + b, params.activation);
+        }
+        if (3u < rows && 11u < cols_here) {
+            y[((oy0 + 3u) * params.out_width + x0 + 11u) * params.out_channels + co] = activate(acc[59] + b, params.activation);
+        }
+        if (3u < rows && 12u < cols_here) {
+            y[((oy0 + 3u) * params.out_width + x0 + 12u) * params.out_channels + co] = activate(acc[60] + b, params.activation);
+        }
+        if (3u < rows && 13u < cols_here) {
+            y[((oy0 + 3u) * params.out_width + x0 + 13u) * params.out_channels + co] = activate(acc[61] + b, params.activation);
+        }
+        if (3u < rows && 14u < cols_here) {
+            y[((oy0 + 3u) * params.out_width + x0 + 14u) * params.out_channels + co] = activate(acc[62] + b, params.activation);
+        }
+        if (3u < rows && 15u < cols_here) {
+            y[((oy0 + 3u) * params.out_width + x0 + 15u) * params.out_channels + co] = activate(acc[63] + b, params.activation);
+        }
+        if (4u < rows && 0u < cols_here) {
+            y[((oy0 + 4u) * params.out_width + x0 + 0u) * params.out_channels + co] = activate(acc[64] + b, params.activation);
+        }
+        if (4u < rows && 1u < cols_here) {
+            y[((oy0 + 4u) * params.out_width + x0 + 1u) * params.out_channels + co] = activate(acc[65] + b, params.activation);
+        }
+        if (4u < rows && 2u < cols_here) {
+            y[((oy0 + 4u) * params.out_width + x0 + 2u) * params.out_channels + co] = activate(acc[66] + b, params.activation);
+        }
+        if (4u < rows && 3u < cols_here) {
+            y[((oy0 + 4u) * params.out_width + x0 + 3u) * params.out_channels + co] = activate(acc[67] + b, params.activation);
+        }
+        if (4u < rows && 4u < cols_here) {
+            y[((oy0 + 4u) * params.out_width + x0 + 4u) * params.out_channels + co] = activate(acc[68] + b, params.activation);
+        }
+        if (4u < rows && 5u < cols_here) {
+            y[((oy0 + 4u) * params.out_width + x0 + 5u) * params.out_channels + co] = activate(acc[69] + b, params.activation);
+        }
+        if (4u < rows && 6u < cols_here) {
+            y[((oy0 + 4u) * params.out_width + x0 + 6u) * params.out_channels + co] = activate(acc[70] + b, params.activation);
+        }
+        if (4u < rows && 7u < cols_here) {
+            y[((oy0 + 4u) * params.out_width + x0 + 7u) * params.out_channels + co] = activate(acc[71] + b, params.activation);
+        }
+        if (4u < rows && 8u < cols_here) {
+            y[((oy0 + 4u) * params.out_width + x0 + 8u) * params.out_channels + co] = activate(acc[72] + b, params.activation);
+        }
+        if (4u < rows && 9u < cols_here) {
+            y[((oy0 + 4u) * params.out_width + x0 + 9u) * params.out_channels + co] = activate(acc[73] + b, params.activation);
+        }
+        if (4u < rows && 10u < cols_here) {
+            y[((oy0 + 4u) * params.out_width + x0 + 10u) * params.out_channels + co] = activate(acc[74] + b, params.activation);
+        }
+        if (4u < rows && 11u < cols_here) {
+            y[((oy0 + 4u) * params.out_width + x0 + 11u) * params.out_channels + co] = activate(acc[75] + b, params.activation);
+        }
+        if (4u < rows && 12u < cols_here) {
+            y[((oy0 + 4u) * params.out_width + x0 + 12u) * params.out_channels + co] = activate(acc[76] + b, params.activation);
+        }
+        if (4u < rows && 13u < cols_here) {
+            y[((oy0 + 4u) * params.out_width + x0 + 13u) * params.out_channels + co] = activate(acc[77] + b, params.activation);
+        }
+        if (4u < rows && 14u < cols_here) {
+            y[((oy0 + 4u) * params.out_width + x0 + 14u) * params.out_channels + co] = activate(acc[78] + b, params.activation);
+        }
+        if (4u < rows && 15u < cols_here) {
+            y[((oy0 + 4u) * params.out_width + x0 + 15u) * params.out_channels + co] = activate(acc[79] + b, params.activation);
+        }
+        if (5u < rows && 0u < cols_here) {
+            y[((oy0 + 5u) * params.out_width + x0 + 0u) * params.out_channels + co] = activate(acc[80] + b, params.activation);
+        }
+        if (5u < rows && 1u < cols_here) {
+            y[((oy0 + 5u) * params.out_width + x0 + 1u) * params.out_channels + co] = activate(acc[81] + b, params.activation);
+        }
+        if (5u < rows && 2u < cols_here) {
+            y[((oy0 + 5u) * params.out_width + x0 + 2u) * params.out_channels + co] = activate(acc[82] + b, params.activation);
+        }
+        if (5u < rows && 3u < cols_here) {
+            y[((oy0 + 5u) * params.out_width + x0 + 3u) * params.out_channels + co] = activate(acc[83] + b, params.activation);
+        }
+        if (5u < rows && 4u < cols_here) {
+            y[((oy0 + 5u) * params.out_width + x0 + 4u) * params.out_channels + co] = activate(acc[84] + b, params.activation);
+        }
+        if (5u < rows && 5u < cols_here) {
+            y[((oy0 + 5u) * params.out_width + x0 + 5u) * params.out_channels + co] = activate(acc[85] + b, params.activation);
+        }
+        if (5u < rows && 6u < cols_here) {
+            y[((oy0 + 5u) * params.out_width + x0 + 6u) * params.out_channels + co] = activate(acc[86] + b, params.activation);
+        }
+        if (5u < rows && 7u < cols_here) {
+            y[((oy0 + 5u) * params.out_width + x0 + 7u) * params.out_channels + co] = activate(acc[87] + b, params.activation);
+        }
+        if (5u < rows && 8u < cols_here) {
+            y[((oy0 + 5u) * params.out_width + x0 + 8u) * params.out_channels + co] = activate(acc[88] + b, params.activation);
+        }
+        if (5u < rows && 9u < cols_here) {
+            y[((oy0 + 5u) * params.out_width + x0 + 9u) * params.out_channels + co] = activate(acc[89] + b, params.activation);
+        }
+        if (5u < rows && 10u < cols_here) {
+            y[((oy0 + 5u) * params.out_width + x0 + 10u) * params.out_channels + co] = activate(acc[90] + b, params.activation);
+        }
+        if (5u < rows && 11u < cols_here) {
+            y[((oy0 + 5u) * params.out_width + x0 + 11u) * params.out_channels + co] = activate(acc[91] + b, params.activation);
+        }
+        if (5u < rows && 12u < cols_here) {
+            y[((oy0 + 5u) * params.out_width + x0 + 12u) * params.out_channels + co] = activate(acc[92] + b, params.activation);
+        }
+        if (5u < rows && 13u < cols_here) {
+            y[((oy0 + 5u) * params.out_width + x0 + 13u) * params.out_channels + co] = activate(acc[93] + b, params.activation);
+        }
+        if (5u < rows && 14u < cols_here) {
+            y[((oy0 + 5u) * params.out_width + x0 + 14u) * params.out_channels + co] = activate(acc[94] + b, params.activation);
+        }
+        if (5u < rows && 15u < cols_here) {
+            y[((oy0 + 5u) * params.out_width + x0 + 15u) * params.out_channels + co] = activate(acc[95] + b, params.activation);
+        }
+        if (6u < rows && 0u < cols_here) {
+            y[((oy0 + 6u) * params.out_width + x0 + 0u) * params.out_channels + co] = activate(acc[96] + b, params.activation);
+        }
+        if (6u < rows && 1u < cols_here) {
+            y[((oy0 + 6u) * params.out_width + x0 + 1u) * params.out_channels + co] = activate(acc[97] + b, params.activation);
+        }
+        if (6u < rows && 2u < cols_here) {
+            y[((oy0 + 6u) * params.out_width + x0 + 2u) * params.out_channels + co] = activate(acc[98] + b, params.activation);
+        }
+        if (6u < rows && 3u < cols_here) {
+            y[((oy0 + 6u) * params.out_width + x0 + 3u) * params.out_channels + co] = activate(acc[99] + b, params.activation);
+        }
+        if (6u < rows && 4u < cols_here) {
+            y[((oy0 + 6u) * params.out_width + x0 + 4u) * params.out_channels + co] = activate(acc[100] + b, params.activation);
+        }
+        if (6u < rows && 5u < cols_here) {
+            y[((oy0 + 6u) * params.out_width + x0 + 5u) * params.out_channels + co] = activate(acc[101] + b, params.activation);
+        }
+        if (6u < rows && 6u < cols_here) {
+            y[((oy0 + 6u) * params.out_width + x0 + 6u) * params.out_channels + co] = activate(acc[102] + b, params.activation);
+        }
+        if (6u < rows && 7u < cols_here) {
+            y[((oy0 + 6u) * params.out_width + x0 + 7u) * params.out_channels + co] = activate(acc[103] + b, params.activation);
+        }
+        if (6u < rows && 8u < cols_here) {
+            y[((oy0 + 6u) * params.out_width + x0 + 8u) * params.out_channels + co] = activate(acc[104] + b, params.activation);
+        }
+        if (6u < rows && 9u < cols_here) {
+            y[((oy0 + 6u) * params.out_width + x0 + 9u) * params.out_channels + co] = activate(acc[105] + b, params.activation);
+        }
+        if (6u < rows && 10u < cols_here) {
+            y[((oy0 + 6u) * params.out_width + x0 + 10u) * params.out_channels + co] = activate(acc[106] + b, params.activation);
+        }
+        if (6u < rows && 11u < cols_here) {
+            y[((oy0 + 6u) * params.out_width + x0 + 11u) * params.out_channels + co] = activate(acc[107] + b, params.activation);
+        }
+        if (6u < rows && 12u < cols_here) {
+            y[((oy0 + 6u) * params.out_width + x0 + 12u) * params.out_channels + co] = activate(acc[108] + b, params.activation);
+        }
+        if (6u < rows && 13u < cols_here) {
+            y[((oy0 + 6u) * params.out_width + x0 + 13u) * params.out_channels + co] = activate(acc[109] + b, params.activation);
+        }
+        if (6u < rows && 14u < cols_here) {
+            y[((oy0 + 6u) * params.out_width + x0 + 14u) * params.out_channels + co] = activate(acc[110] + b, params.activation);
+        }
+        if (6u < rows && 15u < cols_here) {
+            y[((oy0 + 6u) * params.out_width + x0 + 15u) * params.out_channels + co] = activate(acc[111] + b, params.activation);
+        }
+        if (7u < rows && 0u < cols_here) {
+            y[((oy0 + 7u) * params.out_width + x0 + 0u) * params.out_channels + co] = activate(acc[112] + b, params.activation);
+        }
+        if (7u < rows && 1u < cols_here) {
+            y[((oy0 + 7u) * params.out_width + x0 + 1u) * params.out_channels + co] = activate(acc[113] + b, params.activation);
+        }
+        if (7u < rows && 2u < cols_here) {
+            y[((oy0 + 7u) * params.out_width + x0 + 2u) * params.out_channels + co] = activate(acc[114] + b, params.activation);
+        }
+        if (7u < rows && 3u < cols_here) {
+            y[((oy0 + 7u) * params.out_width + x0 + 3u) * params.out_channels + co] = activate(acc[115] + b, params.activation);
+        }
+        if (7u < rows && 4u < cols_here) {
+            y[((oy0 + 7u) * params.out_width + x0 + 4u) * params.out_channels + co] = activate(acc[116] + b, params.activation);
+        }
+        if (7u < rows && 5u < cols_here) {
+            y[((oy0 + 7u) * params.out_width + x0 + 5u) * params.out_channels + co] = activate(acc[117] + b, params.activation);
+        }
+        if (7u < rows && 6u < cols_here) {
+            y[((oy0 + 7u) * params.out_width + x0 + 6u) * params.out_channels + co] = activate(acc[118] + b, params.activation);
+        }
+        if (7u < rows && 7u < cols_here) {
+            y[((oy0 + 7u) * params.out_width + x0 + 7u) * params.out_channels + co] = activate(acc[119] + b, params.activation);
+        }
+        if (7u < rows && 8u < cols_here) {
+            y[((oy0 + 7u) * params.out_width + x0 + 8u) * params.out_channels + co] = activate(acc[120] + b, params.activation);
+        }
+        if (7u < rows && 9u < cols_here) {
+            y[((oy0 + 7u) * params.out_width + x0 + 9u) * params.out_channels + co] = activate(acc[121] + b, params.activation);
+        }
+        if (7u < rows && 10u < cols_here) {
+            y[((oy0 + 7u) * params.out_width + x0 + 10u) * params.out_channels + co] = activate(acc[122] + b, params.activation);
+        }
+        if (7u < rows && 11u < cols_here) {
+            y[((oy0 + 7u) * params.out_width + x0 + 11u) * params.out_channels + co] = activate(acc[123] + b, params.activation);
+        }
+        if (7u < rows && 12u < cols_here) {
+            y[((oy0 + 7u) * params.out_width + x0 + 12u) * params.out_channels + co] = activate(acc[124] + b, params.activation);
+        }
+        if (7u < rows && 13u < cols_here) {
+            y[((oy0 + 7u) * params.out_width + x0 + 13u) * params.out_channels + co] = activate(acc[125] + b, params.activation);
+        }
+        if (7u < rows && 14u < cols_here) {
+            y[((oy0 + 7u) * params.out_width + x0 + 14u) * params.out_channels + co] = activate(acc[126] + b, params.activation);
+        }
+        if (7u < rows && 15u < cols_here) {
+            y[((oy0 + 7u) * params.out_width + x0 + 15u) * params.out_channels + co] = activate(acc[127] + b, params.activation);
+        }
+    }
+}
+// k 3, stride 1, 4 x 16 output tile, input channels any.
+@compute @workgroup_size(8)
+fn conv2d_colanes_k3s1v4_forward(
+    @builtin(workgroup_id) wid: vec3<u32>,
+    @builtin(num_workgroups) nwg: vec3<u32>,
+    @builtin(subgroup_invocation_id) lane: u32,
+) {
+    let group = wid.x + wid.y * nwg.x;
+    let tiles_y = (params.out_height + 3u) / 4u;
+    if (group >= params.tiles_x * tiles_y * params.co_blocks) {
+        return;
+    }
+    let block = group % params.co_blocks;
+    let tile = group / params.co_blocks;
+    let oy0 = (tile / params.tiles_x) * 4u;
+    let ox0 = (tile % params.tiles_x) * 16u;
+    let cin = params.in_channels;
+    let hl = logical_height();
+    let wl = logical_width();
+    let pad_top = i32(params.pad_top);
+    // Rows and columns past the map's end compute on the last ones and are not written.
+    let last_oy = params.out_height - 1u;
+    let last_col = i32(params.out_width - 1u) * 1 + 2;
+    let half = lane & 1u;
+    let pc0 = source_index(min(i32(ox0 * 1u) + 0 + i32(lane >> 1u), last_col) - i32(params.pad_left), wl);
+    let pc1 = source_index(min(i32(ox0 * 1u) + 4 + i32(lane >> 1u), last_col) - i32(params.pad_left), wl);
+    let pc2 = source_index(min(i32(ox0 * 1u) + 8 + i32(lane >> 1u), last_col) - i32(params.pad_left), wl);
+    let pc3 = source_index(min(i32(ox0 * 1u) + 12 + i32(lane >> 1u), last_col) - i32(params.pad_left), wl);
+    let pc4 = source_index(min(i32(ox0 * 1u) + 16 + i32(lane >> 1u), last_col) - i32(params.pad_left), wl);
+    let chunks = (cin + 7u) / 8u;
+    var acc: array<f32, 64>;
+    for (var chunk = 0u; chunk < chunks; chunk++) {
+        let ci = chunk * 8u + lane;
+        let ci_ok = ci < cin;
+        for (var ky = 0u; ky < 3u; ky++) {
+            let wbase = (((block * 3u + ky) * 3u) * chunks + chunk) * 8u + lane;
+            let wa0 = weights[(wbase + 0u * chunks * 8u) * 2u];
+            let wb0 = weights[(wbase + 0u * chunks * 8u) * 2u + 1u];
+            let wa1 = weights[(wbase + 1u * chunks * 8u) * 2u];
+            let wb1 = weights[(wbase + 1u * chunks * 8u) * 2u + 1u];
+            let wa2 = weights[(wbase + 2u * chunks * 8u) * 2u];
+            let wb2 = weights[(wbase + 2u * chunks * 8u) * 2u + 1u];
+            {
+                let iy = source_index(i32(min(oy0 + 0u, last_oy) * 1u + ky) - pad_top, hl);
+                let ok = ci_ok && iy >= 0;
+                let row_base = iy * i32(params.in_width);
+                let okq = iy >= 0 && chunk * 8u + half * 4u < cin;
+                let q0 = select(vec4<f32>(0.0), x4[select(0u, u32(row_base + pc0) * (cin / 4u) + chunk * 2u + half, okq && pc0 >= 0)], okq && pc0 >= 0);
+                let q1 = select(vec4<f32>(0.0), x4[select(0u, u32(row_base + pc1) * (cin / 4u) + chunk * 2u + half, okq && pc1 >= 0)], okq && pc1 >= 0);
+                let q2 = select(vec4<f32>(0.0), x4[select(0u, u32(row_base + pc2) * (cin / 4u) + chunk * 2u + half, okq && pc2 >= 0)], okq && pc2 >= 0);
+                let q3 = select(vec4<f32>(0.0), x4[select(0u, u32(row_base + pc3) * (cin / 4u) + chunk * 2u + half, okq && pc3 >= 0)], okq && pc3 >= 0);
+                let q4 = select(vec4<f32>(0.0), x4[select(0u, u32(row_base + pc4) * (cin / 4u) + chunk * 2u + half, okq && pc4 >= 0)], okq && pc4 >= 0);
+                acc[0] = fma(subgroupBroadcast(q0.w, 1u), wb0.w, fma(subgroupBroadcast(q0.z, 1u), wb0.z, fma(subgroupBroadcast(q0.y, 1u), wb0.y, fma(subgroupBroadcast(q0.x, 1u), wb0.x, fma(subgroupBroadcast(q0.w, 0u), wa0.w, fma(subgroupBroadcast(q0.z, 0u), wa0.z, fma(subgroupBroadcast(q0.y, 0u), wa0.y, fma(subgroupBroadcast(q0.x, 0u), wa0.x, acc[0]))))))));
+                acc[1] = fma(subgroupBroadcast(q0.w, 3u), wb0.w, fma(subgroupBroadcast(q0.z, 3u), wb0.z, fma(subgroupBroadcast(q0.y, 3u), wb0.y, fma(subgroupBroadcast(q0.x, 3u), wb0.x, fma(subgroupBroadcast(q0.w, 2u), wa0.w, fma(subgroupBroadcast(q0.z, 2u), wa0.z, fma(subgroupBroadcast(q0.y, 2u), wa0.y, fma(subgroupBroadcast(q0.x, 2u), wa0.x, acc[1]))))))));
+                acc[2] = fma(subgroupBroadcast(q0.w, 5u), wb0.w, fma(subgroupBroadcast(q0.z, 5u), wb0.z, fma(subgroupBroadcast(q0.y, 5u), wb0.y, fma(subgroupBroadcast(q0.x, 5u), wb0.x, fma(subgroupBroadcast(q0.w, 4u), wa0.w, fma(subgroupBroadcast(q0.z, 4u), wa0.z, fma(subgroupBroadcast(q0.y, 4u), wa0.y, fma(subgroupBroadcast(q0.x, 4u), wa0.x, acc[2]))))))));
+                acc[3] = fma(subgroupBroadcast(q0.w, 7u), wb0.w, fma(subgroupBroadcast(q0.z, 7u), wb0.z, fma(subgroupBroadcast(q0.y, 7u), wb0.y, fma(subgroupBroadcast(q0.x, 7u), wb0.x, fma(subgroupBroadcast(q0.w, 6u), wa0.w, fma(subgroupBroadcast(q0.z, 6u), wa0.z, fma(subgroupBroadcast(q0.y, 6u), wa0.y, fma(subgroupBroadcast(q0.x, 6u), wa0.x, acc[3]))))))));
+                acc[4] = fma(subgroupBroadcast(q1.w, 1u), wb0.w, fma(subgroupBroadcast(q1.z, 1u), wb0.z, fma(subgroupBroadcast(q1.y, 1u), wb0.y, fma(subgroupBroadcast(q1.x, 1u), wb0.x, fma(subgroupBroadcast(q1.w, 0u), wa0.w, fma(subgroupBroadcast(q1.z, 0u), wa0.z, fma(subgroupBroadcast(q1.y, 0u), wa0.y, fma(subgroupBroadcast(q1.x, 0u), wa0.x, acc[4]))))))));
+                acc[5] = fma(subgroupBroadcast(q1.w, 3u), wb0.w, fma(subgroupBroadcast(q1.z, 3u), wb0.z, fma(subgroupBroadcast(q1.y, 3u), wb0.y, fma(subgroupBroadcast(q1.x, 3u), wb0.x, fma(subgroupBroadcast(q1.w, 2u), wa0.w, fma(subgroupBroadcast(q1.z, 2u), wa0.z, fma(subgroupBroadcast(q1.y, 2u), wa0.y, fma(subgroupBroadcast(q1.x, 2u), wa0.x, acc[5]))))))));
+                acc[6] = fma(subgroupBroadcast(q1.w, 5u), wb0.w, fma(subgroupBroadcast(q1.z, 5u), wb0.z, fma(subgroupBroadcast(q1.y, 5u), wb0.y, fma(subgroupBroadcast(q1.x, 5u), wb0.x, fma(subgroupBroadcast(q1.w, 4u), wa0.w, fma(subgroupBroadcast(q1.z, 4u), wa0.z, fma(subgroupBroadcast(q1.y, 4u), wa0.y, fma(subgroupBroadcast(q1.x, 4u), wa0.x, acc[6]))))))));
+                acc[7] = fma(subgroupBroadcast(q1.w, 7u), wb0.w, fma(subgroupBroadcast(q1.z, 7u), wb0.z, fma(subgroupBroadcast(q1.y, 7u), wb0.y, fma(subgroupBroadcast(q1.x, 7u), wb0.x, fma(subgroupBroadcast(q1.w, 6u), wa0.w, fma(subgroupBroadcast(q1.z, 6u), wa0.z, fma(subgroupBroadcast(q1.y, 6u), wa0.y, fma(subgroupBroadcast(q1.x, 6u), wa0.x, acc[7]))))))));
+                acc[8] = fma(subgroupBroadcast(q2.w, 1u), wb0.w, fma(subgroupBroadcast(q2.z, 1u), wb0.z, fma(subgroupBroadcast(q2.y, 1u), wb0.y, fma(subgroupBroadcast(q2.x, 1u), wb0.x, fma(subgroupBroadcast(q2.w, 0u), wa0.w, fma(subgroupBroadcast(q2.z, 0u), wa0.z, fma(subgroupBroadcast(q2.y, 0u), wa0.y, fma(subgroupBroadcast(q2.x, 0u), wa0.x, acc[8]))))))));
+                acc[9] = fma(subgroupBroadcast(q2.w, 3u), wb0.w, fma(subgroupBroadcast(q2.z, 3u), wb0.z, fma(subgroupBroadcast(q2.y, 3u), wb0.y, fma(subgroupBroadcast(q2.x, 3u), wb0.x, fma(subgroupBroadcast(q2.w, 2u), wa0.w, fma(subgroupBroadcast(q2.z, 2u), wa0.z, fma(subgroupBroadcast(q2.y, 2u), wa0.y, fma(subgroupBroadcast(q2.x, 2u), wa0.x, acc[9]))))))));
+                acc[10] = fma(subgroupBroadcast(q2.w, 5u), wb0.w, fma(subgroupBroadcast(q2.z, 5u), wb0.z, fma(subgroupBroadcast(q2.y, 5u), wb0.y, fma(subgroupBroadcast(q2.x, 5u), wb0.x, fma(subgroupBroadcast(q2.w, 4u), wa0.w, fma(subgroupBroadcast(q2.z, 4u), wa0.z, fma(subgroupBroadcast(q2.y, 4u), wa0.y, fma(subgroupBroadcast(q2.x, 4u), wa0.x, acc[10]))))))));
+                acc[11] = fma(subgroupBroadcast(q2.w, 7u), wb0.w, fma(subgroupBroadcast(q2.z, 7u), wb0.z, fma(subgroupBroadcast(q2.y, 7u), wb0.y, fma(subgroupBroadcast(q2.x, 7u), wb0.x, fma(subgroupBroadcast(q2.w, 6u), wa0.w, fma(subgroupBroadcast(q2.z, 6u), wa0.z, fma(subgroupBroadcast(q2.y, 6u), wa0.y, fma(subgroupBroadcast(q2.x, 6u), wa0.x, acc[11]))))))));
+                acc[12] = fma(subgroupBroadcast(q3.w, 1u), wb0.w, fma(subgroupBroadcast(q3.z, 1u), wb0.z, fma(subgroupBroadcast(q3.y, 1u), wb0.y, fma(subgroupBroadcast(q3.x, 1u), wb0.x, fma(subgroupBroadcast(q3.w, 0u), wa0.w, fma(subgroupBroadcast(q3.z, 0u), wa0.z, fma(subgroupBroadcast(q3.y, 0u), wa0.y, fma(subgroupBroadcast(q3.x, 0u), wa0.x, acc[12]))))))));
+                acc[13] = fma(subgroupBroadcast(q3.w, 3u), wb0.w, fma(subgroupBroadcast(q3.z, 3u), wb0.z, fma(subgroupBroadcast(q3.y, 3u), wb0.y, fma(subgroupBroadcast(q3.x, 3u), wb0.x, fma(subgroupBroadcast(q3.w, 2u), wa0.w, fma(subgroupBroadcast(q3.z, 2u), wa0.z, fma(subgroupBroadcast(q3.y, 2u), wa0.y, fma(subgroupBroadcast(q3.x, 2u), wa0.x, acc[13]))))))));
+                acc[14] = fma(subgroupBroadcast(q3.w, 5u), wb0.w, fma(subgroupBroadcast(q3.z, 5u), wb0.z, fma(subgroupBroadcast(q3.y, 5u), wb0.y, fma(subgroupBroadcast(q3.x, 5u), wb0.x, fma(subgroupBroadcast(q3.w, 4u), wa0.w, fma(subgroupBroadcast(q3.z, 4u), wa0.z, fma(subgroupBroadcast(q3.y, 4u), wa0.y, fma(subgroupBroadcast(q3.x, 4u), wa0.x, acc[14]))))))));
+                acc[15] = fma(subgroupBroadcast(q3.w, 7u), wb0.w, fma(subgroupBroadcast(q3.z, 7u), wb0.z, fma(subgroupBroadcast(q3.y, 7u), wb0.y, fma(subgroupBroadcast(q3.x, 7u), wb0.x, fma(subgroupBroadcast(q3.w, 6u), wa0.w, fma(subgroupBroadcast(q3.z, 6u), wa0.z, fma(subgroupBroadcast(q3.y, 6u), wa0.y, fma(subgroupBroadcast(q3.x, 6u), wa0.x, acc[15]))))))));
+                acc[0] = fma(subgroupBroadcast(q0.w, 3u), wb1.w, fma(subgroupBroadcast(q0.z, 3u), wb1.z, fma(subgroupBroadcast(q0.y, 3u), wb1.y, fma(subgroupBroadcast(q0.x, 3u), wb1.x, fma(subgroupBroadcast(q0.w, 2u), wa1.w, fma(subgroupBroadcast(q0.z, 2u), wa1.z, fma(subgroupBroadcast(q0.y, 2u), wa1.y, fma(subgroupBroadcast(q0.x, 2u), wa1.x, acc[0]))))))));
+                acc[1] = fma(subgroupBroadcast(q0.w, 5u), wb1.w, fma(subgroupBroadcast(q0.z, 5u), wb1.z, fma(subgroupBroadcast(q0.y, 5u), wb1.y, fma(subgroupBroadcast(q0.x, 5u), wb1.x, fma(subgroupBroadcast(q0.w, 4u), wa1.w, fma(subgroupBroadcast(q0.z, 4u), wa1.z, fma(subgroupBroadcast(q0.y, 4u), wa1.y, fma(subgroupBroadcast(q0.x, 4u), wa1.x, acc[1]))))))));
+                acc[2] = fma(subgroupBroadcast(q0.w, 7u), wb1.w, fma(subgroupBroadcast(q0.z, 7u), wb1.z, fma(subgroupBroadcast(q0.y, 7u), wb1.y, fma(subgroupBroadcast(q0.x, 7u), wb1.x, fma(subgroupBroadcast(q0.w, 6u), wa1.w, fma(subgroupBroadcast(q0.z, 6u), wa1.z, fma(subgroupBroadcast(q0.y, 6u), wa1.y, fma(subgroupBroadcast(q0.x, 6u), wa1.x, acc[2]))))))));
+                acc[3] = fma(subgroupBroadcast(q1.w, 1u), wb1.w, fma(subgroupBroadcast(q1.z, 1u), wb1.z, fma(subgroupBroadcast(q1.y, 1u), wb1.y, fma(subgroupBroadcast(q1.x, 1u), wb1.x, fma(subgroupBroadcast(q1.w, 0u), wa1.w, fma(subgroupBroadcast(q1.z, 0u), wa1.z, fma(subgroupBroadcast(q1.y, 0u), wa1.y, fma(subgroupBroadcast(q1.x, 0u), wa1.x, acc[3]))))))));
+                acc[4] = fma(subgroupBroadcast(q1.w, 3u), wb1.w, fma(subgroupBroadcast(q1.z, 3u), wb1.z, fma(subgroupBroadcast(q1.y, 3u), wb1.y, fma(subgroupBroadcast(q1.x, 3u), wb1.x, fma(subgroupBroadcast(q1.w, 2u), wa1.w, fma(subgroupBroadcast(q1.z, 2u), wa1.z, fma(subgroupBroadcast(q1.y, 2u), wa1.y, fma(subgroupBroadcast(q1.x, 2u), wa1.x, acc[4]))))))));
+                acc[5] = fma(subgroupBroadcast(q1.w, 5u), wb1.w, fma(subgroupBroadcast(q1.z, 5u), wb1.z, fma(subgroupBroadcast(q1.y, 5u), wb1.y, fma(subgroupBroadcast(q1.x, 5u), wb1.x, fma(subgroupBroadcast(q1.w, 4u), wa1.w, fma(subgroupBroadcast(q1.z, 4u), wa1.z, fma(subgroupBroadcast(q1.y, 4u), wa1.y, fma(subgroupBroadcast(q1.x, 4u), wa1.x, acc[5]))))))));
+                acc[6] = fma(subgroupBroadcast(q1.w, 7u), wb1.w, fma(subgroupBroadcast(q1.z, 7u), wb1.z, fma(subgroupBroadcast(q1.y, 7u), wb1.y, fma(subgroupBroadcast(q1.x, 7u), wb1.x, fma(subgroupBroadcast(q1.w, 6u), wa1.w, fma(subgroupBroadcast(q1.z, 6u), wa1.z, fma(subgroupBroadcast(q1.y, 6u), wa1.y, fma(subgroupBroadcast(q1.x, 6u), wa1.x, acc[6]))))))));
+                acc[7] = fma(subgroupBroadcast(q2.w, 1u), wb1.w, fma(subgroupBroadcast(q2.z, 1u), wb1.z, fma(subgroupBroadcast(q2.y, 1u), wb1.y, fma(subgroupBroadcast(q2.x, 1u), wb1.x, fma(subgroupBroadcast(q2.w, 0u), wa1.w, fma(subgroupBroadcast(q2.z, 0u), wa1.z, fma(subgroupBroadcast(q2.y, 0u), wa1.y, fma(subgroupBroadcast(q2.x, 0u), wa1.x, acc[7]))))))));
+                acc[8] = fma(subgroupBroadcast(q2.w, 3u), wb1.w, fma(subgroupBroadcast(q2.z, 3u), wb1.z, fma(subgroupBroadcast(q2.y, 3u), wb1.y, fma(subgroupBroadcast(q2.x, 3u), wb1.x, fma(subgroupBroadcast(q2.w, 2u), wa1.w, fma(subgroupBroadcast(q2.z, 2u), wa1.z, fma(subgroupBroadcast(q2.y, 2u), wa1.y, fma(subgroupBroadcast(q2.x, 2u), wa1.x, acc[8]))))))));
+                acc[9] = fma(subgroupBroadcast(q2.w, 5u), wb1.w, fma(subgroupBroadcast(q2.z, 5u), wb1.z, fma(subgroupBroadcast(q2.y, 5u), wb1.y, fma(subgroupBroadcast(q2.x, 5u), wb1.x, fma(subgroupBroadcast(q2.w, 4u), wa1.w, fma(subgroupBroadcast(q2.z, 4u), wa1.z, fma(subgroupBroadcast(q2.y, 4u), wa1.y, fma(subgroupBroadcast(q2.x, 4u), wa1.x, acc[9]))))))));
+                acc[10] = fma(subgroupBroadcast(q2.w, 7u), wb1.w, fma(subgroupBroadcast(q2.z, 7u), wb1.z, fma(subgroupBroadcast(q2.y, 7u), wb1.y, fma(subgroupBroadcast(q2.x, 7u), wb1.x, fma(subgroupBroadcast(q2.w, 6u), wa1.w, fma(subgroupBroadcast(q2.z, 6u), wa1.z, fma(subgroupBroadcast(q2.y, 6u), wa1.y, fma(subgroupBroadcast(q2.x, 6u), wa1.x, acc[10]))))))));
+                acc[11] = fma(subgroupBroadcast(q3.w, 1u), wb1.w, fma(subgroupBroadcast(q3.z, 1u), wb1.z, fma(subgroupBroadcast(q3.y, 1u), wb1.y, fma(subgroupBroadcast(q3.x, 1u), wb1.x, fma(subgroupBroadcast(q3.w, 0u), wa1.w, fma(subgroupBroadcast(q3.z, 0u), wa1.z, fma(subgroupBroadcast(q3.y, 0u), wa1.y, fma(subgroupBroadcast(q3.x, 0u), wa1.x, acc[11]))))))));
+                acc[12] = fma(subgroupBroadcast(q3.w, 3u), wb1.w, fma(subgroupBroadcast(q3.z, 3u), wb1.z, fma(subgroupBroadcast(q3.y, 3u), wb1.y, fma(subgroupBroadcast(q3.x, 3u), wb1.x, fma(subgroupBroadcast(q3.w, 2u), wa1.w, fma(subgroupBroadcast(q3.z, 2u), wa1.z, fma(subgroupBroadcast(q3.y, 2u), wa1.y, fma(subgroupBroadcast(q3.x, 2u), wa1.x, acc[12]))))))));
+                acc[13] = fma(subgroupBroadcast(q3.w, 5u), wb1.w, fma(subgroupBroadcast(q3.z, 5u), wb1.z, fma(subgroupBroadcast(q3.y, 5u), wb1.y, fma(subgroupBroadcast(q3.x, 5u), wb1.x, fma(subgroupBroadcast(q3.w, 4u), wa1.w, fma(subgroupBroadcast(q3.z, 4u), wa1.z, fma(subgroupBroadcast(q3.y, 4u), wa1.y, fma(subgroupBroadcast(q3.x, 4u), wa1.x, acc[13]))))))));
+                acc[14] = fma(subgroupBroadcast(q3.w, 7u), wb1.w, fma(subgroupBroadcast(q3.z, 7u), wb1.z, fma(subgroupBroadcast(q3.y, 7u), wb1.y, fma(subgroupBroadcast(q3.x, 7u), wb1.x, fma(subgroupBroadcast(q3.w, 6u), wa1.w, fma(subgroupBroadcast(q3.z, 6u), wa1.z, fma(subgroupBroadcast(q3.y, 6u), wa1.y, fma(subgroupBroadcast(q3.x, 6u), wa1.x, acc[14]))))))));
+                acc[15] = fma(subgroupBroadcast(q4.w, 1u), wb1.w, fma(subgroupBroadcast(q4.z, 1u), wb1.z, fma(subgroupBroadcast(q4.y, 1u), wb1.y, fma(subgroupBroadcast(q4.x, 1u), wb1.x, fma(subgroupBroadcast(q4.w, 0u), wa1.w, fma(subgroupBroadcast(q4.z, 0u), wa1.z, fma(subgroupBroadcast(q4.y, 0u), wa1.y, fma(subgroupBroadcast(q4.x, 0u), wa1.x, acc[15]))))))));
+                acc[0] = fma(subgroupBroadcast(q0.w, 5u), wb2.w, fma(subgroupBroadcast(q0.z, 5u), wb2.z, fma(subgroupBroadcast(q0.y, 5u), wb2.y, fma(subgroupBroadcast(q0.x, 5u), wb2.x, fma(subgroupBroadcast(q0.w, 4u), wa2.w, fma(subgroupBroadcast(q0.z, 4u), wa2.z, fma(subgroupBroadcast(q0.y, 4u), wa2.y, fma(subgroupBroadcast(q0.x, 4u), wa2.x, acc[0]))))))));
+                acc[1] = fma(subgroupBroadcast(q0.w, 7u), wb2.w, fma(subgroupBroadcast(q0.z, 7u), wb2.z, fma(subgroupBroadcast(q0.y, 7u), wb2.y, fma(subgroupBroadcast(q0.x, 7u), wb2.x, fma(subgroupBroadcast(q0.w, 6u), wa2.w, fma(subgroupBroadcast(q0.z, 6u), wa2.z, fma(subgroupBroadcast(q0.y, 6u), wa2.y, fma(subgroupBroadcast(q0.x, 6u), wa2.x, acc[1]))))))));
+                acc[2] = fma(subgroupBroadcast(q1.w, 1u), wb2.w, fma(subgroupBroadcast(q1.z, 1u), wb2.z, fma(subgroupBroadcast(q1.y, 1u), wb2.y, fma(subgroupBroadcast(q1.x, 1u), wb2.x, fma(subgroupBroadcast(q1.w, 0u), wa2.w, fma(subgroupBroadcast(q1.z, 0u), wa2.z, fma(subgroupBroadcast(q1.y, 0u), wa2.y, fma(subgroupBroadcast(q1.x, 0u), wa2.x, acc[2]))))))));
+                acc[3] = fma(subgroupBroadcast(q1.w, 3u), wb2.w, fma(subgroupBroadcast(q1.z, 3u), wb2.z, fma(subgroupBroadcast(q1.y, 3u), wb2.y, fma(subgroupBroadcast(q1.x, 3u), wb2.x, fma(subgroupBroadcast(q1.w, 2u), wa2.w, fma(subgroupBroadcast(q1.z, 2u), wa2.z, fma(subgroupBroadcast(q1.y, 2u), wa2.y, fma(subgroupBroadcast(q1.x, 2u), wa2.x, acc[3]))))))));
+                acc[4] = fma(subgroupBroadcast(q1.w, 5u), wb2.w, fma(subgroupBroadcast(q1.z, 5u), wb2.z, fma(subgroupBroadcast(q1.y, 5u), wb2.y, fma(subgroupBroadcast(q1.x, 5u), wb2.x, fma(subgroupBroadcast(q1.w, 4u), wa2.w, fma(subgroupBroadcast(q1.z, 4u), wa2.z, fma(subgroupBroadcast(q1.y, 4u), wa2.y, fma(subgroupBroadcast(q1.x, 4u), wa2.x, acc[4]))))))));
+                acc[5] = fma(subgroupBroadcast(q1.w, 7u), wb2.w, fma(subgroupBroadcast(q1.z, 7u), wb2.z, fma(subgroupBroadcast(q1.y, 7u), wb2.y, fma(subgroupBroadcast(q1.x, 7u), wb2.x, fma(subgroupBroadcast(q1.w, 6u), wa2.w, fma(subgroupBroadcast(q1.z, 6u), wa2.z, fma(subgroupBroadcast(q1.y, 6u), wa2.y, fma(subgroupBroadcast(q1.x, 6u), wa2.x, acc[5]))))))));
+                acc[6] = fma(subgroupBroadcast(q2.w, 1u), wb2.w, fma(subgroupBroadcast(q2.z, 1u), wb2.z, fma(subgroupBroadcast(q2.y, 1u), wb2.y, fma(subgroupBroadcast(q2.x, 1u), wb2.x, fma(subgroupBroadcast(q2.w, 0u), wa2.w, fma(subgroupBroadcast(q2.z, 0u), wa2.z, fma(subgroupBroadcast(q2.y, 0u), wa2.y, fma(subgroupBroadcast(q2.x, 0u), wa2.x, acc[6]))))))));
+                acc[7] = fma(subgroupBroadcast(q2.w, 3u), wb2.w, fma(subgroupBroadcast(q2.z, 3u), wb2.z, fma(subgroupBroadcast(q2.y, 3u), wb2.y, fma(subgroupBroadcast(q2.x, 3u), wb2.x, fma(subgroupBroadcast(q2.w, 2u), wa2.w, fma(subgroupBroadcast(q2.z, 2u), wa2.z, fma(subgroupBroadcast(q2.y, 2u), wa2.y, fma(subgroupBroadcast(q2.x, 2u), wa2.x, acc[7]))))))));
+                acc[8] = fma(subgroupBroadcast(q2.w, 5u), wb2.w, fma(subgroupBroadcast(q2.z, 5u), wb2.z, fma(subgroupBroadcast(q2.y, 5u), wb2.y, fma(subgroupBroadcast(q2.x, 5u), wb2.x, fma(subgroupBroadcast(q2.w, 4u), wa2.w, fma(subgroupBroadcast(q2.z, 4u), wa2.z, fma(subgroupBroadcast(q2.y, 4u), wa2.y, fma(subgroupBroadcast(q2.x, 4u), wa2.x, acc[8]))))))));
+                acc[9] = fma(subgroupBroadcast(q2.w, 7u), wb2.w, fma(subgroupBroadcast(q2.z, 7u), wb2.z, fma(subgroupBroadcast(q2.y, 7u), wb2.y, fma(subgroupBroadcast(q2.x, 7u), wb2.x, fma(subgroupBroadcast(q2.w, 6u), wa2.w, fma(subgroupBroadcast(q2.z, 6u), wa2.z, fma(subgroupBroadcast(q2.y, 6u), wa2.y, fma(subgroupBroadcast(q2.x, 6u), wa2.x, acc[9]))))))));
+                acc[10] = fma(subgroupBroadcast(q3.w, 1u), wb2.w, fma(subgroupBroadcast(q3.z, 1u), wb2.z, fma(subgroupBroadcast(q3.y, 1u), wb2.y, fma(subgroupBroadcast(q3.x, 1u), wb2.x, fma(subgroupBroadcast(q3.w, 0u), wa2.w, fma(subgroupBroadcast(q3.z, 0u), wa2.z, fma(subgroupBroadcast(q3.y, 0u), wa2.y, fma(subgroupBroadcast(q3.x, 0u), wa2.x, acc[10]))))))));
+                acc[11] = fma(subgroupBroadcast(q3.w, 3u), wb2.w, fma(subgroupBroadcast(q3.z, 3u), wb2.z, fma(subgroupBroadcast(q3.y, 3u), wb2.y, fma(subgroupBroadcast(q3.x, 3u), wb2.x, fma(subgroupBroadcast(q3.w, 2u), wa2.w, fma(subgroupBroadcast(q3.z, 2u), wa2.z, fma(subgroupBroadcast(q3.y, 2u), wa2.y, fma(subgroupBroadcast(q3.x, 2u), wa2.x, acc[11]))))))));
+                acc[12] = fma(subgroupBroadcast(q3.w, 5u), wb2.w, fma(subgroupBroadcast(q3.z, 5u), wb2.z, fma(subgroupBroadcast(q3.y, 5u), wb2.y, fma(subgroupBroadcast(q3.x, 5u), wb2.x, fma(subgroupBroadcast(q3.w, 4u), wa2.w, fma(subgroupBroadcast(q3.z, 4u), wa2.z, fma(subgroupBroadcast(q3.y, 4u), wa2.y, fma(subgroupBroadcast(q3.x, 4u), wa2.x, acc[12]))))))));
+                acc[13] = fma(subgroupBroadcast(q3.w, 7u), wb2.w, fma(subgroupBroadcast(q3.z, 7u), wb2.z, fma(subgroupBroadcast(q3.y, 7u), wb2.y, fma(subgroupBroadcast(q3.x, 7u), wb2.x, fma(subgroupBroadcast(q3.w, 6u), wa2.w, fma(subgroupBroadcast(q3.z, 6u), wa2.z, fma(subgroupBroadcast(q3.y, 6u), wa2.y, fma(subgroupBroadcast(q3.x, 6u), wa2.x, acc[13]))))))));
+                acc[14] = fma(subgroupBroadcast(q4.w, 1u), wb2.w, fma(subgroupBroadcast(q4.z, 1u), wb2.z, fma(subgroupBroadcast(q4.y, 1u), wb2.y, fma(subgroupBroadcast(q4.x, 1u), wb2.x, fma(subgroupBroadcast(q4.w, 0u), wa2.w, fma(subgroupBroadcast(q4.z, 0u), wa2.z, fma(subgroupBroadcast(q4.y, 0u), wa2.y, fma(subgroupBroadcast(q4.x, 0u), wa2.x, acc[14]))))))));
+                acc[15] = fma(subgroupBroadcast(q4.w, 3u), wb2.w, fma(subgroupBroadcast(q4.z, 3u), wb2.z, fma(subgroupBroadcast(q4.y, 3u), wb2.y, fma(subgroupBroadcast(q4.x, 3u), wb2.x, fma(subgroupBroadcast(q4.w, 2u), wa2.w, fma(subgroupBroadcast(q4.z, 2u), wa2.z, fma(subgroupBroadcast(q4.y, 2u), wa2.y, fma(subgroupBroadcast(q4.x, 2u), wa2.x, acc[15]))))))));
+            }
+            {
+                let iy = source_index(i32(min(oy0 + 1u, last_oy) * 1u + ky) - pad_top, hl);
+                let ok = ci_ok && iy >= 0;
+                let row_base = iy * i32(params.in_width);
+                let okq = iy >= 0 && chunk * 8u + half * 4u < cin;
+                let q0 = select(vec4<f32>(0.0), x4[select(0u, u32(row_base + pc0) * (cin / 4u) + chunk * 2u + half, okq && pc0 >= 0)], okq && pc0 >= 0);
+                let q1 = select(vec4<f32>(0.0), x4[select(0u, u32(row_base + pc1) * (cin / 4u) + chunk * 2u + half, okq && pc1 >= 0)], okq && pc1 >= 0);
+                let q2 = select(vec4<f32>(0.0), x4[select(0u, u32(row_base + pc2) * (cin / 4u) + chunk * 2u + half, okq && pc2 >= 0)], okq && pc2 >= 0);
+                let q3 = select(vec4<f32>(0.0), x4[select(0u, u32(row_base + pc3) * (cin / 4u) + chunk * 2u + half, okq && pc3 >= 0)], okq && pc3 >= 0);
+                let q4 = select(vec4<f32>(0.0), x4[select(0u, u32(row_base + pc4) * (cin / 4u) + chunk * 2u + half, okq && pc4 >= 0)], okq && pc4 >= 0);
+                acc[16] = fma(subgroupBroadcast(q0.w, 1u), wb0.w, fma(subgroupBroadcast(q0.z, 1u), wb0.z, fma(subgroupBroadcast(q0.y, 1u), wb0.y, fma(subgroupBroadcast(q0.x, 1u), wb0.x, fma(subgroupBroadcast(q0.w, 0u), wa0.w, fma(subgroupBroadcast(q0.z, 0u), wa0.z, fma(subgroupBroadcast(q0.y, 0u), wa0.y, fma(subgroupBroadcast(q0.x, 0u), wa0.x, acc[16]))))))));
+                acc[17] = fma(subgroupBroadcast(q0.w, 3u), wb0.w, fma(subgroupBroadcast(q0.z, 3u), wb0.z, fma(subgroupBroadcast(q0.y, 3u), wb0.y, fma(subgroupBroadcast(q0.x, 3u), wb0.x, fma(subgroupBroadcast(q0.w, 2u), wa0.w, fma(subgroupBroadcast(q0.z, 2u), wa0.z, fma(subgroupBroadcast(q0.y, 2u), wa0.y, fma(subgroupBroadcast(q0.x, 2u), wa0.x, acc[17]))))))));
+                acc[18] = fma(subgroupBroadcast(q0.w, 5u), wb0.w, fma(subgroupBroadcast(q0.z, 5u), wb0.z, fma(subgroupBroadcast(q0.y, 5u), wb0.y, fma(subgroupBroadcast(q0.x, 5u), wb0.x, fma(subgroupBroadcast(q0.w, 4u), wa0.w, fma(subgroupBroadcast(q0.z, 4u), wa0.z, fma(subgroupBroadcast(q0.y, 4u), wa0.y, fma(subgroupBroadcast(q0.x, 4u), wa0.x, acc[18]))))))));
+                acc[19] = fma(subgroupBroadcast(q0.w, 7u), wb0.w, fma(subgroupBroadcast(q0.z, 7u), wb0.z, fma(subgroupBroadcast(q0.y, 7u), wb0.y, fma(subgroupBroadcast(q0.x, 7u), wb0.x, fma(subgroupBroadcast(q0.w, 6u), wa0.w, fma(subgroupBroadcast(q0.z, 6u), wa0.z, fma(subgroupBroadcast(q0.y, 6u), wa0.y, fma(subgroupBroadcast(q0.x, 6u), wa0.x, acc[19]))))))));
+                acc[20] = fma(subgroupBroadcast(q1.w, 1u), wb0.w, fma(subgroupBroadcast(q1.z, 1u), wb0.z, fma(subgroupBroadcast(q1.y, 1u), wb0.y, fma(subgroupBroadcast(q1.x, 1u), wb0.x, fma(subgroupBroadcast(q1.w, 0u), wa0.w, fma(subgroupBroadcast(q1.z, 0u), wa0.z, fma(subgroupBroadcast(q1.y, 0u), wa0.y, fma(subgroupBroadcast(q1.x, 0u), wa0.x, acc[20]))))))));
+                acc[21] = fma(subgroupBroadcast(q1.w, 3u), wb0.w, fma(subgroupBroadcast(q1.z, 3u), wb0.z, fma(subgroupBroadcast(q1.y, 3u), wb0.y, fma(subgroupBroadcast(q1.x, 3u), wb0.x, fma(subgroupBroadcast(q1.w, 2u), wa0.w, fma(subgroupBroadcast(q1.z, 2u), wa0.z, fma(subgroupBroadcast(q1.y, 2u), wa0.y, fma(subgroupBroadcast(q1.x, 2u), wa0.x, acc[21]))))))));
+                acc[22] = fma(subgroupBroadcast(q1.w, 5u), wb0.w, fma(subgroupBroadcast(q1.z, 5u), wb0.z, fma(subgroupBroadcast(q1.y, 5u), wb0.y, fma(subgroupBroadcast(q1.x, 5u), wb0.x, fma(subgroupBroadcast(q1.w, 4u), wa0.w, fma(subgroupBroadcast(q1.z, 4u), wa0.z, fma(subgroupBroadcast(q1.y, 4u), wa0.y, fma(subgroupBroadcast(q1.x, 4u), wa0.x, acc[22]))))))));
+                acc[23] = fma(subgroupBroadcast(q1.w, 7u), wb0.w, fma(subgroupBroadcast(q1.z, 7u), wb0.z, fma(subgroupBroadcast(q1.y, 7u), wb0.y, fma(subgroupBroadcast(q1.x, 7u), wb0.x, fma(subgroupBroadcast(q1.w, 6u), wa0.w, fma(subgroupBroadcast(q1.z, 6u), wa0.z, fma(subgroupBroadcast(q1.y, 6u), wa0.y, fma(subgroupBroadcast(q1.x, 6u), wa0.x, acc[23]))))))));
+                acc[24] = fma(subgroupBroadcast(q2.w, 1u), wb0.w, fma(subgroupBroadcast(q2.z, 1u), wb0.z, fma(subgroupBroadcast(q2.y, 1u), wb0.y, fma(subgroupBroadcast(q2.x, 1u), wb0.x, fma(subgroupBroadcast(q2.w, 0u), wa0.w, fma(subgroupBroadcast(q2.z, 0u), wa0.z, fma(subgroupBroadcast(q2.y, 0u), wa0.y, fma(subgroupBroadcast(q2.x, 0u), wa0.x, acc[24]))))))));
+                acc[25] = fma(subgroupBroadcast(q2.w, 3u), wb0.w, fma(subgroupBroadcast(q2.z, 3u), wb0.z, fma(subgroupBroadcast(q2.y, 3u), wb0.y, fma(subgroupBroadcast(q2.x, 3u), wb0.x, fma(subgroupBroadcast(q2.w, 2u), wa0.w, fma(subgroupBroadcast(q2.z, 2u), wa0.z, fma(subgroupBroadcast(q2.y, 2u), wa0.y, fma(subgroupBroadcast(q2.x, 2u), wa0.x, acc[25]))))))));
+                acc[26] = fma(subgroupBroadcast(q2.w, 5u), wb0.w, fma(subgroupBroadcast(q2.z, 5u), wb0.z, fma(subgroupBroadcast(q2.y, 5u), wb0.y, fma(subgroupBroadcast(q2.x, 5u), wb0.x, fma(subgroupBroadcast(q2.w, 4u), wa0.w, fma(subgroupBroadcast(q2.z, 4u), wa0.z, fma(subgroupBroadcast(q2.y, 4u), wa0.y, fma(subgroupBroadcast(q2.x, 4u), wa0.x, acc[26]))))))));
+                acc[27] = fma(subgroupBroadcast(q2.w, 7u), wb0.w, fma(subgroupBroadcast(q2.z, 7u), wb0.z, fma(subgroupBroadcast(q2.y, 7u), wb0.y, fma(subgroupBroadcast(q2.x, 7u), wb0.x, fma(subgroupBroadcast(q2.w, 6u), wa0.w, fma(subgroupBroadcast(q2.z, 6u), wa0.z, fma(subgroupBroadcast(q2.y, 6u), wa0.y, fma(subgroupBroadcast(q2.x, 6u), wa0.x, acc[27]))))))));
+                acc[28] = fma(subgroupBroadcast(q3.w, 1u), wb0.w, fma(subgroupBroadcast(q3.z, 1u), wb0.z, fma(subgroupBroadcast(q3.y, 1u), wb0.y, fma(subgroupBroadcast(q3.x, 1u), wb0.x, fma(subgroupBroadcast(q3.w, 0u), wa0.w, fma(subgroupBroadcast(q3.z, 0u), wa0.z, fma(subgroupBroadcast(q3.y, 0u), wa0.y, fma(subgroupBroadcast(q3.x, 0u), wa0.x, acc[28]))))))));
+                acc[29] = fma(subgroupBroadcast(q3.w, 3u), wb0.w, fma(subgroupBroadcast(q3.z, 3u), wb0.z, fma(subgroupBroadcast(q3.y, 3u), wb0.y, fma(subgroupBroadcast(q3.x, 3u), wb0.x, fma(subgroupBroadcast(q3.w, 2u), wa0.w, fma(subgroupBroadcast(q3.z, 2u), wa0.z, fma(subgroupBroadcast(q3.y, 2u), wa0.y, fma(subgroupBroadcast(q3.x, 2u), wa0.x, acc[29]))))))));
+                acc[30] = fma(subgroupBroadcast(q3.w, 5u), wb0.w, fma(subgroupBroadcast(q3.z, 5u), wb0.z, fma(subgroupBroadcast(q3.y, 5u), wb0.y, fma(subgroupBroadcast(q3.x, 5u), wb0.x, fma(subgroupBroadcast(q3.w, 4u), wa0.w, fma(subgroupBroadcast(q3.z, 4u), wa0.z, fma(subgroupBroadcast(q3.y, 4u), wa0.y, fma(subgroupBroadcast(q3.x, 4u), wa0.x, acc[30]))))))));
+                acc[31] = fma(subgroupBroadcast(q3.w, 7u), wb0.w, fma(subgroupBroadcast(q3.z, 7u), wb0.z, fma(subgroupBroadcast(q3.y, 7u), wb0.y, fma(subgroupBroadcast(q3.x, 7u), wb0.x, fma(subgroupBroadcast(q3.w, 6u), wa0.w, fma(subgroupBroadcast(q3.z, 6u), wa0.z, fma(subgroupBroadcast(q3.y, 6u), wa0.y, fma(subgroupBroadcast(q3.x, 6u), wa0.x, acc[31]))))))));
+                acc[16] = fma(subgroupBroadcast(q0.w, 3u), wb1.w, fma(subgroupBroadcast(q0.z, 3u), wb1.z, fma(subgroupBroadcast(q0.y, 3u), wb1.y, fma(subgroupBroadcast(q0.x, 3u), wb1.x, fma(subgroupBroadcast(q0.w, 2u), wa1.w, fma(subgroupBroadcast(q0.z, 2u), wa1.z, fma(subgroupBroadcast(q0.y, 2u), wa1.y, fma(subgroupBroadcast(q0.x, 2u), wa1.x, acc[16]))))))));
+                acc[17] = fma(subgroupBroadcast(q0.w, 5u), wb1.w, fma(subgroupBroadcast(q0.z, 5u), wb1.z, fma(subgroupBroadcast(q0.y, 5u), wb1.y, fma(subgroupBroadcast(q0.x, 5u), wb1.x, fma(subgroupBroadcast(q0.w, 4u), wa1.w, fma(subgroupBroadcast(q0.z, 4u), wa1.z, fma(subgroupBroadcast(q0.y, 4u), wa1.y, fma(subgroupBroadcast(q0.x, 4u), wa1.x, acc[17]))))))));
+                acc[18] = fma(subgroupBroadcast(q0.w, 7u), wb1.w, fma(subgroupBroadcast(q0.z, 7u), wb1.z, fma(subgroupBroadcast(q0.y, 7u), wb1.y, fma(subgroupBroadcast(q0.x, 7u), wb1.x, fma(subgroupBroadcast(q0.w, 6u), wa1.w, fma(subgroupBroadcast(q0.z, 6u), wa1.z, fma(subgroupBroadcast(q0.y, 6u), wa1.y, fma(subgroupBroadcast(q0.x, 6u), wa1.x, acc[18]))))))));
+                acc[19] = fma(subgroupBroadcast(q1.w, 1u), wb1.w, fma(subgroupBroadcast(q1.z, 1u), wb1.z, fma(subgroupBroadcast(q1.y, 1u), wb1.y, fma(subgroupBroadcast(q1.x, 1u), wb1.x, fma(subgroupBroadcast(q1.w, 0u), wa1.w, fma(subgroupBroadcast(q1.z, 0u), wa1.z, fma(subgroupBroadcast(q1.y, 0u), wa1.y, fma(subgroupBroadcast(q1.x, 0u), wa1.x, acc[19]))))))));
+                acc[20] = fma(subgroupBroadcast(q1.w, 3u), wb1.w, fma(subgroupBroadcast(q1.z, 3u), wb1.z, fma(subgroupBroadcast(q1.y, 3u), wb1.y, fma(subgroupBroadcast(q1.x, 3u), wb1.x, fma(subgroupBroadcast(q1.w, 2u), wa1.w, fma(subgroupBroadcast(q1.z, 2u), wa1.z, fma(subgroupBroadcast(q1.y, 2u), wa1.y, fma(subgroupBroadcast(q1.x, 2u), wa1.x, acc[20]))))))));
+                acc[21] = fma(subgroupBroadcast(q1.w, 5u), wb1.w, fma(subgroupBroadcast(q1.z, 5u), wb1.z, fma(subgroupBroadcast(q1.y, 5u), wb1.y, fma(subgroupBroadcast(q1.x, 5u), wb1.x, fma(subgroupBroadcast(q1.w, 4u), wa1.w, fma(subgroupBroadcast(q1.z, 4u), wa1.z, fma(subgroupBroadcast(q1.y, 4u), wa1.y, fma(subgroupBroadcast(q1.x, 4u), wa1.x, acc[21]))))))));
+                acc[22] = fma(subgroupBroadcast(q1.w, 7u), wb1.w, fma(subgroupBroadcast(q1.z, 7u), wb1.z, fma(subgroupBroadcast(q1.y, 7u), wb1.y, fma(subgroupBroadcast(q1.x, 7u), wb1.x, fma(subgroupBroadcast(q1.w, 6u), wa1.w, fma(subgroupBroadcast(q1.z, 6u), wa1.z, fma(subgroupBroadcast(q1.y, 6u), wa1.y, fma(subgroupBroadcast(q1.x, 6u), wa1.x, acc[22]))))))));
+                acc[23] = fma(subgroupBroadcast(q2.w, 1u), wb1.w, fma(subgroupBroadcast(q2.z, 1u), wb1.z, fma(subgroupBroadcast(q2.y, 1u), wb1.y, fma(subgroupBroadcast(q2.x, 1u), wb1.x, fma(subgroupBroadcast(q2.w, 0u), wa1.w, fma(subgroupBroadcast(q2.z, 0u), wa1.z, fma(subgroupBroadcast(q2.y, 0u), wa1.y, fma(subgroupBroadcast(q2.x, 0u), wa1.x, acc[23]))))))));
+                acc[24] = fma(subgroupBroadcast(q2.w, 3u), wb1.w, fma(subgroupBroadcast(q2.z, 3u), wb1.z, fma(subgroupBroadcast(q2.y, 3u), wb1.y, fma(subgroupBroadcast(q2.x, 3u), wb1.x, fma(subgroupBroadcast(q2.w, 2u), wa1.w, fma(subgroupBroadcast(q2.z, 2u), wa1.z, fma(subgroupBroadcast(q2.y, 2u), wa1.y, fma(subgroupBroadcast(q2.x, 2u), wa1.x, acc[24]))))))));
+                acc[25] = fma(subgroupBroadcast(q2.w, 5u), wb1.w, fma(subgroupBroadcast(q2.z, 5u), wb1.z, fma(subgroupBroadcast(q2.y, 5u), wb1.y, fma(subgroupBroadcast(q2.x, 5u), wb1.x, fma(subgroupBroadcast(q2.w, 4u), wa1.w, fma(subgroupBroadcast(q2.z, 4u), wa1.z, fma(subgroupBroadcast(q2.y, 4u), wa1.y, fma(subgroupBroadcast(q2.x, 4u), wa1.x, acc[25]))))))));
+                acc[26] = fma(subgroupBroadcast(q2.w, 7u), wb1.w, fma(subgroupBroadcast(q2.z, 7u), wb1.z, fma(subgroupBroadcast(q2.y, 7u), wb1.y, fma(subgroupBroadcast(q2.x, 7u), wb1.x, fma(subgroupBroadcast(q2.w, 6u), wa1.w, fma(subgroupBroadcast(q2.z, 6u), wa1.z, fma(subgroupBroadcast(q2.y, 6u), wa1.y, fma(subgroupBroadcast(q2.x, 6u), wa1.x, acc[26]))))))));
+                acc[27] = fma(subgroupBroadcast(q3.w, 1u), wb1.w, fma(subgroupBroadcast(q3.z, 1u), wb1.z, fma(subgroupBroadcast(q3.y, 1u), wb1.y, fma(subgroupBroadcast(q3.x, 1u), wb1.x, fma(subgroupBroadcast(q3.w, 0u), wa1.w, fma(subgroupBroadcast(q3.z, 0u), wa1.z, fma(subgroupBroadcast(q3.y, 0u), wa1.y, fma(subgroupBroadcast(q3.x, 0u), wa1.x, acc[27]))))))));
+                acc[28] = fma(subgroupBroadcast(q3.w, 3u), wb1.w, fma(subgroupBroadcast(q3.z, 3u), wb1.z, fma(subgroupBroadcast(q3.y, 3u), wb1.y, fma(subgroupBroadcast(q3.x, 3u), wb1.x, fma(subgroupBroadcast(q3.w, 2u), wa1.w, fma(subgroupBroadcast(q3.z, 2u), wa1.z, fma(subgroupBroadcast(q3.y, 2u), wa1.y, fma(subgroupBroadcast(q3.x, 2u), wa1.x, acc[28]))))))));
+                acc[29] = fma(subgroupBroadcast(q3.w, 5u), wb1.w, fma(subgroupBroadcast(q3.z, 5u), wb1.z, fma(subgroupBroadcast(q3.y, 5u), wb1.y, fma(subgroupBroadcast(q3.x, 5u), wb1.x, fma(subgroupBroadcast(q3.w, 4u), wa1.w, fma(subgroupBroadcast(q3.z, 4u), wa1.z, fma(subgroupBroadcast(q3.y, 4u), wa1.y, fma(subgroupBroadcast(q3.x, 4u), wa1.x, acc[29]))))))));
+                acc[30] = fma(subgroupBroadcast(q3.w, 7u), wb1.w, fma(subgroupBroadcast(q3.z, 7u), wb1.z, fma(subgroupBroadcast(q3.y, 7u), wb1.y, fma(subgroupBroadcast(q3.x, 7u), wb1.x, fma(subgroupBroadcast(q3.w, 6u), wa1.w, fma(subgroupBroadcast(q3.z, 6u), wa1.z, fma(subgroupBroadcast(q3.y, 6u), wa1.y, fma(subgroupBroadcast(q3.x, 6u), wa1.x, acc[30]))))))));
+                acc[31] = fma(subgroupBroadcast(q4.w, 1u), wb1.w, fma(subgroupBroadcast(q4.z, 1u), wb1.z, fma(subgroupBroadcast(q4.y, 1u), wb1.y, fma(subgroupBroadcast(q4.x, 1u), wb1.x, fma(subgroupBroadcast(q4.w, 0u), wa1.w, fma(subgroupBroadcast(q4.z, 0u), wa1.z, fma(subgroupBroadcast(q4.y, 0u), wa1.y, fma(subgroupBroadcast(q4.x, 0u), wa1.x, acc[31]))))))));
+                acc[16] = fma(subgroupBroadcast(q0.w, 5u), wb2.w, fma(subgroupBroadcast(q0.z, 5u), wb2.z, fma(subgroupBroadcast(q0.y, 5u), wb2.y, fma(subgroupBroadcast(q0.x, 5u), wb2.x, fma(subgroupBroadcast(q0.w, 4u), wa2.w, fma(subgroupBroadcast(q0.z, 4u), wa2.z, fma(subgroupBroadcast(q0.y, 4u), wa2.y, fma(subgroupBroadcast(q0.x, 4u), wa2.x, acc[16]))))))));
+                acc[17] = fma(subgroupBroadcast(q0.w, 7u), wb2.w, fma(subgroupBroadcast(q0.z, 7u), wb2.z, fma(subgroupBroadcast(q0.y, 7u), wb2.y, fma(subgroupBroadcast(q0.x, 7u), wb2.x, fma(subgroupBroadcast(q0.w, 6u), wa2.w, fma(subgroupBroadcast(q0.z, 6u), wa2.z, fma(subgroupBroadcast(q0.y, 6u), wa2.y, fma(subgroupBroadcast(q0.x, 6u), wa2.x, acc[17]))))))));
+                acc[18] = fma(subgroupBroadcast(q1.w, 1u), wb2.w, fma(subgroupBroadcast(q1.z, 1u), wb2.z, fma(subgroupBroadcast(q1.y, 1u), wb2.y, fma(subgroupBroadcast(q1.x, 1u), wb2.x, fma(subgroupBroadcast(q1.w, 0u), wa2.w, fma(subgroupBroadcast(q1.z, 0u), wa2.z, fma(subgroupBroadcast(q1.y, 0u), wa2.y, fma(subgroupBroadcast(q1.x, 0u), wa2.x, acc[18]))))))));
+                acc[19] = fma(subgroupBroadcast(q1.w, 3u), wb2.w, fma(subgroupBroadcast(q1.z, 3u), wb2.z, fma(subgroupBroadcast(q1.y, 3u), wb2.y, fma(subgroupBroadcast(q1.x, 3u), wb2.x, fma(subgroupBroadcast(q1.w, 2u), wa2.w, fma(subgroupBroadcast(q1.z, 2u), wa2.z, fma(subgroupBroadcast(q1.y, 2u), wa2.y, fma(subgroupBroadcast(q1.x, 2u), wa2.x, acc[19]))))))));
+                acc[20] = fma(subgroupBroadcast(q1.w, 5u), wb2.w, fma(subgroupBroadcast(q1.z, 5u), wb2.z, fma(subgroupBroadcast(q1.y, 5u), wb2.y, fma(subgroupBroadcast(q1.x, 5u), wb2.x, fma(subgroupBroadcast(q1.w, 4u), wa2.w, fma(subgroupBroadcast(q1.z, 4u), wa2.z, fma(subgroupBroadcast(q1.y, 4u), wa2.y, fma(subgroupBroadcast(q1.x, 4u), wa2.x, acc[20]))))))));
+                acc[21] = fma(subgroupBroadcast(q1.w, 7u), wb2.w, fma(subgroupBroadcast(q1.z, 7u), wb2.z, fma(subgroupBroadcast(q1.y, 7u), wb2.y, fma(subgroupBroadcast(q1.x, 7u), wb2.x, fma(subgroupBroadcast(q1.w, 6u), wa2.w, fma(subgroupBroadcast(q1.z, 6u), wa2.z, fma(subgroupBroadcast(q1.y, 6u), wa2.y, fma(subgroupBroadcast(q1.x, 6u), wa2.x, acc[21]))))))));
+                acc[22] = fma(subgroupBroadcast(q2.w, 1u), wb2.w, fma(subgroupBroadcast(q2.z, 1u), wb2.z, fma(subgroupBroadcast(q2.y, 1u), wb2.y, fma(subgroupBroadcast(q2.x, 1u), wb2.x, fma(subgroupBroadcast(q2.w, 0u), wa2.w, fma(subgroupBroadcast(q2.z, 0u), wa2.z, fma(subgroupBroadcast(q2.y, 0u), wa2.y, fma(subgroupBroadcast(q2.x, 0u), wa2.x, acc[22]))))))));
+                acc[23] = fma(subgroupBroadcast(q2.w, 3u), wb2.w, fma(subgroupBroadcast(q2.z, 3u), wb2.z, fma(subgroupBroadcast(q2.y, 3u), wb2.y, fma(subgroupBroadcast(q2.x, 3u), wb2.x, fma(subgroupBroadcast(q2.w, 2u), wa2.w, fma(subgroupBroadcast(q2.z, 2u), wa2.z, fma(subgroupBroadcast(q2.y, 2u), wa2.y, fma(subgroupBroadcast(q2.x, 2u), wa2.x, acc[23]))))))));
+                acc[24] = fma(subgroupBroadcast(q2.w, 5u), wb2.w, fma(subgroupBroadcast(q2.z, 5u), wb2.z, fma(subgroupBroadcast(q2.y, 5u), wb2.y, fma(subgroupBroadcast(q2.x, 5u), wb2.x, fma(subgroupBroadcast(q2.w, 4u), wa2.w, fma(subgroupBroadcast(q2.z, 4u), wa2.z, fma(subgroupBroadcast(q2.y, 4u), wa2.y, fma(subgroupBroadcast(q2.x, 4u), wa2.x, acc[24]))))))));
+                acc[25] = fma(subgroupBroadcast(q2.w, 7u), wb2.w, fma(subgroupBroadcast(q2.z, 7u), wb2.z, fma(subgroupBroadcast(q2.y, 7u), wb2.y, fma(subgroupBroadcast(q2.x, 7u), wb2.x, fma(subgroupBroadcast(q2.w, 6u), wa2.w, fma(subgroupBroadcast(q2.z, 6u), wa2.z, fma(subgroupBroadcast(q2.y, 6u), wa2.y, fma(subgroupBroadcast(q2.x, 6u), wa2.x, acc[25]))))))));
+                acc[26] = fma(subgroupBroadcast(q3.w, 1u), wb2.w, fma(subgroupBroadcast(q3.z, 1u), wb2.z, fma(subgroupBroadcast(q3.y, 1u), wb2.y, fma(subgroupBroadcast(q3.x, 1u), wb2.x, fma(subgroupBroadcast(q3.w, 0u), wa2.w, fma(subgroupBroadcast(q3.z, 0u), wa2.z, fma(subgroupBroadcast(q3.y, 0u), wa2.y, fma(subgroupBroadcast(q3.x, 0u), wa2.x, acc[26]))))))));
+                acc[27] = fma(subgroupBroadcast(q3.w, 3u), wb2.w, fma(subgroupBroadcast(q3.z, 3u), wb2.z, fma(subgroupBroadcast(q3.y, 3u), wb2.y, fma(subgroupBroadcast(q3.x, 3u), wb2.x, fma(subgroupBroadcast(q3.w, 2u), wa2.w, fma(subgroupBroadcast(q3.z, 2u), wa2.z, fma(subgroupBroadcast(q3.y, 2u), wa2.y, fma(subgroupBroadcast(q3.x, 2u), wa2.x, acc[27]))))))));
+                acc[28] = fma(subgroupBroadcast(q3.w, 5u), wb2.w, fma(subgroupBroadcast(q3.z, 5u), wb2.z, fma(subgroupBroadcast(q3.y, 5u), wb2.y, fma(subgroupBroadcast(q3.x, 5u), wb2.x, fma(subgroupBroadcast(q3.w, 4u), wa2.w, fma(subgroupBroadcast(q3.z, 4u), wa2.z, fma(subgroupBroadcast(q3.y, 4u), wa2.y, fma(subgroupBroadcast(q3.x, 4u), wa2.x, acc[28]))))))));
+                acc[29] = fma(subgroupBroadcast(q3.w, 7u), wb2.w, fma(subgroupBroadcast(q3.z, 7u), wb2.z, fma(subgroupBroadcast(q3.y, 7u), wb2.y, fma(subgroupBroadcast(q3.x, 7u), wb2.x, fma(subgroupBroadcast(q3.w, 6u), wa2.w, fma(subgroupBroadcast(q3.z, 6u), wa2.z, fma(subgroupBroadcast(q3.y, 6u), wa2.y, fma(subgroupBroadcast(q3.x, 6u), wa2.x, acc[29]))))))));
+                acc[30] = fma(subgroupBroadcast(q4.w, 1u), wb2.w, fma(subgroupBroadcast(q4.z, 1u), wb2.z, fma(subgroupBroadcast(q4.y, 1u), wb2.y, fma(subgroupBroadcast(q4.x, 1u), wb2.x, fma(subgroupBroadcast(q4.w, 0u), wa2.w, fma(subgroupBroadcast(q4.z, 0u), wa2.z, fma(subgroupBroadcast(q4.y, 0u), wa2.y, fma(subgroupBroadcast(q4.x, 0u), wa2.x, acc[30]))))))));
+                acc[31] = fma(subgroupBroadcast(q4.w, 3u), wb2.w, fma(subgroupBroadcast(q4.z, 3u), wb2.z, fma(subgroupBroadcast(q4.y, 3u), wb2.y, fma(subgroupBroadcast(q4.x, 3u), wb2.x, fma(subgroupBroadcast(q4.w, 2u), wa2.w, fma(subgroupBroadcast(q4.z, 2u), wa2.z, fma(subgroupBroadcast(q4.y, 2u), wa2.y, fma(subgroupBroadcast(q4.x, 2u), wa2.x, acc[31]))))))));
+            }
+            {
+                let iy = source_index(i32(min(oy0 + 2u, last_oy) * 1u + ky) - pad_top, hl);
+                let ok = ci_ok && iy >= 0;
+                let row_base = iy * i32(params.in_width);
+                let okq = iy >= 0 && chunk * 8u + half * 4u < cin;
+                let q0 = select(vec4<f32>(0.0), x4[select(0u, u32(row_base + pc0) * (cin / 4u) + chunk * 2u + half, okq && pc0 >= 0)], okq && pc0 >= 0);
+                let q1 = select(vec4<f32>(0.0), x4[select(0u, u32(row_base + pc1) * (cin / 4u) + chunk * 2u + half, okq && pc1 >= 0)], okq && pc1 >= 0);
+                let q2 = select(vec4<f32>(0.0), x4[select(0u, u32(row_base + pc2) * (cin / 4u) + chunk * 2u + half, okq && pc2 >= 0)], okq && pc2 >= 0);
+                let q3 = select(vec4<f32>(0.0), x4[select(0u, u32(row_base + pc3) * (cin / 4u) + chunk * 2u + half, okq && pc3 >= 0)], okq && pc3 >= 0);
+                let q4 = select(vec4<f32>(0.0), x4[select(0u, u32(row_base + pc4) * (cin / 4u) + chunk * 2u + half, okq && pc4 >= 0)], okq && pc4 >= 0);
+                acc[32] = fma(subgroupBroadcast(q0.w, 1u), wb0.w, fma(subgroupBroadcast(q0.z, 1u), wb0.z, fma(subgroupBroadcast(q0.y, 1u), wb0.y, fma(subgroupBroadcast(q0.x, 1u), wb0.x, fma(subgroupBroadcast(q0.w, 0u), wa0.w, fma(subgroupBroadcast(q0.z, 0u), wa0.z, fma(subgroupBroadcast(q0.y, 0u), wa0.y, fma(subgroupBroadcast(q0.x, 0u), wa0.x, acc[32]))))))));
+                acc[33] = fma(subgroupBroadcast(q0.w, 3u), wb0.w, fma(subgroupBroadcast(q0.z, 3u), wb0.z, fma(subgroupBroadcast(q0.y, 3u), wb0.y, fma(subgroupBroadcast(q0.x, 3u), wb0.x, fma(subgroupBroadcast(q0.w, 2u), wa0.w, fma(subgroupBroadcast(q0.z, 2u), wa0.z, fma(subgroupBroadcast(q0.y, 2u), wa0.y, fma(subgroupBroadcast(q0.x, 2u), wa0.x, acc[33]))))))));
+                acc[34] = fma(subgroupBroadcast(q0.w, 5u), wb0.w, fma(subgroupBroadcast(q0.z, 5u), wb0.z, fma(subgroupBroadcast(q0.y, 5u), wb0.y, fma(subgroupBroadcast(q0.x, 5u), wb0.x, fma(subgroupBroadcast(q0.w, 4u), wa0.w, fma(subgroupBroadcast(q0.z, 4u), wa0.z, fma(subgroupBroadcast(q0.y, 4u), wa0.y, fma(subgroupBroadcast(q0.x, 4u), wa0.x, acc[34]))))))));
+                acc[35] = fma(subgroupBroadcast(q0.w, 7u), wb0.w, fma(subgroupBroadcast(q0.z, 7u), wb0.z, fma(subgroupBroadcast(q0.y, 7u), wb0.y, fma(subgroupBroadcast(q0.x, 7u), wb0.x, fma(subgroupBroadcast(q0.w, 6u), wa0.w, fma(subgroupBroadcast(q0.z, 6u), wa0.z, fma(subgroupBroadcast(q0.y, 6u), wa0.y, fma(subgroupBroadcast(q0.x, 6u), wa0.x, acc[35]))))))));
+                acc[36] = fma(subgroupBroadcast(q1.w, 1u), wb0.w, fma(subgroupBroadcast(q1.z, 1u), wb0.z, fma(subgroupBroadcast(q1.y, 1u), wb0.y, fma(subgroupBroadcast(q1.x, 1u), wb0.x, fma(subgroupBroadcast(q1.w, 0u), wa0.w, fma(subgroupBroadcast(q1.z, 0u), wa0.z, fma(subgroupBroadcast(q1.y, 0u), wa0.y, fma(subgroupBroadcast(q1.x, 0u), wa0.x, acc[36]))))))));
+                acc[37] = fma(subgroupBroadcast(q1.w, 3u), wb0.w, fma(subgroupBroadcast(q1.z, 3u), wb0.z, fma(subgroupBroadcast(q1.y, 3u), wb0.y, fma(subgroupBroadcast(q1.x, 3u), wb0.x, fma(subgroupBroadcast(q1.w, 2u), wa0.w, fma(subgroupBroadcast(q1.z, 2u), wa0.z, fma(subgroupBroadcast(q1.y, 2u), wa0.y, fma(subgroupBroadcast(q1.x, 2u), wa0.x, acc[37]))))))));
+                acc[38] = fma(subgroupBroadcast(q1.w, 5u), wb0.w, fma(subgroupBroadcast(q1.z, 5u), wb0.z, fma(subgroupBroadcast(q1.y, 5u), wb0.y, fma(subgroupBroadcast(q1.x, 5u), wb0.x, fma(subgroupBroadcast(q1.w, 4u), wa0.w, fma(subgroupBroadcast(q1.z, 4u), wa0.z, fma(subgroupBroadcast(q1.y, 4u), wa0.y, fma(subgroupBroadcast(q1.x, 4u), wa0.x, acc[38]))))))));
+                acc[39] = fma(subgroupBroadcast(q1.w, 7u), wb0.w, fma(subgroupBroadcast(q1.z, 7u), wb0.z, fma(subgroupBroadcast(q1.y, 7u), wb0.y, fma(subgroupBroadcast(q1.x, 7u), wb0.x, fma(subgroupBroadcast(q1.w, 6u), wa0.w, fma(subgroupBroadcast(q1.z, 6u), wa0.z, fma(subgroupBroadcast(q1.y, 6u), wa0.y, fma(subgroupBroadcast(q1.x, 6u), wa0.x, acc[39]))))))));
+                acc[40] = fma(subgroupBroadcast(q2.w, 1u), wb0.w, fma(subgroupBroadcast(q2.z, 1u), wb0.z, fma(subgroupBroadcast(q2.y, 1u), wb0.y, fma(subgroupBroadcast(q2.x, 1u), wb0.x, fma(subgroupBroadcast(q2.w, 0u), wa0.w, fma(subgroupBroadcast(q2.z, 0u), wa0.z, fma(subgroupBroadcast(q2.y, 0u), wa0.y, fma(subgroupBroadcast(q2.x, 0u), wa0.x, acc[40]))))))));
+                acc[41] = fma(subgroupBroadcast(q2.w, 3u), wb0.w, fma(subgroupBroadcast(q2.z, 3u), wb0.z, fma(subgroupBroadcast(q2.y, 3u), wb0.y, fma(subgroupBroadcast(q2.x, 3u), wb0.x, fma(subgroupBroadcast(q2.w, 2u), wa0.w, fma(subgroupBroadcast(q2.z, 2u), wa0.z, fma(subgroupBroadcast(q2.y, 2u), wa0.y, fma(subgroupBroadcast(q2.x, 2u), wa0.x, acc[41]))))))));
+                acc[42] = fma(subgroupBroadcast(q2.w, 5u), wb0.w, fma(subgroupBroadcast(q2.z, 5u), wb0.z, fma(subgroupBroadcast(q2.y, 5u), wb0.y, fma(subgroupBroadcast(q2.x, 5u), wb0.x, fma(subgroupBroadcast(q2.w, 4u), wa0.w, fma(subgroupBroadcast(q2.z, 4u), wa0.z, fma(subgroupBroadcast(q2.y, 4u), wa0.y, fma(subgroupBroadcast(q2.x, 4u), wa0.x, acc[42]))))))));
+                acc[43] = fma(subgroupBroadcast(q2.w, 7u), wb0.w, fma(subgroupBroadcast(q2.z, 7u), wb0.z, fma(subgroupBroadcast(q2.y, 7u), wb0.y, fma(subgroupBroadcast(q2.x, 7u), wb0.x, fma(subgroupBroadcast(q2.w, 6u), wa0.w, fma(subgroupBroadcast(q2.z, 6u), wa0.z, fma(subgroupBroadcast(q2.y, 6u), wa0.y, fma(subgroupBroadcast(q2.x, 6u), wa0.x, acc[43]))))))));
+                acc[44] = fma(subgroupBroadcast(q3.w, 1u), wb0.w, fma(subgroupBroadcast(q3.z, 1u), wb0.z, fma(subgroupBroadcast(q3.y, 1u), wb0.y, fma(subgroupBroadcast(q3.x, 1u), wb0.x, fma(subgroupBroadcast(q3.w, 0u), wa0.w, fma(subgroupBroadcast(q3.z, 0u), wa0.z, fma(subgroupBroadcast(q3.y, 0u), wa0.y, fma(subgroupBroadcast(q3.x, 0u), wa0.x, acc[44]))))))));
+                acc[45] = fma(subgroupBroadcast(q3.w, 3u), wb0.w, fma(subgroupBroadcast(q3.z, 3u), wb0.z, fma(subgroupBroadcast(q3.y, 3u), wb0.y, fma(subgroupBroadcast(q3.x, 3u), wb0.x, fma(subgroupBroadcast(q3.w, 2u), wa0.w, fma(subgroupBroadcast(q3.z, 2u), wa0.z, fma(subgroupBroadcast(q3.y, 2u), wa0.y, fma(subgroupBroadcast(q3.x, 2u), wa0.x, acc[45]))))))));
+                acc[46] = fma(subgroupBroadcast(q3.w, 5u), wb0.w, fma(subgroupBroadcast(q3.z, 5u), wb0.z, fma(subgroupBroadcast(q3.y, 5u), wb0.y, fma(subgroupBroadcast(q3.x, 5u), wb0.x, fma(subgroupBroadcast(q3.w, 4u), wa0.w, fma(subgroupBroadcast(q3.z, 4u), wa0.z, fma(subgroupBroadcast(q3.y, 4u), wa0.y, fma(subgroupBroadcast(q3.x, 4u), wa0.x, acc[46]))))))));
+                acc[47] = fma(subgroupBroadcast(q3.w, 7u), wb0.w, fma(subgroupBroadcast(q3.z, 7u), wb0.z, fma(subgroupBroadcast(q3.y, 7u), wb0.y, fma(subgroupBroadcast(q3.x, 7u), wb0.x, fma(subgroupBroadcast(q3.w, 6u), wa0.w, fma(subgroupBroadcast(q3.z, 6u), wa0.z, fma(subgroupBroadcast(q3.y, 6u), wa0.y, fma(subgroupBroadcast(q3.x, 6u), wa0.x, acc[47]))))))));
+                acc[32] = fma(subgroupBroadcast(q0.w, 3u), wb1.w, fma(subgroupBroadcast(q0.z, 3u), wb1.z, fma(subgroupBroadcast(q0.y, 3u), wb1.y, fma(subgroupBroadcast(q0.x, 3u), wb1.x, fma(subgroupBroadcast(q0.w, 2u), wa1.w, fma(subgroupBroadcast(q0.z, 2u), wa1.z, fma(subgroupBroadcast(q0.y, 2u), wa1.y, fma(subgroupBroadcast(q0.x, 2u), wa1.x, acc[32]))))))));
+                acc[33] = fma(subgroupBroadcast(q0.w, 5u), wb1.w, fma(subgroupBroadcast(q0.z, 5u), wb1.z, fma(subgroupBroadcast(q0.y, 5u), wb1.y, fma(subgroupBroadcast(q0.x, 5u), wb1.x, fma(subgroupBroadcast(q0.w, 4u), wa1.w, fma(subgroupBroadcast(q0.z, 4u), wa1.z, fma(subgroupBroadcast(q0.y, 4u), wa1.y, fma(subgroupBroadcast(q0.x, 4u), wa1.x, acc[33]))))))));
+                acc[34] = fma(subgroupBroadcast(q0.w, 7u), wb1.w, fma(subgroupBroadcast(q0.z, 7u), wb1.z, fma(subgroupBroadcast(q0.y, 7u), wb1.y, fma(subgroupBroadcast(q0.x, 7u), wb1.x, fma(subgroupBroadcast(q0.w, 6u), wa1.w, fma(subgroupBroadcast(q0.z, 6u), wa1.z, fma(subgroupBroadcast(q0.y, 6u), wa1.y, fma(subgroupBroadcast(q0.x, 6u), wa1.x, acc[34]))))))));
+                acc[35] = fma(subgroupBroadcast(q1.w, 1u), wb1.w, fma(subgroupBroadcast(q1.z, 1u), wb1.z, fma(subgroupBroadcast(q1.y, 1u), wb1.y, fma(subgroupBroadcast(q1.x, 1u), wb1.x, fma(subgroupBroadcast(q1.w, 0u), wa1.w, fma(subgroupBroadcast(q1.z, 0u), wa1.z, fma(subgroupBroadcast(q1.y, 0u), wa1.y, fma(subgroupBroadcast(q1.x, 0u), wa1.x, acc[35]))))))));
+                acc[36] = fma(subgroupBroadcast(q1.w, 3u), wb1.w, fma(subgroupBroadcast(q1.z, 3u), wb1.z, fma(subgroupBroadcast(q1.y, 3u), wb1.y, fma(subgroupBroadcast(q1.x, 3u), wb1.x, fma(subgroupBroadcast(q1.w, 2u), wa1.w, fma(subgroupBroadcast(q1.z, 2u), wa1.z, fma(subgroupBroadcast(q1.y, 2u), wa1.y, fma(subgroupBroadcast(q1.x, 2u), wa1.x, acc[36]))))))));
+                acc[37] = fma(subgroupBroadcast(q1.w, 5u), wb1.w, fma(subgroupBroadcast(q1.z, 5u), wb1.z, fma(subgroupBroadcast(q1.y, 5u), wb1.y, fma(subgroupBroadcast(q1.x, 5u), wb1.x, fma(subgroupBroadcast(q1.w, 4u), wa1.w, fma(subgroupBroadcast(q1.z, 4u), wa1.z, fma(subgroupBroadcast(q1.y, 4u), wa1.y, fma(subgroupBroadcast(q1.x, 4u), wa1.x, acc[37]))))))));
+                acc[38] = fma(subgroupBroadcast(q1.w, 7u), wb1.w, fma(subgroupBroadcast(q1.z, 7u), wb1.z, fma(subgroupBroadcast(q1.y, 7u), wb1.y, fma(subgroupBroadcast(q1.x, 7u), wb1.x, fma(subgroupBroadcast(q1.w, 6u), wa1.w, fma(subgroupBroadcast(q1.z, 6u), wa1.z, fma(subgroupBroadcast(q1.y, 6u), wa1.y, fma(subgroupBroadcast(q1.x, 6u), wa1.x, acc[38]))))))));
+                acc[39] = fma(subgroupBroadcast(q2.w, 1u), wb1.w, fma(subgroupBroadcast(q2.z, 1u), wb1.z, fma(subgroupBroadcast(q2.y, 1u), wb1.y, fma(subgroupBroadcast(q2.x, 1u), wb1.x, fma(subgroupBroadcast(q2.w, 0u), wa1.w, fma(subgroupBroadcast(q2.z, 0u), wa1.z, fma(subgroupBroadcast(q2.y, 0u), wa1.y, fma(subgroupBroadcast(q2.x, 0u), wa1.x, acc[39]))))))));
+                acc[40] = fma(subgroupBroadcast(q2.w, 3u), wb1.w, fma(subgroupBroadcast(q2.z, 3u), wb1.z, fma(subgroupBroadcast(q2.y, 3u), wb1.y, fma(subgroupBroadcast(q2.x, 3u), wb1.x, fma(subgroupBroadcast(q2.w, 2u), wa1.w, fma(subgroupBroadcast(q2.z, 2u), wa1.z, fma(subgroupBroadcast(q2.y, 2u), wa1.y, fma(subgroupBroadcast(q2.x, 2u), wa1.x, acc[40]))))))));
+                acc[41] = fma(subgroupBroadcast(q2.w, 5u), wb1.w, fma(subgroupBroadcast(q2.z, 5u), wb1.z, fma(subgroupBroadcast(q2.y, 5u), wb1.y, fma(subgroupBroadcast(q2.x, 5u), wb1.x, fma(subgroupBroadcast(q2.w, 4u), wa1.w, fma(subgroupBroadcast(q2.z, 4u), wa1.z, fma(subgroupBroadcast(q2.y, 4u), wa1.y, fma(subgroupBroadcast(q2.x, 4u), wa1.x, acc[41]))))))));
+                acc[42] = fma(subgroupBroadcast(q2.w, 7u), wb1.w, fma(subgroupBroadcast(q2.z, 7u), wb1.z, fma(subgroupBroadcast(q2.y, 7u), wb1.y, fma(subgroupBroadcast(q2.x, 7u), wb1.x, fma(subgroupBroadcast(q2.w, 6u), wa1.w, fma(subgroupBroadcast(q2.z, 6u), wa1.z, fma(subgroupBroadcast(q2.y, 6u), wa1.y, fma(subgroupBroadcast(q2.x, 6u), wa1.x, acc[42]))))))));
+                acc[43] = fma(subgroupBroadcast(q3.w, 1u), wb1.w, fma(subgroupBroadcast(q3.z, 1u), wb1.z, fma(subgroupBroadcast(q3.y, 1u), wb1.y, fma(subgroupBroadcast(q3.x, 1u), wb1.x, fma(subgroupBroadcast(q3.w, 0u), wa1.w, fma(subgroupBroadcast(q3.z, 0u), wa1.z, fma(subgroupBroadcast(q3.y, 0u), wa1.y, fma(subgroupBroadcast(q3.x, 0u), wa1.x, acc[43]))))))));
+                acc[44] = fma(subgroupBroadcast(q3.w, 3u), wb1.w, fma(subgroupBroadcast(q3.z, 3u), wb1.z, fma(subgroupBroadcast(q3.y, 3u), wb1.y, fma(subgroupBroadcast(q3.x, 3u), wb1.x, fma(subgroupBroadcast(q3.w, 2u), wa1.w, fma(subgroupBroadcast(q3.z, 2u), wa1.z, fma(subgroupBroadcast(q3.y, 2u), wa1.y, fma(subgroupBroadcast(q3.x, 2u), wa1.x, acc[44]))))))));
+                acc[45] = fma(subgroupBroadcast(q3.w, 5u), wb1.w, fma(subgroupBroadcast(q3.z, 5u), wb1.z, fma(subgroupBroadcast(q3.y, 5u), wb1.y, fma(subgroupBroadcast(q3.x, 5u), wb1.x, fma(subgroupBroadcast(q3.w, 4u), wa1.w, fma(subgroupBroadcast(q3.z, 4u), wa1.z, fma(subgroupBroadcast(q3.y, 4u), wa1.y, fma(subgroupBroadcast(q3.x, 4u), wa1.x, acc[45]))))))));
+                acc[46] = fma(subgroupBroadcast(q3.w, 7u), wb1.w, fma(subgroupBroadcast(q3.z, 7u), wb1.z, fma(subgroupBroadcast(q3.y, 7u), wb1.y, fma(subgroupBroadcast(q3.x, 7u), wb1.x, fma(subgroupBroadcast(q3.w, 6u), wa1.w, fma(subgroupBroadcast(q3.z, 6u), wa1.z, fma(subgroupBroadcast(q3.y, 6u), wa1.y, fma(subgroupBroadcast(q3.x, 6u), wa1.x, acc[46]))))))));
+                acc[47] = fma(subgroupBroadcast(q4.w, 1u), wb1.w, fma(subgroupBroadcast(q4.z, 1u), wb1.z, fma(subgroupBroadcast(q4.y, 1u), wb1.y, fma(subgroupBroadcast(q4.x, 1u), wb1.x, fma(subgroupBroadcast(q4.w, 0u), wa1.w, fma(subgroupBroadcast(q4.z, 0u), wa1.z, fma(subgroupBroadcast(q4.y, 0u), wa1.y, fma(subgroupBroadcast(q4.x, 0u), wa1.x, acc[47]))))))));
+                acc[32] = fma(subgroupBroadcast(q0.w, 5u), wb2.w, fma(subgroupBroadcast(q0.z, 5u), wb2.z, fma(subgroupBroadcast(q0.y, 5u), wb2.y, fma(subgroupBroadcast(q0.x, 5u), wb2.x, fma(subgroupBroadcast(q0.w, 4u), wa2.w, fma(subgroupBroadcast(q0.z, 4u), wa2.z, fma(subgroupBroadcast(q0.y, 4u), wa2.y, fma(subgroupBroadcast(q0.x, 4u), wa2.x, acc[32]))))))));
+                acc[33] = fma(subgroupBroadcast(q0.w, 7u), wb2.w, fma(subgroupBroadcast(q0.z, 7u), wb2.z, fma(subgroupBroadcast(q0.y, 7u), wb2.y, fma(subgroupBroadcast(q0.x, 7u), wb2.x, fma(subgroupBroadcast(q0.w, 6u), wa2.w, fma(subgroupBroadcast(q0.z, 6u), wa2.z, fma(subgroupBroadcast(q0.y, 6u), wa2.y, fma(subgroupBroadcast(q0.x, 6u), wa2.x, acc[33]))))))));
+                acc[34] = fma(subgroupBroadcast(q1.w, 1u), wb2.w, fma(subgroupBroadcast(q1.z, 1u), wb2.z, fma(subgroupBroadcast(q1.y, 1u), wb2.y, fma(subgroupBroadcast(q1.x, 1u), wb2.x, fma(subgroupBroadcast(q1.w, 0u), wa2.w, fma(subgroupBroadcast(q1.z, 0u), wa2.z, fma(subgroupBroadcast(q1.y, 0u), wa2.y, fma(subgroupBroadcast(q1.x, 0u), wa2.x, acc[34]))))))));
+                acc[35] = fma(subgroupBroadcast(q1.w, 3u), wb2.w, fma(subgroupBroadcast(q1.z, 3u), wb2.z, fma(subgroupBroadcast(q1.y, 3u), wb2.y, fma(subgroupBroadcast(q1.x, 3u), wb2.x, fma(subgroupBroadcast(q1.w, 2u), wa2.w, fma(subgroupBroadcast(q1.z, 2u), wa2.z, fma(subgroupBroadcast(q1.y, 2u), wa2.y, fma(subgroupBroadcast(q1.x, 2u), wa2.x, acc[35]))))))));
+                acc[36] = fma(subgroupBroadcast(q1.w, 5u), wb2.w, fma(subgroupBroadcast(q1.z, 5u), wb2.z, fma(subgroupBroadcast(q1.y, 5u), wb2.y, fma(subgroupBroadcast(q1.x, 5u), wb2.x, fma(subgroupBroadcast(q1.w, 4u), wa2.w, fma(subgroupBroadcast(q1.z, 4u), wa2.z, fma(subgroupBroadcast(q1.y, 4u), wa2.y, fma(subgroupBroadcast(q1.x, 4u), wa2.x, acc[36]))))))));
+                acc[37] = fma(subgroupBroadcast(q1.w, 7u), wb2.w, fma(subgroupBroadcast(q1.z, 7u), wb2.z, fma(subgroupBroadcast(q1.y, 7u), wb2.y, fma(subgroupBroadcast(q1.x, 7u), wb2.x, fma(subgroupBroadcast(q1.w, 6u), wa2.w, fma(subgroupBroadcast(q1.z, 6u), wa2.z, fma(subgroupBroadcast(q1.y, 6u), wa2.y, fma(subgroupBroadcast(q1.x, 6u), wa2.x, acc[37]))))))));
+                acc[38] = fma(subgroupBroadcast(q2.w, 1u), wb2.w, fma(subgroupBroadcast(q2.z, 1u), wb2.z, fma(subgroupBroadcast(q2.y, 1u), wb2.y, fma(subgroupBroadcast(q2.x, 1u), wb2.x, fma(subgroupBroadcast(q2.w, 0u), wa2.w, fma(subgroupBroadcast(q2.z, 0u), wa2.z, fma(subgroupBroadcast(q2.y, 0u), wa2.y, fma(subgroupBroadcast(q2.x, 0u), wa2.x, acc[38]))))))));
+                acc[39] = fma(subgroupBroadcast(q2.w, 3u), wb2.w, fma(subgroupBroadcast(q2.z, 3u), wb2.z, fma(subgroupBroadcast(q2.y, 3u), wb2.y, fma(subgroupBroadcast(q2.x, 3u), wb2.x, fma(subgroupBroadcast(q2.w, 2u), wa2.w, fma(subgroupBroadcast(q2.z, 2u), wa2.z, fma(subgroupBroadcast(q2.y, 2u), wa2.y, fma(subgroupBroadcast(q2.x, 2u), wa2.x, acc[39]))))))));
+                acc[40] = fma(subgroupBroadcast(q2.w, 5u), wb2.w, fma(subgroupBroadcast(q2.z, 5u), wb2.z, fma(subgroupBroadcast(q2.y, 5u), wb2.y, fma(subgroupBroadcast(q2.x, 5u), wb2.x, fma(subgroupBroadcast(q2.w, 4u), wa2.w, fma(subgroupBroadcast(q2.z, 4u), wa2.z, fma(subgroupBroadcast(q2.y, 4u), wa2.y, fma(subgroupBroadcast(q2.x, 4u), wa2.x, acc[40]))))))));
+                acc[41] = fma(subgroupBroadcast(q2.w, 7u), wb2.w, fma(subgroupBroadcast(q2.z, 7u), wb2.z, fma(subgroupBroadcast(q2.y, 7u), wb2.y, fma(subgroupBroadcast(q2.x, 7u), wb2.x, fma(subgroupBroadcast(q2.w, 6u), wa2.w, fma(subgroupBroadcast(q2.z, 6u), wa2.z, fma(subgroupBroadcast(q2.y, 6u), wa2.y, fma(subgroupBroadcast(q2.x, 6u), wa2.x, acc[41]))))))));
+                acc[42] = fma(subgroupBroadcast(q3.w, 1u), wb2.w, fma(subgroupBroadcast(q3.z, 1u), wb2.z, fma(subgroupBroadcast(q3.y, 1u), wb2.y, fma(subgroupBroadcast(q3.x, 1u), wb2.x, fma(subgroupBroadcast(q3.w, 0u), wa2.w, fma(subgroupBroadcast(q3.z, 0u), wa2.z, fma(subgroupBroadcast(q3.y, 0u), wa2.y, fma(subgroupBroadcast(q3.x, 0u), wa2.x, acc[42]))))))));
+                acc[43] = fma(subgroupBroadcast(q3.w, 3u), wb2.w, fma(subgroupBroadcast(q3.z, 3u), wb2.z, fma(subgroupBroadcast(q3.y, 3u), wb2.y, fma(subgroupBroadcast(q3.x, 3u), wb2.x, fma(subgroupBroadcast(q3.w, 2u), wa2.w, fma(subgroupBroadcast(q3.z, 2u), wa2.z, fma(subgroupBroadcast(q3.y, 2u), wa2.y, fma(subgroupBroadcast(q3.x, 2u), wa2.x, acc[43]))))))));
+                acc[44] = fma(subgroupBroadcast(q3.w, 5u), wb2.w, fma(subgroupBroadcast(q3.z, 5u), wb2.z, fma(subgroupBroadcast(q3.y, 5u), wb2.y, fma(subgroupBroadcast(q3.x, 5u), wb2.x, fma(subgroupBroadcast(q3.w, 4u), wa2.w, fma(subgroupBroadcast(q3.z, 4u), wa2.z, fma(subgroupBroadcast(q3.y, 4u), wa2.y, fma(subgroupBroadcast(q3.x, 4u), wa2.x, acc[44]))))))));
+                acc[45] = fma(subgroupBroadcast(q3.w, 7u), wb2.w, fma(subgroupBroadcast(q3.z, 7u), wb2.z, fma(subgroupBroadcast(q3.y, 7u), wb2.y, fma(subgroupBroadcast(q3.x, 7u), wb2.x, fma(subgroupBroadcast(q3.w, 6u), wa2.w, fma(subgroupBroadcast(q3.z, 6u), wa2.z, fma(subgroupBroadcast(q3.y, 6u), wa2.y, fma(subgroupBroadcast(q3.x, 6u), wa2.x, acc[45]))))))));
+                acc[46] = fma(subgroupBroadcast(q4.w, 1u), wb2.w, fma(subgroupBroadcast(q4.z, 1u), wb2.z, fma(subgroupBroadcast(q4.y, 1u), wb2.y, fma(subgroupBroadcast(q4.x, 1u), wb2.x, fma(subgroupBroadcast(q4.w, 0u), wa2.w, fma(subgroupBroadcast(q4.z, 0u), wa2.z, fma(subgroupBroadcast(q4.y, 0u), wa2.y, fma(subgroupBroadcast(q4.x, 0u), wa2.x, acc[46]))))))));
+                acc[47] = fma(subgroupBroadcast(q4.w, 3u), wb2.w, fma(subgroupBroadcast(q4.z, 3u), wb2.z, fma(subgroupBroadcast(q4.y, 3u), wb2.y, fma(subgroupBroadcast(q4.x, 3u), wb2.x, fma(subgroupBroadcast(q4.w, 2u), wa2.w, fma(subgroupBroadcast(q4.z, 2u), wa2.z, fma(subgroupBroadcast(q4.y, 2u), wa2.y, fma(subgroupBroadcast(q4.x, 2u), wa2.x, acc[47]))))))));
+            }
+            {
+                let iy = source_index(i32(min(oy0 + 3u, last_oy) * 1u + ky) - pad_top, hl);
+                let ok = ci_ok && iy >= 0;
+                let row_base = iy * i32(params.in_width);
+                let okq = iy >= 0 && chunk * 8u + half * 4u < cin;
+                let q0 = select(vec4<f32>(0.0), x4[select(0u, u32(row_base + pc0) * (cin / 4u) + chunk * 2u + half, okq && pc0 >= 0)], okq && pc0 >= 0);
+                let q1 = select(vec4<f32>(0.0), x4[select(0u, u32(row_base + pc1) * (cin / 4u) + chunk * 2u + half, okq && pc1 >= 0)], okq && pc1 >= 0);
+                let q2 = select(vec4<f32>(0.0), x4[select(0u, u32(row_base + pc2) * (cin / 4u) + chunk * 2u + half, okq && pc2 >= 0)], okq && pc2 >= 0);
+                let q3 = select(vec4<f32>(0.0), x4[select(0u, u32(row_base + pc3) * (cin / 4u) + chunk * 2u + half, okq && pc3 >= 0)], okq && pc3 >= 0);
+                let q4 = select(vec4<f32>(0.0), x4[select(0u, u32(row_base + pc4) * (cin / 4u) + chunk * 2u + half, okq && pc4 >= 0)], okq && pc4 >= 0);
+                acc[48] = fma(subgroupBroadcast(q0.w, 1u), wb0.w, fma(subgroupBroadcast(q0.z, 1u), wb0.z, fma(subgroupBroadcast(q0.y, 1u), wb0.y, fma(subgroupBroadcast(q0.x, 1u), wb0.x, fma(subgroupBroadcast(q0.w, 0u), wa0.w, fma(subgroupBroadcast(q0.z, 0u), wa0.z, fma(subgroupBroadcast(q0.y, 0u), wa0.y, fma(subgroupBroadcast(q0.x, 0u), wa0.x, acc[48]))))))));
+                acc[49] = fma(subgroupBroadcast(q0.w, 3u), wb0.w, fma(subgroupBroadcast(q0.z, 3u), wb0.z, fma(subgroupBroadcast(q0.y, 3u), wb0.y, fma(subgroupBroadcast(q0.x, 3u), wb0.x, fma(subgroupBroadcast(q0.w, 2u), wa0.w, fma(subgroupBroadcast(q0.z, 2u), wa0.z, fma(subgroupBroadcast(q0.y, 2u), wa0.y, fma(subgroupBroadcast(q0.x, 2u), wa0.x, acc[49]))))))));
+                acc[50] = fma(subgroupBroadcast(q0.w, 5u), wb0.w, fma(subgroupBroadcast(q0.z, 5u), wb0.z, fma(subgroupBroadcast(q0.y, 5u), wb0.y, fma(subgroupBroadcast(q0.x, 5u), wb0.x, fma(subgroupBroadcast(q0.w, 4u), wa0.w, fma(subgroupBroadcast(q0.z, 4u), wa0.z, fma(subgroupBroadcast(q0.y, 4u), wa0.y, fma(subgroupBroadcast(q0.x, 4u), wa0.x, acc[50]))))))));
+                acc[51] = fma(subgroupBroadcast(q0.w, 7u), wb0.w, fma(subgroupBroadcast(q0.z, 7u), wb0.z, fma(subgroupBroadcast(q0.y, 7u), wb0.y, fma(subgroupBroadcast(q0.x, 7u), wb0.x, fma(subgroupBroadcast(q0.w, 6u), wa0.w, fma(subgroupBroadcast(q0.z, 6u), wa0.z, fma(subgroupBroadcast(q0.y, 6u), wa0.y, fma(subgroupBroadcast(q0.x, 6u), wa0.x, acc[51]))))))));
+                acc[52] = fma(subgroupBroadcast(q1.w, 1u), wb0.w, fma(subgroupBroadcast(q1.z, 1u), wb0.z, fma(subgroupBroadcast(q1.y, 1u), wb0.y, fma(subgroupBroadcast(q1.x, 1u), wb0.x, fma(subgroupBroadcast(q1.w, 0u), wa0.w, fma(subgroupBroadcast(q1.z, 0u), wa0.z, fma(subgroupBroadcast(q1.y, 0u), wa0.y, fma(subgroupBroadcast(q1.x, 0u), wa0.x, acc[52]))))))));
+                acc[53] = fma(subgroupBroadcast(q1.w, 3u), wb0.w, fma(subgroupBroadcast(q1.z, 3u), wb0.z, fma(subgroupBroadcast(q1.y, 3u), wb0.y, fma(subgroupBroadcast(q1.x, 3u), wb0.x, fma(subgroupBroadcast(q1.w, 2u), wa0.w, fma(subgroupBroadcast(q1.z, 2u), wa0.z, fma(subgroupBroadcast(q1.y, 2u), wa0.y, fma(subgroupBroadcast(q1.x, 2u), wa0.x, acc[53]))))))));
+                acc[54] = fma(subgroupBroadcast(q1.w, 5u), wb0.w, fma(subgroupBroadcast(q1.z, 5u), wb0.z, fma(subgroupBroadcast(q1.y, 5u), wb0.y, fma(subgroupBroadcast(q1.x, 5u), wb0.x, fma(subgroupBroadcast(q1.w, 4u), wa0.w, fma(subgroupBroadcast(q1.z, 4u), wa0.z, fma(subgroupBroadcast(q1.y, 4u), wa0.y, fma(subgroupBroadcast(q1.x, 4u), wa0.x, acc[54]))))))));
+                acc[55] = fma(subgroupBroadcast(q1.w, 7u), wb0.w, fma(subgroupBroadcast(q1.z, 7u), wb0.z, fma(subgroupBroadcast(q1.y, 7u), wb0.y, fma(subgroupBroadcast(q1.x, 7u), wb0.x, fma(subgroupBroadcast(q1.w, 6u), wa0.w, fma(subgroupBroadcast(q1.z, 6u), wa0.z, fma(subgroupBroadcast(q1.y, 6u), wa0.y, fma(subgroupBroadcast(q1.x, 6u), wa0.x, acc[55]))))))));
+                acc[56] = fma(subgroupBroadcast(q2.w, 1u), wb0.w, fma(subgroupBroadcast(q2.z, 1u), wb0.z, fma(subgroupBroadcast(q2.y, 1u), wb0.y, fma(subgroupBroadcast(q2.x, 1u), wb0.x, fma(subgroupBroadcast(q2.w, 0u), wa0.w, fma(subgroupBroadcast(q2.z, 0u), wa0.z, fma(subgroupBroadcast(q2.y, 0u), wa0.y, fma(subgroupBroadcast(q2.x, 0u), wa0.x, acc[56]))))))));
+                acc[57] = fma(subgroupBroadcast(q2.w, 3u), wb0.w, fma(subgroupBroadcast(q2.z, 3u), wb0.z, fma(subgroupBroadcast(q2.y, 3u), wb0.y, fma(subgroupBroadcast(q2.x, 3u), wb0.x, fma(subgroupBroadcast(q2.w, 2u), wa0.w, fma(subgroupBroadcast(q2.z, 2u), wa0.z, fma(subgroupBroadcast(q2.y, 2u), wa0.y, fma(subgroupBroadcast(q2.x, 2u), wa0.x, acc[57]))))))));
+                acc[58] = fma(subgroupBroadcast(q2.w, 5u), wb0.w, fma(subgroupBroadcast(q2.z, 5u), wb0.z, fma(subgroupBroadcast(q2.y, 5u), wb0.y, fma(subgroupBroadcast(q2.x, 5u), wb0.x, fma(subgroupBroadcast(q2.w, 4u), wa0.w, fma(subgroupBroadcast(q2.z, 4u), wa0.z, fma(subgroupBroadcast(q2.y, 4u), wa0.y, fma(subgroupBroadcast(q2.x, 4u), wa0.x, acc[58]))))))));
+                acc[59] = fma(subgroupBroadcast(q2.w, 7u), wb0.w, fma(subgroupBroadcast(q2.z, 7u), wb0.z, fma(subgroupBroadcast(q2.y, 7u), wb0.y, fma(subgroupBroadcast(q2.x, 7u), wb0.x, fma(subgroupBroadcast(q2.w, 6u), wa0.w, fma(subgroupBroadcast(q2.z, 6u), wa0.z, fma(subgroupBroadcast(q2.y, 6u), wa0.y, fma(subgroupBroadcast(q2.x, 6u), wa0.x, acc[59]))))))));
+                acc[60] = fma(subgroupBroadcast(q3.w, 1u), wb0.w, fma(subgroupBroadcast(q3.z, 1u), wb0.z, fma(subgroupBroadcast(q3.y, 1u), wb0.y, fma(subgroupBroadcast(q3.x, 1u), wb0.x, fma(subgroupBroadcast(q3.w, 0u), wa0.w, fma(subgroupBroadcast(q3.z, 0u), wa0.z, fma(subgroupBroadcast(q3.y, 0u), wa0.y, fma(subgroupBroadcast(q3.x, 0u), wa0.x, acc[60]))))))));
+                acc[61] = fma(subgroupBroadcast(q3.w, 3u), wb0.w, fma(subgroupBroadcast(q3.z, 3u), wb0.z, fma(subgroupBroadcast(q3.y, 3u), wb0.y, fma(subgroupBroadcast(q3.x, 3u), wb0.x, fma(subgroupBroadcast(q3.w, 2u), wa0.w, fma(subgroupBroadcast(q3.z, 2u), wa0.z, fma(subgroupBroadcast(q3.y, 2u), wa0.y, fma(subgroupBroadcast(q3.x, 2u), wa0.x, acc[61]))))))));
+                acc[62] = fma(subgroupBroadcast(q3.w, 5u), wb0.w, fma(subgroupBroadcast(q3.z, 5u), wb0.z, fma(subgroupBroadcast(q3.y, 5u), wb0.y, fma(subgroupBroadcast(q3.x, 5u), wb0.x, fma(subgroupBroadcast(q3.w, 4u), wa0.w, fma(subgroupBroadcast(q3.z, 4u), wa0.z, fma(subgroupBroadcast(q3.y, 4u), wa0.y, fma(subgroupBroadcast(q3.x, 4u), wa0.x, acc[62]))))))));
+                acc[63] = fma(subgroupBroadcast(q3.w, 7u), wb0.w, fma(subgroupBroadcast(q3.z, 7u), wb0.z, fma(subgroupBroadcast(q3.y, 7u), wb0.y, fma(subgroupBroadcast(q3.x, 7u), wb0.x, fma(subgroupBroadcast(q3.w, 6u), wa0.w, fma(subgroupBroadcast(q3.z, 6u), wa0.z, fma(subgroupBroadcast(q3.y, 6u), wa0.y, fma(subgroupBroadcast(q3.x, 6u), wa0.x, acc[63]))))))));
+                acc[48] = fma(subgroupBroadcast(q0.w, 3u), wb1.w, fma(subgroupBroadcast(q0.z, 3u), wb1.z, fma(subgroupBroadcast(q0.y, 3u), wb1.y, fma(subgroupBroadcast(q0.x, 3u), wb1.x, fma(subgroupBroadcast(q0.w, 2u), wa1.w, fma(subgroupBroadcast(q0.z, 2u), wa1.z, fma(subgroupBroadcast(q0.y, 2u), wa1.y, fma(subgroupBroadcast(q0.x, 2u), wa1.x, acc[48]))))))));
+                acc[49] = fma(subgroupBroadcast(q0.w, 5u), wb1.w, fma(subgroupBroadcast(q0.z, 5u), wb1.z, fma(subgroupBroadcast(q0.y, 5u), wb1.y, fma(subgroupBroadcast(q0.x, 5u), wb1.x, fma(subgroupBroadcast(q0.w, 4u), wa1.w, fma(subgroupBroadcast(q0.z, 4u), wa1.z, fma(subgroupBroadcast(q0.y, 4u), wa1.y, fma(subgroupBroadcast(q0.x, 4u), wa1.x, acc[49]))))))));
+                acc[50] = fma(subgroupBroadcast(q0.w, 7u), wb1.w, fma(subgroupBroadcast(q0.z, 7u), wb1.z, fma(subgroupBroadcast(q0.y, 7u), wb1.y, fma(subgroupBroadcast(q0.x, 7u), wb1.x, fma(subgroupBroadcast(q0.w, 6u), wa1.w, fma(subgroupBroadcast(q0.z, 6u), wa1.z, fma(subgroupBroadcast(q0.y, 6u), wa1.y, fma(subgroupBroadcast(q0.x, 6u), wa1.x, acc[50]))))))));
+                acc[51] = fma(subgroupBroadcast(q1.w, 1u), wb1.w, fma(subgroupBroadcast(q1.z, 1u), wb1.z, fma(subgroupBroadcast(q1.y, 1u), wb1.y, fma(subgroupBroadcast(q1.x, 1u), wb1.x, fma(subgroupBroadcast(q1.w, 0u), wa1.w, fma(subgroupBroadcast(q1.z, 0u), wa1.z, fma(subgroupBroadcast(q1.y, 0u), wa1.y, fma(subgroupBroadcast(q1.x, 0u), wa1.x, acc[51]))))))));
+                acc[52] = fma(subgroupBroadcast(q1.w, 3u), wb1.w, fma(subgroupBroadcast(q1.z, 3u), wb1.z, fma(subgroupBroadcast(q1.y, 3u), wb1.y, fma(subgroupBroadcast(q1.x, 3u), wb1.x, fma(subgroupBroadcast(q1.w, 2u), wa1.w, fma(subgroupBroadcast(q1.z, 2u), wa1.z, fma(subgroupBroadcast(q1.y, 2u), wa1.y, fma(subgroupBroadcast(q1.x, 2u), wa1.x, acc[52]))))))));
+                acc[53] = fma(subgroupBroadcast(q1.w, 5u), wb1.w, fma(subgroupBroadcast(q1.z, 5u), wb1.z, fma(subgroupBroadcast(q1.y, 5u), wb1.y, fma(subgroupBroadcast(q1.x, 5u), wb1.x, fma(subgroupBroadcast(q1.w, 4u), wa1.w, fma(subgroupBroadcast(q1.z, 4u), wa1.z, fma(subgroupBroadcast(q1.y, 4u), wa1.y, fma(subgroupBroadcast(q1.x, 4u), wa1.x, acc[53]))))))));
+                acc[54] = fma(subgroupBroadcast(q1.w, 7u), wb1.w, fma(subgroupBroadcast(q1.z, 7u), wb1.z, fma(subgroupBroadcast(q1.y, 7u), wb1.y, fma(subgroupBroadcast(q1.x, 7u), wb1.x, fma(subgroupBroadcast(q1.w, 6u), wa1.w, fma(subgroupBroadcast(q1.z, 6u), wa1.z, fma(subgroupBroadcast(q1.y, 6u), wa1.y, fma(subgroupBroadcast(q1.x, 6u), wa1.x, acc[54]))))))));
+                acc[55] = fma(subgroupBroadcast(q2.w, 1u), wb1.w, fma(subgroupBroadcast(q2.z, 1u), wb1.z, fma(subgroupBroadcast(q2.y, 1u), wb1.y, fma(subgroupBroadcast(q2.x, 1u), wb1.x, fma(subgroupBroadcast(q2.w, 0u), wa1.w, fma(subgroupBroadcast(q2.z, 0u), wa1.z, fma(subgroupBroadcast(q2.y, 0u), wa1.y, fma(subgroupBroadcast(q2.x, 0u), wa1.x, acc[55]))))))));
+                acc[56] = fma(subgroupBroadcast(q2.w, 3u), wb1.w, fma(subgroupBroadcast(q2.z, 3u), wb1.z, fma(subgroupBroadcast(q2.y, 3u), wb1.y, fma(subgroupBroadcast(q2.x, 3u), wb1.x, fma(subgroupBroadcast(q2.w, 2u), wa1.w, fma(subgroupBroadcast(q2.z, 2u), wa1.z, fma(subgroupBroadcast(q2.y, 2u), wa1.y, fma(subgroupBroadcast(q2.x, 2u), wa1.x, acc[56]))))))));
+                acc[57] = fma(subgroupBroadcast(q2.w, 5u), wb1.w, fma(subgroupBroadcast(q2.z, 5u), wb1.z, fma(subgroupBroadcast(q2.y, 5u), wb1.y, fma(subgroupBroadcast(q2.x, 5u), wb1.x, fma(subgroupBroadcast(q2.w, 4u), wa1.w, fma(subgroupBroadcast(q2.z, 4u), wa1.z, fma(subgroupBroadcast(q2.y, 4u), wa1.y, fma(subgroupBroadcast(q2.x, 4u), wa1.x, acc[57]))))))));
+                acc[58] = fma(subgroupBroadcast(q2.w, 7u), wb1.w, fma(subgroupBroadcast(q2.z, 7u), wb1.z, fma(subgroupBroadcast(q2.y, 7u), wb1.y, fma(subgroupBroadcast(q2.x, 7u), wb1.x, fma(subgroupBroadcast(q2.w, 6u), wa1.w, fma(subgroupBroadcast(q2.z, 6u), wa1.z, fma(subgroupBroadcast(q2.y, 6u), wa1.y, fma(subgroupBroadcast(q2.x, 6u), wa1.x, acc[58]))))))));
+                acc[59] = fma(subgroupBroadcast(q3.w, 1u), wb1.w, fma(subgroupBroadcast(q3.z, 1u), wb1.z, fma(subgroupBroadcast(q3.y, 1u), wb1.y, fma(subgroupBroadcast(q3.x, 1u), wb1.x, fma(subgroupBroadcast(q3.w, 0u), wa1.w, fma(subgroupBroadcast(q3.z, 0u), wa1.z, fma(subgroupBroadcast(q3.y, 0u), wa1.y, fma(subgroupBroadcast(q3.x, 0u), wa1.x, acc[59]))))))));
+                acc[60] = fma(subgroupBroadcast(q3.w, 3u), wb1.w, fma(subgroupBroadcast(q3.z, 3u), wb1.z, fma(subgroupBroadcast(q3.y, 3u), wb1.y, fma(subgroupBroadcast(q3.x, 3u), wb1.x, fma(subgroupBroadcast(q3.w, 2u), wa1.w, fma(subgroupBroadcast(q3.z, 2u), wa1.z, fma(subgroupBroadcast(q3.y, 2u), wa1.y, fma(subgroupBroadcast(q3.x, 2u), wa1.x, acc[60]))))))));
+                acc[61] = fma(subgroupBroadcast(q3.w, 5u), wb1.w, fma(subgroupBroadcast(q3.z, 5u), wb1.z, fma(subgroupBroadcast(q3.y, 5u), wb1.y, fma(subgroupBroadcast(q3.x, 5u), wb1.x, fma(subgroupBroadcast(q3.w, 4u), wa1.w, fma(subgroupBroadcast(q3.z, 4u), wa1.z, fma(subgroupBroadcast(q3.y, 4u), wa1.y, fma(subgroupBroadcast(q3.x, 4u), wa1.x, acc[61]))))))));
+                acc[62] = fma(subgroupBroadcast(q3.w, 7u), wb1.w, fma(subgroupBroadcast(q3.z, 7u), wb1.z, fma(subgroupBroadcast(q3.y, 7u), wb1.y, fma(subgroupBroadcast(q3.x, 7u), wb1.x, fma(subgroupBroadcast(q3.w, 6u), wa1.w, fma(subgroupBroadcast(q3.z, 6u), wa1.z, fma(subgroupBroadcast(q3.y, 6u), wa1.y, fma(subgroupBroadcast(q3.x, 6u), wa1.x, acc[62]))))))));
+                acc[63] = fma(subgroupBroadcast(q4.w, 1u), wb1.w, fma(subgroupBroadcast(q4.z, 1u), wb1.z, fma(subgroupBroadcast(q4.y, 1u), wb1.y, fma(subgroupBroadcast(q4.x, 1u), wb1.x, fma(subgroupBroadcast(q4.w, 0u), wa1.w, fma(subgroupBroadcast(q4.z, 0u), wa1.z, fma(subgroupBroadcast(q4.y, 0u), wa1.y, fma(subgroupBroadcast(q4.x, 0u), wa1.x, acc[63]))))))));
+                acc[48] = fma(subgroupBroadcast(q0.w, 5u), wb2.w, fma(subgroupBroadcast(q0.z, 5u), wb2.z, fma(subgroupBroadcast(q0.y, 5u), wb2.y, fma(subgroupBroadcast(q0.x, 5u), wb2.x, fma(subgroupBroadcast(q0.w, 4u), wa2.w, fma(subgroupBroadcast(q0.z, 4u), wa2.z, fma(subgroupBroadcast(q0.y, 4u), wa2.y, fma(subgroupBroadcast(q0.x, 4u), wa2.x, acc[48]))))))));
+                acc[49] = fma(subgroupBroadcast(q0.w, 7u), wb2.w, fma(subgroupBroadcast(q0.z, 7u), wb2.z, fma(subgroupBroadcast(q0.y, 7u), wb2.y, fma(subgroupBroadcast(q0.x, 7u), wb2.x, fma(subgroupBroadcast(q0.w, 6u), wa2.w, fma(subgroupBroadcast(q0.z, 6u), wa2.z, fma(subgroupBroadcast(q0.y, 6u), wa2.y, fma(subgroupBroadcast(q0.x, 6u), wa2.x, acc[49]))))))));
+                acc[50] = fma(subgroupBroadcast(q1.w, 1u), wb2.w, fma(subgroupBroadcast(q1.z, 1u), wb2.z, fma(subgroupBroadcast(q1.y, 1u), wb2.y, fma(subgroupBroadcast(q1.x, 1u), wb2.x, fma(subgroupBroadcast(q1.w, 0u), wa2.w, fma(subgroupBroadcast(q1.z, 0u), wa2.z, fma(subgroupBroadcast(q1.y, 0u), wa2.y, fma(subgroupBroadcast(q1.x, 0u), wa2.x, acc[50]))))))));
+                acc[51] = fma(subgroupBroadcast(q1.w, 3u), wb2.w, fma(subgroupBroadcast(q1.z, 3u), wb2.z, fma(subgroupBroadcast(q1.y, 3u), wb2.y, fma(subgroupBroadcast(q1.x, 3u), wb2.x, fma(subgroupBroadcast(q1.w, 2u), wa2.w, fma(subgroupBroadcast(q1.z, 2u), wa2.z, fma(subgroupBroadcast(q1.y, 2u), wa2.y, fma(subgroupBroadcast(q1.x, 2u), wa2.x, acc[51]))))))));
+                acc[52] = fma(subgroupBroadcast(q1.w, 5u), wb2.w, fma(subgroupBroadcast(q1.z, 5u), wb2.z, fma(subgroupBroadcast(q1.y, 5u), wb2.y, fma(subgroupBroadcast(q1.x, 5u), wb2.x, fma(subgroupBroadcast(q1.w, 4u), wa2.w, fma(subgroupBroadcast(q1.z, 4u), wa2.z, fma(subgroupBroadcast(q1.y, 4u), wa2.y, fma(subgroupBroadcast(q1.x, 4u), wa2.x, acc[52]))))))));
+                acc[53] = fma(subgroupBroadcast(q1.w, 7u), wb2.w, fma(subgroupBroadcast(q1.z, 7u), wb2.z, fma(subgroupBroadcast(q1.y, 7u), wb2.y, fma(subgroupBroadcast(q1.x, 7u), wb2.x, fma(subgroupBroadcast(q1.w, 6u), wa2.w, fma(subgroupBroadcast(q1.z, 6u), wa2.z, fma(subgroupBroadcast(q1.y, 6u), wa2.y, fma(subgroupBroadcast(q1.x, 6u), wa2.x, acc[53]))))))));
+                acc[54] = fma(subgroupBroadcast(q2.w, 1u), wb2.w, fma(subgroupBroadcast(q2.z, 1u), wb2.z, fma(subgroupBroadcast(q2.y, 1u), wb2.y, fma(subgroupBroadcast(q2.x, 1u), wb2.x, fma(subgroupBroadcast(q2.w, 0u), wa2.w, fma(subgroupBroadcast(q2.z, 0u), wa2.z, fma(subgroupBroadcast(q2.y, 0u), wa2.y, fma(subgroupBroadcast(q2.x, 0u), wa2.x, acc[54]))))))));
+                acc[55] = fma(subgroupBroadcast(q2.w, 3u), wb2.w, fma(subgroupBroadcast(q2.z, 3u), wb2.z, fma(subgroupBroadcast(q2.y, 3u), wb2.y, fma(subgroupBroadcast(q2.x, 3u), wb2.x, fma(subgroupBroadcast(q2.w, 2u), wa2.w, fma(subgroupBroadcast(q2.z, 2u), wa2.z, fma(subgroupBroadcast(q2.y, 2u), wa2.y, fma(subgroupBroadcast(q2.x, 2u), wa2.x, acc[55]))))))));
+                acc[56] = fma(subgroupBroadcast(q2.w, 5u), wb2.w, fma(subgroupBroadcast(q2.z, 5u), wb2.z, fma(subgroupBroadcast(q2.y, 5u), wb2.y, fma(subgroupBroadcast(q2.x, 5u), wb2.x, fma(subgroupBroadcast(q2.w, 4u), wa2.w, fma(subgroupBroadcast(q2.z, 4u), wa2.z, fma(subgroupBroadcast(q2.y, 4u), wa2.y, fma(subgroupBroadcast(q2.x, 4u), wa2.x, acc[56]))))))));
+                acc[57] = fma(subgroupBroadcast(q2.w, 7u), wb2.w, fma(subgroupBroadcast(q2.z, 7u), wb2.z, fma(subgroupBroadcast(q2.y, 7u), wb2.y, fma(subgroupBroadcast(q2.x, 7u), wb2.x, fma(subgroupBroadcast(q2.w, 6u), wa2.w, fma(subgroupBroadcast(q2.z, 6u), wa2.z, fma(subgroupBroadcast(q2.y, 6u), wa2.y, fma(subgroupBroadcast(q2.x, 6u), wa2.x, acc[57]))))))));
+                acc[58] = fma(subgroupBroadcast(q3.w, 1u), wb2.w, fma(subgroupBroadcast(q3.z, 1u), wb2.z, fma(subgroupBroadcast(q3.y, 1u), wb2.y, fma(subgroupBroadcast(q3.x, 1u), wb2.x, fma(subgroupBroadcast(q3.w, 0u), wa2.w, fma(subgroupBroadcast(q3.z, 0u), wa2.z, fma(subgroupBroadcast(q3.y, 0u), wa2.y, fma(subgroupBroadcast(q3.x, 0u), wa2.x, acc[58]))))))));
+                acc[59] = fma(subgroupBroadcast(q3.w, 3u), wb2.w, fma(subgroupBroadcast(q3.z, 3u), wb2.z, fma(subgroupBroadcast(q3.y, 3u), wb2.y, fma(subgroupBroadcast(q3.x, 3u), wb2.x, fma(subgroupBroadcast(q3.w, 2u), wa2.w, fma(subgroupBroadcast(q3.z, 2u), wa2.z, fma(subgroupBroadcast(q3.y, 2u), wa2.y, fma(subgroupBroadcast(q3.x, 2u), wa2.x, acc[59]))))))));
+                acc[60] = fma(subgroupBroadcast(q3.w, 5u), wb2.w, fma(subgroupBroadcast(q3.z, 5u), wb2.z, fma(subgroupBroadcast(q3.y, 5u), wb2.y, fma(subgroupBroadcast(q3.x, 5u), wb2.x, fma(subgroupBroadcast(q3.w, 4u), wa2.w, fma(subgroupBroadcast(q3.z, 4u), wa2.z, fma(subgroupBroadcast(q3.y, 4u), wa2.y, fma(subgroupBroadcast(q3.x, 4u), wa2.x, acc[60]))))))));
+                acc[61] = fma(subgroupBroadcast(q3.w, 7u), wb2.w, fma(subgroupBroadcast(q3.z, 7u), wb2.z, fma(subgroupBroadcast(q3.y, 7u), wb2.y, fma(subgroupBroadcast(q3.x, 7u), wb2.x, fma(subgroupBroadcast(q3.w, 6u), wa2.w, fma(subgroupBroadcast(q3.z, 6u), wa2.z, fma(subgroupBroadcast(q3.y, 6u), wa2.y, fma(subgroupBroadcast(q3.x, 6u), wa2.x, acc[61]))))))));
+                acc[62] = fma(subgroupBroadcast(q4.w, 1u), wb2.w, fma(subgroupBroadcast(q4.z, 1u), wb2.z, fma(subgroupBroadcast(q4.y, 1u), wb2.y, fma(subgroupBroadcast(q4.x, 1u), wb2.x, fma(subgroupBroadcast(q4.w, 0u), wa2.w, fma(subgroupBroadcast(q4.z, 0u), wa2.z, fma(subgroupBroadcast(q4.y, 0u), wa2.y, fma(subgroupBroadcast(q4.x, 0u), wa2.x, acc[62]))))))));
+                acc[63] = fma(subgroupBroadcast(q4.w, 3u), wb2.w, fma(subgroupBroadcast(q4.z, 3u), wb2.z, fma(subgroupBroadcast(q4.y, 3u), wb2.y, fma(subgroupBroadcast(q4.x, 3u), wb2.x, fma(subgroupBroadcast(q4.w, 2u), wa2.w, fma(subgroupBroadcast(q4.z, 2u), wa2.z, fma(subgroupBroadcast(q4.y, 2u), wa2.y, fma(subgroupBroadcast(q4.x, 2u), wa2.x, acc[63]))))))));
+            }
+        }
+    }
+    let co = block * 8u + lane;
+    if (co < params.out_channels) {
+        let b = bias[co];
+        let rows = min(4u, params.out_height - oy0);
+        let cols_n = min(16u, params.out_width - ox0);
+        let x0 = ox0;
+        let cols_here = cols_n;
+        if (0u < rows && 0u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 0u) * params.out_channels + co] = activate(acc[0] + b, params.activation);
+        }
+        if (0u < rows && 1u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 1u) * params.out_channels + co] = activate(acc[1] + b, params.activation);
+        }
+        if (0u < rows && 2u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 2u) * params.out_channels + co] = activate(acc[2] + b, params.activation);
+        }
+        if (0u < rows && 3u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 3u) * params.out_channels + co] = activate(acc[3] + b, params.activation);
+        }
+        if (0u < rows && 4u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 4u) * params.out_channels + co] = activate(acc[4] + b, params.activation);
+        }
+        if (0u < rows && 5u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 5u) * params.out_channels + co] = activate(acc[5] + b, params.activation);
+        }
+        if (0u < rows && 6u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 6u) * params.out_channels + co] = activate(acc[6] + b, params.activation);
+        }
+        if (0u < rows && 7u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 7u) * params.out_channels + co] = activate(acc[7] + b, params.activation);
+        }
+        if (0u < rows && 8u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 8u) * params.out_channels + co] = activate(acc[8] + b, params.activation);
+        }
+        if (0u < rows && 9u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 9u) * params.out_channels + co] = activate(acc[9] + b, params.activation);
+        }
+        if (0u < rows && 10u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 10u) * params.out_channels + co] = activate(acc[10] + b, params.activation);
+        }
+        if (0u < rows && 11u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 11u) * params.out_channels + co] = activate(acc[11] + b, params.activation);
+        }
+        if (0u < rows && 12u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 12u) * params.out_channels + co] = activate(acc[12] + b, params.activation);
+        }
+        if (0u < rows && 13u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 13u) * params.out_channels + co] = activate(acc[13] + b, params.activation);
+        }
+        if (0u < rows && 14u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 14u) * params.out_channels + co] = activate(acc[14] + b, params.activation);
+        }
+        if (0u < rows && 15u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 15u) * params.out_channels + co] = activate(acc[15] + b, params.activation);
+        }
+        if (1u < rows && 0u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 0u) * params.out_channels + co] = activate(acc[16] + b, params.activation);
+        }
+        if (1u < rows && 1u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 1u) * params.out_channels + co] = activate(acc[17] + b, params.activation);
+        }
+        if (1u < rows && 2u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 2u) * params.out_channels + co] = activate(acc[18] + b, params.activation);
+        }
+        if (1u < rows && 3u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 3u) * params.out_channels + co] = activate(acc[19] + b, params.activation);
+        }
+        if (1u < rows && 4u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 4u) * params.out_channels + co] = activate(acc[20] + b, params.activation);
+        }
+        if (1u < rows && 5u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 5u) * params.out_channels + co] = activate(acc[21] + b, params.activation);
+        }
+        if (1u < rows && 6u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 6u) * params.out_channels + co] = activate(acc[22] + b, params.activation);
+        }
+        if (1u < rows && 7u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 7u) * params.out_channels + co] = activate(acc[23] + b, params.activation);
+        }
+        if (1u < rows && 8u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 8u) * params.out_channels + co] = activate(acc[24] + b, params.activation);
+        }
+        if (1u < rows && 9u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 9u) * params.out_channels + co] = activate(acc[25] + b, params.activation);
+        }
+        if (1u < rows && 10u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 10u) * params.out_channels + co] = activate(acc[26] + b, params.activation);
+        }
+        if (1u < rows && 11u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 11u) * params.out_channels + co] = activate(acc[27] + b, params.activation);
+        }
+        if (1u < rows && 12u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 12u) * params.out_channels + co] = activate(acc[28] + b, params.activation);
+        }
+        if (1u < rows && 13u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 13u) * params.out_channels + co] = activate(acc[29] + b, params.activation);
+        }
+        if (1u < rows && 14u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 14u) * params.out_channels + co] = activate(acc[30] + b, params.activation);
+        }
+        if (1u < rows && 15u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 15u) * params.out_channels + co] = activate(acc[31] + b, params.activation);
+        }
+        if (2u < rows && 0u < cols_here) {
+            y[((oy0 + 2u) * params.out_width + x0 + 0u) * params.out_channels + co] = activate(acc[32] + b, params.activation);
+        }
+        if (2u < rows && 1u < cols_here) {
+            y[((oy0 + 2u) * params.out_width + x0 + 1u) * params.out_channels + co] = activate(acc[33] + b, params.activation);
+        }
+        if (2u < rows && 2u < cols_here) {
+            y[((oy0 + 2u) * params.out_width + x0 + 2u) * params.out_channels + co] = activate(acc[34] + b, params.activation);
+        }
+        if (2u < rows && 3u < cols_here) {
+            y[((oy0 + 2u) * params.out_width + x0 + 3u) * params.out_channels + co] = activate(acc[35] + b, params.activation);
+        }
+        if (2u < rows && 4u < cols_here) {
+            y[((oy0 + 2u) * params.out_width + x0 + 4u) * params.out_channels + co] = activate(acc[36] + b, params.activation);
+        }
+        if (2u < rows && 5u < cols_here) {
+            y[((oy0 + 2u) * params.out_width + x0 + 5u) * params.out_channels + co] = activate(acc[37] + b, params.activation);
+        }
+        if (2u < rows && 6u < cols_here) {
+            y[((oy0 + 2u) * params.out_width + x0 + 6u) * params.out_channels + co] = activate(acc[38] + b, params.activation);
+        }
+        if (2u < rows && 7u < cols_here) {
+            y[((oy0 + 2u) * params.out_width + x0 + 7u) * params.out_channels + co] = activate(acc[39] + b, params.activation);
+        }
+        if (2u < rows && 8u < cols_here) {
+            y[((oy0 + 2u) * params.out_width + x0 + 8u) * params.out_channels + co] = activate(acc[40] + b, params.activation);
+        }
+        if (2u < rows && 9u < cols_here) {
+            y[((oy0 + 2u) * params.out_width + x0 + 9u) * params.out_channels + co] = activate(acc[41] + b, params.activation);
+        }
+        if (2u < rows && 10u < cols_here) {
+            y[((oy0 + 2u) * params.out_width + x0 + 10u) * params.out_channels + co] = activate(acc[42] + b, params.activation);
+        }
+        if (2u < rows && 11u < cols_here) {
+            y[((oy0 + 2u) * params.out_width + x0 + 11u) * params.out_channels + co] = activate(acc[43] + b, params.activation);
+        }
+        if (2u < rows && 12u < cols_here) {
+            y[((oy0 + 2u) * params.out_width + x0 + 12u) * params.out_channels + co] = activate(acc[44] + b, params.activation);
+        }
+        if (2u < rows && 13u < cols_here) {
+            y[((oy0 + 2u) * params.out_width + x0 + 13u) * params.out_channels + co] = activate(acc[45] + b, params.activation);
+        }
+        if (2u < rows && 14u < cols_here) {
+            y[((oy0 + 2u) * params.out_width + x0 + 14u) * params.out_channels + co] = activate(acc[46] + b, params.activation);
+        }
+        if (2u < rows && 15u < cols_here) {
+            y[((oy0 + 2u) * params.out_width + x0 + 15u) * params.out_channels + co] = activate(acc[47] + b, params.activation);
+        }
+        if (3u < rows && 0u < cols_here) {
+            y[((oy0 + 3u) * params.out_width + x0 + 0u) * params.out_channels + co] = activate(acc[48] + b, params.activation);
+        }
+        if (3u < rows && 1u < cols_here) {
+            y[((oy0 + 3u) * params.out_width + x0 + 1u) * params.out_channels + co] = activate(acc[49] + b, params.activation);
+        }
+        if (3u < rows && 2u < cols_here) {
+            y[((oy0 + 3u) * params.out_width + x0 + 2u) * params.out_channels + co] = activate(acc[50] + b, params.activation);
+        }
+        if (3u < rows && 3u < cols_here) {
+            y[((oy0 + 3u) * params.out_width + x0 + 3u) * params.out_channels + co] = activate(acc[51] + b, params.activation);
+        }
+        if (3u < rows && 4u < cols_here) {
+            y[((oy0 + 3u) * params.out_width + x0 + 4u) * params.out_channels + co] = activate(acc[52] + b, params.activation);
+        }
+        if (3u < rows && 5u < cols_here) {
+            y[((oy0 + 3u) * params.out_width + x0 + 5u) * params.out_channels + co] = activate(acc[53] + b, params.activation);
+        }
+        if (3u < rows && 6u < cols_here) {
+            y[((oy0 + 3u) * params.out_width + x0 + 6u) * params.out_channels + co] = activate(acc[54] + b, params.activation);
+        }
+        if (3u < rows && 7u < cols_here) {
+            y[((oy0 + 3u) * params.out_width + x0 + 7u) * params.out_channels + co] = activate(acc[55] + b, params.activation);
+        }
+        if (3u < rows && 8u < cols_here) {
+            y[((oy0 + 3u) * params.out_width + x0 + 8u) * params.out_channels + co] = activate(acc[56] + b, params.activation);
+        }
+        if (3u < rows && 9u < cols_here) {
+            y[((oy0 + 3u) * params.out_width + x0 + 9u) * params.out_channels + co] = activate(acc[57] + b, params.activation);
+        }
+        if (3u < rows && 10u < cols_here) {
+            y[((oy0 + 3u) * params.out_width + x0 + 10u) * params.out_channels + co] = activate(acc[58] + b, params.activation);
+        }
+        if (3u < rows && 11u < cols_here) {
+            y[((oy0 + 3u) * params.out_width + x0 + 11u) * params.out_channels + co] = activate(acc[59] + b, params.activation);
+        }
+        if (3u < rows && 12u < cols_here) {
+            y[((oy0 + 3u) * params.out_width + x0 + 12u) * params.out_channels + co] = activate(acc[60] + b, params.activation);
+        }
+        if (3u < rows && 13u < cols_here) {
+            y[((oy0 + 3u) * params.out_width + x0 + 13u) * params.out_channels + co] = activate(acc[61] + b, params.activation);
+        }
+        if (3u < rows && 14u < cols_here) {
+            y[((oy0 + 3u) * params.out_width + x0 + 14u) * params.out_channels + co] = activate(acc[62] + b, params.activation);
+        }
+        if (3u < rows && 15u < cols_here) {
+            y[((oy0 + 3u) * params.out_width + x0 + 15u) * params.out_channels + co] = activate(acc[63] + b, params.activation);
+        }
+    }
+}
+// k 3, stride 2, 4 x 16 output tile, input channels any.
+@compute @workgroup_size(8)
+fn conv2d_colanes_k3s2v4_forward(
+    @builtin(workgroup_id) wid: vec3<u32>,
+    @builtin(num_workgroups) nwg: vec3<u32>,
+    @builtin(subgroup_invocation_id) lane: u32,
+) {
+    let group = wid.x + wid.y * nwg.x;
+    let tiles_y = (params.out_height + 3u) / 4u;
+    if (group >= params.tiles_x * tiles_y * params.co_blocks) {
+        return;
+    }
+    let block = group % params.co_blocks;
+    let tile = group / params.co_blocks;
+    let oy0 = (tile / params.tiles_x) * 4u;
+    let ox0 = (tile % params.tiles_x) * 16u;
+    let cin = params.in_channels;
+    let hl = logical_height();
+    let wl = logical_width();
+    let pad_top = i32(params.pad_top);
+    // Rows and columns past the map's end compute on the last ones and are not written.
+    let last_oy = params.out_height - 1u;
+    let last_col = i32(params.out_width - 1u) * 2 + 2;
+    let half = lane & 1u;
+    let pc0 = source_index(min(i32(ox0 * 2u) + 0 + i32(lane >> 1u), last_col) - i32(params.pad_left), wl);
+    let pc1 = source_index(min(i32(ox0 * 2u) + 4 + i32(lane >> 1u), last_col) - i32(params.pad_left), wl);
+    let pc2 = source_index(min(i32(ox0 * 2u) + 8 + i32(lane >> 1u), last_col) - i32(params.pad_left), wl);
+    let pc3 = source_index(min(i32(ox0 * 2u) + 12 + i32(lane >> 1u), last_col) - i32(params.pad_left), wl);
+    let pc4 = source_index(min(i32(ox0 * 2u) + 16 + i32(lane >> 1u), last_col) - i32(params.pad_left), wl);
+    let pc5 = source_index(min(i32(ox0 * 2u) + 20 + i32(lane >> 1u), last_col) - i32(params.pad_left), wl);
+    let pc6 = source_index(min(i32(ox0 * 2u) + 24 + i32(lane >> 1u), last_col) - i32(params.pad_left), wl);
+    let pc7 = source_index(min(i32(ox0 * 2u) + 28 + i32(lane >> 1u), last_col) - i32(params.pad_left), wl);
+    let pc8 = source_index(min(i32(ox0 * 2u) + 32 + i32(lane >> 1u), last_col) - i32(params.pad_left), wl);
+    let chunks = (cin + 7u) / 8u;
+    var acc: array<f32, 64>;
+    for (var chunk = 0u; chunk < chunks; chunk++) {
+        let ci = chunk * 8u + lane;
+        let ci_ok = ci < cin;
+        for (var ky = 0u; ky < 3u; ky++) {
+            let wbase = (((block * 3u + ky) * 3u) * chunks + chunk) * 8u + lane;
+            let wa0 = weights[(wbase + 0u * chunks * 8u) * 2u];
+            let wb0 = weights[(wbase + 0u * chunks * 8u) * 2u + 1u];
+            let wa1 = weights[(wbase + 1u * chunks * 8u) * 2u];
+            let wb1 = weights[(wbase + 1u * chunks * 8u) * 2u + 1u];
+            let wa2 = weights[(wbase + 2u * chunks * 8u) * 2u];
+            let wb2 = weights[(wbase + 2u * chunks * 8u) * 2u + 1u];
+            {
+                let iy = source_index(i32(min(oy0 + 0u, last_oy) * 2u + ky) - pad_top, hl);
+                let ok = ci_ok && iy >= 0;
+                let row_base = iy * i32(params.in_width);
+                let okq = iy >= 0 && chunk * 8u + half * 4u < cin;
+                let q0 = select(vec4<f32>(0.0), x4[select(0u, u32(row_base + pc0) * (cin / 4u) + chunk * 2u + half, okq && pc0 >= 0)], okq && pc0 >= 0);
+                let q1 = select(vec4<f32>(0.0), x4[select(0u, u32(row_base + pc1) * (cin / 4u) + chunk * 2u + half, okq && pc1 >= 0)], okq && pc1 >= 0);
+                let q2 = select(vec4<f32>(0.0), x4[select(0u, u32(row_base + pc2) * (cin / 4u) + chunk * 2u + half, okq && pc2 >= 0)], okq && pc2 >= 0);
+                let q3 = select(vec4<f32>(0.0), x4[select(0u, u32(row_base + pc3) * (cin / 4u) + chunk * 2u + half, okq && pc3 >= 0)], okq && pc3 >= 0);
+                let q4 = select(vec4<f32>(0.0), x4[select(0u, u32(row_base + pc4) * (cin / 4u) + chunk * 2u + half, okq && pc4 >= 0)], okq && pc4 >= 0);
+                let q5 = select(vec4<f32>(0.0), x4[select(0u, u32(row_base + pc5) * (cin / 4u) + chunk * 2u + half, okq && pc5 >= 0)], okq && pc5 >= 0);
+                let q6 = select(vec4<f32>(0.0), x4[select(0u, u32(row_base + pc6) * (cin / 4u) + chunk * 2u + half, okq && pc6 >= 0)], okq && pc6 >= 0);
+                let q7 = select(vec4<f32>(0.0), x4[select(0u, u32(row_base + pc7) * (cin / 4u) + chunk * 2u + half, okq && pc7 >= 0)], okq && pc7 >= 0);
+                let q8 = select(vec4<f32>(0.0), x4[select(0u, u32(row_base + pc8) * (cin / 4u) + chunk * 2u + half, okq && pc8 >= 0)], okq && pc8 >= 0);
+                acc[0] = fma(subgroupBroadcast(q0.w, 1u), wb0.w, fma(subgroupBroadcast(q0.z, 1u), wb0.z, fma(subgroupBroadcast(q0.y, 1u), wb0.y, fma(subgroupBroadcast(q0.x, 1u), wb0.x, fma(subgroupBroadcast(q0.w, 0u), wa0.w, fma(subgroupBroadcast(q0.z, 0u), wa0.z, fma(subgroupBroadcast(q0.y, 0u), wa0.y, fma(subgroupBroadcast(q0.x, 0u), wa0.x, acc[0]))))))));
+                acc[1] = fma(subgroupBroadcast(q0.w, 5u), wb0.w, fma(subgroupBroadcast(q0.z, 5u), wb0.z, fma(subgroupBroadcast(q0.y, 5u), wb0.y, fma(subgroupBroadcast(q0.x, 5u), wb0.x, fma(subgroupBroadcast(q0.w, 4u), wa0.w, fma(subgroupBroadcast(q0.z, 4u), wa0.z, fma(subgroupBroadcast(q0.y, 4u), wa0.y, fma(subgroupBroadcast(q0.x, 4u), wa0.x, acc[1]))))))));
+                acc[2] = fma(subgroupBroadcast(q1.w, 1u), wb0.w, fma(subgroupBroadcast(q1.z, 1u), wb0.z, fma(subgroupBroadcast(q1.y, 1u), wb0.y, fma(subgroupBroadcast(q1.x, 1u), wb0.x, fma(subgroupBroadcast(q1.w, 0u), wa0.w, fma(subgroupBroadcast(q1.z, 0u), wa0.z, fma(subgroupBroadcast(q1.y, 0u), wa0.y, fma(subgroupBroadcast(q1.x, 0u), wa0.x, acc[2]))))))));
+                acc[3] = fma(subgroupBroadcast(q1.w, 5u), wb0.w, fma(subgroupBroadcast(q1.z, 5u), wb0.z, fma(subgroupBroadcast(q1.y, 5u), wb0.y, fma(subgroupBroadcast(q1.x, 5u), wb0.x, fma(subgroupBroadcast(q1.w, 4u), wa0.w, fma(subgroupBroadcast(q1.z, 4u), wa0.z, fma(subgroupBroadcast(q1.y, 4u), wa0.y, fma(subgroupBroadcast(q1.x, 4u), wa0.x, acc[3]))))))));
+                acc[4] = fma(subgroupBroadcast(q2.w, 1u), wb0.w, fma(subgroupBroadcast(q2.z, 1u), wb0.z, fma(subgroupBroadcast(q2.y, 1u), wb0.y, fma(subgroupBroadcast(q2.x, 1u), wb0.x, fma(subgroupBroadcast(q2.w, 0u), wa0.w, fma(subgroupBroadcast(q2.z, 0u), wa0.z, fma(subgroupBroadcast(q2.y, 0u), wa0.y, fma(subgroupBroadcast(q2.x, 0u), wa0.x, acc[4]))))))));
+                acc[5] = fma(subgroupBroadcast(q2.w, 5u), wb0.w, fma(subgroupBroadcast(q2.z, 5u), wb0.z, fma(subgroupBroadcast(q2.y, 5u), wb0.y, fma(subgroupBroadcast(q2.x, 5u), wb0.x, fma(subgroupBroadcast(q2.w, 4u), wa0.w, fma(subgroupBroadcast(q2.z, 4u), wa0.z, fma(subgroupBroadcast(q2.y, 4u), wa0.y, fma(subgroupBroadcast(q2.x, 4u), wa0.x, acc[5]))))))));
+                acc[6] = fma(subgroupBroadcast(q3.w, 1u), wb0.w, fma(subgroupBroadcast(q3.z, 1u), wb0.z, fma(subgroupBroadcast(q3.y, 1u), wb0.y, fma(subgroupBroadcast(q3.x, 1u), wb0.x, fma(subgroupBroadcast(q3.w, 0u), wa0.w, fma(subgroupBroadcast(q3.z, 0u), wa0.z, fma(subgroupBroadcast(q3.y, 0u), wa0.y, fma(subgroupBroadcast(q3.x, 0u), wa0.x, acc[6]))))))));
+                acc[7] = fma(subgroupBroadcast(q3.w, 5u), wb0.w, fma(subgroupBroadcast(q3.z, 5u), wb0.z, fma(subgroupBroadcast(q3.y, 5u), wb0.y, fma(subgroupBroadcast(q3.x, 5u), wb0.x, fma(subgroupBroadcast(q3.w, 4u), wa0.w, fma(subgroupBroadcast(q3.z, 4u), wa0.z, fma(subgroupBroadcast(q3.y, 4u), wa0.y, fma(subgroupBroadcast(q3.x, 4u), wa0.x, acc[7]))))))));
+                acc[8] = fma(subgroupBroadcast(q4.w, 1u), wb0.w, fma(subgroupBroadcast(q4.z, 1u), wb0.z, fma(subgroupBroadcast(q4.y, 1u), wb0.y, fma(subgroupBroadcast(q4.x, 1u), wb0.x, fma(subgroupBroadcast(q4.w, 0u), wa0.w, fma(subgroupBroadcast(q4.z, 0u), wa0.z, fma(subgroupBroadcast(q4.y, 0u), wa0.y, fma(subgroupBroadcast(q4.x, 0u), wa0.x, acc[8]))))))));
+                acc[9] = fma(subgroupBroadcast(q4.w, 5u), wb0.w, fma(subgroupBroadcast(q4.z, 5u), wb0.z, fma(subgroupBroadcast(q4.y, 5u), wb0.y, fma(subgroupBroadcast(q4.x, 5u), wb0.x, fma(subgroupBroadcast(q4.w, 4u), wa0.w, fma(subgroupBroadcast(q4.z, 4u), wa0.z, fma(subgroupBroadcast(q4.y, 4u), wa0.y, fma(subgroupBroadcast(q4.x, 4u), wa0.x, acc[9]))))))));
+                acc[10] = fma(subgroupBroadcast(q5.w, 1u), wb0.w, fma(subgroupBroadcast(q5.z, 1u), wb0.z, fma(subgroupBroadcast(q5.y, 1u), wb0.y, fma(subgroupBroadcast(q5.x, 1u), wb0.x, fma(subgroupBroadcast(q5.w, 0u), wa0.w, fma(subgroupBroadcast(q5.z, 0u), wa0.z, fma(subgroupBroadcast(q5.y, 0u), wa0.y, fma(subgroupBroadcast(q5.x, 0u), wa0.x, acc[10]))))))));
+                acc[11] = fma(subgroupBroadcast(q5.w, 5u), wb0.w, fma(subgroupBroadcast(q5.z, 5u), wb0.z, fma(subgroupBroadcast(q5.y, 5u), wb0.y, fma(subgroupBroadcast(q5.x, 5u), wb0.x, fma(subgroupBroadcast(q5.w, 4u), wa0.w, fma(subgroupBroadcast(q5.z, 4u), wa0.z, fma(subgroupBroadcast(q5.y, 4u), wa0.y, fma(subgroupBroadcast(q5.x, 4u), wa0.x, acc[11]))))))));
+                acc[12] = fma(subgroupBroadcast(q6.w, 1u), wb0.w, fma(subgroupBroadcast(q6.z, 1u), wb0.z, fma(subgroupBroadcast(q6.y, 1u), wb0.y, fma(subgroupBroadcast(q6.x, 1u), wb0.x, fma(subgroupBroadcast(q6.w, 0u), wa0.w, fma(subgroupBroadcast(q6.z, 0u), wa0.z, fma(subgroupBroadcast(q6.y, 0u), wa0.y, fma(subgroupBroadcast(q6.x, 0u), wa0.x, acc[12]))))))));
+                acc[13] = fma(subgroupBroadcast(q6.w, 5u), wb0.w, fma(subgroupBroadcast(q6.z, 5u), wb0.z, fma(subgroupBroadcast(q6.y, 5u), wb0.y, fma(subgroupBroadcast(q6.x, 5u), wb0.x, fma(subgroupBroadcast(q6.w, 4u), wa0.w, fma(subgroupBroadcast(q6.z, 4u), wa0.z, fma(subgroupBroadcast(q6.y, 4u), wa0.y, fma(subgroupBroadcast(q6.x, 4u), wa0.x, acc[13]))))))));
+                acc[14] = fma(subgroupBroadcast(q7.w, 1u), wb0.w, fma(subgroupBroadcast(q7.z, 1u), wb0.z, fma(subgroupBroadcast(q7.y, 1u), wb0.y, fma(subgroupBroadcast(q7.x, 1u), wb0.x, fma(subgroupBroadcast(q7.w, 0u), wa0.w, fma(subgroupBroadcast(q7.z, 0u), wa0.z, fma(subgroupBroadcast(q7.y, 0u), wa0.y, fma(subgroupBroadcast(q7.x, 0u), wa0.x, acc[14]))))))));
+                acc[15] = fma(subgroupBroadcast(q7.w, 5u), wb0.w, fma(subgroupBroadcast(q7.z, 5u), wb0.z, fma(subgroupBroadcast(q7.y, 5u), wb0.y, fma(subgroupBroadcast(q7.x, 5u), wb0.x, fma(subgroupBroadcast(q7.w, 4u), wa0.w, fma(subgroupBroadcast(q7.z, 4u), wa0.z, fma(subgroupBroadcast(q7.y, 4u), wa0.y, fma(subgroupBroadcast(q7.x, 4u), wa0.x, acc[15]))))))));
+                acc[0] = fma(subgroupBroadcast(q0.w, 3u), wb1.w, fma(subgroupBroadcast(q0.z, 3u), wb1.z, fma(subgroupBroadcast(q0.y, 3u), wb1.y, fma(subgroupBroadcast(q0.x, 3u), wb1.x, fma(subgroupBroadcast(q0.w, 2u), wa1.w, fma(subgroupBroadcast(q0.z, 2u), wa1.z, fma(subgroupBroadcast(q0.y, 2u), wa1.y, fma(subgroupBroadcast(q0.x, 2u), wa1.x, acc[0]))))))));
+                acc[1] = fma(subgroupBroadcast(q0.w, 7u), wb1.w, fma(subgroupBroadcast(q0.z, 7u), wb1.z, fma(subgroupBroadcast(q0.y, 7u), wb1.y, fma(subgroupBroadcast(q0.x, 7u), wb1.x, fma(subgroupBroadcast(q0.w, 6u), wa1.w, fma(subgroupBroadcast(q0.z, 6u), wa1.z, fma(subgroupBroadcast(q0.y, 6u), wa1.y, fma(subgroupBroadcast(q0.x, 6u), wa1.x, acc[1]))))))));
+                acc[2] = fma(subgroupBroadcast(q1.w, 3u), wb1.w, fma(subgroupBroadcast(q1.z, 3u), wb1.z, fma(subgroupBroadcast(q1.y, 3u), wb1.y, fma(subgroupBroadcast(q1.x, 3u), wb1.x, fma(subgroupBroadcast(q1.w, 2u), wa1.w, fma(subgroupBroadcast(q1.z, 2u), wa1.z, fma(subgroupBroadcast(q1.y, 2u), wa1.y, fma(subgroupBroadcast(q1.x, 2u), wa1.x, acc[2]))))))));
+                acc[3] = fma(subgroupBroadcast(q1.w, 7u), wb1.w, fma(subgroupBroadcast(q1.z, 7u), wb1.z, fma(subgroupBroadcast(q1.y, 7u), wb1.y, fma(subgroupBroadcast(q1.x, 7u), wb1.x, fma(subgroupBroadcast(q1.w, 6u), wa1.w, fma(subgroupBroadcast(q1.z, 6u), wa1.z, fma(subgroupBroadcast(q1.y, 6u), wa1.y, fma(subgroupBroadcast(q1.x, 6u), wa1.x, acc[3]))))))));
+                acc[4] = fma(subgroupBroadcast(q2.w, 3u), wb1.w, fma(subgroupBroadcast(q2.z, 3u), wb1.z, fma(subgroupBroadcast(q2.y, 3u), wb1.y, fma(subgroupBroadcast(q2.x, 3u), wb1.x, fma(subgroupBroadcast(q2.w, 2u), wa1.w, fma(subgroupBroadcast(q2.z, 2u), wa1.z, fma(subgroupBroadcast(q2.y, 2u), wa1.y, fma(subgroupBroadcast(q2.x, 2u), wa1.x, acc[4]))))))));
+                acc[5] = fma(subgroupBroadcast(q2.w, 7u), wb1.w, fma(subgroupBroadcast(q2.z, 7u), wb1.z, fma(subgroupBroadcast(q2.y, 7u), wb1.y, fma(subgroupBroadcast(q2.x, 7u), wb1.x, fma(subgroupBroadcast(q2.w, 6u), wa1.w, fma(subgroupBroadcast(q2.z, 6u), wa1.z, fma(subgroupBroadcast(q2.y, 6u), wa1.y, fma(subgroupBroadcast(q2.x, 6u), wa1.x, acc[5]))))))));
+                acc[6] = fma(subgroupBroadcast(q3.w, 3u), wb1.w, fma(subgroupBroadcast(q3.z, 3u), wb1.z, fma(subgroupBroadcast(q3.y, 3u), wb1.y, fma(subgroupBroadcast(q3.x, 3u), wb1.x, fma(subgroupBroadcast(q3.w, 2u), wa1.w, fma(subgroupBroadcast(q3.z, 2u), wa1.z, fma(subgroupBroadcast(q3.y, 2u), wa1.y, fma(subgroupBroadcast(q3.x, 2u), wa1.x, acc[6]))))))));
+                acc[7] = fma(subgroupBroadcast(q3.w, 7u), wb1.w, fma(subgroupBroadcast(q3.z, 7u), wb1.z, fma(subgroupBroadcast(q3.y, 7u), wb1.y, fma(subgroupBroadcast(q3.x, 7u), wb1.x, fma(subgroupBroadcast(q3.w, 6u), wa1.w, fma(subgroupBroadcast(q3.z, 6u), wa1.z, fma(subgroupBroadcast(q3.y, 6u), wa1.y, fma(subgroupBroadcast(q3.x, 6u), wa1.x, acc[7]))))))));
+                acc[8] = fma(subgroupBroadcast(q4.w, 3u), wb1.w, fma(subgroupBroadcast(q4.z, 3u), wb1.z, fma(subgroupBroadcast(q4.y, 3u), wb1.y, fma(subgroupBroadcast(q4.x, 3u), wb1.x, fma(subgroupBroadcast(q4.w, 2u), wa1.w, fma(subgroupBroadcast(q4.z, 2u), wa1.z, fma(subgroupBroadcast(q4.y, 2u), wa1.y, fma(subgroupBroadcast(q4.x, 2u), wa1.x, acc[8]))))))));
+                acc[9] = fma(subgroupBroadcast(q4.w, 7u), wb1.w, fma(subgroupBroadcast(q4.z, 7u), wb1.z, fma(subgroupBroadcast(q4.y, 7u), wb1.y, fma(subgroupBroadcast(q4.x, 7u), wb1.x, fma(subgroupBroadcast(q4.w, 6u), wa1.w, fma(subgroupBroadcast(q4.z, 6u), wa1.z, fma(subgroupBroadcast(q4.y, 6u), wa1.y, fma(subgroupBroadcast(q4.x, 6u), wa1.x, acc[9]))))))));
+                acc[10] = fma(subgroupBroadcast(q5.w, 3u), wb1.w, fma(subgroupBroadcast(q5.z, 3u), wb1.z, fma(subgroupBroadcast(q5.y, 3u), wb1.y, fma(subgroupBroadcast(q5.x, 3u), wb1.x, fma(subgroupBroadcast(q5.w, 2u), wa1.w, fma(subgroupBroadcast(q5.z, 2u), wa1.z, fma(subgroupBroadcast(q5.y, 2u), wa1.y, fma(subgroupBroadcast(q5.x, 2u), wa1.x, acc[10]))))))));
+                acc[11] = fma(subgroupBroadcast(q5.w, 7u), wb1.w, fma(subgroupBroadcast(q5.z, 7u), wb1.z, fma(subgroupBroadcast(q5.y, 7u), wb1.y, fma(subgroupBroadcast(q5.x, 7u), wb1.x, fma(subgroupBroadcast(q5.w, 6u), wa1.w, fma(subgroupBroadcast(q5.z, 6u), wa1.z, fma(subgroupBroadcast(q5.y, 6u), wa1.y, fma(subgroupBroadcast(q5.x, 6u), wa1.x, acc[11]))))))));
+                acc[12] = fma(subgroupBroadcast(q6.w, 3u), wb1.w, fma(subgroupBroadcast(q6.z, 3u), wb1.z, fma(subgroupBroadcast(q6.y, 3u), wb1.y, fma(subgroupBroadcast(q6.x, 3u), wb1.x, fma(subgroupBroadcast(q6.w, 2u), wa1.w, fma(subgroupBroadcast(q6.z, 2u), wa1.z, fma(subgroupBroadcast(q6.y, 2u), wa1.y, fma(subgroupBroadcast(q6.x, 2u), wa1.x, acc[12]))))))));
+                acc[13] = fma(subgroupBroadcast(q6.w, 7u), wb1.w, fma(subgroupBroadcast(q6.z, 7u), wb1.z, fma(subgroupBroadcast(q6.y, 7u), wb1.y, fma(subgroupBroadcast(q6.x, 7u), wb1.x, fma(subgroupBroadcast(q6.w, 6u), wa1.w, fma(subgroupBroadcast(q6.z, 6u), wa1.z, fma(subgroupBroadcast(q6.y, 6u), wa1.y, fma(subgroupBroadcast(q6.x, 6u), wa1.x, acc[13]))))))));
+                acc[14] = fma(subgroupBroadcast(q7.w, 3u), wb1.w, fma(subgroupBroadcast(q7.z, 3u), wb1.z, fma(subgroupBroadcast(q7.y, 3u), wb1.y, fma(subgroupBroadcast(q7.x, 3u), wb1.x, fma(subgroupBroadcast(q7.w, 2u), wa1.w, fma(subgroupBroadcast(q7.z, 2u), wa1.z, fma(subgroupBroadcast(q7.y, 2u), wa1.y, fma(subgroupBroadcast(q7.x, 2u), wa1.x, acc[14]))))))));
+                acc[15] = fma(subgroupBroadcast(q7.w, 7u), wb1.w, fma(subgroupBroadcast(q7.z, 7u), wb1.z, fma(subgroupBroadcast(q7.y, 7u), wb1.y, fma(subgroupBroadcast(q7.x, 7u), wb1.x, fma(subgroupBroadcast(q7.w, 6u), wa1.w, fma(subgroupBroadcast(q7.z, 6u), wa1.z, fma(subgroupBroadcast(q7.y, 6u), wa1.y, fma(subgroupBroadcast(q7.x, 6u), wa1.x, acc[15]))))))));
+                acc[0] = fma(subgroupBroadcast(q0.w, 5u), wb2.w, fma(subgroupBroadcast(q0.z, 5u), wb2.z, fma(subgroupBroadcast(q0.y, 5u), wb2.y, fma(subgroupBroadcast(q0.x, 5u), wb2.x, fma(subgroupBroadcast(q0.w, 4u), wa2.w, fma(subgroupBroadcast(q0.z, 4u), wa2.z, fma(subgroupBroadcast(q0.y, 4u), wa2.y, fma(subgroupBroadcast(q0.x, 4u), wa2.x, acc[0]))))))));
+                acc[1] = fma(subgroupBroadcast(q1.w, 1u), wb2.w, fma(subgroupBroadcast(q1.z, 1u), wb2.z, fma(subgroupBroadcast(q1.y, 1u), wb2.y, fma(subgroupBroadcast(q1.x, 1u), wb2.x, fma(subgroupBroadcast(q1.w, 0u), wa2.w, fma(subgroupBroadcast(q1.z, 0u), wa2.z, fma(subgroupBroadcast(q1.y, 0u), wa2.y, fma(subgroupBroadcast(q1.x, 0u), wa2.x, acc[1]))))))));
+                acc[2] = fma(subgroupBroadcast(q1.w, 5u), wb2.w, fma(subgroupBroadcast(q1.z, 5u), wb2.z, fma(subgroupBroadcast(q1.y, 5u), wb2.y, fma(subgroupBroadcast(q1.x, 5u), wb2.x, fma(subgroupBroadcast(q1.w, 4u), wa2.w, fma(subgroupBroadcast(q1.z, 4u), wa2.z, fma(subgroupBroadcast(q1.y, 4u), wa2.y, fma(subgroupBroadcast(q1.x, 4u), wa2.x, acc[2]))))))));
+                acc[3] = fma(subgroupBroadcast(q2.w, 1u), wb2.w, fma(subgroupBroadcast(q2.z, 1u), wb2.z, fma(subgroupBroadcast(q2.y, 1u), wb2.y, fma(subgroupBroadcast(q2.x, 1u), wb2.x, fma(subgroupBroadcast(q2.w, 0u), wa2.w, fma(subgroupBroadcast(q2.z, 0u), wa2.z, fma(subgroupBroadcast(q2.y, 0u), wa2.y, fma(subgroupBroadcast(q2.x, 0u), wa2.x, acc[3]))))))));
+                acc[4] = fma(subgroupBroadcast(q2.w, 5u), wb2.w, fma(subgroupBroadcast(q2.z, 5u), wb2.z, fma(subgroupBroadcast(q2.y, 5u), wb2.y, fma(subgroupBroadcast(q2.x, 5u), wb2.x, fma(subgroupBroadcast(q2.w, 4u), wa2.w, fma(subgroupBroadcast(q2.z, 4u), wa2.z, fma(subgroupBroadcast(q2.y, 4u), wa2.y, fma(subgroupBroadcast(q2.x, 4u), wa2.x, acc[4]))))))));
+                acc[5] = fma(subgroupBroadcast(q3.w, 1u), wb2.w, fma(subgroupBroadcast(q3.z, 1u), wb2.z, fma(subgroupBroadcast(q3.y, 1u), wb2.y, fma(subgroupBroadcast(q3.x, 1u), wb2.x, fma(subgroupBroadcast(q3.w, 0u), wa2.w, fma(subgroupBroadcast(q3.z, 0u), wa2.z, fma(subgroupBroadcast(q3.y, 0u), wa2.y, fma(subgroupBroadcast(q3.x, 0u), wa2.x, acc[5]))))))));
+                acc[6] = fma(subgroupBroadcast(q3.w, 5u), wb2.w, fma(subgroupBroadcast(q3.z, 5u), wb2.z, fma(subgroupBroadcast(q3.y, 5u), wb2.y, fma(subgroupBroadcast(q3.x, 5u), wb2.x, fma(subgroupBroadcast(q3.w, 4u), wa2.w, fma(subgroupBroadcast(q3.z, 4u), wa2.z, fma(subgroupBroadcast(q3.y, 4u), wa2.y, fma(subgroupBroadcast(q3.x, 4u), wa2.x, acc[6]))))))));
+                acc[7] = fma(subgroupBroadcast(q4.w, 1u), wb2.w, fma(subgroupBroadcast(q4.z, 1u), wb2.z, fma(subgroupBroadcast(q4.y, 1u), wb2.y, fma(subgroupBroadcast(q4.x, 1u), wb2.x, fma(subgroupBroadcast(q4.w, 0u), wa2.w, fma(subgroupBroadcast(q4.z, 0u), wa2.z, fma(subgroupBroadcast(q4.y, 0u), wa2.y, fma(subgroupBroadcast(q4.x, 0u), wa2.x, acc[7]))))))));
+                acc[8] = fma(subgroupBroadcast(q4.w, 5u), wb2.w, fma(subgroupBroadcast(q4.z, 5u), wb2.z, fma(subgroupBroadcast(q4.y, 5u), wb2.y, fma(subgroupBroadcast(q4.x, 5u), wb2.x, fma(subgroupBroadcast(q4.w, 4u), wa2.w, fma(subgroupBroadcast(q4.z, 4u), wa2.z, fma(subgroupBroadcast(q4.y, 4u), wa2.y, fma(subgroupBroadcast(q4.x, 4u), wa2.x, acc[8]))))))));
+                acc[9] = fma(subgroupBroadcast(q5.w, 1u), wb2.w, fma(subgroupBroadcast(q5.z, 1u), wb2.z, fma(subgroupBroadcast(q5.y, 1u), wb2.y, fma(subgroupBroadcast(q5.x, 1u), wb2.x, fma(subgroupBroadcast(q5.w, 0u), wa2.w, fma(subgroupBroadcast(q5.z, 0u), wa2.z, fma(subgroupBroadcast(q5.y, 0u), wa2.y, fma(subgroupBroadcast(q5.x, 0u), wa2.x, acc[9]))))))));
+                acc[10] = fma(subgroupBroadcast(q5.w, 5u), wb2.w, fma(subgroupBroadcast(q5.z, 5u), wb2.z, fma(subgroupBroadcast(q5.y, 5u), wb2.y, fma(subgroupBroadcast(q5.x, 5u), wb2.x, fma(subgroupBroadcast(q5.w, 4u), wa2.w, fma(subgroupBroadcast(q5.z, 4u), wa2.z, fma(subgroupBroadcast(q5.y, 4u), wa2.y, fma(subgroupBroadcast(q5.x, 4u), wa2.x, acc[10]))))))));
+                acc[11] = fma(subgroupBroadcast(q6.w, 1u), wb2.w, fma(subgroupBroadcast(q6.z, 1u), wb2.z, fma(subgroupBroadcast(q6.y, 1u), wb2.y, fma(subgroupBroadcast(q6.x, 1u), wb2.x, fma(subgroupBroadcast(q6.w, 0u), wa2.w, fma(subgroupBroadcast(q6.z, 0u), wa2.z, fma(subgroupBroadcast(q6.y, 0u), wa2.y, fma(subgroupBroadcast(q6.x, 0u), wa2.x, acc[11]))))))));
+                acc[12] = fma(subgroupBroadcast(q6.w, 5u), wb2.w, fma(subgroupBroadcast(q6.z, 5u), wb2.z, fma(subgroupBroadcast(q6.y, 5u), wb2.y, fma(subgroupBroadcast(q6.x, 5u), wb2.x, fma(subgroupBroadcast(q6.w, 4u), wa2.w, fma(subgroupBroadcast(q6.z, 4u), wa2.z, fma(subgroupBroadcast(q6.y, 4u), wa2.y, fma(subgroupBroadcast(q6.x, 4u), wa2.x, acc[12]))))))));
+                acc[13] = fma(subgroupBroadcast(q7.w, 1u), wb2.w, fma(subgroupBroadcast(q7.z, 1u), wb2.z, fma(subgroupBroadcast(q7.y, 1u), wb2.y, fma(subgroupBroadcast(q7.x, 1u), wb2.x, fma(subgroupBroadcast(q7.w, 0u), wa2.w, fma(subgroupBroadcast(q7.z, 0u), wa2.z, fma(subgroupBroadcast(q7.y, 0u), wa2.y, fma(subgroupBroadcast(q7.x, 0u), wa2.x, acc[13]))))))));
+                acc[14] = fma(subgroupBroadcast(q7.w, 5u), wb2.w, fma(subgroupBroadcast(q7.z, 5u), wb2.z, fma(subgroupBroadcast(q7.y, 5u), wb2.y, fma(subgroupBroadcast(q7.x, 5u), wb2.x, fma(subgroupBroadcast(q7.w, 4u), wa2.w, fma(subgroupBroadcast(q7.z, 4u), wa2.z, fma(subgroupBroadcast(q7.y, 4u), wa2.y, fma(subgroupBroadcast(q7.x, 4u), wa2.x, acc[14]))))))));
+                acc[15] = fma(subgroupBroadcast(q8.w, 1u), wb2.w, fma(subgroupBroadcast(q8.z, 1u), wb2.z, fma(subgroupBroadcast(q8.y, 1u), wb2.y, fma(subgroupBroadcast(q8.x, 1u), wb2.x, fma(subgroupBroadcast(q8.w, 0u), wa2.w, fma(subgroupBroadcast(q8.z, 0u), wa2.z, fma(subgroupBroadcast(q8.y, 0u), wa2.y, fma(subgroupBroadcast(q8.x, 0u), wa2.x, acc[15]))))))));
+            }
+            {
+                let iy = source_index(i32(min(oy0 + 1u, last_oy) * 2u + ky) - pad_top, hl);
+                let ok = ci_ok && iy >= 0;
+                let row_base = iy * i32(params.in_width);
+                let okq = iy >= 0 && chunk * 8u + half * 4u < cin;
+                let q0 = select(vec4<f32>(0.0), x4[select(0u, u32(row_base + pc0) * (cin / 4u) + chunk * 2u + half, okq && pc0 >= 0)], okq && pc0 >= 0);
+                let q1 = select(vec4<f32>(0.0), x4[select(0u, u32(row_base + pc1) * (cin / 4u) + chunk * 2u + half, okq && pc1 >= 0)], okq && pc1 >= 0);
+                let q2 = select(vec4<f32>(0.0), x4[select(0u, u32(row_base + pc2) * (cin / 4u) + chunk * 2u + half, okq && pc2 >= 0)], okq && pc2 >= 0);
+                let q3 = select(vec4<f32>(0.0), x4[select(0u, u32(row_base + pc3) * (cin / 4u) + chunk * 2u + half, okq && pc3 >= 0)], okq && pc3 >= 0);
+                let q4 = select(vec4<f32>(0.0), x4[select(0u, u32(row_base + pc4) * (cin / 4u) + chunk * 2u + half, okq && pc4 >= 0)], okq && pc4 >= 0);
+                let q5 = select(vec4<f32>(0.0), x4[select(0u, u32(row_base + pc5) * (cin / 4u) + chunk * 2u + half, okq && pc5 >= 0)], okq && pc5 >= 0);
+                let q6 = select(vec4<f32>(0.0), x4[select(0u, u32(row_base + pc6) * (cin / 4u) + chunk * 2u + half, okq && pc6 >= 0)], okq && pc6 >= 0);
+                let q7 = select(vec4<f32>(0.0), x4[select(0u, u32(row_base + pc7) * (cin / 4u) + chunk * 2u + half, okq && pc7 >= 0)], okq && pc7 >= 0);
+                let q8 = select(vec4<f32>(0.0), x4[select(0u, u32(row_base + pc8) * (cin / 4u) + chunk * 2u + half, okq && pc8 >= 0)], okq && pc8 >= 0);
+                acc[16] = fma(subgroupBroadcast(q0.w, 1u), wb0.w, fma(subgroupBroadcast(q0.z, 1u), wb0.z, fma(subgroupBroadcast(q0.y, 1u), wb0.y, fma(subgroupBroadcast(q0.x, 1u), wb0.x, fma(subgroupBroadcast(q0.w, 0u), wa0.w, fma(subgroupBroadcast(q0.z, 0u), wa0.z, fma(subgroupBroadcast(q0.y, 0u), wa0.y, fma(subgroupBroadcast(q0.x, 0u), wa0.x, acc[16]))))))));
+                acc[17] = fma(subgroupBroadcast(q0.w, 5u), wb0.w, fma(subgroupBroadcast(q0.z, 5u), wb0.z, fma(subgroupBroadcast(q0.y, 5u), wb0.y, fma(subgroupBroadcast(q0.x, 5u), wb0.x, fma(subgroupBroadcast(q0.w, 4u), wa0.w, fma(subgroupBroadcast(q0.z, 4u), wa0.z, fma(subgroupBroadcast(q0.y, 4u), wa0.y, fma(subgroupBroadcast(q0.x, 4u), wa0.x, acc[17]))))))));
+                acc[18] = fma(subgroupBroadcast(q1.w, 1u), wb0.w, fma(subgroupBroadcast(q1.z, 1u), wb0.z, fma(subgroupBroadcast(q1.y, 1u), wb0.y, fma(subgroupBroadcast(q1.x, 1u), wb0.x, fma(subgroupBroadcast(q1.w, 0u), wa0.w, fma(subgroupBroadcast(q1.z, 0u), wa0.z, fma(subgroupBroadcast(q1.y, 0u), wa0.y, fma(subgroupBroadcast(q1.x, 0u), wa0.x, acc[18]))))))));
+                acc[19] = fma(subgroupBroadcast(q1.w, 5u), wb0.w, fma(subgroupBroadcast(q1.z, 5u), wb0.z, fma(subgroupBroadcast(q1.y, 5u), wb0.y, fma(subgroupBroadcast(q1.x, 5u), wb0.x, fma(subgroupBroadcast(q1.w, 4u), wa0.w, fma(subgroupBroadcast(q1.z, 4u), wa0.z, fma(subgroupBroadcast(q1.y, 4u), wa0.y, fma(subgroupBroadcast(q1.x, 4u), wa0.x, acc[19]))))))));
+                acc[20] = fma(subgroupBroadcast(q2.w, 1u), wb0.w, fma(subgroupBroadcast(q2.z, 1u), wb0.z, fma(subgroupBroadcast(q2.y, 1u), wb0.y, fma(subgroupBroadcast(q2.x, 1u), wb0.x, fma(subgroupBroadcast(q2.w, 0u), wa0.w, fma(subgroupBroadcast(q2.z, 0u), wa0.z, fma(subgroupBroadcast(q2.y, 0u), wa0.y, fma(subgroupBroadcast(q2.x, 0u), wa0.x, acc[20]))))))));
+                acc[21] = fma(subgroupBroadcast(q2.w, 5u), wb0.w, fma(subgroupBroadcast(q2.z, 5u), wb0.z, fma(subgroupBroadcast(q2.y, 5u), wb0.y, fma(subgroupBroadcast(q2.x, 5u), wb0.x, fma(subgroupBroadcast(q2.w, 4u), wa0.w, fma(subgroupBroadcast(q2.z, 4u), wa0.z, fma(subgroupBroadcast(q2.y, 4u), wa0.y, fma(subgroupBroadcast(q2.x, 4u), wa0.x, acc[21]))))))));
+                acc[22] = fma(subgroupBroadcast(q3.w, 1u), wb0.w, fma(subgroupBroadcast(q3.z, 1u), wb0.z, fma(subgroupBroadcast(q3.y, 1u), wb0.y, fma(subgroupBroadcast(q3.x, 1u), wb0.x, fma(subgroupBroadcast(q3.w, 0u), wa0.w, fma(subgroupBroadcast(q3.z, 0u), wa0.z, fma(subgroupBroadcast(q3.y, 0u), wa0.y, fma(subgroupBroadcast(q3.x, 0u), wa0.x, acc[22]))))))));
+                acc[23] = fma(subgroupBroadcast(q3.w, 5u), wb0.w, fma(subgroupBroadcast(q3.z, 5u), wb0.z, fma(subgroupBroadcast(q3.y, 5u), wb0.y, fma(subgroupBroadcast(q3.x, 5u), wb0.x, fma(subgroupBroadcast(q3.w, 4u), wa0.w, fma(subgroupBroadcast(q3.z, 4u), wa0.z, fma(subgroupBroadcast(q3.y, 4u), wa0.y, fma(subgroupBroadcast(q3.x, 4u), wa0.x, acc[23]))))))));
+                acc[24] = fma(subgroupBroadcast(q4.w, 1u), wb0.w, fma(subgroupBroadcast(q4.z, 1u), wb0.z, fma(subgroupBroadcast(q4.y, 1u), wb0.y, fma(subgroupBroadcast(q4.x, 1u), wb0.x, fma(subgroupBroadcast(q4.w, 0u), wa0.w, fma(subgroupBroadcast(q4.z, 0u), wa0.z, fma(subgroupBroadcast(q4.y, 0u), wa0.y, fma(subgroupBroadcast(q4.x, 0u), wa0.x, acc[24]))))))));
+                acc[25] = fma(subgroupBroadcast(q4.w, 5u), wb0.w, fma(subgroupBroadcast(q4.z, 5u), wb0.z, fma(subgroupBroadcast(q4.y, 5u), wb0.y, fma(subgroupBroadcast(q4.x, 5u), wb0.x, fma(subgroupBroadcast(q4.w, 4u), wa0.w, fma(subgroupBroadcast(q4.z, 4u), wa0.z, fma(subgroupBroadcast(q4.y, 4u), wa0.y, fma(subgroupBroadcast(q4.x, 4u), wa0.x, acc[25]))))))));
+                acc[26] = fma(subgroupBroadcast(q5.w, 1u), wb0.w, fma(subgroupBroadcast(q5.z, 1u), wb0.z, fma(subgroupBroadcast(q5.y, 1u), wb0.y, fma(subgroupBroadcast(q5.x, 1u), wb0.x, fma(subgroupBroadcast(q5.w, 0u), wa0.w, fma(subgroupBroadcast(q5.z, 0u), wa0.z, fma(subgroupBroadcast(q5.y, 0u), wa0.y, fma(subgroupBroadcast(q5.x, 0u), wa0.x, acc[26]))))))));
+                acc[27] = fma(subgroupBroadcast(q5.w, 5u), wb0.w, fma(subgroupBroadcast(q5.z, 5u), wb0.z, fma(subgroupBroadcast(q5.y, 5u), wb0.y, fma(subgroupBroadcast(q5.x, 5u), wb0.x, fma(subgroupBroadcast(q5.w, 4u), wa0.w, fma(subgroupBroadcast(q5.z, 4u), wa0.z, fma(subgroupBroadcast(q5.y, 4u), wa0.y, fma(subgroupBroadcast(q5.x, 4u), wa0.x, acc[27]))))))));
+                acc[28] = fma(subgroupBroadcast(q6.w, 1u), wb0.w, fma(subgroupBroadcast(q6.z, 1u), wb0.z, fma(subgroupBroadcast(q6.y, 1u), wb0.y, fma(subgroupBroadcast(q6.x, 1u), wb0.x, fma(subgroupBroadcast(q6.w, 0u), wa0.w, fma(subgroupBroadcast(q6.z, 0u), wa0.z, fma(subgroupBroadcast(q6.y, 0u), wa0.y, fma(subgroupBroadcast(q6.x, 0u), wa0.x, acc[28]))))))));
+                acc[29] = fma(subgroupBroadcast(q6.w, 5u), wb0.w, fma(subgroupBroadcast(q6.z, 5u), wb0.z, fma(subgroupBroadcast(q6.y, 5u), wb0.y, fma(subgroupBroadcast(q6.x, 5u), wb0.x, fma(subgroupBroadcast(q6.w, 4u), wa0.w, fma(subgroupBroadcast(q6.z, 4u), wa0.z, fma(subgroupBroadcast(q6.y, 4u), wa0.y, fma(subgroupBroadcast(q6.x, 4u), wa0.x, acc[29]))))))));
+                acc[30] = fma(subgroupBroadcast(q7.w, 1u), wb0.w, fma(subgroupBroadcast(q7.z, 1u), wb0.z, fma(subgroupBroadcast(q7.y, 1u), wb0.y, fma(subgroupBroadcast(q7.x, 1u), wb0.x, fma(subgroupBroadcast(q7.w, 0u), wa0.w, fma(subgroupBroadcast(q7.z, 0u), wa0.z, fma(subgroupBroadcast(q7.y, 0u), wa0.y, fma(subgroupBroadcast(q7.x, 0u), wa0.x, acc[30]))))))));
+                acc[31] = fma(subgroupBroadcast(q7.w, 5u), wb0.w, fma(subgroupBroadcast(q7.z, 5u), wb0.z, fma(subgroupBroadcast(q7.y, 5u), wb0.y, fma(subgroupBroadcast(q7.x, 5u), wb0.x, fma(subgroupBroadcast(q7.w, 4u), wa0.w, fma(subgroupBroadcast(q7.z, 4u), wa0.z, fma(subgroupBroadcast(q7.y, 4u), wa0.y, fma(subgroupBroadcast(q7.x, 4u), wa0.x, acc[31]))))))));
+                acc[16] = fma(subgroupBroadcast(q0.w, 3u), wb1.w, fma(subgroupBroadcast(q0.z, 3u), wb1.z, fma(subgroupBroadcast(q0.y, 3u), wb1.y, fma(subgroupBroadcast(q0.x, 3u), wb1.x, fma(subgroupBroadcast(q0.w, 2u), wa1.w, fma(subgroupBroadcast(q0.z, 2u), wa1.z, fma(subgroupBroadcast(q0.y, 2u), wa1.y, fma(subgroupBroadcast(q0.x, 2u), wa1.x, acc[16]))))))));
+                acc[17] = fma(subgroupBroadcast(q0.w, 7u), wb1.w, fma(subgroupBroadcast(q0.z, 7u), wb1.z, fma(subgroupBroadcast(q0.y, 7u), wb1.y, fma(subgroupBroadcast(q0.x, 7u), wb1.x, fma(subgroupBroadcast(q0.w, 6u), wa1.w, fma(subgroupBroadcast(q0.z, 6u), wa1.z, fma(subgroupBroadcast(q0.y, 6u), wa1.y, fma(subgroupBroadcast(q0.x, 6u), wa1.x, acc[17]))))))));
+                acc[18] = fma(subgroupBroadcast(q1.w, 3u), wb1.w, fma(subgroupBroadcast(q1.z, 3u), wb1.z, fma(subgroupBroadcast(q1.y, 3u), wb1.y, fma(subgroupBroadcast(q1.x, 3u), wb1.x, fma(subgroupBroadcast(q1.w, 2u), wa1.w, fma(subgroupBroadcast(q1.z, 2u), wa1.z, fma(subgroupBroadcast(q1.y, 2u), wa1.y, fma(subgroupBroadcast(q1.x, 2u), wa1.x, acc[18]))))))));
+                acc[19] = fma(subgroupBroadcast(q1.w, 7u), wb1.w, fma(subgroupBroadcast(q1.z, 7u), wb1.z, fma(subgroupBroadcast(q1.y, 7u), wb1.y, fma(subgroupBroadcast(q1.x, 7u), wb1.x, fma(subgroupBroadcast(q1.w, 6u), wa1.w, fma(subgroupBroadcast(q1.z, 6u), wa1.z, fma(subgroupBroadcast(q1.y, 6u), wa1.y, fma(subgroupBroadcast(q1.x, 6u), wa1.x, acc[19]))))))));
+                acc[20] = fma(subgroupBroadcast(q2.w, 3u), wb1.w, fma(subgroupBroadcast(q2.z, 3u), wb1.z, fma(subgroupBroadcast(q2.y, 3u), wb1.y, fma(subgroupBroadcast(q2.x, 3u), wb1.x, fma(subgroupBroadcast(q2.w, 2u), wa1.w, fma(subgroupBroadcast(q2.z, 2u), wa1.z, fma(subgroupBroadcast(q2.y, 2u), wa1.y, fma(subgroupBroadcast(q2.x, 2u), wa1.x, acc[20]))))))));
+                acc[21] = fma(subgroupBroadcast(q2.w, 7u), wb1.w, fma(subgroupBroadcast(q2.z, 7u), wb1.z, fma(subgroupBroadcast(q2.y, 7u), wb1.y, fma(subgroupBroadcast(q2.x, 7u), wb1.x, fma(subgroupBroadcast(q2.w, 6u), wa1.w, fma(subgroupBroadcast(q2.z, 6u), wa1.z, fma(subgroupBroadcast(q2.y, 6u), wa1.y, fma(subgroupBroadcast(q2.x, 6u), wa1.x, acc[21]))))))));
+                acc[22] = fma(subgroupBroadcast(q3.w, 3u), wb1.w, fma(subgroupBroadcast(q3.z, 3u), wb1.z, fma(subgroupBroadcast(q3.y, 3u), wb1.y, fma(subgroupBroadcast(q3.x, 3u), wb1.x, fma(subgroupBroadcast(q3.w, 2u), wa1.w, fma(subgroupBroadcast(q3.z, 2u), wa1.z, fma(subgroupBroadcast(q3.y, 2u), wa1.y, fma(subgroupBroadcast(q3.x, 2u), wa1.x, acc[22]))))))));
+                acc[23] = fma(subgroupBroadcast(q3.w, 7u), wb1.w, fma(subgroupBroadcast(q3.z, 7u), wb1.z, fma(subgroupBroadcast(q3.y, 7u), wb1.y, fma(subgroupBroadcast(q3.x, 7u), wb1.x, fma(subgroupBroadcast(q3.w, 6u), wa1.w, fma(subgroupBroadcast(q3.z, 6u), wa1.z, fma(subgroupBroadcast(q3.y, 6u), wa1.y, fma(subgroupBroadcast(q3.x, 6u), wa1.x, acc[23]))))))));
+                acc[24] = fma(subgroupBroadcast(q4.w, 3u), wb1.w, fma(subgroupBroadcast(q4.z, 3u), wb1.z, fma(subgroupBroadcast(q4.y, 3u), wb1.y, fma(subgroupBroadcast(q4.x, 3u), wb1.x, fma(subgroupBroadcast(q4.w, 2u), wa1.w, fma(subgroupBroadcast(q4.z, 2u), wa1.z, fma(subgroupBroadcast(q4.y, 2u), wa1.y, fma(subgroupBroadcast(q4.x, 2u), wa1.x, acc[24]))))))));
+                acc[25] = fma(subgroupBroadcast(q4.w, 7u), wb1.w, fma(subgroupBroadcast(q4.z, 7u), wb1.z, fma(subgroupBroadcast(q4.y, 7u), wb1.y, fma(subgroupBroadcast(q4.x, 7u), wb1.x, fma(subgroupBroadcast(q4.w, 6u), wa1.w, fma(subgroupBroadcast(q4.z, 6u), wa1.z, fma(subgroupBroadcast(q4.y, 6u), wa1.y, fma(subgroupBroadcast(q4.x, 6u), wa1.x, acc[25]))))))));
+                acc[26] = fma(subgroupBroadcast(q5.w, 3u), wb1.w, fma(subgroupBroadcast(q5.z, 3u), wb1.z, fma(subgroupBroadcast(q5.y, 3u), wb1.y, fma(subgroupBroadcast(q5.x, 3u), wb1.x, fma(subgroupBroadcast(q5.w, 2u), wa1.w, fma(subgroupBroadcast(q5.z, 2u), wa1.z, fma(subgroupBroadcast(q5.y, 2u), wa1.y, fma(subgroupBroadcast(q5.x, 2u), wa1.x, acc[26]))))))));
+                acc[27] = fma(subgroupBroadcast(q5.w, 7u), wb1.w, fma(subgroupBroadcast(q5.z, 7u), wb1.z, fma(subgroupBroadcast(q5.y, 7u), wb1.y, fma(subgroupBroadcast(q5.x, 7u), wb1.x, fma(subgroupBroadcast(q5.w, 6u), wa1.w, fma(subgroupBroadcast(q5.z, 6u), wa1.z, fma(subgroupBroadcast(q5.y, 6u), wa1.y, fma(subgroupBroadcast(q5.x, 6u), wa1.x, acc[27]))))))));
+                acc[28] = fma(subgroupBroadcast(q6.w, 3u), wb1.w, fma(subgroupBroadcast(q6.z, 3u), wb1.z, fma(subgroupBroadcast(q6.y, 3u), wb1.y, fma(subgroupBroadcast(q6.x, 3u), wb1.x, fma(subgroupBroadcast(q6.w, 2u), wa1.w, fma(subgroupBroadcast(q6.z, 2u), wa1.z, fma(subgroupBroadcast(q6.y, 2u), wa1.y, fma(subgroupBroadcast(q6.x, 2u), wa1.x, acc[28]))))))));
+                acc[29] = fma(subgroupBroadcast(q6.w, 7u), wb1.w, fma(subgroupBroadcast(q6.z, 7u), wb1.z, fma(subgroupBroadcast(q6.y, 7u), wb1.y, fma(subgroupBroadcast(q6.x, 7u), wb1.x, fma(subgroupBroadcast(q6.w, 6u), wa1.w, fma(subgroupBroadcast(q6.z, 6u), wa1.z, fma(subgroupBroadcast(q6.y, 6u), wa1.y, fma(subgroupBroadcast(q6.x, 6u), wa1.x, acc[29]))))))));
+                acc[30] = fma(subgroupBroadcast(q7.w, 3u), wb1.w, fma(subgroupBroadcast(q7.z, 3u), wb1.z, fma(subgroupBroadcast(q7.y, 3u), wb1.y, fma(subgroupBroadcast(q7.x, 3u), wb1.x, fma(subgroupBroadcast(q7.w, 2u), wa1.w, fma(subgroupBroadcast(q7.z, 2u), wa1.z, fma(subgroupBroadcast(q7.y, 2u), wa1.y, fma(subgroupBroadcast(q7.x, 2u), wa1.x, acc[30]))))))));
+                acc[31] = fma(subgroupBroadcast(q7.w, 7u), wb1.w, fma(subgroupBroadcast(q7.z, 7u), wb1.z, fma(subgroupBroadcast(q7.y, 7u), wb1.y, fma(subgroupBroadcast(q7.x, 7u), wb1.x, fma(subgroupBroadcast(q7.w, 6u), wa1.w, fma(subgroupBroadcast(q7.z, 6u), wa1.z, fma(subgroupBroadcast(q7.y, 6u), wa1.y, fma(subgroupBroadcast(q7.x, 6u), wa1.x, acc[31]))))))));
+                acc[16] = fma(subgroupBroadcast(q0.w, 5u), wb2.w, fma(subgroupBroadcast(q0.z, 5u), wb2.z, fma(subgroupBroadcast(q0.y, 5u), wb2.y, fma(subgroupBroadcast(q0.x, 5u), wb2.x, fma(subgroupBroadcast(q0.w, 4u), wa2.w, fma(subgroupBroadcast(q0.z, 4u), wa2.z, fma(subgroupBroadcast(q0.y, 4u), wa2.y, fma(subgroupBroadcast(q0.x, 4u), wa2.x, acc[16]))))))));
+                acc[17] = fma(subgroupBroadcast(q1.w, 1u), wb2.w, fma(subgroupBroadcast(q1.z, 1u), wb2.z, fma(subgroupBroadcast(q1.y, 1u), wb2.y, fma(subgroupBroadcast(q1.x, 1u), wb2.x, fma(subgroupBroadcast(q1.w, 0u), wa2.w, fma(subgroupBroadcast(q1.z, 0u), wa2.z, fma(subgroupBroadcast(q1.y, 0u), wa2.y, fma(subgroupBroadcast(q1.x, 0u), wa2.x, acc[17]))))))));
+                acc[18] = fma(subgroupBroadcast(q1.w, 5u), wb2.w, fma(subgroupBroadcast(q1.z, 5u), wb2.z, fma(subgroupBroadcast(q1.y, 5u), wb2.y, fma(subgroupBroadcast(q1.x, 5u), wb2.x, fma(subgroupBroadcast(q1.w, 4u), wa2.w, fma(subgroupBroadcast(q1.z, 4u), wa2.z, fma(subgroupBroadcast(q1.y, 4u), wa2.y, fma(subgroupBroadcast(q1.x, 4u), wa2.x, acc[18]))))))));
+                acc[19] = fma(subgroupBroadcast(q2.w, 1u), wb2.w, fma(subgroupBroadcast(q2.z, 1u), wb2.z, fma(subgroupBroadcast(q2.y, 1u), wb2.y, fma(subgroupBroadcast(q2.x, 1u), wb2.x, fma(subgroupBroadcast(q2.w, 0u), wa2.w, fma(subgroupBroadcast(q2.z, 0u), wa2.z, fma(subgroupBroadcast(q2.y, 0u), wa2.y, fma(subgroupBroadcast(q2.x, 0u), wa2.x, acc[19]))))))));
+                acc[20] = fma(subgroupBroadcast(q2.w, 5u), wb2.w, fma(subgroupBroadcast(q2.z, 5u), wb2.z, fma(subgroupBroadcast(q2.y, 5u), wb2.y, fma(subgroupBroadcast(q2.x, 5u), wb2.x, fma(subgroupBroadcast(q2.w, 4u), wa2.w, fma(subgroupBroadcast(q2.z, 4u), wa2.z, fma(subgroupBroadcast(q2.y, 4u), wa2.y, fma(subgroupBroadcast(q2.x, 4u), wa2.x, acc[20]))))))));
+                acc[21] = fma(subgroupBroadcast(q3.w, 1u), wb2.w, fma(subgroupBroadcast(q3.z, 1u), wb2.z, fma(subgroupBroadcast(q3.y, 1u), wb2.y, fma(subgroupBroadcast(q3.x, 1u), wb2.x, fma(subgroupBroadcast(q3.w, 0u), wa2.w, fma(subgroupBroadcast(q3.z, 0u), wa2.z, fma(subgroupBroadcast(q3.y, 0u), wa2.y, fma(subgroupBroadcast(q3.x, 0u), wa2.x, acc[21]))))))));
+                acc[22] = fma(subgroupBroadcast(q3.w, 5u), wb2.w, fma(subgroupBroadcast(q3.z, 5u), wb2.z, fma(subgroupBroadcast(q3.y, 5u), wb2.y, fma(subgroupBroadcast(q3.x, 5u), wb2.x, fma(subgroupBroadcast(q3.w, 4u), wa2.w, fma(subgroupBroadcast(q3.z, 4u), wa2.z, fma(subgroupBroadcast(q3.y, 4u), wa2.y, fma(subgroupBroadcast(q3.x, 4u), wa2.x, acc[22]))))))));
+                acc[23] = fma(subgroupBroadcast(q4.w, 1u), wb2.w, fma(subgroupBroadcast(q4.z, 1u), wb2.z, fma(subgroupBroadcast(q4.y, 1u), wb2.y, fma(subgroupBroadcast(q4.x, 1u), wb2.x, fma(subgroupBroadcast(q4.w, 0u), wa2.w, fma(subgroupBroadcast(q4.z, 0u), wa2.z, fma(subgroupBroadcast(q4.y, 0u), wa2.y, fma(subgroupBroadcast(q4.x, 0u), wa2.x, acc[23]))))))));
+                acc[24] = fma(subgroupBroadcast(q4.w, 5u), wb2.w, fma(subgroupBroadcast(q4.z, 5u), wb2.z, fma(subgroupBroadcast(q4.y, 5u), wb2.y, fma(subgroupBroadcast(q4.x, 5u), wb2.x, fma(subgroupBroadcast(q4.w, 4u), wa2.w, fma(subgroupBroadcast(q4.z, 4u), wa2.z, fma(subgroupBroadcast(q4.y, 4u), wa2.y, fma(subgroupBroadcast(q4.x, 4u), wa2.x, acc[24]))))))));
+                acc[25] = fma(subgroupBroadcast(q5.w, 1u), wb2.w, fma(subgroupBroadcast(q5.z, 1u), wb2.z, fma(subgroupBroadcast(q5.y, 1u), wb2.y, fma(subgroupBroadcast(q5.x, 1u), wb2.x, fma(subgroupBroadcast(q5.w, 0u), wa2.w, fma(subgroupBroadcast(q5.z, 0u), wa2.z, fma(subgroupBroadcast(q5.y, 0u), wa2.y, fma(subgroupBroadcast(q5.x, 0u), wa2.x, acc[25]))))))));
+                acc[26] = fma(subgroupBroadcast(q5.w, 5u), wb2.w, fma(subgroupBroadcast(q5.z, 5u), wb2.z, fma(subgroupBroadcast(q5.y, 5u), wb2.y, fma(subgroupBroadcast(q5.x, 5u), wb2.x, fma(subgroupBroadcast(q5.w, 4u), wa2.w, fma(subgroupBroadcast(q5.z, 4u), wa2.z, fma(subgroupBroadcast(q5.y, 4u), wa2.y, fma(subgroupBroadcast(q5.x, 4u), wa2.x, acc[26]))))))));
+                acc[27] = fma(subgroupBroadcast(q6.w, 1u), wb2.w, fma(subgroupBroadcast(q6.z, 1u), wb2.z, fma(subgroupBroadcast(q6.y, 1u), wb2.y, fma(subgroupBroadcast(q6.x, 1u), wb2.x, fma(subgroupBroadcast(q6.w, 0u), wa2.w, fma(subgroupBroadcast(q6.z, 0u), wa2.z, fma(subgroupBroadcast(q6.y, 0u), wa2.y, fma(subgroupBroadcast(q6.x, 0u), wa2.x, acc[27]))))))));
+                acc[28] = fma(subgroupBroadcast(q6.w, 5u), wb2.w, fma(subgroupBroadcast(q6.z, 5u), wb2.z, fma(subgroupBroadcast(q6.y, 5u), wb2.y, fma(subgroupBroadcast(q6.x, 5u), wb2.x, fma(subgroupBroadcast(q6.w, 4u), wa2.w, fma(subgroupBroadcast(q6.z, 4u), wa2.z, fma(subgroupBroadcast(q6.y, 4u), wa2.y, fma(subgroupBroadcast(q6.x, 4u), wa2.x, acc[28]))))))));
+                acc[29] = fma(subgroupBroadcast(q7.w, 1u), wb2.w, fma(subgroupBroadcast(q7.z, 1u), wb2.z, fma(subgroupBroadcast(q7.y, 1u), wb2.y, fma(subgroupBroadcast(q7.x, 1u), wb2.x, fma(subgroupBroadcast(q7.w, 0u), wa2.w, fma(subgroupBroadcast(q7.z, 0u), wa2.z, fma(subgroupBroadcast(q7.y, 0u), wa2.y, fma(subgroupBroadcast(q7.x, 0u), wa2.x, acc[29]))))))));
+                acc[30] = fma(subgroupBroadcast(q7.w, 5u), wb2.w, fma(subgroupBroadcast(q7.z, 5u), wb2.z, fma(subgroupBroadcast(q7.y, 5u), wb2.y, fma(subgroupBroadcast(q7.x, 5u), wb2.x, fma(subgroupBroadcast(q7.w, 4u), wa2.w, fma(subgroupBroadcast(q7.z, 4u), wa2.z, fma(subgroupBroadcast(q7.y, 4u), wa2.y, fma(subgroupBroadcast(q7.x, 4u), wa2.x, acc[30]))))))));
+                acc[31] = fma(subgroupBroadcast(q8.w, 1u), wb2.w, fma(subgroupBroadcast(q8.z, 1u), wb2.z, fma(subgroupBroadcast(q8.y, 1u), wb2.y, fma(subgroupBroadcast(q8.x, 1u), wb2.x, fma(subgroupBroadcast(q8.w, 0u), wa2.w, fma(subgroupBroadcast(q8.z, 0u), wa2.z, fma(subgroupBroadcast(q8.y, 0u), wa2.y, fma(subgroupBroadcast(q8.x, 0u), wa2.x, acc[31]))))))));
+            }
+            {
+                let iy = source_index(i32(min(oy0 + 2u, last_oy) * 2u + ky) - pad_top, hl);
+                let ok = ci_ok && iy >= 0;
+                let row_base = iy * i32(params.in_width);
+                let okq = iy >= 0 && chunk * 8u + half * 4u < cin;
+                let q0 = select(vec4<f32>(0.0), x4[select(0u, u32(row_base + pc0) * (cin / 4u) + chunk * 2u + half, okq && pc0 >= 0)], okq && pc0 >= 0);
+                let q1 = select(vec4<f32>(0.0), x4[select(0u, u32(row_base + pc1) * (cin / 4u) + chunk * 2u + half, okq && pc1 >= 0)], okq && pc1 >= 0);
+                let q2 = select(vec4<f32>(0.0), x4[select(0u, u32(row_base + pc2) * (cin / 4u) + chunk * 2u + half, okq && pc2 >= 0)], okq && pc2 >= 0);
+                let q3 = select(vec4<f32>(0.0), x4[select(0u, u32(row_base + pc3) * (cin / 4u) + chunk * 2u + half, okq && pc3 >= 0)], okq && pc3 >= 0);
+                let q4 = select(vec4<f32>(0.0), x4[select(0u, u32(row_base + pc4) * (cin / 4u) + chunk * 2u + half, okq && pc4 >= 0)], okq && pc4 >= 0);
+                let q5 = select(vec4<f32>(0.0), x4[select(0u, u32(row_base + pc5) * (cin / 4u) + chunk * 2u + half, okq && pc5 >= 0)], okq && pc5 >= 0);
+                let q6 = select(vec4<f32>(0.0), x4[select(0u, u32(row_base + pc6) * (cin / 4u) + chunk * 2u + half, okq && pc6 >= 0)], okq && pc6 >= 0);
+                let q7 = select(vec4<f32>(0.0), x4[select(0u, u32(row_base + pc7) * (cin / 4u) + chunk * 2u + half, okq && pc7 >= 0)], okq && pc7 >= 0);
+                let q8 = select(vec4<f32>(0.0), x4[select(0u, u32(row_base + pc8) * (cin / 4u) + chunk * 2u + half, okq && pc8 >= 0)], okq && pc8 >= 0);
+                acc[32] = fma(subgroupBroadcast(q0.w, 1u), wb0.w, fma(subgroupBroadcast(q0.z, 1u), wb0.z, fma(subgroupBroadcast(q0.y, 1u), wb0.y, fma(subgroupBroadcast(q0.x, 1u), wb0.x, fma(subgroupBroadcast(q0.w, 0u), wa0.w, fma(subgroupBroadcast(q0.z, 0u), wa0.z, fma(subgroupBroadcast(q0.y, 0u), wa0.y, fma(subgroupBroadcast(q0.x, 0u), wa0.x, acc[32]))))))));
+                acc[33] = fma(subgroupBroadcast(q0.w, 5u), wb0.w, fma(subgroupBroadcast(q0.z, 5u), wb0.z, fma(subgroupBroadcast(q0.y, 5u), wb0.y, fma(subgroupBroadcast(q0.x, 5u), wb0.x, fma(subgroupBroadcast(q0.w, 4u), wa0.w, fma(subgroupBroadcast(q0.z, 4u), wa0.z, fma(subgroupBroadcast(q0.y, 4u), wa0.y, fma(subgroupBroadcast(q0.x, 4u), wa0.x, acc[33]))))))));
+                acc[34] = fma(subgroupBroadcast(q1.w, 1u), wb0.w, fma(subgroupBroadcast(q1.z, 1u), wb0.z, fma(subgroupBroadcast(q1.y, 1u), wb0.y, fma(subgroupBroadcast(q1.x, 1u), wb0.x, fma(subgroupBroadcast(q1.w, 0u), wa0.w, fma(subgroupBroadcast(q1.z, 0u), wa0.z, fma(subgroupBroadcast(q1.y, 0u), wa0.y, fma(subgroupBroadcast(q1.x, 0u), wa0.x, acc[34]))))))));
+                acc[35] = fma(subgroupBroadcast(q1.w, 5u), wb0.w, fma(subgroupBroadcast(q1.z, 5u), wb0.z, fma(subgroupBroadcast(q1.y, 5u), wb0.y, fma(subgroupBroadcast(q1.x, 5u), wb0.x, fma(subgroupBroadcast(q1.w, 4u), wa0.w, fma(subgroupBroadcast(q1.z, 4u), wa0.z, fma(subgroupBroadcast(q1.y, 4u), wa0.y, fma(subgroupBroadcast(q1.x, 4u), wa0.x, acc[35]))))))));
+                acc[36] = fma(subgroupBroadcast(q2.w, 1u), wb0.w, fma(subgroupBroadcast(q2.z, 1u), wb0.z, fma(subgroupBroadcast(q2.y, 1u), wb0.y, fma(subgroupBroadcast(q2.x, 1u), wb0.x, fma(subgroupBroadcast(q2.w, 0u), wa0.w, fma(subgroupBroadcast(q2.z, 0u), wa0.z, fma(subgroupBroadcast(q2.y, 0u), wa0.y, fma(subgroupBroadcast(q2.x, 0u), wa0.x, acc[36]))))))));
+                acc[37] = fma(subgroupBroadcast(q2.w, 5u), wb0.w, fma(subgroupBroadcast(q2.z, 5u), wb0.z, fma(subgroupBroadcast(q2.y, 5u), wb0.y, fma(subgroupBroadcast(q2.x, 5u), wb0.x, fma(subgroupBroadcast(q2.w, 4u), wa0.w, fma(subgroupBroadcast(q2.z, 4u), wa0.z, fma(subgroupBroadcast(q2.y, 4u), wa0.y, fma(subgroupBroadcast(q2.x, 4u), wa0.x, acc[37]))))))));
+                acc[38] = fma(subgroupBroadcast(q3.w, 1u), wb0.w, fma(subgroupBroadcast(q3.z, 1u), wb0.z, fma(subgroupBroadcast(q3.y, 1u), wb0.y, fma(subgroupBroadcast(q3.x, 1u), wb0.x, fma(subgroupBroadcast(q3.w, 0u), wa0.w, fma(subgroupBroadcast(q3.z, 0u), wa0.z, fma(subgroupBroadcast(q3.y, 0u), wa0.y, fma(subgroupBroadcast(q3.x, 0u), wa0.x, acc[38]))))))));
+                acc[39] = fma(subgroupBroadcast(q3.w, 5u), wb0.w, fma(subgroupBroadcast(q3.z, 5u), wb0.z, fma(subgroupBroadcast(q3.y, 5u), wb0.y, fma(subgroupBroadcast(q3.x, 5u), wb0.x, fma(subgroupBroadcast(q3.w, 4u), wa0.w, fma(subgroupBroadcast(q3.z, 4u), wa0.z, fma(subgroupBroadcast(q3.y, 4u), wa0.y, fma(subgroupBroadcast(q3.x, 4u), wa0.x, acc[39]))))))));
+                acc[40] = fma(subgroupBroadcast(q4.w, 1u), wb0.w, fma(subgroupBroadcast(q4.z, 1u), wb0.z, fma(subgroupBroadcast(q4.y, 1u), wb0.y, fma(subgroupBroadcast(q4.x, 1u), wb0.x, fma(subgroupBroadcast(q4.w, 0u), wa0.w, fma(subgroupBroadcast(q4.z, 0u), wa0.z, fma(subgroupBroadcast(q4.y, 0u), wa0.y, fma(subgroupBroadcast(q4.x, 0u), wa0.x, acc[40]))))))));
+                acc[41] = fma(subgroupBroadcast(q4.w, 5u), wb0.w, fma(subgroupBroadcast(q4.z, 5u), wb0.z, fma(subgroupBroadcast(q4.y, 5u), wb0.y, fma(subgroupBroadcast(q4.x, 5u), wb0.x, fma(subgroupBroadcast(q4.w, 4u), wa0.w, fma(subgroupBroadcast(q4.z, 4u), wa0.z, fma(subgroupBroadcast(q4.y, 4u), wa0.y, fma(subgroupBroadcast(q4.x, 4u), wa0.x, acc[41]))))))));
+                acc[42] = fma(subgroupBroadcast(q5.w, 1u), wb0.w, fma(subgroupBroadcast(q5.z, 1u), wb0.z, fma(subgroupBroadcast(q5.y, 1u), wb0.y, fma(subgroupBroadcast(q5.x, 1u), wb0.x, fma(subgroupBroadcast(q5.w, 0u), wa0.w, fma(subgroupBroadcast(q5.z, 0u), wa0.z, fma(subgroupBroadcast(q5.y, 0u), wa0.y, fma(subgroupBroadcast(q5.x, 0u), wa0.x, acc[42]))))))));
+                acc[43] = fma(subgroupBroadcast(q5.w, 5u), wb0.w, fma(subgroupBroadcast(q5.z, 5u), wb0.z, fma(subgroupBroadcast(q5.y, 5u), wb0.y, fma(subgroupBroadcast(q5.x, 5u), wb0.x, fma(subgroupBroadcast(q5.w, 4u), wa0.w, fma(subgroupBroadcast(q5.z, 4u), wa0.z, fma(subgroupBroadcast(q5.y, 4u), wa0.y, fma(subgroupBroadcast(q5.x, 4u), wa0.x, acc[43]))))))));
+                acc[44] = fma(subgroupBroadcast(q6.w, 1u), wb0.w, fma(subgroupBroadcast(q6.z, 1u), wb0.z, fma(subgroupBroadcast(q6.y, 1u), wb0.y, fma(subgroupBroadcast(q6.x, 1u), wb0.x, fma(subgroupBroadcast(q6.w, 0u), wa0.w, fma(subgroupBroadcast(q6.z, 0u), wa0.z, fma(subgroupBroadcast(q6.y, 0u), wa0.y, fma(subgroupBroadcast(q6.x, 0u), wa0.x, acc[44]))))))));
+                acc[45] = fma(subgroupBroadcast(q6.w, 5u), wb0.w, fma(subgroupBroadcast(q6.z, 5u), wb0.z, fma(subgroupBroadcast(q6.y, 5u), wb0.y, fma(subgroupBroadcast(q6.x, 5u), wb0.x, fma(subgroupBroadcast(q6.w, 4u), wa0.w, fma(subgroupBroadcast(q6.z, 4u), wa0.z, fma(subgroupBroadcast(q6.y, 4u), wa0.y, fma(subgroupBroadcast(q6.x, 4u), wa0.x, acc[45]))))))));
+                acc[46] = fma(subgroupBroadcast(q7.w, 1u), wb0.w, fma(subgroupBroadcast(q7.z, 1u), wb0.z, fma(subgroupBroadcast(q7.y, 1u), wb0.y, fma(subgroupBroadcast(q7.x, 1u), wb0.x, fma(subgroupBroadcast(q7.w, 0u), wa0.w, fma(subgroupBroadcast(q7.z, 0u), wa0.z, fma(subgroupBroadcast(q7.y, 0u), wa0.y, fma(subgroupBroadcast(q7.x, 0u), wa0.x, acc[46]))))))));
+                acc[47] = fma(subgroupBroadcast(q7.w, 5u), wb0.w, fma(subgroupBroadcast(q7.z, 5u), wb0.z, fma(subgroupBroadcast(q7.y, 5u), wb0.y, fma(subgroupBroadcast(q7.x, 5u), wb0.x, fma(subgroupBroadcast(q7.w, 4u), wa0.w, fma(subgroupBroadcast(q7.z, 4u), wa0.z, fma(subgroupBroadcast(q7.y, 4u), wa0.y, fma(subgroupBroadcast(q7.x, 4u), wa0.x, acc[47]))))))));
+                acc[32] = fma(subgroupBroadcast(q0.w, 3u), wb1.w, fma(subgroupBroadcast(q0.z, 3u), wb1.z, fma(subgroupBroadcast(q0.y, 3u), wb1.y, fma(subgroupBroadcast(q0.x, 3u), wb1.x, fma(subgroupBroadcast(q0.w, 2u), wa1.w, fma(subgroupBroadcast(q0.z, 2u), wa1.z, fma(subgroupBroadcast(q0.y, 2u), wa1.y, fma(subgroupBroadcast(q0.x, 2u), wa1.x, acc[32]))))))));
+                acc[33] = fma(subgroupBroadcast(q0.w, 7u), wb1.w, fma(subgroupBroadcast(q0.z, 7u), wb1.z, fma(subgroupBroadcast(q0.y, 7u), wb1.y, fma(subgroupBroadcast(q0.x, 7u), wb1.x, fma(subgroupBroadcast(q0.w, 6u), wa1.w, fma(subgroupBroadcast(q0.z, 6u), wa1.z, fma(subgroupBroadcast(q0.y, 6u), wa1.y, fma(subgroupBroadcast(q0.x, 6u), wa1.x, acc[33]))))))));
+                acc[34] = fma(subgroupBroadcast(q1.w, 3u), wb1.w, fma(subgroupBroadcast(q1.z, 3u), wb1.z, fma(subgroupBroadcast(q1.y, 3u), wb1.y, fma(subgroupBroadcast(q1.x, 3u), wb1.x, fma(subgroupBroadcast(q1.w, 2u), wa1.w, fma(subgroupBroadcast(q1.z, 2u), wa1.z, fma(subgroupBroadcast(q1.y, 2u), wa1.y, fma(subgroupBroadcast(q1.x, 2u), wa1.x, acc[34]))))))));
+                acc[35] = fma(subgroupBroadcast(q1.w, 7u), wb1.w, fma(subgroupBroadcast(q1.z, 7u), wb1.z, fma(subgroupBroadcast(q1.y, 7u), wb1.y, fma(subgroupBroadcast(q1.x, 7u), wb1.x, fma(subgroupBroadcast(q1.w, 6u), wa1.w, fma(subgroupBroadcast(q1.z, 6u), wa1.z, fma(subgroupBroadcast(q1.y, 6u), wa1.y, fma(subgroupBroadcast(q1.x, 6u), wa1.x, acc[35]))))))));
+                acc[36] = fma(subgroupBroadcast(q2.w, 3u), wb1.w, fma(subgroupBroadcast(q2.z, 3u), wb1.z, fma(subgroupBroadcast(q2.y, 3u), wb1.y, fma(subgroupBroadcast(q2.x, 3u), wb1.x, fma(subgroupBroadcast(q2.w, 2u), wa1.w, fma(subgroupBroadcast(q2.z, 2u), wa1.z, fma(subgroupBroadcast(q2.y, 2u), wa1.y, fma(subgroupBroadcast(q2.x, 2u), wa1.x, acc[36]))))))));
+                acc[37] = fma(subgroupBroadcast(q2.w, 7u), wb1.w, fma(subgroupBroadcast(q2.z, 7u), wb1.z, fma(subgroupBroadcast(q2.y, 7u), wb1.y, fma(subgroupBroadcast(q2.x, 7u), wb1.x, fma(subgroupBroadcast(q2.w, 6u), wa1.w, fma(subgroupBroadcast(q2.z, 6u), wa1.z, fma(subgroupBroadcast(q2.y, 6u), wa1.y, fma(subgroupBroadcast(q2.x, 6u), wa1.x, acc[37]))))))));
+                acc[38] = fma(subgroupBroadcast(q3.w, 3u), wb1.w, fma(subgroupBroadcast(q3.z, 3u), wb1.z, fma(subgroupBroadcast(q3.y, 3u), wb1.y, fma(subgroupBroadcast(q3.x, 3u), wb1.x, fma(subgroupBroadcast(q3.w, 2u), wa1.w, fma(subgroupBroadcast(q3.z, 2u), wa1.z, fma(subgroupBroadcast(q3.y, 2u), wa1.y, fma(subgroupBroadcast(q3.x, 2u), wa1.x, acc[38]))))))));
+                acc[39] = fma(subgroupBroadcast(q3.w, 7u), wb1.w, fma(subgroupBroadcast(q3.z, 7u), wb1.z, fma(subgroupBroadcast(q3.y, 7u), wb1.y, fma(subgroupBroadcast(q3.x, 7u), wb1.x, fma(subgroupBroadcast(q3.w, 6u), wa1.w, fma(subgroupBroadcast(q3.z, 6u), wa1.z, fma(subgroupBroadcast(q3.y, 6u), wa1.y, fma(subgroupBroadcast(q3.x, 6u), wa1.x, acc[39]))))))));
+                acc[40] = fma(subgroupBroadcast(q4.w, 3u), wb1.w, fma(subgroupBroadcast(q4.z, 3u), wb1.z, fma(subgroupBroadcast(q4.y, 3u), wb1.y, fma(subgroupBroadcast(q4.x, 3u), wb1.x, fma(subgroupBroadcast(q4.w, 2u), wa1.w, fma(subgroupBroadcast(q4.z, 2u), wa1.z, fma(subgroupBroadcast(q4.y, 2u), wa1.y, fma(subgroupBroadcast(q4.x, 2u), wa1.x, acc[40]))))))));
+                acc[41] = fma(subgroupBroadcast(q4.w, 7u), wb1.w, fma(subgroupBroadcast(q4.z, 7u), wb1.z, fma(subgroupBroadcast(q4.y, 7u), wb1.y, fma(subgroupBroadcast(q4.x, 7u), wb1.x, fma(subgroupBroadcast(q4.w, 6u), wa1.w, fma(subgroupBroadcast(q4.z, 6u), wa1.z, fma(subgroupBroadcast(q4.y, 6u), wa1.y, fma(subgroupBroadcast(q4.x, 6u), wa1.x, acc[41]))))))));
+                acc[42] = fma(subgroupBroadcast(q5.w, 3u), wb1.w, fma(subgroupBroadcast(q5.z, 3u), wb1.z, fma(subgroupBroadcast(q5.y, 3u), wb1.y, fma(subgroupBroadcast(q5.x, 3u), wb1.x, fma(subgroupBroadcast(q5.w, 2u), wa1.w, fma(subgroupBroadcast(q5.z, 2u), wa1.z, fma(subgroupBroadcast(q5.y, 2u), wa1.y, fma(subgroupBroadcast(q5.x, 2u), wa1.x, acc[42]))))))));
+                acc[43] = fma(subgroupBroadcast(q5.w, 7u), wb1.w, fma(subgroupBroadcast(q5.z, 7u), wb1.z, fma(subgroupBroadcast(q5.y, 7u), wb1.y, fma(subgroupBroadcast(q5.x, 7u), wb1.x, fma(subgroupBroadcast(q5.w, 6u), wa1.w, fma(subgroupBroadcast(q5.z, 6u), wa1.z, fma(subgroupBroadcast(q5.y, 6u), wa1.y, fma(subgroupBroadcast(q5.x, 6u), wa1.x, acc[43]))))))));
+                acc[44] = fma(subgroupBroadcast(q6.w, 3u), wb1.w, fma(subgroupBroadcast(q6.z, 3u), wb1.z, fma(subgroupBroadcast(q6.y, 3u), wb1.y, fma(subgroupBroadcast(q6.x, 3u), wb1.x, fma(subgroupBroadcast(q6.w, 2u), wa1.w, fma(subgroupBroadcast(q6.z, 2u), wa1.z, fma(subgroupBroadcast(q6.y, 2u), wa1.y, fma(subgroupBroadcast(q6.x, 2u), wa1.x, acc[44]))))))));
+                acc[45] = fma(subgroupBroadcast(q6.w, 7u), wb1.w, fma(subgroupBroadcast(q6.z, 7u), wb1.z, fma(subgroupBroadcast(q6.y, 7u), wb1.y, fma(subgroupBroadcast(q6.x, 7u), wb1.x, fma(subgroupBroadcast(q6.w, 6u), wa1.w, fma(subgroupBroadcast(q6.z, 6u), wa1.z, fma(subgroupBroadcast(q6.y, 6u), wa1.y, fma(subgroupBroadcast(q6.x, 6u), wa1.x, acc[45]))))))));
+                acc[46] = fma(subgroupBroadcast(q7.w, 3u), wb1.w, fma(subgroupBroadcast(q7.z, 3u), wb1.z, fma(subgroupBroadcast(q7.y, 3u), wb1.y, fma(subgroupBroadcast(q7.x, 3u), wb1.x, fma(subgroupBroadcast(q7.w, 2u), wa1.w, fma(subgroupBroadcast(q7.z, 2u), wa1.z, fma(subgroupBroadcast(q7.y, 2u), wa1.y, fma(subgroupBroadcast(q7.x, 2u), wa1.x, acc[46]))))))));
+                acc[47] = fma(subgroupBroadcast(q7.w, 7u), wb1.w, fma(subgroupBroadcast(q7.z, 7u), wb1.z, fma(subgroupBroadcast(q7.y, 7u), wb1.y, fma(subgroupBroadcast(q7.x, 7u), wb1.x, fma(subgroupBroadcast(q7.w, 6u), wa1.w, fma(subgroupBroadcast(q7.z, 6u), wa1.z, fma(subgroupBroadcast(q7.y, 6u), wa1.y, fma(subgroupBroadcast(q7.x, 6u), wa1.x, acc[47]))))))));
+                acc[32] = fma(subgroupBroadcast(q0.w, 5u), wb2.w, fma(subgroupBroadcast(q0.z, 5u), wb2.z, fma(subgroupBroadcast(q0.y, 5u), wb2.y, fma(subgroupBroadcast(q0.x, 5u), wb2.x, fma(subgroupBroadcast(q0.w, 4u), wa2.w, fma(subgroupBroadcast(q0.z, 4u), wa2.z, fma(subgroupBroadcast(q0.y, 4u), wa2.y, fma(subgroupBroadcast(q0.x, 4u), wa2.x, acc[32]))))))));
+                acc[33] = fma(subgroupBroadcast(q1.w, 1u), wb2.w, fma(subgroupBroadcast(q1.z, 1u), wb2.z, fma(subgroupBroadcast(q1.y, 1u), wb2.y, fma(subgroupBroadcast(q1.x, 1u), wb2.x, fma(subgroupBroadcast(q1.w, 0u), wa2.w, fma(subgroupBroadcast(q1.z, 0u), wa2.z, fma(subgroupBroadcast(q1.y, 0u), wa2.y, fma(subgroupBroadcast(q1.x, 0u), wa2.x, acc[33]))))))));
+                acc[34] = fma(subgroupBroadcast(q1.w, 5u), wb2.w, fma(subgroupBroadcast(q1.z, 5u), wb2.z, fma(subgroupBroadcast(q1.y, 5u), wb2.y, fma(subgroupBroadcast(q1.x, 5u), wb2.x, fma(subgroupBroadcast(q1.w, 4u), wa2.w, fma(subgroupBroadcast(q1.z, 4u), wa2.z, fma(subgroupBroadcast(q1.y, 4u), wa2.y, fma(subgroupBroadcast(q1.x, 4u), wa2.x, acc[34]))))))));
+                acc[35] = fma(subgroupBroadcast(q2.w, 1u), wb2.w, fma(subgroupBroadcast(q2.z, 1u), wb2.z, fma(subgroupBroadcast(q2.y, 1u), wb2.y, fma(subgroupBroadcast(q2.x, 1u), wb2.x, fma(subgroupBroadcast(q2.w, 0u), wa2.w, fma(subgroupBroadcast(q2.z, 0u), wa2.z, fma(subgroupBroadcast(q2.y, 0u), wa2.y, fma(subgroupBroadcast(q2.x, 0u), wa2.x, acc[35]))))))));
+                acc[36] = fma(subgroupBroadcast(q2.w, 5u), wb2.w, fma(subgroupBroadcast(q2.z, 5u), wb2.z, fma(subgroupBroadcast(q2.y, 5u), wb2.y, fma(subgroupBroadcast(q2.x, 5u), wb2.x, fma(subgroupBroadcast(q2.w, 4u), wa2.w, fma(subgroupBroadcast(q2.z, 4u), wa2.z, fma(subgroupBroadcast(q2.y, 4u), wa2.y, fma(subgroupBroadcast(q2.x, 4u), wa2.x, acc[36]))))))));
+                acc[37] = fma(subgroupBroadcast(q3.w, 1u), wb2.w, fma(subgroupBroadcast(q3.z, 1u), wb2.z, fma(subgroupBroadcast(q3.y, 1u), wb2.y, fma(subgroupBroadcast(q3.x, 1u), wb2.x, fma(subgroupBroadcast(q3.w, 0u), wa2.w, fma(subgroupBroadcast(q3.z, 0u), wa2.z, fma(subgroupBroadcast(q3.y, 0u), wa2.y, fma(subgroupBroadcast(q3.x, 0u), wa2.x, acc[37]))))))));
+                acc[38] = fma(subgroupBroadcast(q3.w, 5u), wb2.w, fma(subgroupBroadcast(q3.z, 5u), wb2.z, fma(subgroupBroadcast(q3.y, 5u), wb2.y, fma(subgroupBroadcast(q3.x, 5u), wb2.x, fma(subgroupBroadcast(q3.w, 4u), wa2.w, fma(subgroupBroadcast(q3.z, 4u), wa2.z, fma(subgroupBroadcast(q3.y, 4u), wa2.y, fma(subgroupBroadcast(q3.x, 4u), wa2.x, acc[38]))))))));
+                acc[39] = fma(subgroupBroadcast(q4.w, 1u), wb2.w, fma(subgroupBroadcast(q4.z, 1u), wb2.z, fma(subgroupBroadcast(q4.y, 1u), wb2.y, fma(subgroupBroadcast(q4.x, 1u), wb2.x, fma(subgroupBroadcast(q4.w, 0u), wa2.w, fma(subgroupBroadcast(q4.z, 0u), wa2.z, fma(subgroupBroadcast(q4.y, 0u), wa2.y, fma(subgroupBroadcast(q4.x, 0u), wa2.x, acc[39]))))))));
+                acc[40] = fma(subgroupBroadcast(q4.w, 5u), wb2.w, fma(subgroupBroadcast(q4.z, 5u), wb2.z, fma(subgroupBroadcast(q4.y, 5u), wb2.y, fma(subgroupBroadcast(q4.x, 5u), wb2.x, fma(subgroupBroadcast(q4.w, 4u), wa2.w, fma(subgroupBroadcast(q4.z, 4u), wa2.z, fma(subgroupBroadcast(q4.y, 4u), wa2.y, fma(subgroupBroadcast(q4.x, 4u), wa2.x, acc[40]))))))));
+                acc[41] = fma(subgroupBroadcast(q5.w, 1u), wb2.w, fma(subgroupBroadcast(q5.z, 1u), wb2.z, fma(subgroupBroadcast(q5.y, 1u), wb2.y, fma(subgroupBroadcast(q5.x, 1u), wb2.x, fma(subgroupBroadcast(q5.w, 0u), wa2.w, fma(subgroupBroadcast(q5.z, 0u), wa2.z, fma(subgroupBroadcast(q5.y, 0u), wa2.y, fma(subgroupBroadcast(q5.x, 0u), wa2.x, acc[41]))))))));
+                acc[42] = fma(subgroupBroadcast(q5.w, 5u), wb2.w, fma(subgroupBroadcast(q5.z, 5u), wb2.z, fma(subgroupBroadcast(q5.y, 5u), wb2.y, fma(subgroupBroadcast(q5.x, 5u), wb2.x, fma(subgroupBroadcast(q5.w, 4u), wa2.w, fma(subgroupBroadcast(q5.z, 4u), wa2.z, fma(subgroupBroadcast(q5.y, 4u), wa2.y, fma(subgroupBroadcast(q5.x, 4u), wa2.x, acc[42]))))))));
+                acc[43] = fma(subgroupBroadcast(q6.w, 1u), wb2.w, fma(subgroupBroadcast(q6.z, 1u), wb2.z, fma(subgroupBroadcast(q6.y, 1u), wb2.y, fma(subgroupBroadcast(q6.x, 1u), wb2.x, fma(subgroupBroadcast(q6.w, 0u), wa2.w, fma(subgroupBroadcast(q6.z, 0u), wa2.z, fma(subgroupBroadcast(q6.y, 0u), wa2.y, fma(subgroupBroadcast(q6.x, 0u), wa2.x, acc[43]))))))));
+                acc[44] = fma(subgroupBroadcast(q6.w, 5u), wb2.w, fma(subgroupBroadcast(q6.z, 5u), wb2.z, fma(subgroupBroadcast(q6.y, 5u), wb2.y, fma(subgroupBroadcast(q6.x, 5u), wb2.x, fma(subgroupBroadcast(q6.w, 4u), wa2.w, fma(subgroupBroadcast(q6.z, 4u), wa2.z, fma(subgroupBroadcast(q6.y, 4u), wa2.y, fma(subgroupBroadcast(q6.x, 4u), wa2.x, acc[44]))))))));
+                acc[45] = fma(subgroupBroadcast(q7.w, 1u), wb2.w, fma(subgroupBroadcast(q7.z, 1u), wb2.z, fma(subgroupBroadcast(q7.y, 1u), wb2.y, fma(subgroupBroadcast(q7.x, 1u), wb2.x, fma(subgroupBroadcast(q7.w, 0u), wa2.w, fma(subgroupBroadcast(q7.z, 0u), wa2.z, fma(subgroupBroadcast(q7.y, 0u), wa2.y, fma(subgroupBroadcast(q7.x, 0u), wa2.x, acc[45]))))))));
+                acc[46] = fma(subgroupBroadcast(q7.w, 5u), wb2.w, fma(subgroupBroadcast(q7.z, 5u), wb2.z, fma(subgroupBroadcast(q7.y, 5u), wb2.y, fma(subgroupBroadcast(q7.x, 5u), wb2.x, fma(subgroupBroadcast(q7.w, 4u), wa2.w, fma(subgroupBroadcast(q7.z, 4u), wa2.z, fma(subgroupBroadcast(q7.y, 4u), wa2.y, fma(subgroupBroadcast(q7.x, 4u), wa2.x, acc[46]))))))));
+                acc[47] = fma(subgroupBroadcast(q8.w, 1u), wb2.w, fma(subgroupBroadcast(q8.z, 1u), wb2.z, fma(subgroupBroadcast(q8.y, 1u), wb2.y, fma(subgroupBroadcast(q8.x, 1u), wb2.x, fma(subgroupBroadcast(q8.w, 0u), wa2.w, fma(subgroupBroadcast(q8.z, 0u), wa2.z, fma(subgroupBroadcast(q8.y, 0u), wa2.y, fma(subgroupBroadcast(q8.x, 0u), wa2.x, acc[47]))))))));
+            }
+            {
+                let iy = source_index(i32(min(oy0 + 3u, last_oy) * 2u + ky) - pad_top, hl);
+                let ok = ci_ok && iy >= 0;
+                let row_base = iy * i32(params.in_width);
+                let okq = iy >= 0 && chunk * 8u + half * 4u < cin;
+                let q0 = select(vec4<f32>(0.0), x4[select(0u, u32(row_base + pc0) * (cin / 4u) + chunk * 2u + half, okq && pc0 >= 0)], okq && pc0 >= 0);
+                let q1 = select(vec4<f32>(0.0), x4[select(0u, u32(row_base + pc1) * (cin / 4u) + chunk * 2u + half, okq && pc1 >= 0)], okq && pc1 >= 0);
+                let q2 = select(vec4<f32>(0.0), x4[select(0u, u32(row_base + pc2) * (cin / 4u) + chunk * 2u + half, okq && pc2 >= 0)], okq && pc2 >= 0);
+                let q3 = select(vec4<f32>(0.0), x4[select(0u, u32(row_base + pc3) * (cin / 4u) + chunk * 2u + half, okq && pc3 >= 0)], okq && pc3 >= 0);
+                let q4 = select(vec4<f32>(0.0), x4[select(0u, u32(row_base + pc4) * (cin / 4u) + chunk * 2u + half, okq && pc4 >= 0)], okq && pc4 >= 0);
+                let q5 = select(vec4<f32>(0.0), x4[select(0u, u32(row_base + pc5) * (cin / 4u) + chunk * 2u + half, okq && pc5 >= 0)], okq && pc5 >= 0);
+                let q6 = select(vec4<f32>(0.0), x4[select(0u, u32(row_base + pc6) * (cin / 4u) + chunk * 2u + half, okq && pc6 >= 0)], okq && pc6 >= 0);
+                let q7 = select(vec4<f32>(0.0), x4[select(0u, u32(row_base + pc7) * (cin / 4u) + chunk * 2u + half, okq && pc7 >= 0)], okq && pc7 >= 0);
+                let q8 = select(vec4<f32>(0.0), x4[select(0u, u32(row_base + pc8) * (cin / 4u) + chunk * 2u + half, okq && pc8 >= 0)], okq && pc8 >= 0);
+                acc[48] = fma(subgroupBroadcast(q0.w, 1u), wb0.w, fma(subgroupBroadcast(q0.z, 1u), wb0.z, fma(subgroupBroadcast(q0.y, 1u), wb0.y, fma(subgroupBroadcast(q0.x, 1u), wb0.x, fma(subgroupBroadcast(q0.w, 0u), wa0.w, fma(subgroupBroadcast(q0.z, 0u), wa0.z, fma(subgroupBroadcast(q0.y, 0u), wa0.y, fma(subgroupBroadcast(q0.x, 0u), wa0.x, acc[48]))))))));
+                acc[49] = fma(subgroupBroadcast(q0.w, 5u), wb0.w, fma(subgroupBroadcast(q0.z, 5u), wb0.z, fma(subgroupBroadcast(q0.y, 5u), wb0.y, fma(subgroupBroadcast(q0.x, 5u), wb0.x, fma(subgroupBroadcast(q0.w, 4u), wa0.w, fma(subgroupBroadcast(q0.z, 4u), wa0.z, fma(subgroupBroadcast(q0.y, 4u), wa0.y, fma(subgroupBroadcast(q0.x, 4u), wa0.x, acc[49]))))))));
+                acc[50] = fma(subgroupBroadcast(q1.w, 1u), wb0.w, fma(subgroupBroadcast(q1.z, 1u), wb0.z, fma(subgroupBroadcast(q1.y, 1u), wb0.y, fma(subgroupBroadcast(q1.x, 1u), wb0.x, fma(subgroupBroadcast(q1.w, 0u), wa0.w, fma(subgroupBroadcast(q1.z, 0u), wa0.z, fma(subgroupBroadcast(q1.y, 0u), wa0.y, fma(subgroupBroadcast(q1.x, 0u), wa0.x, acc[50]))))))));
+                acc[51] = fma(subgroupBroadcast(q1.w, 5u), wb0.w, fma(subgroupBroadcast(q1.z, 5u), wb0.z, fma(subgroupBroadcast(q1.y, 5u), wb0.y, fma(subgroupBroadcast(q1.x, 5u), wb0.x, fma(subgroupBroadcast(q1.w, 4u), wa0.w, fma(subgroupBroadcast(q1.z, 4u), wa0.z, fma(subgroupBroadcast(q1.y, 4u), wa0.y, fma(subgroupBroadcast(q1.x, 4u), wa0.x, acc[51]))))))));
+                acc[52] = fma(subgroupBroadcast(q2.w, 1u), wb0.w, fma(subgroupBroadcast(q2.z, 1u), wb0.z, fma(subgroupBroadcast(q2.y, 1u), wb0.y, fma(subgroupBroadcast(q2.x, 1u), wb0.x, fma(subgroupBroadcast(q2.w, 0u), wa0.w, fma(subgroupBroadcast(q2.z, 0u), wa0.z, fma(subgroupBroadcast(q2.y, 0u), wa0.y, fma(subgroupBroadcast(q2.x, 0u), wa0.x, acc[52]))))))));
+                acc[53] = fma(subgroupBroadcast(q2.w, 5u), wb0.w, fma(subgroupBroadcast(q2.z, 5u), wb0.z, fma(subgroupBroadcast(q2.y, 5u), wb0.y, fma(subgroupBroadcast(q2.x, 5u), wb0.x, fma(subgroupBroadcast(q2.w, 4u), wa0.w, fma(subgroupBroadcast(q2.z, 4u), wa0.z, fma(subgroupBroadcast(q2.y, 4u), wa0.y, fma(subgroupBroadcast(q2.x, 4u), wa0.x, acc[53]))))))));
+                acc[54] = fma(subgroupBroadcast(q3.w, 1u), wb0.w, fma(subgroupBroadcast(q3.z, 1u), wb0.z, fma(subgroupBroadcast(q3.y, 1u), wb0.y, fma(subgroupBroadcast(q3.x, 1u), wb0.x, fma(subgroupBroadcast(q3.w, 0u), wa0.w, fma(subgroupBroadcast(q3.z, 0u), wa0.z, fma(subgroupBroadcast(q3.y, 0u), wa0.y, fma(subgroupBroadcast(q3.x, 0u), wa0.x, acc[54]))))))));
+                acc[55] = fma(subgroupBroadcast(q3.w, 5u), wb0.w, fma(subgroupBroadcast(q3.z, 5u), wb0.z, fma(subgroupBroadcast(q3.y, 5u), wb0.y, fma(subgroupBroadcast(q3.x, 5u), wb0.x, fma(subgroupBroadcast(q3.w, 4u), wa0.w, fma(subgroupBroadcast(q3.z, 4u), wa0.z, fma(subgroupBroadcast(q3.y, 4u), wa0.y, fma(subgroupBroadcast(q3.x, 4u), wa0.x, acc[55]))))))));
+                acc[56] = fma(subgroupBroadcast(q4.w, 1u), wb0.w, fma(subgroupBroadcast(q4.z, 1u), wb0.z, fma(subgroupBroadcast(q4.y, 1u), wb0.y, fma(subgroupBroadcast(q4.x, 1u), wb0.x, fma(subgroupBroadcast(q4.w, 0u), wa0.w, fma(subgroupBroadcast(q4.z, 0u), wa0.z, fma(subgroupBroadcast(q4.y, 0u), wa0.y, fma(subgroupBroadcast(q4.x, 0u), wa0.x, acc[56]))))))));
+                acc[57] = fma(subgroupBroadcast(q4.w, 5u), wb0.w, fma(subgroupBroadcast(q4.z, 5u), wb0.z, fma(subgroupBroadcast(q4.y, 5u), wb0.y, fma(subgroupBroadcast(q4.x, 5u), wb0.x, fma(subgroupBroadcast(q4.w, 4u), wa0.w, fma(subgroupBroadcast(q4.z, 4u), wa0.z, fma(subgroupBroadcast(q4.y, 4u), wa0.y, fma(subgroupBroadcast(q4.x, 4u), wa0.x, acc[57]))))))));
+                acc[58] = fma(subgroupBroadcast(q5.w, 1u), wb0.w, fma(subgroupBroadcast(q5.z, 1u), wb0.z, fma(subgroupBroadcast(q5.y, 1u), wb0.y, fma(subgroupBroadcast(q5.x, 1u), wb0.x, fma(subgroupBroadcast(q5.w, 0u), wa0.w, fma(subgroupBroadcast(q5.z, 0u), wa0.z, fma(subgroupBroadcast(q5.y, 0u), wa0.y, fma(subgroupBroadcast(q5.x, 0u), wa0.x, acc[58]))))))));
+                acc[59] = fma(subgroupBroadcast(q5.w, 5u), wb0.w, fma(subgroupBroadcast(q5.z, 5u), wb0.z, fma(subgroupBroadcast(q5.y, 5u), wb0.y, fma(subgroupBroadcast(q5.x, 5u), wb0.x, fma(subgroupBroadcast(q5.w, 4u), wa0.w, fma(subgroupBroadcast(q5.z, 4u), wa0.z, fma(subgroupBroadcast(q5.y, 4u), wa0.y, fma(subgroupBroadcast(q5.x, 4u), wa0.x, acc[59]))))))));
+                acc[60] = fma(subgroupBroadcast(q6.w, 1u), wb0.w, fma(subgroupBroadcast(q6.z, 1u), wb0.z, fma(subgroupBroadcast(q6.y, 1u), wb0.y, fma(subgroupBroadcast(q6.x, 1u), wb0.x, fma(subgroupBroadcast(q6.w, 0u), wa0.w, fma(subgroupBroadcast(q6.z, 0u), wa0.z, fma(subgroupBroadcast(q6.y, 0u), wa0.y, fma(subgroupBroadcast(q6.x, 0u), wa0.x, acc[60]))))))));
+                acc[61] = fma(subgroupBroadcast(q6.w, 5u), wb0.w, fma(subgroupBroadcast(q6.z, 5u), wb0.z, fma(subgroupBroadcast(q6.y, 5u), wb0.y, fma(subgroupBroadcast(q6.x, 5u), wb0.x, fma(subgroupBroadcast(q6.w, 4u), wa0.w, fma(subgroupBroadcast(q6.z, 4u), wa0.z, fma(subgroupBroadcast(q6.y, 4u), wa0.y, fma(subgroupBroadcast(q6.x, 4u), wa0.x, acc[61]))))))));
+                acc[62] = fma(subgroupBroadcast(q7.w, 1u), wb0.w, fma(subgroupBroadcast(q7.z, 1u), wb0.z, fma(subgroupBroadcast(q7.y, 1u), wb0.y, fma(subgroupBroadcast(q7.x, 1u), wb0.x, fma(subgroupBroadcast(q7.w, 0u), wa0.w, fma(subgroupBroadcast(q7.z, 0u), wa0.z, fma(subgroupBroadcast(q7.y, 0u), wa0.y, fma(subgroupBroadcast(q7.x, 0u), wa0.x, acc[62]))))))));
+                acc[63] = fma(subgroupBroadcast(q7.w, 5u), wb0.w, fma(subgroupBroadcast(q7.z, 5u), wb0.z, fma(subgroupBroadcast(q7.y, 5u), wb0.y, fma(subgroupBroadcast(q7.x, 5u), wb0.x, fma(subgroupBroadcast(q7.w, 4u), wa0.w, fma(subgroupBroadcast(q7.z, 4u), wa0.z, fma(subgroupBroadcast(q7.y, 4u), wa0.y, fma(subgroupBroadcast(q7.x, 4u), wa0.x, acc[63]))))))));
+                acc[48] = fma(subgroupBroadcast(q0.w, 3u), wb1.w, fma(subgroupBroadcast(q0.z, 3u), wb1.z, fma(subgroupBroadcast(q0.y, 3u), wb1.y, fma(subgroupBroadcast(q0.x, 3u), wb1.x, fma(subgroupBroadcast(q0.w, 2u), wa1.w, fma(subgroupBroadcast(q0.z, 2u), wa1.z, fma(subgroupBroadcast(q0.y, 2u), wa1.y, fma(subgroupBroadcast(q0.x, 2u), wa1.x, acc[48]))))))));
+                acc[49] = fma(subgroupBroadcast(q0.w, 7u), wb1.w, fma(subgroupBroadcast(q0.z, 7u), wb1.z, fma(subgroupBroadcast(q0.y, 7u), wb1.y, fma(subgroupBroadcast(q0.x, 7u), wb1.x, fma(subgroupBroadcast(q0.w, 6u), wa1.w, fma(subgroupBroadcast(q0.z, 6u), wa1.z, fma(subgroupBroadcast(q0.y, 6u), wa1.y, fma(subgroupBroadcast(q0.x, 6u), wa1.x, acc[49]))))))));
+                acc[50] = fma(subgroupBroadcast(q1.w, 3u), wb1.w, fma(subgroupBroadcast(q1.z, 3u), wb1.z, fma(subgroupBroadcast(q1.y, 3u), wb1.y, fma(subgroupBroadcast(q1.x, 3u), wb1.x, fma(subgroupBroadcast(q1.w, 2u), wa1.w, fma(subgroupBroadcast(q1.z, 2u), wa1.z, fma(subgroupBroadcast(q1.y, 2u), wa1.y, fma(subgroupBroadcast(q1.x, 2u), wa1.x, acc[50]))))))));
+                acc[51] = fma(subgroupBroadcast(q1.w, 7u), wb1.w, fma(subgroupBroadcast(q1.z, 7u), wb1.z, fma(subgroupBroadcast(q1.y, 7u), wb1.y, fma(subgroupBroadcast(q1.x, 7u), wb1.x, fma(subgroupBroadcast(q1.w, 6u), wa1.w, fma(subgroupBroadcast(q1.z, 6u), wa1.z, fma(subgroupBroadcast(q1.y, 6u), wa1.y, fma(subgroupBroadcast(q1.x, 6u), wa1.x, acc[51]))))))));
+                acc[52] = fma(subgroupBroadcast(q2.w, 3u), wb1.w, fma(subgroupBroadcast(q2.z, 3u), wb1.z, fma(subgroupBroadcast(q2.y, 3u), wb1.y, fma(subgroupBroadcast(q2.x, 3u), wb1.x, fma(subgroupBroadcast(q2.w, 2u), wa1.w, fma(subgroupBroadcast(q2.z, 2u), wa1.z, fma(subgroupBroadcast(q2.y, 2u), wa1.y, fma(subgroupBroadcast(q2.x, 2u), wa1.x, acc[52]))))))));
+                acc[53] = fma(subgroupBroadcast(q2.w, 7u), wb1.w, fma(subgroupBroadcast(q2.z, 7u), wb1.z, fma(subgroupBroadcast(q2.y, 7u), wb1.y, fma(subgroupBroadcast(q2.x, 7u), wb1.x, fma(subgroupBroadcast(q2.w, 6u), wa1.w, fma(subgroupBroadcast(q2.z, 6u), wa1.z, fma(subgroupBroadcast(q2.y, 6u), wa1.y, fma(subgroupBroadcast(q2.x, 6u), wa1.x, acc[53]))))))));
+                acc[54] = fma(subgroupBroadcast(q3.w, 3u), wb1.w, fma(subgroupBroadcast(q3.z, 3u), wb1.z, fma(subgroupBroadcast(q3.y, 3u), wb1.y, fma(subgroupBroadcast(q3.x, 3u), wb1.x, fma(subgroupBroadcast(q3.w, 2u), wa1.w, fma(subgroupBroadcast(q3.z, 2u), wa1.z, fma(subgroupBroadcast(q3.y, 2u), wa1.y, fma(subgroupBroadcast(q3.x, 2u), wa1.x, acc[54]))))))));
+                acc[55] = fma(subgroupBroadcast(q3.w, 7u), wb1.w, fma(subgroupBroadcast(q3.z, 7u), wb1.z, fma(subgroupBroadcast(q3.y, 7u), wb1.y, fma(subgroupBroadcast(q3.x, 7u), wb1.x, fma(subgroupBroadcast(q3.w, 6u), wa1.w, fma(subgroupBroadcast(q3.z, 6u), wa1.z, fma(subgroupBroadcast(q3.y, 6u), wa1.y, fma(subgroupBroadcast(q3.x, 6u), wa1.x, acc[55]))))))));
+                acc[56] = fma(subgroupBroadcast(q4.w, 3u), wb1.w, fma(subgroupBroadcast(q4.z, 3u), wb1.z, fma(subgroupBroadcast(q4.y, 3u), wb1.y, fma(subgroupBroadcast(q4.x, 3u), wb1.x, fma(subgroupBroadcast(q4.w, 2u), wa1.w, fma(subgroupBroadcast(q4.z, 2u), wa1.z, fma(subgroupBroadcast(q4.y, 2u), wa1.y, fma(subgroupBroadcast(q4.x, 2u), wa1.x, acc[56]))))))));
+                acc[57] = fma(subgroupBroadcast(q4.w, 7u), wb1.w, fma(subgroupBroadcast(q4.z, 7u), wb1.z, fma(subgroupBroadcast(q4.y, 7u), wb1.y, fma(subgroupBroadcast(q4.x, 7u), wb1.x, fma(subgroupBroadcast(q4.w, 6u), wa1.w, fma(subgroupBroadcast(q4.z, 6u), wa1.z, fma(subgroupBroadcast(q4.y, 6u), wa1.y, fma(subgroupBroadcast(q4.x, 6u), wa1.x, acc[57]))))))));
+                acc[58] = fma(subgroupBroadcast(q5.w, 3u), wb1.w, fma(subgroupBroadcast(q5.z, 3u), wb1.z, fma(subgroupBroadcast(q5.y, 3u), wb1.y, fma(subgroupBroadcast(q5.x, 3u), wb1.x, fma(subgroupBroadcast(q5.w, 2u), wa1.w, fma(subgroupBroadcast(q5.z, 2u), wa1.z, fma(subgroupBroadcast(q5.y, 2u), wa1.y, fma(subgroupBroadcast(q5.x, 2u), wa1.x, acc[58]))))))));
+                acc[59] = fma(subgroupBroadcast(q5.w, 7u), wb1.w, fma(subgroupBroadcast(q5.z, 7u), wb1.z, fma(subgroupBroadcast(q5.y, 7u), wb1.y, fma(subgroupBroadcast(q5.x, 7u), wb1.x, fma(subgroupBroadcast(q5.w, 6u), wa1.w, fma(subgroupBroadcast(q5.z, 6u), wa1.z, fma(subgroupBroadcast(q5.y, 6u), wa1.y, fma(subgroupBroadcast(q5.x, 6u), wa1.x, acc[59]))))))));
+                acc[60] = fma(subgroupBroadcast(q6.w, 3u), wb1.w, fma(subgroupBroadcast(q6.z, 3u), wb1.z, fma(subgroupBroadcast(q6.y, 3u), wb1.y, fma(subgroupBroadcast(q6.x, 3u), wb1.x, fma(subgroupBroadcast(q6.w, 2u), wa1.w, fma(subgroupBroadcast(q6.z, 2u), wa1.z, fma(subgroupBroadcast(q6.y, 2u), wa1.y, fma(subgroupBroadcast(q6.x, 2u), wa1.x, acc[60]))))))));
+                acc[61] = fma(subgroupBroadcast(q6.w, 7u), wb1.w, fma(subgroupBroadcast(q6.z, 7u), wb1.z, fma(subgroupBroadcast(q6.y, 7u), wb1.y, fma(subgroupBroadcast(q6.x, 7u), wb1.x, fma(subgroupBroadcast(q6.w, 6u), wa1.w, fma(subgroupBroadcast(q6.z, 6u), wa1.z, fma(subgroupBroadcast(q6.y, 6u), wa1.y, fma(subgroupBroadcast(q6.x, 6u), wa1.x, acc[61]))))))));
+                acc[62] = fma(subgroupBroadcast(q7.w, 3u), wb1.w, fma(subgroupBroadcast(q7.z, 3u), wb1.z, fma(subgroupBroadcast(q7.y, 3u), wb1.y, fma(subgroupBroadcast(q7.x, 3u), wb1.x, fma(subgroupBroadcast(q7.w, 2u), wa1.w, fma(subgroupBroadcast(q7.z, 2u), wa1.z, fma(subgroupBroadcast(q7.y, 2u), wa1.y, fma(subgroupBroadcast(q7.x, 2u), wa1.x, acc[62]))))))));
+                acc[63] = fma(subgroupBroadcast(q7.w, 7u), wb1.w, fma(subgroupBroadcast(q7.z, 7u), wb1.z, fma(subgroupBroadcast(q7.y, 7u), wb1.y, fma(subgroupBroadcast(q7.x, 7u), wb1.x, fma(subgroupBroadcast(q7.w, 6u), wa1.w, fma(subgroupBroadcast(q7.z, 6u), wa1.z, fma(subgroupBroadcast(q7.y, 6u), wa1.y, fma(subgroupBroadcast(q7.x, 6u), wa1.x, acc[63]))))))));
+                acc[48] = fma(subgroupBroadcast(q0.w, 5u), wb2.w, fma(subgroupBroadcast(q0.z, 5u), wb2.z, fma(subgroupBroadcast(q0.y, 5u), wb2.y, fma(subgroupBroadcast(q0.x, 5u), wb2.x, fma(subgroupBroadcast(q0.w, 4u), wa2.w, fma(subgroupBroadcast(q0.z, 4u), wa2.z, fma(subgroupBroadcast(q0.y, 4u), wa2.y, fma(subgroupBroadcast(q0.x, 4u), wa2.x, acc[48]))))))));
+                acc[49] = fma(subgroupBroadcast(q1.w, 1u), wb2.w, fma(subgroupBroadcast(q1.z, 1u), wb2.z, fma(subgroupBroadcast(q1.y, 1u), wb2.y, fma(subgroupBroadcast(q1.x, 1u), wb2.x, fma(subgroupBroadcast(q1.w, 0u), wa2.w, fma(subgroupBroadcast(q1.z, 0u), wa2.z, fma(subgroupBroadcast(q1.y, 0u), wa2.y, fma(subgroupBroadcast(q1.x, 0u), wa2.x, acc[49]))))))));
+                acc[50] = fma(subgroupBroadcast(q1.w, 5u), wb2.w, fma(subgroupBroadcast(q1.z, 5u), wb2.z, fma(subgroupBroadcast(q1.y, 5u), wb2.y, fma(subgroupBroadcast(q1.x, 5u), wb2.x, fma(subgroupBroadcast(q1.w, 4u), wa2.w, fma(subgroupBroadcast(q1.z, 4u), wa2.z, fma(subgroupBroadcast(q1.y, 4u), wa2.y, fma(subgroupBroadcast(q1.x, 4u), wa2.x, acc[50]))))))));
+                acc[51] = fma(subgroupBroadcast(q2.w, 1u), wb2.w, fma(subgroupBroadcast(q2.z, 1u), wb2.z, fma(subgroupBroadcast(q2.y, 1u), wb2.y, fma(subgroupBroadcast(q2.x, 1u), wb2.x, fma(subgroupBroadcast(q2.w, 0u), wa2.w, fma(subgroupBroadcast(q2.z, 0u), wa2.z, fma(subgroupBroadcast(q2.y, 0u), wa2.y, fma(subgroupBroadcast(q2.x, 0u), wa2.x, acc[51]))))))));
+                acc[52] = fma(subgroupBroadcast(q2.w, 5u), wb2.w, fma(subgroupBroadcast(q2.z, 5u), wb2.z, fma(subgroupBroadcast(q2.y, 5u), wb2.y, fma(subgroupBroadcast(q2.x, 5u), wb2.x, fma(subgroupBroadcast(q2.w, 4u), wa2.w, fma(subgroupBroadcast(q2.z, 4u), wa2.z, fma(subgroupBroadcast(q2.y, 4u), wa2.y, fma(subgroupBroadcast(q2.x, 4u), wa2.x, acc[52]))))))));
+                acc[53] = fma(subgroupBroadcast(q3.w, 1u), wb2.w, fma(subgroupBroadcast(q3.z, 1u), wb2.z, fma(subgroupBroadcast(q3.y, 1u), wb2.y, fma(subgroupBroadcast(q3.x, 1u), wb2.x, fma(subgroupBroadcast(q3.w, 0u), wa2.w, fma(subgroupBroadcast(q3.z, 0u), wa2.z, fma(subgroupBroadcast(q3.y, 0u), wa2.y, fma(subgroupBroadcast(q3.x, 0u), wa2.x, acc[53]))))))));
+                acc[54] = fma(subgroupBroadcast(q3.w, 5u), wb2.w, fma(subgroupBroadcast(q3.z, 5u), wb2.z, fma(subgroupBroadcast(q3.y, 5u), wb2.y, fma(subgroupBroadcast(q3.x, 5u), wb2.x, fma(subgroupBroadcast(q3.w, 4u), wa2.w, fma(subgroupBroadcast(q3.z, 4u), wa2.z, fma(subgroupBroadcast(q3.y, 4u), wa2.y, fma(subgroupBroadcast(q3.x, 4u), wa2.x, acc[54]))))))));
+                acc[55] = fma(subgroupBroadcast(q4.w, 1u), wb2.w, fma(subgroupBroadcast(q4.z, 1u), wb2.z, fma(subgroupBroadcast(q4.y, 1u), wb2.y, fma(subgroupBroadcast(q4.x, 1u), wb2.x, fma(subgroupBroadcast(q4.w, 0u), wa2.w, fma(subgroupBroadcast(q4.z, 0u), wa2.z, fma(subgroupBroadcast(q4.y, 0u), wa2.y, fma(subgroupBroadcast(q4.x, 0u), wa2.x, acc[55]))))))));
+                acc[56] = fma(subgroupBroadcast(q4.w, 5u), wb2.w, fma(subgroupBroadcast(q4.z, 5u), wb2.z, fma(subgroupBroadcast(q4.y, 5u), wb2.y, fma(subgroupBroadcast(q4.x, 5u), wb2.x, fma(subgroupBroadcast(q4.w, 4u), wa2.w, fma(subgroupBroadcast(q4.z, 4u), wa2.z, fma(subgroupBroadcast(q4.y, 4u), wa2.y, fma(subgroupBroadcast(q4.x, 4u), wa2.x, acc[56]))))))));
+                acc[57] = fma(subgroupBroadcast(q5.w, 1u), wb2.w, fma(subgroupBroadcast(q5.z, 1u), wb2.z, fma(subgroupBroadcast(q5.y, 1u), wb2.y, fma(subgroupBroadcast(q5.x, 1u), wb2.x, fma(subgroupBroadcast(q5.w, 0u), wa2.w, fma(subgroupBroadcast(q5.z, 0u), wa2.z, fma(subgroupBroadcast(q5.y, 0u), wa2.y, fma(subgroupBroadcast(q5.x, 0u), wa2.x, acc[57]))))))));
+                acc[58] = fma(subgroupBroadcast(q5.w, 5u), wb2.w, fma(subgroupBroadcast(q5.z, 5u), wb2.z, fma(subgroupBroadcast(q5.y, 5u), wb2.y, fma(subgroupBroadcast(q5.x, 5u), wb2.x, fma(subgroupBroadcast(q5.w, 4u), wa2.w, fma(subgroupBroadcast(q5.z, 4u), wa2.z, fma(subgroupBroadcast(q5.y, 4u), wa2.y, fma(subgroupBroadcast(q5.x, 4u), wa2.x, acc[58]))))))));
+                acc[59] = fma(subgroupBroadcast(q6.w, 1u), wb2.w, fma(subgroupBroadcast(q6.z, 1u), wb2.z, fma(subgroupBroadcast(q6.y, 1u), wb2.y, fma(subgroupBroadcast(q6.x, 1u), wb2.x, fma(subgroupBroadcast(q6.w, 0u), wa2.w, fma(subgroupBroadcast(q6.z, 0u), wa2.z, fma(subgroupBroadcast(q6.y, 0u), wa2.y, fma(subgroupBroadcast(q6.x, 0u), wa2.x, acc[59]))))))));
+                acc[60] = fma(subgroupBroadcast(q6.w, 5u), wb2.w, fma(subgroupBroadcast(q6.z, 5u), wb2.z, fma(subgroupBroadcast(q6.y, 5u), wb2.y, fma(subgroupBroadcast(q6.x, 5u), wb2.x, fma(subgroupBroadcast(q6.w, 4u), wa2.w, fma(subgroupBroadcast(q6.z, 4u), wa2.z, fma(subgroupBroadcast(q6.y, 4u), wa2.y, fma(subgroupBroadcast(q6.x, 4u), wa2.x, acc[60]))))))));
+                acc[61] = fma(subgroupBroadcast(q7.w, 1u), wb2.w, fma(subgroupBroadcast(q7.z, 1u), wb2.z, fma(subgroupBroadcast(q7.y, 1u), wb2.y, fma(subgroupBroadcast(q7.x, 1u), wb2.x, fma(subgroupBroadcast(q7.w, 0u), wa2.w, fma(subgroupBroadcast(q7.z, 0u), wa2.z, fma(subgroupBroadcast(q7.y, 0u), wa2.y, fma(subgroupBroadcast(q7.x, 0u), wa2.x, acc[61]))))))));
+                acc[62] = fma(subgroupBroadcast(q7.w, 5u), wb2.w, fma(subgroupBroadcast(q7.z, 5u), wb2.z, fma(subgroupBroadcast(q7.y, 5u), wb2.y, fma(subgroupBroadcast(q7.x, 5u), wb2.x, fma(subgroupBroadcast(q7.w, 4u), wa2.w, fma(subgroupBroadcast(q7.z, 4u), wa2.z, fma(subgroupBroadcast(q7.y, 4u), wa2.y, fma(subgroupBroadcast(q7.x, 4u), wa2.x, acc[62]))))))));
+                acc[63] = fma(subgroupBroadcast(q8.w, 1u), wb2.w, fma(subgroupBroadcast(q8.z, 1u), wb2.z, fma(subgroupBroadcast(q8.y, 1u), wb2.y, fma(subgroupBroadcast(q8.x, 1u), wb2.x, fma(subgroupBroadcast(q8.w, 0u), wa2.w, fma(subgroupBroadcast(q8.z, 0u), wa2.z, fma(subgroupBroadcast(q8.y, 0u), wa2.y, fma(subgroupBroadcast(q8.x, 0u), wa2.x, acc[63]))))))));
+            }
+        }
+    }
+    let co = block * 8u + lane;
+    if (co < params.out_channels) {
+        let b = bias[co];
+        let rows = min(4u, params.out_height - oy0);
+        let cols_n = min(16u, params.out_width - ox0);
+        let x0 = ox0;
+        let cols_here = cols_n;
+        if (0u < rows && 0u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 0u) * params.out_channels + co] = activate(acc[0] + b, params.activation);
+        }
+        if (0u < rows && 1u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 1u) * params.out_channels + co] = activate(acc[1] + b, params.activation);
+        }
+        if (0u < rows && 2u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 2u) * params.out_channels + co] = activate(acc[2] + b, params.activation);
+        }
+        if (0u < rows && 3u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 3u) * params.out_channels + co] = activate(acc[3] + b, params.activation);
+        }
+        if (0u < rows && 4u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 4u) * params.out_channels + co] = activate(acc[4] + b, params.activation);
+        }
+        if (0u < rows && 5u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 5u) * params.out_channels + co] = activate(acc[5] + b, params.activation);
+        }
+        if (0u < rows && 6u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 6u) * params.out_channels + co] = activate(acc[6] + b, params.activation);
+        }
+        if (0u < rows && 7u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 7u) * params.out_channels + co] = activate(acc[7] + b, params.activation);
+        }
+        if (0u < rows && 8u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 8u) * params.out_channels + co] = activate(acc[8] + b, params.activation);
+        }
+        if (0u < rows && 9u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 9u) * params.out_channels + co] = activate(acc[9] + b, params.activation);
+        }
+        if (0u < rows && 10u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 10u) * params.out_channels + co] = activate(acc[10] + b, params.activation);
+        }
+        if (0u < rows && 11u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 11u) * params.out_channels + co] = activate(acc[11] + b, params.activation);
+        }
+        if (0u < rows && 12u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 12u) * params.out_channels + co] = activate(acc[12] + b, params.activation);
+        }
+        if (0u < rows && 13u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 13u) * params.out_channels + co] = activate(acc[13] + b, params.activation);
+        }
+        if (0u < rows && 14u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 14u) * params.out_channels + co] = activate(acc[14] + b, params.activation);
+        }
+        if (0u < rows && 15u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 15u) * params.out_channels + co] = activate(acc[15] + b, params.activation);
+        }
+        if (1u < rows && 0u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 0u) * params.out_channels + co] = activate(acc[16] + b, params.activation);
+        }
+        if (1u < rows && 1u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 1u) * params.out_channels + co] = activate(acc[17] + b, params.activation);
+        }
+        if (1u < rows && 2u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 2u) * params.out_channels + co] = activate(acc[18] + b, params.activation);
+        }
+        if (1u < rows && 3u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 3u) * params.out_channels + co] = activate(acc[19] + b, params.activation);
+        }
+        if (1u < rows && 4u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 4u) * params.out_channels + co] = activate(acc[20] + b, params.activation);
+        }
+        if (1u < rows && 5u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 5u) * params.out_channels + co] = activate(acc[21] + b, params.activation);
+        }
+        if (1u < rows && 6u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 6u) * params.out_channels + co] = activate(acc[22] + b, params.activation);
+        }
+        if (1u < rows && 7u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 7u) * params.out_channels + co] = activate(acc[23] + b, params.activation);
+        }
+        if (1u < rows && 8u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 8u) * params.out_channels + co] = activate(acc[24] + b, params.activation);
+        }
+        if (1u < rows && 9u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 9u) * params.out_channels + co] = activate(acc[25] + b, params.activation);
+        }
+        if (1u < rows && 10u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 10u) * params.out_channels + co] = activate(acc[26] + b, params.activation);
+        }
+        if (1u < rows && 11u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 11u) * params.out_channels + co] = activate(acc[27] + b, params.activation);
+        }
+        if (1u < rows && 12u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 12u) * params.out_channels + co] = activate(acc[28] + b, params.activation);
+        }
+        if (1u < rows && 13u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 13u) * params.out_channels + co] = activate(acc[29] + b, params.activation);
+        }
+        if (1u < rows && 14u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 14u) * params.out_channels + co] = activate(acc[30] + b, params.activation);
+        }
+        if (1u < rows && 15u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 15u) * params.out_channels + co] = activate(acc[31] + b, params.activation);
+        }
+        if (2u < rows && 0u < cols_here) {
+            y[((oy0 + 2u) * params.out_width + x0 + 0u) * params.out_channels + co] = activate(acc[32] + b, params.activation);
+        }
+        if (2u < rows && 1u < cols_here) {
+            y[((oy0 + 2u) * params.out_width + x0 + 1u) * params.out_channels + co] = activate(acc[33] + b, params.activation);
+        }
+        if (2u < rows && 2u < cols_here) {
+            y[((oy0 + 2u) * params.out_width + x0 + 2u) * params.out_channels + co] = activate(acc[34] + b, params.activation);
+        }
+        if (2u < rows && 3u < cols_here) {
+            y[((oy0 + 2u) * params.out_width + x0 + 3u) * params.out_channels + co] = activate(acc[35] + b, params.activation);
+        }
+        if (2u < rows && 4u < cols_here) {
+            y[((oy0 + 2u) * params.out_width + x0 + 4u) * params.out_channels + co] = activate(acc[36] + b, params.activation);
+        }
+        if (2u < rows && 5u < cols_here) {
+            y[((oy0 + 2u) * params.out_width + x0 + 5u) * params.out_channels + co] = activate(acc[37] + b, params.activation);
+        }
+        if (2u < rows && 6u < cols_here) {
+            y[((oy0 + 2u) * params.out_width + x0 + 6u) * params.out_channels + co] = activate(acc[38] + b, params.activation);
+        }
+        if (2u < rows && 7u < cols_here) {
+            y[((oy0 + 2u) * params.out_width + x0 + 7u) * params.out_channels + co] = activate(acc[39] + b, params.activation);
+        }
+        if (2u < rows && 8u < cols_here) {
+            y[((oy0 + 2u) * params.out_width + x0 + 8u) * params.out_channels + co] = activate(acc[40] + b, params.activation);
+        }
+        if (2u < rows && 9u < cols_here) {
+            y[((oy0 + 2u) * params.out_width + x0 + 9u) * params.out_channels + co] = activate(acc[41] + b, params.activation);
+        }
+        if (2u < rows && 10u < cols_here) {
+            y[((oy0 + 2u) * params.out_width + x0 + 10u) * params.out_channels + co] = activate(acc[42] + b, params.activation);
+        }
+        if (2u < rows && 11u < cols_here) {
+            y[((oy0 + 2u) * params.out_width + x0 + 11u) * params.out_channels + co] = activate(acc[43] + b, params.activation);
+        }
+        if (2u < rows && 12u < cols_here) {
+            y[((oy0 + 2u) * params.out_width + x0 + 12u) * params.out_channels + co] = activate(acc[44] + b, params.activation);
+        }
+        if (2u < rows && 13u < cols_here) {
+            y[((oy0 + 2u) * params.out_width + x0 + 13u) * params.out_channels + co] = activate(acc[45] + b, params.activation);
+        }
+        if (2u < rows && 14u < cols_here) {
+            y[((oy0 + 2u) * params.out_width + x0 + 14u) * params.out_channels + co] = activate(acc[46] + b, params.activation);
+        }
+        if (2u < rows && 15u < cols_here) {
+            y[((oy0 + 2u) * params.out_width + x0 + 15u) * params.out_channels + co] = activate(acc[47] + b, params.activation);
+        }
+        if (3u < rows && 0u < cols_here) {
+            y[((oy0 + 3u) * params.out_width + x0 + 0u) * params.out_channels + co] = activate(acc[48] + b, params.activation);
+        }
+        if (3u < rows && 1u < cols_here) {
+            y[((oy0 + 3u) * params.out_width + x0 + 1u) * params.out_channels + co] = activate(acc[49] + b, params.activation);
+        }
+        if (3u < rows && 2u < cols_here) {
+            y[((oy0 + 3u) * params.out_width + x0 + 2u) * params.out_channels + co] = activate(acc[50] + b, params.activation);
+        }
+        if (3u < rows && 3u < cols_here) {
+            y[((oy0 + 3u) * params.out_width + x0 + 3u) * params.out_channels + co] = activate(acc[51] + b, params.activation);
+        }
+        if (3u < rows && 4u < cols_here) {
+            y[((oy0 + 3u) * params.out_width + x0 + 4u) * params.out_channels + co] = activate(acc[52] + b, params.activation);
+        }
+        if (3u < rows && 5u < cols_here) {
+            y[((oy0 + 3u) * params.out_width + x0 + 5u) * params.out_channels + co] = activate(acc[53] + b, params.activation);
+        }
+        if (3u < rows && 6u < cols_here) {
+            y[((oy0 + 3u) * params.out_width + x0 + 6u) * params.out_channels + co] = activate(acc[54] + b, params.activation);
+        }
+        if (3u < rows && 7u < cols_here) {
+            y[((oy0 + 3u) * params.out_width + x0 + 7u) * params.out_channels + co] = activate(acc[55] + b, params.activation);
+        }
+        if (3u < rows && 8u < cols_here) {
+            y[((oy0 + 3u) * params.out_width + x0 + 8u) * params.out_channels + co] = activate(acc[56] + b, params.activation);
+        }
+        if (3u < rows && 9u < cols_here) {
+            y[((oy0 + 3u) * params.out_width + x0 + 9u) * params.out_channels + co] = activate(acc[57] + b, params.activation);
+        }
+        if (3u < rows && 10u < cols_here) {
+            y[((oy0 + 3u) * params.out_width + x0 + 10u) * params.out_channels + co] = activate(acc[58] + b, params.activation);
+        }
+        if (3u < rows && 11u < cols_here) {
+            y[((oy0 + 3u) * params.out_width + x0 + 11u) * params.out_channels + co] = activate(acc[59] + b, params.activation);
+        }
+        if (3u < rows && 12u < cols_here) {
+            y[((oy0 + 3u) * params.out_width + x0 + 12u) * params.out_channels + co] = activate(acc[60] + b, params.activation);
+        }
+        if (3u < rows && 13u < cols_here) {
+            y[((oy0 + 3u) * params.out_width + x0 + 13u) * params.out_channels + co] = activate(acc[61] + b, params.activation);
+        }
+        if (3u < rows && 14u < cols_here) {
+            y[((oy0 + 3u) * params.out_width + x0 + 14u) * params.out_channels + co] = activate(acc[62] + b, params.activation);
+        }
+        if (3u < rows && 15u < cols_here) {
+            y[((oy0 + 3u) * params.out_width + x0 + 15u) * params.out_channels + co] = activate(acc[63] + b, params.activation);
+        }
+    }
+}
+// k 9, stride 1, 2 x 16 output tile, input channels any.
+@compute @workgroup_size(8)
+fn conv2d_colanes_k9s1v4_forward(
+    @builtin(workgroup_id) wid: vec3<u32>,
+    @builtin(num_workgroups) nwg: vec3<u32>,
+    @builtin(subgroup_invocation_id) lane: u32,
+) {
+    let group = wid.x + wid.y * nwg.x;
+    let tiles_y = (params.out_height + 1u) / 2u;
+    if (group >= params.tiles_x * tiles_y * params.co_blocks) {
+        return;
+    }
+    let block = group % params.co_blocks;
+    let tile = group / params.co_blocks;
+    let oy0 = (tile / params.tiles_x) * 2u;
+    let ox0 = (tile % params.tiles_x) * 16u;
+    let cin = params.in_channels;
+    let hl = logical_height();
+    let wl = logical_width();
+    let pad_top = i32(params.pad_top);
+    // Rows and columns past the map's end compute on the last ones and are not written.
+    let last_oy = params.out_height - 1u;
+    let last_col = i32(params.out_width - 1u) * 1 + 8;
+    let half = lane & 1u;
+    let pc0 = source_index(min(i32(ox0 * 1u) + 0 + i32(lane >> 1u), last_col) - i32(params.pad_left), wl);
+    let pc1 = source_index(min(i32(ox0 * 1u) + 4 + i32(lane >> 1u), last_col) - i32(params.pad_left), wl);
+    let pc2 = source_index(min(i32(ox0 * 1u) + 8 + i32(lane >> 1u), last_col) - i32(params.pad_left), wl);
+    let pc3 = source_index(min(i32(ox0 * 1u) + 12 + i32(lane >> 1u), last_col) - i32(params.pad_left), wl);
+    let pc4 = source_index(min(i32(ox0 * 1u) + 16 + i32(lane >> 1u), last_col) - i32(params.pad_left), wl);
+    let pc5 = source_index(min(i32(ox0 * 1u) + 20 + i32(lane >> 1u), last_col) - i32(params.pad_left), wl);
+    let chunks = (cin + 7u) / 8u;
+    var acc: array<f32, 32>;
+    for (var chunk = 0u; chunk < chunks; chunk++) {
+        let ci = chunk * 8u + lane;
+        let ci_ok = ci < cin;
+        for (var ky = 0u; ky < 9u; ky++) {
+            let wbase = (((block * 9u + ky) * 9u) * chunks + chunk) * 8u + lane;
+            let wa0 = weights[(wbase + 0u * chunks * 8u) * 2u];
+            let wb0 = weights[(wbase + 0u * chunks * 8u) * 2u + 1u];
+            let wa1 = weights[(wbase + 1u * chunks * 8u) * 2u];
+            let wb1 = weights[(wbase + 1u * chunks * 8u) * 2u + 1u];
+            let wa2 = weights[(wbase + 2u * chunks * 8u) * 2u];
+            let wb2 = weights[(wbase + 2u * chunks * 8u) * 2u + 1u];
+            let wa3 = weights[(wbase + 3u * chunks * 8u) * 2u];
+            let wb3 = weights[(wbase + 3u * chunks * 8u) * 2u + 1u];
+            let wa4 = weights[(wbase + 4u * chunks * 8u) * 2u];
+            let wb4 = weights[(wbase + 4u * chunks * 8u) * 2u + 1u];
+            let wa5 = weights[(wbase + 5u * chunks * 8u) * 2u];
+            let wb5 = weights[(wbase + 5u * chunks * 8u) * 2u + 1u];
+            let wa6 = weights[(wbase + 6u * chunks * 8u) * 2u];
+            let wb6 = weights[(wbase + 6u * chunks * 8u) * 2u + 1u];
+            let wa7 = weights[(wbase + 7u * chunks * 8u) * 2u];
+            let wb7 = weights[(wbase + 7u * chunks * 8u) * 2u + 1u];
+            let wa8 = weights[(wbase + 8u * chunks * 8u) * 2u];
+            let wb8 = weights[(wbase + 8u * chunks * 8u) * 2u + 1u];
+            {
+                let iy = source_index(i32(min(oy0 + 0u, last_oy) * 1u + ky) - pad_top, hl);
+                let ok = ci_ok && iy >= 0;
+                let row_base = iy * i32(params.in_width);
+                let okq = iy >= 0 && chunk * 8u + half * 4u < cin;
+                let q0 = select(vec4<f32>(0.0), x4[select(0u, u32(row_base + pc0) * (cin / 4u) + chunk * 2u + half, okq && pc0 >= 0)], okq && pc0 >= 0);
+                let q1 = select(vec4<f32>(0.0), x4[select(0u, u32(row_base + pc1) * (cin / 4u) + chunk * 2u + half, okq && pc1 >= 0)], okq && pc1 >= 0);
+                let q2 = select(vec4<f32>(0.0), x4[select(0u, u32(row_base + pc2) * (cin / 4u) + chunk * 2u + half, okq && pc2 >= 0)], okq && pc2 >= 0);
+                let q3 = select(vec4<f32>(0.0), x4[select(0u, u32(row_base + pc3) * (cin / 4u) + chunk * 2u + half, okq && pc3 >= 0)], okq && pc3 >= 0);
+                let q4 = select(vec4<f32>(0.0), x4[select(0u, u32(row_base + pc4) * (cin / 4u) + chunk * 2u + half, okq && pc4 >= 0)], okq && pc4 >= 0);
+                let q5 = select(vec4<f32>(0.0), x4[select(0u, u32(row_base + pc5) * (cin / 4u) + chunk * 2u + half, okq && pc5 >= 0)], okq && pc5 >= 0);
+                acc[0] = fma(subgroupBroadcast(q0.w, 1u), wb0.w, fma(subgroupBroadcast(q0.z, 1u), wb0.z, fma(subgroupBroadcast(q0.y, 1u), wb0.y, fma(subgroupBroadcast(q0.x, 1u), wb0.x, fma(subgroupBroadcast(q0.w, 0u), wa0.w, fma(subgroupBroadcast(q0.z, 0u), wa0.z, fma(subgroupBroadcast(q0.y, 0u), wa0.y, fma(subgroupBroadcast(q0.x, 0u), wa0.x, acc[0]))))))));
+                acc[1] = fma(subgroupBroadcast(q0.w, 3u), wb0.w, fma(subgroupBroadcast(q0.z, 3u), wb0.z, fma(subgroupBroadcast(q0.y, 3u), wb0.y, fma(subgroupBroadcast(q0.x, 3u), wb0.x, fma(subgroupBroadcast(q0.w, 2u), wa0.w, fma(subgroupBroadcast(q0.z, 2u), wa0.z, fma(subgroupBroadcast(q0.y, 2u), wa0.y, fma(subgroupBroadcast(q0.x, 2u), wa0.x, acc[1]))))))));
+                acc[2] = fma(subgroupBroadcast(q0.w, 5u), wb0.w, fma(subgroupBroadcast(q0.z, 5u), wb0.z, fma(subgroupBroadcast(q0.y, 5u), wb0.y, fma(subgroupBroadcast(q0.x, 5u), wb0.x, fma(subgroupBroadcast(q0.w, 4u), wa0.w, fma(subgroupBroadcast(q0.z, 4u), wa0.z, fma(subgroupBroadcast(q0.y, 4u), wa0.y, fma(subgroupBroadcast(q0.x, 4u), wa0.x, acc[2]))))))));
+                acc[3] = fma(subgroupBroadcast(q0.w, 7u), wb0.w, fma(subgroupBroadcast(q0.z, 7u), wb0.z, fma(subgroupBroadcast(q0.y, 7u), wb0.y, fma(subgroupBroadcast(q0.x, 7u), wb0.x, fma(subgroupBroadcast(q0.w, 6u), wa0.w, fma(subgroupBroadcast(q0.z, 6u), wa0.z, fma(subgroupBroadcast(q0.y, 6u), wa0.y, fma(subgroupBroadcast(q0.x, 6u), wa0.x, acc[3]))))))));
+                acc[4] = fma(subgroupBroadcast(q1.w, 1u), wb0.w, fma(subgroupBroadcast(q1.z, 1u), wb0.z, fma(subgroupBroadcast(q1.y, 1u), wb0.y, fma(subgroupBroadcast(q1.x, 1u), wb0.x, fma(subgroupBroadcast(q1.w, 0u), wa0.w, fma(subgroupBroadcast(q1.z, 0u), wa0.z, fma(subgroupBroadcast(q1.y, 0u), wa0.y, fma(subgroupBroadcast(q1.x, 0u), wa0.x, acc[4]))))))));
+                acc[5] = fma(subgroupBroadcast(q1.w, 3u), wb0.w, fma(subgroupBroadcast(q1.z, 3u), wb0.z, fma(subgroupBroadcast(q1.y, 3u), wb0.y, fma(subgroupBroadcast(q1.x, 3u), wb0.x, fma(subgroupBroadcast(q1.w, 2u), wa0.w, fma(subgroupBroadcast(q1.z, 2u), wa0.z, fma(subgroupBroadcast(q1.y, 2u), wa0.y, fma(subgroupBroadcast(q1.x, 2u), wa0.x, acc[5]))))))));
+                acc[6] = fma(subgroupBroadcast(q1.w, 5u), wb0.w, fma(subgroupBroadcast(q1.z, 5u), wb0.z, fma(subgroupBroadcast(q1.y, 5u), wb0.y, fma(subgroupBroadcast(q1.x, 5u), wb0.x, fma(subgroupBroadcast(q1.w, 4u), wa0.w, fma(subgroupBroadcast(q1.z, 4u), wa0.z, fma(subgroupBroadcast(q1.y, 4u), wa0.y, fma(subgroupBroadcast(q1.x, 4u), wa0.x, acc[6]))))))));
+                acc[7] = fma(subgroupBroadcast(q1.w, 7u), wb0.w, fma(subgroupBroadcast(q1.z, 7u), wb0.z, fma(subgroupBroadcast(q1.y, 7u), wb0.y, fma(subgroupBroadcast(q1.x, 7u), wb0.x, fma(subgroupBroadcast(q1.w, 6u), wa0.w, fma(subgroupBroadcast(q1.z, 6u), wa0.z, fma(subgroupBroadcast(q1.y, 6u), wa0.y, fma(subgroupBroadcast(q1.x, 6u), wa0.x, acc[7]))))))));
+                acc[8] = fma(subgroupBroadcast(q2.w, 1u), wb0.w, fma(subgroupBroadcast(q2.z, 1u), wb0.z, fma(subgroupBroadcast(q2.y, 1u), wb0.y, fma(subgroupBroadcast(q2.x, 1u), wb0.x, fma(subgroupBroadcast(q2.w, 0u), wa0.w, fma(subgroupBroadcast(q2.z, 0u), wa0.z, fma(subgroupBroadcast(q2.y, 0u), wa0.y, fma(subgroupBroadcast(q2.x, 0u), wa0.x, acc[8]))))))));
+                acc[9] = fma(subgroupBroadcast(q2.w, 3u), wb0.w, fma(subgroupBroadcast(q2.z, 3u), wb0.z, fma(subgroupBroadcast(q2.y, 3u), wb0.y, fma(subgroupBroadcast(q2.x, 3u), wb0.x, fma(subgroupBroadcast(q2.w, 2u), wa0.w, fma(subgroupBroadcast(q2.z, 2u), wa0.z, fma(subgroupBroadcast(q2.y, 2u), wa0.y, fma(subgroupBroadcast(q2.x, 2u), wa0.x, acc[9]))))))));
+                acc[10] = fma(subgroupBroadcast(q2.w, 5u), wb0.w, fma(subgroupBroadcast(q2.z, 5u), wb0.z, fma(subgroupBroadcast(q2.y, 5u), wb0.y, fma(subgroupBroadcast(q2.x, 5u), wb0.x, fma(subgroupBroadcast(q2.w, 4u), wa0.w, fma(subgroupBroadcast(q2.z, 4u), wa0.z, fma(subgroupBroadcast(q2.y, 4u), wa0.y, fma(subgroupBroadcast(q2.x, 4u), wa0.x, acc[10]))))))));
+                acc[11] = fma(subgroupBroadcast(q2.w, 7u), wb0.w, fma(subgroupBroadcast(q2.z, 7u), wb0.z, fma(subgroupBroadcast(q2.y, 7u), wb0.y, fma(subgroupBroadcast(q2.x, 7u), wb0.x, fma(subgroupBroadcast(q2.w, 6u), wa0.w, fma(subgroupBroadcast(q2.z, 6u), wa0.z, fma(subgroupBroadcast(q2.y, 6u), wa0.y, fma(subgroupBroadcast(q2.x, 6u), wa0.x, acc[11]))))))));
+                acc[12] = fma(subgroupBroadcast(q3.w, 1u), wb0.w, fma(subgroupBroadcast(q3.z, 1u), wb0.z, fma(subgroupBroadcast(q3.y, 1u), wb0.y, fma(subgroupBroadcast(q3.x, 1u), wb0.x, fma(subgroupBroadcast(q3.w, 0u), wa0.w, fma(subgroupBroadcast(q3.z, 0u), wa0.z, fma(subgroupBroadcast(q3.y, 0u), wa0.y, fma(subgroupBroadcast(q3.x, 0u), wa0.x, acc[12]))))))));
+                acc[13] = fma(subgroupBroadcast(q3.w, 3u), wb0.w, fma(subgroupBroadcast(q3.z, 3u), wb0.z, fma(subgroupBroadcast(q3.y, 3u), wb0.y, fma(subgroupBroadcast(q3.x, 3u), wb0.x, fma(subgroupBroadcast(q3.w, 2u), wa0.w, fma(subgroupBroadcast(q3.z, 2u), wa0.z, fma(subgroupBroadcast(q3.y, 2u), wa0.y, fma(subgroupBroadcast(q3.x, 2u), wa0.x, acc[13]))))))));
+                acc[14] = fma(subgroupBroadcast(q3.w, 5u), wb0.w, fma(subgroupBroadcast(q3.z, 5u), wb0.z, fma(subgroupBroadcast(q3.y, 5u), wb0.y, fma(subgroupBroadcast(q3.x, 5u), wb0.x, fma(subgroupBroadcast(q3.w, 4u), wa0.w, fma(subgroupBroadcast(q3.z, 4u), wa0.z, fma(subgroupBroadcast(q3.y, 4u), wa0.y, fma(subgroupBroadcast(q3.x, 4u), wa0.x, acc[14]))))))));
+                acc[15] = fma(subgroupBroadcast(q3.w, 7u), wb0.w, fma(subgroupBroadcast(q3.z, 7u), wb0.z, fma(subgroupBroadcast(q3.y, 7u), wb0.y, fma(subgroupBroadcast(q3.x, 7u), wb0.x, fma(subgroupBroadcast(q3.w, 6u), wa0.w, fma(subgroupBroadcast(q3.z, 6u), wa0.z, fma(subgroupBroadcast(q3.y, 6u), wa0.y, fma(subgroupBroadcast(q3.x, 6u), wa0.x, acc[15]))))))));
+                acc[0] = fma(subgroupBroadcast(q0.w, 3u), wb1.w, fma(subgroupBroadcast(q0.z, 3u), wb1.z, fma(subgroupBroadcast(q0.y, 3u), wb1.y, fma(subgroupBroadcast(q0.x, 3u), wb1.x, fma(subgroupBroadcast(q0.w, 2u), wa1.w, fma(subgroupBroadcast(q0.z, 2u), wa1.z, fma(subgroupBroadcast(q0.y, 2u), wa1.y, fma(subgroupBroadcast(q0.x, 2u), wa1.x, acc[0]))))))));
+                acc[1] = fma(subgroupBroadcast(q0.w, 5u), wb1.w, fma(subgroupBroadcast(q0.z, 5u), wb1.z, fma(subgroupBroadcast(q0.y, 5u), wb1.y, fma(subgroupBroadcast(q0.x, 5u), wb1.x, fma(subgroupBroadcast(q0.w, 4u), wa1.w, fma(subgroupBroadcast(q0.z, 4u), wa1.z, fma(subgroupBroadcast(q0.y, 4u), wa1.y, fma(subgroupBroadcast(q0.x, 4u), wa1.x, acc[1]))))))));
+                acc[2] = fma(subgroupBroadcast(q0.w, 7u), wb1.w, fma(subgroupBroadcast(q0.z, 7u), wb1.z, fma(subgroupBroadcast(q0.y, 7u), wb1.y, fma(subgroupBroadcast(q0.x, 7u), wb1.x, fma(subgroupBroadcast(q0.w, 6u), wa1.w, fma(subgroupBroadcast(q0.z, 6u), wa1.z, fma(subgroupBroadcast(q0.y, 6u), wa1.y, fma(subgroupBroadcast(q0.x, 6u), wa1.x, acc[2]))))))));
+                acc[3] = fma(subgroupBroadcast(q1.w, 1u), wb1.w, fma(subgroupBroadcast(q1.z, 1u), wb1.z, fma(subgroupBroadcast(q1.y, 1u), wb1.y, fma(subgroupBroadcast(q1.x, 1u), wb1.x, fma(subgroupBroadcast(q1.w, 0u), wa1.w, fma(subgroupBroadcast(q1.z, 0u), wa1.z, fma(subgroupBroadcast(q1.y, 0u), wa1.y, fma(subgroupBroadcast(q1.x, 0u), wa1.x, acc[3]))))))));
+                acc[4] = fma(subgroupBroadcast(q1.w, 3u), wb1.w, fma(subgroupBroadcast(q1.z, 3u), wb1.z, fma(subgroupBroadcast(q1.y, 3u), wb1.y, fma(subgroupBroadcast(q1.x, 3u), wb1.x, fma(subgroupBroadcast(q1.w, 2u), wa1.w, fma(subgroupBroadcast(q1.z, 2u), wa1.z, fma(subgroupBroadcast(q1.y, 2u), wa1.y, fma(subgroupBroadcast(q1.x, 2u), wa1.x, acc[4]))))))));
+                acc[5] = fma(subgroupBroadcast(q1.w, 5u), wb1.w, fma(subgroupBroadcast(q1.z, 5u), wb1.z, fma(subgroupBroadcast(q1.y, 5u), wb1.y, fma(subgroupBroadcast(q1.x, 5u), wb1.x, fma(subgroupBroadcast(q1.w, 4u), wa1.w, fma(subgroupBroadcast(q1.z, 4u), wa1.z, fma(subgroupBroadcast(q1.y, 4u), wa1.y, fma(subgroupBroadcast(q1.x, 4u), wa1.x, acc[5]))))))));
+                acc[6] = fma(subgroupBroadcast(q1.w, 7u), wb1.w, fma(subgroupBroadcast(q1.z, 7u), wb1.z, fma(subgroupBroadcast(q1.y, 7u), wb1.y, fma(subgroupBroadcast(q1.x, 7u), wb1.x, fma(subgroupBroadcast(q1.w, 6u), wa1.w, fma(subgroupBroadcast(q1.z, 6u), wa1.z, fma(subgroupBroadcast(q1.y, 6u), wa1.y, fma(subgroupBroadcast(q1.x, 6u), wa1.x, acc[6]))))))));
+                acc[7] = fma(subgroupBroadcast(q2.w, 1u), wb1.w, fma(subgroupBroadcast(q2.z, 1u), wb1.z, fma(subgroupBroadcast(q2.y, 1u), wb1.y, fma(subgroupBroadcast(q2.x, 1u), wb1.x, fma(subgroupBroadcast(q2.w, 0u), wa1.w, fma(subgroupBroadcast(q2.z, 0u), wa1.z, fma(subgroupBroadcast(q2.y, 0u), wa1.y, fma(subgroupBroadcast(q2.x, 0u), wa1.x, acc[7]))))))));
+                acc[8] = fma(subgroupBroadcast(q2.w, 3u), wb1.w, fma(subgroupBroadcast(q2.z, 3u), wb1.z, fma(subgroupBroadcast(q2.y, 3u), wb1.y, fma(subgroupBroadcast(q2.x, 3u), wb1.x, fma(subgroupBroadcast(q2.w, 2u), wa1.w, fma(subgroupBroadcast(q2.z, 2u), wa1.z, fma(subgroupBroadcast(q2.y, 2u), wa1.y, fma(subgroupBroadcast(q2.x, 2u), wa1.x, acc[8]))))))));
+                acc[9] = fma(subgroupBroadcast(q2.w, 5u), wb1.w, fma(subgroupBroadcast(q2.z, 5u), wb1.z, fma(subgroupBroadcast(q2.y, 5u), wb1.y, fma(subgroupBroadcast(q2.x, 5u), wb1.x, fma(subgroupBroadcast(q2.w, 4u), wa1.w, fma(subgroupBroadcast(q2.z, 4u), wa1.z, fma(subgroupBroadcast(q2.y, 4u), wa1.y, fma(subgroupBroadcast(q2.x, 4u), wa1.x, acc[9]))))))));
+                acc[10] = fma(subgroupBroadcast(q2.w, 7u), wb1.w, fma(subgroupBroadcast(q2.z, 7u), wb1.z, fma(subgroupBroadcast(q2.y, 7u), wb1.y, fma(subgroupBroadcast(q2.x, 7u), wb1.x, fma(subgroupBroadcast(q2.w, 6u), wa1.w, fma(subgroupBroadcast(q2.z, 6u), wa1.z, fma(subgroupBroadcast(q2.y, 6u), wa1.y, fma(subgroupBroadcast(q2.x, 6u), wa1.x, acc[10]))))))));
+                acc[11] = fma(subgroupBroadcast(q3.w, 1u), wb1.w, fma(subgroupBroadcast(q3.z, 1u), wb1.z, fma(subgroupBroadcast(q3.y, 1u), wb1.y, fma(subgroupBroadcast(q3.x, 1u), wb1.x, fma(subgroupBroadcast(q3.w, 0u), wa1.w, fma(subgroupBroadcast(q3.z, 0u), wa1.z, fma(subgroupBroadcast(q3.y, 0u), wa1.y, fma(subgroupBroadcast(q3.x, 0u), wa1.x, acc[11]))))))));
+                acc[12] = fma(subgroupBroadcast(q3.w, 3u), wb1.w, fma(subgroupBroadcast(q3.z, 3u), wb1.z, fma(subgroupBroadcast(q3.y, 3u), wb1.y, fma(subgroupBroadcast(q3.x, 3u), wb1.x, fma(subgroupBroadcast(q3.w, 2u), wa1.w, fma(subgroupBroadcast(q3.z, 2u), wa1.z, fma(subgroupBroadcast(q3.y, 2u), wa1.y, fma(subgroupBroadcast(q3.x, 2u), wa1.x, acc[12]))))))));
+                acc[13] = fma(subgroupBroadcast(q3.w, 5u), wb1.w, fma(subgroupBroadcast(q3.z, 5u), wb1.z, fma(subgroupBroadcast(q3.y, 5u), wb1.y, fma(subgroupBroadcast(q3.x, 5u), wb1.x, fma(subgroupBroadcast(q3.w, 4u), wa1.w, fma(subgroupBroadcast(q3.z, 4u), wa1.z, fma(subgroupBroadcast(q3.y, 4u), wa1.y, fma(subgroupBroadcast(q3.x, 4u), wa1.x, acc[13]))))))));
+                acc[14] = fma(subgroupBroadcast(q3.w, 7u), wb1.w, fma(subgroupBroadcast(q3.z, 7u), wb1.z, fma(subgroupBroadcast(q3.y, 7u), wb1.y, fma(subgroupBroadcast(q3.x, 7u), wb1.x, fma(subgroupBroadcast(q3.w, 6u), wa1.w, fma(subgroupBroadcast(q3.z, 6u), wa1.z, fma(subgroupBroadcast(q3.y, 6u), wa1.y, fma(subgroupBroadcast(q3.x, 6u), wa1.x, acc[14]))))))));
+                acc[15] = fma(subgroupBroadcast(q4.w, 1u), wb1.w, fma(subgroupBroadcast(q4.z, 1u), wb1.z, fma(subgroupBroadcast(q4.y, 1u), wb1.y, fma(subgroupBroadcast(q4.x, 1u), wb1.x, fma(subgroupBroadcast(q4.w, 0u), wa1.w, fma(subgroupBroadcast(q4.z, 0u), wa1.z, fma(subgroupBroadcast(q4.y, 0u), wa1.y, fma(subgroupBroadcast(q4.x, 0u), wa1.x, acc[15]))))))));
+                acc[0] = fma(subgroupBroadcast(q0.w, 5u), wb2.w, fma(subgroupBroadcast(q0.z, 5u), wb2.z, fma(subgroupBroadcast(q0.y, 5u), wb2.y, fma(subgroupBroadcast(q0.x, 5u), wb2.x, fma(subgroupBroadcast(q0.w, 4u), wa2.w, fma(subgroupBroadcast(q0.z, 4u), wa2.z, fma(subgroupBroadcast(q0.y, 4u), wa2.y, fma(subgroupBroadcast(q0.x, 4u), wa2.x, acc[0]))))))));
+                acc[1] = fma(subgroupBroadcast(q0.w, 7u), wb2.w, fma(subgroupBroadcast(q0.z, 7u), wb2.z, fma(subgroupBroadcast(q0.y, 7u), wb2.y, fma(subgroupBroadcast(q0.x, 7u), wb2.x, fma(subgroupBroadcast(q0.w, 6u), wa2.w, fma(subgroupBroadcast(q0.z, 6u), wa2.z, fma(subgroupBroadcast(q0.y, 6u), wa2.y, fma(subgroupBroadcast(q0.x, 6u), wa2.x, acc[1]))))))));
+                acc[2] = fma(subgroupBroadcast(q1.w, 1u), wb2.w, fma(subgroupBroadcast(q1.z, 1u), wb2.z, fma(subgroupBroadcast(q1.y, 1u), wb2.y, fma(subgroupBroadcast(q1.x, 1u), wb2.x, fma(subgroupBroadcast(q1.w, 0u), wa2.w, fma(subgroupBroadcast(q1.z, 0u), wa2.z, fma(subgroupBroadcast(q1.y, 0u), wa2.y, fma(subgroupBroadcast(q1.x, 0u), wa2.x, acc[2]))))))));
+                acc[3] = fma(subgroupBroadcast(q1.w, 3u), wb2.w, fma(subgroupBroadcast(q1.z, 3u), wb2.z, fma(subgroupBroadcast(q1.y, 3u), wb2.y, fma(subgroupBroadcast(q1.x, 3u), wb2.x, fma(subgroupBroadcast(q1.w, 2u), wa2.w, fma(subgroupBroadcast(q1.z, 2u), wa2.z, fma(subgroupBroadcast(q1.y, 2u), wa2.y, fma(subgroupBroadcast(q1.x, 2u), wa2.x, acc[3]))))))));
+                acc[4] = fma(subgroupBroadcast(q1.w, 5u), wb2.w, fma(subgroupBroadcast(q1.z, 5u), wb2.z, fma(subgroupBroadcast(q1.y, 5u), wb2.y, fma(subgroupBroadcast(q1.x, 5u), wb2.x, fma(subgroupBroadcast(q1.w, 4u), wa2.w, fma(subgroupBroadcast(q1.z, 4u), wa2.z, fma(subgroupBroadcast(q1.y, 4u), wa2.y, fma(subgroupBroadcast(q1.x, 4u), wa2.x, acc[4]))))))));
+                acc[5] = fma(subgroupBroadcast(q1.w, 7u), wb2.w, fma(subgroupBroadcast(q1.z, 7u), wb2.z, fma(subgroupBroadcast(q1.y, 7u), wb2.y, fma(subgroupBroadcast(q1.x, 7u), wb2.x, fma(subgroupBroadcast(q1.w, 6u), wa2.w, fma(subgroupBroadcast(q1.z, 6u), wa2.z, fma(subgroupBroadcast(q1.y, 6u), wa2.y, fma(subgroupBroadcast(q1.x, 6u), wa2.x, acc[5]))))))));
+                acc[6] = fma(subgroupBroadcast(q2.w, 1u), wb2.w, fma(subgroupBroadcast(q2.z, 1u), wb2.z, fma(subgroupBroadcast(q2.y, 1u), wb2.y, fma(subgroupBroadcast(q2.x, 1u), wb2.x, fma(subgroupBroadcast(q2.w, 0u), wa2.w, fma(subgroupBroadcast(q2.z, 0u), wa2.z, fma(subgroupBroadcast(q2.y, 0u), wa2.y, fma(subgroupBroadcast(q2.x, 0u), wa2.x, acc[6]))))))));
+                acc[7] = fma(subgroupBroadcast(q2.w, 3u), wb2.w, fma(subgroupBroadcast(q2.z, 3u), wb2.z, fma(subgroupBroadcast(q2.y, 3u), wb2.y, fma(subgroupBroadcast(q2.x, 3u), wb2.x, fma(subgroupBroadcast(q2.w, 2u), wa2.w, fma(subgroupBroadcast(q2.z, 2u), wa2.z, fma(subgroupBroadcast(q2.y, 2u), wa2.y, fma(subgroupBroadcast(q2.x, 2u), wa2.x, acc[7]))))))));
+                acc[8] = fma(subgroupBroadcast(q2.w, 5u), wb2.w, fma(subgroupBroadcast(q2.z, 5u), wb2.z, fma(subgroupBroadcast(q2.y, 5u), wb2.y, fma(subgroupBroadcast(q2.x, 5u), wb2.x, fma(subgroupBroadcast(q2.w, 4u), wa2.w, fma(subgroupBroadcast(q2.z, 4u), wa2.z, fma(subgroupBroadcast(q2.y, 4u), wa2.y, fma(subgroupBroadcast(q2.x, 4u), wa2.x, acc[8]))))))));
+                acc[9] = fma(subgroupBroadcast(q2.w, 7u), wb2.w, fma(subgroupBroadcast(q2.z, 7u), wb2.z, fma(subgroupBroadcast(q2.y, 7u), wb2.y, fma(subgroupBroadcast(q2.x, 7u), wb2.x, fma(subgroupBroadcast(q2.w, 6u), wa2.w, fma(subgroupBroadcast(q2.z, 6u), wa2.z, fma(subgroupBroadcast(q2.y, 6u), wa2.y, fma(subgroupBroadcast(q2.x, 6u), wa2.x, acc[9]))))))));
+                acc[10] = fma(subgroupBroadcast(q3.w, 1u), wb2.w, fma(subgroupBroadcast(q3.z, 1u), wb2.z, fma(subgroupBroadcast(q3.y, 1u), wb2.y, fma(subgroupBroadcast(q3.x, 1u), wb2.x, fma(subgroupBroadcast(q3.w, 0u), wa2.w, fma(subgroupBroadcast(q3.z, 0u), wa2.z, fma(subgroupBroadcast(q3.y, 0u), wa2.y, fma(subgroupBroadcast(q3.x, 0u), wa2.x, acc[10]))))))));
+                acc[11] = fma(subgroupBroadcast(q3.w, 3u), wb2.w, fma(subgroupBroadcast(q3.z, 3u), wb2.z, fma(subgroupBroadcast(q3.y, 3u), wb2.y, fma(subgroupBroadcast(q3.x, 3u), wb2.x, fma(subgroupBroadcast(q3.w, 2u), wa2.w, fma(subgroupBroadcast(q3.z, 2u), wa2.z, fma(subgroupBroadcast(q3.y, 2u), wa2.y, fma(subgroupBroadcast(q3.x, 2u), wa2.x, acc[11]))))))));
+                acc[12] = fma(subgroupBroadcast(q3.w, 5u), wb2.w, fma(subgroupBroadcast(q3.z, 5u), wb2.z, fma(subgroupBroadcast(q3.y, 5u), wb2.y, fma(subgroupBroadcast(q3.x, 5u), wb2.x, fma(subgroupBroadcast(q3.w, 4u), wa2.w, fma(subgroupBroadcast(q3.z, 4u), wa2.z, fma(subgroupBroadcast(q3.y, 4u), wa2.y, fma(subgroupBroadcast(q3.x, 4u), wa2.x, acc[12]))))))));
+                acc[13] = fma(subgroupBroadcast(q3.w, 7u), wb2.w, fma(subgroupBroadcast(q3.z, 7u), wb2.z, fma(subgroupBroadcast(q3.y, 7u), wb2.y, fma(subgroupBroadcast(q3.x, 7u), wb2.x, fma(subgroupBroadcast(q3.w, 6u), wa2.w, fma(subgroupBroadcast(q3.z, 6u), wa2.z, fma(subgroupBroadcast(q3.y, 6u), wa2.y, fma(subgroupBroadcast(q3.x, 6u), wa2.x, acc[13]))))))));
+                acc[14] = fma(subgroupBroadcast(q4.w, 1u), wb2.w, fma(subgroupBroadcast(q4.z, 1u), wb2.z, fma(subgroupBroadcast(q4.y, 1u), wb2.y, fma(subgroupBroadcast(q4.x, 1u), wb2.x, fma(subgroupBroadcast(q4.w, 0u), wa2.w, fma(subgroupBroadcast(q4.z, 0u), wa2.z, fma(subgroupBroadcast(q4.y, 0u), wa2.y, fma(subgroupBroadcast(q4.x, 0u), wa2.x, acc[14]))))))));
+                acc[15] = fma(subgroupBroadcast(q4.w, 3u), wb2.w, fma(subgroupBroadcast(q4.z, 3u), wb2.z, fma(subgroupBroadcast(q4.y, 3u), wb2.y, fma(subgroupBroadcast(q4.x, 3u), wb2.x, fma(subgroupBroadcast(q4.w, 2u), wa2.w, fma(subgroupBroadcast(q4.z, 2u), wa2.z, fma(subgroupBroadcast(q4.y, 2u), wa2.y, fma(subgroupBroadcast(q4.x, 2u), wa2.x, acc[15]))))))));
+                acc[0] = fma(subgroupBroadcast(q0.w, 7u), wb3.w, fma(subgroupBroadcast(q0.z, 7u), wb3.z, fma(subgroupBroadcast(q0.y, 7u), wb3.y, fma(subgroupBroadcast(q0.x, 7u), wb3.x, fma(subgroupBroadcast(q0.w, 6u), wa3.w, fma(subgroupBroadcast(q0.z, 6u), wa3.z, fma(subgroupBroadcast(q0.y, 6u), wa3.y, fma(subgroupBroadcast(q0.x, 6u), wa3.x, acc[0]))))))));
+                acc[1] = fma(subgroupBroadcast(q1.w, 1u), wb3.w, fma(subgroupBroadcast(q1.z, 1u), wb3.z, fma(subgroupBroadcast(q1.y, 1u), wb3.y, fma(subgroupBroadcast(q1.x, 1u), wb3.x, fma(subgroupBroadcast(q1.w, 0u), wa3.w, fma(subgroupBroadcast(q1.z, 0u), wa3.z, fma(subgroupBroadcast(q1.y, 0u), wa3.y, fma(subgroupBroadcast(q1.x, 0u), wa3.x, acc[1]))))))));
+                acc[2] = fma(subgroupBroadcast(q1.w, 3u), wb3.w, fma(subgroupBroadcast(q1.z, 3u), wb3.z, fma(subgroupBroadcast(q1.y, 3u), wb3.y, fma(subgroupBroadcast(q1.x, 3u), wb3.x, fma(subgroupBroadcast(q1.w, 2u), wa3.w, fma(subgroupBroadcast(q1.z, 2u), wa3.z, fma(subgroupBroadcast(q1.y, 2u), wa3.y, fma(subgroupBroadcast(q1.x, 2u), wa3.x, acc[2]))))))));
+                acc[3] = fma(subgroupBroadcast(q1.w, 5u), wb3.w, fma(subgroupBroadcast(q1.z, 5u), wb3.z, fma(subgroupBroadcast(q1.y, 5u), wb3.y, fma(subgroupBroadcast(q1.x, 5u), wb3.x, fma(subgroupBroadcast(q1.w, 4u), wa3.w, fma(subgroupBroadcast(q1.z, 4u), wa3.z, fma(subgroupBroadcast(q1.y, 4u), wa3.y, fma(subgroupBroadcast(q1.x, 4u), wa3.x, acc[3]))))))));
+                acc[4] = fma(subgroupBroadcast(q1.w, 7u), wb3.w, fma(subgroupBroadcast(q1.z, 7u), wb3.z, fma(subgroupBroadcast(q1.y, 7u), wb3.y, fma(subgroupBroadcast(q1.x, 7u), wb3.x, fma(subgroupBroadcast(q1.w, 6u), wa3.w, fma(subgroupBroadcast(q1.z, 6u), wa3.z, fma(subgroupBroadcast(q1.y, 6u), wa3.y, fma(subgroupBroadcast(q1.x, 6u), wa3.x, acc[4]))))))));
+                acc[5] = fma(subgroupBroadcast(q2.w, 1u), wb3.w, fma(subgroupBroadcast(q2.z, 1u), wb3.z, fma(subgroupBroadcast(q2.y, 1u), wb3.y, fma(subgroupBroadcast(q2.x, 1u), wb3.x, fma(subgroupBroadcast(q2.w, 0u), wa3.w, fma(subgroupBroadcast(q2.z, 0u), wa3.z, fma(subgroupBroadcast(q2.y, 0u), wa3.y, fma(subgroupBroadcast(q2.x, 0u), wa3.x, acc[5]))))))));
+                acc[6] = fma(subgroupBroadcast(q2.w, 3u), wb3.w, fma(subgroupBroadcast(q2.z, 3u), wb3.z, fma(subgroupBroadcast(q2.y, 3u), wb3.y, fma(subgroupBroadcast(q2.x, 3u), wb3.x, fma(subgroupBroadcast(q2.w, 2u), wa3.w, fma(subgroupBroadcast(q2.z, 2u), wa3.z, fma(subgroupBroadcast(q2.y, 2u), wa3.y, fma(subgroupBroadcast(q2.x, 2u), wa3.x, acc[6]))))))));
+                acc[7] = fma(subgroupBroadcast(q2.w, 5u), wb3.w, fma(subgroupBroadcast(q2.z, 5u), wb3.z, fma(subgroupBroadcast(q2.y, 5u), wb3.y, fma(subgroupBroadcast(q2.x, 5u), wb3.x, fma(subgroupBroadcast(q2.w, 4u), wa3.w, fma(subgroupBroadcast(q2.z, 4u), wa3.z, fma(subgroupBroadcast(q2.y, 4u), wa3.y, fma(subgroupBroadcast(q2.x, 4u), wa3.x, acc[7]))))))));
+                acc[8] = fma(subgroupBroadcast(q2.w, 7u), wb3.w, fma(subgroupBroadcast(q2.z, 7u), wb3.z, fma(subgroupBroadcast(q2.y, 7u), wb3.y, fma(subgroupBroadcast(q2.x, 7u), wb3.x, fma(subgroupBroadcast(q2.w, 6u), wa3.w, fma(subgroupBroadcast(q2.z, 6u), wa3.z, fma(subgroupBroadcast(q2.y, 6u), wa3.y, fma(subgroupBroadcast(q2.x, 6u), wa3.x, acc[8]))))))));
+                acc[9] = fma(subgroupBroadcast(q3.w, 1u), wb3.w, fma(subgroupBroadcast(q3.z, 1u), wb3.z, fma(subgroupBroadcast(q3.y, 1u), wb3.y, fma(subgroupBroadcast(q3.x, 1u), wb3.x, fma(subgroupBroadcast(q3.w, 0u), wa3.w, fma(subgroupBroadcast(q3.z, 0u), wa3.z, fma(subgroupBroadcast(q3.y, 0u), wa3.y, fma(subgroupBroadcast(q3.x, 0u), wa3.x, acc[9]))))))));
+                acc[10] = fma(subgroupBroadcast(q3.w, 3u), wb3.w, fma(subgroupBroadcast(q3.z, 3u), wb3.z, fma(subgroupBroadcast(q3.y, 3u), wb3.y, fma(subgroupBroadcast(q3.x, 3u), wb3.x, fma(subgroupBroadcast(q3.w, 2u), wa3.w, fma(subgroupBroadcast(q3.z, 2u), wa3.z, fma(subgroupBroadcast(q3.y, 2u), wa3.y, fma(subgroupBroadcast(q3.x, 2u), wa3.x, acc[10]))))))));
+                acc[11] = fma(subgroupBroadcast(q3.w, 5u), wb3.w, fma(subgroupBroadcast(q3.z, 5u), wb3.z, fma(subgroupBroadcast(q3.y, 5u), wb3.y, fma(subgroupBroadcast(q3.x, 5u), wb3.x, fma(subgroupBroadcast(q3.w, 4u), wa3.w, fma(subgroupBroadcast(q3.z, 4u), wa3.z, fma(subgroupBroadcast(q3.y, 4u), wa3.y, fma(subgroupBroadcast(q3.x, 4u), wa3.x, acc[11]))))))));
+                acc[12] = fma(subgroupBroadcast(q3.w, 7u), wb3.w, fma(subgroupBroadcast(q3.z, 7u), wb3.z, fma(subgroupBroadcast(q3.y, 7u), wb3.y, fma(subgroupBroadcast(q3.x, 7u), wb3.x, fma(subgroupBroadcast(q3.w, 6u), wa3.w, fma(subgroupBroadcast(q3.z, 6u), wa3.z, fma(subgroupBroadcast(q3.y, 6u), wa3.y, fma(subgroupBroadcast(q3.x, 6u), wa3.x, acc[12]))))))));
+                acc[13] = fma(subgroupBroadcast(q4.w, 1u), wb3.w, fma(subgroupBroadcast(q4.z, 1u), wb3.z, fma(subgroupBroadcast(q4.y, 1u), wb3.y, fma(subgroupBroadcast(q4.x, 1u), wb3.x, fma(subgroupBroadcast(q4.w, 0u), wa3.w, fma(subgroupBroadcast(q4.z, 0u), wa3.z, fma(subgroupBroadcast(q4.y, 0u), wa3.y, fma(subgroupBroadcast(q4.x, 0u), wa3.x, acc[13]))))))));
+                acc[14] = fma(subgroupBroadcast(q4.w, 3u), wb3.w, fma(subgroupBroadcast(q4.z, 3u), wb3.z, fma(subgroupBroadcast(q4.y, 3u), wb3.y, fma(subgroupBroadcast(q4.x, 3u), wb3.x, fma(subgroupBroadcast(q4.w, 2u), wa3.w, fma(subgroupBroadcast(q4.z, 2u), wa3.z, fma(subgroupBroadcast(q4.y, 2u), wa3.y, fma(subgroupBroadcast(q4.x, 2u), wa3.x, acc[14]))))))));
+                acc[15] = fma(subgroupBroadcast(q4.w, 5u), wb3.w, fma(subgroupBroadcast(q4.z, 5u), wb3.z, fma(subgroupBroadcast(q4.y, 5u), wb3.y, fma(subgroupBroadcast(q4.x, 5u), wb3.x, fma(subgroupBroadcast(q4.w, 4u), wa3.w, fma(subgroupBroadcast(q4.z, 4u), wa3.z, fma(subgroupBroadcast(q4.y, 4u), wa3.y, fma(subgroupBroadcast(q4.x, 4u), wa3.x, acc[15]))))))));
+                acc[0] = fma(subgroupBroadcast(q1.w, 1u), wb4.w, fma(subgroupBroadcast(q1.z, 1u), wb4.z, fma(subgroupBroadcast(q1.y, 1u), wb4.y, fma(subgroupBroadcast(q1.x, 1u), wb4.x, fma(subgroupBroadcast(q1.w, 0u), wa4.w, fma(subgroupBroadcast(q1.z, 0u), wa4.z, fma(subgroupBroadcast(q1.y, 0u), wa4.y, fma(subgroupBroadcast(q1.x, 0u), wa4.x, acc[0]))))))));
+                acc[1] = fma(subgroupBroadcast(q1.w, 3u), wb4.w, fma(subgroupBroadcast(q1.z, 3u), wb4.z, fma(subgroupBroadcast(q1.y, 3u), wb4.y, fma(subgroupBroadcast(q1.x, 3u), wb4.x, fma(subgroupBroadcast(q1.w, 2u), wa4.w, fma(subgroupBroadcast(q1.z, 2u), wa4.z, fma(subgroupBroadcast(q1.y, 2u), wa4.y, fma(subgroupBroadcast(q1.x, 2u), wa4.x, acc[1]))))))));
+                acc[2] = fma(subgroupBroadcast(q1.w, 5u), wb4.w, fma(subgroupBroadcast(q1.z, 5u), wb4.z, fma(subgroupBroadcast(q1.y, 5u), wb4.y, fma(subgroupBroadcast(q1.x, 5u), wb4.x, fma(subgroupBroadcast(q1.w, 4u), wa4.w, fma(subgroupBroadcast(q1.z, 4u), wa4.z, fma(subgroupBroadcast(q1.y, 4u), wa4.y, fma(subgroupBroadcast(q1.x, 4u), wa4.x, acc[2]))))))));
+                acc[3] = fma(subgroupBroadcast(q1.w, 7u), wb4.w, fma(subgroupBroadcast(q1.z, 7u), wb4.z, fma(subgroupBroadcast(q1.y, 7u), wb4.y, fma(subgroupBroadcast(q1.x, 7u), wb4.x, fma(subgroupBroadcast(q1.w, 6u), wa4.w, fma(subgroupBroadcast(q1.z, 6u), wa4.z, fma(subgroupBroadcast(q1.y, 6u), wa4.y, fma(subgroupBroadcast(q1.x, 6u), wa4.x, acc[3]))))))));
+                acc[4] = fma(subgroupBroadcast(q2.w, 1u), wb4.w, fma(subgroupBroadcast(q2.z, 1u), wb4.z, fma(subgroupBroadcast(q2.y, 1u), wb4.y, fma(subgroupBroadcast(q2.x, 1u), wb4.x, fma(subgroupBroadcast(q2.w, 0u), wa4.w, fma(subgroupBroadcast(q2.z, 0u), wa4.z, fma(subgroupBroadcast(q2.y, 0u), wa4.y, fma(subgroupBroadcast(q2.x, 0u), wa4.x, acc[4]))))))));
+                acc[5] = fma(subgroupBroadcast(q2.w, 3u), wb4.w, fma(subgroupBroadcast(q2.z, 3u), wb4.z, fma(subgroupBroadcast(q2.y, 3u), wb4.y, fma(subgroupBroadcast(q2.x, 3u), wb4.x, fma(subgroupBroadcast(q2.w, 2u), wa4.w, fma(subgroupBroadcast(q2.z, 2u), wa4.z, fma(subgroupBroadcast(q2.y, 2u), wa4.y, fma(subgroupBroadcast(q2.x, 2u), wa4.x, acc[5]))))))));
+                acc[6] = fma(subgroupBroadcast(q2.w, 5u), wb4.w, fma(subgroupBroadcast(q2.z, 5u), wb4.z, fma(subgroupBroadcast(q2.y, 5u), wb4.y, fma(subgroupBroadcast(q2.x, 5u), wb4.x, fma(subgroupBroadcast(q2.w, 4u), wa4.w, fma(subgroupBroadcast(q2.z, 4u), wa4.z, fma(subgroupBroadcast(q2.y, 4u), wa4.y, fma(subgroupBroadcast(q2.x, 4u), wa4.x, acc[6]))))))));
+                acc[7] = fma(subgroupBroadcast(q2.w, 7u), wb4.w, fma(subgroupBroadcast(q2.z, 7u), wb4.z, fma(subgroupBroadcast(q2.y, 7u), wb4.y, fma(subgroupBroadcast(q2.x, 7u), wb4.x, fma(subgroupBroadcast(q2.w, 6u), wa4.w, fma(subgroupBroadcast(q2.z, 6u), wa4.z, fma(subgroupBroadcast(q2.y, 6u), wa4.y, fma(subgroupBroadcast(q2.x, 6u), wa4.x, acc[7]))))))));
+                acc[8] = fma(subgroupBroadcast(q3.w, 1u), wb4.w, fma(subgroupBroadcast(q3.z, 1u), wb4.z, fma(subgroupBroadcast(q3.y, 1u), wb4.y, fma(subgroupBroadcast(q3.x, 1u), wb4.x, fma(subgroupBroadcast(q3.w, 0u), wa4.w, fma(subgroupBroadcast(q3.z, 0u), wa4.z, fma(subgroupBroadcast(q3.y, 0u), wa4.y, fma(subgroupBroadcast(q3.x, 0u), wa4.x, acc[8]))))))));
+                acc[9] = fma(subgroupBroadcast(q3.w, 3u), wb4.w, fma(subgroupBroadcast(q3.z, 3u), wb4.z, fma(subgroupBroadcast(q3.y, 3u), wb4.y, fma(subgroupBroadcast(q3.x, 3u), wb4.x, fma(subgroupBroadcast(q3.w, 2u), wa4.w, fma(subgroupBroadcast(q3.z, 2u), wa4.z, fma(subgroupBroadcast(q3.y, 2u), wa4.y, fma(subgroupBroadcast(q3.x, 2u), wa4.x, acc[9]))))))));
+                acc[10] = fma(subgroupBroadcast(q3.w, 5u), wb4.w, fma(subgroupBroadcast(q3.z, 5u), wb4.z, fma(subgroupBroadcast(q3.y, 5u), wb4.y, fma(subgroupBroadcast(q3.x, 5u), wb4.x, fma(subgroupBroadcast(q3.w, 4u), wa4.w, fma(subgroupBroadcast(q3.z, 4u), wa4.z, fma(subgroupBroadcast(q3.y, 4u), wa4.y, fma(subgroupBroadcast(q3.x, 4u), wa4.x, acc[10]))))))));
+                acc[11] = fma(subgroupBroadcast(q3.w, 7u), wb4.w, fma(subgroupBroadcast(q3.z, 7u), wb4.z, fma(subgroupBroadcast(q3.y, 7u), wb4.y, fma(subgroupBroadcast(q3.x, 7u), wb4.x, fma(subgroupBroadcast(q3.w, 6u), wa4.w, fma(subgroupBroadcast(q3.z, 6u), wa4.z, fma(subgroupBroadcast(q3.y, 6u), wa4.y, fma(subgroupBroadcast(q3.x, 6u), wa4.x, acc[11]))))))));
+                acc[12] = fma(subgroupBroadcast(q4.w, 1u), wb4.w, fma(subgroupBroadcast(q4.z, 1u), wb4.z, fma(subgroupBroadcast(q4.y, 1u), wb4.y, fma(subgroupBroadcast(q4.x, 1u), wb4.x, fma(subgroupBroadcast(q4.w, 0u), wa4.w, fma(subgroupBroadcast(q4.z, 0u), wa4.z, fma(subgroupBroadcast(q4.y, 0u), wa4.y, fma(subgroupBroadcast(q4.x, 0u), wa4.x, acc[12]))))))));
+                acc[13] = fma(subgroupBroadcast(q4.w, 3u), wb4.w, fma(subgroupBroadcast(q4.z, 3u), wb4.z, fma(subgroupBroadcast(q4.y, 3u), wb4.y, fma(subgroupBroadcast(q4.x, 3u), wb4.x, fma(subgroupBroadcast(q4.w, 2u), wa4.w, fma(subgroupBroadcast(q4.z, 2u), wa4.z, fma(subgroupBroadcast(q4.y, 2u), wa4.y, fma(subgroupBroadcast(q4.x, 2u), wa4.x, acc[13]))))))));
+                acc[14] = fma(subgroupBroadcast(q4.w, 5u), wb4.w, fma(subgroupBroadcast(q4.z, 5u), wb4.z, fma(subgroupBroadcast(q4.y, 5u), wb4.y, fma(subgroupBroadcast(q4.x, 5u), wb4.x, fma(subgroupBroadcast(q4.w, 4u), wa4.w, fma(subgroupBroadcast(q4.z, 4u), wa4.z, fma(subgroupBroadcast(q4.y, 4u), wa4.y, fma(subgroupBroadcast(q4.x, 4u), wa4.x, acc[14]))))))));
+                acc[15] = fma(subgroupBroadcast(q4.w, 7u), wb4.w, fma(subgroupBroadcast(q4.z, 7u), wb4.z, fma(subgroupBroadcast(q4.y, 7u), wb4.y, fma(subgroupBroadcast(q4.x, 7u), wb4.x, fma(subgroupBroadcast(q4.w, 6u), wa4.w, fma(subgroupBroadcast(q4.z, 6u), wa4.z, fma(subgroupBroadcast(q4.y, 6u), wa4.y, fma(subgroupBroadcast(q4.x, 6u), wa4.x, acc[15]))))))));
+                acc[0] = fma(subgroupBroadcast(q1.w, 3u), wb5.w, fma(subgroupBroadcast(q1.z, 3u), wb5.z, fma(subgroupBroadcast(q1.y, 3u), wb5.y, fma(subgroupBroadcast(q1.x, 3u), wb5.x, fma(subgroupBroadcast(q1.w, 2u), wa5.w, fma(subgroupBroadcast(q1.z, 2u), wa5.z, fma(subgroupBroadcast(q1.y, 2u), wa5.y, fma(subgroupBroadcast(q1.x, 2u), wa5.x, acc[0]))))))));
+                acc[1] = fma(subgroupBroadcast(q1.w, 5u), wb5.w, fma(subgroupBroadcast(q1.z, 5u), wb5.z, fma(subgroupBroadcast(q1.y, 5u), wb5.y, fma(subgroupBroadcast(q1.x, 5u), wb5.x, fma(subgroupBroadcast(q1.w, 4u), wa5.w, fma(subgroupBroadcast(q1.z, 4u), wa5.z, fma(subgroupBroadcast(q1.y, 4u), wa5.y, fma(subgroupBroadcast(q1.x, 4u), wa5.x, acc[1]))))))));
+                acc[2] = fma(subgroupBroadcast(q1.w, 7u), wb5.w, fma(subgroupBroadcast(q1.z, 7u), wb5.z, fma(subgroupBroadcast(q1.y, 7u), wb5.y, fma(subgroupBroadcast(q1.x, 7u), wb5.x, fma(subgroupBroadcast(q1.w, 6u), wa5.w, fma(subgroupBroadcast(q1.z, 6u), wa5.z, fma(subgroupBroadcast(q1.y, 6u), wa5.y, fma(subgroupBroadcast(q1.x, 6u), wa5.x, acc[2]))))))));
+                acc[3] = fma(subgroupBroadcast(q2.w, 1u), wb5.w, fma(subgroupBroadcast(q2.z, 1u), wb5.z, fma(subgroupBroadcast(q2.y, 1u), wb5.y, fma(subgroupBroadcast(q2.x, 1u), wb5.x, fma(subgroupBroadcast(q2.w, 0u), wa5.w, fma(subgroupBroadcast(q2.z, 0u), wa5.z, fma(subgroupBroadcast(q2.y, 0u), wa5.y, fma(subgroupBroadcast(q2.x, 0u), wa5.x, acc[3]))))))));
+                acc[4] = fma(subgroupBroadcast(q2.w, 3u), wb5.w, fma(subgroupBroadcast(q2.z, 3u), wb5.z, fma(subgroupBroadcast(q2.y, 3u), wb5.y, fma(subgroupBroadcast(q2.x, 3u), wb5.x, fma(subgroupBroadcast(q2.w, 2u), wa5.w, fma(subgroupBroadcast(q2.z, 2u), wa5.z, fma(subgroupBroadcast(q2.y, 2u), wa5.y, fma(subgroupBroadcast(q2.x, 2u), wa5.x, acc[4]))))))));
+                acc[5] = fma(subgroupBroadcast(q2.w, 5u), wb5.w, fma(subgroupBroadcast(q2.z, 5u), wb5.z, fma(subgroupBroadcast(q2.y, 5u), wb5.y, fma(subgroupBroadcast(q2.x, 5u), wb5.x, fma(subgroupBroadcast(q2.w, 4u), wa5.w, fma(subgroupBroadcast(q2.z, 4u), wa5.z, fma(subgroupBroadcast(q2.y, 4u), wa5.y, fma(subgroupBroadcast(q2.x, 4u), wa5.x, acc[5]))))))));
+                acc[6] = fma(subgroupBroadcast(q2.w, 7u), wb5.w, fma(subgroupBroadcast(q2.z, 7u), wb5.z, fma(subgroupBroadcast(q2.y, 7u), wb5.y, fma(subgroupBroadcast(q2.x, 7u), wb5.x, fma(subgroupBroadcast(q2.w, 6u), wa5.w, fma(subgroupBroadcast(q2.z, 6u), wa5.z, fma(subgroupBroadcast(q2.y, 6u), wa5.y, fma(subgroupBroadcast(q2.x, 6u), wa5.x, acc[6]))))))));
+                acc[7] = fma(subgroupBroadcast(q3.w, 1u), wb5.w, fma(subgroupBroadcast(q3.z, 1u), wb5.z, fma(subgroupBroadcast(q3.y, 1u), wb5.y, fma(subgroupBroadcast(q3.x, 1u), wb5.x, fma(subgroupBroadcast(q3.w, 0u), wa5.w, fma(subgroupBroadcast(q3.z, 0u), wa5.z, fma(subgroupBroadcast(q3.y, 0u), wa5.y, fma(subgroupBroadcast(q3.x, 0u), wa5.x, acc[7]))))))));
+                acc[8] = fma(subgroupBroadcast(q3.w, 3u), wb5.w, fma(subgroupBroadcast(q3.z, 3u), wb5.z, fma(subgroupBroadcast(q3.y, 3u), wb5.y, fma(subgroupBroadcast(q3.x, 3u), wb5.x, fma(subgroupBroadcast(q3.w, 2u), wa5.w, fma(subgroupBroadcast(q3.z, 2u), wa5.z, fma(subgroupBroadcast(q3.y, 2u), wa5.y, fma(subgroupBroadcast(q3.x, 2u), wa5.x, acc[8]))))))));
+                acc[9] = fma(subgroupBroadcast(q3.w, 5u), wb5.w, fma(subgroupBroadcast(q3.z, 5u), wb5.z, fma(subgroupBroadcast(q3.y, 5u), wb5.y, fma(subgroupBroadcast(q3.x, 5u), wb5.x, fma(subgroupBroadcast(q3.w, 4u), wa5.w, fma(subgroupBroadcast(q3.z, 4u), wa5.z, fma(subgroupBroadcast(q3.y, 4u), wa5.y, fma(subgroupBroadcast(q3.x, 4u), wa5.x, acc[9]))))))));
+                acc[10] = fma(subgroupBroadcast(q3.w, 7u), wb5.w, fma(subgroupBroadcast(q3.z, 7u), wb5.z, fma(subgroupBroadcast(q3.y, 7u), wb5.y, fma(subgroupBroadcast(q3.x, 7u), wb5.x, fma(subgroupBroadcast(q3.w, 6u), wa5.w, fma(subgroupBroadcast(q3.z, 6u), wa5.z, fma(subgroupBroadcast(q3.y, 6u), wa5.y, fma(subgroupBroadcast(q3.x, 6u), wa5.x, acc[10]))))))));
+                acc[11] = fma(subgroupBroadcast(q4.w, 1u), wb5.w, fma(subgroupBroadcast(q4.z, 1u), wb5.z, fma(subgroupBroadcast(q4.y, 1u), wb5.y, fma(subgroupBroadcast(q4.x, 1u), wb5.x, fma(subgroupBroadcast(q4.w, 0u), wa5.w, fma(subgroupBroadcast(q4.z, 0u), wa5.z, fma(subgroupBroadcast(q4.y, 0u), wa5.y, fma(subgroupBroadcast(q4.x, 0u), wa5.x, acc[11]))))))));
+                acc[12] = fma(subgroupBroadcast(q4.w, 3u), wb5.w, fma(subgroupBroadcast(q4.z, 3u), wb5.z, fma(subgroupBroadcast(q4.y, 3u), wb5.y, fma(subgroupBroadcast(q4.x, 3u), wb5.x, fma(subgroupBroadcast(q4.w, 2u), wa5.w, fma(subgroupBroadcast(q4.z, 2u), wa5.z, fma(subgroupBroadcast(q4.y, 2u), wa5.y, fma(subgroupBroadcast(q4.x, 2u), wa5.x, acc[12]))))))));
+                acc[13] = fma(subgroupBroadcast(q4.w, 5u), wb5.w, fma(subgroupBroadcast(q4.z, 5u), wb5.z, fma(subgroupBroadcast(q4.y, 5u), wb5.y, fma(subgroupBroadcast(q4.x, 5u), wb5.x, fma(subgroupBroadcast(q4.w, 4u), wa5.w, fma(subgroupBroadcast(q4.z, 4u), wa5.z, fma(subgroupBroadcast(q4.y, 4u), wa5.y, fma(subgroupBroadcast(q4.x, 4u), wa5.x, acc[13]))))))));
+                acc[14] = fma(subgroupBroadcast(q4.w, 7u), wb5.w, fma(subgroupBroadcast(q4.z, 7u), wb5.z, fma(subgroupBroadcast(q4.y, 7u), wb5.y, fma(subgroupBroadcast(q4.x, 7u), wb5.x, fma(subgroupBroadcast(q4.w, 6u), wa5.w, fma(subgroupBroadcast(q4.z, 6u), wa5.z, fma(subgroupBroadcast(q4.y, 6u), wa5.y, fma(subgroupBroadcast(q4.x, 6u), wa5.x, acc[14]))))))));
+                acc[15] = fma(subgroupBroadcast(q5.w, 1u), wb5.w, fma(subgroupBroadcast(q5.z, 1u), wb5.z, fma(subgroupBroadcast(q5.y, 1u), wb5.y, fma(subgroupBroadcast(q5.x, 1u), wb5.x, fma(subgroupBroadcast(q5.w, 0u), wa5.w, fma(subgroupBroadcast(q5.z, 0u), wa5.z, fma(subgroupBroadcast(q5.y, 0u), wa5.y, fma(subgroupBroadcast(q5.x, 0u), wa5.x, acc[15]))))))));
+                acc[0] = fma(subgroupBroadcast(q1.w, 5u), wb6.w, fma(subgroupBroadcast(q1.z, 5u), wb6.z, fma(subgroupBroadcast(q1.y, 5u), wb6.y, fma(subgroupBroadcast(q1.x, 5u), wb6.x, fma(subgroupBroadcast(q1.w, 4u), wa6.w, fma(subgroupBroadcast(q1.z, 4u), wa6.z, fma(subgroupBroadcast(q1.y, 4u), wa6.y, fma(subgroupBroadcast(q1.x, 4u), wa6.x, acc[0]))))))));
+                acc[1] = fma(subgroupBroadcast(q1.w, 7u), wb6.w, fma(subgroupBroadcast(q1.z, 7u), wb6.z, fma(subgroupBroadcast(q1.y, 7u), wb6.y, fma(subgroupBroadcast(q1.x, 7u), wb6.x, fma(subgroupBroadcast(q1.w, 6u), wa6.w, fma(subgroupBroadcast(q1.z, 6u), wa6.z, fma(subgroupBroadcast(q1.y, 6u), wa6.y, fma(subgroupBroadcast(q1.x, 6u), wa6.x, acc[1]))))))));
+                acc[2] = fma(subgroupBroadcast(q2.w, 1u), wb6.w, fma(subgroupBroadcast(q2.z, 1u), wb6.z, fma(subgroupBroadcast(q2.y, 1u), wb6.y, fma(subgroupBroadcast(q2.x, 1u), wb6.x, fma(subgroupBroadcast(q2.w, 0u), wa6.w, fma(subgroupBroadcast(q2.z, 0u), wa6.z, fma(subgroupBroadcast(q2.y, 0u), wa6.y, fma(subgroupBroadcast(q2.x, 0u), wa6.x, acc[2]))))))));
+                acc[3] = fma(subgroupBroadcast(q2.w, 3u), wb6.w, fma(subgroupBroadcast(q2.z, 3u), wb6.z, fma(subgroupBroadcast(q2.y, 3u), wb6.y, fma(subgroupBroadcast(q2.x, 3u), wb6.x, fma(subgroupBroadcast(q2.w, 2u), wa6.w, fma(subgroupBroadcast(q2.z, 2u), wa6.z, fma(subgroupBroadcast(q2.y, 2u), wa6.y, fma(subgroupBroadcast(q2.x, 2u), wa6.x, acc[3]))))))));
+                acc[4] = fma(subgroupBroadcast(q2.w, 5u), wb6.w, fma(subgroupBroadcast(q2.z, 5u), wb6.z, fma(subgroupBroadcast(q2.y, 5u), wb6.y, fma(subgroupBroadcast(q2.x, 5u), wb6.x, fma(subgroupBroadcast(q2.w, 4u), wa6.w, fma(subgroupBroadcast(q2.z, 4u), wa6.z, fma(subgroupBroadcast(q2.y, 4u), wa6.y, fma(subgroupBroadcast(q2.x, 4u), wa6.x, acc[4]))))))));
+                acc[5] = fma(subgroupBroadcast(q2.w, 7u), wb6.w, fma(subgroupBroadcast(q2.z, 7u), wb6.z, fma(subgroupBroadcast(q2.y, 7u), wb6.y, fma(subgroupBroadcast(q2.x, 7u), wb6.x, fma(subgroupBroadcast(q2.w, 6u), wa6.w, fma(subgroupBroadcast(q2.z, 6u), wa6.z, fma(subgroupBroadcast(q2.y, 6u), wa6.y, fma(subgroupBroadcast(q2.x, 6u), wa6.x, acc[5]))))))));
+                acc[6] = fma(subgroupBroadcast(q3.w, 1u), wb6.w, fma(subgroupBroadcast(q3.z, 1u), wb6.z, fma(subgroupBroadcast(q3.y, 1u), wb6.y, fma(subgroupBroadcast(q3.x, 1u), wb6.x, fma(subgroupBroadcast(q3.w, 0u), wa6.w, fma(subgroupBroadcast(q3.z, 0u), wa6.z, fma(subgroupBroadcast(q3.y, 0u), wa6.y, fma(subgroupBroadcast(q3.x, 0u), wa6.x, acc[6]))))))));
+                acc[7] = fma(subgroupBroadcast(q3.w, 3u), wb6.w, fma(subgroupBroadcast(q3.z, 3u), wb6.z, fma(subgroupBroadcast(q3.y, 3u), wb6.y, fma(subgroupBroadcast(q3.x, 3u), wb6.x, fma(subgroupBroadcast(q3.w, 2u), wa6.w, fma(subgroupBroadcast(q3.z, 2u), wa6.z, fma(subgroupBroadcast(q3.y, 2u), wa6.y, fma(subgroupBroadcast(q3.x, 2u), wa6.x, acc[7]))))))));
+                acc[8] = fma(subgroupBroadcast(q3.w, 5u), wb6.w, fma(subgroupBroadcast(q3.z, 5u), wb6.z, fma(subgroupBroadcast(q3.y, 5u), wb6.y, fma(subgroupBroadcast(q3.x, 5u), wb6.x, fma(subgroupBroadcast(q3.w, 4u), wa6.w, fma(subgroupBroadcast(q3.z, 4u), wa6.z, fma(subgroupBroadcast(q3.y, 4u), wa6.y, fma(subgroupBroadcast(q3.x, 4u), wa6.x, acc[8]))))))));
+                acc[9] = fma(subgroupBroadcast(q3.w, 7u), wb6.w, fma(subgroupBroadcast(q3.z, 7u), wb6.z, fma(subgroupBroadcast(q3.y, 7u), wb6.y, fma(subgroupBroadcast(q3.x, 7u), wb6.x, fma(subgroupBroadcast(q3.w, 6u), wa6.w, fma(subgroupBroadcast(q3.z, 6u), wa6.z, fma(subgroupBroadcast(q3.y, 6u), wa6.y, fma(subgroupBroadcast(q3.x, 6u), wa6.x, acc[9]))))))));
+                acc[10] = fma(subgroupBroadcast(q4.w, 1u), wb6.w, fma(subgroupBroadcast(q4.z, 1u), wb6.z, fma(subgroupBroadcast(q4.y, 1u), wb6.y, fma(subgroupBroadcast(q4.x, 1u), wb6.x, fma(subgroupBroadcast(q4.w, 0u), wa6.w, fma(subgroupBroadcast(q4.z, 0u), wa6.z, fma(subgroupBroadcast(q4.y, 0u), wa6.y, fma(subgroupBroadcast(q4.x, 0u), wa6.x, acc[10]))))))));
+                acc[11] = fma(subgroupBroadcast(q4.w, 3u), wb6.w, fma(subgroupBroadcast(q4.z, 3u), wb6.z, fma(subgroupBroadcast(q4.y, 3u), wb6.y, fma(subgroupBroadcast(q4.x, 3u), wb6.x, fma(subgroupBroadcast(q4.w, 2u), wa6.w, fma(subgroupBroadcast(q4.z, 2u), wa6.z, fma(subgroupBroadcast(q4.y, 2u), wa6.y, fma(subgroupBroadcast(q4.x, 2u), wa6.x, acc[11]))))))));
+                acc[12] = fma(subgroupBroadcast(q4.w, 5u), wb6.w, fma(subgroupBroadcast(q4.z, 5u), wb6.z, fma(subgroupBroadcast(q4.y, 5u), wb6.y, fma(subgroupBroadcast(q4.x, 5u), wb6.x, fma(subgroupBroadcast(q4.w, 4u), wa6.w, fma(subgroupBroadcast(q4.z, 4u), wa6.z, fma(subgroupBroadcast(q4.y, 4u), wa6.y, fma(subgroupBroadcast(q4.x, 4u), wa6.x, acc[12]))))))));
+                acc[13] = fma(subgroupBroadcast(q4.w, 7u), wb6.w, fma(subgroupBroadcast(q4.z, 7u), wb6.z, fma(subgroupBroadcast(q4.y, 7u), wb6.y, fma(subgroupBroadcast(q4.x, 7u), wb6.x, fma(subgroupBroadcast(q4.w, 6u), wa6.w, fma(subgroupBroadcast(q4.z, 6u), wa6.z, fma(subgroupBroadcast(q4.y, 6u), wa6.y, fma(subgroupBroadcast(q4.x, 6u), wa6.x, acc[13]))))))));
+                acc[14] = fma(subgroupBroadcast(q5.w, 1u), wb6.w, fma(subgroupBroadcast(q5.z, 1u), wb6.z, fma(subgroupBroadcast(q5.y, 1u), wb6.y, fma(subgroupBroadcast(q5.x, 1u), wb6.x, fma(subgroupBroadcast(q5.w, 0u), wa6.w, fma(subgroupBroadcast(q5.z, 0u), wa6.z, fma(subgroupBroadcast(q5.y, 0u), wa6.y, fma(subgroupBroadcast(q5.x, 0u), wa6.x, acc[14]))))))));
+                acc[15] = fma(subgroupBroadcast(q5.w, 3u), wb6.w, fma(subgroupBroadcast(q5.z, 3u), wb6.z, fma(subgroupBroadcast(q5.y, 3u), wb6.y, fma(subgroupBroadcast(q5.x, 3u), wb6.x, fma(subgroupBroadcast(q5.w, 2u), wa6.w, fma(subgroupBroadcast(q5.z, 2u), wa6.z, fma(subgroupBroadcast(q5.y, 2u), wa6.y, fma(subgroupBroadcast(q5.x, 2u), wa6.x, acc[15]))))))));
+                acc[0] = fma(subgroupBroadcast(q1.w, 7u), wb7.w, fma(subgroupBroadcast(q1.z, 7u), wb7.z, fma(subgroupBroadcast(q1.y, 7u), wb7.y, fma(subgroupBroadcast(q1.x, 7u), wb7.x, fma(subgroupBroadcast(q1.w, 6u), wa7.w, fma(subgroupBroadcast(q1.z, 6u), wa7.z, fma(subgroupBroadcast(q1.y, 6u), wa7.y, fma(subgroupBroadcast(q1.x, 6u), wa7.x, acc[0]))))))));
+                acc[1] = fma(subgroupBroadcast(q2.w, 1u), wb7.w, fma(subgroupBroadcast(q2.z, 1u), wb7.z, fma(subgroupBroadcast(q2.y, 1u), wb7.y, fma(subgroupBroadcast(q2.x, 1u), wb7.x, fma(subgroupBroadcast(q2.w, 0u), wa7.w, fma(subgroupBroadcast(q2.z, 0u), wa7.z, fma(subgroupBroadcast(q2.y, 0u), wa7.y, fma(subgroupBroadcast(q2.x, 0u), wa7.x, acc[1]))))))));
+                acc[2] = fma(subgroupBroadcast(q2.w, 3u), wb7.w, fma(subgroupBroadcast(q2.z, 3u), wb7.z, fma(subgroupBroadcast(q2.y, 3u), wb7.y, fma(subgroupBroadcast(q2.x, 3u), wb7.x, fma(subgroupBroadcast(q2.w, 2u), wa7.w, fma(subgroupBroadcast(q2.z, 2u), wa7.z, fma(subgroupBroadcast(q2.y, 2u), wa7.y, fma(subgroupBroadcast(q2.x, 2u), wa7.x, acc[2]))))))));
+                acc[3] = fma(subgroupBroadcast(q2.w, 5u), wb7.w, fma(subgroupBroadcast(q2.z, 5u), wb7.z, fma(subgroupBroadcast(q2.y, 5u), wb7.y, fma(subgroupBroadcast(q2.x, 5u), wb7.x, fma(subgroupBroadcast(q2.w, 4u), wa7.w, fma(subgroupBroadcast(q2.z, 4u), wa7.z, fma(subgroupBroadcast(q2.y, 4u), wa7.y, fma(subgroupBroadcast(q2.x, 4u), wa7.x, acc[3]))))))));
+                acc[4] = fma(subgroupBroadcast(q2.w, 7u), wb7.w, fma(subgroupBroadcast(q2.z, 7u), wb7.z, fma(subgroupBroadcast(q2.y, 7u), wb7.y, fma(subgroupBroadcast(q2.x, 7u), wb7.x, fma(subgroupBroadcast(q2.w, 6u), wa7.w, fma(subgroupBroadcast(q2.z, 6u), wa7.z, fma(subgroupBroadcast(q2.y, 6u), wa7.y, fma(subgroupBroadcast(q2.x, 6u), wa7.x, acc[4]))))))));
+                acc[5] = fma(subgroupBroadcast(q3.w, 1u), wb7.w, fma(subgroupBroadcast(q3.z, 1u), wb7.z, fma(subgroupBroadcast(q3.y, 1u), wb7.y, fma(subgroupBroadcast(q3.x, 1u), wb7.x, fma(subgroupBroadcast(q3.w, 0u), wa7.w, fma(subgroupBroadcast(q3.z, 0u), wa7.z, fma(subgroupBroadcast(q3.y, 0u), wa7.y, fma(subgroupBroadcast(q3.x, 0u), wa7.x, acc[5]))))))));
+                acc[6] = fma(subgroupBroadcast(q3.w, 3u), wb7.w, fma(subgroupBroadcast(q3.z, 3u), wb7.z, fma(subgroupBroadcast(q3.y, 3u), wb7.y, fma(subgroupBroadcast(q3.x, 3u), wb7.x, fma(subgroupBroadcast(q3.w, 2u), wa7.w, fma(subgroupBroadcast(q3.z, 2u), wa7.z, fma(subgroupBroadcast(q3.y, 2u), wa7.y, fma(subgroupBroadcast(q3.x, 2u), wa7.x, acc[6]))))))));
+                acc[7] = fma(subgroupBroadcast(q3.w, 5u), wb7.w, fma(subgroupBroadcast(q3.z, 5u), wb7.z, fma(subgroupBroadcast(q3.y, 5u), wb7.y, fma(subgroupBroadcast(q3.x, 5u), wb7.x, fma(subgroupBroadcast(q3.w, 4u), wa7.w, fma(subgroupBroadcast(q3.z, 4u), wa7.z, fma(subgroupBroadcast(q3.y, 4u), wa7.y, fma(subgroupBroadcast(q3.x, 4u), wa7.x, acc[7]))))))));
+                acc[8] = fma(subgroupBroadcast(q3.w, 7u), wb7.w, fma(subgroupBroadcast(q3.z, 7u), wb7.z, fma(subgroupBroadcast(q3.y, 7u), wb7.y, fma(subgroupBroadcast(q3.x, 7u), wb7.x, fma(subgroupBroadcast(q3.w, 6u), wa7.w, fma(subgroupBroadcast(q3.z, 6u), wa7.z, fma(subgroupBroadcast(q3.y, 6u), wa7.y, fma(subgroupBroadcast(q3.x, 6u), wa7.x, acc[8]))))))));
+                acc[9] = fma(subgroupBroadcast(q4.w, 1u), wb7.w, fma(subgroupBroadcast(q4.z, 1u), wb7.z, fma(subgroupBroadcast(q4.y, 1u), wb7.y, fma(subgroupBroadcast(q4.x, 1u), wb7.x, fma(subgroupBroadcast(q4.w, 0u), wa7.w, fma(subgroupBroadcast(q4.z, 0u), wa7.z, fma(subgroupBroadcast(q4.y, 0u), wa7.y, fma(subgroupBroadcast(q4.x, 0u), wa7.x, acc[9]))))))));
+                acc[10] = fma(subgroupBroadcast(q4.w, 3u), wb7.w, fma(subgroupBroadcast(q4.z, 3u), wb7.z, fma(subgroupBroadcast(q4.y, 3u), wb7.y, fma(subgroupBroadcast(q4.x, 3u), wb7.x, fma(subgroupBroadcast(q4.w, 2u), wa7.w, fma(subgroupBroadcast(q4.z, 2u), wa7.z, fma(subgroupBroadcast(q4.y, 2u), wa7.y, fma(subgroupBroadcast(q4.x, 2u), wa7.x, acc[10]))))))));
+                acc[11] = fma(subgroupBroadcast(q4.w, 5u), wb7.w, fma(subgroupBroadcast(q4.z, 5u), wb7.z, fma(subgroupBroadcast(q4.y, 5u), wb7.y, fma(subgroupBroadcast(q4.x, 5u), wb7.x, fma(subgroupBroadcast(q4.w, 4u), wa7.w, fma(subgroupBroadcast(q4.z, 4u), wa7.z, fma(subgroupBroadcast(q4.y, 4u), wa7.y, fma(subgroupBroadcast(q4.x, 4u), wa7.x, acc[11]))))))));
+                acc[12] = fma(subgroupBroadcast(q4.w, 7u), wb7.w, fma(subgroupBroadcast(q4.z, 7u), wb7.z, fma(subgroupBroadcast(q4.y, 7u), wb7.y, fma(subgroupBroadcast(q4.x, 7u), wb7.x, fma(subgroupBroadcast(q4.w, 6u), wa7.w, fma(subgroupBroadcast(q4.z, 6u), wa7.z, fma(subgroupBroadcast(q4.y, 6u), wa7.y, fma(subgroupBroadcast(q4.x, 6u), wa7.x, acc[12]))))))));
+                acc[13] = fma(subgroupBroadcast(q5.w, 1u), wb7.w, fma(subgroupBroadcast(q5.z, 1u), wb7.z, fma(subgroupBroadcast(q5.y, 1u), wb7.y, fma(subgroupBroadcast(q5.x, 1u), wb7.x, fma(subgroupBroadcast(q5.w, 0u), wa7.w, fma(subgroupBroadcast(q5.z, 0u), wa7.z, fma(subgroupBroadcast(q5.y, 0u), wa7.y, fma(subgroupBroadcast(q5.x, 0u), wa7.x, acc[13]))))))));
+                acc[14] = fma(subgroupBroadcast(q5.w, 3u), wb7.w, fma(subgroupBroadcast(q5.z, 3u), wb7.z, fma(subgroupBroadcast(q5.y, 3u), wb7.y, fma(subgroupBroadcast(q5.x, 3u), wb7.x, fma(subgroupBroadcast(q5.w, 2u), wa7.w, fma(subgroupBroadcast(q5.z, 2u), wa7.z, fma(subgroupBroadcast(q5.y, 2u), wa7.y, fma(subgroupBroadcast(q5.x, 2u), wa7.x, acc[14]))))))));
+                acc[15] = fma(subgroupBroadcast(q5.w, 5u), wb7.w, fma(subgroupBroadcast(q5.z, 5u), wb7.z, fma(subgroupBroadcast(q5.y, 5u), wb7.y, fma(subgroupBroadcast(q5.x, 5u), wb7.x, fma(subgroupBroadcast(q5.w, 4u), wa7.w, fma(subgroupBroadcast(q5.z, 4u), wa7.z, fma(subgroupBroadcast(q5.y, 4u), wa7.y, fma(subgroupBroadcast(q5.x, 4u), wa7.x, acc[15]))))))));
+                acc[0] = fma(subgroupBroadcast(q2.w, 1u), wb8.w, fma(subgroupBroadcast(q2.z, 1u), wb8.z, fma(subgroupBroadcast(q2.y, 1u), wb8.y, fma(subgroupBroadcast(q2.x, 1u), wb8.x, fma(subgroupBroadcast(q2.w, 0u), wa8.w, fma(subgroupBroadcast(q2.z, 0u), wa8.z, fma(subgroupBroadcast(q2.y, 0u), wa8.y, fma(subgroupBroadcast(q2.x, 0u), wa8.x, acc[0]))))))));
+                acc[1] = fma(subgroupBroadcast(q2.w, 3u), wb8.w, fma(subgroupBroadcast(q2.z, 3u), wb8.z, fma(subgroupBroadcast(q2.y, 3u), wb8.y, fma(subgroupBroadcast(q2.x, 3u), wb8.x, fma(subgroupBroadcast(q2.w, 2u), wa8.w, fma(subgroupBroadcast(q2.z, 2u), wa8.z, fma(subgroupBroadcast(q2.y, 2u), wa8.y, fma(subgroupBroadcast(q2.x, 2u), wa8.x, acc[1]))))))));
+                acc[2] = fma(subgroupBroadcast(q2.w, 5u), wb8.w, fma(subgroupBroadcast(q2.z, 5u), wb8.z, fma(subgroupBroadcast(q2.y, 5u), wb8.y, fma(subgroupBroadcast(q2.x, 5u), wb8.x, fma(subgroupBroadcast(q2.w, 4u), wa8.w, fma(subgroupBroadcast(q2.z, 4u), wa8.z, fma(subgroupBroadcast(q2.y, 4u), wa8.y, fma(subgroupBroadcast(q2.x, 4u), wa8.x, acc[2]))))))));
+                acc[3] = fma(subgroupBroadcast(q2.w, 7u), wb8.w, fma(subgroupBroadcast(q2.z, 7u), wb8.z, fma(subgroupBroadcast(q2.y, 7u), wb8.y, fma(subgroupBroadcast(q2.x, 7u), wb8.x, fma(subgroupBroadcast(q2.w, 6u), wa8.w, fma(subgroupBroadcast(q2.z, 6u), wa8.z, fma(subgroupBroadcast(q2.y, 6u), wa8.y, fma(subgroupBroadcast(q2.x, 6u), wa8.x, acc[3]))))))));
+                acc[4] = fma(subgroupBroadcast(q3.w, 1u), wb8.w, fma(subgroupBroadcast(q3.z, 1u), wb8.z, fma(subgroupBroadcast(q3.y, 1u), wb8.y, fma(subgroupBroadcast(q3.x, 1u), wb8.x, fma(subgroupBroadcast(q3.w, 0u), wa8.w, fma(subgroupBroadcast(q3.z, 0u), wa8.z, fma(subgroupBroadcast(q3.y, 0u), wa8.y, fma(subgroupBroadcast(q3.x, 0u), wa8.x, acc[4]))))))));
+                acc[5] = fma(subgroupBroadcast(q3.w, 3u), wb8.w, fma(subgroupBroadcast(q3.z, 3u), wb8.z, fma(subgroupBroadcast(q3.y, 3u), wb8.y, fma(subgroupBroadcast(q3.x, 3u), wb8.x, fma(subgroupBroadcast(q3.w, 2u), wa8.w, fma(subgroupBroadcast(q3.z, 2u), wa8.z, fma(subgroupBroadcast(q3.y, 2u), wa8.y, fma(subgroupBroadcast(q3.x, 2u), wa8.x, acc[5]))))))));
+                acc[6] = fma(subgroupBroadcast(q3.w, 5u), wb8.w, fma(subgroupBroadcast(q3.z, 5u), wb8.z, fma(subgroupBroadcast(q3.y, 5u), wb8.y, fma(subgroupBroadcast(q3.x, 5u), wb8.x, fma(subgroupBroadcast(q3.w, 4u), wa8.w, fma(subgroupBroadcast(q3.z, 4u), wa8.z, fma(subgroupBroadcast(q3.y, 4u), wa8.y, fma(subgroupBroadcast(q3.x, 4u), wa8.x, acc[6]))))))));
+                acc[7] = fma(subgroupBroadcast(q3.w, 7u), wb8.w, fma(subgroupBroadcast(q3.z, 7u), wb8.z, fma(subgroupBroadcast(q3.y, 7u), wb8.y, fma(subgroupBroadcast(q3.x, 7u), wb8.x, fma(subgroupBroadcast(q3.w, 6u), wa8.w, fma(subgroupBroadcast(q3.z, 6u), wa8.z, fma(subgroupBroadcast(q3.y, 6u), wa8.y, fma(subgroupBroadcast(q3.x, 6u), wa8.x, acc[7]))))))));
+                acc[8] = fma(subgroupBroadcast(q4.w, 1u), wb8.w, fma(subgroupBroadcast(q4.z, 1u), wb8.z, fma(subgroupBroadcast(q4.y, 1u), wb8.y, fma(subgroupBroadcast(q4.x, 1u), wb8.x, fma(subgroupBroadcast(q4.w, 0u), wa8.w, fma(subgroupBroadcast(q4.z, 0u), wa8.z, fma(subgroupBroadcast(q4.y, 0u), wa8.y, fma(subgroupBroadcast(q4.x, 0u), wa8.x, acc[8]))))))));
+                acc[9] = fma(subgroupBroadcast(q4.w, 3u), wb8.w, fma(subgroupBroadcast(q4.z, 3u), wb8.z, fma(subgroupBroadcast(q4.y, 3u), wb8.y, fma(subgroupBroadcast(q4.x, 3u), wb8.x, fma(subgroupBroadcast(q4.w, 2u), wa8.w, fma(subgroupBroadcast(q4.z, 2u), wa8.z, fma(subgroupBroadcast(q4.y, 2u), wa8.y, fma(subgroupBroadcast(q4.x, 2u), wa8.x, acc[9]))))))));
+                acc[10] = fma(subgroupBroadcast(q4.w, 5u), wb8.w, fma(subgroupBroadcast(q4.z, 5u), wb8.z, fma(subgroupBroadcast(q4.y, 5u), wb8.y, fma(subgroupBroadcast(q4.x, 5u), wb8.x, fma(subgroupBroadcast(q4.w, 4u), wa8.w, fma(subgroupBroadcast(q4.z, 4u), wa8.z, fma(subgroupBroadcast(q4.y, 4u), wa8.y, fma(subgroupBroadcast(q4.x, 4u), wa8.x, acc[10]))))))));
+                acc[11] = fma(subgroupBroadcast(q4.w, 7u), wb8.w, fma(subgroupBroadcast(q4.z, 7u), wb8.z, fma(subgroupBroadcast(q4.y, 7u), wb8.y, fma(subgroupBroadcast(q4.x, 7u), wb8.x, fma(subgroupBroadcast(q4.w, 6u), wa8.w, fma(subgroupBroadcast(q4.z, 6u), wa8.z, fma(subgroupBroadcast(q4.y, 6u), wa8.y, fma(subgroupBroadcast(q4.x, 6u), wa8.x, acc[11]))))))));
+                acc[12] = fma(subgroupBroadcast(q5.w, 1u), wb8.w, fma(subgroupBroadcast(q5.z, 1u), wb8.z, fma(subgroupBroadcast(q5.y, 1u), wb8.y, fma(subgroupBroadcast(q5.x, 1u), wb8.x, fma(subgroupBroadcast(q5.w, 0u), wa8.w, fma(subgroupBroadcast(q5.z, 0u), wa8.z, fma(subgroupBroadcast(q5.y, 0u), wa8.y, fma(subgroupBroadcast(q5.x, 0u), wa8.x, acc[12]))))))));
+                acc[13] = fma(subgroupBroadcast(q5.w, 3u), wb8.w, fma(subgroupBroadcast(q5.z, 3u), wb8.z, fma(subgroupBroadcast(q5.y, 3u), wb8.y, fma(subgroupBroadcast(q5.x, 3u), wb8.x, fma(subgroupBroadcast(q5.w, 2u), wa8.w, fma(subgroupBroadcast(q5.z, 2u), wa8.z, fma(subgroupBroadcast(q5.y, 2u), wa8.y, fma(subgroupBroadcast(q5.x, 2u), wa8.x, acc[13]))))))));
+                acc[14] = fma(subgroupBroadcast(q5.w, 5u), wb8.w, fma(subgroupBroadcast(q5.z, 5u), wb8.z, fma(subgroupBroadcast(q5.y, 5u), wb8.y, fma(subgroupBroadcast(q5.x, 5u), wb8.x, fma(subgroupBroadcast(q5.w, 4u), wa8.w, fma(subgroupBroadcast(q5.z, 4u), wa8.z, fma(subgroupBroadcast(q5.y, 4u), wa8.y, fma(subgroupBroadcast(q5.x, 4u), wa8.x, acc[14]))))))));
+                acc[15] = fma(subgroupBroadcast(q5.w, 7u), wb8.w, fma(subgroupBroadcast(q5.z, 7u), wb8.z, fma(subgroupBroadcast(q5.y, 7u), wb8.y, fma(subgroupBroadcast(q5.x, 7u), wb8.x, fma(subgroupBroadcast(q5.w, 6u), wa8.w, fma(subgroupBroadcast(q5.z, 6u), wa8.z, fma(subgroupBroadcast(q5.y, 6u), wa8.y, fma(subgroupBroadcast(q5.x, 6u), wa8.x, acc[15]))))))));
+            }
+            {
+                let iy = source_index(i32(min(oy0 + 1u, last_oy) * 1u + ky) - pad_top, hl);
+                let ok = ci_ok && iy >= 0;
+                let row_base = iy * i32(params.in_width);
+                let okq = iy >= 0 && chunk * 8u + half * 4u < cin;
+                let q0 = select(vec4<f32>(0.0), x4[select(0u, u32(row_base + pc0) * (cin / 4u) + chunk * 2u + half, okq && pc0 >= 0)], okq && pc0 >= 0);
+                let q1 = select(vec4<f32>(0.0), x4[select(0u, u32(row_base + pc1) * (cin / 4u) + chunk * 2u + half, okq && pc1 >= 0)], okq && pc1 >= 0);
+                let q2 = select(vec4<f32>(0.0), x4[select(0u, u32(row_base + pc2) * (cin / 4u) + chunk * 2u + half, okq && pc2 >= 0)], okq && pc2 >= 0);
+                let q3 = select(vec4<f32>(0.0), x4[select(0u, u32(row_base + pc3) * (cin / 4u) + chunk * 2u + half, okq && pc3 >= 0)], okq && pc3 >= 0);
+                let q4 = select(vec4<f32>(0.0), x4[select(0u, u32(row_base + pc4) * (cin / 4u) + chunk * 2u + half, okq && pc4 >= 0)], okq && pc4 >= 0);
+                let q5 = select(vec4<f32>(0.0), x4[select(0u, u32(row_base + pc5) * (cin / 4u) + chunk * 2u + half, okq && pc5 >= 0)], okq && pc5 >= 0);
+                acc[16] = fma(subgroupBroadcast(q0.w, 1u), wb0.w, fma(subgroupBroadcast(q0.z, 1u), wb0.z, fma(subgroupBroadcast(q0.y, 1u), wb0.y, fma(subgroupBroadcast(q0.x, 1u), wb0.x, fma(subgroupBroadcast(q0.w, 0u), wa0.w, fma(subgroupBroadcast(q0.z, 0u), wa0.z, fma(subgroupBroadcast(q0.y, 0u), wa0.y, fma(subgroupBroadcast(q0.x, 0u), wa0.x, acc[16]))))))));
+                acc[17] = fma(subgroupBroadcast(q0.w, 3u), wb0.w, fma(subgroupBroadcast(q0.z, 3u), wb0.z, fma(subgroupBroadcast(q0.y, 3u), wb0.y, fma(subgroupBroadcast(q0.x, 3u), wb0.x, fma(subgroupBroadcast(q0.w, 2u), wa0.w, fma(subgroupBroadcast(q0.z, 2u), wa0.z, fma(subgroupBroadcast(q0.y, 2u), wa0.y, fma(subgroupBroadcast(q0.x, 2u), wa0.x, acc[17]))))))));
+                acc[18] = fma(subgroupBroadcast(q0.w, 5u), wb0.w, fma(subgroupBroadcast(q0.z, 5u), wb0.z, fma(subgroupBroadcast(q0.y, 5u), wb0.y, fma(subgroupBroadcast(q0.x, 5u), wb0.x, fma(subgroupBroadcast(q0.w, 4u), wa0.w, fma(subgroupBroadcast(q0.z, 4u), wa0.z, fma(subgroupBroadcast(q0.y, 4u), wa0.y, fma(subgroupBroadcast(q0.x, 4u), wa0.x, acc[18]))))))));
+                acc[19] = fma(subgroupBroadcast(q0.w, 7u), wb0.w, fma(subgroupBroadcast(q0.z, 7u), wb0.z, fma(subgroupBroadcast(q0.y, 7u), wb0.y, fma(subgroupBroadcast(q0.x, 7u), wb0.x, fma(subgroupBroadcast(q0.w, 6u), wa0.w, fma(subgroupBroadcast(q0.z, 6u), wa0.z, fma(subgroupBroadcast(q0.y, 6u), wa0.y, fma(subgroupBroadcast(q0.x, 6u), wa0.x, acc[19]))))))));
+                acc[20] = fma(subgroupBroadcast(q1.w, 1u), wb0.w, fma(subgroupBroadcast(q1.z, 1u), wb0.z, fma(subgroupBroadcast(q1.y, 1u), wb0.y, fma(subgroupBroadcast(q1.x, 1u), wb0.x, fma(subgroupBroadcast(q1.w, 0u), wa0.w, fma(subgroupBroadcast(q1.z, 0u), wa0.z, fma(subgroupBroadcast(q1.y, 0u), wa0.y, fma(subgroupBroadcast(q1.x, 0u), wa0.x, acc[20]))))))));
+                acc[21] = fma(subgroupBroadcast(q1.w, 3u), wb0.w, fma(subgroupBroadcast(q1.z, 3u), wb0.z, fma(subgroupBroadcast(q1.y, 3u), wb0.y, fma(subgroupBroadcast(q1.x, 3u), wb0.x, fma(subgroupBroadcast(q1.w, 2u), wa0.w, fma(subgroupBroadcast(q1.z, 2u), wa0.z, fma(subgroupBroadcast(q1.y, 2u), wa0.y, fma(subgroupBroadcast(q1.x, 2u), wa0.x, acc[21]))))))));
+                acc[22] = fma(subgroupBroadcast(q1.w, 5u), wb0.w, fma(subgroupBroadcast(q1.z, 5u), wb0.z, fma(subgroupBroadcast(q1.y, 5u), wb0.y, fma(subgroupBroadcast(q1.x, 5u), wb0.x, fma(subgroupBroadcast(q1.w, 4u), wa0.w, fma(subgroupBroadcast(q1.z, 4u), wa0.z, fma(subgroupBroadcast(q1.y, 4u), wa0.y, fma(subgroupBroadcast(q1.x, 4u), wa0.x, acc[22]))))))));
+                acc[23] = fma(subgroupBroadcast(q1.w, 7u), wb0.w, fma(subgroupBroadcast(q1.z, 7u), wb0.z, fma(subgroupBroadcast(q1.y, 7u), wb0.y, fma(subgroupBroadcast(q1.x, 7u), wb0.x, fma(subgroupBroadcast(q1.w, 6u), wa0.w, fma(subgroupBroadcast(q1.z, 6u), wa0.z, fma(subgroupBroadcast(q1.y, 6u), wa0.y, fma(subgroupBroadcast(q1.x, 6u), wa0.x, acc[23]))))))));
+                acc[24] = fma(subgroupBroadcast(q2.w, 1u), wb0.w, fma(subgroupBroadcast(q2.z, 1u), wb0.z, fma(subgroupBroadcast(q2.y, 1u), wb0.y, fma(subgroupBroadcast(q2.x, 1u), wb0.x, fma(subgroupBroadcast(q2.w, 0u), wa0.w, fma(subgroupBroadcast(q2.z, 0u), wa0.z, fma(subgroupBroadcast(q2.y, 0u), wa0.y, fma(subgroupBroadcast(q2.x, 0u), wa0.x, acc[24]))))))));
+                acc[25] = fma(subgroupBroadcast(q2.w, 3u), wb0.w, fma(subgroupBroadcast(q2.z, 3u), wb0.z, fma(subgroupBroadcast(q2.y, 3u), wb0.y, fma(subgroupBroadcast(q2.x, 3u), wb0.x, fma(subgroupBroadcast(q2.w, 2u), wa0.w, fma(subgroupBroadcast(q2.z, 2u), wa0.z, fma(subgroupBroadcast(q2.y, 2u), wa0.y, fma(subgroupBroadcast(q2.x, 2u), wa0.x, acc[25]))))))));
+                acc[26] = fma(subgroupBroadcast(q2.w, 5u), wb0.w, fma(subgroupBroadcast(q2.z, 5u), wb0.z, fma(subgroupBroadcast(q2.y, 5u), wb0.y, fma(subgroupBroadcast(q2.x, 5u), wb0.x, fma(subgroupBroadcast(q2.w, 4u), wa0.w, fma(subgroupBroadcast(q2.z, 4u), wa0.z, fma(subgroupBroadcast(q2.y, 4u), wa0.y, fma(subgroupBroadcast(q2.x, 4u), wa0.x, acc[26]))))))));
+                acc[27] = fma(subgroupBroadcast(q2.w, 7u), wb0.w, fma(subgroupBroadcast(q2.z, 7u), wb0.z, fma(subgroupBroadcast(q2.y, 7u), wb0.y, fma(subgroupBroadcast(q2.x, 7u), wb0.x, fma(subgroupBroadcast(q2.w, 6u), wa0.w, fma(subgroupBroadcast(q2.z, 6u), wa0.z, fma(subgroupBroadcast(q2.y, 6u), wa0.y, fma(subgroupBroadcast(q2.x, 6u), wa0.x, acc[27]))))))));
+                acc[28] = fma(subgroupBroadcast(q3.w, 1u), wb0.w, fma(subgroupBroadcast(q3.z, 1u), wb0.z, fma(subgroupBroadcast(q3.y, 1u), wb0.y, fma(subgroupBroadcast(q3.x, 1u), wb0.x, fma(subgroupBroadcast(q3.w, 0u), wa0.w, fma(subgroupBroadcast(q3.z, 0u), wa0.z, fma(subgroupBroadcast(q3.y, 0u), wa0.y, fma(subgroupBroadcast(q3.x, 0u), wa0.x, acc[28]))))))));
+                acc[29] = fma(subgroupBroadcast(q3.w, 3u), wb0.w, fma(subgroupBroadcast(q3.z, 3u), wb0.z, fma(subgroupBroadcast(q3.y, 3u), wb0.y, fma(subgroupBroadcast(q3.x, 3u), wb0.x, fma(subgroupBroadcast(q3.w, 2u), wa0.w, fma(subgroupBroadcast(q3.z, 2u), wa0.z, fma(subgroupBroadcast(q3.y, 2u), wa0.y, fma(subgroupBroadcast(q3.x, 2u), wa0.x, acc[29]))))))));
+                acc[30] = fma(subgroupBroadcast(q3.w, 5u), wb0.w, fma(subgroupBroadcast(q3.z, 5u), wb0.z, fma(subgroupBroadcast(q3.y, 5u), wb0.y, fma(subgroupBroadcast(q3.x, 5u), wb0.x, fma(subgroupBroadcast(q3.w, 4u), wa0.w, fma(subgroupBroadcast(q3.z, 4u), wa0.z, fma(subgroupBroadcast(q3.y, 4u), wa0.y, fma(subgroupBroadcast(q3.x, 4u), wa0.x, acc[30]))))))));
+                acc[31] = fma(subgroupBroadcast(q3.w, 7u), wb0.w, fma(subgroupBroadcast(q3.z, 7u), wb0.z, fma(subgroupBroadcast(q3.y, 7u), wb0.y, fma(subgroupBroadcast(q3.x, 7u), wb0.x, fma(subgroupBroadcast(q3.w, 6u), wa0.w, fma(subgroupBroadcast(q3.z, 6u), wa0.z, fma(subgroupBroadcast(q3.y, 6u), wa0.y, fma(subgroupBroadcast(q3.x, 6u), wa0.x, acc[31]))))))));
+                acc[16] = fma(subgroupBroadcast(q0.w, 3u), wb1.w, fma(subgroupBroadcast(q0.z, 3u), wb1.z, fma(subgroupBroadcast(q0.y, 3u), wb1.y, fma(subgroupBroadcast(q0.x, 3u), wb1.x, fma(subgroupBroadcast(q0.w, 2u), wa1.w, fma(subgroupBroadcast(q0.z, 2u), wa1.z, fma(subgroupBroadcast(q0.y, 2u), wa1.y, fma(subgroupBroadcast(q0.x, 2u), wa1.x, acc[16]))))))));
+                acc[17] = fma(subgroupBroadcast(q0.w, 5u), wb1.w, fma(subgroupBroadcast(q0.z, 5u), wb1.z, fma(subgroupBroadcast(q0.y, 5u), wb1.y, fma(subgroupBroadcast(q0.x, 5u), wb1.x, fma(subgroupBroadcast(q0.w, 4u), wa1.w, fma(subgroupBroadcast(q0.z, 4u), wa1.z, fma(subgroupBroadcast(q0.y, 4u), wa1.y, fma(subgroupBroadcast(q0.x, 4u), wa1.x, acc[17]))))))));
+                acc[18] = fma(subgroupBroadcast(q0.w, 7u), wb1.w, fma(subgroupBroadcast(q0.z, 7u), wb1.z, fma(subgroupBroadcast(q0.y, 7u), wb1.y, fma(subgroupBroadcast(q0.x, 7u), wb1.x, fma(subgroupBroadcast(q0.w, 6u), wa1.w, fma(subgroupBroadcast(q0.z, 6u), wa1.z, fma(subgroupBroadcast(q0.y, 6u), wa1.y, fma(subgroupBroadcast(q0.x, 6u), wa1.x, acc[18]))))))));
+                acc[19] = fma(subgroupBroadcast(q1.w, 1u), wb1.w, fma(subgroupBroadcast(q1.z, 1u), wb1.z, fma(subgroupBroadcast(q1.y, 1u), wb1.y, fma(subgroupBroadcast(q1.x, 1u), wb1.x, fma(subgroupBroadcast(q1.w, 0u), wa1.w, fma(subgroupBroadcast(q1.z, 0u), wa1.z, fma(subgroupBroadcast(q1.y, 0u), wa1.y, fma(subgroupBroadcast(q1.x, 0u), wa1.x, acc[19]))))))));
+                acc[20] = fma(subgroupBroadcast(q1.w, 3u), wb1.w, fma(subgroupBroadcast(q1.z, 3u), wb1.z, fma(subgroupBroadcast(q1.y, 3u), wb1.y, fma(subgroupBroadcast(q1.x, 3u), wb1.x, fma(subgroupBroadcast(q1.w, 2u), wa1.w, fma(subgroupBroadcast(q1.z, 2u), wa1.z, fma(subgroupBroadcast(q1.y, 2u), wa1.y, fma(subgroupBroadcast(q1.x, 2u), wa1.x, acc[20]))))))));
+                acc[21] = fma(subgroupBroadcast(q1.w, 5u), wb1.w, fma(subgroupBroadcast(q1.z, 5u), wb1.z, fma(subgroupBroadcast(q1.y, 5u), wb1.y, fma(subgroupBroadcast(q1.x, 5u), wb1.x, fma(subgroupBroadcast(q1.w, 4u), wa1.w, fma(subgroupBroadcast(q1.z, 4u), wa1.z, fma(subgroupBroadcast(q1.y, 4u), wa1.y, fma(subgroupBroadcast(q1.x, 4u), wa1.x, acc[21]))))))));
+                acc[22] = fma(subgroupBroadcast(q1.w, 7u), wb1.w, fma(subgroupBroadcast(q1.z, 7u), wb1.z, fma(subgroupBroadcast(q1.y, 7u), wb1.y, fma(subgroupBroadcast(q1.x, 7u), wb1.x, fma(subgroupBroadcast(q1.w, 6u), wa1.w, fma(subgroupBroadcast(q1.z, 6u), wa1.z, fma(subgroupBroadcast(q1.y, 6u), wa1.y, fma(subgroupBroadcast(q1.x, 6u), wa1.x, acc[22]))))))));
+                acc[23] = fma(subgroupBroadcast(q2.w, 1u), wb1.w, fma(subgroupBroadcast(q2.z, 1u), wb1.z, fma(subgroupBroadcast(q2.y, 1u), wb1.y, fma(subgroupBroadcast(q2.x, 1u), wb1.x, fma(subgroupBroadcast(q2.w, 0u), wa1.w, fma(subgroupBroadcast(q2.z, 0u), wa1.z, fma(subgroupBroadcast(q2.y, 0u), wa1.y, fma(subgroupBroadcast(q2.x, 0u), wa1.x, acc[23]))))))));
+                acc[24] = fma(subgroupBroadcast(q2.w, 3u), wb1.w, fma(subgroupBroadcast(q2.z, 3u), wb1.z, fma(subgroupBroadcast(q2.y, 3u), wb1.y, fma(subgroupBroadcast(q2.x, 3u), wb1.x, fma(subgroupBroadcast(q2.w, 2u), wa1.w, fma(subgroupBroadcast(q2.z, 2u), wa1.z, fma(subgroupBroadcast(q2.y, 2u), wa1.y, fma(subgroupBroadcast(q2.x, 2u), wa1.x, acc[24]))))))));
+                acc[25] = fma(subgroupBroadcast(q2.w, 5u), wb1.w, fma(subgroupBroadcast(q2.z, 5u), wb1.z, fma(subgroupBroadcast(q2.y, 5u), wb1.y, fma(subgroupBroadcast(q2.x, 5u), wb1.x, fma(subgroupBroadcast(q2.w, 4u), wa1.w, fma(subgroupBroadcast(q2.z, 4u), wa1.z, fma(subgroupBroadcast(q2.y, 4u), wa1.y, fma(subgroupBroadcast(q2.x, 4u), wa1.x, acc[25]))))))));
+                acc[26] = fma(subgroupBroadcast(q2.w, 7u), wb1.w, fma(subgroupBroadcast(q2.z, 7u), wb1.z, fma(subgroupBroadcast(q2.y, 7u), wb1.y, fma(subgroupBroadcast(q2.x, 7u), wb1.x, fma(subgroupBroadcast(q2.w, 6u), wa1.w, fma(subgroupBroadcast(q2.z, 6u), wa1.z, fma(subgroupBroadcast(q2.y, 6u), wa1.y, fma(subgroupBroadcast(q2.x, 6u), wa1.x, acc[26]))))))));
+                acc[27] = fma(subgroupBroadcast(q3.w, 1u), wb1.w, fma(subgroupBroadcast(q3.z, 1u), wb1.z, fma(subgroupBroadcast(q3.y, 1u), wb1.y, fma(subgroupBroadcast(q3.x, 1u), wb1.x, fma(subgroupBroadcast(q3.w, 0u), wa1.w, fma(subgroupBroadcast(q3.z, 0u), wa1.z, fma(subgroupBroadcast(q3.y, 0u), wa1.y, fma(subgroupBroadcast(q3.x, 0u), wa1.x, acc[27]))))))));
+                acc[28] = fma(subgroupBroadcast(q3.w, 3u), wb1.w, fma(subgroupBroadcast(q3.z, 3u), wb1.z, fma(subgroupBroadcast(q3.y, 3u), wb1.y, fma(subgroupBroadcast(q3.x, 3u), wb1.x, fma(subgroupBroadcast(q3.w, 2u), wa1.w, fma(subgroupBroadcast(q3.z, 2u), wa1.z, fma(subgroupBroadcast(q3.y, 2u), wa1.y, fma(subgroupBroadcast(q3.x, 2u), wa1.x, acc[28]))))))));
+                acc[29] = fma(subgroupBroadcast(q3.w, 5u), wb1.w, fma(subgroupBroadcast(q3.z, 5u), wb1.z, fma(subgroupBroadcast(q3.y, 5u), wb1.y, fma(subgroupBroadcast(q3.x, 5u), wb1.x, fma(subgroupBroadcast(q3.w, 4u), wa1.w, fma(subgroupBroadcast(q3.z, 4u), wa1.z, fma(subgroupBroadcast(q3.y, 4u), wa1.y, fma(subgroupBroadcast(q3.x, 4u), wa1.x, acc[29]))))))));
+                acc[30] = fma(subgroupBroadcast(q3.w, 7u), wb1.w, fma(subgroupBroadcast(q3.z, 7u), wb1.z, fma(subgroupBroadcast(q3.y, 7u), wb1.y, fma(subgroupBroadcast(q3.x, 7u), wb1.x, fma(subgroupBroadcast(q3.w, 6u), wa1.w, fma(subgroupBroadcast(q3.z, 6u), wa1.z, fma(subgroupBroadcast(q3.y, 6u), wa1.y, fma(subgroupBroadcast(q3.x, 6u), wa1.x, acc[30]))))))));
+                acc[31] = fma(subgroupBroadcast(q4.w, 1u), wb1.w, fma(subgroupBroadcast(q4.z, 1u), wb1.z, fma(subgroupBroadcast(q4.y, 1u), wb1.y, fma(subgroupBroadcast(q4.x, 1u), wb1.x, fma(subgroupBroadcast(q4.w, 0u), wa1.w, fma(subgroupBroadcast(q4.z, 0u), wa1.z, fma(subgroupBroadcast(q4.y, 0u), wa1.y, fma(subgroupBroadcast(q4.x, 0u), wa1.x, acc[31]))))))));
+                acc[16] = fma(subgroupBroadcast(q0.w, 5u), wb2.w, fma(subgroupBroadcast(q0.z, 5u), wb2.z, fma(subgroupBroadcast(q0.y, 5u), wb2.y, fma(subgroupBroadcast(q0.x, 5u), wb2.x, fma(subgroupBroadcast(q0.w, 4u), wa2.w, fma(subgroupBroadcast(q0.z, 4u), wa2.z, fma(subgroupBroadcast(q0.y, 4u), wa2.y, fma(subgroupBroadcast(q0.x, 4u), wa2.x, acc[16]))))))));
+                acc[17] = fma(subgroupBroadcast(q0.w, 7u), wb2.w, fma(subgroupBroadcast(q0.z, 7u), wb2.z, fma(subgroupBroadcast(q0.y, 7u), wb2.y, fma(subgroupBroadcast(q0.x, 7u), wb2.x, fma(subgroupBroadcast(q0.w, 6u), wa2.w, fma(subgroupBroadcast(q0.z, 6u), wa2.z, fma(subgroupBroadcast(q0.y, 6u), wa2.y, fma(subgroupBroadcast(q0.x, 6u), wa2.x, acc[17]))))))));
+                acc[18] = fma(subgroupBroadcast(q1.w, 1u), wb2.w, fma(subgroupBroadcast(q1.z, 1u), wb2.z, fma(subgroupBroadcast(q1.y, 1u), wb2.y, fma(subgroupBroadcast(q1.x, 1u), wb2.x, fma(subgroupBroadcast(q1.w, 0u), wa2.w, fma(subgroupBroadcast(q1.z, 0u), wa2.z, fma(subgroupBroadcast(q1.y, 0u), wa2.y, fma(subgroupBroadcast(q1.x, 0u), wa2.x, acc[18]))))))));
+                acc[19] = fma(subgroupBroadcast(q1.w, 3u), wb2.w, fma(subgroupBroadcast(q1.z, 3u), wb2.z, fma(subgroupBroadcast(q1.y, 3u), wb2.y, fma(subgroupBroadcast(q1.x, 3u), wb2.x, fma(subgroupBroadcast(q1.w, 2u), wa2.w, fma(subgroupBroadcast(q1.z, 2u), wa2.z, fma(subgroupBroadcast(q1.y, 2u), wa2.y, fma(subgroupBroadcast(q1.x, 2u), wa2.x, acc[19]))))))));
+                acc[20] = fma(subgroupBroadcast(q1.w, 5u), wb2.w, fma(subgroupBroadcast(q1.z, 5u), wb2.z, fma(subgroupBroadcast(q1.y, 5u), wb2.y, fma(subgroupBroadcast(q1.x, 5u), wb2.x, fma(subgroupBroadcast(q1.w, 4u), wa2.w, fma(subgroupBroadcast(q1.z, 4u), wa2.z, fma(subgroupBroadcast(q1.y, 4u), wa2.y, fma(subgroupBroadcast(q1.x, 4u), wa2.x, acc[20]))))))));
+                acc[21] = fma(subgroupBroadcast(q1.w, 7u), wb2.w, fma(subgroupBroadcast(q1.z, 7u), wb2.z, fma(subgroupBroadcast(q1.y, 7u), wb2.y, fma(subgroupBroadcast(q1.x, 7u), wb2.x, fma(subgroupBroadcast(q1.w, 6u), wa2.w, fma(subgroupBroadcast(q1.z, 6u), wa2.z, fma(subgroupBroadcast(q1.y, 6u), wa2.y, fma(subgroupBroadcast(q1.x, 6u), wa2.x, acc[21]))))))));
+                acc[22] = fma(subgroupBroadcast(q2.w, 1u), wb2.w, fma(subgroupBroadcast(q2.z, 1u), wb2.z, fma(subgroupBroadcast(q2.y, 1u), wb2.y, fma(subgroupBroadcast(q2.x, 1u), wb2.x, fma(subgroupBroadcast(q2.w, 0u), wa2.w, fma(subgroupBroadcast(q2.z, 0u), wa2.z, fma(subgroupBroadcast(q2.y, 0u), wa2.y, fma(subgroupBroadcast(q2.x, 0u), wa2.x, acc[22]))))))));
+                acc[23] = fma(subgroupBroadcast(q2.w, 3u), wb2.w, fma(subgroupBroadcast(q2.z, 3u), wb2.z, fma(subgroupBroadcast(q2.y, 3u), wb2.y, fma(subgroupBroadcast(q2.x, 3u), wb2.x, fma(subgroupBroadcast(q2.w, 2u), wa2.w, fma(subgroupBroadcast(q2.z, 2u), wa2.z, fma(subgroupBroadcast(q2.y, 2u), wa2.y, fma(subgroupBroadcast(q2.x, 2u), wa2.x, acc[23]))))))));
+                acc[24] = fma(subgroupBroadcast(q2.w, 5u), wb2.w, fma(subgroupBroadcast(q2.z, 5u), wb2.z, fma(subgroupBroadcast(q2.y, 5u), wb2.y, fma(subgroupBroadcast(q2.x, 5u), wb2.x, fma(subgroupBroadcast(q2.w, 4u), wa2.w, fma(subgroupBroadcast(q2.z, 4u), wa2.z, fma(subgroupBroadcast(q2.y, 4u), wa2.y, fma(subgroupBroadcast(q2.x, 4u), wa2.x, acc[24]))))))));
+                acc[25] = fma(subgroupBroadcast(q2.w, 7u), wb2.w, fma(subgroupBroadcast(q2.z, 7u), wb2.z, fma(subgroupBroadcast(q2.y, 7u), wb2.y, fma(subgroupBroadcast(q2.x, 7u), wb2.x, fma(subgroupBroadcast(q2.w, 6u), wa2.w, fma(subgroupBroadcast(q2.z, 6u), wa2.z, fma(subgroupBroadcast(q2.y, 6u), wa2.y, fma(subgroupBroadcast(q2.x, 6u), wa2.x, acc[25]))))))));
+                acc[26] = fma(subgroupBroadcast(q3.w, 1u), wb2.w, fma(subgroupBroadcast(q3.z, 1u), wb2.z, fma(subgroupBroadcast(q3.y, 1u), wb2.y, fma(subgroupBroadcast(q3.x, 1u), wb2.x, fma(subgroupBroadcast(q3.w, 0u), wa2.w, fma(subgroupBroadcast(q3.z, 0u), wa2.z, fma(subgroupBroadcast(q3.y, 0u), wa2.y, fma(subgroupBroadcast(q3.x, 0u), wa2.x, acc[26]))))))));
+                acc[27] = fma(subgroupBroadcast(q3.w, 3u), wb2.w, fma(subgroupBroadcast(q3.z, 3u), wb2.z, fma(subgroupBroadcast(q3.y, 3u), wb2.y, fma(subgroupBroadcast(q3.x, 3u), wb2.x, fma(subgroupBroadcast(q3.w, 2u), wa2.w, fma(subgroupBroadcast(q3.z, 2u), wa2.z, fma(subgroupBroadcast(q3.y, 2u), wa2.y, fma(subgroupBroadcast(q3.x, 2u), wa2.x, acc[27]))))))));
+                acc[28] = fma(subgroupBroadcast(q3.w, 5u), wb2.w, fma(subgroupBroadcast(q3.z, 5u), wb2.z, fma(subgroupBroadcast(q3.y, 5u), wb2.y, fma(subgroupBroadcast(q3.x, 5u), wb2.x, fma(subgroupBroadcast(q3.w, 4u), wa2.w, fma(subgroupBroadcast(q3.z, 4u), wa2.z, fma(subgroupBroadcast(q3.y, 4u), wa2.y, fma(subgroupBroadcast(q3.x, 4u), wa2.x, acc[28]))))))));
+                acc[29] = fma(subgroupBroadcast(q3.w, 7u), wb2.w, fma(subgroupBroadcast(q3.z, 7u), wb2.z, fma(subgroupBroadcast(q3.y, 7u), wb2.y, fma(subgroupBroadcast(q3.x, 7u), wb2.x, fma(subgroupBroadcast(q3.w, 6u), wa2.w, fma(subgroupBroadcast(q3.z, 6u), wa2.z, fma(subgroupBroadcast(q3.y, 6u), wa2.y, fma(subgroupBroadcast(q3.x, 6u), wa2.x, acc[29]))))))));
+                acc[30] = fma(subgroupBroadcast(q4.w, 1u), wb2.w, fma(subgroupBroadcast(q4.z, 1u), wb2.z, fma(subgroupBroadcast(q4.y, 1u), wb2.y, fma(subgroupBroadcast(q4.x, 1u), wb2.x, fma(subgroupBroadcast(q4.w, 0u), wa2.w, fma(subgroupBroadcast(q4.z, 0u), wa2.z, fma(subgroupBroadcast(q4.y, 0u), wa2.y, fma(subgroupBroadcast(q4.x, 0u), wa2.x, acc[30]))))))));
+                acc[31] = fma(subgroupBroadcast(q4.w, 3u), wb2.w, fma(subgroupBroadcast(q4.z, 3u), wb2.z, fma(subgroupBroadcast(q4.y, 3u), wb2.y, fma(subgroupBroadcast(q4.x, 3u), wb2.x, fma(subgroupBroadcast(q4.w, 2u), wa2.w, fma(subgroupBroadcast(q4.z, 2u), wa2.z, fma(subgroupBroadcast(q4.y, 2u), wa2.y, fma(subgroupBroadcast(q4.x, 2u), wa2.x, acc[31]))))))));
+                acc[16] = fma(subgroupBroadcast(q0.w, 7u), wb3.w, fma(subgroupBroadcast(q0.z, 7u), wb3.z, fma(subgroupBroadcast(q0.y, 7u), wb3.y, fma(subgroupBroadcast(q0.x, 7u), wb3.x, fma(subgroupBroadcast(q0.w, 6u), wa3.w, fma(subgroupBroadcast(q0.z, 6u), wa3.z, fma(subgroupBroadcast(q0.y, 6u), wa3.y, fma(subgroupBroadcast(q0.x, 6u), wa3.x, acc[16]))))))));
+                acc[17] = fma(subgroupBroadcast(q1.w, 1u), wb3.w, fma(subgroupBroadcast(q1.z, 1u), wb3.z, fma(subgroupBroadcast(q1.y, 1u), wb3.y, fma(subgroupBroadcast(q1.x, 1u), wb3.x, fma(subgroupBroadcast(q1.w, 0u), wa3.w, fma(subgroupBroadcast(q1.z, 0u), wa3.z, fma(subgroupBroadcast(q1.y, 0u), wa3.y, fma(subgroupBroadcast(q1.x, 0u), wa3.x, acc[17]))))))));
+                acc[18] = fma(subgroupBroadcast(q1.w, 3u), wb3.w, fma(subgroupBroadcast(q1.z, 3u), wb3.z, fma(subgroupBroadcast(q1.y, 3u), wb3.y, fma(subgroupBroadcast(q1.x, 3u), wb3.x, fma(subgroupBroadcast(q1.w, 2u), wa3.w, fma(subgroupBroadcast(q1.z, 2u), wa3.z, fma(subgroupBroadcast(q1.y, 2u), wa3.y, fma(subgroupBroadcast(q1.x, 2u), wa3.x, acc[18]))))))));
+                acc[19] = fma(subgroupBroadcast(q1.w, 5u), wb3.w, fma(subgroupBroadcast(q1.z, 5u), wb3.z, fma(subgroupBroadcast(q1.y, 5u), wb3.y, fma(subgroupBroadcast(q1.x, 5u), wb3.x, fma(subgroupBroadcast(q1.w, 4u), wa3.w, fma(subgroupBroadcast(q1.z, 4u), wa3.z, fma(subgroupBroadcast(q1.y, 4u), wa3.y, fma(subgroupBroadcast(q1.x, 4u), wa3.x, acc[19]))))))));
+                acc[20] = fma(subgroupBroadcast(q1.w, 7u), wb3.w, fma(subgroupBroadcast(q1.z, 7u), wb3.z, fma(subgroupBroadcast(q1.y, 7u), wb3.y, fma(subgroupBroadcast(q1.x, 7u), wb3.x, fma(subgroupBroadcast(q1.w, 6u), wa3.w, fma(subgroupBroadcast(q1.z, 6u), wa3.z, fma(subgroupBroadcast(q1.y, 6u), wa3.y, fma(subgroupBroadcast(q1.x, 6u), wa3.x, acc[20]))))))));
+                acc[21] = fma(subgroupBroadcast(q2.w, 1u), wb3.w, fma(subgroupBroadcast(q2.z, 1u), wb3.z, fma(subgroupBroadcast(q2.y, 1u), wb3.y, fma(subgroupBroadcast(q2.x, 1u), wb3.x, fma(subgroupBroadcast(q2.w, 0u), wa3.w, fma(subgroupBroadcast(q2.z, 0u), wa3.z, fma(subgroupBroadcast(q2.y, 0u), wa3.y, fma(subgroupBroadcast(q2.x, 0u), wa3.x, acc[21]))))))));
+                acc[22] = fma(subgroupBroadcast(q2.w, 3u), wb3.w, fma(subgroupBroadcast(q2.z, 3u), wb3.z, fma(subgroupBroadcast(q2.y, 3u), wb3.y, fma(subgroupBroadcast(q2.x, 3u), wb3.x, fma(subgroupBroadcast(q2.w, 2u), wa3.w, fma(subgroupBroadcast(q2.z, 2u), wa3.z, fma(subgroupBroadcast(q2.y, 2u), wa3.y, fma(subgroupBroadcast(q2.x, 2u), wa3.x, acc[22]))))))));
+                acc[23] = fma(subgroupBroadcast(q2.w, 5u), wb3.w, fma(subgroupBroadcast(q2.z, 5u), wb3.z, fma(subgroupBroadcast(q2.y, 5u), wb3.y, fma(subgroupBroadcast(q2.x, 5u), wb3.x, fma(subgroupBroadcast(q2.w, 4u), wa3.w, fma(subgroupBroadcast(q2.z, 4u), wa3.z, fma(subgroupBroadcast(q2.y, 4u), wa3.y, fma(subgroupBroadcast(q2.x, 4u), wa3.x, acc[23]))))))));
+                acc[24] = fma(subgroupBroadcast(q2.w, 7u), wb3.w, fma(subgroupBroadcast(q2.z, 7u), wb3.z, fma(subgroupBroadcast(q2.y, 7u), wb3.y, fma(subgroupBroadcast(q2.x, 7u), wb3.x, fma(subgroupBroadcast(q2.w, 6u), wa3.w, fma(subgroupBroadcast(q2.z, 6u), wa3.z, fma(subgroupBroadcast(q2.y, 6u), wa3.y, fma(subgroupBroadcast(q2.x, 6u), wa3.x, acc[24]))))))));
+                acc[25] = fma(subgroupBroadcast(q3.w, 1u), wb3.w, fma(subgroupBroadcast(q3.z, 1u), wb3.z, fma(subgroupBroadcast(q3.y, 1u), wb3.y, fma(subgroupBroadcast(q3.x, 1u), wb3.x, fma(subgroupBroadcast(q3.w, 0u), wa3.w, fma(subgroupBroadcast(q3.z, 0u), wa3.z, fma(subgroupBroadcast(q3.y, 0u), wa3.y, fma(subgroupBroadcast(q3.x, 0u), wa3.x, acc[25]))))))));
+                acc[26] = fma(subgroupBroadcast(q3.w, 3u), wb3.w, fma(subgroupBroadcast(q3.z, 3u), wb3.z, fma(subgroupBroadcast(q3.y, 3u), wb3.y, fma(subgroupBroadcast(q3.x, 3u), wb3.x, fma(subgroupBroadcast(q3.w, 2u), wa3.w, fma(subgroupBroadcast(q3.z, 2u), wa3.z, fma(subgroupBroadcast(q3.y, 2u), wa3.y, fma(subgroupBroadcast(q3.x, 2u), wa3.x, acc[26]))))))));
+                acc[27] = fma(subgroupBroadcast(q3.w, 5u), wb3.w, fma(subgroupBroadcast(q3.z, 5u), wb3.z, fma(subgroupBroadcast(q3.y, 5u), wb3.y, fma(subgroupBroadcast(q3.x, 5u), wb3.x, fma(subgroupBroadcast(q3.w, 4u), wa3.w, fma(subgroupBroadcast(q3.z, 4u), wa3.z, fma(subgroupBroadcast(q3.y, 4u), wa3.y, fma(subgroupBroadcast(q3.x, 4u), wa3.x, acc[27]))))))));
+                acc[28] = fma(subgroupBroadcast(q3.w, 7u), wb3.w, fma(subgroupBroadcast(q3.z, 7u), wb3.z, fma(subgroupBroadcast(q3.y, 7u), wb3.y, fma(subgroupBroadcast(q3.x, 7u), wb3.x, fma(subgroupBroadcast(q3.w, 6u), wa3.w, fma(subgroupBroadcast(q3.z, 6u), wa3.z, fma(subgroupBroadcast(q3.y, 6u), wa3.y, fma(subgroupBroadcast(q3.x, 6u), wa3.x, acc[28]))))))));
+                acc[29] = fma(subgroupBroadcast(q4.w, 1u), wb3.w, fma(subgroupBroadcast(q4.z, 1u), wb3.z, fma(subgroupBroadcast(q4.y, 1u), wb3.y, fma(subgroupBroadcast(q4.x, 1u), wb3.x, fma(subgroupBroadcast(q4.w, 0u), wa3.w, fma(subgroupBroadcast(q4.z, 0u), wa3.z, fma(subgroupBroadcast(q4.y, 0u), wa3.y, fma(subgroupBroadcast(q4.x, 0u), wa3.x, acc[29]))))))));
+                acc[30] = fma(subgroupBroadcast(q4.w, 3u), wb3.w, fma(subgroupBroadcast(q4.z, 3u), wb3.z, fma(subgroupBroadcast(q4.y, 3u), wb3.y, fma(subgroupBroadcast(q4.x, 3u), wb3.x, fma(subgroupBroadcast(q4.w, 2u), wa3.w, fma(subgroupBroadcast(q4.z, 2u), wa3.z, fma(subgroupBroadcast(q4.y, 2u), wa3.y, fma(subgroupBroadcast(q4.x, 2u), wa3.x, acc[30]))))))));
+                acc[31] = fma(subgroupBroadcast(q4.w, 5u), wb3.w, fma(subgroupBroadcast(q4.z, 5u), wb3.z, fma(subgroupBroadcast(q4.y, 5u), wb3.y, fma(subgroupBroadcast(q4.x, 5u), wb3.x, fma(subgroupBroadcast(q4.w, 4u), wa3.w, fma(subgroupBroadcast(q4.z, 4u), wa3.z, fma(subgroupBroadcast(q4.y, 4u), wa3.y, fma(subgroupBroadcast(q4.x, 4u), wa3.x, acc[31]))))))));
+                acc[16] = fma(subgroupBroadcast(q1.w, 1u), wb4.w, fma(subgroupBroadcast(q1.z, 1u), wb4.z, fma(subgroupBroadcast(q1.y, 1u), wb4.y, fma(subgroupBroadcast(q1.x, 1u), wb4.x, fma(subgroupBroadcast(q1.w, 0u), wa4.w, fma(subgroupBroadcast(q1.z, 0u), wa4.z, fma(subgroupBroadcast(q1.y, 0u), wa4.y, fma(subgroupBroadcast(q1.x, 0u), wa4.x, acc[16]))))))));
+                acc[17] = fma(subgroupBroadcast(q1.w, 3u), wb4.w, fma(subgroupBroadcast(q1.z, 3u), wb4.z, fma(subgroupBroadcast(q1.y, 3u), wb4.y, fma(subgroupBroadcast(q1.x, 3u), wb4.x, fma(subgroupBroadcast(q1.w, 2u), wa4.w, fma(subgroupBroadcast(q1.z, 2u), wa4.z, fma(subgroupBroadcast(q1.y, 2u), wa4.y, fma(subgroupBroadcast(q1.x, 2u), wa4.x, acc[17]))))))));
+                acc[18] = fma(subgroupBroadcast(q1.w, 5u), wb4.w, fma(subgroupBroadcast(q1.z, 5u), wb4.z, fma(subgroupBroadcast(q1.y, 5u), wb4.y, fma(subgroupBroadcast(q1.x, 5u), wb4.x, fma(subgroupBroadcast(q1.w, 4u), wa4.w, fma(subgroupBroadcast(q1.z, 4u), wa4.z, fma(subgroupBroadcast(q1.y, 4u), wa4.y, fma(subgroupBroadcast(q1.x, 4u), wa4.x, acc[18]))))))));
+                acc[19] = fma(subgroupBroadcast(q1.w, 7u), wb4.w, fma(subgroupBroadcast(q1.z, 7u), wb4.z, fma(subgroupBroadcast(q1.y, 7u), wb4.y, fma(subgroupBroadcast(q1.x, 7u), wb4.x, fma(subgroupBroadcast(q1.w, 6u), wa4.w, fma(subgroupBroadcast(q1.z, 6u), wa4.z, fma(subgroupBroadcast(q1.y, 6u), wa4.y, fma(subgroupBroadcast(q1.x, 6u), wa4.x, acc[19]))))))));
+                acc[20] = fma(subgroupBroadcast(q2.w, 1u), wb4.w, fma(subgroupBroadcast(q2.z, 1u), wb4.z, fma(subgroupBroadcast(q2.y, 1u), wb4.y, fma(subgroupBroadcast(q2.x, 1u), wb4.x, fma(subgroupBroadcast(q2.w, 0u), wa4.w, fma(subgroupBroadcast(q2.z, 0u), wa4.z, fma(subgroupBroadcast(q2.y, 0u), wa4.y, fma(subgroupBroadcast(q2.x, 0u), wa4.x, acc[20]))))))));
+                acc[21] = fma(subgroupBroadcast(q2.w, 3u), wb4.w, fma(subgroupBroadcast(q2.z, 3u), wb4.z, fma(subgroupBroadcast(q2.y, 3u), wb4.y, fma(subgroupBroadcast(q2.x, 3u), wb4.x, fma(subgroupBroadcast(q2.w, 2u), wa4.w, fma(subgroupBroadcast(q2.z, 2u), wa4.z, fma(subgroupBroadcast(q2.y, 2u), wa4.y, fma(subgroupBroadcast(q2.x, 2u), wa4.x, acc[21]))))))));
+                acc[22] = fma(subgroupBroadcast(q2.w, 5u), wb4.w, fma(subgroupBroadcast(q2.z, 5u), wb4.z, fma(subgroupBroadcast(q2.y, 5u), wb4.y, fma(subgroupBroadcast(q2.x, 5u), wb4.x, fma(subgroupBroadcast(q2.w, 4u), wa4.w, fma(subgroupBroadcast(q2.z, 4u), wa4.z, fma(subgroupBroadcast(q2.y, 4u), wa4.y, fma(subgroupBroadcast(q2.x, 4u), wa4.x, acc[22]))))))));
+                acc[23] = fma(subgroupBroadcast(q2.w, 7u), wb4.w, fma(subgroupBroadcast(q2.z, 7u), wb4.z, fma(subgroupBroadcast(q2.y, 7u), wb4.y, fma(subgroupBroadcast(q2.x, 7u), wb4.x, fma(subgroupBroadcast(q2.w, 6u), wa4.w, fma(subgroupBroadcast(q2.z, 6u), wa4.z, fma(subgroupBroadcast(q2.y, 6u), wa4.y, fma(subgroupBroadcast(q2.x, 6u), wa4.x, acc[23]))))))));
+                acc[24] = fma(subgroupBroadcast(q3.w, 1u), wb4.w, fma(subgroupBroadcast(q3.z, 1u), wb4.z, fma(subgroupBroadcast(q3.y, 1u), wb4.y, fma(subgroupBroadcast(q3.x, 1u), wb4.x, fma(subgroupBroadcast(q3.w, 0u), wa4.w, fma(subgroupBroadcast(q3.z, 0u), wa4.z, fma(subgroupBroadcast(q3.y, 0u), wa4.y, fma(subgroupBroadcast(q3.x, 0u), wa4.x, acc[24]))))))));
+                acc[25] = fma(subgroupBroadcast(q3.w, 3u), wb4.w, fma(subgroupBroadcast(q3.z, 3u), wb4.z, fma(subgroupBroadcast(q3.y, 3u), wb4.y, fma(subgroupBroadcast(q3.x, 3u), wb4.x, fma(subgroupBroadcast(q3.w, 2u), wa4.w, fma(subgroupBroadcast(q3.z, 2u), wa4.z, fma(subgroupBroadcast(q3.y, 2u), wa4.y, fma(subgroupBroadcast(q3.x, 2u), wa4.x, acc[25]))))))));
+                acc[26] = fma(subgroupBroadcast(q3.w, 5u), wb4.w, fma(subgroupBroadcast(q3.z, 5u), wb4.z, fma(subgroupBroadcast(q3.y, 5u), wb4.y, fma(subgroupBroadcast(q3.x, 5u), wb4.x, fma(subgroupBroadcast(q3.w, 4u), wa4.w, fma(subgroupBroadcast(q3.z, 4u), wa4.z, fma(subgroupBroadcast(q3.y, 4u), wa4.y, fma(subgroupBroadcast(q3.x, 4u), wa4.x, acc[26]))))))));
+                acc[27] = fma(subgroupBroadcast(q3.w, 7u), wb4.w, fma(subgroupBroadcast(q3.z, 7u), wb4.z, fma(subgroupBroadcast(q3.y, 7u), wb4.y, fma(subgroupBroadcast(q3.x, 7u), wb4.x, fma(subgroupBroadcast(q3.w, 6u), wa4.w, fma(subgroupBroadcast(q3.z, 6u), wa4.z, fma(subgroupBroadcast(q3.y, 6u), wa4.y, fma(subgroupBroadcast(q3.x, 6u), wa4.x, acc[27]))))))));
+                acc[28] = fma(subgroupBroadcast(q4.w, 1u), wb4.w, fma(subgroupBroadcast(q4.z, 1u), wb4.z, fma(subgroupBroadcast(q4.y, 1u), wb4.y, fma(subgroupBroadcast(q4.x, 1u), wb4.x, fma(subgroupBroadcast(q4.w, 0u), wa4.w, fma(subgroupBroadcast(q4.z, 0u), wa4.z, fma(subgroupBroadcast(q4.y, 0u), wa4.y, fma(subgroupBroadcast(q4.x, 0u), wa4.x, acc[28]))))))));
+                acc[29] = fma(subgroupBroadcast(q4.w, 3u), wb4.w, fma(subgroupBroadcast(q4.z, 3u), wb4.z, fma(subgroupBroadcast(q4.y, 3u), wb4.y, fma(subgroupBroadcast(q4.x, 3u), wb4.x, fma(subgroupBroadcast(q4.w, 2u), wa4.w, fma(subgroupBroadcast(q4.z, 2u), wa4.z, fma(subgroupBroadcast(q4.y, 2u), wa4.y, fma(subgroupBroadcast(q4.x, 2u), wa4.x, acc[29]))))))));
+                acc[30] = fma(subgroupBroadcast(q4.w, 5u), wb4.w, fma(subgroupBroadcast(q4.z, 5u), wb4.z, fma(subgroupBroadcast(q4.y, 5u), wb4.y, fma(subgroupBroadcast(q4.x, 5u), wb4.x, fma(subgroupBroadcast(q4.w, 4u), wa4.w, fma(subgroupBroadcast(q4.z, 4u), wa4.z, fma(subgroupBroadcast(q4.y, 4u), wa4.y, fma(subgroupBroadcast(q4.x, 4u), wa4.x, acc[30]))))))));
+                acc[31] = fma(subgroupBroadcast(q4.w, 7u), wb4.w, fma(subgroupBroadcast(q4.z, 7u), wb4.z, fma(subgroupBroadcast(q4.y, 7u), wb4.y, fma(subgroupBroadcast(q4.x, 7u), wb4.x, fma(subgroupBroadcast(q4.w, 6u), wa4.w, fma(subgroupBroadcast(q4.z, 6u), wa4.z, fma(subgroupBroadcast(q4.y, 6u), wa4.y, fma(subgroupBroadcast(q4.x, 6u), wa4.x, acc[31]))))))));
+                acc[16] = fma(subgroupBroadcast(q1.w, 3u), wb5.w, fma(subgroupBroadcast(q1.z, 3u), wb5.z, fma(subgroupBroadcast(q1.y, 3u), wb5.y, fma(subgroupBroadcast(q1.x, 3u), wb5.x, fma(subgroupBroadcast(q1.w, 2u), wa5.w, fma(subgroupBroadcast(q1.z, 2u), wa5.z, fma(subgroupBroadcast(q1.y, 2u), wa5.y, fma(subgroupBroadcast(q1.x, 2u), wa5.x, acc[16]))))))));
+                acc[17] = fma(subgroupBroadcast(q1.w, 5u), wb5.w, fma(subgroupBroadcast(q1.z, 5u), wb5.z, fma(subgroupBroadcast(q1.y, 5u), wb5.y, fma(subgroupBroadcast(q1.x, 5u), wb5.x, fma(subgroupBroadcast(q1.w, 4u), wa5.w, fma(subgroupBroadcast(q1.z, 4u), wa5.z, fma(subgroupBroadcast(q1.y, 4u), wa5.y, fma(subgroupBroadcast(q1.x, 4u), wa5.x, acc[17]))))))));
+                acc[18] = fma(subgroupBroadcast(q1.w, 7u), wb5.w, fma(subgroupBroadcast(q1.z, 7u), wb5.z, fma(subgroupBroadcast(q1.y, 7u), wb5.y, fma(subgroupBroadcast(q1.x, 7u), wb5.x, fma(subgroupBroadcast(q1.w, 6u), wa5.w, fma(subgroupBroadcast(q1.z, 6u), wa5.z, fma(subgroupBroadcast(q1.y, 6u), wa5.y, fma(subgroupBroadcast(q1.x, 6u), wa5.x, acc[18]))))))));
+                acc[19] = fma(subgroupBroadcast(q2.w, 1u), wb5.w, fma(subgroupBroadcast(q2.z, 1u), wb5.z, fma(subgroupBroadcast(q2.y, 1u), wb5.y, fma(subgroupBroadcast(q2.x, 1u), wb5.x, fma(subgroupBroadcast(q2.w, 0u), wa5.w, fma(subgroupBroadcast(q2.z, 0u), wa5.z, fma(subgroupBroadcast(q2.y, 0u), wa5.y, fma(subgroupBroadcast(q2.x, 0u), wa5.x, acc[19]))))))));
+                acc[20] = fma(subgroupBroadcast(q2.w, 3u), wb5.w, fma(subgroupBroadcast(q2.z, 3u), wb5.z, fma(subgroupBroadcast(q2.y, 3u), wb5.y, fma(subgroupBroadcast(q2.x, 3u), wb5.x, fma(subgroupBroadcast(q2.w, 2u), wa5.w, fma(subgroupBroadcast(q2.z, 2u), wa5.z, fma(subgroupBroadcast(q2.y, 2u), wa5.y, fma(subgroupBroadcast(q2.x, 2u), wa5.x, acc[20]))))))));
+                acc[21] = fma(subgroupBroadcast(q2.w, 5u), wb5.w, fma(subgroupBroadcast(q2.z, 5u), wb5.z, fma(subgroupBroadcast(q2.y, 5u), wb5.y, fma(subgroupBroadcast(q2.x, 5u), wb5.x, fma(subgroupBroadcast(q2.w, 4u), wa5.w, fma(subgroupBroadcast(q2.z, 4u), wa5.z, fma(subgroupBroadcast(q2.y, 4u), wa5.y, fma(subgroupBroadcast(q2.x, 4u), wa5.x, acc[21]))))))));
+                acc[22] = fma(subgroupBroadcast(q2.w, 7u), wb5.w, fma(subgroupBroadcast(q2.z, 7u), wb5.z, fma(subgroupBroadcast(q2.y, 7u), wb5.y, fma(subgroupBroadcast(q2.x, 7u), wb5.x, fma(subgroupBroadcast(q2.w, 6u), wa5.w, fma(subgroupBroadcast(q2.z, 6u), wa5.z, fma(subgroupBroadcast(q2.y, 6u), wa5.y, fma(subgroupBroadcast(q2.x, 6u), wa5.x, acc[22]))))))));
+                acc[23] = fma(subgroupBroadcast(q3.w, 1u), wb5.w, fma(subgroupBroadcast(q3.z, 1u), wb5.z, fma(subgroupBroadcast(q3.y, 1u), wb5.y, fma(subgroupBroadcast(q3.x, 1u), wb5.x, fma(subgroupBroadcast(q3.w, 0u), wa5.w, fma(subgroupBroadcast(q3.z, 0u), wa5.z, fma(subgroupBroadcast(q3.y, 0u), wa5.y, fma(subgroupBroadcast(q3.x, 0u), wa5.x, acc[23]))))))));
+                acc[24] = fma(subgroupBroadcast(q3.w, 3u), wb5.w, fma(subgroupBroadcast(q3.z, 3u), wb5.z, fma(subgroupBroadcast(q3.y, 3u), wb5.y, fma(subgroupBroadcast(q3.x, 3u), wb5.x, fma(subgroupBroadcast(q3.w, 2u), wa5.w, fma(subgroupBroadcast(q3.z, 2u), wa5.z, fma(subgroupBroadcast(q3.y, 2u), wa5.y, fma(subgroupBroadcast(q3.x, 2u), wa5.x, acc[24]))))))));
+                acc[25] = fma(subgroupBroadcast(q3.w, 5u), wb5.w, fma(subgroupBroadcast(q3.z, 5u), wb5.z, fma(subgroupBroadcast(q3.y, 5u), wb5.y, fma(subgroupBroadcast(q3.x, 5u), wb5.x, fma(subgroupBroadcast(q3.w, 4u), wa5.w, fma(subgroupBroadcast(q3.z, 4u), wa5.z, fma(subgroupBroadcast(q3.y, 4u), wa5.y, fma(subgroupBroadcast(q3.x, 4u), wa5.x, acc[25]))))))));
+                acc[26] = fma(subgroupBroadcast(q3.w, 7u), wb5.w, fma(subgroupBroadcast(q3.z, 7u), wb5.z, fma(subgroupBroadcast(q3.y, 7u), wb5.y, fma(subgroupBroadcast(q3.x, 7u), wb5.x, fma(subgroupBroadcast(q3.w, 6u), wa5.w, fma(subgroupBroadcast(q3.z, 6u), wa5.z, fma(subgroupBroadcast(q3.y, 6u), wa5.y, fma(subgroupBroadcast(q3.x, 6u), wa5.x, acc[26]))))))));
+                acc[27] = fma(subgroupBroadcast(q4.w, 1u), wb5.w, fma(subgroupBroadcast(q4.z, 1u), wb5.z, fma(subgroupBroadcast(q4.y, 1u), wb5.y, fma(subgroupBroadcast(q4.x, 1u), wb5.x, fma(subgroupBroadcast(q4.w, 0u), wa5.w, fma(subgroupBroadcast(q4.z, 0u), wa5.z, fma(subgroupBroadcast(q4.y, 0u), wa5.y, fma(subgroupBroadcast(q4.x, 0u), wa5.x, acc[27]))))))));
+                acc[28] = fma(subgroupBroadcast(q4.w, 3u), wb5.w, fma(subgroupBroadcast(q4.z, 3u), wb5.z, fma(subgroupBroadcast(q4.y, 3u), wb5.y, fma(subgroupBroadcast(q4.x, 3u), wb5.x, fma(subgroupBroadcast(q4.w, 2u), wa5.w, fma(subgroupBroadcast(q4.z, 2u), wa5.z, fma(subgroupBroadcast(q4.y, 2u), wa5.y, fma(subgroupBroadcast(q4.x, 2u), wa5.x, acc[28]))))))));
+                acc[29] = fma(subgroupBroadcast(q4.w, 5u), wb5.w, fma(subgroupBroadcast(q4.z, 5u), wb5.z, fma(subgroupBroadcast(q4.y, 5u), wb5.y, fma(subgroupBroadcast(q4.x, 5u), wb5.x, fma(subgroupBroadcast(q4.w, 4u), wa5.w, fma(subgroupBroadcast(q4.z, 4u), wa5.z, fma(subgroupBroadcast(q4.y, 4u), wa5.y, fma(subgroupBroadcast(q4.x, 4u), wa5.x, acc[29]))))))));
+                acc[30] = fma(subgroupBroadcast(q4.w, 7u), wb5.w, fma(subgroupBroadcast(q4.z, 7u), wb5.z, fma(subgroupBroadcast(q4.y, 7u), wb5.y, fma(subgroupBroadcast(q4.x, 7u), wb5.x, fma(subgroupBroadcast(q4.w, 6u), wa5.w, fma(subgroupBroadcast(q4.z, 6u), wa5.z, fma(subgroupBroadcast(q4.y, 6u), wa5.y, fma(subgroupBroadcast(q4.x, 6u), wa5.x, acc[30]))))))));
+                acc[31] = fma(subgroupBroadcast(q5.w, 1u), wb5.w, fma(subgroupBroadcast(q5.z, 1u), wb5.z, fma(subgroupBroadcast(q5.y, 1u), wb5.y, fma(subgroupBroadcast(q5.x, 1u), wb5.x, fma(subgroupBroadcast(q5.w, 0u), wa5.w, fma(subgroupBroadcast(q5.z, 0u), wa5.z, fma(subgroupBroadcast(q5.y, 0u), wa5.y, fma(subgroupBroadcast(q5.x, 0u), wa5.x, acc[31]))))))));
+                acc[16] = fma(subgroupBroadcast(q1.w, 5u), wb6.w, fma(subgroupBroadcast(q1.z, 5u), wb6.z, fma(subgroupBroadcast(q1.y, 5u), wb6.y, fma(subgroupBroadcast(q1.x, 5u), wb6.x, fma(subgroupBroadcast(q1.w, 4u), wa6.w, fma(subgroupBroadcast(q1.z, 4u), wa6.z, fma(subgroupBroadcast(q1.y, 4u), wa6.y, fma(subgroupBroadcast(q1.x, 4u), wa6.x, acc[16]))))))));
+                acc[17] = fma(subgroupBroadcast(q1.w, 7u), wb6.w, fma(subgroupBroadcast(q1.z, 7u), wb6.z, fma(subgroupBroadcast(q1.y, 7u), wb6.y, fma(subgroupBroadcast(q1.x, 7u), wb6.x, fma(subgroupBroadcast(q1.w, 6u), wa6.w, fma(subgroupBroadcast(q1.z, 6u), wa6.z, fma(subgroupBroadcast(q1.y, 6u), wa6.y, fma(subgroupBroadcast(q1.x, 6u), wa6.x, acc[17]))))))));
+                acc[18] = fma(subgroupBroadcast(q2.w, 1u), wb6.w, fma(subgroupBroadcast(q2.z, 1u), wb6.z, fma(subgroupBroadcast(q2.y, 1u), wb6.y, fma(subgroupBroadcast(q2.x, 1u), wb6.x, fma(subgroupBroadcast(q2.w, 0u), wa6.w, fma(subgroupBroadcast(q2.z, 0u), wa6.z, fma(subgroupBroadcast(q2.y, 0u), wa6.y, fma(subgroupBroadcast(q2.x, 0u), wa6.x, acc[18]))))))));
+                acc[19] = fma(subgroupBroadcast(q2.w, 3u), wb6.w, fma(subgroupBroadcast(q2.z, 3u), wb6.z, fma(subgroupBroadcast(q2.y, 3u), wb6.y, fma(subgroupBroadcast(q2.x, 3u), wb6.x, fma(subgroupBroadcast(q2.w, 2u), wa6.w, fma(subgroupBroadcast(q2.z, 2u), wa6.z, fma(subgroupBroadcast(q2.y, 2u), wa6.y, fma(subgroupBroadcast(q2.x, 2u), wa6.x, acc[19]))))))));
+                acc[20] = fma(subgroupBroadcast(q2.w, 5u), wb6.w, fma(subgroupBroadcast(q2.z, 5u), wb6.z, fma(subgroupBroadcast(q2.y, 5u), wb6.y, fma(subgroupBroadcast(q2.x, 5u), wb6.x, fma(subgroupBroadcast(q2.w, 4u), wa6.w, fma(subgroupBroadcast(q2.z, 4u), wa6.z, fma(subgroupBroadcast(q2.y, 4u), wa6.y, fma(subgroupBroadcast(q2.x, 4u), wa6.x, acc[20]))))))));
+                acc[21] = fma(subgroupBroadcast(q2.w, 7u), wb6.w, fma(subgroupBroadcast(q2.z, 7u), wb6.z, fma(subgroupBroadcast(q2.y, 7u), wb6.y, fma(subgroupBroadcast(q2.x, 7u), wb6.x, fma(subgroupBroadcast(q2.w, 6u), wa6.w, fma(subgroupBroadcast(q2.z, 6u), wa6.z, fma(subgroupBroadcast(q2.y, 6u), wa6.y, fma(subgroupBroadcast(q2.x, 6u), wa6.x, acc[21]))))))));
+                acc[22] = fma(subgroupBroadcast(q3.w, 1u), wb6.w, fma(subgroupBroadcast(q3.z, 1u), wb6.z, fma(subgroupBroadcast(q3.y, 1u), wb6.y, fma(subgroupBroadcast(q3.x, 1u), wb6.x, fma(subgroupBroadcast(q3.w, 0u), wa6.w, fma(subgroupBroadcast(q3.z, 0u), wa6.z, fma(subgroupBroadcast(q3.y, 0u), wa6.y, fma(subgroupBroadcast(q3.x, 0u), wa6.x, acc[22]))))))));
+                acc[23] = fma(subgroupBroadcast(q3.w, 3u), wb6.w, fma(subgroupBroadcast(q3.z, 3u), wb6.z, fma(subgroupBroadcast(q3.y, 3u), wb6.y, fma(subgroupBroadcast(q3.x, 3u), wb6.x, fma(subgroupBroadcast(q3.w, 2u), wa6.w, fma(subgroupBroadcast(q3.z, 2u), wa6.z, fma(subgroupBroadcast(q3.y, 2u), wa6.y, fma(subgroupBroadcast(q3.x, 2u), wa6.x, acc[23]))))))));
+                acc[24] = fma(subgroupBroadcast(q3.w, 5u), wb6.w, fma(subgroupBroadcast(q3.z, 5u), wb6.z, fma(subgroupBroadcast(q3.y, 5u), wb6.y, fma(subgroupBroadcast(q3.x, 5u), wb6.x, fma(subgroupBroadcast(q3.w, 4u), wa6.w, fma(subgroupBroadcast(q3.z, 4u), wa6.z, fma(subgroupBroadcast(q3.y, 4u), wa6.y, fma(subgroupBroadcast(q3.x, 4u), wa6.x, acc[24]))))))));
+                acc[25] = fma(subgroupBroadcast(q3.w, 7u), wb6.w, fma(subgroupBroadcast(q3.z, 7u), wb6.z, fma(subgroupBroadcast(q3.y, 7u), wb6.y, fma(subgroupBroadcast(q3.x, 7u), wb6.x, fma(subgroupBroadcast(q3.w, 6u), wa6.w, fma(subgroupBroadcast(q3.z, 6u), wa6.z, fma(subgroupBroadcast(q3.y, 6u), wa6.y, fma(subgroupBroadcast(q3.x, 6u), wa6.x, acc[25]))))))));
+                acc[26] = fma(subgroupBroadcast(q4.w, 1u), wb6.w, fma(subgroupBroadcast(q4.z, 1u), wb6.z, fma(subgroupBroadcast(q4.y, 1u), wb6.y, fma(subgroupBroadcast(q4.x, 1u), wb6.x, fma(subgroupBroadcast(q4.w, 0u), wa6.w, fma(subgroupBroadcast(q4.z, 0u), wa6.z, fma(subgroupBroadcast(q4.y, 0u), wa6.y, fma(subgroupBroadcast(q4.x, 0u), wa6.x, acc[26]))))))));
+                acc[27] = fma(subgroupBroadcast(q4.w, 3u), wb6.w, fma(subgroupBroadcast(q4.z, 3u), wb6.z, fma(subgroupBroadcast(q4.y, 3u), wb6.y, fma(subgroupBroadcast(q4.x, 3u), wb6.x, fma(subgroupBroadcast(q4.w, 2u), wa6.w, fma(subgroupBroadcast(q4.z, 2u), wa6.z, fma(subgroupBroadcast(q4.y, 2u), wa6.y, fma(subgroupBroadcast(q4.x, 2u), wa6.x, acc[27]))))))));
+                acc[28] = fma(subgroupBroadcast(q4.w, 5u), wb6.w, fma(subgroupBroadcast(q4.z, 5u), wb6.z, fma(subgroupBroadcast(q4.y, 5u), wb6.y, fma(subgroupBroadcast(q4.x, 5u), wb6.x, fma(subgroupBroadcast(q4.w, 4u), wa6.w, fma(subgroupBroadcast(q4.z, 4u), wa6.z, fma(subgroupBroadcast(q4.y, 4u), wa6.y, fma(subgroupBroadcast(q4.x, 4u), wa6.x, acc[28]))))))));
+                acc[29] = fma(subgroupBroadcast(q4.w, 7u), wb6.w, fma(subgroupBroadcast(q4.z, 7u), wb6.z, fma(subgroupBroadcast(q4.y, 7u), wb6.y, fma(subgroupBroadcast(q4.x, 7u), wb6.x, fma(subgroupBroadcast(q4.w, 6u), wa6.w, fma(subgroupBroadcast(q4.z, 6u), wa6.z, fma(subgroupBroadcast(q4.y, 6u), wa6.y, fma(subgroupBroadcast(q4.x, 6u), wa6.x, acc[29]))))))));
+                acc[30] = fma(subgroupBroadcast(q5.w, 1u), wb6.w, fma(subgroupBroadcast(q5.z, 1u), wb6.z, fma(subgroupBroadcast(q5.y, 1u), wb6.y, fma(subgroupBroadcast(q5.x, 1u), wb6.x, fma(subgroupBroadcast(q5.w, 0u), wa6.w, fma(subgroupBroadcast(q5.z, 0u), wa6.z, fma(subgroupBroadcast(q5.y, 0u), wa6.y, fma(subgroupBroadcast(q5.x, 0u), wa6.x, acc[30]))))))));
+                acc[31] = fma(subgroupBroadcast(q5.w, 3u), wb6.w, fma(subgroupBroadcast(q5.z, 3u), wb6.z, fma(subgroupBroadcast(q5.y, 3u), wb6.y, fma(subgroupBroadcast(q5.x, 3u), wb6.x, fma(subgroupBroadcast(q5.w, 2u), wa6.w, fma(subgroupBroadcast(q5.z, 2u), wa6.z, fma(subgroupBroadcast(q5.y, 2u), wa6.y, fma(subgroupBroadcast(q5.x, 2u), wa6.x, acc[31]))))))));
+                acc[16] = fma(subgroupBroadcast(q1.w, 7u), wb7.w, fma(subgroupBroadcast(q1.z, 7u), wb7.z, fma(subgroupBroadcast(q1.y, 7u), wb7.y, fma(subgroupBroadcast(q1.x, 7u), wb7.x, fma(subgroupBroadcast(q1.w, 6u), wa7.w, fma(subgroupBroadcast(q1.z, 6u), wa7.z, fma(subgroupBroadcast(q1.y, 6u), wa7.y, fma(subgroupBroadcast(q1.x, 6u), wa7.x, acc[16]))))))));
+                acc[17] = fma(subgroupBroadcast(q2.w, 1u), wb7.w, fma(subgroupBroadcast(q2.z, 1u), wb7.z, fma(subgroupBroadcast(q2.y, 1u), wb7.y, fma(subgroupBroadcast(q2.x, 1u), wb7.x, fma(subgroupBroadcast(q2.w, 0u), wa7.w, fma(subgroupBroadcast(q2.z, 0u), wa7.z, fma(subgroupBroadcast(q2.y, 0u), wa7.y, fma(subgroupBroadcast(q2.x, 0u), wa7.x, acc[17]))))))));
+                acc[18] = fma(subgroupBroadcast(q2.w, 3u), wb7.w, fma(subgroupBroadcast(q2.z, 3u), wb7.z, fma(subgroupBroadcast(q2.y, 3u), wb7.y, fma(subgroupBroadcast(q2.x, 3u), wb7.x, fma(subgroupBroadcast(q2.w, 2u), wa7.w, fma(subgroupBroadcast(q2.z, 2u), wa7.z, fma(subgroupBroadcast(q2.y, 2u), wa7.y, fma(subgroupBroadcast(q2.x, 2u), wa7.x, acc[18]))))))));
+                acc[19] = fma(subgroupBroadcast(q2.w, 5u), wb7.w, fma(subgroupBroadcast(q2.z, 5u), wb7.z, fma(subgroupBroadcast(q2.y, 5u), wb7.y, fma(subgroupBroadcast(q2.x, 5u), wb7.x, fma(subgroupBroadcast(q2.w, 4u), wa7.w, fma(subgroupBroadcast(q2.z, 4u), wa7.z, fma(subgroupBroadcast(q2.y, 4u), wa7.y, fma(subgroupBroadcast(q2.x, 4u), wa7.x, acc[19]))))))));
+                acc[20] = fma(subgroupBroadcast(q2.w, 7u), wb7.w, fma(subgroupBroadcast(q2.z, 7u), wb7.z, fma(subgroupBroadcast(q2.y, 7u), wb7.y, fma(subgroupBroadcast(q2.x, 7u), wb7.x, fma(subgroupBroadcast(q2.w, 6u), wa7.w, fma(subgroupBroadcast(q2.z, 6u), wa7.z, fma(subgroupBroadcast(q2.y, 6u), wa7.y, fma(subgroupBroadcast(q2.x, 6u), wa7.x, acc[20]))))))));
+                acc[21] = fma(subgroupBroadcast(q3.w, 1u), wb7.w, fma(subgroupBroadcast(q3.z, 1u), wb7.z, fma(subgroupBroadcast(q3.y, 1u), wb7.y, fma(subgroupBroadcast(q3.x, 1u), wb7.x, fma(subgroupBroadcast(q3.w, 0u), wa7.w, fma(subgroupBroadcast(q3.z, 0u), wa7.z, fma(subgroupBroadcast(q3.y, 0u), wa7.y, fma(subgroupBroadcast(q3.x, 0u), wa7.x, acc[21]))))))));
+                acc[22] = fma(subgroupBroadcast(q3.w, 3u), wb7.w, fma(subgroupBroadcast(q3.z, 3u), wb7.z, fma(subgroupBroadcast(q3.y, 3u), wb7.y, fma(subgroupBroadcast(q3.x, 3u), wb7.x, fma(subgroupBroadcast(q3.w, 2u), wa7.w, fma(subgroupBroadcast(q3.z, 2u), wa7.z, fma(subgroupBroadcast(q3.y, 2u), wa7.y, fma(subgroupBroadcast(q3.x, 2u), wa7.x, acc[22]))))))));
+                acc[23] = fma(subgroupBroadcast(q3.w, 5u), wb7.w, fma(subgroupBroadcast(q3.z, 5u), wb7.z, fma(subgroupBroadcast(q3.y, 5u), wb7.y, fma(subgroupBroadcast(q3.x, 5u), wb7.x, fma(subgroupBroadcast(q3.w, 4u), wa7.w, fma(subgroupBroadcast(q3.z, 4u), wa7.z, fma(subgroupBroadcast(q3.y, 4u), wa7.y, fma(subgroupBroadcast(q3.x, 4u), wa7.x, acc[23]))))))));
+                acc[24] = fma(subgroupBroadcast(q3.w, 7u), wb7.w, fma(subgroupBroadcast(q3.z, 7u), wb7.z, fma(subgroupBroadcast(q3.y, 7u), wb7.y, fma(subgroupBroadcast(q3.x, 7u), wb7.x, fma(subgroupBroadcast(q3.w, 6u), wa7.w, fma(subgroupBroadcast(q3.z, 6u), wa7.z, fma(subgroupBroadcast(q3.y, 6u), wa7.y, fma(subgroupBroadcast(q3.x, 6u), wa7.x, acc[24]))))))));
+                acc[25] = fma(subgroupBroadcast(q4.w, 1u), wb7.w, fma(subgroupBroadcast(q4.z, 1u), wb7.z, fma(subgroupBroadcast(q4.y, 1u), wb7.y, fma(subgroupBroadcast(q4.x, 1u), wb7.x, fma(subgroupBroadcast(q4.w, 0u), wa7.w, fma(subgroupBroadcast(q4.z, 0u), wa7.z, fma(subgroupBroadcast(q4.y, 0u), wa7.y, fma(subgroupBroadcast(q4.x, 0u), wa7.x, acc[25]))))))));
+                acc[26] = fma(subgroupBroadcast(q4.w, 3u), wb7.w, fma(subgroupBroadcast(q4.z, 3u), wb7.z, fma(subgroupBroadcast(q4.y, 3u), wb7.y, fma(subgroupBroadcast(q4.x, 3u), wb7.x, fma(subgroupBroadcast(q4.w, 2u), wa7.w, fma(subgroupBroadcast(q4.z, 2u), wa7.z, fma(subgroupBroadcast(q4.y, 2u), wa7.y, fma(subgroupBroadcast(q4.x, 2u), wa7.x, acc[26]))))))));
+                acc[27] = fma(subgroupBroadcast(q4.w, 5u), wb7.w, fma(subgroupBroadcast(q4.z, 5u), wb7.z, fma(subgroupBroadcast(q4.y, 5u), wb7.y, fma(subgroupBroadcast(q4.x, 5u), wb7.x, fma(subgroupBroadcast(q4.w, 4u), wa7.w, fma(subgroupBroadcast(q4.z, 4u), wa7.z, fma(subgroupBroadcast(q4.y, 4u), wa7.y, fma(subgroupBroadcast(q4.x, 4u), wa7.x, acc[27]))))))));
+                acc[28] = fma(subgroupBroadcast(q4.w, 7u), wb7.w, fma(subgroupBroadcast(q4.z, 7u), wb7.z, fma(subgroupBroadcast(q4.y, 7u), wb7.y, fma(subgroupBroadcast(q4.x, 7u), wb7.x, fma(subgroupBroadcast(q4.w, 6u), wa7.w, fma(subgroupBroadcast(q4.z, 6u), wa7.z, fma(subgroupBroadcast(q4.y, 6u), wa7.y, fma(subgroupBroadcast(q4.x, 6u), wa7.x, acc[28]))))))));
+                acc[29] = fma(subgroupBroadcast(q5.w, 1u), wb7.w, fma(subgroupBroadcast(q5.z, 1u), wb7.z, fma(subgroupBroadcast(q5.y, 1u), wb7.y, fma(subgroupBroadcast(q5.x, 1u), wb7.x, fma(subgroupBroadcast(q5.w, 0u), wa7.w, fma(subgroupBroadcast(q5.z, 0u), wa7.z, fma(subgroupBroadcast(q5.y, 0u), wa7.y, fma(subgroupBroadcast(q5.x, 0u), wa7.x, acc[29]))))))));
+                acc[30] = fma(subgroupBroadcast(q5.w, 3u), wb7.w, fma(subgroupBroadcast(q5.z, 3u), wb7.z, fma(subgroupBroadcast(q5.y, 3u), wb7.y, fma(subgroupBroadcast(q5.x, 3u), wb7.x, fma(subgroupBroadcast(q5.w, 2u), wa7.w, fma(subgroupBroadcast(q5.z, 2u), wa7.z, fma(subgroupBroadcast(q5.y, 2u), wa7.y, fma(subgroupBroadcast(q5.x, 2u), wa7.x, acc[30]))))))));
+                acc[31] = fma(subgroupBroadcast(q5.w, 5u), wb7.w, fma(subgroupBroadcast(q5.z, 5u), wb7.z, fma(subgroupBroadcast(q5.y, 5u), wb7.y, fma(subgroupBroadcast(q5.x, 5u), wb7.x, fma(subgroupBroadcast(q5.w, 4u), wa7.w, fma(subgroupBroadcast(q5.z, 4u), wa7.z, fma(subgroupBroadcast(q5.y, 4u), wa7.y, fma(subgroupBroadcast(q5.x, 4u), wa7.x, acc[31]))))))));
+                acc[16] = fma(subgroupBroadcast(q2.w, 1u), wb8.w, fma(subgroupBroadcast(q2.z, 1u), wb8.z, fma(subgroupBroadcast(q2.y, 1u), wb8.y, fma(subgroupBroadcast(q2.x, 1u), wb8.x, fma(subgroupBroadcast(q2.w, 0u), wa8.w, fma(subgroupBroadcast(q2.z, 0u), wa8.z, fma(subgroupBroadcast(q2.y, 0u), wa8.y, fma(subgroupBroadcast(q2.x, 0u), wa8.x, acc[16]))))))));
+                acc[17] = fma(subgroupBroadcast(q2.w, 3u), wb8.w, fma(subgroupBroadcast(q2.z, 3u), wb8.z, fma(subgroupBroadcast(q2.y, 3u), wb8.y, fma(subgroupBroadcast(q2.x, 3u), wb8.x, fma(subgroupBroadcast(q2.w, 2u), wa8.w, fma(subgroupBroadcast(q2.z, 2u), wa8.z, fma(subgroupBroadcast(q2.y, 2u), wa8.y, fma(subgroupBroadcast(q2.x, 2u), wa8.x, acc[17]))))))));
+                acc[18] = fma(subgroupBroadcast(q2.w, 5u), wb8.w, fma(subgroupBroadcast(q2.z, 5u), wb8.z, fma(subgroupBroadcast(q2.y, 5u), wb8.y, fma(subgroupBroadcast(q2.x, 5u), wb8.x, fma(subgroupBroadcast(q2.w, 4u), wa8.w, fma(subgroupBroadcast(q2.z, 4u), wa8.z, fma(subgroupBroadcast(q2.y, 4u), wa8.y, fma(subgroupBroadcast(q2.x, 4u), wa8.x, acc[18]))))))));
+                acc[19] = fma(subgroupBroadcast(q2.w, 7u), wb8.w, fma(subgroupBroadcast(q2.z, 7u), wb8.z, fma(subgroupBroadcast(q2.y, 7u), wb8.y, fma(subgroupBroadcast(q2.x, 7u), wb8.x, fma(subgroupBroadcast(q2.w, 6u), wa8.w, fma(subgroupBroadcast(q2.z, 6u), wa8.z, fma(subgroupBroadcast(q2.y, 6u), wa8.y, fma(subgroupBroadcast(q2.x, 6u), wa8.x, acc[19]))))))));
+                acc[20] = fma(subgroupBroadcast(q3.w, 1u), wb8.w, fma(subgroupBroadcast(q3.z, 1u), wb8.z, fma(subgroupBroadcast(q3.y, 1u), wb8.y, fma(subgroupBroadcast(q3.x, 1u), wb8.x, fma(subgroupBroadcast(q3.w, 0u), wa8.w, fma(subgroupBroadcast(q3.z, 0u), wa8.z, fma(subgroupBroadcast(q3.y, 0u), wa8.y, fma(subgroupBroadcast(q3.x, 0u), wa8.x, acc[20]))))))));
+                acc[21] = fma(subgroupBroadcast(q3.w, 3u), wb8.w, fma(subgroupBroadcast(q3.z, 3u), wb8.z, fma(subgroupBroadcast(q3.y, 3u), wb8.y, fma(subgroupBroadcast(q3.x, 3u), wb8.x, fma(subgroupBroadcast(q3.w, 2u), wa8.w, fma(subgroupBroadcast(q3.z, 2u), wa8.z, fma(subgroupBroadcast(q3.y, 2u), wa8.y, fma(subgroupBroadcast(q3.x, 2u), wa8.x, acc[21]))))))));
+                acc[22] = fma(subgroupBroadcast(q3.w, 5u), wb8.w, fma(subgroupBroadcast(q3.z, 5u), wb8.z, fma(subgroupBroadcast(q3.y, 5u), wb8.y, fma(subgroupBroadcast(q3.x, 5u), wb8.x, fma(subgroupBroadcast(q3.w, 4u), wa8.w, fma(subgroupBroadcast(q3.z, 4u), wa8.z, fma(subgroupBroadcast(q3.y, 4u), wa8.y, fma(subgroupBroadcast(q3.x, 4u), wa8.x, acc[22]))))))));
+                acc[23] = fma(subgroupBroadcast(q3.w, 7u), wb8.w, fma(subgroupBroadcast(q3.z, 7u), wb8.z, fma(subgroupBroadcast(q3.y, 7u), wb8.y, fma(subgroupBroadcast(q3.x, 7u), wb8.x, fma(subgroupBroadcast(q3.w, 6u), wa8.w, fma(subgroupBroadcast(q3.z, 6u), wa8.z, fma(subgroupBroadcast(q3.y, 6u), wa8.y, fma(subgroupBroadcast(q3.x, 6u), wa8.x, acc[23]))))))));
+                acc[24] = fma(subgroupBroadcast(q4.w, 1u), wb8.w, fma(subgroupBroadcast(q4.z, 1u), wb8.z, fma(subgroupBroadcast(q4.y, 1u), wb8.y, fma(subgroupBroadcast(q4.x, 1u), wb8.x, fma(subgroupBroadcast(q4.w, 0u), wa8.w, fma(subgroupBroadcast(q4.z, 0u), wa8.z, fma(subgroupBroadcast(q4.y, 0u), wa8.y, fma(subgroupBroadcast(q4.x, 0u), wa8.x, acc[24]))))))));
+                acc[25] = fma(subgroupBroadcast(q4.w, 3u), wb8.w, fma(subgroupBroadcast(q4.z, 3u), wb8.z, fma(subgroupBroadcast(q4.y, 3u), wb8.y, fma(subgroupBroadcast(q4.x, 3u), wb8.x, fma(subgroupBroadcast(q4.w, 2u), wa8.w, fma(subgroupBroadcast(q4.z, 2u), wa8.z, fma(subgroupBroadcast(q4.y, 2u), wa8.y, fma(subgroupBroadcast(q4.x, 2u), wa8.x, acc[25]))))))));
+                acc[26] = fma(subgroupBroadcast(q4.w, 5u), wb8.w, fma(subgroupBroadcast(q4.z, 5u), wb8.z, fma(subgroupBroadcast(q4.y, 5u), wb8.y, fma(subgroupBroadcast(q4.x, 5u), wb8.x, fma(subgroupBroadcast(q4.w, 4u), wa8.w, fma(subgroupBroadcast(q4.z, 4u), wa8.z, fma(subgroupBroadcast(q4.y, 4u), wa8.y, fma(subgroupBroadcast(q4.x, 4u), wa8.x, acc[26]))))))));
+                acc[27] = fma(subgroupBroadcast(q4.w, 7u), wb8.w, fma(subgroupBroadcast(q4.z, 7u), wb8.z, fma(subgroupBroadcast(q4.y, 7u), wb8.y, fma(subgroupBroadcast(q4.x, 7u), wb8.x, fma(subgroupBroadcast(q4.w, 6u), wa8.w, fma(subgroupBroadcast(q4.z, 6u), wa8.z, fma(subgroupBroadcast(q4.y, 6u), wa8.y, fma(subgroupBroadcast(q4.x, 6u), wa8.x, acc[27]))))))));
+                acc[28] = fma(subgroupBroadcast(q5.w, 1u), wb8.w, fma(subgroupBroadcast(q5.z, 1u), wb8.z, fma(subgroupBroadcast(q5.y, 1u), wb8.y, fma(subgroupBroadcast(q5.x, 1u), wb8.x, fma(subgroupBroadcast(q5.w, 0u), wa8.w, fma(subgroupBroadcast(q5.z, 0u), wa8.z, fma(subgroupBroadcast(q5.y, 0u), wa8.y, fma(subgroupBroadcast(q5.x, 0u), wa8.x, acc[28]))))))));
+                acc[29] = fma(subgroupBroadcast(q5.w, 3u), wb8.w, fma(subgroupBroadcast(q5.z, 3u), wb8.z, fma(subgroupBroadcast(q5.y, 3u), wb8.y, fma(subgroupBroadcast(q5.x, 3u), wb8.x, fma(subgroupBroadcast(q5.w, 2u), wa8.w, fma(subgroupBroadcast(q5.z, 2u), wa8.z, fma(subgroupBroadcast(q5.y, 2u), wa8.y, fma(subgroupBroadcast(q5.x, 2u), wa8.x, acc[29]))))))));
+                acc[30] = fma(subgroupBroadcast(q5.w, 5u), wb8.w, fma(subgroupBroadcast(q5.z, 5u), wb8.z, fma(subgroupBroadcast(q5.y, 5u), wb8.y, fma(subgroupBroadcast(q5.x, 5u), wb8.x, fma(subgroupBroadcast(q5.w, 4u), wa8.w, fma(subgroupBroadcast(q5.z, 4u), wa8.z, fma(subgroupBroadcast(q5.y, 4u), wa8.y, fma(subgroupBroadcast(q5.x, 4u), wa8.x, acc[30]))))))));
+                acc[31] = fma(subgroupBroadcast(q5.w, 7u), wb8.w, fma(subgroupBroadcast(q5.z, 7u), wb8.z, fma(subgroupBroadcast(q5.y, 7u), wb8.y, fma(subgroupBroadcast(q5.x, 7u), wb8.x, fma(subgroupBroadcast(q5.w, 6u), wa8.w, fma(subgroupBroadcast(q5.z, 6u), wa8.z, fma(subgroupBroadcast(q5.y, 6u), wa8.y, fma(subgroupBroadcast(q5.x, 6u), wa8.x, acc[31]))))))));
+            }
+        }
+    }
+    let co = block * 8u + lane;
+    if (co < params.out_channels) {
+        let b = bias[co];
+        let rows = min(2u, params.out_height - oy0);
+        let cols_n = min(16u, params.out_width - ox0);
+        let x0 = ox0;
+        let cols_here = cols_n;
+        if (0u < rows && 0u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 0u) * params.out_channels + co] = activate(acc[0] + b, params.activation);
+        }
+        if (0u < rows && 1u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 1u) * params.out_channels + co] = activate(acc[1] + b, params.activation);
+        }
+        if (0u < rows && 2u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 2u) * params.out_channels + co] = activate(acc[2] + b, params.activation);
+        }
+        if (0u < rows && 3u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 3u) * params.out_channels + co] = activate(acc[3] + b, params.activation);
+        }
+        if (0u < rows && 4u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 4u) * params.out_channels + co] = activate(acc[4] + b, params.activation);
+        }
+        if (0u < rows && 5u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 5u) * params.out_channels + co] = activate(acc[5] + b, params.activation);
+        }
+        if (0u < rows && 6u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 6u) * params.out_channels + co] = activate(acc[6] + b, params.activation);
+        }
+        if (0u < rows && 7u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 7u) * params.out_channels + co] = activate(acc[7] + b, params.activation);
+        }
+        if (0u < rows && 8u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 8u) * params.out_channels + co] = activate(acc[8] + b, params.activation);
+        }
+        if (0u < rows && 9u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 9u) * params.out_channels + co] = activate(acc[9] + b, params.activation);
+        }
+        if (0u < rows && 10u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 10u) * params.out_channels + co] = activate(acc[10] + b, params.activation);
+        }
+        if (0u < rows && 11u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 11u) * params.out_channels + co] = activate(acc[11] + b, params.activation);
+        }
+        if (0u < rows && 12u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 12u) * params.out_channels + co] = activate(acc[12] + b, params.activation);
+        }
+        if (0u < rows && 13u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 13u) * params.out_channels + co] = activate(acc[13] + b, params.activation);
+        }
+        if (0u < rows && 14u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 14u) * params.out_channels + co] = activate(acc[14] + b, params.activation);
+        }
+        if (0u < rows && 15u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 15u) * params.out_channels + co] = activate(acc[15] + b, params.activation);
+        }
+        if (1u < rows && 0u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 0u) * params.out_channels + co] = activate(acc[16] + b, params.activation);
+        }
+        if (1u < rows && 1u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 1u) * params.out_channels + co] = activate(acc[17] + b, params.activation);
+        }
+        if (1u < rows && 2u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 2u) * params.out_channels + co] = activate(acc[18] + b, params.activation);
+        }
+        if (1u < rows && 3u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 3u) * params.out_channels + co] = activate(acc[19] + b, params.activation);
+        }
+        if (1u < rows && 4u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 4u) * params.out_channels + co] = activate(acc[20] + b, params.activation);
+        }
+        if (1u < rows && 5u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 5u) * params.out_channels + co] = activate(acc[21] + b, params.activation);
+        }
+        if (1u < rows && 6u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 6u) * params.out_channels + co] = activate(acc[22] + b, params.activation);
+        }
+        if (1u < rows && 7u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 7u) * params.out_channels + co] = activate(acc[23] + b, params.activation);
+        }
+        if (1u < rows && 8u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 8u) * params.out_channels + co] = activate(acc[24] + b, params.activation);
+        }
+        if (1u < rows && 9u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 9u) * params.out_channels + co] = activate(acc[25] + b, params.activation);
+        }
+        if (1u < rows && 10u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 10u) * params.out_channels + co] = activate(acc[26] + b, params.activation);
+        }
+        if (1u < rows && 11u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 11u) * params.out_channels + co] = activate(acc[27] + b, params.activation);
+        }
+        if (1u < rows && 12u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 12u) * params.out_channels + co] = activate(acc[28] + b, params.activation);
+        }
+        if (1u < rows && 13u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 13u) * params.out_channels + co] = activate(acc[29] + b, params.activation);
+        }
+        if (1u < rows && 14u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 14u) * params.out_channels + co] = activate(acc[30] + b, params.activation);
+        }
+        if (1u < rows && 15u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 15u) * params.out_channels + co] = activate(acc[31] + b, params.activation);
+        }
+    }
+}
+// k 9, stride 1, 2 x 16 output tile, input channels any.
+@compute @workgroup_size(8)
+fn conv2d_colanes_k9s1o4v4_forward(
+    @builtin(workgroup_id) wid: vec3<u32>,
+    @builtin(num_workgroups) nwg: vec3<u32>,
+    @builtin(subgroup_invocation_id) lane: u32,
+) {
+    let group = wid.x + wid.y * nwg.x;
+    let tiles_y = (params.out_height + 1u) / 2u;
+    if (group >= params.tiles_x * tiles_y * params.co_blocks) {
+        return;
+    }
+    let block = group % params.co_blocks;
+    let tile = group / params.co_blocks;
+    let oy0 = (tile / params.tiles_x) * 2u;
+    let ox0 = (tile % params.tiles_x) * 32u;
+    // Lanes 4-7 take the right half of the tile.
+    let right = lane >= 4u;
+    let cin = params.in_channels;
+    let hl = logical_height();
+    let wl = logical_width();
+    let pad_top = i32(params.pad_top);
+    // Rows and columns past the map's end compute on the last ones and are not written.
+    let last_oy = params.out_height - 1u;
+    let last_col = i32(params.out_width - 1u) * 1 + 8;
+    let half = lane & 1u;
+    let pc0 = source_index(min(i32(ox0 * 1u) + 0 + i32(lane >> 1u), last_col) - i32(params.pad_left), wl);
+    let pc1 = source_index(min(i32(ox0 * 1u) + 4 + i32(lane >> 1u), last_col) - i32(params.pad_left), wl);
+    let pc2 = source_index(min(i32(ox0 * 1u) + 8 + i32(lane >> 1u), last_col) - i32(params.pad_left), wl);
+    let pc3 = source_index(min(i32(ox0 * 1u) + 12 + i32(lane >> 1u), last_col) - i32(params.pad_left), wl);
+    let pc4 = source_index(min(i32(ox0 * 1u) + 16 + i32(lane >> 1u), last_col) - i32(params.pad_left), wl);
+    let pc5 = source_index(min(i32(ox0 * 1u) + 20 + i32(lane >> 1u), last_col) - i32(params.pad_left), wl);
+    let pc6 = source_index(min(i32(ox0 * 1u) + 24 + i32(lane >> 1u), last_col) - i32(params.pad_left), wl);
+    let pc7 = source_index(min(i32(ox0 * 1u) + 28 + i32(lane >> 1u), last_col) - i32(params.pad_left), wl);
+    let pc8 = source_index(min(i32(ox0 * 1u) + 32 + i32(lane >> 1u), last_col) - i32(params.pad_left), wl);
+    let pc9 = source_index(min(i32(ox0 * 1u) + 36 + i32(lane >> 1u), last_col) - i32(params.pad_left), wl);
+    let chunks = (cin + 7u) / 8u;
+    var acc: array<f32, 32>;
+    for (var chunk = 0u; chunk < chunks; chunk++) {
+        let ci = chunk * 8u + lane;
+        let ci_ok = ci < cin;
+        for (var ky = 0u; ky < 9u; ky++) {
+            let wbase = (((block * 9u + ky) * 9u) * chunks + chunk) * 8u + (lane & 3u);
+            let wa0 = weights[(wbase + 0u * chunks * 8u) * 2u];
+            let wb0 = weights[(wbase + 0u * chunks * 8u) * 2u + 1u];
+            let wa1 = weights[(wbase + 1u * chunks * 8u) * 2u];
+            let wb1 = weights[(wbase + 1u * chunks * 8u) * 2u + 1u];
+            let wa2 = weights[(wbase + 2u * chunks * 8u) * 2u];
+            let wb2 = weights[(wbase + 2u * chunks * 8u) * 2u + 1u];
+            let wa3 = weights[(wbase + 3u * chunks * 8u) * 2u];
+            let wb3 = weights[(wbase + 3u * chunks * 8u) * 2u + 1u];
+            let wa4 = weights[(wbase + 4u * chunks * 8u) * 2u];
+            let wb4 = weights[(wbase + 4u * chunks * 8u) * 2u + 1u];
+            let wa5 = weights[(wbase + 5u * chunks * 8u) * 2u];
+            let wb5 = weights[(wbase + 5u * chunks * 8u) * 2u + 1u];
+            let wa6 = weights[(wbase + 6u * chunks * 8u) * 2u];
+            let wb6 = weights[(wbase + 6u * chunks * 8u) * 2u + 1u];
+            let wa7 = weights[(wbase + 7u * chunks * 8u) * 2u];
+            let wb7 = weights[(wbase + 7u * chunks * 8u) * 2u + 1u];
+            let wa8 = weights[(wbase + 8u * chunks * 8u) * 2u];
+            let wb8 = weights[(wbase + 8u * chunks * 8u) * 2u + 1u];
+            {
+                let iy = source_index(i32(min(oy0 + 0u, last_oy) * 1u + ky) - pad_top, hl);
+                let ok = ci_ok && iy >= 0;
+                let row_base = iy * i32(params.in_width);
+                let okq = iy >= 0 && chunk * 8u + half * 4u < cin;
+                let q0 = select(vec4<f32>(0.0), x4[select(0u, u32(row_base + pc0) * (cin / 4u) + chunk * 2u + half, okq && pc0 >= 0)], okq && pc0 >= 0);
+                let q1 = select(vec4<f32>(0.0), x4[select(0u, u32(row_base + pc1) * (cin / 4u) + chunk * 2u + half, okq && pc1 >= 0)], okq && pc1 >= 0);
+                let q2 = select(vec4<f32>(0.0), x4[select(0u, u32(row_base + pc2) * (cin / 4u) + chunk * 2u + half, okq && pc2 >= 0)], okq && pc2 >= 0);
+                let q3 = select(vec4<f32>(0.0), x4[select(0u, u32(row_base + pc3) * (cin / 4u) + chunk * 2u + half, okq && pc3 >= 0)], okq && pc3 >= 0);
+                let q4 = select(vec4<f32>(0.0), x4[select(0u, u32(row_base + pc4) * (cin / 4u) + chunk * 2u + half, okq && pc4 >= 0)], okq && pc4 >= 0);
+                let q5 = select(vec4<f32>(0.0), x4[select(0u, u32(row_base + pc5) * (cin / 4u) + chunk * 2u + half, okq && pc5 >= 0)], okq && pc5 >= 0);
+                let q6 = select(vec4<f32>(0.0), x4[select(0u, u32(row_base + pc6) * (cin / 4u) + chunk * 2u + half, okq && pc6 >= 0)], okq && pc6 >= 0);
+                let q7 = select(vec4<f32>(0.0), x4[select(0u, u32(row_base + pc7) * (cin / 4u) + chunk * 2u + half, okq && pc7 >= 0)], okq && pc7 >= 0);
+                let q8 = select(vec4<f32>(0.0), x4[select(0u, u32(row_base + pc8) * (cin / 4u) + chunk * 2u + half, okq && pc8 >= 0)], okq && pc8 >= 0);
+                let q9 = select(vec4<f32>(0.0), x4[select(0u, u32(row_base + pc9) * (cin / 4u) + chunk * 2u + half, okq && pc9 >= 0)], okq && pc9 >= 0);
+                let b0_0 = select(subgroupBroadcast(q0.x, 0u), subgroupBroadcast(q4.x, 0u), right);
+                let b0_1 = select(subgroupBroadcast(q0.y, 0u), subgroupBroadcast(q4.y, 0u), right);
+                let b0_2 = select(subgroupBroadcast(q0.z, 0u), subgroupBroadcast(q4.z, 0u), right);
+                let b0_3 = select(subgroupBroadcast(q0.w, 0u), subgroupBroadcast(q4.w, 0u), right);
+                let b0_4 = select(subgroupBroadcast(q0.x, 1u), subgroupBroadcast(q4.x, 1u), right);
+                let b0_5 = select(subgroupBroadcast(q0.y, 1u), subgroupBroadcast(q4.y, 1u), right);
+                let b0_6 = select(subgroupBroadcast(q0.z, 1u), subgroupBroadcast(q4.z, 1u), right);
+                let b0_7 = select(subgroupBroadcast(q0.w, 1u), subgroupBroadcast(q4.w, 1u), right);
+                let b1_0 = select(subgroupBroadcast(q0.x, 2u), subgroupBroadcast(q4.x, 2u), right);
+                let b1_1 = select(subgroupBroadcast(q0.y, 2u), subgroupBroadcast(q4.y, 2u), right);
+                let b1_2 = select(subgroupBroadcast(q0.z, 2u), subgroupBroadcast(q4.z, 2u), right);
+                let b1_3 = select(subgroupBroadcast(q0.w, 2u), subgroupBroadcast(q4.w, 2u), right);
+                let b1_4 = select(subgroupBroadcast(q0.x, 3u), subgroupBroadcast(q4.x, 3u), right);
+                let b1_5 = select(subgroupBroadcast(q0.y, 3u), subgroupBroadcast(q4.y, 3u), right);
+                let b1_6 = select(subgroupBroadcast(q0.z, 3u), subgroupBroadcast(q4.z, 3u), right);
+                let b1_7 = select(subgroupBroadcast(q0.w, 3u), subgroupBroadcast(q4.w, 3u), right);
+                let b2_0 = select(subgroupBroadcast(q0.x, 4u), subgroupBroadcast(q4.x, 4u), right);
+                let b2_1 = select(subgroupBroadcast(q0.y, 4u), subgroupBroadcast(q4.y, 4u), right);
+                let b2_2 = select(subgroupBroadcast(q0.z, 4u), subgroupBroadcast(q4.z, 4u), right);
+                let b2_3 = select(subgroupBroadcast(q0.w, 4u), subgroupBroadcast(q4.w, 4u), right);
+                let b2_4 = select(subgroupBroadcast(q0.x, 5u), subgroupBroadcast(q4.x, 5u), right);
+                let b2_5 = select(subgroupBroadcast(q0.y, 5u), subgroupBroadcast(q4.y, 5u), right);
+                let b2_6 = select(subgroupBroadcast(q0.z, 5u), subgroupBroadcast(q4.z, 5u), right);
+                let b2_7 = select(subgroupBroadcast(q0.w, 5u), subgroupBroadcast(q4.w, 5u), right);
+                let b3_0 = select(subgroupBroadcast(q0.x, 6u), subgroupBroadcast(q4.x, 6u), right);
+                let b3_1 = select(subgroupBroadcast(q0.y, 6u), subgroupBroadcast(q4.y, 6u), right);
+                let b3_2 = select(subgroupBroadcast(q0.z, 6u), subgroupBroadcast(q4.z, 6u), right);
+                let b3_3 = select(subgroupBroadcast(q0.w, 6u), subgroupBroadcast(q4.w, 6u), right);
+                let b3_4 = select(subgroupBroadcast(q0.x, 7u), subgroupBroadcast(q4.x, 7u), right);
+                let b3_5 = select(subgroupBroadcast(q0.y, 7u), subgroupBroadcast(q4.y, 7u), right);
+                let b3_6 = select(subgroupBroadcast(q0.z, 7u), subgroupBroadcast(q4.z, 7u), right);
+                let b3_7 = select(subgroupBroadcast(q0.w, 7u), subgroupBroadcast(q4.w, 7u), right);
+                let b4_0 = select(subgroupBroadcast(q1.x, 0u), subgroupBroadcast(q5.x, 0u), right);
+                let b4_1 = select(subgroupBroadcast(q1.y, 0u), subgroupBroadcast(q5.y, 0u), right);
+                let b4_2 = select(subgroupBroadcast(q1.z, 0u), subgroupBroadcast(q5.z, 0u), right);
+                let b4_3 = select(subgroupBroadcast(q1.w, 0u), subgroupBroadcast(q5.w, 0u), right);
+                let b4_4 = select(subgroupBroadcast(q1.x, 1u), subgroupBroadcast(q5.x, 1u), right);
+                let b4_5 = select(subgroupBroadcast(q1.y, 1u), subgroupBroadcast(q5.y, 1u), right);
+                let b4_6 = select(subgroupBroadcast(q1.z, 1u), subgroupBroadcast(q5.z, 1u), right);
+                let b4_7 = select(subgroupBroadcast(q1.w, 1u), subgroupBroadcast(q5.w, 1u), right);
+                let b5_0 = select(subgroupBroadcast(q1.x, 2u), subgroupBroadcast(q5.x, 2u), right);
+                let b5_1 = select(subgroupBroadcast(q1.y, 2u), subgroupBroadcast(q5.y, 2u), right);
+                let b5_2 = select(subgroupBroadcast(q1.z, 2u), subgroupBroadcast(q5.z, 2u), right);
+                let b5_3 = select(subgroupBroadcast(q1.w, 2u), subgroupBroadcast(q5.w, 2u), right);
+                let b5_4 = select(subgroupBroadcast(q1.x, 3u), subgroupBroadcast(q5.x, 3u), right);
+                let b5_5 = select(subgroupBroadcast(q1.y, 3u), subgroupBroadcast(q5.y, 3u), right);
+                let b5_6 = select(subgroupBroadcast(q1.z, 3u), subgroupBroadcast(q5.z, 3u), right);
+                let b5_7 = select(subgroupBroadcast(q1.w, 3u), subgroupBroadcast(q5.w, 3u), right);
+                let b6_0 = select(subgroupBroadcast(q1.x, 4u), subgroupBroadcast(q5.x, 4u), right);
+                let b6_1 = select(subgroupBroadcast(q1.y, 4u), subgroupBroadcast(q5.y, 4u), right);
+                let b6_2 = select(subgroupBroadcast(q1.z, 4u), subgroupBroadcast(q5.z, 4u), right);
+                let b6_3 = select(subgroupBroadcast(q1.w, 4u), subgroupBroadcast(q5.w, 4u), right);
+                let b6_4 = select(subgroupBroadcast(q1.x, 5u), subgroupBroadcast(q5.x, 5u), right);
+                let b6_5 = select(subgroupBroadcast(q1.y, 5u), subgroupBroadcast(q5.y, 5u), right);
+                let b6_6 = select(subgroupBroadcast(q1.z, 5u), subgroupBroadcast(q5.z, 5u), right);
+                let b6_7 = select(subgroupBroadcast(q1.w, 5u), subgroupBroadcast(q5.w, 5u), right);
+                let b7_0 = select(subgroupBroadcast(q1.x, 6u), subgroupBroadcast(q5.x, 6u), right);
+                let b7_1 = select(subgroupBroadcast(q1.y, 6u), subgroupBroadcast(q5.y, 6u), right);
+                let b7_2 = select(subgroupBroadcast(q1.z, 6u), subgroupBroadcast(q5.z, 6u), right);
+                let b7_3 = select(subgroupBroadcast(q1.w, 6u), subgroupBroadcast(q5.w, 6u), right);
+                let b7_4 = select(subgroupBroadcast(q1.x, 7u), subgroupBroadcast(q5.x, 7u), right);
+                let b7_5 = select(subgroupBroadcast(q1.y, 7u), subgroupBroadcast(q5.y, 7u), right);
+                let b7_6 = select(subgroupBroadcast(q1.z, 7u), subgroupBroadcast(q5.z, 7u), right);
+                let b7_7 = select(subgroupBroadcast(q1.w, 7u), subgroupBroadcast(q5.w, 7u), right);
+                let b8_0 = select(subgroupBroadcast(q2.x, 0u), subgroupBroadcast(q6.x, 0u), right);
+                let b8_1 = select(subgroupBroadcast(q2.y, 0u), subgroupBroadcast(q6.y, 0u), right);
+                let b8_2 = select(subgroupBroadcast(q2.z, 0u), subgroupBroadcast(q6.z, 0u), right);
+                let b8_3 = select(subgroupBroadcast(q2.w, 0u), subgroupBroadcast(q6.w, 0u), right);
+                let b8_4 = select(subgroupBroadcast(q2.x, 1u), subgroupBroadcast(q6.x, 1u), right);
+                let b8_5 = select(subgroupBroadcast(q2.y, 1u), subgroupBroadcast(q6.y, 1u), right);
+                let b8_6 = select(subgroupBroadcast(q2.z, 1u), subgroupBroadcast(q6.z, 1u), right);
+                let b8_7 = select(subgroupBroadcast(q2.w, 1u), subgroupBroadcast(q6.w, 1u), right);
+                let b9_0 = select(subgroupBroadcast(q2.x, 2u), subgroupBroadcast(q6.x, 2u), right);
+                let b9_1 = select(subgroupBroadcast(q2.y, 2u), subgroupBroadcast(q6.y, 2u), right);
+                let b9_2 = select(subgroupBroadcast(q2.z, 2u), subgroupBroadcast(q6.z, 2u), right);
+                let b9_3 = select(subgroupBroadcast(q2.w, 2u), subgroupBroadcast(q6.w, 2u), right);
+                let b9_4 = select(subgroupBroadcast(q2.x, 3u), subgroupBroadcast(q6.x, 3u), right);
+                let b9_5 = select(subgroupBroadcast(q2.y, 3u), subgroupBroadcast(q6.y, 3u), right);
+                let b9_6 = select(subgroupBroadcast(q2.z, 3u), subgroupBroadcast(q6.z, 3u), right);
+                let b9_7 = select(subgroupBroadcast(q2.w, 3u), subgroupBroadcast(q6.w, 3u), right);
+                let b10_0 = select(subgroupBroadcast(q2.x, 4u), subgroupBroadcast(q6.x, 4u), right);
+                let b10_1 = select(subgroupBroadcast(q2.y, 4u), subgroupBroadcast(q6.y, 4u), right);
+                let b10_2 = select(subgroupBroadcast(q2.z, 4u), subgroupBroadcast(q6.z, 4u), right);
+                let b10_3 = select(subgroupBroadcast(q2.w, 4u), subgroupBroadcast(q6.w, 4u), right);
+                let b10_4 = select(subgroupBroadcast(q2.x, 5u), subgroupBroadcast(q6.x, 5u), right);
+                let b10_5 = select(subgroupBroadcast(q2.y, 5u), subgroupBroadcast(q6.y, 5u), right);
+                let b10_6 = select(subgroupBroadcast(q2.z, 5u), subgroupBroadcast(q6.z, 5u), right);
+                let b10_7 = select(subgroupBroadcast(q2.w, 5u), subgroupBroadcast(q6.w, 5u), right);
+                let b11_0 = select(subgroupBroadcast(q2.x, 6u), subgroupBroadcast(q6.x, 6u), right);
+                let b11_1 = select(subgroupBroadcast(q2.y, 6u), subgroupBroadcast(q6.y, 6u), right);
+                let b11_2 = select(subgroupBroadcast(q2.z, 6u), subgroupBroadcast(q6.z, 6u), right);
+                let b11_3 = select(subgroupBroadcast(q2.w, 6u), subgroupBroadcast(q6.w, 6u), right);
+                let b11_4 = select(subgroupBroadcast(q2.x, 7u), subgroupBroadcast(q6.x, 7u), right);
+                let b11_5 = select(subgroupBroadcast(q2.y, 7u), subgroupBroadcast(q6.y, 7u), right);
+                let b11_6 = select(subgroupBroadcast(q2.z, 7u), subgroupBroadcast(q6.z, 7u), right);
+                let b11_7 = select(subgroupBroadcast(q2.w, 7u), subgroupBroadcast(q6.w, 7u), right);
+                let b12_0 = select(subgroupBroadcast(q3.x, 0u), subgroupBroadcast(q7.x, 0u), right);
+                let b12_1 = select(subgroupBroadcast(q3.y, 0u), subgroupBroadcast(q7.y, 0u), right);
+                let b12_2 = select(subgroupBroadcast(q3.z, 0u), subgroupBroadcast(q7.z, 0u), right);
+                let b12_3 = select(subgroupBroadcast(q3.w, 0u), subgroupBroadcast(q7.w, 0u), right);
+                let b12_4 = select(subgroupBroadcast(q3.x, 1u), subgroupBroadcast(q7.x, 1u), right);
+                let b12_5 = select(subgroupBroadcast(q3.y, 1u), subgroupBroadcast(q7.y, 1u), right);
+                let b12_6 = select(subgroupBroadcast(q3.z, 1u), subgroupBroadcast(q7.z, 1u), right);
+                let b12_7 = select(subgroupBroadcast(q3.w, 1u), subgroupBroadcast(q7.w, 1u), right);
+                let b13_0 = select(subgroupBroadcast(q3.x, 2u), subgroupBroadcast(q7.x, 2u), right);
+                let b13_1 = select(subgroupBroadcast(q3.y, 2u), subgroupBroadcast(q7.y, 2u), right);
+                let b13_2 = select(subgroupBroadcast(q3.z, 2u), subgroupBroadcast(q7.z, 2u), right);
+                let b13_3 = select(subgroupBroadcast(q3.w, 2u), subgroupBroadcast(q7.w, 2u), right);
+                let b13_4 = select(subgroupBroadcast(q3.x, 3u), subgroupBroadcast(q7.x, 3u), right);
+                let b13_5 = select(subgroupBroadcast(q3.y, 3u), subgroupBroadcast(q7.y, 3u), right);
+                let b13_6 = select(subgroupBroadcast(q3.z, 3u), subgroupBroadcast(q7.z, 3u), right);
+                let b13_7 = select(subgroupBroadcast(q3.w, 3u), subgroupBroadcast(q7.w, 3u), right);
+                let b14_0 = select(subgroupBroadcast(q3.x, 4u), subgroupBroadcast(q7.x, 4u), right);
+                let b14_1 = select(subgroupBroadcast(q3.y, 4u), subgroupBroadcast(q7.y, 4u), right);
+                let b14_2 = select(subgroupBroadcast(q3.z, 4u), subgroupBroadcast(q7.z, 4u), right);
+                let b14_3 = select(subgroupBroadcast(q3.w, 4u), subgroupBroadcast(q7.w, 4u), right);
+                let b14_4 = select(subgroupBroadcast(q3.x, 5u), subgroupBroadcast(q7.x, 5u), right);
+                let b14_5 = select(subgroupBroadcast(q3.y, 5u), subgroupBroadcast(q7.y, 5u), right);
+                let b14_6 = select(subgroupBroadcast(q3.z, 5u), subgroupBroadcast(q7.z, 5u), right);
+                let b14_7 = select(subgroupBroadcast(q3.w, 5u), subgroupBroadcast(q7.w, 5u), right);
+                let b15_0 = select(subgroupBroadcast(q3.x, 6u), subgroupBroadcast(q7.x, 6u), right);
+                let b15_1 = select(subgroupBroadcast(q3.y, 6u), subgroupBroadcast(q7.y, 6u), right);
+                let b15_2 = select(subgroupBroadcast(q3.z, 6u), subgroupBroadcast(q7.z, 6u), right);
+                let b15_3 = select(subgroupBroadcast(q3.w, 6u), subgroupBroadcast(q7.w, 6u), right);
+                let b15_4 = select(subgroupBroadcast(q3.x, 7u), subgroupBroadcast(q7.x, 7u), right);
+                let b15_5 = select(subgroupBroadcast(q3.y, 7u), subgroupBroadcast(q7.y, 7u), right);
+                let b15_6 = select(subgroupBroadcast(q3.z, 7u), subgroupBroadcast(q7.z, 7u), right);
+                let b15_7 = select(subgroupBroadcast(q3.w, 7u), subgroupBroadcast(q7.w, 7u), right);
+                let b16_0 = select(subgroupBroadcast(q4.x, 0u), subgroupBroadcast(q8.x, 0u), right);
+                let b16_1 = select(subgroupBroadcast(q4.y, 0u), subgroupBroadcast(q8.y, 0u), right);
+                let b16_2 = select(subgroupBroadcast(q4.z, 0u), subgroupBroadcast(q8.z, 0u), right);
+                let b16_3 = select(subgroupBroadcast(q4.w, 0u), subgroupBroadcast(q8.w, 0u), right);
+                let b16_4 = select(subgroupBroadcast(q4.x, 1u), subgroupBroadcast(q8.x, 1u), right);
+                let b16_5 = select(subgroupBroadcast(q4.y, 1u), subgroupBroadcast(q8.y, 1u), right);
+                let b16_6 = select(subgroupBroadcast(q4.z, 1u), subgroupBroadcast(q8.z, 1u), right);
+                let b16_7 = select(subgroupBroadcast(q4.w, 1u), subgroupBroadcast(q8.w, 1u), right);
+                let b17_0 = select(subgroupBroadcast(q4.x, 2u), subgroupBroadcast(q8.x, 2u), right);
+                let b17_1 = select(subgroupBroadcast(q4.y, 2u), subgroupBroadcast(q8.y, 2u), right);
+                let b17_2 = select(subgroupBroadcast(q4.z, 2u), subgroupBroadcast(q8.z, 2u), right);
+                let b17_3 = select(subgroupBroadcast(q4.w, 2u), subgroupBroadcast(q8.w, 2u), right);
+                let b17_4 = select(subgroupBroadcast(q4.x, 3u), subgroupBroadcast(q8.x, 3u), right);
+                let b17_5 = select(subgroupBroadcast(q4.y, 3u), subgroupBroadcast(q8.y, 3u), right);
+                let b17_6 = select(subgroupBroadcast(q4.z, 3u), subgroupBroadcast(q8.z, 3u), right);
+                let b17_7 = select(subgroupBroadcast(q4.w, 3u), subgroupBroadcast(q8.w, 3u), right);
+                let b18_0 = select(subgroupBroadcast(q4.x, 4u), subgroupBroadcast(q8.x, 4u), right);
+                let b18_1 = select(subgroupBroadcast(q4.y, 4u), subgroupBroadcast(q8.y, 4u), right);
+                let b18_2 = select(subgroupBroadcast(q4.z, 4u), subgroupBroadcast(q8.z, 4u), right);
+                let b18_3 = select(subgroupBroadcast(q4.w, 4u), subgroupBroadcast(q8.w, 4u), right);
+                let b18_4 = select(subgroupBroadcast(q4.x, 5u), subgroupBroadcast(q8.x, 5u), right);
+                let b18_5 = select(subgroupBroadcast(q4.y, 5u), subgroupBroadcast(q8.y, 5u), right);
+                let b18_6 = select(subgroupBroadcast(q4.z, 5u), subgroupBroadcast(q8.z, 5u), right);
+                let b18_7 = select(subgroupBroadcast(q4.w, 5u), subgroupBroadcast(q8.w, 5u), right);
+                let b19_0 = select(subgroupBroadcast(q4.x, 6u), subgroupBroadcast(q8.x, 6u), right);
+                let b19_1 = select(subgroupBroadcast(q4.y, 6u), subgroupBroadcast(q8.y, 6u), right);
+                let b19_2 = select(subgroupBroadcast(q4.z, 6u), subgroupBroadcast(q8.z, 6u), right);
+                let b19_3 = select(subgroupBroadcast(q4.w, 6u), subgroupBroadcast(q8.w, 6u), right);
+                let b19_4 = select(subgroupBroadcast(q4.x, 7u), subgroupBroadcast(q8.x, 7u), right);
+                let b19_5 = select(subgroupBroadcast(q4.y, 7u), subgroupBroadcast(q8.y, 7u), right);
+                let b19_6 = select(subgroupBroadcast(q4.z, 7u), subgroupBroadcast(q8.z, 7u), right);
+                let b19_7 = select(subgroupBroadcast(q4.w, 7u), subgroupBroadcast(q8.w, 7u), right);
+                let b20_0 = select(subgroupBroadcast(q5.x, 0u), subgroupBroadcast(q9.x, 0u), right);
+                let b20_1 = select(subgroupBroadcast(q5.y, 0u), subgroupBroadcast(q9.y, 0u), right);
+                let b20_2 = select(subgroupBroadcast(q5.z, 0u), subgroupBroadcast(q9.z, 0u), right);
+                let b20_3 = select(subgroupBroadcast(q5.w, 0u), subgroupBroadcast(q9.w, 0u), right);
+                let b20_4 = select(subgroupBroadcast(q5.x, 1u), subgroupBroadcast(q9.x, 1u), right);
+                let b20_5 = select(subgroupBroadcast(q5.y, 1u), subgroupBroadcast(q9.y, 1u), right);
+                let b20_6 = select(subgroupBroadcast(q5.z, 1u), subgroupBroadcast(q9.z, 1u), right);
+                let b20_7 = select(subgroupBroadcast(q5.w, 1u), subgroupBroadcast(q9.w, 1u), right);
+                let b21_0 = select(subgroupBroadcast(q5.x, 2u), subgroupBroadcast(q9.x, 2u), right);
+                let b21_1 = select(subgroupBroadcast(q5.y, 2u), subgroupBroadcast(q9.y, 2u), right);
+                let b21_2 = select(subgroupBroadcast(q5.z, 2u), subgroupBroadcast(q9.z, 2u), right);
+                let b21_3 = select(subgroupBroadcast(q5.w, 2u), subgroupBroadcast(q9.w, 2u), right);
+                let b21_4 = select(subgroupBroadcast(q5.x, 3u), subgroupBroadcast(q9.x, 3u), right);
+                let b21_5 = select(subgroupBroadcast(q5.y, 3u), subgroupBroadcast(q9.y, 3u), right);
+                let b21_6 = select(subgroupBroadcast(q5.z, 3u), subgroupBroadcast(q9.z, 3u), right);
+                let b21_7 = select(subgroupBroadcast(q5.w, 3u), subgroupBroadcast(q9.w, 3u), right);
+                let b22_0 = select(subgroupBroadcast(q5.x, 4u), subgroupBroadcast(q9.x, 4u), right);
+                let b22_1 = select(subgroupBroadcast(q5.y, 4u), subgroupBroadcast(q9.y, 4u), right);
+                let b22_2 = select(subgroupBroadcast(q5.z, 4u), subgroupBroadcast(q9.z, 4u), right);
+                let b22_3 = select(subgroupBroadcast(q5.w, 4u), subgroupBroadcast(q9.w, 4u), right);
+                let b22_4 = select(subgroupBroadcast(q5.x, 5u), subgroupBroadcast(q9.x, 5u), right);
+                let b22_5 = select(subgroupBroadcast(q5.y, 5u), subgroupBroadcast(q9.y, 5u), right);
+                let b22_6 = select(subgroupBroadcast(q5.z, 5u), subgroupBroadcast(q9.z, 5u), right);
+                let b22_7 = select(subgroupBroadcast(q5.w, 5u), subgroupBroadcast(q9.w, 5u), right);
+                let b23_0 = select(subgroupBroadcast(q5.x, 6u), subgroupBroadcast(q9.x, 6u), right);
+                let b23_1 = select(subgroupBroadcast(q5.y, 6u), subgroupBroadcast(q9.y, 6u), right);
+                let b23_2 = select(subgroupBroadcast(q5.z, 6u), subgroupBroadcast(q9.z, 6u), right);
+                let b23_3 = select(subgroupBroadcast(q5.w, 6u), subgroupBroadcast(q9.w, 6u), right);
+                let b23_4 = select(subgroupBroadcast(q5.x, 7u), subgroupBroadcast(q9.x, 7u), right);
+                let b23_5 = select(subgroupBroadcast(q5.y, 7u), subgroupBroadcast(q9.y, 7u), right);
+                let b23_6 = select(subgroupBroadcast(q5.z, 7u), subgroupBroadcast(q9.z, 7u), right);
+                let b23_7 = select(subgroupBroadcast(q5.w, 7u), subgroupBroadcast(q9.w, 7u), right);
+                acc[0] = fma(b0_7, wb0.w, fma(b0_6, wb0.z, fma(b0_5, wb0.y, fma(b0_4, wb0.x, fma(b0_3, wa0.w, fma(b0_2, wa0.z, fma(b0_1, wa0.y, fma(b0_0, wa0.x, acc[0]))))))));
+                acc[1] = fma(b1_7, wb0.w, fma(b1_6, wb0.z, fma(b1_5, wb0.y, fma(b1_4, wb0.x, fma(b1_3, wa0.w, fma(b1_2, wa0.z, fma(b1_1, wa0.y, fma(b1_0, wa0.x, acc[1]))))))));
+                acc[2] = fma(b2_7, wb0.w, fma(b2_6, wb0.z, fma(b2_5, wb0.y, fma(b2_4, wb0.x, fma(b2_3, wa0.w, fma(b2_2, wa0.z, fma(b2_1, wa0.y, fma(b2_0, wa0.x, acc[2]))))))));
+                acc[3] = fma(b3_7, wb0.w, fma(b3_6, wb0.z, fma(b3_5, wb0.y, fma(b3_4, wb0.x, fma(b3_3, wa0.w, fma(b3_2, wa0.z, fma(b3_1, wa0.y, fma(b3_0, wa0.x, acc[3]))))))));
+                acc[4] = fma(b4_7, wb0.w, fma(b4_6, wb0.z, fma(b4_5, wb0.y, fma(b4_4, wb0.x, fma(b4_3, wa0.w, fma(b4_2, wa0.z, fma(b4_1, wa0.y, fma(b4_0, wa0.x, acc[4]))))))));
+                acc[5] = fma(b5_7, wb0.w, fma(b5_6, wb0.z, fma(b5_5, wb0.y, fma(b5_4, wb0.x, fma(b5_3, wa0.w, fma(b5_2, wa0.z, fma(b5_1, wa0.y, fma(b5_0, wa0.x, acc[5]))))))));
+                acc[6] = fma(b6_7, wb0.w, fma(b6_6, wb0.z, fma(b6_5, wb0.y, fma(b6_4, wb0.x, fma(b6_3, wa0.w, fma(b6_2, wa0.z, fma(b6_1, wa0.y, fma(b6_0, wa0.x, acc[6]))))))));
+                acc[7] = fma(b7_7, wb0.w, fma(b7_6, wb0.z, fma(b7_5, wb0.y, fma(b7_4, wb0.x, fma(b7_3, wa0.w, fma(b7_2, wa0.z, fma(b7_1, wa0.y, fma(b7_0, wa0.x, acc[7]))))))));
+                acc[8] = fma(b8_7, wb0.w, fma(b8_6, wb0.z, fma(b8_5, wb0.y, fma(b8_4, wb0.x, fma(b8_3, wa0.w, fma(b8_2, wa0.z, fma(b8_1, wa0.y, fma(b8_0, wa0.x, acc[8]))))))));
+                acc[9] = fma(b9_7, wb0.w, fma(b9_6, wb0.z, fma(b9_5, wb0.y, fma(b9_4, wb0.x, fma(b9_3, wa0.w, fma(b9_2, wa0.z, fma(b9_1, wa0.y, fma(b9_0, wa0.x, acc[9]))))))));
+                acc[10] = fma(b10_7, wb0.w, fma(b10_6, wb0.z, fma(b10_5, wb0.y, fma(b10_4, wb0.x, fma(b10_3, wa0.w, fma(b10_2, wa0.z, fma(b10_1, wa0.y, fma(b10_0, wa0.x, acc[10]))))))));
+                acc[11] = fma(b11_7, wb0.w, fma(b11_6, wb0.z, fma(b11_5, wb0.y, fma(b11_4, wb0.x, fma(b11_3, wa0.w, fma(b11_2, wa0.z, fma(b11_1, wa0.y, fma(b11_0, wa0.x, acc[11]))))))));
+                acc[12] = fma(b12_7, wb0.w, fma(b12_6, wb0.z, fma(b12_5, wb0.y, fma(b12_4, wb0.x, fma(b12_3, wa0.w, fma(b12_2, wa0.z, fma(b12_1, wa0.y, fma(b12_0, wa0.x, acc[12]))))))));
+                acc[13] = fma(b13_7, wb0.w, fma(b13_6, wb0.z, fma(b13_5, wb0.y, fma(b13_4, wb0.x, fma(b13_3, wa0.w, fma(b13_2, wa0.z, fma(b13_1, wa0.y, fma(b13_0, wa0.x, acc[13]))))))));
+                acc[14] = fma(b14_7, wb0.w, fma(b14_6, wb0.z, fma(b14_5, wb0.y, fma(b14_4, wb0.x, fma(b14_3, wa0.w, fma(b14_2, wa0.z, fma(b14_1, wa0.y, fma(b14_0, wa0.x, acc[14]))))))));
+                acc[15] = fma(b15_7, wb0.w, fma(b15_6, wb0.z, fma(b15_5, wb0.y, fma(b15_4, wb0.x, fma(b15_3, wa0.w, fma(b15_2, wa0.z, fma(b15_1, wa0.y, fma(b15_0, wa0.x, acc[15]))))))));
+                acc[0] = fma(b1_7, wb1.w, fma(b1_6, wb1.z, fma(b1_5, wb1.y, fma(b1_4, wb1.x, fma(b1_3, wa1.w, fma(b1_2, wa1.z, fma(b1_1, wa1.y, fma(b1_0, wa1.x, acc[0]))))))));
+                acc[1] = fma(b2_7, wb1.w, fma(b2_6, wb1.z, fma(b2_5, wb1.y, fma(b2_4, wb1.x, fma(b2_3, wa1.w, fma(b2_2, wa1.z, fma(b2_1, wa1.y, fma(b2_0, wa1.x, acc[1]))))))));
+                acc[2] = fma(b3_7, wb1.w, fma(b3_6, wb1.z, fma(b3_5, wb1.y, fma(b3_4, wb1.x, fma(b3_3, wa1.w, fma(b3_2, wa1.z, fma(b3_1, wa1.y, fma(b3_0, wa1.x, acc[2]))))))));
+                acc[3] = fma(b4_7, wb1.w, fma(b4_6, wb1.z, fma(b4_5, wb1.y, fma(b4_4, wb1.x, fma(b4_3, wa1.w, fma(b4_2, wa1.z, fma(b4_1, wa1.y, fma(b4_0, wa1.x, acc[3]))))))));
+                acc[4] = fma(b5_7, wb1.w, fma(b5_6, wb1.z, fma(b5_5, wb1.y, fma(b5_4, wb1.x, fma(b5_3, wa1.w, fma(b5_2, wa1.z, fma(b5_1, wa1.y, fma(b5_0, wa1.x, acc[4]))))))));
+                acc[5] = fma(b6_7, wb1.w, fma(b6_6, wb1.z, fma(b6_5, wb1.y, fma(b6_4, wb1.x, fma(b6_3, wa1.w, fma(b6_2, wa1.z, fma(b6_1, wa1.y, fma(b6_0, wa1.x, acc[5]))))))));
+                acc[6] = fma(b7_7, wb1.w, fma(b7_6, wb1.z, fma(b7_5, wb1.y, fma(b7_4, wb1.x, fma(b7_3, wa1.w, fma(b7_2, wa1.z, fma(b7_1, wa1.y, fma(b7_0, wa1.x, acc[6]))))))));
+                acc[7] = fma(b8_7, wb1.w, fma(b8_6, wb1.z, fma(b8_5, wb1.y, fma(b8_4, wb1.x, fma(b8_3, wa1.w, fma(b8_2, wa1.z, fma(b8_1, wa1.y, fma(b8_0, wa1.x, acc[7]))))))));
+                acc[8] = fma(b9_7, wb1.w, fma(b9_6, wb1.z, fma(b9_5, wb1.y, fma(b9_4, wb1.x, fma(b9_3, wa1.w, fma(b9_2, wa1.z, fma(b9_1, wa1.y, fma(b9_0, wa1.x, acc[8]))))))));
+                acc[9] = fma(b10_7, wb1.w, fma(b10_6, wb1.z, fma(b10_5, wb1.y, fma(b10_4, wb1.x, fma(b10_3, wa1.w, fma(b10_2, wa1.z, fma(b10_1, wa1.y, fma(b10_0, wa1.x, acc[9]))))))));
+                acc[10] = fma(b11_7, wb1.w, fma(b11_6, wb1.z, fma(b11_5, wb1.y, fma(b11_4, wb1.x, fma(b11_3, wa1.w, fma(b11_2, wa1.z, fma(b11_1, wa1.y, fma(b11_0, wa1.x, acc[10]))))))));
+                acc[11] = fma(b12_7, wb1.w, fma(b12_6, wb1.z, fma(b12_5, wb1.y, fma(b12_4, wb1.x, fma(b12_3, wa1.w, fma(b12_2, wa1.z, fma(b12_1, wa1.y, fma(b12_0, wa1.x, acc[11]))))))));
+                acc[12] = fma(b13_7, wb1.w, fma(b13_6, wb1.z, fma(b13_5, wb1.y, fma(b13_4, wb1.x, fma(b13_3, wa1.w, fma(b13_2, wa1.z, fma(b13_1, wa1.y, fma(b13_0, wa1.x, acc[12]))))))));
+                acc[13] = fma(b14_7, wb1.w, fma(b14_6, wb1.z, fma(b14_5, wb1.y, fma(b14_4, wb1.x, fma(b14_3, wa1.w, fma(b14_2, wa1.z, fma(b14_1, wa1.y, fma(b14_0, wa1.x, acc[13]))))))));
+                acc[14] = fma(b15_7, wb1.w, fma(b15_6, wb1.z, fma(b15_5, wb1.y, fma(b15_4, wb1.x, fma(b15_3, wa1.w, fma(b15_2, wa1.z, fma(b15_1, wa1.y, fma(b15_0, wa1.x, acc[14]))))))));
+                acc[15] = fma(b16_7, wb1.w, fma(b16_6, wb1.z, fma(b16_5, wb1.y, fma(b16_4, wb1.x, fma(b16_3, wa1.w, fma(b16_2, wa1.z, fma(b16_1, wa1.y, fma(b16_0, wa1.x, acc[15]))))))));
+                acc[0] = fma(b2_7, wb2.w, fma(b2_6, wb2.z, fma(b2_5, wb2.y, fma(b2_4, wb2.x, fma(b2_3, wa2.w, fma(b2_2, wa2.z, fma(b2_1, wa2.y, fma(b2_0, wa2.x, acc[0]))))))));
+                acc[1] = fma(b3_7, wb2.w, fma(b3_6, wb2.z, fma(b3_5, wb2.y, fma(b3_4, wb2.x, fma(b3_3, wa2.w, fma(b3_2, wa2.z, fma(b3_1, wa2.y, fma(b3_0, wa2.x, acc[1]))))))));
+                acc[2] = fma(b4_7, wb2.w, fma(b4_6, wb2.z, fma(b4_5, wb2.y, fma(b4_4, wb2.x, fma(b4_3, wa2.w, fma(b4_2, wa2.z, fma(b4_1, wa2.y, fma(b4_0, wa2.x, acc[2]))))))));
+                acc[3] = fma(b5_7, wb2.w, fma(b5_6, wb2.z, fma(b5_5, wb2.y, fma(b5_4, wb2.x, fma(b5_3, wa2.w, fma(b5_2, wa2.z, fma(b5_1, wa2.y, fma(b5_0, wa2.x, acc[3]))))))));
+                acc[4] = fma(b6_7, wb2.w, fma(b6_6, wb2.z, fma(b6_5, wb2.y, fma(b6_4, wb2.x, fma(b6_3, wa2.w, fma(b6_2, wa2.z, fma(b6_1, wa2.y, fma(b6_0, wa2.x, acc[4]))))))));
+                acc[5] = fma(b7_7, wb2.w, fma(b7_6, wb2.z, fma(b7_5, wb2.y, fma(b7_4, wb2.x, fma(b7_3, wa2.w, fma(b7_2, wa2.z, fma(b7_1, wa2.y, fma(b7_0, wa2.x, acc[5]))))))));
+                acc[6] = fma(b8_7, wb2.w, fma(b8_6, wb2.z, fma(b8_5, wb2.y, fma(b8_4, wb2.x, fma(b8_3, wa2.w, fma(b8_2, wa2.z, fma(b8_1, wa2.y, fma(b8_0, wa2.x, acc[6]))))))));
+                acc[7] = fma(b9_7, wb2.w, fma(b9_6, wb2.z, fma(b9_5, wb2.y, fma(b9_4, wb2.x, fma(b9_3, wa2.w, fma(b9_2, wa2.z, fma(b9_1, wa2.y, fma(b9_0, wa2.x, acc[7]))))))));
+                acc[8] = fma(b10_7, wb2.w, fma(b10_6, wb2.z, fma(b10_5, wb2.y, fma(b10_4, wb2.x, fma(b10_3, wa2.w, fma(b10_2, wa2.z, fma(b10_1, wa2.y, fma(b10_0, wa2.x, acc[8]))))))));
+                acc[9] = fma(b11_7, wb2.w, fma(b11_6, wb2.z, fma(b11_5, wb2.y, fma(b11_4, wb2.x, fma(b11_3, wa2.w, fma(b11_2, wa2.z, fma(b11_1, wa2.y, fma(b11_0, wa2.x, acc[9]))))))));
+                acc[10] = fma(b12_7, wb2.w, fma(b12_6, wb2.z, fma(b12_5, wb2.y, fma(b12_4, wb2.x, fma(b12_3, wa2.w, fma(b12_2, wa2.z, fma(b12_1, wa2.y, fma(b12_0, wa2.x, acc[10]))))))));
+                acc[11] = fma(b13_7, wb2.w, fma(b13_6, wb2.z, fma(b13_5, wb2.y, fma(b13_4, wb2.x, fma(b13_3, wa2.w, fma(b13_2, wa2.z, fma(b13_1, wa2.y, fma(b13_0, wa2.x, acc[11]))))))));
+                acc[12] = fma(b14_7, wb2.w, fma(b14_6, wb2.z, fma(b14_5, wb2.y, fma(b14_4, wb2.x, fma(b14_3, wa2.w, fma(b14_2, wa2.z, fma(b14_1, wa2.y, fma(b14_0, wa2.x, acc[12]))))))));
+                acc[13] = fma(b15_7, wb2.w, fma(b15_6, wb2.z, fma(b15_5, wb2.y, fma(b15_4, wb2.x, fma(b15_3, wa2.w, fma(b15_2, wa2.z, fma(b15_1, wa2.y, fma(b15_0, wa2.x, acc[13]))))))));
+                acc[14] = fma(b16_7, wb2.w, fma(b16_6, wb2.z, fma(b16_5, wb2.y, fma(b16_4, wb2.x, fma(b16_3, wa2.w, fma(b16_2, wa2.z, fma(b16_1, wa2.y, fma(b16_0, wa2.x, acc[14]))))))));
+                acc[15] = fma(b17_7, wb2.w, fma(b17_6, wb2.z, fma(b17_5, wb2.y, fma(b17_4, wb2.x, fma(b17_3, wa2.w, fma(b17_2, wa2.z, fma(b17_1, wa2.y, fma(b17_0, wa2.x, acc[15]))))))));
+                acc[0] = fma(b3_7, wb3.w, fma(b3_6, wb3.z, fma(b3_5, wb3.y, fma(b3_4, wb3.x, fma(b3_3, wa3.w, fma(b3_2, wa3.z, fma(b3_1, wa3.y, fma(b3_0, wa3.x, acc[0]))))))));
+                acc[1] = fma(b4_7, wb3.w, fma(b4_6, wb3.z, fma(b4_5, wb3.y, fma(b4_4, wb3.x, fma(b4_3, wa3.w, fma(b4_2, wa3.z, fma(b4_1, wa3.y, fma(b4_0, wa3.x, acc[1]))))))));
+                acc[2] = fma(b5_7, wb3.w, fma(b5_6, wb3.z, fma(b5_5, wb3.y, fma(b5_4, wb3.x, fma(b5_3, wa3.w, fma(b5_2, wa3.z, fma(b5_1, wa3.y, fma(b5_0, wa3.x, acc[2]))))))));
+                acc[3] = fma(b6_7, wb3.w, fma(b6_6, wb3.z, fma(b6_5, wb3.y, fma(b6_4, wb3.x, fma(b6_3, wa3.w, fma(b6_2, wa3.z, fma(b6_1, wa3.y, fma(b6_0, wa3.x, acc[3]))))))));
+                acc[4] = fma(b7_7, wb3.w, fma(b7_6, wb3.z, fma(b7_5, wb3.y, fma(b7_4, wb3.x, fma(b7_3, wa3.w, fma(b7_2, wa3.z, fma(b7_1, wa3.y, fma(b7_0, wa3.x, acc[4]))))))));
+                acc[5] = fma(b8_7, wb3.w, fma(b8_6, wb3.z, fma(b8_5, wb3.y, fma(b8_4, wb3.x, fma(b8_3, wa3.w, fma(b8_2, wa3.z, fma(b8_1, wa3.y, fma(b8_0, wa3.x, acc[5]))))))));
+                acc[6] = fma(b9_7, wb3.w, fma(b9_6, wb3.z, fma(b9_5, wb3.y, fma(b9_4, wb3.x, fma(b9_3, wa3.w, fma(b9_2, wa3.z, fma(b9_1, wa3.y, fma(b9_0, wa3.x, acc[6]))))))));
+                acc[7] = fma(b10_7, wb3.w, fma(b10_6, wb3.z, fma(b10_5, wb3.y, fma(b10_4, wb3.x, fma(b10_3, wa3.w, fma(b10_2, wa3.z, fma(b10_1, wa3.y, fma(b10_0, wa3.x, acc[7]))))))));
+                acc[8] = fma(b11_7, wb3.w, fma(b11_6, wb3.z, fma(b11_5, wb3.y, fma(b11_4, wb3.x, fma(b11_3, wa3.w, fma(b11_2, wa3.z, fma(b11_1, wa3.y, fma(b11_0, wa3.x, acc[8]))))))));
+                acc[9] = fma(b12_7, wb3.w, fma(b12_6, wb3.z, fma(b12_5, wb3.y, fma(b12_4, wb3.x, fma(b12_3, wa3.w, fma(b12_2, wa3.z, fma(b12_1, wa3.y, fma(b12_0, wa3.x, acc[9]))))))));
+                acc[10] = fma(b13_7, wb3.w, fma(b13_6, wb3.z, fma(b13_5, wb3.y, fma(b13_4, wb3.x, fma(b13_3, wa3.w, fma(b13_2, wa3.z, fma(b13_1, wa3.y, fma(b13_0, wa3.x, acc[10]))))))));
+                acc[11] = fma(b14_7, wb3.w, fma(b14_6, wb3.z, fma(b14_5, wb3.y, fma(b14_4, wb3.x, fma(b14_3, wa3.w, fma(b14_2, wa3.z, fma(b14_1, wa3.y, fma(b14_0, wa3.x, acc[11]))))))));
+                acc[12] = fma(b15_7, wb3.w, fma(b15_6, wb3.z, fma(b15_5, wb3.y, fma(b15_4, wb3.x, fma(b15_3, wa3.w, fma(b15_2, wa3.z, fma(b15_1, wa3.y, fma(b15_0, wa3.x, acc[12]))))))));
+                acc[13] = fma(b16_7, wb3.w, fma(b16_6, wb3.z, fma(b16_5, wb3.y, fma(b16_4, wb3.x, fma(b16_3, wa3.w, fma(b16_2, wa3.z, fma(b16_1, wa3.y, fma(b16_0, wa3.x, acc[13]))))))));
+                acc[14] = fma(b17_7, wb3.w, fma(b17_6, wb3.z, fma(b17_5, wb3.y, fma(b17_4, wb3.x, fma(b17_3, wa3.w, fma(b17_2, wa3.z, fma(b17_1, wa3.y, fma(b17_0, wa3.x, acc[14]))))))));
+                acc[15] = fma(b18_7, wb3.w, fma(b18_6, wb3.z, fma(b18_5, wb3.y, fma(b18_4, wb3.x, fma(b18_3, wa3.w, fma(b18_2, wa3.z, fma(b18_1, wa3.y, fma(b18_0, wa3.x, acc[15]))))))));
+                acc[0] = fma(b4_7, wb4.w, fma(b4_6, wb4.z, fma(b4_5, wb4.y, fma(b4_4, wb4.x, fma(b4_3, wa4.w, fma(b4_2, wa4.z, fma(b4_1, wa4.y, fma(b4_0, wa4.x, acc[0]))))))));
+                acc[1] = fma(b5_7, wb4.w, fma(b5_6, wb4.z, fma(b5_5, wb4.y, fma(b5_4, wb4.x, fma(b5_3, wa4.w, fma(b5_2, wa4.z, fma(b5_1, wa4.y, fma(b5_0, wa4.x, acc[1]))))))));
+                acc[2] = fma(b6_7, wb4.w, fma(b6_6, wb4.z, fma(b6_5, wb4.y, fma(b6_4, wb4.x, fma(b6_3, wa4.w, fma(b6_2, wa4.z, fma(b6_1, wa4.y, fma(b6_0, wa4.x, acc[2]))))))));
+                acc[3] = fma(b7_7, wb4.w, fma(b7_6, wb4.z, fma(b7_5, wb4.y, fma(b7_4, wb4.x, fma(b7_3, wa4.w, fma(b7_2, wa4.z, fma(b7_1, wa4.y, fma(b7_0, wa4.x, acc[3]))))))));
+                acc[4] = fma(b8_7, wb4.w, fma(b8_6, wb4.z, fma(b8_5, wb4.y, fma(b8_4, wb4.x, fma(b8_3, wa4.w, fma(b8_2, wa4.z, fma(b8_1, wa4.y, fma(b8_0, wa4.x, acc[4]))))))));
+                acc[5] = fma(b9_7, wb4.w, fma(b9_6, wb4.z, fma(b9_5, wb4.y, fma(b9_4, wb4.x, fma(b9_3, wa4.w, fma(b9_2, wa4.z, fma(b9_1, wa4.y, fma(b9_0, wa4.x, acc[5]))))))));
+                acc[6] = fma(b10_7, wb4.w, fma(b10_6, wb4.z, fma(b10_5, wb4.y, fma(b10_4, wb4.x, fma(b10_3, wa4.w, fma(b10_2, wa4.z, fma(b10_1, wa4.y, fma(b10_0, wa4.x, acc[6]))))))));
+                acc[7] = fma(b11_7, wb4.w, fma(b11_6, wb4.z, fma(b11_5, wb4.y, fma(b11_4, wb4.x, fma(b11_3, wa4.w, fma(b11_2, wa4.z, fma(b11_1, wa4.y, fma(b11_0, wa4.x, acc[7]))))))));
+                acc[8] = fma(b12_7, wb4.w, fma(b12_6, wb4.z, fma(b12_5, wb4.y, fma(b12_4, wb4.x, fma(b12_3, wa4.w, fma(b12_2, wa4.z, fma(b12_1, wa4.y, fma(b12_0, wa4.x, acc[8]))))))));
+                acc[9] = fma(b13_7, wb4.w, fma(b13_6, wb4.z, fma(b13_5, wb4.y, fma(b13_4, wb4.x, fma(b13_3, wa4.w, fma(b13_2, wa4.z, fma(b13_1, wa4.y, fma(b13_0, wa4.x, acc[9]))))))));
+                acc[10] = fma(b14_7, wb4.w, fma(b14_6, wb4.z, fma(b14_5, wb4.y, fma(b14_4, wb4.x, fma(b14_3, wa4.w, fma(b14_2, wa4.z, fma(b14_1, wa4.y, fma(b14_0, wa4.x, acc[10]))))))));
+                acc[11] = fma(b15_7, wb4.w, fma(b15_6, wb4.z, fma(b15_5, wb4.y, fma(b15_4, wb4.x, fma(b15_3, wa4.w, fma(b15_2, wa4.z, fma(b15_1, wa4.y, fma(b15_0, wa4.x, acc[11]))))))));
+                acc[12] = fma(b16_7, wb4.w, fma(b16_6, wb4.z, fma(b16_5, wb4.y, fma(b16_4, wb4.x, fma(b16_3, wa4.w, fma(b16_2, wa4.z, fma(b16_1, wa4.y, fma(b16_0, wa4.x, acc[12]))))))));
+                acc[13] = fma(b17_7, wb4.w, fma(b17_6, wb4.z, fma(b17_5, wb4.y, fma(b17_4, wb4.x, fma(b17_3, wa4.w, fma(b17_2, wa4.z, fma(b17_1, wa4.y, fma(b17_0, wa4.x, acc[13]))))))));
+                acc[14] = fma(b18_7, wb4.w, fma(b18_6, wb4.z, fma(b18_5, wb4.y, fma(b18_4, wb4.x, fma(b18_3, wa4.w, fma(b18_2, wa4.z, fma(b18_1, wa4.y, fma(b18_0, wa4.x, acc[14]))))))));
+                acc[15] = fma(b19_7, wb4.w, fma(b19_6, wb4.z, fma(b19_5, wb4.y, fma(b19_4, wb4.x, fma(b19_3, wa4.w, fma(b19_2, wa4.z, fma(b19_1, wa4.y, fma(b19_0, wa4.x, acc[15]))))))));
+                acc[0] = fma(b5_7, wb5.w, fma(b5_6, wb5.z, fma(b5_5, wb5.y, fma(b5_4, wb5.x, fma(b5_3, wa5.w, fma(b5_2, wa5.z, fma(b5_1, wa5.y, fma(b5_0, wa5.x, acc[0]))))))));
+                acc[1] = fma(b6_7, wb5.w, fma(b6_6, wb5.z, fma(b6_5, wb5.y, fma(b6_4, wb5.x, fma(b6_3, wa5.w, fma(b6_2, wa5.z, fma(b6_1, wa5.y, fma(b6_0, wa5.x, acc[1]))))))));
+                acc[2] = fma(b7_7, wb5.w, fma(b7_6, wb5.z, fma(b7_5, wb5.y, fma(b7_4, wb5.x, fma(b7_3, wa5.w, fma(b7_2, wa5.z, fma(b7_1, wa5.y, fma(b7_0, wa5.x, acc[2]))))))));
+                acc[3] = fma(b8_7, wb5.w, fma(b8_6, wb5.z, fma(b8_5, wb5.y, fma(b8_4, wb5.x, fma(b8_3, wa5.w, fma(b8_2, wa5.z, fma(b8_1, wa5.y, fma(b8_0, wa5.x, acc[3]))))))));
+                acc[4] = fma(b9_7, wb5.w, fma(b9_6, wb5.z, fma(b9_5, wb5.y, fma(b9_4, wb5.x, fma(b9_3, wa5.w, fma(b9_2, wa5.z, fma(b9_1, wa5.y, fma(b9_0, wa5.x, acc[4]))))))));
+                acc[5] = fma(b10_7, wb5.w, fma(b10_6, wb5.z, fma(b10_5, wb5.y, fma(b10_4, wb5.x, fma(b10_3, wa5.w, fma(b10_2, wa5.z, fma(b10_1, wa5.y, fma(b10_0, wa5.x, acc[5]))))))));
+                acc[6] = fma(b11_7, wb5.w, fma(b11_6, wb5.z, fma(b11_5, wb5.y, fma(b11_4, wb5.x, fma(b11_3, wa5.w, fma(b11_2, wa5.z, fma(b11_1, wa5.y, fma(b11_0, wa5.x, acc[6]))))))));
+                acc[7] = fma(b12_7, wb5.w, fma(b12_6, wb5.z, fma(b12_5, wb5.y, fma(b12_4, wb5.x, fma(b12_3, wa5.w, fma(b12_2, wa5.z, fma(b12_1, wa5.y, fma(b12_0, wa5.x, acc[7]))))))));
+                acc[8] = fma(b13_7, wb5.w, fma(b13_6, wb5.z, fma(b13_5, wb5.y, fma(b13_4, wb5.x, fma(b13_3, wa5.w, fma(b13_2, wa5.z, fma(b13_1, wa5.y, fma(b13_0, wa5.x, acc[8]))))))));
+                acc[9] = fma(b14_7, wb5.w, fma(b14_6, wb5.z, fma(b14_5, wb5.y, fma(b14_4, wb5.x, fma(b14_3, wa5.w, fma(b14_2, wa5.z, fma(b14_1, wa5.y, fma(b14_0, wa5.x, acc[9]))))))));
+                acc[10] = fma(b15_7, wb5.w, fma(b15_6, wb5.z, fma(b15_5, wb5.y, fma(b15_4, wb5.x, fma(b15_3, wa5.w, fma(b15_2, wa5.z, fma(b15_1, wa5.y, fma(b15_0, wa5.x, acc[10]))))))));
+                acc[11] = fma(b16_7, wb5.w, fma(b16_6, wb5.z, fma(b16_5, wb5.y, fma(b16_4, wb5.x, fma(b16_3, wa5.w, fma(b16_2, wa5.z, fma(b16_1, wa5.y, fma(b16_0, wa5.x, acc[11]))))))));
+                acc[12] = fma(b17_7, wb5.w, fma(b17_6, wb5.z, fma(b17_5, wb5.y, fma(b17_4, wb5.x, fma(b17_3, wa5.w, fma(b17_2, wa5.z, fma(b17_1, wa5.y, fma(b17_0, wa5.x, acc[12]))))))));
+                acc[13] = fma(b18_7, wb5.w, fma(b18_6, wb5.z, fma(b18_5, wb5.y, fma(b18_4, wb5.x, fma(b18_3, wa5.w, fma(b18_2, wa5.z, fma(b18_1, wa5.y, fma(b18_0, wa5.x, acc[13]))))))));
+                acc[14] = fma(b19_7, wb5.w, fma(b19_6, wb5.z, fma(b19_5, wb5.y, fma(b19_4, wb5.x, fma(b19_3, wa5.w, fma(b19_2, wa5.z, fma(b19_1, wa5.y, fma(b19_0, wa5.x, acc[14]))))))));
+                acc[15] = fma(b20_7, wb5.w, fma(b20_6, wb5.z, fma(b20_5, wb5.y, fma(b20_4, wb5.x, fma(b20_3, wa5.w, fma(b20_2, wa5.z, fma(b20_1, wa5.y, fma(b20_0, wa5.x, acc[15]))))))));
+                acc[0] = fma(b6_7, wb6.w, fma(b6_6, wb6.z, fma(b6_5, wb6.y, fma(b6_4, wb6.x, fma(b6_3, wa6.w, fma(b6_2, wa6.z, fma(b6_1, wa6.y, fma(b6_0, wa6.x, acc[0]))))))));
+                acc[1] = fma(b7_7, wb6.w, fma(b7_6, wb6.z, fma(b7_5, wb6.y, fma(b7_4, wb6.x, fma(b7_3, wa6.w, fma(b7_2, wa6.z, fma(b7_1, wa6.y, fma(b7_0, wa6.x, acc[1]))))))));
+                acc[2] = fma(b8_7, wb6.w, fma(b8_6, wb6.z, fma(b8_5, wb6.y, fma(b8_4, wb6.x, fma(b8_3, wa6.w, fma(b8_2, wa6.z, fma(b8_1, wa6.y, fma(b8_0, wa6.x, acc[2]))))))));
+                acc[3] = fma(b9_7, wb6.w, fma(b9_6, wb6.z, fma(b9_5, wb6.y, fma(b9_4, wb6.x, fma(b9_3, wa6.w, fma(b9_2, wa6.z, fma(b9_1, wa6.y, fma(b9_0, wa6.x, acc[3]))))))));
+                acc[4] = fma(b10_7, wb6.w, fma(b10_6, wb6.z, fma(b10_5, wb6.y, fma(b10_4, wb6.x, fma(b10_3, wa6.w, fma(b10_2, wa6.z, fma(b10_1, wa6.y, fma(b10_0, wa6.x, acc[4]))))))));
+                acc[5] = fma(b11_7, wb6.w, fma(b11_6, wb6.z, fma(b11_5, wb6.y, fma(b11_4, wb6.x, fma(b11_3, wa6.w, fma(b11_2, wa6.z, fma(b11_1, wa6.y, fma(b11_0, wa6.x, acc[5]))))))));
+                acc[6] = fma(b12_7, wb6.w, fma(b12_6, wb6.z, fma(b12_5, wb6.y, fma(b12_4, wb6.x, fma(b12_3, wa6.w, fma(b12_2, wa6.z, fma(b12_1, wa6.y, fma(b12_0, wa6.x, acc[6]))))))));
+                acc[7] = fma(b13_7, wb6.w, fma(b13_6, wb6.z, fma(b13_5, wb6.y, fma(b13_4, wb6.x, fma(b13_3, wa6.w, fma(b13_2, wa6.z, fma(b13_1, wa6.y, fma(b13_0, wa6.x, acc[7]))))))));
+                acc[8] = fma(b14_7, wb6.w, fma(b14_6, wb6.z, fma(b14_5, wb6.y, fma(b14_4, wb6.x, fma(b14_3, wa6.w, fma(b14_2, wa6.z, fma(b14_1, wa6.y, fma(b14_0, wa6.x, acc[8]))))))));
+                acc[9] = fma(b15_7, wb6.w, fma(b15_6, wb6.z, fma(b15_5, wb6.y, fma(b15_4, wb6.x, fma(b15_3, wa6.w, fma(b15_2, wa6.z, fma(b15_1, wa6.y, fma(b15_0, wa6.x, acc[9]))))))));
+                acc[10] = fma(b16_7, wb6.w, fma(b16_6, wb6.z, fma(b16_5, wb6.y, fma(b16_4, wb6.x, fma(b16_3, wa6.w, fma(b16_2, wa6.z, fma(b16_1, wa6.y, fma(b16_0, wa6.x, acc[10]))))))));
+                acc[11] = fma(b17_7, wb6.w, fma(b17_6, wb6.z, fma(b17_5, wb6.y, fma(b17_4, wb6.x, fma(b17_3, wa6.w, fma(b17_2, wa6.z, fma(b17_1, wa6.y, fma(b17_0, wa6.x, acc[11]))))))));
+                acc[12] = fma(b18_7, wb6.w, fma(b18_6, wb6.z, fma(b18_5, wb6.y, fma(b18_4, wb6.x, fma(b18_3, wa6.w, fma(b18_2, wa6.z, fma(b18_1, wa6.y, fma(b18_0, wa6.x, acc[12]))))))));
+                acc[13] = fma(b19_7, wb6.w, fma(b19_6, wb6.z, fma(b19_5, wb6.y, fma(b19_4, wb6.x, fma(b19_3, wa6.w, fma(b19_2, wa6.z, fma(b19_1, wa6.y, fma(b19_0, wa6.x, acc[13]))))))));
+                acc[14] = fma(b20_7, wb6.w, fma(b20_6, wb6.z, fma(b20_5, wb6.y, fma(b20_4, wb6.x, fma(b20_3, wa6.w, fma(b20_2, wa6.z, fma(b20_1, wa6.y, fma(b20_0, wa6.x, acc[14]))))))));
+                acc[15] = fma(b21_7, wb6.w, fma(b21_6, wb6.z, fma(b21_5, wb6.y, fma(b21_4, wb6.x, fma(b21_3, wa6.w, fma(b21_2, wa6.z, fma(b21_1, wa6.y, fma(b21_0, wa6.x, acc[15]))))))));
+                acc[0] = fma(b7_7, wb7.w, fma(b7_6, wb7.z, fma(b7_5, wb7.y, fma(b7_4, wb7.x, fma(b7_3, wa7.w, fma(b7_2, wa7.z, fma(b7_1, wa7.y, fma(b7_0, wa7.x, acc[0]))))))));
+                acc[1] = fma(b8_7, wb7.w, fma(b8_6, wb7.z, fma(b8_5, wb7.y, fma(b8_4, wb7.x, fma(b8_3, wa7.w, fma(b8_2, wa7.z, fma(b8_1, wa7.y, fma(b8_0, wa7.x, acc[1]))))))));
+                acc[2] = fma(b9_7, wb7.w, fma(b9_6, wb7.z, fma(b9_5, wb7.y, fma(b9_4, wb7.x, fma(b9_3, wa7.w, fma(b9_2, wa7.z, fma(b9_1, wa7.y, fma(b9_0, wa7.x, acc[2]))))))));
+                acc[3] = fma(b10_7, wb7.w, fma(b10_6, wb7.z, fma(b10_5, wb7.y, fma(b10_4, wb7.x, fma(b10_3, wa7.w, fma(b10_2, wa7.z, fma(b10_1, wa7.y, fma(b10_0, wa7.x, acc[3]))))))));
+                acc[4] = fma(b11_7, wb7.w, fma(b11_6, wb7.z, fma(b11_5, wb7.y, fma(b11_4, wb7.x, fma(b11_3, wa7.w, fma(b11_2, wa7.z, fma(b11_1, wa7.y, fma(b11_0, wa7.x, acc[4]))))))));
+                acc[5] = fma(b12_7, wb7.w, fma(b12_6, wb7.z, fma(b12_5, wb7.y, fma(b12_4, wb7.x, fma(b12_3, wa7.w, fma(b12_2, wa7.z, fma(b12_1, wa7.y, fma(b12_0, wa7.x, acc[5]))))))));
+                acc[6] = fma(b13_7, wb7.w, fma(b13_6, wb7.z, fma(b13_5, wb7.y, fma(b13_4, wb7.x, fma(b13_3, wa7.w, fma(b13_2, wa7.z, fma(b13_1, wa7.y, fma(b13_0, wa7.x, acc[6]))))))));
+                acc[7] = fma(b14_7, wb7.w, fma(b14_6, wb7.z, fma(b14_5, wb7.y, fma(b14_4, wb7.x, fma(b14_3, wa7.w, fma(b14_2, wa7.z, fma(b14_1, wa7.y, fma(b14_0, wa7.x, acc[7]))))))));
+                acc[8] = fma(b15_7, wb7.w, fma(b15_6, wb7.z, fma(b15_5, wb7.y, fma(b15_4, wb7.x, fma(b15_3, wa7.w, fma(b15_2, wa7.z, fma(b15_1, wa7.y, fma(b15_0, wa7.x, acc[8]))))))));
+                acc[9] = fma(b16_7, wb7.w, fma(b16_6, wb7.z, fma(b16_5, wb7.y, fma(b16_4, wb7.x, fma(b16_3, wa7.w, fma(b16_2, wa7.z, fma(b16_1, wa7.y, fma(b16_0, wa7.x, acc[9]))))))));
+                acc[10] = fma(b17_7, wb7.w, fma(b17_6, wb7.z, fma(b17_5, wb7.y, fma(b17_4, wb7.x, fma(b17_3, wa7.w, fma(b17_2, wa7.z, fma(b17_1, wa7.y, fma(b17_0, wa7.x, acc[10]))))))));
+                acc[11] = fma(b18_7, wb7.w, fma(b18_6, wb7.z, fma(b18_5, wb7.y, fma(b18_4, wb7.x, fma(b18_3, wa7.w, fma(b18_2, wa7.z, fma(b18_1, wa7.y, fma(b18_0, wa7.x, acc[11]))))))));
+                acc[12] = fma(b19_7, wb7.w, fma(b19_6, wb7.z, fma(b19_5, wb7.y, fma(b19_4, wb7.x, fma(b19_3, wa7.w, fma(b19_2, wa7.z, fma(b19_1, wa7.y, fma(b19_0, wa7.x, acc[12]))))))));
+                acc[13] = fma(b20_7, wb7.w, fma(b20_6, wb7.z, fma(b20_5, wb7.y, fma(b20_4, wb7.x, fma(b20_3, wa7.w, fma(b20_2, wa7.z, fma(b20_1, wa7.y, fma(b20_0, wa7.x, acc[13]))))))));
+                acc[14] = fma(b21_7, wb7.w, fma(b21_6, wb7.z, fma(b21_5, wb7.y, fma(b21_4, wb7.x, fma(b21_3, wa7.w, fma(b21_2, wa7.z, fma(b21_1, wa7.y, fma(b21_0, wa7.x, acc[14]))))))));
+                acc[15] = fma(b22_7, wb7.w, fma(b22_6, wb7.z, fma(b22_5, wb7.y, fma(b22_4, wb7.x, fma(b22_3, wa7.w, fma(b22_2, wa7.z, fma(b22_1, wa7.y, fma(b22_0, wa7.x, acc[15]))))))));
+                acc[0] = fma(b8_7, wb8.w, fma(b8_6, wb8.z, fma(b8_5, wb8.y, fma(b8_4, wb8.x, fma(b8_3, wa8.w, fma(b8_2, wa8.z, fma(b8_1, wa8.y, fma(b8_0, wa8.x, acc[0]))))))));
+                acc[1] = fma(b9_7, wb8.w, fma(b9_6, wb8.z, fma(b9_5, wb8.y, fma(b9_4, wb8.x, fma(b9_3, wa8.w, fma(b9_2, wa8.z, fma(b9_1, wa8.y, fma(b9_0, wa8.x, acc[1]))))))));
+                acc[2] = fma(b10_7, wb8.w, fma(b10_6, wb8.z, fma(b10_5, wb8.y, fma(b10_4, wb8.x, fma(b10_3, wa8.w, fma(b10_2, wa8.z, fma(b10_1, wa8.y, fma(b10_0, wa8.x, acc[2]))))))));
+                acc[3] = fma(b11_7, wb8.w, fma(b11_6, wb8.z, fma(b11_5, wb8.y, fma(b11_4, wb8.x, fma(b11_3, wa8.w, fma(b11_2, wa8.z, fma(b11_1, wa8.y, fma(b11_0, wa8.x, acc[3]))))))));
+                acc[4] = fma(b12_7, wb8.w, fma(b12_6, wb8.z, fma(b12_5, wb8.y, fma(b12_4, wb8.x, fma(b12_3, wa8.w, fma(b12_2, wa8.z, fma(b12_1, wa8.y, fma(b12_0, wa8.x, acc[4]))))))));
+                acc[5] = fma(b13_7, wb8.w, fma(b13_6, wb8.z, fma(b13_5, wb8.y, fma(b13_4, wb8.x, fma(b13_3, wa8.w, fma(b13_2, wa8.z, fma(b13_1, wa8.y, fma(b13_0, wa8.x, acc[5]))))))));
+                acc[6] = fma(b14_7, wb8.w, fma(b14_6, wb8.z, fma(b14_5, wb8.y, fma(b14_4, wb8.x, fma(b14_3, wa8.w, fma(b14_2, wa8.z, fma(b14_1, wa8.y, fma(b14_0, wa8.x, acc[6]))))))));
+                acc[7] = fma(b15_7, wb8.w, fma(b15_6, wb8.z, fma(b15_5, wb8.y, fma(b15_4, wb8.x, fma(b15_3, wa8.w, fma(b15_2, wa8.z, fma(b15_1, wa8.y, fma(b15_0, wa8.x, acc[7]))))))));
+                acc[8] = fma(b16_7, wb8.w, fma(b16_6, wb8.z, fma(b16_5, wb8.y, fma(b16_4, wb8.x, fma(b16_3, wa8.w, fma(b16_2, wa8.z, fma(b16_1, wa8.y, fma(b16_0, wa8.x, acc[8]))))))));
+                acc[9] = fma(b17_7, wb8.w, fma(b17_6, wb8.z, fma(b17_5, wb8.y, fma(b17_4, wb8.x, fma(b17_3, wa8.w, fma(b17_2, wa8.z, fma(b17_1, wa8.y, fma(b17_0, wa8.x, acc[9]))))))));
+                acc[10] = fma(b18_7, wb8.w, fma(b18_6, wb8.z, fma(b18_5, wb8.y, fma(b18_4, wb8.x, fma(b18_3, wa8.w, fma(b18_2, wa8.z, fma(b18_1, wa8.y, fma(b18_0, wa8.x, acc[10]))))))));
+                acc[11] = fma(b19_7, wb8.w, fma(b19_6, wb8.z, fma(b19_5, wb8.y, fma(b19_4, wb8.x, fma(b19_3, wa8.w, fma(b19_2, wa8.z, fma(b19_1, wa8.y, fma(b19_0, wa8.x, acc[11]))))))));
+                acc[12] = fma(b20_7, wb8.w, fma(b20_6, wb8.z, fma(b20_5, wb8.y, fma(b20_4, wb8.x, fma(b20_3, wa8.w, fma(b20_2, wa8.z, fma(b20_1, wa8.y, fma(b20_0, wa8.x, acc[12]))))))));
+                acc[13] = fma(b21_7, wb8.w, fma(b21_6, wb8.z, fma(b21_5, wb8.y, fma(b21_4, wb8.x, fma(b21_3, wa8.w, fma(b21_2, wa8.z, fma(b21_1, wa8.y, fma(b21_0, wa8.x, acc[13]))))))));
+                acc[14] = fma(b22_7, wb8.w, fma(b22_6, wb8.z, fma(b22_5, wb8.y, fma(b22_4, wb8.x, fma(b22_3, wa8.w, fma(b22_2, wa8.z, fma(b22_1, wa8.y, fma(b22_0, wa8.x, acc[14]))))))));
+                acc[15] = fma(b23_7, wb8.w, fma(b23_6, wb8.z, fma(b23_5, wb8.y, fma(b23_4, wb8.x, fma(b23_3, wa8.w, fma(b23_2, wa8.z, fma(b23_1, wa8.y, fma(b23_0, wa8.x, acc[15]))))))));
+            }
+            {
+                let iy = source_index(i32(min(oy0 + 1u, last_oy) * 1u + ky) - pad_top, hl);
+                let ok = ci_ok && iy >= 0;
+                let row_base = iy * i32(params.in_width);
+                let okq = iy >= 0 && chunk * 8u + half * 4u < cin;
+                let q0 = select(vec4<f32>(0.0), x4[select(0u, u32(row_base + pc0) * (cin / 4u) + chunk * 2u + half, okq && pc0 >= 0)], okq && pc0 >= 0);
+                let q1 = select(vec4<f32>(0.0), x4[select(0u, u32(row_base + pc1) * (cin / 4u) + chunk * 2u + half, okq && pc1 >= 0)], okq && pc1 >= 0);
+                let q2 = select(vec4<f32>(0.0), x4[select(0u, u32(row_base + pc2) * (cin / 4u) + chunk * 2u + half, okq && pc2 >= 0)], okq && pc2 >= 0);
+                let q3 = select(vec4<f32>(0.0), x4[select(0u, u32(row_base + pc3) * (cin / 4u) + chunk * 2u + half, okq && pc3 >= 0)], okq && pc3 >= 0);
+                let q4 = select(vec4<f32>(0.0), x4[select(0u, u32(row_base + pc4) * (cin / 4u) + chunk * 2u + half, okq && pc4 >= 0)], okq && pc4 >= 0);
+                let q5 = select(vec4<f32>(0.0), x4[select(0u, u32(row_base + pc5) * (cin / 4u) + chunk * 2u + half, okq && pc5 >= 0)], okq && pc5 >= 0);
+                let q6 = select(vec4<f32>(0.0), x4[select(0u, u32(row_base + pc6) * (cin / 4u) + chunk * 2u + half, okq && pc6 >= 0)], okq && pc6 >= 0);
+                let q7 = select(vec4<f32>(0.0), x4[select(0u, u32(row_base + pc7) * (cin / 4u) + chunk * 2u + half, okq && pc7 >= 0)], okq && pc7 >= 0);
+                let q8 = select(vec4<f32>(0.0), x4[select(0u, u32(row_base + pc8) * (cin / 4u) + chunk * 2u + half, okq && pc8 >= 0)], okq && pc8 >= 0);
+                let q9 = select(vec4<f32>(0.0), x4[select(0u, u32(row_base + pc9) * (cin / 4u) + chunk * 2u + half, okq && pc9 >= 0)], okq && pc9 >= 0);
+                let b0_0 = select(subgroupBroadcast(q0.x, 0u), subgroupBroadcast(q4.x, 0u), right);
+                let b0_1 = select(subgroupBroadcast(q0.y, 0u), subgroupBroadcast(q4.y, 0u), right);
+                let b0_2 = select(subgroupBroadcast(q0.z, 0u), subgroupBroadcast(q4.z, 0u), right);
+                let b0_3 = select(subgroupBroadcast(q0.w, 0u), subgroupBroadcast(q4.w, 0u), right);
+                let b0_4 = select(subgroupBroadcast(q0.x, 1u), subgroupBroadcast(q4.x, 1u), right);
+                let b0_5 = select(subgroupBroadcast(q0.y, 1u), subgroupBroadcast(q4.y, 1u), right);
+                let b0_6 = select(subgroupBroadcast(q0.z, 1u), subgroupBroadcast(q4.z, 1u), right);
+                let b0_7 = select(subgroupBroadcast(q0.w, 1u), subgroupBroadcast(q4.w, 1u), right);
+                let b1_0 = select(subgroupBroadcast(q0.x, 2u), subgroupBroadcast(q4.x, 2u), right);
+                let b1_1 = select(subgroupBroadcast(q0.y, 2u), subgroupBroadcast(q4.y, 2u), right);
+                let b1_2 = select(subgroupBroadcast(q0.z, 2u), subgroupBroadcast(q4.z, 2u), right);
+                let b1_3 = select(subgroupBroadcast(q0.w, 2u), subgroupBroadcast(q4.w, 2u), right);
+                let b1_4 = select(subgroupBroadcast(q0.x, 3u), subgroupBroadcast(q4.x, 3u), right);
+                let b1_5 = select(subgroupBroadcast(q0.y, 3u), subgroupBroadcast(q4.y, 3u), right);
+                let b1_6 = select(subgroupBroadcast(q0.z, 3u), subgroupBroadcast(q4.z, 3u), right);
+                let b1_7 = select(subgroupBroadcast(q0.w, 3u), subgroupBroadcast(q4.w, 3u), right);
+                let b2_0 = select(subgroupBroadcast(q0.x, 4u), subgroupBroadcast(q4.x, 4u), right);
+                let b2_1 = select(subgroupBroadcast(q0.y, 4u), subgroupBroadcast(q4.y, 4u), right);
+                let b2_2 = select(subgroupBroadcast(q0.z, 4u), subgroupBroadcast(q4.z, 4u), right);
+                let b2_3 = select(subgroupBroadcast(q0.w, 4u), subgroupBroadcast(q4.w, 4u), right);
+                let b2_4 = select(subgroupBroadcast(q0.x, 5u), subgroupBroadcast(q4.x, 5u), right);
+                let b2_5 = select(subgroupBroadcast(q0.y, 5u), subgroupBroadcast(q4.y, 5u), right);
+                let b2_6 = select(subgroupBroadcast(q0.z, 5u), subgroupBroadcast(q4.z, 5u), right);
+                let b2_7 = select(subgroupBroadcast(q0.w, 5u), subgroupBroadcast(q4.w, 5u), right);
+                let b3_0 = select(subgroupBroadcast(q0.x, 6u), subgroupBroadcast(q4.x, 6u), right);
+                let b3_1 = select(subgroupBroadcast(q0.y, 6u), subgroupBroadcast(q4.y, 6u), right);
+                let b3_2 = select(subgroupBroadcast(q0.z, 6u), subgroupBroadcast(q4.z, 6u), right);
+                let b3_3 = select(subgroupBroadcast(q0.w, 6u), subgroupBroadcast(q4.w, 6u), right);
+                let b3_4 = select(subgroupBroadcast(q0.x, 7u), subgroupBroadcast(q4.x, 7u), right);
+                let b3_5 = select(subgroupBroadcast(q0.y, 7u), subgroupBroadcast(q4.y, 7u), right);
+                let b3_6 = select(subgroupBroadcast(q0.z, 7u), subgroupBroadcast(q4.z, 7u), right);
+                let b3_7 = select(subgroupBroadcast(q0.w, 7u), subgroupBroadcast(q4.w, 7u), right);
+                let b4_0 = select(subgroupBroadcast(q1.x, 0u), subgroupBroadcast(q5.x, 0u), right);
+                let b4_1 = select(subgroupBroadcast(q1.y, 0u), subgroupBroadcast(q5.y, 0u), right);
+                let b4_2 = select(subgroupBroadcast(q1.z, 0u), subgroupBroadcast(q5.z, 0u), right);
+                let b4_3 = select(subgroupBroadcast(q1.w, 0u), subgroupBroadcast(q5.w, 0u), right);
+                let b4_4 = select(subgroupBroadcast(q1.x, 1u), subgroupBroadcast(q5.x, 1u), right);
+                let b4_5 = select(subgroupBroadcast(q1.y, 1u), subgroupBroadcast(q5.y, 1u), right);
+                let b4_6 = select(subgroupBroadcast(q1.z, 1u), subgroupBroadcast(q5.z, 1u), right);
+                let b4_7 = select(subgroupBroadcast(q1.w, 1u), subgroupBroadcast(q5.w, 1u), right);
+                let b5_0 = select(subgroupBroadcast(q1.x, 2u), subgroupBroadcast(q5.x, 2u), right);
+                let b5_1 = select(subgroupBroadcast(q1.y, 2u), subgroupBroadcast(q5.y, 2u), right);
+                let b5_2 = select(subgroupBroadcast(q1.z, 2u), subgroupBroadcast(q5.z, 2u), right);
+                let b5_3 = select(subgroupBroadcast(q1.w, 2u), subgroupBroadcast(q5.w, 2u), right);
+                let b5_4 = select(subgroupBroadcast(q1.x, 3u), subgroupBroadcast(q5.x, 3u), right);
+                let b5_5 = select(subgroupBroadcast(q1.y, 3u), subgroupBroadcast(q5.y, 3u), right);
+                let b5_6 = select(subgroupBroadcast(q1.z, 3u), subgroupBroadcast(q5.z, 3u), right);
+                let b5_7 = select(subgroupBroadcast(q1.w, 3u), subgroupBroadcast(q5.w, 3u), right);
+                let b6_0 = select(subgroupBroadcast(q1.x, 4u), subgroupBroadcast(q5.x, 4u), right);
+                let b6_1 = select(subgroupBroadcast(q1.y, 4u), subgroupBroadcast(q5.y, 4u), right);
+                let b6_2 = select(subgroupBroadcast(q1.z, 4u), subgroupBroadcast(q5.z, 4u), right);
+                let b6_3 = select(subgroupBroadcast(q1.w, 4u), subgroupBroadcast(q5.w, 4u), right);
+                let b6_4 = select(subgroupBroadcast(q1.x, 5u), subgroupBroadcast(q5.x, 5u), right);
+                let b6_5 = select(subgroupBroadcast(q1.y, 5u), subgroupBroadcast(q5.y, 5u), right);
+                let b6_6 = select(subgroupBroadcast(q1.z, 5u), subgroupBroadcast(q5.z, 5u), right);
+                let b6_7 = select(subgroupBroadcast(q1.w, 5u), subgroupBroadcast(q5.w, 5u), right);
+                let b7_0 = select(subgroupBroadcast(q1.x, 6u), subgroupBroadcast(q5.x, 6u), right);
+                let b7_1 = select(subgroupBroadcast(q1.y, 6u), subgroupBroadcast(q5.y, 6u), right);
+                let b7_2 = select(subgroupBroadcast(q1.z, 6u), subgroupBroadcast(q5.z, 6u), right);
+                let b7_3 = select(subgroupBroadcast(q1.w, 6u), subgroupBroadcast(q5.w, 6u), right);
+                let b7_4 = select(subgroupBroadcast(q1.x, 7u), subgroupBroadcast(q5.x, 7u), right);
+                let b7_5 = select(subgroupBroadcast(q1.y, 7u), subgroupBroadcast(q5.y, 7u), right);
+                let b7_6 = select(subgroupBroadcast(q1.z, 7u), subgroupBroadcast(q5.z, 7u), right);
+                let b7_7 = select(subgroupBroadcast(q1.w, 7u), subgroupBroadcast(q5.w, 7u), right);
+                let b8_0 = select(subgroupBroadcast(q2.x, 0u), subgroupBroadcast(q6.x, 0u), right);
+                let b8_1 = select(subgroupBroadcast(q2.y, 0u), subgroupBroadcast(q6.y, 0u), right);
+                let b8_2 = select(subgroupBroadcast(q2.z, 0u), subgroupBroadcast(q6.z, 0u), right);
+                let b8_3 = select(subgroupBroadcast(q2.w, 0u), subgroupBroadcast(q6.w, 0u), right);
+                let b8_4 = select(subgroupBroadcast(q2.x, 1u), subgroupBroadcast(q6.x, 1u), right);
+                let b8_5 = select(subgroupBroadcast(q2.y, 1u), subgroupBroadcast(q6.y, 1u), right);
+                let b8_6 = select(subgroupBroadcast(q2.z, 1u), subgroupBroadcast(q6.z, 1u), right);
+                let b8_7 = select(subgroupBroadcast(q2.w, 1u), subgroupBroadcast(q6.w, 1u), right);
+                let b9_0 = select(subgroupBroadcast(q2.x, 2u), subgroupBroadcast(q6.x, 2u), right);
+                let b9_1 = select(subgroupBroadcast(q2.y, 2u), subgroupBroadcast(q6.y, 2u), right);
+                let b9_2 = select(subgroupBroadcast(q2.z, 2u), subgroupBroadcast(q6.z, 2u), right);
+                let b9_3 = select(subgroupBroadcast(q2.w, 2u), subgroupBroadcast(q6.w, 2u), right);
+                let b9_4 = select(subgroupBroadcast(q2.x, 3u), subgroupBroadcast(q6.x, 3u), right);
+                let b9_5 = select(subgroupBroadcast(q2.y, 3u), subgroupBroadcast(q6.y, 3u), right);
+                let b9_6 = select(subgroupBroadcast(q2.z, 3u), subgroupBroadcast(q6.z, 3u), right);
+                let b9_7 = select(subgroupBroadcast(q2.w, 3u), subgroupBroadcast(q6.w, 3u), right);
+                let b10_0 = select(subgroupBroadcast(q2.x, 4u), subgroupBroadcast(q6.x, 4u), right);
+                let b10_1 = select(subgroupBroadcast(q2.y, 4u), subgroupBroadcast(q6.y, 4u), right);
+                let b10_2 = select(subgroupBroadcast(q2.z, 4u), subgroupBroadcast(q6.z, 4u), right);
+                let b10_3 = select(subgroupBroadcast(q2.w, 4u), subgroupBroadcast(q6.w, 4u), right);
+                let b10_4 = select(subgroupBroadcast(q2.x, 5u), subgroupBroadcast(q6.x, 5u), right);
+                let b10_5 = select(subgroupBroadcast(q2.y, 5u), subgroupBroadcast(q6.y, 5u), right);
+                let b10_6 = select(subgroupBroadcast(q2.z, 5u), subgroupBroadcast(q6.z, 5u), right);
+                let b10_7 = select(subgroupBroadcast(q2.w, 5u), subgroupBroadcast(q6.w, 5u), right);
+                let b11_0 = select(subgroupBroadcast(q2.x, 6u), subgroupBroadcast(q6.x, 6u), right);
+                let b11_1 = select(subgroupBroadcast(q2.y, 6u), subgroupBroadcast(q6.y, 6u), right);
+                let b11_2 = select(subgroupBroadcast(q2.z, 6u), subgroupBroadcast(q6.z, 6u), right);
+                let b11_3 = select(subgroupBroadcast(q2.w, 6u), subgroupBroadcast(q6.w, 6u), right);
+                let b11_4 = select(subgroupBroadcast(q2.x, 7u), subgroupBroadcast(q6.x, 7u), right);
+                let b11_5 = select(subgroupBroadcast(q2.y, 7u), subgroupBroadcast(q6.y, 7u), right);
+                let b11_6 = select(subgroupBroadcast(q2.z, 7u), subgroupBroadcast(q6.z, 7u), right);
+                let b11_7 = select(subgroupBroadcast(q2.w, 7u), subgroupBroadcast(q6.w, 7u), right);
+                let b12_0 = select(subgroupBroadcast(q3.x, 0u), subgroupBroadcast(q7.x, 0u), right);
+                let b12_1 = select(subgroupBroadcast(q3.y, 0u), subgroupBroadcast(q7.y, 0u), right);
+                let b12_2 = select(subgroupBroadcast(q3.z, 0u), subgroupBroadcast(q7.z, 0u), right);
+                let b12_3 = select(subgroupBroadcast(q3.w, 0u), subgroupBroadcast(q7.w, 0u), right);
+                let b12_4 = select(subgroupBroadcast(q3.x, 1u), subgroupBroadcast(q7.x, 1u), right);
+                let b12_5 = select(subgroupBroadcast(q3.y, 1u), subgroupBroadcast(q7.y, 1u), right);
+                let b12_6 = select(subgroupBroadcast(q3.z, 1u), subgroupBroadcast(q7.z, 1u), right);
+                let b12_7 = select(subgroupBroadcast(q3.w, 1u), subgroupBroadcast(q7.w, 1u), right);
+                let b13_0 = select(subgroupBroadcast(q3.x, 2u), subgroupBroadcast(q7.x, 2u), right);
+                let b13_1 = select(subgroupBroadcast(q3.y, 2u), subgroupBroadcast(q7.y, 2u), right);
+                let b13_2 = select(subgroupBroadcast(q3.z, 2u), subgroupBroadcast(q7.z, 2u), right);
+                let b13_3 = select(subgroupBroadcast(q3.w, 2u), subgroupBroadcast(q7.w, 2u), right);
+                let b13_4 = select(subgroupBroadcast(q3.x, 3u), subgroupBroadcast(q7.x, 3u), right);
+                let b13_5 = select(subgroupBroadcast(q3.y, 3u), subgroupBroadcast(q7.y, 3u), right);
+                let b13_6 = select(subgroupBroadcast(q3.z, 3u), subgroupBroadcast(q7.z, 3u), right);
+                let b13_7 = select(subgroupBroadcast(q3.w, 3u), subgroupBroadcast(q7.w, 3u), right);
+                let b14_0 = select(subgroupBroadcast(q3.x, 4u), subgroupBroadcast(q7.x, 4u), right);
+                let b14_1 = select(subgroupBroadcast(q3.y, 4u), subgroupBroadcast(q7.y, 4u), right);
+                let b14_2 = select(subgroupBroadcast(q3.z, 4u), subgroupBroadcast(q7.z, 4u), right);
+                let b14_3 = select(subgroupBroadcast(q3.w, 4u), subgroupBroadcast(q7.w, 4u), right);
+                let b14_4 = select(subgroupBroadcast(q3.x, 5u), subgroupBroadcast(q7.x, 5u), right);
+                let b14_5 = select(subgroupBroadcast(q3.y, 5u), subgroupBroadcast(q7.y, 5u), right);
+                let b14_6 = select(subgroupBroadcast(q3.z, 5u), subgroupBroadcast(q7.z, 5u), right);
+                let b14_7 = select(subgroupBroadcast(q3.w, 5u), subgroupBroadcast(q7.w, 5u), right);
+                let b15_0 = select(subgroupBroadcast(q3.x, 6u), subgroupBroadcast(q7.x, 6u), right);
+                let b15_1 = select(subgroupBroadcast(q3.y, 6u), subgroupBroadcast(q7.y, 6u), right);
+                let b15_2 = select(subgroupBroadcast(q3.z, 6u), subgroupBroadcast(q7.z, 6u), right);
+                let b15_3 = select(subgroupBroadcast(q3.w, 6u), subgroupBroadcast(q7.w, 6u), right);
+                let b15_4 = select(subgroupBroadcast(q3.x, 7u), subgroupBroadcast(q7.x, 7u), right);
+                let b15_5 = select(subgroupBroadcast(q3.y, 7u), subgroupBroadcast(q7.y, 7u), right);
+                let b15_6 = select(subgroupBroadcast(q3.z, 7u), subgroupBroadcast(q7.z, 7u), right);
+                let b15_7 = select(subgroupBroadcast(q3.w, 7u), subgroupBroadcast(q7.w, 7u), right);
+                let b16_0 = select(subgroupBroadcast(q4.x, 0u), subgroupBroadcast(q8.x, 0u), right);
+                let b16_1 = select(subgroupBroadcast(q4.y, 0u), subgroupBroadcast(q8.y, 0u), right);
+                let b16_2 = select(subgroupBroadcast(q4.z, 0u), subgroupBroadcast(q8.z, 0u), right);
+                let b16_3 = select(subgroupBroadcast(q4.w, 0u), subgroupBroadcast(q8.w, 0u), right);
+                let b16_4 = select(subgroupBroadcast(q4.x, 1u), subgroupBroadcast(q8.x, 1u), right);
+                let b16_5 = select(subgroupBroadcast(q4.y, 1u), subgroupBroadcast(q8.y, 1u), right);
+                let b16_6 = select(subgroupBroadcast(q4.z, 1u), subgroupBroadcast(q8.z, 1u), right);
+                let b16_7 = select(subgroupBroadcast(q4.w, 1u), subgroupBroadcast(q8.w, 1u), right);
+                let b17_0 = select(subgroupBroadcast(q4.x, 2u), subgroupBroadcast(q8.x, 2u), right);
+                let b17_1 = select(subgroupBroadcast(q4.y, 2u), subgroupBroadcast(q8.y, 2u), right);
+                let b17_2 = select(subgroupBroadcast(q4.z, 2u), subgroupBroadcast(q8.z, 2u), right);
+                let b17_3 = select(subgroupBroadcast(q4.w, 2u), subgroupBroadcast(q8.w, 2u), right);
+                let b17_4 = select(subgroupBroadcast(q4.x, 3u), subgroupBroadcast(q8.x, 3u), right);
+                let b17_5 = select(subgroupBroadcast(q4.y, 3u), subgroupBroadcast(q8.y, 3u), right);
+                let b17_6 = select(subgroupBroadcast(q4.z, 3u), subgroupBroadcast(q8.z, 3u), right);
+                let b17_7 = select(subgroupBroadcast(q4.w, 3u), subgroupBroadcast(q8.w, 3u), right);
+                let b18_0 = select(subgroupBroadcast(q4.x, 4u), subgroupBroadcast(q8.x, 4u), right);
+                let b18_1 = select(subgroupBroadcast(q4.y, 4u), subgroupBroadcast(q8.y, 4u), right);
+                let b18_2 = select(subgroupBroadcast(q4.z, 4u), subgroupBroadcast(q8.z, 4u), right);
+                let b18_3 = select(subgroupBroadcast(q4.w, 4u), subgroupBroadcast(q8.w, 4u), right);
+                let b18_4 = select(subgroupBroadcast(q4.x, 5u), subgroupBroadcast(q8.x, 5u), right);
+                let b18_5 = select(subgroupBroadcast(q4.y, 5u), subgroupBroadcast(q8.y, 5u), right);
+                let b18_6 = select(subgroupBroadcast(q4.z, 5u), subgroupBroadcast(q8.z, 5u), right);
+                let b18_7 = select(subgroupBroadcast(q4.w, 5u), subgroupBroadcast(q8.w, 5u), right);
+                let b19_0 = select(subgroupBroadcast(q4.x, 6u), subgroupBroadcast(q8.x, 6u), right);
+                let b19_1 = select(subgroupBroadcast(q4.y, 6u), subgroupBroadcast(q8.y, 6u), right);
+                let b19_2 = select(subgroupBroadcast(q4.z, 6u), subgroupBroadcast(q8.z, 6u), right);
+                let b19_3 = select(subgroupBroadcast(q4.w, 6u), subgroupBroadcast(q8.w, 6u), right);
+                let b19_4 = select(subgroupBroadcast(q4.x, 7u), subgroupBroadcast(q8.x, 7u), right);
+                let b19_5 = select(subgroupBroadcast(q4.y, 7u), subgroupBroadcast(q8.y, 7u), right);
+                let b19_6 = select(subgroupBroadcast(q4.z, 7u), subgroupBroadcast(q8.z, 7u), right);
+                let b19_7 = select(subgroupBroadcast(q4.w, 7u), subgroupBroadcast(q8.w, 7u), right);
+                let b20_0 = select(subgroupBroadcast(q5.x, 0u), subgroupBroadcast(q9.x, 0u), right);
+                let b20_1 = select(subgroupBroadcast(q5.y, 0u), subgroupBroadcast(q9.y, 0u), right);
+                let b20_2 = select(subgroupBroadcast(q5.z, 0u), subgroupBroadcast(q9.z, 0u), right);
+                let b20_3 = select(subgroupBroadcast(q5.w, 0u), subgroupBroadcast(q9.w, 0u), right);
+                let b20_4 = select(subgroupBroadcast(q5.x, 1u), subgroupBroadcast(q9.x, 1u), right);
+                let b20_5 = select(subgroupBroadcast(q5.y, 1u), subgroupBroadcast(q9.y, 1u), right);
+                let b20_6 = select(subgroupBroadcast(q5.z, 1u), subgroupBroadcast(q9.z, 1u), right);
+                let b20_7 = select(subgroupBroadcast(q5.w, 1u), subgroupBroadcast(q9.w, 1u), right);
+                let b21_0 = select(subgroupBroadcast(q5.x, 2u), subgroupBroadcast(q9.x, 2u), right);
+                let b21_1 = select(subgroupBroadcast(q5.y, 2u), subgroupBroadcast(q9.y, 2u), right);
+                let b21_2 = select(subgroupBroadcast(q5.z, 2u), subgroupBroadcast(q9.z, 2u), right);
+                let b21_3 = select(subgroupBroadcast(q5.w, 2u), subgroupBroadcast(q9.w, 2u), right);
+                let b21_4 = select(subgroupBroadcast(q5.x, 3u), subgroupBroadcast(q9.x, 3u), right);
+                let b21_5 = select(subgroupBroadcast(q5.y, 3u), subgroupBroadcast(q9.y, 3u), right);
+                let b21_6 = select(subgroupBroadcast(q5.z, 3u), subgroupBroadcast(q9.z, 3u), right);
+                let b21_7 = select(subgroupBroadcast(q5.w, 3u), subgroupBroadcast(q9.w, 3u), right);
+                let b22_0 = select(subgroupBroadcast(q5.x, 4u), subgroupBroadcast(q9.x, 4u), right);
+                let b22_1 = select(subgroupBroadcast(q5.y, 4u), subgroupBroadcast(q9.y, 4u), right);
+                let b22_2 = select(subgroupBroadcast(q5.z, 4u), subgroupBroadcast(q9.z, 4u), right);
+                let b22_3 = select(subgroupBroadcast(q5.w, 4u), subgroupBroadcast(q9.w, 4u), right);
+                let b22_4 = select(subgroupBroadcast(q5.x, 5u), subgroupBroadcast(q9.x, 5u), right);
+                let b22_5 = select(subgroupBroadcast(q5.y, 5u), subgroupBroadcast(q9.y, 5u), right);
+                let b22_6 = select(subgroupBroadcast(q5.z, 5u), subgroupBroadcast(q9.z, 5u), right);
+                let b22_7 = select(subgroupBroadcast(q5.w, 5u), subgroupBroadcast(q9.w, 5u), right);
+                let b23_0 = select(subgroupBroadcast(q5.x, 6u), subgroupBroadcast(q9.x, 6u), right);
+                let b23_1 = select(subgroupBroadcast(q5.y, 6u), subgroupBroadcast(q9.y, 6u), right);
+                let b23_2 = select(subgroupBroadcast(q5.z, 6u), subgroupBroadcast(q9.z, 6u), right);
+                let b23_3 = select(subgroupBroadcast(q5.w, 6u), subgroupBroadcast(q9.w, 6u), right);
+                let b23_4 = select(subgroupBroadcast(q5.x, 7u), subgroupBroadcast(q9.x, 7u), right);
+                let b23_5 = select(subgroupBroadcast(q5.y, 7u), subgroupBroadcast(q9.y, 7u), right);
+                let b23_6 = select(subgroupBroadcast(q5.z, 7u), subgroupBroadcast(q9.z, 7u), right);
+                let b23_7 = select(subgroupBroadcast(q5.w, 7u), subgroupBroadcast(q9.w, 7u), right);
+                acc[16] = fma(b0_7, wb0.w, fma(b0_6, wb0.z, fma(b0_5, wb0.y, fma(b0_4, wb0.x, fma(b0_3, wa0.w, fma(b0_2, wa0.z, fma(b0_1, wa0.y, fma(b0_0, wa0.x, acc[16]))))))));
+                acc[17] = fma(b1_7, wb0.w, fma(b1_6, wb0.z, fma(b1_5, wb0.y, fma(b1_4, wb0.x, fma(b1_3, wa0.w, fma(b1_2, wa0.z, fma(b1_1, wa0.y, fma(b1_0, wa0.x, acc[17]))))))));
+                acc[18] = fma(b2_7, wb0.w, fma(b2_6, wb0.z, fma(b2_5, wb0.y, fma(b2_4, wb0.x, fma(b2_3, wa0.w, fma(b2_2, wa0.z, fma(b2_1, wa0.y, fma(b2_0, wa0.x, acc[18]))))))));
+                acc[19] = fma(b3_7, wb0.w, fma(b3_6, wb0.z, fma(b3_5, wb0.y, fma(b3_4, wb0.x, fma(b3_3, wa0.w, fma(b3_2, wa0.z, fma(b3_1, wa0.y, fma(b3_0, wa0.x, acc[19]))))))));
+                acc[20] = fma(b4_7, wb0.w, fma(b4_6, wb0.z, fma(b4_5, wb0.y, fma(b4_4, wb0.x, fma(b4_3, wa0.w, fma(b4_2, wa0.z, fma(b4_1, wa0.y, fma(b4_0, wa0.x, acc[20]))))))));
+                acc[21] = fma(b5_7, wb0.w, fma(b5_6, wb0.z, fma(b5_5, wb0.y, fma(b5_4, wb0.x, fma(b5_3, wa0.w, fma(b5_2, wa0.z, fma(b5_1, wa0.y, fma(b5_0, wa0.x, acc[21]))))))));
+                acc[22] = fma(b6_7, wb0.w, fma(b6_6, wb0.z, fma(b6_5, wb0.y, fma(b6_4, wb0.x, fma(b6_3, wa0.w, fma(b6_2, wa0.z, fma(b6_1, wa0.y, fma(b6_0, wa0.x, acc[22]))))))));
+                acc[23] = fma(b7_7, wb0.w, fma(b7_6, wb0.z, fma(b7_5, wb0.y, fma(b7_4, wb0.x, fma(b7_3, wa0.w, fma(b7_2, wa0.z, fma(b7_1, wa0.y, fma(b7_0, wa0.x, acc[23]))))))));
+                acc[24] = fma(b8_7, wb0.w, fma(b8_6, wb0.z, fma(b8_5, wb0.y, fma(b8_4, wb0.x, fma(b8_3, wa0.w, fma(b8_2, wa0.z, fma(b8_1, wa0.y, fma(b8_0, wa0.x, acc[24]))))))));
+                acc[25] = fma(b9_7, wb0.w, fma(b9_6, wb0.z, fma(b9_5, wb0.y, fma(b9_4, wb0.x, fma(b9_3, wa0.w, fma(b9_2, wa0.z, fma(b9_1, wa0.y, fma(b9_0, wa0.x, acc[25]))))))));
+                acc[26] = fma(b10_7, wb0.w, fma(b10_6, wb0.z, fma(b10_5, wb0.y, fma(b10_4, wb0.x, fma(b10_3, wa0.w, fma(b10_2, wa0.z, fma(b10_1, wa0.y, fma(b10_0, wa0.x, acc[26]))))))));
+                acc[27] = fma(b11_7, wb0.w, fma(b11_6, wb0.z, fma(b11_5, wb0.y, fma(b11_4, wb0.x, fma(b11_3, wa0.w, fma(b11_2, wa0.z, fma(b11_1, wa0.y, fma(b11_0, wa0.x, acc[27]))))))));
+                acc[28] = fma(b12_7, wb0.w, fma(b12_6, wb0.z, fma(b12_5, wb0.y, fma(b12_4, wb0.x, fma(b12_3, wa0.w, fma(b12_2, wa0.z, fma(b12_1, wa0.y, fma(b12_0, wa0.x, acc[28]))))))));
+                acc[29] = fma(b13_7, wb0.w, fma(b13_6, wb0.z, fma(b13_5, wb0.y, fma(b13_4, wb0.x, fma(b13_3, wa0.w, fma(b13_2, wa0.z, fma(b13_1, wa0.y, fma(b13_0, wa0.x, acc[29]))))))));
+                acc[30] = fma(b14_7, wb0.w, fma(b14_6, wb0.z, fma(b14_5, wb0.y, fma(b14_4, wb0.x, fma(b14_3, wa0.w, fma(b14_2, wa0.z, fma(b14_1, wa0.y, fma(b14_0, wa0.x, acc[30]))))))));
+                acc[31] = fma(b15_7, wb0.w, fma(b15_6, wb0.z, fma(b15_5, wb0.y, fma(b15_4, wb0.x, fma(b15_3, wa0.w, fma(b15_2, wa0.z, fma(b15_1, wa0.y, fma(b15_0, wa0.x, acc[31]))))))));
+                acc[16] = fma(b1_7, wb1.w, fma(b1_6, wb1.z, fma(b1_5, wb1.y, fma(b1_4, wb1.x, fma(b1_3, wa1.w, fma(b1_2, wa1.z, fma(b1_1, wa1.y, fma(b1_0, wa1.x, acc[16]))))))));
+                acc[17] = fma(b2_7, wb1.w, fma(b2_6, wb1.z, fma(b2_5, wb1.y, fma(b2_4, wb1.x, fma(b2_3, wa1.w, fma(b2_2, wa1.z, fma(b2_1, wa1.y, fma(b2_0, wa1.x, acc[17]))))))));
+                acc[18] = fma(b3_7, wb1.w, fma(b3_6, wb1.z, fma(b3_5, wb1.y, fma(b3_4, wb1.x, fma(b3_3, wa1.w, fma(b3_2, wa1.z, fma(b3_1, wa1.y, fma(b3_0, wa1.x, acc[18]))))))));
+                acc[19] = fma(b4_7, wb1.w, fma(b4_6, wb1.z, fma(b4_5, wb1.y, fma(b4_4, wb1.x, fma(b4_3, wa1.w, fma(b4_2, wa1.z, fma(b4_1, wa1.y, fma(b4_0, wa1.x, acc[19]))))))));
+                acc[20] = fma(b5_7, wb1.w, fma(b5_6, wb1.z, fma(b5_5, wb1.y, fma(b5_4, wb1.x, fma(b5_3, wa1.w, fma(b5_2, wa1.z, fma(b5_1, wa1.y, fma(b5_0, wa1.x, acc[20]))))))));
+                acc[21] = fma(b6_7, wb1.w, fma(b6_6, wb1.z, fma(b6_5, wb1.y, fma(b6_4, wb1.x, fma(b6_3, wa1.w, fma(b6_2, wa1.z, fma(b6_1, wa1.y, fma(b6_0, wa1.x, acc[21]))))))));
+                acc[22] = fma(b7_7, wb1.w, fma(b7_6, wb1.z, fma(b7_5, wb1.y, fma(b7_4, wb1.x, fma(b7_3, wa1.w, fma(b7_2, wa1.z, fma(b7_1, wa1.y, fma(b7_0, wa1.x, acc[22]))))))));
+                acc[23] = fma(b8_7, wb1.w, fma(b8_6, wb1.z, fma(b8_5, wb1.y, fma(b8_4, wb1.x, fma(b8_3, wa1.w, fma(b8_2, wa1.z, fma(b8_1, wa1.y, fma(b8_0, wa1.x, acc[23]))))))));
+                acc[24] = fma(b9_7, wb1.w, fma(b9_6, wb1.z, fma(b9_5, wb1.y, fma(b9_4, wb1.x, fma(b9_3, wa1.w, fma(b9_2, wa1.z, fma(b9_1, wa1.y, fma(b9_0, wa1.x, acc[24]))))))));
+                acc[25] = fma(b10_7, wb1.w, fma(b10_6, wb1.z, fma(b10_5, wb1.y, fma(b10_4, wb1.x, fma(b10_3, wa1.w, fma(b10_2, wa1.z, fma(b10_1, wa1.y, fma(b10_0, wa1.x, acc[25]))))))));
+                acc[26] = fma(b11_7, wb1.w, fma(b11_6, wb1.z, fma(b11_5, wb1.y, fma(b11_4, wb1.x, fma(b11_3, wa1.w, fma(b11_2, wa1.z, fma(b11_1, wa1.y, fma(b11_0, wa1.x, acc[26]))))))));
+                acc[27] = fma(b12_7, wb1.w, fma(b12_6, wb1.z, fma(b12_5, wb1.y, fma(b12_4, wb1.x, fma(b12_3, wa1.w, fma(b12_2, wa1.z, fma(b12_1, wa1.y, fma(b12_0, wa1.x, acc[27]))))))));
+                acc[28] = fma(b13_7, wb1.w, fma(b13_6, wb1.z, fma(b13_5, wb1.y, fma(b13_4, wb1.x, fma(b13_3, wa1.w, fma(b13_2, wa1.z, fma(b13_1, wa1.y, fma(b13_0, wa1.x, acc[28]))))))));
+                acc[29] = fma(b14_7, wb1.w, fma(b14_6, wb1.z, fma(b14_5, wb1.y, fma(b14_4, wb1.x, fma(b14_3, wa1.w, fma(b14_2, wa1.z, fma(b14_1, wa1.y, fma(b14_0, wa1.x, acc[29]))))))));
+                acc[30] = fma(b15_7, wb1.w, fma(b15_6, wb1.z, fma(b15_5, wb1.y, fma(b15_4, wb1.x, fma(b15_3, wa1.w, fma(b15_2, wa1.z, fma(b15_1, wa1.y, fma(b15_0, wa1.x, acc[30]))))))));
+                acc[31] = fma(b16_7, wb1.w, fma(b16_6, wb1.z, fma(b16_5, wb1.y, fma(b16_4, wb1.x, fma(b16_3, wa1.w, fma(b16_2, wa1.z, fma(b16_1, wa1.y, fma(b16_0, wa1.x, acc[31]))))))));
+                acc[16] = fma(b2_7, wb2.w, fma(b2_6, wb2.z, fma(b2_5, wb2.y, fma(b2_4, wb2.x, fma(b2_3, wa2.w, fma(b2_2, wa2.z, fma(b2_1, wa2.y, fma(b2_0, wa2.x, acc[16]))))))));
+                acc[17] = fma(b3_7, wb2.w, fma(b3_6, wb2.z, fma(b3_5, wb2.y, fma(b3_4, wb2.x, fma(b3_3, wa2.w, fma(b3_2, wa2.z, fma(b3_1, wa2.y, fma(b3_0, wa2.x, acc[17]))))))));
+                acc[18] = fma(b4_7, wb2.w, fma(b4_6, wb2.z, fma(b4_5, wb2.y, fma(b4_4, wb2.x, fma(b4_3, wa2.w, fma(b4_2, wa2.z, fma(b4_1, wa2.y, fma(b4_0, wa2.x, acc[18]))))))));
+                acc[19] = fma(b5_7, wb2.w, fma(b5_6, wb2.z, fma(b5_5, wb2.y, fma(b5_4, wb2.x, fma(b5_3, wa2.w, fma(b5_2, wa2.z, fma(b5_1, wa2.y, fma(b5_0, wa2.x, acc[19]))))))));
+                acc[20] = fma(b6_7, wb2.w, fma(b6_6, wb2.z, fma(b6_5, wb2.y, fma(b6_4, wb2.x, fma(b6_3, wa2.w, fma(b6_2, wa2.z, fma(b6_1, wa2.y, fma(b6_0, wa2.x, acc[20]))))))));
+                acc[21] = fma(b7_7, wb2.w, fma(b7_6, wb2.z, fma(b7_5, wb2.y, fma(b7_4, wb2.x, fma(b7_3, wa2.w, fma(b7_2, wa2.z, fma(b7_1, wa2.y, fma(b7_0, wa2.x, acc[21]))))))));
+                acc[22] = fma(b8_7, wb2.w, fma(b8_6, wb2.z, fma(b8_5, wb2.y, fma(b8_4, wb2.x, fma(b8_3, wa2.w, fma(b8_2, wa2.z, fma(b8_1, wa2.y, fma(b8_0, wa2.x, acc[22]))))))));
+                acc[23] = fma(b9_7, wb2.w, fma(b9_6, wb2.z, fma(b9_5, wb2.y, fma(b9_4, wb2.x, fma(b9_3, wa2.w, fma(b9_2, wa2.z, fma(b9_1, wa2.y, fma(b9_0, wa2.x, acc[23]))))))));
+                acc[24] = fma(b10_7, wb2.w, fma(b10_6, wb2.z, fma(b10_5, wb2.y, fma(b10_4, wb2.x, fma(b10_3, wa2.w, fma(b10_2, wa2.z, fma(b10_1, wa2.y, fma(b10_0, wa2.x, acc[24]))))))));
+                acc[25] = fma(b11_7, wb2.w, fma(b11_6, wb2.z, fma(b11_5, wb2.y, fma(b11_4, wb2.x, fma(b11_3, wa2.w, fma(b11_2, wa2.z, fma(b11_1, wa2.y, fma(b11_0, wa2.x, acc[25]))))))));
+                acc[26] = fma(b12_7, wb2.w, fma(b12_6, wb2.z, fma(b12_5, wb2.y, fma(b12_4, wb2.x, fma(b12_3, wa2.w, fma(b12_2, wa2.z, fma(b12_1, wa2.y, fma(b12_0, wa2.x, acc[26]))))))));
+                acc[27] = fma(b13_7, wb2.w, fma(b13_6, wb2.z, fma(b13_5, wb2.y, fma(b13_4, wb2.x, fma(b13_3, wa2.w, fma(b13_2, wa2.z, fma(b13_1, wa2.y, fma(b13_0, wa2.x, acc[27]))))))));
+                acc[28] = fma(b14_7, wb2.w, fma(b14_6, wb2.z, fma(b14_5, wb2.y, fma(b14_4, wb2.x, fma(b14_3, wa2.w, fma(b14_2, wa2.z, fma(b14_1, wa2.y, fma(b14_0, wa2.x, acc[28]))))))));
+                acc[29] = fma(b15_7, wb2.w, fma(b15_6, wb2.z, fma(b15_5, wb2.y, fma(b15_4, wb2.x, fma(b15_3, wa2.w, fma(b15_2, wa2.z, fma(b15_1, wa2.y, fma(b15_0, wa2.x, acc[29]))))))));
+                acc[30] = fma(b16_7, wb2.w, fma(b16_6, wb2.z, fma(b16_5, wb2.y, fma(b16_4, wb2.x, fma(b16_3, wa2.w, fma(b16_2, wa2.z, fma(b16_1, wa2.y, fma(b16_0, wa2.x, acc[30]))))))));
+                acc[31] = fma(b17_7, wb2.w, fma(b17_6, wb2.z, fma(b17_5, wb2.y, fma(b17_4, wb2.x, fma(b17_3, wa2.w, fma(b17_2, wa2.z, fma(b17_1, wa2.y, fma(b17_0, wa2.x, acc[31]))))))));
+                acc[16] = fma(b3_7, wb3.w, fma(b3_6, wb3.z, fma(b3_5, wb3.y, fma(b3_4, wb3.x, fma(b3_3, wa3.w, fma(b3_2, wa3.z, fma(b3_1, wa3.y, fma(b3_0, wa3.x, acc[16]))))))));
+                acc[17] = fma(b4_7, wb3.w, fma(b4_6, wb3.z, fma(b4_5, wb3.y, fma(b4_4, wb3.x, fma(b4_3, wa3.w, fma(b4_2, wa3.z, fma(b4_1, wa3.y, fma(b4_0, wa3.x, acc[17]))))))));
+                acc[18] = fma(b5_7, wb3.w, fma(b5_6, wb3.z, fma(b5_5, wb3.y, fma(b5_4, wb3.x, fma(b5_3, wa3.w, fma(b5_2, wa3.z, fma(b5_1, wa3.y, fma(b5_0, wa3.x, acc[18]))))))));
+                acc[19] = fma(b6_7, wb3.w, fma(b6_6, wb3.z, fma(b6_5, wb3.y, fma(b6_4, wb3.x, fma(b6_3, wa3.w, fma(b6_2, wa3.z, fma(b6_1, wa3.y, fma(b6_0, wa3.x, acc[19]))))))));
+                acc[20] = fma(b7_7, wb3.w, fma(b7_6, wb3.z, fma(b7_5, wb3.y, fma(b7_4, wb3.x, fma(b7_3, wa3.w, fma(b7_2, wa3.z, fma(b7_1, wa3.y, fma(b7_0, wa3.x, acc[20]))))))));
+                acc[21] = fma(b8_7, wb3.w, fma(b8_6, wb3.z, fma(b8_5, wb3.y, fma(b8_4, wb3.x, fma(b8_3, wa3.w, fma(b8_2, wa3.z, fma(b8_1, wa3.y, fma(b8_0, wa3.x, acc[21]))))))));
+                acc[22] = fma(b9_7, wb3.w, fma(b9_6, wb3.z, fma(b9_5, wb3.y, fma(b9_4, wb3.x, fma(b9_3, wa3.w, fma(b9_2, wa3.z, fma(b9_1, wa3.y, fma(b9_0, wa3.x, acc[22]))))))));
+                acc[23] = fma(b10_7, wb3.w, fma(b10_6, wb3.z, fma(b10_5, wb3.y, fma(b10_4, wb3.x, fma(b10_3, wa3.w, fma(b10_2, wa3.z, fma(b10_1, wa3.y, fma(b10_0, wa3.x, acc[23]))))))));
+                acc[24] = fma(b11_7, wb3.w, fma(b11_6, wb3.z, fma(b11_5, wb3.y, fma(b11_4, wb3.x, fma(b11_3, wa3.w, fma(b11_2, wa3.z, fma(b11_1, wa3.y, fma(b11_0, wa3.x, acc[24]))))))));
+                acc[25] = fma(b12_7, wb3.w, fma(b12_6, wb3.z, fma(b12_5, wb3.y, fma(b12_4, wb3.x, fma(b12_3, wa3.w, fma(b12_2, wa3.z, fma(b12_1, wa3.y, fma(b12_0, wa3.x, acc[25]))))))));
+                acc[26] = fma(b13_7, wb3.w, fma(b13_6, wb3.z, fma(b13_5, wb3.y, fma(b13_4, wb3.x, fma(b13_3, wa3.w, fma(b13_2, wa3.z, fma(b13_1, wa3.y, fma(b13_0, wa3.x, acc[26]))))))));
+                acc[27] = fma(b14_7, wb3.w, fma(b14_6, wb3.z, fma(b14_5, wb3.y, fma(b14_4, wb3.x, fma(b14_3, wa3.w, fma(b14_2, wa3.z, fma(b14_1, wa3.y, fma(b14_0, wa3.x, acc[27]))))))));
+                acc[28] = fma(b15_7, wb3.w, fma(b15_6, wb3.z, fma(b15_5, wb3.y, fma(b15_4, wb3.x, fma(b15_3, wa3.w, fma(b15_2, wa3.z, fma(b15_1, wa3.y, fma(b15_0, wa3.x, acc[28]))))))));
+                acc[29] = fma(b16_7, wb3.w, fma(b16_6, wb3.z, fma(b16_5, wb3.y, fma(b16_4, wb3.x, fma(b16_3, wa3.w, fma(b16_2, wa3.z, fma(b16_1, wa3.y, fma(b16_0, wa3.x, acc[29]))))))));
+                acc[30] = fma(b17_7, wb3.w, fma(b17_6, wb3.z, fma(b17_5, wb3.y, fma(b17_4, wb3.x, fma(b17_3, wa3.w, fma(b17_2, wa3.z, fma(b17_1, wa3.y, fma(b17_0, wa3.x, acc[30]))))))));
+                acc[31] = fma(b18_7, wb3.w, fma(b18_6, wb3.z, fma(b18_5, wb3.y, fma(b18_4, wb3.x, fma(b18_3, wa3.w, fma(b18_2, wa3.z, fma(b18_1, wa3.y, fma(b18_0, wa3.x, acc[31]))))))));
+                acc[16] = fma(b4_7, wb4.w, fma(b4_6, wb4.z, fma(b4_5, wb4.y, fma(b4_4, wb4.x, fma(b4_3, wa4.w, fma(b4_2, wa4.z, fma(b4_1, wa4.y, fma(b4_0, wa4.x, acc[16]))))))));
+                acc[17] = fma(b5_7, wb4.w, fma(b5_6, wb4.z, fma(b5_5, wb4.y, fma(b5_4, wb4.x, fma(b5_3, wa4.w, fma(b5_2, wa4.z, fma(b5_1, wa4.y, fma(b5_0, wa4.x, acc[17]))))))));
+                acc[18] = fma(b6_7, wb4.w, fma(b6_6, wb4.z, fma(b6_5, wb4.y, fma(b6_4, wb4.x, fma(b6_3, wa4.w, fma(b6_2, wa4.z, fma(b6_1, wa4.y, fma(b6_0, wa4.x, acc[18]))))))));
+                acc[19] = fma(b7_7, wb4.w, fma(b7_6, wb4.z, fma(b7_5, wb4.y, fma(b7_4, wb4.x, fma(b7_3, wa4.w, fma(b7_2, wa4.z, fma(b7_1, wa4.y, fma(b7_0, wa4.x, acc[19]))))))));
+                acc[20] = fma(b8_7, wb4.w, fma(b8_6, wb4.z, fma(b8_5, wb4.y, fma(b8_4, wb4.x, fma(b8_3, wa4.w, fma(b8_2, wa4.z, fma(b8_1, wa4.y, fma(b8_0, wa4.x, acc[20]))))))));
+                acc[21] = fma(b9_7, wb4.w, fma(b9_6, wb4.z, fma(b9_5, wb4.y, fma(b9_4, wb4.x, fma(b9_3, wa4.w, fma(b9_2, wa4.z, fma(b9_1, wa4.y, fma(b9_0, wa4.x, acc[21]))))))));
+                acc[22] = fma(b10_7, wb4.w, fma(b10_6, wb4.z, fma(b10_5, wb4.y, fma(b10_4, wb4.x, fma(b10_3, wa4.w, fma(b10_2, wa4.z, fma(b10_1, wa4.y, fma(b10_0, wa4.x, acc[22]))))))));
+                acc[23] = fma(b11_7, wb4.w, fma(b11_6, wb4.z, fma(b11_5, wb4.y, fma(b11_4, wb4.x, fma(b11_3, wa4.w, fma(b11_2, wa4.z, fma(b11_1, wa4.y, fma(b11_0, wa4.x, acc[23]))))))));
+                acc[24] = fma(b12_7, wb4.w, fma(b12_6, wb4.z, fma(b12_5, wb4.y, fma(b12_4, wb4.x, fma(b12_3, wa4.w, fma(b12_2, wa4.z, fma(b12_1, wa4.y, fma(b12_0, wa4.x, acc[24]))))))));
+                acc[25] = fma(b13_7, wb4.w, fma(b13_6, wb4.z, fma(b13_5, wb4.y, fma(b13_4, wb4.x, fma(b13_3, wa4.w, fma(b13_2, wa4.z, fma(b13_1, wa4.y, fma(b13_0, wa4.x, acc[25]))))))));
+                acc[26] = fma(b14_7, wb4.w, fma(b14_6, wb4.z, fma(b14_5, wb4.y, fma(b14_4, wb4.x, fma(b14_3, wa4.w, fma(b14_2, wa4.z, fma(b14_1, wa4.y, fma(b14_0, wa4.x, acc[26]))))))));
+                acc[27] = fma(b15_7, wb4.w, fma(b15_6, wb4.z, fma(b15_5, wb4.y, fma(b15_4, wb4.x, fma(b15_3, wa4.w, fma(b15_2, wa4.z, fma(b15_1, wa4.y, fma(b15_0, wa4.x, acc[27]))))))));
+                acc[28] = fma(b16_7, wb4.w, fma(b16_6, wb4.z, fma(b16_5, wb4.y, fma(b16_4, wb4.x, fma(b16_3, wa4.w, fma(b16_2, wa4.z, fma(b16_1, wa4.y, fma(b16_0, wa4.x, acc[28]))))))));
+                acc[29] = fma(b17_7, wb4.w, fma(b17_6, wb4.z, fma(b17_5, wb4.y, fma(b17_4, wb4.x, fma(b17_3, wa4.w, fma(b17_2, wa4.z, fma(b17_1, wa4.y, fma(b17_0, wa4.x, acc[29]))))))));
+                acc[30] = fma(b18_7, wb4.w, fma(b18_6, wb4.z, fma(b18_5, wb4.y, fma(b18_4, wb4.x, fma(b18_3, wa4.w, fma(b18_2, wa4.z, fma(b18_1, wa4.y, fma(b18_0, wa4.x, acc[30]))))))));
+                acc[31] = fma(b19_7, wb4.w, fma(b19_6, wb4.z, fma(b19_5, wb4.y, fma(b19_4, wb4.x, fma(b19_3, wa4.w, fma(b19_2, wa4.z, fma(b19_1, wa4.y, fma(b19_0, wa4.x, acc[31]))))))));
+                acc[16] = fma(b5_7, wb5.w, fma(b5_6, wb5.z, fma(b5_5, wb5.y, fma(b5_4, wb5.x, fma(b5_3, wa5.w, fma(b5_2, wa5.z, fma(b5_1, wa5.y, fma(b5_0, wa5.x, acc[16]))))))));
+                acc[17] = fma(b6_7, wb5.w, fma(b6_6, wb5.z, fma(b6_5, wb5.y, fma(b6_4, wb5.x, fma(b6_3, wa5.w, fma(b6_2, wa5.z, fma(b6_1, wa5.y, fma(b6_0, wa5.x, acc[17]))))))));
+                acc[18] = fma(b7_7, wb5.w, fma(b7_6, wb5.z, fma(b7_5, wb5.y, fma(b7_4, wb5.x, fma(b7_3, wa5.w, fma(b7_2, wa5.z, fma(b7_1, wa5.y, fma(b7_0, wa5.x, acc[18]))))))));
+                acc[19] = fma(b8_7, wb5.w, fma(b8_6, wb5.z, fma(b8_5, wb5.y, fma(b8_4, wb5.x, fma(b8_3, wa5.w, fma(b8_2, wa5.z, fma(b8_1, wa5.y, fma(b8_0, wa5.x, acc[19]))))))));
+                acc[20] = fma(b9_7, wb5.w, fma(b9_6, wb5.z, fma(b9_5, wb5.y, fma(b9_4, wb5.x, fma(b9_3, wa5.w, fma(b9_2, wa5.z, fma(b9_1, wa5.y, fma(b9_0, wa5.x, acc[20]))))))));
+                acc[21] = fma(b10_7, wb5.w, fma(b10_6, wb5.z, fma(b10_5, wb5.y, fma(b10_4, wb5.x, fma(b10_3, wa5.w, fma(b10_2, wa5.z, fma(b10_1, wa5.y, fma(b10_0, wa5.x, acc[21]))))))));
+                acc[22] = fma(b11_7, wb5.w, fma(b11_6, wb5.z, fma(b11_5, wb5.y, fma(b11_4, wb5.x, fma(b11_3, wa5.w, fma(b11_2, wa5.z, fma(b11_1, wa5.y, fma(b11_0, wa5.x, acc[22]))))))));
+                acc[23] = fma(b12_7, wb5.w, fma(b12_6, wb5.z, fma(b12_5, wb5.y, fma(b12_4, wb5.x, fma(b12_3, wa5.w, fma(b12_2, wa5.z, fma(b12_1, wa5.y, fma(b12_0, wa5.x, acc[23]))))))));
+                acc[24] = fma(b13_7, wb5.w, fma(b13_6, wb5.z, fma(b13_5, wb5.y, fma(b13_4, wb5.x, fma(b13_3, wa5.w, fma(b13_2, wa5.z, fma(b13_1, wa5.y, fma(b13_0, wa5.x, acc[24]))))))));
+                acc[25] = fma(b14_7, wb5.w, fma(b14_6, wb5.z, fma(b14_5, wb5.y, fma(b14_4, wb5.x, fma(b14_3, wa5.w, fma(b14_2, wa5.z, fma(b14_1, wa5.y, fma(b14_0, wa5.x, acc[25]))))))));
+                acc[26] = fma(b15_7, wb5.w, fma(b15_6, wb5.z, fma(b15_5, wb5.y, fma(b15_4, wb5.x, fma(b15_3, wa5.w, fma(b15_2, wa5.z, fma(b15_1, wa5.y, fma(b15_0, wa5.x, acc[26]))))))));
+                acc[27] = fma(b16_7, wb5.w, fma(b16_6, wb5.z, fma(b16_5, wb5.y, fma(b16_4, wb5.x, fma(b16_3, wa5.w, fma(b16_2, wa5.z, fma(b16_1, wa5.y, fma(b16_0, wa5.x, acc[27]))))))));
+                acc[28] = fma(b17_7, wb5.w, fma(b17_6, wb5.z, fma(b17_5, wb5.y, fma(b17_4, wb5.x, fma(b17_3, wa5.w, fma(b17_2, wa5.z, fma(b17_1, wa5.y, fma(b17_0, wa5.x, acc[28]))))))));
+                acc[29] = fma(b18_7, wb5.w, fma(b18_6, wb5.z, fma(b18_5, wb5.y, fma(b18_4, wb5.x, fma(b18_3, wa5.w, fma(b18_2, wa5.z, fma(b18_1, wa5.y, fma(b18_0, wa5.x, acc[29]))))))));
+                acc[30] = fma(b19_7, wb5.w, fma(b19_6, wb5.z, fma(b19_5, wb5.y, fma(b19_4, wb5.x, fma(b19_3, wa5.w, fma(b19_2, wa5.z, fma(b19_1, wa5.y, fma(b19_0, wa5.x, acc[30]))))))));
+                acc[31] = fma(b20_7, wb5.w, fma(b20_6, wb5.z, fma(b20_5, wb5.y, fma(b20_4, wb5.x, fma(b20_3, wa5.w, fma(b20_2, wa5.z, fma(b20_1, wa5.y, fma(b20_0, wa5.x, acc[31]))))))));
+                acc[16] = fma(b6_7, wb6.w, fma(b6_6, wb6.z, fma(b6_5, wb6.y, fma(b6_4, wb6.x, fma(b6_3, wa6.w, fma(b6_2, wa6.z, fma(b6_1, wa6.y, fma(b6_0, wa6.x, acc[16]))))))));
+                acc[17] = fma(b7_7, wb6.w, fma(b7_6, wb6.z, fma(b7_5, wb6.y, fma(b7_4, wb6.x, fma(b7_3, wa6.w, fma(b7_2, wa6.z, fma(b7_1, wa6.y, fma(b7_0, wa6.x, acc[17]))))))));
+                acc[18] = fma(b8_7, wb6.w, fma(b8_6, wb6.z, fma(b8_5, wb6.y, fma(b8_4, wb6.x, fma(b8_3, wa6.w, fma(b8_2, wa6.z, fma(b8_1, wa6.y, fma(b8_0, wa6.x, acc[18]))))))));
+                acc[19] = fma(b9_7, wb6.w, fma(b9_6, wb6.z, fma(b9_5, wb6.y, fma(b9_4, wb6.x, fma(b9_3, wa6.w, fma(b9_2, wa6.z, fma(b9_1, wa6.y, fma(b9_0, wa6.x, acc[19]))))))));
+                acc[20] = fma(b10_7, wb6.w, fma(b10_6, wb6.z, fma(b10_5, wb6.y, fma(b10_4, wb6.x, fma(b10_3, wa6.w, fma(b10_2, wa6.z, fma(b10_1, wa6.y, fma(b10_0, wa6.x, acc[20]))))))));
+                acc[21] = fma(b11_7, wb6.w, fma(b11_6, wb6.z, fma(b11_5, wb6.y, fma(b11_4, wb6.x, fma(b11_3, wa6.w, fma(b11_2, wa6.z, fma(b11_1, wa6.y, fma(b11_0, wa6.x, acc[21]))))))));
+                acc[22] = fma(b12_7, wb6.w, fma(b12_6, wb6.z, fma(b12_5, wb6.y, fma(b12_4, wb6.x, fma(b12_3, wa6.w, fma(b12_2, wa6.z, fma(b12_1, wa6.y, fma(b12_0, wa6.x, acc[22]))))))));
+                acc[23] = fma(b13_7, wb6.w, fma(b13_6, wb6.z, fma(b13_5, wb6.y, fma(b13_4, wb6.x, fma(b13_3, wa6.w, fma(b13_2, wa6.z, fma(b13_1, wa6.y, fma(b13_0, wa6.x, acc[23]))))))));
+                acc[24] = fma(b14_7, wb6.w, fma(b14_6, wb6.z, fma(b14_5, wb6.y, fma(b14_4, wb6.x, fma(b14_3, wa6.w, fma(b14_2, wa6.z, fma(b14_1, wa6.y, fma(b14_0, wa6.x, acc[24]))))))));
+                acc[25] = fma(b15_7, wb6.w, fma(b15_6, wb6.z, fma(b15_5, wb6.y, fma(b15_4, wb6.x, fma(b15_3, wa6.w, fma(b15_2, wa6.z, fma(b15_1, wa6.y, fma(b15_0, wa6.x, acc[25]))))))));
+                acc[26] = fma(b16_7, wb6.w, fma(b16_6, wb6.z, fma(b16_5, wb6.y, fma(b16_4, wb6.x, fma(b16_3, wa6.w, fma(b16_2, wa6.z, fma(b16_1, wa6.y, fma(b16_0, wa6.x, acc[26]))))))));
+                acc[27] = fma(b17_7, wb6.w, fma(b17_6, wb6.z, fma(b17_5, wb6.y, fma(b17_4, wb6.x, fma(b17_3, wa6.w, fma(b17_2, wa6.z, fma(b17_1, wa6.y, fma(b17_0, wa6.x, acc[27]))))))));
+                acc[28] = fma(b18_7, wb6.w, fma(b18_6, wb6.z, fma(b18_5, wb6.y, fma(b18_4, wb6.x, fma(b18_3, wa6.w, fma(b18_2, wa6.z, fma(b18_1, wa6.y, fma(b18_0, wa6.x, acc[28]))))))));
+                acc[29] = fma(b19_7, wb6.w, fma(b19_6, wb6.z, fma(b19_5, wb6.y, fma(b19_4, wb6.x, fma(b19_3, wa6.w, fma(b19_2, wa6.z, fma(b19_1, wa6.y, fma(b19_0, wa6.x, acc[29]))))))));
+                acc[30] = fma(b20_7, wb6.w, fma(b20_6, wb6.z, fma(b20_5, wb6.y, fma(b20_4, wb6.x, fma(b20_3, wa6.w, fma(b20_2, wa6.z, fma(b20_1, wa6.y, fma(b20_0, wa6.x, acc[30]))))))));
+                acc[31] = fma(b21_7, wb6.w, fma(b21_6, wb6.z, fma(b21_5, wb6.y, fma(b21_4, wb6.x, fma(b21_3, wa6.w, fma(b21_2, wa6.z, fma(b21_1, wa6.y, fma(b21_0, wa6.x, acc[31]))))))));
+                acc[16] = fma(b7_7, wb7.w, fma(b7_6, wb7.z, fma(b7_5, wb7.y, fma(b7_4, wb7.x, fma(b7_3, wa7.w, fma(b7_2, wa7.z, fma(b7_1, wa7.y, fma(b7_0, wa7.x, acc[16]))))))));
+                acc[17] = fma(b8_7, wb7.w, fma(b8_6, wb7.z, fma(b8_5, wb7.y, fma(b8_4, wb7.x, fma(b8_3, wa7.w, fma(b8_2, wa7.z, fma(b8_1, wa7.y, fma(b8_0, wa7.x, acc[17]))))))));
+                acc[18] = fma(b9_7, wb7.w, fma(b9_6, wb7.z, fma(b9_5, wb7.y, fma(b9_4, wb7.x, fma(b9_3, wa7.w, fma(b9_2, wa7.z, fma(b9_1, wa7.y, fma(b9_0, wa7.x, acc[18]))))))));
+                acc[19] = fma(b10_7, wb7.w, fma(b10_6, wb7.z, fma(b10_5, wb7.y, fma(b10_4, wb7.x, fma(b10_3, wa7.w, fma(b10_2, wa7.z, fma(b10_1, wa7.y, fma(b10_0, wa7.x, acc[19]))))))));
+                acc[20] = fma(b11_7, wb7.w, fma(b11_6, wb7.z, fma(b11_5, wb7.y, fma(b11_4, wb7.x, fma(b11_3, wa7.w, fma(b11_2, wa7.z, fma(b11_1, wa7.y, fma(b11_0, wa7.x, acc[20]))))))));
+                acc[21] = fma(b12_7, wb7.w, fma(b12_6, wb7.z, fma(b12_5, wb7.y, fma(b12_4, wb7.x, fma(b12_3, wa7.w, fma(b12_2, wa7.z, fma(b12_1, wa7.y, fma(b12_0, wa7.x, acc[21]))))))));
+                acc[22] = fma(b13_7, wb7.w, fma(b13_6, wb7.z, fma(b13_5, wb7.y, fma(b13_4, wb7.x, fma(b13_3, wa7.w, fma(b13_2, wa7.z, fma(b13_1, wa7.y, fma(b13_0, wa7.x, acc[22]))))))));
+                acc[23] = fma(b14_7, wb7.w, fma(b14_6, wb7.z, fma(b14_5, wb7.y, fma(b14_4, wb7.x, fma(b14_3, wa7.w, fma(b14_2, wa7.z, fma(b14_1, wa7.y, fma(b14_0, wa7.x, acc[23]))))))));
+                acc[24] = fma(b15_7, wb7.w, fma(b15_6, wb7.z, fma(b15_5, wb7.y, fma(b15_4, wb7.x, fma(b15_3, wa7.w, fma(b15_2, wa7.z, fma(b15_1, wa7.y, fma(b15_0, wa7.x, acc[24]))))))));
+                acc[25] = fma(b16_7, wb7.w, fma(b16_6, wb7.z, fma(b16_5, wb7.y, fma(b16_4, wb7.x, fma(b16_3, wa7.w, fma(b16_2, wa7.z, fma(b16_1, wa7.y, fma(b16_0, wa7.x, acc[25]))))))));
+                acc[26] = fma(b17_7, wb7.w, fma(b17_6, wb7.z, fma(b17_5, wb7.y, fma(b17_4, wb7.x, fma(b17_3, wa7.w, fma(b17_2, wa7.z, fma(b17_1, wa7.y, fma(b17_0, wa7.x, acc[26]))))))));
+                acc[27] = fma(b18_7, wb7.w, fma(b18_6, wb7.z, fma(b18_5, wb7.y, fma(b18_4, wb7.x, fma(b18_3, wa7.w, fma(b18_2, wa7.z, fma(b18_1, wa7.y, fma(b18_0, wa7.x, acc[27]))))))));
+                acc[28] = fma(b19_7, wb7.w, fma(b19_6, wb7.z, fma(b19_5, wb7.y, fma(b19_4, wb7.x, fma(b19_3, wa7.w, fma(b19_2, wa7.z, fma(b19_1, wa7.y, fma(b19_0, wa7.x, acc[28]))))))));
+                acc[29] = fma(b20_7, wb7.w, fma(b20_6, wb7.z, fma(b20_5, wb7.y, fma(b20_4, wb7.x, fma(b20_3, wa7.w, fma(b20_2, wa7.z, fma(b20_1, wa7.y, fma(b20_0, wa7.x, acc[29]))))))));
+                acc[30] = fma(b21_7, wb7.w, fma(b21_6, wb7.z, fma(b21_5, wb7.y, fma(b21_4, wb7.x, fma(b21_3, wa7.w, fma(b21_2, wa7.z, fma(b21_1, wa7.y, fma(b21_0, wa7.x, acc[30]))))))));
+                acc[31] = fma(b22_7, wb7.w, fma(b22_6, wb7.z, fma(b22_5, wb7.y, fma(b22_4, wb7.x, fma(b22_3, wa7.w, fma(b22_2, wa7.z, fma(b22_1, wa7.y, fma(b22_0, wa7.x, acc[31]))))))));
+                acc[16] = fma(b8_7, wb8.w, fma(b8_6, wb8.z, fma(b8_5, wb8.y, fma(b8_4, wb8.x, fma(b8_3, wa8.w, fma(b8_2, wa8.z, fma(b8_1, wa8.y, fma(b8_0, wa8.x, acc[16]))))))));
+                acc[17] = fma(b9_7, wb8.w, fma(b9_6, wb8.z, fma(b9_5, wb8.y, fma(b9_4, wb8.x, fma(b9_3, wa8.w, fma(b9_2, wa8.z, fma(b9_1, wa8.y, fma(b9_0, wa8.x, acc[17]))))))));
+                acc[18] = fma(b10_7, wb8.w, fma(b10_6, wb8.z, fma(b10_5, wb8.y, fma(b10_4, wb8.x, fma(b10_3, wa8.w, fma(b10_2, wa8.z, fma(b10_1, wa8.y, fma(b10_0, wa8.x, acc[18]))))))));
+                acc[19] = fma(b11_7, wb8.w, fma(b11_6, wb8.z, fma(b11_5, wb8.y, fma(b11_4, wb8.x, fma(b11_3, wa8.w, fma(b11_2, wa8.z, fma(b11_1, wa8.y, fma(b11_0, wa8.x, acc[19]))))))));
+                acc[20] = fma(b12_7, wb8.w, fma(b12_6, wb8.z, fma(b12_5, wb8.y, fma(b12_4, wb8.x, fma(b12_3, wa8.w, fma(b12_2, wa8.z, fma(b12_1, wa8.y, fma(b12_0, wa8.x, acc[20]))))))));
+                acc[21] = fma(b13_7, wb8.w, fma(b13_6, wb8.z, fma(b13_5, wb8.y, fma(b13_4, wb8.x, fma(b13_3, wa8.w, fma(b13_2, wa8.z, fma(b13_1, wa8.y, fma(b13_0, wa8.x, acc[21]))))))));
+                acc[22] = fma(b14_7, wb8.w, fma(b14_6, wb8.z, fma(b14_5, wb8.y, fma(b14_4, wb8.x, fma(b14_3, wa8.w, fma(b14_2, wa8.z, fma(b14_1, wa8.y, fma(b14_0, wa8.x, acc[22]))))))));
+                acc[23] = fma(b15_7, wb8.w, fma(b15_6, wb8.z, fma(b15_5, wb8.y, fma(b15_4, wb8.x, fma(b15_3, wa8.w, fma(b15_2, wa8.z, fma(b15_1, wa8.y, fma(b15_0, wa8.x, acc[23]))))))));
+                acc[24] = fma(b16_7, wb8.w, fma(b16_6, wb8.z, fma(b16_5, wb8.y, fma(b16_4, wb8.x, fma(b16_3, wa8.w, fma(b16_2, wa8.z, fma(b16_1, wa8.y, fma(b16_0, wa8.x, acc[24]))))))));
+                acc[25] = fma(b17_7, wb8.w, fma(b17_6, wb8.z, fma(b17_5, wb8.y, fma(b17_4, wb8.x, fma(b17_3, wa8.w, fma(b17_2, wa8.z, fma(b17_1, wa8.y, fma(b17_0, wa8.x, acc[25]))))))));
+                acc[26] = fma(b18_7, wb8.w, fma(b18_6, wb8.z, fma(b18_5, wb8.y, fma(b18_4, wb8.x, fma(b18_3, wa8.w, fma(b18_2, wa8.z, fma(b18_1, wa8.y, fma(b18_0, wa8.x, acc[26]))))))));
+                acc[27] = fma(b19_7, wb8.w, fma(b19_6, wb8.z, fma(b19_5, wb8.y, fma(b19_4, wb8.x, fma(b19_3, wa8.w, fma(b19_2, wa8.z, fma(b19_1, wa8.y, fma(b19_0, wa8.x, acc[27]))))))));
+                acc[28] = fma(b20_7, wb8.w, fma(b20_6, wb8.z, fma(b20_5, wb8.y, fma(b20_4, wb8.x, fma(b20_3, wa8.w, fma(b20_2, wa8.z, fma(b20_1, wa8.y, fma(b20_0, wa8.x, acc[28]))))))));
+                acc[29] = fma(b21_7, wb8.w, fma(b21_6, wb8.z, fma(b21_5, wb8.y, fma(b21_4, wb8.x, fma(b21_3, wa8.w, fma(b21_2, wa8.z, fma(b21_1, wa8.y, fma(b21_0, wa8.x, acc[29]))))))));
+                acc[30] = fma(b22_7, wb8.w, fma(b22_6, wb8.z, fma(b22_5, wb8.y, fma(b22_4, wb8.x, fma(b22_3, wa8.w, fma(b22_2, wa8.z, fma(b22_1, wa8.y, fma(b22_0, wa8.x, acc[30]))))))));
+                acc[31] = fma(b23_7, wb8.w, fma(b23_6, wb8.z, fma(b23_5, wb8.y, fma(b23_4, wb8.x, fma(b23_3, wa8.w, fma(b23_2, wa8.z, fma(b23_1, wa8.y, fma(b23_0, wa8.x, acc[31]))))))));
+            }
+        }
+    }
+    let co = block * 8u + (lane & 3u);
+    if (co < params.out_channels) {
+        let b = bias[co];
+        let rows = min(2u, params.out_height - oy0);
+        let cols_n = min(32u, params.out_width - ox0);
+        let x0 = ox0 + select(0u, 16u, right);
+        let cols_here = select(min(16u, cols_n), cols_n - min(16u, cols_n), right);
+        if (0u < rows && 0u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 0u) * params.out_channels + co] = activate(acc[0] + b, params.activation);
+        }
+        if (0u < rows && 1u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 1u) * params.out_channels + co] = activate(acc[1] + b, params.activation);
+        }
+        if (0u < rows && 2u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 2u) * params.out_channels + co] = activate(acc[2] + b, params.activation);
+        }
+        if (0u < rows && 3u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 3u) * params.out_channels + co] = activate(acc[3] + b, params.activation);
+        }
+        if (0u < rows && 4u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 4u) * params.out_channels + co] = activate(acc[4] + b, params.activation);
+        }
+        if (0u < rows && 5u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 5u) * params.out_channels + co] = activate(acc[5] + b, params.activation);
+        }
+        if (0u < rows && 6u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 6u) * params.out_channels + co] = activate(acc[6] + b, params.activation);
+        }
+        if (0u < rows && 7u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 7u) * params.out_channels + co] = activate(acc[7] + b, params.activation);
+        }
+        if (0u < rows && 8u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 8u) * params.out_channels + co] = activate(acc[8] + b, params.activation);
+        }
+        if (0u < rows && 9u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 9u) * params.out_channels + co] = activate(acc[9] + b, params.activation);
+        }
+        if (0u < rows && 10u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 10u) * params.out_channels + co] = activate(acc[10] + b, params.activation);
+        }
+        if (0u < rows && 11u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 11u) * params.out_channels + co] = activate(acc[11] + b, params.activation);
+        }
+        if (0u < rows && 12u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 12u) * params.out_channels + co] = activate(acc[12] + b, params.activation);
+        }
+        if (0u < rows && 13u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 13u) * params.out_channels + co] = activate(acc[13] + b, params.activation);
+        }
+        if (0u < rows && 14u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 14u) * params.out_channels + co] = activate(acc[14] + b, params.activation);
+        }
+        if (0u < rows && 15u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + x0 + 15u) * params.out_channels + co] = activate(acc[15] + b, params.activation);
+        }
+        if (1u < rows && 0u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 0u) * params.out_channels + co] = activate(acc[16] + b, params.activation);
+        }
+        if (1u < rows && 1u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 1u) * params.out_channels + co] = activate(acc[17] + b, params.activation);
+        }
+        if (1u < rows && 2u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 2u) * params.out_channels + co] = activate(acc[18] + b, params.activation);
+        }
+        if (1u < rows && 3u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 3u) * params.out_channels + co] = activate(acc[19] + b, params.activation);
+        }
+        if (1u < rows && 4u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 4u) * params.out_channels + co] = activate(acc[20] + b, params.activation);
+        }
+        if (1u < rows && 5u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 5u) * params.out_channels + co] = activate(acc[21] + b, params.activation);
+        }
+        if (1u < rows && 6u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 6u) * params.out_channels + co] = activate(acc[22] + b, params.activation);
+        }
+        if (1u < rows && 7u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 7u) * params.out_channels + co] = activate(acc[23] + b, params.activation);
+        }
+        if (1u < rows && 8u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 8u) * params.out_channels + co] = activate(acc[24] + b, params.activation);
+        }
+        if (1u < rows && 9u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 9u) * params.out_channels + co] = activate(acc[25] + b, params.activation);
+        }
+        if (1u < rows && 10u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 10u) * params.out_channels + co] = activate(acc[26] + b, params.activation);
+        }
+        if (1u < rows && 11u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 11u) * params.out_channels + co] = activate(acc[27] + b, params.activation);
+        }
+        if (1u < rows && 12u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 12u) * params.out_channels + co] = activate(acc[28] + b, params.activation);
+        }
+        if (1u < rows && 13u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 13u) * params.out_channels + co] = activate(acc[29] + b, params.activation);
+        }
+        if (1u < rows && 14u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 14u) * params.out_channels + co] = activate(acc[30] + b, params.activation);
+        }
+        if (1u < rows && 15u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + x0 + 15u) * params.out_channels + co] = activate(acc[31] + b, params.activation);
         }
     }
 }

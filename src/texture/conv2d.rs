@@ -136,18 +136,37 @@ pub fn kernels() -> [&'static Kernel; 6] {
     ]
 }
 
-/// The unrolled co-lanes entry for a layer shape, with its tile rows: (entry, TH). Mirrors
-/// `SHAPES` in tools/gen_colanes.py; a `c3` entry serves inputs of at most 3 channels.
-pub fn colanes_unrolled_entry(kernel: u32, stride: u32, in_channels: u32) -> Option<(&'static str, u32)> {
-    Some(match (kernel, stride, in_channels <= 3) {
-        (1, 1, _) => ("conv2d_colanes_k1s1_forward", 8),
-        (3, 1, _) => ("conv2d_colanes_k3s1_forward", 4),
-        (3, 2, true) => ("conv2d_colanes_k3s2c3_forward", 4),
-        (3, 2, false) => ("conv2d_colanes_k3s2_forward", 4),
-        (9, 1, true) => ("conv2d_colanes_k9s1c3_forward", 2),
-        (9, 1, false) => ("conv2d_colanes_k9s1_forward", 2),
+/// An unrolled co-lanes entry point and its output tile.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct UnrolledEntry {
+    pub entry: &'static str,
+    pub rows: u32,
+    pub cols: u32,
+}
+
+/// The unrolled co-lanes entry for a layer shape. Mirrors `SHAPES` and `SPLIT` in
+/// tools/gen_colanes.py: a `c3` entry serves inputs of at most 3 channels (lanes past them
+/// skip their FMAs), an `o4` entry outputs of at most 4 (two 16-column halves on lanes 0-3
+/// and 4-7).
+pub fn colanes_unrolled_entry(kernel: u32, stride: u32, cin: u32, cout: u32) -> Option<UnrolledEntry> {
+    // vec4 input loads need whole quads of channels.
+    let v4 = cin % 4 == 0;
+    let (entry, rows, cols) = match (kernel, stride, cin <= 3, cout <= 4, v4) {
+        (1, 1, _, _, false) => ("conv2d_colanes_k1s1_forward", 8, 16),
+        (1, 1, _, _, true) => ("conv2d_colanes_k1s1v4_forward", 8, 16),
+        (3, 1, _, _, false) => ("conv2d_colanes_k3s1_forward", 4, 16),
+        (3, 1, _, _, true) => ("conv2d_colanes_k3s1v4_forward", 4, 16),
+        (3, 2, true, _, _) => ("conv2d_colanes_k3s2c3_forward", 4, 16),
+        (3, 2, false, _, false) => ("conv2d_colanes_k3s2_forward", 4, 16),
+        (3, 2, false, _, true) => ("conv2d_colanes_k3s2v4_forward", 4, 16),
+        (9, 1, true, _, _) => ("conv2d_colanes_k9s1c3_forward", 2, 16),
+        (9, 1, false, true, false) => ("conv2d_colanes_k9s1o4_forward", 2, 32),
+        (9, 1, false, true, true) => ("conv2d_colanes_k9s1o4v4_forward", 2, 32),
+        (9, 1, false, false, false) => ("conv2d_colanes_k9s1_forward", 2, 16),
+        (9, 1, false, false, true) => ("conv2d_colanes_k9s1v4_forward", 2, 16),
         _ => return None,
-    })
+    };
+    Some(UnrolledEntry { entry, rows, cols })
 }
 
 /// `TH`, `TW` in conv2d_colanes.wgsl: the output pixel tile of one 8-lane workgroup.
@@ -447,18 +466,20 @@ pub fn conv2d_forward(
         return Ok(y);
     }
     let unrolled = match variant {
-        ConvVariant::CoLanesUnrolled => colanes_unrolled_entry(conv.kernel, conv.stride, conv.in_channels),
+        ConvVariant::CoLanesUnrolled => {
+            colanes_unrolled_entry(conv.kernel, conv.stride, conv.in_channels, conv.out_channels)
+        }
         _ => None,
     };
     match (variant, &conv.colanes) {
         (ConvVariant::CoLanes | ConvVariant::CoLanesUnrolled, Some((weights, uniform))) => {
-            let [mut th, tw] = COLANES_TILE;
+            let [mut th, mut tw] = COLANES_TILE;
             let mut entry = "conv2d_colanes_forward";
-            if let Some((e, rows)) = unrolled {
-                (entry, th) = (e, rows);
+            match unrolled {
+                Some(e) => (entry, th, tw) = (e.entry, e.rows, e.cols),
+                // The generic shader's row buffer holds stride * (TW - 1) + k values.
+                None => debug_assert!(conv.stride * (tw - 1) + conv.kernel <= COLANES_ROW),
             }
-            // The shader's row buffer holds stride * (TW - 1) + k values.
-            debug_assert!(conv.stride * (tw - 1) + conv.kernel <= COLANES_ROW);
             params.weight_channels = conv.out_channels.div_ceil(8) * 8;
             params.tiles_x = ow.div_ceil(tw);
             params.co_blocks = conv.out_channels.div_ceil(8);
