@@ -210,6 +210,10 @@ fn instance_norm_forward_matches_reference() {
         (9, 11, 3, 100, Activation::Sigmoid, false),
         (1, 1, 3, 4, Activation::None, false),
         (40, 33, 32, 100, Activation::None, true),
+        // Channel quads (the vec4 entries), with and without a skip.
+        (13, 11, 8, 20, Activation::Relu, false),
+        (6, 7, 4, 5, Activation::Sigmoid, true),
+        (1, 1, 16, 3, Activation::Relu6, false),
     ];
     for &(h, w, c, d, act, with_skip) in &cases {
         let proj = |rng: &mut Rng, centre: f32| StyleProjection {

@@ -147,30 +147,37 @@ pub fn instance_norm_forward(
         },
     );
     let scale_shift = gpu.storage_zeroed("norm scale_shift", x.channels as u64 * 8)?;
-    // One workgroup per channel: the stats entry indexes channels by workgroup.
+    // Channel quads take the vec4 entries (a quarter of the loads, the same results).
+    let quads = x.channels % 4 == 0;
+    let (stats, apply, lanes) = if quads {
+        ("instance_norm_forward_stats4", "instance_norm_forward_apply4", 4)
+    } else {
+        ("instance_norm_forward_stats", "instance_norm_forward_apply", 1)
+    };
+    // One workgroup per channel (or quad): the stats entries index them by workgroup.
     gpu.dispatch(
         encoder,
         &INSTANCE_NORM_KERNEL,
-        "instance_norm_forward_stats",
+        stats,
         &[&params, &x.buffer, code, &norm.projection, &scale_shift],
-        x.channels * INSTANCE_NORM_KERNEL.workgroup_size,
+        x.channels / lanes * INSTANCE_NORM_KERNEL.workgroup_size,
     );
-    // Without a skip the binding still needs a buffer (never read); not the map itself, which
-    // is bound writable in the same dispatch.
+    // Without a skip the binding still needs a buffer (never read; one vec4 for the quad
+    // entry); not the map itself, which is bound writable in the same dispatch.
     let none;
     let skip = match skip {
         Some(s) => &s.buffer,
         None => {
-            none = gpu.storage_zeroed("no skip", 4)?;
+            none = gpu.storage_zeroed("no skip", 16)?;
             &none
         }
     };
     gpu.dispatch(
         encoder,
         &INSTANCE_NORM_KERNEL,
-        "instance_norm_forward_apply",
+        apply,
         &[&params, &x.buffer, &scale_shift, skip],
-        values,
+        values / lanes,
     );
     Ok(())
 }
