@@ -140,6 +140,10 @@ fn conv2d_forward_matches_reference() {
         (22, 35, 3, 16, 3, 2, Zero, TF_SAME, false, Relu6),
         (26, 41, 9, 20, 3, 2, Reflect, pad(1), false, Relu),
         (19, 34, 24, 17, 1, 1, Zero, pad(0), false, Relu6),
+        // Nearest x2 + 3x3 on input quads (the 4-phase 2x2 entry): partial tiles, zero pad.
+        (9, 19, 32, 17, 3, 1, Reflect, pad(1), true, Relu),
+        (7, 18, 8, 5, 3, 1, Zero, pad(1), true, none),
+        (3, 17, 12, 9, 3, 1, Reflect, pad(1), true, Relu6),
         // 9x9 on channel counts that are not quads (scalar loads), 8-lane and <= 4 outputs.
         (17, 20, 5, 6, 9, 1, Reflect, pad(4), false, Relu),
         (10, 37, 6, 3, 9, 1, Reflect, pad(4), false, Sigmoid),

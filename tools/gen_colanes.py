@@ -148,6 +148,88 @@ def entry(k, s, th, lanes, split=False, v4=False):
     return name, "\n".join(o)
 
 
+def entry_up(th=2):
+    """Nearest x2 upsample then 3x3, pad 1 (reflect or zero), stride 1, input quads: each
+    output phase (a, b) = (row, column) parity is a 2x2 conv of the physical input with summed
+    weights (4 taps instead of 9). Tile: th x 16 physical pixels = 2th x 32 outputs, the
+    accumulators [a][b][r][c]. Weights [blocks, 4 phases, 4 taps, chunks, 8, 8]."""
+    name = "conv2d_colanes_up3v4_forward"
+    cols = TW + 2  # physical columns j0 - 1 .. j0 + 16
+    quads = (cols + 3) // 4
+    rows = th + 2
+    o = []
+    w = o.append
+    w(f"// nearest x2 + 3x3, pad 1, stride 1, input channels divisible by 4: {2 * th} x {2 * TW} output tile.")
+    w("@compute @workgroup_size(8)")
+    w(f"fn {name}(")
+    w("    @builtin(workgroup_id) wid: vec3<u32>,")
+    w("    @builtin(num_workgroups) nwg: vec3<u32>,")
+    w("    @builtin(subgroup_invocation_id) lane: u32,")
+    w(") {")
+    w("    let group = wid.x + wid.y * nwg.x;")
+    w(f"    let tiles_y = (params.in_height + {th - 1}u) / {th}u;")
+    w("    if (group >= params.tiles_x * tiles_y * params.co_blocks) {")
+    w("        return;")
+    w("    }")
+    w("    let block = group % params.co_blocks;")
+    w("    let tile = group / params.co_blocks;")
+    w(f"    let i0 = i32((tile / params.tiles_x) * {th}u);")
+    w(f"    let j0 = i32((tile % params.tiles_x) * {TW}u);")
+    w("    let cin = params.in_channels;")
+    w("    let h = i32(params.in_height);")
+    w("    let wd = i32(params.in_width);")
+    w("    let half = lane & 1u;")
+    w("    // Physical row / column p of the padded map: reflect pad 1 after the x2 repeats the")
+    w("    // edge pixel (clamp); zero pad reads nothing (-1).")
+    for m in range(quads):
+        w(f"    var pc{m} = j0 - 1 + {4 * m} + i32(lane >> 1u);")
+        w(f"    pc{m} = select(select(-1, clamp(pc{m}, 0, wd - 1), params.reflect != 0u), pc{m}, pc{m} >= 0 && pc{m} < wd);")
+    w("    let chunks = (cin + 7u) / 8u;")
+    w(f"    var acc: array<f32, {4 * th * TW}>;")
+    w("    for (var chunk = 0u; chunk < chunks; chunk++) {")
+    w("        let okc = chunk * 8u + half * 4u < cin;")
+    for m in range(rows):
+        w(f"        var pr{m} = i0 - 1 + {m};")
+        w(f"        pr{m} = select(select(-1, clamp(pr{m}, 0, h - 1), params.reflect != 0u), pr{m}, pr{m} >= 0 && pr{m} < h);")
+        for q in range(quads):
+            w(f"        let q{m}_{q} = select(vec4<f32>(0.0), x4[select(0u, u32(pr{m} * wd + pc{q}) * (cin / 4u) + chunk * 2u + half, okc && pr{m} >= 0 && pc{q} >= 0)], okc && pr{m} >= 0 && pc{q} >= 0);")
+    for a in range(2):
+        for b in range(2):
+            for t in range(2):
+                for u in range(2):
+                    tap = ((a * 2 + b) * 4) + t * 2 + u
+                    w("        {")
+                    w(f"            let wi = ((((block * 16u + {tap}u) * chunks + chunk) * 8u + lane) * 2u);")
+                    w("            let wa = weights[wi];")
+                    w("            let wb = weights[wi + 1u];")
+                    comps = [f"wa.{x}" for x in "xyzw"] + [f"wb.{x}" for x in "xyzw"]
+                    for r in range(th):
+                        m = r + a + t  # loaded row index: physical row i0 + r + a - 1 + t
+                        for c in range(TW):
+                            l = c + b + u  # loaded column index
+                            acc = f"acc[{((a * 2 + b) * th + r) * TW + c}]"
+                            expr = acc
+                            for i in range(8):
+                                bc = f"subgroupBroadcast(q{m}_{l // 4}.{'xyzw'[i % 4]}, {(l % 4) * 2 + i // 4}u)"
+                                expr = f"fma({bc}, {comps[i]}, {expr})"
+                            w(f"            {acc} = {expr};")
+                    w("        }")
+    w("    }")
+    w("    let co = block * 8u + lane;")
+    w("    if (co < params.out_channels) {")
+    w("        let b = bias[co];")
+    for a in range(2):
+        for b in range(2):
+            for r in range(th):
+                for c in range(TW):
+                    w(f"        if (i0 + {r} < h && j0 + {c} < wd) {{")
+                    w(f"            y[(u32(2 * (i0 + {r}) + {a}) * params.out_width + u32(2 * (j0 + {c}) + {b})) * params.out_channels + co] = activate(acc[{((a * 2 + b) * th + r) * TW + c}] + b, params.activation);")
+                    w("        }")
+    w("    }")
+    w("}")
+    return name, "\n".join(o)
+
+
 def main():
     out = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "shaders", "texture", "conv2d_colanes_unrolled.wgsl")
     parts = [
@@ -169,6 +251,7 @@ def main():
         parts.append(entry(k, s, th, lanes, v4=True)[1])
     for k, s, th, lanes in SPLIT:
         parts.append(entry(k, s, th, lanes, split=True, v4=True)[1])
+    parts.append(entry_up()[1])
     text = "\n".join(parts) + "\n"
     if "--check" in sys.argv:
         sys.exit(0 if open(out).read() == text else 1)

@@ -279,6 +279,9 @@ pub struct GpuConv {
     /// Dense only: [blocks, k*k, ceil(Cin / 8), 8, 8] (see conv2d_colanes.wgsl), in a uniform
     /// buffer of exactly 64 KiB when it fits, else storage.
     colanes: Option<(wgpu::Buffer, bool)>,
+    /// Nearest x2 + 3x3 with pad 1 on input quads only: the 4 output phases' 2x2 summed
+    /// weights, [blocks, 4 phases, 4 taps, ceil(Cin / 8), 8, 8] (conv2d_colanes_up3v4).
+    colanes_up: Option<(wgpu::Buffer, bool)>,
 }
 
 impl GpuConv {
@@ -325,22 +328,39 @@ impl GpuConv {
                 }
             }
         }
-        let bytes = colanes.len() as u64 * 4;
-        let colanes = if bytes <= COLANES_UNIFORM_BYTES {
-            colanes.resize(COLANES_UNIFORM_BYTES as usize / 4, 0.0);
-            let buffer = gpu.device.create_buffer(&wgpu::BufferDescriptor {
-                label: Some(&label("weight.colanes")),
-                size: COLANES_UNIFORM_BYTES,
-                usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
-                mapped_at_creation: false,
-            });
-            gpu.queue.write_buffer(&buffer, 0, bytemuck::cast_slice(&colanes));
-            (buffer, true)
+        let colanes = colanes_buffer(gpu, &label("weight.colanes"), colanes)?;
+        let p = layer.pad;
+        let up = layer.upsample_before
+            && k == 3
+            && layer.stride == 1
+            && cin % 4 == 0
+            && (p.top, p.left, p.bottom, p.right) == (1, 1, 1, 1);
+        let colanes_up = if up {
+            // Output row 2i + a reads upsampled rows 2i + a - 1 + ky, i.e. physical rows
+            // i + a - 1 + t with t = 0 for ky in TAPS[a][0], t = 1 for ky in TAPS[a][1].
+            const TAPS: [[&[usize]; 2]; 2] = [[&[0], &[1, 2]], [&[0, 1], &[2]]];
+            let mut packed = vec![0f32; blocks * 16 * chunks * 64];
+            for (a, b, t, u) in (0..16).map(|i| (i >> 3, (i >> 2) & 1, (i >> 1) & 1, i & 1)) {
+                let tap = (a * 2 + b) * 4 + t * 2 + u;
+                for &ky in TAPS[a][t] {
+                    for &kx in TAPS[b][u] {
+                        for ci in 0..cin {
+                            for co in 0..cout {
+                                let dst = (((co / 8 * 16 + tap) * chunks + ci / 8) * 8 + co % 8) * 8 + ci % 8;
+                                packed[dst] += layer.weight[((ky * 3 + kx) * cin + ci) * cout + co];
+                            }
+                        }
+                    }
+                }
+            }
+            Some(colanes_buffer(gpu, &label("weight.colanes_up"), packed)?)
         } else {
-            (gpu.storage(&label("weight.colanes"), &colanes)?, false)
+            None
         };
         let weights = gpu.storage(&label("weight"), &tiled)?;
-        Ok(Self::with_buffers(layer, bias, weights, Some(colanes)))
+        let mut conv = Self::with_buffers(layer, bias, weights, Some(colanes));
+        conv.colanes_up = colanes_up;
+        Ok(conv)
     }
 
     fn with_buffers(
@@ -362,6 +382,7 @@ impl GpuConv {
             bias,
             weights,
             colanes,
+            colanes_up: None,
         }
     }
 
@@ -387,6 +408,24 @@ impl GpuConv {
                 self.name
             ))),
         }
+    }
+}
+
+/// Co-lanes weights in a uniform buffer of exactly 64 KiB (`conv2d_colanes_uniform.wgsl`) when
+/// they fit, else storage; (buffer, uniform).
+fn colanes_buffer(gpu: &Gpu, label: &str, mut packed: Vec<f32>) -> Result<(wgpu::Buffer, bool), GpuError> {
+    if packed.len() as u64 * 4 <= COLANES_UNIFORM_BYTES {
+        packed.resize(COLANES_UNIFORM_BYTES as usize / 4, 0.0);
+        let buffer = gpu.device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some(label),
+            size: COLANES_UNIFORM_BYTES,
+            usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
+            mapped_at_creation: false,
+        });
+        gpu.queue.write_buffer(&buffer, 0, bytemuck::cast_slice(&packed));
+        Ok((buffer, true))
+    } else {
+        Ok((gpu.storage(label, &packed)?, false))
     }
 }
 
@@ -472,6 +511,29 @@ pub fn conv2d_forward(
         _ => None,
     };
     match (variant, &conv.colanes) {
+        (ConvVariant::CoLanesUnrolled, _) if conv.colanes_up.is_some() => {
+            let (weights, uniform) = conv.colanes_up.as_ref().expect("checked");
+            // Tiles of 2 x 16 physical input pixels (4 x 32 outputs): conv2d_colanes_up3v4.
+            params.weight_channels = conv.out_channels.div_ceil(8) * 8;
+            params.tiles_x = x.width.div_ceil(16);
+            params.co_blocks = conv.out_channels.div_ceil(8);
+            let groups = params.tiles_x as u64 * x.height.div_ceil(2) as u64 * params.co_blocks as u64;
+            let groups = u32::try_from(groups).map_err(|_| too_many(groups))?;
+            let p = gpu.uniform("conv params", &params);
+            let kernel = if *uniform {
+                &CONV2D_COLANES_UNROLLED_UNIFORM_KERNEL
+            } else {
+                &CONV2D_COLANES_UNROLLED_STORAGE_KERNEL
+            };
+            dispatch_groups(
+                gpu,
+                encoder,
+                kernel,
+                "conv2d_colanes_up3v4_forward",
+                &refs(&buffers(weights, &p)),
+                groups,
+            );
+        }
         (ConvVariant::CoLanes | ConvVariant::CoLanesUnrolled, Some((weights, uniform))) => {
             let [mut th, mut tw] = COLANES_TILE;
             let mut entry = "conv2d_colanes_forward";
