@@ -48,8 +48,15 @@ def entry(k, s, th, lanes, split=False, v4=False):
     o = []
     w = o.append
 
+    # Inputs of <= 3 channels load the row flat: element e = 3 l + c (padded column l,
+    # channel c) on lane e % 8 of f{e // 8}, a third of the loads of one column per load.
+    flat = lanes == 3
+    flats = (loaded * 3 + 7) // 8
+
     def bcast(l, i):
         """Padded column l of the row, input channel i of the chunk, on every lane."""
+        if flat:
+            return f"subgroupBroadcast(f{(3 * l + i) // 8}, {(3 * l + i) % 8}u)"
         if v4:
             # Lane 2p + h holds channels 4h..4h+3 of column 4m + p in q{m}.
             return f"subgroupBroadcast(q{l // 4}.{'xyzw'[i % 4]}, {(l % 4) * 2 + i // 4}u)"
@@ -86,7 +93,12 @@ def entry(k, s, th, lanes, split=False, v4=False):
         w("    let half = lane & 1u;")
         for m in range(quads):
             w(f"    let pc{m} = source_index(min(i32(ox0 * {s}u) + {4 * m} + i32(lane >> 1u), last_col) - i32(params.pad_left), wl);")
-    for l in range(loaded if not v4 else 0):
+    if flat:
+        for m in range(flats):
+            w(f"    let fe{m} = {8 * m}u + lane;")
+            w(f"    let fc{m} = fe{m} % 3u;")
+            w(f"    let fp{m} = source_index(min(i32(ox0 * {s}u + min(fe{m} / 3u, {loaded - 1}u)), last_col) - i32(params.pad_left), wl);")
+    for l in range(loaded if not (v4 or flat) else 0):
         w(f"    let col{l} = source_index(min(i32(ox0 * {s}u) + {l}, last_col) - i32(params.pad_left), wl);")
     w("    let chunks = (cin + 7u) / 8u;")
     w(f"    var acc: array<f32, {th * TW}>;")
@@ -108,7 +120,11 @@ def entry(k, s, th, lanes, split=False, v4=False):
             w("                let okq = iy >= 0 && chunk * 8u + half * 4u < cin;")
             for m in range(quads):
                 w(f"                let q{m} = select(vec4<f32>(0.0), x4[select(0u, u32(row_base + pc{m}) * (cin / 4u) + chunk * 2u + half, okq && pc{m} >= 0)], okq && pc{m} >= 0);")
-        for l in range(loaded if not v4 else 0):
+        if flat:
+            for m in range(flats):
+                w(f"                let okf{m} = iy >= 0 && fp{m} >= 0 && fc{m} < cin;")
+                w(f"                let f{m} = select(0.0, x[select(0u, u32(row_base + fp{m}) * cin + fc{m}, okf{m})], okf{m});")
+        for l in range(loaded if not (v4 or flat) else 0):
             w(f"                let v{l} = select(0.0, x[select(0u, u32(row_base + col{l}) * cin + ci, ok && col{l} >= 0)], ok && col{l} >= 0);")
         if split:
             for l in range(row):
