@@ -307,14 +307,20 @@ pub fn bench_transformer_layers(
 }
 
 /// The style network's forward figures alone (`stylenet bench --preset style`): predictor
-/// 256^2, transformer 384^2 and 1024^2 with the chosen conv variant, then the per-layer
-/// breakdown at 384^2.
+/// 256^2 and transformer 384^2 with the chosen conv variant and, interleaved run by run in the
+/// same process (the machines are shared and noisy), the generic co-lanes kernel when it is
+/// available and not the chosen one; transformer 1024^2 with the chosen variant; then the
+/// per-layer breakdown at 384^2.
 #[cfg(not(target_arch = "wasm32"))]
 pub fn bench_style_forward(gpu: &Gpu) -> Result<Vec<(String, f64)>, GpuError> {
     let weights =
         StyleWeights::load_dir(&StyleWeights::default_dir()).map_err(|e| GpuError::Failed(e.to_string()))?;
-    let net = GpuStyleNet::upload(gpu, &weights)?;
-    let v = net.variant.name();
+    let mut net = GpuStyleNet::upload(gpu, &weights)?;
+    let best = net.variant;
+    let mut variants = vec![best];
+    if best != ConvVariant::CoLanes && ConvVariant::CoLanes.available(gpu) {
+        variants.push(ConvVariant::CoLanes);
+    }
     let mut out = Vec::new();
     let style = GpuMap::upload(gpu, "style", &test_image(256, 256))?;
     let code = {
@@ -324,17 +330,36 @@ pub fn bench_style_forward(gpu: &Gpu) -> Result<Vec<(String, f64)>, GpuError> {
         wait(gpu)?;
         code
     };
-    let (_, ms) = time_median(gpu, RUNS, &mut |enc| {
-        net.predict_style(gpu, enc, &style).map(|_| ())
-    })?;
-    out.push((format!("predictor 256^2 forward ({v}) ms"), ms));
-    for (size, runs) in [(384, RUNS), (1024, 3)] {
-        let content = GpuMap::upload(gpu, "content", &test_image(size, size))?;
-        let (_, ms) = time_median(gpu, runs, &mut |enc| {
-            net.transform(gpu, enc, &content, &code).map(|_| ())
-        })?;
-        out.push((format!("transformer {size}^2 forward ({v}) ms"), ms));
+    let content = GpuMap::upload(gpu, "content", &test_image(384, 384))?;
+    let mut times = vec![(Vec::new(), Vec::new()); variants.len()];
+    for run in 0..=RUNS {
+        for (i, &v) in variants.iter().enumerate() {
+            net.variant = v;
+            // The first run of each compiles its shaders: not timed.
+            let p = time_once(gpu, &mut |enc| net.predict_style(gpu, enc, &style).map(|_| ()))?;
+            let t = time_once(gpu, &mut |enc| {
+                net.transform(gpu, enc, &content, &code).map(|_| ())
+            })?;
+            if run > 0 {
+                times[i].0.push(p);
+                times[i].1.push(t);
+            }
+        }
     }
+    let median = |t: &mut Vec<f64>| {
+        t.sort_by(f64::total_cmp);
+        t[t.len() / 2]
+    };
+    for (v, (p, t)) in variants.iter().zip(&mut times) {
+        out.push((format!("predictor 256^2 forward ({}) ms", v.name()), median(p)));
+        out.push((format!("transformer 384^2 forward ({}) ms", v.name()), median(t)));
+    }
+    net.variant = best;
+    let content = GpuMap::upload(gpu, "content", &test_image(1024, 1024))?;
+    let (_, ms) = time_median(gpu, 3, &mut |enc| {
+        net.transform(gpu, enc, &content, &code).map(|_| ())
+    })?;
+    out.push((format!("transformer 1024^2 forward ({}) ms", best.name()), ms));
     out.extend(bench_transformer_layers(gpu, &net, 384)?);
     Ok(out)
 }
