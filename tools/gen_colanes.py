@@ -9,7 +9,11 @@ pixels of the tile are constants, every index is a literal, and the tile lives i
 (2.3-2.6x faster on the transformer's 3x3 layers, measured interleaved in one process). WGSL
 has no macros or const generics, hence this script. Run it after editing it:
 
-  python3 tools/gen_colanes.py        (tests/style_kernels.rs checks the file is current)
+  python3 tools/gen_colanes.py          (writes the file)
+  python3 tools/gen_colanes.py --check  (exit 1 when the committed file is not current)
+
+The entries are forced against the CPU reference through ConvVariant::CoLanesUnrolled in
+tests/style_kernels.rs; texture::conv2d::colanes_unrolled_entry maps layer shapes to them.
 """
 import os
 import sys

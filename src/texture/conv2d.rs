@@ -18,10 +18,10 @@
 //! - nearest x2 + 3x3 (pad 1) as four 2x2 convs with summed weights, one per output parity
 //!   (4 taps instead of 9): 1.8-2x on the expand layers.
 //! Larger register tiles (TH 1-8) and hoisting the broadcasts measured no different.
-//! Transformer 384^2 forward, both co-lanes variants interleaved in one process (2 shared
-//! cores, load 6-7): 1861 ms generic vs 453 ms unrolled before the last two items
-//! (`stylenet bench --preset style` prints the current pair, the per-layer breakdown and
-//! onnxruntime beside them).
+//! Transformer 384^2 forward on lavapipe, both co-lanes variants interleaved in one process
+//! (`stylenet bench --preset style`, 2 shared cores at load 6.2-6.4): 402 ms unrolled vs
+//! 1727 ms generic; onnxruntime (f32, 2 threads) 194 ms in the same command at that load,
+//! 41-42 ms on a quieter machine (load about 2), where the generic kernel took 645-678 ms.
 
 use crate::gpu::{Gpu, GpuError, Kernel};
 use crate::reference::style::conv_output_len;
