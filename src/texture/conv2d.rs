@@ -17,6 +17,7 @@
 //! - Cout <= 4: lanes 4-7 take a second 16-column half of the tile: 1.2x on the last 9x9;
 //! - nearest x2 + 3x3 (pad 1) as four 2x2 convs with summed weights, one per output parity
 //!   (4 taps instead of 9): 1.8-2x on the expand layers.
+//!
 //! Larger register tiles (TH 1-8) and hoisting the broadcasts measured no different.
 //! Transformer 384^2 forward on lavapipe, both co-lanes variants interleaved in one process
 //! (`stylenet bench --preset style`, 2 shared cores at load 6.2-6.4): 402 ms unrolled vs
@@ -165,7 +166,7 @@ pub struct UnrolledEntry {
 /// and 4-7).
 pub fn colanes_unrolled_entry(kernel: u32, stride: u32, cin: u32, cout: u32) -> Option<UnrolledEntry> {
     // vec4 input loads need whole quads of channels.
-    let v4 = cin % 4 == 0;
+    let v4 = cin.is_multiple_of(4);
     let (entry, rows, cols) = match (kernel, stride, cin <= 3, cout <= 4, v4) {
         (1, 1, _, _, false) => ("conv2d_colanes_k1s1_forward", 8, 16),
         (1, 1, _, _, true) => ("conv2d_colanes_k1s1v4_forward", 8, 16),
@@ -353,7 +354,7 @@ impl GpuConv {
         let up = layer.upsample_before
             && k == 3
             && layer.stride == 1
-            && cin % 4 == 0
+            && cin.is_multiple_of(4)
             && (p.top, p.left, p.bottom, p.right) == (1, 1, 1, 1);
         let colanes_up = if up {
             // Output row 2i + a reads upsampled rows 2i + a - 1 + ky, i.e. physical rows

@@ -148,7 +148,7 @@ pub fn instance_norm_forward(
     );
     let scale_shift = gpu.storage_zeroed("norm scale_shift", x.channels as u64 * 8)?;
     // Channel quads take the vec4 entries (a quarter of the loads, the same results).
-    let quads = x.channels % 4 == 0;
+    let quads = x.channels.is_multiple_of(4);
     let (stats, apply, lanes) = if quads {
         ("instance_norm_forward_stats4", "instance_norm_forward_apply4", 4)
     } else {
