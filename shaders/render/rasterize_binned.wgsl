@@ -126,6 +126,31 @@ fn tile_box(t: Setup) -> TileBox {
     return TileBox(vec2<u32>(t.lo) >> vec2<u32>(TILE_SHIFT), vec2<u32>(t.hi) >> vec2<u32>(TILE_SHIFT));
 }
 
+// Whether the triangle may cover a pixel centre of tile (x, y): false only when, for one edge,
+// even the tile's pixel centre (within the triangle's box) farthest on the inner side of that
+// edge is outside it (the exact integer sign of `edge`; zero counts as possibly inside). Bin and
+// fill skip tiles that fail it, so thin and diagonal triangles take fewer tile slots than
+// their boxes span; the tile pass tests every pixel exactly, so the output does not change.
+// Boxes one tile wide or high skip the test: a triangle crosses every tile of such a box
+// (it spans the box), so the test would rarely reject one.
+fn tile_overlaps(t: Setup, x: u32, y: u32) -> bool {
+    let lo = max(vec2<i32>(vec2<u32>(x, y) << vec2<u32>(TILE_SHIFT)), t.lo);
+    let hi = min(vec2<i32>(vec2<u32>(x, y) << vec2<u32>(TILE_SHIFT)) + vec2<i32>(i32(TILE) - 1), t.hi);
+    let lo_s = (lo << vec2<u32>(SUBPIXEL_BITS)) + vec2<i32>(HALF_PIXEL);
+    let hi_s = (hi << vec2<u32>(SUBPIXEL_BITS)) + vec2<i32>(HALF_PIXEL);
+    return edge_reaches(t.p1, t.p2, t.flip, lo_s, hi_s)
+        && edge_reaches(t.p2, t.p0, t.flip, lo_s, hi_s)
+        && edge_reaches(t.p0, t.p1, t.flip, lo_s, hi_s);
+}
+
+// flip * (b - a) x (p - a) >= 0 at the corner of [lo, hi] where it is largest: it grows with
+// p.x when -flip * (b - a).y > 0 and with p.y when flip * (b - a).x > 0.
+fn edge_reaches(a: vec2<i32>, b: vec2<i32>, flip: i32, lo: vec2<i32>, hi: vec2<i32>) -> bool {
+    let g = flip * (b - a);
+    let p = vec2<i32>(select(lo.x, hi.x, g.y < 0), select(lo.y, hi.y, g.x > 0));
+    return edge(a, b, p).sign * flip >= 0;
+}
+
 // Pass 1, one invocation per (view, triangle).
 @compute @workgroup_size(64)
 fn rasterize_forward_bin(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
@@ -138,9 +163,12 @@ fn rasterize_forward_bin(@builtin(global_invocation_id) gid: vec3<u32>, @builtin
     let b = tile_box(t);
     let base = view * tiles_per_view();
     let tx = tiles_x();
+    let single = any(b.lo == b.hi);
     for (var y = b.lo.y; y <= b.hi.y; y++) {
         for (var x = b.lo.x; x <= b.hi.x; x++) {
-            atomicAdd(&tiles[base + y * tx + x], 1u);
+            if (single || tile_overlaps(t, x, y)) {
+                atomicAdd(&tiles[base + y * tx + x], 1u);
+            }
         }
     }
 }
@@ -188,8 +216,10 @@ fn rasterize_forward_bin_fill(@builtin(global_invocation_id) gid: vec3<u32>, @bu
     let capacity = arrayLength(&entries) / 2u;
     let packed = pack_entry(t, f);
     var spilled = false;
+    let single = any(b.lo == b.hi);
     for (var y = b.lo.y; y <= b.hi.y; y++) {
         for (var x = b.lo.x; x <= b.hi.x; x++) {
+            if (!(single || tile_overlaps(t, x, y))) { continue; }
             let slot = atomicAdd(&tiles[base + y * tx + x], 1u);
             if (slot < capacity) {
                 entries[2u * slot] = packed[0];
@@ -267,7 +297,7 @@ fn rasterize_forward_tile(
 
 // A triangle's three edge functions at one pixel centre, exactly, as hi * 2^10 + lo with
 // 0 <= lo < 2^10: the unique split that `edge` computes, so signs and f32 values equal its.
-// Stepping down a column adds ex * 2^SUBPIXEL_BITS (< 2^28) with a carry.
+// Stepping down a column adds ex * 2^SUBPIXEL_BITS (< 2^28) with a carry (column_triangle).
 struct Edges { hi: vec3<i32>, lo: vec3<i32> }
 
 fn edges_at(t: Setup, x: i32, y: i32) -> Edges {
@@ -286,11 +316,6 @@ fn edges_at(t: Setup, x: i32, y: i32) -> Edges {
     return Edges(t1 + (t2 >> split), t2 & mask);
 }
 
-fn step_down(e: Edges, step: vec3<i32>) -> Edges {
-    let lo = e.lo + (step & vec3<i32>(SPLIT_MASK));
-    return Edges(e.hi + (step >> vec3<u32>(SPLIT_BITS)) + (lo >> vec3<u32>(SPLIT_BITS)), lo & vec3<i32>(SPLIT_MASK));
-}
-
 // Per-triangle constants of the column walk.
 struct Column { step: vec3<i32>, top_left: vec3<bool>, flip: i32 }
 
@@ -301,28 +326,24 @@ fn column_of(t: Setup) -> Column {
     return Column(ex << vec3<u32>(SUBPIXEL_BITS), tl, t.flip);
 }
 
-// `cover` from the edges: the same tests and the same f32 operations in the same order, so
-// the same value (-1 where the centre is outside).
-fn cover_edges(e: Edges, c: Column, t: Setup) -> f32 {
-    let sign = select(select(vec3<i32>(0), vec3<i32>(1), e.lo != vec3<i32>(0)), sign(e.hi), e.hi != vec3<i32>(0));
-    let inside = (sign * c.flip > vec3<i32>(0)) | ((sign == vec3<i32>(0)) & c.top_left);
-    let v = vec3<f32>(e.hi) * 1024.0 + vec3<f32>(e.lo);
-    let sum = v.x + v.y + v.z;
-    let b0 = v.x / sum;
-    let b1 = v.y / sum;
-    let b2 = v.z / sum;
-    let d = b2 * t.d.z + (b1 * t.d.y + b0 * t.d.x);
-    return select(-1.0, select(0.0, d, d > 0.0), all(inside));
-}
-
 struct ColumnWinners { bits_lo: vec4<u32>, bits_hi: vec4<u32>, ids_lo: vec4<u32>, ids_hi: vec4<u32> }
 
-// One triangle against the column at x of the tile whose top row is y0.
+// One triangle against the column at x of the tile whose top row is y0: the tests of `cover`
+// in fewer operations, bit for bit the same outcome.
+// - Inside: with e = hi 2^10 + lo (0 <= lo < 2^10), key = 2 hi + (lo != 0) has e's sign and
+//   |key| < 2^31 (|hi| < 2^29), and `cover`'s test (sign * flip > 0, or sign 0 on a top-left
+//   edge) is flip * key >= (top-left ? 0 : 1).
+// - Winner: (bits, f) < (best bits, best id) is bits < best bits + (f < best id), with no
+//   overflow since depth bits are at most those of +inf and a slot without a winner holds
+//   0xfffffffe; the second term is fixed per triangle because a slot changes at most once per
+//   triangle (each row is visited once), after which it is not compared again.
 fn column_triangle(best: ColumnWinners, w: Entry, x: i32, y0: i32) -> ColumnWinners {
     let t = w.t;
-    let f = vec4<u32>(w.f);
     if (x < t.lo.x || x > t.hi.x) { return best; }
+    let f = vec4<u32>(w.f);
     var b = best;
+    let limit_lo = b.bits_lo + vec4<u32>(f < b.ids_lo);
+    let limit_hi = b.bits_hi + vec4<u32>(f < b.ids_hi);
     // Only the rows of the tile the box spans. On lavapipe a loop's trip count is the only
     // work that is really skipped (both sides of an `if` run, masked), so the rows are a loop
     // and the winner of row r is updated by selects, which keeps all eight in registers (an
@@ -330,19 +351,29 @@ fn column_triangle(best: ColumnWinners, w: Entry, x: i32, y0: i32) -> ColumnWinn
     let ys = max(t.lo.y, y0);
     let ye = min(t.hi.y, y0 + 7);
     let c = column_of(t);
+    let threshold = select(vec3<i32>(1), vec3<i32>(0), c.top_left);
+    let step_lo = c.step & vec3<i32>(SPLIT_MASK);
+    let step_hi = c.step >> vec3<u32>(SPLIT_BITS);
     var e = edges_at(t, x, ys);
     for (var y = ys; y <= ye; y++) {
-        let d = cover_edges(e, c, t);
-        e = step_down(e, c.step);
-        let bits = vec4<u32>(bitcast<u32>(d));
+        let key = (e.hi << vec3<u32>(1u)) + vec3<i32>(e.lo != vec3<i32>(0));
+        let inside = all(key * c.flip >= threshold);
+        let v = vec3<f32>(e.hi) * 1024.0 + vec3<f32>(e.lo);
+        let sum = v.x + v.y + v.z;
+        let b0 = v.x / sum;
+        let b1 = v.y / sum;
+        let b2 = v.z / sum;
+        let d = b2 * t.d.z + (b1 * t.d.y + b0 * t.d.x);
+        let bits = vec4<u32>(select(0xffffffffu, bitcast<u32>(select(0.0, d, d > 0.0)), inside));
         let r = vec4<i32>(y - y0);
-        let ok = vec4<bool>(d >= 0.0);
-        let lo = ok & (r == vec4<i32>(0, 1, 2, 3)) & ((bits < b.bits_lo) | ((bits == b.bits_lo) & (f < b.ids_lo)));
-        let hi = ok & (r == vec4<i32>(4, 5, 6, 7)) & ((bits < b.bits_hi) | ((bits == b.bits_hi) & (f < b.ids_hi)));
+        let lo = (r == vec4<i32>(0, 1, 2, 3)) & (bits < limit_lo);
+        let hi = (r == vec4<i32>(4, 5, 6, 7)) & (bits < limit_hi);
         b.bits_lo = select(b.bits_lo, bits, lo);
         b.ids_lo = select(b.ids_lo, f, lo);
         b.bits_hi = select(b.bits_hi, bits, hi);
         b.ids_hi = select(b.ids_hi, f, hi);
+        let l = e.lo + step_lo;
+        e = Edges(e.hi + step_hi + (l >> vec3<u32>(SPLIT_BITS)), l & vec3<i32>(SPLIT_MASK));
     }
     return b;
 }
@@ -375,7 +406,7 @@ fn rasterize_forward_tile_by_column(
     let first = view * params.triangles;
     let list = params.views + first;
     // The column's eight winners, rows 0-3 and 4-7: (depth bits, id), all ones = none.
-    var w = ColumnWinners(vec4<u32>(0xffffffffu), vec4<u32>(0xffffffffu), vec4<u32>(0xffffffffu), vec4<u32>(0xffffffffu));
+    var w = ColumnWinners(vec4<u32>(0xfffffffeu), vec4<u32>(0xfffffffeu), vec4<u32>(0xffffffffu), vec4<u32>(0xffffffffu));
     // Two loops, not one with a branch: on lavapipe both sides of an `if` run (masked).
     for (var k = start; k < start + small; k++) {
         w = column_triangle(w, unpack_entry(entries_in[2u * k], entries_in[2u * k + 1u]), x, y0);
@@ -388,22 +419,14 @@ fn rasterize_forward_tile_by_column(
     let bits_hi = w.bits_hi;
     let ids_lo = w.ids_lo;
     let ids_hi = w.ids_hi;
-    let b0 = Best(bits_lo.x, ids_lo.x);
-    let b1 = Best(bits_lo.y, ids_lo.y);
-    let b2 = Best(bits_lo.z, ids_lo.z);
-    let b3 = Best(bits_lo.w, ids_lo.w);
-    let b4 = Best(bits_hi.x, ids_hi.x);
-    let b5 = Best(bits_hi.y, ids_hi.y);
-    let b6 = Best(bits_hi.z, ids_hi.z);
-    let b7 = Best(bits_hi.w, ids_hi.w);
-    write_winner(view, x, y0, b0);
-    write_winner(view, x, y0 + 1, b1);
-    write_winner(view, x, y0 + 2, b2);
-    write_winner(view, x, y0 + 3, b3);
-    write_winner(view, x, y0 + 4, b4);
-    write_winner(view, x, y0 + 5, b5);
-    write_winner(view, x, y0 + 6, b6);
-    write_winner(view, x, y0 + 7, b7);
+    write_winner(view, x, y0, Best(bits_lo.x, ids_lo.x));
+    write_winner(view, x, y0 + 1, Best(bits_lo.y, ids_lo.y));
+    write_winner(view, x, y0 + 2, Best(bits_lo.z, ids_lo.z));
+    write_winner(view, x, y0 + 3, Best(bits_lo.w, ids_lo.w));
+    write_winner(view, x, y0 + 4, Best(bits_hi.x, ids_hi.x));
+    write_winner(view, x, y0 + 5, Best(bits_hi.y, ids_hi.y));
+    write_winner(view, x, y0 + 6, Best(bits_hi.z, ids_hi.z));
+    write_winner(view, x, y0 + 7, Best(bits_hi.w, ids_hi.w));
 }
 
 fn write_winner(view: u32, x: i32, y: i32, best: Best) {
