@@ -100,7 +100,7 @@ fn main() {
         let vf = shape.views as u64 * shape.triangles as u64;
         let tile = rasterize::TILE;
         let tile_count = shape.views * side.div_ceil(tile) * side.div_ceil(tile);
-        let setups = gpu.storage_zeroed("setups", vf * 48).unwrap();
+        let corners = gpu.storage_zeroed("corners", vf * 48).unwrap();
         let tiles = gpu
             .storage_zeroed("tiles", (2 * tile_count as u64 + 1) * 4)
             .unwrap();
@@ -132,7 +132,7 @@ fn main() {
             e.clear_buffer(&tiles, 0, None);
             e.clear_buffer(&spill, 0, Some(shape.views as u64 * 4));
             if stages >= 1 {
-                let bind = [(0, &params), (1, &clip), (2, &tris), (3, &setups), (4, &tiles)];
+                let bind = [(0, &params), (1, &clip), (2, &tris), (3, &corners), (4, &tiles)];
                 gpu.dispatch_numbered(e, k, "rasterize_forward_bin", &bind, work);
             }
             if stages >= 2 {
@@ -142,7 +142,7 @@ fn main() {
             if stages >= 3 {
                 let bind = [
                     (0, &params),
-                    (3, &setups),
+                    (3, &corners),
                     (4, &tiles),
                     (5, &entries),
                     (6, &spill),
@@ -152,9 +152,7 @@ fn main() {
             if stages >= 4 {
                 let bind = [
                     (0, &params),
-                    (1, &clip),
-                    (2, &tris),
-                    (3, &setups),
+                    (3, &corners),
                     (4, &tiles),
                     (5, &entries),
                     (6, &spill),
@@ -166,18 +164,15 @@ fn main() {
         };
         let prefix: Vec<f64> = (0..=4).map(|s| time_ms(&gpu, |e| record(e, s))).collect();
         // The tile pass alone on these bins, in each experimental form, alternated.
-        let tile_forms: [(&'static str, u32); 4] = [
+        // (entry, tiles per workgroup)
+        let tile_forms: [(&'static str, u32); 2] = [
             ("rasterize_forward_tile_by_column", 8),
-            ("probe_column_v0", 8),
-            ("probe_loads_only", 8),
-            ("probe_nodiv", 8), // now: write_winner_skip
+            ("rasterize_forward_tile", 1),
         ];
         let tile_pass = |e: &mut wgpu::CommandEncoder, entry: &'static str, per_group: u32| {
             let bind = [
                 (0, &params),
-                (1, &clip),
-                (2, &tris),
-                (3, &setups),
+                (3, &corners),
                 (4, &tiles),
                 (5, &entries),
                 (6, &spill),
@@ -195,7 +190,7 @@ fn main() {
             let out: Vec<u32> = gpu.read_blocking(&rast).unwrap();
             match &reference_out {
                 None => reference_out = Some(out),
-                Some(r) => assert!(entry.starts_with("probe_l") || r == &out, "{entry} differs"),
+                Some(r) => assert!(r == &out, "{entry} differs"),
             }
         }
         let mut form_ms = vec![Vec::new(); tile_forms.len()];

@@ -1,11 +1,13 @@
 // Rasterize, binned variant: the same contract and the same arithmetic as rasterize.wgsl (this
-// file is compiled after it and reuses its params, bindings 0-2, snap/edge/setup/cover/bary),
+// file is compiled after it and reuses its params, bindings 0-2, snap/edge/setup/bary),
 // with the per-pixel global atomics replaced by screen tiles of TILE x TILE pixels:
 //
-//   1. rasterize_forward_bin (one invocation per view-triangle): triangle setup, stored once;
-//      1 added to the count of each tile its bounding box spans (one atomic per tile, not per
-//      pixel: a triangle over the whole of a 1024^2 image costs 16K, where the atomic
-//      variant's one invocation loops over its 1M pixels twice).
+//   1. rasterize_forward_bin (one invocation per view-triangle): the clip corners stored once
+//      (later passes load them with one load each, not an index and a position), triangle
+//      setup, and 1 added to the count of each tile of its bounding box that it may cover
+//      (tile_overlaps; one atomic per tile, not per pixel: a triangle over the whole of a
+//      1024^2 image costs 16K, where the atomic variant's one invocation loops over its 1M
+//      pixels twice).
 //   2. rasterize_forward_bin_scan (one workgroup): exclusive prefix sum of the counts, giving
 //      each tile its range of the entry list; the counts become fill cursors.
 //   3. rasterize_forward_bin_fill (one invocation per view-triangle): each triangle's packed
@@ -25,7 +27,8 @@
 //        8 pixels, stepping the edge functions down it (for CPU rasterizers: see there).
 //
 // Bindings (after rasterize.wgsl's 0 params, 1 clip, 2 triangles):
-//   3 setups [V, F, 3] vec4<u32>: per view-triangle setup (see store_setup); flip 0 = culled
+//   3 corners [V, F, 3] vec4<f32>: per view-triangle clip corners, zeros where an index is out
+//     of range (see load_corners); the setup is recomputed from them
 //   4 tiles [2 V T + 1] atomic u32: [0, VT) counts, then cursors (= range ends after fill);
 //     [VT, 2VT) range starts; zero-cleared before the bin pass. T = tiles per view.
 //   5 entries [capacity, 2] vec4<u32>: by tile range, each a packed setup and triangle id (see
@@ -36,45 +39,26 @@
 
 const TILE: u32 = 8u;
 const TILE_SHIFT: u32 = 3u;
-@group(0) @binding(3) var<storage, read_write> setups: array<vec4<u32>>;      // [V, F, 3]
+@group(0) @binding(3) var<storage, read_write> corners_out: array<vec4<f32>>; // [V, F, 3]
 @group(0) @binding(4) var<storage, read_write> tiles: array<atomic<u32>>;     // [2 V T + 1]
 @group(0) @binding(5) var<storage, read_write> entries: array<vec4<u32>>;     // [capacity, 2]
 @group(0) @binding(6) var<storage, read_write> spill: array<atomic<u32>>;     // [V + V F]
 @group(0) @binding(7) var<storage, read_write> rast_out: array<vec4<f32>>;    // [V, H, W, 4]
 
-@group(0) @binding(3) var<storage, read> setups_in: array<vec4<u32>>;         // [V, F, 3]
+@group(0) @binding(3) var<storage, read> corners_in: array<vec4<f32>>;        // [V, F, 3]
 @group(0) @binding(5) var<storage, read> entries_in: array<vec4<u32>>;        // [capacity, 2]
 
 fn tiles_x() -> u32 { return (params.width + TILE - 1u) >> TILE_SHIFT; }
 fn tiles_per_view() -> u32 { return tiles_x() * ((params.height + TILE - 1u) >> TILE_SHIFT); }
 
-fn pack2(v: vec2<i32>) -> u32 { return u32(v.x) | (u32(v.y) << 16u); }
-fn unpack2(u: u32) -> vec2<i32> { return vec2<i32>(i32(u & 0xffffu), i32(u >> 16u)); }
-
-// Bounds are in [0, MAX_SIDE), so 16 bits each.
-fn store_setup(slot: u32, t: Setup) {
-    var flip = 0;
-    if (t.ok) { flip = t.flip; }
-    setups[3u * slot] = bitcast<vec4<u32>>(vec4<i32>(t.p0, t.p1));
-    setups[3u * slot + 1u] = vec4<u32>(bitcast<vec2<u32>>(t.p2), bitcast<u32>(flip), pack2(t.lo));
-    setups[3u * slot + 2u] = vec4<u32>(bitcast<vec3<u32>>(t.d), pack2(t.hi));
+// The view-triangle's clip corners as the bin pass stored them (zeros where an index was out
+// of range, which `setup` culls): one load per corner where `corners` needs two.
+fn load_corners(slot: u32) -> Corners {
+    return Corners(corners_in[3u * slot], corners_in[3u * slot + 1u], corners_in[3u * slot + 2u], true);
 }
 
 fn load_setup(slot: u32) -> Setup {
-    return unpack_setup(setups_in[3u * slot], setups_in[3u * slot + 1u], setups_in[3u * slot + 2u]);
-}
-
-fn unpack_setup(a: vec4<u32>, b: vec4<u32>, c: vec4<u32>) -> Setup {
-    var t: Setup;
-    t.p0 = bitcast<vec2<i32>>(a.xy);
-    t.p1 = bitcast<vec2<i32>>(a.zw);
-    t.p2 = bitcast<vec2<i32>>(b.xy);
-    t.flip = bitcast<i32>(b.z);
-    t.lo = unpack2(b.w);
-    t.d = bitcast<vec3<f32>>(c.xyz);
-    t.hi = unpack2(c.w);
-    t.ok = t.flip != 0;
-    return t;
+    return setup(load_corners(slot));
 }
 
 // Snapped coordinates lie in [-W 2^7, 3 W 2^7] (the guard band) within (-2^18, 2^20 - 2^18)
@@ -131,8 +115,9 @@ fn tile_box(t: Setup) -> TileBox {
 // edge is outside it (the exact integer sign of `edge`; zero counts as possibly inside). Bin and
 // fill skip tiles that fail it, so thin and diagonal triangles take fewer tile slots than
 // their boxes span; the tile pass tests every pixel exactly, so the output does not change.
-// Boxes one tile wide or high skip the test: a triangle crosses every tile of such a box
-// (it spans the box), so the test would rarely reject one.
+// (Skipping the test for boxes one tile wide or high, which the triangle crosses end to end,
+// bins 4% more entries at 20K faces and 512^2: small triangles often cross into a neighbour
+// tile without covering a pixel centre there.)
 fn tile_overlaps(t: Setup, x: u32, y: u32) -> bool {
     let lo = max(vec2<i32>(vec2<u32>(x, y) << vec2<u32>(TILE_SHIFT)), t.lo);
     let hi = min(vec2<i32>(vec2<u32>(x, y) << vec2<u32>(TILE_SHIFT)) + vec2<i32>(i32(TILE) - 1), t.hi);
@@ -157,13 +142,16 @@ fn rasterize_forward_bin(@builtin(global_invocation_id) gid: vec3<u32>, @builtin
     let i = linear_id(gid, nwg);
     if (i >= params.views * params.triangles) { return; }
     let view = i / params.triangles;
-    let t = setup(corners(view, i % params.triangles));
-    store_setup(i, t);
+    let c = corners(view, i % params.triangles);
+    corners_out[3u * i] = select(vec4<f32>(0.0), c.c0, c.ok);
+    corners_out[3u * i + 1u] = select(vec4<f32>(0.0), c.c1, c.ok);
+    corners_out[3u * i + 2u] = select(vec4<f32>(0.0), c.c2, c.ok);
+    let t = setup(c);
     if (!t.ok) { return; }
     let b = tile_box(t);
     let base = view * tiles_per_view();
     let tx = tiles_x();
-    let single = any(b.lo == b.hi);
+    let single = all(b.lo == b.hi);
     for (var y = b.lo.y; y <= b.hi.y; y++) {
         for (var x = b.lo.x; x <= b.hi.x; x++) {
             if (single || tile_overlaps(t, x, y)) {
@@ -216,7 +204,7 @@ fn rasterize_forward_bin_fill(@builtin(global_invocation_id) gid: vec3<u32>, @bu
     let capacity = arrayLength(&entries) / 2u;
     let packed = pack_entry(t, f);
     var spilled = false;
-    let single = any(b.lo == b.hi);
+    let single = all(b.lo == b.hi);
     for (var y = b.lo.y; y <= b.hi.y; y++) {
         for (var x = b.lo.x; x <= b.hi.x; x++) {
             if (!(single || tile_overlaps(t, x, y))) { continue; }
@@ -291,7 +279,7 @@ fn rasterize_forward_tile(
         rast_out[pix] = vec4<f32>(0.0);
         return;
     }
-    let b = bary(corners(view, best.f), pixel_ndc(u32(x), u32(y)));
+    let b = bary(load_corners(view * params.triangles + best.f), pixel_ndc(u32(x), u32(y)));
     rast_out[pix] = vec4<f32>(b.u, b.v, b.depth, f32(best.f + 1u));
 }
 
@@ -436,6 +424,6 @@ fn write_winner(view: u32, x: i32, y: i32, best: Best) {
         rast_out[pix] = vec4<f32>(0.0);
         return;
     }
-    let b = bary(corners(view, best.f), pixel_ndc(u32(x), u32(y)));
+    let b = bary(load_corners(view * params.triangles + best.f), pixel_ndc(u32(x), u32(y)));
     rast_out[pix] = vec4<f32>(b.u, b.v, b.depth, f32(best.f + 1u));
 }

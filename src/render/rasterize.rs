@@ -72,7 +72,7 @@ pub const CPU_BINNED_MIN_PIXELS: u64 = 8;
 pub enum RasterVariant {
     /// Screen tiles: per-tile triangle lists (one atomic per triangle-tile), then one
     /// workgroup per tile, one invocation per pixel, keeping the nearest cover in registers:
-    /// no atomics per pixel. Every invocation of a tile reads the same setups at once, which
+    /// no atomics per pixel. Every invocation of a tile reads the same entries at once, which
     /// GPUs broadcast. The default on GPUs.
     BinnedPixels,
     /// The same bins; the tile pass gives each invocation a column of 8 pixels of a tile, so
@@ -81,7 +81,7 @@ pub enum RasterVariant {
     BinnedColumns,
     /// Per-pixel 32-bit atomics over each triangle's bounding box in [V, H, W] storage planes:
     /// a depth pass, an id pass and a resolve. Needs no bins, so it is kept for shapes whose
-    /// bin setups (48 bytes per view-triangle) exceed a storage binding.
+    /// bin scratch (48 bytes of clip corners per view-triangle) exceeds a storage binding.
     Atomic,
 }
 
@@ -119,7 +119,7 @@ impl RasterVariant {
     }
 }
 
-/// Bytes of the binned variants' scratch: setups, tiles, entries, spill lists.
+/// Bytes of the binned variants' scratch: clip corners, tiles, entries, spill lists.
 fn binned_sizes(gpu: &Gpu, shape: RasterShape) -> [u64; 4] {
     let vf = shape.views as u64 * shape.triangles as u64;
     let tiles = shape.views as u64 * shape.width.div_ceil(TILE) as u64 * shape.height.div_ceil(TILE) as u64;
@@ -210,8 +210,8 @@ pub struct Raster {
     pub rast: wgpu::Buffer,
     pub shape: RasterShape,
     pub variant: RasterVariant,
-    /// Atomic: [V, H, W] ~bits(z/w) and [V, H, W] ~id of the nearest cover. Binned: setups
-    /// [V, F, 3] vec4, tiles [2 V T + 1], entries [capacity, 2] vec4, spill [V + V F] (see
+    /// Atomic: [V, H, W] ~bits(z/w) and [V, H, W] ~id of the nearest cover. Binned: clip
+    /// corners [V, F, 3] vec4, tiles [2 V T + 1], entries [capacity, 2] vec4, spill [V + V F] (see
     /// rasterize_binned.wgsl).
     scratch: Vec<wgpu::Buffer>,
 }
@@ -243,7 +243,7 @@ impl Raster {
                 gpu.storage_zeroed("raster ids", shape.pixels() * 4)?,
             ],
             RasterVariant::BinnedPixels | RasterVariant::BinnedColumns => {
-                let names = ["raster setups", "raster tiles", "raster entries", "raster spill"];
+                let names = ["raster corners", "raster tiles", "raster entries", "raster spill"];
                 let mut sizes = binned_sizes(gpu, shape);
                 if let Some(n) = entries {
                     sizes[2] = n.max(1) * 32;
@@ -326,7 +326,7 @@ pub fn rasterize_forward_into(
             );
         }
         RasterVariant::BinnedPixels | RasterVariant::BinnedColumns => {
-            let [setups, tiles, entries, spill] = &raster.scratch[..] else {
+            let [corners, tiles, entries, spill] = &raster.scratch[..] else {
                 unreachable!("binned scratch is four buffers")
             };
             encoder.clear_buffer(tiles, 0, None);
@@ -334,18 +334,16 @@ pub fn rasterize_forward_into(
             let k = &RASTERIZE_BINNED;
             let tile_count = shape.views * shape.width.div_ceil(TILE) * shape.height.div_ceil(TILE);
             if drawn {
-                let bind = [(0, &params), (1, clip), (2, triangles), (3, setups), (4, tiles)];
+                let bind = [(0, &params), (1, clip), (2, triangles), (3, corners), (4, tiles)];
                 gpu.dispatch_numbered(encoder, k, "rasterize_forward_bin", &bind, work);
                 let bind = [(0, &params), (4, tiles)];
                 gpu.dispatch_numbered(encoder, k, "rasterize_forward_bin_scan", &bind, 64);
-                let bind = [(0, &params), (3, setups), (4, tiles), (5, entries), (6, spill)];
+                let bind = [(0, &params), (3, corners), (4, tiles), (5, entries), (6, spill)];
                 gpu.dispatch_numbered(encoder, k, "rasterize_forward_bin_fill", &bind, work);
             }
             let bind = [
                 (0, &params),
-                (1, clip),
-                (2, triangles),
-                (3, setups),
+                (3, corners),
                 (4, tiles),
                 (5, entries),
                 (6, spill),
