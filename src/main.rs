@@ -171,7 +171,7 @@ enum Command {
         log_every: u32,
     },
     /// Print performance figures (import, preview, kernels; --preset geometry-network: the
-    /// geometry network's alone).
+    /// geometry network's alone; --preset raster: the rasterizer's alone).
     Bench {
         #[arg(long, default_value = "small")]
         preset: String,
@@ -792,9 +792,9 @@ fn train_geometry(
 }
 
 fn bench(preset: &str, assets: Option<&Path>, report: &mut Value) -> Result<(), Failure> {
-    if !matches!(preset, "small" | "paper" | "geometry-network") {
+    if !matches!(preset, "small" | "paper" | "geometry-network" | "raster") {
         return Err(Failure::Other(format!(
-            "--preset {preset}: expected small, paper or geometry-network"
+            "--preset {preset}: expected small, paper, geometry-network or raster"
         )));
     }
     let mut figures = serde_json::Map::new();
@@ -802,9 +802,15 @@ fn bench(preset: &str, assets: Option<&Path>, report: &mut Value) -> Result<(), 
     let gpu = stylenet::gpu::Gpu::new_blocking()?;
     eprintln!("adapter: {} (device in {:.0} ms)", gpu.describe(), ms(t));
     figures.insert("adapter".into(), json!(gpu.describe()));
-    if preset == "geometry-network" {
-        // The geometry network's figures alone (they are also part of every other preset).
-        for (name, value) in stylenet::geometry::bench::bench_network(&gpu)? {
+    if preset == "geometry-network" || preset == "raster" {
+        // The geometry network's or the rasterizer's figures alone (they are also part of the
+        // small and paper presets).
+        let alone = if preset == "raster" {
+            stylenet::render::bench::bench_raster(&gpu)
+        } else {
+            stylenet::geometry::bench::bench_network(&gpu)?
+        };
+        for (name, value) in alone {
             eprintln!("{name}: {value:.2}");
             figures.insert(name, json!(value));
         }

@@ -294,16 +294,66 @@ fn time_ms(
     Ok((first, times[times.len() / 2]))
 }
 
-/// Timings (milliseconds unless the name says otherwise) of rasterize forward, interpolate
-/// forward and backward (with rasterize backward) and wgpu's raster pipeline doing the same
-/// visibility pass, for a ~20K-face sphere in 8 views at 256^2 and 512^2, plus rasterize
-/// forward at 5K and 80K faces for the scaling, texture forward/backward of a 512^2 texture and
-/// antialias forward/backward, each rasterize variant forced, and the render stage's sum.
-/// Medians of 5 runs after a warm-up run.
+/// CPU time of all this process's threads in ms (Linux: /proc/self/task/*/schedstat; NaN
+/// elsewhere). On lavapipe the device's work runs on this process's threads, so this measures
+/// the work itself, which a machine shared with other jobs stretches far less than wall time.
+#[cfg(not(target_arch = "wasm32"))]
+fn process_cpu_ms() -> f64 {
+    let Ok(tasks) = std::fs::read_dir("/proc/self/task") else {
+        return f64::NAN;
+    };
+    let mut ns = 0u64;
+    for task in tasks.flatten() {
+        if let Ok(s) = std::fs::read_to_string(task.path().join("schedstat")) {
+            ns += s
+                .split_whitespace()
+                .next()
+                .and_then(|v| v.parse().ok())
+                .unwrap_or(0);
+        }
+    }
+    ns as f64 * 1e-6
+}
+
+/// As `time_ms`, the median CPU time (`process_cpu_ms`) of `runs` runs after a warm-up one.
+#[cfg(not(target_arch = "wasm32"))]
+fn cpu_time_ms(
+    gpu: &Gpu,
+    runs: usize,
+    mut record: impl FnMut(&mut wgpu::CommandEncoder) -> Result<(), GpuError>,
+) -> Result<f64, GpuError> {
+    let mut times = Vec::new();
+    for _ in 0..=runs {
+        let start = process_cpu_ms();
+        let mut encoder = gpu.encoder();
+        record(&mut encoder)?;
+        gpu.submit(encoder);
+        wait(gpu)?;
+        times.push(process_cpu_ms() - start);
+    }
+    times.remove(0);
+    times.sort_by(f64::total_cmp);
+    Ok(times[times.len() / 2])
+}
+
+/// Timings (milliseconds unless the name says otherwise) of rasterize forward and wgpu's raster
+/// pipeline doing the same visibility pass, with their ratio, for ~5K, 20K and 80K-face spheres
+/// in 8 views at 256^2 and 512^2 (the scaling); for 20K faces also interpolate forward and
+/// backward (with rasterize backward), texture forward/backward of a 512^2 texture, antialias
+/// forward/backward, each rasterize variant forced, and the render stage's sum. Medians of 5
+/// runs after a warm-up run; the ratios also in process CPU time. `stylenet bench --preset
+/// raster` prints these alone.
 #[cfg(not(target_arch = "wasm32"))]
 pub fn bench_raster(gpu: &Gpu) -> Vec<(String, f64)> {
     let mut out = Vec::new();
-    for (faces, side) in [(20_000, 256), (20_000, 512), (5_000, 256), (80_000, 256)] {
+    for (faces, side) in [
+        (20_000, 256),
+        (20_000, 512),
+        (5_000, 256),
+        (5_000, 512),
+        (80_000, 256),
+        (80_000, 512),
+    ] {
         let full = faces == 20_000;
         if let Err(e) = bench_case(gpu, faces, side, full, &mut out) {
             out.push((format!("error {faces} faces {side}^2: {e}"), f64::NAN));
@@ -364,6 +414,30 @@ fn bench_case(
         format!("rasterize forward variant used ({:?}), {tag}", raster.variant),
         ms,
     ));
+    let pipeline = RasterPipeline::new(gpu);
+    let targets = pipeline.targets(gpu, shape)?;
+    let (_, hw) = time_ms(gpu, RUNS, |e| {
+        pipeline.draw(gpu, e, &clip, &triangles_gpu, &targets);
+        Ok(())
+    })?;
+    out.push((format!("wgpu raster pipeline visibility, {tag}"), hw));
+    out.push((
+        format!("rasterize forward / raster pipeline (ratio), {tag}"),
+        ms / hw,
+    ));
+    // The same ratio in CPU time, steadier where other jobs share the cores (on a GPU it
+    // measures only the host side, so it means something on CPU adapters only).
+    let cpu = cpu_time_ms(gpu, RUNS, |e| {
+        rasterize::rasterize_forward_into(gpu, e, &clip, &triangles_gpu, &raster)
+    })?;
+    let cpu_hw = cpu_time_ms(gpu, RUNS, |e| {
+        pipeline.draw(gpu, e, &clip, &triangles_gpu, &targets);
+        Ok(())
+    })?;
+    out.push((
+        format!("rasterize forward / raster pipeline (CPU-time ratio), {tag}"),
+        cpu / cpu_hw,
+    ));
     if !full {
         return Ok(());
     }
@@ -376,18 +450,6 @@ fn bench_case(
         })?;
         out.push((format!("rasterize forward {variant:?}, {tag}"), ms));
     }
-
-    let pipeline = RasterPipeline::new(gpu);
-    let targets = pipeline.targets(gpu, shape)?;
-    let (_, hw) = time_ms(gpu, RUNS, |e| {
-        pipeline.draw(gpu, e, &clip, &triangles_gpu, &targets);
-        Ok(())
-    })?;
-    out.push((format!("wgpu raster pipeline visibility, {tag}"), hw));
-    out.push((
-        format!("rasterize forward / raster pipeline (ratio), {tag}"),
-        ms / hw,
-    ));
 
     let attr: Vec<f32> = (0..positions.len() * ATTRIBUTES as usize)
         .map(|i| (i % 7) as f32 * 0.1)
