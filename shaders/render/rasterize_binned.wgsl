@@ -314,6 +314,20 @@ fn column_of(t: Setup) -> Column {
     return Column(ex << vec3<u32>(SUBPIXEL_BITS), tl, t.flip);
 }
 
+// The bits of `cover`'s depth at the pixel whose edges are e, or all ones (never a winner)
+// where the centre is outside; see column_triangle for the inside test.
+fn depth_bits(e: Edges, c: Column, t: Setup, threshold: vec3<i32>) -> u32 {
+    let key = (e.hi << vec3<u32>(1u)) + vec3<i32>(e.lo != vec3<i32>(0));
+    let inside = all(key * c.flip >= threshold);
+    let v = vec3<f32>(e.hi) * 1024.0 + vec3<f32>(e.lo);
+    let sum = v.x + v.y + v.z;
+    let b0 = v.x / sum;
+    let b1 = v.y / sum;
+    let b2 = v.z / sum;
+    let d = b2 * t.d.z + (b1 * t.d.y + b0 * t.d.x);
+    return select(0xffffffffu, bitcast<u32>(select(0.0, d, d > 0.0)), inside);
+}
+
 struct ColumnWinners { bits_lo: vec4<u32>, bits_hi: vec4<u32>, ids_lo: vec4<u32>, ids_hi: vec4<u32> }
 
 // One triangle against the column at x of the tile whose top row is y0: the tests of `cover`
@@ -343,23 +357,20 @@ fn column_triangle(best: ColumnWinners, w: Entry, x: i32, y0: i32) -> ColumnWinn
     let step_lo = c.step & vec3<i32>(SPLIT_MASK);
     let step_hi = c.step >> vec3<u32>(SPLIT_BITS);
     var e = edges_at(t, x, ys);
-    for (var y = ys; y <= ye; y++) {
-        let key = (e.hi << vec3<u32>(1u)) + vec3<i32>(e.lo != vec3<i32>(0));
-        let inside = all(key * c.flip >= threshold);
-        let v = vec3<f32>(e.hi) * 1024.0 + vec3<f32>(e.lo);
-        let sum = v.x + v.y + v.z;
-        let b0 = v.x / sum;
-        let b1 = v.y / sum;
-        let b2 = v.z / sum;
-        let d = b2 * t.d.z + (b1 * t.d.y + b0 * t.d.x);
-        let bits = vec4<u32>(select(0xffffffffu, bitcast<u32>(select(0.0, d, d > 0.0)), inside));
-        let r = vec4<i32>(y - y0);
-        let lo = (r == vec4<i32>(0, 1, 2, 3)) & (bits < limit_lo);
-        let hi = (r == vec4<i32>(4, 5, 6, 7)) & (bits < limit_hi);
-        b.bits_lo = select(b.bits_lo, bits, lo);
-        b.ids_lo = select(b.ids_lo, f, lo);
-        b.bits_hi = select(b.bits_hi, bits, hi);
-        b.ids_hi = select(b.ids_hi, f, hi);
+    // Rows 0-3 of the tile, then rows 4-7: each loop updates only its half of the winners.
+    for (var y = ys; y <= min(ye, y0 + 3); y++) {
+        let bits = vec4<u32>(depth_bits(e, c, t, threshold));
+        let m = (vec4<i32>(y - y0) == vec4<i32>(0, 1, 2, 3)) & (bits < limit_lo);
+        b.bits_lo = select(b.bits_lo, bits, m);
+        b.ids_lo = select(b.ids_lo, f, m);
+        let l = e.lo + step_lo;
+        e = Edges(e.hi + step_hi + (l >> vec3<u32>(SPLIT_BITS)), l & vec3<i32>(SPLIT_MASK));
+    }
+    for (var y = max(ys, y0 + 4); y <= ye; y++) {
+        let bits = vec4<u32>(depth_bits(e, c, t, threshold));
+        let m = (vec4<i32>(y - y0) == vec4<i32>(4, 5, 6, 7)) & (bits < limit_hi);
+        b.bits_hi = select(b.bits_hi, bits, m);
+        b.ids_hi = select(b.ids_hi, f, m);
         let l = e.lo + step_lo;
         e = Edges(e.hi + step_hi + (l >> vec3<u32>(SPLIT_BITS)), l & vec3<i32>(SPLIT_MASK));
     }

@@ -57,9 +57,10 @@ pub const RASTERIZE_BINNED: Kernel =
 /// `TILE` in rasterize_binned.wgsl: screen tiles are TILE x TILE pixels.
 pub const TILE: u32 = 8;
 /// Tile-list slots allocated per view-triangle, plus ENTRIES_PER_TILE per tile (big triangles
-/// take a slot in every tile of their box); where a list runs past the capacity, triangles
-/// spill to a per-view list every tile walks, which is slower but exact. The 20K-face
-/// benchmark sphere needs 1.5 (256^2) to 2.5 (512^2) per triangle.
+/// take a slot in every tile of their box they may cover); where a list runs past the
+/// capacity, triangles spill to a per-view list every tile walks, which is slower but exact.
+/// The benchmark spheres (8 views) need 1.24 (20K faces, 256^2) to 2.06 (20K, 512^2) and 3.93
+/// (5K, 512^2) per triangle; binning by bounding box alone took 1.45, 2.53 and 5.43.
 pub const ENTRIES_PER_TRIANGLE: u64 = 3;
 /// See `ENTRIES_PER_TRIANGLE`.
 pub const ENTRIES_PER_TILE: u64 = 8;
@@ -97,10 +98,12 @@ impl RasterVariant {
     /// column form where triangles are big (at least `CPU_BINNED_MIN_PIXELS` image pixels per
     /// triangle) and the atomic one where they are small.
     ///
-    /// Measured on lavapipe (2 cores, busy machine, UV spheres, 8 views), column form /
-    /// atomic time: 500 faces at 256^2 and 512^2 (131 and 524 pixels per triangle) 0.6; 5K
-    /// at 256^2 (13) 0.8; 20K at 512^2 (13) 0.95; 20K at 256^2 (3.3) 1.25; 80K at 256^2
-    /// (0.8) 1.7. The pixel form was 2-3x slower than the column form there.
+    /// Measured on lavapipe (2 cores, busy machine, UV spheres, 8 views; process CPU time,
+    /// examples/raster_probe), column form / atomic: 5K faces at 512^2 (52 pixels per
+    /// triangle) 0.56; 5K at 256^2 (13) 0.80; 20K at 512^2 (13) 0.80; 20K at 256^2 (3.3) 1.15;
+    /// 80K at 512^2 (3.3) 1.21; 80K at 256^2 (0.8) 1.64 (earlier, by wall time: 500 faces at
+    /// 256^2 and 512^2, 131 and 524 pixels per triangle, 0.6). The pixel form is 2-2.5x
+    /// slower than the column form there.
     pub fn best(gpu: &Gpu, shape: RasterShape) -> RasterVariant {
         let fits = binned_sizes(gpu, shape)
             .iter()
