@@ -1,9 +1,13 @@
 //! Where the binned rasterizer's time goes, pass by pass, next to wgpu's raster pipeline on the
-//! same sphere and cameras as `stylenet bench` (medians of RUNS after a warm-up):
+//! same sphere and cameras as `stylenet bench` (medians of RUNS after a warm-up, in process CPU
+//! time, which other jobs on the machine stretch far less than wall time; STYLENET_PROBE_WALL=1
+//! for wall time):
 //!     cargo run --release --example raster_probe -- [FACES,SIDE ...]
-//! Default cases: 5K / 20K / 80K faces at 256^2 and 512^2, 8 views. Prints, per case, the
-//! cumulative time of the binned passes (clears, + bin, + scan, + fill, + tile pass) for the
-//! column form, each variant's whole forward and the raster pipeline's time.
+//! Default cases: 5K / 20K / 80K faces at 256^2 and 512^2, 8 views. Prints, per case, the time
+//! of each binned pass (from cumulative prefixes: clears, + bin, + scan, + fill, + tile pass)
+//! for the column form, the tile-list entries used, each variant's whole forward and the raster
+//! pipeline's time, then the two tile-pass forms alone on the same bins (checked bit for bit
+//! equal; STYLENET_PROBE_FORMS=0 skips them).
 
 use stylenet::gpu::Gpu;
 use stylenet::render::bench::{sphere, RasterPipeline};
