@@ -850,6 +850,38 @@ impl Stylizer {
     pub fn cancel(&self) {
         self.run.cancel.set(true);
     }
+
+    /// Times the style network alone on this browser's GPU (`texture::bench::bench_networks`):
+    /// the predictor at 256^2, the transformer forward at each of `sizes` (each divisible by 4,
+    /// 8 to 2048), and with `train` its fine-tuning forward + backward, each the median of
+    /// `runs` (1 to 20) after a first run. Resolves to `{ device, figures: [[name, ms], ...] }`.
+    /// Needs the style weights; refused while a stylize runs (they share the device).
+    pub fn bench_style(&self, sizes: Vec<u32>, train: bool, runs: u32) -> Result<js_sys::Promise, JsError> {
+        self.run.refuse_while_running()?;
+        let (Some(net), Some(finetuner)) = (self.style_net.clone(), self.finetuner.clone()) else {
+            return Err(js_error("no style weights: call set_style_weights first"));
+        };
+        if let Some(bad) = sizes.iter().find(|&&s| s % 4 != 0 || !(8..=2048).contains(&s)) {
+            return Err(js_error(format!(
+                "bench size {bad}: sizes must be divisible by 4, from 8 to 2048"
+            )));
+        }
+        if !(1..=20).contains(&runs) {
+            return Err(js_error(format!("bench runs {runs}: expected 1 to 20")));
+        }
+        let (gpu, run) = (self.gpu.clone(), self.run.clone());
+        run.start();
+        Ok(wasm_bindgen_futures::future_to_promise(async move {
+            let runs = runs as usize;
+            let sizes: Vec<(usize, usize)> = sizes.iter().map(|&s| (s as usize, runs)).collect();
+            let trainer = train.then_some(&finetuner.trainer);
+            let figures = crate::texture::bench::bench_networks(&gpu, &net, trainer, runs, &sizes).await;
+            run.finish();
+            let figures = figures.map_err(|e| js_error(format!("style bench failed: {e}")))?;
+            let report = serde_json::json!({ "device": gpu.describe(), "figures": figures });
+            Ok(to_js(&report)?)
+        }))
+    }
 }
 
 /// (Re)configures `slot`'s surface at `size` (or its canvas's current size). Zero sizes (a

@@ -180,3 +180,22 @@ async function run(sourceFiles, targetFiles, optionsJson, weightsUrl, onProgress
     }
   }
 }
+
+/**
+ * Times the style network alone on this browser's GPU: the predictor at 256^2, the transformer
+ * forward at each size, and with `train` the fine-tuning step's forward + backward (median of
+ * `runs` after a first, compile-including run). Runs after any stylize in progress.
+ * @param {{sizes?: number[], train?: boolean, runs?: number, weights?: string|URL}} [args] sizes
+ *   (default [384]) divisible by 4, from 8 to 2048; runs 1 to 20 (default 3)
+ * @returns {Promise<{device: string, figures: [string, number][]}>} milliseconds per figure
+ */
+export async function benchStyle({ sizes = [384], train = false, runs = 3, weights } = {}) {
+  const weightsUrl = new URL(weights ?? DEFAULT_WEIGHTS, location.href).href;
+  const job = chain.then(async () => {
+    const stylizer = await getEngine();
+    await loadWeights(stylizer, weightsUrl);
+    return stylizer.bench_style(Uint32Array.from(sizes), train, runs);
+  });
+  chain = job.catch(() => {});
+  return job;
+}

@@ -312,6 +312,25 @@ impl Gpu {
         })
     }
 
+    /// Waits until the GPU has finished everything submitted so far (natively by polling, in
+    /// the browser by awaiting the queue), then reports the errors it raised.
+    pub async fn finish(&self) -> Result<(), GpuError> {
+        let (tx, rx) = futures_channel::oneshot::channel();
+        self.queue.on_submitted_work_done(move || {
+            let _ = tx.send(());
+        });
+        #[cfg(not(target_arch = "wasm32"))]
+        self.device
+            .poll(wgpu::PollType::Wait {
+                submission_index: None,
+                timeout: None,
+            })
+            .map_err(|e| GpuError::Failed(e.to_string()))?;
+        rx.await
+            .map_err(|_| GpuError::Failed("the GPU queue was dropped before the work finished".into()))?;
+        self.take_errors()
+    }
+
     /// Copies `buffer` back to the CPU. Await it in the browser; natively it polls until done.
     pub async fn read<T: bytemuck::Pod>(&self, buffer: &wgpu::Buffer) -> Result<Vec<T>, GpuError> {
         let size = buffer.size();
@@ -375,6 +394,28 @@ pub async fn yield_now() {
             let _ = resolve.call0(&wasm_bindgen::JsValue::UNDEFINED);
         });
         let _ = wasm_bindgen_futures::JsFuture::from(promise).await;
+    }
+}
+
+/// Milliseconds on a monotonic clock from an arbitrary start, for benchmarks: `performance.now()`
+/// in the browser (window or worker), `Instant` natively.
+pub fn now_ms() -> f64 {
+    #[cfg(target_arch = "wasm32")]
+    {
+        use wasm_bindgen::JsCast;
+        let global = js_sys::global();
+        let now = js_sys::Reflect::get(&global, &"performance".into())
+            .ok()
+            .and_then(|perf| {
+                let f = js_sys::Reflect::get(&perf, &"now".into()).ok()?;
+                f.dyn_into::<js_sys::Function>().ok()?.call0(&perf).ok()?.as_f64()
+            });
+        now.unwrap_or_else(js_sys::Date::now)
+    }
+    #[cfg(not(target_arch = "wasm32"))]
+    {
+        static START: std::sync::OnceLock<std::time::Instant> = std::sync::OnceLock::new();
+        START.get_or_init(std::time::Instant::now).elapsed().as_secs_f64() * 1e3
     }
 }
 

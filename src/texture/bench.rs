@@ -1,53 +1,49 @@
-//! Timings of the style network on the GPU (native): whole-network forwards and every real
-//! conv layer alone, per conv variant. Warm-up (shader compile at the first dispatch) is timed
+//! Timings of the style network on the GPU: whole-network forwards and every real conv layer
+//! alone, per conv variant (natively, `stylenet bench`); the whole networks also in the
+//! browser (`bench_networks`, through `Stylizer::bench_style` and tools/bench-browser.mjs). Warm-up (shader compile at the first dispatch) is timed
 //! apart and never mixed into the medians. Printed by whoever calls it (the CLI's bench).
 
-use std::time::Instant;
-
-use crate::gpu::{Gpu, GpuError};
+use crate::gpu::{now_ms, Gpu, GpuError};
+#[cfg(not(target_arch = "wasm32"))]
 use crate::texture::conv2d::{conv2d_forward, ConvVariant};
 use crate::texture::gpu_map::GpuMap;
-use crate::texture::network::{GpuLayer, GpuNetwork, GpuStyleNet};
+use crate::texture::network::GpuStyleNet;
+#[cfg(not(target_arch = "wasm32"))]
+use crate::texture::network::{GpuLayer, GpuNetwork};
 use crate::texture::train::GpuTransformTrainer;
+#[cfg(not(target_arch = "wasm32"))]
 use crate::texture::weights::{Activation, StyleWeights};
 use crate::texture::FeatureMap;
 
 /// Runs per median: the machines are shared and noisy, so a few runs and their median.
 const RUNS: usize = 5;
 
-fn wait(gpu: &Gpu) -> Result<(), GpuError> {
-    gpu.device
-        .poll(wgpu::PollType::Wait {
-            submission_index: None,
-            timeout: None,
-        })
-        .map_err(|e| GpuError::Failed(e.to_string()))?;
-    gpu.take_errors()
-}
+type Job<'a> = dyn FnMut(&mut wgpu::CommandEncoder) -> Result<(), GpuError> + 'a;
 
 /// Milliseconds of one recorded-and-submitted job, waited for.
-fn time_once(
-    gpu: &Gpu,
-    job: &mut dyn FnMut(&mut wgpu::CommandEncoder) -> Result<(), GpuError>,
-) -> Result<f64, GpuError> {
-    let t = Instant::now();
+async fn time_once(gpu: &Gpu, job: &mut Job<'_>) -> Result<f64, GpuError> {
+    let t = now_ms();
     let mut enc = gpu.encoder();
     job(&mut enc)?;
     gpu.submit(enc);
-    wait(gpu)?;
-    Ok(t.elapsed().as_secs_f64() * 1e3)
+    gpu.finish().await?;
+    Ok(now_ms() - t)
 }
 
 /// (first run, median of `runs` after it) in ms.
-fn time_median(
-    gpu: &Gpu,
-    runs: usize,
-    job: &mut dyn FnMut(&mut wgpu::CommandEncoder) -> Result<(), GpuError>,
-) -> Result<(f64, f64), GpuError> {
-    let first = time_once(gpu, job)?;
-    let mut t: Vec<f64> = (0..runs).map(|_| time_once(gpu, job)).collect::<Result<_, _>>()?;
+async fn time_median_async(gpu: &Gpu, runs: usize, job: &mut Job<'_>) -> Result<(f64, f64), GpuError> {
+    let first = time_once(gpu, job).await?;
+    let mut t = Vec::with_capacity(runs);
+    for _ in 0..runs {
+        t.push(time_once(gpu, job).await?);
+    }
     t.sort_by(f64::total_cmp);
     Ok((first, t[t.len() / 2]))
+}
+
+#[cfg(not(target_arch = "wasm32"))]
+fn time_median(gpu: &Gpu, runs: usize, job: &mut Job<'_>) -> Result<(f64, f64), GpuError> {
+    pollster::block_on(time_median_async(gpu, runs, job))
 }
 
 /// A smooth test image in [0, 1] (the network's cost does not depend on content).
@@ -65,6 +61,7 @@ fn test_image(h: usize, w: usize) -> FeatureMap {
 }
 
 /// Every conv of `net` alone on an input of the shape it sees at `h` x `w`, per variant.
+#[cfg(not(target_arch = "wasm32"))]
 fn bench_layers(
     gpu: &Gpu,
     net: &GpuNetwork,
@@ -138,35 +135,9 @@ pub fn bench_style(gpu: &Gpu, full: bool) -> Result<Vec<(String, f64)>, GpuError
         ),
         (ConvVariant::best(gpu) == ConvVariant::CoLanes) as u8 as f64,
     )];
-    let style = GpuMap::upload(gpu, "style", &test_image(256, 256))?;
     for &v in &variants {
         net.variant = v;
-        let code = {
-            let mut enc = gpu.encoder();
-            let code = net.predict_style(gpu, &mut enc, &style)?;
-            gpu.submit(enc);
-            wait(gpu)?;
-            code
-        };
-        let (first, ms) = time_median(gpu, RUNS, &mut |enc| {
-            net.predict_style(gpu, enc, &style).map(|_| ())
-        })?;
-        out.push((format!("predictor 256^2 forward ({}) ms", v.name()), ms));
-        out.push((
-            format!("predictor 256^2 first run incl. compile ({}) ms", v.name()),
-            first,
-        ));
-        for &(size, runs) in sizes {
-            let content = GpuMap::upload(gpu, "content", &test_image(size, size))?;
-            let (first, ms) = time_median(gpu, runs, &mut |enc| {
-                net.transform(gpu, enc, &content, &code).map(|_| ())
-            })?;
-            out.push((format!("transformer {size}^2 forward ({}) ms", v.name()), ms));
-            out.push((
-                format!("transformer {size}^2 first run incl. compile ({}) ms", v.name()),
-                first,
-            ));
-        }
+        out.extend(pollster::block_on(bench_networks(gpu, &net, None, RUNS, sizes))?);
     }
     bench_training(gpu, &weights, &mut net, &variants, full, &mut out)?;
     if full {
@@ -241,4 +212,68 @@ fn bench_training(
         mib(tape.largest_kept_bytes()),
     ));
     Ok(())
+}
+
+/// The style network alone, as `stylenet bench` and the page's benchmark report it, with
+/// `net`'s conv variant: the predictor at 256^2 (median of `runs`) and the transformer forward
+/// at each (size, runs), first run (shader compile included) apart from the median; with `trainer`,
+/// the fine-tuning step's training forward + backward at the same sizes. Runs natively and in
+/// the browser (`Stylizer::bench_style`).
+pub async fn bench_networks(
+    gpu: &Gpu,
+    net: &GpuStyleNet,
+    trainer: Option<&GpuTransformTrainer>,
+    runs: usize,
+    sizes: &[(usize, usize)],
+) -> Result<Vec<(String, f64)>, GpuError> {
+    let name = net.variant.name();
+    let mut out = Vec::new();
+    let style = GpuMap::upload(gpu, "style", &test_image(256, 256))?;
+    let code = {
+        let mut enc = gpu.encoder();
+        let code = net.predict_style(gpu, &mut enc, &style)?;
+        gpu.submit(enc);
+        gpu.finish().await?;
+        code
+    };
+    let (first, ms) = time_median_async(gpu, runs, &mut |enc| {
+        net.predict_style(gpu, enc, &style).map(|_| ())
+    })
+    .await?;
+    out.push((format!("predictor 256^2 forward ({name}) ms"), ms));
+    out.push((
+        format!("predictor 256^2 first run incl. compile ({name}) ms"),
+        first,
+    ));
+    for &(size, runs) in sizes {
+        let content = GpuMap::upload(gpu, "content", &test_image(size, size))?;
+        let (first, ms) = time_median_async(gpu, runs, &mut |enc| {
+            net.transform(gpu, enc, &content, &code).map(|_| ())
+        })
+        .await?;
+        out.push((format!("transformer {size}^2 forward ({name}) ms"), ms));
+        out.push((
+            format!("transformer {size}^2 first run incl. compile ({name}) ms"),
+            first,
+        ));
+        if let Some(trainer) = trainer {
+            let d_output = GpuMap::upload(gpu, "d_output", &test_image(size, size))?;
+            let (first, ms) = time_median_async(gpu, runs, &mut |enc| {
+                let (_, tape) = trainer.transform_train(gpu, enc, net, &content, &code)?;
+                trainer
+                    .transform_backward(gpu, enc, net, &tape, &d_output)
+                    .map(|_| ())
+            })
+            .await?;
+            out.push((
+                format!("transformer {size}^2 training forward+backward ({name}) ms"),
+                ms,
+            ));
+            out.push((
+                format!("transformer {size}^2 training first run incl. compile ({name}) ms"),
+                first,
+            ));
+        }
+    }
+    Ok(out)
 }

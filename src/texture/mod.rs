@@ -8,7 +8,6 @@
 
 pub mod activation_backward;
 pub mod atlas;
-#[cfg(not(target_arch = "wasm32"))]
 pub mod bench;
 pub mod conv2d;
 pub mod conv2d_backward;

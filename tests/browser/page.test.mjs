@@ -8,8 +8,6 @@
 // Usage: tools/build-web.sh && npm run test:browser
 // Env: STYLENET_ASSETS (default ../shared/assets/gltf beside the repo), CI=true makes missing
 // assets a failure, CHROMIUM (default /usr/bin/chromium).
-import net from 'node:net';
-import { spawn } from 'node:child_process';
 import { mkdtemp, readFile, rm, writeFile, stat } from 'node:fs/promises';
 import { existsSync } from 'node:fs';
 import os from 'node:os';
@@ -17,9 +15,9 @@ import path from 'node:path';
 import { fileURLToPath } from 'node:url';
 import { randomBytes } from 'node:crypto';
 import pngjs from 'pngjs';
-import { chromium } from 'playwright-core';
 import validator from 'gltf-validator';
 import { testEmbed } from './embed.checks.mjs';
+import { launchChromium, serve } from './harness.mjs';
 
 const { PNG } = pngjs;
 
@@ -29,32 +27,7 @@ const CI = process.env.CI === 'true';
 // Matches render::preview::BACKGROUND_SRGB8.
 const BACKGROUND = [28, 31, 38];
 
-// The page is served by the CLI's own `stylenet serve`, so the test covers it too.
-async function serve(root) {
-  const bin = path.join(root, 'target/release/stylenet');
-  if (!existsSync(bin)) throw new Error(`${bin} is missing: cargo build --release`);
-  // A free port: bind 0, read it, release it.
-  const port = await new Promise((resolve) => {
-    const probe = net.createServer().listen(0, '127.0.0.1', () => {
-      const p = probe.address().port;
-      probe.close(() => resolve(p));
-    });
-  });
-  const child = spawn(bin, ['serve', '--port', String(port), '--root', root], { stdio: ['ignore', 'ignore', 'pipe'] });
-  await new Promise((resolve, reject) => {
-    let err = '';
-    const timer = setTimeout(() => reject(new Error(`stylenet serve did not start: ${err}`)), 10_000);
-    child.stderr.on('data', (d) => {
-      err += d;
-      if (err.includes('serving ')) {
-        clearTimeout(timer);
-        resolve();
-      }
-    });
-    child.on('exit', (code) => reject(new Error(`stylenet serve exited ${code}: ${err}`)));
-  });
-  return { port, close: () => child.kill() };
-}
+// The page is served by the CLI's own `stylenet serve` (harness.mjs), so the test covers it too.
 
 // Playwright's screenshots, decoded to RGBA.
 function decodePng(buf) {
@@ -131,24 +104,7 @@ async function main() {
   const server = await serve(ROOT);
   const url = `http://127.0.0.1:${server.port}/index.html`;
   const tmp = await mkdtemp(path.join(os.tmpdir(), 'stylenet-page-'));
-  const context = await chromium.launchPersistentContext(path.join(tmp, 'profile'), {
-    executablePath: process.env.CHROMIUM ?? '/usr/bin/chromium',
-    // The flags below ask for new headless mode themselves; Playwright must not add its own.
-    headless: false,
-    args: [
-      '--headless=new',
-      '--no-sandbox',
-      '--enable-unsafe-webgpu',
-      '--disable-quic',
-      '--no-first-run',
-      '--disable-background-networking',
-      '--disable-component-update',
-      '--disable-sync',
-      '--enable-features=Vulkan',
-      '--use-vulkan=swiftshader',
-      '--use-angle=swiftshader',
-      '--enable-unsafe-swiftshader',
-    ],
+  const context = await launchChromium(path.join(tmp, 'profile'), {
     viewport: { width: 1100, height: 800 },
     acceptDownloads: true,
   });
@@ -378,6 +334,8 @@ async function main() {
     await bare.close();
     console.log('  ok without WebGPU the status says so');
 
+    timings.bench = await testBenchPage(context, `http://127.0.0.1:${server.port}`);
+
     if (process.env.STYLENET_PAGE_SHOT) await page.screenshot({ path: process.env.STYLENET_PAGE_SHOT, fullPage: true });
 
     console.log('\ntimings (headless Chromium, WebGPU on SwiftShader):');
@@ -391,6 +349,7 @@ async function main() {
       `  embedding API: first stylize() (engine start + 10 steps, 256 points) ${timings.embed.firstMs} ms, ` +
         `second ${timings.embed.blobMs} ms`,
     );
+    console.log(`  web/bench.html at 16^2, 1 run: transformer forward ${timings.bench.toFixed(1)} ms`);
     if (haveAssets) {
       console.log(`  Fox.glb load + draw: ${timings.fox} ms; Duck: ${timings.duck} ms; GlassVaseFlowers: ${timings.vase} ms`);
     }
@@ -403,6 +362,38 @@ async function main() {
     await context.close().catch(() => {});
     server.close();
     await rm(tmp, { recursive: true, force: true }).catch(() => {});
+  }
+}
+
+// web/bench.html (benchStyle() from the embedding API): a tiny run gives positive figures for
+// the predictor and the transformer in its table, and a bad size is refused with a message in
+// the status, leaving the page usable. Returns the transformer's forward ms.
+async function testBenchPage(context, origin) {
+  const page = await context.newPage();
+  try {
+    await page.goto(`${origin}/web/bench.html?run=1&sizes=16&runs=1`);
+    await page.waitForFunction(() => document.body.dataset.done || document.body.dataset.error, null, {
+      timeout: 180_000,
+    });
+    const error = await page.evaluate(() => document.body.dataset.error);
+    if (error) throw new Error(`bench page: ${error}`);
+    const rows = await page.$$eval('#figures tbody tr', (trs) => trs.map((tr) => [...tr.cells].map((c) => c.textContent)));
+    const ms = (name) => Number(rows.find(([n]) => n.startsWith(name))?.[1]);
+    const [predictor, transformer] = [ms('predictor 256^2 forward'), ms('transformer 16^2 forward')];
+    if (!(predictor > 0 && transformer > 0) || rows.length !== 4) {
+      throw new Error(`bench page figures: ${JSON.stringify(rows)}`);
+    }
+    await page.fill('#sizes', '15');
+    await page.click('#run');
+    await page.waitForFunction(() => document.body.dataset.error, null, { timeout: 30_000 });
+    const status = await page.textContent('#status');
+    if (!status.includes('bench size 15') || (await page.isDisabled('#run'))) {
+      throw new Error(`bench page with size 15: "${status}"`);
+    }
+    console.log(`  ok web/bench.html: predictor ${predictor} ms, transformer at 16^2 ${transformer} ms; size 15 refused`);
+    return transformer;
+  } finally {
+    await page.close();
   }
 }
 
