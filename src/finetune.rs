@@ -7,8 +7,14 @@
 //!
 //! The transformer's conv weights stay frozen. The projections live on the GPU inside the
 //! `GpuStyleNet`; `finetune_texture` restores them when it returns, so a net can be reused
-//! (batch mode). The geometry path (gradients to the warp's parameters) is not built yet.
+//! (batch mode).
+//!
+//! The geometry path (`finetune_joint` with a `JointGeometry`, fit mode): the same renders'
+//! gradient with respect to the vertex positions goes on through the warp to the field's part
+//! affines, which Adam updates by it plus the fit loss's own gradient; the step kept is the one
+//! with the lowest total (perceptual + fit loss).
 
+use crate::geometry::joint::JointGeometry;
 use crate::gpu::{Gpu, GpuError};
 use crate::mesh::Mesh;
 use crate::optim::Adam;
@@ -72,6 +78,10 @@ pub struct FinetuneReport {
     pub best_terms: Vec<(String, f32)>,
     /// The step whose texture is returned (the lowest loss; 0 = the feed-forward texture).
     pub best_step: u32,
+    /// With the geometry path: the fit loss at each step (included in `losses`), and the norm
+    /// of the renders' gradient with respect to the affines at each update; empty without.
+    pub geometry_losses: Vec<f32>,
+    pub geometry_render_grads: Vec<f32>,
 }
 
 /// The norms' projections, in layer order, read from the GPU.
@@ -127,6 +137,30 @@ pub async fn finetune_texture<L: ViewLoss>(
     options: &FinetuneOptions,
     on_step: &mut OnStep<'_>,
 ) -> Result<(FeatureMap, FinetuneReport), GpuError> {
+    let (texture, report, _) = finetune_joint(
+        gpu, net, trainer, mesh, index, content, code, loss, None, options, on_step,
+    )
+    .await?;
+    Ok((texture, report))
+}
+
+/// `finetune_texture`, and with `geometry` (the fit of `mesh`'s source) the geometry path too:
+/// the renders then show the source warped by the current affines (`mesh`'s own positions are
+/// not used), and the best step's affines come back as well.
+#[allow(clippy::too_many_arguments)]
+pub async fn finetune_joint<L: ViewLoss>(
+    gpu: &Gpu,
+    net: &GpuStyleNet,
+    trainer: &GpuTransformTrainer,
+    mesh: &Mesh,
+    index: usize,
+    content: &FeatureMap,
+    code: &[f32],
+    loss: &mut L,
+    mut geometry: Option<&mut JointGeometry<'_>>,
+    options: &FinetuneOptions,
+    on_step: &mut OnStep<'_>,
+) -> Result<(FeatureMap, FinetuneReport, Option<Vec<f32>>), GpuError> {
     if index >= mesh.images.len() {
         return Err(GpuError::Limit(format!(
             "fine-tuning image {index} of {}",
@@ -152,8 +186,10 @@ pub async fn finetune_texture<L: ViewLoss>(
         first_terms: Vec::new(),
         best_terms: Vec::new(),
         best_step: 0,
+        geometry_losses: Vec::new(),
+        geometry_render_grads: Vec::new(),
     };
-    let mut best: Option<(f32, FeatureMap)> = None;
+    let mut best: Option<(f32, FeatureMap, Option<Vec<f32>>)> = None;
     let result = async {
         // Step k renders the texture made with the parameters after k updates; the last
         // iteration only evaluates (so `steps` updates are each judged).
@@ -164,10 +200,20 @@ pub async fn finetune_texture<L: ViewLoss>(
             gpu.submit(enc);
             let texture = out.download(gpu).await?;
             textures[index] = to_texture(&texture);
-            let (rendered, render_tape) = renderer.forward(gpu, &mesh.positions, &textures).await?;
-            let (total, terms, d_rgba) = loss
+            let (positions, fit_loss) = match geometry.as_deref_mut() {
+                Some(g) => {
+                    let (p, l) = g.evaluate().await?;
+                    report.geometry_losses.push(l);
+                    (Some(p), l)
+                }
+                None => (None, 0.0),
+            };
+            let positions = positions.as_deref().unwrap_or(&mesh.positions);
+            let (rendered, render_tape) = renderer.forward(gpu, positions, &textures).await?;
+            let (perceptual, terms, d_rgba) = loss
                 .loss_and_grad(gpu, &rendered.rgba, &rendered.coverage)
                 .await?;
+            let total = perceptual + fit_loss;
             if !total.is_finite() {
                 return Err(GpuError::Failed(format!(
                     "fine-tuning: the loss is {total} at step {step}"
@@ -178,8 +224,8 @@ pub async fn finetune_texture<L: ViewLoss>(
             if step == 0 {
                 report.first_terms = named();
             }
-            if best.as_ref().is_none_or(|(b, _)| total < *b) {
-                best = Some((total, texture));
+            if best.as_ref().is_none_or(|(b, _, _)| total < *b) {
+                best = Some((total, texture, geometry.as_deref().map(|g| g.affines().to_vec())));
                 report.best_step = step;
                 report.best_terms = named();
             }
@@ -191,6 +237,11 @@ pub async fn finetune_texture<L: ViewLoss>(
             }
             // Back through the renderer to the texture, then through the transformer.
             let grads = renderer.backward(gpu, &render_tape, &d_rgba).await?;
+            if let Some(g) = geometry.as_deref_mut() {
+                report
+                    .geometry_render_grads
+                    .push(g.step(&grads.dpositions).await?);
+            }
             let dtex = &grads.dtextures[index];
             let d_output: Vec<f32> = dtex.chunks_exact(4).flat_map(|p| [p[0], p[1], p[2]]).collect();
             let d_map = GpuMap::upload(
@@ -226,8 +277,8 @@ pub async fn finetune_texture<L: ViewLoss>(
     // The net is shared: put its projections back whatever happened.
     write_projections(gpu, net, &original)?;
     result?;
-    let (_, texture) = best.ok_or_else(|| GpuError::Failed("fine-tuning ran no step".into()))?;
-    Ok((texture, report))
+    let (_, texture, affines) = best.ok_or_else(|| GpuError::Failed("fine-tuning ran no step".into()))?;
+    Ok((texture, report, affines))
 }
 
 /// What the joint stage needs besides the style network: the weights (the perceptual loss is

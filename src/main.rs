@@ -194,7 +194,12 @@ struct StageArgs {
     /// other and that is the result).
     #[arg(long)]
     no_finetune: bool,
-    /// Fine-tuning steps (Adam on the style code and norm projections; the paper: about 20).
+    /// Fine-tune the texture only, leaving the fitted shape as the geometric stage made it (by
+    /// default the fit's part affines are fine-tuned through the renders too; fit mode only).
+    #[arg(long)]
+    no_finetune_geometry: bool,
+    /// Fine-tuning steps (Adam on the style code, the norm projections and, in fit mode, the
+    /// part affines; the paper: about 20).
     #[arg(long, default_value_t = 20)]
     finetune_steps: u32,
     /// Views the fine-tuning renders.
@@ -239,6 +244,7 @@ impl StageArgs {
             geometry: !self.no_geometry,
             texture: !self.no_texture,
             finetune: !self.no_finetune,
+            finetune_geometry: !self.no_finetune_geometry,
             finetune_steps: self.finetune_steps,
             views: self.views,
             view_size: self.view_size,

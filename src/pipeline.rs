@@ -4,11 +4,13 @@
 //! page (`web.rs`) all run this; they differ only in how they show progress.
 //!
 //! Then, unless turned off, joint fine-tuning (DESIGN 2.3, `finetune.rs`): the texture's
-//! transform module optimized through renders of the result; its geometry path is not built
-//! yet (`Outcome::notes` says so).
+//! transform module and, in fit mode, the field's part affines (`geometry::joint`) optimized
+//! through renders of the result. In network mode the network's MLP is not fine-tuned
+//! through the renders (`Outcome::notes` says so).
 
-use crate::finetune::{finetune_texture, render_as_is, FinetuneOptions, Finetuner};
-use crate::geometry::fit::{fit_warp_async, FitParams, FitTrace};
+use crate::finetune::{finetune_joint, render_as_is, FinetuneOptions, Finetuner};
+use crate::geometry::fit::{fit_async, FitParams, FitState, FitTrace};
+use crate::geometry::joint::{JointGeometry, JOINT_GEOMETRY_LR};
 use crate::gpu::{Gpu, GpuError};
 use crate::loss::view::PerceptualViewLoss;
 use crate::mesh::Mesh;
@@ -24,8 +26,10 @@ use crate::texture::FeatureMap;
 pub struct Options {
     pub geometry: bool,
     pub texture: bool,
-    /// Joint fine-tuning through the renderer (the texture path; needs the texture stage).
+    /// Joint fine-tuning through the renderer (needs the texture stage).
     pub finetune: bool,
+    /// Its geometry path (fit mode): the part affines optimized by the renders too.
+    pub finetune_geometry: bool,
     /// Its Adam steps, views and view side (a multiple of 16).
     pub finetune_steps: u32,
     pub views: usize,
@@ -44,6 +48,7 @@ impl Default for Options {
             geometry: true,
             texture: true,
             finetune: true,
+            finetune_geometry: true,
             finetune_steps: 20,
             views: 8,
             view_size: 256,
@@ -163,9 +168,10 @@ pub struct Outcome {
 }
 
 /// Notes on what fine-tuning does not do yet.
-pub const GEOMETRY_PATH_NOTE: &str = "fine-tuning optimized the texture's transform module (style code and \
-                                      norm projections) through the renderer; its geometry path (the warp's \
-                                      parameters) is not built yet";
+pub const GEOMETRY_PATH_NOTE: &str = "fine-tuning optimized the texture's transform module through the \
+                                      renderer; its geometry path runs in fit mode only (with \
+                                      --geometry-init network the network's MLP is not fine-tuned by the \
+                                      renders)";
 pub const NO_TEXTURE_NOTE: &str =
     "joint fine-tuning needs the texture stage (it optimizes the style network's \
                                    transform module); without it only the geometric stage ran";
@@ -182,6 +188,7 @@ async fn finetune_stage(
     target: &Mesh,
     outcome: &mut Outcome,
     code: &[f32],
+    fit: Option<FitState<'_>>,
     options: &Options,
     on_progress: &mut dyn FnMut(Progress) -> bool,
 ) -> Result<crate::finetune::FinetuneReport, GpuError> {
@@ -215,7 +222,10 @@ async fn finetune_stage(
         &style_rgba,
         &style_coverage,
     )?;
-    let (texture, report) = finetune_texture(
+    let mut geometry = fit
+        .map(|f| JointGeometry::new(f, source, JOINT_GEOMETRY_LR))
+        .transpose()?;
+    let (texture, report, affines) = finetune_joint(
         gpu,
         net,
         &finetuner.trainer,
@@ -224,11 +234,17 @@ async fn finetune_stage(
         &content,
         code,
         &mut loss,
+        geometry.as_mut(),
         &fopts,
         &mut |step, steps, loss| on_progress(Progress::Finetune { step, steps, loss }),
     )
     .await?;
     outcome.mesh.images[index] = crate::texture::stylize::resized_into(&texture, image);
+    if let (Some(g), Some(a)) = (&geometry, affines) {
+        let warped = g.mesh(source, &a).await?;
+        outcome.mesh.positions = warped.positions;
+        outcome.mesh.normals = warped.normals;
+    }
     Ok(report)
 }
 
@@ -255,12 +271,18 @@ pub async fn run(
         notes: Vec::new(),
     };
     let mut style_code_used = None;
+    // Fit mode's field, kept for the joint stage's geometry path.
+    let mut fit_state = None;
     if options.geometry {
         let steps = options.fit.steps;
         let mut on_step = |step, loss| on_progress(Progress::Geometry { step, steps, loss });
         let (warped, trace, mode) = match options.geometry_init {
             GeometryInit::Fit => {
-                let (m, t) = fit_warp_async(gpu, source, target, options.fit, &mut on_step).await?;
+                let (state, t) = fit_async(gpu, source, target, options.fit, &mut on_step).await?;
+                let m = state.warp(source).await?;
+                if options.finetune && options.finetune_geometry {
+                    fit_state = Some(state);
+                }
                 (m, t, "fit")
             }
             GeometryInit::Network { lr } => {
@@ -328,12 +350,15 @@ pub async fn run(
                     target,
                     &mut outcome,
                     &code,
+                    fit_state,
                     options,
                     on_progress,
                 )
                 .await?;
                 outcome.finetune = Some(report);
-                outcome.notes.push(GEOMETRY_PATH_NOTE.into());
+                if options.geometry && matches!(options.geometry_init, GeometryInit::Network { .. }) {
+                    outcome.notes.push(GEOMETRY_PATH_NOTE.into());
+                }
             }
             (_, _, None) => outcome.notes.push(NO_TEXTURE_NOTE.into()),
             _ => {}

@@ -673,6 +673,7 @@ async fn run_stages(
         geometry: params.geometry,
         texture: params.texture,
         finetune: params.finetune_steps > 0,
+        finetune_geometry: true,
         finetune_steps: params.finetune_steps,
         views: PAGE_VIEWS,
         view_size: PAGE_VIEW_SIZE,

@@ -52,6 +52,18 @@ fn demo_convert_and_inspect_write_valid_files_and_json() {
     );
     let best = losses[f["best_step"].as_u64().unwrap() as usize];
     assert!(best < 0.95 * losses[0], "fine-tuning: {losses:?}");
+    // Its geometry path ran too (fit mode): the fit loss is part of every step's total.
+    let fit: Vec<f64> = f["geometry_losses"]
+        .as_array()
+        .expect("the geometry path's fit losses")
+        .iter()
+        .map(|v| v.as_f64().unwrap())
+        .collect();
+    assert!(
+        fit.len() == 11 && fit.iter().all(|v| *v > 0.0 && v.is_finite()),
+        "{fit:?}"
+    );
+    assert_eq!(f["geometry_render_grads"].as_array().map(Vec::len), Some(10));
 
     let converted = dir.join("converted.glb");
     let out = stylenet(&["convert", tgt.to_str().unwrap(), converted.to_str().unwrap()]);

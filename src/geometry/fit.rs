@@ -702,6 +702,55 @@ pub async fn fit_warp_async(
     params: FitParams,
     on_step: &mut dyn FnMut(u32, f32) -> bool,
 ) -> Result<(Mesh, FitTrace), GpuError> {
+    let (state, trace) = fit_async(gpu, source, target, params, on_step).await?;
+    Ok((state.warp(source).await?, trace))
+}
+
+/// A finished fit: the field's parameters and the loss that judged them, kept for the joint
+/// stage (`geometry::joint`), which goes on optimizing the affines through renders.
+pub struct FitState<'a> {
+    pub(crate) problem: Problem<'a>,
+    /// the source's normalization (the field acts in its frame)
+    pub norm: Normalization,
+    /// [K, 10], fixed in fit mode
+    pub ellipsoids: Vec<f32>,
+    /// [K, 12], the fitted affines
+    pub affines: Vec<f32>,
+    /// [K, 12], every part at the global affine (what `regularize` pulls towards)
+    pub globals: Vec<f32>,
+    pub params: FitParams,
+}
+
+impl FitState<'_> {
+    /// The fitted field applied to every vertex of `source`, in the source's frame.
+    pub async fn warp(&self, source: &Mesh) -> Result<Mesh, GpuError> {
+        warp_mesh(
+            self.problem.gpu,
+            source,
+            &self.norm,
+            &self.ellipsoids,
+            &self.affines,
+        )
+        .await
+    }
+
+    /// The fit loss (with the regularizer) at `affines`, and its gradient with respect to them.
+    pub async fn loss_and_grad(&self, affines: &[f32]) -> Result<(f32, Vec<f32>), GpuError> {
+        let (terms, _, mut da) = self.problem.evaluate(&self.ellipsoids, affines, true).await?;
+        let reg = regularize(affines, &self.globals, self.params.affine_regularization, &mut da);
+        Ok((self.problem.total(terms) + reg, da))
+    }
+}
+
+/// Fit mode up to the mesh: `fit_warp_async`'s work, returning the field rather than the
+/// warped mesh.
+pub async fn fit_async<'a>(
+    gpu: &'a Gpu,
+    source: &Mesh,
+    target: &Mesh,
+    params: FitParams,
+    on_step: &mut dyn FnMut(u32, f32) -> bool,
+) -> Result<(FitState<'a>, FitTrace), GpuError> {
     let k = params.parts;
     skinning::validate_parts(k, LAMBDA)?;
     if params.points < 16 * k {
@@ -827,9 +876,15 @@ pub async fn fit_warp_async(
     let mut unused = vec![0.0; a.len()];
     losses.push(problem.total(terms) + regularize(&a, &globals, params.affine_regularization, &mut unused));
 
-    let mesh = warp_mesh(gpu, source, &ns, &e, &a).await?;
     Ok((
-        mesh,
+        FitState {
+            problem,
+            norm: ns,
+            ellipsoids: e,
+            affines: a,
+            globals,
+            params,
+        },
         FitTrace {
             losses,
             plane: Some(target_plane),

@@ -6,6 +6,7 @@ pub mod ellipsoid_surface;
 pub mod eval;
 pub mod fit;
 pub mod fixed_point;
+pub mod joint;
 pub mod network;
 pub mod network_init;
 pub mod sample;
