@@ -16,6 +16,7 @@ use crate::texture::weights::{Activation, StyleWeights};
 use crate::texture::FeatureMap;
 
 /// Runs per median: the machines are shared and noisy, so a few runs and their median.
+#[cfg(not(target_arch = "wasm32"))]
 const RUNS: usize = 5;
 
 type Job<'a> = dyn FnMut(&mut wgpu::CommandEncoder) -> Result<(), GpuError> + 'a;
