@@ -163,20 +163,17 @@ fn depthwise_conv2d_forward_matches_reference() {
         (8, 8, 32, 2, TF_SAME),
         (1, 1, 5, 1, pad(1)),
         (16, 16, 96, 1, pad(1)),
+        // Channels divisible by 4 take the strip kernel (8 pixels per invocation): widths that
+        // end mid-strip, stride 2, reflect padding, a 1x1 map, k = 1.
+        (5, 19, 12, 1, pad(1)),
+        (11, 21, 8, 2, TF_SAME),
+        (1, 1, 4, 1, pad(1)),
     ];
-    for &(h, w, c, s, p) in &cases {
-        let l = layer(
-            &mut rng,
-            true,
-            c,
-            c,
-            3,
-            s,
-            PadMode::Zero,
-            p,
-            false,
-            Activation::Relu6,
-        );
+    for (i, &(h, w, c, s, p)) in cases.iter().enumerate() {
+        let mode = if i == 5 { PadMode::Reflect } else { PadMode::Zero };
+        let k = if i == 7 { 1 } else { 3 };
+        let p = if k == 1 { pad(0) } else { p };
+        let l = layer(&mut rng, true, c, c, k, s, mode, p, false, Activation::Relu6);
         let x = rng.map(h, w, c);
         let want = reference::conv_layer_forward(&l, &x, None, None);
         let got = run_conv(&gpu, &l, &x, ConvVariant::Tiled);

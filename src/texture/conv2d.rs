@@ -30,6 +30,15 @@ pub static DEPTHWISE_CONV2D_KERNEL: Kernel = conv_kernel!(
     64,
     ["texture/conv_common", "texture/depthwise_conv2d"]
 );
+/// Depthwise with 4 channels x a strip of pixels per invocation: 3 x 3, channels divisible by
+/// 4 (all of MobileNetV2's); the per-value kernel takes every other shape.
+pub static DEPTHWISE_CONV2D_STRIP_KERNEL: Kernel = conv_kernel!(
+    "texture/depthwise_conv2d_strip",
+    64,
+    ["texture/conv_common", "texture/depthwise_conv2d_strip"]
+);
+/// `TW` in depthwise_conv2d_strip.wgsl: output pixels per invocation.
+const DEPTHWISE_STRIP: u32 = 8;
 // Browsers require `enable subgroups;` first; naga 30 natively rejects the directive (see
 // geometry::chamfer), so it is prepended on wasm32 only.
 #[cfg(target_arch = "wasm32")]
@@ -76,10 +85,11 @@ pub static CONV2D_COLANES_STORAGE_KERNEL: Kernel = conv_kernel!(
 );
 
 /// Every kernel this module dispatches (a test checks them against their WGSL).
-pub fn kernels() -> [&'static Kernel; 4] {
+pub fn kernels() -> [&'static Kernel; 5] {
     [
         &CONV2D_KERNEL,
         &DEPTHWISE_CONV2D_KERNEL,
+        &DEPTHWISE_CONV2D_STRIP_KERNEL,
         &CONV2D_COLANES_UNIFORM_KERNEL,
         &CONV2D_COLANES_STORAGE_KERNEL,
     ]
@@ -357,17 +367,34 @@ pub fn conv2d_forward(
     };
     if conv.depthwise {
         params.weight_channels = conv.out_channels;
-        let n = pixels * conv.out_channels as u64;
-        let n = u32::try_from(n).map_err(|_| too_many(n))?;
         let p = gpu.uniform("conv params", &params);
         let b = buffers(&conv.weights, &p);
-        gpu.dispatch(
-            encoder,
-            &DEPTHWISE_CONV2D_KERNEL,
-            "depthwise_conv2d_forward",
-            &refs(&b),
-            n,
-        );
+        if conv.out_channels % 4 == 0 && conv.kernel == 3 {
+            let strips = oh as u64 * ow.div_ceil(DEPTHWISE_STRIP) as u64;
+            let n = strips * (conv.out_channels / 4) as u64;
+            let n = u32::try_from(n).map_err(|_| too_many(n))?;
+            gpu.dispatch(
+                encoder,
+                &DEPTHWISE_CONV2D_STRIP_KERNEL,
+                if conv.stride == 1 {
+                    "depthwise_conv2d_strip_forward_s1"
+                } else {
+                    "depthwise_conv2d_strip_forward_s2"
+                },
+                &refs(&b),
+                n,
+            );
+        } else {
+            let n = pixels * conv.out_channels as u64;
+            let n = u32::try_from(n).map_err(|_| too_many(n))?;
+            gpu.dispatch(
+                encoder,
+                &DEPTHWISE_CONV2D_KERNEL,
+                "depthwise_conv2d_forward",
+                &refs(&b),
+                n,
+            );
+        }
         return Ok(y);
     }
     match (variant, &conv.colanes) {
