@@ -120,9 +120,19 @@ const ONE: Pad = Pad {
 fn depthwise_conv_backward_input_matches_reference() {
     let gpu = common::gpu();
     let mut rng = Rng(11);
-    // Zero padding runs the direct gather; reflect padding the transposed depthwise conv + fold.
+    // Zero padding runs the direct gather, or at stride 1 with channels divisible by 4 the
+    // flipped depthwise conv on the forward's strip kernel; reflect padding the transposed
+    // depthwise conv + fold.
+    let uneven = Pad {
+        top: 2,
+        left: 0,
+        bottom: 0,
+        right: 2,
+    };
     for &(h, w, c, stride, pad, pad_mode) in &[
         (9, 7, 12, 1, ONE, PadMode::Zero),
+        (5, 13, 8, 1, uneven, PadMode::Zero),
+        (6, 9, 6, 1, ONE, PadMode::Zero),
         (10, 12, 20, 2, TF_SAME, PadMode::Zero),
         (7, 7, 8, 2, TF_SAME, PadMode::Zero),
         (8, 6, 5, 1, ONE, PadMode::Reflect),

@@ -93,6 +93,10 @@ pub struct GpuConvBackward {
     /// for the direct gather (`depthwise_conv2d_backward.wgsl`) that replaces the transposed
     /// conv there.
     depthwise_gather: Option<wgpu::Buffer>,
+    /// Of those, the 3 x 3 stride-1 ones with channels divisible by 4: dx is itself a
+    /// depthwise conv of dy (filters flipped, zero padding k - 1 - pad on each side), run on
+    /// the forward's strip kernel, which is several times faster than the gather on lavapipe.
+    depthwise_direct: Option<GpuConv>,
 }
 
 impl GpuConvBackward {
@@ -149,6 +153,30 @@ impl GpuConvBackward {
             activation: Activation::None,
             residual_from: None,
         };
+        let gather = layer.depthwise && layer.pad_mode == PadMode::Zero && !layer.upsample_before;
+        let p = layer.pad;
+        let direct = (gather
+            && layer.stride == 1
+            && k == 3
+            && cout % 4 == 0
+            && [p.top, p.left, p.bottom, p.right].iter().all(|&q| q < k))
+        .then(|| {
+            GpuConv::upload(
+                gpu,
+                &Conv2d {
+                    name: format!("{}.backward direct", layer.name),
+                    pad: Pad {
+                        top: k - 1 - p.top,
+                        left: k - 1 - p.left,
+                        bottom: k - 1 - p.bottom,
+                        right: k - 1 - p.right,
+                    },
+                    weight: transposed.weight.clone(),
+                    ..transposed.clone()
+                },
+            )
+        })
+        .transpose()?;
         Ok(GpuConvBackward {
             name: layer.name.clone(),
             stride: layer.stride as u32,
@@ -159,9 +187,10 @@ impl GpuConvBackward {
             pad: layer.pad,
             upsample_before: layer.upsample_before,
             transposed: GpuConv::upload(gpu, &transposed)?,
-            depthwise_gather: (layer.depthwise && layer.pad_mode == PadMode::Zero && !layer.upsample_before)
+            depthwise_gather: gather
                 .then(|| gpu.storage(&format!("{}.weight", layer.name), &layer.weight))
                 .transpose()?,
+            depthwise_direct: direct,
         })
     }
 }
@@ -211,6 +240,11 @@ pub fn conv_layer_backward_input(
     let count = |n: u64| {
         u32::try_from(n).map_err(|_| GpuError::Limit(format!("conv '{}' backward: {n} values", conv.name)))
     };
+    if let Some(direct) = &conv.depthwise_direct {
+        let dx = conv2d_forward(gpu, encoder, direct, dy, Activation::None, variant)?;
+        debug_assert!(dx.height == in_height && dx.width == in_width);
+        return Ok(dx);
+    }
     if let Some(weights) = &conv.depthwise_gather {
         let dx = GpuMap::zeroed(
             gpu,
