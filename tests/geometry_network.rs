@@ -32,7 +32,13 @@ fn small() -> NetworkConfig {
         parts: 3,
         encoder: [8, 12],
         hidden: 16,
+        voxel: 0,
     }
+}
+
+/// The small network with PVCNN's voxel branch at R = 4.
+fn small_pvcnn() -> NetworkConfig {
+    NetworkConfig { voxel: 4, ..small() }
 }
 
 /// A network whose head3 is random too (the real init zeroes the affine rows, which would
@@ -272,7 +278,7 @@ fn gpu_network(
 ) -> (Vec<f32>, Vec<f32>) {
     let weights = GpuWeights::upload(gpu, net).unwrap();
     let grads = GpuWeights::zeroed_like(gpu, net.config).unwrap();
-    let cb = gpu.storage("clouds", clouds).unwrap();
+    let cb = network::upload_clouds(gpu, &net.config, "clouds", clouds, points).unwrap();
     let db = gpu.storage("d_out", d_out).unwrap();
     let mut enc = gpu.encoder();
     let (e, h) = network::network_forward(gpu, &mut enc, &weights, &cb, pairs, points).unwrap();
@@ -289,35 +295,55 @@ fn network_forward_and_backward_match_reference_and_repeat_bit_for_bit() {
     let gpu = common::gpu();
     let mut rng = Rng(4);
     let (pairs, points) = (3, 40);
-    let net = random_network(small(), 9);
-    let clouds = random_clouds(&mut rng, pairs, points);
-    let d_out = vec(&mut rng, pairs * net.config.outputs(), -1.0, 1.0);
-    for head_only in [false, true] {
-        let (out, grads) = gpu_network(&gpu, &net, &clouds, pairs, points, &d_out, head_only);
-        let acts = cpu::network_forward(&net, &clouds, pairs, points);
-        let want = cpu::network_backward(&net, &clouds, &acts, &d_out, head_only);
-        let e_out = max_rel(&out, &acts.out);
-        let e_grad = max_rel(&grads, &want);
-        println!("network head_only {head_only}: out max rel diff {e_out:.2e}, grads {e_grad:.2e}");
-        assert!(e_out < 1e-5 && e_grad < 1e-4, "{e_out} {e_grad}");
-        let (offsets, _) = net.config.offsets();
-        let enc1 = &grads[offsets[ENC1].0..offsets[ENC1].1];
-        if head_only {
-            assert!(enc1.iter().all(|&g| g == 0.0));
-        } else {
-            assert!(enc1.iter().any(|&g| g != 0.0));
+    for (config, head_only) in [
+        (small(), false),
+        (small(), true),
+        (small_pvcnn(), false),
+        (small_pvcnn(), true),
+    ] {
+        let net = random_network(config, 9);
+        let clouds = random_clouds(&mut rng, pairs, points);
+        let d_out = vec(&mut rng, pairs * net.config.outputs(), -1.0, 1.0);
+        {
+            let (out, grads) = gpu_network(&gpu, &net, &clouds, pairs, points, &d_out, head_only);
+            let acts = cpu::network_forward(&net, &clouds, pairs, points);
+            let want = cpu::network_backward(&net, &clouds, &acts, &d_out, head_only);
+            let e_out = max_rel(&out, &acts.out);
+            let e_grad = max_rel(&grads, &want);
+            println!(
+                "network {} head_only {head_only}: out max rel diff {e_out:.2e}, grads {e_grad:.2e}",
+                config.encoder_kind()
+            );
+            assert!(e_out < 1e-5 && e_grad < 1e-4, "{e_out} {e_grad}");
+            let (offsets, _) = net.config.offsets();
+            let enc1 = &grads[offsets[ENC1].0..offsets[ENC1].1];
+            if head_only {
+                assert!(enc1.iter().all(|&g| g == 0.0));
+            } else {
+                assert!(enc1.iter().any(|&g| g != 0.0));
+            }
+            if config.voxel > 0 {
+                let voxel1 = &grads[offsets[network::VOXEL1].0..];
+                assert_eq!(voxel1.iter().any(|&g| g != 0.0), !head_only);
+            }
+            let again = gpu_network(&gpu, &net, &clouds, pairs, points, &d_out, head_only);
+            assert_eq!(again.0, out);
+            assert_eq!(again.1, grads, "gradients differ between identical runs");
         }
-        let again = gpu_network(&gpu, &net, &clouds, pairs, points, &d_out, head_only);
-        assert_eq!(again.0, out);
-        assert_eq!(again.1, grads, "gradients differ between identical runs");
     }
 }
 
 #[test]
 fn network_reference_backward_matches_finite_differences() {
+    for config in [small(), small_pvcnn()] {
+        network_finite_differences(config);
+    }
+}
+
+fn network_finite_differences(config: NetworkConfig) {
     let mut rng = Rng(5);
     let (pairs, points) = (2, 12);
-    let net = random_network(small(), 11);
+    let net = random_network(config, 11);
     let clouds = random_clouds(&mut rng, pairs, points);
     let r = vec(&mut rng, pairs * net.config.outputs(), -1.0, 1.0);
     let loss = |n: &GeometryNetwork| -> f64 {
@@ -349,7 +375,8 @@ fn network_reference_backward_matches_finite_differences() {
     let den: f32 = numeric.iter().map(|b| b * b).sum::<f32>().sqrt();
     let e = num / den;
     println!(
-        "network: relative error vs finite differences {e:.2e} over {} parameters",
+        "network {}: relative error vs finite differences {e:.2e} over {} parameters",
+        config.encoder_kind(),
         grads.len()
     );
     assert!(e < 1e-2, "{e}");
@@ -432,4 +459,48 @@ fn network_kernel_sizes_match_wgsl() {
         }
     }
     assert_eq!(found.len(), sizes.len());
+}
+
+#[test]
+fn encoder_kind_is_recorded_and_both_kinds_load() {
+    // The committed PointNet weights predate the "encoder" metadata: they load as PointNet.
+    let (v1, meta, _) = GeometryNetwork::from_safetensors(network::TRAINED_WEIGHTS).unwrap();
+    assert_eq!(v1.config.voxel, 0);
+    assert_eq!(v1.config.encoder_kind(), "pointnet");
+    assert_eq!(v1.config.layers().len(), 5);
+    assert!(!meta.iter().any(|(k, _)| k == "encoder"));
+    // A PVCNN network round-trips with its kind and its voxel layer.
+    let net = random_network(NetworkConfig::pvcnn(), 8);
+    assert_eq!(net.config.layers().len(), 6);
+    assert_eq!(net.config.layers()[network::VOXEL1].inputs, 27 * 64);
+    let bytes = net.to_safetensors(&[], &[]).unwrap();
+    let (back, meta, extra) = GeometryNetwork::from_safetensors(&bytes).unwrap();
+    assert_eq!(back, net);
+    assert!(extra.is_empty());
+    assert!(meta.contains(&("encoder".to_string(), "pvcnn".to_string())));
+    // A PointNet written now records its kind too.
+    let bytes = v1.to_safetensors(&[], &[]).unwrap();
+    let (_, meta, _) = GeometryNetwork::from_safetensors(&bytes).unwrap();
+    assert!(meta.contains(&("encoder".to_string(), "pointnet".to_string())));
+    // Metadata that disagrees with the config is refused.
+    let bad = net
+        .to_safetensors(&[("encoder".into(), "pointnet".into())], &[])
+        .unwrap();
+    let err = GeometryNetwork::from_safetensors(&bad).unwrap_err();
+    assert!(err.contains("disagrees"), "{err}");
+    // A voxel index of another resolution is refused by the GPU encoder.
+    let gpu = common::gpu();
+    let small = random_network(small_pvcnn(), 2);
+    let weights = GpuWeights::upload(&gpu, &small).unwrap();
+    let mut rng = Rng(12);
+    let clouds = random_clouds(&mut rng, 1, 16);
+    let other = NetworkConfig {
+        voxel: 8,
+        ..small_pvcnn()
+    };
+    let cb = network::upload_clouds(&gpu, &other, "clouds", &clouds, 16).unwrap();
+    let mut enc = gpu.encoder();
+    assert!(network::network_forward(&gpu, &mut enc, &weights, &cb, 1, 16).is_err());
+    let none = network::upload_clouds(&gpu, &small_pvcnn(), "clouds", &clouds, 16).unwrap();
+    assert!(network::network_forward(&gpu, &mut enc, &weights, &none, 1, 16).is_ok());
 }

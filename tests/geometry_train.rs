@@ -19,6 +19,7 @@ fn params(dir: &std::path::Path, iterations: u32) -> TrainParams {
             parts: 8,
             encoder: [16, 32],
             hidden: 32,
+            voxel: 0,
         },
         checkpoint: Some(dir.join("ck.safetensors")),
         resume: true,

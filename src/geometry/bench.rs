@@ -275,7 +275,13 @@ pub fn bench_network(gpu: &Gpu) -> Result<Vec<(String, f64)>, GpuError> {
     };
     for n in [ENCODER_POINTS, 2048, 8192] {
         let (p, q) = (cloud(n, 0.0), cloud(n, 0.37));
-        let clouds = gpu.storage("bench clouds", &network::pack_pairs(&[(&p, &q)])?)?;
+        let clouds = network::upload_clouds(
+            gpu,
+            &net.config,
+            "bench clouds",
+            &network::pack_pairs(&[(&p, &q)])?,
+            n,
+        )?;
         let d_out = gpu.storage("bench d_out", &vec![1e-3f32; net.config.outputs()])?;
         let forward = median(&mut || {
             let mut enc = gpu.encoder();

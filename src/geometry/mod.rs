@@ -2,6 +2,7 @@
 pub mod align;
 pub mod bench;
 pub mod chamfer;
+pub mod conv3d;
 pub mod ellipsoid_surface;
 pub mod eval;
 pub mod fit;
@@ -12,4 +13,5 @@ pub mod sample;
 pub mod shapes;
 pub mod skinning;
 pub mod train;
+pub mod voxel;
 pub mod warp;

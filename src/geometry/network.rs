@@ -11,15 +11,25 @@
 //!   head2 H -> H ReLU, plus head1's output (the skip connection)
 //!   head3 H -> N 22, no activation: N ellipsoids then N affines. Its affine rows start at zero
 //!         weight with the identity as bias, so every affine starts at the identity.
-//! The encoder is PointNet's (shared per-point MLP, max pool), not PVCNN's point-voxel one: see
-//! docs/geometry-network.md for why.
+//! The encoder is PointNet's (shared per-point MLP, max pool) by default. With
+//! `NetworkConfig::voxel` = R > 0 it is PVCNN's point-voxel one (a PVConv block on enc1's
+//! output: the point branch enc2 plus a voxel branch, summed before the max pool):
+//!   voxel1  voxelize enc1's output [C N, E1] into an R^3 grid per cloud (`voxel`), 3x3x3
+//!           conv3d E1 -> E2 + ReLU (`conv3d`), devoxelize trilinearly back to the points
+//!           [C N, E2]; the pooled feature is max_n (enc2 + voxel1). Parameters "voxel1.weight"
+//!           [E2, 27 E1] (W [O, 27, I] of `conv3d`) and "voxel1.bias" [E2], after head3's.
+//! Which encoder a weights file holds is its metadata "encoder" ("pointnet" or "pvcnn"; files
+//! without it are PointNet) and its config's `voxel`. docs/geometry-network.md has the costs
+//! measured for both and why PointNet ships.
 //!
 //! Clouds are laid out pair by pair, [2B, N, 3] = P_0, Q_0, P_1, Q_1, ..., so the pooled
 //! embeddings [2B, E2] read as the head's input [B, 2 E2] with no copy.
 
+use crate::geometry::conv3d;
 use crate::geometry::fixed_point::check_binding;
 use crate::geometry::shapes::ShapeRng;
 use crate::geometry::skinning::ELLIPSOID_STRIDE;
+use crate::geometry::voxel::{self, GpuVoxelIndex, VoxelIndex};
 use crate::geometry::warp::AFFINE_STRIDE;
 use crate::gpu::{Gpu, GpuError, Kernel};
 
@@ -377,6 +387,10 @@ pub struct NetworkConfig {
     pub encoder: [u32; 2],
     /// H: the head's width
     pub hidden: u32,
+    /// R: the PVConv voxel branch's grid resolution; 0 = none (PointNet). Absent in files
+    /// written before it existed, hence the default.
+    #[serde(default)]
+    pub voxel: u32,
 }
 
 impl Default for NetworkConfig {
@@ -385,6 +399,29 @@ impl Default for NetworkConfig {
             parts: crate::geometry::shapes::PARTS,
             encoder: [64, 128],
             hidden: 256,
+            voxel: 0,
+        }
+    }
+}
+
+/// The voxel branch's resolution of `NetworkConfig::pvcnn` (measured against 16 in
+/// docs/geometry-network.md).
+pub const PVCNN_RESOLUTION: u32 = 8;
+
+impl NetworkConfig {
+    /// The default widths with the PVConv voxel branch at `PVCNN_RESOLUTION`.
+    pub fn pvcnn() -> NetworkConfig {
+        NetworkConfig {
+            voxel: PVCNN_RESOLUTION,
+            ..NetworkConfig::default()
+        }
+    }
+    /// The weights file's metadata "encoder".
+    pub fn encoder_kind(&self) -> &'static str {
+        if self.voxel > 0 {
+            "pvcnn"
+        } else {
+            "pointnet"
         }
     }
 }
@@ -403,12 +440,17 @@ pub const ENC2: usize = 1;
 pub const HEAD1: usize = 2;
 pub const HEAD2: usize = 3;
 pub const HEAD3: usize = 4;
+/// The voxel branch's conv3d (PVCNN only), after the head in the parameter layout so a
+/// PointNet's layout is a prefix.
+pub const VOXEL1: usize = 5;
 
 impl NetworkConfig {
     pub fn outputs(&self) -> usize {
         self.parts as usize * OUTPUTS_PER_PART
     }
-    pub fn layers(&self) -> [Layer; 5] {
+    /// The layers in parameter order: the five of PointNet, then `VOXEL1` when `voxel` > 0 (its
+    /// `inputs` is 27 E1, the conv's W [O, 27, I] read as a matrix).
+    pub fn layers(&self) -> Vec<Layer> {
         let [e1, e2] = self.encoder.map(|v| v as usize);
         let h = self.hidden as usize;
         let layer = |name, inputs, outputs, relu| Layer {
@@ -417,17 +459,21 @@ impl NetworkConfig {
             outputs,
             relu,
         };
-        [
+        let mut out = vec![
             layer("enc1", 3, e1, true),
             layer("enc2", e1, e2, true),
             layer("head1", 2 * e2, h, true),
             layer("head2", h, h, true),
             layer("head3", h, self.outputs(), false),
-        ]
+        ];
+        if self.voxel > 0 {
+            out.push(layer("voxel1", 27 * e1, e2, true));
+        }
+        out
     }
     /// Offsets of each layer's weight and bias in the flat parameter vector, and its length.
-    pub fn offsets(&self) -> ([(usize, usize); 5], usize) {
-        let mut out = [(0, 0); 5];
+    pub fn offsets(&self) -> (Vec<(usize, usize)>, usize) {
+        let mut out = vec![(0, 0); self.layers().len()];
         let mut at = 0;
         for (o, l) in out.iter_mut().zip(self.layers()) {
             *o = (at, at + l.inputs * l.outputs);
@@ -443,6 +489,19 @@ impl NetworkConfig {
             || self.encoder.iter().any(|&e| e > 4096)
         {
             return Err(GpuError::Limit(format!("network widths {self:?} out of range")));
+        }
+        if self.voxel > 0 {
+            conv3d::check_shape(
+                self.voxel as usize,
+                self.encoder[0] as usize,
+                self.encoder[1] as usize,
+            )?;
+            if self.voxel > 32 {
+                return Err(GpuError::Limit(format!(
+                    "voxel resolution {} over 32",
+                    self.voxel
+                )));
+            }
         }
         Ok(())
     }
@@ -547,6 +606,7 @@ impl GeometryNetwork {
         let metadata = [
             ("format".to_string(), FORMAT.to_string()),
             ("config".to_string(), config),
+            ("encoder".to_string(), self.config.encoder_kind().to_string()),
         ]
         .into_iter()
         .chain(extra_metadata.iter().cloned())
@@ -579,6 +639,14 @@ impl GeometryNetwork {
         let config: NetworkConfig = serde_json::from_str(&get("config").ok_or("no 'config' metadata")?)
             .map_err(|e| format!("bad config metadata: {e}"))?;
         config.validate().map_err(|e| e.to_string())?;
+        let kind = get("encoder").unwrap_or_else(|| "pointnet".to_string());
+        if kind != config.encoder_kind() {
+            return Err(format!(
+                "metadata encoder {kind:?} disagrees with the config ({:?}, voxel {})",
+                config.encoder_kind(),
+                config.voxel
+            ));
+        }
         let read = |name: &str, len: usize| -> Result<Vec<f32>, String> {
             let view = tensors
                 .tensor(name)
@@ -646,7 +714,7 @@ pub struct GpuWeights {
 
 impl GpuWeights {
     pub fn upload(gpu: &Gpu, net: &GeometryNetwork) -> Result<GpuWeights, GpuError> {
-        let layers = (0..5)
+        let layers = (0..net.config.layers().len())
             .map(|i| {
                 let (w, b) = net.layer(i);
                 Ok((gpu.storage("network weight", w)?, gpu.storage("network bias", b)?))
@@ -682,6 +750,47 @@ impl GpuWeights {
     }
 }
 
+/// The encoder's input on the GPU: the clouds [C, N, 3] and, for a PVCNN encoder, their
+/// voxel index (built on the CPU from the same coordinates).
+pub struct Clouds {
+    pub buffer: wgpu::Buffer,
+    pub voxel: Option<GpuVoxelIndex>,
+}
+
+/// Uploads `packed` ([C, N, 3], `pack_pairs`' layout) for a network of `config`.
+pub fn upload_clouds(
+    gpu: &Gpu,
+    config: &NetworkConfig,
+    label: &str,
+    packed: &[[f32; 3]],
+    points: usize,
+) -> Result<Clouds, GpuError> {
+    let buffer = gpu.storage(label, packed)?;
+    let voxel = if config.voxel > 0 {
+        if points == 0 || !packed.len().is_multiple_of(points) {
+            return Err(GpuError::Limit(format!(
+                "{} points are not clouds of {points}",
+                packed.len()
+            )));
+        }
+        let index = VoxelIndex::build(packed, packed.len() / points, points, config.voxel as usize)?;
+        Some(GpuVoxelIndex::upload(gpu, &index)?)
+    } else {
+        None
+    };
+    Ok(Clouds { buffer, voxel })
+}
+
+/// The voxel branch's saved activations (PVCNN).
+pub struct VoxelActivations {
+    /// [C R^3, E1]: enc1's output voxelized
+    pub grid: wgpu::Buffer,
+    /// [C R^3, E2]: the conv3d's output
+    pub conv: wgpu::Buffer,
+    /// [C N, E2]: enc2's output + the devoxelized conv (the max pool's input)
+    pub fused: wgpu::Buffer,
+}
+
 /// The encoder's saved activations, for its backward.
 pub struct EncoderActivations {
     pub clouds: usize,
@@ -689,9 +798,25 @@ pub struct EncoderActivations {
     /// [C N, E1], [C N, E2]
     pub enc1: wgpu::Buffer,
     pub enc2: wgpu::Buffer,
+    /// PVCNN's voxel branch (None for PointNet)
+    pub voxel: Option<VoxelActivations>,
     /// [C, E2] (= the head's input [C / 2, 2 E2]) and its arg [C, E2] u32
     pub pooled: wgpu::Buffer,
     pub arg: wgpu::Buffer,
+}
+
+fn voxel_index<'a>(
+    config: &NetworkConfig,
+    clouds: &'a Clouds,
+) -> Result<Option<&'a GpuVoxelIndex>, GpuError> {
+    match (&clouds.voxel, config.voxel) {
+        (None, 0) => Ok(None),
+        (Some(v), r) if v.resolution == r as usize => Ok(Some(v)),
+        _ => Err(GpuError::Limit(format!(
+            "the clouds' voxel index does not fit the network (voxel resolution {})",
+            config.voxel
+        ))),
+    }
 }
 
 /// The head's saved activations; `out` [B, N 22] is the network's output.
@@ -709,10 +834,11 @@ pub fn encoder_forward(
     gpu: &Gpu,
     encoder: &mut wgpu::CommandEncoder,
     weights: &GpuWeights,
-    clouds: &wgpu::Buffer,
+    clouds: &Clouds,
     cloud_count: usize,
     points: usize,
 ) -> Result<EncoderActivations, GpuError> {
+    let index = voxel_index(&weights.config, clouds)?;
     let layers = weights.config.layers();
     let rows = cloud_count * points;
     let lin = |enc: &mut wgpu::CommandEncoder, i: usize, x: &wgpu::Buffer, rows: usize| {
@@ -720,14 +846,32 @@ pub fn encoder_forward(
         let (w, b) = &weights.layers[i];
         linear_forward(gpu, enc, x, w, b, rows, l.inputs, l.outputs, l.relu)
     };
-    let enc1 = lin(encoder, ENC1, clouds, rows)?;
+    let enc1 = lin(encoder, ENC1, &clouds.buffer, rows)?;
     let enc2 = lin(encoder, ENC2, &enc1, rows)?;
-    let (pooled, arg) = max_pool_forward(gpu, encoder, &enc2, cloud_count, points, layers[ENC2].outputs)?;
+    let (e1, e2) = (layers[ENC1].outputs, layers[ENC2].outputs);
+    let voxel = match index {
+        None => None,
+        Some(index) => {
+            if index.clouds != cloud_count || index.points != points {
+                return Err(GpuError::Limit("voxel index built for other clouds".into()));
+            }
+            let grid = voxel::voxelize_forward(gpu, encoder, &enc1, index, e1)?;
+            let (w, b) = &weights.layers[VOXEL1];
+            let r = index.resolution;
+            let conv = conv3d::conv3d_forward(gpu, encoder, &grid, w, b, cloud_count, r, e1, e2, true)?;
+            let devox = voxel::devoxelize_forward(gpu, encoder, &conv, index, e2)?;
+            let fused = residual_forward(gpu, encoder, &enc2, &devox, rows * e2)?;
+            Some(VoxelActivations { grid, conv, fused })
+        }
+    };
+    let pool_input = voxel.as_ref().map_or(&enc2, |v| &v.fused);
+    let (pooled, arg) = max_pool_forward(gpu, encoder, pool_input, cloud_count, points, e2)?;
     Ok(EncoderActivations {
         clouds: cloud_count,
         points,
         enc1,
         enc2,
+        voxel,
         pooled,
         arg,
     })
@@ -765,7 +909,7 @@ pub fn network_forward(
     gpu: &Gpu,
     encoder: &mut wgpu::CommandEncoder,
     weights: &GpuWeights,
-    clouds: &wgpu::Buffer,
+    clouds: &Clouds,
     pairs: usize,
     points: usize,
 ) -> Result<(EncoderActivations, HeadActivations), GpuError> {
@@ -781,7 +925,7 @@ pub fn network_backward(
     gpu: &Gpu,
     encoder: &mut wgpu::CommandEncoder,
     weights: &GpuWeights,
-    clouds: &wgpu::Buffer,
+    clouds: &Clouds,
     enc: &EncoderActivations,
     head: &HeadActivations,
     d_out: &wgpu::Buffer,
@@ -847,9 +991,34 @@ pub fn network_backward(
     max_pool_backward(
         gpu, encoder, &enc.arg, &d_pooled, enc.clouds, enc.points, e2, &d_enc2,
     )?;
-    let d_enc1 = gpu.storage_zeroed("network d_enc1", (rows * layers[ENC1].outputs * 4) as u64)?;
+    let e1 = layers[ENC1].outputs;
+    let d_enc1 = gpu.storage_zeroed("network d_enc1", (rows * e1 * 4) as u64)?;
+    if let (Some(v), Some(index)) = (&enc.voxel, voxel_index(&weights.config, clouds)?) {
+        // d fused = d_enc2 = d devox (the sum's two inputs get the same gradient).
+        let r = index.resolution;
+        let d_conv = gpu.storage_zeroed("network d_conv [C R^3, E2]", (index.voxels() * e2 * 4) as u64)?;
+        voxel::devoxelize_backward(gpu, encoder, &d_enc2, index, e2, &d_conv)?;
+        let d_grid = gpu.storage_zeroed("network d_grid [C R^3, E1]", (index.voxels() * e1 * 4) as u64)?;
+        conv3d::conv3d_backward(
+            gpu,
+            encoder,
+            &v.grid,
+            &weights.layers[VOXEL1].0,
+            &v.conv,
+            &d_conv,
+            enc.clouds,
+            r,
+            e1,
+            e2,
+            true,
+            Some(&d_grid),
+            &grads.layers[VOXEL1].0,
+            &grads.layers[VOXEL1].1,
+        )?;
+        voxel::voxelize_backward(gpu, encoder, &d_grid, index, e1, &d_enc1)?;
+    }
     back(encoder, ENC2, &enc.enc1, &enc.enc2, &d_enc2, rows, Some(&d_enc1))?;
-    back(encoder, ENC1, clouds, &enc.enc1, &d_enc1, rows, None)
+    back(encoder, ENC1, &clouds.buffer, &enc.enc1, &d_enc1, rows, None)
 }
 
 /// One pair of clouds (P, Q).

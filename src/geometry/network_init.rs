@@ -84,7 +84,13 @@ pub async fn predict(
         ));
     }
     let weights = GpuWeights::upload(gpu, net)?;
-    let clouds = gpu.storage("network clouds", &network::pack_pairs(&[(&ps, &qs)])?)?;
+    let clouds = network::upload_clouds(
+        gpu,
+        &net.config,
+        "network clouds",
+        &network::pack_pairs(&[(&ps, &qs)])?,
+        ps.len(),
+    )?;
     let mut enc = gpu.encoder();
     let (_, head) = network::network_forward(gpu, &mut enc, &weights, &clouds, 1, ps.len())?;
     gpu.submit(enc);
@@ -157,7 +163,13 @@ pub async fn network_warp_async(
         network::subsample(&p, ENCODER_POINTS),
         network::subsample(&q, ENCODER_POINTS),
     );
-    let clouds = gpu.storage("network clouds", &network::pack_pairs(&[(&ps, &qs)])?)?;
+    let clouds = network::upload_clouds(
+        gpu,
+        &net.config,
+        "network clouds",
+        &network::pack_pairs(&[(&ps, &qs)])?,
+        ps.len(),
+    )?;
     let mut net = net.clone();
     let mut adam = Adam::new(net.params.len(), lr);
     let mut losses = Vec::with_capacity(params.steps as usize + 1);

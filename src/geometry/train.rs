@@ -207,7 +207,13 @@ pub fn train_step(gpu: &Gpu, state: &mut TrainState, params: &TrainParams) -> Re
         .collect();
     let pairs: Vec<network::CloudPair> = subsets.iter().map(|(p, q)| (&p[..], &q[..])).collect();
     let t_net = std::time::Instant::now();
-    let clouds = gpu.storage("train clouds [2B, N, 3]", &network::pack_pairs(&pairs)?)?;
+    let clouds = network::upload_clouds(
+        gpu,
+        &config,
+        "train clouds [2B, N, 3]",
+        &network::pack_pairs(&pairs)?,
+        m,
+    )?;
     let weights = GpuWeights::upload(gpu, &state.net)?;
     let mut enc = gpu.encoder();
     let (e_acts, h_acts) = network::network_forward(gpu, &mut enc, &weights, &clouds, b, m)?;
@@ -289,7 +295,13 @@ pub fn validation_loss(
         let (p, q) = shapes::draw_pair(n, &mut rng);
         let (ps, qs) = (network::subsample(&p.points, m), network::subsample(&q.points, m));
         let weights = GpuWeights::upload(gpu, net)?;
-        let clouds = gpu.storage("validation clouds", &network::pack_pairs(&[(&ps, &qs)])?)?;
+        let clouds = network::upload_clouds(
+            gpu,
+            &config,
+            "validation clouds",
+            &network::pack_pairs(&[(&ps, &qs)])?,
+            m,
+        )?;
         let mut enc = gpu.encoder();
         let (_, head) = network::network_forward(gpu, &mut enc, &weights, &clouds, 1, m)?;
         gpu.submit(enc);

@@ -2,6 +2,7 @@
 pub mod antialias;
 pub mod camera;
 pub mod chamfer;
+pub mod conv3d;
 pub mod ellipsoid_surface;
 pub mod interpolate;
 pub mod loss;
@@ -12,4 +13,5 @@ pub mod skinning;
 pub mod style;
 pub mod style_backward;
 pub mod texture;
+pub mod voxel;
 pub mod warp;

@@ -120,6 +120,12 @@ pub struct NetworkActivations {
     pub points: usize,
     pub enc1: Vec<f32>,
     pub enc2: Vec<f32>,
+    /// PVCNN's voxel branch (empty for PointNet): the index, enc1 voxelized [C R^3, E1], the
+    /// conv3d's output [C R^3, E2], enc2 + its devoxelization [C N, E2]
+    pub voxel: Option<VoxelIndex>,
+    pub grid: Vec<f32>,
+    pub conv: Vec<f32>,
+    pub fused: Vec<f32>,
     pub pooled: Vec<f32>,
     pub arg: Vec<u32>,
     pub head1: Vec<f32>,
@@ -129,7 +135,12 @@ pub struct NetworkActivations {
     pub out: Vec<f32>,
 }
 
-use crate::geometry::network::{GeometryNetwork, ENC1, ENC2, HEAD1, HEAD2, HEAD3};
+use crate::geometry::network::{GeometryNetwork, ENC1, ENC2, HEAD1, HEAD2, HEAD3, VOXEL1};
+use crate::geometry::voxel::VoxelIndex;
+use crate::reference::{conv3d, voxel};
+
+/// `clouds` [2B, N, 3]; a PVCNN network also builds the clouds' `VoxelIndex` (so the
+/// coordinates must be finite).
 
 pub fn network_forward(
     net: &GeometryNetwork,
@@ -147,7 +158,20 @@ pub fn network_forward(
     let rows = 2 * pairs * points;
     let enc1 = lin(ENC1, &x, rows);
     let enc2 = lin(ENC2, &enc1, rows);
-    let (pooled, arg) = max_pool_forward(&enc2, 2 * pairs, points, layers[ENC2].outputs);
+    let (e1, e2) = (layers[ENC1].outputs, layers[ENC2].outputs);
+    let (mut index, mut grid, mut conv, mut fused) = (None, Vec::new(), Vec::new(), Vec::new());
+    if net.config.voxel > 0 {
+        let r = net.config.voxel as usize;
+        let vi = VoxelIndex::build(clouds, 2 * pairs, points, r).expect("finite clouds");
+        grid = voxel::voxelize_forward(&enc1, &vi, e1);
+        let (w, b) = net.layer(VOXEL1);
+        conv = conv3d::conv3d_forward(&grid, w, b, 2 * pairs, r, e1, e2, true);
+        let devox = voxel::devoxelize_forward(&conv, &vi, e2);
+        fused = residual_forward(&enc2, &devox);
+        index = Some(vi);
+    }
+    let pool_input = if index.is_some() { &fused } else { &enc2 };
+    let (pooled, arg) = max_pool_forward(pool_input, 2 * pairs, points, e2);
     let head1 = lin(HEAD1, &pooled, pairs);
     let head2 = lin(HEAD2, &head1, pairs);
     let skip = residual_forward(&head2, &head1);
@@ -157,6 +181,10 @@ pub fn network_forward(
         points,
         enc1,
         enc2,
+        voxel: index,
+        grid,
+        conv,
+        fused,
         pooled,
         arg,
         head1,
@@ -203,8 +231,40 @@ pub fn network_backward(
     let rows = 2 * b * acts.points;
     let mut d_enc2 = vec![0.0; rows * e2];
     max_pool_backward(&acts.arg, &d_pooled, 2 * b, acts.points, e2, &mut d_enc2);
-    let mut d_enc1 = vec![0.0; rows * layers[ENC1].outputs];
+    let e1 = layers[ENC1].outputs;
+    let mut d_enc1 = vec![0.0; rows * e1];
+    let mut d_voxel1 = Vec::new();
+    if let Some(vi) = &acts.voxel {
+        let r = vi.resolution;
+        let mut d_conv = vec![0.0; vi.voxels() * e2];
+        voxel::devoxelize_backward(&d_enc2, vi, e2, &mut d_conv);
+        let mut d_grid = vec![0.0; vi.voxels() * e1];
+        let (w, _) = net.layer(VOXEL1);
+        let (mut dw, mut db) = (vec![0.0; w.len()], vec![0.0; e2]);
+        conv3d::conv3d_backward(
+            &acts.grid,
+            w,
+            &acts.conv,
+            &d_conv,
+            2 * b,
+            r,
+            e1,
+            e2,
+            true,
+            &mut d_grid,
+            &mut dw,
+            &mut db,
+        );
+        voxel::voxelize_backward(&d_grid, vi, e1, &mut d_enc1);
+        d_voxel1 = [dw, db].concat();
+    }
     back(ENC2, &acts.enc1, &acts.enc2, &d_enc2, rows, &mut d_enc1);
     back(ENC1, &x, &acts.enc1, &d_enc1, rows, &mut []);
+    if !d_voxel1.is_empty() {
+        let (wo, _) = offsets[VOXEL1];
+        for (g, d) in grads[wo..wo + d_voxel1.len()].iter_mut().zip(&d_voxel1) {
+            *g += d;
+        }
+    }
     grads
 }
