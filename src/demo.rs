@@ -17,6 +17,14 @@ const ATLAS: u32 = 256;
 
 /// (source, target).
 pub fn demo_pair() -> (Mesh, Mesh) {
+    demo_pair_at(SUBDIV)
+}
+
+/// The demo pair with each box face a `subdiv` x `subdiv` grid (`demo_pair` uses 6: 3,024
+/// source triangles; the source has 84 subdiv^2 triangles, e.g. 21,504 at 16, the bench's
+/// 20K-face source).
+pub fn demo_pair_at(subdiv: usize) -> (Mesh, Mesh) {
+    let subdiv = subdiv.max(1);
     let source = [
         Part {
             centre: Vec3::new(0.0, 0.55, 0.0),
@@ -82,12 +90,12 @@ pub fn demo_pair() -> (Mesh, Mesh) {
         }, // tail
     ];
     (
-        creature("demo-source", &source, spotted_coat()),
-        creature("demo-target", &target, striped_coat()),
+        creature("demo-source", &source, spotted_coat(), subdiv),
+        creature("demo-target", &target, striped_coat(), subdiv),
     )
 }
 
-fn creature(name: &str, parts: &[Part], coat: Image) -> Mesh {
+fn creature(name: &str, parts: &[Part], coat: Image, subdiv: usize) -> Mesh {
     let mut mesh = Mesh {
         has_uvs: true,
         ..Default::default()
@@ -99,7 +107,7 @@ fn creature(name: &str, parts: &[Part], coat: Image) -> Mesh {
         for face in 0..6 {
             let cell = (pi * 6 + face) as u32;
             let origin = [(cell % cols) as f32 * cell_size, (cell / cols) as f32 * cell_size];
-            add_face(&mut mesh, part, face, origin, cell_size);
+            add_face(&mut mesh, part, face, origin, cell_size, subdiv);
         }
     }
     let n = mesh.positions.len();
@@ -124,18 +132,18 @@ fn creature(name: &str, parts: &[Part], coat: Image) -> Mesh {
     mesh
 }
 
-/// One face of a rounded box as a SUBDIV x SUBDIV grid, mapped into one atlas cell (with a
+/// One face of a rounded box as a `subdiv` x `subdiv` grid, mapped into one atlas cell (with a
 /// small inset so bilinear sampling does not bleed across cells).
-fn add_face(mesh: &mut Mesh, part: &Part, face: usize, origin: [f32; 2], cell: f32) {
+fn add_face(mesh: &mut Mesh, part: &Part, face: usize, origin: [f32; 2], cell: f32, subdiv: usize) {
     let axis = face / 2;
     let sign = if face % 2 == 0 { 1.0 } else { -1.0 };
     let (u_axis, v_axis) = ((axis + 1) % 3, (axis + 2) % 3);
     let base = mesh.positions.len() as u32;
     let inset = cell * 0.06;
-    for j in 0..=SUBDIV {
-        for i in 0..=SUBDIV {
-            let s = i as f32 / SUBDIV as f32 * 2.0 - 1.0;
-            let t = j as f32 / SUBDIV as f32 * 2.0 - 1.0;
+    for j in 0..=subdiv {
+        for i in 0..=subdiv {
+            let s = i as f32 / subdiv as f32 * 2.0 - 1.0;
+            let t = j as f32 / subdiv as f32 * 2.0 - 1.0;
             let mut cube = Vec3::ZERO;
             cube[axis] = sign;
             cube[u_axis] = s * sign;
@@ -144,14 +152,14 @@ fn add_face(mesh: &mut Mesh, part: &Part, face: usize, origin: [f32; 2], cell: f
             let l4 = (cube.x.powi(4) + cube.y.powi(4) + cube.z.powi(4)).powf(0.25);
             let p = part.centre + part.half * (cube / l4);
             mesh.positions.push(p.into());
-            let u = origin[0] + inset + (cell - 2.0 * inset) * (i as f32 / SUBDIV as f32);
-            let v = origin[1] + inset + (cell - 2.0 * inset) * (j as f32 / SUBDIV as f32);
+            let u = origin[0] + inset + (cell - 2.0 * inset) * (i as f32 / subdiv as f32);
+            let v = origin[1] + inset + (cell - 2.0 * inset) * (j as f32 / subdiv as f32);
             mesh.uvs.push([u, v]);
         }
     }
-    let row = SUBDIV as u32 + 1;
-    for j in 0..SUBDIV as u32 {
-        for i in 0..SUBDIV as u32 {
+    let row = subdiv as u32 + 1;
+    for j in 0..subdiv as u32 {
+        for i in 0..subdiv as u32 {
             let a = base + j * row + i;
             let (b, c, d) = (a + 1, a + row, a + row + 1);
             // Counter-clockwise seen from outside: u x v points along +axis * sign.

@@ -169,6 +169,13 @@ enum Command {
         /// A progress line every this many iterations.
         #[arg(long, default_value_t = 10)]
         log_every: u32,
+        /// The point encoder: pointnet (the shipped one) or pvcnn (PointNet plus a PVConv
+        /// voxel branch; docs/geometry-network.md). A resumed checkpoint keeps its own.
+        #[arg(long, default_value = "pointnet", value_parser = ["pointnet", "pvcnn"])]
+        encoder: String,
+        /// The pvcnn encoder's voxel grid resolution (a multiple of 4, 4..=32).
+        #[arg(long, default_value_t = stylenet::geometry::network::PVCNN_RESOLUTION)]
+        voxel_resolution: u32,
     },
     /// Print performance figures (import, preview, kernels; --preset geometry-network: the
     /// geometry network's alone).
@@ -370,6 +377,8 @@ fn main() -> ExitCode {
             checkpoint_minutes,
             max_minutes,
             log_every,
+            encoder,
+            voxel_resolution,
         } => {
             let params = stylenet::geometry::train::TrainParams {
                 iterations: *iterations,
@@ -384,6 +393,10 @@ fn main() -> ExitCode {
                 checkpoint_seconds: checkpoint_minutes * 60.0,
                 max_seconds: max_minutes * 60.0,
                 log_every: *log_every,
+                config: stylenet::geometry::network::NetworkConfig {
+                    voxel: if encoder == "pvcnn" { *voxel_resolution } else { 0 },
+                    ..Default::default()
+                },
                 ..Default::default()
             };
             train_geometry(&params, &mut report)

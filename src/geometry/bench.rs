@@ -243,12 +243,12 @@ pub fn bench_geometry(gpu: &Gpu) -> Result<Vec<(String, f64)>, GpuError> {
 /// fit loss at P points, the head backward, readbacks and Adam), for P = 2,048 and 8,192.
 /// Forward and backward figures are medians of 5 after a warm-up run.
 pub fn bench_network(gpu: &Gpu) -> Result<Vec<(String, f64)>, GpuError> {
-    use crate::geometry::network::{self, GpuWeights, ENCODER_POINTS};
+    use crate::geometry::network::{self, GpuWeights, NetworkConfig, ENCODER_POINTS};
     use crate::geometry::network_init::{network_warp_async, HEAD_LR};
+    use crate::geometry::train::{train_step, TrainParams, TrainState};
     use std::time::Instant;
 
     let net = network::trained().map_err(GpuError::Failed)?;
-    let weights = GpuWeights::upload(gpu, &net)?;
     let mut figures = Vec::new();
     let median = |f: &mut dyn FnMut() -> Result<(), GpuError>| -> Result<f64, GpuError> {
         f()?;
@@ -273,41 +273,105 @@ pub fn bench_network(gpu: &Gpu) -> Result<Vec<(String, f64)>, GpuError> {
             })
             .collect()
     };
-    for n in [ENCODER_POINTS, 2048, 8192] {
-        let (p, q) = (cloud(n, 0.0), cloud(n, 0.37));
-        let clouds = network::upload_clouds(
-            gpu,
-            &net.config,
-            "bench clouds",
-            &network::pack_pairs(&[(&p, &q)])?,
-            n,
-        )?;
-        let d_out = gpu.storage("bench d_out", &vec![1e-3f32; net.config.outputs()])?;
-        let forward = median(&mut || {
-            let mut enc = gpu.encoder();
-            let (_, head) = network::network_forward(gpu, &mut enc, &weights, &clouds, 1, n)?;
-            gpu.submit(enc);
-            pollster::block_on(gpu.read::<f32>(&head.out)).map(|_| ())
-        })?;
-        figures.push((
-            format!("network forward (encoder on {n} points per cloud) + readback ms"),
-            forward,
-        ));
-        let backward = median(&mut || {
-            let grads = GpuWeights::zeroed_like(gpu, net.config)?;
-            let mut enc = gpu.encoder();
-            let (e, h) = network::network_forward(gpu, &mut enc, &weights, &clouds, 1, n)?;
-            network::network_backward(gpu, &mut enc, &weights, &clouds, &e, &h, &d_out, &grads, false)?;
-            gpu.submit(enc);
-            pollster::block_on(grads.read_flat(gpu)).map(|_| ())
-        })?;
-        figures.push((
-            format!("network forward + full backward (encoder on {n} points) + gradient readback ms"),
-            backward,
-        ));
+    // PointNet (the committed weights) and PVCNN (untrained: the cost does not depend on the
+    // values) at R = 8 and 16. R = 16 only at 2,048 points (its conv3d costs 8x R = 8's).
+    let pvcnn = |r: u32| {
+        network::GeometryNetwork::new(
+            NetworkConfig {
+                voxel: r,
+                ..NetworkConfig::pvcnn()
+            },
+            1,
+        )
+    };
+    let encoders = [
+        ("", net.clone(), vec![ENCODER_POINTS, 2048, 8192]),
+        ("PVCNN R=8 ", pvcnn(8)?, vec![ENCODER_POINTS, 2048, 8192]),
+        ("PVCNN R=16 ", pvcnn(16)?, vec![ENCODER_POINTS, 2048]),
+    ];
+    for (kind, net, sizes) in &encoders {
+        let weights = GpuWeights::upload(gpu, net)?;
+        for &n in sizes {
+            let (p, q) = (cloud(n, 0.0), cloud(n, 0.37));
+            let d_out = gpu.storage("bench d_out", &vec![1e-3f32; net.config.outputs()])?;
+            // The voxel index (built on the CPU) is part of what a forward costs.
+            let forward = median(&mut || {
+                let clouds = network::upload_clouds(
+                    gpu,
+                    &net.config,
+                    "bench clouds",
+                    &network::pack_pairs(&[(&p, &q)])?,
+                    n,
+                )?;
+                let mut enc = gpu.encoder();
+                let (_, head) = network::network_forward(gpu, &mut enc, &weights, &clouds, 1, n)?;
+                gpu.submit(enc);
+                pollster::block_on(gpu.read::<f32>(&head.out)).map(|_| ())
+            })?;
+            figures.push((
+                format!("{kind}network forward (encoder on {n} points per cloud) + readback ms"),
+                forward,
+            ));
+            let backward = median(&mut || {
+                let clouds = network::upload_clouds(
+                    gpu,
+                    &net.config,
+                    "bench clouds",
+                    &network::pack_pairs(&[(&p, &q)])?,
+                    n,
+                )?;
+                let grads = GpuWeights::zeroed_like(gpu, net.config)?;
+                let mut enc = gpu.encoder();
+                let (e, h) = network::network_forward(gpu, &mut enc, &weights, &clouds, 1, n)?;
+                network::network_backward(gpu, &mut enc, &weights, &clouds, &e, &h, &d_out, &grads, false)?;
+                gpu.submit(enc);
+                pollster::block_on(grads.read_flat(gpu)).map(|_| ())
+            })?;
+            figures.push((
+                format!(
+                    "{kind}network forward + full backward (encoder on {n} points) + gradient readback ms"
+                ),
+                backward,
+            ));
+        }
+    }
+    // One training iteration as `stylenet train-geometry` runs it (batch 8, 512 loss samples,
+    // 256 encoder samples): median of 3 after one warm-up, with its network and loss shares.
+    for config in [NetworkConfig::default(), NetworkConfig::pvcnn()] {
+        let params = TrainParams {
+            config,
+            ..TrainParams::default()
+        };
+        let mut state = TrainState::new(&params)?;
+        train_step(gpu, &mut state, &params)?;
+        let mut runs = Vec::new();
+        for _ in 0..3 {
+            let t = Instant::now();
+            let r = train_step(gpu, &mut state, &params)?;
+            runs.push((
+                t.elapsed().as_secs_f64() * 1e3,
+                r.network_seconds * 1e3,
+                r.loss_seconds * 1e3,
+            ));
+        }
+        runs.sort_by(|a, b| a.0.total_cmp(&b.0));
+        let (total, net_ms, loss_ms) = runs[1];
+        let kind = if config.voxel > 0 { "PVCNN R=8" } else { "PointNet" };
+        let label = format!(
+            "{kind} training iteration (batch {}, {} points, encoder on {})",
+            params.batch, params.points, params.encoder_points
+        );
+        figures.push((format!("{label} ms"), total));
+        figures.push((format!("{label}: network forward + backward + Adam ms"), net_ms));
+        figures.push((format!("{label}: loss terms ms"), loss_ms));
     }
     let (source, target) = crate::demo::demo_pair();
-    for points in [2048u32, 8192] {
+    // The 20K-face source: the demo creature with 16 x 16 grids per box face (21,504
+    // triangles), against the regular demo target.
+    let (big, _) = crate::demo::demo_pair_at(16);
+    let runs = [(&source, 2048u32), (&source, 8192), (&big, 2048)];
+    for (source, points) in runs {
+        let source: &crate::mesh::Mesh = source;
         // Steps are timed between calls of the progress callback (each interval: the head
         // backward, readbacks, Adam, then the next head forward and every loss term with its
         // gradient), so the CPU setup (sampling, yaw search, symmetry planes) stays out.
@@ -337,6 +401,13 @@ pub fn bench_network(gpu: &Gpu) -> Result<Vec<(String, f64)>, GpuError> {
             "demo pair ({} source triangles) P={points}",
             source.triangle_count()
         );
+        let end_ms = start.elapsed().as_secs_f64() * 1e3;
+        figures.push((
+            format!(
+                "network mode after the last step: final forward + loss + warp of the full mesh {label} ms"
+            ),
+            end_ms - stamps[stamps.len() - 1],
+        ));
         figures.push((format!("network mode setup + first loss {label} ms"), stamps[0]));
         figures.push((
             format!("network mode one optimization step (median of 20) {label} ms"),
@@ -344,6 +415,85 @@ pub fn bench_network(gpu: &Gpu) -> Result<Vec<(String, f64)>, GpuError> {
         ));
         figures.push((format!("network mode 20 optimization steps {label} ms"), twenty));
     }
+    // Fit mode (the default of `stylize`) on the 20K-face source, P = 2,048: setup (EM fits,
+    // yaw search, symmetry planes, the first loss), a step, 20 steps, and what follows the
+    // last step (the warp of the full-resolution mesh and its readback).
+    let label = format!("demo pair ({} source triangles) P=2048", big.triangle_count());
+    let mut stamps = Vec::new();
+    let start = Instant::now();
+    pollster::block_on(crate::geometry::fit::fit_warp_async(
+        gpu,
+        &big,
+        &target,
+        FitParams {
+            steps: 21,
+            ..FitParams::default()
+        },
+        &mut |_, _| {
+            stamps.push(start.elapsed().as_secs_f64() * 1e3);
+            true
+        },
+    ))?;
+    let end_ms = start.elapsed().as_secs_f64() * 1e3;
+    let mut steps: Vec<f64> = stamps.windows(2).map(|w| w[1] - w[0]).collect();
+    steps.sort_by(|a, b| a.total_cmp(b));
+    figures.push((format!("fit mode setup + first step {label} ms"), stamps[0]));
+    figures.push((
+        format!("fit mode one optimization step (median of 20) {label} ms"),
+        steps[steps.len() / 2],
+    ));
+    figures.push((
+        format!("fit mode 20 optimization steps {label} ms"),
+        stamps[20] - stamps[0],
+    ));
+    figures.push((
+        format!("fit mode after the last step (warp of the full mesh) {label} ms"),
+        end_ms - stamps[20],
+    ));
+    // The warp alone (skinning + LBS of every vertex, normals, readback), median of 5.
+    let norm = crate::geometry::fit::Normalization::of(&big)?;
+    let ellipsoids: Vec<f32> = (0..8)
+        .flat_map(|i| {
+            let x = i as f32 / 7.0 - 0.5;
+            [x, 0.1 * x, -0.2 * x, 1.0, 0.0, 0.0, 0.0, -2.1, -2.0, -1.9]
+        })
+        .collect();
+    let affines: Vec<f32> = (0..8)
+        .flat_map(|i| {
+            [
+                1.0,
+                0.0,
+                0.0,
+                0.01 * i as f32,
+                0.0,
+                1.1,
+                0.0,
+                0.0,
+                0.0,
+                0.0,
+                0.9,
+                0.0,
+            ]
+        })
+        .collect();
+    let warp_ms = median(&mut || {
+        pollster::block_on(crate::geometry::fit::warp_mesh(
+            gpu,
+            &big,
+            &norm,
+            &ellipsoids,
+            &affines,
+        ))
+        .map(|_| ())
+    })?;
+    figures.push((
+        format!(
+            "warp of the full mesh alone ({} vertices, {} triangles), median of 5 ms",
+            big.vertex_count(),
+            big.triangle_count()
+        ),
+        warp_ms,
+    ));
     gpu.take_errors()?;
     Ok(figures)
 }
