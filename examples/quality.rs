@@ -7,7 +7,8 @@
 //! STYLENET_GEOMETRY_INIT=network runs network mode instead (the committed geometry network,
 //! then STEPS head-optimization steps at STYLENET_NETWORK_LR, default `HEAD_LR`, stiffness
 //! REG towards the parts' mean, or towards the global affine with STYLENET_NETWORK_ANCHOR=global);
-//! its columns are then the network's.
+//! its columns are then the network's. STYLENET_NETWORK_WEIGHTS=PATH takes the network from
+//! that weights file instead of the committed one (e.g. models/geometry-pvcnn-v1.safetensors).
 
 use std::path::{Path, PathBuf};
 use stylenet::geometry::eval::{self, EvalParams};
@@ -96,7 +97,14 @@ fn main() -> Result<(), String> {
     for (name, source, target) in &jobs {
         let t0 = std::time::Instant::now();
         let (result, trace) = if std::env::var("STYLENET_GEOMETRY_INIT").as_deref() == Ok("network") {
-            let net = stylenet::geometry::network::trained()?;
+            let net = match std::env::var_os("STYLENET_NETWORK_WEIGHTS") {
+                Some(path) => {
+                    let bytes =
+                        std::fs::read(&path).map_err(|e| format!("{}: {e}", path.to_string_lossy()))?;
+                    stylenet::geometry::network::GeometryNetwork::from_safetensors(&bytes)?.0
+                }
+                None => stylenet::geometry::network::trained()?,
+            };
             let lr = std::env::var("STYLENET_NETWORK_LR")
                 .ok()
                 .and_then(|v| v.parse().ok())

@@ -170,7 +170,8 @@ enum Command {
         #[arg(long, default_value_t = 10)]
         log_every: u32,
         /// The point encoder: pointnet (the shipped one) or pvcnn (PointNet plus a PVConv
-        /// voxel branch; docs/geometry-network.md). A resumed checkpoint keeps its own.
+        /// voxel branch; docs/geometry-network.md). --resume refuses a checkpoint of another
+        /// encoder or resolution.
         #[arg(long, default_value = "pointnet", value_parser = ["pointnet", "pvcnn"])]
         encoder: String,
         /// The pvcnn encoder's voxel grid resolution (a multiple of 4, 4..=32).

@@ -320,6 +320,49 @@ fn train_geometry_writes_weights_and_resumes_from_its_checkpoint() {
 }
 
 #[test]
+fn train_geometry_trains_a_pvcnn_encoder_and_records_its_kind() {
+    let dir = common::out_dir("cli-train-pvcnn");
+    let (ck, w) = (dir.join("ck.safetensors"), dir.join("w.safetensors"));
+    let _ = std::fs::remove_file(&ck);
+    let run = |encoder: &[&str]| {
+        let mut args = vec![
+            "--json",
+            "train-geometry",
+            "--iterations",
+            "1",
+            "--batch",
+            "1",
+            "--points",
+            "128",
+            "--encoder-points",
+            "64",
+            "--checkpoint",
+            ck.to_str().unwrap(),
+            "--output",
+            w.to_str().unwrap(),
+            "--resume",
+        ];
+        args.extend_from_slice(encoder);
+        stylenet(&args)
+    };
+    let out = run(&["--encoder", "pvcnn", "--voxel-resolution", "4"]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let bytes = std::fs::read(&w).unwrap();
+    let (net, meta, _) = stylenet::geometry::network::GeometryNetwork::from_safetensors(&bytes).unwrap();
+    assert_eq!(net.config.voxel, 4);
+    assert!(meta.contains(&("encoder".to_string(), "pvcnn".to_string())));
+    // Resuming that checkpoint as PointNet is refused, not mixed.
+    let out = run(&[]);
+    assert_eq!(
+        out.status.code(),
+        Some(1),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(String::from_utf8_lossy(&out.stderr).contains("checkpoint network"));
+}
+
+#[test]
 fn render_writes_a_contact_sheet_of_the_views() {
     let dir = common::out_dir("cli-render");
     let (glb, png) = (dir.join("demo.glb"), dir.join("sheet.png"));

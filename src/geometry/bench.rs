@@ -274,7 +274,7 @@ pub fn bench_network(gpu: &Gpu) -> Result<Vec<(String, f64)>, GpuError> {
             .collect()
     };
     // PointNet (the committed weights) and PVCNN (untrained: the cost does not depend on the
-    // values) at R = 8 and 16. R = 16 only at 2,048 points (its conv3d costs 8x R = 8's).
+    // values) at R = 4, 8 and 16. R = 16 not at 8,192 points (its conv3d costs 8x R = 8's).
     let pvcnn = |r: u32| {
         network::GeometryNetwork::new(
             NetworkConfig {
@@ -286,6 +286,7 @@ pub fn bench_network(gpu: &Gpu) -> Result<Vec<(String, f64)>, GpuError> {
     };
     let encoders = [
         ("", net.clone(), vec![ENCODER_POINTS, 2048, 8192]),
+        ("PVCNN R=4 ", pvcnn(4)?, vec![ENCODER_POINTS, 2048, 8192]),
         ("PVCNN R=8 ", pvcnn(8)?, vec![ENCODER_POINTS, 2048, 8192]),
         ("PVCNN R=16 ", pvcnn(16)?, vec![ENCODER_POINTS, 2048]),
     ];
@@ -337,7 +338,11 @@ pub fn bench_network(gpu: &Gpu) -> Result<Vec<(String, f64)>, GpuError> {
     }
     // One training iteration as `stylenet train-geometry` runs it (batch 8, 512 loss samples,
     // 256 encoder samples): median of 3 after one warm-up, with its network and loss shares.
-    for config in [NetworkConfig::default(), NetworkConfig::pvcnn()] {
+    let with_voxel = |voxel| NetworkConfig {
+        voxel,
+        ..NetworkConfig::default()
+    };
+    for config in [with_voxel(0), with_voxel(4), with_voxel(8)] {
         let params = TrainParams {
             config,
             ..TrainParams::default()
@@ -356,7 +361,10 @@ pub fn bench_network(gpu: &Gpu) -> Result<Vec<(String, f64)>, GpuError> {
         }
         runs.sort_by(|a, b| a.0.total_cmp(&b.0));
         let (total, net_ms, loss_ms) = runs[1];
-        let kind = if config.voxel > 0 { "PVCNN R=8" } else { "PointNet" };
+        let kind = match config.voxel {
+            0 => "PointNet".to_string(),
+            r => format!("PVCNN R={r}"),
+        };
         let label = format!(
             "{kind} training iteration (batch {}, {} points, encoder on {})",
             params.batch, params.points, params.encoder_points
