@@ -136,7 +136,7 @@ fn creature(name: &str, parts: &[Part], coat: Image, subdiv: usize) -> Mesh {
 /// small inset so bilinear sampling does not bleed across cells).
 fn add_face(mesh: &mut Mesh, part: &Part, face: usize, origin: [f32; 2], cell: f32, subdiv: usize) {
     let axis = face / 2;
-    let sign = if face % 2 == 0 { 1.0 } else { -1.0 };
+    let sign = if face.is_multiple_of(2) { 1.0 } else { -1.0 };
     let (u_axis, v_axis) = ((axis + 1) % 3, (axis + 2) % 3);
     let base = mesh.positions.len() as u32;
     let inset = cell * 0.06;

@@ -398,7 +398,6 @@ fn main() -> ExitCode {
                     voxel: if encoder == "pvcnn" { *voxel_resolution } else { 0 },
                     ..Default::default()
                 },
-                ..Default::default()
             };
             train_geometry(&params, &mut report)
         }

@@ -387,7 +387,7 @@ pub fn bench_network(gpu: &Gpu) -> Result<Vec<(String, f64)>, GpuError> {
         let start = Instant::now();
         pollster::block_on(network_warp_async(
             gpu,
-            &source,
+            source,
             &target,
             &net,
             FitParams {

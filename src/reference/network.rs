@@ -141,7 +141,6 @@ use crate::reference::{conv3d, voxel};
 
 /// `clouds` [2B, N, 3]; a PVCNN network also builds the clouds' `VoxelIndex` (so the
 /// coordinates must be finite).
-
 pub fn network_forward(
     net: &GeometryNetwork,
     clouds: &[[f32; 3]],
