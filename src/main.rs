@@ -169,10 +169,18 @@ enum Command {
         /// A progress line every this many iterations.
         #[arg(long, default_value_t = 10)]
         log_every: u32,
+        /// The point encoder: pointnet (the shipped one) or pvcnn (PointNet plus a PVConv
+        /// voxel branch; docs/geometry-network.md). --resume refuses a checkpoint of another
+        /// encoder or resolution.
+        #[arg(long, default_value = "pointnet", value_parser = ["pointnet", "pvcnn"])]
+        encoder: String,
+        /// The pvcnn encoder's voxel grid resolution (a multiple of 4, 4..=32).
+        #[arg(long, default_value_t = stylenet::geometry::network::PVCNN_RESOLUTION)]
+        voxel_resolution: u32,
     },
     /// Print performance figures (import, preview, kernels; --preset geometry-network: the
-    /// geometry network's alone; --preset style: the style network's forward, per layer, and
-    /// onnxruntime's beside it).
+    /// geometry network's alone; --preset raster: the rasterizer's alone; --preset style: the
+    /// style network's forward, per layer, and onnxruntime's beside it).
     Bench {
         #[arg(long, default_value = "small")]
         preset: String,
@@ -195,7 +203,12 @@ struct StageArgs {
     /// other and that is the result).
     #[arg(long)]
     no_finetune: bool,
-    /// Fine-tuning steps (Adam on the style code and norm projections; the paper: about 20).
+    /// Fine-tune the texture only, leaving the fitted shape as the geometric stage made it (by
+    /// default the fit's part affines are fine-tuned through the renders too; fit mode only).
+    #[arg(long)]
+    no_finetune_geometry: bool,
+    /// Fine-tuning steps (Adam on the style code, the norm projections and, in fit mode, the
+    /// part affines; the paper: about 20).
     #[arg(long, default_value_t = 20)]
     finetune_steps: u32,
     /// Views the fine-tuning renders.
@@ -240,6 +253,7 @@ impl StageArgs {
             geometry: !self.no_geometry,
             texture: !self.no_texture,
             finetune: !self.no_finetune,
+            finetune_geometry: !self.no_finetune_geometry,
             finetune_steps: self.finetune_steps,
             views: self.views,
             view_size: self.view_size,
@@ -371,6 +385,8 @@ fn main() -> ExitCode {
             checkpoint_minutes,
             max_minutes,
             log_every,
+            encoder,
+            voxel_resolution,
         } => {
             let params = stylenet::geometry::train::TrainParams {
                 iterations: *iterations,
@@ -385,7 +401,10 @@ fn main() -> ExitCode {
                 checkpoint_seconds: checkpoint_minutes * 60.0,
                 max_seconds: max_minutes * 60.0,
                 log_every: *log_every,
-                ..Default::default()
+                config: stylenet::geometry::network::NetworkConfig {
+                    voxel: if encoder == "pvcnn" { *voxel_resolution } else { 0 },
+                    ..Default::default()
+                },
             };
             train_geometry(&params, &mut report)
         }
@@ -827,9 +846,12 @@ fn ort_peer() -> Vec<(String, f64)> {
 }
 
 fn bench(preset: &str, assets: Option<&Path>, report: &mut Value) -> Result<(), Failure> {
-    if !matches!(preset, "small" | "paper" | "geometry-network" | "style") {
+    if !matches!(
+        preset,
+        "small" | "paper" | "geometry-network" | "raster" | "style"
+    ) {
         return Err(Failure::Other(format!(
-            "--preset {preset}: expected small, paper, geometry-network or style"
+            "--preset {preset}: expected small, paper, geometry-network, raster or style"
         )));
     }
     let mut figures = serde_json::Map::new();
@@ -837,9 +859,15 @@ fn bench(preset: &str, assets: Option<&Path>, report: &mut Value) -> Result<(), 
     let gpu = stylenet::gpu::Gpu::new_blocking()?;
     eprintln!("adapter: {} (device in {:.0} ms)", gpu.describe(), ms(t));
     figures.insert("adapter".into(), json!(gpu.describe()));
-    if preset == "geometry-network" {
-        // The geometry network's figures alone (they are also part of every other preset).
-        for (name, value) in stylenet::geometry::bench::bench_network(&gpu)? {
+    if preset == "geometry-network" || preset == "raster" {
+        // The geometry network's or the rasterizer's figures alone (they are also part of the
+        // small and paper presets).
+        let alone = if preset == "raster" {
+            stylenet::render::bench::bench_raster(&gpu)
+        } else {
+            stylenet::geometry::bench::bench_network(&gpu)?
+        };
+        for (name, value) in alone {
             eprintln!("{name}: {value:.2}");
             figures.insert(name, json!(value));
         }

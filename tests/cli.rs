@@ -52,6 +52,18 @@ fn demo_convert_and_inspect_write_valid_files_and_json() {
     );
     let best = losses[f["best_step"].as_u64().unwrap() as usize];
     assert!(best < 0.95 * losses[0], "fine-tuning: {losses:?}");
+    // Its geometry path ran too (fit mode): the fit loss is part of every step's total.
+    let fit: Vec<f64> = f["geometry_losses"]
+        .as_array()
+        .expect("the geometry path's fit losses")
+        .iter()
+        .map(|v| v.as_f64().unwrap())
+        .collect();
+    assert!(
+        fit.len() == 11 && fit.iter().all(|v| *v > 0.0 && v.is_finite()),
+        "{fit:?}"
+    );
+    assert_eq!(f["geometry_render_grads"].as_array().map(Vec::len), Some(10));
 
     let converted = dir.join("converted.glb");
     let out = stylenet(&["convert", tgt.to_str().unwrap(), converted.to_str().unwrap()]);
@@ -317,6 +329,49 @@ fn train_geometry_writes_weights_and_resumes_from_its_checkpoint() {
     // --resume without --checkpoint is refused.
     let out = stylenet(&["train-geometry", "--iterations", "1", "--resume"]);
     assert_eq!(out.status.code(), Some(1));
+}
+
+#[test]
+fn train_geometry_trains_a_pvcnn_encoder_and_records_its_kind() {
+    let dir = common::out_dir("cli-train-pvcnn");
+    let (ck, w) = (dir.join("ck.safetensors"), dir.join("w.safetensors"));
+    let _ = std::fs::remove_file(&ck);
+    let run = |encoder: &[&str]| {
+        let mut args = vec![
+            "--json",
+            "train-geometry",
+            "--iterations",
+            "1",
+            "--batch",
+            "1",
+            "--points",
+            "128",
+            "--encoder-points",
+            "64",
+            "--checkpoint",
+            ck.to_str().unwrap(),
+            "--output",
+            w.to_str().unwrap(),
+            "--resume",
+        ];
+        args.extend_from_slice(encoder);
+        stylenet(&args)
+    };
+    let out = run(&["--encoder", "pvcnn", "--voxel-resolution", "4"]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let bytes = std::fs::read(&w).unwrap();
+    let (net, meta, _) = stylenet::geometry::network::GeometryNetwork::from_safetensors(&bytes).unwrap();
+    assert_eq!(net.config.voxel, 4);
+    assert!(meta.contains(&("encoder".to_string(), "pvcnn".to_string())));
+    // Resuming that checkpoint as PointNet is refused, not mixed.
+    let out = run(&[]);
+    assert_eq!(
+        out.status.code(),
+        Some(1),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(String::from_utf8_lossy(&out.stderr).contains("checkpoint network"));
 }
 
 #[test]

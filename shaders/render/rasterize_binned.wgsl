@@ -1,11 +1,13 @@
 // Rasterize, binned variant: the same contract and the same arithmetic as rasterize.wgsl (this
-// file is compiled after it and reuses its params, bindings 0-2, snap/edge/setup/cover/bary),
+// file is compiled after it and reuses its params, bindings 0-2, snap/edge/setup/bary),
 // with the per-pixel global atomics replaced by screen tiles of TILE x TILE pixels:
 //
-//   1. rasterize_forward_bin (one invocation per view-triangle): triangle setup, stored once;
-//      1 added to the count of each tile its bounding box spans (one atomic per tile, not per
-//      pixel: a triangle over the whole of a 1024^2 image costs 16K, where the atomic
-//      variant's one invocation loops over its 1M pixels twice).
+//   1. rasterize_forward_bin (one invocation per view-triangle): the clip corners stored once
+//      (later passes load them with one load each, not an index and a position), triangle
+//      setup, and 1 added to the count of each tile of its bounding box that it may cover
+//      (tile_overlaps; one atomic per tile, not per pixel: a triangle over the whole of a
+//      1024^2 image costs 16K, where the atomic variant's one invocation loops over its 1M
+//      pixels twice).
 //   2. rasterize_forward_bin_scan (one workgroup): exclusive prefix sum of the counts, giving
 //      each tile its range of the entry list; the counts become fill cursors.
 //   3. rasterize_forward_bin_fill (one invocation per view-triangle): each triangle's packed
@@ -25,7 +27,8 @@
 //        8 pixels, stepping the edge functions down it (for CPU rasterizers: see there).
 //
 // Bindings (after rasterize.wgsl's 0 params, 1 clip, 2 triangles):
-//   3 setups [V, F, 3] vec4<u32>: per view-triangle setup (see store_setup); flip 0 = culled
+//   3 corners [V, F, 3] vec4<f32>: per view-triangle clip corners, zeros where an index is out
+//     of range (see load_corners); the setup is recomputed from them
 //   4 tiles [2 V T + 1] atomic u32: [0, VT) counts, then cursors (= range ends after fill);
 //     [VT, 2VT) range starts; zero-cleared before the bin pass. T = tiles per view.
 //   5 entries [capacity, 2] vec4<u32>: by tile range, each a packed setup and triangle id (see
@@ -36,45 +39,26 @@
 
 const TILE: u32 = 8u;
 const TILE_SHIFT: u32 = 3u;
-@group(0) @binding(3) var<storage, read_write> setups: array<vec4<u32>>;      // [V, F, 3]
+@group(0) @binding(3) var<storage, read_write> corners_out: array<vec4<f32>>; // [V, F, 3]
 @group(0) @binding(4) var<storage, read_write> tiles: array<atomic<u32>>;     // [2 V T + 1]
 @group(0) @binding(5) var<storage, read_write> entries: array<vec4<u32>>;     // [capacity, 2]
 @group(0) @binding(6) var<storage, read_write> spill: array<atomic<u32>>;     // [V + V F]
 @group(0) @binding(7) var<storage, read_write> rast_out: array<vec4<f32>>;    // [V, H, W, 4]
 
-@group(0) @binding(3) var<storage, read> setups_in: array<vec4<u32>>;         // [V, F, 3]
+@group(0) @binding(3) var<storage, read> corners_in: array<vec4<f32>>;        // [V, F, 3]
 @group(0) @binding(5) var<storage, read> entries_in: array<vec4<u32>>;        // [capacity, 2]
 
 fn tiles_x() -> u32 { return (params.width + TILE - 1u) >> TILE_SHIFT; }
 fn tiles_per_view() -> u32 { return tiles_x() * ((params.height + TILE - 1u) >> TILE_SHIFT); }
 
-fn pack2(v: vec2<i32>) -> u32 { return u32(v.x) | (u32(v.y) << 16u); }
-fn unpack2(u: u32) -> vec2<i32> { return vec2<i32>(i32(u & 0xffffu), i32(u >> 16u)); }
-
-// Bounds are in [0, MAX_SIDE), so 16 bits each.
-fn store_setup(slot: u32, t: Setup) {
-    var flip = 0;
-    if (t.ok) { flip = t.flip; }
-    setups[3u * slot] = bitcast<vec4<u32>>(vec4<i32>(t.p0, t.p1));
-    setups[3u * slot + 1u] = vec4<u32>(bitcast<vec2<u32>>(t.p2), bitcast<u32>(flip), pack2(t.lo));
-    setups[3u * slot + 2u] = vec4<u32>(bitcast<vec3<u32>>(t.d), pack2(t.hi));
+// The view-triangle's clip corners as the bin pass stored them (zeros where an index was out
+// of range, which `setup` culls): one load per corner where `corners` needs two.
+fn load_corners(slot: u32) -> Corners {
+    return Corners(corners_in[3u * slot], corners_in[3u * slot + 1u], corners_in[3u * slot + 2u], true);
 }
 
 fn load_setup(slot: u32) -> Setup {
-    return unpack_setup(setups_in[3u * slot], setups_in[3u * slot + 1u], setups_in[3u * slot + 2u]);
-}
-
-fn unpack_setup(a: vec4<u32>, b: vec4<u32>, c: vec4<u32>) -> Setup {
-    var t: Setup;
-    t.p0 = bitcast<vec2<i32>>(a.xy);
-    t.p1 = bitcast<vec2<i32>>(a.zw);
-    t.p2 = bitcast<vec2<i32>>(b.xy);
-    t.flip = bitcast<i32>(b.z);
-    t.lo = unpack2(b.w);
-    t.d = bitcast<vec3<f32>>(c.xyz);
-    t.hi = unpack2(c.w);
-    t.ok = t.flip != 0;
-    return t;
+    return setup(load_corners(slot));
 }
 
 // Snapped coordinates lie in [-W 2^7, 3 W 2^7] (the guard band) within (-2^18, 2^20 - 2^18)
@@ -126,21 +110,53 @@ fn tile_box(t: Setup) -> TileBox {
     return TileBox(vec2<u32>(t.lo) >> vec2<u32>(TILE_SHIFT), vec2<u32>(t.hi) >> vec2<u32>(TILE_SHIFT));
 }
 
+// Whether the triangle may cover a pixel centre of tile (x, y): false only when, for one edge,
+// even the tile's pixel centre (within the triangle's box) farthest on the inner side of that
+// edge is outside it (the exact integer sign of `edge`; zero counts as possibly inside). Bin and
+// fill skip tiles that fail it, so thin and diagonal triangles take fewer tile slots than
+// their boxes span; the tile pass tests every pixel exactly, so the output does not change.
+// (Skipping the test for boxes one tile wide or high, which the triangle crosses end to end,
+// bins 4% more entries at 20K faces and 512^2: small triangles often cross into a neighbour
+// tile without covering a pixel centre there.)
+fn tile_overlaps(t: Setup, x: u32, y: u32) -> bool {
+    let lo = max(vec2<i32>(vec2<u32>(x, y) << vec2<u32>(TILE_SHIFT)), t.lo);
+    let hi = min(vec2<i32>(vec2<u32>(x, y) << vec2<u32>(TILE_SHIFT)) + vec2<i32>(i32(TILE) - 1), t.hi);
+    let lo_s = (lo << vec2<u32>(SUBPIXEL_BITS)) + vec2<i32>(HALF_PIXEL);
+    let hi_s = (hi << vec2<u32>(SUBPIXEL_BITS)) + vec2<i32>(HALF_PIXEL);
+    return edge_reaches(t.p1, t.p2, t.flip, lo_s, hi_s)
+        && edge_reaches(t.p2, t.p0, t.flip, lo_s, hi_s)
+        && edge_reaches(t.p0, t.p1, t.flip, lo_s, hi_s);
+}
+
+// flip * (b - a) x (p - a) >= 0 at the corner of [lo, hi] where it is largest: it grows with
+// p.x when -flip * (b - a).y > 0 and with p.y when flip * (b - a).x > 0.
+fn edge_reaches(a: vec2<i32>, b: vec2<i32>, flip: i32, lo: vec2<i32>, hi: vec2<i32>) -> bool {
+    let g = flip * (b - a);
+    let p = vec2<i32>(select(lo.x, hi.x, g.y < 0), select(lo.y, hi.y, g.x > 0));
+    return edge(a, b, p).sign * flip >= 0;
+}
+
 // Pass 1, one invocation per (view, triangle).
 @compute @workgroup_size(64)
 fn rasterize_forward_bin(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
     let i = linear_id(gid, nwg);
     if (i >= params.views * params.triangles) { return; }
     let view = i / params.triangles;
-    let t = setup(corners(view, i % params.triangles));
-    store_setup(i, t);
+    let c = corners(view, i % params.triangles);
+    corners_out[3u * i] = select(vec4<f32>(0.0), c.c0, c.ok);
+    corners_out[3u * i + 1u] = select(vec4<f32>(0.0), c.c1, c.ok);
+    corners_out[3u * i + 2u] = select(vec4<f32>(0.0), c.c2, c.ok);
+    let t = setup(c);
     if (!t.ok) { return; }
     let b = tile_box(t);
     let base = view * tiles_per_view();
     let tx = tiles_x();
+    let single = all(b.lo == b.hi);
     for (var y = b.lo.y; y <= b.hi.y; y++) {
         for (var x = b.lo.x; x <= b.hi.x; x++) {
-            atomicAdd(&tiles[base + y * tx + x], 1u);
+            if (single || tile_overlaps(t, x, y)) {
+                atomicAdd(&tiles[base + y * tx + x], 1u);
+            }
         }
     }
 }
@@ -188,8 +204,10 @@ fn rasterize_forward_bin_fill(@builtin(global_invocation_id) gid: vec3<u32>, @bu
     let capacity = arrayLength(&entries) / 2u;
     let packed = pack_entry(t, f);
     var spilled = false;
+    let single = all(b.lo == b.hi);
     for (var y = b.lo.y; y <= b.hi.y; y++) {
         for (var x = b.lo.x; x <= b.hi.x; x++) {
+            if (!(single || tile_overlaps(t, x, y))) { continue; }
             let slot = atomicAdd(&tiles[base + y * tx + x], 1u);
             if (slot < capacity) {
                 entries[2u * slot] = packed[0];
@@ -261,13 +279,13 @@ fn rasterize_forward_tile(
         rast_out[pix] = vec4<f32>(0.0);
         return;
     }
-    let b = bary(corners(view, best.f), pixel_ndc(u32(x), u32(y)));
+    let b = bary(load_corners(view * params.triangles + best.f), pixel_ndc(u32(x), u32(y)));
     rast_out[pix] = vec4<f32>(b.u, b.v, b.depth, f32(best.f + 1u));
 }
 
 // A triangle's three edge functions at one pixel centre, exactly, as hi * 2^10 + lo with
 // 0 <= lo < 2^10: the unique split that `edge` computes, so signs and f32 values equal its.
-// Stepping down a column adds ex * 2^SUBPIXEL_BITS (< 2^28) with a carry.
+// Stepping down a column adds ex * 2^SUBPIXEL_BITS (< 2^28) with a carry (column_triangle).
 struct Edges { hi: vec3<i32>, lo: vec3<i32> }
 
 fn edges_at(t: Setup, x: i32, y: i32) -> Edges {
@@ -286,11 +304,6 @@ fn edges_at(t: Setup, x: i32, y: i32) -> Edges {
     return Edges(t1 + (t2 >> split), t2 & mask);
 }
 
-fn step_down(e: Edges, step: vec3<i32>) -> Edges {
-    let lo = e.lo + (step & vec3<i32>(SPLIT_MASK));
-    return Edges(e.hi + (step >> vec3<u32>(SPLIT_BITS)) + (lo >> vec3<u32>(SPLIT_BITS)), lo & vec3<i32>(SPLIT_MASK));
-}
-
 // Per-triangle constants of the column walk.
 struct Column { step: vec3<i32>, top_left: vec3<bool>, flip: i32 }
 
@@ -301,28 +314,38 @@ fn column_of(t: Setup) -> Column {
     return Column(ex << vec3<u32>(SUBPIXEL_BITS), tl, t.flip);
 }
 
-// `cover` from the edges: the same tests and the same f32 operations in the same order, so
-// the same value (-1 where the centre is outside).
-fn cover_edges(e: Edges, c: Column, t: Setup) -> f32 {
-    let sign = select(select(vec3<i32>(0), vec3<i32>(1), e.lo != vec3<i32>(0)), sign(e.hi), e.hi != vec3<i32>(0));
-    let inside = (sign * c.flip > vec3<i32>(0)) | ((sign == vec3<i32>(0)) & c.top_left);
+// The bits of `cover`'s depth at the pixel whose edges are e, or all ones (never a winner)
+// where the centre is outside; see column_triangle for the inside test.
+fn depth_bits(e: Edges, c: Column, t: Setup, threshold: vec3<i32>) -> u32 {
+    let key = (e.hi << vec3<u32>(1u)) + vec3<i32>(e.lo != vec3<i32>(0));
+    let inside = all(key * c.flip >= threshold);
     let v = vec3<f32>(e.hi) * 1024.0 + vec3<f32>(e.lo);
     let sum = v.x + v.y + v.z;
     let b0 = v.x / sum;
     let b1 = v.y / sum;
     let b2 = v.z / sum;
     let d = b2 * t.d.z + (b1 * t.d.y + b0 * t.d.x);
-    return select(-1.0, select(0.0, d, d > 0.0), all(inside));
+    return select(0xffffffffu, bitcast<u32>(select(0.0, d, d > 0.0)), inside);
 }
 
 struct ColumnWinners { bits_lo: vec4<u32>, bits_hi: vec4<u32>, ids_lo: vec4<u32>, ids_hi: vec4<u32> }
 
-// One triangle against the column at x of the tile whose top row is y0.
+// One triangle against the column at x of the tile whose top row is y0: the tests of `cover`
+// in fewer operations, bit for bit the same outcome.
+// - Inside: with e = hi 2^10 + lo (0 <= lo < 2^10), key = 2 hi + (lo != 0) has e's sign and
+//   |key| < 2^31 (|hi| < 2^29), and `cover`'s test (sign * flip > 0, or sign 0 on a top-left
+//   edge) is flip * key >= (top-left ? 0 : 1).
+// - Winner: (bits, f) < (best bits, best id) is bits < best bits + (f < best id), with no
+//   overflow since depth bits are at most those of +inf and a slot without a winner holds
+//   0xfffffffe; the second term is fixed per triangle because a slot changes at most once per
+//   triangle (each row is visited once), after which it is not compared again.
 fn column_triangle(best: ColumnWinners, w: Entry, x: i32, y0: i32) -> ColumnWinners {
     let t = w.t;
-    let f = vec4<u32>(w.f);
     if (x < t.lo.x || x > t.hi.x) { return best; }
+    let f = vec4<u32>(w.f);
     var b = best;
+    let limit_lo = b.bits_lo + vec4<u32>(f < b.ids_lo);
+    let limit_hi = b.bits_hi + vec4<u32>(f < b.ids_hi);
     // Only the rows of the tile the box spans. On lavapipe a loop's trip count is the only
     // work that is really skipped (both sides of an `if` run, masked), so the rows are a loop
     // and the winner of row r is updated by selects, which keeps all eight in registers (an
@@ -330,19 +353,26 @@ fn column_triangle(best: ColumnWinners, w: Entry, x: i32, y0: i32) -> ColumnWinn
     let ys = max(t.lo.y, y0);
     let ye = min(t.hi.y, y0 + 7);
     let c = column_of(t);
+    let threshold = select(vec3<i32>(1), vec3<i32>(0), c.top_left);
+    let step_lo = c.step & vec3<i32>(SPLIT_MASK);
+    let step_hi = c.step >> vec3<u32>(SPLIT_BITS);
     var e = edges_at(t, x, ys);
-    for (var y = ys; y <= ye; y++) {
-        let d = cover_edges(e, c, t);
-        e = step_down(e, c.step);
-        let bits = vec4<u32>(bitcast<u32>(d));
-        let r = vec4<i32>(y - y0);
-        let ok = vec4<bool>(d >= 0.0);
-        let lo = ok & (r == vec4<i32>(0, 1, 2, 3)) & ((bits < b.bits_lo) | ((bits == b.bits_lo) & (f < b.ids_lo)));
-        let hi = ok & (r == vec4<i32>(4, 5, 6, 7)) & ((bits < b.bits_hi) | ((bits == b.bits_hi) & (f < b.ids_hi)));
-        b.bits_lo = select(b.bits_lo, bits, lo);
-        b.ids_lo = select(b.ids_lo, f, lo);
-        b.bits_hi = select(b.bits_hi, bits, hi);
-        b.ids_hi = select(b.ids_hi, f, hi);
+    // Rows 0-3 of the tile, then rows 4-7: each loop updates only its half of the winners.
+    for (var y = ys; y <= min(ye, y0 + 3); y++) {
+        let bits = vec4<u32>(depth_bits(e, c, t, threshold));
+        let m = (vec4<i32>(y - y0) == vec4<i32>(0, 1, 2, 3)) & (bits < limit_lo);
+        b.bits_lo = select(b.bits_lo, bits, m);
+        b.ids_lo = select(b.ids_lo, f, m);
+        let l = e.lo + step_lo;
+        e = Edges(e.hi + step_hi + (l >> vec3<u32>(SPLIT_BITS)), l & vec3<i32>(SPLIT_MASK));
+    }
+    for (var y = max(ys, y0 + 4); y <= ye; y++) {
+        let bits = vec4<u32>(depth_bits(e, c, t, threshold));
+        let m = (vec4<i32>(y - y0) == vec4<i32>(4, 5, 6, 7)) & (bits < limit_hi);
+        b.bits_hi = select(b.bits_hi, bits, m);
+        b.ids_hi = select(b.ids_hi, f, m);
+        let l = e.lo + step_lo;
+        e = Edges(e.hi + step_hi + (l >> vec3<u32>(SPLIT_BITS)), l & vec3<i32>(SPLIT_MASK));
     }
     return b;
 }
@@ -375,7 +405,7 @@ fn rasterize_forward_tile_by_column(
     let first = view * params.triangles;
     let list = params.views + first;
     // The column's eight winners, rows 0-3 and 4-7: (depth bits, id), all ones = none.
-    var w = ColumnWinners(vec4<u32>(0xffffffffu), vec4<u32>(0xffffffffu), vec4<u32>(0xffffffffu), vec4<u32>(0xffffffffu));
+    var w = ColumnWinners(vec4<u32>(0xfffffffeu), vec4<u32>(0xfffffffeu), vec4<u32>(0xffffffffu), vec4<u32>(0xffffffffu));
     // Two loops, not one with a branch: on lavapipe both sides of an `if` run (masked).
     for (var k = start; k < start + small; k++) {
         w = column_triangle(w, unpack_entry(entries_in[2u * k], entries_in[2u * k + 1u]), x, y0);
@@ -388,22 +418,14 @@ fn rasterize_forward_tile_by_column(
     let bits_hi = w.bits_hi;
     let ids_lo = w.ids_lo;
     let ids_hi = w.ids_hi;
-    let b0 = Best(bits_lo.x, ids_lo.x);
-    let b1 = Best(bits_lo.y, ids_lo.y);
-    let b2 = Best(bits_lo.z, ids_lo.z);
-    let b3 = Best(bits_lo.w, ids_lo.w);
-    let b4 = Best(bits_hi.x, ids_hi.x);
-    let b5 = Best(bits_hi.y, ids_hi.y);
-    let b6 = Best(bits_hi.z, ids_hi.z);
-    let b7 = Best(bits_hi.w, ids_hi.w);
-    write_winner(view, x, y0, b0);
-    write_winner(view, x, y0 + 1, b1);
-    write_winner(view, x, y0 + 2, b2);
-    write_winner(view, x, y0 + 3, b3);
-    write_winner(view, x, y0 + 4, b4);
-    write_winner(view, x, y0 + 5, b5);
-    write_winner(view, x, y0 + 6, b6);
-    write_winner(view, x, y0 + 7, b7);
+    write_winner(view, x, y0, Best(bits_lo.x, ids_lo.x));
+    write_winner(view, x, y0 + 1, Best(bits_lo.y, ids_lo.y));
+    write_winner(view, x, y0 + 2, Best(bits_lo.z, ids_lo.z));
+    write_winner(view, x, y0 + 3, Best(bits_lo.w, ids_lo.w));
+    write_winner(view, x, y0 + 4, Best(bits_hi.x, ids_hi.x));
+    write_winner(view, x, y0 + 5, Best(bits_hi.y, ids_hi.y));
+    write_winner(view, x, y0 + 6, Best(bits_hi.z, ids_hi.z));
+    write_winner(view, x, y0 + 7, Best(bits_hi.w, ids_hi.w));
 }
 
 fn write_winner(view: u32, x: i32, y: i32, best: Best) {
@@ -413,6 +435,6 @@ fn write_winner(view: u32, x: i32, y: i32, best: Best) {
         rast_out[pix] = vec4<f32>(0.0);
         return;
     }
-    let b = bary(corners(view, best.f), pixel_ndc(u32(x), u32(y)));
+    let b = bary(load_corners(view * params.triangles + best.f), pixel_ndc(u32(x), u32(y)));
     rast_out[pix] = vec4<f32>(b.u, b.v, b.depth, f32(best.f + 1u));
 }

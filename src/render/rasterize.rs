@@ -57,9 +57,10 @@ pub const RASTERIZE_BINNED: Kernel =
 /// `TILE` in rasterize_binned.wgsl: screen tiles are TILE x TILE pixels.
 pub const TILE: u32 = 8;
 /// Tile-list slots allocated per view-triangle, plus ENTRIES_PER_TILE per tile (big triangles
-/// take a slot in every tile of their box); where a list runs past the capacity, triangles
-/// spill to a per-view list every tile walks, which is slower but exact. The 20K-face
-/// benchmark sphere needs 1.5 (256^2) to 2.5 (512^2) per triangle.
+/// take a slot in every tile of their box they may cover); where a list runs past the
+/// capacity, triangles spill to a per-view list every tile walks, which is slower but exact.
+/// The benchmark spheres (8 views) need 1.24 (20K faces, 256^2) to 2.06 (20K, 512^2) and 3.93
+/// (5K, 512^2) per triangle; binning by bounding box alone took 1.45, 2.53 and 5.43.
 pub const ENTRIES_PER_TRIANGLE: u64 = 3;
 /// See `ENTRIES_PER_TRIANGLE`.
 pub const ENTRIES_PER_TILE: u64 = 8;
@@ -72,7 +73,7 @@ pub const CPU_BINNED_MIN_PIXELS: u64 = 8;
 pub enum RasterVariant {
     /// Screen tiles: per-tile triangle lists (one atomic per triangle-tile), then one
     /// workgroup per tile, one invocation per pixel, keeping the nearest cover in registers:
-    /// no atomics per pixel. Every invocation of a tile reads the same setups at once, which
+    /// no atomics per pixel. Every invocation of a tile reads the same entries at once, which
     /// GPUs broadcast. The default on GPUs.
     BinnedPixels,
     /// The same bins; the tile pass gives each invocation a column of 8 pixels of a tile, so
@@ -81,7 +82,7 @@ pub enum RasterVariant {
     BinnedColumns,
     /// Per-pixel 32-bit atomics over each triangle's bounding box in [V, H, W] storage planes:
     /// a depth pass, an id pass and a resolve. Needs no bins, so it is kept for shapes whose
-    /// bin setups (48 bytes per view-triangle) exceed a storage binding.
+    /// bin scratch (48 bytes of clip corners per view-triangle) exceeds a storage binding.
     Atomic,
 }
 
@@ -97,10 +98,12 @@ impl RasterVariant {
     /// column form where triangles are big (at least `CPU_BINNED_MIN_PIXELS` image pixels per
     /// triangle) and the atomic one where they are small.
     ///
-    /// Measured on lavapipe (2 cores, busy machine, UV spheres, 8 views), column form /
-    /// atomic time: 500 faces at 256^2 and 512^2 (131 and 524 pixels per triangle) 0.6; 5K
-    /// at 256^2 (13) 0.8; 20K at 512^2 (13) 0.95; 20K at 256^2 (3.3) 1.25; 80K at 256^2
-    /// (0.8) 1.7. The pixel form was 2-3x slower than the column form there.
+    /// Measured on lavapipe (2 cores, busy machine, UV spheres, 8 views; process CPU time,
+    /// examples/raster_probe), column form / atomic: 5K faces at 512^2 (52 pixels per
+    /// triangle) 0.56; 5K at 256^2 (13) 0.80; 20K at 512^2 (13) 0.80; 20K at 256^2 (3.3) 1.15;
+    /// 80K at 512^2 (3.3) 1.21; 80K at 256^2 (0.8) 1.64 (earlier, by wall time: 500 faces at
+    /// 256^2 and 512^2, 131 and 524 pixels per triangle, 0.6). The pixel form is 2-2.5x
+    /// slower than the column form there.
     pub fn best(gpu: &Gpu, shape: RasterShape) -> RasterVariant {
         let fits = binned_sizes(gpu, shape)
             .iter()
@@ -119,7 +122,7 @@ impl RasterVariant {
     }
 }
 
-/// Bytes of the binned variants' scratch: setups, tiles, entries, spill lists.
+/// Bytes of the binned variants' scratch: clip corners, tiles, entries, spill lists.
 fn binned_sizes(gpu: &Gpu, shape: RasterShape) -> [u64; 4] {
     let vf = shape.views as u64 * shape.triangles as u64;
     let tiles = shape.views as u64 * shape.width.div_ceil(TILE) as u64 * shape.height.div_ceil(TILE) as u64;
@@ -210,8 +213,8 @@ pub struct Raster {
     pub rast: wgpu::Buffer,
     pub shape: RasterShape,
     pub variant: RasterVariant,
-    /// Atomic: [V, H, W] ~bits(z/w) and [V, H, W] ~id of the nearest cover. Binned: setups
-    /// [V, F, 3] vec4, tiles [2 V T + 1], entries [capacity, 2] vec4, spill [V + V F] (see
+    /// Atomic: [V, H, W] ~bits(z/w) and [V, H, W] ~id of the nearest cover. Binned: clip
+    /// corners [V, F, 3] vec4, tiles [2 V T + 1], entries [capacity, 2] vec4, spill [V + V F] (see
     /// rasterize_binned.wgsl).
     scratch: Vec<wgpu::Buffer>,
 }
@@ -243,7 +246,7 @@ impl Raster {
                 gpu.storage_zeroed("raster ids", shape.pixels() * 4)?,
             ],
             RasterVariant::BinnedPixels | RasterVariant::BinnedColumns => {
-                let names = ["raster setups", "raster tiles", "raster entries", "raster spill"];
+                let names = ["raster corners", "raster tiles", "raster entries", "raster spill"];
                 let mut sizes = binned_sizes(gpu, shape);
                 if let Some(n) = entries {
                     sizes[2] = n.max(1) * 32;
@@ -326,7 +329,7 @@ pub fn rasterize_forward_into(
             );
         }
         RasterVariant::BinnedPixels | RasterVariant::BinnedColumns => {
-            let [setups, tiles, entries, spill] = &raster.scratch[..] else {
+            let [corners, tiles, entries, spill] = &raster.scratch[..] else {
                 unreachable!("binned scratch is four buffers")
             };
             encoder.clear_buffer(tiles, 0, None);
@@ -334,18 +337,16 @@ pub fn rasterize_forward_into(
             let k = &RASTERIZE_BINNED;
             let tile_count = shape.views * shape.width.div_ceil(TILE) * shape.height.div_ceil(TILE);
             if drawn {
-                let bind = [(0, &params), (1, clip), (2, triangles), (3, setups), (4, tiles)];
+                let bind = [(0, &params), (1, clip), (2, triangles), (3, corners), (4, tiles)];
                 gpu.dispatch_numbered(encoder, k, "rasterize_forward_bin", &bind, work);
                 let bind = [(0, &params), (4, tiles)];
                 gpu.dispatch_numbered(encoder, k, "rasterize_forward_bin_scan", &bind, 64);
-                let bind = [(0, &params), (3, setups), (4, tiles), (5, entries), (6, spill)];
+                let bind = [(0, &params), (3, corners), (4, tiles), (5, entries), (6, spill)];
                 gpu.dispatch_numbered(encoder, k, "rasterize_forward_bin_fill", &bind, work);
             }
             let bind = [
                 (0, &params),
-                (1, clip),
-                (2, triangles),
-                (3, setups),
+                (3, corners),
                 (4, tiles),
                 (5, entries),
                 (6, spill),
