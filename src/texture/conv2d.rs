@@ -20,9 +20,9 @@
 //!
 //! Larger register tiles (TH 1-8) and hoisting the broadcasts measured no different.
 //! Transformer 384^2 forward on lavapipe, both co-lanes variants interleaved in one process
-//! (`stylenet bench --preset style`, 2 shared cores at load 6.2-6.4): 402 ms unrolled vs
-//! 1727 ms generic; onnxruntime (f32, 2 threads) 194 ms in the same command at that load,
-//! 41-42 ms on a quieter machine (load about 2), where the generic kernel took 645-678 ms.
+//! (`stylenet bench --preset style`, 2 cores, load 0.4-0.9): 147 ms unrolled vs 655 ms
+//! generic, onnxruntime (f32, 2 threads) 40.7 ms in the same command (3.6x); 1024^2 1025 ms
+//! vs 323 ms (3.2x).
 
 use crate::gpu::{Gpu, GpuError, Kernel};
 use crate::reference::style::conv_output_len;
