@@ -181,3 +181,31 @@ fn fit_mode_meets_the_bar_on_the_demo_pair() {
     assert!(q.passes_bar);
     gpu.take_errors().expect("wgpu errors");
 }
+
+#[test]
+fn nearest_neighbours_match_brute_force() {
+    let mut rng = common::Rng(21);
+    let cloud = |rng: &mut common::Rng, n: usize| -> Vec<[f32; 3]> {
+        (0..n).map(|_| [rng.f32(), rng.f32(), rng.f32()]).collect()
+    };
+    // Random clouds, a cloud against itself (distance 0), duplicated points, an empty cloud.
+    let a = cloud(&mut rng, 700);
+    let b = cloud(&mut rng, 900);
+    let mut dup = b.clone();
+    dup.extend_from_slice(&b[..100]);
+    for (x, y) in [(&a, &b), (&b, &a), (&b, &b), (&a, &dup)] {
+        let got = eval::nearest(x, y);
+        for (p, &(j, d)) in x.iter().zip(&got) {
+            let brute = y
+                .iter()
+                .map(|q| Vec3::from(*p).distance(Vec3::from(*q)))
+                .fold(f32::INFINITY, f32::min);
+            assert_eq!(d, brute, "nearest distance of {p:?}");
+            assert_eq!(Vec3::from(*p).distance(Vec3::from(y[j as usize])), d);
+        }
+    }
+    assert!(eval::nearest(&a, &[])
+        .iter()
+        .all(|&(j, d)| j == 0 && d == f32::INFINITY));
+    assert_eq!(eval::chamfer_l1(&a, &[]), f32::INFINITY);
+}

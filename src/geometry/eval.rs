@@ -67,22 +67,36 @@ pub fn detail_allowance(affine: f32) -> f32 {
     (2.0 * affine).max(affine + 0.1)
 }
 
-/// For each point of `a`, the index of and distance to its nearest point of `b` (brute force;
-/// the first of equal distances). Empty `b`: index 0, distance infinity.
+/// An R*-tree of a cloud's points, for nearest-neighbour queries.
+struct Cloud(rstar::RTree<rstar::primitives::GeomWithData<[f32; 3], u32>>);
+
+impl Cloud {
+    fn new(points: &[[f32; 3]]) -> Cloud {
+        Cloud(rstar::RTree::bulk_load(
+            points
+                .iter()
+                .enumerate()
+                .map(|(j, q)| rstar::primitives::GeomWithData::new(*q, j as u32))
+                .collect(),
+        ))
+    }
+
+    /// For each point of `a`, the index of and distance to its nearest point of the cloud.
+    /// Empty cloud: index 0, distance infinity.
+    fn nearest(&self, a: &[[f32; 3]]) -> Vec<(u32, f32)> {
+        a.iter()
+            .map(|p| match self.0.nearest_neighbor(*p) {
+                Some(n) => (n.data, Vec3::from(*p).distance(Vec3::from(*n.geom()))),
+                None => (0, f32::INFINITY),
+            })
+            .collect()
+    }
+}
+
+/// For each point of `a`, the index of and distance to its nearest point of `b` (an R*-tree
+/// of `b`; among equally near points, any one). Empty `b`: index 0, distance infinity.
 pub fn nearest(a: &[[f32; 3]], b: &[[f32; 3]]) -> Vec<(u32, f32)> {
-    a.iter()
-        .map(|p| {
-            let p = Vec3::from(*p);
-            let mut best = (0u32, f32::INFINITY);
-            for (j, q) in b.iter().enumerate() {
-                let d = p.distance_squared(Vec3::from(*q));
-                if d < best.1 {
-                    best = (j as u32, d);
-                }
-            }
-            (best.0, best.1.sqrt())
-        })
-        .collect()
+    Cloud::new(b).nearest(a)
 }
 
 /// Chamfer-L1: 0.5 (mean over a of min_b |a - b| + mean over b of min_a |a - b|). Infinity when
@@ -91,8 +105,31 @@ pub fn chamfer_l1(a: &[[f32; 3]], b: &[[f32; 3]]) -> f32 {
     if a.is_empty() || b.is_empty() {
         return f32::INFINITY;
     }
-    let mean = |v: Vec<(u32, f32)>| v.iter().map(|x| x.1 as f64).sum::<f64>() / v.len() as f64;
-    (0.5 * (mean(nearest(a, b)) + mean(nearest(b, a)))) as f32
+    Matches::new(a, &Cloud::new(b), b).chamfer()
+}
+
+/// Nearest neighbours both ways between a cloud and a fixed one: `ab[i]` is a[i]'s in b, `ba[k]`
+/// b[k]'s in a.
+struct Matches {
+    ab: Vec<(u32, f32)>,
+    ba: Vec<(u32, f32)>,
+}
+
+impl Matches {
+    fn new(a: &[[f32; 3]], b_tree: &Cloud, b: &[[f32; 3]]) -> Matches {
+        Matches {
+            ab: b_tree.nearest(a),
+            ba: Cloud::new(a).nearest(b),
+        }
+    }
+
+    fn chamfer(&self) -> f32 {
+        if self.ab.is_empty() || self.ba.is_empty() {
+            return f32::INFINITY;
+        }
+        let mean = |v: &[(u32, f32)]| v.iter().map(|x| x.1 as f64).sum::<f64>() / v.len() as f64;
+        (0.5 * (mean(&self.ab) + mean(&self.ba))) as f32
+    }
 }
 
 /// A 3x4 affine [L | t] as rows, the layout of `warp`'s affines.
@@ -115,17 +152,17 @@ fn similarity_affine(s: f64, t: DVec3) -> [f32; 12] {
 /// One correspondence of an IRLS step: (x, y, weight).
 type Pair = (DVec3, DVec3, f64);
 
-fn pairs(x: &[[f32; 3]], warped: &[[f32; 3]], q: &[[f32; 3]]) -> Vec<Pair> {
+fn pairs(x: &[[f32; 3]], matches: &Matches, q: &[[f32; 3]]) -> Vec<Pair> {
     let w = |d: f32, n: usize| 1.0 / (d as f64).max(1e-4) / n as f64;
     let mut out = Vec::with_capacity(x.len() + q.len());
-    for (i, (j, d)) in nearest(warped, q).into_iter().enumerate() {
+    for (i, &(j, d)) in matches.ab.iter().enumerate() {
         out.push((
             Vec3::from(x[i]).as_dvec3(),
             Vec3::from(q[j as usize]).as_dvec3(),
             w(d, x.len()),
         ));
     }
-    for (k, (i, d)) in nearest(q, warped).into_iter().enumerate() {
+    for (k, &(i, d)) in matches.ba.iter().enumerate() {
         out.push((
             Vec3::from(x[i as usize]).as_dvec3(),
             Vec3::from(q[k]).as_dvec3(),
@@ -136,7 +173,8 @@ fn pairs(x: &[[f32; 3]], warped: &[[f32; 3]], q: &[[f32; 3]]) -> Vec<Pair> {
 }
 
 /// Runs IRLS steps `solve(pairs) -> affine` from `start`, keeping a step only while the Chamfer
-/// drops. Returns the best affine and its Chamfer.
+/// drops. Returns the best affine and its Chamfer. The target's tree is built once, and each
+/// candidate's matches serve both its Chamfer and, when kept, the next step's pairs.
 fn irls(
     x: &[[f32; 3]],
     q: &[[f32; 3]],
@@ -145,21 +183,25 @@ fn irls(
     solve: &dyn Fn(&[Pair]) -> Option<[f32; 12]>,
 ) -> ([f32; 12], f32) {
     let warp = |a: &[f32; 12]| -> Vec<[f32; 3]> { x.iter().map(|p| apply_affine(a, *p)).collect() };
+    if x.is_empty() || q.is_empty() {
+        return (start, f32::INFINITY);
+    }
+    let q_tree = Cloud::new(q);
     let mut best = start;
-    let mut warped = warp(&best);
-    let mut best_loss = chamfer_l1(&warped, q);
+    let mut matches = Matches::new(&warp(&best), &q_tree, q);
+    let mut best_loss = matches.chamfer();
     for _ in 0..iterations {
-        let Some(next) = solve(&pairs(x, &warped, q)) else {
+        let Some(next) = solve(&pairs(x, &matches, q)) else {
             break;
         };
-        let next_warped = warp(&next);
-        let loss = chamfer_l1(&next_warped, q);
+        let next_matches = Matches::new(&warp(&next), &q_tree, q);
+        let loss = next_matches.chamfer();
         // A NaN loss compares false and ends the fit too.
         #[allow(clippy::neg_cmp_op_on_partial_ord)]
         if !(loss < best_loss - 1e-7) {
             break;
         }
-        (best, warped, best_loss) = (next, next_warped, loss);
+        (best, matches, best_loss) = (next, next_matches, loss);
     }
     (best, best_loss)
 }
