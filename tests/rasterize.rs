@@ -143,11 +143,21 @@ fn rasterize_forward_variants_match_reference() {
     if let Some(mesh) = load("Fox.glb") {
         scenes.push(("Fox at 256x256", scene(&gpu, &mesh, &rig, 256, 256)));
     }
+    // Every 7th triangle with an index past the vertices: culled by every variant, as by the
+    // reference (the binned bin pass gives such triangles zero corners).
+    let mut bad = scene(&gpu, &random_mesh(&mut rng, 300), &rig, 61, 45);
+    let n = bad.shape.vertices;
+    for (i, t) in bad.triangles.iter_mut().enumerate().filter(|(i, _)| i % 7 == 0) {
+        t[i % 3] = n + i as u32;
+    }
+    bad.triangles_gpu = gpu.storage("triangles", &bad.triangles).unwrap();
+    scenes.push(("random 300 with out-of-range indices at 61x45", bad));
     let mut large_per_scene = Vec::new();
     for (name, s) in &scenes {
         // How many view-triangles take the large-list path, so the scenes are seen to use both.
         let large = (0..s.shape.views as usize)
             .flat_map(|v| s.triangles.iter().map(move |t| (v, t)))
+            .filter(|(_, t)| t.iter().all(|&i| i < s.shape.vertices))
             .filter(|(v, t)| {
                 let c = t.map(|i| s.clip[v * s.shape.vertices as usize + i as usize]);
                 let px: Vec<[f32; 2]> = c
