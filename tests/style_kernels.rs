@@ -215,8 +215,16 @@ fn instance_norm_forward_matches_reference() {
         (13, 11, 8, 20, Activation::Relu, false),
         (6, 7, 4, 5, Activation::Sigmoid, true),
         (1, 1, 16, 3, Activation::Relu6, false),
+        // Several statistics blocks, the last shorter (3 and 15 blocks), and the most blocks
+        // (64, at 384^2), scalar and quads.
+        (64, 65, 3, 8, Activation::None, true),
+        (150, 200, 8, 12, Activation::Relu, false),
+        (384, 384, 3, 6, Activation::Sigmoid, false),
+        (384, 384, 8, 6, Activation::None, true),
     ];
     for &(h, w, c, d, act, with_skip) in &cases {
+        let (per, blocks) = instance_norm::stat_blocks((h * w) as u32);
+        eprintln!("instance norm {h}x{w}x{c}: {blocks} blocks of {per} pixels");
         let proj = |rng: &mut Rng, centre: f32| StyleProjection {
             weight: rng.vec(d * c, 0.2),
             bias: rng.vec(c, 0.5).iter().map(|v| v + centre).collect(),
@@ -252,6 +260,21 @@ fn instance_norm_forward_matches_reference() {
         assert!(diff < 2e-5, "instance norm {h}x{w}x{c}: {diff}");
     }
     gpu.take_errors().expect("wgpu errors");
+}
+
+#[test]
+fn instance_norm_stat_blocks_cover_the_map() {
+    for pixels in (1..5000u32).chain([9216, 36864, 147456, 1 << 20, 4096 * 4096]) {
+        let (per, blocks) = instance_norm::stat_blocks(pixels);
+        assert!((1..=64).contains(&blocks), "{pixels}: {blocks} blocks");
+        // Every block non-empty, together exactly the map.
+        assert!(
+            per * (blocks - 1) < pixels && pixels <= per * blocks,
+            "{pixels}: {blocks} x {per}"
+        );
+    }
+    assert_eq!(instance_norm::stat_blocks(384 * 384), (2304, 64));
+    assert_eq!(instance_norm::stat_blocks(96 * 96), (1844, 5));
 }
 
 #[test]

@@ -1,18 +1,24 @@
 // Conditional instance norm: y = (x - mean) * gamma / sqrt(var + eps) + beta, statistics per
 // channel over H, W of this map, gamma and beta 1x1 convs of the style code; then the
 // activation and an optional residual add, in place.
-// Two passes: `_stats` (one workgroup per channel: mean, then the mean of squared differences
-// as the graph computes it, each a fixed-order tree so results are deterministic; then gamma
-// and beta, folded into scale and shift) and `_apply` (one invocation per value).
+// Three passes: `_partials` (one workgroup per channel and block of `block_pixels` pixels, one
+// read: the sums of d and d^2 for d = x - the block's first value, each a fixed-order tree,
+// giving the block's mean and M2 = sum d^2 - (sum d)^2 / n; the shift keeps d near the block's
+// spread, so an offset far from zero does not cancel as E[x^2] - E[x]^2 would), `_finish`
+// (one invocation per channel: the blocks combined in block order as Chan et al. do, the mean
+// from the blocks' means and M2 = sum M2_b + n_b (mean_b - mean)^2; then gamma and beta, folded
+// into scale and shift) and `_apply` (one invocation per value). Every sum runs in a fixed
+// order, so the results are deterministic; the blocks spread a few channels over every core.
 //
 // The `4` entries do the same on channel quads (C divisible by 4) with vec4 loads: a quarter
 // of the storage loads, which are the cost on lavapipe; each channel's sums run in the same
 // order as in the scalar entries, so the results are the same bits.
 //
 // Bind group layout (group 0, bound in order by Gpu::dispatch):
-//   instance_norm_forward_stats   0 params, 1 x, 2 code, 3 projection, 4 scale_shift (out)
+//   instance_norm_forward_partials   0 params, 1 x, 2 partials_out [blocks, C] (mean_b, M2_b)
+//   instance_norm_forward_partials4  as _partials, x as vec4s, one workgroup per quad and block
+//   instance_norm_forward_finish     0 params, 1 partials_in, 2 code, 3 projection, 4 scale_shift (out)
 //   instance_norm_forward_apply   0 params, 1 x_io (in/out), 2 scale_shift_in, 3 skip
-//   instance_norm_forward_stats4  as _stats, x as vec4s, one workgroup per channel quad
 //   instance_norm_forward_apply4  as _apply, x_io and skip as vec4s (skip at least 16 bytes)
 
 struct NormParams {
@@ -22,8 +28,8 @@ struct NormParams {
     activation: u32,  // 0 none, 1 relu, 2 relu6, 3 sigmoid
     has_skip: u32,    // 1: add skip after the activation
     epsilon: f32,
-    _pad0: u32,
-    _pad1: u32,
+    block_pixels: u32, // pixels per statistics block (the last may be shorter; none empty)
+    blocks: u32,       // statistics blocks per channel
 }
 
 @group(0) @binding(0) var<uniform> params: NormParams;
@@ -34,6 +40,8 @@ struct NormParams {
 @group(0) @binding(1) var<storage, read_write> x_io: array<f32>;         // [H, W, C]
 @group(0) @binding(2) var<storage, read> scale_shift_in: array<vec2<f32>>; // [C]
 @group(0) @binding(3) var<storage, read> skip: array<f32>;               // [H, W, C] (or 1 value)
+@group(0) @binding(2) var<storage, read_write> partials_out: array<vec2<f32>>; // [blocks, C]
+@group(0) @binding(1) var<storage, read> partials_in: array<vec2<f32>>;        // [blocks, C]
 
 @group(0) @binding(1) var<storage, read> x4: array<vec4<f32>>;            // [H, W, C / 4]
 @group(0) @binding(1) var<storage, read_write> x_io4: array<vec4<f32>>;  // [H, W, C / 4]
@@ -68,35 +76,71 @@ fn project(role: u32, c: u32) -> f32 {
     return acc;
 }
 
+// The pixel range [start, end) of statistics block `b`.
+fn block_range(b: u32) -> vec2<u32> {
+    let start = b * params.block_pixels;
+    return vec2<u32>(start, min(start + params.block_pixels, params.pixels));
+}
+
 @compute @workgroup_size(64)
-fn instance_norm_forward_stats(
+fn instance_norm_forward_partials(
     @builtin(workgroup_id) wid: vec3<u32>,
     @builtin(num_workgroups) nwg: vec3<u32>,
     @builtin(local_invocation_index) lid: u32,
 ) {
-    let c = wid.x + wid.y * nwg.x;
-    if (c >= params.channels) {
+    let g = wid.x + wid.y * nwg.x;
+    let c_n = params.channels;
+    let c = g % c_n;
+    let b = g / c_n;
+    if (b >= params.blocks) {
         return;
     }
-    let c_n = params.channels;
-    let n = f32(params.pixels);
+    let r = block_range(b);
+    let n = f32(r.y - r.x);
+    let shift = x[r.x * c_n + c];
     var s = 0.0;
-    for (var p = lid; p < params.pixels; p += WG) {
-        s += x[p * c_n + c];
-    }
-    let mean = workgroup_sum(lid, s) / n;
     var q = 0.0;
-    for (var p = lid; p < params.pixels; p += WG) {
-        let d = x[p * c_n + c] - mean;
+    for (var p = r.x + lid; p < r.y; p += WG) {
+        let d = x[p * c_n + c] - shift;
+        s += d;
         q += d * d;
     }
-    let variance = workgroup_sum(lid, q) / n;
+    let ds = workgroup_sum(lid, s);
+    let dq = workgroup_sum(lid, q);
     if (lid == 0u) {
-        let gamma = project(0u, c);
-        let beta = project(1u, c);
-        let scale = gamma / sqrt(variance + params.epsilon);
-        scale_shift[c] = vec2<f32>(scale, beta - mean * scale);
+        partials_out[b * c_n + c] = vec2<f32>(shift + ds / n, max(dq - ds * ds / n, 0.0));
     }
+}
+
+@compute @workgroup_size(64)
+fn instance_norm_forward_finish(
+    @builtin(global_invocation_id) gid: vec3<u32>,
+    @builtin(num_workgroups) nwg: vec3<u32>,
+) {
+    let c = gid.x + gid.y * nwg.x * WG;
+    let c_n = params.channels;
+    if (c >= c_n) {
+        return;
+    }
+    let n = f32(params.pixels);
+    var s = 0.0;
+    for (var b = 0u; b < params.blocks; b++) {
+        let r = block_range(b);
+        s += f32(r.y - r.x) * partials_in[b * c_n + c].x;
+    }
+    let mean = s / n;
+    var m2 = 0.0;
+    for (var b = 0u; b < params.blocks; b++) {
+        let r = block_range(b);
+        let pb = partials_in[b * c_n + c];
+        let d = pb.x - mean;
+        m2 += pb.y + f32(r.y - r.x) * d * d;
+    }
+    let variance = m2 / n;
+    let gamma = project(0u, c);
+    let beta = project(1u, c);
+    let scale = gamma / sqrt(variance + params.epsilon);
+    scale_shift[c] = vec2<f32>(scale, beta - mean * scale);
 }
 
 fn activate(v: f32, activation: u32) -> f32 {
@@ -151,34 +195,34 @@ fn workgroup_sum4(lid: u32, v: vec4<f32>) -> vec4<f32> {
 }
 
 @compute @workgroup_size(64)
-fn instance_norm_forward_stats4(
+fn instance_norm_forward_partials4(
     @builtin(workgroup_id) wid: vec3<u32>,
     @builtin(num_workgroups) nwg: vec3<u32>,
     @builtin(local_invocation_index) lid: u32,
 ) {
-    let q = wid.x + wid.y * nwg.x;
+    let g = wid.x + wid.y * nwg.x;
     let quads = params.channels / 4u;
-    if (q >= quads) {
+    let q = g % quads;
+    let b = g / quads;
+    if (b >= params.blocks) {
         return;
     }
-    let n = f32(params.pixels);
+    let r = block_range(b);
+    let n = f32(r.y - r.x);
+    let shift = x4[r.x * quads + q];
     var s = vec4<f32>(0.0);
-    for (var p = lid; p < params.pixels; p += WG) {
-        s += x4[p * quads + q];
-    }
-    let mean = workgroup_sum4(lid, s) / n;
     var sq = vec4<f32>(0.0);
-    for (var p = lid; p < params.pixels; p += WG) {
-        let d = x4[p * quads + q] - mean;
+    for (var p = r.x + lid; p < r.y; p += WG) {
+        let d = x4[p * quads + q] - shift;
+        s += d;
         sq += d * d;
     }
-    let variance = workgroup_sum4(lid, sq) / n;
+    let ds = workgroup_sum4(lid, s);
+    let dq = workgroup_sum4(lid, sq);
+    let mean = shift + ds / n;
+    let m2 = max(dq - ds * ds / n, vec4<f32>(0.0));
     if (lid < 4u) {
-        let c = q * 4u + lid;
-        let gamma = project(0u, c);
-        let beta = project(1u, c);
-        let scale = gamma / sqrt(variance[lid] + params.epsilon);
-        scale_shift[c] = vec2<f32>(scale, beta - mean[lid] * scale);
+        partials_out[b * params.channels + q * 4u + lid] = vec2<f32>(mean[lid], m2[lid]);
     }
 }
 

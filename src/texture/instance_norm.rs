@@ -1,6 +1,7 @@
 //! Conditional instance norm on the GPU (`shaders/texture/instance_norm.wgsl`):
 //! `y = act((x - mean) * gamma / sqrt(var + eps) + beta) [+ skip]`, in place, statistics per
-//! channel over H, W (a fixed-order tree: deterministic), gamma and beta projected from the
+//! channel over H, W (per block of pixels, blocks combined by Chan's formula; every sum in a
+//! fixed order: deterministic), gamma and beta projected from the
 //! style code on the GPU (so a code made by the predictor never leaves it). The CPU reference
 //! is `reference::style::conditional_instance_norm_forward` (+ `style_projection_forward`).
 
@@ -29,7 +30,26 @@ pub struct NormParams {
     /// input: 1 adds the skip map after the activation
     pub has_skip: u32,
     pub epsilon: f32,
-    pub _pad: [u32; 2],
+    /// input: pixels per statistics block (forward only; the last block may be shorter)
+    pub block_pixels: u32,
+    /// input: statistics blocks per channel (forward only)
+    pub blocks: u32,
+}
+
+/// Pixels per statistics block at least: enough work per workgroup to hide its set-up and the
+/// tree reduction.
+const MIN_BLOCK_PIXELS: u32 = 2048;
+/// Statistics blocks per channel at most (a map of 384^2 and more gets this many).
+const MAX_BLOCKS: u32 = 64;
+
+/// (pixels per block, blocks) for a map of `pixels` pixels: every block non-empty, at most
+/// `MAX_BLOCKS`, at least `MIN_BLOCK_PIXELS` pixels each unless the map is smaller. Depends on
+/// the shape only, so every device sums in the same blocks.
+pub fn stat_blocks(pixels: u32) -> (u32, u32) {
+    let pixels = pixels.max(1);
+    let want = pixels.div_ceil(MIN_BLOCK_PIXELS).clamp(1, MAX_BLOCKS);
+    let per = pixels.div_ceil(want);
+    (per, pixels.div_ceil(per))
 }
 
 /// One norm layer's style projections on the GPU.
@@ -127,6 +147,7 @@ pub fn instance_norm_forward(
         }
     }
     let pixels = x.height * x.width;
+    let (block_pixels, blocks) = stat_blocks(pixels);
     let values =
         u32::try_from(x.len()).map_err(|_| GpuError::Limit(format!("norm over {} values", x.len())))?;
     let params = gpu.uniform(
@@ -143,24 +164,38 @@ pub fn instance_norm_forward(
             },
             has_skip: skip.is_some() as u32,
             epsilon: norm.epsilon,
-            _pad: [0; 2],
+            block_pixels,
+            blocks,
         },
     );
+    let partials = gpu.storage_zeroed("norm partials", blocks as u64 * x.channels as u64 * 8)?;
     let scale_shift = gpu.storage_zeroed("norm scale_shift", x.channels as u64 * 8)?;
     // Channel quads take the vec4 entries (a quarter of the loads, the same results).
     let quads = x.channels.is_multiple_of(4);
     let (stats, apply, lanes) = if quads {
-        ("instance_norm_forward_stats4", "instance_norm_forward_apply4", 4)
+        (
+            "instance_norm_forward_partials4",
+            "instance_norm_forward_apply4",
+            4,
+        )
     } else {
-        ("instance_norm_forward_stats", "instance_norm_forward_apply", 1)
+        ("instance_norm_forward_partials", "instance_norm_forward_apply", 1)
     };
-    // One workgroup per channel (or quad): the stats entries index them by workgroup.
+    // One workgroup per channel (or quad) and block: the partials entries index them by
+    // workgroup. (blocks <= 64 and C <= 2^16 by the map's size limit: no overflow.)
     gpu.dispatch(
         encoder,
         &INSTANCE_NORM_KERNEL,
         stats,
-        &[&params, &x.buffer, code, &norm.projection, &scale_shift],
-        x.channels / lanes * INSTANCE_NORM_KERNEL.workgroup_size,
+        &[&params, &x.buffer, &partials],
+        blocks * (x.channels / lanes) * INSTANCE_NORM_KERNEL.workgroup_size,
+    );
+    gpu.dispatch(
+        encoder,
+        &INSTANCE_NORM_KERNEL,
+        "instance_norm_forward_finish",
+        &[&params, &partials, code, &norm.projection, &scale_shift],
+        x.channels,
     );
     // Without a skip the binding still needs a buffer (never read; one vec4 for the quad
     // entry); not the map itself, which is bound writable in the same dispatch.

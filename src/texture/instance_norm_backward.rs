@@ -65,7 +65,8 @@ pub fn instance_norm_backward(
             activation: activation_code(activation),
             has_skip: 0,
             epsilon: norm.epsilon,
-            _pad: [0; 2],
+            block_pixels: 0,
+            blocks: 0,
         },
     );
     let stats = gpu.storage_zeroed("norm backward stats", c as u64 * 32)?;
