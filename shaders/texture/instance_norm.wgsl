@@ -19,7 +19,9 @@
 //   instance_norm_forward_partials4  as _partials, x as vec4s, one workgroup per quad and block
 //   instance_norm_forward_finish     0 params, 1 partials_in, 2 code, 3 projection, 4 scale_shift (out)
 //   instance_norm_forward_apply   0 params, 1 x_io (in/out), 2 scale_shift_in, 3 skip
-//   instance_norm_forward_apply4  as _apply, x_io and skip as vec4s (skip at least 16 bytes)
+//   instance_norm_forward_apply4  as _apply, x_io and skip as vec4s (skip at least 16 bytes),
+//                                 one invocation per quad and APPLY_PIXELS pixels
+//   instance_norm_forward_apply3  as _apply4, C = 3 and H * W divisible by 4, 4 pixels each
 
 struct NormParams {
     pixels: u32,      // H * W
@@ -226,25 +228,71 @@ fn instance_norm_forward_partials4(
     }
 }
 
+// Pixels per invocation in `_apply4`: the quad's scale and shift (4 storage loads) are loaded
+// once for them.
+const APPLY_PIXELS: u32 = 4u;
+
+fn apply_quad(v: vec4<f32>, scale: vec4<f32>, shift: vec4<f32>) -> vec4<f32> {
+    let t = v * scale + shift;
+    let a = params.activation;
+    return vec4<f32>(activate(t.x, a), activate(t.y, a), activate(t.z, a), activate(t.w, a));
+}
+
+// One invocation per channel quad and run of APPLY_PIXELS pixels.
 @compute @workgroup_size(64)
 fn instance_norm_forward_apply4(
     @builtin(global_invocation_id) gid: vec3<u32>,
     @builtin(num_workgroups) nwg: vec3<u32>,
 ) {
     let i = gid.x + gid.y * nwg.x * WG;
-    if (i >= params.pixels * params.channels / 4u) {
+    let quads = params.channels / 4u;
+    let q = i % quads;
+    let p0 = (i / quads) * APPLY_PIXELS;
+    if (p0 >= params.pixels) {
         return;
     }
-    let c = (i * 4u) % params.channels;
+    let c = q * 4u;
     let s0 = scale_shift_in[c];
     let s1 = scale_shift_in[c + 1u];
     let s2 = scale_shift_in[c + 2u];
     let s3 = scale_shift_in[c + 3u];
-    let t = x_io4[i] * vec4<f32>(s0.x, s1.x, s2.x, s3.x) + vec4<f32>(s0.y, s1.y, s2.y, s3.y);
-    let a = params.activation;
-    var v = vec4<f32>(activate(t.x, a), activate(t.y, a), activate(t.z, a), activate(t.w, a));
-    if (params.has_skip != 0u) {
-        v += skip4[i];
+    let scale = vec4<f32>(s0.x, s1.x, s2.x, s3.x);
+    let shift = vec4<f32>(s0.y, s1.y, s2.y, s3.y);
+    let p_end = min(p0 + APPLY_PIXELS, params.pixels);
+    for (var p = p0; p < p_end; p++) {
+        let j = p * quads + q;
+        var v = apply_quad(x_io4[j], scale, shift);
+        if (params.has_skip != 0u) {
+            v += skip4[j];
+        }
+        x_io4[j] = v;
     }
-    x_io4[i] = v;
+}
+
+// C = 3 with H * W divisible by 4: one invocation per 4 pixels, their 12 values as 3 vec4s
+// (channels 0 1 2 0 | 1 2 0 1 | 2 0 1 2): a quarter of the scalar entry's loads.
+@compute @workgroup_size(64)
+fn instance_norm_forward_apply3(
+    @builtin(global_invocation_id) gid: vec3<u32>,
+    @builtin(num_workgroups) nwg: vec3<u32>,
+) {
+    let i = gid.x + gid.y * nwg.x * WG;
+    if (i >= params.pixels / 4u) {
+        return;
+    }
+    let s0 = scale_shift_in[0];
+    let s1 = scale_shift_in[1];
+    let s2 = scale_shift_in[2];
+    let j = i * 3u;
+    var a = apply_quad(x_io4[j], vec4<f32>(s0.x, s1.x, s2.x, s0.x), vec4<f32>(s0.y, s1.y, s2.y, s0.y));
+    var b = apply_quad(x_io4[j + 1u], vec4<f32>(s1.x, s2.x, s0.x, s1.x), vec4<f32>(s1.y, s2.y, s0.y, s1.y));
+    var c = apply_quad(x_io4[j + 2u], vec4<f32>(s2.x, s0.x, s1.x, s2.x), vec4<f32>(s2.y, s0.y, s1.y, s2.y));
+    if (params.has_skip != 0u) {
+        a += skip4[j];
+        b += skip4[j + 1u];
+        c += skip4[j + 2u];
+    }
+    x_io4[j] = a;
+    x_io4[j + 1u] = b;
+    x_io4[j + 2u] = c;
 }

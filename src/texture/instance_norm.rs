@@ -39,6 +39,8 @@ pub struct NormParams {
 /// Pixels per statistics block at least: enough work per workgroup to hide its set-up and the
 /// tree reduction.
 const MIN_BLOCK_PIXELS: u32 = 2048;
+/// `APPLY_PIXELS` in instance_norm.wgsl: pixels per invocation of the quad apply entry.
+const APPLY_PIXELS: u32 = 4;
 /// Statistics blocks per channel at most (a map of 384^2 and more gets this many).
 const MAX_BLOCKS: u32 = 64;
 
@@ -172,17 +174,26 @@ pub fn instance_norm_forward(
     let scale_shift = gpu.storage_zeroed("norm scale_shift", x.channels as u64 * 8)?;
     // Channel quads take the vec4 entries (a quarter of the loads, the same results).
     let quads = x.channels.is_multiple_of(4);
-    let (stats, apply, lanes) = if quads {
-        (
-            "instance_norm_forward_partials4",
-            "instance_norm_forward_apply4",
-            4,
-        )
+    let (stats, lanes) = if quads {
+        ("instance_norm_forward_partials4", 4)
     } else {
-        ("instance_norm_forward_partials", "instance_norm_forward_apply", 1)
+        ("instance_norm_forward_partials", 1)
+    };
+    // The apply entries: quads take APPLY_PIXELS pixels per invocation, C = 3 (RGB) 4 pixels
+    // as 3 vec4s when H * W allows, every other shape one value per invocation.
+    let (apply, apply_invocations) = if quads {
+        (
+            "instance_norm_forward_apply4",
+            pixels.div_ceil(APPLY_PIXELS) * (x.channels / 4),
+        )
+    } else if x.channels == 3 && pixels.is_multiple_of(4) {
+        ("instance_norm_forward_apply3", pixels / 4)
+    } else {
+        ("instance_norm_forward_apply", values)
     };
     // One workgroup per channel (or quad) and block: the partials entries index them by
-    // workgroup. (blocks <= 64 and C <= 2^16 by the map's size limit: no overflow.)
+    // workgroup. (More than one block needs over 2048 pixels, so a map that fits a binding has fewer than
+    // 2^14 channels then: no overflow.)
     gpu.dispatch(
         encoder,
         &INSTANCE_NORM_KERNEL,
@@ -212,7 +223,7 @@ pub fn instance_norm_forward(
         &INSTANCE_NORM_KERNEL,
         apply,
         &[&params, &x.buffer, &scale_shift, skip],
-        values / lanes,
+        apply_invocations,
     );
     Ok(())
 }
