@@ -218,6 +218,8 @@ fn instance_norm_forward_matches_reference() {
         // Several statistics blocks, the last shorter (3 and 15 blocks), and the most blocks
         // (64, at 384^2), scalar and quads.
         (64, 65, 3, 8, Activation::None, true),
+        // C = 3 with H * W divisible by 4 (the vec4 RGB entries), one block.
+        (4, 5, 3, 7, Activation::Relu6, true),
         (150, 200, 8, 12, Activation::Relu, false),
         (384, 384, 3, 6, Activation::Sigmoid, false),
         (384, 384, 8, 6, Activation::None, true),
@@ -267,6 +269,7 @@ fn instance_norm_stat_blocks_cover_the_map() {
     for pixels in (1..5000u32).chain([9216, 36864, 147456, 1 << 20, 4096 * 4096]) {
         let (per, blocks) = instance_norm::stat_blocks(pixels);
         assert!((1..=64).contains(&blocks), "{pixels}: {blocks} blocks");
+        assert_eq!(per % 4, 0, "{pixels}: {per} pixels per block");
         // Every block non-empty, together exactly the map.
         assert!(
             per * (blocks - 1) < pixels && pixels <= per * blocks,

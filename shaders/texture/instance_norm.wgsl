@@ -17,6 +17,7 @@
 // Bind group layout (group 0, bound in order by Gpu::dispatch):
 //   instance_norm_forward_partials   0 params, 1 x, 2 partials_out [blocks, C] (mean_b, M2_b)
 //   instance_norm_forward_partials4  as _partials, x as vec4s, one workgroup per quad and block
+//   instance_norm_forward_partials3  as _partials4, C = 3 and H * W divisible by 4, one workgroup per block
 //   instance_norm_forward_finish     0 params, 1 partials_in, 2 code, 3 projection, 4 scale_shift (out)
 //   instance_norm_forward_apply   0 params, 1 x_io (in/out), 2 scale_shift_in, 3 skip
 //   instance_norm_forward_apply4  as _apply, x_io and skip as vec4s (skip at least 16 bytes),
@@ -225,6 +226,68 @@ fn instance_norm_forward_partials4(
     let m2 = max(dq - ds * ds / n, vec4<f32>(0.0));
     if (lid < 4u) {
         partials_out[b * params.channels + q * 4u + lid] = vec2<f32>(mean[lid], m2[lid]);
+    }
+}
+
+// C = 3 with H * W divisible by 4 (block_pixels is always): one workgroup per block for all 3
+// channels, 4 pixels per step as 3 vec4s (channels 0 1 2 0 | 1 2 0 1 | 2 0 1 2), a quarter of
+// the scalar entry's loads. Each lane sums its components per channel in a fixed order, the
+// channels then share one tree.
+@compute @workgroup_size(64)
+fn instance_norm_forward_partials3(
+    @builtin(workgroup_id) wid: vec3<u32>,
+    @builtin(num_workgroups) nwg: vec3<u32>,
+    @builtin(local_invocation_index) lid: u32,
+) {
+    let b = wid.x + wid.y * nwg.x;
+    if (b >= params.blocks) {
+        return;
+    }
+    let r = block_range(b);
+    let n = f32(r.y - r.x);
+    let first = x4[r.x / 4u * 3u];
+    let k0 = first.x;
+    let k1 = first.y;
+    let k2 = first.z;
+    let ka = vec4<f32>(k0, k1, k2, k0);
+    let kb = vec4<f32>(k1, k2, k0, k1);
+    let kc = vec4<f32>(k2, k0, k1, k2);
+    var sa = vec4<f32>(0.0);
+    var sb = vec4<f32>(0.0);
+    var sc = vec4<f32>(0.0);
+    var qa = vec4<f32>(0.0);
+    var qb = vec4<f32>(0.0);
+    var qc = vec4<f32>(0.0);
+    for (var g = r.x / 4u + lid; g < r.y / 4u; g += WG) {
+        let da = x4[g * 3u] - ka;
+        let db = x4[g * 3u + 1u] - kb;
+        let dc = x4[g * 3u + 2u] - kc;
+        sa += da;
+        sb += db;
+        sc += dc;
+        qa += da * da;
+        qb += db * db;
+        qc += dc * dc;
+    }
+    let s = vec4<f32>(
+        (sa.x + sa.w) + (sb.z + sc.y),
+        (sa.y + sb.x) + (sb.w + sc.z),
+        (sa.z + sb.y) + (sc.x + sc.w),
+        0.0,
+    );
+    let q = vec4<f32>(
+        (qa.x + qa.w) + (qb.z + qc.y),
+        (qa.y + qb.x) + (qb.w + qc.z),
+        (qa.z + qb.y) + (qc.x + qc.w),
+        0.0,
+    );
+    let ds = workgroup_sum4(lid, s);
+    let dq = workgroup_sum4(lid, q);
+    let shift = vec4<f32>(k0, k1, k2, 0.0);
+    let mean = shift + ds / n;
+    let m2 = max(dq - ds * ds / n, vec4<f32>(0.0));
+    if (lid < 3u) {
+        partials_out[b * 3u + lid] = vec2<f32>(mean[lid], m2[lid]);
     }
 }
 

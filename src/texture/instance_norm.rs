@@ -44,13 +44,15 @@ const APPLY_PIXELS: u32 = 4;
 /// Statistics blocks per channel at most (a map of 384^2 and more gets this many).
 const MAX_BLOCKS: u32 = 64;
 
-/// (pixels per block, blocks) for a map of `pixels` pixels: every block non-empty, at most
+/// (pixels per block, blocks) for a map of `pixels` pixels: a multiple of 4 pixels, every block
+/// non-empty, at most
 /// `MAX_BLOCKS`, at least `MIN_BLOCK_PIXELS` pixels each unless the map is smaller. Depends on
 /// the shape only, so every device sums in the same blocks.
 pub fn stat_blocks(pixels: u32) -> (u32, u32) {
     let pixels = pixels.max(1);
     let want = pixels.div_ceil(MIN_BLOCK_PIXELS).clamp(1, MAX_BLOCKS);
-    let per = pixels.div_ceil(want);
+    // A multiple of 4, so the C = 3 entry's blocks start on whole vec4s.
+    let per = pixels.div_ceil(want).next_multiple_of(4);
     (per, pixels.div_ceil(per))
 }
 
@@ -174,10 +176,13 @@ pub fn instance_norm_forward(
     let scale_shift = gpu.storage_zeroed("norm scale_shift", x.channels as u64 * 8)?;
     // Channel quads take the vec4 entries (a quarter of the loads, the same results).
     let quads = x.channels.is_multiple_of(4);
-    let (stats, lanes) = if quads {
-        ("instance_norm_forward_partials4", 4)
+    // (C = 3 takes one workgroup per block for its three channels.)
+    let (stats, stat_groups) = if quads {
+        ("instance_norm_forward_partials4", x.channels / 4)
+    } else if x.channels == 3 && pixels.is_multiple_of(4) {
+        ("instance_norm_forward_partials3", 1)
     } else {
-        ("instance_norm_forward_partials", 1)
+        ("instance_norm_forward_partials", x.channels)
     };
     // The apply entries: quads take APPLY_PIXELS pixels per invocation, C = 3 (RGB) 4 pixels
     // as 3 vec4s when H * W allows, every other shape one value per invocation.
@@ -199,7 +204,7 @@ pub fn instance_norm_forward(
         &INSTANCE_NORM_KERNEL,
         stats,
         &[&params, &x.buffer, &partials],
-        blocks * (x.channels / lanes) * INSTANCE_NORM_KERNEL.workgroup_size,
+        blocks * stat_groups * INSTANCE_NORM_KERNEL.workgroup_size,
     );
     gpu.dispatch(
         encoder,
