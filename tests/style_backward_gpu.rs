@@ -207,6 +207,10 @@ fn instance_norm_backward_matches_reference() {
         (40, 33, 32, 100, Activation::None),
         (16, 16, 8, 100, Activation::Relu),
         (2, 3, 5, 4, Activation::Relu6),
+        // Several of the forward's statistics blocks: RGB as vec4s, quads, scalar.
+        (64, 65, 3, 8, Activation::Relu),
+        (50, 60, 8, 12, Activation::Sigmoid),
+        (45, 50, 5, 6, Activation::None),
     ];
     for &(h, w, c, d, act) in &cases {
         let proj = |rng: &mut Rng, centre: f32| StyleProjection {

@@ -5,7 +5,9 @@
 //   dbeta = sum dn, dgamma = sum dn * xhat, dz = gamma * rstd * (dn - dbeta / N - xhat * dgamma / N)
 // Entries (each sum is a fixed-order tree or loop: deterministic, no atomics):
 //   instance_norm_backward_reduce   one workgroup per channel: the forward's statistics again
-//                                   (the same code, so the same bits), then dgamma and dbeta.
+//                                   (from its per-block partials, recorded again by its
+//                                   `_partials` entries, and combined by the same code, so the
+//                                   same bits), then dgamma and dbeta.
 //   instance_norm_backward_apply    one invocation per value: dz.
 //   instance_norm_backward_projection  one invocation per projection value: dprojection
 //                                   [2 (gamma, beta), D + 1 (weights, bias), C] (overwritten).
@@ -13,7 +15,8 @@
 //                                   dgamma[c] Wg[k, c] + dbeta[c] Wb[k, c] (accumulated).
 //
 // Bind group layout (group 0, bound in order by Gpu::dispatch):
-//   instance_norm_backward_reduce      0 params, 1 z, 2 code, 3 projection, 4 dy, 5 stats (out)
+//   instance_norm_backward_reduce      0 params, 1 z, 2 code, 3 projection, 4 dy, 5 stats (out),
+//                                      6 partials_in ([blocks, C] (mean_b, M2_b))
 //   instance_norm_backward_apply       0 params, 1 z, 2 dy, 3 stats_in, 4 dz (out)
 //   instance_norm_backward_projection  0 params, 1 code, 2 stats_in, 3 dprojection (out)
 //   instance_norm_backward_code        0 params, 1 projection_in, 2 stats_in, 3 dcode (in/out)
@@ -26,8 +29,8 @@ struct NormParams {
     activation: u32,  // 0 none, 1 relu, 2 relu6, 3 sigmoid
     has_skip: u32,    // unused here (the skip's gradient is dy itself)
     epsilon: f32,
-    _pad0: u32,
-    _pad1: u32,
+    block_pixels: u32, // the forward's statistics blocks (instance_norm.wgsl)
+    blocks: u32,
 }
 
 @group(0) @binding(0) var<uniform> params: NormParams;
@@ -36,6 +39,7 @@ struct NormParams {
 @group(0) @binding(3) var<storage, read> projection: array<f32>;             // [2, D + 1, C]
 @group(0) @binding(4) var<storage, read> dy: array<f32>;                     // [H, W, C]
 @group(0) @binding(5) var<storage, read_write> stats: array<vec4<f32>>;      // [C, 2]
+@group(0) @binding(6) var<storage, read> partials_in: array<vec2<f32>>;      // [blocks, C]
 @group(0) @binding(2) var<storage, read> dy_in: array<f32>;                  // [H, W, C]
 @group(0) @binding(3) var<storage, read> stats_in: array<vec4<f32>>;         // [C, 2]
 @group(0) @binding(4) var<storage, read_write> dz: array<f32>;               // [H, W, C]
@@ -61,6 +65,12 @@ fn workgroup_sum(lid: u32, v: f32) -> f32 {
     let total = partial[0];
     workgroupBarrier();
     return total;
+}
+
+// The pixel range [start, end) of statistics block `b` (as instance_norm.wgsl).
+fn block_range(b: u32) -> vec2<u32> {
+    let start = b * params.block_pixels;
+    return vec2<u32>(start, min(start + params.block_pixels, params.pixels));
 }
 
 fn project(role: u32, c: u32) -> f32 {
@@ -105,17 +115,21 @@ fn instance_norm_backward_reduce(
     }
     let c_n = params.channels;
     let n = f32(params.pixels);
+    // The forward's `_finish` combine of the same partials, so the same bits.
     var s = 0.0;
-    for (var p = lid; p < params.pixels; p += WG) {
-        s += z[p * c_n + c];
+    for (var b = 0u; b < params.blocks; b++) {
+        let r = block_range(b);
+        s += f32(r.y - r.x) * partials_in[b * c_n + c].x;
     }
-    let mean = workgroup_sum(lid, s) / n;
-    var q = 0.0;
-    for (var p = lid; p < params.pixels; p += WG) {
-        let d = z[p * c_n + c] - mean;
-        q += d * d;
+    let mean = s / n;
+    var m2 = 0.0;
+    for (var b = 0u; b < params.blocks; b++) {
+        let r = block_range(b);
+        let pb = partials_in[b * c_n + c];
+        let d = pb.x - mean;
+        m2 += pb.y + f32(r.y - r.x) * d * d;
     }
-    let variance = workgroup_sum(lid, q) / n;
+    let variance = m2 / n;
     let gamma = project(0u, c);
     let beta = project(1u, c);
     let rstd = 1.0 / sqrt(variance + params.epsilon);

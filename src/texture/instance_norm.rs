@@ -172,18 +172,11 @@ pub fn instance_norm_forward(
             blocks,
         },
     );
-    let partials = gpu.storage_zeroed("norm partials", blocks as u64 * x.channels as u64 * 8)?;
+    let partials = stat_partials_buffer(gpu, x)?;
     let scale_shift = gpu.storage_zeroed("norm scale_shift", x.channels as u64 * 8)?;
     // Channel quads take the vec4 entries (a quarter of the loads, the same results).
     let quads = x.channels.is_multiple_of(4);
-    // (C = 3 takes one workgroup per block for its three channels.)
-    let (stats, stat_groups) = if quads {
-        ("instance_norm_forward_partials4", x.channels / 4)
-    } else if x.channels == 3 && pixels.is_multiple_of(4) {
-        ("instance_norm_forward_partials3", 1)
-    } else {
-        ("instance_norm_forward_partials", x.channels)
-    };
+    record_stat_partials(gpu, encoder, x, &params, &partials);
     // The apply entries: quads take APPLY_PIXELS pixels per invocation, C = 3 (RGB) 4 pixels
     // as 3 vec4s when H * W allows, every other shape one value per invocation.
     let (apply, apply_invocations) = if quads {
@@ -196,16 +189,6 @@ pub fn instance_norm_forward(
     } else {
         ("instance_norm_forward_apply", values)
     };
-    // One workgroup per channel (or quad) and block: the partials entries index them by
-    // workgroup. (More than one block needs over 2048 pixels, so a map that fits a binding has fewer than
-    // 2^14 channels then: no overflow.)
-    gpu.dispatch(
-        encoder,
-        &INSTANCE_NORM_KERNEL,
-        stats,
-        &[&params, &x.buffer, &partials],
-        blocks * stat_groups * INSTANCE_NORM_KERNEL.workgroup_size,
-    );
     gpu.dispatch(
         encoder,
         &INSTANCE_NORM_KERNEL,
@@ -231,4 +214,43 @@ pub fn instance_norm_forward(
         apply_invocations,
     );
     Ok(())
+}
+
+/// A buffer for `record_stat_partials`: [blocks, C] vec2.
+pub(crate) fn stat_partials_buffer(gpu: &Gpu, x: &GpuMap) -> Result<wgpu::Buffer, GpuError> {
+    let (_, blocks) = stat_blocks(x.height * x.width);
+    gpu.storage_zeroed("norm partials", blocks as u64 * x.channels as u64 * 8)
+}
+
+/// Records the per-block statistics of `x` into `partials` ([blocks, C] of (mean_b, M2_b)),
+/// `params` a `NormParams` with `stat_blocks`' blocks. The backward runs the same to get the
+/// forward's statistics bit for bit.
+pub(crate) fn record_stat_partials(
+    gpu: &Gpu,
+    encoder: &mut wgpu::CommandEncoder,
+    x: &GpuMap,
+    params: &wgpu::Buffer,
+    partials: &wgpu::Buffer,
+) {
+    let pixels = x.height * x.width;
+    let (_, blocks) = stat_blocks(pixels);
+    // (C = 3 takes one workgroup per block for its three channels.)
+    let quads = x.channels.is_multiple_of(4);
+    let (stats, stat_groups) = if quads {
+        ("instance_norm_forward_partials4", x.channels / 4)
+    } else if x.channels == 3 && pixels.is_multiple_of(4) {
+        ("instance_norm_forward_partials3", 1)
+    } else {
+        ("instance_norm_forward_partials", x.channels)
+    };
+    // One workgroup per channel (or quad) and block: the partials entries index them by
+    // workgroup. (More than one block needs over 2048
+    // pixels, so a map that fits a binding then has under 2^14 channels: no overflow.)
+    gpu.dispatch(
+        encoder,
+        &INSTANCE_NORM_KERNEL,
+        stats,
+        &[params, &x.buffer, partials],
+        blocks * stat_groups * INSTANCE_NORM_KERNEL.workgroup_size,
+    );
 }

@@ -5,7 +5,9 @@
 
 use crate::gpu::{Gpu, GpuError, Kernel};
 use crate::texture::gpu_map::GpuMap;
-use crate::texture::instance_norm::{GpuNorm, NormParams};
+use crate::texture::instance_norm::{
+    record_stat_partials, stat_blocks, stat_partials_buffer, GpuNorm, NormParams,
+};
 use crate::texture::weights::Activation;
 
 pub static INSTANCE_NORM_BACKWARD_KERNEL: Kernel = crate::kernel!("texture/instance_norm_backward", 64);
@@ -56,6 +58,7 @@ pub fn instance_norm_backward(
     }
     let values =
         u32::try_from(z.len()).map_err(|_| GpuError::Limit(format!("norm over {} values", z.len())))?;
+    let (block_pixels, blocks) = stat_blocks(z.height * z.width);
     let params = gpu.uniform(
         "norm backward params",
         &NormParams {
@@ -65,17 +68,28 @@ pub fn instance_norm_backward(
             activation: activation_code(activation),
             has_skip: 0,
             epsilon: norm.epsilon,
-            block_pixels: 0,
-            blocks: 0,
+            block_pixels,
+            blocks,
         },
     );
     let stats = gpu.storage_zeroed("norm backward stats", c as u64 * 32)?;
+    // The forward's per-block statistics, recorded the same way (the reduce combines them).
+    let partials = stat_partials_buffer(gpu, z)?;
+    record_stat_partials(gpu, encoder, z, &params, &partials);
     let k = &INSTANCE_NORM_BACKWARD_KERNEL;
     gpu.dispatch(
         encoder,
         k,
         "instance_norm_backward_reduce",
-        &[&params, &z.buffer, code, norm.projection(), &dy.buffer, &stats],
+        &[
+            &params,
+            &z.buffer,
+            code,
+            norm.projection(),
+            &dy.buffer,
+            &stats,
+            &partials,
+        ],
         c * k.workgroup_size,
     );
     let dz = GpuMap::zeroed(gpu, "norm dz", z.height, z.width, c)?;
