@@ -4,6 +4,15 @@
 //! fixed order: deterministic), gamma and beta projected from the
 //! style code on the GPU (so a code made by the predictor never leaves it). The CPU reference
 //! is `reference::style::conditional_instance_norm_forward` (+ `style_projection_forward`).
+//!
+//! Statistics run per block of up to 64 blocks of at least 2048 pixels (`stat_blocks`, by shape
+//! only), so a 3- or 8-channel map at 384^2 fills every core (before: one workgroup per channel
+//! or quad, one core idle at 3 channels); one shifted read per block instead of two; C = 3
+//! (RGB) and quads read vec4s, and the quad apply loads each scale / shift once per 4 pixels.
+//! On lavapipe (2 cores, quiet, `stylenet bench --preset style`, per-layer figures including a
+//! submit and wait each): expand2's norm (384^2 x 8) 5.2 -> 3.3 ms, expand3's (384^2 x 3)
+//! 4.0 -> 1.3-2.0 ms, each residual norm (96^2 x 32) 1.6 -> 1.15-1.3 ms; the transformer's
+//! 384^2 forward 149-151 -> 140 ms (main and this interleaved in one session).
 
 use crate::gpu::{Gpu, GpuError, Kernel};
 use crate::texture::gpu_map::GpuMap;
