@@ -9,10 +9,11 @@
 //! only), so a 3- or 8-channel map at 384^2 fills every core (before: one workgroup per channel
 //! or quad, one core idle at 3 channels); one shifted read per block instead of two; C = 3
 //! (RGB) and quads read vec4s, and the quad apply loads each scale / shift once per 4 pixels.
-//! On lavapipe (2 cores, quiet, `stylenet bench --preset style`, per-layer figures including a
-//! submit and wait each): expand2's norm (384^2 x 8) 5.2 -> 3.3 ms, expand3's (384^2 x 3)
-//! 4.0 -> 1.3-2.0 ms, each residual norm (96^2 x 32) 1.6 -> 1.15-1.3 ms; the transformer's
-//! 384^2 forward 149-151 -> 140 ms (main and this interleaved in one session).
+//! On lavapipe (2 cores, quiet, load 1.7, `stylenet bench --preset style`, main and this
+//! interleaved twice in one session; per-layer figures include a submit and wait each):
+//! expand1's norm (192^2 x 16) 2.7-2.8 -> 1.8 ms, expand2's (384^2 x 8) 5.1-5.5 -> 3.3 ms,
+//! expand3's (384^2 x 3) 4.0-4.1 -> 1.3 ms, each residual norm (96^2 x 32) 1.6 -> 1.1-1.3 ms;
+//! the transformer's 384^2 forward 149-151 -> 137-139 ms, 1024^2 1028-1051 -> 955-964 ms.
 
 use crate::gpu::{Gpu, GpuError, Kernel};
 use crate::texture::gpu_map::GpuMap;
