@@ -1,8 +1,19 @@
 //! Conditional instance norm on the GPU (`shaders/texture/instance_norm.wgsl`):
 //! `y = act((x - mean) * gamma / sqrt(var + eps) + beta) [+ skip]`, in place, statistics per
-//! channel over H, W (a fixed-order tree: deterministic), gamma and beta projected from the
+//! channel over H, W (per block of pixels, blocks combined by Chan's formula; every sum in a
+//! fixed order: deterministic), gamma and beta projected from the
 //! style code on the GPU (so a code made by the predictor never leaves it). The CPU reference
 //! is `reference::style::conditional_instance_norm_forward` (+ `style_projection_forward`).
+//!
+//! Statistics run per block of up to 64 blocks of at least 2048 pixels (`stat_blocks`, by shape
+//! only), so a 3- or 8-channel map at 384^2 fills every core (before: one workgroup per channel
+//! or quad, one core idle at 3 channels); one shifted read per block instead of two; C = 3
+//! (RGB) and quads read vec4s, and the quad apply loads each scale / shift once per 4 pixels.
+//! On lavapipe (2 cores, quiet, load 1.7, `stylenet bench --preset style`, main and this
+//! interleaved twice in one session; per-layer figures include a submit and wait each):
+//! expand1's norm (192^2 x 16) 2.7-2.8 -> 1.8 ms, expand2's (384^2 x 8) 5.1-5.5 -> 3.3 ms,
+//! expand3's (384^2 x 3) 4.0-4.1 -> 1.3 ms, each residual norm (96^2 x 32) 1.6 -> 1.1-1.3 ms;
+//! the transformer's 384^2 forward 149-151 -> 137-139 ms, 1024^2 1028-1051 -> 955-964 ms.
 
 use crate::gpu::{Gpu, GpuError, Kernel};
 use crate::texture::gpu_map::GpuMap;
@@ -29,7 +40,30 @@ pub struct NormParams {
     /// input: 1 adds the skip map after the activation
     pub has_skip: u32,
     pub epsilon: f32,
-    pub _pad: [u32; 2],
+    /// input: pixels per statistics block (forward only; the last block may be shorter)
+    pub block_pixels: u32,
+    /// input: statistics blocks per channel (forward only)
+    pub blocks: u32,
+}
+
+/// Pixels per statistics block at least: enough work per workgroup to hide its set-up and the
+/// tree reduction.
+const MIN_BLOCK_PIXELS: u32 = 2048;
+/// `APPLY_PIXELS` in instance_norm.wgsl: pixels per invocation of the quad apply entry.
+const APPLY_PIXELS: u32 = 4;
+/// Statistics blocks per channel at most (a map of 384^2 and more gets this many).
+const MAX_BLOCKS: u32 = 64;
+
+/// (pixels per block, blocks) for a map of `pixels` pixels: a multiple of 4 pixels, every block
+/// non-empty, at most
+/// `MAX_BLOCKS`, at least `MIN_BLOCK_PIXELS` pixels each unless the map is smaller. Depends on
+/// the shape only, so every device sums in the same blocks.
+pub fn stat_blocks(pixels: u32) -> (u32, u32) {
+    let pixels = pixels.max(1);
+    let want = pixels.div_ceil(MIN_BLOCK_PIXELS).clamp(1, MAX_BLOCKS);
+    // A multiple of 4, so the C = 3 entry's blocks start on whole vec4s.
+    let per = pixels.div_ceil(want).next_multiple_of(4);
+    (per, pixels.div_ceil(per))
 }
 
 /// One norm layer's style projections on the GPU.
@@ -127,6 +161,7 @@ pub fn instance_norm_forward(
         }
     }
     let pixels = x.height * x.width;
+    let (block_pixels, blocks) = stat_blocks(pixels);
     let values =
         u32::try_from(x.len()).map_err(|_| GpuError::Limit(format!("norm over {} values", x.len())))?;
     let params = gpu.uniform(
@@ -143,24 +178,33 @@ pub fn instance_norm_forward(
             },
             has_skip: skip.is_some() as u32,
             epsilon: norm.epsilon,
-            _pad: [0; 2],
+            block_pixels,
+            blocks,
         },
     );
+    let partials = stat_partials_buffer(gpu, x)?;
     let scale_shift = gpu.storage_zeroed("norm scale_shift", x.channels as u64 * 8)?;
     // Channel quads take the vec4 entries (a quarter of the loads, the same results).
     let quads = x.channels.is_multiple_of(4);
-    let (stats, apply, lanes) = if quads {
-        ("instance_norm_forward_stats4", "instance_norm_forward_apply4", 4)
+    record_stat_partials(gpu, encoder, x, &params, &partials);
+    // The apply entries: quads take APPLY_PIXELS pixels per invocation, C = 3 (RGB) 4 pixels
+    // as 3 vec4s when H * W allows, every other shape one value per invocation.
+    let (apply, apply_invocations) = if quads {
+        (
+            "instance_norm_forward_apply4",
+            pixels.div_ceil(APPLY_PIXELS) * (x.channels / 4),
+        )
+    } else if x.channels == 3 && pixels.is_multiple_of(4) {
+        ("instance_norm_forward_apply3", pixels / 4)
     } else {
-        ("instance_norm_forward_stats", "instance_norm_forward_apply", 1)
+        ("instance_norm_forward_apply", values)
     };
-    // One workgroup per channel (or quad): the stats entries index them by workgroup.
     gpu.dispatch(
         encoder,
         &INSTANCE_NORM_KERNEL,
-        stats,
-        &[&params, &x.buffer, code, &norm.projection, &scale_shift],
-        x.channels / lanes * INSTANCE_NORM_KERNEL.workgroup_size,
+        "instance_norm_forward_finish",
+        &[&params, &partials, code, &norm.projection, &scale_shift],
+        x.channels,
     );
     // Without a skip the binding still needs a buffer (never read; one vec4 for the quad
     // entry); not the map itself, which is bound writable in the same dispatch.
@@ -177,7 +221,46 @@ pub fn instance_norm_forward(
         &INSTANCE_NORM_KERNEL,
         apply,
         &[&params, &x.buffer, &scale_shift, skip],
-        values / lanes,
+        apply_invocations,
     );
     Ok(())
+}
+
+/// A buffer for `record_stat_partials`: [blocks, C] vec2.
+pub(crate) fn stat_partials_buffer(gpu: &Gpu, x: &GpuMap) -> Result<wgpu::Buffer, GpuError> {
+    let (_, blocks) = stat_blocks(x.height * x.width);
+    gpu.storage_zeroed("norm partials", blocks as u64 * x.channels as u64 * 8)
+}
+
+/// Records the per-block statistics of `x` into `partials` ([blocks, C] of (mean_b, M2_b)),
+/// `params` a `NormParams` with `stat_blocks`' blocks. The backward runs the same to get the
+/// forward's statistics bit for bit.
+pub(crate) fn record_stat_partials(
+    gpu: &Gpu,
+    encoder: &mut wgpu::CommandEncoder,
+    x: &GpuMap,
+    params: &wgpu::Buffer,
+    partials: &wgpu::Buffer,
+) {
+    let pixels = x.height * x.width;
+    let (_, blocks) = stat_blocks(pixels);
+    // (C = 3 takes one workgroup per block for its three channels.)
+    let quads = x.channels.is_multiple_of(4);
+    let (stats, stat_groups) = if quads {
+        ("instance_norm_forward_partials4", x.channels / 4)
+    } else if x.channels == 3 && pixels.is_multiple_of(4) {
+        ("instance_norm_forward_partials3", 1)
+    } else {
+        ("instance_norm_forward_partials", x.channels)
+    };
+    // One workgroup per channel (or quad) and block: the partials entries index them by
+    // workgroup. (More than one block needs over 2048
+    // pixels, so a map that fits a binding then has under 2^14 channels: no overflow.)
+    gpu.dispatch(
+        encoder,
+        &INSTANCE_NORM_KERNEL,
+        stats,
+        &[params, &x.buffer, partials],
+        blocks * stat_groups * INSTANCE_NORM_KERNEL.workgroup_size,
+    );
 }
