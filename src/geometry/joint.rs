@@ -12,7 +12,7 @@ use crate::geometry::fit::FitState;
 use crate::geometry::fixed_point::count_u32;
 use crate::geometry::skinning::{self, SkinningWeights, ELLIPSOID_STRIDE, LAMBDA};
 use crate::geometry::warp;
-use crate::gpu::{Gpu, GpuError};
+use crate::gpu::GpuError;
 use crate::mesh::Mesh;
 use crate::optim::Adam;
 
@@ -187,10 +187,5 @@ impl<'a> JointGeometry<'a> {
             affines,
         )
         .await
-    }
-
-    /// The GPU the state lives on.
-    pub fn gpu(&self) -> &'a Gpu {
-        self.state.problem.gpu
     }
 }
