@@ -79,12 +79,6 @@ fn project(role: u32, c: u32) -> f32 {
     return acc;
 }
 
-// The pixel range [start, end) of statistics block `b`.
-fn block_range(b: u32) -> vec2<u32> {
-    let start = b * params.block_pixels;
-    return vec2<u32>(start, min(start + params.block_pixels, params.pixels));
-}
-
 @compute @workgroup_size(64)
 fn instance_norm_forward_partials(
     @builtin(workgroup_id) wid: vec3<u32>,
@@ -125,21 +119,9 @@ fn instance_norm_forward_finish(
     if (c >= c_n) {
         return;
     }
-    let n = f32(params.pixels);
-    var s = 0.0;
-    for (var b = 0u; b < params.blocks; b++) {
-        let r = block_range(b);
-        s += f32(r.y - r.x) * partials_in[b * c_n + c].x;
-    }
-    let mean = s / n;
-    var m2 = 0.0;
-    for (var b = 0u; b < params.blocks; b++) {
-        let r = block_range(b);
-        let pb = partials_in[b * c_n + c];
-        let d = pb.x - mean;
-        m2 += pb.y + f32(r.y - r.x) * d * d;
-    }
-    let variance = m2 / n;
+    let mv = combined_stats(c);
+    let mean = mv.x;
+    let variance = mv.y;
     let gamma = project(0u, c);
     let beta = project(1u, c);
     let scale = gamma / sqrt(variance + params.epsilon);

@@ -67,12 +67,6 @@ fn workgroup_sum(lid: u32, v: f32) -> f32 {
     return total;
 }
 
-// The pixel range [start, end) of statistics block `b` (as instance_norm.wgsl).
-fn block_range(b: u32) -> vec2<u32> {
-    let start = b * params.block_pixels;
-    return vec2<u32>(start, min(start + params.block_pixels, params.pixels));
-}
-
 fn project(role: u32, c: u32) -> f32 {
     let d = params.style_dim;
     let c_n = params.channels;
@@ -114,22 +108,11 @@ fn instance_norm_backward_reduce(
         return;
     }
     let c_n = params.channels;
-    let n = f32(params.pixels);
-    // The forward's `_finish` combine of the same partials, so the same bits.
-    var s = 0.0;
-    for (var b = 0u; b < params.blocks; b++) {
-        let r = block_range(b);
-        s += f32(r.y - r.x) * partials_in[b * c_n + c].x;
-    }
-    let mean = s / n;
-    var m2 = 0.0;
-    for (var b = 0u; b < params.blocks; b++) {
-        let r = block_range(b);
-        let pb = partials_in[b * c_n + c];
-        let d = pb.x - mean;
-        m2 += pb.y + f32(r.y - r.x) * d * d;
-    }
-    let variance = m2 / n;
+    // The forward's `_finish` combine of the same partials (instance_norm_stats.wgsl), so the
+    // same bits.
+    let mv = combined_stats(c);
+    let mean = mv.x;
+    let variance = mv.y;
     let gamma = project(0u, c);
     let beta = project(1u, c);
     let rstd = 1.0 / sqrt(variance + params.epsilon);

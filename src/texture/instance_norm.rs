@@ -19,7 +19,8 @@ use crate::gpu::{Gpu, GpuError, Kernel};
 use crate::texture::gpu_map::GpuMap;
 use crate::texture::weights::{Activation, ConditionalInstanceNorm};
 
-pub static INSTANCE_NORM_KERNEL: Kernel = crate::kernel!("texture/instance_norm", 64);
+pub static INSTANCE_NORM_KERNEL: Kernel =
+    crate::prefixed_kernel!("texture/instance_norm", 64, ["texture/instance_norm_stats"]);
 
 pub fn kernels() -> [&'static Kernel; 1] {
     [&INSTANCE_NORM_KERNEL]

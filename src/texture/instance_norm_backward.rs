@@ -10,7 +10,11 @@ use crate::texture::instance_norm::{
 };
 use crate::texture::weights::Activation;
 
-pub static INSTANCE_NORM_BACKWARD_KERNEL: Kernel = crate::kernel!("texture/instance_norm_backward", 64);
+pub static INSTANCE_NORM_BACKWARD_KERNEL: Kernel = crate::prefixed_kernel!(
+    "texture/instance_norm_backward",
+    64,
+    ["texture/instance_norm_stats"]
+);
 
 pub fn kernels() -> [&'static Kernel; 1] {
     [&INSTANCE_NORM_BACKWARD_KERNEL]
