@@ -148,6 +148,14 @@ fn conv2d_forward_matches_reference() {
         (17, 20, 5, 6, 9, 1, Reflect, pad(4), false, Relu),
         (10, 37, 6, 3, 9, 1, Reflect, pad(4), false, Sigmoid),
         (12, 33, 16, 11, 9, 1, Zero, pad(4), false, none),
+        // 3x3 stride 1 on quads with two 8-channel blocks per lane (outputs a multiple of 16).
+        (21, 19, 12, 32, 3, 1, Reflect, pad(1), false, Relu),
+        (9, 35, 8, 16, 3, 1, Zero, pad(1), false, none),
+        // Lanes = input channels (9x9, 4-8 inputs, <= 3 outputs): several tiles with partial
+        // ones, zero and reflect padding, fewer outputs than 3 and lanes past the inputs.
+        (37, 35, 8, 3, 9, 1, Zero, pad(4), false, Relu),
+        (19, 21, 4, 2, 9, 1, Reflect, pad(4), false, none),
+        (9, 17, 7, 1, 9, 1, Zero, pad(4), false, Sigmoid),
         // A predictor-like wide 1x1 whose co-lanes weights exceed 64 KiB (storage binding).
         (4, 3, 160, 120, 1, 1, Zero, pad(0), false, Relu6),
     ];
@@ -373,10 +381,14 @@ fn style_kernel_sizes_match_wgsl() {
                 .trim_start_matches("texture/")
                 .trim_end_matches("_uniform")
                 .trim_end_matches("_storage");
-            // The unrolled co-lanes module holds the generic entry and one per (k, stride).
+            // The unrolled co-lanes module holds the generic entry, one per (k, stride) and the
+            // lanes-are-input-channels entry.
+            let unrolled = op.ends_with("_unrolled");
             let op = op.trim_end_matches("_unrolled");
             assert!(
-                entry.name.starts_with(&format!("{op}_")) && entry.name.contains("_forward"),
+                (entry.name.starts_with(&format!("{op}_"))
+                    || unrolled && entry.name.starts_with("conv2d_cilanes_"))
+                    && entry.name.contains("_forward"),
                 "{}",
                 entry.name
             );

@@ -33,6 +33,14 @@ SHAPES = [
 SPLIT = [(9, 1, 2, 8)]
 # Entries reading the input as vec4s, for inputs of a multiple of 4 channels.
 V4 = [(1, 1, 8, 8), (3, 1, 4, 8), (3, 2, 4, 8), (9, 1, 2, 8)]
+# (k, stride) -> tile rows of the v4 entries that load each input row once (entry_rows).
+ROWS = {(3, 1): 8}
+# Tile rows of the lanes-are-input-channels entry (entry_cilanes; CILANES_ROWS in conv2d.rs).
+CILANES_TH = 8
+# Tile rows of the 9x9 RGB-input entry whose input rows slide (entry_slide_c3).
+SLIDE_TH = 4
+# Tile rows of the 3x3 stride-1 entry computing two 8-channel blocks per lane.
+PAIR_TH = 4
 TW = 16  # output columns per tile, as the generic kernel
 
 
@@ -147,6 +155,12 @@ def entry(k, s, th, lanes, split=False, v4=False):
         w("            }")
     w("        }")
     w("    }")
+    if not split:
+        w(f"    let rows = min({th}u, params.out_height - oy0);")
+        w(f"    let cols_here = min({TW}u, params.out_width - ox0);")
+        epilogue(w, [(f"oy0 + {r}u", f"{r}u < rows", "ox0", "cols_here", [f"acc[{r * TW + c}]" for c in range(TW)]) for r in range(th)])
+        w("}")
+        return name, "\n".join(o)
     w(f"    let co = block * 8u + {wlane};")
     w("    if (co < params.out_channels) {")
     w("        let b = bias[co];")
@@ -164,6 +178,279 @@ def entry(k, s, th, lanes, split=False, v4=False):
             w(f"            y[((oy0 + {r}u) * params.out_width + x0 + {c}u) * params.out_channels + co] = activate(acc[{r * TW + c}] + b, params.activation);")
             w("        }")
     w("    }")
+    w("}")
+    return name, "\n".join(o)
+
+
+def epilogue(w, rows, block="block"):
+    """Bias, activation and the stores of an 8-lane co-lanes tile (lane = output channel
+    blk * 8 + lane). `rows`: (output row, row valid, first column, valid columns, the
+    accumulators of consecutive columns), all WGSL expressions. (Transposing 4 pixels x 8
+    channels by broadcasts into one vec4 store per lane measured no faster on lavapipe.)"""
+    w("    {")
+    w(f"    let blk = {block};")
+    w("    let co = blk * 8u + lane;")
+    w("    if (co < params.out_channels) {")
+    w("        let b = bias[co];")
+    for y, ok, x0, n, accs in rows:
+        for c, a in enumerate(accs):
+            w(f"        if ({ok} && {c}u < {n}) {{")
+            w(f"            y[(({y}) * params.out_width + {x0} + {c}u) * params.out_channels + co] = activate({a} + b, params.activation);")
+            w("        }")
+    w("    }")
+    w("    }")
+
+def entry_rows(k, s, th, pair=False):
+    """The v4 entry with each input row loaded once per chunk: a row feeds every output row r
+    of the tile whose taps reach it (ky = j - r s), so the weights of all k x k taps stay in
+    registers for the chunk. Same name, bindings and contract as entry(k, s, th, 8, v4=True)."""
+    name = f"conv2d_colanes_k{k}s{s}v4{'p2' if pair else ''}_forward"
+    # pair: each lane computes two output channels, of 8-channel blocks 2b and 2b + 1
+    # (co_blocks counts pairs), so every load and broadcast feeds twice the FMAs.
+    sets = [("acc", "wa", "wb", "block")] + ([("acc2", "wc", "wd", "block + 1u")] if pair else [])
+    row = s * (TW - 1) + k
+    quads = (row + 3) // 4
+    nrows = s * (th - 1) + k
+    o = []
+    w = o.append
+    w(f"// k {k}, stride {s}, {th} x {TW} output tile, input quads, each of the {nrows} input rows loaded once.")
+    w("@compute @workgroup_size(8)")
+    w(f"fn {name}(")
+    w("    @builtin(workgroup_id) wid: vec3<u32>,")
+    w("    @builtin(num_workgroups) nwg: vec3<u32>,")
+    w("    @builtin(subgroup_invocation_id) lane: u32,")
+    w(") {")
+    w("    let group = wid.x + wid.y * nwg.x;")
+    w(f"    let tiles_y = (params.out_height + {th - 1}u) / {th}u;")
+    w("    if (group >= params.tiles_x * tiles_y * params.co_blocks) {")
+    w("        return;")
+    w("    }")
+    w("    let block = (group % params.co_blocks)" + (" * 2u;" if pair else ";"))
+    w("    let tile = group / params.co_blocks;")
+    w(f"    let oy0 = (tile / params.tiles_x) * {th}u;")
+    w(f"    let ox0 = (tile % params.tiles_x) * {TW}u;")
+    w("    let cin = params.in_channels;")
+    w("    let hl = logical_height();")
+    w("    let wl = logical_width();")
+    w("    let pad_top = i32(params.pad_top);")
+    w("    // Rows and columns past the map's end compute on the last ones and are not written.")
+    w(f"    let last_row = i32(params.out_height - 1u) * {s} + {k - 1};")
+    w(f"    let last_col = i32(params.out_width - 1u) * {s} + {k - 1};")
+    w("    let half = lane & 1u;")
+    for m in range(quads):
+        w(f"    let pc{m} = source_index(min(i32(ox0 * {s}u) + {4 * m} + i32(lane >> 1u), last_col) - i32(params.pad_left), wl);")
+    w("    let chunks = (cin + 7u) / 8u;")
+    for accn, _, _, _ in sets:
+        w(f"    var {accn}: array<f32, {th * TW}>;")
+    w("    for (var chunk = 0u; chunk < chunks; chunk++) {")
+    w("        let okq = chunk * 8u + half * 4u < cin;")
+    for _, wa, wb, blk in sets:
+        for ky in range(k):
+            for kx in range(k):
+                w(f"        let {wa}{ky}_{kx} = weights[((((({blk}) * {k}u + {ky}u) * {k}u + {kx}u) * chunks + chunk) * 8u + lane) * 2u];")
+                w(f"        let {wb}{ky}_{kx} = weights[((((({blk}) * {k}u + {ky}u) * {k}u + {kx}u) * chunks + chunk) * 8u + lane) * 2u + 1u];")
+    for j in range(nrows):
+        w("        {")
+        w(f"            let iy = source_index(min(i32(oy0 * {s}u) + {j}, last_row) - pad_top, hl);")
+        w("            let row_base = iy * i32(params.in_width);")
+        for m in range(quads):
+            w(f"            let q{m} = select(vec4<f32>(0.0), x4[select(0u, u32(row_base + pc{m}) * (cin / 4u) + chunk * 2u + half, okq && iy >= 0 && pc{m} >= 0)], okq && iy >= 0 && pc{m} >= 0);")
+        # Each broadcast once per row, named: it feeds up to k x k FMAs (x 2 with pairs).
+        for l in range(row):
+            for i in range(8):
+                w(f"            let e{l}_{i} = subgroupBroadcast(q{l // 4}.{'xyzw'[i % 4]}, {(l % 4) * 2 + i // 4}u);")
+        for r in range(th):
+            ky = j - r * s
+            if ky < 0 or ky >= k:
+                continue
+            for kx in range(k):
+                for accn, wa, wb, _ in sets:
+                    comps = [f"{wa}{ky}_{kx}.{x}" for x in "xyzw"] + [f"{wb}{ky}_{kx}.{x}" for x in "xyzw"]
+                    for c in range(TW):
+                        l = c * s + kx
+                        a = f"{accn}[{r * TW + c}]"
+                        expr = a
+                        for i in range(8):
+                            expr = f"fma(e{l}_{i}, {comps[i]}, {expr})"
+                        w(f"            {a} = {expr};")
+        w("        }")
+    w("    }")
+    w(f"    let rows = min({th}u, params.out_height - oy0);")
+    w(f"    let cols_here = min({TW}u, params.out_width - ox0);")
+    for accn, _, _, blk in sets:
+        epilogue(w, [(f"oy0 + {r}u", f"{r}u < rows", "ox0", "cols_here", [f"{accn}[{r * TW + c}]" for c in range(TW)]) for r in range(th)], blk)
+    w("}")
+    return name, "\n".join(o)
+
+
+def entry_cilanes(k, th, outs):
+    """Lanes = input channels (at most 8), for layers of at most `outs` output channels (the
+    transformer's last, 9x9 8 -> 3), where co-lanes leaves lanes idle: every lane multiplies
+    its own channel, no broadcasts, and the 8 lanes' partial sums are added once per output.
+    Stride 1, a th x 16 tile; the th input rows in flight slide down one row per ky, so each
+    input row is loaded once. Weights: the dense [k, k, Cin, 4] layout (vec4 = 4 outputs)."""
+    name = f"conv2d_cilanes_k{k}s1o{outs}_forward"
+    row = TW + k - 1
+    o = []
+    w = o.append
+    w(f"// k {k}, stride 1, {th} x {TW} output tile, lane = input channel (<= 8), output channels <= {outs}.")
+    w("@compute @workgroup_size(8)")
+    w(f"fn {name}(")
+    w("    @builtin(workgroup_id) wid: vec3<u32>,")
+    w("    @builtin(num_workgroups) nwg: vec3<u32>,")
+    w("    @builtin(subgroup_invocation_id) lane: u32,")
+    w(") {")
+    w("    let group = wid.x + wid.y * nwg.x;")
+    w(f"    let tiles_y = (params.out_height + {th - 1}u) / {th}u;")
+    w("    if (group >= params.tiles_x * tiles_y) {")
+    w("        return;")
+    w("    }")
+    w(f"    let oy0 = (group / params.tiles_x) * {th}u;")
+    w(f"    let ox0 = (group % params.tiles_x) * {TW}u;")
+    w("    let cin = params.in_channels;")
+    w("    let ci = min(lane, cin - 1u);")
+    w("    let ok_c = lane < cin;")
+    w("    let hl = logical_height();")
+    w("    let wl = logical_width();")
+    w("    let pad_top = i32(params.pad_top);")
+    w("    let in_w = i32(params.in_width);")
+    w("    // Rows and columns past the map's end compute on the last ones and are not written.")
+    w(f"    let last_row = i32(params.out_height - 1u) + {k - 1};")
+    w(f"    let last_col = i32(params.out_width - 1u) + {k - 1};")
+    for l in range(row):
+        w(f"    let pc{l} = source_index(min(i32(ox0) + {l}, last_col) - i32(params.pad_left), wl);")
+
+    def load(dst, j):
+        w(f"        {{")
+        w(f"            let iy = source_index(min({j}, last_row) - pad_top, hl);")
+        w("            let rb = iy * in_w;")
+        for l in range(row):
+            w(f"            {dst}_{l} = select(0.0, x[select(0u, u32(rb + pc{l}) * cin + ci, ok_c && iy >= 0 && pc{l} >= 0)], ok_c && iy >= 0 && pc{l} >= 0);")
+        w("        }")
+
+    for r in range(th):
+        for l in range(row):
+            w(f"    var b{r}_{l} = 0.0;")
+    for r in range(th):
+        load(f"b{r}", f"i32(oy0) + {r}")
+    for r in range(th):
+        for c in range(TW):
+            for q in range(outs):
+                w(f"    var a{r}_{c}_{q} = 0.0;")
+    w(f"    for (var ky = 0u; ky < {k}u; ky++) {{")
+    for kx in range(k):
+        w(f"        let w{kx} = weights[(ky * {k}u + {kx}u) * cin + ci];")
+    for r in range(th):
+        for c in range(TW):
+            for q in range(outs):
+                a = f"a{r}_{c}_{q}"
+                expr = a
+                for kx in range(k):
+                    expr = f"fma(b{r}_{c + kx}, w{kx}.{'xyzw'[q]}, {expr})"
+                w(f"        {a} = {expr};")
+    w("        // Slide the window: row r takes row r + 1, the last row loads the next.")
+    for r in range(th - 1):
+        for l in range(row):
+            w(f"        b{r}_{l} = b{r + 1}_{l};")
+    load(f"b{th - 1}", f"i32(oy0 + ky) + {th}")
+    w("    }")
+    w("    let rows = min(" + f"{th}u, params.out_height - oy0);")
+    w(f"    let cols_here = min({TW}u, params.out_width - ox0);")
+    w("    let co = min(lane, params.out_channels - 1u);")
+    w("    let b = bias[co];")
+    for r in range(th):
+        for c in range(TW):
+            sums = [f"subgroupAdd(a{r}_{c}_{q})" for q in range(outs)]
+            v = sums[0]
+            for q in range(1, outs):
+                v = f"select({v}, {sums[q]}, lane == {q}u)"
+            w("    {")
+            w(f"        let v = {v};")
+            w(f"        if (lane < params.out_channels && {r}u < rows && {c}u < cols_here) {{")
+            w(f"            y[((oy0 + {r}u) * params.out_width + ox0 + {c}u) * params.out_channels + lane] = activate(v + b, params.activation);")
+            w("        }")
+            w("    }")
+    w("}")
+    return name, "\n".join(o)
+
+
+def entry_slide_c3(k, th):
+    """entry(k, 1, th, 3) with the th input rows in flight sliding down one row per ky (row r
+    takes row r + 1, the last loads the next), so each input row is loaded once instead of
+    once per output row it feeds. Same name, bindings and contract."""
+    name = f"conv2d_colanes_k{k}s1c3_forward"
+    row = TW - 1 + k
+    flats = (row * 3 + 7) // 8
+    o = []
+    w = o.append
+
+    def bcast(r, l, i):
+        return f"subgroupBroadcast(f{r}_{(3 * l + i) // 8}, {(3 * l + i) % 8}u)"
+
+    w(f"// k {k}, stride 1, {th} x {TW} output tile, input channels < 4, rows loaded once.")
+    w("@compute @workgroup_size(8)")
+    w(f"fn {name}(")
+    w("    @builtin(workgroup_id) wid: vec3<u32>,")
+    w("    @builtin(num_workgroups) nwg: vec3<u32>,")
+    w("    @builtin(subgroup_invocation_id) lane: u32,")
+    w(") {")
+    w("    let group = wid.x + wid.y * nwg.x;")
+    w(f"    let tiles_y = (params.out_height + {th - 1}u) / {th}u;")
+    w("    if (group >= params.tiles_x * tiles_y * params.co_blocks) {")
+    w("        return;")
+    w("    }")
+    w("    let block = group % params.co_blocks;")
+    w("    let tile = group / params.co_blocks;")
+    w(f"    let oy0 = (tile / params.tiles_x) * {th}u;")
+    w(f"    let ox0 = (tile % params.tiles_x) * {TW}u;")
+    w("    let cin = params.in_channels;")
+    w("    let hl = logical_height();")
+    w("    let wl = logical_width();")
+    w("    let pad_top = i32(params.pad_top);")
+    w("    // Rows and columns past the map's end compute on the last ones and are not written.")
+    w(f"    let last_row = i32(params.out_height - 1u) + {k - 1};")
+    w(f"    let last_col = i32(params.out_width - 1u) + {k - 1};")
+    for m in range(flats):
+        w(f"    let fe{m} = {8 * m}u + lane;")
+        w(f"    let fc{m} = fe{m} % 3u;")
+        w(f"    let fp{m} = source_index(min(i32(ox0 + min(fe{m} / 3u, {row - 1}u)), last_col) - i32(params.pad_left), wl);")
+
+    def load(r, j, ind="    "):
+        w(ind + "{")
+        w(ind + f"    let iy = source_index(min({j}, last_row) - pad_top, hl);")
+        w(ind + "    let row_base = iy * i32(params.in_width);")
+        for m in range(flats):
+            w(ind + f"    let okf{m} = iy >= 0 && fp{m} >= 0 && fc{m} < cin;")
+            w(ind + f"    f{r}_{m} = select(0.0, x[select(0u, u32(row_base + fp{m}) * cin + fc{m}, okf{m})], okf{m});")
+        w(ind + "}")
+
+    for r in range(th):
+        for m in range(flats):
+            w(f"    var f{r}_{m} = 0.0;")
+    for r in range(th):
+        load(r, f"i32(oy0) + {r}")
+    w(f"    var acc: array<f32, {th * TW}>;")
+    w(f"    for (var ky = 0u; ky < {k}u; ky++) {{")
+    w(f"        let wbase = ((block * {k}u + ky) * {k}u) * 8u + lane;")
+    for kx in range(k):
+        w(f"        let wa{kx} = weights[(wbase + {kx}u * 8u) * 2u];")
+    for r in range(th):
+        for kx in range(k):
+            for c in range(TW):
+                a = f"acc[{r * TW + c}]"
+                expr = a
+                for i in range(3):
+                    expr = f"fma({bcast(r, c + kx, i)}, wa{kx}.{'xyz'[i]}, {expr})"
+                w(f"        {a} = {expr};")
+    for r in range(th - 1):
+        for m in range(flats):
+            w(f"        f{r}_{m} = f{r + 1}_{m};")
+    # The last row of the window loads the next input row.
+    load(th - 1, f"i32(oy0 + ky) + {th}", "        ")
+    w("    }")
+    w(f"    let rows = min({th}u, params.out_height - oy0);")
+    w(f"    let cols_here = min({TW}u, params.out_width - ox0);")
+    epilogue(w, [(f"oy0 + {r}u", f"{r}u < rows", "ox0", "cols_here", [f"acc[{r * TW + c}]" for c in range(TW)]) for r in range(th)])
     w("}")
     return name, "\n".join(o)
 
@@ -235,17 +522,18 @@ def entry_up(th=2):
                             w(f"            {acc} = {expr};")
                     w("        }")
     w("    }")
-    w("    let co = block * 8u + lane;")
-    w("    if (co < params.out_channels) {")
-    w("        let b = bias[co];")
-    for a in range(2):
-        for b in range(2):
-            for r in range(th):
-                for c in range(TW):
-                    w(f"        if (i0 + {r} < h && j0 + {c} < wd) {{")
-                    w(f"            y[(u32(2 * (i0 + {r}) + {a}) * params.out_width + u32(2 * (j0 + {c}) + {b})) * params.out_channels + co] = activate(acc[{((a * 2 + b) * th + r) * TW + c}] + b, params.activation);")
-                    w("        }")
-    w("    }")
+    # Output row 2 (i0 + r) + a, column 2 j0 + t: phase (a, t % 2), physical column t / 2.
+    w("    let x0 = u32(2 * j0);")
+    w("    let n = u32(2 * (wd - j0));")
+    epilogue(
+        w,
+        [
+            (f"u32(2 * (i0 + {r}) + {a})", f"i0 + {r} < h", "x0", "n",
+             [f"acc[{((a * 2 + t % 2) * th + r) * TW + t // 2}]" for t in range(2 * TW)])
+            for a in range(2)
+            for r in range(th)
+        ],
+    )
     w("}")
     return name, "\n".join(o)
 
@@ -261,17 +549,25 @@ def main():
         "// out_channels <= 4 (tile TH x 32, lanes 4-7 on its right half); others tile TH x 16.",
     ]
     for k, s, th, lanes in SHAPES:
-        parts.append(entry(k, s, th, lanes)[1])
+        if (k, s, lanes) == (9, 1, 3):
+            parts.append(entry_slide_c3(k, SLIDE_TH)[1])
+        else:
+            parts.append(entry(k, s, th, lanes)[1])
     for k, s, th, lanes in SPLIT:
         parts.append(entry(k, s, th, lanes, split=True)[1])
     parts.append("// The same input as vec4s (entries ..v4: in_channels divisible by 4): one storage load")
     parts.append("// per lane fetches 4 channels, so a row of 8-channel chunks takes a quarter of the loads.")
     parts.append("@group(0) @binding(1) var<storage, read> x4: array<vec4<f32>>; // [H, W, Cin / 4]")
     for k, s, th, lanes in V4:
-        parts.append(entry(k, s, th, lanes, v4=True)[1])
+        if (k, s) in ROWS:
+            parts.append(entry_rows(k, s, ROWS[(k, s)])[1])
+        else:
+            parts.append(entry(k, s, th, lanes, v4=True)[1])
     for k, s, th, lanes in SPLIT:
         parts.append(entry(k, s, th, lanes, split=True, v4=True)[1])
+    parts.append(entry_rows(3, 1, PAIR_TH, pair=True)[1])
     parts.append(entry_up()[1])
+    parts.append(entry_cilanes(9, CILANES_TH, 3)[1])
     text = "\n".join(parts) + "\n"
     if "--check" in sys.argv:
         sys.exit(0 if open(out).read() == text else 1)

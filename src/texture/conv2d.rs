@@ -168,6 +168,8 @@ pub struct UnrolledEntry {
     pub entry: &'static str,
     pub rows: u32,
     pub cols: u32,
+    /// Output channels per workgroup: 8, or 16 for a `p2` entry (two per lane).
+    pub block: u32,
 }
 
 /// The unrolled co-lanes entry for a layer shape. Mirrors `SHAPES` and `SPLIT` in
@@ -178,21 +180,39 @@ pub fn colanes_unrolled_entry(kernel: u32, stride: u32, cin: u32, cout: u32) -> 
     // vec4 input loads need whole quads of channels.
     let v4 = cin.is_multiple_of(4);
     let (entry, rows, cols) = match (kernel, stride, cin <= 3, cout <= 4, v4) {
+        // Two output channels per lane: every load and broadcast feeds twice the FMAs.
         (1, 1, _, _, false) => ("conv2d_colanes_k1s1_forward", 8, 16),
         (1, 1, _, _, true) => ("conv2d_colanes_k1s1v4_forward", 8, 16),
         (3, 1, _, _, false) => ("conv2d_colanes_k3s1_forward", 4, 16),
-        (3, 1, _, _, true) => ("conv2d_colanes_k3s1v4_forward", 4, 16),
+        (3, 1, _, _, true) if cout.is_multiple_of(16) => ("conv2d_colanes_k3s1v4p2_forward", 4, 16),
+        (3, 1, _, _, true) => ("conv2d_colanes_k3s1v4_forward", 8, 16),
         (3, 2, true, _, _) => ("conv2d_colanes_k3s2c3_forward", 4, 16),
         (3, 2, false, _, false) => ("conv2d_colanes_k3s2_forward", 4, 16),
         (3, 2, false, _, true) => ("conv2d_colanes_k3s2v4_forward", 4, 16),
-        (9, 1, true, _, _) => ("conv2d_colanes_k9s1c3_forward", 2, 16),
+        (9, 1, true, _, _) => ("conv2d_colanes_k9s1c3_forward", 4, 16),
         (9, 1, false, true, false) => ("conv2d_colanes_k9s1o4_forward", 2, 32),
         (9, 1, false, true, true) => ("conv2d_colanes_k9s1o4v4_forward", 2, 32),
         (9, 1, false, false, false) => ("conv2d_colanes_k9s1_forward", 2, 16),
         (9, 1, false, false, true) => ("conv2d_colanes_k9s1v4_forward", 2, 16),
         _ => return None,
     };
-    Some(UnrolledEntry { entry, rows, cols })
+    let block = if entry.contains("p2_") { 16 } else { 8 };
+    Some(UnrolledEntry {
+        entry,
+        rows,
+        cols,
+        block,
+    })
+}
+
+/// Output rows of a `conv2d_cilanes_*` tile (`CILANES_TH` in tools/gen_colanes.py; 16 columns).
+const CILANES_ROWS: u32 = 8;
+
+/// Whether the lanes-are-input-channels entry serves a layer: 9x9, stride 1, at most 8 input
+/// channels (one per lane of lavapipe's 8-lane subgroups) and at most 3 outputs, where co-lanes
+/// would leave most lanes idle (the transformer's last layer, 8 -> 3).
+pub fn cilanes_fits(kernel: u32, stride: u32, cin: u32, cout: u32) -> bool {
+    kernel == 9 && stride == 1 && (4..=8).contains(&cin) && cout <= 3
 }
 
 /// `TH`, `TW` in conv2d_colanes.wgsl: the output pixel tile of one 8-lane workgroup.
@@ -559,6 +579,26 @@ pub fn conv2d_forward(
         _ => None,
     };
     match (variant, &conv.colanes) {
+        (ConvVariant::CoLanesUnrolled, _)
+            if cilanes_fits(conv.kernel, conv.stride, conv.in_channels, conv.out_channels)
+                && !conv.upsample_before =>
+        {
+            // Lanes = input channels over the dense [k, k, Cin, 4] weights (conv2d_cilanes_*).
+            params.weight_channels = 4;
+            params.tiles_x = ow.div_ceil(16);
+            params.co_blocks = 1;
+            let groups = params.tiles_x as u64 * oh.div_ceil(CILANES_ROWS) as u64;
+            let groups = u32::try_from(groups).map_err(|_| too_many(groups))?;
+            let p = gpu.uniform("conv params", &params);
+            dispatch_groups(
+                gpu,
+                encoder,
+                &CONV2D_COLANES_UNROLLED_STORAGE_KERNEL,
+                "conv2d_cilanes_k9s1o3_forward",
+                &refs(&buffers(&conv.weights, &p)),
+                groups,
+            );
+        }
         (ConvVariant::CoLanesUnrolled, _) if conv.colanes_up.is_some() => {
             let (weights, uniform) = conv.colanes_up.as_ref().expect("checked");
             // Tiles of 2 x 16 physical input pixels (4 x 32 outputs): conv2d_colanes_up3v4.
@@ -585,14 +625,15 @@ pub fn conv2d_forward(
         (ConvVariant::CoLanes | ConvVariant::CoLanesUnrolled, Some((weights, uniform))) => {
             let [mut th, mut tw] = COLANES_TILE;
             let mut entry = "conv2d_colanes_forward";
+            let mut block = 8;
             match unrolled {
-                Some(e) => (entry, th, tw) = (e.entry, e.rows, e.cols),
+                Some(e) => (entry, th, tw, block) = (e.entry, e.rows, e.cols, e.block),
                 // The generic shader's row buffer holds stride * (TW - 1) + k values.
                 None => debug_assert!(conv.stride * (tw - 1) + conv.kernel <= COLANES_ROW),
             }
             params.weight_channels = conv.out_channels.div_ceil(8) * 8;
             params.tiles_x = ow.div_ceil(tw);
-            params.co_blocks = conv.out_channels.div_ceil(8);
+            params.co_blocks = conv.out_channels.div_ceil(block);
             let groups = params.tiles_x as u64 * oh.div_ceil(th) as u64 * params.co_blocks as u64;
             let groups = u32::try_from(groups).map_err(|_| too_many(groups))?;
             let p = gpu.uniform("conv params", &params);
