@@ -151,6 +151,10 @@ fn conv2d_forward_matches_reference() {
         // 3x3 stride 1 on quads with two 8-channel blocks per lane (outputs a multiple of 16).
         (21, 19, 12, 32, 3, 1, Reflect, pad(1), false, Relu),
         (9, 35, 8, 16, 3, 1, Zero, pad(1), false, none),
+        // The same at stride 2 (each input row loaded once, pairs for multiples of 16).
+        (25, 31, 8, 16, 3, 2, Reflect, pad(1), false, Relu),
+        (14, 22, 16, 32, 3, 2, Zero, TF_SAME, false, Relu6),
+        (17, 23, 12, 12, 3, 2, Zero, TF_SAME, false, none),
         // Lanes = input channels (9x9, 4-8 inputs, <= 3 outputs): several tiles with partial
         // ones, zero and reflect padding, fewer outputs than 3 and lanes past the inputs.
         (37, 35, 8, 3, 9, 1, Zero, pad(4), false, Relu),

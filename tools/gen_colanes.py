@@ -34,7 +34,7 @@ SPLIT = [(9, 1, 2, 8)]
 # Entries reading the input as vec4s, for inputs of a multiple of 4 channels.
 V4 = [(1, 1, 8, 8), (3, 1, 4, 8), (3, 2, 4, 8), (9, 1, 2, 8)]
 # (k, stride) -> tile rows of the v4 entries that load each input row once (entry_rows).
-ROWS = {(3, 1): 8}
+ROWS = {(3, 1): 8, (3, 2): 4}
 # Tile rows of the lanes-are-input-channels entry (entry_cilanes; CILANES_ROWS in conv2d.rs).
 CILANES_TH = 8
 # Tile rows of the 9x9 RGB-input entry whose input rows slide (entry_slide_c3).
@@ -566,6 +566,7 @@ def main():
     for k, s, th, lanes in SPLIT:
         parts.append(entry(k, s, th, lanes, split=True, v4=True)[1])
     parts.append(entry_rows(3, 1, PAIR_TH, pair=True)[1])
+    parts.append(entry_rows(3, 2, PAIR_TH, pair=True)[1])
     parts.append(entry_up()[1])
     parts.append(entry_cilanes(9, CILANES_TH, 3)[1])
     text = "\n".join(parts) + "\n"
