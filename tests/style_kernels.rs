@@ -182,6 +182,77 @@ fn conv2d_forward_matches_reference() {
     gpu.take_errors().expect("wgpu errors");
 }
 
+/// The `..nr_` entries, which apply the producer's instance norm + ReLU as they load
+/// (`conv2d_forward_normed`), against the reference conv of max(x * scale + shift, 0): the
+/// three layer shapes that have one, with partial tiles, both paddings and zero padding that
+/// must stay zero (not max(shift, 0)).
+#[test]
+fn conv2d_forward_normed_matches_reference() {
+    let gpu = common::gpu();
+    let variant = ConvVariant::CoLanesUnrolled;
+    assert!(
+        variant.available(&gpu),
+        "unrolled co-lanes not available on {}",
+        gpu.describe()
+    );
+    let mut rng = Rng(11);
+    use PadMode::*;
+    // (h, w, cin, cout, k, pad mode, pad, upsample, activation)
+    let cases = [
+        (21, 19, 32, 32, 3, Reflect, pad(1), false, Activation::None),
+        (9, 35, 16, 16, 3, Zero, pad(1), false, Activation::Relu),
+        (9, 19, 16, 8, 3, Reflect, pad(1), true, Activation::None),
+        (7, 18, 8, 5, 3, Zero, pad(1), true, Activation::Relu),
+        (37, 35, 8, 3, 9, Reflect, pad(4), false, Activation::Sigmoid),
+        (19, 21, 4, 2, 9, Zero, pad(4), false, Activation::None),
+    ];
+    for &(h, w, cin, cout, k, mode, p, up, act) in &cases {
+        let l = layer(&mut rng, false, cin, cout, k, 1, mode, p, up, act);
+        let x = rng.map(h, w, cin);
+        let ss: Vec<f32> = (0..cin)
+            .flat_map(|_| [1.0 + rng.next(), 0.5 * rng.next()])
+            .collect();
+        let mut normed = x.clone();
+        for (i, v) in normed.data.iter_mut().enumerate() {
+            let c = i % cin;
+            *v = (*v * ss[2 * c] + ss[2 * c + 1]).max(0.0);
+        }
+        let want = reference::conv_layer_forward(&l, &normed, None, None);
+        let conv = GpuConv::upload(&gpu, &l).unwrap_or_else(|e| panic!("{e}"));
+        assert!(conv2d::folds_norm(&gpu, &conv, variant), "{}", l.name);
+        let xg = GpuMap::upload(&gpu, "x", &x).unwrap_or_else(|e| panic!("{e}"));
+        let pre = gpu.storage("pre", &ss).unwrap_or_else(|e| panic!("{e}"));
+        let mut enc = gpu.encoder();
+        let y = conv2d::conv2d_forward_normed(&gpu, &mut enc, &conv, &xg, &pre, act, variant)
+            .unwrap_or_else(|e| panic!("{e}"));
+        gpu.submit(enc);
+        let got = y.download_blocking(&gpu).unwrap_or_else(|e| panic!("{e}"));
+        let d = rel_diff(&got.data, &want.data);
+        eprintln!("conv2d normed {h}x{w} {} up {up}: rel diff {d:.2e}", l.name);
+        assert!(d < 1e-5, "{} on {h}x{w}: {d}", l.name);
+    }
+    // A layer without such an entry is refused, not run without the norm.
+    let l = layer(
+        &mut rng,
+        false,
+        3,
+        8,
+        9,
+        1,
+        Reflect,
+        pad(4),
+        false,
+        Activation::Relu,
+    );
+    let conv = GpuConv::upload(&gpu, &l).unwrap_or_else(|e| panic!("{e}"));
+    let xg = GpuMap::upload(&gpu, "x", &rng.map(9, 9, 3)).unwrap_or_else(|e| panic!("{e}"));
+    let pre = gpu.storage("pre", &[1.0f32; 6]).unwrap_or_else(|e| panic!("{e}"));
+    let mut enc = gpu.encoder();
+    let err = conv2d::conv2d_forward_normed(&gpu, &mut enc, &conv, &xg, &pre, Activation::Relu, variant);
+    assert!(err.is_err(), "a 3-channel 9x9 has no normed entry");
+    gpu.take_errors().expect("wgpu errors");
+}
+
 #[test]
 fn depthwise_conv2d_forward_matches_reference() {
     let gpu = common::gpu();

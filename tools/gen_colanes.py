@@ -200,11 +200,23 @@ def epilogue(w, rows, block="block"):
     w("    }")
     w("    }")
 
-def entry_rows(k, s, th, pair=False):
+def pre_quad(w, first, ind):
+    """`pre_scale`, `pre_shift`: the producer's instance norm for this lane's channel quad
+    (`first`..+3, clamped into the map), from its [C] (scale, shift) pairs. Entries ..nr_ apply
+    max(x * scale + shift, 0) to every value they load (zero padding stays zero), so the
+    norm's own apply pass is skipped."""
+    w(ind + f"let pre_c = min({first}, cin - 4u);")
+    for t in range(4):
+        w(ind + f"let pre{t} = pre[pre_c + {t}u];")
+    w(ind + "let pre_scale = vec4<f32>(pre0.x, pre1.x, pre2.x, pre3.x);")
+    w(ind + "let pre_shift = vec4<f32>(pre0.y, pre1.y, pre2.y, pre3.y);")
+
+
+def entry_rows(k, s, th, pair=False, pre=False):
     """The v4 entry with each input row loaded once per chunk: a row feeds every output row r
     of the tile whose taps reach it (ky = j - r s), so the weights of all k x k taps stay in
     registers for the chunk. Same name, bindings and contract as entry(k, s, th, 8, v4=True)."""
-    name = f"conv2d_colanes_k{k}s{s}v4{'p2' if pair else ''}_forward"
+    name = f"conv2d_colanes_k{k}s{s}v4{'p2' if pair else ''}{'nr' if pre else ''}_forward"
     # pair: each lane computes two output channels, of 8-channel blocks 2b and 2b + 1
     # (co_blocks counts pairs), so every load and broadcast feeds twice the FMAs.
     sets = [("acc", "wa", "wb", "block")] + ([("acc2", "wc", "wd", "block + 1u")] if pair else [])
@@ -244,6 +256,8 @@ def entry_rows(k, s, th, pair=False):
         w(f"    var {accn}: array<f32, {th * TW}>;")
     w("    for (var chunk = 0u; chunk < chunks; chunk++) {")
     w("        let okq = chunk * 8u + half * 4u < cin;")
+    if pre:
+        pre_quad(w, "chunk * 8u + half * 4u", "        ")
     for _, wa, wb, blk in sets:
         for ky in range(k):
             for kx in range(k):
@@ -254,7 +268,10 @@ def entry_rows(k, s, th, pair=False):
         w(f"            let iy = source_index(min(i32(oy0 * {s}u) + {j}, last_row) - pad_top, hl);")
         w("            let row_base = iy * i32(params.in_width);")
         for m in range(quads):
-            w(f"            let q{m} = select(vec4<f32>(0.0), x4[select(0u, u32(row_base + pc{m}) * (cin / 4u) + chunk * 2u + half, okq && iy >= 0 && pc{m} >= 0)], okq && iy >= 0 && pc{m} >= 0);")
+            v = f"x4[select(0u, u32(row_base + pc{m}) * (cin / 4u) + chunk * 2u + half, okq && iy >= 0 && pc{m} >= 0)]"
+            if pre:
+                v = f"max({v} * pre_scale + pre_shift, vec4<f32>(0.0))"
+            w(f"            let q{m} = select(vec4<f32>(0.0), {v}, okq && iy >= 0 && pc{m} >= 0);")
         # Each broadcast once per row, named: it feeds up to k x k FMAs (x 2 with pairs).
         for l in range(row):
             for i in range(8):
@@ -283,13 +300,13 @@ def entry_rows(k, s, th, pair=False):
     return name, "\n".join(o)
 
 
-def entry_cilanes(k, th, outs):
+def entry_cilanes(k, th, outs, pre=False):
     """Lanes = input channels (at most 8), for layers of at most `outs` output channels (the
     transformer's last, 9x9 8 -> 3), where co-lanes leaves lanes idle: every lane multiplies
     its own channel, no broadcasts, and the 8 lanes' partial sums are added once per output.
     Stride 1, a th x 16 tile; the th input rows in flight slide down one row per ky, so each
     input row is loaded once. Weights: the dense [k, k, Cin, 4] layout (vec4 = 4 outputs)."""
-    name = f"conv2d_cilanes_k{k}s1o{outs}_forward"
+    name = f"conv2d_cilanes_k{k}s1o{outs}{'nr' if pre else ''}_forward"
     row = TW + k - 1
     o = []
     w = o.append
@@ -310,6 +327,9 @@ def entry_cilanes(k, th, outs):
     w("    let cin = params.in_channels;")
     w("    let ci = min(lane, cin - 1u);")
     w("    let ok_c = lane < cin;")
+    if pre:
+        w("    // The producer's instance norm + ReLU, applied on load (its apply pass skipped).")
+        w("    let pre_ss = pre[ci];")
     w("    let hl = logical_height();")
     w("    let wl = logical_width();")
     w("    let pad_top = i32(params.pad_top);")
@@ -325,7 +345,10 @@ def entry_cilanes(k, th, outs):
         w(f"            let iy = source_index(min({j}, last_row) - pad_top, hl);")
         w("            let rb = iy * in_w;")
         for l in range(row):
-            w(f"            {dst}_{l} = select(0.0, x[select(0u, u32(rb + pc{l}) * cin + ci, ok_c && iy >= 0 && pc{l} >= 0)], ok_c && iy >= 0 && pc{l} >= 0);")
+            v = f"x[select(0u, u32(rb + pc{l}) * cin + ci, ok_c && iy >= 0 && pc{l} >= 0)]"
+            if pre:
+                v = f"max({v} * pre_ss.x + pre_ss.y, 0.0)"
+            w(f"            {dst}_{l} = select(0.0, {v}, ok_c && iy >= 0 && pc{l} >= 0);")
         w("        }")
 
     for r in range(th):
@@ -455,12 +478,12 @@ def entry_slide_c3(k, th):
     return name, "\n".join(o)
 
 
-def entry_up(th=2):
+def entry_up(th=2, pre=False):
     """Nearest x2 upsample then 3x3, pad 1 (reflect or zero), stride 1, input quads: each
     output phase (a, b) = (row, column) parity is a 2x2 conv of the physical input with summed
     weights (4 taps instead of 9). Tile: th x 16 physical pixels = 2th x 32 outputs, the
     accumulators [a][b][r][c]. Weights [blocks, 4 phases, 4 taps, chunks, 8, 8]."""
-    name = "conv2d_colanes_up3v4_forward"
+    name = "conv2d_colanes_up3v4" + ("nr" if pre else "") + "_forward"
     cols = TW + 2  # physical columns j0 - 1 .. j0 + 16
     quads = (cols + 3) // 4
     rows = th + 2
@@ -495,11 +518,16 @@ def entry_up(th=2):
     w(f"    var acc: array<f32, {4 * th * TW}>;")
     w("    for (var chunk = 0u; chunk < chunks; chunk++) {")
     w("        let okc = chunk * 8u + half * 4u < cin;")
+    if pre:
+        pre_quad(w, "chunk * 8u + half * 4u", "        ")
     for m in range(rows):
         w(f"        var pr{m} = i0 - 1 + {m};")
         w(f"        pr{m} = select(select(-1, clamp(pr{m}, 0, h - 1), params.reflect != 0u), pr{m}, pr{m} >= 0 && pr{m} < h);")
         for q in range(quads):
-            w(f"        let q{m}_{q} = select(vec4<f32>(0.0), x4[select(0u, u32(pr{m} * wd + pc{q}) * (cin / 4u) + chunk * 2u + half, okc && pr{m} >= 0 && pc{q} >= 0)], okc && pr{m} >= 0 && pc{q} >= 0);")
+            v = f"x4[select(0u, u32(pr{m} * wd + pc{q}) * (cin / 4u) + chunk * 2u + half, okc && pr{m} >= 0 && pc{q} >= 0)]"
+            if pre:
+                v = f"max({v} * pre_scale + pre_shift, vec4<f32>(0.0))"
+            w(f"        let q{m}_{q} = select(vec4<f32>(0.0), {v}, okc && pr{m} >= 0 && pc{q} >= 0);")
     for a in range(2):
         for b in range(2):
             for t in range(2):
@@ -569,6 +597,12 @@ def main():
     parts.append(entry_rows(3, 2, PAIR_TH, pair=True)[1])
     parts.append(entry_up()[1])
     parts.append(entry_cilanes(9, CILANES_TH, 3)[1])
+    parts.append("// The producer's instance norm + ReLU folded into the loads (entries ..nr_): its")
+    parts.append("// [C] (scale, shift) pairs, as instance_norm_forward_finish writes them.")
+    parts.append("@group(0) @binding(5) var<storage, read> pre: array<vec2<f32>>;")
+    parts.append(entry_rows(3, 1, PAIR_TH, pair=True, pre=True)[1])
+    parts.append(entry_up(pre=True)[1])
+    parts.append(entry_cilanes(9, CILANES_TH, 3, pre=True)[1])
     text = "\n".join(parts) + "\n"
     if "--check" in sys.argv:
         sys.exit(0 if open(out).read() == text else 1)

@@ -23367,3 +23367,5828 @@ fn conv2d_cilanes_k9s1o3_forward(
         }
     }
 }
+// The producer's instance norm + ReLU folded into the loads (entries ..nr_): its
+// [C] (scale, shift) pairs, as instance_norm_forward_finish writes them.
+@group(0) @binding(5) var<storage, read> pre: array<vec2<f32>>;
+// k 3, stride 1, 4 x 16 output tile, input quads, each of the 6 input rows loaded once.
+@compute @workgroup_size(8)
+fn conv2d_colanes_k3s1v4p2nr_forward(
+    @builtin(workgroup_id) wid: vec3<u32>,
+    @builtin(num_workgroups) nwg: vec3<u32>,
+    @builtin(subgroup_invocation_id) lane: u32,
+) {
+    let group = wid.x + wid.y * nwg.x;
+    let tiles_y = (params.out_height + 3u) / 4u;
+    if (group >= params.tiles_x * tiles_y * params.co_blocks) {
+        return;
+    }
+    let block = (group % params.co_blocks) * 2u;
+    let tile = group / params.co_blocks;
+    let oy0 = (tile / params.tiles_x) * 4u;
+    let ox0 = (tile % params.tiles_x) * 16u;
+    let cin = params.in_channels;
+    let hl = logical_height();
+    let wl = logical_width();
+    let pad_top = i32(params.pad_top);
+    // Rows and columns past the map's end compute on the last ones and are not written.
+    let last_row = i32(params.out_height - 1u) * 1 + 2;
+    let last_col = i32(params.out_width - 1u) * 1 + 2;
+    let half = lane & 1u;
+    let pc0 = source_index(min(i32(ox0 * 1u) + 0 + i32(lane >> 1u), last_col) - i32(params.pad_left), wl);
+    let pc1 = source_index(min(i32(ox0 * 1u) + 4 + i32(lane >> 1u), last_col) - i32(params.pad_left), wl);
+    let pc2 = source_index(min(i32(ox0 * 1u) + 8 + i32(lane >> 1u), last_col) - i32(params.pad_left), wl);
+    let pc3 = source_index(min(i32(ox0 * 1u) + 12 + i32(lane >> 1u), last_col) - i32(params.pad_left), wl);
+    let pc4 = source_index(min(i32(ox0 * 1u) + 16 + i32(lane >> 1u), last_col) - i32(params.pad_left), wl);
+    let chunks = (cin + 7u) / 8u;
+    var acc: array<f32, 64>;
+    var acc2: array<f32, 64>;
+    for (var chunk = 0u; chunk < chunks; chunk++) {
+        let okq = chunk * 8u + half * 4u < cin;
+        let pre_c = min(chunk * 8u + half * 4u, cin - 4u);
+        let pre0 = pre[pre_c + 0u];
+        let pre1 = pre[pre_c + 1u];
+        let pre2 = pre[pre_c + 2u];
+        let pre3 = pre[pre_c + 3u];
+        let pre_scale = vec4<f32>(pre0.x, pre1.x, pre2.x, pre3.x);
+        let pre_shift = vec4<f32>(pre0.y, pre1.y, pre2.y, pre3.y);
+        let wa0_0 = weights[(((((block) * 3u + 0u) * 3u + 0u) * chunks + chunk) * 8u + lane) * 2u];
+        let wb0_0 = weights[(((((block) * 3u + 0u) * 3u + 0u) * chunks + chunk) * 8u + lane) * 2u + 1u];
+        let wa0_1 = weights[(((((block) * 3u + 0u) * 3u + 1u) * chunks + chunk) * 8u + lane) * 2u];
+        let wb0_1 = weights[(((((block) * 3u + 0u) * 3u + 1u) * chunks + chunk) * 8u + lane) * 2u + 1u];
+        let wa0_2 = weights[(((((block) * 3u + 0u) * 3u + 2u) * chunks + chunk) * 8u + lane) * 2u];
+        let wb0_2 = weights[(((((block) * 3u + 0u) * 3u + 2u) * chunks + chunk) * 8u + lane) * 2u + 1u];
+        let wa1_0 = weights[(((((block) * 3u + 1u) * 3u + 0u) * chunks + chunk) * 8u + lane) * 2u];
+        let wb1_0 = weights[(((((block) * 3u + 1u) * 3u + 0u) * chunks + chunk) * 8u + lane) * 2u + 1u];
+        let wa1_1 = weights[(((((block) * 3u + 1u) * 3u + 1u) * chunks + chunk) * 8u + lane) * 2u];
+        let wb1_1 = weights[(((((block) * 3u + 1u) * 3u + 1u) * chunks + chunk) * 8u + lane) * 2u + 1u];
+        let wa1_2 = weights[(((((block) * 3u + 1u) * 3u + 2u) * chunks + chunk) * 8u + lane) * 2u];
+        let wb1_2 = weights[(((((block) * 3u + 1u) * 3u + 2u) * chunks + chunk) * 8u + lane) * 2u + 1u];
+        let wa2_0 = weights[(((((block) * 3u + 2u) * 3u + 0u) * chunks + chunk) * 8u + lane) * 2u];
+        let wb2_0 = weights[(((((block) * 3u + 2u) * 3u + 0u) * chunks + chunk) * 8u + lane) * 2u + 1u];
+        let wa2_1 = weights[(((((block) * 3u + 2u) * 3u + 1u) * chunks + chunk) * 8u + lane) * 2u];
+        let wb2_1 = weights[(((((block) * 3u + 2u) * 3u + 1u) * chunks + chunk) * 8u + lane) * 2u + 1u];
+        let wa2_2 = weights[(((((block) * 3u + 2u) * 3u + 2u) * chunks + chunk) * 8u + lane) * 2u];
+        let wb2_2 = weights[(((((block) * 3u + 2u) * 3u + 2u) * chunks + chunk) * 8u + lane) * 2u + 1u];
+        let wc0_0 = weights[(((((block + 1u) * 3u + 0u) * 3u + 0u) * chunks + chunk) * 8u + lane) * 2u];
+        let wd0_0 = weights[(((((block + 1u) * 3u + 0u) * 3u + 0u) * chunks + chunk) * 8u + lane) * 2u + 1u];
+        let wc0_1 = weights[(((((block + 1u) * 3u + 0u) * 3u + 1u) * chunks + chunk) * 8u + lane) * 2u];
+        let wd0_1 = weights[(((((block + 1u) * 3u + 0u) * 3u + 1u) * chunks + chunk) * 8u + lane) * 2u + 1u];
+        let wc0_2 = weights[(((((block + 1u) * 3u + 0u) * 3u + 2u) * chunks + chunk) * 8u + lane) * 2u];
+        let wd0_2 = weights[(((((block + 1u) * 3u + 0u) * 3u + 2u) * chunks + chunk) * 8u + lane) * 2u + 1u];
+        let wc1_0 = weights[(((((block + 1u) * 3u + 1u) * 3u + 0u) * chunks + chunk) * 8u + lane) * 2u];
+        let wd1_0 = weights[(((((block + 1u) * 3u + 1u) * 3u + 0u) * chunks + chunk) * 8u + lane) * 2u + 1u];
+        let wc1_1 = weights[(((((block + 1u) * 3u + 1u) * 3u + 1u) * chunks + chunk) * 8u + lane) * 2u];
+        let wd1_1 = weights[(((((block + 1u) * 3u + 1u) * 3u + 1u) * chunks + chunk) * 8u + lane) * 2u + 1u];
+        let wc1_2 = weights[(((((block + 1u) * 3u + 1u) * 3u + 2u) * chunks + chunk) * 8u + lane) * 2u];
+        let wd1_2 = weights[(((((block + 1u) * 3u + 1u) * 3u + 2u) * chunks + chunk) * 8u + lane) * 2u + 1u];
+        let wc2_0 = weights[(((((block + 1u) * 3u + 2u) * 3u + 0u) * chunks + chunk) * 8u + lane) * 2u];
+        let wd2_0 = weights[(((((block + 1u) * 3u + 2u) * 3u + 0u) * chunks + chunk) * 8u + lane) * 2u + 1u];
+        let wc2_1 = weights[(((((block + 1u) * 3u + 2u) * 3u + 1u) * chunks + chunk) * 8u + lane) * 2u];
+        let wd2_1 = weights[(((((block + 1u) * 3u + 2u) * 3u + 1u) * chunks + chunk) * 8u + lane) * 2u + 1u];
+        let wc2_2 = weights[(((((block + 1u) * 3u + 2u) * 3u + 2u) * chunks + chunk) * 8u + lane) * 2u];
+        let wd2_2 = weights[(((((block + 1u) * 3u + 2u) * 3u + 2u) * chunks + chunk) * 8u + lane) * 2u + 1u];
+        {
+            let iy = source_index(min(i32(oy0 * 1u) + 0, last_row) - pad_top, hl);
+            let row_base = iy * i32(params.in_width);
+            let q0 = select(vec4<f32>(0.0), max(x4[select(0u, u32(row_base + pc0) * (cin / 4u) + chunk * 2u + half, okq && iy >= 0 && pc0 >= 0)] * pre_scale + pre_shift, vec4<f32>(0.0)), okq && iy >= 0 && pc0 >= 0);
+            let q1 = select(vec4<f32>(0.0), max(x4[select(0u, u32(row_base + pc1) * (cin / 4u) + chunk * 2u + half, okq && iy >= 0 && pc1 >= 0)] * pre_scale + pre_shift, vec4<f32>(0.0)), okq && iy >= 0 && pc1 >= 0);
+            let q2 = select(vec4<f32>(0.0), max(x4[select(0u, u32(row_base + pc2) * (cin / 4u) + chunk * 2u + half, okq && iy >= 0 && pc2 >= 0)] * pre_scale + pre_shift, vec4<f32>(0.0)), okq && iy >= 0 && pc2 >= 0);
+            let q3 = select(vec4<f32>(0.0), max(x4[select(0u, u32(row_base + pc3) * (cin / 4u) + chunk * 2u + half, okq && iy >= 0 && pc3 >= 0)] * pre_scale + pre_shift, vec4<f32>(0.0)), okq && iy >= 0 && pc3 >= 0);
+            let q4 = select(vec4<f32>(0.0), max(x4[select(0u, u32(row_base + pc4) * (cin / 4u) + chunk * 2u + half, okq && iy >= 0 && pc4 >= 0)] * pre_scale + pre_shift, vec4<f32>(0.0)), okq && iy >= 0 && pc4 >= 0);
+            let e0_0 = subgroupBroadcast(q0.x, 0u);
+            let e0_1 = subgroupBroadcast(q0.y, 0u);
+            let e0_2 = subgroupBroadcast(q0.z, 0u);
+            let e0_3 = subgroupBroadcast(q0.w, 0u);
+            let e0_4 = subgroupBroadcast(q0.x, 1u);
+            let e0_5 = subgroupBroadcast(q0.y, 1u);
+            let e0_6 = subgroupBroadcast(q0.z, 1u);
+            let e0_7 = subgroupBroadcast(q0.w, 1u);
+            let e1_0 = subgroupBroadcast(q0.x, 2u);
+            let e1_1 = subgroupBroadcast(q0.y, 2u);
+            let e1_2 = subgroupBroadcast(q0.z, 2u);
+            let e1_3 = subgroupBroadcast(q0.w, 2u);
+            let e1_4 = subgroupBroadcast(q0.x, 3u);
+            let e1_5 = subgroupBroadcast(q0.y, 3u);
+            let e1_6 = subgroupBroadcast(q0.z, 3u);
+            let e1_7 = subgroupBroadcast(q0.w, 3u);
+            let e2_0 = subgroupBroadcast(q0.x, 4u);
+            let e2_1 = subgroupBroadcast(q0.y, 4u);
+            let e2_2 = subgroupBroadcast(q0.z, 4u);
+            let e2_3 = subgroupBroadcast(q0.w, 4u);
+            let e2_4 = subgroupBroadcast(q0.x, 5u);
+            let e2_5 = subgroupBroadcast(q0.y, 5u);
+            let e2_6 = subgroupBroadcast(q0.z, 5u);
+            let e2_7 = subgroupBroadcast(q0.w, 5u);
+            let e3_0 = subgroupBroadcast(q0.x, 6u);
+            let e3_1 = subgroupBroadcast(q0.y, 6u);
+            let e3_2 = subgroupBroadcast(q0.z, 6u);
+            let e3_3 = subgroupBroadcast(q0.w, 6u);
+            let e3_4 = subgroupBroadcast(q0.x, 7u);
+            let e3_5 = subgroupBroadcast(q0.y, 7u);
+            let e3_6 = subgroupBroadcast(q0.z, 7u);
+            let e3_7 = subgroupBroadcast(q0.w, 7u);
+            let e4_0 = subgroupBroadcast(q1.x, 0u);
+            let e4_1 = subgroupBroadcast(q1.y, 0u);
+            let e4_2 = subgroupBroadcast(q1.z, 0u);
+            let e4_3 = subgroupBroadcast(q1.w, 0u);
+            let e4_4 = subgroupBroadcast(q1.x, 1u);
+            let e4_5 = subgroupBroadcast(q1.y, 1u);
+            let e4_6 = subgroupBroadcast(q1.z, 1u);
+            let e4_7 = subgroupBroadcast(q1.w, 1u);
+            let e5_0 = subgroupBroadcast(q1.x, 2u);
+            let e5_1 = subgroupBroadcast(q1.y, 2u);
+            let e5_2 = subgroupBroadcast(q1.z, 2u);
+            let e5_3 = subgroupBroadcast(q1.w, 2u);
+            let e5_4 = subgroupBroadcast(q1.x, 3u);
+            let e5_5 = subgroupBroadcast(q1.y, 3u);
+            let e5_6 = subgroupBroadcast(q1.z, 3u);
+            let e5_7 = subgroupBroadcast(q1.w, 3u);
+            let e6_0 = subgroupBroadcast(q1.x, 4u);
+            let e6_1 = subgroupBroadcast(q1.y, 4u);
+            let e6_2 = subgroupBroadcast(q1.z, 4u);
+            let e6_3 = subgroupBroadcast(q1.w, 4u);
+            let e6_4 = subgroupBroadcast(q1.x, 5u);
+            let e6_5 = subgroupBroadcast(q1.y, 5u);
+            let e6_6 = subgroupBroadcast(q1.z, 5u);
+            let e6_7 = subgroupBroadcast(q1.w, 5u);
+            let e7_0 = subgroupBroadcast(q1.x, 6u);
+            let e7_1 = subgroupBroadcast(q1.y, 6u);
+            let e7_2 = subgroupBroadcast(q1.z, 6u);
+            let e7_3 = subgroupBroadcast(q1.w, 6u);
+            let e7_4 = subgroupBroadcast(q1.x, 7u);
+            let e7_5 = subgroupBroadcast(q1.y, 7u);
+            let e7_6 = subgroupBroadcast(q1.z, 7u);
+            let e7_7 = subgroupBroadcast(q1.w, 7u);
+            let e8_0 = subgroupBroadcast(q2.x, 0u);
+            let e8_1 = subgroupBroadcast(q2.y, 0u);
+            let e8_2 = subgroupBroadcast(q2.z, 0u);
+            let e8_3 = subgroupBroadcast(q2.w, 0u);
+            let e8_4 = subgroupBroadcast(q2.x, 1u);
+            let e8_5 = subgroupBroadcast(q2.y, 1u);
+            let e8_6 = subgroupBroadcast(q2.z, 1u);
+            let e8_7 = subgroupBroadcast(q2.w, 1u);
+            let e9_0 = subgroupBroadcast(q2.x, 2u);
+            let e9_1 = subgroupBroadcast(q2.y, 2u);
+            let e9_2 = subgroupBroadcast(q2.z, 2u);
+            let e9_3 = subgroupBroadcast(q2.w, 2u);
+            let e9_4 = subgroupBroadcast(q2.x, 3u);
+            let e9_5 = subgroupBroadcast(q2.y, 3u);
+            let e9_6 = subgroupBroadcast(q2.z, 3u);
+            let e9_7 = subgroupBroadcast(q2.w, 3u);
+            let e10_0 = subgroupBroadcast(q2.x, 4u);
+            let e10_1 = subgroupBroadcast(q2.y, 4u);
+            let e10_2 = subgroupBroadcast(q2.z, 4u);
+            let e10_3 = subgroupBroadcast(q2.w, 4u);
+            let e10_4 = subgroupBroadcast(q2.x, 5u);
+            let e10_5 = subgroupBroadcast(q2.y, 5u);
+            let e10_6 = subgroupBroadcast(q2.z, 5u);
+            let e10_7 = subgroupBroadcast(q2.w, 5u);
+            let e11_0 = subgroupBroadcast(q2.x, 6u);
+            let e11_1 = subgroupBroadcast(q2.y, 6u);
+            let e11_2 = subgroupBroadcast(q2.z, 6u);
+            let e11_3 = subgroupBroadcast(q2.w, 6u);
+            let e11_4 = subgroupBroadcast(q2.x, 7u);
+            let e11_5 = subgroupBroadcast(q2.y, 7u);
+            let e11_6 = subgroupBroadcast(q2.z, 7u);
+            let e11_7 = subgroupBroadcast(q2.w, 7u);
+            let e12_0 = subgroupBroadcast(q3.x, 0u);
+            let e12_1 = subgroupBroadcast(q3.y, 0u);
+            let e12_2 = subgroupBroadcast(q3.z, 0u);
+            let e12_3 = subgroupBroadcast(q3.w, 0u);
+            let e12_4 = subgroupBroadcast(q3.x, 1u);
+            let e12_5 = subgroupBroadcast(q3.y, 1u);
+            let e12_6 = subgroupBroadcast(q3.z, 1u);
+            let e12_7 = subgroupBroadcast(q3.w, 1u);
+            let e13_0 = subgroupBroadcast(q3.x, 2u);
+            let e13_1 = subgroupBroadcast(q3.y, 2u);
+            let e13_2 = subgroupBroadcast(q3.z, 2u);
+            let e13_3 = subgroupBroadcast(q3.w, 2u);
+            let e13_4 = subgroupBroadcast(q3.x, 3u);
+            let e13_5 = subgroupBroadcast(q3.y, 3u);
+            let e13_6 = subgroupBroadcast(q3.z, 3u);
+            let e13_7 = subgroupBroadcast(q3.w, 3u);
+            let e14_0 = subgroupBroadcast(q3.x, 4u);
+            let e14_1 = subgroupBroadcast(q3.y, 4u);
+            let e14_2 = subgroupBroadcast(q3.z, 4u);
+            let e14_3 = subgroupBroadcast(q3.w, 4u);
+            let e14_4 = subgroupBroadcast(q3.x, 5u);
+            let e14_5 = subgroupBroadcast(q3.y, 5u);
+            let e14_6 = subgroupBroadcast(q3.z, 5u);
+            let e14_7 = subgroupBroadcast(q3.w, 5u);
+            let e15_0 = subgroupBroadcast(q3.x, 6u);
+            let e15_1 = subgroupBroadcast(q3.y, 6u);
+            let e15_2 = subgroupBroadcast(q3.z, 6u);
+            let e15_3 = subgroupBroadcast(q3.w, 6u);
+            let e15_4 = subgroupBroadcast(q3.x, 7u);
+            let e15_5 = subgroupBroadcast(q3.y, 7u);
+            let e15_6 = subgroupBroadcast(q3.z, 7u);
+            let e15_7 = subgroupBroadcast(q3.w, 7u);
+            let e16_0 = subgroupBroadcast(q4.x, 0u);
+            let e16_1 = subgroupBroadcast(q4.y, 0u);
+            let e16_2 = subgroupBroadcast(q4.z, 0u);
+            let e16_3 = subgroupBroadcast(q4.w, 0u);
+            let e16_4 = subgroupBroadcast(q4.x, 1u);
+            let e16_5 = subgroupBroadcast(q4.y, 1u);
+            let e16_6 = subgroupBroadcast(q4.z, 1u);
+            let e16_7 = subgroupBroadcast(q4.w, 1u);
+            let e17_0 = subgroupBroadcast(q4.x, 2u);
+            let e17_1 = subgroupBroadcast(q4.y, 2u);
+            let e17_2 = subgroupBroadcast(q4.z, 2u);
+            let e17_3 = subgroupBroadcast(q4.w, 2u);
+            let e17_4 = subgroupBroadcast(q4.x, 3u);
+            let e17_5 = subgroupBroadcast(q4.y, 3u);
+            let e17_6 = subgroupBroadcast(q4.z, 3u);
+            let e17_7 = subgroupBroadcast(q4.w, 3u);
+            acc[0] = fma(e0_7, wb0_0.w, fma(e0_6, wb0_0.z, fma(e0_5, wb0_0.y, fma(e0_4, wb0_0.x, fma(e0_3, wa0_0.w, fma(e0_2, wa0_0.z, fma(e0_1, wa0_0.y, fma(e0_0, wa0_0.x, acc[0]))))))));
+            acc[1] = fma(e1_7, wb0_0.w, fma(e1_6, wb0_0.z, fma(e1_5, wb0_0.y, fma(e1_4, wb0_0.x, fma(e1_3, wa0_0.w, fma(e1_2, wa0_0.z, fma(e1_1, wa0_0.y, fma(e1_0, wa0_0.x, acc[1]))))))));
+            acc[2] = fma(e2_7, wb0_0.w, fma(e2_6, wb0_0.z, fma(e2_5, wb0_0.y, fma(e2_4, wb0_0.x, fma(e2_3, wa0_0.w, fma(e2_2, wa0_0.z, fma(e2_1, wa0_0.y, fma(e2_0, wa0_0.x, acc[2]))))))));
+            acc[3] = fma(e3_7, wb0_0.w, fma(e3_6, wb0_0.z, fma(e3_5, wb0_0.y, fma(e3_4, wb0_0.x, fma(e3_3, wa0_0.w, fma(e3_2, wa0_0.z, fma(e3_1, wa0_0.y, fma(e3_0, wa0_0.x, acc[3]))))))));
+            acc[4] = fma(e4_7, wb0_0.w, fma(e4_6, wb0_0.z, fma(e4_5, wb0_0.y, fma(e4_4, wb0_0.x, fma(e4_3, wa0_0.w, fma(e4_2, wa0_0.z, fma(e4_1, wa0_0.y, fma(e4_0, wa0_0.x, acc[4]))))))));
+            acc[5] = fma(e5_7, wb0_0.w, fma(e5_6, wb0_0.z, fma(e5_5, wb0_0.y, fma(e5_4, wb0_0.x, fma(e5_3, wa0_0.w, fma(e5_2, wa0_0.z, fma(e5_1, wa0_0.y, fma(e5_0, wa0_0.x, acc[5]))))))));
+            acc[6] = fma(e6_7, wb0_0.w, fma(e6_6, wb0_0.z, fma(e6_5, wb0_0.y, fma(e6_4, wb0_0.x, fma(e6_3, wa0_0.w, fma(e6_2, wa0_0.z, fma(e6_1, wa0_0.y, fma(e6_0, wa0_0.x, acc[6]))))))));
+            acc[7] = fma(e7_7, wb0_0.w, fma(e7_6, wb0_0.z, fma(e7_5, wb0_0.y, fma(e7_4, wb0_0.x, fma(e7_3, wa0_0.w, fma(e7_2, wa0_0.z, fma(e7_1, wa0_0.y, fma(e7_0, wa0_0.x, acc[7]))))))));
+            acc[8] = fma(e8_7, wb0_0.w, fma(e8_6, wb0_0.z, fma(e8_5, wb0_0.y, fma(e8_4, wb0_0.x, fma(e8_3, wa0_0.w, fma(e8_2, wa0_0.z, fma(e8_1, wa0_0.y, fma(e8_0, wa0_0.x, acc[8]))))))));
+            acc[9] = fma(e9_7, wb0_0.w, fma(e9_6, wb0_0.z, fma(e9_5, wb0_0.y, fma(e9_4, wb0_0.x, fma(e9_3, wa0_0.w, fma(e9_2, wa0_0.z, fma(e9_1, wa0_0.y, fma(e9_0, wa0_0.x, acc[9]))))))));
+            acc[10] = fma(e10_7, wb0_0.w, fma(e10_6, wb0_0.z, fma(e10_5, wb0_0.y, fma(e10_4, wb0_0.x, fma(e10_3, wa0_0.w, fma(e10_2, wa0_0.z, fma(e10_1, wa0_0.y, fma(e10_0, wa0_0.x, acc[10]))))))));
+            acc[11] = fma(e11_7, wb0_0.w, fma(e11_6, wb0_0.z, fma(e11_5, wb0_0.y, fma(e11_4, wb0_0.x, fma(e11_3, wa0_0.w, fma(e11_2, wa0_0.z, fma(e11_1, wa0_0.y, fma(e11_0, wa0_0.x, acc[11]))))))));
+            acc[12] = fma(e12_7, wb0_0.w, fma(e12_6, wb0_0.z, fma(e12_5, wb0_0.y, fma(e12_4, wb0_0.x, fma(e12_3, wa0_0.w, fma(e12_2, wa0_0.z, fma(e12_1, wa0_0.y, fma(e12_0, wa0_0.x, acc[12]))))))));
+            acc[13] = fma(e13_7, wb0_0.w, fma(e13_6, wb0_0.z, fma(e13_5, wb0_0.y, fma(e13_4, wb0_0.x, fma(e13_3, wa0_0.w, fma(e13_2, wa0_0.z, fma(e13_1, wa0_0.y, fma(e13_0, wa0_0.x, acc[13]))))))));
+            acc[14] = fma(e14_7, wb0_0.w, fma(e14_6, wb0_0.z, fma(e14_5, wb0_0.y, fma(e14_4, wb0_0.x, fma(e14_3, wa0_0.w, fma(e14_2, wa0_0.z, fma(e14_1, wa0_0.y, fma(e14_0, wa0_0.x, acc[14]))))))));
+            acc[15] = fma(e15_7, wb0_0.w, fma(e15_6, wb0_0.z, fma(e15_5, wb0_0.y, fma(e15_4, wb0_0.x, fma(e15_3, wa0_0.w, fma(e15_2, wa0_0.z, fma(e15_1, wa0_0.y, fma(e15_0, wa0_0.x, acc[15]))))))));
+            acc2[0] = fma(e0_7, wd0_0.w, fma(e0_6, wd0_0.z, fma(e0_5, wd0_0.y, fma(e0_4, wd0_0.x, fma(e0_3, wc0_0.w, fma(e0_2, wc0_0.z, fma(e0_1, wc0_0.y, fma(e0_0, wc0_0.x, acc2[0]))))))));
+            acc2[1] = fma(e1_7, wd0_0.w, fma(e1_6, wd0_0.z, fma(e1_5, wd0_0.y, fma(e1_4, wd0_0.x, fma(e1_3, wc0_0.w, fma(e1_2, wc0_0.z, fma(e1_1, wc0_0.y, fma(e1_0, wc0_0.x, acc2[1]))))))));
+            acc2[2] = fma(e2_7, wd0_0.w, fma(e2_6, wd0_0.z, fma(e2_5, wd0_0.y, fma(e2_4, wd0_0.x, fma(e2_3, wc0_0.w, fma(e2_2, wc0_0.z, fma(e2_1, wc0_0.y, fma(e2_0, wc0_0.x, acc2[2]))))))));
+            acc2[3] = fma(e3_7, wd0_0.w, fma(e3_6, wd0_0.z, fma(e3_5, wd0_0.y, fma(e3_4, wd0_0.x, fma(e3_3, wc0_0.w, fma(e3_2, wc0_0.z, fma(e3_1, wc0_0.y, fma(e3_0, wc0_0.x, acc2[3]))))))));
+            acc2[4] = fma(e4_7, wd0_0.w, fma(e4_6, wd0_0.z, fma(e4_5, wd0_0.y, fma(e4_4, wd0_0.x, fma(e4_3, wc0_0.w, fma(e4_2, wc0_0.z, fma(e4_1, wc0_0.y, fma(e4_0, wc0_0.x, acc2[4]))))))));
+            acc2[5] = fma(e5_7, wd0_0.w, fma(e5_6, wd0_0.z, fma(e5_5, wd0_0.y, fma(e5_4, wd0_0.x, fma(e5_3, wc0_0.w, fma(e5_2, wc0_0.z, fma(e5_1, wc0_0.y, fma(e5_0, wc0_0.x, acc2[5]))))))));
+            acc2[6] = fma(e6_7, wd0_0.w, fma(e6_6, wd0_0.z, fma(e6_5, wd0_0.y, fma(e6_4, wd0_0.x, fma(e6_3, wc0_0.w, fma(e6_2, wc0_0.z, fma(e6_1, wc0_0.y, fma(e6_0, wc0_0.x, acc2[6]))))))));
+            acc2[7] = fma(e7_7, wd0_0.w, fma(e7_6, wd0_0.z, fma(e7_5, wd0_0.y, fma(e7_4, wd0_0.x, fma(e7_3, wc0_0.w, fma(e7_2, wc0_0.z, fma(e7_1, wc0_0.y, fma(e7_0, wc0_0.x, acc2[7]))))))));
+            acc2[8] = fma(e8_7, wd0_0.w, fma(e8_6, wd0_0.z, fma(e8_5, wd0_0.y, fma(e8_4, wd0_0.x, fma(e8_3, wc0_0.w, fma(e8_2, wc0_0.z, fma(e8_1, wc0_0.y, fma(e8_0, wc0_0.x, acc2[8]))))))));
+            acc2[9] = fma(e9_7, wd0_0.w, fma(e9_6, wd0_0.z, fma(e9_5, wd0_0.y, fma(e9_4, wd0_0.x, fma(e9_3, wc0_0.w, fma(e9_2, wc0_0.z, fma(e9_1, wc0_0.y, fma(e9_0, wc0_0.x, acc2[9]))))))));
+            acc2[10] = fma(e10_7, wd0_0.w, fma(e10_6, wd0_0.z, fma(e10_5, wd0_0.y, fma(e10_4, wd0_0.x, fma(e10_3, wc0_0.w, fma(e10_2, wc0_0.z, fma(e10_1, wc0_0.y, fma(e10_0, wc0_0.x, acc2[10]))))))));
+            acc2[11] = fma(e11_7, wd0_0.w, fma(e11_6, wd0_0.z, fma(e11_5, wd0_0.y, fma(e11_4, wd0_0.x, fma(e11_3, wc0_0.w, fma(e11_2, wc0_0.z, fma(e11_1, wc0_0.y, fma(e11_0, wc0_0.x, acc2[11]))))))));
+            acc2[12] = fma(e12_7, wd0_0.w, fma(e12_6, wd0_0.z, fma(e12_5, wd0_0.y, fma(e12_4, wd0_0.x, fma(e12_3, wc0_0.w, fma(e12_2, wc0_0.z, fma(e12_1, wc0_0.y, fma(e12_0, wc0_0.x, acc2[12]))))))));
+            acc2[13] = fma(e13_7, wd0_0.w, fma(e13_6, wd0_0.z, fma(e13_5, wd0_0.y, fma(e13_4, wd0_0.x, fma(e13_3, wc0_0.w, fma(e13_2, wc0_0.z, fma(e13_1, wc0_0.y, fma(e13_0, wc0_0.x, acc2[13]))))))));
+            acc2[14] = fma(e14_7, wd0_0.w, fma(e14_6, wd0_0.z, fma(e14_5, wd0_0.y, fma(e14_4, wd0_0.x, fma(e14_3, wc0_0.w, fma(e14_2, wc0_0.z, fma(e14_1, wc0_0.y, fma(e14_0, wc0_0.x, acc2[14]))))))));
+            acc2[15] = fma(e15_7, wd0_0.w, fma(e15_6, wd0_0.z, fma(e15_5, wd0_0.y, fma(e15_4, wd0_0.x, fma(e15_3, wc0_0.w, fma(e15_2, wc0_0.z, fma(e15_1, wc0_0.y, fma(e15_0, wc0_0.x, acc2[15]))))))));
+            acc[0] = fma(e1_7, wb0_1.w, fma(e1_6, wb0_1.z, fma(e1_5, wb0_1.y, fma(e1_4, wb0_1.x, fma(e1_3, wa0_1.w, fma(e1_2, wa0_1.z, fma(e1_1, wa0_1.y, fma(e1_0, wa0_1.x, acc[0]))))))));
+            acc[1] = fma(e2_7, wb0_1.w, fma(e2_6, wb0_1.z, fma(e2_5, wb0_1.y, fma(e2_4, wb0_1.x, fma(e2_3, wa0_1.w, fma(e2_2, wa0_1.z, fma(e2_1, wa0_1.y, fma(e2_0, wa0_1.x, acc[1]))))))));
+            acc[2] = fma(e3_7, wb0_1.w, fma(e3_6, wb0_1.z, fma(e3_5, wb0_1.y, fma(e3_4, wb0_1.x, fma(e3_3, wa0_1.w, fma(e3_2, wa0_1.z, fma(e3_1, wa0_1.y, fma(e3_0, wa0_1.x, acc[2]))))))));
+            acc[3] = fma(e4_7, wb0_1.w, fma(e4_6, wb0_1.z, fma(e4_5, wb0_1.y, fma(e4_4, wb0_1.x, fma(e4_3, wa0_1.w, fma(e4_2, wa0_1.z, fma(e4_1, wa0_1.y, fma(e4_0, wa0_1.x, acc[3]))))))));
+            acc[4] = fma(e5_7, wb0_1.w, fma(e5_6, wb0_1.z, fma(e5_5, wb0_1.y, fma(e5_4, wb0_1.x, fma(e5_3, wa0_1.w, fma(e5_2, wa0_1.z, fma(e5_1, wa0_1.y, fma(e5_0, wa0_1.x, acc[4]))))))));
+            acc[5] = fma(e6_7, wb0_1.w, fma(e6_6, wb0_1.z, fma(e6_5, wb0_1.y, fma(e6_4, wb0_1.x, fma(e6_3, wa0_1.w, fma(e6_2, wa0_1.z, fma(e6_1, wa0_1.y, fma(e6_0, wa0_1.x, acc[5]))))))));
+            acc[6] = fma(e7_7, wb0_1.w, fma(e7_6, wb0_1.z, fma(e7_5, wb0_1.y, fma(e7_4, wb0_1.x, fma(e7_3, wa0_1.w, fma(e7_2, wa0_1.z, fma(e7_1, wa0_1.y, fma(e7_0, wa0_1.x, acc[6]))))))));
+            acc[7] = fma(e8_7, wb0_1.w, fma(e8_6, wb0_1.z, fma(e8_5, wb0_1.y, fma(e8_4, wb0_1.x, fma(e8_3, wa0_1.w, fma(e8_2, wa0_1.z, fma(e8_1, wa0_1.y, fma(e8_0, wa0_1.x, acc[7]))))))));
+            acc[8] = fma(e9_7, wb0_1.w, fma(e9_6, wb0_1.z, fma(e9_5, wb0_1.y, fma(e9_4, wb0_1.x, fma(e9_3, wa0_1.w, fma(e9_2, wa0_1.z, fma(e9_1, wa0_1.y, fma(e9_0, wa0_1.x, acc[8]))))))));
+            acc[9] = fma(e10_7, wb0_1.w, fma(e10_6, wb0_1.z, fma(e10_5, wb0_1.y, fma(e10_4, wb0_1.x, fma(e10_3, wa0_1.w, fma(e10_2, wa0_1.z, fma(e10_1, wa0_1.y, fma(e10_0, wa0_1.x, acc[9]))))))));
+            acc[10] = fma(e11_7, wb0_1.w, fma(e11_6, wb0_1.z, fma(e11_5, wb0_1.y, fma(e11_4, wb0_1.x, fma(e11_3, wa0_1.w, fma(e11_2, wa0_1.z, fma(e11_1, wa0_1.y, fma(e11_0, wa0_1.x, acc[10]))))))));
+            acc[11] = fma(e12_7, wb0_1.w, fma(e12_6, wb0_1.z, fma(e12_5, wb0_1.y, fma(e12_4, wb0_1.x, fma(e12_3, wa0_1.w, fma(e12_2, wa0_1.z, fma(e12_1, wa0_1.y, fma(e12_0, wa0_1.x, acc[11]))))))));
+            acc[12] = fma(e13_7, wb0_1.w, fma(e13_6, wb0_1.z, fma(e13_5, wb0_1.y, fma(e13_4, wb0_1.x, fma(e13_3, wa0_1.w, fma(e13_2, wa0_1.z, fma(e13_1, wa0_1.y, fma(e13_0, wa0_1.x, acc[12]))))))));
+            acc[13] = fma(e14_7, wb0_1.w, fma(e14_6, wb0_1.z, fma(e14_5, wb0_1.y, fma(e14_4, wb0_1.x, fma(e14_3, wa0_1.w, fma(e14_2, wa0_1.z, fma(e14_1, wa0_1.y, fma(e14_0, wa0_1.x, acc[13]))))))));
+            acc[14] = fma(e15_7, wb0_1.w, fma(e15_6, wb0_1.z, fma(e15_5, wb0_1.y, fma(e15_4, wb0_1.x, fma(e15_3, wa0_1.w, fma(e15_2, wa0_1.z, fma(e15_1, wa0_1.y, fma(e15_0, wa0_1.x, acc[14]))))))));
+            acc[15] = fma(e16_7, wb0_1.w, fma(e16_6, wb0_1.z, fma(e16_5, wb0_1.y, fma(e16_4, wb0_1.x, fma(e16_3, wa0_1.w, fma(e16_2, wa0_1.z, fma(e16_1, wa0_1.y, fma(e16_0, wa0_1.x, acc[15]))))))));
+            acc2[0] = fma(e1_7, wd0_1.w, fma(e1_6, wd0_1.z, fma(e1_5, wd0_1.y, fma(e1_4, wd0_1.x, fma(e1_3, wc0_1.w, fma(e1_2, wc0_1.z, fma(e1_1, wc0_1.y, fma(e1_0, wc0_1.x, acc2[0]))))))));
+            acc2[1] = fma(e2_7, wd0_1.w, fma(e2_6, wd0_1.z, fma(e2_5, wd0_1.y, fma(e2_4, wd0_1.x, fma(e2_3, wc0_1.w, fma(e2_2, wc0_1.z, fma(e2_1, wc0_1.y, fma(e2_0, wc0_1.x, acc2[1]))))))));
+            acc2[2] = fma(e3_7, wd0_1.w, fma(e3_6, wd0_1.z, fma(e3_5, wd0_1.y, fma(e3_4, wd0_1.x, fma(e3_3, wc0_1.w, fma(e3_2, wc0_1.z, fma(e3_1, wc0_1.y, fma(e3_0, wc0_1.x, acc2[2]))))))));
+            acc2[3] = fma(e4_7, wd0_1.w, fma(e4_6, wd0_1.z, fma(e4_5, wd0_1.y, fma(e4_4, wd0_1.x, fma(e4_3, wc0_1.w, fma(e4_2, wc0_1.z, fma(e4_1, wc0_1.y, fma(e4_0, wc0_1.x, acc2[3]))))))));
+            acc2[4] = fma(e5_7, wd0_1.w, fma(e5_6, wd0_1.z, fma(e5_5, wd0_1.y, fma(e5_4, wd0_1.x, fma(e5_3, wc0_1.w, fma(e5_2, wc0_1.z, fma(e5_1, wc0_1.y, fma(e5_0, wc0_1.x, acc2[4]))))))));
+            acc2[5] = fma(e6_7, wd0_1.w, fma(e6_6, wd0_1.z, fma(e6_5, wd0_1.y, fma(e6_4, wd0_1.x, fma(e6_3, wc0_1.w, fma(e6_2, wc0_1.z, fma(e6_1, wc0_1.y, fma(e6_0, wc0_1.x, acc2[5]))))))));
+            acc2[6] = fma(e7_7, wd0_1.w, fma(e7_6, wd0_1.z, fma(e7_5, wd0_1.y, fma(e7_4, wd0_1.x, fma(e7_3, wc0_1.w, fma(e7_2, wc0_1.z, fma(e7_1, wc0_1.y, fma(e7_0, wc0_1.x, acc2[6]))))))));
+            acc2[7] = fma(e8_7, wd0_1.w, fma(e8_6, wd0_1.z, fma(e8_5, wd0_1.y, fma(e8_4, wd0_1.x, fma(e8_3, wc0_1.w, fma(e8_2, wc0_1.z, fma(e8_1, wc0_1.y, fma(e8_0, wc0_1.x, acc2[7]))))))));
+            acc2[8] = fma(e9_7, wd0_1.w, fma(e9_6, wd0_1.z, fma(e9_5, wd0_1.y, fma(e9_4, wd0_1.x, fma(e9_3, wc0_1.w, fma(e9_2, wc0_1.z, fma(e9_1, wc0_1.y, fma(e9_0, wc0_1.x, acc2[8]))))))));
+            acc2[9] = fma(e10_7, wd0_1.w, fma(e10_6, wd0_1.z, fma(e10_5, wd0_1.y, fma(e10_4, wd0_1.x, fma(e10_3, wc0_1.w, fma(e10_2, wc0_1.z, fma(e10_1, wc0_1.y, fma(e10_0, wc0_1.x, acc2[9]))))))));
+            acc2[10] = fma(e11_7, wd0_1.w, fma(e11_6, wd0_1.z, fma(e11_5, wd0_1.y, fma(e11_4, wd0_1.x, fma(e11_3, wc0_1.w, fma(e11_2, wc0_1.z, fma(e11_1, wc0_1.y, fma(e11_0, wc0_1.x, acc2[10]))))))));
+            acc2[11] = fma(e12_7, wd0_1.w, fma(e12_6, wd0_1.z, fma(e12_5, wd0_1.y, fma(e12_4, wd0_1.x, fma(e12_3, wc0_1.w, fma(e12_2, wc0_1.z, fma(e12_1, wc0_1.y, fma(e12_0, wc0_1.x, acc2[11]))))))));
+            acc2[12] = fma(e13_7, wd0_1.w, fma(e13_6, wd0_1.z, fma(e13_5, wd0_1.y, fma(e13_4, wd0_1.x, fma(e13_3, wc0_1.w, fma(e13_2, wc0_1.z, fma(e13_1, wc0_1.y, fma(e13_0, wc0_1.x, acc2[12]))))))));
+            acc2[13] = fma(e14_7, wd0_1.w, fma(e14_6, wd0_1.z, fma(e14_5, wd0_1.y, fma(e14_4, wd0_1.x, fma(e14_3, wc0_1.w, fma(e14_2, wc0_1.z, fma(e14_1, wc0_1.y, fma(e14_0, wc0_1.x, acc2[13]))))))));
+            acc2[14] = fma(e15_7, wd0_1.w, fma(e15_6, wd0_1.z, fma(e15_5, wd0_1.y, fma(e15_4, wd0_1.x, fma(e15_3, wc0_1.w, fma(e15_2, wc0_1.z, fma(e15_1, wc0_1.y, fma(e15_0, wc0_1.x, acc2[14]))))))));
+            acc2[15] = fma(e16_7, wd0_1.w, fma(e16_6, wd0_1.z, fma(e16_5, wd0_1.y, fma(e16_4, wd0_1.x, fma(e16_3, wc0_1.w, fma(e16_2, wc0_1.z, fma(e16_1, wc0_1.y, fma(e16_0, wc0_1.x, acc2[15]))))))));
+            acc[0] = fma(e2_7, wb0_2.w, fma(e2_6, wb0_2.z, fma(e2_5, wb0_2.y, fma(e2_4, wb0_2.x, fma(e2_3, wa0_2.w, fma(e2_2, wa0_2.z, fma(e2_1, wa0_2.y, fma(e2_0, wa0_2.x, acc[0]))))))));
+            acc[1] = fma(e3_7, wb0_2.w, fma(e3_6, wb0_2.z, fma(e3_5, wb0_2.y, fma(e3_4, wb0_2.x, fma(e3_3, wa0_2.w, fma(e3_2, wa0_2.z, fma(e3_1, wa0_2.y, fma(e3_0, wa0_2.x, acc[1]))))))));
+            acc[2] = fma(e4_7, wb0_2.w, fma(e4_6, wb0_2.z, fma(e4_5, wb0_2.y, fma(e4_4, wb0_2.x, fma(e4_3, wa0_2.w, fma(e4_2, wa0_2.z, fma(e4_1, wa0_2.y, fma(e4_0, wa0_2.x, acc[2]))))))));
+            acc[3] = fma(e5_7, wb0_2.w, fma(e5_6, wb0_2.z, fma(e5_5, wb0_2.y, fma(e5_4, wb0_2.x, fma(e5_3, wa0_2.w, fma(e5_2, wa0_2.z, fma(e5_1, wa0_2.y, fma(e5_0, wa0_2.x, acc[3]))))))));
+            acc[4] = fma(e6_7, wb0_2.w, fma(e6_6, wb0_2.z, fma(e6_5, wb0_2.y, fma(e6_4, wb0_2.x, fma(e6_3, wa0_2.w, fma(e6_2, wa0_2.z, fma(e6_1, wa0_2.y, fma(e6_0, wa0_2.x, acc[4]))))))));
+            acc[5] = fma(e7_7, wb0_2.w, fma(e7_6, wb0_2.z, fma(e7_5, wb0_2.y, fma(e7_4, wb0_2.x, fma(e7_3, wa0_2.w, fma(e7_2, wa0_2.z, fma(e7_1, wa0_2.y, fma(e7_0, wa0_2.x, acc[5]))))))));
+            acc[6] = fma(e8_7, wb0_2.w, fma(e8_6, wb0_2.z, fma(e8_5, wb0_2.y, fma(e8_4, wb0_2.x, fma(e8_3, wa0_2.w, fma(e8_2, wa0_2.z, fma(e8_1, wa0_2.y, fma(e8_0, wa0_2.x, acc[6]))))))));
+            acc[7] = fma(e9_7, wb0_2.w, fma(e9_6, wb0_2.z, fma(e9_5, wb0_2.y, fma(e9_4, wb0_2.x, fma(e9_3, wa0_2.w, fma(e9_2, wa0_2.z, fma(e9_1, wa0_2.y, fma(e9_0, wa0_2.x, acc[7]))))))));
+            acc[8] = fma(e10_7, wb0_2.w, fma(e10_6, wb0_2.z, fma(e10_5, wb0_2.y, fma(e10_4, wb0_2.x, fma(e10_3, wa0_2.w, fma(e10_2, wa0_2.z, fma(e10_1, wa0_2.y, fma(e10_0, wa0_2.x, acc[8]))))))));
+            acc[9] = fma(e11_7, wb0_2.w, fma(e11_6, wb0_2.z, fma(e11_5, wb0_2.y, fma(e11_4, wb0_2.x, fma(e11_3, wa0_2.w, fma(e11_2, wa0_2.z, fma(e11_1, wa0_2.y, fma(e11_0, wa0_2.x, acc[9]))))))));
+            acc[10] = fma(e12_7, wb0_2.w, fma(e12_6, wb0_2.z, fma(e12_5, wb0_2.y, fma(e12_4, wb0_2.x, fma(e12_3, wa0_2.w, fma(e12_2, wa0_2.z, fma(e12_1, wa0_2.y, fma(e12_0, wa0_2.x, acc[10]))))))));
+            acc[11] = fma(e13_7, wb0_2.w, fma(e13_6, wb0_2.z, fma(e13_5, wb0_2.y, fma(e13_4, wb0_2.x, fma(e13_3, wa0_2.w, fma(e13_2, wa0_2.z, fma(e13_1, wa0_2.y, fma(e13_0, wa0_2.x, acc[11]))))))));
+            acc[12] = fma(e14_7, wb0_2.w, fma(e14_6, wb0_2.z, fma(e14_5, wb0_2.y, fma(e14_4, wb0_2.x, fma(e14_3, wa0_2.w, fma(e14_2, wa0_2.z, fma(e14_1, wa0_2.y, fma(e14_0, wa0_2.x, acc[12]))))))));
+            acc[13] = fma(e15_7, wb0_2.w, fma(e15_6, wb0_2.z, fma(e15_5, wb0_2.y, fma(e15_4, wb0_2.x, fma(e15_3, wa0_2.w, fma(e15_2, wa0_2.z, fma(e15_1, wa0_2.y, fma(e15_0, wa0_2.x, acc[13]))))))));
+            acc[14] = fma(e16_7, wb0_2.w, fma(e16_6, wb0_2.z, fma(e16_5, wb0_2.y, fma(e16_4, wb0_2.x, fma(e16_3, wa0_2.w, fma(e16_2, wa0_2.z, fma(e16_1, wa0_2.y, fma(e16_0, wa0_2.x, acc[14]))))))));
+            acc[15] = fma(e17_7, wb0_2.w, fma(e17_6, wb0_2.z, fma(e17_5, wb0_2.y, fma(e17_4, wb0_2.x, fma(e17_3, wa0_2.w, fma(e17_2, wa0_2.z, fma(e17_1, wa0_2.y, fma(e17_0, wa0_2.x, acc[15]))))))));
+            acc2[0] = fma(e2_7, wd0_2.w, fma(e2_6, wd0_2.z, fma(e2_5, wd0_2.y, fma(e2_4, wd0_2.x, fma(e2_3, wc0_2.w, fma(e2_2, wc0_2.z, fma(e2_1, wc0_2.y, fma(e2_0, wc0_2.x, acc2[0]))))))));
+            acc2[1] = fma(e3_7, wd0_2.w, fma(e3_6, wd0_2.z, fma(e3_5, wd0_2.y, fma(e3_4, wd0_2.x, fma(e3_3, wc0_2.w, fma(e3_2, wc0_2.z, fma(e3_1, wc0_2.y, fma(e3_0, wc0_2.x, acc2[1]))))))));
+            acc2[2] = fma(e4_7, wd0_2.w, fma(e4_6, wd0_2.z, fma(e4_5, wd0_2.y, fma(e4_4, wd0_2.x, fma(e4_3, wc0_2.w, fma(e4_2, wc0_2.z, fma(e4_1, wc0_2.y, fma(e4_0, wc0_2.x, acc2[2]))))))));
+            acc2[3] = fma(e5_7, wd0_2.w, fma(e5_6, wd0_2.z, fma(e5_5, wd0_2.y, fma(e5_4, wd0_2.x, fma(e5_3, wc0_2.w, fma(e5_2, wc0_2.z, fma(e5_1, wc0_2.y, fma(e5_0, wc0_2.x, acc2[3]))))))));
+            acc2[4] = fma(e6_7, wd0_2.w, fma(e6_6, wd0_2.z, fma(e6_5, wd0_2.y, fma(e6_4, wd0_2.x, fma(e6_3, wc0_2.w, fma(e6_2, wc0_2.z, fma(e6_1, wc0_2.y, fma(e6_0, wc0_2.x, acc2[4]))))))));
+            acc2[5] = fma(e7_7, wd0_2.w, fma(e7_6, wd0_2.z, fma(e7_5, wd0_2.y, fma(e7_4, wd0_2.x, fma(e7_3, wc0_2.w, fma(e7_2, wc0_2.z, fma(e7_1, wc0_2.y, fma(e7_0, wc0_2.x, acc2[5]))))))));
+            acc2[6] = fma(e8_7, wd0_2.w, fma(e8_6, wd0_2.z, fma(e8_5, wd0_2.y, fma(e8_4, wd0_2.x, fma(e8_3, wc0_2.w, fma(e8_2, wc0_2.z, fma(e8_1, wc0_2.y, fma(e8_0, wc0_2.x, acc2[6]))))))));
+            acc2[7] = fma(e9_7, wd0_2.w, fma(e9_6, wd0_2.z, fma(e9_5, wd0_2.y, fma(e9_4, wd0_2.x, fma(e9_3, wc0_2.w, fma(e9_2, wc0_2.z, fma(e9_1, wc0_2.y, fma(e9_0, wc0_2.x, acc2[7]))))))));
+            acc2[8] = fma(e10_7, wd0_2.w, fma(e10_6, wd0_2.z, fma(e10_5, wd0_2.y, fma(e10_4, wd0_2.x, fma(e10_3, wc0_2.w, fma(e10_2, wc0_2.z, fma(e10_1, wc0_2.y, fma(e10_0, wc0_2.x, acc2[8]))))))));
+            acc2[9] = fma(e11_7, wd0_2.w, fma(e11_6, wd0_2.z, fma(e11_5, wd0_2.y, fma(e11_4, wd0_2.x, fma(e11_3, wc0_2.w, fma(e11_2, wc0_2.z, fma(e11_1, wc0_2.y, fma(e11_0, wc0_2.x, acc2[9]))))))));
+            acc2[10] = fma(e12_7, wd0_2.w, fma(e12_6, wd0_2.z, fma(e12_5, wd0_2.y, fma(e12_4, wd0_2.x, fma(e12_3, wc0_2.w, fma(e12_2, wc0_2.z, fma(e12_1, wc0_2.y, fma(e12_0, wc0_2.x, acc2[10]))))))));
+            acc2[11] = fma(e13_7, wd0_2.w, fma(e13_6, wd0_2.z, fma(e13_5, wd0_2.y, fma(e13_4, wd0_2.x, fma(e13_3, wc0_2.w, fma(e13_2, wc0_2.z, fma(e13_1, wc0_2.y, fma(e13_0, wc0_2.x, acc2[11]))))))));
+            acc2[12] = fma(e14_7, wd0_2.w, fma(e14_6, wd0_2.z, fma(e14_5, wd0_2.y, fma(e14_4, wd0_2.x, fma(e14_3, wc0_2.w, fma(e14_2, wc0_2.z, fma(e14_1, wc0_2.y, fma(e14_0, wc0_2.x, acc2[12]))))))));
+            acc2[13] = fma(e15_7, wd0_2.w, fma(e15_6, wd0_2.z, fma(e15_5, wd0_2.y, fma(e15_4, wd0_2.x, fma(e15_3, wc0_2.w, fma(e15_2, wc0_2.z, fma(e15_1, wc0_2.y, fma(e15_0, wc0_2.x, acc2[13]))))))));
+            acc2[14] = fma(e16_7, wd0_2.w, fma(e16_6, wd0_2.z, fma(e16_5, wd0_2.y, fma(e16_4, wd0_2.x, fma(e16_3, wc0_2.w, fma(e16_2, wc0_2.z, fma(e16_1, wc0_2.y, fma(e16_0, wc0_2.x, acc2[14]))))))));
+            acc2[15] = fma(e17_7, wd0_2.w, fma(e17_6, wd0_2.z, fma(e17_5, wd0_2.y, fma(e17_4, wd0_2.x, fma(e17_3, wc0_2.w, fma(e17_2, wc0_2.z, fma(e17_1, wc0_2.y, fma(e17_0, wc0_2.x, acc2[15]))))))));
+        }
+        {
+            let iy = source_index(min(i32(oy0 * 1u) + 1, last_row) - pad_top, hl);
+            let row_base = iy * i32(params.in_width);
+            let q0 = select(vec4<f32>(0.0), max(x4[select(0u, u32(row_base + pc0) * (cin / 4u) + chunk * 2u + half, okq && iy >= 0 && pc0 >= 0)] * pre_scale + pre_shift, vec4<f32>(0.0)), okq && iy >= 0 && pc0 >= 0);
+            let q1 = select(vec4<f32>(0.0), max(x4[select(0u, u32(row_base + pc1) * (cin / 4u) + chunk * 2u + half, okq && iy >= 0 && pc1 >= 0)] * pre_scale + pre_shift, vec4<f32>(0.0)), okq && iy >= 0 && pc1 >= 0);
+            let q2 = select(vec4<f32>(0.0), max(x4[select(0u, u32(row_base + pc2) * (cin / 4u) + chunk * 2u + half, okq && iy >= 0 && pc2 >= 0)] * pre_scale + pre_shift, vec4<f32>(0.0)), okq && iy >= 0 && pc2 >= 0);
+            let q3 = select(vec4<f32>(0.0), max(x4[select(0u, u32(row_base + pc3) * (cin / 4u) + chunk * 2u + half, okq && iy >= 0 && pc3 >= 0)] * pre_scale + pre_shift, vec4<f32>(0.0)), okq && iy >= 0 && pc3 >= 0);
+            let q4 = select(vec4<f32>(0.0), max(x4[select(0u, u32(row_base + pc4) * (cin / 4u) + chunk * 2u + half, okq && iy >= 0 && pc4 >= 0)] * pre_scale + pre_shift, vec4<f32>(0.0)), okq && iy >= 0 && pc4 >= 0);
+            let e0_0 = subgroupBroadcast(q0.x, 0u);
+            let e0_1 = subgroupBroadcast(q0.y, 0u);
+            let e0_2 = subgroupBroadcast(q0.z, 0u);
+            let e0_3 = subgroupBroadcast(q0.w, 0u);
+            let e0_4 = subgroupBroadcast(q0.x, 1u);
+            let e0_5 = subgroupBroadcast(q0.y, 1u);
+            let e0_6 = subgroupBroadcast(q0.z, 1u);
+            let e0_7 = subgroupBroadcast(q0.w, 1u);
+            let e1_0 = subgroupBroadcast(q0.x, 2u);
+            let e1_1 = subgroupBroadcast(q0.y, 2u);
+            let e1_2 = subgroupBroadcast(q0.z, 2u);
+            let e1_3 = subgroupBroadcast(q0.w, 2u);
+            let e1_4 = subgroupBroadcast(q0.x, 3u);
+            let e1_5 = subgroupBroadcast(q0.y, 3u);
+            let e1_6 = subgroupBroadcast(q0.z, 3u);
+            let e1_7 = subgroupBroadcast(q0.w, 3u);
+            let e2_0 = subgroupBroadcast(q0.x, 4u);
+            let e2_1 = subgroupBroadcast(q0.y, 4u);
+            let e2_2 = subgroupBroadcast(q0.z, 4u);
+            let e2_3 = subgroupBroadcast(q0.w, 4u);
+            let e2_4 = subgroupBroadcast(q0.x, 5u);
+            let e2_5 = subgroupBroadcast(q0.y, 5u);
+            let e2_6 = subgroupBroadcast(q0.z, 5u);
+            let e2_7 = subgroupBroadcast(q0.w, 5u);
+            let e3_0 = subgroupBroadcast(q0.x, 6u);
+            let e3_1 = subgroupBroadcast(q0.y, 6u);
+            let e3_2 = subgroupBroadcast(q0.z, 6u);
+            let e3_3 = subgroupBroadcast(q0.w, 6u);
+            let e3_4 = subgroupBroadcast(q0.x, 7u);
+            let e3_5 = subgroupBroadcast(q0.y, 7u);
+            let e3_6 = subgroupBroadcast(q0.z, 7u);
+            let e3_7 = subgroupBroadcast(q0.w, 7u);
+            let e4_0 = subgroupBroadcast(q1.x, 0u);
+            let e4_1 = subgroupBroadcast(q1.y, 0u);
+            let e4_2 = subgroupBroadcast(q1.z, 0u);
+            let e4_3 = subgroupBroadcast(q1.w, 0u);
+            let e4_4 = subgroupBroadcast(q1.x, 1u);
+            let e4_5 = subgroupBroadcast(q1.y, 1u);
+            let e4_6 = subgroupBroadcast(q1.z, 1u);
+            let e4_7 = subgroupBroadcast(q1.w, 1u);
+            let e5_0 = subgroupBroadcast(q1.x, 2u);
+            let e5_1 = subgroupBroadcast(q1.y, 2u);
+            let e5_2 = subgroupBroadcast(q1.z, 2u);
+            let e5_3 = subgroupBroadcast(q1.w, 2u);
+            let e5_4 = subgroupBroadcast(q1.x, 3u);
+            let e5_5 = subgroupBroadcast(q1.y, 3u);
+            let e5_6 = subgroupBroadcast(q1.z, 3u);
+            let e5_7 = subgroupBroadcast(q1.w, 3u);
+            let e6_0 = subgroupBroadcast(q1.x, 4u);
+            let e6_1 = subgroupBroadcast(q1.y, 4u);
+            let e6_2 = subgroupBroadcast(q1.z, 4u);
+            let e6_3 = subgroupBroadcast(q1.w, 4u);
+            let e6_4 = subgroupBroadcast(q1.x, 5u);
+            let e6_5 = subgroupBroadcast(q1.y, 5u);
+            let e6_6 = subgroupBroadcast(q1.z, 5u);
+            let e6_7 = subgroupBroadcast(q1.w, 5u);
+            let e7_0 = subgroupBroadcast(q1.x, 6u);
+            let e7_1 = subgroupBroadcast(q1.y, 6u);
+            let e7_2 = subgroupBroadcast(q1.z, 6u);
+            let e7_3 = subgroupBroadcast(q1.w, 6u);
+            let e7_4 = subgroupBroadcast(q1.x, 7u);
+            let e7_5 = subgroupBroadcast(q1.y, 7u);
+            let e7_6 = subgroupBroadcast(q1.z, 7u);
+            let e7_7 = subgroupBroadcast(q1.w, 7u);
+            let e8_0 = subgroupBroadcast(q2.x, 0u);
+            let e8_1 = subgroupBroadcast(q2.y, 0u);
+            let e8_2 = subgroupBroadcast(q2.z, 0u);
+            let e8_3 = subgroupBroadcast(q2.w, 0u);
+            let e8_4 = subgroupBroadcast(q2.x, 1u);
+            let e8_5 = subgroupBroadcast(q2.y, 1u);
+            let e8_6 = subgroupBroadcast(q2.z, 1u);
+            let e8_7 = subgroupBroadcast(q2.w, 1u);
+            let e9_0 = subgroupBroadcast(q2.x, 2u);
+            let e9_1 = subgroupBroadcast(q2.y, 2u);
+            let e9_2 = subgroupBroadcast(q2.z, 2u);
+            let e9_3 = subgroupBroadcast(q2.w, 2u);
+            let e9_4 = subgroupBroadcast(q2.x, 3u);
+            let e9_5 = subgroupBroadcast(q2.y, 3u);
+            let e9_6 = subgroupBroadcast(q2.z, 3u);
+            let e9_7 = subgroupBroadcast(q2.w, 3u);
+            let e10_0 = subgroupBroadcast(q2.x, 4u);
+            let e10_1 = subgroupBroadcast(q2.y, 4u);
+            let e10_2 = subgroupBroadcast(q2.z, 4u);
+            let e10_3 = subgroupBroadcast(q2.w, 4u);
+            let e10_4 = subgroupBroadcast(q2.x, 5u);
+            let e10_5 = subgroupBroadcast(q2.y, 5u);
+            let e10_6 = subgroupBroadcast(q2.z, 5u);
+            let e10_7 = subgroupBroadcast(q2.w, 5u);
+            let e11_0 = subgroupBroadcast(q2.x, 6u);
+            let e11_1 = subgroupBroadcast(q2.y, 6u);
+            let e11_2 = subgroupBroadcast(q2.z, 6u);
+            let e11_3 = subgroupBroadcast(q2.w, 6u);
+            let e11_4 = subgroupBroadcast(q2.x, 7u);
+            let e11_5 = subgroupBroadcast(q2.y, 7u);
+            let e11_6 = subgroupBroadcast(q2.z, 7u);
+            let e11_7 = subgroupBroadcast(q2.w, 7u);
+            let e12_0 = subgroupBroadcast(q3.x, 0u);
+            let e12_1 = subgroupBroadcast(q3.y, 0u);
+            let e12_2 = subgroupBroadcast(q3.z, 0u);
+            let e12_3 = subgroupBroadcast(q3.w, 0u);
+            let e12_4 = subgroupBroadcast(q3.x, 1u);
+            let e12_5 = subgroupBroadcast(q3.y, 1u);
+            let e12_6 = subgroupBroadcast(q3.z, 1u);
+            let e12_7 = subgroupBroadcast(q3.w, 1u);
+            let e13_0 = subgroupBroadcast(q3.x, 2u);
+            let e13_1 = subgroupBroadcast(q3.y, 2u);
+            let e13_2 = subgroupBroadcast(q3.z, 2u);
+            let e13_3 = subgroupBroadcast(q3.w, 2u);
+            let e13_4 = subgroupBroadcast(q3.x, 3u);
+            let e13_5 = subgroupBroadcast(q3.y, 3u);
+            let e13_6 = subgroupBroadcast(q3.z, 3u);
+            let e13_7 = subgroupBroadcast(q3.w, 3u);
+            let e14_0 = subgroupBroadcast(q3.x, 4u);
+            let e14_1 = subgroupBroadcast(q3.y, 4u);
+            let e14_2 = subgroupBroadcast(q3.z, 4u);
+            let e14_3 = subgroupBroadcast(q3.w, 4u);
+            let e14_4 = subgroupBroadcast(q3.x, 5u);
+            let e14_5 = subgroupBroadcast(q3.y, 5u);
+            let e14_6 = subgroupBroadcast(q3.z, 5u);
+            let e14_7 = subgroupBroadcast(q3.w, 5u);
+            let e15_0 = subgroupBroadcast(q3.x, 6u);
+            let e15_1 = subgroupBroadcast(q3.y, 6u);
+            let e15_2 = subgroupBroadcast(q3.z, 6u);
+            let e15_3 = subgroupBroadcast(q3.w, 6u);
+            let e15_4 = subgroupBroadcast(q3.x, 7u);
+            let e15_5 = subgroupBroadcast(q3.y, 7u);
+            let e15_6 = subgroupBroadcast(q3.z, 7u);
+            let e15_7 = subgroupBroadcast(q3.w, 7u);
+            let e16_0 = subgroupBroadcast(q4.x, 0u);
+            let e16_1 = subgroupBroadcast(q4.y, 0u);
+            let e16_2 = subgroupBroadcast(q4.z, 0u);
+            let e16_3 = subgroupBroadcast(q4.w, 0u);
+            let e16_4 = subgroupBroadcast(q4.x, 1u);
+            let e16_5 = subgroupBroadcast(q4.y, 1u);
+            let e16_6 = subgroupBroadcast(q4.z, 1u);
+            let e16_7 = subgroupBroadcast(q4.w, 1u);
+            let e17_0 = subgroupBroadcast(q4.x, 2u);
+            let e17_1 = subgroupBroadcast(q4.y, 2u);
+            let e17_2 = subgroupBroadcast(q4.z, 2u);
+            let e17_3 = subgroupBroadcast(q4.w, 2u);
+            let e17_4 = subgroupBroadcast(q4.x, 3u);
+            let e17_5 = subgroupBroadcast(q4.y, 3u);
+            let e17_6 = subgroupBroadcast(q4.z, 3u);
+            let e17_7 = subgroupBroadcast(q4.w, 3u);
+            acc[0] = fma(e0_7, wb1_0.w, fma(e0_6, wb1_0.z, fma(e0_5, wb1_0.y, fma(e0_4, wb1_0.x, fma(e0_3, wa1_0.w, fma(e0_2, wa1_0.z, fma(e0_1, wa1_0.y, fma(e0_0, wa1_0.x, acc[0]))))))));
+            acc[1] = fma(e1_7, wb1_0.w, fma(e1_6, wb1_0.z, fma(e1_5, wb1_0.y, fma(e1_4, wb1_0.x, fma(e1_3, wa1_0.w, fma(e1_2, wa1_0.z, fma(e1_1, wa1_0.y, fma(e1_0, wa1_0.x, acc[1]))))))));
+            acc[2] = fma(e2_7, wb1_0.w, fma(e2_6, wb1_0.z, fma(e2_5, wb1_0.y, fma(e2_4, wb1_0.x, fma(e2_3, wa1_0.w, fma(e2_2, wa1_0.z, fma(e2_1, wa1_0.y, fma(e2_0, wa1_0.x, acc[2]))))))));
+            acc[3] = fma(e3_7, wb1_0.w, fma(e3_6, wb1_0.z, fma(e3_5, wb1_0.y, fma(e3_4, wb1_0.x, fma(e3_3, wa1_0.w, fma(e3_2, wa1_0.z, fma(e3_1, wa1_0.y, fma(e3_0, wa1_0.x, acc[3]))))))));
+            acc[4] = fma(e4_7, wb1_0.w, fma(e4_6, wb1_0.z, fma(e4_5, wb1_0.y, fma(e4_4, wb1_0.x, fma(e4_3, wa1_0.w, fma(e4_2, wa1_0.z, fma(e4_1, wa1_0.y, fma(e4_0, wa1_0.x, acc[4]))))))));
+            acc[5] = fma(e5_7, wb1_0.w, fma(e5_6, wb1_0.z, fma(e5_5, wb1_0.y, fma(e5_4, wb1_0.x, fma(e5_3, wa1_0.w, fma(e5_2, wa1_0.z, fma(e5_1, wa1_0.y, fma(e5_0, wa1_0.x, acc[5]))))))));
+            acc[6] = fma(e6_7, wb1_0.w, fma(e6_6, wb1_0.z, fma(e6_5, wb1_0.y, fma(e6_4, wb1_0.x, fma(e6_3, wa1_0.w, fma(e6_2, wa1_0.z, fma(e6_1, wa1_0.y, fma(e6_0, wa1_0.x, acc[6]))))))));
+            acc[7] = fma(e7_7, wb1_0.w, fma(e7_6, wb1_0.z, fma(e7_5, wb1_0.y, fma(e7_4, wb1_0.x, fma(e7_3, wa1_0.w, fma(e7_2, wa1_0.z, fma(e7_1, wa1_0.y, fma(e7_0, wa1_0.x, acc[7]))))))));
+            acc[8] = fma(e8_7, wb1_0.w, fma(e8_6, wb1_0.z, fma(e8_5, wb1_0.y, fma(e8_4, wb1_0.x, fma(e8_3, wa1_0.w, fma(e8_2, wa1_0.z, fma(e8_1, wa1_0.y, fma(e8_0, wa1_0.x, acc[8]))))))));
+            acc[9] = fma(e9_7, wb1_0.w, fma(e9_6, wb1_0.z, fma(e9_5, wb1_0.y, fma(e9_4, wb1_0.x, fma(e9_3, wa1_0.w, fma(e9_2, wa1_0.z, fma(e9_1, wa1_0.y, fma(e9_0, wa1_0.x, acc[9]))))))));
+            acc[10] = fma(e10_7, wb1_0.w, fma(e10_6, wb1_0.z, fma(e10_5, wb1_0.y, fma(e10_4, wb1_0.x, fma(e10_3, wa1_0.w, fma(e10_2, wa1_0.z, fma(e10_1, wa1_0.y, fma(e10_0, wa1_0.x, acc[10]))))))));
+            acc[11] = fma(e11_7, wb1_0.w, fma(e11_6, wb1_0.z, fma(e11_5, wb1_0.y, fma(e11_4, wb1_0.x, fma(e11_3, wa1_0.w, fma(e11_2, wa1_0.z, fma(e11_1, wa1_0.y, fma(e11_0, wa1_0.x, acc[11]))))))));
+            acc[12] = fma(e12_7, wb1_0.w, fma(e12_6, wb1_0.z, fma(e12_5, wb1_0.y, fma(e12_4, wb1_0.x, fma(e12_3, wa1_0.w, fma(e12_2, wa1_0.z, fma(e12_1, wa1_0.y, fma(e12_0, wa1_0.x, acc[12]))))))));
+            acc[13] = fma(e13_7, wb1_0.w, fma(e13_6, wb1_0.z, fma(e13_5, wb1_0.y, fma(e13_4, wb1_0.x, fma(e13_3, wa1_0.w, fma(e13_2, wa1_0.z, fma(e13_1, wa1_0.y, fma(e13_0, wa1_0.x, acc[13]))))))));
+            acc[14] = fma(e14_7, wb1_0.w, fma(e14_6, wb1_0.z, fma(e14_5, wb1_0.y, fma(e14_4, wb1_0.x, fma(e14_3, wa1_0.w, fma(e14_2, wa1_0.z, fma(e14_1, wa1_0.y, fma(e14_0, wa1_0.x, acc[14]))))))));
+            acc[15] = fma(e15_7, wb1_0.w, fma(e15_6, wb1_0.z, fma(e15_5, wb1_0.y, fma(e15_4, wb1_0.x, fma(e15_3, wa1_0.w, fma(e15_2, wa1_0.z, fma(e15_1, wa1_0.y, fma(e15_0, wa1_0.x, acc[15]))))))));
+            acc2[0] = fma(e0_7, wd1_0.w, fma(e0_6, wd1_0.z, fma(e0_5, wd1_0.y, fma(e0_4, wd1_0.x, fma(e0_3, wc1_0.w, fma(e0_2, wc1_0.z, fma(e0_1, wc1_0.y, fma(e0_0, wc1_0.x, acc2[0]))))))));
+            acc2[1] = fma(e1_7, wd1_0.w, fma(e1_6, wd1_0.z, fma(e1_5, wd1_0.y, fma(e1_4, wd1_0.x, fma(e1_3, wc1_0.w, fma(e1_2, wc1_0.z, fma(e1_1, wc1_0.y, fma(e1_0, wc1_0.x, acc2[1]))))))));
+            acc2[2] = fma(e2_7, wd1_0.w, fma(e2_6, wd1_0.z, fma(e2_5, wd1_0.y, fma(e2_4, wd1_0.x, fma(e2_3, wc1_0.w, fma(e2_2, wc1_0.z, fma(e2_1, wc1_0.y, fma(e2_0, wc1_0.x, acc2[2]))))))));
+            acc2[3] = fma(e3_7, wd1_0.w, fma(e3_6, wd1_0.z, fma(e3_5, wd1_0.y, fma(e3_4, wd1_0.x, fma(e3_3, wc1_0.w, fma(e3_2, wc1_0.z, fma(e3_1, wc1_0.y, fma(e3_0, wc1_0.x, acc2[3]))))))));
+            acc2[4] = fma(e4_7, wd1_0.w, fma(e4_6, wd1_0.z, fma(e4_5, wd1_0.y, fma(e4_4, wd1_0.x, fma(e4_3, wc1_0.w, fma(e4_2, wc1_0.z, fma(e4_1, wc1_0.y, fma(e4_0, wc1_0.x, acc2[4]))))))));
+            acc2[5] = fma(e5_7, wd1_0.w, fma(e5_6, wd1_0.z, fma(e5_5, wd1_0.y, fma(e5_4, wd1_0.x, fma(e5_3, wc1_0.w, fma(e5_2, wc1_0.z, fma(e5_1, wc1_0.y, fma(e5_0, wc1_0.x, acc2[5]))))))));
+            acc2[6] = fma(e6_7, wd1_0.w, fma(e6_6, wd1_0.z, fma(e6_5, wd1_0.y, fma(e6_4, wd1_0.x, fma(e6_3, wc1_0.w, fma(e6_2, wc1_0.z, fma(e6_1, wc1_0.y, fma(e6_0, wc1_0.x, acc2[6]))))))));
+            acc2[7] = fma(e7_7, wd1_0.w, fma(e7_6, wd1_0.z, fma(e7_5, wd1_0.y, fma(e7_4, wd1_0.x, fma(e7_3, wc1_0.w, fma(e7_2, wc1_0.z, fma(e7_1, wc1_0.y, fma(e7_0, wc1_0.x, acc2[7]))))))));
+            acc2[8] = fma(e8_7, wd1_0.w, fma(e8_6, wd1_0.z, fma(e8_5, wd1_0.y, fma(e8_4, wd1_0.x, fma(e8_3, wc1_0.w, fma(e8_2, wc1_0.z, fma(e8_1, wc1_0.y, fma(e8_0, wc1_0.x, acc2[8]))))))));
+            acc2[9] = fma(e9_7, wd1_0.w, fma(e9_6, wd1_0.z, fma(e9_5, wd1_0.y, fma(e9_4, wd1_0.x, fma(e9_3, wc1_0.w, fma(e9_2, wc1_0.z, fma(e9_1, wc1_0.y, fma(e9_0, wc1_0.x, acc2[9]))))))));
+            acc2[10] = fma(e10_7, wd1_0.w, fma(e10_6, wd1_0.z, fma(e10_5, wd1_0.y, fma(e10_4, wd1_0.x, fma(e10_3, wc1_0.w, fma(e10_2, wc1_0.z, fma(e10_1, wc1_0.y, fma(e10_0, wc1_0.x, acc2[10]))))))));
+            acc2[11] = fma(e11_7, wd1_0.w, fma(e11_6, wd1_0.z, fma(e11_5, wd1_0.y, fma(e11_4, wd1_0.x, fma(e11_3, wc1_0.w, fma(e11_2, wc1_0.z, fma(e11_1, wc1_0.y, fma(e11_0, wc1_0.x, acc2[11]))))))));
+            acc2[12] = fma(e12_7, wd1_0.w, fma(e12_6, wd1_0.z, fma(e12_5, wd1_0.y, fma(e12_4, wd1_0.x, fma(e12_3, wc1_0.w, fma(e12_2, wc1_0.z, fma(e12_1, wc1_0.y, fma(e12_0, wc1_0.x, acc2[12]))))))));
+            acc2[13] = fma(e13_7, wd1_0.w, fma(e13_6, wd1_0.z, fma(e13_5, wd1_0.y, fma(e13_4, wd1_0.x, fma(e13_3, wc1_0.w, fma(e13_2, wc1_0.z, fma(e13_1, wc1_0.y, fma(e13_0, wc1_0.x, acc2[13]))))))));
+            acc2[14] = fma(e14_7, wd1_0.w, fma(e14_6, wd1_0.z, fma(e14_5, wd1_0.y, fma(e14_4, wd1_0.x, fma(e14_3, wc1_0.w, fma(e14_2, wc1_0.z, fma(e14_1, wc1_0.y, fma(e14_0, wc1_0.x, acc2[14]))))))));
+            acc2[15] = fma(e15_7, wd1_0.w, fma(e15_6, wd1_0.z, fma(e15_5, wd1_0.y, fma(e15_4, wd1_0.x, fma(e15_3, wc1_0.w, fma(e15_2, wc1_0.z, fma(e15_1, wc1_0.y, fma(e15_0, wc1_0.x, acc2[15]))))))));
+            acc[0] = fma(e1_7, wb1_1.w, fma(e1_6, wb1_1.z, fma(e1_5, wb1_1.y, fma(e1_4, wb1_1.x, fma(e1_3, wa1_1.w, fma(e1_2, wa1_1.z, fma(e1_1, wa1_1.y, fma(e1_0, wa1_1.x, acc[0]))))))));
+            acc[1] = fma(e2_7, wb1_1.w, fma(e2_6, wb1_1.z, fma(e2_5, wb1_1.y, fma(e2_4, wb1_1.x, fma(e2_3, wa1_1.w, fma(e2_2, wa1_1.z, fma(e2_1, wa1_1.y, fma(e2_0, wa1_1.x, acc[1]))))))));
+            acc[2] = fma(e3_7, wb1_1.w, fma(e3_6, wb1_1.z, fma(e3_5, wb1_1.y, fma(e3_4, wb1_1.x, fma(e3_3, wa1_1.w, fma(e3_2, wa1_1.z, fma(e3_1, wa1_1.y, fma(e3_0, wa1_1.x, acc[2]))))))));
+            acc[3] = fma(e4_7, wb1_1.w, fma(e4_6, wb1_1.z, fma(e4_5, wb1_1.y, fma(e4_4, wb1_1.x, fma(e4_3, wa1_1.w, fma(e4_2, wa1_1.z, fma(e4_1, wa1_1.y, fma(e4_0, wa1_1.x, acc[3]))))))));
+            acc[4] = fma(e5_7, wb1_1.w, fma(e5_6, wb1_1.z, fma(e5_5, wb1_1.y, fma(e5_4, wb1_1.x, fma(e5_3, wa1_1.w, fma(e5_2, wa1_1.z, fma(e5_1, wa1_1.y, fma(e5_0, wa1_1.x, acc[4]))))))));
+            acc[5] = fma(e6_7, wb1_1.w, fma(e6_6, wb1_1.z, fma(e6_5, wb1_1.y, fma(e6_4, wb1_1.x, fma(e6_3, wa1_1.w, fma(e6_2, wa1_1.z, fma(e6_1, wa1_1.y, fma(e6_0, wa1_1.x, acc[5]))))))));
+            acc[6] = fma(e7_7, wb1_1.w, fma(e7_6, wb1_1.z, fma(e7_5, wb1_1.y, fma(e7_4, wb1_1.x, fma(e7_3, wa1_1.w, fma(e7_2, wa1_1.z, fma(e7_1, wa1_1.y, fma(e7_0, wa1_1.x, acc[6]))))))));
+            acc[7] = fma(e8_7, wb1_1.w, fma(e8_6, wb1_1.z, fma(e8_5, wb1_1.y, fma(e8_4, wb1_1.x, fma(e8_3, wa1_1.w, fma(e8_2, wa1_1.z, fma(e8_1, wa1_1.y, fma(e8_0, wa1_1.x, acc[7]))))))));
+            acc[8] = fma(e9_7, wb1_1.w, fma(e9_6, wb1_1.z, fma(e9_5, wb1_1.y, fma(e9_4, wb1_1.x, fma(e9_3, wa1_1.w, fma(e9_2, wa1_1.z, fma(e9_1, wa1_1.y, fma(e9_0, wa1_1.x, acc[8]))))))));
+            acc[9] = fma(e10_7, wb1_1.w, fma(e10_6, wb1_1.z, fma(e10_5, wb1_1.y, fma(e10_4, wb1_1.x, fma(e10_3, wa1_1.w, fma(e10_2, wa1_1.z, fma(e10_1, wa1_1.y, fma(e10_0, wa1_1.x, acc[9]))))))));
+            acc[10] = fma(e11_7, wb1_1.w, fma(e11_6, wb1_1.z, fma(e11_5, wb1_1.y, fma(e11_4, wb1_1.x, fma(e11_3, wa1_1.w, fma(e11_2, wa1_1.z, fma(e11_1, wa1_1.y, fma(e11_0, wa1_1.x, acc[10]))))))));
+            acc[11] = fma(e12_7, wb1_1.w, fma(e12_6, wb1_1.z, fma(e12_5, wb1_1.y, fma(e12_4, wb1_1.x, fma(e12_3, wa1_1.w, fma(e12_2, wa1_1.z, fma(e12_1, wa1_1.y, fma(e12_0, wa1_1.x, acc[11]))))))));
+            acc[12] = fma(e13_7, wb1_1.w, fma(e13_6, wb1_1.z, fma(e13_5, wb1_1.y, fma(e13_4, wb1_1.x, fma(e13_3, wa1_1.w, fma(e13_2, wa1_1.z, fma(e13_1, wa1_1.y, fma(e13_0, wa1_1.x, acc[12]))))))));
+            acc[13] = fma(e14_7, wb1_1.w, fma(e14_6, wb1_1.z, fma(e14_5, wb1_1.y, fma(e14_4, wb1_1.x, fma(e14_3, wa1_1.w, fma(e14_2, wa1_1.z, fma(e14_1, wa1_1.y, fma(e14_0, wa1_1.x, acc[13]))))))));
+            acc[14] = fma(e15_7, wb1_1.w, fma(e15_6, wb1_1.z, fma(e15_5, wb1_1.y, fma(e15_4, wb1_1.x, fma(e15_3, wa1_1.w, fma(e15_2, wa1_1.z, fma(e15_1, wa1_1.y, fma(e15_0, wa1_1.x, acc[14]))))))));
+            acc[15] = fma(e16_7, wb1_1.w, fma(e16_6, wb1_1.z, fma(e16_5, wb1_1.y, fma(e16_4, wb1_1.x, fma(e16_3, wa1_1.w, fma(e16_2, wa1_1.z, fma(e16_1, wa1_1.y, fma(e16_0, wa1_1.x, acc[15]))))))));
+            acc2[0] = fma(e1_7, wd1_1.w, fma(e1_6, wd1_1.z, fma(e1_5, wd1_1.y, fma(e1_4, wd1_1.x, fma(e1_3, wc1_1.w, fma(e1_2, wc1_1.z, fma(e1_1, wc1_1.y, fma(e1_0, wc1_1.x, acc2[0]))))))));
+            acc2[1] = fma(e2_7, wd1_1.w, fma(e2_6, wd1_1.z, fma(e2_5, wd1_1.y, fma(e2_4, wd1_1.x, fma(e2_3, wc1_1.w, fma(e2_2, wc1_1.z, fma(e2_1, wc1_1.y, fma(e2_0, wc1_1.x, acc2[1]))))))));
+            acc2[2] = fma(e3_7, wd1_1.w, fma(e3_6, wd1_1.z, fma(e3_5, wd1_1.y, fma(e3_4, wd1_1.x, fma(e3_3, wc1_1.w, fma(e3_2, wc1_1.z, fma(e3_1, wc1_1.y, fma(e3_0, wc1_1.x, acc2[2]))))))));
+            acc2[3] = fma(e4_7, wd1_1.w, fma(e4_6, wd1_1.z, fma(e4_5, wd1_1.y, fma(e4_4, wd1_1.x, fma(e4_3, wc1_1.w, fma(e4_2, wc1_1.z, fma(e4_1, wc1_1.y, fma(e4_0, wc1_1.x, acc2[3]))))))));
+            acc2[4] = fma(e5_7, wd1_1.w, fma(e5_6, wd1_1.z, fma(e5_5, wd1_1.y, fma(e5_4, wd1_1.x, fma(e5_3, wc1_1.w, fma(e5_2, wc1_1.z, fma(e5_1, wc1_1.y, fma(e5_0, wc1_1.x, acc2[4]))))))));
+            acc2[5] = fma(e6_7, wd1_1.w, fma(e6_6, wd1_1.z, fma(e6_5, wd1_1.y, fma(e6_4, wd1_1.x, fma(e6_3, wc1_1.w, fma(e6_2, wc1_1.z, fma(e6_1, wc1_1.y, fma(e6_0, wc1_1.x, acc2[5]))))))));
+            acc2[6] = fma(e7_7, wd1_1.w, fma(e7_6, wd1_1.z, fma(e7_5, wd1_1.y, fma(e7_4, wd1_1.x, fma(e7_3, wc1_1.w, fma(e7_2, wc1_1.z, fma(e7_1, wc1_1.y, fma(e7_0, wc1_1.x, acc2[6]))))))));
+            acc2[7] = fma(e8_7, wd1_1.w, fma(e8_6, wd1_1.z, fma(e8_5, wd1_1.y, fma(e8_4, wd1_1.x, fma(e8_3, wc1_1.w, fma(e8_2, wc1_1.z, fma(e8_1, wc1_1.y, fma(e8_0, wc1_1.x, acc2[7]))))))));
+            acc2[8] = fma(e9_7, wd1_1.w, fma(e9_6, wd1_1.z, fma(e9_5, wd1_1.y, fma(e9_4, wd1_1.x, fma(e9_3, wc1_1.w, fma(e9_2, wc1_1.z, fma(e9_1, wc1_1.y, fma(e9_0, wc1_1.x, acc2[8]))))))));
+            acc2[9] = fma(e10_7, wd1_1.w, fma(e10_6, wd1_1.z, fma(e10_5, wd1_1.y, fma(e10_4, wd1_1.x, fma(e10_3, wc1_1.w, fma(e10_2, wc1_1.z, fma(e10_1, wc1_1.y, fma(e10_0, wc1_1.x, acc2[9]))))))));
+            acc2[10] = fma(e11_7, wd1_1.w, fma(e11_6, wd1_1.z, fma(e11_5, wd1_1.y, fma(e11_4, wd1_1.x, fma(e11_3, wc1_1.w, fma(e11_2, wc1_1.z, fma(e11_1, wc1_1.y, fma(e11_0, wc1_1.x, acc2[10]))))))));
+            acc2[11] = fma(e12_7, wd1_1.w, fma(e12_6, wd1_1.z, fma(e12_5, wd1_1.y, fma(e12_4, wd1_1.x, fma(e12_3, wc1_1.w, fma(e12_2, wc1_1.z, fma(e12_1, wc1_1.y, fma(e12_0, wc1_1.x, acc2[11]))))))));
+            acc2[12] = fma(e13_7, wd1_1.w, fma(e13_6, wd1_1.z, fma(e13_5, wd1_1.y, fma(e13_4, wd1_1.x, fma(e13_3, wc1_1.w, fma(e13_2, wc1_1.z, fma(e13_1, wc1_1.y, fma(e13_0, wc1_1.x, acc2[12]))))))));
+            acc2[13] = fma(e14_7, wd1_1.w, fma(e14_6, wd1_1.z, fma(e14_5, wd1_1.y, fma(e14_4, wd1_1.x, fma(e14_3, wc1_1.w, fma(e14_2, wc1_1.z, fma(e14_1, wc1_1.y, fma(e14_0, wc1_1.x, acc2[13]))))))));
+            acc2[14] = fma(e15_7, wd1_1.w, fma(e15_6, wd1_1.z, fma(e15_5, wd1_1.y, fma(e15_4, wd1_1.x, fma(e15_3, wc1_1.w, fma(e15_2, wc1_1.z, fma(e15_1, wc1_1.y, fma(e15_0, wc1_1.x, acc2[14]))))))));
+            acc2[15] = fma(e16_7, wd1_1.w, fma(e16_6, wd1_1.z, fma(e16_5, wd1_1.y, fma(e16_4, wd1_1.x, fma(e16_3, wc1_1.w, fma(e16_2, wc1_1.z, fma(e16_1, wc1_1.y, fma(e16_0, wc1_1.x, acc2[15]))))))));
+            acc[0] = fma(e2_7, wb1_2.w, fma(e2_6, wb1_2.z, fma(e2_5, wb1_2.y, fma(e2_4, wb1_2.x, fma(e2_3, wa1_2.w, fma(e2_2, wa1_2.z, fma(e2_1, wa1_2.y, fma(e2_0, wa1_2.x, acc[0]))))))));
+            acc[1] = fma(e3_7, wb1_2.w, fma(e3_6, wb1_2.z, fma(e3_5, wb1_2.y, fma(e3_4, wb1_2.x, fma(e3_3, wa1_2.w, fma(e3_2, wa1_2.z, fma(e3_1, wa1_2.y, fma(e3_0, wa1_2.x, acc[1]))))))));
+            acc[2] = fma(e4_7, wb1_2.w, fma(e4_6, wb1_2.z, fma(e4_5, wb1_2.y, fma(e4_4, wb1_2.x, fma(e4_3, wa1_2.w, fma(e4_2, wa1_2.z, fma(e4_1, wa1_2.y, fma(e4_0, wa1_2.x, acc[2]))))))));
+            acc[3] = fma(e5_7, wb1_2.w, fma(e5_6, wb1_2.z, fma(e5_5, wb1_2.y, fma(e5_4, wb1_2.x, fma(e5_3, wa1_2.w, fma(e5_2, wa1_2.z, fma(e5_1, wa1_2.y, fma(e5_0, wa1_2.x, acc[3]))))))));
+            acc[4] = fma(e6_7, wb1_2.w, fma(e6_6, wb1_2.z, fma(e6_5, wb1_2.y, fma(e6_4, wb1_2.x, fma(e6_3, wa1_2.w, fma(e6_2, wa1_2.z, fma(e6_1, wa1_2.y, fma(e6_0, wa1_2.x, acc[4]))))))));
+            acc[5] = fma(e7_7, wb1_2.w, fma(e7_6, wb1_2.z, fma(e7_5, wb1_2.y, fma(e7_4, wb1_2.x, fma(e7_3, wa1_2.w, fma(e7_2, wa1_2.z, fma(e7_1, wa1_2.y, fma(e7_0, wa1_2.x, acc[5]))))))));
+            acc[6] = fma(e8_7, wb1_2.w, fma(e8_6, wb1_2.z, fma(e8_5, wb1_2.y, fma(e8_4, wb1_2.x, fma(e8_3, wa1_2.w, fma(e8_2, wa1_2.z, fma(e8_1, wa1_2.y, fma(e8_0, wa1_2.x, acc[6]))))))));
+            acc[7] = fma(e9_7, wb1_2.w, fma(e9_6, wb1_2.z, fma(e9_5, wb1_2.y, fma(e9_4, wb1_2.x, fma(e9_3, wa1_2.w, fma(e9_2, wa1_2.z, fma(e9_1, wa1_2.y, fma(e9_0, wa1_2.x, acc[7]))))))));
+            acc[8] = fma(e10_7, wb1_2.w, fma(e10_6, wb1_2.z, fma(e10_5, wb1_2.y, fma(e10_4, wb1_2.x, fma(e10_3, wa1_2.w, fma(e10_2, wa1_2.z, fma(e10_1, wa1_2.y, fma(e10_0, wa1_2.x, acc[8]))))))));
+            acc[9] = fma(e11_7, wb1_2.w, fma(e11_6, wb1_2.z, fma(e11_5, wb1_2.y, fma(e11_4, wb1_2.x, fma(e11_3, wa1_2.w, fma(e11_2, wa1_2.z, fma(e11_1, wa1_2.y, fma(e11_0, wa1_2.x, acc[9]))))))));
+            acc[10] = fma(e12_7, wb1_2.w, fma(e12_6, wb1_2.z, fma(e12_5, wb1_2.y, fma(e12_4, wb1_2.x, fma(e12_3, wa1_2.w, fma(e12_2, wa1_2.z, fma(e12_1, wa1_2.y, fma(e12_0, wa1_2.x, acc[10]))))))));
+            acc[11] = fma(e13_7, wb1_2.w, fma(e13_6, wb1_2.z, fma(e13_5, wb1_2.y, fma(e13_4, wb1_2.x, fma(e13_3, wa1_2.w, fma(e13_2, wa1_2.z, fma(e13_1, wa1_2.y, fma(e13_0, wa1_2.x, acc[11]))))))));
+            acc[12] = fma(e14_7, wb1_2.w, fma(e14_6, wb1_2.z, fma(e14_5, wb1_2.y, fma(e14_4, wb1_2.x, fma(e14_3, wa1_2.w, fma(e14_2, wa1_2.z, fma(e14_1, wa1_2.y, fma(e14_0, wa1_2.x, acc[12]))))))));
+            acc[13] = fma(e15_7, wb1_2.w, fma(e15_6, wb1_2.z, fma(e15_5, wb1_2.y, fma(e15_4, wb1_2.x, fma(e15_3, wa1_2.w, fma(e15_2, wa1_2.z, fma(e15_1, wa1_2.y, fma(e15_0, wa1_2.x, acc[13]))))))));
+            acc[14] = fma(e16_7, wb1_2.w, fma(e16_6, wb1_2.z, fma(e16_5, wb1_2.y, fma(e16_4, wb1_2.x, fma(e16_3, wa1_2.w, fma(e16_2, wa1_2.z, fma(e16_1, wa1_2.y, fma(e16_0, wa1_2.x, acc[14]))))))));
+            acc[15] = fma(e17_7, wb1_2.w, fma(e17_6, wb1_2.z, fma(e17_5, wb1_2.y, fma(e17_4, wb1_2.x, fma(e17_3, wa1_2.w, fma(e17_2, wa1_2.z, fma(e17_1, wa1_2.y, fma(e17_0, wa1_2.x, acc[15]))))))));
+            acc2[0] = fma(e2_7, wd1_2.w, fma(e2_6, wd1_2.z, fma(e2_5, wd1_2.y, fma(e2_4, wd1_2.x, fma(e2_3, wc1_2.w, fma(e2_2, wc1_2.z, fma(e2_1, wc1_2.y, fma(e2_0, wc1_2.x, acc2[0]))))))));
+            acc2[1] = fma(e3_7, wd1_2.w, fma(e3_6, wd1_2.z, fma(e3_5, wd1_2.y, fma(e3_4, wd1_2.x, fma(e3_3, wc1_2.w, fma(e3_2, wc1_2.z, fma(e3_1, wc1_2.y, fma(e3_0, wc1_2.x, acc2[1]))))))));
+            acc2[2] = fma(e4_7, wd1_2.w, fma(e4_6, wd1_2.z, fma(e4_5, wd1_2.y, fma(e4_4, wd1_2.x, fma(e4_3, wc1_2.w, fma(e4_2, wc1_2.z, fma(e4_1, wc1_2.y, fma(e4_0, wc1_2.x, acc2[2]))))))));
+            acc2[3] = fma(e5_7, wd1_2.w, fma(e5_6, wd1_2.z, fma(e5_5, wd1_2.y, fma(e5_4, wd1_2.x, fma(e5_3, wc1_2.w, fma(e5_2, wc1_2.z, fma(e5_1, wc1_2.y, fma(e5_0, wc1_2.x, acc2[3]))))))));
+            acc2[4] = fma(e6_7, wd1_2.w, fma(e6_6, wd1_2.z, fma(e6_5, wd1_2.y, fma(e6_4, wd1_2.x, fma(e6_3, wc1_2.w, fma(e6_2, wc1_2.z, fma(e6_1, wc1_2.y, fma(e6_0, wc1_2.x, acc2[4]))))))));
+            acc2[5] = fma(e7_7, wd1_2.w, fma(e7_6, wd1_2.z, fma(e7_5, wd1_2.y, fma(e7_4, wd1_2.x, fma(e7_3, wc1_2.w, fma(e7_2, wc1_2.z, fma(e7_1, wc1_2.y, fma(e7_0, wc1_2.x, acc2[5]))))))));
+            acc2[6] = fma(e8_7, wd1_2.w, fma(e8_6, wd1_2.z, fma(e8_5, wd1_2.y, fma(e8_4, wd1_2.x, fma(e8_3, wc1_2.w, fma(e8_2, wc1_2.z, fma(e8_1, wc1_2.y, fma(e8_0, wc1_2.x, acc2[6]))))))));
+            acc2[7] = fma(e9_7, wd1_2.w, fma(e9_6, wd1_2.z, fma(e9_5, wd1_2.y, fma(e9_4, wd1_2.x, fma(e9_3, wc1_2.w, fma(e9_2, wc1_2.z, fma(e9_1, wc1_2.y, fma(e9_0, wc1_2.x, acc2[7]))))))));
+            acc2[8] = fma(e10_7, wd1_2.w, fma(e10_6, wd1_2.z, fma(e10_5, wd1_2.y, fma(e10_4, wd1_2.x, fma(e10_3, wc1_2.w, fma(e10_2, wc1_2.z, fma(e10_1, wc1_2.y, fma(e10_0, wc1_2.x, acc2[8]))))))));
+            acc2[9] = fma(e11_7, wd1_2.w, fma(e11_6, wd1_2.z, fma(e11_5, wd1_2.y, fma(e11_4, wd1_2.x, fma(e11_3, wc1_2.w, fma(e11_2, wc1_2.z, fma(e11_1, wc1_2.y, fma(e11_0, wc1_2.x, acc2[9]))))))));
+            acc2[10] = fma(e12_7, wd1_2.w, fma(e12_6, wd1_2.z, fma(e12_5, wd1_2.y, fma(e12_4, wd1_2.x, fma(e12_3, wc1_2.w, fma(e12_2, wc1_2.z, fma(e12_1, wc1_2.y, fma(e12_0, wc1_2.x, acc2[10]))))))));
+            acc2[11] = fma(e13_7, wd1_2.w, fma(e13_6, wd1_2.z, fma(e13_5, wd1_2.y, fma(e13_4, wd1_2.x, fma(e13_3, wc1_2.w, fma(e13_2, wc1_2.z, fma(e13_1, wc1_2.y, fma(e13_0, wc1_2.x, acc2[11]))))))));
+            acc2[12] = fma(e14_7, wd1_2.w, fma(e14_6, wd1_2.z, fma(e14_5, wd1_2.y, fma(e14_4, wd1_2.x, fma(e14_3, wc1_2.w, fma(e14_2, wc1_2.z, fma(e14_1, wc1_2.y, fma(e14_0, wc1_2.x, acc2[12]))))))));
+            acc2[13] = fma(e15_7, wd1_2.w, fma(e15_6, wd1_2.z, fma(e15_5, wd1_2.y, fma(e15_4, wd1_2.x, fma(e15_3, wc1_2.w, fma(e15_2, wc1_2.z, fma(e15_1, wc1_2.y, fma(e15_0, wc1_2.x, acc2[13]))))))));
+            acc2[14] = fma(e16_7, wd1_2.w, fma(e16_6, wd1_2.z, fma(e16_5, wd1_2.y, fma(e16_4, wd1_2.x, fma(e16_3, wc1_2.w, fma(e16_2, wc1_2.z, fma(e16_1, wc1_2.y, fma(e16_0, wc1_2.x, acc2[14]))))))));
+            acc2[15] = fma(e17_7, wd1_2.w, fma(e17_6, wd1_2.z, fma(e17_5, wd1_2.y, fma(e17_4, wd1_2.x, fma(e17_3, wc1_2.w, fma(e17_2, wc1_2.z, fma(e17_1, wc1_2.y, fma(e17_0, wc1_2.x, acc2[15]))))))));
+            acc[16] = fma(e0_7, wb0_0.w, fma(e0_6, wb0_0.z, fma(e0_5, wb0_0.y, fma(e0_4, wb0_0.x, fma(e0_3, wa0_0.w, fma(e0_2, wa0_0.z, fma(e0_1, wa0_0.y, fma(e0_0, wa0_0.x, acc[16]))))))));
+            acc[17] = fma(e1_7, wb0_0.w, fma(e1_6, wb0_0.z, fma(e1_5, wb0_0.y, fma(e1_4, wb0_0.x, fma(e1_3, wa0_0.w, fma(e1_2, wa0_0.z, fma(e1_1, wa0_0.y, fma(e1_0, wa0_0.x, acc[17]))))))));
+            acc[18] = fma(e2_7, wb0_0.w, fma(e2_6, wb0_0.z, fma(e2_5, wb0_0.y, fma(e2_4, wb0_0.x, fma(e2_3, wa0_0.w, fma(e2_2, wa0_0.z, fma(e2_1, wa0_0.y, fma(e2_0, wa0_0.x, acc[18]))))))));
+            acc[19] = fma(e3_7, wb0_0.w, fma(e3_6, wb0_0.z, fma(e3_5, wb0_0.y, fma(e3_4, wb0_0.x, fma(e3_3, wa0_0.w, fma(e3_2, wa0_0.z, fma(e3_1, wa0_0.y, fma(e3_0, wa0_0.x, acc[19]))))))));
+            acc[20] = fma(e4_7, wb0_0.w, fma(e4_6, wb0_0.z, fma(e4_5, wb0_0.y, fma(e4_4, wb0_0.x, fma(e4_3, wa0_0.w, fma(e4_2, wa0_0.z, fma(e4_1, wa0_0.y, fma(e4_0, wa0_0.x, acc[20]))))))));
+            acc[21] = fma(e5_7, wb0_0.w, fma(e5_6, wb0_0.z, fma(e5_5, wb0_0.y, fma(e5_4, wb0_0.x, fma(e5_3, wa0_0.w, fma(e5_2, wa0_0.z, fma(e5_1, wa0_0.y, fma(e5_0, wa0_0.x, acc[21]))))))));
+            acc[22] = fma(e6_7, wb0_0.w, fma(e6_6, wb0_0.z, fma(e6_5, wb0_0.y, fma(e6_4, wb0_0.x, fma(e6_3, wa0_0.w, fma(e6_2, wa0_0.z, fma(e6_1, wa0_0.y, fma(e6_0, wa0_0.x, acc[22]))))))));
+            acc[23] = fma(e7_7, wb0_0.w, fma(e7_6, wb0_0.z, fma(e7_5, wb0_0.y, fma(e7_4, wb0_0.x, fma(e7_3, wa0_0.w, fma(e7_2, wa0_0.z, fma(e7_1, wa0_0.y, fma(e7_0, wa0_0.x, acc[23]))))))));
+            acc[24] = fma(e8_7, wb0_0.w, fma(e8_6, wb0_0.z, fma(e8_5, wb0_0.y, fma(e8_4, wb0_0.x, fma(e8_3, wa0_0.w, fma(e8_2, wa0_0.z, fma(e8_1, wa0_0.y, fma(e8_0, wa0_0.x, acc[24]))))))));
+            acc[25] = fma(e9_7, wb0_0.w, fma(e9_6, wb0_0.z, fma(e9_5, wb0_0.y, fma(e9_4, wb0_0.x, fma(e9_3, wa0_0.w, fma(e9_2, wa0_0.z, fma(e9_1, wa0_0.y, fma(e9_0, wa0_0.x, acc[25]))))))));
+            acc[26] = fma(e10_7, wb0_0.w, fma(e10_6, wb0_0.z, fma(e10_5, wb0_0.y, fma(e10_4, wb0_0.x, fma(e10_3, wa0_0.w, fma(e10_2, wa0_0.z, fma(e10_1, wa0_0.y, fma(e10_0, wa0_0.x, acc[26]))))))));
+            acc[27] = fma(e11_7, wb0_0.w, fma(e11_6, wb0_0.z, fma(e11_5, wb0_0.y, fma(e11_4, wb0_0.x, fma(e11_3, wa0_0.w, fma(e11_2, wa0_0.z, fma(e11_1, wa0_0.y, fma(e11_0, wa0_0.x, acc[27]))))))));
+            acc[28] = fma(e12_7, wb0_0.w, fma(e12_6, wb0_0.z, fma(e12_5, wb0_0.y, fma(e12_4, wb0_0.x, fma(e12_3, wa0_0.w, fma(e12_2, wa0_0.z, fma(e12_1, wa0_0.y, fma(e12_0, wa0_0.x, acc[28]))))))));
+            acc[29] = fma(e13_7, wb0_0.w, fma(e13_6, wb0_0.z, fma(e13_5, wb0_0.y, fma(e13_4, wb0_0.x, fma(e13_3, wa0_0.w, fma(e13_2, wa0_0.z, fma(e13_1, wa0_0.y, fma(e13_0, wa0_0.x, acc[29]))))))));
+            acc[30] = fma(e14_7, wb0_0.w, fma(e14_6, wb0_0.z, fma(e14_5, wb0_0.y, fma(e14_4, wb0_0.x, fma(e14_3, wa0_0.w, fma(e14_2, wa0_0.z, fma(e14_1, wa0_0.y, fma(e14_0, wa0_0.x, acc[30]))))))));
+            acc[31] = fma(e15_7, wb0_0.w, fma(e15_6, wb0_0.z, fma(e15_5, wb0_0.y, fma(e15_4, wb0_0.x, fma(e15_3, wa0_0.w, fma(e15_2, wa0_0.z, fma(e15_1, wa0_0.y, fma(e15_0, wa0_0.x, acc[31]))))))));
+            acc2[16] = fma(e0_7, wd0_0.w, fma(e0_6, wd0_0.z, fma(e0_5, wd0_0.y, fma(e0_4, wd0_0.x, fma(e0_3, wc0_0.w, fma(e0_2, wc0_0.z, fma(e0_1, wc0_0.y, fma(e0_0, wc0_0.x, acc2[16]))))))));
+            acc2[17] = fma(e1_7, wd0_0.w, fma(e1_6, wd0_0.z, fma(e1_5, wd0_0.y, fma(e1_4, wd0_0.x, fma(e1_3, wc0_0.w, fma(e1_2, wc0_0.z, fma(e1_1, wc0_0.y, fma(e1_0, wc0_0.x, acc2[17]))))))));
+            acc2[18] = fma(e2_7, wd0_0.w, fma(e2_6, wd0_0.z, fma(e2_5, wd0_0.y, fma(e2_4, wd0_0.x, fma(e2_3, wc0_0.w, fma(e2_2, wc0_0.z, fma(e2_1, wc0_0.y, fma(e2_0, wc0_0.x, acc2[18]))))))));
+            acc2[19] = fma(e3_7, wd0_0.w, fma(e3_6, wd0_0.z, fma(e3_5, wd0_0.y, fma(e3_4, wd0_0.x, fma(e3_3, wc0_0.w, fma(e3_2, wc0_0.z, fma(e3_1, wc0_0.y, fma(e3_0, wc0_0.x, acc2[19]))))))));
+            acc2[20] = fma(e4_7, wd0_0.w, fma(e4_6, wd0_0.z, fma(e4_5, wd0_0.y, fma(e4_4, wd0_0.x, fma(e4_3, wc0_0.w, fma(e4_2, wc0_0.z, fma(e4_1, wc0_0.y, fma(e4_0, wc0_0.x, acc2[20]))))))));
+            acc2[21] = fma(e5_7, wd0_0.w, fma(e5_6, wd0_0.z, fma(e5_5, wd0_0.y, fma(e5_4, wd0_0.x, fma(e5_3, wc0_0.w, fma(e5_2, wc0_0.z, fma(e5_1, wc0_0.y, fma(e5_0, wc0_0.x, acc2[21]))))))));
+            acc2[22] = fma(e6_7, wd0_0.w, fma(e6_6, wd0_0.z, fma(e6_5, wd0_0.y, fma(e6_4, wd0_0.x, fma(e6_3, wc0_0.w, fma(e6_2, wc0_0.z, fma(e6_1, wc0_0.y, fma(e6_0, wc0_0.x, acc2[22]))))))));
+            acc2[23] = fma(e7_7, wd0_0.w, fma(e7_6, wd0_0.z, fma(e7_5, wd0_0.y, fma(e7_4, wd0_0.x, fma(e7_3, wc0_0.w, fma(e7_2, wc0_0.z, fma(e7_1, wc0_0.y, fma(e7_0, wc0_0.x, acc2[23]))))))));
+            acc2[24] = fma(e8_7, wd0_0.w, fma(e8_6, wd0_0.z, fma(e8_5, wd0_0.y, fma(e8_4, wd0_0.x, fma(e8_3, wc0_0.w, fma(e8_2, wc0_0.z, fma(e8_1, wc0_0.y, fma(e8_0, wc0_0.x, acc2[24]))))))));
+            acc2[25] = fma(e9_7, wd0_0.w, fma(e9_6, wd0_0.z, fma(e9_5, wd0_0.y, fma(e9_4, wd0_0.x, fma(e9_3, wc0_0.w, fma(e9_2, wc0_0.z, fma(e9_1, wc0_0.y, fma(e9_0, wc0_0.x, acc2[25]))))))));
+            acc2[26] = fma(e10_7, wd0_0.w, fma(e10_6, wd0_0.z, fma(e10_5, wd0_0.y, fma(e10_4, wd0_0.x, fma(e10_3, wc0_0.w, fma(e10_2, wc0_0.z, fma(e10_1, wc0_0.y, fma(e10_0, wc0_0.x, acc2[26]))))))));
+            acc2[27] = fma(e11_7, wd0_0.w, fma(e11_6, wd0_0.z, fma(e11_5, wd0_0.y, fma(e11_4, wd0_0.x, fma(e11_3, wc0_0.w, fma(e11_2, wc0_0.z, fma(e11_1, wc0_0.y, fma(e11_0, wc0_0.x, acc2[27]))))))));
+            acc2[28] = fma(e12_7, wd0_0.w, fma(e12_6, wd0_0.z, fma(e12_5, wd0_0.y, fma(e12_4, wd0_0.x, fma(e12_3, wc0_0.w, fma(e12_2, wc0_0.z, fma(e12_1, wc0_0.y, fma(e12_0, wc0_0.x, acc2[28]))))))));
+            acc2[29] = fma(e13_7, wd0_0.w, fma(e13_6, wd0_0.z, fma(e13_5, wd0_0.y, fma(e13_4, wd0_0.x, fma(e13_3, wc0_0.w, fma(e13_2, wc0_0.z, fma(e13_1, wc0_0.y, fma(e13_0, wc0_0.x, acc2[29]))))))));
+            acc2[30] = fma(e14_7, wd0_0.w, fma(e14_6, wd0_0.z, fma(e14_5, wd0_0.y, fma(e14_4, wd0_0.x, fma(e14_3, wc0_0.w, fma(e14_2, wc0_0.z, fma(e14_1, wc0_0.y, fma(e14_0, wc0_0.x, acc2[30]))))))));
+            acc2[31] = fma(e15_7, wd0_0.w, fma(e15_6, wd0_0.z, fma(e15_5, wd0_0.y, fma(e15_4, wd0_0.x, fma(e15_3, wc0_0.w, fma(e15_2, wc0_0.z, fma(e15_1, wc0_0.y, fma(e15_0, wc0_0.x, acc2[31]))))))));
+            acc[16] = fma(e1_7, wb0_1.w, fma(e1_6, wb0_1.z, fma(e1_5, wb0_1.y, fma(e1_4, wb0_1.x, fma(e1_3, wa0_1.w, fma(e1_2, wa0_1.z, fma(e1_1, wa0_1.y, fma(e1_0, wa0_1.x, acc[16]))))))));
+            acc[17] = fma(e2_7, wb0_1.w, fma(e2_6, wb0_1.z, fma(e2_5, wb0_1.y, fma(e2_4, wb0_1.x, fma(e2_3, wa0_1.w, fma(e2_2, wa0_1.z, fma(e2_1, wa0_1.y, fma(e2_0, wa0_1.x, acc[17]))))))));
+            acc[18] = fma(e3_7, wb0_1.w, fma(e3_6, wb0_1.z, fma(e3_5, wb0_1.y, fma(e3_4, wb0_1.x, fma(e3_3, wa0_1.w, fma(e3_2, wa0_1.z, fma(e3_1, wa0_1.y, fma(e3_0, wa0_1.x, acc[18]))))))));
+            acc[19] = fma(e4_7, wb0_1.w, fma(e4_6, wb0_1.z, fma(e4_5, wb0_1.y, fma(e4_4, wb0_1.x, fma(e4_3, wa0_1.w, fma(e4_2, wa0_1.z, fma(e4_1, wa0_1.y, fma(e4_0, wa0_1.x, acc[19]))))))));
+            acc[20] = fma(e5_7, wb0_1.w, fma(e5_6, wb0_1.z, fma(e5_5, wb0_1.y, fma(e5_4, wb0_1.x, fma(e5_3, wa0_1.w, fma(e5_2, wa0_1.z, fma(e5_1, wa0_1.y, fma(e5_0, wa0_1.x, acc[20]))))))));
+            acc[21] = fma(e6_7, wb0_1.w, fma(e6_6, wb0_1.z, fma(e6_5, wb0_1.y, fma(e6_4, wb0_1.x, fma(e6_3, wa0_1.w, fma(e6_2, wa0_1.z, fma(e6_1, wa0_1.y, fma(e6_0, wa0_1.x, acc[21]))))))));
+            acc[22] = fma(e7_7, wb0_1.w, fma(e7_6, wb0_1.z, fma(e7_5, wb0_1.y, fma(e7_4, wb0_1.x, fma(e7_3, wa0_1.w, fma(e7_2, wa0_1.z, fma(e7_1, wa0_1.y, fma(e7_0, wa0_1.x, acc[22]))))))));
+            acc[23] = fma(e8_7, wb0_1.w, fma(e8_6, wb0_1.z, fma(e8_5, wb0_1.y, fma(e8_4, wb0_1.x, fma(e8_3, wa0_1.w, fma(e8_2, wa0_1.z, fma(e8_1, wa0_1.y, fma(e8_0, wa0_1.x, acc[23]))))))));
+            acc[24] = fma(e9_7, wb0_1.w, fma(e9_6, wb0_1.z, fma(e9_5, wb0_1.y, fma(e9_4, wb0_1.x, fma(e9_3, wa0_1.w, fma(e9_2, wa0_1.z, fma(e9_1, wa0_1.y, fma(e9_0, wa0_1.x, acc[24]))))))));
+            acc[25] = fma(e10_7, wb0_1.w, fma(e10_6, wb0_1.z, fma(e10_5, wb0_1.y, fma(e10_4, wb0_1.x, fma(e10_3, wa0_1.w, fma(e10_2, wa0_1.z, fma(e10_1, wa0_1.y, fma(e10_0, wa0_1.x, acc[25]))))))));
+            acc[26] = fma(e11_7, wb0_1.w, fma(e11_6, wb0_1.z, fma(e11_5, wb0_1.y, fma(e11_4, wb0_1.x, fma(e11_3, wa0_1.w, fma(e11_2, wa0_1.z, fma(e11_1, wa0_1.y, fma(e11_0, wa0_1.x, acc[26]))))))));
+            acc[27] = fma(e12_7, wb0_1.w, fma(e12_6, wb0_1.z, fma(e12_5, wb0_1.y, fma(e12_4, wb0_1.x, fma(e12_3, wa0_1.w, fma(e12_2, wa0_1.z, fma(e12_1, wa0_1.y, fma(e12_0, wa0_1.x, acc[27]))))))));
+            acc[28] = fma(e13_7, wb0_1.w, fma(e13_6, wb0_1.z, fma(e13_5, wb0_1.y, fma(e13_4, wb0_1.x, fma(e13_3, wa0_1.w, fma(e13_2, wa0_1.z, fma(e13_1, wa0_1.y, fma(e13_0, wa0_1.x, acc[28]))))))));
+            acc[29] = fma(e14_7, wb0_1.w, fma(e14_6, wb0_1.z, fma(e14_5, wb0_1.y, fma(e14_4, wb0_1.x, fma(e14_3, wa0_1.w, fma(e14_2, wa0_1.z, fma(e14_1, wa0_1.y, fma(e14_0, wa0_1.x, acc[29]))))))));
+            acc[30] = fma(e15_7, wb0_1.w, fma(e15_6, wb0_1.z, fma(e15_5, wb0_1.y, fma(e15_4, wb0_1.x, fma(e15_3, wa0_1.w, fma(e15_2, wa0_1.z, fma(e15_1, wa0_1.y, fma(e15_0, wa0_1.x, acc[30]))))))));
+            acc[31] = fma(e16_7, wb0_1.w, fma(e16_6, wb0_1.z, fma(e16_5, wb0_1.y, fma(e16_4, wb0_1.x, fma(e16_3, wa0_1.w, fma(e16_2, wa0_1.z, fma(e16_1, wa0_1.y, fma(e16_0, wa0_1.x, acc[31]))))))));
+            acc2[16] = fma(e1_7, wd0_1.w, fma(e1_6, wd0_1.z, fma(e1_5, wd0_1.y, fma(e1_4, wd0_1.x, fma(e1_3, wc0_1.w, fma(e1_2, wc0_1.z, fma(e1_1, wc0_1.y, fma(e1_0, wc0_1.x, acc2[16]))))))));
+            acc2[17] = fma(e2_7, wd0_1.w, fma(e2_6, wd0_1.z, fma(e2_5, wd0_1.y, fma(e2_4, wd0_1.x, fma(e2_3, wc0_1.w, fma(e2_2, wc0_1.z, fma(e2_1, wc0_1.y, fma(e2_0, wc0_1.x, acc2[17]))))))));
+            acc2[18] = fma(e3_7, wd0_1.w, fma(e3_6, wd0_1.z, fma(e3_5, wd0_1.y, fma(e3_4, wd0_1.x, fma(e3_3, wc0_1.w, fma(e3_2, wc0_1.z, fma(e3_1, wc0_1.y, fma(e3_0, wc0_1.x, acc2[18]))))))));
+            acc2[19] = fma(e4_7, wd0_1.w, fma(e4_6, wd0_1.z, fma(e4_5, wd0_1.y, fma(e4_4, wd0_1.x, fma(e4_3, wc0_1.w, fma(e4_2, wc0_1.z, fma(e4_1, wc0_1.y, fma(e4_0, wc0_1.x, acc2[19]))))))));
+            acc2[20] = fma(e5_7, wd0_1.w, fma(e5_6, wd0_1.z, fma(e5_5, wd0_1.y, fma(e5_4, wd0_1.x, fma(e5_3, wc0_1.w, fma(e5_2, wc0_1.z, fma(e5_1, wc0_1.y, fma(e5_0, wc0_1.x, acc2[20]))))))));
+            acc2[21] = fma(e6_7, wd0_1.w, fma(e6_6, wd0_1.z, fma(e6_5, wd0_1.y, fma(e6_4, wd0_1.x, fma(e6_3, wc0_1.w, fma(e6_2, wc0_1.z, fma(e6_1, wc0_1.y, fma(e6_0, wc0_1.x, acc2[21]))))))));
+            acc2[22] = fma(e7_7, wd0_1.w, fma(e7_6, wd0_1.z, fma(e7_5, wd0_1.y, fma(e7_4, wd0_1.x, fma(e7_3, wc0_1.w, fma(e7_2, wc0_1.z, fma(e7_1, wc0_1.y, fma(e7_0, wc0_1.x, acc2[22]))))))));
+            acc2[23] = fma(e8_7, wd0_1.w, fma(e8_6, wd0_1.z, fma(e8_5, wd0_1.y, fma(e8_4, wd0_1.x, fma(e8_3, wc0_1.w, fma(e8_2, wc0_1.z, fma(e8_1, wc0_1.y, fma(e8_0, wc0_1.x, acc2[23]))))))));
+            acc2[24] = fma(e9_7, wd0_1.w, fma(e9_6, wd0_1.z, fma(e9_5, wd0_1.y, fma(e9_4, wd0_1.x, fma(e9_3, wc0_1.w, fma(e9_2, wc0_1.z, fma(e9_1, wc0_1.y, fma(e9_0, wc0_1.x, acc2[24]))))))));
+            acc2[25] = fma(e10_7, wd0_1.w, fma(e10_6, wd0_1.z, fma(e10_5, wd0_1.y, fma(e10_4, wd0_1.x, fma(e10_3, wc0_1.w, fma(e10_2, wc0_1.z, fma(e10_1, wc0_1.y, fma(e10_0, wc0_1.x, acc2[25]))))))));
+            acc2[26] = fma(e11_7, wd0_1.w, fma(e11_6, wd0_1.z, fma(e11_5, wd0_1.y, fma(e11_4, wd0_1.x, fma(e11_3, wc0_1.w, fma(e11_2, wc0_1.z, fma(e11_1, wc0_1.y, fma(e11_0, wc0_1.x, acc2[26]))))))));
+            acc2[27] = fma(e12_7, wd0_1.w, fma(e12_6, wd0_1.z, fma(e12_5, wd0_1.y, fma(e12_4, wd0_1.x, fma(e12_3, wc0_1.w, fma(e12_2, wc0_1.z, fma(e12_1, wc0_1.y, fma(e12_0, wc0_1.x, acc2[27]))))))));
+            acc2[28] = fma(e13_7, wd0_1.w, fma(e13_6, wd0_1.z, fma(e13_5, wd0_1.y, fma(e13_4, wd0_1.x, fma(e13_3, wc0_1.w, fma(e13_2, wc0_1.z, fma(e13_1, wc0_1.y, fma(e13_0, wc0_1.x, acc2[28]))))))));
+            acc2[29] = fma(e14_7, wd0_1.w, fma(e14_6, wd0_1.z, fma(e14_5, wd0_1.y, fma(e14_4, wd0_1.x, fma(e14_3, wc0_1.w, fma(e14_2, wc0_1.z, fma(e14_1, wc0_1.y, fma(e14_0, wc0_1.x, acc2[29]))))))));
+            acc2[30] = fma(e15_7, wd0_1.w, fma(e15_6, wd0_1.z, fma(e15_5, wd0_1.y, fma(e15_4, wd0_1.x, fma(e15_3, wc0_1.w, fma(e15_2, wc0_1.z, fma(e15_1, wc0_1.y, fma(e15_0, wc0_1.x, acc2[30]))))))));
+            acc2[31] = fma(e16_7, wd0_1.w, fma(e16_6, wd0_1.z, fma(e16_5, wd0_1.y, fma(e16_4, wd0_1.x, fma(e16_3, wc0_1.w, fma(e16_2, wc0_1.z, fma(e16_1, wc0_1.y, fma(e16_0, wc0_1.x, acc2[31]))))))));
+            acc[16] = fma(e2_7, wb0_2.w, fma(e2_6, wb0_2.z, fma(e2_5, wb0_2.y, fma(e2_4, wb0_2.x, fma(e2_3, wa0_2.w, fma(e2_2, wa0_2.z, fma(e2_1, wa0_2.y, fma(e2_0, wa0_2.x, acc[16]))))))));
+            acc[17] = fma(e3_7, wb0_2.w, fma(e3_6, wb0_2.z, fma(e3_5, wb0_2.y, fma(e3_4, wb0_2.x, fma(e3_3, wa0_2.w, fma(e3_2, wa0_2.z, fma(e3_1, wa0_2.y, fma(e3_0, wa0_2.x, acc[17]))))))));
+            acc[18] = fma(e4_7, wb0_2.w, fma(e4_6, wb0_2.z, fma(e4_5, wb0_2.y, fma(e4_4, wb0_2.x, fma(e4_3, wa0_2.w, fma(e4_2, wa0_2.z, fma(e4_1, wa0_2.y, fma(e4_0, wa0_2.x, acc[18]))))))));
+            acc[19] = fma(e5_7, wb0_2.w, fma(e5_6, wb0_2.z, fma(e5_5, wb0_2.y, fma(e5_4, wb0_2.x, fma(e5_3, wa0_2.w, fma(e5_2, wa0_2.z, fma(e5_1, wa0_2.y, fma(e5_0, wa0_2.x, acc[19]))))))));
+            acc[20] = fma(e6_7, wb0_2.w, fma(e6_6, wb0_2.z, fma(e6_5, wb0_2.y, fma(e6_4, wb0_2.x, fma(e6_3, wa0_2.w, fma(e6_2, wa0_2.z, fma(e6_1, wa0_2.y, fma(e6_0, wa0_2.x, acc[20]))))))));
+            acc[21] = fma(e7_7, wb0_2.w, fma(e7_6, wb0_2.z, fma(e7_5, wb0_2.y, fma(e7_4, wb0_2.x, fma(e7_3, wa0_2.w, fma(e7_2, wa0_2.z, fma(e7_1, wa0_2.y, fma(e7_0, wa0_2.x, acc[21]))))))));
+            acc[22] = fma(e8_7, wb0_2.w, fma(e8_6, wb0_2.z, fma(e8_5, wb0_2.y, fma(e8_4, wb0_2.x, fma(e8_3, wa0_2.w, fma(e8_2, wa0_2.z, fma(e8_1, wa0_2.y, fma(e8_0, wa0_2.x, acc[22]))))))));
+            acc[23] = fma(e9_7, wb0_2.w, fma(e9_6, wb0_2.z, fma(e9_5, wb0_2.y, fma(e9_4, wb0_2.x, fma(e9_3, wa0_2.w, fma(e9_2, wa0_2.z, fma(e9_1, wa0_2.y, fma(e9_0, wa0_2.x, acc[23]))))))));
+            acc[24] = fma(e10_7, wb0_2.w, fma(e10_6, wb0_2.z, fma(e10_5, wb0_2.y, fma(e10_4, wb0_2.x, fma(e10_3, wa0_2.w, fma(e10_2, wa0_2.z, fma(e10_1, wa0_2.y, fma(e10_0, wa0_2.x, acc[24]))))))));
+            acc[25] = fma(e11_7, wb0_2.w, fma(e11_6, wb0_2.z, fma(e11_5, wb0_2.y, fma(e11_4, wb0_2.x, fma(e11_3, wa0_2.w, fma(e11_2, wa0_2.z, fma(e11_1, wa0_2.y, fma(e11_0, wa0_2.x, acc[25]))))))));
+            acc[26] = fma(e12_7, wb0_2.w, fma(e12_6, wb0_2.z, fma(e12_5, wb0_2.y, fma(e12_4, wb0_2.x, fma(e12_3, wa0_2.w, fma(e12_2, wa0_2.z, fma(e12_1, wa0_2.y, fma(e12_0, wa0_2.x, acc[26]))))))));
+            acc[27] = fma(e13_7, wb0_2.w, fma(e13_6, wb0_2.z, fma(e13_5, wb0_2.y, fma(e13_4, wb0_2.x, fma(e13_3, wa0_2.w, fma(e13_2, wa0_2.z, fma(e13_1, wa0_2.y, fma(e13_0, wa0_2.x, acc[27]))))))));
+            acc[28] = fma(e14_7, wb0_2.w, fma(e14_6, wb0_2.z, fma(e14_5, wb0_2.y, fma(e14_4, wb0_2.x, fma(e14_3, wa0_2.w, fma(e14_2, wa0_2.z, fma(e14_1, wa0_2.y, fma(e14_0, wa0_2.x, acc[28]))))))));
+            acc[29] = fma(e15_7, wb0_2.w, fma(e15_6, wb0_2.z, fma(e15_5, wb0_2.y, fma(e15_4, wb0_2.x, fma(e15_3, wa0_2.w, fma(e15_2, wa0_2.z, fma(e15_1, wa0_2.y, fma(e15_0, wa0_2.x, acc[29]))))))));
+            acc[30] = fma(e16_7, wb0_2.w, fma(e16_6, wb0_2.z, fma(e16_5, wb0_2.y, fma(e16_4, wb0_2.x, fma(e16_3, wa0_2.w, fma(e16_2, wa0_2.z, fma(e16_1, wa0_2.y, fma(e16_0, wa0_2.x, acc[30]))))))));
+            acc[31] = fma(e17_7, wb0_2.w, fma(e17_6, wb0_2.z, fma(e17_5, wb0_2.y, fma(e17_4, wb0_2.x, fma(e17_3, wa0_2.w, fma(e17_2, wa0_2.z, fma(e17_1, wa0_2.y, fma(e17_0, wa0_2.x, acc[31]))))))));
+            acc2[16] = fma(e2_7, wd0_2.w, fma(e2_6, wd0_2.z, fma(e2_5, wd0_2.y, fma(e2_4, wd0_2.x, fma(e2_3, wc0_2.w, fma(e2_2, wc0_2.z, fma(e2_1, wc0_2.y, fma(e2_0, wc0_2.x, acc2[16]))))))));
+            acc2[17] = fma(e3_7, wd0_2.w, fma(e3_6, wd0_2.z, fma(e3_5, wd0_2.y, fma(e3_4, wd0_2.x, fma(e3_3, wc0_2.w, fma(e3_2, wc0_2.z, fma(e3_1, wc0_2.y, fma(e3_0, wc0_2.x, acc2[17]))))))));
+            acc2[18] = fma(e4_7, wd0_2.w, fma(e4_6, wd0_2.z, fma(e4_5, wd0_2.y, fma(e4_4, wd0_2.x, fma(e4_3, wc0_2.w, fma(e4_2, wc0_2.z, fma(e4_1, wc0_2.y, fma(e4_0, wc0_2.x, acc2[18]))))))));
+            acc2[19] = fma(e5_7, wd0_2.w, fma(e5_6, wd0_2.z, fma(e5_5, wd0_2.y, fma(e5_4, wd0_2.x, fma(e5_3, wc0_2.w, fma(e5_2, wc0_2.z, fma(e5_1, wc0_2.y, fma(e5_0, wc0_2.x, acc2[19]))))))));
+            acc2[20] = fma(e6_7, wd0_2.w, fma(e6_6, wd0_2.z, fma(e6_5, wd0_2.y, fma(e6_4, wd0_2.x, fma(e6_3, wc0_2.w, fma(e6_2, wc0_2.z, fma(e6_1, wc0_2.y, fma(e6_0, wc0_2.x, acc2[20]))))))));
+            acc2[21] = fma(e7_7, wd0_2.w, fma(e7_6, wd0_2.z, fma(e7_5, wd0_2.y, fma(e7_4, wd0_2.x, fma(e7_3, wc0_2.w, fma(e7_2, wc0_2.z, fma(e7_1, wc0_2.y, fma(e7_0, wc0_2.x, acc2[21]))))))));
+            acc2[22] = fma(e8_7, wd0_2.w, fma(e8_6, wd0_2.z, fma(e8_5, wd0_2.y, fma(e8_4, wd0_2.x, fma(e8_3, wc0_2.w, fma(e8_2, wc0_2.z, fma(e8_1, wc0_2.y, fma(e8_0, wc0_2.x, acc2[22]))))))));
+            acc2[23] = fma(e9_7, wd0_2.w, fma(e9_6, wd0_2.z, fma(e9_5, wd0_2.y, fma(e9_4, wd0_2.x, fma(e9_3, wc0_2.w, fma(e9_2, wc0_2.z, fma(e9_1, wc0_2.y, fma(e9_0, wc0_2.x, acc2[23]))))))));
+            acc2[24] = fma(e10_7, wd0_2.w, fma(e10_6, wd0_2.z, fma(e10_5, wd0_2.y, fma(e10_4, wd0_2.x, fma(e10_3, wc0_2.w, fma(e10_2, wc0_2.z, fma(e10_1, wc0_2.y, fma(e10_0, wc0_2.x, acc2[24]))))))));
+            acc2[25] = fma(e11_7, wd0_2.w, fma(e11_6, wd0_2.z, fma(e11_5, wd0_2.y, fma(e11_4, wd0_2.x, fma(e11_3, wc0_2.w, fma(e11_2, wc0_2.z, fma(e11_1, wc0_2.y, fma(e11_0, wc0_2.x, acc2[25]))))))));
+            acc2[26] = fma(e12_7, wd0_2.w, fma(e12_6, wd0_2.z, fma(e12_5, wd0_2.y, fma(e12_4, wd0_2.x, fma(e12_3, wc0_2.w, fma(e12_2, wc0_2.z, fma(e12_1, wc0_2.y, fma(e12_0, wc0_2.x, acc2[26]))))))));
+            acc2[27] = fma(e13_7, wd0_2.w, fma(e13_6, wd0_2.z, fma(e13_5, wd0_2.y, fma(e13_4, wd0_2.x, fma(e13_3, wc0_2.w, fma(e13_2, wc0_2.z, fma(e13_1, wc0_2.y, fma(e13_0, wc0_2.x, acc2[27]))))))));
+            acc2[28] = fma(e14_7, wd0_2.w, fma(e14_6, wd0_2.z, fma(e14_5, wd0_2.y, fma(e14_4, wd0_2.x, fma(e14_3, wc0_2.w, fma(e14_2, wc0_2.z, fma(e14_1, wc0_2.y, fma(e14_0, wc0_2.x, acc2[28]))))))));
+            acc2[29] = fma(e15_7, wd0_2.w, fma(e15_6, wd0_2.z, fma(e15_5, wd0_2.y, fma(e15_4, wd0_2.x, fma(e15_3, wc0_2.w, fma(e15_2, wc0_2.z, fma(e15_1, wc0_2.y, fma(e15_0, wc0_2.x, acc2[29]))))))));
+            acc2[30] = fma(e16_7, wd0_2.w, fma(e16_6, wd0_2.z, fma(e16_5, wd0_2.y, fma(e16_4, wd0_2.x, fma(e16_3, wc0_2.w, fma(e16_2, wc0_2.z, fma(e16_1, wc0_2.y, fma(e16_0, wc0_2.x, acc2[30]))))))));
+            acc2[31] = fma(e17_7, wd0_2.w, fma(e17_6, wd0_2.z, fma(e17_5, wd0_2.y, fma(e17_4, wd0_2.x, fma(e17_3, wc0_2.w, fma(e17_2, wc0_2.z, fma(e17_1, wc0_2.y, fma(e17_0, wc0_2.x, acc2[31]))))))));
+        }
+        {
+            let iy = source_index(min(i32(oy0 * 1u) + 2, last_row) - pad_top, hl);
+            let row_base = iy * i32(params.in_width);
+            let q0 = select(vec4<f32>(0.0), max(x4[select(0u, u32(row_base + pc0) * (cin / 4u) + chunk * 2u + half, okq && iy >= 0 && pc0 >= 0)] * pre_scale + pre_shift, vec4<f32>(0.0)), okq && iy >= 0 && pc0 >= 0);
+            let q1 = select(vec4<f32>(0.0), max(x4[select(0u, u32(row_base + pc1) * (cin / 4u) + chunk * 2u + half, okq && iy >= 0 && pc1 >= 0)] * pre_scale + pre_shift, vec4<f32>(0.0)), okq && iy >= 0 && pc1 >= 0);
+            let q2 = select(vec4<f32>(0.0), max(x4[select(0u, u32(row_base + pc2) * (cin / 4u) + chunk * 2u + half, okq && iy >= 0 && pc2 >= 0)] * pre_scale + pre_shift, vec4<f32>(0.0)), okq && iy >= 0 && pc2 >= 0);
+            let q3 = select(vec4<f32>(0.0), max(x4[select(0u, u32(row_base + pc3) * (cin / 4u) + chunk * 2u + half, okq && iy >= 0 && pc3 >= 0)] * pre_scale + pre_shift, vec4<f32>(0.0)), okq && iy >= 0 && pc3 >= 0);
+            let q4 = select(vec4<f32>(0.0), max(x4[select(0u, u32(row_base + pc4) * (cin / 4u) + chunk * 2u + half, okq && iy >= 0 && pc4 >= 0)] * pre_scale + pre_shift, vec4<f32>(0.0)), okq && iy >= 0 && pc4 >= 0);
+            let e0_0 = subgroupBroadcast(q0.x, 0u);
+            let e0_1 = subgroupBroadcast(q0.y, 0u);
+            let e0_2 = subgroupBroadcast(q0.z, 0u);
+            let e0_3 = subgroupBroadcast(q0.w, 0u);
+            let e0_4 = subgroupBroadcast(q0.x, 1u);
+            let e0_5 = subgroupBroadcast(q0.y, 1u);
+            let e0_6 = subgroupBroadcast(q0.z, 1u);
+            let e0_7 = subgroupBroadcast(q0.w, 1u);
+            let e1_0 = subgroupBroadcast(q0.x, 2u);
+            let e1_1 = subgroupBroadcast(q0.y, 2u);
+            let e1_2 = subgroupBroadcast(q0.z, 2u);
+            let e1_3 = subgroupBroadcast(q0.w, 2u);
+            let e1_4 = subgroupBroadcast(q0.x, 3u);
+            let e1_5 = subgroupBroadcast(q0.y, 3u);
+            let e1_6 = subgroupBroadcast(q0.z, 3u);
+            let e1_7 = subgroupBroadcast(q0.w, 3u);
+            let e2_0 = subgroupBroadcast(q0.x, 4u);
+            let e2_1 = subgroupBroadcast(q0.y, 4u);
+            let e2_2 = subgroupBroadcast(q0.z, 4u);
+            let e2_3 = subgroupBroadcast(q0.w, 4u);
+            let e2_4 = subgroupBroadcast(q0.x, 5u);
+            let e2_5 = subgroupBroadcast(q0.y, 5u);
+            let e2_6 = subgroupBroadcast(q0.z, 5u);
+            let e2_7 = subgroupBroadcast(q0.w, 5u);
+            let e3_0 = subgroupBroadcast(q0.x, 6u);
+            let e3_1 = subgroupBroadcast(q0.y, 6u);
+            let e3_2 = subgroupBroadcast(q0.z, 6u);
+            let e3_3 = subgroupBroadcast(q0.w, 6u);
+            let e3_4 = subgroupBroadcast(q0.x, 7u);
+            let e3_5 = subgroupBroadcast(q0.y, 7u);
+            let e3_6 = subgroupBroadcast(q0.z, 7u);
+            let e3_7 = subgroupBroadcast(q0.w, 7u);
+            let e4_0 = subgroupBroadcast(q1.x, 0u);
+            let e4_1 = subgroupBroadcast(q1.y, 0u);
+            let e4_2 = subgroupBroadcast(q1.z, 0u);
+            let e4_3 = subgroupBroadcast(q1.w, 0u);
+            let e4_4 = subgroupBroadcast(q1.x, 1u);
+            let e4_5 = subgroupBroadcast(q1.y, 1u);
+            let e4_6 = subgroupBroadcast(q1.z, 1u);
+            let e4_7 = subgroupBroadcast(q1.w, 1u);
+            let e5_0 = subgroupBroadcast(q1.x, 2u);
+            let e5_1 = subgroupBroadcast(q1.y, 2u);
+            let e5_2 = subgroupBroadcast(q1.z, 2u);
+            let e5_3 = subgroupBroadcast(q1.w, 2u);
+            let e5_4 = subgroupBroadcast(q1.x, 3u);
+            let e5_5 = subgroupBroadcast(q1.y, 3u);
+            let e5_6 = subgroupBroadcast(q1.z, 3u);
+            let e5_7 = subgroupBroadcast(q1.w, 3u);
+            let e6_0 = subgroupBroadcast(q1.x, 4u);
+            let e6_1 = subgroupBroadcast(q1.y, 4u);
+            let e6_2 = subgroupBroadcast(q1.z, 4u);
+            let e6_3 = subgroupBroadcast(q1.w, 4u);
+            let e6_4 = subgroupBroadcast(q1.x, 5u);
+            let e6_5 = subgroupBroadcast(q1.y, 5u);
+            let e6_6 = subgroupBroadcast(q1.z, 5u);
+            let e6_7 = subgroupBroadcast(q1.w, 5u);
+            let e7_0 = subgroupBroadcast(q1.x, 6u);
+            let e7_1 = subgroupBroadcast(q1.y, 6u);
+            let e7_2 = subgroupBroadcast(q1.z, 6u);
+            let e7_3 = subgroupBroadcast(q1.w, 6u);
+            let e7_4 = subgroupBroadcast(q1.x, 7u);
+            let e7_5 = subgroupBroadcast(q1.y, 7u);
+            let e7_6 = subgroupBroadcast(q1.z, 7u);
+            let e7_7 = subgroupBroadcast(q1.w, 7u);
+            let e8_0 = subgroupBroadcast(q2.x, 0u);
+            let e8_1 = subgroupBroadcast(q2.y, 0u);
+            let e8_2 = subgroupBroadcast(q2.z, 0u);
+            let e8_3 = subgroupBroadcast(q2.w, 0u);
+            let e8_4 = subgroupBroadcast(q2.x, 1u);
+            let e8_5 = subgroupBroadcast(q2.y, 1u);
+            let e8_6 = subgroupBroadcast(q2.z, 1u);
+            let e8_7 = subgroupBroadcast(q2.w, 1u);
+            let e9_0 = subgroupBroadcast(q2.x, 2u);
+            let e9_1 = subgroupBroadcast(q2.y, 2u);
+            let e9_2 = subgroupBroadcast(q2.z, 2u);
+            let e9_3 = subgroupBroadcast(q2.w, 2u);
+            let e9_4 = subgroupBroadcast(q2.x, 3u);
+            let e9_5 = subgroupBroadcast(q2.y, 3u);
+            let e9_6 = subgroupBroadcast(q2.z, 3u);
+            let e9_7 = subgroupBroadcast(q2.w, 3u);
+            let e10_0 = subgroupBroadcast(q2.x, 4u);
+            let e10_1 = subgroupBroadcast(q2.y, 4u);
+            let e10_2 = subgroupBroadcast(q2.z, 4u);
+            let e10_3 = subgroupBroadcast(q2.w, 4u);
+            let e10_4 = subgroupBroadcast(q2.x, 5u);
+            let e10_5 = subgroupBroadcast(q2.y, 5u);
+            let e10_6 = subgroupBroadcast(q2.z, 5u);
+            let e10_7 = subgroupBroadcast(q2.w, 5u);
+            let e11_0 = subgroupBroadcast(q2.x, 6u);
+            let e11_1 = subgroupBroadcast(q2.y, 6u);
+            let e11_2 = subgroupBroadcast(q2.z, 6u);
+            let e11_3 = subgroupBroadcast(q2.w, 6u);
+            let e11_4 = subgroupBroadcast(q2.x, 7u);
+            let e11_5 = subgroupBroadcast(q2.y, 7u);
+            let e11_6 = subgroupBroadcast(q2.z, 7u);
+            let e11_7 = subgroupBroadcast(q2.w, 7u);
+            let e12_0 = subgroupBroadcast(q3.x, 0u);
+            let e12_1 = subgroupBroadcast(q3.y, 0u);
+            let e12_2 = subgroupBroadcast(q3.z, 0u);
+            let e12_3 = subgroupBroadcast(q3.w, 0u);
+            let e12_4 = subgroupBroadcast(q3.x, 1u);
+            let e12_5 = subgroupBroadcast(q3.y, 1u);
+            let e12_6 = subgroupBroadcast(q3.z, 1u);
+            let e12_7 = subgroupBroadcast(q3.w, 1u);
+            let e13_0 = subgroupBroadcast(q3.x, 2u);
+            let e13_1 = subgroupBroadcast(q3.y, 2u);
+            let e13_2 = subgroupBroadcast(q3.z, 2u);
+            let e13_3 = subgroupBroadcast(q3.w, 2u);
+            let e13_4 = subgroupBroadcast(q3.x, 3u);
+            let e13_5 = subgroupBroadcast(q3.y, 3u);
+            let e13_6 = subgroupBroadcast(q3.z, 3u);
+            let e13_7 = subgroupBroadcast(q3.w, 3u);
+            let e14_0 = subgroupBroadcast(q3.x, 4u);
+            let e14_1 = subgroupBroadcast(q3.y, 4u);
+            let e14_2 = subgroupBroadcast(q3.z, 4u);
+            let e14_3 = subgroupBroadcast(q3.w, 4u);
+            let e14_4 = subgroupBroadcast(q3.x, 5u);
+            let e14_5 = subgroupBroadcast(q3.y, 5u);
+            let e14_6 = subgroupBroadcast(q3.z, 5u);
+            let e14_7 = subgroupBroadcast(q3.w, 5u);
+            let e15_0 = subgroupBroadcast(q3.x, 6u);
+            let e15_1 = subgroupBroadcast(q3.y, 6u);
+            let e15_2 = subgroupBroadcast(q3.z, 6u);
+            let e15_3 = subgroupBroadcast(q3.w, 6u);
+            let e15_4 = subgroupBroadcast(q3.x, 7u);
+            let e15_5 = subgroupBroadcast(q3.y, 7u);
+            let e15_6 = subgroupBroadcast(q3.z, 7u);
+            let e15_7 = subgroupBroadcast(q3.w, 7u);
+            let e16_0 = subgroupBroadcast(q4.x, 0u);
+            let e16_1 = subgroupBroadcast(q4.y, 0u);
+            let e16_2 = subgroupBroadcast(q4.z, 0u);
+            let e16_3 = subgroupBroadcast(q4.w, 0u);
+            let e16_4 = subgroupBroadcast(q4.x, 1u);
+            let e16_5 = subgroupBroadcast(q4.y, 1u);
+            let e16_6 = subgroupBroadcast(q4.z, 1u);
+            let e16_7 = subgroupBroadcast(q4.w, 1u);
+            let e17_0 = subgroupBroadcast(q4.x, 2u);
+            let e17_1 = subgroupBroadcast(q4.y, 2u);
+            let e17_2 = subgroupBroadcast(q4.z, 2u);
+            let e17_3 = subgroupBroadcast(q4.w, 2u);
+            let e17_4 = subgroupBroadcast(q4.x, 3u);
+            let e17_5 = subgroupBroadcast(q4.y, 3u);
+            let e17_6 = subgroupBroadcast(q4.z, 3u);
+            let e17_7 = subgroupBroadcast(q4.w, 3u);
+            acc[0] = fma(e0_7, wb2_0.w, fma(e0_6, wb2_0.z, fma(e0_5, wb2_0.y, fma(e0_4, wb2_0.x, fma(e0_3, wa2_0.w, fma(e0_2, wa2_0.z, fma(e0_1, wa2_0.y, fma(e0_0, wa2_0.x, acc[0]))))))));
+            acc[1] = fma(e1_7, wb2_0.w, fma(e1_6, wb2_0.z, fma(e1_5, wb2_0.y, fma(e1_4, wb2_0.x, fma(e1_3, wa2_0.w, fma(e1_2, wa2_0.z, fma(e1_1, wa2_0.y, fma(e1_0, wa2_0.x, acc[1]))))))));
+            acc[2] = fma(e2_7, wb2_0.w, fma(e2_6, wb2_0.z, fma(e2_5, wb2_0.y, fma(e2_4, wb2_0.x, fma(e2_3, wa2_0.w, fma(e2_2, wa2_0.z, fma(e2_1, wa2_0.y, fma(e2_0, wa2_0.x, acc[2]))))))));
+            acc[3] = fma(e3_7, wb2_0.w, fma(e3_6, wb2_0.z, fma(e3_5, wb2_0.y, fma(e3_4, wb2_0.x, fma(e3_3, wa2_0.w, fma(e3_2, wa2_0.z, fma(e3_1, wa2_0.y, fma(e3_0, wa2_0.x, acc[3]))))))));
+            acc[4] = fma(e4_7, wb2_0.w, fma(e4_6, wb2_0.z, fma(e4_5, wb2_0.y, fma(e4_4, wb2_0.x, fma(e4_3, wa2_0.w, fma(e4_2, wa2_0.z, fma(e4_1, wa2_0.y, fma(e4_0, wa2_0.x, acc[4]))))))));
+            acc[5] = fma(e5_7, wb2_0.w, fma(e5_6, wb2_0.z, fma(e5_5, wb2_0.y, fma(e5_4, wb2_0.x, fma(e5_3, wa2_0.w, fma(e5_2, wa2_0.z, fma(e5_1, wa2_0.y, fma(e5_0, wa2_0.x, acc[5]))))))));
+            acc[6] = fma(e6_7, wb2_0.w, fma(e6_6, wb2_0.z, fma(e6_5, wb2_0.y, fma(e6_4, wb2_0.x, fma(e6_3, wa2_0.w, fma(e6_2, wa2_0.z, fma(e6_1, wa2_0.y, fma(e6_0, wa2_0.x, acc[6]))))))));
+            acc[7] = fma(e7_7, wb2_0.w, fma(e7_6, wb2_0.z, fma(e7_5, wb2_0.y, fma(e7_4, wb2_0.x, fma(e7_3, wa2_0.w, fma(e7_2, wa2_0.z, fma(e7_1, wa2_0.y, fma(e7_0, wa2_0.x, acc[7]))))))));
+            acc[8] = fma(e8_7, wb2_0.w, fma(e8_6, wb2_0.z, fma(e8_5, wb2_0.y, fma(e8_4, wb2_0.x, fma(e8_3, wa2_0.w, fma(e8_2, wa2_0.z, fma(e8_1, wa2_0.y, fma(e8_0, wa2_0.x, acc[8]))))))));
+            acc[9] = fma(e9_7, wb2_0.w, fma(e9_6, wb2_0.z, fma(e9_5, wb2_0.y, fma(e9_4, wb2_0.x, fma(e9_3, wa2_0.w, fma(e9_2, wa2_0.z, fma(e9_1, wa2_0.y, fma(e9_0, wa2_0.x, acc[9]))))))));
+            acc[10] = fma(e10_7, wb2_0.w, fma(e10_6, wb2_0.z, fma(e10_5, wb2_0.y, fma(e10_4, wb2_0.x, fma(e10_3, wa2_0.w, fma(e10_2, wa2_0.z, fma(e10_1, wa2_0.y, fma(e10_0, wa2_0.x, acc[10]))))))));
+            acc[11] = fma(e11_7, wb2_0.w, fma(e11_6, wb2_0.z, fma(e11_5, wb2_0.y, fma(e11_4, wb2_0.x, fma(e11_3, wa2_0.w, fma(e11_2, wa2_0.z, fma(e11_1, wa2_0.y, fma(e11_0, wa2_0.x, acc[11]))))))));
+            acc[12] = fma(e12_7, wb2_0.w, fma(e12_6, wb2_0.z, fma(e12_5, wb2_0.y, fma(e12_4, wb2_0.x, fma(e12_3, wa2_0.w, fma(e12_2, wa2_0.z, fma(e12_1, wa2_0.y, fma(e12_0, wa2_0.x, acc[12]))))))));
+            acc[13] = fma(e13_7, wb2_0.w, fma(e13_6, wb2_0.z, fma(e13_5, wb2_0.y, fma(e13_4, wb2_0.x, fma(e13_3, wa2_0.w, fma(e13_2, wa2_0.z, fma(e13_1, wa2_0.y, fma(e13_0, wa2_0.x, acc[13]))))))));
+            acc[14] = fma(e14_7, wb2_0.w, fma(e14_6, wb2_0.z, fma(e14_5, wb2_0.y, fma(e14_4, wb2_0.x, fma(e14_3, wa2_0.w, fma(e14_2, wa2_0.z, fma(e14_1, wa2_0.y, fma(e14_0, wa2_0.x, acc[14]))))))));
+            acc[15] = fma(e15_7, wb2_0.w, fma(e15_6, wb2_0.z, fma(e15_5, wb2_0.y, fma(e15_4, wb2_0.x, fma(e15_3, wa2_0.w, fma(e15_2, wa2_0.z, fma(e15_1, wa2_0.y, fma(e15_0, wa2_0.x, acc[15]))))))));
+            acc2[0] = fma(e0_7, wd2_0.w, fma(e0_6, wd2_0.z, fma(e0_5, wd2_0.y, fma(e0_4, wd2_0.x, fma(e0_3, wc2_0.w, fma(e0_2, wc2_0.z, fma(e0_1, wc2_0.y, fma(e0_0, wc2_0.x, acc2[0]))))))));
+            acc2[1] = fma(e1_7, wd2_0.w, fma(e1_6, wd2_0.z, fma(e1_5, wd2_0.y, fma(e1_4, wd2_0.x, fma(e1_3, wc2_0.w, fma(e1_2, wc2_0.z, fma(e1_1, wc2_0.y, fma(e1_0, wc2_0.x, acc2[1]))))))));
+            acc2[2] = fma(e2_7, wd2_0.w, fma(e2_6, wd2_0.z, fma(e2_5, wd2_0.y, fma(e2_4, wd2_0.x, fma(e2_3, wc2_0.w, fma(e2_2, wc2_0.z, fma(e2_1, wc2_0.y, fma(e2_0, wc2_0.x, acc2[2]))))))));
+            acc2[3] = fma(e3_7, wd2_0.w, fma(e3_6, wd2_0.z, fma(e3_5, wd2_0.y, fma(e3_4, wd2_0.x, fma(e3_3, wc2_0.w, fma(e3_2, wc2_0.z, fma(e3_1, wc2_0.y, fma(e3_0, wc2_0.x, acc2[3]))))))));
+            acc2[4] = fma(e4_7, wd2_0.w, fma(e4_6, wd2_0.z, fma(e4_5, wd2_0.y, fma(e4_4, wd2_0.x, fma(e4_3, wc2_0.w, fma(e4_2, wc2_0.z, fma(e4_1, wc2_0.y, fma(e4_0, wc2_0.x, acc2[4]))))))));
+            acc2[5] = fma(e5_7, wd2_0.w, fma(e5_6, wd2_0.z, fma(e5_5, wd2_0.y, fma(e5_4, wd2_0.x, fma(e5_3, wc2_0.w, fma(e5_2, wc2_0.z, fma(e5_1, wc2_0.y, fma(e5_0, wc2_0.x, acc2[5]))))))));
+            acc2[6] = fma(e6_7, wd2_0.w, fma(e6_6, wd2_0.z, fma(e6_5, wd2_0.y, fma(e6_4, wd2_0.x, fma(e6_3, wc2_0.w, fma(e6_2, wc2_0.z, fma(e6_1, wc2_0.y, fma(e6_0, wc2_0.x, acc2[6]))))))));
+            acc2[7] = fma(e7_7, wd2_0.w, fma(e7_6, wd2_0.z, fma(e7_5, wd2_0.y, fma(e7_4, wd2_0.x, fma(e7_3, wc2_0.w, fma(e7_2, wc2_0.z, fma(e7_1, wc2_0.y, fma(e7_0, wc2_0.x, acc2[7]))))))));
+            acc2[8] = fma(e8_7, wd2_0.w, fma(e8_6, wd2_0.z, fma(e8_5, wd2_0.y, fma(e8_4, wd2_0.x, fma(e8_3, wc2_0.w, fma(e8_2, wc2_0.z, fma(e8_1, wc2_0.y, fma(e8_0, wc2_0.x, acc2[8]))))))));
+            acc2[9] = fma(e9_7, wd2_0.w, fma(e9_6, wd2_0.z, fma(e9_5, wd2_0.y, fma(e9_4, wd2_0.x, fma(e9_3, wc2_0.w, fma(e9_2, wc2_0.z, fma(e9_1, wc2_0.y, fma(e9_0, wc2_0.x, acc2[9]))))))));
+            acc2[10] = fma(e10_7, wd2_0.w, fma(e10_6, wd2_0.z, fma(e10_5, wd2_0.y, fma(e10_4, wd2_0.x, fma(e10_3, wc2_0.w, fma(e10_2, wc2_0.z, fma(e10_1, wc2_0.y, fma(e10_0, wc2_0.x, acc2[10]))))))));
+            acc2[11] = fma(e11_7, wd2_0.w, fma(e11_6, wd2_0.z, fma(e11_5, wd2_0.y, fma(e11_4, wd2_0.x, fma(e11_3, wc2_0.w, fma(e11_2, wc2_0.z, fma(e11_1, wc2_0.y, fma(e11_0, wc2_0.x, acc2[11]))))))));
+            acc2[12] = fma(e12_7, wd2_0.w, fma(e12_6, wd2_0.z, fma(e12_5, wd2_0.y, fma(e12_4, wd2_0.x, fma(e12_3, wc2_0.w, fma(e12_2, wc2_0.z, fma(e12_1, wc2_0.y, fma(e12_0, wc2_0.x, acc2[12]))))))));
+            acc2[13] = fma(e13_7, wd2_0.w, fma(e13_6, wd2_0.z, fma(e13_5, wd2_0.y, fma(e13_4, wd2_0.x, fma(e13_3, wc2_0.w, fma(e13_2, wc2_0.z, fma(e13_1, wc2_0.y, fma(e13_0, wc2_0.x, acc2[13]))))))));
+            acc2[14] = fma(e14_7, wd2_0.w, fma(e14_6, wd2_0.z, fma(e14_5, wd2_0.y, fma(e14_4, wd2_0.x, fma(e14_3, wc2_0.w, fma(e14_2, wc2_0.z, fma(e14_1, wc2_0.y, fma(e14_0, wc2_0.x, acc2[14]))))))));
+            acc2[15] = fma(e15_7, wd2_0.w, fma(e15_6, wd2_0.z, fma(e15_5, wd2_0.y, fma(e15_4, wd2_0.x, fma(e15_3, wc2_0.w, fma(e15_2, wc2_0.z, fma(e15_1, wc2_0.y, fma(e15_0, wc2_0.x, acc2[15]))))))));
+            acc[0] = fma(e1_7, wb2_1.w, fma(e1_6, wb2_1.z, fma(e1_5, wb2_1.y, fma(e1_4, wb2_1.x, fma(e1_3, wa2_1.w, fma(e1_2, wa2_1.z, fma(e1_1, wa2_1.y, fma(e1_0, wa2_1.x, acc[0]))))))));
+            acc[1] = fma(e2_7, wb2_1.w, fma(e2_6, wb2_1.z, fma(e2_5, wb2_1.y, fma(e2_4, wb2_1.x, fma(e2_3, wa2_1.w, fma(e2_2, wa2_1.z, fma(e2_1, wa2_1.y, fma(e2_0, wa2_1.x, acc[1]))))))));
+            acc[2] = fma(e3_7, wb2_1.w, fma(e3_6, wb2_1.z, fma(e3_5, wb2_1.y, fma(e3_4, wb2_1.x, fma(e3_3, wa2_1.w, fma(e3_2, wa2_1.z, fma(e3_1, wa2_1.y, fma(e3_0, wa2_1.x, acc[2]))))))));
+            acc[3] = fma(e4_7, wb2_1.w, fma(e4_6, wb2_1.z, fma(e4_5, wb2_1.y, fma(e4_4, wb2_1.x, fma(e4_3, wa2_1.w, fma(e4_2, wa2_1.z, fma(e4_1, wa2_1.y, fma(e4_0, wa2_1.x, acc[3]))))))));
+            acc[4] = fma(e5_7, wb2_1.w, fma(e5_6, wb2_1.z, fma(e5_5, wb2_1.y, fma(e5_4, wb2_1.x, fma(e5_3, wa2_1.w, fma(e5_2, wa2_1.z, fma(e5_1, wa2_1.y, fma(e5_0, wa2_1.x, acc[4]))))))));
+            acc[5] = fma(e6_7, wb2_1.w, fma(e6_6, wb2_1.z, fma(e6_5, wb2_1.y, fma(e6_4, wb2_1.x, fma(e6_3, wa2_1.w, fma(e6_2, wa2_1.z, fma(e6_1, wa2_1.y, fma(e6_0, wa2_1.x, acc[5]))))))));
+            acc[6] = fma(e7_7, wb2_1.w, fma(e7_6, wb2_1.z, fma(e7_5, wb2_1.y, fma(e7_4, wb2_1.x, fma(e7_3, wa2_1.w, fma(e7_2, wa2_1.z, fma(e7_1, wa2_1.y, fma(e7_0, wa2_1.x, acc[6]))))))));
+            acc[7] = fma(e8_7, wb2_1.w, fma(e8_6, wb2_1.z, fma(e8_5, wb2_1.y, fma(e8_4, wb2_1.x, fma(e8_3, wa2_1.w, fma(e8_2, wa2_1.z, fma(e8_1, wa2_1.y, fma(e8_0, wa2_1.x, acc[7]))))))));
+            acc[8] = fma(e9_7, wb2_1.w, fma(e9_6, wb2_1.z, fma(e9_5, wb2_1.y, fma(e9_4, wb2_1.x, fma(e9_3, wa2_1.w, fma(e9_2, wa2_1.z, fma(e9_1, wa2_1.y, fma(e9_0, wa2_1.x, acc[8]))))))));
+            acc[9] = fma(e10_7, wb2_1.w, fma(e10_6, wb2_1.z, fma(e10_5, wb2_1.y, fma(e10_4, wb2_1.x, fma(e10_3, wa2_1.w, fma(e10_2, wa2_1.z, fma(e10_1, wa2_1.y, fma(e10_0, wa2_1.x, acc[9]))))))));
+            acc[10] = fma(e11_7, wb2_1.w, fma(e11_6, wb2_1.z, fma(e11_5, wb2_1.y, fma(e11_4, wb2_1.x, fma(e11_3, wa2_1.w, fma(e11_2, wa2_1.z, fma(e11_1, wa2_1.y, fma(e11_0, wa2_1.x, acc[10]))))))));
+            acc[11] = fma(e12_7, wb2_1.w, fma(e12_6, wb2_1.z, fma(e12_5, wb2_1.y, fma(e12_4, wb2_1.x, fma(e12_3, wa2_1.w, fma(e12_2, wa2_1.z, fma(e12_1, wa2_1.y, fma(e12_0, wa2_1.x, acc[11]))))))));
+            acc[12] = fma(e13_7, wb2_1.w, fma(e13_6, wb2_1.z, fma(e13_5, wb2_1.y, fma(e13_4, wb2_1.x, fma(e13_3, wa2_1.w, fma(e13_2, wa2_1.z, fma(e13_1, wa2_1.y, fma(e13_0, wa2_1.x, acc[12]))))))));
+            acc[13] = fma(e14_7, wb2_1.w, fma(e14_6, wb2_1.z, fma(e14_5, wb2_1.y, fma(e14_4, wb2_1.x, fma(e14_3, wa2_1.w, fma(e14_2, wa2_1.z, fma(e14_1, wa2_1.y, fma(e14_0, wa2_1.x, acc[13]))))))));
+            acc[14] = fma(e15_7, wb2_1.w, fma(e15_6, wb2_1.z, fma(e15_5, wb2_1.y, fma(e15_4, wb2_1.x, fma(e15_3, wa2_1.w, fma(e15_2, wa2_1.z, fma(e15_1, wa2_1.y, fma(e15_0, wa2_1.x, acc[14]))))))));
+            acc[15] = fma(e16_7, wb2_1.w, fma(e16_6, wb2_1.z, fma(e16_5, wb2_1.y, fma(e16_4, wb2_1.x, fma(e16_3, wa2_1.w, fma(e16_2, wa2_1.z, fma(e16_1, wa2_1.y, fma(e16_0, wa2_1.x, acc[15]))))))));
+            acc2[0] = fma(e1_7, wd2_1.w, fma(e1_6, wd2_1.z, fma(e1_5, wd2_1.y, fma(e1_4, wd2_1.x, fma(e1_3, wc2_1.w, fma(e1_2, wc2_1.z, fma(e1_1, wc2_1.y, fma(e1_0, wc2_1.x, acc2[0]))))))));
+            acc2[1] = fma(e2_7, wd2_1.w, fma(e2_6, wd2_1.z, fma(e2_5, wd2_1.y, fma(e2_4, wd2_1.x, fma(e2_3, wc2_1.w, fma(e2_2, wc2_1.z, fma(e2_1, wc2_1.y, fma(e2_0, wc2_1.x, acc2[1]))))))));
+            acc2[2] = fma(e3_7, wd2_1.w, fma(e3_6, wd2_1.z, fma(e3_5, wd2_1.y, fma(e3_4, wd2_1.x, fma(e3_3, wc2_1.w, fma(e3_2, wc2_1.z, fma(e3_1, wc2_1.y, fma(e3_0, wc2_1.x, acc2[2]))))))));
+            acc2[3] = fma(e4_7, wd2_1.w, fma(e4_6, wd2_1.z, fma(e4_5, wd2_1.y, fma(e4_4, wd2_1.x, fma(e4_3, wc2_1.w, fma(e4_2, wc2_1.z, fma(e4_1, wc2_1.y, fma(e4_0, wc2_1.x, acc2[3]))))))));
+            acc2[4] = fma(e5_7, wd2_1.w, fma(e5_6, wd2_1.z, fma(e5_5, wd2_1.y, fma(e5_4, wd2_1.x, fma(e5_3, wc2_1.w, fma(e5_2, wc2_1.z, fma(e5_1, wc2_1.y, fma(e5_0, wc2_1.x, acc2[4]))))))));
+            acc2[5] = fma(e6_7, wd2_1.w, fma(e6_6, wd2_1.z, fma(e6_5, wd2_1.y, fma(e6_4, wd2_1.x, fma(e6_3, wc2_1.w, fma(e6_2, wc2_1.z, fma(e6_1, wc2_1.y, fma(e6_0, wc2_1.x, acc2[5]))))))));
+            acc2[6] = fma(e7_7, wd2_1.w, fma(e7_6, wd2_1.z, fma(e7_5, wd2_1.y, fma(e7_4, wd2_1.x, fma(e7_3, wc2_1.w, fma(e7_2, wc2_1.z, fma(e7_1, wc2_1.y, fma(e7_0, wc2_1.x, acc2[6]))))))));
+            acc2[7] = fma(e8_7, wd2_1.w, fma(e8_6, wd2_1.z, fma(e8_5, wd2_1.y, fma(e8_4, wd2_1.x, fma(e8_3, wc2_1.w, fma(e8_2, wc2_1.z, fma(e8_1, wc2_1.y, fma(e8_0, wc2_1.x, acc2[7]))))))));
+            acc2[8] = fma(e9_7, wd2_1.w, fma(e9_6, wd2_1.z, fma(e9_5, wd2_1.y, fma(e9_4, wd2_1.x, fma(e9_3, wc2_1.w, fma(e9_2, wc2_1.z, fma(e9_1, wc2_1.y, fma(e9_0, wc2_1.x, acc2[8]))))))));
+            acc2[9] = fma(e10_7, wd2_1.w, fma(e10_6, wd2_1.z, fma(e10_5, wd2_1.y, fma(e10_4, wd2_1.x, fma(e10_3, wc2_1.w, fma(e10_2, wc2_1.z, fma(e10_1, wc2_1.y, fma(e10_0, wc2_1.x, acc2[9]))))))));
+            acc2[10] = fma(e11_7, wd2_1.w, fma(e11_6, wd2_1.z, fma(e11_5, wd2_1.y, fma(e11_4, wd2_1.x, fma(e11_3, wc2_1.w, fma(e11_2, wc2_1.z, fma(e11_1, wc2_1.y, fma(e11_0, wc2_1.x, acc2[10]))))))));
+            acc2[11] = fma(e12_7, wd2_1.w, fma(e12_6, wd2_1.z, fma(e12_5, wd2_1.y, fma(e12_4, wd2_1.x, fma(e12_3, wc2_1.w, fma(e12_2, wc2_1.z, fma(e12_1, wc2_1.y, fma(e12_0, wc2_1.x, acc2[11]))))))));
+            acc2[12] = fma(e13_7, wd2_1.w, fma(e13_6, wd2_1.z, fma(e13_5, wd2_1.y, fma(e13_4, wd2_1.x, fma(e13_3, wc2_1.w, fma(e13_2, wc2_1.z, fma(e13_1, wc2_1.y, fma(e13_0, wc2_1.x, acc2[12]))))))));
+            acc2[13] = fma(e14_7, wd2_1.w, fma(e14_6, wd2_1.z, fma(e14_5, wd2_1.y, fma(e14_4, wd2_1.x, fma(e14_3, wc2_1.w, fma(e14_2, wc2_1.z, fma(e14_1, wc2_1.y, fma(e14_0, wc2_1.x, acc2[13]))))))));
+            acc2[14] = fma(e15_7, wd2_1.w, fma(e15_6, wd2_1.z, fma(e15_5, wd2_1.y, fma(e15_4, wd2_1.x, fma(e15_3, wc2_1.w, fma(e15_2, wc2_1.z, fma(e15_1, wc2_1.y, fma(e15_0, wc2_1.x, acc2[14]))))))));
+            acc2[15] = fma(e16_7, wd2_1.w, fma(e16_6, wd2_1.z, fma(e16_5, wd2_1.y, fma(e16_4, wd2_1.x, fma(e16_3, wc2_1.w, fma(e16_2, wc2_1.z, fma(e16_1, wc2_1.y, fma(e16_0, wc2_1.x, acc2[15]))))))));
+            acc[0] = fma(e2_7, wb2_2.w, fma(e2_6, wb2_2.z, fma(e2_5, wb2_2.y, fma(e2_4, wb2_2.x, fma(e2_3, wa2_2.w, fma(e2_2, wa2_2.z, fma(e2_1, wa2_2.y, fma(e2_0, wa2_2.x, acc[0]))))))));
+            acc[1] = fma(e3_7, wb2_2.w, fma(e3_6, wb2_2.z, fma(e3_5, wb2_2.y, fma(e3_4, wb2_2.x, fma(e3_3, wa2_2.w, fma(e3_2, wa2_2.z, fma(e3_1, wa2_2.y, fma(e3_0, wa2_2.x, acc[1]))))))));
+            acc[2] = fma(e4_7, wb2_2.w, fma(e4_6, wb2_2.z, fma(e4_5, wb2_2.y, fma(e4_4, wb2_2.x, fma(e4_3, wa2_2.w, fma(e4_2, wa2_2.z, fma(e4_1, wa2_2.y, fma(e4_0, wa2_2.x, acc[2]))))))));
+            acc[3] = fma(e5_7, wb2_2.w, fma(e5_6, wb2_2.z, fma(e5_5, wb2_2.y, fma(e5_4, wb2_2.x, fma(e5_3, wa2_2.w, fma(e5_2, wa2_2.z, fma(e5_1, wa2_2.y, fma(e5_0, wa2_2.x, acc[3]))))))));
+            acc[4] = fma(e6_7, wb2_2.w, fma(e6_6, wb2_2.z, fma(e6_5, wb2_2.y, fma(e6_4, wb2_2.x, fma(e6_3, wa2_2.w, fma(e6_2, wa2_2.z, fma(e6_1, wa2_2.y, fma(e6_0, wa2_2.x, acc[4]))))))));
+            acc[5] = fma(e7_7, wb2_2.w, fma(e7_6, wb2_2.z, fma(e7_5, wb2_2.y, fma(e7_4, wb2_2.x, fma(e7_3, wa2_2.w, fma(e7_2, wa2_2.z, fma(e7_1, wa2_2.y, fma(e7_0, wa2_2.x, acc[5]))))))));
+            acc[6] = fma(e8_7, wb2_2.w, fma(e8_6, wb2_2.z, fma(e8_5, wb2_2.y, fma(e8_4, wb2_2.x, fma(e8_3, wa2_2.w, fma(e8_2, wa2_2.z, fma(e8_1, wa2_2.y, fma(e8_0, wa2_2.x, acc[6]))))))));
+            acc[7] = fma(e9_7, wb2_2.w, fma(e9_6, wb2_2.z, fma(e9_5, wb2_2.y, fma(e9_4, wb2_2.x, fma(e9_3, wa2_2.w, fma(e9_2, wa2_2.z, fma(e9_1, wa2_2.y, fma(e9_0, wa2_2.x, acc[7]))))))));
+            acc[8] = fma(e10_7, wb2_2.w, fma(e10_6, wb2_2.z, fma(e10_5, wb2_2.y, fma(e10_4, wb2_2.x, fma(e10_3, wa2_2.w, fma(e10_2, wa2_2.z, fma(e10_1, wa2_2.y, fma(e10_0, wa2_2.x, acc[8]))))))));
+            acc[9] = fma(e11_7, wb2_2.w, fma(e11_6, wb2_2.z, fma(e11_5, wb2_2.y, fma(e11_4, wb2_2.x, fma(e11_3, wa2_2.w, fma(e11_2, wa2_2.z, fma(e11_1, wa2_2.y, fma(e11_0, wa2_2.x, acc[9]))))))));
+            acc[10] = fma(e12_7, wb2_2.w, fma(e12_6, wb2_2.z, fma(e12_5, wb2_2.y, fma(e12_4, wb2_2.x, fma(e12_3, wa2_2.w, fma(e12_2, wa2_2.z, fma(e12_1, wa2_2.y, fma(e12_0, wa2_2.x, acc[10]))))))));
+            acc[11] = fma(e13_7, wb2_2.w, fma(e13_6, wb2_2.z, fma(e13_5, wb2_2.y, fma(e13_4, wb2_2.x, fma(e13_3, wa2_2.w, fma(e13_2, wa2_2.z, fma(e13_1, wa2_2.y, fma(e13_0, wa2_2.x, acc[11]))))))));
+            acc[12] = fma(e14_7, wb2_2.w, fma(e14_6, wb2_2.z, fma(e14_5, wb2_2.y, fma(e14_4, wb2_2.x, fma(e14_3, wa2_2.w, fma(e14_2, wa2_2.z, fma(e14_1, wa2_2.y, fma(e14_0, wa2_2.x, acc[12]))))))));
+            acc[13] = fma(e15_7, wb2_2.w, fma(e15_6, wb2_2.z, fma(e15_5, wb2_2.y, fma(e15_4, wb2_2.x, fma(e15_3, wa2_2.w, fma(e15_2, wa2_2.z, fma(e15_1, wa2_2.y, fma(e15_0, wa2_2.x, acc[13]))))))));
+            acc[14] = fma(e16_7, wb2_2.w, fma(e16_6, wb2_2.z, fma(e16_5, wb2_2.y, fma(e16_4, wb2_2.x, fma(e16_3, wa2_2.w, fma(e16_2, wa2_2.z, fma(e16_1, wa2_2.y, fma(e16_0, wa2_2.x, acc[14]))))))));
+            acc[15] = fma(e17_7, wb2_2.w, fma(e17_6, wb2_2.z, fma(e17_5, wb2_2.y, fma(e17_4, wb2_2.x, fma(e17_3, wa2_2.w, fma(e17_2, wa2_2.z, fma(e17_1, wa2_2.y, fma(e17_0, wa2_2.x, acc[15]))))))));
+            acc2[0] = fma(e2_7, wd2_2.w, fma(e2_6, wd2_2.z, fma(e2_5, wd2_2.y, fma(e2_4, wd2_2.x, fma(e2_3, wc2_2.w, fma(e2_2, wc2_2.z, fma(e2_1, wc2_2.y, fma(e2_0, wc2_2.x, acc2[0]))))))));
+            acc2[1] = fma(e3_7, wd2_2.w, fma(e3_6, wd2_2.z, fma(e3_5, wd2_2.y, fma(e3_4, wd2_2.x, fma(e3_3, wc2_2.w, fma(e3_2, wc2_2.z, fma(e3_1, wc2_2.y, fma(e3_0, wc2_2.x, acc2[1]))))))));
+            acc2[2] = fma(e4_7, wd2_2.w, fma(e4_6, wd2_2.z, fma(e4_5, wd2_2.y, fma(e4_4, wd2_2.x, fma(e4_3, wc2_2.w, fma(e4_2, wc2_2.z, fma(e4_1, wc2_2.y, fma(e4_0, wc2_2.x, acc2[2]))))))));
+            acc2[3] = fma(e5_7, wd2_2.w, fma(e5_6, wd2_2.z, fma(e5_5, wd2_2.y, fma(e5_4, wd2_2.x, fma(e5_3, wc2_2.w, fma(e5_2, wc2_2.z, fma(e5_1, wc2_2.y, fma(e5_0, wc2_2.x, acc2[3]))))))));
+            acc2[4] = fma(e6_7, wd2_2.w, fma(e6_6, wd2_2.z, fma(e6_5, wd2_2.y, fma(e6_4, wd2_2.x, fma(e6_3, wc2_2.w, fma(e6_2, wc2_2.z, fma(e6_1, wc2_2.y, fma(e6_0, wc2_2.x, acc2[4]))))))));
+            acc2[5] = fma(e7_7, wd2_2.w, fma(e7_6, wd2_2.z, fma(e7_5, wd2_2.y, fma(e7_4, wd2_2.x, fma(e7_3, wc2_2.w, fma(e7_2, wc2_2.z, fma(e7_1, wc2_2.y, fma(e7_0, wc2_2.x, acc2[5]))))))));
+            acc2[6] = fma(e8_7, wd2_2.w, fma(e8_6, wd2_2.z, fma(e8_5, wd2_2.y, fma(e8_4, wd2_2.x, fma(e8_3, wc2_2.w, fma(e8_2, wc2_2.z, fma(e8_1, wc2_2.y, fma(e8_0, wc2_2.x, acc2[6]))))))));
+            acc2[7] = fma(e9_7, wd2_2.w, fma(e9_6, wd2_2.z, fma(e9_5, wd2_2.y, fma(e9_4, wd2_2.x, fma(e9_3, wc2_2.w, fma(e9_2, wc2_2.z, fma(e9_1, wc2_2.y, fma(e9_0, wc2_2.x, acc2[7]))))))));
+            acc2[8] = fma(e10_7, wd2_2.w, fma(e10_6, wd2_2.z, fma(e10_5, wd2_2.y, fma(e10_4, wd2_2.x, fma(e10_3, wc2_2.w, fma(e10_2, wc2_2.z, fma(e10_1, wc2_2.y, fma(e10_0, wc2_2.x, acc2[8]))))))));
+            acc2[9] = fma(e11_7, wd2_2.w, fma(e11_6, wd2_2.z, fma(e11_5, wd2_2.y, fma(e11_4, wd2_2.x, fma(e11_3, wc2_2.w, fma(e11_2, wc2_2.z, fma(e11_1, wc2_2.y, fma(e11_0, wc2_2.x, acc2[9]))))))));
+            acc2[10] = fma(e12_7, wd2_2.w, fma(e12_6, wd2_2.z, fma(e12_5, wd2_2.y, fma(e12_4, wd2_2.x, fma(e12_3, wc2_2.w, fma(e12_2, wc2_2.z, fma(e12_1, wc2_2.y, fma(e12_0, wc2_2.x, acc2[10]))))))));
+            acc2[11] = fma(e13_7, wd2_2.w, fma(e13_6, wd2_2.z, fma(e13_5, wd2_2.y, fma(e13_4, wd2_2.x, fma(e13_3, wc2_2.w, fma(e13_2, wc2_2.z, fma(e13_1, wc2_2.y, fma(e13_0, wc2_2.x, acc2[11]))))))));
+            acc2[12] = fma(e14_7, wd2_2.w, fma(e14_6, wd2_2.z, fma(e14_5, wd2_2.y, fma(e14_4, wd2_2.x, fma(e14_3, wc2_2.w, fma(e14_2, wc2_2.z, fma(e14_1, wc2_2.y, fma(e14_0, wc2_2.x, acc2[12]))))))));
+            acc2[13] = fma(e15_7, wd2_2.w, fma(e15_6, wd2_2.z, fma(e15_5, wd2_2.y, fma(e15_4, wd2_2.x, fma(e15_3, wc2_2.w, fma(e15_2, wc2_2.z, fma(e15_1, wc2_2.y, fma(e15_0, wc2_2.x, acc2[13]))))))));
+            acc2[14] = fma(e16_7, wd2_2.w, fma(e16_6, wd2_2.z, fma(e16_5, wd2_2.y, fma(e16_4, wd2_2.x, fma(e16_3, wc2_2.w, fma(e16_2, wc2_2.z, fma(e16_1, wc2_2.y, fma(e16_0, wc2_2.x, acc2[14]))))))));
+            acc2[15] = fma(e17_7, wd2_2.w, fma(e17_6, wd2_2.z, fma(e17_5, wd2_2.y, fma(e17_4, wd2_2.x, fma(e17_3, wc2_2.w, fma(e17_2, wc2_2.z, fma(e17_1, wc2_2.y, fma(e17_0, wc2_2.x, acc2[15]))))))));
+            acc[16] = fma(e0_7, wb1_0.w, fma(e0_6, wb1_0.z, fma(e0_5, wb1_0.y, fma(e0_4, wb1_0.x, fma(e0_3, wa1_0.w, fma(e0_2, wa1_0.z, fma(e0_1, wa1_0.y, fma(e0_0, wa1_0.x, acc[16]))))))));
+            acc[17] = fma(e1_7, wb1_0.w, fma(e1_6, wb1_0.z, fma(e1_5, wb1_0.y, fma(e1_4, wb1_0.x, fma(e1_3, wa1_0.w, fma(e1_2, wa1_0.z, fma(e1_1, wa1_0.y, fma(e1_0, wa1_0.x, acc[17]))))))));
+            acc[18] = fma(e2_7, wb1_0.w, fma(e2_6, wb1_0.z, fma(e2_5, wb1_0.y, fma(e2_4, wb1_0.x, fma(e2_3, wa1_0.w, fma(e2_2, wa1_0.z, fma(e2_1, wa1_0.y, fma(e2_0, wa1_0.x, acc[18]))))))));
+            acc[19] = fma(e3_7, wb1_0.w, fma(e3_6, wb1_0.z, fma(e3_5, wb1_0.y, fma(e3_4, wb1_0.x, fma(e3_3, wa1_0.w, fma(e3_2, wa1_0.z, fma(e3_1, wa1_0.y, fma(e3_0, wa1_0.x, acc[19]))))))));
+            acc[20] = fma(e4_7, wb1_0.w, fma(e4_6, wb1_0.z, fma(e4_5, wb1_0.y, fma(e4_4, wb1_0.x, fma(e4_3, wa1_0.w, fma(e4_2, wa1_0.z, fma(e4_1, wa1_0.y, fma(e4_0, wa1_0.x, acc[20]))))))));
+            acc[21] = fma(e5_7, wb1_0.w, fma(e5_6, wb1_0.z, fma(e5_5, wb1_0.y, fma(e5_4, wb1_0.x, fma(e5_3, wa1_0.w, fma(e5_2, wa1_0.z, fma(e5_1, wa1_0.y, fma(e5_0, wa1_0.x, acc[21]))))))));
+            acc[22] = fma(e6_7, wb1_0.w, fma(e6_6, wb1_0.z, fma(e6_5, wb1_0.y, fma(e6_4, wb1_0.x, fma(e6_3, wa1_0.w, fma(e6_2, wa1_0.z, fma(e6_1, wa1_0.y, fma(e6_0, wa1_0.x, acc[22]))))))));
+            acc[23] = fma(e7_7, wb1_0.w, fma(e7_6, wb1_0.z, fma(e7_5, wb1_0.y, fma(e7_4, wb1_0.x, fma(e7_3, wa1_0.w, fma(e7_2, wa1_0.z, fma(e7_1, wa1_0.y, fma(e7_0, wa1_0.x, acc[23]))))))));
+            acc[24] = fma(e8_7, wb1_0.w, fma(e8_6, wb1_0.z, fma(e8_5, wb1_0.y, fma(e8_4, wb1_0.x, fma(e8_3, wa1_0.w, fma(e8_2, wa1_0.z, fma(e8_1, wa1_0.y, fma(e8_0, wa1_0.x, acc[24]))))))));
+            acc[25] = fma(e9_7, wb1_0.w, fma(e9_6, wb1_0.z, fma(e9_5, wb1_0.y, fma(e9_4, wb1_0.x, fma(e9_3, wa1_0.w, fma(e9_2, wa1_0.z, fma(e9_1, wa1_0.y, fma(e9_0, wa1_0.x, acc[25]))))))));
+            acc[26] = fma(e10_7, wb1_0.w, fma(e10_6, wb1_0.z, fma(e10_5, wb1_0.y, fma(e10_4, wb1_0.x, fma(e10_3, wa1_0.w, fma(e10_2, wa1_0.z, fma(e10_1, wa1_0.y, fma(e10_0, wa1_0.x, acc[26]))))))));
+            acc[27] = fma(e11_7, wb1_0.w, fma(e11_6, wb1_0.z, fma(e11_5, wb1_0.y, fma(e11_4, wb1_0.x, fma(e11_3, wa1_0.w, fma(e11_2, wa1_0.z, fma(e11_1, wa1_0.y, fma(e11_0, wa1_0.x, acc[27]))))))));
+            acc[28] = fma(e12_7, wb1_0.w, fma(e12_6, wb1_0.z, fma(e12_5, wb1_0.y, fma(e12_4, wb1_0.x, fma(e12_3, wa1_0.w, fma(e12_2, wa1_0.z, fma(e12_1, wa1_0.y, fma(e12_0, wa1_0.x, acc[28]))))))));
+            acc[29] = fma(e13_7, wb1_0.w, fma(e13_6, wb1_0.z, fma(e13_5, wb1_0.y, fma(e13_4, wb1_0.x, fma(e13_3, wa1_0.w, fma(e13_2, wa1_0.z, fma(e13_1, wa1_0.y, fma(e13_0, wa1_0.x, acc[29]))))))));
+            acc[30] = fma(e14_7, wb1_0.w, fma(e14_6, wb1_0.z, fma(e14_5, wb1_0.y, fma(e14_4, wb1_0.x, fma(e14_3, wa1_0.w, fma(e14_2, wa1_0.z, fma(e14_1, wa1_0.y, fma(e14_0, wa1_0.x, acc[30]))))))));
+            acc[31] = fma(e15_7, wb1_0.w, fma(e15_6, wb1_0.z, fma(e15_5, wb1_0.y, fma(e15_4, wb1_0.x, fma(e15_3, wa1_0.w, fma(e15_2, wa1_0.z, fma(e15_1, wa1_0.y, fma(e15_0, wa1_0.x, acc[31]))))))));
+            acc2[16] = fma(e0_7, wd1_0.w, fma(e0_6, wd1_0.z, fma(e0_5, wd1_0.y, fma(e0_4, wd1_0.x, fma(e0_3, wc1_0.w, fma(e0_2, wc1_0.z, fma(e0_1, wc1_0.y, fma(e0_0, wc1_0.x, acc2[16]))))))));
+            acc2[17] = fma(e1_7, wd1_0.w, fma(e1_6, wd1_0.z, fma(e1_5, wd1_0.y, fma(e1_4, wd1_0.x, fma(e1_3, wc1_0.w, fma(e1_2, wc1_0.z, fma(e1_1, wc1_0.y, fma(e1_0, wc1_0.x, acc2[17]))))))));
+            acc2[18] = fma(e2_7, wd1_0.w, fma(e2_6, wd1_0.z, fma(e2_5, wd1_0.y, fma(e2_4, wd1_0.x, fma(e2_3, wc1_0.w, fma(e2_2, wc1_0.z, fma(e2_1, wc1_0.y, fma(e2_0, wc1_0.x, acc2[18]))))))));
+            acc2[19] = fma(e3_7, wd1_0.w, fma(e3_6, wd1_0.z, fma(e3_5, wd1_0.y, fma(e3_4, wd1_0.x, fma(e3_3, wc1_0.w, fma(e3_2, wc1_0.z, fma(e3_1, wc1_0.y, fma(e3_0, wc1_0.x, acc2[19]))))))));
+            acc2[20] = fma(e4_7, wd1_0.w, fma(e4_6, wd1_0.z, fma(e4_5, wd1_0.y, fma(e4_4, wd1_0.x, fma(e4_3, wc1_0.w, fma(e4_2, wc1_0.z, fma(e4_1, wc1_0.y, fma(e4_0, wc1_0.x, acc2[20]))))))));
+            acc2[21] = fma(e5_7, wd1_0.w, fma(e5_6, wd1_0.z, fma(e5_5, wd1_0.y, fma(e5_4, wd1_0.x, fma(e5_3, wc1_0.w, fma(e5_2, wc1_0.z, fma(e5_1, wc1_0.y, fma(e5_0, wc1_0.x, acc2[21]))))))));
+            acc2[22] = fma(e6_7, wd1_0.w, fma(e6_6, wd1_0.z, fma(e6_5, wd1_0.y, fma(e6_4, wd1_0.x, fma(e6_3, wc1_0.w, fma(e6_2, wc1_0.z, fma(e6_1, wc1_0.y, fma(e6_0, wc1_0.x, acc2[22]))))))));
+            acc2[23] = fma(e7_7, wd1_0.w, fma(e7_6, wd1_0.z, fma(e7_5, wd1_0.y, fma(e7_4, wd1_0.x, fma(e7_3, wc1_0.w, fma(e7_2, wc1_0.z, fma(e7_1, wc1_0.y, fma(e7_0, wc1_0.x, acc2[23]))))))));
+            acc2[24] = fma(e8_7, wd1_0.w, fma(e8_6, wd1_0.z, fma(e8_5, wd1_0.y, fma(e8_4, wd1_0.x, fma(e8_3, wc1_0.w, fma(e8_2, wc1_0.z, fma(e8_1, wc1_0.y, fma(e8_0, wc1_0.x, acc2[24]))))))));
+            acc2[25] = fma(e9_7, wd1_0.w, fma(e9_6, wd1_0.z, fma(e9_5, wd1_0.y, fma(e9_4, wd1_0.x, fma(e9_3, wc1_0.w, fma(e9_2, wc1_0.z, fma(e9_1, wc1_0.y, fma(e9_0, wc1_0.x, acc2[25]))))))));
+            acc2[26] = fma(e10_7, wd1_0.w, fma(e10_6, wd1_0.z, fma(e10_5, wd1_0.y, fma(e10_4, wd1_0.x, fma(e10_3, wc1_0.w, fma(e10_2, wc1_0.z, fma(e10_1, wc1_0.y, fma(e10_0, wc1_0.x, acc2[26]))))))));
+            acc2[27] = fma(e11_7, wd1_0.w, fma(e11_6, wd1_0.z, fma(e11_5, wd1_0.y, fma(e11_4, wd1_0.x, fma(e11_3, wc1_0.w, fma(e11_2, wc1_0.z, fma(e11_1, wc1_0.y, fma(e11_0, wc1_0.x, acc2[27]))))))));
+            acc2[28] = fma(e12_7, wd1_0.w, fma(e12_6, wd1_0.z, fma(e12_5, wd1_0.y, fma(e12_4, wd1_0.x, fma(e12_3, wc1_0.w, fma(e12_2, wc1_0.z, fma(e12_1, wc1_0.y, fma(e12_0, wc1_0.x, acc2[28]))))))));
+            acc2[29] = fma(e13_7, wd1_0.w, fma(e13_6, wd1_0.z, fma(e13_5, wd1_0.y, fma(e13_4, wd1_0.x, fma(e13_3, wc1_0.w, fma(e13_2, wc1_0.z, fma(e13_1, wc1_0.y, fma(e13_0, wc1_0.x, acc2[29]))))))));
+            acc2[30] = fma(e14_7, wd1_0.w, fma(e14_6, wd1_0.z, fma(e14_5, wd1_0.y, fma(e14_4, wd1_0.x, fma(e14_3, wc1_0.w, fma(e14_2, wc1_0.z, fma(e14_1, wc1_0.y, fma(e14_0, wc1_0.x, acc2[30]))))))));
+            acc2[31] = fma(e15_7, wd1_0.w, fma(e15_6, wd1_0.z, fma(e15_5, wd1_0.y, fma(e15_4, wd1_0.x, fma(e15_3, wc1_0.w, fma(e15_2, wc1_0.z, fma(e15_1, wc1_0.y, fma(e15_0, wc1_0.x, acc2[31]))))))));
+            acc[16] = fma(e1_7, wb1_1.w, fma(e1_6, wb1_1.z, fma(e1_5, wb1_1.y, fma(e1_4, wb1_1.x, fma(e1_3, wa1_1.w, fma(e1_2, wa1_1.z, fma(e1_1, wa1_1.y, fma(e1_0, wa1_1.x, acc[16]))))))));
+            acc[17] = fma(e2_7, wb1_1.w, fma(e2_6, wb1_1.z, fma(e2_5, wb1_1.y, fma(e2_4, wb1_1.x, fma(e2_3, wa1_1.w, fma(e2_2, wa1_1.z, fma(e2_1, wa1_1.y, fma(e2_0, wa1_1.x, acc[17]))))))));
+            acc[18] = fma(e3_7, wb1_1.w, fma(e3_6, wb1_1.z, fma(e3_5, wb1_1.y, fma(e3_4, wb1_1.x, fma(e3_3, wa1_1.w, fma(e3_2, wa1_1.z, fma(e3_1, wa1_1.y, fma(e3_0, wa1_1.x, acc[18]))))))));
+            acc[19] = fma(e4_7, wb1_1.w, fma(e4_6, wb1_1.z, fma(e4_5, wb1_1.y, fma(e4_4, wb1_1.x, fma(e4_3, wa1_1.w, fma(e4_2, wa1_1.z, fma(e4_1, wa1_1.y, fma(e4_0, wa1_1.x, acc[19]))))))));
+            acc[20] = fma(e5_7, wb1_1.w, fma(e5_6, wb1_1.z, fma(e5_5, wb1_1.y, fma(e5_4, wb1_1.x, fma(e5_3, wa1_1.w, fma(e5_2, wa1_1.z, fma(e5_1, wa1_1.y, fma(e5_0, wa1_1.x, acc[20]))))))));
+            acc[21] = fma(e6_7, wb1_1.w, fma(e6_6, wb1_1.z, fma(e6_5, wb1_1.y, fma(e6_4, wb1_1.x, fma(e6_3, wa1_1.w, fma(e6_2, wa1_1.z, fma(e6_1, wa1_1.y, fma(e6_0, wa1_1.x, acc[21]))))))));
+            acc[22] = fma(e7_7, wb1_1.w, fma(e7_6, wb1_1.z, fma(e7_5, wb1_1.y, fma(e7_4, wb1_1.x, fma(e7_3, wa1_1.w, fma(e7_2, wa1_1.z, fma(e7_1, wa1_1.y, fma(e7_0, wa1_1.x, acc[22]))))))));
+            acc[23] = fma(e8_7, wb1_1.w, fma(e8_6, wb1_1.z, fma(e8_5, wb1_1.y, fma(e8_4, wb1_1.x, fma(e8_3, wa1_1.w, fma(e8_2, wa1_1.z, fma(e8_1, wa1_1.y, fma(e8_0, wa1_1.x, acc[23]))))))));
+            acc[24] = fma(e9_7, wb1_1.w, fma(e9_6, wb1_1.z, fma(e9_5, wb1_1.y, fma(e9_4, wb1_1.x, fma(e9_3, wa1_1.w, fma(e9_2, wa1_1.z, fma(e9_1, wa1_1.y, fma(e9_0, wa1_1.x, acc[24]))))))));
+            acc[25] = fma(e10_7, wb1_1.w, fma(e10_6, wb1_1.z, fma(e10_5, wb1_1.y, fma(e10_4, wb1_1.x, fma(e10_3, wa1_1.w, fma(e10_2, wa1_1.z, fma(e10_1, wa1_1.y, fma(e10_0, wa1_1.x, acc[25]))))))));
+            acc[26] = fma(e11_7, wb1_1.w, fma(e11_6, wb1_1.z, fma(e11_5, wb1_1.y, fma(e11_4, wb1_1.x, fma(e11_3, wa1_1.w, fma(e11_2, wa1_1.z, fma(e11_1, wa1_1.y, fma(e11_0, wa1_1.x, acc[26]))))))));
+            acc[27] = fma(e12_7, wb1_1.w, fma(e12_6, wb1_1.z, fma(e12_5, wb1_1.y, fma(e12_4, wb1_1.x, fma(e12_3, wa1_1.w, fma(e12_2, wa1_1.z, fma(e12_1, wa1_1.y, fma(e12_0, wa1_1.x, acc[27]))))))));
+            acc[28] = fma(e13_7, wb1_1.w, fma(e13_6, wb1_1.z, fma(e13_5, wb1_1.y, fma(e13_4, wb1_1.x, fma(e13_3, wa1_1.w, fma(e13_2, wa1_1.z, fma(e13_1, wa1_1.y, fma(e13_0, wa1_1.x, acc[28]))))))));
+            acc[29] = fma(e14_7, wb1_1.w, fma(e14_6, wb1_1.z, fma(e14_5, wb1_1.y, fma(e14_4, wb1_1.x, fma(e14_3, wa1_1.w, fma(e14_2, wa1_1.z, fma(e14_1, wa1_1.y, fma(e14_0, wa1_1.x, acc[29]))))))));
+            acc[30] = fma(e15_7, wb1_1.w, fma(e15_6, wb1_1.z, fma(e15_5, wb1_1.y, fma(e15_4, wb1_1.x, fma(e15_3, wa1_1.w, fma(e15_2, wa1_1.z, fma(e15_1, wa1_1.y, fma(e15_0, wa1_1.x, acc[30]))))))));
+            acc[31] = fma(e16_7, wb1_1.w, fma(e16_6, wb1_1.z, fma(e16_5, wb1_1.y, fma(e16_4, wb1_1.x, fma(e16_3, wa1_1.w, fma(e16_2, wa1_1.z, fma(e16_1, wa1_1.y, fma(e16_0, wa1_1.x, acc[31]))))))));
+            acc2[16] = fma(e1_7, wd1_1.w, fma(e1_6, wd1_1.z, fma(e1_5, wd1_1.y, fma(e1_4, wd1_1.x, fma(e1_3, wc1_1.w, fma(e1_2, wc1_1.z, fma(e1_1, wc1_1.y, fma(e1_0, wc1_1.x, acc2[16]))))))));
+            acc2[17] = fma(e2_7, wd1_1.w, fma(e2_6, wd1_1.z, fma(e2_5, wd1_1.y, fma(e2_4, wd1_1.x, fma(e2_3, wc1_1.w, fma(e2_2, wc1_1.z, fma(e2_1, wc1_1.y, fma(e2_0, wc1_1.x, acc2[17]))))))));
+            acc2[18] = fma(e3_7, wd1_1.w, fma(e3_6, wd1_1.z, fma(e3_5, wd1_1.y, fma(e3_4, wd1_1.x, fma(e3_3, wc1_1.w, fma(e3_2, wc1_1.z, fma(e3_1, wc1_1.y, fma(e3_0, wc1_1.x, acc2[18]))))))));
+            acc2[19] = fma(e4_7, wd1_1.w, fma(e4_6, wd1_1.z, fma(e4_5, wd1_1.y, fma(e4_4, wd1_1.x, fma(e4_3, wc1_1.w, fma(e4_2, wc1_1.z, fma(e4_1, wc1_1.y, fma(e4_0, wc1_1.x, acc2[19]))))))));
+            acc2[20] = fma(e5_7, wd1_1.w, fma(e5_6, wd1_1.z, fma(e5_5, wd1_1.y, fma(e5_4, wd1_1.x, fma(e5_3, wc1_1.w, fma(e5_2, wc1_1.z, fma(e5_1, wc1_1.y, fma(e5_0, wc1_1.x, acc2[20]))))))));
+            acc2[21] = fma(e6_7, wd1_1.w, fma(e6_6, wd1_1.z, fma(e6_5, wd1_1.y, fma(e6_4, wd1_1.x, fma(e6_3, wc1_1.w, fma(e6_2, wc1_1.z, fma(e6_1, wc1_1.y, fma(e6_0, wc1_1.x, acc2[21]))))))));
+            acc2[22] = fma(e7_7, wd1_1.w, fma(e7_6, wd1_1.z, fma(e7_5, wd1_1.y, fma(e7_4, wd1_1.x, fma(e7_3, wc1_1.w, fma(e7_2, wc1_1.z, fma(e7_1, wc1_1.y, fma(e7_0, wc1_1.x, acc2[22]))))))));
+            acc2[23] = fma(e8_7, wd1_1.w, fma(e8_6, wd1_1.z, fma(e8_5, wd1_1.y, fma(e8_4, wd1_1.x, fma(e8_3, wc1_1.w, fma(e8_2, wc1_1.z, fma(e8_1, wc1_1.y, fma(e8_0, wc1_1.x, acc2[23]))))))));
+            acc2[24] = fma(e9_7, wd1_1.w, fma(e9_6, wd1_1.z, fma(e9_5, wd1_1.y, fma(e9_4, wd1_1.x, fma(e9_3, wc1_1.w, fma(e9_2, wc1_1.z, fma(e9_1, wc1_1.y, fma(e9_0, wc1_1.x, acc2[24]))))))));
+            acc2[25] = fma(e10_7, wd1_1.w, fma(e10_6, wd1_1.z, fma(e10_5, wd1_1.y, fma(e10_4, wd1_1.x, fma(e10_3, wc1_1.w, fma(e10_2, wc1_1.z, fma(e10_1, wc1_1.y, fma(e10_0, wc1_1.x, acc2[25]))))))));
+            acc2[26] = fma(e11_7, wd1_1.w, fma(e11_6, wd1_1.z, fma(e11_5, wd1_1.y, fma(e11_4, wd1_1.x, fma(e11_3, wc1_1.w, fma(e11_2, wc1_1.z, fma(e11_1, wc1_1.y, fma(e11_0, wc1_1.x, acc2[26]))))))));
+            acc2[27] = fma(e12_7, wd1_1.w, fma(e12_6, wd1_1.z, fma(e12_5, wd1_1.y, fma(e12_4, wd1_1.x, fma(e12_3, wc1_1.w, fma(e12_2, wc1_1.z, fma(e12_1, wc1_1.y, fma(e12_0, wc1_1.x, acc2[27]))))))));
+            acc2[28] = fma(e13_7, wd1_1.w, fma(e13_6, wd1_1.z, fma(e13_5, wd1_1.y, fma(e13_4, wd1_1.x, fma(e13_3, wc1_1.w, fma(e13_2, wc1_1.z, fma(e13_1, wc1_1.y, fma(e13_0, wc1_1.x, acc2[28]))))))));
+            acc2[29] = fma(e14_7, wd1_1.w, fma(e14_6, wd1_1.z, fma(e14_5, wd1_1.y, fma(e14_4, wd1_1.x, fma(e14_3, wc1_1.w, fma(e14_2, wc1_1.z, fma(e14_1, wc1_1.y, fma(e14_0, wc1_1.x, acc2[29]))))))));
+            acc2[30] = fma(e15_7, wd1_1.w, fma(e15_6, wd1_1.z, fma(e15_5, wd1_1.y, fma(e15_4, wd1_1.x, fma(e15_3, wc1_1.w, fma(e15_2, wc1_1.z, fma(e15_1, wc1_1.y, fma(e15_0, wc1_1.x, acc2[30]))))))));
+            acc2[31] = fma(e16_7, wd1_1.w, fma(e16_6, wd1_1.z, fma(e16_5, wd1_1.y, fma(e16_4, wd1_1.x, fma(e16_3, wc1_1.w, fma(e16_2, wc1_1.z, fma(e16_1, wc1_1.y, fma(e16_0, wc1_1.x, acc2[31]))))))));
+            acc[16] = fma(e2_7, wb1_2.w, fma(e2_6, wb1_2.z, fma(e2_5, wb1_2.y, fma(e2_4, wb1_2.x, fma(e2_3, wa1_2.w, fma(e2_2, wa1_2.z, fma(e2_1, wa1_2.y, fma(e2_0, wa1_2.x, acc[16]))))))));
+            acc[17] = fma(e3_7, wb1_2.w, fma(e3_6, wb1_2.z, fma(e3_5, wb1_2.y, fma(e3_4, wb1_2.x, fma(e3_3, wa1_2.w, fma(e3_2, wa1_2.z, fma(e3_1, wa1_2.y, fma(e3_0, wa1_2.x, acc[17]))))))));
+            acc[18] = fma(e4_7, wb1_2.w, fma(e4_6, wb1_2.z, fma(e4_5, wb1_2.y, fma(e4_4, wb1_2.x, fma(e4_3, wa1_2.w, fma(e4_2, wa1_2.z, fma(e4_1, wa1_2.y, fma(e4_0, wa1_2.x, acc[18]))))))));
+            acc[19] = fma(e5_7, wb1_2.w, fma(e5_6, wb1_2.z, fma(e5_5, wb1_2.y, fma(e5_4, wb1_2.x, fma(e5_3, wa1_2.w, fma(e5_2, wa1_2.z, fma(e5_1, wa1_2.y, fma(e5_0, wa1_2.x, acc[19]))))))));
+            acc[20] = fma(e6_7, wb1_2.w, fma(e6_6, wb1_2.z, fma(e6_5, wb1_2.y, fma(e6_4, wb1_2.x, fma(e6_3, wa1_2.w, fma(e6_2, wa1_2.z, fma(e6_1, wa1_2.y, fma(e6_0, wa1_2.x, acc[20]))))))));
+            acc[21] = fma(e7_7, wb1_2.w, fma(e7_6, wb1_2.z, fma(e7_5, wb1_2.y, fma(e7_4, wb1_2.x, fma(e7_3, wa1_2.w, fma(e7_2, wa1_2.z, fma(e7_1, wa1_2.y, fma(e7_0, wa1_2.x, acc[21]))))))));
+            acc[22] = fma(e8_7, wb1_2.w, fma(e8_6, wb1_2.z, fma(e8_5, wb1_2.y, fma(e8_4, wb1_2.x, fma(e8_3, wa1_2.w, fma(e8_2, wa1_2.z, fma(e8_1, wa1_2.y, fma(e8_0, wa1_2.x, acc[22]))))))));
+            acc[23] = fma(e9_7, wb1_2.w, fma(e9_6, wb1_2.z, fma(e9_5, wb1_2.y, fma(e9_4, wb1_2.x, fma(e9_3, wa1_2.w, fma(e9_2, wa1_2.z, fma(e9_1, wa1_2.y, fma(e9_0, wa1_2.x, acc[23]))))))));
+            acc[24] = fma(e10_7, wb1_2.w, fma(e10_6, wb1_2.z, fma(e10_5, wb1_2.y, fma(e10_4, wb1_2.x, fma(e10_3, wa1_2.w, fma(e10_2, wa1_2.z, fma(e10_1, wa1_2.y, fma(e10_0, wa1_2.x, acc[24]))))))));
+            acc[25] = fma(e11_7, wb1_2.w, fma(e11_6, wb1_2.z, fma(e11_5, wb1_2.y, fma(e11_4, wb1_2.x, fma(e11_3, wa1_2.w, fma(e11_2, wa1_2.z, fma(e11_1, wa1_2.y, fma(e11_0, wa1_2.x, acc[25]))))))));
+            acc[26] = fma(e12_7, wb1_2.w, fma(e12_6, wb1_2.z, fma(e12_5, wb1_2.y, fma(e12_4, wb1_2.x, fma(e12_3, wa1_2.w, fma(e12_2, wa1_2.z, fma(e12_1, wa1_2.y, fma(e12_0, wa1_2.x, acc[26]))))))));
+            acc[27] = fma(e13_7, wb1_2.w, fma(e13_6, wb1_2.z, fma(e13_5, wb1_2.y, fma(e13_4, wb1_2.x, fma(e13_3, wa1_2.w, fma(e13_2, wa1_2.z, fma(e13_1, wa1_2.y, fma(e13_0, wa1_2.x, acc[27]))))))));
+            acc[28] = fma(e14_7, wb1_2.w, fma(e14_6, wb1_2.z, fma(e14_5, wb1_2.y, fma(e14_4, wb1_2.x, fma(e14_3, wa1_2.w, fma(e14_2, wa1_2.z, fma(e14_1, wa1_2.y, fma(e14_0, wa1_2.x, acc[28]))))))));
+            acc[29] = fma(e15_7, wb1_2.w, fma(e15_6, wb1_2.z, fma(e15_5, wb1_2.y, fma(e15_4, wb1_2.x, fma(e15_3, wa1_2.w, fma(e15_2, wa1_2.z, fma(e15_1, wa1_2.y, fma(e15_0, wa1_2.x, acc[29]))))))));
+            acc[30] = fma(e16_7, wb1_2.w, fma(e16_6, wb1_2.z, fma(e16_5, wb1_2.y, fma(e16_4, wb1_2.x, fma(e16_3, wa1_2.w, fma(e16_2, wa1_2.z, fma(e16_1, wa1_2.y, fma(e16_0, wa1_2.x, acc[30]))))))));
+            acc[31] = fma(e17_7, wb1_2.w, fma(e17_6, wb1_2.z, fma(e17_5, wb1_2.y, fma(e17_4, wb1_2.x, fma(e17_3, wa1_2.w, fma(e17_2, wa1_2.z, fma(e17_1, wa1_2.y, fma(e17_0, wa1_2.x, acc[31]))))))));
+            acc2[16] = fma(e2_7, wd1_2.w, fma(e2_6, wd1_2.z, fma(e2_5, wd1_2.y, fma(e2_4, wd1_2.x, fma(e2_3, wc1_2.w, fma(e2_2, wc1_2.z, fma(e2_1, wc1_2.y, fma(e2_0, wc1_2.x, acc2[16]))))))));
+            acc2[17] = fma(e3_7, wd1_2.w, fma(e3_6, wd1_2.z, fma(e3_5, wd1_2.y, fma(e3_4, wd1_2.x, fma(e3_3, wc1_2.w, fma(e3_2, wc1_2.z, fma(e3_1, wc1_2.y, fma(e3_0, wc1_2.x, acc2[17]))))))));
+            acc2[18] = fma(e4_7, wd1_2.w, fma(e4_6, wd1_2.z, fma(e4_5, wd1_2.y, fma(e4_4, wd1_2.x, fma(e4_3, wc1_2.w, fma(e4_2, wc1_2.z, fma(e4_1, wc1_2.y, fma(e4_0, wc1_2.x, acc2[18]))))))));
+            acc2[19] = fma(e5_7, wd1_2.w, fma(e5_6, wd1_2.z, fma(e5_5, wd1_2.y, fma(e5_4, wd1_2.x, fma(e5_3, wc1_2.w, fma(e5_2, wc1_2.z, fma(e5_1, wc1_2.y, fma(e5_0, wc1_2.x, acc2[19]))))))));
+            acc2[20] = fma(e6_7, wd1_2.w, fma(e6_6, wd1_2.z, fma(e6_5, wd1_2.y, fma(e6_4, wd1_2.x, fma(e6_3, wc1_2.w, fma(e6_2, wc1_2.z, fma(e6_1, wc1_2.y, fma(e6_0, wc1_2.x, acc2[20]))))))));
+            acc2[21] = fma(e7_7, wd1_2.w, fma(e7_6, wd1_2.z, fma(e7_5, wd1_2.y, fma(e7_4, wd1_2.x, fma(e7_3, wc1_2.w, fma(e7_2, wc1_2.z, fma(e7_1, wc1_2.y, fma(e7_0, wc1_2.x, acc2[21]))))))));
+            acc2[22] = fma(e8_7, wd1_2.w, fma(e8_6, wd1_2.z, fma(e8_5, wd1_2.y, fma(e8_4, wd1_2.x, fma(e8_3, wc1_2.w, fma(e8_2, wc1_2.z, fma(e8_1, wc1_2.y, fma(e8_0, wc1_2.x, acc2[22]))))))));
+            acc2[23] = fma(e9_7, wd1_2.w, fma(e9_6, wd1_2.z, fma(e9_5, wd1_2.y, fma(e9_4, wd1_2.x, fma(e9_3, wc1_2.w, fma(e9_2, wc1_2.z, fma(e9_1, wc1_2.y, fma(e9_0, wc1_2.x, acc2[23]))))))));
+            acc2[24] = fma(e10_7, wd1_2.w, fma(e10_6, wd1_2.z, fma(e10_5, wd1_2.y, fma(e10_4, wd1_2.x, fma(e10_3, wc1_2.w, fma(e10_2, wc1_2.z, fma(e10_1, wc1_2.y, fma(e10_0, wc1_2.x, acc2[24]))))))));
+            acc2[25] = fma(e11_7, wd1_2.w, fma(e11_6, wd1_2.z, fma(e11_5, wd1_2.y, fma(e11_4, wd1_2.x, fma(e11_3, wc1_2.w, fma(e11_2, wc1_2.z, fma(e11_1, wc1_2.y, fma(e11_0, wc1_2.x, acc2[25]))))))));
+            acc2[26] = fma(e12_7, wd1_2.w, fma(e12_6, wd1_2.z, fma(e12_5, wd1_2.y, fma(e12_4, wd1_2.x, fma(e12_3, wc1_2.w, fma(e12_2, wc1_2.z, fma(e12_1, wc1_2.y, fma(e12_0, wc1_2.x, acc2[26]))))))));
+            acc2[27] = fma(e13_7, wd1_2.w, fma(e13_6, wd1_2.z, fma(e13_5, wd1_2.y, fma(e13_4, wd1_2.x, fma(e13_3, wc1_2.w, fma(e13_2, wc1_2.z, fma(e13_1, wc1_2.y, fma(e13_0, wc1_2.x, acc2[27]))))))));
+            acc2[28] = fma(e14_7, wd1_2.w, fma(e14_6, wd1_2.z, fma(e14_5, wd1_2.y, fma(e14_4, wd1_2.x, fma(e14_3, wc1_2.w, fma(e14_2, wc1_2.z, fma(e14_1, wc1_2.y, fma(e14_0, wc1_2.x, acc2[28]))))))));
+            acc2[29] = fma(e15_7, wd1_2.w, fma(e15_6, wd1_2.z, fma(e15_5, wd1_2.y, fma(e15_4, wd1_2.x, fma(e15_3, wc1_2.w, fma(e15_2, wc1_2.z, fma(e15_1, wc1_2.y, fma(e15_0, wc1_2.x, acc2[29]))))))));
+            acc2[30] = fma(e16_7, wd1_2.w, fma(e16_6, wd1_2.z, fma(e16_5, wd1_2.y, fma(e16_4, wd1_2.x, fma(e16_3, wc1_2.w, fma(e16_2, wc1_2.z, fma(e16_1, wc1_2.y, fma(e16_0, wc1_2.x, acc2[30]))))))));
+            acc2[31] = fma(e17_7, wd1_2.w, fma(e17_6, wd1_2.z, fma(e17_5, wd1_2.y, fma(e17_4, wd1_2.x, fma(e17_3, wc1_2.w, fma(e17_2, wc1_2.z, fma(e17_1, wc1_2.y, fma(e17_0, wc1_2.x, acc2[31]))))))));
+            acc[32] = fma(e0_7, wb0_0.w, fma(e0_6, wb0_0.z, fma(e0_5, wb0_0.y, fma(e0_4, wb0_0.x, fma(e0_3, wa0_0.w, fma(e0_2, wa0_0.z, fma(e0_1, wa0_0.y, fma(e0_0, wa0_0.x, acc[32]))))))));
+            acc[33] = fma(e1_7, wb0_0.w, fma(e1_6, wb0_0.z, fma(e1_5, wb0_0.y, fma(e1_4, wb0_0.x, fma(e1_3, wa0_0.w, fma(e1_2, wa0_0.z, fma(e1_1, wa0_0.y, fma(e1_0, wa0_0.x, acc[33]))))))));
+            acc[34] = fma(e2_7, wb0_0.w, fma(e2_6, wb0_0.z, fma(e2_5, wb0_0.y, fma(e2_4, wb0_0.x, fma(e2_3, wa0_0.w, fma(e2_2, wa0_0.z, fma(e2_1, wa0_0.y, fma(e2_0, wa0_0.x, acc[34]))))))));
+            acc[35] = fma(e3_7, wb0_0.w, fma(e3_6, wb0_0.z, fma(e3_5, wb0_0.y, fma(e3_4, wb0_0.x, fma(e3_3, wa0_0.w, fma(e3_2, wa0_0.z, fma(e3_1, wa0_0.y, fma(e3_0, wa0_0.x, acc[35]))))))));
+            acc[36] = fma(e4_7, wb0_0.w, fma(e4_6, wb0_0.z, fma(e4_5, wb0_0.y, fma(e4_4, wb0_0.x, fma(e4_3, wa0_0.w, fma(e4_2, wa0_0.z, fma(e4_1, wa0_0.y, fma(e4_0, wa0_0.x, acc[36]))))))));
+            acc[37] = fma(e5_7, wb0_0.w, fma(e5_6, wb0_0.z, fma(e5_5, wb0_0.y, fma(e5_4, wb0_0.x, fma(e5_3, wa0_0.w, fma(e5_2, wa0_0.z, fma(e5_1, wa0_0.y, fma(e5_0, wa0_0.x, acc[37]))))))));
+            acc[38] = fma(e6_7, wb0_0.w, fma(e6_6, wb0_0.z, fma(e6_5, wb0_0.y, fma(e6_4, wb0_0.x, fma(e6_3, wa0_0.w, fma(e6_2, wa0_0.z, fma(e6_1, wa0_0.y, fma(e6_0, wa0_0.x, acc[38]))))))));
+            acc[39] = fma(e7_7, wb0_0.w, fma(e7_6, wb0_0.z, fma(e7_5, wb0_0.y, fma(e7_4, wb0_0.x, fma(e7_3, wa0_0.w, fma(e7_2, wa0_0.z, fma(e7_1, wa0_0.y, fma(e7_0, wa0_0.x, acc[39]))))))));
+            acc[40] = fma(e8_7, wb0_0.w, fma(e8_6, wb0_0.z, fma(e8_5, wb0_0.y, fma(e8_4, wb0_0.x, fma(e8_3, wa0_0.w, fma(e8_2, wa0_0.z, fma(e8_1, wa0_0.y, fma(e8_0, wa0_0.x, acc[40]))))))));
+            acc[41] = fma(e9_7, wb0_0.w, fma(e9_6, wb0_0.z, fma(e9_5, wb0_0.y, fma(e9_4, wb0_0.x, fma(e9_3, wa0_0.w, fma(e9_2, wa0_0.z, fma(e9_1, wa0_0.y, fma(e9_0, wa0_0.x, acc[41]))))))));
+            acc[42] = fma(e10_7, wb0_0.w, fma(e10_6, wb0_0.z, fma(e10_5, wb0_0.y, fma(e10_4, wb0_0.x, fma(e10_3, wa0_0.w, fma(e10_2, wa0_0.z, fma(e10_1, wa0_0.y, fma(e10_0, wa0_0.x, acc[42]))))))));
+            acc[43] = fma(e11_7, wb0_0.w, fma(e11_6, wb0_0.z, fma(e11_5, wb0_0.y, fma(e11_4, wb0_0.x, fma(e11_3, wa0_0.w, fma(e11_2, wa0_0.z, fma(e11_1, wa0_0.y, fma(e11_0, wa0_0.x, acc[43]))))))));
+            acc[44] = fma(e12_7, wb0_0.w, fma(e12_6, wb0_0.z, fma(e12_5, wb0_0.y, fma(e12_4, wb0_0.x, fma(e12_3, wa0_0.w, fma(e12_2, wa0_0.z, fma(e12_1, wa0_0.y, fma(e12_0, wa0_0.x, acc[44]))))))));
+            acc[45] = fma(e13_7, wb0_0.w, fma(e13_6, wb0_0.z, fma(e13_5, wb0_0.y, fma(e13_4, wb0_0.x, fma(e13_3, wa0_0.w, fma(e13_2, wa0_0.z, fma(e13_1, wa0_0.y, fma(e13_0, wa0_0.x, acc[45]))))))));
+            acc[46] = fma(e14_7, wb0_0.w, fma(e14_6, wb0_0.z, fma(e14_5, wb0_0.y, fma(e14_4, wb0_0.x, fma(e14_3, wa0_0.w, fma(e14_2, wa0_0.z, fma(e14_1, wa0_0.y, fma(e14_0, wa0_0.x, acc[46]))))))));
+            acc[47] = fma(e15_7, wb0_0.w, fma(e15_6, wb0_0.z, fma(e15_5, wb0_0.y, fma(e15_4, wb0_0.x, fma(e15_3, wa0_0.w, fma(e15_2, wa0_0.z, fma(e15_1, wa0_0.y, fma(e15_0, wa0_0.x, acc[47]))))))));
+            acc2[32] = fma(e0_7, wd0_0.w, fma(e0_6, wd0_0.z, fma(e0_5, wd0_0.y, fma(e0_4, wd0_0.x, fma(e0_3, wc0_0.w, fma(e0_2, wc0_0.z, fma(e0_1, wc0_0.y, fma(e0_0, wc0_0.x, acc2[32]))))))));
+            acc2[33] = fma(e1_7, wd0_0.w, fma(e1_6, wd0_0.z, fma(e1_5, wd0_0.y, fma(e1_4, wd0_0.x, fma(e1_3, wc0_0.w, fma(e1_2, wc0_0.z, fma(e1_1, wc0_0.y, fma(e1_0, wc0_0.x, acc2[33]))))))));
+            acc2[34] = fma(e2_7, wd0_0.w, fma(e2_6, wd0_0.z, fma(e2_5, wd0_0.y, fma(e2_4, wd0_0.x, fma(e2_3, wc0_0.w, fma(e2_2, wc0_0.z, fma(e2_1, wc0_0.y, fma(e2_0, wc0_0.x, acc2[34]))))))));
+            acc2[35] = fma(e3_7, wd0_0.w, fma(e3_6, wd0_0.z, fma(e3_5, wd0_0.y, fma(e3_4, wd0_0.x, fma(e3_3, wc0_0.w, fma(e3_2, wc0_0.z, fma(e3_1, wc0_0.y, fma(e3_0, wc0_0.x, acc2[35]))))))));
+            acc2[36] = fma(e4_7, wd0_0.w, fma(e4_6, wd0_0.z, fma(e4_5, wd0_0.y, fma(e4_4, wd0_0.x, fma(e4_3, wc0_0.w, fma(e4_2, wc0_0.z, fma(e4_1, wc0_0.y, fma(e4_0, wc0_0.x, acc2[36]))))))));
+            acc2[37] = fma(e5_7, wd0_0.w, fma(e5_6, wd0_0.z, fma(e5_5, wd0_0.y, fma(e5_4, wd0_0.x, fma(e5_3, wc0_0.w, fma(e5_2, wc0_0.z, fma(e5_1, wc0_0.y, fma(e5_0, wc0_0.x, acc2[37]))))))));
+            acc2[38] = fma(e6_7, wd0_0.w, fma(e6_6, wd0_0.z, fma(e6_5, wd0_0.y, fma(e6_4, wd0_0.x, fma(e6_3, wc0_0.w, fma(e6_2, wc0_0.z, fma(e6_1, wc0_0.y, fma(e6_0, wc0_0.x, acc2[38]))))))));
+            acc2[39] = fma(e7_7, wd0_0.w, fma(e7_6, wd0_0.z, fma(e7_5, wd0_0.y, fma(e7_4, wd0_0.x, fma(e7_3, wc0_0.w, fma(e7_2, wc0_0.z, fma(e7_1, wc0_0.y, fma(e7_0, wc0_0.x, acc2[39]))))))));
+            acc2[40] = fma(e8_7, wd0_0.w, fma(e8_6, wd0_0.z, fma(e8_5, wd0_0.y, fma(e8_4, wd0_0.x, fma(e8_3, wc0_0.w, fma(e8_2, wc0_0.z, fma(e8_1, wc0_0.y, fma(e8_0, wc0_0.x, acc2[40]))))))));
+            acc2[41] = fma(e9_7, wd0_0.w, fma(e9_6, wd0_0.z, fma(e9_5, wd0_0.y, fma(e9_4, wd0_0.x, fma(e9_3, wc0_0.w, fma(e9_2, wc0_0.z, fma(e9_1, wc0_0.y, fma(e9_0, wc0_0.x, acc2[41]))))))));
+            acc2[42] = fma(e10_7, wd0_0.w, fma(e10_6, wd0_0.z, fma(e10_5, wd0_0.y, fma(e10_4, wd0_0.x, fma(e10_3, wc0_0.w, fma(e10_2, wc0_0.z, fma(e10_1, wc0_0.y, fma(e10_0, wc0_0.x, acc2[42]))))))));
+            acc2[43] = fma(e11_7, wd0_0.w, fma(e11_6, wd0_0.z, fma(e11_5, wd0_0.y, fma(e11_4, wd0_0.x, fma(e11_3, wc0_0.w, fma(e11_2, wc0_0.z, fma(e11_1, wc0_0.y, fma(e11_0, wc0_0.x, acc2[43]))))))));
+            acc2[44] = fma(e12_7, wd0_0.w, fma(e12_6, wd0_0.z, fma(e12_5, wd0_0.y, fma(e12_4, wd0_0.x, fma(e12_3, wc0_0.w, fma(e12_2, wc0_0.z, fma(e12_1, wc0_0.y, fma(e12_0, wc0_0.x, acc2[44]))))))));
+            acc2[45] = fma(e13_7, wd0_0.w, fma(e13_6, wd0_0.z, fma(e13_5, wd0_0.y, fma(e13_4, wd0_0.x, fma(e13_3, wc0_0.w, fma(e13_2, wc0_0.z, fma(e13_1, wc0_0.y, fma(e13_0, wc0_0.x, acc2[45]))))))));
+            acc2[46] = fma(e14_7, wd0_0.w, fma(e14_6, wd0_0.z, fma(e14_5, wd0_0.y, fma(e14_4, wd0_0.x, fma(e14_3, wc0_0.w, fma(e14_2, wc0_0.z, fma(e14_1, wc0_0.y, fma(e14_0, wc0_0.x, acc2[46]))))))));
+            acc2[47] = fma(e15_7, wd0_0.w, fma(e15_6, wd0_0.z, fma(e15_5, wd0_0.y, fma(e15_4, wd0_0.x, fma(e15_3, wc0_0.w, fma(e15_2, wc0_0.z, fma(e15_1, wc0_0.y, fma(e15_0, wc0_0.x, acc2[47]))))))));
+            acc[32] = fma(e1_7, wb0_1.w, fma(e1_6, wb0_1.z, fma(e1_5, wb0_1.y, fma(e1_4, wb0_1.x, fma(e1_3, wa0_1.w, fma(e1_2, wa0_1.z, fma(e1_1, wa0_1.y, fma(e1_0, wa0_1.x, acc[32]))))))));
+            acc[33] = fma(e2_7, wb0_1.w, fma(e2_6, wb0_1.z, fma(e2_5, wb0_1.y, fma(e2_4, wb0_1.x, fma(e2_3, wa0_1.w, fma(e2_2, wa0_1.z, fma(e2_1, wa0_1.y, fma(e2_0, wa0_1.x, acc[33]))))))));
+            acc[34] = fma(e3_7, wb0_1.w, fma(e3_6, wb0_1.z, fma(e3_5, wb0_1.y, fma(e3_4, wb0_1.x, fma(e3_3, wa0_1.w, fma(e3_2, wa0_1.z, fma(e3_1, wa0_1.y, fma(e3_0, wa0_1.x, acc[34]))))))));
+            acc[35] = fma(e4_7, wb0_1.w, fma(e4_6, wb0_1.z, fma(e4_5, wb0_1.y, fma(e4_4, wb0_1.x, fma(e4_3, wa0_1.w, fma(e4_2, wa0_1.z, fma(e4_1, wa0_1.y, fma(e4_0, wa0_1.x, acc[35]))))))));
+            acc[36] = fma(e5_7, wb0_1.w, fma(e5_6, wb0_1.z, fma(e5_5, wb0_1.y, fma(e5_4, wb0_1.x, fma(e5_3, wa0_1.w, fma(e5_2, wa0_1.z, fma(e5_1, wa0_1.y, fma(e5_0, wa0_1.x, acc[36]))))))));
+            acc[37] = fma(e6_7, wb0_1.w, fma(e6_6, wb0_1.z, fma(e6_5, wb0_1.y, fma(e6_4, wb0_1.x, fma(e6_3, wa0_1.w, fma(e6_2, wa0_1.z, fma(e6_1, wa0_1.y, fma(e6_0, wa0_1.x, acc[37]))))))));
+            acc[38] = fma(e7_7, wb0_1.w, fma(e7_6, wb0_1.z, fma(e7_5, wb0_1.y, fma(e7_4, wb0_1.x, fma(e7_3, wa0_1.w, fma(e7_2, wa0_1.z, fma(e7_1, wa0_1.y, fma(e7_0, wa0_1.x, acc[38]))))))));
+            acc[39] = fma(e8_7, wb0_1.w, fma(e8_6, wb0_1.z, fma(e8_5, wb0_1.y, fma(e8_4, wb0_1.x, fma(e8_3, wa0_1.w, fma(e8_2, wa0_1.z, fma(e8_1, wa0_1.y, fma(e8_0, wa0_1.x, acc[39]))))))));
+            acc[40] = fma(e9_7, wb0_1.w, fma(e9_6, wb0_1.z, fma(e9_5, wb0_1.y, fma(e9_4, wb0_1.x, fma(e9_3, wa0_1.w, fma(e9_2, wa0_1.z, fma(e9_1, wa0_1.y, fma(e9_0, wa0_1.x, acc[40]))))))));
+            acc[41] = fma(e10_7, wb0_1.w, fma(e10_6, wb0_1.z, fma(e10_5, wb0_1.y, fma(e10_4, wb0_1.x, fma(e10_3, wa0_1.w, fma(e10_2, wa0_1.z, fma(e10_1, wa0_1.y, fma(e10_0, wa0_1.x, acc[41]))))))));
+            acc[42] = fma(e11_7, wb0_1.w, fma(e11_6, wb0_1.z, fma(e11_5, wb0_1.y, fma(e11_4, wb0_1.x, fma(e11_3, wa0_1.w, fma(e11_2, wa0_1.z, fma(e11_1, wa0_1.y, fma(e11_0, wa0_1.x, acc[42]))))))));
+            acc[43] = fma(e12_7, wb0_1.w, fma(e12_6, wb0_1.z, fma(e12_5, wb0_1.y, fma(e12_4, wb0_1.x, fma(e12_3, wa0_1.w, fma(e12_2, wa0_1.z, fma(e12_1, wa0_1.y, fma(e12_0, wa0_1.x, acc[43]))))))));
+            acc[44] = fma(e13_7, wb0_1.w, fma(e13_6, wb0_1.z, fma(e13_5, wb0_1.y, fma(e13_4, wb0_1.x, fma(e13_3, wa0_1.w, fma(e13_2, wa0_1.z, fma(e13_1, wa0_1.y, fma(e13_0, wa0_1.x, acc[44]))))))));
+            acc[45] = fma(e14_7, wb0_1.w, fma(e14_6, wb0_1.z, fma(e14_5, wb0_1.y, fma(e14_4, wb0_1.x, fma(e14_3, wa0_1.w, fma(e14_2, wa0_1.z, fma(e14_1, wa0_1.y, fma(e14_0, wa0_1.x, acc[45]))))))));
+            acc[46] = fma(e15_7, wb0_1.w, fma(e15_6, wb0_1.z, fma(e15_5, wb0_1.y, fma(e15_4, wb0_1.x, fma(e15_3, wa0_1.w, fma(e15_2, wa0_1.z, fma(e15_1, wa0_1.y, fma(e15_0, wa0_1.x, acc[46]))))))));
+            acc[47] = fma(e16_7, wb0_1.w, fma(e16_6, wb0_1.z, fma(e16_5, wb0_1.y, fma(e16_4, wb0_1.x, fma(e16_3, wa0_1.w, fma(e16_2, wa0_1.z, fma(e16_1, wa0_1.y, fma(e16_0, wa0_1.x, acc[47]))))))));
+            acc2[32] = fma(e1_7, wd0_1.w, fma(e1_6, wd0_1.z, fma(e1_5, wd0_1.y, fma(e1_4, wd0_1.x, fma(e1_3, wc0_1.w, fma(e1_2, wc0_1.z, fma(e1_1, wc0_1.y, fma(e1_0, wc0_1.x, acc2[32]))))))));
+            acc2[33] = fma(e2_7, wd0_1.w, fma(e2_6, wd0_1.z, fma(e2_5, wd0_1.y, fma(e2_4, wd0_1.x, fma(e2_3, wc0_1.w, fma(e2_2, wc0_1.z, fma(e2_1, wc0_1.y, fma(e2_0, wc0_1.x, acc2[33]))))))));
+            acc2[34] = fma(e3_7, wd0_1.w, fma(e3_6, wd0_1.z, fma(e3_5, wd0_1.y, fma(e3_4, wd0_1.x, fma(e3_3, wc0_1.w, fma(e3_2, wc0_1.z, fma(e3_1, wc0_1.y, fma(e3_0, wc0_1.x, acc2[34]))))))));
+            acc2[35] = fma(e4_7, wd0_1.w, fma(e4_6, wd0_1.z, fma(e4_5, wd0_1.y, fma(e4_4, wd0_1.x, fma(e4_3, wc0_1.w, fma(e4_2, wc0_1.z, fma(e4_1, wc0_1.y, fma(e4_0, wc0_1.x, acc2[35]))))))));
+            acc2[36] = fma(e5_7, wd0_1.w, fma(e5_6, wd0_1.z, fma(e5_5, wd0_1.y, fma(e5_4, wd0_1.x, fma(e5_3, wc0_1.w, fma(e5_2, wc0_1.z, fma(e5_1, wc0_1.y, fma(e5_0, wc0_1.x, acc2[36]))))))));
+            acc2[37] = fma(e6_7, wd0_1.w, fma(e6_6, wd0_1.z, fma(e6_5, wd0_1.y, fma(e6_4, wd0_1.x, fma(e6_3, wc0_1.w, fma(e6_2, wc0_1.z, fma(e6_1, wc0_1.y, fma(e6_0, wc0_1.x, acc2[37]))))))));
+            acc2[38] = fma(e7_7, wd0_1.w, fma(e7_6, wd0_1.z, fma(e7_5, wd0_1.y, fma(e7_4, wd0_1.x, fma(e7_3, wc0_1.w, fma(e7_2, wc0_1.z, fma(e7_1, wc0_1.y, fma(e7_0, wc0_1.x, acc2[38]))))))));
+            acc2[39] = fma(e8_7, wd0_1.w, fma(e8_6, wd0_1.z, fma(e8_5, wd0_1.y, fma(e8_4, wd0_1.x, fma(e8_3, wc0_1.w, fma(e8_2, wc0_1.z, fma(e8_1, wc0_1.y, fma(e8_0, wc0_1.x, acc2[39]))))))));
+            acc2[40] = fma(e9_7, wd0_1.w, fma(e9_6, wd0_1.z, fma(e9_5, wd0_1.y, fma(e9_4, wd0_1.x, fma(e9_3, wc0_1.w, fma(e9_2, wc0_1.z, fma(e9_1, wc0_1.y, fma(e9_0, wc0_1.x, acc2[40]))))))));
+            acc2[41] = fma(e10_7, wd0_1.w, fma(e10_6, wd0_1.z, fma(e10_5, wd0_1.y, fma(e10_4, wd0_1.x, fma(e10_3, wc0_1.w, fma(e10_2, wc0_1.z, fma(e10_1, wc0_1.y, fma(e10_0, wc0_1.x, acc2[41]))))))));
+            acc2[42] = fma(e11_7, wd0_1.w, fma(e11_6, wd0_1.z, fma(e11_5, wd0_1.y, fma(e11_4, wd0_1.x, fma(e11_3, wc0_1.w, fma(e11_2, wc0_1.z, fma(e11_1, wc0_1.y, fma(e11_0, wc0_1.x, acc2[42]))))))));
+            acc2[43] = fma(e12_7, wd0_1.w, fma(e12_6, wd0_1.z, fma(e12_5, wd0_1.y, fma(e12_4, wd0_1.x, fma(e12_3, wc0_1.w, fma(e12_2, wc0_1.z, fma(e12_1, wc0_1.y, fma(e12_0, wc0_1.x, acc2[43]))))))));
+            acc2[44] = fma(e13_7, wd0_1.w, fma(e13_6, wd0_1.z, fma(e13_5, wd0_1.y, fma(e13_4, wd0_1.x, fma(e13_3, wc0_1.w, fma(e13_2, wc0_1.z, fma(e13_1, wc0_1.y, fma(e13_0, wc0_1.x, acc2[44]))))))));
+            acc2[45] = fma(e14_7, wd0_1.w, fma(e14_6, wd0_1.z, fma(e14_5, wd0_1.y, fma(e14_4, wd0_1.x, fma(e14_3, wc0_1.w, fma(e14_2, wc0_1.z, fma(e14_1, wc0_1.y, fma(e14_0, wc0_1.x, acc2[45]))))))));
+            acc2[46] = fma(e15_7, wd0_1.w, fma(e15_6, wd0_1.z, fma(e15_5, wd0_1.y, fma(e15_4, wd0_1.x, fma(e15_3, wc0_1.w, fma(e15_2, wc0_1.z, fma(e15_1, wc0_1.y, fma(e15_0, wc0_1.x, acc2[46]))))))));
+            acc2[47] = fma(e16_7, wd0_1.w, fma(e16_6, wd0_1.z, fma(e16_5, wd0_1.y, fma(e16_4, wd0_1.x, fma(e16_3, wc0_1.w, fma(e16_2, wc0_1.z, fma(e16_1, wc0_1.y, fma(e16_0, wc0_1.x, acc2[47]))))))));
+            acc[32] = fma(e2_7, wb0_2.w, fma(e2_6, wb0_2.z, fma(e2_5, wb0_2.y, fma(e2_4, wb0_2.x, fma(e2_3, wa0_2.w, fma(e2_2, wa0_2.z, fma(e2_1, wa0_2.y, fma(e2_0, wa0_2.x, acc[32]))))))));
+            acc[33] = fma(e3_7, wb0_2.w, fma(e3_6, wb0_2.z, fma(e3_5, wb0_2.y, fma(e3_4, wb0_2.x, fma(e3_3, wa0_2.w, fma(e3_2, wa0_2.z, fma(e3_1, wa0_2.y, fma(e3_0, wa0_2.x, acc[33]))))))));
+            acc[34] = fma(e4_7, wb0_2.w, fma(e4_6, wb0_2.z, fma(e4_5, wb0_2.y, fma(e4_4, wb0_2.x, fma(e4_3, wa0_2.w, fma(e4_2, wa0_2.z, fma(e4_1, wa0_2.y, fma(e4_0, wa0_2.x, acc[34]))))))));
+            acc[35] = fma(e5_7, wb0_2.w, fma(e5_6, wb0_2.z, fma(e5_5, wb0_2.y, fma(e5_4, wb0_2.x, fma(e5_3, wa0_2.w, fma(e5_2, wa0_2.z, fma(e5_1, wa0_2.y, fma(e5_0, wa0_2.x, acc[35]))))))));
+            acc[36] = fma(e6_7, wb0_2.w, fma(e6_6, wb0_2.z, fma(e6_5, wb0_2.y, fma(e6_4, wb0_2.x, fma(e6_3, wa0_2.w, fma(e6_2, wa0_2.z, fma(e6_1, wa0_2.y, fma(e6_0, wa0_2.x, acc[36]))))))));
+            acc[37] = fma(e7_7, wb0_2.w, fma(e7_6, wb0_2.z, fma(e7_5, wb0_2.y, fma(e7_4, wb0_2.x, fma(e7_3, wa0_2.w, fma(e7_2, wa0_2.z, fma(e7_1, wa0_2.y, fma(e7_0, wa0_2.x, acc[37]))))))));
+            acc[38] = fma(e8_7, wb0_2.w, fma(e8_6, wb0_2.z, fma(e8_5, wb0_2.y, fma(e8_4, wb0_2.x, fma(e8_3, wa0_2.w, fma(e8_2, wa0_2.z, fma(e8_1, wa0_2.y, fma(e8_0, wa0_2.x, acc[38]))))))));
+            acc[39] = fma(e9_7, wb0_2.w, fma(e9_6, wb0_2.z, fma(e9_5, wb0_2.y, fma(e9_4, wb0_2.x, fma(e9_3, wa0_2.w, fma(e9_2, wa0_2.z, fma(e9_1, wa0_2.y, fma(e9_0, wa0_2.x, acc[39]))))))));
+            acc[40] = fma(e10_7, wb0_2.w, fma(e10_6, wb0_2.z, fma(e10_5, wb0_2.y, fma(e10_4, wb0_2.x, fma(e10_3, wa0_2.w, fma(e10_2, wa0_2.z, fma(e10_1, wa0_2.y, fma(e10_0, wa0_2.x, acc[40]))))))));
+            acc[41] = fma(e11_7, wb0_2.w, fma(e11_6, wb0_2.z, fma(e11_5, wb0_2.y, fma(e11_4, wb0_2.x, fma(e11_3, wa0_2.w, fma(e11_2, wa0_2.z, fma(e11_1, wa0_2.y, fma(e11_0, wa0_2.x, acc[41]))))))));
+            acc[42] = fma(e12_7, wb0_2.w, fma(e12_6, wb0_2.z, fma(e12_5, wb0_2.y, fma(e12_4, wb0_2.x, fma(e12_3, wa0_2.w, fma(e12_2, wa0_2.z, fma(e12_1, wa0_2.y, fma(e12_0, wa0_2.x, acc[42]))))))));
+            acc[43] = fma(e13_7, wb0_2.w, fma(e13_6, wb0_2.z, fma(e13_5, wb0_2.y, fma(e13_4, wb0_2.x, fma(e13_3, wa0_2.w, fma(e13_2, wa0_2.z, fma(e13_1, wa0_2.y, fma(e13_0, wa0_2.x, acc[43]))))))));
+            acc[44] = fma(e14_7, wb0_2.w, fma(e14_6, wb0_2.z, fma(e14_5, wb0_2.y, fma(e14_4, wb0_2.x, fma(e14_3, wa0_2.w, fma(e14_2, wa0_2.z, fma(e14_1, wa0_2.y, fma(e14_0, wa0_2.x, acc[44]))))))));
+            acc[45] = fma(e15_7, wb0_2.w, fma(e15_6, wb0_2.z, fma(e15_5, wb0_2.y, fma(e15_4, wb0_2.x, fma(e15_3, wa0_2.w, fma(e15_2, wa0_2.z, fma(e15_1, wa0_2.y, fma(e15_0, wa0_2.x, acc[45]))))))));
+            acc[46] = fma(e16_7, wb0_2.w, fma(e16_6, wb0_2.z, fma(e16_5, wb0_2.y, fma(e16_4, wb0_2.x, fma(e16_3, wa0_2.w, fma(e16_2, wa0_2.z, fma(e16_1, wa0_2.y, fma(e16_0, wa0_2.x, acc[46]))))))));
+            acc[47] = fma(e17_7, wb0_2.w, fma(e17_6, wb0_2.z, fma(e17_5, wb0_2.y, fma(e17_4, wb0_2.x, fma(e17_3, wa0_2.w, fma(e17_2, wa0_2.z, fma(e17_1, wa0_2.y, fma(e17_0, wa0_2.x, acc[47]))))))));
+            acc2[32] = fma(e2_7, wd0_2.w, fma(e2_6, wd0_2.z, fma(e2_5, wd0_2.y, fma(e2_4, wd0_2.x, fma(e2_3, wc0_2.w, fma(e2_2, wc0_2.z, fma(e2_1, wc0_2.y, fma(e2_0, wc0_2.x, acc2[32]))))))));
+            acc2[33] = fma(e3_7, wd0_2.w, fma(e3_6, wd0_2.z, fma(e3_5, wd0_2.y, fma(e3_4, wd0_2.x, fma(e3_3, wc0_2.w, fma(e3_2, wc0_2.z, fma(e3_1, wc0_2.y, fma(e3_0, wc0_2.x, acc2[33]))))))));
+            acc2[34] = fma(e4_7, wd0_2.w, fma(e4_6, wd0_2.z, fma(e4_5, wd0_2.y, fma(e4_4, wd0_2.x, fma(e4_3, wc0_2.w, fma(e4_2, wc0_2.z, fma(e4_1, wc0_2.y, fma(e4_0, wc0_2.x, acc2[34]))))))));
+            acc2[35] = fma(e5_7, wd0_2.w, fma(e5_6, wd0_2.z, fma(e5_5, wd0_2.y, fma(e5_4, wd0_2.x, fma(e5_3, wc0_2.w, fma(e5_2, wc0_2.z, fma(e5_1, wc0_2.y, fma(e5_0, wc0_2.x, acc2[35]))))))));
+            acc2[36] = fma(e6_7, wd0_2.w, fma(e6_6, wd0_2.z, fma(e6_5, wd0_2.y, fma(e6_4, wd0_2.x, fma(e6_3, wc0_2.w, fma(e6_2, wc0_2.z, fma(e6_1, wc0_2.y, fma(e6_0, wc0_2.x, acc2[36]))))))));
+            acc2[37] = fma(e7_7, wd0_2.w, fma(e7_6, wd0_2.z, fma(e7_5, wd0_2.y, fma(e7_4, wd0_2.x, fma(e7_3, wc0_2.w, fma(e7_2, wc0_2.z, fma(e7_1, wc0_2.y, fma(e7_0, wc0_2.x, acc2[37]))))))));
+            acc2[38] = fma(e8_7, wd0_2.w, fma(e8_6, wd0_2.z, fma(e8_5, wd0_2.y, fma(e8_4, wd0_2.x, fma(e8_3, wc0_2.w, fma(e8_2, wc0_2.z, fma(e8_1, wc0_2.y, fma(e8_0, wc0_2.x, acc2[38]))))))));
+            acc2[39] = fma(e9_7, wd0_2.w, fma(e9_6, wd0_2.z, fma(e9_5, wd0_2.y, fma(e9_4, wd0_2.x, fma(e9_3, wc0_2.w, fma(e9_2, wc0_2.z, fma(e9_1, wc0_2.y, fma(e9_0, wc0_2.x, acc2[39]))))))));
+            acc2[40] = fma(e10_7, wd0_2.w, fma(e10_6, wd0_2.z, fma(e10_5, wd0_2.y, fma(e10_4, wd0_2.x, fma(e10_3, wc0_2.w, fma(e10_2, wc0_2.z, fma(e10_1, wc0_2.y, fma(e10_0, wc0_2.x, acc2[40]))))))));
+            acc2[41] = fma(e11_7, wd0_2.w, fma(e11_6, wd0_2.z, fma(e11_5, wd0_2.y, fma(e11_4, wd0_2.x, fma(e11_3, wc0_2.w, fma(e11_2, wc0_2.z, fma(e11_1, wc0_2.y, fma(e11_0, wc0_2.x, acc2[41]))))))));
+            acc2[42] = fma(e12_7, wd0_2.w, fma(e12_6, wd0_2.z, fma(e12_5, wd0_2.y, fma(e12_4, wd0_2.x, fma(e12_3, wc0_2.w, fma(e12_2, wc0_2.z, fma(e12_1, wc0_2.y, fma(e12_0, wc0_2.x, acc2[42]))))))));
+            acc2[43] = fma(e13_7, wd0_2.w, fma(e13_6, wd0_2.z, fma(e13_5, wd0_2.y, fma(e13_4, wd0_2.x, fma(e13_3, wc0_2.w, fma(e13_2, wc0_2.z, fma(e13_1, wc0_2.y, fma(e13_0, wc0_2.x, acc2[43]))))))));
+            acc2[44] = fma(e14_7, wd0_2.w, fma(e14_6, wd0_2.z, fma(e14_5, wd0_2.y, fma(e14_4, wd0_2.x, fma(e14_3, wc0_2.w, fma(e14_2, wc0_2.z, fma(e14_1, wc0_2.y, fma(e14_0, wc0_2.x, acc2[44]))))))));
+            acc2[45] = fma(e15_7, wd0_2.w, fma(e15_6, wd0_2.z, fma(e15_5, wd0_2.y, fma(e15_4, wd0_2.x, fma(e15_3, wc0_2.w, fma(e15_2, wc0_2.z, fma(e15_1, wc0_2.y, fma(e15_0, wc0_2.x, acc2[45]))))))));
+            acc2[46] = fma(e16_7, wd0_2.w, fma(e16_6, wd0_2.z, fma(e16_5, wd0_2.y, fma(e16_4, wd0_2.x, fma(e16_3, wc0_2.w, fma(e16_2, wc0_2.z, fma(e16_1, wc0_2.y, fma(e16_0, wc0_2.x, acc2[46]))))))));
+            acc2[47] = fma(e17_7, wd0_2.w, fma(e17_6, wd0_2.z, fma(e17_5, wd0_2.y, fma(e17_4, wd0_2.x, fma(e17_3, wc0_2.w, fma(e17_2, wc0_2.z, fma(e17_1, wc0_2.y, fma(e17_0, wc0_2.x, acc2[47]))))))));
+        }
+        {
+            let iy = source_index(min(i32(oy0 * 1u) + 3, last_row) - pad_top, hl);
+            let row_base = iy * i32(params.in_width);
+            let q0 = select(vec4<f32>(0.0), max(x4[select(0u, u32(row_base + pc0) * (cin / 4u) + chunk * 2u + half, okq && iy >= 0 && pc0 >= 0)] * pre_scale + pre_shift, vec4<f32>(0.0)), okq && iy >= 0 && pc0 >= 0);
+            let q1 = select(vec4<f32>(0.0), max(x4[select(0u, u32(row_base + pc1) * (cin / 4u) + chunk * 2u + half, okq && iy >= 0 && pc1 >= 0)] * pre_scale + pre_shift, vec4<f32>(0.0)), okq && iy >= 0 && pc1 >= 0);
+            let q2 = select(vec4<f32>(0.0), max(x4[select(0u, u32(row_base + pc2) * (cin / 4u) + chunk * 2u + half, okq && iy >= 0 && pc2 >= 0)] * pre_scale + pre_shift, vec4<f32>(0.0)), okq && iy >= 0 && pc2 >= 0);
+            let q3 = select(vec4<f32>(0.0), max(x4[select(0u, u32(row_base + pc3) * (cin / 4u) + chunk * 2u + half, okq && iy >= 0 && pc3 >= 0)] * pre_scale + pre_shift, vec4<f32>(0.0)), okq && iy >= 0 && pc3 >= 0);
+            let q4 = select(vec4<f32>(0.0), max(x4[select(0u, u32(row_base + pc4) * (cin / 4u) + chunk * 2u + half, okq && iy >= 0 && pc4 >= 0)] * pre_scale + pre_shift, vec4<f32>(0.0)), okq && iy >= 0 && pc4 >= 0);
+            let e0_0 = subgroupBroadcast(q0.x, 0u);
+            let e0_1 = subgroupBroadcast(q0.y, 0u);
+            let e0_2 = subgroupBroadcast(q0.z, 0u);
+            let e0_3 = subgroupBroadcast(q0.w, 0u);
+            let e0_4 = subgroupBroadcast(q0.x, 1u);
+            let e0_5 = subgroupBroadcast(q0.y, 1u);
+            let e0_6 = subgroupBroadcast(q0.z, 1u);
+            let e0_7 = subgroupBroadcast(q0.w, 1u);
+            let e1_0 = subgroupBroadcast(q0.x, 2u);
+            let e1_1 = subgroupBroadcast(q0.y, 2u);
+            let e1_2 = subgroupBroadcast(q0.z, 2u);
+            let e1_3 = subgroupBroadcast(q0.w, 2u);
+            let e1_4 = subgroupBroadcast(q0.x, 3u);
+            let e1_5 = subgroupBroadcast(q0.y, 3u);
+            let e1_6 = subgroupBroadcast(q0.z, 3u);
+            let e1_7 = subgroupBroadcast(q0.w, 3u);
+            let e2_0 = subgroupBroadcast(q0.x, 4u);
+            let e2_1 = subgroupBroadcast(q0.y, 4u);
+            let e2_2 = subgroupBroadcast(q0.z, 4u);
+            let e2_3 = subgroupBroadcast(q0.w, 4u);
+            let e2_4 = subgroupBroadcast(q0.x, 5u);
+            let e2_5 = subgroupBroadcast(q0.y, 5u);
+            let e2_6 = subgroupBroadcast(q0.z, 5u);
+            let e2_7 = subgroupBroadcast(q0.w, 5u);
+            let e3_0 = subgroupBroadcast(q0.x, 6u);
+            let e3_1 = subgroupBroadcast(q0.y, 6u);
+            let e3_2 = subgroupBroadcast(q0.z, 6u);
+            let e3_3 = subgroupBroadcast(q0.w, 6u);
+            let e3_4 = subgroupBroadcast(q0.x, 7u);
+            let e3_5 = subgroupBroadcast(q0.y, 7u);
+            let e3_6 = subgroupBroadcast(q0.z, 7u);
+            let e3_7 = subgroupBroadcast(q0.w, 7u);
+            let e4_0 = subgroupBroadcast(q1.x, 0u);
+            let e4_1 = subgroupBroadcast(q1.y, 0u);
+            let e4_2 = subgroupBroadcast(q1.z, 0u);
+            let e4_3 = subgroupBroadcast(q1.w, 0u);
+            let e4_4 = subgroupBroadcast(q1.x, 1u);
+            let e4_5 = subgroupBroadcast(q1.y, 1u);
+            let e4_6 = subgroupBroadcast(q1.z, 1u);
+            let e4_7 = subgroupBroadcast(q1.w, 1u);
+            let e5_0 = subgroupBroadcast(q1.x, 2u);
+            let e5_1 = subgroupBroadcast(q1.y, 2u);
+            let e5_2 = subgroupBroadcast(q1.z, 2u);
+            let e5_3 = subgroupBroadcast(q1.w, 2u);
+            let e5_4 = subgroupBroadcast(q1.x, 3u);
+            let e5_5 = subgroupBroadcast(q1.y, 3u);
+            let e5_6 = subgroupBroadcast(q1.z, 3u);
+            let e5_7 = subgroupBroadcast(q1.w, 3u);
+            let e6_0 = subgroupBroadcast(q1.x, 4u);
+            let e6_1 = subgroupBroadcast(q1.y, 4u);
+            let e6_2 = subgroupBroadcast(q1.z, 4u);
+            let e6_3 = subgroupBroadcast(q1.w, 4u);
+            let e6_4 = subgroupBroadcast(q1.x, 5u);
+            let e6_5 = subgroupBroadcast(q1.y, 5u);
+            let e6_6 = subgroupBroadcast(q1.z, 5u);
+            let e6_7 = subgroupBroadcast(q1.w, 5u);
+            let e7_0 = subgroupBroadcast(q1.x, 6u);
+            let e7_1 = subgroupBroadcast(q1.y, 6u);
+            let e7_2 = subgroupBroadcast(q1.z, 6u);
+            let e7_3 = subgroupBroadcast(q1.w, 6u);
+            let e7_4 = subgroupBroadcast(q1.x, 7u);
+            let e7_5 = subgroupBroadcast(q1.y, 7u);
+            let e7_6 = subgroupBroadcast(q1.z, 7u);
+            let e7_7 = subgroupBroadcast(q1.w, 7u);
+            let e8_0 = subgroupBroadcast(q2.x, 0u);
+            let e8_1 = subgroupBroadcast(q2.y, 0u);
+            let e8_2 = subgroupBroadcast(q2.z, 0u);
+            let e8_3 = subgroupBroadcast(q2.w, 0u);
+            let e8_4 = subgroupBroadcast(q2.x, 1u);
+            let e8_5 = subgroupBroadcast(q2.y, 1u);
+            let e8_6 = subgroupBroadcast(q2.z, 1u);
+            let e8_7 = subgroupBroadcast(q2.w, 1u);
+            let e9_0 = subgroupBroadcast(q2.x, 2u);
+            let e9_1 = subgroupBroadcast(q2.y, 2u);
+            let e9_2 = subgroupBroadcast(q2.z, 2u);
+            let e9_3 = subgroupBroadcast(q2.w, 2u);
+            let e9_4 = subgroupBroadcast(q2.x, 3u);
+            let e9_5 = subgroupBroadcast(q2.y, 3u);
+            let e9_6 = subgroupBroadcast(q2.z, 3u);
+            let e9_7 = subgroupBroadcast(q2.w, 3u);
+            let e10_0 = subgroupBroadcast(q2.x, 4u);
+            let e10_1 = subgroupBroadcast(q2.y, 4u);
+            let e10_2 = subgroupBroadcast(q2.z, 4u);
+            let e10_3 = subgroupBroadcast(q2.w, 4u);
+            let e10_4 = subgroupBroadcast(q2.x, 5u);
+            let e10_5 = subgroupBroadcast(q2.y, 5u);
+            let e10_6 = subgroupBroadcast(q2.z, 5u);
+            let e10_7 = subgroupBroadcast(q2.w, 5u);
+            let e11_0 = subgroupBroadcast(q2.x, 6u);
+            let e11_1 = subgroupBroadcast(q2.y, 6u);
+            let e11_2 = subgroupBroadcast(q2.z, 6u);
+            let e11_3 = subgroupBroadcast(q2.w, 6u);
+            let e11_4 = subgroupBroadcast(q2.x, 7u);
+            let e11_5 = subgroupBroadcast(q2.y, 7u);
+            let e11_6 = subgroupBroadcast(q2.z, 7u);
+            let e11_7 = subgroupBroadcast(q2.w, 7u);
+            let e12_0 = subgroupBroadcast(q3.x, 0u);
+            let e12_1 = subgroupBroadcast(q3.y, 0u);
+            let e12_2 = subgroupBroadcast(q3.z, 0u);
+            let e12_3 = subgroupBroadcast(q3.w, 0u);
+            let e12_4 = subgroupBroadcast(q3.x, 1u);
+            let e12_5 = subgroupBroadcast(q3.y, 1u);
+            let e12_6 = subgroupBroadcast(q3.z, 1u);
+            let e12_7 = subgroupBroadcast(q3.w, 1u);
+            let e13_0 = subgroupBroadcast(q3.x, 2u);
+            let e13_1 = subgroupBroadcast(q3.y, 2u);
+            let e13_2 = subgroupBroadcast(q3.z, 2u);
+            let e13_3 = subgroupBroadcast(q3.w, 2u);
+            let e13_4 = subgroupBroadcast(q3.x, 3u);
+            let e13_5 = subgroupBroadcast(q3.y, 3u);
+            let e13_6 = subgroupBroadcast(q3.z, 3u);
+            let e13_7 = subgroupBroadcast(q3.w, 3u);
+            let e14_0 = subgroupBroadcast(q3.x, 4u);
+            let e14_1 = subgroupBroadcast(q3.y, 4u);
+            let e14_2 = subgroupBroadcast(q3.z, 4u);
+            let e14_3 = subgroupBroadcast(q3.w, 4u);
+            let e14_4 = subgroupBroadcast(q3.x, 5u);
+            let e14_5 = subgroupBroadcast(q3.y, 5u);
+            let e14_6 = subgroupBroadcast(q3.z, 5u);
+            let e14_7 = subgroupBroadcast(q3.w, 5u);
+            let e15_0 = subgroupBroadcast(q3.x, 6u);
+            let e15_1 = subgroupBroadcast(q3.y, 6u);
+            let e15_2 = subgroupBroadcast(q3.z, 6u);
+            let e15_3 = subgroupBroadcast(q3.w, 6u);
+            let e15_4 = subgroupBroadcast(q3.x, 7u);
+            let e15_5 = subgroupBroadcast(q3.y, 7u);
+            let e15_6 = subgroupBroadcast(q3.z, 7u);
+            let e15_7 = subgroupBroadcast(q3.w, 7u);
+            let e16_0 = subgroupBroadcast(q4.x, 0u);
+            let e16_1 = subgroupBroadcast(q4.y, 0u);
+            let e16_2 = subgroupBroadcast(q4.z, 0u);
+            let e16_3 = subgroupBroadcast(q4.w, 0u);
+            let e16_4 = subgroupBroadcast(q4.x, 1u);
+            let e16_5 = subgroupBroadcast(q4.y, 1u);
+            let e16_6 = subgroupBroadcast(q4.z, 1u);
+            let e16_7 = subgroupBroadcast(q4.w, 1u);
+            let e17_0 = subgroupBroadcast(q4.x, 2u);
+            let e17_1 = subgroupBroadcast(q4.y, 2u);
+            let e17_2 = subgroupBroadcast(q4.z, 2u);
+            let e17_3 = subgroupBroadcast(q4.w, 2u);
+            let e17_4 = subgroupBroadcast(q4.x, 3u);
+            let e17_5 = subgroupBroadcast(q4.y, 3u);
+            let e17_6 = subgroupBroadcast(q4.z, 3u);
+            let e17_7 = subgroupBroadcast(q4.w, 3u);
+            acc[16] = fma(e0_7, wb2_0.w, fma(e0_6, wb2_0.z, fma(e0_5, wb2_0.y, fma(e0_4, wb2_0.x, fma(e0_3, wa2_0.w, fma(e0_2, wa2_0.z, fma(e0_1, wa2_0.y, fma(e0_0, wa2_0.x, acc[16]))))))));
+            acc[17] = fma(e1_7, wb2_0.w, fma(e1_6, wb2_0.z, fma(e1_5, wb2_0.y, fma(e1_4, wb2_0.x, fma(e1_3, wa2_0.w, fma(e1_2, wa2_0.z, fma(e1_1, wa2_0.y, fma(e1_0, wa2_0.x, acc[17]))))))));
+            acc[18] = fma(e2_7, wb2_0.w, fma(e2_6, wb2_0.z, fma(e2_5, wb2_0.y, fma(e2_4, wb2_0.x, fma(e2_3, wa2_0.w, fma(e2_2, wa2_0.z, fma(e2_1, wa2_0.y, fma(e2_0, wa2_0.x, acc[18]))))))));
+            acc[19] = fma(e3_7, wb2_0.w, fma(e3_6, wb2_0.z, fma(e3_5, wb2_0.y, fma(e3_4, wb2_0.x, fma(e3_3, wa2_0.w, fma(e3_2, wa2_0.z, fma(e3_1, wa2_0.y, fma(e3_0, wa2_0.x, acc[19]))))))));
+            acc[20] = fma(e4_7, wb2_0.w, fma(e4_6, wb2_0.z, fma(e4_5, wb2_0.y, fma(e4_4, wb2_0.x, fma(e4_3, wa2_0.w, fma(e4_2, wa2_0.z, fma(e4_1, wa2_0.y, fma(e4_0, wa2_0.x, acc[20]))))))));
+            acc[21] = fma(e5_7, wb2_0.w, fma(e5_6, wb2_0.z, fma(e5_5, wb2_0.y, fma(e5_4, wb2_0.x, fma(e5_3, wa2_0.w, fma(e5_2, wa2_0.z, fma(e5_1, wa2_0.y, fma(e5_0, wa2_0.x, acc[21]))))))));
+            acc[22] = fma(e6_7, wb2_0.w, fma(e6_6, wb2_0.z, fma(e6_5, wb2_0.y, fma(e6_4, wb2_0.x, fma(e6_3, wa2_0.w, fma(e6_2, wa2_0.z, fma(e6_1, wa2_0.y, fma(e6_0, wa2_0.x, acc[22]))))))));
+            acc[23] = fma(e7_7, wb2_0.w, fma(e7_6, wb2_0.z, fma(e7_5, wb2_0.y, fma(e7_4, wb2_0.x, fma(e7_3, wa2_0.w, fma(e7_2, wa2_0.z, fma(e7_1, wa2_0.y, fma(e7_0, wa2_0.x, acc[23]))))))));
+            acc[24] = fma(e8_7, wb2_0.w, fma(e8_6, wb2_0.z, fma(e8_5, wb2_0.y, fma(e8_4, wb2_0.x, fma(e8_3, wa2_0.w, fma(e8_2, wa2_0.z, fma(e8_1, wa2_0.y, fma(e8_0, wa2_0.x, acc[24]))))))));
+            acc[25] = fma(e9_7, wb2_0.w, fma(e9_6, wb2_0.z, fma(e9_5, wb2_0.y, fma(e9_4, wb2_0.x, fma(e9_3, wa2_0.w, fma(e9_2, wa2_0.z, fma(e9_1, wa2_0.y, fma(e9_0, wa2_0.x, acc[25]))))))));
+            acc[26] = fma(e10_7, wb2_0.w, fma(e10_6, wb2_0.z, fma(e10_5, wb2_0.y, fma(e10_4, wb2_0.x, fma(e10_3, wa2_0.w, fma(e10_2, wa2_0.z, fma(e10_1, wa2_0.y, fma(e10_0, wa2_0.x, acc[26]))))))));
+            acc[27] = fma(e11_7, wb2_0.w, fma(e11_6, wb2_0.z, fma(e11_5, wb2_0.y, fma(e11_4, wb2_0.x, fma(e11_3, wa2_0.w, fma(e11_2, wa2_0.z, fma(e11_1, wa2_0.y, fma(e11_0, wa2_0.x, acc[27]))))))));
+            acc[28] = fma(e12_7, wb2_0.w, fma(e12_6, wb2_0.z, fma(e12_5, wb2_0.y, fma(e12_4, wb2_0.x, fma(e12_3, wa2_0.w, fma(e12_2, wa2_0.z, fma(e12_1, wa2_0.y, fma(e12_0, wa2_0.x, acc[28]))))))));
+            acc[29] = fma(e13_7, wb2_0.w, fma(e13_6, wb2_0.z, fma(e13_5, wb2_0.y, fma(e13_4, wb2_0.x, fma(e13_3, wa2_0.w, fma(e13_2, wa2_0.z, fma(e13_1, wa2_0.y, fma(e13_0, wa2_0.x, acc[29]))))))));
+            acc[30] = fma(e14_7, wb2_0.w, fma(e14_6, wb2_0.z, fma(e14_5, wb2_0.y, fma(e14_4, wb2_0.x, fma(e14_3, wa2_0.w, fma(e14_2, wa2_0.z, fma(e14_1, wa2_0.y, fma(e14_0, wa2_0.x, acc[30]))))))));
+            acc[31] = fma(e15_7, wb2_0.w, fma(e15_6, wb2_0.z, fma(e15_5, wb2_0.y, fma(e15_4, wb2_0.x, fma(e15_3, wa2_0.w, fma(e15_2, wa2_0.z, fma(e15_1, wa2_0.y, fma(e15_0, wa2_0.x, acc[31]))))))));
+            acc2[16] = fma(e0_7, wd2_0.w, fma(e0_6, wd2_0.z, fma(e0_5, wd2_0.y, fma(e0_4, wd2_0.x, fma(e0_3, wc2_0.w, fma(e0_2, wc2_0.z, fma(e0_1, wc2_0.y, fma(e0_0, wc2_0.x, acc2[16]))))))));
+            acc2[17] = fma(e1_7, wd2_0.w, fma(e1_6, wd2_0.z, fma(e1_5, wd2_0.y, fma(e1_4, wd2_0.x, fma(e1_3, wc2_0.w, fma(e1_2, wc2_0.z, fma(e1_1, wc2_0.y, fma(e1_0, wc2_0.x, acc2[17]))))))));
+            acc2[18] = fma(e2_7, wd2_0.w, fma(e2_6, wd2_0.z, fma(e2_5, wd2_0.y, fma(e2_4, wd2_0.x, fma(e2_3, wc2_0.w, fma(e2_2, wc2_0.z, fma(e2_1, wc2_0.y, fma(e2_0, wc2_0.x, acc2[18]))))))));
+            acc2[19] = fma(e3_7, wd2_0.w, fma(e3_6, wd2_0.z, fma(e3_5, wd2_0.y, fma(e3_4, wd2_0.x, fma(e3_3, wc2_0.w, fma(e3_2, wc2_0.z, fma(e3_1, wc2_0.y, fma(e3_0, wc2_0.x, acc2[19]))))))));
+            acc2[20] = fma(e4_7, wd2_0.w, fma(e4_6, wd2_0.z, fma(e4_5, wd2_0.y, fma(e4_4, wd2_0.x, fma(e4_3, wc2_0.w, fma(e4_2, wc2_0.z, fma(e4_1, wc2_0.y, fma(e4_0, wc2_0.x, acc2[20]))))))));
+            acc2[21] = fma(e5_7, wd2_0.w, fma(e5_6, wd2_0.z, fma(e5_5, wd2_0.y, fma(e5_4, wd2_0.x, fma(e5_3, wc2_0.w, fma(e5_2, wc2_0.z, fma(e5_1, wc2_0.y, fma(e5_0, wc2_0.x, acc2[21]))))))));
+            acc2[22] = fma(e6_7, wd2_0.w, fma(e6_6, wd2_0.z, fma(e6_5, wd2_0.y, fma(e6_4, wd2_0.x, fma(e6_3, wc2_0.w, fma(e6_2, wc2_0.z, fma(e6_1, wc2_0.y, fma(e6_0, wc2_0.x, acc2[22]))))))));
+            acc2[23] = fma(e7_7, wd2_0.w, fma(e7_6, wd2_0.z, fma(e7_5, wd2_0.y, fma(e7_4, wd2_0.x, fma(e7_3, wc2_0.w, fma(e7_2, wc2_0.z, fma(e7_1, wc2_0.y, fma(e7_0, wc2_0.x, acc2[23]))))))));
+            acc2[24] = fma(e8_7, wd2_0.w, fma(e8_6, wd2_0.z, fma(e8_5, wd2_0.y, fma(e8_4, wd2_0.x, fma(e8_3, wc2_0.w, fma(e8_2, wc2_0.z, fma(e8_1, wc2_0.y, fma(e8_0, wc2_0.x, acc2[24]))))))));
+            acc2[25] = fma(e9_7, wd2_0.w, fma(e9_6, wd2_0.z, fma(e9_5, wd2_0.y, fma(e9_4, wd2_0.x, fma(e9_3, wc2_0.w, fma(e9_2, wc2_0.z, fma(e9_1, wc2_0.y, fma(e9_0, wc2_0.x, acc2[25]))))))));
+            acc2[26] = fma(e10_7, wd2_0.w, fma(e10_6, wd2_0.z, fma(e10_5, wd2_0.y, fma(e10_4, wd2_0.x, fma(e10_3, wc2_0.w, fma(e10_2, wc2_0.z, fma(e10_1, wc2_0.y, fma(e10_0, wc2_0.x, acc2[26]))))))));
+            acc2[27] = fma(e11_7, wd2_0.w, fma(e11_6, wd2_0.z, fma(e11_5, wd2_0.y, fma(e11_4, wd2_0.x, fma(e11_3, wc2_0.w, fma(e11_2, wc2_0.z, fma(e11_1, wc2_0.y, fma(e11_0, wc2_0.x, acc2[27]))))))));
+            acc2[28] = fma(e12_7, wd2_0.w, fma(e12_6, wd2_0.z, fma(e12_5, wd2_0.y, fma(e12_4, wd2_0.x, fma(e12_3, wc2_0.w, fma(e12_2, wc2_0.z, fma(e12_1, wc2_0.y, fma(e12_0, wc2_0.x, acc2[28]))))))));
+            acc2[29] = fma(e13_7, wd2_0.w, fma(e13_6, wd2_0.z, fma(e13_5, wd2_0.y, fma(e13_4, wd2_0.x, fma(e13_3, wc2_0.w, fma(e13_2, wc2_0.z, fma(e13_1, wc2_0.y, fma(e13_0, wc2_0.x, acc2[29]))))))));
+            acc2[30] = fma(e14_7, wd2_0.w, fma(e14_6, wd2_0.z, fma(e14_5, wd2_0.y, fma(e14_4, wd2_0.x, fma(e14_3, wc2_0.w, fma(e14_2, wc2_0.z, fma(e14_1, wc2_0.y, fma(e14_0, wc2_0.x, acc2[30]))))))));
+            acc2[31] = fma(e15_7, wd2_0.w, fma(e15_6, wd2_0.z, fma(e15_5, wd2_0.y, fma(e15_4, wd2_0.x, fma(e15_3, wc2_0.w, fma(e15_2, wc2_0.z, fma(e15_1, wc2_0.y, fma(e15_0, wc2_0.x, acc2[31]))))))));
+            acc[16] = fma(e1_7, wb2_1.w, fma(e1_6, wb2_1.z, fma(e1_5, wb2_1.y, fma(e1_4, wb2_1.x, fma(e1_3, wa2_1.w, fma(e1_2, wa2_1.z, fma(e1_1, wa2_1.y, fma(e1_0, wa2_1.x, acc[16]))))))));
+            acc[17] = fma(e2_7, wb2_1.w, fma(e2_6, wb2_1.z, fma(e2_5, wb2_1.y, fma(e2_4, wb2_1.x, fma(e2_3, wa2_1.w, fma(e2_2, wa2_1.z, fma(e2_1, wa2_1.y, fma(e2_0, wa2_1.x, acc[17]))))))));
+            acc[18] = fma(e3_7, wb2_1.w, fma(e3_6, wb2_1.z, fma(e3_5, wb2_1.y, fma(e3_4, wb2_1.x, fma(e3_3, wa2_1.w, fma(e3_2, wa2_1.z, fma(e3_1, wa2_1.y, fma(e3_0, wa2_1.x, acc[18]))))))));
+            acc[19] = fma(e4_7, wb2_1.w, fma(e4_6, wb2_1.z, fma(e4_5, wb2_1.y, fma(e4_4, wb2_1.x, fma(e4_3, wa2_1.w, fma(e4_2, wa2_1.z, fma(e4_1, wa2_1.y, fma(e4_0, wa2_1.x, acc[19]))))))));
+            acc[20] = fma(e5_7, wb2_1.w, fma(e5_6, wb2_1.z, fma(e5_5, wb2_1.y, fma(e5_4, wb2_1.x, fma(e5_3, wa2_1.w, fma(e5_2, wa2_1.z, fma(e5_1, wa2_1.y, fma(e5_0, wa2_1.x, acc[20]))))))));
+            acc[21] = fma(e6_7, wb2_1.w, fma(e6_6, wb2_1.z, fma(e6_5, wb2_1.y, fma(e6_4, wb2_1.x, fma(e6_3, wa2_1.w, fma(e6_2, wa2_1.z, fma(e6_1, wa2_1.y, fma(e6_0, wa2_1.x, acc[21]))))))));
+            acc[22] = fma(e7_7, wb2_1.w, fma(e7_6, wb2_1.z, fma(e7_5, wb2_1.y, fma(e7_4, wb2_1.x, fma(e7_3, wa2_1.w, fma(e7_2, wa2_1.z, fma(e7_1, wa2_1.y, fma(e7_0, wa2_1.x, acc[22]))))))));
+            acc[23] = fma(e8_7, wb2_1.w, fma(e8_6, wb2_1.z, fma(e8_5, wb2_1.y, fma(e8_4, wb2_1.x, fma(e8_3, wa2_1.w, fma(e8_2, wa2_1.z, fma(e8_1, wa2_1.y, fma(e8_0, wa2_1.x, acc[23]))))))));
+            acc[24] = fma(e9_7, wb2_1.w, fma(e9_6, wb2_1.z, fma(e9_5, wb2_1.y, fma(e9_4, wb2_1.x, fma(e9_3, wa2_1.w, fma(e9_2, wa2_1.z, fma(e9_1, wa2_1.y, fma(e9_0, wa2_1.x, acc[24]))))))));
+            acc[25] = fma(e10_7, wb2_1.w, fma(e10_6, wb2_1.z, fma(e10_5, wb2_1.y, fma(e10_4, wb2_1.x, fma(e10_3, wa2_1.w, fma(e10_2, wa2_1.z, fma(e10_1, wa2_1.y, fma(e10_0, wa2_1.x, acc[25]))))))));
+            acc[26] = fma(e11_7, wb2_1.w, fma(e11_6, wb2_1.z, fma(e11_5, wb2_1.y, fma(e11_4, wb2_1.x, fma(e11_3, wa2_1.w, fma(e11_2, wa2_1.z, fma(e11_1, wa2_1.y, fma(e11_0, wa2_1.x, acc[26]))))))));
+            acc[27] = fma(e12_7, wb2_1.w, fma(e12_6, wb2_1.z, fma(e12_5, wb2_1.y, fma(e12_4, wb2_1.x, fma(e12_3, wa2_1.w, fma(e12_2, wa2_1.z, fma(e12_1, wa2_1.y, fma(e12_0, wa2_1.x, acc[27]))))))));
+            acc[28] = fma(e13_7, wb2_1.w, fma(e13_6, wb2_1.z, fma(e13_5, wb2_1.y, fma(e13_4, wb2_1.x, fma(e13_3, wa2_1.w, fma(e13_2, wa2_1.z, fma(e13_1, wa2_1.y, fma(e13_0, wa2_1.x, acc[28]))))))));
+            acc[29] = fma(e14_7, wb2_1.w, fma(e14_6, wb2_1.z, fma(e14_5, wb2_1.y, fma(e14_4, wb2_1.x, fma(e14_3, wa2_1.w, fma(e14_2, wa2_1.z, fma(e14_1, wa2_1.y, fma(e14_0, wa2_1.x, acc[29]))))))));
+            acc[30] = fma(e15_7, wb2_1.w, fma(e15_6, wb2_1.z, fma(e15_5, wb2_1.y, fma(e15_4, wb2_1.x, fma(e15_3, wa2_1.w, fma(e15_2, wa2_1.z, fma(e15_1, wa2_1.y, fma(e15_0, wa2_1.x, acc[30]))))))));
+            acc[31] = fma(e16_7, wb2_1.w, fma(e16_6, wb2_1.z, fma(e16_5, wb2_1.y, fma(e16_4, wb2_1.x, fma(e16_3, wa2_1.w, fma(e16_2, wa2_1.z, fma(e16_1, wa2_1.y, fma(e16_0, wa2_1.x, acc[31]))))))));
+            acc2[16] = fma(e1_7, wd2_1.w, fma(e1_6, wd2_1.z, fma(e1_5, wd2_1.y, fma(e1_4, wd2_1.x, fma(e1_3, wc2_1.w, fma(e1_2, wc2_1.z, fma(e1_1, wc2_1.y, fma(e1_0, wc2_1.x, acc2[16]))))))));
+            acc2[17] = fma(e2_7, wd2_1.w, fma(e2_6, wd2_1.z, fma(e2_5, wd2_1.y, fma(e2_4, wd2_1.x, fma(e2_3, wc2_1.w, fma(e2_2, wc2_1.z, fma(e2_1, wc2_1.y, fma(e2_0, wc2_1.x, acc2[17]))))))));
+            acc2[18] = fma(e3_7, wd2_1.w, fma(e3_6, wd2_1.z, fma(e3_5, wd2_1.y, fma(e3_4, wd2_1.x, fma(e3_3, wc2_1.w, fma(e3_2, wc2_1.z, fma(e3_1, wc2_1.y, fma(e3_0, wc2_1.x, acc2[18]))))))));
+            acc2[19] = fma(e4_7, wd2_1.w, fma(e4_6, wd2_1.z, fma(e4_5, wd2_1.y, fma(e4_4, wd2_1.x, fma(e4_3, wc2_1.w, fma(e4_2, wc2_1.z, fma(e4_1, wc2_1.y, fma(e4_0, wc2_1.x, acc2[19]))))))));
+            acc2[20] = fma(e5_7, wd2_1.w, fma(e5_6, wd2_1.z, fma(e5_5, wd2_1.y, fma(e5_4, wd2_1.x, fma(e5_3, wc2_1.w, fma(e5_2, wc2_1.z, fma(e5_1, wc2_1.y, fma(e5_0, wc2_1.x, acc2[20]))))))));
+            acc2[21] = fma(e6_7, wd2_1.w, fma(e6_6, wd2_1.z, fma(e6_5, wd2_1.y, fma(e6_4, wd2_1.x, fma(e6_3, wc2_1.w, fma(e6_2, wc2_1.z, fma(e6_1, wc2_1.y, fma(e6_0, wc2_1.x, acc2[21]))))))));
+            acc2[22] = fma(e7_7, wd2_1.w, fma(e7_6, wd2_1.z, fma(e7_5, wd2_1.y, fma(e7_4, wd2_1.x, fma(e7_3, wc2_1.w, fma(e7_2, wc2_1.z, fma(e7_1, wc2_1.y, fma(e7_0, wc2_1.x, acc2[22]))))))));
+            acc2[23] = fma(e8_7, wd2_1.w, fma(e8_6, wd2_1.z, fma(e8_5, wd2_1.y, fma(e8_4, wd2_1.x, fma(e8_3, wc2_1.w, fma(e8_2, wc2_1.z, fma(e8_1, wc2_1.y, fma(e8_0, wc2_1.x, acc2[23]))))))));
+            acc2[24] = fma(e9_7, wd2_1.w, fma(e9_6, wd2_1.z, fma(e9_5, wd2_1.y, fma(e9_4, wd2_1.x, fma(e9_3, wc2_1.w, fma(e9_2, wc2_1.z, fma(e9_1, wc2_1.y, fma(e9_0, wc2_1.x, acc2[24]))))))));
+            acc2[25] = fma(e10_7, wd2_1.w, fma(e10_6, wd2_1.z, fma(e10_5, wd2_1.y, fma(e10_4, wd2_1.x, fma(e10_3, wc2_1.w, fma(e10_2, wc2_1.z, fma(e10_1, wc2_1.y, fma(e10_0, wc2_1.x, acc2[25]))))))));
+            acc2[26] = fma(e11_7, wd2_1.w, fma(e11_6, wd2_1.z, fma(e11_5, wd2_1.y, fma(e11_4, wd2_1.x, fma(e11_3, wc2_1.w, fma(e11_2, wc2_1.z, fma(e11_1, wc2_1.y, fma(e11_0, wc2_1.x, acc2[26]))))))));
+            acc2[27] = fma(e12_7, wd2_1.w, fma(e12_6, wd2_1.z, fma(e12_5, wd2_1.y, fma(e12_4, wd2_1.x, fma(e12_3, wc2_1.w, fma(e12_2, wc2_1.z, fma(e12_1, wc2_1.y, fma(e12_0, wc2_1.x, acc2[27]))))))));
+            acc2[28] = fma(e13_7, wd2_1.w, fma(e13_6, wd2_1.z, fma(e13_5, wd2_1.y, fma(e13_4, wd2_1.x, fma(e13_3, wc2_1.w, fma(e13_2, wc2_1.z, fma(e13_1, wc2_1.y, fma(e13_0, wc2_1.x, acc2[28]))))))));
+            acc2[29] = fma(e14_7, wd2_1.w, fma(e14_6, wd2_1.z, fma(e14_5, wd2_1.y, fma(e14_4, wd2_1.x, fma(e14_3, wc2_1.w, fma(e14_2, wc2_1.z, fma(e14_1, wc2_1.y, fma(e14_0, wc2_1.x, acc2[29]))))))));
+            acc2[30] = fma(e15_7, wd2_1.w, fma(e15_6, wd2_1.z, fma(e15_5, wd2_1.y, fma(e15_4, wd2_1.x, fma(e15_3, wc2_1.w, fma(e15_2, wc2_1.z, fma(e15_1, wc2_1.y, fma(e15_0, wc2_1.x, acc2[30]))))))));
+            acc2[31] = fma(e16_7, wd2_1.w, fma(e16_6, wd2_1.z, fma(e16_5, wd2_1.y, fma(e16_4, wd2_1.x, fma(e16_3, wc2_1.w, fma(e16_2, wc2_1.z, fma(e16_1, wc2_1.y, fma(e16_0, wc2_1.x, acc2[31]))))))));
+            acc[16] = fma(e2_7, wb2_2.w, fma(e2_6, wb2_2.z, fma(e2_5, wb2_2.y, fma(e2_4, wb2_2.x, fma(e2_3, wa2_2.w, fma(e2_2, wa2_2.z, fma(e2_1, wa2_2.y, fma(e2_0, wa2_2.x, acc[16]))))))));
+            acc[17] = fma(e3_7, wb2_2.w, fma(e3_6, wb2_2.z, fma(e3_5, wb2_2.y, fma(e3_4, wb2_2.x, fma(e3_3, wa2_2.w, fma(e3_2, wa2_2.z, fma(e3_1, wa2_2.y, fma(e3_0, wa2_2.x, acc[17]))))))));
+            acc[18] = fma(e4_7, wb2_2.w, fma(e4_6, wb2_2.z, fma(e4_5, wb2_2.y, fma(e4_4, wb2_2.x, fma(e4_3, wa2_2.w, fma(e4_2, wa2_2.z, fma(e4_1, wa2_2.y, fma(e4_0, wa2_2.x, acc[18]))))))));
+            acc[19] = fma(e5_7, wb2_2.w, fma(e5_6, wb2_2.z, fma(e5_5, wb2_2.y, fma(e5_4, wb2_2.x, fma(e5_3, wa2_2.w, fma(e5_2, wa2_2.z, fma(e5_1, wa2_2.y, fma(e5_0, wa2_2.x, acc[19]))))))));
+            acc[20] = fma(e6_7, wb2_2.w, fma(e6_6, wb2_2.z, fma(e6_5, wb2_2.y, fma(e6_4, wb2_2.x, fma(e6_3, wa2_2.w, fma(e6_2, wa2_2.z, fma(e6_1, wa2_2.y, fma(e6_0, wa2_2.x, acc[20]))))))));
+            acc[21] = fma(e7_7, wb2_2.w, fma(e7_6, wb2_2.z, fma(e7_5, wb2_2.y, fma(e7_4, wb2_2.x, fma(e7_3, wa2_2.w, fma(e7_2, wa2_2.z, fma(e7_1, wa2_2.y, fma(e7_0, wa2_2.x, acc[21]))))))));
+            acc[22] = fma(e8_7, wb2_2.w, fma(e8_6, wb2_2.z, fma(e8_5, wb2_2.y, fma(e8_4, wb2_2.x, fma(e8_3, wa2_2.w, fma(e8_2, wa2_2.z, fma(e8_1, wa2_2.y, fma(e8_0, wa2_2.x, acc[22]))))))));
+            acc[23] = fma(e9_7, wb2_2.w, fma(e9_6, wb2_2.z, fma(e9_5, wb2_2.y, fma(e9_4, wb2_2.x, fma(e9_3, wa2_2.w, fma(e9_2, wa2_2.z, fma(e9_1, wa2_2.y, fma(e9_0, wa2_2.x, acc[23]))))))));
+            acc[24] = fma(e10_7, wb2_2.w, fma(e10_6, wb2_2.z, fma(e10_5, wb2_2.y, fma(e10_4, wb2_2.x, fma(e10_3, wa2_2.w, fma(e10_2, wa2_2.z, fma(e10_1, wa2_2.y, fma(e10_0, wa2_2.x, acc[24]))))))));
+            acc[25] = fma(e11_7, wb2_2.w, fma(e11_6, wb2_2.z, fma(e11_5, wb2_2.y, fma(e11_4, wb2_2.x, fma(e11_3, wa2_2.w, fma(e11_2, wa2_2.z, fma(e11_1, wa2_2.y, fma(e11_0, wa2_2.x, acc[25]))))))));
+            acc[26] = fma(e12_7, wb2_2.w, fma(e12_6, wb2_2.z, fma(e12_5, wb2_2.y, fma(e12_4, wb2_2.x, fma(e12_3, wa2_2.w, fma(e12_2, wa2_2.z, fma(e12_1, wa2_2.y, fma(e12_0, wa2_2.x, acc[26]))))))));
+            acc[27] = fma(e13_7, wb2_2.w, fma(e13_6, wb2_2.z, fma(e13_5, wb2_2.y, fma(e13_4, wb2_2.x, fma(e13_3, wa2_2.w, fma(e13_2, wa2_2.z, fma(e13_1, wa2_2.y, fma(e13_0, wa2_2.x, acc[27]))))))));
+            acc[28] = fma(e14_7, wb2_2.w, fma(e14_6, wb2_2.z, fma(e14_5, wb2_2.y, fma(e14_4, wb2_2.x, fma(e14_3, wa2_2.w, fma(e14_2, wa2_2.z, fma(e14_1, wa2_2.y, fma(e14_0, wa2_2.x, acc[28]))))))));
+            acc[29] = fma(e15_7, wb2_2.w, fma(e15_6, wb2_2.z, fma(e15_5, wb2_2.y, fma(e15_4, wb2_2.x, fma(e15_3, wa2_2.w, fma(e15_2, wa2_2.z, fma(e15_1, wa2_2.y, fma(e15_0, wa2_2.x, acc[29]))))))));
+            acc[30] = fma(e16_7, wb2_2.w, fma(e16_6, wb2_2.z, fma(e16_5, wb2_2.y, fma(e16_4, wb2_2.x, fma(e16_3, wa2_2.w, fma(e16_2, wa2_2.z, fma(e16_1, wa2_2.y, fma(e16_0, wa2_2.x, acc[30]))))))));
+            acc[31] = fma(e17_7, wb2_2.w, fma(e17_6, wb2_2.z, fma(e17_5, wb2_2.y, fma(e17_4, wb2_2.x, fma(e17_3, wa2_2.w, fma(e17_2, wa2_2.z, fma(e17_1, wa2_2.y, fma(e17_0, wa2_2.x, acc[31]))))))));
+            acc2[16] = fma(e2_7, wd2_2.w, fma(e2_6, wd2_2.z, fma(e2_5, wd2_2.y, fma(e2_4, wd2_2.x, fma(e2_3, wc2_2.w, fma(e2_2, wc2_2.z, fma(e2_1, wc2_2.y, fma(e2_0, wc2_2.x, acc2[16]))))))));
+            acc2[17] = fma(e3_7, wd2_2.w, fma(e3_6, wd2_2.z, fma(e3_5, wd2_2.y, fma(e3_4, wd2_2.x, fma(e3_3, wc2_2.w, fma(e3_2, wc2_2.z, fma(e3_1, wc2_2.y, fma(e3_0, wc2_2.x, acc2[17]))))))));
+            acc2[18] = fma(e4_7, wd2_2.w, fma(e4_6, wd2_2.z, fma(e4_5, wd2_2.y, fma(e4_4, wd2_2.x, fma(e4_3, wc2_2.w, fma(e4_2, wc2_2.z, fma(e4_1, wc2_2.y, fma(e4_0, wc2_2.x, acc2[18]))))))));
+            acc2[19] = fma(e5_7, wd2_2.w, fma(e5_6, wd2_2.z, fma(e5_5, wd2_2.y, fma(e5_4, wd2_2.x, fma(e5_3, wc2_2.w, fma(e5_2, wc2_2.z, fma(e5_1, wc2_2.y, fma(e5_0, wc2_2.x, acc2[19]))))))));
+            acc2[20] = fma(e6_7, wd2_2.w, fma(e6_6, wd2_2.z, fma(e6_5, wd2_2.y, fma(e6_4, wd2_2.x, fma(e6_3, wc2_2.w, fma(e6_2, wc2_2.z, fma(e6_1, wc2_2.y, fma(e6_0, wc2_2.x, acc2[20]))))))));
+            acc2[21] = fma(e7_7, wd2_2.w, fma(e7_6, wd2_2.z, fma(e7_5, wd2_2.y, fma(e7_4, wd2_2.x, fma(e7_3, wc2_2.w, fma(e7_2, wc2_2.z, fma(e7_1, wc2_2.y, fma(e7_0, wc2_2.x, acc2[21]))))))));
+            acc2[22] = fma(e8_7, wd2_2.w, fma(e8_6, wd2_2.z, fma(e8_5, wd2_2.y, fma(e8_4, wd2_2.x, fma(e8_3, wc2_2.w, fma(e8_2, wc2_2.z, fma(e8_1, wc2_2.y, fma(e8_0, wc2_2.x, acc2[22]))))))));
+            acc2[23] = fma(e9_7, wd2_2.w, fma(e9_6, wd2_2.z, fma(e9_5, wd2_2.y, fma(e9_4, wd2_2.x, fma(e9_3, wc2_2.w, fma(e9_2, wc2_2.z, fma(e9_1, wc2_2.y, fma(e9_0, wc2_2.x, acc2[23]))))))));
+            acc2[24] = fma(e10_7, wd2_2.w, fma(e10_6, wd2_2.z, fma(e10_5, wd2_2.y, fma(e10_4, wd2_2.x, fma(e10_3, wc2_2.w, fma(e10_2, wc2_2.z, fma(e10_1, wc2_2.y, fma(e10_0, wc2_2.x, acc2[24]))))))));
+            acc2[25] = fma(e11_7, wd2_2.w, fma(e11_6, wd2_2.z, fma(e11_5, wd2_2.y, fma(e11_4, wd2_2.x, fma(e11_3, wc2_2.w, fma(e11_2, wc2_2.z, fma(e11_1, wc2_2.y, fma(e11_0, wc2_2.x, acc2[25]))))))));
+            acc2[26] = fma(e12_7, wd2_2.w, fma(e12_6, wd2_2.z, fma(e12_5, wd2_2.y, fma(e12_4, wd2_2.x, fma(e12_3, wc2_2.w, fma(e12_2, wc2_2.z, fma(e12_1, wc2_2.y, fma(e12_0, wc2_2.x, acc2[26]))))))));
+            acc2[27] = fma(e13_7, wd2_2.w, fma(e13_6, wd2_2.z, fma(e13_5, wd2_2.y, fma(e13_4, wd2_2.x, fma(e13_3, wc2_2.w, fma(e13_2, wc2_2.z, fma(e13_1, wc2_2.y, fma(e13_0, wc2_2.x, acc2[27]))))))));
+            acc2[28] = fma(e14_7, wd2_2.w, fma(e14_6, wd2_2.z, fma(e14_5, wd2_2.y, fma(e14_4, wd2_2.x, fma(e14_3, wc2_2.w, fma(e14_2, wc2_2.z, fma(e14_1, wc2_2.y, fma(e14_0, wc2_2.x, acc2[28]))))))));
+            acc2[29] = fma(e15_7, wd2_2.w, fma(e15_6, wd2_2.z, fma(e15_5, wd2_2.y, fma(e15_4, wd2_2.x, fma(e15_3, wc2_2.w, fma(e15_2, wc2_2.z, fma(e15_1, wc2_2.y, fma(e15_0, wc2_2.x, acc2[29]))))))));
+            acc2[30] = fma(e16_7, wd2_2.w, fma(e16_6, wd2_2.z, fma(e16_5, wd2_2.y, fma(e16_4, wd2_2.x, fma(e16_3, wc2_2.w, fma(e16_2, wc2_2.z, fma(e16_1, wc2_2.y, fma(e16_0, wc2_2.x, acc2[30]))))))));
+            acc2[31] = fma(e17_7, wd2_2.w, fma(e17_6, wd2_2.z, fma(e17_5, wd2_2.y, fma(e17_4, wd2_2.x, fma(e17_3, wc2_2.w, fma(e17_2, wc2_2.z, fma(e17_1, wc2_2.y, fma(e17_0, wc2_2.x, acc2[31]))))))));
+            acc[32] = fma(e0_7, wb1_0.w, fma(e0_6, wb1_0.z, fma(e0_5, wb1_0.y, fma(e0_4, wb1_0.x, fma(e0_3, wa1_0.w, fma(e0_2, wa1_0.z, fma(e0_1, wa1_0.y, fma(e0_0, wa1_0.x, acc[32]))))))));
+            acc[33] = fma(e1_7, wb1_0.w, fma(e1_6, wb1_0.z, fma(e1_5, wb1_0.y, fma(e1_4, wb1_0.x, fma(e1_3, wa1_0.w, fma(e1_2, wa1_0.z, fma(e1_1, wa1_0.y, fma(e1_0, wa1_0.x, acc[33]))))))));
+            acc[34] = fma(e2_7, wb1_0.w, fma(e2_6, wb1_0.z, fma(e2_5, wb1_0.y, fma(e2_4, wb1_0.x, fma(e2_3, wa1_0.w, fma(e2_2, wa1_0.z, fma(e2_1, wa1_0.y, fma(e2_0, wa1_0.x, acc[34]))))))));
+            acc[35] = fma(e3_7, wb1_0.w, fma(e3_6, wb1_0.z, fma(e3_5, wb1_0.y, fma(e3_4, wb1_0.x, fma(e3_3, wa1_0.w, fma(e3_2, wa1_0.z, fma(e3_1, wa1_0.y, fma(e3_0, wa1_0.x, acc[35]))))))));
+            acc[36] = fma(e4_7, wb1_0.w, fma(e4_6, wb1_0.z, fma(e4_5, wb1_0.y, fma(e4_4, wb1_0.x, fma(e4_3, wa1_0.w, fma(e4_2, wa1_0.z, fma(e4_1, wa1_0.y, fma(e4_0, wa1_0.x, acc[36]))))))));
+            acc[37] = fma(e5_7, wb1_0.w, fma(e5_6, wb1_0.z, fma(e5_5, wb1_0.y, fma(e5_4, wb1_0.x, fma(e5_3, wa1_0.w, fma(e5_2, wa1_0.z, fma(e5_1, wa1_0.y, fma(e5_0, wa1_0.x, acc[37]))))))));
+            acc[38] = fma(e6_7, wb1_0.w, fma(e6_6, wb1_0.z, fma(e6_5, wb1_0.y, fma(e6_4, wb1_0.x, fma(e6_3, wa1_0.w, fma(e6_2, wa1_0.z, fma(e6_1, wa1_0.y, fma(e6_0, wa1_0.x, acc[38]))))))));
+            acc[39] = fma(e7_7, wb1_0.w, fma(e7_6, wb1_0.z, fma(e7_5, wb1_0.y, fma(e7_4, wb1_0.x, fma(e7_3, wa1_0.w, fma(e7_2, wa1_0.z, fma(e7_1, wa1_0.y, fma(e7_0, wa1_0.x, acc[39]))))))));
+            acc[40] = fma(e8_7, wb1_0.w, fma(e8_6, wb1_0.z, fma(e8_5, wb1_0.y, fma(e8_4, wb1_0.x, fma(e8_3, wa1_0.w, fma(e8_2, wa1_0.z, fma(e8_1, wa1_0.y, fma(e8_0, wa1_0.x, acc[40]))))))));
+            acc[41] = fma(e9_7, wb1_0.w, fma(e9_6, wb1_0.z, fma(e9_5, wb1_0.y, fma(e9_4, wb1_0.x, fma(e9_3, wa1_0.w, fma(e9_2, wa1_0.z, fma(e9_1, wa1_0.y, fma(e9_0, wa1_0.x, acc[41]))))))));
+            acc[42] = fma(e10_7, wb1_0.w, fma(e10_6, wb1_0.z, fma(e10_5, wb1_0.y, fma(e10_4, wb1_0.x, fma(e10_3, wa1_0.w, fma(e10_2, wa1_0.z, fma(e10_1, wa1_0.y, fma(e10_0, wa1_0.x, acc[42]))))))));
+            acc[43] = fma(e11_7, wb1_0.w, fma(e11_6, wb1_0.z, fma(e11_5, wb1_0.y, fma(e11_4, wb1_0.x, fma(e11_3, wa1_0.w, fma(e11_2, wa1_0.z, fma(e11_1, wa1_0.y, fma(e11_0, wa1_0.x, acc[43]))))))));
+            acc[44] = fma(e12_7, wb1_0.w, fma(e12_6, wb1_0.z, fma(e12_5, wb1_0.y, fma(e12_4, wb1_0.x, fma(e12_3, wa1_0.w, fma(e12_2, wa1_0.z, fma(e12_1, wa1_0.y, fma(e12_0, wa1_0.x, acc[44]))))))));
+            acc[45] = fma(e13_7, wb1_0.w, fma(e13_6, wb1_0.z, fma(e13_5, wb1_0.y, fma(e13_4, wb1_0.x, fma(e13_3, wa1_0.w, fma(e13_2, wa1_0.z, fma(e13_1, wa1_0.y, fma(e13_0, wa1_0.x, acc[45]))))))));
+            acc[46] = fma(e14_7, wb1_0.w, fma(e14_6, wb1_0.z, fma(e14_5, wb1_0.y, fma(e14_4, wb1_0.x, fma(e14_3, wa1_0.w, fma(e14_2, wa1_0.z, fma(e14_1, wa1_0.y, fma(e14_0, wa1_0.x, acc[46]))))))));
+            acc[47] = fma(e15_7, wb1_0.w, fma(e15_6, wb1_0.z, fma(e15_5, wb1_0.y, fma(e15_4, wb1_0.x, fma(e15_3, wa1_0.w, fma(e15_2, wa1_0.z, fma(e15_1, wa1_0.y, fma(e15_0, wa1_0.x, acc[47]))))))));
+            acc2[32] = fma(e0_7, wd1_0.w, fma(e0_6, wd1_0.z, fma(e0_5, wd1_0.y, fma(e0_4, wd1_0.x, fma(e0_3, wc1_0.w, fma(e0_2, wc1_0.z, fma(e0_1, wc1_0.y, fma(e0_0, wc1_0.x, acc2[32]))))))));
+            acc2[33] = fma(e1_7, wd1_0.w, fma(e1_6, wd1_0.z, fma(e1_5, wd1_0.y, fma(e1_4, wd1_0.x, fma(e1_3, wc1_0.w, fma(e1_2, wc1_0.z, fma(e1_1, wc1_0.y, fma(e1_0, wc1_0.x, acc2[33]))))))));
+            acc2[34] = fma(e2_7, wd1_0.w, fma(e2_6, wd1_0.z, fma(e2_5, wd1_0.y, fma(e2_4, wd1_0.x, fma(e2_3, wc1_0.w, fma(e2_2, wc1_0.z, fma(e2_1, wc1_0.y, fma(e2_0, wc1_0.x, acc2[34]))))))));
+            acc2[35] = fma(e3_7, wd1_0.w, fma(e3_6, wd1_0.z, fma(e3_5, wd1_0.y, fma(e3_4, wd1_0.x, fma(e3_3, wc1_0.w, fma(e3_2, wc1_0.z, fma(e3_1, wc1_0.y, fma(e3_0, wc1_0.x, acc2[35]))))))));
+            acc2[36] = fma(e4_7, wd1_0.w, fma(e4_6, wd1_0.z, fma(e4_5, wd1_0.y, fma(e4_4, wd1_0.x, fma(e4_3, wc1_0.w, fma(e4_2, wc1_0.z, fma(e4_1, wc1_0.y, fma(e4_0, wc1_0.x, acc2[36]))))))));
+            acc2[37] = fma(e5_7, wd1_0.w, fma(e5_6, wd1_0.z, fma(e5_5, wd1_0.y, fma(e5_4, wd1_0.x, fma(e5_3, wc1_0.w, fma(e5_2, wc1_0.z, fma(e5_1, wc1_0.y, fma(e5_0, wc1_0.x, acc2[37]))))))));
+            acc2[38] = fma(e6_7, wd1_0.w, fma(e6_6, wd1_0.z, fma(e6_5, wd1_0.y, fma(e6_4, wd1_0.x, fma(e6_3, wc1_0.w, fma(e6_2, wc1_0.z, fma(e6_1, wc1_0.y, fma(e6_0, wc1_0.x, acc2[38]))))))));
+            acc2[39] = fma(e7_7, wd1_0.w, fma(e7_6, wd1_0.z, fma(e7_5, wd1_0.y, fma(e7_4, wd1_0.x, fma(e7_3, wc1_0.w, fma(e7_2, wc1_0.z, fma(e7_1, wc1_0.y, fma(e7_0, wc1_0.x, acc2[39]))))))));
+            acc2[40] = fma(e8_7, wd1_0.w, fma(e8_6, wd1_0.z, fma(e8_5, wd1_0.y, fma(e8_4, wd1_0.x, fma(e8_3, wc1_0.w, fma(e8_2, wc1_0.z, fma(e8_1, wc1_0.y, fma(e8_0, wc1_0.x, acc2[40]))))))));
+            acc2[41] = fma(e9_7, wd1_0.w, fma(e9_6, wd1_0.z, fma(e9_5, wd1_0.y, fma(e9_4, wd1_0.x, fma(e9_3, wc1_0.w, fma(e9_2, wc1_0.z, fma(e9_1, wc1_0.y, fma(e9_0, wc1_0.x, acc2[41]))))))));
+            acc2[42] = fma(e10_7, wd1_0.w, fma(e10_6, wd1_0.z, fma(e10_5, wd1_0.y, fma(e10_4, wd1_0.x, fma(e10_3, wc1_0.w, fma(e10_2, wc1_0.z, fma(e10_1, wc1_0.y, fma(e10_0, wc1_0.x, acc2[42]))))))));
+            acc2[43] = fma(e11_7, wd1_0.w, fma(e11_6, wd1_0.z, fma(e11_5, wd1_0.y, fma(e11_4, wd1_0.x, fma(e11_3, wc1_0.w, fma(e11_2, wc1_0.z, fma(e11_1, wc1_0.y, fma(e11_0, wc1_0.x, acc2[43]))))))));
+            acc2[44] = fma(e12_7, wd1_0.w, fma(e12_6, wd1_0.z, fma(e12_5, wd1_0.y, fma(e12_4, wd1_0.x, fma(e12_3, wc1_0.w, fma(e12_2, wc1_0.z, fma(e12_1, wc1_0.y, fma(e12_0, wc1_0.x, acc2[44]))))))));
+            acc2[45] = fma(e13_7, wd1_0.w, fma(e13_6, wd1_0.z, fma(e13_5, wd1_0.y, fma(e13_4, wd1_0.x, fma(e13_3, wc1_0.w, fma(e13_2, wc1_0.z, fma(e13_1, wc1_0.y, fma(e13_0, wc1_0.x, acc2[45]))))))));
+            acc2[46] = fma(e14_7, wd1_0.w, fma(e14_6, wd1_0.z, fma(e14_5, wd1_0.y, fma(e14_4, wd1_0.x, fma(e14_3, wc1_0.w, fma(e14_2, wc1_0.z, fma(e14_1, wc1_0.y, fma(e14_0, wc1_0.x, acc2[46]))))))));
+            acc2[47] = fma(e15_7, wd1_0.w, fma(e15_6, wd1_0.z, fma(e15_5, wd1_0.y, fma(e15_4, wd1_0.x, fma(e15_3, wc1_0.w, fma(e15_2, wc1_0.z, fma(e15_1, wc1_0.y, fma(e15_0, wc1_0.x, acc2[47]))))))));
+            acc[32] = fma(e1_7, wb1_1.w, fma(e1_6, wb1_1.z, fma(e1_5, wb1_1.y, fma(e1_4, wb1_1.x, fma(e1_3, wa1_1.w, fma(e1_2, wa1_1.z, fma(e1_1, wa1_1.y, fma(e1_0, wa1_1.x, acc[32]))))))));
+            acc[33] = fma(e2_7, wb1_1.w, fma(e2_6, wb1_1.z, fma(e2_5, wb1_1.y, fma(e2_4, wb1_1.x, fma(e2_3, wa1_1.w, fma(e2_2, wa1_1.z, fma(e2_1, wa1_1.y, fma(e2_0, wa1_1.x, acc[33]))))))));
+            acc[34] = fma(e3_7, wb1_1.w, fma(e3_6, wb1_1.z, fma(e3_5, wb1_1.y, fma(e3_4, wb1_1.x, fma(e3_3, wa1_1.w, fma(e3_2, wa1_1.z, fma(e3_1, wa1_1.y, fma(e3_0, wa1_1.x, acc[34]))))))));
+            acc[35] = fma(e4_7, wb1_1.w, fma(e4_6, wb1_1.z, fma(e4_5, wb1_1.y, fma(e4_4, wb1_1.x, fma(e4_3, wa1_1.w, fma(e4_2, wa1_1.z, fma(e4_1, wa1_1.y, fma(e4_0, wa1_1.x, acc[35]))))))));
+            acc[36] = fma(e5_7, wb1_1.w, fma(e5_6, wb1_1.z, fma(e5_5, wb1_1.y, fma(e5_4, wb1_1.x, fma(e5_3, wa1_1.w, fma(e5_2, wa1_1.z, fma(e5_1, wa1_1.y, fma(e5_0, wa1_1.x, acc[36]))))))));
+            acc[37] = fma(e6_7, wb1_1.w, fma(e6_6, wb1_1.z, fma(e6_5, wb1_1.y, fma(e6_4, wb1_1.x, fma(e6_3, wa1_1.w, fma(e6_2, wa1_1.z, fma(e6_1, wa1_1.y, fma(e6_0, wa1_1.x, acc[37]))))))));
+            acc[38] = fma(e7_7, wb1_1.w, fma(e7_6, wb1_1.z, fma(e7_5, wb1_1.y, fma(e7_4, wb1_1.x, fma(e7_3, wa1_1.w, fma(e7_2, wa1_1.z, fma(e7_1, wa1_1.y, fma(e7_0, wa1_1.x, acc[38]))))))));
+            acc[39] = fma(e8_7, wb1_1.w, fma(e8_6, wb1_1.z, fma(e8_5, wb1_1.y, fma(e8_4, wb1_1.x, fma(e8_3, wa1_1.w, fma(e8_2, wa1_1.z, fma(e8_1, wa1_1.y, fma(e8_0, wa1_1.x, acc[39]))))))));
+            acc[40] = fma(e9_7, wb1_1.w, fma(e9_6, wb1_1.z, fma(e9_5, wb1_1.y, fma(e9_4, wb1_1.x, fma(e9_3, wa1_1.w, fma(e9_2, wa1_1.z, fma(e9_1, wa1_1.y, fma(e9_0, wa1_1.x, acc[40]))))))));
+            acc[41] = fma(e10_7, wb1_1.w, fma(e10_6, wb1_1.z, fma(e10_5, wb1_1.y, fma(e10_4, wb1_1.x, fma(e10_3, wa1_1.w, fma(e10_2, wa1_1.z, fma(e10_1, wa1_1.y, fma(e10_0, wa1_1.x, acc[41]))))))));
+            acc[42] = fma(e11_7, wb1_1.w, fma(e11_6, wb1_1.z, fma(e11_5, wb1_1.y, fma(e11_4, wb1_1.x, fma(e11_3, wa1_1.w, fma(e11_2, wa1_1.z, fma(e11_1, wa1_1.y, fma(e11_0, wa1_1.x, acc[42]))))))));
+            acc[43] = fma(e12_7, wb1_1.w, fma(e12_6, wb1_1.z, fma(e12_5, wb1_1.y, fma(e12_4, wb1_1.x, fma(e12_3, wa1_1.w, fma(e12_2, wa1_1.z, fma(e12_1, wa1_1.y, fma(e12_0, wa1_1.x, acc[43]))))))));
+            acc[44] = fma(e13_7, wb1_1.w, fma(e13_6, wb1_1.z, fma(e13_5, wb1_1.y, fma(e13_4, wb1_1.x, fma(e13_3, wa1_1.w, fma(e13_2, wa1_1.z, fma(e13_1, wa1_1.y, fma(e13_0, wa1_1.x, acc[44]))))))));
+            acc[45] = fma(e14_7, wb1_1.w, fma(e14_6, wb1_1.z, fma(e14_5, wb1_1.y, fma(e14_4, wb1_1.x, fma(e14_3, wa1_1.w, fma(e14_2, wa1_1.z, fma(e14_1, wa1_1.y, fma(e14_0, wa1_1.x, acc[45]))))))));
+            acc[46] = fma(e15_7, wb1_1.w, fma(e15_6, wb1_1.z, fma(e15_5, wb1_1.y, fma(e15_4, wb1_1.x, fma(e15_3, wa1_1.w, fma(e15_2, wa1_1.z, fma(e15_1, wa1_1.y, fma(e15_0, wa1_1.x, acc[46]))))))));
+            acc[47] = fma(e16_7, wb1_1.w, fma(e16_6, wb1_1.z, fma(e16_5, wb1_1.y, fma(e16_4, wb1_1.x, fma(e16_3, wa1_1.w, fma(e16_2, wa1_1.z, fma(e16_1, wa1_1.y, fma(e16_0, wa1_1.x, acc[47]))))))));
+            acc2[32] = fma(e1_7, wd1_1.w, fma(e1_6, wd1_1.z, fma(e1_5, wd1_1.y, fma(e1_4, wd1_1.x, fma(e1_3, wc1_1.w, fma(e1_2, wc1_1.z, fma(e1_1, wc1_1.y, fma(e1_0, wc1_1.x, acc2[32]))))))));
+            acc2[33] = fma(e2_7, wd1_1.w, fma(e2_6, wd1_1.z, fma(e2_5, wd1_1.y, fma(e2_4, wd1_1.x, fma(e2_3, wc1_1.w, fma(e2_2, wc1_1.z, fma(e2_1, wc1_1.y, fma(e2_0, wc1_1.x, acc2[33]))))))));
+            acc2[34] = fma(e3_7, wd1_1.w, fma(e3_6, wd1_1.z, fma(e3_5, wd1_1.y, fma(e3_4, wd1_1.x, fma(e3_3, wc1_1.w, fma(e3_2, wc1_1.z, fma(e3_1, wc1_1.y, fma(e3_0, wc1_1.x, acc2[34]))))))));
+            acc2[35] = fma(e4_7, wd1_1.w, fma(e4_6, wd1_1.z, fma(e4_5, wd1_1.y, fma(e4_4, wd1_1.x, fma(e4_3, wc1_1.w, fma(e4_2, wc1_1.z, fma(e4_1, wc1_1.y, fma(e4_0, wc1_1.x, acc2[35]))))))));
+            acc2[36] = fma(e5_7, wd1_1.w, fma(e5_6, wd1_1.z, fma(e5_5, wd1_1.y, fma(e5_4, wd1_1.x, fma(e5_3, wc1_1.w, fma(e5_2, wc1_1.z, fma(e5_1, wc1_1.y, fma(e5_0, wc1_1.x, acc2[36]))))))));
+            acc2[37] = fma(e6_7, wd1_1.w, fma(e6_6, wd1_1.z, fma(e6_5, wd1_1.y, fma(e6_4, wd1_1.x, fma(e6_3, wc1_1.w, fma(e6_2, wc1_1.z, fma(e6_1, wc1_1.y, fma(e6_0, wc1_1.x, acc2[37]))))))));
+            acc2[38] = fma(e7_7, wd1_1.w, fma(e7_6, wd1_1.z, fma(e7_5, wd1_1.y, fma(e7_4, wd1_1.x, fma(e7_3, wc1_1.w, fma(e7_2, wc1_1.z, fma(e7_1, wc1_1.y, fma(e7_0, wc1_1.x, acc2[38]))))))));
+            acc2[39] = fma(e8_7, wd1_1.w, fma(e8_6, wd1_1.z, fma(e8_5, wd1_1.y, fma(e8_4, wd1_1.x, fma(e8_3, wc1_1.w, fma(e8_2, wc1_1.z, fma(e8_1, wc1_1.y, fma(e8_0, wc1_1.x, acc2[39]))))))));
+            acc2[40] = fma(e9_7, wd1_1.w, fma(e9_6, wd1_1.z, fma(e9_5, wd1_1.y, fma(e9_4, wd1_1.x, fma(e9_3, wc1_1.w, fma(e9_2, wc1_1.z, fma(e9_1, wc1_1.y, fma(e9_0, wc1_1.x, acc2[40]))))))));
+            acc2[41] = fma(e10_7, wd1_1.w, fma(e10_6, wd1_1.z, fma(e10_5, wd1_1.y, fma(e10_4, wd1_1.x, fma(e10_3, wc1_1.w, fma(e10_2, wc1_1.z, fma(e10_1, wc1_1.y, fma(e10_0, wc1_1.x, acc2[41]))))))));
+            acc2[42] = fma(e11_7, wd1_1.w, fma(e11_6, wd1_1.z, fma(e11_5, wd1_1.y, fma(e11_4, wd1_1.x, fma(e11_3, wc1_1.w, fma(e11_2, wc1_1.z, fma(e11_1, wc1_1.y, fma(e11_0, wc1_1.x, acc2[42]))))))));
+            acc2[43] = fma(e12_7, wd1_1.w, fma(e12_6, wd1_1.z, fma(e12_5, wd1_1.y, fma(e12_4, wd1_1.x, fma(e12_3, wc1_1.w, fma(e12_2, wc1_1.z, fma(e12_1, wc1_1.y, fma(e12_0, wc1_1.x, acc2[43]))))))));
+            acc2[44] = fma(e13_7, wd1_1.w, fma(e13_6, wd1_1.z, fma(e13_5, wd1_1.y, fma(e13_4, wd1_1.x, fma(e13_3, wc1_1.w, fma(e13_2, wc1_1.z, fma(e13_1, wc1_1.y, fma(e13_0, wc1_1.x, acc2[44]))))))));
+            acc2[45] = fma(e14_7, wd1_1.w, fma(e14_6, wd1_1.z, fma(e14_5, wd1_1.y, fma(e14_4, wd1_1.x, fma(e14_3, wc1_1.w, fma(e14_2, wc1_1.z, fma(e14_1, wc1_1.y, fma(e14_0, wc1_1.x, acc2[45]))))))));
+            acc2[46] = fma(e15_7, wd1_1.w, fma(e15_6, wd1_1.z, fma(e15_5, wd1_1.y, fma(e15_4, wd1_1.x, fma(e15_3, wc1_1.w, fma(e15_2, wc1_1.z, fma(e15_1, wc1_1.y, fma(e15_0, wc1_1.x, acc2[46]))))))));
+            acc2[47] = fma(e16_7, wd1_1.w, fma(e16_6, wd1_1.z, fma(e16_5, wd1_1.y, fma(e16_4, wd1_1.x, fma(e16_3, wc1_1.w, fma(e16_2, wc1_1.z, fma(e16_1, wc1_1.y, fma(e16_0, wc1_1.x, acc2[47]))))))));
+            acc[32] = fma(e2_7, wb1_2.w, fma(e2_6, wb1_2.z, fma(e2_5, wb1_2.y, fma(e2_4, wb1_2.x, fma(e2_3, wa1_2.w, fma(e2_2, wa1_2.z, fma(e2_1, wa1_2.y, fma(e2_0, wa1_2.x, acc[32]))))))));
+            acc[33] = fma(e3_7, wb1_2.w, fma(e3_6, wb1_2.z, fma(e3_5, wb1_2.y, fma(e3_4, wb1_2.x, fma(e3_3, wa1_2.w, fma(e3_2, wa1_2.z, fma(e3_1, wa1_2.y, fma(e3_0, wa1_2.x, acc[33]))))))));
+            acc[34] = fma(e4_7, wb1_2.w, fma(e4_6, wb1_2.z, fma(e4_5, wb1_2.y, fma(e4_4, wb1_2.x, fma(e4_3, wa1_2.w, fma(e4_2, wa1_2.z, fma(e4_1, wa1_2.y, fma(e4_0, wa1_2.x, acc[34]))))))));
+            acc[35] = fma(e5_7, wb1_2.w, fma(e5_6, wb1_2.z, fma(e5_5, wb1_2.y, fma(e5_4, wb1_2.x, fma(e5_3, wa1_2.w, fma(e5_2, wa1_2.z, fma(e5_1, wa1_2.y, fma(e5_0, wa1_2.x, acc[35]))))))));
+            acc[36] = fma(e6_7, wb1_2.w, fma(e6_6, wb1_2.z, fma(e6_5, wb1_2.y, fma(e6_4, wb1_2.x, fma(e6_3, wa1_2.w, fma(e6_2, wa1_2.z, fma(e6_1, wa1_2.y, fma(e6_0, wa1_2.x, acc[36]))))))));
+            acc[37] = fma(e7_7, wb1_2.w, fma(e7_6, wb1_2.z, fma(e7_5, wb1_2.y, fma(e7_4, wb1_2.x, fma(e7_3, wa1_2.w, fma(e7_2, wa1_2.z, fma(e7_1, wa1_2.y, fma(e7_0, wa1_2.x, acc[37]))))))));
+            acc[38] = fma(e8_7, wb1_2.w, fma(e8_6, wb1_2.z, fma(e8_5, wb1_2.y, fma(e8_4, wb1_2.x, fma(e8_3, wa1_2.w, fma(e8_2, wa1_2.z, fma(e8_1, wa1_2.y, fma(e8_0, wa1_2.x, acc[38]))))))));
+            acc[39] = fma(e9_7, wb1_2.w, fma(e9_6, wb1_2.z, fma(e9_5, wb1_2.y, fma(e9_4, wb1_2.x, fma(e9_3, wa1_2.w, fma(e9_2, wa1_2.z, fma(e9_1, wa1_2.y, fma(e9_0, wa1_2.x, acc[39]))))))));
+            acc[40] = fma(e10_7, wb1_2.w, fma(e10_6, wb1_2.z, fma(e10_5, wb1_2.y, fma(e10_4, wb1_2.x, fma(e10_3, wa1_2.w, fma(e10_2, wa1_2.z, fma(e10_1, wa1_2.y, fma(e10_0, wa1_2.x, acc[40]))))))));
+            acc[41] = fma(e11_7, wb1_2.w, fma(e11_6, wb1_2.z, fma(e11_5, wb1_2.y, fma(e11_4, wb1_2.x, fma(e11_3, wa1_2.w, fma(e11_2, wa1_2.z, fma(e11_1, wa1_2.y, fma(e11_0, wa1_2.x, acc[41]))))))));
+            acc[42] = fma(e12_7, wb1_2.w, fma(e12_6, wb1_2.z, fma(e12_5, wb1_2.y, fma(e12_4, wb1_2.x, fma(e12_3, wa1_2.w, fma(e12_2, wa1_2.z, fma(e12_1, wa1_2.y, fma(e12_0, wa1_2.x, acc[42]))))))));
+            acc[43] = fma(e13_7, wb1_2.w, fma(e13_6, wb1_2.z, fma(e13_5, wb1_2.y, fma(e13_4, wb1_2.x, fma(e13_3, wa1_2.w, fma(e13_2, wa1_2.z, fma(e13_1, wa1_2.y, fma(e13_0, wa1_2.x, acc[43]))))))));
+            acc[44] = fma(e14_7, wb1_2.w, fma(e14_6, wb1_2.z, fma(e14_5, wb1_2.y, fma(e14_4, wb1_2.x, fma(e14_3, wa1_2.w, fma(e14_2, wa1_2.z, fma(e14_1, wa1_2.y, fma(e14_0, wa1_2.x, acc[44]))))))));
+            acc[45] = fma(e15_7, wb1_2.w, fma(e15_6, wb1_2.z, fma(e15_5, wb1_2.y, fma(e15_4, wb1_2.x, fma(e15_3, wa1_2.w, fma(e15_2, wa1_2.z, fma(e15_1, wa1_2.y, fma(e15_0, wa1_2.x, acc[45]))))))));
+            acc[46] = fma(e16_7, wb1_2.w, fma(e16_6, wb1_2.z, fma(e16_5, wb1_2.y, fma(e16_4, wb1_2.x, fma(e16_3, wa1_2.w, fma(e16_2, wa1_2.z, fma(e16_1, wa1_2.y, fma(e16_0, wa1_2.x, acc[46]))))))));
+            acc[47] = fma(e17_7, wb1_2.w, fma(e17_6, wb1_2.z, fma(e17_5, wb1_2.y, fma(e17_4, wb1_2.x, fma(e17_3, wa1_2.w, fma(e17_2, wa1_2.z, fma(e17_1, wa1_2.y, fma(e17_0, wa1_2.x, acc[47]))))))));
+            acc2[32] = fma(e2_7, wd1_2.w, fma(e2_6, wd1_2.z, fma(e2_5, wd1_2.y, fma(e2_4, wd1_2.x, fma(e2_3, wc1_2.w, fma(e2_2, wc1_2.z, fma(e2_1, wc1_2.y, fma(e2_0, wc1_2.x, acc2[32]))))))));
+            acc2[33] = fma(e3_7, wd1_2.w, fma(e3_6, wd1_2.z, fma(e3_5, wd1_2.y, fma(e3_4, wd1_2.x, fma(e3_3, wc1_2.w, fma(e3_2, wc1_2.z, fma(e3_1, wc1_2.y, fma(e3_0, wc1_2.x, acc2[33]))))))));
+            acc2[34] = fma(e4_7, wd1_2.w, fma(e4_6, wd1_2.z, fma(e4_5, wd1_2.y, fma(e4_4, wd1_2.x, fma(e4_3, wc1_2.w, fma(e4_2, wc1_2.z, fma(e4_1, wc1_2.y, fma(e4_0, wc1_2.x, acc2[34]))))))));
+            acc2[35] = fma(e5_7, wd1_2.w, fma(e5_6, wd1_2.z, fma(e5_5, wd1_2.y, fma(e5_4, wd1_2.x, fma(e5_3, wc1_2.w, fma(e5_2, wc1_2.z, fma(e5_1, wc1_2.y, fma(e5_0, wc1_2.x, acc2[35]))))))));
+            acc2[36] = fma(e6_7, wd1_2.w, fma(e6_6, wd1_2.z, fma(e6_5, wd1_2.y, fma(e6_4, wd1_2.x, fma(e6_3, wc1_2.w, fma(e6_2, wc1_2.z, fma(e6_1, wc1_2.y, fma(e6_0, wc1_2.x, acc2[36]))))))));
+            acc2[37] = fma(e7_7, wd1_2.w, fma(e7_6, wd1_2.z, fma(e7_5, wd1_2.y, fma(e7_4, wd1_2.x, fma(e7_3, wc1_2.w, fma(e7_2, wc1_2.z, fma(e7_1, wc1_2.y, fma(e7_0, wc1_2.x, acc2[37]))))))));
+            acc2[38] = fma(e8_7, wd1_2.w, fma(e8_6, wd1_2.z, fma(e8_5, wd1_2.y, fma(e8_4, wd1_2.x, fma(e8_3, wc1_2.w, fma(e8_2, wc1_2.z, fma(e8_1, wc1_2.y, fma(e8_0, wc1_2.x, acc2[38]))))))));
+            acc2[39] = fma(e9_7, wd1_2.w, fma(e9_6, wd1_2.z, fma(e9_5, wd1_2.y, fma(e9_4, wd1_2.x, fma(e9_3, wc1_2.w, fma(e9_2, wc1_2.z, fma(e9_1, wc1_2.y, fma(e9_0, wc1_2.x, acc2[39]))))))));
+            acc2[40] = fma(e10_7, wd1_2.w, fma(e10_6, wd1_2.z, fma(e10_5, wd1_2.y, fma(e10_4, wd1_2.x, fma(e10_3, wc1_2.w, fma(e10_2, wc1_2.z, fma(e10_1, wc1_2.y, fma(e10_0, wc1_2.x, acc2[40]))))))));
+            acc2[41] = fma(e11_7, wd1_2.w, fma(e11_6, wd1_2.z, fma(e11_5, wd1_2.y, fma(e11_4, wd1_2.x, fma(e11_3, wc1_2.w, fma(e11_2, wc1_2.z, fma(e11_1, wc1_2.y, fma(e11_0, wc1_2.x, acc2[41]))))))));
+            acc2[42] = fma(e12_7, wd1_2.w, fma(e12_6, wd1_2.z, fma(e12_5, wd1_2.y, fma(e12_4, wd1_2.x, fma(e12_3, wc1_2.w, fma(e12_2, wc1_2.z, fma(e12_1, wc1_2.y, fma(e12_0, wc1_2.x, acc2[42]))))))));
+            acc2[43] = fma(e13_7, wd1_2.w, fma(e13_6, wd1_2.z, fma(e13_5, wd1_2.y, fma(e13_4, wd1_2.x, fma(e13_3, wc1_2.w, fma(e13_2, wc1_2.z, fma(e13_1, wc1_2.y, fma(e13_0, wc1_2.x, acc2[43]))))))));
+            acc2[44] = fma(e14_7, wd1_2.w, fma(e14_6, wd1_2.z, fma(e14_5, wd1_2.y, fma(e14_4, wd1_2.x, fma(e14_3, wc1_2.w, fma(e14_2, wc1_2.z, fma(e14_1, wc1_2.y, fma(e14_0, wc1_2.x, acc2[44]))))))));
+            acc2[45] = fma(e15_7, wd1_2.w, fma(e15_6, wd1_2.z, fma(e15_5, wd1_2.y, fma(e15_4, wd1_2.x, fma(e15_3, wc1_2.w, fma(e15_2, wc1_2.z, fma(e15_1, wc1_2.y, fma(e15_0, wc1_2.x, acc2[45]))))))));
+            acc2[46] = fma(e16_7, wd1_2.w, fma(e16_6, wd1_2.z, fma(e16_5, wd1_2.y, fma(e16_4, wd1_2.x, fma(e16_3, wc1_2.w, fma(e16_2, wc1_2.z, fma(e16_1, wc1_2.y, fma(e16_0, wc1_2.x, acc2[46]))))))));
+            acc2[47] = fma(e17_7, wd1_2.w, fma(e17_6, wd1_2.z, fma(e17_5, wd1_2.y, fma(e17_4, wd1_2.x, fma(e17_3, wc1_2.w, fma(e17_2, wc1_2.z, fma(e17_1, wc1_2.y, fma(e17_0, wc1_2.x, acc2[47]))))))));
+            acc[48] = fma(e0_7, wb0_0.w, fma(e0_6, wb0_0.z, fma(e0_5, wb0_0.y, fma(e0_4, wb0_0.x, fma(e0_3, wa0_0.w, fma(e0_2, wa0_0.z, fma(e0_1, wa0_0.y, fma(e0_0, wa0_0.x, acc[48]))))))));
+            acc[49] = fma(e1_7, wb0_0.w, fma(e1_6, wb0_0.z, fma(e1_5, wb0_0.y, fma(e1_4, wb0_0.x, fma(e1_3, wa0_0.w, fma(e1_2, wa0_0.z, fma(e1_1, wa0_0.y, fma(e1_0, wa0_0.x, acc[49]))))))));
+            acc[50] = fma(e2_7, wb0_0.w, fma(e2_6, wb0_0.z, fma(e2_5, wb0_0.y, fma(e2_4, wb0_0.x, fma(e2_3, wa0_0.w, fma(e2_2, wa0_0.z, fma(e2_1, wa0_0.y, fma(e2_0, wa0_0.x, acc[50]))))))));
+            acc[51] = fma(e3_7, wb0_0.w, fma(e3_6, wb0_0.z, fma(e3_5, wb0_0.y, fma(e3_4, wb0_0.x, fma(e3_3, wa0_0.w, fma(e3_2, wa0_0.z, fma(e3_1, wa0_0.y, fma(e3_0, wa0_0.x, acc[51]))))))));
+            acc[52] = fma(e4_7, wb0_0.w, fma(e4_6, wb0_0.z, fma(e4_5, wb0_0.y, fma(e4_4, wb0_0.x, fma(e4_3, wa0_0.w, fma(e4_2, wa0_0.z, fma(e4_1, wa0_0.y, fma(e4_0, wa0_0.x, acc[52]))))))));
+            acc[53] = fma(e5_7, wb0_0.w, fma(e5_6, wb0_0.z, fma(e5_5, wb0_0.y, fma(e5_4, wb0_0.x, fma(e5_3, wa0_0.w, fma(e5_2, wa0_0.z, fma(e5_1, wa0_0.y, fma(e5_0, wa0_0.x, acc[53]))))))));
+            acc[54] = fma(e6_7, wb0_0.w, fma(e6_6, wb0_0.z, fma(e6_5, wb0_0.y, fma(e6_4, wb0_0.x, fma(e6_3, wa0_0.w, fma(e6_2, wa0_0.z, fma(e6_1, wa0_0.y, fma(e6_0, wa0_0.x, acc[54]))))))));
+            acc[55] = fma(e7_7, wb0_0.w, fma(e7_6, wb0_0.z, fma(e7_5, wb0_0.y, fma(e7_4, wb0_0.x, fma(e7_3, wa0_0.w, fma(e7_2, wa0_0.z, fma(e7_1, wa0_0.y, fma(e7_0, wa0_0.x, acc[55]))))))));
+            acc[56] = fma(e8_7, wb0_0.w, fma(e8_6, wb0_0.z, fma(e8_5, wb0_0.y, fma(e8_4, wb0_0.x, fma(e8_3, wa0_0.w, fma(e8_2, wa0_0.z, fma(e8_1, wa0_0.y, fma(e8_0, wa0_0.x, acc[56]))))))));
+            acc[57] = fma(e9_7, wb0_0.w, fma(e9_6, wb0_0.z, fma(e9_5, wb0_0.y, fma(e9_4, wb0_0.x, fma(e9_3, wa0_0.w, fma(e9_2, wa0_0.z, fma(e9_1, wa0_0.y, fma(e9_0, wa0_0.x, acc[57]))))))));
+            acc[58] = fma(e10_7, wb0_0.w, fma(e10_6, wb0_0.z, fma(e10_5, wb0_0.y, fma(e10_4, wb0_0.x, fma(e10_3, wa0_0.w, fma(e10_2, wa0_0.z, fma(e10_1, wa0_0.y, fma(e10_0, wa0_0.x, acc[58]))))))));
+            acc[59] = fma(e11_7, wb0_0.w, fma(e11_6, wb0_0.z, fma(e11_5, wb0_0.y, fma(e11_4, wb0_0.x, fma(e11_3, wa0_0.w, fma(e11_2, wa0_0.z, fma(e11_1, wa0_0.y, fma(e11_0, wa0_0.x, acc[59]))))))));
+            acc[60] = fma(e12_7, wb0_0.w, fma(e12_6, wb0_0.z, fma(e12_5, wb0_0.y, fma(e12_4, wb0_0.x, fma(e12_3, wa0_0.w, fma(e12_2, wa0_0.z, fma(e12_1, wa0_0.y, fma(e12_0, wa0_0.x, acc[60]))))))));
+            acc[61] = fma(e13_7, wb0_0.w, fma(e13_6, wb0_0.z, fma(e13_5, wb0_0.y, fma(e13_4, wb0_0.x, fma(e13_3, wa0_0.w, fma(e13_2, wa0_0.z, fma(e13_1, wa0_0.y, fma(e13_0, wa0_0.x, acc[61]))))))));
+            acc[62] = fma(e14_7, wb0_0.w, fma(e14_6, wb0_0.z, fma(e14_5, wb0_0.y, fma(e14_4, wb0_0.x, fma(e14_3, wa0_0.w, fma(e14_2, wa0_0.z, fma(e14_1, wa0_0.y, fma(e14_0, wa0_0.x, acc[62]))))))));
+            acc[63] = fma(e15_7, wb0_0.w, fma(e15_6, wb0_0.z, fma(e15_5, wb0_0.y, fma(e15_4, wb0_0.x, fma(e15_3, wa0_0.w, fma(e15_2, wa0_0.z, fma(e15_1, wa0_0.y, fma(e15_0, wa0_0.x, acc[63]))))))));
+            acc2[48] = fma(e0_7, wd0_0.w, fma(e0_6, wd0_0.z, fma(e0_5, wd0_0.y, fma(e0_4, wd0_0.x, fma(e0_3, wc0_0.w, fma(e0_2, wc0_0.z, fma(e0_1, wc0_0.y, fma(e0_0, wc0_0.x, acc2[48]))))))));
+            acc2[49] = fma(e1_7, wd0_0.w, fma(e1_6, wd0_0.z, fma(e1_5, wd0_0.y, fma(e1_4, wd0_0.x, fma(e1_3, wc0_0.w, fma(e1_2, wc0_0.z, fma(e1_1, wc0_0.y, fma(e1_0, wc0_0.x, acc2[49]))))))));
+            acc2[50] = fma(e2_7, wd0_0.w, fma(e2_6, wd0_0.z, fma(e2_5, wd0_0.y, fma(e2_4, wd0_0.x, fma(e2_3, wc0_0.w, fma(e2_2, wc0_0.z, fma(e2_1, wc0_0.y, fma(e2_0, wc0_0.x, acc2[50]))))))));
+            acc2[51] = fma(e3_7, wd0_0.w, fma(e3_6, wd0_0.z, fma(e3_5, wd0_0.y, fma(e3_4, wd0_0.x, fma(e3_3, wc0_0.w, fma(e3_2, wc0_0.z, fma(e3_1, wc0_0.y, fma(e3_0, wc0_0.x, acc2[51]))))))));
+            acc2[52] = fma(e4_7, wd0_0.w, fma(e4_6, wd0_0.z, fma(e4_5, wd0_0.y, fma(e4_4, wd0_0.x, fma(e4_3, wc0_0.w, fma(e4_2, wc0_0.z, fma(e4_1, wc0_0.y, fma(e4_0, wc0_0.x, acc2[52]))))))));
+            acc2[53] = fma(e5_7, wd0_0.w, fma(e5_6, wd0_0.z, fma(e5_5, wd0_0.y, fma(e5_4, wd0_0.x, fma(e5_3, wc0_0.w, fma(e5_2, wc0_0.z, fma(e5_1, wc0_0.y, fma(e5_0, wc0_0.x, acc2[53]))))))));
+            acc2[54] = fma(e6_7, wd0_0.w, fma(e6_6, wd0_0.z, fma(e6_5, wd0_0.y, fma(e6_4, wd0_0.x, fma(e6_3, wc0_0.w, fma(e6_2, wc0_0.z, fma(e6_1, wc0_0.y, fma(e6_0, wc0_0.x, acc2[54]))))))));
+            acc2[55] = fma(e7_7, wd0_0.w, fma(e7_6, wd0_0.z, fma(e7_5, wd0_0.y, fma(e7_4, wd0_0.x, fma(e7_3, wc0_0.w, fma(e7_2, wc0_0.z, fma(e7_1, wc0_0.y, fma(e7_0, wc0_0.x, acc2[55]))))))));
+            acc2[56] = fma(e8_7, wd0_0.w, fma(e8_6, wd0_0.z, fma(e8_5, wd0_0.y, fma(e8_4, wd0_0.x, fma(e8_3, wc0_0.w, fma(e8_2, wc0_0.z, fma(e8_1, wc0_0.y, fma(e8_0, wc0_0.x, acc2[56]))))))));
+            acc2[57] = fma(e9_7, wd0_0.w, fma(e9_6, wd0_0.z, fma(e9_5, wd0_0.y, fma(e9_4, wd0_0.x, fma(e9_3, wc0_0.w, fma(e9_2, wc0_0.z, fma(e9_1, wc0_0.y, fma(e9_0, wc0_0.x, acc2[57]))))))));
+            acc2[58] = fma(e10_7, wd0_0.w, fma(e10_6, wd0_0.z, fma(e10_5, wd0_0.y, fma(e10_4, wd0_0.x, fma(e10_3, wc0_0.w, fma(e10_2, wc0_0.z, fma(e10_1, wc0_0.y, fma(e10_0, wc0_0.x, acc2[58]))))))));
+            acc2[59] = fma(e11_7, wd0_0.w, fma(e11_6, wd0_0.z, fma(e11_5, wd0_0.y, fma(e11_4, wd0_0.x, fma(e11_3, wc0_0.w, fma(e11_2, wc0_0.z, fma(e11_1, wc0_0.y, fma(e11_0, wc0_0.x, acc2[59]))))))));
+            acc2[60] = fma(e12_7, wd0_0.w, fma(e12_6, wd0_0.z, fma(e12_5, wd0_0.y, fma(e12_4, wd0_0.x, fma(e12_3, wc0_0.w, fma(e12_2, wc0_0.z, fma(e12_1, wc0_0.y, fma(e12_0, wc0_0.x, acc2[60]))))))));
+            acc2[61] = fma(e13_7, wd0_0.w, fma(e13_6, wd0_0.z, fma(e13_5, wd0_0.y, fma(e13_4, wd0_0.x, fma(e13_3, wc0_0.w, fma(e13_2, wc0_0.z, fma(e13_1, wc0_0.y, fma(e13_0, wc0_0.x, acc2[61]))))))));
+            acc2[62] = fma(e14_7, wd0_0.w, fma(e14_6, wd0_0.z, fma(e14_5, wd0_0.y, fma(e14_4, wd0_0.x, fma(e14_3, wc0_0.w, fma(e14_2, wc0_0.z, fma(e14_1, wc0_0.y, fma(e14_0, wc0_0.x, acc2[62]))))))));
+            acc2[63] = fma(e15_7, wd0_0.w, fma(e15_6, wd0_0.z, fma(e15_5, wd0_0.y, fma(e15_4, wd0_0.x, fma(e15_3, wc0_0.w, fma(e15_2, wc0_0.z, fma(e15_1, wc0_0.y, fma(e15_0, wc0_0.x, acc2[63]))))))));
+            acc[48] = fma(e1_7, wb0_1.w, fma(e1_6, wb0_1.z, fma(e1_5, wb0_1.y, fma(e1_4, wb0_1.x, fma(e1_3, wa0_1.w, fma(e1_2, wa0_1.z, fma(e1_1, wa0_1.y, fma(e1_0, wa0_1.x, acc[48]))))))));
+            acc[49] = fma(e2_7, wb0_1.w, fma(e2_6, wb0_1.z, fma(e2_5, wb0_1.y, fma(e2_4, wb0_1.x, fma(e2_3, wa0_1.w, fma(e2_2, wa0_1.z, fma(e2_1, wa0_1.y, fma(e2_0, wa0_1.x, acc[49]))))))));
+            acc[50] = fma(e3_7, wb0_1.w, fma(e3_6, wb0_1.z, fma(e3_5, wb0_1.y, fma(e3_4, wb0_1.x, fma(e3_3, wa0_1.w, fma(e3_2, wa0_1.z, fma(e3_1, wa0_1.y, fma(e3_0, wa0_1.x, acc[50]))))))));
+            acc[51] = fma(e4_7, wb0_1.w, fma(e4_6, wb0_1.z, fma(e4_5, wb0_1.y, fma(e4_4, wb0_1.x, fma(e4_3, wa0_1.w, fma(e4_2, wa0_1.z, fma(e4_1, wa0_1.y, fma(e4_0, wa0_1.x, acc[51]))))))));
+            acc[52] = fma(e5_7, wb0_1.w, fma(e5_6, wb0_1.z, fma(e5_5, wb0_1.y, fma(e5_4, wb0_1.x, fma(e5_3, wa0_1.w, fma(e5_2, wa0_1.z, fma(e5_1, wa0_1.y, fma(e5_0, wa0_1.x, acc[52]))))))));
+            acc[53] = fma(e6_7, wb0_1.w, fma(e6_6, wb0_1.z, fma(e6_5, wb0_1.y, fma(e6_4, wb0_1.x, fma(e6_3, wa0_1.w, fma(e6_2, wa0_1.z, fma(e6_1, wa0_1.y, fma(e6_0, wa0_1.x, acc[53]))))))));
+            acc[54] = fma(e7_7, wb0_1.w, fma(e7_6, wb0_1.z, fma(e7_5, wb0_1.y, fma(e7_4, wb0_1.x, fma(e7_3, wa0_1.w, fma(e7_2, wa0_1.z, fma(e7_1, wa0_1.y, fma(e7_0, wa0_1.x, acc[54]))))))));
+            acc[55] = fma(e8_7, wb0_1.w, fma(e8_6, wb0_1.z, fma(e8_5, wb0_1.y, fma(e8_4, wb0_1.x, fma(e8_3, wa0_1.w, fma(e8_2, wa0_1.z, fma(e8_1, wa0_1.y, fma(e8_0, wa0_1.x, acc[55]))))))));
+            acc[56] = fma(e9_7, wb0_1.w, fma(e9_6, wb0_1.z, fma(e9_5, wb0_1.y, fma(e9_4, wb0_1.x, fma(e9_3, wa0_1.w, fma(e9_2, wa0_1.z, fma(e9_1, wa0_1.y, fma(e9_0, wa0_1.x, acc[56]))))))));
+            acc[57] = fma(e10_7, wb0_1.w, fma(e10_6, wb0_1.z, fma(e10_5, wb0_1.y, fma(e10_4, wb0_1.x, fma(e10_3, wa0_1.w, fma(e10_2, wa0_1.z, fma(e10_1, wa0_1.y, fma(e10_0, wa0_1.x, acc[57]))))))));
+            acc[58] = fma(e11_7, wb0_1.w, fma(e11_6, wb0_1.z, fma(e11_5, wb0_1.y, fma(e11_4, wb0_1.x, fma(e11_3, wa0_1.w, fma(e11_2, wa0_1.z, fma(e11_1, wa0_1.y, fma(e11_0, wa0_1.x, acc[58]))))))));
+            acc[59] = fma(e12_7, wb0_1.w, fma(e12_6, wb0_1.z, fma(e12_5, wb0_1.y, fma(e12_4, wb0_1.x, fma(e12_3, wa0_1.w, fma(e12_2, wa0_1.z, fma(e12_1, wa0_1.y, fma(e12_0, wa0_1.x, acc[59]))))))));
+            acc[60] = fma(e13_7, wb0_1.w, fma(e13_6, wb0_1.z, fma(e13_5, wb0_1.y, fma(e13_4, wb0_1.x, fma(e13_3, wa0_1.w, fma(e13_2, wa0_1.z, fma(e13_1, wa0_1.y, fma(e13_0, wa0_1.x, acc[60]))))))));
+            acc[61] = fma(e14_7, wb0_1.w, fma(e14_6, wb0_1.z, fma(e14_5, wb0_1.y, fma(e14_4, wb0_1.x, fma(e14_3, wa0_1.w, fma(e14_2, wa0_1.z, fma(e14_1, wa0_1.y, fma(e14_0, wa0_1.x, acc[61]))))))));
+            acc[62] = fma(e15_7, wb0_1.w, fma(e15_6, wb0_1.z, fma(e15_5, wb0_1.y, fma(e15_4, wb0_1.x, fma(e15_3, wa0_1.w, fma(e15_2, wa0_1.z, fma(e15_1, wa0_1.y, fma(e15_0, wa0_1.x, acc[62]))))))));
+            acc[63] = fma(e16_7, wb0_1.w, fma(e16_6, wb0_1.z, fma(e16_5, wb0_1.y, fma(e16_4, wb0_1.x, fma(e16_3, wa0_1.w, fma(e16_2, wa0_1.z, fma(e16_1, wa0_1.y, fma(e16_0, wa0_1.x, acc[63]))))))));
+            acc2[48] = fma(e1_7, wd0_1.w, fma(e1_6, wd0_1.z, fma(e1_5, wd0_1.y, fma(e1_4, wd0_1.x, fma(e1_3, wc0_1.w, fma(e1_2, wc0_1.z, fma(e1_1, wc0_1.y, fma(e1_0, wc0_1.x, acc2[48]))))))));
+            acc2[49] = fma(e2_7, wd0_1.w, fma(e2_6, wd0_1.z, fma(e2_5, wd0_1.y, fma(e2_4, wd0_1.x, fma(e2_3, wc0_1.w, fma(e2_2, wc0_1.z, fma(e2_1, wc0_1.y, fma(e2_0, wc0_1.x, acc2[49]))))))));
+            acc2[50] = fma(e3_7, wd0_1.w, fma(e3_6, wd0_1.z, fma(e3_5, wd0_1.y, fma(e3_4, wd0_1.x, fma(e3_3, wc0_1.w, fma(e3_2, wc0_1.z, fma(e3_1, wc0_1.y, fma(e3_0, wc0_1.x, acc2[50]))))))));
+            acc2[51] = fma(e4_7, wd0_1.w, fma(e4_6, wd0_1.z, fma(e4_5, wd0_1.y, fma(e4_4, wd0_1.x, fma(e4_3, wc0_1.w, fma(e4_2, wc0_1.z, fma(e4_1, wc0_1.y, fma(e4_0, wc0_1.x, acc2[51]))))))));
+            acc2[52] = fma(e5_7, wd0_1.w, fma(e5_6, wd0_1.z, fma(e5_5, wd0_1.y, fma(e5_4, wd0_1.x, fma(e5_3, wc0_1.w, fma(e5_2, wc0_1.z, fma(e5_1, wc0_1.y, fma(e5_0, wc0_1.x, acc2[52]))))))));
+            acc2[53] = fma(e6_7, wd0_1.w, fma(e6_6, wd0_1.z, fma(e6_5, wd0_1.y, fma(e6_4, wd0_1.x, fma(e6_3, wc0_1.w, fma(e6_2, wc0_1.z, fma(e6_1, wc0_1.y, fma(e6_0, wc0_1.x, acc2[53]))))))));
+            acc2[54] = fma(e7_7, wd0_1.w, fma(e7_6, wd0_1.z, fma(e7_5, wd0_1.y, fma(e7_4, wd0_1.x, fma(e7_3, wc0_1.w, fma(e7_2, wc0_1.z, fma(e7_1, wc0_1.y, fma(e7_0, wc0_1.x, acc2[54]))))))));
+            acc2[55] = fma(e8_7, wd0_1.w, fma(e8_6, wd0_1.z, fma(e8_5, wd0_1.y, fma(e8_4, wd0_1.x, fma(e8_3, wc0_1.w, fma(e8_2, wc0_1.z, fma(e8_1, wc0_1.y, fma(e8_0, wc0_1.x, acc2[55]))))))));
+            acc2[56] = fma(e9_7, wd0_1.w, fma(e9_6, wd0_1.z, fma(e9_5, wd0_1.y, fma(e9_4, wd0_1.x, fma(e9_3, wc0_1.w, fma(e9_2, wc0_1.z, fma(e9_1, wc0_1.y, fma(e9_0, wc0_1.x, acc2[56]))))))));
+            acc2[57] = fma(e10_7, wd0_1.w, fma(e10_6, wd0_1.z, fma(e10_5, wd0_1.y, fma(e10_4, wd0_1.x, fma(e10_3, wc0_1.w, fma(e10_2, wc0_1.z, fma(e10_1, wc0_1.y, fma(e10_0, wc0_1.x, acc2[57]))))))));
+            acc2[58] = fma(e11_7, wd0_1.w, fma(e11_6, wd0_1.z, fma(e11_5, wd0_1.y, fma(e11_4, wd0_1.x, fma(e11_3, wc0_1.w, fma(e11_2, wc0_1.z, fma(e11_1, wc0_1.y, fma(e11_0, wc0_1.x, acc2[58]))))))));
+            acc2[59] = fma(e12_7, wd0_1.w, fma(e12_6, wd0_1.z, fma(e12_5, wd0_1.y, fma(e12_4, wd0_1.x, fma(e12_3, wc0_1.w, fma(e12_2, wc0_1.z, fma(e12_1, wc0_1.y, fma(e12_0, wc0_1.x, acc2[59]))))))));
+            acc2[60] = fma(e13_7, wd0_1.w, fma(e13_6, wd0_1.z, fma(e13_5, wd0_1.y, fma(e13_4, wd0_1.x, fma(e13_3, wc0_1.w, fma(e13_2, wc0_1.z, fma(e13_1, wc0_1.y, fma(e13_0, wc0_1.x, acc2[60]))))))));
+            acc2[61] = fma(e14_7, wd0_1.w, fma(e14_6, wd0_1.z, fma(e14_5, wd0_1.y, fma(e14_4, wd0_1.x, fma(e14_3, wc0_1.w, fma(e14_2, wc0_1.z, fma(e14_1, wc0_1.y, fma(e14_0, wc0_1.x, acc2[61]))))))));
+            acc2[62] = fma(e15_7, wd0_1.w, fma(e15_6, wd0_1.z, fma(e15_5, wd0_1.y, fma(e15_4, wd0_1.x, fma(e15_3, wc0_1.w, fma(e15_2, wc0_1.z, fma(e15_1, wc0_1.y, fma(e15_0, wc0_1.x, acc2[62]))))))));
+            acc2[63] = fma(e16_7, wd0_1.w, fma(e16_6, wd0_1.z, fma(e16_5, wd0_1.y, fma(e16_4, wd0_1.x, fma(e16_3, wc0_1.w, fma(e16_2, wc0_1.z, fma(e16_1, wc0_1.y, fma(e16_0, wc0_1.x, acc2[63]))))))));
+            acc[48] = fma(e2_7, wb0_2.w, fma(e2_6, wb0_2.z, fma(e2_5, wb0_2.y, fma(e2_4, wb0_2.x, fma(e2_3, wa0_2.w, fma(e2_2, wa0_2.z, fma(e2_1, wa0_2.y, fma(e2_0, wa0_2.x, acc[48]))))))));
+            acc[49] = fma(e3_7, wb0_2.w, fma(e3_6, wb0_2.z, fma(e3_5, wb0_2.y, fma(e3_4, wb0_2.x, fma(e3_3, wa0_2.w, fma(e3_2, wa0_2.z, fma(e3_1, wa0_2.y, fma(e3_0, wa0_2.x, acc[49]))))))));
+            acc[50] = fma(e4_7, wb0_2.w, fma(e4_6, wb0_2.z, fma(e4_5, wb0_2.y, fma(e4_4, wb0_2.x, fma(e4_3, wa0_2.w, fma(e4_2, wa0_2.z, fma(e4_1, wa0_2.y, fma(e4_0, wa0_2.x, acc[50]))))))));
+            acc[51] = fma(e5_7, wb0_2.w, fma(e5_6, wb0_2.z, fma(e5_5, wb0_2.y, fma(e5_4, wb0_2.x, fma(e5_3, wa0_2.w, fma(e5_2, wa0_2.z, fma(e5_1, wa0_2.y, fma(e5_0, wa0_2.x, acc[51]))))))));
+            acc[52] = fma(e6_7, wb0_2.w, fma(e6_6, wb0_2.z, fma(e6_5, wb0_2.y, fma(e6_4, wb0_2.x, fma(e6_3, wa0_2.w, fma(e6_2, wa0_2.z, fma(e6_1, wa0_2.y, fma(e6_0, wa0_2.x, acc[52]))))))));
+            acc[53] = fma(e7_7, wb0_2.w, fma(e7_6, wb0_2.z, fma(e7_5, wb0_2.y, fma(e7_4, wb0_2.x, fma(e7_3, wa0_2.w, fma(e7_2, wa0_2.z, fma(e7_1, wa0_2.y, fma(e7_0, wa0_2.x, acc[53]))))))));
+            acc[54] = fma(e8_7, wb0_2.w, fma(e8_6, wb0_2.z, fma(e8_5, wb0_2.y, fma(e8_4, wb0_2.x, fma(e8_3, wa0_2.w, fma(e8_2, wa0_2.z, fma(e8_1, wa0_2.y, fma(e8_0, wa0_2.x, acc[54]))))))));
+            acc[55] = fma(e9_7, wb0_2.w, fma(e9_6, wb0_2.z, fma(e9_5, wb0_2.y, fma(e9_4, wb0_2.x, fma(e9_3, wa0_2.w, fma(e9_2, wa0_2.z, fma(e9_1, wa0_2.y, fma(e9_0, wa0_2.x, acc[55]))))))));
+            acc[56] = fma(e10_7, wb0_2.w, fma(e10_6, wb0_2.z, fma(e10_5, wb0_2.y, fma(e10_4, wb0_2.x, fma(e10_3, wa0_2.w, fma(e10_2, wa0_2.z, fma(e10_1, wa0_2.y, fma(e10_0, wa0_2.x, acc[56]))))))));
+            acc[57] = fma(e11_7, wb0_2.w, fma(e11_6, wb0_2.z, fma(e11_5, wb0_2.y, fma(e11_4, wb0_2.x, fma(e11_3, wa0_2.w, fma(e11_2, wa0_2.z, fma(e11_1, wa0_2.y, fma(e11_0, wa0_2.x, acc[57]))))))));
+            acc[58] = fma(e12_7, wb0_2.w, fma(e12_6, wb0_2.z, fma(e12_5, wb0_2.y, fma(e12_4, wb0_2.x, fma(e12_3, wa0_2.w, fma(e12_2, wa0_2.z, fma(e12_1, wa0_2.y, fma(e12_0, wa0_2.x, acc[58]))))))));
+            acc[59] = fma(e13_7, wb0_2.w, fma(e13_6, wb0_2.z, fma(e13_5, wb0_2.y, fma(e13_4, wb0_2.x, fma(e13_3, wa0_2.w, fma(e13_2, wa0_2.z, fma(e13_1, wa0_2.y, fma(e13_0, wa0_2.x, acc[59]))))))));
+            acc[60] = fma(e14_7, wb0_2.w, fma(e14_6, wb0_2.z, fma(e14_5, wb0_2.y, fma(e14_4, wb0_2.x, fma(e14_3, wa0_2.w, fma(e14_2, wa0_2.z, fma(e14_1, wa0_2.y, fma(e14_0, wa0_2.x, acc[60]))))))));
+            acc[61] = fma(e15_7, wb0_2.w, fma(e15_6, wb0_2.z, fma(e15_5, wb0_2.y, fma(e15_4, wb0_2.x, fma(e15_3, wa0_2.w, fma(e15_2, wa0_2.z, fma(e15_1, wa0_2.y, fma(e15_0, wa0_2.x, acc[61]))))))));
+            acc[62] = fma(e16_7, wb0_2.w, fma(e16_6, wb0_2.z, fma(e16_5, wb0_2.y, fma(e16_4, wb0_2.x, fma(e16_3, wa0_2.w, fma(e16_2, wa0_2.z, fma(e16_1, wa0_2.y, fma(e16_0, wa0_2.x, acc[62]))))))));
+            acc[63] = fma(e17_7, wb0_2.w, fma(e17_6, wb0_2.z, fma(e17_5, wb0_2.y, fma(e17_4, wb0_2.x, fma(e17_3, wa0_2.w, fma(e17_2, wa0_2.z, fma(e17_1, wa0_2.y, fma(e17_0, wa0_2.x, acc[63]))))))));
+            acc2[48] = fma(e2_7, wd0_2.w, fma(e2_6, wd0_2.z, fma(e2_5, wd0_2.y, fma(e2_4, wd0_2.x, fma(e2_3, wc0_2.w, fma(e2_2, wc0_2.z, fma(e2_1, wc0_2.y, fma(e2_0, wc0_2.x, acc2[48]))))))));
+            acc2[49] = fma(e3_7, wd0_2.w, fma(e3_6, wd0_2.z, fma(e3_5, wd0_2.y, fma(e3_4, wd0_2.x, fma(e3_3, wc0_2.w, fma(e3_2, wc0_2.z, fma(e3_1, wc0_2.y, fma(e3_0, wc0_2.x, acc2[49]))))))));
+            acc2[50] = fma(e4_7, wd0_2.w, fma(e4_6, wd0_2.z, fma(e4_5, wd0_2.y, fma(e4_4, wd0_2.x, fma(e4_3, wc0_2.w, fma(e4_2, wc0_2.z, fma(e4_1, wc0_2.y, fma(e4_0, wc0_2.x, acc2[50]))))))));
+            acc2[51] = fma(e5_7, wd0_2.w, fma(e5_6, wd0_2.z, fma(e5_5, wd0_2.y, fma(e5_4, wd0_2.x, fma(e5_3, wc0_2.w, fma(e5_2, wc0_2.z, fma(e5_1, wc0_2.y, fma(e5_0, wc0_2.x, acc2[51]))))))));
+            acc2[52] = fma(e6_7, wd0_2.w, fma(e6_6, wd0_2.z, fma(e6_5, wd0_2.y, fma(e6_4, wd0_2.x, fma(e6_3, wc0_2.w, fma(e6_2, wc0_2.z, fma(e6_1, wc0_2.y, fma(e6_0, wc0_2.x, acc2[52]))))))));
+            acc2[53] = fma(e7_7, wd0_2.w, fma(e7_6, wd0_2.z, fma(e7_5, wd0_2.y, fma(e7_4, wd0_2.x, fma(e7_3, wc0_2.w, fma(e7_2, wc0_2.z, fma(e7_1, wc0_2.y, fma(e7_0, wc0_2.x, acc2[53]))))))));
+            acc2[54] = fma(e8_7, wd0_2.w, fma(e8_6, wd0_2.z, fma(e8_5, wd0_2.y, fma(e8_4, wd0_2.x, fma(e8_3, wc0_2.w, fma(e8_2, wc0_2.z, fma(e8_1, wc0_2.y, fma(e8_0, wc0_2.x, acc2[54]))))))));
+            acc2[55] = fma(e9_7, wd0_2.w, fma(e9_6, wd0_2.z, fma(e9_5, wd0_2.y, fma(e9_4, wd0_2.x, fma(e9_3, wc0_2.w, fma(e9_2, wc0_2.z, fma(e9_1, wc0_2.y, fma(e9_0, wc0_2.x, acc2[55]))))))));
+            acc2[56] = fma(e10_7, wd0_2.w, fma(e10_6, wd0_2.z, fma(e10_5, wd0_2.y, fma(e10_4, wd0_2.x, fma(e10_3, wc0_2.w, fma(e10_2, wc0_2.z, fma(e10_1, wc0_2.y, fma(e10_0, wc0_2.x, acc2[56]))))))));
+            acc2[57] = fma(e11_7, wd0_2.w, fma(e11_6, wd0_2.z, fma(e11_5, wd0_2.y, fma(e11_4, wd0_2.x, fma(e11_3, wc0_2.w, fma(e11_2, wc0_2.z, fma(e11_1, wc0_2.y, fma(e11_0, wc0_2.x, acc2[57]))))))));
+            acc2[58] = fma(e12_7, wd0_2.w, fma(e12_6, wd0_2.z, fma(e12_5, wd0_2.y, fma(e12_4, wd0_2.x, fma(e12_3, wc0_2.w, fma(e12_2, wc0_2.z, fma(e12_1, wc0_2.y, fma(e12_0, wc0_2.x, acc2[58]))))))));
+            acc2[59] = fma(e13_7, wd0_2.w, fma(e13_6, wd0_2.z, fma(e13_5, wd0_2.y, fma(e13_4, wd0_2.x, fma(e13_3, wc0_2.w, fma(e13_2, wc0_2.z, fma(e13_1, wc0_2.y, fma(e13_0, wc0_2.x, acc2[59]))))))));
+            acc2[60] = fma(e14_7, wd0_2.w, fma(e14_6, wd0_2.z, fma(e14_5, wd0_2.y, fma(e14_4, wd0_2.x, fma(e14_3, wc0_2.w, fma(e14_2, wc0_2.z, fma(e14_1, wc0_2.y, fma(e14_0, wc0_2.x, acc2[60]))))))));
+            acc2[61] = fma(e15_7, wd0_2.w, fma(e15_6, wd0_2.z, fma(e15_5, wd0_2.y, fma(e15_4, wd0_2.x, fma(e15_3, wc0_2.w, fma(e15_2, wc0_2.z, fma(e15_1, wc0_2.y, fma(e15_0, wc0_2.x, acc2[61]))))))));
+            acc2[62] = fma(e16_7, wd0_2.w, fma(e16_6, wd0_2.z, fma(e16_5, wd0_2.y, fma(e16_4, wd0_2.x, fma(e16_3, wc0_2.w, fma(e16_2, wc0_2.z, fma(e16_1, wc0_2.y, fma(e16_0, wc0_2.x, acc2[62]))))))));
+            acc2[63] = fma(e17_7, wd0_2.w, fma(e17_6, wd0_2.z, fma(e17_5, wd0_2.y, fma(e17_4, wd0_2.x, fma(e17_3, wc0_2.w, fma(e17_2, wc0_2.z, fma(e17_1, wc0_2.y, fma(e17_0, wc0_2.x, acc2[63]))))))));
+        }
+        {
+            let iy = source_index(min(i32(oy0 * 1u) + 4, last_row) - pad_top, hl);
+            let row_base = iy * i32(params.in_width);
+            let q0 = select(vec4<f32>(0.0), max(x4[select(0u, u32(row_base + pc0) * (cin / 4u) + chunk * 2u + half, okq && iy >= 0 && pc0 >= 0)] * pre_scale + pre_shift, vec4<f32>(0.0)), okq && iy >= 0 && pc0 >= 0);
+            let q1 = select(vec4<f32>(0.0), max(x4[select(0u, u32(row_base + pc1) * (cin / 4u) + chunk * 2u + half, okq && iy >= 0 && pc1 >= 0)] * pre_scale + pre_shift, vec4<f32>(0.0)), okq && iy >= 0 && pc1 >= 0);
+            let q2 = select(vec4<f32>(0.0), max(x4[select(0u, u32(row_base + pc2) * (cin / 4u) + chunk * 2u + half, okq && iy >= 0 && pc2 >= 0)] * pre_scale + pre_shift, vec4<f32>(0.0)), okq && iy >= 0 && pc2 >= 0);
+            let q3 = select(vec4<f32>(0.0), max(x4[select(0u, u32(row_base + pc3) * (cin / 4u) + chunk * 2u + half, okq && iy >= 0 && pc3 >= 0)] * pre_scale + pre_shift, vec4<f32>(0.0)), okq && iy >= 0 && pc3 >= 0);
+            let q4 = select(vec4<f32>(0.0), max(x4[select(0u, u32(row_base + pc4) * (cin / 4u) + chunk * 2u + half, okq && iy >= 0 && pc4 >= 0)] * pre_scale + pre_shift, vec4<f32>(0.0)), okq && iy >= 0 && pc4 >= 0);
+            let e0_0 = subgroupBroadcast(q0.x, 0u);
+            let e0_1 = subgroupBroadcast(q0.y, 0u);
+            let e0_2 = subgroupBroadcast(q0.z, 0u);
+            let e0_3 = subgroupBroadcast(q0.w, 0u);
+            let e0_4 = subgroupBroadcast(q0.x, 1u);
+            let e0_5 = subgroupBroadcast(q0.y, 1u);
+            let e0_6 = subgroupBroadcast(q0.z, 1u);
+            let e0_7 = subgroupBroadcast(q0.w, 1u);
+            let e1_0 = subgroupBroadcast(q0.x, 2u);
+            let e1_1 = subgroupBroadcast(q0.y, 2u);
+            let e1_2 = subgroupBroadcast(q0.z, 2u);
+            let e1_3 = subgroupBroadcast(q0.w, 2u);
+            let e1_4 = subgroupBroadcast(q0.x, 3u);
+            let e1_5 = subgroupBroadcast(q0.y, 3u);
+            let e1_6 = subgroupBroadcast(q0.z, 3u);
+            let e1_7 = subgroupBroadcast(q0.w, 3u);
+            let e2_0 = subgroupBroadcast(q0.x, 4u);
+            let e2_1 = subgroupBroadcast(q0.y, 4u);
+            let e2_2 = subgroupBroadcast(q0.z, 4u);
+            let e2_3 = subgroupBroadcast(q0.w, 4u);
+            let e2_4 = subgroupBroadcast(q0.x, 5u);
+            let e2_5 = subgroupBroadcast(q0.y, 5u);
+            let e2_6 = subgroupBroadcast(q0.z, 5u);
+            let e2_7 = subgroupBroadcast(q0.w, 5u);
+            let e3_0 = subgroupBroadcast(q0.x, 6u);
+            let e3_1 = subgroupBroadcast(q0.y, 6u);
+            let e3_2 = subgroupBroadcast(q0.z, 6u);
+            let e3_3 = subgroupBroadcast(q0.w, 6u);
+            let e3_4 = subgroupBroadcast(q0.x, 7u);
+            let e3_5 = subgroupBroadcast(q0.y, 7u);
+            let e3_6 = subgroupBroadcast(q0.z, 7u);
+            let e3_7 = subgroupBroadcast(q0.w, 7u);
+            let e4_0 = subgroupBroadcast(q1.x, 0u);
+            let e4_1 = subgroupBroadcast(q1.y, 0u);
+            let e4_2 = subgroupBroadcast(q1.z, 0u);
+            let e4_3 = subgroupBroadcast(q1.w, 0u);
+            let e4_4 = subgroupBroadcast(q1.x, 1u);
+            let e4_5 = subgroupBroadcast(q1.y, 1u);
+            let e4_6 = subgroupBroadcast(q1.z, 1u);
+            let e4_7 = subgroupBroadcast(q1.w, 1u);
+            let e5_0 = subgroupBroadcast(q1.x, 2u);
+            let e5_1 = subgroupBroadcast(q1.y, 2u);
+            let e5_2 = subgroupBroadcast(q1.z, 2u);
+            let e5_3 = subgroupBroadcast(q1.w, 2u);
+            let e5_4 = subgroupBroadcast(q1.x, 3u);
+            let e5_5 = subgroupBroadcast(q1.y, 3u);
+            let e5_6 = subgroupBroadcast(q1.z, 3u);
+            let e5_7 = subgroupBroadcast(q1.w, 3u);
+            let e6_0 = subgroupBroadcast(q1.x, 4u);
+            let e6_1 = subgroupBroadcast(q1.y, 4u);
+            let e6_2 = subgroupBroadcast(q1.z, 4u);
+            let e6_3 = subgroupBroadcast(q1.w, 4u);
+            let e6_4 = subgroupBroadcast(q1.x, 5u);
+            let e6_5 = subgroupBroadcast(q1.y, 5u);
+            let e6_6 = subgroupBroadcast(q1.z, 5u);
+            let e6_7 = subgroupBroadcast(q1.w, 5u);
+            let e7_0 = subgroupBroadcast(q1.x, 6u);
+            let e7_1 = subgroupBroadcast(q1.y, 6u);
+            let e7_2 = subgroupBroadcast(q1.z, 6u);
+            let e7_3 = subgroupBroadcast(q1.w, 6u);
+            let e7_4 = subgroupBroadcast(q1.x, 7u);
+            let e7_5 = subgroupBroadcast(q1.y, 7u);
+            let e7_6 = subgroupBroadcast(q1.z, 7u);
+            let e7_7 = subgroupBroadcast(q1.w, 7u);
+            let e8_0 = subgroupBroadcast(q2.x, 0u);
+            let e8_1 = subgroupBroadcast(q2.y, 0u);
+            let e8_2 = subgroupBroadcast(q2.z, 0u);
+            let e8_3 = subgroupBroadcast(q2.w, 0u);
+            let e8_4 = subgroupBroadcast(q2.x, 1u);
+            let e8_5 = subgroupBroadcast(q2.y, 1u);
+            let e8_6 = subgroupBroadcast(q2.z, 1u);
+            let e8_7 = subgroupBroadcast(q2.w, 1u);
+            let e9_0 = subgroupBroadcast(q2.x, 2u);
+            let e9_1 = subgroupBroadcast(q2.y, 2u);
+            let e9_2 = subgroupBroadcast(q2.z, 2u);
+            let e9_3 = subgroupBroadcast(q2.w, 2u);
+            let e9_4 = subgroupBroadcast(q2.x, 3u);
+            let e9_5 = subgroupBroadcast(q2.y, 3u);
+            let e9_6 = subgroupBroadcast(q2.z, 3u);
+            let e9_7 = subgroupBroadcast(q2.w, 3u);
+            let e10_0 = subgroupBroadcast(q2.x, 4u);
+            let e10_1 = subgroupBroadcast(q2.y, 4u);
+            let e10_2 = subgroupBroadcast(q2.z, 4u);
+            let e10_3 = subgroupBroadcast(q2.w, 4u);
+            let e10_4 = subgroupBroadcast(q2.x, 5u);
+            let e10_5 = subgroupBroadcast(q2.y, 5u);
+            let e10_6 = subgroupBroadcast(q2.z, 5u);
+            let e10_7 = subgroupBroadcast(q2.w, 5u);
+            let e11_0 = subgroupBroadcast(q2.x, 6u);
+            let e11_1 = subgroupBroadcast(q2.y, 6u);
+            let e11_2 = subgroupBroadcast(q2.z, 6u);
+            let e11_3 = subgroupBroadcast(q2.w, 6u);
+            let e11_4 = subgroupBroadcast(q2.x, 7u);
+            let e11_5 = subgroupBroadcast(q2.y, 7u);
+            let e11_6 = subgroupBroadcast(q2.z, 7u);
+            let e11_7 = subgroupBroadcast(q2.w, 7u);
+            let e12_0 = subgroupBroadcast(q3.x, 0u);
+            let e12_1 = subgroupBroadcast(q3.y, 0u);
+            let e12_2 = subgroupBroadcast(q3.z, 0u);
+            let e12_3 = subgroupBroadcast(q3.w, 0u);
+            let e12_4 = subgroupBroadcast(q3.x, 1u);
+            let e12_5 = subgroupBroadcast(q3.y, 1u);
+            let e12_6 = subgroupBroadcast(q3.z, 1u);
+            let e12_7 = subgroupBroadcast(q3.w, 1u);
+            let e13_0 = subgroupBroadcast(q3.x, 2u);
+            let e13_1 = subgroupBroadcast(q3.y, 2u);
+            let e13_2 = subgroupBroadcast(q3.z, 2u);
+            let e13_3 = subgroupBroadcast(q3.w, 2u);
+            let e13_4 = subgroupBroadcast(q3.x, 3u);
+            let e13_5 = subgroupBroadcast(q3.y, 3u);
+            let e13_6 = subgroupBroadcast(q3.z, 3u);
+            let e13_7 = subgroupBroadcast(q3.w, 3u);
+            let e14_0 = subgroupBroadcast(q3.x, 4u);
+            let e14_1 = subgroupBroadcast(q3.y, 4u);
+            let e14_2 = subgroupBroadcast(q3.z, 4u);
+            let e14_3 = subgroupBroadcast(q3.w, 4u);
+            let e14_4 = subgroupBroadcast(q3.x, 5u);
+            let e14_5 = subgroupBroadcast(q3.y, 5u);
+            let e14_6 = subgroupBroadcast(q3.z, 5u);
+            let e14_7 = subgroupBroadcast(q3.w, 5u);
+            let e15_0 = subgroupBroadcast(q3.x, 6u);
+            let e15_1 = subgroupBroadcast(q3.y, 6u);
+            let e15_2 = subgroupBroadcast(q3.z, 6u);
+            let e15_3 = subgroupBroadcast(q3.w, 6u);
+            let e15_4 = subgroupBroadcast(q3.x, 7u);
+            let e15_5 = subgroupBroadcast(q3.y, 7u);
+            let e15_6 = subgroupBroadcast(q3.z, 7u);
+            let e15_7 = subgroupBroadcast(q3.w, 7u);
+            let e16_0 = subgroupBroadcast(q4.x, 0u);
+            let e16_1 = subgroupBroadcast(q4.y, 0u);
+            let e16_2 = subgroupBroadcast(q4.z, 0u);
+            let e16_3 = subgroupBroadcast(q4.w, 0u);
+            let e16_4 = subgroupBroadcast(q4.x, 1u);
+            let e16_5 = subgroupBroadcast(q4.y, 1u);
+            let e16_6 = subgroupBroadcast(q4.z, 1u);
+            let e16_7 = subgroupBroadcast(q4.w, 1u);
+            let e17_0 = subgroupBroadcast(q4.x, 2u);
+            let e17_1 = subgroupBroadcast(q4.y, 2u);
+            let e17_2 = subgroupBroadcast(q4.z, 2u);
+            let e17_3 = subgroupBroadcast(q4.w, 2u);
+            let e17_4 = subgroupBroadcast(q4.x, 3u);
+            let e17_5 = subgroupBroadcast(q4.y, 3u);
+            let e17_6 = subgroupBroadcast(q4.z, 3u);
+            let e17_7 = subgroupBroadcast(q4.w, 3u);
+            acc[32] = fma(e0_7, wb2_0.w, fma(e0_6, wb2_0.z, fma(e0_5, wb2_0.y, fma(e0_4, wb2_0.x, fma(e0_3, wa2_0.w, fma(e0_2, wa2_0.z, fma(e0_1, wa2_0.y, fma(e0_0, wa2_0.x, acc[32]))))))));
+            acc[33] = fma(e1_7, wb2_0.w, fma(e1_6, wb2_0.z, fma(e1_5, wb2_0.y, fma(e1_4, wb2_0.x, fma(e1_3, wa2_0.w, fma(e1_2, wa2_0.z, fma(e1_1, wa2_0.y, fma(e1_0, wa2_0.x, acc[33]))))))));
+            acc[34] = fma(e2_7, wb2_0.w, fma(e2_6, wb2_0.z, fma(e2_5, wb2_0.y, fma(e2_4, wb2_0.x, fma(e2_3, wa2_0.w, fma(e2_2, wa2_0.z, fma(e2_1, wa2_0.y, fma(e2_0, wa2_0.x, acc[34]))))))));
+            acc[35] = fma(e3_7, wb2_0.w, fma(e3_6, wb2_0.z, fma(e3_5, wb2_0.y, fma(e3_4, wb2_0.x, fma(e3_3, wa2_0.w, fma(e3_2, wa2_0.z, fma(e3_1, wa2_0.y, fma(e3_0, wa2_0.x, acc[35]))))))));
+            acc[36] = fma(e4_7, wb2_0.w, fma(e4_6, wb2_0.z, fma(e4_5, wb2_0.y, fma(e4_4, wb2_0.x, fma(e4_3, wa2_0.w, fma(e4_2, wa2_0.z, fma(e4_1, wa2_0.y, fma(e4_0, wa2_0.x, acc[36]))))))));
+            acc[37] = fma(e5_7, wb2_0.w, fma(e5_6, wb2_0.z, fma(e5_5, wb2_0.y, fma(e5_4, wb2_0.x, fma(e5_3, wa2_0.w, fma(e5_2, wa2_0.z, fma(e5_1, wa2_0.y, fma(e5_0, wa2_0.x, acc[37]))))))));
+            acc[38] = fma(e6_7, wb2_0.w, fma(e6_6, wb2_0.z, fma(e6_5, wb2_0.y, fma(e6_4, wb2_0.x, fma(e6_3, wa2_0.w, fma(e6_2, wa2_0.z, fma(e6_1, wa2_0.y, fma(e6_0, wa2_0.x, acc[38]))))))));
+            acc[39] = fma(e7_7, wb2_0.w, fma(e7_6, wb2_0.z, fma(e7_5, wb2_0.y, fma(e7_4, wb2_0.x, fma(e7_3, wa2_0.w, fma(e7_2, wa2_0.z, fma(e7_1, wa2_0.y, fma(e7_0, wa2_0.x, acc[39]))))))));
+            acc[40] = fma(e8_7, wb2_0.w, fma(e8_6, wb2_0.z, fma(e8_5, wb2_0.y, fma(e8_4, wb2_0.x, fma(e8_3, wa2_0.w, fma(e8_2, wa2_0.z, fma(e8_1, wa2_0.y, fma(e8_0, wa2_0.x, acc[40]))))))));
+            acc[41] = fma(e9_7, wb2_0.w, fma(e9_6, wb2_0.z, fma(e9_5, wb2_0.y, fma(e9_4, wb2_0.x, fma(e9_3, wa2_0.w, fma(e9_2, wa2_0.z, fma(e9_1, wa2_0.y, fma(e9_0, wa2_0.x, acc[41]))))))));
+            acc[42] = fma(e10_7, wb2_0.w, fma(e10_6, wb2_0.z, fma(e10_5, wb2_0.y, fma(e10_4, wb2_0.x, fma(e10_3, wa2_0.w, fma(e10_2, wa2_0.z, fma(e10_1, wa2_0.y, fma(e10_0, wa2_0.x, acc[42]))))))));
+            acc[43] = fma(e11_7, wb2_0.w, fma(e11_6, wb2_0.z, fma(e11_5, wb2_0.y, fma(e11_4, wb2_0.x, fma(e11_3, wa2_0.w, fma(e11_2, wa2_0.z, fma(e11_1, wa2_0.y, fma(e11_0, wa2_0.x, acc[43]))))))));
+            acc[44] = fma(e12_7, wb2_0.w, fma(e12_6, wb2_0.z, fma(e12_5, wb2_0.y, fma(e12_4, wb2_0.x, fma(e12_3, wa2_0.w, fma(e12_2, wa2_0.z, fma(e12_1, wa2_0.y, fma(e12_0, wa2_0.x, acc[44]))))))));
+            acc[45] = fma(e13_7, wb2_0.w, fma(e13_6, wb2_0.z, fma(e13_5, wb2_0.y, fma(e13_4, wb2_0.x, fma(e13_3, wa2_0.w, fma(e13_2, wa2_0.z, fma(e13_1, wa2_0.y, fma(e13_0, wa2_0.x, acc[45]))))))));
+            acc[46] = fma(e14_7, wb2_0.w, fma(e14_6, wb2_0.z, fma(e14_5, wb2_0.y, fma(e14_4, wb2_0.x, fma(e14_3, wa2_0.w, fma(e14_2, wa2_0.z, fma(e14_1, wa2_0.y, fma(e14_0, wa2_0.x, acc[46]))))))));
+            acc[47] = fma(e15_7, wb2_0.w, fma(e15_6, wb2_0.z, fma(e15_5, wb2_0.y, fma(e15_4, wb2_0.x, fma(e15_3, wa2_0.w, fma(e15_2, wa2_0.z, fma(e15_1, wa2_0.y, fma(e15_0, wa2_0.x, acc[47]))))))));
+            acc2[32] = fma(e0_7, wd2_0.w, fma(e0_6, wd2_0.z, fma(e0_5, wd2_0.y, fma(e0_4, wd2_0.x, fma(e0_3, wc2_0.w, fma(e0_2, wc2_0.z, fma(e0_1, wc2_0.y, fma(e0_0, wc2_0.x, acc2[32]))))))));
+            acc2[33] = fma(e1_7, wd2_0.w, fma(e1_6, wd2_0.z, fma(e1_5, wd2_0.y, fma(e1_4, wd2_0.x, fma(e1_3, wc2_0.w, fma(e1_2, wc2_0.z, fma(e1_1, wc2_0.y, fma(e1_0, wc2_0.x, acc2[33]))))))));
+            acc2[34] = fma(e2_7, wd2_0.w, fma(e2_6, wd2_0.z, fma(e2_5, wd2_0.y, fma(e2_4, wd2_0.x, fma(e2_3, wc2_0.w, fma(e2_2, wc2_0.z, fma(e2_1, wc2_0.y, fma(e2_0, wc2_0.x, acc2[34]))))))));
+            acc2[35] = fma(e3_7, wd2_0.w, fma(e3_6, wd2_0.z, fma(e3_5, wd2_0.y, fma(e3_4, wd2_0.x, fma(e3_3, wc2_0.w, fma(e3_2, wc2_0.z, fma(e3_1, wc2_0.y, fma(e3_0, wc2_0.x, acc2[35]))))))));
+            acc2[36] = fma(e4_7, wd2_0.w, fma(e4_6, wd2_0.z, fma(e4_5, wd2_0.y, fma(e4_4, wd2_0.x, fma(e4_3, wc2_0.w, fma(e4_2, wc2_0.z, fma(e4_1, wc2_0.y, fma(e4_0, wc2_0.x, acc2[36]))))))));
+            acc2[37] = fma(e5_7, wd2_0.w, fma(e5_6, wd2_0.z, fma(e5_5, wd2_0.y, fma(e5_4, wd2_0.x, fma(e5_3, wc2_0.w, fma(e5_2, wc2_0.z, fma(e5_1, wc2_0.y, fma(e5_0, wc2_0.x, acc2[37]))))))));
+            acc2[38] = fma(e6_7, wd2_0.w, fma(e6_6, wd2_0.z, fma(e6_5, wd2_0.y, fma(e6_4, wd2_0.x, fma(e6_3, wc2_0.w, fma(e6_2, wc2_0.z, fma(e6_1, wc2_0.y, fma(e6_0, wc2_0.x, acc2[38]))))))));
+            acc2[39] = fma(e7_7, wd2_0.w, fma(e7_6, wd2_0.z, fma(e7_5, wd2_0.y, fma(e7_4, wd2_0.x, fma(e7_3, wc2_0.w, fma(e7_2, wc2_0.z, fma(e7_1, wc2_0.y, fma(e7_0, wc2_0.x, acc2[39]))))))));
+            acc2[40] = fma(e8_7, wd2_0.w, fma(e8_6, wd2_0.z, fma(e8_5, wd2_0.y, fma(e8_4, wd2_0.x, fma(e8_3, wc2_0.w, fma(e8_2, wc2_0.z, fma(e8_1, wc2_0.y, fma(e8_0, wc2_0.x, acc2[40]))))))));
+            acc2[41] = fma(e9_7, wd2_0.w, fma(e9_6, wd2_0.z, fma(e9_5, wd2_0.y, fma(e9_4, wd2_0.x, fma(e9_3, wc2_0.w, fma(e9_2, wc2_0.z, fma(e9_1, wc2_0.y, fma(e9_0, wc2_0.x, acc2[41]))))))));
+            acc2[42] = fma(e10_7, wd2_0.w, fma(e10_6, wd2_0.z, fma(e10_5, wd2_0.y, fma(e10_4, wd2_0.x, fma(e10_3, wc2_0.w, fma(e10_2, wc2_0.z, fma(e10_1, wc2_0.y, fma(e10_0, wc2_0.x, acc2[42]))))))));
+            acc2[43] = fma(e11_7, wd2_0.w, fma(e11_6, wd2_0.z, fma(e11_5, wd2_0.y, fma(e11_4, wd2_0.x, fma(e11_3, wc2_0.w, fma(e11_2, wc2_0.z, fma(e11_1, wc2_0.y, fma(e11_0, wc2_0.x, acc2[43]))))))));
+            acc2[44] = fma(e12_7, wd2_0.w, fma(e12_6, wd2_0.z, fma(e12_5, wd2_0.y, fma(e12_4, wd2_0.x, fma(e12_3, wc2_0.w, fma(e12_2, wc2_0.z, fma(e12_1, wc2_0.y, fma(e12_0, wc2_0.x, acc2[44]))))))));
+            acc2[45] = fma(e13_7, wd2_0.w, fma(e13_6, wd2_0.z, fma(e13_5, wd2_0.y, fma(e13_4, wd2_0.x, fma(e13_3, wc2_0.w, fma(e13_2, wc2_0.z, fma(e13_1, wc2_0.y, fma(e13_0, wc2_0.x, acc2[45]))))))));
+            acc2[46] = fma(e14_7, wd2_0.w, fma(e14_6, wd2_0.z, fma(e14_5, wd2_0.y, fma(e14_4, wd2_0.x, fma(e14_3, wc2_0.w, fma(e14_2, wc2_0.z, fma(e14_1, wc2_0.y, fma(e14_0, wc2_0.x, acc2[46]))))))));
+            acc2[47] = fma(e15_7, wd2_0.w, fma(e15_6, wd2_0.z, fma(e15_5, wd2_0.y, fma(e15_4, wd2_0.x, fma(e15_3, wc2_0.w, fma(e15_2, wc2_0.z, fma(e15_1, wc2_0.y, fma(e15_0, wc2_0.x, acc2[47]))))))));
+            acc[32] = fma(e1_7, wb2_1.w, fma(e1_6, wb2_1.z, fma(e1_5, wb2_1.y, fma(e1_4, wb2_1.x, fma(e1_3, wa2_1.w, fma(e1_2, wa2_1.z, fma(e1_1, wa2_1.y, fma(e1_0, wa2_1.x, acc[32]))))))));
+            acc[33] = fma(e2_7, wb2_1.w, fma(e2_6, wb2_1.z, fma(e2_5, wb2_1.y, fma(e2_4, wb2_1.x, fma(e2_3, wa2_1.w, fma(e2_2, wa2_1.z, fma(e2_1, wa2_1.y, fma(e2_0, wa2_1.x, acc[33]))))))));
+            acc[34] = fma(e3_7, wb2_1.w, fma(e3_6, wb2_1.z, fma(e3_5, wb2_1.y, fma(e3_4, wb2_1.x, fma(e3_3, wa2_1.w, fma(e3_2, wa2_1.z, fma(e3_1, wa2_1.y, fma(e3_0, wa2_1.x, acc[34]))))))));
+            acc[35] = fma(e4_7, wb2_1.w, fma(e4_6, wb2_1.z, fma(e4_5, wb2_1.y, fma(e4_4, wb2_1.x, fma(e4_3, wa2_1.w, fma(e4_2, wa2_1.z, fma(e4_1, wa2_1.y, fma(e4_0, wa2_1.x, acc[35]))))))));
+            acc[36] = fma(e5_7, wb2_1.w, fma(e5_6, wb2_1.z, fma(e5_5, wb2_1.y, fma(e5_4, wb2_1.x, fma(e5_3, wa2_1.w, fma(e5_2, wa2_1.z, fma(e5_1, wa2_1.y, fma(e5_0, wa2_1.x, acc[36]))))))));
+            acc[37] = fma(e6_7, wb2_1.w, fma(e6_6, wb2_1.z, fma(e6_5, wb2_1.y, fma(e6_4, wb2_1.x, fma(e6_3, wa2_1.w, fma(e6_2, wa2_1.z, fma(e6_1, wa2_1.y, fma(e6_0, wa2_1.x, acc[37]))))))));
+            acc[38] = fma(e7_7, wb2_1.w, fma(e7_6, wb2_1.z, fma(e7_5, wb2_1.y, fma(e7_4, wb2_1.x, fma(e7_3, wa2_1.w, fma(e7_2, wa2_1.z, fma(e7_1, wa2_1.y, fma(e7_0, wa2_1.x, acc[38]))))))));
+            acc[39] = fma(e8_7, wb2_1.w, fma(e8_6, wb2_1.z, fma(e8_5, wb2_1.y, fma(e8_4, wb2_1.x, fma(e8_3, wa2_1.w, fma(e8_2, wa2_1.z, fma(e8_1, wa2_1.y, fma(e8_0, wa2_1.x, acc[39]))))))));
+            acc[40] = fma(e9_7, wb2_1.w, fma(e9_6, wb2_1.z, fma(e9_5, wb2_1.y, fma(e9_4, wb2_1.x, fma(e9_3, wa2_1.w, fma(e9_2, wa2_1.z, fma(e9_1, wa2_1.y, fma(e9_0, wa2_1.x, acc[40]))))))));
+            acc[41] = fma(e10_7, wb2_1.w, fma(e10_6, wb2_1.z, fma(e10_5, wb2_1.y, fma(e10_4, wb2_1.x, fma(e10_3, wa2_1.w, fma(e10_2, wa2_1.z, fma(e10_1, wa2_1.y, fma(e10_0, wa2_1.x, acc[41]))))))));
+            acc[42] = fma(e11_7, wb2_1.w, fma(e11_6, wb2_1.z, fma(e11_5, wb2_1.y, fma(e11_4, wb2_1.x, fma(e11_3, wa2_1.w, fma(e11_2, wa2_1.z, fma(e11_1, wa2_1.y, fma(e11_0, wa2_1.x, acc[42]))))))));
+            acc[43] = fma(e12_7, wb2_1.w, fma(e12_6, wb2_1.z, fma(e12_5, wb2_1.y, fma(e12_4, wb2_1.x, fma(e12_3, wa2_1.w, fma(e12_2, wa2_1.z, fma(e12_1, wa2_1.y, fma(e12_0, wa2_1.x, acc[43]))))))));
+            acc[44] = fma(e13_7, wb2_1.w, fma(e13_6, wb2_1.z, fma(e13_5, wb2_1.y, fma(e13_4, wb2_1.x, fma(e13_3, wa2_1.w, fma(e13_2, wa2_1.z, fma(e13_1, wa2_1.y, fma(e13_0, wa2_1.x, acc[44]))))))));
+            acc[45] = fma(e14_7, wb2_1.w, fma(e14_6, wb2_1.z, fma(e14_5, wb2_1.y, fma(e14_4, wb2_1.x, fma(e14_3, wa2_1.w, fma(e14_2, wa2_1.z, fma(e14_1, wa2_1.y, fma(e14_0, wa2_1.x, acc[45]))))))));
+            acc[46] = fma(e15_7, wb2_1.w, fma(e15_6, wb2_1.z, fma(e15_5, wb2_1.y, fma(e15_4, wb2_1.x, fma(e15_3, wa2_1.w, fma(e15_2, wa2_1.z, fma(e15_1, wa2_1.y, fma(e15_0, wa2_1.x, acc[46]))))))));
+            acc[47] = fma(e16_7, wb2_1.w, fma(e16_6, wb2_1.z, fma(e16_5, wb2_1.y, fma(e16_4, wb2_1.x, fma(e16_3, wa2_1.w, fma(e16_2, wa2_1.z, fma(e16_1, wa2_1.y, fma(e16_0, wa2_1.x, acc[47]))))))));
+            acc2[32] = fma(e1_7, wd2_1.w, fma(e1_6, wd2_1.z, fma(e1_5, wd2_1.y, fma(e1_4, wd2_1.x, fma(e1_3, wc2_1.w, fma(e1_2, wc2_1.z, fma(e1_1, wc2_1.y, fma(e1_0, wc2_1.x, acc2[32]))))))));
+            acc2[33] = fma(e2_7, wd2_1.w, fma(e2_6, wd2_1.z, fma(e2_5, wd2_1.y, fma(e2_4, wd2_1.x, fma(e2_3, wc2_1.w, fma(e2_2, wc2_1.z, fma(e2_1, wc2_1.y, fma(e2_0, wc2_1.x, acc2[33]))))))));
+            acc2[34] = fma(e3_7, wd2_1.w, fma(e3_6, wd2_1.z, fma(e3_5, wd2_1.y, fma(e3_4, wd2_1.x, fma(e3_3, wc2_1.w, fma(e3_2, wc2_1.z, fma(e3_1, wc2_1.y, fma(e3_0, wc2_1.x, acc2[34]))))))));
+            acc2[35] = fma(e4_7, wd2_1.w, fma(e4_6, wd2_1.z, fma(e4_5, wd2_1.y, fma(e4_4, wd2_1.x, fma(e4_3, wc2_1.w, fma(e4_2, wc2_1.z, fma(e4_1, wc2_1.y, fma(e4_0, wc2_1.x, acc2[35]))))))));
+            acc2[36] = fma(e5_7, wd2_1.w, fma(e5_6, wd2_1.z, fma(e5_5, wd2_1.y, fma(e5_4, wd2_1.x, fma(e5_3, wc2_1.w, fma(e5_2, wc2_1.z, fma(e5_1, wc2_1.y, fma(e5_0, wc2_1.x, acc2[36]))))))));
+            acc2[37] = fma(e6_7, wd2_1.w, fma(e6_6, wd2_1.z, fma(e6_5, wd2_1.y, fma(e6_4, wd2_1.x, fma(e6_3, wc2_1.w, fma(e6_2, wc2_1.z, fma(e6_1, wc2_1.y, fma(e6_0, wc2_1.x, acc2[37]))))))));
+            acc2[38] = fma(e7_7, wd2_1.w, fma(e7_6, wd2_1.z, fma(e7_5, wd2_1.y, fma(e7_4, wd2_1.x, fma(e7_3, wc2_1.w, fma(e7_2, wc2_1.z, fma(e7_1, wc2_1.y, fma(e7_0, wc2_1.x, acc2[38]))))))));
+            acc2[39] = fma(e8_7, wd2_1.w, fma(e8_6, wd2_1.z, fma(e8_5, wd2_1.y, fma(e8_4, wd2_1.x, fma(e8_3, wc2_1.w, fma(e8_2, wc2_1.z, fma(e8_1, wc2_1.y, fma(e8_0, wc2_1.x, acc2[39]))))))));
+            acc2[40] = fma(e9_7, wd2_1.w, fma(e9_6, wd2_1.z, fma(e9_5, wd2_1.y, fma(e9_4, wd2_1.x, fma(e9_3, wc2_1.w, fma(e9_2, wc2_1.z, fma(e9_1, wc2_1.y, fma(e9_0, wc2_1.x, acc2[40]))))))));
+            acc2[41] = fma(e10_7, wd2_1.w, fma(e10_6, wd2_1.z, fma(e10_5, wd2_1.y, fma(e10_4, wd2_1.x, fma(e10_3, wc2_1.w, fma(e10_2, wc2_1.z, fma(e10_1, wc2_1.y, fma(e10_0, wc2_1.x, acc2[41]))))))));
+            acc2[42] = fma(e11_7, wd2_1.w, fma(e11_6, wd2_1.z, fma(e11_5, wd2_1.y, fma(e11_4, wd2_1.x, fma(e11_3, wc2_1.w, fma(e11_2, wc2_1.z, fma(e11_1, wc2_1.y, fma(e11_0, wc2_1.x, acc2[42]))))))));
+            acc2[43] = fma(e12_7, wd2_1.w, fma(e12_6, wd2_1.z, fma(e12_5, wd2_1.y, fma(e12_4, wd2_1.x, fma(e12_3, wc2_1.w, fma(e12_2, wc2_1.z, fma(e12_1, wc2_1.y, fma(e12_0, wc2_1.x, acc2[43]))))))));
+            acc2[44] = fma(e13_7, wd2_1.w, fma(e13_6, wd2_1.z, fma(e13_5, wd2_1.y, fma(e13_4, wd2_1.x, fma(e13_3, wc2_1.w, fma(e13_2, wc2_1.z, fma(e13_1, wc2_1.y, fma(e13_0, wc2_1.x, acc2[44]))))))));
+            acc2[45] = fma(e14_7, wd2_1.w, fma(e14_6, wd2_1.z, fma(e14_5, wd2_1.y, fma(e14_4, wd2_1.x, fma(e14_3, wc2_1.w, fma(e14_2, wc2_1.z, fma(e14_1, wc2_1.y, fma(e14_0, wc2_1.x, acc2[45]))))))));
+            acc2[46] = fma(e15_7, wd2_1.w, fma(e15_6, wd2_1.z, fma(e15_5, wd2_1.y, fma(e15_4, wd2_1.x, fma(e15_3, wc2_1.w, fma(e15_2, wc2_1.z, fma(e15_1, wc2_1.y, fma(e15_0, wc2_1.x, acc2[46]))))))));
+            acc2[47] = fma(e16_7, wd2_1.w, fma(e16_6, wd2_1.z, fma(e16_5, wd2_1.y, fma(e16_4, wd2_1.x, fma(e16_3, wc2_1.w, fma(e16_2, wc2_1.z, fma(e16_1, wc2_1.y, fma(e16_0, wc2_1.x, acc2[47]))))))));
+            acc[32] = fma(e2_7, wb2_2.w, fma(e2_6, wb2_2.z, fma(e2_5, wb2_2.y, fma(e2_4, wb2_2.x, fma(e2_3, wa2_2.w, fma(e2_2, wa2_2.z, fma(e2_1, wa2_2.y, fma(e2_0, wa2_2.x, acc[32]))))))));
+            acc[33] = fma(e3_7, wb2_2.w, fma(e3_6, wb2_2.z, fma(e3_5, wb2_2.y, fma(e3_4, wb2_2.x, fma(e3_3, wa2_2.w, fma(e3_2, wa2_2.z, fma(e3_1, wa2_2.y, fma(e3_0, wa2_2.x, acc[33]))))))));
+            acc[34] = fma(e4_7, wb2_2.w, fma(e4_6, wb2_2.z, fma(e4_5, wb2_2.y, fma(e4_4, wb2_2.x, fma(e4_3, wa2_2.w, fma(e4_2, wa2_2.z, fma(e4_1, wa2_2.y, fma(e4_0, wa2_2.x, acc[34]))))))));
+            acc[35] = fma(e5_7, wb2_2.w, fma(e5_6, wb2_2.z, fma(e5_5, wb2_2.y, fma(e5_4, wb2_2.x, fma(e5_3, wa2_2.w, fma(e5_2, wa2_2.z, fma(e5_1, wa2_2.y, fma(e5_0, wa2_2.x, acc[35]))))))));
+            acc[36] = fma(e6_7, wb2_2.w, fma(e6_6, wb2_2.z, fma(e6_5, wb2_2.y, fma(e6_4, wb2_2.x, fma(e6_3, wa2_2.w, fma(e6_2, wa2_2.z, fma(e6_1, wa2_2.y, fma(e6_0, wa2_2.x, acc[36]))))))));
+            acc[37] = fma(e7_7, wb2_2.w, fma(e7_6, wb2_2.z, fma(e7_5, wb2_2.y, fma(e7_4, wb2_2.x, fma(e7_3, wa2_2.w, fma(e7_2, wa2_2.z, fma(e7_1, wa2_2.y, fma(e7_0, wa2_2.x, acc[37]))))))));
+            acc[38] = fma(e8_7, wb2_2.w, fma(e8_6, wb2_2.z, fma(e8_5, wb2_2.y, fma(e8_4, wb2_2.x, fma(e8_3, wa2_2.w, fma(e8_2, wa2_2.z, fma(e8_1, wa2_2.y, fma(e8_0, wa2_2.x, acc[38]))))))));
+            acc[39] = fma(e9_7, wb2_2.w, fma(e9_6, wb2_2.z, fma(e9_5, wb2_2.y, fma(e9_4, wb2_2.x, fma(e9_3, wa2_2.w, fma(e9_2, wa2_2.z, fma(e9_1, wa2_2.y, fma(e9_0, wa2_2.x, acc[39]))))))));
+            acc[40] = fma(e10_7, wb2_2.w, fma(e10_6, wb2_2.z, fma(e10_5, wb2_2.y, fma(e10_4, wb2_2.x, fma(e10_3, wa2_2.w, fma(e10_2, wa2_2.z, fma(e10_1, wa2_2.y, fma(e10_0, wa2_2.x, acc[40]))))))));
+            acc[41] = fma(e11_7, wb2_2.w, fma(e11_6, wb2_2.z, fma(e11_5, wb2_2.y, fma(e11_4, wb2_2.x, fma(e11_3, wa2_2.w, fma(e11_2, wa2_2.z, fma(e11_1, wa2_2.y, fma(e11_0, wa2_2.x, acc[41]))))))));
+            acc[42] = fma(e12_7, wb2_2.w, fma(e12_6, wb2_2.z, fma(e12_5, wb2_2.y, fma(e12_4, wb2_2.x, fma(e12_3, wa2_2.w, fma(e12_2, wa2_2.z, fma(e12_1, wa2_2.y, fma(e12_0, wa2_2.x, acc[42]))))))));
+            acc[43] = fma(e13_7, wb2_2.w, fma(e13_6, wb2_2.z, fma(e13_5, wb2_2.y, fma(e13_4, wb2_2.x, fma(e13_3, wa2_2.w, fma(e13_2, wa2_2.z, fma(e13_1, wa2_2.y, fma(e13_0, wa2_2.x, acc[43]))))))));
+            acc[44] = fma(e14_7, wb2_2.w, fma(e14_6, wb2_2.z, fma(e14_5, wb2_2.y, fma(e14_4, wb2_2.x, fma(e14_3, wa2_2.w, fma(e14_2, wa2_2.z, fma(e14_1, wa2_2.y, fma(e14_0, wa2_2.x, acc[44]))))))));
+            acc[45] = fma(e15_7, wb2_2.w, fma(e15_6, wb2_2.z, fma(e15_5, wb2_2.y, fma(e15_4, wb2_2.x, fma(e15_3, wa2_2.w, fma(e15_2, wa2_2.z, fma(e15_1, wa2_2.y, fma(e15_0, wa2_2.x, acc[45]))))))));
+            acc[46] = fma(e16_7, wb2_2.w, fma(e16_6, wb2_2.z, fma(e16_5, wb2_2.y, fma(e16_4, wb2_2.x, fma(e16_3, wa2_2.w, fma(e16_2, wa2_2.z, fma(e16_1, wa2_2.y, fma(e16_0, wa2_2.x, acc[46]))))))));
+            acc[47] = fma(e17_7, wb2_2.w, fma(e17_6, wb2_2.z, fma(e17_5, wb2_2.y, fma(e17_4, wb2_2.x, fma(e17_3, wa2_2.w, fma(e17_2, wa2_2.z, fma(e17_1, wa2_2.y, fma(e17_0, wa2_2.x, acc[47]))))))));
+            acc2[32] = fma(e2_7, wd2_2.w, fma(e2_6, wd2_2.z, fma(e2_5, wd2_2.y, fma(e2_4, wd2_2.x, fma(e2_3, wc2_2.w, fma(e2_2, wc2_2.z, fma(e2_1, wc2_2.y, fma(e2_0, wc2_2.x, acc2[32]))))))));
+            acc2[33] = fma(e3_7, wd2_2.w, fma(e3_6, wd2_2.z, fma(e3_5, wd2_2.y, fma(e3_4, wd2_2.x, fma(e3_3, wc2_2.w, fma(e3_2, wc2_2.z, fma(e3_1, wc2_2.y, fma(e3_0, wc2_2.x, acc2[33]))))))));
+            acc2[34] = fma(e4_7, wd2_2.w, fma(e4_6, wd2_2.z, fma(e4_5, wd2_2.y, fma(e4_4, wd2_2.x, fma(e4_3, wc2_2.w, fma(e4_2, wc2_2.z, fma(e4_1, wc2_2.y, fma(e4_0, wc2_2.x, acc2[34]))))))));
+            acc2[35] = fma(e5_7, wd2_2.w, fma(e5_6, wd2_2.z, fma(e5_5, wd2_2.y, fma(e5_4, wd2_2.x, fma(e5_3, wc2_2.w, fma(e5_2, wc2_2.z, fma(e5_1, wc2_2.y, fma(e5_0, wc2_2.x, acc2[35]))))))));
+            acc2[36] = fma(e6_7, wd2_2.w, fma(e6_6, wd2_2.z, fma(e6_5, wd2_2.y, fma(e6_4, wd2_2.x, fma(e6_3, wc2_2.w, fma(e6_2, wc2_2.z, fma(e6_1, wc2_2.y, fma(e6_0, wc2_2.x, acc2[36]))))))));
+            acc2[37] = fma(e7_7, wd2_2.w, fma(e7_6, wd2_2.z, fma(e7_5, wd2_2.y, fma(e7_4, wd2_2.x, fma(e7_3, wc2_2.w, fma(e7_2, wc2_2.z, fma(e7_1, wc2_2.y, fma(e7_0, wc2_2.x, acc2[37]))))))));
+            acc2[38] = fma(e8_7, wd2_2.w, fma(e8_6, wd2_2.z, fma(e8_5, wd2_2.y, fma(e8_4, wd2_2.x, fma(e8_3, wc2_2.w, fma(e8_2, wc2_2.z, fma(e8_1, wc2_2.y, fma(e8_0, wc2_2.x, acc2[38]))))))));
+            acc2[39] = fma(e9_7, wd2_2.w, fma(e9_6, wd2_2.z, fma(e9_5, wd2_2.y, fma(e9_4, wd2_2.x, fma(e9_3, wc2_2.w, fma(e9_2, wc2_2.z, fma(e9_1, wc2_2.y, fma(e9_0, wc2_2.x, acc2[39]))))))));
+            acc2[40] = fma(e10_7, wd2_2.w, fma(e10_6, wd2_2.z, fma(e10_5, wd2_2.y, fma(e10_4, wd2_2.x, fma(e10_3, wc2_2.w, fma(e10_2, wc2_2.z, fma(e10_1, wc2_2.y, fma(e10_0, wc2_2.x, acc2[40]))))))));
+            acc2[41] = fma(e11_7, wd2_2.w, fma(e11_6, wd2_2.z, fma(e11_5, wd2_2.y, fma(e11_4, wd2_2.x, fma(e11_3, wc2_2.w, fma(e11_2, wc2_2.z, fma(e11_1, wc2_2.y, fma(e11_0, wc2_2.x, acc2[41]))))))));
+            acc2[42] = fma(e12_7, wd2_2.w, fma(e12_6, wd2_2.z, fma(e12_5, wd2_2.y, fma(e12_4, wd2_2.x, fma(e12_3, wc2_2.w, fma(e12_2, wc2_2.z, fma(e12_1, wc2_2.y, fma(e12_0, wc2_2.x, acc2[42]))))))));
+            acc2[43] = fma(e13_7, wd2_2.w, fma(e13_6, wd2_2.z, fma(e13_5, wd2_2.y, fma(e13_4, wd2_2.x, fma(e13_3, wc2_2.w, fma(e13_2, wc2_2.z, fma(e13_1, wc2_2.y, fma(e13_0, wc2_2.x, acc2[43]))))))));
+            acc2[44] = fma(e14_7, wd2_2.w, fma(e14_6, wd2_2.z, fma(e14_5, wd2_2.y, fma(e14_4, wd2_2.x, fma(e14_3, wc2_2.w, fma(e14_2, wc2_2.z, fma(e14_1, wc2_2.y, fma(e14_0, wc2_2.x, acc2[44]))))))));
+            acc2[45] = fma(e15_7, wd2_2.w, fma(e15_6, wd2_2.z, fma(e15_5, wd2_2.y, fma(e15_4, wd2_2.x, fma(e15_3, wc2_2.w, fma(e15_2, wc2_2.z, fma(e15_1, wc2_2.y, fma(e15_0, wc2_2.x, acc2[45]))))))));
+            acc2[46] = fma(e16_7, wd2_2.w, fma(e16_6, wd2_2.z, fma(e16_5, wd2_2.y, fma(e16_4, wd2_2.x, fma(e16_3, wc2_2.w, fma(e16_2, wc2_2.z, fma(e16_1, wc2_2.y, fma(e16_0, wc2_2.x, acc2[46]))))))));
+            acc2[47] = fma(e17_7, wd2_2.w, fma(e17_6, wd2_2.z, fma(e17_5, wd2_2.y, fma(e17_4, wd2_2.x, fma(e17_3, wc2_2.w, fma(e17_2, wc2_2.z, fma(e17_1, wc2_2.y, fma(e17_0, wc2_2.x, acc2[47]))))))));
+            acc[48] = fma(e0_7, wb1_0.w, fma(e0_6, wb1_0.z, fma(e0_5, wb1_0.y, fma(e0_4, wb1_0.x, fma(e0_3, wa1_0.w, fma(e0_2, wa1_0.z, fma(e0_1, wa1_0.y, fma(e0_0, wa1_0.x, acc[48]))))))));
+            acc[49] = fma(e1_7, wb1_0.w, fma(e1_6, wb1_0.z, fma(e1_5, wb1_0.y, fma(e1_4, wb1_0.x, fma(e1_3, wa1_0.w, fma(e1_2, wa1_0.z, fma(e1_1, wa1_0.y, fma(e1_0, wa1_0.x, acc[49]))))))));
+            acc[50] = fma(e2_7, wb1_0.w, fma(e2_6, wb1_0.z, fma(e2_5, wb1_0.y, fma(e2_4, wb1_0.x, fma(e2_3, wa1_0.w, fma(e2_2, wa1_0.z, fma(e2_1, wa1_0.y, fma(e2_0, wa1_0.x, acc[50]))))))));
+            acc[51] = fma(e3_7, wb1_0.w, fma(e3_6, wb1_0.z, fma(e3_5, wb1_0.y, fma(e3_4, wb1_0.x, fma(e3_3, wa1_0.w, fma(e3_2, wa1_0.z, fma(e3_1, wa1_0.y, fma(e3_0, wa1_0.x, acc[51]))))))));
+            acc[52] = fma(e4_7, wb1_0.w, fma(e4_6, wb1_0.z, fma(e4_5, wb1_0.y, fma(e4_4, wb1_0.x, fma(e4_3, wa1_0.w, fma(e4_2, wa1_0.z, fma(e4_1, wa1_0.y, fma(e4_0, wa1_0.x, acc[52]))))))));
+            acc[53] = fma(e5_7, wb1_0.w, fma(e5_6, wb1_0.z, fma(e5_5, wb1_0.y, fma(e5_4, wb1_0.x, fma(e5_3, wa1_0.w, fma(e5_2, wa1_0.z, fma(e5_1, wa1_0.y, fma(e5_0, wa1_0.x, acc[53]))))))));
+            acc[54] = fma(e6_7, wb1_0.w, fma(e6_6, wb1_0.z, fma(e6_5, wb1_0.y, fma(e6_4, wb1_0.x, fma(e6_3, wa1_0.w, fma(e6_2, wa1_0.z, fma(e6_1, wa1_0.y, fma(e6_0, wa1_0.x, acc[54]))))))));
+            acc[55] = fma(e7_7, wb1_0.w, fma(e7_6, wb1_0.z, fma(e7_5, wb1_0.y, fma(e7_4, wb1_0.x, fma(e7_3, wa1_0.w, fma(e7_2, wa1_0.z, fma(e7_1, wa1_0.y, fma(e7_0, wa1_0.x, acc[55]))))))));
+            acc[56] = fma(e8_7, wb1_0.w, fma(e8_6, wb1_0.z, fma(e8_5, wb1_0.y, fma(e8_4, wb1_0.x, fma(e8_3, wa1_0.w, fma(e8_2, wa1_0.z, fma(e8_1, wa1_0.y, fma(e8_0, wa1_0.x, acc[56]))))))));
+            acc[57] = fma(e9_7, wb1_0.w, fma(e9_6, wb1_0.z, fma(e9_5, wb1_0.y, fma(e9_4, wb1_0.x, fma(e9_3, wa1_0.w, fma(e9_2, wa1_0.z, fma(e9_1, wa1_0.y, fma(e9_0, wa1_0.x, acc[57]))))))));
+            acc[58] = fma(e10_7, wb1_0.w, fma(e10_6, wb1_0.z, fma(e10_5, wb1_0.y, fma(e10_4, wb1_0.x, fma(e10_3, wa1_0.w, fma(e10_2, wa1_0.z, fma(e10_1, wa1_0.y, fma(e10_0, wa1_0.x, acc[58]))))))));
+            acc[59] = fma(e11_7, wb1_0.w, fma(e11_6, wb1_0.z, fma(e11_5, wb1_0.y, fma(e11_4, wb1_0.x, fma(e11_3, wa1_0.w, fma(e11_2, wa1_0.z, fma(e11_1, wa1_0.y, fma(e11_0, wa1_0.x, acc[59]))))))));
+            acc[60] = fma(e12_7, wb1_0.w, fma(e12_6, wb1_0.z, fma(e12_5, wb1_0.y, fma(e12_4, wb1_0.x, fma(e12_3, wa1_0.w, fma(e12_2, wa1_0.z, fma(e12_1, wa1_0.y, fma(e12_0, wa1_0.x, acc[60]))))))));
+            acc[61] = fma(e13_7, wb1_0.w, fma(e13_6, wb1_0.z, fma(e13_5, wb1_0.y, fma(e13_4, wb1_0.x, fma(e13_3, wa1_0.w, fma(e13_2, wa1_0.z, fma(e13_1, wa1_0.y, fma(e13_0, wa1_0.x, acc[61]))))))));
+            acc[62] = fma(e14_7, wb1_0.w, fma(e14_6, wb1_0.z, fma(e14_5, wb1_0.y, fma(e14_4, wb1_0.x, fma(e14_3, wa1_0.w, fma(e14_2, wa1_0.z, fma(e14_1, wa1_0.y, fma(e14_0, wa1_0.x, acc[62]))))))));
+            acc[63] = fma(e15_7, wb1_0.w, fma(e15_6, wb1_0.z, fma(e15_5, wb1_0.y, fma(e15_4, wb1_0.x, fma(e15_3, wa1_0.w, fma(e15_2, wa1_0.z, fma(e15_1, wa1_0.y, fma(e15_0, wa1_0.x, acc[63]))))))));
+            acc2[48] = fma(e0_7, wd1_0.w, fma(e0_6, wd1_0.z, fma(e0_5, wd1_0.y, fma(e0_4, wd1_0.x, fma(e0_3, wc1_0.w, fma(e0_2, wc1_0.z, fma(e0_1, wc1_0.y, fma(e0_0, wc1_0.x, acc2[48]))))))));
+            acc2[49] = fma(e1_7, wd1_0.w, fma(e1_6, wd1_0.z, fma(e1_5, wd1_0.y, fma(e1_4, wd1_0.x, fma(e1_3, wc1_0.w, fma(e1_2, wc1_0.z, fma(e1_1, wc1_0.y, fma(e1_0, wc1_0.x, acc2[49]))))))));
+            acc2[50] = fma(e2_7, wd1_0.w, fma(e2_6, wd1_0.z, fma(e2_5, wd1_0.y, fma(e2_4, wd1_0.x, fma(e2_3, wc1_0.w, fma(e2_2, wc1_0.z, fma(e2_1, wc1_0.y, fma(e2_0, wc1_0.x, acc2[50]))))))));
+            acc2[51] = fma(e3_7, wd1_0.w, fma(e3_6, wd1_0.z, fma(e3_5, wd1_0.y, fma(e3_4, wd1_0.x, fma(e3_3, wc1_0.w, fma(e3_2, wc1_0.z, fma(e3_1, wc1_0.y, fma(e3_0, wc1_0.x, acc2[51]))))))));
+            acc2[52] = fma(e4_7, wd1_0.w, fma(e4_6, wd1_0.z, fma(e4_5, wd1_0.y, fma(e4_4, wd1_0.x, fma(e4_3, wc1_0.w, fma(e4_2, wc1_0.z, fma(e4_1, wc1_0.y, fma(e4_0, wc1_0.x, acc2[52]))))))));
+            acc2[53] = fma(e5_7, wd1_0.w, fma(e5_6, wd1_0.z, fma(e5_5, wd1_0.y, fma(e5_4, wd1_0.x, fma(e5_3, wc1_0.w, fma(e5_2, wc1_0.z, fma(e5_1, wc1_0.y, fma(e5_0, wc1_0.x, acc2[53]))))))));
+            acc2[54] = fma(e6_7, wd1_0.w, fma(e6_6, wd1_0.z, fma(e6_5, wd1_0.y, fma(e6_4, wd1_0.x, fma(e6_3, wc1_0.w, fma(e6_2, wc1_0.z, fma(e6_1, wc1_0.y, fma(e6_0, wc1_0.x, acc2[54]))))))));
+            acc2[55] = fma(e7_7, wd1_0.w, fma(e7_6, wd1_0.z, fma(e7_5, wd1_0.y, fma(e7_4, wd1_0.x, fma(e7_3, wc1_0.w, fma(e7_2, wc1_0.z, fma(e7_1, wc1_0.y, fma(e7_0, wc1_0.x, acc2[55]))))))));
+            acc2[56] = fma(e8_7, wd1_0.w, fma(e8_6, wd1_0.z, fma(e8_5, wd1_0.y, fma(e8_4, wd1_0.x, fma(e8_3, wc1_0.w, fma(e8_2, wc1_0.z, fma(e8_1, wc1_0.y, fma(e8_0, wc1_0.x, acc2[56]))))))));
+            acc2[57] = fma(e9_7, wd1_0.w, fma(e9_6, wd1_0.z, fma(e9_5, wd1_0.y, fma(e9_4, wd1_0.x, fma(e9_3, wc1_0.w, fma(e9_2, wc1_0.z, fma(e9_1, wc1_0.y, fma(e9_0, wc1_0.x, acc2[57]))))))));
+            acc2[58] = fma(e10_7, wd1_0.w, fma(e10_6, wd1_0.z, fma(e10_5, wd1_0.y, fma(e10_4, wd1_0.x, fma(e10_3, wc1_0.w, fma(e10_2, wc1_0.z, fma(e10_1, wc1_0.y, fma(e10_0, wc1_0.x, acc2[58]))))))));
+            acc2[59] = fma(e11_7, wd1_0.w, fma(e11_6, wd1_0.z, fma(e11_5, wd1_0.y, fma(e11_4, wd1_0.x, fma(e11_3, wc1_0.w, fma(e11_2, wc1_0.z, fma(e11_1, wc1_0.y, fma(e11_0, wc1_0.x, acc2[59]))))))));
+            acc2[60] = fma(e12_7, wd1_0.w, fma(e12_6, wd1_0.z, fma(e12_5, wd1_0.y, fma(e12_4, wd1_0.x, fma(e12_3, wc1_0.w, fma(e12_2, wc1_0.z, fma(e12_1, wc1_0.y, fma(e12_0, wc1_0.x, acc2[60]))))))));
+            acc2[61] = fma(e13_7, wd1_0.w, fma(e13_6, wd1_0.z, fma(e13_5, wd1_0.y, fma(e13_4, wd1_0.x, fma(e13_3, wc1_0.w, fma(e13_2, wc1_0.z, fma(e13_1, wc1_0.y, fma(e13_0, wc1_0.x, acc2[61]))))))));
+            acc2[62] = fma(e14_7, wd1_0.w, fma(e14_6, wd1_0.z, fma(e14_5, wd1_0.y, fma(e14_4, wd1_0.x, fma(e14_3, wc1_0.w, fma(e14_2, wc1_0.z, fma(e14_1, wc1_0.y, fma(e14_0, wc1_0.x, acc2[62]))))))));
+            acc2[63] = fma(e15_7, wd1_0.w, fma(e15_6, wd1_0.z, fma(e15_5, wd1_0.y, fma(e15_4, wd1_0.x, fma(e15_3, wc1_0.w, fma(e15_2, wc1_0.z, fma(e15_1, wc1_0.y, fma(e15_0, wc1_0.x, acc2[63]))))))));
+            acc[48] = fma(e1_7, wb1_1.w, fma(e1_6, wb1_1.z, fma(e1_5, wb1_1.y, fma(e1_4, wb1_1.x, fma(e1_3, wa1_1.w, fma(e1_2, wa1_1.z, fma(e1_1, wa1_1.y, fma(e1_0, wa1_1.x, acc[48]))))))));
+            acc[49] = fma(e2_7, wb1_1.w, fma(e2_6, wb1_1.z, fma(e2_5, wb1_1.y, fma(e2_4, wb1_1.x, fma(e2_3, wa1_1.w, fma(e2_2, wa1_1.z, fma(e2_1, wa1_1.y, fma(e2_0, wa1_1.x, acc[49]))))))));
+            acc[50] = fma(e3_7, wb1_1.w, fma(e3_6, wb1_1.z, fma(e3_5, wb1_1.y, fma(e3_4, wb1_1.x, fma(e3_3, wa1_1.w, fma(e3_2, wa1_1.z, fma(e3_1, wa1_1.y, fma(e3_0, wa1_1.x, acc[50]))))))));
+            acc[51] = fma(e4_7, wb1_1.w, fma(e4_6, wb1_1.z, fma(e4_5, wb1_1.y, fma(e4_4, wb1_1.x, fma(e4_3, wa1_1.w, fma(e4_2, wa1_1.z, fma(e4_1, wa1_1.y, fma(e4_0, wa1_1.x, acc[51]))))))));
+            acc[52] = fma(e5_7, wb1_1.w, fma(e5_6, wb1_1.z, fma(e5_5, wb1_1.y, fma(e5_4, wb1_1.x, fma(e5_3, wa1_1.w, fma(e5_2, wa1_1.z, fma(e5_1, wa1_1.y, fma(e5_0, wa1_1.x, acc[52]))))))));
+            acc[53] = fma(e6_7, wb1_1.w, fma(e6_6, wb1_1.z, fma(e6_5, wb1_1.y, fma(e6_4, wb1_1.x, fma(e6_3, wa1_1.w, fma(e6_2, wa1_1.z, fma(e6_1, wa1_1.y, fma(e6_0, wa1_1.x, acc[53]))))))));
+            acc[54] = fma(e7_7, wb1_1.w, fma(e7_6, wb1_1.z, fma(e7_5, wb1_1.y, fma(e7_4, wb1_1.x, fma(e7_3, wa1_1.w, fma(e7_2, wa1_1.z, fma(e7_1, wa1_1.y, fma(e7_0, wa1_1.x, acc[54]))))))));
+            acc[55] = fma(e8_7, wb1_1.w, fma(e8_6, wb1_1.z, fma(e8_5, wb1_1.y, fma(e8_4, wb1_1.x, fma(e8_3, wa1_1.w, fma(e8_2, wa1_1.z, fma(e8_1, wa1_1.y, fma(e8_0, wa1_1.x, acc[55]))))))));
+            acc[56] = fma(e9_7, wb1_1.w, fma(e9_6, wb1_1.z, fma(e9_5, wb1_1.y, fma(e9_4, wb1_1.x, fma(e9_3, wa1_1.w, fma(e9_2, wa1_1.z, fma(e9_1, wa1_1.y, fma(e9_0, wa1_1.x, acc[56]))))))));
+            acc[57] = fma(e10_7, wb1_1.w, fma(e10_6, wb1_1.z, fma(e10_5, wb1_1.y, fma(e10_4, wb1_1.x, fma(e10_3, wa1_1.w, fma(e10_2, wa1_1.z, fma(e10_1, wa1_1.y, fma(e10_0, wa1_1.x, acc[57]))))))));
+            acc[58] = fma(e11_7, wb1_1.w, fma(e11_6, wb1_1.z, fma(e11_5, wb1_1.y, fma(e11_4, wb1_1.x, fma(e11_3, wa1_1.w, fma(e11_2, wa1_1.z, fma(e11_1, wa1_1.y, fma(e11_0, wa1_1.x, acc[58]))))))));
+            acc[59] = fma(e12_7, wb1_1.w, fma(e12_6, wb1_1.z, fma(e12_5, wb1_1.y, fma(e12_4, wb1_1.x, fma(e12_3, wa1_1.w, fma(e12_2, wa1_1.z, fma(e12_1, wa1_1.y, fma(e12_0, wa1_1.x, acc[59]))))))));
+            acc[60] = fma(e13_7, wb1_1.w, fma(e13_6, wb1_1.z, fma(e13_5, wb1_1.y, fma(e13_4, wb1_1.x, fma(e13_3, wa1_1.w, fma(e13_2, wa1_1.z, fma(e13_1, wa1_1.y, fma(e13_0, wa1_1.x, acc[60]))))))));
+            acc[61] = fma(e14_7, wb1_1.w, fma(e14_6, wb1_1.z, fma(e14_5, wb1_1.y, fma(e14_4, wb1_1.x, fma(e14_3, wa1_1.w, fma(e14_2, wa1_1.z, fma(e14_1, wa1_1.y, fma(e14_0, wa1_1.x, acc[61]))))))));
+            acc[62] = fma(e15_7, wb1_1.w, fma(e15_6, wb1_1.z, fma(e15_5, wb1_1.y, fma(e15_4, wb1_1.x, fma(e15_3, wa1_1.w, fma(e15_2, wa1_1.z, fma(e15_1, wa1_1.y, fma(e15_0, wa1_1.x, acc[62]))))))));
+            acc[63] = fma(e16_7, wb1_1.w, fma(e16_6, wb1_1.z, fma(e16_5, wb1_1.y, fma(e16_4, wb1_1.x, fma(e16_3, wa1_1.w, fma(e16_2, wa1_1.z, fma(e16_1, wa1_1.y, fma(e16_0, wa1_1.x, acc[63]))))))));
+            acc2[48] = fma(e1_7, wd1_1.w, fma(e1_6, wd1_1.z, fma(e1_5, wd1_1.y, fma(e1_4, wd1_1.x, fma(e1_3, wc1_1.w, fma(e1_2, wc1_1.z, fma(e1_1, wc1_1.y, fma(e1_0, wc1_1.x, acc2[48]))))))));
+            acc2[49] = fma(e2_7, wd1_1.w, fma(e2_6, wd1_1.z, fma(e2_5, wd1_1.y, fma(e2_4, wd1_1.x, fma(e2_3, wc1_1.w, fma(e2_2, wc1_1.z, fma(e2_1, wc1_1.y, fma(e2_0, wc1_1.x, acc2[49]))))))));
+            acc2[50] = fma(e3_7, wd1_1.w, fma(e3_6, wd1_1.z, fma(e3_5, wd1_1.y, fma(e3_4, wd1_1.x, fma(e3_3, wc1_1.w, fma(e3_2, wc1_1.z, fma(e3_1, wc1_1.y, fma(e3_0, wc1_1.x, acc2[50]))))))));
+            acc2[51] = fma(e4_7, wd1_1.w, fma(e4_6, wd1_1.z, fma(e4_5, wd1_1.y, fma(e4_4, wd1_1.x, fma(e4_3, wc1_1.w, fma(e4_2, wc1_1.z, fma(e4_1, wc1_1.y, fma(e4_0, wc1_1.x, acc2[51]))))))));
+            acc2[52] = fma(e5_7, wd1_1.w, fma(e5_6, wd1_1.z, fma(e5_5, wd1_1.y, fma(e5_4, wd1_1.x, fma(e5_3, wc1_1.w, fma(e5_2, wc1_1.z, fma(e5_1, wc1_1.y, fma(e5_0, wc1_1.x, acc2[52]))))))));
+            acc2[53] = fma(e6_7, wd1_1.w, fma(e6_6, wd1_1.z, fma(e6_5, wd1_1.y, fma(e6_4, wd1_1.x, fma(e6_3, wc1_1.w, fma(e6_2, wc1_1.z, fma(e6_1, wc1_1.y, fma(e6_0, wc1_1.x, acc2[53]))))))));
+            acc2[54] = fma(e7_7, wd1_1.w, fma(e7_6, wd1_1.z, fma(e7_5, wd1_1.y, fma(e7_4, wd1_1.x, fma(e7_3, wc1_1.w, fma(e7_2, wc1_1.z, fma(e7_1, wc1_1.y, fma(e7_0, wc1_1.x, acc2[54]))))))));
+            acc2[55] = fma(e8_7, wd1_1.w, fma(e8_6, wd1_1.z, fma(e8_5, wd1_1.y, fma(e8_4, wd1_1.x, fma(e8_3, wc1_1.w, fma(e8_2, wc1_1.z, fma(e8_1, wc1_1.y, fma(e8_0, wc1_1.x, acc2[55]))))))));
+            acc2[56] = fma(e9_7, wd1_1.w, fma(e9_6, wd1_1.z, fma(e9_5, wd1_1.y, fma(e9_4, wd1_1.x, fma(e9_3, wc1_1.w, fma(e9_2, wc1_1.z, fma(e9_1, wc1_1.y, fma(e9_0, wc1_1.x, acc2[56]))))))));
+            acc2[57] = fma(e10_7, wd1_1.w, fma(e10_6, wd1_1.z, fma(e10_5, wd1_1.y, fma(e10_4, wd1_1.x, fma(e10_3, wc1_1.w, fma(e10_2, wc1_1.z, fma(e10_1, wc1_1.y, fma(e10_0, wc1_1.x, acc2[57]))))))));
+            acc2[58] = fma(e11_7, wd1_1.w, fma(e11_6, wd1_1.z, fma(e11_5, wd1_1.y, fma(e11_4, wd1_1.x, fma(e11_3, wc1_1.w, fma(e11_2, wc1_1.z, fma(e11_1, wc1_1.y, fma(e11_0, wc1_1.x, acc2[58]))))))));
+            acc2[59] = fma(e12_7, wd1_1.w, fma(e12_6, wd1_1.z, fma(e12_5, wd1_1.y, fma(e12_4, wd1_1.x, fma(e12_3, wc1_1.w, fma(e12_2, wc1_1.z, fma(e12_1, wc1_1.y, fma(e12_0, wc1_1.x, acc2[59]))))))));
+            acc2[60] = fma(e13_7, wd1_1.w, fma(e13_6, wd1_1.z, fma(e13_5, wd1_1.y, fma(e13_4, wd1_1.x, fma(e13_3, wc1_1.w, fma(e13_2, wc1_1.z, fma(e13_1, wc1_1.y, fma(e13_0, wc1_1.x, acc2[60]))))))));
+            acc2[61] = fma(e14_7, wd1_1.w, fma(e14_6, wd1_1.z, fma(e14_5, wd1_1.y, fma(e14_4, wd1_1.x, fma(e14_3, wc1_1.w, fma(e14_2, wc1_1.z, fma(e14_1, wc1_1.y, fma(e14_0, wc1_1.x, acc2[61]))))))));
+            acc2[62] = fma(e15_7, wd1_1.w, fma(e15_6, wd1_1.z, fma(e15_5, wd1_1.y, fma(e15_4, wd1_1.x, fma(e15_3, wc1_1.w, fma(e15_2, wc1_1.z, fma(e15_1, wc1_1.y, fma(e15_0, wc1_1.x, acc2[62]))))))));
+            acc2[63] = fma(e16_7, wd1_1.w, fma(e16_6, wd1_1.z, fma(e16_5, wd1_1.y, fma(e16_4, wd1_1.x, fma(e16_3, wc1_1.w, fma(e16_2, wc1_1.z, fma(e16_1, wc1_1.y, fma(e16_0, wc1_1.x, acc2[63]))))))));
+            acc[48] = fma(e2_7, wb1_2.w, fma(e2_6, wb1_2.z, fma(e2_5, wb1_2.y, fma(e2_4, wb1_2.x, fma(e2_3, wa1_2.w, fma(e2_2, wa1_2.z, fma(e2_1, wa1_2.y, fma(e2_0, wa1_2.x, acc[48]))))))));
+            acc[49] = fma(e3_7, wb1_2.w, fma(e3_6, wb1_2.z, fma(e3_5, wb1_2.y, fma(e3_4, wb1_2.x, fma(e3_3, wa1_2.w, fma(e3_2, wa1_2.z, fma(e3_1, wa1_2.y, fma(e3_0, wa1_2.x, acc[49]))))))));
+            acc[50] = fma(e4_7, wb1_2.w, fma(e4_6, wb1_2.z, fma(e4_5, wb1_2.y, fma(e4_4, wb1_2.x, fma(e4_3, wa1_2.w, fma(e4_2, wa1_2.z, fma(e4_1, wa1_2.y, fma(e4_0, wa1_2.x, acc[50]))))))));
+            acc[51] = fma(e5_7, wb1_2.w, fma(e5_6, wb1_2.z, fma(e5_5, wb1_2.y, fma(e5_4, wb1_2.x, fma(e5_3, wa1_2.w, fma(e5_2, wa1_2.z, fma(e5_1, wa1_2.y, fma(e5_0, wa1_2.x, acc[51]))))))));
+            acc[52] = fma(e6_7, wb1_2.w, fma(e6_6, wb1_2.z, fma(e6_5, wb1_2.y, fma(e6_4, wb1_2.x, fma(e6_3, wa1_2.w, fma(e6_2, wa1_2.z, fma(e6_1, wa1_2.y, fma(e6_0, wa1_2.x, acc[52]))))))));
+            acc[53] = fma(e7_7, wb1_2.w, fma(e7_6, wb1_2.z, fma(e7_5, wb1_2.y, fma(e7_4, wb1_2.x, fma(e7_3, wa1_2.w, fma(e7_2, wa1_2.z, fma(e7_1, wa1_2.y, fma(e7_0, wa1_2.x, acc[53]))))))));
+            acc[54] = fma(e8_7, wb1_2.w, fma(e8_6, wb1_2.z, fma(e8_5, wb1_2.y, fma(e8_4, wb1_2.x, fma(e8_3, wa1_2.w, fma(e8_2, wa1_2.z, fma(e8_1, wa1_2.y, fma(e8_0, wa1_2.x, acc[54]))))))));
+            acc[55] = fma(e9_7, wb1_2.w, fma(e9_6, wb1_2.z, fma(e9_5, wb1_2.y, fma(e9_4, wb1_2.x, fma(e9_3, wa1_2.w, fma(e9_2, wa1_2.z, fma(e9_1, wa1_2.y, fma(e9_0, wa1_2.x, acc[55]))))))));
+            acc[56] = fma(e10_7, wb1_2.w, fma(e10_6, wb1_2.z, fma(e10_5, wb1_2.y, fma(e10_4, wb1_2.x, fma(e10_3, wa1_2.w, fma(e10_2, wa1_2.z, fma(e10_1, wa1_2.y, fma(e10_0, wa1_2.x, acc[56]))))))));
+            acc[57] = fma(e11_7, wb1_2.w, fma(e11_6, wb1_2.z, fma(e11_5, wb1_2.y, fma(e11_4, wb1_2.x, fma(e11_3, wa1_2.w, fma(e11_2, wa1_2.z, fma(e11_1, wa1_2.y, fma(e11_0, wa1_2.x, acc[57]))))))));
+            acc[58] = fma(e12_7, wb1_2.w, fma(e12_6, wb1_2.z, fma(e12_5, wb1_2.y, fma(e12_4, wb1_2.x, fma(e12_3, wa1_2.w, fma(e12_2, wa1_2.z, fma(e12_1, wa1_2.y, fma(e12_0, wa1_2.x, acc[58]))))))));
+            acc[59] = fma(e13_7, wb1_2.w, fma(e13_6, wb1_2.z, fma(e13_5, wb1_2.y, fma(e13_4, wb1_2.x, fma(e13_3, wa1_2.w, fma(e13_2, wa1_2.z, fma(e13_1, wa1_2.y, fma(e13_0, wa1_2.x, acc[59]))))))));
+            acc[60] = fma(e14_7, wb1_2.w, fma(e14_6, wb1_2.z, fma(e14_5, wb1_2.y, fma(e14_4, wb1_2.x, fma(e14_3, wa1_2.w, fma(e14_2, wa1_2.z, fma(e14_1, wa1_2.y, fma(e14_0, wa1_2.x, acc[60]))))))));
+            acc[61] = fma(e15_7, wb1_2.w, fma(e15_6, wb1_2.z, fma(e15_5, wb1_2.y, fma(e15_4, wb1_2.x, fma(e15_3, wa1_2.w, fma(e15_2, wa1_2.z, fma(e15_1, wa1_2.y, fma(e15_0, wa1_2.x, acc[61]))))))));
+            acc[62] = fma(e16_7, wb1_2.w, fma(e16_6, wb1_2.z, fma(e16_5, wb1_2.y, fma(e16_4, wb1_2.x, fma(e16_3, wa1_2.w, fma(e16_2, wa1_2.z, fma(e16_1, wa1_2.y, fma(e16_0, wa1_2.x, acc[62]))))))));
+            acc[63] = fma(e17_7, wb1_2.w, fma(e17_6, wb1_2.z, fma(e17_5, wb1_2.y, fma(e17_4, wb1_2.x, fma(e17_3, wa1_2.w, fma(e17_2, wa1_2.z, fma(e17_1, wa1_2.y, fma(e17_0, wa1_2.x, acc[63]))))))));
+            acc2[48] = fma(e2_7, wd1_2.w, fma(e2_6, wd1_2.z, fma(e2_5, wd1_2.y, fma(e2_4, wd1_2.x, fma(e2_3, wc1_2.w, fma(e2_2, wc1_2.z, fma(e2_1, wc1_2.y, fma(e2_0, wc1_2.x, acc2[48]))))))));
+            acc2[49] = fma(e3_7, wd1_2.w, fma(e3_6, wd1_2.z, fma(e3_5, wd1_2.y, fma(e3_4, wd1_2.x, fma(e3_3, wc1_2.w, fma(e3_2, wc1_2.z, fma(e3_1, wc1_2.y, fma(e3_0, wc1_2.x, acc2[49]))))))));
+            acc2[50] = fma(e4_7, wd1_2.w, fma(e4_6, wd1_2.z, fma(e4_5, wd1_2.y, fma(e4_4, wd1_2.x, fma(e4_3, wc1_2.w, fma(e4_2, wc1_2.z, fma(e4_1, wc1_2.y, fma(e4_0, wc1_2.x, acc2[50]))))))));
+            acc2[51] = fma(e5_7, wd1_2.w, fma(e5_6, wd1_2.z, fma(e5_5, wd1_2.y, fma(e5_4, wd1_2.x, fma(e5_3, wc1_2.w, fma(e5_2, wc1_2.z, fma(e5_1, wc1_2.y, fma(e5_0, wc1_2.x, acc2[51]))))))));
+            acc2[52] = fma(e6_7, wd1_2.w, fma(e6_6, wd1_2.z, fma(e6_5, wd1_2.y, fma(e6_4, wd1_2.x, fma(e6_3, wc1_2.w, fma(e6_2, wc1_2.z, fma(e6_1, wc1_2.y, fma(e6_0, wc1_2.x, acc2[52]))))))));
+            acc2[53] = fma(e7_7, wd1_2.w, fma(e7_6, wd1_2.z, fma(e7_5, wd1_2.y, fma(e7_4, wd1_2.x, fma(e7_3, wc1_2.w, fma(e7_2, wc1_2.z, fma(e7_1, wc1_2.y, fma(e7_0, wc1_2.x, acc2[53]))))))));
+            acc2[54] = fma(e8_7, wd1_2.w, fma(e8_6, wd1_2.z, fma(e8_5, wd1_2.y, fma(e8_4, wd1_2.x, fma(e8_3, wc1_2.w, fma(e8_2, wc1_2.z, fma(e8_1, wc1_2.y, fma(e8_0, wc1_2.x, acc2[54]))))))));
+            acc2[55] = fma(e9_7, wd1_2.w, fma(e9_6, wd1_2.z, fma(e9_5, wd1_2.y, fma(e9_4, wd1_2.x, fma(e9_3, wc1_2.w, fma(e9_2, wc1_2.z, fma(e9_1, wc1_2.y, fma(e9_0, wc1_2.x, acc2[55]))))))));
+            acc2[56] = fma(e10_7, wd1_2.w, fma(e10_6, wd1_2.z, fma(e10_5, wd1_2.y, fma(e10_4, wd1_2.x, fma(e10_3, wc1_2.w, fma(e10_2, wc1_2.z, fma(e10_1, wc1_2.y, fma(e10_0, wc1_2.x, acc2[56]))))))));
+            acc2[57] = fma(e11_7, wd1_2.w, fma(e11_6, wd1_2.z, fma(e11_5, wd1_2.y, fma(e11_4, wd1_2.x, fma(e11_3, wc1_2.w, fma(e11_2, wc1_2.z, fma(e11_1, wc1_2.y, fma(e11_0, wc1_2.x, acc2[57]))))))));
+            acc2[58] = fma(e12_7, wd1_2.w, fma(e12_6, wd1_2.z, fma(e12_5, wd1_2.y, fma(e12_4, wd1_2.x, fma(e12_3, wc1_2.w, fma(e12_2, wc1_2.z, fma(e12_1, wc1_2.y, fma(e12_0, wc1_2.x, acc2[58]))))))));
+            acc2[59] = fma(e13_7, wd1_2.w, fma(e13_6, wd1_2.z, fma(e13_5, wd1_2.y, fma(e13_4, wd1_2.x, fma(e13_3, wc1_2.w, fma(e13_2, wc1_2.z, fma(e13_1, wc1_2.y, fma(e13_0, wc1_2.x, acc2[59]))))))));
+            acc2[60] = fma(e14_7, wd1_2.w, fma(e14_6, wd1_2.z, fma(e14_5, wd1_2.y, fma(e14_4, wd1_2.x, fma(e14_3, wc1_2.w, fma(e14_2, wc1_2.z, fma(e14_1, wc1_2.y, fma(e14_0, wc1_2.x, acc2[60]))))))));
+            acc2[61] = fma(e15_7, wd1_2.w, fma(e15_6, wd1_2.z, fma(e15_5, wd1_2.y, fma(e15_4, wd1_2.x, fma(e15_3, wc1_2.w, fma(e15_2, wc1_2.z, fma(e15_1, wc1_2.y, fma(e15_0, wc1_2.x, acc2[61]))))))));
+            acc2[62] = fma(e16_7, wd1_2.w, fma(e16_6, wd1_2.z, fma(e16_5, wd1_2.y, fma(e16_4, wd1_2.x, fma(e16_3, wc1_2.w, fma(e16_2, wc1_2.z, fma(e16_1, wc1_2.y, fma(e16_0, wc1_2.x, acc2[62]))))))));
+            acc2[63] = fma(e17_7, wd1_2.w, fma(e17_6, wd1_2.z, fma(e17_5, wd1_2.y, fma(e17_4, wd1_2.x, fma(e17_3, wc1_2.w, fma(e17_2, wc1_2.z, fma(e17_1, wc1_2.y, fma(e17_0, wc1_2.x, acc2[63]))))))));
+        }
+        {
+            let iy = source_index(min(i32(oy0 * 1u) + 5, last_row) - pad_top, hl);
+            let row_base = iy * i32(params.in_width);
+            let q0 = select(vec4<f32>(0.0), max(x4[select(0u, u32(row_base + pc0) * (cin / 4u) + chunk * 2u + half, okq && iy >= 0 && pc0 >= 0)] * pre_scale + pre_shift, vec4<f32>(0.0)), okq && iy >= 0 && pc0 >= 0);
+            let q1 = select(vec4<f32>(0.0), max(x4[select(0u, u32(row_base + pc1) * (cin / 4u) + chunk * 2u + half, okq && iy >= 0 && pc1 >= 0)] * pre_scale + pre_shift, vec4<f32>(0.0)), okq && iy >= 0 && pc1 >= 0);
+            let q2 = select(vec4<f32>(0.0), max(x4[select(0u, u32(row_base + pc2) * (cin / 4u) + chunk * 2u + half, okq && iy >= 0 && pc2 >= 0)] * pre_scale + pre_shift, vec4<f32>(0.0)), okq && iy >= 0 && pc2 >= 0);
+            let q3 = select(vec4<f32>(0.0), max(x4[select(0u, u32(row_base + pc3) * (cin / 4u) + chunk * 2u + half, okq && iy >= 0 && pc3 >= 0)] * pre_scale + pre_shift, vec4<f32>(0.0)), okq && iy >= 0 && pc3 >= 0);
+            let q4 = select(vec4<f32>(0.0), max(x4[select(0u, u32(row_base + pc4) * (cin / 4u) + chunk * 2u + half, okq && iy >= 0 && pc4 >= 0)] * pre_scale + pre_shift, vec4<f32>(0.0)), okq && iy >= 0 && pc4 >= 0);
+            let e0_0 = subgroupBroadcast(q0.x, 0u);
+            let e0_1 = subgroupBroadcast(q0.y, 0u);
+            let e0_2 = subgroupBroadcast(q0.z, 0u);
+            let e0_3 = subgroupBroadcast(q0.w, 0u);
+            let e0_4 = subgroupBroadcast(q0.x, 1u);
+            let e0_5 = subgroupBroadcast(q0.y, 1u);
+            let e0_6 = subgroupBroadcast(q0.z, 1u);
+            let e0_7 = subgroupBroadcast(q0.w, 1u);
+            let e1_0 = subgroupBroadcast(q0.x, 2u);
+            let e1_1 = subgroupBroadcast(q0.y, 2u);
+            let e1_2 = subgroupBroadcast(q0.z, 2u);
+            let e1_3 = subgroupBroadcast(q0.w, 2u);
+            let e1_4 = subgroupBroadcast(q0.x, 3u);
+            let e1_5 = subgroupBroadcast(q0.y, 3u);
+            let e1_6 = subgroupBroadcast(q0.z, 3u);
+            let e1_7 = subgroupBroadcast(q0.w, 3u);
+            let e2_0 = subgroupBroadcast(q0.x, 4u);
+            let e2_1 = subgroupBroadcast(q0.y, 4u);
+            let e2_2 = subgroupBroadcast(q0.z, 4u);
+            let e2_3 = subgroupBroadcast(q0.w, 4u);
+            let e2_4 = subgroupBroadcast(q0.x, 5u);
+            let e2_5 = subgroupBroadcast(q0.y, 5u);
+            let e2_6 = subgroupBroadcast(q0.z, 5u);
+            let e2_7 = subgroupBroadcast(q0.w, 5u);
+            let e3_0 = subgroupBroadcast(q0.x, 6u);
+            let e3_1 = subgroupBroadcast(q0.y, 6u);
+            let e3_2 = subgroupBroadcast(q0.z, 6u);
+            let e3_3 = subgroupBroadcast(q0.w, 6u);
+            let e3_4 = subgroupBroadcast(q0.x, 7u);
+            let e3_5 = subgroupBroadcast(q0.y, 7u);
+            let e3_6 = subgroupBroadcast(q0.z, 7u);
+            let e3_7 = subgroupBroadcast(q0.w, 7u);
+            let e4_0 = subgroupBroadcast(q1.x, 0u);
+            let e4_1 = subgroupBroadcast(q1.y, 0u);
+            let e4_2 = subgroupBroadcast(q1.z, 0u);
+            let e4_3 = subgroupBroadcast(q1.w, 0u);
+            let e4_4 = subgroupBroadcast(q1.x, 1u);
+            let e4_5 = subgroupBroadcast(q1.y, 1u);
+            let e4_6 = subgroupBroadcast(q1.z, 1u);
+            let e4_7 = subgroupBroadcast(q1.w, 1u);
+            let e5_0 = subgroupBroadcast(q1.x, 2u);
+            let e5_1 = subgroupBroadcast(q1.y, 2u);
+            let e5_2 = subgroupBroadcast(q1.z, 2u);
+            let e5_3 = subgroupBroadcast(q1.w, 2u);
+            let e5_4 = subgroupBroadcast(q1.x, 3u);
+            let e5_5 = subgroupBroadcast(q1.y, 3u);
+            let e5_6 = subgroupBroadcast(q1.z, 3u);
+            let e5_7 = subgroupBroadcast(q1.w, 3u);
+            let e6_0 = subgroupBroadcast(q1.x, 4u);
+            let e6_1 = subgroupBroadcast(q1.y, 4u);
+            let e6_2 = subgroupBroadcast(q1.z, 4u);
+            let e6_3 = subgroupBroadcast(q1.w, 4u);
+            let e6_4 = subgroupBroadcast(q1.x, 5u);
+            let e6_5 = subgroupBroadcast(q1.y, 5u);
+            let e6_6 = subgroupBroadcast(q1.z, 5u);
+            let e6_7 = subgroupBroadcast(q1.w, 5u);
+            let e7_0 = subgroupBroadcast(q1.x, 6u);
+            let e7_1 = subgroupBroadcast(q1.y, 6u);
+            let e7_2 = subgroupBroadcast(q1.z, 6u);
+            let e7_3 = subgroupBroadcast(q1.w, 6u);
+            let e7_4 = subgroupBroadcast(q1.x, 7u);
+            let e7_5 = subgroupBroadcast(q1.y, 7u);
+            let e7_6 = subgroupBroadcast(q1.z, 7u);
+            let e7_7 = subgroupBroadcast(q1.w, 7u);
+            let e8_0 = subgroupBroadcast(q2.x, 0u);
+            let e8_1 = subgroupBroadcast(q2.y, 0u);
+            let e8_2 = subgroupBroadcast(q2.z, 0u);
+            let e8_3 = subgroupBroadcast(q2.w, 0u);
+            let e8_4 = subgroupBroadcast(q2.x, 1u);
+            let e8_5 = subgroupBroadcast(q2.y, 1u);
+            let e8_6 = subgroupBroadcast(q2.z, 1u);
+            let e8_7 = subgroupBroadcast(q2.w, 1u);
+            let e9_0 = subgroupBroadcast(q2.x, 2u);
+            let e9_1 = subgroupBroadcast(q2.y, 2u);
+            let e9_2 = subgroupBroadcast(q2.z, 2u);
+            let e9_3 = subgroupBroadcast(q2.w, 2u);
+            let e9_4 = subgroupBroadcast(q2.x, 3u);
+            let e9_5 = subgroupBroadcast(q2.y, 3u);
+            let e9_6 = subgroupBroadcast(q2.z, 3u);
+            let e9_7 = subgroupBroadcast(q2.w, 3u);
+            let e10_0 = subgroupBroadcast(q2.x, 4u);
+            let e10_1 = subgroupBroadcast(q2.y, 4u);
+            let e10_2 = subgroupBroadcast(q2.z, 4u);
+            let e10_3 = subgroupBroadcast(q2.w, 4u);
+            let e10_4 = subgroupBroadcast(q2.x, 5u);
+            let e10_5 = subgroupBroadcast(q2.y, 5u);
+            let e10_6 = subgroupBroadcast(q2.z, 5u);
+            let e10_7 = subgroupBroadcast(q2.w, 5u);
+            let e11_0 = subgroupBroadcast(q2.x, 6u);
+            let e11_1 = subgroupBroadcast(q2.y, 6u);
+            let e11_2 = subgroupBroadcast(q2.z, 6u);
+            let e11_3 = subgroupBroadcast(q2.w, 6u);
+            let e11_4 = subgroupBroadcast(q2.x, 7u);
+            let e11_5 = subgroupBroadcast(q2.y, 7u);
+            let e11_6 = subgroupBroadcast(q2.z, 7u);
+            let e11_7 = subgroupBroadcast(q2.w, 7u);
+            let e12_0 = subgroupBroadcast(q3.x, 0u);
+            let e12_1 = subgroupBroadcast(q3.y, 0u);
+            let e12_2 = subgroupBroadcast(q3.z, 0u);
+            let e12_3 = subgroupBroadcast(q3.w, 0u);
+            let e12_4 = subgroupBroadcast(q3.x, 1u);
+            let e12_5 = subgroupBroadcast(q3.y, 1u);
+            let e12_6 = subgroupBroadcast(q3.z, 1u);
+            let e12_7 = subgroupBroadcast(q3.w, 1u);
+            let e13_0 = subgroupBroadcast(q3.x, 2u);
+            let e13_1 = subgroupBroadcast(q3.y, 2u);
+            let e13_2 = subgroupBroadcast(q3.z, 2u);
+            let e13_3 = subgroupBroadcast(q3.w, 2u);
+            let e13_4 = subgroupBroadcast(q3.x, 3u);
+            let e13_5 = subgroupBroadcast(q3.y, 3u);
+            let e13_6 = subgroupBroadcast(q3.z, 3u);
+            let e13_7 = subgroupBroadcast(q3.w, 3u);
+            let e14_0 = subgroupBroadcast(q3.x, 4u);
+            let e14_1 = subgroupBroadcast(q3.y, 4u);
+            let e14_2 = subgroupBroadcast(q3.z, 4u);
+            let e14_3 = subgroupBroadcast(q3.w, 4u);
+            let e14_4 = subgroupBroadcast(q3.x, 5u);
+            let e14_5 = subgroupBroadcast(q3.y, 5u);
+            let e14_6 = subgroupBroadcast(q3.z, 5u);
+            let e14_7 = subgroupBroadcast(q3.w, 5u);
+            let e15_0 = subgroupBroadcast(q3.x, 6u);
+            let e15_1 = subgroupBroadcast(q3.y, 6u);
+            let e15_2 = subgroupBroadcast(q3.z, 6u);
+            let e15_3 = subgroupBroadcast(q3.w, 6u);
+            let e15_4 = subgroupBroadcast(q3.x, 7u);
+            let e15_5 = subgroupBroadcast(q3.y, 7u);
+            let e15_6 = subgroupBroadcast(q3.z, 7u);
+            let e15_7 = subgroupBroadcast(q3.w, 7u);
+            let e16_0 = subgroupBroadcast(q4.x, 0u);
+            let e16_1 = subgroupBroadcast(q4.y, 0u);
+            let e16_2 = subgroupBroadcast(q4.z, 0u);
+            let e16_3 = subgroupBroadcast(q4.w, 0u);
+            let e16_4 = subgroupBroadcast(q4.x, 1u);
+            let e16_5 = subgroupBroadcast(q4.y, 1u);
+            let e16_6 = subgroupBroadcast(q4.z, 1u);
+            let e16_7 = subgroupBroadcast(q4.w, 1u);
+            let e17_0 = subgroupBroadcast(q4.x, 2u);
+            let e17_1 = subgroupBroadcast(q4.y, 2u);
+            let e17_2 = subgroupBroadcast(q4.z, 2u);
+            let e17_3 = subgroupBroadcast(q4.w, 2u);
+            let e17_4 = subgroupBroadcast(q4.x, 3u);
+            let e17_5 = subgroupBroadcast(q4.y, 3u);
+            let e17_6 = subgroupBroadcast(q4.z, 3u);
+            let e17_7 = subgroupBroadcast(q4.w, 3u);
+            acc[48] = fma(e0_7, wb2_0.w, fma(e0_6, wb2_0.z, fma(e0_5, wb2_0.y, fma(e0_4, wb2_0.x, fma(e0_3, wa2_0.w, fma(e0_2, wa2_0.z, fma(e0_1, wa2_0.y, fma(e0_0, wa2_0.x, acc[48]))))))));
+            acc[49] = fma(e1_7, wb2_0.w, fma(e1_6, wb2_0.z, fma(e1_5, wb2_0.y, fma(e1_4, wb2_0.x, fma(e1_3, wa2_0.w, fma(e1_2, wa2_0.z, fma(e1_1, wa2_0.y, fma(e1_0, wa2_0.x, acc[49]))))))));
+            acc[50] = fma(e2_7, wb2_0.w, fma(e2_6, wb2_0.z, fma(e2_5, wb2_0.y, fma(e2_4, wb2_0.x, fma(e2_3, wa2_0.w, fma(e2_2, wa2_0.z, fma(e2_1, wa2_0.y, fma(e2_0, wa2_0.x, acc[50]))))))));
+            acc[51] = fma(e3_7, wb2_0.w, fma(e3_6, wb2_0.z, fma(e3_5, wb2_0.y, fma(e3_4, wb2_0.x, fma(e3_3, wa2_0.w, fma(e3_2, wa2_0.z, fma(e3_1, wa2_0.y, fma(e3_0, wa2_0.x, acc[51]))))))));
+            acc[52] = fma(e4_7, wb2_0.w, fma(e4_6, wb2_0.z, fma(e4_5, wb2_0.y, fma(e4_4, wb2_0.x, fma(e4_3, wa2_0.w, fma(e4_2, wa2_0.z, fma(e4_1, wa2_0.y, fma(e4_0, wa2_0.x, acc[52]))))))));
+            acc[53] = fma(e5_7, wb2_0.w, fma(e5_6, wb2_0.z, fma(e5_5, wb2_0.y, fma(e5_4, wb2_0.x, fma(e5_3, wa2_0.w, fma(e5_2, wa2_0.z, fma(e5_1, wa2_0.y, fma(e5_0, wa2_0.x, acc[53]))))))));
+            acc[54] = fma(e6_7, wb2_0.w, fma(e6_6, wb2_0.z, fma(e6_5, wb2_0.y, fma(e6_4, wb2_0.x, fma(e6_3, wa2_0.w, fma(e6_2, wa2_0.z, fma(e6_1, wa2_0.y, fma(e6_0, wa2_0.x, acc[54]))))))));
+            acc[55] = fma(e7_7, wb2_0.w, fma(e7_6, wb2_0.z, fma(e7_5, wb2_0.y, fma(e7_4, wb2_0.x, fma(e7_3, wa2_0.w, fma(e7_2, wa2_0.z, fma(e7_1, wa2_0.y, fma(e7_0, wa2_0.x, acc[55]))))))));
+            acc[56] = fma(e8_7, wb2_0.w, fma(e8_6, wb2_0.z, fma(e8_5, wb2_0.y, fma(e8_4, wb2_0.x, fma(e8_3, wa2_0.w, fma(e8_2, wa2_0.z, fma(e8_1, wa2_0.y, fma(e8_0, wa2_0.x, acc[56]))))))));
+            acc[57] = fma(e9_7, wb2_0.w, fma(e9_6, wb2_0.z, fma(e9_5, wb2_0.y, fma(e9_4, wb2_0.x, fma(e9_3, wa2_0.w, fma(e9_2, wa2_0.z, fma(e9_1, wa2_0.y, fma(e9_0, wa2_0.x, acc[57]))))))));
+            acc[58] = fma(e10_7, wb2_0.w, fma(e10_6, wb2_0.z, fma(e10_5, wb2_0.y, fma(e10_4, wb2_0.x, fma(e10_3, wa2_0.w, fma(e10_2, wa2_0.z, fma(e10_1, wa2_0.y, fma(e10_0, wa2_0.x, acc[58]))))))));
+            acc[59] = fma(e11_7, wb2_0.w, fma(e11_6, wb2_0.z, fma(e11_5, wb2_0.y, fma(e11_4, wb2_0.x, fma(e11_3, wa2_0.w, fma(e11_2, wa2_0.z, fma(e11_1, wa2_0.y, fma(e11_0, wa2_0.x, acc[59]))))))));
+            acc[60] = fma(e12_7, wb2_0.w, fma(e12_6, wb2_0.z, fma(e12_5, wb2_0.y, fma(e12_4, wb2_0.x, fma(e12_3, wa2_0.w, fma(e12_2, wa2_0.z, fma(e12_1, wa2_0.y, fma(e12_0, wa2_0.x, acc[60]))))))));
+            acc[61] = fma(e13_7, wb2_0.w, fma(e13_6, wb2_0.z, fma(e13_5, wb2_0.y, fma(e13_4, wb2_0.x, fma(e13_3, wa2_0.w, fma(e13_2, wa2_0.z, fma(e13_1, wa2_0.y, fma(e13_0, wa2_0.x, acc[61]))))))));
+            acc[62] = fma(e14_7, wb2_0.w, fma(e14_6, wb2_0.z, fma(e14_5, wb2_0.y, fma(e14_4, wb2_0.x, fma(e14_3, wa2_0.w, fma(e14_2, wa2_0.z, fma(e14_1, wa2_0.y, fma(e14_0, wa2_0.x, acc[62]))))))));
+            acc[63] = fma(e15_7, wb2_0.w, fma(e15_6, wb2_0.z, fma(e15_5, wb2_0.y, fma(e15_4, wb2_0.x, fma(e15_3, wa2_0.w, fma(e15_2, wa2_0.z, fma(e15_1, wa2_0.y, fma(e15_0, wa2_0.x, acc[63]))))))));
+            acc2[48] = fma(e0_7, wd2_0.w, fma(e0_6, wd2_0.z, fma(e0_5, wd2_0.y, fma(e0_4, wd2_0.x, fma(e0_3, wc2_0.w, fma(e0_2, wc2_0.z, fma(e0_1, wc2_0.y, fma(e0_0, wc2_0.x, acc2[48]))))))));
+            acc2[49] = fma(e1_7, wd2_0.w, fma(e1_6, wd2_0.z, fma(e1_5, wd2_0.y, fma(e1_4, wd2_0.x, fma(e1_3, wc2_0.w, fma(e1_2, wc2_0.z, fma(e1_1, wc2_0.y, fma(e1_0, wc2_0.x, acc2[49]))))))));
+            acc2[50] = fma(e2_7, wd2_0.w, fma(e2_6, wd2_0.z, fma(e2_5, wd2_0.y, fma(e2_4, wd2_0.x, fma(e2_3, wc2_0.w, fma(e2_2, wc2_0.z, fma(e2_1, wc2_0.y, fma(e2_0, wc2_0.x, acc2[50]))))))));
+            acc2[51] = fma(e3_7, wd2_0.w, fma(e3_6, wd2_0.z, fma(e3_5, wd2_0.y, fma(e3_4, wd2_0.x, fma(e3_3, wc2_0.w, fma(e3_2, wc2_0.z, fma(e3_1, wc2_0.y, fma(e3_0, wc2_0.x, acc2[51]))))))));
+            acc2[52] = fma(e4_7, wd2_0.w, fma(e4_6, wd2_0.z, fma(e4_5, wd2_0.y, fma(e4_4, wd2_0.x, fma(e4_3, wc2_0.w, fma(e4_2, wc2_0.z, fma(e4_1, wc2_0.y, fma(e4_0, wc2_0.x, acc2[52]))))))));
+            acc2[53] = fma(e5_7, wd2_0.w, fma(e5_6, wd2_0.z, fma(e5_5, wd2_0.y, fma(e5_4, wd2_0.x, fma(e5_3, wc2_0.w, fma(e5_2, wc2_0.z, fma(e5_1, wc2_0.y, fma(e5_0, wc2_0.x, acc2[53]))))))));
+            acc2[54] = fma(e6_7, wd2_0.w, fma(e6_6, wd2_0.z, fma(e6_5, wd2_0.y, fma(e6_4, wd2_0.x, fma(e6_3, wc2_0.w, fma(e6_2, wc2_0.z, fma(e6_1, wc2_0.y, fma(e6_0, wc2_0.x, acc2[54]))))))));
+            acc2[55] = fma(e7_7, wd2_0.w, fma(e7_6, wd2_0.z, fma(e7_5, wd2_0.y, fma(e7_4, wd2_0.x, fma(e7_3, wc2_0.w, fma(e7_2, wc2_0.z, fma(e7_1, wc2_0.y, fma(e7_0, wc2_0.x, acc2[55]))))))));
+            acc2[56] = fma(e8_7, wd2_0.w, fma(e8_6, wd2_0.z, fma(e8_5, wd2_0.y, fma(e8_4, wd2_0.x, fma(e8_3, wc2_0.w, fma(e8_2, wc2_0.z, fma(e8_1, wc2_0.y, fma(e8_0, wc2_0.x, acc2[56]))))))));
+            acc2[57] = fma(e9_7, wd2_0.w, fma(e9_6, wd2_0.z, fma(e9_5, wd2_0.y, fma(e9_4, wd2_0.x, fma(e9_3, wc2_0.w, fma(e9_2, wc2_0.z, fma(e9_1, wc2_0.y, fma(e9_0, wc2_0.x, acc2[57]))))))));
+            acc2[58] = fma(e10_7, wd2_0.w, fma(e10_6, wd2_0.z, fma(e10_5, wd2_0.y, fma(e10_4, wd2_0.x, fma(e10_3, wc2_0.w, fma(e10_2, wc2_0.z, fma(e10_1, wc2_0.y, fma(e10_0, wc2_0.x, acc2[58]))))))));
+            acc2[59] = fma(e11_7, wd2_0.w, fma(e11_6, wd2_0.z, fma(e11_5, wd2_0.y, fma(e11_4, wd2_0.x, fma(e11_3, wc2_0.w, fma(e11_2, wc2_0.z, fma(e11_1, wc2_0.y, fma(e11_0, wc2_0.x, acc2[59]))))))));
+            acc2[60] = fma(e12_7, wd2_0.w, fma(e12_6, wd2_0.z, fma(e12_5, wd2_0.y, fma(e12_4, wd2_0.x, fma(e12_3, wc2_0.w, fma(e12_2, wc2_0.z, fma(e12_1, wc2_0.y, fma(e12_0, wc2_0.x, acc2[60]))))))));
+            acc2[61] = fma(e13_7, wd2_0.w, fma(e13_6, wd2_0.z, fma(e13_5, wd2_0.y, fma(e13_4, wd2_0.x, fma(e13_3, wc2_0.w, fma(e13_2, wc2_0.z, fma(e13_1, wc2_0.y, fma(e13_0, wc2_0.x, acc2[61]))))))));
+            acc2[62] = fma(e14_7, wd2_0.w, fma(e14_6, wd2_0.z, fma(e14_5, wd2_0.y, fma(e14_4, wd2_0.x, fma(e14_3, wc2_0.w, fma(e14_2, wc2_0.z, fma(e14_1, wc2_0.y, fma(e14_0, wc2_0.x, acc2[62]))))))));
+            acc2[63] = fma(e15_7, wd2_0.w, fma(e15_6, wd2_0.z, fma(e15_5, wd2_0.y, fma(e15_4, wd2_0.x, fma(e15_3, wc2_0.w, fma(e15_2, wc2_0.z, fma(e15_1, wc2_0.y, fma(e15_0, wc2_0.x, acc2[63]))))))));
+            acc[48] = fma(e1_7, wb2_1.w, fma(e1_6, wb2_1.z, fma(e1_5, wb2_1.y, fma(e1_4, wb2_1.x, fma(e1_3, wa2_1.w, fma(e1_2, wa2_1.z, fma(e1_1, wa2_1.y, fma(e1_0, wa2_1.x, acc[48]))))))));
+            acc[49] = fma(e2_7, wb2_1.w, fma(e2_6, wb2_1.z, fma(e2_5, wb2_1.y, fma(e2_4, wb2_1.x, fma(e2_3, wa2_1.w, fma(e2_2, wa2_1.z, fma(e2_1, wa2_1.y, fma(e2_0, wa2_1.x, acc[49]))))))));
+            acc[50] = fma(e3_7, wb2_1.w, fma(e3_6, wb2_1.z, fma(e3_5, wb2_1.y, fma(e3_4, wb2_1.x, fma(e3_3, wa2_1.w, fma(e3_2, wa2_1.z, fma(e3_1, wa2_1.y, fma(e3_0, wa2_1.x, acc[50]))))))));
+            acc[51] = fma(e4_7, wb2_1.w, fma(e4_6, wb2_1.z, fma(e4_5, wb2_1.y, fma(e4_4, wb2_1.x, fma(e4_3, wa2_1.w, fma(e4_2, wa2_1.z, fma(e4_1, wa2_1.y, fma(e4_0, wa2_1.x, acc[51]))))))));
+            acc[52] = fma(e5_7, wb2_1.w, fma(e5_6, wb2_1.z, fma(e5_5, wb2_1.y, fma(e5_4, wb2_1.x, fma(e5_3, wa2_1.w, fma(e5_2, wa2_1.z, fma(e5_1, wa2_1.y, fma(e5_0, wa2_1.x, acc[52]))))))));
+            acc[53] = fma(e6_7, wb2_1.w, fma(e6_6, wb2_1.z, fma(e6_5, wb2_1.y, fma(e6_4, wb2_1.x, fma(e6_3, wa2_1.w, fma(e6_2, wa2_1.z, fma(e6_1, wa2_1.y, fma(e6_0, wa2_1.x, acc[53]))))))));
+            acc[54] = fma(e7_7, wb2_1.w, fma(e7_6, wb2_1.z, fma(e7_5, wb2_1.y, fma(e7_4, wb2_1.x, fma(e7_3, wa2_1.w, fma(e7_2, wa2_1.z, fma(e7_1, wa2_1.y, fma(e7_0, wa2_1.x, acc[54]))))))));
+            acc[55] = fma(e8_7, wb2_1.w, fma(e8_6, wb2_1.z, fma(e8_5, wb2_1.y, fma(e8_4, wb2_1.x, fma(e8_3, wa2_1.w, fma(e8_2, wa2_1.z, fma(e8_1, wa2_1.y, fma(e8_0, wa2_1.x, acc[55]))))))));
+            acc[56] = fma(e9_7, wb2_1.w, fma(e9_6, wb2_1.z, fma(e9_5, wb2_1.y, fma(e9_4, wb2_1.x, fma(e9_3, wa2_1.w, fma(e9_2, wa2_1.z, fma(e9_1, wa2_1.y, fma(e9_0, wa2_1.x, acc[56]))))))));
+            acc[57] = fma(e10_7, wb2_1.w, fma(e10_6, wb2_1.z, fma(e10_5, wb2_1.y, fma(e10_4, wb2_1.x, fma(e10_3, wa2_1.w, fma(e10_2, wa2_1.z, fma(e10_1, wa2_1.y, fma(e10_0, wa2_1.x, acc[57]))))))));
+            acc[58] = fma(e11_7, wb2_1.w, fma(e11_6, wb2_1.z, fma(e11_5, wb2_1.y, fma(e11_4, wb2_1.x, fma(e11_3, wa2_1.w, fma(e11_2, wa2_1.z, fma(e11_1, wa2_1.y, fma(e11_0, wa2_1.x, acc[58]))))))));
+            acc[59] = fma(e12_7, wb2_1.w, fma(e12_6, wb2_1.z, fma(e12_5, wb2_1.y, fma(e12_4, wb2_1.x, fma(e12_3, wa2_1.w, fma(e12_2, wa2_1.z, fma(e12_1, wa2_1.y, fma(e12_0, wa2_1.x, acc[59]))))))));
+            acc[60] = fma(e13_7, wb2_1.w, fma(e13_6, wb2_1.z, fma(e13_5, wb2_1.y, fma(e13_4, wb2_1.x, fma(e13_3, wa2_1.w, fma(e13_2, wa2_1.z, fma(e13_1, wa2_1.y, fma(e13_0, wa2_1.x, acc[60]))))))));
+            acc[61] = fma(e14_7, wb2_1.w, fma(e14_6, wb2_1.z, fma(e14_5, wb2_1.y, fma(e14_4, wb2_1.x, fma(e14_3, wa2_1.w, fma(e14_2, wa2_1.z, fma(e14_1, wa2_1.y, fma(e14_0, wa2_1.x, acc[61]))))))));
+            acc[62] = fma(e15_7, wb2_1.w, fma(e15_6, wb2_1.z, fma(e15_5, wb2_1.y, fma(e15_4, wb2_1.x, fma(e15_3, wa2_1.w, fma(e15_2, wa2_1.z, fma(e15_1, wa2_1.y, fma(e15_0, wa2_1.x, acc[62]))))))));
+            acc[63] = fma(e16_7, wb2_1.w, fma(e16_6, wb2_1.z, fma(e16_5, wb2_1.y, fma(e16_4, wb2_1.x, fma(e16_3, wa2_1.w, fma(e16_2, wa2_1.z, fma(e16_1, wa2_1.y, fma(e16_0, wa2_1.x, acc[63]))))))));
+            acc2[48] = fma(e1_7, wd2_1.w, fma(e1_6, wd2_1.z, fma(e1_5, wd2_1.y, fma(e1_4, wd2_1.x, fma(e1_3, wc2_1.w, fma(e1_2, wc2_1.z, fma(e1_1, wc2_1.y, fma(e1_0, wc2_1.x, acc2[48]))))))));
+            acc2[49] = fma(e2_7, wd2_1.w, fma(e2_6, wd2_1.z, fma(e2_5, wd2_1.y, fma(e2_4, wd2_1.x, fma(e2_3, wc2_1.w, fma(e2_2, wc2_1.z, fma(e2_1, wc2_1.y, fma(e2_0, wc2_1.x, acc2[49]))))))));
+            acc2[50] = fma(e3_7, wd2_1.w, fma(e3_6, wd2_1.z, fma(e3_5, wd2_1.y, fma(e3_4, wd2_1.x, fma(e3_3, wc2_1.w, fma(e3_2, wc2_1.z, fma(e3_1, wc2_1.y, fma(e3_0, wc2_1.x, acc2[50]))))))));
+            acc2[51] = fma(e4_7, wd2_1.w, fma(e4_6, wd2_1.z, fma(e4_5, wd2_1.y, fma(e4_4, wd2_1.x, fma(e4_3, wc2_1.w, fma(e4_2, wc2_1.z, fma(e4_1, wc2_1.y, fma(e4_0, wc2_1.x, acc2[51]))))))));
+            acc2[52] = fma(e5_7, wd2_1.w, fma(e5_6, wd2_1.z, fma(e5_5, wd2_1.y, fma(e5_4, wd2_1.x, fma(e5_3, wc2_1.w, fma(e5_2, wc2_1.z, fma(e5_1, wc2_1.y, fma(e5_0, wc2_1.x, acc2[52]))))))));
+            acc2[53] = fma(e6_7, wd2_1.w, fma(e6_6, wd2_1.z, fma(e6_5, wd2_1.y, fma(e6_4, wd2_1.x, fma(e6_3, wc2_1.w, fma(e6_2, wc2_1.z, fma(e6_1, wc2_1.y, fma(e6_0, wc2_1.x, acc2[53]))))))));
+            acc2[54] = fma(e7_7, wd2_1.w, fma(e7_6, wd2_1.z, fma(e7_5, wd2_1.y, fma(e7_4, wd2_1.x, fma(e7_3, wc2_1.w, fma(e7_2, wc2_1.z, fma(e7_1, wc2_1.y, fma(e7_0, wc2_1.x, acc2[54]))))))));
+            acc2[55] = fma(e8_7, wd2_1.w, fma(e8_6, wd2_1.z, fma(e8_5, wd2_1.y, fma(e8_4, wd2_1.x, fma(e8_3, wc2_1.w, fma(e8_2, wc2_1.z, fma(e8_1, wc2_1.y, fma(e8_0, wc2_1.x, acc2[55]))))))));
+            acc2[56] = fma(e9_7, wd2_1.w, fma(e9_6, wd2_1.z, fma(e9_5, wd2_1.y, fma(e9_4, wd2_1.x, fma(e9_3, wc2_1.w, fma(e9_2, wc2_1.z, fma(e9_1, wc2_1.y, fma(e9_0, wc2_1.x, acc2[56]))))))));
+            acc2[57] = fma(e10_7, wd2_1.w, fma(e10_6, wd2_1.z, fma(e10_5, wd2_1.y, fma(e10_4, wd2_1.x, fma(e10_3, wc2_1.w, fma(e10_2, wc2_1.z, fma(e10_1, wc2_1.y, fma(e10_0, wc2_1.x, acc2[57]))))))));
+            acc2[58] = fma(e11_7, wd2_1.w, fma(e11_6, wd2_1.z, fma(e11_5, wd2_1.y, fma(e11_4, wd2_1.x, fma(e11_3, wc2_1.w, fma(e11_2, wc2_1.z, fma(e11_1, wc2_1.y, fma(e11_0, wc2_1.x, acc2[58]))))))));
+            acc2[59] = fma(e12_7, wd2_1.w, fma(e12_6, wd2_1.z, fma(e12_5, wd2_1.y, fma(e12_4, wd2_1.x, fma(e12_3, wc2_1.w, fma(e12_2, wc2_1.z, fma(e12_1, wc2_1.y, fma(e12_0, wc2_1.x, acc2[59]))))))));
+            acc2[60] = fma(e13_7, wd2_1.w, fma(e13_6, wd2_1.z, fma(e13_5, wd2_1.y, fma(e13_4, wd2_1.x, fma(e13_3, wc2_1.w, fma(e13_2, wc2_1.z, fma(e13_1, wc2_1.y, fma(e13_0, wc2_1.x, acc2[60]))))))));
+            acc2[61] = fma(e14_7, wd2_1.w, fma(e14_6, wd2_1.z, fma(e14_5, wd2_1.y, fma(e14_4, wd2_1.x, fma(e14_3, wc2_1.w, fma(e14_2, wc2_1.z, fma(e14_1, wc2_1.y, fma(e14_0, wc2_1.x, acc2[61]))))))));
+            acc2[62] = fma(e15_7, wd2_1.w, fma(e15_6, wd2_1.z, fma(e15_5, wd2_1.y, fma(e15_4, wd2_1.x, fma(e15_3, wc2_1.w, fma(e15_2, wc2_1.z, fma(e15_1, wc2_1.y, fma(e15_0, wc2_1.x, acc2[62]))))))));
+            acc2[63] = fma(e16_7, wd2_1.w, fma(e16_6, wd2_1.z, fma(e16_5, wd2_1.y, fma(e16_4, wd2_1.x, fma(e16_3, wc2_1.w, fma(e16_2, wc2_1.z, fma(e16_1, wc2_1.y, fma(e16_0, wc2_1.x, acc2[63]))))))));
+            acc[48] = fma(e2_7, wb2_2.w, fma(e2_6, wb2_2.z, fma(e2_5, wb2_2.y, fma(e2_4, wb2_2.x, fma(e2_3, wa2_2.w, fma(e2_2, wa2_2.z, fma(e2_1, wa2_2.y, fma(e2_0, wa2_2.x, acc[48]))))))));
+            acc[49] = fma(e3_7, wb2_2.w, fma(e3_6, wb2_2.z, fma(e3_5, wb2_2.y, fma(e3_4, wb2_2.x, fma(e3_3, wa2_2.w, fma(e3_2, wa2_2.z, fma(e3_1, wa2_2.y, fma(e3_0, wa2_2.x, acc[49]))))))));
+            acc[50] = fma(e4_7, wb2_2.w, fma(e4_6, wb2_2.z, fma(e4_5, wb2_2.y, fma(e4_4, wb2_2.x, fma(e4_3, wa2_2.w, fma(e4_2, wa2_2.z, fma(e4_1, wa2_2.y, fma(e4_0, wa2_2.x, acc[50]))))))));
+            acc[51] = fma(e5_7, wb2_2.w, fma(e5_6, wb2_2.z, fma(e5_5, wb2_2.y, fma(e5_4, wb2_2.x, fma(e5_3, wa2_2.w, fma(e5_2, wa2_2.z, fma(e5_1, wa2_2.y, fma(e5_0, wa2_2.x, acc[51]))))))));
+            acc[52] = fma(e6_7, wb2_2.w, fma(e6_6, wb2_2.z, fma(e6_5, wb2_2.y, fma(e6_4, wb2_2.x, fma(e6_3, wa2_2.w, fma(e6_2, wa2_2.z, fma(e6_1, wa2_2.y, fma(e6_0, wa2_2.x, acc[52]))))))));
+            acc[53] = fma(e7_7, wb2_2.w, fma(e7_6, wb2_2.z, fma(e7_5, wb2_2.y, fma(e7_4, wb2_2.x, fma(e7_3, wa2_2.w, fma(e7_2, wa2_2.z, fma(e7_1, wa2_2.y, fma(e7_0, wa2_2.x, acc[53]))))))));
+            acc[54] = fma(e8_7, wb2_2.w, fma(e8_6, wb2_2.z, fma(e8_5, wb2_2.y, fma(e8_4, wb2_2.x, fma(e8_3, wa2_2.w, fma(e8_2, wa2_2.z, fma(e8_1, wa2_2.y, fma(e8_0, wa2_2.x, acc[54]))))))));
+            acc[55] = fma(e9_7, wb2_2.w, fma(e9_6, wb2_2.z, fma(e9_5, wb2_2.y, fma(e9_4, wb2_2.x, fma(e9_3, wa2_2.w, fma(e9_2, wa2_2.z, fma(e9_1, wa2_2.y, fma(e9_0, wa2_2.x, acc[55]))))))));
+            acc[56] = fma(e10_7, wb2_2.w, fma(e10_6, wb2_2.z, fma(e10_5, wb2_2.y, fma(e10_4, wb2_2.x, fma(e10_3, wa2_2.w, fma(e10_2, wa2_2.z, fma(e10_1, wa2_2.y, fma(e10_0, wa2_2.x, acc[56]))))))));
+            acc[57] = fma(e11_7, wb2_2.w, fma(e11_6, wb2_2.z, fma(e11_5, wb2_2.y, fma(e11_4, wb2_2.x, fma(e11_3, wa2_2.w, fma(e11_2, wa2_2.z, fma(e11_1, wa2_2.y, fma(e11_0, wa2_2.x, acc[57]))))))));
+            acc[58] = fma(e12_7, wb2_2.w, fma(e12_6, wb2_2.z, fma(e12_5, wb2_2.y, fma(e12_4, wb2_2.x, fma(e12_3, wa2_2.w, fma(e12_2, wa2_2.z, fma(e12_1, wa2_2.y, fma(e12_0, wa2_2.x, acc[58]))))))));
+            acc[59] = fma(e13_7, wb2_2.w, fma(e13_6, wb2_2.z, fma(e13_5, wb2_2.y, fma(e13_4, wb2_2.x, fma(e13_3, wa2_2.w, fma(e13_2, wa2_2.z, fma(e13_1, wa2_2.y, fma(e13_0, wa2_2.x, acc[59]))))))));
+            acc[60] = fma(e14_7, wb2_2.w, fma(e14_6, wb2_2.z, fma(e14_5, wb2_2.y, fma(e14_4, wb2_2.x, fma(e14_3, wa2_2.w, fma(e14_2, wa2_2.z, fma(e14_1, wa2_2.y, fma(e14_0, wa2_2.x, acc[60]))))))));
+            acc[61] = fma(e15_7, wb2_2.w, fma(e15_6, wb2_2.z, fma(e15_5, wb2_2.y, fma(e15_4, wb2_2.x, fma(e15_3, wa2_2.w, fma(e15_2, wa2_2.z, fma(e15_1, wa2_2.y, fma(e15_0, wa2_2.x, acc[61]))))))));
+            acc[62] = fma(e16_7, wb2_2.w, fma(e16_6, wb2_2.z, fma(e16_5, wb2_2.y, fma(e16_4, wb2_2.x, fma(e16_3, wa2_2.w, fma(e16_2, wa2_2.z, fma(e16_1, wa2_2.y, fma(e16_0, wa2_2.x, acc[62]))))))));
+            acc[63] = fma(e17_7, wb2_2.w, fma(e17_6, wb2_2.z, fma(e17_5, wb2_2.y, fma(e17_4, wb2_2.x, fma(e17_3, wa2_2.w, fma(e17_2, wa2_2.z, fma(e17_1, wa2_2.y, fma(e17_0, wa2_2.x, acc[63]))))))));
+            acc2[48] = fma(e2_7, wd2_2.w, fma(e2_6, wd2_2.z, fma(e2_5, wd2_2.y, fma(e2_4, wd2_2.x, fma(e2_3, wc2_2.w, fma(e2_2, wc2_2.z, fma(e2_1, wc2_2.y, fma(e2_0, wc2_2.x, acc2[48]))))))));
+            acc2[49] = fma(e3_7, wd2_2.w, fma(e3_6, wd2_2.z, fma(e3_5, wd2_2.y, fma(e3_4, wd2_2.x, fma(e3_3, wc2_2.w, fma(e3_2, wc2_2.z, fma(e3_1, wc2_2.y, fma(e3_0, wc2_2.x, acc2[49]))))))));
+            acc2[50] = fma(e4_7, wd2_2.w, fma(e4_6, wd2_2.z, fma(e4_5, wd2_2.y, fma(e4_4, wd2_2.x, fma(e4_3, wc2_2.w, fma(e4_2, wc2_2.z, fma(e4_1, wc2_2.y, fma(e4_0, wc2_2.x, acc2[50]))))))));
+            acc2[51] = fma(e5_7, wd2_2.w, fma(e5_6, wd2_2.z, fma(e5_5, wd2_2.y, fma(e5_4, wd2_2.x, fma(e5_3, wc2_2.w, fma(e5_2, wc2_2.z, fma(e5_1, wc2_2.y, fma(e5_0, wc2_2.x, acc2[51]))))))));
+            acc2[52] = fma(e6_7, wd2_2.w, fma(e6_6, wd2_2.z, fma(e6_5, wd2_2.y, fma(e6_4, wd2_2.x, fma(e6_3, wc2_2.w, fma(e6_2, wc2_2.z, fma(e6_1, wc2_2.y, fma(e6_0, wc2_2.x, acc2[52]))))))));
+            acc2[53] = fma(e7_7, wd2_2.w, fma(e7_6, wd2_2.z, fma(e7_5, wd2_2.y, fma(e7_4, wd2_2.x, fma(e7_3, wc2_2.w, fma(e7_2, wc2_2.z, fma(e7_1, wc2_2.y, fma(e7_0, wc2_2.x, acc2[53]))))))));
+            acc2[54] = fma(e8_7, wd2_2.w, fma(e8_6, wd2_2.z, fma(e8_5, wd2_2.y, fma(e8_4, wd2_2.x, fma(e8_3, wc2_2.w, fma(e8_2, wc2_2.z, fma(e8_1, wc2_2.y, fma(e8_0, wc2_2.x, acc2[54]))))))));
+            acc2[55] = fma(e9_7, wd2_2.w, fma(e9_6, wd2_2.z, fma(e9_5, wd2_2.y, fma(e9_4, wd2_2.x, fma(e9_3, wc2_2.w, fma(e9_2, wc2_2.z, fma(e9_1, wc2_2.y, fma(e9_0, wc2_2.x, acc2[55]))))))));
+            acc2[56] = fma(e10_7, wd2_2.w, fma(e10_6, wd2_2.z, fma(e10_5, wd2_2.y, fma(e10_4, wd2_2.x, fma(e10_3, wc2_2.w, fma(e10_2, wc2_2.z, fma(e10_1, wc2_2.y, fma(e10_0, wc2_2.x, acc2[56]))))))));
+            acc2[57] = fma(e11_7, wd2_2.w, fma(e11_6, wd2_2.z, fma(e11_5, wd2_2.y, fma(e11_4, wd2_2.x, fma(e11_3, wc2_2.w, fma(e11_2, wc2_2.z, fma(e11_1, wc2_2.y, fma(e11_0, wc2_2.x, acc2[57]))))))));
+            acc2[58] = fma(e12_7, wd2_2.w, fma(e12_6, wd2_2.z, fma(e12_5, wd2_2.y, fma(e12_4, wd2_2.x, fma(e12_3, wc2_2.w, fma(e12_2, wc2_2.z, fma(e12_1, wc2_2.y, fma(e12_0, wc2_2.x, acc2[58]))))))));
+            acc2[59] = fma(e13_7, wd2_2.w, fma(e13_6, wd2_2.z, fma(e13_5, wd2_2.y, fma(e13_4, wd2_2.x, fma(e13_3, wc2_2.w, fma(e13_2, wc2_2.z, fma(e13_1, wc2_2.y, fma(e13_0, wc2_2.x, acc2[59]))))))));
+            acc2[60] = fma(e14_7, wd2_2.w, fma(e14_6, wd2_2.z, fma(e14_5, wd2_2.y, fma(e14_4, wd2_2.x, fma(e14_3, wc2_2.w, fma(e14_2, wc2_2.z, fma(e14_1, wc2_2.y, fma(e14_0, wc2_2.x, acc2[60]))))))));
+            acc2[61] = fma(e15_7, wd2_2.w, fma(e15_6, wd2_2.z, fma(e15_5, wd2_2.y, fma(e15_4, wd2_2.x, fma(e15_3, wc2_2.w, fma(e15_2, wc2_2.z, fma(e15_1, wc2_2.y, fma(e15_0, wc2_2.x, acc2[61]))))))));
+            acc2[62] = fma(e16_7, wd2_2.w, fma(e16_6, wd2_2.z, fma(e16_5, wd2_2.y, fma(e16_4, wd2_2.x, fma(e16_3, wc2_2.w, fma(e16_2, wc2_2.z, fma(e16_1, wc2_2.y, fma(e16_0, wc2_2.x, acc2[62]))))))));
+            acc2[63] = fma(e17_7, wd2_2.w, fma(e17_6, wd2_2.z, fma(e17_5, wd2_2.y, fma(e17_4, wd2_2.x, fma(e17_3, wc2_2.w, fma(e17_2, wc2_2.z, fma(e17_1, wc2_2.y, fma(e17_0, wc2_2.x, acc2[63]))))))));
+        }
+    }
+    let rows = min(4u, params.out_height - oy0);
+    let cols_here = min(16u, params.out_width - ox0);
+    {
+    let blk = block;
+    let co = blk * 8u + lane;
+    if (co < params.out_channels) {
+        let b = bias[co];
+        if (0u < rows && 0u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + ox0 + 0u) * params.out_channels + co] = activate(acc[0] + b, params.activation);
+        }
+        if (0u < rows && 1u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + ox0 + 1u) * params.out_channels + co] = activate(acc[1] + b, params.activation);
+        }
+        if (0u < rows && 2u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + ox0 + 2u) * params.out_channels + co] = activate(acc[2] + b, params.activation);
+        }
+        if (0u < rows && 3u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + ox0 + 3u) * params.out_channels + co] = activate(acc[3] + b, params.activation);
+        }
+        if (0u < rows && 4u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + ox0 + 4u) * params.out_channels + co] = activate(acc[4] + b, params.activation);
+        }
+        if (0u < rows && 5u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + ox0 + 5u) * params.out_channels + co] = activate(acc[5] + b, params.activation);
+        }
+        if (0u < rows && 6u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + ox0 + 6u) * params.out_channels + co] = activate(acc[6] + b, params.activation);
+        }
+        if (0u < rows && 7u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + ox0 + 7u) * params.out_channels + co] = activate(acc[7] + b, params.activation);
+        }
+        if (0u < rows && 8u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + ox0 + 8u) * params.out_channels + co] = activate(acc[8] + b, params.activation);
+        }
+        if (0u < rows && 9u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + ox0 + 9u) * params.out_channels + co] = activate(acc[9] + b, params.activation);
+        }
+        if (0u < rows && 10u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + ox0 + 10u) * params.out_channels + co] = activate(acc[10] + b, params.activation);
+        }
+        if (0u < rows && 11u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + ox0 + 11u) * params.out_channels + co] = activate(acc[11] + b, params.activation);
+        }
+        if (0u < rows && 12u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + ox0 + 12u) * params.out_channels + co] = activate(acc[12] + b, params.activation);
+        }
+        if (0u < rows && 13u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + ox0 + 13u) * params.out_channels + co] = activate(acc[13] + b, params.activation);
+        }
+        if (0u < rows && 14u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + ox0 + 14u) * params.out_channels + co] = activate(acc[14] + b, params.activation);
+        }
+        if (0u < rows && 15u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + ox0 + 15u) * params.out_channels + co] = activate(acc[15] + b, params.activation);
+        }
+        if (1u < rows && 0u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + ox0 + 0u) * params.out_channels + co] = activate(acc[16] + b, params.activation);
+        }
+        if (1u < rows && 1u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + ox0 + 1u) * params.out_channels + co] = activate(acc[17] + b, params.activation);
+        }
+        if (1u < rows && 2u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + ox0 + 2u) * params.out_channels + co] = activate(acc[18] + b, params.activation);
+        }
+        if (1u < rows && 3u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + ox0 + 3u) * params.out_channels + co] = activate(acc[19] + b, params.activation);
+        }
+        if (1u < rows && 4u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + ox0 + 4u) * params.out_channels + co] = activate(acc[20] + b, params.activation);
+        }
+        if (1u < rows && 5u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + ox0 + 5u) * params.out_channels + co] = activate(acc[21] + b, params.activation);
+        }
+        if (1u < rows && 6u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + ox0 + 6u) * params.out_channels + co] = activate(acc[22] + b, params.activation);
+        }
+        if (1u < rows && 7u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + ox0 + 7u) * params.out_channels + co] = activate(acc[23] + b, params.activation);
+        }
+        if (1u < rows && 8u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + ox0 + 8u) * params.out_channels + co] = activate(acc[24] + b, params.activation);
+        }
+        if (1u < rows && 9u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + ox0 + 9u) * params.out_channels + co] = activate(acc[25] + b, params.activation);
+        }
+        if (1u < rows && 10u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + ox0 + 10u) * params.out_channels + co] = activate(acc[26] + b, params.activation);
+        }
+        if (1u < rows && 11u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + ox0 + 11u) * params.out_channels + co] = activate(acc[27] + b, params.activation);
+        }
+        if (1u < rows && 12u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + ox0 + 12u) * params.out_channels + co] = activate(acc[28] + b, params.activation);
+        }
+        if (1u < rows && 13u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + ox0 + 13u) * params.out_channels + co] = activate(acc[29] + b, params.activation);
+        }
+        if (1u < rows && 14u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + ox0 + 14u) * params.out_channels + co] = activate(acc[30] + b, params.activation);
+        }
+        if (1u < rows && 15u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + ox0 + 15u) * params.out_channels + co] = activate(acc[31] + b, params.activation);
+        }
+        if (2u < rows && 0u < cols_here) {
+            y[((oy0 + 2u) * params.out_width + ox0 + 0u) * params.out_channels + co] = activate(acc[32] + b, params.activation);
+        }
+        if (2u < rows && 1u < cols_here) {
+            y[((oy0 + 2u) * params.out_width + ox0 + 1u) * params.out_channels + co] = activate(acc[33] + b, params.activation);
+        }
+        if (2u < rows && 2u < cols_here) {
+            y[((oy0 + 2u) * params.out_width + ox0 + 2u) * params.out_channels + co] = activate(acc[34] + b, params.activation);
+        }
+        if (2u < rows && 3u < cols_here) {
+            y[((oy0 + 2u) * params.out_width + ox0 + 3u) * params.out_channels + co] = activate(acc[35] + b, params.activation);
+        }
+        if (2u < rows && 4u < cols_here) {
+            y[((oy0 + 2u) * params.out_width + ox0 + 4u) * params.out_channels + co] = activate(acc[36] + b, params.activation);
+        }
+        if (2u < rows && 5u < cols_here) {
+            y[((oy0 + 2u) * params.out_width + ox0 + 5u) * params.out_channels + co] = activate(acc[37] + b, params.activation);
+        }
+        if (2u < rows && 6u < cols_here) {
+            y[((oy0 + 2u) * params.out_width + ox0 + 6u) * params.out_channels + co] = activate(acc[38] + b, params.activation);
+        }
+        if (2u < rows && 7u < cols_here) {
+            y[((oy0 + 2u) * params.out_width + ox0 + 7u) * params.out_channels + co] = activate(acc[39] + b, params.activation);
+        }
+        if (2u < rows && 8u < cols_here) {
+            y[((oy0 + 2u) * params.out_width + ox0 + 8u) * params.out_channels + co] = activate(acc[40] + b, params.activation);
+        }
+        if (2u < rows && 9u < cols_here) {
+            y[((oy0 + 2u) * params.out_width + ox0 + 9u) * params.out_channels + co] = activate(acc[41] + b, params.activation);
+        }
+        if (2u < rows && 10u < cols_here) {
+            y[((oy0 + 2u) * params.out_width + ox0 + 10u) * params.out_channels + co] = activate(acc[42] + b, params.activation);
+        }
+        if (2u < rows && 11u < cols_here) {
+            y[((oy0 + 2u) * params.out_width + ox0 + 11u) * params.out_channels + co] = activate(acc[43] + b, params.activation);
+        }
+        if (2u < rows && 12u < cols_here) {
+            y[((oy0 + 2u) * params.out_width + ox0 + 12u) * params.out_channels + co] = activate(acc[44] + b, params.activation);
+        }
+        if (2u < rows && 13u < cols_here) {
+            y[((oy0 + 2u) * params.out_width + ox0 + 13u) * params.out_channels + co] = activate(acc[45] + b, params.activation);
+        }
+        if (2u < rows && 14u < cols_here) {
+            y[((oy0 + 2u) * params.out_width + ox0 + 14u) * params.out_channels + co] = activate(acc[46] + b, params.activation);
+        }
+        if (2u < rows && 15u < cols_here) {
+            y[((oy0 + 2u) * params.out_width + ox0 + 15u) * params.out_channels + co] = activate(acc[47] + b, params.activation);
+        }
+        if (3u < rows && 0u < cols_here) {
+            y[((oy0 + 3u) * params.out_width + ox0 + 0u) * params.out_channels + co] = activate(acc[48] + b, params.activation);
+        }
+        if (3u < rows && 1u < cols_here) {
+            y[((oy0 + 3u) * params.out_width + ox0 + 1u) * params.out_channels + co] = activate(acc[49] + b, params.activation);
+        }
+        if (3u < rows && 2u < cols_here) {
+            y[((oy0 + 3u) * params.out_width + ox0 + 2u) * params.out_channels + co] = activate(acc[50] + b, params.activation);
+        }
+        if (3u < rows && 3u < cols_here) {
+            y[((oy0 + 3u) * params.out_width + ox0 + 3u) * params.out_channels + co] = activate(acc[51] + b, params.activation);
+        }
+        if (3u < rows && 4u < cols_here) {
+            y[((oy0 + 3u) * params.out_width + ox0 + 4u) * params.out_channels + co] = activate(acc[52] + b, params.activation);
+        }
+        if (3u < rows && 5u < cols_here) {
+            y[((oy0 + 3u) * params.out_width + ox0 + 5u) * params.out_channels + co] = activate(acc[53] + b, params.activation);
+        }
+        if (3u < rows && 6u < cols_here) {
+            y[((oy0 + 3u) * params.out_width + ox0 + 6u) * params.out_channels + co] = activate(acc[54] + b, params.activation);
+        }
+        if (3u < rows && 7u < cols_here) {
+            y[((oy0 + 3u) * params.out_width + ox0 + 7u) * params.out_channels + co] = activate(acc[55] + b, params.activation);
+        }
+        if (3u < rows && 8u < cols_here) {
+            y[((oy0 + 3u) * params.out_width + ox0 + 8u) * params.out_channels + co] = activate(acc[56] + b, params.activation);
+        }
+        if (3u < rows && 9u < cols_here) {
+            y[((oy0 + 3u) * params.out_width + ox0 + 9u) * params.out_channels + co] = activate(acc[57] + b, params.activation);
+        }
+        if (3u < rows && 10u < cols_here) {
+            y[((oy0 + 3u) * params.out_width + ox0 + 10u) * params.out_channels + co] = activate(acc[58] + b, params.activation);
+        }
+        if (3u < rows && 11u < cols_here) {
+            y[((oy0 + 3u) * params.out_width + ox0 + 11u) * params.out_channels + co] = activate(acc[59] + b, params.activation);
+        }
+        if (3u < rows && 12u < cols_here) {
+            y[((oy0 + 3u) * params.out_width + ox0 + 12u) * params.out_channels + co] = activate(acc[60] + b, params.activation);
+        }
+        if (3u < rows && 13u < cols_here) {
+            y[((oy0 + 3u) * params.out_width + ox0 + 13u) * params.out_channels + co] = activate(acc[61] + b, params.activation);
+        }
+        if (3u < rows && 14u < cols_here) {
+            y[((oy0 + 3u) * params.out_width + ox0 + 14u) * params.out_channels + co] = activate(acc[62] + b, params.activation);
+        }
+        if (3u < rows && 15u < cols_here) {
+            y[((oy0 + 3u) * params.out_width + ox0 + 15u) * params.out_channels + co] = activate(acc[63] + b, params.activation);
+        }
+    }
+    }
+    {
+    let blk = block + 1u;
+    let co = blk * 8u + lane;
+    if (co < params.out_channels) {
+        let b = bias[co];
+        if (0u < rows && 0u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + ox0 + 0u) * params.out_channels + co] = activate(acc2[0] + b, params.activation);
+        }
+        if (0u < rows && 1u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + ox0 + 1u) * params.out_channels + co] = activate(acc2[1] + b, params.activation);
+        }
+        if (0u < rows && 2u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + ox0 + 2u) * params.out_channels + co] = activate(acc2[2] + b, params.activation);
+        }
+        if (0u < rows && 3u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + ox0 + 3u) * params.out_channels + co] = activate(acc2[3] + b, params.activation);
+        }
+        if (0u < rows && 4u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + ox0 + 4u) * params.out_channels + co] = activate(acc2[4] + b, params.activation);
+        }
+        if (0u < rows && 5u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + ox0 + 5u) * params.out_channels + co] = activate(acc2[5] + b, params.activation);
+        }
+        if (0u < rows && 6u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + ox0 + 6u) * params.out_channels + co] = activate(acc2[6] + b, params.activation);
+        }
+        if (0u < rows && 7u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + ox0 + 7u) * params.out_channels + co] = activate(acc2[7] + b, params.activation);
+        }
+        if (0u < rows && 8u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + ox0 + 8u) * params.out_channels + co] = activate(acc2[8] + b, params.activation);
+        }
+        if (0u < rows && 9u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + ox0 + 9u) * params.out_channels + co] = activate(acc2[9] + b, params.activation);
+        }
+        if (0u < rows && 10u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + ox0 + 10u) * params.out_channels + co] = activate(acc2[10] + b, params.activation);
+        }
+        if (0u < rows && 11u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + ox0 + 11u) * params.out_channels + co] = activate(acc2[11] + b, params.activation);
+        }
+        if (0u < rows && 12u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + ox0 + 12u) * params.out_channels + co] = activate(acc2[12] + b, params.activation);
+        }
+        if (0u < rows && 13u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + ox0 + 13u) * params.out_channels + co] = activate(acc2[13] + b, params.activation);
+        }
+        if (0u < rows && 14u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + ox0 + 14u) * params.out_channels + co] = activate(acc2[14] + b, params.activation);
+        }
+        if (0u < rows && 15u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + ox0 + 15u) * params.out_channels + co] = activate(acc2[15] + b, params.activation);
+        }
+        if (1u < rows && 0u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + ox0 + 0u) * params.out_channels + co] = activate(acc2[16] + b, params.activation);
+        }
+        if (1u < rows && 1u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + ox0 + 1u) * params.out_channels + co] = activate(acc2[17] + b, params.activation);
+        }
+        if (1u < rows && 2u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + ox0 + 2u) * params.out_channels + co] = activate(acc2[18] + b, params.activation);
+        }
+        if (1u < rows && 3u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + ox0 + 3u) * params.out_channels + co] = activate(acc2[19] + b, params.activation);
+        }
+        if (1u < rows && 4u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + ox0 + 4u) * params.out_channels + co] = activate(acc2[20] + b, params.activation);
+        }
+        if (1u < rows && 5u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + ox0 + 5u) * params.out_channels + co] = activate(acc2[21] + b, params.activation);
+        }
+        if (1u < rows && 6u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + ox0 + 6u) * params.out_channels + co] = activate(acc2[22] + b, params.activation);
+        }
+        if (1u < rows && 7u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + ox0 + 7u) * params.out_channels + co] = activate(acc2[23] + b, params.activation);
+        }
+        if (1u < rows && 8u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + ox0 + 8u) * params.out_channels + co] = activate(acc2[24] + b, params.activation);
+        }
+        if (1u < rows && 9u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + ox0 + 9u) * params.out_channels + co] = activate(acc2[25] + b, params.activation);
+        }
+        if (1u < rows && 10u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + ox0 + 10u) * params.out_channels + co] = activate(acc2[26] + b, params.activation);
+        }
+        if (1u < rows && 11u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + ox0 + 11u) * params.out_channels + co] = activate(acc2[27] + b, params.activation);
+        }
+        if (1u < rows && 12u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + ox0 + 12u) * params.out_channels + co] = activate(acc2[28] + b, params.activation);
+        }
+        if (1u < rows && 13u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + ox0 + 13u) * params.out_channels + co] = activate(acc2[29] + b, params.activation);
+        }
+        if (1u < rows && 14u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + ox0 + 14u) * params.out_channels + co] = activate(acc2[30] + b, params.activation);
+        }
+        if (1u < rows && 15u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + ox0 + 15u) * params.out_channels + co] = activate(acc2[31] + b, params.activation);
+        }
+        if (2u < rows && 0u < cols_here) {
+            y[((oy0 + 2u) * params.out_width + ox0 + 0u) * params.out_channels + co] = activate(acc2[32] + b, params.activation);
+        }
+        if (2u < rows && 1u < cols_here) {
+            y[((oy0 + 2u) * params.out_width + ox0 + 1u) * params.out_channels + co] = activate(acc2[33] + b, params.activation);
+        }
+        if (2u < rows && 2u < cols_here) {
+            y[((oy0 + 2u) * params.out_width + ox0 + 2u) * params.out_channels + co] = activate(acc2[34] + b, params.activation);
+        }
+        if (2u < rows && 3u < cols_here) {
+            y[((oy0 + 2u) * params.out_width + ox0 + 3u) * params.out_channels + co] = activate(acc2[35] + b, params.activation);
+        }
+        if (2u < rows && 4u < cols_here) {
+            y[((oy0 + 2u) * params.out_width + ox0 + 4u) * params.out_channels + co] = activate(acc2[36] + b, params.activation);
+        }
+        if (2u < rows && 5u < cols_here) {
+            y[((oy0 + 2u) * params.out_width + ox0 + 5u) * params.out_channels + co] = activate(acc2[37] + b, params.activation);
+        }
+        if (2u < rows && 6u < cols_here) {
+            y[((oy0 + 2u) * params.out_width + ox0 + 6u) * params.out_channels + co] = activate(acc2[38] + b, params.activation);
+        }
+        if (2u < rows && 7u < cols_here) {
+            y[((oy0 + 2u) * params.out_width + ox0 + 7u) * params.out_channels + co] = activate(acc2[39] + b, params.activation);
+        }
+        if (2u < rows && 8u < cols_here) {
+            y[((oy0 + 2u) * params.out_width + ox0 + 8u) * params.out_channels + co] = activate(acc2[40] + b, params.activation);
+        }
+        if (2u < rows && 9u < cols_here) {
+            y[((oy0 + 2u) * params.out_width + ox0 + 9u) * params.out_channels + co] = activate(acc2[41] + b, params.activation);
+        }
+        if (2u < rows && 10u < cols_here) {
+            y[((oy0 + 2u) * params.out_width + ox0 + 10u) * params.out_channels + co] = activate(acc2[42] + b, params.activation);
+        }
+        if (2u < rows && 11u < cols_here) {
+            y[((oy0 + 2u) * params.out_width + ox0 + 11u) * params.out_channels + co] = activate(acc2[43] + b, params.activation);
+        }
+        if (2u < rows && 12u < cols_here) {
+            y[((oy0 + 2u) * params.out_width + ox0 + 12u) * params.out_channels + co] = activate(acc2[44] + b, params.activation);
+        }
+        if (2u < rows && 13u < cols_here) {
+            y[((oy0 + 2u) * params.out_width + ox0 + 13u) * params.out_channels + co] = activate(acc2[45] + b, params.activation);
+        }
+        if (2u < rows && 14u < cols_here) {
+            y[((oy0 + 2u) * params.out_width + ox0 + 14u) * params.out_channels + co] = activate(acc2[46] + b, params.activation);
+        }
+        if (2u < rows && 15u < cols_here) {
+            y[((oy0 + 2u) * params.out_width + ox0 + 15u) * params.out_channels + co] = activate(acc2[47] + b, params.activation);
+        }
+        if (3u < rows && 0u < cols_here) {
+            y[((oy0 + 3u) * params.out_width + ox0 + 0u) * params.out_channels + co] = activate(acc2[48] + b, params.activation);
+        }
+        if (3u < rows && 1u < cols_here) {
+            y[((oy0 + 3u) * params.out_width + ox0 + 1u) * params.out_channels + co] = activate(acc2[49] + b, params.activation);
+        }
+        if (3u < rows && 2u < cols_here) {
+            y[((oy0 + 3u) * params.out_width + ox0 + 2u) * params.out_channels + co] = activate(acc2[50] + b, params.activation);
+        }
+        if (3u < rows && 3u < cols_here) {
+            y[((oy0 + 3u) * params.out_width + ox0 + 3u) * params.out_channels + co] = activate(acc2[51] + b, params.activation);
+        }
+        if (3u < rows && 4u < cols_here) {
+            y[((oy0 + 3u) * params.out_width + ox0 + 4u) * params.out_channels + co] = activate(acc2[52] + b, params.activation);
+        }
+        if (3u < rows && 5u < cols_here) {
+            y[((oy0 + 3u) * params.out_width + ox0 + 5u) * params.out_channels + co] = activate(acc2[53] + b, params.activation);
+        }
+        if (3u < rows && 6u < cols_here) {
+            y[((oy0 + 3u) * params.out_width + ox0 + 6u) * params.out_channels + co] = activate(acc2[54] + b, params.activation);
+        }
+        if (3u < rows && 7u < cols_here) {
+            y[((oy0 + 3u) * params.out_width + ox0 + 7u) * params.out_channels + co] = activate(acc2[55] + b, params.activation);
+        }
+        if (3u < rows && 8u < cols_here) {
+            y[((oy0 + 3u) * params.out_width + ox0 + 8u) * params.out_channels + co] = activate(acc2[56] + b, params.activation);
+        }
+        if (3u < rows && 9u < cols_here) {
+            y[((oy0 + 3u) * params.out_width + ox0 + 9u) * params.out_channels + co] = activate(acc2[57] + b, params.activation);
+        }
+        if (3u < rows && 10u < cols_here) {
+            y[((oy0 + 3u) * params.out_width + ox0 + 10u) * params.out_channels + co] = activate(acc2[58] + b, params.activation);
+        }
+        if (3u < rows && 11u < cols_here) {
+            y[((oy0 + 3u) * params.out_width + ox0 + 11u) * params.out_channels + co] = activate(acc2[59] + b, params.activation);
+        }
+        if (3u < rows && 12u < cols_here) {
+            y[((oy0 + 3u) * params.out_width + ox0 + 12u) * params.out_channels + co] = activate(acc2[60] + b, params.activation);
+        }
+        if (3u < rows && 13u < cols_here) {
+            y[((oy0 + 3u) * params.out_width + ox0 + 13u) * params.out_channels + co] = activate(acc2[61] + b, params.activation);
+        }
+        if (3u < rows && 14u < cols_here) {
+            y[((oy0 + 3u) * params.out_width + ox0 + 14u) * params.out_channels + co] = activate(acc2[62] + b, params.activation);
+        }
+        if (3u < rows && 15u < cols_here) {
+            y[((oy0 + 3u) * params.out_width + ox0 + 15u) * params.out_channels + co] = activate(acc2[63] + b, params.activation);
+        }
+    }
+    }
+}
+// nearest x2 + 3x3, pad 1, stride 1, input channels divisible by 4: 4 x 32 output tile.
+@compute @workgroup_size(8)
+fn conv2d_colanes_up3v4nr_forward(
+    @builtin(workgroup_id) wid: vec3<u32>,
+    @builtin(num_workgroups) nwg: vec3<u32>,
+    @builtin(subgroup_invocation_id) lane: u32,
+) {
+    let group = wid.x + wid.y * nwg.x;
+    let tiles_y = (params.in_height + 1u) / 2u;
+    if (group >= params.tiles_x * tiles_y * params.co_blocks) {
+        return;
+    }
+    let block = group % params.co_blocks;
+    let tile = group / params.co_blocks;
+    let i0 = i32((tile / params.tiles_x) * 2u);
+    let j0 = i32((tile % params.tiles_x) * 16u);
+    let cin = params.in_channels;
+    let h = i32(params.in_height);
+    let wd = i32(params.in_width);
+    let half = lane & 1u;
+    // Physical row / column p of the padded map: reflect pad 1 after the x2 repeats the
+    // edge pixel (clamp); zero pad reads nothing (-1).
+    var pc0 = j0 - 1 + 0 + i32(lane >> 1u);
+    pc0 = select(select(-1, clamp(pc0, 0, wd - 1), params.reflect != 0u), pc0, pc0 >= 0 && pc0 < wd);
+    var pc1 = j0 - 1 + 4 + i32(lane >> 1u);
+    pc1 = select(select(-1, clamp(pc1, 0, wd - 1), params.reflect != 0u), pc1, pc1 >= 0 && pc1 < wd);
+    var pc2 = j0 - 1 + 8 + i32(lane >> 1u);
+    pc2 = select(select(-1, clamp(pc2, 0, wd - 1), params.reflect != 0u), pc2, pc2 >= 0 && pc2 < wd);
+    var pc3 = j0 - 1 + 12 + i32(lane >> 1u);
+    pc3 = select(select(-1, clamp(pc3, 0, wd - 1), params.reflect != 0u), pc3, pc3 >= 0 && pc3 < wd);
+    var pc4 = j0 - 1 + 16 + i32(lane >> 1u);
+    pc4 = select(select(-1, clamp(pc4, 0, wd - 1), params.reflect != 0u), pc4, pc4 >= 0 && pc4 < wd);
+    let chunks = (cin + 7u) / 8u;
+    var acc: array<f32, 128>;
+    for (var chunk = 0u; chunk < chunks; chunk++) {
+        let okc = chunk * 8u + half * 4u < cin;
+        let pre_c = min(chunk * 8u + half * 4u, cin - 4u);
+        let pre0 = pre[pre_c + 0u];
+        let pre1 = pre[pre_c + 1u];
+        let pre2 = pre[pre_c + 2u];
+        let pre3 = pre[pre_c + 3u];
+        let pre_scale = vec4<f32>(pre0.x, pre1.x, pre2.x, pre3.x);
+        let pre_shift = vec4<f32>(pre0.y, pre1.y, pre2.y, pre3.y);
+        var pr0 = i0 - 1 + 0;
+        pr0 = select(select(-1, clamp(pr0, 0, h - 1), params.reflect != 0u), pr0, pr0 >= 0 && pr0 < h);
+        let q0_0 = select(vec4<f32>(0.0), max(x4[select(0u, u32(pr0 * wd + pc0) * (cin / 4u) + chunk * 2u + half, okc && pr0 >= 0 && pc0 >= 0)] * pre_scale + pre_shift, vec4<f32>(0.0)), okc && pr0 >= 0 && pc0 >= 0);
+        let q0_1 = select(vec4<f32>(0.0), max(x4[select(0u, u32(pr0 * wd + pc1) * (cin / 4u) + chunk * 2u + half, okc && pr0 >= 0 && pc1 >= 0)] * pre_scale + pre_shift, vec4<f32>(0.0)), okc && pr0 >= 0 && pc1 >= 0);
+        let q0_2 = select(vec4<f32>(0.0), max(x4[select(0u, u32(pr0 * wd + pc2) * (cin / 4u) + chunk * 2u + half, okc && pr0 >= 0 && pc2 >= 0)] * pre_scale + pre_shift, vec4<f32>(0.0)), okc && pr0 >= 0 && pc2 >= 0);
+        let q0_3 = select(vec4<f32>(0.0), max(x4[select(0u, u32(pr0 * wd + pc3) * (cin / 4u) + chunk * 2u + half, okc && pr0 >= 0 && pc3 >= 0)] * pre_scale + pre_shift, vec4<f32>(0.0)), okc && pr0 >= 0 && pc3 >= 0);
+        let q0_4 = select(vec4<f32>(0.0), max(x4[select(0u, u32(pr0 * wd + pc4) * (cin / 4u) + chunk * 2u + half, okc && pr0 >= 0 && pc4 >= 0)] * pre_scale + pre_shift, vec4<f32>(0.0)), okc && pr0 >= 0 && pc4 >= 0);
+        var pr1 = i0 - 1 + 1;
+        pr1 = select(select(-1, clamp(pr1, 0, h - 1), params.reflect != 0u), pr1, pr1 >= 0 && pr1 < h);
+        let q1_0 = select(vec4<f32>(0.0), max(x4[select(0u, u32(pr1 * wd + pc0) * (cin / 4u) + chunk * 2u + half, okc && pr1 >= 0 && pc0 >= 0)] * pre_scale + pre_shift, vec4<f32>(0.0)), okc && pr1 >= 0 && pc0 >= 0);
+        let q1_1 = select(vec4<f32>(0.0), max(x4[select(0u, u32(pr1 * wd + pc1) * (cin / 4u) + chunk * 2u + half, okc && pr1 >= 0 && pc1 >= 0)] * pre_scale + pre_shift, vec4<f32>(0.0)), okc && pr1 >= 0 && pc1 >= 0);
+        let q1_2 = select(vec4<f32>(0.0), max(x4[select(0u, u32(pr1 * wd + pc2) * (cin / 4u) + chunk * 2u + half, okc && pr1 >= 0 && pc2 >= 0)] * pre_scale + pre_shift, vec4<f32>(0.0)), okc && pr1 >= 0 && pc2 >= 0);
+        let q1_3 = select(vec4<f32>(0.0), max(x4[select(0u, u32(pr1 * wd + pc3) * (cin / 4u) + chunk * 2u + half, okc && pr1 >= 0 && pc3 >= 0)] * pre_scale + pre_shift, vec4<f32>(0.0)), okc && pr1 >= 0 && pc3 >= 0);
+        let q1_4 = select(vec4<f32>(0.0), max(x4[select(0u, u32(pr1 * wd + pc4) * (cin / 4u) + chunk * 2u + half, okc && pr1 >= 0 && pc4 >= 0)] * pre_scale + pre_shift, vec4<f32>(0.0)), okc && pr1 >= 0 && pc4 >= 0);
+        var pr2 = i0 - 1 + 2;
+        pr2 = select(select(-1, clamp(pr2, 0, h - 1), params.reflect != 0u), pr2, pr2 >= 0 && pr2 < h);
+        let q2_0 = select(vec4<f32>(0.0), max(x4[select(0u, u32(pr2 * wd + pc0) * (cin / 4u) + chunk * 2u + half, okc && pr2 >= 0 && pc0 >= 0)] * pre_scale + pre_shift, vec4<f32>(0.0)), okc && pr2 >= 0 && pc0 >= 0);
+        let q2_1 = select(vec4<f32>(0.0), max(x4[select(0u, u32(pr2 * wd + pc1) * (cin / 4u) + chunk * 2u + half, okc && pr2 >= 0 && pc1 >= 0)] * pre_scale + pre_shift, vec4<f32>(0.0)), okc && pr2 >= 0 && pc1 >= 0);
+        let q2_2 = select(vec4<f32>(0.0), max(x4[select(0u, u32(pr2 * wd + pc2) * (cin / 4u) + chunk * 2u + half, okc && pr2 >= 0 && pc2 >= 0)] * pre_scale + pre_shift, vec4<f32>(0.0)), okc && pr2 >= 0 && pc2 >= 0);
+        let q2_3 = select(vec4<f32>(0.0), max(x4[select(0u, u32(pr2 * wd + pc3) * (cin / 4u) + chunk * 2u + half, okc && pr2 >= 0 && pc3 >= 0)] * pre_scale + pre_shift, vec4<f32>(0.0)), okc && pr2 >= 0 && pc3 >= 0);
+        let q2_4 = select(vec4<f32>(0.0), max(x4[select(0u, u32(pr2 * wd + pc4) * (cin / 4u) + chunk * 2u + half, okc && pr2 >= 0 && pc4 >= 0)] * pre_scale + pre_shift, vec4<f32>(0.0)), okc && pr2 >= 0 && pc4 >= 0);
+        var pr3 = i0 - 1 + 3;
+        pr3 = select(select(-1, clamp(pr3, 0, h - 1), params.reflect != 0u), pr3, pr3 >= 0 && pr3 < h);
+        let q3_0 = select(vec4<f32>(0.0), max(x4[select(0u, u32(pr3 * wd + pc0) * (cin / 4u) + chunk * 2u + half, okc && pr3 >= 0 && pc0 >= 0)] * pre_scale + pre_shift, vec4<f32>(0.0)), okc && pr3 >= 0 && pc0 >= 0);
+        let q3_1 = select(vec4<f32>(0.0), max(x4[select(0u, u32(pr3 * wd + pc1) * (cin / 4u) + chunk * 2u + half, okc && pr3 >= 0 && pc1 >= 0)] * pre_scale + pre_shift, vec4<f32>(0.0)), okc && pr3 >= 0 && pc1 >= 0);
+        let q3_2 = select(vec4<f32>(0.0), max(x4[select(0u, u32(pr3 * wd + pc2) * (cin / 4u) + chunk * 2u + half, okc && pr3 >= 0 && pc2 >= 0)] * pre_scale + pre_shift, vec4<f32>(0.0)), okc && pr3 >= 0 && pc2 >= 0);
+        let q3_3 = select(vec4<f32>(0.0), max(x4[select(0u, u32(pr3 * wd + pc3) * (cin / 4u) + chunk * 2u + half, okc && pr3 >= 0 && pc3 >= 0)] * pre_scale + pre_shift, vec4<f32>(0.0)), okc && pr3 >= 0 && pc3 >= 0);
+        let q3_4 = select(vec4<f32>(0.0), max(x4[select(0u, u32(pr3 * wd + pc4) * (cin / 4u) + chunk * 2u + half, okc && pr3 >= 0 && pc4 >= 0)] * pre_scale + pre_shift, vec4<f32>(0.0)), okc && pr3 >= 0 && pc4 >= 0);
+        {
+            let wi = ((((block * 16u + 0u) * chunks + chunk) * 8u + lane) * 2u);
+            let wa = weights[wi];
+            let wb = weights[wi + 1u];
+            acc[0] = fma(subgroupBroadcast(q0_0.w, 1u), wb.w, fma(subgroupBroadcast(q0_0.z, 1u), wb.z, fma(subgroupBroadcast(q0_0.y, 1u), wb.y, fma(subgroupBroadcast(q0_0.x, 1u), wb.x, fma(subgroupBroadcast(q0_0.w, 0u), wa.w, fma(subgroupBroadcast(q0_0.z, 0u), wa.z, fma(subgroupBroadcast(q0_0.y, 0u), wa.y, fma(subgroupBroadcast(q0_0.x, 0u), wa.x, acc[0]))))))));
+            acc[1] = fma(subgroupBroadcast(q0_0.w, 3u), wb.w, fma(subgroupBroadcast(q0_0.z, 3u), wb.z, fma(subgroupBroadcast(q0_0.y, 3u), wb.y, fma(subgroupBroadcast(q0_0.x, 3u), wb.x, fma(subgroupBroadcast(q0_0.w, 2u), wa.w, fma(subgroupBroadcast(q0_0.z, 2u), wa.z, fma(subgroupBroadcast(q0_0.y, 2u), wa.y, fma(subgroupBroadcast(q0_0.x, 2u), wa.x, acc[1]))))))));
+            acc[2] = fma(subgroupBroadcast(q0_0.w, 5u), wb.w, fma(subgroupBroadcast(q0_0.z, 5u), wb.z, fma(subgroupBroadcast(q0_0.y, 5u), wb.y, fma(subgroupBroadcast(q0_0.x, 5u), wb.x, fma(subgroupBroadcast(q0_0.w, 4u), wa.w, fma(subgroupBroadcast(q0_0.z, 4u), wa.z, fma(subgroupBroadcast(q0_0.y, 4u), wa.y, fma(subgroupBroadcast(q0_0.x, 4u), wa.x, acc[2]))))))));
+            acc[3] = fma(subgroupBroadcast(q0_0.w, 7u), wb.w, fma(subgroupBroadcast(q0_0.z, 7u), wb.z, fma(subgroupBroadcast(q0_0.y, 7u), wb.y, fma(subgroupBroadcast(q0_0.x, 7u), wb.x, fma(subgroupBroadcast(q0_0.w, 6u), wa.w, fma(subgroupBroadcast(q0_0.z, 6u), wa.z, fma(subgroupBroadcast(q0_0.y, 6u), wa.y, fma(subgroupBroadcast(q0_0.x, 6u), wa.x, acc[3]))))))));
+            acc[4] = fma(subgroupBroadcast(q0_1.w, 1u), wb.w, fma(subgroupBroadcast(q0_1.z, 1u), wb.z, fma(subgroupBroadcast(q0_1.y, 1u), wb.y, fma(subgroupBroadcast(q0_1.x, 1u), wb.x, fma(subgroupBroadcast(q0_1.w, 0u), wa.w, fma(subgroupBroadcast(q0_1.z, 0u), wa.z, fma(subgroupBroadcast(q0_1.y, 0u), wa.y, fma(subgroupBroadcast(q0_1.x, 0u), wa.x, acc[4]))))))));
+            acc[5] = fma(subgroupBroadcast(q0_1.w, 3u), wb.w, fma(subgroupBroadcast(q0_1.z, 3u), wb.z, fma(subgroupBroadcast(q0_1.y, 3u), wb.y, fma(subgroupBroadcast(q0_1.x, 3u), wb.x, fma(subgroupBroadcast(q0_1.w, 2u), wa.w, fma(subgroupBroadcast(q0_1.z, 2u), wa.z, fma(subgroupBroadcast(q0_1.y, 2u), wa.y, fma(subgroupBroadcast(q0_1.x, 2u), wa.x, acc[5]))))))));
+            acc[6] = fma(subgroupBroadcast(q0_1.w, 5u), wb.w, fma(subgroupBroadcast(q0_1.z, 5u), wb.z, fma(subgroupBroadcast(q0_1.y, 5u), wb.y, fma(subgroupBroadcast(q0_1.x, 5u), wb.x, fma(subgroupBroadcast(q0_1.w, 4u), wa.w, fma(subgroupBroadcast(q0_1.z, 4u), wa.z, fma(subgroupBroadcast(q0_1.y, 4u), wa.y, fma(subgroupBroadcast(q0_1.x, 4u), wa.x, acc[6]))))))));
+            acc[7] = fma(subgroupBroadcast(q0_1.w, 7u), wb.w, fma(subgroupBroadcast(q0_1.z, 7u), wb.z, fma(subgroupBroadcast(q0_1.y, 7u), wb.y, fma(subgroupBroadcast(q0_1.x, 7u), wb.x, fma(subgroupBroadcast(q0_1.w, 6u), wa.w, fma(subgroupBroadcast(q0_1.z, 6u), wa.z, fma(subgroupBroadcast(q0_1.y, 6u), wa.y, fma(subgroupBroadcast(q0_1.x, 6u), wa.x, acc[7]))))))));
+            acc[8] = fma(subgroupBroadcast(q0_2.w, 1u), wb.w, fma(subgroupBroadcast(q0_2.z, 1u), wb.z, fma(subgroupBroadcast(q0_2.y, 1u), wb.y, fma(subgroupBroadcast(q0_2.x, 1u), wb.x, fma(subgroupBroadcast(q0_2.w, 0u), wa.w, fma(subgroupBroadcast(q0_2.z, 0u), wa.z, fma(subgroupBroadcast(q0_2.y, 0u), wa.y, fma(subgroupBroadcast(q0_2.x, 0u), wa.x, acc[8]))))))));
+            acc[9] = fma(subgroupBroadcast(q0_2.w, 3u), wb.w, fma(subgroupBroadcast(q0_2.z, 3u), wb.z, fma(subgroupBroadcast(q0_2.y, 3u), wb.y, fma(subgroupBroadcast(q0_2.x, 3u), wb.x, fma(subgroupBroadcast(q0_2.w, 2u), wa.w, fma(subgroupBroadcast(q0_2.z, 2u), wa.z, fma(subgroupBroadcast(q0_2.y, 2u), wa.y, fma(subgroupBroadcast(q0_2.x, 2u), wa.x, acc[9]))))))));
+            acc[10] = fma(subgroupBroadcast(q0_2.w, 5u), wb.w, fma(subgroupBroadcast(q0_2.z, 5u), wb.z, fma(subgroupBroadcast(q0_2.y, 5u), wb.y, fma(subgroupBroadcast(q0_2.x, 5u), wb.x, fma(subgroupBroadcast(q0_2.w, 4u), wa.w, fma(subgroupBroadcast(q0_2.z, 4u), wa.z, fma(subgroupBroadcast(q0_2.y, 4u), wa.y, fma(subgroupBroadcast(q0_2.x, 4u), wa.x, acc[10]))))))));
+            acc[11] = fma(subgroupBroadcast(q0_2.w, 7u), wb.w, fma(subgroupBroadcast(q0_2.z, 7u), wb.z, fma(subgroupBroadcast(q0_2.y, 7u), wb.y, fma(subgroupBroadcast(q0_2.x, 7u), wb.x, fma(subgroupBroadcast(q0_2.w, 6u), wa.w, fma(subgroupBroadcast(q0_2.z, 6u), wa.z, fma(subgroupBroadcast(q0_2.y, 6u), wa.y, fma(subgroupBroadcast(q0_2.x, 6u), wa.x, acc[11]))))))));
+            acc[12] = fma(subgroupBroadcast(q0_3.w, 1u), wb.w, fma(subgroupBroadcast(q0_3.z, 1u), wb.z, fma(subgroupBroadcast(q0_3.y, 1u), wb.y, fma(subgroupBroadcast(q0_3.x, 1u), wb.x, fma(subgroupBroadcast(q0_3.w, 0u), wa.w, fma(subgroupBroadcast(q0_3.z, 0u), wa.z, fma(subgroupBroadcast(q0_3.y, 0u), wa.y, fma(subgroupBroadcast(q0_3.x, 0u), wa.x, acc[12]))))))));
+            acc[13] = fma(subgroupBroadcast(q0_3.w, 3u), wb.w, fma(subgroupBroadcast(q0_3.z, 3u), wb.z, fma(subgroupBroadcast(q0_3.y, 3u), wb.y, fma(subgroupBroadcast(q0_3.x, 3u), wb.x, fma(subgroupBroadcast(q0_3.w, 2u), wa.w, fma(subgroupBroadcast(q0_3.z, 2u), wa.z, fma(subgroupBroadcast(q0_3.y, 2u), wa.y, fma(subgroupBroadcast(q0_3.x, 2u), wa.x, acc[13]))))))));
+            acc[14] = fma(subgroupBroadcast(q0_3.w, 5u), wb.w, fma(subgroupBroadcast(q0_3.z, 5u), wb.z, fma(subgroupBroadcast(q0_3.y, 5u), wb.y, fma(subgroupBroadcast(q0_3.x, 5u), wb.x, fma(subgroupBroadcast(q0_3.w, 4u), wa.w, fma(subgroupBroadcast(q0_3.z, 4u), wa.z, fma(subgroupBroadcast(q0_3.y, 4u), wa.y, fma(subgroupBroadcast(q0_3.x, 4u), wa.x, acc[14]))))))));
+            acc[15] = fma(subgroupBroadcast(q0_3.w, 7u), wb.w, fma(subgroupBroadcast(q0_3.z, 7u), wb.z, fma(subgroupBroadcast(q0_3.y, 7u), wb.y, fma(subgroupBroadcast(q0_3.x, 7u), wb.x, fma(subgroupBroadcast(q0_3.w, 6u), wa.w, fma(subgroupBroadcast(q0_3.z, 6u), wa.z, fma(subgroupBroadcast(q0_3.y, 6u), wa.y, fma(subgroupBroadcast(q0_3.x, 6u), wa.x, acc[15]))))))));
+            acc[16] = fma(subgroupBroadcast(q1_0.w, 1u), wb.w, fma(subgroupBroadcast(q1_0.z, 1u), wb.z, fma(subgroupBroadcast(q1_0.y, 1u), wb.y, fma(subgroupBroadcast(q1_0.x, 1u), wb.x, fma(subgroupBroadcast(q1_0.w, 0u), wa.w, fma(subgroupBroadcast(q1_0.z, 0u), wa.z, fma(subgroupBroadcast(q1_0.y, 0u), wa.y, fma(subgroupBroadcast(q1_0.x, 0u), wa.x, acc[16]))))))));
+            acc[17] = fma(subgroupBroadcast(q1_0.w, 3u), wb.w, fma(subgroupBroadcast(q1_0.z, 3u), wb.z, fma(subgroupBroadcast(q1_0.y, 3u), wb.y, fma(subgroupBroadcast(q1_0.x, 3u), wb.x, fma(subgroupBroadcast(q1_0.w, 2u), wa.w, fma(subgroupBroadcast(q1_0.z, 2u), wa.z, fma(subgroupBroadcast(q1_0.y, 2u), wa.y, fma(subgroupBroadcast(q1_0.x, 2u), wa.x, acc[17]))))))));
+            acc[18] = fma(subgroupBroadcast(q1_0.w, 5u), wb.w, fma(subgroupBroadcast(q1_0.z, 5u), wb.z, fma(subgroupBroadcast(q1_0.y, 5u), wb.y, fma(subgroupBroadcast(q1_0.x, 5u), wb.x, fma(subgroupBroadcast(q1_0.w, 4u), wa.w, fma(subgroupBroadcast(q1_0.z, 4u), wa.z, fma(subgroupBroadcast(q1_0.y, 4u), wa.y, fma(subgroupBroadcast(q1_0.x, 4u), wa.x, acc[18]))))))));
+            acc[19] = fma(subgroupBroadcast(q1_0.w, 7u), wb.w, fma(subgroupBroadcast(q1_0.z, 7u), wb.z, fma(subgroupBroadcast(q1_0.y, 7u), wb.y, fma(subgroupBroadcast(q1_0.x, 7u), wb.x, fma(subgroupBroadcast(q1_0.w, 6u), wa.w, fma(subgroupBroadcast(q1_0.z, 6u), wa.z, fma(subgroupBroadcast(q1_0.y, 6u), wa.y, fma(subgroupBroadcast(q1_0.x, 6u), wa.x, acc[19]))))))));
+            acc[20] = fma(subgroupBroadcast(q1_1.w, 1u), wb.w, fma(subgroupBroadcast(q1_1.z, 1u), wb.z, fma(subgroupBroadcast(q1_1.y, 1u), wb.y, fma(subgroupBroadcast(q1_1.x, 1u), wb.x, fma(subgroupBroadcast(q1_1.w, 0u), wa.w, fma(subgroupBroadcast(q1_1.z, 0u), wa.z, fma(subgroupBroadcast(q1_1.y, 0u), wa.y, fma(subgroupBroadcast(q1_1.x, 0u), wa.x, acc[20]))))))));
+            acc[21] = fma(subgroupBroadcast(q1_1.w, 3u), wb.w, fma(subgroupBroadcast(q1_1.z, 3u), wb.z, fma(subgroupBroadcast(q1_1.y, 3u), wb.y, fma(subgroupBroadcast(q1_1.x, 3u), wb.x, fma(subgroupBroadcast(q1_1.w, 2u), wa.w, fma(subgroupBroadcast(q1_1.z, 2u), wa.z, fma(subgroupBroadcast(q1_1.y, 2u), wa.y, fma(subgroupBroadcast(q1_1.x, 2u), wa.x, acc[21]))))))));
+            acc[22] = fma(subgroupBroadcast(q1_1.w, 5u), wb.w, fma(subgroupBroadcast(q1_1.z, 5u), wb.z, fma(subgroupBroadcast(q1_1.y, 5u), wb.y, fma(subgroupBroadcast(q1_1.x, 5u), wb.x, fma(subgroupBroadcast(q1_1.w, 4u), wa.w, fma(subgroupBroadcast(q1_1.z, 4u), wa.z, fma(subgroupBroadcast(q1_1.y, 4u), wa.y, fma(subgroupBroadcast(q1_1.x, 4u), wa.x, acc[22]))))))));
+            acc[23] = fma(subgroupBroadcast(q1_1.w, 7u), wb.w, fma(subgroupBroadcast(q1_1.z, 7u), wb.z, fma(subgroupBroadcast(q1_1.y, 7u), wb.y, fma(subgroupBroadcast(q1_1.x, 7u), wb.x, fma(subgroupBroadcast(q1_1.w, 6u), wa.w, fma(subgroupBroadcast(q1_1.z, 6u), wa.z, fma(subgroupBroadcast(q1_1.y, 6u), wa.y, fma(subgroupBroadcast(q1_1.x, 6u), wa.x, acc[23]))))))));
+            acc[24] = fma(subgroupBroadcast(q1_2.w, 1u), wb.w, fma(subgroupBroadcast(q1_2.z, 1u), wb.z, fma(subgroupBroadcast(q1_2.y, 1u), wb.y, fma(subgroupBroadcast(q1_2.x, 1u), wb.x, fma(subgroupBroadcast(q1_2.w, 0u), wa.w, fma(subgroupBroadcast(q1_2.z, 0u), wa.z, fma(subgroupBroadcast(q1_2.y, 0u), wa.y, fma(subgroupBroadcast(q1_2.x, 0u), wa.x, acc[24]))))))));
+            acc[25] = fma(subgroupBroadcast(q1_2.w, 3u), wb.w, fma(subgroupBroadcast(q1_2.z, 3u), wb.z, fma(subgroupBroadcast(q1_2.y, 3u), wb.y, fma(subgroupBroadcast(q1_2.x, 3u), wb.x, fma(subgroupBroadcast(q1_2.w, 2u), wa.w, fma(subgroupBroadcast(q1_2.z, 2u), wa.z, fma(subgroupBroadcast(q1_2.y, 2u), wa.y, fma(subgroupBroadcast(q1_2.x, 2u), wa.x, acc[25]))))))));
+            acc[26] = fma(subgroupBroadcast(q1_2.w, 5u), wb.w, fma(subgroupBroadcast(q1_2.z, 5u), wb.z, fma(subgroupBroadcast(q1_2.y, 5u), wb.y, fma(subgroupBroadcast(q1_2.x, 5u), wb.x, fma(subgroupBroadcast(q1_2.w, 4u), wa.w, fma(subgroupBroadcast(q1_2.z, 4u), wa.z, fma(subgroupBroadcast(q1_2.y, 4u), wa.y, fma(subgroupBroadcast(q1_2.x, 4u), wa.x, acc[26]))))))));
+            acc[27] = fma(subgroupBroadcast(q1_2.w, 7u), wb.w, fma(subgroupBroadcast(q1_2.z, 7u), wb.z, fma(subgroupBroadcast(q1_2.y, 7u), wb.y, fma(subgroupBroadcast(q1_2.x, 7u), wb.x, fma(subgroupBroadcast(q1_2.w, 6u), wa.w, fma(subgroupBroadcast(q1_2.z, 6u), wa.z, fma(subgroupBroadcast(q1_2.y, 6u), wa.y, fma(subgroupBroadcast(q1_2.x, 6u), wa.x, acc[27]))))))));
+            acc[28] = fma(subgroupBroadcast(q1_3.w, 1u), wb.w, fma(subgroupBroadcast(q1_3.z, 1u), wb.z, fma(subgroupBroadcast(q1_3.y, 1u), wb.y, fma(subgroupBroadcast(q1_3.x, 1u), wb.x, fma(subgroupBroadcast(q1_3.w, 0u), wa.w, fma(subgroupBroadcast(q1_3.z, 0u), wa.z, fma(subgroupBroadcast(q1_3.y, 0u), wa.y, fma(subgroupBroadcast(q1_3.x, 0u), wa.x, acc[28]))))))));
+            acc[29] = fma(subgroupBroadcast(q1_3.w, 3u), wb.w, fma(subgroupBroadcast(q1_3.z, 3u), wb.z, fma(subgroupBroadcast(q1_3.y, 3u), wb.y, fma(subgroupBroadcast(q1_3.x, 3u), wb.x, fma(subgroupBroadcast(q1_3.w, 2u), wa.w, fma(subgroupBroadcast(q1_3.z, 2u), wa.z, fma(subgroupBroadcast(q1_3.y, 2u), wa.y, fma(subgroupBroadcast(q1_3.x, 2u), wa.x, acc[29]))))))));
+            acc[30] = fma(subgroupBroadcast(q1_3.w, 5u), wb.w, fma(subgroupBroadcast(q1_3.z, 5u), wb.z, fma(subgroupBroadcast(q1_3.y, 5u), wb.y, fma(subgroupBroadcast(q1_3.x, 5u), wb.x, fma(subgroupBroadcast(q1_3.w, 4u), wa.w, fma(subgroupBroadcast(q1_3.z, 4u), wa.z, fma(subgroupBroadcast(q1_3.y, 4u), wa.y, fma(subgroupBroadcast(q1_3.x, 4u), wa.x, acc[30]))))))));
+            acc[31] = fma(subgroupBroadcast(q1_3.w, 7u), wb.w, fma(subgroupBroadcast(q1_3.z, 7u), wb.z, fma(subgroupBroadcast(q1_3.y, 7u), wb.y, fma(subgroupBroadcast(q1_3.x, 7u), wb.x, fma(subgroupBroadcast(q1_3.w, 6u), wa.w, fma(subgroupBroadcast(q1_3.z, 6u), wa.z, fma(subgroupBroadcast(q1_3.y, 6u), wa.y, fma(subgroupBroadcast(q1_3.x, 6u), wa.x, acc[31]))))))));
+        }
+        {
+            let wi = ((((block * 16u + 1u) * chunks + chunk) * 8u + lane) * 2u);
+            let wa = weights[wi];
+            let wb = weights[wi + 1u];
+            acc[0] = fma(subgroupBroadcast(q0_0.w, 3u), wb.w, fma(subgroupBroadcast(q0_0.z, 3u), wb.z, fma(subgroupBroadcast(q0_0.y, 3u), wb.y, fma(subgroupBroadcast(q0_0.x, 3u), wb.x, fma(subgroupBroadcast(q0_0.w, 2u), wa.w, fma(subgroupBroadcast(q0_0.z, 2u), wa.z, fma(subgroupBroadcast(q0_0.y, 2u), wa.y, fma(subgroupBroadcast(q0_0.x, 2u), wa.x, acc[0]))))))));
+            acc[1] = fma(subgroupBroadcast(q0_0.w, 5u), wb.w, fma(subgroupBroadcast(q0_0.z, 5u), wb.z, fma(subgroupBroadcast(q0_0.y, 5u), wb.y, fma(subgroupBroadcast(q0_0.x, 5u), wb.x, fma(subgroupBroadcast(q0_0.w, 4u), wa.w, fma(subgroupBroadcast(q0_0.z, 4u), wa.z, fma(subgroupBroadcast(q0_0.y, 4u), wa.y, fma(subgroupBroadcast(q0_0.x, 4u), wa.x, acc[1]))))))));
+            acc[2] = fma(subgroupBroadcast(q0_0.w, 7u), wb.w, fma(subgroupBroadcast(q0_0.z, 7u), wb.z, fma(subgroupBroadcast(q0_0.y, 7u), wb.y, fma(subgroupBroadcast(q0_0.x, 7u), wb.x, fma(subgroupBroadcast(q0_0.w, 6u), wa.w, fma(subgroupBroadcast(q0_0.z, 6u), wa.z, fma(subgroupBroadcast(q0_0.y, 6u), wa.y, fma(subgroupBroadcast(q0_0.x, 6u), wa.x, acc[2]))))))));
+            acc[3] = fma(subgroupBroadcast(q0_1.w, 1u), wb.w, fma(subgroupBroadcast(q0_1.z, 1u), wb.z, fma(subgroupBroadcast(q0_1.y, 1u), wb.y, fma(subgroupBroadcast(q0_1.x, 1u), wb.x, fma(subgroupBroadcast(q0_1.w, 0u), wa.w, fma(subgroupBroadcast(q0_1.z, 0u), wa.z, fma(subgroupBroadcast(q0_1.y, 0u), wa.y, fma(subgroupBroadcast(q0_1.x, 0u), wa.x, acc[3]))))))));
+            acc[4] = fma(subgroupBroadcast(q0_1.w, 3u), wb.w, fma(subgroupBroadcast(q0_1.z, 3u), wb.z, fma(subgroupBroadcast(q0_1.y, 3u), wb.y, fma(subgroupBroadcast(q0_1.x, 3u), wb.x, fma(subgroupBroadcast(q0_1.w, 2u), wa.w, fma(subgroupBroadcast(q0_1.z, 2u), wa.z, fma(subgroupBroadcast(q0_1.y, 2u), wa.y, fma(subgroupBroadcast(q0_1.x, 2u), wa.x, acc[4]))))))));
+            acc[5] = fma(subgroupBroadcast(q0_1.w, 5u), wb.w, fma(subgroupBroadcast(q0_1.z, 5u), wb.z, fma(subgroupBroadcast(q0_1.y, 5u), wb.y, fma(subgroupBroadcast(q0_1.x, 5u), wb.x, fma(subgroupBroadcast(q0_1.w, 4u), wa.w, fma(subgroupBroadcast(q0_1.z, 4u), wa.z, fma(subgroupBroadcast(q0_1.y, 4u), wa.y, fma(subgroupBroadcast(q0_1.x, 4u), wa.x, acc[5]))))))));
+            acc[6] = fma(subgroupBroadcast(q0_1.w, 7u), wb.w, fma(subgroupBroadcast(q0_1.z, 7u), wb.z, fma(subgroupBroadcast(q0_1.y, 7u), wb.y, fma(subgroupBroadcast(q0_1.x, 7u), wb.x, fma(subgroupBroadcast(q0_1.w, 6u), wa.w, fma(subgroupBroadcast(q0_1.z, 6u), wa.z, fma(subgroupBroadcast(q0_1.y, 6u), wa.y, fma(subgroupBroadcast(q0_1.x, 6u), wa.x, acc[6]))))))));
+            acc[7] = fma(subgroupBroadcast(q0_2.w, 1u), wb.w, fma(subgroupBroadcast(q0_2.z, 1u), wb.z, fma(subgroupBroadcast(q0_2.y, 1u), wb.y, fma(subgroupBroadcast(q0_2.x, 1u), wb.x, fma(subgroupBroadcast(q0_2.w, 0u), wa.w, fma(subgroupBroadcast(q0_2.z, 0u), wa.z, fma(subgroupBroadcast(q0_2.y, 0u), wa.y, fma(subgroupBroadcast(q0_2.x, 0u), wa.x, acc[7]))))))));
+            acc[8] = fma(subgroupBroadcast(q0_2.w, 3u), wb.w, fma(subgroupBroadcast(q0_2.z, 3u), wb.z, fma(subgroupBroadcast(q0_2.y, 3u), wb.y, fma(subgroupBroadcast(q0_2.x, 3u), wb.x, fma(subgroupBroadcast(q0_2.w, 2u), wa.w, fma(subgroupBroadcast(q0_2.z, 2u), wa.z, fma(subgroupBroadcast(q0_2.y, 2u), wa.y, fma(subgroupBroadcast(q0_2.x, 2u), wa.x, acc[8]))))))));
+            acc[9] = fma(subgroupBroadcast(q0_2.w, 5u), wb.w, fma(subgroupBroadcast(q0_2.z, 5u), wb.z, fma(subgroupBroadcast(q0_2.y, 5u), wb.y, fma(subgroupBroadcast(q0_2.x, 5u), wb.x, fma(subgroupBroadcast(q0_2.w, 4u), wa.w, fma(subgroupBroadcast(q0_2.z, 4u), wa.z, fma(subgroupBroadcast(q0_2.y, 4u), wa.y, fma(subgroupBroadcast(q0_2.x, 4u), wa.x, acc[9]))))))));
+            acc[10] = fma(subgroupBroadcast(q0_2.w, 7u), wb.w, fma(subgroupBroadcast(q0_2.z, 7u), wb.z, fma(subgroupBroadcast(q0_2.y, 7u), wb.y, fma(subgroupBroadcast(q0_2.x, 7u), wb.x, fma(subgroupBroadcast(q0_2.w, 6u), wa.w, fma(subgroupBroadcast(q0_2.z, 6u), wa.z, fma(subgroupBroadcast(q0_2.y, 6u), wa.y, fma(subgroupBroadcast(q0_2.x, 6u), wa.x, acc[10]))))))));
+            acc[11] = fma(subgroupBroadcast(q0_3.w, 1u), wb.w, fma(subgroupBroadcast(q0_3.z, 1u), wb.z, fma(subgroupBroadcast(q0_3.y, 1u), wb.y, fma(subgroupBroadcast(q0_3.x, 1u), wb.x, fma(subgroupBroadcast(q0_3.w, 0u), wa.w, fma(subgroupBroadcast(q0_3.z, 0u), wa.z, fma(subgroupBroadcast(q0_3.y, 0u), wa.y, fma(subgroupBroadcast(q0_3.x, 0u), wa.x, acc[11]))))))));
+            acc[12] = fma(subgroupBroadcast(q0_3.w, 3u), wb.w, fma(subgroupBroadcast(q0_3.z, 3u), wb.z, fma(subgroupBroadcast(q0_3.y, 3u), wb.y, fma(subgroupBroadcast(q0_3.x, 3u), wb.x, fma(subgroupBroadcast(q0_3.w, 2u), wa.w, fma(subgroupBroadcast(q0_3.z, 2u), wa.z, fma(subgroupBroadcast(q0_3.y, 2u), wa.y, fma(subgroupBroadcast(q0_3.x, 2u), wa.x, acc[12]))))))));
+            acc[13] = fma(subgroupBroadcast(q0_3.w, 5u), wb.w, fma(subgroupBroadcast(q0_3.z, 5u), wb.z, fma(subgroupBroadcast(q0_3.y, 5u), wb.y, fma(subgroupBroadcast(q0_3.x, 5u), wb.x, fma(subgroupBroadcast(q0_3.w, 4u), wa.w, fma(subgroupBroadcast(q0_3.z, 4u), wa.z, fma(subgroupBroadcast(q0_3.y, 4u), wa.y, fma(subgroupBroadcast(q0_3.x, 4u), wa.x, acc[13]))))))));
+            acc[14] = fma(subgroupBroadcast(q0_3.w, 7u), wb.w, fma(subgroupBroadcast(q0_3.z, 7u), wb.z, fma(subgroupBroadcast(q0_3.y, 7u), wb.y, fma(subgroupBroadcast(q0_3.x, 7u), wb.x, fma(subgroupBroadcast(q0_3.w, 6u), wa.w, fma(subgroupBroadcast(q0_3.z, 6u), wa.z, fma(subgroupBroadcast(q0_3.y, 6u), wa.y, fma(subgroupBroadcast(q0_3.x, 6u), wa.x, acc[14]))))))));
+            acc[15] = fma(subgroupBroadcast(q0_4.w, 1u), wb.w, fma(subgroupBroadcast(q0_4.z, 1u), wb.z, fma(subgroupBroadcast(q0_4.y, 1u), wb.y, fma(subgroupBroadcast(q0_4.x, 1u), wb.x, fma(subgroupBroadcast(q0_4.w, 0u), wa.w, fma(subgroupBroadcast(q0_4.z, 0u), wa.z, fma(subgroupBroadcast(q0_4.y, 0u), wa.y, fma(subgroupBroadcast(q0_4.x, 0u), wa.x, acc[15]))))))));
+            acc[16] = fma(subgroupBroadcast(q1_0.w, 3u), wb.w, fma(subgroupBroadcast(q1_0.z, 3u), wb.z, fma(subgroupBroadcast(q1_0.y, 3u), wb.y, fma(subgroupBroadcast(q1_0.x, 3u), wb.x, fma(subgroupBroadcast(q1_0.w, 2u), wa.w, fma(subgroupBroadcast(q1_0.z, 2u), wa.z, fma(subgroupBroadcast(q1_0.y, 2u), wa.y, fma(subgroupBroadcast(q1_0.x, 2u), wa.x, acc[16]))))))));
+            acc[17] = fma(subgroupBroadcast(q1_0.w, 5u), wb.w, fma(subgroupBroadcast(q1_0.z, 5u), wb.z, fma(subgroupBroadcast(q1_0.y, 5u), wb.y, fma(subgroupBroadcast(q1_0.x, 5u), wb.x, fma(subgroupBroadcast(q1_0.w, 4u), wa.w, fma(subgroupBroadcast(q1_0.z, 4u), wa.z, fma(subgroupBroadcast(q1_0.y, 4u), wa.y, fma(subgroupBroadcast(q1_0.x, 4u), wa.x, acc[17]))))))));
+            acc[18] = fma(subgroupBroadcast(q1_0.w, 7u), wb.w, fma(subgroupBroadcast(q1_0.z, 7u), wb.z, fma(subgroupBroadcast(q1_0.y, 7u), wb.y, fma(subgroupBroadcast(q1_0.x, 7u), wb.x, fma(subgroupBroadcast(q1_0.w, 6u), wa.w, fma(subgroupBroadcast(q1_0.z, 6u), wa.z, fma(subgroupBroadcast(q1_0.y, 6u), wa.y, fma(subgroupBroadcast(q1_0.x, 6u), wa.x, acc[18]))))))));
+            acc[19] = fma(subgroupBroadcast(q1_1.w, 1u), wb.w, fma(subgroupBroadcast(q1_1.z, 1u), wb.z, fma(subgroupBroadcast(q1_1.y, 1u), wb.y, fma(subgroupBroadcast(q1_1.x, 1u), wb.x, fma(subgroupBroadcast(q1_1.w, 0u), wa.w, fma(subgroupBroadcast(q1_1.z, 0u), wa.z, fma(subgroupBroadcast(q1_1.y, 0u), wa.y, fma(subgroupBroadcast(q1_1.x, 0u), wa.x, acc[19]))))))));
+            acc[20] = fma(subgroupBroadcast(q1_1.w, 3u), wb.w, fma(subgroupBroadcast(q1_1.z, 3u), wb.z, fma(subgroupBroadcast(q1_1.y, 3u), wb.y, fma(subgroupBroadcast(q1_1.x, 3u), wb.x, fma(subgroupBroadcast(q1_1.w, 2u), wa.w, fma(subgroupBroadcast(q1_1.z, 2u), wa.z, fma(subgroupBroadcast(q1_1.y, 2u), wa.y, fma(subgroupBroadcast(q1_1.x, 2u), wa.x, acc[20]))))))));
+            acc[21] = fma(subgroupBroadcast(q1_1.w, 5u), wb.w, fma(subgroupBroadcast(q1_1.z, 5u), wb.z, fma(subgroupBroadcast(q1_1.y, 5u), wb.y, fma(subgroupBroadcast(q1_1.x, 5u), wb.x, fma(subgroupBroadcast(q1_1.w, 4u), wa.w, fma(subgroupBroadcast(q1_1.z, 4u), wa.z, fma(subgroupBroadcast(q1_1.y, 4u), wa.y, fma(subgroupBroadcast(q1_1.x, 4u), wa.x, acc[21]))))))));
+            acc[22] = fma(subgroupBroadcast(q1_1.w, 7u), wb.w, fma(subgroupBroadcast(q1_1.z, 7u), wb.z, fma(subgroupBroadcast(q1_1.y, 7u), wb.y, fma(subgroupBroadcast(q1_1.x, 7u), wb.x, fma(subgroupBroadcast(q1_1.w, 6u), wa.w, fma(subgroupBroadcast(q1_1.z, 6u), wa.z, fma(subgroupBroadcast(q1_1.y, 6u), wa.y, fma(subgroupBroadcast(q1_1.x, 6u), wa.x, acc[22]))))))));
+            acc[23] = fma(subgroupBroadcast(q1_2.w, 1u), wb.w, fma(subgroupBroadcast(q1_2.z, 1u), wb.z, fma(subgroupBroadcast(q1_2.y, 1u), wb.y, fma(subgroupBroadcast(q1_2.x, 1u), wb.x, fma(subgroupBroadcast(q1_2.w, 0u), wa.w, fma(subgroupBroadcast(q1_2.z, 0u), wa.z, fma(subgroupBroadcast(q1_2.y, 0u), wa.y, fma(subgroupBroadcast(q1_2.x, 0u), wa.x, acc[23]))))))));
+            acc[24] = fma(subgroupBroadcast(q1_2.w, 3u), wb.w, fma(subgroupBroadcast(q1_2.z, 3u), wb.z, fma(subgroupBroadcast(q1_2.y, 3u), wb.y, fma(subgroupBroadcast(q1_2.x, 3u), wb.x, fma(subgroupBroadcast(q1_2.w, 2u), wa.w, fma(subgroupBroadcast(q1_2.z, 2u), wa.z, fma(subgroupBroadcast(q1_2.y, 2u), wa.y, fma(subgroupBroadcast(q1_2.x, 2u), wa.x, acc[24]))))))));
+            acc[25] = fma(subgroupBroadcast(q1_2.w, 5u), wb.w, fma(subgroupBroadcast(q1_2.z, 5u), wb.z, fma(subgroupBroadcast(q1_2.y, 5u), wb.y, fma(subgroupBroadcast(q1_2.x, 5u), wb.x, fma(subgroupBroadcast(q1_2.w, 4u), wa.w, fma(subgroupBroadcast(q1_2.z, 4u), wa.z, fma(subgroupBroadcast(q1_2.y, 4u), wa.y, fma(subgroupBroadcast(q1_2.x, 4u), wa.x, acc[25]))))))));
+            acc[26] = fma(subgroupBroadcast(q1_2.w, 7u), wb.w, fma(subgroupBroadcast(q1_2.z, 7u), wb.z, fma(subgroupBroadcast(q1_2.y, 7u), wb.y, fma(subgroupBroadcast(q1_2.x, 7u), wb.x, fma(subgroupBroadcast(q1_2.w, 6u), wa.w, fma(subgroupBroadcast(q1_2.z, 6u), wa.z, fma(subgroupBroadcast(q1_2.y, 6u), wa.y, fma(subgroupBroadcast(q1_2.x, 6u), wa.x, acc[26]))))))));
+            acc[27] = fma(subgroupBroadcast(q1_3.w, 1u), wb.w, fma(subgroupBroadcast(q1_3.z, 1u), wb.z, fma(subgroupBroadcast(q1_3.y, 1u), wb.y, fma(subgroupBroadcast(q1_3.x, 1u), wb.x, fma(subgroupBroadcast(q1_3.w, 0u), wa.w, fma(subgroupBroadcast(q1_3.z, 0u), wa.z, fma(subgroupBroadcast(q1_3.y, 0u), wa.y, fma(subgroupBroadcast(q1_3.x, 0u), wa.x, acc[27]))))))));
+            acc[28] = fma(subgroupBroadcast(q1_3.w, 3u), wb.w, fma(subgroupBroadcast(q1_3.z, 3u), wb.z, fma(subgroupBroadcast(q1_3.y, 3u), wb.y, fma(subgroupBroadcast(q1_3.x, 3u), wb.x, fma(subgroupBroadcast(q1_3.w, 2u), wa.w, fma(subgroupBroadcast(q1_3.z, 2u), wa.z, fma(subgroupBroadcast(q1_3.y, 2u), wa.y, fma(subgroupBroadcast(q1_3.x, 2u), wa.x, acc[28]))))))));
+            acc[29] = fma(subgroupBroadcast(q1_3.w, 5u), wb.w, fma(subgroupBroadcast(q1_3.z, 5u), wb.z, fma(subgroupBroadcast(q1_3.y, 5u), wb.y, fma(subgroupBroadcast(q1_3.x, 5u), wb.x, fma(subgroupBroadcast(q1_3.w, 4u), wa.w, fma(subgroupBroadcast(q1_3.z, 4u), wa.z, fma(subgroupBroadcast(q1_3.y, 4u), wa.y, fma(subgroupBroadcast(q1_3.x, 4u), wa.x, acc[29]))))))));
+            acc[30] = fma(subgroupBroadcast(q1_3.w, 7u), wb.w, fma(subgroupBroadcast(q1_3.z, 7u), wb.z, fma(subgroupBroadcast(q1_3.y, 7u), wb.y, fma(subgroupBroadcast(q1_3.x, 7u), wb.x, fma(subgroupBroadcast(q1_3.w, 6u), wa.w, fma(subgroupBroadcast(q1_3.z, 6u), wa.z, fma(subgroupBroadcast(q1_3.y, 6u), wa.y, fma(subgroupBroadcast(q1_3.x, 6u), wa.x, acc[30]))))))));
+            acc[31] = fma(subgroupBroadcast(q1_4.w, 1u), wb.w, fma(subgroupBroadcast(q1_4.z, 1u), wb.z, fma(subgroupBroadcast(q1_4.y, 1u), wb.y, fma(subgroupBroadcast(q1_4.x, 1u), wb.x, fma(subgroupBroadcast(q1_4.w, 0u), wa.w, fma(subgroupBroadcast(q1_4.z, 0u), wa.z, fma(subgroupBroadcast(q1_4.y, 0u), wa.y, fma(subgroupBroadcast(q1_4.x, 0u), wa.x, acc[31]))))))));
+        }
+        {
+            let wi = ((((block * 16u + 2u) * chunks + chunk) * 8u + lane) * 2u);
+            let wa = weights[wi];
+            let wb = weights[wi + 1u];
+            acc[0] = fma(subgroupBroadcast(q1_0.w, 1u), wb.w, fma(subgroupBroadcast(q1_0.z, 1u), wb.z, fma(subgroupBroadcast(q1_0.y, 1u), wb.y, fma(subgroupBroadcast(q1_0.x, 1u), wb.x, fma(subgroupBroadcast(q1_0.w, 0u), wa.w, fma(subgroupBroadcast(q1_0.z, 0u), wa.z, fma(subgroupBroadcast(q1_0.y, 0u), wa.y, fma(subgroupBroadcast(q1_0.x, 0u), wa.x, acc[0]))))))));
+            acc[1] = fma(subgroupBroadcast(q1_0.w, 3u), wb.w, fma(subgroupBroadcast(q1_0.z, 3u), wb.z, fma(subgroupBroadcast(q1_0.y, 3u), wb.y, fma(subgroupBroadcast(q1_0.x, 3u), wb.x, fma(subgroupBroadcast(q1_0.w, 2u), wa.w, fma(subgroupBroadcast(q1_0.z, 2u), wa.z, fma(subgroupBroadcast(q1_0.y, 2u), wa.y, fma(subgroupBroadcast(q1_0.x, 2u), wa.x, acc[1]))))))));
+            acc[2] = fma(subgroupBroadcast(q1_0.w, 5u), wb.w, fma(subgroupBroadcast(q1_0.z, 5u), wb.z, fma(subgroupBroadcast(q1_0.y, 5u), wb.y, fma(subgroupBroadcast(q1_0.x, 5u), wb.x, fma(subgroupBroadcast(q1_0.w, 4u), wa.w, fma(subgroupBroadcast(q1_0.z, 4u), wa.z, fma(subgroupBroadcast(q1_0.y, 4u), wa.y, fma(subgroupBroadcast(q1_0.x, 4u), wa.x, acc[2]))))))));
+            acc[3] = fma(subgroupBroadcast(q1_0.w, 7u), wb.w, fma(subgroupBroadcast(q1_0.z, 7u), wb.z, fma(subgroupBroadcast(q1_0.y, 7u), wb.y, fma(subgroupBroadcast(q1_0.x, 7u), wb.x, fma(subgroupBroadcast(q1_0.w, 6u), wa.w, fma(subgroupBroadcast(q1_0.z, 6u), wa.z, fma(subgroupBroadcast(q1_0.y, 6u), wa.y, fma(subgroupBroadcast(q1_0.x, 6u), wa.x, acc[3]))))))));
+            acc[4] = fma(subgroupBroadcast(q1_1.w, 1u), wb.w, fma(subgroupBroadcast(q1_1.z, 1u), wb.z, fma(subgroupBroadcast(q1_1.y, 1u), wb.y, fma(subgroupBroadcast(q1_1.x, 1u), wb.x, fma(subgroupBroadcast(q1_1.w, 0u), wa.w, fma(subgroupBroadcast(q1_1.z, 0u), wa.z, fma(subgroupBroadcast(q1_1.y, 0u), wa.y, fma(subgroupBroadcast(q1_1.x, 0u), wa.x, acc[4]))))))));
+            acc[5] = fma(subgroupBroadcast(q1_1.w, 3u), wb.w, fma(subgroupBroadcast(q1_1.z, 3u), wb.z, fma(subgroupBroadcast(q1_1.y, 3u), wb.y, fma(subgroupBroadcast(q1_1.x, 3u), wb.x, fma(subgroupBroadcast(q1_1.w, 2u), wa.w, fma(subgroupBroadcast(q1_1.z, 2u), wa.z, fma(subgroupBroadcast(q1_1.y, 2u), wa.y, fma(subgroupBroadcast(q1_1.x, 2u), wa.x, acc[5]))))))));
+            acc[6] = fma(subgroupBroadcast(q1_1.w, 5u), wb.w, fma(subgroupBroadcast(q1_1.z, 5u), wb.z, fma(subgroupBroadcast(q1_1.y, 5u), wb.y, fma(subgroupBroadcast(q1_1.x, 5u), wb.x, fma(subgroupBroadcast(q1_1.w, 4u), wa.w, fma(subgroupBroadcast(q1_1.z, 4u), wa.z, fma(subgroupBroadcast(q1_1.y, 4u), wa.y, fma(subgroupBroadcast(q1_1.x, 4u), wa.x, acc[6]))))))));
+            acc[7] = fma(subgroupBroadcast(q1_1.w, 7u), wb.w, fma(subgroupBroadcast(q1_1.z, 7u), wb.z, fma(subgroupBroadcast(q1_1.y, 7u), wb.y, fma(subgroupBroadcast(q1_1.x, 7u), wb.x, fma(subgroupBroadcast(q1_1.w, 6u), wa.w, fma(subgroupBroadcast(q1_1.z, 6u), wa.z, fma(subgroupBroadcast(q1_1.y, 6u), wa.y, fma(subgroupBroadcast(q1_1.x, 6u), wa.x, acc[7]))))))));
+            acc[8] = fma(subgroupBroadcast(q1_2.w, 1u), wb.w, fma(subgroupBroadcast(q1_2.z, 1u), wb.z, fma(subgroupBroadcast(q1_2.y, 1u), wb.y, fma(subgroupBroadcast(q1_2.x, 1u), wb.x, fma(subgroupBroadcast(q1_2.w, 0u), wa.w, fma(subgroupBroadcast(q1_2.z, 0u), wa.z, fma(subgroupBroadcast(q1_2.y, 0u), wa.y, fma(subgroupBroadcast(q1_2.x, 0u), wa.x, acc[8]))))))));
+            acc[9] = fma(subgroupBroadcast(q1_2.w, 3u), wb.w, fma(subgroupBroadcast(q1_2.z, 3u), wb.z, fma(subgroupBroadcast(q1_2.y, 3u), wb.y, fma(subgroupBroadcast(q1_2.x, 3u), wb.x, fma(subgroupBroadcast(q1_2.w, 2u), wa.w, fma(subgroupBroadcast(q1_2.z, 2u), wa.z, fma(subgroupBroadcast(q1_2.y, 2u), wa.y, fma(subgroupBroadcast(q1_2.x, 2u), wa.x, acc[9]))))))));
+            acc[10] = fma(subgroupBroadcast(q1_2.w, 5u), wb.w, fma(subgroupBroadcast(q1_2.z, 5u), wb.z, fma(subgroupBroadcast(q1_2.y, 5u), wb.y, fma(subgroupBroadcast(q1_2.x, 5u), wb.x, fma(subgroupBroadcast(q1_2.w, 4u), wa.w, fma(subgroupBroadcast(q1_2.z, 4u), wa.z, fma(subgroupBroadcast(q1_2.y, 4u), wa.y, fma(subgroupBroadcast(q1_2.x, 4u), wa.x, acc[10]))))))));
+            acc[11] = fma(subgroupBroadcast(q1_2.w, 7u), wb.w, fma(subgroupBroadcast(q1_2.z, 7u), wb.z, fma(subgroupBroadcast(q1_2.y, 7u), wb.y, fma(subgroupBroadcast(q1_2.x, 7u), wb.x, fma(subgroupBroadcast(q1_2.w, 6u), wa.w, fma(subgroupBroadcast(q1_2.z, 6u), wa.z, fma(subgroupBroadcast(q1_2.y, 6u), wa.y, fma(subgroupBroadcast(q1_2.x, 6u), wa.x, acc[11]))))))));
+            acc[12] = fma(subgroupBroadcast(q1_3.w, 1u), wb.w, fma(subgroupBroadcast(q1_3.z, 1u), wb.z, fma(subgroupBroadcast(q1_3.y, 1u), wb.y, fma(subgroupBroadcast(q1_3.x, 1u), wb.x, fma(subgroupBroadcast(q1_3.w, 0u), wa.w, fma(subgroupBroadcast(q1_3.z, 0u), wa.z, fma(subgroupBroadcast(q1_3.y, 0u), wa.y, fma(subgroupBroadcast(q1_3.x, 0u), wa.x, acc[12]))))))));
+            acc[13] = fma(subgroupBroadcast(q1_3.w, 3u), wb.w, fma(subgroupBroadcast(q1_3.z, 3u), wb.z, fma(subgroupBroadcast(q1_3.y, 3u), wb.y, fma(subgroupBroadcast(q1_3.x, 3u), wb.x, fma(subgroupBroadcast(q1_3.w, 2u), wa.w, fma(subgroupBroadcast(q1_3.z, 2u), wa.z, fma(subgroupBroadcast(q1_3.y, 2u), wa.y, fma(subgroupBroadcast(q1_3.x, 2u), wa.x, acc[13]))))))));
+            acc[14] = fma(subgroupBroadcast(q1_3.w, 5u), wb.w, fma(subgroupBroadcast(q1_3.z, 5u), wb.z, fma(subgroupBroadcast(q1_3.y, 5u), wb.y, fma(subgroupBroadcast(q1_3.x, 5u), wb.x, fma(subgroupBroadcast(q1_3.w, 4u), wa.w, fma(subgroupBroadcast(q1_3.z, 4u), wa.z, fma(subgroupBroadcast(q1_3.y, 4u), wa.y, fma(subgroupBroadcast(q1_3.x, 4u), wa.x, acc[14]))))))));
+            acc[15] = fma(subgroupBroadcast(q1_3.w, 7u), wb.w, fma(subgroupBroadcast(q1_3.z, 7u), wb.z, fma(subgroupBroadcast(q1_3.y, 7u), wb.y, fma(subgroupBroadcast(q1_3.x, 7u), wb.x, fma(subgroupBroadcast(q1_3.w, 6u), wa.w, fma(subgroupBroadcast(q1_3.z, 6u), wa.z, fma(subgroupBroadcast(q1_3.y, 6u), wa.y, fma(subgroupBroadcast(q1_3.x, 6u), wa.x, acc[15]))))))));
+            acc[16] = fma(subgroupBroadcast(q2_0.w, 1u), wb.w, fma(subgroupBroadcast(q2_0.z, 1u), wb.z, fma(subgroupBroadcast(q2_0.y, 1u), wb.y, fma(subgroupBroadcast(q2_0.x, 1u), wb.x, fma(subgroupBroadcast(q2_0.w, 0u), wa.w, fma(subgroupBroadcast(q2_0.z, 0u), wa.z, fma(subgroupBroadcast(q2_0.y, 0u), wa.y, fma(subgroupBroadcast(q2_0.x, 0u), wa.x, acc[16]))))))));
+            acc[17] = fma(subgroupBroadcast(q2_0.w, 3u), wb.w, fma(subgroupBroadcast(q2_0.z, 3u), wb.z, fma(subgroupBroadcast(q2_0.y, 3u), wb.y, fma(subgroupBroadcast(q2_0.x, 3u), wb.x, fma(subgroupBroadcast(q2_0.w, 2u), wa.w, fma(subgroupBroadcast(q2_0.z, 2u), wa.z, fma(subgroupBroadcast(q2_0.y, 2u), wa.y, fma(subgroupBroadcast(q2_0.x, 2u), wa.x, acc[17]))))))));
+            acc[18] = fma(subgroupBroadcast(q2_0.w, 5u), wb.w, fma(subgroupBroadcast(q2_0.z, 5u), wb.z, fma(subgroupBroadcast(q2_0.y, 5u), wb.y, fma(subgroupBroadcast(q2_0.x, 5u), wb.x, fma(subgroupBroadcast(q2_0.w, 4u), wa.w, fma(subgroupBroadcast(q2_0.z, 4u), wa.z, fma(subgroupBroadcast(q2_0.y, 4u), wa.y, fma(subgroupBroadcast(q2_0.x, 4u), wa.x, acc[18]))))))));
+            acc[19] = fma(subgroupBroadcast(q2_0.w, 7u), wb.w, fma(subgroupBroadcast(q2_0.z, 7u), wb.z, fma(subgroupBroadcast(q2_0.y, 7u), wb.y, fma(subgroupBroadcast(q2_0.x, 7u), wb.x, fma(subgroupBroadcast(q2_0.w, 6u), wa.w, fma(subgroupBroadcast(q2_0.z, 6u), wa.z, fma(subgroupBroadcast(q2_0.y, 6u), wa.y, fma(subgroupBroadcast(q2_0.x, 6u), wa.x, acc[19]))))))));
+            acc[20] = fma(subgroupBroadcast(q2_1.w, 1u), wb.w, fma(subgroupBroadcast(q2_1.z, 1u), wb.z, fma(subgroupBroadcast(q2_1.y, 1u), wb.y, fma(subgroupBroadcast(q2_1.x, 1u), wb.x, fma(subgroupBroadcast(q2_1.w, 0u), wa.w, fma(subgroupBroadcast(q2_1.z, 0u), wa.z, fma(subgroupBroadcast(q2_1.y, 0u), wa.y, fma(subgroupBroadcast(q2_1.x, 0u), wa.x, acc[20]))))))));
+            acc[21] = fma(subgroupBroadcast(q2_1.w, 3u), wb.w, fma(subgroupBroadcast(q2_1.z, 3u), wb.z, fma(subgroupBroadcast(q2_1.y, 3u), wb.y, fma(subgroupBroadcast(q2_1.x, 3u), wb.x, fma(subgroupBroadcast(q2_1.w, 2u), wa.w, fma(subgroupBroadcast(q2_1.z, 2u), wa.z, fma(subgroupBroadcast(q2_1.y, 2u), wa.y, fma(subgroupBroadcast(q2_1.x, 2u), wa.x, acc[21]))))))));
+            acc[22] = fma(subgroupBroadcast(q2_1.w, 5u), wb.w, fma(subgroupBroadcast(q2_1.z, 5u), wb.z, fma(subgroupBroadcast(q2_1.y, 5u), wb.y, fma(subgroupBroadcast(q2_1.x, 5u), wb.x, fma(subgroupBroadcast(q2_1.w, 4u), wa.w, fma(subgroupBroadcast(q2_1.z, 4u), wa.z, fma(subgroupBroadcast(q2_1.y, 4u), wa.y, fma(subgroupBroadcast(q2_1.x, 4u), wa.x, acc[22]))))))));
+            acc[23] = fma(subgroupBroadcast(q2_1.w, 7u), wb.w, fma(subgroupBroadcast(q2_1.z, 7u), wb.z, fma(subgroupBroadcast(q2_1.y, 7u), wb.y, fma(subgroupBroadcast(q2_1.x, 7u), wb.x, fma(subgroupBroadcast(q2_1.w, 6u), wa.w, fma(subgroupBroadcast(q2_1.z, 6u), wa.z, fma(subgroupBroadcast(q2_1.y, 6u), wa.y, fma(subgroupBroadcast(q2_1.x, 6u), wa.x, acc[23]))))))));
+            acc[24] = fma(subgroupBroadcast(q2_2.w, 1u), wb.w, fma(subgroupBroadcast(q2_2.z, 1u), wb.z, fma(subgroupBroadcast(q2_2.y, 1u), wb.y, fma(subgroupBroadcast(q2_2.x, 1u), wb.x, fma(subgroupBroadcast(q2_2.w, 0u), wa.w, fma(subgroupBroadcast(q2_2.z, 0u), wa.z, fma(subgroupBroadcast(q2_2.y, 0u), wa.y, fma(subgroupBroadcast(q2_2.x, 0u), wa.x, acc[24]))))))));
+            acc[25] = fma(subgroupBroadcast(q2_2.w, 3u), wb.w, fma(subgroupBroadcast(q2_2.z, 3u), wb.z, fma(subgroupBroadcast(q2_2.y, 3u), wb.y, fma(subgroupBroadcast(q2_2.x, 3u), wb.x, fma(subgroupBroadcast(q2_2.w, 2u), wa.w, fma(subgroupBroadcast(q2_2.z, 2u), wa.z, fma(subgroupBroadcast(q2_2.y, 2u), wa.y, fma(subgroupBroadcast(q2_2.x, 2u), wa.x, acc[25]))))))));
+            acc[26] = fma(subgroupBroadcast(q2_2.w, 5u), wb.w, fma(subgroupBroadcast(q2_2.z, 5u), wb.z, fma(subgroupBroadcast(q2_2.y, 5u), wb.y, fma(subgroupBroadcast(q2_2.x, 5u), wb.x, fma(subgroupBroadcast(q2_2.w, 4u), wa.w, fma(subgroupBroadcast(q2_2.z, 4u), wa.z, fma(subgroupBroadcast(q2_2.y, 4u), wa.y, fma(subgroupBroadcast(q2_2.x, 4u), wa.x, acc[26]))))))));
+            acc[27] = fma(subgroupBroadcast(q2_2.w, 7u), wb.w, fma(subgroupBroadcast(q2_2.z, 7u), wb.z, fma(subgroupBroadcast(q2_2.y, 7u), wb.y, fma(subgroupBroadcast(q2_2.x, 7u), wb.x, fma(subgroupBroadcast(q2_2.w, 6u), wa.w, fma(subgroupBroadcast(q2_2.z, 6u), wa.z, fma(subgroupBroadcast(q2_2.y, 6u), wa.y, fma(subgroupBroadcast(q2_2.x, 6u), wa.x, acc[27]))))))));
+            acc[28] = fma(subgroupBroadcast(q2_3.w, 1u), wb.w, fma(subgroupBroadcast(q2_3.z, 1u), wb.z, fma(subgroupBroadcast(q2_3.y, 1u), wb.y, fma(subgroupBroadcast(q2_3.x, 1u), wb.x, fma(subgroupBroadcast(q2_3.w, 0u), wa.w, fma(subgroupBroadcast(q2_3.z, 0u), wa.z, fma(subgroupBroadcast(q2_3.y, 0u), wa.y, fma(subgroupBroadcast(q2_3.x, 0u), wa.x, acc[28]))))))));
+            acc[29] = fma(subgroupBroadcast(q2_3.w, 3u), wb.w, fma(subgroupBroadcast(q2_3.z, 3u), wb.z, fma(subgroupBroadcast(q2_3.y, 3u), wb.y, fma(subgroupBroadcast(q2_3.x, 3u), wb.x, fma(subgroupBroadcast(q2_3.w, 2u), wa.w, fma(subgroupBroadcast(q2_3.z, 2u), wa.z, fma(subgroupBroadcast(q2_3.y, 2u), wa.y, fma(subgroupBroadcast(q2_3.x, 2u), wa.x, acc[29]))))))));
+            acc[30] = fma(subgroupBroadcast(q2_3.w, 5u), wb.w, fma(subgroupBroadcast(q2_3.z, 5u), wb.z, fma(subgroupBroadcast(q2_3.y, 5u), wb.y, fma(subgroupBroadcast(q2_3.x, 5u), wb.x, fma(subgroupBroadcast(q2_3.w, 4u), wa.w, fma(subgroupBroadcast(q2_3.z, 4u), wa.z, fma(subgroupBroadcast(q2_3.y, 4u), wa.y, fma(subgroupBroadcast(q2_3.x, 4u), wa.x, acc[30]))))))));
+            acc[31] = fma(subgroupBroadcast(q2_3.w, 7u), wb.w, fma(subgroupBroadcast(q2_3.z, 7u), wb.z, fma(subgroupBroadcast(q2_3.y, 7u), wb.y, fma(subgroupBroadcast(q2_3.x, 7u), wb.x, fma(subgroupBroadcast(q2_3.w, 6u), wa.w, fma(subgroupBroadcast(q2_3.z, 6u), wa.z, fma(subgroupBroadcast(q2_3.y, 6u), wa.y, fma(subgroupBroadcast(q2_3.x, 6u), wa.x, acc[31]))))))));
+        }
+        {
+            let wi = ((((block * 16u + 3u) * chunks + chunk) * 8u + lane) * 2u);
+            let wa = weights[wi];
+            let wb = weights[wi + 1u];
+            acc[0] = fma(subgroupBroadcast(q1_0.w, 3u), wb.w, fma(subgroupBroadcast(q1_0.z, 3u), wb.z, fma(subgroupBroadcast(q1_0.y, 3u), wb.y, fma(subgroupBroadcast(q1_0.x, 3u), wb.x, fma(subgroupBroadcast(q1_0.w, 2u), wa.w, fma(subgroupBroadcast(q1_0.z, 2u), wa.z, fma(subgroupBroadcast(q1_0.y, 2u), wa.y, fma(subgroupBroadcast(q1_0.x, 2u), wa.x, acc[0]))))))));
+            acc[1] = fma(subgroupBroadcast(q1_0.w, 5u), wb.w, fma(subgroupBroadcast(q1_0.z, 5u), wb.z, fma(subgroupBroadcast(q1_0.y, 5u), wb.y, fma(subgroupBroadcast(q1_0.x, 5u), wb.x, fma(subgroupBroadcast(q1_0.w, 4u), wa.w, fma(subgroupBroadcast(q1_0.z, 4u), wa.z, fma(subgroupBroadcast(q1_0.y, 4u), wa.y, fma(subgroupBroadcast(q1_0.x, 4u), wa.x, acc[1]))))))));
+            acc[2] = fma(subgroupBroadcast(q1_0.w, 7u), wb.w, fma(subgroupBroadcast(q1_0.z, 7u), wb.z, fma(subgroupBroadcast(q1_0.y, 7u), wb.y, fma(subgroupBroadcast(q1_0.x, 7u), wb.x, fma(subgroupBroadcast(q1_0.w, 6u), wa.w, fma(subgroupBroadcast(q1_0.z, 6u), wa.z, fma(subgroupBroadcast(q1_0.y, 6u), wa.y, fma(subgroupBroadcast(q1_0.x, 6u), wa.x, acc[2]))))))));
+            acc[3] = fma(subgroupBroadcast(q1_1.w, 1u), wb.w, fma(subgroupBroadcast(q1_1.z, 1u), wb.z, fma(subgroupBroadcast(q1_1.y, 1u), wb.y, fma(subgroupBroadcast(q1_1.x, 1u), wb.x, fma(subgroupBroadcast(q1_1.w, 0u), wa.w, fma(subgroupBroadcast(q1_1.z, 0u), wa.z, fma(subgroupBroadcast(q1_1.y, 0u), wa.y, fma(subgroupBroadcast(q1_1.x, 0u), wa.x, acc[3]))))))));
+            acc[4] = fma(subgroupBroadcast(q1_1.w, 3u), wb.w, fma(subgroupBroadcast(q1_1.z, 3u), wb.z, fma(subgroupBroadcast(q1_1.y, 3u), wb.y, fma(subgroupBroadcast(q1_1.x, 3u), wb.x, fma(subgroupBroadcast(q1_1.w, 2u), wa.w, fma(subgroupBroadcast(q1_1.z, 2u), wa.z, fma(subgroupBroadcast(q1_1.y, 2u), wa.y, fma(subgroupBroadcast(q1_1.x, 2u), wa.x, acc[4]))))))));
+            acc[5] = fma(subgroupBroadcast(q1_1.w, 5u), wb.w, fma(subgroupBroadcast(q1_1.z, 5u), wb.z, fma(subgroupBroadcast(q1_1.y, 5u), wb.y, fma(subgroupBroadcast(q1_1.x, 5u), wb.x, fma(subgroupBroadcast(q1_1.w, 4u), wa.w, fma(subgroupBroadcast(q1_1.z, 4u), wa.z, fma(subgroupBroadcast(q1_1.y, 4u), wa.y, fma(subgroupBroadcast(q1_1.x, 4u), wa.x, acc[5]))))))));
+            acc[6] = fma(subgroupBroadcast(q1_1.w, 7u), wb.w, fma(subgroupBroadcast(q1_1.z, 7u), wb.z, fma(subgroupBroadcast(q1_1.y, 7u), wb.y, fma(subgroupBroadcast(q1_1.x, 7u), wb.x, fma(subgroupBroadcast(q1_1.w, 6u), wa.w, fma(subgroupBroadcast(q1_1.z, 6u), wa.z, fma(subgroupBroadcast(q1_1.y, 6u), wa.y, fma(subgroupBroadcast(q1_1.x, 6u), wa.x, acc[6]))))))));
+            acc[7] = fma(subgroupBroadcast(q1_2.w, 1u), wb.w, fma(subgroupBroadcast(q1_2.z, 1u), wb.z, fma(subgroupBroadcast(q1_2.y, 1u), wb.y, fma(subgroupBroadcast(q1_2.x, 1u), wb.x, fma(subgroupBroadcast(q1_2.w, 0u), wa.w, fma(subgroupBroadcast(q1_2.z, 0u), wa.z, fma(subgroupBroadcast(q1_2.y, 0u), wa.y, fma(subgroupBroadcast(q1_2.x, 0u), wa.x, acc[7]))))))));
+            acc[8] = fma(subgroupBroadcast(q1_2.w, 3u), wb.w, fma(subgroupBroadcast(q1_2.z, 3u), wb.z, fma(subgroupBroadcast(q1_2.y, 3u), wb.y, fma(subgroupBroadcast(q1_2.x, 3u), wb.x, fma(subgroupBroadcast(q1_2.w, 2u), wa.w, fma(subgroupBroadcast(q1_2.z, 2u), wa.z, fma(subgroupBroadcast(q1_2.y, 2u), wa.y, fma(subgroupBroadcast(q1_2.x, 2u), wa.x, acc[8]))))))));
+            acc[9] = fma(subgroupBroadcast(q1_2.w, 5u), wb.w, fma(subgroupBroadcast(q1_2.z, 5u), wb.z, fma(subgroupBroadcast(q1_2.y, 5u), wb.y, fma(subgroupBroadcast(q1_2.x, 5u), wb.x, fma(subgroupBroadcast(q1_2.w, 4u), wa.w, fma(subgroupBroadcast(q1_2.z, 4u), wa.z, fma(subgroupBroadcast(q1_2.y, 4u), wa.y, fma(subgroupBroadcast(q1_2.x, 4u), wa.x, acc[9]))))))));
+            acc[10] = fma(subgroupBroadcast(q1_2.w, 7u), wb.w, fma(subgroupBroadcast(q1_2.z, 7u), wb.z, fma(subgroupBroadcast(q1_2.y, 7u), wb.y, fma(subgroupBroadcast(q1_2.x, 7u), wb.x, fma(subgroupBroadcast(q1_2.w, 6u), wa.w, fma(subgroupBroadcast(q1_2.z, 6u), wa.z, fma(subgroupBroadcast(q1_2.y, 6u), wa.y, fma(subgroupBroadcast(q1_2.x, 6u), wa.x, acc[10]))))))));
+            acc[11] = fma(subgroupBroadcast(q1_3.w, 1u), wb.w, fma(subgroupBroadcast(q1_3.z, 1u), wb.z, fma(subgroupBroadcast(q1_3.y, 1u), wb.y, fma(subgroupBroadcast(q1_3.x, 1u), wb.x, fma(subgroupBroadcast(q1_3.w, 0u), wa.w, fma(subgroupBroadcast(q1_3.z, 0u), wa.z, fma(subgroupBroadcast(q1_3.y, 0u), wa.y, fma(subgroupBroadcast(q1_3.x, 0u), wa.x, acc[11]))))))));
+            acc[12] = fma(subgroupBroadcast(q1_3.w, 3u), wb.w, fma(subgroupBroadcast(q1_3.z, 3u), wb.z, fma(subgroupBroadcast(q1_3.y, 3u), wb.y, fma(subgroupBroadcast(q1_3.x, 3u), wb.x, fma(subgroupBroadcast(q1_3.w, 2u), wa.w, fma(subgroupBroadcast(q1_3.z, 2u), wa.z, fma(subgroupBroadcast(q1_3.y, 2u), wa.y, fma(subgroupBroadcast(q1_3.x, 2u), wa.x, acc[12]))))))));
+            acc[13] = fma(subgroupBroadcast(q1_3.w, 5u), wb.w, fma(subgroupBroadcast(q1_3.z, 5u), wb.z, fma(subgroupBroadcast(q1_3.y, 5u), wb.y, fma(subgroupBroadcast(q1_3.x, 5u), wb.x, fma(subgroupBroadcast(q1_3.w, 4u), wa.w, fma(subgroupBroadcast(q1_3.z, 4u), wa.z, fma(subgroupBroadcast(q1_3.y, 4u), wa.y, fma(subgroupBroadcast(q1_3.x, 4u), wa.x, acc[13]))))))));
+            acc[14] = fma(subgroupBroadcast(q1_3.w, 7u), wb.w, fma(subgroupBroadcast(q1_3.z, 7u), wb.z, fma(subgroupBroadcast(q1_3.y, 7u), wb.y, fma(subgroupBroadcast(q1_3.x, 7u), wb.x, fma(subgroupBroadcast(q1_3.w, 6u), wa.w, fma(subgroupBroadcast(q1_3.z, 6u), wa.z, fma(subgroupBroadcast(q1_3.y, 6u), wa.y, fma(subgroupBroadcast(q1_3.x, 6u), wa.x, acc[14]))))))));
+            acc[15] = fma(subgroupBroadcast(q1_4.w, 1u), wb.w, fma(subgroupBroadcast(q1_4.z, 1u), wb.z, fma(subgroupBroadcast(q1_4.y, 1u), wb.y, fma(subgroupBroadcast(q1_4.x, 1u), wb.x, fma(subgroupBroadcast(q1_4.w, 0u), wa.w, fma(subgroupBroadcast(q1_4.z, 0u), wa.z, fma(subgroupBroadcast(q1_4.y, 0u), wa.y, fma(subgroupBroadcast(q1_4.x, 0u), wa.x, acc[15]))))))));
+            acc[16] = fma(subgroupBroadcast(q2_0.w, 3u), wb.w, fma(subgroupBroadcast(q2_0.z, 3u), wb.z, fma(subgroupBroadcast(q2_0.y, 3u), wb.y, fma(subgroupBroadcast(q2_0.x, 3u), wb.x, fma(subgroupBroadcast(q2_0.w, 2u), wa.w, fma(subgroupBroadcast(q2_0.z, 2u), wa.z, fma(subgroupBroadcast(q2_0.y, 2u), wa.y, fma(subgroupBroadcast(q2_0.x, 2u), wa.x, acc[16]))))))));
+            acc[17] = fma(subgroupBroadcast(q2_0.w, 5u), wb.w, fma(subgroupBroadcast(q2_0.z, 5u), wb.z, fma(subgroupBroadcast(q2_0.y, 5u), wb.y, fma(subgroupBroadcast(q2_0.x, 5u), wb.x, fma(subgroupBroadcast(q2_0.w, 4u), wa.w, fma(subgroupBroadcast(q2_0.z, 4u), wa.z, fma(subgroupBroadcast(q2_0.y, 4u), wa.y, fma(subgroupBroadcast(q2_0.x, 4u), wa.x, acc[17]))))))));
+            acc[18] = fma(subgroupBroadcast(q2_0.w, 7u), wb.w, fma(subgroupBroadcast(q2_0.z, 7u), wb.z, fma(subgroupBroadcast(q2_0.y, 7u), wb.y, fma(subgroupBroadcast(q2_0.x, 7u), wb.x, fma(subgroupBroadcast(q2_0.w, 6u), wa.w, fma(subgroupBroadcast(q2_0.z, 6u), wa.z, fma(subgroupBroadcast(q2_0.y, 6u), wa.y, fma(subgroupBroadcast(q2_0.x, 6u), wa.x, acc[18]))))))));
+            acc[19] = fma(subgroupBroadcast(q2_1.w, 1u), wb.w, fma(subgroupBroadcast(q2_1.z, 1u), wb.z, fma(subgroupBroadcast(q2_1.y, 1u), wb.y, fma(subgroupBroadcast(q2_1.x, 1u), wb.x, fma(subgroupBroadcast(q2_1.w, 0u), wa.w, fma(subgroupBroadcast(q2_1.z, 0u), wa.z, fma(subgroupBroadcast(q2_1.y, 0u), wa.y, fma(subgroupBroadcast(q2_1.x, 0u), wa.x, acc[19]))))))));
+            acc[20] = fma(subgroupBroadcast(q2_1.w, 3u), wb.w, fma(subgroupBroadcast(q2_1.z, 3u), wb.z, fma(subgroupBroadcast(q2_1.y, 3u), wb.y, fma(subgroupBroadcast(q2_1.x, 3u), wb.x, fma(subgroupBroadcast(q2_1.w, 2u), wa.w, fma(subgroupBroadcast(q2_1.z, 2u), wa.z, fma(subgroupBroadcast(q2_1.y, 2u), wa.y, fma(subgroupBroadcast(q2_1.x, 2u), wa.x, acc[20]))))))));
+            acc[21] = fma(subgroupBroadcast(q2_1.w, 5u), wb.w, fma(subgroupBroadcast(q2_1.z, 5u), wb.z, fma(subgroupBroadcast(q2_1.y, 5u), wb.y, fma(subgroupBroadcast(q2_1.x, 5u), wb.x, fma(subgroupBroadcast(q2_1.w, 4u), wa.w, fma(subgroupBroadcast(q2_1.z, 4u), wa.z, fma(subgroupBroadcast(q2_1.y, 4u), wa.y, fma(subgroupBroadcast(q2_1.x, 4u), wa.x, acc[21]))))))));
+            acc[22] = fma(subgroupBroadcast(q2_1.w, 7u), wb.w, fma(subgroupBroadcast(q2_1.z, 7u), wb.z, fma(subgroupBroadcast(q2_1.y, 7u), wb.y, fma(subgroupBroadcast(q2_1.x, 7u), wb.x, fma(subgroupBroadcast(q2_1.w, 6u), wa.w, fma(subgroupBroadcast(q2_1.z, 6u), wa.z, fma(subgroupBroadcast(q2_1.y, 6u), wa.y, fma(subgroupBroadcast(q2_1.x, 6u), wa.x, acc[22]))))))));
+            acc[23] = fma(subgroupBroadcast(q2_2.w, 1u), wb.w, fma(subgroupBroadcast(q2_2.z, 1u), wb.z, fma(subgroupBroadcast(q2_2.y, 1u), wb.y, fma(subgroupBroadcast(q2_2.x, 1u), wb.x, fma(subgroupBroadcast(q2_2.w, 0u), wa.w, fma(subgroupBroadcast(q2_2.z, 0u), wa.z, fma(subgroupBroadcast(q2_2.y, 0u), wa.y, fma(subgroupBroadcast(q2_2.x, 0u), wa.x, acc[23]))))))));
+            acc[24] = fma(subgroupBroadcast(q2_2.w, 3u), wb.w, fma(subgroupBroadcast(q2_2.z, 3u), wb.z, fma(subgroupBroadcast(q2_2.y, 3u), wb.y, fma(subgroupBroadcast(q2_2.x, 3u), wb.x, fma(subgroupBroadcast(q2_2.w, 2u), wa.w, fma(subgroupBroadcast(q2_2.z, 2u), wa.z, fma(subgroupBroadcast(q2_2.y, 2u), wa.y, fma(subgroupBroadcast(q2_2.x, 2u), wa.x, acc[24]))))))));
+            acc[25] = fma(subgroupBroadcast(q2_2.w, 5u), wb.w, fma(subgroupBroadcast(q2_2.z, 5u), wb.z, fma(subgroupBroadcast(q2_2.y, 5u), wb.y, fma(subgroupBroadcast(q2_2.x, 5u), wb.x, fma(subgroupBroadcast(q2_2.w, 4u), wa.w, fma(subgroupBroadcast(q2_2.z, 4u), wa.z, fma(subgroupBroadcast(q2_2.y, 4u), wa.y, fma(subgroupBroadcast(q2_2.x, 4u), wa.x, acc[25]))))))));
+            acc[26] = fma(subgroupBroadcast(q2_2.w, 7u), wb.w, fma(subgroupBroadcast(q2_2.z, 7u), wb.z, fma(subgroupBroadcast(q2_2.y, 7u), wb.y, fma(subgroupBroadcast(q2_2.x, 7u), wb.x, fma(subgroupBroadcast(q2_2.w, 6u), wa.w, fma(subgroupBroadcast(q2_2.z, 6u), wa.z, fma(subgroupBroadcast(q2_2.y, 6u), wa.y, fma(subgroupBroadcast(q2_2.x, 6u), wa.x, acc[26]))))))));
+            acc[27] = fma(subgroupBroadcast(q2_3.w, 1u), wb.w, fma(subgroupBroadcast(q2_3.z, 1u), wb.z, fma(subgroupBroadcast(q2_3.y, 1u), wb.y, fma(subgroupBroadcast(q2_3.x, 1u), wb.x, fma(subgroupBroadcast(q2_3.w, 0u), wa.w, fma(subgroupBroadcast(q2_3.z, 0u), wa.z, fma(subgroupBroadcast(q2_3.y, 0u), wa.y, fma(subgroupBroadcast(q2_3.x, 0u), wa.x, acc[27]))))))));
+            acc[28] = fma(subgroupBroadcast(q2_3.w, 3u), wb.w, fma(subgroupBroadcast(q2_3.z, 3u), wb.z, fma(subgroupBroadcast(q2_3.y, 3u), wb.y, fma(subgroupBroadcast(q2_3.x, 3u), wb.x, fma(subgroupBroadcast(q2_3.w, 2u), wa.w, fma(subgroupBroadcast(q2_3.z, 2u), wa.z, fma(subgroupBroadcast(q2_3.y, 2u), wa.y, fma(subgroupBroadcast(q2_3.x, 2u), wa.x, acc[28]))))))));
+            acc[29] = fma(subgroupBroadcast(q2_3.w, 5u), wb.w, fma(subgroupBroadcast(q2_3.z, 5u), wb.z, fma(subgroupBroadcast(q2_3.y, 5u), wb.y, fma(subgroupBroadcast(q2_3.x, 5u), wb.x, fma(subgroupBroadcast(q2_3.w, 4u), wa.w, fma(subgroupBroadcast(q2_3.z, 4u), wa.z, fma(subgroupBroadcast(q2_3.y, 4u), wa.y, fma(subgroupBroadcast(q2_3.x, 4u), wa.x, acc[29]))))))));
+            acc[30] = fma(subgroupBroadcast(q2_3.w, 7u), wb.w, fma(subgroupBroadcast(q2_3.z, 7u), wb.z, fma(subgroupBroadcast(q2_3.y, 7u), wb.y, fma(subgroupBroadcast(q2_3.x, 7u), wb.x, fma(subgroupBroadcast(q2_3.w, 6u), wa.w, fma(subgroupBroadcast(q2_3.z, 6u), wa.z, fma(subgroupBroadcast(q2_3.y, 6u), wa.y, fma(subgroupBroadcast(q2_3.x, 6u), wa.x, acc[30]))))))));
+            acc[31] = fma(subgroupBroadcast(q2_4.w, 1u), wb.w, fma(subgroupBroadcast(q2_4.z, 1u), wb.z, fma(subgroupBroadcast(q2_4.y, 1u), wb.y, fma(subgroupBroadcast(q2_4.x, 1u), wb.x, fma(subgroupBroadcast(q2_4.w, 0u), wa.w, fma(subgroupBroadcast(q2_4.z, 0u), wa.z, fma(subgroupBroadcast(q2_4.y, 0u), wa.y, fma(subgroupBroadcast(q2_4.x, 0u), wa.x, acc[31]))))))));
+        }
+        {
+            let wi = ((((block * 16u + 4u) * chunks + chunk) * 8u + lane) * 2u);
+            let wa = weights[wi];
+            let wb = weights[wi + 1u];
+            acc[32] = fma(subgroupBroadcast(q0_0.w, 3u), wb.w, fma(subgroupBroadcast(q0_0.z, 3u), wb.z, fma(subgroupBroadcast(q0_0.y, 3u), wb.y, fma(subgroupBroadcast(q0_0.x, 3u), wb.x, fma(subgroupBroadcast(q0_0.w, 2u), wa.w, fma(subgroupBroadcast(q0_0.z, 2u), wa.z, fma(subgroupBroadcast(q0_0.y, 2u), wa.y, fma(subgroupBroadcast(q0_0.x, 2u), wa.x, acc[32]))))))));
+            acc[33] = fma(subgroupBroadcast(q0_0.w, 5u), wb.w, fma(subgroupBroadcast(q0_0.z, 5u), wb.z, fma(subgroupBroadcast(q0_0.y, 5u), wb.y, fma(subgroupBroadcast(q0_0.x, 5u), wb.x, fma(subgroupBroadcast(q0_0.w, 4u), wa.w, fma(subgroupBroadcast(q0_0.z, 4u), wa.z, fma(subgroupBroadcast(q0_0.y, 4u), wa.y, fma(subgroupBroadcast(q0_0.x, 4u), wa.x, acc[33]))))))));
+            acc[34] = fma(subgroupBroadcast(q0_0.w, 7u), wb.w, fma(subgroupBroadcast(q0_0.z, 7u), wb.z, fma(subgroupBroadcast(q0_0.y, 7u), wb.y, fma(subgroupBroadcast(q0_0.x, 7u), wb.x, fma(subgroupBroadcast(q0_0.w, 6u), wa.w, fma(subgroupBroadcast(q0_0.z, 6u), wa.z, fma(subgroupBroadcast(q0_0.y, 6u), wa.y, fma(subgroupBroadcast(q0_0.x, 6u), wa.x, acc[34]))))))));
+            acc[35] = fma(subgroupBroadcast(q0_1.w, 1u), wb.w, fma(subgroupBroadcast(q0_1.z, 1u), wb.z, fma(subgroupBroadcast(q0_1.y, 1u), wb.y, fma(subgroupBroadcast(q0_1.x, 1u), wb.x, fma(subgroupBroadcast(q0_1.w, 0u), wa.w, fma(subgroupBroadcast(q0_1.z, 0u), wa.z, fma(subgroupBroadcast(q0_1.y, 0u), wa.y, fma(subgroupBroadcast(q0_1.x, 0u), wa.x, acc[35]))))))));
+            acc[36] = fma(subgroupBroadcast(q0_1.w, 3u), wb.w, fma(subgroupBroadcast(q0_1.z, 3u), wb.z, fma(subgroupBroadcast(q0_1.y, 3u), wb.y, fma(subgroupBroadcast(q0_1.x, 3u), wb.x, fma(subgroupBroadcast(q0_1.w, 2u), wa.w, fma(subgroupBroadcast(q0_1.z, 2u), wa.z, fma(subgroupBroadcast(q0_1.y, 2u), wa.y, fma(subgroupBroadcast(q0_1.x, 2u), wa.x, acc[36]))))))));
+            acc[37] = fma(subgroupBroadcast(q0_1.w, 5u), wb.w, fma(subgroupBroadcast(q0_1.z, 5u), wb.z, fma(subgroupBroadcast(q0_1.y, 5u), wb.y, fma(subgroupBroadcast(q0_1.x, 5u), wb.x, fma(subgroupBroadcast(q0_1.w, 4u), wa.w, fma(subgroupBroadcast(q0_1.z, 4u), wa.z, fma(subgroupBroadcast(q0_1.y, 4u), wa.y, fma(subgroupBroadcast(q0_1.x, 4u), wa.x, acc[37]))))))));
+            acc[38] = fma(subgroupBroadcast(q0_1.w, 7u), wb.w, fma(subgroupBroadcast(q0_1.z, 7u), wb.z, fma(subgroupBroadcast(q0_1.y, 7u), wb.y, fma(subgroupBroadcast(q0_1.x, 7u), wb.x, fma(subgroupBroadcast(q0_1.w, 6u), wa.w, fma(subgroupBroadcast(q0_1.z, 6u), wa.z, fma(subgroupBroadcast(q0_1.y, 6u), wa.y, fma(subgroupBroadcast(q0_1.x, 6u), wa.x, acc[38]))))))));
+            acc[39] = fma(subgroupBroadcast(q0_2.w, 1u), wb.w, fma(subgroupBroadcast(q0_2.z, 1u), wb.z, fma(subgroupBroadcast(q0_2.y, 1u), wb.y, fma(subgroupBroadcast(q0_2.x, 1u), wb.x, fma(subgroupBroadcast(q0_2.w, 0u), wa.w, fma(subgroupBroadcast(q0_2.z, 0u), wa.z, fma(subgroupBroadcast(q0_2.y, 0u), wa.y, fma(subgroupBroadcast(q0_2.x, 0u), wa.x, acc[39]))))))));
+            acc[40] = fma(subgroupBroadcast(q0_2.w, 3u), wb.w, fma(subgroupBroadcast(q0_2.z, 3u), wb.z, fma(subgroupBroadcast(q0_2.y, 3u), wb.y, fma(subgroupBroadcast(q0_2.x, 3u), wb.x, fma(subgroupBroadcast(q0_2.w, 2u), wa.w, fma(subgroupBroadcast(q0_2.z, 2u), wa.z, fma(subgroupBroadcast(q0_2.y, 2u), wa.y, fma(subgroupBroadcast(q0_2.x, 2u), wa.x, acc[40]))))))));
+            acc[41] = fma(subgroupBroadcast(q0_2.w, 5u), wb.w, fma(subgroupBroadcast(q0_2.z, 5u), wb.z, fma(subgroupBroadcast(q0_2.y, 5u), wb.y, fma(subgroupBroadcast(q0_2.x, 5u), wb.x, fma(subgroupBroadcast(q0_2.w, 4u), wa.w, fma(subgroupBroadcast(q0_2.z, 4u), wa.z, fma(subgroupBroadcast(q0_2.y, 4u), wa.y, fma(subgroupBroadcast(q0_2.x, 4u), wa.x, acc[41]))))))));
+            acc[42] = fma(subgroupBroadcast(q0_2.w, 7u), wb.w, fma(subgroupBroadcast(q0_2.z, 7u), wb.z, fma(subgroupBroadcast(q0_2.y, 7u), wb.y, fma(subgroupBroadcast(q0_2.x, 7u), wb.x, fma(subgroupBroadcast(q0_2.w, 6u), wa.w, fma(subgroupBroadcast(q0_2.z, 6u), wa.z, fma(subgroupBroadcast(q0_2.y, 6u), wa.y, fma(subgroupBroadcast(q0_2.x, 6u), wa.x, acc[42]))))))));
+            acc[43] = fma(subgroupBroadcast(q0_3.w, 1u), wb.w, fma(subgroupBroadcast(q0_3.z, 1u), wb.z, fma(subgroupBroadcast(q0_3.y, 1u), wb.y, fma(subgroupBroadcast(q0_3.x, 1u), wb.x, fma(subgroupBroadcast(q0_3.w, 0u), wa.w, fma(subgroupBroadcast(q0_3.z, 0u), wa.z, fma(subgroupBroadcast(q0_3.y, 0u), wa.y, fma(subgroupBroadcast(q0_3.x, 0u), wa.x, acc[43]))))))));
+            acc[44] = fma(subgroupBroadcast(q0_3.w, 3u), wb.w, fma(subgroupBroadcast(q0_3.z, 3u), wb.z, fma(subgroupBroadcast(q0_3.y, 3u), wb.y, fma(subgroupBroadcast(q0_3.x, 3u), wb.x, fma(subgroupBroadcast(q0_3.w, 2u), wa.w, fma(subgroupBroadcast(q0_3.z, 2u), wa.z, fma(subgroupBroadcast(q0_3.y, 2u), wa.y, fma(subgroupBroadcast(q0_3.x, 2u), wa.x, acc[44]))))))));
+            acc[45] = fma(subgroupBroadcast(q0_3.w, 5u), wb.w, fma(subgroupBroadcast(q0_3.z, 5u), wb.z, fma(subgroupBroadcast(q0_3.y, 5u), wb.y, fma(subgroupBroadcast(q0_3.x, 5u), wb.x, fma(subgroupBroadcast(q0_3.w, 4u), wa.w, fma(subgroupBroadcast(q0_3.z, 4u), wa.z, fma(subgroupBroadcast(q0_3.y, 4u), wa.y, fma(subgroupBroadcast(q0_3.x, 4u), wa.x, acc[45]))))))));
+            acc[46] = fma(subgroupBroadcast(q0_3.w, 7u), wb.w, fma(subgroupBroadcast(q0_3.z, 7u), wb.z, fma(subgroupBroadcast(q0_3.y, 7u), wb.y, fma(subgroupBroadcast(q0_3.x, 7u), wb.x, fma(subgroupBroadcast(q0_3.w, 6u), wa.w, fma(subgroupBroadcast(q0_3.z, 6u), wa.z, fma(subgroupBroadcast(q0_3.y, 6u), wa.y, fma(subgroupBroadcast(q0_3.x, 6u), wa.x, acc[46]))))))));
+            acc[47] = fma(subgroupBroadcast(q0_4.w, 1u), wb.w, fma(subgroupBroadcast(q0_4.z, 1u), wb.z, fma(subgroupBroadcast(q0_4.y, 1u), wb.y, fma(subgroupBroadcast(q0_4.x, 1u), wb.x, fma(subgroupBroadcast(q0_4.w, 0u), wa.w, fma(subgroupBroadcast(q0_4.z, 0u), wa.z, fma(subgroupBroadcast(q0_4.y, 0u), wa.y, fma(subgroupBroadcast(q0_4.x, 0u), wa.x, acc[47]))))))));
+            acc[48] = fma(subgroupBroadcast(q1_0.w, 3u), wb.w, fma(subgroupBroadcast(q1_0.z, 3u), wb.z, fma(subgroupBroadcast(q1_0.y, 3u), wb.y, fma(subgroupBroadcast(q1_0.x, 3u), wb.x, fma(subgroupBroadcast(q1_0.w, 2u), wa.w, fma(subgroupBroadcast(q1_0.z, 2u), wa.z, fma(subgroupBroadcast(q1_0.y, 2u), wa.y, fma(subgroupBroadcast(q1_0.x, 2u), wa.x, acc[48]))))))));
+            acc[49] = fma(subgroupBroadcast(q1_0.w, 5u), wb.w, fma(subgroupBroadcast(q1_0.z, 5u), wb.z, fma(subgroupBroadcast(q1_0.y, 5u), wb.y, fma(subgroupBroadcast(q1_0.x, 5u), wb.x, fma(subgroupBroadcast(q1_0.w, 4u), wa.w, fma(subgroupBroadcast(q1_0.z, 4u), wa.z, fma(subgroupBroadcast(q1_0.y, 4u), wa.y, fma(subgroupBroadcast(q1_0.x, 4u), wa.x, acc[49]))))))));
+            acc[50] = fma(subgroupBroadcast(q1_0.w, 7u), wb.w, fma(subgroupBroadcast(q1_0.z, 7u), wb.z, fma(subgroupBroadcast(q1_0.y, 7u), wb.y, fma(subgroupBroadcast(q1_0.x, 7u), wb.x, fma(subgroupBroadcast(q1_0.w, 6u), wa.w, fma(subgroupBroadcast(q1_0.z, 6u), wa.z, fma(subgroupBroadcast(q1_0.y, 6u), wa.y, fma(subgroupBroadcast(q1_0.x, 6u), wa.x, acc[50]))))))));
+            acc[51] = fma(subgroupBroadcast(q1_1.w, 1u), wb.w, fma(subgroupBroadcast(q1_1.z, 1u), wb.z, fma(subgroupBroadcast(q1_1.y, 1u), wb.y, fma(subgroupBroadcast(q1_1.x, 1u), wb.x, fma(subgroupBroadcast(q1_1.w, 0u), wa.w, fma(subgroupBroadcast(q1_1.z, 0u), wa.z, fma(subgroupBroadcast(q1_1.y, 0u), wa.y, fma(subgroupBroadcast(q1_1.x, 0u), wa.x, acc[51]))))))));
+            acc[52] = fma(subgroupBroadcast(q1_1.w, 3u), wb.w, fma(subgroupBroadcast(q1_1.z, 3u), wb.z, fma(subgroupBroadcast(q1_1.y, 3u), wb.y, fma(subgroupBroadcast(q1_1.x, 3u), wb.x, fma(subgroupBroadcast(q1_1.w, 2u), wa.w, fma(subgroupBroadcast(q1_1.z, 2u), wa.z, fma(subgroupBroadcast(q1_1.y, 2u), wa.y, fma(subgroupBroadcast(q1_1.x, 2u), wa.x, acc[52]))))))));
+            acc[53] = fma(subgroupBroadcast(q1_1.w, 5u), wb.w, fma(subgroupBroadcast(q1_1.z, 5u), wb.z, fma(subgroupBroadcast(q1_1.y, 5u), wb.y, fma(subgroupBroadcast(q1_1.x, 5u), wb.x, fma(subgroupBroadcast(q1_1.w, 4u), wa.w, fma(subgroupBroadcast(q1_1.z, 4u), wa.z, fma(subgroupBroadcast(q1_1.y, 4u), wa.y, fma(subgroupBroadcast(q1_1.x, 4u), wa.x, acc[53]))))))));
+            acc[54] = fma(subgroupBroadcast(q1_1.w, 7u), wb.w, fma(subgroupBroadcast(q1_1.z, 7u), wb.z, fma(subgroupBroadcast(q1_1.y, 7u), wb.y, fma(subgroupBroadcast(q1_1.x, 7u), wb.x, fma(subgroupBroadcast(q1_1.w, 6u), wa.w, fma(subgroupBroadcast(q1_1.z, 6u), wa.z, fma(subgroupBroadcast(q1_1.y, 6u), wa.y, fma(subgroupBroadcast(q1_1.x, 6u), wa.x, acc[54]))))))));
+            acc[55] = fma(subgroupBroadcast(q1_2.w, 1u), wb.w, fma(subgroupBroadcast(q1_2.z, 1u), wb.z, fma(subgroupBroadcast(q1_2.y, 1u), wb.y, fma(subgroupBroadcast(q1_2.x, 1u), wb.x, fma(subgroupBroadcast(q1_2.w, 0u), wa.w, fma(subgroupBroadcast(q1_2.z, 0u), wa.z, fma(subgroupBroadcast(q1_2.y, 0u), wa.y, fma(subgroupBroadcast(q1_2.x, 0u), wa.x, acc[55]))))))));
+            acc[56] = fma(subgroupBroadcast(q1_2.w, 3u), wb.w, fma(subgroupBroadcast(q1_2.z, 3u), wb.z, fma(subgroupBroadcast(q1_2.y, 3u), wb.y, fma(subgroupBroadcast(q1_2.x, 3u), wb.x, fma(subgroupBroadcast(q1_2.w, 2u), wa.w, fma(subgroupBroadcast(q1_2.z, 2u), wa.z, fma(subgroupBroadcast(q1_2.y, 2u), wa.y, fma(subgroupBroadcast(q1_2.x, 2u), wa.x, acc[56]))))))));
+            acc[57] = fma(subgroupBroadcast(q1_2.w, 5u), wb.w, fma(subgroupBroadcast(q1_2.z, 5u), wb.z, fma(subgroupBroadcast(q1_2.y, 5u), wb.y, fma(subgroupBroadcast(q1_2.x, 5u), wb.x, fma(subgroupBroadcast(q1_2.w, 4u), wa.w, fma(subgroupBroadcast(q1_2.z, 4u), wa.z, fma(subgroupBroadcast(q1_2.y, 4u), wa.y, fma(subgroupBroadcast(q1_2.x, 4u), wa.x, acc[57]))))))));
+            acc[58] = fma(subgroupBroadcast(q1_2.w, 7u), wb.w, fma(subgroupBroadcast(q1_2.z, 7u), wb.z, fma(subgroupBroadcast(q1_2.y, 7u), wb.y, fma(subgroupBroadcast(q1_2.x, 7u), wb.x, fma(subgroupBroadcast(q1_2.w, 6u), wa.w, fma(subgroupBroadcast(q1_2.z, 6u), wa.z, fma(subgroupBroadcast(q1_2.y, 6u), wa.y, fma(subgroupBroadcast(q1_2.x, 6u), wa.x, acc[58]))))))));
+            acc[59] = fma(subgroupBroadcast(q1_3.w, 1u), wb.w, fma(subgroupBroadcast(q1_3.z, 1u), wb.z, fma(subgroupBroadcast(q1_3.y, 1u), wb.y, fma(subgroupBroadcast(q1_3.x, 1u), wb.x, fma(subgroupBroadcast(q1_3.w, 0u), wa.w, fma(subgroupBroadcast(q1_3.z, 0u), wa.z, fma(subgroupBroadcast(q1_3.y, 0u), wa.y, fma(subgroupBroadcast(q1_3.x, 0u), wa.x, acc[59]))))))));
+            acc[60] = fma(subgroupBroadcast(q1_3.w, 3u), wb.w, fma(subgroupBroadcast(q1_3.z, 3u), wb.z, fma(subgroupBroadcast(q1_3.y, 3u), wb.y, fma(subgroupBroadcast(q1_3.x, 3u), wb.x, fma(subgroupBroadcast(q1_3.w, 2u), wa.w, fma(subgroupBroadcast(q1_3.z, 2u), wa.z, fma(subgroupBroadcast(q1_3.y, 2u), wa.y, fma(subgroupBroadcast(q1_3.x, 2u), wa.x, acc[60]))))))));
+            acc[61] = fma(subgroupBroadcast(q1_3.w, 5u), wb.w, fma(subgroupBroadcast(q1_3.z, 5u), wb.z, fma(subgroupBroadcast(q1_3.y, 5u), wb.y, fma(subgroupBroadcast(q1_3.x, 5u), wb.x, fma(subgroupBroadcast(q1_3.w, 4u), wa.w, fma(subgroupBroadcast(q1_3.z, 4u), wa.z, fma(subgroupBroadcast(q1_3.y, 4u), wa.y, fma(subgroupBroadcast(q1_3.x, 4u), wa.x, acc[61]))))))));
+            acc[62] = fma(subgroupBroadcast(q1_3.w, 7u), wb.w, fma(subgroupBroadcast(q1_3.z, 7u), wb.z, fma(subgroupBroadcast(q1_3.y, 7u), wb.y, fma(subgroupBroadcast(q1_3.x, 7u), wb.x, fma(subgroupBroadcast(q1_3.w, 6u), wa.w, fma(subgroupBroadcast(q1_3.z, 6u), wa.z, fma(subgroupBroadcast(q1_3.y, 6u), wa.y, fma(subgroupBroadcast(q1_3.x, 6u), wa.x, acc[62]))))))));
+            acc[63] = fma(subgroupBroadcast(q1_4.w, 1u), wb.w, fma(subgroupBroadcast(q1_4.z, 1u), wb.z, fma(subgroupBroadcast(q1_4.y, 1u), wb.y, fma(subgroupBroadcast(q1_4.x, 1u), wb.x, fma(subgroupBroadcast(q1_4.w, 0u), wa.w, fma(subgroupBroadcast(q1_4.z, 0u), wa.z, fma(subgroupBroadcast(q1_4.y, 0u), wa.y, fma(subgroupBroadcast(q1_4.x, 0u), wa.x, acc[63]))))))));
+        }
+        {
+            let wi = ((((block * 16u + 5u) * chunks + chunk) * 8u + lane) * 2u);
+            let wa = weights[wi];
+            let wb = weights[wi + 1u];
+            acc[32] = fma(subgroupBroadcast(q0_0.w, 5u), wb.w, fma(subgroupBroadcast(q0_0.z, 5u), wb.z, fma(subgroupBroadcast(q0_0.y, 5u), wb.y, fma(subgroupBroadcast(q0_0.x, 5u), wb.x, fma(subgroupBroadcast(q0_0.w, 4u), wa.w, fma(subgroupBroadcast(q0_0.z, 4u), wa.z, fma(subgroupBroadcast(q0_0.y, 4u), wa.y, fma(subgroupBroadcast(q0_0.x, 4u), wa.x, acc[32]))))))));
+            acc[33] = fma(subgroupBroadcast(q0_0.w, 7u), wb.w, fma(subgroupBroadcast(q0_0.z, 7u), wb.z, fma(subgroupBroadcast(q0_0.y, 7u), wb.y, fma(subgroupBroadcast(q0_0.x, 7u), wb.x, fma(subgroupBroadcast(q0_0.w, 6u), wa.w, fma(subgroupBroadcast(q0_0.z, 6u), wa.z, fma(subgroupBroadcast(q0_0.y, 6u), wa.y, fma(subgroupBroadcast(q0_0.x, 6u), wa.x, acc[33]))))))));
+            acc[34] = fma(subgroupBroadcast(q0_1.w, 1u), wb.w, fma(subgroupBroadcast(q0_1.z, 1u), wb.z, fma(subgroupBroadcast(q0_1.y, 1u), wb.y, fma(subgroupBroadcast(q0_1.x, 1u), wb.x, fma(subgroupBroadcast(q0_1.w, 0u), wa.w, fma(subgroupBroadcast(q0_1.z, 0u), wa.z, fma(subgroupBroadcast(q0_1.y, 0u), wa.y, fma(subgroupBroadcast(q0_1.x, 0u), wa.x, acc[34]))))))));
+            acc[35] = fma(subgroupBroadcast(q0_1.w, 3u), wb.w, fma(subgroupBroadcast(q0_1.z, 3u), wb.z, fma(subgroupBroadcast(q0_1.y, 3u), wb.y, fma(subgroupBroadcast(q0_1.x, 3u), wb.x, fma(subgroupBroadcast(q0_1.w, 2u), wa.w, fma(subgroupBroadcast(q0_1.z, 2u), wa.z, fma(subgroupBroadcast(q0_1.y, 2u), wa.y, fma(subgroupBroadcast(q0_1.x, 2u), wa.x, acc[35]))))))));
+            acc[36] = fma(subgroupBroadcast(q0_1.w, 5u), wb.w, fma(subgroupBroadcast(q0_1.z, 5u), wb.z, fma(subgroupBroadcast(q0_1.y, 5u), wb.y, fma(subgroupBroadcast(q0_1.x, 5u), wb.x, fma(subgroupBroadcast(q0_1.w, 4u), wa.w, fma(subgroupBroadcast(q0_1.z, 4u), wa.z, fma(subgroupBroadcast(q0_1.y, 4u), wa.y, fma(subgroupBroadcast(q0_1.x, 4u), wa.x, acc[36]))))))));
+            acc[37] = fma(subgroupBroadcast(q0_1.w, 7u), wb.w, fma(subgroupBroadcast(q0_1.z, 7u), wb.z, fma(subgroupBroadcast(q0_1.y, 7u), wb.y, fma(subgroupBroadcast(q0_1.x, 7u), wb.x, fma(subgroupBroadcast(q0_1.w, 6u), wa.w, fma(subgroupBroadcast(q0_1.z, 6u), wa.z, fma(subgroupBroadcast(q0_1.y, 6u), wa.y, fma(subgroupBroadcast(q0_1.x, 6u), wa.x, acc[37]))))))));
+            acc[38] = fma(subgroupBroadcast(q0_2.w, 1u), wb.w, fma(subgroupBroadcast(q0_2.z, 1u), wb.z, fma(subgroupBroadcast(q0_2.y, 1u), wb.y, fma(subgroupBroadcast(q0_2.x, 1u), wb.x, fma(subgroupBroadcast(q0_2.w, 0u), wa.w, fma(subgroupBroadcast(q0_2.z, 0u), wa.z, fma(subgroupBroadcast(q0_2.y, 0u), wa.y, fma(subgroupBroadcast(q0_2.x, 0u), wa.x, acc[38]))))))));
+            acc[39] = fma(subgroupBroadcast(q0_2.w, 3u), wb.w, fma(subgroupBroadcast(q0_2.z, 3u), wb.z, fma(subgroupBroadcast(q0_2.y, 3u), wb.y, fma(subgroupBroadcast(q0_2.x, 3u), wb.x, fma(subgroupBroadcast(q0_2.w, 2u), wa.w, fma(subgroupBroadcast(q0_2.z, 2u), wa.z, fma(subgroupBroadcast(q0_2.y, 2u), wa.y, fma(subgroupBroadcast(q0_2.x, 2u), wa.x, acc[39]))))))));
+            acc[40] = fma(subgroupBroadcast(q0_2.w, 5u), wb.w, fma(subgroupBroadcast(q0_2.z, 5u), wb.z, fma(subgroupBroadcast(q0_2.y, 5u), wb.y, fma(subgroupBroadcast(q0_2.x, 5u), wb.x, fma(subgroupBroadcast(q0_2.w, 4u), wa.w, fma(subgroupBroadcast(q0_2.z, 4u), wa.z, fma(subgroupBroadcast(q0_2.y, 4u), wa.y, fma(subgroupBroadcast(q0_2.x, 4u), wa.x, acc[40]))))))));
+            acc[41] = fma(subgroupBroadcast(q0_2.w, 7u), wb.w, fma(subgroupBroadcast(q0_2.z, 7u), wb.z, fma(subgroupBroadcast(q0_2.y, 7u), wb.y, fma(subgroupBroadcast(q0_2.x, 7u), wb.x, fma(subgroupBroadcast(q0_2.w, 6u), wa.w, fma(subgroupBroadcast(q0_2.z, 6u), wa.z, fma(subgroupBroadcast(q0_2.y, 6u), wa.y, fma(subgroupBroadcast(q0_2.x, 6u), wa.x, acc[41]))))))));
+            acc[42] = fma(subgroupBroadcast(q0_3.w, 1u), wb.w, fma(subgroupBroadcast(q0_3.z, 1u), wb.z, fma(subgroupBroadcast(q0_3.y, 1u), wb.y, fma(subgroupBroadcast(q0_3.x, 1u), wb.x, fma(subgroupBroadcast(q0_3.w, 0u), wa.w, fma(subgroupBroadcast(q0_3.z, 0u), wa.z, fma(subgroupBroadcast(q0_3.y, 0u), wa.y, fma(subgroupBroadcast(q0_3.x, 0u), wa.x, acc[42]))))))));
+            acc[43] = fma(subgroupBroadcast(q0_3.w, 3u), wb.w, fma(subgroupBroadcast(q0_3.z, 3u), wb.z, fma(subgroupBroadcast(q0_3.y, 3u), wb.y, fma(subgroupBroadcast(q0_3.x, 3u), wb.x, fma(subgroupBroadcast(q0_3.w, 2u), wa.w, fma(subgroupBroadcast(q0_3.z, 2u), wa.z, fma(subgroupBroadcast(q0_3.y, 2u), wa.y, fma(subgroupBroadcast(q0_3.x, 2u), wa.x, acc[43]))))))));
+            acc[44] = fma(subgroupBroadcast(q0_3.w, 5u), wb.w, fma(subgroupBroadcast(q0_3.z, 5u), wb.z, fma(subgroupBroadcast(q0_3.y, 5u), wb.y, fma(subgroupBroadcast(q0_3.x, 5u), wb.x, fma(subgroupBroadcast(q0_3.w, 4u), wa.w, fma(subgroupBroadcast(q0_3.z, 4u), wa.z, fma(subgroupBroadcast(q0_3.y, 4u), wa.y, fma(subgroupBroadcast(q0_3.x, 4u), wa.x, acc[44]))))))));
+            acc[45] = fma(subgroupBroadcast(q0_3.w, 7u), wb.w, fma(subgroupBroadcast(q0_3.z, 7u), wb.z, fma(subgroupBroadcast(q0_3.y, 7u), wb.y, fma(subgroupBroadcast(q0_3.x, 7u), wb.x, fma(subgroupBroadcast(q0_3.w, 6u), wa.w, fma(subgroupBroadcast(q0_3.z, 6u), wa.z, fma(subgroupBroadcast(q0_3.y, 6u), wa.y, fma(subgroupBroadcast(q0_3.x, 6u), wa.x, acc[45]))))))));
+            acc[46] = fma(subgroupBroadcast(q0_4.w, 1u), wb.w, fma(subgroupBroadcast(q0_4.z, 1u), wb.z, fma(subgroupBroadcast(q0_4.y, 1u), wb.y, fma(subgroupBroadcast(q0_4.x, 1u), wb.x, fma(subgroupBroadcast(q0_4.w, 0u), wa.w, fma(subgroupBroadcast(q0_4.z, 0u), wa.z, fma(subgroupBroadcast(q0_4.y, 0u), wa.y, fma(subgroupBroadcast(q0_4.x, 0u), wa.x, acc[46]))))))));
+            acc[47] = fma(subgroupBroadcast(q0_4.w, 3u), wb.w, fma(subgroupBroadcast(q0_4.z, 3u), wb.z, fma(subgroupBroadcast(q0_4.y, 3u), wb.y, fma(subgroupBroadcast(q0_4.x, 3u), wb.x, fma(subgroupBroadcast(q0_4.w, 2u), wa.w, fma(subgroupBroadcast(q0_4.z, 2u), wa.z, fma(subgroupBroadcast(q0_4.y, 2u), wa.y, fma(subgroupBroadcast(q0_4.x, 2u), wa.x, acc[47]))))))));
+            acc[48] = fma(subgroupBroadcast(q1_0.w, 5u), wb.w, fma(subgroupBroadcast(q1_0.z, 5u), wb.z, fma(subgroupBroadcast(q1_0.y, 5u), wb.y, fma(subgroupBroadcast(q1_0.x, 5u), wb.x, fma(subgroupBroadcast(q1_0.w, 4u), wa.w, fma(subgroupBroadcast(q1_0.z, 4u), wa.z, fma(subgroupBroadcast(q1_0.y, 4u), wa.y, fma(subgroupBroadcast(q1_0.x, 4u), wa.x, acc[48]))))))));
+            acc[49] = fma(subgroupBroadcast(q1_0.w, 7u), wb.w, fma(subgroupBroadcast(q1_0.z, 7u), wb.z, fma(subgroupBroadcast(q1_0.y, 7u), wb.y, fma(subgroupBroadcast(q1_0.x, 7u), wb.x, fma(subgroupBroadcast(q1_0.w, 6u), wa.w, fma(subgroupBroadcast(q1_0.z, 6u), wa.z, fma(subgroupBroadcast(q1_0.y, 6u), wa.y, fma(subgroupBroadcast(q1_0.x, 6u), wa.x, acc[49]))))))));
+            acc[50] = fma(subgroupBroadcast(q1_1.w, 1u), wb.w, fma(subgroupBroadcast(q1_1.z, 1u), wb.z, fma(subgroupBroadcast(q1_1.y, 1u), wb.y, fma(subgroupBroadcast(q1_1.x, 1u), wb.x, fma(subgroupBroadcast(q1_1.w, 0u), wa.w, fma(subgroupBroadcast(q1_1.z, 0u), wa.z, fma(subgroupBroadcast(q1_1.y, 0u), wa.y, fma(subgroupBroadcast(q1_1.x, 0u), wa.x, acc[50]))))))));
+            acc[51] = fma(subgroupBroadcast(q1_1.w, 3u), wb.w, fma(subgroupBroadcast(q1_1.z, 3u), wb.z, fma(subgroupBroadcast(q1_1.y, 3u), wb.y, fma(subgroupBroadcast(q1_1.x, 3u), wb.x, fma(subgroupBroadcast(q1_1.w, 2u), wa.w, fma(subgroupBroadcast(q1_1.z, 2u), wa.z, fma(subgroupBroadcast(q1_1.y, 2u), wa.y, fma(subgroupBroadcast(q1_1.x, 2u), wa.x, acc[51]))))))));
+            acc[52] = fma(subgroupBroadcast(q1_1.w, 5u), wb.w, fma(subgroupBroadcast(q1_1.z, 5u), wb.z, fma(subgroupBroadcast(q1_1.y, 5u), wb.y, fma(subgroupBroadcast(q1_1.x, 5u), wb.x, fma(subgroupBroadcast(q1_1.w, 4u), wa.w, fma(subgroupBroadcast(q1_1.z, 4u), wa.z, fma(subgroupBroadcast(q1_1.y, 4u), wa.y, fma(subgroupBroadcast(q1_1.x, 4u), wa.x, acc[52]))))))));
+            acc[53] = fma(subgroupBroadcast(q1_1.w, 7u), wb.w, fma(subgroupBroadcast(q1_1.z, 7u), wb.z, fma(subgroupBroadcast(q1_1.y, 7u), wb.y, fma(subgroupBroadcast(q1_1.x, 7u), wb.x, fma(subgroupBroadcast(q1_1.w, 6u), wa.w, fma(subgroupBroadcast(q1_1.z, 6u), wa.z, fma(subgroupBroadcast(q1_1.y, 6u), wa.y, fma(subgroupBroadcast(q1_1.x, 6u), wa.x, acc[53]))))))));
+            acc[54] = fma(subgroupBroadcast(q1_2.w, 1u), wb.w, fma(subgroupBroadcast(q1_2.z, 1u), wb.z, fma(subgroupBroadcast(q1_2.y, 1u), wb.y, fma(subgroupBroadcast(q1_2.x, 1u), wb.x, fma(subgroupBroadcast(q1_2.w, 0u), wa.w, fma(subgroupBroadcast(q1_2.z, 0u), wa.z, fma(subgroupBroadcast(q1_2.y, 0u), wa.y, fma(subgroupBroadcast(q1_2.x, 0u), wa.x, acc[54]))))))));
+            acc[55] = fma(subgroupBroadcast(q1_2.w, 3u), wb.w, fma(subgroupBroadcast(q1_2.z, 3u), wb.z, fma(subgroupBroadcast(q1_2.y, 3u), wb.y, fma(subgroupBroadcast(q1_2.x, 3u), wb.x, fma(subgroupBroadcast(q1_2.w, 2u), wa.w, fma(subgroupBroadcast(q1_2.z, 2u), wa.z, fma(subgroupBroadcast(q1_2.y, 2u), wa.y, fma(subgroupBroadcast(q1_2.x, 2u), wa.x, acc[55]))))))));
+            acc[56] = fma(subgroupBroadcast(q1_2.w, 5u), wb.w, fma(subgroupBroadcast(q1_2.z, 5u), wb.z, fma(subgroupBroadcast(q1_2.y, 5u), wb.y, fma(subgroupBroadcast(q1_2.x, 5u), wb.x, fma(subgroupBroadcast(q1_2.w, 4u), wa.w, fma(subgroupBroadcast(q1_2.z, 4u), wa.z, fma(subgroupBroadcast(q1_2.y, 4u), wa.y, fma(subgroupBroadcast(q1_2.x, 4u), wa.x, acc[56]))))))));
+            acc[57] = fma(subgroupBroadcast(q1_2.w, 7u), wb.w, fma(subgroupBroadcast(q1_2.z, 7u), wb.z, fma(subgroupBroadcast(q1_2.y, 7u), wb.y, fma(subgroupBroadcast(q1_2.x, 7u), wb.x, fma(subgroupBroadcast(q1_2.w, 6u), wa.w, fma(subgroupBroadcast(q1_2.z, 6u), wa.z, fma(subgroupBroadcast(q1_2.y, 6u), wa.y, fma(subgroupBroadcast(q1_2.x, 6u), wa.x, acc[57]))))))));
+            acc[58] = fma(subgroupBroadcast(q1_3.w, 1u), wb.w, fma(subgroupBroadcast(q1_3.z, 1u), wb.z, fma(subgroupBroadcast(q1_3.y, 1u), wb.y, fma(subgroupBroadcast(q1_3.x, 1u), wb.x, fma(subgroupBroadcast(q1_3.w, 0u), wa.w, fma(subgroupBroadcast(q1_3.z, 0u), wa.z, fma(subgroupBroadcast(q1_3.y, 0u), wa.y, fma(subgroupBroadcast(q1_3.x, 0u), wa.x, acc[58]))))))));
+            acc[59] = fma(subgroupBroadcast(q1_3.w, 3u), wb.w, fma(subgroupBroadcast(q1_3.z, 3u), wb.z, fma(subgroupBroadcast(q1_3.y, 3u), wb.y, fma(subgroupBroadcast(q1_3.x, 3u), wb.x, fma(subgroupBroadcast(q1_3.w, 2u), wa.w, fma(subgroupBroadcast(q1_3.z, 2u), wa.z, fma(subgroupBroadcast(q1_3.y, 2u), wa.y, fma(subgroupBroadcast(q1_3.x, 2u), wa.x, acc[59]))))))));
+            acc[60] = fma(subgroupBroadcast(q1_3.w, 5u), wb.w, fma(subgroupBroadcast(q1_3.z, 5u), wb.z, fma(subgroupBroadcast(q1_3.y, 5u), wb.y, fma(subgroupBroadcast(q1_3.x, 5u), wb.x, fma(subgroupBroadcast(q1_3.w, 4u), wa.w, fma(subgroupBroadcast(q1_3.z, 4u), wa.z, fma(subgroupBroadcast(q1_3.y, 4u), wa.y, fma(subgroupBroadcast(q1_3.x, 4u), wa.x, acc[60]))))))));
+            acc[61] = fma(subgroupBroadcast(q1_3.w, 7u), wb.w, fma(subgroupBroadcast(q1_3.z, 7u), wb.z, fma(subgroupBroadcast(q1_3.y, 7u), wb.y, fma(subgroupBroadcast(q1_3.x, 7u), wb.x, fma(subgroupBroadcast(q1_3.w, 6u), wa.w, fma(subgroupBroadcast(q1_3.z, 6u), wa.z, fma(subgroupBroadcast(q1_3.y, 6u), wa.y, fma(subgroupBroadcast(q1_3.x, 6u), wa.x, acc[61]))))))));
+            acc[62] = fma(subgroupBroadcast(q1_4.w, 1u), wb.w, fma(subgroupBroadcast(q1_4.z, 1u), wb.z, fma(subgroupBroadcast(q1_4.y, 1u), wb.y, fma(subgroupBroadcast(q1_4.x, 1u), wb.x, fma(subgroupBroadcast(q1_4.w, 0u), wa.w, fma(subgroupBroadcast(q1_4.z, 0u), wa.z, fma(subgroupBroadcast(q1_4.y, 0u), wa.y, fma(subgroupBroadcast(q1_4.x, 0u), wa.x, acc[62]))))))));
+            acc[63] = fma(subgroupBroadcast(q1_4.w, 3u), wb.w, fma(subgroupBroadcast(q1_4.z, 3u), wb.z, fma(subgroupBroadcast(q1_4.y, 3u), wb.y, fma(subgroupBroadcast(q1_4.x, 3u), wb.x, fma(subgroupBroadcast(q1_4.w, 2u), wa.w, fma(subgroupBroadcast(q1_4.z, 2u), wa.z, fma(subgroupBroadcast(q1_4.y, 2u), wa.y, fma(subgroupBroadcast(q1_4.x, 2u), wa.x, acc[63]))))))));
+        }
+        {
+            let wi = ((((block * 16u + 6u) * chunks + chunk) * 8u + lane) * 2u);
+            let wa = weights[wi];
+            let wb = weights[wi + 1u];
+            acc[32] = fma(subgroupBroadcast(q1_0.w, 3u), wb.w, fma(subgroupBroadcast(q1_0.z, 3u), wb.z, fma(subgroupBroadcast(q1_0.y, 3u), wb.y, fma(subgroupBroadcast(q1_0.x, 3u), wb.x, fma(subgroupBroadcast(q1_0.w, 2u), wa.w, fma(subgroupBroadcast(q1_0.z, 2u), wa.z, fma(subgroupBroadcast(q1_0.y, 2u), wa.y, fma(subgroupBroadcast(q1_0.x, 2u), wa.x, acc[32]))))))));
+            acc[33] = fma(subgroupBroadcast(q1_0.w, 5u), wb.w, fma(subgroupBroadcast(q1_0.z, 5u), wb.z, fma(subgroupBroadcast(q1_0.y, 5u), wb.y, fma(subgroupBroadcast(q1_0.x, 5u), wb.x, fma(subgroupBroadcast(q1_0.w, 4u), wa.w, fma(subgroupBroadcast(q1_0.z, 4u), wa.z, fma(subgroupBroadcast(q1_0.y, 4u), wa.y, fma(subgroupBroadcast(q1_0.x, 4u), wa.x, acc[33]))))))));
+            acc[34] = fma(subgroupBroadcast(q1_0.w, 7u), wb.w, fma(subgroupBroadcast(q1_0.z, 7u), wb.z, fma(subgroupBroadcast(q1_0.y, 7u), wb.y, fma(subgroupBroadcast(q1_0.x, 7u), wb.x, fma(subgroupBroadcast(q1_0.w, 6u), wa.w, fma(subgroupBroadcast(q1_0.z, 6u), wa.z, fma(subgroupBroadcast(q1_0.y, 6u), wa.y, fma(subgroupBroadcast(q1_0.x, 6u), wa.x, acc[34]))))))));
+            acc[35] = fma(subgroupBroadcast(q1_1.w, 1u), wb.w, fma(subgroupBroadcast(q1_1.z, 1u), wb.z, fma(subgroupBroadcast(q1_1.y, 1u), wb.y, fma(subgroupBroadcast(q1_1.x, 1u), wb.x, fma(subgroupBroadcast(q1_1.w, 0u), wa.w, fma(subgroupBroadcast(q1_1.z, 0u), wa.z, fma(subgroupBroadcast(q1_1.y, 0u), wa.y, fma(subgroupBroadcast(q1_1.x, 0u), wa.x, acc[35]))))))));
+            acc[36] = fma(subgroupBroadcast(q1_1.w, 3u), wb.w, fma(subgroupBroadcast(q1_1.z, 3u), wb.z, fma(subgroupBroadcast(q1_1.y, 3u), wb.y, fma(subgroupBroadcast(q1_1.x, 3u), wb.x, fma(subgroupBroadcast(q1_1.w, 2u), wa.w, fma(subgroupBroadcast(q1_1.z, 2u), wa.z, fma(subgroupBroadcast(q1_1.y, 2u), wa.y, fma(subgroupBroadcast(q1_1.x, 2u), wa.x, acc[36]))))))));
+            acc[37] = fma(subgroupBroadcast(q1_1.w, 5u), wb.w, fma(subgroupBroadcast(q1_1.z, 5u), wb.z, fma(subgroupBroadcast(q1_1.y, 5u), wb.y, fma(subgroupBroadcast(q1_1.x, 5u), wb.x, fma(subgroupBroadcast(q1_1.w, 4u), wa.w, fma(subgroupBroadcast(q1_1.z, 4u), wa.z, fma(subgroupBroadcast(q1_1.y, 4u), wa.y, fma(subgroupBroadcast(q1_1.x, 4u), wa.x, acc[37]))))))));
+            acc[38] = fma(subgroupBroadcast(q1_1.w, 7u), wb.w, fma(subgroupBroadcast(q1_1.z, 7u), wb.z, fma(subgroupBroadcast(q1_1.y, 7u), wb.y, fma(subgroupBroadcast(q1_1.x, 7u), wb.x, fma(subgroupBroadcast(q1_1.w, 6u), wa.w, fma(subgroupBroadcast(q1_1.z, 6u), wa.z, fma(subgroupBroadcast(q1_1.y, 6u), wa.y, fma(subgroupBroadcast(q1_1.x, 6u), wa.x, acc[38]))))))));
+            acc[39] = fma(subgroupBroadcast(q1_2.w, 1u), wb.w, fma(subgroupBroadcast(q1_2.z, 1u), wb.z, fma(subgroupBroadcast(q1_2.y, 1u), wb.y, fma(subgroupBroadcast(q1_2.x, 1u), wb.x, fma(subgroupBroadcast(q1_2.w, 0u), wa.w, fma(subgroupBroadcast(q1_2.z, 0u), wa.z, fma(subgroupBroadcast(q1_2.y, 0u), wa.y, fma(subgroupBroadcast(q1_2.x, 0u), wa.x, acc[39]))))))));
+            acc[40] = fma(subgroupBroadcast(q1_2.w, 3u), wb.w, fma(subgroupBroadcast(q1_2.z, 3u), wb.z, fma(subgroupBroadcast(q1_2.y, 3u), wb.y, fma(subgroupBroadcast(q1_2.x, 3u), wb.x, fma(subgroupBroadcast(q1_2.w, 2u), wa.w, fma(subgroupBroadcast(q1_2.z, 2u), wa.z, fma(subgroupBroadcast(q1_2.y, 2u), wa.y, fma(subgroupBroadcast(q1_2.x, 2u), wa.x, acc[40]))))))));
+            acc[41] = fma(subgroupBroadcast(q1_2.w, 5u), wb.w, fma(subgroupBroadcast(q1_2.z, 5u), wb.z, fma(subgroupBroadcast(q1_2.y, 5u), wb.y, fma(subgroupBroadcast(q1_2.x, 5u), wb.x, fma(subgroupBroadcast(q1_2.w, 4u), wa.w, fma(subgroupBroadcast(q1_2.z, 4u), wa.z, fma(subgroupBroadcast(q1_2.y, 4u), wa.y, fma(subgroupBroadcast(q1_2.x, 4u), wa.x, acc[41]))))))));
+            acc[42] = fma(subgroupBroadcast(q1_2.w, 7u), wb.w, fma(subgroupBroadcast(q1_2.z, 7u), wb.z, fma(subgroupBroadcast(q1_2.y, 7u), wb.y, fma(subgroupBroadcast(q1_2.x, 7u), wb.x, fma(subgroupBroadcast(q1_2.w, 6u), wa.w, fma(subgroupBroadcast(q1_2.z, 6u), wa.z, fma(subgroupBroadcast(q1_2.y, 6u), wa.y, fma(subgroupBroadcast(q1_2.x, 6u), wa.x, acc[42]))))))));
+            acc[43] = fma(subgroupBroadcast(q1_3.w, 1u), wb.w, fma(subgroupBroadcast(q1_3.z, 1u), wb.z, fma(subgroupBroadcast(q1_3.y, 1u), wb.y, fma(subgroupBroadcast(q1_3.x, 1u), wb.x, fma(subgroupBroadcast(q1_3.w, 0u), wa.w, fma(subgroupBroadcast(q1_3.z, 0u), wa.z, fma(subgroupBroadcast(q1_3.y, 0u), wa.y, fma(subgroupBroadcast(q1_3.x, 0u), wa.x, acc[43]))))))));
+            acc[44] = fma(subgroupBroadcast(q1_3.w, 3u), wb.w, fma(subgroupBroadcast(q1_3.z, 3u), wb.z, fma(subgroupBroadcast(q1_3.y, 3u), wb.y, fma(subgroupBroadcast(q1_3.x, 3u), wb.x, fma(subgroupBroadcast(q1_3.w, 2u), wa.w, fma(subgroupBroadcast(q1_3.z, 2u), wa.z, fma(subgroupBroadcast(q1_3.y, 2u), wa.y, fma(subgroupBroadcast(q1_3.x, 2u), wa.x, acc[44]))))))));
+            acc[45] = fma(subgroupBroadcast(q1_3.w, 5u), wb.w, fma(subgroupBroadcast(q1_3.z, 5u), wb.z, fma(subgroupBroadcast(q1_3.y, 5u), wb.y, fma(subgroupBroadcast(q1_3.x, 5u), wb.x, fma(subgroupBroadcast(q1_3.w, 4u), wa.w, fma(subgroupBroadcast(q1_3.z, 4u), wa.z, fma(subgroupBroadcast(q1_3.y, 4u), wa.y, fma(subgroupBroadcast(q1_3.x, 4u), wa.x, acc[45]))))))));
+            acc[46] = fma(subgroupBroadcast(q1_3.w, 7u), wb.w, fma(subgroupBroadcast(q1_3.z, 7u), wb.z, fma(subgroupBroadcast(q1_3.y, 7u), wb.y, fma(subgroupBroadcast(q1_3.x, 7u), wb.x, fma(subgroupBroadcast(q1_3.w, 6u), wa.w, fma(subgroupBroadcast(q1_3.z, 6u), wa.z, fma(subgroupBroadcast(q1_3.y, 6u), wa.y, fma(subgroupBroadcast(q1_3.x, 6u), wa.x, acc[46]))))))));
+            acc[47] = fma(subgroupBroadcast(q1_4.w, 1u), wb.w, fma(subgroupBroadcast(q1_4.z, 1u), wb.z, fma(subgroupBroadcast(q1_4.y, 1u), wb.y, fma(subgroupBroadcast(q1_4.x, 1u), wb.x, fma(subgroupBroadcast(q1_4.w, 0u), wa.w, fma(subgroupBroadcast(q1_4.z, 0u), wa.z, fma(subgroupBroadcast(q1_4.y, 0u), wa.y, fma(subgroupBroadcast(q1_4.x, 0u), wa.x, acc[47]))))))));
+            acc[48] = fma(subgroupBroadcast(q2_0.w, 3u), wb.w, fma(subgroupBroadcast(q2_0.z, 3u), wb.z, fma(subgroupBroadcast(q2_0.y, 3u), wb.y, fma(subgroupBroadcast(q2_0.x, 3u), wb.x, fma(subgroupBroadcast(q2_0.w, 2u), wa.w, fma(subgroupBroadcast(q2_0.z, 2u), wa.z, fma(subgroupBroadcast(q2_0.y, 2u), wa.y, fma(subgroupBroadcast(q2_0.x, 2u), wa.x, acc[48]))))))));
+            acc[49] = fma(subgroupBroadcast(q2_0.w, 5u), wb.w, fma(subgroupBroadcast(q2_0.z, 5u), wb.z, fma(subgroupBroadcast(q2_0.y, 5u), wb.y, fma(subgroupBroadcast(q2_0.x, 5u), wb.x, fma(subgroupBroadcast(q2_0.w, 4u), wa.w, fma(subgroupBroadcast(q2_0.z, 4u), wa.z, fma(subgroupBroadcast(q2_0.y, 4u), wa.y, fma(subgroupBroadcast(q2_0.x, 4u), wa.x, acc[49]))))))));
+            acc[50] = fma(subgroupBroadcast(q2_0.w, 7u), wb.w, fma(subgroupBroadcast(q2_0.z, 7u), wb.z, fma(subgroupBroadcast(q2_0.y, 7u), wb.y, fma(subgroupBroadcast(q2_0.x, 7u), wb.x, fma(subgroupBroadcast(q2_0.w, 6u), wa.w, fma(subgroupBroadcast(q2_0.z, 6u), wa.z, fma(subgroupBroadcast(q2_0.y, 6u), wa.y, fma(subgroupBroadcast(q2_0.x, 6u), wa.x, acc[50]))))))));
+            acc[51] = fma(subgroupBroadcast(q2_1.w, 1u), wb.w, fma(subgroupBroadcast(q2_1.z, 1u), wb.z, fma(subgroupBroadcast(q2_1.y, 1u), wb.y, fma(subgroupBroadcast(q2_1.x, 1u), wb.x, fma(subgroupBroadcast(q2_1.w, 0u), wa.w, fma(subgroupBroadcast(q2_1.z, 0u), wa.z, fma(subgroupBroadcast(q2_1.y, 0u), wa.y, fma(subgroupBroadcast(q2_1.x, 0u), wa.x, acc[51]))))))));
+            acc[52] = fma(subgroupBroadcast(q2_1.w, 3u), wb.w, fma(subgroupBroadcast(q2_1.z, 3u), wb.z, fma(subgroupBroadcast(q2_1.y, 3u), wb.y, fma(subgroupBroadcast(q2_1.x, 3u), wb.x, fma(subgroupBroadcast(q2_1.w, 2u), wa.w, fma(subgroupBroadcast(q2_1.z, 2u), wa.z, fma(subgroupBroadcast(q2_1.y, 2u), wa.y, fma(subgroupBroadcast(q2_1.x, 2u), wa.x, acc[52]))))))));
+            acc[53] = fma(subgroupBroadcast(q2_1.w, 5u), wb.w, fma(subgroupBroadcast(q2_1.z, 5u), wb.z, fma(subgroupBroadcast(q2_1.y, 5u), wb.y, fma(subgroupBroadcast(q2_1.x, 5u), wb.x, fma(subgroupBroadcast(q2_1.w, 4u), wa.w, fma(subgroupBroadcast(q2_1.z, 4u), wa.z, fma(subgroupBroadcast(q2_1.y, 4u), wa.y, fma(subgroupBroadcast(q2_1.x, 4u), wa.x, acc[53]))))))));
+            acc[54] = fma(subgroupBroadcast(q2_1.w, 7u), wb.w, fma(subgroupBroadcast(q2_1.z, 7u), wb.z, fma(subgroupBroadcast(q2_1.y, 7u), wb.y, fma(subgroupBroadcast(q2_1.x, 7u), wb.x, fma(subgroupBroadcast(q2_1.w, 6u), wa.w, fma(subgroupBroadcast(q2_1.z, 6u), wa.z, fma(subgroupBroadcast(q2_1.y, 6u), wa.y, fma(subgroupBroadcast(q2_1.x, 6u), wa.x, acc[54]))))))));
+            acc[55] = fma(subgroupBroadcast(q2_2.w, 1u), wb.w, fma(subgroupBroadcast(q2_2.z, 1u), wb.z, fma(subgroupBroadcast(q2_2.y, 1u), wb.y, fma(subgroupBroadcast(q2_2.x, 1u), wb.x, fma(subgroupBroadcast(q2_2.w, 0u), wa.w, fma(subgroupBroadcast(q2_2.z, 0u), wa.z, fma(subgroupBroadcast(q2_2.y, 0u), wa.y, fma(subgroupBroadcast(q2_2.x, 0u), wa.x, acc[55]))))))));
+            acc[56] = fma(subgroupBroadcast(q2_2.w, 3u), wb.w, fma(subgroupBroadcast(q2_2.z, 3u), wb.z, fma(subgroupBroadcast(q2_2.y, 3u), wb.y, fma(subgroupBroadcast(q2_2.x, 3u), wb.x, fma(subgroupBroadcast(q2_2.w, 2u), wa.w, fma(subgroupBroadcast(q2_2.z, 2u), wa.z, fma(subgroupBroadcast(q2_2.y, 2u), wa.y, fma(subgroupBroadcast(q2_2.x, 2u), wa.x, acc[56]))))))));
+            acc[57] = fma(subgroupBroadcast(q2_2.w, 5u), wb.w, fma(subgroupBroadcast(q2_2.z, 5u), wb.z, fma(subgroupBroadcast(q2_2.y, 5u), wb.y, fma(subgroupBroadcast(q2_2.x, 5u), wb.x, fma(subgroupBroadcast(q2_2.w, 4u), wa.w, fma(subgroupBroadcast(q2_2.z, 4u), wa.z, fma(subgroupBroadcast(q2_2.y, 4u), wa.y, fma(subgroupBroadcast(q2_2.x, 4u), wa.x, acc[57]))))))));
+            acc[58] = fma(subgroupBroadcast(q2_2.w, 7u), wb.w, fma(subgroupBroadcast(q2_2.z, 7u), wb.z, fma(subgroupBroadcast(q2_2.y, 7u), wb.y, fma(subgroupBroadcast(q2_2.x, 7u), wb.x, fma(subgroupBroadcast(q2_2.w, 6u), wa.w, fma(subgroupBroadcast(q2_2.z, 6u), wa.z, fma(subgroupBroadcast(q2_2.y, 6u), wa.y, fma(subgroupBroadcast(q2_2.x, 6u), wa.x, acc[58]))))))));
+            acc[59] = fma(subgroupBroadcast(q2_3.w, 1u), wb.w, fma(subgroupBroadcast(q2_3.z, 1u), wb.z, fma(subgroupBroadcast(q2_3.y, 1u), wb.y, fma(subgroupBroadcast(q2_3.x, 1u), wb.x, fma(subgroupBroadcast(q2_3.w, 0u), wa.w, fma(subgroupBroadcast(q2_3.z, 0u), wa.z, fma(subgroupBroadcast(q2_3.y, 0u), wa.y, fma(subgroupBroadcast(q2_3.x, 0u), wa.x, acc[59]))))))));
+            acc[60] = fma(subgroupBroadcast(q2_3.w, 3u), wb.w, fma(subgroupBroadcast(q2_3.z, 3u), wb.z, fma(subgroupBroadcast(q2_3.y, 3u), wb.y, fma(subgroupBroadcast(q2_3.x, 3u), wb.x, fma(subgroupBroadcast(q2_3.w, 2u), wa.w, fma(subgroupBroadcast(q2_3.z, 2u), wa.z, fma(subgroupBroadcast(q2_3.y, 2u), wa.y, fma(subgroupBroadcast(q2_3.x, 2u), wa.x, acc[60]))))))));
+            acc[61] = fma(subgroupBroadcast(q2_3.w, 5u), wb.w, fma(subgroupBroadcast(q2_3.z, 5u), wb.z, fma(subgroupBroadcast(q2_3.y, 5u), wb.y, fma(subgroupBroadcast(q2_3.x, 5u), wb.x, fma(subgroupBroadcast(q2_3.w, 4u), wa.w, fma(subgroupBroadcast(q2_3.z, 4u), wa.z, fma(subgroupBroadcast(q2_3.y, 4u), wa.y, fma(subgroupBroadcast(q2_3.x, 4u), wa.x, acc[61]))))))));
+            acc[62] = fma(subgroupBroadcast(q2_3.w, 7u), wb.w, fma(subgroupBroadcast(q2_3.z, 7u), wb.z, fma(subgroupBroadcast(q2_3.y, 7u), wb.y, fma(subgroupBroadcast(q2_3.x, 7u), wb.x, fma(subgroupBroadcast(q2_3.w, 6u), wa.w, fma(subgroupBroadcast(q2_3.z, 6u), wa.z, fma(subgroupBroadcast(q2_3.y, 6u), wa.y, fma(subgroupBroadcast(q2_3.x, 6u), wa.x, acc[62]))))))));
+            acc[63] = fma(subgroupBroadcast(q2_4.w, 1u), wb.w, fma(subgroupBroadcast(q2_4.z, 1u), wb.z, fma(subgroupBroadcast(q2_4.y, 1u), wb.y, fma(subgroupBroadcast(q2_4.x, 1u), wb.x, fma(subgroupBroadcast(q2_4.w, 0u), wa.w, fma(subgroupBroadcast(q2_4.z, 0u), wa.z, fma(subgroupBroadcast(q2_4.y, 0u), wa.y, fma(subgroupBroadcast(q2_4.x, 0u), wa.x, acc[63]))))))));
+        }
+        {
+            let wi = ((((block * 16u + 7u) * chunks + chunk) * 8u + lane) * 2u);
+            let wa = weights[wi];
+            let wb = weights[wi + 1u];
+            acc[32] = fma(subgroupBroadcast(q1_0.w, 5u), wb.w, fma(subgroupBroadcast(q1_0.z, 5u), wb.z, fma(subgroupBroadcast(q1_0.y, 5u), wb.y, fma(subgroupBroadcast(q1_0.x, 5u), wb.x, fma(subgroupBroadcast(q1_0.w, 4u), wa.w, fma(subgroupBroadcast(q1_0.z, 4u), wa.z, fma(subgroupBroadcast(q1_0.y, 4u), wa.y, fma(subgroupBroadcast(q1_0.x, 4u), wa.x, acc[32]))))))));
+            acc[33] = fma(subgroupBroadcast(q1_0.w, 7u), wb.w, fma(subgroupBroadcast(q1_0.z, 7u), wb.z, fma(subgroupBroadcast(q1_0.y, 7u), wb.y, fma(subgroupBroadcast(q1_0.x, 7u), wb.x, fma(subgroupBroadcast(q1_0.w, 6u), wa.w, fma(subgroupBroadcast(q1_0.z, 6u), wa.z, fma(subgroupBroadcast(q1_0.y, 6u), wa.y, fma(subgroupBroadcast(q1_0.x, 6u), wa.x, acc[33]))))))));
+            acc[34] = fma(subgroupBroadcast(q1_1.w, 1u), wb.w, fma(subgroupBroadcast(q1_1.z, 1u), wb.z, fma(subgroupBroadcast(q1_1.y, 1u), wb.y, fma(subgroupBroadcast(q1_1.x, 1u), wb.x, fma(subgroupBroadcast(q1_1.w, 0u), wa.w, fma(subgroupBroadcast(q1_1.z, 0u), wa.z, fma(subgroupBroadcast(q1_1.y, 0u), wa.y, fma(subgroupBroadcast(q1_1.x, 0u), wa.x, acc[34]))))))));
+            acc[35] = fma(subgroupBroadcast(q1_1.w, 3u), wb.w, fma(subgroupBroadcast(q1_1.z, 3u), wb.z, fma(subgroupBroadcast(q1_1.y, 3u), wb.y, fma(subgroupBroadcast(q1_1.x, 3u), wb.x, fma(subgroupBroadcast(q1_1.w, 2u), wa.w, fma(subgroupBroadcast(q1_1.z, 2u), wa.z, fma(subgroupBroadcast(q1_1.y, 2u), wa.y, fma(subgroupBroadcast(q1_1.x, 2u), wa.x, acc[35]))))))));
+            acc[36] = fma(subgroupBroadcast(q1_1.w, 5u), wb.w, fma(subgroupBroadcast(q1_1.z, 5u), wb.z, fma(subgroupBroadcast(q1_1.y, 5u), wb.y, fma(subgroupBroadcast(q1_1.x, 5u), wb.x, fma(subgroupBroadcast(q1_1.w, 4u), wa.w, fma(subgroupBroadcast(q1_1.z, 4u), wa.z, fma(subgroupBroadcast(q1_1.y, 4u), wa.y, fma(subgroupBroadcast(q1_1.x, 4u), wa.x, acc[36]))))))));
+            acc[37] = fma(subgroupBroadcast(q1_1.w, 7u), wb.w, fma(subgroupBroadcast(q1_1.z, 7u), wb.z, fma(subgroupBroadcast(q1_1.y, 7u), wb.y, fma(subgroupBroadcast(q1_1.x, 7u), wb.x, fma(subgroupBroadcast(q1_1.w, 6u), wa.w, fma(subgroupBroadcast(q1_1.z, 6u), wa.z, fma(subgroupBroadcast(q1_1.y, 6u), wa.y, fma(subgroupBroadcast(q1_1.x, 6u), wa.x, acc[37]))))))));
+            acc[38] = fma(subgroupBroadcast(q1_2.w, 1u), wb.w, fma(subgroupBroadcast(q1_2.z, 1u), wb.z, fma(subgroupBroadcast(q1_2.y, 1u), wb.y, fma(subgroupBroadcast(q1_2.x, 1u), wb.x, fma(subgroupBroadcast(q1_2.w, 0u), wa.w, fma(subgroupBroadcast(q1_2.z, 0u), wa.z, fma(subgroupBroadcast(q1_2.y, 0u), wa.y, fma(subgroupBroadcast(q1_2.x, 0u), wa.x, acc[38]))))))));
+            acc[39] = fma(subgroupBroadcast(q1_2.w, 3u), wb.w, fma(subgroupBroadcast(q1_2.z, 3u), wb.z, fma(subgroupBroadcast(q1_2.y, 3u), wb.y, fma(subgroupBroadcast(q1_2.x, 3u), wb.x, fma(subgroupBroadcast(q1_2.w, 2u), wa.w, fma(subgroupBroadcast(q1_2.z, 2u), wa.z, fma(subgroupBroadcast(q1_2.y, 2u), wa.y, fma(subgroupBroadcast(q1_2.x, 2u), wa.x, acc[39]))))))));
+            acc[40] = fma(subgroupBroadcast(q1_2.w, 5u), wb.w, fma(subgroupBroadcast(q1_2.z, 5u), wb.z, fma(subgroupBroadcast(q1_2.y, 5u), wb.y, fma(subgroupBroadcast(q1_2.x, 5u), wb.x, fma(subgroupBroadcast(q1_2.w, 4u), wa.w, fma(subgroupBroadcast(q1_2.z, 4u), wa.z, fma(subgroupBroadcast(q1_2.y, 4u), wa.y, fma(subgroupBroadcast(q1_2.x, 4u), wa.x, acc[40]))))))));
+            acc[41] = fma(subgroupBroadcast(q1_2.w, 7u), wb.w, fma(subgroupBroadcast(q1_2.z, 7u), wb.z, fma(subgroupBroadcast(q1_2.y, 7u), wb.y, fma(subgroupBroadcast(q1_2.x, 7u), wb.x, fma(subgroupBroadcast(q1_2.w, 6u), wa.w, fma(subgroupBroadcast(q1_2.z, 6u), wa.z, fma(subgroupBroadcast(q1_2.y, 6u), wa.y, fma(subgroupBroadcast(q1_2.x, 6u), wa.x, acc[41]))))))));
+            acc[42] = fma(subgroupBroadcast(q1_3.w, 1u), wb.w, fma(subgroupBroadcast(q1_3.z, 1u), wb.z, fma(subgroupBroadcast(q1_3.y, 1u), wb.y, fma(subgroupBroadcast(q1_3.x, 1u), wb.x, fma(subgroupBroadcast(q1_3.w, 0u), wa.w, fma(subgroupBroadcast(q1_3.z, 0u), wa.z, fma(subgroupBroadcast(q1_3.y, 0u), wa.y, fma(subgroupBroadcast(q1_3.x, 0u), wa.x, acc[42]))))))));
+            acc[43] = fma(subgroupBroadcast(q1_3.w, 3u), wb.w, fma(subgroupBroadcast(q1_3.z, 3u), wb.z, fma(subgroupBroadcast(q1_3.y, 3u), wb.y, fma(subgroupBroadcast(q1_3.x, 3u), wb.x, fma(subgroupBroadcast(q1_3.w, 2u), wa.w, fma(subgroupBroadcast(q1_3.z, 2u), wa.z, fma(subgroupBroadcast(q1_3.y, 2u), wa.y, fma(subgroupBroadcast(q1_3.x, 2u), wa.x, acc[43]))))))));
+            acc[44] = fma(subgroupBroadcast(q1_3.w, 5u), wb.w, fma(subgroupBroadcast(q1_3.z, 5u), wb.z, fma(subgroupBroadcast(q1_3.y, 5u), wb.y, fma(subgroupBroadcast(q1_3.x, 5u), wb.x, fma(subgroupBroadcast(q1_3.w, 4u), wa.w, fma(subgroupBroadcast(q1_3.z, 4u), wa.z, fma(subgroupBroadcast(q1_3.y, 4u), wa.y, fma(subgroupBroadcast(q1_3.x, 4u), wa.x, acc[44]))))))));
+            acc[45] = fma(subgroupBroadcast(q1_3.w, 7u), wb.w, fma(subgroupBroadcast(q1_3.z, 7u), wb.z, fma(subgroupBroadcast(q1_3.y, 7u), wb.y, fma(subgroupBroadcast(q1_3.x, 7u), wb.x, fma(subgroupBroadcast(q1_3.w, 6u), wa.w, fma(subgroupBroadcast(q1_3.z, 6u), wa.z, fma(subgroupBroadcast(q1_3.y, 6u), wa.y, fma(subgroupBroadcast(q1_3.x, 6u), wa.x, acc[45]))))))));
+            acc[46] = fma(subgroupBroadcast(q1_4.w, 1u), wb.w, fma(subgroupBroadcast(q1_4.z, 1u), wb.z, fma(subgroupBroadcast(q1_4.y, 1u), wb.y, fma(subgroupBroadcast(q1_4.x, 1u), wb.x, fma(subgroupBroadcast(q1_4.w, 0u), wa.w, fma(subgroupBroadcast(q1_4.z, 0u), wa.z, fma(subgroupBroadcast(q1_4.y, 0u), wa.y, fma(subgroupBroadcast(q1_4.x, 0u), wa.x, acc[46]))))))));
+            acc[47] = fma(subgroupBroadcast(q1_4.w, 3u), wb.w, fma(subgroupBroadcast(q1_4.z, 3u), wb.z, fma(subgroupBroadcast(q1_4.y, 3u), wb.y, fma(subgroupBroadcast(q1_4.x, 3u), wb.x, fma(subgroupBroadcast(q1_4.w, 2u), wa.w, fma(subgroupBroadcast(q1_4.z, 2u), wa.z, fma(subgroupBroadcast(q1_4.y, 2u), wa.y, fma(subgroupBroadcast(q1_4.x, 2u), wa.x, acc[47]))))))));
+            acc[48] = fma(subgroupBroadcast(q2_0.w, 5u), wb.w, fma(subgroupBroadcast(q2_0.z, 5u), wb.z, fma(subgroupBroadcast(q2_0.y, 5u), wb.y, fma(subgroupBroadcast(q2_0.x, 5u), wb.x, fma(subgroupBroadcast(q2_0.w, 4u), wa.w, fma(subgroupBroadcast(q2_0.z, 4u), wa.z, fma(subgroupBroadcast(q2_0.y, 4u), wa.y, fma(subgroupBroadcast(q2_0.x, 4u), wa.x, acc[48]))))))));
+            acc[49] = fma(subgroupBroadcast(q2_0.w, 7u), wb.w, fma(subgroupBroadcast(q2_0.z, 7u), wb.z, fma(subgroupBroadcast(q2_0.y, 7u), wb.y, fma(subgroupBroadcast(q2_0.x, 7u), wb.x, fma(subgroupBroadcast(q2_0.w, 6u), wa.w, fma(subgroupBroadcast(q2_0.z, 6u), wa.z, fma(subgroupBroadcast(q2_0.y, 6u), wa.y, fma(subgroupBroadcast(q2_0.x, 6u), wa.x, acc[49]))))))));
+            acc[50] = fma(subgroupBroadcast(q2_1.w, 1u), wb.w, fma(subgroupBroadcast(q2_1.z, 1u), wb.z, fma(subgroupBroadcast(q2_1.y, 1u), wb.y, fma(subgroupBroadcast(q2_1.x, 1u), wb.x, fma(subgroupBroadcast(q2_1.w, 0u), wa.w, fma(subgroupBroadcast(q2_1.z, 0u), wa.z, fma(subgroupBroadcast(q2_1.y, 0u), wa.y, fma(subgroupBroadcast(q2_1.x, 0u), wa.x, acc[50]))))))));
+            acc[51] = fma(subgroupBroadcast(q2_1.w, 3u), wb.w, fma(subgroupBroadcast(q2_1.z, 3u), wb.z, fma(subgroupBroadcast(q2_1.y, 3u), wb.y, fma(subgroupBroadcast(q2_1.x, 3u), wb.x, fma(subgroupBroadcast(q2_1.w, 2u), wa.w, fma(subgroupBroadcast(q2_1.z, 2u), wa.z, fma(subgroupBroadcast(q2_1.y, 2u), wa.y, fma(subgroupBroadcast(q2_1.x, 2u), wa.x, acc[51]))))))));
+            acc[52] = fma(subgroupBroadcast(q2_1.w, 5u), wb.w, fma(subgroupBroadcast(q2_1.z, 5u), wb.z, fma(subgroupBroadcast(q2_1.y, 5u), wb.y, fma(subgroupBroadcast(q2_1.x, 5u), wb.x, fma(subgroupBroadcast(q2_1.w, 4u), wa.w, fma(subgroupBroadcast(q2_1.z, 4u), wa.z, fma(subgroupBroadcast(q2_1.y, 4u), wa.y, fma(subgroupBroadcast(q2_1.x, 4u), wa.x, acc[52]))))))));
+            acc[53] = fma(subgroupBroadcast(q2_1.w, 7u), wb.w, fma(subgroupBroadcast(q2_1.z, 7u), wb.z, fma(subgroupBroadcast(q2_1.y, 7u), wb.y, fma(subgroupBroadcast(q2_1.x, 7u), wb.x, fma(subgroupBroadcast(q2_1.w, 6u), wa.w, fma(subgroupBroadcast(q2_1.z, 6u), wa.z, fma(subgroupBroadcast(q2_1.y, 6u), wa.y, fma(subgroupBroadcast(q2_1.x, 6u), wa.x, acc[53]))))))));
+            acc[54] = fma(subgroupBroadcast(q2_2.w, 1u), wb.w, fma(subgroupBroadcast(q2_2.z, 1u), wb.z, fma(subgroupBroadcast(q2_2.y, 1u), wb.y, fma(subgroupBroadcast(q2_2.x, 1u), wb.x, fma(subgroupBroadcast(q2_2.w, 0u), wa.w, fma(subgroupBroadcast(q2_2.z, 0u), wa.z, fma(subgroupBroadcast(q2_2.y, 0u), wa.y, fma(subgroupBroadcast(q2_2.x, 0u), wa.x, acc[54]))))))));
+            acc[55] = fma(subgroupBroadcast(q2_2.w, 3u), wb.w, fma(subgroupBroadcast(q2_2.z, 3u), wb.z, fma(subgroupBroadcast(q2_2.y, 3u), wb.y, fma(subgroupBroadcast(q2_2.x, 3u), wb.x, fma(subgroupBroadcast(q2_2.w, 2u), wa.w, fma(subgroupBroadcast(q2_2.z, 2u), wa.z, fma(subgroupBroadcast(q2_2.y, 2u), wa.y, fma(subgroupBroadcast(q2_2.x, 2u), wa.x, acc[55]))))))));
+            acc[56] = fma(subgroupBroadcast(q2_2.w, 5u), wb.w, fma(subgroupBroadcast(q2_2.z, 5u), wb.z, fma(subgroupBroadcast(q2_2.y, 5u), wb.y, fma(subgroupBroadcast(q2_2.x, 5u), wb.x, fma(subgroupBroadcast(q2_2.w, 4u), wa.w, fma(subgroupBroadcast(q2_2.z, 4u), wa.z, fma(subgroupBroadcast(q2_2.y, 4u), wa.y, fma(subgroupBroadcast(q2_2.x, 4u), wa.x, acc[56]))))))));
+            acc[57] = fma(subgroupBroadcast(q2_2.w, 7u), wb.w, fma(subgroupBroadcast(q2_2.z, 7u), wb.z, fma(subgroupBroadcast(q2_2.y, 7u), wb.y, fma(subgroupBroadcast(q2_2.x, 7u), wb.x, fma(subgroupBroadcast(q2_2.w, 6u), wa.w, fma(subgroupBroadcast(q2_2.z, 6u), wa.z, fma(subgroupBroadcast(q2_2.y, 6u), wa.y, fma(subgroupBroadcast(q2_2.x, 6u), wa.x, acc[57]))))))));
+            acc[58] = fma(subgroupBroadcast(q2_3.w, 1u), wb.w, fma(subgroupBroadcast(q2_3.z, 1u), wb.z, fma(subgroupBroadcast(q2_3.y, 1u), wb.y, fma(subgroupBroadcast(q2_3.x, 1u), wb.x, fma(subgroupBroadcast(q2_3.w, 0u), wa.w, fma(subgroupBroadcast(q2_3.z, 0u), wa.z, fma(subgroupBroadcast(q2_3.y, 0u), wa.y, fma(subgroupBroadcast(q2_3.x, 0u), wa.x, acc[58]))))))));
+            acc[59] = fma(subgroupBroadcast(q2_3.w, 3u), wb.w, fma(subgroupBroadcast(q2_3.z, 3u), wb.z, fma(subgroupBroadcast(q2_3.y, 3u), wb.y, fma(subgroupBroadcast(q2_3.x, 3u), wb.x, fma(subgroupBroadcast(q2_3.w, 2u), wa.w, fma(subgroupBroadcast(q2_3.z, 2u), wa.z, fma(subgroupBroadcast(q2_3.y, 2u), wa.y, fma(subgroupBroadcast(q2_3.x, 2u), wa.x, acc[59]))))))));
+            acc[60] = fma(subgroupBroadcast(q2_3.w, 5u), wb.w, fma(subgroupBroadcast(q2_3.z, 5u), wb.z, fma(subgroupBroadcast(q2_3.y, 5u), wb.y, fma(subgroupBroadcast(q2_3.x, 5u), wb.x, fma(subgroupBroadcast(q2_3.w, 4u), wa.w, fma(subgroupBroadcast(q2_3.z, 4u), wa.z, fma(subgroupBroadcast(q2_3.y, 4u), wa.y, fma(subgroupBroadcast(q2_3.x, 4u), wa.x, acc[60]))))))));
+            acc[61] = fma(subgroupBroadcast(q2_3.w, 7u), wb.w, fma(subgroupBroadcast(q2_3.z, 7u), wb.z, fma(subgroupBroadcast(q2_3.y, 7u), wb.y, fma(subgroupBroadcast(q2_3.x, 7u), wb.x, fma(subgroupBroadcast(q2_3.w, 6u), wa.w, fma(subgroupBroadcast(q2_3.z, 6u), wa.z, fma(subgroupBroadcast(q2_3.y, 6u), wa.y, fma(subgroupBroadcast(q2_3.x, 6u), wa.x, acc[61]))))))));
+            acc[62] = fma(subgroupBroadcast(q2_4.w, 1u), wb.w, fma(subgroupBroadcast(q2_4.z, 1u), wb.z, fma(subgroupBroadcast(q2_4.y, 1u), wb.y, fma(subgroupBroadcast(q2_4.x, 1u), wb.x, fma(subgroupBroadcast(q2_4.w, 0u), wa.w, fma(subgroupBroadcast(q2_4.z, 0u), wa.z, fma(subgroupBroadcast(q2_4.y, 0u), wa.y, fma(subgroupBroadcast(q2_4.x, 0u), wa.x, acc[62]))))))));
+            acc[63] = fma(subgroupBroadcast(q2_4.w, 3u), wb.w, fma(subgroupBroadcast(q2_4.z, 3u), wb.z, fma(subgroupBroadcast(q2_4.y, 3u), wb.y, fma(subgroupBroadcast(q2_4.x, 3u), wb.x, fma(subgroupBroadcast(q2_4.w, 2u), wa.w, fma(subgroupBroadcast(q2_4.z, 2u), wa.z, fma(subgroupBroadcast(q2_4.y, 2u), wa.y, fma(subgroupBroadcast(q2_4.x, 2u), wa.x, acc[63]))))))));
+        }
+        {
+            let wi = ((((block * 16u + 8u) * chunks + chunk) * 8u + lane) * 2u);
+            let wa = weights[wi];
+            let wb = weights[wi + 1u];
+            acc[64] = fma(subgroupBroadcast(q1_0.w, 1u), wb.w, fma(subgroupBroadcast(q1_0.z, 1u), wb.z, fma(subgroupBroadcast(q1_0.y, 1u), wb.y, fma(subgroupBroadcast(q1_0.x, 1u), wb.x, fma(subgroupBroadcast(q1_0.w, 0u), wa.w, fma(subgroupBroadcast(q1_0.z, 0u), wa.z, fma(subgroupBroadcast(q1_0.y, 0u), wa.y, fma(subgroupBroadcast(q1_0.x, 0u), wa.x, acc[64]))))))));
+            acc[65] = fma(subgroupBroadcast(q1_0.w, 3u), wb.w, fma(subgroupBroadcast(q1_0.z, 3u), wb.z, fma(subgroupBroadcast(q1_0.y, 3u), wb.y, fma(subgroupBroadcast(q1_0.x, 3u), wb.x, fma(subgroupBroadcast(q1_0.w, 2u), wa.w, fma(subgroupBroadcast(q1_0.z, 2u), wa.z, fma(subgroupBroadcast(q1_0.y, 2u), wa.y, fma(subgroupBroadcast(q1_0.x, 2u), wa.x, acc[65]))))))));
+            acc[66] = fma(subgroupBroadcast(q1_0.w, 5u), wb.w, fma(subgroupBroadcast(q1_0.z, 5u), wb.z, fma(subgroupBroadcast(q1_0.y, 5u), wb.y, fma(subgroupBroadcast(q1_0.x, 5u), wb.x, fma(subgroupBroadcast(q1_0.w, 4u), wa.w, fma(subgroupBroadcast(q1_0.z, 4u), wa.z, fma(subgroupBroadcast(q1_0.y, 4u), wa.y, fma(subgroupBroadcast(q1_0.x, 4u), wa.x, acc[66]))))))));
+            acc[67] = fma(subgroupBroadcast(q1_0.w, 7u), wb.w, fma(subgroupBroadcast(q1_0.z, 7u), wb.z, fma(subgroupBroadcast(q1_0.y, 7u), wb.y, fma(subgroupBroadcast(q1_0.x, 7u), wb.x, fma(subgroupBroadcast(q1_0.w, 6u), wa.w, fma(subgroupBroadcast(q1_0.z, 6u), wa.z, fma(subgroupBroadcast(q1_0.y, 6u), wa.y, fma(subgroupBroadcast(q1_0.x, 6u), wa.x, acc[67]))))))));
+            acc[68] = fma(subgroupBroadcast(q1_1.w, 1u), wb.w, fma(subgroupBroadcast(q1_1.z, 1u), wb.z, fma(subgroupBroadcast(q1_1.y, 1u), wb.y, fma(subgroupBroadcast(q1_1.x, 1u), wb.x, fma(subgroupBroadcast(q1_1.w, 0u), wa.w, fma(subgroupBroadcast(q1_1.z, 0u), wa.z, fma(subgroupBroadcast(q1_1.y, 0u), wa.y, fma(subgroupBroadcast(q1_1.x, 0u), wa.x, acc[68]))))))));
+            acc[69] = fma(subgroupBroadcast(q1_1.w, 3u), wb.w, fma(subgroupBroadcast(q1_1.z, 3u), wb.z, fma(subgroupBroadcast(q1_1.y, 3u), wb.y, fma(subgroupBroadcast(q1_1.x, 3u), wb.x, fma(subgroupBroadcast(q1_1.w, 2u), wa.w, fma(subgroupBroadcast(q1_1.z, 2u), wa.z, fma(subgroupBroadcast(q1_1.y, 2u), wa.y, fma(subgroupBroadcast(q1_1.x, 2u), wa.x, acc[69]))))))));
+            acc[70] = fma(subgroupBroadcast(q1_1.w, 5u), wb.w, fma(subgroupBroadcast(q1_1.z, 5u), wb.z, fma(subgroupBroadcast(q1_1.y, 5u), wb.y, fma(subgroupBroadcast(q1_1.x, 5u), wb.x, fma(subgroupBroadcast(q1_1.w, 4u), wa.w, fma(subgroupBroadcast(q1_1.z, 4u), wa.z, fma(subgroupBroadcast(q1_1.y, 4u), wa.y, fma(subgroupBroadcast(q1_1.x, 4u), wa.x, acc[70]))))))));
+            acc[71] = fma(subgroupBroadcast(q1_1.w, 7u), wb.w, fma(subgroupBroadcast(q1_1.z, 7u), wb.z, fma(subgroupBroadcast(q1_1.y, 7u), wb.y, fma(subgroupBroadcast(q1_1.x, 7u), wb.x, fma(subgroupBroadcast(q1_1.w, 6u), wa.w, fma(subgroupBroadcast(q1_1.z, 6u), wa.z, fma(subgroupBroadcast(q1_1.y, 6u), wa.y, fma(subgroupBroadcast(q1_1.x, 6u), wa.x, acc[71]))))))));
+            acc[72] = fma(subgroupBroadcast(q1_2.w, 1u), wb.w, fma(subgroupBroadcast(q1_2.z, 1u), wb.z, fma(subgroupBroadcast(q1_2.y, 1u), wb.y, fma(subgroupBroadcast(q1_2.x, 1u), wb.x, fma(subgroupBroadcast(q1_2.w, 0u), wa.w, fma(subgroupBroadcast(q1_2.z, 0u), wa.z, fma(subgroupBroadcast(q1_2.y, 0u), wa.y, fma(subgroupBroadcast(q1_2.x, 0u), wa.x, acc[72]))))))));
+            acc[73] = fma(subgroupBroadcast(q1_2.w, 3u), wb.w, fma(subgroupBroadcast(q1_2.z, 3u), wb.z, fma(subgroupBroadcast(q1_2.y, 3u), wb.y, fma(subgroupBroadcast(q1_2.x, 3u), wb.x, fma(subgroupBroadcast(q1_2.w, 2u), wa.w, fma(subgroupBroadcast(q1_2.z, 2u), wa.z, fma(subgroupBroadcast(q1_2.y, 2u), wa.y, fma(subgroupBroadcast(q1_2.x, 2u), wa.x, acc[73]))))))));
+            acc[74] = fma(subgroupBroadcast(q1_2.w, 5u), wb.w, fma(subgroupBroadcast(q1_2.z, 5u), wb.z, fma(subgroupBroadcast(q1_2.y, 5u), wb.y, fma(subgroupBroadcast(q1_2.x, 5u), wb.x, fma(subgroupBroadcast(q1_2.w, 4u), wa.w, fma(subgroupBroadcast(q1_2.z, 4u), wa.z, fma(subgroupBroadcast(q1_2.y, 4u), wa.y, fma(subgroupBroadcast(q1_2.x, 4u), wa.x, acc[74]))))))));
+            acc[75] = fma(subgroupBroadcast(q1_2.w, 7u), wb.w, fma(subgroupBroadcast(q1_2.z, 7u), wb.z, fma(subgroupBroadcast(q1_2.y, 7u), wb.y, fma(subgroupBroadcast(q1_2.x, 7u), wb.x, fma(subgroupBroadcast(q1_2.w, 6u), wa.w, fma(subgroupBroadcast(q1_2.z, 6u), wa.z, fma(subgroupBroadcast(q1_2.y, 6u), wa.y, fma(subgroupBroadcast(q1_2.x, 6u), wa.x, acc[75]))))))));
+            acc[76] = fma(subgroupBroadcast(q1_3.w, 1u), wb.w, fma(subgroupBroadcast(q1_3.z, 1u), wb.z, fma(subgroupBroadcast(q1_3.y, 1u), wb.y, fma(subgroupBroadcast(q1_3.x, 1u), wb.x, fma(subgroupBroadcast(q1_3.w, 0u), wa.w, fma(subgroupBroadcast(q1_3.z, 0u), wa.z, fma(subgroupBroadcast(q1_3.y, 0u), wa.y, fma(subgroupBroadcast(q1_3.x, 0u), wa.x, acc[76]))))))));
+            acc[77] = fma(subgroupBroadcast(q1_3.w, 3u), wb.w, fma(subgroupBroadcast(q1_3.z, 3u), wb.z, fma(subgroupBroadcast(q1_3.y, 3u), wb.y, fma(subgroupBroadcast(q1_3.x, 3u), wb.x, fma(subgroupBroadcast(q1_3.w, 2u), wa.w, fma(subgroupBroadcast(q1_3.z, 2u), wa.z, fma(subgroupBroadcast(q1_3.y, 2u), wa.y, fma(subgroupBroadcast(q1_3.x, 2u), wa.x, acc[77]))))))));
+            acc[78] = fma(subgroupBroadcast(q1_3.w, 5u), wb.w, fma(subgroupBroadcast(q1_3.z, 5u), wb.z, fma(subgroupBroadcast(q1_3.y, 5u), wb.y, fma(subgroupBroadcast(q1_3.x, 5u), wb.x, fma(subgroupBroadcast(q1_3.w, 4u), wa.w, fma(subgroupBroadcast(q1_3.z, 4u), wa.z, fma(subgroupBroadcast(q1_3.y, 4u), wa.y, fma(subgroupBroadcast(q1_3.x, 4u), wa.x, acc[78]))))))));
+            acc[79] = fma(subgroupBroadcast(q1_3.w, 7u), wb.w, fma(subgroupBroadcast(q1_3.z, 7u), wb.z, fma(subgroupBroadcast(q1_3.y, 7u), wb.y, fma(subgroupBroadcast(q1_3.x, 7u), wb.x, fma(subgroupBroadcast(q1_3.w, 6u), wa.w, fma(subgroupBroadcast(q1_3.z, 6u), wa.z, fma(subgroupBroadcast(q1_3.y, 6u), wa.y, fma(subgroupBroadcast(q1_3.x, 6u), wa.x, acc[79]))))))));
+            acc[80] = fma(subgroupBroadcast(q2_0.w, 1u), wb.w, fma(subgroupBroadcast(q2_0.z, 1u), wb.z, fma(subgroupBroadcast(q2_0.y, 1u), wb.y, fma(subgroupBroadcast(q2_0.x, 1u), wb.x, fma(subgroupBroadcast(q2_0.w, 0u), wa.w, fma(subgroupBroadcast(q2_0.z, 0u), wa.z, fma(subgroupBroadcast(q2_0.y, 0u), wa.y, fma(subgroupBroadcast(q2_0.x, 0u), wa.x, acc[80]))))))));
+            acc[81] = fma(subgroupBroadcast(q2_0.w, 3u), wb.w, fma(subgroupBroadcast(q2_0.z, 3u), wb.z, fma(subgroupBroadcast(q2_0.y, 3u), wb.y, fma(subgroupBroadcast(q2_0.x, 3u), wb.x, fma(subgroupBroadcast(q2_0.w, 2u), wa.w, fma(subgroupBroadcast(q2_0.z, 2u), wa.z, fma(subgroupBroadcast(q2_0.y, 2u), wa.y, fma(subgroupBroadcast(q2_0.x, 2u), wa.x, acc[81]))))))));
+            acc[82] = fma(subgroupBroadcast(q2_0.w, 5u), wb.w, fma(subgroupBroadcast(q2_0.z, 5u), wb.z, fma(subgroupBroadcast(q2_0.y, 5u), wb.y, fma(subgroupBroadcast(q2_0.x, 5u), wb.x, fma(subgroupBroadcast(q2_0.w, 4u), wa.w, fma(subgroupBroadcast(q2_0.z, 4u), wa.z, fma(subgroupBroadcast(q2_0.y, 4u), wa.y, fma(subgroupBroadcast(q2_0.x, 4u), wa.x, acc[82]))))))));
+            acc[83] = fma(subgroupBroadcast(q2_0.w, 7u), wb.w, fma(subgroupBroadcast(q2_0.z, 7u), wb.z, fma(subgroupBroadcast(q2_0.y, 7u), wb.y, fma(subgroupBroadcast(q2_0.x, 7u), wb.x, fma(subgroupBroadcast(q2_0.w, 6u), wa.w, fma(subgroupBroadcast(q2_0.z, 6u), wa.z, fma(subgroupBroadcast(q2_0.y, 6u), wa.y, fma(subgroupBroadcast(q2_0.x, 6u), wa.x, acc[83]))))))));
+            acc[84] = fma(subgroupBroadcast(q2_1.w, 1u), wb.w, fma(subgroupBroadcast(q2_1.z, 1u), wb.z, fma(subgroupBroadcast(q2_1.y, 1u), wb.y, fma(subgroupBroadcast(q2_1.x, 1u), wb.x, fma(subgroupBroadcast(q2_1.w, 0u), wa.w, fma(subgroupBroadcast(q2_1.z, 0u), wa.z, fma(subgroupBroadcast(q2_1.y, 0u), wa.y, fma(subgroupBroadcast(q2_1.x, 0u), wa.x, acc[84]))))))));
+            acc[85] = fma(subgroupBroadcast(q2_1.w, 3u), wb.w, fma(subgroupBroadcast(q2_1.z, 3u), wb.z, fma(subgroupBroadcast(q2_1.y, 3u), wb.y, fma(subgroupBroadcast(q2_1.x, 3u), wb.x, fma(subgroupBroadcast(q2_1.w, 2u), wa.w, fma(subgroupBroadcast(q2_1.z, 2u), wa.z, fma(subgroupBroadcast(q2_1.y, 2u), wa.y, fma(subgroupBroadcast(q2_1.x, 2u), wa.x, acc[85]))))))));
+            acc[86] = fma(subgroupBroadcast(q2_1.w, 5u), wb.w, fma(subgroupBroadcast(q2_1.z, 5u), wb.z, fma(subgroupBroadcast(q2_1.y, 5u), wb.y, fma(subgroupBroadcast(q2_1.x, 5u), wb.x, fma(subgroupBroadcast(q2_1.w, 4u), wa.w, fma(subgroupBroadcast(q2_1.z, 4u), wa.z, fma(subgroupBroadcast(q2_1.y, 4u), wa.y, fma(subgroupBroadcast(q2_1.x, 4u), wa.x, acc[86]))))))));
+            acc[87] = fma(subgroupBroadcast(q2_1.w, 7u), wb.w, fma(subgroupBroadcast(q2_1.z, 7u), wb.z, fma(subgroupBroadcast(q2_1.y, 7u), wb.y, fma(subgroupBroadcast(q2_1.x, 7u), wb.x, fma(subgroupBroadcast(q2_1.w, 6u), wa.w, fma(subgroupBroadcast(q2_1.z, 6u), wa.z, fma(subgroupBroadcast(q2_1.y, 6u), wa.y, fma(subgroupBroadcast(q2_1.x, 6u), wa.x, acc[87]))))))));
+            acc[88] = fma(subgroupBroadcast(q2_2.w, 1u), wb.w, fma(subgroupBroadcast(q2_2.z, 1u), wb.z, fma(subgroupBroadcast(q2_2.y, 1u), wb.y, fma(subgroupBroadcast(q2_2.x, 1u), wb.x, fma(subgroupBroadcast(q2_2.w, 0u), wa.w, fma(subgroupBroadcast(q2_2.z, 0u), wa.z, fma(subgroupBroadcast(q2_2.y, 0u), wa.y, fma(subgroupBroadcast(q2_2.x, 0u), wa.x, acc[88]))))))));
+            acc[89] = fma(subgroupBroadcast(q2_2.w, 3u), wb.w, fma(subgroupBroadcast(q2_2.z, 3u), wb.z, fma(subgroupBroadcast(q2_2.y, 3u), wb.y, fma(subgroupBroadcast(q2_2.x, 3u), wb.x, fma(subgroupBroadcast(q2_2.w, 2u), wa.w, fma(subgroupBroadcast(q2_2.z, 2u), wa.z, fma(subgroupBroadcast(q2_2.y, 2u), wa.y, fma(subgroupBroadcast(q2_2.x, 2u), wa.x, acc[89]))))))));
+            acc[90] = fma(subgroupBroadcast(q2_2.w, 5u), wb.w, fma(subgroupBroadcast(q2_2.z, 5u), wb.z, fma(subgroupBroadcast(q2_2.y, 5u), wb.y, fma(subgroupBroadcast(q2_2.x, 5u), wb.x, fma(subgroupBroadcast(q2_2.w, 4u), wa.w, fma(subgroupBroadcast(q2_2.z, 4u), wa.z, fma(subgroupBroadcast(q2_2.y, 4u), wa.y, fma(subgroupBroadcast(q2_2.x, 4u), wa.x, acc[90]))))))));
+            acc[91] = fma(subgroupBroadcast(q2_2.w, 7u), wb.w, fma(subgroupBroadcast(q2_2.z, 7u), wb.z, fma(subgroupBroadcast(q2_2.y, 7u), wb.y, fma(subgroupBroadcast(q2_2.x, 7u), wb.x, fma(subgroupBroadcast(q2_2.w, 6u), wa.w, fma(subgroupBroadcast(q2_2.z, 6u), wa.z, fma(subgroupBroadcast(q2_2.y, 6u), wa.y, fma(subgroupBroadcast(q2_2.x, 6u), wa.x, acc[91]))))))));
+            acc[92] = fma(subgroupBroadcast(q2_3.w, 1u), wb.w, fma(subgroupBroadcast(q2_3.z, 1u), wb.z, fma(subgroupBroadcast(q2_3.y, 1u), wb.y, fma(subgroupBroadcast(q2_3.x, 1u), wb.x, fma(subgroupBroadcast(q2_3.w, 0u), wa.w, fma(subgroupBroadcast(q2_3.z, 0u), wa.z, fma(subgroupBroadcast(q2_3.y, 0u), wa.y, fma(subgroupBroadcast(q2_3.x, 0u), wa.x, acc[92]))))))));
+            acc[93] = fma(subgroupBroadcast(q2_3.w, 3u), wb.w, fma(subgroupBroadcast(q2_3.z, 3u), wb.z, fma(subgroupBroadcast(q2_3.y, 3u), wb.y, fma(subgroupBroadcast(q2_3.x, 3u), wb.x, fma(subgroupBroadcast(q2_3.w, 2u), wa.w, fma(subgroupBroadcast(q2_3.z, 2u), wa.z, fma(subgroupBroadcast(q2_3.y, 2u), wa.y, fma(subgroupBroadcast(q2_3.x, 2u), wa.x, acc[93]))))))));
+            acc[94] = fma(subgroupBroadcast(q2_3.w, 5u), wb.w, fma(subgroupBroadcast(q2_3.z, 5u), wb.z, fma(subgroupBroadcast(q2_3.y, 5u), wb.y, fma(subgroupBroadcast(q2_3.x, 5u), wb.x, fma(subgroupBroadcast(q2_3.w, 4u), wa.w, fma(subgroupBroadcast(q2_3.z, 4u), wa.z, fma(subgroupBroadcast(q2_3.y, 4u), wa.y, fma(subgroupBroadcast(q2_3.x, 4u), wa.x, acc[94]))))))));
+            acc[95] = fma(subgroupBroadcast(q2_3.w, 7u), wb.w, fma(subgroupBroadcast(q2_3.z, 7u), wb.z, fma(subgroupBroadcast(q2_3.y, 7u), wb.y, fma(subgroupBroadcast(q2_3.x, 7u), wb.x, fma(subgroupBroadcast(q2_3.w, 6u), wa.w, fma(subgroupBroadcast(q2_3.z, 6u), wa.z, fma(subgroupBroadcast(q2_3.y, 6u), wa.y, fma(subgroupBroadcast(q2_3.x, 6u), wa.x, acc[95]))))))));
+        }
+        {
+            let wi = ((((block * 16u + 9u) * chunks + chunk) * 8u + lane) * 2u);
+            let wa = weights[wi];
+            let wb = weights[wi + 1u];
+            acc[64] = fma(subgroupBroadcast(q1_0.w, 3u), wb.w, fma(subgroupBroadcast(q1_0.z, 3u), wb.z, fma(subgroupBroadcast(q1_0.y, 3u), wb.y, fma(subgroupBroadcast(q1_0.x, 3u), wb.x, fma(subgroupBroadcast(q1_0.w, 2u), wa.w, fma(subgroupBroadcast(q1_0.z, 2u), wa.z, fma(subgroupBroadcast(q1_0.y, 2u), wa.y, fma(subgroupBroadcast(q1_0.x, 2u), wa.x, acc[64]))))))));
+            acc[65] = fma(subgroupBroadcast(q1_0.w, 5u), wb.w, fma(subgroupBroadcast(q1_0.z, 5u), wb.z, fma(subgroupBroadcast(q1_0.y, 5u), wb.y, fma(subgroupBroadcast(q1_0.x, 5u), wb.x, fma(subgroupBroadcast(q1_0.w, 4u), wa.w, fma(subgroupBroadcast(q1_0.z, 4u), wa.z, fma(subgroupBroadcast(q1_0.y, 4u), wa.y, fma(subgroupBroadcast(q1_0.x, 4u), wa.x, acc[65]))))))));
+            acc[66] = fma(subgroupBroadcast(q1_0.w, 7u), wb.w, fma(subgroupBroadcast(q1_0.z, 7u), wb.z, fma(subgroupBroadcast(q1_0.y, 7u), wb.y, fma(subgroupBroadcast(q1_0.x, 7u), wb.x, fma(subgroupBroadcast(q1_0.w, 6u), wa.w, fma(subgroupBroadcast(q1_0.z, 6u), wa.z, fma(subgroupBroadcast(q1_0.y, 6u), wa.y, fma(subgroupBroadcast(q1_0.x, 6u), wa.x, acc[66]))))))));
+            acc[67] = fma(subgroupBroadcast(q1_1.w, 1u), wb.w, fma(subgroupBroadcast(q1_1.z, 1u), wb.z, fma(subgroupBroadcast(q1_1.y, 1u), wb.y, fma(subgroupBroadcast(q1_1.x, 1u), wb.x, fma(subgroupBroadcast(q1_1.w, 0u), wa.w, fma(subgroupBroadcast(q1_1.z, 0u), wa.z, fma(subgroupBroadcast(q1_1.y, 0u), wa.y, fma(subgroupBroadcast(q1_1.x, 0u), wa.x, acc[67]))))))));
+            acc[68] = fma(subgroupBroadcast(q1_1.w, 3u), wb.w, fma(subgroupBroadcast(q1_1.z, 3u), wb.z, fma(subgroupBroadcast(q1_1.y, 3u), wb.y, fma(subgroupBroadcast(q1_1.x, 3u), wb.x, fma(subgroupBroadcast(q1_1.w, 2u), wa.w, fma(subgroupBroadcast(q1_1.z, 2u), wa.z, fma(subgroupBroadcast(q1_1.y, 2u), wa.y, fma(subgroupBroadcast(q1_1.x, 2u), wa.x, acc[68]))))))));
+            acc[69] = fma(subgroupBroadcast(q1_1.w, 5u), wb.w, fma(subgroupBroadcast(q1_1.z, 5u), wb.z, fma(subgroupBroadcast(q1_1.y, 5u), wb.y, fma(subgroupBroadcast(q1_1.x, 5u), wb.x, fma(subgroupBroadcast(q1_1.w, 4u), wa.w, fma(subgroupBroadcast(q1_1.z, 4u), wa.z, fma(subgroupBroadcast(q1_1.y, 4u), wa.y, fma(subgroupBroadcast(q1_1.x, 4u), wa.x, acc[69]))))))));
+            acc[70] = fma(subgroupBroadcast(q1_1.w, 7u), wb.w, fma(subgroupBroadcast(q1_1.z, 7u), wb.z, fma(subgroupBroadcast(q1_1.y, 7u), wb.y, fma(subgroupBroadcast(q1_1.x, 7u), wb.x, fma(subgroupBroadcast(q1_1.w, 6u), wa.w, fma(subgroupBroadcast(q1_1.z, 6u), wa.z, fma(subgroupBroadcast(q1_1.y, 6u), wa.y, fma(subgroupBroadcast(q1_1.x, 6u), wa.x, acc[70]))))))));
+            acc[71] = fma(subgroupBroadcast(q1_2.w, 1u), wb.w, fma(subgroupBroadcast(q1_2.z, 1u), wb.z, fma(subgroupBroadcast(q1_2.y, 1u), wb.y, fma(subgroupBroadcast(q1_2.x, 1u), wb.x, fma(subgroupBroadcast(q1_2.w, 0u), wa.w, fma(subgroupBroadcast(q1_2.z, 0u), wa.z, fma(subgroupBroadcast(q1_2.y, 0u), wa.y, fma(subgroupBroadcast(q1_2.x, 0u), wa.x, acc[71]))))))));
+            acc[72] = fma(subgroupBroadcast(q1_2.w, 3u), wb.w, fma(subgroupBroadcast(q1_2.z, 3u), wb.z, fma(subgroupBroadcast(q1_2.y, 3u), wb.y, fma(subgroupBroadcast(q1_2.x, 3u), wb.x, fma(subgroupBroadcast(q1_2.w, 2u), wa.w, fma(subgroupBroadcast(q1_2.z, 2u), wa.z, fma(subgroupBroadcast(q1_2.y, 2u), wa.y, fma(subgroupBroadcast(q1_2.x, 2u), wa.x, acc[72]))))))));
+            acc[73] = fma(subgroupBroadcast(q1_2.w, 5u), wb.w, fma(subgroupBroadcast(q1_2.z, 5u), wb.z, fma(subgroupBroadcast(q1_2.y, 5u), wb.y, fma(subgroupBroadcast(q1_2.x, 5u), wb.x, fma(subgroupBroadcast(q1_2.w, 4u), wa.w, fma(subgroupBroadcast(q1_2.z, 4u), wa.z, fma(subgroupBroadcast(q1_2.y, 4u), wa.y, fma(subgroupBroadcast(q1_2.x, 4u), wa.x, acc[73]))))))));
+            acc[74] = fma(subgroupBroadcast(q1_2.w, 7u), wb.w, fma(subgroupBroadcast(q1_2.z, 7u), wb.z, fma(subgroupBroadcast(q1_2.y, 7u), wb.y, fma(subgroupBroadcast(q1_2.x, 7u), wb.x, fma(subgroupBroadcast(q1_2.w, 6u), wa.w, fma(subgroupBroadcast(q1_2.z, 6u), wa.z, fma(subgroupBroadcast(q1_2.y, 6u), wa.y, fma(subgroupBroadcast(q1_2.x, 6u), wa.x, acc[74]))))))));
+            acc[75] = fma(subgroupBroadcast(q1_3.w, 1u), wb.w, fma(subgroupBroadcast(q1_3.z, 1u), wb.z, fma(subgroupBroadcast(q1_3.y, 1u), wb.y, fma(subgroupBroadcast(q1_3.x, 1u), wb.x, fma(subgroupBroadcast(q1_3.w, 0u), wa.w, fma(subgroupBroadcast(q1_3.z, 0u), wa.z, fma(subgroupBroadcast(q1_3.y, 0u), wa.y, fma(subgroupBroadcast(q1_3.x, 0u), wa.x, acc[75]))))))));
+            acc[76] = fma(subgroupBroadcast(q1_3.w, 3u), wb.w, fma(subgroupBroadcast(q1_3.z, 3u), wb.z, fma(subgroupBroadcast(q1_3.y, 3u), wb.y, fma(subgroupBroadcast(q1_3.x, 3u), wb.x, fma(subgroupBroadcast(q1_3.w, 2u), wa.w, fma(subgroupBroadcast(q1_3.z, 2u), wa.z, fma(subgroupBroadcast(q1_3.y, 2u), wa.y, fma(subgroupBroadcast(q1_3.x, 2u), wa.x, acc[76]))))))));
+            acc[77] = fma(subgroupBroadcast(q1_3.w, 5u), wb.w, fma(subgroupBroadcast(q1_3.z, 5u), wb.z, fma(subgroupBroadcast(q1_3.y, 5u), wb.y, fma(subgroupBroadcast(q1_3.x, 5u), wb.x, fma(subgroupBroadcast(q1_3.w, 4u), wa.w, fma(subgroupBroadcast(q1_3.z, 4u), wa.z, fma(subgroupBroadcast(q1_3.y, 4u), wa.y, fma(subgroupBroadcast(q1_3.x, 4u), wa.x, acc[77]))))))));
+            acc[78] = fma(subgroupBroadcast(q1_3.w, 7u), wb.w, fma(subgroupBroadcast(q1_3.z, 7u), wb.z, fma(subgroupBroadcast(q1_3.y, 7u), wb.y, fma(subgroupBroadcast(q1_3.x, 7u), wb.x, fma(subgroupBroadcast(q1_3.w, 6u), wa.w, fma(subgroupBroadcast(q1_3.z, 6u), wa.z, fma(subgroupBroadcast(q1_3.y, 6u), wa.y, fma(subgroupBroadcast(q1_3.x, 6u), wa.x, acc[78]))))))));
+            acc[79] = fma(subgroupBroadcast(q1_4.w, 1u), wb.w, fma(subgroupBroadcast(q1_4.z, 1u), wb.z, fma(subgroupBroadcast(q1_4.y, 1u), wb.y, fma(subgroupBroadcast(q1_4.x, 1u), wb.x, fma(subgroupBroadcast(q1_4.w, 0u), wa.w, fma(subgroupBroadcast(q1_4.z, 0u), wa.z, fma(subgroupBroadcast(q1_4.y, 0u), wa.y, fma(subgroupBroadcast(q1_4.x, 0u), wa.x, acc[79]))))))));
+            acc[80] = fma(subgroupBroadcast(q2_0.w, 3u), wb.w, fma(subgroupBroadcast(q2_0.z, 3u), wb.z, fma(subgroupBroadcast(q2_0.y, 3u), wb.y, fma(subgroupBroadcast(q2_0.x, 3u), wb.x, fma(subgroupBroadcast(q2_0.w, 2u), wa.w, fma(subgroupBroadcast(q2_0.z, 2u), wa.z, fma(subgroupBroadcast(q2_0.y, 2u), wa.y, fma(subgroupBroadcast(q2_0.x, 2u), wa.x, acc[80]))))))));
+            acc[81] = fma(subgroupBroadcast(q2_0.w, 5u), wb.w, fma(subgroupBroadcast(q2_0.z, 5u), wb.z, fma(subgroupBroadcast(q2_0.y, 5u), wb.y, fma(subgroupBroadcast(q2_0.x, 5u), wb.x, fma(subgroupBroadcast(q2_0.w, 4u), wa.w, fma(subgroupBroadcast(q2_0.z, 4u), wa.z, fma(subgroupBroadcast(q2_0.y, 4u), wa.y, fma(subgroupBroadcast(q2_0.x, 4u), wa.x, acc[81]))))))));
+            acc[82] = fma(subgroupBroadcast(q2_0.w, 7u), wb.w, fma(subgroupBroadcast(q2_0.z, 7u), wb.z, fma(subgroupBroadcast(q2_0.y, 7u), wb.y, fma(subgroupBroadcast(q2_0.x, 7u), wb.x, fma(subgroupBroadcast(q2_0.w, 6u), wa.w, fma(subgroupBroadcast(q2_0.z, 6u), wa.z, fma(subgroupBroadcast(q2_0.y, 6u), wa.y, fma(subgroupBroadcast(q2_0.x, 6u), wa.x, acc[82]))))))));
+            acc[83] = fma(subgroupBroadcast(q2_1.w, 1u), wb.w, fma(subgroupBroadcast(q2_1.z, 1u), wb.z, fma(subgroupBroadcast(q2_1.y, 1u), wb.y, fma(subgroupBroadcast(q2_1.x, 1u), wb.x, fma(subgroupBroadcast(q2_1.w, 0u), wa.w, fma(subgroupBroadcast(q2_1.z, 0u), wa.z, fma(subgroupBroadcast(q2_1.y, 0u), wa.y, fma(subgroupBroadcast(q2_1.x, 0u), wa.x, acc[83]))))))));
+            acc[84] = fma(subgroupBroadcast(q2_1.w, 3u), wb.w, fma(subgroupBroadcast(q2_1.z, 3u), wb.z, fma(subgroupBroadcast(q2_1.y, 3u), wb.y, fma(subgroupBroadcast(q2_1.x, 3u), wb.x, fma(subgroupBroadcast(q2_1.w, 2u), wa.w, fma(subgroupBroadcast(q2_1.z, 2u), wa.z, fma(subgroupBroadcast(q2_1.y, 2u), wa.y, fma(subgroupBroadcast(q2_1.x, 2u), wa.x, acc[84]))))))));
+            acc[85] = fma(subgroupBroadcast(q2_1.w, 5u), wb.w, fma(subgroupBroadcast(q2_1.z, 5u), wb.z, fma(subgroupBroadcast(q2_1.y, 5u), wb.y, fma(subgroupBroadcast(q2_1.x, 5u), wb.x, fma(subgroupBroadcast(q2_1.w, 4u), wa.w, fma(subgroupBroadcast(q2_1.z, 4u), wa.z, fma(subgroupBroadcast(q2_1.y, 4u), wa.y, fma(subgroupBroadcast(q2_1.x, 4u), wa.x, acc[85]))))))));
+            acc[86] = fma(subgroupBroadcast(q2_1.w, 7u), wb.w, fma(subgroupBroadcast(q2_1.z, 7u), wb.z, fma(subgroupBroadcast(q2_1.y, 7u), wb.y, fma(subgroupBroadcast(q2_1.x, 7u), wb.x, fma(subgroupBroadcast(q2_1.w, 6u), wa.w, fma(subgroupBroadcast(q2_1.z, 6u), wa.z, fma(subgroupBroadcast(q2_1.y, 6u), wa.y, fma(subgroupBroadcast(q2_1.x, 6u), wa.x, acc[86]))))))));
+            acc[87] = fma(subgroupBroadcast(q2_2.w, 1u), wb.w, fma(subgroupBroadcast(q2_2.z, 1u), wb.z, fma(subgroupBroadcast(q2_2.y, 1u), wb.y, fma(subgroupBroadcast(q2_2.x, 1u), wb.x, fma(subgroupBroadcast(q2_2.w, 0u), wa.w, fma(subgroupBroadcast(q2_2.z, 0u), wa.z, fma(subgroupBroadcast(q2_2.y, 0u), wa.y, fma(subgroupBroadcast(q2_2.x, 0u), wa.x, acc[87]))))))));
+            acc[88] = fma(subgroupBroadcast(q2_2.w, 3u), wb.w, fma(subgroupBroadcast(q2_2.z, 3u), wb.z, fma(subgroupBroadcast(q2_2.y, 3u), wb.y, fma(subgroupBroadcast(q2_2.x, 3u), wb.x, fma(subgroupBroadcast(q2_2.w, 2u), wa.w, fma(subgroupBroadcast(q2_2.z, 2u), wa.z, fma(subgroupBroadcast(q2_2.y, 2u), wa.y, fma(subgroupBroadcast(q2_2.x, 2u), wa.x, acc[88]))))))));
+            acc[89] = fma(subgroupBroadcast(q2_2.w, 5u), wb.w, fma(subgroupBroadcast(q2_2.z, 5u), wb.z, fma(subgroupBroadcast(q2_2.y, 5u), wb.y, fma(subgroupBroadcast(q2_2.x, 5u), wb.x, fma(subgroupBroadcast(q2_2.w, 4u), wa.w, fma(subgroupBroadcast(q2_2.z, 4u), wa.z, fma(subgroupBroadcast(q2_2.y, 4u), wa.y, fma(subgroupBroadcast(q2_2.x, 4u), wa.x, acc[89]))))))));
+            acc[90] = fma(subgroupBroadcast(q2_2.w, 7u), wb.w, fma(subgroupBroadcast(q2_2.z, 7u), wb.z, fma(subgroupBroadcast(q2_2.y, 7u), wb.y, fma(subgroupBroadcast(q2_2.x, 7u), wb.x, fma(subgroupBroadcast(q2_2.w, 6u), wa.w, fma(subgroupBroadcast(q2_2.z, 6u), wa.z, fma(subgroupBroadcast(q2_2.y, 6u), wa.y, fma(subgroupBroadcast(q2_2.x, 6u), wa.x, acc[90]))))))));
+            acc[91] = fma(subgroupBroadcast(q2_3.w, 1u), wb.w, fma(subgroupBroadcast(q2_3.z, 1u), wb.z, fma(subgroupBroadcast(q2_3.y, 1u), wb.y, fma(subgroupBroadcast(q2_3.x, 1u), wb.x, fma(subgroupBroadcast(q2_3.w, 0u), wa.w, fma(subgroupBroadcast(q2_3.z, 0u), wa.z, fma(subgroupBroadcast(q2_3.y, 0u), wa.y, fma(subgroupBroadcast(q2_3.x, 0u), wa.x, acc[91]))))))));
+            acc[92] = fma(subgroupBroadcast(q2_3.w, 3u), wb.w, fma(subgroupBroadcast(q2_3.z, 3u), wb.z, fma(subgroupBroadcast(q2_3.y, 3u), wb.y, fma(subgroupBroadcast(q2_3.x, 3u), wb.x, fma(subgroupBroadcast(q2_3.w, 2u), wa.w, fma(subgroupBroadcast(q2_3.z, 2u), wa.z, fma(subgroupBroadcast(q2_3.y, 2u), wa.y, fma(subgroupBroadcast(q2_3.x, 2u), wa.x, acc[92]))))))));
+            acc[93] = fma(subgroupBroadcast(q2_3.w, 5u), wb.w, fma(subgroupBroadcast(q2_3.z, 5u), wb.z, fma(subgroupBroadcast(q2_3.y, 5u), wb.y, fma(subgroupBroadcast(q2_3.x, 5u), wb.x, fma(subgroupBroadcast(q2_3.w, 4u), wa.w, fma(subgroupBroadcast(q2_3.z, 4u), wa.z, fma(subgroupBroadcast(q2_3.y, 4u), wa.y, fma(subgroupBroadcast(q2_3.x, 4u), wa.x, acc[93]))))))));
+            acc[94] = fma(subgroupBroadcast(q2_3.w, 7u), wb.w, fma(subgroupBroadcast(q2_3.z, 7u), wb.z, fma(subgroupBroadcast(q2_3.y, 7u), wb.y, fma(subgroupBroadcast(q2_3.x, 7u), wb.x, fma(subgroupBroadcast(q2_3.w, 6u), wa.w, fma(subgroupBroadcast(q2_3.z, 6u), wa.z, fma(subgroupBroadcast(q2_3.y, 6u), wa.y, fma(subgroupBroadcast(q2_3.x, 6u), wa.x, acc[94]))))))));
+            acc[95] = fma(subgroupBroadcast(q2_4.w, 1u), wb.w, fma(subgroupBroadcast(q2_4.z, 1u), wb.z, fma(subgroupBroadcast(q2_4.y, 1u), wb.y, fma(subgroupBroadcast(q2_4.x, 1u), wb.x, fma(subgroupBroadcast(q2_4.w, 0u), wa.w, fma(subgroupBroadcast(q2_4.z, 0u), wa.z, fma(subgroupBroadcast(q2_4.y, 0u), wa.y, fma(subgroupBroadcast(q2_4.x, 0u), wa.x, acc[95]))))))));
+        }
+        {
+            let wi = ((((block * 16u + 10u) * chunks + chunk) * 8u + lane) * 2u);
+            let wa = weights[wi];
+            let wb = weights[wi + 1u];
+            acc[64] = fma(subgroupBroadcast(q2_0.w, 1u), wb.w, fma(subgroupBroadcast(q2_0.z, 1u), wb.z, fma(subgroupBroadcast(q2_0.y, 1u), wb.y, fma(subgroupBroadcast(q2_0.x, 1u), wb.x, fma(subgroupBroadcast(q2_0.w, 0u), wa.w, fma(subgroupBroadcast(q2_0.z, 0u), wa.z, fma(subgroupBroadcast(q2_0.y, 0u), wa.y, fma(subgroupBroadcast(q2_0.x, 0u), wa.x, acc[64]))))))));
+            acc[65] = fma(subgroupBroadcast(q2_0.w, 3u), wb.w, fma(subgroupBroadcast(q2_0.z, 3u), wb.z, fma(subgroupBroadcast(q2_0.y, 3u), wb.y, fma(subgroupBroadcast(q2_0.x, 3u), wb.x, fma(subgroupBroadcast(q2_0.w, 2u), wa.w, fma(subgroupBroadcast(q2_0.z, 2u), wa.z, fma(subgroupBroadcast(q2_0.y, 2u), wa.y, fma(subgroupBroadcast(q2_0.x, 2u), wa.x, acc[65]))))))));
+            acc[66] = fma(subgroupBroadcast(q2_0.w, 5u), wb.w, fma(subgroupBroadcast(q2_0.z, 5u), wb.z, fma(subgroupBroadcast(q2_0.y, 5u), wb.y, fma(subgroupBroadcast(q2_0.x, 5u), wb.x, fma(subgroupBroadcast(q2_0.w, 4u), wa.w, fma(subgroupBroadcast(q2_0.z, 4u), wa.z, fma(subgroupBroadcast(q2_0.y, 4u), wa.y, fma(subgroupBroadcast(q2_0.x, 4u), wa.x, acc[66]))))))));
+            acc[67] = fma(subgroupBroadcast(q2_0.w, 7u), wb.w, fma(subgroupBroadcast(q2_0.z, 7u), wb.z, fma(subgroupBroadcast(q2_0.y, 7u), wb.y, fma(subgroupBroadcast(q2_0.x, 7u), wb.x, fma(subgroupBroadcast(q2_0.w, 6u), wa.w, fma(subgroupBroadcast(q2_0.z, 6u), wa.z, fma(subgroupBroadcast(q2_0.y, 6u), wa.y, fma(subgroupBroadcast(q2_0.x, 6u), wa.x, acc[67]))))))));
+            acc[68] = fma(subgroupBroadcast(q2_1.w, 1u), wb.w, fma(subgroupBroadcast(q2_1.z, 1u), wb.z, fma(subgroupBroadcast(q2_1.y, 1u), wb.y, fma(subgroupBroadcast(q2_1.x, 1u), wb.x, fma(subgroupBroadcast(q2_1.w, 0u), wa.w, fma(subgroupBroadcast(q2_1.z, 0u), wa.z, fma(subgroupBroadcast(q2_1.y, 0u), wa.y, fma(subgroupBroadcast(q2_1.x, 0u), wa.x, acc[68]))))))));
+            acc[69] = fma(subgroupBroadcast(q2_1.w, 3u), wb.w, fma(subgroupBroadcast(q2_1.z, 3u), wb.z, fma(subgroupBroadcast(q2_1.y, 3u), wb.y, fma(subgroupBroadcast(q2_1.x, 3u), wb.x, fma(subgroupBroadcast(q2_1.w, 2u), wa.w, fma(subgroupBroadcast(q2_1.z, 2u), wa.z, fma(subgroupBroadcast(q2_1.y, 2u), wa.y, fma(subgroupBroadcast(q2_1.x, 2u), wa.x, acc[69]))))))));
+            acc[70] = fma(subgroupBroadcast(q2_1.w, 5u), wb.w, fma(subgroupBroadcast(q2_1.z, 5u), wb.z, fma(subgroupBroadcast(q2_1.y, 5u), wb.y, fma(subgroupBroadcast(q2_1.x, 5u), wb.x, fma(subgroupBroadcast(q2_1.w, 4u), wa.w, fma(subgroupBroadcast(q2_1.z, 4u), wa.z, fma(subgroupBroadcast(q2_1.y, 4u), wa.y, fma(subgroupBroadcast(q2_1.x, 4u), wa.x, acc[70]))))))));
+            acc[71] = fma(subgroupBroadcast(q2_1.w, 7u), wb.w, fma(subgroupBroadcast(q2_1.z, 7u), wb.z, fma(subgroupBroadcast(q2_1.y, 7u), wb.y, fma(subgroupBroadcast(q2_1.x, 7u), wb.x, fma(subgroupBroadcast(q2_1.w, 6u), wa.w, fma(subgroupBroadcast(q2_1.z, 6u), wa.z, fma(subgroupBroadcast(q2_1.y, 6u), wa.y, fma(subgroupBroadcast(q2_1.x, 6u), wa.x, acc[71]))))))));
+            acc[72] = fma(subgroupBroadcast(q2_2.w, 1u), wb.w, fma(subgroupBroadcast(q2_2.z, 1u), wb.z, fma(subgroupBroadcast(q2_2.y, 1u), wb.y, fma(subgroupBroadcast(q2_2.x, 1u), wb.x, fma(subgroupBroadcast(q2_2.w, 0u), wa.w, fma(subgroupBroadcast(q2_2.z, 0u), wa.z, fma(subgroupBroadcast(q2_2.y, 0u), wa.y, fma(subgroupBroadcast(q2_2.x, 0u), wa.x, acc[72]))))))));
+            acc[73] = fma(subgroupBroadcast(q2_2.w, 3u), wb.w, fma(subgroupBroadcast(q2_2.z, 3u), wb.z, fma(subgroupBroadcast(q2_2.y, 3u), wb.y, fma(subgroupBroadcast(q2_2.x, 3u), wb.x, fma(subgroupBroadcast(q2_2.w, 2u), wa.w, fma(subgroupBroadcast(q2_2.z, 2u), wa.z, fma(subgroupBroadcast(q2_2.y, 2u), wa.y, fma(subgroupBroadcast(q2_2.x, 2u), wa.x, acc[73]))))))));
+            acc[74] = fma(subgroupBroadcast(q2_2.w, 5u), wb.w, fma(subgroupBroadcast(q2_2.z, 5u), wb.z, fma(subgroupBroadcast(q2_2.y, 5u), wb.y, fma(subgroupBroadcast(q2_2.x, 5u), wb.x, fma(subgroupBroadcast(q2_2.w, 4u), wa.w, fma(subgroupBroadcast(q2_2.z, 4u), wa.z, fma(subgroupBroadcast(q2_2.y, 4u), wa.y, fma(subgroupBroadcast(q2_2.x, 4u), wa.x, acc[74]))))))));
+            acc[75] = fma(subgroupBroadcast(q2_2.w, 7u), wb.w, fma(subgroupBroadcast(q2_2.z, 7u), wb.z, fma(subgroupBroadcast(q2_2.y, 7u), wb.y, fma(subgroupBroadcast(q2_2.x, 7u), wb.x, fma(subgroupBroadcast(q2_2.w, 6u), wa.w, fma(subgroupBroadcast(q2_2.z, 6u), wa.z, fma(subgroupBroadcast(q2_2.y, 6u), wa.y, fma(subgroupBroadcast(q2_2.x, 6u), wa.x, acc[75]))))))));
+            acc[76] = fma(subgroupBroadcast(q2_3.w, 1u), wb.w, fma(subgroupBroadcast(q2_3.z, 1u), wb.z, fma(subgroupBroadcast(q2_3.y, 1u), wb.y, fma(subgroupBroadcast(q2_3.x, 1u), wb.x, fma(subgroupBroadcast(q2_3.w, 0u), wa.w, fma(subgroupBroadcast(q2_3.z, 0u), wa.z, fma(subgroupBroadcast(q2_3.y, 0u), wa.y, fma(subgroupBroadcast(q2_3.x, 0u), wa.x, acc[76]))))))));
+            acc[77] = fma(subgroupBroadcast(q2_3.w, 3u), wb.w, fma(subgroupBroadcast(q2_3.z, 3u), wb.z, fma(subgroupBroadcast(q2_3.y, 3u), wb.y, fma(subgroupBroadcast(q2_3.x, 3u), wb.x, fma(subgroupBroadcast(q2_3.w, 2u), wa.w, fma(subgroupBroadcast(q2_3.z, 2u), wa.z, fma(subgroupBroadcast(q2_3.y, 2u), wa.y, fma(subgroupBroadcast(q2_3.x, 2u), wa.x, acc[77]))))))));
+            acc[78] = fma(subgroupBroadcast(q2_3.w, 5u), wb.w, fma(subgroupBroadcast(q2_3.z, 5u), wb.z, fma(subgroupBroadcast(q2_3.y, 5u), wb.y, fma(subgroupBroadcast(q2_3.x, 5u), wb.x, fma(subgroupBroadcast(q2_3.w, 4u), wa.w, fma(subgroupBroadcast(q2_3.z, 4u), wa.z, fma(subgroupBroadcast(q2_3.y, 4u), wa.y, fma(subgroupBroadcast(q2_3.x, 4u), wa.x, acc[78]))))))));
+            acc[79] = fma(subgroupBroadcast(q2_3.w, 7u), wb.w, fma(subgroupBroadcast(q2_3.z, 7u), wb.z, fma(subgroupBroadcast(q2_3.y, 7u), wb.y, fma(subgroupBroadcast(q2_3.x, 7u), wb.x, fma(subgroupBroadcast(q2_3.w, 6u), wa.w, fma(subgroupBroadcast(q2_3.z, 6u), wa.z, fma(subgroupBroadcast(q2_3.y, 6u), wa.y, fma(subgroupBroadcast(q2_3.x, 6u), wa.x, acc[79]))))))));
+            acc[80] = fma(subgroupBroadcast(q3_0.w, 1u), wb.w, fma(subgroupBroadcast(q3_0.z, 1u), wb.z, fma(subgroupBroadcast(q3_0.y, 1u), wb.y, fma(subgroupBroadcast(q3_0.x, 1u), wb.x, fma(subgroupBroadcast(q3_0.w, 0u), wa.w, fma(subgroupBroadcast(q3_0.z, 0u), wa.z, fma(subgroupBroadcast(q3_0.y, 0u), wa.y, fma(subgroupBroadcast(q3_0.x, 0u), wa.x, acc[80]))))))));
+            acc[81] = fma(subgroupBroadcast(q3_0.w, 3u), wb.w, fma(subgroupBroadcast(q3_0.z, 3u), wb.z, fma(subgroupBroadcast(q3_0.y, 3u), wb.y, fma(subgroupBroadcast(q3_0.x, 3u), wb.x, fma(subgroupBroadcast(q3_0.w, 2u), wa.w, fma(subgroupBroadcast(q3_0.z, 2u), wa.z, fma(subgroupBroadcast(q3_0.y, 2u), wa.y, fma(subgroupBroadcast(q3_0.x, 2u), wa.x, acc[81]))))))));
+            acc[82] = fma(subgroupBroadcast(q3_0.w, 5u), wb.w, fma(subgroupBroadcast(q3_0.z, 5u), wb.z, fma(subgroupBroadcast(q3_0.y, 5u), wb.y, fma(subgroupBroadcast(q3_0.x, 5u), wb.x, fma(subgroupBroadcast(q3_0.w, 4u), wa.w, fma(subgroupBroadcast(q3_0.z, 4u), wa.z, fma(subgroupBroadcast(q3_0.y, 4u), wa.y, fma(subgroupBroadcast(q3_0.x, 4u), wa.x, acc[82]))))))));
+            acc[83] = fma(subgroupBroadcast(q3_0.w, 7u), wb.w, fma(subgroupBroadcast(q3_0.z, 7u), wb.z, fma(subgroupBroadcast(q3_0.y, 7u), wb.y, fma(subgroupBroadcast(q3_0.x, 7u), wb.x, fma(subgroupBroadcast(q3_0.w, 6u), wa.w, fma(subgroupBroadcast(q3_0.z, 6u), wa.z, fma(subgroupBroadcast(q3_0.y, 6u), wa.y, fma(subgroupBroadcast(q3_0.x, 6u), wa.x, acc[83]))))))));
+            acc[84] = fma(subgroupBroadcast(q3_1.w, 1u), wb.w, fma(subgroupBroadcast(q3_1.z, 1u), wb.z, fma(subgroupBroadcast(q3_1.y, 1u), wb.y, fma(subgroupBroadcast(q3_1.x, 1u), wb.x, fma(subgroupBroadcast(q3_1.w, 0u), wa.w, fma(subgroupBroadcast(q3_1.z, 0u), wa.z, fma(subgroupBroadcast(q3_1.y, 0u), wa.y, fma(subgroupBroadcast(q3_1.x, 0u), wa.x, acc[84]))))))));
+            acc[85] = fma(subgroupBroadcast(q3_1.w, 3u), wb.w, fma(subgroupBroadcast(q3_1.z, 3u), wb.z, fma(subgroupBroadcast(q3_1.y, 3u), wb.y, fma(subgroupBroadcast(q3_1.x, 3u), wb.x, fma(subgroupBroadcast(q3_1.w, 2u), wa.w, fma(subgroupBroadcast(q3_1.z, 2u), wa.z, fma(subgroupBroadcast(q3_1.y, 2u), wa.y, fma(subgroupBroadcast(q3_1.x, 2u), wa.x, acc[85]))))))));
+            acc[86] = fma(subgroupBroadcast(q3_1.w, 5u), wb.w, fma(subgroupBroadcast(q3_1.z, 5u), wb.z, fma(subgroupBroadcast(q3_1.y, 5u), wb.y, fma(subgroupBroadcast(q3_1.x, 5u), wb.x, fma(subgroupBroadcast(q3_1.w, 4u), wa.w, fma(subgroupBroadcast(q3_1.z, 4u), wa.z, fma(subgroupBroadcast(q3_1.y, 4u), wa.y, fma(subgroupBroadcast(q3_1.x, 4u), wa.x, acc[86]))))))));
+            acc[87] = fma(subgroupBroadcast(q3_1.w, 7u), wb.w, fma(subgroupBroadcast(q3_1.z, 7u), wb.z, fma(subgroupBroadcast(q3_1.y, 7u), wb.y, fma(subgroupBroadcast(q3_1.x, 7u), wb.x, fma(subgroupBroadcast(q3_1.w, 6u), wa.w, fma(subgroupBroadcast(q3_1.z, 6u), wa.z, fma(subgroupBroadcast(q3_1.y, 6u), wa.y, fma(subgroupBroadcast(q3_1.x, 6u), wa.x, acc[87]))))))));
+            acc[88] = fma(subgroupBroadcast(q3_2.w, 1u), wb.w, fma(subgroupBroadcast(q3_2.z, 1u), wb.z, fma(subgroupBroadcast(q3_2.y, 1u), wb.y, fma(subgroupBroadcast(q3_2.x, 1u), wb.x, fma(subgroupBroadcast(q3_2.w, 0u), wa.w, fma(subgroupBroadcast(q3_2.z, 0u), wa.z, fma(subgroupBroadcast(q3_2.y, 0u), wa.y, fma(subgroupBroadcast(q3_2.x, 0u), wa.x, acc[88]))))))));
+            acc[89] = fma(subgroupBroadcast(q3_2.w, 3u), wb.w, fma(subgroupBroadcast(q3_2.z, 3u), wb.z, fma(subgroupBroadcast(q3_2.y, 3u), wb.y, fma(subgroupBroadcast(q3_2.x, 3u), wb.x, fma(subgroupBroadcast(q3_2.w, 2u), wa.w, fma(subgroupBroadcast(q3_2.z, 2u), wa.z, fma(subgroupBroadcast(q3_2.y, 2u), wa.y, fma(subgroupBroadcast(q3_2.x, 2u), wa.x, acc[89]))))))));
+            acc[90] = fma(subgroupBroadcast(q3_2.w, 5u), wb.w, fma(subgroupBroadcast(q3_2.z, 5u), wb.z, fma(subgroupBroadcast(q3_2.y, 5u), wb.y, fma(subgroupBroadcast(q3_2.x, 5u), wb.x, fma(subgroupBroadcast(q3_2.w, 4u), wa.w, fma(subgroupBroadcast(q3_2.z, 4u), wa.z, fma(subgroupBroadcast(q3_2.y, 4u), wa.y, fma(subgroupBroadcast(q3_2.x, 4u), wa.x, acc[90]))))))));
+            acc[91] = fma(subgroupBroadcast(q3_2.w, 7u), wb.w, fma(subgroupBroadcast(q3_2.z, 7u), wb.z, fma(subgroupBroadcast(q3_2.y, 7u), wb.y, fma(subgroupBroadcast(q3_2.x, 7u), wb.x, fma(subgroupBroadcast(q3_2.w, 6u), wa.w, fma(subgroupBroadcast(q3_2.z, 6u), wa.z, fma(subgroupBroadcast(q3_2.y, 6u), wa.y, fma(subgroupBroadcast(q3_2.x, 6u), wa.x, acc[91]))))))));
+            acc[92] = fma(subgroupBroadcast(q3_3.w, 1u), wb.w, fma(subgroupBroadcast(q3_3.z, 1u), wb.z, fma(subgroupBroadcast(q3_3.y, 1u), wb.y, fma(subgroupBroadcast(q3_3.x, 1u), wb.x, fma(subgroupBroadcast(q3_3.w, 0u), wa.w, fma(subgroupBroadcast(q3_3.z, 0u), wa.z, fma(subgroupBroadcast(q3_3.y, 0u), wa.y, fma(subgroupBroadcast(q3_3.x, 0u), wa.x, acc[92]))))))));
+            acc[93] = fma(subgroupBroadcast(q3_3.w, 3u), wb.w, fma(subgroupBroadcast(q3_3.z, 3u), wb.z, fma(subgroupBroadcast(q3_3.y, 3u), wb.y, fma(subgroupBroadcast(q3_3.x, 3u), wb.x, fma(subgroupBroadcast(q3_3.w, 2u), wa.w, fma(subgroupBroadcast(q3_3.z, 2u), wa.z, fma(subgroupBroadcast(q3_3.y, 2u), wa.y, fma(subgroupBroadcast(q3_3.x, 2u), wa.x, acc[93]))))))));
+            acc[94] = fma(subgroupBroadcast(q3_3.w, 5u), wb.w, fma(subgroupBroadcast(q3_3.z, 5u), wb.z, fma(subgroupBroadcast(q3_3.y, 5u), wb.y, fma(subgroupBroadcast(q3_3.x, 5u), wb.x, fma(subgroupBroadcast(q3_3.w, 4u), wa.w, fma(subgroupBroadcast(q3_3.z, 4u), wa.z, fma(subgroupBroadcast(q3_3.y, 4u), wa.y, fma(subgroupBroadcast(q3_3.x, 4u), wa.x, acc[94]))))))));
+            acc[95] = fma(subgroupBroadcast(q3_3.w, 7u), wb.w, fma(subgroupBroadcast(q3_3.z, 7u), wb.z, fma(subgroupBroadcast(q3_3.y, 7u), wb.y, fma(subgroupBroadcast(q3_3.x, 7u), wb.x, fma(subgroupBroadcast(q3_3.w, 6u), wa.w, fma(subgroupBroadcast(q3_3.z, 6u), wa.z, fma(subgroupBroadcast(q3_3.y, 6u), wa.y, fma(subgroupBroadcast(q3_3.x, 6u), wa.x, acc[95]))))))));
+        }
+        {
+            let wi = ((((block * 16u + 11u) * chunks + chunk) * 8u + lane) * 2u);
+            let wa = weights[wi];
+            let wb = weights[wi + 1u];
+            acc[64] = fma(subgroupBroadcast(q2_0.w, 3u), wb.w, fma(subgroupBroadcast(q2_0.z, 3u), wb.z, fma(subgroupBroadcast(q2_0.y, 3u), wb.y, fma(subgroupBroadcast(q2_0.x, 3u), wb.x, fma(subgroupBroadcast(q2_0.w, 2u), wa.w, fma(subgroupBroadcast(q2_0.z, 2u), wa.z, fma(subgroupBroadcast(q2_0.y, 2u), wa.y, fma(subgroupBroadcast(q2_0.x, 2u), wa.x, acc[64]))))))));
+            acc[65] = fma(subgroupBroadcast(q2_0.w, 5u), wb.w, fma(subgroupBroadcast(q2_0.z, 5u), wb.z, fma(subgroupBroadcast(q2_0.y, 5u), wb.y, fma(subgroupBroadcast(q2_0.x, 5u), wb.x, fma(subgroupBroadcast(q2_0.w, 4u), wa.w, fma(subgroupBroadcast(q2_0.z, 4u), wa.z, fma(subgroupBroadcast(q2_0.y, 4u), wa.y, fma(subgroupBroadcast(q2_0.x, 4u), wa.x, acc[65]))))))));
+            acc[66] = fma(subgroupBroadcast(q2_0.w, 7u), wb.w, fma(subgroupBroadcast(q2_0.z, 7u), wb.z, fma(subgroupBroadcast(q2_0.y, 7u), wb.y, fma(subgroupBroadcast(q2_0.x, 7u), wb.x, fma(subgroupBroadcast(q2_0.w, 6u), wa.w, fma(subgroupBroadcast(q2_0.z, 6u), wa.z, fma(subgroupBroadcast(q2_0.y, 6u), wa.y, fma(subgroupBroadcast(q2_0.x, 6u), wa.x, acc[66]))))))));
+            acc[67] = fma(subgroupBroadcast(q2_1.w, 1u), wb.w, fma(subgroupBroadcast(q2_1.z, 1u), wb.z, fma(subgroupBroadcast(q2_1.y, 1u), wb.y, fma(subgroupBroadcast(q2_1.x, 1u), wb.x, fma(subgroupBroadcast(q2_1.w, 0u), wa.w, fma(subgroupBroadcast(q2_1.z, 0u), wa.z, fma(subgroupBroadcast(q2_1.y, 0u), wa.y, fma(subgroupBroadcast(q2_1.x, 0u), wa.x, acc[67]))))))));
+            acc[68] = fma(subgroupBroadcast(q2_1.w, 3u), wb.w, fma(subgroupBroadcast(q2_1.z, 3u), wb.z, fma(subgroupBroadcast(q2_1.y, 3u), wb.y, fma(subgroupBroadcast(q2_1.x, 3u), wb.x, fma(subgroupBroadcast(q2_1.w, 2u), wa.w, fma(subgroupBroadcast(q2_1.z, 2u), wa.z, fma(subgroupBroadcast(q2_1.y, 2u), wa.y, fma(subgroupBroadcast(q2_1.x, 2u), wa.x, acc[68]))))))));
+            acc[69] = fma(subgroupBroadcast(q2_1.w, 5u), wb.w, fma(subgroupBroadcast(q2_1.z, 5u), wb.z, fma(subgroupBroadcast(q2_1.y, 5u), wb.y, fma(subgroupBroadcast(q2_1.x, 5u), wb.x, fma(subgroupBroadcast(q2_1.w, 4u), wa.w, fma(subgroupBroadcast(q2_1.z, 4u), wa.z, fma(subgroupBroadcast(q2_1.y, 4u), wa.y, fma(subgroupBroadcast(q2_1.x, 4u), wa.x, acc[69]))))))));
+            acc[70] = fma(subgroupBroadcast(q2_1.w, 7u), wb.w, fma(subgroupBroadcast(q2_1.z, 7u), wb.z, fma(subgroupBroadcast(q2_1.y, 7u), wb.y, fma(subgroupBroadcast(q2_1.x, 7u), wb.x, fma(subgroupBroadcast(q2_1.w, 6u), wa.w, fma(subgroupBroadcast(q2_1.z, 6u), wa.z, fma(subgroupBroadcast(q2_1.y, 6u), wa.y, fma(subgroupBroadcast(q2_1.x, 6u), wa.x, acc[70]))))))));
+            acc[71] = fma(subgroupBroadcast(q2_2.w, 1u), wb.w, fma(subgroupBroadcast(q2_2.z, 1u), wb.z, fma(subgroupBroadcast(q2_2.y, 1u), wb.y, fma(subgroupBroadcast(q2_2.x, 1u), wb.x, fma(subgroupBroadcast(q2_2.w, 0u), wa.w, fma(subgroupBroadcast(q2_2.z, 0u), wa.z, fma(subgroupBroadcast(q2_2.y, 0u), wa.y, fma(subgroupBroadcast(q2_2.x, 0u), wa.x, acc[71]))))))));
+            acc[72] = fma(subgroupBroadcast(q2_2.w, 3u), wb.w, fma(subgroupBroadcast(q2_2.z, 3u), wb.z, fma(subgroupBroadcast(q2_2.y, 3u), wb.y, fma(subgroupBroadcast(q2_2.x, 3u), wb.x, fma(subgroupBroadcast(q2_2.w, 2u), wa.w, fma(subgroupBroadcast(q2_2.z, 2u), wa.z, fma(subgroupBroadcast(q2_2.y, 2u), wa.y, fma(subgroupBroadcast(q2_2.x, 2u), wa.x, acc[72]))))))));
+            acc[73] = fma(subgroupBroadcast(q2_2.w, 5u), wb.w, fma(subgroupBroadcast(q2_2.z, 5u), wb.z, fma(subgroupBroadcast(q2_2.y, 5u), wb.y, fma(subgroupBroadcast(q2_2.x, 5u), wb.x, fma(subgroupBroadcast(q2_2.w, 4u), wa.w, fma(subgroupBroadcast(q2_2.z, 4u), wa.z, fma(subgroupBroadcast(q2_2.y, 4u), wa.y, fma(subgroupBroadcast(q2_2.x, 4u), wa.x, acc[73]))))))));
+            acc[74] = fma(subgroupBroadcast(q2_2.w, 7u), wb.w, fma(subgroupBroadcast(q2_2.z, 7u), wb.z, fma(subgroupBroadcast(q2_2.y, 7u), wb.y, fma(subgroupBroadcast(q2_2.x, 7u), wb.x, fma(subgroupBroadcast(q2_2.w, 6u), wa.w, fma(subgroupBroadcast(q2_2.z, 6u), wa.z, fma(subgroupBroadcast(q2_2.y, 6u), wa.y, fma(subgroupBroadcast(q2_2.x, 6u), wa.x, acc[74]))))))));
+            acc[75] = fma(subgroupBroadcast(q2_3.w, 1u), wb.w, fma(subgroupBroadcast(q2_3.z, 1u), wb.z, fma(subgroupBroadcast(q2_3.y, 1u), wb.y, fma(subgroupBroadcast(q2_3.x, 1u), wb.x, fma(subgroupBroadcast(q2_3.w, 0u), wa.w, fma(subgroupBroadcast(q2_3.z, 0u), wa.z, fma(subgroupBroadcast(q2_3.y, 0u), wa.y, fma(subgroupBroadcast(q2_3.x, 0u), wa.x, acc[75]))))))));
+            acc[76] = fma(subgroupBroadcast(q2_3.w, 3u), wb.w, fma(subgroupBroadcast(q2_3.z, 3u), wb.z, fma(subgroupBroadcast(q2_3.y, 3u), wb.y, fma(subgroupBroadcast(q2_3.x, 3u), wb.x, fma(subgroupBroadcast(q2_3.w, 2u), wa.w, fma(subgroupBroadcast(q2_3.z, 2u), wa.z, fma(subgroupBroadcast(q2_3.y, 2u), wa.y, fma(subgroupBroadcast(q2_3.x, 2u), wa.x, acc[76]))))))));
+            acc[77] = fma(subgroupBroadcast(q2_3.w, 5u), wb.w, fma(subgroupBroadcast(q2_3.z, 5u), wb.z, fma(subgroupBroadcast(q2_3.y, 5u), wb.y, fma(subgroupBroadcast(q2_3.x, 5u), wb.x, fma(subgroupBroadcast(q2_3.w, 4u), wa.w, fma(subgroupBroadcast(q2_3.z, 4u), wa.z, fma(subgroupBroadcast(q2_3.y, 4u), wa.y, fma(subgroupBroadcast(q2_3.x, 4u), wa.x, acc[77]))))))));
+            acc[78] = fma(subgroupBroadcast(q2_3.w, 7u), wb.w, fma(subgroupBroadcast(q2_3.z, 7u), wb.z, fma(subgroupBroadcast(q2_3.y, 7u), wb.y, fma(subgroupBroadcast(q2_3.x, 7u), wb.x, fma(subgroupBroadcast(q2_3.w, 6u), wa.w, fma(subgroupBroadcast(q2_3.z, 6u), wa.z, fma(subgroupBroadcast(q2_3.y, 6u), wa.y, fma(subgroupBroadcast(q2_3.x, 6u), wa.x, acc[78]))))))));
+            acc[79] = fma(subgroupBroadcast(q2_4.w, 1u), wb.w, fma(subgroupBroadcast(q2_4.z, 1u), wb.z, fma(subgroupBroadcast(q2_4.y, 1u), wb.y, fma(subgroupBroadcast(q2_4.x, 1u), wb.x, fma(subgroupBroadcast(q2_4.w, 0u), wa.w, fma(subgroupBroadcast(q2_4.z, 0u), wa.z, fma(subgroupBroadcast(q2_4.y, 0u), wa.y, fma(subgroupBroadcast(q2_4.x, 0u), wa.x, acc[79]))))))));
+            acc[80] = fma(subgroupBroadcast(q3_0.w, 3u), wb.w, fma(subgroupBroadcast(q3_0.z, 3u), wb.z, fma(subgroupBroadcast(q3_0.y, 3u), wb.y, fma(subgroupBroadcast(q3_0.x, 3u), wb.x, fma(subgroupBroadcast(q3_0.w, 2u), wa.w, fma(subgroupBroadcast(q3_0.z, 2u), wa.z, fma(subgroupBroadcast(q3_0.y, 2u), wa.y, fma(subgroupBroadcast(q3_0.x, 2u), wa.x, acc[80]))))))));
+            acc[81] = fma(subgroupBroadcast(q3_0.w, 5u), wb.w, fma(subgroupBroadcast(q3_0.z, 5u), wb.z, fma(subgroupBroadcast(q3_0.y, 5u), wb.y, fma(subgroupBroadcast(q3_0.x, 5u), wb.x, fma(subgroupBroadcast(q3_0.w, 4u), wa.w, fma(subgroupBroadcast(q3_0.z, 4u), wa.z, fma(subgroupBroadcast(q3_0.y, 4u), wa.y, fma(subgroupBroadcast(q3_0.x, 4u), wa.x, acc[81]))))))));
+            acc[82] = fma(subgroupBroadcast(q3_0.w, 7u), wb.w, fma(subgroupBroadcast(q3_0.z, 7u), wb.z, fma(subgroupBroadcast(q3_0.y, 7u), wb.y, fma(subgroupBroadcast(q3_0.x, 7u), wb.x, fma(subgroupBroadcast(q3_0.w, 6u), wa.w, fma(subgroupBroadcast(q3_0.z, 6u), wa.z, fma(subgroupBroadcast(q3_0.y, 6u), wa.y, fma(subgroupBroadcast(q3_0.x, 6u), wa.x, acc[82]))))))));
+            acc[83] = fma(subgroupBroadcast(q3_1.w, 1u), wb.w, fma(subgroupBroadcast(q3_1.z, 1u), wb.z, fma(subgroupBroadcast(q3_1.y, 1u), wb.y, fma(subgroupBroadcast(q3_1.x, 1u), wb.x, fma(subgroupBroadcast(q3_1.w, 0u), wa.w, fma(subgroupBroadcast(q3_1.z, 0u), wa.z, fma(subgroupBroadcast(q3_1.y, 0u), wa.y, fma(subgroupBroadcast(q3_1.x, 0u), wa.x, acc[83]))))))));
+            acc[84] = fma(subgroupBroadcast(q3_1.w, 3u), wb.w, fma(subgroupBroadcast(q3_1.z, 3u), wb.z, fma(subgroupBroadcast(q3_1.y, 3u), wb.y, fma(subgroupBroadcast(q3_1.x, 3u), wb.x, fma(subgroupBroadcast(q3_1.w, 2u), wa.w, fma(subgroupBroadcast(q3_1.z, 2u), wa.z, fma(subgroupBroadcast(q3_1.y, 2u), wa.y, fma(subgroupBroadcast(q3_1.x, 2u), wa.x, acc[84]))))))));
+            acc[85] = fma(subgroupBroadcast(q3_1.w, 5u), wb.w, fma(subgroupBroadcast(q3_1.z, 5u), wb.z, fma(subgroupBroadcast(q3_1.y, 5u), wb.y, fma(subgroupBroadcast(q3_1.x, 5u), wb.x, fma(subgroupBroadcast(q3_1.w, 4u), wa.w, fma(subgroupBroadcast(q3_1.z, 4u), wa.z, fma(subgroupBroadcast(q3_1.y, 4u), wa.y, fma(subgroupBroadcast(q3_1.x, 4u), wa.x, acc[85]))))))));
+            acc[86] = fma(subgroupBroadcast(q3_1.w, 7u), wb.w, fma(subgroupBroadcast(q3_1.z, 7u), wb.z, fma(subgroupBroadcast(q3_1.y, 7u), wb.y, fma(subgroupBroadcast(q3_1.x, 7u), wb.x, fma(subgroupBroadcast(q3_1.w, 6u), wa.w, fma(subgroupBroadcast(q3_1.z, 6u), wa.z, fma(subgroupBroadcast(q3_1.y, 6u), wa.y, fma(subgroupBroadcast(q3_1.x, 6u), wa.x, acc[86]))))))));
+            acc[87] = fma(subgroupBroadcast(q3_2.w, 1u), wb.w, fma(subgroupBroadcast(q3_2.z, 1u), wb.z, fma(subgroupBroadcast(q3_2.y, 1u), wb.y, fma(subgroupBroadcast(q3_2.x, 1u), wb.x, fma(subgroupBroadcast(q3_2.w, 0u), wa.w, fma(subgroupBroadcast(q3_2.z, 0u), wa.z, fma(subgroupBroadcast(q3_2.y, 0u), wa.y, fma(subgroupBroadcast(q3_2.x, 0u), wa.x, acc[87]))))))));
+            acc[88] = fma(subgroupBroadcast(q3_2.w, 3u), wb.w, fma(subgroupBroadcast(q3_2.z, 3u), wb.z, fma(subgroupBroadcast(q3_2.y, 3u), wb.y, fma(subgroupBroadcast(q3_2.x, 3u), wb.x, fma(subgroupBroadcast(q3_2.w, 2u), wa.w, fma(subgroupBroadcast(q3_2.z, 2u), wa.z, fma(subgroupBroadcast(q3_2.y, 2u), wa.y, fma(subgroupBroadcast(q3_2.x, 2u), wa.x, acc[88]))))))));
+            acc[89] = fma(subgroupBroadcast(q3_2.w, 5u), wb.w, fma(subgroupBroadcast(q3_2.z, 5u), wb.z, fma(subgroupBroadcast(q3_2.y, 5u), wb.y, fma(subgroupBroadcast(q3_2.x, 5u), wb.x, fma(subgroupBroadcast(q3_2.w, 4u), wa.w, fma(subgroupBroadcast(q3_2.z, 4u), wa.z, fma(subgroupBroadcast(q3_2.y, 4u), wa.y, fma(subgroupBroadcast(q3_2.x, 4u), wa.x, acc[89]))))))));
+            acc[90] = fma(subgroupBroadcast(q3_2.w, 7u), wb.w, fma(subgroupBroadcast(q3_2.z, 7u), wb.z, fma(subgroupBroadcast(q3_2.y, 7u), wb.y, fma(subgroupBroadcast(q3_2.x, 7u), wb.x, fma(subgroupBroadcast(q3_2.w, 6u), wa.w, fma(subgroupBroadcast(q3_2.z, 6u), wa.z, fma(subgroupBroadcast(q3_2.y, 6u), wa.y, fma(subgroupBroadcast(q3_2.x, 6u), wa.x, acc[90]))))))));
+            acc[91] = fma(subgroupBroadcast(q3_3.w, 1u), wb.w, fma(subgroupBroadcast(q3_3.z, 1u), wb.z, fma(subgroupBroadcast(q3_3.y, 1u), wb.y, fma(subgroupBroadcast(q3_3.x, 1u), wb.x, fma(subgroupBroadcast(q3_3.w, 0u), wa.w, fma(subgroupBroadcast(q3_3.z, 0u), wa.z, fma(subgroupBroadcast(q3_3.y, 0u), wa.y, fma(subgroupBroadcast(q3_3.x, 0u), wa.x, acc[91]))))))));
+            acc[92] = fma(subgroupBroadcast(q3_3.w, 3u), wb.w, fma(subgroupBroadcast(q3_3.z, 3u), wb.z, fma(subgroupBroadcast(q3_3.y, 3u), wb.y, fma(subgroupBroadcast(q3_3.x, 3u), wb.x, fma(subgroupBroadcast(q3_3.w, 2u), wa.w, fma(subgroupBroadcast(q3_3.z, 2u), wa.z, fma(subgroupBroadcast(q3_3.y, 2u), wa.y, fma(subgroupBroadcast(q3_3.x, 2u), wa.x, acc[92]))))))));
+            acc[93] = fma(subgroupBroadcast(q3_3.w, 5u), wb.w, fma(subgroupBroadcast(q3_3.z, 5u), wb.z, fma(subgroupBroadcast(q3_3.y, 5u), wb.y, fma(subgroupBroadcast(q3_3.x, 5u), wb.x, fma(subgroupBroadcast(q3_3.w, 4u), wa.w, fma(subgroupBroadcast(q3_3.z, 4u), wa.z, fma(subgroupBroadcast(q3_3.y, 4u), wa.y, fma(subgroupBroadcast(q3_3.x, 4u), wa.x, acc[93]))))))));
+            acc[94] = fma(subgroupBroadcast(q3_3.w, 7u), wb.w, fma(subgroupBroadcast(q3_3.z, 7u), wb.z, fma(subgroupBroadcast(q3_3.y, 7u), wb.y, fma(subgroupBroadcast(q3_3.x, 7u), wb.x, fma(subgroupBroadcast(q3_3.w, 6u), wa.w, fma(subgroupBroadcast(q3_3.z, 6u), wa.z, fma(subgroupBroadcast(q3_3.y, 6u), wa.y, fma(subgroupBroadcast(q3_3.x, 6u), wa.x, acc[94]))))))));
+            acc[95] = fma(subgroupBroadcast(q3_4.w, 1u), wb.w, fma(subgroupBroadcast(q3_4.z, 1u), wb.z, fma(subgroupBroadcast(q3_4.y, 1u), wb.y, fma(subgroupBroadcast(q3_4.x, 1u), wb.x, fma(subgroupBroadcast(q3_4.w, 0u), wa.w, fma(subgroupBroadcast(q3_4.z, 0u), wa.z, fma(subgroupBroadcast(q3_4.y, 0u), wa.y, fma(subgroupBroadcast(q3_4.x, 0u), wa.x, acc[95]))))))));
+        }
+        {
+            let wi = ((((block * 16u + 12u) * chunks + chunk) * 8u + lane) * 2u);
+            let wa = weights[wi];
+            let wb = weights[wi + 1u];
+            acc[96] = fma(subgroupBroadcast(q1_0.w, 3u), wb.w, fma(subgroupBroadcast(q1_0.z, 3u), wb.z, fma(subgroupBroadcast(q1_0.y, 3u), wb.y, fma(subgroupBroadcast(q1_0.x, 3u), wb.x, fma(subgroupBroadcast(q1_0.w, 2u), wa.w, fma(subgroupBroadcast(q1_0.z, 2u), wa.z, fma(subgroupBroadcast(q1_0.y, 2u), wa.y, fma(subgroupBroadcast(q1_0.x, 2u), wa.x, acc[96]))))))));
+            acc[97] = fma(subgroupBroadcast(q1_0.w, 5u), wb.w, fma(subgroupBroadcast(q1_0.z, 5u), wb.z, fma(subgroupBroadcast(q1_0.y, 5u), wb.y, fma(subgroupBroadcast(q1_0.x, 5u), wb.x, fma(subgroupBroadcast(q1_0.w, 4u), wa.w, fma(subgroupBroadcast(q1_0.z, 4u), wa.z, fma(subgroupBroadcast(q1_0.y, 4u), wa.y, fma(subgroupBroadcast(q1_0.x, 4u), wa.x, acc[97]))))))));
+            acc[98] = fma(subgroupBroadcast(q1_0.w, 7u), wb.w, fma(subgroupBroadcast(q1_0.z, 7u), wb.z, fma(subgroupBroadcast(q1_0.y, 7u), wb.y, fma(subgroupBroadcast(q1_0.x, 7u), wb.x, fma(subgroupBroadcast(q1_0.w, 6u), wa.w, fma(subgroupBroadcast(q1_0.z, 6u), wa.z, fma(subgroupBroadcast(q1_0.y, 6u), wa.y, fma(subgroupBroadcast(q1_0.x, 6u), wa.x, acc[98]))))))));
+            acc[99] = fma(subgroupBroadcast(q1_1.w, 1u), wb.w, fma(subgroupBroadcast(q1_1.z, 1u), wb.z, fma(subgroupBroadcast(q1_1.y, 1u), wb.y, fma(subgroupBroadcast(q1_1.x, 1u), wb.x, fma(subgroupBroadcast(q1_1.w, 0u), wa.w, fma(subgroupBroadcast(q1_1.z, 0u), wa.z, fma(subgroupBroadcast(q1_1.y, 0u), wa.y, fma(subgroupBroadcast(q1_1.x, 0u), wa.x, acc[99]))))))));
+            acc[100] = fma(subgroupBroadcast(q1_1.w, 3u), wb.w, fma(subgroupBroadcast(q1_1.z, 3u), wb.z, fma(subgroupBroadcast(q1_1.y, 3u), wb.y, fma(subgroupBroadcast(q1_1.x, 3u), wb.x, fma(subgroupBroadcast(q1_1.w, 2u), wa.w, fma(subgroupBroadcast(q1_1.z, 2u), wa.z, fma(subgroupBroadcast(q1_1.y, 2u), wa.y, fma(subgroupBroadcast(q1_1.x, 2u), wa.x, acc[100]))))))));
+            acc[101] = fma(subgroupBroadcast(q1_1.w, 5u), wb.w, fma(subgroupBroadcast(q1_1.z, 5u), wb.z, fma(subgroupBroadcast(q1_1.y, 5u), wb.y, fma(subgroupBroadcast(q1_1.x, 5u), wb.x, fma(subgroupBroadcast(q1_1.w, 4u), wa.w, fma(subgroupBroadcast(q1_1.z, 4u), wa.z, fma(subgroupBroadcast(q1_1.y, 4u), wa.y, fma(subgroupBroadcast(q1_1.x, 4u), wa.x, acc[101]))))))));
+            acc[102] = fma(subgroupBroadcast(q1_1.w, 7u), wb.w, fma(subgroupBroadcast(q1_1.z, 7u), wb.z, fma(subgroupBroadcast(q1_1.y, 7u), wb.y, fma(subgroupBroadcast(q1_1.x, 7u), wb.x, fma(subgroupBroadcast(q1_1.w, 6u), wa.w, fma(subgroupBroadcast(q1_1.z, 6u), wa.z, fma(subgroupBroadcast(q1_1.y, 6u), wa.y, fma(subgroupBroadcast(q1_1.x, 6u), wa.x, acc[102]))))))));
+            acc[103] = fma(subgroupBroadcast(q1_2.w, 1u), wb.w, fma(subgroupBroadcast(q1_2.z, 1u), wb.z, fma(subgroupBroadcast(q1_2.y, 1u), wb.y, fma(subgroupBroadcast(q1_2.x, 1u), wb.x, fma(subgroupBroadcast(q1_2.w, 0u), wa.w, fma(subgroupBroadcast(q1_2.z, 0u), wa.z, fma(subgroupBroadcast(q1_2.y, 0u), wa.y, fma(subgroupBroadcast(q1_2.x, 0u), wa.x, acc[103]))))))));
+            acc[104] = fma(subgroupBroadcast(q1_2.w, 3u), wb.w, fma(subgroupBroadcast(q1_2.z, 3u), wb.z, fma(subgroupBroadcast(q1_2.y, 3u), wb.y, fma(subgroupBroadcast(q1_2.x, 3u), wb.x, fma(subgroupBroadcast(q1_2.w, 2u), wa.w, fma(subgroupBroadcast(q1_2.z, 2u), wa.z, fma(subgroupBroadcast(q1_2.y, 2u), wa.y, fma(subgroupBroadcast(q1_2.x, 2u), wa.x, acc[104]))))))));
+            acc[105] = fma(subgroupBroadcast(q1_2.w, 5u), wb.w, fma(subgroupBroadcast(q1_2.z, 5u), wb.z, fma(subgroupBroadcast(q1_2.y, 5u), wb.y, fma(subgroupBroadcast(q1_2.x, 5u), wb.x, fma(subgroupBroadcast(q1_2.w, 4u), wa.w, fma(subgroupBroadcast(q1_2.z, 4u), wa.z, fma(subgroupBroadcast(q1_2.y, 4u), wa.y, fma(subgroupBroadcast(q1_2.x, 4u), wa.x, acc[105]))))))));
+            acc[106] = fma(subgroupBroadcast(q1_2.w, 7u), wb.w, fma(subgroupBroadcast(q1_2.z, 7u), wb.z, fma(subgroupBroadcast(q1_2.y, 7u), wb.y, fma(subgroupBroadcast(q1_2.x, 7u), wb.x, fma(subgroupBroadcast(q1_2.w, 6u), wa.w, fma(subgroupBroadcast(q1_2.z, 6u), wa.z, fma(subgroupBroadcast(q1_2.y, 6u), wa.y, fma(subgroupBroadcast(q1_2.x, 6u), wa.x, acc[106]))))))));
+            acc[107] = fma(subgroupBroadcast(q1_3.w, 1u), wb.w, fma(subgroupBroadcast(q1_3.z, 1u), wb.z, fma(subgroupBroadcast(q1_3.y, 1u), wb.y, fma(subgroupBroadcast(q1_3.x, 1u), wb.x, fma(subgroupBroadcast(q1_3.w, 0u), wa.w, fma(subgroupBroadcast(q1_3.z, 0u), wa.z, fma(subgroupBroadcast(q1_3.y, 0u), wa.y, fma(subgroupBroadcast(q1_3.x, 0u), wa.x, acc[107]))))))));
+            acc[108] = fma(subgroupBroadcast(q1_3.w, 3u), wb.w, fma(subgroupBroadcast(q1_3.z, 3u), wb.z, fma(subgroupBroadcast(q1_3.y, 3u), wb.y, fma(subgroupBroadcast(q1_3.x, 3u), wb.x, fma(subgroupBroadcast(q1_3.w, 2u), wa.w, fma(subgroupBroadcast(q1_3.z, 2u), wa.z, fma(subgroupBroadcast(q1_3.y, 2u), wa.y, fma(subgroupBroadcast(q1_3.x, 2u), wa.x, acc[108]))))))));
+            acc[109] = fma(subgroupBroadcast(q1_3.w, 5u), wb.w, fma(subgroupBroadcast(q1_3.z, 5u), wb.z, fma(subgroupBroadcast(q1_3.y, 5u), wb.y, fma(subgroupBroadcast(q1_3.x, 5u), wb.x, fma(subgroupBroadcast(q1_3.w, 4u), wa.w, fma(subgroupBroadcast(q1_3.z, 4u), wa.z, fma(subgroupBroadcast(q1_3.y, 4u), wa.y, fma(subgroupBroadcast(q1_3.x, 4u), wa.x, acc[109]))))))));
+            acc[110] = fma(subgroupBroadcast(q1_3.w, 7u), wb.w, fma(subgroupBroadcast(q1_3.z, 7u), wb.z, fma(subgroupBroadcast(q1_3.y, 7u), wb.y, fma(subgroupBroadcast(q1_3.x, 7u), wb.x, fma(subgroupBroadcast(q1_3.w, 6u), wa.w, fma(subgroupBroadcast(q1_3.z, 6u), wa.z, fma(subgroupBroadcast(q1_3.y, 6u), wa.y, fma(subgroupBroadcast(q1_3.x, 6u), wa.x, acc[110]))))))));
+            acc[111] = fma(subgroupBroadcast(q1_4.w, 1u), wb.w, fma(subgroupBroadcast(q1_4.z, 1u), wb.z, fma(subgroupBroadcast(q1_4.y, 1u), wb.y, fma(subgroupBroadcast(q1_4.x, 1u), wb.x, fma(subgroupBroadcast(q1_4.w, 0u), wa.w, fma(subgroupBroadcast(q1_4.z, 0u), wa.z, fma(subgroupBroadcast(q1_4.y, 0u), wa.y, fma(subgroupBroadcast(q1_4.x, 0u), wa.x, acc[111]))))))));
+            acc[112] = fma(subgroupBroadcast(q2_0.w, 3u), wb.w, fma(subgroupBroadcast(q2_0.z, 3u), wb.z, fma(subgroupBroadcast(q2_0.y, 3u), wb.y, fma(subgroupBroadcast(q2_0.x, 3u), wb.x, fma(subgroupBroadcast(q2_0.w, 2u), wa.w, fma(subgroupBroadcast(q2_0.z, 2u), wa.z, fma(subgroupBroadcast(q2_0.y, 2u), wa.y, fma(subgroupBroadcast(q2_0.x, 2u), wa.x, acc[112]))))))));
+            acc[113] = fma(subgroupBroadcast(q2_0.w, 5u), wb.w, fma(subgroupBroadcast(q2_0.z, 5u), wb.z, fma(subgroupBroadcast(q2_0.y, 5u), wb.y, fma(subgroupBroadcast(q2_0.x, 5u), wb.x, fma(subgroupBroadcast(q2_0.w, 4u), wa.w, fma(subgroupBroadcast(q2_0.z, 4u), wa.z, fma(subgroupBroadcast(q2_0.y, 4u), wa.y, fma(subgroupBroadcast(q2_0.x, 4u), wa.x, acc[113]))))))));
+            acc[114] = fma(subgroupBroadcast(q2_0.w, 7u), wb.w, fma(subgroupBroadcast(q2_0.z, 7u), wb.z, fma(subgroupBroadcast(q2_0.y, 7u), wb.y, fma(subgroupBroadcast(q2_0.x, 7u), wb.x, fma(subgroupBroadcast(q2_0.w, 6u), wa.w, fma(subgroupBroadcast(q2_0.z, 6u), wa.z, fma(subgroupBroadcast(q2_0.y, 6u), wa.y, fma(subgroupBroadcast(q2_0.x, 6u), wa.x, acc[114]))))))));
+            acc[115] = fma(subgroupBroadcast(q2_1.w, 1u), wb.w, fma(subgroupBroadcast(q2_1.z, 1u), wb.z, fma(subgroupBroadcast(q2_1.y, 1u), wb.y, fma(subgroupBroadcast(q2_1.x, 1u), wb.x, fma(subgroupBroadcast(q2_1.w, 0u), wa.w, fma(subgroupBroadcast(q2_1.z, 0u), wa.z, fma(subgroupBroadcast(q2_1.y, 0u), wa.y, fma(subgroupBroadcast(q2_1.x, 0u), wa.x, acc[115]))))))));
+            acc[116] = fma(subgroupBroadcast(q2_1.w, 3u), wb.w, fma(subgroupBroadcast(q2_1.z, 3u), wb.z, fma(subgroupBroadcast(q2_1.y, 3u), wb.y, fma(subgroupBroadcast(q2_1.x, 3u), wb.x, fma(subgroupBroadcast(q2_1.w, 2u), wa.w, fma(subgroupBroadcast(q2_1.z, 2u), wa.z, fma(subgroupBroadcast(q2_1.y, 2u), wa.y, fma(subgroupBroadcast(q2_1.x, 2u), wa.x, acc[116]))))))));
+            acc[117] = fma(subgroupBroadcast(q2_1.w, 5u), wb.w, fma(subgroupBroadcast(q2_1.z, 5u), wb.z, fma(subgroupBroadcast(q2_1.y, 5u), wb.y, fma(subgroupBroadcast(q2_1.x, 5u), wb.x, fma(subgroupBroadcast(q2_1.w, 4u), wa.w, fma(subgroupBroadcast(q2_1.z, 4u), wa.z, fma(subgroupBroadcast(q2_1.y, 4u), wa.y, fma(subgroupBroadcast(q2_1.x, 4u), wa.x, acc[117]))))))));
+            acc[118] = fma(subgroupBroadcast(q2_1.w, 7u), wb.w, fma(subgroupBroadcast(q2_1.z, 7u), wb.z, fma(subgroupBroadcast(q2_1.y, 7u), wb.y, fma(subgroupBroadcast(q2_1.x, 7u), wb.x, fma(subgroupBroadcast(q2_1.w, 6u), wa.w, fma(subgroupBroadcast(q2_1.z, 6u), wa.z, fma(subgroupBroadcast(q2_1.y, 6u), wa.y, fma(subgroupBroadcast(q2_1.x, 6u), wa.x, acc[118]))))))));
+            acc[119] = fma(subgroupBroadcast(q2_2.w, 1u), wb.w, fma(subgroupBroadcast(q2_2.z, 1u), wb.z, fma(subgroupBroadcast(q2_2.y, 1u), wb.y, fma(subgroupBroadcast(q2_2.x, 1u), wb.x, fma(subgroupBroadcast(q2_2.w, 0u), wa.w, fma(subgroupBroadcast(q2_2.z, 0u), wa.z, fma(subgroupBroadcast(q2_2.y, 0u), wa.y, fma(subgroupBroadcast(q2_2.x, 0u), wa.x, acc[119]))))))));
+            acc[120] = fma(subgroupBroadcast(q2_2.w, 3u), wb.w, fma(subgroupBroadcast(q2_2.z, 3u), wb.z, fma(subgroupBroadcast(q2_2.y, 3u), wb.y, fma(subgroupBroadcast(q2_2.x, 3u), wb.x, fma(subgroupBroadcast(q2_2.w, 2u), wa.w, fma(subgroupBroadcast(q2_2.z, 2u), wa.z, fma(subgroupBroadcast(q2_2.y, 2u), wa.y, fma(subgroupBroadcast(q2_2.x, 2u), wa.x, acc[120]))))))));
+            acc[121] = fma(subgroupBroadcast(q2_2.w, 5u), wb.w, fma(subgroupBroadcast(q2_2.z, 5u), wb.z, fma(subgroupBroadcast(q2_2.y, 5u), wb.y, fma(subgroupBroadcast(q2_2.x, 5u), wb.x, fma(subgroupBroadcast(q2_2.w, 4u), wa.w, fma(subgroupBroadcast(q2_2.z, 4u), wa.z, fma(subgroupBroadcast(q2_2.y, 4u), wa.y, fma(subgroupBroadcast(q2_2.x, 4u), wa.x, acc[121]))))))));
+            acc[122] = fma(subgroupBroadcast(q2_2.w, 7u), wb.w, fma(subgroupBroadcast(q2_2.z, 7u), wb.z, fma(subgroupBroadcast(q2_2.y, 7u), wb.y, fma(subgroupBroadcast(q2_2.x, 7u), wb.x, fma(subgroupBroadcast(q2_2.w, 6u), wa.w, fma(subgroupBroadcast(q2_2.z, 6u), wa.z, fma(subgroupBroadcast(q2_2.y, 6u), wa.y, fma(subgroupBroadcast(q2_2.x, 6u), wa.x, acc[122]))))))));
+            acc[123] = fma(subgroupBroadcast(q2_3.w, 1u), wb.w, fma(subgroupBroadcast(q2_3.z, 1u), wb.z, fma(subgroupBroadcast(q2_3.y, 1u), wb.y, fma(subgroupBroadcast(q2_3.x, 1u), wb.x, fma(subgroupBroadcast(q2_3.w, 0u), wa.w, fma(subgroupBroadcast(q2_3.z, 0u), wa.z, fma(subgroupBroadcast(q2_3.y, 0u), wa.y, fma(subgroupBroadcast(q2_3.x, 0u), wa.x, acc[123]))))))));
+            acc[124] = fma(subgroupBroadcast(q2_3.w, 3u), wb.w, fma(subgroupBroadcast(q2_3.z, 3u), wb.z, fma(subgroupBroadcast(q2_3.y, 3u), wb.y, fma(subgroupBroadcast(q2_3.x, 3u), wb.x, fma(subgroupBroadcast(q2_3.w, 2u), wa.w, fma(subgroupBroadcast(q2_3.z, 2u), wa.z, fma(subgroupBroadcast(q2_3.y, 2u), wa.y, fma(subgroupBroadcast(q2_3.x, 2u), wa.x, acc[124]))))))));
+            acc[125] = fma(subgroupBroadcast(q2_3.w, 5u), wb.w, fma(subgroupBroadcast(q2_3.z, 5u), wb.z, fma(subgroupBroadcast(q2_3.y, 5u), wb.y, fma(subgroupBroadcast(q2_3.x, 5u), wb.x, fma(subgroupBroadcast(q2_3.w, 4u), wa.w, fma(subgroupBroadcast(q2_3.z, 4u), wa.z, fma(subgroupBroadcast(q2_3.y, 4u), wa.y, fma(subgroupBroadcast(q2_3.x, 4u), wa.x, acc[125]))))))));
+            acc[126] = fma(subgroupBroadcast(q2_3.w, 7u), wb.w, fma(subgroupBroadcast(q2_3.z, 7u), wb.z, fma(subgroupBroadcast(q2_3.y, 7u), wb.y, fma(subgroupBroadcast(q2_3.x, 7u), wb.x, fma(subgroupBroadcast(q2_3.w, 6u), wa.w, fma(subgroupBroadcast(q2_3.z, 6u), wa.z, fma(subgroupBroadcast(q2_3.y, 6u), wa.y, fma(subgroupBroadcast(q2_3.x, 6u), wa.x, acc[126]))))))));
+            acc[127] = fma(subgroupBroadcast(q2_4.w, 1u), wb.w, fma(subgroupBroadcast(q2_4.z, 1u), wb.z, fma(subgroupBroadcast(q2_4.y, 1u), wb.y, fma(subgroupBroadcast(q2_4.x, 1u), wb.x, fma(subgroupBroadcast(q2_4.w, 0u), wa.w, fma(subgroupBroadcast(q2_4.z, 0u), wa.z, fma(subgroupBroadcast(q2_4.y, 0u), wa.y, fma(subgroupBroadcast(q2_4.x, 0u), wa.x, acc[127]))))))));
+        }
+        {
+            let wi = ((((block * 16u + 13u) * chunks + chunk) * 8u + lane) * 2u);
+            let wa = weights[wi];
+            let wb = weights[wi + 1u];
+            acc[96] = fma(subgroupBroadcast(q1_0.w, 5u), wb.w, fma(subgroupBroadcast(q1_0.z, 5u), wb.z, fma(subgroupBroadcast(q1_0.y, 5u), wb.y, fma(subgroupBroadcast(q1_0.x, 5u), wb.x, fma(subgroupBroadcast(q1_0.w, 4u), wa.w, fma(subgroupBroadcast(q1_0.z, 4u), wa.z, fma(subgroupBroadcast(q1_0.y, 4u), wa.y, fma(subgroupBroadcast(q1_0.x, 4u), wa.x, acc[96]))))))));
+            acc[97] = fma(subgroupBroadcast(q1_0.w, 7u), wb.w, fma(subgroupBroadcast(q1_0.z, 7u), wb.z, fma(subgroupBroadcast(q1_0.y, 7u), wb.y, fma(subgroupBroadcast(q1_0.x, 7u), wb.x, fma(subgroupBroadcast(q1_0.w, 6u), wa.w, fma(subgroupBroadcast(q1_0.z, 6u), wa.z, fma(subgroupBroadcast(q1_0.y, 6u), wa.y, fma(subgroupBroadcast(q1_0.x, 6u), wa.x, acc[97]))))))));
+            acc[98] = fma(subgroupBroadcast(q1_1.w, 1u), wb.w, fma(subgroupBroadcast(q1_1.z, 1u), wb.z, fma(subgroupBroadcast(q1_1.y, 1u), wb.y, fma(subgroupBroadcast(q1_1.x, 1u), wb.x, fma(subgroupBroadcast(q1_1.w, 0u), wa.w, fma(subgroupBroadcast(q1_1.z, 0u), wa.z, fma(subgroupBroadcast(q1_1.y, 0u), wa.y, fma(subgroupBroadcast(q1_1.x, 0u), wa.x, acc[98]))))))));
+            acc[99] = fma(subgroupBroadcast(q1_1.w, 3u), wb.w, fma(subgroupBroadcast(q1_1.z, 3u), wb.z, fma(subgroupBroadcast(q1_1.y, 3u), wb.y, fma(subgroupBroadcast(q1_1.x, 3u), wb.x, fma(subgroupBroadcast(q1_1.w, 2u), wa.w, fma(subgroupBroadcast(q1_1.z, 2u), wa.z, fma(subgroupBroadcast(q1_1.y, 2u), wa.y, fma(subgroupBroadcast(q1_1.x, 2u), wa.x, acc[99]))))))));
+            acc[100] = fma(subgroupBroadcast(q1_1.w, 5u), wb.w, fma(subgroupBroadcast(q1_1.z, 5u), wb.z, fma(subgroupBroadcast(q1_1.y, 5u), wb.y, fma(subgroupBroadcast(q1_1.x, 5u), wb.x, fma(subgroupBroadcast(q1_1.w, 4u), wa.w, fma(subgroupBroadcast(q1_1.z, 4u), wa.z, fma(subgroupBroadcast(q1_1.y, 4u), wa.y, fma(subgroupBroadcast(q1_1.x, 4u), wa.x, acc[100]))))))));
+            acc[101] = fma(subgroupBroadcast(q1_1.w, 7u), wb.w, fma(subgroupBroadcast(q1_1.z, 7u), wb.z, fma(subgroupBroadcast(q1_1.y, 7u), wb.y, fma(subgroupBroadcast(q1_1.x, 7u), wb.x, fma(subgroupBroadcast(q1_1.w, 6u), wa.w, fma(subgroupBroadcast(q1_1.z, 6u), wa.z, fma(subgroupBroadcast(q1_1.y, 6u), wa.y, fma(subgroupBroadcast(q1_1.x, 6u), wa.x, acc[101]))))))));
+            acc[102] = fma(subgroupBroadcast(q1_2.w, 1u), wb.w, fma(subgroupBroadcast(q1_2.z, 1u), wb.z, fma(subgroupBroadcast(q1_2.y, 1u), wb.y, fma(subgroupBroadcast(q1_2.x, 1u), wb.x, fma(subgroupBroadcast(q1_2.w, 0u), wa.w, fma(subgroupBroadcast(q1_2.z, 0u), wa.z, fma(subgroupBroadcast(q1_2.y, 0u), wa.y, fma(subgroupBroadcast(q1_2.x, 0u), wa.x, acc[102]))))))));
+            acc[103] = fma(subgroupBroadcast(q1_2.w, 3u), wb.w, fma(subgroupBroadcast(q1_2.z, 3u), wb.z, fma(subgroupBroadcast(q1_2.y, 3u), wb.y, fma(subgroupBroadcast(q1_2.x, 3u), wb.x, fma(subgroupBroadcast(q1_2.w, 2u), wa.w, fma(subgroupBroadcast(q1_2.z, 2u), wa.z, fma(subgroupBroadcast(q1_2.y, 2u), wa.y, fma(subgroupBroadcast(q1_2.x, 2u), wa.x, acc[103]))))))));
+            acc[104] = fma(subgroupBroadcast(q1_2.w, 5u), wb.w, fma(subgroupBroadcast(q1_2.z, 5u), wb.z, fma(subgroupBroadcast(q1_2.y, 5u), wb.y, fma(subgroupBroadcast(q1_2.x, 5u), wb.x, fma(subgroupBroadcast(q1_2.w, 4u), wa.w, fma(subgroupBroadcast(q1_2.z, 4u), wa.z, fma(subgroupBroadcast(q1_2.y, 4u), wa.y, fma(subgroupBroadcast(q1_2.x, 4u), wa.x, acc[104]))))))));
+            acc[105] = fma(subgroupBroadcast(q1_2.w, 7u), wb.w, fma(subgroupBroadcast(q1_2.z, 7u), wb.z, fma(subgroupBroadcast(q1_2.y, 7u), wb.y, fma(subgroupBroadcast(q1_2.x, 7u), wb.x, fma(subgroupBroadcast(q1_2.w, 6u), wa.w, fma(subgroupBroadcast(q1_2.z, 6u), wa.z, fma(subgroupBroadcast(q1_2.y, 6u), wa.y, fma(subgroupBroadcast(q1_2.x, 6u), wa.x, acc[105]))))))));
+            acc[106] = fma(subgroupBroadcast(q1_3.w, 1u), wb.w, fma(subgroupBroadcast(q1_3.z, 1u), wb.z, fma(subgroupBroadcast(q1_3.y, 1u), wb.y, fma(subgroupBroadcast(q1_3.x, 1u), wb.x, fma(subgroupBroadcast(q1_3.w, 0u), wa.w, fma(subgroupBroadcast(q1_3.z, 0u), wa.z, fma(subgroupBroadcast(q1_3.y, 0u), wa.y, fma(subgroupBroadcast(q1_3.x, 0u), wa.x, acc[106]))))))));
+            acc[107] = fma(subgroupBroadcast(q1_3.w, 3u), wb.w, fma(subgroupBroadcast(q1_3.z, 3u), wb.z, fma(subgroupBroadcast(q1_3.y, 3u), wb.y, fma(subgroupBroadcast(q1_3.x, 3u), wb.x, fma(subgroupBroadcast(q1_3.w, 2u), wa.w, fma(subgroupBroadcast(q1_3.z, 2u), wa.z, fma(subgroupBroadcast(q1_3.y, 2u), wa.y, fma(subgroupBroadcast(q1_3.x, 2u), wa.x, acc[107]))))))));
+            acc[108] = fma(subgroupBroadcast(q1_3.w, 5u), wb.w, fma(subgroupBroadcast(q1_3.z, 5u), wb.z, fma(subgroupBroadcast(q1_3.y, 5u), wb.y, fma(subgroupBroadcast(q1_3.x, 5u), wb.x, fma(subgroupBroadcast(q1_3.w, 4u), wa.w, fma(subgroupBroadcast(q1_3.z, 4u), wa.z, fma(subgroupBroadcast(q1_3.y, 4u), wa.y, fma(subgroupBroadcast(q1_3.x, 4u), wa.x, acc[108]))))))));
+            acc[109] = fma(subgroupBroadcast(q1_3.w, 7u), wb.w, fma(subgroupBroadcast(q1_3.z, 7u), wb.z, fma(subgroupBroadcast(q1_3.y, 7u), wb.y, fma(subgroupBroadcast(q1_3.x, 7u), wb.x, fma(subgroupBroadcast(q1_3.w, 6u), wa.w, fma(subgroupBroadcast(q1_3.z, 6u), wa.z, fma(subgroupBroadcast(q1_3.y, 6u), wa.y, fma(subgroupBroadcast(q1_3.x, 6u), wa.x, acc[109]))))))));
+            acc[110] = fma(subgroupBroadcast(q1_4.w, 1u), wb.w, fma(subgroupBroadcast(q1_4.z, 1u), wb.z, fma(subgroupBroadcast(q1_4.y, 1u), wb.y, fma(subgroupBroadcast(q1_4.x, 1u), wb.x, fma(subgroupBroadcast(q1_4.w, 0u), wa.w, fma(subgroupBroadcast(q1_4.z, 0u), wa.z, fma(subgroupBroadcast(q1_4.y, 0u), wa.y, fma(subgroupBroadcast(q1_4.x, 0u), wa.x, acc[110]))))))));
+            acc[111] = fma(subgroupBroadcast(q1_4.w, 3u), wb.w, fma(subgroupBroadcast(q1_4.z, 3u), wb.z, fma(subgroupBroadcast(q1_4.y, 3u), wb.y, fma(subgroupBroadcast(q1_4.x, 3u), wb.x, fma(subgroupBroadcast(q1_4.w, 2u), wa.w, fma(subgroupBroadcast(q1_4.z, 2u), wa.z, fma(subgroupBroadcast(q1_4.y, 2u), wa.y, fma(subgroupBroadcast(q1_4.x, 2u), wa.x, acc[111]))))))));
+            acc[112] = fma(subgroupBroadcast(q2_0.w, 5u), wb.w, fma(subgroupBroadcast(q2_0.z, 5u), wb.z, fma(subgroupBroadcast(q2_0.y, 5u), wb.y, fma(subgroupBroadcast(q2_0.x, 5u), wb.x, fma(subgroupBroadcast(q2_0.w, 4u), wa.w, fma(subgroupBroadcast(q2_0.z, 4u), wa.z, fma(subgroupBroadcast(q2_0.y, 4u), wa.y, fma(subgroupBroadcast(q2_0.x, 4u), wa.x, acc[112]))))))));
+            acc[113] = fma(subgroupBroadcast(q2_0.w, 7u), wb.w, fma(subgroupBroadcast(q2_0.z, 7u), wb.z, fma(subgroupBroadcast(q2_0.y, 7u), wb.y, fma(subgroupBroadcast(q2_0.x, 7u), wb.x, fma(subgroupBroadcast(q2_0.w, 6u), wa.w, fma(subgroupBroadcast(q2_0.z, 6u), wa.z, fma(subgroupBroadcast(q2_0.y, 6u), wa.y, fma(subgroupBroadcast(q2_0.x, 6u), wa.x, acc[113]))))))));
+            acc[114] = fma(subgroupBroadcast(q2_1.w, 1u), wb.w, fma(subgroupBroadcast(q2_1.z, 1u), wb.z, fma(subgroupBroadcast(q2_1.y, 1u), wb.y, fma(subgroupBroadcast(q2_1.x, 1u), wb.x, fma(subgroupBroadcast(q2_1.w, 0u), wa.w, fma(subgroupBroadcast(q2_1.z, 0u), wa.z, fma(subgroupBroadcast(q2_1.y, 0u), wa.y, fma(subgroupBroadcast(q2_1.x, 0u), wa.x, acc[114]))))))));
+            acc[115] = fma(subgroupBroadcast(q2_1.w, 3u), wb.w, fma(subgroupBroadcast(q2_1.z, 3u), wb.z, fma(subgroupBroadcast(q2_1.y, 3u), wb.y, fma(subgroupBroadcast(q2_1.x, 3u), wb.x, fma(subgroupBroadcast(q2_1.w, 2u), wa.w, fma(subgroupBroadcast(q2_1.z, 2u), wa.z, fma(subgroupBroadcast(q2_1.y, 2u), wa.y, fma(subgroupBroadcast(q2_1.x, 2u), wa.x, acc[115]))))))));
+            acc[116] = fma(subgroupBroadcast(q2_1.w, 5u), wb.w, fma(subgroupBroadcast(q2_1.z, 5u), wb.z, fma(subgroupBroadcast(q2_1.y, 5u), wb.y, fma(subgroupBroadcast(q2_1.x, 5u), wb.x, fma(subgroupBroadcast(q2_1.w, 4u), wa.w, fma(subgroupBroadcast(q2_1.z, 4u), wa.z, fma(subgroupBroadcast(q2_1.y, 4u), wa.y, fma(subgroupBroadcast(q2_1.x, 4u), wa.x, acc[116]))))))));
+            acc[117] = fma(subgroupBroadcast(q2_1.w, 7u), wb.w, fma(subgroupBroadcast(q2_1.z, 7u), wb.z, fma(subgroupBroadcast(q2_1.y, 7u), wb.y, fma(subgroupBroadcast(q2_1.x, 7u), wb.x, fma(subgroupBroadcast(q2_1.w, 6u), wa.w, fma(subgroupBroadcast(q2_1.z, 6u), wa.z, fma(subgroupBroadcast(q2_1.y, 6u), wa.y, fma(subgroupBroadcast(q2_1.x, 6u), wa.x, acc[117]))))))));
+            acc[118] = fma(subgroupBroadcast(q2_2.w, 1u), wb.w, fma(subgroupBroadcast(q2_2.z, 1u), wb.z, fma(subgroupBroadcast(q2_2.y, 1u), wb.y, fma(subgroupBroadcast(q2_2.x, 1u), wb.x, fma(subgroupBroadcast(q2_2.w, 0u), wa.w, fma(subgroupBroadcast(q2_2.z, 0u), wa.z, fma(subgroupBroadcast(q2_2.y, 0u), wa.y, fma(subgroupBroadcast(q2_2.x, 0u), wa.x, acc[118]))))))));
+            acc[119] = fma(subgroupBroadcast(q2_2.w, 3u), wb.w, fma(subgroupBroadcast(q2_2.z, 3u), wb.z, fma(subgroupBroadcast(q2_2.y, 3u), wb.y, fma(subgroupBroadcast(q2_2.x, 3u), wb.x, fma(subgroupBroadcast(q2_2.w, 2u), wa.w, fma(subgroupBroadcast(q2_2.z, 2u), wa.z, fma(subgroupBroadcast(q2_2.y, 2u), wa.y, fma(subgroupBroadcast(q2_2.x, 2u), wa.x, acc[119]))))))));
+            acc[120] = fma(subgroupBroadcast(q2_2.w, 5u), wb.w, fma(subgroupBroadcast(q2_2.z, 5u), wb.z, fma(subgroupBroadcast(q2_2.y, 5u), wb.y, fma(subgroupBroadcast(q2_2.x, 5u), wb.x, fma(subgroupBroadcast(q2_2.w, 4u), wa.w, fma(subgroupBroadcast(q2_2.z, 4u), wa.z, fma(subgroupBroadcast(q2_2.y, 4u), wa.y, fma(subgroupBroadcast(q2_2.x, 4u), wa.x, acc[120]))))))));
+            acc[121] = fma(subgroupBroadcast(q2_2.w, 7u), wb.w, fma(subgroupBroadcast(q2_2.z, 7u), wb.z, fma(subgroupBroadcast(q2_2.y, 7u), wb.y, fma(subgroupBroadcast(q2_2.x, 7u), wb.x, fma(subgroupBroadcast(q2_2.w, 6u), wa.w, fma(subgroupBroadcast(q2_2.z, 6u), wa.z, fma(subgroupBroadcast(q2_2.y, 6u), wa.y, fma(subgroupBroadcast(q2_2.x, 6u), wa.x, acc[121]))))))));
+            acc[122] = fma(subgroupBroadcast(q2_3.w, 1u), wb.w, fma(subgroupBroadcast(q2_3.z, 1u), wb.z, fma(subgroupBroadcast(q2_3.y, 1u), wb.y, fma(subgroupBroadcast(q2_3.x, 1u), wb.x, fma(subgroupBroadcast(q2_3.w, 0u), wa.w, fma(subgroupBroadcast(q2_3.z, 0u), wa.z, fma(subgroupBroadcast(q2_3.y, 0u), wa.y, fma(subgroupBroadcast(q2_3.x, 0u), wa.x, acc[122]))))))));
+            acc[123] = fma(subgroupBroadcast(q2_3.w, 3u), wb.w, fma(subgroupBroadcast(q2_3.z, 3u), wb.z, fma(subgroupBroadcast(q2_3.y, 3u), wb.y, fma(subgroupBroadcast(q2_3.x, 3u), wb.x, fma(subgroupBroadcast(q2_3.w, 2u), wa.w, fma(subgroupBroadcast(q2_3.z, 2u), wa.z, fma(subgroupBroadcast(q2_3.y, 2u), wa.y, fma(subgroupBroadcast(q2_3.x, 2u), wa.x, acc[123]))))))));
+            acc[124] = fma(subgroupBroadcast(q2_3.w, 5u), wb.w, fma(subgroupBroadcast(q2_3.z, 5u), wb.z, fma(subgroupBroadcast(q2_3.y, 5u), wb.y, fma(subgroupBroadcast(q2_3.x, 5u), wb.x, fma(subgroupBroadcast(q2_3.w, 4u), wa.w, fma(subgroupBroadcast(q2_3.z, 4u), wa.z, fma(subgroupBroadcast(q2_3.y, 4u), wa.y, fma(subgroupBroadcast(q2_3.x, 4u), wa.x, acc[124]))))))));
+            acc[125] = fma(subgroupBroadcast(q2_3.w, 7u), wb.w, fma(subgroupBroadcast(q2_3.z, 7u), wb.z, fma(subgroupBroadcast(q2_3.y, 7u), wb.y, fma(subgroupBroadcast(q2_3.x, 7u), wb.x, fma(subgroupBroadcast(q2_3.w, 6u), wa.w, fma(subgroupBroadcast(q2_3.z, 6u), wa.z, fma(subgroupBroadcast(q2_3.y, 6u), wa.y, fma(subgroupBroadcast(q2_3.x, 6u), wa.x, acc[125]))))))));
+            acc[126] = fma(subgroupBroadcast(q2_4.w, 1u), wb.w, fma(subgroupBroadcast(q2_4.z, 1u), wb.z, fma(subgroupBroadcast(q2_4.y, 1u), wb.y, fma(subgroupBroadcast(q2_4.x, 1u), wb.x, fma(subgroupBroadcast(q2_4.w, 0u), wa.w, fma(subgroupBroadcast(q2_4.z, 0u), wa.z, fma(subgroupBroadcast(q2_4.y, 0u), wa.y, fma(subgroupBroadcast(q2_4.x, 0u), wa.x, acc[126]))))))));
+            acc[127] = fma(subgroupBroadcast(q2_4.w, 3u), wb.w, fma(subgroupBroadcast(q2_4.z, 3u), wb.z, fma(subgroupBroadcast(q2_4.y, 3u), wb.y, fma(subgroupBroadcast(q2_4.x, 3u), wb.x, fma(subgroupBroadcast(q2_4.w, 2u), wa.w, fma(subgroupBroadcast(q2_4.z, 2u), wa.z, fma(subgroupBroadcast(q2_4.y, 2u), wa.y, fma(subgroupBroadcast(q2_4.x, 2u), wa.x, acc[127]))))))));
+        }
+        {
+            let wi = ((((block * 16u + 14u) * chunks + chunk) * 8u + lane) * 2u);
+            let wa = weights[wi];
+            let wb = weights[wi + 1u];
+            acc[96] = fma(subgroupBroadcast(q2_0.w, 3u), wb.w, fma(subgroupBroadcast(q2_0.z, 3u), wb.z, fma(subgroupBroadcast(q2_0.y, 3u), wb.y, fma(subgroupBroadcast(q2_0.x, 3u), wb.x, fma(subgroupBroadcast(q2_0.w, 2u), wa.w, fma(subgroupBroadcast(q2_0.z, 2u), wa.z, fma(subgroupBroadcast(q2_0.y, 2u), wa.y, fma(subgroupBroadcast(q2_0.x, 2u), wa.x, acc[96]))))))));
+            acc[97] = fma(subgroupBroadcast(q2_0.w, 5u), wb.w, fma(subgroupBroadcast(q2_0.z, 5u), wb.z, fma(subgroupBroadcast(q2_0.y, 5u), wb.y, fma(subgroupBroadcast(q2_0.x, 5u), wb.x, fma(subgroupBroadcast(q2_0.w, 4u), wa.w, fma(subgroupBroadcast(q2_0.z, 4u), wa.z, fma(subgroupBroadcast(q2_0.y, 4u), wa.y, fma(subgroupBroadcast(q2_0.x, 4u), wa.x, acc[97]))))))));
+            acc[98] = fma(subgroupBroadcast(q2_0.w, 7u), wb.w, fma(subgroupBroadcast(q2_0.z, 7u), wb.z, fma(subgroupBroadcast(q2_0.y, 7u), wb.y, fma(subgroupBroadcast(q2_0.x, 7u), wb.x, fma(subgroupBroadcast(q2_0.w, 6u), wa.w, fma(subgroupBroadcast(q2_0.z, 6u), wa.z, fma(subgroupBroadcast(q2_0.y, 6u), wa.y, fma(subgroupBroadcast(q2_0.x, 6u), wa.x, acc[98]))))))));
+            acc[99] = fma(subgroupBroadcast(q2_1.w, 1u), wb.w, fma(subgroupBroadcast(q2_1.z, 1u), wb.z, fma(subgroupBroadcast(q2_1.y, 1u), wb.y, fma(subgroupBroadcast(q2_1.x, 1u), wb.x, fma(subgroupBroadcast(q2_1.w, 0u), wa.w, fma(subgroupBroadcast(q2_1.z, 0u), wa.z, fma(subgroupBroadcast(q2_1.y, 0u), wa.y, fma(subgroupBroadcast(q2_1.x, 0u), wa.x, acc[99]))))))));
+            acc[100] = fma(subgroupBroadcast(q2_1.w, 3u), wb.w, fma(subgroupBroadcast(q2_1.z, 3u), wb.z, fma(subgroupBroadcast(q2_1.y, 3u), wb.y, fma(subgroupBroadcast(q2_1.x, 3u), wb.x, fma(subgroupBroadcast(q2_1.w, 2u), wa.w, fma(subgroupBroadcast(q2_1.z, 2u), wa.z, fma(subgroupBroadcast(q2_1.y, 2u), wa.y, fma(subgroupBroadcast(q2_1.x, 2u), wa.x, acc[100]))))))));
+            acc[101] = fma(subgroupBroadcast(q2_1.w, 5u), wb.w, fma(subgroupBroadcast(q2_1.z, 5u), wb.z, fma(subgroupBroadcast(q2_1.y, 5u), wb.y, fma(subgroupBroadcast(q2_1.x, 5u), wb.x, fma(subgroupBroadcast(q2_1.w, 4u), wa.w, fma(subgroupBroadcast(q2_1.z, 4u), wa.z, fma(subgroupBroadcast(q2_1.y, 4u), wa.y, fma(subgroupBroadcast(q2_1.x, 4u), wa.x, acc[101]))))))));
+            acc[102] = fma(subgroupBroadcast(q2_1.w, 7u), wb.w, fma(subgroupBroadcast(q2_1.z, 7u), wb.z, fma(subgroupBroadcast(q2_1.y, 7u), wb.y, fma(subgroupBroadcast(q2_1.x, 7u), wb.x, fma(subgroupBroadcast(q2_1.w, 6u), wa.w, fma(subgroupBroadcast(q2_1.z, 6u), wa.z, fma(subgroupBroadcast(q2_1.y, 6u), wa.y, fma(subgroupBroadcast(q2_1.x, 6u), wa.x, acc[102]))))))));
+            acc[103] = fma(subgroupBroadcast(q2_2.w, 1u), wb.w, fma(subgroupBroadcast(q2_2.z, 1u), wb.z, fma(subgroupBroadcast(q2_2.y, 1u), wb.y, fma(subgroupBroadcast(q2_2.x, 1u), wb.x, fma(subgroupBroadcast(q2_2.w, 0u), wa.w, fma(subgroupBroadcast(q2_2.z, 0u), wa.z, fma(subgroupBroadcast(q2_2.y, 0u), wa.y, fma(subgroupBroadcast(q2_2.x, 0u), wa.x, acc[103]))))))));
+            acc[104] = fma(subgroupBroadcast(q2_2.w, 3u), wb.w, fma(subgroupBroadcast(q2_2.z, 3u), wb.z, fma(subgroupBroadcast(q2_2.y, 3u), wb.y, fma(subgroupBroadcast(q2_2.x, 3u), wb.x, fma(subgroupBroadcast(q2_2.w, 2u), wa.w, fma(subgroupBroadcast(q2_2.z, 2u), wa.z, fma(subgroupBroadcast(q2_2.y, 2u), wa.y, fma(subgroupBroadcast(q2_2.x, 2u), wa.x, acc[104]))))))));
+            acc[105] = fma(subgroupBroadcast(q2_2.w, 5u), wb.w, fma(subgroupBroadcast(q2_2.z, 5u), wb.z, fma(subgroupBroadcast(q2_2.y, 5u), wb.y, fma(subgroupBroadcast(q2_2.x, 5u), wb.x, fma(subgroupBroadcast(q2_2.w, 4u), wa.w, fma(subgroupBroadcast(q2_2.z, 4u), wa.z, fma(subgroupBroadcast(q2_2.y, 4u), wa.y, fma(subgroupBroadcast(q2_2.x, 4u), wa.x, acc[105]))))))));
+            acc[106] = fma(subgroupBroadcast(q2_2.w, 7u), wb.w, fma(subgroupBroadcast(q2_2.z, 7u), wb.z, fma(subgroupBroadcast(q2_2.y, 7u), wb.y, fma(subgroupBroadcast(q2_2.x, 7u), wb.x, fma(subgroupBroadcast(q2_2.w, 6u), wa.w, fma(subgroupBroadcast(q2_2.z, 6u), wa.z, fma(subgroupBroadcast(q2_2.y, 6u), wa.y, fma(subgroupBroadcast(q2_2.x, 6u), wa.x, acc[106]))))))));
+            acc[107] = fma(subgroupBroadcast(q2_3.w, 1u), wb.w, fma(subgroupBroadcast(q2_3.z, 1u), wb.z, fma(subgroupBroadcast(q2_3.y, 1u), wb.y, fma(subgroupBroadcast(q2_3.x, 1u), wb.x, fma(subgroupBroadcast(q2_3.w, 0u), wa.w, fma(subgroupBroadcast(q2_3.z, 0u), wa.z, fma(subgroupBroadcast(q2_3.y, 0u), wa.y, fma(subgroupBroadcast(q2_3.x, 0u), wa.x, acc[107]))))))));
+            acc[108] = fma(subgroupBroadcast(q2_3.w, 3u), wb.w, fma(subgroupBroadcast(q2_3.z, 3u), wb.z, fma(subgroupBroadcast(q2_3.y, 3u), wb.y, fma(subgroupBroadcast(q2_3.x, 3u), wb.x, fma(subgroupBroadcast(q2_3.w, 2u), wa.w, fma(subgroupBroadcast(q2_3.z, 2u), wa.z, fma(subgroupBroadcast(q2_3.y, 2u), wa.y, fma(subgroupBroadcast(q2_3.x, 2u), wa.x, acc[108]))))))));
+            acc[109] = fma(subgroupBroadcast(q2_3.w, 5u), wb.w, fma(subgroupBroadcast(q2_3.z, 5u), wb.z, fma(subgroupBroadcast(q2_3.y, 5u), wb.y, fma(subgroupBroadcast(q2_3.x, 5u), wb.x, fma(subgroupBroadcast(q2_3.w, 4u), wa.w, fma(subgroupBroadcast(q2_3.z, 4u), wa.z, fma(subgroupBroadcast(q2_3.y, 4u), wa.y, fma(subgroupBroadcast(q2_3.x, 4u), wa.x, acc[109]))))))));
+            acc[110] = fma(subgroupBroadcast(q2_3.w, 7u), wb.w, fma(subgroupBroadcast(q2_3.z, 7u), wb.z, fma(subgroupBroadcast(q2_3.y, 7u), wb.y, fma(subgroupBroadcast(q2_3.x, 7u), wb.x, fma(subgroupBroadcast(q2_3.w, 6u), wa.w, fma(subgroupBroadcast(q2_3.z, 6u), wa.z, fma(subgroupBroadcast(q2_3.y, 6u), wa.y, fma(subgroupBroadcast(q2_3.x, 6u), wa.x, acc[110]))))))));
+            acc[111] = fma(subgroupBroadcast(q2_4.w, 1u), wb.w, fma(subgroupBroadcast(q2_4.z, 1u), wb.z, fma(subgroupBroadcast(q2_4.y, 1u), wb.y, fma(subgroupBroadcast(q2_4.x, 1u), wb.x, fma(subgroupBroadcast(q2_4.w, 0u), wa.w, fma(subgroupBroadcast(q2_4.z, 0u), wa.z, fma(subgroupBroadcast(q2_4.y, 0u), wa.y, fma(subgroupBroadcast(q2_4.x, 0u), wa.x, acc[111]))))))));
+            acc[112] = fma(subgroupBroadcast(q3_0.w, 3u), wb.w, fma(subgroupBroadcast(q3_0.z, 3u), wb.z, fma(subgroupBroadcast(q3_0.y, 3u), wb.y, fma(subgroupBroadcast(q3_0.x, 3u), wb.x, fma(subgroupBroadcast(q3_0.w, 2u), wa.w, fma(subgroupBroadcast(q3_0.z, 2u), wa.z, fma(subgroupBroadcast(q3_0.y, 2u), wa.y, fma(subgroupBroadcast(q3_0.x, 2u), wa.x, acc[112]))))))));
+            acc[113] = fma(subgroupBroadcast(q3_0.w, 5u), wb.w, fma(subgroupBroadcast(q3_0.z, 5u), wb.z, fma(subgroupBroadcast(q3_0.y, 5u), wb.y, fma(subgroupBroadcast(q3_0.x, 5u), wb.x, fma(subgroupBroadcast(q3_0.w, 4u), wa.w, fma(subgroupBroadcast(q3_0.z, 4u), wa.z, fma(subgroupBroadcast(q3_0.y, 4u), wa.y, fma(subgroupBroadcast(q3_0.x, 4u), wa.x, acc[113]))))))));
+            acc[114] = fma(subgroupBroadcast(q3_0.w, 7u), wb.w, fma(subgroupBroadcast(q3_0.z, 7u), wb.z, fma(subgroupBroadcast(q3_0.y, 7u), wb.y, fma(subgroupBroadcast(q3_0.x, 7u), wb.x, fma(subgroupBroadcast(q3_0.w, 6u), wa.w, fma(subgroupBroadcast(q3_0.z, 6u), wa.z, fma(subgroupBroadcast(q3_0.y, 6u), wa.y, fma(subgroupBroadcast(q3_0.x, 6u), wa.x, acc[114]))))))));
+            acc[115] = fma(subgroupBroadcast(q3_1.w, 1u), wb.w, fma(subgroupBroadcast(q3_1.z, 1u), wb.z, fma(subgroupBroadcast(q3_1.y, 1u), wb.y, fma(subgroupBroadcast(q3_1.x, 1u), wb.x, fma(subgroupBroadcast(q3_1.w, 0u), wa.w, fma(subgroupBroadcast(q3_1.z, 0u), wa.z, fma(subgroupBroadcast(q3_1.y, 0u), wa.y, fma(subgroupBroadcast(q3_1.x, 0u), wa.x, acc[115]))))))));
+            acc[116] = fma(subgroupBroadcast(q3_1.w, 3u), wb.w, fma(subgroupBroadcast(q3_1.z, 3u), wb.z, fma(subgroupBroadcast(q3_1.y, 3u), wb.y, fma(subgroupBroadcast(q3_1.x, 3u), wb.x, fma(subgroupBroadcast(q3_1.w, 2u), wa.w, fma(subgroupBroadcast(q3_1.z, 2u), wa.z, fma(subgroupBroadcast(q3_1.y, 2u), wa.y, fma(subgroupBroadcast(q3_1.x, 2u), wa.x, acc[116]))))))));
+            acc[117] = fma(subgroupBroadcast(q3_1.w, 5u), wb.w, fma(subgroupBroadcast(q3_1.z, 5u), wb.z, fma(subgroupBroadcast(q3_1.y, 5u), wb.y, fma(subgroupBroadcast(q3_1.x, 5u), wb.x, fma(subgroupBroadcast(q3_1.w, 4u), wa.w, fma(subgroupBroadcast(q3_1.z, 4u), wa.z, fma(subgroupBroadcast(q3_1.y, 4u), wa.y, fma(subgroupBroadcast(q3_1.x, 4u), wa.x, acc[117]))))))));
+            acc[118] = fma(subgroupBroadcast(q3_1.w, 7u), wb.w, fma(subgroupBroadcast(q3_1.z, 7u), wb.z, fma(subgroupBroadcast(q3_1.y, 7u), wb.y, fma(subgroupBroadcast(q3_1.x, 7u), wb.x, fma(subgroupBroadcast(q3_1.w, 6u), wa.w, fma(subgroupBroadcast(q3_1.z, 6u), wa.z, fma(subgroupBroadcast(q3_1.y, 6u), wa.y, fma(subgroupBroadcast(q3_1.x, 6u), wa.x, acc[118]))))))));
+            acc[119] = fma(subgroupBroadcast(q3_2.w, 1u), wb.w, fma(subgroupBroadcast(q3_2.z, 1u), wb.z, fma(subgroupBroadcast(q3_2.y, 1u), wb.y, fma(subgroupBroadcast(q3_2.x, 1u), wb.x, fma(subgroupBroadcast(q3_2.w, 0u), wa.w, fma(subgroupBroadcast(q3_2.z, 0u), wa.z, fma(subgroupBroadcast(q3_2.y, 0u), wa.y, fma(subgroupBroadcast(q3_2.x, 0u), wa.x, acc[119]))))))));
+            acc[120] = fma(subgroupBroadcast(q3_2.w, 3u), wb.w, fma(subgroupBroadcast(q3_2.z, 3u), wb.z, fma(subgroupBroadcast(q3_2.y, 3u), wb.y, fma(subgroupBroadcast(q3_2.x, 3u), wb.x, fma(subgroupBroadcast(q3_2.w, 2u), wa.w, fma(subgroupBroadcast(q3_2.z, 2u), wa.z, fma(subgroupBroadcast(q3_2.y, 2u), wa.y, fma(subgroupBroadcast(q3_2.x, 2u), wa.x, acc[120]))))))));
+            acc[121] = fma(subgroupBroadcast(q3_2.w, 5u), wb.w, fma(subgroupBroadcast(q3_2.z, 5u), wb.z, fma(subgroupBroadcast(q3_2.y, 5u), wb.y, fma(subgroupBroadcast(q3_2.x, 5u), wb.x, fma(subgroupBroadcast(q3_2.w, 4u), wa.w, fma(subgroupBroadcast(q3_2.z, 4u), wa.z, fma(subgroupBroadcast(q3_2.y, 4u), wa.y, fma(subgroupBroadcast(q3_2.x, 4u), wa.x, acc[121]))))))));
+            acc[122] = fma(subgroupBroadcast(q3_2.w, 7u), wb.w, fma(subgroupBroadcast(q3_2.z, 7u), wb.z, fma(subgroupBroadcast(q3_2.y, 7u), wb.y, fma(subgroupBroadcast(q3_2.x, 7u), wb.x, fma(subgroupBroadcast(q3_2.w, 6u), wa.w, fma(subgroupBroadcast(q3_2.z, 6u), wa.z, fma(subgroupBroadcast(q3_2.y, 6u), wa.y, fma(subgroupBroadcast(q3_2.x, 6u), wa.x, acc[122]))))))));
+            acc[123] = fma(subgroupBroadcast(q3_3.w, 1u), wb.w, fma(subgroupBroadcast(q3_3.z, 1u), wb.z, fma(subgroupBroadcast(q3_3.y, 1u), wb.y, fma(subgroupBroadcast(q3_3.x, 1u), wb.x, fma(subgroupBroadcast(q3_3.w, 0u), wa.w, fma(subgroupBroadcast(q3_3.z, 0u), wa.z, fma(subgroupBroadcast(q3_3.y, 0u), wa.y, fma(subgroupBroadcast(q3_3.x, 0u), wa.x, acc[123]))))))));
+            acc[124] = fma(subgroupBroadcast(q3_3.w, 3u), wb.w, fma(subgroupBroadcast(q3_3.z, 3u), wb.z, fma(subgroupBroadcast(q3_3.y, 3u), wb.y, fma(subgroupBroadcast(q3_3.x, 3u), wb.x, fma(subgroupBroadcast(q3_3.w, 2u), wa.w, fma(subgroupBroadcast(q3_3.z, 2u), wa.z, fma(subgroupBroadcast(q3_3.y, 2u), wa.y, fma(subgroupBroadcast(q3_3.x, 2u), wa.x, acc[124]))))))));
+            acc[125] = fma(subgroupBroadcast(q3_3.w, 5u), wb.w, fma(subgroupBroadcast(q3_3.z, 5u), wb.z, fma(subgroupBroadcast(q3_3.y, 5u), wb.y, fma(subgroupBroadcast(q3_3.x, 5u), wb.x, fma(subgroupBroadcast(q3_3.w, 4u), wa.w, fma(subgroupBroadcast(q3_3.z, 4u), wa.z, fma(subgroupBroadcast(q3_3.y, 4u), wa.y, fma(subgroupBroadcast(q3_3.x, 4u), wa.x, acc[125]))))))));
+            acc[126] = fma(subgroupBroadcast(q3_3.w, 7u), wb.w, fma(subgroupBroadcast(q3_3.z, 7u), wb.z, fma(subgroupBroadcast(q3_3.y, 7u), wb.y, fma(subgroupBroadcast(q3_3.x, 7u), wb.x, fma(subgroupBroadcast(q3_3.w, 6u), wa.w, fma(subgroupBroadcast(q3_3.z, 6u), wa.z, fma(subgroupBroadcast(q3_3.y, 6u), wa.y, fma(subgroupBroadcast(q3_3.x, 6u), wa.x, acc[126]))))))));
+            acc[127] = fma(subgroupBroadcast(q3_4.w, 1u), wb.w, fma(subgroupBroadcast(q3_4.z, 1u), wb.z, fma(subgroupBroadcast(q3_4.y, 1u), wb.y, fma(subgroupBroadcast(q3_4.x, 1u), wb.x, fma(subgroupBroadcast(q3_4.w, 0u), wa.w, fma(subgroupBroadcast(q3_4.z, 0u), wa.z, fma(subgroupBroadcast(q3_4.y, 0u), wa.y, fma(subgroupBroadcast(q3_4.x, 0u), wa.x, acc[127]))))))));
+        }
+        {
+            let wi = ((((block * 16u + 15u) * chunks + chunk) * 8u + lane) * 2u);
+            let wa = weights[wi];
+            let wb = weights[wi + 1u];
+            acc[96] = fma(subgroupBroadcast(q2_0.w, 5u), wb.w, fma(subgroupBroadcast(q2_0.z, 5u), wb.z, fma(subgroupBroadcast(q2_0.y, 5u), wb.y, fma(subgroupBroadcast(q2_0.x, 5u), wb.x, fma(subgroupBroadcast(q2_0.w, 4u), wa.w, fma(subgroupBroadcast(q2_0.z, 4u), wa.z, fma(subgroupBroadcast(q2_0.y, 4u), wa.y, fma(subgroupBroadcast(q2_0.x, 4u), wa.x, acc[96]))))))));
+            acc[97] = fma(subgroupBroadcast(q2_0.w, 7u), wb.w, fma(subgroupBroadcast(q2_0.z, 7u), wb.z, fma(subgroupBroadcast(q2_0.y, 7u), wb.y, fma(subgroupBroadcast(q2_0.x, 7u), wb.x, fma(subgroupBroadcast(q2_0.w, 6u), wa.w, fma(subgroupBroadcast(q2_0.z, 6u), wa.z, fma(subgroupBroadcast(q2_0.y, 6u), wa.y, fma(subgroupBroadcast(q2_0.x, 6u), wa.x, acc[97]))))))));
+            acc[98] = fma(subgroupBroadcast(q2_1.w, 1u), wb.w, fma(subgroupBroadcast(q2_1.z, 1u), wb.z, fma(subgroupBroadcast(q2_1.y, 1u), wb.y, fma(subgroupBroadcast(q2_1.x, 1u), wb.x, fma(subgroupBroadcast(q2_1.w, 0u), wa.w, fma(subgroupBroadcast(q2_1.z, 0u), wa.z, fma(subgroupBroadcast(q2_1.y, 0u), wa.y, fma(subgroupBroadcast(q2_1.x, 0u), wa.x, acc[98]))))))));
+            acc[99] = fma(subgroupBroadcast(q2_1.w, 3u), wb.w, fma(subgroupBroadcast(q2_1.z, 3u), wb.z, fma(subgroupBroadcast(q2_1.y, 3u), wb.y, fma(subgroupBroadcast(q2_1.x, 3u), wb.x, fma(subgroupBroadcast(q2_1.w, 2u), wa.w, fma(subgroupBroadcast(q2_1.z, 2u), wa.z, fma(subgroupBroadcast(q2_1.y, 2u), wa.y, fma(subgroupBroadcast(q2_1.x, 2u), wa.x, acc[99]))))))));
+            acc[100] = fma(subgroupBroadcast(q2_1.w, 5u), wb.w, fma(subgroupBroadcast(q2_1.z, 5u), wb.z, fma(subgroupBroadcast(q2_1.y, 5u), wb.y, fma(subgroupBroadcast(q2_1.x, 5u), wb.x, fma(subgroupBroadcast(q2_1.w, 4u), wa.w, fma(subgroupBroadcast(q2_1.z, 4u), wa.z, fma(subgroupBroadcast(q2_1.y, 4u), wa.y, fma(subgroupBroadcast(q2_1.x, 4u), wa.x, acc[100]))))))));
+            acc[101] = fma(subgroupBroadcast(q2_1.w, 7u), wb.w, fma(subgroupBroadcast(q2_1.z, 7u), wb.z, fma(subgroupBroadcast(q2_1.y, 7u), wb.y, fma(subgroupBroadcast(q2_1.x, 7u), wb.x, fma(subgroupBroadcast(q2_1.w, 6u), wa.w, fma(subgroupBroadcast(q2_1.z, 6u), wa.z, fma(subgroupBroadcast(q2_1.y, 6u), wa.y, fma(subgroupBroadcast(q2_1.x, 6u), wa.x, acc[101]))))))));
+            acc[102] = fma(subgroupBroadcast(q2_2.w, 1u), wb.w, fma(subgroupBroadcast(q2_2.z, 1u), wb.z, fma(subgroupBroadcast(q2_2.y, 1u), wb.y, fma(subgroupBroadcast(q2_2.x, 1u), wb.x, fma(subgroupBroadcast(q2_2.w, 0u), wa.w, fma(subgroupBroadcast(q2_2.z, 0u), wa.z, fma(subgroupBroadcast(q2_2.y, 0u), wa.y, fma(subgroupBroadcast(q2_2.x, 0u), wa.x, acc[102]))))))));
+            acc[103] = fma(subgroupBroadcast(q2_2.w, 3u), wb.w, fma(subgroupBroadcast(q2_2.z, 3u), wb.z, fma(subgroupBroadcast(q2_2.y, 3u), wb.y, fma(subgroupBroadcast(q2_2.x, 3u), wb.x, fma(subgroupBroadcast(q2_2.w, 2u), wa.w, fma(subgroupBroadcast(q2_2.z, 2u), wa.z, fma(subgroupBroadcast(q2_2.y, 2u), wa.y, fma(subgroupBroadcast(q2_2.x, 2u), wa.x, acc[103]))))))));
+            acc[104] = fma(subgroupBroadcast(q2_2.w, 5u), wb.w, fma(subgroupBroadcast(q2_2.z, 5u), wb.z, fma(subgroupBroadcast(q2_2.y, 5u), wb.y, fma(subgroupBroadcast(q2_2.x, 5u), wb.x, fma(subgroupBroadcast(q2_2.w, 4u), wa.w, fma(subgroupBroadcast(q2_2.z, 4u), wa.z, fma(subgroupBroadcast(q2_2.y, 4u), wa.y, fma(subgroupBroadcast(q2_2.x, 4u), wa.x, acc[104]))))))));
+            acc[105] = fma(subgroupBroadcast(q2_2.w, 7u), wb.w, fma(subgroupBroadcast(q2_2.z, 7u), wb.z, fma(subgroupBroadcast(q2_2.y, 7u), wb.y, fma(subgroupBroadcast(q2_2.x, 7u), wb.x, fma(subgroupBroadcast(q2_2.w, 6u), wa.w, fma(subgroupBroadcast(q2_2.z, 6u), wa.z, fma(subgroupBroadcast(q2_2.y, 6u), wa.y, fma(subgroupBroadcast(q2_2.x, 6u), wa.x, acc[105]))))))));
+            acc[106] = fma(subgroupBroadcast(q2_3.w, 1u), wb.w, fma(subgroupBroadcast(q2_3.z, 1u), wb.z, fma(subgroupBroadcast(q2_3.y, 1u), wb.y, fma(subgroupBroadcast(q2_3.x, 1u), wb.x, fma(subgroupBroadcast(q2_3.w, 0u), wa.w, fma(subgroupBroadcast(q2_3.z, 0u), wa.z, fma(subgroupBroadcast(q2_3.y, 0u), wa.y, fma(subgroupBroadcast(q2_3.x, 0u), wa.x, acc[106]))))))));
+            acc[107] = fma(subgroupBroadcast(q2_3.w, 3u), wb.w, fma(subgroupBroadcast(q2_3.z, 3u), wb.z, fma(subgroupBroadcast(q2_3.y, 3u), wb.y, fma(subgroupBroadcast(q2_3.x, 3u), wb.x, fma(subgroupBroadcast(q2_3.w, 2u), wa.w, fma(subgroupBroadcast(q2_3.z, 2u), wa.z, fma(subgroupBroadcast(q2_3.y, 2u), wa.y, fma(subgroupBroadcast(q2_3.x, 2u), wa.x, acc[107]))))))));
+            acc[108] = fma(subgroupBroadcast(q2_3.w, 5u), wb.w, fma(subgroupBroadcast(q2_3.z, 5u), wb.z, fma(subgroupBroadcast(q2_3.y, 5u), wb.y, fma(subgroupBroadcast(q2_3.x, 5u), wb.x, fma(subgroupBroadcast(q2_3.w, 4u), wa.w, fma(subgroupBroadcast(q2_3.z, 4u), wa.z, fma(subgroupBroadcast(q2_3.y, 4u), wa.y, fma(subgroupBroadcast(q2_3.x, 4u), wa.x, acc[108]))))))));
+            acc[109] = fma(subgroupBroadcast(q2_3.w, 7u), wb.w, fma(subgroupBroadcast(q2_3.z, 7u), wb.z, fma(subgroupBroadcast(q2_3.y, 7u), wb.y, fma(subgroupBroadcast(q2_3.x, 7u), wb.x, fma(subgroupBroadcast(q2_3.w, 6u), wa.w, fma(subgroupBroadcast(q2_3.z, 6u), wa.z, fma(subgroupBroadcast(q2_3.y, 6u), wa.y, fma(subgroupBroadcast(q2_3.x, 6u), wa.x, acc[109]))))))));
+            acc[110] = fma(subgroupBroadcast(q2_4.w, 1u), wb.w, fma(subgroupBroadcast(q2_4.z, 1u), wb.z, fma(subgroupBroadcast(q2_4.y, 1u), wb.y, fma(subgroupBroadcast(q2_4.x, 1u), wb.x, fma(subgroupBroadcast(q2_4.w, 0u), wa.w, fma(subgroupBroadcast(q2_4.z, 0u), wa.z, fma(subgroupBroadcast(q2_4.y, 0u), wa.y, fma(subgroupBroadcast(q2_4.x, 0u), wa.x, acc[110]))))))));
+            acc[111] = fma(subgroupBroadcast(q2_4.w, 3u), wb.w, fma(subgroupBroadcast(q2_4.z, 3u), wb.z, fma(subgroupBroadcast(q2_4.y, 3u), wb.y, fma(subgroupBroadcast(q2_4.x, 3u), wb.x, fma(subgroupBroadcast(q2_4.w, 2u), wa.w, fma(subgroupBroadcast(q2_4.z, 2u), wa.z, fma(subgroupBroadcast(q2_4.y, 2u), wa.y, fma(subgroupBroadcast(q2_4.x, 2u), wa.x, acc[111]))))))));
+            acc[112] = fma(subgroupBroadcast(q3_0.w, 5u), wb.w, fma(subgroupBroadcast(q3_0.z, 5u), wb.z, fma(subgroupBroadcast(q3_0.y, 5u), wb.y, fma(subgroupBroadcast(q3_0.x, 5u), wb.x, fma(subgroupBroadcast(q3_0.w, 4u), wa.w, fma(subgroupBroadcast(q3_0.z, 4u), wa.z, fma(subgroupBroadcast(q3_0.y, 4u), wa.y, fma(subgroupBroadcast(q3_0.x, 4u), wa.x, acc[112]))))))));
+            acc[113] = fma(subgroupBroadcast(q3_0.w, 7u), wb.w, fma(subgroupBroadcast(q3_0.z, 7u), wb.z, fma(subgroupBroadcast(q3_0.y, 7u), wb.y, fma(subgroupBroadcast(q3_0.x, 7u), wb.x, fma(subgroupBroadcast(q3_0.w, 6u), wa.w, fma(subgroupBroadcast(q3_0.z, 6u), wa.z, fma(subgroupBroadcast(q3_0.y, 6u), wa.y, fma(subgroupBroadcast(q3_0.x, 6u), wa.x, acc[113]))))))));
+            acc[114] = fma(subgroupBroadcast(q3_1.w, 1u), wb.w, fma(subgroupBroadcast(q3_1.z, 1u), wb.z, fma(subgroupBroadcast(q3_1.y, 1u), wb.y, fma(subgroupBroadcast(q3_1.x, 1u), wb.x, fma(subgroupBroadcast(q3_1.w, 0u), wa.w, fma(subgroupBroadcast(q3_1.z, 0u), wa.z, fma(subgroupBroadcast(q3_1.y, 0u), wa.y, fma(subgroupBroadcast(q3_1.x, 0u), wa.x, acc[114]))))))));
+            acc[115] = fma(subgroupBroadcast(q3_1.w, 3u), wb.w, fma(subgroupBroadcast(q3_1.z, 3u), wb.z, fma(subgroupBroadcast(q3_1.y, 3u), wb.y, fma(subgroupBroadcast(q3_1.x, 3u), wb.x, fma(subgroupBroadcast(q3_1.w, 2u), wa.w, fma(subgroupBroadcast(q3_1.z, 2u), wa.z, fma(subgroupBroadcast(q3_1.y, 2u), wa.y, fma(subgroupBroadcast(q3_1.x, 2u), wa.x, acc[115]))))))));
+            acc[116] = fma(subgroupBroadcast(q3_1.w, 5u), wb.w, fma(subgroupBroadcast(q3_1.z, 5u), wb.z, fma(subgroupBroadcast(q3_1.y, 5u), wb.y, fma(subgroupBroadcast(q3_1.x, 5u), wb.x, fma(subgroupBroadcast(q3_1.w, 4u), wa.w, fma(subgroupBroadcast(q3_1.z, 4u), wa.z, fma(subgroupBroadcast(q3_1.y, 4u), wa.y, fma(subgroupBroadcast(q3_1.x, 4u), wa.x, acc[116]))))))));
+            acc[117] = fma(subgroupBroadcast(q3_1.w, 7u), wb.w, fma(subgroupBroadcast(q3_1.z, 7u), wb.z, fma(subgroupBroadcast(q3_1.y, 7u), wb.y, fma(subgroupBroadcast(q3_1.x, 7u), wb.x, fma(subgroupBroadcast(q3_1.w, 6u), wa.w, fma(subgroupBroadcast(q3_1.z, 6u), wa.z, fma(subgroupBroadcast(q3_1.y, 6u), wa.y, fma(subgroupBroadcast(q3_1.x, 6u), wa.x, acc[117]))))))));
+            acc[118] = fma(subgroupBroadcast(q3_2.w, 1u), wb.w, fma(subgroupBroadcast(q3_2.z, 1u), wb.z, fma(subgroupBroadcast(q3_2.y, 1u), wb.y, fma(subgroupBroadcast(q3_2.x, 1u), wb.x, fma(subgroupBroadcast(q3_2.w, 0u), wa.w, fma(subgroupBroadcast(q3_2.z, 0u), wa.z, fma(subgroupBroadcast(q3_2.y, 0u), wa.y, fma(subgroupBroadcast(q3_2.x, 0u), wa.x, acc[118]))))))));
+            acc[119] = fma(subgroupBroadcast(q3_2.w, 3u), wb.w, fma(subgroupBroadcast(q3_2.z, 3u), wb.z, fma(subgroupBroadcast(q3_2.y, 3u), wb.y, fma(subgroupBroadcast(q3_2.x, 3u), wb.x, fma(subgroupBroadcast(q3_2.w, 2u), wa.w, fma(subgroupBroadcast(q3_2.z, 2u), wa.z, fma(subgroupBroadcast(q3_2.y, 2u), wa.y, fma(subgroupBroadcast(q3_2.x, 2u), wa.x, acc[119]))))))));
+            acc[120] = fma(subgroupBroadcast(q3_2.w, 5u), wb.w, fma(subgroupBroadcast(q3_2.z, 5u), wb.z, fma(subgroupBroadcast(q3_2.y, 5u), wb.y, fma(subgroupBroadcast(q3_2.x, 5u), wb.x, fma(subgroupBroadcast(q3_2.w, 4u), wa.w, fma(subgroupBroadcast(q3_2.z, 4u), wa.z, fma(subgroupBroadcast(q3_2.y, 4u), wa.y, fma(subgroupBroadcast(q3_2.x, 4u), wa.x, acc[120]))))))));
+            acc[121] = fma(subgroupBroadcast(q3_2.w, 7u), wb.w, fma(subgroupBroadcast(q3_2.z, 7u), wb.z, fma(subgroupBroadcast(q3_2.y, 7u), wb.y, fma(subgroupBroadcast(q3_2.x, 7u), wb.x, fma(subgroupBroadcast(q3_2.w, 6u), wa.w, fma(subgroupBroadcast(q3_2.z, 6u), wa.z, fma(subgroupBroadcast(q3_2.y, 6u), wa.y, fma(subgroupBroadcast(q3_2.x, 6u), wa.x, acc[121]))))))));
+            acc[122] = fma(subgroupBroadcast(q3_3.w, 1u), wb.w, fma(subgroupBroadcast(q3_3.z, 1u), wb.z, fma(subgroupBroadcast(q3_3.y, 1u), wb.y, fma(subgroupBroadcast(q3_3.x, 1u), wb.x, fma(subgroupBroadcast(q3_3.w, 0u), wa.w, fma(subgroupBroadcast(q3_3.z, 0u), wa.z, fma(subgroupBroadcast(q3_3.y, 0u), wa.y, fma(subgroupBroadcast(q3_3.x, 0u), wa.x, acc[122]))))))));
+            acc[123] = fma(subgroupBroadcast(q3_3.w, 3u), wb.w, fma(subgroupBroadcast(q3_3.z, 3u), wb.z, fma(subgroupBroadcast(q3_3.y, 3u), wb.y, fma(subgroupBroadcast(q3_3.x, 3u), wb.x, fma(subgroupBroadcast(q3_3.w, 2u), wa.w, fma(subgroupBroadcast(q3_3.z, 2u), wa.z, fma(subgroupBroadcast(q3_3.y, 2u), wa.y, fma(subgroupBroadcast(q3_3.x, 2u), wa.x, acc[123]))))))));
+            acc[124] = fma(subgroupBroadcast(q3_3.w, 5u), wb.w, fma(subgroupBroadcast(q3_3.z, 5u), wb.z, fma(subgroupBroadcast(q3_3.y, 5u), wb.y, fma(subgroupBroadcast(q3_3.x, 5u), wb.x, fma(subgroupBroadcast(q3_3.w, 4u), wa.w, fma(subgroupBroadcast(q3_3.z, 4u), wa.z, fma(subgroupBroadcast(q3_3.y, 4u), wa.y, fma(subgroupBroadcast(q3_3.x, 4u), wa.x, acc[124]))))))));
+            acc[125] = fma(subgroupBroadcast(q3_3.w, 7u), wb.w, fma(subgroupBroadcast(q3_3.z, 7u), wb.z, fma(subgroupBroadcast(q3_3.y, 7u), wb.y, fma(subgroupBroadcast(q3_3.x, 7u), wb.x, fma(subgroupBroadcast(q3_3.w, 6u), wa.w, fma(subgroupBroadcast(q3_3.z, 6u), wa.z, fma(subgroupBroadcast(q3_3.y, 6u), wa.y, fma(subgroupBroadcast(q3_3.x, 6u), wa.x, acc[125]))))))));
+            acc[126] = fma(subgroupBroadcast(q3_4.w, 1u), wb.w, fma(subgroupBroadcast(q3_4.z, 1u), wb.z, fma(subgroupBroadcast(q3_4.y, 1u), wb.y, fma(subgroupBroadcast(q3_4.x, 1u), wb.x, fma(subgroupBroadcast(q3_4.w, 0u), wa.w, fma(subgroupBroadcast(q3_4.z, 0u), wa.z, fma(subgroupBroadcast(q3_4.y, 0u), wa.y, fma(subgroupBroadcast(q3_4.x, 0u), wa.x, acc[126]))))))));
+            acc[127] = fma(subgroupBroadcast(q3_4.w, 3u), wb.w, fma(subgroupBroadcast(q3_4.z, 3u), wb.z, fma(subgroupBroadcast(q3_4.y, 3u), wb.y, fma(subgroupBroadcast(q3_4.x, 3u), wb.x, fma(subgroupBroadcast(q3_4.w, 2u), wa.w, fma(subgroupBroadcast(q3_4.z, 2u), wa.z, fma(subgroupBroadcast(q3_4.y, 2u), wa.y, fma(subgroupBroadcast(q3_4.x, 2u), wa.x, acc[127]))))))));
+        }
+    }
+    let x0 = u32(2 * j0);
+    let n = u32(2 * (wd - j0));
+    {
+    let blk = block;
+    let co = blk * 8u + lane;
+    if (co < params.out_channels) {
+        let b = bias[co];
+        if (i0 + 0 < h && 0u < n) {
+            y[((u32(2 * (i0 + 0) + 0)) * params.out_width + x0 + 0u) * params.out_channels + co] = activate(acc[0] + b, params.activation);
+        }
+        if (i0 + 0 < h && 1u < n) {
+            y[((u32(2 * (i0 + 0) + 0)) * params.out_width + x0 + 1u) * params.out_channels + co] = activate(acc[32] + b, params.activation);
+        }
+        if (i0 + 0 < h && 2u < n) {
+            y[((u32(2 * (i0 + 0) + 0)) * params.out_width + x0 + 2u) * params.out_channels + co] = activate(acc[1] + b, params.activation);
+        }
+        if (i0 + 0 < h && 3u < n) {
+            y[((u32(2 * (i0 + 0) + 0)) * params.out_width + x0 + 3u) * params.out_channels + co] = activate(acc[33] + b, params.activation);
+        }
+        if (i0 + 0 < h && 4u < n) {
+            y[((u32(2 * (i0 + 0) + 0)) * params.out_width + x0 + 4u) * params.out_channels + co] = activate(acc[2] + b, params.activation);
+        }
+        if (i0 + 0 < h && 5u < n) {
+            y[((u32(2 * (i0 + 0) + 0)) * params.out_width + x0 + 5u) * params.out_channels + co] = activate(acc[34] + b, params.activation);
+        }
+        if (i0 + 0 < h && 6u < n) {
+            y[((u32(2 * (i0 + 0) + 0)) * params.out_width + x0 + 6u) * params.out_channels + co] = activate(acc[3] + b, params.activation);
+        }
+        if (i0 + 0 < h && 7u < n) {
+            y[((u32(2 * (i0 + 0) + 0)) * params.out_width + x0 + 7u) * params.out_channels + co] = activate(acc[35] + b, params.activation);
+        }
+        if (i0 + 0 < h && 8u < n) {
+            y[((u32(2 * (i0 + 0) + 0)) * params.out_width + x0 + 8u) * params.out_channels + co] = activate(acc[4] + b, params.activation);
+        }
+        if (i0 + 0 < h && 9u < n) {
+            y[((u32(2 * (i0 + 0) + 0)) * params.out_width + x0 + 9u) * params.out_channels + co] = activate(acc[36] + b, params.activation);
+        }
+        if (i0 + 0 < h && 10u < n) {
+            y[((u32(2 * (i0 + 0) + 0)) * params.out_width + x0 + 10u) * params.out_channels + co] = activate(acc[5] + b, params.activation);
+        }
+        if (i0 + 0 < h && 11u < n) {
+            y[((u32(2 * (i0 + 0) + 0)) * params.out_width + x0 + 11u) * params.out_channels + co] = activate(acc[37] + b, params.activation);
+        }
+        if (i0 + 0 < h && 12u < n) {
+            y[((u32(2 * (i0 + 0) + 0)) * params.out_width + x0 + 12u) * params.out_channels + co] = activate(acc[6] + b, params.activation);
+        }
+        if (i0 + 0 < h && 13u < n) {
+            y[((u32(2 * (i0 + 0) + 0)) * params.out_width + x0 + 13u) * params.out_channels + co] = activate(acc[38] + b, params.activation);
+        }
+        if (i0 + 0 < h && 14u < n) {
+            y[((u32(2 * (i0 + 0) + 0)) * params.out_width + x0 + 14u) * params.out_channels + co] = activate(acc[7] + b, params.activation);
+        }
+        if (i0 + 0 < h && 15u < n) {
+            y[((u32(2 * (i0 + 0) + 0)) * params.out_width + x0 + 15u) * params.out_channels + co] = activate(acc[39] + b, params.activation);
+        }
+        if (i0 + 0 < h && 16u < n) {
+            y[((u32(2 * (i0 + 0) + 0)) * params.out_width + x0 + 16u) * params.out_channels + co] = activate(acc[8] + b, params.activation);
+        }
+        if (i0 + 0 < h && 17u < n) {
+            y[((u32(2 * (i0 + 0) + 0)) * params.out_width + x0 + 17u) * params.out_channels + co] = activate(acc[40] + b, params.activation);
+        }
+        if (i0 + 0 < h && 18u < n) {
+            y[((u32(2 * (i0 + 0) + 0)) * params.out_width + x0 + 18u) * params.out_channels + co] = activate(acc[9] + b, params.activation);
+        }
+        if (i0 + 0 < h && 19u < n) {
+            y[((u32(2 * (i0 + 0) + 0)) * params.out_width + x0 + 19u) * params.out_channels + co] = activate(acc[41] + b, params.activation);
+        }
+        if (i0 + 0 < h && 20u < n) {
+            y[((u32(2 * (i0 + 0) + 0)) * params.out_width + x0 + 20u) * params.out_channels + co] = activate(acc[10] + b, params.activation);
+        }
+        if (i0 + 0 < h && 21u < n) {
+            y[((u32(2 * (i0 + 0) + 0)) * params.out_width + x0 + 21u) * params.out_channels + co] = activate(acc[42] + b, params.activation);
+        }
+        if (i0 + 0 < h && 22u < n) {
+            y[((u32(2 * (i0 + 0) + 0)) * params.out_width + x0 + 22u) * params.out_channels + co] = activate(acc[11] + b, params.activation);
+        }
+        if (i0 + 0 < h && 23u < n) {
+            y[((u32(2 * (i0 + 0) + 0)) * params.out_width + x0 + 23u) * params.out_channels + co] = activate(acc[43] + b, params.activation);
+        }
+        if (i0 + 0 < h && 24u < n) {
+            y[((u32(2 * (i0 + 0) + 0)) * params.out_width + x0 + 24u) * params.out_channels + co] = activate(acc[12] + b, params.activation);
+        }
+        if (i0 + 0 < h && 25u < n) {
+            y[((u32(2 * (i0 + 0) + 0)) * params.out_width + x0 + 25u) * params.out_channels + co] = activate(acc[44] + b, params.activation);
+        }
+        if (i0 + 0 < h && 26u < n) {
+            y[((u32(2 * (i0 + 0) + 0)) * params.out_width + x0 + 26u) * params.out_channels + co] = activate(acc[13] + b, params.activation);
+        }
+        if (i0 + 0 < h && 27u < n) {
+            y[((u32(2 * (i0 + 0) + 0)) * params.out_width + x0 + 27u) * params.out_channels + co] = activate(acc[45] + b, params.activation);
+        }
+        if (i0 + 0 < h && 28u < n) {
+            y[((u32(2 * (i0 + 0) + 0)) * params.out_width + x0 + 28u) * params.out_channels + co] = activate(acc[14] + b, params.activation);
+        }
+        if (i0 + 0 < h && 29u < n) {
+            y[((u32(2 * (i0 + 0) + 0)) * params.out_width + x0 + 29u) * params.out_channels + co] = activate(acc[46] + b, params.activation);
+        }
+        if (i0 + 0 < h && 30u < n) {
+            y[((u32(2 * (i0 + 0) + 0)) * params.out_width + x0 + 30u) * params.out_channels + co] = activate(acc[15] + b, params.activation);
+        }
+        if (i0 + 0 < h && 31u < n) {
+            y[((u32(2 * (i0 + 0) + 0)) * params.out_width + x0 + 31u) * params.out_channels + co] = activate(acc[47] + b, params.activation);
+        }
+        if (i0 + 1 < h && 0u < n) {
+            y[((u32(2 * (i0 + 1) + 0)) * params.out_width + x0 + 0u) * params.out_channels + co] = activate(acc[16] + b, params.activation);
+        }
+        if (i0 + 1 < h && 1u < n) {
+            y[((u32(2 * (i0 + 1) + 0)) * params.out_width + x0 + 1u) * params.out_channels + co] = activate(acc[48] + b, params.activation);
+        }
+        if (i0 + 1 < h && 2u < n) {
+            y[((u32(2 * (i0 + 1) + 0)) * params.out_width + x0 + 2u) * params.out_channels + co] = activate(acc[17] + b, params.activation);
+        }
+        if (i0 + 1 < h && 3u < n) {
+            y[((u32(2 * (i0 + 1) + 0)) * params.out_width + x0 + 3u) * params.out_channels + co] = activate(acc[49] + b, params.activation);
+        }
+        if (i0 + 1 < h && 4u < n) {
+            y[((u32(2 * (i0 + 1) + 0)) * params.out_width + x0 + 4u) * params.out_channels + co] = activate(acc[18] + b, params.activation);
+        }
+        if (i0 + 1 < h && 5u < n) {
+            y[((u32(2 * (i0 + 1) + 0)) * params.out_width + x0 + 5u) * params.out_channels + co] = activate(acc[50] + b, params.activation);
+        }
+        if (i0 + 1 < h && 6u < n) {
+            y[((u32(2 * (i0 + 1) + 0)) * params.out_width + x0 + 6u) * params.out_channels + co] = activate(acc[19] + b, params.activation);
+        }
+        if (i0 + 1 < h && 7u < n) {
+            y[((u32(2 * (i0 + 1) + 0)) * params.out_width + x0 + 7u) * params.out_channels + co] = activate(acc[51] + b, params.activation);
+        }
+        if (i0 + 1 < h && 8u < n) {
+            y[((u32(2 * (i0 + 1) + 0)) * params.out_width + x0 + 8u) * params.out_channels + co] = activate(acc[20] + b, params.activation);
+        }
+        if (i0 + 1 < h && 9u < n) {
+            y[((u32(2 * (i0 + 1) + 0)) * params.out_width + x0 + 9u) * params.out_channels + co] = activate(acc[52] + b, params.activation);
+        }
+        if (i0 + 1 < h && 10u < n) {
+            y[((u32(2 * (i0 + 1) + 0)) * params.out_width + x0 + 10u) * params.out_channels + co] = activate(acc[21] + b, params.activation);
+        }
+        if (i0 + 1 < h && 11u < n) {
+            y[((u32(2 * (i0 + 1) + 0)) * params.out_width + x0 + 11u) * params.out_channels + co] = activate(acc[53] + b, params.activation);
+        }
+        if (i0 + 1 < h && 12u < n) {
+            y[((u32(2 * (i0 + 1) + 0)) * params.out_width + x0 + 12u) * params.out_channels + co] = activate(acc[22] + b, params.activation);
+        }
+        if (i0 + 1 < h && 13u < n) {
+            y[((u32(2 * (i0 + 1) + 0)) * params.out_width + x0 + 13u) * params.out_channels + co] = activate(acc[54] + b, params.activation);
+        }
+        if (i0 + 1 < h && 14u < n) {
+            y[((u32(2 * (i0 + 1) + 0)) * params.out_width + x0 + 14u) * params.out_channels + co] = activate(acc[23] + b, params.activation);
+        }
+        if (i0 + 1 < h && 15u < n) {
+            y[((u32(2 * (i0 + 1) + 0)) * params.out_width + x0 + 15u) * params.out_channels + co] = activate(acc[55] + b, params.activation);
+        }
+        if (i0 + 1 < h && 16u < n) {
+            y[((u32(2 * (i0 + 1) + 0)) * params.out_width + x0 + 16u) * params.out_channels + co] = activate(acc[24] + b, params.activation);
+        }
+        if (i0 + 1 < h && 17u < n) {
+            y[((u32(2 * (i0 + 1) + 0)) * params.out_width + x0 + 17u) * params.out_channels + co] = activate(acc[56] + b, params.activation);
+        }
+        if (i0 + 1 < h && 18u < n) {
+            y[((u32(2 * (i0 + 1) + 0)) * params.out_width + x0 + 18u) * params.out_channels + co] = activate(acc[25] + b, params.activation);
+        }
+        if (i0 + 1 < h && 19u < n) {
+            y[((u32(2 * (i0 + 1) + 0)) * params.out_width + x0 + 19u) * params.out_channels + co] = activate(acc[57] + b, params.activation);
+        }
+        if (i0 + 1 < h && 20u < n) {
+            y[((u32(2 * (i0 + 1) + 0)) * params.out_width + x0 + 20u) * params.out_channels + co] = activate(acc[26] + b, params.activation);
+        }
+        if (i0 + 1 < h && 21u < n) {
+            y[((u32(2 * (i0 + 1) + 0)) * params.out_width + x0 + 21u) * params.out_channels + co] = activate(acc[58] + b, params.activation);
+        }
+        if (i0 + 1 < h && 22u < n) {
+            y[((u32(2 * (i0 + 1) + 0)) * params.out_width + x0 + 22u) * params.out_channels + co] = activate(acc[27] + b, params.activation);
+        }
+        if (i0 + 1 < h && 23u < n) {
+            y[((u32(2 * (i0 + 1) + 0)) * params.out_width + x0 + 23u) * params.out_channels + co] = activate(acc[59] + b, params.activation);
+        }
+        if (i0 + 1 < h && 24u < n) {
+            y[((u32(2 * (i0 + 1) + 0)) * params.out_width + x0 + 24u) * params.out_channels + co] = activate(acc[28] + b, params.activation);
+        }
+        if (i0 + 1 < h && 25u < n) {
+            y[((u32(2 * (i0 + 1) + 0)) * params.out_width + x0 + 25u) * params.out_channels + co] = activate(acc[60] + b, params.activation);
+        }
+        if (i0 + 1 < h && 26u < n) {
+            y[((u32(2 * (i0 + 1) + 0)) * params.out_width + x0 + 26u) * params.out_channels + co] = activate(acc[29] + b, params.activation);
+        }
+        if (i0 + 1 < h && 27u < n) {
+            y[((u32(2 * (i0 + 1) + 0)) * params.out_width + x0 + 27u) * params.out_channels + co] = activate(acc[61] + b, params.activation);
+        }
+        if (i0 + 1 < h && 28u < n) {
+            y[((u32(2 * (i0 + 1) + 0)) * params.out_width + x0 + 28u) * params.out_channels + co] = activate(acc[30] + b, params.activation);
+        }
+        if (i0 + 1 < h && 29u < n) {
+            y[((u32(2 * (i0 + 1) + 0)) * params.out_width + x0 + 29u) * params.out_channels + co] = activate(acc[62] + b, params.activation);
+        }
+        if (i0 + 1 < h && 30u < n) {
+            y[((u32(2 * (i0 + 1) + 0)) * params.out_width + x0 + 30u) * params.out_channels + co] = activate(acc[31] + b, params.activation);
+        }
+        if (i0 + 1 < h && 31u < n) {
+            y[((u32(2 * (i0 + 1) + 0)) * params.out_width + x0 + 31u) * params.out_channels + co] = activate(acc[63] + b, params.activation);
+        }
+        if (i0 + 0 < h && 0u < n) {
+            y[((u32(2 * (i0 + 0) + 1)) * params.out_width + x0 + 0u) * params.out_channels + co] = activate(acc[64] + b, params.activation);
+        }
+        if (i0 + 0 < h && 1u < n) {
+            y[((u32(2 * (i0 + 0) + 1)) * params.out_width + x0 + 1u) * params.out_channels + co] = activate(acc[96] + b, params.activation);
+        }
+        if (i0 + 0 < h && 2u < n) {
+            y[((u32(2 * (i0 + 0) + 1)) * params.out_width + x0 + 2u) * params.out_channels + co] = activate(acc[65] + b, params.activation);
+        }
+        if (i0 + 0 < h && 3u < n) {
+            y[((u32(2 * (i0 + 0) + 1)) * params.out_width + x0 + 3u) * params.out_channels + co] = activate(acc[97] + b, params.activation);
+        }
+        if (i0 + 0 < h && 4u < n) {
+            y[((u32(2 * (i0 + 0) + 1)) * params.out_width + x0 + 4u) * params.out_channels + co] = activate(acc[66] + b, params.activation);
+        }
+        if (i0 + 0 < h && 5u < n) {
+            y[((u32(2 * (i0 + 0) + 1)) * params.out_width + x0 + 5u) * params.out_channels + co] = activate(acc[98] + b, params.activation);
+        }
+        if (i0 + 0 < h && 6u < n) {
+            y[((u32(2 * (i0 + 0) + 1)) * params.out_width + x0 + 6u) * params.out_channels + co] = activate(acc[67] + b, params.activation);
+        }
+        if (i0 + 0 < h && 7u < n) {
+            y[((u32(2 * (i0 + 0) + 1)) * params.out_width + x0 + 7u) * params.out_channels + co] = activate(acc[99] + b, params.activation);
+        }
+        if (i0 + 0 < h && 8u < n) {
+            y[((u32(2 * (i0 + 0) + 1)) * params.out_width + x0 + 8u) * params.out_channels + co] = activate(acc[68] + b, params.activation);
+        }
+        if (i0 + 0 < h && 9u < n) {
+            y[((u32(2 * (i0 + 0) + 1)) * params.out_width + x0 + 9u) * params.out_channels + co] = activate(acc[100] + b, params.activation);
+        }
+        if (i0 + 0 < h && 10u < n) {
+            y[((u32(2 * (i0 + 0) + 1)) * params.out_width + x0 + 10u) * params.out_channels + co] = activate(acc[69] + b, params.activation);
+        }
+        if (i0 + 0 < h && 11u < n) {
+            y[((u32(2 * (i0 + 0) + 1)) * params.out_width + x0 + 11u) * params.out_channels + co] = activate(acc[101] + b, params.activation);
+        }
+        if (i0 + 0 < h && 12u < n) {
+            y[((u32(2 * (i0 + 0) + 1)) * params.out_width + x0 + 12u) * params.out_channels + co] = activate(acc[70] + b, params.activation);
+        }
+        if (i0 + 0 < h && 13u < n) {
+            y[((u32(2 * (i0 + 0) + 1)) * params.out_width + x0 + 13u) * params.out_channels + co] = activate(acc[102] + b, params.activation);
+        }
+        if (i0 + 0 < h && 14u < n) {
+            y[((u32(2 * (i0 + 0) + 1)) * params.out_width + x0 + 14u) * params.out_channels + co] = activate(acc[71] + b, params.activation);
+        }
+        if (i0 + 0 < h && 15u < n) {
+            y[((u32(2 * (i0 + 0) + 1)) * params.out_width + x0 + 15u) * params.out_channels + co] = activate(acc[103] + b, params.activation);
+        }
+        if (i0 + 0 < h && 16u < n) {
+            y[((u32(2 * (i0 + 0) + 1)) * params.out_width + x0 + 16u) * params.out_channels + co] = activate(acc[72] + b, params.activation);
+        }
+        if (i0 + 0 < h && 17u < n) {
+            y[((u32(2 * (i0 + 0) + 1)) * params.out_width + x0 + 17u) * params.out_channels + co] = activate(acc[104] + b, params.activation);
+        }
+        if (i0 + 0 < h && 18u < n) {
+            y[((u32(2 * (i0 + 0) + 1)) * params.out_width + x0 + 18u) * params.out_channels + co] = activate(acc[73] + b, params.activation);
+        }
+        if (i0 + 0 < h && 19u < n) {
+            y[((u32(2 * (i0 + 0) + 1)) * params.out_width + x0 + 19u) * params.out_channels + co] = activate(acc[105] + b, params.activation);
+        }
+        if (i0 + 0 < h && 20u < n) {
+            y[((u32(2 * (i0 + 0) + 1)) * params.out_width + x0 + 20u) * params.out_channels + co] = activate(acc[74] + b, params.activation);
+        }
+        if (i0 + 0 < h && 21u < n) {
+            y[((u32(2 * (i0 + 0) + 1)) * params.out_width + x0 + 21u) * params.out_channels + co] = activate(acc[106] + b, params.activation);
+        }
+        if (i0 + 0 < h && 22u < n) {
+            y[((u32(2 * (i0 + 0) + 1)) * params.out_width + x0 + 22u) * params.out_channels + co] = activate(acc[75] + b, params.activation);
+        }
+        if (i0 + 0 < h && 23u < n) {
+            y[((u32(2 * (i0 + 0) + 1)) * params.out_width + x0 + 23u) * params.out_channels + co] = activate(acc[107] + b, params.activation);
+        }
+        if (i0 + 0 < h && 24u < n) {
+            y[((u32(2 * (i0 + 0) + 1)) * params.out_width + x0 + 24u) * params.out_channels + co] = activate(acc[76] + b, params.activation);
+        }
+        if (i0 + 0 < h && 25u < n) {
+            y[((u32(2 * (i0 + 0) + 1)) * params.out_width + x0 + 25u) * params.out_channels + co] = activate(acc[108] + b, params.activation);
+        }
+        if (i0 + 0 < h && 26u < n) {
+            y[((u32(2 * (i0 + 0) + 1)) * params.out_width + x0 + 26u) * params.out_channels + co] = activate(acc[77] + b, params.activation);
+        }
+        if (i0 + 0 < h && 27u < n) {
+            y[((u32(2 * (i0 + 0) + 1)) * params.out_width + x0 + 27u) * params.out_channels + co] = activate(acc[109] + b, params.activation);
+        }
+        if (i0 + 0 < h && 28u < n) {
+            y[((u32(2 * (i0 + 0) + 1)) * params.out_width + x0 + 28u) * params.out_channels + co] = activate(acc[78] + b, params.activation);
+        }
+        if (i0 + 0 < h && 29u < n) {
+            y[((u32(2 * (i0 + 0) + 1)) * params.out_width + x0 + 29u) * params.out_channels + co] = activate(acc[110] + b, params.activation);
+        }
+        if (i0 + 0 < h && 30u < n) {
+            y[((u32(2 * (i0 + 0) + 1)) * params.out_width + x0 + 30u) * params.out_channels + co] = activate(acc[79] + b, params.activation);
+        }
+        if (i0 + 0 < h && 31u < n) {
+            y[((u32(2 * (i0 + 0) + 1)) * params.out_width + x0 + 31u) * params.out_channels + co] = activate(acc[111] + b, params.activation);
+        }
+        if (i0 + 1 < h && 0u < n) {
+            y[((u32(2 * (i0 + 1) + 1)) * params.out_width + x0 + 0u) * params.out_channels + co] = activate(acc[80] + b, params.activation);
+        }
+        if (i0 + 1 < h && 1u < n) {
+            y[((u32(2 * (i0 + 1) + 1)) * params.out_width + x0 + 1u) * params.out_channels + co] = activate(acc[112] + b, params.activation);
+        }
+        if (i0 + 1 < h && 2u < n) {
+            y[((u32(2 * (i0 + 1) + 1)) * params.out_width + x0 + 2u) * params.out_channels + co] = activate(acc[81] + b, params.activation);
+        }
+        if (i0 + 1 < h && 3u < n) {
+            y[((u32(2 * (i0 + 1) + 1)) * params.out_width + x0 + 3u) * params.out_channels + co] = activate(acc[113] + b, params.activation);
+        }
+        if (i0 + 1 < h && 4u < n) {
+            y[((u32(2 * (i0 + 1) + 1)) * params.out_width + x0 + 4u) * params.out_channels + co] = activate(acc[82] + b, params.activation);
+        }
+        if (i0 + 1 < h && 5u < n) {
+            y[((u32(2 * (i0 + 1) + 1)) * params.out_width + x0 + 5u) * params.out_channels + co] = activate(acc[114] + b, params.activation);
+        }
+        if (i0 + 1 < h && 6u < n) {
+            y[((u32(2 * (i0 + 1) + 1)) * params.out_width + x0 + 6u) * params.out_channels + co] = activate(acc[83] + b, params.activation);
+        }
+        if (i0 + 1 < h && 7u < n) {
+            y[((u32(2 * (i0 + 1) + 1)) * params.out_width + x0 + 7u) * params.out_channels + co] = activate(acc[115] + b, params.activation);
+        }
+        if (i0 + 1 < h && 8u < n) {
+            y[((u32(2 * (i0 + 1) + 1)) * params.out_width + x0 + 8u) * params.out_channels + co] = activate(acc[84] + b, params.activation);
+        }
+        if (i0 + 1 < h && 9u < n) {
+            y[((u32(2 * (i0 + 1) + 1)) * params.out_width + x0 + 9u) * params.out_channels + co] = activate(acc[116] + b, params.activation);
+        }
+        if (i0 + 1 < h && 10u < n) {
+            y[((u32(2 * (i0 + 1) + 1)) * params.out_width + x0 + 10u) * params.out_channels + co] = activate(acc[85] + b, params.activation);
+        }
+        if (i0 + 1 < h && 11u < n) {
+            y[((u32(2 * (i0 + 1) + 1)) * params.out_width + x0 + 11u) * params.out_channels + co] = activate(acc[117] + b, params.activation);
+        }
+        if (i0 + 1 < h && 12u < n) {
+            y[((u32(2 * (i0 + 1) + 1)) * params.out_width + x0 + 12u) * params.out_channels + co] = activate(acc[86] + b, params.activation);
+        }
+        if (i0 + 1 < h && 13u < n) {
+            y[((u32(2 * (i0 + 1) + 1)) * params.out_width + x0 + 13u) * params.out_channels + co] = activate(acc[118] + b, params.activation);
+        }
+        if (i0 + 1 < h && 14u < n) {
+            y[((u32(2 * (i0 + 1) + 1)) * params.out_width + x0 + 14u) * params.out_channels + co] = activate(acc[87] + b, params.activation);
+        }
+        if (i0 + 1 < h && 15u < n) {
+            y[((u32(2 * (i0 + 1) + 1)) * params.out_width + x0 + 15u) * params.out_channels + co] = activate(acc[119] + b, params.activation);
+        }
+        if (i0 + 1 < h && 16u < n) {
+            y[((u32(2 * (i0 + 1) + 1)) * params.out_width + x0 + 16u) * params.out_channels + co] = activate(acc[88] + b, params.activation);
+        }
+        if (i0 + 1 < h && 17u < n) {
+            y[((u32(2 * (i0 + 1) + 1)) * params.out_width + x0 + 17u) * params.out_channels + co] = activate(acc[120] + b, params.activation);
+        }
+        if (i0 + 1 < h && 18u < n) {
+            y[((u32(2 * (i0 + 1) + 1)) * params.out_width + x0 + 18u) * params.out_channels + co] = activate(acc[89] + b, params.activation);
+        }
+        if (i0 + 1 < h && 19u < n) {
+            y[((u32(2 * (i0 + 1) + 1)) * params.out_width + x0 + 19u) * params.out_channels + co] = activate(acc[121] + b, params.activation);
+        }
+        if (i0 + 1 < h && 20u < n) {
+            y[((u32(2 * (i0 + 1) + 1)) * params.out_width + x0 + 20u) * params.out_channels + co] = activate(acc[90] + b, params.activation);
+        }
+        if (i0 + 1 < h && 21u < n) {
+            y[((u32(2 * (i0 + 1) + 1)) * params.out_width + x0 + 21u) * params.out_channels + co] = activate(acc[122] + b, params.activation);
+        }
+        if (i0 + 1 < h && 22u < n) {
+            y[((u32(2 * (i0 + 1) + 1)) * params.out_width + x0 + 22u) * params.out_channels + co] = activate(acc[91] + b, params.activation);
+        }
+        if (i0 + 1 < h && 23u < n) {
+            y[((u32(2 * (i0 + 1) + 1)) * params.out_width + x0 + 23u) * params.out_channels + co] = activate(acc[123] + b, params.activation);
+        }
+        if (i0 + 1 < h && 24u < n) {
+            y[((u32(2 * (i0 + 1) + 1)) * params.out_width + x0 + 24u) * params.out_channels + co] = activate(acc[92] + b, params.activation);
+        }
+        if (i0 + 1 < h && 25u < n) {
+            y[((u32(2 * (i0 + 1) + 1)) * params.out_width + x0 + 25u) * params.out_channels + co] = activate(acc[124] + b, params.activation);
+        }
+        if (i0 + 1 < h && 26u < n) {
+            y[((u32(2 * (i0 + 1) + 1)) * params.out_width + x0 + 26u) * params.out_channels + co] = activate(acc[93] + b, params.activation);
+        }
+        if (i0 + 1 < h && 27u < n) {
+            y[((u32(2 * (i0 + 1) + 1)) * params.out_width + x0 + 27u) * params.out_channels + co] = activate(acc[125] + b, params.activation);
+        }
+        if (i0 + 1 < h && 28u < n) {
+            y[((u32(2 * (i0 + 1) + 1)) * params.out_width + x0 + 28u) * params.out_channels + co] = activate(acc[94] + b, params.activation);
+        }
+        if (i0 + 1 < h && 29u < n) {
+            y[((u32(2 * (i0 + 1) + 1)) * params.out_width + x0 + 29u) * params.out_channels + co] = activate(acc[126] + b, params.activation);
+        }
+        if (i0 + 1 < h && 30u < n) {
+            y[((u32(2 * (i0 + 1) + 1)) * params.out_width + x0 + 30u) * params.out_channels + co] = activate(acc[95] + b, params.activation);
+        }
+        if (i0 + 1 < h && 31u < n) {
+            y[((u32(2 * (i0 + 1) + 1)) * params.out_width + x0 + 31u) * params.out_channels + co] = activate(acc[127] + b, params.activation);
+        }
+    }
+    }
+}
+// k 9, stride 1, 8 x 16 output tile, lane = input channel (<= 8), output channels <= 3.
+@compute @workgroup_size(8)
+fn conv2d_cilanes_k9s1o3nr_forward(
+    @builtin(workgroup_id) wid: vec3<u32>,
+    @builtin(num_workgroups) nwg: vec3<u32>,
+    @builtin(subgroup_invocation_id) lane: u32,
+) {
+    let group = wid.x + wid.y * nwg.x;
+    let tiles_y = (params.out_height + 7u) / 8u;
+    if (group >= params.tiles_x * tiles_y) {
+        return;
+    }
+    let oy0 = (group / params.tiles_x) * 8u;
+    let ox0 = (group % params.tiles_x) * 16u;
+    let cin = params.in_channels;
+    let ci = min(lane, cin - 1u);
+    let ok_c = lane < cin;
+    // The producer's instance norm + ReLU, applied on load (its apply pass skipped).
+    let pre_ss = pre[ci];
+    let hl = logical_height();
+    let wl = logical_width();
+    let pad_top = i32(params.pad_top);
+    let in_w = i32(params.in_width);
+    // Rows and columns past the map's end compute on the last ones and are not written.
+    let last_row = i32(params.out_height - 1u) + 8;
+    let last_col = i32(params.out_width - 1u) + 8;
+    let pc0 = source_index(min(i32(ox0) + 0, last_col) - i32(params.pad_left), wl);
+    let pc1 = source_index(min(i32(ox0) + 1, last_col) - i32(params.pad_left), wl);
+    let pc2 = source_index(min(i32(ox0) + 2, last_col) - i32(params.pad_left), wl);
+    let pc3 = source_index(min(i32(ox0) + 3, last_col) - i32(params.pad_left), wl);
+    let pc4 = source_index(min(i32(ox0) + 4, last_col) - i32(params.pad_left), wl);
+    let pc5 = source_index(min(i32(ox0) + 5, last_col) - i32(params.pad_left), wl);
+    let pc6 = source_index(min(i32(ox0) + 6, last_col) - i32(params.pad_left), wl);
+    let pc7 = source_index(min(i32(ox0) + 7, last_col) - i32(params.pad_left), wl);
+    let pc8 = source_index(min(i32(ox0) + 8, last_col) - i32(params.pad_left), wl);
+    let pc9 = source_index(min(i32(ox0) + 9, last_col) - i32(params.pad_left), wl);
+    let pc10 = source_index(min(i32(ox0) + 10, last_col) - i32(params.pad_left), wl);
+    let pc11 = source_index(min(i32(ox0) + 11, last_col) - i32(params.pad_left), wl);
+    let pc12 = source_index(min(i32(ox0) + 12, last_col) - i32(params.pad_left), wl);
+    let pc13 = source_index(min(i32(ox0) + 13, last_col) - i32(params.pad_left), wl);
+    let pc14 = source_index(min(i32(ox0) + 14, last_col) - i32(params.pad_left), wl);
+    let pc15 = source_index(min(i32(ox0) + 15, last_col) - i32(params.pad_left), wl);
+    let pc16 = source_index(min(i32(ox0) + 16, last_col) - i32(params.pad_left), wl);
+    let pc17 = source_index(min(i32(ox0) + 17, last_col) - i32(params.pad_left), wl);
+    let pc18 = source_index(min(i32(ox0) + 18, last_col) - i32(params.pad_left), wl);
+    let pc19 = source_index(min(i32(ox0) + 19, last_col) - i32(params.pad_left), wl);
+    let pc20 = source_index(min(i32(ox0) + 20, last_col) - i32(params.pad_left), wl);
+    let pc21 = source_index(min(i32(ox0) + 21, last_col) - i32(params.pad_left), wl);
+    let pc22 = source_index(min(i32(ox0) + 22, last_col) - i32(params.pad_left), wl);
+    let pc23 = source_index(min(i32(ox0) + 23, last_col) - i32(params.pad_left), wl);
+    var b0_0 = 0.0;
+    var b0_1 = 0.0;
+    var b0_2 = 0.0;
+    var b0_3 = 0.0;
+    var b0_4 = 0.0;
+    var b0_5 = 0.0;
+    var b0_6 = 0.0;
+    var b0_7 = 0.0;
+    var b0_8 = 0.0;
+    var b0_9 = 0.0;
+    var b0_10 = 0.0;
+    var b0_11 = 0.0;
+    var b0_12 = 0.0;
+    var b0_13 = 0.0;
+    var b0_14 = 0.0;
+    var b0_15 = 0.0;
+    var b0_16 = 0.0;
+    var b0_17 = 0.0;
+    var b0_18 = 0.0;
+    var b0_19 = 0.0;
+    var b0_20 = 0.0;
+    var b0_21 = 0.0;
+    var b0_22 = 0.0;
+    var b0_23 = 0.0;
+    var b1_0 = 0.0;
+    var b1_1 = 0.0;
+    var b1_2 = 0.0;
+    var b1_3 = 0.0;
+    var b1_4 = 0.0;
+    var b1_5 = 0.0;
+    var b1_6 = 0.0;
+    var b1_7 = 0.0;
+    var b1_8 = 0.0;
+    var b1_9 = 0.0;
+    var b1_10 = 0.0;
+    var b1_11 = 0.0;
+    var b1_12 = 0.0;
+    var b1_13 = 0.0;
+    var b1_14 = 0.0;
+    var b1_15 = 0.0;
+    var b1_16 = 0.0;
+    var b1_17 = 0.0;
+    var b1_18 = 0.0;
+    var b1_19 = 0.0;
+    var b1_20 = 0.0;
+    var b1_21 = 0.0;
+    var b1_22 = 0.0;
+    var b1_23 = 0.0;
+    var b2_0 = 0.0;
+    var b2_1 = 0.0;
+    var b2_2 = 0.0;
+    var b2_3 = 0.0;
+    var b2_4 = 0.0;
+    var b2_5 = 0.0;
+    var b2_6 = 0.0;
+    var b2_7 = 0.0;
+    var b2_8 = 0.0;
+    var b2_9 = 0.0;
+    var b2_10 = 0.0;
+    var b2_11 = 0.0;
+    var b2_12 = 0.0;
+    var b2_13 = 0.0;
+    var b2_14 = 0.0;
+    var b2_15 = 0.0;
+    var b2_16 = 0.0;
+    var b2_17 = 0.0;
+    var b2_18 = 0.0;
+    var b2_19 = 0.0;
+    var b2_20 = 0.0;
+    var b2_21 = 0.0;
+    var b2_22 = 0.0;
+    var b2_23 = 0.0;
+    var b3_0 = 0.0;
+    var b3_1 = 0.0;
+    var b3_2 = 0.0;
+    var b3_3 = 0.0;
+    var b3_4 = 0.0;
+    var b3_5 = 0.0;
+    var b3_6 = 0.0;
+    var b3_7 = 0.0;
+    var b3_8 = 0.0;
+    var b3_9 = 0.0;
+    var b3_10 = 0.0;
+    var b3_11 = 0.0;
+    var b3_12 = 0.0;
+    var b3_13 = 0.0;
+    var b3_14 = 0.0;
+    var b3_15 = 0.0;
+    var b3_16 = 0.0;
+    var b3_17 = 0.0;
+    var b3_18 = 0.0;
+    var b3_19 = 0.0;
+    var b3_20 = 0.0;
+    var b3_21 = 0.0;
+    var b3_22 = 0.0;
+    var b3_23 = 0.0;
+    var b4_0 = 0.0;
+    var b4_1 = 0.0;
+    var b4_2 = 0.0;
+    var b4_3 = 0.0;
+    var b4_4 = 0.0;
+    var b4_5 = 0.0;
+    var b4_6 = 0.0;
+    var b4_7 = 0.0;
+    var b4_8 = 0.0;
+    var b4_9 = 0.0;
+    var b4_10 = 0.0;
+    var b4_11 = 0.0;
+    var b4_12 = 0.0;
+    var b4_13 = 0.0;
+    var b4_14 = 0.0;
+    var b4_15 = 0.0;
+    var b4_16 = 0.0;
+    var b4_17 = 0.0;
+    var b4_18 = 0.0;
+    var b4_19 = 0.0;
+    var b4_20 = 0.0;
+    var b4_21 = 0.0;
+    var b4_22 = 0.0;
+    var b4_23 = 0.0;
+    var b5_0 = 0.0;
+    var b5_1 = 0.0;
+    var b5_2 = 0.0;
+    var b5_3 = 0.0;
+    var b5_4 = 0.0;
+    var b5_5 = 0.0;
+    var b5_6 = 0.0;
+    var b5_7 = 0.0;
+    var b5_8 = 0.0;
+    var b5_9 = 0.0;
+    var b5_10 = 0.0;
+    var b5_11 = 0.0;
+    var b5_12 = 0.0;
+    var b5_13 = 0.0;
+    var b5_14 = 0.0;
+    var b5_15 = 0.0;
+    var b5_16 = 0.0;
+    var b5_17 = 0.0;
+    var b5_18 = 0.0;
+    var b5_19 = 0.0;
+    var b5_20 = 0.0;
+    var b5_21 = 0.0;
+    var b5_22 = 0.0;
+    var b5_23 = 0.0;
+    var b6_0 = 0.0;
+    var b6_1 = 0.0;
+    var b6_2 = 0.0;
+    var b6_3 = 0.0;
+    var b6_4 = 0.0;
+    var b6_5 = 0.0;
+    var b6_6 = 0.0;
+    var b6_7 = 0.0;
+    var b6_8 = 0.0;
+    var b6_9 = 0.0;
+    var b6_10 = 0.0;
+    var b6_11 = 0.0;
+    var b6_12 = 0.0;
+    var b6_13 = 0.0;
+    var b6_14 = 0.0;
+    var b6_15 = 0.0;
+    var b6_16 = 0.0;
+    var b6_17 = 0.0;
+    var b6_18 = 0.0;
+    var b6_19 = 0.0;
+    var b6_20 = 0.0;
+    var b6_21 = 0.0;
+    var b6_22 = 0.0;
+    var b6_23 = 0.0;
+    var b7_0 = 0.0;
+    var b7_1 = 0.0;
+    var b7_2 = 0.0;
+    var b7_3 = 0.0;
+    var b7_4 = 0.0;
+    var b7_5 = 0.0;
+    var b7_6 = 0.0;
+    var b7_7 = 0.0;
+    var b7_8 = 0.0;
+    var b7_9 = 0.0;
+    var b7_10 = 0.0;
+    var b7_11 = 0.0;
+    var b7_12 = 0.0;
+    var b7_13 = 0.0;
+    var b7_14 = 0.0;
+    var b7_15 = 0.0;
+    var b7_16 = 0.0;
+    var b7_17 = 0.0;
+    var b7_18 = 0.0;
+    var b7_19 = 0.0;
+    var b7_20 = 0.0;
+    var b7_21 = 0.0;
+    var b7_22 = 0.0;
+    var b7_23 = 0.0;
+        {
+            let iy = source_index(min(i32(oy0) + 0, last_row) - pad_top, hl);
+            let rb = iy * in_w;
+            b0_0 = select(0.0, max(x[select(0u, u32(rb + pc0) * cin + ci, ok_c && iy >= 0 && pc0 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc0 >= 0);
+            b0_1 = select(0.0, max(x[select(0u, u32(rb + pc1) * cin + ci, ok_c && iy >= 0 && pc1 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc1 >= 0);
+            b0_2 = select(0.0, max(x[select(0u, u32(rb + pc2) * cin + ci, ok_c && iy >= 0 && pc2 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc2 >= 0);
+            b0_3 = select(0.0, max(x[select(0u, u32(rb + pc3) * cin + ci, ok_c && iy >= 0 && pc3 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc3 >= 0);
+            b0_4 = select(0.0, max(x[select(0u, u32(rb + pc4) * cin + ci, ok_c && iy >= 0 && pc4 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc4 >= 0);
+            b0_5 = select(0.0, max(x[select(0u, u32(rb + pc5) * cin + ci, ok_c && iy >= 0 && pc5 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc5 >= 0);
+            b0_6 = select(0.0, max(x[select(0u, u32(rb + pc6) * cin + ci, ok_c && iy >= 0 && pc6 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc6 >= 0);
+            b0_7 = select(0.0, max(x[select(0u, u32(rb + pc7) * cin + ci, ok_c && iy >= 0 && pc7 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc7 >= 0);
+            b0_8 = select(0.0, max(x[select(0u, u32(rb + pc8) * cin + ci, ok_c && iy >= 0 && pc8 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc8 >= 0);
+            b0_9 = select(0.0, max(x[select(0u, u32(rb + pc9) * cin + ci, ok_c && iy >= 0 && pc9 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc9 >= 0);
+            b0_10 = select(0.0, max(x[select(0u, u32(rb + pc10) * cin + ci, ok_c && iy >= 0 && pc10 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc10 >= 0);
+            b0_11 = select(0.0, max(x[select(0u, u32(rb + pc11) * cin + ci, ok_c && iy >= 0 && pc11 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc11 >= 0);
+            b0_12 = select(0.0, max(x[select(0u, u32(rb + pc12) * cin + ci, ok_c && iy >= 0 && pc12 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc12 >= 0);
+            b0_13 = select(0.0, max(x[select(0u, u32(rb + pc13) * cin + ci, ok_c && iy >= 0 && pc13 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc13 >= 0);
+            b0_14 = select(0.0, max(x[select(0u, u32(rb + pc14) * cin + ci, ok_c && iy >= 0 && pc14 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc14 >= 0);
+            b0_15 = select(0.0, max(x[select(0u, u32(rb + pc15) * cin + ci, ok_c && iy >= 0 && pc15 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc15 >= 0);
+            b0_16 = select(0.0, max(x[select(0u, u32(rb + pc16) * cin + ci, ok_c && iy >= 0 && pc16 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc16 >= 0);
+            b0_17 = select(0.0, max(x[select(0u, u32(rb + pc17) * cin + ci, ok_c && iy >= 0 && pc17 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc17 >= 0);
+            b0_18 = select(0.0, max(x[select(0u, u32(rb + pc18) * cin + ci, ok_c && iy >= 0 && pc18 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc18 >= 0);
+            b0_19 = select(0.0, max(x[select(0u, u32(rb + pc19) * cin + ci, ok_c && iy >= 0 && pc19 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc19 >= 0);
+            b0_20 = select(0.0, max(x[select(0u, u32(rb + pc20) * cin + ci, ok_c && iy >= 0 && pc20 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc20 >= 0);
+            b0_21 = select(0.0, max(x[select(0u, u32(rb + pc21) * cin + ci, ok_c && iy >= 0 && pc21 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc21 >= 0);
+            b0_22 = select(0.0, max(x[select(0u, u32(rb + pc22) * cin + ci, ok_c && iy >= 0 && pc22 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc22 >= 0);
+            b0_23 = select(0.0, max(x[select(0u, u32(rb + pc23) * cin + ci, ok_c && iy >= 0 && pc23 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc23 >= 0);
+        }
+        {
+            let iy = source_index(min(i32(oy0) + 1, last_row) - pad_top, hl);
+            let rb = iy * in_w;
+            b1_0 = select(0.0, max(x[select(0u, u32(rb + pc0) * cin + ci, ok_c && iy >= 0 && pc0 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc0 >= 0);
+            b1_1 = select(0.0, max(x[select(0u, u32(rb + pc1) * cin + ci, ok_c && iy >= 0 && pc1 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc1 >= 0);
+            b1_2 = select(0.0, max(x[select(0u, u32(rb + pc2) * cin + ci, ok_c && iy >= 0 && pc2 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc2 >= 0);
+            b1_3 = select(0.0, max(x[select(0u, u32(rb + pc3) * cin + ci, ok_c && iy >= 0 && pc3 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc3 >= 0);
+            b1_4 = select(0.0, max(x[select(0u, u32(rb + pc4) * cin + ci, ok_c && iy >= 0 && pc4 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc4 >= 0);
+            b1_5 = select(0.0, max(x[select(0u, u32(rb + pc5) * cin + ci, ok_c && iy >= 0 && pc5 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc5 >= 0);
+            b1_6 = select(0.0, max(x[select(0u, u32(rb + pc6) * cin + ci, ok_c && iy >= 0 && pc6 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc6 >= 0);
+            b1_7 = select(0.0, max(x[select(0u, u32(rb + pc7) * cin + ci, ok_c && iy >= 0 && pc7 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc7 >= 0);
+            b1_8 = select(0.0, max(x[select(0u, u32(rb + pc8) * cin + ci, ok_c && iy >= 0 && pc8 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc8 >= 0);
+            b1_9 = select(0.0, max(x[select(0u, u32(rb + pc9) * cin + ci, ok_c && iy >= 0 && pc9 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc9 >= 0);
+            b1_10 = select(0.0, max(x[select(0u, u32(rb + pc10) * cin + ci, ok_c && iy >= 0 && pc10 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc10 >= 0);
+            b1_11 = select(0.0, max(x[select(0u, u32(rb + pc11) * cin + ci, ok_c && iy >= 0 && pc11 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc11 >= 0);
+            b1_12 = select(0.0, max(x[select(0u, u32(rb + pc12) * cin + ci, ok_c && iy >= 0 && pc12 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc12 >= 0);
+            b1_13 = select(0.0, max(x[select(0u, u32(rb + pc13) * cin + ci, ok_c && iy >= 0 && pc13 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc13 >= 0);
+            b1_14 = select(0.0, max(x[select(0u, u32(rb + pc14) * cin + ci, ok_c && iy >= 0 && pc14 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc14 >= 0);
+            b1_15 = select(0.0, max(x[select(0u, u32(rb + pc15) * cin + ci, ok_c && iy >= 0 && pc15 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc15 >= 0);
+            b1_16 = select(0.0, max(x[select(0u, u32(rb + pc16) * cin + ci, ok_c && iy >= 0 && pc16 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc16 >= 0);
+            b1_17 = select(0.0, max(x[select(0u, u32(rb + pc17) * cin + ci, ok_c && iy >= 0 && pc17 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc17 >= 0);
+            b1_18 = select(0.0, max(x[select(0u, u32(rb + pc18) * cin + ci, ok_c && iy >= 0 && pc18 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc18 >= 0);
+            b1_19 = select(0.0, max(x[select(0u, u32(rb + pc19) * cin + ci, ok_c && iy >= 0 && pc19 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc19 >= 0);
+            b1_20 = select(0.0, max(x[select(0u, u32(rb + pc20) * cin + ci, ok_c && iy >= 0 && pc20 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc20 >= 0);
+            b1_21 = select(0.0, max(x[select(0u, u32(rb + pc21) * cin + ci, ok_c && iy >= 0 && pc21 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc21 >= 0);
+            b1_22 = select(0.0, max(x[select(0u, u32(rb + pc22) * cin + ci, ok_c && iy >= 0 && pc22 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc22 >= 0);
+            b1_23 = select(0.0, max(x[select(0u, u32(rb + pc23) * cin + ci, ok_c && iy >= 0 && pc23 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc23 >= 0);
+        }
+        {
+            let iy = source_index(min(i32(oy0) + 2, last_row) - pad_top, hl);
+            let rb = iy * in_w;
+            b2_0 = select(0.0, max(x[select(0u, u32(rb + pc0) * cin + ci, ok_c && iy >= 0 && pc0 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc0 >= 0);
+            b2_1 = select(0.0, max(x[select(0u, u32(rb + pc1) * cin + ci, ok_c && iy >= 0 && pc1 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc1 >= 0);
+            b2_2 = select(0.0, max(x[select(0u, u32(rb + pc2) * cin + ci, ok_c && iy >= 0 && pc2 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc2 >= 0);
+            b2_3 = select(0.0, max(x[select(0u, u32(rb + pc3) * cin + ci, ok_c && iy >= 0 && pc3 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc3 >= 0);
+            b2_4 = select(0.0, max(x[select(0u, u32(rb + pc4) * cin + ci, ok_c && iy >= 0 && pc4 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc4 >= 0);
+            b2_5 = select(0.0, max(x[select(0u, u32(rb + pc5) * cin + ci, ok_c && iy >= 0 && pc5 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc5 >= 0);
+            b2_6 = select(0.0, max(x[select(0u, u32(rb + pc6) * cin + ci, ok_c && iy >= 0 && pc6 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc6 >= 0);
+            b2_7 = select(0.0, max(x[select(0u, u32(rb + pc7) * cin + ci, ok_c && iy >= 0 && pc7 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc7 >= 0);
+            b2_8 = select(0.0, max(x[select(0u, u32(rb + pc8) * cin + ci, ok_c && iy >= 0 && pc8 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc8 >= 0);
+            b2_9 = select(0.0, max(x[select(0u, u32(rb + pc9) * cin + ci, ok_c && iy >= 0 && pc9 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc9 >= 0);
+            b2_10 = select(0.0, max(x[select(0u, u32(rb + pc10) * cin + ci, ok_c && iy >= 0 && pc10 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc10 >= 0);
+            b2_11 = select(0.0, max(x[select(0u, u32(rb + pc11) * cin + ci, ok_c && iy >= 0 && pc11 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc11 >= 0);
+            b2_12 = select(0.0, max(x[select(0u, u32(rb + pc12) * cin + ci, ok_c && iy >= 0 && pc12 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc12 >= 0);
+            b2_13 = select(0.0, max(x[select(0u, u32(rb + pc13) * cin + ci, ok_c && iy >= 0 && pc13 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc13 >= 0);
+            b2_14 = select(0.0, max(x[select(0u, u32(rb + pc14) * cin + ci, ok_c && iy >= 0 && pc14 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc14 >= 0);
+            b2_15 = select(0.0, max(x[select(0u, u32(rb + pc15) * cin + ci, ok_c && iy >= 0 && pc15 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc15 >= 0);
+            b2_16 = select(0.0, max(x[select(0u, u32(rb + pc16) * cin + ci, ok_c && iy >= 0 && pc16 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc16 >= 0);
+            b2_17 = select(0.0, max(x[select(0u, u32(rb + pc17) * cin + ci, ok_c && iy >= 0 && pc17 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc17 >= 0);
+            b2_18 = select(0.0, max(x[select(0u, u32(rb + pc18) * cin + ci, ok_c && iy >= 0 && pc18 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc18 >= 0);
+            b2_19 = select(0.0, max(x[select(0u, u32(rb + pc19) * cin + ci, ok_c && iy >= 0 && pc19 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc19 >= 0);
+            b2_20 = select(0.0, max(x[select(0u, u32(rb + pc20) * cin + ci, ok_c && iy >= 0 && pc20 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc20 >= 0);
+            b2_21 = select(0.0, max(x[select(0u, u32(rb + pc21) * cin + ci, ok_c && iy >= 0 && pc21 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc21 >= 0);
+            b2_22 = select(0.0, max(x[select(0u, u32(rb + pc22) * cin + ci, ok_c && iy >= 0 && pc22 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc22 >= 0);
+            b2_23 = select(0.0, max(x[select(0u, u32(rb + pc23) * cin + ci, ok_c && iy >= 0 && pc23 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc23 >= 0);
+        }
+        {
+            let iy = source_index(min(i32(oy0) + 3, last_row) - pad_top, hl);
+            let rb = iy * in_w;
+            b3_0 = select(0.0, max(x[select(0u, u32(rb + pc0) * cin + ci, ok_c && iy >= 0 && pc0 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc0 >= 0);
+            b3_1 = select(0.0, max(x[select(0u, u32(rb + pc1) * cin + ci, ok_c && iy >= 0 && pc1 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc1 >= 0);
+            b3_2 = select(0.0, max(x[select(0u, u32(rb + pc2) * cin + ci, ok_c && iy >= 0 && pc2 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc2 >= 0);
+            b3_3 = select(0.0, max(x[select(0u, u32(rb + pc3) * cin + ci, ok_c && iy >= 0 && pc3 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc3 >= 0);
+            b3_4 = select(0.0, max(x[select(0u, u32(rb + pc4) * cin + ci, ok_c && iy >= 0 && pc4 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc4 >= 0);
+            b3_5 = select(0.0, max(x[select(0u, u32(rb + pc5) * cin + ci, ok_c && iy >= 0 && pc5 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc5 >= 0);
+            b3_6 = select(0.0, max(x[select(0u, u32(rb + pc6) * cin + ci, ok_c && iy >= 0 && pc6 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc6 >= 0);
+            b3_7 = select(0.0, max(x[select(0u, u32(rb + pc7) * cin + ci, ok_c && iy >= 0 && pc7 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc7 >= 0);
+            b3_8 = select(0.0, max(x[select(0u, u32(rb + pc8) * cin + ci, ok_c && iy >= 0 && pc8 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc8 >= 0);
+            b3_9 = select(0.0, max(x[select(0u, u32(rb + pc9) * cin + ci, ok_c && iy >= 0 && pc9 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc9 >= 0);
+            b3_10 = select(0.0, max(x[select(0u, u32(rb + pc10) * cin + ci, ok_c && iy >= 0 && pc10 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc10 >= 0);
+            b3_11 = select(0.0, max(x[select(0u, u32(rb + pc11) * cin + ci, ok_c && iy >= 0 && pc11 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc11 >= 0);
+            b3_12 = select(0.0, max(x[select(0u, u32(rb + pc12) * cin + ci, ok_c && iy >= 0 && pc12 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc12 >= 0);
+            b3_13 = select(0.0, max(x[select(0u, u32(rb + pc13) * cin + ci, ok_c && iy >= 0 && pc13 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc13 >= 0);
+            b3_14 = select(0.0, max(x[select(0u, u32(rb + pc14) * cin + ci, ok_c && iy >= 0 && pc14 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc14 >= 0);
+            b3_15 = select(0.0, max(x[select(0u, u32(rb + pc15) * cin + ci, ok_c && iy >= 0 && pc15 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc15 >= 0);
+            b3_16 = select(0.0, max(x[select(0u, u32(rb + pc16) * cin + ci, ok_c && iy >= 0 && pc16 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc16 >= 0);
+            b3_17 = select(0.0, max(x[select(0u, u32(rb + pc17) * cin + ci, ok_c && iy >= 0 && pc17 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc17 >= 0);
+            b3_18 = select(0.0, max(x[select(0u, u32(rb + pc18) * cin + ci, ok_c && iy >= 0 && pc18 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc18 >= 0);
+            b3_19 = select(0.0, max(x[select(0u, u32(rb + pc19) * cin + ci, ok_c && iy >= 0 && pc19 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc19 >= 0);
+            b3_20 = select(0.0, max(x[select(0u, u32(rb + pc20) * cin + ci, ok_c && iy >= 0 && pc20 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc20 >= 0);
+            b3_21 = select(0.0, max(x[select(0u, u32(rb + pc21) * cin + ci, ok_c && iy >= 0 && pc21 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc21 >= 0);
+            b3_22 = select(0.0, max(x[select(0u, u32(rb + pc22) * cin + ci, ok_c && iy >= 0 && pc22 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc22 >= 0);
+            b3_23 = select(0.0, max(x[select(0u, u32(rb + pc23) * cin + ci, ok_c && iy >= 0 && pc23 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc23 >= 0);
+        }
+        {
+            let iy = source_index(min(i32(oy0) + 4, last_row) - pad_top, hl);
+            let rb = iy * in_w;
+            b4_0 = select(0.0, max(x[select(0u, u32(rb + pc0) * cin + ci, ok_c && iy >= 0 && pc0 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc0 >= 0);
+            b4_1 = select(0.0, max(x[select(0u, u32(rb + pc1) * cin + ci, ok_c && iy >= 0 && pc1 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc1 >= 0);
+            b4_2 = select(0.0, max(x[select(0u, u32(rb + pc2) * cin + ci, ok_c && iy >= 0 && pc2 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc2 >= 0);
+            b4_3 = select(0.0, max(x[select(0u, u32(rb + pc3) * cin + ci, ok_c && iy >= 0 && pc3 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc3 >= 0);
+            b4_4 = select(0.0, max(x[select(0u, u32(rb + pc4) * cin + ci, ok_c && iy >= 0 && pc4 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc4 >= 0);
+            b4_5 = select(0.0, max(x[select(0u, u32(rb + pc5) * cin + ci, ok_c && iy >= 0 && pc5 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc5 >= 0);
+            b4_6 = select(0.0, max(x[select(0u, u32(rb + pc6) * cin + ci, ok_c && iy >= 0 && pc6 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc6 >= 0);
+            b4_7 = select(0.0, max(x[select(0u, u32(rb + pc7) * cin + ci, ok_c && iy >= 0 && pc7 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc7 >= 0);
+            b4_8 = select(0.0, max(x[select(0u, u32(rb + pc8) * cin + ci, ok_c && iy >= 0 && pc8 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc8 >= 0);
+            b4_9 = select(0.0, max(x[select(0u, u32(rb + pc9) * cin + ci, ok_c && iy >= 0 && pc9 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc9 >= 0);
+            b4_10 = select(0.0, max(x[select(0u, u32(rb + pc10) * cin + ci, ok_c && iy >= 0 && pc10 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc10 >= 0);
+            b4_11 = select(0.0, max(x[select(0u, u32(rb + pc11) * cin + ci, ok_c && iy >= 0 && pc11 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc11 >= 0);
+            b4_12 = select(0.0, max(x[select(0u, u32(rb + pc12) * cin + ci, ok_c && iy >= 0 && pc12 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc12 >= 0);
+            b4_13 = select(0.0, max(x[select(0u, u32(rb + pc13) * cin + ci, ok_c && iy >= 0 && pc13 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc13 >= 0);
+            b4_14 = select(0.0, max(x[select(0u, u32(rb + pc14) * cin + ci, ok_c && iy >= 0 && pc14 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc14 >= 0);
+            b4_15 = select(0.0, max(x[select(0u, u32(rb + pc15) * cin + ci, ok_c && iy >= 0 && pc15 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc15 >= 0);
+            b4_16 = select(0.0, max(x[select(0u, u32(rb + pc16) * cin + ci, ok_c && iy >= 0 && pc16 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc16 >= 0);
+            b4_17 = select(0.0, max(x[select(0u, u32(rb + pc17) * cin + ci, ok_c && iy >= 0 && pc17 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc17 >= 0);
+            b4_18 = select(0.0, max(x[select(0u, u32(rb + pc18) * cin + ci, ok_c && iy >= 0 && pc18 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc18 >= 0);
+            b4_19 = select(0.0, max(x[select(0u, u32(rb + pc19) * cin + ci, ok_c && iy >= 0 && pc19 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc19 >= 0);
+            b4_20 = select(0.0, max(x[select(0u, u32(rb + pc20) * cin + ci, ok_c && iy >= 0 && pc20 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc20 >= 0);
+            b4_21 = select(0.0, max(x[select(0u, u32(rb + pc21) * cin + ci, ok_c && iy >= 0 && pc21 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc21 >= 0);
+            b4_22 = select(0.0, max(x[select(0u, u32(rb + pc22) * cin + ci, ok_c && iy >= 0 && pc22 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc22 >= 0);
+            b4_23 = select(0.0, max(x[select(0u, u32(rb + pc23) * cin + ci, ok_c && iy >= 0 && pc23 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc23 >= 0);
+        }
+        {
+            let iy = source_index(min(i32(oy0) + 5, last_row) - pad_top, hl);
+            let rb = iy * in_w;
+            b5_0 = select(0.0, max(x[select(0u, u32(rb + pc0) * cin + ci, ok_c && iy >= 0 && pc0 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc0 >= 0);
+            b5_1 = select(0.0, max(x[select(0u, u32(rb + pc1) * cin + ci, ok_c && iy >= 0 && pc1 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc1 >= 0);
+            b5_2 = select(0.0, max(x[select(0u, u32(rb + pc2) * cin + ci, ok_c && iy >= 0 && pc2 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc2 >= 0);
+            b5_3 = select(0.0, max(x[select(0u, u32(rb + pc3) * cin + ci, ok_c && iy >= 0 && pc3 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc3 >= 0);
+            b5_4 = select(0.0, max(x[select(0u, u32(rb + pc4) * cin + ci, ok_c && iy >= 0 && pc4 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc4 >= 0);
+            b5_5 = select(0.0, max(x[select(0u, u32(rb + pc5) * cin + ci, ok_c && iy >= 0 && pc5 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc5 >= 0);
+            b5_6 = select(0.0, max(x[select(0u, u32(rb + pc6) * cin + ci, ok_c && iy >= 0 && pc6 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc6 >= 0);
+            b5_7 = select(0.0, max(x[select(0u, u32(rb + pc7) * cin + ci, ok_c && iy >= 0 && pc7 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc7 >= 0);
+            b5_8 = select(0.0, max(x[select(0u, u32(rb + pc8) * cin + ci, ok_c && iy >= 0 && pc8 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc8 >= 0);
+            b5_9 = select(0.0, max(x[select(0u, u32(rb + pc9) * cin + ci, ok_c && iy >= 0 && pc9 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc9 >= 0);
+            b5_10 = select(0.0, max(x[select(0u, u32(rb + pc10) * cin + ci, ok_c && iy >= 0 && pc10 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc10 >= 0);
+            b5_11 = select(0.0, max(x[select(0u, u32(rb + pc11) * cin + ci, ok_c && iy >= 0 && pc11 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc11 >= 0);
+            b5_12 = select(0.0, max(x[select(0u, u32(rb + pc12) * cin + ci, ok_c && iy >= 0 && pc12 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc12 >= 0);
+            b5_13 = select(0.0, max(x[select(0u, u32(rb + pc13) * cin + ci, ok_c && iy >= 0 && pc13 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc13 >= 0);
+            b5_14 = select(0.0, max(x[select(0u, u32(rb + pc14) * cin + ci, ok_c && iy >= 0 && pc14 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc14 >= 0);
+            b5_15 = select(0.0, max(x[select(0u, u32(rb + pc15) * cin + ci, ok_c && iy >= 0 && pc15 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc15 >= 0);
+            b5_16 = select(0.0, max(x[select(0u, u32(rb + pc16) * cin + ci, ok_c && iy >= 0 && pc16 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc16 >= 0);
+            b5_17 = select(0.0, max(x[select(0u, u32(rb + pc17) * cin + ci, ok_c && iy >= 0 && pc17 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc17 >= 0);
+            b5_18 = select(0.0, max(x[select(0u, u32(rb + pc18) * cin + ci, ok_c && iy >= 0 && pc18 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc18 >= 0);
+            b5_19 = select(0.0, max(x[select(0u, u32(rb + pc19) * cin + ci, ok_c && iy >= 0 && pc19 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc19 >= 0);
+            b5_20 = select(0.0, max(x[select(0u, u32(rb + pc20) * cin + ci, ok_c && iy >= 0 && pc20 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc20 >= 0);
+            b5_21 = select(0.0, max(x[select(0u, u32(rb + pc21) * cin + ci, ok_c && iy >= 0 && pc21 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc21 >= 0);
+            b5_22 = select(0.0, max(x[select(0u, u32(rb + pc22) * cin + ci, ok_c && iy >= 0 && pc22 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc22 >= 0);
+            b5_23 = select(0.0, max(x[select(0u, u32(rb + pc23) * cin + ci, ok_c && iy >= 0 && pc23 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc23 >= 0);
+        }
+        {
+            let iy = source_index(min(i32(oy0) + 6, last_row) - pad_top, hl);
+            let rb = iy * in_w;
+            b6_0 = select(0.0, max(x[select(0u, u32(rb + pc0) * cin + ci, ok_c && iy >= 0 && pc0 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc0 >= 0);
+            b6_1 = select(0.0, max(x[select(0u, u32(rb + pc1) * cin + ci, ok_c && iy >= 0 && pc1 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc1 >= 0);
+            b6_2 = select(0.0, max(x[select(0u, u32(rb + pc2) * cin + ci, ok_c && iy >= 0 && pc2 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc2 >= 0);
+            b6_3 = select(0.0, max(x[select(0u, u32(rb + pc3) * cin + ci, ok_c && iy >= 0 && pc3 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc3 >= 0);
+            b6_4 = select(0.0, max(x[select(0u, u32(rb + pc4) * cin + ci, ok_c && iy >= 0 && pc4 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc4 >= 0);
+            b6_5 = select(0.0, max(x[select(0u, u32(rb + pc5) * cin + ci, ok_c && iy >= 0 && pc5 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc5 >= 0);
+            b6_6 = select(0.0, max(x[select(0u, u32(rb + pc6) * cin + ci, ok_c && iy >= 0 && pc6 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc6 >= 0);
+            b6_7 = select(0.0, max(x[select(0u, u32(rb + pc7) * cin + ci, ok_c && iy >= 0 && pc7 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc7 >= 0);
+            b6_8 = select(0.0, max(x[select(0u, u32(rb + pc8) * cin + ci, ok_c && iy >= 0 && pc8 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc8 >= 0);
+            b6_9 = select(0.0, max(x[select(0u, u32(rb + pc9) * cin + ci, ok_c && iy >= 0 && pc9 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc9 >= 0);
+            b6_10 = select(0.0, max(x[select(0u, u32(rb + pc10) * cin + ci, ok_c && iy >= 0 && pc10 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc10 >= 0);
+            b6_11 = select(0.0, max(x[select(0u, u32(rb + pc11) * cin + ci, ok_c && iy >= 0 && pc11 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc11 >= 0);
+            b6_12 = select(0.0, max(x[select(0u, u32(rb + pc12) * cin + ci, ok_c && iy >= 0 && pc12 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc12 >= 0);
+            b6_13 = select(0.0, max(x[select(0u, u32(rb + pc13) * cin + ci, ok_c && iy >= 0 && pc13 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc13 >= 0);
+            b6_14 = select(0.0, max(x[select(0u, u32(rb + pc14) * cin + ci, ok_c && iy >= 0 && pc14 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc14 >= 0);
+            b6_15 = select(0.0, max(x[select(0u, u32(rb + pc15) * cin + ci, ok_c && iy >= 0 && pc15 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc15 >= 0);
+            b6_16 = select(0.0, max(x[select(0u, u32(rb + pc16) * cin + ci, ok_c && iy >= 0 && pc16 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc16 >= 0);
+            b6_17 = select(0.0, max(x[select(0u, u32(rb + pc17) * cin + ci, ok_c && iy >= 0 && pc17 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc17 >= 0);
+            b6_18 = select(0.0, max(x[select(0u, u32(rb + pc18) * cin + ci, ok_c && iy >= 0 && pc18 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc18 >= 0);
+            b6_19 = select(0.0, max(x[select(0u, u32(rb + pc19) * cin + ci, ok_c && iy >= 0 && pc19 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc19 >= 0);
+            b6_20 = select(0.0, max(x[select(0u, u32(rb + pc20) * cin + ci, ok_c && iy >= 0 && pc20 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc20 >= 0);
+            b6_21 = select(0.0, max(x[select(0u, u32(rb + pc21) * cin + ci, ok_c && iy >= 0 && pc21 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc21 >= 0);
+            b6_22 = select(0.0, max(x[select(0u, u32(rb + pc22) * cin + ci, ok_c && iy >= 0 && pc22 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc22 >= 0);
+            b6_23 = select(0.0, max(x[select(0u, u32(rb + pc23) * cin + ci, ok_c && iy >= 0 && pc23 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc23 >= 0);
+        }
+        {
+            let iy = source_index(min(i32(oy0) + 7, last_row) - pad_top, hl);
+            let rb = iy * in_w;
+            b7_0 = select(0.0, max(x[select(0u, u32(rb + pc0) * cin + ci, ok_c && iy >= 0 && pc0 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc0 >= 0);
+            b7_1 = select(0.0, max(x[select(0u, u32(rb + pc1) * cin + ci, ok_c && iy >= 0 && pc1 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc1 >= 0);
+            b7_2 = select(0.0, max(x[select(0u, u32(rb + pc2) * cin + ci, ok_c && iy >= 0 && pc2 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc2 >= 0);
+            b7_3 = select(0.0, max(x[select(0u, u32(rb + pc3) * cin + ci, ok_c && iy >= 0 && pc3 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc3 >= 0);
+            b7_4 = select(0.0, max(x[select(0u, u32(rb + pc4) * cin + ci, ok_c && iy >= 0 && pc4 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc4 >= 0);
+            b7_5 = select(0.0, max(x[select(0u, u32(rb + pc5) * cin + ci, ok_c && iy >= 0 && pc5 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc5 >= 0);
+            b7_6 = select(0.0, max(x[select(0u, u32(rb + pc6) * cin + ci, ok_c && iy >= 0 && pc6 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc6 >= 0);
+            b7_7 = select(0.0, max(x[select(0u, u32(rb + pc7) * cin + ci, ok_c && iy >= 0 && pc7 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc7 >= 0);
+            b7_8 = select(0.0, max(x[select(0u, u32(rb + pc8) * cin + ci, ok_c && iy >= 0 && pc8 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc8 >= 0);
+            b7_9 = select(0.0, max(x[select(0u, u32(rb + pc9) * cin + ci, ok_c && iy >= 0 && pc9 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc9 >= 0);
+            b7_10 = select(0.0, max(x[select(0u, u32(rb + pc10) * cin + ci, ok_c && iy >= 0 && pc10 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc10 >= 0);
+            b7_11 = select(0.0, max(x[select(0u, u32(rb + pc11) * cin + ci, ok_c && iy >= 0 && pc11 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc11 >= 0);
+            b7_12 = select(0.0, max(x[select(0u, u32(rb + pc12) * cin + ci, ok_c && iy >= 0 && pc12 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc12 >= 0);
+            b7_13 = select(0.0, max(x[select(0u, u32(rb + pc13) * cin + ci, ok_c && iy >= 0 && pc13 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc13 >= 0);
+            b7_14 = select(0.0, max(x[select(0u, u32(rb + pc14) * cin + ci, ok_c && iy >= 0 && pc14 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc14 >= 0);
+            b7_15 = select(0.0, max(x[select(0u, u32(rb + pc15) * cin + ci, ok_c && iy >= 0 && pc15 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc15 >= 0);
+            b7_16 = select(0.0, max(x[select(0u, u32(rb + pc16) * cin + ci, ok_c && iy >= 0 && pc16 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc16 >= 0);
+            b7_17 = select(0.0, max(x[select(0u, u32(rb + pc17) * cin + ci, ok_c && iy >= 0 && pc17 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc17 >= 0);
+            b7_18 = select(0.0, max(x[select(0u, u32(rb + pc18) * cin + ci, ok_c && iy >= 0 && pc18 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc18 >= 0);
+            b7_19 = select(0.0, max(x[select(0u, u32(rb + pc19) * cin + ci, ok_c && iy >= 0 && pc19 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc19 >= 0);
+            b7_20 = select(0.0, max(x[select(0u, u32(rb + pc20) * cin + ci, ok_c && iy >= 0 && pc20 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc20 >= 0);
+            b7_21 = select(0.0, max(x[select(0u, u32(rb + pc21) * cin + ci, ok_c && iy >= 0 && pc21 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc21 >= 0);
+            b7_22 = select(0.0, max(x[select(0u, u32(rb + pc22) * cin + ci, ok_c && iy >= 0 && pc22 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc22 >= 0);
+            b7_23 = select(0.0, max(x[select(0u, u32(rb + pc23) * cin + ci, ok_c && iy >= 0 && pc23 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc23 >= 0);
+        }
+    var a0_0_0 = 0.0;
+    var a0_0_1 = 0.0;
+    var a0_0_2 = 0.0;
+    var a0_1_0 = 0.0;
+    var a0_1_1 = 0.0;
+    var a0_1_2 = 0.0;
+    var a0_2_0 = 0.0;
+    var a0_2_1 = 0.0;
+    var a0_2_2 = 0.0;
+    var a0_3_0 = 0.0;
+    var a0_3_1 = 0.0;
+    var a0_3_2 = 0.0;
+    var a0_4_0 = 0.0;
+    var a0_4_1 = 0.0;
+    var a0_4_2 = 0.0;
+    var a0_5_0 = 0.0;
+    var a0_5_1 = 0.0;
+    var a0_5_2 = 0.0;
+    var a0_6_0 = 0.0;
+    var a0_6_1 = 0.0;
+    var a0_6_2 = 0.0;
+    var a0_7_0 = 0.0;
+    var a0_7_1 = 0.0;
+    var a0_7_2 = 0.0;
+    var a0_8_0 = 0.0;
+    var a0_8_1 = 0.0;
+    var a0_8_2 = 0.0;
+    var a0_9_0 = 0.0;
+    var a0_9_1 = 0.0;
+    var a0_9_2 = 0.0;
+    var a0_10_0 = 0.0;
+    var a0_10_1 = 0.0;
+    var a0_10_2 = 0.0;
+    var a0_11_0 = 0.0;
+    var a0_11_1 = 0.0;
+    var a0_11_2 = 0.0;
+    var a0_12_0 = 0.0;
+    var a0_12_1 = 0.0;
+    var a0_12_2 = 0.0;
+    var a0_13_0 = 0.0;
+    var a0_13_1 = 0.0;
+    var a0_13_2 = 0.0;
+    var a0_14_0 = 0.0;
+    var a0_14_1 = 0.0;
+    var a0_14_2 = 0.0;
+    var a0_15_0 = 0.0;
+    var a0_15_1 = 0.0;
+    var a0_15_2 = 0.0;
+    var a1_0_0 = 0.0;
+    var a1_0_1 = 0.0;
+    var a1_0_2 = 0.0;
+    var a1_1_0 = 0.0;
+    var a1_1_1 = 0.0;
+    var a1_1_2 = 0.0;
+    var a1_2_0 = 0.0;
+    var a1_2_1 = 0.0;
+    var a1_2_2 = 0.0;
+    var a1_3_0 = 0.0;
+    var a1_3_1 = 0.0;
+    var a1_3_2 = 0.0;
+    var a1_4_0 = 0.0;
+    var a1_4_1 = 0.0;
+    var a1_4_2 = 0.0;
+    var a1_5_0 = 0.0;
+    var a1_5_1 = 0.0;
+    var a1_5_2 = 0.0;
+    var a1_6_0 = 0.0;
+    var a1_6_1 = 0.0;
+    var a1_6_2 = 0.0;
+    var a1_7_0 = 0.0;
+    var a1_7_1 = 0.0;
+    var a1_7_2 = 0.0;
+    var a1_8_0 = 0.0;
+    var a1_8_1 = 0.0;
+    var a1_8_2 = 0.0;
+    var a1_9_0 = 0.0;
+    var a1_9_1 = 0.0;
+    var a1_9_2 = 0.0;
+    var a1_10_0 = 0.0;
+    var a1_10_1 = 0.0;
+    var a1_10_2 = 0.0;
+    var a1_11_0 = 0.0;
+    var a1_11_1 = 0.0;
+    var a1_11_2 = 0.0;
+    var a1_12_0 = 0.0;
+    var a1_12_1 = 0.0;
+    var a1_12_2 = 0.0;
+    var a1_13_0 = 0.0;
+    var a1_13_1 = 0.0;
+    var a1_13_2 = 0.0;
+    var a1_14_0 = 0.0;
+    var a1_14_1 = 0.0;
+    var a1_14_2 = 0.0;
+    var a1_15_0 = 0.0;
+    var a1_15_1 = 0.0;
+    var a1_15_2 = 0.0;
+    var a2_0_0 = 0.0;
+    var a2_0_1 = 0.0;
+    var a2_0_2 = 0.0;
+    var a2_1_0 = 0.0;
+    var a2_1_1 = 0.0;
+    var a2_1_2 = 0.0;
+    var a2_2_0 = 0.0;
+    var a2_2_1 = 0.0;
+    var a2_2_2 = 0.0;
+    var a2_3_0 = 0.0;
+    var a2_3_1 = 0.0;
+    var a2_3_2 = 0.0;
+    var a2_4_0 = 0.0;
+    var a2_4_1 = 0.0;
+    var a2_4_2 = 0.0;
+    var a2_5_0 = 0.0;
+    var a2_5_1 = 0.0;
+    var a2_5_2 = 0.0;
+    var a2_6_0 = 0.0;
+    var a2_6_1 = 0.0;
+    var a2_6_2 = 0.0;
+    var a2_7_0 = 0.0;
+    var a2_7_1 = 0.0;
+    var a2_7_2 = 0.0;
+    var a2_8_0 = 0.0;
+    var a2_8_1 = 0.0;
+    var a2_8_2 = 0.0;
+    var a2_9_0 = 0.0;
+    var a2_9_1 = 0.0;
+    var a2_9_2 = 0.0;
+    var a2_10_0 = 0.0;
+    var a2_10_1 = 0.0;
+    var a2_10_2 = 0.0;
+    var a2_11_0 = 0.0;
+    var a2_11_1 = 0.0;
+    var a2_11_2 = 0.0;
+    var a2_12_0 = 0.0;
+    var a2_12_1 = 0.0;
+    var a2_12_2 = 0.0;
+    var a2_13_0 = 0.0;
+    var a2_13_1 = 0.0;
+    var a2_13_2 = 0.0;
+    var a2_14_0 = 0.0;
+    var a2_14_1 = 0.0;
+    var a2_14_2 = 0.0;
+    var a2_15_0 = 0.0;
+    var a2_15_1 = 0.0;
+    var a2_15_2 = 0.0;
+    var a3_0_0 = 0.0;
+    var a3_0_1 = 0.0;
+    var a3_0_2 = 0.0;
+    var a3_1_0 = 0.0;
+    var a3_1_1 = 0.0;
+    var a3_1_2 = 0.0;
+    var a3_2_0 = 0.0;
+    var a3_2_1 = 0.0;
+    var a3_2_2 = 0.0;
+    var a3_3_0 = 0.0;
+    var a3_3_1 = 0.0;
+    var a3_3_2 = 0.0;
+    var a3_4_0 = 0.0;
+    var a3_4_1 = 0.0;
+    var a3_4_2 = 0.0;
+    var a3_5_0 = 0.0;
+    var a3_5_1 = 0.0;
+    var a3_5_2 = 0.0;
+    var a3_6_0 = 0.0;
+    var a3_6_1 = 0.0;
+    var a3_6_2 = 0.0;
+    var a3_7_0 = 0.0;
+    var a3_7_1 = 0.0;
+    var a3_7_2 = 0.0;
+    var a3_8_0 = 0.0;
+    var a3_8_1 = 0.0;
+    var a3_8_2 = 0.0;
+    var a3_9_0 = 0.0;
+    var a3_9_1 = 0.0;
+    var a3_9_2 = 0.0;
+    var a3_10_0 = 0.0;
+    var a3_10_1 = 0.0;
+    var a3_10_2 = 0.0;
+    var a3_11_0 = 0.0;
+    var a3_11_1 = 0.0;
+    var a3_11_2 = 0.0;
+    var a3_12_0 = 0.0;
+    var a3_12_1 = 0.0;
+    var a3_12_2 = 0.0;
+    var a3_13_0 = 0.0;
+    var a3_13_1 = 0.0;
+    var a3_13_2 = 0.0;
+    var a3_14_0 = 0.0;
+    var a3_14_1 = 0.0;
+    var a3_14_2 = 0.0;
+    var a3_15_0 = 0.0;
+    var a3_15_1 = 0.0;
+    var a3_15_2 = 0.0;
+    var a4_0_0 = 0.0;
+    var a4_0_1 = 0.0;
+    var a4_0_2 = 0.0;
+    var a4_1_0 = 0.0;
+    var a4_1_1 = 0.0;
+    var a4_1_2 = 0.0;
+    var a4_2_0 = 0.0;
+    var a4_2_1 = 0.0;
+    var a4_2_2 = 0.0;
+    var a4_3_0 = 0.0;
+    var a4_3_1 = 0.0;
+    var a4_3_2 = 0.0;
+    var a4_4_0 = 0.0;
+    var a4_4_1 = 0.0;
+    var a4_4_2 = 0.0;
+    var a4_5_0 = 0.0;
+    var a4_5_1 = 0.0;
+    var a4_5_2 = 0.0;
+    var a4_6_0 = 0.0;
+    var a4_6_1 = 0.0;
+    var a4_6_2 = 0.0;
+    var a4_7_0 = 0.0;
+    var a4_7_1 = 0.0;
+    var a4_7_2 = 0.0;
+    var a4_8_0 = 0.0;
+    var a4_8_1 = 0.0;
+    var a4_8_2 = 0.0;
+    var a4_9_0 = 0.0;
+    var a4_9_1 = 0.0;
+    var a4_9_2 = 0.0;
+    var a4_10_0 = 0.0;
+    var a4_10_1 = 0.0;
+    var a4_10_2 = 0.0;
+    var a4_11_0 = 0.0;
+    var a4_11_1 = 0.0;
+    var a4_11_2 = 0.0;
+    var a4_12_0 = 0.0;
+    var a4_12_1 = 0.0;
+    var a4_12_2 = 0.0;
+    var a4_13_0 = 0.0;
+    var a4_13_1 = 0.0;
+    var a4_13_2 = 0.0;
+    var a4_14_0 = 0.0;
+    var a4_14_1 = 0.0;
+    var a4_14_2 = 0.0;
+    var a4_15_0 = 0.0;
+    var a4_15_1 = 0.0;
+    var a4_15_2 = 0.0;
+    var a5_0_0 = 0.0;
+    var a5_0_1 = 0.0;
+    var a5_0_2 = 0.0;
+    var a5_1_0 = 0.0;
+    var a5_1_1 = 0.0;
+    var a5_1_2 = 0.0;
+    var a5_2_0 = 0.0;
+    var a5_2_1 = 0.0;
+    var a5_2_2 = 0.0;
+    var a5_3_0 = 0.0;
+    var a5_3_1 = 0.0;
+    var a5_3_2 = 0.0;
+    var a5_4_0 = 0.0;
+    var a5_4_1 = 0.0;
+    var a5_4_2 = 0.0;
+    var a5_5_0 = 0.0;
+    var a5_5_1 = 0.0;
+    var a5_5_2 = 0.0;
+    var a5_6_0 = 0.0;
+    var a5_6_1 = 0.0;
+    var a5_6_2 = 0.0;
+    var a5_7_0 = 0.0;
+    var a5_7_1 = 0.0;
+    var a5_7_2 = 0.0;
+    var a5_8_0 = 0.0;
+    var a5_8_1 = 0.0;
+    var a5_8_2 = 0.0;
+    var a5_9_0 = 0.0;
+    var a5_9_1 = 0.0;
+    var a5_9_2 = 0.0;
+    var a5_10_0 = 0.0;
+    var a5_10_1 = 0.0;
+    var a5_10_2 = 0.0;
+    var a5_11_0 = 0.0;
+    var a5_11_1 = 0.0;
+    var a5_11_2 = 0.0;
+    var a5_12_0 = 0.0;
+    var a5_12_1 = 0.0;
+    var a5_12_2 = 0.0;
+    var a5_13_0 = 0.0;
+    var a5_13_1 = 0.0;
+    var a5_13_2 = 0.0;
+    var a5_14_0 = 0.0;
+    var a5_14_1 = 0.0;
+    var a5_14_2 = 0.0;
+    var a5_15_0 = 0.0;
+    var a5_15_1 = 0.0;
+    var a5_15_2 = 0.0;
+    var a6_0_0 = 0.0;
+    var a6_0_1 = 0.0;
+    var a6_0_2 = 0.0;
+    var a6_1_0 = 0.0;
+    var a6_1_1 = 0.0;
+    var a6_1_2 = 0.0;
+    var a6_2_0 = 0.0;
+    var a6_2_1 = 0.0;
+    var a6_2_2 = 0.0;
+    var a6_3_0 = 0.0;
+    var a6_3_1 = 0.0;
+    var a6_3_2 = 0.0;
+    var a6_4_0 = 0.0;
+    var a6_4_1 = 0.0;
+    var a6_4_2 = 0.0;
+    var a6_5_0 = 0.0;
+    var a6_5_1 = 0.0;
+    var a6_5_2 = 0.0;
+    var a6_6_0 = 0.0;
+    var a6_6_1 = 0.0;
+    var a6_6_2 = 0.0;
+    var a6_7_0 = 0.0;
+    var a6_7_1 = 0.0;
+    var a6_7_2 = 0.0;
+    var a6_8_0 = 0.0;
+    var a6_8_1 = 0.0;
+    var a6_8_2 = 0.0;
+    var a6_9_0 = 0.0;
+    var a6_9_1 = 0.0;
+    var a6_9_2 = 0.0;
+    var a6_10_0 = 0.0;
+    var a6_10_1 = 0.0;
+    var a6_10_2 = 0.0;
+    var a6_11_0 = 0.0;
+    var a6_11_1 = 0.0;
+    var a6_11_2 = 0.0;
+    var a6_12_0 = 0.0;
+    var a6_12_1 = 0.0;
+    var a6_12_2 = 0.0;
+    var a6_13_0 = 0.0;
+    var a6_13_1 = 0.0;
+    var a6_13_2 = 0.0;
+    var a6_14_0 = 0.0;
+    var a6_14_1 = 0.0;
+    var a6_14_2 = 0.0;
+    var a6_15_0 = 0.0;
+    var a6_15_1 = 0.0;
+    var a6_15_2 = 0.0;
+    var a7_0_0 = 0.0;
+    var a7_0_1 = 0.0;
+    var a7_0_2 = 0.0;
+    var a7_1_0 = 0.0;
+    var a7_1_1 = 0.0;
+    var a7_1_2 = 0.0;
+    var a7_2_0 = 0.0;
+    var a7_2_1 = 0.0;
+    var a7_2_2 = 0.0;
+    var a7_3_0 = 0.0;
+    var a7_3_1 = 0.0;
+    var a7_3_2 = 0.0;
+    var a7_4_0 = 0.0;
+    var a7_4_1 = 0.0;
+    var a7_4_2 = 0.0;
+    var a7_5_0 = 0.0;
+    var a7_5_1 = 0.0;
+    var a7_5_2 = 0.0;
+    var a7_6_0 = 0.0;
+    var a7_6_1 = 0.0;
+    var a7_6_2 = 0.0;
+    var a7_7_0 = 0.0;
+    var a7_7_1 = 0.0;
+    var a7_7_2 = 0.0;
+    var a7_8_0 = 0.0;
+    var a7_8_1 = 0.0;
+    var a7_8_2 = 0.0;
+    var a7_9_0 = 0.0;
+    var a7_9_1 = 0.0;
+    var a7_9_2 = 0.0;
+    var a7_10_0 = 0.0;
+    var a7_10_1 = 0.0;
+    var a7_10_2 = 0.0;
+    var a7_11_0 = 0.0;
+    var a7_11_1 = 0.0;
+    var a7_11_2 = 0.0;
+    var a7_12_0 = 0.0;
+    var a7_12_1 = 0.0;
+    var a7_12_2 = 0.0;
+    var a7_13_0 = 0.0;
+    var a7_13_1 = 0.0;
+    var a7_13_2 = 0.0;
+    var a7_14_0 = 0.0;
+    var a7_14_1 = 0.0;
+    var a7_14_2 = 0.0;
+    var a7_15_0 = 0.0;
+    var a7_15_1 = 0.0;
+    var a7_15_2 = 0.0;
+    for (var ky = 0u; ky < 9u; ky++) {
+        let w0 = weights[(ky * 9u + 0u) * cin + ci];
+        let w1 = weights[(ky * 9u + 1u) * cin + ci];
+        let w2 = weights[(ky * 9u + 2u) * cin + ci];
+        let w3 = weights[(ky * 9u + 3u) * cin + ci];
+        let w4 = weights[(ky * 9u + 4u) * cin + ci];
+        let w5 = weights[(ky * 9u + 5u) * cin + ci];
+        let w6 = weights[(ky * 9u + 6u) * cin + ci];
+        let w7 = weights[(ky * 9u + 7u) * cin + ci];
+        let w8 = weights[(ky * 9u + 8u) * cin + ci];
+        a0_0_0 = fma(b0_8, w8.x, fma(b0_7, w7.x, fma(b0_6, w6.x, fma(b0_5, w5.x, fma(b0_4, w4.x, fma(b0_3, w3.x, fma(b0_2, w2.x, fma(b0_1, w1.x, fma(b0_0, w0.x, a0_0_0)))))))));
+        a0_0_1 = fma(b0_8, w8.y, fma(b0_7, w7.y, fma(b0_6, w6.y, fma(b0_5, w5.y, fma(b0_4, w4.y, fma(b0_3, w3.y, fma(b0_2, w2.y, fma(b0_1, w1.y, fma(b0_0, w0.y, a0_0_1)))))))));
+        a0_0_2 = fma(b0_8, w8.z, fma(b0_7, w7.z, fma(b0_6, w6.z, fma(b0_5, w5.z, fma(b0_4, w4.z, fma(b0_3, w3.z, fma(b0_2, w2.z, fma(b0_1, w1.z, fma(b0_0, w0.z, a0_0_2)))))))));
+        a0_1_0 = fma(b0_9, w8.x, fma(b0_8, w7.x, fma(b0_7, w6.x, fma(b0_6, w5.x, fma(b0_5, w4.x, fma(b0_4, w3.x, fma(b0_3, w2.x, fma(b0_2, w1.x, fma(b0_1, w0.x, a0_1_0)))))))));
+        a0_1_1 = fma(b0_9, w8.y, fma(b0_8, w7.y, fma(b0_7, w6.y, fma(b0_6, w5.y, fma(b0_5, w4.y, fma(b0_4, w3.y, fma(b0_3, w2.y, fma(b0_2, w1.y, fma(b0_1, w0.y, a0_1_1)))))))));
+        a0_1_2 = fma(b0_9, w8.z, fma(b0_8, w7.z, fma(b0_7, w6.z, fma(b0_6, w5.z, fma(b0_5, w4.z, fma(b0_4, w3.z, fma(b0_3, w2.z, fma(b0_2, w1.z, fma(b0_1, w0.z, a0_1_2)))))))));
+        a0_2_0 = fma(b0_10, w8.x, fma(b0_9, w7.x, fma(b0_8, w6.x, fma(b0_7, w5.x, fma(b0_6, w4.x, fma(b0_5, w3.x, fma(b0_4, w2.x, fma(b0_3, w1.x, fma(b0_2, w0.x, a0_2_0)))))))));
+        a0_2_1 = fma(b0_10, w8.y, fma(b0_9, w7.y, fma(b0_8, w6.y, fma(b0_7, w5.y, fma(b0_6, w4.y, fma(b0_5, w3.y, fma(b0_4, w2.y, fma(b0_3, w1.y, fma(b0_2, w0.y, a0_2_1)))))))));
+        a0_2_2 = fma(b0_10, w8.z, fma(b0_9, w7.z, fma(b0_8, w6.z, fma(b0_7, w5.z, fma(b0_6, w4.z, fma(b0_5, w3.z, fma(b0_4, w2.z, fma(b0_3, w1.z, fma(b0_2, w0.z, a0_2_2)))))))));
+        a0_3_0 = fma(b0_11, w8.x, fma(b0_10, w7.x, fma(b0_9, w6.x, fma(b0_8, w5.x, fma(b0_7, w4.x, fma(b0_6, w3.x, fma(b0_5, w2.x, fma(b0_4, w1.x, fma(b0_3, w0.x, a0_3_0)))))))));
+        a0_3_1 = fma(b0_11, w8.y, fma(b0_10, w7.y, fma(b0_9, w6.y, fma(b0_8, w5.y, fma(b0_7, w4.y, fma(b0_6, w3.y, fma(b0_5, w2.y, fma(b0_4, w1.y, fma(b0_3, w0.y, a0_3_1)))))))));
+        a0_3_2 = fma(b0_11, w8.z, fma(b0_10, w7.z, fma(b0_9, w6.z, fma(b0_8, w5.z, fma(b0_7, w4.z, fma(b0_6, w3.z, fma(b0_5, w2.z, fma(b0_4, w1.z, fma(b0_3, w0.z, a0_3_2)))))))));
+        a0_4_0 = fma(b0_12, w8.x, fma(b0_11, w7.x, fma(b0_10, w6.x, fma(b0_9, w5.x, fma(b0_8, w4.x, fma(b0_7, w3.x, fma(b0_6, w2.x, fma(b0_5, w1.x, fma(b0_4, w0.x, a0_4_0)))))))));
+        a0_4_1 = fma(b0_12, w8.y, fma(b0_11, w7.y, fma(b0_10, w6.y, fma(b0_9, w5.y, fma(b0_8, w4.y, fma(b0_7, w3.y, fma(b0_6, w2.y, fma(b0_5, w1.y, fma(b0_4, w0.y, a0_4_1)))))))));
+        a0_4_2 = fma(b0_12, w8.z, fma(b0_11, w7.z, fma(b0_10, w6.z, fma(b0_9, w5.z, fma(b0_8, w4.z, fma(b0_7, w3.z, fma(b0_6, w2.z, fma(b0_5, w1.z, fma(b0_4, w0.z, a0_4_2)))))))));
+        a0_5_0 = fma(b0_13, w8.x, fma(b0_12, w7.x, fma(b0_11, w6.x, fma(b0_10, w5.x, fma(b0_9, w4.x, fma(b0_8, w3.x, fma(b0_7, w2.x, fma(b0_6, w1.x, fma(b0_5, w0.x, a0_5_0)))))))));
+        a0_5_1 = fma(b0_13, w8.y, fma(b0_12, w7.y, fma(b0_11, w6.y, fma(b0_10, w5.y, fma(b0_9, w4.y, fma(b0_8, w3.y, fma(b0_7, w2.y, fma(b0_6, w1.y, fma(b0_5, w0.y, a0_5_1)))))))));
+        a0_5_2 = fma(b0_13, w8.z, fma(b0_12, w7.z, fma(b0_11, w6.z, fma(b0_10, w5.z, fma(b0_9, w4.z, fma(b0_8, w3.z, fma(b0_7, w2.z, fma(b0_6, w1.z, fma(b0_5, w0.z, a0_5_2)))))))));
+        a0_6_0 = fma(b0_14, w8.x, fma(b0_13, w7.x, fma(b0_12, w6.x, fma(b0_11, w5.x, fma(b0_10, w4.x, fma(b0_9, w3.x, fma(b0_8, w2.x, fma(b0_7, w1.x, fma(b0_6, w0.x, a0_6_0)))))))));
+        a0_6_1 = fma(b0_14, w8.y, fma(b0_13, w7.y, fma(b0_12, w6.y, fma(b0_11, w5.y, fma(b0_10, w4.y, fma(b0_9, w3.y, fma(b0_8, w2.y, fma(b0_7, w1.y, fma(b0_6, w0.y, a0_6_1)))))))));
+        a0_6_2 = fma(b0_14, w8.z, fma(b0_13, w7.z, fma(b0_12, w6.z, fma(b0_11, w5.z, fma(b0_10, w4.z, fma(b0_9, w3.z, fma(b0_8, w2.z, fma(b0_7, w1.z, fma(b0_6, w0.z, a0_6_2)))))))));
+        a0_7_0 = fma(b0_15, w8.x, fma(b0_14, w7.x, fma(b0_13, w6.x, fma(b0_12, w5.x, fma(b0_11, w4.x, fma(b0_10, w3.x, fma(b0_9, w2.x, fma(b0_8, w1.x, fma(b0_7, w0.x, a0_7_0)))))))));
+        a0_7_1 = fma(b0_15, w8.y, fma(b0_14, w7.y, fma(b0_13, w6.y, fma(b0_12, w5.y, fma(b0_11, w4.y, fma(b0_10, w3.y, fma(b0_9, w2.y, fma(b0_8, w1.y, fma(b0_7, w0.y, a0_7_1)))))))));
+        a0_7_2 = fma(b0_15, w8.z, fma(b0_14, w7.z, fma(b0_13, w6.z, fma(b0_12, w5.z, fma(b0_11, w4.z, fma(b0_10, w3.z, fma(b0_9, w2.z, fma(b0_8, w1.z, fma(b0_7, w0.z, a0_7_2)))))))));
+        a0_8_0 = fma(b0_16, w8.x, fma(b0_15, w7.x, fma(b0_14, w6.x, fma(b0_13, w5.x, fma(b0_12, w4.x, fma(b0_11, w3.x, fma(b0_10, w2.x, fma(b0_9, w1.x, fma(b0_8, w0.x, a0_8_0)))))))));
+        a0_8_1 = fma(b0_16, w8.y, fma(b0_15, w7.y, fma(b0_14, w6.y, fma(b0_13, w5.y, fma(b0_12, w4.y, fma(b0_11, w3.y, fma(b0_10, w2.y, fma(b0_9, w1.y, fma(b0_8, w0.y, a0_8_1)))))))));
+        a0_8_2 = fma(b0_16, w8.z, fma(b0_15, w7.z, fma(b0_14, w6.z, fma(b0_13, w5.z, fma(b0_12, w4.z, fma(b0_11, w3.z, fma(b0_10, w2.z, fma(b0_9, w1.z, fma(b0_8, w0.z, a0_8_2)))))))));
+        a0_9_0 = fma(b0_17, w8.x, fma(b0_16, w7.x, fma(b0_15, w6.x, fma(b0_14, w5.x, fma(b0_13, w4.x, fma(b0_12, w3.x, fma(b0_11, w2.x, fma(b0_10, w1.x, fma(b0_9, w0.x, a0_9_0)))))))));
+        a0_9_1 = fma(b0_17, w8.y, fma(b0_16, w7.y, fma(b0_15, w6.y, fma(b0_14, w5.y, fma(b0_13, w4.y, fma(b0_12, w3.y, fma(b0_11, w2.y, fma(b0_10, w1.y, fma(b0_9, w0.y, a0_9_1)))))))));
+        a0_9_2 = fma(b0_17, w8.z, fma(b0_16, w7.z, fma(b0_15, w6.z, fma(b0_14, w5.z, fma(b0_13, w4.z, fma(b0_12, w3.z, fma(b0_11, w2.z, fma(b0_10, w1.z, fma(b0_9, w0.z, a0_9_2)))))))));
+        a0_10_0 = fma(b0_18, w8.x, fma(b0_17, w7.x, fma(b0_16, w6.x, fma(b0_15, w5.x, fma(b0_14, w4.x, fma(b0_13, w3.x, fma(b0_12, w2.x, fma(b0_11, w1.x, fma(b0_10, w0.x, a0_10_0)))))))));
+        a0_10_1 = fma(b0_18, w8.y, fma(b0_17, w7.y, fma(b0_16, w6.y, fma(b0_15, w5.y, fma(b0_14, w4.y, fma(b0_13, w3.y, fma(b0_12, w2.y, fma(b0_11, w1.y, fma(b0_10, w0.y, a0_10_1)))))))));
+        a0_10_2 = fma(b0_18, w8.z, fma(b0_17, w7.z, fma(b0_16, w6.z, fma(b0_15, w5.z, fma(b0_14, w4.z, fma(b0_13, w3.z, fma(b0_12, w2.z, fma(b0_11, w1.z, fma(b0_10, w0.z, a0_10_2)))))))));
+        a0_11_0 = fma(b0_19, w8.x, fma(b0_18, w7.x, fma(b0_17, w6.x, fma(b0_16, w5.x, fma(b0_15, w4.x, fma(b0_14, w3.x, fma(b0_13, w2.x, fma(b0_12, w1.x, fma(b0_11, w0.x, a0_11_0)))))))));
+        a0_11_1 = fma(b0_19, w8.y, fma(b0_18, w7.y, fma(b0_17, w6.y, fma(b0_16, w5.y, fma(b0_15, w4.y, fma(b0_14, w3.y, fma(b0_13, w2.y, fma(b0_12, w1.y, fma(b0_11, w0.y, a0_11_1)))))))));
+        a0_11_2 = fma(b0_19, w8.z, fma(b0_18, w7.z, fma(b0_17, w6.z, fma(b0_16, w5.z, fma(b0_15, w4.z, fma(b0_14, w3.z, fma(b0_13, w2.z, fma(b0_12, w1.z, fma(b0_11, w0.z, a0_11_2)))))))));
+        a0_12_0 = fma(b0_20, w8.x, fma(b0_19, w7.x, fma(b0_18, w6.x, fma(b0_17, w5.x, fma(b0_16, w4.x, fma(b0_15, w3.x, fma(b0_14, w2.x, fma(b0_13, w1.x, fma(b0_12, w0.x, a0_12_0)))))))));
+        a0_12_1 = fma(b0_20, w8.y, fma(b0_19, w7.y, fma(b0_18, w6.y, fma(b0_17, w5.y, fma(b0_16, w4.y, fma(b0_15, w3.y, fma(b0_14, w2.y, fma(b0_13, w1.y, fma(b0_12, w0.y, a0_12_1)))))))));
+        a0_12_2 = fma(b0_20, w8.z, fma(b0_19, w7.z, fma(b0_18, w6.z, fma(b0_17, w5.z, fma(b0_16, w4.z, fma(b0_15, w3.z, fma(b0_14, w2.z, fma(b0_13, w1.z, fma(b0_12, w0.z, a0_12_2)))))))));
+        a0_13_0 = fma(b0_21, w8.x, fma(b0_20, w7.x, fma(b0_19, w6.x, fma(b0_18, w5.x, fma(b0_17, w4.x, fma(b0_16, w3.x, fma(b0_15, w2.x, fma(b0_14, w1.x, fma(b0_13, w0.x, a0_13_0)))))))));
+        a0_13_1 = fma(b0_21, w8.y, fma(b0_20, w7.y, fma(b0_19, w6.y, fma(b0_18, w5.y, fma(b0_17, w4.y, fma(b0_16, w3.y, fma(b0_15, w2.y, fma(b0_14, w1.y, fma(b0_13, w0.y, a0_13_1)))))))));
+        a0_13_2 = fma(b0_21, w8.z, fma(b0_20, w7.z, fma(b0_19, w6.z, fma(b0_18, w5.z, fma(b0_17, w4.z, fma(b0_16, w3.z, fma(b0_15, w2.z, fma(b0_14, w1.z, fma(b0_13, w0.z, a0_13_2)))))))));
+        a0_14_0 = fma(b0_22, w8.x, fma(b0_21, w7.x, fma(b0_20, w6.x, fma(b0_19, w5.x, fma(b0_18, w4.x, fma(b0_17, w3.x, fma(b0_16, w2.x, fma(b0_15, w1.x, fma(b0_14, w0.x, a0_14_0)))))))));
+        a0_14_1 = fma(b0_22, w8.y, fma(b0_21, w7.y, fma(b0_20, w6.y, fma(b0_19, w5.y, fma(b0_18, w4.y, fma(b0_17, w3.y, fma(b0_16, w2.y, fma(b0_15, w1.y, fma(b0_14, w0.y, a0_14_1)))))))));
+        a0_14_2 = fma(b0_22, w8.z, fma(b0_21, w7.z, fma(b0_20, w6.z, fma(b0_19, w5.z, fma(b0_18, w4.z, fma(b0_17, w3.z, fma(b0_16, w2.z, fma(b0_15, w1.z, fma(b0_14, w0.z, a0_14_2)))))))));
+        a0_15_0 = fma(b0_23, w8.x, fma(b0_22, w7.x, fma(b0_21, w6.x, fma(b0_20, w5.x, fma(b0_19, w4.x, fma(b0_18, w3.x, fma(b0_17, w2.x, fma(b0_16, w1.x, fma(b0_15, w0.x, a0_15_0)))))))));
+        a0_15_1 = fma(b0_23, w8.y, fma(b0_22, w7.y, fma(b0_21, w6.y, fma(b0_20, w5.y, fma(b0_19, w4.y, fma(b0_18, w3.y, fma(b0_17, w2.y, fma(b0_16, w1.y, fma(b0_15, w0.y, a0_15_1)))))))));
+        a0_15_2 = fma(b0_23, w8.z, fma(b0_22, w7.z, fma(b0_21, w6.z, fma(b0_20, w5.z, fma(b0_19, w4.z, fma(b0_18, w3.z, fma(b0_17, w2.z, fma(b0_16, w1.z, fma(b0_15, w0.z, a0_15_2)))))))));
+        a1_0_0 = fma(b1_8, w8.x, fma(b1_7, w7.x, fma(b1_6, w6.x, fma(b1_5, w5.x, fma(b1_4, w4.x, fma(b1_3, w3.x, fma(b1_2, w2.x, fma(b1_1, w1.x, fma(b1_0, w0.x, a1_0_0)))))))));
+        a1_0_1 = fma(b1_8, w8.y, fma(b1_7, w7.y, fma(b1_6, w6.y, fma(b1_5, w5.y, fma(b1_4, w4.y, fma(b1_3, w3.y, fma(b1_2, w2.y, fma(b1_1, w1.y, fma(b1_0, w0.y, a1_0_1)))))))));
+        a1_0_2 = fma(b1_8, w8.z, fma(b1_7, w7.z, fma(b1_6, w6.z, fma(b1_5, w5.z, fma(b1_4, w4.z, fma(b1_3, w3.z, fma(b1_2, w2.z, fma(b1_1, w1.z, fma(b1_0, w0.z, a1_0_2)))))))));
+        a1_1_0 = fma(b1_9, w8.x, fma(b1_8, w7.x, fma(b1_7, w6.x, fma(b1_6, w5.x, fma(b1_5, w4.x, fma(b1_4, w3.x, fma(b1_3, w2.x, fma(b1_2, w1.x, fma(b1_1, w0.x, a1_1_0)))))))));
+        a1_1_1 = fma(b1_9, w8.y, fma(b1_8, w7.y, fma(b1_7, w6.y, fma(b1_6, w5.y, fma(b1_5, w4.y, fma(b1_4, w3.y, fma(b1_3, w2.y, fma(b1_2, w1.y, fma(b1_1, w0.y, a1_1_1)))))))));
+        a1_1_2 = fma(b1_9, w8.z, fma(b1_8, w7.z, fma(b1_7, w6.z, fma(b1_6, w5.z, fma(b1_5, w4.z, fma(b1_4, w3.z, fma(b1_3, w2.z, fma(b1_2, w1.z, fma(b1_1, w0.z, a1_1_2)))))))));
+        a1_2_0 = fma(b1_10, w8.x, fma(b1_9, w7.x, fma(b1_8, w6.x, fma(b1_7, w5.x, fma(b1_6, w4.x, fma(b1_5, w3.x, fma(b1_4, w2.x, fma(b1_3, w1.x, fma(b1_2, w0.x, a1_2_0)))))))));
+        a1_2_1 = fma(b1_10, w8.y, fma(b1_9, w7.y, fma(b1_8, w6.y, fma(b1_7, w5.y, fma(b1_6, w4.y, fma(b1_5, w3.y, fma(b1_4, w2.y, fma(b1_3, w1.y, fma(b1_2, w0.y, a1_2_1)))))))));
+        a1_2_2 = fma(b1_10, w8.z, fma(b1_9, w7.z, fma(b1_8, w6.z, fma(b1_7, w5.z, fma(b1_6, w4.z, fma(b1_5, w3.z, fma(b1_4, w2.z, fma(b1_3, w1.z, fma(b1_2, w0.z, a1_2_2)))))))));
+        a1_3_0 = fma(b1_11, w8.x, fma(b1_10, w7.x, fma(b1_9, w6.x, fma(b1_8, w5.x, fma(b1_7, w4.x, fma(b1_6, w3.x, fma(b1_5, w2.x, fma(b1_4, w1.x, fma(b1_3, w0.x, a1_3_0)))))))));
+        a1_3_1 = fma(b1_11, w8.y, fma(b1_10, w7.y, fma(b1_9, w6.y, fma(b1_8, w5.y, fma(b1_7, w4.y, fma(b1_6, w3.y, fma(b1_5, w2.y, fma(b1_4, w1.y, fma(b1_3, w0.y, a1_3_1)))))))));
+        a1_3_2 = fma(b1_11, w8.z, fma(b1_10, w7.z, fma(b1_9, w6.z, fma(b1_8, w5.z, fma(b1_7, w4.z, fma(b1_6, w3.z, fma(b1_5, w2.z, fma(b1_4, w1.z, fma(b1_3, w0.z, a1_3_2)))))))));
+        a1_4_0 = fma(b1_12, w8.x, fma(b1_11, w7.x, fma(b1_10, w6.x, fma(b1_9, w5.x, fma(b1_8, w4.x, fma(b1_7, w3.x, fma(b1_6, w2.x, fma(b1_5, w1.x, fma(b1_4, w0.x, a1_4_0)))))))));
+        a1_4_1 = fma(b1_12, w8.y, fma(b1_11, w7.y, fma(b1_10, w6.y, fma(b1_9, w5.y, fma(b1_8, w4.y, fma(b1_7, w3.y, fma(b1_6, w2.y, fma(b1_5, w1.y, fma(b1_4, w0.y, a1_4_1)))))))));
+        a1_4_2 = fma(b1_12, w8.z, fma(b1_11, w7.z, fma(b1_10, w6.z, fma(b1_9, w5.z, fma(b1_8, w4.z, fma(b1_7, w3.z, fma(b1_6, w2.z, fma(b1_5, w1.z, fma(b1_4, w0.z, a1_4_2)))))))));
+        a1_5_0 = fma(b1_13, w8.x, fma(b1_12, w7.x, fma(b1_11, w6.x, fma(b1_10, w5.x, fma(b1_9, w4.x, fma(b1_8, w3.x, fma(b1_7, w2.x, fma(b1_6, w1.x, fma(b1_5, w0.x, a1_5_0)))))))));
+        a1_5_1 = fma(b1_13, w8.y, fma(b1_12, w7.y, fma(b1_11, w6.y, fma(b1_10, w5.y, fma(b1_9, w4.y, fma(b1_8, w3.y, fma(b1_7, w2.y, fma(b1_6, w1.y, fma(b1_5, w0.y, a1_5_1)))))))));
+        a1_5_2 = fma(b1_13, w8.z, fma(b1_12, w7.z, fma(b1_11, w6.z, fma(b1_10, w5.z, fma(b1_9, w4.z, fma(b1_8, w3.z, fma(b1_7, w2.z, fma(b1_6, w1.z, fma(b1_5, w0.z, a1_5_2)))))))));
+        a1_6_0 = fma(b1_14, w8.x, fma(b1_13, w7.x, fma(b1_12, w6.x, fma(b1_11, w5.x, fma(b1_10, w4.x, fma(b1_9, w3.x, fma(b1_8, w2.x, fma(b1_7, w1.x, fma(b1_6, w0.x, a1_6_0)))))))));
+        a1_6_1 = fma(b1_14, w8.y, fma(b1_13, w7.y, fma(b1_12, w6.y, fma(b1_11, w5.y, fma(b1_10, w4.y, fma(b1_9, w3.y, fma(b1_8, w2.y, fma(b1_7, w1.y, fma(b1_6, w0.y, a1_6_1)))))))));
+        a1_6_2 = fma(b1_14, w8.z, fma(b1_13, w7.z, fma(b1_12, w6.z, fma(b1_11, w5.z, fma(b1_10, w4.z, fma(b1_9, w3.z, fma(b1_8, w2.z, fma(b1_7, w1.z, fma(b1_6, w0.z, a1_6_2)))))))));
+        a1_7_0 = fma(b1_15, w8.x, fma(b1_14, w7.x, fma(b1_13, w6.x, fma(b1_12, w5.x, fma(b1_11, w4.x, fma(b1_10, w3.x, fma(b1_9, w2.x, fma(b1_8, w1.x, fma(b1_7, w0.x, a1_7_0)))))))));
+        a1_7_1 = fma(b1_15, w8.y, fma(b1_14, w7.y, fma(b1_13, w6.y, fma(b1_12, w5.y, fma(b1_11, w4.y, fma(b1_10, w3.y, fma(b1_9, w2.y, fma(b1_8, w1.y, fma(b1_7, w0.y, a1_7_1)))))))));
+        a1_7_2 = fma(b1_15, w8.z, fma(b1_14, w7.z, fma(b1_13, w6.z, fma(b1_12, w5.z, fma(b1_11, w4.z, fma(b1_10, w3.z, fma(b1_9, w2.z, fma(b1_8, w1.z, fma(b1_7, w0.z, a1_7_2)))))))));
+        a1_8_0 = fma(b1_16, w8.x, fma(b1_15, w7.x, fma(b1_14, w6.x, fma(b1_13, w5.x, fma(b1_12, w4.x, fma(b1_11, w3.x, fma(b1_10, w2.x, fma(b1_9, w1.x, fma(b1_8, w0.x, a1_8_0)))))))));
+        a1_8_1 = fma(b1_16, w8.y, fma(b1_15, w7.y, fma(b1_14, w6.y, fma(b1_13, w5.y, fma(b1_12, w4.y, fma(b1_11, w3.y, fma(b1_10, w2.y, fma(b1_9, w1.y, fma(b1_8, w0.y, a1_8_1)))))))));
+        a1_8_2 = fma(b1_16, w8.z, fma(b1_15, w7.z, fma(b1_14, w6.z, fma(b1_13, w5.z, fma(b1_12, w4.z, fma(b1_11, w3.z, fma(b1_10, w2.z, fma(b1_9, w1.z, fma(b1_8, w0.z, a1_8_2)))))))));
+        a1_9_0 = fma(b1_17, w8.x, fma(b1_16, w7.x, fma(b1_15, w6.x, fma(b1_14, w5.x, fma(b1_13, w4.x, fma(b1_12, w3.x, fma(b1_11, w2.x, fma(b1_10, w1.x, fma(b1_9, w0.x, a1_9_0)))))))));
+        a1_9_1 = fma(b1_17, w8.y, fma(b1_16, w7.y, fma(b1_15, w6.y, fma(b1_14, w5.y, fma(b1_13, w4.y, fma(b1_12, w3.y, fma(b1_11, w2.y, fma(b1_10, w1.y, fma(b1_9, w0.y, a1_9_1)))))))));
+        a1_9_2 = fma(b1_17, w8.z, fma(b1_16, w7.z, fma(b1_15, w6.z, fma(b1_14, w5.z, fma(b1_13, w4.z, fma(b1_12, w3.z, fma(b1_11, w2.z, fma(b1_10, w1.z, fma(b1_9, w0.z, a1_9_2)))))))));
+        a1_10_0 = fma(b1_18, w8.x, fma(b1_17, w7.x, fma(b1_16, w6.x, fma(b1_15, w5.x, fma(b1_14, w4.x, fma(b1_13, w3.x, fma(b1_12, w2.x, fma(b1_11, w1.x, fma(b1_10, w0.x, a1_10_0)))))))));
+        a1_10_1 = fma(b1_18, w8.y, fma(b1_17, w7.y, fma(b1_16, w6.y, fma(b1_15, w5.y, fma(b1_14, w4.y, fma(b1_13, w3.y, fma(b1_12, w2.y, fma(b1_11, w1.y, fma(b1_10, w0.y, a1_10_1)))))))));
+        a1_10_2 = fma(b1_18, w8.z, fma(b1_17, w7.z, fma(b1_16, w6.z, fma(b1_15, w5.z, fma(b1_14, w4.z, fma(b1_13, w3.z, fma(b1_12, w2.z, fma(b1_11, w1.z, fma(b1_10, w0.z, a1_10_2)))))))));
+        a1_11_0 = fma(b1_19, w8.x, fma(b1_18, w7.x, fma(b1_17, w6.x, fma(b1_16, w5.x, fma(b1_15, w4.x, fma(b1_14, w3.x, fma(b1_13, w2.x, fma(b1_12, w1.x, fma(b1_11, w0.x, a1_11_0)))))))));
+        a1_11_1 = fma(b1_19, w8.y, fma(b1_18, w7.y, fma(b1_17, w6.y, fma(b1_16, w5.y, fma(b1_15, w4.y, fma(b1_14, w3.y, fma(b1_13, w2.y, fma(b1_12, w1.y, fma(b1_11, w0.y, a1_11_1)))))))));
+        a1_11_2 = fma(b1_19, w8.z, fma(b1_18, w7.z, fma(b1_17, w6.z, fma(b1_16, w5.z, fma(b1_15, w4.z, fma(b1_14, w3.z, fma(b1_13, w2.z, fma(b1_12, w1.z, fma(b1_11, w0.z, a1_11_2)))))))));
+        a1_12_0 = fma(b1_20, w8.x, fma(b1_19, w7.x, fma(b1_18, w6.x, fma(b1_17, w5.x, fma(b1_16, w4.x, fma(b1_15, w3.x, fma(b1_14, w2.x, fma(b1_13, w1.x, fma(b1_12, w0.x, a1_12_0)))))))));
+        a1_12_1 = fma(b1_20, w8.y, fma(b1_19, w7.y, fma(b1_18, w6.y, fma(b1_17, w5.y, fma(b1_16, w4.y, fma(b1_15, w3.y, fma(b1_14, w2.y, fma(b1_13, w1.y, fma(b1_12, w0.y, a1_12_1)))))))));
+        a1_12_2 = fma(b1_20, w8.z, fma(b1_19, w7.z, fma(b1_18, w6.z, fma(b1_17, w5.z, fma(b1_16, w4.z, fma(b1_15, w3.z, fma(b1_14, w2.z, fma(b1_13, w1.z, fma(b1_12, w0.z, a1_12_2)))))))));
+        a1_13_0 = fma(b1_21, w8.x, fma(b1_20, w7.x, fma(b1_19, w6.x, fma(b1_18, w5.x, fma(b1_17, w4.x, fma(b1_16, w3.x, fma(b1_15, w2.x, fma(b1_14, w1.x, fma(b1_13, w0.x, a1_13_0)))))))));
+        a1_13_1 = fma(b1_21, w8.y, fma(b1_20, w7.y, fma(b1_19, w6.y, fma(b1_18, w5.y, fma(b1_17, w4.y, fma(b1_16, w3.y, fma(b1_15, w2.y, fma(b1_14, w1.y, fma(b1_13, w0.y, a1_13_1)))))))));
+        a1_13_2 = fma(b1_21, w8.z, fma(b1_20, w7.z, fma(b1_19, w6.z, fma(b1_18, w5.z, fma(b1_17, w4.z, fma(b1_16, w3.z, fma(b1_15, w2.z, fma(b1_14, w1.z, fma(b1_13, w0.z, a1_13_2)))))))));
+        a1_14_0 = fma(b1_22, w8.x, fma(b1_21, w7.x, fma(b1_20, w6.x, fma(b1_19, w5.x, fma(b1_18, w4.x, fma(b1_17, w3.x, fma(b1_16, w2.x, fma(b1_15, w1.x, fma(b1_14, w0.x, a1_14_0)))))))));
+        a1_14_1 = fma(b1_22, w8.y, fma(b1_21, w7.y, fma(b1_20, w6.y, fma(b1_19, w5.y, fma(b1_18, w4.y, fma(b1_17, w3.y, fma(b1_16, w2.y, fma(b1_15, w1.y, fma(b1_14, w0.y, a1_14_1)))))))));
+        a1_14_2 = fma(b1_22, w8.z, fma(b1_21, w7.z, fma(b1_20, w6.z, fma(b1_19, w5.z, fma(b1_18, w4.z, fma(b1_17, w3.z, fma(b1_16, w2.z, fma(b1_15, w1.z, fma(b1_14, w0.z, a1_14_2)))))))));
+        a1_15_0 = fma(b1_23, w8.x, fma(b1_22, w7.x, fma(b1_21, w6.x, fma(b1_20, w5.x, fma(b1_19, w4.x, fma(b1_18, w3.x, fma(b1_17, w2.x, fma(b1_16, w1.x, fma(b1_15, w0.x, a1_15_0)))))))));
+        a1_15_1 = fma(b1_23, w8.y, fma(b1_22, w7.y, fma(b1_21, w6.y, fma(b1_20, w5.y, fma(b1_19, w4.y, fma(b1_18, w3.y, fma(b1_17, w2.y, fma(b1_16, w1.y, fma(b1_15, w0.y, a1_15_1)))))))));
+        a1_15_2 = fma(b1_23, w8.z, fma(b1_22, w7.z, fma(b1_21, w6.z, fma(b1_20, w5.z, fma(b1_19, w4.z, fma(b1_18, w3.z, fma(b1_17, w2.z, fma(b1_16, w1.z, fma(b1_15, w0.z, a1_15_2)))))))));
+        a2_0_0 = fma(b2_8, w8.x, fma(b2_7, w7.x, fma(b2_6, w6.x, fma(b2_5, w5.x, fma(b2_4, w4.x, fma(b2_3, w3.x, fma(b2_2, w2.x, fma(b2_1, w1.x, fma(b2_0, w0.x, a2_0_0)))))))));
+        a2_0_1 = fma(b2_8, w8.y, fma(b2_7, w7.y, fma(b2_6, w6.y, fma(b2_5, w5.y, fma(b2_4, w4.y, fma(b2_3, w3.y, fma(b2_2, w2.y, fma(b2_1, w1.y, fma(b2_0, w0.y, a2_0_1)))))))));
+        a2_0_2 = fma(b2_8, w8.z, fma(b2_7, w7.z, fma(b2_6, w6.z, fma(b2_5, w5.z, fma(b2_4, w4.z, fma(b2_3, w3.z, fma(b2_2, w2.z, fma(b2_1, w1.z, fma(b2_0, w0.z, a2_0_2)))))))));
+        a2_1_0 = fma(b2_9, w8.x, fma(b2_8, w7.x, fma(b2_7, w6.x, fma(b2_6, w5.x, fma(b2_5, w4.x, fma(b2_4, w3.x, fma(b2_3, w2.x, fma(b2_2, w1.x, fma(b2_1, w0.x, a2_1_0)))))))));
+        a2_1_1 = fma(b2_9, w8.y, fma(b2_8, w7.y, fma(b2_7, w6.y, fma(b2_6, w5.y, fma(b2_5, w4.y, fma(b2_4, w3.y, fma(b2_3, w2.y, fma(b2_2, w1.y, fma(b2_1, w0.y, a2_1_1)))))))));
+        a2_1_2 = fma(b2_9, w8.z, fma(b2_8, w7.z, fma(b2_7, w6.z, fma(b2_6, w5.z, fma(b2_5, w4.z, fma(b2_4, w3.z, fma(b2_3, w2.z, fma(b2_2, w1.z, fma(b2_1, w0.z, a2_1_2)))))))));
+        a2_2_0 = fma(b2_10, w8.x, fma(b2_9, w7.x, fma(b2_8, w6.x, fma(b2_7, w5.x, fma(b2_6, w4.x, fma(b2_5, w3.x, fma(b2_4, w2.x, fma(b2_3, w1.x, fma(b2_2, w0.x, a2_2_0)))))))));
+        a2_2_1 = fma(b2_10, w8.y, fma(b2_9, w7.y, fma(b2_8, w6.y, fma(b2_7, w5.y, fma(b2_6, w4.y, fma(b2_5, w3.y, fma(b2_4, w2.y, fma(b2_3, w1.y, fma(b2_2, w0.y, a2_2_1)))))))));
+        a2_2_2 = fma(b2_10, w8.z, fma(b2_9, w7.z, fma(b2_8, w6.z, fma(b2_7, w5.z, fma(b2_6, w4.z, fma(b2_5, w3.z, fma(b2_4, w2.z, fma(b2_3, w1.z, fma(b2_2, w0.z, a2_2_2)))))))));
+        a2_3_0 = fma(b2_11, w8.x, fma(b2_10, w7.x, fma(b2_9, w6.x, fma(b2_8, w5.x, fma(b2_7, w4.x, fma(b2_6, w3.x, fma(b2_5, w2.x, fma(b2_4, w1.x, fma(b2_3, w0.x, a2_3_0)))))))));
+        a2_3_1 = fma(b2_11, w8.y, fma(b2_10, w7.y, fma(b2_9, w6.y, fma(b2_8, w5.y, fma(b2_7, w4.y, fma(b2_6, w3.y, fma(b2_5, w2.y, fma(b2_4, w1.y, fma(b2_3, w0.y, a2_3_1)))))))));
+        a2_3_2 = fma(b2_11, w8.z, fma(b2_10, w7.z, fma(b2_9, w6.z, fma(b2_8, w5.z, fma(b2_7, w4.z, fma(b2_6, w3.z, fma(b2_5, w2.z, fma(b2_4, w1.z, fma(b2_3, w0.z, a2_3_2)))))))));
+        a2_4_0 = fma(b2_12, w8.x, fma(b2_11, w7.x, fma(b2_10, w6.x, fma(b2_9, w5.x, fma(b2_8, w4.x, fma(b2_7, w3.x, fma(b2_6, w2.x, fma(b2_5, w1.x, fma(b2_4, w0.x, a2_4_0)))))))));
+        a2_4_1 = fma(b2_12, w8.y, fma(b2_11, w7.y, fma(b2_10, w6.y, fma(b2_9, w5.y, fma(b2_8, w4.y, fma(b2_7, w3.y, fma(b2_6, w2.y, fma(b2_5, w1.y, fma(b2_4, w0.y, a2_4_1)))))))));
+        a2_4_2 = fma(b2_12, w8.z, fma(b2_11, w7.z, fma(b2_10, w6.z, fma(b2_9, w5.z, fma(b2_8, w4.z, fma(b2_7, w3.z, fma(b2_6, w2.z, fma(b2_5, w1.z, fma(b2_4, w0.z, a2_4_2)))))))));
+        a2_5_0 = fma(b2_13, w8.x, fma(b2_12, w7.x, fma(b2_11, w6.x, fma(b2_10, w5.x, fma(b2_9, w4.x, fma(b2_8, w3.x, fma(b2_7, w2.x, fma(b2_6, w1.x, fma(b2_5, w0.x, a2_5_0)))))))));
+        a2_5_1 = fma(b2_13, w8.y, fma(b2_12, w7.y, fma(b2_11, w6.y, fma(b2_10, w5.y, fma(b2_9, w4.y, fma(b2_8, w3.y, fma(b2_7, w2.y, fma(b2_6, w1.y, fma(b2_5, w0.y, a2_5_1)))))))));
+        a2_5_2 = fma(b2_13, w8.z, fma(b2_12, w7.z, fma(b2_11, w6.z, fma(b2_10, w5.z, fma(b2_9, w4.z, fma(b2_8, w3.z, fma(b2_7, w2.z, fma(b2_6, w1.z, fma(b2_5, w0.z, a2_5_2)))))))));
+        a2_6_0 = fma(b2_14, w8.x, fma(b2_13, w7.x, fma(b2_12, w6.x, fma(b2_11, w5.x, fma(b2_10, w4.x, fma(b2_9, w3.x, fma(b2_8, w2.x, fma(b2_7, w1.x, fma(b2_6, w0.x, a2_6_0)))))))));
+        a2_6_1 = fma(b2_14, w8.y, fma(b2_13, w7.y, fma(b2_12, w6.y, fma(b2_11, w5.y, fma(b2_10, w4.y, fma(b2_9, w3.y, fma(b2_8, w2.y, fma(b2_7, w1.y, fma(b2_6, w0.y, a2_6_1)))))))));
+        a2_6_2 = fma(b2_14, w8.z, fma(b2_13, w7.z, fma(b2_12, w6.z, fma(b2_11, w5.z, fma(b2_10, w4.z, fma(b2_9, w3.z, fma(b2_8, w2.z, fma(b2_7, w1.z, fma(b2_6, w0.z, a2_6_2)))))))));
+        a2_7_0 = fma(b2_15, w8.x, fma(b2_14, w7.x, fma(b2_13, w6.x, fma(b2_12, w5.x, fma(b2_11, w4.x, fma(b2_10, w3.x, fma(b2_9, w2.x, fma(b2_8, w1.x, fma(b2_7, w0.x, a2_7_0)))))))));
+        a2_7_1 = fma(b2_15, w8.y, fma(b2_14, w7.y, fma(b2_13, w6.y, fma(b2_12, w5.y, fma(b2_11, w4.y, fma(b2_10, w3.y, fma(b2_9, w2.y, fma(b2_8, w1.y, fma(b2_7, w0.y, a2_7_1)))))))));
+        a2_7_2 = fma(b2_15, w8.z, fma(b2_14, w7.z, fma(b2_13, w6.z, fma(b2_12, w5.z, fma(b2_11, w4.z, fma(b2_10, w3.z, fma(b2_9, w2.z, fma(b2_8, w1.z, fma(b2_7, w0.z, a2_7_2)))))))));
+        a2_8_0 = fma(b2_16, w8.x, fma(b2_15, w7.x, fma(b2_14, w6.x, fma(b2_13, w5.x, fma(b2_12, w4.x, fma(b2_11, w3.x, fma(b2_10, w2.x, fma(b2_9, w1.x, fma(b2_8, w0.x, a2_8_0)))))))));
+        a2_8_1 = fma(b2_16, w8.y, fma(b2_15, w7.y, fma(b2_14, w6.y, fma(b2_13, w5.y, fma(b2_12, w4.y, fma(b2_11, w3.y, fma(b2_10, w2.y, fma(b2_9, w1.y, fma(b2_8, w0.y, a2_8_1)))))))));
+        a2_8_2 = fma(b2_16, w8.z, fma(b2_15, w7.z, fma(b2_14, w6.z, fma(b2_13, w5.z, fma(b2_12, w4.z, fma(b2_11, w3.z, fma(b2_10, w2.z, fma(b2_9, w1.z, fma(b2_8, w0.z, a2_8_2)))))))));
+        a2_9_0 = fma(b2_17, w8.x, fma(b2_16, w7.x, fma(b2_15, w6.x, fma(b2_14, w5.x, fma(b2_13, w4.x, fma(b2_12, w3.x, fma(b2_11, w2.x, fma(b2_10, w1.x, fma(b2_9, w0.x, a2_9_0)))))))));
+        a2_9_1 = fma(b2_17, w8.y, fma(b2_16, w7.y, fma(b2_15, w6.y, fma(b2_14, w5.y, fma(b2_13, w4.y, fma(b2_12, w3.y, fma(b2_11, w2.y, fma(b2_10, w1.y, fma(b2_9, w0.y, a2_9_1)))))))));
+        a2_9_2 = fma(b2_17, w8.z, fma(b2_16, w7.z, fma(b2_15, w6.z, fma(b2_14, w5.z, fma(b2_13, w4.z, fma(b2_12, w3.z, fma(b2_11, w2.z, fma(b2_10, w1.z, fma(b2_9, w0.z, a2_9_2)))))))));
+        a2_10_0 = fma(b2_18, w8.x, fma(b2_17, w7.x, fma(b2_16, w6.x, fma(b2_15, w5.x, fma(b2_14, w4.x, fma(b2_13, w3.x, fma(b2_12, w2.x, fma(b2_11, w1.x, fma(b2_10, w0.x, a2_10_0)))))))));
+        a2_10_1 = fma(b2_18, w8.y, fma(b2_17, w7.y, fma(b2_16, w6.y, fma(b2_15, w5.y, fma(b2_14, w4.y, fma(b2_13, w3.y, fma(b2_12, w2.y, fma(b2_11, w1.y, fma(b2_10, w0.y, a2_10_1)))))))));
+        a2_10_2 = fma(b2_18, w8.z, fma(b2_17, w7.z, fma(b2_16, w6.z, fma(b2_15, w5.z, fma(b2_14, w4.z, fma(b2_13, w3.z, fma(b2_12, w2.z, fma(b2_11, w1.z, fma(b2_10, w0.z, a2_10_2)))))))));
+        a2_11_0 = fma(b2_19, w8.x, fma(b2_18, w7.x, fma(b2_17, w6.x, fma(b2_16, w5.x, fma(b2_15, w4.x, fma(b2_14, w3.x, fma(b2_13, w2.x, fma(b2_12, w1.x, fma(b2_11, w0.x, a2_11_0)))))))));
+        a2_11_1 = fma(b2_19, w8.y, fma(b2_18, w7.y, fma(b2_17, w6.y, fma(b2_16, w5.y, fma(b2_15, w4.y, fma(b2_14, w3.y, fma(b2_13, w2.y, fma(b2_12, w1.y, fma(b2_11, w0.y, a2_11_1)))))))));
+        a2_11_2 = fma(b2_19, w8.z, fma(b2_18, w7.z, fma(b2_17, w6.z, fma(b2_16, w5.z, fma(b2_15, w4.z, fma(b2_14, w3.z, fma(b2_13, w2.z, fma(b2_12, w1.z, fma(b2_11, w0.z, a2_11_2)))))))));
+        a2_12_0 = fma(b2_20, w8.x, fma(b2_19, w7.x, fma(b2_18, w6.x, fma(b2_17, w5.x, fma(b2_16, w4.x, fma(b2_15, w3.x, fma(b2_14, w2.x, fma(b2_13, w1.x, fma(b2_12, w0.x, a2_12_0)))))))));
+        a2_12_1 = fma(b2_20, w8.y, fma(b2_19, w7.y, fma(b2_18, w6.y, fma(b2_17, w5.y, fma(b2_16, w4.y, fma(b2_15, w3.y, fma(b2_14, w2.y, fma(b2_13, w1.y, fma(b2_12, w0.y, a2_12_1)))))))));
+        a2_12_2 = fma(b2_20, w8.z, fma(b2_19, w7.z, fma(b2_18, w6.z, fma(b2_17, w5.z, fma(b2_16, w4.z, fma(b2_15, w3.z, fma(b2_14, w2.z, fma(b2_13, w1.z, fma(b2_12, w0.z, a2_12_2)))))))));
+        a2_13_0 = fma(b2_21, w8.x, fma(b2_20, w7.x, fma(b2_19, w6.x, fma(b2_18, w5.x, fma(b2_17, w4.x, fma(b2_16, w3.x, fma(b2_15, w2.x, fma(b2_14, w1.x, fma(b2_13, w0.x, a2_13_0)))))))));
+        a2_13_1 = fma(b2_21, w8.y, fma(b2_20, w7.y, fma(b2_19, w6.y, fma(b2_18, w5.y, fma(b2_17, w4.y, fma(b2_16, w3.y, fma(b2_15, w2.y, fma(b2_14, w1.y, fma(b2_13, w0.y, a2_13_1)))))))));
+        a2_13_2 = fma(b2_21, w8.z, fma(b2_20, w7.z, fma(b2_19, w6.z, fma(b2_18, w5.z, fma(b2_17, w4.z, fma(b2_16, w3.z, fma(b2_15, w2.z, fma(b2_14, w1.z, fma(b2_13, w0.z, a2_13_2)))))))));
+        a2_14_0 = fma(b2_22, w8.x, fma(b2_21, w7.x, fma(b2_20, w6.x, fma(b2_19, w5.x, fma(b2_18, w4.x, fma(b2_17, w3.x, fma(b2_16, w2.x, fma(b2_15, w1.x, fma(b2_14, w0.x, a2_14_0)))))))));
+        a2_14_1 = fma(b2_22, w8.y, fma(b2_21, w7.y, fma(b2_20, w6.y, fma(b2_19, w5.y, fma(b2_18, w4.y, fma(b2_17, w3.y, fma(b2_16, w2.y, fma(b2_15, w1.y, fma(b2_14, w0.y, a2_14_1)))))))));
+        a2_14_2 = fma(b2_22, w8.z, fma(b2_21, w7.z, fma(b2_20, w6.z, fma(b2_19, w5.z, fma(b2_18, w4.z, fma(b2_17, w3.z, fma(b2_16, w2.z, fma(b2_15, w1.z, fma(b2_14, w0.z, a2_14_2)))))))));
+        a2_15_0 = fma(b2_23, w8.x, fma(b2_22, w7.x, fma(b2_21, w6.x, fma(b2_20, w5.x, fma(b2_19, w4.x, fma(b2_18, w3.x, fma(b2_17, w2.x, fma(b2_16, w1.x, fma(b2_15, w0.x, a2_15_0)))))))));
+        a2_15_1 = fma(b2_23, w8.y, fma(b2_22, w7.y, fma(b2_21, w6.y, fma(b2_20, w5.y, fma(b2_19, w4.y, fma(b2_18, w3.y, fma(b2_17, w2.y, fma(b2_16, w1.y, fma(b2_15, w0.y, a2_15_1)))))))));
+        a2_15_2 = fma(b2_23, w8.z, fma(b2_22, w7.z, fma(b2_21, w6.z, fma(b2_20, w5.z, fma(b2_19, w4.z, fma(b2_18, w3.z, fma(b2_17, w2.z, fma(b2_16, w1.z, fma(b2_15, w0.z, a2_15_2)))))))));
+        a3_0_0 = fma(b3_8, w8.x, fma(b3_7, w7.x, fma(b3_6, w6.x, fma(b3_5, w5.x, fma(b3_4, w4.x, fma(b3_3, w3.x, fma(b3_2, w2.x, fma(b3_1, w1.x, fma(b3_0, w0.x, a3_0_0)))))))));
+        a3_0_1 = fma(b3_8, w8.y, fma(b3_7, w7.y, fma(b3_6, w6.y, fma(b3_5, w5.y, fma(b3_4, w4.y, fma(b3_3, w3.y, fma(b3_2, w2.y, fma(b3_1, w1.y, fma(b3_0, w0.y, a3_0_1)))))))));
+        a3_0_2 = fma(b3_8, w8.z, fma(b3_7, w7.z, fma(b3_6, w6.z, fma(b3_5, w5.z, fma(b3_4, w4.z, fma(b3_3, w3.z, fma(b3_2, w2.z, fma(b3_1, w1.z, fma(b3_0, w0.z, a3_0_2)))))))));
+        a3_1_0 = fma(b3_9, w8.x, fma(b3_8, w7.x, fma(b3_7, w6.x, fma(b3_6, w5.x, fma(b3_5, w4.x, fma(b3_4, w3.x, fma(b3_3, w2.x, fma(b3_2, w1.x, fma(b3_1, w0.x, a3_1_0)))))))));
+        a3_1_1 = fma(b3_9, w8.y, fma(b3_8, w7.y, fma(b3_7, w6.y, fma(b3_6, w5.y, fma(b3_5, w4.y, fma(b3_4, w3.y, fma(b3_3, w2.y, fma(b3_2, w1.y, fma(b3_1, w0.y, a3_1_1)))))))));
+        a3_1_2 = fma(b3_9, w8.z, fma(b3_8, w7.z, fma(b3_7, w6.z, fma(b3_6, w5.z, fma(b3_5, w4.z, fma(b3_4, w3.z, fma(b3_3, w2.z, fma(b3_2, w1.z, fma(b3_1, w0.z, a3_1_2)))))))));
+        a3_2_0 = fma(b3_10, w8.x, fma(b3_9, w7.x, fma(b3_8, w6.x, fma(b3_7, w5.x, fma(b3_6, w4.x, fma(b3_5, w3.x, fma(b3_4, w2.x, fma(b3_3, w1.x, fma(b3_2, w0.x, a3_2_0)))))))));
+        a3_2_1 = fma(b3_10, w8.y, fma(b3_9, w7.y, fma(b3_8, w6.y, fma(b3_7, w5.y, fma(b3_6, w4.y, fma(b3_5, w3.y, fma(b3_4, w2.y, fma(b3_3, w1.y, fma(b3_2, w0.y, a3_2_1)))))))));
+        a3_2_2 = fma(b3_10, w8.z, fma(b3_9, w7.z, fma(b3_8, w6.z, fma(b3_7, w5.z, fma(b3_6, w4.z, fma(b3_5, w3.z, fma(b3_4, w2.z, fma(b3_3, w1.z, fma(b3_2, w0.z, a3_2_2)))))))));
+        a3_3_0 = fma(b3_11, w8.x, fma(b3_10, w7.x, fma(b3_9, w6.x, fma(b3_8, w5.x, fma(b3_7, w4.x, fma(b3_6, w3.x, fma(b3_5, w2.x, fma(b3_4, w1.x, fma(b3_3, w0.x, a3_3_0)))))))));
+        a3_3_1 = fma(b3_11, w8.y, fma(b3_10, w7.y, fma(b3_9, w6.y, fma(b3_8, w5.y, fma(b3_7, w4.y, fma(b3_6, w3.y, fma(b3_5, w2.y, fma(b3_4, w1.y, fma(b3_3, w0.y, a3_3_1)))))))));
+        a3_3_2 = fma(b3_11, w8.z, fma(b3_10, w7.z, fma(b3_9, w6.z, fma(b3_8, w5.z, fma(b3_7, w4.z, fma(b3_6, w3.z, fma(b3_5, w2.z, fma(b3_4, w1.z, fma(b3_3, w0.z, a3_3_2)))))))));
+        a3_4_0 = fma(b3_12, w8.x, fma(b3_11, w7.x, fma(b3_10, w6.x, fma(b3_9, w5.x, fma(b3_8, w4.x, fma(b3_7, w3.x, fma(b3_6, w2.x, fma(b3_5, w1.x, fma(b3_4, w0.x, a3_4_0)))))))));
+        a3_4_1 = fma(b3_12, w8.y, fma(b3_11, w7.y, fma(b3_10, w6.y, fma(b3_9, w5.y, fma(b3_8, w4.y, fma(b3_7, w3.y, fma(b3_6, w2.y, fma(b3_5, w1.y, fma(b3_4, w0.y, a3_4_1)))))))));
+        a3_4_2 = fma(b3_12, w8.z, fma(b3_11, w7.z, fma(b3_10, w6.z, fma(b3_9, w5.z, fma(b3_8, w4.z, fma(b3_7, w3.z, fma(b3_6, w2.z, fma(b3_5, w1.z, fma(b3_4, w0.z, a3_4_2)))))))));
+        a3_5_0 = fma(b3_13, w8.x, fma(b3_12, w7.x, fma(b3_11, w6.x, fma(b3_10, w5.x, fma(b3_9, w4.x, fma(b3_8, w3.x, fma(b3_7, w2.x, fma(b3_6, w1.x, fma(b3_5, w0.x, a3_5_0)))))))));
+        a3_5_1 = fma(b3_13, w8.y, fma(b3_12, w7.y, fma(b3_11, w6.y, fma(b3_10, w5.y, fma(b3_9, w4.y, fma(b3_8, w3.y, fma(b3_7, w2.y, fma(b3_6, w1.y, fma(b3_5, w0.y, a3_5_1)))))))));
+        a3_5_2 = fma(b3_13, w8.z, fma(b3_12, w7.z, fma(b3_11, w6.z, fma(b3_10, w5.z, fma(b3_9, w4.z, fma(b3_8, w3.z, fma(b3_7, w2.z, fma(b3_6, w1.z, fma(b3_5, w0.z, a3_5_2)))))))));
+        a3_6_0 = fma(b3_14, w8.x, fma(b3_13, w7.x, fma(b3_12, w6.x, fma(b3_11, w5.x, fma(b3_10, w4.x, fma(b3_9, w3.x, fma(b3_8, w2.x, fma(b3_7, w1.x, fma(b3_6, w0.x, a3_6_0)))))))));
+        a3_6_1 = fma(b3_14, w8.y, fma(b3_13, w7.y, fma(b3_12, w6.y, fma(b3_11, w5.y, fma(b3_10, w4.y, fma(b3_9, w3.y, fma(b3_8, w2.y, fma(b3_7, w1.y, fma(b3_6, w0.y, a3_6_1)))))))));
+        a3_6_2 = fma(b3_14, w8.z, fma(b3_13, w7.z, fma(b3_12, w6.z, fma(b3_11, w5.z, fma(b3_10, w4.z, fma(b3_9, w3.z, fma(b3_8, w2.z, fma(b3_7, w1.z, fma(b3_6, w0.z, a3_6_2)))))))));
+        a3_7_0 = fma(b3_15, w8.x, fma(b3_14, w7.x, fma(b3_13, w6.x, fma(b3_12, w5.x, fma(b3_11, w4.x, fma(b3_10, w3.x, fma(b3_9, w2.x, fma(b3_8, w1.x, fma(b3_7, w0.x, a3_7_0)))))))));
+        a3_7_1 = fma(b3_15, w8.y, fma(b3_14, w7.y, fma(b3_13, w6.y, fma(b3_12, w5.y, fma(b3_11, w4.y, fma(b3_10, w3.y, fma(b3_9, w2.y, fma(b3_8, w1.y, fma(b3_7, w0.y, a3_7_1)))))))));
+        a3_7_2 = fma(b3_15, w8.z, fma(b3_14, w7.z, fma(b3_13, w6.z, fma(b3_12, w5.z, fma(b3_11, w4.z, fma(b3_10, w3.z, fma(b3_9, w2.z, fma(b3_8, w1.z, fma(b3_7, w0.z, a3_7_2)))))))));
+        a3_8_0 = fma(b3_16, w8.x, fma(b3_15, w7.x, fma(b3_14, w6.x, fma(b3_13, w5.x, fma(b3_12, w4.x, fma(b3_11, w3.x, fma(b3_10, w2.x, fma(b3_9, w1.x, fma(b3_8, w0.x, a3_8_0)))))))));
+        a3_8_1 = fma(b3_16, w8.y, fma(b3_15, w7.y, fma(b3_14, w6.y, fma(b3_13, w5.y, fma(b3_12, w4.y, fma(b3_11, w3.y, fma(b3_10, w2.y, fma(b3_9, w1.y, fma(b3_8, w0.y, a3_8_1)))))))));
+        a3_8_2 = fma(b3_16, w8.z, fma(b3_15, w7.z, fma(b3_14, w6.z, fma(b3_13, w5.z, fma(b3_12, w4.z, fma(b3_11, w3.z, fma(b3_10, w2.z, fma(b3_9, w1.z, fma(b3_8, w0.z, a3_8_2)))))))));
+        a3_9_0 = fma(b3_17, w8.x, fma(b3_16, w7.x, fma(b3_15, w6.x, fma(b3_14, w5.x, fma(b3_13, w4.x, fma(b3_12, w3.x, fma(b3_11, w2.x, fma(b3_10, w1.x, fma(b3_9, w0.x, a3_9_0)))))))));
+        a3_9_1 = fma(b3_17, w8.y, fma(b3_16, w7.y, fma(b3_15, w6.y, fma(b3_14, w5.y, fma(b3_13, w4.y, fma(b3_12, w3.y, fma(b3_11, w2.y, fma(b3_10, w1.y, fma(b3_9, w0.y, a3_9_1)))))))));
+        a3_9_2 = fma(b3_17, w8.z, fma(b3_16, w7.z, fma(b3_15, w6.z, fma(b3_14, w5.z, fma(b3_13, w4.z, fma(b3_12, w3.z, fma(b3_11, w2.z, fma(b3_10, w1.z, fma(b3_9, w0.z, a3_9_2)))))))));
+        a3_10_0 = fma(b3_18, w8.x, fma(b3_17, w7.x, fma(b3_16, w6.x, fma(b3_15, w5.x, fma(b3_14, w4.x, fma(b3_13, w3.x, fma(b3_12, w2.x, fma(b3_11, w1.x, fma(b3_10, w0.x, a3_10_0)))))))));
+        a3_10_1 = fma(b3_18, w8.y, fma(b3_17, w7.y, fma(b3_16, w6.y, fma(b3_15, w5.y, fma(b3_14, w4.y, fma(b3_13, w3.y, fma(b3_12, w2.y, fma(b3_11, w1.y, fma(b3_10, w0.y, a3_10_1)))))))));
+        a3_10_2 = fma(b3_18, w8.z, fma(b3_17, w7.z, fma(b3_16, w6.z, fma(b3_15, w5.z, fma(b3_14, w4.z, fma(b3_13, w3.z, fma(b3_12, w2.z, fma(b3_11, w1.z, fma(b3_10, w0.z, a3_10_2)))))))));
+        a3_11_0 = fma(b3_19, w8.x, fma(b3_18, w7.x, fma(b3_17, w6.x, fma(b3_16, w5.x, fma(b3_15, w4.x, fma(b3_14, w3.x, fma(b3_13, w2.x, fma(b3_12, w1.x, fma(b3_11, w0.x, a3_11_0)))))))));
+        a3_11_1 = fma(b3_19, w8.y, fma(b3_18, w7.y, fma(b3_17, w6.y, fma(b3_16, w5.y, fma(b3_15, w4.y, fma(b3_14, w3.y, fma(b3_13, w2.y, fma(b3_12, w1.y, fma(b3_11, w0.y, a3_11_1)))))))));
+        a3_11_2 = fma(b3_19, w8.z, fma(b3_18, w7.z, fma(b3_17, w6.z, fma(b3_16, w5.z, fma(b3_15, w4.z, fma(b3_14, w3.z, fma(b3_13, w2.z, fma(b3_12, w1.z, fma(b3_11, w0.z, a3_11_2)))))))));
+        a3_12_0 = fma(b3_20, w8.x, fma(b3_19, w7.x, fma(b3_18, w6.x, fma(b3_17, w5.x, fma(b3_16, w4.x, fma(b3_15, w3.x, fma(b3_14, w2.x, fma(b3_13, w1.x, fma(b3_12, w0.x, a3_12_0)))))))));
+        a3_12_1 = fma(b3_20, w8.y, fma(b3_19, w7.y, fma(b3_18, w6.y, fma(b3_17, w5.y, fma(b3_16, w4.y, fma(b3_15, w3.y, fma(b3_14, w2.y, fma(b3_13, w1.y, fma(b3_12, w0.y, a3_12_1)))))))));
+        a3_12_2 = fma(b3_20, w8.z, fma(b3_19, w7.z, fma(b3_18, w6.z, fma(b3_17, w5.z, fma(b3_16, w4.z, fma(b3_15, w3.z, fma(b3_14, w2.z, fma(b3_13, w1.z, fma(b3_12, w0.z, a3_12_2)))))))));
+        a3_13_0 = fma(b3_21, w8.x, fma(b3_20, w7.x, fma(b3_19, w6.x, fma(b3_18, w5.x, fma(b3_17, w4.x, fma(b3_16, w3.x, fma(b3_15, w2.x, fma(b3_14, w1.x, fma(b3_13, w0.x, a3_13_0)))))))));
+        a3_13_1 = fma(b3_21, w8.y, fma(b3_20, w7.y, fma(b3_19, w6.y, fma(b3_18, w5.y, fma(b3_17, w4.y, fma(b3_16, w3.y, fma(b3_15, w2.y, fma(b3_14, w1.y, fma(b3_13, w0.y, a3_13_1)))))))));
+        a3_13_2 = fma(b3_21, w8.z, fma(b3_20, w7.z, fma(b3_19, w6.z, fma(b3_18, w5.z, fma(b3_17, w4.z, fma(b3_16, w3.z, fma(b3_15, w2.z, fma(b3_14, w1.z, fma(b3_13, w0.z, a3_13_2)))))))));
+        a3_14_0 = fma(b3_22, w8.x, fma(b3_21, w7.x, fma(b3_20, w6.x, fma(b3_19, w5.x, fma(b3_18, w4.x, fma(b3_17, w3.x, fma(b3_16, w2.x, fma(b3_15, w1.x, fma(b3_14, w0.x, a3_14_0)))))))));
+        a3_14_1 = fma(b3_22, w8.y, fma(b3_21, w7.y, fma(b3_20, w6.y, fma(b3_19, w5.y, fma(b3_18, w4.y, fma(b3_17, w3.y, fma(b3_16, w2.y, fma(b3_15, w1.y, fma(b3_14, w0.y, a3_14_1)))))))));
+        a3_14_2 = fma(b3_22, w8.z, fma(b3_21, w7.z, fma(b3_20, w6.z, fma(b3_19, w5.z, fma(b3_18, w4.z, fma(b3_17, w3.z, fma(b3_16, w2.z, fma(b3_15, w1.z, fma(b3_14, w0.z, a3_14_2)))))))));
+        a3_15_0 = fma(b3_23, w8.x, fma(b3_22, w7.x, fma(b3_21, w6.x, fma(b3_20, w5.x, fma(b3_19, w4.x, fma(b3_18, w3.x, fma(b3_17, w2.x, fma(b3_16, w1.x, fma(b3_15, w0.x, a3_15_0)))))))));
+        a3_15_1 = fma(b3_23, w8.y, fma(b3_22, w7.y, fma(b3_21, w6.y, fma(b3_20, w5.y, fma(b3_19, w4.y, fma(b3_18, w3.y, fma(b3_17, w2.y, fma(b3_16, w1.y, fma(b3_15, w0.y, a3_15_1)))))))));
+        a3_15_2 = fma(b3_23, w8.z, fma(b3_22, w7.z, fma(b3_21, w6.z, fma(b3_20, w5.z, fma(b3_19, w4.z, fma(b3_18, w3.z, fma(b3_17, w2.z, fma(b3_16, w1.z, fma(b3_15, w0.z, a3_15_2)))))))));
+        a4_0_0 = fma(b4_8, w8.x, fma(b4_7, w7.x, fma(b4_6, w6.x, fma(b4_5, w5.x, fma(b4_4, w4.x, fma(b4_3, w3.x, fma(b4_2, w2.x, fma(b4_1, w1.x, fma(b4_0, w0.x, a4_0_0)))))))));
+        a4_0_1 = fma(b4_8, w8.y, fma(b4_7, w7.y, fma(b4_6, w6.y, fma(b4_5, w5.y, fma(b4_4, w4.y, fma(b4_3, w3.y, fma(b4_2, w2.y, fma(b4_1, w1.y, fma(b4_0, w0.y, a4_0_1)))))))));
+        a4_0_2 = fma(b4_8, w8.z, fma(b4_7, w7.z, fma(b4_6, w6.z, fma(b4_5, w5.z, fma(b4_4, w4.z, fma(b4_3, w3.z, fma(b4_2, w2.z, fma(b4_1, w1.z, fma(b4_0, w0.z, a4_0_2)))))))));
+        a4_1_0 = fma(b4_9, w8.x, fma(b4_8, w7.x, fma(b4_7, w6.x, fma(b4_6, w5.x, fma(b4_5, w4.x, fma(b4_4, w3.x, fma(b4_3, w2.x, fma(b4_2, w1.x, fma(b4_1, w0.x, a4_1_0)))))))));
+        a4_1_1 = fma(b4_9, w8.y, fma(b4_8, w7.y, fma(b4_7, w6.y, fma(b4_6, w5.y, fma(b4_5, w4.y, fma(b4_4, w3.y, fma(b4_3, w2.y, fma(b4_2, w1.y, fma(b4_1, w0.y, a4_1_1)))))))));
+        a4_1_2 = fma(b4_9, w8.z, fma(b4_8, w7.z, fma(b4_7, w6.z, fma(b4_6, w5.z, fma(b4_5, w4.z, fma(b4_4, w3.z, fma(b4_3, w2.z, fma(b4_2, w1.z, fma(b4_1, w0.z, a4_1_2)))))))));
+        a4_2_0 = fma(b4_10, w8.x, fma(b4_9, w7.x, fma(b4_8, w6.x, fma(b4_7, w5.x, fma(b4_6, w4.x, fma(b4_5, w3.x, fma(b4_4, w2.x, fma(b4_3, w1.x, fma(b4_2, w0.x, a4_2_0)))))))));
+        a4_2_1 = fma(b4_10, w8.y, fma(b4_9, w7.y, fma(b4_8, w6.y, fma(b4_7, w5.y, fma(b4_6, w4.y, fma(b4_5, w3.y, fma(b4_4, w2.y, fma(b4_3, w1.y, fma(b4_2, w0.y, a4_2_1)))))))));
+        a4_2_2 = fma(b4_10, w8.z, fma(b4_9, w7.z, fma(b4_8, w6.z, fma(b4_7, w5.z, fma(b4_6, w4.z, fma(b4_5, w3.z, fma(b4_4, w2.z, fma(b4_3, w1.z, fma(b4_2, w0.z, a4_2_2)))))))));
+        a4_3_0 = fma(b4_11, w8.x, fma(b4_10, w7.x, fma(b4_9, w6.x, fma(b4_8, w5.x, fma(b4_7, w4.x, fma(b4_6, w3.x, fma(b4_5, w2.x, fma(b4_4, w1.x, fma(b4_3, w0.x, a4_3_0)))))))));
+        a4_3_1 = fma(b4_11, w8.y, fma(b4_10, w7.y, fma(b4_9, w6.y, fma(b4_8, w5.y, fma(b4_7, w4.y, fma(b4_6, w3.y, fma(b4_5, w2.y, fma(b4_4, w1.y, fma(b4_3, w0.y, a4_3_1)))))))));
+        a4_3_2 = fma(b4_11, w8.z, fma(b4_10, w7.z, fma(b4_9, w6.z, fma(b4_8, w5.z, fma(b4_7, w4.z, fma(b4_6, w3.z, fma(b4_5, w2.z, fma(b4_4, w1.z, fma(b4_3, w0.z, a4_3_2)))))))));
+        a4_4_0 = fma(b4_12, w8.x, fma(b4_11, w7.x, fma(b4_10, w6.x, fma(b4_9, w5.x, fma(b4_8, w4.x, fma(b4_7, w3.x, fma(b4_6, w2.x, fma(b4_5, w1.x, fma(b4_4, w0.x, a4_4_0)))))))));
+        a4_4_1 = fma(b4_12, w8.y, fma(b4_11, w7.y, fma(b4_10, w6.y, fma(b4_9, w5.y, fma(b4_8, w4.y, fma(b4_7, w3.y, fma(b4_6, w2.y, fma(b4_5, w1.y, fma(b4_4, w0.y, a4_4_1)))))))));
+        a4_4_2 = fma(b4_12, w8.z, fma(b4_11, w7.z, fma(b4_10, w6.z, fma(b4_9, w5.z, fma(b4_8, w4.z, fma(b4_7, w3.z, fma(b4_6, w2.z, fma(b4_5, w1.z, fma(b4_4, w0.z, a4_4_2)))))))));
+        a4_5_0 = fma(b4_13, w8.x, fma(b4_12, w7.x, fma(b4_11, w6.x, fma(b4_10, w5.x, fma(b4_9, w4.x, fma(b4_8, w3.x, fma(b4_7, w2.x, fma(b4_6, w1.x, fma(b4_5, w0.x, a4_5_0)))))))));
+        a4_5_1 = fma(b4_13, w8.y, fma(b4_12, w7.y, fma(b4_11, w6.y, fma(b4_10, w5.y, fma(b4_9, w4.y, fma(b4_8, w3.y, fma(b4_7, w2.y, fma(b4_6, w1.y, fma(b4_5, w0.y, a4_5_1)))))))));
+        a4_5_2 = fma(b4_13, w8.z, fma(b4_12, w7.z, fma(b4_11, w6.z, fma(b4_10, w5.z, fma(b4_9, w4.z, fma(b4_8, w3.z, fma(b4_7, w2.z, fma(b4_6, w1.z, fma(b4_5, w0.z, a4_5_2)))))))));
+        a4_6_0 = fma(b4_14, w8.x, fma(b4_13, w7.x, fma(b4_12, w6.x, fma(b4_11, w5.x, fma(b4_10, w4.x, fma(b4_9, w3.x, fma(b4_8, w2.x, fma(b4_7, w1.x, fma(b4_6, w0.x, a4_6_0)))))))));
+        a4_6_1 = fma(b4_14, w8.y, fma(b4_13, w7.y, fma(b4_12, w6.y, fma(b4_11, w5.y, fma(b4_10, w4.y, fma(b4_9, w3.y, fma(b4_8, w2.y, fma(b4_7, w1.y, fma(b4_6, w0.y, a4_6_1)))))))));
+        a4_6_2 = fma(b4_14, w8.z, fma(b4_13, w7.z, fma(b4_12, w6.z, fma(b4_11, w5.z, fma(b4_10, w4.z, fma(b4_9, w3.z, fma(b4_8, w2.z, fma(b4_7, w1.z, fma(b4_6, w0.z, a4_6_2)))))))));
+        a4_7_0 = fma(b4_15, w8.x, fma(b4_14, w7.x, fma(b4_13, w6.x, fma(b4_12, w5.x, fma(b4_11, w4.x, fma(b4_10, w3.x, fma(b4_9, w2.x, fma(b4_8, w1.x, fma(b4_7, w0.x, a4_7_0)))))))));
+        a4_7_1 = fma(b4_15, w8.y, fma(b4_14, w7.y, fma(b4_13, w6.y, fma(b4_12, w5.y, fma(b4_11, w4.y, fma(b4_10, w3.y, fma(b4_9, w2.y, fma(b4_8, w1.y, fma(b4_7, w0.y, a4_7_1)))))))));
+        a4_7_2 = fma(b4_15, w8.z, fma(b4_14, w7.z, fma(b4_13, w6.z, fma(b4_12, w5.z, fma(b4_11, w4.z, fma(b4_10, w3.z, fma(b4_9, w2.z, fma(b4_8, w1.z, fma(b4_7, w0.z, a4_7_2)))))))));
+        a4_8_0 = fma(b4_16, w8.x, fma(b4_15, w7.x, fma(b4_14, w6.x, fma(b4_13, w5.x, fma(b4_12, w4.x, fma(b4_11, w3.x, fma(b4_10, w2.x, fma(b4_9, w1.x, fma(b4_8, w0.x, a4_8_0)))))))));
+        a4_8_1 = fma(b4_16, w8.y, fma(b4_15, w7.y, fma(b4_14, w6.y, fma(b4_13, w5.y, fma(b4_12, w4.y, fma(b4_11, w3.y, fma(b4_10, w2.y, fma(b4_9, w1.y, fma(b4_8, w0.y, a4_8_1)))))))));
+        a4_8_2 = fma(b4_16, w8.z, fma(b4_15, w7.z, fma(b4_14, w6.z, fma(b4_13, w5.z, fma(b4_12, w4.z, fma(b4_11, w3.z, fma(b4_10, w2.z, fma(b4_9, w1.z, fma(b4_8, w0.z, a4_8_2)))))))));
+        a4_9_0 = fma(b4_17, w8.x, fma(b4_16, w7.x, fma(b4_15, w6.x, fma(b4_14, w5.x, fma(b4_13, w4.x, fma(b4_12, w3.x, fma(b4_11, w2.x, fma(b4_10, w1.x, fma(b4_9, w0.x, a4_9_0)))))))));
+        a4_9_1 = fma(b4_17, w8.y, fma(b4_16, w7.y, fma(b4_15, w6.y, fma(b4_14, w5.y, fma(b4_13, w4.y, fma(b4_12, w3.y, fma(b4_11, w2.y, fma(b4_10, w1.y, fma(b4_9, w0.y, a4_9_1)))))))));
+        a4_9_2 = fma(b4_17, w8.z, fma(b4_16, w7.z, fma(b4_15, w6.z, fma(b4_14, w5.z, fma(b4_13, w4.z, fma(b4_12, w3.z, fma(b4_11, w2.z, fma(b4_10, w1.z, fma(b4_9, w0.z, a4_9_2)))))))));
+        a4_10_0 = fma(b4_18, w8.x, fma(b4_17, w7.x, fma(b4_16, w6.x, fma(b4_15, w5.x, fma(b4_14, w4.x, fma(b4_13, w3.x, fma(b4_12, w2.x, fma(b4_11, w1.x, fma(b4_10, w0.x, a4_10_0)))))))));
+        a4_10_1 = fma(b4_18, w8.y, fma(b4_17, w7.y, fma(b4_16, w6.y, fma(b4_15, w5.y, fma(b4_14, w4.y, fma(b4_13, w3.y, fma(b4_12, w2.y, fma(b4_11, w1.y, fma(b4_10, w0.y, a4_10_1)))))))));
+        a4_10_2 = fma(b4_18, w8.z, fma(b4_17, w7.z, fma(b4_16, w6.z, fma(b4_15, w5.z, fma(b4_14, w4.z, fma(b4_13, w3.z, fma(b4_12, w2.z, fma(b4_11, w1.z, fma(b4_10, w0.z, a4_10_2)))))))));
+        a4_11_0 = fma(b4_19, w8.x, fma(b4_18, w7.x, fma(b4_17, w6.x, fma(b4_16, w5.x, fma(b4_15, w4.x, fma(b4_14, w3.x, fma(b4_13, w2.x, fma(b4_12, w1.x, fma(b4_11, w0.x, a4_11_0)))))))));
+        a4_11_1 = fma(b4_19, w8.y, fma(b4_18, w7.y, fma(b4_17, w6.y, fma(b4_16, w5.y, fma(b4_15, w4.y, fma(b4_14, w3.y, fma(b4_13, w2.y, fma(b4_12, w1.y, fma(b4_11, w0.y, a4_11_1)))))))));
+        a4_11_2 = fma(b4_19, w8.z, fma(b4_18, w7.z, fma(b4_17, w6.z, fma(b4_16, w5.z, fma(b4_15, w4.z, fma(b4_14, w3.z, fma(b4_13, w2.z, fma(b4_12, w1.z, fma(b4_11, w0.z, a4_11_2)))))))));
+        a4_12_0 = fma(b4_20, w8.x, fma(b4_19, w7.x, fma(b4_18, w6.x, fma(b4_17, w5.x, fma(b4_16, w4.x, fma(b4_15, w3.x, fma(b4_14, w2.x, fma(b4_13, w1.x, fma(b4_12, w0.x, a4_12_0)))))))));
+        a4_12_1 = fma(b4_20, w8.y, fma(b4_19, w7.y, fma(b4_18, w6.y, fma(b4_17, w5.y, fma(b4_16, w4.y, fma(b4_15, w3.y, fma(b4_14, w2.y, fma(b4_13, w1.y, fma(b4_12, w0.y, a4_12_1)))))))));
+        a4_12_2 = fma(b4_20, w8.z, fma(b4_19, w7.z, fma(b4_18, w6.z, fma(b4_17, w5.z, fma(b4_16, w4.z, fma(b4_15, w3.z, fma(b4_14, w2.z, fma(b4_13, w1.z, fma(b4_12, w0.z, a4_12_2)))))))));
+        a4_13_0 = fma(b4_21, w8.x, fma(b4_20, w7.x, fma(b4_19, w6.x, fma(b4_18, w5.x, fma(b4_17, w4.x, fma(b4_16, w3.x, fma(b4_15, w2.x, fma(b4_14, w1.x, fma(b4_13, w0.x, a4_13_0)))))))));
+        a4_13_1 = fma(b4_21, w8.y, fma(b4_20, w7.y, fma(b4_19, w6.y, fma(b4_18, w5.y, fma(b4_17, w4.y, fma(b4_16, w3.y, fma(b4_15, w2.y, fma(b4_14, w1.y, fma(b4_13, w0.y, a4_13_1)))))))));
+        a4_13_2 = fma(b4_21, w8.z, fma(b4_20, w7.z, fma(b4_19, w6.z, fma(b4_18, w5.z, fma(b4_17, w4.z, fma(b4_16, w3.z, fma(b4_15, w2.z, fma(b4_14, w1.z, fma(b4_13, w0.z, a4_13_2)))))))));
+        a4_14_0 = fma(b4_22, w8.x, fma(b4_21, w7.x, fma(b4_20, w6.x, fma(b4_19, w5.x, fma(b4_18, w4.x, fma(b4_17, w3.x, fma(b4_16, w2.x, fma(b4_15, w1.x, fma(b4_14, w0.x, a4_14_0)))))))));
+        a4_14_1 = fma(b4_22, w8.y, fma(b4_21, w7.y, fma(b4_20, w6.y, fma(b4_19, w5.y, fma(b4_18, w4.y, fma(b4_17, w3.y, fma(b4_16, w2.y, fma(b4_15, w1.y, fma(b4_14, w0.y, a4_14_1)))))))));
+        a4_14_2 = fma(b4_22, w8.z, fma(b4_21, w7.z, fma(b4_20, w6.z, fma(b4_19, w5.z, fma(b4_18, w4.z, fma(b4_17, w3.z, fma(b4_16, w2.z, fma(b4_15, w1.z, fma(b4_14, w0.z, a4_14_2)))))))));
+        a4_15_0 = fma(b4_23, w8.x, fma(b4_22, w7.x, fma(b4_21, w6.x, fma(b4_20, w5.x, fma(b4_19, w4.x, fma(b4_18, w3.x, fma(b4_17, w2.x, fma(b4_16, w1.x, fma(b4_15, w0.x, a4_15_0)))))))));
+        a4_15_1 = fma(b4_23, w8.y, fma(b4_22, w7.y, fma(b4_21, w6.y, fma(b4_20, w5.y, fma(b4_19, w4.y, fma(b4_18, w3.y, fma(b4_17, w2.y, fma(b4_16, w1.y, fma(b4_15, w0.y, a4_15_1)))))))));
+        a4_15_2 = fma(b4_23, w8.z, fma(b4_22, w7.z, fma(b4_21, w6.z, fma(b4_20, w5.z, fma(b4_19, w4.z, fma(b4_18, w3.z, fma(b4_17, w2.z, fma(b4_16, w1.z, fma(b4_15, w0.z, a4_15_2)))))))));
+        a5_0_0 = fma(b5_8, w8.x, fma(b5_7, w7.x, fma(b5_6, w6.x, fma(b5_5, w5.x, fma(b5_4, w4.x, fma(b5_3, w3.x, fma(b5_2, w2.x, fma(b5_1, w1.x, fma(b5_0, w0.x, a5_0_0)))))))));
+        a5_0_1 = fma(b5_8, w8.y, fma(b5_7, w7.y, fma(b5_6, w6.y, fma(b5_5, w5.y, fma(b5_4, w4.y, fma(b5_3, w3.y, fma(b5_2, w2.y, fma(b5_1, w1.y, fma(b5_0, w0.y, a5_0_1)))))))));
+        a5_0_2 = fma(b5_8, w8.z, fma(b5_7, w7.z, fma(b5_6, w6.z, fma(b5_5, w5.z, fma(b5_4, w4.z, fma(b5_3, w3.z, fma(b5_2, w2.z, fma(b5_1, w1.z, fma(b5_0, w0.z, a5_0_2)))))))));
+        a5_1_0 = fma(b5_9, w8.x, fma(b5_8, w7.x, fma(b5_7, w6.x, fma(b5_6, w5.x, fma(b5_5, w4.x, fma(b5_4, w3.x, fma(b5_3, w2.x, fma(b5_2, w1.x, fma(b5_1, w0.x, a5_1_0)))))))));
+        a5_1_1 = fma(b5_9, w8.y, fma(b5_8, w7.y, fma(b5_7, w6.y, fma(b5_6, w5.y, fma(b5_5, w4.y, fma(b5_4, w3.y, fma(b5_3, w2.y, fma(b5_2, w1.y, fma(b5_1, w0.y, a5_1_1)))))))));
+        a5_1_2 = fma(b5_9, w8.z, fma(b5_8, w7.z, fma(b5_7, w6.z, fma(b5_6, w5.z, fma(b5_5, w4.z, fma(b5_4, w3.z, fma(b5_3, w2.z, fma(b5_2, w1.z, fma(b5_1, w0.z, a5_1_2)))))))));
+        a5_2_0 = fma(b5_10, w8.x, fma(b5_9, w7.x, fma(b5_8, w6.x, fma(b5_7, w5.x, fma(b5_6, w4.x, fma(b5_5, w3.x, fma(b5_4, w2.x, fma(b5_3, w1.x, fma(b5_2, w0.x, a5_2_0)))))))));
+        a5_2_1 = fma(b5_10, w8.y, fma(b5_9, w7.y, fma(b5_8, w6.y, fma(b5_7, w5.y, fma(b5_6, w4.y, fma(b5_5, w3.y, fma(b5_4, w2.y, fma(b5_3, w1.y, fma(b5_2, w0.y, a5_2_1)))))))));
+        a5_2_2 = fma(b5_10, w8.z, fma(b5_9, w7.z, fma(b5_8, w6.z, fma(b5_7, w5.z, fma(b5_6, w4.z, fma(b5_5, w3.z, fma(b5_4, w2.z, fma(b5_3, w1.z, fma(b5_2, w0.z, a5_2_2)))))))));
+        a5_3_0 = fma(b5_11, w8.x, fma(b5_10, w7.x, fma(b5_9, w6.x, fma(b5_8, w5.x, fma(b5_7, w4.x, fma(b5_6, w3.x, fma(b5_5, w2.x, fma(b5_4, w1.x, fma(b5_3, w0.x, a5_3_0)))))))));
+        a5_3_1 = fma(b5_11, w8.y, fma(b5_10, w7.y, fma(b5_9, w6.y, fma(b5_8, w5.y, fma(b5_7, w4.y, fma(b5_6, w3.y, fma(b5_5, w2.y, fma(b5_4, w1.y, fma(b5_3, w0.y, a5_3_1)))))))));
+        a5_3_2 = fma(b5_11, w8.z, fma(b5_10, w7.z, fma(b5_9, w6.z, fma(b5_8, w5.z, fma(b5_7, w4.z, fma(b5_6, w3.z, fma(b5_5, w2.z, fma(b5_4, w1.z, fma(b5_3, w0.z, a5_3_2)))))))));
+        a5_4_0 = fma(b5_12, w8.x, fma(b5_11, w7.x, fma(b5_10, w6.x, fma(b5_9, w5.x, fma(b5_8, w4.x, fma(b5_7, w3.x, fma(b5_6, w2.x, fma(b5_5, w1.x, fma(b5_4, w0.x, a5_4_0)))))))));
+        a5_4_1 = fma(b5_12, w8.y, fma(b5_11, w7.y, fma(b5_10, w6.y, fma(b5_9, w5.y, fma(b5_8, w4.y, fma(b5_7, w3.y, fma(b5_6, w2.y, fma(b5_5, w1.y, fma(b5_4, w0.y, a5_4_1)))))))));
+        a5_4_2 = fma(b5_12, w8.z, fma(b5_11, w7.z, fma(b5_10, w6.z, fma(b5_9, w5.z, fma(b5_8, w4.z, fma(b5_7, w3.z, fma(b5_6, w2.z, fma(b5_5, w1.z, fma(b5_4, w0.z, a5_4_2)))))))));
+        a5_5_0 = fma(b5_13, w8.x, fma(b5_12, w7.x, fma(b5_11, w6.x, fma(b5_10, w5.x, fma(b5_9, w4.x, fma(b5_8, w3.x, fma(b5_7, w2.x, fma(b5_6, w1.x, fma(b5_5, w0.x, a5_5_0)))))))));
+        a5_5_1 = fma(b5_13, w8.y, fma(b5_12, w7.y, fma(b5_11, w6.y, fma(b5_10, w5.y, fma(b5_9, w4.y, fma(b5_8, w3.y, fma(b5_7, w2.y, fma(b5_6, w1.y, fma(b5_5, w0.y, a5_5_1)))))))));
+        a5_5_2 = fma(b5_13, w8.z, fma(b5_12, w7.z, fma(b5_11, w6.z, fma(b5_10, w5.z, fma(b5_9, w4.z, fma(b5_8, w3.z, fma(b5_7, w2.z, fma(b5_6, w1.z, fma(b5_5, w0.z, a5_5_2)))))))));
+        a5_6_0 = fma(b5_14, w8.x, fma(b5_13, w7.x, fma(b5_12, w6.x, fma(b5_11, w5.x, fma(b5_10, w4.x, fma(b5_9, w3.x, fma(b5_8, w2.x, fma(b5_7, w1.x, fma(b5_6, w0.x, a5_6_0)))))))));
+        a5_6_1 = fma(b5_14, w8.y, fma(b5_13, w7.y, fma(b5_12, w6.y, fma(b5_11, w5.y, fma(b5_10, w4.y, fma(b5_9, w3.y, fma(b5_8, w2.y, fma(b5_7, w1.y, fma(b5_6, w0.y, a5_6_1)))))))));
+        a5_6_2 = fma(b5_14, w8.z, fma(b5_13, w7.z, fma(b5_12, w6.z, fma(b5_11, w5.z, fma(b5_10, w4.z, fma(b5_9, w3.z, fma(b5_8, w2.z, fma(b5_7, w1.z, fma(b5_6, w0.z, a5_6_2)))))))));
+        a5_7_0 = fma(b5_15, w8.x, fma(b5_14, w7.x, fma(b5_13, w6.x, fma(b5_12, w5.x, fma(b5_11, w4.x, fma(b5_10, w3.x, fma(b5_9, w2.x, fma(b5_8, w1.x, fma(b5_7, w0.x, a5_7_0)))))))));
+        a5_7_1 = fma(b5_15, w8.y, fma(b5_14, w7.y, fma(b5_13, w6.y, fma(b5_12, w5.y, fma(b5_11, w4.y, fma(b5_10, w3.y, fma(b5_9, w2.y, fma(b5_8, w1.y, fma(b5_7, w0.y, a5_7_1)))))))));
+        a5_7_2 = fma(b5_15, w8.z, fma(b5_14, w7.z, fma(b5_13, w6.z, fma(b5_12, w5.z, fma(b5_11, w4.z, fma(b5_10, w3.z, fma(b5_9, w2.z, fma(b5_8, w1.z, fma(b5_7, w0.z, a5_7_2)))))))));
+        a5_8_0 = fma(b5_16, w8.x, fma(b5_15, w7.x, fma(b5_14, w6.x, fma(b5_13, w5.x, fma(b5_12, w4.x, fma(b5_11, w3.x, fma(b5_10, w2.x, fma(b5_9, w1.x, fma(b5_8, w0.x, a5_8_0)))))))));
+        a5_8_1 = fma(b5_16, w8.y, fma(b5_15, w7.y, fma(b5_14, w6.y, fma(b5_13, w5.y, fma(b5_12, w4.y, fma(b5_11, w3.y, fma(b5_10, w2.y, fma(b5_9, w1.y, fma(b5_8, w0.y, a5_8_1)))))))));
+        a5_8_2 = fma(b5_16, w8.z, fma(b5_15, w7.z, fma(b5_14, w6.z, fma(b5_13, w5.z, fma(b5_12, w4.z, fma(b5_11, w3.z, fma(b5_10, w2.z, fma(b5_9, w1.z, fma(b5_8, w0.z, a5_8_2)))))))));
+        a5_9_0 = fma(b5_17, w8.x, fma(b5_16, w7.x, fma(b5_15, w6.x, fma(b5_14, w5.x, fma(b5_13, w4.x, fma(b5_12, w3.x, fma(b5_11, w2.x, fma(b5_10, w1.x, fma(b5_9, w0.x, a5_9_0)))))))));
+        a5_9_1 = fma(b5_17, w8.y, fma(b5_16, w7.y, fma(b5_15, w6.y, fma(b5_14, w5.y, fma(b5_13, w4.y, fma(b5_12, w3.y, fma(b5_11, w2.y, fma(b5_10, w1.y, fma(b5_9, w0.y, a5_9_1)))))))));
+        a5_9_2 = fma(b5_17, w8.z, fma(b5_16, w7.z, fma(b5_15, w6.z, fma(b5_14, w5.z, fma(b5_13, w4.z, fma(b5_12, w3.z, fma(b5_11, w2.z, fma(b5_10, w1.z, fma(b5_9, w0.z, a5_9_2)))))))));
+        a5_10_0 = fma(b5_18, w8.x, fma(b5_17, w7.x, fma(b5_16, w6.x, fma(b5_15, w5.x, fma(b5_14, w4.x, fma(b5_13, w3.x, fma(b5_12, w2.x, fma(b5_11, w1.x, fma(b5_10, w0.x, a5_10_0)))))))));
+        a5_10_1 = fma(b5_18, w8.y, fma(b5_17, w7.y, fma(b5_16, w6.y, fma(b5_15, w5.y, fma(b5_14, w4.y, fma(b5_13, w3.y, fma(b5_12, w2.y, fma(b5_11, w1.y, fma(b5_10, w0.y, a5_10_1)))))))));
+        a5_10_2 = fma(b5_18, w8.z, fma(b5_17, w7.z, fma(b5_16, w6.z, fma(b5_15, w5.z, fma(b5_14, w4.z, fma(b5_13, w3.z, fma(b5_12, w2.z, fma(b5_11, w1.z, fma(b5_10, w0.z, a5_10_2)))))))));
+        a5_11_0 = fma(b5_19, w8.x, fma(b5_18, w7.x, fma(b5_17, w6.x, fma(b5_16, w5.x, fma(b5_15, w4.x, fma(b5_14, w3.x, fma(b5_13, w2.x, fma(b5_12, w1.x, fma(b5_11, w0.x, a5_11_0)))))))));
+        a5_11_1 = fma(b5_19, w8.y, fma(b5_18, w7.y, fma(b5_17, w6.y, fma(b5_16, w5.y, fma(b5_15, w4.y, fma(b5_14, w3.y, fma(b5_13, w2.y, fma(b5_12, w1.y, fma(b5_11, w0.y, a5_11_1)))))))));
+        a5_11_2 = fma(b5_19, w8.z, fma(b5_18, w7.z, fma(b5_17, w6.z, fma(b5_16, w5.z, fma(b5_15, w4.z, fma(b5_14, w3.z, fma(b5_13, w2.z, fma(b5_12, w1.z, fma(b5_11, w0.z, a5_11_2)))))))));
+        a5_12_0 = fma(b5_20, w8.x, fma(b5_19, w7.x, fma(b5_18, w6.x, fma(b5_17, w5.x, fma(b5_16, w4.x, fma(b5_15, w3.x, fma(b5_14, w2.x, fma(b5_13, w1.x, fma(b5_12, w0.x, a5_12_0)))))))));
+        a5_12_1 = fma(b5_20, w8.y, fma(b5_19, w7.y, fma(b5_18, w6.y, fma(b5_17, w5.y, fma(b5_16, w4.y, fma(b5_15, w3.y, fma(b5_14, w2.y, fma(b5_13, w1.y, fma(b5_12, w0.y, a5_12_1)))))))));
+        a5_12_2 = fma(b5_20, w8.z, fma(b5_19, w7.z, fma(b5_18, w6.z, fma(b5_17, w5.z, fma(b5_16, w4.z, fma(b5_15, w3.z, fma(b5_14, w2.z, fma(b5_13, w1.z, fma(b5_12, w0.z, a5_12_2)))))))));
+        a5_13_0 = fma(b5_21, w8.x, fma(b5_20, w7.x, fma(b5_19, w6.x, fma(b5_18, w5.x, fma(b5_17, w4.x, fma(b5_16, w3.x, fma(b5_15, w2.x, fma(b5_14, w1.x, fma(b5_13, w0.x, a5_13_0)))))))));
+        a5_13_1 = fma(b5_21, w8.y, fma(b5_20, w7.y, fma(b5_19, w6.y, fma(b5_18, w5.y, fma(b5_17, w4.y, fma(b5_16, w3.y, fma(b5_15, w2.y, fma(b5_14, w1.y, fma(b5_13, w0.y, a5_13_1)))))))));
+        a5_13_2 = fma(b5_21, w8.z, fma(b5_20, w7.z, fma(b5_19, w6.z, fma(b5_18, w5.z, fma(b5_17, w4.z, fma(b5_16, w3.z, fma(b5_15, w2.z, fma(b5_14, w1.z, fma(b5_13, w0.z, a5_13_2)))))))));
+        a5_14_0 = fma(b5_22, w8.x, fma(b5_21, w7.x, fma(b5_20, w6.x, fma(b5_19, w5.x, fma(b5_18, w4.x, fma(b5_17, w3.x, fma(b5_16, w2.x, fma(b5_15, w1.x, fma(b5_14, w0.x, a5_14_0)))))))));
+        a5_14_1 = fma(b5_22, w8.y, fma(b5_21, w7.y, fma(b5_20, w6.y, fma(b5_19, w5.y, fma(b5_18, w4.y, fma(b5_17, w3.y, fma(b5_16, w2.y, fma(b5_15, w1.y, fma(b5_14, w0.y, a5_14_1)))))))));
+        a5_14_2 = fma(b5_22, w8.z, fma(b5_21, w7.z, fma(b5_20, w6.z, fma(b5_19, w5.z, fma(b5_18, w4.z, fma(b5_17, w3.z, fma(b5_16, w2.z, fma(b5_15, w1.z, fma(b5_14, w0.z, a5_14_2)))))))));
+        a5_15_0 = fma(b5_23, w8.x, fma(b5_22, w7.x, fma(b5_21, w6.x, fma(b5_20, w5.x, fma(b5_19, w4.x, fma(b5_18, w3.x, fma(b5_17, w2.x, fma(b5_16, w1.x, fma(b5_15, w0.x, a5_15_0)))))))));
+        a5_15_1 = fma(b5_23, w8.y, fma(b5_22, w7.y, fma(b5_21, w6.y, fma(b5_20, w5.y, fma(b5_19, w4.y, fma(b5_18, w3.y, fma(b5_17, w2.y, fma(b5_16, w1.y, fma(b5_15, w0.y, a5_15_1)))))))));
+        a5_15_2 = fma(b5_23, w8.z, fma(b5_22, w7.z, fma(b5_21, w6.z, fma(b5_20, w5.z, fma(b5_19, w4.z, fma(b5_18, w3.z, fma(b5_17, w2.z, fma(b5_16, w1.z, fma(b5_15, w0.z, a5_15_2)))))))));
+        a6_0_0 = fma(b6_8, w8.x, fma(b6_7, w7.x, fma(b6_6, w6.x, fma(b6_5, w5.x, fma(b6_4, w4.x, fma(b6_3, w3.x, fma(b6_2, w2.x, fma(b6_1, w1.x, fma(b6_0, w0.x, a6_0_0)))))))));
+        a6_0_1 = fma(b6_8, w8.y, fma(b6_7, w7.y, fma(b6_6, w6.y, fma(b6_5, w5.y, fma(b6_4, w4.y, fma(b6_3, w3.y, fma(b6_2, w2.y, fma(b6_1, w1.y, fma(b6_0, w0.y, a6_0_1)))))))));
+        a6_0_2 = fma(b6_8, w8.z, fma(b6_7, w7.z, fma(b6_6, w6.z, fma(b6_5, w5.z, fma(b6_4, w4.z, fma(b6_3, w3.z, fma(b6_2, w2.z, fma(b6_1, w1.z, fma(b6_0, w0.z, a6_0_2)))))))));
+        a6_1_0 = fma(b6_9, w8.x, fma(b6_8, w7.x, fma(b6_7, w6.x, fma(b6_6, w5.x, fma(b6_5, w4.x, fma(b6_4, w3.x, fma(b6_3, w2.x, fma(b6_2, w1.x, fma(b6_1, w0.x, a6_1_0)))))))));
+        a6_1_1 = fma(b6_9, w8.y, fma(b6_8, w7.y, fma(b6_7, w6.y, fma(b6_6, w5.y, fma(b6_5, w4.y, fma(b6_4, w3.y, fma(b6_3, w2.y, fma(b6_2, w1.y, fma(b6_1, w0.y, a6_1_1)))))))));
+        a6_1_2 = fma(b6_9, w8.z, fma(b6_8, w7.z, fma(b6_7, w6.z, fma(b6_6, w5.z, fma(b6_5, w4.z, fma(b6_4, w3.z, fma(b6_3, w2.z, fma(b6_2, w1.z, fma(b6_1, w0.z, a6_1_2)))))))));
+        a6_2_0 = fma(b6_10, w8.x, fma(b6_9, w7.x, fma(b6_8, w6.x, fma(b6_7, w5.x, fma(b6_6, w4.x, fma(b6_5, w3.x, fma(b6_4, w2.x, fma(b6_3, w1.x, fma(b6_2, w0.x, a6_2_0)))))))));
+        a6_2_1 = fma(b6_10, w8.y, fma(b6_9, w7.y, fma(b6_8, w6.y, fma(b6_7, w5.y, fma(b6_6, w4.y, fma(b6_5, w3.y, fma(b6_4, w2.y, fma(b6_3, w1.y, fma(b6_2, w0.y, a6_2_1)))))))));
+        a6_2_2 = fma(b6_10, w8.z, fma(b6_9, w7.z, fma(b6_8, w6.z, fma(b6_7, w5.z, fma(b6_6, w4.z, fma(b6_5, w3.z, fma(b6_4, w2.z, fma(b6_3, w1.z, fma(b6_2, w0.z, a6_2_2)))))))));
+        a6_3_0 = fma(b6_11, w8.x, fma(b6_10, w7.x, fma(b6_9, w6.x, fma(b6_8, w5.x, fma(b6_7, w4.x, fma(b6_6, w3.x, fma(b6_5, w2.x, fma(b6_4, w1.x, fma(b6_3, w0.x, a6_3_0)))))))));
+        a6_3_1 = fma(b6_11, w8.y, fma(b6_10, w7.y, fma(b6_9, w6.y, fma(b6_8, w5.y, fma(b6_7, w4.y, fma(b6_6, w3.y, fma(b6_5, w2.y, fma(b6_4, w1.y, fma(b6_3, w0.y, a6_3_1)))))))));
+        a6_3_2 = fma(b6_11, w8.z, fma(b6_10, w7.z, fma(b6_9, w6.z, fma(b6_8, w5.z, fma(b6_7, w4.z, fma(b6_6, w3.z, fma(b6_5, w2.z, fma(b6_4, w1.z, fma(b6_3, w0.z, a6_3_2)))))))));
+        a6_4_0 = fma(b6_12, w8.x, fma(b6_11, w7.x, fma(b6_10, w6.x, fma(b6_9, w5.x, fma(b6_8, w4.x, fma(b6_7, w3.x, fma(b6_6, w2.x, fma(b6_5, w1.x, fma(b6_4, w0.x, a6_4_0)))))))));
+        a6_4_1 = fma(b6_12, w8.y, fma(b6_11, w7.y, fma(b6_10, w6.y, fma(b6_9, w5.y, fma(b6_8, w4.y, fma(b6_7, w3.y, fma(b6_6, w2.y, fma(b6_5, w1.y, fma(b6_4, w0.y, a6_4_1)))))))));
+        a6_4_2 = fma(b6_12, w8.z, fma(b6_11, w7.z, fma(b6_10, w6.z, fma(b6_9, w5.z, fma(b6_8, w4.z, fma(b6_7, w3.z, fma(b6_6, w2.z, fma(b6_5, w1.z, fma(b6_4, w0.z, a6_4_2)))))))));
+        a6_5_0 = fma(b6_13, w8.x, fma(b6_12, w7.x, fma(b6_11, w6.x, fma(b6_10, w5.x, fma(b6_9, w4.x, fma(b6_8, w3.x, fma(b6_7, w2.x, fma(b6_6, w1.x, fma(b6_5, w0.x, a6_5_0)))))))));
+        a6_5_1 = fma(b6_13, w8.y, fma(b6_12, w7.y, fma(b6_11, w6.y, fma(b6_10, w5.y, fma(b6_9, w4.y, fma(b6_8, w3.y, fma(b6_7, w2.y, fma(b6_6, w1.y, fma(b6_5, w0.y, a6_5_1)))))))));
+        a6_5_2 = fma(b6_13, w8.z, fma(b6_12, w7.z, fma(b6_11, w6.z, fma(b6_10, w5.z, fma(b6_9, w4.z, fma(b6_8, w3.z, fma(b6_7, w2.z, fma(b6_6, w1.z, fma(b6_5, w0.z, a6_5_2)))))))));
+        a6_6_0 = fma(b6_14, w8.x, fma(b6_13, w7.x, fma(b6_12, w6.x, fma(b6_11, w5.x, fma(b6_10, w4.x, fma(b6_9, w3.x, fma(b6_8, w2.x, fma(b6_7, w1.x, fma(b6_6, w0.x, a6_6_0)))))))));
+        a6_6_1 = fma(b6_14, w8.y, fma(b6_13, w7.y, fma(b6_12, w6.y, fma(b6_11, w5.y, fma(b6_10, w4.y, fma(b6_9, w3.y, fma(b6_8, w2.y, fma(b6_7, w1.y, fma(b6_6, w0.y, a6_6_1)))))))));
+        a6_6_2 = fma(b6_14, w8.z, fma(b6_13, w7.z, fma(b6_12, w6.z, fma(b6_11, w5.z, fma(b6_10, w4.z, fma(b6_9, w3.z, fma(b6_8, w2.z, fma(b6_7, w1.z, fma(b6_6, w0.z, a6_6_2)))))))));
+        a6_7_0 = fma(b6_15, w8.x, fma(b6_14, w7.x, fma(b6_13, w6.x, fma(b6_12, w5.x, fma(b6_11, w4.x, fma(b6_10, w3.x, fma(b6_9, w2.x, fma(b6_8, w1.x, fma(b6_7, w0.x, a6_7_0)))))))));
+        a6_7_1 = fma(b6_15, w8.y, fma(b6_14, w7.y, fma(b6_13, w6.y, fma(b6_12, w5.y, fma(b6_11, w4.y, fma(b6_10, w3.y, fma(b6_9, w2.y, fma(b6_8, w1.y, fma(b6_7, w0.y, a6_7_1)))))))));
+        a6_7_2 = fma(b6_15, w8.z, fma(b6_14, w7.z, fma(b6_13, w6.z, fma(b6_12, w5.z, fma(b6_11, w4.z, fma(b6_10, w3.z, fma(b6_9, w2.z, fma(b6_8, w1.z, fma(b6_7, w0.z, a6_7_2)))))))));
+        a6_8_0 = fma(b6_16, w8.x, fma(b6_15, w7.x, fma(b6_14, w6.x, fma(b6_13, w5.x, fma(b6_12, w4.x, fma(b6_11, w3.x, fma(b6_10, w2.x, fma(b6_9, w1.x, fma(b6_8, w0.x, a6_8_0)))))))));
+        a6_8_1 = fma(b6_16, w8.y, fma(b6_15, w7.y, fma(b6_14, w6.y, fma(b6_13, w5.y, fma(b6_12, w4.y, fma(b6_11, w3.y, fma(b6_10, w2.y, fma(b6_9, w1.y, fma(b6_8, w0.y, a6_8_1)))))))));
+        a6_8_2 = fma(b6_16, w8.z, fma(b6_15, w7.z, fma(b6_14, w6.z, fma(b6_13, w5.z, fma(b6_12, w4.z, fma(b6_11, w3.z, fma(b6_10, w2.z, fma(b6_9, w1.z, fma(b6_8, w0.z, a6_8_2)))))))));
+        a6_9_0 = fma(b6_17, w8.x, fma(b6_16, w7.x, fma(b6_15, w6.x, fma(b6_14, w5.x, fma(b6_13, w4.x, fma(b6_12, w3.x, fma(b6_11, w2.x, fma(b6_10, w1.x, fma(b6_9, w0.x, a6_9_0)))))))));
+        a6_9_1 = fma(b6_17, w8.y, fma(b6_16, w7.y, fma(b6_15, w6.y, fma(b6_14, w5.y, fma(b6_13, w4.y, fma(b6_12, w3.y, fma(b6_11, w2.y, fma(b6_10, w1.y, fma(b6_9, w0.y, a6_9_1)))))))));
+        a6_9_2 = fma(b6_17, w8.z, fma(b6_16, w7.z, fma(b6_15, w6.z, fma(b6_14, w5.z, fma(b6_13, w4.z, fma(b6_12, w3.z, fma(b6_11, w2.z, fma(b6_10, w1.z, fma(b6_9, w0.z, a6_9_2)))))))));
+        a6_10_0 = fma(b6_18, w8.x, fma(b6_17, w7.x, fma(b6_16, w6.x, fma(b6_15, w5.x, fma(b6_14, w4.x, fma(b6_13, w3.x, fma(b6_12, w2.x, fma(b6_11, w1.x, fma(b6_10, w0.x, a6_10_0)))))))));
+        a6_10_1 = fma(b6_18, w8.y, fma(b6_17, w7.y, fma(b6_16, w6.y, fma(b6_15, w5.y, fma(b6_14, w4.y, fma(b6_13, w3.y, fma(b6_12, w2.y, fma(b6_11, w1.y, fma(b6_10, w0.y, a6_10_1)))))))));
+        a6_10_2 = fma(b6_18, w8.z, fma(b6_17, w7.z, fma(b6_16, w6.z, fma(b6_15, w5.z, fma(b6_14, w4.z, fma(b6_13, w3.z, fma(b6_12, w2.z, fma(b6_11, w1.z, fma(b6_10, w0.z, a6_10_2)))))))));
+        a6_11_0 = fma(b6_19, w8.x, fma(b6_18, w7.x, fma(b6_17, w6.x, fma(b6_16, w5.x, fma(b6_15, w4.x, fma(b6_14, w3.x, fma(b6_13, w2.x, fma(b6_12, w1.x, fma(b6_11, w0.x, a6_11_0)))))))));
+        a6_11_1 = fma(b6_19, w8.y, fma(b6_18, w7.y, fma(b6_17, w6.y, fma(b6_16, w5.y, fma(b6_15, w4.y, fma(b6_14, w3.y, fma(b6_13, w2.y, fma(b6_12, w1.y, fma(b6_11, w0.y, a6_11_1)))))))));
+        a6_11_2 = fma(b6_19, w8.z, fma(b6_18, w7.z, fma(b6_17, w6.z, fma(b6_16, w5.z, fma(b6_15, w4.z, fma(b6_14, w3.z, fma(b6_13, w2.z, fma(b6_12, w1.z, fma(b6_11, w0.z, a6_11_2)))))))));
+        a6_12_0 = fma(b6_20, w8.x, fma(b6_19, w7.x, fma(b6_18, w6.x, fma(b6_17, w5.x, fma(b6_16, w4.x, fma(b6_15, w3.x, fma(b6_14, w2.x, fma(b6_13, w1.x, fma(b6_12, w0.x, a6_12_0)))))))));
+        a6_12_1 = fma(b6_20, w8.y, fma(b6_19, w7.y, fma(b6_18, w6.y, fma(b6_17, w5.y, fma(b6_16, w4.y, fma(b6_15, w3.y, fma(b6_14, w2.y, fma(b6_13, w1.y, fma(b6_12, w0.y, a6_12_1)))))))));
+        a6_12_2 = fma(b6_20, w8.z, fma(b6_19, w7.z, fma(b6_18, w6.z, fma(b6_17, w5.z, fma(b6_16, w4.z, fma(b6_15, w3.z, fma(b6_14, w2.z, fma(b6_13, w1.z, fma(b6_12, w0.z, a6_12_2)))))))));
+        a6_13_0 = fma(b6_21, w8.x, fma(b6_20, w7.x, fma(b6_19, w6.x, fma(b6_18, w5.x, fma(b6_17, w4.x, fma(b6_16, w3.x, fma(b6_15, w2.x, fma(b6_14, w1.x, fma(b6_13, w0.x, a6_13_0)))))))));
+        a6_13_1 = fma(b6_21, w8.y, fma(b6_20, w7.y, fma(b6_19, w6.y, fma(b6_18, w5.y, fma(b6_17, w4.y, fma(b6_16, w3.y, fma(b6_15, w2.y, fma(b6_14, w1.y, fma(b6_13, w0.y, a6_13_1)))))))));
+        a6_13_2 = fma(b6_21, w8.z, fma(b6_20, w7.z, fma(b6_19, w6.z, fma(b6_18, w5.z, fma(b6_17, w4.z, fma(b6_16, w3.z, fma(b6_15, w2.z, fma(b6_14, w1.z, fma(b6_13, w0.z, a6_13_2)))))))));
+        a6_14_0 = fma(b6_22, w8.x, fma(b6_21, w7.x, fma(b6_20, w6.x, fma(b6_19, w5.x, fma(b6_18, w4.x, fma(b6_17, w3.x, fma(b6_16, w2.x, fma(b6_15, w1.x, fma(b6_14, w0.x, a6_14_0)))))))));
+        a6_14_1 = fma(b6_22, w8.y, fma(b6_21, w7.y, fma(b6_20, w6.y, fma(b6_19, w5.y, fma(b6_18, w4.y, fma(b6_17, w3.y, fma(b6_16, w2.y, fma(b6_15, w1.y, fma(b6_14, w0.y, a6_14_1)))))))));
+        a6_14_2 = fma(b6_22, w8.z, fma(b6_21, w7.z, fma(b6_20, w6.z, fma(b6_19, w5.z, fma(b6_18, w4.z, fma(b6_17, w3.z, fma(b6_16, w2.z, fma(b6_15, w1.z, fma(b6_14, w0.z, a6_14_2)))))))));
+        a6_15_0 = fma(b6_23, w8.x, fma(b6_22, w7.x, fma(b6_21, w6.x, fma(b6_20, w5.x, fma(b6_19, w4.x, fma(b6_18, w3.x, fma(b6_17, w2.x, fma(b6_16, w1.x, fma(b6_15, w0.x, a6_15_0)))))))));
+        a6_15_1 = fma(b6_23, w8.y, fma(b6_22, w7.y, fma(b6_21, w6.y, fma(b6_20, w5.y, fma(b6_19, w4.y, fma(b6_18, w3.y, fma(b6_17, w2.y, fma(b6_16, w1.y, fma(b6_15, w0.y, a6_15_1)))))))));
+        a6_15_2 = fma(b6_23, w8.z, fma(b6_22, w7.z, fma(b6_21, w6.z, fma(b6_20, w5.z, fma(b6_19, w4.z, fma(b6_18, w3.z, fma(b6_17, w2.z, fma(b6_16, w1.z, fma(b6_15, w0.z, a6_15_2)))))))));
+        a7_0_0 = fma(b7_8, w8.x, fma(b7_7, w7.x, fma(b7_6, w6.x, fma(b7_5, w5.x, fma(b7_4, w4.x, fma(b7_3, w3.x, fma(b7_2, w2.x, fma(b7_1, w1.x, fma(b7_0, w0.x, a7_0_0)))))))));
+        a7_0_1 = fma(b7_8, w8.y, fma(b7_7, w7.y, fma(b7_6, w6.y, fma(b7_5, w5.y, fma(b7_4, w4.y, fma(b7_3, w3.y, fma(b7_2, w2.y, fma(b7_1, w1.y, fma(b7_0, w0.y, a7_0_1)))))))));
+        a7_0_2 = fma(b7_8, w8.z, fma(b7_7, w7.z, fma(b7_6, w6.z, fma(b7_5, w5.z, fma(b7_4, w4.z, fma(b7_3, w3.z, fma(b7_2, w2.z, fma(b7_1, w1.z, fma(b7_0, w0.z, a7_0_2)))))))));
+        a7_1_0 = fma(b7_9, w8.x, fma(b7_8, w7.x, fma(b7_7, w6.x, fma(b7_6, w5.x, fma(b7_5, w4.x, fma(b7_4, w3.x, fma(b7_3, w2.x, fma(b7_2, w1.x, fma(b7_1, w0.x, a7_1_0)))))))));
+        a7_1_1 = fma(b7_9, w8.y, fma(b7_8, w7.y, fma(b7_7, w6.y, fma(b7_6, w5.y, fma(b7_5, w4.y, fma(b7_4, w3.y, fma(b7_3, w2.y, fma(b7_2, w1.y, fma(b7_1, w0.y, a7_1_1)))))))));
+        a7_1_2 = fma(b7_9, w8.z, fma(b7_8, w7.z, fma(b7_7, w6.z, fma(b7_6, w5.z, fma(b7_5, w4.z, fma(b7_4, w3.z, fma(b7_3, w2.z, fma(b7_2, w1.z, fma(b7_1, w0.z, a7_1_2)))))))));
+        a7_2_0 = fma(b7_10, w8.x, fma(b7_9, w7.x, fma(b7_8, w6.x, fma(b7_7, w5.x, fma(b7_6, w4.x, fma(b7_5, w3.x, fma(b7_4, w2.x, fma(b7_3, w1.x, fma(b7_2, w0.x, a7_2_0)))))))));
+        a7_2_1 = fma(b7_10, w8.y, fma(b7_9, w7.y, fma(b7_8, w6.y, fma(b7_7, w5.y, fma(b7_6, w4.y, fma(b7_5, w3.y, fma(b7_4, w2.y, fma(b7_3, w1.y, fma(b7_2, w0.y, a7_2_1)))))))));
+        a7_2_2 = fma(b7_10, w8.z, fma(b7_9, w7.z, fma(b7_8, w6.z, fma(b7_7, w5.z, fma(b7_6, w4.z, fma(b7_5, w3.z, fma(b7_4, w2.z, fma(b7_3, w1.z, fma(b7_2, w0.z, a7_2_2)))))))));
+        a7_3_0 = fma(b7_11, w8.x, fma(b7_10, w7.x, fma(b7_9, w6.x, fma(b7_8, w5.x, fma(b7_7, w4.x, fma(b7_6, w3.x, fma(b7_5, w2.x, fma(b7_4, w1.x, fma(b7_3, w0.x, a7_3_0)))))))));
+        a7_3_1 = fma(b7_11, w8.y, fma(b7_10, w7.y, fma(b7_9, w6.y, fma(b7_8, w5.y, fma(b7_7, w4.y, fma(b7_6, w3.y, fma(b7_5, w2.y, fma(b7_4, w1.y, fma(b7_3, w0.y, a7_3_1)))))))));
+        a7_3_2 = fma(b7_11, w8.z, fma(b7_10, w7.z, fma(b7_9, w6.z, fma(b7_8, w5.z, fma(b7_7, w4.z, fma(b7_6, w3.z, fma(b7_5, w2.z, fma(b7_4, w1.z, fma(b7_3, w0.z, a7_3_2)))))))));
+        a7_4_0 = fma(b7_12, w8.x, fma(b7_11, w7.x, fma(b7_10, w6.x, fma(b7_9, w5.x, fma(b7_8, w4.x, fma(b7_7, w3.x, fma(b7_6, w2.x, fma(b7_5, w1.x, fma(b7_4, w0.x, a7_4_0)))))))));
+        a7_4_1 = fma(b7_12, w8.y, fma(b7_11, w7.y, fma(b7_10, w6.y, fma(b7_9, w5.y, fma(b7_8, w4.y, fma(b7_7, w3.y, fma(b7_6, w2.y, fma(b7_5, w1.y, fma(b7_4, w0.y, a7_4_1)))))))));
+        a7_4_2 = fma(b7_12, w8.z, fma(b7_11, w7.z, fma(b7_10, w6.z, fma(b7_9, w5.z, fma(b7_8, w4.z, fma(b7_7, w3.z, fma(b7_6, w2.z, fma(b7_5, w1.z, fma(b7_4, w0.z, a7_4_2)))))))));
+        a7_5_0 = fma(b7_13, w8.x, fma(b7_12, w7.x, fma(b7_11, w6.x, fma(b7_10, w5.x, fma(b7_9, w4.x, fma(b7_8, w3.x, fma(b7_7, w2.x, fma(b7_6, w1.x, fma(b7_5, w0.x, a7_5_0)))))))));
+        a7_5_1 = fma(b7_13, w8.y, fma(b7_12, w7.y, fma(b7_11, w6.y, fma(b7_10, w5.y, fma(b7_9, w4.y, fma(b7_8, w3.y, fma(b7_7, w2.y, fma(b7_6, w1.y, fma(b7_5, w0.y, a7_5_1)))))))));
+        a7_5_2 = fma(b7_13, w8.z, fma(b7_12, w7.z, fma(b7_11, w6.z, fma(b7_10, w5.z, fma(b7_9, w4.z, fma(b7_8, w3.z, fma(b7_7, w2.z, fma(b7_6, w1.z, fma(b7_5, w0.z, a7_5_2)))))))));
+        a7_6_0 = fma(b7_14, w8.x, fma(b7_13, w7.x, fma(b7_12, w6.x, fma(b7_11, w5.x, fma(b7_10, w4.x, fma(b7_9, w3.x, fma(b7_8, w2.x, fma(b7_7, w1.x, fma(b7_6, w0.x, a7_6_0)))))))));
+        a7_6_1 = fma(b7_14, w8.y, fma(b7_13, w7.y, fma(b7_12, w6.y, fma(b7_11, w5.y, fma(b7_10, w4.y, fma(b7_9, w3.y, fma(b7_8, w2.y, fma(b7_7, w1.y, fma(b7_6, w0.y, a7_6_1)))))))));
+        a7_6_2 = fma(b7_14, w8.z, fma(b7_13, w7.z, fma(b7_12, w6.z, fma(b7_11, w5.z, fma(b7_10, w4.z, fma(b7_9, w3.z, fma(b7_8, w2.z, fma(b7_7, w1.z, fma(b7_6, w0.z, a7_6_2)))))))));
+        a7_7_0 = fma(b7_15, w8.x, fma(b7_14, w7.x, fma(b7_13, w6.x, fma(b7_12, w5.x, fma(b7_11, w4.x, fma(b7_10, w3.x, fma(b7_9, w2.x, fma(b7_8, w1.x, fma(b7_7, w0.x, a7_7_0)))))))));
+        a7_7_1 = fma(b7_15, w8.y, fma(b7_14, w7.y, fma(b7_13, w6.y, fma(b7_12, w5.y, fma(b7_11, w4.y, fma(b7_10, w3.y, fma(b7_9, w2.y, fma(b7_8, w1.y, fma(b7_7, w0.y, a7_7_1)))))))));
+        a7_7_2 = fma(b7_15, w8.z, fma(b7_14, w7.z, fma(b7_13, w6.z, fma(b7_12, w5.z, fma(b7_11, w4.z, fma(b7_10, w3.z, fma(b7_9, w2.z, fma(b7_8, w1.z, fma(b7_7, w0.z, a7_7_2)))))))));
+        a7_8_0 = fma(b7_16, w8.x, fma(b7_15, w7.x, fma(b7_14, w6.x, fma(b7_13, w5.x, fma(b7_12, w4.x, fma(b7_11, w3.x, fma(b7_10, w2.x, fma(b7_9, w1.x, fma(b7_8, w0.x, a7_8_0)))))))));
+        a7_8_1 = fma(b7_16, w8.y, fma(b7_15, w7.y, fma(b7_14, w6.y, fma(b7_13, w5.y, fma(b7_12, w4.y, fma(b7_11, w3.y, fma(b7_10, w2.y, fma(b7_9, w1.y, fma(b7_8, w0.y, a7_8_1)))))))));
+        a7_8_2 = fma(b7_16, w8.z, fma(b7_15, w7.z, fma(b7_14, w6.z, fma(b7_13, w5.z, fma(b7_12, w4.z, fma(b7_11, w3.z, fma(b7_10, w2.z, fma(b7_9, w1.z, fma(b7_8, w0.z, a7_8_2)))))))));
+        a7_9_0 = fma(b7_17, w8.x, fma(b7_16, w7.x, fma(b7_15, w6.x, fma(b7_14, w5.x, fma(b7_13, w4.x, fma(b7_12, w3.x, fma(b7_11, w2.x, fma(b7_10, w1.x, fma(b7_9, w0.x, a7_9_0)))))))));
+        a7_9_1 = fma(b7_17, w8.y, fma(b7_16, w7.y, fma(b7_15, w6.y, fma(b7_14, w5.y, fma(b7_13, w4.y, fma(b7_12, w3.y, fma(b7_11, w2.y, fma(b7_10, w1.y, fma(b7_9, w0.y, a7_9_1)))))))));
+        a7_9_2 = fma(b7_17, w8.z, fma(b7_16, w7.z, fma(b7_15, w6.z, fma(b7_14, w5.z, fma(b7_13, w4.z, fma(b7_12, w3.z, fma(b7_11, w2.z, fma(b7_10, w1.z, fma(b7_9, w0.z, a7_9_2)))))))));
+        a7_10_0 = fma(b7_18, w8.x, fma(b7_17, w7.x, fma(b7_16, w6.x, fma(b7_15, w5.x, fma(b7_14, w4.x, fma(b7_13, w3.x, fma(b7_12, w2.x, fma(b7_11, w1.x, fma(b7_10, w0.x, a7_10_0)))))))));
+        a7_10_1 = fma(b7_18, w8.y, fma(b7_17, w7.y, fma(b7_16, w6.y, fma(b7_15, w5.y, fma(b7_14, w4.y, fma(b7_13, w3.y, fma(b7_12, w2.y, fma(b7_11, w1.y, fma(b7_10, w0.y, a7_10_1)))))))));
+        a7_10_2 = fma(b7_18, w8.z, fma(b7_17, w7.z, fma(b7_16, w6.z, fma(b7_15, w5.z, fma(b7_14, w4.z, fma(b7_13, w3.z, fma(b7_12, w2.z, fma(b7_11, w1.z, fma(b7_10, w0.z, a7_10_2)))))))));
+        a7_11_0 = fma(b7_19, w8.x, fma(b7_18, w7.x, fma(b7_17, w6.x, fma(b7_16, w5.x, fma(b7_15, w4.x, fma(b7_14, w3.x, fma(b7_13, w2.x, fma(b7_12, w1.x, fma(b7_11, w0.x, a7_11_0)))))))));
+        a7_11_1 = fma(b7_19, w8.y, fma(b7_18, w7.y, fma(b7_17, w6.y, fma(b7_16, w5.y, fma(b7_15, w4.y, fma(b7_14, w3.y, fma(b7_13, w2.y, fma(b7_12, w1.y, fma(b7_11, w0.y, a7_11_1)))))))));
+        a7_11_2 = fma(b7_19, w8.z, fma(b7_18, w7.z, fma(b7_17, w6.z, fma(b7_16, w5.z, fma(b7_15, w4.z, fma(b7_14, w3.z, fma(b7_13, w2.z, fma(b7_12, w1.z, fma(b7_11, w0.z, a7_11_2)))))))));
+        a7_12_0 = fma(b7_20, w8.x, fma(b7_19, w7.x, fma(b7_18, w6.x, fma(b7_17, w5.x, fma(b7_16, w4.x, fma(b7_15, w3.x, fma(b7_14, w2.x, fma(b7_13, w1.x, fma(b7_12, w0.x, a7_12_0)))))))));
+        a7_12_1 = fma(b7_20, w8.y, fma(b7_19, w7.y, fma(b7_18, w6.y, fma(b7_17, w5.y, fma(b7_16, w4.y, fma(b7_15, w3.y, fma(b7_14, w2.y, fma(b7_13, w1.y, fma(b7_12, w0.y, a7_12_1)))))))));
+        a7_12_2 = fma(b7_20, w8.z, fma(b7_19, w7.z, fma(b7_18, w6.z, fma(b7_17, w5.z, fma(b7_16, w4.z, fma(b7_15, w3.z, fma(b7_14, w2.z, fma(b7_13, w1.z, fma(b7_12, w0.z, a7_12_2)))))))));
+        a7_13_0 = fma(b7_21, w8.x, fma(b7_20, w7.x, fma(b7_19, w6.x, fma(b7_18, w5.x, fma(b7_17, w4.x, fma(b7_16, w3.x, fma(b7_15, w2.x, fma(b7_14, w1.x, fma(b7_13, w0.x, a7_13_0)))))))));
+        a7_13_1 = fma(b7_21, w8.y, fma(b7_20, w7.y, fma(b7_19, w6.y, fma(b7_18, w5.y, fma(b7_17, w4.y, fma(b7_16, w3.y, fma(b7_15, w2.y, fma(b7_14, w1.y, fma(b7_13, w0.y, a7_13_1)))))))));
+        a7_13_2 = fma(b7_21, w8.z, fma(b7_20, w7.z, fma(b7_19, w6.z, fma(b7_18, w5.z, fma(b7_17, w4.z, fma(b7_16, w3.z, fma(b7_15, w2.z, fma(b7_14, w1.z, fma(b7_13, w0.z, a7_13_2)))))))));
+        a7_14_0 = fma(b7_22, w8.x, fma(b7_21, w7.x, fma(b7_20, w6.x, fma(b7_19, w5.x, fma(b7_18, w4.x, fma(b7_17, w3.x, fma(b7_16, w2.x, fma(b7_15, w1.x, fma(b7_14, w0.x, a7_14_0)))))))));
+        a7_14_1 = fma(b7_22, w8.y, fma(b7_21, w7.y, fma(b7_20, w6.y, fma(b7_19, w5.y, fma(b7_18, w4.y, fma(b7_17, w3.y, fma(b7_16, w2.y, fma(b7_15, w1.y, fma(b7_14, w0.y, a7_14_1)))))))));
+        a7_14_2 = fma(b7_22, w8.z, fma(b7_21, w7.z, fma(b7_20, w6.z, fma(b7_19, w5.z, fma(b7_18, w4.z, fma(b7_17, w3.z, fma(b7_16, w2.z, fma(b7_15, w1.z, fma(b7_14, w0.z, a7_14_2)))))))));
+        a7_15_0 = fma(b7_23, w8.x, fma(b7_22, w7.x, fma(b7_21, w6.x, fma(b7_20, w5.x, fma(b7_19, w4.x, fma(b7_18, w3.x, fma(b7_17, w2.x, fma(b7_16, w1.x, fma(b7_15, w0.x, a7_15_0)))))))));
+        a7_15_1 = fma(b7_23, w8.y, fma(b7_22, w7.y, fma(b7_21, w6.y, fma(b7_20, w5.y, fma(b7_19, w4.y, fma(b7_18, w3.y, fma(b7_17, w2.y, fma(b7_16, w1.y, fma(b7_15, w0.y, a7_15_1)))))))));
+        a7_15_2 = fma(b7_23, w8.z, fma(b7_22, w7.z, fma(b7_21, w6.z, fma(b7_20, w5.z, fma(b7_19, w4.z, fma(b7_18, w3.z, fma(b7_17, w2.z, fma(b7_16, w1.z, fma(b7_15, w0.z, a7_15_2)))))))));
+        // Slide the window: row r takes row r + 1, the last row loads the next.
+        b0_0 = b1_0;
+        b0_1 = b1_1;
+        b0_2 = b1_2;
+        b0_3 = b1_3;
+        b0_4 = b1_4;
+        b0_5 = b1_5;
+        b0_6 = b1_6;
+        b0_7 = b1_7;
+        b0_8 = b1_8;
+        b0_9 = b1_9;
+        b0_10 = b1_10;
+        b0_11 = b1_11;
+        b0_12 = b1_12;
+        b0_13 = b1_13;
+        b0_14 = b1_14;
+        b0_15 = b1_15;
+        b0_16 = b1_16;
+        b0_17 = b1_17;
+        b0_18 = b1_18;
+        b0_19 = b1_19;
+        b0_20 = b1_20;
+        b0_21 = b1_21;
+        b0_22 = b1_22;
+        b0_23 = b1_23;
+        b1_0 = b2_0;
+        b1_1 = b2_1;
+        b1_2 = b2_2;
+        b1_3 = b2_3;
+        b1_4 = b2_4;
+        b1_5 = b2_5;
+        b1_6 = b2_6;
+        b1_7 = b2_7;
+        b1_8 = b2_8;
+        b1_9 = b2_9;
+        b1_10 = b2_10;
+        b1_11 = b2_11;
+        b1_12 = b2_12;
+        b1_13 = b2_13;
+        b1_14 = b2_14;
+        b1_15 = b2_15;
+        b1_16 = b2_16;
+        b1_17 = b2_17;
+        b1_18 = b2_18;
+        b1_19 = b2_19;
+        b1_20 = b2_20;
+        b1_21 = b2_21;
+        b1_22 = b2_22;
+        b1_23 = b2_23;
+        b2_0 = b3_0;
+        b2_1 = b3_1;
+        b2_2 = b3_2;
+        b2_3 = b3_3;
+        b2_4 = b3_4;
+        b2_5 = b3_5;
+        b2_6 = b3_6;
+        b2_7 = b3_7;
+        b2_8 = b3_8;
+        b2_9 = b3_9;
+        b2_10 = b3_10;
+        b2_11 = b3_11;
+        b2_12 = b3_12;
+        b2_13 = b3_13;
+        b2_14 = b3_14;
+        b2_15 = b3_15;
+        b2_16 = b3_16;
+        b2_17 = b3_17;
+        b2_18 = b3_18;
+        b2_19 = b3_19;
+        b2_20 = b3_20;
+        b2_21 = b3_21;
+        b2_22 = b3_22;
+        b2_23 = b3_23;
+        b3_0 = b4_0;
+        b3_1 = b4_1;
+        b3_2 = b4_2;
+        b3_3 = b4_3;
+        b3_4 = b4_4;
+        b3_5 = b4_5;
+        b3_6 = b4_6;
+        b3_7 = b4_7;
+        b3_8 = b4_8;
+        b3_9 = b4_9;
+        b3_10 = b4_10;
+        b3_11 = b4_11;
+        b3_12 = b4_12;
+        b3_13 = b4_13;
+        b3_14 = b4_14;
+        b3_15 = b4_15;
+        b3_16 = b4_16;
+        b3_17 = b4_17;
+        b3_18 = b4_18;
+        b3_19 = b4_19;
+        b3_20 = b4_20;
+        b3_21 = b4_21;
+        b3_22 = b4_22;
+        b3_23 = b4_23;
+        b4_0 = b5_0;
+        b4_1 = b5_1;
+        b4_2 = b5_2;
+        b4_3 = b5_3;
+        b4_4 = b5_4;
+        b4_5 = b5_5;
+        b4_6 = b5_6;
+        b4_7 = b5_7;
+        b4_8 = b5_8;
+        b4_9 = b5_9;
+        b4_10 = b5_10;
+        b4_11 = b5_11;
+        b4_12 = b5_12;
+        b4_13 = b5_13;
+        b4_14 = b5_14;
+        b4_15 = b5_15;
+        b4_16 = b5_16;
+        b4_17 = b5_17;
+        b4_18 = b5_18;
+        b4_19 = b5_19;
+        b4_20 = b5_20;
+        b4_21 = b5_21;
+        b4_22 = b5_22;
+        b4_23 = b5_23;
+        b5_0 = b6_0;
+        b5_1 = b6_1;
+        b5_2 = b6_2;
+        b5_3 = b6_3;
+        b5_4 = b6_4;
+        b5_5 = b6_5;
+        b5_6 = b6_6;
+        b5_7 = b6_7;
+        b5_8 = b6_8;
+        b5_9 = b6_9;
+        b5_10 = b6_10;
+        b5_11 = b6_11;
+        b5_12 = b6_12;
+        b5_13 = b6_13;
+        b5_14 = b6_14;
+        b5_15 = b6_15;
+        b5_16 = b6_16;
+        b5_17 = b6_17;
+        b5_18 = b6_18;
+        b5_19 = b6_19;
+        b5_20 = b6_20;
+        b5_21 = b6_21;
+        b5_22 = b6_22;
+        b5_23 = b6_23;
+        b6_0 = b7_0;
+        b6_1 = b7_1;
+        b6_2 = b7_2;
+        b6_3 = b7_3;
+        b6_4 = b7_4;
+        b6_5 = b7_5;
+        b6_6 = b7_6;
+        b6_7 = b7_7;
+        b6_8 = b7_8;
+        b6_9 = b7_9;
+        b6_10 = b7_10;
+        b6_11 = b7_11;
+        b6_12 = b7_12;
+        b6_13 = b7_13;
+        b6_14 = b7_14;
+        b6_15 = b7_15;
+        b6_16 = b7_16;
+        b6_17 = b7_17;
+        b6_18 = b7_18;
+        b6_19 = b7_19;
+        b6_20 = b7_20;
+        b6_21 = b7_21;
+        b6_22 = b7_22;
+        b6_23 = b7_23;
+        {
+            let iy = source_index(min(i32(oy0 + ky) + 8, last_row) - pad_top, hl);
+            let rb = iy * in_w;
+            b7_0 = select(0.0, max(x[select(0u, u32(rb + pc0) * cin + ci, ok_c && iy >= 0 && pc0 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc0 >= 0);
+            b7_1 = select(0.0, max(x[select(0u, u32(rb + pc1) * cin + ci, ok_c && iy >= 0 && pc1 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc1 >= 0);
+            b7_2 = select(0.0, max(x[select(0u, u32(rb + pc2) * cin + ci, ok_c && iy >= 0 && pc2 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc2 >= 0);
+            b7_3 = select(0.0, max(x[select(0u, u32(rb + pc3) * cin + ci, ok_c && iy >= 0 && pc3 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc3 >= 0);
+            b7_4 = select(0.0, max(x[select(0u, u32(rb + pc4) * cin + ci, ok_c && iy >= 0 && pc4 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc4 >= 0);
+            b7_5 = select(0.0, max(x[select(0u, u32(rb + pc5) * cin + ci, ok_c && iy >= 0 && pc5 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc5 >= 0);
+            b7_6 = select(0.0, max(x[select(0u, u32(rb + pc6) * cin + ci, ok_c && iy >= 0 && pc6 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc6 >= 0);
+            b7_7 = select(0.0, max(x[select(0u, u32(rb + pc7) * cin + ci, ok_c && iy >= 0 && pc7 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc7 >= 0);
+            b7_8 = select(0.0, max(x[select(0u, u32(rb + pc8) * cin + ci, ok_c && iy >= 0 && pc8 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc8 >= 0);
+            b7_9 = select(0.0, max(x[select(0u, u32(rb + pc9) * cin + ci, ok_c && iy >= 0 && pc9 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc9 >= 0);
+            b7_10 = select(0.0, max(x[select(0u, u32(rb + pc10) * cin + ci, ok_c && iy >= 0 && pc10 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc10 >= 0);
+            b7_11 = select(0.0, max(x[select(0u, u32(rb + pc11) * cin + ci, ok_c && iy >= 0 && pc11 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc11 >= 0);
+            b7_12 = select(0.0, max(x[select(0u, u32(rb + pc12) * cin + ci, ok_c && iy >= 0 && pc12 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc12 >= 0);
+            b7_13 = select(0.0, max(x[select(0u, u32(rb + pc13) * cin + ci, ok_c && iy >= 0 && pc13 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc13 >= 0);
+            b7_14 = select(0.0, max(x[select(0u, u32(rb + pc14) * cin + ci, ok_c && iy >= 0 && pc14 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc14 >= 0);
+            b7_15 = select(0.0, max(x[select(0u, u32(rb + pc15) * cin + ci, ok_c && iy >= 0 && pc15 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc15 >= 0);
+            b7_16 = select(0.0, max(x[select(0u, u32(rb + pc16) * cin + ci, ok_c && iy >= 0 && pc16 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc16 >= 0);
+            b7_17 = select(0.0, max(x[select(0u, u32(rb + pc17) * cin + ci, ok_c && iy >= 0 && pc17 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc17 >= 0);
+            b7_18 = select(0.0, max(x[select(0u, u32(rb + pc18) * cin + ci, ok_c && iy >= 0 && pc18 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc18 >= 0);
+            b7_19 = select(0.0, max(x[select(0u, u32(rb + pc19) * cin + ci, ok_c && iy >= 0 && pc19 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc19 >= 0);
+            b7_20 = select(0.0, max(x[select(0u, u32(rb + pc20) * cin + ci, ok_c && iy >= 0 && pc20 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc20 >= 0);
+            b7_21 = select(0.0, max(x[select(0u, u32(rb + pc21) * cin + ci, ok_c && iy >= 0 && pc21 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc21 >= 0);
+            b7_22 = select(0.0, max(x[select(0u, u32(rb + pc22) * cin + ci, ok_c && iy >= 0 && pc22 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc22 >= 0);
+            b7_23 = select(0.0, max(x[select(0u, u32(rb + pc23) * cin + ci, ok_c && iy >= 0 && pc23 >= 0)] * pre_ss.x + pre_ss.y, 0.0), ok_c && iy >= 0 && pc23 >= 0);
+        }
+    }
+    let rows = min(8u, params.out_height - oy0);
+    let cols_here = min(16u, params.out_width - ox0);
+    let co = min(lane, params.out_channels - 1u);
+    let b = bias[co];
+    {
+        let v = select(select(subgroupAdd(a0_0_0), subgroupAdd(a0_0_1), lane == 1u), subgroupAdd(a0_0_2), lane == 2u);
+        if (lane < params.out_channels && 0u < rows && 0u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + ox0 + 0u) * params.out_channels + lane] = activate(v + b, params.activation);
+        }
+    }
+    {
+        let v = select(select(subgroupAdd(a0_1_0), subgroupAdd(a0_1_1), lane == 1u), subgroupAdd(a0_1_2), lane == 2u);
+        if (lane < params.out_channels && 0u < rows && 1u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + ox0 + 1u) * params.out_channels + lane] = activate(v + b, params.activation);
+        }
+    }
+    {
+        let v = select(select(subgroupAdd(a0_2_0), subgroupAdd(a0_2_1), lane == 1u), subgroupAdd(a0_2_2), lane == 2u);
+        if (lane < params.out_channels && 0u < rows && 2u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + ox0 + 2u) * params.out_channels + lane] = activate(v + b, params.activation);
+        }
+    }
+    {
+        let v = select(select(subgroupAdd(a0_3_0), subgroupAdd(a0_3_1), lane == 1u), subgroupAdd(a0_3_2), lane == 2u);
+        if (lane < params.out_channels && 0u < rows && 3u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + ox0 + 3u) * params.out_channels + lane] = activate(v + b, params.activation);
+        }
+    }
+    {
+        let v = select(select(subgroupAdd(a0_4_0), subgroupAdd(a0_4_1), lane == 1u), subgroupAdd(a0_4_2), lane == 2u);
+        if (lane < params.out_channels && 0u < rows && 4u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + ox0 + 4u) * params.out_channels + lane] = activate(v + b, params.activation);
+        }
+    }
+    {
+        let v = select(select(subgroupAdd(a0_5_0), subgroupAdd(a0_5_1), lane == 1u), subgroupAdd(a0_5_2), lane == 2u);
+        if (lane < params.out_channels && 0u < rows && 5u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + ox0 + 5u) * params.out_channels + lane] = activate(v + b, params.activation);
+        }
+    }
+    {
+        let v = select(select(subgroupAdd(a0_6_0), subgroupAdd(a0_6_1), lane == 1u), subgroupAdd(a0_6_2), lane == 2u);
+        if (lane < params.out_channels && 0u < rows && 6u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + ox0 + 6u) * params.out_channels + lane] = activate(v + b, params.activation);
+        }
+    }
+    {
+        let v = select(select(subgroupAdd(a0_7_0), subgroupAdd(a0_7_1), lane == 1u), subgroupAdd(a0_7_2), lane == 2u);
+        if (lane < params.out_channels && 0u < rows && 7u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + ox0 + 7u) * params.out_channels + lane] = activate(v + b, params.activation);
+        }
+    }
+    {
+        let v = select(select(subgroupAdd(a0_8_0), subgroupAdd(a0_8_1), lane == 1u), subgroupAdd(a0_8_2), lane == 2u);
+        if (lane < params.out_channels && 0u < rows && 8u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + ox0 + 8u) * params.out_channels + lane] = activate(v + b, params.activation);
+        }
+    }
+    {
+        let v = select(select(subgroupAdd(a0_9_0), subgroupAdd(a0_9_1), lane == 1u), subgroupAdd(a0_9_2), lane == 2u);
+        if (lane < params.out_channels && 0u < rows && 9u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + ox0 + 9u) * params.out_channels + lane] = activate(v + b, params.activation);
+        }
+    }
+    {
+        let v = select(select(subgroupAdd(a0_10_0), subgroupAdd(a0_10_1), lane == 1u), subgroupAdd(a0_10_2), lane == 2u);
+        if (lane < params.out_channels && 0u < rows && 10u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + ox0 + 10u) * params.out_channels + lane] = activate(v + b, params.activation);
+        }
+    }
+    {
+        let v = select(select(subgroupAdd(a0_11_0), subgroupAdd(a0_11_1), lane == 1u), subgroupAdd(a0_11_2), lane == 2u);
+        if (lane < params.out_channels && 0u < rows && 11u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + ox0 + 11u) * params.out_channels + lane] = activate(v + b, params.activation);
+        }
+    }
+    {
+        let v = select(select(subgroupAdd(a0_12_0), subgroupAdd(a0_12_1), lane == 1u), subgroupAdd(a0_12_2), lane == 2u);
+        if (lane < params.out_channels && 0u < rows && 12u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + ox0 + 12u) * params.out_channels + lane] = activate(v + b, params.activation);
+        }
+    }
+    {
+        let v = select(select(subgroupAdd(a0_13_0), subgroupAdd(a0_13_1), lane == 1u), subgroupAdd(a0_13_2), lane == 2u);
+        if (lane < params.out_channels && 0u < rows && 13u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + ox0 + 13u) * params.out_channels + lane] = activate(v + b, params.activation);
+        }
+    }
+    {
+        let v = select(select(subgroupAdd(a0_14_0), subgroupAdd(a0_14_1), lane == 1u), subgroupAdd(a0_14_2), lane == 2u);
+        if (lane < params.out_channels && 0u < rows && 14u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + ox0 + 14u) * params.out_channels + lane] = activate(v + b, params.activation);
+        }
+    }
+    {
+        let v = select(select(subgroupAdd(a0_15_0), subgroupAdd(a0_15_1), lane == 1u), subgroupAdd(a0_15_2), lane == 2u);
+        if (lane < params.out_channels && 0u < rows && 15u < cols_here) {
+            y[((oy0 + 0u) * params.out_width + ox0 + 15u) * params.out_channels + lane] = activate(v + b, params.activation);
+        }
+    }
+    {
+        let v = select(select(subgroupAdd(a1_0_0), subgroupAdd(a1_0_1), lane == 1u), subgroupAdd(a1_0_2), lane == 2u);
+        if (lane < params.out_channels && 1u < rows && 0u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + ox0 + 0u) * params.out_channels + lane] = activate(v + b, params.activation);
+        }
+    }
+    {
+        let v = select(select(subgroupAdd(a1_1_0), subgroupAdd(a1_1_1), lane == 1u), subgroupAdd(a1_1_2), lane == 2u);
+        if (lane < params.out_channels && 1u < rows && 1u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + ox0 + 1u) * params.out_channels + lane] = activate(v + b, params.activation);
+        }
+    }
+    {
+        let v = select(select(subgroupAdd(a1_2_0), subgroupAdd(a1_2_1), lane == 1u), subgroupAdd(a1_2_2), lane == 2u);
+        if (lane < params.out_channels && 1u < rows && 2u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + ox0 + 2u) * params.out_channels + lane] = activate(v + b, params.activation);
+        }
+    }
+    {
+        let v = select(select(subgroupAdd(a1_3_0), subgroupAdd(a1_3_1), lane == 1u), subgroupAdd(a1_3_2), lane == 2u);
+        if (lane < params.out_channels && 1u < rows && 3u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + ox0 + 3u) * params.out_channels + lane] = activate(v + b, params.activation);
+        }
+    }
+    {
+        let v = select(select(subgroupAdd(a1_4_0), subgroupAdd(a1_4_1), lane == 1u), subgroupAdd(a1_4_2), lane == 2u);
+        if (lane < params.out_channels && 1u < rows && 4u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + ox0 + 4u) * params.out_channels + lane] = activate(v + b, params.activation);
+        }
+    }
+    {
+        let v = select(select(subgroupAdd(a1_5_0), subgroupAdd(a1_5_1), lane == 1u), subgroupAdd(a1_5_2), lane == 2u);
+        if (lane < params.out_channels && 1u < rows && 5u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + ox0 + 5u) * params.out_channels + lane] = activate(v + b, params.activation);
+        }
+    }
+    {
+        let v = select(select(subgroupAdd(a1_6_0), subgroupAdd(a1_6_1), lane == 1u), subgroupAdd(a1_6_2), lane == 2u);
+        if (lane < params.out_channels && 1u < rows && 6u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + ox0 + 6u) * params.out_channels + lane] = activate(v + b, params.activation);
+        }
+    }
+    {
+        let v = select(select(subgroupAdd(a1_7_0), subgroupAdd(a1_7_1), lane == 1u), subgroupAdd(a1_7_2), lane == 2u);
+        if (lane < params.out_channels && 1u < rows && 7u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + ox0 + 7u) * params.out_channels + lane] = activate(v + b, params.activation);
+        }
+    }
+    {
+        let v = select(select(subgroupAdd(a1_8_0), subgroupAdd(a1_8_1), lane == 1u), subgroupAdd(a1_8_2), lane == 2u);
+        if (lane < params.out_channels && 1u < rows && 8u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + ox0 + 8u) * params.out_channels + lane] = activate(v + b, params.activation);
+        }
+    }
+    {
+        let v = select(select(subgroupAdd(a1_9_0), subgroupAdd(a1_9_1), lane == 1u), subgroupAdd(a1_9_2), lane == 2u);
+        if (lane < params.out_channels && 1u < rows && 9u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + ox0 + 9u) * params.out_channels + lane] = activate(v + b, params.activation);
+        }
+    }
+    {
+        let v = select(select(subgroupAdd(a1_10_0), subgroupAdd(a1_10_1), lane == 1u), subgroupAdd(a1_10_2), lane == 2u);
+        if (lane < params.out_channels && 1u < rows && 10u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + ox0 + 10u) * params.out_channels + lane] = activate(v + b, params.activation);
+        }
+    }
+    {
+        let v = select(select(subgroupAdd(a1_11_0), subgroupAdd(a1_11_1), lane == 1u), subgroupAdd(a1_11_2), lane == 2u);
+        if (lane < params.out_channels && 1u < rows && 11u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + ox0 + 11u) * params.out_channels + lane] = activate(v + b, params.activation);
+        }
+    }
+    {
+        let v = select(select(subgroupAdd(a1_12_0), subgroupAdd(a1_12_1), lane == 1u), subgroupAdd(a1_12_2), lane == 2u);
+        if (lane < params.out_channels && 1u < rows && 12u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + ox0 + 12u) * params.out_channels + lane] = activate(v + b, params.activation);
+        }
+    }
+    {
+        let v = select(select(subgroupAdd(a1_13_0), subgroupAdd(a1_13_1), lane == 1u), subgroupAdd(a1_13_2), lane == 2u);
+        if (lane < params.out_channels && 1u < rows && 13u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + ox0 + 13u) * params.out_channels + lane] = activate(v + b, params.activation);
+        }
+    }
+    {
+        let v = select(select(subgroupAdd(a1_14_0), subgroupAdd(a1_14_1), lane == 1u), subgroupAdd(a1_14_2), lane == 2u);
+        if (lane < params.out_channels && 1u < rows && 14u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + ox0 + 14u) * params.out_channels + lane] = activate(v + b, params.activation);
+        }
+    }
+    {
+        let v = select(select(subgroupAdd(a1_15_0), subgroupAdd(a1_15_1), lane == 1u), subgroupAdd(a1_15_2), lane == 2u);
+        if (lane < params.out_channels && 1u < rows && 15u < cols_here) {
+            y[((oy0 + 1u) * params.out_width + ox0 + 15u) * params.out_channels + lane] = activate(v + b, params.activation);
+        }
+    }
+    {
+        let v = select(select(subgroupAdd(a2_0_0), subgroupAdd(a2_0_1), lane == 1u), subgroupAdd(a2_0_2), lane == 2u);
+        if (lane < params.out_channels && 2u < rows && 0u < cols_here) {
+            y[((oy0 + 2u) * params.out_width + ox0 + 0u) * params.out_channels + lane] = activate(v + b, params.activation);
+        }
+    }
+    {
+        let v = select(select(subgroupAdd(a2_1_0), subgroupAdd(a2_1_1), lane == 1u), subgroupAdd(a2_1_2), lane == 2u);
+        if (lane < params.out_channels && 2u < rows && 1u < cols_here) {
+            y[((oy0 + 2u) * params.out_width + ox0 + 1u) * params.out_channels + lane] = activate(v + b, params.activation);
+        }
+    }
+    {
+        let v = select(select(subgroupAdd(a2_2_0), subgroupAdd(a2_2_1), lane == 1u), subgroupAdd(a2_2_2), lane == 2u);
+        if (lane < params.out_channels && 2u < rows && 2u < cols_here) {
+            y[((oy0 + 2u) * params.out_width + ox0 + 2u) * params.out_channels + lane] = activate(v + b, params.activation);
+        }
+    }
+    {
+        let v = select(select(subgroupAdd(a2_3_0), subgroupAdd(a2_3_1), lane == 1u), subgroupAdd(a2_3_2), lane == 2u);
+        if (lane < params.out_channels && 2u < rows && 3u < cols_here) {
+            y[((oy0 + 2u) * params.out_width + ox0 + 3u) * params.out_channels + lane] = activate(v + b, params.activation);
+        }
+    }
+    {
+        let v = select(select(subgroupAdd(a2_4_0), subgroupAdd(a2_4_1), lane == 1u), subgroupAdd(a2_4_2), lane == 2u);
+        if (lane < params.out_channels && 2u < rows && 4u < cols_here) {
+            y[((oy0 + 2u) * params.out_width + ox0 + 4u) * params.out_channels + lane] = activate(v + b, params.activation);
+        }
+    }
+    {
+        let v = select(select(subgroupAdd(a2_5_0), subgroupAdd(a2_5_1), lane == 1u), subgroupAdd(a2_5_2), lane == 2u);
+        if (lane < params.out_channels && 2u < rows && 5u < cols_here) {
+            y[((oy0 + 2u) * params.out_width + ox0 + 5u) * params.out_channels + lane] = activate(v + b, params.activation);
+        }
+    }
+    {
+        let v = select(select(subgroupAdd(a2_6_0), subgroupAdd(a2_6_1), lane == 1u), subgroupAdd(a2_6_2), lane == 2u);
+        if (lane < params.out_channels && 2u < rows && 6u < cols_here) {
+            y[((oy0 + 2u) * params.out_width + ox0 + 6u) * params.out_channels + lane] = activate(v + b, params.activation);
+        }
+    }
+    {
+        let v = select(select(subgroupAdd(a2_7_0), subgroupAdd(a2_7_1), lane == 1u), subgroupAdd(a2_7_2), lane == 2u);
+        if (lane < params.out_channels && 2u < rows && 7u < cols_here) {
+            y[((oy0 + 2u) * params.out_width + ox0 + 7u) * params.out_channels + lane] = activate(v + b, params.activation);
+        }
+    }
+    {
+        let v = select(select(subgroupAdd(a2_8_0), subgroupAdd(a2_8_1), lane == 1u), subgroupAdd(a2_8_2), lane == 2u);
+        if (lane < params.out_channels && 2u < rows && 8u < cols_here) {
+            y[((oy0 + 2u) * params.out_width + ox0 + 8u) * params.out_channels + lane] = activate(v + b, params.activation);
+        }
+    }
+    {
+        let v = select(select(subgroupAdd(a2_9_0), subgroupAdd(a2_9_1), lane == 1u), subgroupAdd(a2_9_2), lane == 2u);
+        if (lane < params.out_channels && 2u < rows && 9u < cols_here) {
+            y[((oy0 + 2u) * params.out_width + ox0 + 9u) * params.out_channels + lane] = activate(v + b, params.activation);
+        }
+    }
+    {
+        let v = select(select(subgroupAdd(a2_10_0), subgroupAdd(a2_10_1), lane == 1u), subgroupAdd(a2_10_2), lane == 2u);
+        if (lane < params.out_channels && 2u < rows && 10u < cols_here) {
+            y[((oy0 + 2u) * params.out_width + ox0 + 10u) * params.out_channels + lane] = activate(v + b, params.activation);
+        }
+    }
+    {
+        let v = select(select(subgroupAdd(a2_11_0), subgroupAdd(a2_11_1), lane == 1u), subgroupAdd(a2_11_2), lane == 2u);
+        if (lane < params.out_channels && 2u < rows && 11u < cols_here) {
+            y[((oy0 + 2u) * params.out_width + ox0 + 11u) * params.out_channels + lane] = activate(v + b, params.activation);
+        }
+    }
+    {
+        let v = select(select(subgroupAdd(a2_12_0), subgroupAdd(a2_12_1), lane == 1u), subgroupAdd(a2_12_2), lane == 2u);
+        if (lane < params.out_channels && 2u < rows && 12u < cols_here) {
+            y[((oy0 + 2u) * params.out_width + ox0 + 12u) * params.out_channels + lane] = activate(v + b, params.activation);
+        }
+    }
+    {
+        let v = select(select(subgroupAdd(a2_13_0), subgroupAdd(a2_13_1), lane == 1u), subgroupAdd(a2_13_2), lane == 2u);
+        if (lane < params.out_channels && 2u < rows && 13u < cols_here) {
+            y[((oy0 + 2u) * params.out_width + ox0 + 13u) * params.out_channels + lane] = activate(v + b, params.activation);
+        }
+    }
+    {
+        let v = select(select(subgroupAdd(a2_14_0), subgroupAdd(a2_14_1), lane == 1u), subgroupAdd(a2_14_2), lane == 2u);
+        if (lane < params.out_channels && 2u < rows && 14u < cols_here) {
+            y[((oy0 + 2u) * params.out_width + ox0 + 14u) * params.out_channels + lane] = activate(v + b, params.activation);
+        }
+    }
+    {
+        let v = select(select(subgroupAdd(a2_15_0), subgroupAdd(a2_15_1), lane == 1u), subgroupAdd(a2_15_2), lane == 2u);
+        if (lane < params.out_channels && 2u < rows && 15u < cols_here) {
+            y[((oy0 + 2u) * params.out_width + ox0 + 15u) * params.out_channels + lane] = activate(v + b, params.activation);
+        }
+    }
+    {
+        let v = select(select(subgroupAdd(a3_0_0), subgroupAdd(a3_0_1), lane == 1u), subgroupAdd(a3_0_2), lane == 2u);
+        if (lane < params.out_channels && 3u < rows && 0u < cols_here) {
+            y[((oy0 + 3u) * params.out_width + ox0 + 0u) * params.out_channels + lane] = activate(v + b, params.activation);
+        }
+    }
+    {
+        let v = select(select(subgroupAdd(a3_1_0), subgroupAdd(a3_1_1), lane == 1u), subgroupAdd(a3_1_2), lane == 2u);
+        if (lane < params.out_channels && 3u < rows && 1u < cols_here) {
+            y[((oy0 + 3u) * params.out_width + ox0 + 1u) * params.out_channels + lane] = activate(v + b, params.activation);
+        }
+    }
+    {
+        let v = select(select(subgroupAdd(a3_2_0), subgroupAdd(a3_2_1), lane == 1u), subgroupAdd(a3_2_2), lane == 2u);
+        if (lane < params.out_channels && 3u < rows && 2u < cols_here) {
+            y[((oy0 + 3u) * params.out_width + ox0 + 2u) * params.out_channels + lane] = activate(v + b, params.activation);
+        }
+    }
+    {
+        let v = select(select(subgroupAdd(a3_3_0), subgroupAdd(a3_3_1), lane == 1u), subgroupAdd(a3_3_2), lane == 2u);
+        if (lane < params.out_channels && 3u < rows && 3u < cols_here) {
+            y[((oy0 + 3u) * params.out_width + ox0 + 3u) * params.out_channels + lane] = activate(v + b, params.activation);
+        }
+    }
+    {
+        let v = select(select(subgroupAdd(a3_4_0), subgroupAdd(a3_4_1), lane == 1u), subgroupAdd(a3_4_2), lane == 2u);
+        if (lane < params.out_channels && 3u < rows && 4u < cols_here) {
+            y[((oy0 + 3u) * params.out_width + ox0 + 4u) * params.out_channels + lane] = activate(v + b, params.activation);
+        }
+    }
+    {
+        let v = select(select(subgroupAdd(a3_5_0), subgroupAdd(a3_5_1), lane == 1u), subgroupAdd(a3_5_2), lane == 2u);
+        if (lane < params.out_channels && 3u < rows && 5u < cols_here) {
+            y[((oy0 + 3u) * params.out_width + ox0 + 5u) * params.out_channels + lane] = activate(v + b, params.activation);
+        }
+    }
+    {
+        let v = select(select(subgroupAdd(a3_6_0), subgroupAdd(a3_6_1), lane == 1u), subgroupAdd(a3_6_2), lane == 2u);
+        if (lane < params.out_channels && 3u < rows && 6u < cols_here) {
+            y[((oy0 + 3u) * params.out_width + ox0 + 6u) * params.out_channels + lane] = activate(v + b, params.activation);
+        }
+    }
+    {
+        let v = select(select(subgroupAdd(a3_7_0), subgroupAdd(a3_7_1), lane == 1u), subgroupAdd(a3_7_2), lane == 2u);
+        if (lane < params.out_channels && 3u < rows && 7u < cols_here) {
+            y[((oy0 + 3u) * params.out_width + ox0 + 7u) * params.out_channels + lane] = activate(v + b, params.activation);
+        }
+    }
+    {
+        let v = select(select(subgroupAdd(a3_8_0), subgroupAdd(a3_8_1), lane == 1u), subgroupAdd(a3_8_2), lane == 2u);
+        if (lane < params.out_channels && 3u < rows && 8u < cols_here) {
+            y[((oy0 + 3u) * params.out_width + ox0 + 8u) * params.out_channels + lane] = activate(v + b, params.activation);
+        }
+    }
+    {
+        let v = select(select(subgroupAdd(a3_9_0), subgroupAdd(a3_9_1), lane == 1u), subgroupAdd(a3_9_2), lane == 2u);
+        if (lane < params.out_channels && 3u < rows && 9u < cols_here) {
+            y[((oy0 + 3u) * params.out_width + ox0 + 9u) * params.out_channels + lane] = activate(v + b, params.activation);
+        }
+    }
+    {
+        let v = select(select(subgroupAdd(a3_10_0), subgroupAdd(a3_10_1), lane == 1u), subgroupAdd(a3_10_2), lane == 2u);
+        if (lane < params.out_channels && 3u < rows && 10u < cols_here) {
+            y[((oy0 + 3u) * params.out_width + ox0 + 10u) * params.out_channels + lane] = activate(v + b, params.activation);
+        }
+    }
+    {
+        let v = select(select(subgroupAdd(a3_11_0), subgroupAdd(a3_11_1), lane == 1u), subgroupAdd(a3_11_2), lane == 2u);
+        if (lane < params.out_channels && 3u < rows && 11u < cols_here) {
+            y[((oy0 + 3u) * params.out_width + ox0 + 11u) * params.out_channels + lane] = activate(v + b, params.activation);
+        }
+    }
+    {
+        let v = select(select(subgroupAdd(a3_12_0), subgroupAdd(a3_12_1), lane == 1u), subgroupAdd(a3_12_2), lane == 2u);
+        if (lane < params.out_channels && 3u < rows && 12u < cols_here) {
+            y[((oy0 + 3u) * params.out_width + ox0 + 12u) * params.out_channels + lane] = activate(v + b, params.activation);
+        }
+    }
+    {
+        let v = select(select(subgroupAdd(a3_13_0), subgroupAdd(a3_13_1), lane == 1u), subgroupAdd(a3_13_2), lane == 2u);
+        if (lane < params.out_channels && 3u < rows && 13u < cols_here) {
+            y[((oy0 + 3u) * params.out_width + ox0 + 13u) * params.out_channels + lane] = activate(v + b, params.activation);
+        }
+    }
+    {
+        let v = select(select(subgroupAdd(a3_14_0), subgroupAdd(a3_14_1), lane == 1u), subgroupAdd(a3_14_2), lane == 2u);
+        if (lane < params.out_channels && 3u < rows && 14u < cols_here) {
+            y[((oy0 + 3u) * params.out_width + ox0 + 14u) * params.out_channels + lane] = activate(v + b, params.activation);
+        }
+    }
+    {
+        let v = select(select(subgroupAdd(a3_15_0), subgroupAdd(a3_15_1), lane == 1u), subgroupAdd(a3_15_2), lane == 2u);
+        if (lane < params.out_channels && 3u < rows && 15u < cols_here) {
+            y[((oy0 + 3u) * params.out_width + ox0 + 15u) * params.out_channels + lane] = activate(v + b, params.activation);
+        }
+    }
+    {
+        let v = select(select(subgroupAdd(a4_0_0), subgroupAdd(a4_0_1), lane == 1u), subgroupAdd(a4_0_2), lane == 2u);
+        if (lane < params.out_channels && 4u < rows && 0u < cols_here) {
+            y[((oy0 + 4u) * params.out_width + ox0 + 0u) * params.out_channels + lane] = activate(v + b, params.activation);
+        }
+    }
+    {
+        let v = select(select(subgroupAdd(a4_1_0), subgroupAdd(a4_1_1), lane == 1u), subgroupAdd(a4_1_2), lane == 2u);
+        if (lane < params.out_channels && 4u < rows && 1u < cols_here) {
+            y[((oy0 + 4u) * params.out_width + ox0 + 1u) * params.out_channels + lane] = activate(v + b, params.activation);
+        }
+    }
+    {
+        let v = select(select(subgroupAdd(a4_2_0), subgroupAdd(a4_2_1), lane == 1u), subgroupAdd(a4_2_2), lane == 2u);
+        if (lane < params.out_channels && 4u < rows && 2u < cols_here) {
+            y[((oy0 + 4u) * params.out_width + ox0 + 2u) * params.out_channels + lane] = activate(v + b, params.activation);
+        }
+    }
+    {
+        let v = select(select(subgroupAdd(a4_3_0), subgroupAdd(a4_3_1), lane == 1u), subgroupAdd(a4_3_2), lane == 2u);
+        if (lane < params.out_channels && 4u < rows && 3u < cols_here) {
+            y[((oy0 + 4u) * params.out_width + ox0 + 3u) * params.out_channels + lane] = activate(v + b, params.activation);
+        }
+    }
+    {
+        let v = select(select(subgroupAdd(a4_4_0), subgroupAdd(a4_4_1), lane == 1u), subgroupAdd(a4_4_2), lane == 2u);
+        if (lane < params.out_channels && 4u < rows && 4u < cols_here) {
+            y[((oy0 + 4u) * params.out_width + ox0 + 4u) * params.out_channels + lane] = activate(v + b, params.activation);
+        }
+    }
+    {
+        let v = select(select(subgroupAdd(a4_5_0), subgroupAdd(a4_5_1), lane == 1u), subgroupAdd(a4_5_2), lane == 2u);
+        if (lane < params.out_channels && 4u < rows && 5u < cols_here) {
+            y[((oy0 + 4u) * params.out_width + ox0 + 5u) * params.out_channels + lane] = activate(v + b, params.activation);
+        }
+    }
+    {
+        let v = select(select(subgroupAdd(a4_6_0), subgroupAdd(a4_6_1), lane == 1u), subgroupAdd(a4_6_2), lane == 2u);
+        if (lane < params.out_channels && 4u < rows && 6u < cols_here) {
+            y[((oy0 + 4u) * params.out_width + ox0 + 6u) * params.out_channels + lane] = activate(v + b, params.activation);
+        }
+    }
+    {
+        let v = select(select(subgroupAdd(a4_7_0), subgroupAdd(a4_7_1), lane == 1u), subgroupAdd(a4_7_2), lane == 2u);
+        if (lane < params.out_channels && 4u < rows && 7u < cols_here) {
+            y[((oy0 + 4u) * params.out_width + ox0 + 7u) * params.out_channels + lane] = activate(v + b, params.activation);
+        }
+    }
+    {
+        let v = select(select(subgroupAdd(a4_8_0), subgroupAdd(a4_8_1), lane == 1u), subgroupAdd(a4_8_2), lane == 2u);
+        if (lane < params.out_channels && 4u < rows && 8u < cols_here) {
+            y[((oy0 + 4u) * params.out_width + ox0 + 8u) * params.out_channels + lane] = activate(v + b, params.activation);
+        }
+    }
+    {
+        let v = select(select(subgroupAdd(a4_9_0), subgroupAdd(a4_9_1), lane == 1u), subgroupAdd(a4_9_2), lane == 2u);
+        if (lane < params.out_channels && 4u < rows && 9u < cols_here) {
+            y[((oy0 + 4u) * params.out_width + ox0 + 9u) * params.out_channels + lane] = activate(v + b, params.activation);
+        }
+    }
+    {
+        let v = select(select(subgroupAdd(a4_10_0), subgroupAdd(a4_10_1), lane == 1u), subgroupAdd(a4_10_2), lane == 2u);
+        if (lane < params.out_channels && 4u < rows && 10u < cols_here) {
+            y[((oy0 + 4u) * params.out_width + ox0 + 10u) * params.out_channels + lane] = activate(v + b, params.activation);
+        }
+    }
+    {
+        let v = select(select(subgroupAdd(a4_11_0), subgroupAdd(a4_11_1), lane == 1u), subgroupAdd(a4_11_2), lane == 2u);
+        if (lane < params.out_channels && 4u < rows && 11u < cols_here) {
+            y[((oy0 + 4u) * params.out_width + ox0 + 11u) * params.out_channels + lane] = activate(v + b, params.activation);
+        }
+    }
+    {
+        let v = select(select(subgroupAdd(a4_12_0), subgroupAdd(a4_12_1), lane == 1u), subgroupAdd(a4_12_2), lane == 2u);
+        if (lane < params.out_channels && 4u < rows && 12u < cols_here) {
+            y[((oy0 + 4u) * params.out_width + ox0 + 12u) * params.out_channels + lane] = activate(v + b, params.activation);
+        }
+    }
+    {
+        let v = select(select(subgroupAdd(a4_13_0), subgroupAdd(a4_13_1), lane == 1u), subgroupAdd(a4_13_2), lane == 2u);
+        if (lane < params.out_channels && 4u < rows && 13u < cols_here) {
+            y[((oy0 + 4u) * params.out_width + ox0 + 13u) * params.out_channels + lane] = activate(v + b, params.activation);
+        }
+    }
+    {
+        let v = select(select(subgroupAdd(a4_14_0), subgroupAdd(a4_14_1), lane == 1u), subgroupAdd(a4_14_2), lane == 2u);
+        if (lane < params.out_channels && 4u < rows && 14u < cols_here) {
+            y[((oy0 + 4u) * params.out_width + ox0 + 14u) * params.out_channels + lane] = activate(v + b, params.activation);
+        }
+    }
+    {
+        let v = select(select(subgroupAdd(a4_15_0), subgroupAdd(a4_15_1), lane == 1u), subgroupAdd(a4_15_2), lane == 2u);
+        if (lane < params.out_channels && 4u < rows && 15u < cols_here) {
+            y[((oy0 + 4u) * params.out_width + ox0 + 15u) * params.out_channels + lane] = activate(v + b, params.activation);
+        }
+    }
+    {
+        let v = select(select(subgroupAdd(a5_0_0), subgroupAdd(a5_0_1), lane == 1u), subgroupAdd(a5_0_2), lane == 2u);
+        if (lane < params.out_channels && 5u < rows && 0u < cols_here) {
+            y[((oy0 + 5u) * params.out_width + ox0 + 0u) * params.out_channels + lane] = activate(v + b, params.activation);
+        }
+    }
+    {
+        let v = select(select(subgroupAdd(a5_1_0), subgroupAdd(a5_1_1), lane == 1u), subgroupAdd(a5_1_2), lane == 2u);
+        if (lane < params.out_channels && 5u < rows && 1u < cols_here) {
+            y[((oy0 + 5u) * params.out_width + ox0 + 1u) * params.out_channels + lane] = activate(v + b, params.activation);
+        }
+    }
+    {
+        let v = select(select(subgroupAdd(a5_2_0), subgroupAdd(a5_2_1), lane == 1u), subgroupAdd(a5_2_2), lane == 2u);
+        if (lane < params.out_channels && 5u < rows && 2u < cols_here) {
+            y[((oy0 + 5u) * params.out_width + ox0 + 2u) * params.out_channels + lane] = activate(v + b, params.activation);
+        }
+    }
+    {
+        let v = select(select(subgroupAdd(a5_3_0), subgroupAdd(a5_3_1), lane == 1u), subgroupAdd(a5_3_2), lane == 2u);
+        if (lane < params.out_channels && 5u < rows && 3u < cols_here) {
+            y[((oy0 + 5u) * params.out_width + ox0 + 3u) * params.out_channels + lane] = activate(v + b, params.activation);
+        }
+    }
+    {
+        let v = select(select(subgroupAdd(a5_4_0), subgroupAdd(a5_4_1), lane == 1u), subgroupAdd(a5_4_2), lane == 2u);
+        if (lane < params.out_channels && 5u < rows && 4u < cols_here) {
+            y[((oy0 + 5u) * params.out_width + ox0 + 4u) * params.out_channels + lane] = activate(v + b, params.activation);
+        }
+    }
+    {
+        let v = select(select(subgroupAdd(a5_5_0), subgroupAdd(a5_5_1), lane == 1u), subgroupAdd(a5_5_2), lane == 2u);
+        if (lane < params.out_channels && 5u < rows && 5u < cols_here) {
+            y[((oy0 + 5u) * params.out_width + ox0 + 5u) * params.out_channels + lane] = activate(v + b, params.activation);
+        }
+    }
+    {
+        let v = select(select(subgroupAdd(a5_6_0), subgroupAdd(a5_6_1), lane == 1u), subgroupAdd(a5_6_2), lane == 2u);
+        if (lane < params.out_channels && 5u < rows && 6u < cols_here) {
+            y[((oy0 + 5u) * params.out_width + ox0 + 6u) * params.out_channels + lane] = activate(v + b, params.activation);
+        }
+    }
+    {
+        let v = select(select(subgroupAdd(a5_7_0), subgroupAdd(a5_7_1), lane == 1u), subgroupAdd(a5_7_2), lane == 2u);
+        if (lane < params.out_channels && 5u < rows && 7u < cols_here) {
+            y[((oy0 + 5u) * params.out_width + ox0 + 7u) * params.out_channels + lane] = activate(v + b, params.activation);
+        }
+    }
+    {
+        let v = select(select(subgroupAdd(a5_8_0), subgroupAdd(a5_8_1), lane == 1u), subgroupAdd(a5_8_2), lane == 2u);
+        if (lane < params.out_channels && 5u < rows && 8u < cols_here) {
+            y[((oy0 + 5u) * params.out_width + ox0 + 8u) * params.out_channels + lane] = activate(v + b, params.activation);
+        }
+    }
+    {
+        let v = select(select(subgroupAdd(a5_9_0), subgroupAdd(a5_9_1), lane == 1u), subgroupAdd(a5_9_2), lane == 2u);
+        if (lane < params.out_channels && 5u < rows && 9u < cols_here) {
+            y[((oy0 + 5u) * params.out_width + ox0 + 9u) * params.out_channels + lane] = activate(v + b, params.activation);
+        }
+    }
+    {
+        let v = select(select(subgroupAdd(a5_10_0), subgroupAdd(a5_10_1), lane == 1u), subgroupAdd(a5_10_2), lane == 2u);
+        if (lane < params.out_channels && 5u < rows && 10u < cols_here) {
+            y[((oy0 + 5u) * params.out_width + ox0 + 10u) * params.out_channels + lane] = activate(v + b, params.activation);
+        }
+    }
+    {
+        let v = select(select(subgroupAdd(a5_11_0), subgroupAdd(a5_11_1), lane == 1u), subgroupAdd(a5_11_2), lane == 2u);
+        if (lane < params.out_channels && 5u < rows && 11u < cols_here) {
+            y[((oy0 + 5u) * params.out_width + ox0 + 11u) * params.out_channels + lane] = activate(v + b, params.activation);
+        }
+    }
+    {
+        let v = select(select(subgroupAdd(a5_12_0), subgroupAdd(a5_12_1), lane == 1u), subgroupAdd(a5_12_2), lane == 2u);
+        if (lane < params.out_channels && 5u < rows && 12u < cols_here) {
+            y[((oy0 + 5u) * params.out_width + ox0 + 12u) * params.out_channels + lane] = activate(v + b, params.activation);
+        }
+    }
+    {
+        let v = select(select(subgroupAdd(a5_13_0), subgroupAdd(a5_13_1), lane == 1u), subgroupAdd(a5_13_2), lane == 2u);
+        if (lane < params.out_channels && 5u < rows && 13u < cols_here) {
+            y[((oy0 + 5u) * params.out_width + ox0 + 13u) * params.out_channels + lane] = activate(v + b, params.activation);
+        }
+    }
+    {
+        let v = select(select(subgroupAdd(a5_14_0), subgroupAdd(a5_14_1), lane == 1u), subgroupAdd(a5_14_2), lane == 2u);
+        if (lane < params.out_channels && 5u < rows && 14u < cols_here) {
+            y[((oy0 + 5u) * params.out_width + ox0 + 14u) * params.out_channels + lane] = activate(v + b, params.activation);
+        }
+    }
+    {
+        let v = select(select(subgroupAdd(a5_15_0), subgroupAdd(a5_15_1), lane == 1u), subgroupAdd(a5_15_2), lane == 2u);
+        if (lane < params.out_channels && 5u < rows && 15u < cols_here) {
+            y[((oy0 + 5u) * params.out_width + ox0 + 15u) * params.out_channels + lane] = activate(v + b, params.activation);
+        }
+    }
+    {
+        let v = select(select(subgroupAdd(a6_0_0), subgroupAdd(a6_0_1), lane == 1u), subgroupAdd(a6_0_2), lane == 2u);
+        if (lane < params.out_channels && 6u < rows && 0u < cols_here) {
+            y[((oy0 + 6u) * params.out_width + ox0 + 0u) * params.out_channels + lane] = activate(v + b, params.activation);
+        }
+    }
+    {
+        let v = select(select(subgroupAdd(a6_1_0), subgroupAdd(a6_1_1), lane == 1u), subgroupAdd(a6_1_2), lane == 2u);
+        if (lane < params.out_channels && 6u < rows && 1u < cols_here) {
+            y[((oy0 + 6u) * params.out_width + ox0 + 1u) * params.out_channels + lane] = activate(v + b, params.activation);
+        }
+    }
+    {
+        let v = select(select(subgroupAdd(a6_2_0), subgroupAdd(a6_2_1), lane == 1u), subgroupAdd(a6_2_2), lane == 2u);
+        if (lane < params.out_channels && 6u < rows && 2u < cols_here) {
+            y[((oy0 + 6u) * params.out_width + ox0 + 2u) * params.out_channels + lane] = activate(v + b, params.activation);
+        }
+    }
+    {
+        let v = select(select(subgroupAdd(a6_3_0), subgroupAdd(a6_3_1), lane == 1u), subgroupAdd(a6_3_2), lane == 2u);
+        if (lane < params.out_channels && 6u < rows && 3u < cols_here) {
+            y[((oy0 + 6u) * params.out_width + ox0 + 3u) * params.out_channels + lane] = activate(v + b, params.activation);
+        }
+    }
+    {
+        let v = select(select(subgroupAdd(a6_4_0), subgroupAdd(a6_4_1), lane == 1u), subgroupAdd(a6_4_2), lane == 2u);
+        if (lane < params.out_channels && 6u < rows && 4u < cols_here) {
+            y[((oy0 + 6u) * params.out_width + ox0 + 4u) * params.out_channels + lane] = activate(v + b, params.activation);
+        }
+    }
+    {
+        let v = select(select(subgroupAdd(a6_5_0), subgroupAdd(a6_5_1), lane == 1u), subgroupAdd(a6_5_2), lane == 2u);
+        if (lane < params.out_channels && 6u < rows && 5u < cols_here) {
+            y[((oy0 + 6u) * params.out_width + ox0 + 5u) * params.out_channels + lane] = activate(v + b, params.activation);
+        }
+    }
+    {
+        let v = select(select(subgroupAdd(a6_6_0), subgroupAdd(a6_6_1), lane == 1u), subgroupAdd(a6_6_2), lane == 2u);
+        if (lane < params.out_channels && 6u < rows && 6u < cols_here) {
+            y[((oy0 + 6u) * params.out_width + ox0 + 6u) * params.out_channels + lane] = activate(v + b, params.activation);
+        }
+    }
+    {
+        let v = select(select(subgroupAdd(a6_7_0), subgroupAdd(a6_7_1), lane == 1u), subgroupAdd(a6_7_2), lane == 2u);
+        if (lane < params.out_channels && 6u < rows && 7u < cols_here) {
+            y[((oy0 + 6u) * params.out_width + ox0 + 7u) * params.out_channels + lane] = activate(v + b, params.activation);
+        }
+    }
+    {
+        let v = select(select(subgroupAdd(a6_8_0), subgroupAdd(a6_8_1), lane == 1u), subgroupAdd(a6_8_2), lane == 2u);
+        if (lane < params.out_channels && 6u < rows && 8u < cols_here) {
+            y[((oy0 + 6u) * params.out_width + ox0 + 8u) * params.out_channels + lane] = activate(v + b, params.activation);
+        }
+    }
+    {
+        let v = select(select(subgroupAdd(a6_9_0), subgroupAdd(a6_9_1), lane == 1u), subgroupAdd(a6_9_2), lane == 2u);
+        if (lane < params.out_channels && 6u < rows && 9u < cols_here) {
+            y[((oy0 + 6u) * params.out_width + ox0 + 9u) * params.out_channels + lane] = activate(v + b, params.activation);
+        }
+    }
+    {
+        let v = select(select(subgroupAdd(a6_10_0), subgroupAdd(a6_10_1), lane == 1u), subgroupAdd(a6_10_2), lane == 2u);
+        if (lane < params.out_channels && 6u < rows && 10u < cols_here) {
+            y[((oy0 + 6u) * params.out_width + ox0 + 10u) * params.out_channels + lane] = activate(v + b, params.activation);
+        }
+    }
+    {
+        let v = select(select(subgroupAdd(a6_11_0), subgroupAdd(a6_11_1), lane == 1u), subgroupAdd(a6_11_2), lane == 2u);
+        if (lane < params.out_channels && 6u < rows && 11u < cols_here) {
+            y[((oy0 + 6u) * params.out_width + ox0 + 11u) * params.out_channels + lane] = activate(v + b, params.activation);
+        }
+    }
+    {
+        let v = select(select(subgroupAdd(a6_12_0), subgroupAdd(a6_12_1), lane == 1u), subgroupAdd(a6_12_2), lane == 2u);
+        if (lane < params.out_channels && 6u < rows && 12u < cols_here) {
+            y[((oy0 + 6u) * params.out_width + ox0 + 12u) * params.out_channels + lane] = activate(v + b, params.activation);
+        }
+    }
+    {
+        let v = select(select(subgroupAdd(a6_13_0), subgroupAdd(a6_13_1), lane == 1u), subgroupAdd(a6_13_2), lane == 2u);
+        if (lane < params.out_channels && 6u < rows && 13u < cols_here) {
+            y[((oy0 + 6u) * params.out_width + ox0 + 13u) * params.out_channels + lane] = activate(v + b, params.activation);
+        }
+    }
+    {
+        let v = select(select(subgroupAdd(a6_14_0), subgroupAdd(a6_14_1), lane == 1u), subgroupAdd(a6_14_2), lane == 2u);
+        if (lane < params.out_channels && 6u < rows && 14u < cols_here) {
+            y[((oy0 + 6u) * params.out_width + ox0 + 14u) * params.out_channels + lane] = activate(v + b, params.activation);
+        }
+    }
+    {
+        let v = select(select(subgroupAdd(a6_15_0), subgroupAdd(a6_15_1), lane == 1u), subgroupAdd(a6_15_2), lane == 2u);
+        if (lane < params.out_channels && 6u < rows && 15u < cols_here) {
+            y[((oy0 + 6u) * params.out_width + ox0 + 15u) * params.out_channels + lane] = activate(v + b, params.activation);
+        }
+    }
+    {
+        let v = select(select(subgroupAdd(a7_0_0), subgroupAdd(a7_0_1), lane == 1u), subgroupAdd(a7_0_2), lane == 2u);
+        if (lane < params.out_channels && 7u < rows && 0u < cols_here) {
+            y[((oy0 + 7u) * params.out_width + ox0 + 0u) * params.out_channels + lane] = activate(v + b, params.activation);
+        }
+    }
+    {
+        let v = select(select(subgroupAdd(a7_1_0), subgroupAdd(a7_1_1), lane == 1u), subgroupAdd(a7_1_2), lane == 2u);
+        if (lane < params.out_channels && 7u < rows && 1u < cols_here) {
+            y[((oy0 + 7u) * params.out_width + ox0 + 1u) * params.out_channels + lane] = activate(v + b, params.activation);
+        }
+    }
+    {
+        let v = select(select(subgroupAdd(a7_2_0), subgroupAdd(a7_2_1), lane == 1u), subgroupAdd(a7_2_2), lane == 2u);
+        if (lane < params.out_channels && 7u < rows && 2u < cols_here) {
+            y[((oy0 + 7u) * params.out_width + ox0 + 2u) * params.out_channels + lane] = activate(v + b, params.activation);
+        }
+    }
+    {
+        let v = select(select(subgroupAdd(a7_3_0), subgroupAdd(a7_3_1), lane == 1u), subgroupAdd(a7_3_2), lane == 2u);
+        if (lane < params.out_channels && 7u < rows && 3u < cols_here) {
+            y[((oy0 + 7u) * params.out_width + ox0 + 3u) * params.out_channels + lane] = activate(v + b, params.activation);
+        }
+    }
+    {
+        let v = select(select(subgroupAdd(a7_4_0), subgroupAdd(a7_4_1), lane == 1u), subgroupAdd(a7_4_2), lane == 2u);
+        if (lane < params.out_channels && 7u < rows && 4u < cols_here) {
+            y[((oy0 + 7u) * params.out_width + ox0 + 4u) * params.out_channels + lane] = activate(v + b, params.activation);
+        }
+    }
+    {
+        let v = select(select(subgroupAdd(a7_5_0), subgroupAdd(a7_5_1), lane == 1u), subgroupAdd(a7_5_2), lane == 2u);
+        if (lane < params.out_channels && 7u < rows && 5u < cols_here) {
+            y[((oy0 + 7u) * params.out_width + ox0 + 5u) * params.out_channels + lane] = activate(v + b, params.activation);
+        }
+    }
+    {
+        let v = select(select(subgroupAdd(a7_6_0), subgroupAdd(a7_6_1), lane == 1u), subgroupAdd(a7_6_2), lane == 2u);
+        if (lane < params.out_channels && 7u < rows && 6u < cols_here) {
+            y[((oy0 + 7u) * params.out_width + ox0 + 6u) * params.out_channels + lane] = activate(v + b, params.activation);
+        }
+    }
+    {
+        let v = select(select(subgroupAdd(a7_7_0), subgroupAdd(a7_7_1), lane == 1u), subgroupAdd(a7_7_2), lane == 2u);
+        if (lane < params.out_channels && 7u < rows && 7u < cols_here) {
+            y[((oy0 + 7u) * params.out_width + ox0 + 7u) * params.out_channels + lane] = activate(v + b, params.activation);
+        }
+    }
+    {
+        let v = select(select(subgroupAdd(a7_8_0), subgroupAdd(a7_8_1), lane == 1u), subgroupAdd(a7_8_2), lane == 2u);
+        if (lane < params.out_channels && 7u < rows && 8u < cols_here) {
+            y[((oy0 + 7u) * params.out_width + ox0 + 8u) * params.out_channels + lane] = activate(v + b, params.activation);
+        }
+    }
+    {
+        let v = select(select(subgroupAdd(a7_9_0), subgroupAdd(a7_9_1), lane == 1u), subgroupAdd(a7_9_2), lane == 2u);
+        if (lane < params.out_channels && 7u < rows && 9u < cols_here) {
+            y[((oy0 + 7u) * params.out_width + ox0 + 9u) * params.out_channels + lane] = activate(v + b, params.activation);
+        }
+    }
+    {
+        let v = select(select(subgroupAdd(a7_10_0), subgroupAdd(a7_10_1), lane == 1u), subgroupAdd(a7_10_2), lane == 2u);
+        if (lane < params.out_channels && 7u < rows && 10u < cols_here) {
+            y[((oy0 + 7u) * params.out_width + ox0 + 10u) * params.out_channels + lane] = activate(v + b, params.activation);
+        }
+    }
+    {
+        let v = select(select(subgroupAdd(a7_11_0), subgroupAdd(a7_11_1), lane == 1u), subgroupAdd(a7_11_2), lane == 2u);
+        if (lane < params.out_channels && 7u < rows && 11u < cols_here) {
+            y[((oy0 + 7u) * params.out_width + ox0 + 11u) * params.out_channels + lane] = activate(v + b, params.activation);
+        }
+    }
+    {
+        let v = select(select(subgroupAdd(a7_12_0), subgroupAdd(a7_12_1), lane == 1u), subgroupAdd(a7_12_2), lane == 2u);
+        if (lane < params.out_channels && 7u < rows && 12u < cols_here) {
+            y[((oy0 + 7u) * params.out_width + ox0 + 12u) * params.out_channels + lane] = activate(v + b, params.activation);
+        }
+    }
+    {
+        let v = select(select(subgroupAdd(a7_13_0), subgroupAdd(a7_13_1), lane == 1u), subgroupAdd(a7_13_2), lane == 2u);
+        if (lane < params.out_channels && 7u < rows && 13u < cols_here) {
+            y[((oy0 + 7u) * params.out_width + ox0 + 13u) * params.out_channels + lane] = activate(v + b, params.activation);
+        }
+    }
+    {
+        let v = select(select(subgroupAdd(a7_14_0), subgroupAdd(a7_14_1), lane == 1u), subgroupAdd(a7_14_2), lane == 2u);
+        if (lane < params.out_channels && 7u < rows && 14u < cols_here) {
+            y[((oy0 + 7u) * params.out_width + ox0 + 14u) * params.out_channels + lane] = activate(v + b, params.activation);
+        }
+    }
+    {
+        let v = select(select(subgroupAdd(a7_15_0), subgroupAdd(a7_15_1), lane == 1u), subgroupAdd(a7_15_2), lane == 2u);
+        if (lane < params.out_channels && 7u < rows && 15u < cols_here) {
+            y[((oy0 + 7u) * params.out_width + ox0 + 15u) * params.out_channels + lane] = activate(v + b, params.activation);
+        }
+    }
+}

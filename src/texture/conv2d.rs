@@ -501,6 +501,64 @@ pub fn conv2d_forward(
     activation: Activation,
     variant: ConvVariant,
 ) -> Result<GpuMap, GpuError> {
+    conv2d_record(gpu, encoder, conv, x, activation, variant, None)
+}
+
+/// Whether `conv2d_forward_normed` can run `conv` with `variant` on `gpu`: the unrolled
+/// co-lanes entries with a `..nr_` twin (the transformer's residual conv2, expand2, expand3).
+pub fn folds_norm(gpu: &Gpu, conv: &GpuConv, variant: ConvVariant) -> bool {
+    if variant != ConvVariant::CoLanesUnrolled || !variant.available(gpu) || conv.depthwise {
+        return false;
+    }
+    let (k, s, cin, cout) = (conv.kernel, conv.stride, conv.in_channels, conv.out_channels);
+    if cilanes_fits(k, s, cin, cout) || conv.colanes_up.is_some() {
+        return !conv.upsample_before || conv.colanes_up.is_some();
+    }
+    !conv.upsample_before
+        && conv.colanes.is_some()
+        && colanes_unrolled_entry(k, s, cin, cout)
+            .is_some_and(|e| e.entry == "conv2d_colanes_k3s1v4p2_forward")
+}
+
+/// `conv2d_forward` of `max(x * scale + shift, 0)`: the producer's instance norm and ReLU
+/// applied as the conv loads `x` (`pre`: its [C] (scale, shift) pairs from
+/// `instance_norm::instance_norm_scale_shift`), so the norm's apply pass, a read and a write
+/// of the whole map, is skipped. Only where `folds_norm` says so.
+pub fn conv2d_forward_normed(
+    gpu: &Gpu,
+    encoder: &mut wgpu::CommandEncoder,
+    conv: &GpuConv,
+    x: &GpuMap,
+    pre: &wgpu::Buffer,
+    activation: Activation,
+    variant: ConvVariant,
+) -> Result<GpuMap, GpuError> {
+    if !folds_norm(gpu, conv, variant) {
+        return Err(GpuError::Limit(format!(
+            "conv '{}' has no entry that applies the input's norm",
+            conv.name
+        )));
+    }
+    if pre.size() < x.channels as u64 * 8 {
+        return Err(GpuError::Limit(format!(
+            "conv '{}': {} bytes of norm scale and shift for {} channels",
+            conv.name,
+            pre.size(),
+            x.channels
+        )));
+    }
+    conv2d_record(gpu, encoder, conv, x, activation, variant, Some(pre))
+}
+
+fn conv2d_record(
+    gpu: &Gpu,
+    encoder: &mut wgpu::CommandEncoder,
+    conv: &GpuConv,
+    x: &GpuMap,
+    activation: Activation,
+    variant: ConvVariant,
+    pre: Option<&wgpu::Buffer>,
+) -> Result<GpuMap, GpuError> {
     if x.channels != conv.in_channels {
         return Err(GpuError::Limit(format!(
             "conv '{}' takes {} channels, the input has {}",
@@ -591,12 +649,14 @@ pub fn conv2d_forward(
             let groups = params.tiles_x as u64 * oh.div_ceil(CILANES_ROWS) as u64;
             let groups = u32::try_from(groups).map_err(|_| too_many(groups))?;
             let p = gpu.uniform("conv params", &params);
+            let b = buffers(&conv.weights, &p);
+            let (entry, bindings) = with_pre("conv2d_cilanes_k9s1o3_forward", &b, pre);
             dispatch_groups(
                 gpu,
                 encoder,
                 &CONV2D_COLANES_UNROLLED_STORAGE_KERNEL,
-                "conv2d_cilanes_k9s1o3_forward",
-                &refs(&buffers(&conv.weights, &p)),
+                entry,
+                &bindings,
                 groups,
             );
         }
@@ -614,14 +674,9 @@ pub fn conv2d_forward(
             } else {
                 &CONV2D_COLANES_UNROLLED_STORAGE_KERNEL
             };
-            dispatch_groups(
-                gpu,
-                encoder,
-                kernel,
-                "conv2d_colanes_up3v4_forward",
-                &refs(&buffers(weights, &p)),
-                groups,
-            );
+            let b = buffers(weights, &p);
+            let (entry, bindings) = with_pre("conv2d_colanes_up3v4_forward", &b, pre);
+            dispatch_groups(gpu, encoder, kernel, entry, &bindings, groups);
         }
         (ConvVariant::CoLanes | ConvVariant::CoLanesUnrolled, Some((weights, uniform))) => {
             let [mut th, mut tw] = COLANES_TILE;
@@ -644,7 +699,9 @@ pub fn conv2d_forward(
                 (true, true) => &CONV2D_COLANES_UNROLLED_UNIFORM_KERNEL,
                 (true, false) => &CONV2D_COLANES_UNROLLED_STORAGE_KERNEL,
             };
-            dispatch_groups(gpu, encoder, kernel, entry, &refs(&buffers(weights, &p)), groups);
+            let b = buffers(weights, &p);
+            let (entry, bindings) = with_pre(entry, &b, pre);
+            dispatch_groups(gpu, encoder, kernel, entry, &bindings, groups);
         }
         _ => {
             params.weight_channels = conv.out_channels.div_ceil(4) * 4;
@@ -667,6 +724,27 @@ pub fn conv2d_forward(
 
 fn refs(b: &[wgpu::Buffer; 5]) -> [&wgpu::Buffer; 5] {
     [&b[0], &b[1], &b[2], &b[3], &b[4]]
+}
+
+/// The entry and bindings of a dispatch: as given, or with the input's norm (`pre`, binding
+/// 5) for the entry's `..nr_` twin (`folds_norm` has checked there is one).
+fn with_pre<'a>(
+    entry: &'static str,
+    b: &'a [wgpu::Buffer; 5],
+    pre: Option<&'a wgpu::Buffer>,
+) -> (&'static str, Vec<&'a wgpu::Buffer>) {
+    let mut bindings = refs(b).to_vec();
+    let Some(pre) = pre else {
+        return (entry, bindings);
+    };
+    bindings.push(pre);
+    let normed = match entry {
+        "conv2d_cilanes_k9s1o3_forward" => "conv2d_cilanes_k9s1o3nr_forward",
+        "conv2d_colanes_up3v4_forward" => "conv2d_colanes_up3v4nr_forward",
+        "conv2d_colanes_k3s1v4p2_forward" => "conv2d_colanes_k3s1v4p2nr_forward",
+        other => unreachable!("folds_norm admitted {other}"),
+    };
+    (normed, bindings)
 }
 
 /// `Gpu::dispatch` for kernels indexed by workgroup (`wid.x + wid.y * nwg.x`): asks for

@@ -140,6 +140,34 @@ pub fn instance_norm_forward(
     activation: Activation,
     skip: Option<&GpuMap>,
 ) -> Result<(), GpuError> {
+    record_norm(gpu, encoder, norm, x, code, activation, skip, false).map(|_| ())
+}
+
+/// The statistics and projection of the norm of `x` without its apply pass: the [C]
+/// (scale, shift) pairs, `y = x * scale + shift` before the activation, for a consumer that
+/// applies them as it loads `x` (`conv2d::conv2d_forward_normed`). `x` is left as it is.
+pub fn instance_norm_scale_shift(
+    gpu: &Gpu,
+    encoder: &mut wgpu::CommandEncoder,
+    norm: &GpuNorm,
+    x: &GpuMap,
+    code: &wgpu::Buffer,
+) -> Result<wgpu::Buffer, GpuError> {
+    record_norm(gpu, encoder, norm, x, code, Activation::None, None, true)?
+        .ok_or_else(|| GpuError::Failed("norm statistics not recorded".into()))
+}
+
+#[allow(clippy::too_many_arguments)]
+fn record_norm(
+    gpu: &Gpu,
+    encoder: &mut wgpu::CommandEncoder,
+    norm: &GpuNorm,
+    x: &GpuMap,
+    code: &wgpu::Buffer,
+    activation: Activation,
+    skip: Option<&GpuMap>,
+    skip_apply: bool,
+) -> Result<Option<wgpu::Buffer>, GpuError> {
     if x.channels != norm.channels {
         return Err(GpuError::Limit(format!(
             "norm over {} channels on a {}-channel map",
@@ -185,6 +213,17 @@ pub fn instance_norm_forward(
     );
     let partials = stat_partials_buffer(gpu, x)?;
     let scale_shift = gpu.storage_zeroed("norm scale_shift", x.channels as u64 * 8)?;
+    if skip_apply {
+        record_stat_partials(gpu, encoder, x, &params, &partials);
+        gpu.dispatch(
+            encoder,
+            &INSTANCE_NORM_KERNEL,
+            "instance_norm_forward_finish",
+            &[&params, &partials, code, &norm.projection, &scale_shift],
+            x.channels,
+        );
+        return Ok(Some(scale_shift));
+    }
     // Channel quads take the vec4 entries (a quarter of the loads, the same results).
     let quads = x.channels.is_multiple_of(4);
     record_stat_partials(gpu, encoder, x, &params, &partials);
@@ -224,7 +263,7 @@ pub fn instance_norm_forward(
         &[&params, &x.buffer, &scale_shift, skip],
         apply_invocations,
     );
-    Ok(())
+    Ok(None)
 }
 
 /// A buffer for `record_stat_partials`: [blocks, C] vec2.

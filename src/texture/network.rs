@@ -4,9 +4,9 @@
 //! `reference::style::network_forward`; tests/style_gpu.rs checks both against onnxruntime.
 
 use crate::gpu::{Gpu, GpuError};
-use crate::texture::conv2d::{conv2d_forward, ConvVariant, GpuConv};
+use crate::texture::conv2d::{conv2d_forward, conv2d_forward_normed, folds_norm, ConvVariant, GpuConv};
 use crate::texture::gpu_map::GpuMap;
-use crate::texture::instance_norm::{instance_norm_forward, GpuNorm};
+use crate::texture::instance_norm::{instance_norm_forward, instance_norm_scale_shift, GpuNorm};
 use crate::texture::pool::{global_average_pool_forward, residual_add_forward};
 use crate::texture::weights::{Activation, Layer, StyleNetwork, StyleWeights};
 
@@ -90,6 +90,9 @@ impl GpuNetwork {
             .collect();
         let mut saved = std::collections::HashMap::new();
         let mut cur = x.clone();
+        // The (scale, shift) of a norm + ReLU left for the next conv to apply as it loads
+        // `cur` (see `folds_here`).
+        let mut pending: Option<wgpu::Buffer> = None;
         for (i, layer) in self.layers.iter().enumerate() {
             if kept.contains(&i) {
                 saved.insert(i, cur.clone());
@@ -103,17 +106,27 @@ impl GpuNetwork {
                     residual_from,
                 } => {
                     let skip = residual_from.and_then(|j| saved.get(&j));
+                    let run_conv =
+                        |encoder: &mut wgpu::CommandEncoder, act, pre: Option<wgpu::Buffer>| match pre {
+                            Some(pre) => conv2d_forward_normed(gpu, encoder, conv, &cur, &pre, act, variant),
+                            None => conv2d_forward(gpu, encoder, conv, &cur, act, variant),
+                        };
+                    let pre = pending.take();
                     let y = match norm {
                         Some(norm) => {
                             let code = code.ok_or_else(|| {
                                 GpuError::Limit(format!("{}: needs a style code", self.name))
                             })?;
-                            let y = conv2d_forward(gpu, encoder, conv, &cur, Activation::None, variant)?;
-                            instance_norm_forward(gpu, encoder, norm, &y, code, *activation, skip)?;
+                            let y = run_conv(encoder, Activation::None, pre)?;
+                            if taps.is_none() && self.folds_here(gpu, i, &kept, variant) {
+                                pending = Some(instance_norm_scale_shift(gpu, encoder, norm, &y, code)?);
+                            } else {
+                                instance_norm_forward(gpu, encoder, norm, &y, code, *activation, skip)?;
+                            }
                             y
                         }
                         None => {
-                            let y = conv2d_forward(gpu, encoder, conv, &cur, *activation, variant)?;
+                            let y = run_conv(encoder, *activation, pre)?;
                             if let Some(skip) = skip {
                                 residual_add_forward(gpu, encoder, &y, skip)?;
                             }
@@ -128,6 +141,36 @@ impl GpuNetwork {
             };
         }
         Ok(cur)
+    }
+}
+
+impl GpuNetwork {
+    /// Whether layer `i`'s norm + ReLU can be left to layer `i + 1`'s conv loads: its output
+    /// feeds that conv only (no residual here, not kept as a later residual's source) and
+    /// that conv has an entry that applies it (`conv2d::folds_norm`).
+    fn folds_here(
+        &self,
+        gpu: &Gpu,
+        i: usize,
+        kept: &std::collections::HashSet<usize>,
+        variant: ConvVariant,
+    ) -> bool {
+        let GpuLayer::Conv {
+            activation,
+            residual_from,
+            norm: Some(_),
+            ..
+        } = &self.layers[i]
+        else {
+            return false;
+        };
+        let Some(GpuLayer::Conv { conv: next, .. }) = self.layers.get(i + 1) else {
+            return false;
+        };
+        *activation == Activation::Relu
+            && residual_from.is_none()
+            && !kept.contains(&(i + 1))
+            && folds_norm(gpu, next, variant)
     }
 }
 
