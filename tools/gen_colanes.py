@@ -40,7 +40,7 @@ CILANES_TH = 8
 # Tile rows of the 9x9 RGB-input entry whose input rows slide (entry_slide_c3).
 SLIDE_TH = 4
 # Tile rows of the 3x3 stride-1 entry computing two 8-channel blocks per lane.
-PAIR_TH = 4
+PAIR_TH = 8
 TW = 16  # output columns per tile, as the generic kernel
 
 
