@@ -41,6 +41,8 @@ CILANES_TH = 8
 SLIDE_TH = 4
 # Tile rows of the 3x3 stride-1 entry computing two 8-channel blocks per lane.
 PAIR_TH = 8
+# Physical input rows of the nearest x2 + 3x3 entry's tile (2 x as many output rows).
+UP_TH = 4
 TW = 16  # output columns per tile, as the generic kernel
 
 
@@ -478,7 +480,7 @@ def entry_slide_c3(k, th):
     return name, "\n".join(o)
 
 
-def entry_up(th=2, pre=False):
+def entry_up(th=UP_TH, pre=False):
     """Nearest x2 upsample then 3x3, pad 1 (reflect or zero), stride 1, input quads: each
     output phase (a, b) = (row, column) parity is a 2x2 conv of the physical input with summed
     weights (4 taps instead of 9). Tile: th x 16 physical pixels = 2th x 32 outputs, the

@@ -206,6 +206,9 @@ pub fn colanes_unrolled_entry(kernel: u32, stride: u32, cin: u32, cout: u32) -> 
     })
 }
 
+/// Physical input rows of a `conv2d_colanes_up3v4*` tile (`UP_TH` in tools/gen_colanes.py).
+const UP_ROWS: u32 = 4;
+
 /// Output rows of a `conv2d_cilanes_*` tile (`CILANES_TH` in tools/gen_colanes.py; 16 columns).
 const CILANES_ROWS: u32 = 8;
 
@@ -662,11 +665,11 @@ fn conv2d_record(
         }
         (ConvVariant::CoLanesUnrolled, _) if conv.colanes_up.is_some() => {
             let (weights, uniform) = conv.colanes_up.as_ref().expect("checked");
-            // Tiles of 2 x 16 physical input pixels (4 x 32 outputs): conv2d_colanes_up3v4.
+            // Tiles of UP_ROWS x 16 physical input pixels (2 UP_ROWS x 32 outputs): conv2d_colanes_up3v4.
             params.weight_channels = conv.out_channels.div_ceil(8) * 8;
             params.tiles_x = x.width.div_ceil(16);
             params.co_blocks = conv.out_channels.div_ceil(8);
-            let groups = params.tiles_x as u64 * x.height.div_ceil(2) as u64 * params.co_blocks as u64;
+            let groups = params.tiles_x as u64 * x.height.div_ceil(UP_ROWS) as u64 * params.co_blocks as u64;
             let groups = u32::try_from(groups).map_err(|_| too_many(groups))?;
             let p = gpu.uniform("conv params", &params);
             let kernel = if *uniform {
