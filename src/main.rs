@@ -180,7 +180,8 @@ enum Command {
     },
     /// Print performance figures (import, preview, kernels; --preset geometry-network: the
     /// geometry network's alone; --preset raster: the rasterizer's alone; --preset style: the
-    /// style network's forward, per layer, and onnxruntime's beside it).
+    /// style network's forward, per layer, and onnxruntime's beside it; --preset loss: the
+    /// perceptual loss's alone).
     Bench {
         #[arg(long, default_value = "small")]
         preset: String,
@@ -848,10 +849,10 @@ fn ort_peer() -> Vec<(String, f64)> {
 fn bench(preset: &str, assets: Option<&Path>, report: &mut Value) -> Result<(), Failure> {
     if !matches!(
         preset,
-        "small" | "paper" | "geometry-network" | "raster" | "style"
+        "small" | "paper" | "geometry-network" | "raster" | "style" | "loss"
     ) {
         return Err(Failure::Other(format!(
-            "--preset {preset}: expected small, paper, geometry-network, raster or style"
+            "--preset {preset}: expected small, paper, geometry-network, raster, style or loss"
         )));
     }
     let mut figures = serde_json::Map::new();
@@ -859,13 +860,13 @@ fn bench(preset: &str, assets: Option<&Path>, report: &mut Value) -> Result<(), 
     let gpu = stylenet::gpu::Gpu::new_blocking()?;
     eprintln!("adapter: {} (device in {:.0} ms)", gpu.describe(), ms(t));
     figures.insert("adapter".into(), json!(gpu.describe()));
-    if preset == "geometry-network" || preset == "raster" {
-        // The geometry network's or the rasterizer's figures alone (they are also part of the
-        // small and paper presets).
-        let alone = if preset == "raster" {
-            stylenet::render::bench::bench_raster(&gpu)
-        } else {
-            stylenet::geometry::bench::bench_network(&gpu)?
+    if preset == "geometry-network" || preset == "raster" || preset == "loss" {
+        // The geometry network's, the rasterizer's or the perceptual loss's figures alone (they
+        // are also part of the small and paper presets).
+        let alone = match preset {
+            "raster" => stylenet::render::bench::bench_raster(&gpu),
+            "loss" => stylenet::loss::bench::bench_loss(&gpu)?,
+            _ => stylenet::geometry::bench::bench_network(&gpu)?,
         };
         for (name, value) in alone {
             eprintln!("{name}: {value:.2}");

@@ -162,6 +162,10 @@ fn conv_layer_backward_input_matches_reference() {
         (6, 7, 16, 8, 3, 1, Reflect, pad(1), true),
         (4, 3, 5, 3, 3, 1, Zero, pad(1), true),
         (20, 18, 32, 32, 3, 1, Reflect, pad(1), false),
+        // Zero padding at stride 1 takes the direct transposed conv (no fold).
+        (9, 11, 12, 8, 3, 1, Zero, pad(1), false),
+        (13, 10, 4, 3, 9, 1, Zero, pad(4), false),
+        (17, 19, 24, 16, 1, 1, Zero, pad(0), false),
     ];
     for variant in variants(&gpu) {
         for &(h, w, cin, cout, k, s, mode, p, up) in &cases {

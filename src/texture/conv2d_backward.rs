@@ -93,10 +93,13 @@ pub struct GpuConvBackward {
     /// for the direct gather (`depthwise_conv2d_backward.wgsl`) that replaces the transposed
     /// conv there.
     depthwise_gather: Option<wgpu::Buffer>,
-    /// Of those, the 3 x 3 stride-1 ones with channels divisible by 4: dx is itself a
-    /// depthwise conv of dy (filters flipped, zero padding k - 1 - pad on each side), run on
-    /// the forward's strip kernel, which is several times faster than the gather on lavapipe.
-    depthwise_direct: Option<GpuConv>,
+    /// Stride-1 layers without upsample and with zero padding (or none): dx is itself a conv
+    /// of dy (weights flipped and transposed, zero padding k - 1 - pad on each side), with
+    /// no fold pass after it. Dense ones (the predictor's 1 x 1s, for the perceptual loss) run
+    /// on the forward's fastest kernel; for those the fold was a plain copy of the whole map.
+    /// Depthwise ones: the 3 x 3s with channels divisible by 4, on the forward's strip kernel,
+    /// several times faster than the gather on lavapipe.
+    direct: Option<GpuConv>,
 }
 
 impl GpuConvBackward {
@@ -155,28 +158,28 @@ impl GpuConvBackward {
         };
         let gather = layer.depthwise && layer.pad_mode == PadMode::Zero && !layer.upsample_before;
         let p = layer.pad;
-        let direct = (gather
-            && layer.stride == 1
-            && k == 3
-            && cout % 4 == 0
-            && [p.top, p.left, p.bottom, p.right].iter().all(|&q| q < k))
-        .then(|| {
-            GpuConv::upload(
-                gpu,
-                &Conv2d {
-                    name: format!("{}.backward direct", layer.name),
-                    pad: Pad {
-                        top: k - 1 - p.top,
-                        left: k - 1 - p.left,
-                        bottom: k - 1 - p.bottom,
-                        right: k - 1 - p.right,
+        let pads = [p.top, p.left, p.bottom, p.right];
+        let zero_pad = layer.pad_mode == PadMode::Zero || pads.iter().all(|&q| q == 0);
+        let direct_geometry =
+            zero_pad && layer.stride == 1 && !layer.upsample_before && pads.iter().all(|&q| q < k);
+        let direct = (direct_geometry && (!layer.depthwise || (gather && k == 3 && cout % 4 == 0)))
+            .then(|| {
+                GpuConv::upload(
+                    gpu,
+                    &Conv2d {
+                        name: format!("{}.backward direct", layer.name),
+                        pad: Pad {
+                            top: k - 1 - p.top,
+                            left: k - 1 - p.left,
+                            bottom: k - 1 - p.bottom,
+                            right: k - 1 - p.right,
+                        },
+                        weight: transposed.weight.clone(),
+                        ..transposed.clone()
                     },
-                    weight: transposed.weight.clone(),
-                    ..transposed.clone()
-                },
-            )
-        })
-        .transpose()?;
+                )
+            })
+            .transpose()?;
         Ok(GpuConvBackward {
             name: layer.name.clone(),
             stride: layer.stride as u32,
@@ -190,7 +193,7 @@ impl GpuConvBackward {
             depthwise_gather: gather
                 .then(|| gpu.storage(&format!("{}.weight", layer.name), &layer.weight))
                 .transpose()?,
-            depthwise_direct: direct,
+            direct,
         })
     }
 }
@@ -240,7 +243,7 @@ pub fn conv_layer_backward_input(
     let count = |n: u64| {
         u32::try_from(n).map_err(|_| GpuError::Limit(format!("conv '{}' backward: {n} values", conv.name)))
     };
-    if let Some(direct) = &conv.depthwise_direct {
+    if let Some(direct) = &conv.direct {
         let dx = conv2d_forward(gpu, encoder, direct, dy, Activation::None, variant)?;
         debug_assert!(dx.height == in_height && dx.width == in_width);
         return Ok(dx);
