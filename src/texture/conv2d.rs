@@ -18,11 +18,18 @@
 //! - nearest x2 + 3x3 (pad 1) as four 2x2 convs with summed weights, one per output parity
 //!   (4 taps instead of 9): 1.8-2x on the expand layers.
 //!
-//! Larger register tiles (TH 1-8) and hoisting the broadcasts measured no different.
-//! Transformer 384^2 forward on lavapipe, both co-lanes variants interleaved in one process
-//! (`stylenet bench --preset style`, 2 cores, load 0.4-0.9): 147 ms unrolled vs 655 ms
-//! generic, onnxruntime (f32, 2 threads) 40.7 ms in the same command (3.6x); 1024^2 1025 ms
-//! vs 323 ms (3.2x).
+//! - each input row loaded once per tile and chunk (the 3x3 quad entries feed every output
+//!   row a row reaches; the 9x9 RGB entry slides its rows down one per ky): 10-25%;
+//! - `..p2_` entries, two 8-channel blocks per lane when Cout is a multiple of 16: 5-15%;
+//! - the last 9x9 (Cin 4-8, Cout <= 3) with lanes = input channels (`conv2d_cilanes_*`, dense
+//!   weights, a `subgroupAdd` per output): 1.7x;
+//! - `..nr_` twins that apply the producer's norm + ReLU as they load
+//!   (`conv2d_forward_normed`), so that norm's apply pass is skipped.
+//!
+//! Transformer 384^2 forward on lavapipe (`stylenet bench --preset style`, 2 cores, load
+//! 1.5): 103 ms, onnxruntime (f32, 2 threads) 41.3 ms in the same command (2.5x); 1024^2
+//! 712 ms vs 315 ms (2.26x). docs/performance.md has the per-layer figures and what measured
+//! no faster.
 
 use crate::gpu::{Gpu, GpuError, Kernel};
 use crate::reference::style::conv_output_len;
