@@ -46,6 +46,30 @@ UP_TH = 4
 TW = 16  # output columns per tile, as the generic kernel
 
 
+def prologue(w, name, th, height="params.out_height", blocks=True, block="group % params.co_blocks"):
+    """An entry's signature and the tile its 8-lane workgroup takes: `group`, returning past
+    the last tile of `th` rows over `height` (the output's, or the input's for x2 + 3x3); with
+    `blocks`, also `block` (the output-channel block, as the `block` expression) and `tile`."""
+    w("@compute @workgroup_size(8)")
+    w(f"fn {name}(")
+    w("    @builtin(workgroup_id) wid: vec3<u32>,")
+    w("    @builtin(num_workgroups) nwg: vec3<u32>,")
+    w("    @builtin(subgroup_invocation_id) lane: u32,")
+    w(") {")
+    w("    let group = wid.x + wid.y * nwg.x;")
+    w(f"    let tiles_y = ({height} + {th - 1}u) / {th}u;")
+    if not blocks:
+        w("    if (group >= params.tiles_x * tiles_y) {")
+        w("        return;")
+        w("    }")
+        return
+    w("    if (group >= params.tiles_x * tiles_y * params.co_blocks) {")
+    w("        return;")
+    w("    }")
+    w(f"    let block = {block};")
+    w("    let tile = group / params.co_blocks;")
+
+
 def entry(k, s, th, lanes, split=False, v4=False):
     name = (
         f"conv2d_colanes_k{k}s{s}"
@@ -77,19 +101,7 @@ def entry(k, s, th, lanes, split=False, v4=False):
         return f"subgroupBroadcast(v{l}, {i}u)"
 
     w(f"// k {k}, stride {s}, {th} x {TW} output tile, input channels {'< ' + str(lanes + 1) if lanes < 8 else 'any'}.")
-    w("@compute @workgroup_size(8)")
-    w(f"fn {name}(")
-    w("    @builtin(workgroup_id) wid: vec3<u32>,")
-    w("    @builtin(num_workgroups) nwg: vec3<u32>,")
-    w("    @builtin(subgroup_invocation_id) lane: u32,")
-    w(") {")
-    w("    let group = wid.x + wid.y * nwg.x;")
-    w(f"    let tiles_y = (params.out_height + {th - 1}u) / {th}u;")
-    w("    if (group >= params.tiles_x * tiles_y * params.co_blocks) {")
-    w("        return;")
-    w("    }")
-    w("    let block = group % params.co_blocks;")
-    w("    let tile = group / params.co_blocks;")
+    prologue(w, name, th)
     w(f"    let oy0 = (tile / params.tiles_x) * {th}u;")
     w(f"    let ox0 = (tile % params.tiles_x) * {tw}u;")
     if split:
@@ -228,19 +240,7 @@ def entry_rows(k, s, th, pair=False, pre=False):
     o = []
     w = o.append
     w(f"// k {k}, stride {s}, {th} x {TW} output tile, input quads, each of the {nrows} input rows loaded once.")
-    w("@compute @workgroup_size(8)")
-    w(f"fn {name}(")
-    w("    @builtin(workgroup_id) wid: vec3<u32>,")
-    w("    @builtin(num_workgroups) nwg: vec3<u32>,")
-    w("    @builtin(subgroup_invocation_id) lane: u32,")
-    w(") {")
-    w("    let group = wid.x + wid.y * nwg.x;")
-    w(f"    let tiles_y = (params.out_height + {th - 1}u) / {th}u;")
-    w("    if (group >= params.tiles_x * tiles_y * params.co_blocks) {")
-    w("        return;")
-    w("    }")
-    w("    let block = (group % params.co_blocks)" + (" * 2u;" if pair else ";"))
-    w("    let tile = group / params.co_blocks;")
+    prologue(w, name, th, block="(group % params.co_blocks)" + (" * 2u" if pair else ""))
     w(f"    let oy0 = (tile / params.tiles_x) * {th}u;")
     w(f"    let ox0 = (tile % params.tiles_x) * {TW}u;")
     w("    let cin = params.in_channels;")
@@ -313,17 +313,7 @@ def entry_cilanes(k, th, outs, pre=False):
     o = []
     w = o.append
     w(f"// k {k}, stride 1, {th} x {TW} output tile, lane = input channel (<= 8), output channels <= {outs}.")
-    w("@compute @workgroup_size(8)")
-    w(f"fn {name}(")
-    w("    @builtin(workgroup_id) wid: vec3<u32>,")
-    w("    @builtin(num_workgroups) nwg: vec3<u32>,")
-    w("    @builtin(subgroup_invocation_id) lane: u32,")
-    w(") {")
-    w("    let group = wid.x + wid.y * nwg.x;")
-    w(f"    let tiles_y = (params.out_height + {th - 1}u) / {th}u;")
-    w("    if (group >= params.tiles_x * tiles_y) {")
-    w("        return;")
-    w("    }")
+    prologue(w, name, th, blocks=False)
     w(f"    let oy0 = (group / params.tiles_x) * {th}u;")
     w(f"    let ox0 = (group % params.tiles_x) * {TW}u;")
     w("    let cin = params.in_channels;")
@@ -413,19 +403,7 @@ def entry_slide_c3(k, th):
         return f"subgroupBroadcast(f{r}_{(3 * l + i) // 8}, {(3 * l + i) % 8}u)"
 
     w(f"// k {k}, stride 1, {th} x {TW} output tile, input channels < 4, rows loaded once.")
-    w("@compute @workgroup_size(8)")
-    w(f"fn {name}(")
-    w("    @builtin(workgroup_id) wid: vec3<u32>,")
-    w("    @builtin(num_workgroups) nwg: vec3<u32>,")
-    w("    @builtin(subgroup_invocation_id) lane: u32,")
-    w(") {")
-    w("    let group = wid.x + wid.y * nwg.x;")
-    w(f"    let tiles_y = (params.out_height + {th - 1}u) / {th}u;")
-    w("    if (group >= params.tiles_x * tiles_y * params.co_blocks) {")
-    w("        return;")
-    w("    }")
-    w("    let block = group % params.co_blocks;")
-    w("    let tile = group / params.co_blocks;")
+    prologue(w, name, th)
     w(f"    let oy0 = (tile / params.tiles_x) * {th}u;")
     w(f"    let ox0 = (tile % params.tiles_x) * {TW}u;")
     w("    let cin = params.in_channels;")
@@ -492,19 +470,7 @@ def entry_up(th=UP_TH, pre=False):
     o = []
     w = o.append
     w(f"// nearest x2 + 3x3, pad 1, stride 1, input channels divisible by 4: {2 * th} x {2 * TW} output tile.")
-    w("@compute @workgroup_size(8)")
-    w(f"fn {name}(")
-    w("    @builtin(workgroup_id) wid: vec3<u32>,")
-    w("    @builtin(num_workgroups) nwg: vec3<u32>,")
-    w("    @builtin(subgroup_invocation_id) lane: u32,")
-    w(") {")
-    w("    let group = wid.x + wid.y * nwg.x;")
-    w(f"    let tiles_y = (params.in_height + {th - 1}u) / {th}u;")
-    w("    if (group >= params.tiles_x * tiles_y * params.co_blocks) {")
-    w("        return;")
-    w("    }")
-    w("    let block = group % params.co_blocks;")
-    w("    let tile = group / params.co_blocks;")
+    prologue(w, name, th, "params.in_height")
     w(f"    let i0 = i32((tile / params.tiles_x) * {th}u);")
     w(f"    let j0 = i32((tile % params.tiles_x) * {TW}u);")
     w("    let cin = params.in_channels;")

@@ -521,13 +521,13 @@ pub fn folds_norm(gpu: &Gpu, conv: &GpuConv, variant: ConvVariant) -> bool {
         return false;
     }
     let (k, s, cin, cout) = (conv.kernel, conv.stride, conv.in_channels, conv.out_channels);
-    if cilanes_fits(k, s, cin, cout) || conv.colanes_up.is_some() {
-        return !conv.upsample_before || conv.colanes_up.is_some();
-    }
-    !conv.upsample_before
-        && conv.colanes.is_some()
-        && colanes_unrolled_entry(k, s, cin, cout)
-            .is_some_and(|e| e.entry == "conv2d_colanes_k3s1v4p2_forward")
+    // The layers conv2d_record runs on an entry that has a `..nr_` twin.
+    let p2 = || {
+        conv.colanes.is_some()
+            && colanes_unrolled_entry(k, s, cin, cout)
+                .is_some_and(|e| e.entry == "conv2d_colanes_k3s1v4p2_forward")
+    };
+    conv.colanes_up.is_some() || (!conv.upsample_before && (cilanes_fits(k, s, cin, cout) || p2()))
 }
 
 /// `conv2d_forward` of `max(x * scale + shift, 0)`: the producer's instance norm and ReLU

@@ -213,20 +213,19 @@ fn record_norm(
     );
     let partials = stat_partials_buffer(gpu, x)?;
     let scale_shift = gpu.storage_zeroed("norm scale_shift", x.channels as u64 * 8)?;
+    record_stat_partials(gpu, encoder, x, &params, &partials);
+    gpu.dispatch(
+        encoder,
+        &INSTANCE_NORM_KERNEL,
+        "instance_norm_forward_finish",
+        &[&params, &partials, code, &norm.projection, &scale_shift],
+        x.channels,
+    );
     if skip_apply {
-        record_stat_partials(gpu, encoder, x, &params, &partials);
-        gpu.dispatch(
-            encoder,
-            &INSTANCE_NORM_KERNEL,
-            "instance_norm_forward_finish",
-            &[&params, &partials, code, &norm.projection, &scale_shift],
-            x.channels,
-        );
         return Ok(Some(scale_shift));
     }
     // Channel quads take the vec4 entries (a quarter of the loads, the same results).
     let quads = x.channels.is_multiple_of(4);
-    record_stat_partials(gpu, encoder, x, &params, &partials);
     // The apply entries: quads take APPLY_PIXELS pixels per invocation, C = 3 (RGB) 4 pixels
     // as 3 vec4s when H * W allows, every other shape one value per invocation.
     let (apply, apply_invocations) = if quads {
@@ -239,13 +238,6 @@ fn record_norm(
     } else {
         ("instance_norm_forward_apply", values)
     };
-    gpu.dispatch(
-        encoder,
-        &INSTANCE_NORM_KERNEL,
-        "instance_norm_forward_finish",
-        &[&params, &partials, code, &norm.projection, &scale_shift],
-        x.channels,
-    );
     // Without a skip the binding still needs a buffer (never read; one vec4 for the quad
     // entry); not the map itself, which is bound writable in the same dispatch.
     let none;
