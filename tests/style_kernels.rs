@@ -148,9 +148,12 @@ fn conv2d_forward_matches_reference() {
         (17, 20, 5, 6, 9, 1, Reflect, pad(4), false, Relu),
         (10, 37, 6, 3, 9, 1, Reflect, pad(4), false, Sigmoid),
         (12, 33, 16, 11, 9, 1, Zero, pad(4), false, none),
-        // 3x3 stride 1 on quads with two 8-channel blocks per lane (outputs a multiple of 16).
+        // 3x3 stride 1 on quads with two 8-channel blocks per lane (outputs a multiple of 16;
+        // Winograd along y in bands of 2 rows, 6-row tiles): partial bands and tiles.
         (21, 19, 12, 32, 3, 1, Reflect, pad(1), false, Relu),
         (9, 35, 8, 16, 3, 1, Zero, pad(1), false, none),
+        (7, 20, 32, 32, 3, 1, Reflect, pad(1), false, none),
+        (14, 17, 16, 16, 3, 1, Zero, pad(1), false, Relu),
         // The same at stride 2 (each input row loaded once, pairs for multiples of 16).
         (25, 31, 8, 16, 3, 2, Reflect, pad(1), false, Relu),
         (14, 22, 16, 32, 3, 2, Zero, TF_SAME, false, Relu6),

@@ -39,10 +39,14 @@ ROWS = {(3, 1): 8, (3, 2): 4}
 CILANES_TH = 8
 # Tile rows of the 9x9 RGB-input entry whose input rows slide (entry_slide_c3).
 SLIDE_TH = 4
-# Tile rows of the 3x3 stride-1 entry computing two 8-channel blocks per lane.
+# Tile rows of the 3x3 stride-2 entry computing two 8-channel blocks per lane.
 PAIR_TH = 4
 # Physical input rows of the nearest x2 + 3x3 entry's tile (2 x as many output rows).
 UP_TH = 4
+# Bands of 2 output rows per tile of the Winograd-along-y 3x3 stride-1 pair entry (entry_wy;
+# 6 rows in conv2d.rs). Residual conv 96^2 32 -> 32: 1 band 4.1 ms, 2 3.45, 3 3.3, 4 3.23, the
+# direct 4-row pair 4.1; 4 bands cost 1.3 s more compile than 2, 3 bands 0.5 s.
+WY_BANDS = 3
 TW = 16  # output columns per tile, as the generic kernel
 
 
@@ -298,6 +302,102 @@ def entry_rows(k, s, th, pair=False, pre=False):
     w(f"    let cols_here = min({TW}u, params.out_width - ox0);")
     for accn, _, _, blk in sets:
         epilogue(w, [(f"oy0 + {r}u", f"{r}u < rows", "ox0", "cols_here", [f"{accn}[{r * TW + c}]" for c in range(TW)]) for r in range(th)], blk)
+    w("}")
+    return name, "\n".join(o)
+
+
+def entry_wy(bands, pre=False):
+    """3x3, stride 1, two 8-channel blocks per lane (as entry_rows(3, 1, pair=True)), with
+    Winograd F(2, 3) along y: each band of 2 output rows reads 4 input rows d0..d3, turns them
+    in the lanes into t0 = d0 - d2, t1 = d1 + d2, t2 = d2 - d1, t3 = d1 - d3 and convolves each
+    t along x with its own 3 taps U0 = g0, U1 = (g0 + g1 + g2) / 2, U2 = (g0 - g1 + g2) / 2,
+    U3 = g2 (g = the kernel's column over ky, built from the same weights as entry_rows);
+    then row 0 = M0 + M1 + M2 and row 1 = M1 - M2 - M3. 12 FMAs per 2 outputs where the direct
+    conv takes 18. Same bindings, weight layout and contract; tile 2 bands x 16 columns."""
+    th = 2 * bands
+    name = f"conv2d_colanes_k3s1v4p2w{'nr' if pre else ''}_forward"
+    sets = [("acc", "wa", "wb", "block"), ("acc2", "wc", "wd", "block + 1u")]
+    row = TW + 2
+    quads = (row + 3) // 4
+    nrows = th + 2
+    o = []
+    w = o.append
+    w(f"// k 3, stride 1, {th} x {TW} output tile, Winograd F(2, 3) along y, each of the {nrows} input rows loaded once.")
+    prologue(w, name, th, block="(group % params.co_blocks) * 2u")
+    w(f"    let oy0 = (tile / params.tiles_x) * {th}u;")
+    w(f"    let ox0 = (tile % params.tiles_x) * {TW}u;")
+    w("    let cin = params.in_channels;")
+    w("    let hl = logical_height();")
+    w("    let wl = logical_width();")
+    w("    let pad_top = i32(params.pad_top);")
+    w("    // Rows and columns past the map's end compute on the last ones and are not written.")
+    w("    let last_row = i32(params.out_height - 1u) + 2;")
+    w("    let last_col = i32(params.out_width - 1u) + 2;")
+    w("    let half = lane & 1u;")
+    for m in range(quads):
+        w(f"    let pc{m} = source_index(min(i32(ox0) + {4 * m} + i32(lane >> 1u), last_col) - i32(params.pad_left), wl);")
+    w("    let chunks = (cin + 7u) / 8u;")
+    for accn, _, _, _ in sets:
+        w(f"    var {accn}: array<f32, {bands * 4 * TW}>;")
+    w("    for (var chunk = 0u; chunk < chunks; chunk++) {")
+    w("        let okq = chunk * 8u + half * 4u < cin;")
+    if pre:
+        pre_quad(w, "chunk * 8u + half * 4u", "        ")
+    for _, wa, wb, blk in sets:
+        for h in (wa, wb):
+            for ky in range(3):
+                for kx in range(3):
+                    off = " + 1u" if h == wb else ""
+                    w(f"        let g{h}{ky}_{kx} = weights[((((({blk}) * 3u + {ky}u) * 3u + {kx}u) * chunks + chunk) * 8u + lane) * 2u{off}];")
+            for kx in range(3):
+                w(f"        let {h}0_{kx} = g{h}0_{kx};")
+                w(f"        let {h}1_{kx} = 0.5 * (g{h}0_{kx} + g{h}1_{kx} + g{h}2_{kx});")
+                w(f"        let {h}2_{kx} = 0.5 * (g{h}0_{kx} - g{h}1_{kx} + g{h}2_{kx});")
+                w(f"        let {h}3_{kx} = g{h}2_{kx};")
+    for j in range(nrows):
+        w(f"        let iy{j} = source_index(min(i32(oy0) + {j}, last_row) - pad_top, hl);")
+        w(f"        let rb{j} = iy{j} * i32(params.in_width);")
+        for m in range(quads):
+            v = f"x4[select(0u, u32(rb{j} + pc{m}) * (cin / 4u) + chunk * 2u + half, okq && iy{j} >= 0 && pc{m} >= 0)]"
+            if pre:
+                v = f"max({v} * pre_scale + pre_shift, vec4<f32>(0.0))"
+            w(f"        let q{j}_{m} = select(vec4<f32>(0.0), {v}, okq && iy{j} >= 0 && pc{m} >= 0);")
+        if j < 3 or (j - 3) % 2 != 0:
+            continue
+        b = (j - 3) // 2
+        r0 = 2 * b
+        w("        {")
+        for m in range(quads):
+            w(f"            let t0_{m} = q{r0}_{m} - q{r0 + 2}_{m};")
+            w(f"            let t1_{m} = q{r0 + 1}_{m} + q{r0 + 2}_{m};")
+            w(f"            let t2_{m} = q{r0 + 2}_{m} - q{r0 + 1}_{m};")
+            w(f"            let t3_{m} = q{r0 + 1}_{m} - q{r0 + 3}_{m};")
+        for xi in range(4):
+            w("            {")
+            for l in range(row):
+                for i in range(8):
+                    w(f"                let e{l}_{i} = subgroupBroadcast(t{xi}_{l // 4}.{'xyzw'[i % 4]}, {(l % 4) * 2 + i // 4}u);")
+            for kx in range(3):
+                for accn, wa, wb, _ in sets:
+                    comps = [f"{wa}{xi}_{kx}.{x}" for x in "xyzw"] + [f"{wb}{xi}_{kx}.{x}" for x in "xyzw"]
+                    for c in range(TW):
+                        a = f"{accn}[{(b * 4 + xi) * TW + c}]"
+                        expr = a
+                        for i in range(8):
+                            expr = f"fma(e{c + kx}_{i}, {comps[i]}, {expr})"
+                        w(f"                {a} = {expr};")
+            w("            }")
+        w("        }")
+    w("    }")
+    w(f"    let rows = min({th}u, params.out_height - oy0);")
+    w(f"    let cols_here = min({TW}u, params.out_width - ox0);")
+    for accn, _, _, blk in sets:
+        rs = []
+        for b in range(bands):
+            m = lambda xi, c: f"{accn}[{(b * 4 + xi) * TW + c}]"
+            rs.append((f"oy0 + {2 * b}u", f"{2 * b}u < rows", "ox0", "cols_here", [f"({m(0, c)} + {m(1, c)} + {m(2, c)})" for c in range(TW)]))
+            rs.append((f"oy0 + {2 * b + 1}u", f"{2 * b + 1}u < rows", "ox0", "cols_here", [f"({m(1, c)} - {m(2, c)} - {m(3, c)})" for c in range(TW)]))
+        epilogue(w, rs, blk)
     w("}")
     return name, "\n".join(o)
 
@@ -566,14 +666,14 @@ def main():
             add(entry(k, s, th, lanes, v4=True))
     for k, s, th, lanes in SPLIT:
         add(entry(k, s, th, lanes, split=True, v4=True))
-    add(entry_rows(3, 1, PAIR_TH, pair=True))
     add(entry_rows(3, 2, PAIR_TH, pair=True))
+    add(entry_wy(WY_BANDS))
     add(entry_up())
     add(entry_cilanes(9, CILANES_TH, 3))
     parts.append("// The producer's instance norm + ReLU folded into the loads (entries ..nr_): its")
     parts.append("// [C] (scale, shift) pairs, as instance_norm_forward_finish writes them.")
     parts.append("@group(0) @binding(5) var<storage, read> pre: array<vec2<f32>>;")
-    add(entry_rows(3, 1, PAIR_TH, pair=True, pre=True))
+    add(entry_wy(WY_BANDS, pre=True))
     add(entry_up(pre=True))
     add(entry_cilanes(9, CILANES_TH, 3, pre=True))
     text = "\n".join(parts) + "\n"

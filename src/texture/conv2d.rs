@@ -21,6 +21,9 @@
 //! - each input row loaded once per tile and chunk (the 3x3 quad entries feed every output
 //!   row a row reaches; the 9x9 RGB entry slides its rows down one per ky): 10-25%;
 //! - `..p2_` entries, two 8-channel blocks per lane when Cout is a multiple of 16: 5-15%;
+//! - the 3x3 stride-1 pair entry (`..p2w_`, the residual convs) with Winograd F(2, 3) along y:
+//!   12 FMAs per 2 outputs and tap column instead of 18, the 4 transformed rows made in the
+//!   lanes from the loaded rows, the transformed taps from the same weights: 4.1 -> 3.3 ms;
 //! - the last 9x9 (Cin 4-8, Cout <= 3) with lanes = input channels (`conv2d_cilanes_*`, dense
 //!   weights, a `subgroupAdd` per output): 1.7x;
 //! - `..nr_` twins that apply the producer's norm + ReLU as they load
@@ -191,7 +194,7 @@ pub fn colanes_unrolled_entry(kernel: u32, stride: u32, cin: u32, cout: u32) -> 
         (1, 1, _, _, false) => ("conv2d_colanes_k1s1_forward", 8, 16),
         (1, 1, _, _, true) => ("conv2d_colanes_k1s1v4_forward", 8, 16),
         (3, 1, _, _, false) => ("conv2d_colanes_k3s1_forward", 4, 16),
-        (3, 1, _, _, true) if cout.is_multiple_of(16) => ("conv2d_colanes_k3s1v4p2_forward", 4, 16),
+        (3, 1, _, _, true) if cout.is_multiple_of(16) => ("conv2d_colanes_k3s1v4p2w_forward", 6, 16),
         (3, 1, _, _, true) => ("conv2d_colanes_k3s1v4_forward", 8, 16),
         (3, 2, true, _, _) => ("conv2d_colanes_k3s2c3_forward", 4, 16),
         (3, 2, false, _, false) => ("conv2d_colanes_k3s2_forward", 4, 16),
@@ -204,7 +207,7 @@ pub fn colanes_unrolled_entry(kernel: u32, stride: u32, cin: u32, cout: u32) -> 
         (9, 1, false, false, true) => ("conv2d_colanes_k9s1v4_forward", 2, 16),
         _ => return None,
     };
-    let block = if entry.contains("p2_") { 16 } else { 8 };
+    let block = if entry.contains("p2") { 16 } else { 8 };
     Some(UnrolledEntry {
         entry,
         rows,
@@ -525,7 +528,7 @@ pub fn folds_norm(gpu: &Gpu, conv: &GpuConv, variant: ConvVariant) -> bool {
     let p2 = || {
         conv.colanes.is_some()
             && colanes_unrolled_entry(k, s, cin, cout)
-                .is_some_and(|e| e.entry == "conv2d_colanes_k3s1v4p2_forward")
+                .is_some_and(|e| e.entry == "conv2d_colanes_k3s1v4p2w_forward")
     };
     conv.colanes_up.is_some() || (!conv.upsample_before && (cilanes_fits(k, s, cin, cout) || p2()))
 }
@@ -751,7 +754,7 @@ fn with_pre<'a>(
     let normed = match entry {
         "conv2d_cilanes_k9s1o3_forward" => "conv2d_cilanes_k9s1o3nr_forward",
         "conv2d_colanes_up3v4_forward" => "conv2d_colanes_up3v4nr_forward",
-        "conv2d_colanes_k3s1v4p2_forward" => "conv2d_colanes_k3s1v4p2nr_forward",
+        "conv2d_colanes_k3s1v4p2w_forward" => "conv2d_colanes_k3s1v4p2wnr_forward",
         other => unreachable!("folds_norm admitted {other}"),
     };
     (normed, bindings)
