@@ -256,6 +256,126 @@ fn conv2d_forward_normed_matches_reference() {
     gpu.take_errors().expect("wgpu errors");
 }
 
+/// The per-tile norm statistics the residual, x2 + 3x3 and lanes-are-input-channels entries
+/// write beside their output (`conv2d_forward_stats`), with and without the input's norm
+/// folded in: combined over tiles they give each channel's mean and variance of the
+/// reference output, and the tile counts add up to the map. Partial tiles and bands; a conv
+/// on another entry writes none.
+#[test]
+fn conv2d_tile_stats_match_reference() {
+    let gpu = common::gpu();
+    let variant = ConvVariant::CoLanesUnrolled;
+    assert!(
+        variant.available(&gpu),
+        "unrolled co-lanes not available on {}",
+        gpu.describe()
+    );
+    let mut rng = Rng(17);
+    use PadMode::*;
+    // (h, w, cin, cout, k, pad mode, upsample, activation, pre)
+    let cases = [
+        (21, 19, 32, 32, 3, Reflect, false, Activation::None, false),
+        (23, 37, 16, 16, 3, Zero, false, Activation::Relu, true),
+        (9, 19, 16, 8, 3, Reflect, true, Activation::None, false),
+        (7, 18, 8, 5, 3, Zero, true, Activation::None, true),
+        (37, 35, 8, 3, 9, Reflect, false, Activation::Sigmoid, false),
+        (19, 21, 4, 2, 9, Zero, false, Activation::None, true),
+    ];
+    for &(h, w, cin, cout, k, mode, up, act, with_pre) in &cases {
+        let l = layer(&mut rng, false, cin, cout, k, 1, mode, pad(k / 2), up, act);
+        let x = rng.map(h, w, cin);
+        let ss: Vec<f32> = (0..cin)
+            .flat_map(|_| [1.0 + rng.next(), 0.5 * rng.next()])
+            .collect();
+        let mut normed = x.clone();
+        if with_pre {
+            for (i, v) in normed.data.iter_mut().enumerate() {
+                let c = i % cin;
+                *v = (*v * ss[2 * c] + ss[2 * c + 1]).max(0.0);
+            }
+        }
+        let want = reference::conv_layer_forward(&l, &normed, None, None);
+        let conv = GpuConv::upload(&gpu, &l).unwrap_or_else(|e| panic!("{e}"));
+        let xg = GpuMap::upload(&gpu, "x", &x).unwrap_or_else(|e| panic!("{e}"));
+        let pre = gpu.storage("pre", &ss).unwrap_or_else(|e| panic!("{e}"));
+        let mut enc = gpu.encoder();
+        let (y, stats) =
+            conv2d::conv2d_forward_stats(&gpu, &mut enc, &conv, &xg, with_pre.then_some(&pre), act, variant)
+                .unwrap_or_else(|e| panic!("{e}"));
+        gpu.submit(enc);
+        let got = y.download_blocking(&gpu).unwrap_or_else(|e| panic!("{e}"));
+        assert!(rel_diff(&got.data, &want.data) < 1e-5, "{}", l.name);
+        let stats = stats.unwrap_or_else(|| panic!("{}: no tile statistics", l.name));
+        let t: Vec<[f32; 4]> = gpu.read_blocking(&stats.buffer).unwrap_or_else(|e| panic!("{e}"));
+        let pixels = want.height * want.width;
+        for c in 0..cout {
+            let vals: Vec<f64> = want
+                .data
+                .iter()
+                .skip(c)
+                .step_by(cout)
+                .map(|&v| v as f64)
+                .collect();
+            let mean = vals.iter().sum::<f64>() / pixels as f64;
+            let var = vals.iter().map(|v| (v - mean) * (v - mean)).sum::<f64>() / pixels as f64;
+            let tiles = &t[..stats.tiles as usize * cout];
+            let n: f64 = tiles.iter().skip(c).step_by(cout).map(|p| p[2] as f64).sum();
+            assert_eq!(n, pixels as f64, "{} channel {c}: tile counts", l.name);
+            let m: f64 = tiles
+                .iter()
+                .skip(c)
+                .step_by(cout)
+                .map(|p| p[2] as f64 * p[0] as f64)
+                .sum::<f64>()
+                / n;
+            let m2: f64 = tiles
+                .iter()
+                .skip(c)
+                .step_by(cout)
+                .map(|p| p[1] as f64 + p[2] as f64 * (p[0] as f64 - m).powi(2))
+                .sum();
+            let scale = var.sqrt().max(1e-3);
+            assert!(
+                (m - mean).abs() < 1e-5 * scale.max(mean.abs()),
+                "{} channel {c}: mean {m} vs {mean}",
+                l.name
+            );
+            assert!(
+                (m2 / n - var).abs() < 1e-4 * var.max(1e-6),
+                "{} channel {c}: var {} vs {var}",
+                l.name,
+                m2 / n
+            );
+        }
+        eprintln!(
+            "conv2d tile stats {h}x{w} {} up {up} pre {with_pre}: {} tiles",
+            l.name, stats.tiles
+        );
+    }
+    // An entry without stats_out (the 9x9 RGB one) writes none.
+    let l = layer(
+        &mut rng,
+        false,
+        3,
+        8,
+        9,
+        1,
+        Reflect,
+        pad(4),
+        false,
+        Activation::Relu,
+    );
+    let conv = GpuConv::upload(&gpu, &l).unwrap_or_else(|e| panic!("{e}"));
+    let xg = GpuMap::upload(&gpu, "x", &rng.map(9, 9, 3)).unwrap_or_else(|e| panic!("{e}"));
+    let mut enc = gpu.encoder();
+    let (_, stats) =
+        conv2d::conv2d_forward_stats(&gpu, &mut enc, &conv, &xg, None, Activation::Relu, variant)
+            .unwrap_or_else(|e| panic!("{e}"));
+    gpu.submit(enc);
+    assert!(stats.is_none(), "the 9x9 RGB entry has no statistics");
+    gpu.take_errors().expect("wgpu errors");
+}
+
 #[test]
 fn depthwise_conv2d_forward_matches_reference() {
     let gpu = common::gpu();

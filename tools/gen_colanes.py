@@ -200,23 +200,57 @@ def entry(k, s, th, lanes, split=False, v4=False):
     return name, "\n".join(o)
 
 
-def epilogue(w, rows, block="block"):
+def epilogue(w, rows, block="block", stats=None):
     """Bias, activation and the stores of an 8-lane co-lanes tile (lane = output channel
     blk * 8 + lane). `rows`: (output row, row valid, first column, valid columns, the
-    accumulators of consecutive columns), all WGSL expressions. (Transposing 4 pixels x 8
-    channels by broadcasts into one vec4 store per lane measured no faster on lavapipe.)"""
+    accumulators of consecutive columns), all WGSL expressions; the first row's first pixel
+    must be valid. With `stats` (the tile's index, a WGSL expression), also the norm statistics
+    of the tile's stored values (stats_out, when params.stats is 1): see stats_sums.
+    (Transposing 4 pixels x 8 channels by broadcasts into one vec4 store per lane measured no
+    faster on lavapipe.)"""
     w("    {")
     w(f"    let blk = {block};")
     w("    let co = blk * 8u + lane;")
     w("    if (co < params.out_channels) {")
     w("        let b = bias[co];")
+    if stats:
+        w(f"        let st_shift = activate({rows[0][4][0]} + b, params.activation);")
+        w("        var st_s = 0.0;")
+        w("        var st_q = 0.0;")
+        w("        var st_n = 0.0;")
     for y, ok, x0, n, accs in rows:
         for c, a in enumerate(accs):
             w(f"        if ({ok} && {c}u < {n}) {{")
-            w(f"            y[(({y}) * params.out_width + {x0} + {c}u) * params.out_channels + co] = activate({a} + b, params.activation);")
+            if stats:
+                w(f"            let v = activate({a} + b, params.activation);")
+                w(f"            y[(({y}) * params.out_width + {x0} + {c}u) * params.out_channels + co] = v;")
+                stats_sums(w, "            ")
+            else:
+                w(f"            y[(({y}) * params.out_width + {x0} + {c}u) * params.out_channels + co] = activate({a} + b, params.activation);")
             w("        }")
+    if stats:
+        stats_store(w, stats, "        ")
     w("    }")
     w("    }")
+
+
+def stats_sums(w, ind):
+    """One stored value `v` into its tile's norm statistics: sums of d and d^2 for d = v - the
+    tile's first value (as instance_norm_forward_partials shifts by a block's first), and n."""
+    w(ind + "let st_d = v - st_shift;")
+    w(ind + "st_s += st_d;")
+    w(ind + "st_q += st_d * st_d;")
+    w(ind + "st_n += 1.0;")
+
+
+def stats_store(w, tile, ind):
+    """The tile's (mean, M2, n) of channel `co` into stats_out[tile, co], which
+    instance_norm_forward_finish_tiles combines in tile order. A one-trip loop, not an `if`:
+    lavapipe skips a loop of zero trips (params.stats 0, stats_out a dummy), not an `if`."""
+    w(ind + "for (var st = 0u; st < params.stats; st++) {")
+    w(ind + f"    stats_out[({tile}) * params.out_channels + co] = vec4<f32>(st_shift + st_s / st_n, max(st_q - st_s * st_s / st_n, 0.0), st_n, 0.0);")
+    w(ind + "}")
+
 
 def pre_quad(w, first, ind):
     """`pre_scale`, `pre_shift`: the producer's instance norm for this lane's channel quad
@@ -397,7 +431,7 @@ def entry_wy(bands, pre=False):
             m = lambda xi, c: f"{accn}[{(b * 4 + xi) * TW + c}]"
             rs.append((f"oy0 + {2 * b}u", f"{2 * b}u < rows", "ox0", "cols_here", [f"({m(0, c)} + {m(1, c)} + {m(2, c)})" for c in range(TW)]))
             rs.append((f"oy0 + {2 * b + 1}u", f"{2 * b + 1}u < rows", "ox0", "cols_here", [f"({m(1, c)} - {m(2, c)} - {m(3, c)})" for c in range(TW)]))
-        epilogue(w, rs, blk)
+        epilogue(w, rs, blk, stats="tile")
     w("}")
     return name, "\n".join(o)
 
@@ -473,6 +507,10 @@ def entry_cilanes(k, th, outs, pre=False):
     w(f"    let cols_here = min({TW}u, params.out_width - ox0);")
     w("    let co = min(lane, params.out_channels - 1u);")
     w("    let b = bias[co];")
+    w("    var st_shift = 0.0;")
+    w("    var st_s = 0.0;")
+    w("    var st_q = 0.0;")
+    w("    var st_n = 0.0;")
     for r in range(th):
         for c in range(TW):
             sums = [f"subgroupAdd(a{r}_{c}_{q})" for q in range(outs)]
@@ -480,11 +518,17 @@ def entry_cilanes(k, th, outs, pre=False):
             for q in range(1, outs):
                 v = f"select({v}, {sums[q]}, lane == {q}u)"
             w("    {")
-            w(f"        let v = {v};")
+            w(f"        let v = activate({v} + b, params.activation);")
+            if r == 0 and c == 0:
+                w("        st_shift = v;")
             w(f"        if (lane < params.out_channels && {r}u < rows && {c}u < cols_here) {{")
-            w(f"            y[((oy0 + {r}u) * params.out_width + ox0 + {c}u) * params.out_channels + lane] = activate(v + b, params.activation);")
+            w(f"            y[((oy0 + {r}u) * params.out_width + ox0 + {c}u) * params.out_channels + lane] = v;")
+            stats_sums(w, "            ")
             w("        }")
             w("    }")
+    w("    if (lane < params.out_channels) {")
+    stats_store(w, "group", "        ")
+    w("    }")
     w("}")
     return name, "\n".join(o)
 
@@ -629,6 +673,7 @@ def entry_up(th=UP_TH, pre=False):
             for a in range(2)
             for r in range(th)
         ],
+        stats="tile",
     )
     w("}")
     return name, "\n".join(o)
@@ -667,6 +712,11 @@ def main():
     for k, s, th, lanes in SPLIT:
         add(entry(k, s, th, lanes, split=True, v4=True))
     add(entry_rows(3, 2, PAIR_TH, pair=True))
+    parts.append("// The entries ..p2w_, up3v4 and cilanes (and their ..nr_ twins) also write, when")
+    parts.append("// params.stats is 1, each tile's norm statistics of every output channel: [tiles, Cout]")
+    parts.append("// (mean, M2, n, 0), combined by instance_norm_forward_finish_tiles, so the norm that")
+    parts.append("// follows them skips its statistics read.")
+    parts.append("@group(0) @binding(6) var<storage, read_write> stats_out: array<vec4<f32>>;")
     add(entry_wy(WY_BANDS))
     add(entry_up())
     add(entry_cilanes(9, CILANES_TH, 3))

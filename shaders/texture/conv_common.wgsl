@@ -19,6 +19,10 @@ struct ConvParams {
     weight_channels: u32, // output channels in the weight layout (padded to 4 or 8)
     tiles_x: u32,         // co-lanes: pixel tiles across (tiled: unused)
     co_blocks: u32,       // co-lanes: 8-channel blocks; tiled: 4-channel groups
+    stats: u32,           // 1: entries with stats_out write each tile's norm statistics
+    pad0: u32,
+    pad1: u32,
+    pad2: u32,
 }
 
 // Rows of the map the conv sees (after the upsample, before the padding).

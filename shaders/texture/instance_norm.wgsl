@@ -19,6 +19,8 @@
 //   instance_norm_forward_partials4  as _partials, x as vec4s, one workgroup per quad and block
 //   instance_norm_forward_partials3  as _partials4, C = 3 and H * W divisible by 4, one workgroup per block
 //   instance_norm_forward_finish     0 params, 1 partials_in, 2 code, 3 projection, 4 scale_shift (out)
+//   instance_norm_forward_finish_tiles  as _finish, 1 tile_stats ([blocks = tiles, C] (mean_t, M2_t,
+//                                 n_t, 0) written by the producing conv, see texture::conv2d::TileStats)
 //   instance_norm_forward_apply   0 params, 1 x_io (in/out), 2 scale_shift_in, 3 skip
 //   instance_norm_forward_apply4  as _apply, x_io and skip as vec4s (skip at least 16 bytes),
 //                                 one invocation per quad and APPLY_PIXELS pixels
@@ -45,6 +47,7 @@ struct NormParams {
 @group(0) @binding(3) var<storage, read> skip: array<f32>;               // [H, W, C] (or 1 value)
 @group(0) @binding(2) var<storage, read_write> partials_out: array<vec2<f32>>; // [blocks, C]
 @group(0) @binding(1) var<storage, read> partials_in: array<vec2<f32>>;        // [blocks, C]
+@group(0) @binding(1) var<storage, read> tile_stats: array<vec4<f32>>;         // [tiles, C]
 
 @group(0) @binding(1) var<storage, read> x4: array<vec4<f32>>;            // [H, W, C / 4]
 @group(0) @binding(1) var<storage, read_write> x_io4: array<vec4<f32>>;  // [H, W, C / 4]
@@ -125,6 +128,37 @@ fn instance_norm_forward_finish(
     let gamma = project(0u, c);
     let beta = project(1u, c);
     let scale = gamma / sqrt(variance + params.epsilon);
+    scale_shift[c] = vec2<f32>(scale, beta - mean * scale);
+}
+
+// _finish from the producing conv's per-tile (mean, M2, n), combined in tile order as
+// combined_stats combines blocks (params.blocks = the tile count).
+@compute @workgroup_size(64)
+fn instance_norm_forward_finish_tiles(
+    @builtin(global_invocation_id) gid: vec3<u32>,
+    @builtin(num_workgroups) nwg: vec3<u32>,
+) {
+    let c = gid.x + gid.y * nwg.x * WG;
+    let c_n = params.channels;
+    if (c >= c_n) {
+        return;
+    }
+    let n = f32(params.pixels);
+    var s = 0.0;
+    for (var t = 0u; t < params.blocks; t++) {
+        let pt = tile_stats[t * c_n + c];
+        s += pt.z * pt.x;
+    }
+    let mean = s / n;
+    var m2 = 0.0;
+    for (var t = 0u; t < params.blocks; t++) {
+        let pt = tile_stats[t * c_n + c];
+        let d = pt.x - mean;
+        m2 += pt.y + pt.z * d * d;
+    }
+    let gamma = project(0u, c);
+    let beta = project(1u, c);
+    let scale = gamma / sqrt(m2 / n + params.epsilon);
     scale_shift[c] = vec2<f32>(scale, beta - mean * scale);
 }
 

@@ -264,6 +264,9 @@ pub struct ConvParams {
     pub tiles_x: u32,
     /// input: co-lanes 8-channel blocks; tiled 4-channel groups
     pub co_blocks: u32,
+    /// input: 1 makes the entries with a `stats_out` binding write each tile's norm statistics
+    pub stats: u32,
+    pub pad: [u32; 3],
 }
 
 /// Variants of the dense conv; each gives the reference's result within f32 rounding (tests
@@ -514,7 +517,7 @@ pub fn conv2d_forward(
     activation: Activation,
     variant: ConvVariant,
 ) -> Result<GpuMap, GpuError> {
-    conv2d_record(gpu, encoder, conv, x, activation, variant, None)
+    conv2d_record(gpu, encoder, conv, x, activation, variant, None, false).map(|(y, _)| y)
 }
 
 /// Whether `conv2d_forward_normed` can run `conv` with `variant` on `gpu`: the unrolled
@@ -546,6 +549,18 @@ pub fn conv2d_forward_normed(
     activation: Activation,
     variant: ConvVariant,
 ) -> Result<GpuMap, GpuError> {
+    check_pre(gpu, conv, x, pre, variant)?;
+    conv2d_record(gpu, encoder, conv, x, activation, variant, Some(pre), false).map(|(y, _)| y)
+}
+
+/// That `conv2d_forward_normed` can apply `pre` to `x` for `conv`.
+fn check_pre(
+    gpu: &Gpu,
+    conv: &GpuConv,
+    x: &GpuMap,
+    pre: &wgpu::Buffer,
+    variant: ConvVariant,
+) -> Result<(), GpuError> {
     if !folds_norm(gpu, conv, variant) {
         return Err(GpuError::Limit(format!(
             "conv '{}' has no entry that applies the input's norm",
@@ -560,9 +575,39 @@ pub fn conv2d_forward_normed(
             x.channels
         )));
     }
-    conv2d_record(gpu, encoder, conv, x, activation, variant, Some(pre))
+    Ok(())
 }
 
+/// Per-tile instance-norm statistics of a conv's output, written by the conv itself
+/// (`conv2d_forward_stats`): [tiles, C] of (mean, M2, n, 0) for
+/// `instance_norm::instance_norm_forward_tiles`, which combines them in tile order.
+pub struct TileStats {
+    pub buffer: wgpu::Buffer,
+    pub tiles: u32,
+}
+
+/// `conv2d_forward`, or `conv2d_forward_normed` with `pre`, that also returns the per-tile
+/// statistics of its output when the layer runs on an entry that writes them (the unrolled
+/// residual, x2 + 3x3 and lanes-are-input-channels entries: every conv of the transformer
+/// that a norm follows), so that norm skips its statistics pass, a read of the whole map.
+/// `None` on other entries.
+#[allow(clippy::too_many_arguments)]
+pub fn conv2d_forward_stats(
+    gpu: &Gpu,
+    encoder: &mut wgpu::CommandEncoder,
+    conv: &GpuConv,
+    x: &GpuMap,
+    pre: Option<&wgpu::Buffer>,
+    activation: Activation,
+    variant: ConvVariant,
+) -> Result<(GpuMap, Option<TileStats>), GpuError> {
+    if let Some(pre) = pre {
+        check_pre(gpu, conv, x, pre, variant)?;
+    }
+    conv2d_record(gpu, encoder, conv, x, activation, variant, pre, true)
+}
+
+#[allow(clippy::too_many_arguments)]
 fn conv2d_record(
     gpu: &Gpu,
     encoder: &mut wgpu::CommandEncoder,
@@ -571,7 +616,8 @@ fn conv2d_record(
     activation: Activation,
     variant: ConvVariant,
     pre: Option<&wgpu::Buffer>,
-) -> Result<GpuMap, GpuError> {
+    want_stats: bool,
+) -> Result<(GpuMap, Option<TileStats>), GpuError> {
     if x.channels != conv.in_channels {
         return Err(GpuError::Limit(format!(
             "conv '{}' takes {} channels, the input has {}",
@@ -603,6 +649,7 @@ fn conv2d_record(
     } else {
         ConvVariant::Tiled
     };
+    let mut stats = None;
     let buffers = |w: &wgpu::Buffer, p: &wgpu::Buffer| {
         [
             p.clone(),
@@ -642,7 +689,7 @@ fn conv2d_record(
                 n,
             );
         }
-        return Ok(y);
+        return Ok((y, None));
     }
     let unrolled = match variant {
         ConvVariant::CoLanesUnrolled => {
@@ -661,10 +708,11 @@ fn conv2d_record(
             params.co_blocks = 1;
             let groups = params.tiles_x as u64 * oh.div_ceil(CILANES_ROWS) as u64;
             let groups = u32::try_from(groups).map_err(|_| too_many(groups))?;
+            let st = stats_for(gpu, &mut params, want_stats, groups, conv.out_channels)?;
             let p = gpu.uniform("conv params", &params);
             let b = buffers(&conv.weights, &p);
-            let (entry, bindings) = with_pre("conv2d_cilanes_k9s1o3_forward", &b, pre);
-            dispatch_groups(
+            let (entry, bindings) = with_pre("conv2d_cilanes_k9s1o3_forward", &b, pre, &st.0);
+            dispatch_numbered(
                 gpu,
                 encoder,
                 &CONV2D_COLANES_UNROLLED_STORAGE_KERNEL,
@@ -672,6 +720,7 @@ fn conv2d_record(
                 &bindings,
                 groups,
             );
+            stats = st.1;
         }
         (ConvVariant::CoLanesUnrolled, _) if conv.colanes_up.is_some() => {
             let (weights, uniform) = conv.colanes_up.as_ref().expect("checked");
@@ -681,6 +730,8 @@ fn conv2d_record(
             params.co_blocks = conv.out_channels.div_ceil(8);
             let groups = params.tiles_x as u64 * x.height.div_ceil(UP_ROWS) as u64 * params.co_blocks as u64;
             let groups = u32::try_from(groups).map_err(|_| too_many(groups))?;
+            let tiles = groups / params.co_blocks;
+            let st = stats_for(gpu, &mut params, want_stats, tiles, conv.out_channels)?;
             let p = gpu.uniform("conv params", &params);
             let kernel = if *uniform {
                 &CONV2D_COLANES_UNROLLED_UNIFORM_KERNEL
@@ -688,8 +739,9 @@ fn conv2d_record(
                 &CONV2D_COLANES_UNROLLED_STORAGE_KERNEL
             };
             let b = buffers(weights, &p);
-            let (entry, bindings) = with_pre("conv2d_colanes_up3v4_forward", &b, pre);
-            dispatch_groups(gpu, encoder, kernel, entry, &bindings, groups);
+            let (entry, bindings) = with_pre("conv2d_colanes_up3v4_forward", &b, pre, &st.0);
+            dispatch_numbered(gpu, encoder, kernel, entry, &bindings, groups);
+            stats = st.1;
         }
         (ConvVariant::CoLanes | ConvVariant::CoLanesUnrolled, Some((weights, uniform))) => {
             let [mut th, mut tw] = COLANES_TILE;
@@ -705,6 +757,9 @@ fn conv2d_record(
             params.co_blocks = conv.out_channels.div_ceil(block);
             let groups = params.tiles_x as u64 * oh.div_ceil(th) as u64 * params.co_blocks as u64;
             let groups = u32::try_from(groups).map_err(|_| too_many(groups))?;
+            let writes = writes_stats(entry);
+            let tiles = groups / params.co_blocks;
+            let st = stats_for(gpu, &mut params, want_stats && writes, tiles, conv.out_channels)?;
             let p = gpu.uniform("conv params", &params);
             let kernel = match (unrolled.is_some(), *uniform) {
                 (false, true) => &CONV2D_COLANES_UNIFORM_KERNEL,
@@ -713,8 +768,12 @@ fn conv2d_record(
                 (true, false) => &CONV2D_COLANES_UNROLLED_STORAGE_KERNEL,
             };
             let b = buffers(weights, &p);
-            let (entry, bindings) = with_pre(entry, &b, pre);
-            dispatch_groups(gpu, encoder, kernel, entry, &bindings, groups);
+            let (entry, mut bindings) = with_pre(entry, &b, pre, &st.0);
+            if !writes {
+                bindings.retain(|&(i, _)| i != 6);
+            }
+            dispatch_numbered(gpu, encoder, kernel, entry, &bindings, groups);
+            stats = st.1;
         }
         _ => {
             params.weight_channels = conv.out_channels.div_ceil(4) * 4;
@@ -732,25 +791,57 @@ fn conv2d_record(
             );
         }
     }
-    Ok(y)
+    Ok((y, stats))
+}
+
+/// Whether an unrolled entry has the `stats_out` binding (tools/gen_colanes.py: entry_wy,
+/// entry_up, entry_cilanes and their `..nr_` twins).
+fn writes_stats(entry: &str) -> bool {
+    entry.starts_with("conv2d_colanes_k3s1v4p2w")
+        || entry.starts_with("conv2d_colanes_up3v4")
+        || entry.starts_with("conv2d_cilanes_")
+}
+
+/// The `stats_out` buffer of an entry that has one: [tiles, C] vec4 with `params.stats` 1
+/// when the caller wants them, else a 16-byte stand-in the entry does not write (stats 0).
+fn stats_for(
+    gpu: &Gpu,
+    params: &mut ConvParams,
+    want: bool,
+    tiles: u32,
+    channels: u32,
+) -> Result<(wgpu::Buffer, Option<TileStats>), GpuError> {
+    if !want {
+        return Ok((gpu.storage_zeroed("no tile stats", 16)?, None));
+    }
+    params.stats = 1;
+    let buffer = gpu.storage_zeroed("tile stats", tiles as u64 * channels as u64 * 16)?;
+    Ok((buffer.clone(), Some(TileStats { buffer, tiles })))
 }
 
 fn refs(b: &[wgpu::Buffer; 5]) -> [&wgpu::Buffer; 5] {
     [&b[0], &b[1], &b[2], &b[3], &b[4]]
 }
 
-/// The entry and bindings of a dispatch: as given, or with the input's norm (`pre`, binding
-/// 5) for the entry's `..nr_` twin (`folds_norm` has checked there is one).
+/// The entry and numbered bindings of a dispatch: the five buffers and `stats` (binding 6,
+/// `stats_out`), plus the input's norm (`pre`, binding 5) for the entry's `..nr_` twin
+/// (`folds_norm` has checked there is one).
 fn with_pre<'a>(
     entry: &'static str,
     b: &'a [wgpu::Buffer; 5],
     pre: Option<&'a wgpu::Buffer>,
-) -> (&'static str, Vec<&'a wgpu::Buffer>) {
-    let mut bindings = refs(b).to_vec();
+    stats: &'a wgpu::Buffer,
+) -> (&'static str, Vec<(u32, &'a wgpu::Buffer)>) {
+    let mut bindings: Vec<(u32, &wgpu::Buffer)> = refs(b)
+        .into_iter()
+        .enumerate()
+        .map(|(i, b)| (i as u32, b))
+        .collect();
+    bindings.push((6, stats));
     let Some(pre) = pre else {
         return (entry, bindings);
     };
-    bindings.push(pre);
+    bindings.push((5, pre));
     let normed = match entry {
         "conv2d_cilanes_k9s1o3_forward" => "conv2d_cilanes_k9s1o3nr_forward",
         "conv2d_colanes_up3v4_forward" => "conv2d_colanes_up3v4nr_forward",
@@ -762,6 +853,23 @@ fn with_pre<'a>(
 
 /// `Gpu::dispatch` for kernels indexed by workgroup (`wid.x + wid.y * nwg.x`): asks for
 /// exactly `groups` workgroups, split over 2D above 65,535.
+fn dispatch_numbered(
+    gpu: &Gpu,
+    encoder: &mut wgpu::CommandEncoder,
+    kernel: &Kernel,
+    entry: &'static str,
+    bindings: &[(u32, &wgpu::Buffer)],
+    groups: u32,
+) {
+    gpu.dispatch_numbered(
+        encoder,
+        kernel,
+        entry,
+        bindings,
+        groups.saturating_mul(kernel.workgroup_size),
+    );
+}
+
 fn dispatch_groups(
     gpu: &Gpu,
     encoder: &mut wgpu::CommandEncoder,

@@ -16,6 +16,7 @@
 //! the transformer's 384^2 forward 149-151 -> 137-139 ms, 1024^2 1028-1051 -> 955-964 ms.
 
 use crate::gpu::{Gpu, GpuError, Kernel};
+use crate::texture::conv2d::TileStats;
 use crate::texture::gpu_map::GpuMap;
 use crate::texture::weights::{Activation, ConditionalInstanceNorm};
 
@@ -140,20 +141,38 @@ pub fn instance_norm_forward(
     activation: Activation,
     skip: Option<&GpuMap>,
 ) -> Result<(), GpuError> {
-    record_norm(gpu, encoder, norm, x, code, activation, skip, false).map(|_| ())
+    record_norm(gpu, encoder, norm, x, code, None, activation, skip, false).map(|_| ())
+}
+
+/// `instance_norm_forward` with the statistics the producing conv wrote per tile
+/// (`conv2d::conv2d_forward_stats`): no statistics pass over `x`.
+#[allow(clippy::too_many_arguments)]
+pub fn instance_norm_forward_tiles(
+    gpu: &Gpu,
+    encoder: &mut wgpu::CommandEncoder,
+    norm: &GpuNorm,
+    x: &GpuMap,
+    code: &wgpu::Buffer,
+    stats: &TileStats,
+    activation: Activation,
+    skip: Option<&GpuMap>,
+) -> Result<(), GpuError> {
+    record_norm(gpu, encoder, norm, x, code, Some(stats), activation, skip, false).map(|_| ())
 }
 
 /// The statistics and projection of the norm of `x` without its apply pass: the [C]
 /// (scale, shift) pairs, `y = x * scale + shift` before the activation, for a consumer that
 /// applies them as it loads `x` (`conv2d::conv2d_forward_normed`). `x` is left as it is.
+/// `stats`: the producing conv's per-tile statistics, if it wrote them.
 pub fn instance_norm_scale_shift(
     gpu: &Gpu,
     encoder: &mut wgpu::CommandEncoder,
     norm: &GpuNorm,
     x: &GpuMap,
     code: &wgpu::Buffer,
+    stats: Option<&TileStats>,
 ) -> Result<wgpu::Buffer, GpuError> {
-    record_norm(gpu, encoder, norm, x, code, Activation::None, None, true)?
+    record_norm(gpu, encoder, norm, x, code, stats, Activation::None, None, true)?
         .ok_or_else(|| GpuError::Failed("norm statistics not recorded".into()))
 }
 
@@ -164,10 +183,21 @@ fn record_norm(
     norm: &GpuNorm,
     x: &GpuMap,
     code: &wgpu::Buffer,
+    tiles: Option<&TileStats>,
     activation: Activation,
     skip: Option<&GpuMap>,
     skip_apply: bool,
 ) -> Result<Option<wgpu::Buffer>, GpuError> {
+    if let Some(t) = tiles {
+        if t.buffer.size() < t.tiles as u64 * x.channels as u64 * 16 {
+            return Err(GpuError::Limit(format!(
+                "tile statistics of {} bytes for {} tiles of {} channels",
+                t.buffer.size(),
+                t.tiles,
+                x.channels
+            )));
+        }
+    }
     if x.channels != norm.channels {
         return Err(GpuError::Limit(format!(
             "norm over {} channels on a {}-channel map",
@@ -208,19 +238,30 @@ fn record_norm(
             has_skip: skip.is_some() as u32,
             epsilon: norm.epsilon,
             block_pixels,
-            blocks,
+            blocks: tiles.map_or(blocks, |t| t.tiles),
         },
     );
-    let partials = stat_partials_buffer(gpu, x)?;
     let scale_shift = gpu.storage_zeroed("norm scale_shift", x.channels as u64 * 8)?;
-    record_stat_partials(gpu, encoder, x, &params, &partials);
-    gpu.dispatch(
-        encoder,
-        &INSTANCE_NORM_KERNEL,
-        "instance_norm_forward_finish",
-        &[&params, &partials, code, &norm.projection, &scale_shift],
-        x.channels,
-    );
+    match tiles {
+        Some(t) => gpu.dispatch(
+            encoder,
+            &INSTANCE_NORM_KERNEL,
+            "instance_norm_forward_finish_tiles",
+            &[&params, &t.buffer, code, &norm.projection, &scale_shift],
+            x.channels,
+        ),
+        None => {
+            let partials = stat_partials_buffer(gpu, x)?;
+            record_stat_partials(gpu, encoder, x, &params, &partials);
+            gpu.dispatch(
+                encoder,
+                &INSTANCE_NORM_KERNEL,
+                "instance_norm_forward_finish",
+                &[&params, &partials, code, &norm.projection, &scale_shift],
+                x.channels,
+            );
+        }
+    }
     if skip_apply {
         return Ok(Some(scale_shift));
     }

@@ -4,9 +4,13 @@
 //! `reference::style::network_forward`; tests/style_gpu.rs checks both against onnxruntime.
 
 use crate::gpu::{Gpu, GpuError};
-use crate::texture::conv2d::{conv2d_forward, conv2d_forward_normed, folds_norm, ConvVariant, GpuConv};
+use crate::texture::conv2d::{
+    conv2d_forward, conv2d_forward_normed, conv2d_forward_stats, folds_norm, ConvVariant, GpuConv,
+};
 use crate::texture::gpu_map::GpuMap;
-use crate::texture::instance_norm::{instance_norm_forward, instance_norm_scale_shift, GpuNorm};
+use crate::texture::instance_norm::{
+    instance_norm_forward, instance_norm_forward_tiles, instance_norm_scale_shift, GpuNorm,
+};
 use crate::texture::pool::{global_average_pool_forward, residual_add_forward};
 use crate::texture::weights::{Activation, Layer, StyleNetwork, StyleWeights};
 
@@ -117,9 +121,37 @@ impl GpuNetwork {
                             let code = code.ok_or_else(|| {
                                 GpuError::Limit(format!("{}: needs a style code", self.name))
                             })?;
-                            let y = run_conv(encoder, Activation::None, pre)?;
+                            // The conv writes its output's statistics per tile where its entry
+                            // can, so the norm skips its statistics pass.
+                            let (y, stats) = conv2d_forward_stats(
+                                gpu,
+                                encoder,
+                                conv,
+                                &cur,
+                                pre.as_ref(),
+                                Activation::None,
+                                variant,
+                            )?;
                             if taps.is_none() && self.folds_here(gpu, i, &kept, variant) {
-                                pending = Some(instance_norm_scale_shift(gpu, encoder, norm, &y, code)?);
+                                pending = Some(instance_norm_scale_shift(
+                                    gpu,
+                                    encoder,
+                                    norm,
+                                    &y,
+                                    code,
+                                    stats.as_ref(),
+                                )?);
+                            } else if let Some(stats) = &stats {
+                                instance_norm_forward_tiles(
+                                    gpu,
+                                    encoder,
+                                    norm,
+                                    &y,
+                                    code,
+                                    stats,
+                                    *activation,
+                                    skip,
+                                )?;
                             } else {
                                 instance_norm_forward(gpu, encoder, norm, &y, code, *activation, skip)?;
                             }
