@@ -36,10 +36,13 @@ V4 = [(1, 1, 8, 8), (3, 1, 4, 8), (3, 2, 4, 8), (9, 1, 2, 8)]
 # (k, stride) -> tile rows of the v4 entries that load each input row once (entry_rows).
 ROWS = {(3, 1): 8, (3, 2): 4}
 # Tile rows of the lanes-are-input-channels entry (entry_cilanes; CILANES_ROWS in conv2d.rs).
-CILANES_TH = 8
+# expand3 (384^2, 8 -> 3, v4 loads): 8 rows 15.5 ms, 12 14.5, 16 14.0, 24 14.0; each step of
+# 4-8 rows adds about 1 s of compile. Its scalar loads are a third of its time.
+CILANES_TH = 16
 # Tile rows of the 9x9 RGB-input entry whose input rows slide (entry_slide_c3).
 SLIDE_TH = 4
-# Tile rows of the 3x3 stride-2 entry computing two 8-channel blocks per lane.
+# Tile rows of the 3x3 stride-2 entry computing two 8-channel blocks per lane. 8 rows: contract2
+# 4.6 -> 4.4 ms, contract3 3.4 -> 3.2 ms, but 1.3 s more compile; not kept.
 PAIR_TH = 4
 # Physical input rows of the nearest x2 + 3x3 entry's tile (2 x as many output rows).
 UP_TH = 4
@@ -436,13 +439,15 @@ def entry_wy(bands, pre=False):
     return name, "\n".join(o)
 
 
-def entry_cilanes(k, th, outs, pre=False):
+def entry_cilanes(k, th, outs, pre=False, v4=False):
     """Lanes = input channels (at most 8), for layers of at most `outs` output channels (the
     transformer's last, 9x9 8 -> 3), where co-lanes leaves lanes idle: every lane multiplies
     its own channel, no broadcasts, and the 8 lanes' partial sums are added once per output.
     Stride 1, a th x 16 tile; the th input rows in flight slide down one row per ky, so each
-    input row is loaded once. Weights: the dense [k, k, Cin, 4] layout (vec4 = 4 outputs)."""
-    name = f"conv2d_cilanes_k{k}s1o{outs}{'nr' if pre else ''}_forward"
+    input row is loaded once. Weights: the dense [k, k, Cin, 4] layout (vec4 = 4 outputs).
+    `v4` (Cin = 8): each pixel loads as two quads and a fixed subgroupShuffle per column moves
+    channel c to lane c, a quarter of the storage loads (expand3 15.7 -> 15.5 ms)."""
+    name = f"conv2d_cilanes_k{k}s1o{outs}{'v4' if v4 else ''}{'nr' if pre else ''}_forward"
     row = TW + k - 1
     o = []
     w = o.append
@@ -465,8 +470,19 @@ def entry_cilanes(k, th, outs, pre=False):
     w(f"    let last_col = i32(params.out_width - 1u) + {k - 1};")
     for l in range(row):
         w(f"    let pc{l} = source_index(min(i32(ox0) + {l}, last_col) - i32(params.pad_left), wl);")
+    if v4:
+        # 8 input channels as 2 quads: lane 2p + h loads channels 4h..4h+3 of column 4m + p,
+        # then lane c takes component c % 4 of lane 2p + c / 4 (a fixed shuffle per column).
+        for m in range((row + 3) // 4):
+            w(f"    let pv{m} = source_index(min(i32(ox0) + {4 * m} + i32(lane >> 1u), last_col) - i32(params.pad_left), wl);")
+        w("    let src_hi = lane >> 2u;")
+        w("    let comp1 = (lane & 3u) == 1u;")
+        w("    let comp2 = (lane & 3u) == 2u;")
+        w("    let comp3 = (lane & 3u) == 3u;")
 
     def load(dst, j):
+        if v4:
+            return load4(dst, j)
         w(f"        {{")
         w(f"            let iy = source_index(min({j}, last_row) - pad_top, hl);")
         w("            let rb = iy * in_w;")
@@ -475,6 +491,23 @@ def entry_cilanes(k, th, outs, pre=False):
             if pre:
                 v = f"max({v} * pre_ss.x + pre_ss.y, 0.0)"
             w(f"            {dst}_{l} = select(0.0, {v}, ok_c && iy >= 0 && pc{l} >= 0);")
+        w("        }")
+
+    def load4(dst, j):
+        w(f"        {{")
+        w(f"            let iy = source_index(min({j}, last_row) - pad_top, hl);")
+        w("            let rb = iy * in_w;")
+        for m in range((row + 3) // 4):
+            w(f"            let q{m} = select(vec4<f32>(0.0), x4[select(0u, u32(rb + pv{m}) * 2u + (lane & 1u), iy >= 0 && pv{m} >= 0)], iy >= 0 && pv{m} >= 0);")
+            for p in range(4):
+                l = 4 * m + p
+                if l >= row:
+                    continue
+                sh = [f"subgroupShuffle(q{m}.{x}, {2 * p}u + src_hi)" for x in "xyzw"]
+                v = f"select(select(select({sh[0]}, {sh[1]}, comp1), {sh[2]}, comp2), {sh[3]}, comp3)"
+                if pre:
+                    v = f"max({v} * pre_ss.x + pre_ss.y, 0.0)"
+                w(f"            {dst}_{l} = select(0.0, {v}, iy >= 0 && pc{l} >= 0);")
         w("        }")
 
     for r in range(th):
@@ -720,12 +753,14 @@ def main():
     add(entry_wy(WY_BANDS))
     add(entry_up())
     add(entry_cilanes(9, CILANES_TH, 3))
+    add(entry_cilanes(9, CILANES_TH, 3, v4=True))
     parts.append("// The producer's instance norm + ReLU folded into the loads (entries ..nr_): its")
     parts.append("// [C] (scale, shift) pairs, as instance_norm_forward_finish writes them.")
     parts.append("@group(0) @binding(5) var<storage, read> pre: array<vec2<f32>>;")
     add(entry_wy(WY_BANDS, pre=True))
     add(entry_up(pre=True))
     add(entry_cilanes(9, CILANES_TH, 3, pre=True))
+    add(entry_cilanes(9, CILANES_TH, 3, pre=True, v4=True))
     text = "\n".join(parts) + "\n"
     if "--check" in sys.argv:
         sys.exit(0 if open(out).read() == text else 1)

@@ -220,7 +220,7 @@ pub fn colanes_unrolled_entry(kernel: u32, stride: u32, cin: u32, cout: u32) -> 
 const UP_ROWS: u32 = 4;
 
 /// Output rows of a `conv2d_cilanes_*` tile (`CILANES_TH` in tools/gen_colanes.py; 16 columns).
-const CILANES_ROWS: u32 = 8;
+const CILANES_ROWS: u32 = 16;
 
 /// Whether the lanes-are-input-channels entry serves a layer: 9x9, stride 1, at most 8 input
 /// channels (one per lane of lavapipe's 8-lane subgroups) and at most 3 outputs, where co-lanes
@@ -711,7 +711,13 @@ fn conv2d_record(
             let st = stats_for(gpu, &mut params, want_stats, groups, conv.out_channels)?;
             let p = gpu.uniform("conv params", &params);
             let b = buffers(&conv.weights, &p);
-            let (entry, bindings) = with_pre("conv2d_cilanes_k9s1o3_forward", &b, pre, &st.0);
+            // Eight channels load as two quads per pixel, moved into the lanes by shuffles.
+            let entry = if conv.in_channels == 8 {
+                "conv2d_cilanes_k9s1o3v4_forward"
+            } else {
+                "conv2d_cilanes_k9s1o3_forward"
+            };
+            let (entry, bindings) = with_pre(entry, &b, pre, &st.0);
             dispatch_numbered(
                 gpu,
                 encoder,
@@ -844,6 +850,7 @@ fn with_pre<'a>(
     bindings.push((5, pre));
     let normed = match entry {
         "conv2d_cilanes_k9s1o3_forward" => "conv2d_cilanes_k9s1o3nr_forward",
+        "conv2d_cilanes_k9s1o3v4_forward" => "conv2d_cilanes_k9s1o3v4nr_forward",
         "conv2d_colanes_up3v4_forward" => "conv2d_colanes_up3v4nr_forward",
         "conv2d_colanes_k3s1v4p2w_forward" => "conv2d_colanes_k3s1v4p2wnr_forward",
         other => unreachable!("folds_norm admitted {other}"),
