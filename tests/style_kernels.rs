@@ -299,9 +299,18 @@ fn conv2d_tile_stats_match_reference() {
         let xg = GpuMap::upload(&gpu, "x", &x).unwrap_or_else(|e| panic!("{e}"));
         let pre = gpu.storage("pre", &ss).unwrap_or_else(|e| panic!("{e}"));
         let mut enc = gpu.encoder();
-        let (y, stats) =
-            conv2d::conv2d_forward_stats(&gpu, &mut enc, &conv, &xg, with_pre.then_some(&pre), act, variant)
-                .unwrap_or_else(|e| panic!("{e}"));
+        let (y, stats) = conv2d::conv2d_forward_stats(
+            &gpu,
+            &mut enc,
+            &conv,
+            &xg,
+            with_pre.then_some(&pre),
+            act,
+            variant,
+            true,
+            None,
+        )
+        .unwrap_or_else(|e| panic!("{e}"));
         gpu.submit(enc);
         let got = y.download_blocking(&gpu).unwrap_or_else(|e| panic!("{e}"));
         assert!(rel_diff(&got.data, &want.data) < 1e-5, "{}", l.name);
@@ -368,9 +377,18 @@ fn conv2d_tile_stats_match_reference() {
     let conv = GpuConv::upload(&gpu, &l).unwrap_or_else(|e| panic!("{e}"));
     let xg = GpuMap::upload(&gpu, "x", &rng.map(9, 9, 3)).unwrap_or_else(|e| panic!("{e}"));
     let mut enc = gpu.encoder();
-    let (_, stats) =
-        conv2d::conv2d_forward_stats(&gpu, &mut enc, &conv, &xg, None, Activation::Relu, variant)
-            .unwrap_or_else(|e| panic!("{e}"));
+    let (_, stats) = conv2d::conv2d_forward_stats(
+        &gpu,
+        &mut enc,
+        &conv,
+        &xg,
+        None,
+        Activation::Relu,
+        variant,
+        true,
+        None,
+    )
+    .unwrap_or_else(|e| panic!("{e}"));
     gpu.submit(enc);
     assert!(stats.is_none(), "the 9x9 RGB entry has no statistics");
     gpu.take_errors().expect("wgpu errors");

@@ -517,7 +517,7 @@ pub fn conv2d_forward(
     activation: Activation,
     variant: ConvVariant,
 ) -> Result<GpuMap, GpuError> {
-    conv2d_record(gpu, encoder, conv, x, activation, variant, None, false).map(|(y, _)| y)
+    conv2d_record(gpu, encoder, conv, x, activation, variant, None, false, None).map(|(y, _)| y)
 }
 
 /// Whether `conv2d_forward_normed` can run `conv` with `variant` on `gpu`: the unrolled
@@ -550,7 +550,7 @@ pub fn conv2d_forward_normed(
     variant: ConvVariant,
 ) -> Result<GpuMap, GpuError> {
     check_pre(gpu, conv, x, pre, variant)?;
-    conv2d_record(gpu, encoder, conv, x, activation, variant, Some(pre), false).map(|(y, _)| y)
+    conv2d_record(gpu, encoder, conv, x, activation, variant, Some(pre), false, None).map(|(y, _)| y)
 }
 
 /// That `conv2d_forward_normed` can apply `pre` to `x` for `conv`.
@@ -586,11 +586,13 @@ pub struct TileStats {
     pub tiles: u32,
 }
 
-/// `conv2d_forward`, or `conv2d_forward_normed` with `pre`, that also returns the per-tile
-/// statistics of its output when the layer runs on an entry that writes them (the unrolled
-/// residual, x2 + 3x3 and lanes-are-input-channels entries: every conv of the transformer
-/// that a norm follows), so that norm skips its statistics pass, a read of the whole map.
-/// `None` on other entries.
+/// `conv2d_forward`, or `conv2d_forward_normed` with `pre`, with two options: `stats` also
+/// returns the per-tile statistics of the output when the layer runs on an entry that writes
+/// them (the unrolled residual, x2 + 3x3 and lanes-are-input-channels entries: every conv of
+/// the transformer that a norm follows), so that norm skips its statistics pass, a read of
+/// the whole map (`None` on other entries); `out` is written instead of a new map (its shape
+/// must be the output's), so a caller that runs the same shapes again skips the allocation and
+/// the zero fill wgpu gives every new buffer before its first use.
 #[allow(clippy::too_many_arguments)]
 pub fn conv2d_forward_stats(
     gpu: &Gpu,
@@ -600,11 +602,13 @@ pub fn conv2d_forward_stats(
     pre: Option<&wgpu::Buffer>,
     activation: Activation,
     variant: ConvVariant,
+    stats: bool,
+    out: Option<GpuMap>,
 ) -> Result<(GpuMap, Option<TileStats>), GpuError> {
     if let Some(pre) = pre {
         check_pre(gpu, conv, x, pre, variant)?;
     }
-    conv2d_record(gpu, encoder, conv, x, activation, variant, pre, true)
+    conv2d_record(gpu, encoder, conv, x, activation, variant, pre, stats, out)
 }
 
 #[allow(clippy::too_many_arguments)]
@@ -617,6 +621,7 @@ fn conv2d_record(
     variant: ConvVariant,
     pre: Option<&wgpu::Buffer>,
     want_stats: bool,
+    out: Option<GpuMap>,
 ) -> Result<(GpuMap, Option<TileStats>), GpuError> {
     if x.channels != conv.in_channels {
         return Err(GpuError::Limit(format!(
@@ -625,7 +630,16 @@ fn conv2d_record(
         )));
     }
     let (oh, ow) = conv.output_size(x.height, x.width)?;
-    let y = GpuMap::zeroed(gpu, &conv.name, oh, ow, conv.out_channels)?;
+    let y = match out {
+        Some(y) if (y.height, y.width, y.channels) == (oh, ow, conv.out_channels) => y,
+        Some(y) => {
+            return Err(GpuError::Limit(format!(
+                "conv '{}': output {}x{}x{} into a {}x{}x{} map",
+                conv.name, oh, ow, conv.out_channels, y.height, y.width, y.channels
+            )))
+        }
+        None => GpuMap::zeroed(gpu, &conv.name, oh, ow, conv.out_channels)?,
+    };
     let mut params = ConvParams {
         in_height: x.height,
         in_width: x.width,

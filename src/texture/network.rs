@@ -4,9 +4,7 @@
 //! `reference::style::network_forward`; tests/style_gpu.rs checks both against onnxruntime.
 
 use crate::gpu::{Gpu, GpuError};
-use crate::texture::conv2d::{
-    conv2d_forward, conv2d_forward_normed, conv2d_forward_stats, folds_norm, ConvVariant, GpuConv,
-};
+use crate::texture::conv2d::{conv2d_forward_stats, folds_norm, ConvVariant, GpuConv};
 use crate::texture::gpu_map::GpuMap;
 use crate::texture::instance_norm::{
     instance_norm_forward, instance_norm_forward_tiles, instance_norm_scale_shift, GpuNorm,
@@ -32,7 +30,16 @@ pub struct GpuNetwork {
     pub style_dim: u32,
     pub input_channels: u32,
     pub layers: Vec<GpuLayer>,
+    /// Each layer's output map of the last forward without taps, but the last layer's (which
+    /// the caller keeps), written again by the next forward of the same shapes: a new buffer
+    /// costs a zero fill before its first use (wgpu's), about 4 ms of a 384^2 transformer
+    /// forward on lavapipe. At most `SCRATCH_BYTES` in all.
+    scratch: std::sync::Mutex<Vec<Option<GpuMap>>>,
 }
+
+/// The most intermediate maps a network keeps for its next forward (`GpuNetwork::scratch`):
+/// a 384^2 transformer forward holds about 29 MB, 1024^2 about 200 MB.
+const SCRATCH_BYTES: u64 = 256 << 20;
 
 impl GpuNetwork {
     pub fn upload(gpu: &Gpu, net: &StyleNetwork) -> Result<GpuNetwork, GpuError> {
@@ -56,6 +63,7 @@ impl GpuNetwork {
             name: net.name.clone(),
             style_dim: net.style_dim as u32,
             input_channels: net.input_channels as u32,
+            scratch: std::sync::Mutex::new(Vec::new()),
             layers,
         })
     }
@@ -97,6 +105,8 @@ impl GpuNetwork {
         // The (scale, shift) of a norm + ReLU left for the next conv to apply as it loads
         // `cur` (see `folds_here`).
         let mut pending: Option<wgpu::Buffer> = None;
+        let mut scratch = self.scratch.lock().unwrap_or_else(|e| e.into_inner());
+        scratch.resize(self.layers.len(), None);
         for (i, layer) in self.layers.iter().enumerate() {
             if kept.contains(&i) {
                 saved.insert(i, cur.clone());
@@ -110,11 +120,13 @@ impl GpuNetwork {
                     residual_from,
                 } => {
                     let skip = residual_from.and_then(|j| saved.get(&j));
-                    let run_conv =
-                        |encoder: &mut wgpu::CommandEncoder, act, pre: Option<wgpu::Buffer>| match pre {
-                            Some(pre) => conv2d_forward_normed(gpu, encoder, conv, &cur, &pre, act, variant),
-                            None => conv2d_forward(gpu, encoder, conv, &cur, act, variant),
-                        };
+                    // An intermediate output goes into last forward's map of this layer.
+                    let out = if taps.is_none() && i + 1 < self.layers.len() {
+                        let (oh, ow) = conv.output_size(cur.height, cur.width)?;
+                        scratch_map(gpu, &mut scratch, i, &conv.name, [oh, ow, conv.out_channels])?
+                    } else {
+                        None
+                    };
                     let pre = pending.take();
                     let y = match norm {
                         Some(norm) => {
@@ -131,6 +143,8 @@ impl GpuNetwork {
                                 pre.as_ref(),
                                 Activation::None,
                                 variant,
+                                true,
+                                out,
                             )?;
                             if taps.is_none() && self.folds_here(gpu, i, &kept, variant) {
                                 pending = Some(instance_norm_scale_shift(
@@ -158,7 +172,17 @@ impl GpuNetwork {
                             y
                         }
                         None => {
-                            let y = run_conv(encoder, *activation, pre)?;
+                            let (y, _) = conv2d_forward_stats(
+                                gpu,
+                                encoder,
+                                conv,
+                                &cur,
+                                pre.as_ref(),
+                                *activation,
+                                variant,
+                                false,
+                                out,
+                            )?;
                             if let Some(skip) = skip {
                                 residual_add_forward(gpu, encoder, &y, skip)?;
                             }
@@ -174,6 +198,31 @@ impl GpuNetwork {
         }
         Ok(cur)
     }
+}
+
+/// Layer `i`'s kept output map of shape `[h, w, c]`: last forward's when it has that shape,
+/// else a new one, kept while the network's maps stay under `SCRATCH_BYTES` (`None` past it:
+/// the conv allocates its own).
+fn scratch_map(
+    gpu: &Gpu,
+    scratch: &mut [Option<GpuMap>],
+    i: usize,
+    name: &str,
+    [h, w, c]: [u32; 3],
+) -> Result<Option<GpuMap>, GpuError> {
+    if let Some(m) = &scratch[i] {
+        if (m.height, m.width, m.channels) == (h, w, c) {
+            return Ok(Some(m.clone()));
+        }
+    }
+    scratch[i] = None;
+    let held: u64 = scratch.iter().flatten().map(|m| m.len() as u64 * 4).sum();
+    if held + h as u64 * w as u64 * c as u64 * 4 > SCRATCH_BYTES {
+        return Ok(None);
+    }
+    let m = GpuMap::zeroed(gpu, name, h, w, c)?;
+    scratch[i] = Some(m.clone());
+    Ok(Some(m))
 }
 
 impl GpuNetwork {
