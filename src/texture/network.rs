@@ -216,7 +216,7 @@ fn scratch_map(
         }
     }
     scratch[i] = None;
-    let held: u64 = scratch.iter().flatten().map(|m| m.len() as u64 * 4).sum();
+    let held: u64 = scratch.iter().flatten().map(|m| m.len() * 4).sum();
     if held + h as u64 * w as u64 * c as u64 * 4 > SCRATCH_BYTES {
         return Ok(None);
     }
