@@ -27,12 +27,15 @@
 //! - the last 9x9 (Cin 4-8, Cout <= 3) with lanes = input channels (`conv2d_cilanes_*`, dense
 //!   weights, a `subgroupAdd` per output): 1.7x;
 //! - `..nr_` twins that apply the producer's norm + ReLU as they load
-//!   (`conv2d_forward_normed`), so that norm's apply pass is skipped.
+//!   (`conv2d_forward_normed`), so that norm's apply pass is skipped;
+//! - the residual, x2 + 3x3 and lanes-are-input-channels entries also write each tile's norm
+//!   statistics (`conv2d_forward_stats`, `TileStats`), so the norm after them skips its
+//!   statistics pass.
 //!
 //! Transformer 384^2 forward on lavapipe (`stylenet bench --preset style`, 2 cores, load
-//! 1.5): 103 ms, onnxruntime (f32, 2 threads) 41.3 ms in the same command (2.5x); 1024^2
-//! 712 ms vs 315 ms (2.26x). docs/performance.md has the per-layer figures and what measured
-//! no faster.
+//! 1.5-1.8): 84-90 ms, onnxruntime (f32, 2 threads) 41-43 ms in the same command (2.0-2.1x);
+//! 1024^2 583 ms vs 345 ms (1.7x). docs/performance.md has the per-layer figures and what
+//! measured no faster.
 
 use crate::gpu::{Gpu, GpuError, Kernel};
 use crate::reference::style::conv_output_len;
