@@ -33,8 +33,8 @@
 //!   statistics pass.
 //!
 //! Transformer 384^2 forward on lavapipe (`stylenet bench --preset style`, 2 cores, load
-//! 1.5-1.8): 84-90 ms, onnxruntime (f32, 2 threads) 41-43 ms in the same command (2.0-2.1x);
-//! 1024^2 583 ms vs 345 ms (1.7x). docs/performance.md has the per-layer figures and what
+//! 1.3-1.8): 84-90 ms, onnxruntime (f32, 2 threads) 41-46 ms in the same command (1.9-2.1x);
+//! 1024^2 574 ms vs 331 ms (1.7x). docs/performance.md has the per-layer figures and what
 //! measured no faster.
 
 use crate::gpu::{Gpu, GpuError, Kernel};
