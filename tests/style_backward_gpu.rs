@@ -366,7 +366,10 @@ fn transform_backward_matches_reference_at_32_and_64() {
             // sums (another summation order than the training forward's statistics pass), so
             // the two agree to rounding, not bit for bit.
             let d_fwd = rel_diff(&run.output, &run.transform_output);
-            assert!(d_fwd < 1e-5, "{variant:?} {n}^2: training forward differs from transform by {d_fwd}");
+            assert!(
+                d_fwd < 1e-5,
+                "{variant:?} {n}^2: training forward differs from transform by {d_fwd}"
+            );
             // The CPU backward from the GPU's own output gradient, so only the backward differs.
             let (out, tape) = bwd::style_transform_forward_train(cpu, &content, &code).unwrap();
             let dout = rel_diff(&run.output, &out.data);
