@@ -100,6 +100,31 @@ fn layer(
     }
 }
 
+/// Random per-channel (scale, shift) pairs for `x`'s channels, as `pre` takes them, and
+/// max(x * scale + shift, 0): what a `..nr_` entry computes from `x` as it loads it.
+fn norm_pairs(rng: &mut Rng, x: &FeatureMap) -> (Vec<f32>, FeatureMap) {
+    let cin = x.channels;
+    let ss: Vec<f32> = (0..cin)
+        .flat_map(|_| [1.0 + rng.next(), 0.5 * rng.next()])
+        .collect();
+    let mut normed = x.clone();
+    for (i, v) in normed.data.iter_mut().enumerate() {
+        let c = i % cin;
+        *v = (*v * ss[2 * c] + ss[2 * c + 1]).max(0.0);
+    }
+    (ss, normed)
+}
+
+/// The transformer's first layer (9x9, 3 -> 8, on the RGB entry, which has neither a `..nr_`
+/// twin nor `stats_out`) and a 9x9 RGB input for it.
+fn rgb_9x9(gpu: &Gpu, rng: &mut Rng) -> (GpuConv, GpuMap) {
+    use PadMode::Reflect;
+    let l = layer(rng, false, 3, 8, 9, 1, Reflect, pad(4), false, Activation::Relu);
+    let conv = GpuConv::upload(gpu, &l).unwrap_or_else(|e| panic!("{e}"));
+    let x = GpuMap::upload(gpu, "x", &rng.map(9, 9, 3)).unwrap_or_else(|e| panic!("{e}"));
+    (conv, x)
+}
+
 fn run_conv(gpu: &Gpu, l: &Conv2d, x: &FeatureMap, variant: ConvVariant) -> FeatureMap {
     let conv = GpuConv::upload(gpu, l).unwrap_or_else(|e| panic!("{e}"));
     let xg = GpuMap::upload(gpu, "x", x).unwrap_or_else(|e| panic!("{e}"));
@@ -212,14 +237,7 @@ fn conv2d_forward_normed_matches_reference() {
     for &(h, w, cin, cout, k, mode, p, up, act) in &cases {
         let l = layer(&mut rng, false, cin, cout, k, 1, mode, p, up, act);
         let x = rng.map(h, w, cin);
-        let ss: Vec<f32> = (0..cin)
-            .flat_map(|_| [1.0 + rng.next(), 0.5 * rng.next()])
-            .collect();
-        let mut normed = x.clone();
-        for (i, v) in normed.data.iter_mut().enumerate() {
-            let c = i % cin;
-            *v = (*v * ss[2 * c] + ss[2 * c + 1]).max(0.0);
-        }
+        let (ss, normed) = norm_pairs(&mut rng, &x);
         let want = reference::conv_layer_forward(&l, &normed, None, None);
         let conv = GpuConv::upload(&gpu, &l).unwrap_or_else(|e| panic!("{e}"));
         assert!(conv2d::folds_norm(&gpu, &conv, variant), "{}", l.name);
@@ -235,20 +253,7 @@ fn conv2d_forward_normed_matches_reference() {
         assert!(d < 1e-5, "{} on {h}x{w}: {d}", l.name);
     }
     // A layer without such an entry is refused, not run without the norm.
-    let l = layer(
-        &mut rng,
-        false,
-        3,
-        8,
-        9,
-        1,
-        Reflect,
-        pad(4),
-        false,
-        Activation::Relu,
-    );
-    let conv = GpuConv::upload(&gpu, &l).unwrap_or_else(|e| panic!("{e}"));
-    let xg = GpuMap::upload(&gpu, "x", &rng.map(9, 9, 3)).unwrap_or_else(|e| panic!("{e}"));
+    let (conv, xg) = rgb_9x9(&gpu, &mut rng);
     let pre = gpu.storage("pre", &[1.0f32; 6]).unwrap_or_else(|e| panic!("{e}"));
     let mut enc = gpu.encoder();
     let err = conv2d::conv2d_forward_normed(&gpu, &mut enc, &conv, &xg, &pre, Activation::Relu, variant);
@@ -284,17 +289,8 @@ fn conv2d_tile_stats_match_reference() {
     for &(h, w, cin, cout, k, mode, up, act, with_pre) in &cases {
         let l = layer(&mut rng, false, cin, cout, k, 1, mode, pad(k / 2), up, act);
         let x = rng.map(h, w, cin);
-        let ss: Vec<f32> = (0..cin)
-            .flat_map(|_| [1.0 + rng.next(), 0.5 * rng.next()])
-            .collect();
-        let mut normed = x.clone();
-        if with_pre {
-            for (i, v) in normed.data.iter_mut().enumerate() {
-                let c = i % cin;
-                *v = (*v * ss[2 * c] + ss[2 * c + 1]).max(0.0);
-            }
-        }
-        let want = reference::conv_layer_forward(&l, &normed, None, None);
+        let (ss, normed) = norm_pairs(&mut rng, &x);
+        let want = reference::conv_layer_forward(&l, if with_pre { &normed } else { &x }, None, None);
         let conv = GpuConv::upload(&gpu, &l).unwrap_or_else(|e| panic!("{e}"));
         let xg = GpuMap::upload(&gpu, "x", &x).unwrap_or_else(|e| panic!("{e}"));
         let pre = gpu.storage("pre", &ss).unwrap_or_else(|e| panic!("{e}"));
@@ -362,20 +358,7 @@ fn conv2d_tile_stats_match_reference() {
         );
     }
     // An entry without stats_out (the 9x9 RGB one) writes none.
-    let l = layer(
-        &mut rng,
-        false,
-        3,
-        8,
-        9,
-        1,
-        Reflect,
-        pad(4),
-        false,
-        Activation::Relu,
-    );
-    let conv = GpuConv::upload(&gpu, &l).unwrap_or_else(|e| panic!("{e}"));
-    let xg = GpuMap::upload(&gpu, "x", &rng.map(9, 9, 3)).unwrap_or_else(|e| panic!("{e}"));
+    let (conv, xg) = rgb_9x9(&gpu, &mut rng);
     let mut enc = gpu.encoder();
     let (_, stats) = conv2d::conv2d_forward_stats(
         &gpu,

@@ -267,6 +267,26 @@ def pre_quad(w, first, ind):
     w(ind + "let pre_shift = vec4<f32>(pre0.y, pre1.y, pre2.y, pre3.y);")
 
 
+def quad_tile(w, k, s, th, quads):
+    """The set-up of an entry reading input quads (entry_rows, entry_wy): the tile's first
+    output row and column, the map's logical size, the last padded row and column a tile may
+    read, and each lane's physical column pc{m} of quad m (lane 2p + h: column 4m + p,
+    channels 4h..4h+3 of the chunk)."""
+    w(f"    let oy0 = (tile / params.tiles_x) * {th}u;")
+    w(f"    let ox0 = (tile % params.tiles_x) * {TW}u;")
+    w("    let cin = params.in_channels;")
+    w("    let hl = logical_height();")
+    w("    let wl = logical_width();")
+    w("    let pad_top = i32(params.pad_top);")
+    w("    // Rows and columns past the map's end compute on the last ones and are not written.")
+    w(f"    let last_row = i32(params.out_height - 1u) * {s} + {k - 1};")
+    w(f"    let last_col = i32(params.out_width - 1u) * {s} + {k - 1};")
+    w("    let half = lane & 1u;")
+    for m in range(quads):
+        w(f"    let pc{m} = source_index(min(i32(ox0 * {s}u) + {4 * m} + i32(lane >> 1u), last_col) - i32(params.pad_left), wl);")
+    w("    let chunks = (cin + 7u) / 8u;")
+
+
 def entry_rows(k, s, th, pair=False, pre=False):
     """The v4 entry with each input row loaded once per chunk: a row feeds every output row r
     of the tile whose taps reach it (ky = j - r s), so the weights of all k x k taps stay in
@@ -282,19 +302,7 @@ def entry_rows(k, s, th, pair=False, pre=False):
     w = o.append
     w(f"// k {k}, stride {s}, {th} x {TW} output tile, input quads, each of the {nrows} input rows loaded once.")
     prologue(w, name, th, block="(group % params.co_blocks)" + (" * 2u" if pair else ""))
-    w(f"    let oy0 = (tile / params.tiles_x) * {th}u;")
-    w(f"    let ox0 = (tile % params.tiles_x) * {TW}u;")
-    w("    let cin = params.in_channels;")
-    w("    let hl = logical_height();")
-    w("    let wl = logical_width();")
-    w("    let pad_top = i32(params.pad_top);")
-    w("    // Rows and columns past the map's end compute on the last ones and are not written.")
-    w(f"    let last_row = i32(params.out_height - 1u) * {s} + {k - 1};")
-    w(f"    let last_col = i32(params.out_width - 1u) * {s} + {k - 1};")
-    w("    let half = lane & 1u;")
-    for m in range(quads):
-        w(f"    let pc{m} = source_index(min(i32(ox0 * {s}u) + {4 * m} + i32(lane >> 1u), last_col) - i32(params.pad_left), wl);")
-    w("    let chunks = (cin + 7u) / 8u;")
+    quad_tile(w, k, s, th, quads)
     for accn, _, _, _ in sets:
         w(f"    var {accn}: array<f32, {th * TW}>;")
     w("    for (var chunk = 0u; chunk < chunks; chunk++) {")
@@ -361,19 +369,7 @@ def entry_wy(bands, pre=False):
     w = o.append
     w(f"// k 3, stride 1, {th} x {TW} output tile, Winograd F(2, 3) along y, each of the {nrows} input rows loaded once.")
     prologue(w, name, th, block="(group % params.co_blocks) * 2u")
-    w(f"    let oy0 = (tile / params.tiles_x) * {th}u;")
-    w(f"    let ox0 = (tile % params.tiles_x) * {TW}u;")
-    w("    let cin = params.in_channels;")
-    w("    let hl = logical_height();")
-    w("    let wl = logical_width();")
-    w("    let pad_top = i32(params.pad_top);")
-    w("    // Rows and columns past the map's end compute on the last ones and are not written.")
-    w("    let last_row = i32(params.out_height - 1u) + 2;")
-    w("    let last_col = i32(params.out_width - 1u) + 2;")
-    w("    let half = lane & 1u;")
-    for m in range(quads):
-        w(f"    let pc{m} = source_index(min(i32(ox0) + {4 * m} + i32(lane >> 1u), last_col) - i32(params.pad_left), wl);")
-    w("    let chunks = (cin + 7u) / 8u;")
+    quad_tile(w, 3, 1, th, quads)
     for accn, _, _, _ in sets:
         w(f"    var {accn}: array<f32, {bands * 4 * TW}>;")
     w("    for (var chunk = 0u; chunk < chunks; chunk++) {")

@@ -123,8 +123,12 @@ fn instance_norm_forward_finish(
         return;
     }
     let mv = combined_stats(c);
-    let mean = mv.x;
-    let variance = mv.y;
+    write_scale_shift(c, mv.x, mv.y);
+}
+
+// Channel c's gamma and beta from the style code, folded with its (mean, variance) into the
+// (scale, shift) that the apply passes and the `..nr_` convs read.
+fn write_scale_shift(c: u32, mean: f32, variance: f32) {
     let gamma = project(0u, c);
     let beta = project(1u, c);
     let scale = gamma / sqrt(variance + params.epsilon);
@@ -156,10 +160,7 @@ fn instance_norm_forward_finish_tiles(
         let d = pt.x - mean;
         m2 += pt.y + pt.z * d * d;
     }
-    let gamma = project(0u, c);
-    let beta = project(1u, c);
-    let scale = gamma / sqrt(m2 / n + params.epsilon);
-    scale_shift[c] = vec2<f32>(scale, beta - mean * scale);
+    write_scale_shift(c, mean, m2 / n);
 }
 
 fn activate(v: f32, activation: u32) -> f32 {

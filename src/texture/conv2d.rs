@@ -725,16 +725,16 @@ fn conv2d_record(
             params.co_blocks = 1;
             let groups = params.tiles_x as u64 * oh.div_ceil(CILANES_ROWS) as u64;
             let groups = u32::try_from(groups).map_err(|_| too_many(groups))?;
-            let st = stats_for(gpu, &mut params, want_stats, groups, conv.out_channels)?;
-            let p = gpu.uniform("conv params", &params);
-            let b = buffers(&conv.weights, &p);
             // Eight channels load as two quads per pixel, moved into the lanes by shuffles.
             let entry = if conv.in_channels == 8 {
                 "conv2d_cilanes_k9s1o3v4_forward"
             } else {
                 "conv2d_cilanes_k9s1o3_forward"
             };
-            let (entry, bindings) = with_pre(entry, &b, pre, &st.0);
+            let st = stats_for(gpu, &mut params, entry, want_stats, groups, conv.out_channels)?;
+            let p = gpu.uniform("conv params", &params);
+            let b = buffers(&conv.weights, &p);
+            let (entry, bindings) = with_pre(entry, &b, pre, st.0.as_ref());
             dispatch_numbered(
                 gpu,
                 encoder,
@@ -753,8 +753,9 @@ fn conv2d_record(
             params.co_blocks = conv.out_channels.div_ceil(8);
             let groups = params.tiles_x as u64 * x.height.div_ceil(UP_ROWS) as u64 * params.co_blocks as u64;
             let groups = u32::try_from(groups).map_err(|_| too_many(groups))?;
+            let entry = "conv2d_colanes_up3v4_forward";
             let tiles = groups / params.co_blocks;
-            let st = stats_for(gpu, &mut params, want_stats, tiles, conv.out_channels)?;
+            let st = stats_for(gpu, &mut params, entry, want_stats, tiles, conv.out_channels)?;
             let p = gpu.uniform("conv params", &params);
             let kernel = if *uniform {
                 &CONV2D_COLANES_UNROLLED_UNIFORM_KERNEL
@@ -762,7 +763,7 @@ fn conv2d_record(
                 &CONV2D_COLANES_UNROLLED_STORAGE_KERNEL
             };
             let b = buffers(weights, &p);
-            let (entry, bindings) = with_pre("conv2d_colanes_up3v4_forward", &b, pre, &st.0);
+            let (entry, bindings) = with_pre(entry, &b, pre, st.0.as_ref());
             dispatch_numbered(gpu, encoder, kernel, entry, &bindings, groups);
             stats = st.1;
         }
@@ -780,9 +781,8 @@ fn conv2d_record(
             params.co_blocks = conv.out_channels.div_ceil(block);
             let groups = params.tiles_x as u64 * oh.div_ceil(th) as u64 * params.co_blocks as u64;
             let groups = u32::try_from(groups).map_err(|_| too_many(groups))?;
-            let writes = writes_stats(entry);
             let tiles = groups / params.co_blocks;
-            let st = stats_for(gpu, &mut params, want_stats && writes, tiles, conv.out_channels)?;
+            let st = stats_for(gpu, &mut params, entry, want_stats, tiles, conv.out_channels)?;
             let p = gpu.uniform("conv params", &params);
             let kernel = match (unrolled.is_some(), *uniform) {
                 (false, true) => &CONV2D_COLANES_UNIFORM_KERNEL,
@@ -791,10 +791,7 @@ fn conv2d_record(
                 (true, false) => &CONV2D_COLANES_UNROLLED_STORAGE_KERNEL,
             };
             let b = buffers(weights, &p);
-            let (entry, mut bindings) = with_pre(entry, &b, pre, &st.0);
-            if !writes {
-                bindings.retain(|&(i, _)| i != 6);
-            }
+            let (entry, bindings) = with_pre(entry, &b, pre, st.0.as_ref());
             dispatch_numbered(gpu, encoder, kernel, entry, &bindings, groups);
             stats = st.1;
         }
@@ -825,42 +822,47 @@ fn writes_stats(entry: &str) -> bool {
         || entry.starts_with("conv2d_cilanes_")
 }
 
-/// The `stats_out` buffer of an entry that has one: [tiles, C] vec4 with `params.stats` 1
-/// when the caller wants them, else a 16-byte stand-in the entry does not write (stats 0).
+/// The `stats_out` binding of `entry`, `None` when it has none (`writes_stats`): [tiles, C]
+/// vec4 with `params.stats` 1 when the caller wants the statistics (also returned), else a
+/// 16-byte stand-in the entry does not write (stats 0).
 fn stats_for(
     gpu: &Gpu,
     params: &mut ConvParams,
+    entry: &str,
     want: bool,
     tiles: u32,
     channels: u32,
-) -> Result<(wgpu::Buffer, Option<TileStats>), GpuError> {
+) -> Result<(Option<wgpu::Buffer>, Option<TileStats>), GpuError> {
+    if !writes_stats(entry) {
+        return Ok((None, None));
+    }
     if !want {
-        return Ok((gpu.storage_zeroed("no tile stats", 16)?, None));
+        return Ok((Some(gpu.storage_zeroed("no tile stats", 16)?), None));
     }
     params.stats = 1;
     let buffer = gpu.storage_zeroed("tile stats", tiles as u64 * channels as u64 * 16)?;
-    Ok((buffer.clone(), Some(TileStats { buffer, tiles })))
+    Ok((Some(buffer.clone()), Some(TileStats { buffer, tiles })))
 }
 
 fn refs(b: &[wgpu::Buffer; 5]) -> [&wgpu::Buffer; 5] {
     [&b[0], &b[1], &b[2], &b[3], &b[4]]
 }
 
-/// The entry and numbered bindings of a dispatch: the five buffers and `stats` (binding 6,
-/// `stats_out`), plus the input's norm (`pre`, binding 5) for the entry's `..nr_` twin
-/// (`folds_norm` has checked there is one).
+/// The entry and numbered bindings of a dispatch: the five buffers, `stats` (binding 6,
+/// `stats_out`) for an entry that has it, and the input's norm (`pre`, binding 5) for the
+/// entry's `..nr_` twin (`folds_norm` has checked there is one).
 fn with_pre<'a>(
     entry: &'static str,
     b: &'a [wgpu::Buffer; 5],
     pre: Option<&'a wgpu::Buffer>,
-    stats: &'a wgpu::Buffer,
+    stats: Option<&'a wgpu::Buffer>,
 ) -> (&'static str, Vec<(u32, &'a wgpu::Buffer)>) {
     let mut bindings: Vec<(u32, &wgpu::Buffer)> = refs(b)
         .into_iter()
         .enumerate()
         .map(|(i, b)| (i as u32, b))
         .collect();
-    bindings.push((6, stats));
+    bindings.extend(stats.map(|s| (6, s)));
     let Some(pre) = pre else {
         return (entry, bindings);
     };
@@ -875,8 +877,7 @@ fn with_pre<'a>(
     (normed, bindings)
 }
 
-/// `Gpu::dispatch` for kernels indexed by workgroup (`wid.x + wid.y * nwg.x`): asks for
-/// exactly `groups` workgroups, split over 2D above 65,535.
+/// `dispatch_groups` with each buffer bound to the @binding number paired with it.
 fn dispatch_numbered(
     gpu: &Gpu,
     encoder: &mut wgpu::CommandEncoder,
@@ -894,6 +895,8 @@ fn dispatch_numbered(
     );
 }
 
+/// `Gpu::dispatch` for kernels indexed by workgroup (`wid.x + wid.y * nwg.x`): asks for
+/// exactly `groups` workgroups, split over 2D above 65,535.
 fn dispatch_groups(
     gpu: &Gpu,
     encoder: &mut wgpu::CommandEncoder,

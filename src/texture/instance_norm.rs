@@ -144,8 +144,8 @@ pub fn instance_norm_forward(
     record_norm(gpu, encoder, norm, x, code, None, activation, skip, false).map(|_| ())
 }
 
-/// `instance_norm_forward` with the statistics the producing conv wrote per tile
-/// (`conv2d::conv2d_forward_stats`): no statistics pass over `x`.
+/// `instance_norm_forward` with the statistics the producing conv wrote per tile, if it did
+/// (`conv2d::conv2d_forward_stats`): then no statistics pass over `x`.
 #[allow(clippy::too_many_arguments)]
 pub fn instance_norm_forward_tiles(
     gpu: &Gpu,
@@ -153,11 +153,11 @@ pub fn instance_norm_forward_tiles(
     norm: &GpuNorm,
     x: &GpuMap,
     code: &wgpu::Buffer,
-    stats: &TileStats,
+    stats: Option<&TileStats>,
     activation: Activation,
     skip: Option<&GpuMap>,
 ) -> Result<(), GpuError> {
-    record_norm(gpu, encoder, norm, x, code, Some(stats), activation, skip, false).map(|_| ())
+    record_norm(gpu, encoder, norm, x, code, stats, activation, skip, false).map(|_| ())
 }
 
 /// The statistics and projection of the norm of `x` without its apply pass: the [C]

@@ -6,9 +6,7 @@
 use crate::gpu::{Gpu, GpuError};
 use crate::texture::conv2d::{conv2d_forward_stats, folds_norm, ConvVariant, GpuConv};
 use crate::texture::gpu_map::GpuMap;
-use crate::texture::instance_norm::{
-    instance_norm_forward, instance_norm_forward_tiles, instance_norm_scale_shift, GpuNorm,
-};
+use crate::texture::instance_norm::{instance_norm_forward_tiles, instance_norm_scale_shift, GpuNorm};
 use crate::texture::pool::{global_average_pool_forward, residual_add_forward};
 use crate::texture::weights::{Activation, Layer, StyleNetwork, StyleWeights};
 
@@ -155,19 +153,17 @@ impl GpuNetwork {
                                     code,
                                     stats.as_ref(),
                                 )?);
-                            } else if let Some(stats) = &stats {
+                            } else {
                                 instance_norm_forward_tiles(
                                     gpu,
                                     encoder,
                                     norm,
                                     &y,
                                     code,
-                                    stats,
+                                    stats.as_ref(),
                                     *activation,
                                     skip,
                                 )?;
-                            } else {
-                                instance_norm_forward(gpu, encoder, norm, &y, code, *activation, skip)?;
                             }
                             y
                         }
