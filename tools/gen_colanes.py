@@ -438,7 +438,9 @@ def entry_wy(bands, pre=False):
 def entry_cilanes(k, th, outs, pre=False, v4=False):
     """Lanes = input channels (at most 8), for layers of at most `outs` output channels (the
     transformer's last, 9x9 8 -> 3), where co-lanes leaves lanes idle: every lane multiplies
-    its own channel, no broadcasts, and the 8 lanes' partial sums are added once per output.
+    its own channel, no broadcasts, and the 8 lanes' partial sums are added once per output,
+    8 columns at a time (transpose_sum: expand3 14.5 -> 11.7 ms against a subgroupAdd each,
+    which lavapipe runs as a loop over the lanes), then stored one column per lane.
     Stride 1, a th x 16 tile; the th input rows in flight slide down one row per ky, so each
     input row is loaded once. Weights: the dense [k, k, Cin, 4] layout (vec4 = 4 outputs).
     `v4` (Cin = 8): each pixel loads as two quads and a fixed subgroupShuffle per column moves
@@ -534,32 +536,72 @@ def entry_cilanes(k, th, outs, pre=False, v4=False):
     w("    }")
     w("    let rows = min(" + f"{th}u, params.out_height - oy0);")
     w(f"    let cols_here = min({TW}u, params.out_width - ox0);")
-    w("    let co = min(lane, params.out_channels - 1u);")
-    w("    let b = bias[co];")
-    w("    var st_shift = 0.0;")
-    w("    var st_s = 0.0;")
-    w("    var st_q = 0.0;")
-    w("    var st_n = 0.0;")
-    for r in range(th):
-        for c in range(TW):
-            sums = [f"subgroupAdd(a{r}_{c}_{q})" for q in range(outs)]
-            v = sums[0]
-            for q in range(1, outs):
-                v = f"select({v}, {sums[q]}, lane == {q}u)"
-            w("    {")
-            w(f"        let v = activate({v} + b, params.activation);")
-            if r == 0 and c == 0:
-                w("        st_shift = v;")
-            w(f"        if (lane < params.out_channels && {r}u < rows && {c}u < cols_here) {{")
-            w(f"            y[((oy0 + {r}u) * params.out_width + ox0 + {c}u) * params.out_channels + lane] = v;")
-            stats_sums(w, "            ")
-            w("        }")
-            w("    }")
+    # The 8 lanes' partial sums of 8 columns at once (transpose_sum): lane j ends with column
+    # c0 + bitrev(j) of output q, so each group is one store per lane.
+    for q in range(outs):
+        w(f"    let b{q} = bias[min({q}u, params.out_channels - 1u)];")
+        w(f"    var st_s{q} = 0.0;")
+        w(f"    var st_q{q} = 0.0;")
+        w(f"    var st_n{q} = 0.0;")
+    for q in range(outs):
+        w(f"    var st_shift{q} = 0.0;")
+    w("    let col_l = (lane & 1u) * 4u + (lane & 2u) + (lane >> 2u);")
+    for q in range(outs):
+        for r in range(th):
+            for c0 in range(0, TW, 8):
+                w("    {")
+                v = transpose_sum(w, [f"a{r}_{c0 + c}_{q}" for c in range(8)], "        ")
+                w(f"        let v = activate({v} + b{q}, params.activation);")
+                if r == 0 and c0 == 0:
+                    w(f"        st_shift{q} = subgroupBroadcast(v, 0u);")
+                w(f"        if ({q}u < params.out_channels && {r}u < rows && {c0}u + col_l < cols_here) {{")
+                w(f"            y[((oy0 + {r}u) * params.out_width + ox0 + {c0}u + col_l) * params.out_channels + {q}u] = v;")
+                w(f"            let st_d = v - st_shift{q};")
+                w(f"            st_s{q} += st_d;")
+                w(f"            st_q{q} += st_d * st_d;")
+                w(f"            st_n{q} += 1.0;")
+                w("        }")
+                w("    }")
+    # The tile's statistics of channel `lane` (lanes 0 .. outs - 1), summed over the lanes.
+    def pick(fmt):
+        e = fmt.format(0)
+        for q in range(1, outs):
+            e = f"select({e}, {fmt.format(q)}, lane == {q}u)"
+        return e
+    w(f"    let st_shift = {pick('st_shift{}')};")
+    w(f"    let st_s = {pick('subgroupAdd(st_s{})')};")
+    w(f"    let st_q = {pick('subgroupAdd(st_q{})')};")
+    w(f"    let st_n = {pick('subgroupAdd(st_n{})')};")
+    w("    let co = lane;")
     w("    if (lane < params.out_channels) {")
     stats_store(w, "group", "        ")
     w("    }")
     w("}")
     return name, "\n".join(o)
+
+
+def transpose_sum(w, vs, ind):
+    """Emits the sums over the 8 lanes of the 8 values `vs` at once: returns a WGSL name whose
+    lane j holds the sum of vs[bitrev3(j)]. Three butterfly stages (lane distance 4, 2, 1)
+    each add a pair's halves, the lane swap written as constant broadcasts, which lavapipe
+    turns into one permute, where a subgroupAdd is a loop over the lanes."""
+    cur = vs
+    for stage, d in enumerate((4, 2, 1)):
+        nxt = []
+        for i in range(0, len(cur), 2):
+            x, y = cur[i], cur[i + 1]
+            n = f"t{stage}_{i // 2}"
+            hi = f"(lane & {d}u) != 0u"
+            w(ind + f"let {n}k = select({x}, {y}, {hi});")
+            w(ind + f"let {n}o = select({y}, {x}, {hi});")
+            sw = None
+            for l in range(8):
+                src = f"subgroupBroadcast({n}o, {l ^ d}u)"
+                sw = src if sw is None else f"select({sw}, {src}, lane == {l}u)"
+            w(ind + f"let {n} = {n}k + {sw};")
+            nxt.append(n)
+        cur = nxt
+    return cur[0]
 
 
 def entry_slide_c3(k, th):
@@ -610,14 +652,19 @@ def entry_slide_c3(k, th):
     w(f"        let wbase = ((block * {k}u + ky) * {k}u) * 8u + lane;")
     for kx in range(k):
         w(f"        let wa{kx} = weights[(wbase + {kx}u * 8u) * 2u];")
+    # Outer products per (row, channel): 16 accumulators, 9 weights and the broadcast in
+    # flight, so they fit the registers; each broadcast feeds the up to 9 taps that read it.
+    # (Per (row, tap column) as the other entries: a third more stack spills, 12.3 ms on
+    # contract1 against 11.6.)
     for r in range(th):
-        for kx in range(k):
-            for c in range(TW):
-                a = f"acc[{r * TW + c}]"
-                expr = a
-                for i in range(3):
-                    expr = f"fma({bcast(r, c + kx, i)}, wa{kx}.{'xyz'[i]}, {expr})"
-                w(f"        {a} = {expr};")
+        for i in range(3):
+            for col in range(row):
+                w(f"        let e{r}_{i}_{col} = {bcast(r, col, i)};")
+                for kx in range(k):
+                    c = col - kx
+                    if 0 <= c < TW:
+                        a = f"acc[{r * TW + c}]"
+                        w(f"        {a} = fma(e{r}_{i}_{col}, wa{kx}.{'xyz'[i]}, {a});")
     for r in range(th - 1):
         for m in range(flats):
             w(f"        f{r}_{m} = f{r + 1}_{m};")

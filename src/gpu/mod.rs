@@ -59,7 +59,18 @@ pub struct Gpu {
     errors: Arc<Mutex<Vec<String>>>,
     /// Set once by the device-lost callback; a lost device never comes back.
     lost: Arc<Mutex<Option<String>>>,
+    /// While on (`profile_start`), every dispatch writes timestamps around its pass.
+    profile: Mutex<Option<PassProfile>>,
 }
+
+/// Timestamps around each pass recorded while profiling: two queries per pass, in order.
+struct PassProfile {
+    queries: wgpu::QuerySet,
+    entries: Vec<&'static str>,
+}
+
+/// Passes one profile holds; later passes run untimed.
+const PROFILE_PASSES: u32 = 1024;
 
 impl Gpu {
     /// Picks an adapter (high performance first; lavapipe is accepted) and creates a device with
@@ -131,6 +142,7 @@ impl Gpu {
             modules: Mutex::new(HashMap::new()),
             errors,
             lost,
+            profile: Mutex::new(None),
         })
     }
 
@@ -245,9 +257,21 @@ impl Gpu {
             entries: &entries,
         });
         let [x, y] = grid_2d(invocations.div_ceil(kernel.workgroup_size));
+        let mut profile = self.profile.lock().unwrap_or_else(|p| p.into_inner());
+        let timestamp_writes = profile.as_mut().and_then(|p| {
+            let k = p.entries.len() as u32;
+            (k < PROFILE_PASSES).then(|| {
+                p.entries.push(entry);
+                wgpu::ComputePassTimestampWrites {
+                    query_set: &p.queries,
+                    beginning_of_pass_write_index: Some(2 * k),
+                    end_of_pass_write_index: Some(2 * k + 1),
+                }
+            })
+        });
         let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor {
             label: Some(entry),
-            timestamp_writes: None,
+            timestamp_writes,
         });
         pass.set_pipeline(&pipeline);
         pass.set_bind_group(0, &bind_group, &[]);
@@ -372,6 +396,52 @@ impl Gpu {
         staging.unmap();
         self.take_errors()?;
         Ok(out)
+    }
+
+    /// Starts timing every pass dispatched from now on (the first `PROFILE_PASSES`), until
+    /// `profile_finish`. `false` when the device has no timestamp queries.
+    pub fn profile_start(&self) -> bool {
+        if !self.caps.timestamps {
+            return false;
+        }
+        let queries = self.device.create_query_set(&wgpu::QuerySetDescriptor {
+            label: Some("pass profile"),
+            ty: wgpu::QueryType::Timestamp,
+            count: 2 * PROFILE_PASSES,
+        });
+        *self.profile.lock().unwrap_or_else(|p| p.into_inner()) = Some(PassProfile {
+            queries,
+            entries: Vec::new(),
+        });
+        true
+    }
+
+    /// Stops profiling and returns each timed pass's entry and milliseconds, in dispatch
+    /// order. Call after the profiled work was submitted.
+    pub async fn profile_finish(&self) -> Result<Vec<(&'static str, f64)>, GpuError> {
+        let Some(p) = self.profile.lock().unwrap_or_else(|p| p.into_inner()).take() else {
+            return Ok(Vec::new());
+        };
+        if p.entries.is_empty() {
+            return Ok(Vec::new());
+        }
+        let n = 2 * p.entries.len() as u32;
+        let resolved = self.device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("pass profile"),
+            size: n as u64 * 8,
+            usage: wgpu::BufferUsages::QUERY_RESOLVE | wgpu::BufferUsages::COPY_SRC,
+            mapped_at_creation: false,
+        });
+        let mut encoder = self.encoder();
+        encoder.resolve_query_set(&p.queries, 0..n, &resolved, 0);
+        self.submit(encoder);
+        let ticks: Vec<u64> = self.read(&resolved).await?;
+        let ms_per_tick = self.queue.get_timestamp_period() as f64 * 1e-6;
+        Ok(p.entries
+            .iter()
+            .zip(ticks.chunks_exact(2))
+            .map(|(&e, t)| (e, t[1].wrapping_sub(t[0]) as f64 * ms_per_tick))
+            .collect())
     }
 
     /// Native convenience: blocks on `read`.
