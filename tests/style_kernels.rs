@@ -165,10 +165,12 @@ fn conv2d_forward_matches_reference() {
         (22, 35, 3, 16, 3, 2, Zero, TF_SAME, false, Relu6),
         (26, 41, 9, 20, 3, 2, Reflect, pad(1), false, Relu),
         (19, 34, 24, 17, 1, 1, Zero, pad(0), false, Relu6),
-        // Nearest x2 + 3x3 on input quads (the 4-phase 2x2 entry): partial tiles, zero pad.
-        (9, 19, 32, 17, 3, 1, Reflect, pad(1), true, Relu),
-        (7, 18, 8, 5, 3, 1, Zero, pad(1), true, none),
-        (3, 17, 12, 9, 3, 1, Reflect, pad(1), true, Relu6),
+        // Nearest x2 + 3x3 on input quads (the 4-phase 2x2 entry, outputs a multiple of 4):
+        // partial tiles, zero pad, a last 8-channel block of 4; and outputs it does not take.
+        (9, 19, 32, 20, 3, 1, Reflect, pad(1), true, Relu),
+        (7, 18, 8, 4, 3, 1, Zero, pad(1), true, none),
+        (3, 17, 12, 12, 3, 1, Reflect, pad(1), true, Relu6),
+        (5, 9, 8, 9, 3, 1, Reflect, pad(1), true, none),
         // 9x9 on channel counts that are not quads (scalar loads), 8-lane and <= 4 outputs.
         (17, 20, 5, 6, 9, 1, Reflect, pad(4), false, Relu),
         (10, 37, 6, 3, 9, 1, Reflect, pad(4), false, Sigmoid),
@@ -230,7 +232,7 @@ fn conv2d_forward_normed_matches_reference() {
         (21, 19, 32, 32, 3, Reflect, pad(1), false, Activation::None),
         (9, 35, 16, 16, 3, Zero, pad(1), false, Activation::Relu),
         (9, 19, 16, 8, 3, Reflect, pad(1), true, Activation::None),
-        (7, 18, 8, 5, 3, Zero, pad(1), true, Activation::Relu),
+        (7, 18, 8, 4, 3, Zero, pad(1), true, Activation::Relu),
         (37, 35, 8, 3, 9, Reflect, pad(4), false, Activation::Sigmoid),
         (19, 21, 4, 2, 9, Zero, pad(4), false, Activation::None),
     ];
@@ -282,7 +284,7 @@ fn conv2d_tile_stats_match_reference() {
         (21, 19, 32, 32, 3, Reflect, false, Activation::None, false),
         (23, 37, 16, 16, 3, Zero, false, Activation::Relu, true),
         (9, 19, 16, 8, 3, Reflect, true, Activation::None, false),
-        (7, 18, 8, 5, 3, Zero, true, Activation::None, true),
+        (7, 18, 8, 12, 3, Zero, true, Activation::None, true),
         (37, 35, 8, 3, 9, Reflect, false, Activation::Sigmoid, false),
         (19, 21, 4, 2, 9, Zero, false, Activation::None, true),
     ];

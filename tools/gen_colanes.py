@@ -203,6 +203,53 @@ def entry(k, s, th, lanes, split=False, v4=False):
     return name, "\n".join(o)
 
 
+def epilogue_quads(w, rows, block, stats=None):
+    """epilogue() for outputs of a multiple of 4 channels, with each group of 4 pixels x 8
+    channels stored as one vec4 per lane (y4): lane l writes channels 4 (l & 1) .. + 3 of
+    pixel l >> 1, gathered from the lanes by constant broadcasts (lavapipe folds them into a
+    few permutes), so a 4-pixel group costs one store, which lavapipe runs as a loop over the
+    lanes, instead of four: residual conv 2.66 -> 2.60 ms, expand1 3.95 -> 3.5, expand2
+    6.35 -> 5.35. Every lane computes (a broadcast reads all of them); lanes past the last
+    channel store and sum nothing."""
+    w("    {")
+    w(f"    let blk = {block};")
+    w("    let co = blk * 8u + lane;")
+    w("    let b = bias[min(co, params.out_channels - 1u)];")
+    w("    let px = lane >> 1u;")
+    w("    let ch = blk * 8u + (lane & 1u) * 4u;")
+    if stats:
+        w(f"    let st_shift = activate({rows[0][4][0]} + b, params.activation);")
+        w("    var st_s = 0.0;")
+        w("    var st_q = 0.0;")
+        w("    var st_n = 0.0;")
+    for ri, (y, ok, x0, n, accs) in enumerate(rows):
+        for g in range(0, len(accs), 4):
+            w("    {")
+            for c in range(g, g + 4):
+                w(f"        let v{c - g} = activate({accs[c]} + b, params.activation);")
+                if stats:
+                    w(f"        if (co < params.out_channels && {ok} && {c}u < {n}) {{")
+                    w(f"            let v = v{c - g};")
+                    stats_sums(w, "            ")
+                    w("        }")
+            comps = []
+            for j in range(4):
+                e = None
+                for l in range(8):
+                    src = f"subgroupBroadcast(v{l >> 1}, {4 * (l & 1) + j}u)"
+                    e = src if e is None else f"select({e}, {src}, lane == {l}u)"
+                comps.append(e)
+            w(f"        if (ch < params.out_channels && {ok} && {g}u + px < {n}) {{")
+            w(f"            y4[((({y}) * params.out_width + {x0} + {g}u + px) * params.out_channels + ch) / 4u] = vec4<f32>({', '.join(comps)});")
+            w("        }")
+            w("    }")
+    if stats:
+        w("    if (co < params.out_channels) {")
+        stats_store(w, stats, "        ")
+        w("    }")
+    w("    }")
+
+
 def epilogue(w, rows, block="block", stats=None):
     """Bias, activation and the stores of an 8-lane co-lanes tile (lane = output channel
     blk * 8 + lane). `rows`: (output row, row valid, first column, valid columns, the
@@ -346,7 +393,9 @@ def entry_rows(k, s, th, pair=False, pre=False):
     w(f"    let rows = min({th}u, params.out_height - oy0);")
     w(f"    let cols_here = min({TW}u, params.out_width - ox0);")
     for accn, _, _, blk in sets:
-        epilogue(w, [(f"oy0 + {r}u", f"{r}u < rows", "ox0", "cols_here", [f"{accn}[{r * TW + c}]" for c in range(TW)]) for r in range(th)], blk)
+        rs = [(f"oy0 + {r}u", f"{r}u < rows", "ox0", "cols_here", [f"{accn}[{r * TW + c}]" for c in range(TW)]) for r in range(th)]
+        # The pair entries serve outputs of a multiple of 16 channels only.
+        (epilogue_quads if pair else epilogue)(w, rs, blk)
     w("}")
     return name, "\n".join(o)
 
@@ -430,7 +479,7 @@ def entry_wy(bands, pre=False):
             m = lambda xi, c: f"{accn}[{(b * 4 + xi) * TW + c}]"
             rs.append((f"oy0 + {2 * b}u", f"{2 * b}u < rows", "ox0", "cols_here", [f"({m(0, c)} + {m(1, c)} + {m(2, c)})" for c in range(TW)]))
             rs.append((f"oy0 + {2 * b + 1}u", f"{2 * b + 1}u < rows", "ox0", "cols_here", [f"({m(1, c)} - {m(2, c)} - {m(3, c)})" for c in range(TW)]))
-        epilogue(w, rs, blk, stats="tile")
+        epilogue_quads(w, rs, blk, stats="tile")
     w("}")
     return name, "\n".join(o)
 
@@ -741,7 +790,7 @@ def entry_up(th=UP_TH, pre=False):
     # Output row 2 (i0 + r) + a, column 2 j0 + t: phase (a, t % 2), physical column t / 2.
     w("    let x0 = u32(2 * j0);")
     w("    let n = u32(2 * (wd - j0));")
-    epilogue(
+    epilogue_quads(
         w,
         [
             (f"u32(2 * (i0 + {r}) + {a})", f"i0 + {r} < h", "x0", "n",
@@ -749,6 +798,7 @@ def entry_up(th=UP_TH, pre=False):
             for a in range(2)
             for r in range(th)
         ],
+        "block",
         stats="tile",
     )
     w("}")
@@ -793,6 +843,9 @@ def main():
     parts.append("// (mean, M2, n, 0), combined by instance_norm_forward_finish_tiles, so the norm that")
     parts.append("// follows them skips its statistics read.")
     parts.append("@group(0) @binding(6) var<storage, read_write> stats_out: array<vec4<f32>>;")
+    parts.append("// The output as vec4s, for entries storing 4 channels per lane (epilogue_quads; outputs a")
+    parts.append("// multiple of 8 channels).")
+    parts.append("@group(0) @binding(4) var<storage, read_write> y4: array<vec4<f32>>; // [OH, OW, Cout / 4]")
     add(entry_wy(WY_BANDS))
     add(entry_up())
     add(entry_cilanes(9, CILANES_TH, 3))

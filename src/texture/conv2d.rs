@@ -350,7 +350,8 @@ pub struct GpuConv {
     /// Dense only: [blocks, k*k, ceil(Cin / 8), 8, 8] (see conv2d_colanes.wgsl), in a uniform
     /// buffer of exactly 64 KiB when it fits, else storage.
     colanes: Option<(wgpu::Buffer, bool)>,
-    /// Nearest x2 + 3x3 with pad 1 on input quads only: the 4 output phases' 2x2 summed
+    /// Nearest x2 + 3x3 with pad 1 on input quads and outputs of a multiple of 4 channels
+    /// (stored as quads) only: the 4 output phases' 2x2 summed
     /// weights, [blocks, 4 phases, 4 taps, ceil(Cin / 8), 8, 8] (conv2d_colanes_up3v4).
     colanes_up: Option<(wgpu::Buffer, bool)>,
 }
@@ -405,6 +406,7 @@ impl GpuConv {
             && k == 3
             && layer.stride == 1
             && cin.is_multiple_of(4)
+            && cout.is_multiple_of(4)
             && (p.top, p.left, p.bottom, p.right) == (1, 1, 1, 1);
         let colanes_up = if up {
             // Output row 2i + a reads upsampled rows 2i + a - 1 + ky, i.e. physical rows
