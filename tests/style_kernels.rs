@@ -160,6 +160,7 @@ fn conv2d_forward_matches_reference() {
         // (tile rows 2, 4 or 8; 16 columns), with more than one 8-channel block.
         (37, 35, 3, 8, 9, 1, Reflect, pad(4), false, Relu),
         (11, 19, 2, 11, 9, 1, Zero, pad(4), false, none),
+        (14, 19, 3, 12, 9, 1, Zero, pad(4), false, Relu),
         (21, 18, 8, 3, 9, 1, Reflect, pad(4), true, Sigmoid),
         (23, 37, 12, 19, 3, 1, Reflect, pad(1), false, Relu),
         (22, 35, 3, 16, 3, 2, Zero, TF_SAME, false, Relu6),

@@ -656,7 +656,8 @@ def transpose_sum(w, vs, ind):
 def entry_slide_c3(k, th):
     """entry(k, 1, th, 3) with the th input rows in flight sliding down one row per ky (row r
     takes row r + 1, the last loads the next), so each input row is loaded once instead of
-    once per output row it feeds. Same name, bindings and contract."""
+    once per output row it feeds. Same name and bindings; outputs a multiple of 4 channels
+    (stored as quads: contract1 9.6 -> 8.6 ms)."""
     name = f"conv2d_colanes_k{k}s1c3_forward"
     row = TW - 1 + k
     flats = (row * 3 + 7) // 8
@@ -722,7 +723,8 @@ def entry_slide_c3(k, th):
     w("    }")
     w(f"    let rows = min({th}u, params.out_height - oy0);")
     w(f"    let cols_here = min({TW}u, params.out_width - ox0);")
-    epilogue(w, [(f"oy0 + {r}u", f"{r}u < rows", "ox0", "cols_here", [f"acc[{r * TW + c}]" for c in range(TW)]) for r in range(th)])
+    # Outputs of a multiple of 4 channels only (colanes_unrolled_entry).
+    epilogue_quads(w, [(f"oy0 + {r}u", f"{r}u < rows", "ox0", "cols_here", [f"acc[{r * TW + c}]" for c in range(TW)]) for r in range(th)], "block")
     w("}")
     return name, "\n".join(o)
 

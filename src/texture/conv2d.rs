@@ -203,7 +203,9 @@ pub fn colanes_unrolled_entry(kernel: u32, stride: u32, cin: u32, cout: u32) -> 
         (3, 2, false, _, false) => ("conv2d_colanes_k3s2_forward", 4, 16),
         (3, 2, false, _, true) if cout.is_multiple_of(16) => ("conv2d_colanes_k3s2v4p2_forward", 4, 16),
         (3, 2, false, _, true) => ("conv2d_colanes_k3s2v4_forward", 4, 16),
-        (9, 1, true, _, _) => ("conv2d_colanes_k9s1c3_forward", 4, 16),
+        // The RGB entry stores quads: outputs of a multiple of 4 channels.
+        (9, 1, true, _, _) if cout.is_multiple_of(4) => ("conv2d_colanes_k9s1c3_forward", 4, 16),
+        (9, 1, true, _, _) => ("conv2d_colanes_k9s1_forward", 2, 16),
         (9, 1, false, true, false) => ("conv2d_colanes_k9s1o4_forward", 2, 32),
         (9, 1, false, true, true) => ("conv2d_colanes_k9s1o4v4_forward", 2, 32),
         (9, 1, false, false, false) => ("conv2d_colanes_k9s1_forward", 2, 16),
