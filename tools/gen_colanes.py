@@ -16,6 +16,7 @@ The entries are forced against the CPU reference through ConvVariant::CoLanesUnr
 tests/style_kernels.rs; texture::conv2d::colanes_unrolled_entry maps layer shapes to them.
 """
 import os
+import re
 import sys
 
 # (k, stride, TH rows, lanes used): the shapes the style networks run. `lanes used` < 8 is for
@@ -350,6 +351,7 @@ def entry_rows(k, s, th, pair=False, pre=False):
     w(f"// k {k}, stride {s}, {th} x {TW} output tile, input quads, each of the {nrows} input rows loaded once.")
     prologue(w, name, th, block="(group % params.co_blocks)" + (" * 2u" if pair else ""))
     quad_tile(w, k, s, th, quads)
+    acc_ref = lambda n, i: f"{n}[{i}]"
     for accn, _, _, _ in sets:
         w(f"    var {accn}: array<f32, {th * TW}>;")
     w("    for (var chunk = 0u; chunk < chunks; chunk++) {")
@@ -370,6 +372,31 @@ def entry_rows(k, s, th, pair=False, pre=False):
             if pre:
                 v = f"max({v} * pre_scale + pre_shift, vec4<f32>(0.0))"
             w(f"            let q{m} = select(vec4<f32>(0.0), {v}, okq && iy >= 0 && pc{m} >= 0);")
+        if pair:
+            # Outer products per (channel, column): each broadcast feeds the taps that read
+            # it right away, so few broadcasts are in flight (contract2 3.67 -> 3.4 ms,
+            # contract3 2.65 -> 2.42, against one broadcast per (column, channel) named up
+            # front and chains of 8 channels per accumulator).
+            for i in range(8):
+                for l in range(row):
+                    uses = []
+                    for r in range(th):
+                        ky = j - r * s
+                        if not 0 <= ky < k:
+                            continue
+                        for kx in range(k):
+                            if (l - kx) % s == 0 and 0 <= (l - kx) // s < TW:
+                                uses.append((r, ky, kx, (l - kx) // s))
+                    if not uses:
+                        continue
+                    w(f"            let e{l}_{i} = subgroupBroadcast(q{l // 4}.{'xyzw'[i % 4]}, {(l % 4) * 2 + i // 4}u);")
+                    for r, ky, kx, c in uses:
+                        for accn, wa, wb, _ in sets:
+                            wc = f"{wa if i < 4 else wb}{ky}_{kx}.{'xyzw'[i % 4]}"
+                            a = acc_ref(accn, r * TW + c)
+                            w(f"            {a} = fma(e{l}_{i}, {wc}, {a});")
+            w("        }")
+            continue
         # Each broadcast once per row, named: it feeds up to k x k FMAs (x 2 with pairs).
         for l in range(row):
             for i in range(8):
@@ -393,7 +420,7 @@ def entry_rows(k, s, th, pair=False, pre=False):
     w(f"    let rows = min({th}u, params.out_height - oy0);")
     w(f"    let cols_here = min({TW}u, params.out_width - ox0);")
     for accn, _, _, blk in sets:
-        rs = [(f"oy0 + {r}u", f"{r}u < rows", "ox0", "cols_here", [f"{accn}[{r * TW + c}]" for c in range(TW)]) for r in range(th)]
+        rs = [(f"oy0 + {r}u", f"{r}u < rows", "ox0", "cols_here", [acc_ref(accn, r * TW + c) for c in range(TW)]) for r in range(th)]
         # The pair entries serve outputs of a multiple of 16 channels only.
         (epilogue_quads if pair else epilogue)(w, rs, blk)
     w("}")
@@ -456,18 +483,18 @@ def entry_wy(bands, pre=False):
             w(f"            let t3_{m} = q{r0 + 1}_{m} - q{r0 + 3}_{m};")
         for xi in range(4):
             w("            {")
-            for l in range(row):
-                for i in range(8):
+            # Outer products per (channel, column), as entry_rows' pairs: 2.57 -> 2.39 ms.
+            for i in range(8):
+                for l in range(row):
                     w(f"                let e{l}_{i} = subgroupBroadcast(t{xi}_{l // 4}.{'xyzw'[i % 4]}, {(l % 4) * 2 + i // 4}u);")
-            for kx in range(3):
-                for accn, wa, wb, _ in sets:
-                    comps = [f"{wa}{xi}_{kx}.{x}" for x in "xyzw"] + [f"{wb}{xi}_{kx}.{x}" for x in "xyzw"]
-                    for c in range(TW):
-                        a = f"{accn}[{(b * 4 + xi) * TW + c}]"
-                        expr = a
-                        for i in range(8):
-                            expr = f"fma(e{c + kx}_{i}, {comps[i]}, {expr})"
-                        w(f"                {a} = {expr};")
+                    for kx in range(3):
+                        c = l - kx
+                        if not 0 <= c < TW:
+                            continue
+                        for accn, wa, wb, _ in sets:
+                            wc = f"{wa if i < 4 else wb}{xi}_{kx}.{'xyzw'[i % 4]}"
+                            a = f"{accn}[{(b * 4 + xi) * TW + c}]"
+                            w(f"                {a} = fma(e{l}_{i}, {wc}, {a});")
             w("            }")
         w("        }")
     w("    }")
@@ -807,12 +834,25 @@ def entry_up(th=UP_TH, pre=False):
     return name, "\n".join(o)
 
 
+def scalar_arrays(text):
+    """Each accumulator array of an entry (`var acc: array<f32, N>;`, only ever indexed by
+    literals) as N scalar variables acc_0 .. acc_N-1. Same code, but naga and lavapipe
+    compile it much faster: contract2 in 0.85 s instead of 2.0 s (cached NIR), and it runs
+    a little faster."""
+    for name, n in re.findall(r"var (\w+): array<f32, (\d+)>;", text):
+        decl = "\n".join(f"    var {name}_{i} = 0.0;" for i in range(int(n)))
+        text = text.replace(f"    var {name}: array<f32, {n}>;", decl)
+        text = re.sub(rf"\b{name}\[(\d+)\]", rf"{name}_\1", text)
+        assert not re.search(rf"\b{name}\[", text), f"{name} indexed by a variable"
+    return text
+
+
 def main():
     out = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "shaders", "texture", "conv2d_colanes_unrolled.wgsl")
     def add(e):
         # Markers: the GPU module of an entry holds the prelude and that entry only
         # (gpu::Gpu::pipeline), so no process parses all of this file's entries.
-        parts.append(f"// ENTRY {e[0]}\n{e[1]}\n// END ENTRY")
+        parts.append(f"// ENTRY {e[0]}\n{scalar_arrays(e[1])}\n// END ENTRY")
 
     parts = [
         "// GENERATED by tools/gen_colanes.py: do not edit; edit the script and run it.",
