@@ -282,8 +282,9 @@ pub fn bench_transformer_layers(
 /// The style network's forward figures alone (`stylenet bench --preset style`): predictor
 /// 256^2 and transformer 384^2 with the chosen conv variant and, interleaved run by run in the
 /// same process (the machines are shared and noisy), the generic co-lanes kernel when it is
-/// available and not the chosen one; transformer 1024^2 with the chosen variant; then the
-/// per-layer breakdown at 384^2.
+/// available and not the chosen one; transformer 1024^2 with the chosen variant; then each
+/// pass of one 384^2 forward from GPU timestamps (`profile_forward`) and the per-layer
+/// breakdown at 384^2.
 #[cfg(not(target_arch = "wasm32"))]
 pub fn bench_style_forward(gpu: &Gpu) -> Result<Vec<(String, f64)>, GpuError> {
     let weights =

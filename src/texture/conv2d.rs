@@ -25,17 +25,20 @@
 //!   12 FMAs per 2 outputs and tap column instead of 18, the 4 transformed rows made in the
 //!   lanes from the loaded rows, the transformed taps from the same weights: 4.1 -> 3.3 ms;
 //! - the last 9x9 (Cin 4-8, Cout <= 3) with lanes = input channels (`conv2d_cilanes_*`, dense
-//!   weights, a `subgroupAdd` per output): 1.7x;
+//!   weights, the lanes summed 8 outputs at a time by a butterfly of constant broadcasts): 2x;
+//! - stores as quads: 4 pixels x 8 channels transposed into one vec4 per lane (entries of
+//!   outputs a multiple of 4 or 16 channels): 10-16% on the layers writing 384^2 maps;
+//! - FMAs as outer products per (input channel, column) in the 9x9 RGB, stride-2 pair and
+//!   residual entries: 7-13%;
 //! - `..nr_` twins that apply the producer's norm + ReLU as they load
 //!   (`conv2d_forward_normed`), so that norm's apply pass is skipped;
 //! - the residual, x2 + 3x3 and lanes-are-input-channels entries also write each tile's norm
 //!   statistics (`conv2d_forward_stats`, `TileStats`), so the norm after them skips its
 //!   statistics pass.
 //!
-//! Transformer 384^2 forward on lavapipe (`stylenet bench --preset style`, 2 cores, load
-//! 1.3-1.8): 84-90 ms, onnxruntime (f32, 2 threads) 41-46 ms in the same command (1.9-2.1x);
-//! 1024^2 574 ms vs 331 ms (1.7x). docs/performance.md has the per-layer figures and what
-//! measured no faster.
+//! Transformer 384^2 forward on lavapipe (`stylenet bench --preset style`, 2 cores): 59-61 ms,
+//! onnxruntime (f32, 2 threads) 33-33.5 ms in the same command (1.78-1.83x); 1024^2 407 ms vs
+//! 262 ms (1.55x). docs/performance.md has the per-pass figures and what measured no faster.
 
 use crate::gpu::{Gpu, GpuError, Kernel};
 use crate::reference::style::conv_output_len;
