@@ -846,6 +846,18 @@ fn ort_peer() -> Vec<(String, f64)> {
         .collect()
 }
 
+/// Ours over onnxruntime's for each figure both measured: "transformer 384^2 forward
+/// (colanes-unrolled) ms" against "onnxruntime ... threads: transformer 384^2 forward ms".
+fn peer_ratios(ours: &serde_json::Map<String, Value>, peer: &[(String, f64)]) -> Vec<(String, f64)> {
+    peer.iter()
+        .filter_map(|(name, theirs)| {
+            let what = name.split_once(": ")?.1.strip_suffix(" ms")?;
+            let mine = ours.get(&format!("{what} (colanes-unrolled) ms"))?.as_f64()?;
+            Some((format!("ratio ours / onnxruntime: {what}"), mine / theirs))
+        })
+        .collect()
+}
+
 fn bench(preset: &str, assets: Option<&Path>, report: &mut Value) -> Result<(), Failure> {
     if !matches!(
         preset,
@@ -882,9 +894,14 @@ fn bench(preset: &str, assets: Option<&Path>, report: &mut Value) -> Result<(), 
             eprintln!("{name}: {value:.2}");
             figures.insert(name, json!(value));
         }
-        for (name, value) in ort_peer() {
+        let peer = ort_peer();
+        for (name, value) in &peer {
             eprintln!("{name}: {value:.2}");
-            figures.insert(name, json!(value));
+            figures.insert(name.clone(), json!(value));
+        }
+        for (name, ratio) in peer_ratios(&figures, &peer) {
+            eprintln!("{name}: {ratio:.2}");
+            figures.insert(name, json!(ratio));
         }
         *report = json!({ "preset": preset, "figures": figures });
         return Ok(());
@@ -950,4 +967,51 @@ fn bench(preset: &str, assets: Option<&Path>, report: &mut Value) -> Result<(), 
     gpu.take_errors()?;
     *report = json!({ "preset": preset, "figures": figures });
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn peer_ratios_pair_figures_by_name() {
+        let mut ours = serde_json::Map::new();
+        ours.insert(
+            "transformer 384^2 forward (colanes-unrolled) ms".into(),
+            json!(60.0),
+        );
+        ours.insert("transformer 384^2 forward (colanes) ms".into(), json!(600.0));
+        ours.insert(
+            "predictor 256^2 forward (colanes-unrolled) ms".into(),
+            json!(80.0),
+        );
+        let peer = vec![
+            (
+                "onnxruntime 1.32.0 f32 2 threads: transformer 384^2 forward ms".to_string(),
+                40.0,
+            ),
+            (
+                "onnxruntime 1.32.0 f32 2 threads: transformer 1024^2 forward ms".to_string(),
+                300.0,
+            ),
+            (
+                "onnxruntime 1.32.0 f32 2 threads: predictor 256^2 forward ms".to_string(),
+                4.0,
+            ),
+        ];
+        let ratios = peer_ratios(&ours, &peer);
+        assert_eq!(
+            ratios,
+            vec![
+                (
+                    "ratio ours / onnxruntime: transformer 384^2 forward".to_string(),
+                    1.5
+                ),
+                (
+                    "ratio ours / onnxruntime: predictor 256^2 forward".to_string(),
+                    20.0
+                ),
+            ]
+        );
+    }
 }
