@@ -135,6 +135,24 @@ fn depthwise_conv_backward_input_matches_reference() {
         (6, 9, 6, 1, ONE, PadMode::Zero),
         (10, 12, 20, 2, TF_SAME, PadMode::Zero),
         (7, 7, 8, 2, TF_SAME, PadMode::Zero),
+        // Stride 2 on channel quads runs the strip entry (8-pixel strips, a partial last one;
+        // left pads 0, 1 and 2, top pads 0-2); other channel counts the per-value entry.
+        (9, 21, 4, 2, ONE, PadMode::Zero),
+        (12, 17, 12, 2, uneven, PadMode::Zero),
+        (
+            8,
+            19,
+            8,
+            2,
+            Pad {
+                top: 1,
+                left: 2,
+                bottom: 2,
+                right: 1,
+            },
+            PadMode::Zero,
+        ),
+        (9, 11, 6, 2, TF_SAME, PadMode::Zero),
         (8, 6, 5, 1, ONE, PadMode::Reflect),
         (9, 8, 4, 2, ONE, PadMode::Reflect),
     ] {

@@ -193,6 +193,17 @@ fn conv2d_forward_matches_reference() {
         (9, 17, 7, 1, 9, 1, Zero, pad(4), false, Sigmoid),
         // A predictor-like wide 1x1 whose co-lanes weights exceed 64 KiB (storage binding).
         (4, 3, 160, 120, 1, 1, Zero, pad(0), false, Relu6),
+        // The flat 1x1 entries (tiles of 32 pixels of the map as one row, quad stores): two
+        // blocks per lane for multiples of 16 outputs, one otherwise; partial last tiles, a
+        // half-empty last chunk (inputs 4 mod 8), several tiles and blocks, uniform and
+        // storage weights; and a padded 1x1 they do not take.
+        (19, 34, 24, 48, 1, 1, Zero, pad(0), false, Relu6),
+        (13, 11, 12, 32, 1, 1, Zero, pad(0), false, none),
+        (8, 8, 64, 16, 1, 1, Zero, pad(0), false, Relu6),
+        (9, 17, 20, 24, 1, 1, Zero, pad(0), false, Relu6),
+        (2, 5, 128, 160, 1, 1, Zero, pad(0), false, none),
+        (3, 3, 36, 100, 1, 1, Zero, pad(0), false, none),
+        (6, 7, 8, 16, 1, 1, Zero, pad(1), false, Relu),
     ];
     for variant in ConvVariant::ALL {
         if !variant.available(&gpu) {

@@ -51,6 +51,8 @@ UP_TH = 4
 # 6 rows in conv2d.rs). Residual conv 96^2 32 -> 32: 1 band 4.1 ms, 2 3.45, 3 3.3, 4 3.23, the
 # direct 4-row pair 4.1; 4 bands cost 1.3 s more compile than 2, 3 bands 0.5 s.
 WY_BANDS = 3
+# Pixels per tile of the flat 1x1 entries (entry_flat1; FLAT_PIXELS in conv2d.rs).
+FLAT_PX = 32
 TW = 16  # output columns per tile, as the generic kernel
 
 
@@ -423,6 +425,52 @@ def entry_rows(k, s, th, pair=False, pre=False):
         rs = [(f"oy0 + {r}u", f"{r}u < rows", "ox0", "cols_here", [acc_ref(accn, r * TW + c) for c in range(TW)]) for r in range(th)]
         # The pair entries serve outputs of a multiple of 16 channels only.
         (epilogue_quads if pair else epilogue)(w, rs, blk)
+    w("}")
+    return name, "\n".join(o)
+
+
+def entry_flat1(px, pair=False):
+    """A 1x1 conv at stride 1 without padding over input quads, the map taken as one row of
+    H x W pixels: a tile is `px` consecutive pixels whatever the map's width (the predictor's
+    8 x 8 and 16 x 16 maps fill it; a 16-column tile left half of an 8 x 8 idle), each
+    loaded once per chunk and broadcast to FMAs as outer products per (channel, pixel),
+    stored as quads (epilogue_quads: outputs of a multiple of 4 channels; pair, of 16). The
+    generic k1 entry stored scalars, the larger cost of an expand layer (16 FMAs per output
+    on block1.expand). params.tiles_x counts the tiles of px pixels."""
+    name = f"conv2d_colanes_k1s1v4f{'p2' if pair else ''}_forward"
+    sets = [("acc", "wa", "wb", "block")] + ([("acc2", "wc", "wd", "block + 1u")] if pair else [])
+    quads = px // 4
+    o = []
+    w = o.append
+    w(f"// 1x1, stride 1, no padding, {px} consecutive pixels per tile, input quads, quad stores.")
+    prologue(w, name, 1, height="1u", block="(group % params.co_blocks)" + (" * 2u" if pair else ""))
+    w(f"    let p0 = tile * {px}u;")
+    w("    let cin = params.in_channels;")
+    w("    let last = params.out_height * params.out_width - 1u;")
+    w("    let half = lane & 1u;")
+    w("    // Lane 2p + h loads channels 4h..4h+3 of the chunk at pixel 4m + p of quad m.")
+    for m in range(quads):
+        w(f"    let pq{m} = min(p0 + {4 * m}u + (lane >> 1u), last) * (cin / 4u) + half;")
+    w("    let chunks = (cin + 7u) / 8u;")
+    for accn, _, _, _ in sets:
+        w(f"    var {accn}: array<f32, {px}>;")
+    w("    for (var chunk = 0u; chunk < chunks; chunk++) {")
+    w("        let okq = chunk * 8u + half * 4u < cin;")
+    for _, wa, wb, blk in sets:
+        w(f"        let {wa} = weights[((({blk}) * chunks + chunk) * 8u + lane) * 2u];")
+        w(f"        let {wb} = weights[((({blk}) * chunks + chunk) * 8u + lane) * 2u + 1u];")
+    for m in range(quads):
+        w(f"        let q{m} = select(vec4<f32>(0.0), x4[select(0u, pq{m} + chunk * 2u, okq)], okq);")
+    for i in range(8):
+        for l in range(px):
+            w(f"        let e{l}_{i} = subgroupBroadcast(q{l // 4}.{'xyzw'[i % 4]}, {(l % 4) * 2 + i // 4}u);")
+            for accn, wa, wb, _ in sets:
+                wc = f"{wa if i < 4 else wb}.{'xyzw'[i % 4]}"
+                w(f"        {accn}[{l}] = fma(e{l}_{i}, {wc}, {accn}[{l}]);")
+    w("    }")
+    w(f"    let n = min({px}u, last + 1u - p0);")
+    for accn, _, _, blk in sets:
+        epilogue_quads(w, [("0u", "true", "p0", "n", [f"{accn}[{l}]" for l in range(px)])], blk)
     w("}")
     return name, "\n".join(o)
 
@@ -889,6 +937,8 @@ def main():
     parts.append("// multiple of 8 channels).")
     parts.append("@group(0) @binding(4) var<storage, read_write> y4: array<vec4<f32>>; // [OH, OW, Cout / 4]")
     add(entry_wy(WY_BANDS))
+    add(entry_flat1(FLAT_PX))
+    add(entry_flat1(FLAT_PX, pair=True))
     add(entry_up())
     add(entry_cilanes(9, CILANES_TH, 3))
     add(entry_cilanes(9, CILANES_TH, 3, v4=True))

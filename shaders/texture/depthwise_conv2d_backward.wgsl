@@ -6,8 +6,15 @@
 // stride 2) and the fold of the transposed-conv path, measured 3-4x faster on lavapipe for
 // the predictor's depthwise layers. No atomics; deterministic.
 //
+// Stride 2 with 3 x 3 filters and channels divisible by 4 (the predictor's contracting
+// depthwise layers) run a strip entry instead: one invocation = 4 channels (a vec4) x a strip
+// of TW input-gradient pixels of one row, like the forward's strip kernel. With the stride and
+// the left pad constants, which taps reach which pixel of the strip is known at compile time
+// (the per-value entry divides by a runtime stride per tap, which lavapipe runs lane by lane).
+//
 // Bind group layout (group 0, bound in order by Gpu::dispatch):
-//   depthwise_conv2d_backward_input  0 params, 1 dy, 2 weights, 3 dx (out)
+//   depthwise_conv2d_backward_input           0 params, 1 dy, 2 weights, 3 dx (out)
+//   depthwise_conv2d_backward_input_strip_s2  the same buffers as vec4s (dy4, weights4, dx4)
 
 struct DepthwiseBackwardParams {
     in_height: u32,   // the layer's input (dx) rows
@@ -68,4 +75,74 @@ fn depthwise_conv2d_backward_input(
         }
     }
     dx[i] = acc;
+}
+
+@group(0) @binding(1) var<storage, read> dy4: array<vec4<f32>>;        // [OH, OW, C / 4]
+@group(0) @binding(2) var<storage, read> weights4: array<vec4<f32>>;   // [3, 3, C / 4]
+@group(0) @binding(3) var<storage, read_write> dx4: array<vec4<f32>>;  // [H, W, C / 4]
+
+// dx pixels per strip.
+const TW: u32 = 8u;
+
+// The strip `i` at stride 2 with pad_left PL (a literal at each call, so the parity tests
+// fold): dx[iy, ix0 + j] sums w[ky, kx] dy[(iy + pad_top - ky) / 2, (ix0 + j + PL - kx) / 2]
+// over the taps where both divisions are exact. ix0 is even, so column tap kx reaches pixel
+// j when j + PL - kx is even, at dy column ix0 / 2 + (j + PL - kx) / 2: the strip reads the
+// 6 dy columns from ix0 / 2 - 1.
+fn strip_s2(i: u32, PL: u32) {
+    let c4 = params.channels / 4u;
+    let strips = (params.in_width + TW - 1u) / TW;
+    if (i >= params.in_height * strips * c4) {
+        return;
+    }
+    let g = i % c4;
+    let strip = i / c4;
+    let iy = strip / strips;
+    let ix0 = (strip % strips) * TW;
+    let n = min(TW, params.in_width - ix0);
+    var acc: array<vec4<f32>, TW>;
+    for (var ky = 0u; ky < 3u; ky++) {
+        let p = i32(iy + params.pad_top) - i32(ky);
+        let oy = p >> 1u;
+        let row_ok = p >= 0 && (p & 1) == 0 && oy < i32(params.out_height);
+        var seg: array<vec4<f32>, 6>;
+        for (var m = 0u; m < 6u; m++) {
+            let ox = i32(ix0 / 2u + m) - 1;
+            let ok = row_ok && ox >= 0 && ox < i32(params.out_width);
+            let at = select(0u, (u32(oy) * params.out_width + u32(ox)) * c4 + g, ok);
+            seg[m] = select(vec4<f32>(0.0), dy4[at], ok);
+        }
+        for (var kx = 0u; kx < 3u; kx++) {
+            let wt = weights4[(ky * 3u + kx) * c4 + g];
+            for (var j = 0u; j < TW; j++) {
+                // j + PL - kx >= -2; even -> dy column index (j + PL - kx) / 2 + 1 in seg.
+                let c = j + PL + 2u - kx;
+                if ((c & 1u) == 0u) {
+                    acc[j] = fma(seg[c / 2u], wt, acc[j]);
+                }
+            }
+        }
+    }
+    for (var j = 0u; j < n; j++) {
+        dx4[(iy * params.in_width + ix0 + j) * c4 + g] = acc[j];
+    }
+}
+
+@compute @workgroup_size(64)
+fn depthwise_conv2d_backward_input_strip_s2(
+    @builtin(global_invocation_id) gid: vec3<u32>,
+    @builtin(num_workgroups) nwg: vec3<u32>,
+) {
+    let i = gid.x + gid.y * nwg.x * 64u;
+    switch params.pad_left {
+        case 0u: {
+            strip_s2(i, 0u);
+        }
+        case 1u: {
+            strip_s2(i, 1u);
+        }
+        default: {
+            strip_s2(i, 2u);
+        }
+    }
 }

@@ -337,44 +337,39 @@ pub fn bench_style_forward(gpu: &Gpu) -> Result<Vec<(String, f64)>, GpuError> {
     })?;
     out.push((format!("transformer 1024^2 forward ({}) ms", best.name()), ms));
     let content = GpuMap::upload(gpu, "content", &test_image(384, 384))?;
-    out.extend(profile_forward(gpu, &net, &content, &code)?);
+    out.extend(profile_forward(gpu, "transformer 384^2", &mut |enc| {
+        net.transform(gpu, enc, &content, &code).map(|_| ())
+    })?);
+    out.extend(profile_forward(gpu, "predictor 256^2", &mut |enc| {
+        net.predict_style(gpu, enc, &style).map(|_| ())
+    })?);
     out.extend(bench_transformer_layers(gpu, &net, 384)?);
     Ok(out)
 }
 
-/// Each pass of one warm transformer forward on `content`, in dispatch order, timed by GPU
-/// timestamps (nothing when the device has none): where the whole forward's time goes, with the
+/// Each pass of one warm run of `job` (a whole forward), in dispatch order, timed by GPU
+/// timestamps (nothing when the device has none): where the forward's time goes, with the
 /// layers reading the maps the forward leaves them, unlike `bench_transformer_layers`. The
 /// sum of the passes is printed too; the forward's wall time less that sum is the cost of
-/// recording and submitting.
+/// recording and submitting. `label` names the figures ("transformer 384^2").
 #[cfg(not(target_arch = "wasm32"))]
-fn profile_forward(
-    gpu: &Gpu,
-    net: &GpuStyleNet,
-    content: &GpuMap,
-    code: &wgpu::Buffer,
-) -> Result<Vec<(String, f64)>, GpuError> {
-    let size = content.height;
-    let mut job = |enc: &mut wgpu::CommandEncoder| net.transform(gpu, enc, content, code).map(|_| ());
-    pollster::block_on(time_once(gpu, &mut job))?;
+fn profile_forward(gpu: &Gpu, label: &str, job: &mut Job<'_>) -> Result<Vec<(String, f64)>, GpuError> {
+    pollster::block_on(time_once(gpu, job))?;
     if !gpu.profile_start() {
         return Ok(Vec::new());
     }
-    let wall = pollster::block_on(time_once(gpu, &mut job))?;
+    let wall = pollster::block_on(time_once(gpu, job))?;
     let passes = pollster::block_on(gpu.profile_finish())?;
     let mut out: Vec<(String, f64)> = passes
         .iter()
         .enumerate()
-        .map(|(i, (entry, ms))| (format!("transformer {size}^2 pass {i:02} {entry} ms"), *ms))
+        .map(|(i, (entry, ms))| (format!("{label} pass {i:02} {entry} ms"), *ms))
         .collect();
     out.push((
-        format!(
-            "transformer {size}^2 profiled forward: {} passes, sum ms",
-            passes.len()
-        ),
+        format!("{label} profiled forward: {} passes, sum ms", passes.len()),
         passes.iter().map(|p| p.1).sum(),
     ));
-    out.push((format!("transformer {size}^2 profiled forward: wall ms"), wall));
+    out.push((format!("{label} profiled forward: wall ms"), wall));
     Ok(out)
 }
 

@@ -224,6 +224,27 @@ pub fn colanes_unrolled_entry(kernel: u32, stride: u32, cin: u32, cout: u32) -> 
     })
 }
 
+/// Pixels of a `conv2d_colanes_k1s1v4f*` tile (`FLAT_PX` in tools/gen_colanes.py).
+const FLAT_PIXELS: u32 = 32;
+
+/// The flat 1x1 entry for a layer: 1x1, stride 1, no padding or upsampling, input quads and
+/// outputs of a multiple of 4 channels (stored as quads), two 8-channel blocks per lane for
+/// outputs of a multiple of 16 (all of the predictor's but the 24- and 100-channel ones).
+pub fn flat_1x1_entry(conv: &GpuConv) -> Option<&'static str> {
+    let p = conv.pad;
+    let fits = conv.kernel == 1
+        && conv.stride == 1
+        && !conv.upsample_before
+        && (p.top, p.left, p.bottom, p.right) == (0, 0, 0, 0)
+        && conv.in_channels.is_multiple_of(4)
+        && conv.out_channels.is_multiple_of(4);
+    match (fits, conv.out_channels.is_multiple_of(16)) {
+        (false, _) => None,
+        (true, true) => Some("conv2d_colanes_k1s1v4fp2_forward"),
+        (true, false) => Some("conv2d_colanes_k1s1v4f_forward"),
+    }
+}
+
 /// Physical input rows of a `conv2d_colanes_up3v4*` tile (`UP_TH` in tools/gen_colanes.py).
 const UP_ROWS: u32 = 4;
 
@@ -773,6 +794,32 @@ fn conv2d_record(
             let (entry, bindings) = with_pre(entry, &b, pre, st.0.as_ref());
             dispatch_numbered(gpu, encoder, kernel, entry, &bindings, groups);
             stats = st.1;
+        }
+        (ConvVariant::CoLanesUnrolled, Some((weights, uniform))) if flat_1x1_entry(conv).is_some() => {
+            // The map as one row of H x W pixels, FLAT_PIXELS per tile: conv2d_colanes_k1s1v4f*.
+            let entry = flat_1x1_entry(conv).expect("checked");
+            let block = if entry.contains("p2") { 16 } else { 8 };
+            params.weight_channels = conv.out_channels.div_ceil(8) * 8;
+            params.tiles_x =
+                u32::try_from(pixels.div_ceil(FLAT_PIXELS as u64)).map_err(|_| too_many(pixels))?;
+            params.co_blocks = conv.out_channels.div_ceil(block);
+            let groups = params.tiles_x as u64 * params.co_blocks as u64;
+            let groups = u32::try_from(groups).map_err(|_| too_many(groups))?;
+            let p = gpu.uniform("conv params", &params);
+            let kernel = if *uniform {
+                &CONV2D_COLANES_UNROLLED_UNIFORM_KERNEL
+            } else {
+                &CONV2D_COLANES_UNROLLED_STORAGE_KERNEL
+            };
+            let b = buffers(weights, &p);
+            dispatch_numbered(
+                gpu,
+                encoder,
+                kernel,
+                entry,
+                &with_pre(entry, &b, pre, None).1,
+                groups,
+            );
         }
         (ConvVariant::CoLanes | ConvVariant::CoLanesUnrolled, Some((weights, uniform))) => {
             let [mut th, mut tw] = COLANES_TILE;

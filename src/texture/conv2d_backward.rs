@@ -27,6 +27,8 @@ use crate::texture::weights::{Activation, Conv2d, Pad, PadMode};
 
 pub static CONV2D_BACKWARD_KERNEL: Kernel = crate::kernel!("texture/conv2d_backward", 64);
 pub static DEPTHWISE_CONV2D_BACKWARD_KERNEL: Kernel = crate::kernel!("texture/depthwise_conv2d_backward", 64);
+/// `TW` in depthwise_conv2d_backward.wgsl: dx pixels per invocation of the strip entry.
+const DEPTHWISE_BACKWARD_STRIP: u32 = 8;
 
 pub fn kernels() -> [&'static Kernel; 2] {
     [&CONV2D_BACKWARD_KERNEL, &DEPTHWISE_CONV2D_BACKWARD_KERNEL]
@@ -271,12 +273,22 @@ pub fn conv_layer_backward_input(
                 _pad: [0; 3],
             },
         );
+        // Stride 2, 3 x 3, channel quads: vec4 strips of DEPTHWISE_BACKWARD_STRIP pixels.
+        let strips = s == 2 && k == 3 && conv.in_channels.is_multiple_of(4) && p.left <= 2;
+        let (entry, n) = if strips {
+            let n = in_height as u64
+                * in_width.div_ceil(DEPTHWISE_BACKWARD_STRIP) as u64
+                * (conv.in_channels / 4) as u64;
+            ("depthwise_conv2d_backward_input_strip_s2", n)
+        } else {
+            ("depthwise_conv2d_backward_input", dx.len())
+        };
         gpu.dispatch(
             encoder,
             &DEPTHWISE_CONV2D_BACKWARD_KERNEL,
-            "depthwise_conv2d_backward_input",
+            entry,
             &[&u, &dy.buffer, weights, &dx.buffer],
-            count(dx.len())?,
+            count(n)?,
         );
         return Ok(dx);
     }
