@@ -194,18 +194,23 @@ fn depthwise_conv_backward_input_matches_reference() {
 fn activation_backward_matches_reference() {
     let gpu = common::gpu();
     let mut rng = Rng(12);
-    for act in [Activation::Relu6, Activation::Relu, Activation::Sigmoid] {
-        let mut y = map(&mut rng, 5, 7, 9);
+    // 315 values run the per-value entry, 336 the quads entry.
+    let shapes = [(5, 7, 9), (6, 7, 8)];
+    for (act, &(h, w, c)) in [Activation::Relu6, Activation::Relu, Activation::Sigmoid]
+        .into_iter()
+        .flat_map(|a| shapes.iter().map(move |s| (a, s)))
+    {
+        let mut y = map(&mut rng, h, w, c);
         y.data.iter_mut().for_each(|v| *v *= 8.0);
         fwd::activation_forward(&mut y, act);
-        let dy = map(&mut rng, 5, 7, 9);
+        let dy = map(&mut rng, h, w, c);
         let mut want = dy.clone();
         bwd::activation_backward(&mut want, &y, act);
         let g = up(&gpu, &dy);
         let mut enc = gpu.encoder();
         activation_backward(&gpu, &mut enc, &g, &up(&gpu, &y), act).unwrap();
         gpu.submit(enc);
-        assert_eq!(down(&gpu, &g).data, want.data, "{act:?}");
+        assert_eq!(down(&gpu, &g).data, want.data, "{act:?} {h}x{w}x{c}");
     }
 }
 
@@ -225,8 +230,10 @@ fn masked_losses_match_reference() {
     let gpu = common::gpu();
     let mut rng = Rng(13);
     // A tap of 1/4 resolution: 40x24 masks, 10x6 features, 24 channels; then a 1/2 tap whose
-    // feature count crosses the 64-lane reduction many times.
-    for &(factor, h, w, c) in &[(4usize, 10usize, 6usize, 24usize), (2, 33, 20, 16)] {
+    // feature count crosses the 64-lane reduction many times (and the Gram's 256-pixel
+    // chunks: channel quads run the chunked Gram and the quad backward); then 6 channels,
+    // which run the per-entry Gram and the per-value backward.
+    for &(factor, h, w, c) in &[(4usize, 10usize, 6usize, 24usize), (2, 33, 20, 16), (2, 9, 7, 6)] {
         let m = fractional_mask(&mut rng, h * factor, w * factor);
         let tm = fractional_mask(&mut rng, h * factor, w * factor);
         let f = map(&mut rng, h, w, c);

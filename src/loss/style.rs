@@ -8,6 +8,9 @@ use crate::texture::gpu_map::GpuMap;
 pub static STYLE_LOSS_KERNEL: Kernel = crate::kernel!("loss/style_loss", 64);
 pub static STYLE_LOSS_BACKWARD_KERNEL: Kernel = crate::kernel!("loss/style_loss_backward", 64);
 
+/// `GRAM_CHUNK` in style_loss.wgsl: pixels per partial Gram.
+const GRAM_CHUNK: u64 = 256;
+
 pub fn kernels() -> [&'static Kernel; 2] {
     [&STYLE_LOSS_KERNEL, &STYLE_LOSS_BACKWARD_KERNEL]
 }
@@ -54,12 +57,33 @@ pub fn gram_forward(
     let c = features.channels as u64;
     let gram = gpu.storage_zeroed("gram", c * c * 4)?;
     let u = gpu.uniform("style params", &p);
+    if !c.is_multiple_of(4) {
+        gpu.dispatch(
+            encoder,
+            &STYLE_LOSS_KERNEL,
+            "gram_forward",
+            &[&u, &features.buffer, &weights.buffer, &gram],
+            (c * c) as u32,
+        );
+        return Ok(gram);
+    }
+    // Partial Grams of GRAM_CHUNK pixels in 4 x 4 blocks, then their sum in chunk order.
+    let chunks = (p.pixels as u64).div_ceil(GRAM_CHUNK);
+    let partials = gpu.storage_zeroed("partial grams", chunks * c * c * 4)?;
+    let n = u32::try_from(chunks * (c / 4) * (c / 4)).map_err(|_| GpuError::Limit("gram size".into()))?;
     gpu.dispatch(
         encoder,
         &STYLE_LOSS_KERNEL,
-        "gram_forward",
-        &[&u, &features.buffer, &weights.buffer, &gram],
-        (c * c) as u32,
+        "gram_forward_chunks",
+        &[&u, &features.buffer, &weights.buffer, &partials],
+        n,
+    );
+    gpu.dispatch_numbered(
+        encoder,
+        &STYLE_LOSS_KERNEL,
+        "gram_forward_sum",
+        &[(0, &u), (1, &partials), (3, &gram)],
+        (c * c / 4) as u32,
     );
     Ok(gram)
 }
@@ -118,10 +142,15 @@ pub fn style_loss_backward(
     p.dloss = dloss;
     let u = gpu.uniform("style params", &p);
     let values = u32::try_from(features.len()).map_err(|_| GpuError::Limit("style loss size".into()))?;
+    let (entry, n) = if p.channels.is_multiple_of(4) {
+        ("style_loss_backward_quads", values / 4)
+    } else {
+        ("style_loss_backward", values)
+    };
     gpu.dispatch(
         encoder,
         &STYLE_LOSS_BACKWARD_KERNEL,
-        "style_loss_backward",
+        entry,
         &[
             &u,
             &features.buffer,
@@ -130,7 +159,7 @@ pub fn style_loss_backward(
             target_gram,
             &dfeatures.buffer,
         ],
-        values,
+        n,
     );
     Ok(())
 }

@@ -54,12 +54,18 @@ pub fn activation_backward(
             _pad: [0; 2],
         },
     );
+    // Quads when they tile the map exactly (every map of the predictor but its RGB input).
+    let (entry, n) = if values.is_multiple_of(4) {
+        ("activation_backward_quads", values / 4)
+    } else {
+        ("activation_backward", values)
+    };
     gpu.dispatch(
         encoder,
         &ACTIVATION_BACKWARD_KERNEL,
-        "activation_backward",
+        entry,
         &[&params, &y.buffer, &dy.buffer],
-        values,
+        n,
     );
     Ok(())
 }
