@@ -166,6 +166,27 @@ fn conv_layer_backward_input_matches_reference() {
         (9, 11, 12, 8, 3, 1, Zero, pad(1), false),
         (13, 10, 4, 3, 9, 1, Zero, pad(4), false),
         (17, 19, 24, 16, 1, 1, Zero, pad(0), false),
+        // 3x3 stride 2, zero padding, at most 4 inputs, outputs a multiple of 4 (the
+        // predictor's stem): one direct strip pass; left pads 0, 1, 2, partial strips.
+        (20, 22, 3, 8, 3, 2, Zero, TF_SAME, false),
+        (13, 17, 1, 4, 3, 2, Zero, pad(1), false),
+        (
+            9,
+            12,
+            4,
+            12,
+            3,
+            2,
+            Zero,
+            Pad {
+                top: 2,
+                left: 2,
+                bottom: 0,
+                right: 1,
+            },
+            false,
+        ),
+        (8, 9, 2, 16, 3, 2, Zero, TF_SAME, false),
     ];
     for variant in variants(&gpu) {
         for &(h, w, cin, cout, k, s, mode, p, up) in &cases {

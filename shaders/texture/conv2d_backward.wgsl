@@ -8,10 +8,17 @@
 //     each input value sums the padded positions that read it (its own, and with reflect
 //     padding its mirror images within the pad), over its 2x2 block when the layer upsampled.
 //     One invocation per input value.
+//   conv2d_backward_input_rgb_s2: the whole input gradient of a 3 x 3 stride-2 layer with
+//     zero padding and at most 4 input channels (the predictor's stem, which the perceptual
+//     loss's gradient crosses last), without the dilation and fold: one invocation = a strip
+//     of TW dx pixels of one row x its (up to 4) channels, dy read as quads. With the stride
+//     and the left pad constants, which taps reach which pixel is known at compile time, as in
+//     depthwise_conv2d_backward.wgsl's strip entry.
 //
 // Bind group layout (group 0, bound in order by Gpu::dispatch):
-//   conv2d_backward_dilate  0 params, 1 dy, 2 dilated (out)
-//   conv2d_backward_fold    0 params, 1 dpad, 2 dx (out)
+//   conv2d_backward_dilate        0 params, 1 dy, 2 dilated (out)
+//   conv2d_backward_fold          0 params, 1 dpad, 2 dx (out)
+//   conv2d_backward_input_rgb_s2  0 params, 1 dy (as quads), 2 dx (out), 3 weights
 
 struct ConvBackwardParams {
     in_height: u32,    // physical input rows of the layer (before the x2 upsample)
@@ -24,8 +31,12 @@ struct ConvBackwardParams {
     grad_height: u32,  // rows of dpad (the transposed conv's output; may stop short of the pad)
     grad_width: u32,
     stride: u32,       // dilate: the layer's stride
-    src_height: u32,   // dilate: dy's rows
+    src_height: u32,   // dilate, rgb_s2: dy's rows
     src_width: u32,
+    src_channels: u32, // rgb_s2: dy's channels (a multiple of 4)
+    _pad0: u32,
+    _pad1: u32,
+    _pad2: u32,
 }
 
 @group(0) @binding(0) var<uniform> params: ConvBackwardParams;
@@ -116,4 +127,82 @@ fn conv2d_backward_fold(
         }
     }
     dst[i] = acc;
+}
+
+@group(0) @binding(1) var<storage, read> src4: array<vec4<f32>>;  // rgb_s2: dy [OH, OW, C / 4]
+@group(0) @binding(3) var<storage, read> rgb_weights: array<vec4<f32>>; // rgb_s2: [3, 3, C, 4] the layer's, inputs padded to 4
+
+// dx pixels per strip of conv2d_backward_input_rgb_s2.
+const TW: u32 = 16u;
+
+// Strip `i` with pad_left PL (a literal at each call): dx[iy, ix0 + j] sums, over dy's channels
+// co and the taps where (iy + pad_top - ky) and (ix0 + j + PL - kx) are even,
+// w[ky, kx, :, co] dy[(iy + pad_top - ky) / 2, (ix0 + j + PL - kx) / 2, co]. ix0 is even, so
+// the strip reads the TW / 2 + 2 dy columns from ix0 / 2 - 1.
+fn strip_rgb_s2(i: u32, PL: u32) {
+    let q = params.src_channels / 4u;
+    let strips = (params.in_width + TW - 1u) / TW;
+    if (i >= params.in_height * strips) {
+        return;
+    }
+    let iy = i / strips;
+    let ix0 = (i % strips) * TW;
+    let n = min(TW, params.in_width - ix0);
+    var acc: array<vec4<f32>, TW>;
+    for (var ky = 0u; ky < 3u; ky++) {
+        let p = i32(iy + params.pad_top) - i32(ky);
+        let oy = p >> 1u;
+        if (p < 0 || (p & 1) != 0 || oy >= i32(params.src_height)) {
+            continue;
+        }
+        for (var c4 = 0u; c4 < q; c4++) {
+            var seg: array<vec4<f32>, TW / 2u + 2u>;
+            for (var m = 0u; m < TW / 2u + 2u; m++) {
+                let ox = i32(ix0 / 2u + m) - 1;
+                let ok = ox >= 0 && ox < i32(params.src_width);
+                let at = select(0u, (u32(oy) * params.src_width + u32(ox)) * q + c4, ok);
+                seg[m] = select(vec4<f32>(0.0), src4[at], ok);
+            }
+            for (var kx = 0u; kx < 3u; kx++) {
+                let wb = (ky * 3u + kx) * params.src_channels + c4 * 4u;
+                let w0 = rgb_weights[wb];
+                let w1 = rgb_weights[wb + 1u];
+                let w2 = rgb_weights[wb + 2u];
+                let w3 = rgb_weights[wb + 3u];
+                for (var j = 0u; j < TW; j++) {
+                    let c = j + PL + 2u - kx;
+                    if ((c & 1u) == 0u) {
+                        let d = seg[c / 2u];
+                        acc[j] = fma(vec4<f32>(d.w), w3, fma(vec4<f32>(d.z), w2, fma(vec4<f32>(d.y), w1, fma(vec4<f32>(d.x), w0, acc[j]))));
+                    }
+                }
+            }
+        }
+    }
+    let cin = params.channels;
+    for (var j = 0u; j < n; j++) {
+        let at = (iy * params.in_width + ix0 + j) * cin;
+        for (var t = 0u; t < cin; t++) {
+            dst[at + t] = acc[j][t];
+        }
+    }
+}
+
+@compute @workgroup_size(64)
+fn conv2d_backward_input_rgb_s2(
+    @builtin(global_invocation_id) gid: vec3<u32>,
+    @builtin(num_workgroups) nwg: vec3<u32>,
+) {
+    let i = linear_id(gid, nwg);
+    switch params.pad_left {
+        case 0u: {
+            strip_rgb_s2(i, 0u);
+        }
+        case 1u: {
+            strip_rgb_s2(i, 1u);
+        }
+        default: {
+            strip_rgb_s2(i, 2u);
+        }
+    }
 }

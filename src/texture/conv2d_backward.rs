@@ -12,6 +12,10 @@
 //! `conv2d_backward_fold` then sums the padded gradient back onto the physical input (mirror
 //! images and 2x2 upsample blocks included): no atomics, deterministic.
 //!
+//! The predictor's stem (3 x 3, stride 2, zero padding, RGB in) skips the dilation, the
+//! transposed conv and the fold: `conv2d_backward_input_rgb_s2` gathers dx directly in strips
+//! of 16 pixels, the taps' parity folded at compile time (25 -> 11 ms per 256^2 view).
+//!
 //! Depthwise layers (the style predictor's, for the perceptual loss) with zero padding run a
 //! direct gather instead (`depthwise_conv2d_backward.wgsl`): with no channel sum to share, the
 //! transposed conv's dilation and fold only add work. Measured on lavapipe (2 shared cores,
@@ -27,6 +31,8 @@ use crate::texture::weights::{Activation, Conv2d, Pad, PadMode};
 
 pub static CONV2D_BACKWARD_KERNEL: Kernel = crate::kernel!("texture/conv2d_backward", 64);
 pub static DEPTHWISE_CONV2D_BACKWARD_KERNEL: Kernel = crate::kernel!("texture/depthwise_conv2d_backward", 64);
+/// `TW` in conv2d_backward.wgsl: dx pixels per invocation of `conv2d_backward_input_rgb_s2`.
+const RGB_S2_STRIP: u32 = 16;
 /// `TW` in depthwise_conv2d_backward.wgsl: dx pixels per invocation of the strip entry.
 const DEPTHWISE_BACKWARD_STRIP: u32 = 8;
 
@@ -72,9 +78,12 @@ pub struct ConvBackwardParams {
     pub grad_width: u32,
     /// input: dilate: the layer's stride
     pub stride: u32,
-    /// input: dilate: dy's rows and columns
+    /// input: dilate, rgb_s2: dy's rows and columns
     pub src_height: u32,
     pub src_width: u32,
+    /// input: rgb_s2: dy's channels
+    pub src_channels: u32,
+    pub _pad: [u32; 3],
 }
 
 /// One frozen conv layer's backward: the transposed conv (as a forward `GpuConv`) and the
@@ -102,6 +111,11 @@ pub struct GpuConvBackward {
     /// Depthwise ones: the 3 x 3s with channels divisible by 4, on the forward's strip kernel,
     /// several times faster than the gather on lavapipe.
     direct: Option<GpuConv>,
+    /// 3 x 3 stride-2 dense layers with zero padding, at most 4 inputs and outputs of a
+    /// multiple of 4 (the predictor's stem): the layer's weights as [3, 3, Cout, 4] (inputs
+    /// padded to 4) for `conv2d_backward_input_rgb_s2`, which replaces the dilation, the
+    /// transposed conv and the fold.
+    rgb_s2: Option<wgpu::Buffer>,
 }
 
 impl GpuConvBackward {
@@ -182,6 +196,26 @@ impl GpuConvBackward {
                 )
             })
             .transpose()?;
+        let rgb_s2 = (!layer.depthwise
+            && k == 3
+            && layer.stride == 2
+            && cin <= 4
+            && cout.is_multiple_of(4)
+            && layer.pad_mode == PadMode::Zero
+            && !layer.upsample_before
+            && p.left <= 2)
+            .then(|| {
+                let mut packed = vec![0f32; 9 * cout * 4];
+                for tap in 0..9 {
+                    for ci in 0..cin {
+                        for co in 0..cout {
+                            packed[(tap * cout + co) * 4 + ci] = layer.weight[(tap * cin + ci) * cout + co];
+                        }
+                    }
+                }
+                gpu.storage(&format!("{}.weight rgb_s2", layer.name), &packed)
+            })
+            .transpose()?;
         Ok(GpuConvBackward {
             name: layer.name.clone(),
             stride: layer.stride as u32,
@@ -196,6 +230,7 @@ impl GpuConvBackward {
                 .then(|| gpu.storage(&format!("{}.weight", layer.name), &layer.weight))
                 .transpose()?,
             direct,
+            rgb_s2,
         })
     }
 }
@@ -289,6 +324,27 @@ pub fn conv_layer_backward_input(
             entry,
             &[&u, &dy.buffer, weights, &dx.buffer],
             count(n)?,
+        );
+        return Ok(dx);
+    }
+    if let Some(weights) = &conv.rgb_s2 {
+        let dx = GpuMap::zeroed(
+            gpu,
+            &format!("{}.dx", conv.name),
+            in_height,
+            in_width,
+            conv.in_channels,
+        )?;
+        params.channels = conv.in_channels;
+        params.src_channels = conv.out_channels;
+        let u = gpu.uniform("conv backward params", &params);
+        let strips = in_height as u64 * in_width.div_ceil(RGB_S2_STRIP) as u64;
+        gpu.dispatch(
+            encoder,
+            &CONV2D_BACKWARD_KERNEL,
+            "conv2d_backward_input_rgb_s2",
+            &[&u, &dy.buffer, &dx.buffer, weights],
+            count(strips)?,
         );
         return Ok(dx);
     }
