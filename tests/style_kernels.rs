@@ -406,18 +406,33 @@ fn depthwise_conv2d_forward_matches_reference() {
         (5, 19, 12, 1, pad(1)),
         (11, 21, 8, 2, TF_SAME),
         (1, 1, 4, 1, pad(1)),
+        // With co-lanes unrolled, channel quads take the 8-lane entries (4 x 8 tiles, 8 quads
+        // per block): partial tiles and blocks, more than one block, both strides, odd sizes
+        // with TF-"SAME" and symmetric pads.
+        (13, 18, 144, 1, pad(1)),
+        (10, 9, 40, 2, TF_SAME),
+        (17, 11, 36, 2, pad(1)),
     ];
-    for (i, &(h, w, c, s, p)) in cases.iter().enumerate() {
-        let mode = if i == 5 { PadMode::Reflect } else { PadMode::Zero };
-        let k = if i == 7 { 1 } else { 3 };
-        let p = if k == 1 { pad(0) } else { p };
-        let l = layer(&mut rng, true, c, c, k, s, mode, p, false, Activation::Relu6);
-        let x = rng.map(h, w, c);
-        let want = reference::conv_layer_forward(&l, &x, None, None);
-        let got = run_conv(&gpu, &l, &x, ConvVariant::Tiled);
-        assert_eq!((got.height, got.width), (want.height, want.width));
-        let d = rel_diff(&got.data, &want.data);
-        assert!(d < 1e-5, "depthwise {h}x{w}x{c} s{s}: {d}");
+    for variant in [ConvVariant::Tiled, ConvVariant::CoLanesUnrolled] {
+        if !variant.available(&gpu) {
+            eprintln!(
+                "SKIPPED depthwise {variant:?}: not available on {}",
+                gpu.describe()
+            );
+            continue;
+        }
+        for (i, &(h, w, c, s, p)) in cases.iter().enumerate() {
+            let mode = if i == 5 { PadMode::Reflect } else { PadMode::Zero };
+            let k = if i == 7 { 1 } else { 3 };
+            let p = if k == 1 { pad(0) } else { p };
+            let l = layer(&mut rng, true, c, c, k, s, mode, p, false, Activation::Relu6);
+            let x = rng.map(h, w, c);
+            let want = reference::conv_layer_forward(&l, &x, None, None);
+            let got = run_conv(&gpu, &l, &x, variant);
+            assert_eq!((got.height, got.width), (want.height, want.width));
+            let d = rel_diff(&got.data, &want.data);
+            assert!(d < 1e-5, "depthwise {variant:?} {h}x{w}x{c} s{s}: {d}");
+        }
     }
     gpu.take_errors().expect("wgpu errors");
 }

@@ -51,6 +51,9 @@ UP_TH = 4
 # 6 rows in conv2d.rs). Residual conv 96^2 32 -> 32: 1 band 4.1 ms, 2 3.45, 3 3.3, 4 3.23, the
 # direct 4-row pair 4.1; 4 bands cost 1.3 s more compile than 2, 3 bands 0.5 s.
 WY_BANDS = 3
+# Output tile of the depthwise entries (entry_dw; DW_TILE in conv2d.rs).
+DW_TH = 4
+DW_TW = 8
 # Pixels per tile of the flat 1x1 entries (entry_flat1; FLAT_PIXELS in conv2d.rs).
 FLAT_PX = 32
 TW = 16  # output columns per tile, as the generic kernel
@@ -471,6 +474,64 @@ def entry_flat1(px, pair=False):
     w(f"    let n = min({px}u, last + 1u - p0);")
     for accn, _, _, blk in sets:
         epilogue_quads(w, [("0u", "true", "p0", "n", [f"{accn}[{l}]" for l in range(px)])], blk)
+    w("}")
+    return name, "\n".join(o)
+
+
+def entry_dw(s, th=DW_TH, tw=DW_TW):
+    """Depthwise 3x3 at stride s on channel quads: 8 lanes = 8 consecutive quads of one block
+    (co_blocks = ceil(C / 32)), a th x tw output tile, each of its s (th - 1) + 3 input rows
+    loaded once (as vec4s, lane = quad) and fed to every output row its taps reach; every
+    index a literal. The strip kernel (depthwise_conv2d_strip.wgsl) loads each row once per
+    output row and indexes its row buffer by loop variables. Weights [3, 3, C / 4] and bias
+    [C] as the depthwise layout; stores one vec4 per lane and pixel."""
+    name = f"depthwise_colanes_k3s{s}_forward"
+    row = s * (tw - 1) + 3
+    nrows = s * (th - 1) + 3
+    o = []
+    w = o.append
+    w(f"// depthwise 3x3, stride {s}, {th} x {tw} output tile, lanes = channel quads, each input row loaded once.")
+    prologue(w, name, th)
+    w(f"    let oy0 = (tile / params.tiles_x) * {th}u;")
+    w(f"    let ox0 = (tile % params.tiles_x) * {tw}u;")
+    w("    let c4 = params.out_channels / 4u;")
+    w("    let quad = block * 8u + lane;")
+    w("    let qc = min(quad, c4 - 1u);")
+    w("    let hl = logical_height();")
+    w("    let wl = logical_width();")
+    w(f"    let last_row = i32(params.out_height - 1u) * {s} + 2;")
+    w(f"    let last_col = i32(params.out_width - 1u) * {s} + 2;")
+    for l in range(row):
+        w(f"    let col{l} = source_index(min(i32(ox0 * {s}u) + {l}, last_col) - i32(params.pad_left), wl);")
+    for t in range(9):
+        w(f"    let w{t} = weights[{t}u * c4 + qc];")
+    w("    let b = vec4<f32>(bias[qc * 4u], bias[qc * 4u + 1u], bias[qc * 4u + 2u], bias[qc * 4u + 3u]);")
+    for r in range(th):
+        for c in range(tw):
+            w(f"    var a{r}_{c} = b;")
+    for j in range(nrows):
+        w("    {")
+        w(f"        let iy = source_index(min(i32(oy0 * {s}u) + {j}, last_row) - i32(params.pad_top), hl);")
+        w("        let row_base = iy * i32(params.in_width);")
+        for l in range(row):
+            w(f"        let v{l} = select(vec4<f32>(0.0), x4[select(0u, u32(row_base + col{l}) * c4 + qc, iy >= 0 && col{l} >= 0)], iy >= 0 && col{l} >= 0);")
+        for r in range(th):
+            ky = j - r * s
+            if not 0 <= ky < 3:
+                continue
+            for c in range(tw):
+                for kx in range(3):
+                    w(f"        a{r}_{c} = fma(v{c * s + kx}, w{ky * 3 + kx}, a{r}_{c});")
+        w("    }")
+    w("    if (quad < c4) {")
+    w(f"        let rows = min({th}u, params.out_height - oy0);")
+    w(f"        let cols = min({tw}u, params.out_width - ox0);")
+    for r in range(th):
+        for c in range(tw):
+            w(f"        if ({r}u < rows && {c}u < cols) {{")
+            w(f"            y4[((oy0 + {r}u) * params.out_width + ox0 + {c}u) * c4 + qc] = activate4(a{r}_{c});")
+            w("        }")
+    w("    }")
     w("}")
     return name, "\n".join(o)
 
@@ -937,6 +998,13 @@ def main():
     parts.append("// multiple of 8 channels).")
     parts.append("@group(0) @binding(4) var<storage, read_write> y4: array<vec4<f32>>; // [OH, OW, Cout / 4]")
     add(entry_wy(WY_BANDS))
+    parts.append("// Bias, activation of a quad (the depthwise entries).")
+    parts.append("fn activate4(v: vec4<f32>) -> vec4<f32> {")
+    parts.append("    let a = params.activation;")
+    parts.append("    return vec4<f32>(activate(v.x, a), activate(v.y, a), activate(v.z, a), activate(v.w, a));")
+    parts.append("}")
+    add(entry_dw(1))
+    add(entry_dw(2))
     add(entry_flat1(FLAT_PX))
     add(entry_flat1(FLAT_PX, pair=True))
     add(entry_up())

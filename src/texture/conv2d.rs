@@ -224,6 +224,10 @@ pub fn colanes_unrolled_entry(kernel: u32, stride: u32, cin: u32, cout: u32) -> 
     })
 }
 
+/// Output rows and columns of a `depthwise_colanes_k3s*` tile (`DW_TH`, `DW_TW` in
+/// tools/gen_colanes.py).
+const DW_TILE: [u32; 2] = [4, 8];
+
 /// Pixels of a `conv2d_colanes_k1s1v4f*` tile (`FLAT_PX` in tools/gen_colanes.py).
 const FLAT_PIXELS: u32 = 32;
 
@@ -706,9 +710,33 @@ fn conv2d_record(
     };
     if conv.depthwise {
         params.weight_channels = conv.out_channels;
+        let quads = conv.out_channels % 4 == 0 && conv.kernel == 3;
+        if variant == ConvVariant::CoLanesUnrolled && quads {
+            // 8 lanes = 8 channel quads over DW_TILE output tiles: depthwise_colanes_k3s*.
+            let [th, tw] = DW_TILE;
+            params.tiles_x = ow.div_ceil(tw);
+            params.co_blocks = (conv.out_channels / 4).div_ceil(8);
+            let groups = params.tiles_x as u64 * oh.div_ceil(th) as u64 * params.co_blocks as u64;
+            let groups = u32::try_from(groups).map_err(|_| too_many(groups))?;
+            let p = gpu.uniform("conv params", &params);
+            let entry = if conv.stride == 1 {
+                "depthwise_colanes_k3s1_forward"
+            } else {
+                "depthwise_colanes_k3s2_forward"
+            };
+            dispatch_groups(
+                gpu,
+                encoder,
+                &CONV2D_COLANES_UNROLLED_STORAGE_KERNEL,
+                entry,
+                &refs(&buffers(&conv.weights, &p)),
+                groups,
+            );
+            return Ok((y, None));
+        }
         let p = gpu.uniform("conv params", &params);
         let b = buffers(&conv.weights, &p);
-        if conv.out_channels % 4 == 0 && conv.kernel == 3 {
+        if quads {
             let strips = oh as u64 * ow.div_ceil(DEPTHWISE_STRIP) as u64;
             let n = strips * (conv.out_channels / 4) as u64;
             let n = u32::try_from(n).map_err(|_| too_many(n))?;
