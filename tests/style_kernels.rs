@@ -609,14 +609,16 @@ fn style_kernel_sizes_match_wgsl() {
                 .trim_start_matches("texture/")
                 .trim_end_matches("_uniform")
                 .trim_end_matches("_storage");
-            // The unrolled co-lanes module holds the generic entry, one per (k, stride) and the
-            // lanes-are-input-channels entry.
+            // The unrolled co-lanes module holds the generic entry, one per (k, stride), the
+            // lanes-are-input-channels entry and the 8-lane depthwise entries (forward, and the
+            // stride-2 input gradient).
             let unrolled = op.ends_with("_unrolled");
             let op = op.trim_end_matches("_unrolled");
             assert!(
                 (entry.name.starts_with(&format!("{op}_"))
                     || unrolled && entry.name.starts_with("conv2d_cilanes_"))
-                    && entry.name.contains("_forward"),
+                    && entry.name.contains("_forward")
+                    || unrolled && entry.name.starts_with("depthwise_colanes_"),
                 "{}",
                 entry.name
             );

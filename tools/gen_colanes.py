@@ -536,6 +536,70 @@ def entry_dw(s, th=DW_TH, tw=DW_TW):
     return name, "\n".join(o)
 
 
+def entry_dw_backward_s2(th=DW_TH, tw=DW_TW):
+    """The input gradient of a depthwise 3x3 at stride 2 with zero padding, as a gather on
+    channel quads: dx[iy, ix] = sum w[ky, kx] dy[(iy + pad_top - ky) / 2, (ix + pad_left -
+    kx) / 2] over the exact divisions. Tiles are th x tw pixels of the padded grid (u = iy +
+    pad_top, v = ix + pad_left) starting at even u0, v0, so which taps reach which pixel is
+    known here: pixel (r, c) of the tile reads dy row u0 / 2 + m - 1 through ky = r - 2m + 2,
+    and column v0 / 2 + n - 1 through kx = c - 2n + 2. Each of the th / 2 + 1 dy rows is
+    loaded once. Reads dy as x4 ([in_height, in_width] = dy's size), the layer's weights [3, 3,
+    C / 4]; writes dx as y4 ([out_height, out_width] = dx's size); tiles_x counts tiles of the
+    padded width."""
+    assert th % 2 == 0 and tw % 2 == 0
+    name = "depthwise_colanes_backward_k3s2"
+    rows, cols = th // 2 + 1, tw // 2 + 1
+    o = []
+    w = o.append
+    w(f"// depthwise 3x3 stride 2 input gradient, {th} x {tw} tiles of the padded grid, lanes = channel quads.")
+    prologue(w, name, th, height="(params.out_height + params.pad_top)")
+    w(f"    let u0 = (tile / params.tiles_x) * {th}u;")
+    w(f"    let v0 = (tile % params.tiles_x) * {tw}u;")
+    w("    let c4 = params.out_channels / 4u;")
+    w("    let quad = block * 8u + lane;")
+    w("    let qc = min(quad, c4 - 1u);")
+    for n in range(cols):
+        w(f"    let ox{n} = i32(v0 / 2u + {n}u) - 1;")
+        w(f"    let okc{n} = ox{n} >= 0 && ox{n} < i32(params.in_width);")
+    for t in range(9):
+        w(f"    let w{t} = weights[{t}u * c4 + qc];")
+    for r in range(th):
+        for c in range(tw):
+            w(f"    var a{r}_{c} = vec4<f32>(0.0);")
+    for m in range(rows):
+        w("    {")
+        w(f"        let oy = i32(u0 / 2u + {m}u) - 1;")
+        w("        let okr = oy >= 0 && oy < i32(params.in_height);")
+        w("        let row_base = oy * i32(params.in_width);")
+        for n in range(cols):
+            w(f"        let v{n} = select(vec4<f32>(0.0), x4[select(0u, u32(row_base + ox{n}) * c4 + qc, okr && okc{n})], okr && okc{n});")
+        for r in range(th):
+            ky = r - 2 * m + 2
+            if not 0 <= ky < 3:
+                continue
+            for c in range(tw):
+                for n in range(cols):
+                    kx = c - 2 * n + 2
+                    if 0 <= kx < 3:
+                        w(f"        a{r}_{c} = fma(v{n}, w{ky * 3 + kx}, a{r}_{c});")
+        w("    }")
+    w("    if (quad < c4) {")
+    for r in range(th):
+        w(f"        let iy{r} = i32(u0 + {r}u) - i32(params.pad_top);")
+        w(f"        let okr{r} = iy{r} >= 0 && iy{r} < i32(params.out_height);")
+    for c in range(tw):
+        w(f"        let ix{c} = i32(v0 + {c}u) - i32(params.pad_left);")
+        w(f"        let okx{c} = ix{c} >= 0 && ix{c} < i32(params.out_width);")
+    for r in range(th):
+        for c in range(tw):
+            w(f"        if (okr{r} && okx{c}) {{")
+            w(f"            y4[(u32(iy{r}) * params.out_width + u32(ix{c})) * c4 + qc] = a{r}_{c};")
+            w("        }")
+    w("    }")
+    w("}")
+    return name, "\n".join(o)
+
+
 def entry_wy(bands, pre=False):
     """3x3, stride 1, two 8-channel blocks per lane (as entry_rows(3, 1, pair=True)), with
     Winograd F(2, 3) along y: each band of 2 output rows reads 4 input rows d0..d3, turns them
@@ -1005,6 +1069,7 @@ def main():
     parts.append("}")
     add(entry_dw(1))
     add(entry_dw(2))
+    add(entry_dw_backward_s2())
     add(entry_flat1(FLAT_PX))
     add(entry_flat1(FLAT_PX, pair=True))
     add(entry_up())

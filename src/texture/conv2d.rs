@@ -226,7 +226,7 @@ pub fn colanes_unrolled_entry(kernel: u32, stride: u32, cin: u32, cout: u32) -> 
 
 /// Output rows and columns of a `depthwise_colanes_k3s*` tile (`DW_TH`, `DW_TW` in
 /// tools/gen_colanes.py).
-const DW_TILE: [u32; 2] = [4, 8];
+pub const DW_TILE: [u32; 2] = [4, 8];
 
 /// Pixels of a `conv2d_colanes_k1s1v4f*` tile (`FLAT_PX` in tools/gen_colanes.py).
 const FLAT_PIXELS: u32 = 32;

@@ -25,7 +25,9 @@
 //! depthwise forward kernel, then the fold.
 
 use crate::gpu::{Gpu, GpuError, Kernel};
-use crate::texture::conv2d::{conv2d_forward, ConvVariant, GpuConv};
+use crate::texture::conv2d::{
+    conv2d_forward, ConvParams, ConvVariant, GpuConv, CONV2D_COLANES_UNROLLED_STORAGE_KERNEL, DW_TILE,
+};
 use crate::texture::gpu_map::GpuMap;
 use crate::texture::weights::{Activation, Conv2d, Pad, PadMode};
 
@@ -308,8 +310,41 @@ pub fn conv_layer_backward_input(
                 _pad: [0; 3],
             },
         );
+        let quads = s == 2 && k == 3 && conv.in_channels.is_multiple_of(4);
+        if quads && variant == ConvVariant::CoLanesUnrolled && variant.available(gpu) {
+            // 8 lanes = 8 channel quads over DW_TILE tiles of the padded grid.
+            let [th, tw] = DW_TILE;
+            let c4 = conv.in_channels / 4;
+            let params = ConvParams {
+                in_height: dy.height,
+                in_width: dy.width,
+                in_channels: conv.in_channels,
+                out_height: in_height,
+                out_width: in_width,
+                out_channels: conv.in_channels,
+                kernel: 3,
+                stride: 2,
+                pad_top: p.top as u32,
+                pad_left: p.left as u32,
+                tiles_x: (in_width + p.left as u32).div_ceil(tw),
+                co_blocks: c4.div_ceil(8),
+                ..Default::default()
+            };
+            let groups = params.tiles_x as u64
+                * (in_height + p.top as u32).div_ceil(th) as u64
+                * params.co_blocks as u64;
+            let u = gpu.uniform("depthwise backward params", &params);
+            gpu.dispatch_numbered(
+                encoder,
+                &CONV2D_COLANES_UNROLLED_STORAGE_KERNEL,
+                "depthwise_colanes_backward_k3s2",
+                &[(0, &u), (1, &dy.buffer), (2, weights), (4, &dx.buffer)],
+                count(groups * CONV2D_COLANES_UNROLLED_STORAGE_KERNEL.workgroup_size as u64)?,
+            );
+            return Ok(dx);
+        }
         // Stride 2, 3 x 3, channel quads: vec4 strips of DEPTHWISE_BACKWARD_STRIP pixels.
-        let strips = s == 2 && k == 3 && conv.in_channels.is_multiple_of(4) && p.left <= 2;
+        let strips = quads && p.left <= 2;
         let (entry, n) = if strips {
             let n = in_height as u64
                 * in_width.div_ceil(DEPTHWISE_BACKWARD_STRIP) as u64
