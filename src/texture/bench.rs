@@ -81,17 +81,15 @@ fn bench_layers(
         };
         let x = GpuMap::zeroed(gpu, "bench input", h, w, c)?;
         let (oh, ow) = conv.output_size(h, w)?;
-        // Depthwise has one kernel: time it once.
-        let vs: &[ConvVariant] = if conv.depthwise {
-            &[ConvVariant::Tiled]
-        } else {
-            variants
-        };
-        for &v in vs {
+        for &v in variants {
             let (_, ms) = time_median(gpu, 3, &mut |enc| {
                 conv2d_forward(gpu, enc, conv, &x, Activation::None, v).map(|_| ())
             })?;
-            let kind = if conv.depthwise { "depthwise" } else { v.name() };
+            let kind = if conv.depthwise {
+                format!("depthwise, {}", v.name())
+            } else {
+                v.name().to_string()
+            };
             out.push((
                 format!(
                     "conv {}/{} {h}x{w}{} {}->{} k{} s{} ({kind}) ms",

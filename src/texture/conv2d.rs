@@ -30,6 +30,11 @@
 //!   outputs a multiple of 4 or 16 channels): 10-16% on the layers writing 384^2 maps;
 //! - FMAs as outer products per (input channel, column) in the 9x9 RGB, stride-2 pair and
 //!   residual entries: 7-13%;
+//! - 1x1 at stride 1 (the predictor's expand and project layers) on flat tiles of 32 pixels
+//!   of the map taken as one row (`conv2d_colanes_k1s1v4f[p2]`), outer products and quad
+//!   stores: the predictor's 1x1s 75 -> 30 ms (16-column tiles left half of an 8 x 8 map idle);
+//! - depthwise 3x3 on channel quads with 8 lanes = 8 quads (`depthwise_colanes_k3s*`), each
+//!   input row loaded once per tile: 2-3x the strip kernel;
 //! - `..nr_` twins that apply the producer's norm + ReLU as they load
 //!   (`conv2d_forward_normed`), so that norm's apply pass is skipped;
 //! - the residual, x2 + 3x3 and lanes-are-input-channels entries also write each tile's norm
@@ -542,8 +547,8 @@ fn activation_code(a: Activation) -> u32 {
 }
 
 /// Records `y = activation(conv(pad(upsample?(x))) + bias)` into `encoder`; returns y.
-/// Depthwise layers have one kernel and ignore `variant`; a variant the device lacks falls
-/// back to `Tiled`. `activation` is the layer's own, or `None` when a norm follows.
+/// Depthwise layers run the strip kernel, or with `CoLanesUnrolled` and channel quads the
+/// 8-lane depthwise entries; a variant the device lacks falls back to `Tiled`. `activation` is the layer's own, or `None` when a norm follows.
 pub fn conv2d_forward(
     gpu: &Gpu,
     encoder: &mut wgpu::CommandEncoder,
