@@ -28,7 +28,7 @@ fn gain(v: vec4<f32>) -> vec4<f32> {
             return select(vec4<f32>(0.0), vec4<f32>(1.0), v > vec4<f32>(0.0));
         }
         case 2u: {
-            return select(vec4<f32>(0.0), vec4<f32>(1.0), v > vec4<f32>(0.0) & v < vec4<f32>(6.0));
+            return select(vec4<f32>(0.0), vec4<f32>(1.0), (v > vec4<f32>(0.0)) & (v < vec4<f32>(6.0)));
         }
         case 3u: {
             return v * (1.0 - v);
