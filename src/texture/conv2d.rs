@@ -818,11 +818,7 @@ fn conv2d_record(
             let tiles = groups / params.co_blocks;
             let st = stats_for(gpu, &mut params, entry, want_stats, tiles, conv.out_channels)?;
             let p = gpu.uniform("conv params", &params);
-            let kernel = if *uniform {
-                &CONV2D_COLANES_UNROLLED_UNIFORM_KERNEL
-            } else {
-                &CONV2D_COLANES_UNROLLED_STORAGE_KERNEL
-            };
+            let kernel = unrolled_kernel(*uniform);
             let b = buffers(weights, &p);
             let (entry, bindings) = with_pre(entry, &b, pre, st.0.as_ref());
             dispatch_numbered(gpu, encoder, kernel, entry, &bindings, groups);
@@ -839,11 +835,7 @@ fn conv2d_record(
             let groups = params.tiles_x as u64 * params.co_blocks as u64;
             let groups = u32::try_from(groups).map_err(|_| too_many(groups))?;
             let p = gpu.uniform("conv params", &params);
-            let kernel = if *uniform {
-                &CONV2D_COLANES_UNROLLED_UNIFORM_KERNEL
-            } else {
-                &CONV2D_COLANES_UNROLLED_STORAGE_KERNEL
-            };
+            let kernel = unrolled_kernel(*uniform);
             let b = buffers(weights, &p);
             dispatch_numbered(
                 gpu,
@@ -874,8 +866,7 @@ fn conv2d_record(
             let kernel = match (unrolled.is_some(), *uniform) {
                 (false, true) => &CONV2D_COLANES_UNIFORM_KERNEL,
                 (false, false) => &CONV2D_COLANES_STORAGE_KERNEL,
-                (true, true) => &CONV2D_COLANES_UNROLLED_UNIFORM_KERNEL,
-                (true, false) => &CONV2D_COLANES_UNROLLED_STORAGE_KERNEL,
+                (true, uniform) => unrolled_kernel(uniform),
             };
             let b = buffers(weights, &p);
             let (entry, bindings) = with_pre(entry, &b, pre, st.0.as_ref());
@@ -899,6 +890,15 @@ fn conv2d_record(
         }
     }
     Ok((y, stats))
+}
+
+/// The unrolled co-lanes module whose weights binding is uniform (64 KiB) or storage.
+fn unrolled_kernel(uniform: bool) -> &'static Kernel {
+    if uniform {
+        &CONV2D_COLANES_UNROLLED_UNIFORM_KERNEL
+    } else {
+        &CONV2D_COLANES_UNROLLED_STORAGE_KERNEL
+    }
 }
 
 /// Whether an unrolled entry has the `stats_out` binding (tools/gen_colanes.py: entry_wy,

@@ -282,34 +282,23 @@ pub fn conv_layer_backward_input(
     let count = |n: u64| {
         u32::try_from(n).map_err(|_| GpuError::Limit(format!("conv '{}' backward: {n} values", conv.name)))
     };
+    // The gradient's map, for every path but the direct conv (which makes its own).
+    let new_dx = || {
+        GpuMap::zeroed(
+            gpu,
+            &format!("{}.dx", conv.name),
+            in_height,
+            in_width,
+            conv.in_channels,
+        )
+    };
     if let Some(direct) = &conv.direct {
         let dx = conv2d_forward(gpu, encoder, direct, dy, Activation::None, variant)?;
         debug_assert!(dx.height == in_height && dx.width == in_width);
         return Ok(dx);
     }
     if let Some(weights) = &conv.depthwise_gather {
-        let dx = GpuMap::zeroed(
-            gpu,
-            &format!("{}.dx", conv.name),
-            in_height,
-            in_width,
-            conv.in_channels,
-        )?;
-        let u = gpu.uniform(
-            "depthwise backward params",
-            &DepthwiseBackwardParams {
-                in_height,
-                in_width,
-                channels: conv.in_channels,
-                out_height: dy.height,
-                out_width: dy.width,
-                kernel: k,
-                stride: s,
-                pad_top: p.top as u32,
-                pad_left: p.left as u32,
-                _pad: [0; 3],
-            },
-        );
+        let dx = new_dx()?;
         let quads = s == 2 && k == 3 && conv.in_channels.is_multiple_of(4);
         if quads && variant == ConvVariant::CoLanesUnrolled && variant.available(gpu) {
             // 8 lanes = 8 channel quads over DW_TILE tiles of the padded grid.
@@ -343,6 +332,21 @@ pub fn conv_layer_backward_input(
             );
             return Ok(dx);
         }
+        let u = gpu.uniform(
+            "depthwise backward params",
+            &DepthwiseBackwardParams {
+                in_height,
+                in_width,
+                channels: conv.in_channels,
+                out_height: dy.height,
+                out_width: dy.width,
+                kernel: k,
+                stride: s,
+                pad_top: p.top as u32,
+                pad_left: p.left as u32,
+                _pad: [0; 3],
+            },
+        );
         // Stride 2, 3 x 3, channel quads: vec4 strips of DEPTHWISE_BACKWARD_STRIP pixels.
         let strips = quads && p.left <= 2;
         let (entry, n) = if strips {
@@ -363,13 +367,7 @@ pub fn conv_layer_backward_input(
         return Ok(dx);
     }
     if let Some(weights) = &conv.rgb_s2 {
-        let dx = GpuMap::zeroed(
-            gpu,
-            &format!("{}.dx", conv.name),
-            in_height,
-            in_width,
-            conv.in_channels,
-        )?;
+        let dx = new_dx()?;
         params.channels = conv.in_channels;
         params.src_channels = conv.out_channels;
         let u = gpu.uniform("conv backward params", &params);
@@ -401,13 +399,7 @@ pub fn conv_layer_backward_input(
     };
     let dpad = conv2d_forward(gpu, encoder, &conv.transposed, &spread, Activation::None, variant)?;
     debug_assert!(dpad.height <= ph && dpad.width <= pw);
-    let dx = GpuMap::zeroed(
-        gpu,
-        &format!("{}.dx", conv.name),
-        in_height,
-        in_width,
-        conv.in_channels,
-    )?;
+    let dx = new_dx()?;
     params.channels = conv.in_channels;
     params.grad_height = dpad.height;
     params.grad_width = dpad.width;
