@@ -79,6 +79,11 @@ fn main() -> Result<(), String> {
         },
         carried_em: env::<u32>("CARRIED").map(|v| v != 0).unwrap_or(d.carried_em),
         keep_best: env::<u32>("KEEP").map(|v| v != 0).unwrap_or(d.keep_best),
+        adam_steps: env("ADAM").unwrap_or(d.adam_steps),
+        weight_width: env("WIDTH").unwrap_or(d.weight_width),
+        part_weight: env("PARTW").unwrap_or(d.part_weight),
+        stiffness: env("STIFF").unwrap_or(d.stiffness),
+        smoothness: env("SMOOTH").unwrap_or(d.smoothness),
         ..d
     };
     eprintln!("{params:?}");
@@ -94,6 +99,7 @@ fn main() -> Result<(), String> {
         }
     }
     let mut rows = Vec::new();
+    let mut gains = Vec::new();
     for (name, source, target) in &jobs {
         let t0 = std::time::Instant::now();
         let (result, trace) = if std::env::var("STYLENET_GEOMETRY_INIT").as_deref() == Ok("network") {
@@ -139,20 +145,27 @@ fn main() -> Result<(), String> {
         )
         .map_err(|e| e.to_string())?;
         let affine = eval::affine_baseline_mesh(source, &q.affine).map_err(|e| e.to_string())?;
+        let norm = fit::Normalization::of(source).map_err(|e| e.to_string())?;
+        let parts = fit::part_colored(&result, &norm, &trace.ellipsoids).map_err(|e| e.to_string())?;
+        let flips = stylenet::geometry::known::flipped_triangles(source, &result.positions);
         for (suffix, mesh) in [
             ("source", source),
             ("target", target),
             ("result", &result),
             ("affine", &affine),
+            ("parts", &parts),
         ] {
             let glb = io::export_glb(mesh)?;
             std::fs::write(out.join(format!("{name}.{suffix}.glb")), glb).map_err(|e| e.to_string())?;
         }
+        let gain = 1.0 - q.ratio_result / q.ratio_affine;
+        gains.push(gain);
         let line = format!(
-            "| {name} | {:.0} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} | {} |",
+            "| {name} | {:.0} | {:.3} | {:.3} | {:.1}% | {:.3} | {:.3} | {:.3} | {flips} | {} |",
             q.target_yaw_degrees,
             q.ratio_result,
             q.ratio_affine,
+            100.0 * gain,
             q.detail_change_result,
             q.detail_change_affine,
             eval::detail_allowance(q.detail_change_affine),
@@ -169,10 +182,18 @@ fn main() -> Result<(), String> {
         );
         rows.push(line);
     }
-    println!("| pair | target yaw (deg) | fit ratio | affine ratio | fit detail (rad) | affine detail (rad) | allowance (rad) | bar |");
-    println!("|---|---|---|---|---|---|---|---|");
+    println!("| pair | target yaw (deg) | fit ratio | affine ratio | gain over affine | fit detail (rad) | affine detail (rad) | allowance (rad) | flipped | bar |");
+    println!("|---|---|---|---|---|---|---|---|---|---|");
     for r in rows {
         println!("{r}");
     }
+    let n = gains.len().max(1) as f32;
+    println!();
+    println!(
+        "mean gain over the ICP affine {:.1}% (min {:.1}%) over {} pairs",
+        100.0 * gains.iter().sum::<f32>() / n,
+        100.0 * gains.iter().copied().fold(f32::INFINITY, f32::min),
+        gains.len()
+    );
     Ok(())
 }

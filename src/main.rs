@@ -227,9 +227,14 @@ struct StageArgs {
     /// Parts (ellipsoids) per shape.
     #[arg(long, default_value_t = 8)]
     parts: u32,
-    /// Optimization steps.
-    #[arg(long, default_value_t = 100)]
+    /// Geometry iterations: fit mode's direct solver at most (it stops once converged);
+    /// network mode's steps on the network's head.
+    #[arg(long, default_value_t = stylenet::geometry::fit::FitParams::DEFAULT_STEPS)]
     steps: u32,
+    /// How much of the target's geometric style to take: 0 keeps the source's shape, 1 the
+    /// fit, up to 1.5 exaggerates it (each part's affine interpolated in polar form).
+    #[arg(long, default_value_t = 1.0, value_name = "S")]
+    geometry_strength: f32,
     /// Surface samples per shape.
     #[arg(long, default_value_t = 2048)]
     points: u32,
@@ -265,6 +270,7 @@ impl StageArgs {
                 points: self.points,
                 seed: self.seed,
                 target_yaw: self.target_yaw.map(f32::to_radians),
+                strength: self.geometry_strength,
                 ..Default::default()
             },
             geometry_init: match self.geometry_init.as_str() {

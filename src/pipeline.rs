@@ -274,7 +274,10 @@ pub async fn run(
     // Fit mode's field, kept for the joint stage's geometry path.
     let mut fit_state = None;
     if options.geometry {
-        let steps = options.fit.steps;
+        let steps = match options.geometry_init {
+            GeometryInit::Fit => options.fit.total_steps(),
+            GeometryInit::Network { .. } => options.fit.steps,
+        };
         let mut on_step = |step, loss| on_progress(Progress::Geometry { step, steps, loss });
         let (warped, trace, mode) = match options.geometry_init {
             GeometryInit::Fit => {

@@ -508,6 +508,7 @@ struct StylizeOptions {
     texture: Option<bool>,
     size: Option<u32>,
     finetune_steps: Option<u32>,
+    geometry_strength: Option<f32>,
 }
 
 /// Caps that keep a typo from hanging the tab. A step's cost grows about with points squared:
@@ -562,6 +563,7 @@ fn parse_options(json: &str) -> Result<RunParams, JsError> {
     params.steps = options.steps.unwrap_or(params.steps);
     params.points = options.points.unwrap_or(params.points);
     params.seed = options.seed.unwrap_or(params.seed);
+    params.strength = options.geometry_strength.unwrap_or(params.strength);
     let run = RunParams {
         fit: params,
         geometry: options.geometry.unwrap_or(true),
@@ -571,8 +573,14 @@ fn parse_options(json: &str) -> Result<RunParams, JsError> {
     };
     let problem = if !(1..=16).contains(&params.parts) {
         Some(format!("parts is {}: use 1 to 16", params.parts))
-    } else if !(1..=MAX_STEPS).contains(&params.steps) {
-        Some(format!("steps is {}: use 1 to {MAX_STEPS}", params.steps))
+    } else if params.steps > MAX_STEPS {
+        Some(format!("steps is {}: use 0 to {MAX_STEPS}", params.steps))
+    } else if !(0.0..=crate::geometry::strength::MAX_STRENGTH).contains(&params.strength) {
+        Some(format!(
+            "geometry_strength is {}: use 0 (the source's shape) to {}",
+            params.strength,
+            crate::geometry::strength::MAX_STRENGTH
+        ))
     } else if params.points < 16 * params.parts || params.points > MAX_POINTS {
         Some(format!(
             "points is {}: use {} (16 per part) to {MAX_POINTS}",

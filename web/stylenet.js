@@ -76,7 +76,9 @@ async function modelFiles(input, what) {
  * @param {File|Blob|Uint8Array|ArrayBuffer|File[]|FileList} args.source the model to restyle
  * @param {File|Blob|Uint8Array|ArrayBuffer|File[]|FileList} args.target the model whose style to take
  * @param {{parts?: number, steps?: number, points?: number, seed?: number, geometry?: boolean,
- *   texture?: boolean, size?: number, finetune_steps?: number}} [args.options] parts 1..16
+ *   texture?: boolean, size?: number, finetune_steps?: number, geometry_strength?: number}}
+ *   [args.options] geometry_strength: 0 keeps the source's shape, 1 (default) the fit, up to 1.5
+ *   exaggerates it; parts 1..16
  *   (default 8), steps (100), points (2048), seed (1), geometry (true), texture (true), size:
  *   the texture stage's working size (512), finetune_steps: joint fine-tuning of the texture
  *   through renders of the result (10, over 4 views of 128^2; 0 turns it off)

@@ -30,6 +30,13 @@ pub fn check_options(options: &Options) -> Result<(), Failure> {
             "--no-geometry with --no-texture leaves nothing to do".into(),
         ));
     }
+    let strength = options.fit.strength;
+    if !(0.0..=stylenet::geometry::strength::MAX_STRENGTH).contains(&strength) {
+        return Err(Failure::Usage(format!(
+            "--geometry-strength {strength}: expected 0 to {}",
+            stylenet::geometry::strength::MAX_STRENGTH
+        )));
+    }
     if options.finetune {
         if !(1..=64).contains(&options.views) {
             return Err(Failure::Usage(format!(
@@ -137,7 +144,10 @@ pub fn run_with_progress(
     style: Result<Style, String>,
     options: &Options,
 ) -> Result<Outcome, Failure> {
-    let bar = indicatif::ProgressBar::new(options.fit.steps as u64);
+    let bar = indicatif::ProgressBar::new(match options.geometry_init {
+        stylenet::pipeline::GeometryInit::Fit => options.fit.total_steps(),
+        stylenet::pipeline::GeometryInit::Network { .. } => options.fit.steps,
+    } as u64);
     let style_bar = |template: &str| {
         indicatif::ProgressStyle::with_template(template)
             .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar())

@@ -18,6 +18,9 @@ use glam::{Mat3, Vec3};
 pub const YAW_CANDIDATES: u32 = 8;
 /// Golden-section steps of the refinement; the bracket shrinks to 45 * 0.618^10 ~ 0.4 degrees.
 const REFINE_STEPS: u32 = 10;
+/// How much better (as a ratio of Chamfers) a turned target must score than the unturned one,
+/// and a refined yaw than its coarse candidate, to be chosen.
+const YAW_MARGIN: f32 = 1.10;
 
 /// The map from a shape's own frame to the common one: turn by `yaw` radians about +Y, then
 /// normalize (bounding-box centre of the turned shape, unit diagonal).
@@ -76,15 +79,21 @@ pub fn align_target(
         Ok((chamfer_l1(source, &turned), frame))
     };
     let step = std::f32::consts::TAU / YAW_CANDIDATES as f32;
-    let mut best: Option<(f32, Frame)> = None;
+    let mut scored = Vec::with_capacity(YAW_CANDIDATES as usize);
     for i in 0..YAW_CANDIDATES {
-        let s = score(i as f32 * step)?;
-        // First of equal scores wins, so ties (a shape symmetric under a half turn) keep the
-        // smaller yaw and the result does not depend on float noise.
-        if best.is_none_or(|(b, _)| s.0 < b) {
-            best = Some(s);
-        }
+        scored.push(score(i as f32 * step)?);
     }
+    // The model as given (yaw 0) wins unless another candidate is clearly better: assets
+    // mostly share glTF's axes, and a shape stretched part by part (what the geometric style
+    // is) can score a few percent lower under a turn it does not have. Among the others the
+    // first of equal scores wins, so ties (a shape symmetric under a half turn) keep the
+    // smaller yaw and the result does not depend on float noise.
+    let lowest = scored.iter().map(|s| s.0).fold(f32::INFINITY, f32::min);
+    let best = if scored[0].0 <= YAW_MARGIN * lowest {
+        Some(scored[0])
+    } else {
+        scored.iter().copied().find(|s| s.0 == lowest)
+    };
     let (mut best_score, mut best_frame) = best.ok_or_else(|| GpuError::Limit("no yaw candidates".into()))?;
     // Golden-section search within half a candidate step either side; keeps the coarse winner
     // when the refinement finds nothing better (the score need not be unimodal there).
@@ -106,11 +115,12 @@ pub fn align_target(
             f2 = score(x2)?;
         }
     }
-    // A refined yaw must beat the candidate by 1%: below that the difference is sampling
-    // noise, and a round yaw (a model already facing the source's way) is the better guess.
+    // A refined yaw must beat the candidate by the same margin: below that the difference is
+    // sampling noise or the shapes' own difference, and a round yaw (a model already facing
+    // the source's way) is the better guess.
     let coarse = best_score;
     for f in [f1, f2] {
-        if f.0 < best_score && f.0 < 0.99 * coarse {
+        if f.0 < best_score && f.0 * YAW_MARGIN < coarse {
             (best_score, best_frame) = f;
         }
     }

@@ -208,7 +208,7 @@ pub fn bench_geometry(gpu: &Gpu) -> Result<Vec<(String, f64)>, GpuError> {
     }
 
     let (source, target) = crate::demo::demo_pair();
-    let fit_ms = |steps: u32| -> Result<f64, GpuError> {
+    let fit_ms = |steps: u32, adam_steps: u32| -> Result<f64, GpuError> {
         let start = Instant::now();
         fit_warp_traced(
             gpu,
@@ -216,19 +216,25 @@ pub fn bench_geometry(gpu: &Gpu) -> Result<Vec<(String, f64)>, GpuError> {
             &target,
             FitParams {
                 steps,
+                adam_steps,
                 ..FitParams::default()
             },
         )?;
         Ok(start.elapsed().as_secs_f64() * 1e3)
     };
-    let setup = fit_ms(0)?;
-    let five = fit_ms(5)?;
+    let setup = fit_ms(0, 0)?;
+    let solved = fit_ms(FitParams::default().steps, 0)?;
+    let five = fit_ms(0, 5)?;
     figures.push((
         "fit_warp setup (sampling, EM, matching, final warp) demo pair P=2048 K=8 ms".to_string(),
         setup,
     ));
     figures.push((
-        "fit_warp one optimization step demo pair P=2048 K=8 ms".to_string(),
+        "fit_warp direct solve (default iterations, CPU) demo pair P=2048 K=8 ms".to_string(),
+        solved - setup,
+    ));
+    figures.push((
+        "fit_warp one Adam step (GPU loss) demo pair P=2048 K=8 ms".to_string(),
         (five - setup) / 5.0,
     ));
     gpu.take_errors()?;
@@ -424,8 +430,9 @@ pub fn bench_network(gpu: &Gpu) -> Result<Vec<(String, f64)>, GpuError> {
         figures.push((format!("network mode 20 optimization steps {label} ms"), twenty));
     }
     // Fit mode (the default of `stylize`) on the 20K-face source, P = 2,048: setup (EM fits,
-    // yaw search, symmetry planes, the first loss), a step, 20 steps, and what follows the
-    // last step (the warp of the full-resolution mesh and its readback).
+    // yaw search, symmetry planes, the global affine) with the first solver iteration, the
+    // rest of the solve, and what follows it (the warp of the full-resolution mesh and its
+    // readback).
     let label = format!("demo pair ({} source triangles) P=2048", big.triangle_count());
     let mut stamps = Vec::new();
     let start = Instant::now();
@@ -433,30 +440,23 @@ pub fn bench_network(gpu: &Gpu) -> Result<Vec<(String, f64)>, GpuError> {
         gpu,
         &big,
         &target,
-        FitParams {
-            steps: 21,
-            ..FitParams::default()
-        },
+        FitParams::default(),
         &mut |_, _| {
             stamps.push(start.elapsed().as_secs_f64() * 1e3);
             true
         },
     ))?;
     let end_ms = start.elapsed().as_secs_f64() * 1e3;
-    let mut steps: Vec<f64> = stamps.windows(2).map(|w| w[1] - w[0]).collect();
-    steps.sort_by(|a, b| a.total_cmp(b));
-    figures.push((format!("fit mode setup + first step {label} ms"), stamps[0]));
+    let first = stamps.first().copied().unwrap_or(end_ms);
+    let last = stamps.last().copied().unwrap_or(end_ms);
+    figures.push((format!("fit mode setup + first solver iteration {label} ms"), first));
     figures.push((
-        format!("fit mode one optimization step (median of 20) {label} ms"),
-        steps[steps.len() / 2],
+        format!("fit mode rest of the solve ({} progress steps) {label} ms", stamps.len()),
+        last - first,
     ));
     figures.push((
-        format!("fit mode 20 optimization steps {label} ms"),
-        stamps[20] - stamps[0],
-    ));
-    figures.push((
-        format!("fit mode after the last step (warp of the full mesh) {label} ms"),
-        end_ms - stamps[20],
+        format!("fit mode after the solve (warp of the full mesh) {label} ms"),
+        end_ms - last,
     ));
     // The warp alone (skinning + LBS of every vertex, normals, readback), median of 5.
     let norm = crate::geometry::fit::Normalization::of(&big)?;

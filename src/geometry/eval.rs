@@ -68,10 +68,10 @@ pub fn detail_allowance(affine: f32) -> f32 {
 }
 
 /// An R*-tree of a cloud's points, for nearest-neighbour queries.
-struct Cloud(rstar::RTree<rstar::primitives::GeomWithData<[f32; 3], u32>>);
+pub(crate) struct Cloud(rstar::RTree<rstar::primitives::GeomWithData<[f32; 3], u32>>);
 
 impl Cloud {
-    fn new(points: &[[f32; 3]]) -> Cloud {
+    pub(crate) fn new(points: &[[f32; 3]]) -> Cloud {
         Cloud(rstar::RTree::bulk_load(
             points
                 .iter()
@@ -83,7 +83,7 @@ impl Cloud {
 
     /// For each point of `a`, the index of and distance to its nearest point of the cloud.
     /// Empty cloud: index 0, distance infinity.
-    fn nearest(&self, a: &[[f32; 3]]) -> Vec<(u32, f32)> {
+    pub(crate) fn nearest(&self, a: &[[f32; 3]]) -> Vec<(u32, f32)> {
         a.iter()
             .map(|p| match self.0.nearest_neighbor(*p) {
                 Some(n) => (n.data, Vec3::from(*p).distance(Vec3::from(*n.geom()))),

@@ -25,7 +25,7 @@ use crate::geometry::ellipsoid_surface::{self, unit_sphere_samples};
 use crate::geometry::sample::sample_mesh;
 use crate::geometry::skinning::{self, ellipsoid, ELLIPSOID_STRIDE, LAMBDA, MAX_PARTS};
 use crate::geometry::warp::{self, AFFINE_STRIDE};
-use crate::geometry::{align, eval};
+use crate::geometry::{align, eval, solve, strength};
 use crate::gpu::{Gpu, GpuError};
 use crate::mesh::Mesh;
 use crate::optim::Adam;
@@ -41,8 +41,11 @@ pub struct FitParams {
     pub parts: u32,
     /// surface samples per shape, and ellipsoid samples in all
     pub points: u32,
-    /// Adam steps
+    /// fit mode: iterations of the direct solver (`solve`) at most (it stops when its
+    /// objective stops falling); network mode: Adam steps on the network's head
     pub steps: u32,
+    /// fit mode: Adam steps on the GPU loss after the solve (0: none)
+    pub adam_steps: u32,
     pub lr: f32,
     pub em_iterations: u32,
     /// sampling seed
@@ -60,6 +63,19 @@ pub struct FitParams {
     pub carried_em: bool,
     /// return the iterate of lowest Ch(phi(P), Q) rather than the last
     pub keep_best: bool,
+    /// width of the skinning weights: Sigma_i = width^2 x the covariance of part i's EM
+    /// component (1: the mixture's own responsibilities, up to the mixing proportions;
+    /// sqrt(12) ~ 3.46: the EM ellipsoids used as they are with the paper's lambda = 4)
+    pub weight_width: f32,
+    /// the direct solver's weight of the per-part Chamfer terms
+    pub part_weight: f32,
+    /// the direct solver's pull of each part's linear map towards the global affine's
+    pub stiffness: f32,
+    /// the direct solver's weight of the blend's disagreement (`solve::SolveParams`)
+    pub smoothness: f32,
+    /// how much of the fitted style to apply (`strength`): 0 the source, 1 the fit, up to
+    /// `strength::MAX_STRENGTH` exaggerated
+    pub strength: f32,
 }
 
 /// How the part affines start.
@@ -76,7 +92,8 @@ impl Default for FitParams {
         FitParams {
             parts: 8,
             points: 2048,
-            steps: 100,
+            steps: FitParams::DEFAULT_STEPS,
+            adam_steps: 0,
             // Measured on docs/geometry-quality.md's pairs: 5e-3 folds limbs within 100 steps
             // on the demo pair (detail change 0.29 rad against the bar's 0.14).
             lr: 2e-3,
@@ -92,8 +109,37 @@ impl Default for FitParams {
             init: FitInit::Global,
             carried_em: true,
             keep_best: true,
+            weight_width: 1.0,
+            part_weight: 1.0,
+            stiffness: 0.01,
+            smoothness: 0.0,
+            strength: 1.0,
         }
     }
+}
+
+impl FitParams {
+    /// `steps` by default: the direct solver converges within 10-30 iterations on the shared
+    /// models (docs/geometry-quality.md).
+    pub const DEFAULT_STEPS: u32 = 40;
+
+    /// What fit mode's `on_step` counts to: the direct solver's iterations, then the Adam
+    /// steps.
+    pub fn total_steps(&self) -> u32 {
+        self.steps + self.adam_steps
+    }
+}
+
+/// The ellipsoids whose Gaussian skinning weights (lambda = `LAMBDA`) have covariance
+/// width^2 x each EM component's: the log-scales shifted by ln(width / sqrt(3 LAMBDA)) (an EM
+/// ellipsoid's semi-axes are sqrt(3) standard deviations).
+pub fn skinning_ellipsoids(em: &[f32], width: f32) -> Vec<f32> {
+    let shift = (width / (3.0 * LAMBDA).sqrt()).ln();
+    let mut out = em.to_vec();
+    for e in out.chunks_exact_mut(ELLIPSOID_STRIDE) {
+        e[7..10].iter_mut().for_each(|v| *v += shift);
+    }
+    out
 }
 
 /// Bounding-box centre and 1 / diagonal: x_normalized = (x - centre) * scale.
@@ -669,6 +715,8 @@ pub struct FitTrace {
     pub target_yaw: f32,
     /// the best global affine, normalized source to aligned target (rows of [L | t])
     pub global_affine: [f32; 12],
+    /// [K, 10] the skinning ellipsoids, in the source's normalized frame (`part_colored`)
+    pub ellipsoids: Vec<f32>,
 }
 
 /// Fit mode: warps `source` towards `target` and returns the warped source, in the source's
@@ -716,12 +764,21 @@ pub struct FitState<'a> {
     pub ellipsoids: Vec<f32>,
     /// [K, 12], the fitted affines
     pub affines: Vec<f32>,
-    /// [K, 12], every part at the global affine (what `regularize` pulls towards)
+    /// [K, 12], what `regularize` pulls towards: the solved field at the chosen strength
+    /// (every part at the global affine when the direct solver is off)
     pub globals: Vec<f32>,
+    /// [K, 12], the fitted affines at strength 1 (`at_strength` rescales from these)
+    pub fitted: Vec<f32>,
     pub params: FitParams,
 }
 
 impl FitState<'_> {
+    /// The fitted field at another strength (0 the source, 1 the fit), without refitting.
+    pub fn set_strength(&mut self, s: f32) {
+        self.affines = strength::at_strength(&self.fitted, &self.ellipsoids, s);
+        self.globals = self.affines.clone();
+    }
+
     /// The fitted field applied to every vertex of `source`, in the source's frame.
     pub async fn warp(&self, source: &Mesh) -> Result<Mesh, GpuError> {
         warp_mesh(
@@ -799,10 +856,16 @@ pub async fn fit_async<'a>(
     // tall one's), not the raw normalized frames.
     let assignment = match_parts(&carried, &e_target);
     // Target part i is the one matched to source part i.
-    let e_matched: Vec<f32> = assignment
+    let e_matched_em: Vec<f32> = assignment
         .iter()
         .flat_map(|&j| e_target[j * ELLIPSOID_STRIDE..(j + 1) * ELLIPSOID_STRIDE].to_vec())
         .collect();
+    let e_matched = e_matched_em.clone();
+    // The weights' width: EM ellipsoids under the paper's lambda blend every part into every
+    // other (each Gaussian 3.5 standard deviations wide), which makes the field a global
+    // affine in effect; `weight_width` 1 gives the mixture's own responsibilities.
+    let e_skin = skinning_ellipsoids(&e_source, params.weight_width);
+    let e_matched = skinning_ellipsoids(&e_matched, params.weight_width);
     let (_, target_labels) = crate::reference::skinning::skinning_forward(&q, &e_matched, LAMBDA)?;
     let (source_plane, _) = align::detect_symmetry_plane(&p)?;
     let (target_plane, _) = align::detect_symmetry_plane(&q)?;
@@ -823,30 +886,67 @@ pub async fn fit_async<'a>(
         source_plane,
         alpha: params.symmetry_weight,
     };
-    let mut e = e_source;
-    let globals: Vec<f32> = (0..k).flat_map(|_| global).collect();
-    let matched = affines_between(&e, &e_matched);
+    let mut e = e_skin;
+    let mut globals: Vec<f32> = (0..k).flat_map(|_| global).collect();
+    let matched = affines_between(&e_source, &e_matched_em);
     let (t_global, _, _) = problem.evaluate(&e, &globals, false).await?;
     let (t_matched, _, _) = problem.evaluate(&e, &matched, false).await?;
     let matched_init = params.init == FitInit::Best && problem.total(t_matched) < problem.total(t_global);
     let mut a = if matched_init { matched } else { globals.clone() };
+    let mut losses = Vec::with_capacity(params.total_steps() as usize + 1);
+    if params.steps > 0 {
+        // The direct solver on the dense clouds (less sampling noise than the GPU's).
+        let (p_weights, p_labels) = crate::reference::skinning::skinning_forward(&p_dense, &e, LAMBDA)?;
+        let (_, q_labels) = crate::reference::skinning::skinning_forward(&q_dense, &e_matched, LAMBDA)?;
+        let solver = solve::PartSolver::new(
+            &p_dense,
+            &p_weights,
+            &p_labels,
+            &q_dense,
+            &q_labels,
+            &globals,
+            solve::SolveParams {
+                iterations: params.steps,
+                part_weight: params.part_weight,
+                stiffness: params.stiffness,
+                smoothness: params.smoothness,
+            },
+        );
+        let mut cancelled = false;
+        let (best, history) = solver.solve(a.clone(), &mut |i, o| {
+            cancelled = !on_step(i, o.total as f32);
+            !cancelled
+        });
+        if cancelled {
+            return Err(GpuError::Cancelled);
+        }
+        // Converged before the budget: the progress jumps to the solve's end.
+        if history.len() <= params.steps as usize && !on_step(params.steps, best.objective.total as f32) {
+            return Err(GpuError::Cancelled);
+        }
+        losses.extend(history.iter().map(|o| o.total as f32));
+        a = best.affines;
+        // The joint stage and the Adam steps below keep the parts near the solved field.
+        globals = a.clone();
+        crate::gpu::yield_now().await;
+    }
+    let done = params.steps;
 
     let mut adam_e = Adam::new(e.len(), params.ellipsoid_lr);
     let mut adam_a = Adam::new(a.len(), params.lr);
-    let mut losses = Vec::with_capacity(params.steps as usize + 1);
     // The iterate with the lowest Ch(phi(P), Q) is the one returned (the start included). With
     // parts that do not correspond one to one (a stocky animal's 8 parts against a
     // giraffe's), D_part can keep falling while the shape as a whole drifts from the target;
     // the global term is the one a user sees.
     let mut best: Option<(f32, Vec<f32>, Vec<f32>)> = None;
-    for step in 0..params.steps {
+    for step in 0..params.adam_steps {
         let (terms, de, mut da) = problem.evaluate(&e, &a, true).await?;
         if params.keep_best && best.as_ref().is_none_or(|b| terms[4] < b.0) {
             best = Some((terms[4], e.clone(), a.clone()));
         }
         let reg = regularize(&a, &globals, params.affine_regularization, &mut da);
         losses.push(problem.total(terms) + reg);
-        if !on_step(step + 1, problem.total(terms) + reg) {
+        if !on_step(done + step + 1, problem.total(terms) + reg) {
             return Err(GpuError::Cancelled);
         }
         crate::gpu::yield_now().await;
@@ -872,6 +972,11 @@ pub async fn fit_async<'a>(
             (e, a) = (be, ba);
         }
     }
+    let fitted = a.clone();
+    if params.strength != 1.0 {
+        a = strength::at_strength(&a, &e, params.strength);
+        globals = a.clone();
+    }
     let (terms, _, _) = problem.evaluate(&e, &a, false).await?;
     let mut unused = vec![0.0; a.len()];
     losses.push(problem.total(terms) + regularize(&a, &globals, params.affine_regularization, &mut unused));
@@ -880,9 +985,10 @@ pub async fn fit_async<'a>(
         FitState {
             problem,
             norm: ns,
-            ellipsoids: e,
+            ellipsoids: e.clone(),
             affines: a,
             globals,
+            fitted,
             params,
         },
         FitTrace {
@@ -892,6 +998,7 @@ pub async fn fit_async<'a>(
             matched_init,
             target_yaw: frame.yaw,
             global_affine: global,
+            ellipsoids: e,
         },
     ))
 }
@@ -969,5 +1076,54 @@ pub async fn warp_mesh(
     out.positions = p.iter().take(n as usize).map(|x| norm.invert(*x)).collect();
     out.normals = nrm.into_iter().take(n as usize).collect();
     gpu.take_errors()?;
+    Ok(out)
+}
+
+/// A copy of `mesh` coloured by part for contact sheets: each vertex takes the colour of its
+/// largest skinning weight under `ellipsoids` (in the frame `norm` maps the mesh to), through
+/// one palette texture that replaces every material.
+pub fn part_colored(mesh: &Mesh, norm: &Normalization, ellipsoids: &[f32]) -> Result<Mesh, GpuError> {
+    const PALETTE: [[u8; 3]; 8] = [
+        [228, 26, 28],
+        [55, 126, 184],
+        [77, 175, 74],
+        [152, 78, 163],
+        [255, 127, 0],
+        [230, 220, 50],
+        [166, 86, 40],
+        [247, 129, 191],
+    ];
+    let x: Vec<[f32; 3]> = mesh.positions.iter().map(|p| norm.apply(*p)).collect();
+    let (_, labels) = crate::reference::skinning::skinning_forward(&x, ellipsoids, LAMBDA)?;
+    let k = (ellipsoids.len() / ELLIPSOID_STRIDE).max(1);
+    let mut rgba = Vec::with_capacity(k * 4 * 4);
+    for i in 0..k {
+        let c = PALETTE[i % PALETTE.len()];
+        for _ in 0..4 {
+            rgba.extend([c[0], c[1], c[2], 255]);
+        }
+    }
+    let mut out = mesh.clone();
+    out.uvs = labels.iter().map(|&l| [(l as f32 * 4.0 + 2.0) / (4 * k) as f32, 0.5]).collect();
+    out.has_uvs = true;
+    out.images = vec![crate::mesh::Image {
+        name: "parts".into(),
+        width: 4 * k as u32,
+        height: 1,
+        rgba,
+    }];
+    let nearest = crate::mesh::Sampler {
+        wrap_s: crate::mesh::Wrap::ClampToEdge,
+        wrap_t: crate::mesh::Wrap::ClampToEdge,
+        mag_filter: Some(9728),
+        min_filter: Some(9728),
+    };
+    out.materials = vec![crate::mesh::Material {
+        name: "parts".into(),
+        base_color_texture: Some((0, nearest)),
+        double_sided: true,
+        ..Default::default()
+    }];
+    out.primitives.iter_mut().for_each(|p| p.material = 0);
     Ok(out)
 }

@@ -218,6 +218,7 @@ pub async fn network_warp_async(
         Some((_, be, ba)) => (be, ba),
         None => (e, a),
     };
+    let a = crate::geometry::strength::at_strength(&a, &e, params.strength);
     let mesh = warp_mesh(gpu, source, &ns, &e, &a).await?;
     Ok((
         mesh,
@@ -228,6 +229,7 @@ pub async fn network_warp_async(
             matched_init: false,
             target_yaw: frame.yaw,
             global_affine: [1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0],
+            ellipsoids: e,
         },
     ))
 }
