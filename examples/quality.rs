@@ -8,7 +8,8 @@
 //! then STEPS head-optimization steps at STYLENET_NETWORK_LR, default `HEAD_LR`, stiffness
 //! REG towards the parts' mean, or towards the global affine with STYLENET_NETWORK_ANCHOR=global);
 //! its columns are then the network's. STYLENET_NETWORK_WEIGHTS=PATH takes the network from
-//! that weights file instead of the committed one (e.g. models/geometry-pvcnn-v1.safetensors).
+//! that weights file instead of the committed one (e.g. target/geometry-pvcnn-v1.safetensors,
+//! which the train-geometry command in docs/geometry-network.md writes).
 
 use std::path::{Path, PathBuf};
 use stylenet::geometry::eval::{self, EvalParams};
