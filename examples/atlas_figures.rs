@@ -96,8 +96,7 @@ fn main() -> Result<(), String> {
     }
     let out_dir = PathBuf::from(&args[1]);
     std::fs::create_dir_all(&out_dir).map_err(|e| e.to_string())?;
-    let weights = stylenet::texture::StyleWeights::load_dir(&stylenet::texture::StyleWeights::default_dir())
-        .map_err(|e| e.to_string())?;
+    let weights = stylenet::texture::StyleWeights::load_default().map_err(|e| e.to_string())?;
     let gpu = stylenet::gpu::Gpu::new_blocking().map_err(|e| e.to_string())?;
     let net = stylenet::texture::network::GpuStyleNet::upload(&gpu, &weights).map_err(|e| e.to_string())?;
     let (demo_source, _) = stylenet::demo::demo_pair();

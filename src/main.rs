@@ -12,6 +12,7 @@ use stylenet::io::{self, LoadError};
 
 mod cli {
     pub mod batch;
+    pub mod runtime_dir;
     pub mod stylize;
 }
 
@@ -298,6 +299,8 @@ impl From<GpuError> for Failure {
 }
 
 fn main() -> ExitCode {
+    // Before any thread starts and before wgpu loads the Vulkan layers (which read it).
+    cli::runtime_dir::ensure_runtime_dir();
     let cli = match Cli::try_parse() {
         Ok(c) => c,
         Err(e) => {
@@ -533,9 +536,7 @@ fn stylize_texture(
     cli::stylize::check_size(size)?;
     let content_img = read_image(content)?;
     let style_img = read_image(style)?;
-    let dir = stylenet::texture::weights::StyleWeights::default_dir();
-    let weights = stylenet::texture::weights::StyleWeights::load_dir(&dir)
-        .map_err(|e| Failure::Input(LoadError::new(e.file.clone(), e.problem.clone())))?;
+    let weights = cli::stylize::load_style_weights()?;
     let gpu = stylenet::gpu::Gpu::new_blocking()?;
     eprintln!("adapter: {}", gpu.describe());
     let t = Instant::now();

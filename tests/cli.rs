@@ -143,6 +143,16 @@ fn weights_present() -> bool {
     true
 }
 
+/// A successful run prints no `error:` line: those are ours, for failures only (a platform
+/// library printing one, as libwayland does without XDG_RUNTIME_DIR, reads as a failure).
+fn assert_no_error_lines(stderr: &[u8]) {
+    let stderr = String::from_utf8_lossy(stderr);
+    assert!(
+        !stderr.lines().any(|l| l.trim_start().starts_with("error:")),
+        "{stderr}"
+    );
+}
+
 /// Mean of channel `k` over an RGBA8 image.
 fn mean(rgba: &[u8], k: usize) -> f64 {
     rgba.chunks_exact(4).map(|p| p[k] as f64).sum::<f64>() / (rgba.len() / 4) as f64
@@ -427,16 +437,25 @@ fn stylize_texture_restyles_an_image_with_the_style_network() {
     let (src, tgt) = stylenet::demo::demo_pair();
     std::fs::write(&content, stylenet::io::encode_png(&src.images[0]).unwrap()).unwrap();
     std::fs::write(&style, stylenet::io::encode_png(&tgt.images[0]).unwrap()).unwrap();
+    // From a folder that is not the repo root, with no STYLENET_WEIGHTS: the binary finds the
+    // tree's weights/ from its own path (target/release/stylenet).
     let run = Command::new(env!("CARGO_BIN_EXE_stylenet"))
-        .current_dir(env!("CARGO_MANIFEST_DIR"))
-        .args(["--json", "stylize-texture"])
-        .args([&content, &style])
-        .arg("-o")
-        .arg(&out)
+        .current_dir(&dir)
+        .env_remove("STYLENET_WEIGHTS")
+        .env_remove("XDG_RUNTIME_DIR")
+        .args([
+            "--json",
+            "stylize-texture",
+            "content.png",
+            "style.png",
+            "-o",
+            "out.png",
+        ])
         .args(["--size", "128"])
         .output()
         .unwrap();
     assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+    assert_no_error_lines(&run.stderr);
     let (img, _) = stylenet::io::decode_image(&std::fs::read(&out).unwrap(), "out.png").unwrap();
     // The content's size comes back, and the ochre coat has moved toward the blue stripes.
     assert_eq!((img.width, img.height), (256, 256));
@@ -583,4 +602,140 @@ fn batch_writes_one_result_per_pair_by_shard_resumes_and_reports_bad_pairs() {
     ))
     .unwrap();
     assert!(manifest.contains("- batch") && manifest.contains("$(JOB_COMPLETION_INDEX)/8"));
+}
+
+#[test]
+fn gpu_commands_are_quiet_without_xdg_runtime_dir_and_work_from_any_folder() {
+    // render creates the GPU (so Vulkan's layers load) and needs no weights; run from the
+    // output folder with relative paths and no XDG_RUNTIME_DIR (ssh, containers, CI).
+    let dir = common::out_dir("cli-quiet");
+    let run = |args: &[&str]| {
+        Command::new(env!("CARGO_BIN_EXE_stylenet"))
+            .current_dir(&dir)
+            .env_remove("XDG_RUNTIME_DIR")
+            .env_remove("STYLENET_WEIGHTS")
+            .args(args)
+            .output()
+            .unwrap()
+    };
+    let out = run(&["demo", "--unstyled", "-o", "demo.glb"]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let out = run(&["render", "demo.glb", "sheet.png", "--views", "1", "--size", "32"]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert_no_error_lines(&out.stderr);
+    assert!(dir.join("sheet.png").is_file());
+
+    // weights/ in the working folder comes first: unreadable files there are named by their
+    // full path (exit 1, our one error line), even where the tree has good ones.
+    let (src, tgt) = stylenet::demo::demo_pair();
+    std::fs::write(
+        dir.join("a.png"),
+        stylenet::io::encode_png(&src.images[0]).unwrap(),
+    )
+    .unwrap();
+    std::fs::write(
+        dir.join("b.png"),
+        stylenet::io::encode_png(&tgt.images[0]).unwrap(),
+    )
+    .unwrap();
+    std::fs::create_dir_all(dir.join("weights")).unwrap();
+    for f in [
+        stylenet::texture::weights::PREDICT_FILE,
+        stylenet::texture::weights::TRANSFORM_FILE,
+    ] {
+        std::fs::write(dir.join("weights").join(f), b"not safetensors").unwrap();
+    }
+    let out = run(&["stylize-texture", "a.png", "b.png", "-o", "c.png"]);
+    assert_eq!(out.status.code(), Some(1));
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    let named = dir.join("weights").join(stylenet::texture::weights::PREDICT_FILE);
+    assert!(
+        stderr.starts_with(&format!("error: {}: ", named.display())) && stderr.lines().count() == 1,
+        "{stderr}"
+    );
+}
+
+#[test]
+fn the_weights_search_goes_working_folder_source_tree_data_folder_and_says_where_it_looked() {
+    use stylenet::texture::weights::{PREDICT_FILE, TRANSFORM_FILE};
+    use stylenet::texture::weights_folder::SearchInputs;
+    let root = common::out_dir("cli-weights-search");
+    let (cwd, tree, data) = (root.join("cwd"), root.join("tree"), root.join("data"));
+    let release = tree.join("target").join("release");
+    for d in [&cwd, &release, &data] {
+        std::fs::create_dir_all(d).unwrap();
+    }
+    std::fs::write(tree.join("Cargo.toml"), "").unwrap();
+    let place = |d: &std::path::Path| {
+        std::fs::create_dir_all(d).unwrap();
+        for f in [PREDICT_FILE, TRANSFORM_FILE] {
+            std::fs::write(d.join(f), b"").unwrap();
+        }
+    };
+    let search = SearchInputs {
+        explicit: None,
+        working: Some(cwd.clone()),
+        executable: Some(release.join("stylenet")),
+        data_home: Some(data.clone()),
+    };
+
+    // Nothing anywhere: every place is named, with the command that makes the files.
+    let e = search.find().expect_err("no weights yet");
+    let looked = [
+        cwd.join("weights"),
+        release.join("weights"),
+        tree.join("target").join("weights"),
+        tree.join("weights"),
+        data.join("stylenet").join("weights"),
+    ];
+    let mut at = 0;
+    for p in &looked {
+        let shown = p.display().to_string();
+        let i = e.problem[at..]
+            .find(&shown)
+            .unwrap_or_else(|| panic!("{shown} not in order in {e}"));
+        at += i + shown.len();
+    }
+    assert!(
+        e.file == PREDICT_FILE && e.problem.contains("tools/weights.sh") && e.problem.contains("--user"),
+        "{e}"
+    );
+    // Only the tree's own folders: the search stops at the first Cargo.toml going up.
+    assert_eq!(search.places().len(), looked.len());
+
+    // A folder with one of the two files does not count.
+    std::fs::create_dir_all(data.join("stylenet").join("weights")).unwrap();
+    std::fs::write(data.join("stylenet").join("weights").join(PREDICT_FILE), b"").unwrap();
+    assert!(search.find().is_err());
+    // Each place found when it is the only one; earlier places win.
+    place(&data.join("stylenet").join("weights"));
+    assert_eq!(search.find().unwrap(), data.join("stylenet").join("weights"));
+    place(&tree.join("weights"));
+    assert_eq!(search.find().unwrap(), tree.join("weights"));
+    place(&cwd.join("weights"));
+    assert_eq!(search.find().unwrap(), cwd.join("weights"));
+
+    // STYLENET_WEIGHTS is the only place when set, even where it is empty (load_dir then names
+    // the missing file there).
+    let explicit = SearchInputs {
+        explicit: Some(root.join("elsewhere")),
+        ..search.clone()
+    };
+    assert_eq!(explicit.find().unwrap(), root.join("elsewhere"));
+    assert_eq!(explicit.places().len(), 1);
+
+    // The working folder being the source tree is listed once.
+    let at_root = SearchInputs {
+        working: Some(tree.clone()),
+        ..search.clone()
+    };
+    let places = at_root.places();
+    assert_eq!(
+        places
+            .iter()
+            .filter(|p| p.folder.ends_with("tree/weights"))
+            .count(),
+        1,
+        "{places:?}"
+    );
 }

@@ -48,8 +48,7 @@ pub fn check_options(options: &Options) -> Result<(), Failure> {
 }
 
 pub fn load_style_weights() -> Result<stylenet::texture::StyleWeights, Failure> {
-    let dir = stylenet::texture::weights::StyleWeights::default_dir();
-    stylenet::texture::weights::StyleWeights::load_dir(&dir)
+    stylenet::texture::weights::StyleWeights::load_default()
         .map_err(|e| Failure::Input(LoadError::new(e.file.clone(), e.problem.clone())))
 }
 

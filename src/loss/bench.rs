@@ -32,10 +32,9 @@ fn view(k: usize) -> (FeatureMap, FeatureMap) {
 }
 
 /// [(name, ms)]: shader warm-up (first forward + backward), then medians. Weights from
-/// `StyleWeights::default_dir()`.
+/// `StyleWeights::load_default()`.
 pub fn bench_loss(gpu: &Gpu) -> Result<Vec<(String, f64)>, GpuError> {
-    let weights =
-        StyleWeights::load_dir(&StyleWeights::default_dir()).map_err(|e| GpuError::Failed(e.to_string()))?;
+    let weights = StyleWeights::load_default().map_err(|e| GpuError::Failed(e.to_string()))?;
     let mut loss = PerceptualLoss::new(gpu, &weights)?;
     let mut images = Vec::new();
     let mut masks = Vec::new();

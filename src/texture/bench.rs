@@ -113,12 +113,11 @@ fn bench_layers(
 /// variant and then every real conv layer alone; the portable variant at 1024^2 takes minutes
 /// on lavapipe); the transformer's training forward + backward (`train`) at 256^2 and 384^2
 /// (and 1024^2 with `full`) beside its forward alone, and the memory its tape keeps at 512^2.
-/// Warm-up apart, median of runs. Weights from `StyleWeights::default_dir()`; missing weights
+/// Warm-up apart, median of runs. Weights from `StyleWeights::load_default()`; missing weights
 /// are a `GpuError::Failed` naming the command.
 #[cfg(not(target_arch = "wasm32"))]
 pub fn bench_style(gpu: &Gpu, full: bool) -> Result<Vec<(String, f64)>, GpuError> {
-    let weights =
-        StyleWeights::load_dir(&StyleWeights::default_dir()).map_err(|e| GpuError::Failed(e.to_string()))?;
+    let weights = StyleWeights::load_default().map_err(|e| GpuError::Failed(e.to_string()))?;
     let mut net = GpuStyleNet::upload(gpu, &weights)?;
     let variants: Vec<ConvVariant> = ConvVariant::ALL
         .into_iter()
@@ -285,8 +284,7 @@ pub fn bench_transformer_layers(
 /// breakdown at 384^2.
 #[cfg(not(target_arch = "wasm32"))]
 pub fn bench_style_forward(gpu: &Gpu) -> Result<Vec<(String, f64)>, GpuError> {
-    let weights =
-        StyleWeights::load_dir(&StyleWeights::default_dir()).map_err(|e| GpuError::Failed(e.to_string()))?;
+    let weights = StyleWeights::load_default().map_err(|e| GpuError::Failed(e.to_string()))?;
     let mut net = GpuStyleNet::upload(gpu, &weights)?;
     let best = net.variant;
     let mut variants = vec![best];

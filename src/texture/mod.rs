@@ -19,6 +19,8 @@ pub mod pool;
 pub mod stylize;
 pub mod train;
 pub mod weights;
+#[cfg(not(target_arch = "wasm32"))]
+pub mod weights_folder;
 
 pub use weights::{StyleNetwork, StyleWeights, WeightsError};
 

@@ -16,7 +16,7 @@
 
 use serde::Deserialize;
 
-/// File names inside the weights folder (`weights/`, or `$STYLENET_WEIGHTS`).
+/// File names inside the weights folder (`weights/`, `$STYLENET_WEIGHTS`, ...: `weights_folder`).
 pub const PREDICT_FILE: &str = "style_predict.safetensors";
 pub const TRANSFORM_FILE: &str = "style_transform.safetensors";
 /// The command that makes them, named in every "missing" error.
@@ -415,13 +415,18 @@ impl StyleWeights {
         })
     }
 
-    /// The weights folder: `$STYLENET_WEIGHTS`, else `weights/` in the working directory (the
-    /// repo root, where the README's commands run).
+    /// The weights folder the native build uses: the first of `$STYLENET_WEIGHTS`, `weights/` in
+    /// the working folder, beside the executable or in its source tree, and the user data
+    /// folder that has both files (`super::weights_folder`); else an error listing them all.
     #[cfg(not(target_arch = "wasm32"))]
-    pub fn default_dir() -> std::path::PathBuf {
-        std::env::var_os("STYLENET_WEIGHTS")
-            .map(std::path::PathBuf::from)
-            .unwrap_or_else(|| std::path::PathBuf::from("weights"))
+    pub fn default_dir() -> Result<std::path::PathBuf, WeightsError> {
+        super::weights_folder::SearchInputs::from_env().find()
+    }
+
+    /// `load_dir(default_dir())`: what the CLI and the benches load.
+    #[cfg(not(target_arch = "wasm32"))]
+    pub fn load_default() -> Result<Self, WeightsError> {
+        Self::load_dir(&Self::default_dir()?)
     }
 
     /// Reads both files from `dir`. A missing file says which command makes it.
