@@ -200,18 +200,6 @@ fn cases() -> Vec<Case> {
             "tex.png: corrupt",
         ),
         (
-            "draco.gltf",
-            required("KHR_draco_mesh_compression"),
-            vec![],
-            "requires the extension KHR_draco_mesh_compression",
-        ),
-        (
-            "meshopt.gltf",
-            required("EXT_meshopt_compression"),
-            vec![],
-            "requires the extension EXT_meshopt_compression",
-        ),
-        (
             "basisu.gltf",
             required("KHR_texture_basisu"),
             vec![],
@@ -348,6 +336,7 @@ fn cases() -> Vec<Case> {
             "no triangles",
         ),
     ]);
+    v.extend(compressed_cases());
     // A GLB whose JSON says there is a BIN chunk that is not there.
     let json_only = tiny_gltf(&QUAD, Some(&QUAD_INDICES), 4, json!({}));
     let as_glb = String::from_utf8(json_only).unwrap();
@@ -361,6 +350,120 @@ fn cases() -> Vec<Case> {
         "GLB binary chunk, which is missing",
     ));
     v
+}
+
+/// The quad with `bytes` as a second buffer (inline), for compressed streams to point at.
+fn with_second_buffer(bytes: &[u8], edit: impl FnOnce(&mut serde_json::Value)) -> Vec<u8> {
+    use base64::Engine;
+    let uri = format!(
+        "data:application/octet-stream;base64,{}",
+        base64::engine::general_purpose::STANDARD.encode(bytes)
+    );
+    tweak(|d| {
+        d["buffers"]
+            .as_array_mut()
+            .unwrap()
+            .push(json!({ "byteLength": bytes.len(), "uri": uri }));
+        edit(d)
+    })
+}
+
+/// A corrupt Draco stream, corrupt and malformed meshopt streams.
+fn compressed_cases() -> Vec<Case> {
+    // A Draco header (magic, version 2.2, mesh, edgebreaker) followed by noise.
+    let mut draco = b"DRACO\x02\x02\x01\x01\x00\x00".to_vec();
+    let mut x = 0x2545f491u32;
+    for _ in 0..64 {
+        x ^= x << 13;
+        x ^= x >> 17;
+        x ^= x << 5;
+        draco.push(x as u8);
+    }
+    let draco_len = draco.len();
+    let corrupt_draco = with_second_buffer(&draco, |d| {
+        d["bufferViews"]
+            .as_array_mut()
+            .unwrap()
+            .push(json!({ "buffer": 1, "byteLength": draco_len }));
+        d["meshes"][0]["primitives"][0]["extensions"] = json!({ "KHR_draco_mesh_compression": {
+            "bufferView": 2, "attributes": { "POSITION": 0 } } });
+        d["extensionsUsed"] = json!(["KHR_draco_mesh_compression"]);
+        d["extensionsRequired"] = json!(["KHR_draco_mesh_compression"]);
+    });
+    // The positions' view as a meshopt stream of 4 vertices of 12 bytes: a valid header byte,
+    // then too few bytes for the blocks it announces.
+    let meshopt = |stream: &[u8], stride: usize, mode: &str| {
+        let len = stream.len();
+        let (stride, mode) = (stride, mode.to_string());
+        with_second_buffer(stream, move |d| {
+            d["bufferViews"][0]["extensions"] = json!({ "EXT_meshopt_compression": {
+                "buffer": 1, "byteLength": len, "byteStride": stride, "count": 4, "mode": mode } });
+            d["extensionsUsed"] = json!(["EXT_meshopt_compression"]);
+            d["extensionsRequired"] = json!(["EXT_meshopt_compression"]);
+        })
+    };
+    let mut truncated = vec![0xa0u8];
+    truncated.extend([0x55; 20]);
+    // A fallback buffer that claims 4 GB: refused before anything is allocated.
+    let huge_fallback = tweak(|d| {
+        d["buffers"]
+            .as_array_mut()
+            .unwrap()
+            .push(json!({ "byteLength": 4_000_000_000u64,
+            "extensions": { "EXT_meshopt_compression": { "fallback": true } } }));
+        d["bufferViews"].as_array_mut().unwrap().push(json!({ "buffer": 1, "byteLength": 3_999_999_000u64,
+            "extensions": { "EXT_meshopt_compression": {
+                "buffer": 0, "byteLength": 72, "byteStride": 4, "count": 999_999_750, "mode": "ATTRIBUTES" } } }));
+        d["extensionsUsed"] = json!(["EXT_meshopt_compression"]);
+    });
+    vec![
+        (
+            "draco-corrupt.gltf",
+            corrupt_draco,
+            vec![],
+            "(KHR_draco_mesh_compression): corrupt Draco stream in bufferView 2",
+        ),
+        (
+            "meshopt-corrupt.gltf",
+            meshopt(&truncated, 12, "ATTRIBUTES"),
+            vec![],
+            "bufferView 0 (EXT_meshopt_compression): corrupt ATTRIBUTES stream (truncated)",
+        ),
+        (
+            "meshopt-bad-header.gltf",
+            meshopt(&[0x13; 64], 12, "ATTRIBUTES"),
+            vec![],
+            "corrupt ATTRIBUTES stream (bad header)",
+        ),
+        (
+            "meshopt-stride.gltf",
+            meshopt(&truncated, 6, "ATTRIBUTES"),
+            vec![],
+            "byteStride 6 is not allowed for ATTRIBUTES",
+        ),
+        (
+            "meshopt-triangles.gltf",
+            meshopt(&truncated, 4, "TRIANGLES"),
+            vec![],
+            "TRIANGLES count 4 is not a multiple of 3",
+        ),
+        (
+            "meshopt-outside.gltf",
+            tweak(|d| {
+                d["bufferViews"][0]["extensions"] = json!({ "EXT_meshopt_compression": {
+                    "buffer": 0, "byteOffset": 60, "byteLength": 40, "byteStride": 12, "count": 4,
+                    "mode": "ATTRIBUTES" } });
+            }),
+            vec![],
+            "lies outside that buffer",
+        ),
+        (
+            "meshopt-fallback-huge.gltf",
+            huge_fallback,
+            vec![],
+            "over the limit of 512 MiB",
+        ),
+    ]
 }
 
 #[test]

@@ -1,8 +1,10 @@
 //! glTF/GLB bytes -> `Mesh`: the default scene flattened (transforms baked, instances repeated,
 //! skinned meshes in their bind pose), every primitive as triangles, base-colour materials.
+//! Compressed and quantized geometry is first decoded into plain accessors (`meshopt`, `draco`,
+//! `quantized`), so what follows reads only those.
 
 use super::files::Resolved;
-use super::{images, FileSet, LoadError};
+use super::{draco, images, meshopt, quantized, FileSet, LoadError};
 use crate::mesh::{AlphaMode, Material, Mesh, Primitive, Sampler, Wrap};
 use glam::{Mat3, Mat4, Vec2, Vec3};
 use gltf::mesh::Mode;
@@ -18,6 +20,9 @@ const SUPPORTED_REQUIRED: &[&str] = &[
     "KHR_materials_ior",
     "KHR_materials_specular",
     "KHR_materials_unlit",
+    draco::EXTENSION,
+    meshopt::EXTENSION,
+    quantized::EXTENSION,
 ];
 
 /// Above this many vertices or triangles a model is refused before anything is allocated
@@ -90,7 +95,8 @@ pub fn load_bytes(files: &FileSet, main: &str, bytes: &[u8]) -> Result<LoadedMod
         ));
     }
     let gltf = gltf::Gltf::from_slice_without_validation(bytes).map_err(|e| err(describe_gltf_error(&e)))?;
-    let doc = &gltf.document;
+    let gltf::Gltf { document, blob } = gltf;
+    let doc = &document;
     let json = doc.as_json();
 
     let unsupported: Vec<&str> = json
@@ -128,7 +134,13 @@ pub fn load_bytes(files: &FileSet, main: &str, bytes: &[u8]) -> Result<LoadedMod
     json.validate(json, gltf::json::Path::new, &mut |path, e| {
         let path = path().to_string();
         // Many exporters omit POSITION min/max; bounds are computed here, so do not refuse.
-        if !(path.ends_with("[\"POSITION\"].min") || path.ends_with("[\"POSITION\"].max")) {
+        let bounds = path.ends_with("[\"POSITION\"].min") || path.ends_with("[\"POSITION\"].max");
+        // Required extensions were checked above against what this loader (not the gltf
+        // crate) supports. Draco's accessors have no bufferView (glTF allows that); one that
+        // is still missing after decoding is refused when it is read.
+        let ours = path.starts_with("extensionsRequired")
+            || (path.ends_with(".bufferView") && e == gltf::json::validation::Error::Missing);
+        if !(bounds || ours) {
             problems.push(format!("{path} ({e})"));
         }
     });
@@ -158,7 +170,13 @@ pub fn load_bytes(files: &FileSet, main: &str, bytes: &[u8]) -> Result<LoadedMod
     info.extensions_used.sort();
     let mut warnings = Vec::new();
 
-    let buffers = load_buffers(doc, gltf.blob.as_deref(), files, main)?;
+    let mut buffers = load_buffers(doc, blob.as_deref(), files, main)?;
+    meshopt::decode_views(doc, &mut buffers, main)?;
+    let mut root = document.into_json();
+    draco::decode_primitives(&mut root, &mut buffers, MAX_ELEMENTS, main)?;
+    quantized::dequantize(&mut root, &mut buffers, MAX_ELEMENTS, main)?;
+    let document = gltf::Document::from_json_without_validation(root);
+    let doc = &document;
     let mut loader = Loader {
         main,
         doc,
@@ -209,11 +227,6 @@ pub fn load_bytes(files: &FileSet, main: &str, bytes: &[u8]) -> Result<LoadedMod
 fn hint_for_extensions(exts: &[&str]) -> &'static str {
     if exts
         .iter()
-        .any(|e| matches!(*e, "KHR_draco_mesh_compression" | "EXT_meshopt_compression"))
-    {
-        " (compressed geometry: re-export the model without mesh compression)"
-    } else if exts
-        .iter()
         .any(|e| matches!(*e, "KHR_texture_basisu" | "EXT_texture_webp"))
     {
         " (compressed textures: re-export with PNG or JPEG textures)"
@@ -260,6 +273,10 @@ fn load_buffers(
 ) -> Result<Vec<Vec<u8>>, LoadError> {
     let mut out = Vec::new();
     for buffer in doc.buffers() {
+        if meshopt::is_fallback(&buffer) {
+            out.push(fallback_buffer(doc, &buffer, main)?);
+            continue;
+        }
         let data: Vec<u8> = match buffer.source() {
             gltf::buffer::Source::Bin => blob
                 .ok_or_else(|| {
@@ -299,6 +316,38 @@ fn load_buffers(
         }
     }
     Ok(out)
+}
+
+/// Zeros for an EXT_meshopt_compression fallback buffer, as far as its views reach: the meshopt
+/// decoder writes the views' contents into it.
+fn fallback_buffer(doc: &gltf::Document, buffer: &gltf::Buffer, main: &str) -> Result<Vec<u8>, LoadError> {
+    let mut len = 0;
+    for view in doc.views().filter(|v| v.buffer().index() == buffer.index()) {
+        match view.offset().checked_add(view.length()) {
+            Some(end) if end <= buffer.length() => len = len.max(end),
+            _ => {
+                return Err(LoadError::new(
+                    main,
+                    format!(
+                        "bufferView {} lies outside its buffer ({} bytes)",
+                        view.index(),
+                        buffer.length()
+                    ),
+                ))
+            }
+        }
+    }
+    if len > meshopt::MAX_FALLBACK_BYTES {
+        return Err(LoadError::new(
+            main,
+            format!(
+                "buffer {} would decode to {len} bytes of geometry, over the limit of {} MiB",
+                buffer.index(),
+                meshopt::MAX_FALLBACK_BYTES >> 20
+            ),
+        ));
+    }
+    Ok(vec![0; len])
 }
 
 /// Bytes of a data: URI or of an external file (errors name the missing file).

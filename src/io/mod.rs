@@ -4,10 +4,14 @@
 //! slices and a `FileSet` of named companion files, so the same code runs natively (the file's
 //! folder) and in the page (the dropped files). May not touch the GPU.
 
+mod draco;
 mod export;
 mod files;
 mod images;
 mod import;
+mod meshopt;
+mod quantized;
+mod synthetic;
 
 pub use export::export_glb;
 pub use files::FileSet;
