@@ -337,6 +337,7 @@ fn cases() -> Vec<Case> {
         ),
     ]);
     v.extend(compressed_cases());
+    v.extend(old_version_cases());
     // A GLB whose JSON says there is a BIN chunk that is not there.
     let json_only = tiny_gltf(&QUAD, Some(&QUAD_INDICES), 4, json!({}));
     let as_glb = String::from_utf8(json_only).unwrap();
@@ -462,6 +463,47 @@ fn compressed_cases() -> Vec<Case> {
             huge_fallback,
             vec![],
             "over the limit of 512 MiB",
+        ),
+    ]
+}
+
+/// glTF 1.0 (JSON, and shaped like 2.0, and binary) and a future major version.
+fn old_version_cases() -> Vec<Case> {
+    let gltf1_json = br#"{"asset":{"version":"1.0"},"scene":"s","scenes":{"s":{"nodes":["n"]}},
+        "nodes":{"n":{"meshes":["m"]}},"meshes":{"m":{"primitives":[{"attributes":{"POSITION":"p"},
+        "indices":"i","mode":4}]}}}"#
+        .to_vec();
+    let gltf1_shaped_as_2 = tweak(|d| d["asset"]["version"] = json!("1.0"));
+    let mut gltf1_glb = b"glTF".to_vec();
+    gltf1_glb.extend(1u32.to_le_bytes());
+    gltf1_glb.extend(((20 + gltf1_json.len()) as u32).to_le_bytes());
+    gltf1_glb.extend((gltf1_json.len() as u32).to_le_bytes());
+    gltf1_glb.extend(0u32.to_le_bytes());
+    gltf1_glb.extend(&gltf1_json);
+    vec![
+        (
+            "gltf1.gltf",
+            gltf1_json,
+            vec![],
+            "glTF 1.0 is not supported (asset.version is \"1.0\")",
+        ),
+        (
+            "gltf1-shaped-as-2.gltf",
+            gltf1_shaped_as_2,
+            vec![],
+            "glTF 1.0 is not supported",
+        ),
+        (
+            "gltf1-binary.glb",
+            gltf1_glb,
+            vec![],
+            "glTF 1.0 binary (GLB version 1) is not supported",
+        ),
+        (
+            "gltf3.gltf",
+            tweak(|d| d["asset"]["version"] = json!("3.0")),
+            vec![],
+            "glTF 3.0 is not supported",
         ),
     ]
 }

@@ -94,7 +94,19 @@ pub fn load_bytes(files: &FileSet, main: &str, bytes: &[u8]) -> Result<LoadedMod
             "not a glTF or GLB file (no 'glTF' header and not JSON)".into()
         ));
     }
-    let gltf = gltf::Gltf::from_slice_without_validation(bytes).map_err(|e| err(describe_gltf_error(&e)))?;
+    let gltf = match gltf::Gltf::from_slice_without_validation(bytes) {
+        Ok(g) => g,
+        // A glTF 1.0 file rarely parses as 2.0; say what it is rather than what the 2.0 parser
+        // tripped on.
+        Err(e) => {
+            return Err(err(
+                probe_version(bytes, is_glb).unwrap_or_else(|| describe_gltf_error(&e))
+            ))
+        }
+    };
+    if let Some(problem) = other_major_version(&gltf.document.as_json().asset.version) {
+        return Err(err(problem));
+    }
     let gltf::Gltf { document, blob } = gltf;
     let doc = &document;
     let json = doc.as_json();
@@ -222,6 +234,50 @@ pub fn load_bytes(files: &FileSet, main: &str, bytes: &[u8]) -> Result<LoadedMod
     }
     mesh.weld();
     Ok(LoadedModel { mesh, info, warnings })
+}
+
+/// The problem with a glTF whose asset.version has a major version other than 2, if it has.
+fn other_major_version(version: &str) -> Option<String> {
+    let major = version.trim().split('.').next().unwrap_or("");
+    (major != "2").then(|| {
+        format!(
+            "glTF {version} is not supported (asset.version is \"{version}\"): this tool reads glTF 2.0; \
+             convert the model to glTF 2.0 first"
+        )
+    })
+}
+
+/// For a file the 2.0 parser refused: the version problem, when it is a glTF 1.0 (or other
+/// non-2.x) file.
+fn probe_version(bytes: &[u8], is_glb: bool) -> Option<String> {
+    let json = if is_glb {
+        let version = u32::from_le_bytes(bytes.get(4..8)?.try_into().ok()?);
+        if version == 1 {
+            return Some(
+                "glTF 1.0 binary (GLB version 1) is not supported: this tool reads glTF 2.0; \
+                 convert the model to glTF 2.0 first"
+                    .into(),
+            );
+        }
+        let len = u32::from_le_bytes(bytes.get(12..16)?.try_into().ok()?) as usize;
+        bytes.get(20..20usize.checked_add(len)?)?
+    } else {
+        bytes
+    };
+    #[derive(serde::Deserialize)]
+    struct Probe {
+        asset: ProbeAsset,
+    }
+    #[derive(serde::Deserialize)]
+    struct ProbeAsset {
+        version: serde_json::Value,
+    }
+    let probe: Probe = serde_json::from_slice(json).ok()?;
+    let version = match probe.asset.version {
+        serde_json::Value::String(s) => s,
+        other => other.to_string(),
+    };
+    other_major_version(&version)
 }
 
 fn hint_for_extensions(exts: &[&str]) -> &'static str {
