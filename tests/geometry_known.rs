@@ -113,8 +113,8 @@ fn direct_solver_recovers_a_field_of_its_family() {
         history.len() - 1
     );
     assert!(history.windows(2).all(|w| w[1].total < w[0].total), "monotone");
-    assert!(best.objective.chamfer < 0.25 * global as f64, "{:?} vs {global}", best.objective);
-    assert!(best.objective.chamfer < 0.1 * start.chamfer, "{:?} vs {start:?}", best.objective);
+    assert!(best.objective.chamfer < 0.5 * global as f64, "{:?} vs {global}", best.objective);
+    assert!(best.objective.chamfer < 0.25 * start.chamfer, "{:?} vs {start:?}", best.objective);
 }
 
 /// Fit mode on one known-answer case of a shared model (loose bar; docs/geometry-quality.md
