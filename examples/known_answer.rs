@@ -8,7 +8,9 @@
 //! the six evaluation models, never used for tuning. Fit settings come from
 //! FitParams::default(), overridable through STYLENET_FIT_{PARTS,STEPS,ADAM,WIDTH,PARTW,STIFF,
 //! SMOOTH,REG,LR}; STYLENET_KNOWN_SEEDS (default 2) seeds per in-family style; STYLENET_KNOWN_OUT=DIR
-//! also writes DIR/<case>.{target,result}.glb for contact sheets.
+//! also writes DIR/<case>.{target,result}.glb for contact sheets. STYLENET_KNOWN_FULL=1 runs
+//! the whole default `stylize` (texture stage and joint fine-tuning, which moves the part
+//! affines too) instead of the geometric stage alone, and scores its geometry.
 
 use std::path::PathBuf;
 use stylenet::geometry::eval::{self, EvalParams};
@@ -73,6 +75,15 @@ fn main() -> Result<(), String> {
     }
     eprintln!("{params:?}");
     let gpu = stylenet::gpu::Gpu::new_blocking().map_err(|e| e.to_string())?;
+    let full = std::env::var("STYLENET_KNOWN_FULL").as_deref() == Ok("1");
+    let engine = if full {
+        let w = stylenet::texture::StyleWeights::load_default().map_err(|e| e.to_string())?;
+        let net = stylenet::texture::network::GpuStyleNet::upload(&gpu, &w).map_err(|e| e.to_string())?;
+        let finetuner = stylenet::finetune::Finetuner::new(&gpu, w).map_err(|e| e.to_string())?;
+        Some((net, finetuner))
+    } else {
+        None
+    };
     println!("| case | yaw | recovered | oracle recovered | Chamfer ratio | ICP affine ratio | detail | affine detail | flipped | s |");
     println!("|---|---|---|---|---|---|---|---|---|---|");
     let mut gated = Vec::new();
@@ -91,7 +102,39 @@ fn main() -> Result<(), String> {
             let case = known::deform(&source, style, seed).map_err(|e| e.to_string())?;
             let target = case.mesh(&source);
             let t0 = std::time::Instant::now();
-            let (result, trace) = fit::fit_warp_traced(&gpu, &source, &target, params).map_err(|e| e.to_string())?;
+            let (result, trace) = match &engine {
+                None => fit::fit_warp_traced(&gpu, &source, &target, params).map_err(|e| e.to_string())?,
+                Some((net, finetuner)) => {
+                    let options = stylenet::pipeline::Options {
+                        fit: params,
+                        ..Default::default()
+                    };
+                    let style = stylenet::pipeline::plan_style(&source, "source", &target, "target");
+                    let outcome = pollster::block_on(stylenet::pipeline::run(
+                        &gpu,
+                        Some(net),
+                        Some(finetuner),
+                        &source,
+                        &target,
+                        style,
+                        &options,
+                        &mut |_| true,
+                    ))
+                    .map_err(|e| e.to_string())?;
+                    let yaw = outcome
+                        .geometry
+                        .as_ref()
+                        .map(|g| g.target_yaw_degrees.to_radians())
+                        .unwrap_or(0.0);
+                    (
+                        outcome.mesh,
+                        fit::FitTrace {
+                            target_yaw: yaw,
+                            ..Default::default()
+                        },
+                    )
+                }
+            };
             let secs = t0.elapsed().as_secs_f32();
             let s = known::score(&source, &case, &result.positions);
             let q = eval::evaluate(

@@ -1,24 +1,29 @@
 //! Fit mode of the geometric style transfer (`--geometry-init fit`): no network weights.
 //!
-//! 1. Both shapes are normalized and the target turned to its best yaw (`align`); the
-//!    symmetry plane of each is detected there.
+//! 1. Both shapes are normalized and the target turned to its best yaw (`align`: the model as
+//!    given unless a turn scores 10% better); the symmetry plane of each is detected there.
 //! 2. The best single global affine A_g (source to target, Chamfer-L1 by IRLS, `eval`) is the
-//!    start of every part's affine, so the field starts as the baseline the result is judged
-//!    against, free of rotations between parts.
+//!    start of every part's affine.
 //! 3. The source gets K ellipsoids by EM on its samples; the target's EM starts from those
 //!    ellipsoids carried by A_g, so the target's parts come out in corresponding order; then
 //!    the optimal assignment (centre distance plus log-volume difference, after A_g) matches
-//!    them.
-//! 4. Adam on the affines for the loss of DESIGN.md 2.1,
-//!    `D_part(phi(P), Q) + D_part(xi(P), P) + 0.1 (D_sym(phi(P)) + D_sym(xi(P)))`,
-//!    every term and gradient on the GPU, plus beta sum_i |L_i - L_g|^2 on the CPU
-//!    (`regularize`); the iterate with the lowest Ch(phi(P), Q) is kept.
+//!    them. The skinning weights are Gaussians of `weight_width` times each EM component's
+//!    spread (1.5 by default; the EM ellipsoids under the paper's lambda = 4 are 3.5 times as
+//!    wide, which blends every part into every other: a global affine in effect).
+//! 4. The direct solver (`solve`): all part affines at once by IRLS on Ch(phi(P), Q), each
+//!    iteration a closed-form weighted least squares on two-way nearest neighbours, a weak pull
+//!    of the linear parts towards A_g, monotone, until it stops falling (`steps` at most).
+//! 5. Optionally (`adam_steps`, 0 by default) Adam on the loss of DESIGN.md 2.1,
+//!    `D_part(phi(P), Q) + D_part(xi(P), P) + 0.1 (D_sym(phi(P)) + D_sym(xi(P)))`, on the GPU,
+//!    plus beta sum_i |L_i - L_s|^2 towards the solved field (`regularize`), keeping the
+//!    iterate with the lowest Ch(phi(P), Q). The joint stage goes on from the same loss.
 //!
-//! Why these choices (measured in docs/geometry-quality.md): with farthest-point EM on each
-//! shape separately, matched-ellipsoid affines (with their rotations), lr 5e-3 and free
-//! ellipsoids, the demo creature came out twisted and torn (detail change 0.29 rad); parts of
-//! two shapes with different part counts do not correspond, and D_part then pulls a part
-//! across the body. The result is returned in the source's own frame and scale.
+//! Why these choices (measured in docs/geometry-quality.md, on known answers): 100 Adam steps
+//! at a learning rate that does not fold the surface recovered about 0% of a known part-aware
+//! stretch; the solve recovers about half of it. D_part's per-part terms are off in the solve
+//! (`part_weight` 0): two shapes' EM parts correspond only roughly, and pulling part i onto
+//! target part i folded the surface on the tuning cases. The result is returned in the
+//! source's own frame and scale.
 
 use crate::geometry::chamfer::{self, Plane, DEFAULT_EPS};
 use crate::geometry::ellipsoid_surface::{self, unit_sphere_samples};
@@ -110,8 +115,8 @@ impl Default for FitParams {
             carried_em: true,
             keep_best: true,
             weight_width: 1.5,
-            part_weight: 0.1,
-            stiffness: 0.01,
+            part_weight: 0.0,
+            stiffness: 0.003,
             smoothness: 0.0,
             strength: 1.0,
         }
