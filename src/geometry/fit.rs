@@ -36,6 +36,11 @@ use crate::mesh::Mesh;
 use crate::optim::Adam;
 use glam::{DMat3, DVec3, Mat3, Quat, Vec3};
 
+/// Re-solves with a stronger smoothness when the solved field folds the source, at most.
+const FOLD_RETRIES: u32 = 3;
+/// The smoothness of the first re-solve (then x10 each time).
+const FOLD_SMOOTHNESS: f32 = 10.0;
+
 /// Samples per shape of the global-affine fit (CPU).
 pub const GLOBAL_AFFINE_POINTS: u32 = 4096;
 
@@ -46,10 +51,11 @@ pub struct FitParams {
     pub parts: u32,
     /// surface samples per shape, and ellipsoid samples in all
     pub points: u32,
-    /// fit mode: iterations of the direct solver (`solve`) at most (it stops when its
-    /// objective stops falling); network mode: Adam steps on the network's head
+    /// fit mode: iterations of the direct solver (`solve`) at most; those it does not need
+    /// (it stops when its objective stops falling) become Adam steps on the GPU loss, so the
+    /// progress counts to `total_steps` exactly; network mode: Adam steps on the head
     pub steps: u32,
-    /// fit mode: Adam steps on the GPU loss after the solve (0: none)
+    /// fit mode: Adam steps on the GPU loss after those (0: none)
     pub adam_steps: u32,
     pub lr: f32,
     pub em_iterations: u32,
@@ -899,43 +905,68 @@ pub async fn fit_async<'a>(
     let matched_init = params.init == FitInit::Best && problem.total(t_matched) < problem.total(t_global);
     let mut a = if matched_init { matched } else { globals.clone() };
     let mut losses = Vec::with_capacity(params.total_steps() as usize + 1);
+    let mut solved = 0;
     if params.steps > 0 {
         // The direct solver on the dense clouds (less sampling noise than the GPU's).
         let (p_weights, p_labels) = crate::reference::skinning::skinning_forward(&p_dense, &e, LAMBDA)?;
         let (_, q_labels) = crate::reference::skinning::skinning_forward(&q_dense, &e_matched, LAMBDA)?;
-        let solver = solve::PartSolver::new(
-            &p_dense,
-            &p_weights,
-            &p_labels,
-            &q_dense,
-            &q_labels,
-            &globals,
-            solve::SolveParams {
-                iterations: params.steps,
-                part_weight: params.part_weight,
-                stiffness: params.stiffness,
-                smoothness: params.smoothness,
-            },
-        );
+        let mut solve_params = solve::SolveParams {
+            iterations: params.steps,
+            part_weight: params.part_weight,
+            stiffness: params.stiffness,
+            smoothness: params.smoothness,
+        };
+        // The source's own vertices (normalized) and their weights, to check for folds.
+        let vertices: Vec<[f32; 3]> = source.positions.iter().map(|x| ns.apply(*x)).collect();
+        let (v_weights, _) = crate::reference::skinning::skinning_forward(&vertices, &e, LAMBDA)?;
+        let start = a.clone();
         let mut cancelled = false;
-        let (best, history) = solver.solve(a.clone(), &mut |i, o| {
-            cancelled = !on_step(i, o.total as f32);
-            !cancelled
-        });
+        let mut history = Vec::new();
+        let mut best = None;
+        for attempt in 0..=FOLD_RETRIES {
+            let solver =
+                solve::PartSolver::new(&p_dense, &p_weights, &p_labels, &q_dense, &q_labels, &globals, solve_params);
+            let offset = history.len().saturating_sub(1) as u32;
+            let (it, h) = solver.solve(start.clone(), &mut |i, o| {
+                cancelled = !on_step((offset + i).min(params.steps), o.total as f32);
+                !cancelled
+            });
+            if cancelled {
+                return Err(GpuError::Cancelled);
+            }
+            if history.is_empty() {
+                history.extend(h);
+            } else {
+                history.extend(h.into_iter().skip(1));
+            }
+            // Never fold: where the field turns a triangle of the source over, the parts
+            // disagree too sharply where their weights overlap; solve again from the start
+            // with a stronger pull towards agreement.
+            let warped = solve::warp_points(&vertices, &v_weights, &it.affines);
+            let flips = crate::geometry::known::flipped_between(&source.triangles, &vertices, &warped);
+            best = Some(it);
+            if flips == 0 || attempt == FOLD_RETRIES {
+                break;
+            }
+            log::info!("fit: {flips} flipped triangles; solving again with smoothness {}", solve_params.smoothness);
+            solve_params.smoothness = (solve_params.smoothness * 10.0).max(FOLD_SMOOTHNESS);
+        }
+        let best = best.ok_or_else(|| GpuError::Failed("the direct solve ran no attempt".into()))?;
         if cancelled {
             return Err(GpuError::Cancelled);
         }
-        // Converged before the budget: the progress jumps to the solve's end.
-        if history.len() <= params.steps as usize && !on_step(params.steps, best.objective.total as f32) {
-            return Err(GpuError::Cancelled);
-        }
+        // Converged before the budget: the rest of it goes to Adam steps (below).
+        solved = (history.len() as u32 - 1).min(params.steps);
         losses.extend(history.iter().map(|o| o.total as f32));
         a = best.affines;
         // The joint stage and the Adam steps below keep the parts near the solved field.
         globals = a.clone();
         crate::gpu::yield_now().await;
     }
-    let done = params.steps;
+    // Every step of the budget does work, so progress counts to `total_steps` exactly: what
+    // the solve did not need refines the solved field on the GPU loss.
+    let done = solved;
+    let adam_steps = params.total_steps() - solved;
 
     let mut adam_e = Adam::new(e.len(), params.ellipsoid_lr);
     let mut adam_a = Adam::new(a.len(), params.lr);
@@ -944,7 +975,7 @@ pub async fn fit_async<'a>(
     // giraffe's), D_part can keep falling while the shape as a whole drifts from the target;
     // the global term is the one a user sees.
     let mut best: Option<(f32, Vec<f32>, Vec<f32>)> = None;
-    for step in 0..params.adam_steps {
+    for step in 0..adam_steps {
         let (terms, de, mut da) = problem.evaluate(&e, &a, true).await?;
         if params.keep_best && best.as_ref().is_none_or(|b| terms[4] < b.0) {
             best = Some((terms[4], e.clone(), a.clone()));

@@ -349,7 +349,12 @@ pub fn score(source: &Mesh, case: &Case, result: &[[f32; 3]]) -> Score {
 /// (the sign of the face normal against the affine's cofactor of the source's), ignoring
 /// degenerate ones: a fold of the warp shows as a flipped triangle.
 pub fn flipped_triangles(source: &Mesh, result: &[[f32; 3]]) -> usize {
-    let a = oracle_affine(&source.positions, result);
+    flipped_between(&source.triangles, &source.positions, result)
+}
+
+/// `flipped_triangles` on bare arrays: `triangles` over vertices `before` and `after`.
+pub fn flipped_between(triangles: &[[u32; 3]], before: &[[f32; 3]], after: &[[f32; 3]]) -> usize {
+    let a = oracle_affine(before, after);
     let l = DMat3::from_cols(
         DVec3::new(a[0], a[4], a[8]),
         DVec3::new(a[1], a[5], a[9]),
@@ -357,13 +362,11 @@ pub fn flipped_triangles(source: &Mesh, result: &[[f32; 3]]) -> usize {
     );
     let cof = l.inverse().transpose() * l.determinant();
     let v = |p: &[[f32; 3]], i: u32| Vec3::from(p[i as usize]).as_dvec3();
-    source
-        .triangles
+    triangles
         .iter()
         .filter(|t| {
-            let n0 = (v(&source.positions, t[1]) - v(&source.positions, t[0]))
-                .cross(v(&source.positions, t[2]) - v(&source.positions, t[0]));
-            let n1 = (v(result, t[1]) - v(result, t[0])).cross(v(result, t[2]) - v(result, t[0]));
+            let n0 = (v(before, t[1]) - v(before, t[0])).cross(v(before, t[2]) - v(before, t[0]));
+            let n1 = (v(after, t[1]) - v(after, t[0])).cross(v(after, t[2]) - v(after, t[0]));
             let m = cof * n0;
             let scale = m.length() * n1.length();
             scale > 1e-30 && m.dot(n1) < -1e-3 * scale
