@@ -11,6 +11,7 @@ pub mod atlas;
 pub mod bench;
 pub mod conv2d;
 pub mod conv2d_backward;
+pub mod conv2d_colanes_unrolled;
 pub mod gpu_map;
 pub mod instance_norm;
 pub mod instance_norm_backward;
