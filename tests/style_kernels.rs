@@ -603,14 +603,20 @@ fn style_kernel_sizes_match_wgsl() {
     for kernel in kernels {
         // Only the co-lanes kernels may use subgroups; the rest must validate without.
         let module = common::checked_module(kernel, kernel.name.contains("colanes"));
+        if let Some((_, generated)) = kernel.name.split_once(':') {
+            let names: Vec<&str> = module.entry_points.iter().map(|e| e.name.as_str()).collect();
+            assert_eq!(names.len(), 2, "{}: {names:?}", kernel.name);
+            assert!(names.contains(&generated), "{}: {names:?}", kernel.name);
+        }
         for entry in &module.entry_points {
-            let op = kernel
-                .name
+            // A generated unrolled entry's kernel is named "<family>:<entry>".
+            let family = kernel.name.split(':').next().unwrap_or(kernel.name);
+            let op = family
                 .trim_start_matches("texture/")
                 .trim_end_matches("_uniform")
                 .trim_end_matches("_storage");
-            // The unrolled co-lanes module holds the generic entry, one per (k, stride), the
-            // lanes-are-input-channels entry and the 8-lane depthwise entries (forward, and the
+            // An unrolled co-lanes module holds the generic entry and one generated entry: per
+            // (k, stride), lanes-are-input-channels, or 8-lane depthwise (forward, and the
             // stride-2 input gradient).
             let unrolled = op.ends_with("_unrolled");
             let op = op.trim_end_matches("_unrolled");

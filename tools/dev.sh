@@ -66,8 +66,6 @@ case "${1:-}" in
   test)
     start=$(date +%s)
     setup; build
-    log "generated shaders are current (tools/gen_colanes.py --check)"
-    python3 tools/gen_colanes.py --check || { echo "shaders/texture/conv2d_colanes_unrolled.wgsl is stale: run python3 tools/gen_colanes.py" >&2; exit 1; }
     log "style network weights and onnxruntime reference fixtures"
     tools/weights.sh fixtures
     log "native tests (lavapipe)"

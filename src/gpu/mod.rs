@@ -54,8 +54,8 @@ pub struct Gpu {
     pub info: wgpu::AdapterInfo,
     pub caps: Caps,
     pipelines: Mutex<HashMap<(&'static str, &'static str), Arc<wgpu::ComputePipeline>>>,
-    /// By kernel, or by (kernel, entry) for sources with `// ENTRY` blocks (`entry_source`).
-    modules: Mutex<HashMap<(&'static str, Option<&'static str>), Arc<wgpu::ShaderModule>>>,
+    /// By kernel name: one module per kernel, parsed once per device.
+    modules: Mutex<HashMap<&'static str, Arc<wgpu::ShaderModule>>>,
     errors: Arc<Mutex<Vec<String>>>,
     /// Set once by the device-lost callback; a lost device never comes back.
     lost: Arc<Mutex<Option<String>>>,
@@ -186,17 +186,13 @@ impl Gpu {
             return p.clone();
         }
         let module = {
-            let own = entry_source(kernel.source, entry);
-            let key = (kernel.name, own.as_ref().map(|_| entry));
             let mut modules = self.modules.lock().unwrap_or_else(|p| p.into_inner());
             modules
-                .entry(key)
+                .entry(kernel.name)
                 .or_insert_with(|| {
-                    let source =
-                        own.map_or(std::borrow::Cow::Borrowed(kernel.source), std::borrow::Cow::Owned);
                     Arc::new(self.device.create_shader_module(wgpu::ShaderModuleDescriptor {
                         label: Some(kernel.name),
-                        source: wgpu::ShaderSource::Wgsl(source),
+                        source: wgpu::ShaderSource::Wgsl(kernel.source.into()),
                     }))
                 })
                 .clone()
@@ -513,43 +509,5 @@ fn no_adapter_hint(err: &str) -> String {
     #[cfg(target_arch = "wasm32")]
     {
         format!("{err}. This browser has no WebGPU: use a recent Chrome, Edge or Firefox with WebGPU enabled")
-    }
-}
-
-/// For a source whose entry points sit in `// ENTRY <name>` ... `// END ENTRY` blocks (the
-/// generated co-lanes convs, 4.7 MB of WGSL that took naga 6 s to parse whole): the source
-/// without the other blocks, so a module holds the shared prelude and one entry. `None` for
-/// sources without blocks, whose entries share one module.
-pub fn entry_source(source: &str, entry: &str) -> Option<String> {
-    if !source.contains("\n// ENTRY ") {
-        return None;
-    }
-    let mut out = String::with_capacity(source.len().min(1 << 20));
-    let mut keep = true;
-    for line in source.split_inclusive('\n') {
-        if let Some(name) = line.strip_prefix("// ENTRY ") {
-            keep = name.trim_end() == entry;
-        } else if line.trim_end() == "// END ENTRY" {
-            keep = true;
-        } else if keep {
-            out.push_str(line);
-        }
-    }
-    Some(out)
-}
-
-#[cfg(test)]
-mod tests {
-    use super::entry_source;
-
-    #[test]
-    fn entry_source_keeps_the_prelude_and_one_block() {
-        let src = "fn shared() {}\n// ENTRY a_main\nfn a_main() {}\n// END ENTRY\nvar<private> p: f32;\n\
-                   // ENTRY b_main\nfn b_main() {}\n// END ENTRY\n";
-        let b = entry_source(src, "b_main").expect("blocks");
-        assert_eq!(b, "fn shared() {}\nvar<private> p: f32;\nfn b_main() {}\n");
-        let none = entry_source(src, "c_main").expect("blocks");
-        assert_eq!(none, "fn shared() {}\nvar<private> p: f32;\n");
-        assert!(entry_source("fn x() {}\n", "x").is_none());
     }
 }

@@ -25,9 +25,8 @@
 //! depthwise forward kernel, then the fold.
 
 use crate::gpu::{Gpu, GpuError, Kernel};
-use crate::texture::conv2d::{
-    conv2d_forward, ConvParams, ConvVariant, GpuConv, CONV2D_COLANES_UNROLLED_STORAGE_KERNEL, DW_TILE,
-};
+use crate::texture::conv2d::{conv2d_forward, ConvParams, ConvVariant, GpuConv};
+use crate::texture::conv2d_colanes_unrolled::DEPTHWISE_BACKWARD_K3S2;
 use crate::texture::gpu_map::GpuMap;
 use crate::texture::weights::{Activation, Conv2d, Pad, PadMode};
 
@@ -301,8 +300,9 @@ pub fn conv_layer_backward_input(
         let dx = new_dx()?;
         let quads = s == 2 && k == 3 && conv.in_channels.is_multiple_of(4);
         if quads && variant == ConvVariant::CoLanesUnrolled && variant.available(gpu) {
-            // 8 lanes = 8 channel quads over DW_TILE tiles of the padded grid.
-            let [th, tw] = DW_TILE;
+            // 8 lanes = 8 channel quads over tiles of the padded grid.
+            let entry = &DEPTHWISE_BACKWARD_K3S2;
+            let [th, tw] = entry.tile();
             let c4 = conv.in_channels / 4;
             let params = ConvParams {
                 in_height: dy.height,
@@ -323,12 +323,13 @@ pub fn conv_layer_backward_input(
                 * (in_height + p.top as u32).div_ceil(th) as u64
                 * params.co_blocks as u64;
             let u = gpu.uniform("depthwise backward params", &params);
+            let kernel = entry.kernel(false);
             gpu.dispatch_numbered(
                 encoder,
-                &CONV2D_COLANES_UNROLLED_STORAGE_KERNEL,
-                "depthwise_colanes_backward_k3s2",
+                kernel,
+                entry.name,
                 &[(0, &u), (1, &dy.buffer), (2, weights), (4, &dx.buffer)],
-                count(groups * CONV2D_COLANES_UNROLLED_STORAGE_KERNEL.workgroup_size as u64)?,
+                count(groups * kernel.workgroup_size as u64)?,
             );
             return Ok(dx);
         }
