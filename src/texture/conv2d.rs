@@ -7,8 +7,8 @@
 //! each forced against the reference in tests/style_kernels.rs: `Tiled` (portable, for GPUs
 //! and SwiftShader's 4-lane subgroups), `CoLanes` (8 lanes = 8 output channels, one generic
 //! kernel) and `CoLanesUnrolled` (the same scheme generated per kernel size and stride by
-//! `conv2d_colanes_unrolled`, chosen on CPU devices). What made the unrolled one fast on lavapipe,
-//! measured interleaved in one process on the transformer's real layers:
+//! `conv2d_colanes_unrolled`, chosen on CPU devices). What made the unrolled one fast on
+//! lavapipe, measured interleaved in one process on the transformer's real layers:
 //! - every private-array index a literal (a loop-variable index compiles to per-lane gathers
 //!   and scatters): 2.3-3x on 3x3 layers;
 //! - vec4 input loads when Cin is a multiple of 4 (a quarter of the storage loads): 15-30%;

@@ -104,14 +104,6 @@ impl std::fmt::Debug for Entry {
     }
 }
 
-impl PartialEq for Entry {
-    fn eq(&self, other: &Entry) -> bool {
-        self.name == other.name
-    }
-}
-
-impl Eq for Entry {}
-
 impl Entry {
     const fn new(name: &'static str, shape: Shape) -> Entry {
         Entry {
