@@ -17,7 +17,12 @@ use stylenet::geometry::eval::{self, EvalParams};
 use stylenet::geometry::fit::{self, FitParams};
 use stylenet::geometry::known::{self, Style};
 
-const TUNE: &[&str] = &["Fox.glb", "Duck/Duck.gltf", "CesiumMan.glb", "KenneyCharacter/character.glb"];
+const TUNE: &[&str] = &[
+    "Fox.glb",
+    "Duck/Duck.gltf",
+    "CesiumMan.glb",
+    "KenneyCharacter/character.glb",
+];
 const EVAL: &[&str] = &[
     "CesiumMilkTruck.gltf",
     "ClearcoatWicker.glb",
@@ -171,7 +176,8 @@ fn main() -> Result<(), String> {
         }
     }
     let n = gated.len().max(1) as f64;
-    let mean = |f: &dyn Fn(&(known::Score, eval::QualityReport, usize)) -> f64| gated.iter().map(f).sum::<f64>() / n;
+    let mean =
+        |f: &dyn Fn(&(known::Score, eval::QualityReport, usize)) -> f64| gated.iter().map(f).sum::<f64>() / n;
     println!();
     println!(
         "in-family cases: {}; mean recovered {:.3} (oracle affine {:.3}); beats the oracle on {}; Chamfer below the ICP affine's on {}; flipped triangles {}; mean detail {:.3} vs affine {:.3}",

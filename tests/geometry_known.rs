@@ -76,14 +76,17 @@ fn deformations_are_seeded_and_part_aware() {
 #[test]
 fn direct_solver_recovers_a_field_of_its_family() {
     let (source, _) = stylenet::demo::demo_pair();
-    let p = stylenet::reference::sample::sample_surface(&source, 3000, 1).unwrap().points;
+    let p = stylenet::reference::sample::sample_surface(&source, 3000, 1)
+        .unwrap()
+        .points;
     let norm = fit::Normalization::of(&source).unwrap();
     let p: Vec<[f32; 3]> = p.iter().map(|x| norm.apply(*x)).collect();
     let k = 6;
     let em = fit::fit_gaussian_mixture(&p, k, 30).unwrap();
     let e = fit::skinning_ellipsoids(&em, 1.0);
     let (weights, labels) =
-        stylenet::reference::skinning::skinning_forward(&p, &e, stylenet::geometry::skinning::LAMBDA).unwrap();
+        stylenet::reference::skinning::skinning_forward(&p, &e, stylenet::geometry::skinning::LAMBDA)
+            .unwrap();
     let identity: Vec<f32> = (0..k)
         .flat_map(|_| stylenet::geometry::eval::IDENTITY_AFFINE)
         .collect();
@@ -113,8 +116,16 @@ fn direct_solver_recovers_a_field_of_its_family() {
         history.len() - 1
     );
     assert!(history.windows(2).all(|w| w[1].total < w[0].total), "monotone");
-    assert!(best.objective.chamfer < 0.5 * global as f64, "{:?} vs {global}", best.objective);
-    assert!(best.objective.chamfer < 0.25 * start.chamfer, "{:?} vs {start:?}", best.objective);
+    assert!(
+        best.objective.chamfer < 0.5 * global as f64,
+        "{:?} vs {global}",
+        best.objective
+    );
+    assert!(
+        best.objective.chamfer < 0.25 * start.chamfer,
+        "{:?} vs {start:?}",
+        best.objective
+    );
 }
 
 /// Fit mode on one known-answer case of a shared model (loose bar; docs/geometry-quality.md

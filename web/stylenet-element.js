@@ -1,7 +1,7 @@
 // <stylenet-stylizer>: a drop-in stylizer for other pages, built on stylize() from stylenet.js.
 //
 //   <script type="module" src="/path/to/web/stylenet-element.js"></script>
-//   <stylenet-stylizer steps="100" parts="8" points="2048" seed="1"></stylenet-stylizer>
+//   <stylenet-stylizer steps="40" parts="8" points="2048" seed="1"></stylenet-stylizer>
 //
 // Two file inputs (source, target; several files at once are one multi-file .gltf), a Stylize
 // button that becomes Cancel while running, a progress bar and a download link for the result.

@@ -79,7 +79,7 @@ async function modelFiles(input, what) {
  *   texture?: boolean, size?: number, finetune_steps?: number, geometry_strength?: number}}
  *   [args.options] geometry_strength: 0 keeps the source's shape, 1 (default) the fit, up to 1.5
  *   exaggerates it; parts 1..16
- *   (default 8), steps (100), points (2048), seed (1), geometry (true), texture (true), size:
+ *   (default 8), steps (40: the direct solve's iterations, the rest refining on the GPU loss), points (2048), seed (1), geometry (true), texture (true), size:
  *   the texture stage's working size (512), finetune_steps: joint fine-tuning of the texture
  *   through renders of the result (10, over 4 views of 128^2; 0 turns it off)
  * @param {(p: {step: number, steps: number, loss: number, phase: string}) => void} [args.onProgress]

@@ -449,9 +449,15 @@ pub fn bench_network(gpu: &Gpu) -> Result<Vec<(String, f64)>, GpuError> {
     let end_ms = start.elapsed().as_secs_f64() * 1e3;
     let first = stamps.first().copied().unwrap_or(end_ms);
     let last = stamps.last().copied().unwrap_or(end_ms);
-    figures.push((format!("fit mode setup + first solver iteration {label} ms"), first));
     figures.push((
-        format!("fit mode rest of the solve ({} progress steps) {label} ms", stamps.len()),
+        format!("fit mode setup + first solver iteration {label} ms"),
+        first,
+    ));
+    figures.push((
+        format!(
+            "fit mode rest of the solve ({} progress steps) {label} ms",
+            stamps.len()
+        ),
         last - first,
     ));
     figures.push((

@@ -37,8 +37,8 @@ use crate::optim::Adam;
 use glam::{DMat3, DVec3, Mat3, Quat, Vec3};
 
 /// Re-solves with a stronger smoothness when the solved field folds the source, at most.
-const FOLD_RETRIES: u32 = 3;
-/// The smoothness of the first re-solve (then x10 each time).
+const FOLD_RETRIES: u32 = 4;
+/// The smoothness of the first re-solve (then x3 each time).
 const FOLD_SMOOTHNESS: f32 = 10.0;
 
 /// Samples per shape of the global-affine fit (CPU).
@@ -130,8 +130,8 @@ impl Default for FitParams {
 }
 
 impl FitParams {
-    /// `steps` by default: the direct solver converges within 10-30 iterations on the shared
-    /// models (docs/geometry-quality.md).
+    /// `steps` by default: room for the direct solve and its re-solves against folds (the
+    /// rest refines by Adam steps).
     pub const DEFAULT_STEPS: u32 = 40;
 
     /// What fit mode's `on_step` counts to: the direct solver's iterations, then the Adam
@@ -919,44 +919,58 @@ pub async fn fit_async<'a>(
         // The source's own vertices (normalized) and their weights, to check for folds.
         let vertices: Vec<[f32; 3]> = source.positions.iter().map(|x| ns.apply(*x)).collect();
         let (v_weights, _) = crate::reference::skinning::skinning_forward(&vertices, &e, LAMBDA)?;
-        let start = a.clone();
-        let mut cancelled = false;
         let mut history = Vec::new();
-        let mut best = None;
-        for attempt in 0..=FOLD_RETRIES {
-            let solver =
-                solve::PartSolver::new(&p_dense, &p_weights, &p_labels, &q_dense, &q_labels, &globals, solve_params);
-            let offset = history.len().saturating_sub(1) as u32;
-            let (it, h) = solver.solve(start.clone(), &mut |i, o| {
-                cancelled = !on_step((offset + i).min(params.steps), o.total as f32);
-                !cancelled
-            });
-            if cancelled {
-                return Err(GpuError::Cancelled);
-            }
-            if history.is_empty() {
-                history.extend(h);
-            } else {
-                history.extend(h.into_iter().skip(1));
+        let mut attempt = 0;
+        // Iterations of the budget used, over all attempts: one progress step each.
+        let mut used = 0u32;
+        let best = loop {
+            let solver = solve::PartSolver::new(
+                &p_dense,
+                &p_weights,
+                &p_labels,
+                &q_dense,
+                &q_labels,
+                &globals,
+                solve_params,
+            );
+            let mut it = solver.judge(a.clone());
+            history.push(it.objective);
+            // The solve's loop (`PartSolver::solve`) unrolled here, so the page can paint and
+            // take a Cancel between iterations.
+            while used < params.steps {
+                let Some(next) = solver.step(&it) else { break };
+                let next = solver.judge(next);
+                let converged = !(next.objective.total < it.objective.total * (1.0 - solve::CONVERGED));
+                if next.objective.total < it.objective.total {
+                    it = next;
+                }
+                if converged {
+                    break;
+                }
+                used += 1;
+                history.push(it.objective);
+                if !on_step(used, it.objective.total as f32) {
+                    return Err(GpuError::Cancelled);
+                }
+                crate::gpu::yield_now().await;
             }
             // Never fold: where the field turns a triangle of the source over, the parts
             // disagree too sharply where their weights overlap; solve again from the start
             // with a stronger pull towards agreement.
             let warped = solve::warp_points(&vertices, &v_weights, &it.affines);
             let flips = crate::geometry::known::flipped_between(&source.triangles, &vertices, &warped);
-            best = Some(it);
-            if flips == 0 || attempt == FOLD_RETRIES {
-                break;
+            if flips == 0 || attempt == FOLD_RETRIES || used >= params.steps {
+                break it;
             }
-            log::info!("fit: {flips} flipped triangles; solving again with smoothness {}", solve_params.smoothness);
-            solve_params.smoothness = (solve_params.smoothness * 10.0).max(FOLD_SMOOTHNESS);
-        }
-        let best = best.ok_or_else(|| GpuError::Failed("the direct solve ran no attempt".into()))?;
-        if cancelled {
-            return Err(GpuError::Cancelled);
-        }
+            attempt += 1;
+            solve_params.smoothness = (solve_params.smoothness * 3.0).max(FOLD_SMOOTHNESS);
+            log::info!(
+                "fit: {flips} flipped triangles; solving again with smoothness {}",
+                solve_params.smoothness
+            );
+        };
         // Converged before the budget: the rest of it goes to Adam steps (below).
-        solved = (history.len() as u32 - 1).min(params.steps);
+        solved = used;
         losses.extend(history.iter().map(|o| o.total as f32));
         a = best.affines;
         // The joint stage and the Adam steps below keep the parts near the solved field.
@@ -1140,7 +1154,10 @@ pub fn part_colored(mesh: &Mesh, norm: &Normalization, ellipsoids: &[f32]) -> Re
         }
     }
     let mut out = mesh.clone();
-    out.uvs = labels.iter().map(|&l| [(l as f32 * 4.0 + 2.0) / (4 * k) as f32, 0.5]).collect();
+    out.uvs = labels
+        .iter()
+        .map(|&l| [(l as f32 * 4.0 + 2.0) / (4 * k) as f32, 0.5])
+        .collect();
     out.has_uvs = true;
     out.images = vec![crate::mesh::Image {
         name: "parts".into(),

@@ -63,7 +63,18 @@ fn affine_about(l: DMat3, centre: DVec3, shift: DVec3) -> Affine {
     let t = centre + shift - l * centre;
     let r = |i: usize| l.row(i);
     [
-        r(0).x, r(0).y, r(0).z, t.x, r(1).x, r(1).y, r(1).z, t.y, r(2).x, r(2).y, r(2).z, t.z,
+        r(0).x,
+        r(0).y,
+        r(0).z,
+        t.x,
+        r(1).x,
+        r(1).y,
+        r(1).z,
+        t.y,
+        r(2).x,
+        r(2).y,
+        r(2).z,
+        t.z,
     ]
 }
 
@@ -92,7 +103,10 @@ pub fn kmeans(points: &[DVec3], k: usize, rng: &mut ShapeRng) -> (Vec<usize>, Ve
     for _ in 0..25 {
         for (l, p) in labels.iter_mut().zip(points) {
             *l = (0..k)
-                .min_by(|&a, &b| p.distance_squared(centres[a]).total_cmp(&p.distance_squared(centres[b])))
+                .min_by(|&a, &b| {
+                    p.distance_squared(centres[a])
+                        .total_cmp(&p.distance_squared(centres[b]))
+                })
                 .unwrap_or(0);
         }
         let mut sums = vec![(DVec3::ZERO, 0usize); k];
@@ -155,11 +169,12 @@ pub fn deform(mesh: &Mesh, style: Style, seed: u64) -> Result<Case, GpuError> {
                     .map(|(p, _)| *p - *c)
                     .collect();
                 let m = mine.len().max(1) as f64;
-                let cov = mine
-                    .iter()
-                    .fold(DMat3::ZERO, |a, d| a + DMat3::from_cols(*d * d.x, *d * d.y, *d * d.z))
-                    * (1.0 / m);
-                let radius = (cov.x_axis.x + cov.y_axis.y + cov.z_axis.z).sqrt().max(1e-6 * diag);
+                let cov = mine.iter().fold(DMat3::ZERO, |a, d| {
+                    a + DMat3::from_cols(*d * d.x, *d * d.y, *d * d.z)
+                }) * (1.0 / m);
+                let radius = (cov.x_axis.x + cov.y_axis.y + cov.z_axis.z)
+                    .sqrt()
+                    .max(1e-6 * diag);
                 bandwidth.push(1.5 * radius);
                 let (_, axes) = symmetric_eigen(cov);
                 let axis = [axes.x_axis, axes.y_axis, axes.z_axis][rng.below(3) as usize];
@@ -167,7 +182,8 @@ pub fn deform(mesh: &Mesh, style: Style, seed: u64) -> Result<Case, GpuError> {
                 if rng.f32() < 0.5 {
                     s = 1.0 / s;
                 }
-                let stretch = DMat3::IDENTITY + DMat3::from_cols(axis * axis.x, axis * axis.y, axis * axis.z) * (s - 1.0);
+                let stretch = DMat3::IDENTITY
+                    + DMat3::from_cols(axis * axis.x, axis * axis.y, axis * axis.z) * (s - 1.0);
                 let (l, shift) = if style == Style::StretchShiftTurn {
                     let turn_axis = DVec3::new(
                         rng.range(-1.0, 1.0) as f64,
@@ -199,17 +215,18 @@ pub fn deform(mesh: &Mesh, style: Style, seed: u64) -> Result<Case, GpuError> {
                     let top = logits.iter().copied().fold(f64::NEG_INFINITY, f64::max);
                     let w: Vec<f64> = logits.iter().map(|l| (l - top).exp()).collect();
                     let total: f64 = w.iter().sum();
-                    w.iter().zip(&affines).map(|(w, a)| apply(a, *p) * (w / total)).sum()
+                    w.iter()
+                        .zip(&affines)
+                        .map(|(w, a)| apply(a, *p) * (w / total))
+                        .sum()
                 })
                 .collect()
         }
         Style::Bend | Style::Twist => {
             let c = points.iter().sum::<DVec3>() / points.len() as f64;
-            let cov = points
-                .iter()
-                .map(|p| *p - c)
-                .fold(DMat3::ZERO, |a, d| a + DMat3::from_cols(d * d.x, d * d.y, d * d.z))
-                * (1.0 / points.len() as f64);
+            let cov = points.iter().map(|p| *p - c).fold(DMat3::ZERO, |a, d| {
+                a + DMat3::from_cols(d * d.x, d * d.y, d * d.z)
+            }) * (1.0 / points.len() as f64);
             let (_, axes) = symmetric_eigen(cov);
             let (long, short) = (axes.x_axis, axes.z_axis);
             let third = long.cross(short);
@@ -298,7 +315,11 @@ pub fn vertex_error(x: &[[f32; 3]], truth: &[[f32; 3]]) -> f64 {
     let num: f64 = xs.iter().zip(&ys).map(|(a, b)| (*a - mx).dot(*b - my)).sum();
     let den: f64 = xs.iter().map(|a| (*a - mx).length_squared()).sum();
     let s = if den > 0.0 { (num / den).max(1e-6) } else { 1.0 };
-    let (lo, hi) = ys.iter().fold((DVec3::INFINITY, DVec3::NEG_INFINITY), |(lo, hi), p| (lo.min(*p), hi.max(*p)));
+    let (lo, hi) = ys
+        .iter()
+        .fold((DVec3::INFINITY, DVec3::NEG_INFINITY), |(lo, hi), p| {
+            (lo.min(*p), hi.max(*p))
+        });
     let diag = (hi - lo).length().max(1e-12);
     xs.iter()
         .zip(&ys)

@@ -47,6 +47,9 @@ pub fn warp_points(points: &[[f32; 3]], weights: &[f32], affines: &[f32]) -> Vec
         .collect()
 }
 
+/// The solve has converged when an iteration lowers the objective by less than this share.
+pub const CONVERGED: f64 = 1e-4;
+
 /// Distances below this get the IRLS weight of this (normalized frame, unit diagonal).
 pub const MIN_DISTANCE: f64 = 1e-3;
 
@@ -159,7 +162,9 @@ impl PartSolver {
             .collect();
         PartSolver {
             k,
-            p: p.iter().map(|x| [x[0] as f64, x[1] as f64, x[2] as f64, 1.0]).collect(),
+            p: p.iter()
+                .map(|x| [x[0] as f64, x[1] as f64, x[2] as f64, 1.0])
+                .collect(),
             w,
             q: q.to_vec(),
             q_tree: Cloud::new(q),
@@ -224,13 +229,13 @@ impl PartSolver {
         };
         mu * disagreement
             + affines
-            .iter()
-            .zip(&self.anchor)
-            .enumerate()
-            .filter(|(i, _)| i % 4 != 3)
-            .map(|(_, (a, b))| ((a - b) as f64).powi(2))
-            .sum::<f64>()
-            * self.params.stiffness as f64
+                .iter()
+                .zip(&self.anchor)
+                .enumerate()
+                .filter(|(i, _)| i % 4 != 3)
+                .map(|(_, (a, b))| ((a - b) as f64).powi(2))
+                .sum::<f64>()
+                * self.params.stiffness as f64
     }
 
     /// Matches and objective at `affines`.
@@ -383,18 +388,24 @@ impl PartSolver {
     /// IRLS from `start` for `params.iterations` steps or until the objective stops falling;
     /// `on_iteration(i, objective)` after each kept step (false stops). Returns the best
     /// iterate and the objective's history (the start's first).
-    pub fn solve(&self, start: Vec<f32>, on_iteration: &mut dyn FnMut(u32, &Objective) -> bool) -> (Iterate, Vec<Objective>) {
+    pub fn solve(
+        &self,
+        start: Vec<f32>,
+        on_iteration: &mut dyn FnMut(u32, &Objective) -> bool,
+    ) -> (Iterate, Vec<Objective>) {
         let mut best = self.judge(start);
         let mut history = vec![best.objective];
         for i in 0..self.params.iterations {
             let Some(next) = self.step(&best) else { break };
             let next = self.judge(next);
-            #[allow(clippy::neg_cmp_op_on_partial_ord)]
-            if !(next.objective.total < best.objective.total - 1e-9) {
+            let converged = !(next.objective.total < best.objective.total * (1.0 - CONVERGED));
+            if next.objective.total < best.objective.total {
+                best = next;
+                history.push(best.objective);
+            }
+            if converged {
                 break;
             }
-            best = next;
-            history.push(best.objective);
             if !on_iteration(i + 1, &best.objective) {
                 break;
             }
@@ -458,7 +469,10 @@ mod tests {
         // M = [[4, 2], [2, 3]], x = [1, -2] -> b = [0, -4].
         let mut m = vec![4.0, 2.0, 2.0, 3.0];
         let x = cholesky_solve(&mut m, &[[0.0; 3], [-4.0, 0.0, 0.0]], 2).unwrap();
-        assert!((x[0][0] - 1.0).abs() < 1e-12 && (x[1][0] + 2.0).abs() < 1e-12, "{x:?}");
+        assert!(
+            (x[0][0] - 1.0).abs() < 1e-12 && (x[1][0] + 2.0).abs() < 1e-12,
+            "{x:?}"
+        );
         let mut bad = vec![1.0, 2.0, 2.0, 1.0];
         assert!(cholesky_solve(&mut bad, &[[0.0; 3]; 2], 2).is_none());
     }

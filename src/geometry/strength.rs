@@ -18,7 +18,10 @@ pub const MAX_STRENGTH: f32 = 1.5;
 pub fn at_strength(affines: &[f32], ellipsoids: &[f32], s: f32) -> Vec<f32> {
     let s = s as f64;
     let mut out = Vec::with_capacity(affines.len());
-    for (a, e) in affines.chunks_exact(12).zip(ellipsoids.chunks_exact(ELLIPSOID_STRIDE)) {
+    for (a, e) in affines
+        .chunks_exact(12)
+        .zip(ellipsoids.chunks_exact(ELLIPSOID_STRIDE))
+    {
         let l = DMat3::from_cols(
             DVec3::new(a[0] as f64, a[4] as f64, a[8] as f64),
             DVec3::new(a[1] as f64, a[5] as f64, a[9] as f64),
@@ -84,11 +87,18 @@ mod tests {
         let want = DMat3::from_axis_angle(DVec3::Y, 0.5);
         for rr in 0..3 {
             for cc in 0..3 {
-                assert!((half[4 * rr + cc] as f64 - want.row(rr)[cc]).abs() < 1e-5, "{half:?}");
+                assert!(
+                    (half[4 * rr + cc] as f64 - want.row(rr)[cc]).abs() < 1e-5,
+                    "{half:?}"
+                );
             }
         }
         // A stretch of 2 at strength 1.5 is 2^1.5 along its axis.
-        let st = at_strength(&affine(DMat3::from_diagonal(DVec3::new(2.0, 1.0, 1.0)), DVec3::ZERO), &e, 1.5);
+        let st = at_strength(
+            &affine(DMat3::from_diagonal(DVec3::new(2.0, 1.0, 1.0)), DVec3::ZERO),
+            &e,
+            1.5,
+        );
         assert!((st[0] - 2f32.powf(1.5)).abs() < 1e-4, "{st:?}");
     }
 }
