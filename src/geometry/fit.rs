@@ -921,7 +921,8 @@ pub async fn fit_async<'a>(
         let (v_weights, _) = crate::reference::skinning::skinning_forward(&vertices, &e, LAMBDA)?;
         let mut history = Vec::new();
         let mut attempt = 0;
-        // Iterations of the budget used, over all attempts: one progress step each.
+        // Iterations of the first solve: one progress step each (re-solves against folds run
+        // their own budget, between progress steps).
         let mut used = 0u32;
         let best = loop {
             let solver = solve::PartSolver::new(
@@ -937,20 +938,24 @@ pub async fn fit_async<'a>(
             history.push(it.objective);
             // The solve's loop (`PartSolver::solve`) unrolled here, so the page can paint and
             // take a Cancel between iterations.
-            while used < params.steps {
+            for _ in 0..params.steps {
                 let Some(next) = solver.step(&it) else { break };
                 let next = solver.judge(next);
+                // `!(a < b)`: a NaN objective also ends the solve.
+                #[allow(clippy::neg_cmp_op_on_partial_ord)]
                 let converged = !(next.objective.total < it.objective.total * (1.0 - solve::CONVERGED));
                 if next.objective.total < it.objective.total {
                     it = next;
+                    history.push(it.objective);
                 }
                 if converged {
                     break;
                 }
-                used += 1;
-                history.push(it.objective);
-                if !on_step(used, it.objective.total as f32) {
-                    return Err(GpuError::Cancelled);
+                if attempt == 0 {
+                    used += 1;
+                    if !on_step(used, it.objective.total as f32) {
+                        return Err(GpuError::Cancelled);
+                    }
                 }
                 crate::gpu::yield_now().await;
             }
@@ -959,7 +964,7 @@ pub async fn fit_async<'a>(
             // with a stronger pull towards agreement.
             let warped = solve::warp_points(&vertices, &v_weights, &it.affines);
             let flips = crate::geometry::known::flipped_between(&source.triangles, &vertices, &warped);
-            if flips == 0 || attempt == FOLD_RETRIES || used >= params.steps {
+            if flips == 0 || attempt == FOLD_RETRIES {
                 break it;
             }
             attempt += 1;

@@ -20,6 +20,9 @@
 //! On the CPU: a few thousand points and a 32 x 32 system (K = 8) per iteration, tens of
 //! milliseconds; the GPU's Chamfer kernels serve the gradient of the joint stage.
 
+// Index loops read as the normal equations are written; `!(a < b)` also stops on NaN.
+#![allow(clippy::needless_range_loop, clippy::neg_cmp_op_on_partial_ord)]
+
 use crate::geometry::eval::Cloud;
 use glam::{DVec3, Vec3};
 
