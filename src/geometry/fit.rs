@@ -714,7 +714,8 @@ impl<'a> Problem<'a> {
 /// What `fit_warp_traced` reports besides the mesh.
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct FitTrace {
-    /// the total loss before each step, then after the last
+    /// Ch(phi(P), Q) before the first step, then after each (`total_steps` + 1 entries; the
+    /// solve's on the dense CPU clouds, the Adam steps' on the GPU's)
     pub losses: Vec<f32>,
     /// the target's symmetry plane, in the common frame
     pub plane: Option<Plane>,
@@ -919,7 +920,11 @@ pub async fn fit_async<'a>(
         // The source's own vertices (normalized) and their weights, to check for folds.
         let vertices: Vec<[f32; 3]> = source.positions.iter().map(|x| ns.apply(*x)).collect();
         let (v_weights, _) = crate::reference::skinning::skinning_forward(&vertices, &e, LAMBDA)?;
-        let mut history = Vec::new();
+        let affine_detail = {
+            let moved: Vec<[f32; 3]> = vertices.iter().map(|x| eval::apply_affine(&global, *x)).collect();
+            eval::detail_change(source, &moved)?
+        };
+        let detail_allowance = (1.5 * affine_detail).max(affine_detail + 0.05);
         let mut attempt = 0;
         // Iterations of the first solve: one progress step each (re-solves against folds run
         // their own budget, between progress steps).
@@ -935,7 +940,9 @@ pub async fn fit_async<'a>(
                 solve_params,
             );
             let mut it = solver.judge(a.clone());
-            history.push(it.objective);
+            if attempt == 0 {
+                losses.push(it.objective.chamfer as f32);
+            }
             // The solve's loop (`PartSolver::solve`) unrolled here, so the page can paint and
             // take a Cancel between iterations.
             for _ in 0..params.steps {
@@ -946,37 +953,41 @@ pub async fn fit_async<'a>(
                 let converged = !(next.objective.total < it.objective.total * (1.0 - solve::CONVERGED));
                 if next.objective.total < it.objective.total {
                     it = next;
-                    history.push(it.objective);
                 }
                 if converged {
                     break;
                 }
                 if attempt == 0 {
                     used += 1;
-                    if !on_step(used, it.objective.total as f32) {
+                    losses.push(it.objective.chamfer as f32);
+                    if !on_step(used, it.objective.chamfer as f32) {
                         return Err(GpuError::Cancelled);
                     }
                 }
                 crate::gpu::yield_now().await;
             }
-            // Never fold: where the field turns a triangle of the source over, the parts
-            // disagree too sharply where their weights overlap; solve again from the start
-            // with a stronger pull towards agreement.
+            // Never fold: where the field turns a triangle of the source over (or bends its
+            // surface much more than the global affine does), the parts disagree too sharply
+            // where their weights overlap; solve again from the start with a stronger pull
+            // towards agreement.
             let warped = solve::warp_points(&vertices, &v_weights, &it.affines);
             let flips = crate::geometry::known::flipped_between(&source.triangles, &vertices, &warped);
-            if flips == 0 || attempt == FOLD_RETRIES {
+            // Keep detail too: the surface's dihedral angles may change by at most
+            // max(1.5x, + 0.05 rad) of what the global affine changes them by.
+            let detail = eval::detail_change(source, &warped)?;
+            if (flips == 0 && detail <= detail_allowance) || attempt == FOLD_RETRIES {
                 break it;
             }
             attempt += 1;
             solve_params.smoothness = (solve_params.smoothness * 3.0).max(FOLD_SMOOTHNESS);
             log::info!(
-                "fit: {flips} flipped triangles; solving again with smoothness {}",
+                "fit: {flips} flipped triangles, detail change {detail:.3} rad (allowed {detail_allowance:.3}); \
+                 solving again with smoothness {}",
                 solve_params.smoothness
             );
         };
         // Converged before the budget: the rest of it goes to Adam steps (below).
         solved = used;
-        losses.extend(history.iter().map(|o| o.total as f32));
         a = best.affines;
         // The joint stage and the Adam steps below keep the parts near the solved field.
         globals = a.clone();
@@ -999,9 +1010,13 @@ pub async fn fit_async<'a>(
         if params.keep_best && best.as_ref().is_none_or(|b| terms[4] < b.0) {
             best = Some((terms[4], e.clone(), a.clone()));
         }
-        let reg = regularize(&a, &globals, params.affine_regularization, &mut da);
-        losses.push(problem.total(terms) + reg);
-        if !on_step(done + step + 1, problem.total(terms) + reg) {
+        regularize(&a, &globals, params.affine_regularization, &mut da);
+        // One entry per step, after it: this evaluation is the previous step's result (or,
+        // with no solve, the start).
+        if step > 0 || losses.is_empty() {
+            losses.push(terms[4]);
+        }
+        if !on_step(done + step + 1, terms[4]) {
             return Err(GpuError::Cancelled);
         }
         crate::gpu::yield_now().await;
@@ -1022,6 +1037,9 @@ pub async fn fit_async<'a>(
         }
     }
     let (terms, _, _) = problem.evaluate(&e, &a, false).await?;
+    if adam_steps > 0 {
+        losses.push(terms[4]);
+    }
     if let Some((c, be, ba)) = best {
         if c < terms[4] {
             (e, a) = (be, ba);
@@ -1032,9 +1050,6 @@ pub async fn fit_async<'a>(
         a = strength::at_strength(&a, &e, params.strength);
         globals = a.clone();
     }
-    let (terms, _, _) = problem.evaluate(&e, &a, false).await?;
-    let mut unused = vec![0.0; a.len()];
-    losses.push(problem.total(terms) + regularize(&a, &globals, params.affine_regularization, &mut unused));
 
     Ok((
         FitState {
