@@ -150,7 +150,7 @@ fn renders_of_the_shape_moved_sideways_pull_the_affines_sideways() {
     let mut loss = MatchRenders { target: goal.rgba };
     // The renders alone steer the affines here (the fit loss, weight 1 in the product, would
     // pull them back to the fit).
-    let mut joint = JointGeometry::new(state, &source, 2e-3)
+    let mut joint = JointGeometry::new(state, &source, 4e-3)
         .unwrap()
         .with_fit_weight(0.0);
     // The first gradient, through renderer and warp: it must push the parts towards +x, more
