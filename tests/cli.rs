@@ -123,6 +123,19 @@ fn stylize_geometry_only_in_fit_mode() {
         "--no-texture",
     ]);
     assert_eq!(out.status.code(), Some(2));
+    // A geometry strength outside 0..=1.5: a usage error.
+    let out = stylenet(&[
+        "stylize",
+        src.to_str().unwrap(),
+        tgt.to_str().unwrap(),
+        "-o",
+        dir.join("strong.glb").to_str().unwrap(),
+        "--no-texture",
+        "--geometry-strength",
+        "2",
+    ]);
+    assert_eq!(out.status.code(), Some(2), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--geometry-strength 2"));
 }
 
 fn load(path: &std::path::Path) -> stylenet::Mesh {

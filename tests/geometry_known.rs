@@ -151,3 +151,34 @@ fn fit_mode_recovers_a_known_part_aware_stretch() {
     assert_eq!(flips, 0);
     gpu.take_errors().expect("wgpu errors");
 }
+
+/// `--geometry-strength`: 0 gives the source back, 1 the fit, 1.5 moves further from the
+/// source than the fit along the same field.
+#[test]
+fn geometry_strength_dials_from_the_source_to_an_exaggerated_fit() {
+    let gpu = common::gpu();
+    let (source, target) = stylenet::demo::demo_pair();
+    let at = |strength: f32| {
+        let params = FitParams {
+            points: 1024,
+            strength,
+            ..FitParams::default()
+        };
+        fit::fit_warp(&gpu, &source, &target, params).expect("fit").positions
+    };
+    let diag = source.diagonal();
+    let change = |x: &[[f32; 3]]| {
+        x.iter()
+            .zip(&source.positions)
+            .map(|(a, b)| (Vec3::from(*a) - Vec3::from(*b)).length())
+            .sum::<f32>()
+            / x.len() as f32
+            / diag
+    };
+    let (zero, one, more) = (at(0.0), at(1.0), at(1.5));
+    println!("mean change: 0 {:.5}, 1 {:.5}, 1.5 {:.5}", change(&zero), change(&one), change(&more));
+    assert!(change(&zero) < 1e-4, "{}", change(&zero));
+    assert!(change(&one) > 0.02);
+    assert!(change(&more) > 1.3 * change(&one));
+    gpu.take_errors().expect("wgpu errors");
+}
