@@ -38,8 +38,6 @@ use glam::{DMat3, DVec3, Mat3, Quat, Vec3};
 
 /// Re-solves with a stronger smoothness when the solved field folds the source, at most.
 const FOLD_RETRIES: u32 = 4;
-/// Iterations of each re-solve at most.
-const RESOLVE_ITERATIONS: u32 = 20;
 /// The smoothness of the first re-solve (then x3 each time).
 const FOLD_SMOOTHNESS: f32 = 10.0;
 
@@ -947,8 +945,7 @@ pub async fn fit_async<'a>(
             }
             // The solve's loop (`PartSolver::solve`) unrolled here, so the page can paint and
             // take a Cancel between iterations.
-            let budget = if attempt == 0 { params.steps } else { params.steps.min(RESOLVE_ITERATIONS) };
-            for _ in 0..budget {
+            for _ in 0..params.steps {
                 let Some(next) = solver.step(&it) else { break };
                 let next = solver.judge(next);
                 // `!(a < b)`: a NaN objective also ends the solve.

@@ -51,7 +51,7 @@ pub fn warp_points(points: &[[f32; 3]], weights: &[f32], affines: &[f32]) -> Vec
 }
 
 /// The solve has converged when an iteration lowers the objective by less than this share.
-pub const CONVERGED: f64 = 1e-3;
+pub const CONVERGED: f64 = 1e-4;
 
 /// Distances below this get the IRLS weight of this (normalized frame, unit diagonal).
 pub const MIN_DISTANCE: f64 = 1e-3;
