@@ -134,7 +134,12 @@ fn stylize_geometry_only_in_fit_mode() {
         "--geometry-strength",
         "2",
     ]);
-    assert_eq!(out.status.code(), Some(2), "{}", String::from_utf8_lossy(&out.stderr));
+    assert_eq!(
+        out.status.code(),
+        Some(2),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     assert!(String::from_utf8_lossy(&out.stderr).contains("--geometry-strength 2"));
 }
 

@@ -164,7 +164,9 @@ fn geometry_strength_dials_from_the_source_to_an_exaggerated_fit() {
             strength,
             ..FitParams::default()
         };
-        fit::fit_warp(&gpu, &source, &target, params).expect("fit").positions
+        fit::fit_warp(&gpu, &source, &target, params)
+            .expect("fit")
+            .positions
     };
     let diag = source.diagonal();
     let change = |x: &[[f32; 3]]| {
@@ -176,7 +178,12 @@ fn geometry_strength_dials_from_the_source_to_an_exaggerated_fit() {
             / diag
     };
     let (zero, one, more) = (at(0.0), at(1.0), at(1.5));
-    println!("mean change: 0 {:.5}, 1 {:.5}, 1.5 {:.5}", change(&zero), change(&one), change(&more));
+    println!(
+        "mean change: 0 {:.5}, 1 {:.5}, 1.5 {:.5}",
+        change(&zero),
+        change(&one),
+        change(&more)
+    );
     assert!(change(&zero) < 1e-4, "{}", change(&zero));
     assert!(change(&one) > 0.02);
     assert!(change(&more) > 1.3 * change(&one));
