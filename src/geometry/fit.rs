@@ -970,7 +970,8 @@ pub async fn fit_async<'a>(
             // surface much more than the global affine does), the parts disagree too sharply
             // where their weights overlap; solve again from the start with a stronger pull
             // towards agreement.
-            let warped = solve::warp_points(&vertices, &v_weights, &it.affines);
+            let (warped, _) =
+                crate::reference::warp::warp_forward(&vertices, &source.normals, &v_weights, &it.affines)?;
             let flips = crate::geometry::known::flipped_between(&source.triangles, &vertices, &warped);
             // Keep detail too: the surface's dihedral angles may change by at most
             // max(1.5x, + 0.05 rad) of what the global affine changes them by.

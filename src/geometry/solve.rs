@@ -26,30 +26,6 @@
 use crate::geometry::eval::Cloud;
 use glam::{DVec3, Vec3};
 
-/// `points` warped by the field of `affines` [K, 12] blended by `weights` [N, K] (the CPU
-/// twin of `warp::warp_forward`'s positions, in f64).
-pub fn warp_points(points: &[[f32; 3]], weights: &[f32], affines: &[f32]) -> Vec<[f32; 3]> {
-    let k = (affines.len() / 12).max(1);
-    points
-        .iter()
-        .zip(weights.chunks_exact(k))
-        .map(|(p, w)| {
-            let mut x = [0.0f64; 3];
-            for (i, &wi) in w.iter().enumerate() {
-                let a = &affines[12 * i..12 * i + 12];
-                for (r, xr) in x.iter_mut().enumerate() {
-                    *xr += wi as f64
-                        * (a[4 * r] as f64 * p[0] as f64
-                            + a[4 * r + 1] as f64 * p[1] as f64
-                            + a[4 * r + 2] as f64 * p[2] as f64
-                            + a[4 * r + 3] as f64);
-                }
-            }
-            x.map(|v| v as f32)
-        })
-        .collect()
-}
-
 /// The solve has converged when an iteration lowers the objective by less than this share.
 pub const CONVERGED: f64 = 1e-4;
 
