@@ -779,18 +779,10 @@ pub struct FitState<'a> {
     /// [K, 12], what `regularize` pulls towards: the solved field at the chosen strength
     /// (every part at the global affine when the direct solver is off)
     pub globals: Vec<f32>,
-    /// [K, 12], the fitted affines at strength 1 (`at_strength` rescales from these)
-    pub fitted: Vec<f32>,
     pub params: FitParams,
 }
 
 impl FitState<'_> {
-    /// The fitted field at another strength (0 the source, 1 the fit), without refitting.
-    pub fn set_strength(&mut self, s: f32) {
-        self.affines = strength::at_strength(&self.fitted, &self.ellipsoids, s);
-        self.globals = self.affines.clone();
-    }
-
     /// The fitted field applied to every vertex of `source`, in the source's frame.
     pub async fn warp(&self, source: &Mesh) -> Result<Mesh, GpuError> {
         warp_mesh(
@@ -946,14 +938,8 @@ pub async fn fit_async<'a>(
             // The solve's loop (`PartSolver::solve`) unrolled here, so the page can paint and
             // take a Cancel between iterations.
             for _ in 0..params.steps {
-                let Some(next) = solver.step(&it) else { break };
-                let next = solver.judge(next);
-                // `!(a < b)`: a NaN objective also ends the solve.
-                #[allow(clippy::neg_cmp_op_on_partial_ord)]
-                let converged = !(next.objective.total < it.objective.total * (1.0 - solve::CONVERGED));
-                if next.objective.total < it.objective.total {
-                    it = next;
-                }
+                let converged;
+                (it, converged) = solver.advance(it);
                 if converged {
                     break;
                 }
@@ -1046,7 +1032,6 @@ pub async fn fit_async<'a>(
             (e, a) = (be, ba);
         }
     }
-    let fitted = a.clone();
     if params.strength != 1.0 {
         a = strength::at_strength(&a, &e, params.strength);
         globals = a.clone();
@@ -1059,7 +1044,6 @@ pub async fn fit_async<'a>(
             ellipsoids: e.clone(),
             affines: a,
             globals,
-            fitted,
             params,
         },
         FitTrace {

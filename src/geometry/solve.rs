@@ -176,14 +176,14 @@ impl PartSolver {
             .collect()
     }
 
-    fn regularizer(&self, affines: &[f32]) -> f64 {
+    /// Stiffness and disagreement terms at `affines`, whose warp of the samples is `x`.
+    fn regularizer(&self, affines: &[f32], x: &[[f32; 3]]) -> f64 {
         let mu = self.params.smoothness as f64;
         let disagreement = if mu > 0.0 {
-            let x = self.warp(affines);
             self.p
                 .iter()
                 .zip(&self.w)
-                .zip(&x)
+                .zip(x)
                 .map(|((h, w), phi)| {
                     w.iter()
                         .map(|&(i, wi)| {
@@ -249,7 +249,7 @@ impl PartSolver {
             0.0
         };
         let chamfer = global.chamfer();
-        let regularizer = self.regularizer(&affines);
+        let regularizer = self.regularizer(&affines, &x);
         Iterate {
             objective: Objective {
                 total: chamfer + self.params.part_weight as f64 * part_mean + regularizer,
@@ -364,9 +364,25 @@ impl PartSolver {
         out.iter().all(|v| v.is_finite()).then_some(out)
     }
 
-    /// IRLS from `start` for `params.iterations` steps or until the objective stops falling;
-    /// `on_iteration(i, objective)` after each kept step (false stops). Returns the best
-    /// iterate and the objective's history (the start's first).
+    /// One iteration from `it`: the step's iterate when it lowers the objective (else `it`
+    /// unchanged), and whether the solve has converged (the fall was under `CONVERGED` of the
+    /// objective, the step failed, or the objective is NaN).
+    pub fn advance(&self, it: Iterate) -> (Iterate, bool) {
+        let Some(next) = self.step(&it) else {
+            return (it, true);
+        };
+        let next = self.judge(next);
+        let converged = !(next.objective.total < it.objective.total * (1.0 - CONVERGED));
+        if next.objective.total < it.objective.total {
+            (next, converged)
+        } else {
+            (it, true)
+        }
+    }
+
+    /// IRLS from `start` for `params.iterations` steps or until converged;
+    /// `on_iteration(i, objective)` after each step that did not converge (false stops).
+    /// Returns the best iterate and the objective's history (the start's first).
     pub fn solve(
         &self,
         start: Vec<f32>,
@@ -375,17 +391,13 @@ impl PartSolver {
         let mut best = self.judge(start);
         let mut history = vec![best.objective];
         for i in 0..self.params.iterations {
-            let Some(next) = self.step(&best) else { break };
-            let next = self.judge(next);
-            let converged = !(next.objective.total < best.objective.total * (1.0 - CONVERGED));
-            if next.objective.total < best.objective.total {
-                best = next;
+            let before = best.objective.total;
+            let converged;
+            (best, converged) = self.advance(best);
+            if best.objective.total < before {
                 history.push(best.objective);
             }
-            if converged {
-                break;
-            }
-            if !on_iteration(i + 1, &best.objective) {
+            if converged || !on_iteration(i + 1, &best.objective) {
                 break;
             }
         }
