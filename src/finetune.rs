@@ -47,6 +47,14 @@ pub struct FinetuneOptions {
     pub view_size: u32,
     pub lr_code: f32,
     pub lr_projections: f32,
+    /// Stop early once the best objective has fallen by less than `min_gain` (a share of the
+    /// first step's) over the last `patience` steps; 0 runs all `steps`.
+    pub patience: u32,
+    pub min_gain: f32,
+    /// Keep only steps whose "colour" term (when the loss has one) is no higher than the
+    /// feed-forward texture's: fine-tuning may not take the result's colours further from
+    /// the target's.
+    pub keep_colour: bool,
 }
 
 impl Default for FinetuneOptions {
@@ -56,11 +64,23 @@ impl Default for FinetuneOptions {
             steps: 20,
             rig: CameraRig::orbit(8, 1.6, 45.0),
             view_size: 256,
-            lr_code: 0.05,
-            lr_projections: 1e-3,
+            // 0.05 and 1e-3 made the first step's objective jump (Adam moves every one of
+            // the 100 code values by about lr at once); 0.02 and 4e-4 fall from the first
+            // step on the tuning pairs and end lower.
+            lr_code: 0.02,
+            lr_projections: 4e-4,
+            patience: PATIENCE,
+            min_gain: MIN_GAIN,
+            keep_colour: false,
         }
     }
 }
+
+/// Early stop: the best objective fell by less than `MIN_GAIN` of the first step's over the
+/// last `PATIENCE` steps. On the tuning pairs the objective still fell by 0.2-1% a step at
+/// step 20, so this ends only runs that have stopped improving.
+pub const PATIENCE: u32 = 3;
+pub const MIN_GAIN: f32 = 0.002;
 
 /// Progress: after step `step` of `steps`, the loss of the renders that step saw.
 pub type OnStep<'a> = dyn FnMut(u32, u32, f32) -> bool + 'a;
@@ -78,10 +98,40 @@ pub struct FinetuneReport {
     pub best_terms: Vec<(String, f32)>,
     /// The step whose texture is returned (the lowest loss; 0 = the feed-forward texture).
     pub best_step: u32,
+    /// The last step judged: `steps`, or less when the objective stopped falling.
+    pub last_step: u32,
     /// With the geometry path: the fit loss at each step (included in `losses`), and the norm
     /// of the renders' gradient with respect to the affines at each update; empty without.
     pub geometry_losses: Vec<f32>,
     pub geometry_render_grads: Vec<f32>,
+    /// Wall time of each step (ms; the last only evaluates) and the totals per phase, each
+    /// phase ending where its results are read back: `transformer` (its training forward),
+    /// `fit` (the warp and the fit loss), `render`, `loss`, `render_backward`, `geometry_step`,
+    /// `transformer_backward` (with the Adam updates).
+    pub step_ms: Vec<f64>,
+    pub phase_ms: Vec<(&'static str, f64)>,
+}
+
+/// Whether the lowest of `losses` fell by less than `min_gain * losses[0]` over the last
+/// `patience` steps (never with `patience` 0).
+pub fn stalled(losses: &[f32], patience: u32, min_gain: f32) -> bool {
+    let p = patience as usize;
+    if p == 0 || losses.len() <= p {
+        return false;
+    }
+    let best = |l: &[f32]| l.iter().copied().fold(f32::INFINITY, f32::min);
+    let before = best(&losses[..losses.len() - p]);
+    before - best(losses) < min_gain * losses[0].abs()
+}
+
+/// Adds the time since `*t` to `phase` in `totals` and restarts `*t`.
+fn lap(totals: &mut Vec<(&'static str, f64)>, phase: &'static str, t: &mut f64) {
+    let now = crate::gpu::now_ms();
+    match totals.iter_mut().find(|(p, _)| *p == phase) {
+        Some((_, v)) => *v += now - *t,
+        None => totals.push((phase, now - *t)),
+    }
+    *t = now;
 }
 
 /// The norms' projections, in layer order, read from the GPU.
@@ -186,20 +236,27 @@ pub async fn finetune_joint<L: ViewLoss>(
         first_terms: Vec::new(),
         best_terms: Vec::new(),
         best_step: 0,
+        last_step: 0,
         geometry_losses: Vec::new(),
         geometry_render_grads: Vec::new(),
+        step_ms: Vec::new(),
+        phase_ms: Vec::new(),
     };
     let mut best: Option<(f32, FeatureMap, Option<Vec<f32>>)> = None;
+    let mut first_colour = None;
     let result = async {
         // Step k renders the texture made with the parameters after k updates; the last
         // iteration only evaluates (so `steps` updates are each judged).
         for step in 0..=options.steps {
+            let step_start = crate::gpu::now_ms();
+            let mut t = step_start;
             let code_gpu = gpu.storage("finetune code", &code)?;
             let mut enc = gpu.encoder();
             let (out, tape) = trainer.transform_train(gpu, &mut enc, net, &content_map, &code_gpu)?;
             gpu.submit(enc);
             let texture = out.download(gpu).await?;
             textures[index] = to_texture(&texture);
+            lap(&mut report.phase_ms, "transformer", &mut t);
             let (positions, fit_loss) = match geometry.as_deref_mut() {
                 Some(g) => {
                     let (p, l) = g.evaluate().await?;
@@ -209,10 +266,13 @@ pub async fn finetune_joint<L: ViewLoss>(
                 None => (None, 0.0),
             };
             let positions = positions.as_deref().unwrap_or(&mesh.positions);
+            lap(&mut report.phase_ms, "fit", &mut t);
             let (rendered, render_tape) = renderer.forward(gpu, positions, &textures).await?;
+            lap(&mut report.phase_ms, "render", &mut t);
             let (perceptual, terms, d_rgba) = loss
                 .loss_and_grad(gpu, &rendered.rgba, &rendered.coverage)
                 .await?;
+            lap(&mut report.phase_ms, "loss", &mut t);
             let total = perceptual + fit_loss;
             if !total.is_finite() {
                 return Err(GpuError::Failed(format!(
@@ -221,10 +281,16 @@ pub async fn finetune_joint<L: ViewLoss>(
             }
             report.losses.push(total);
             let named = || terms.iter().map(|(n, v)| (n.to_string(), *v)).collect::<Vec<_>>();
+            let colour = terms.iter().find(|(n, _)| *n == "colour").map(|t| t.1);
             if step == 0 {
                 report.first_terms = named();
+                first_colour = colour;
             }
-            if best.as_ref().is_none_or(|(b, _, _)| total < *b) {
+            let colour_kept = match (colour, first_colour) {
+                (Some(c), Some(c0)) if options.keep_colour => c <= c0,
+                _ => true,
+            };
+            if best.as_ref().is_none_or(|(b, _, _)| total < *b) && colour_kept {
                 best = Some((total, texture, geometry.as_deref().map(|g| g.affines().to_vec())));
                 report.best_step = step;
                 report.best_terms = named();
@@ -232,15 +298,19 @@ pub async fn finetune_joint<L: ViewLoss>(
             if !on_step(step, options.steps, total) {
                 return Err(GpuError::Cancelled);
             }
-            if step == options.steps {
+            report.last_step = step;
+            if step == options.steps || stalled(&report.losses, options.patience, options.min_gain) {
+                report.step_ms.push(crate::gpu::now_ms() - step_start);
                 break;
             }
             // Back through the renderer to the texture, then through the transformer.
             let grads = renderer.backward(gpu, &render_tape, &d_rgba).await?;
+            lap(&mut report.phase_ms, "render_backward", &mut t);
             if let Some(g) = geometry.as_deref_mut() {
                 report
                     .geometry_render_grads
                     .push(g.step(&grads.dpositions).await?);
+                lap(&mut report.phase_ms, "geometry_step", &mut t);
             }
             let dtex = &grads.dtextures[index];
             let d_output: Vec<f32> = dtex.chunks_exact(4).flat_map(|p| [p[0], p[1], p[2]]).collect();
@@ -269,6 +339,8 @@ pub async fn finetune_joint<L: ViewLoss>(
                     .map_err(|e| GpuError::Failed(e.to_string()))?;
             }
             write_projections(gpu, net, &projections)?;
+            lap(&mut report.phase_ms, "transformer_backward", &mut t);
+            report.step_ms.push(crate::gpu::now_ms() - step_start);
             crate::gpu::yield_now().await;
         }
         Ok(())
@@ -307,4 +379,25 @@ pub async fn render_as_is(
     let textures: Vec<Texture> = mesh.images.iter().map(Texture::from_image).collect();
     let (out, _) = r.forward(gpu, &mesh.positions, &textures).await?;
     Ok((out.rgba, out.coverage))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::stalled;
+
+    #[test]
+    fn stops_only_when_the_best_stops_falling() {
+        // Falling by 1% of the first a step: never stalled at a 0.2% floor.
+        let falling: Vec<f32> = (0..12).map(|i| 10.0 - 0.1 * i as f32).collect();
+        assert!((0..=falling.len()).all(|n| !stalled(&falling[..n], 3, 0.002)));
+        // Flat after step 4 (noise below the floor): stalled once 3 steps have shown no gain.
+        let flat = [10.0, 9.0, 8.5, 8.2, 8.0, 8.01, 7.995, 8.02];
+        assert!(!stalled(&flat[..7], 3, 0.002));
+        assert!(stalled(&flat[..8], 3, 0.002));
+        // A rise then a new best within the window is a gain.
+        let recovering = [10.0, 11.0, 10.5, 10.2, 9.0];
+        assert!(!stalled(&recovering, 3, 0.002));
+        // Patience 0 never stops.
+        assert!(!stalled(&flat, 0, 0.002));
+    }
 }

@@ -216,6 +216,19 @@ struct StageArgs {
     /// Views the fine-tuning renders.
     #[arg(long, default_value_t = 8)]
     views: usize,
+    /// Fine-tuning objective: weight of the content term (features of the renders against
+    /// renders of the source's own texture on the result's shape).
+    #[arg(long, value_name = "W", default_value_t = stylenet::pipeline::LossWeights::default().content)]
+    content_weight: f32,
+    /// Weight of the style term (Gram matrices against renders of the target).
+    #[arg(long, value_name = "W", default_value_t = stylenet::pipeline::LossWeights::default().style)]
+    style_weight: f32,
+    /// Weight of the colour term (mean and spread of the renders' colour against the target's).
+    #[arg(long, value_name = "W", default_value_t = stylenet::pipeline::LossWeights::default().colour)]
+    colour_weight: f32,
+    /// Weight of the geometric fit loss in the joint objective (fit mode).
+    #[arg(long, value_name = "W", default_value_t = stylenet::pipeline::LossWeights::default().fit)]
+    fit_weight: f32,
     /// Side of each fine-tuning view (a multiple of 16).
     #[arg(long, default_value_t = 256)]
     view_size: u32,
@@ -277,6 +290,12 @@ impl StageArgs {
             geometry_init: match self.geometry_init.as_str() {
                 "network" => stylenet::pipeline::GeometryInit::Network { lr: self.network_lr },
                 _ => stylenet::pipeline::GeometryInit::Fit,
+            },
+            weights: stylenet::pipeline::LossWeights {
+                content: self.content_weight,
+                style: self.style_weight,
+                colour: self.colour_weight,
+                fit: self.fit_weight,
             },
         }
     }

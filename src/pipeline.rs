@@ -40,6 +40,35 @@ pub struct Options {
     /// The texture stage's working size (long side, a multiple of 4, up to
     /// `texture::stylize::MAX_SIZE`).
     pub size: u32,
+    /// The weights of the fine-tuning objective's terms.
+    pub weights: LossWeights,
+}
+
+/// The joint objective: `content * L_content + style * L_style + colour * L_colour + fit *
+/// L_fit` (DESIGN 2.3: beta, gamma, and the fit loss unweighted; the colour term is ours:
+/// `loss::view::colour_loss_and_grad`, weight 20 from the tuning pairs of
+/// docs/finetune-ablation.md).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct LossWeights {
+    pub content: f32,
+    pub style: f32,
+    pub colour: f32,
+    pub fit: f32,
+}
+
+/// The colour term's weight: on the tuning pairs it brings the result's colour statistics
+/// closer to the target's than the feed-forward texture's without holding back the style term.
+pub const COLOUR_WEIGHT: f32 = 20.0;
+
+impl Default for LossWeights {
+    fn default() -> Self {
+        LossWeights {
+            content: crate::loss::CONTENT_WEIGHT,
+            style: crate::loss::STYLE_WEIGHT,
+            colour: COLOUR_WEIGHT,
+            fit: 1.0,
+        }
+    }
 }
 
 impl Default for Options {
@@ -55,6 +84,7 @@ impl Default for Options {
             fit: FitParams::default(),
             geometry_init: GeometryInit::Fit,
             size: DEFAULT_SIZE,
+            weights: LossWeights::default(),
         }
     }
 }
@@ -89,6 +119,9 @@ pub struct Style {
     pub input: FeatureMap,
     pub report: ImageReport,
     pub warnings: Vec<String>,
+    /// The model the style comes from when its texture is a palette: `run` then makes the
+    /// input from renders of it (`style_from_renders`).
+    pub palette_model: Option<Box<Mesh>>,
 }
 
 /// The style of the target model's main texture. Err says why there is none, or why the
@@ -110,6 +143,7 @@ pub fn plan_style(
 pub fn style_of(model: &Mesh, name: &str) -> Result<Style, String> {
     target_style_input(model, name)
         .map(|(input, report, warnings)| Style {
+            palette_model: report.palette.then(|| Box::new(model.clone())),
             input,
             report,
             warnings,
@@ -208,9 +242,16 @@ async fn finetune_stage(
         steps: options.finetune_steps,
         rig: CameraRig::orbit(options.views, 1.6, 45.0),
         view_size: options.view_size,
+        keep_colour: true,
         ..Default::default()
     };
-    let (content_rgba, content_coverage) = render_as_is(gpu, source, &fopts).await?;
+    // Content: the result as the two stages made it (its restyled texture on its warped
+    // shape), not the source. Renders of the source's own texture pull the colours back to
+    // the source's (docs/finetune-ablation.md: content to the source made the style and
+    // colour distances worse than the feed-forward result's on the tuning pairs), and renders
+    // of the unwarped source do not even line up with the warped shape's.
+    let content_mesh = &outcome.mesh;
+    let (content_rgba, content_coverage) = render_as_is(gpu, content_mesh, &fopts).await?;
     let (style_rgba, style_coverage) = render_as_is(gpu, target, &fopts).await?;
     let mut loss = PerceptualViewLoss::new(
         gpu,
@@ -222,8 +263,12 @@ async fn finetune_stage(
         &style_rgba,
         &style_coverage,
     )?;
+    let w = options.weights;
+    loss.loss.content_weight = w.content;
+    loss.loss.style_weight = w.style;
+    loss.colour_weight = w.colour;
     let mut geometry = fit
-        .map(|f| JointGeometry::new(f, source, JOINT_GEOMETRY_LR))
+        .map(|f| JointGeometry::new(f, source, JOINT_GEOMETRY_LR).map(|g| g.with_fit_weight(w.fit)))
         .transpose()?;
     let (texture, report, affines) = finetune_joint(
         gpu,
@@ -247,6 +292,79 @@ async fn finetune_stage(
     }
     Ok(report)
 }
+
+/// Views and tile side of `style_from_renders`' mosaic (2 x 2 tiles make the predictor's
+/// 256^2 input).
+const STYLE_RENDER_VIEWS: usize = 4;
+const STYLE_RENDER_TILE: usize = 128;
+
+/// The predictor's input made from renders of `model` as it looks (its textures on its
+/// shape): four views, each cropped to the square around its silhouette, tiled 2 x 2, the
+/// background filled with patches of the covered pixels (`atlas::fill_by_patches`). For
+/// palette targets, whose texture image is a swatch of flat colours in no arrangement a style
+/// network could read, this is what the target looks like.
+pub async fn style_from_renders(gpu: &Gpu, model: &Mesh) -> Result<FeatureMap, GpuError> {
+    let side = 2 * STYLE_RENDER_TILE as u32;
+    let fopts = FinetuneOptions {
+        rig: CameraRig::orbit(STYLE_RENDER_VIEWS, 1.6, 45.0),
+        view_size: side,
+        ..Default::default()
+    };
+    let (rgba, coverage) = render_as_is(gpu, model, &fopts).await?;
+    let (n, t) = (side as usize, STYLE_RENDER_TILE);
+    let mut mosaic = FeatureMap::zeros(2 * t, 2 * t, 3);
+    let mut covered = vec![false; 4 * t * t];
+    for v in 0..STYLE_RENDER_VIEWS {
+        let (px, cov) = (
+            &rgba[v * n * n..(v + 1) * n * n],
+            &coverage[v * n * n..(v + 1) * n * n],
+        );
+        // The square around the silhouette (pixels at least half covered).
+        let (mut x0, mut y0, mut x1, mut y1) = (n, n, 0, 0);
+        for (i, &m) in cov.iter().enumerate() {
+            if m >= 0.5 {
+                let (x, y) = (i % n, i / n);
+                (x0, y0, x1, y1) = (x0.min(x), y0.min(y), x1.max(x + 1), y1.max(y + 1));
+            }
+        }
+        if x0 >= x1 {
+            continue;
+        }
+        let s = (x1 - x0).max(y1 - y0);
+        let (cx, cy) = ((x0 + x1) / 2, (y0 + y1) / 2);
+        let (ox, oy) = (v % 2 * t, v / 2 * t);
+        // Nearest sampling of the crop into the tile; outside the view counts as uncovered.
+        for ty in 0..t {
+            for tx in 0..t {
+                let sx = (cx + (tx * s) / t) as isize - (s / 2) as isize;
+                let sy = (cy + (ty * s) / t) as isize - (s / 2) as isize;
+                if sx < 0 || sy < 0 || sx >= n as isize || sy >= n as isize {
+                    continue;
+                }
+                let i = sy as usize * n + sx as usize;
+                let m = cov[i];
+                if m < 0.5 {
+                    continue;
+                }
+                let o = (oy + ty) * 2 * t + ox + tx;
+                covered[o] = true;
+                for c in 0..3 {
+                    mosaic.data[o * 3 + c] = (px[i][c] / m).clamp(0.0, 1.0);
+                }
+            }
+        }
+    }
+    if !covered.iter().any(|&c| c) {
+        return Err(GpuError::Failed(
+            "the target covers no pixel of its renders".into(),
+        ));
+    }
+    Ok(crate::texture::atlas::fill_by_patches(&mosaic, &covered, 1))
+}
+
+/// What a run says when the target's texture is a palette and the style comes from renders.
+pub const PALETTE_TARGET_NOTE: &str = "the target's texture is a colour palette (flat colours, no \
+     pattern), so the style was taken from renders of the target as it looks instead";
 
 /// Runs the stages. `style` is the texture stage's style (from `plan_style`, or an image the
 /// caller prepared); `Err(why)` or no `net` skips the texture stage, `why` becoming a warning.
@@ -312,9 +430,14 @@ pub async fn run(
     if options.texture {
         match style {
             Err(why) => outcome.warnings.push(why),
-            Ok(style) => {
+            Ok(mut style) => {
                 let net =
                     net.ok_or_else(|| GpuError::Failed("the texture stage needs the style network".into()))?;
+                if let Some(model) = style.palette_model.take() {
+                    style.input = style_from_renders(gpu, &model).await?;
+                    style.warnings.retain(|w| !w.starts_with("the target's texture"));
+                    outcome.notes.push(PALETTE_TARGET_NOTE.into());
+                }
                 outcome.warnings.extend(style.warnings);
                 if !on_progress(Progress::Texture { done: 0, of: 1 }) {
                     return Err(GpuError::Cancelled);

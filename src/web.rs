@@ -688,6 +688,7 @@ async fn run_stages(
         fit: params.fit,
         geometry_init: pipeline::GeometryInit::Fit,
         size: params.size,
+        weights: pipeline::LossWeights::default(),
     };
     let outcome = pipeline::run(gpu, net, finetuner, source, target, style, &options, &mut on_step).await;
     let outcome = match (outcome, callback_error) {

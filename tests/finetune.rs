@@ -69,6 +69,8 @@ fn finetuning_through_the_renderer_moves_the_texture_toward_the_target_renders()
         rig: rig.clone(),
         view_size: 64,
         lr_code: 0.1,
+        // All 12 steps (the counts below), no early stop.
+        patience: 0,
         ..Default::default()
     };
     let content = content_input(&source.images[0], None, 64).unwrap();

@@ -178,6 +178,9 @@ fn renders_of_the_shape_moved_sideways_pull_the_affines_sideways() {
         // The texture path off in effect: this is the geometry path's test.
         lr_code: 0.0,
         lr_projections: 0.0,
+        // All 12 steps: the test follows the affines over a fixed run.
+        patience: 0,
+        ..Default::default()
     };
     let (_, report, best) = pollster::block_on(finetune_joint(
         &gpu,

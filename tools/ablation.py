@@ -84,8 +84,11 @@ def main():
     ap.add_argument("--tag", default="head")
     ap.add_argument("--bin", default="target/release/stylenet")
     ap.add_argument("--only", default="2d,texture,joint")
-    ap.add_argument("extra", nargs="*")
-    a = ap.parse_args()
+    # Everything after "--" goes to the fine-tuning variants' `stylenet stylize`.
+    argv = sys.argv[1:]
+    extra = argv[argv.index("--") + 1 :] if "--" in argv else []
+    a = ap.parse_args(argv[: argv.index("--")] if "--" in argv else argv)
+    a.extra = extra
     pairs = {"tune": TUNE, "eval": EVAL, "all": TUNE + EVAL}[a.set]
     variants = a.only.split(",")
     root = os.path.join("target/ablation", a.tag)

@@ -38,6 +38,19 @@ pub fn check_options(options: &Options) -> Result<(), Failure> {
         )));
     }
     if options.finetune {
+        let w = options.weights;
+        for (flag, v) in [
+            ("--content-weight", w.content),
+            ("--style-weight", w.style),
+            ("--colour-weight", w.colour),
+            ("--fit-weight", w.fit),
+        ] {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(Failure::Usage(format!(
+                    "{flag} {v}: expected a number of 0 or more"
+                )));
+            }
+        }
         if !(1..=64).contains(&options.views) {
             return Err(Failure::Usage(format!(
                 "--views {}: expected 1 to 64",
@@ -131,6 +144,7 @@ pub fn style_for(
         input,
         report,
         warnings: Vec::new(),
+        palette_model: None,
     }))
 }
 
@@ -210,6 +224,22 @@ pub fn run_with_progress(
             t.size,
             t.style.name
         );
+    }
+    if let Some(f) = &outcome.finetune {
+        if let (Some(a), Some(b)) = (f.losses.first(), f.losses.get(f.best_step as usize)) {
+            let why = if f.last_step < f.steps {
+                " (stopped early: the objective stopped falling)"
+            } else {
+                ""
+            };
+            eprintln!(
+                "finetune: {} of {} steps{why}, objective {a:.4} -> {b:.4} (best step {}), {:.1} s per step",
+                f.last_step,
+                f.steps,
+                f.best_step,
+                f.step_ms.iter().sum::<f64>() / 1e3 / f.step_ms.len().max(1) as f64
+            );
+        }
     }
     for w in &outcome.warnings {
         eprintln!("warning: {w}");
