@@ -3,7 +3,9 @@
 
 use stylenet::gpu::Gpu;
 use stylenet::mesh::{Image, Material, Mesh, Primitive};
-use stylenet::render::preview::{render_to_rgba, OrbitCamera, PreviewRenderer, BACKGROUND_SRGB8};
+use stylenet::render::preview::{
+    render_layers_to_rgba, render_to_rgba, OrbitCamera, PreviewRenderer, BACKGROUND_SRGB8,
+};
 
 const WIDTH: u32 = 128;
 const HEIGHT: u32 = 96;
@@ -133,6 +135,86 @@ fn preview_orbit_changes_the_view_and_inverted_normals_stay_lit() {
     assert!(
         (m_flipped - m_front).abs() < 0.05 * m_front,
         "inverted normals change brightness: {m_front:.1} vs {m_flipped:.1}"
+    );
+    gpu.take_errors().unwrap_or_else(|e| panic!("wgpu reported: {e}"));
+}
+
+/// The pixels of columns `columns` of `image`, row by row.
+fn columns(image: &Image, columns: std::ops::Range<u32>) -> Vec<u8> {
+    let mut out = Vec::new();
+    for y in 0..image.height {
+        let row = (y * image.width) as usize * 4;
+        out.extend_from_slice(&image.rgba[row + columns.start as usize * 4..row + columns.end as usize * 4]);
+    }
+    out
+}
+
+#[test]
+fn preview_split_shows_each_layer_in_its_columns_framed_together() {
+    // The compare view: source left of the split, target right. Each side must be exactly what
+    // a frame of that one mesh shows there, when both frames are framed by the same two meshes
+    // (a layer with no columns still counts for the framing, so moving the split never reframes).
+    let gpu = gpu();
+    let (source, target) = stylenet::demo::demo_pair();
+    let camera = OrbitCamera::default();
+    let split = WIDTH / 2;
+    let render = |layers: &[(&Mesh, std::ops::Range<u32>)]| {
+        render_layers_to_rgba(&gpu, layers, &camera, false, WIDTH, HEIGHT).unwrap_or_else(|e| panic!("{e}"))
+    };
+    let both = render(&[(&source, 0..split), (&target, split..WIDTH)]);
+    let all_source = render(&[(&source, 0..WIDTH), (&target, WIDTH..WIDTH)]);
+    let all_target = render(&[(&source, 0..0), (&target, 0..WIDTH)]);
+    assert!(
+        columns(&both, 0..split) == columns(&all_source, 0..split),
+        "the left of the split is not the source"
+    );
+    assert!(
+        columns(&both, split..WIDTH) == columns(&all_target, split..WIDTH),
+        "the right of the split is not the target"
+    );
+    assert_ne!(
+        all_source.rgba, all_target.rgba,
+        "source and target frames look alike"
+    );
+    // Framed together, the source alone is drawn smaller than in its own frame (the target's
+    // bounds are larger), so its coverage drops.
+    let solo = render_to_rgba(&gpu, &source, &camera, WIDTH, HEIGHT).unwrap_or_else(|e| panic!("{e}"));
+    assert!(
+        coverage(&all_source) < coverage(&solo),
+        "union framing did not reframe: {:.3} vs {:.3}",
+        coverage(&all_source),
+        coverage(&solo)
+    );
+    gpu.take_errors().unwrap_or_else(|e| panic!("wgpu reported: {e}"));
+}
+
+#[test]
+fn preview_wireframe_overlays_edges_in_the_accent_colour() {
+    let gpu = gpu();
+    let (source, _) = stylenet::demo::demo_pair();
+    let camera = OrbitCamera::default();
+    let layers = [(&source, 0..WIDTH)];
+    let plain =
+        render_layers_to_rgba(&gpu, &layers, &camera, false, WIDTH, HEIGHT).unwrap_or_else(|e| panic!("{e}"));
+    let wired =
+        render_layers_to_rgba(&gpu, &layers, &camera, true, WIDTH, HEIGHT).unwrap_or_else(|e| panic!("{e}"));
+    // The accent #6aa7ff, give or take the MSAA blend with what is under a line.
+    let accent = |img: &Image| {
+        img.rgba
+            .chunks_exact(4)
+            .filter(|p| p[0].abs_diff(106) < 40 && p[1].abs_diff(167) < 40 && p[2] > 215)
+            .count()
+    };
+    let (before, after) = (accent(&plain), accent(&wired));
+    assert!(
+        after > before + 300,
+        "wireframe added {} accent pixels",
+        after - before
+    );
+    // Edges lie on the model: the background around it stays as it was.
+    assert!(
+        is_background(&wired.rgba[..4]),
+        "corner not background with the wireframe"
     );
     gpu.take_errors().unwrap_or_else(|e| panic!("wgpu reported: {e}"));
 }

@@ -7,6 +7,10 @@
 //   @group(1) @binding(1) base_color: texture_2d<f32>   [H, W] RGBA8 sRGB, 1x1 white without one
 //   @group(1) @binding(2) base_sampler: sampler         the material's glTF wrap and filter modes
 // Vertex buffer 0: [N] { position: vec3f, normal: vec3f, uv: vec2f }, 32 bytes per vertex.
+//
+// Two pipelines: the surface (preview_vertex / preview_fragment, triangle list, both groups) and
+// the wireframe overlay (preview_wire_vertex / preview_wire_fragment, a line list over the mesh's
+// unique edges, group 0 only), drawn after the surface in the same pass.
 
 struct FrameUniforms {
     view_proj: mat4x4<f32>,
@@ -77,6 +81,33 @@ fn preview_fragment(in: VertexOut) -> @location(0) vec4<f32> {
     let rim = pow(1.0 - diffuse, 3.0) * 0.15;
     let lit = albedo.rgb * (0.25 + 0.75 * diffuse) + vec3<f32>(rim);
     var rgb = clamp(lit, vec3<f32>(0.0), vec3<f32>(1.0));
+    if (frame.flags.x > 0.5) {
+        rgb = linear_to_srgb(rgb);
+    }
+    return vec4<f32>(rgb, 1.0);
+}
+
+// ---------------------------------------------------------------------------------------------
+// Wireframe overlay
+// ---------------------------------------------------------------------------------------------
+
+// How far lines are pulled towards the camera, in normalized depth: the edges lie on the
+// surface, so without it the surface's own depth hides half of them (the framing keeps depth
+// in a tight range around the bounds, where 1e-3 is well under 1% of the radius).
+const WIRE_DEPTH_PULL: f32 = 1e-3;
+// The page's accent colour (#6aa7ff) in linear RGB.
+const WIRE_COLOUR: vec3<f32> = vec3<f32>(0.1441, 0.3864, 1.0);
+
+@vertex
+fn preview_wire_vertex(@location(0) position: vec3<f32>) -> @builtin(position) vec4<f32> {
+    var clip = frame.view_proj * vec4<f32>(position, 1.0);
+    clip.z = max(clip.z - WIRE_DEPTH_PULL * clip.w, 0.0);
+    return clip;
+}
+
+@fragment
+fn preview_wire_fragment() -> @location(0) vec4<f32> {
+    var rgb = WIRE_COLOUR;
     if (frame.flags.x > 0.5) {
         rgb = linear_to_srgb(rgb);
     }

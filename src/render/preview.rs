@@ -6,6 +6,11 @@
 //! (`PreviewRenderer::upload` -> `GpuMesh`) and drawn each frame into any `TextureView`: a canvas
 //! surface in the browser, an offscreen texture natively. It receives a `&Gpu` and never
 //! acquires devices itself.
+//!
+//! A frame is drawn from layers (`draw_layers`): each a mesh and the pixel columns it covers,
+//! all framed by one camera around the union of their bounds, so a split view shows two meshes
+//! at one scale. A mesh's unique edges can be uploaded too (`upload_wireframe`); a frame drawn
+//! with `wireframe` then overlays them as lines.
 
 use std::collections::HashMap;
 use std::num::NonZeroU64;
@@ -151,6 +156,10 @@ pub struct GpuMesh {
     frame_uniforms: wgpu::Buffer,
     frame_bind_group: wgpu::BindGroup,
     bounds: ([f32; 3], [f32; 3]),
+    /// [E * 2] u32 vertex indices of the mesh's unique edges and E * 2, once
+    /// `PreviewRenderer::upload_wireframe` made them (None until then, and for a mesh without
+    /// triangles).
+    edges: Option<(wgpu::Buffer, u32)>,
     /// What the upload changed and the user should know (downscaled textures, bad ranges).
     pub warnings: Vec<String>,
 }
@@ -162,6 +171,45 @@ impl GpuMesh {
             .map(|d| (d.indices.end - d.indices.start) / 3)
             .sum()
     }
+
+    /// The mesh's bounding box (min, max), which the camera frames.
+    pub fn bounds(&self) -> ([f32; 3], [f32; 3]) {
+        self.bounds
+    }
+
+    /// True once `PreviewRenderer::upload_wireframe` uploaded the edges.
+    pub fn has_wireframe(&self) -> bool {
+        self.edges.is_some()
+    }
+}
+
+/// One mesh of a frame and the pixel columns of the target it is drawn in (clamped to the
+/// target; an empty range draws nothing but still counts for the framing).
+pub struct Layer<'a> {
+    pub mesh: &'a GpuMesh,
+    pub columns: std::ops::Range<u32>,
+}
+
+/// The unique edges of `triangles`, each as (lower index, higher index), sorted. Degenerate
+/// edges (a triangle repeating a vertex) are dropped.
+pub fn unique_edges(triangles: &[[u32; 3]]) -> Vec<[u32; 2]> {
+    let mut keys: Vec<u64> = triangles
+        .iter()
+        .flat_map(|&[a, b, c]| [(a, b), (b, c), (c, a)])
+        .filter(|(i, j)| i != j)
+        .map(|(i, j)| ((i.min(j) as u64) << 32) | i.max(j) as u64)
+        .collect();
+    keys.sort_unstable();
+    keys.dedup();
+    keys.into_iter().map(|k| [(k >> 32) as u32, k as u32]).collect()
+}
+
+/// The union of two bounding boxes.
+fn union_bounds(a: ([f32; 3], [f32; 3]), b: ([f32; 3], [f32; 3])) -> ([f32; 3], [f32; 3]) {
+    (
+        std::array::from_fn(|k| a.0[k].min(b.0[k])),
+        std::array::from_fn(|k| a.1[k].max(b.1[k])),
+    )
 }
 
 /// Depth (and, multisampled, colour) attachments for one target size and format.
@@ -170,13 +218,17 @@ struct Attachments {
     msaa: Option<wgpu::TextureView>,
 }
 
-/// Pipelines (one per target format), bind group layouts and per-size attachments.
+/// Pipelines (surface and wireframe, one per target format), bind group layouts and per-size
+/// attachments.
 pub struct PreviewRenderer {
     shader: wgpu::ShaderModule,
     frame_layout: wgpu::BindGroupLayout,
     material_layout: wgpu::BindGroupLayout,
     pipeline_layout: wgpu::PipelineLayout,
+    /// The wireframe's: the frame group only.
+    wire_layout: wgpu::PipelineLayout,
     pipelines: HashMap<wgpu::TextureFormat, wgpu::RenderPipeline>,
+    wire_pipelines: HashMap<wgpu::TextureFormat, wgpu::RenderPipeline>,
     attachments: HashMap<(u32, u32, wgpu::TextureFormat), Attachments>,
     /// 1x1 white, bound for materials without a base colour texture (factor only).
     white: wgpu::TextureView,
@@ -245,13 +297,20 @@ impl PreviewRenderer {
             bind_group_layouts: &[Some(&frame_layout), Some(&material_layout)],
             immediate_size: 0,
         });
+        let wire_layout = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
+            label: Some("preview wireframe"),
+            bind_group_layouts: &[Some(&frame_layout)],
+            immediate_size: 0,
+        });
         let white = create_texture(gpu, "white", 1, 1, &[255, 255, 255, 255]);
         Ok(PreviewRenderer {
             shader,
             frame_layout,
             material_layout,
             pipeline_layout,
+            wire_layout,
             pipelines: HashMap::new(),
+            wire_pipelines: HashMap::new(),
             attachments: HashMap::new(),
             white,
             sample_count,
@@ -427,8 +486,36 @@ impl PreviewRenderer {
             frame_uniforms,
             frame_bind_group,
             bounds: mesh.bounds(),
+            edges: None,
             warnings,
         })
+    }
+
+    /// Uploads the unique edges of `mesh` (the mesh `gpu_mesh` was uploaded from) for the
+    /// wireframe overlay. Done on first use rather than in `upload`: most previews never show
+    /// it. An edge buffer over the device's limit is an error, and the mesh keeps none.
+    pub fn upload_wireframe(&self, gpu: &Gpu, gpu_mesh: &mut GpuMesh, mesh: &Mesh) -> Result<(), GpuError> {
+        let edges = unique_edges(&mesh.triangles);
+        if edges.is_empty() {
+            return Ok(());
+        }
+        let bytes = (edges.len() * 8) as u64;
+        let limit = gpu.device.limits().max_buffer_size;
+        if bytes > limit {
+            return Err(GpuError::Limit(format!(
+                "the wireframe's {} edges need {:.1} MiB, over this device's {:.0} MiB buffer limit",
+                edges.len(),
+                bytes as f64 / 1048576.0,
+                limit as f64 / 1048576.0
+            )));
+        }
+        let buffer = gpu.device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+            label: Some("preview edges"),
+            contents: bytemuck::cast_slice(&edges),
+            usage: wgpu::BufferUsages::INDEX,
+        });
+        gpu_mesh.edges = Some((buffer, edges.len() as u32 * 2));
+        Ok(())
     }
 
     /// An sRGB texture of `image`, downscaled to the device's maximum dimension if needed; None
@@ -573,6 +660,58 @@ impl PreviewRenderer {
         })
     }
 
+    /// The wireframe's pipeline for `format`: a line list over the edges, depth-tested against
+    /// the surface drawn before it in the same pass (lines pulled slightly towards the camera in
+    /// the shader), not writing depth.
+    fn wire_pipeline(&mut self, gpu: &Gpu, format: wgpu::TextureFormat) -> &wgpu::RenderPipeline {
+        let (shader, layout, samples) = (&self.shader, &self.wire_layout, self.sample_count);
+        self.wire_pipelines.entry(format).or_insert_with(|| {
+            gpu.device
+                .create_render_pipeline(&wgpu::RenderPipelineDescriptor {
+                    label: Some("preview wireframe"),
+                    layout: Some(layout),
+                    vertex: wgpu::VertexState {
+                        module: shader,
+                        entry_point: Some("preview_wire_vertex"),
+                        compilation_options: Default::default(),
+                        buffers: &[Some(wgpu::VertexBufferLayout {
+                            array_stride: std::mem::size_of::<Vertex>() as u64,
+                            step_mode: wgpu::VertexStepMode::Vertex,
+                            attributes: &wgpu::vertex_attr_array![0 => Float32x3],
+                        })],
+                    },
+                    primitive: wgpu::PrimitiveState {
+                        topology: wgpu::PrimitiveTopology::LineList,
+                        ..Default::default()
+                    },
+                    depth_stencil: Some(wgpu::DepthStencilState {
+                        format: DEPTH_FORMAT,
+                        depth_write_enabled: Some(false),
+                        depth_compare: Some(wgpu::CompareFunction::LessEqual),
+                        stencil: Default::default(),
+                        bias: Default::default(),
+                    }),
+                    multisample: wgpu::MultisampleState {
+                        count: samples,
+                        mask: !0,
+                        alpha_to_coverage_enabled: false,
+                    },
+                    fragment: Some(wgpu::FragmentState {
+                        module: shader,
+                        entry_point: Some("preview_wire_fragment"),
+                        compilation_options: Default::default(),
+                        targets: &[Some(wgpu::ColorTargetState {
+                            format,
+                            blend: None,
+                            write_mask: wgpu::ColorWrites::ALL,
+                        })],
+                    }),
+                    multiview_mask: None,
+                    cache: None,
+                })
+        })
+    }
+
     fn attachments(
         &mut self,
         gpu: &Gpu,
@@ -626,16 +765,45 @@ impl PreviewRenderer {
         width: u32,
         height: u32,
     ) -> Result<(), GpuError> {
+        let layer = Layer {
+            mesh,
+            columns: 0..width,
+        };
+        self.draw_layers(gpu, &[layer], camera, false, target, format, width, height)
+    }
+
+    /// Draws `layers` into `target` (a `width` x `height` view of `format`) in one pass, cleared
+    /// to the background first: each layer's mesh in its columns only, every one seen by `camera`
+    /// framing the union of all the layers' bounds (so a split compares two meshes at one
+    /// scale, and moving the split does not reframe). With `wireframe`, each mesh's edges
+    /// (`upload_wireframe`; a mesh without them is drawn without) are overlaid as lines.
+    #[allow(clippy::too_many_arguments)]
+    pub fn draw_layers(
+        &mut self,
+        gpu: &Gpu,
+        layers: &[Layer],
+        camera: &OrbitCamera,
+        wireframe: bool,
+        target: &wgpu::TextureView,
+        format: wgpu::TextureFormat,
+        width: u32,
+        height: u32,
+    ) -> Result<(), GpuError> {
         check_target_size(gpu, width, height)?;
-        let (view_proj, eye) = camera.view_proj(mesh.bounds, width as f32 / height as f32);
+        let Some(bounds) = layers.iter().map(|l| l.mesh.bounds).reduce(union_bounds) else {
+            return Err(GpuError::Failed("a preview frame needs at least one mesh".into()));
+        };
+        let (view_proj, eye) = camera.view_proj(bounds, width as f32 / height as f32);
         let srgb_target = format.is_srgb();
         let uniforms = FrameUniforms {
             view_proj: view_proj.to_cols_array_2d(),
             eye: [eye.x, eye.y, eye.z, 1.0],
             flags: [if srgb_target { 0.0 } else { 1.0 }, 0.0, 0.0, 0.0],
         };
-        gpu.queue
-            .write_buffer(&mesh.frame_uniforms, 0, bytemuck::bytes_of(&uniforms));
+        for layer in layers {
+            gpu.queue
+                .write_buffer(&layer.mesh.frame_uniforms, 0, bytemuck::bytes_of(&uniforms));
+        }
         // The clear colour is written as is into a non-sRGB target and encoded into an sRGB
         // one, so give each what makes the same bytes.
         let clear = BACKGROUND_SRGB8.map(|c| {
@@ -647,8 +815,12 @@ impl PreviewRenderer {
             }
         });
         self.pipeline(gpu, format);
+        if wireframe {
+            self.wire_pipeline(gpu, format);
+        }
         self.attachments(gpu, width, height, format);
         let pipeline = &self.pipelines[&format];
+        let wire_pipeline = self.wire_pipelines.get(&format).filter(|_| wireframe);
         let attachments = &self.attachments[&(width, height, format)];
         let (view, resolve_target) = match &attachments.msaa {
             Some(msaa) => (msaa, Some(target)),
@@ -689,13 +861,27 @@ impl PreviewRenderer {
                 occlusion_query_set: None,
                 multiview_mask: None,
             });
-            pass.set_pipeline(pipeline);
-            pass.set_bind_group(0, &mesh.frame_bind_group, &[]);
-            pass.set_vertex_buffer(0, mesh.vertices.slice(..));
-            pass.set_index_buffer(mesh.indices.slice(..), wgpu::IndexFormat::Uint32);
-            for draw in &mesh.draws {
-                pass.set_bind_group(1, &mesh.materials[draw.material], &[]);
-                pass.draw_indexed(draw.indices.clone(), 0, 0..1);
+            for layer in layers {
+                let (start, end) = (layer.columns.start.min(width), layer.columns.end.min(width));
+                if end <= start {
+                    continue;
+                }
+                pass.set_scissor_rect(start, 0, end - start, height);
+                let mesh = layer.mesh;
+                pass.set_pipeline(pipeline);
+                pass.set_bind_group(0, &mesh.frame_bind_group, &[]);
+                pass.set_vertex_buffer(0, mesh.vertices.slice(..));
+                pass.set_index_buffer(mesh.indices.slice(..), wgpu::IndexFormat::Uint32);
+                for draw in &mesh.draws {
+                    pass.set_bind_group(1, &mesh.materials[draw.material], &[]);
+                    pass.draw_indexed(draw.indices.clone(), 0, 0..1);
+                }
+                if let (Some(wire), Some((edges, count))) = (wire_pipeline, &mesh.edges) {
+                    pass.set_pipeline(wire);
+                    pass.set_bind_group(0, &mesh.frame_bind_group, &[]);
+                    pass.set_index_buffer(edges.slice(..), wgpu::IndexFormat::Uint32);
+                    pass.draw_indexed(0..*count, 0, 0..1);
+                }
             }
         }
         gpu.submit(encoder);
@@ -713,6 +899,20 @@ pub fn render_to_rgba(
     width: u32,
     height: u32,
 ) -> Result<Image, GpuError> {
+    render_layers_to_rgba(gpu, &[(mesh, 0..width)], camera, false, width, height)
+}
+
+/// As `render_to_rgba` for a frame of layers (`PreviewRenderer::draw_layers`): each mesh drawn in
+/// its pixel columns, all framed together, with the wireframe overlaid when `wireframe`.
+#[cfg(not(target_arch = "wasm32"))]
+pub fn render_layers_to_rgba(
+    gpu: &Gpu,
+    layers: &[(&Mesh, std::ops::Range<u32>)],
+    camera: &OrbitCamera,
+    wireframe: bool,
+    width: u32,
+    height: u32,
+) -> Result<Image, GpuError> {
     check_target_size(gpu, width, height)?;
     // Texture-to-buffer copies need rows padded to 256 bytes.
     let row = width as u64 * 4;
@@ -725,7 +925,14 @@ pub fn render_to_rgba(
         )));
     }
     let mut renderer = PreviewRenderer::new(gpu, DEFAULT_SAMPLES)?;
-    let gpu_mesh = renderer.upload(gpu, mesh)?;
+    let mut gpu_meshes = Vec::with_capacity(layers.len());
+    for (mesh, _) in layers {
+        let mut gpu_mesh = renderer.upload(gpu, mesh)?;
+        if wireframe {
+            renderer.upload_wireframe(gpu, &mut gpu_mesh, mesh)?;
+        }
+        gpu_meshes.push(gpu_mesh);
+    }
     let format = wgpu::TextureFormat::Rgba8UnormSrgb;
     let texture = gpu.device.create_texture(&wgpu::TextureDescriptor {
         label: Some("snapshot"),
@@ -742,7 +949,15 @@ pub fn render_to_rgba(
         view_formats: &[],
     });
     let view = texture.create_view(&Default::default());
-    renderer.draw(gpu, &gpu_mesh, camera, &view, format, width, height)?;
+    let frame: Vec<Layer> = gpu_meshes
+        .iter()
+        .zip(layers)
+        .map(|(mesh, (_, columns))| Layer {
+            mesh,
+            columns: columns.clone(),
+        })
+        .collect();
+    renderer.draw_layers(gpu, &frame, camera, wireframe, &view, format, width, height)?;
     // [H, padded_row] bytes; `Gpu::read` wants a COPY_SRC buffer it can stage from.
     let readback = gpu.device.create_buffer(&wgpu::BufferDescriptor {
         label: Some("snapshot readback"),
@@ -936,7 +1151,33 @@ mod tests {
         assert_eq!(size("MaterialUniforms"), std::mem::size_of::<MaterialUniforms>());
         assert_eq!(std::mem::size_of::<Vertex>(), 32);
         let entries: Vec<&str> = module.entry_points.iter().map(|e| e.name.as_str()).collect();
-        assert_eq!(entries, ["preview_vertex", "preview_fragment"]);
+        assert_eq!(
+            entries,
+            [
+                "preview_vertex",
+                "preview_fragment",
+                "preview_wire_vertex",
+                "preview_wire_fragment"
+            ]
+        );
+    }
+
+    #[test]
+    fn unique_edges_of_a_quad_and_a_degenerate_triangle() {
+        // Two triangles sharing the diagonal 0-2: five edges, the shared one once; a triangle
+        // repeating a vertex adds only its one real edge (already there).
+        let edges = unique_edges(&[[0, 1, 2], [2, 3, 0], [1, 1, 2]]);
+        assert_eq!(edges, [[0, 1], [0, 2], [0, 3], [1, 2], [2, 3]]);
+        assert!(unique_edges(&[]).is_empty());
+    }
+
+    #[test]
+    fn union_bounds_covers_both() {
+        let u = union_bounds(
+            ([0.0, -1.0, 2.0], [1.0, 1.0, 3.0]),
+            ([-2.0, 0.0, 0.0], [0.5, 4.0, 2.5]),
+        );
+        assert_eq!(u, ([-2.0, -1.0, 0.0], [1.0, 4.0, 3.0]));
     }
 
     #[test]
