@@ -7,8 +7,9 @@
 //! failed load or stylize leaves the slots' previous models in place, so the page loses nothing
 //! it had.
 //!
-//! Two classes: `Viewer` (the page: three canvases, previews) and `Stylizer` (the embedding
-//! API: no canvas, load, fit, export). Both run a stylize as a Promise whose future owns clones
+//! Two classes: `Viewer` (the page: three canvases, previews, a split compare view) and
+//! `Stylizer` (the embedding API: load, fit, export, and optional preview canvases that show
+//! models it is handed, for `<stylenet-stylizer>`). Both run a stylize as a Promise whose future owns clones
 //! of what it needs (`Rc<Gpu>`, the meshes) rather than a borrow of the object: JS keeps
 //! calling `draw` and `cancel` while it runs, and wasm-bindgen refuses a call into an object
 //! that an unfinished async method still borrows.
@@ -26,7 +27,7 @@ use crate::gpu::{Gpu, GpuError};
 use crate::io::{self, FileSet};
 use crate::mesh::Mesh;
 use crate::pipeline::{self, Progress};
-use crate::render::preview::{GpuMesh, OrbitCamera, PreviewRenderer, DEFAULT_SAMPLES};
+use crate::render::preview::{GpuMesh, Layer, OrbitCamera, PreviewRenderer, DEFAULT_SAMPLES};
 use crate::texture::network::GpuStyleNet;
 use crate::texture::StyleWeights;
 
@@ -42,11 +43,28 @@ struct Model {
     info: serde_json::Value,
 }
 
-/// One preview: a canvas, its configured surface and the model it shows.
-struct Slot {
+impl Model {
+    /// Uploads the model's edges for the wireframe overlay the first time it is asked for.
+    fn ensure_wireframe(&mut self, gpu: &Gpu, renderer: &PreviewRenderer) -> Result<(), JsError> {
+        if self.gpu_mesh.has_wireframe() || self.mesh.triangles.is_empty() {
+            return Ok(());
+        }
+        renderer
+            .upload_wireframe(gpu, &mut self.gpu_mesh, &self.mesh)
+            .map_err(js_error)
+    }
+}
+
+/// A canvas and its configured surface.
+struct Canvas {
     canvas: HtmlCanvasElement,
     surface: wgpu::Surface<'static>,
     config: wgpu::SurfaceConfiguration,
+}
+
+/// One preview: a canvas and the model it shows.
+struct Slot {
+    canvas: Canvas,
     model: Option<Model>,
 }
 
@@ -126,35 +144,10 @@ impl Viewer {
         let gpu = Gpu::from_adapter(&adapter).await.map_err(js_error)?;
         let renderer = PreviewRenderer::new(&gpu, DEFAULT_SAMPLES).map_err(js_error)?;
         let make_slot = |canvas: HtmlCanvasElement, surface: wgpu::Surface<'static>| {
-            let caps = surface.get_capabilities(&adapter);
-            let format = *caps
-                .formats
-                .first()
-                .ok_or_else(|| js_error("the canvas offers no texture format to draw in"))?;
-            let alpha_mode = if caps.alpha_modes.contains(&wgpu::CompositeAlphaMode::Opaque) {
-                wgpu::CompositeAlphaMode::Opaque
-            } else {
-                wgpu::CompositeAlphaMode::Auto
-            };
-            let config = wgpu::SurfaceConfiguration {
-                usage: wgpu::TextureUsages::RENDER_ATTACHMENT,
-                format,
-                color_space: wgpu::SurfaceColorSpace::Auto,
-                width: 1,
-                height: 1,
-                present_mode: wgpu::PresentMode::Fifo,
-                desired_maximum_frame_latency: 2,
-                alpha_mode,
-                view_formats: vec![],
-            };
-            let mut slot = Slot {
-                canvas,
-                surface,
-                config,
+            Ok::<Slot, JsError>(Slot {
+                canvas: make_canvas(&gpu, &adapter, canvas, surface)?,
                 model: None,
-            };
-            configure(&gpu, &mut slot, None);
-            Ok::<Slot, JsError>(slot)
+            })
         };
         let slots = [
             make_slot(source, source_surface)?,
@@ -320,7 +313,8 @@ impl Viewer {
     }
 
     /// Draws `slot`'s model. `yaw`, `pitch` in radians; `zoom` a distance factor (1 frames the
-    /// model); `pan_x`, `pan_y` in bounding radii.
+    /// model); `pan_x`, `pan_y` in bounding radii; `wireframe` overlays the mesh's edges.
+    #[allow(clippy::too_many_arguments)]
     pub fn draw(
         &mut self,
         slot: &str,
@@ -329,54 +323,90 @@ impl Viewer {
         zoom: f32,
         pan_x: f32,
         pan_y: f32,
+        wireframe: bool,
     ) -> Result<(), JsError> {
         let index = slot_index(slot)?;
         self.adopt_finished();
-        let camera = OrbitCamera {
-            yaw,
-            pitch,
-            zoom,
-            pan: [pan_x, pan_y],
-        };
+        let camera = orbit_camera(yaw, pitch, zoom, pan_x, pan_y);
+        let mut renderer = self.renderer.borrow_mut();
         let slot = &mut self.slots[index];
-        let Some(model) = &slot.model else {
+        let Some(model) = &mut slot.model else {
             return Ok(());
         };
-        let frame = match slot.surface.get_current_texture() {
-            wgpu::CurrentSurfaceTexture::Success(frame) | wgpu::CurrentSurfaceTexture::Suboptimal(frame) => {
-                frame
-            }
-            // The next draw (after a resize or a visible frame) tries again.
-            wgpu::CurrentSurfaceTexture::Timeout | wgpu::CurrentSurfaceTexture::Occluded => return Ok(()),
-            wgpu::CurrentSurfaceTexture::Outdated | wgpu::CurrentSurfaceTexture::Lost => {
-                configure(&self.gpu, slot, None);
-                return Ok(());
-            }
-            wgpu::CurrentSurfaceTexture::Validation => {
-                return Err(js_error(
-                    self.gpu
-                        .take_errors()
-                        .err()
-                        .map(|e| e.to_string())
-                        .unwrap_or_else(|| "the canvas refused a frame".into()),
-                ))
-            }
+        if wireframe {
+            model.ensure_wireframe(&self.gpu, &renderer)?;
+        }
+        let layer = Layer {
+            mesh: &model.gpu_mesh,
+            columns: 0..u32::MAX,
         };
-        let view = frame.texture.create_view(&Default::default());
-        let (format, width, height) = (slot.config.format, slot.config.width, slot.config.height);
-        self.renderer
-            .borrow_mut()
-            .draw(&self.gpu, &model.gpu_mesh, &camera, &view, format, width, height)
-            .map_err(js_error)?;
-        self.gpu.queue.present(frame);
-        self.gpu.take_errors().map_err(js_error)
+        draw_into(
+            &self.gpu,
+            &mut renderer,
+            &mut slot.canvas,
+            &[layer],
+            &camera,
+            wireframe,
+        )
+    }
+
+    /// Draws the compare view into the result canvas: the source left of `split` (0..1 of the
+    /// canvas width) and the result right of it, seen by one camera framing both (so their
+    /// sizes compare). Without a result it draws nothing, as `draw("result", ..)` would.
+    #[allow(clippy::too_many_arguments)]
+    pub fn draw_compare(
+        &mut self,
+        yaw: f32,
+        pitch: f32,
+        zoom: f32,
+        pan_x: f32,
+        pan_y: f32,
+        wireframe: bool,
+        split: f32,
+    ) -> Result<(), JsError> {
+        self.adopt_finished();
+        let camera = orbit_camera(yaw, pitch, zoom, pan_x, pan_y);
+        let mut renderer = self.renderer.borrow_mut();
+        let [source, _, result] = &mut self.slots;
+        let (Some(left), Some(right)) = (&mut source.model, &mut result.model) else {
+            return Ok(());
+        };
+        if wireframe {
+            left.ensure_wireframe(&self.gpu, &renderer)?;
+            right.ensure_wireframe(&self.gpu, &renderer)?;
+        }
+        let width = result.canvas.config.width;
+        let split = if split.is_finite() {
+            split.clamp(0.0, 1.0)
+        } else {
+            0.5
+        };
+        let at = (split * width as f32).round() as u32;
+        let layers = [
+            Layer {
+                mesh: &left.gpu_mesh,
+                columns: 0..at,
+            },
+            Layer {
+                mesh: &right.gpu_mesh,
+                columns: at..width,
+            },
+        ];
+        draw_into(
+            &self.gpu,
+            &mut renderer,
+            &mut result.canvas,
+            &layers,
+            &camera,
+            wireframe,
+        )
     }
 
     /// Sets `slot`'s canvas to `width` x `height` device pixels (clamped to what the device can
     /// draw) and reconfigures its surface.
     pub fn resize(&mut self, slot: &str, width: u32, height: u32) -> Result<(), JsError> {
         let index = slot_index(slot)?;
-        configure(&self.gpu, &mut self.slots[index], Some((width, height)));
+        configure(&self.gpu, &mut self.slots[index].canvas, Some((width, height)));
         self.gpu.take_errors().map_err(js_error)
     }
 
@@ -742,39 +772,140 @@ fn load_files(names: &Array, bytes: &Array) -> Result<(String, io::LoadedModel, 
     Ok((main, loaded, warnings))
 }
 
-/// The embedding API's engine: no canvas and no previews, only load, stylize and export. Used by
+/// The embedding API's engine: load, stylize and export, plus optional preview canvases
+/// (`preview_attach`) that show whatever models they are handed, on the same device. Used by
 /// web/stylenet.js; the page uses `Viewer`.
 #[wasm_bindgen]
 pub struct Stylizer {
     gpu: Rc<Gpu>,
+    /// Kept to make preview surfaces for canvases attached later.
+    instance: wgpu::Instance,
+    adapter: wgpu::Adapter,
     /// [source, target]
     meshes: [Option<Mesh>; 2],
     run: Rc<RunFlags>,
     style_net: Option<Rc<GpuStyleNet>>,
     /// The joint stage's training mode and loss weights, made with the style network.
     finetuner: Option<Rc<Finetuner>>,
+    /// Preview canvases by id (None once detached), and their renderer, made with the first.
+    previews: Vec<Option<Slot>>,
+    renderer: Option<PreviewRenderer>,
 }
 
 #[wasm_bindgen]
 impl Stylizer {
     /// Creates a GPU device with no surface (`await Stylizer.create()`); works where an
-    /// OffscreenCanvas would, and needs none.
+    /// OffscreenCanvas would, and needs none (preview canvases are optional, attached later).
     pub async fn create() -> Result<Stylizer, JsError> {
         static HOOK: std::sync::Once = std::sync::Once::new();
         HOOK.call_once(console_error_panic_hook::set_once);
-        let gpu = Gpu::new().await.map_err(|e| {
+        let no_webgpu = |e: &dyn std::fmt::Display| {
             js_error(format!(
                 "{e}. This browser has no usable WebGPU: use a recent Chrome, Edge or Firefox with \
                  WebGPU enabled"
             ))
-        })?;
+        };
+        let instance = wgpu::Instance::new(wgpu::InstanceDescriptor::new_without_display_handle());
+        let adapter = instance
+            .request_adapter(&wgpu::RequestAdapterOptions {
+                power_preference: wgpu::PowerPreference::HighPerformance,
+                force_fallback_adapter: false,
+                compatible_surface: None,
+                apply_limit_buckets: false,
+            })
+            .await
+            .map_err(|e| no_webgpu(&GpuError::NoAdapter(e.to_string())))?;
+        let gpu = Gpu::from_adapter(&adapter).await.map_err(|e| no_webgpu(&e))?;
         Ok(Stylizer {
             gpu: Rc::new(gpu),
+            instance,
+            adapter,
             meshes: [None, None],
             run: Rc::new(RunFlags::default()),
             style_net: None,
             finetuner: None,
+            previews: Vec::new(),
+            renderer: None,
         })
+    }
+
+    /// Attaches `canvas` as a preview and returns its id. It shows nothing until
+    /// `preview_show`; attaching, showing and drawing work while a stylize runs.
+    pub fn preview_attach(&mut self, canvas: HtmlCanvasElement) -> Result<u32, JsError> {
+        if self.renderer.is_none() {
+            self.renderer = Some(PreviewRenderer::new(&self.gpu, DEFAULT_SAMPLES).map_err(js_error)?);
+        }
+        let surface = self
+            .instance
+            .create_surface(wgpu::SurfaceTarget::Canvas(canvas.clone()))
+            .map_err(|e| js_error(format!("cannot draw into the canvas: {e}")))?;
+        let canvas = make_canvas(&self.gpu, &self.adapter, canvas, surface)?;
+        self.gpu.take_errors().map_err(js_error)?;
+        self.previews.push(Some(Slot { canvas, model: None }));
+        Ok(self.previews.len() as u32 - 1)
+    }
+
+    /// Drops preview `id`'s surface and model (an unknown id is ignored).
+    pub fn preview_detach(&mut self, id: u32) {
+        if let Some(slot) = self.previews.get_mut(id as usize) {
+            *slot = None;
+        }
+    }
+
+    /// Loads a model from the files of one model (as `load`) into preview `id` only (the
+    /// stylize inputs are not touched) and returns its summary (file, triangles, vertices,
+    /// warnings). On failure the preview keeps its previous model.
+    pub fn preview_show(&mut self, id: u32, names: Array, bytes: Array) -> Result<JsValue, JsError> {
+        let (main, loaded, warnings) = load_files(&names, &bytes)?;
+        let info = serde_json::to_value(&loaded.info).unwrap_or(serde_json::Value::Null);
+        let gpu = self.gpu.clone();
+        let (slot, renderer) = self.preview(id)?;
+        let model = make_model(&gpu, renderer, loaded.mesh, &main, info, warnings)?;
+        let summary = to_js(&model.info)?;
+        slot.model = Some(model);
+        Ok(summary)
+    }
+
+    /// Empties preview `id` (its canvas keeps its last frame until drawn again).
+    pub fn preview_clear(&mut self, id: u32) -> Result<(), JsError> {
+        self.preview(id)?.0.model = None;
+        Ok(())
+    }
+
+    /// Sets preview `id`'s canvas to `width` x `height` device pixels (as `Viewer::resize`).
+    pub fn preview_resize(&mut self, id: u32, width: u32, height: u32) -> Result<(), JsError> {
+        let gpu = self.gpu.clone();
+        let (slot, _) = self.preview(id)?;
+        configure(&gpu, &mut slot.canvas, Some((width, height)));
+        gpu.take_errors().map_err(js_error)
+    }
+
+    /// Draws preview `id`'s model (as `Viewer::draw`); an empty preview draws nothing.
+    #[allow(clippy::too_many_arguments)]
+    pub fn preview_draw(
+        &mut self,
+        id: u32,
+        yaw: f32,
+        pitch: f32,
+        zoom: f32,
+        pan_x: f32,
+        pan_y: f32,
+        wireframe: bool,
+    ) -> Result<(), JsError> {
+        let camera = orbit_camera(yaw, pitch, zoom, pan_x, pan_y);
+        let gpu = self.gpu.clone();
+        let (slot, renderer) = self.preview(id)?;
+        let Some(model) = &mut slot.model else {
+            return Ok(());
+        };
+        if wireframe {
+            model.ensure_wireframe(&gpu, renderer)?;
+        }
+        let layer = Layer {
+            mesh: &model.gpu_mesh,
+            columns: 0..u32::MAX,
+        };
+        draw_into(&gpu, renderer, &mut slot.canvas, &[layer], &camera, wireframe)
     }
 
     /// As `Viewer::set_style_weights`.
@@ -893,9 +1024,100 @@ impl Stylizer {
     }
 }
 
-/// (Re)configures `slot`'s surface at `size` (or its canvas's current size). Zero sizes (a
+/// A canvas's surface, configured for `gpu` in the first format it offers (opaque where it can).
+fn make_canvas(
+    gpu: &Gpu,
+    adapter: &wgpu::Adapter,
+    canvas: HtmlCanvasElement,
+    surface: wgpu::Surface<'static>,
+) -> Result<Canvas, JsError> {
+    let caps = surface.get_capabilities(adapter);
+    let format = *caps
+        .formats
+        .first()
+        .ok_or_else(|| js_error("the canvas offers no texture format to draw in"))?;
+    let alpha_mode = if caps.alpha_modes.contains(&wgpu::CompositeAlphaMode::Opaque) {
+        wgpu::CompositeAlphaMode::Opaque
+    } else {
+        wgpu::CompositeAlphaMode::Auto
+    };
+    let config = wgpu::SurfaceConfiguration {
+        usage: wgpu::TextureUsages::RENDER_ATTACHMENT,
+        format,
+        color_space: wgpu::SurfaceColorSpace::Auto,
+        width: 1,
+        height: 1,
+        present_mode: wgpu::PresentMode::Fifo,
+        desired_maximum_frame_latency: 2,
+        alpha_mode,
+        view_formats: vec![],
+    };
+    let mut canvas = Canvas {
+        canvas,
+        surface,
+        config,
+    };
+    configure(gpu, &mut canvas, None);
+    Ok(canvas)
+}
+
+fn orbit_camera(yaw: f32, pitch: f32, zoom: f32, pan_x: f32, pan_y: f32) -> OrbitCamera {
+    OrbitCamera {
+        yaw,
+        pitch,
+        zoom,
+        pan: [pan_x, pan_y],
+    }
+}
+
+/// Draws `layers` (columns clamped to the canvas) into `canvas`'s next frame and presents it. A
+/// frame the surface cannot give now (hidden, outdated) is skipped: the next draw tries again.
+fn draw_into(
+    gpu: &Gpu,
+    renderer: &mut PreviewRenderer,
+    canvas: &mut Canvas,
+    layers: &[Layer],
+    camera: &OrbitCamera,
+    wireframe: bool,
+) -> Result<(), JsError> {
+    let frame = match canvas.surface.get_current_texture() {
+        wgpu::CurrentSurfaceTexture::Success(frame) | wgpu::CurrentSurfaceTexture::Suboptimal(frame) => frame,
+        wgpu::CurrentSurfaceTexture::Timeout | wgpu::CurrentSurfaceTexture::Occluded => return Ok(()),
+        wgpu::CurrentSurfaceTexture::Outdated | wgpu::CurrentSurfaceTexture::Lost => {
+            configure(gpu, canvas, None);
+            return Ok(());
+        }
+        wgpu::CurrentSurfaceTexture::Validation => {
+            return Err(js_error(
+                gpu.take_errors()
+                    .err()
+                    .map(|e| e.to_string())
+                    .unwrap_or_else(|| "the canvas refused a frame".into()),
+            ))
+        }
+    };
+    let view = frame.texture.create_view(&Default::default());
+    let (format, width, height) = (canvas.config.format, canvas.config.width, canvas.config.height);
+    renderer
+        .draw_layers(gpu, layers, camera, wireframe, &view, format, width, height)
+        .map_err(js_error)?;
+    gpu.queue.present(frame);
+    gpu.take_errors().map_err(js_error)
+}
+
+impl Stylizer {
+    /// Preview `id` and the renderer (there is one once any preview was attached).
+    fn preview(&mut self, id: u32) -> Result<(&mut Slot, &mut PreviewRenderer), JsError> {
+        match (self.previews.get_mut(id as usize), &mut self.renderer) {
+            (Some(Some(slot)), Some(renderer)) => Ok((slot, renderer)),
+            _ => Err(js_error(format!("no preview canvas {id} (attach one first)"))),
+        }
+    }
+}
+
+/// (Re)configures `canvas`'s surface at `size` (or the canvas's current size). Zero sizes (a
 /// hidden canvas) and sizes over the device limit are clamped: configuring them would panic.
-fn configure(gpu: &Gpu, slot: &mut Slot, size: Option<(u32, u32)>) {
+fn configure(gpu: &Gpu, slot: &mut Canvas, size: Option<(u32, u32)>) {
     let max = gpu.device.limits().max_texture_dimension_2d;
     let (w, h) = size.unwrap_or((slot.canvas.width(), slot.canvas.height()));
     let (w, h) = (w.clamp(1, max), h.clamp(1, max));
