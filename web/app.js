@@ -3,8 +3,10 @@
 // drew, data-loaded-source / data-loaded-target naming the model each preview shows,
 // data-demo-ms and data-load-ms-<slot> with timings; data-stylize ("running", "done",
 // "cancelled", "failed"), data-stylize-step, data-loss-points, data-stylize-ms and
-// data-steps-per-second for the last run.
+// data-steps-per-second for the last run; data-draws-<slot> counts each preview's draws.
 // The module is imported dynamically so that a fresh instance can replace one that crashed.
+import { DEFAULT_VIEW, attachOrbit } from './orbit.js';
+
 const MODULE = './pkg/stylenet.js';
 
 // Slots the user loads, and every preview.
@@ -16,6 +18,12 @@ const stylizeEl = document.getElementById('stylize');
 const progressEl = document.getElementById('progress');
 const progressTextEl = document.getElementById('progress-text');
 const lossPlotEl = document.getElementById('loss-plot');
+const syncEl = document.getElementById('view-sync');
+const wireframeEl = document.getElementById('view-wireframe');
+const compareEl = document.getElementById('view-compare');
+const splitEl = document.getElementById('compare-split');
+// The settings form's inputs: locked while a run uses them.
+const optionEls = [...document.querySelectorAll('#controls .options input, #controls .options select')];
 
 // A macrotask, not a microtask: only a macrotask lets the browser paint between heavy steps.
 const yieldToBrowser = () => new Promise((resolve) => setTimeout(resolve, 0));
@@ -25,20 +33,34 @@ function showStatus(message, isError = false) {
   statusEl.classList.toggle('error', isError);
 }
 
-function describe(info) {
-  const lines = [`${info.file}: ${info.triangles} triangles, ${info.vertices} vertices`];
+// Bytes as the page shows them: decimal units, 3 significant digits at most.
+function formatBytes(n) {
+  if (n < 1000) return `${n} B`;
+  if (n < 1e6) return `${(n / 1e3).toFixed(n < 1e4 ? 1 : 0)} kB`;
+  return `${(n / 1e6).toFixed(n < 1e7 ? 1 : 0)} MB`;
+}
+
+// A model's summary line; `bytes` is the size of the files it came from (null: built in).
+function describe(info, bytes) {
+  const size = bytes === null ? 'built in' : formatBytes(bytes);
+  const lines = [`${info.file}: ${info.triangles} triangles, ${info.vertices} vertices, ${size}`];
   for (const w of info.warnings ?? []) lines.push(`warning: ${w}`);
   return lines.join('\n');
 }
+
+const filesBytes = (files) => files.reduce((sum, { file }) => sum + file.size, 0);
 
 function message(e) {
   return e instanceof Error ? e.message : String(e);
 }
 
-// Per-slot camera: yaw/pitch in radians, zoom a distance factor, pan in bounding radii.
-const DEFAULT_VIEW = { yaw: 0.6, pitch: 0.35, zoom: 1, panX: 0, panY: 0 };
+// Per-slot camera (web/orbit.js). With Sync cameras on, every change goes to all three.
 const views = { source: { ...DEFAULT_VIEW }, target: { ...DEFAULT_VIEW }, result: { ...DEFAULT_VIEW } };
+// The preview last orbited: the one the others align to when Sync is turned on.
+let lastOrbited = 'source';
 let viewer = null;
+// The result as the Download button saves it (GLB bytes, exported when the run ends), or null.
+let resultGlb = null;
 // The files each slot last loaded successfully, kept in JS: a panic leaves the wasm instance
 // unusable, and a lost device loses every GPU buffer, so recovery reloads from these.
 const kept = { source: null, target: null };
@@ -51,9 +73,34 @@ let runCount = 0;
 // A trap (a Rust panic ends in `unreachable`) leaves the instance unusable.
 const isCrash = (e) => e instanceof WebAssembly.RuntimeError;
 
+// The result canvas shows the compare view (source | result at the split) when it is on.
 function draw(slot) {
   const v = views[slot];
-  viewer.draw(slot, v.yaw, v.pitch, v.zoom, v.panX, v.panY);
+  const wireframe = wireframeEl.checked;
+  if (slot === 'result' && comparing()) {
+    viewer.draw_compare(v.yaw, v.pitch, v.zoom, v.panX, v.panY, wireframe, Number(splitEl.value) / 100);
+  } else {
+    viewer.draw(slot, v.yaw, v.pitch, v.zoom, v.panX, v.panY, wireframe);
+  }
+  const key = `draws${slot[0].toUpperCase()}${slot.slice(1)}`;
+  document.body.dataset[key] = String(Number(document.body.dataset[key] ?? 0) + 1);
+}
+
+const comparing = () => compareEl.checked && !compareEl.disabled;
+
+// A camera change from `slot`'s canvas: that slot only, or all of them when synced.
+function setView(slot, view) {
+  lastOrbited = slot;
+  const slots = syncEl.checked ? PREVIEWS : [slot];
+  for (const s of slots) {
+    views[s] = { ...view };
+    requestDraw(s);
+  }
+}
+
+// Resets the camera of a slot whose model changed (every slot's when synced, so they stay one).
+function resetView(slot) {
+  for (const s of syncEl.checked ? PREVIEWS : [slot]) views[s] = { ...DEFAULT_VIEW };
 }
 
 // Interaction redraws at most once per frame per slot.
@@ -84,49 +131,6 @@ function sizeCanvas(slot) {
   const width = Math.max(1, Math.round(canvas.clientWidth * dpr));
   const height = Math.max(1, Math.round(canvas.clientHeight * dpr));
   if (canvas.width !== width || canvas.height !== height) viewer.resize(slot, width, height);
-}
-
-function attachOrbit(slot) {
-  const canvas = document.getElementById(`${slot}-canvas`);
-  let last = null;
-  canvas.addEventListener('contextmenu', (e) => e.preventDefault());
-  canvas.addEventListener('pointerdown', (e) => {
-    canvas.setPointerCapture(e.pointerId);
-    last = { x: e.clientX, y: e.clientY };
-  });
-  canvas.addEventListener('pointerup', () => (last = null));
-  canvas.addEventListener('pointercancel', () => (last = null));
-  canvas.addEventListener('pointermove', (e) => {
-    if (!last || e.buttons === 0) return;
-    const dx = e.clientX - last.x;
-    const dy = e.clientY - last.y;
-    last = { x: e.clientX, y: e.clientY };
-    const v = views[slot];
-    if (e.shiftKey || e.buttons & 2 || e.buttons & 4) {
-      // One canvas height of drag moves the view by about the framed height.
-      const scale = (2.2 * v.zoom) / Math.max(1, canvas.clientHeight);
-      v.panX += dx * scale;
-      v.panY -= dy * scale;
-    } else {
-      v.yaw -= dx * 0.01;
-      v.pitch = Math.max(-1.55, Math.min(1.55, v.pitch + dy * 0.01));
-    }
-    requestDraw(slot);
-  });
-  canvas.addEventListener(
-    'wheel',
-    (e) => {
-      e.preventDefault();
-      const v = views[slot];
-      v.zoom = Math.max(0.05, Math.min(50, v.zoom * Math.exp(e.deltaY * 0.001)));
-      requestDraw(slot);
-    },
-    { passive: false },
-  );
-  canvas.addEventListener('dblclick', () => {
-    views[slot] = { ...DEFAULT_VIEW };
-    requestDraw(slot);
-  });
 }
 
 // Files of one drop or pick: [{ path, file }], paths relative to the dropped folder's parent.
@@ -167,11 +171,21 @@ function loadFiles(slot, files, recoverReason = null) {
   return queue;
 }
 
+// An error that belongs to a drop zone: shown under it and in the status (the aria-live
+// region); null clears the zone's message.
+function showZoneError(slot, text) {
+  const el = document.getElementById(`${slot}-error`);
+  el.textContent = text ?? '';
+  el.hidden = !text;
+  document.getElementById(`${slot}-drop`).classList.toggle('error', !!text);
+  if (text) showStatus(`error: ${text}`, true);
+}
+
 async function loadNow(slot, files) {
   if (!viewer || files.length === 0) return;
   if (run) {
     // The run fits copies of the inputs, but its result would not match the new previews.
-    showStatus('error: a stylize is running: Cancel it or wait for it to finish, then load again.', true);
+    showZoneError(slot, 'a stylize is running: Cancel it or wait for it to finish, then load again.');
     return;
   }
   const started = performance.now();
@@ -184,14 +198,16 @@ async function loadNow(slot, files) {
     await yieldToBrowser();
     const info = viewer.load(slot, files.map((f) => f.path), bytes);
     kept[slot] = files;
+    showZoneError(slot, null);
     // The viewer dropped the result: it was made from the previous inputs.
     showResult(null);
     await yieldToBrowser();
-    views[slot] = { ...DEFAULT_VIEW };
-    draw(slot);
+    resetView(slot);
+    for (const s of syncEl.checked ? PREVIEWS : [slot]) draw(s);
     const ms = Math.round(performance.now() - started);
-    document.getElementById(`${slot}-info`).textContent = describe(info);
-    showStatus(`${slot}: ${describe(info)}\n(loaded and drawn in ${ms} ms)`);
+    const summary = describe(info, filesBytes(files));
+    document.getElementById(`${slot}-info`).textContent = summary;
+    showStatus(`${slot}: ${summary}\n(loaded and drawn in ${ms} ms)`);
     document.body.dataset[`loadMs${slot === 'source' ? 'Source' : 'Target'}`] = String(ms);
     document.body.dataset[`loaded${slot === 'source' ? 'Source' : 'Target'}`] = info.file;
   } catch (e) {
@@ -200,7 +216,7 @@ async function loadNow(slot, files) {
       return;
     }
     // The viewer kept the previous model; redraw it so the preview is never left blank.
-    showStatus(`error: ${message(e)}`, true);
+    showZoneError(slot, message(e));
     try {
       draw(slot);
     } catch (_) {
@@ -230,27 +246,28 @@ function attachInputs(slot) {
     try {
       loadFiles(slot, await filesFromDrop(e.dataTransfer));
     } catch (err) {
-      showStatus(`error: reading the dropped files: ${message(err)}`, true);
+      showZoneError(slot, `reading the dropped files: ${message(err)}`);
     }
   });
 }
 
+// Saves the result (the button is enabled only while one exists and no run is in progress).
 function download() {
-  try {
-    const haveResult = viewer.has_result();
-    const bytes = haveResult ? viewer.export_result_glb() : viewer.export_source_glb();
-    const url = URL.createObjectURL(new Blob([bytes], { type: 'model/gltf-binary' }));
-    const a = document.createElement('a');
-    a.href = url;
-    a.download = haveResult ? 'stylenet-result.glb' : 'stylenet-source.glb';
-    document.body.append(a);
-    a.click();
-    a.remove();
-    setTimeout(() => URL.revokeObjectURL(url), 10_000);
-  } catch (e) {
-    if (isCrash(e)) loadFiles(null, [], `the stylizer crashed (${message(e)})`);
-    else showStatus(`error: ${message(e)}`, true);
-  }
+  if (!resultGlb) return;
+  const url = URL.createObjectURL(new Blob([resultGlb], { type: 'model/gltf-binary' }));
+  const a = document.createElement('a');
+  a.href = url;
+  a.download = 'stylenet-result.glb';
+  document.body.append(a);
+  a.click();
+  a.remove();
+  setTimeout(() => URL.revokeObjectURL(url), 10_000);
+}
+
+// The Download button says what it saves, and is usable only when that exists.
+function updateDownload() {
+  downloadEl.textContent = resultGlb ? `Download result (GLB, ${formatBytes(resultGlb.byteLength)})` : 'Download result (none yet)';
+  downloadEl.disabled = !resultGlb || !!run;
 }
 
 // A new module instance and viewer on the same canvases, showing the demo pair.
@@ -271,7 +288,7 @@ async function startViewer() {
   for (const [i, slot] of SLOTS.entries()) {
     views[slot] = { ...DEFAULT_VIEW };
     draw(slot);
-    document.getElementById(`${slot}-info`).textContent = describe(infos[i]);
+    document.getElementById(`${slot}-info`).textContent = describe(infos[i], null);
     document.body.dataset[`loaded${slot === 'source' ? 'Source' : 'Target'}`] = infos[i].file;
   }
 }
@@ -289,7 +306,7 @@ async function recover(reason) {
       const bytes = await Promise.all(files.map(({ file }) => file.arrayBuffer().then((b) => new Uint8Array(b))));
       const info = viewer.load(slot, files.map((f) => f.path), bytes);
       draw(slot);
-      document.getElementById(`${slot}-info`).textContent = describe(info);
+      document.getElementById(`${slot}-info`).textContent = describe(info, filesBytes(files));
       document.body.dataset[`loaded${slot === 'source' ? 'Source' : 'Target'}`] = info.file;
     }
     showStatus(`error: ${reason}. The page restarted its WebAssembly module and reloaded your models.`, true);
@@ -299,16 +316,30 @@ async function recover(reason) {
   document.body.dataset.recoveries = String(generation);
 }
 
-// The result preview and its summary; null hides them (no result, or a stale one).
-function showResult(info) {
+// The result preview, its summary and the Download button; null hides them (no result, or a
+// stale one). `glb` is the result exported, as Download saves it.
+function showResult(info, glb = null) {
+  resultGlb = info ? glb : null;
   document.querySelector('#result-slot .preview').classList.toggle('has-result', !!info);
-  document.getElementById('result-info').textContent = info ? describeResult(info) : '';
+  document.getElementById('result-info').textContent = info ? describeResult(info, glb.byteLength) : '';
   if (info) document.body.dataset.resultShown = '1';
   else delete document.body.dataset.resultShown;
+  compareEl.disabled = !info;
+  updateCompare();
+  updateDownload();
 }
 
-function describeResult(info) {
-  const lines = [`${info.triangles} triangles`];
+// The compare controls and overlay follow the checkbox and the split.
+function updateCompare() {
+  const on = comparing();
+  splitEl.disabled = !on;
+  const preview = document.querySelector('#result-slot .preview');
+  preview.classList.toggle('comparing', on);
+  preview.querySelector('.compare-line').style.left = `${splitEl.value}%`;
+}
+
+function describeResult(info, bytes) {
+  const lines = [`${info.triangles} triangles, ${info.vertices} vertices, ${formatBytes(bytes)} as GLB`];
   const g = info.details?.geometry;
   if (g && typeof g === 'object') {
     const loss = Number.isFinite(g.loss_first) && Number.isFinite(g.loss_last)
@@ -415,6 +446,11 @@ function drawLossPlot(losses, steps) {
   ctx.fillText(`loss ${finite[0].toFixed(4)} → ${finite[finite.length - 1].toFixed(4)}  (step ${losses.length})`, pad, 14 * dpr);
 }
 
+// The settings form is locked while a run uses it (the run read it when it started).
+function lockOptions(locked) {
+  for (const el of optionEls) el.disabled = locked;
+}
+
 function setProgress(step, steps, text) {
   progressEl.max = steps;
   progressEl.value = step;
@@ -438,6 +474,8 @@ async function onStylizeClick() {
   runCount += 1;
   const id = runCount;
   run = { id, cancelled: false };
+  lockOptions(true);
+  updateDownload();
   stylizeEl.textContent = 'Cancel';
   stylizeEl.classList.add('running');
   document.body.dataset.stylize = 'running';
@@ -485,14 +523,16 @@ async function onStylizeClick() {
     const stepMs = (lastStepAt ?? started) - (firstStepAt ?? started);
     const perSecond = losses.length > 1 ? ((losses.length - 1) * 1000) / stepMs : 0;
     const preparation = firstStepAt === null ? '' : ` (geometry ${perSecond.toFixed(1)} steps/s after ${((firstStepAt - started) / 1000).toFixed(1)} s of preparation)`;
-    views.result = { ...DEFAULT_VIEW };
+    // Exported now, so Download can say its size and saves exactly what is shown.
+    const glb = viewer.export_result_glb();
+    views.result = syncEl.checked ? { ...views[lastOrbited] } : { ...DEFAULT_VIEW };
+    showResult(info, glb);
     sizeCanvas('result');
     draw('result');
-    showResult(info);
     document.body.dataset.stylizeMs = String(Math.round(ms));
     document.body.dataset.stepsPerSecond = perSecond.toFixed(2);
     showStatus(
-      `Stylized in ${(ms / 1000).toFixed(1)} s${preparation}. Download GLB saves the result.`,
+      `Stylized in ${(ms / 1000).toFixed(1)} s${preparation}. Download result saves it.`,
     );
     endRun(id, 'done');
   } catch (e) {
@@ -515,6 +555,8 @@ async function onStylizeClick() {
 function endRun(id, state) {
   if (run?.id !== id) return;
   run = null;
+  lockOptions(false);
+  updateDownload();
   stylizeEl.textContent = 'Stylize';
   stylizeEl.classList.remove('running');
   stylizeEl.disabled = false;
@@ -541,6 +583,13 @@ window.stylenetTestHooks = {
       return loadFiles(null, [], `the stylizer crashed (${message(e)})`);
     }
   },
+  // The source as the module re-exports it (Download saves only results), for the validator.
+  exportSource: () => {
+    const bytes = viewer.export_source_glb();
+    let text = '';
+    for (let i = 0; i < bytes.length; i += 0x8000) text += String.fromCharCode(...bytes.subarray(i, i + 0x8000));
+    return btoa(text);
+  },
 };
 
 async function main() {
@@ -566,7 +615,7 @@ async function main() {
   }
   for (const slot of SLOTS) attachInputs(slot);
   for (const slot of PREVIEWS) {
-    attachOrbit(slot);
+    attachOrbit(document.getElementById(`${slot}-canvas`), () => views[slot], (v) => setView(slot, v));
     new ResizeObserver(() => {
       try {
         sizeCanvas(slot);
@@ -576,7 +625,20 @@ async function main() {
       }
     }).observe(document.getElementById(`${slot}-canvas`));
   }
-  downloadEl.disabled = false;
+  syncEl.addEventListener('change', () => {
+    // Turning Sync on aligns every preview to the one last orbited.
+    if (syncEl.checked) setView(lastOrbited, views[lastOrbited]);
+  });
+  wireframeEl.addEventListener('change', () => PREVIEWS.forEach(requestDraw));
+  compareEl.addEventListener('change', () => {
+    updateCompare();
+    requestDraw('result');
+  });
+  splitEl.addEventListener('input', () => {
+    updateCompare();
+    requestDraw('result');
+  });
+  updateDownload();
   downloadEl.addEventListener('click', download);
   stylizeEl.disabled = false;
   stylizeEl.addEventListener('click', onStylizeClick);

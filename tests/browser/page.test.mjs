@@ -1,9 +1,12 @@
 // Browser test of the page in headless Chromium (WebGPU on SwiftShader, no GPU needed).
-// Serves the repo root, waits for the demo pair, stylizes it (progress, loss plot, result
-// preview, result download), cancels a second run (and a load during it is refused), then
-// runs the embedding API's test page (embed.checks.mjs), loads Fox.glb and the three Duck files through
-// the file inputs, checks both previews show real images, downloads the re-exported GLB and
-// validates it, then feeds a corrupt file and checks the error names it and nothing is lost.
+// Serves the repo root, waits for the demo pair (Download disabled: no result yet), stylizes it
+// (progress, loss plot, result preview, Download enabled and labelled with the result's size),
+// checks the viewer (compare view, synced cameras, wireframe, keyboard orbit), cancels a second
+// run (options and Download locked during it, a load during it refused at its drop zone), then
+// runs the embedding API's test page (embed.checks.mjs), loads Fox.glb and the three Duck files
+// through the file inputs, checks both previews show real images and their file sizes,
+// validates the re-exported source, then feeds corrupt files and checks each error shows at its
+// drop zone, names the file, and nothing is lost.
 //
 // Usage: tools/build-web.sh && npm run test:browser
 // Env: STYLENET_ASSETS (default ../shared/assets/gltf beside the repo), CI=true makes missing
@@ -91,6 +94,41 @@ function assertRendered(stats, what) {
 
 const bodyData = (page, key) => page.evaluate((k) => document.body.dataset[k] ?? null, key);
 
+// As web/app.js formats sizes (decimal units, 3 significant digits at most).
+function formatBytes(n) {
+  if (n < 1000) return `${n} B`;
+  if (n < 1e6) return `${(n / 1e3).toFixed(n < 1e4 ? 1 : 0)} kB`;
+  return `${(n / 1e6).toFixed(n < 1e7 ? 1 : 0)} MB`;
+}
+
+// What a canvas shows on screen (overlays included), decoded.
+async function canvasPixels(page, slot) {
+  return decodePng(await page.locator(`#${slot}-canvas`).screenshot());
+}
+
+// Mean absolute difference per channel between two same-sized shots, over columns [x0, x1).
+function meanDiff(a, b, x0 = 0, x1 = a.width) {
+  if (a.width !== b.width || a.height !== b.height) throw new Error(`shots of ${a.width}x${a.height} and ${b.width}x${b.height}`);
+  let sum = 0;
+  for (let y = 0; y < a.height; y++) {
+    for (let x = x0; x < x1; x++) {
+      const i = (y * a.width + x) * 4;
+      for (let k = 0; k < 3; k++) sum += Math.abs(a.rgba[i + k] - b.rgba[i + k]);
+    }
+  }
+  return sum / (3 * a.height * Math.max(1, x1 - x0));
+}
+
+// Redraws happen on the next animation frame.
+const nextFrames = (page) => page.evaluate(() => new Promise((r) => requestAnimationFrame(() => requestAnimationFrame(r))));
+
+// The settings form's inputs that are disabled, and how many there are.
+const lockedOptions = (page) =>
+  page.$$eval('#controls .options input, #controls .options select', (els) => ({
+    locked: els.filter((e) => e.disabled).length,
+    total: els.length,
+  }));
+
 async function main() {
   if (!existsSync(path.join(ROOT, 'web/pkg/stylenet.js'))) {
     throw new Error('web/pkg is missing: build the page first with tools/build-web.sh');
@@ -129,8 +167,22 @@ async function main() {
     const demoSource = await inspectCanvas(page, 'source');
     assertRendered(demoSource, 'demo source preview');
     assertRendered(await inspectCanvas(page, 'target'), 'demo target preview');
+    if (!/^demo source: \d+ triangles, \d+ vertices, built in/.test(await page.textContent('#source-info'))) {
+      throw new Error(`demo source info: ${await page.textContent('#source-info')}`);
+    }
+    // No result yet: Download is disabled and says there is nothing to save.
+    const noResult = { disabled: await page.isDisabled('#download'), label: (await page.textContent('#download')).trim() };
+    if (!noResult.disabled || noResult.label !== 'Download result (none yet)') {
+      throw new Error(`Download before any result: ${JSON.stringify(noResult)}`);
+    }
+    console.log(`  ok before a result Download is disabled ("${noResult.label}")`);
 
+    const t1 = Date.now();
     timings.stylize = await testStylize(page, tmp, demoSource);
+    timings.stylizeWall = Date.now() - t1;
+    const t2 = Date.now();
+    await testViewer(page);
+    timings.viewer = Date.now() - t2;
     await testCancel(page, tmp);
     timings.embed = await testEmbed({ context, origin: `http://127.0.0.1:${server.port}`, root: ROOT, validateGlb, logs });
 
@@ -150,6 +202,13 @@ async function main() {
       timings.fox = Date.now() - t;
       timings.foxInPage = Number(await bodyData(page, 'loadMsSource'));
       console.log(`  ok Fox.glb loaded and drawn: ${timings.fox} ms (${timings.foxInPage} ms in page)`);
+      // Its summary gives triangles and the file's size.
+      const foxInfo = await page.textContent('#source-info');
+      const foxSize = formatBytes((await stat(path.join(ASSETS, 'Fox.glb'))).size);
+      if (!new RegExp(`^Fox\\.glb: \\d+ triangles, \\d+ vertices, ${foxSize.replace('.', '\\.')}`).test(foxInfo)) {
+        throw new Error(`Fox info "${foxInfo}", want its triangles and ${foxSize}`);
+      }
+      console.log(`  ok Fox.glb info: "${foxInfo.split('\n')[0]}"`);
       t = Date.now();
       await page.setInputFiles(
         '#target-input',
@@ -157,7 +216,12 @@ async function main() {
       );
       await waitLoaded(page, 'loadedTarget', 'Duck.gltf');
       timings.duck = Date.now() - t;
-      console.log(`  ok Duck (3 files) loaded and drawn: ${timings.duck} ms`);
+      const duckBytes = (
+        await Promise.all(['Duck.gltf', 'Duck0.bin', 'DuckCM.png'].map((f) => stat(path.join(ASSETS, 'Duck', f))))
+      ).reduce((sum, st) => sum + st.size, 0);
+      const duckInfo = await page.textContent('#target-info');
+      if (!duckInfo.includes(`vertices, ${formatBytes(duckBytes)}`)) throw new Error(`Duck info "${duckInfo}", want ${formatBytes(duckBytes)}`);
+      console.log(`  ok Duck (3 files) loaded and drawn: ${timings.duck} ms; size of its three files shown`);
       const fox = await inspectCanvas(page, 'source');
       assertRendered(fox, 'Fox preview');
       if (fox.hash === demoSource.hash) throw new Error('source preview did not change after loading Fox.glb');
@@ -208,27 +272,18 @@ async function main() {
       await page.evaluate(() => new Promise((r) => requestAnimationFrame(() => requestAnimationFrame(r))));
     }
 
-    // Download the re-exported source and validate it (loading Fox dropped the demo's result;
-    // without the sample models the result is still there and is what Download gives).
+    // Loading Fox dropped the demo's result: Download is disabled again (it saves results only);
+    // the re-exported source still validates (through a test hook).
     if (haveAssets && (await bodyData(page, 'resultShown'))) throw new Error('loading Fox.glb kept the stale result');
-    const wantName = (await bodyData(page, 'resultShown')) ? 'stylenet-result.glb' : 'stylenet-source.glb';
-    const [download] = await Promise.all([page.waitForEvent('download', { timeout: 60_000 }), page.click('#download')]);
-    if (download.suggestedFilename() !== wantName) {
-      throw new Error(`download named ${download.suggestedFilename()}`);
+    if (haveAssets) {
+      const label = (await page.textContent('#download')).trim();
+      if (!(await page.isDisabled('#download')) || label !== 'Download result (none yet)') {
+        throw new Error(`Download after a new input dropped the result: "${label}"`);
+      }
     }
-    const saved = path.join(tmp, 'stylenet-source.glb');
-    await download.saveAs(saved);
-    const glb = new Uint8Array(await readFile(saved));
-    const report = await validator.validateBytes(glb, {
-      maxIssues: 20,
-      externalResourceFunction: () => Promise.reject(new Error('a downloaded GLB must be self-contained')),
-    });
-    const { numErrors, numWarnings } = report.issues;
-    if (numErrors !== 0) {
-      const errors = report.issues.messages.filter((m) => m.severity === 0);
-      throw new Error(`downloaded GLB has ${numErrors} validator errors: ${JSON.stringify(errors.slice(0, 5))}`);
-    }
-    console.log(`  ok download: ${(await stat(saved)).size} bytes, 0 validator errors, ${numWarnings} warnings`);
+    const sourceGlb = new Uint8Array(Buffer.from(await page.evaluate(() => window.stylenetTestHooks.exportSource()), 'base64'));
+    const numWarnings = await validateGlb(sourceGlb, 'the re-exported source');
+    console.log(`  ok Download disabled once the result is stale; re-exported source: ${sourceGlb.byteLength} bytes, 0 validator errors, ${numWarnings} warnings`);
 
     // A corrupt file: the error names it and the previous models stay.
     const bad = path.join(tmp, 'bad.glb');
@@ -245,13 +300,36 @@ async function main() {
     );
     const errorText = await page.textContent('#status');
     if (!errorText.startsWith('error: bad.glb: ')) throw new Error(`error message: ${errorText}`);
-    console.log(`  ok corrupt file reported: "${errorText}"`);
+    if ((await page.getAttribute('#status', 'aria-live')) !== 'polite') throw new Error('the status is not an aria-live region');
+    // At its drop zone too, visible, and not at the other one.
+    const zones = await zoneErrors(page);
+    if (!zones.source.visible || !zones.source.text.startsWith('bad.glb: ') || zones.target.visible) {
+      throw new Error(`drop zone errors after a bad source: ${JSON.stringify(zones)}`);
+    }
+    console.log(`  ok corrupt file reported at the source drop zone and in the status: "${errorText}"`);
     const loaded = await bodyData(page, 'loadedSource');
     if (loaded !== expectSource) throw new Error(`data-loaded-source is ${loaded} after a failed load, want ${expectSource}`);
     const after = await inspectCanvas(page, 'source');
     assertRendered(after, 'source preview after the failed load');
     if (after.hash !== before.hash) console.log('  note: source preview changed slightly after the failed load');
     assertRendered(await inspectCanvas(page, 'target'), 'target preview after the failed load');
+
+    // A bad target shows at the target's zone; the target stays as it was.
+    const loadedTarget = await bodyData(page, 'loadedTarget');
+    const badTarget = path.join(tmp, 'bad-target.glb');
+    await writeFile(badTarget, randomBytes(512));
+    await page.setInputFiles('#target-input', badTarget);
+    await page.waitForFunction(() => document.getElementById('target-error').textContent.includes('bad-target.glb'), null, {
+      timeout: 30_000,
+    });
+    const both = await zoneErrors(page);
+    if (!both.target.visible || !both.target.text.startsWith('bad-target.glb: ') || !both.source.text.startsWith('bad.glb: ')) {
+      throw new Error(`drop zone errors after a bad target: ${JSON.stringify(both)}`);
+    }
+    if (!(await page.textContent('#status')).startsWith('error: bad-target.glb: ')) throw new Error('the bad target is not in the status');
+    if ((await bodyData(page, 'loadedTarget')) !== loadedTarget) throw new Error('a bad target replaced the target');
+    assertRendered(await inspectCanvas(page, 'target'), 'target preview after the bad target');
+    console.log(`  ok corrupt target reported at the target drop zone: "${both.target.text.slice(0, 60)}…"`);
 
     // Every case of the native bad-input corpus (written by `cargo test --test bad_input`):
     // a specific message naming the file, and the page keeps what it had.
@@ -301,8 +379,11 @@ async function main() {
     if (haveAssets) {
       await page.setInputFiles('#source-input', path.join(ASSETS, 'KenneyAlien.glb'));
       await waitLoaded(page, 'loadedSource', 'KenneyAlien.glb');
+      // A good load clears its own zone's error only.
+      const cleared = await zoneErrors(page);
+      if (cleared.source.visible || !cleared.target.visible) throw new Error(`zone errors after a good source: ${JSON.stringify(cleared)}`);
     }
-    console.log('  ok a panic in the module: restarted, models reloaded, loading works again');
+    console.log('  ok a panic in the module: restarted, models reloaded, loading works again (and clears its zone error)');
 
     // A panic inside a running stylize: the run ends, the module restarts with the models, and
     // Stylize works again.
@@ -340,6 +421,7 @@ async function main() {
 
     console.log('\ntimings (headless Chromium, WebGPU on SwiftShader):');
     console.log(`  page load to demo drawn: ${timings.demo} ms`);
+    console.log(`  viewer checks (compare, sync, wireframe, keys): ${timings.viewer} ms`);
     const st = timings.stylize;
     console.log(
       `  stylize of the demo pair (${st.steps} steps, ${st.points} points, ${st.parts} parts): ` +
@@ -428,6 +510,8 @@ async function testStylize(page, tmp, sourceStats) {
   const t = Date.now();
   await page.click('#stylize');
   if ((await page.textContent('#stylize')).trim() !== 'Cancel') throw new Error('Stylize did not become Cancel');
+  const locked = await lockedOptions(page);
+  if (locked.locked !== locked.total || locked.total < 8) throw new Error(`options locked during the run: ${locked.locked} of ${locked.total}`);
   try {
     await page.waitForFunction(() => ['done', 'failed', 'cancelled'].includes(document.body.dataset.stylize), null, {
       timeout: 120_000,
@@ -486,14 +570,22 @@ async function testStylize(page, tmp, sourceStats) {
       `${plot.columns} columns, result differs from source (${wall} ms wall, ${stepsPerSecond} steps/s)`,
   );
 
+  // Options are unlocked again once the run is over.
+  const options = await lockedOptions(page);
+  if (options.locked !== 0) throw new Error(`${options.locked} of ${options.total} options still disabled after the run`);
+
+  if (await page.isDisabled('#download')) throw new Error('Download is disabled with a result');
+  const label = (await page.textContent('#download')).trim();
   const [download] = await Promise.all([page.waitForEvent('download', { timeout: 60_000 }), page.click('#download')]);
   if (download.suggestedFilename() !== 'stylenet-result.glb') {
     throw new Error(`result download named ${download.suggestedFilename()}`);
   }
   const saved = path.join(tmp, 'stylenet-result.glb');
   await download.saveAs(saved);
+  const size = (await stat(saved)).size;
+  if (label !== `Download result (GLB, ${formatBytes(size)})`) throw new Error(`Download label "${label}" for a ${size}-byte GLB`);
   const warnings = await validateGlb(new Uint8Array(await readFile(saved)), 'the result GLB');
-  console.log(`  ok result download: ${(await stat(saved)).size} bytes, 0 validator errors, ${warnings} warnings`);
+  console.log(`  ok result download ("${label}"): ${size} bytes, 0 validator errors, ${warnings} warnings`);
   return { ms, stepsPerSecond, ...QUICK };
 }
 
@@ -502,8 +594,19 @@ async function testStylize(page, tmp, sourceStats) {
 async function testCancel(page, tmp) {
   await setOptions(page, { ...QUICK, steps: 2000, texture: false });
   const before = await inspectCanvas(page, 'result');
+  if (!/^Download result \(GLB, /.test(await page.textContent('#download')) || (await page.isDisabled('#download'))) {
+    throw new Error('Download is not enabled with the first run\'s result');
+  }
   await page.click('#stylize');
   await page.waitForFunction(() => Number(document.body.dataset.stylizeStep) >= 2, null, { timeout: 60_000 });
+  // While it runs: every option locked (a change could not reach the run), Download disabled
+  // (the result shown is the previous run's), Cancel usable.
+  const during = await lockedOptions(page);
+  if (during.locked !== during.total) throw new Error(`options during a run: ${during.locked} of ${during.total} disabled`);
+  if (!(await page.isDisabled('#download'))) throw new Error('Download is enabled while a run is in progress');
+  if (await page.isDisabled('#stylize')) throw new Error('Cancel is disabled during the run');
+  const typed = await page.$eval('#opt-steps', (e) => e.disabled);
+  if (!typed) throw new Error('the steps input is editable during a run');
   const loadedBefore = await bodyData(page, 'loadedSource');
   const early = path.join(tmp, 'during-run.glb');
   await writeFile(early, randomBytes(64));
@@ -511,6 +614,10 @@ async function testCancel(page, tmp) {
   await page.waitForFunction(() => document.getElementById('status').textContent.includes('a stylize is running'), null, {
     timeout: 10_000,
   });
+  const refused = await zoneErrors(page);
+  if (!refused.source.visible || !refused.source.text.includes('a stylize is running')) {
+    throw new Error(`a load refused during a run is not shown at its zone: ${JSON.stringify(refused)}`);
+  }
   if ((await bodyData(page, 'loadedSource')) !== loadedBefore) throw new Error('a load during a stylize changed the source');
   await page.click('#stylize');
   await page.waitForFunction(() => document.body.dataset.stylize !== 'running', null, { timeout: 30_000 });
@@ -521,10 +628,16 @@ async function testCancel(page, tmp) {
   if (Number(await bodyData(page, 'stylizeStep')) >= 2000) throw new Error('Cancel did not stop the run early');
   if ((await page.textContent('#stylize')).trim() !== 'Stylize') throw new Error('Cancel did not turn back into Stylize');
   if ((await bodyData(page, 'resultShown')) !== '1') throw new Error('the previous result was dropped by Cancel');
+  const unlocked = await lockedOptions(page);
+  if (unlocked.locked !== 0) throw new Error(`after Cancel ${unlocked.locked} of ${unlocked.total} options are still disabled`);
+  if (await page.isDisabled('#download')) throw new Error('Download stays disabled after Cancel, with the previous result kept');
   const after = await inspectCanvas(page, 'result');
   assertRendered(after, 'result preview after Cancel');
   if (after.hash !== before.hash) console.log('  note: result preview changed slightly after Cancel');
-  console.log(`  ok Cancel at step ${await bodyData(page, 'stylizeStep')}: load during the run refused, models and result kept`);
+  console.log(
+    `  ok Cancel at step ${await bodyData(page, 'stylizeStep')}: options and Download locked during the run, a load ` +
+      'during it refused at its zone; after Cancel options unlocked, models, result and Download kept',
+  );
 
   // A run that fails (bad options) shows the error and keeps everything; the next run works.
   await setOptions(page, { ...QUICK, parts: 0 });
@@ -533,6 +646,7 @@ async function testCancel(page, tmp) {
   const failed = await page.textContent('#status');
   if (!failed.startsWith('error: stylize options: parts is 0')) throw new Error(`status after bad options: ${failed}`);
   if ((await bodyData(page, 'resultShown')) !== '1') throw new Error('the previous result was dropped by a failed run');
+  if ((await lockedOptions(page)).locked !== 0) throw new Error('options stay disabled after a failed run');
   await setOptions(page, { ...QUICK, steps: 3, texture: false });
   await page.click('#stylize');
   await page.waitForFunction(() => ['done', 'failed', 'cancelled'].includes(document.body.dataset.stylize), null, {
@@ -542,6 +656,166 @@ async function testCancel(page, tmp) {
   assertRendered(await inspectCanvas(page, 'result'), 'result preview of the run after Cancel');
   console.log(`  ok bad options reported ("${failed}"), result kept; a 3-step run after them works`);
   await setOptions(page, QUICK);
+}
+
+// The message and visibility of each drop zone's error.
+const zoneErrors = (page) =>
+  page.evaluate(() =>
+    Object.fromEntries(
+      ['source', 'target'].map((slot) => {
+        const el = document.getElementById(`${slot}-error`);
+        return [slot, { visible: !el.hidden && el.getBoundingClientRect().height > 0, text: el.textContent }];
+      }),
+    ),
+  );
+
+// Drags across `slot`'s canvas from its centre.
+async function dragCanvas(page, slot, dx, dy) {
+  const box = await page.locator(`#${slot}-canvas`).boundingBox();
+  const [cx, cy] = [box.x + box.width / 2, box.y + box.height / 2];
+  await page.mouse.move(cx, cy);
+  await page.mouse.down();
+  await page.mouse.move(cx + dx, cy + dy, { steps: 4 });
+  await page.mouse.up();
+  await nextFrames(page);
+}
+
+const draws = (page) =>
+  page.evaluate(() => ({
+    source: Number(document.body.dataset.drawsSource),
+    target: Number(document.body.dataset.drawsTarget),
+    result: Number(document.body.dataset.drawsResult),
+  }));
+
+// The viewer on the demo pair and its result: the compare view shows the source left of the
+// split and the result right of it; synced cameras move all three previews, unsynced only the
+// one dragged; wireframe overlays edges; a focused canvas orbits and zooms from the keyboard.
+async function testViewer(page) {
+  // Compare: at split 100 the canvas is all source, at 0 all result (both framed alike), and at
+  // 50 each half matches the one it shows, with the divider line between them.
+  const alone = await canvasPixels(page, 'result');
+  await page.check('#view-compare');
+  const setSplit = async (v) => {
+    await page.$eval('#compare-split', (e, value) => {
+      e.value = String(value);
+      e.dispatchEvent(new Event('input', { bubbles: true }));
+    }, v);
+    await nextFrames(page);
+    return canvasPixels(page, 'result');
+  };
+  const allSource = await setSplit(100);
+  const allResult = await setSplit(0);
+  const half = await setSplit(50);
+  const w = half.width;
+  const mid = Math.round(w / 2);
+  const sides = {
+    leftVsSource: meanDiff(half, allSource, 0, mid - 4),
+    rightVsResult: meanDiff(half, allResult, mid + 4, w),
+    sourceVsResultLeft: meanDiff(allSource, allResult, 0, mid - 4),
+    sourceVsResultRight: meanDiff(allSource, allResult, mid + 4, w),
+    compareVsAlone: meanDiff(allResult, alone),
+  };
+  let line = 0;
+  for (let y = 0; y < half.height; y++) {
+    const i = (y * w + mid) * 4;
+    if (Math.min(half.rgba[i], half.rgba[i + 1], half.rgba[i + 2]) > 150) line++;
+  }
+  if (
+    !(sides.leftVsSource < 1 && sides.rightVsResult < 1) ||
+    !(sides.sourceVsResultLeft > 2 && sides.sourceVsResultRight > 2) ||
+    line < 0.8 * half.height
+  ) {
+    throw new Error(`compare view: ${JSON.stringify(sides)}, divider on ${line} of ${half.height} rows`);
+  }
+  await page.uncheck('#view-compare');
+  await nextFrames(page);
+  const back = meanDiff(await canvasPixels(page, 'result'), alone);
+  if (back > 1) throw new Error(`compare off does not give the result alone back (mean diff ${back.toFixed(2)})`);
+  console.log(
+    `  ok compare view: halves match source (diff ${sides.leftVsSource.toFixed(2)}) and result ` +
+      `(${sides.rightVsResult.toFixed(2)}), which differ by ${sides.sourceVsResultLeft.toFixed(1)}/${sides.sourceVsResultRight.toFixed(1)}; divider drawn; off restores`,
+  );
+
+  // Synced (the default): dragging the source turns the target and the result too.
+  if (!(await page.isChecked('#view-sync'))) throw new Error('Sync cameras is not on by default');
+  const shots = async () => ({
+    source: await canvasPixels(page, 'source'),
+    target: await canvasPixels(page, 'target'),
+    result: await canvasPixels(page, 'result'),
+  });
+  const s0 = await shots();
+  await dragCanvas(page, 'source', 90, 25);
+  const s1 = await shots();
+  const synced = ['source', 'target', 'result'].map((k) => meanDiff(s0[k], s1[k]));
+  if (!synced.every((d) => d > 2)) throw new Error(`synced drag on the source changed the previews by ${synced.map((d) => d.toFixed(2))}`);
+  // Unsynced: only the dragged preview redraws.
+  await page.uncheck('#view-sync');
+  const d0 = await draws(page);
+  await dragCanvas(page, 'source', -60, 0);
+  const d1 = await draws(page);
+  const s2 = await shots();
+  const unsynced = ['source', 'target', 'result'].map((k) => meanDiff(s1[k], s2[k]));
+  if (!(unsynced[0] > 2 && unsynced[1] < 0.5 && unsynced[2] < 0.5) || d1.target !== d0.target || d1.result !== d0.result || !(d1.source > d0.source)) {
+    throw new Error(`unsynced drag: diffs ${unsynced.map((d) => d.toFixed(2))}, draws ${JSON.stringify(d0)} -> ${JSON.stringify(d1)}`);
+  }
+  // Sync back on: the others align to the source's view.
+  await page.check('#view-sync');
+  await nextFrames(page);
+  const s3 = await shots();
+  const aligned = ['target', 'result'].map((k) => meanDiff(s2[k], s3[k]));
+  if (!aligned.every((d) => d > 2) || meanDiff(s2.source, s3.source) > 0.5) {
+    throw new Error(`turning Sync on changed target/result by ${aligned.map((d) => d.toFixed(2))}`);
+  }
+  console.log(
+    `  ok synced cameras: a drag moves all three (${synced.map((d) => d.toFixed(1))}); unsynced only the source ` +
+      `(${unsynced.map((d) => d.toFixed(1))}); Sync on aligns the others`,
+  );
+
+  // Keyboard: the focused canvas takes the arrows and +/-, the page does not scroll.
+  await page.mouse.dblclick(...(await centre(page, 'source')));
+  await nextFrames(page);
+  const k0 = await shots();
+  const scroll = await page.evaluate(() => window.scrollY);
+  await page.focus('#source-canvas');
+  for (const key of ['ArrowLeft', 'ArrowLeft', 'ArrowUp', '+', '+']) await page.keyboard.press(key);
+  await nextFrames(page);
+  const k1 = await shots();
+  const focused = await page.evaluate(() => document.activeElement?.id);
+  const keyed = ['source', 'target'].map((k) => meanDiff(k0[k], k1[k]));
+  if (focused !== 'source-canvas' || !keyed.every((d) => d > 2) || (await page.evaluate(() => window.scrollY)) !== scroll) {
+    throw new Error(`keys on the focused source canvas: focus ${focused}, diffs ${keyed.map((d) => d.toFixed(2))}`);
+  }
+  await page.keyboard.press('0');
+  await nextFrames(page);
+  const reset = meanDiff(await canvasPixels(page, 'source'), k0.source);
+  if (reset > 1) throw new Error(`0 did not reset the view (diff ${reset.toFixed(2)} from the default)`);
+  console.log(`  ok keyboard: arrows and + on the focused canvas orbit and zoom (${keyed.map((d) => d.toFixed(1))}), 0 resets, no scroll`);
+
+  // Wireframe: edges in the accent colour (#6aa7ff) over every preview; off removes them.
+  const accent = (png) => {
+    let n = 0;
+    for (let i = 0; i < png.rgba.length; i += 4) {
+      if (Math.abs(png.rgba[i] - 106) < 40 && Math.abs(png.rgba[i + 1] - 167) < 40 && png.rgba[i + 2] > 215) n++;
+    }
+    return n;
+  };
+  const plain = await shots();
+  await page.check('#view-wireframe');
+  await nextFrames(page);
+  const wired = await shots();
+  const gained = ['source', 'target', 'result'].map((k) => accent(wired[k]) - accent(plain[k]));
+  await page.uncheck('#view-wireframe');
+  await nextFrames(page);
+  const unwired = meanDiff(await canvasPixels(page, 'source'), plain.source);
+  if (!gained.every((g) => g > 300) || unwired > 1) {
+    throw new Error(`wireframe added ${gained} accent pixels; off left a diff of ${unwired.toFixed(2)}`);
+  }
+  console.log(`  ok wireframe: ${gained.join(' / ')} edge pixels over source / target / result; off removes them`);
+}
+
+async function centre(page, slot) {
+  const box = await page.locator(`#${slot}-canvas`).boundingBox();
+  return [box.x + box.width / 2, box.y + box.height / 2];
 }
 
 async function waitLoaded(page, key, name) {
