@@ -1,7 +1,9 @@
-// StyleNet's embedding API: one ES module, no globals, no canvas.
+// StyleNet's embedding API: one ES module, no globals; canvases only if you ask for previews.
 //
-//   import { stylize } from './web/stylenet.js';
+//   import { stylize, createPreview } from './web/stylenet.js';
 //   const glb = await stylize({ source, target, options: { steps: 100 }, onProgress, signal });
+//   const preview = createPreview(canvas);   // optional: draws a model into a canvas
+//   await preview.show(glb); preview.draw({ yaw: 0.6, pitch: 0.35, zoom: 1, panX: 0, panY: 0 });
 //
 // Runs two stages one after the other: geometry (fit mode: the source is reshaped towards the
 // target's parts) and texture (the source's texture restyled after the target's by the style
@@ -17,12 +19,16 @@ const DEFAULT_WEIGHTS = new URL('../weights/', import.meta.url).href;
 // One wasm instance and one GPU device for every call, made on first use. A crash (a trap
 // leaves the instance unusable) or a lost device drops them, and the next call makes new ones.
 let engine = null;
+// The Stylizer `engine` resolved to (null until it has), so a preview can tell whether the
+// instance that failed it is still the current one.
+let engineStylizer = null;
 let generation = 0;
 // Calls run one at a time: they share the device and the Stylizer's loaded models.
 let chain = Promise.resolve();
 
 function getEngine() {
   if (!engine) {
+    const started = generation;
     engine = (async () => {
       if (!globalThis.navigator?.gpu) {
         throw new Error(
@@ -33,7 +39,9 @@ function getEngine() {
       // A fresh URL is a fresh module instance (the old one may have trapped).
       const mod = await import(generation === 0 ? PKG : `${PKG}?instance=${generation}`);
       await mod.default();
-      return mod.Stylizer.create();
+      const stylizer = await mod.Stylizer.create();
+      if (generation === started) engineStylizer = stylizer;
+      return stylizer;
     })();
     // A failed start is not cached: the next call tries again.
     engine.catch(() => {
@@ -45,6 +53,7 @@ function getEngine() {
 
 function dropEngine() {
   engine = null;
+  engineStylizer = null;
   generation += 1;
 }
 
@@ -181,6 +190,101 @@ async function run(sourceFiles, targetFiles, optionsJson, weightsUrl, onProgress
       globalThis.removeEventListener('unhandledrejection', onCrash);
     }
   }
+}
+
+/**
+ * A preview of one model in `canvas`, drawn on the engine's GPU device (the one stylize() uses;
+ * previews work while a stylize runs). Show a model, then draw it from an orbit camera
+ * (web/orbit.js describes the view). After an engine restart (a crash or a lost device) the
+ * preview attaches to the new engine and shows its model again on the next call.
+ * @param {HTMLCanvasElement} canvas
+ * @returns {{
+ *   show(model: File|Blob|Uint8Array|ArrayBuffer|File[]): Promise<{file: string, triangles: number,
+ *     vertices: number, warnings: string[]}>,
+ *   clear(): void,
+ *   resize(width: number, height: number): void,
+ *   draw(view: {yaw: number, pitch: number, zoom: number, panX: number, panY: number},
+ *     options?: {wireframe?: boolean}): void,
+ *   dispose(): void,
+ * }} show loads a model into this preview only (not stylize's inputs) and resolves to its
+ *   summary; resize sets the canvas's size in device pixels; draw does nothing until a model is
+ *   shown (or once disposed)
+ */
+export function createPreview(canvas) {
+  // { stylizer, id } on the engine it is attached to; files: what show() last loaded; size:
+  // the last resize; attaching: a re-attach in flight (after an engine restart).
+  let attached = null;
+  let files = null;
+  let size = null;
+  let attaching = null;
+  let disposed = false;
+  const attach = async () => {
+    const stylizer = await getEngine();
+    if (disposed) throw new Error('this preview was disposed');
+    if (attached?.stylizer !== stylizer) {
+      attached = { stylizer, id: stylizer.preview_attach(canvas) };
+      if (size) stylizer.preview_resize(attached.id, size[0], size[1]);
+      if (files) stylizer.preview_show(attached.id, files.map((f) => f.name), files.map((f) => f.bytes));
+    }
+    return attached;
+  };
+  // A trap or a lost device: this engine is done. Drop it (unless a restart already did) and
+  // detach, so the next call attaches to a new one.
+  const guard = (f) => {
+    const was = attached?.stylizer;
+    try {
+      return f();
+    } catch (e) {
+      if (e instanceof WebAssembly.RuntimeError || was?.device_lost?.()) {
+        if (was && was === engineStylizer) dropEngine();
+        attached = null;
+      }
+      throw e;
+    }
+  };
+  const preview = {
+    async show(model) {
+      if (disposed) throw new Error('this preview was disposed');
+      const shown = await modelFiles(model, 'model');
+      const { stylizer, id } = await attach();
+      const info = guard(() => stylizer.preview_show(id, shown.map((f) => f.name), shown.map((f) => f.bytes)));
+      files = shown;
+      return info;
+    },
+    clear() {
+      files = null;
+      if (attached) guard(() => attached.stylizer.preview_clear(attached.id));
+    },
+    resize(width, height) {
+      size = [width, height];
+      if (attached) guard(() => attached.stylizer.preview_resize(attached.id, width, height));
+    },
+    draw(view, options = {}) {
+      if (disposed || !files) return;
+      if (!attached) {
+        // Detached by an engine restart: attach to the new engine, then draw.
+        attaching ??= attach()
+          .then(() => preview.draw(view, options))
+          .catch(() => {})
+          .finally(() => (attaching = null));
+        return;
+      }
+      const { stylizer, id } = attached;
+      const { yaw, pitch, zoom, panX, panY } = view;
+      guard(() => stylizer.preview_draw(id, yaw, pitch, zoom, panX, panY, !!options.wireframe));
+    },
+    dispose() {
+      disposed = true;
+      files = null;
+      try {
+        attached?.stylizer.preview_detach(attached.id);
+      } catch (_) {
+        // A trapped instance has nothing left to free.
+      }
+      attached = null;
+    },
+  };
+  return preview;
 }
 
 /**

@@ -1,13 +1,38 @@
 // The embedding API's checks, run by page.test.mjs in its browser: tests/browser/embed.html
 // (under a strict CSP) calls stylize() from web/stylenet.js on two Uint8Arrays, a Blob and a
 // File, aborts a run, feeds bad input and options; then this drives <stylenet-stylizer>
-// through its own file inputs, Stylize and Cancel. Every GLB that comes back must validate.
+// through its own file inputs, Stylize and Cancel, and checks its three previews (and that
+// previews="false" removes them). Every GLB that comes back must validate.
 import { execFile } from 'node:child_process';
-import { mkdir } from 'node:fs/promises';
+import { mkdir, stat } from 'node:fs/promises';
 import path from 'node:path';
 import { promisify } from 'node:util';
+import pngjs from 'pngjs';
 
 const run = promisify(execFile);
+// Matches render::preview::BACKGROUND_SRGB8.
+const BACKGROUND = [28, 31, 38];
+
+// Share of a screenshot's pixels that are not the preview background.
+function coverage(png) {
+  const { data, width, height } = pngjs.PNG.sync.read(png);
+  let covered = 0;
+  for (let i = 0; i < data.length; i += 4) {
+    if ([0, 1, 2].some((k) => Math.abs(data[i + k] - BACKGROUND[k]) > 3)) covered++;
+  }
+  return covered / (width * height);
+}
+
+// The element's previews: [slot, coverage of its canvas, caption] each.
+async function elementPreviews(element) {
+  const out = [];
+  for (const canvas of await element.locator('canvas').all()) {
+    const slot = await canvas.getAttribute('data-slot');
+    const caption = await canvas.evaluate((c) => c.parentElement.querySelector('figcaption').textContent);
+    out.push([slot, coverage(await canvas.screenshot()), caption]);
+  }
+  return out;
+}
 
 export async function testEmbed({ context, origin, root, validateGlb, logs }) {
   // The demo pair as GLBs, served from target/ beside the page.
@@ -112,6 +137,29 @@ export async function testEmbed({ context, origin, root, validateGlb, logs }) {
         `(${elementGlb.byteLength} bytes)`,
     );
 
+    // Its three previews show the two inputs and the result, captioned with triangles and size.
+    await page.evaluate(() => new Promise((r) => requestAnimationFrame(() => requestAnimationFrame(r))));
+    const shown = await elementPreviews(element);
+    const sizes = { source: (await stat(sourcePath)).size, target: (await stat(targetPath)).size, result: elementGlb.byteLength };
+    const kb = (n) => `${(n / 1e3).toFixed(n < 1e4 ? 1 : 0)} kB`;
+    if (
+      shown.map(([slot]) => slot).join() !== 'source,target,result' ||
+      shown.some(([slot, cover, caption]) => !(cover > 0.02 && cover < 0.9) || !new RegExp(`^${slot}: \\d+ triangles, ${kb(sizes[slot]).replace('.', '\\.')}$`).test(caption))
+    ) {
+      throw new Error(`<stylenet-stylizer> previews: ${JSON.stringify(shown)} (sizes ${JSON.stringify(sizes)})`);
+    }
+    // They orbit together: a drag on the source preview redraws the result one.
+    const resultCanvas = element.locator('canvas[data-slot=result]');
+    const beforeDrag = await resultCanvas.screenshot();
+    const box = await element.locator('canvas[data-slot=source]').boundingBox();
+    await page.mouse.move(box.x + box.width / 2, box.y + box.height / 2);
+    await page.mouse.down();
+    await page.mouse.move(box.x + box.width / 2 + 60, box.y + box.height / 2, { steps: 3 });
+    await page.mouse.up();
+    await page.evaluate(() => new Promise((r) => requestAnimationFrame(() => requestAnimationFrame(r))));
+    if (Buffer.compare(beforeDrag, await resultCanvas.screenshot()) === 0) throw new Error('dragging the element\'s source preview left its result preview as it was');
+    console.log(`  ok <stylenet-stylizer> previews: ${shown.map(([s, c, t]) => `${t} (${(100 * c).toFixed(0)}% covered)`).join('; ')}; orbit together`);
+
     // Cancel through the element's button.
     await element.evaluate((e) => e.setAttribute('steps', '2000'));
     await element.locator('button').click();
@@ -127,6 +175,24 @@ export async function testEmbed({ context, origin, root, validateGlb, logs }) {
     if (afterCancel.join() !== 'AbortError') throw new Error(`stylenet-error events: ${afterCancel}`);
     if ((await element.locator('button').textContent()) !== 'Stylize') throw new Error('the element button stayed Cancel');
     console.log('  ok <stylenet-stylizer> Cancel: state "cancelled", button back to Stylize');
+
+    // previews="false" removes the canvases; removing the attribute brings them back, drawn.
+    await element.evaluate((e) => e.setAttribute('previews', 'false'));
+    const off = await element.evaluate((e) => ({
+      canvases: e.shadowRoot.querySelectorAll('canvas').length,
+      hidden: e.shadowRoot.querySelector('.previews').hidden,
+    }));
+    if (off.canvases !== 0 || !off.hidden) throw new Error(`previews="false": ${JSON.stringify(off)}`);
+    await element.evaluate((e) => e.removeAttribute('previews'));
+    await page.waitForFunction(
+      () => [...document.querySelector('stylenet-stylizer').shadowRoot.querySelectorAll('figcaption')].every((c) => c.textContent.includes('triangles')),
+      null,
+      { timeout: 30_000 },
+    );
+    await page.evaluate(() => new Promise((r) => requestAnimationFrame(() => requestAnimationFrame(r))));
+    const again = await elementPreviews(element);
+    if (again.length !== 3 || again.some(([, cover]) => !(cover > 0.02))) throw new Error(`previews back on: ${JSON.stringify(again)}`);
+    console.log('  ok previews="false" removes the element\'s previews; without it they come back drawn');
 
     // The two 404s of the missing-weights check are expected; nothing else may show.
     const expected404 = (l) => l.includes('status of 404');
