@@ -451,7 +451,8 @@ function lockOptions(locked) {
   for (const el of optionEls) el.disabled = locked;
 }
 
-function setProgress(step, steps, text) {
+function setProgress(step, steps, text, isError = false) {
+  progressTextEl.classList.toggle('error', isError);
   progressEl.max = steps;
   progressEl.value = step;
   progressEl.setAttribute('aria-valuenow', String(step));
@@ -547,7 +548,8 @@ async function onStylizeClick() {
     } else {
       endRun(id, 'failed');
       showStatus(`error: ${message(e)}`, true);
-      setProgress(0, progressEl.max, 'failed');
+      // Also beside the Stylize button, where the user is looking (the status may be below the fold).
+      setProgress(0, progressEl.max, `failed: ${message(e)}`, true);
     }
   }
 }

@@ -645,6 +645,8 @@ async function testCancel(page, tmp) {
   await page.waitForFunction(() => document.body.dataset.stylize === 'failed', null, { timeout: 10_000 });
   const failed = await page.textContent('#status');
   if (!failed.startsWith('error: stylize options: parts is 0')) throw new Error(`status after bad options: ${failed}`);
+  const besideButton = await page.textContent('#progress-text');
+  if (!besideButton.startsWith('failed: stylize options: parts is 0')) throw new Error(`progress text after bad options: ${besideButton}`);
   if ((await bodyData(page, 'resultShown')) !== '1') throw new Error('the previous result was dropped by a failed run');
   if ((await lockedOptions(page)).locked !== 0) throw new Error('options stay disabled after a failed run');
   await setOptions(page, { ...QUICK, steps: 3, texture: false });
