@@ -84,6 +84,7 @@ fn main() -> Result<(), String> {
         weight_width: env("WIDTH").unwrap_or(d.weight_width),
         part_weight: env("PARTW").unwrap_or(d.part_weight),
         stiffness: env("STIFF").unwrap_or(d.stiffness),
+        fold_retries: env("RETRIES").unwrap_or(d.fold_retries),
         smoothness: env("SMOOTH").unwrap_or(d.smoothness),
         ..d
     };

@@ -87,6 +87,9 @@ pub struct FitParams {
     /// how much of the fitted style to apply (`strength`): 0 the source, 1 the fit, up to
     /// `strength::MAX_STRENGTH` exaggerated
     pub strength: f32,
+    /// re-solves with a stronger smoothness when the solved field folds the source or loses
+    /// detail, before `unfold` draws the folding parts towards the global affine
+    pub fold_retries: u32,
 }
 
 /// How the part affines start.
@@ -125,6 +128,7 @@ impl Default for FitParams {
             stiffness: 0.003,
             smoothness: 0.0,
             strength: 1.0,
+            fold_retries: FOLD_RETRIES,
         }
     }
 }
@@ -892,6 +896,14 @@ pub async fn fit_async<'a>(
     };
     let mut e = e_skin;
     let mut globals: Vec<f32> = (0..k).flat_map(|_| global).collect();
+    let global_field = globals.clone();
+    // The source's own vertices (normalized), to check the field for folds and lost detail.
+    let vertices: Vec<[f32; 3]> = source.positions.iter().map(|x| ns.apply(*x)).collect();
+    let affine_detail = {
+        let moved: Vec<[f32; 3]> = vertices.iter().map(|x| eval::apply_affine(&global, *x)).collect();
+        eval::detail_change(source, &moved)?
+    };
+    let detail_allowance = (1.5 * affine_detail).max(affine_detail + 0.05);
     let matched = affines_between(&e_source, &e_matched_em);
     let (t_global, _, _) = problem.evaluate(&e, &globals, false).await?;
     let (t_matched, _, _) = problem.evaluate(&e, &matched, false).await?;
@@ -909,14 +921,7 @@ pub async fn fit_async<'a>(
             stiffness: params.stiffness,
             smoothness: params.smoothness,
         };
-        // The source's own vertices (normalized) and their weights, to check for folds.
-        let vertices: Vec<[f32; 3]> = source.positions.iter().map(|x| ns.apply(*x)).collect();
         let (v_weights, _) = crate::reference::skinning::skinning_forward(&vertices, &e, LAMBDA)?;
-        let affine_detail = {
-            let moved: Vec<[f32; 3]> = vertices.iter().map(|x| eval::apply_affine(&global, *x)).collect();
-            eval::detail_change(source, &moved)?
-        };
-        let detail_allowance = (1.5 * affine_detail).max(affine_detail + 0.05);
         let mut attempt = 0;
         // Iterations of the first solve: one progress step each (re-solves against folds run
         // their own budget, between progress steps).
@@ -962,7 +967,7 @@ pub async fn fit_async<'a>(
             // Keep detail too: the surface's dihedral angles may change by at most
             // max(1.5x, + 0.05 rad) of what the global affine changes them by.
             let detail = eval::detail_change(source, &warped)?;
-            if (flips == 0 && detail <= detail_allowance) || attempt == FOLD_RETRIES {
+            if (flips == 0 && detail <= detail_allowance) || attempt == params.fold_retries {
                 break it;
             }
             attempt += 1;
@@ -1032,6 +1037,13 @@ pub async fn fit_async<'a>(
             (e, a) = (be, ba);
         }
     }
+    // Whatever the re-solves and the Adam steps left, the field returned never folds.
+    let (unfolded, share) = unfold(source, &vertices, &e, &a, &global_field, detail_allowance)?;
+    if share < 1.0 {
+        log::info!("fit: still folded after the re-solves; kept {share:.3} of the parts' departure from the global affine");
+        a = unfolded;
+        globals = a.clone();
+    }
     if params.strength != 1.0 {
         a = strength::at_strength(&a, &e, params.strength);
         globals = a.clone();
@@ -1056,6 +1068,61 @@ pub async fn fit_async<'a>(
             ellipsoids: e,
         },
     ))
+}
+
+/// Halvings per part in `unfold` before every part falls back to the global affine.
+const UNFOLD_HALVINGS: u32 = 8;
+/// A part takes part in a fold where its weight at one of the folded triangle's corners is at
+/// least this.
+const UNFOLD_WEIGHT: f32 = 0.1;
+
+/// `affines` with the parts that fold the source drawn towards `global_field` (every part's
+/// affine the global one): part k becomes A_g + t_k (A_k - A_g). Every t_k starts at 1; while
+/// the field turns triangles of `source` over, the t of each part weighing at least
+/// `UNFOLD_WEIGHT` at a corner of a turned triangle is halved (the parts far from the fold keep
+/// their whole departure); while it changes the dihedral angles by more than `allowance`,
+/// every t is. After `UNFOLD_HALVINGS` rounds every part is the global affine, which folds
+/// nothing. `vertices` are the source's, normalized; returns the affines and the smallest t
+/// (1: `affines` as they were).
+pub fn unfold(
+    source: &Mesh,
+    vertices: &[[f32; 3]],
+    ellipsoids: &[f32],
+    affines: &[f32],
+    global_field: &[f32],
+    allowance: f32,
+) -> Result<(Vec<f32>, f32), GpuError> {
+    let k = ellipsoids.len() / ELLIPSOID_STRIDE;
+    let (weights, _) = crate::reference::skinning::skinning_forward(vertices, ellipsoids, LAMBDA)?;
+    let mut t = vec![1.0f32; k];
+    for _ in 0..=UNFOLD_HALVINGS {
+        let field: Vec<f32> = affines
+            .iter()
+            .zip(global_field)
+            .enumerate()
+            .map(|(i, (a, g))| g + t[i / AFFINE_STRIDE] * (a - g))
+            .collect();
+        let (warped, _) = crate::reference::warp::warp_forward(vertices, &source.normals, &weights, &field)?;
+        let folded = crate::geometry::known::flipped_list(&source.triangles, vertices, &warped);
+        if folded.is_empty() && eval::detail_change(source, &warped)? <= allowance {
+            return Ok((field, t.iter().copied().fold(1.0, f32::min)));
+        }
+        let mut halve = vec![folded.is_empty(); k];
+        for &f in &folded {
+            for &v in &source.triangles[f] {
+                let w = &weights[v as usize * k..(v as usize + 1) * k];
+                for (h, &wk) in halve.iter_mut().zip(w) {
+                    *h |= wk >= UNFOLD_WEIGHT;
+                }
+            }
+        }
+        for (tk, h) in t.iter_mut().zip(halve) {
+            if h {
+                *tk *= 0.5;
+            }
+        }
+    }
+    Ok((global_field.to_vec(), 0.0))
 }
 
 /// The regularizer beta * sum_i |L_i - L_g|_F^2 on the affines' linear parts (L_g the global

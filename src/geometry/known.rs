@@ -375,6 +375,11 @@ pub fn flipped_triangles(source: &Mesh, result: &[[f32; 3]]) -> usize {
 
 /// `flipped_triangles` on bare arrays: `triangles` over vertices `before` and `after`.
 pub fn flipped_between(triangles: &[[u32; 3]], before: &[[f32; 3]], after: &[[f32; 3]]) -> usize {
+    flipped_list(triangles, before, after).len()
+}
+
+/// The indices of the triangles `flipped_between` counts.
+pub fn flipped_list(triangles: &[[u32; 3]], before: &[[f32; 3]], after: &[[f32; 3]]) -> Vec<usize> {
     let a = oracle_affine(before, after);
     let l = DMat3::from_cols(
         DVec3::new(a[0], a[4], a[8]),
@@ -385,12 +390,14 @@ pub fn flipped_between(triangles: &[[u32; 3]], before: &[[f32; 3]], after: &[[f3
     let v = |p: &[[f32; 3]], i: u32| Vec3::from(p[i as usize]).as_dvec3();
     triangles
         .iter()
-        .filter(|t| {
+        .enumerate()
+        .filter(|(_, t)| {
             let n0 = (v(before, t[1]) - v(before, t[0])).cross(v(before, t[2]) - v(before, t[0]));
             let n1 = (v(after, t[1]) - v(after, t[0])).cross(v(after, t[2]) - v(after, t[0]));
             let m = cof * n0;
             let scale = m.length() * n1.length();
             scale > 1e-30 && m.dot(n1) < -1e-3 * scale
         })
-        .count()
+        .map(|(i, _)| i)
+        .collect()
 }
