@@ -3,6 +3,7 @@
 //! `geometry` and `texture` -> `render` -> `loss` -> `optim` -> back to `io` (GLB bytes).
 
 pub mod demo;
+pub mod error;
 pub mod finetune;
 pub mod geometry;
 pub mod gpu;
@@ -18,4 +19,5 @@ pub mod texture;
 #[cfg(target_arch = "wasm32")]
 mod web;
 
+pub use error::Error;
 pub use mesh::Mesh;
