@@ -121,6 +121,7 @@ fn main() -> Result<(), String> {
                         Some(finetuner),
                         &source,
                         &target,
+                        ["source", "target"],
                         style,
                         &options,
                         &mut |_| true,

@@ -9,6 +9,7 @@ use std::process::ExitCode;
 use std::time::Instant;
 use stylenet::gpu::GpuError;
 use stylenet::io::{self, LoadError};
+use stylenet::Error;
 
 mod cli {
     pub mod batch;
@@ -301,25 +302,45 @@ impl StageArgs {
     }
 }
 
-/// A failure with the exit status it maps to.
+/// A failure on its way to the exit status: the crate's error, whose kind gives the status
+/// (`Error::exit_code`), and whether it is still to be printed (`inspect` and `batch` print
+/// one line per failed file or pair as they go).
 pub(crate) enum Failure {
-    Input(LoadError),
-    Gpu(GpuError),
-    Other(String),
-    /// Bad input already reported per file on stderr (exit 1).
-    Reported(String),
-    /// Options that cannot be honoured (exit 2).
-    Usage(String),
+    Fresh(Error),
+    Reported(Error),
 }
 
+impl Failure {
+    /// Options that cannot be honoured (exit 2).
+    pub(crate) fn usage(message: impl Into<String>) -> Self {
+        Failure::Fresh(Error::usage(message))
+    }
+
+    /// Bad input (exit 1) in `file`, which may be an output the command cannot write.
+    pub(crate) fn file(file: impl Into<String>, problem: impl Into<String>) -> Self {
+        Failure::Fresh(Error::file(file, problem))
+    }
+
+    pub(crate) fn error(&self) -> &Error {
+        match self {
+            Failure::Fresh(e) | Failure::Reported(e) => e,
+        }
+    }
+}
+
+impl From<Error> for Failure {
+    fn from(e: Error) -> Self {
+        Failure::Fresh(e)
+    }
+}
 impl From<LoadError> for Failure {
     fn from(e: LoadError) -> Self {
-        Failure::Input(e)
+        Failure::Fresh(e.into())
     }
 }
 impl From<GpuError> for Failure {
     fn from(e: GpuError) -> Self {
-        Failure::Gpu(e)
+        Failure::Fresh(e.into())
     }
 }
 
@@ -441,23 +462,13 @@ fn main() -> ExitCode {
     let code = match result {
         Ok(()) => 0,
         Err(f) => {
-            let f_kind = if matches!(f, Failure::Reported(_)) {
-                Kind::Reported
-            } else {
-                Kind::Fresh
-            };
-            let (code, msg) = match f {
-                Failure::Input(e) => (1, format!("{}: {}", e.file, e.problem)),
-                Failure::Gpu(e) => (3, e.to_string()),
-                Failure::Other(m) => (1, m),
-                Failure::Reported(m) => (1, m),
-                Failure::Usage(m) => (2, m),
-            };
-            if !matches!(f_kind, Kind::Reported) {
+            let msg = f.error().to_string();
+            if let Failure::Fresh(_) = f {
                 eprintln!("error: {msg}");
             }
             report["error"] = json!(msg);
-            code
+            report["error_kind"] = json!(f.error().kind());
+            f.error().exit_code()
         }
     };
     if cli.json {
@@ -465,11 +476,6 @@ fn main() -> ExitCode {
         println!("{}", serde_json::to_string_pretty(&report).unwrap_or_default());
     }
     ExitCode::from(code)
-}
-
-enum Kind {
-    Fresh,
-    Reported,
 }
 
 pub(crate) fn ms(t: Instant) -> f64 {
@@ -482,7 +488,7 @@ pub(crate) fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), Failure> {
     let tmp = path.with_extension("glb.partial");
     std::fs::write(&tmp, bytes)
         .and_then(|_| std::fs::rename(&tmp, path))
-        .map_err(|e| Failure::Other(format!("{shown}: cannot write ({e})")))
+        .map_err(|e| Failure::file(&shown, format!("cannot write ({e})")))
 }
 
 pub(crate) fn warn_all(file: &str, warnings: &[String]) {
@@ -500,12 +506,19 @@ fn eval(
     target_yaw: Option<f32>,
     report: &mut Value,
 ) -> Result<(), Failure> {
+    if let Some(yaw) = target_yaw.filter(|y| !y.is_finite()) {
+        return Err(Failure::usage(format!(
+            "--target-yaw {yaw}: expected a number of degrees"
+        )));
+    }
     let t = Instant::now();
     let models = [source, target, result].map(io::load_path);
     let mut meshes = Vec::new();
     for (path, m) in [source, target, result].iter().zip(models) {
         let m = m?;
-        warn_all(&path.display().to_string(), &m.warnings);
+        let shown = path.display().to_string();
+        warn_all(&shown, &m.warnings);
+        stylenet::pipeline::check_mesh(&m.mesh, &shown, true)?;
         meshes.push(m.mesh);
     }
     let params = stylenet::geometry::eval::EvalParams {
@@ -514,7 +527,7 @@ fn eval(
         ..Default::default()
     };
     let q = stylenet::geometry::eval::evaluate(&meshes[0], &meshes[1], &meshes[2], params)
-        .map_err(|e| Failure::Other(format!("{}: {e}", result.display())))?;
+        .map_err(|e| e.in_file(&result.display().to_string()))?;
     eprintln!("target yaw {:.1} deg", q.target_yaw_degrees);
     eprintln!(
         "chamfer-L1: source {:.5}  result {:.5} (ratio {:.3})  global affine {:.5} (ratio {:.3})",
@@ -527,7 +540,8 @@ fn eval(
         stylenet::geometry::eval::detail_allowance(q.detail_change_affine)
     );
     eprintln!("bar: {}", if q.passes_bar { "passes" } else { "fails" });
-    *report = serde_json::to_value(&q).map_err(|e| Failure::Other(e.to_string()))?;
+    *report =
+        serde_json::to_value(&q).map_err(|e| Failure::file(result.display().to_string(), e.to_string()))?;
     report["ms"] = json!(ms(t));
     Ok(())
 }
@@ -544,11 +558,11 @@ pub(crate) fn read_image(path: &Path) -> Result<stylenet::mesh::Image, Failure> 
 
 fn write_png(path: &Path, img: &stylenet::mesh::Image) -> Result<(), Failure> {
     let shown = path.display().to_string();
-    let png = io::encode_png(img).map_err(Failure::Other)?;
+    let png = io::encode_png(img).map_err(|e| Failure::file(&shown, e))?;
     let tmp = path.with_extension("png.partial");
     std::fs::write(&tmp, &png)
         .and_then(|_| std::fs::rename(&tmp, path))
-        .map_err(|e| Failure::Other(format!("{shown}: cannot write ({e})")))
+        .map_err(|e| Failure::file(&shown, format!("cannot write ({e})")))
 }
 
 fn stylize_texture(
@@ -593,16 +607,18 @@ fn stylize_texture(
 
 fn render(input: &Path, output: &Path, views: usize, size: u32, report: &mut Value) -> Result<(), Failure> {
     if views == 0 || views > 64 {
-        return Err(Failure::Usage(format!("--views {views}: expected 1 to 64")));
+        return Err(Failure::usage(format!("--views {views}: expected 1 to 64")));
     }
     if size == 0 || size > 1024 {
-        return Err(Failure::Usage(format!(
+        return Err(Failure::usage(format!(
             "--size {size}: expected 1 to 1024 (the rasterizer's limit)"
         )));
     }
     let t = Instant::now();
     let m = io::load_path(input)?;
-    warn_all(&input.display().to_string(), &m.warnings);
+    let shown = input.display().to_string();
+    warn_all(&shown, &m.warnings);
+    stylenet::pipeline::check_mesh(&m.mesh, &shown, false)?;
     let load_ms = ms(t);
     let gpu = stylenet::gpu::Gpu::new_blocking()?;
     let rig = stylenet::render::camera::CameraRig::orbit(views, 1.6, 45.0);
@@ -700,7 +716,7 @@ fn inspect(files: &[PathBuf], json_out: bool, report: &mut Value) -> Result<(), 
     }
     *report = json!({ "models": models });
     match first_error {
-        Some(e) => Err(Failure::Reported(e.to_string())),
+        Some(e) => Err(Failure::Reported(e.into())),
         None => Ok(()),
     }
 }
@@ -712,7 +728,7 @@ fn convert(input: &Path, output: &Path, report: &mut Value) -> Result<(), Failur
     warn_all(&shown, &m.warnings);
     let load_ms = ms(t);
     let t = Instant::now();
-    let glb = io::export_glb(&m.mesh).map_err(|e| Failure::Other(format!("{}: {e}", output.display())))?;
+    let glb = io::export_glb(&m.mesh).map_err(|e| Failure::file(output.display().to_string(), e))?;
     write_atomic(output, &glb)?;
     eprintln!(
         "wrote {} ({} triangles, {} bytes)",
@@ -748,10 +764,10 @@ fn page_root(root: Option<&Path>) -> Result<PathBuf, Failure> {
             return Ok(c.clone());
         }
     }
-    Err(Failure::Other(format!(
-        "{}: no index.html there (pass --root)",
-        candidates[0].display()
-    )))
+    Err(Failure::file(
+        candidates[0].display().to_string(),
+        "no index.html there (pass --root)",
+    ))
 }
 
 fn mime(path: &Path) -> &'static str {
@@ -775,9 +791,9 @@ fn serve(port: u16, root: Option<&Path>) -> Result<(), Failure> {
     let root = page_root(root)?;
     let root = root
         .canonicalize()
-        .map_err(|e| Failure::Other(format!("{}: {e}", root.display())))?;
+        .map_err(|e| Failure::file(root.display().to_string(), e.to_string()))?;
     let server = tiny_http::Server::http(("127.0.0.1", port))
-        .map_err(|e| Failure::Other(format!("127.0.0.1:{port}: cannot listen ({e})")))?;
+        .map_err(|e| Failure::file(format!("127.0.0.1:{port}"), format!("cannot listen ({e})")))?;
     // The URL line is what scripts wait for; keep its format.
     eprintln!("serving {} at http://127.0.0.1:{port}/", root.display());
     for request in server.incoming_requests() {
@@ -827,7 +843,8 @@ fn train_geometry(
     let t = Instant::now();
     let gpu = stylenet::gpu::Gpu::new_blocking()?;
     eprintln!("adapter: {}", gpu.describe());
-    let (state, reports) = stylenet::geometry::train::train(&gpu, params).map_err(Failure::Other)?;
+    let (state, reports) =
+        stylenet::geometry::train::train(&gpu, params).map_err(|e| Failure::Fresh(Error::input(e)))?;
     *report = json!({
         "iteration": state.iteration,
         "iterations_run": reports.len(),
@@ -889,7 +906,7 @@ fn bench(preset: &str, assets: Option<&Path>, report: &mut Value) -> Result<(), 
         preset,
         "small" | "paper" | "geometry-network" | "raster" | "style" | "loss"
     ) {
-        return Err(Failure::Other(format!(
+        return Err(Failure::usage(format!(
             "--preset {preset}: expected small, paper, geometry-network, raster, style or loss"
         )));
     }

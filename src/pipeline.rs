@@ -8,6 +8,7 @@
 //! through renders of the result. In network mode the network's MLP is not fine-tuned
 //! through the renders (`Outcome::notes` says so).
 
+use crate::error::Error;
 use crate::finetune::{finetune_joint, render_as_is, FinetuneOptions, Finetuner};
 use crate::geometry::fit::{fit_async, FitParams, FitState, FitTrace};
 use crate::geometry::joint::{JointGeometry, JOINT_GEOMETRY_LR};
@@ -87,6 +88,85 @@ impl Default for Options {
             weights: LossWeights::default(),
         }
     }
+}
+
+impl Options {
+    /// The options no stage can honour, as a usage error (the CLI's flags and the page's
+    /// options are checked against the same ranges the kernels take).
+    pub fn check(&self) -> Result<(), Error> {
+        let fit = &self.fit;
+        let max_parts = crate::geometry::skinning::MAX_PARTS;
+        if self.geometry {
+            if !(1..=max_parts).contains(&fit.parts) {
+                return Err(Error::usage(format!(
+                    "--parts {}: expected 1 to {max_parts}",
+                    fit.parts
+                )));
+            }
+            if fit.points < 16 * fit.parts {
+                return Err(Error::usage(format!(
+                    "--points {}: expected at least {} (16 per part)",
+                    fit.points,
+                    16 * fit.parts
+                )));
+            }
+            if let Some(yaw) = fit.target_yaw {
+                if !yaw.is_finite() {
+                    return Err(Error::usage(format!(
+                        "--target-yaw {}: expected a number of degrees",
+                        yaw.to_degrees()
+                    )));
+                }
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Largest triangle count the rasterizer takes: triangle ids are stored in an f32 channel,
+/// exact below 2^24.
+pub const MAX_TRIANGLES: usize = (1 << 24) - 1;
+
+/// What every stage needs of a model, checked before any GPU work so that a model no stage
+/// can use is bad input naming `name` (not a failure deep in a kernel): triangles, finite
+/// positions, a bounding box with some extent and, for the geometric stage, some surface
+/// area to sample.
+pub fn check_mesh(mesh: &Mesh, name: &str, geometry: bool) -> Result<(), Error> {
+    let bad = |problem: String| Err(Error::file(name, problem));
+    if mesh.triangles.is_empty() {
+        return bad("no triangles to stylize".into());
+    }
+    if mesh.triangle_count() > MAX_TRIANGLES {
+        return bad(format!(
+            "{} triangles: the rasterizer takes at most {MAX_TRIANGLES} (decimate the model)",
+            mesh.triangle_count()
+        ));
+    }
+    if mesh.positions.iter().flatten().any(|v| !v.is_finite()) {
+        return bad("a vertex position is NaN or infinite".into());
+    }
+    let d = mesh.diagonal();
+    if !(d > 0.0 && d.is_finite()) {
+        return bad(format!(
+            "its bounding box has diagonal {d}, so it cannot be normalized"
+        ));
+    }
+    let area = mesh.surface_area();
+    if geometry && (area.is_nan() || area <= 0.0) {
+        return bad("every triangle is degenerate (zero surface area), so there is nothing to sample".into());
+    }
+    Ok(())
+}
+
+/// `Options::check`, then `check_mesh` on the models the stages asked for will read: what
+/// `run` checks first, for callers that want bad input reported before they make a device.
+pub fn check_pair(source: &Mesh, target: &Mesh, names: [&str; 2], options: &Options) -> Result<(), Error> {
+    options.check()?;
+    check_mesh(source, names[0], options.geometry)?;
+    if options.geometry || options.finetune {
+        check_mesh(target, names[1], options.geometry)?;
+    }
+    Ok(())
 }
 
 /// Where the geometric stage starts (`--geometry-init`).
@@ -224,10 +304,15 @@ async fn finetune_stage(
     code: &[f32],
     fit: Option<FitState<'_>>,
     options: &Options,
+    source_name: &str,
     on_progress: &mut dyn FnMut(Progress) -> bool,
-) -> Result<crate::finetune::FinetuneReport, GpuError> {
-    let index = crate::texture::atlas::main_image(source)
-        .ok_or_else(|| GpuError::Failed("fine-tuning: the source has no texture".into()))?;
+) -> Result<crate::finetune::FinetuneReport, Error> {
+    let index = crate::texture::atlas::main_image(source).ok_or_else(|| {
+        Error::file(
+            source_name,
+            "no texture covers any of its surface, so fine-tuning has no texture to optimize",
+        )
+    })?;
     let image = &source.images[index];
     let (ww, wh) = crate::texture::stylize::working_size(image.width, image.height, options.size);
     let grid = crate::texture::atlas::uv_coverage(
@@ -303,7 +388,7 @@ const STYLE_RENDER_TILE: usize = 128;
 /// background filled with patches of the covered pixels (`atlas::fill_by_patches`). For
 /// palette targets, whose texture image is a swatch of flat colours in no arrangement a style
 /// network could read, this is what the target looks like.
-pub async fn style_from_renders(gpu: &Gpu, model: &Mesh) -> Result<FeatureMap, GpuError> {
+pub async fn style_from_renders(gpu: &Gpu, model: &Mesh) -> Result<FeatureMap, Error> {
     let side = 2 * STYLE_RENDER_TILE as u32;
     let fopts = FinetuneOptions {
         rig: CameraRig::orbit(STYLE_RENDER_VIEWS, 1.6, 45.0),
@@ -355,8 +440,8 @@ pub async fn style_from_renders(gpu: &Gpu, model: &Mesh) -> Result<FeatureMap, G
         }
     }
     if !covered.iter().any(|&c| c) {
-        return Err(GpuError::Failed(
-            "the target covers no pixel of its renders".into(),
+        return Err(Error::input(
+            "the model covers no pixel of its renders, so they show no style",
         ));
     }
     Ok(crate::texture::atlas::fill_by_patches(&mosaic, &covered, 1))
@@ -368,7 +453,9 @@ pub const PALETTE_TARGET_NOTE: &str = "the target's texture is a colour palette 
 
 /// Runs the stages. `style` is the texture stage's style (from `plan_style`, or an image the
 /// caller prepared); `Err(why)` or no `net` skips the texture stage, `why` becoming a warning.
-/// `net` must be given when `options.texture` is set and `style` is Ok.
+/// `net` must be given when `options.texture` is set and `style` is Ok. `names` are
+/// [source, target] as errors name them (file paths in the CLI): the inputs are checked
+/// (`Options::check`, `check_mesh`) before any GPU work.
 #[allow(clippy::too_many_arguments)]
 pub async fn run(
     gpu: &Gpu,
@@ -376,10 +463,13 @@ pub async fn run(
     finetuner: Option<&Finetuner>,
     source: &Mesh,
     target: &Mesh,
+    names: [&str; 2],
     style: Result<Style, String>,
     options: &Options,
     on_progress: &mut dyn FnMut(Progress) -> bool,
-) -> Result<Outcome, GpuError> {
+) -> Result<Outcome, Error> {
+    check_pair(source, target, names, options)?;
+    let [source_name, _] = names;
     let mut outcome = Outcome {
         mesh: source.clone(),
         geometry: None,
@@ -407,7 +497,8 @@ pub async fn run(
                 (m, t, "fit")
             }
             GeometryInit::Network { lr } => {
-                let net = crate::geometry::network::trained().map_err(GpuError::Failed)?;
+                let net = crate::geometry::network::trained()
+                    .map_err(|e| Error::file(crate::geometry::network::TRAINED_WEIGHTS_FILE, e))?;
                 let (m, t) = crate::geometry::network_init::network_warp_async(
                     gpu,
                     source,
@@ -431,16 +522,19 @@ pub async fn run(
         match style {
             Err(why) => outcome.warnings.push(why),
             Ok(mut style) => {
-                let net =
-                    net.ok_or_else(|| GpuError::Failed("the texture stage needs the style network".into()))?;
+                let net = net.ok_or_else(|| {
+                    Error::usage("the texture stage needs the style network: load its weights first")
+                })?;
                 if let Some(model) = style.palette_model.take() {
-                    style.input = style_from_renders(gpu, &model).await?;
+                    style.input = style_from_renders(gpu, &model)
+                        .await
+                        .map_err(|e| e.in_file(&style.report.name))?;
                     style.warnings.retain(|w| !w.starts_with("the target's texture"));
                     outcome.notes.push(PALETTE_TARGET_NOTE.into());
                 }
                 outcome.warnings.extend(style.warnings);
                 if !on_progress(Progress::Texture { done: 0, of: 1 }) {
-                    return Err(GpuError::Cancelled);
+                    return Err(GpuError::Cancelled.into());
                 }
                 crate::gpu::yield_now().await;
                 let code = style_code(gpu, net, &style.input).await?;
@@ -451,7 +545,7 @@ pub async fn run(
                     })
                     .await?;
                 if cancelled {
-                    return Err(GpuError::Cancelled);
+                    return Err(GpuError::Cancelled.into());
                 }
                 outcome.mesh.images = images;
                 outcome.warnings.extend(warnings);
@@ -478,6 +572,7 @@ pub async fn run(
                     &code,
                     fit_state,
                     options,
+                    source_name,
                     on_progress,
                 )
                 .await?;

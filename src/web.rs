@@ -35,6 +35,19 @@ fn js_error(message: impl std::fmt::Display) -> JsError {
     JsError::new(&message.to_string())
 }
 
+/// `e` as a JS Error whose `kind` property says whose fault it is (`Error::kind`: "input",
+/// "usage", "gpu"), so the page can tell a bad model from a lost device.
+fn with_kind(e: JsError, kind: &str) -> JsValue {
+    let error = JsValue::from(e);
+    // Setting a property on a fresh Error cannot fail; if it did, the message still goes.
+    let _ = js_sys::Reflect::set(&error, &JsValue::from_str("kind"), &JsValue::from_str(kind));
+    error
+}
+
+fn kinded_error(context: &str, e: &crate::Error) -> JsValue {
+    with_kind(js_error(format!("{context}: {e}")), e.kind())
+}
+
 /// A loaded model as a slot holds it: the CPU mesh (for export and, later, stylization), its
 /// upload for drawing, and the summary the page shows.
 struct Model {
@@ -251,9 +264,9 @@ impl Viewer {
         &mut self,
         options: &str,
         on_progress: js_sys::Function,
-    ) -> Result<js_sys::Promise, JsError> {
+    ) -> Result<js_sys::Promise, JsValue> {
         self.run.refuse_while_running()?;
-        let params = parse_options(options)?;
+        let params = parse_options(options).map_err(|e| with_kind(e, "usage"))?;
         let mesh_of = |i: usize, what: &str| {
             self.slots[i]
                 .model
@@ -720,12 +733,24 @@ async fn run_stages(
         size: params.size,
         weights: pipeline::LossWeights::default(),
     };
-    let outcome = pipeline::run(gpu, net, finetuner, source, target, style, &options, &mut on_step).await;
+    let names = ["the source", "the target"];
+    let outcome = pipeline::run(
+        gpu,
+        net,
+        finetuner,
+        source,
+        target,
+        names,
+        style,
+        &options,
+        &mut on_step,
+    )
+    .await;
     let outcome = match (outcome, callback_error) {
         (Ok(done), _) => done,
-        (Err(GpuError::Cancelled), Some(e)) => return Err(e),
-        (Err(GpuError::Cancelled), None) => return Err(abort_error()),
-        (Err(e), _) => return Err(js_error(format!("stylize failed: {e}")).into()),
+        (Err(e), Some(callback)) if e.is_cancelled() => return Err(callback),
+        (Err(e), None) if e.is_cancelled() => return Err(abort_error()),
+        (Err(e), _) => return Err(kinded_error("stylize failed", &e)),
     };
     let kept = |on: bool| serde_json::json!(if on { "kept (see warnings)" } else { "skipped" });
     let details = serde_json::json!({
@@ -951,9 +976,9 @@ impl Stylizer {
         &mut self,
         options: &str,
         on_progress: js_sys::Function,
-    ) -> Result<js_sys::Promise, JsError> {
+    ) -> Result<js_sys::Promise, JsValue> {
         self.run.refuse_while_running()?;
-        let params = parse_options(options)?;
+        let params = parse_options(options).map_err(|e| with_kind(e, "usage"))?;
         let mesh_of = |i: usize, what: &str| {
             self.meshes[i]
                 .clone()

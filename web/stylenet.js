@@ -98,7 +98,9 @@ async function modelFiles(input, what) {
  *   style_transform.safetensors (default: weights/ beside web/)
  * @param {AbortSignal} [args.signal] aborting stops the run after its current step and rejects
  *   with the signal's reason (an AbortError DOMException unless given another)
- * @returns {Promise<Uint8Array>} a self-contained GLB
+ * @returns {Promise<Uint8Array>} a self-contained GLB; a failed stylize rejects with an Error
+ *   whose `kind` says whose fault it is: "input" (a model no stage can use), "usage" (options
+ *   out of range) or "gpu" (the device failed or was lost); loading errors have no kind yet
  */
 export async function stylize({ source, target, textureTarget, options = {}, onProgress, signal, weights } = {}) {
   if (textureTarget !== undefined) {

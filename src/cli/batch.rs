@@ -52,7 +52,7 @@ fn output_name(source: &Path, target: &Path) -> String {
 pub fn read_pairs(csv_path: &Path, out: &Path) -> Result<Vec<Pair>, Failure> {
     let shown = csv_path.display().to_string();
     let text = std::fs::read_to_string(csv_path)
-        .map_err(|e| Failure::Input(io::LoadError::new(&shown, format!("cannot read ({e})"))))?;
+        .map_err(|e| Failure::from(io::LoadError::new(&shown, format!("cannot read ({e})"))))?;
     let base = csv_path.parent().unwrap_or(Path::new("."));
     let mut reader = csv::ReaderBuilder::new()
         .has_headers(false)
@@ -63,7 +63,7 @@ pub fn read_pairs(csv_path: &Path, out: &Path) -> Result<Vec<Pair>, Failure> {
     let mut pairs = Vec::new();
     for (row, record) in reader.records().enumerate() {
         let record =
-            record.map_err(|e| Failure::Input(io::LoadError::new(&shown, format!("not CSV: {e}"))))?;
+            record.map_err(|e| Failure::from(io::LoadError::new(&shown, format!("not CSV: {e}"))))?;
         let fields: Vec<&str> = record.iter().collect();
         if row == 0 && fields.first().is_some_and(|f| f.eq_ignore_ascii_case("source")) {
             continue;
@@ -84,7 +84,7 @@ pub fn read_pairs(csv_path: &Path, out: &Path) -> Result<Vec<Pair>, Failure> {
                 output: out.join(o),
             }),
             _ => {
-                return Err(Failure::Input(io::LoadError::new(
+                return Err(Failure::from(io::LoadError::new(
                     &shown,
                     format!(
                         "line {line}: expected source,target[,output], found {} fields",
@@ -95,7 +95,7 @@ pub fn read_pairs(csv_path: &Path, out: &Path) -> Result<Vec<Pair>, Failure> {
         }
     }
     if pairs.is_empty() {
-        return Err(Failure::Input(io::LoadError::new(&shown, "no pairs in the file")));
+        return Err(Failure::from(io::LoadError::new(&shown, "no pairs in the file")));
     }
     Ok(pairs)
 }
@@ -106,7 +106,7 @@ pub fn all_pairs(dir: &Path, out: &Path) -> Result<Vec<Pair>, Failure> {
     let shown = dir.display().to_string();
     let list = |d: &Path| -> Result<Vec<PathBuf>, Failure> {
         let entries = std::fs::read_dir(d).map_err(|e| {
-            Failure::Input(io::LoadError::new(
+            Failure::from(io::LoadError::new(
                 d.display().to_string(),
                 format!("cannot list ({e})"),
             ))
@@ -128,7 +128,7 @@ pub fn all_pairs(dir: &Path, out: &Path) -> Result<Vec<Pair>, Failure> {
     }
     models.sort();
     if models.len() < 2 {
-        return Err(Failure::Input(io::LoadError::new(
+        return Err(Failure::from(io::LoadError::new(
             &shown,
             format!("{} model(s) found; a batch needs at least 2", models.len()),
         )));
@@ -153,7 +153,7 @@ fn check_unique_outputs(pairs: &[Pair]) -> Result<(), Failure> {
     let mut seen = std::collections::HashMap::new();
     for (k, p) in pairs.iter().enumerate() {
         if let Some(first) = seen.insert(p.output.clone(), k) {
-            return Err(Failure::Usage(format!(
+            return Err(Failure::usage(format!(
                 "pairs {} and {} both write {} (give the third CSV column an output name)",
                 first + 1,
                 k + 1,
@@ -184,9 +184,10 @@ fn stylize_pair(
     } else {
         Err(String::new())
     };
-    let outcome = run_with_progress(engine, &src.mesh, &tgt.mesh, style, options)?;
-    let glb = io::export_glb(&outcome.mesh)
-        .map_err(|e| Failure::Other(format!("{}: {e}", pair.output.display())))?;
+    let names = [source_name.as_str(), target_name.as_str()];
+    let outcome = run_with_progress(engine, &src.mesh, &tgt.mesh, names, style, options)?;
+    let glb =
+        io::export_glb(&outcome.mesh).map_err(|e| Failure::file(pair.output.display().to_string(), e))?;
     write_atomic(&pair.output, &glb)?;
     let mut line = crate::cli::stylize::outcome_json(&outcome, options);
     line["source"] = json!(pair.source);
@@ -210,21 +211,21 @@ pub struct BatchArgs<'a> {
 pub fn batch(args: &BatchArgs, report: &mut Value) -> Result<(), Failure> {
     let t = Instant::now();
     check_options(&args.options)?;
-    let (shard, shards) = parse_shard(args.shard).map_err(Failure::Usage)?;
+    let (shard, shards) = parse_shard(args.shard).map_err(Failure::usage)?;
     let pairs = match (args.pairs, args.models) {
         (Some(csv), None) => read_pairs(csv, args.out)?,
         (None, Some(dir)) => all_pairs(dir, args.out)?,
         _ => {
-            return Err(Failure::Usage(
-                "give exactly one of --pairs PAIRS.csv and --models DIR".into(),
+            return Err(Failure::usage(
+                "give exactly one of --pairs PAIRS.csv and --models DIR",
             ))
         }
     };
     std::fs::create_dir_all(args.out).map_err(|e| {
-        Failure::Other(format!(
-            "{}: cannot create the output folder ({e})",
-            args.out.display()
-        ))
+        Failure::file(
+            args.out.display().to_string(),
+            format!("cannot create the output folder ({e})"),
+        )
     })?;
     check_unique_outputs(&pairs)?;
     let mine: Vec<(usize, &Pair)> = pairs
@@ -250,7 +251,7 @@ pub fn batch(args: &BatchArgs, report: &mut Value) -> Result<(), Failure> {
             .create(true)
             .append(true)
             .open(&manifest_path)
-            .map_err(|e| Failure::Other(format!("{}: cannot open ({e})", manifest_path.display())))?;
+            .map_err(|e| Failure::file(manifest_path.display().to_string(), format!("cannot open ({e})")))?;
         for (n, (k, pair)) in todo.iter().enumerate() {
             eprintln!(
                 "[{}/{}] pair {}: {} -> {}",
@@ -266,17 +267,13 @@ pub fn batch(args: &BatchArgs, report: &mut Value) -> Result<(), Failure> {
                     writeln!(manifest, "{line}")
                         .and_then(|_| manifest.flush())
                         .map_err(|e| {
-                            Failure::Other(format!("{}: cannot write ({e})", manifest_path.display()))
+                            Failure::file(manifest_path.display().to_string(), format!("cannot write ({e})"))
                         })?;
                 }
                 // The device may be gone: stop, with what was done kept.
-                Err(Failure::Gpu(e)) => return Err(Failure::Gpu(e)),
+                Err(f) if matches!(f.error(), stylenet::Error::Gpu(_)) => return Err(f),
                 Err(f) => {
-                    let message = match f {
-                        Failure::Input(e) => format!("{}: {}", e.file, e.problem),
-                        Failure::Other(m) | Failure::Reported(m) | Failure::Usage(m) => m,
-                        Failure::Gpu(_) => unreachable!("handled above"),
-                    };
+                    let message = f.error().to_string();
                     eprintln!("error: {message}");
                     failed.push(json!({"pair": k + 1, "source": pair.source, "target": pair.target, "error": message}));
                 }
@@ -301,10 +298,10 @@ pub fn batch(args: &BatchArgs, report: &mut Value) -> Result<(), Failure> {
     if failed.is_empty() {
         Ok(())
     } else {
-        Err(Failure::Reported(format!(
+        Err(Failure::Reported(stylenet::Error::input(format!(
             "{} of {} pairs failed (see the errors above)",
             failed.len(),
             todo.len()
-        )))
+        ))))
     }
 }

@@ -7,7 +7,7 @@ use std::path::Path;
 use std::time::Instant;
 use stylenet::finetune::Finetuner;
 use stylenet::gpu::Gpu;
-use stylenet::io::{self, LoadError};
+use stylenet::io;
 use stylenet::pipeline::{self, Options, Outcome, Progress, Style};
 use stylenet::texture::network::GpuStyleNet;
 use stylenet::texture::stylize::{source_problem, style_input, ImageReport, MAX_SIZE};
@@ -16,7 +16,7 @@ pub fn check_size(size: u32) -> Result<(), Failure> {
     // 2048^2 is the largest that runs untiled within WebGPU's default 128 MiB storage binding:
     // its largest activation is 8 channels at full resolution, exactly 128 MiB.
     if !(8..=MAX_SIZE).contains(&size) || size % 4 != 0 {
-        return Err(Failure::Usage(format!(
+        return Err(Failure::usage(format!(
             "--size {size}: expected a multiple of 4 from 8 to {MAX_SIZE} (the style network's largest \
              activation must fit WebGPU's 128 MiB storage binding)"
         )));
@@ -26,13 +26,14 @@ pub fn check_size(size: u32) -> Result<(), Failure> {
 
 pub fn check_options(options: &Options) -> Result<(), Failure> {
     if !options.geometry && !options.texture {
-        return Err(Failure::Usage(
-            "--no-geometry with --no-texture leaves nothing to do".into(),
+        return Err(Failure::usage(
+            "--no-geometry with --no-texture leaves nothing to do",
         ));
     }
+    options.check()?;
     let strength = options.fit.strength;
     if !(0.0..=stylenet::geometry::strength::MAX_STRENGTH).contains(&strength) {
-        return Err(Failure::Usage(format!(
+        return Err(Failure::usage(format!(
             "--geometry-strength {strength}: expected 0 to {}",
             stylenet::geometry::strength::MAX_STRENGTH
         )));
@@ -46,19 +47,19 @@ pub fn check_options(options: &Options) -> Result<(), Failure> {
             ("--fit-weight", w.fit),
         ] {
             if !(v.is_finite() && v >= 0.0) {
-                return Err(Failure::Usage(format!(
+                return Err(Failure::usage(format!(
                     "{flag} {v}: expected a number of 0 or more"
                 )));
             }
         }
         if !(1..=64).contains(&options.views) {
-            return Err(Failure::Usage(format!(
+            return Err(Failure::usage(format!(
                 "--views {}: expected 1 to 64",
                 options.views
             )));
         }
         if !(16..=1024).contains(&options.view_size) || options.view_size % 16 != 0 {
-            return Err(Failure::Usage(format!(
+            return Err(Failure::usage(format!(
                 "--view-size {}: expected a multiple of 16 from 16 to 1024 (the perceptual features go down to 1/16)",
                 options.view_size
             )));
@@ -69,7 +70,7 @@ pub fn check_options(options: &Options) -> Result<(), Failure> {
 
 pub fn load_style_weights() -> Result<stylenet::texture::StyleWeights, Failure> {
     stylenet::texture::weights::StyleWeights::load_default()
-        .map_err(|e| Failure::Input(LoadError::new(e.file.clone(), e.problem.clone())))
+        .map_err(|e| Failure::file(e.file.clone(), e.problem.clone()))
 }
 
 /// The GPU device and, when the texture stage may run, the style network (and, for
@@ -131,8 +132,7 @@ pub fn style_for(
         return Ok(pipeline::style_of(&m.mesh, &shown));
     }
     let image = read_image(path)?;
-    let input =
-        style_input(&image, None, 1).map_err(|e| Failure::Input(LoadError::new(&shown, e.to_string())))?;
+    let input = style_input(&image, None, 1).map_err(|e| Failure::file(&shown, e.to_string()))?;
     let report = ImageReport {
         name: shown,
         width: image.width,
@@ -154,6 +154,7 @@ pub fn run_with_progress(
     engine: &Engine,
     source: &stylenet::Mesh,
     target: &stylenet::Mesh,
+    names: [&str; 2],
     style: Result<Style, String>,
     options: &Options,
 ) -> Result<Outcome, Failure> {
@@ -204,6 +205,7 @@ pub fn run_with_progress(
         engine.finetuner.as_ref(),
         source,
         target,
+        names,
         style,
         options,
         &mut on_progress,
@@ -297,14 +299,30 @@ pub fn stylize(
     } else {
         Err(String::new())
     };
+    if !options.geometry {
+        // The texture stage is all that was asked for: a source that cannot take a texture
+        // (no UVs, no base-colour texture) is then bad input, not a warning.
+        if source_problem(&src.mesh, &source_name).is_some() {
+            let lacks = if src.mesh.has_uvs {
+                "no base-colour texture"
+            } else {
+                "no UVs"
+            };
+            return Err(Failure::file(
+                &source_name,
+                format!("{lacks}, so the texture stage cannot restyle it (and --no-geometry leaves nothing else to do)"),
+            ));
+        }
+    }
+    let names = [source_name.as_str(), target_name.as_str()];
+    pipeline::check_pair(&src.mesh, &tgt.mesh, names, options)?;
     let textured = options.texture && style.is_ok();
     let engine = Engine::new(
         textured,
         textured && options.finetune && options.finetune_steps > 0,
     )?;
-    let outcome = run_with_progress(&engine, &src.mesh, &tgt.mesh, style, options)?;
-    let glb =
-        io::export_glb(&outcome.mesh).map_err(|e| Failure::Other(format!("{}: {e}", output.display())))?;
+    let outcome = run_with_progress(&engine, &src.mesh, &tgt.mesh, names, style, options)?;
+    let glb = io::export_glb(&outcome.mesh).map_err(|e| Failure::file(output.display().to_string(), e))?;
     write_atomic(output, &glb)?;
     eprintln!(
         "wrote {} ({} triangles, {} bytes)",
@@ -335,7 +353,8 @@ pub fn demo(
     let t = Instant::now();
     let (source, target) = stylenet::demo::demo_pair();
     if let Some(p) = target_output {
-        write_atomic(p, &io::export_glb(&target).map_err(Failure::Other)?)?;
+        let glb = io::export_glb(&target).map_err(|e| Failure::file(p.display().to_string(), e))?;
+        write_atomic(p, &glb)?;
     }
     let (result, stages) = if unstyled {
         (source, json!("no"))
@@ -350,11 +369,12 @@ pub fn demo(
         };
         let style = pipeline::plan_style(&source, "the demo source", &target, "the demo target");
         let engine = Engine::new(style.is_ok(), style.is_ok() && options.finetune)?;
-        let outcome = run_with_progress(&engine, &source, &target, style, &options)?;
+        let names = ["the demo source", "the demo target"];
+        let outcome = run_with_progress(&engine, &source, &target, names, style, &options)?;
         let stages = outcome_json(&outcome, &options);
         (outcome.mesh, stages)
     };
-    let glb = io::export_glb(&result).map_err(Failure::Other)?;
+    let glb = io::export_glb(&result).map_err(|e| Failure::file(output.display().to_string(), e))?;
     write_atomic(output, &glb)?;
     eprintln!(
         "wrote {} ({} triangles, {} bytes)",

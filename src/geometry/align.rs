@@ -8,10 +8,10 @@
 //! All on the CPU: a few thousand points, a few dozen Chamfer evaluations (brute force,
 //! about 4M distance pairs each at 2,048 points), well under a second in release builds.
 
+use crate::error::Error;
 use crate::geometry::chamfer::Plane;
 use crate::geometry::eval::chamfer_l1;
 use crate::geometry::fit::Normalization;
-use crate::gpu::GpuError;
 use glam::{Mat3, Vec3};
 
 /// Candidates of the coarse yaw search (DESIGN.md 2: "of 8 candidates, refined").
@@ -32,7 +32,7 @@ pub struct Frame {
 
 impl Frame {
     /// Normalization only (the source's frame).
-    pub fn of_points(points: &[[f32; 3]], yaw: f32) -> Result<Frame, GpuError> {
+    pub fn of_points(points: &[[f32; 3]], yaw: f32) -> Result<Frame, Error> {
         let r = yaw_matrix(yaw);
         let turned: Vec<[f32; 3]> = points.iter().map(|p| (r * Vec3::from(*p)).into()).collect();
         Ok(Frame {
@@ -61,19 +61,20 @@ pub fn align_target(
     vertices: &[[f32; 3]],
     samples: &[[f32; 3]],
     yaw: Option<f32>,
-) -> Result<Frame, GpuError> {
+) -> Result<Frame, Error> {
     if let Some(y) = yaw {
         if !y.is_finite() {
-            return Err(GpuError::Limit(format!("target yaw {y} is not a number")));
+            return Err(Error::usage(format!(
+                "--target-yaw {}: expected a number of degrees",
+                y.to_degrees()
+            )));
         }
         return Frame::of_points(vertices, y);
     }
     if source.is_empty() || samples.is_empty() {
-        return Err(GpuError::Limit(
-            "yaw alignment needs points on both shapes".into(),
-        ));
+        return Err(Error::input("yaw alignment needs points on both shapes"));
     }
-    let score = |yaw: f32| -> Result<(f32, Frame), GpuError> {
+    let score = |yaw: f32| -> Result<(f32, Frame), Error> {
         let frame = Frame::of_points(vertices, yaw)?;
         let turned: Vec<[f32; 3]> = samples.iter().map(|p| frame.apply(*p)).collect();
         Ok((chamfer_l1(source, &turned), frame))
@@ -94,7 +95,7 @@ pub fn align_target(
     } else {
         scored.iter().copied().find(|s| s.0 == lowest)
     };
-    let (mut best_score, mut best_frame) = best.ok_or_else(|| GpuError::Limit("no yaw candidates".into()))?;
+    let (mut best_score, mut best_frame) = best.ok_or_else(|| Error::input("no yaw candidate scored"))?;
     // Golden-section search within half a candidate step either side; keeps the coarse winner
     // when the refinement finds nothing better (the score need not be unimodal there).
     let g = 0.5 * (5f32.sqrt() - 1.0);
@@ -131,9 +132,9 @@ pub fn align_target(
 /// centroid, the normal the best of 8 directions 22.5 degrees apart by mirror Chamfer, refined
 /// by golden-section search. Returns the plane and its mirror Chamfer (0 for a perfectly
 /// symmetric cloud; compare to the cloud's spacing to judge it).
-pub fn detect_symmetry_plane(points: &[[f32; 3]]) -> Result<(Plane, f32), GpuError> {
+pub fn detect_symmetry_plane(points: &[[f32; 3]]) -> Result<(Plane, f32), Error> {
     if points.is_empty() {
-        return Err(GpuError::Limit("symmetry detection needs points".into()));
+        return Err(Error::input("symmetry detection needs points"));
     }
     let c = points.iter().map(|p| Vec3::from(*p)).sum::<Vec3>() / points.len() as f32;
     let plane_at = |angle: f32| {

@@ -2,6 +2,7 @@
 //! mode's optimization step, for `stylenet bench`. Figures only; correctness is the tests'.
 #![cfg(not(target_arch = "wasm32"))]
 
+use crate::error::Error;
 use crate::geometry::chamfer::{self, ChamferVariant, DEFAULT_EPS};
 use crate::geometry::ellipsoid_surface::{self, unit_sphere_samples};
 use crate::geometry::fit::{fit_warp_traced, FitParams};
@@ -15,7 +16,7 @@ use crate::gpu::{Gpu, GpuError};
 /// parts; Chamfer between two clouds of P points each. Then one fit step (every forward and
 /// backward of the fit loss plus the Adam update and its readback) on the demo pair at 2,048
 /// points, from the difference of a 0-step and a 5-step fit.
-pub fn bench_geometry(gpu: &Gpu) -> Result<Vec<(String, f64)>, GpuError> {
+pub fn bench_geometry(gpu: &Gpu) -> Result<Vec<(String, f64)>, Error> {
     use std::time::Instant;
 
     fn wait(gpu: &Gpu) -> Result<(), GpuError> {
@@ -208,7 +209,7 @@ pub fn bench_geometry(gpu: &Gpu) -> Result<Vec<(String, f64)>, GpuError> {
     }
 
     let (source, target) = crate::demo::demo_pair();
-    let fit_ms = |steps: u32, adam_steps: u32| -> Result<f64, GpuError> {
+    let fit_ms = |steps: u32, adam_steps: u32| -> Result<f64, Error> {
         let start = Instant::now();
         fit_warp_traced(
             gpu,
@@ -248,7 +249,7 @@ pub fn bench_geometry(gpu: &Gpu) -> Result<Vec<(String, f64)>, GpuError> {
 /// and 20 head-optimization steps, each a head forward, every loss term and gradient of the
 /// fit loss at P points, the head backward, readbacks and Adam), for P = 2,048 and 8,192.
 /// Forward and backward figures are medians of 5 after a warm-up run.
-pub fn bench_network(gpu: &Gpu) -> Result<Vec<(String, f64)>, GpuError> {
+pub fn bench_network(gpu: &Gpu) -> Result<Vec<(String, f64)>, Error> {
     use crate::geometry::network::{self, GpuWeights, NetworkConfig, ENCODER_POINTS};
     use crate::geometry::network_init::{network_warp_async, HEAD_LR};
     use crate::geometry::train::{train_step, TrainParams, TrainState};
@@ -256,7 +257,7 @@ pub fn bench_network(gpu: &Gpu) -> Result<Vec<(String, f64)>, GpuError> {
 
     let net = network::trained().map_err(GpuError::Failed)?;
     let mut figures = Vec::new();
-    let median = |f: &mut dyn FnMut() -> Result<(), GpuError>| -> Result<f64, GpuError> {
+    let median = |f: &mut dyn FnMut() -> Result<(), Error>| -> Result<f64, Error> {
         f()?;
         let mut v = Vec::new();
         for _ in 0..5 {
@@ -313,7 +314,8 @@ pub fn bench_network(gpu: &Gpu) -> Result<Vec<(String, f64)>, GpuError> {
                 let mut enc = gpu.encoder();
                 let (_, head) = network::network_forward(gpu, &mut enc, &weights, &clouds, 1, n)?;
                 gpu.submit(enc);
-                pollster::block_on(gpu.read::<f32>(&head.out)).map(|_| ())
+                pollster::block_on(gpu.read::<f32>(&head.out))?;
+                Ok(())
             })?;
             figures.push((
                 format!("{kind}network forward (encoder on {n} points per cloud) + readback ms"),
@@ -332,7 +334,8 @@ pub fn bench_network(gpu: &Gpu) -> Result<Vec<(String, f64)>, GpuError> {
                 let (e, h) = network::network_forward(gpu, &mut enc, &weights, &clouds, 1, n)?;
                 network::network_backward(gpu, &mut enc, &weights, &clouds, &e, &h, &d_out, &grads, false)?;
                 gpu.submit(enc);
-                pollster::block_on(grads.read_flat(gpu)).map(|_| ())
+                pollster::block_on(grads.read_flat(gpu))?;
+                Ok(())
             })?;
             figures.push((
                 format!(
@@ -497,8 +500,8 @@ pub fn bench_network(gpu: &Gpu) -> Result<Vec<(String, f64)>, GpuError> {
             &norm,
             &ellipsoids,
             &affines,
-        ))
-        .map(|_| ())
+        ))?;
+        Ok(())
     })?;
     figures.push((
         format!(

@@ -13,8 +13,8 @@
 //! neighbours both ways, weights 1 / distance, a closed-form weighted solve, kept only while
 //! the Chamfer drops), so they are deterministic and monotone.
 
+use crate::error::Error;
 use crate::geometry::align::{align_target, Frame};
-use crate::gpu::GpuError;
 use crate::mesh::Mesh;
 use glam::{DMat4, DVec3, DVec4, Vec3};
 use std::collections::HashMap;
@@ -301,9 +301,9 @@ fn dihedral_angles(mesh: &Mesh, positions: &[[f32; 3]]) -> HashMap<(u32, u32), f
 
 /// The mean absolute change of the dihedral angles (radians) from `mesh` to the same topology
 /// at `positions`, over the edges measurable in both.
-pub fn detail_change(mesh: &Mesh, positions: &[[f32; 3]]) -> Result<f32, GpuError> {
+pub fn detail_change(mesh: &Mesh, positions: &[[f32; 3]]) -> Result<f32, Error> {
     if positions.len() != mesh.positions.len() {
-        return Err(GpuError::Limit(format!(
+        return Err(Error::input(format!(
             "the result has {} vertices, the source {}: not the same topology",
             positions.len(),
             mesh.positions.len()
@@ -315,7 +315,7 @@ pub fn detail_change(mesh: &Mesh, positions: &[[f32; 3]]) -> Result<f32, GpuErro
         .flatten()
         .any(|&i| i as usize >= positions.len())
     {
-        return Err(GpuError::Limit("a triangle indexes past the vertices".into()));
+        return Err(Error::input("a triangle indexes past the vertices"));
     }
     let before = dihedral_angles(mesh, &mesh.positions);
     let after = dihedral_angles(mesh, positions);
@@ -329,7 +329,7 @@ pub fn detail_change(mesh: &Mesh, positions: &[[f32; 3]]) -> Result<f32, GpuErro
     Ok(if n == 0 { 0.0 } else { (sum / n as f64) as f32 })
 }
 
-fn sample(mesh: &Mesh, params: &EvalParams, salt: u32) -> Result<Vec<[f32; 3]>, GpuError> {
+fn sample(mesh: &Mesh, params: &EvalParams, salt: u32) -> Result<Vec<[f32; 3]>, Error> {
     Ok(crate::reference::sample::sample_surface(mesh, params.points, params.seed.wrapping_add(salt))?.points)
 }
 
@@ -340,9 +340,9 @@ pub fn evaluate(
     target: &Mesh,
     result: &Mesh,
     params: EvalParams,
-) -> Result<QualityReport, GpuError> {
+) -> Result<QualityReport, Error> {
     if params.points == 0 {
-        return Err(GpuError::Limit("evaluation needs at least one point".into()));
+        return Err(Error::usage("--points 0: evaluation needs at least one point"));
     }
     let fs = Frame::of_points(&source.positions, 0.0)?;
     let fr = Frame::of_points(&result.positions, 0.0)?;
@@ -392,7 +392,7 @@ pub fn evaluate(
 
 /// `evaluate`'s global-affine baseline applied to `source`, in the source's own frame: what
 /// the contact sheets show beside the result.
-pub fn affine_baseline_mesh(source: &Mesh, affine: &[f32; 12]) -> Result<Mesh, GpuError> {
+pub fn affine_baseline_mesh(source: &Mesh, affine: &[f32; 12]) -> Result<Mesh, Error> {
     let fs = Frame::of_points(&source.positions, 0.0)?;
     let mut out = source.clone();
     out.positions = source

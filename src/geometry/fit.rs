@@ -25,6 +25,7 @@
 //! target part i folded the surface on the tuning cases. The result is returned in the
 //! source's own frame and scale.
 
+use crate::error::Error;
 use crate::geometry::chamfer::{self, Plane, DEFAULT_EPS};
 use crate::geometry::ellipsoid_surface::{self, unit_sphere_samples};
 use crate::geometry::sample::sample_mesh;
@@ -735,7 +736,7 @@ pub struct FitTrace {
 /// own frame and scale, with its topology, UVs and materials unchanged. Native: blocks on
 /// `fit_warp_async`.
 #[cfg(not(target_arch = "wasm32"))]
-pub fn fit_warp(gpu: &Gpu, source: &Mesh, target: &Mesh, params: FitParams) -> Result<Mesh, GpuError> {
+pub fn fit_warp(gpu: &Gpu, source: &Mesh, target: &Mesh, params: FitParams) -> Result<Mesh, Error> {
     fit_warp_traced(gpu, source, target, params).map(|(m, _)| m)
 }
 
@@ -746,7 +747,7 @@ pub fn fit_warp_traced(
     source: &Mesh,
     target: &Mesh,
     params: FitParams,
-) -> Result<(Mesh, FitTrace), GpuError> {
+) -> Result<(Mesh, FitTrace), Error> {
     pollster::block_on(fit_warp_async(gpu, source, target, params, &mut |_, _| true))
 }
 
@@ -761,7 +762,7 @@ pub async fn fit_warp_async(
     target: &Mesh,
     params: FitParams,
     on_step: &mut dyn FnMut(u32, f32) -> bool,
-) -> Result<(Mesh, FitTrace), GpuError> {
+) -> Result<(Mesh, FitTrace), Error> {
     let (state, trace) = fit_async(gpu, source, target, params, on_step).await?;
     Ok((state.warp(source).await?, trace))
 }
@@ -811,11 +812,11 @@ pub async fn fit_async<'a>(
     target: &Mesh,
     params: FitParams,
     on_step: &mut dyn FnMut(u32, f32) -> bool,
-) -> Result<(FitState<'a>, FitTrace), GpuError> {
+) -> Result<(FitState<'a>, FitTrace), Error> {
     let k = params.parts;
     skinning::validate_parts(k, LAMBDA)?;
     if params.points < 16 * k {
-        return Err(GpuError::Limit(format!(
+        return Err(Error::usage(format!(
             "{} points are too few for {k} parts",
             params.points
         )));
@@ -947,7 +948,7 @@ pub async fn fit_async<'a>(
                     used += 1;
                     losses.push(it.objective.chamfer as f32);
                     if !on_step(used, it.objective.chamfer as f32) {
-                        return Err(GpuError::Cancelled);
+                        return Err(GpuError::Cancelled.into());
                     }
                 }
                 crate::gpu::yield_now().await;
@@ -1004,7 +1005,7 @@ pub async fn fit_async<'a>(
             losses.push(terms[4]);
         }
         if !on_step(done + step + 1, terms[4]) {
-            return Err(GpuError::Cancelled);
+            return Err(GpuError::Cancelled.into());
         }
         crate::gpu::yield_now().await;
         if params.ellipsoid_lr > 0.0 {

@@ -1045,6 +1045,8 @@ pub fn pack_pairs(pairs: &[CloudPair]) -> Result<Vec<[f32; 3]>, GpuError> {
 /// The committed trained weights (how they were made: docs/geometry-network.md). Compiled in,
 /// so the page needs no fetch.
 pub const TRAINED_WEIGHTS: &[u8] = include_bytes!("../../models/geometry-v1.safetensors");
+/// Where `TRAINED_WEIGHTS` come from, as errors about them name it.
+pub const TRAINED_WEIGHTS_FILE: &str = "models/geometry-v1.safetensors";
 
 /// The committed trained network.
 pub fn trained() -> Result<GeometryNetwork, String> {

@@ -9,6 +9,7 @@
 //! same part in every shape of a category). Normalization, yaw alignment and symmetry planes
 //! are fit mode's (`fit`); the iterate with the lowest Ch(phi(P), Q) is kept, as there.
 
+use crate::error::Error;
 use crate::geometry::align;
 use crate::geometry::fit::{
     regularize, samples, warp_mesh, FitParams, FitTrace, Normalization, Problem, GLOBAL_AFFINE_POINTS,
@@ -112,7 +113,7 @@ pub async fn network_warp_async(
     lr: f32,
     anchor: Anchor,
     on_step: &mut dyn FnMut(u32, f32) -> bool,
-) -> Result<(Mesh, FitTrace), GpuError> {
+) -> Result<(Mesh, FitTrace), Error> {
     let k = net.config.parts;
     let ns = Normalization::of(source)?;
     let p = samples(gpu, source, params.points, params.seed, &ns).await?;
@@ -197,7 +198,7 @@ pub async fn network_warp_async(
         }
         step += 1;
         if !on_step(step, problem.total(terms) + reg) {
-            return Err(GpuError::Cancelled);
+            return Err(GpuError::Cancelled.into());
         }
         crate::gpu::yield_now().await;
         // Only the head moves: its backward alone, the encoders' gradients stay zero (and
