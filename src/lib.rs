@@ -8,6 +8,7 @@ pub mod finetune;
 pub mod geometry;
 pub mod gpu;
 pub mod io;
+pub mod kernels;
 pub mod loss;
 pub mod mesh;
 pub mod optim;
