@@ -160,9 +160,22 @@ pub fn check_mesh(mesh: &Mesh, name: &str, geometry: bool) -> Result<(), Error> 
 
 /// `Options::check`, then `check_mesh` on the models the stages asked for will read: what
 /// `run` checks first, for callers that want bad input reported before they make a device.
+/// A source that cannot take a texture (no UVs, no base-colour texture) is only a warning
+/// while the geometric stage runs, but bad input when the texture stage is all there is.
 pub fn check_pair(source: &Mesh, target: &Mesh, names: [&str; 2], options: &Options) -> Result<(), Error> {
     options.check()?;
     check_mesh(source, names[0], options.geometry)?;
+    if options.texture && !options.geometry && source_problem(source, names[0]).is_some() {
+        let lacks = if source.has_uvs {
+            "no base-colour texture"
+        } else {
+            "no UVs"
+        };
+        return Err(Error::file(
+            names[0],
+            format!("{lacks}, so the texture stage cannot restyle it, and the geometric stage is off"),
+        ));
+    }
     if options.geometry || options.finetune {
         check_mesh(target, names[1], options.geometry)?;
     }

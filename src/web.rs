@@ -239,7 +239,7 @@ impl Viewer {
     /// A new input makes the old result stale, so a successful load clears the result. Refused
     /// while a stylize runs (the run works on copies, but the result would then not match
     /// what the previews show).
-    pub fn load(&mut self, slot: &str, names: Array, bytes: Array) -> Result<JsValue, JsError> {
+    pub fn load(&mut self, slot: &str, names: Array, bytes: Array) -> Result<JsValue, JsValue> {
         let index = input_slot_index(slot)?;
         self.run.refuse_while_running()?;
         let (main, loaded, warnings) = load_files(&names, &bytes)?;
@@ -771,10 +771,13 @@ async fn run_stages(
 }
 
 /// Reads the files of one drop or pick (`names[i]` the relative path of `bytes[i]`) and loads
-/// the model among them: (its path, the model, warnings).
-fn load_files(names: &Array, bytes: &Array) -> Result<(String, io::LoadedModel, Vec<String>), JsError> {
+/// the model among them: (its path, the model, warnings). Errors carry a `kind`: "input" for
+/// the files, "usage" for arguments of the wrong type.
+fn load_files(names: &Array, bytes: &Array) -> Result<(String, io::LoadedModel, Vec<String>), JsValue> {
+    let usage = |m: String| with_kind(js_error(m), "usage");
+    let input = |e: JsError| with_kind(e, "input");
     if names.length() != bytes.length() {
-        return Err(js_error(format!(
+        return Err(usage(format!(
             "{} names for {} files",
             names.length(),
             bytes.length()
@@ -785,15 +788,15 @@ fn load_files(names: &Array, bytes: &Array) -> Result<(String, io::LoadedModel, 
     for (name, data) in names.iter().zip(bytes.iter()) {
         let name = name
             .as_string()
-            .ok_or_else(|| js_error("a file name is not a string"))?;
+            .ok_or_else(|| usage("a file name is not a string".into()))?;
         let data = data
             .dyn_into::<Uint8Array>()
-            .map_err(|_| js_error(format!("{name}: contents are not a Uint8Array")))?;
+            .map_err(|_| usage(format!("{name}: contents are not a Uint8Array")))?;
         files.insert(&name, data.to_vec());
         paths.push(name);
     }
-    let (main, mut warnings) = pick_main(&paths)?;
-    let mut loaded = io::load(&files, &main).map_err(js_error)?;
+    let (main, mut warnings) = pick_main(&paths).map_err(input)?;
+    let mut loaded = io::load(&files, &main).map_err(|e| input(js_error(e)))?;
     warnings.append(&mut loaded.warnings);
     Ok((main, loaded, warnings))
 }
@@ -881,7 +884,7 @@ impl Stylizer {
     /// Loads a model from the files of one model (as `load`) into preview `id` only (the
     /// stylize inputs are not touched) and returns its summary (file, triangles, vertices,
     /// warnings). On failure the preview keeps its previous model.
-    pub fn preview_show(&mut self, id: u32, names: Array, bytes: Array) -> Result<JsValue, JsError> {
+    pub fn preview_show(&mut self, id: u32, names: Array, bytes: Array) -> Result<JsValue, JsValue> {
         let (main, loaded, warnings) = load_files(&names, &bytes)?;
         let info = serde_json::to_value(&loaded.info).unwrap_or(serde_json::Value::Null);
         let gpu = self.gpu.clone();
@@ -957,7 +960,7 @@ impl Stylizer {
 
     /// Loads "source" or "target" from the files of one model (as `Viewer::load`). Returns its
     /// summary (file, triangles, vertices, warnings).
-    pub fn load(&mut self, slot: &str, names: Array, bytes: Array) -> Result<JsValue, JsError> {
+    pub fn load(&mut self, slot: &str, names: Array, bytes: Array) -> Result<JsValue, JsValue> {
         let index = input_slot_index(slot)?;
         self.run.refuse_while_running()?;
         let (main, loaded, warnings) = load_files(&names, &bytes)?;
@@ -968,7 +971,7 @@ impl Stylizer {
             "warnings": warnings,
         });
         self.meshes[index] = Some(loaded.mesh);
-        to_js(&summary)
+        Ok(to_js(&summary)?)
     }
 
     /// As `Viewer::stylize`, but resolves to the result as GLB bytes (Uint8Array).

@@ -100,7 +100,7 @@ async function modelFiles(input, what) {
  *   with the signal's reason (an AbortError DOMException unless given another)
  * @returns {Promise<Uint8Array>} a self-contained GLB; a failed stylize rejects with an Error
  *   whose `kind` says whose fault it is: "input" (a model no stage can use), "usage" (options
- *   out of range) or "gpu" (the device failed or was lost); loading errors have no kind yet
+ *   out of range) or "gpu" (the device failed or was lost); so do loads ("input" for the files)
  */
 export async function stylize({ source, target, textureTarget, options = {}, onProgress, signal, weights } = {}) {
   if (textureTarget !== undefined) {

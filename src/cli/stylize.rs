@@ -299,21 +299,6 @@ pub fn stylize(
     } else {
         Err(String::new())
     };
-    if !options.geometry {
-        // The texture stage is all that was asked for: a source that cannot take a texture
-        // (no UVs, no base-colour texture) is then bad input, not a warning.
-        if source_problem(&src.mesh, &source_name).is_some() {
-            let lacks = if src.mesh.has_uvs {
-                "no base-colour texture"
-            } else {
-                "no UVs"
-            };
-            return Err(Failure::file(
-                &source_name,
-                format!("{lacks}, so the texture stage cannot restyle it (and --no-geometry leaves nothing else to do)"),
-            ));
-        }
-    }
     let names = [source_name.as_str(), target_name.as_str()];
     pipeline::check_pair(&src.mesh, &tgt.mesh, names, options)?;
     let textured = options.texture && style.is_ok();
