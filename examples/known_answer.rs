@@ -122,6 +122,7 @@ fn main() -> Result<(), String> {
                         Some(finetuner),
                         &source,
                         &target,
+                        ["source", "target"],
                         style,
                         &options,
                         &mut |_| true,

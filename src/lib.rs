@@ -3,10 +3,12 @@
 //! `geometry` and `texture` -> `render` -> `loss` -> `optim` -> back to `io` (GLB bytes).
 
 pub mod demo;
+pub mod error;
 pub mod finetune;
 pub mod geometry;
 pub mod gpu;
 pub mod io;
+pub mod kernels;
 pub mod loss;
 pub mod mesh;
 pub mod optim;
@@ -18,4 +20,5 @@ pub mod texture;
 #[cfg(target_arch = "wasm32")]
 mod web;
 
+pub use error::Error;
 pub use mesh::Mesh;
