@@ -1092,7 +1092,7 @@ pub fn unfold(
     affines: &[f32],
     global_field: &[f32],
     allowance: f32,
-) -> Result<(Vec<f32>, f32), GpuError> {
+) -> Result<(Vec<f32>, f32), Error> {
     let k = ellipsoids.len() / ELLIPSOID_STRIDE;
     let (weights, _) = crate::reference::skinning::skinning_forward(vertices, ellipsoids, LAMBDA)?;
     let mut t = vec![1.0f32; k];
