@@ -55,6 +55,9 @@ pub struct FinetuneOptions {
     /// feed-forward texture's: fine-tuning may not take the result's colours further from
     /// the target's.
     pub keep_colour: bool,
+    /// How far above the feed-forward texture's a kept step's colour term may be, as a share
+    /// of it (with `keep_colour`).
+    pub colour_tolerance: f32,
 }
 
 impl Default for FinetuneOptions {
@@ -72,6 +75,7 @@ impl Default for FinetuneOptions {
             patience: PATIENCE,
             min_gain: MIN_GAIN,
             keep_colour: false,
+            colour_tolerance: 0.0,
         }
     }
 }
@@ -110,13 +114,17 @@ pub struct FinetuneReport {
     /// `transformer_backward` (with the Adam updates).
     pub step_ms: Vec<f64>,
     pub phase_ms: Vec<(&'static str, f64)>,
+    /// The named terms at every step judged.
+    pub step_terms: Vec<Vec<(String, f32)>>,
 }
 
 /// Whether the lowest of `losses` fell by less than `min_gain * losses[0]` over the last
-/// `patience` steps (never with `patience` 0).
+/// `patience` steps (never with `patience` 0, nor within the first `2 * patience` steps:
+/// the first updates trade a jump in the content term for style, and the objective can take
+/// a few steps to come back below the first step's; on the tuning pairs it took 3).
 pub fn stalled(losses: &[f32], patience: u32, min_gain: f32) -> bool {
     let p = patience as usize;
-    if p == 0 || losses.len() <= p {
+    if p == 0 || losses.len() <= 2 * p {
         return false;
     }
     let best = |l: &[f32]| l.iter().copied().fold(f32::INFINITY, f32::min);
@@ -241,6 +249,7 @@ pub async fn finetune_joint<L: ViewLoss>(
         geometry_render_grads: Vec::new(),
         step_ms: Vec::new(),
         phase_ms: Vec::new(),
+        step_terms: Vec::new(),
     };
     let mut best: Option<(f32, FeatureMap, Option<Vec<f32>>)> = None;
     let mut first_colour = None;
@@ -281,16 +290,18 @@ pub async fn finetune_joint<L: ViewLoss>(
             }
             report.losses.push(total);
             let named = || terms.iter().map(|(n, v)| (n.to_string(), *v)).collect::<Vec<_>>();
+            report.step_terms.push(named());
             let colour = terms.iter().find(|(n, _)| *n == "colour").map(|t| t.1);
             if step == 0 {
                 report.first_terms = named();
                 first_colour = colour;
             }
             let colour_kept = match (colour, first_colour) {
-                (Some(c), Some(c0)) if options.keep_colour => c <= c0,
+                (Some(c), Some(c0)) if options.keep_colour => c <= c0 + options.colour_tolerance * c0.abs(),
                 _ => true,
             };
-            if best.as_ref().is_none_or(|(b, _, _)| total < *b) && colour_kept {
+            let accepted = best.as_ref().is_none_or(|(b, _, _)| total < *b) && colour_kept;
+            if accepted {
                 best = Some((total, texture, geometry.as_deref().map(|g| g.affines().to_vec())));
                 report.best_step = step;
                 report.best_terms = named();
@@ -394,6 +405,9 @@ mod tests {
         let flat = [10.0, 9.0, 8.5, 8.2, 8.0, 8.01, 7.995, 8.02];
         assert!(!stalled(&flat[..7], 3, 0.002));
         assert!(stalled(&flat[..8], 3, 0.002));
+        // A rise for as long as the patience, early on, is not a stall.
+        let rising = [10.0, 11.0, 10.5, 10.2];
+        assert!(!stalled(&rising, 3, 0.002));
         // A rise then a new best within the window is a gain.
         let recovering = [10.0, 11.0, 10.5, 10.2, 9.0];
         assert!(!stalled(&recovering, 3, 0.002));

@@ -341,6 +341,7 @@ async fn finetune_stage(
         rig: CameraRig::orbit(options.views, 1.6, 45.0),
         view_size: options.view_size,
         keep_colour: true,
+        colour_tolerance: COLOUR_TOLERANCE,
         ..Default::default()
     };
     // Content: the result as the two stages made it (its restyled texture on its warped
@@ -390,6 +391,12 @@ async fn finetune_stage(
     }
     Ok(report)
 }
+
+/// How far above the feed-forward texture's a kept fine-tuning step's colour term may go, as a
+/// share of it. At 0 the tuning pair ClearcoatWicker -> GlassHurricaneCandleHolder kept its
+/// first step although later ones were closer to the target in the judge's CIELAB colour
+/// (the sRGB term and the judge's Lab distance disagree at this scale).
+pub const COLOUR_TOLERANCE: f32 = 0.25;
 
 /// Views and tile side of `style_from_renders`' mosaic (2 x 2 tiles make the predictor's
 /// 256^2 input).
@@ -446,8 +453,8 @@ pub async fn style_from_renders(gpu: &Gpu, model: &Mesh) -> Result<FeatureMap, E
                 }
                 let o = (oy + ty) * 2 * t + ox + tx;
                 covered[o] = true;
-                for c in 0..3 {
-                    mosaic.data[o * 3 + c] = (px[i][c] / m).clamp(0.0, 1.0);
+                for (out, &p) in mosaic.data[o * 3..o * 3 + 3].iter_mut().zip(&px[i][..3]) {
+                    *out = (p / m).clamp(0.0, 1.0);
                 }
             }
         }

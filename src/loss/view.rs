@@ -197,18 +197,19 @@ impl ViewLoss for PerceptualViewLoss {
             }
         }
         let mut terms = vec![("content", beta * r.content), ("style", gamma * r.style)];
-        let mut total = total;
-        if self.colour_weight > 0.0 {
+        let total = if self.colour_weight > 0.0 {
             let (colour, dc) = colour_loss_and_grad(rgba, coverage, &self.target_colour);
             let w = self.colour_weight;
-            total += w * colour;
             terms.push(("colour", w * colour));
             for (g, c) in d.iter_mut().zip(&dc) {
                 for k in 0..3 {
                     g[k] += w * c[k];
                 }
             }
-        }
+            total + w * colour
+        } else {
+            total
+        };
         Ok((total, terms, d))
     }
 }
