@@ -252,55 +252,84 @@ pub fn fit_affine(x: &[[f32; 3]], q: &[[f32; 3]], iterations: u32) -> ([f32; 12]
     irls(x, q, start, iterations, &solve)
 }
 
-/// The dihedral angle (radians, 0 = flat) of every welded edge shared by exactly two
-/// non-degenerate triangles, keyed by the welded vertex pair, for `positions` on `mesh`'s
-/// topology.
-fn dihedral_angles(mesh: &Mesh, positions: &[[f32; 3]]) -> HashMap<(u32, u32), f32> {
-    let scale = {
-        let (lo, hi) = (
-            positions
-                .iter()
-                .fold(Vec3::splat(f32::INFINITY), |a, p| a.min(Vec3::from(*p))),
-            positions
-                .iter()
-                .fold(Vec3::splat(f32::NEG_INFINITY), |a, p| a.max(Vec3::from(*p))),
-        );
-        (hi - lo).length().max(f32::MIN_POSITIVE)
-    };
-    let normals: Vec<Option<DVec3>> = mesh
-        .triangles
+/// Unit face normals of `positions` on `mesh`'s triangles, in the unit-diagonal frame; `None`
+/// for degenerate ones (area below 1e-12 there: no direction to compare).
+fn face_normals(mesh: &Mesh, positions: &[[f32; 3]]) -> Vec<Option<DVec3>> {
+    let (lo, hi) = positions.iter().fold(
+        (Vec3::splat(f32::INFINITY), Vec3::splat(f32::NEG_INFINITY)),
+        |(lo, hi), p| (lo.min(Vec3::from(*p)), hi.max(Vec3::from(*p))),
+    );
+    let scale = (hi - lo).length().max(f32::MIN_POSITIVE) as f64;
+    mesh.triangles
         .iter()
         .map(|t| {
-            let [a, b, c] = t.map(|i| Vec3::from(positions[i as usize]).as_dvec3() / scale as f64);
+            let [a, b, c] = t.map(|i| Vec3::from(positions[i as usize]).as_dvec3() / scale);
             let n = (b - a).cross(c - a);
-            // Degenerate (area below 1e-12 of the unit-diagonal frame's): no direction to compare.
             (n.length() > 1e-12).then(|| n.normalize())
-        })
-        .collect();
-    let weld = |i: u32| mesh.welded.get(i as usize).copied().unwrap_or(i);
-    let mut edges: HashMap<(u32, u32), Vec<usize>> = HashMap::new();
-    for (f, t) in mesh.triangles.iter().enumerate() {
-        for (i, j) in [(0, 1), (1, 2), (2, 0)] {
-            let (a, b) = (weld(t[i]), weld(t[j]));
-            if a != b {
-                edges.entry((a.min(b), a.max(b))).or_default().push(f);
-            }
-        }
-    }
-    edges
-        .into_iter()
-        .filter_map(|(e, faces)| match faces[..] {
-            [f, g] => match (normals[f], normals[g]) {
-                (Some(a), Some(b)) => Some((e, a.dot(b).clamp(-1.0, 1.0).acos() as f32)),
-                _ => None,
-            },
-            _ => None,
         })
         .collect()
 }
 
+/// `detail_change` of many results of one source: the source's welded edges shared by exactly
+/// two triangles, and their dihedral angles (radians, 0 = flat), found once.
+pub struct DetailProbe {
+    /// the two faces of each such edge
+    pairs: Vec<(usize, usize)>,
+    before: Vec<Option<f32>>,
+}
+
+fn dihedral(normals: &[Option<DVec3>], (f, g): (usize, usize)) -> Option<f32> {
+    Some(normals[f]?.dot(normals[g]?).clamp(-1.0, 1.0).acos() as f32)
+}
+
+impl DetailProbe {
+    /// `mesh`'s triangles must index its vertices (`detail_change` checks).
+    pub fn new(mesh: &Mesh) -> DetailProbe {
+        let weld = |i: u32| mesh.welded.get(i as usize).copied().unwrap_or(i);
+        let mut edges: HashMap<(u32, u32), Vec<usize>> = HashMap::new();
+        for (f, t) in mesh.triangles.iter().enumerate() {
+            for (i, j) in [(0, 1), (1, 2), (2, 0)] {
+                let (a, b) = (weld(t[i]), weld(t[j]));
+                if a != b {
+                    edges.entry((a.min(b), a.max(b))).or_default().push(f);
+                }
+            }
+        }
+        let mut pairs: Vec<(usize, usize)> = edges
+            .into_values()
+            .filter_map(|faces| match faces[..] {
+                [f, g] => Some((f, g)),
+                _ => None,
+            })
+            .collect();
+        pairs.sort_unstable();
+        let normals = face_normals(mesh, &mesh.positions);
+        let before = pairs.iter().map(|&p| dihedral(&normals, p)).collect();
+        DetailProbe { pairs, before }
+    }
+
+    /// The mean absolute change of the dihedral angles from the source to `positions` (its
+    /// topology), over the edges measurable in both.
+    pub fn change(&self, mesh: &Mesh, positions: &[[f32; 3]]) -> f32 {
+        let normals = face_normals(mesh, positions);
+        let (mut sum, mut n) = (0.0f64, 0usize);
+        for (&p, a) in self.pairs.iter().zip(&self.before) {
+            if let (Some(a), Some(b)) = (a, dihedral(&normals, p)) {
+                sum += (b - a).abs() as f64;
+                n += 1;
+            }
+        }
+        if n == 0 {
+            0.0
+        } else {
+            (sum / n as f64) as f32
+        }
+    }
+}
+
 /// The mean absolute change of the dihedral angles (radians) from `mesh` to the same topology
-/// at `positions`, over the edges measurable in both.
+/// at `positions`, over the welded edges shared by exactly two non-degenerate triangles in
+/// both.
 pub fn detail_change(mesh: &Mesh, positions: &[[f32; 3]]) -> Result<f32, Error> {
     if positions.len() != mesh.positions.len() {
         return Err(Error::input(format!(
@@ -313,20 +342,11 @@ pub fn detail_change(mesh: &Mesh, positions: &[[f32; 3]]) -> Result<f32, Error> 
         .triangles
         .iter()
         .flatten()
-        .any(|&i| i as usize >= positions.len())
+        .any(|&i| i as usize >= positions.len() || i as usize >= mesh.positions.len())
     {
         return Err(Error::input("a triangle indexes past the vertices"));
     }
-    let before = dihedral_angles(mesh, &mesh.positions);
-    let after = dihedral_angles(mesh, positions);
-    let (mut sum, mut n) = (0.0f64, 0usize);
-    for (e, a) in &before {
-        if let Some(b) = after.get(e) {
-            sum += (b - a).abs() as f64;
-            n += 1;
-        }
-    }
-    Ok(if n == 0 { 0.0 } else { (sum / n as f64) as f32 })
+    Ok(DetailProbe::new(mesh).change(mesh, positions))
 }
 
 fn sample(mesh: &Mesh, params: &EvalParams, salt: u32) -> Result<Vec<[f32; 3]>, Error> {

@@ -37,8 +37,12 @@ use crate::mesh::Mesh;
 use crate::optim::Adam;
 use glam::{DMat3, DVec3, Mat3, Quat, Vec3};
 
-/// Re-solves with a stronger smoothness when the solved field folds the source, at most.
-const FOLD_RETRIES: u32 = 4;
+/// Re-solves with a stronger smoothness when the solved field folds the source, at most. 0
+/// since `unfold` (session 10): on the tuning set's 16 in-family known-answer cases the
+/// results are the same to 3 digits with 0 and 4, the two out-of-family twists recover more
+/// with 0 (0.215 / 0.132 against 0.172 / 0.121), and the re-solves were most of the time on a
+/// 20K-face source (docs/geometry-quality.md).
+const FOLD_RETRIES: u32 = 0;
 /// The smoothness of the first re-solve (then x3 each time).
 const FOLD_SMOOTHNESS: f32 = 10.0;
 
@@ -900,9 +904,10 @@ pub async fn fit_async<'a>(
     let global_field = globals.clone();
     // The source's own vertices (normalized), to check the field for folds and lost detail.
     let vertices: Vec<[f32; 3]> = source.positions.iter().map(|x| ns.apply(*x)).collect();
+    let detail = eval::DetailProbe::new(source);
     let affine_detail = {
         let moved: Vec<[f32; 3]> = vertices.iter().map(|x| eval::apply_affine(&global, *x)).collect();
-        eval::detail_change(source, &moved)?
+        detail.change(source, &moved)
     };
     let detail_allowance = (1.5 * affine_detail).max(affine_detail + 0.05);
     let matched = affines_between(&e_source, &e_matched_em);
@@ -967,7 +972,7 @@ pub async fn fit_async<'a>(
             let flips = crate::geometry::known::flipped_between(&source.triangles, &vertices, &warped);
             // Keep detail too: the surface's dihedral angles may change by at most
             // max(1.5x, + 0.05 rad) of what the global affine changes them by.
-            let detail = eval::detail_change(source, &warped)?;
+            let detail = detail.change(source, &warped);
             if (flips == 0 && detail <= detail_allowance) || attempt == params.fold_retries {
                 break it;
             }
@@ -1039,7 +1044,7 @@ pub async fn fit_async<'a>(
         }
     }
     // Whatever the re-solves and the Adam steps left, the field returned never folds.
-    let (unfolded, share) = unfold(source, &vertices, &e, &a, &global_field, detail_allowance)?;
+    let (unfolded, share) = unfold(source, &vertices, &e, &a, &global_field, &detail, detail_allowance)?;
     if share < 1.0 {
         log::info!("fit: still folded after the re-solves; kept {share:.3} of the parts' departure from the global affine");
         a = unfolded;
@@ -1091,6 +1096,7 @@ pub fn unfold(
     ellipsoids: &[f32],
     affines: &[f32],
     global_field: &[f32],
+    detail: &eval::DetailProbe,
     allowance: f32,
 ) -> Result<(Vec<f32>, f32), Error> {
     let k = ellipsoids.len() / ELLIPSOID_STRIDE;
@@ -1105,7 +1111,7 @@ pub fn unfold(
             .collect();
         let (warped, _) = crate::reference::warp::warp_forward(vertices, &source.normals, &weights, &field)?;
         let folded = crate::geometry::known::flipped_list(&source.triangles, vertices, &warped);
-        if folded.is_empty() && eval::detail_change(source, &warped)? <= allowance {
+        if folded.is_empty() && detail.change(source, &warped) <= allowance {
             return Ok((field, t.iter().copied().fold(1.0, f32::min)));
         }
         let mut halve = vec![folded.is_empty(); k];
