@@ -199,6 +199,9 @@ pub struct Outcome {
     pub warnings: Vec<String>,
     /// Notes on what was asked for and is not built (fine-tuning).
     pub notes: Vec<String>,
+    /// The geometric stage's warp as a field (None: the geometry was not warped), for what
+    /// export moves besides the vertices (joints, pivots, morph targets).
+    pub field: Option<crate::geometry::field::WarpField>,
 }
 
 /// Notes on what fine-tuning does not do yet.
@@ -289,6 +292,9 @@ async fn finetune_stage(
         let warped = g.mesh(source, &a).await?;
         outcome.mesh.positions = warped.positions;
         outcome.mesh.normals = warped.normals;
+        if let Some(crate::geometry::field::WarpField::Parts { affines, .. }) = outcome.field.as_mut() {
+            *affines = a;
+        }
     }
     Ok(report)
 }
@@ -387,6 +393,7 @@ pub async fn run(
         finetune: None,
         warnings: Vec::new(),
         notes: Vec::new(),
+        field: None,
     };
     let mut style_code_used = None;
     // Fit mode's field, kept for the joint stage's geometry path.
@@ -401,6 +408,11 @@ pub async fn run(
             GeometryInit::Fit => {
                 let (state, t) = fit_async(gpu, source, target, options.fit, &mut on_step).await?;
                 let m = state.warp(source).await?;
+                outcome.field = Some(crate::geometry::field::WarpField::Parts {
+                    norm: state.norm,
+                    ellipsoids: state.ellipsoids.clone(),
+                    affines: state.affines.clone(),
+                });
                 if options.finetune && options.finetune_geometry {
                     fit_state = Some(state);
                 }
@@ -422,6 +434,9 @@ pub async fn run(
                 (m, t, "network")
             }
         };
+        if outcome.field.is_none() {
+            outcome.field = crate::geometry::field::WarpField::from_meshes(source, &warped);
+        }
         outcome.mesh = warped;
         let mut report = GeometryReport::new(&options.fit, &trace);
         report.mode = mode;

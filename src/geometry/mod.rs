@@ -5,6 +5,7 @@ pub mod chamfer;
 pub mod conv3d;
 pub mod ellipsoid_surface;
 pub mod eval;
+pub mod field;
 pub mod fit;
 pub mod fixed_point;
 pub mod joint;
