@@ -712,7 +712,9 @@ fn convert(input: &Path, output: &Path, report: &mut Value) -> Result<(), Failur
     warn_all(&shown, &m.warnings);
     let load_ms = ms(t);
     let t = Instant::now();
-    let glb = io::export_glb(&m.mesh).map_err(|e| Failure::Other(format!("{}: {e}", output.display())))?;
+    let (glb, export_warnings) = io::export_model(&m, &m.mesh, None)
+        .map_err(|e| Failure::Other(format!("{}: {e}", output.display())))?;
+    warn_all(&shown, &export_warnings);
     write_atomic(output, &glb)?;
     eprintln!(
         "wrote {} ({} triangles, {} bytes)",
@@ -726,7 +728,7 @@ fn convert(input: &Path, output: &Path, report: &mut Value) -> Result<(), Failur
         "bytes": glb.len(),
         "load_ms": load_ms,
         "export_ms": ms(t),
-        "warnings": m.warnings,
+        "warnings": ([m.warnings.clone(), export_warnings].concat()),
     });
     Ok(())
 }

@@ -185,7 +185,7 @@ fn stylize_pair(
         Err(String::new())
     };
     let outcome = run_with_progress(engine, &src.mesh, &tgt.mesh, style, options)?;
-    let glb = io::export_glb(&outcome.mesh)
+    let (glb, export_warnings) = io::export_model(&src, &outcome.mesh, outcome.field.as_ref())
         .map_err(|e| Failure::Other(format!("{}: {e}", pair.output.display())))?;
     write_atomic(&pair.output, &glb)?;
     let mut line = crate::cli::stylize::outcome_json(&outcome, options);
@@ -193,6 +193,7 @@ fn stylize_pair(
     line["target"] = json!(pair.target);
     line["output"] = json!(pair.output);
     line["warnings_from_inputs"] = json!([src.warnings, tgt.warnings].concat());
+    line["export_warnings"] = json!(export_warnings);
     line["bytes"] = json!(glb.len());
     line["ms"] = json!(ms(t));
     Ok(line)

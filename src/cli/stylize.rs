@@ -303,8 +303,9 @@ pub fn stylize(
         textured && options.finetune && options.finetune_steps > 0,
     )?;
     let outcome = run_with_progress(&engine, &src.mesh, &tgt.mesh, style, options)?;
-    let glb =
-        io::export_glb(&outcome.mesh).map_err(|e| Failure::Other(format!("{}: {e}", output.display())))?;
+    let (glb, export_warnings) = io::export_model(&src, &outcome.mesh, outcome.field.as_ref())
+        .map_err(|e| Failure::Other(format!("{}: {e}", output.display())))?;
+    warn_all(&source_name, &export_warnings);
     write_atomic(output, &glb)?;
     eprintln!(
         "wrote {} ({} triangles, {} bytes)",
@@ -318,6 +319,7 @@ pub fn stylize(
     report["output"] = json!(output);
     report["bytes"] = json!(glb.len());
     report["ms"] = json!(ms(t));
+    report["export_warnings"] = json!(export_warnings);
     Ok(())
 }
 

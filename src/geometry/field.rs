@@ -137,7 +137,11 @@ mod tests {
 
     fn field() -> WarpField {
         let mut ellipsoids = ellipsoid([-0.2, 0.0, 0.0], [1.0, 0.0, 0.0, 0.0], [-1.5; 3]).to_vec();
-        ellipsoids.extend(ellipsoid([0.3, 0.1, 0.0], [0.9, 0.1, 0.3, 0.0], [-1.2, -1.6, -1.4]));
+        ellipsoids.extend(ellipsoid(
+            [0.3, 0.1, 0.0],
+            [0.9, 0.1, 0.3, 0.0],
+            [-1.2, -1.6, -1.4],
+        ));
         let affines = vec![
             1.2, 0.1, 0.0, 0.05, 0.0, 0.9, 0.0, 0.0, 0.0, 0.0, 1.0, -0.02, //
             0.8, 0.0, 0.2, 0.0, 0.1, 1.1, 0.0, 0.1, 0.0, -0.1, 1.0, 0.0,
@@ -166,7 +170,7 @@ mod tests {
         let normalized: Vec<[f32; 3]> = points.iter().map(|p| norm.apply(*p)).collect();
         let (w, _) = crate::reference::skinning::skinning_forward(&normalized, &ellipsoids, LAMBDA).unwrap();
         let (warped, _) =
-            crate::reference::warp::warp_forward(&normalized, &vec![[0.0, 0.0, 1.0]; 3], &w, &affines).unwrap();
+            crate::reference::warp::warp_forward(&normalized, &[[0.0, 0.0, 1.0]; 3], &w, &affines).unwrap();
         let f = field();
         for (p, q) in points.iter().zip(&warped) {
             let (y, _) = f.eval(Vec3::from(*p));
@@ -195,6 +199,11 @@ mod tests {
             before: vec![[0.0; 3], [1.0, 0.0, 0.0]],
             after: vec![[0.0, 1.0, 0.0], [1.0, 1.0, 0.0]],
         };
-        assert!(f.eval(Vec3::new(0.5, 0.0, 0.0)).0.distance(Vec3::new(0.5, 1.0, 0.0)) < 1e-5);
+        assert!(
+            f.eval(Vec3::new(0.5, 0.0, 0.0))
+                .0
+                .distance(Vec3::new(0.5, 1.0, 0.0))
+                < 1e-5
+        );
     }
 }

@@ -218,7 +218,7 @@ pub fn export_glb(mesh: &Mesh) -> Result<Vec<u8>, String> {
 }
 
 /// GLB container: 12-byte header, JSON chunk padded with spaces, BIN chunk padded with zeros.
-fn glb(json: &[u8], mut bin: Vec<u8>) -> Vec<u8> {
+pub(super) fn glb(json: &[u8], mut bin: Vec<u8>) -> Vec<u8> {
     let mut json = json.to_vec();
     while json.len() % 4 != 0 {
         json.push(b' ');

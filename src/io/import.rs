@@ -3,6 +3,7 @@
 //! Compressed and quantized geometry is first decoded into plain accessors (`meshopt`, `draco`,
 //! `quantized`), so what follows reads only those.
 
+use super::edit::{Instance, Source};
 use super::files::Resolved;
 use super::{draco, images, meshopt, quantized, FileSet, LoadError};
 use crate::mesh::{AlphaMode, Material, Mesh, Primitive, Sampler, Wrap};
@@ -51,6 +52,9 @@ pub struct LoadedModel {
     pub info: ModelInfo,
     /// Things the user should know that did not stop the load (no UVs, skin dropped, ...).
     pub warnings: Vec<String>,
+    /// The input document itself, for an export that edits it rather than rebuilding it
+    /// (`export_model`).
+    pub source: Option<Source>,
 }
 
 /// Loads the glTF or GLB `main` (a path in `files`) into a flattened `Mesh`.
@@ -107,6 +111,7 @@ pub fn load_bytes(files: &FileSet, main: &str, bytes: &[u8]) -> Result<LoadedMod
     if let Some(problem) = other_major_version(&gltf.document.as_json().asset.version) {
         return Err(err(problem));
     }
+    let raw_json = raw_json(bytes, is_glb).map_err(&err)?;
     let gltf::Gltf { document, blob } = gltf;
     let doc = &document;
     let json = doc.as_json();
@@ -199,8 +204,12 @@ pub fn load_bytes(files: &FileSet, main: &str, bytes: &[u8]) -> Result<LoadedMod
         materials: HashMap::new(),
         images: HashMap::new(),
         skipped_modes: Vec::new(),
+        instances: Vec::new(),
     };
     loader.flatten()?;
+    let instances = std::mem::take(&mut loader.instances);
+    let mut image_of: Vec<(usize, usize)> = loader.images.iter().map(|(&g, &m)| (m, g)).collect();
+    image_of.sort();
     let mut mesh = loader.mesh;
 
     if mesh.triangles.is_empty() {
@@ -228,12 +237,48 @@ pub fn load_bytes(files: &FileSet, main: &str, bytes: &[u8]) -> Result<LoadedMod
         warnings.push("no base-colour texture: only material colours are kept".into());
     }
     if info.skins > 0 {
-        warnings.push("skinned: loaded in its bind pose; the skin and animations are not kept".into());
-    } else if info.animations > 0 {
-        warnings.push("animations are not kept (the default pose is used)".into());
+        warnings.push(
+            "skinned: stylized in its bind pose; a GLB written from the file keeps the skin and \
+             animations, joints moved with the warp"
+                .into(),
+        );
     }
     mesh.weld();
-    Ok(LoadedModel { mesh, info, warnings })
+    let source = Source::new(
+        main,
+        raw_json,
+        document.clone(),
+        buffers,
+        instances,
+        image_of.iter().map(|&(m, g)| (g, &mesh.images[m])).collect(),
+        files,
+        &mut warnings,
+    );
+    Ok(LoadedModel {
+        mesh,
+        info,
+        warnings,
+        source: Some(source),
+    })
+}
+
+/// The file's JSON as written (a GLB's JSON chunk), kept so that export writes back what the
+/// typed document does not model (unknown extensions, extras everywhere).
+fn raw_json(bytes: &[u8], is_glb: bool) -> Result<serde_json::Value, String> {
+    let json = if is_glb {
+        let len = bytes
+            .get(12..16)
+            .and_then(|b| b.try_into().ok())
+            .map(u32::from_le_bytes)
+            .ok_or("corrupt or truncated GLB: no JSON chunk")? as usize;
+        20usize
+            .checked_add(len)
+            .and_then(|end| bytes.get(20..end))
+            .ok_or("corrupt or truncated GLB: the JSON chunk is cut short")?
+    } else {
+        bytes
+    };
+    serde_json::from_slice(json).map_err(|e| format!("not valid glTF JSON ({e})"))
 }
 
 /// The problem with a glTF whose asset.version has a major version other than 2, if it has.
@@ -441,6 +486,8 @@ struct Loader<'a> {
     /// glTF image index -> Mesh image index.
     images: HashMap<usize, usize>,
     skipped_modes: Vec<String>,
+    /// Where each `Mesh` primitive came from, in order.
+    instances: Vec<Instance>,
 }
 
 impl<'a> Loader<'a> {
@@ -473,7 +520,7 @@ impl<'a> Loader<'a> {
                 let skin = node.skin().map(|s| self.skin_matrices(&s, &world)).transpose()?;
                 let transform = world[node.index()];
                 for prim in mesh.primitives() {
-                    self.add_primitive(&mesh, &prim, transform, skin.as_deref())?;
+                    self.add_primitive(&mesh, &prim, transform, skin.as_deref(), node.index())?;
                 }
             }
             for child in node.children() {
@@ -591,6 +638,7 @@ impl<'a> Loader<'a> {
         prim: &gltf::Primitive,
         transform: Mat4,
         skin: Option<&[Mat4]>,
+        node: usize,
     ) -> Result<(), LoadError> {
         let mode = prim.mode();
         if !matches!(mode, Mode::Triangles | Mode::TriangleStrip | Mode::TriangleFan) {
@@ -721,6 +769,13 @@ impl<'a> Loader<'a> {
             }
         }
 
+        self.instances.push(Instance {
+            node,
+            mesh: gmesh.index(),
+            primitive: prim.index(),
+            world: transform,
+            skin: per_vertex.clone(),
+        });
         let material_index = self.material(&material)?;
         let base = self.mesh.positions.len() as u32;
         let first_triangle = self.mesh.triangles.len() as u32;
@@ -930,7 +985,7 @@ fn to_triangles(mode: Mode, idx: &[u32]) -> Vec<[u32; 3]> {
 }
 
 /// World matrices of every node from the default (rest) transforms. Errors on cycles.
-fn world_transforms(doc: &gltf::Document) -> Result<Vec<Mat4>, String> {
+pub(super) fn world_transforms(doc: &gltf::Document) -> Result<Vec<Mat4>, String> {
     let count = doc.nodes().len();
     let mut parent = vec![None; count];
     for n in doc.nodes() {

@@ -5,6 +5,7 @@
 //! folder) and in the page (the dropped files). May not touch the GPU.
 
 mod draco;
+mod edit;
 mod export;
 mod files;
 mod images;
@@ -13,6 +14,7 @@ mod meshopt;
 mod quantized;
 mod synthetic;
 
+pub use edit::{export_model, Source};
 pub use export::export_glb;
 pub use files::FileSet;
 pub use images::{decode_image, encode_png};
