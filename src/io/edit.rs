@@ -262,8 +262,12 @@ impl<'a> Editor<'a> {
     }
 
     fn run(mut self, mesh: &Mesh, field: Option<&WarpField>) -> Result<(Vec<u8>, Vec<String>), String> {
-        self.decompressed();
+        let decoded = self.decompressed();
+        // New data goes after the input's buffers, so merge them first.
         self.merge_buffers();
+        for (m, p) in decoded {
+            self.renormalize_weights(m, p);
+        }
         self.embed_images(mesh)?;
         let world = world_transforms(&self.src.doc).map_err(|e| format!("{}: {e}", self.src.file))?;
         let moves = self.move_nodes(&world, field);
@@ -284,10 +288,11 @@ impl<'a> Editor<'a> {
 
     /// Compressed primitives and views pointed at what the loader decoded them into, and the
     /// compression extensions dropped (with a warning naming each).
-    fn decompressed(&mut self) {
+    fn decompressed(&mut self) -> Vec<(usize, usize)> {
         let decoded = self.src.doc.as_json();
         let (raw_accessors, raw_views) = (len_of(&self.root, "accessors"), len_of(&self.root, "bufferViews"));
         let mut draco = false;
+        let mut decoded_prims = Vec::new();
         for (m, gmesh) in arr(&mut self.root, "meshes").iter_mut().enumerate() {
             for (p, prim) in gmesh["primitives"]
                 .as_array_mut()
@@ -302,6 +307,7 @@ impl<'a> Editor<'a> {
                     continue;
                 }
                 draco = true;
+                decoded_prims.push((m, p));
                 if ext.is_empty() {
                     prim.as_object_mut().map(|o| o.remove("extensions"));
                 }
@@ -342,6 +348,59 @@ impl<'a> Editor<'a> {
                     "{name} dropped: the output stores that geometry as plain accessors"
                 ));
             }
+        }
+        decoded_prims
+    }
+
+    /// Skin weights decoded from a Draco stream, rescaled to sum to one: Draco quantizes them,
+    /// and the validator (which cannot read them compressed) checks them once they are plain.
+    fn renormalize_weights(&mut self, m: usize, p: usize) {
+        let src = self.src;
+        let Some(prim) = src.doc.meshes().nth(m).and_then(|mesh| mesh.primitives().nth(p)) else {
+            return;
+        };
+        let reader = prim.reader(|b| src.buffers.get(b.index()).map(|v| v.as_slice()));
+        let mut sets: Vec<Vec<[f32; 4]>> = Vec::new();
+        while let Some(w) = reader.read_weights(sets.len() as u32) {
+            sets.push(w.into_f32().collect());
+        }
+        let Some(n) = sets.first().map(Vec::len) else {
+            return;
+        };
+        if sets.iter().any(|s| s.len() != n) {
+            return;
+        }
+        for k in 0..n {
+            let total: f64 = sets
+                .iter()
+                .map(|s| s[k].iter().map(|&w| w as f64).sum::<f64>())
+                .sum();
+            if total <= 0.0 {
+                continue;
+            }
+            let mut largest = (0, 0, 0.0f32);
+            for (i, s) in sets.iter_mut().enumerate() {
+                for c in 0..4 {
+                    s[k][c] = (s[k][c] as f64 / total) as f32;
+                    if s[k][c] > largest.2 {
+                        largest = (i, c, s[k][c]);
+                    }
+                }
+            }
+            // The largest weight takes the rounding, so the sum is one to float precision.
+            let others: f64 = sets
+                .iter()
+                .enumerate()
+                .flat_map(|(i, s)| s[k].iter().enumerate().map(move |(c, &w)| (i, c, w)))
+                .filter(|&(i, c, _)| (i, c) != (largest.0, largest.1))
+                .map(|(_, _, w)| w as f64)
+                .sum();
+            sets[largest.0][k][largest.1] = (1.0 - others) as f32;
+        }
+        for (i, s) in sets.iter().enumerate() {
+            let flat: Vec<f32> = s.iter().flatten().copied().collect();
+            let acc = self.float_accessor(&flat, 4, "VEC4", Some(ARRAY_BUFFER), false);
+            self.root["meshes"][m]["primitives"][p]["attributes"][format!("WEIGHTS_{i}")] = json!(acc);
         }
     }
 

@@ -111,7 +111,9 @@ pub fn load_bytes(files: &FileSet, main: &str, bytes: &[u8]) -> Result<LoadedMod
     if let Some(problem) = other_major_version(&gltf.document.as_json().asset.version) {
         return Err(err(problem));
     }
-    let raw_json = raw_json(bytes, is_glb).map_err(&err)?;
+    // The typed parse keeps extras as raw text; a document nested past serde_json's recursion
+    // limit (hostile, or an exporter's odd extras) loads, but is exported rebuilt.
+    let raw_json = raw_json(bytes, is_glb);
     let gltf::Gltf { document, blob } = gltf;
     let doc = &document;
     let json = doc.as_json();
@@ -244,21 +246,32 @@ pub fn load_bytes(files: &FileSet, main: &str, bytes: &[u8]) -> Result<LoadedMod
         );
     }
     mesh.weld();
-    let source = Source::new(
-        main,
-        raw_json,
-        document.clone(),
-        buffers,
-        instances,
-        image_of.iter().map(|&(m, g)| (g, &mesh.images[m])).collect(),
-        files,
-        &mut warnings,
-    );
+    let raw_json = match raw_json {
+        Ok(v) => Some(v),
+        Err(e) => {
+            warnings.push(format!(
+                "the file's JSON cannot be kept for export ({e}): an output is rebuilt from the mesh"
+            ));
+            None
+        }
+    };
+    let source = raw_json.map(|raw_json| {
+        Source::new(
+            main,
+            raw_json,
+            document.clone(),
+            buffers,
+            instances,
+            image_of.iter().map(|&(m, g)| (g, &mesh.images[m])).collect(),
+            files,
+            &mut warnings,
+        )
+    });
     Ok(LoadedModel {
         mesh,
         info,
         warnings,
-        source: Some(source),
+        source,
     })
 }
 
