@@ -41,6 +41,10 @@ struct Model {
     mesh: Mesh,
     gpu_mesh: GpuMesh,
     info: serde_json::Value,
+    /// The input document an export edits (the source's, for a result); None: rebuilt.
+    document: Option<Rc<io::Source>>,
+    /// A result's warp, which export applies to joints, pivots and morph targets.
+    field: Option<crate::geometry::field::WarpField>,
 }
 
 impl Model {
@@ -231,7 +235,9 @@ impl Viewer {
         self.run.refuse_while_running()?;
         let (main, loaded, warnings) = load_files(&names, &bytes)?;
         let info = serde_json::to_value(&loaded.info).unwrap_or(serde_json::Value::Null);
-        let model = self.model(loaded.mesh, &main, info, warnings)?;
+        let document = loaded.source.map(Rc::new);
+        let mut model = self.model(loaded.mesh, &main, info, warnings)?;
+        model.document = document;
         let summary = to_js(&model.info)?;
         self.slots[index].model = Some(model);
         self.clear_result();
@@ -262,6 +268,7 @@ impl Viewer {
                 .ok_or_else(|| js_error(format!("no {what} model loaded")))
         };
         let (source, target) = (mesh_of(0, "source")?, mesh_of(1, "target")?);
+        let document = self.slots[0].model.as_ref().and_then(|m| m.document.clone());
         let net = params.style_net(&self.style_net)?;
         let finetuner = if params.texture && params.finetune_steps > 0 {
             self.finetuner.clone()
@@ -288,8 +295,10 @@ impl Viewer {
             )
             .await;
             run.finish();
-            let (mesh, details, warnings) = outcome?;
-            let model = make_model(&gpu, &renderer.borrow(), mesh, "result", details, warnings)?;
+            let (mesh, details, warnings, field) = outcome?;
+            let mut model = make_model(&gpu, &renderer.borrow(), mesh, "result", details, warnings)?;
+            model.document = document;
+            model.field = field;
             let summary = to_js(&model.info)?;
             *finished.borrow_mut() = Some(model);
             Ok(summary)
@@ -416,18 +425,21 @@ impl Viewer {
             .model
             .as_ref()
             .ok_or_else(|| js_error("no source model loaded"))?;
-        let bytes = io::export_glb(&model.mesh).map_err(|e| js_error(format!("export failed: {e}")))?;
+        let (bytes, _) = io::export_source(model.document.as_deref(), &model.mesh, None)
+            .map_err(|e| js_error(format!("export failed: {e}")))?;
         Ok(Uint8Array::from(&bytes[..]))
     }
 
-    /// The stylized model as a self-contained GLB (the source's texture and materials).
+    /// The stylized model as a self-contained GLB: the source's document with the warped
+    /// geometry and restyled images (its hierarchy, materials, skins and animations kept).
     pub fn export_result_glb(&mut self) -> Result<Uint8Array, JsError> {
         self.adopt_finished();
         let model = self.slots[RESULT]
             .model
             .as_ref()
             .ok_or_else(|| js_error("no result yet: run Stylize first"))?;
-        let bytes = io::export_glb(&model.mesh).map_err(|e| js_error(format!("export failed: {e}")))?;
+        let (bytes, _) = io::export_source(model.document.as_deref(), &model.mesh, model.field.as_ref())
+            .map_err(|e| js_error(format!("export failed: {e}")))?;
         Ok(Uint8Array::from(&bytes[..]))
     }
 
@@ -489,7 +501,13 @@ fn make_model(
         "warnings": warnings,
         "details": details,
     });
-    Ok(Model { mesh, gpu_mesh, info })
+    Ok(Model {
+        mesh,
+        gpu_mesh,
+        info,
+        document: None,
+        field: None,
+    })
 }
 
 /// Whether a stylize runs and whether it was asked to stop; shared by the object and the run's
@@ -672,7 +690,15 @@ async fn run_stages(
     params: &RunParams,
     run: &RunFlags,
     on_progress: &js_sys::Function,
-) -> Result<(Mesh, serde_json::Value, Vec<String>), JsValue> {
+) -> Result<
+    (
+        Mesh,
+        serde_json::Value,
+        Vec<String>,
+        Option<crate::geometry::field::WarpField>,
+    ),
+    JsValue,
+> {
     let style = if net.is_some() {
         pipeline::plan_style(source, "the source", target, "the target")
     } else {
@@ -742,7 +768,7 @@ async fn run_stages(
         "texture": outcome.texture.as_ref().map_or_else(|| kept(params.texture), |t| serde_json::json!(t)),
         "finetune": outcome.finetune.as_ref().map_or_else(|| serde_json::json!("skipped"), |f| serde_json::json!(f)),
     });
-    Ok((outcome.mesh, details, outcome.warnings))
+    Ok((outcome.mesh, details, outcome.warnings, outcome.field))
 }
 
 /// Reads the files of one drop or pick (`names[i]` the relative path of `bytes[i]`) and loads
@@ -784,6 +810,8 @@ pub struct Stylizer {
     adapter: wgpu::Adapter,
     /// [source, target]
     meshes: [Option<Mesh>; 2],
+    /// The source's input document, which `stylize` edits into its result.
+    source_document: Option<Rc<io::Source>>,
     run: Rc<RunFlags>,
     style_net: Option<Rc<GpuStyleNet>>,
     /// The joint stage's training mode and loss weights, made with the style network.
@@ -822,6 +850,7 @@ impl Stylizer {
             instance,
             adapter,
             meshes: [None, None],
+            source_document: None,
             run: Rc::new(RunFlags::default()),
             style_net: None,
             finetuner: None,
@@ -942,6 +971,9 @@ impl Stylizer {
             "vertices": loaded.mesh.vertex_count(),
             "warnings": warnings,
         });
+        if index == 0 {
+            self.source_document = loaded.source.map(Rc::new);
+        }
         self.meshes[index] = Some(loaded.mesh);
         to_js(&summary)
     }
@@ -967,6 +999,7 @@ impl Stylizer {
             None
         };
         let (gpu, run) = (self.gpu.clone(), self.run.clone());
+        let document = self.source_document.clone();
         run.start();
         Ok(wasm_bindgen_futures::future_to_promise(async move {
             let outcome = run_stages(
@@ -981,8 +1014,9 @@ impl Stylizer {
             )
             .await;
             run.finish();
-            let (mesh, _, _) = outcome?;
-            let bytes = io::export_glb(&mesh).map_err(|e| js_error(format!("export failed: {e}")))?;
+            let (mesh, _, _, field) = outcome?;
+            let (bytes, _) = io::export_source(document.as_deref(), &mesh, field.as_ref())
+                .map_err(|e| js_error(format!("export failed: {e}")))?;
             Ok(Uint8Array::from(&bytes[..]).into())
         }))
     }

@@ -120,7 +120,16 @@ pub fn export_model(
     mesh: &Mesh,
     field: Option<&WarpField>,
 ) -> Result<(Vec<u8>, Vec<String>), String> {
-    let Some(src) = &model.source else {
+    export_source(model.source.as_ref(), mesh, field)
+}
+
+/// `export_model` given the input document alone (None: rebuilt from `mesh`).
+pub fn export_source(
+    source: Option<&Source>,
+    mesh: &Mesh,
+    field: Option<&WarpField>,
+) -> Result<(Vec<u8>, Vec<String>), String> {
+    let Some(src) = source else {
         return Ok((super::export_glb(mesh)?, Vec::new()));
     };
     if let Some(why) = mismatch(src, mesh) {
@@ -380,10 +389,10 @@ impl<'a> Editor<'a> {
             }
             let mut largest = (0, 0, 0.0f32);
             for (i, s) in sets.iter_mut().enumerate() {
-                for c in 0..4 {
-                    s[k][c] = (s[k][c] as f64 / total) as f32;
-                    if s[k][c] > largest.2 {
-                        largest = (i, c, s[k][c]);
+                for (c, w) in s[k].iter_mut().enumerate() {
+                    *w = (*w as f64 / total) as f32;
+                    if *w > largest.2 {
+                        largest = (i, c, *w);
                     }
                 }
             }

@@ -220,10 +220,10 @@ pub fn export_glb(mesh: &Mesh) -> Result<Vec<u8>, String> {
 /// GLB container: 12-byte header, JSON chunk padded with spaces, BIN chunk padded with zeros.
 pub(super) fn glb(json: &[u8], mut bin: Vec<u8>) -> Vec<u8> {
     let mut json = json.to_vec();
-    while json.len() % 4 != 0 {
+    while !json.len().is_multiple_of(4) {
         json.push(b' ');
     }
-    while bin.len() % 4 != 0 {
+    while !bin.len().is_multiple_of(4) {
         bin.push(0);
     }
     let total = 12 + 8 + json.len() + 8 + bin.len();

@@ -14,7 +14,7 @@ mod meshopt;
 mod quantized;
 mod synthetic;
 
-pub use edit::{export_model, Source};
+pub use edit::{export_model, export_source, Source};
 pub use export::export_glb;
 pub use files::FileSet;
 pub use images::{decode_image, encode_png};
