@@ -717,3 +717,176 @@ fn meshes_without_a_document_export_as_before() {
     assert!(warnings.is_empty());
     assert!(glb == io::export_glb(&src).unwrap());
 }
+
+/// One clip's pose at time `t` (linear keys; rotations normalized-lerped, fine at key
+/// spacing): every node's local matrix, channels overriding the rest TRS.
+fn posed_locals(doc: &gltf::Document, bin: &[u8], anim: &gltf::Animation, t: f32) -> Vec<glam::Mat4> {
+    let mut trs: Vec<(glam::Vec3, glam::Quat, glam::Vec3)> = doc
+        .nodes()
+        .map(|n| {
+            let (t, r, s) = n.transform().decomposed();
+            (t.into(), glam::Quat::from_array(r), s.into())
+        })
+        .collect();
+    for c in anim.channels() {
+        let reader = c.reader(|_| Some(bin));
+        let times: Vec<f32> = reader.read_inputs().unwrap().collect();
+        let k = times
+            .partition_point(|&x| x <= t)
+            .clamp(1, times.len().max(2) - 1);
+        let (k0, k1) = (k - 1, k.min(times.len() - 1));
+        let f = if times[k1] > times[k0] {
+            ((t - times[k0]) / (times[k1] - times[k0])).clamp(0.0, 1.0)
+        } else {
+            0.0
+        };
+        let cubic = c.sampler().interpolation() == gltf::animation::Interpolation::CubicSpline;
+        let pick = |i: usize| if cubic { 3 * i + 1 } else { i };
+        let node = c.target().node().index();
+        use gltf::animation::util::ReadOutputs as O;
+        match reader.read_outputs().unwrap() {
+            O::Translations(v) => {
+                let v: Vec<glam::Vec3> = v.map(glam::Vec3::from).collect();
+                trs[node].0 = v[pick(k0)].lerp(v[pick(k1)], f);
+            }
+            O::Rotations(r) => {
+                let r: Vec<glam::Quat> = r.into_f32().map(glam::Quat::from_array).collect();
+                trs[node].1 = r[pick(k0)].slerp(r[pick(k1)], f).normalize();
+            }
+            O::Scales(v) => {
+                let v: Vec<glam::Vec3> = v.map(glam::Vec3::from).collect();
+                trs[node].2 = v[pick(k0)].lerp(v[pick(k1)], f);
+            }
+            O::MorphTargetWeights(_) => {}
+        }
+    }
+    trs.into_iter()
+        .map(|(t, r, s)| glam::Mat4::from_scale_rotation_translation(s, r, t))
+        .collect()
+}
+
+/// Skinned vertices of `glb`'s first skinned primitive with the given node locals.
+fn skinned(
+    doc: &gltf::Document,
+    bin: &[u8],
+    locals: &[glam::Mat4],
+) -> Option<(Vec<glam::Vec3>, Vec<[u32; 3]>)> {
+    let mut parent = vec![None; locals.len()];
+    for n in doc.nodes() {
+        for c in n.children() {
+            parent[c.index()] = Some(n.index());
+        }
+    }
+    let world: Vec<glam::Mat4> = (0..locals.len())
+        .map(|mut i| {
+            let mut m = locals[i];
+            while let Some(p) = parent[i] {
+                m = locals[p] * m;
+                i = p;
+            }
+            m
+        })
+        .collect();
+    let node = doc.nodes().find(|n| n.skin().is_some() && n.mesh().is_some())?;
+    let skin = node.skin()?;
+    let ibms: Vec<glam::Mat4> = skin
+        .reader(|_| Some(bin))
+        .read_inverse_bind_matrices()?
+        .map(|m| glam::Mat4::from_cols_array_2d(&m))
+        .collect();
+    let joints: Vec<glam::Mat4> = skin
+        .joints()
+        .zip(&ibms)
+        .map(|(j, ibm)| world[j.index()] * *ibm)
+        .collect();
+    let prim = node.mesh()?.primitives().next()?;
+    let r = prim.reader(|_| Some(bin));
+    let positions: Vec<glam::Vec3> = r.read_positions()?.map(glam::Vec3::from).collect();
+    let js: Vec<[u16; 4]> = r.read_joints(0)?.into_u16().collect();
+    let ws: Vec<[f32; 4]> = r.read_weights(0)?.into_f32().collect();
+    let posed: Vec<glam::Vec3> = positions
+        .iter()
+        .enumerate()
+        .map(|(v, p)| {
+            let m = (0..4).fold(glam::Mat4::ZERO, |acc, c| {
+                acc + joints[js[v][c] as usize] * ws[v][c]
+            });
+            m.transform_point3(*p)
+        })
+        .collect();
+    let idx: Vec<u32> = match r.read_indices() {
+        Some(i) => i.into_u32().collect(),
+        None => (0..positions.len() as u32).collect(),
+    };
+    Some((posed, idx.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect()))
+}
+
+/// The 1st and 99th percentiles of the ratio of an edge's length posed to its length at rest
+/// (extremes are a few sliver edges in blend regions: percentiles say whether the surface tears).
+fn edge_ratios(rest: &[glam::Vec3], posed: &[glam::Vec3], tris: &[[u32; 3]]) -> (f32, f32) {
+    let mut r = Vec::new();
+    for t in tris {
+        for (a, b) in [(t[0], t[1]), (t[1], t[2]), (t[2], t[0])] {
+            let (a, b) = (a as usize, b as usize);
+            let r0 = rest[a].distance(rest[b]);
+            if r0 > 1e-6 {
+                r.push(posed[a].distance(posed[b]) / r0);
+            }
+        }
+    }
+    r.sort_by(|x, y| x.total_cmp(y));
+    (r[r.len() / 100], r[r.len() * 99 / 100])
+}
+
+/// The stylized rigs play their own clips without tearing: at several times of each clip the
+/// edges of the posed stylized mesh stretch and shrink (relative to its own rest pose, 1st and
+/// 99th percentiles) within a margin of what the source's do under the same clip.
+#[test]
+fn stylized_rigs_play_their_clips_without_tearing() {
+    let Some(dir) = common::assets() else { return };
+    let gpu = common::gpu();
+    let target = io::load_path(&dir.join("Duck/Duck.gltf")).unwrap();
+    for name in ["CesiumMan.glb", "Fox.glb"] {
+        let path = dir.join(name);
+        let model = io::load_path(&path).unwrap();
+        let (_, glb, _) = stylize(&gpu, &model, &target);
+        let input = glb_of(&path);
+        let (gi, go) = (
+            gltf::Gltf::from_slice(&input).unwrap(),
+            gltf::Gltf::from_slice(&glb).unwrap(),
+        );
+        let (bi, bo) = (gi.blob.as_deref().unwrap(), go.blob.as_deref().unwrap());
+        let rest = |g: &gltf::Gltf, b: &[u8]| {
+            let locals: Vec<glam::Mat4> = g
+                .document
+                .nodes()
+                .map(|n| glam::Mat4::from_cols_array_2d(&n.transform().matrix()))
+                .collect();
+            skinned(&g.document, b, &locals).unwrap()
+        };
+        let ((ri, tris), (ro, _)) = (rest(&gi, bi), rest(&go, bo));
+        for (ai, ao) in gi.document.animations().zip(go.document.animations()) {
+            let end = ai
+                .channels()
+                .filter_map(|c| c.sampler().input().max())
+                .filter_map(|m| m[0].as_f64())
+                .fold(0.0, f64::max) as f32;
+            for t in [0.0, 0.3 * end, 0.6 * end, 0.9 * end] {
+                let pi = skinned(&gi.document, bi, &posed_locals(&gi.document, bi, &ai, t))
+                    .unwrap()
+                    .0;
+                let po = skinned(&go.document, bo, &posed_locals(&go.document, bo, &ao, t))
+                    .unwrap()
+                    .0;
+                let (lo_i, hi_i) = edge_ratios(&ri, &pi, &tris);
+                let (lo_o, hi_o) = edge_ratios(&ro, &po, &tris);
+                assert!(
+                    hi_o <= 1.4 * hi_i.max(1.0) && lo_o >= 0.75 * lo_i.min(1.0),
+                    "{name} clip {:?} t={t}: stylized edges stretch {lo_o}..{hi_o}, the source's {lo_i}..{hi_i}",
+                    ai.name()
+                );
+                eprintln!("{name} clip {:?} t={t:.2}: edge ratios stylized {lo_o:.3}..{hi_o:.3}, source {lo_i:.3}..{hi_i:.3}", ai.name());
+            }
+        }
+    }
+}
