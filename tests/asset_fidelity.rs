@@ -639,7 +639,11 @@ fn fixture() -> Vec<u8> {
         "bufferViews": views,
         "buffers": [{ "byteLength": bin.len() }],
     });
-    let json = serde_json::to_vec(&doc).unwrap();
+    glb(&doc, &bin)
+}
+
+fn glb(doc: &Value, bin: &[u8]) -> Vec<u8> {
+    let json = serde_json::to_vec(doc).unwrap();
     let mut j = json.clone();
     while !j.len().is_multiple_of(4) {
         j.push(b' ');
@@ -654,7 +658,7 @@ fn fixture() -> Vec<u8> {
     out.extend_from_slice(&j);
     out.extend_from_slice(&(bin.len() as u32).to_le_bytes());
     out.extend_from_slice(b"BIN\0");
-    out.extend_from_slice(&bin);
+    out.extend_from_slice(bin);
     out
 }
 
@@ -889,4 +893,64 @@ fn stylized_rigs_play_their_clips_without_tearing() {
             }
         }
     }
+}
+
+/// A base-colour texture that another slot reuses (emissive here, as some exporters write):
+/// the restyled pixels go to a new image for the base colour only; the emissive map keeps the
+/// original.
+#[test]
+fn a_restyled_texture_shared_with_another_slot_is_split() {
+    let bytes = fixture();
+    let (mut doc, mut bin) = (json_of(&bytes), glb_bin(&bytes).to_vec());
+    let image = stylenet::mesh::Image {
+        name: "paint".into(),
+        width: 4,
+        height: 4,
+        rgba: (0..64).map(|i| (i * 4) as u8).collect(),
+    };
+    let png = io::encode_png(&image).unwrap();
+    let views = doc["bufferViews"].as_array_mut().unwrap();
+    views.push(json!({ "buffer": 0, "byteOffset": bin.len(), "byteLength": png.len() }));
+    let view = views.len() - 1;
+    bin.extend_from_slice(&png);
+    while !bin.len().is_multiple_of(4) {
+        bin.push(0);
+    }
+    doc["buffers"][0]["byteLength"] = json!(bin.len());
+    doc["images"] = json!([{ "bufferView": view, "mimeType": "image/png", "name": "paint" }]);
+    doc["textures"] = json!([{ "source": 0 }]);
+    doc["materials"][0]["pbrMetallicRoughness"]["baseColorTexture"] = json!({ "index": 0 });
+    doc["materials"][0]["emissiveTexture"] = json!({ "index": 0 });
+    doc["materials"][0]["emissiveFactor"] = json!([1.0, 1.0, 1.0]);
+    let input = glb(&doc, &bin);
+    let out = common::out_dir("asset-fidelity-shared-texture");
+    let input_path = out.join("shared-texture.glb");
+    std::fs::write(&input_path, &input).unwrap();
+    let model = io::load_path(&input_path).unwrap_or_else(|e| panic!("{e}"));
+    let mut restyled = model.mesh.clone();
+    for v in restyled.images[0].rgba.iter_mut() {
+        *v = 255 - *v;
+    }
+    let (glb, _) = io::export_model(&model, &restyled, None).unwrap();
+    let output = json_of(&glb);
+    let material = &output["materials"][0];
+    let source_of =
+        |info: &Value| output["textures"][info["index"].as_u64().unwrap() as usize]["source"].as_u64();
+    assert_eq!(
+        source_of(&material["emissiveTexture"]),
+        Some(0),
+        "the emissive map keeps the original"
+    );
+    assert_eq!(
+        source_of(&material["pbrMetallicRoughness"]["baseColorTexture"]),
+        Some(1)
+    );
+    let back = reimport(&glb);
+    assert!(
+        back.mesh.images[0].rgba == restyled.images[0].rgba,
+        "the base colour is the restyled image"
+    );
+    let path = out.join("shared-texture.out.glb");
+    std::fs::write(&path, &glb).unwrap();
+    assert_validates_like(&[(input_path, path)]);
 }

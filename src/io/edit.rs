@@ -196,6 +196,30 @@ fn arr<'v>(root: &'v mut Value, key: &str) -> &'v mut Vec<Value> {
     root[key].as_array_mut().expect("just made an array")
 }
 
+fn list_of<'v>(root: &'v Value, key: &str) -> &'v [Value] {
+    root[key].as_array().map_or(&[], Vec::as_slice)
+}
+
+/// Calls `f(key, texture index)` for every textureInfo (an object with an "index") in
+/// `value`, `key` being the property that holds it (baseColorTexture, normalTexture,
+/// clearcoatTexture, ...).
+fn visit_texture_infos(value: &Value, key: &str, f: &mut dyn FnMut(&str, usize)) {
+    match value {
+        Value::Object(o) => {
+            if key.ends_with("Texture") {
+                if let Some(i) = o.get("index").and_then(Value::as_u64) {
+                    f(key, i as usize);
+                }
+            }
+            for (k, v) in o {
+                visit_texture_infos(v, k, f);
+            }
+        }
+        Value::Array(a) => a.iter().for_each(|v| visit_texture_infos(v, key, f)),
+        _ => {}
+    }
+}
+
 fn len_of(root: &Value, key: &str) -> usize {
     root[key].as_array().map_or(0, Vec::len)
 }
@@ -467,12 +491,69 @@ impl<'a> Editor<'a> {
             }
             let png = encode_png(&mesh.images[k])?;
             let view = self.view(&png, None);
+            if self.image_has_other_uses(g) {
+                self.split_base_colour_image(g, view);
+                continue;
+            }
             let img = &mut self.root["images"][g];
             img.as_object_mut().map(|o| o.remove("uri"));
             img["bufferView"] = json!(view);
             img["mimeType"] = json!("image/png");
         }
         Ok(())
+    }
+
+    /// The textures (by index) whose source is image `g`.
+    fn textures_of(&self, g: usize) -> Vec<usize> {
+        list_of(&self.root, "textures")
+            .iter()
+            .enumerate()
+            .filter(|(_, t)| t["source"].as_u64() == Some(g as u64))
+            .map(|(i, _)| i)
+            .collect()
+    }
+
+    /// Whether image `g` is read by any material slot other than a base colour (an emissive
+    /// map that reuses the base-colour texture, say), which its restyled pixels must not reach.
+    fn image_has_other_uses(&self, g: usize) -> bool {
+        let textures = self.textures_of(g);
+        let mut other = false;
+        for m in list_of(&self.root, "materials") {
+            visit_texture_infos(m, "", &mut |key, index| {
+                other |= key != "baseColorTexture" && textures.contains(&index);
+            });
+        }
+        other
+    }
+
+    /// The restyled pixels (bufferView `view`) as a new image, with new textures that the
+    /// base-colour slots now read; the other slots keep the original image.
+    fn split_base_colour_image(&mut self, g: usize, view: usize) {
+        let mut image = json!({ "bufferView": view, "mimeType": "image/png" });
+        if let Some(name) = self.root["images"][g].get("name") {
+            image["name"] = name.clone();
+        }
+        let images = arr(&mut self.root, "images");
+        images.push(image);
+        let new_image = images.len() - 1;
+        let mut remap = HashMap::new();
+        for t in self.textures_of(g) {
+            let mut copy = self.root["textures"][t].clone();
+            copy["source"] = json!(new_image);
+            let textures = arr(&mut self.root, "textures");
+            textures.push(copy);
+            remap.insert(t, textures.len() - 1);
+        }
+        for m in arr(&mut self.root, "materials").iter_mut() {
+            if let Some(info) = m
+                .get_mut("pbrMetallicRoughness")
+                .and_then(|p| p.get_mut("baseColorTexture"))
+            {
+                if let Some(&t) = info["index"].as_u64().and_then(|i| remap.get(&(i as usize))) {
+                    info["index"] = json!(t);
+                }
+            }
+        }
     }
 
     /// Joints and animated nodes moved with the warp: each one's world origin o goes to
