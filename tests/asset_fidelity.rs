@@ -563,6 +563,7 @@ fn fixture() -> Vec<u8> {
         .map(|p| [0.0, if p[1] > 0.0 { 0.2 } else { 0.0 }, 0.0])
         .collect();
     let morph_b: Vec<[f32; 3]> = positions.iter().map(|p| [p[0] * 0.1, 0.0, 0.0]).collect();
+    let morph_b_normals: Vec<[f32; 3]> = normals.iter().map(|n| [0.0, 0.1 * n[0], -0.1 * n[1]]).collect();
     let times = [0.0f32, 0.5, 1.0];
     let keys = [[0.0f32, 0.5, 0.0], [0.0, 0.6, 0.0], [0.0, 0.5, 0.0]];
     let mut bin = Vec::new();
@@ -590,6 +591,7 @@ fn fixture() -> Vec<u8> {
     let vi = push(bytemuck::cast_slice(&indices), Some(34963));
     let va = push(bytemuck::cast_slice(&morph_a), Some(34962));
     let vb = push(bytemuck::cast_slice(&morph_b), Some(34962));
+    let vbn = push(bytemuck::cast_slice(&morph_b_normals), Some(34962));
     let vtime = push(bytemuck::cast_slice(&times), None);
     let vkey = push(bytemuck::cast_slice(&keys), None);
     let (lo, hi) = bounds(&positions);
@@ -617,7 +619,7 @@ fn fixture() -> Vec<u8> {
                 "attributes": { "POSITION": 0, "NORMAL": 1, "TEXCOORD_0": 2 },
                 "indices": 3,
                 "material": 0,
-                "targets": [{ "POSITION": 4 }, { "POSITION": 5 }]
+                "targets": [{ "POSITION": 4 }, { "POSITION": 5, "NORMAL": 8 }]
             }]
         }],
         "materials": [{ "name": "paint", "pbrMetallicRoughness": { "baseColorFactor": [0.8, 0.3, 0.2, 1.0], "metallicFactor": 0.0 }, "extras": { "kind": "paint" } }],
@@ -634,7 +636,8 @@ fn fixture() -> Vec<u8> {
             { "bufferView": va, "componentType": 5126, "count": n, "type": "VEC3", "min": alo, "max": ahi },
             { "bufferView": vb, "componentType": 5126, "count": n, "type": "VEC3", "min": blo, "max": bhi },
             { "bufferView": vtime, "componentType": 5126, "count": 3, "type": "SCALAR", "min": [0.0], "max": [1.0] },
-            { "bufferView": vkey, "componentType": 5126, "count": 3, "type": "VEC3" }
+            { "bufferView": vkey, "componentType": 5126, "count": 3, "type": "VEC3" },
+            { "bufferView": vbn, "componentType": 5126, "count": n, "type": "VEC3" }
         ],
         "bufferViews": views,
         "buffers": [{ "byteLength": bin.len() }],
@@ -702,6 +705,8 @@ fn a_fixture_with_morphs_lights_a_camera_and_a_hierarchy_keeps_them() {
     );
     assert_eq!(before.len(), after.len());
     assert!(before != after);
+    let n1 = prim["targets"][1]["NORMAL"].as_u64().unwrap() as usize;
+    assert_ne!(n1, 8, "the morph normal deltas were not mapped through the warp");
     let stylized = out.join("fixture.stylized.glb");
     std::fs::write(&stylized, &glb).unwrap();
     assert_validates_like(&[(input_path.clone(), convert), (input_path, stylized)]);

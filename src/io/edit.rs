@@ -795,36 +795,58 @@ impl<'a> Editor<'a> {
         } else {
             None
         };
-        // Morph targets: deltas through the field's Jacobian at the vertex, in mesh space.
+        // Morph targets: position deltas through the field's Jacobian at the vertex, normal
+        // deltas as the difference of the warped morphed and unmorphed normals, in mesh space.
         let mut targets = Vec::new();
         let jacobians = matches!(field, Some(WarpField::Parts { .. }));
-        if let (Some(field), true) = (field, jacobians) {
-            for target in reader.read_morph_targets() {
-                let Some(deltas) = target.0 else {
-                    targets.push(None);
-                    continue;
+        if let (Some(field), true, true) = (field, jacobians, prim.morph_targets().len() > 0) {
+            let frames: Vec<(Mat3, Mat3)> = (0..positions.len())
+                .map(|k| {
+                    let m = match &inst.skin {
+                        Some(pv) => pv.get(k).copied().unwrap_or(Mat4::IDENTITY),
+                        None => inst.world,
+                    };
+                    let o = original.get(k).copied().unwrap_or(Vec3::ZERO);
+                    (linear(m), field.eval(m.transform_point3(o)).1)
+                })
+                .collect();
+            let original_normals: Option<Vec<Vec3>> =
+                reader.read_normals().map(|it| it.map(Vec3::from).collect());
+            // A local normal through the warp: to world by L^-T, the warp's J^-T, back by L^T.
+            let warp_normal = |k: usize, n: Vec3| -> Vec3 {
+                let (l, j) = frames[k];
+                let world = l.inverse().transpose() * n;
+                let warped = j.inverse().transpose() * world;
+                unit_or(l.transpose() * warped, n)
+            };
+            let keep_finite = |r: Vec3, d: Vec3| if r.is_finite() { r } else { d };
+            for (position_deltas, normal_deltas, _) in reader.read_morph_targets() {
+                let position = position_deltas.map(|deltas| {
+                    deltas
+                        .map(Vec3::from)
+                        .enumerate()
+                        .map(|(k, d)| match frames.get(k) {
+                            Some(&(l, j)) => keep_finite(l.inverse() * (j * (l * d)), d),
+                            None => d,
+                        })
+                        .collect::<Vec<Vec3>>()
+                });
+                let normal = match (normal_deltas, &original_normals) {
+                    (Some(deltas), Some(base)) => Some(
+                        deltas
+                            .map(Vec3::from)
+                            .enumerate()
+                            .map(|(k, d)| match base.get(k) {
+                                Some(&n) if k < frames.len() => {
+                                    keep_finite(warp_normal(k, n + d) - warp_normal(k, n), d)
+                                }
+                                _ => d,
+                            })
+                            .collect::<Vec<Vec3>>(),
+                    ),
+                    _ => None,
                 };
-                let deltas: Vec<Vec3> = deltas.map(Vec3::from).collect();
-                let mapped: Vec<Vec3> = deltas
-                    .iter()
-                    .enumerate()
-                    .map(|(k, d)| {
-                        let m = match &inst.skin {
-                            Some(pv) => pv.get(k).copied().unwrap_or(Mat4::IDENTITY),
-                            None => inst.world,
-                        };
-                        let o = original.get(k).copied().unwrap_or(Vec3::ZERO);
-                        let (_, j) = field.eval(m.transform_point3(o));
-                        let lin = linear(m);
-                        let r = lin.inverse() * (j * (lin * *d));
-                        if r.is_finite() {
-                            r
-                        } else {
-                            *d
-                        }
-                    })
-                    .collect();
-                targets.push(Some(mapped));
+                targets.push((position, normal));
             }
         }
         Ok(Some(PrimEdit {
@@ -845,12 +867,16 @@ impl<'a> Editor<'a> {
             let flat: Vec<f32> = t.iter().flatten().copied().collect();
             self.float_accessor(&flat, 4, "VEC4", Some(ARRAY_BUFFER), false)
         });
-        let targets: Vec<Option<usize>> = edit
+        let targets: Vec<(Option<usize>, Option<usize>)> = edit
             .targets
             .iter()
-            .map(|t| {
-                t.as_ref()
-                    .map(|d| self.vec3_accessor(d, true, Some(ARRAY_BUFFER)))
+            .map(|(p, n)| {
+                (
+                    p.as_ref()
+                        .map(|d| self.vec3_accessor(d, true, Some(ARRAY_BUFFER))),
+                    n.as_ref()
+                        .map(|d| self.vec3_accessor(d, false, Some(ARRAY_BUFFER))),
+                )
             })
             .collect();
         let prim = &mut self.root["meshes"][gmesh]["primitives"][primitive];
@@ -868,9 +894,14 @@ impl<'a> Editor<'a> {
             }
             None => {}
         }
-        for (t, acc) in targets.into_iter().enumerate() {
-            if let (Some(acc), Some(target)) = (acc, prim["targets"].get_mut(t)) {
-                target["POSITION"] = json!(acc);
+        for (t, (position, normal)) in targets.into_iter().enumerate() {
+            if let Some(target) = prim.get_mut("targets").and_then(|v| v.get_mut(t)) {
+                if let Some(acc) = position {
+                    target["POSITION"] = json!(acc);
+                }
+                if let Some(acc) = normal {
+                    target["NORMAL"] = json!(acc);
+                }
             }
         }
     }
@@ -1017,8 +1048,12 @@ struct PrimEdit {
     positions: Vec<Vec3>,
     normals: Option<Vec<Vec3>>,
     tangents: Option<Vec<[f32; 4]>>,
-    targets: Vec<Option<Vec<Vec3>>>,
+    /// Per morph target: new position and normal deltas (None: kept).
+    targets: Vec<TargetEdit>,
 }
+
+/// One morph target's new (position, normal) deltas; None keeps that attribute's accessor.
+type TargetEdit = (Option<Vec<Vec3>>, Option<Vec<Vec3>>);
 
 fn same_positions(a: &[Option<Vec<Vec3>>], b: &[Option<Vec<Vec3>>]) -> bool {
     a.len() == b.len()
