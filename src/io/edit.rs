@@ -770,16 +770,37 @@ impl<'a> Editor<'a> {
         let wants_tangents =
             prim.get(&gltf::Semantic::Tangents).is_some() || material.normal_texture().is_some();
         let tangents = if wants_tangents {
-            let set = material.normal_texture().map_or(0, |t| t.tex_coord());
+            // The normal map's UVs as it samples them (KHR_texture_transform applied).
+            let transform = material
+                .normal_texture()
+                .and_then(|t| t.extension_value("KHR_texture_transform").cloned());
+            let set = transform
+                .as_ref()
+                .and_then(|t| t["texCoord"].as_u64())
+                .map(|s| s as u32)
+                .or_else(|| material.normal_texture().map(|t| t.tex_coord()))
+                .unwrap_or(0);
             match reader
                 .read_tex_coords(set)
                 .map(|it| it.into_f32().collect::<Vec<[f32; 2]>>())
             {
-                Some(uvs) if uvs.len() == positions.len() => {
+                Some(mut uvs) if uvs.len() == positions.len() => {
+                    if let Some(t) = &transform {
+                        apply_texture_transform(&mut uvs, t);
+                    }
+                    // The flattened mesh's winding, restored where a mirroring node flipped it.
+                    let mirrored = inst.skin.is_none() && inst.world.determinant() < 0.0;
                     let triangles: Vec<[u32; 3]> = mesh.triangles
                         [p.first_triangle as usize..(p.first_triangle + p.triangle_count) as usize]
                         .iter()
-                        .map(|t| t.map(|v| v - p.first_vertex))
+                        .map(|t| {
+                            let l = t.map(|v| v - p.first_vertex);
+                            if mirrored {
+                                [l[0], l[2], l[1]]
+                            } else {
+                                l
+                            }
+                        })
                         .collect();
                     let t = tangents(&positions, &normals, &uvs, &triangles);
                     if t.is_none() {
@@ -1134,6 +1155,21 @@ pub(crate) fn tangents(
     )
 }
 
+/// KHR_texture_transform as the loader applies it: uv' = T R S uv, R = [cos sin; -sin cos].
+fn apply_texture_transform(uvs: &mut [[f32; 2]], t: &Value) {
+    let pair = |key: &str, default: [f32; 2]| -> [f32; 2] {
+        t[key].as_array().map_or(default, |a| {
+            [0, 1].map(|k| a.get(k).and_then(Value::as_f64).map_or(default[k], |v| v as f32))
+        })
+    };
+    let (o, s) = (pair("offset", [0.0, 0.0]), pair("scale", [1.0, 1.0]));
+    let (sin, cos) = (t["rotation"].as_f64().unwrap_or(0.0) as f32).sin_cos();
+    for uv in uvs.iter_mut() {
+        let (x, y) = (uv[0] * s[0], uv[1] * s[1]);
+        *uv = [cos * x + sin * y + o[0], -sin * x + cos * y + o[1]];
+    }
+}
+
 fn sniff_mime(bytes: &[u8]) -> Option<String> {
     let m = if bytes.starts_with(b"\x89PNG") {
         "image/png"
@@ -1147,4 +1183,39 @@ fn sniff_mime(bytes: &[u8]) -> Option<String> {
         return None;
     };
     Some(m.to_string())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn mikktspace_tangents_follow_increasing_u() {
+        let positions = [[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [1.0, 1.0, 0.0], [0.0, 1.0, 0.0]].map(Vec3::from);
+        let normals = [Vec3::Z; 4];
+        let triangles = [[0, 1, 2], [0, 2, 3]];
+        let uvs = [[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]];
+        for t in tangents(&positions, &normals, &uvs, &triangles).unwrap() {
+            assert!((Vec3::new(t[0], t[1], t[2]) - Vec3::X).length() < 1e-5, "{t:?}");
+            assert_eq!(t[3], 1.0);
+        }
+        // u running the other way: the tangent turns round; a mirrored v flips the sign.
+        let flipped = uvs.map(|[u, v]| [1.0 - u, v]);
+        for t in tangents(&positions, &normals, &flipped, &triangles).unwrap() {
+            assert!((Vec3::new(t[0], t[1], t[2]) + Vec3::X).length() < 1e-5, "{t:?}");
+            assert_eq!(t[3], -1.0);
+        }
+    }
+
+    #[test]
+    fn texture_transform_matches_the_loader() {
+        let mut uvs = [[1.0, 0.0]];
+        let t = json!({ "offset": [0.5, 0.0], "rotation": std::f64::consts::FRAC_PI_2, "scale": [2.0, 1.0] });
+        apply_texture_transform(&mut uvs, &t);
+        // S: (2, 0); R: (cos*2, -sin*2) = (0, -2); T: (0.5, -2).
+        assert!(
+            (uvs[0][0] - 0.5).abs() < 1e-6 && (uvs[0][1] + 2.0).abs() < 1e-6,
+            "{uvs:?}"
+        );
+    }
 }
