@@ -25,8 +25,9 @@ pub enum WarpField {
         ellipsoids: Vec<f32>,
         affines: Vec<f32>,
     },
-    /// Vertex positions before and after the warp: a point moves as its nearest vertices do;
-    /// the Jacobian is taken as the identity.
+    /// Vertex positions before and after the warp: a point moves as its nearest vertices do
+    /// (inverse-distance weighted), and the Jacobian is the identity plus the least-squares
+    /// gradient of their displacements.
     Samples {
         before: Vec<[f32; 3]>,
         after: Vec<[f32; 3]>,
@@ -58,7 +59,7 @@ impl WarpField {
                 // The normalization is a uniform scale and a shift: it cancels in the Jacobian.
                 (Vec3::from(norm.invert(y.as_vec3().into())), j.as_mat3())
             }
-            WarpField::Samples { before, after } => (samples_eval(before, after, p), Mat3::IDENTITY),
+            WarpField::Samples { before, after } => samples_eval(before, after, p),
         }
     }
 }
@@ -106,7 +107,7 @@ fn parts_eval(ellipsoids: &[f32], affines: &[f32], x: DVec3) -> (DVec3, DMat3) {
     (y, jac)
 }
 
-fn samples_eval(before: &[[f32; 3]], after: &[[f32; 3]], p: Vec3) -> Vec3 {
+fn samples_eval(before: &[[f32; 3]], after: &[[f32; 3]], p: Vec3) -> (Vec3, Mat3) {
     // The nearest few by brute force: this runs for a handful of joints and pivots.
     let mut near: Vec<(f32, usize)> = Vec::with_capacity(SAMPLE_NEIGHBOURS + 1);
     for (i, q) in before.iter().enumerate() {
@@ -117,17 +118,41 @@ fn samples_eval(before: &[[f32; 3]], after: &[[f32; 3]], p: Vec3) -> Vec3 {
             near.truncate(SAMPLE_NEIGHBOURS);
         }
     }
-    let (mut sum, mut weight) = (Vec3::ZERO, 0.0f32);
-    for &(d, i) in &near {
-        let w = 1.0 / (d.sqrt() + 1e-6);
-        sum += (Vec3::from(after[i]) - Vec3::from(before[i])) * w;
+    let (mut sum, mut weight, mut centre) = (DVec3::ZERO, 0.0f64, DVec3::ZERO);
+    let weights: Vec<f64> = near
+        .iter()
+        .map(|&(d, _)| 1.0 / (d as f64).sqrt().max(1e-6))
+        .collect();
+    for (&(_, i), &w) in near.iter().zip(&weights) {
+        sum += (Vec3::from(after[i]) - Vec3::from(before[i])).as_dvec3() * w;
+        centre += Vec3::from(before[i]).as_dvec3() * w;
         weight += w;
     }
-    if weight > 0.0 {
-        p + sum / weight
-    } else {
-        p
+    if weight <= 0.0 {
+        return (p, Mat3::IDENTITY);
     }
+    let (mean_d, mean_p) = (sum / weight, centre / weight);
+    // G = (sum w dd dp^T)(sum w dp dp^T)^-1 about the weighted means; too few or coplanar
+    // neighbours (a singular second factor) give no gradient.
+    let (mut cross, mut spread) = (DMat3::ZERO, DMat3::ZERO);
+    for (&(_, i), &w) in near.iter().zip(&weights) {
+        let dp = Vec3::from(before[i]).as_dvec3() - mean_p;
+        let dd = (Vec3::from(after[i]) - Vec3::from(before[i])).as_dvec3() - mean_d;
+        cross += outer(dd, dp) * w;
+        spread += outer(dp, dp) * w;
+    }
+    let scale = spread.x_axis.x + spread.y_axis.y + spread.z_axis.z;
+    let jacobian = if scale > 0.0 && spread.determinant().abs() > 1e-9 * scale.powi(3) {
+        DMat3::IDENTITY + cross * spread.inverse()
+    } else {
+        DMat3::IDENTITY
+    };
+    (p + mean_d.as_vec3(), jacobian.as_mat3())
+}
+
+/// a b^T
+fn outer(a: DVec3, b: DVec3) -> DMat3 {
+    DMat3::from_cols(a * b.x, a * b.y, a * b.z)
 }
 
 #[cfg(test)]
@@ -191,6 +216,24 @@ mod tests {
             let fd = (f.eval(p + d).0 - f.eval(p - d).0) / (2.0 * h);
             assert!(fd.distance(j.col(c)) < 1e-3, "column {c}: {fd} vs {}", j.col(c));
         }
+    }
+
+    #[test]
+    fn sample_field_of_an_affine_map_has_its_jacobian() {
+        let m = Mat3::from_cols(
+            Vec3::new(1.2, 0.1, 0.0),
+            Vec3::new(0.0, 0.9, 0.2),
+            Vec3::new(0.1, 0.0, 1.1),
+        );
+        let before: Vec<[f32; 3]> = (0..64)
+            .map(|i| [(i % 4) as f32, ((i / 4) % 4) as f32, (i / 16) as f32].map(|v| v * 0.1))
+            .collect();
+        let after: Vec<[f32; 3]> = before.iter().map(|p| (m * Vec3::from(*p)).to_array()).collect();
+        let f = WarpField::Samples { before, after };
+        let p = Vec3::new(0.15, 0.12, 0.18);
+        let (y, j) = f.eval(p);
+        assert!((j - m).abs_diff_eq(Mat3::ZERO, 1e-3), "{j} vs {m}");
+        assert!(y.distance(m * p) < 0.02, "{y} vs {}", m * p);
     }
 
     #[test]
