@@ -959,3 +959,28 @@ fn a_restyled_texture_shared_with_another_slot_is_split() {
     std::fs::write(&path, &glb).unwrap();
     assert_validates_like(&[(input_path, path)]);
 }
+
+/// A mesh that no longer matches its document (another stage changed its vertices) is written
+/// rebuilt, with a warning; one that is inconsistent in itself gives an error, never a panic.
+#[test]
+fn a_mesh_that_no_longer_matches_its_document_is_exported_rebuilt() {
+    let bytes = fixture();
+    let out = common::out_dir("asset-fidelity-mismatch");
+    let path = out.join("fixture.glb");
+    std::fs::write(&path, &bytes).unwrap();
+    let model = io::load_path(&path).unwrap();
+    // One vertex more than the document's primitive has.
+    let mut more = model.mesh.clone();
+    more.positions.push([0.0; 3]);
+    more.normals.push([0.0, 1.0, 0.0]);
+    more.uvs.push([0.0; 2]);
+    more.welded.push(0);
+    more.primitives[0].vertex_count += 1;
+    let (_, warnings) = io::export_model(&model, &more, None).unwrap_or_else(|e| panic!("{e}"));
+    assert!(warnings.iter().any(|w| w.contains("rebuilt")), "{warnings:?}");
+    // Triangles past the end of the mesh.
+    let mut broken = model.mesh.clone();
+    broken.primitives[0].triangle_count += 5;
+    let e = io::export_model(&model, &broken, None).unwrap_err();
+    assert!(e.contains("outside the mesh"), "{e}");
+}

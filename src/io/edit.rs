@@ -177,6 +177,16 @@ fn mismatch(src: &Source, mesh: &Mesh) -> Option<String> {
         {
             return Some(format!("primitive '{}' has a different vertex count", p.name));
         }
+        let vertices = p.first_vertex..p.first_vertex + p.vertex_count;
+        let triangles = mesh
+            .triangles
+            .get(p.first_triangle as usize..(p.first_triangle + p.triangle_count) as usize);
+        if !triangles.is_some_and(|t| t.iter().flatten().all(|i| vertices.contains(i))) {
+            return Some(format!(
+                "primitive '{}' has triangles outside its vertices",
+                p.name
+            ));
+        }
     }
     None
 }
