@@ -186,14 +186,15 @@ fn stylize_pair(
     };
     let names = [source_name.as_str(), target_name.as_str()];
     let outcome = run_with_progress(engine, &src.mesh, &tgt.mesh, names, style, options)?;
-    let glb =
-        io::export_glb(&outcome.mesh).map_err(|e| Failure::file(pair.output.display().to_string(), e))?;
+    let (glb, export_warnings) = io::export_model(&src, &outcome.mesh, outcome.field.as_ref())
+        .map_err(|e| Failure::file(pair.output.display().to_string(), e))?;
     write_atomic(&pair.output, &glb)?;
     let mut line = crate::cli::stylize::outcome_json(&outcome, options);
     line["source"] = json!(pair.source);
     line["target"] = json!(pair.target);
     line["output"] = json!(pair.output);
     line["warnings_from_inputs"] = json!([src.warnings, tgt.warnings].concat());
+    line["export_warnings"] = json!(export_warnings);
     line["bytes"] = json!(glb.len());
     line["ms"] = json!(ms(t));
     Ok(line)
