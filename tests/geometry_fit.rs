@@ -150,3 +150,55 @@ fn fit_warp_runs_are_bit_identical() {
     assert_ne!(bits(&a), bits(&source), "five steps must move the mesh");
     gpu.take_errors().expect("wgpu errors");
 }
+
+/// `fit::unfold` on a field that folds: two parts over the demo source, one the identity and
+/// one a mirror in x over the +x end, blended between (the Jacobian passes through 0 there). The
+/// field it returns turns no triangle over and keeps detail within the bar; a field that does
+/// not fold comes back as it was.
+#[test]
+fn unfold_leaves_no_triangle_turned_over() {
+    use stylenet::geometry::eval::{self, DetailProbe};
+    use stylenet::geometry::known::flipped_between;
+    use stylenet::geometry::skinning::{ellipsoid, LAMBDA};
+    let (source, _) = stylenet::demo::demo_pair();
+    let norm = Normalization::of(&source).unwrap();
+    let vertices: Vec<[f32; 3]> = source.positions.iter().map(|p| norm.apply(*p)).collect();
+    let part = |x: f32| ellipsoid([x, 0.0, 0.0], [0.0, 0.0, 0.0, 1.0], [-1.5; 3]);
+    let ellipsoids: Vec<f32> = [part(-0.1), part(0.35)].concat();
+    let identity = [1.0f32, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0];
+    let mirror = [-1.0f32, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0];
+    let folding: Vec<f32> = [identity, mirror].concat();
+    let global: Vec<f32> = [identity, identity].concat();
+    let (weights, _) = reference::skinning::skinning_forward(&vertices, &ellipsoids, LAMBDA).unwrap();
+    let warp = |field: &[f32]| {
+        reference::warp::warp_forward(&vertices, &source.normals, &weights, field)
+            .unwrap()
+            .0
+    };
+    let before = flipped_between(&source.triangles, &vertices, &warp(&folding));
+    assert!(
+        before > 50,
+        "the test field should fold the source ({before} flipped)"
+    );
+    let probe = DetailProbe::new(&source);
+    let allowance = eval::detail_allowance(0.0);
+    let (field, share) = fit::unfold(
+        &source,
+        &vertices,
+        &ellipsoids,
+        &folding,
+        &global,
+        &probe,
+        allowance,
+    )
+    .unwrap();
+    let warped = warp(&field);
+    assert_eq!(flipped_between(&source.triangles, &vertices, &warped), 0);
+    assert!(probe.change(&source, &warped) <= allowance);
+    assert!(share < 1.0, "share {share}");
+    // A field that folds nothing is returned as it was.
+    let stretch = [1.3f32, 0.0, 0.0, 0.0, 0.0, 0.8, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0];
+    let gentle: Vec<f32> = [identity, stretch].concat();
+    let (same, share) = fit::unfold(&source, &vertices, &ellipsoids, &gentle, &global, &probe, 1.0).unwrap();
+    assert_eq!((same, share), (gentle, 1.0));
+}
