@@ -20,6 +20,7 @@ import { existsSync } from 'node:fs';
 import os from 'node:os';
 import path from 'node:path';
 import { fileURLToPath } from 'node:url';
+import validator from 'gltf-validator';
 import { launchChromium, serve } from './harness.mjs';
 
 const ROOT = path.resolve(path.dirname(fileURLToPath(import.meta.url)), '../..');
@@ -73,6 +74,15 @@ async function stylize(rel) {
   const args = ['stylize', path.join(ASSETS, rel), path.join(ASSETS, target), '-o', out];
   args.push('--no-texture', '--no-finetune', '--steps', '5', '--points', '256');
   await run(BIN, args);
+  // The same outputs pass glTF-Validator (asset_fidelity.rs compares the warnings with the input's).
+  const report = await validator.validateBytes(new Uint8Array(await readFile(out)), {
+    maxIssues: 20,
+    externalResourceFunction: () => Promise.reject(new Error('an output GLB must be self-contained')),
+  });
+  if (report.issues.numErrors !== 0) {
+    const errors = report.issues.messages.filter((m) => m.severity === 0).slice(0, 5);
+    throw new Error(`${out}: ${report.issues.numErrors} validator errors: ${JSON.stringify(errors)}`);
+  }
   return out;
 }
 
@@ -101,7 +111,7 @@ async function main() {
     }),
   );
   const stylized = Date.now();
-  console.log(`  stylized ${models.length} models in ${((stylized - started) / 1000).toFixed(1)} s`);
+  console.log(`  stylized ${models.length} models (glTF-Validator: 0 errors each) in ${((stylized - started) / 1000).toFixed(1)} s`);
 
   const server = await serve(ROOT);
   const profile = await mkdtemp(path.join(os.tmpdir(), 'stylenet-three-'));
