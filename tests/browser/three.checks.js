@@ -288,7 +288,77 @@ function pairedStretch(key, refKey) {
   return { p50: percentile(q, 0.5), p95: percentile(q, 0.95), p99: percentile(q, 0.99), max: q[q.length - 1] };
 }
 
+// Where separate meshes touch in the bind pose (a vertex within 5% of the model's radius of a
+// vertex of another mesh: a wheel and its axle, a head and its body), chosen on `refKey`: how
+// far each such pair's distance drifts under the animation, as a share of the model's radius,
+// minus the drift of the same pair in the reference (the source). Rigid parts rotating about the
+// wrong pivot drift apart; parts whose pivots followed the warp drift like the source's.
+function contactPairs(entry) {
+  const { st, meshes } = entry;
+  st.scene.updateMatrixWorld(true);
+  const bind = meshes.map((m) => positions(m, false, new Float32Array(m.geometry.attributes.position.count * 3)));
+  const near = st.radius * 0.05;
+  const pairs = [];
+  for (let i = 0; i < meshes.length; i++) {
+    for (let j = 0; j < meshes.length; j++) {
+      if (i === j) continue;
+      const a = bind[i];
+      const b = bind[j];
+      for (let u = 0; u < a.length / 3; u++) {
+        let best = Infinity;
+        let bv = -1;
+        for (let v = 0; v < b.length / 3; v++) {
+          const d = (a[3 * u] - b[3 * v]) ** 2 + (a[3 * u + 1] - b[3 * v + 1]) ** 2 + (a[3 * u + 2] - b[3 * v + 2]) ** 2;
+          if (d < best) {
+            best = d;
+            bv = v;
+          }
+        }
+        if (Math.sqrt(best) < near) pairs.push([i, u, j, bv]);
+      }
+    }
+  }
+  return pairs;
+}
+
+function drift(entry, pairs, samples) {
+  const { gltf, st, meshes } = entry;
+  st.scene.updateMatrixWorld(true);
+  const bind = meshes.map((m) => positions(m, false, new Float32Array(m.geometry.attributes.position.count * 3)));
+  const posed = bind.map((b) => new Float32Array(b.length));
+  const d = (p, q, u, v) => Math.hypot(p[3 * u] - q[3 * v], p[3 * u + 1] - q[3 * v + 1], p[3 * u + 2] - q[3 * v + 2]);
+  const out = [];
+  for (const clip of gltf.animations) {
+    const mixer = new THREE.AnimationMixer(gltf.scene);
+    mixer.clipAction(clip).play();
+    for (let k = 0; k < samples; k++) {
+      mixer.setTime((clip.duration * (k + 0.5)) / samples);
+      st.scene.updateMatrixWorld(true);
+      meshes.forEach((m, i) => positions(m, true, posed[i]));
+      for (const [i, u, j, v] of pairs) out.push((d(posed[i], posed[j], u, v) - d(bind[i], bind[j], u, v)) / st.radius);
+    }
+    mixer.stopAllAction();
+    mixer.uncacheRoot(gltf.scene);
+  }
+  return out;
+}
+
+function contactDrift(key, refKey, samples) {
+  const ref = loaded.get(refKey);
+  const entry = loaded.get(key);
+  const same = ref.meshes.length === entry.meshes.length
+    && ref.meshes.every((m, i) => m.geometry.attributes.position.count === entry.meshes[i].geometry.attributes.position.count);
+  if (!same) return { pairs: 0, reason: 'meshes differ from the source' };
+  ref.contacts ??= contactPairs(ref);
+  if (!ref.contacts.length) return { pairs: 0, reason: 'no meshes touch' };
+  const a = drift(entry, ref.contacts, samples);
+  const b = drift(ref, ref.contacts, samples);
+  const q = a.map((x, i) => Math.abs(x - b[i])).sort((x, y) => x - y);
+  return { pairs: ref.contacts.length, p50: percentile(q, 0.5), p99: percentile(q, 0.99), max: q[q.length - 1] };
+}
+
 window.three = {
+  contactDrift,
   pairedStretch,
   revision: THREE.REVISION,
   webgl: () => ({

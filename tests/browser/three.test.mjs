@@ -5,9 +5,12 @@
 //   - source and output load without a GLTFLoader error, page error or console error;
 //   - animated models: at several times of each clip (AnimationMixer), each triangle's worst
 //     edge stretch max(l/l0, l0/l) against the model's own bind pose; the output's 99th
-//     percentile must stay within EDGE_MARGIN of the source's. A control run puts the output's
-//     bind-pose vertices on the source's unmoved skeleton and must fail that bar (skinned models);
-//   - animated models: two frames of each clip differ on screen;
+//     percentile must stay within EDGE_MARGIN of the source's, and (skinned models) the p99 of
+//     output over source stretch, triangle by triangle, within PAIRED_BAR. A control puts the
+//     output's bind-pose vertices on the source's unmoved skeleton and must fail PAIRED_BAR;
+//   - animated models of several meshes: the distances between touching meshes' vertices drift
+//     under the animation as the source's do (pivots moved with the warp); same control;
+//   - animated models: two frames of each clip differ on screen (where the source's do);
 //   - normal-mapped models: renders with and without the normal maps differ.
 // Outputs go to target/three-check/. Figures are printed per model.
 //
@@ -37,6 +40,9 @@ const EDGE_MARGIN = 1.3;
 const PAIRED_BAR = 1.75;
 // Times sampled inside each clip for the edge stretch.
 const SAMPLES = 6;
+// Animated models of several meshes: p99 of how far the distances between touching meshes'
+// vertices drift from the source's under the animation, as a share of the model's radius.
+const DRIFT_BAR = 0.25;
 // Two frames of a clip must change at least this share of the screen's pixels.
 const MIN_FRAME_CHANGE = 0.002;
 // The normal maps must change at least this share of the pixels of the meshes that carry them.
@@ -175,6 +181,20 @@ async function main() {
             line.push(`control not run (${swap.reason})`);
           }
           await page.evaluate(() => window.three.drop('ctl'));
+        }
+        if (info.src.meshes > 1) {
+          const g = await page.evaluate(([n]) => window.three.contactDrift('out', 'src', n), [SAMPLES]);
+          if (g.pairs) {
+            line.push(`contacts (${g.pairs} vertex pairs) drift from the source's by p99 ${g.p99.toFixed(3)} of the radius (max ${g.max.toFixed(3)}; bar ${DRIFT_BAR})`);
+            if (!(g.p99 <= DRIFT_BAR)) fail(`contacts drift from the source's by p99 ${g.p99.toFixed(3)} of the radius, over ${DRIFT_BAR}`);
+            const swap = await page.evaluate(([sUrl]) => window.three.unmovedRig('ctl', sUrl, 'out'), [src]);
+            if (swap.swapped) {
+              const c = await page.evaluate(([n]) => window.three.contactDrift('ctl', 'src', n), [SAMPLES]);
+              const caught = c.p99 > DRIFT_BAR ? 'fails the bar' : 'passes the bar: unmoved pivots move too little here to see';
+              line.push(`control (pivots and joints left unmoved) ${c.p99?.toFixed(3)} (${caught})`);
+            }
+            await page.evaluate(() => window.three.drop('ctl'));
+          } else line.push(`contacts not checked (${g.reason})`);
         }
         // Two frames of each clip differ on screen, wherever they do in the source (a clip
         // may hold a still pose: KenneyCharacter's "static").
