@@ -18,7 +18,7 @@
 // Env: STYLENET_ASSETS (default ../shared/assets/gltf beside the repo), CI=true makes missing
 // assets a failure, CHROMIUM (default /usr/bin/chromium).
 import { spawn } from 'node:child_process';
-import { mkdtemp, mkdir, readdir, readFile, rm } from 'node:fs/promises';
+import { mkdtemp, mkdir, readdir, readFile, rm, writeFile } from 'node:fs/promises';
 import { existsSync } from 'node:fs';
 import os from 'node:os';
 import path from 'node:path';
@@ -143,6 +143,19 @@ async function main() {
     const gl = await page.evaluate(() => ({ revision: window.three.revision, ...window.three.webgl() }));
     console.log(`  three r${gl.revision} on ${gl.version} (${gl.renderer})`);
     if (problems.length) throw new Error(`page: ${problems.join('; ')}`);
+
+    // The load check can fail: a truncated output must give a GLTFLoader error.
+    const first = outputs.get(models[0]);
+    const cut = path.join(OUT, 'truncated.glb');
+    const bytes = await readFile(first);
+    await writeFile(cut, bytes.subarray(0, Math.floor(bytes.length / 2)));
+    const refused = await page
+      .evaluate((u) => window.three.open('cut', u).then(() => null, (e) => e.message), `${base}/${path.relative(ROOT, cut).split(path.sep).join('/')}`);
+    if (!refused) throw new Error('a truncated GLB loaded without an error: the load check sees nothing');
+    console.log(`  ok a truncated output is refused (${refused.slice(0, 80)})`);
+    // Its images may still fail to decode (console errors) after the refusal.
+    await page.waitForTimeout(1000);
+    problems.length = 0;
 
     for (const rel of models) {
       const fail = (msg) => failures.push(`${rel}: ${msg}`);
