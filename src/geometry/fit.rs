@@ -1044,7 +1044,15 @@ pub async fn fit_async<'a>(
         }
     }
     // Whatever the re-solves and the Adam steps left, the field returned never folds.
-    let (unfolded, share) = unfold(source, &vertices, &e, &a, &global_field, &detail, detail_allowance)?;
+    let (unfolded, share) = unfold(
+        source,
+        &vertices,
+        &e,
+        &a,
+        &global_field,
+        &detail,
+        detail_allowance,
+    )?;
     if share < 1.0 {
         log::info!("fit: still folded after the re-solves; kept {share:.3} of the parts' departure from the global affine");
         a = unfolded;
