@@ -250,6 +250,11 @@ struct StageArgs {
     /// fit, up to 1.5 exaggerates it (each part's affine interpolated in polar form).
     #[arg(long, default_value_t = 1.0, value_name = "S")]
     geometry_strength: f32,
+    /// How much of the target's texture style to take: 0 keeps (about) the source's own
+    /// texture, 1 the full restyle; in between, the style network's code blended from the
+    /// source's own image's code to the target's.
+    #[arg(long, default_value_t = 1.0, value_name = "T")]
+    texture_strength: f32,
     /// Surface samples per shape.
     #[arg(long, default_value_t = 2048)]
     points: u32,
@@ -298,6 +303,7 @@ impl StageArgs {
                 colour: self.colour_weight,
                 fit: self.fit_weight,
             },
+            texture_strength: self.texture_strength,
         }
     }
 }

@@ -43,7 +43,17 @@ pub struct Options {
     pub size: u32,
     /// The weights of the fine-tuning objective's terms.
     pub weights: LossWeights,
+    /// How much of the target's texture style to take (`--texture-strength T`, 0 to 1): the
+    /// style code is `(1 - T) * code(the source's own main image) + T * code(the target)`,
+    /// blended in the style network's code space as Magenta's arbitrary style transfer
+    /// interpolates styles; fine-tuning starts from that code, with its style and colour
+    /// terms' weights scaled by T. At 1 (the default) the source's code is not computed and the
+    /// result is the full restyle.
+    pub texture_strength: f32,
 }
+
+/// The largest `Options::texture_strength` (the target's style in full).
+pub const MAX_TEXTURE_STRENGTH: f32 = 1.0;
 
 /// The joint objective: `content * L_content + style * L_style + colour * L_colour + fit *
 /// L_fit` (DESIGN 2.3: beta, gamma, and the fit loss unweighted; the colour term is ours:
@@ -86,6 +96,7 @@ impl Default for Options {
             geometry_init: GeometryInit::Fit,
             size: DEFAULT_SIZE,
             weights: LossWeights::default(),
+            texture_strength: MAX_TEXTURE_STRENGTH,
         }
     }
 }
@@ -279,6 +290,9 @@ pub struct TextureReport {
     pub images: Vec<ImageReport>,
     pub size: u32,
     pub style_code_norm: f32,
+    /// `Options::texture_strength`: the share of the target's style code in the code used (the
+    /// rest is the source's own).
+    pub strength: f32,
 }
 
 /// A finished run: the result and what each stage did (None: it did not run).
@@ -366,9 +380,13 @@ async fn finetune_stage(
         &style_coverage,
     )?;
     let w = options.weights;
+    // The terms that pull toward the target (style, colour) scaled by the texture strength,
+    // so fine-tuning does not undo the dial: at 0 only the content term (the blended
+    // result itself) remains; at 1 the weights are as given.
+    let t = options.texture_strength;
     loss.loss.content_weight = w.content;
-    loss.loss.style_weight = w.style;
-    loss.colour_weight = w.colour;
+    loss.loss.style_weight = w.style * t;
+    loss.colour_weight = w.colour * t;
     let mut geometry = fit
         .map(|f| JointGeometry::new(f, source, JOINT_GEOMETRY_LR).map(|g| g.with_fit_weight(w.fit)))
         .transpose()?;
@@ -473,6 +491,32 @@ pub async fn style_from_renders(gpu: &Gpu, model: &Mesh) -> Result<FeatureMap, E
     Ok(crate::texture::atlas::fill_by_patches(&mosaic, &covered, 1))
 }
 
+/// The style code of `source`'s own main image (named `name` in errors), as the target's is
+/// made: its atlas through the predictor, or renders of it when its texture is a palette.
+async fn source_style_code(
+    gpu: &Gpu,
+    net: &GpuStyleNet,
+    source: &Mesh,
+    name: &str,
+) -> Result<Vec<f32>, Error> {
+    let (input, report, _) = target_style_input(source, name).map_err(|why| Error::file(name, why))?;
+    let input = if report.palette {
+        style_from_renders(gpu, source)
+            .await
+            .map_err(|e| e.in_file(name))?
+    } else {
+        input
+    };
+    Ok(style_code(gpu, net, &input).await?)
+}
+
+/// `target` becomes `(1 - t) * own + t * target`, element by element.
+pub fn blend_codes(target: &mut [f32], own: &[f32], t: f32) {
+    for (c, &o) in target.iter_mut().zip(own) {
+        *c = (1.0 - t) * o + t * *c;
+    }
+}
+
 /// What a run says when the target's texture is a palette and the style comes from renders.
 pub const PALETTE_TARGET_NOTE: &str = "the target's texture is a colour palette (flat colours, no \
      pattern), so the style was taken from renders of the target as it looks instead";
@@ -572,7 +616,12 @@ pub async fn run(
                     return Err(GpuError::Cancelled.into());
                 }
                 crate::gpu::yield_now().await;
-                let code = style_code(gpu, net, &style.input).await?;
+                let mut code = style_code(gpu, net, &style.input).await?;
+                let strength = options.texture_strength;
+                if strength != MAX_TEXTURE_STRENGTH {
+                    let own = source_style_code(gpu, net, source, source_name).await?;
+                    blend_codes(&mut code, &own, strength);
+                }
                 let mut cancelled = false;
                 let (images, reports, warnings) =
                     stylize_mesh_images(gpu, net, &outcome.mesh, &code, options.size, &mut |done, of| {
@@ -590,6 +639,7 @@ pub async fn run(
                     images: reports,
                     size: options.size,
                     style_code_norm: code.iter().map(|v| v * v).sum::<f32>().sqrt(),
+                    strength,
                 });
             }
         }

@@ -570,6 +570,7 @@ struct StylizeOptions {
     size: Option<u32>,
     finetune_steps: Option<u32>,
     geometry_strength: Option<f32>,
+    texture_strength: Option<f32>,
 }
 
 /// Caps that keep a typo from hanging the tab. A step's cost grows about with points squared:
@@ -590,6 +591,8 @@ struct RunParams {
     /// Joint fine-tuning steps (0: none), over the page's light rig (`PAGE_VIEWS` views of
     /// `PAGE_VIEW_SIZE`^2).
     finetune_steps: u32,
+    /// `pipeline::Options::texture_strength`.
+    texture_strength: f32,
 }
 
 /// The page's fine-tuning: `stylenet demo`'s light preset (10 steps over 4 views of 128^2);
@@ -631,6 +634,7 @@ fn parse_options(json: &str) -> Result<RunParams, JsError> {
         texture: options.texture.unwrap_or(true),
         size: options.size.unwrap_or(crate::texture::stylize::DEFAULT_SIZE),
         finetune_steps: options.finetune_steps.unwrap_or(PAGE_FINETUNE_STEPS),
+        texture_strength: options.texture_strength.unwrap_or(pipeline::MAX_TEXTURE_STRENGTH),
     };
     let problem = if !(1..=16).contains(&params.parts) {
         Some(format!("parts is {}: use 1 to 16", params.parts))
@@ -641,6 +645,12 @@ fn parse_options(json: &str) -> Result<RunParams, JsError> {
             "geometry_strength is {}: use 0 (the source's shape) to {}",
             params.strength,
             crate::geometry::strength::MAX_STRENGTH
+        ))
+    } else if !(0.0..=pipeline::MAX_TEXTURE_STRENGTH).contains(&run.texture_strength) {
+        Some(format!(
+            "texture_strength is {}: use 0 (the source's own texture) to {}",
+            run.texture_strength,
+            pipeline::MAX_TEXTURE_STRENGTH
         ))
     } else if params.points < 16 * params.parts || params.points > MAX_POINTS {
         Some(format!(
@@ -758,6 +768,7 @@ async fn run_stages(
         geometry_init: pipeline::GeometryInit::Fit,
         size: params.size,
         weights: pipeline::LossWeights::default(),
+        texture_strength: params.texture_strength,
     };
     let names = ["the source", "the target"];
     let outcome = pipeline::run(

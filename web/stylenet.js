@@ -85,9 +85,11 @@ async function modelFiles(input, what) {
  * @param {File|Blob|Uint8Array|ArrayBuffer|File[]|FileList} args.source the model to restyle
  * @param {File|Blob|Uint8Array|ArrayBuffer|File[]|FileList} args.target the model whose style to take
  * @param {{parts?: number, steps?: number, points?: number, seed?: number, geometry?: boolean,
- *   texture?: boolean, size?: number, finetune_steps?: number, geometry_strength?: number}}
+ *   texture?: boolean, size?: number, finetune_steps?: number, geometry_strength?: number,
+ *   texture_strength?: number}}
  *   [args.options] geometry_strength: 0 keeps the source's shape, 1 (default) the fit, up to 1.5
- *   exaggerates it; parts 1..16
+ *   exaggerates it; texture_strength: 0 keeps (about) the source's own texture, 1 (default) the
+ *   full restyle (the style code blended from the source's own to the target's); parts 1..16
  *   (default 8), steps (40: the direct solve's iterations, the rest refining on the GPU loss), points (2048), seed (1), geometry (true), texture (true), size:
  *   the texture stage's working size (512), finetune_steps: joint fine-tuning of the texture
  *   through renders of the result (10, over 4 views of 128^2; 0 turns it off)

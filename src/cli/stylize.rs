@@ -38,6 +38,13 @@ pub fn check_options(options: &Options) -> Result<(), Failure> {
             stylenet::geometry::strength::MAX_STRENGTH
         )));
     }
+    let t = options.texture_strength;
+    if !(0.0..=stylenet::pipeline::MAX_TEXTURE_STRENGTH).contains(&t) {
+        return Err(Failure::usage(format!(
+            "--texture-strength {t}: expected 0 (the source's own texture) to {}",
+            stylenet::pipeline::MAX_TEXTURE_STRENGTH
+        )));
+    }
     if options.finetune {
         let w = options.weights;
         for (flag, v) in [
