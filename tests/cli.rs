@@ -757,3 +757,97 @@ fn the_weights_search_goes_working_folder_source_tree_data_folder_and_says_where
         "{places:?}"
     );
 }
+
+/// Mean absolute RGB difference (0-255) of two same-sized RGBA8 images.
+fn mean_abs_rgb(a: &stylenet::mesh::Image, b: &stylenet::mesh::Image) -> f64 {
+    assert_eq!((a.width, a.height), (b.width, b.height));
+    let sum: u64 = a
+        .rgba
+        .chunks_exact(4)
+        .zip(b.rgba.chunks_exact(4))
+        .map(|(p, q)| (0..3).map(|k| p[k].abs_diff(q[k]) as u64).sum::<u64>())
+        .sum();
+    sum as f64 / (3 * a.width as usize * a.height as usize) as f64
+}
+
+/// `--texture-strength T` (`Options::texture_strength`): the style code blended from the
+/// source's own image's (T = 0) to the target's (T = 1). The restyled texture's distance to
+/// the source's grows strictly with T, T = 1 is the default run bit for bit, and the strength
+/// is in the report; out of [0, 1] or not a number is a usage error.
+#[test]
+fn texture_strength_dials_from_the_source_texture_to_the_full_restyle() {
+    for bad in ["1.5", "nan", "-0.1"] {
+        let flag = format!("--texture-strength={bad}");
+        let out = stylenet(&["stylize", "a.glb", "b.glb", "-o", "c.glb", &flag]);
+        assert_eq!(
+            out.status.code(),
+            Some(2),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        assert!(
+            String::from_utf8_lossy(&out.stderr).contains("--texture-strength"),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+    }
+    if !weights_present() {
+        return;
+    }
+    use stylenet::pipeline::{self, Options};
+    let weights = stylenet::texture::weights::StyleWeights::load_default().unwrap();
+    let gpu = common::gpu();
+    let net = stylenet::texture::network::GpuStyleNet::upload(&gpu, &weights).unwrap();
+    let finetuner = stylenet::finetune::Finetuner::new(&gpu, weights).unwrap();
+    let (source, target) = stylenet::demo::demo_pair();
+    let run = |options: &Options| {
+        let style = pipeline::plan_style(&source, "source", &target, "target");
+        pollster::block_on(pipeline::run(
+            &gpu,
+            Some(&net),
+            Some(&finetuner),
+            &source,
+            &target,
+            ["source", "target"],
+            style,
+            options,
+            &mut |_| true,
+        ))
+        .unwrap()
+    };
+    // Texture only, small: 64 px working size, 2 fine-tuning steps over 2 views of 64^2.
+    let small = Options {
+        geometry: false,
+        size: 64,
+        finetune_steps: 2,
+        views: 2,
+        view_size: 64,
+        ..Options::default()
+    };
+    let default = run(&small);
+    let mut distances = Vec::new();
+    for t in [0.0, 0.5, 1.0] {
+        let outcome = run(&Options {
+            texture_strength: t,
+            ..small
+        });
+        let report = serde_json::to_value(outcome.texture.as_ref().unwrap()).unwrap();
+        assert_eq!(report["strength"].as_f64(), Some(t as f64));
+        if t == 1.0 {
+            assert_eq!(
+                outcome.mesh.images, default.mesh.images,
+                "T = 1 is not the default run"
+            );
+        }
+        distances.push(mean_abs_rgb(&outcome.mesh.images[0], &source.images[0]));
+    }
+    eprintln!("mean abs RGB distance to the source's texture at T = 0, 0.5, 1: {distances:?}");
+    let [d0, d5, d1] = distances[..] else {
+        unreachable!()
+    };
+    assert!(d0 < d5 && d5 < d1, "{distances:?}");
+    assert!(
+        d0 < 0.6 * d1,
+        "T = 0 is not much closer to the source than T = 1: {distances:?}"
+    );
+}
