@@ -310,6 +310,7 @@ fn stylize(
         None,
         &model.mesh,
         &target.mesh,
+        ["source", "target"],
         Err(String::new()),
         &options(),
         &mut |_| true,
