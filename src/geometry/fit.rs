@@ -967,13 +967,17 @@ pub async fn fit_async<'a>(
             // surface much more than the global affine does), the parts disagree too sharply
             // where their weights overlap; solve again from the start with a stronger pull
             // towards agreement.
+            // Out of re-solves: `unfold` below checks (and mends) this field anyway.
+            if attempt == params.fold_retries {
+                break it;
+            }
             let (warped, _) =
                 crate::reference::warp::warp_forward(&vertices, &source.normals, &v_weights, &it.affines)?;
             let flips = crate::geometry::known::flipped_between(&source.triangles, &vertices, &warped);
             // Keep detail too: the surface's dihedral angles may change by at most
             // max(1.5x, + 0.05 rad) of what the global affine changes them by.
             let detail = detail.change(source, &warped);
-            if (flips == 0 && detail <= detail_allowance) || attempt == params.fold_retries {
+            if flips == 0 && detail <= detail_allowance {
                 break it;
             }
             attempt += 1;
@@ -1054,7 +1058,7 @@ pub async fn fit_async<'a>(
         detail_allowance,
     )?;
     if share < 1.0 {
-        log::info!("fit: still folded after the re-solves; kept {share:.3} of the parts' departure from the global affine");
+        log::info!("fit: the solved field folds or loses detail; kept {share:.3} of the folding parts' departure from the global affine");
         a = unfolded;
         globals = a.clone();
     }
