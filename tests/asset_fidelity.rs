@@ -71,6 +71,53 @@ fn glb_bin(bytes: &[u8]) -> &[u8] {
 
 /// Field-by-field: what the output must have kept of the input. `moved` allows node
 /// translations (and matrix translation columns) and mesh indices of split meshes to differ.
+/// How many accessors and buffer views of `doc` nothing refers to (by the core spec's
+/// references).
+fn unreferenced(doc: &Value) -> (usize, usize) {
+    let mut acc = vec![false; list(doc, "accessors").len()];
+    let mut mark = |v: &Value| {
+        if let Some(i) = v.as_u64() {
+            acc[i as usize] = true;
+        }
+    };
+    for m in list(doc, "meshes") {
+        for p in list(m, "primitives") {
+            p["attributes"]
+                .as_object()
+                .into_iter()
+                .flatten()
+                .for_each(|(_, v)| mark(v));
+            mark(&p["indices"]);
+            for t in list(p, "targets") {
+                t.as_object().into_iter().flatten().for_each(|(_, v)| mark(v));
+            }
+        }
+    }
+    list(doc, "skins")
+        .iter()
+        .for_each(|s| mark(&s["inverseBindMatrices"]));
+    for a in list(doc, "animations") {
+        for s in list(a, "samplers") {
+            mark(&s["input"]);
+            mark(&s["output"]);
+        }
+    }
+    let mut views = vec![false; list(doc, "bufferViews").len()];
+    for v in list(doc, "accessors")
+        .iter()
+        .map(|a| &a["bufferView"])
+        .chain(list(doc, "images").iter().map(|i| &i["bufferView"]))
+    {
+        if let Some(i) = v.as_u64() {
+            views[i as usize] = true;
+        }
+    }
+    (
+        acc.iter().filter(|u| !**u).count(),
+        views.iter().filter(|u| !**u).count(),
+    )
+}
+
 fn assert_kept(name: &str, input: &Value, output: &Value, warnings: &[String], moved: bool) {
     let (ni, no) = (list(input, "nodes"), list(output, "nodes"));
     assert_eq!(ni.len(), no.len(), "{name}: node count");
@@ -193,18 +240,17 @@ fn assert_kept(name: &str, input: &Value, output: &Value, warnings: &[String], m
                 &b["samplers"][y["sampler"].as_u64().unwrap() as usize],
             );
             assert_eq!(
-                sx["input"], sy["input"],
-                "{name}: animation {k} key times accessor"
-            );
-            assert_eq!(
                 sx.get("interpolation"),
                 sy.get("interpolation"),
                 "{name}: animation {k} interpolation"
             );
-            let t = sx["input"].as_u64().unwrap() as usize;
-            for key in ["count", "min", "max"] {
+            let (ti, to) = (
+                sx["input"].as_u64().unwrap() as usize,
+                sy["input"].as_u64().unwrap() as usize,
+            );
+            for key in ["count", "min", "max", "componentType", "type"] {
                 assert_eq!(
-                    input["accessors"][t][key], output["accessors"][t][key],
+                    input["accessors"][ti][key], output["accessors"][to][key],
                     "{name}: key times {key}"
                 );
             }
@@ -511,9 +557,17 @@ fn every_shared_model_keeps_its_document_through_convert_and_stylize() {
         let (outcome, glb, warnings) = stylize(&gpu, &model, &target);
         let output = json_of(&glb);
         assert_kept(&name, &input, &output, &warnings, true);
+        // What the edit replaced is gone (the shared models use only extensions whose
+        // references the editor knows): no more unused accessors or views than the input had.
+        let (ui, uo) = (unreferenced(&input), unreferenced(&output));
+        assert!(
+            uo.0 <= ui.0 && uo.1 <= ui.1,
+            "{name}: unused accessors, views {ui:?} -> {uo:?}"
+        );
         assert_geometry(&name, &outcome.mesh, &glb);
         assert_rig_follows(&name, &model, &input, &output, &outcome);
         if path.extension().is_some_and(|e| e == "glb") {
+            eprintln!("{name}: {} bytes in, {} out", glb_of(&path).len(), glb.len());
             assert_keys_follow(&name, &input, glb_bin(&glb_of(&path)), &output, glb_bin(&glb));
         }
         eprintln!(

@@ -12,8 +12,8 @@
 //! geometry (Draco, meshopt) is written as the plain accessors the loader decoded it into.
 //!
 //! Everything is embedded in one GLB: buffers merged into its binary chunk, external images
-//! stored in it. Old accessors that nothing uses any more are left in place (the validator
-//! notes them as unused, which is information, not a warning).
+//! stored in it. Accessors and views the edit replaced (the input used them, the output no
+//! longer does) are removed with their bytes; what the input itself left unused is kept.
 
 use super::images::encode_png;
 use super::import::world_transforms;
@@ -230,6 +230,123 @@ fn visit_texture_infos(value: &Value, key: &str, f: &mut dyn FnMut(&str, usize))
     }
 }
 
+/// A walk over the references of one kind (accessors, buffer views) in a document.
+type Refs = fn(&mut Value, &mut dyn FnMut(&mut Value));
+
+/// Per `output[key]` entry: whether `input` used it and `output` no longer does.
+fn replaced(input: &mut Value, output: &mut Value, key: &str, refs: Refs) -> Vec<bool> {
+    let n = len_of(output, key);
+    let used = |root: &mut Value| {
+        let mut u = vec![false; n];
+        refs(root, &mut |r| {
+            if let Some(i) = r.as_u64().filter(|&i| (i as usize) < n) {
+                u[i as usize] = true;
+            }
+        });
+        u
+    };
+    let (before, after) = (used(input), used(output));
+    (0..n).map(|i| before[i] && !after[i]).collect()
+}
+
+/// The entries of the array `v[key]` (none when there is no such array; never inserts).
+fn items<'v>(v: &'v mut Value, key: &str) -> impl Iterator<Item = &'v mut Value> {
+    v.get_mut(key).and_then(Value::as_array_mut).into_iter().flatten()
+}
+
+/// Calls `f` on every value in `root` that refers to an accessor by index.
+fn accessor_refs(root: &mut Value, f: &mut dyn FnMut(&mut Value)) {
+    fn each_value(v: &mut Value, f: &mut dyn FnMut(&mut Value)) {
+        if let Some(o) = v.as_object_mut() {
+            o.values_mut().for_each(|r| f(r));
+        }
+    }
+    for m in items(root, "meshes") {
+        for p in items(m, "primitives") {
+            if let Some(a) = p.get_mut("attributes") {
+                each_value(a, f);
+            }
+            if let Some(i) = p.get_mut("indices") {
+                f(i);
+            }
+            for t in items(p, "targets") {
+                each_value(t, f);
+            }
+        }
+    }
+    for s in items(root, "skins") {
+        if let Some(i) = s.get_mut("inverseBindMatrices") {
+            f(i);
+        }
+    }
+    for a in items(root, "animations") {
+        for s in items(a, "samplers") {
+            for key in ["input", "output"] {
+                if let Some(r) = s.get_mut(key) {
+                    f(r);
+                }
+            }
+        }
+    }
+    for n in items(root, "nodes") {
+        if let Some(i) = n.pointer_mut("/extensions/EXT_mesh_gpu_instancing/attributes") {
+            each_value(i, f);
+        }
+    }
+}
+
+/// Calls `f` on every value in `root` that refers to a buffer view by index.
+fn view_refs(root: &mut Value, f: &mut dyn FnMut(&mut Value)) {
+    for a in items(root, "accessors") {
+        for path in [
+            "/bufferView",
+            "/sparse/indices/bufferView",
+            "/sparse/values/bufferView",
+        ] {
+            if let Some(r) = a.pointer_mut(path) {
+                f(r);
+            }
+        }
+    }
+    for i in items(root, "images") {
+        if let Some(r) = i.get_mut("bufferView") {
+            f(r);
+        }
+    }
+    for m in items(root, "meshes") {
+        for p in items(m, "primitives") {
+            if let Some(r) = p.pointer_mut("/extensions/KHR_draco_mesh_compression/bufferView") {
+                f(r);
+            }
+        }
+    }
+}
+
+/// Removes `root[key][i]` where `drop[i]`, and renumbers the references `refs` finds.
+fn renumber(root: &mut Value, key: &str, drop: &[bool], refs: Refs) {
+    if !drop.contains(&true) {
+        return;
+    }
+    let mut next = 0;
+    let new: Vec<usize> = drop
+        .iter()
+        .map(|&d| {
+            next += !d as usize;
+            next - 1
+        })
+        .collect();
+    let mut i = 0;
+    arr(root, key).retain(|_| {
+        i += 1;
+        !drop[i - 1]
+    });
+    refs(root, &mut |r| {
+        if let Some(j) = r.as_u64().filter(|&j| (j as usize) < drop.len()) {
+            *r = json!(new[j as usize]);
+        }
+    });
+}
+
 fn len_of(root: &Value, key: &str) -> usize {
     root[key].as_array().map_or(0, Vec::len)
 }
@@ -317,6 +434,7 @@ impl<'a> Editor<'a> {
         self.geometry(mesh, field, &world, &moves)?;
         self.skins(&world, &moves)?;
         self.animations(&moves, field, &world)?;
+        self.drop_replaced();
         while !self.bin.len().is_multiple_of(4) {
             self.bin.push(0);
         }
@@ -456,6 +574,76 @@ impl<'a> Editor<'a> {
                 }
             }
         }
+    }
+
+    /// Removes the accessors and buffer views the edit replaced: those the input referenced and
+    /// the output no longer does (old positions, normals, inverse bind matrices, key values,
+    /// the restyled images' old bytes). The rest are renumbered and the binary chunk keeps only
+    /// the bytes of the views that remain. Objects the input itself left unused stay, and so
+    /// does everything when the file uses an extension whose references this code does not
+    /// know (it could point at an accessor by index).
+    fn drop_replaced(&mut self) {
+        let known = |e: &Value| {
+            e.as_str().is_some_and(|e| {
+                e.starts_with("KHR_materials_")
+                    || e.starts_with("KHR_texture_")
+                    || e.starts_with("EXT_texture_")
+                    || [
+                        "KHR_lights_punctual",
+                        "KHR_mesh_quantization",
+                        "KHR_xmp_json_ld",
+                        "EXT_mesh_gpu_instancing",
+                    ]
+                    .contains(&e)
+            })
+        };
+        if !list_of(&self.root, "extensionsUsed").iter().all(known) {
+            return;
+        }
+        let mut input = self.src.json.clone();
+        let mut output = std::mem::take(&mut self.root);
+        for (key, refs) in [("accessors", accessor_refs as Refs), ("bufferViews", view_refs)] {
+            let drop = replaced(&mut input, &mut output, key, refs);
+            renumber(&mut output, key, &drop, refs);
+        }
+        self.root = output;
+        // The bytes the remaining views cover, as merged ranges, each moved by a multiple of 4
+        // so every accessor keeps its alignment.
+        let mut ranges: Vec<(usize, usize)> = list_of(&self.root, "bufferViews")
+            .iter()
+            .map(|v| {
+                let o = v["byteOffset"].as_u64().unwrap_or(0) as usize;
+                (o, o + v["byteLength"].as_u64().unwrap_or(0) as usize)
+            })
+            .collect();
+        ranges.sort_unstable();
+        let mut merged: Vec<(usize, usize, usize)> = Vec::new(); // (old start, old end, new start)
+        let mut bin = Vec::with_capacity(self.bin.len());
+        for (a, b) in ranges {
+            let (a, b) = (a.min(self.bin.len()), b.min(self.bin.len()));
+            match merged.last_mut() {
+                Some(m) if a <= m.1 => {
+                    if b > m.1 {
+                        bin.extend_from_slice(&self.bin[m.1..b]);
+                        m.1 = b;
+                    }
+                }
+                _ => {
+                    while bin.len() % 4 != a % 4 {
+                        bin.push(0);
+                    }
+                    merged.push((a, b, bin.len()));
+                    bin.extend_from_slice(&self.bin[a..b]);
+                }
+            }
+        }
+        for v in arr(&mut self.root, "bufferViews").iter_mut() {
+            let o = v["byteOffset"].as_u64().unwrap_or(0) as usize;
+            if let Some(&(a, _, new)) = merged.iter().rev().find(|m| m.0 <= o) {
+                v["byteOffset"] = json!(new + o - a);
+            }
+        }
+        self.bin = bin;
     }
 
     /// Every buffer of the (decoded) document into the GLB's binary chunk, views rebased.
