@@ -25,8 +25,10 @@ pub struct PerceptualViewLoss {
     target_colour: ColourStats,
 }
 
-/// Coverage-weighted mean and standard deviation per channel of the colour the views show
-/// (un-premultiplied RGB, as stored: sRGB-encoded), pooled over all views.
+/// Coverage-weighted mean and standard deviation per channel of the colour the views show,
+/// in CIELAB (D65) divided by 100, pooled over all views. The stored colour is sRGB-encoded;
+/// the ablation's judge (tools/judge.py) measures colour in the same space, and the sRGB
+/// statistics disagreed with it (docs/finetune-ablation.md, session 10).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct ColourStats {
     pub mean: [f32; 3],
@@ -41,6 +43,63 @@ const COLOUR_MIN_COVERAGE: f32 = 0.5;
 /// The standard deviation's floor in its gradient (a flat colour has none to follow).
 const COLOUR_STD_EPS: f32 = 1e-4;
 
+/// CIELAB / 100 of an sRGB-encoded colour, and its Jacobian `j[lab channel][rgb channel]`.
+/// Values outside [0, 1] follow the curves' own formulas (the decode's linear piece below
+/// 0.04045; cube roots of the XYZ a colour outside the gamut gives).
+pub fn srgb_to_lab(rgb: [f32; 3]) -> ([f32; 3], [[f32; 3]; 3]) {
+    // sRGB decode and its derivative.
+    let mut lin = [0.0f64; 3];
+    let mut dlin = [0.0f64; 3];
+    for c in 0..3 {
+        let v = rgb[c] as f64;
+        if v <= 0.04045 {
+            lin[c] = v / 12.92;
+            dlin[c] = 1.0 / 12.92;
+        } else {
+            let b = (v + 0.055) / 1.055;
+            lin[c] = b.powf(2.4);
+            dlin[c] = 2.4 * b.powf(1.4) / 1.055;
+        }
+    }
+    // Linear RGB to XYZ, normalised by the D65 white.
+    const M: [[f64; 3]; 3] = [
+        [0.4124, 0.3576, 0.1805],
+        [0.2126, 0.7152, 0.0722],
+        [0.0193, 0.1192, 0.9505],
+    ];
+    const WHITE: [f64; 3] = [0.95047, 1.0, 1.08883];
+    let mut f = [0.0f64; 3];
+    let mut df = [0.0f64; 3];
+    let mut dxyz = [[0.0f64; 3]; 3];
+    for i in 0..3 {
+        let t: f64 = (0..3).map(|c| M[i][c] * lin[c]).sum::<f64>() / WHITE[i];
+        for c in 0..3 {
+            dxyz[i][c] = M[i][c] * dlin[c] / WHITE[i];
+        }
+        const EPS: f64 = 216.0 / 24389.0;
+        const KAPPA: f64 = 24389.0 / 27.0;
+        if t > EPS {
+            f[i] = t.cbrt();
+            df[i] = f[i] / (3.0 * t);
+        } else {
+            f[i] = (KAPPA * t + 16.0) / 116.0;
+            df[i] = KAPPA / 116.0;
+        }
+    }
+    // L = 116 fy - 16, a = 500 (fx - fy), b = 200 (fy - fz); all / 100.
+    const ROWS: [[f64; 3]; 3] = [[0.0, 1.16, 0.0], [5.0, -5.0, 0.0], [0.0, 2.0, -2.0]];
+    let mut lab = [0.0f32; 3];
+    let mut j = [[0.0f32; 3]; 3];
+    for k in 0..3 {
+        let offset = if k == 0 { -0.16 } else { 0.0 };
+        lab[k] = ((0..3).map(|i| ROWS[k][i] * f[i]).sum::<f64>() + offset) as f32;
+        for c in 0..3 {
+            j[k][c] = (0..3).map(|i| ROWS[k][i] * df[i] * dxyz[i][c]).sum::<f64>() as f32;
+        }
+    }
+    (lab, j)
+}
+
 impl ColourStats {
     /// Of `rgba` (premultiplied by `coverage`) and `coverage`, as the renderer gives them.
     pub fn of(rgba: &[[f32; 4]], coverage: &[f32]) -> ColourStats {
@@ -50,8 +109,9 @@ impl ColourStats {
                 continue;
             }
             w += m as f64;
+            let (lab, _) = srgb_to_lab([p[0] / m, p[1] / m, p[2] / m]);
             for c in 0..3 {
-                let u = (p[c] / m) as f64;
+                let u = lab[c] as f64;
                 s[c] += m as f64 * u;
                 s2[c] += m as f64 * u * u;
             }
@@ -74,8 +134,9 @@ impl ColourStats {
 }
 
 /// The colour term: `sum_c (mean_c - T.mean_c)^2 + (std_c - T.std_c)^2` of the views'
-/// `ColourStats` against `target`, and its gradient with respect to `rgba` (premultiplied;
-/// alpha's 0). Coverage is taken as given (the renderer's gradient to it is not followed).
+/// `ColourStats` (CIELAB / 100) against `target`, and its gradient with respect to `rgba`
+/// (premultiplied; alpha's 0). Coverage is taken as given (the renderer's gradient to it is
+/// not followed).
 pub fn colour_loss_and_grad(
     rgba: &[[f32; 4]],
     coverage: &[f32],
@@ -95,16 +156,18 @@ pub fn colour_loss_and_grad(
         dmean[c] = 2.0 * dm;
         dstd[c] = 2.0 * ds / stats.std[c].max(COLOUR_STD_EPS);
     }
-    // With u = p / m and weights m: d mean / d u_i = m_i / W, d std / d u_i = m_i (u_i - mean)
-    // / (W std); and d u_i / d p_i = 1 / m_i.
+    // With l = lab(u), u = p / m and weights m: d mean / d l_i = m_i / W, d std / d l_i =
+    // m_i (l_i - mean) / (W std); d l_i / d u_i is the conversion's Jacobian and d u_i / d p_i
+    // = 1 / m_i.
     let inv_w = 1.0 / stats.weight;
     for ((g, p), &m) in grad.iter_mut().zip(rgba).zip(coverage) {
         if m < COLOUR_MIN_COVERAGE {
             continue;
         }
+        let (lab, j) = srgb_to_lab([p[0] / m, p[1] / m, p[2] / m]);
+        let dl: [f32; 3] = std::array::from_fn(|k| inv_w * (dmean[k] + dstd[k] * (lab[k] - stats.mean[k])));
         for c in 0..3 {
-            let u = p[c] / m;
-            g[c] = inv_w * (dmean[c] + dstd[c] * (u - stats.mean[c]));
+            g[c] = (0..3).map(|k| dl[k] * j[k][c]).sum();
         }
     }
     (loss, grad)
@@ -237,25 +300,64 @@ mod tests {
     }
 
     #[test]
+    fn lab_matches_known_values_and_its_jacobian() {
+        // White, black, mid grey and sRGB red (CIELAB D65; red by the same matrix as the
+        // judge's: L 53.24, a 80.09, b 67.20).
+        let cases = [
+            ([1.0, 1.0, 1.0], [1.0, 0.0, 0.0]),
+            ([0.0, 0.0, 0.0], [0.0, 0.0, 0.0]),
+            ([0.5, 0.5, 0.5], [0.5339, 0.0, 0.0]),
+            ([1.0, 0.0, 0.0], [0.5324, 0.8009, 0.6720]),
+        ];
+        for (rgb, want) in cases {
+            let (lab, _) = srgb_to_lab(rgb);
+            for k in 0..3 {
+                assert!(
+                    (lab[k] - want[k]).abs() < 2e-3,
+                    "{rgb:?}: {lab:?} against {want:?}"
+                );
+            }
+        }
+        let h = 1e-3f32;
+        for rgb in [[0.3, 0.6, 0.2], [0.02, 0.9, 0.5], [0.8, 0.01, 0.03]] {
+            let (_, j) = srgb_to_lab(rgb);
+            for c in 0..3 {
+                let (mut up, mut down) = (rgb, rgb);
+                up[c] += h;
+                down[c] -= h;
+                let (lu, ld) = (srgb_to_lab(up).0, srgb_to_lab(down).0);
+                for k in 0..3 {
+                    let fd = (lu[k] - ld[k]) / (2.0 * h);
+                    assert!(
+                        (fd - j[k][c]).abs() < 2e-3 * (1.0 + fd.abs()),
+                        "{rgb:?} {k} {c}: {fd} {}",
+                        j[k][c]
+                    );
+                }
+            }
+        }
+    }
+
+    #[test]
     fn colour_stats_weigh_covered_pixels_only() {
-        let rgba = vec![[0.5, 0.25, 0.1, 1.0], [0.1, 0.1, 0.1, 0.2], [0.25, 0.5, 0.0, 0.5]];
+        // White at coverage 1, a pixel below the floor, black at coverage 0.5.
+        let rgba = vec![[1.0, 1.0, 1.0, 1.0], [0.1, 0.1, 0.1, 0.2], [0.0, 0.0, 0.0, 0.5]];
         let coverage = vec![1.0, 0.2, 0.5];
         let s = ColourStats::of(&rgba, &coverage);
-        // Pixels 0 and 2 (u = p / m: (0.5, 0.25, 0.1) and (0.5, 1.0, 0.0)), weights 1 and 0.5.
         assert!((s.weight - 1.5).abs() < 1e-6);
-        assert!((s.mean[0] - 0.5).abs() < 1e-6);
-        assert!((s.mean[1] - 0.5).abs() < 1e-6, "{:?}", s.mean);
-        assert!(s.std[0].abs() < 1e-4);
-        // Channel 1: values 0.25 and 1.0 weighted 2:1 -> std = 0.75 * sqrt(2) / 3.
-        assert!((s.std[1] - 0.75 * 2f32.sqrt() / 3.0).abs() < 1e-5, "{:?}", s.std);
+        // L / 100 is 1 and 0, weighted 2:1.
+        assert!((s.mean[0] - 2.0 / 3.0).abs() < 1e-4, "{:?}", s.mean);
+        assert!(s.mean[1].abs() < 1e-3 && s.mean[2].abs() < 1e-3, "{:?}", s.mean);
+        assert!((s.std[0] - 2f32.sqrt() / 3.0).abs() < 1e-4, "{:?}", s.std);
+        assert!(s.std[1] < 1e-3, "{:?}", s.std);
     }
 
     #[test]
     fn colour_gradient_matches_finite_differences() {
         let (rgba, coverage) = views();
         let target = ColourStats {
-            mean: [0.3, 0.6, 0.2],
-            std: [0.05, 0.3, 0.1],
+            mean: [0.5, 0.1, -0.1],
+            std: [0.05, 0.2, 0.15],
             weight: 1.0,
         };
         let (loss, grad) = colour_loss_and_grad(&rgba, &coverage, &target);
