@@ -75,3 +75,43 @@ fn uses_subgroups(source: &str) -> bool {
         after.is_some_and(|c| c.is_ascii_uppercase()) || source[..i].ends_with("@builtin(")
     })
 }
+
+/// Every struct the host shares with WGSL (declared by `gpu_struct!`), for the registry test
+/// to check field by field against the kernels' WGSL structs of the same name.
+pub fn layouts() -> Vec<crate::gpu::layout::Layout> {
+    use crate::gpu::layout::HostStruct;
+    use crate::{geometry as g, loss as l, render as r, texture as t};
+    vec![
+        g::conv3d::Conv3dParams::LAYOUT,
+        g::voxel::GatherParams::LAYOUT,
+        g::ellipsoid_surface::EllipsoidSurfaceParams::LAYOUT,
+        g::network::LinearParams::LAYOUT,
+        g::network::ResidualParams::LAYOUT,
+        g::network::PoolParams::LAYOUT,
+        g::skinning::SkinningParams::LAYOUT,
+        g::warp::WarpParams::LAYOUT,
+        g::sample::SampleParams::LAYOUT,
+        g::chamfer::ChamferParams::LAYOUT,
+        g::chamfer::MirrorParams::LAYOUT,
+        r::texture::TextureParams::LAYOUT,
+        r::preview::Vertex::LAYOUT,
+        r::preview::FrameUniforms::LAYOUT,
+        r::preview::MaterialUniforms::LAYOUT,
+        r::camera::CameraParams::LAYOUT,
+        r::antialias::AntialiasParams::LAYOUT,
+        r::fixed_point::FixedParams::LAYOUT,
+        r::rasterize::RasterParams::LAYOUT,
+        r::interpolate::InterpolateParams::LAYOUT,
+        r::bench::RasterPipelineParams::LAYOUT,
+        l::content::ContentParams::LAYOUT,
+        l::mask::CompositeParams::LAYOUT,
+        l::mask::MaskWeightsParams::LAYOUT,
+        l::style::StyleParams::LAYOUT,
+        t::activation_backward::ActivationParams::LAYOUT,
+        t::instance_norm::NormParams::LAYOUT,
+        t::pool::PoolParams::LAYOUT,
+        t::conv2d::ConvParams::LAYOUT,
+        t::conv2d_backward::DepthwiseBackwardParams::LAYOUT,
+        t::conv2d_backward::ConvBackwardParams::LAYOUT,
+    ]
+}

@@ -358,7 +358,10 @@ async fn finetune_stage(
         rig: CameraRig::orbit(options.views, 1.6, 45.0),
         view_size: options.view_size,
         keep_colour: true,
-        colour_tolerance: COLOUR_TOLERANCE,
+        colour_tolerance: std::env::var("XTOL")
+            .ok()
+            .and_then(|v| v.parse().ok())
+            .unwrap_or(COLOUR_TOLERANCE),
         ..Default::default()
     };
     // Content: the result as the two stages made it (its restyled texture on its warped

@@ -7,9 +7,7 @@ mod raster_common;
 use raster_common::{load, random_mesh, scene, Rng, Scene};
 use stylenet::gpu::Gpu;
 use stylenet::reference;
-use stylenet::render::antialias::{
-    self, AntialiasInputs, AntialiasParams, ANTIALIAS_GRAD_SCALE, NO_NEIGHBOR,
-};
+use stylenet::render::antialias::{self, AntialiasInputs, ANTIALIAS_GRAD_SCALE, NO_NEIGHBOR};
 use stylenet::render::camera::CameraRig;
 use stylenet::render::rasterize;
 use stylenet::Mesh;
@@ -220,17 +218,4 @@ fn antialias_neighbors_follow_welded_ids() {
     // Without welding, the seam is a boundary.
     let nb = antialias::antialias_neighbors(&triangles, &[0, 1, 2, 3, 4, 5]);
     assert!(nb.iter().flatten().all(|&n| n == NO_NEIGHBOR));
-}
-
-#[test]
-fn antialias_params_size_matches_wgsl() {
-    assert_eq!(std::mem::size_of::<AntialiasParams>(), 32);
-    let src = include_str!("../shaders/render/antialias.wgsl");
-    let start = src.find("struct AntialiasParams {").unwrap();
-    let body = &src[start..start + src[start..].find('}').unwrap()];
-    assert_eq!(body.lines().filter(|l| l.contains(':')).count() * 4, 32);
-    assert_eq!(
-        antialias::ANTIALIAS.source.matches("@workgroup_size(64)").count(),
-        3
-    );
 }

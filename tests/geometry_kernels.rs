@@ -848,23 +848,12 @@ fn geometry_kernels_reject_bad_input() {
 }
 
 #[test]
-fn geometry_kernel_sizes_match_wgsl() {
+fn geometry_kernels_name_their_entries_by_op() {
     let mut kernels: Vec<&stylenet::gpu::Kernel> = Vec::new();
     kernels.extend(skinning::kernels());
     kernels.extend(warp::kernels());
     kernels.extend(ellipsoid_surface::kernels());
     kernels.extend(chamfer::kernels());
-    let sizes = [
-        ("SkinningParams", std::mem::size_of::<skinning::SkinningParams>()),
-        ("WarpParams", std::mem::size_of::<warp::WarpParams>()),
-        (
-            "EllipsoidSurfaceParams",
-            std::mem::size_of::<ellipsoid_surface::EllipsoidSurfaceParams>(),
-        ),
-        ("ChamferParams", std::mem::size_of::<chamfer::ChamferParams>()),
-        ("MirrorParams", std::mem::size_of::<chamfer::MirrorParams>()),
-    ];
-    let mut found = std::collections::HashSet::new();
     for kernel in kernels {
         // Only the subgroup variants may use subgroups; the rest must validate without.
         let module = common::checked_module(kernel, kernel.name.ends_with("_subgroup"));
@@ -877,15 +866,7 @@ fn geometry_kernel_sizes_match_wgsl() {
                 entry.name
             );
         }
-        for (name, size) in sizes {
-            if let Some(wgsl) = common::wgsl_struct_size(&module, name) {
-                assert_eq!(wgsl, size, "{name}");
-                found.insert(name);
-            }
-        }
     }
-    // Every params struct is mirrored somewhere (ChamferParams in both Chamfer kernels).
-    assert_eq!(found.len(), sizes.len());
 }
 
 #[test]

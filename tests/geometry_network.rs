@@ -433,13 +433,7 @@ fn initial_network_predicts_identity_affines_and_weights_round_trip() {
 }
 
 #[test]
-fn network_kernel_sizes_match_wgsl() {
-    let sizes = [
-        ("LinearParams", std::mem::size_of::<network::LinearParams>()),
-        ("PoolParams", std::mem::size_of::<network::PoolParams>()),
-        ("ResidualParams", std::mem::size_of::<network::ResidualParams>()),
-    ];
-    let mut found = std::collections::HashSet::new();
+fn network_kernels_name_their_entries_by_op() {
     for kernel in network::kernels() {
         let module = common::checked_module(kernel, false);
         let op = kernel.name.trim_start_matches("geometry/");
@@ -451,14 +445,7 @@ fn network_kernel_sizes_match_wgsl() {
                 entry.name
             );
         }
-        for (name, size) in sizes {
-            if let Some(wgsl) = common::wgsl_struct_size(&module, name) {
-                assert_eq!(wgsl, size, "{name}");
-                found.insert(name);
-            }
-        }
     }
-    assert_eq!(found.len(), sizes.len());
 }
 
 #[test]

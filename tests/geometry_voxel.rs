@@ -369,22 +369,3 @@ fn conv3d_matches_reference_on_gpu_and_finite_differences() {
     assert!(conv3d::check_shape(6, 8, 8).is_err());
     assert!(conv3d::check_shape(8, 6, 8).is_err());
 }
-
-#[test]
-fn voxel_kernel_sizes_match_wgsl() {
-    let sizes = [
-        ("GatherParams", std::mem::size_of::<voxel::GatherParams>()),
-        ("Conv3dParams", std::mem::size_of::<conv3d::Conv3dParams>()),
-    ];
-    let mut found = std::collections::HashSet::new();
-    for kernel in voxel::kernels().into_iter().chain(conv3d::kernels()) {
-        let module = common::checked_module(kernel, false);
-        for (name, size) in sizes {
-            if let Some(wgsl) = common::wgsl_struct_size(&module, name) {
-                assert_eq!(wgsl, size, "{name}");
-                found.insert(name);
-            }
-        }
-    }
-    assert_eq!(found.len(), sizes.len());
-}

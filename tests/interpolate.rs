@@ -8,7 +8,7 @@ use raster_common::{load, random_mesh, scene, Rng, Scene};
 use stylenet::gpu::Gpu;
 use stylenet::reference;
 use stylenet::render::camera::CameraRig;
-use stylenet::render::interpolate::{self, InterpolateParams};
+use stylenet::render::interpolate;
 use stylenet::render::rasterize::{self, RasterShape};
 
 const A: u32 = 3;
@@ -239,13 +239,4 @@ fn interpolate_backward_matches_finite_differences() {
         "dclip: worst {worst} over {checked}"
     );
     gpu.take_errors().unwrap();
-}
-
-#[test]
-fn interpolate_params_size_matches_wgsl() {
-    assert_eq!(std::mem::size_of::<InterpolateParams>(), 32);
-    let src = include_str!("../shaders/render/interpolate.wgsl");
-    let start = src.find("struct InterpolateParams {").unwrap();
-    let body = &src[start..start + src[start..].find('}').unwrap()];
-    assert_eq!(body.lines().filter(|l| l.contains(':')).count() * 4, 32);
 }

@@ -20,9 +20,9 @@ use stylenet::optim::Adam;
 use stylenet::reference::loss as ls;
 use stylenet::reference::style as fwd;
 use stylenet::reference::style_backward as bwd;
-use stylenet::texture::activation_backward::{self, activation_backward};
+use stylenet::texture::activation_backward::activation_backward;
 use stylenet::texture::conv2d::ConvVariant;
-use stylenet::texture::conv2d_backward::{self, conv_layer_backward_input, GpuConvBackward};
+use stylenet::texture::conv2d_backward::{conv_layer_backward_input, GpuConvBackward};
 use stylenet::texture::gpu_map::GpuMap;
 use stylenet::texture::weights::{Activation, Conv2d, Pad, PadMode};
 use stylenet::texture::FeatureMap;
@@ -63,44 +63,6 @@ fn variants(gpu: &Gpu) -> Vec<ConvVariant> {
         eprintln!("NOTE: only {v:?} available on {}", gpu.describe());
     }
     v
-}
-
-#[test]
-fn loss_kernel_sizes_match_wgsl() {
-    let sizes = [
-        ("CompositeParams", std::mem::size_of::<mask::CompositeParams>()),
-        (
-            "MaskWeightsParams",
-            std::mem::size_of::<mask::MaskWeightsParams>(),
-        ),
-        ("ContentParams", std::mem::size_of::<content::ContentParams>()),
-        ("StyleParams", std::mem::size_of::<style::StyleParams>()),
-        (
-            "ActivationParams",
-            std::mem::size_of::<activation_backward::ActivationParams>(),
-        ),
-        (
-            "DepthwiseBackwardParams",
-            std::mem::size_of::<conv2d_backward::DepthwiseBackwardParams>(),
-        ),
-    ];
-    let mut found = std::collections::HashSet::new();
-    for kernel in mask::kernels()
-        .into_iter()
-        .chain(content::kernels())
-        .chain(style::kernels())
-        .chain(activation_backward::kernels())
-        .chain(conv2d_backward::kernels())
-    {
-        let module = common::checked_module(kernel, false);
-        for (name, size) in sizes {
-            if let Some(wgsl) = common::wgsl_struct_size(&module, name) {
-                assert_eq!(wgsl, size, "{} {name}", kernel.name);
-                found.insert(name);
-            }
-        }
-    }
-    assert_eq!(found.len(), sizes.len());
 }
 
 const TF_SAME: Pad = Pad {

@@ -9,7 +9,7 @@ use stylenet::gpu::Gpu;
 use stylenet::reference;
 use stylenet::render::bench::{read_ids_blocking, RasterPipeline};
 use stylenet::render::camera::CameraRig;
-use stylenet::render::rasterize::{self, RasterParams};
+use stylenet::render::rasterize;
 
 fn gpu_forward(gpu: &Gpu, s: &Scene) -> Vec<[f32; 4]> {
     let mut enc = gpu.encoder();
@@ -431,46 +431,6 @@ fn rasterize_coverage_matches_raster_pipeline() {
         assert!(iou >= 0.995, "{name}: IoU {iou}");
     }
     gpu.take_errors().unwrap();
-}
-
-#[test]
-fn raster_params_size_matches_wgsl() {
-    assert_eq!(std::mem::size_of::<RasterParams>(), 32);
-    assert_eq!(
-        wgsl_struct_size(include_str!("../shaders/render/rasterize.wgsl"), "RasterParams"),
-        32
-    );
-    assert_eq!(
-        wgsl_struct_size(
-            include_str!("../shaders/render/raster_pipeline.wgsl"),
-            "RasterPipelineParams"
-        ),
-        std::mem::size_of::<stylenet::render::bench::RasterPipelineParams>()
-    );
-    assert_eq!(
-        wgsl_struct_size(include_str!("../shaders/render/fixed_point.wgsl"), "FixedParams"),
-        std::mem::size_of::<stylenet::render::fixed_point::FixedParams>()
-    );
-    assert_eq!(
-        wgsl_struct_size(include_str!("../shaders/render/camera.wgsl"), "CameraParams"),
-        std::mem::size_of::<stylenet::render::camera::CameraParams>()
-    );
-}
-
-/// Size of a WGSL struct made of 4-byte scalars (all params structs are), counted from its text.
-pub fn wgsl_struct_size(source: &str, name: &str) -> usize {
-    let start = source
-        .find(&format!("struct {name} {{"))
-        .expect("struct in shader");
-    let body = &source[start..source[start..].find('}').unwrap() + start];
-    for line in body.lines().skip(1) {
-        let ty = line.split(':').nth(1).map(|t| t.trim().trim_end_matches(','));
-        assert!(
-            matches!(ty, Some("u32" | "i32" | "f32") | None),
-            "{name}: only 4-byte scalars are counted, found {line}"
-        );
-    }
-    body.lines().skip(1).filter(|l| l.contains(':')).count() * 4
 }
 
 /// Not a correctness test: prints the benchmark figures (`cargo test --release --test

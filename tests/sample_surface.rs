@@ -5,7 +5,7 @@ mod common;
 
 use common::{gpu, Rng};
 use stylenet::geometry::sample::{
-    self, max_contribution, read_samples, sample_surface, sample_surface_backward, GpuSurface, SampleParams,
+    self, max_contribution, read_samples, sample_surface, sample_surface_backward, GpuSurface,
     SurfaceSampleData,
 };
 use stylenet::gpu::Gpu;
@@ -394,13 +394,4 @@ fn sample_surface_rejects_bad_input() {
     let err = sample::sample_mesh_blocking(&gpu, &mesh, 20_000_000, 0).expect_err("over the limit");
     assert!(err.to_string().contains("storage binding limit"), "{err}");
     gpu.take_errors().expect("wgpu errors");
-}
-
-#[test]
-fn sample_surface_kernel_sizes_match_wgsl() {
-    for kernel in sample::kernels() {
-        let module = common::checked_module(kernel, false);
-        let params = common::wgsl_struct_size(&module, "SampleParams").expect("SampleParams in the WGSL");
-        assert_eq!(params, std::mem::size_of::<SampleParams>());
-    }
 }

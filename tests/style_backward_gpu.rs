@@ -18,7 +18,7 @@ use stylenet::reference::style_backward as bwd;
 use stylenet::texture::conv2d::ConvVariant;
 use stylenet::texture::conv2d_backward::{self, conv_layer_backward_input, GpuConvBackward};
 use stylenet::texture::gpu_map::GpuMap;
-use stylenet::texture::instance_norm::{self, pack_projection, GpuNorm};
+use stylenet::texture::instance_norm::{pack_projection, GpuNorm};
 use stylenet::texture::instance_norm_backward::{self, instance_norm_backward};
 use stylenet::texture::network::{GpuLayer, GpuStyleNet};
 use stylenet::texture::train::{unpack_projection_grads, GpuTransformTrainer};
@@ -79,15 +79,7 @@ fn variants(gpu: &Gpu) -> Vec<ConvVariant> {
 }
 
 #[test]
-fn style_backward_kernel_sizes_match_wgsl() {
-    let sizes = [
-        (
-            "ConvBackwardParams",
-            std::mem::size_of::<conv2d_backward::ConvBackwardParams>(),
-        ),
-        ("NormParams", std::mem::size_of::<instance_norm::NormParams>()),
-    ];
-    let mut found = std::collections::HashSet::new();
+fn style_backward_kernels_name_their_entries_by_op() {
     for kernel in conv2d_backward::kernels()
         .into_iter()
         .chain(instance_norm_backward::kernels())
@@ -104,14 +96,7 @@ fn style_backward_kernel_sizes_match_wgsl() {
                 entry.name
             );
         }
-        for (name, size) in sizes {
-            if let Some(wgsl) = common::wgsl_struct_size(&module, name) {
-                assert_eq!(wgsl, size, "{name}");
-                found.insert(name);
-            }
-        }
     }
-    assert_eq!(found.len(), sizes.len());
 }
 
 #[allow(clippy::too_many_arguments)]

@@ -589,17 +589,11 @@ fn conv2d_refuses_inputs_too_small_or_of_the_wrong_depth() {
 }
 
 #[test]
-fn style_kernel_sizes_match_wgsl() {
+fn style_kernels_name_their_entries_by_op() {
     let mut kernels: Vec<&stylenet::gpu::Kernel> = Vec::new();
     kernels.extend(conv2d::kernels());
     kernels.extend(instance_norm::kernels());
     kernels.extend(pool::kernels());
-    let sizes = [
-        ("ConvParams", std::mem::size_of::<conv2d::ConvParams>()),
-        ("NormParams", std::mem::size_of::<instance_norm::NormParams>()),
-        ("PoolParams", std::mem::size_of::<pool::PoolParams>()),
-    ];
-    let mut found = std::collections::HashSet::new();
     for kernel in kernels {
         // Only the co-lanes kernels may use subgroups; the rest must validate without.
         let module = common::checked_module(kernel, kernel.name.contains("colanes"));
@@ -629,12 +623,5 @@ fn style_kernel_sizes_match_wgsl() {
                 entry.name
             );
         }
-        for (name, size) in sizes {
-            if let Some(wgsl) = common::wgsl_struct_size(&module, name) {
-                assert_eq!(wgsl, size, "{name}");
-                found.insert(name);
-            }
-        }
     }
-    assert_eq!(found.len(), sizes.len());
 }

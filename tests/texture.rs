@@ -10,7 +10,7 @@ use stylenet::gpu::Gpu;
 use stylenet::mesh::Wrap;
 use stylenet::reference;
 use stylenet::render::camera::CameraRig;
-use stylenet::render::texture::{self, TextureParams, TextureShape, TEXTURE_GRAD_SCALE};
+use stylenet::render::texture::{self, TextureShape, TEXTURE_GRAD_SCALE};
 use stylenet::render::{interpolate, rasterize};
 
 const MODES: [Wrap; 3] = [Wrap::Repeat, Wrap::MirroredRepeat, Wrap::ClampToEdge];
@@ -259,15 +259,4 @@ fn texture_forward_on_duck_matches_reference() {
     // UVs agree to ~1e-6, so a sample can move by ~1e-6 * 1024 texels times the texel contrast.
     assert!(e < 1e-2, "max diff {e}");
     gpu.take_errors().unwrap();
-}
-
-#[test]
-fn texture_params_size_matches_wgsl() {
-    assert_eq!(std::mem::size_of::<TextureParams>(), 32);
-    let src = include_str!("../shaders/render/texture.wgsl");
-    let start = src.find("struct TextureParams {").unwrap();
-    let body = &src[start..start + src[start..].find('}').unwrap()];
-    assert_eq!(body.lines().filter(|l| l.contains(':')).count() * 4, 32);
-    let k = &texture::TEXTURE;
-    assert!(k.source.matches("@workgroup_size(64)").count() == 3 && k.workgroup_size == 64);
 }

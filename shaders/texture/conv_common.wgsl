@@ -20,9 +20,9 @@ struct ConvParams {
     tiles_x: u32,         // co-lanes: pixel tiles across (tiled: unused)
     co_blocks: u32,       // co-lanes: 8-channel blocks; tiled: 4-channel groups
     stats: u32,           // 1: entries with stats_out write each tile's norm statistics
-    pad0: u32,
-    pad1: u32,
-    pad2: u32,
+    _pad0: u32,
+    _pad1: u32,
+    _pad2: u32,
 }
 
 // Rows of the map the conv sees (after the upsample, before the padding).

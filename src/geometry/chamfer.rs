@@ -80,38 +80,40 @@ pub const NONE: u32 = u32::MAX;
 /// a few thousand samples of a unit-diagonal shape, and keeps the gradient finite at d = 0.
 pub const DEFAULT_EPS: f32 = 1e-10;
 
-/// Mirrors `ChamferParams` in the WGSL (a test checks the sizes agree).
-#[repr(C)]
-#[derive(Clone, Copy, Debug, Default, PartialEq, bytemuck::Pod, bytemuck::Zeroable)]
-pub struct ChamferParams {
-    /// input: points in the self cloud (A for the counts and loss passes)
-    pub self_count: u32,
-    /// input: points in the other cloud (B for the counts and loss passes)
-    pub other_count: u32,
-    /// input: K; 0 = plain Chamfer
-    pub part_count: u32,
-    /// input: 0 when self is A, 1 when self is B
-    pub self_side: u32,
-    /// input: r = sqrt(d^2 + eps)
-    pub eps: f32,
-    /// input: gradient of the caller's loss with respect to D_part (backward only)
-    pub d_loss: f32,
-    /// input: bits of the f32 `chamfer_max_contribution(NA, NB)` (backward only)
-    pub max_contribution_bits: u32,
-    pub _pad1: u32,
+crate::gpu_struct! {
+    /// Mirrors `ChamferParams` in the WGSL (tests/kernel_registry.rs checks it field by field).
+    #[derive(Clone, Copy, Debug, Default, PartialEq, bytemuck::Pod, bytemuck::Zeroable)]
+    pub struct ChamferParams {
+        /// input: points in the self cloud (A for the counts and loss passes)
+        pub self_count: u32,
+        /// input: points in the other cloud (B for the counts and loss passes)
+        pub other_count: u32,
+        /// input: K; 0 = plain Chamfer
+        pub part_count: u32,
+        /// input: 0 when self is A, 1 when self is B
+        pub self_side: u32,
+        /// input: r = sqrt(d^2 + eps)
+        pub eps: f32,
+        /// input: gradient of the caller's loss with respect to D_part (backward only)
+        pub d_loss: f32,
+        /// input: bits of the f32 `chamfer_max_contribution(NA, NB)` (backward only)
+        pub max_contribution_bits: u32,
+        pub _pad1: u32,
+    }
 }
 
-/// Mirrors `MirrorParams` in the WGSL (a test checks the sizes agree).
-#[repr(C)]
-#[derive(Clone, Copy, Debug, Default, PartialEq, bytemuck::Pod, bytemuck::Zeroable)]
-pub struct MirrorParams {
-    /// input: unit plane normal
-    pub normal: [f32; 3],
-    /// input: n . x on the plane
-    pub offset: f32,
-    /// input: N
-    pub point_count: u32,
-    pub _pad: [u32; 3],
+crate::gpu_struct! {
+    /// Mirrors `MirrorParams` in the WGSL (tests/kernel_registry.rs checks it field by field).
+    #[derive(Clone, Copy, Debug, Default, PartialEq, bytemuck::Pod, bytemuck::Zeroable)]
+    pub struct MirrorParams {
+        /// input: unit plane normal
+        pub normal: [f32; 3],
+        /// input: n . x on the plane
+        pub offset: f32,
+        /// input: N
+        pub point_count: u32,
+        pub _pad: [u32; 3],
+    }
 }
 
 /// A mirror plane {x : normal . x = offset}; `normal` is normalized on use.

@@ -18,21 +18,22 @@ pub fn kernels() -> [&'static Kernel; 1] {
     [&CONV3D_KERNEL]
 }
 
-/// Mirrors `Conv3dParams` in the WGSL (a test checks the sizes agree).
-#[repr(C)]
-#[derive(Clone, Copy, Debug, Default, PartialEq, bytemuck::Pod, bytemuck::Zeroable)]
-pub struct Conv3dParams {
-    /// input: C
-    pub clouds: u32,
-    /// input: R
-    pub res: u32,
-    /// input: I
-    pub inputs: u32,
-    /// input: O
-    pub outputs: u32,
-    /// input: 1 = ReLU
-    pub relu: u32,
-    pub _pad: [u32; 3],
+crate::gpu_struct! {
+    /// Mirrors `Conv3dParams` in the WGSL (tests/kernel_registry.rs checks it field by field).
+    #[derive(Clone, Copy, Debug, Default, PartialEq, bytemuck::Pod, bytemuck::Zeroable)]
+    pub struct Conv3dParams {
+        /// input: C
+        pub clouds: u32,
+        /// input: R
+        pub res: u32,
+        /// input: I
+        pub inputs: u32,
+        /// input: O
+        pub outputs: u32,
+        /// input: 1 = ReLU
+        pub relu: u32,
+        pub _pad: [u32; 3],
+    }
 }
 
 /// Errors unless the shape is one the kernels take.

@@ -18,16 +18,17 @@ pub fn kernels() -> [&'static Kernel; 1] {
     [&ELLIPSOID_SURFACE_KERNEL]
 }
 
-/// Mirrors `EllipsoidSurfaceParams` in the WGSL (a test checks the sizes agree).
-#[repr(C)]
-#[derive(Clone, Copy, Debug, Default, PartialEq, bytemuck::Pod, bytemuck::Zeroable)]
-pub struct EllipsoidSurfaceParams {
-    /// input: K
-    pub part_count: u32,
-    /// input: M
-    pub samples_per_part: u32,
-    pub _pad0: u32,
-    pub _pad1: u32,
+crate::gpu_struct! {
+    /// Mirrors `EllipsoidSurfaceParams` in the WGSL (tests/kernel_registry.rs checks it field by field).
+    #[derive(Clone, Copy, Debug, Default, PartialEq, bytemuck::Pod, bytemuck::Zeroable)]
+    pub struct EllipsoidSurfaceParams {
+        /// input: K
+        pub part_count: u32,
+        /// input: M
+        pub samples_per_part: u32,
+        pub _pad0: u32,
+        pub _pad1: u32,
+    }
 }
 
 /// `m` points spread evenly over the unit sphere (a Fibonacci lattice: deterministic, and

@@ -49,27 +49,29 @@ pub const FORMAT: &str = "stylenet-geometry-network-v1";
 /// Starting semi-axis of every predicted ellipsoid (a part of a unit-diagonal shape).
 pub const INITIAL_SCALE: f32 = 0.12;
 
-/// Mirrors `LinearParams` in the WGSL (a test checks the sizes agree).
-#[repr(C)]
-#[derive(Clone, Copy, Debug, Default, PartialEq, bytemuck::Pod, bytemuck::Zeroable)]
-pub struct LinearParams {
-    /// input: R
-    pub rows: u32,
-    /// input: I
-    pub inputs: u32,
-    /// input: O
-    pub outputs: u32,
-    /// input: 1 = ReLU
-    pub relu: u32,
+crate::gpu_struct! {
+    /// Mirrors `LinearParams` in the WGSL (tests/kernel_registry.rs checks it field by field).
+    #[derive(Clone, Copy, Debug, Default, PartialEq, bytemuck::Pod, bytemuck::Zeroable)]
+    pub struct LinearParams {
+        /// input: R
+        pub rows: u32,
+        /// input: I
+        pub inputs: u32,
+        /// input: O
+        pub outputs: u32,
+        /// input: 1 = ReLU
+        pub relu: u32,
+    }
 }
 
-/// Mirrors `ResidualParams` in the WGSL (a test checks the sizes agree).
-#[repr(C)]
-#[derive(Clone, Copy, Debug, Default, PartialEq, bytemuck::Pod, bytemuck::Zeroable)]
-pub struct ResidualParams {
-    /// input: L
-    pub len: u32,
-    pub _pad: [u32; 3],
+crate::gpu_struct! {
+    /// Mirrors `ResidualParams` in the WGSL (tests/kernel_registry.rs checks it field by field).
+    #[derive(Clone, Copy, Debug, Default, PartialEq, bytemuck::Pod, bytemuck::Zeroable)]
+    pub struct ResidualParams {
+        /// input: L
+        pub len: u32,
+        pub _pad: [u32; 3],
+    }
 }
 
 fn residual_params(gpu: &Gpu, len: usize) -> Result<wgpu::Buffer, GpuError> {
@@ -82,17 +84,18 @@ fn residual_params(gpu: &Gpu, len: usize) -> Result<wgpu::Buffer, GpuError> {
     ))
 }
 
-/// Mirrors `PoolParams` in the WGSL (a test checks the sizes agree).
-#[repr(C)]
-#[derive(Clone, Copy, Debug, Default, PartialEq, bytemuck::Pod, bytemuck::Zeroable)]
-pub struct PoolParams {
-    /// input: C
-    pub clouds: u32,
-    /// input: N
-    pub points: u32,
-    /// input: F
-    pub features: u32,
-    pub _pad0: u32,
+crate::gpu_struct! {
+    /// Mirrors `PoolParams` in the WGSL (tests/kernel_registry.rs checks it field by field).
+    #[derive(Clone, Copy, Debug, Default, PartialEq, bytemuck::Pod, bytemuck::Zeroable)]
+    pub struct PoolParams {
+        /// input: C
+        pub clouds: u32,
+        /// input: N
+        pub points: u32,
+        /// input: F
+        pub features: u32,
+        pub _pad0: u32,
+    }
 }
 
 fn count(what: &str, n: usize) -> Result<u32, GpuError> {

@@ -19,26 +19,27 @@ pub fn kernels() -> [&'static Kernel; 1] {
     [&SAMPLE_SURFACE_KERNEL]
 }
 
-/// Mirrors `SampleParams` in the WGSL (a test checks the sizes agree). One struct for the
-/// forward and backward passes.
-#[repr(C)]
-#[derive(Clone, Copy, Debug, Default, PartialEq, bytemuck::Pod, bytemuck::Zeroable)]
-pub struct SampleParams {
-    /// input: N
-    pub vertex_count: u32,
-    /// input: F
-    pub triangle_count: u32,
-    /// input: S
-    pub sample_count: u32,
-    /// input: RNG seed
-    pub seed: u32,
-    /// input: `area_cdf[F - 1]`
-    pub total_area: f32,
-    /// input: bits of the f32 `2^23 / S`, the largest contribution the backward's 64-bit fixed
-    /// point can add S times without overflow.
-    pub max_contribution_bits: u32,
-    pub _pad0: u32,
-    pub _pad1: u32,
+crate::gpu_struct! {
+    /// Mirrors `SampleParams` in the WGSL (tests/kernel_registry.rs checks it field by field). One struct for the
+    /// forward and backward passes.
+    #[derive(Clone, Copy, Debug, Default, PartialEq, bytemuck::Pod, bytemuck::Zeroable)]
+    pub struct SampleParams {
+        /// input: N
+        pub vertex_count: u32,
+        /// input: F
+        pub triangle_count: u32,
+        /// input: S
+        pub sample_count: u32,
+        /// input: RNG seed
+        pub seed: u32,
+        /// input: `area_cdf[F - 1]`
+        pub total_area: f32,
+        /// input: bits of the f32 `2^23 / S`, the largest contribution the backward's 64-bit fixed
+        /// point can add S times without overflow.
+        pub max_contribution_bits: u32,
+        pub _pad0: u32,
+        pub _pad1: u32,
+    }
 }
 
 impl SampleParams {

@@ -37,18 +37,19 @@ pub fn ellipsoid(centre: [f32; 3], quaternion: [f32; 4], log_scale: [f32; 3]) ->
     e
 }
 
-/// Mirrors `SkinningParams` in the WGSL (a test checks the sizes agree).
-#[repr(C)]
-#[derive(Clone, Copy, Debug, Default, PartialEq, bytemuck::Pod, bytemuck::Zeroable)]
-pub struct SkinningParams {
-    /// input: P
-    pub point_count: u32,
-    /// input: K
-    pub part_count: u32,
-    /// input: covariance scale
-    pub lambda: f32,
-    /// input: bits of the f32 2^23 / P (each accumulator slot gets at most P contributions)
-    pub max_contribution_bits: u32,
+crate::gpu_struct! {
+    /// Mirrors `SkinningParams` in the WGSL (tests/kernel_registry.rs checks it field by field).
+    #[derive(Clone, Copy, Debug, Default, PartialEq, bytemuck::Pod, bytemuck::Zeroable)]
+    pub struct SkinningParams {
+        /// input: P
+        pub point_count: u32,
+        /// input: K
+        pub part_count: u32,
+        /// input: covariance scale
+        pub lambda: f32,
+        /// input: bits of the f32 2^23 / P (each accumulator slot gets at most P contributions)
+        pub max_contribution_bits: u32,
+    }
 }
 
 impl SkinningParams {

@@ -30,15 +30,16 @@ pub fn kernels() -> [&'static Kernel; 1] {
     [&VOXEL_KERNEL]
 }
 
-/// Mirrors `GatherParams` in the WGSL (a test checks the sizes agree).
-#[repr(C)]
-#[derive(Clone, Copy, Debug, Default, PartialEq, bytemuck::Pod, bytemuck::Zeroable)]
-pub struct GatherParams {
-    /// input: R
-    pub rows: u32,
-    /// input: F / 4
-    pub features4: u32,
-    pub _pad: [u32; 2],
+crate::gpu_struct! {
+    /// Mirrors `GatherParams` in the WGSL (tests/kernel_registry.rs checks it field by field).
+    #[derive(Clone, Copy, Debug, Default, PartialEq, bytemuck::Pod, bytemuck::Zeroable)]
+    pub struct GatherParams {
+        /// input: R
+        pub rows: u32,
+        /// input: F / 4
+        pub features4: u32,
+        pub _pad: [u32; 2],
+    }
 }
 
 /// A sparse matrix in compressed rows: row r's entries are `offsets[r]..offsets[r + 1]`, each

@@ -24,17 +24,18 @@ pub fn identity_affines(part_count: usize) -> Vec<f32> {
     (0..part_count).flat_map(|_| one).collect()
 }
 
-/// Mirrors `WarpParams` in the WGSL (a test checks the sizes agree).
-#[repr(C)]
-#[derive(Clone, Copy, Debug, Default, PartialEq, bytemuck::Pod, bytemuck::Zeroable)]
-pub struct WarpParams {
-    /// input: P
-    pub point_count: u32,
-    /// input: K
-    pub part_count: u32,
-    /// input: bits of the f32 2^23 / P (each affine entry gets at most P contributions)
-    pub max_contribution_bits: u32,
-    pub _pad0: u32,
+crate::gpu_struct! {
+    /// Mirrors `WarpParams` in the WGSL (tests/kernel_registry.rs checks it field by field).
+    #[derive(Clone, Copy, Debug, Default, PartialEq, bytemuck::Pod, bytemuck::Zeroable)]
+    pub struct WarpParams {
+        /// input: P
+        pub point_count: u32,
+        /// input: K
+        pub part_count: u32,
+        /// input: bits of the f32 2^23 / P (each affine entry gets at most P contributions)
+        pub max_contribution_bits: u32,
+        pub _pad0: u32,
+    }
 }
 
 impl WarpParams {

@@ -5,6 +5,7 @@
 //! so what passes natively on lavapipe also fits a browser.
 
 mod kernel;
+pub mod layout;
 
 pub use kernel::Kernel;
 

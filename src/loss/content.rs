@@ -12,19 +12,20 @@ pub fn kernels() -> [&'static Kernel; 1] {
     [&CONTENT_LOSS_KERNEL]
 }
 
-/// Mirrors `ContentParams` in content_loss.wgsl (a test checks the sizes agree).
-#[repr(C)]
-#[derive(Clone, Copy, Debug, Default, PartialEq, bytemuck::Pod, bytemuck::Zeroable)]
-pub struct ContentParams {
-    /// input: h * w of the tap
-    pub pixels: u32,
-    pub channels: u32,
-    /// input: forward: the index written in the losses buffer
-    pub slot: u32,
-    pub _pad0: u32,
-    /// input: backward: d(total)/d(this loss)
-    pub dloss: f32,
-    pub _pad1: [u32; 3],
+crate::gpu_struct! {
+    /// Mirrors `ContentParams` in content_loss.wgsl (tests/kernel_registry.rs checks it field by field).
+    #[derive(Clone, Copy, Debug, Default, PartialEq, bytemuck::Pod, bytemuck::Zeroable)]
+    pub struct ContentParams {
+        /// input: h * w of the tap
+        pub pixels: u32,
+        pub channels: u32,
+        /// input: forward: the index written in the losses buffer
+        pub slot: u32,
+        pub _pad0: u32,
+        /// input: backward: d(total)/d(this loss)
+        pub dloss: f32,
+        pub _pad1: [u32; 3],
+    }
 }
 
 fn check(features: &GpuMap, target: &GpuMap, weights: &GpuMap) -> Result<ContentParams, GpuError> {

@@ -15,32 +15,34 @@ pub fn kernels() -> [&'static Kernel; 2] {
     [&COMPOSITE_KERNEL, &MASK_WEIGHTS_KERNEL]
 }
 
-/// Mirrors `CompositeParams` in composite.wgsl (a test checks the sizes agree).
-#[repr(C)]
-#[derive(Clone, Copy, Debug, Default, PartialEq, bytemuck::Pod, bytemuck::Zeroable)]
-pub struct CompositeParams {
-    /// input: H * W
-    pub pixels: u32,
-    /// input: the image's channels
-    pub channels: u32,
-    pub _pad: [u32; 2],
+crate::gpu_struct! {
+    /// Mirrors `CompositeParams` in composite.wgsl (tests/kernel_registry.rs checks it field by field).
+    #[derive(Clone, Copy, Debug, Default, PartialEq, bytemuck::Pod, bytemuck::Zeroable)]
+    pub struct CompositeParams {
+        /// input: H * W
+        pub pixels: u32,
+        /// input: the image's channels
+        pub channels: u32,
+        pub _pad: [u32; 2],
+    }
 }
 
-/// Mirrors `MaskWeightsParams` in mask_weights.wgsl (a test checks the sizes agree).
-#[repr(C)]
-#[derive(Clone, Copy, Debug, Default, PartialEq, bytemuck::Pod, bytemuck::Zeroable)]
-pub struct MaskWeightsParams {
-    /// input: W of the full-resolution masks
-    pub in_width: u32,
-    /// input: the tap's size (H / factor, W / factor)
-    pub out_height: u32,
-    pub out_width: u32,
-    pub factor: u32,
-    /// input: the tap's channels (the weights sum to 1 / channels)
-    pub channels: u32,
-    /// input: 1 multiply by the target mask's footprint
-    pub use_target: u32,
-    pub _pad: [u32; 2],
+crate::gpu_struct! {
+    /// Mirrors `MaskWeightsParams` in mask_weights.wgsl (tests/kernel_registry.rs checks it field by field).
+    #[derive(Clone, Copy, Debug, Default, PartialEq, bytemuck::Pod, bytemuck::Zeroable)]
+    pub struct MaskWeightsParams {
+        /// input: W of the full-resolution masks
+        pub in_width: u32,
+        /// input: the tap's size (H / factor, W / factor)
+        pub out_height: u32,
+        pub out_width: u32,
+        pub factor: u32,
+        /// input: the tap's channels (the weights sum to 1 / channels)
+        pub channels: u32,
+        /// input: 1 multiply by the target mask's footprint
+        pub use_target: u32,
+        pub _pad: [u32; 2],
+    }
 }
 
 fn masked(

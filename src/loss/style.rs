@@ -15,20 +15,21 @@ pub fn kernels() -> [&'static Kernel; 2] {
     [&STYLE_LOSS_KERNEL, &STYLE_LOSS_BACKWARD_KERNEL]
 }
 
-/// Mirrors `StyleParams` in style_loss.wgsl and style_loss_backward.wgsl (a test checks).
-#[repr(C)]
-#[derive(Clone, Copy, Debug, Default, PartialEq, bytemuck::Pod, bytemuck::Zeroable)]
-pub struct StyleParams {
-    /// input: h * w of the tap
-    pub pixels: u32,
-    /// input: C (the Gram is C x C)
-    pub channels: u32,
-    /// input: style_loss_forward: the index written in the losses buffer
-    pub slot: u32,
-    pub _pad0: u32,
-    /// input: backward: d(total)/d(this loss)
-    pub dloss: f32,
-    pub _pad1: [u32; 3],
+crate::gpu_struct! {
+    /// Mirrors `StyleParams` in style_loss.wgsl and style_loss_backward.wgsl (a test checks).
+    #[derive(Clone, Copy, Debug, Default, PartialEq, bytemuck::Pod, bytemuck::Zeroable)]
+    pub struct StyleParams {
+        /// input: h * w of the tap
+        pub pixels: u32,
+        /// input: C (the Gram is C x C)
+        pub channels: u32,
+        /// input: style_loss_forward: the index written in the losses buffer
+        pub slot: u32,
+        pub _pad0: u32,
+        /// input: backward: d(total)/d(this loss)
+        pub dloss: f32,
+        pub _pad1: [u32; 3],
+    }
 }
 
 fn params(features: &GpuMap, weights: &GpuMap) -> Result<StyleParams, GpuError> {

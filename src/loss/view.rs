@@ -42,6 +42,8 @@ pub struct ColourStats {
 const COLOUR_MIN_COVERAGE: f32 = 0.5;
 /// The standard deviation's floor in its gradient (a flat colour has none to follow).
 const COLOUR_STD_EPS: f32 = 1e-4;
+/// The distances' floor in their gradients (at the target the term has none).
+const COLOUR_NORM_EPS: f32 = 1e-6;
 
 /// CIELAB / 100 of an sRGB-encoded colour, and its Jacobian `j[lab channel][rgb channel]`.
 /// Values outside [0, 1] follow the curves' own formulas (the decode's linear piece below
@@ -133,8 +135,9 @@ impl ColourStats {
     }
 }
 
-/// The colour term: `sum_c (mean_c - T.mean_c)^2 + (std_c - T.std_c)^2` of the views'
-/// `ColourStats` (CIELAB / 100) against `target`, and its gradient with respect to `rgba`
+/// The colour term: `|mean - T.mean| + |std - T.std|` (Euclidean norms over the three channels,
+/// as the ablation's judge measures colour) of the views' `ColourStats` (CIELAB / 100) against
+/// `target`, and its gradient with respect to `rgba`
 /// (premultiplied; alpha's 0). Coverage is taken as given (the renderer's gradient to it is
 /// not followed).
 pub fn colour_loss_and_grad(
@@ -147,15 +150,14 @@ pub fn colour_loss_and_grad(
     if stats.weight <= 0.0 {
         return (0.0, grad);
     }
-    let mut loss = 0.0;
-    let mut dmean = [0.0f32; 3];
-    let mut dstd = [0.0f32; 3];
-    for c in 0..3 {
-        let (dm, ds) = (stats.mean[c] - target.mean[c], stats.std[c] - target.std[c]);
-        loss += dm * dm + ds * ds;
-        dmean[c] = 2.0 * dm;
-        dstd[c] = 2.0 * ds / stats.std[c].max(COLOUR_STD_EPS);
-    }
+    let dm: [f32; 3] = std::array::from_fn(|c| stats.mean[c] - target.mean[c]);
+    let ds: [f32; 3] = std::array::from_fn(|c| stats.std[c] - target.std[c]);
+    let norm = |v: [f32; 3]| (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
+    let (nm, ns) = (norm(dm), norm(ds));
+    let loss = nm + ns;
+    let dmean: [f32; 3] = std::array::from_fn(|c| dm[c] / nm.max(COLOUR_NORM_EPS));
+    let dstd: [f32; 3] =
+        std::array::from_fn(|c| ds[c] / ns.max(COLOUR_NORM_EPS) / stats.std[c].max(COLOUR_STD_EPS));
     // With l = lab(u), u = p / m and weights m: d mean / d l_i = m_i / W, d std / d l_i =
     // m_i (l_i - mean) / (W std); d l_i / d u_i is the conversion's Jacobian and d u_i / d p_i
     // = 1 / m_i.

@@ -30,25 +30,26 @@ pub const ANTIALIAS: Kernel = crate::kernel!("render/antialias", 64);
 /// Default fixed-point scale of the position gradients (same range as rasterize's).
 pub const ANTIALIAS_GRAD_SCALE: f32 = CLIP_GRAD_SCALE;
 
-/// Mirrors `struct AntialiasParams` in shaders/render/antialias.wgsl.
-#[repr(C)]
-#[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
-pub struct AntialiasParams {
-    /// input: V
-    pub views: u32,
-    /// input: N
-    pub vertices: u32,
-    /// input: F
-    pub triangles: u32,
-    /// input: W
-    pub width: u32,
-    /// input: H
-    pub height: u32,
-    /// input: C, channels of the colour
-    pub channels: u32,
-    /// input: fixed-point scale of the position gradients
-    pub grad_scale: f32,
-    pub _pad: u32,
+crate::gpu_struct! {
+    /// Mirrors `struct AntialiasParams` in shaders/render/antialias.wgsl.
+    #[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
+    pub struct AntialiasParams {
+        /// input: V
+        pub views: u32,
+        /// input: N
+        pub vertices: u32,
+        /// input: F
+        pub triangles: u32,
+        /// input: W
+        pub width: u32,
+        /// input: H
+        pub height: u32,
+        /// input: C, channels of the colour
+        pub channels: u32,
+        /// input: fixed-point scale of the position gradients
+        pub grad_scale: f32,
+        pub _pad: u32,
+    }
 }
 
 /// Edge adjacency [F, 3] over welded vertex ids: for edge i (corners i and i + 1) of each

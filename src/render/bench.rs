@@ -5,20 +5,21 @@
 use crate::gpu::{Gpu, GpuError};
 use crate::render::rasterize::RasterShape;
 
-/// Mirrors `struct RasterPipelineParams` in shaders/render/raster_pipeline.wgsl.
-#[repr(C)]
-#[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
-pub struct RasterPipelineParams {
-    /// input: V
-    pub views: u32,
-    /// input: N
-    pub vertices: u32,
-    /// input: F
-    pub triangles: u32,
-    pub _pad: u32,
+crate::gpu_struct! {
+    /// Mirrors `struct RasterPipelineParams` in shaders/render/raster_pipeline.wgsl.
+    #[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
+    pub struct RasterPipelineParams {
+        /// input: V
+        pub views: u32,
+        /// input: N
+        pub vertices: u32,
+        /// input: F
+        pub triangles: u32,
+        pub _pad: u32,
+    }
 }
 
-const SOURCE: &str = include_str!(concat!(
+pub const SOURCE: &str = include_str!(concat!(
     env!("CARGO_MANIFEST_DIR"),
     "/shaders/render/raster_pipeline.wgsl"
 ));

@@ -98,15 +98,16 @@ pub fn normalize_transform(mesh: &Mesh) -> Mat4 {
     Mat4::from_scale(Vec3::splat(scale)) * Mat4::from_translation(-(lo + hi) * 0.5)
 }
 
-/// Mirrors `struct CameraParams` in shaders/render/camera.wgsl.
-#[repr(C)]
-#[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
-pub struct CameraParams {
-    /// input: V
-    pub views: u32,
-    /// input: N
-    pub vertices: u32,
-    pub _pad: [u32; 2],
+crate::gpu_struct! {
+    /// Mirrors `struct CameraParams` in shaders/render/camera.wgsl.
+    #[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
+    pub struct CameraParams {
+        /// input: V
+        pub views: u32,
+        /// input: N
+        pub vertices: u32,
+        pub _pad: [u32; 2],
+    }
 }
 
 pub const CAMERA: Kernel = crate::kernel!("render/camera", 64);

@@ -4,15 +4,16 @@
 
 use crate::gpu::{Gpu, GpuError, Kernel};
 
-/// Mirrors `struct FixedParams` in shaders/render/fixed_point.wgsl.
-#[repr(C)]
-#[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
-pub struct FixedParams {
-    /// input: number of elements
-    pub count: u32,
-    /// input: 1 / the scale the sums were accumulated with
-    pub inv_scale: f32,
-    pub _pad: [u32; 2],
+crate::gpu_struct! {
+    /// Mirrors `struct FixedParams` in shaders/render/fixed_point.wgsl.
+    #[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
+    pub struct FixedParams {
+        /// input: number of elements
+        pub count: u32,
+        /// input: 1 / the scale the sums were accumulated with
+        pub inv_scale: f32,
+        pub _pad: [u32; 2],
+    }
 }
 
 pub const FIXED_POINT: Kernel = crate::kernel!("render/fixed_point", 64);

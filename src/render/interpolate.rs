@@ -17,25 +17,26 @@ pub const ATTR_GRAD_SCALE: f32 = 65536.0;
 
 pub const INTERPOLATE: Kernel = crate::kernel!("render/interpolate", 64);
 
-/// Mirrors `struct InterpolateParams` in shaders/render/interpolate.wgsl.
-#[repr(C)]
-#[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
-pub struct InterpolateParams {
-    /// input: V
-    pub views: u32,
-    /// input: N
-    pub vertices: u32,
-    /// input: F
-    pub triangles: u32,
-    /// input: W
-    pub width: u32,
-    /// input: H
-    pub height: u32,
-    /// input: A, attributes per vertex
-    pub attributes: u32,
-    /// input: fixed-point scale of the attribute gradient accumulators
-    pub grad_scale: f32,
-    pub _pad: u32,
+crate::gpu_struct! {
+    /// Mirrors `struct InterpolateParams` in shaders/render/interpolate.wgsl.
+    #[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
+    pub struct InterpolateParams {
+        /// input: V
+        pub views: u32,
+        /// input: N
+        pub vertices: u32,
+        /// input: F
+        pub triangles: u32,
+        /// input: W
+        pub width: u32,
+        /// input: H
+        pub height: u32,
+        /// input: A, attributes per vertex
+        pub attributes: u32,
+        /// input: fixed-point scale of the attribute gradient accumulators
+        pub grad_scale: f32,
+        pub _pad: u32,
+    }
 }
 
 fn params(shape: RasterShape, attributes: u32, grad_scale: f32) -> Result<InterpolateParams, GpuError> {

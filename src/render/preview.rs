@@ -21,7 +21,7 @@ use wgpu::util::DeviceExt;
 use crate::gpu::{Gpu, GpuError};
 use crate::mesh::{AlphaMode, Image, Mesh, Sampler, Wrap};
 
-const SHADER: &str = include_str!(concat!(
+pub const SHADER: &str = include_str!(concat!(
     env!("CARGO_MANIFEST_DIR"),
     "/shaders/render/preview.wgsl"
 ));
@@ -111,30 +111,33 @@ impl OrbitCamera {
     }
 }
 
-/// One vertex as the pipeline reads it: 32 bytes, matching the WGSL vertex inputs.
-#[repr(C)]
-#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
-struct Vertex {
-    position: [f32; 3],
-    normal: [f32; 3],
-    uv: [f32; 2],
+crate::gpu_struct! {
+    /// One vertex as the pipeline reads it: 32 bytes, matching the WGSL vertex inputs.
+    #[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+    pub(crate) struct Vertex {
+        position: [f32; 3],
+        normal: [f32; 3],
+        uv: [f32; 2],
+    }
 }
 
-/// Mirrors WGSL `FrameUniforms` (96 bytes); `min_binding_size` makes wgpu check the sizes agree.
-#[repr(C)]
-#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
-struct FrameUniforms {
-    view_proj: [[f32; 4]; 4],
-    eye: [f32; 4],
-    flags: [f32; 4],
+crate::gpu_struct! {
+    /// Mirrors WGSL `FrameUniforms` (96 bytes); `min_binding_size` makes wgpu check the sizes agree.
+    #[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+    pub(crate) struct FrameUniforms {
+        view_proj: [[f32; 4]; 4],
+        eye: [f32; 4],
+        flags: [f32; 4],
+    }
 }
 
-/// Mirrors WGSL `MaterialUniforms` (32 bytes).
-#[repr(C)]
-#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
-struct MaterialUniforms {
-    base_color_factor: [f32; 4],
-    alpha: [f32; 4],
+crate::gpu_struct! {
+    /// Mirrors WGSL `MaterialUniforms` (32 bytes).
+    #[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+    pub(crate) struct MaterialUniforms {
+        base_color_factor: [f32; 4],
+        alpha: [f32; 4],
+    }
 }
 
 /// One primitive's draw: a range of the index buffer and the material bind group it uses.

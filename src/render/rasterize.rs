@@ -136,23 +136,24 @@ fn binned_sizes(gpu: &Gpu, shape: RasterShape) -> [u64; 4] {
     ]
 }
 
-/// Mirrors `struct RasterParams` in shaders/render/rasterize.wgsl; shared by every entry.
-#[repr(C)]
-#[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
-pub struct RasterParams {
-    /// input: V
-    pub views: u32,
-    /// input: N (vertices per view)
-    pub vertices: u32,
-    /// input: F
-    pub triangles: u32,
-    /// input: W
-    pub width: u32,
-    /// input: H
-    pub height: u32,
-    /// input: fixed-point scale of the backward accumulators
-    pub grad_scale: f32,
-    pub _pad: [u32; 2],
+crate::gpu_struct! {
+    /// Mirrors `struct RasterParams` in shaders/render/rasterize.wgsl; shared by every entry.
+    #[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
+    pub struct RasterParams {
+        /// input: V
+        pub views: u32,
+        /// input: N (vertices per view)
+        pub vertices: u32,
+        /// input: F
+        pub triangles: u32,
+        /// input: W
+        pub width: u32,
+        /// input: H
+        pub height: u32,
+        /// input: fixed-point scale of the backward accumulators
+        pub grad_scale: f32,
+        pub _pad: [u32; 2],
+    }
 }
 
 /// The sizes one rasterization works with.

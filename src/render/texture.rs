@@ -17,25 +17,26 @@ pub const TEXTURE_GRAD_SCALE: f32 = 65536.0;
 
 pub const TEXTURE: Kernel = crate::kernel!("render/texture", 64);
 
-/// Mirrors `struct TextureParams` in shaders/render/texture.wgsl.
-#[repr(C)]
-#[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
-pub struct TextureParams {
-    /// input: P, pixels sampled
-    pub pixels: u32,
-    /// input: Wt
-    pub width: u32,
-    /// input: Ht
-    pub height: u32,
-    /// input: C
-    pub channels: u32,
-    /// input: wrap along u (0 repeat, 1 mirrored repeat, 2 clamp to edge)
-    pub wrap_s: u32,
-    /// input: wrap along v
-    pub wrap_t: u32,
-    /// input: fixed-point scale of the texel gradient accumulators
-    pub grad_scale: f32,
-    pub _pad: u32,
+crate::gpu_struct! {
+    /// Mirrors `struct TextureParams` in shaders/render/texture.wgsl.
+    #[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
+    pub struct TextureParams {
+        /// input: P, pixels sampled
+        pub pixels: u32,
+        /// input: Wt
+        pub width: u32,
+        /// input: Ht
+        pub height: u32,
+        /// input: C
+        pub channels: u32,
+        /// input: wrap along u (0 repeat, 1 mirrored repeat, 2 clamp to edge)
+        pub wrap_s: u32,
+        /// input: wrap along v
+        pub wrap_t: u32,
+        /// input: fixed-point scale of the texel gradient accumulators
+        pub grad_scale: f32,
+        pub _pad: u32,
+    }
 }
 
 /// The sizes and sampler of one texture op.

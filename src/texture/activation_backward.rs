@@ -13,15 +13,16 @@ pub fn kernels() -> [&'static Kernel; 1] {
     [&ACTIVATION_BACKWARD_KERNEL]
 }
 
-/// Mirrors `ActivationParams` in activation_backward.wgsl (a test checks the sizes agree).
-#[repr(C)]
-#[derive(Clone, Copy, Debug, Default, PartialEq, bytemuck::Pod, bytemuck::Zeroable)]
-pub struct ActivationParams {
-    /// input: H * W * C
-    pub values: u32,
-    /// input: 0 none, 1 relu, 2 relu6, 3 sigmoid
-    pub activation: u32,
-    pub _pad: [u32; 2],
+crate::gpu_struct! {
+    /// Mirrors `ActivationParams` in activation_backward.wgsl (tests/kernel_registry.rs checks it field by field).
+    #[derive(Clone, Copy, Debug, Default, PartialEq, bytemuck::Pod, bytemuck::Zeroable)]
+    pub struct ActivationParams {
+        /// input: H * W * C
+        pub values: u32,
+        /// input: 0 none, 1 relu, 2 relu6, 3 sigmoid
+        pub activation: u32,
+        pub _pad: [u32; 2],
+    }
 }
 
 /// Records `dy *= activation'(.)` in place, from `y` (the activation's output, same shape).

@@ -198,37 +198,38 @@ const COLANES_ROW: u32 = 40;
 /// The uniform weights binding: `array<vec4<f32>, 4096>`, WebGPU's 64 KiB uniform limit.
 const COLANES_UNIFORM_BYTES: u64 = 65_536;
 
-/// Mirrors `ConvParams` in conv_common.wgsl (a test checks the sizes agree).
-#[repr(C)]
-#[derive(Clone, Copy, Debug, Default, PartialEq, bytemuck::Pod, bytemuck::Zeroable)]
-pub struct ConvParams {
-    /// input: physical input rows (before the x2 upsample)
-    pub in_height: u32,
-    pub in_width: u32,
-    pub in_channels: u32,
-    /// input: output size (also sets the bottom/right padding)
-    pub out_height: u32,
-    pub out_width: u32,
-    pub out_channels: u32,
-    pub kernel: u32,
-    pub stride: u32,
-    pub pad_top: u32,
-    pub pad_left: u32,
-    /// input: 1 reflect, 0 zeros
-    pub reflect: u32,
-    /// input: 1 nearest x2 before the pad
-    pub upsample: u32,
-    /// input: 0 none, 1 relu, 2 relu6, 3 sigmoid
-    pub activation: u32,
-    /// input: output channels of the weight layout (padded to 4 tiled, 8 co-lanes)
-    pub weight_channels: u32,
-    /// input: co-lanes pixel tiles across
-    pub tiles_x: u32,
-    /// input: co-lanes 8-channel blocks; tiled 4-channel groups
-    pub co_blocks: u32,
-    /// input: 1 makes the entries with a `stats_out` binding write each tile's norm statistics
-    pub stats: u32,
-    pub pad: [u32; 3],
+crate::gpu_struct! {
+    /// Mirrors `ConvParams` in conv_common.wgsl (tests/kernel_registry.rs checks it field by field).
+    #[derive(Clone, Copy, Debug, Default, PartialEq, bytemuck::Pod, bytemuck::Zeroable)]
+    pub struct ConvParams {
+        /// input: physical input rows (before the x2 upsample)
+        pub in_height: u32,
+        pub in_width: u32,
+        pub in_channels: u32,
+        /// input: output size (also sets the bottom/right padding)
+        pub out_height: u32,
+        pub out_width: u32,
+        pub out_channels: u32,
+        pub kernel: u32,
+        pub stride: u32,
+        pub pad_top: u32,
+        pub pad_left: u32,
+        /// input: 1 reflect, 0 zeros
+        pub reflect: u32,
+        /// input: 1 nearest x2 before the pad
+        pub upsample: u32,
+        /// input: 0 none, 1 relu, 2 relu6, 3 sigmoid
+        pub activation: u32,
+        /// input: output channels of the weight layout (padded to 4 tiled, 8 co-lanes)
+        pub weight_channels: u32,
+        /// input: co-lanes pixel tiles across
+        pub tiles_x: u32,
+        /// input: co-lanes 8-channel blocks; tiled 4-channel groups
+        pub co_blocks: u32,
+        /// input: 1 makes the entries with a `stats_out` binding write each tile's norm statistics
+        pub stats: u32,
+        pub _pad: [u32; 3],
+    }
 }
 
 /// Variants of the dense conv; each gives the reference's result within f32 rounding (tests

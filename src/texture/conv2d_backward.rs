@@ -41,50 +41,52 @@ pub fn kernels() -> [&'static Kernel; 2] {
     [&CONV2D_BACKWARD_KERNEL, &DEPTHWISE_CONV2D_BACKWARD_KERNEL]
 }
 
-/// Mirrors `DepthwiseBackwardParams` in depthwise_conv2d_backward.wgsl (a test checks).
-#[repr(C)]
-#[derive(Clone, Copy, Debug, Default, PartialEq, bytemuck::Pod, bytemuck::Zeroable)]
-pub struct DepthwiseBackwardParams {
-    /// input: dx's rows and columns (the layer's input)
-    pub in_height: u32,
-    pub in_width: u32,
-    pub channels: u32,
-    /// input: dy's rows and columns
-    pub out_height: u32,
-    pub out_width: u32,
-    pub kernel: u32,
-    pub stride: u32,
-    pub pad_top: u32,
-    pub pad_left: u32,
-    pub _pad: [u32; 3],
+crate::gpu_struct! {
+    /// Mirrors `DepthwiseBackwardParams` in depthwise_conv2d_backward.wgsl (a test checks).
+    #[derive(Clone, Copy, Debug, Default, PartialEq, bytemuck::Pod, bytemuck::Zeroable)]
+    pub struct DepthwiseBackwardParams {
+        /// input: dx's rows and columns (the layer's input)
+        pub in_height: u32,
+        pub in_width: u32,
+        pub channels: u32,
+        /// input: dy's rows and columns
+        pub out_height: u32,
+        pub out_width: u32,
+        pub kernel: u32,
+        pub stride: u32,
+        pub pad_top: u32,
+        pub pad_left: u32,
+        pub _pad: [u32; 3],
+    }
 }
 
-/// Mirrors `ConvBackwardParams` in conv2d_backward.wgsl (a test checks the sizes agree).
-#[repr(C)]
-#[derive(Clone, Copy, Debug, Default, PartialEq, bytemuck::Pod, bytemuck::Zeroable)]
-pub struct ConvBackwardParams {
-    /// input: the layer's physical input rows (before the x2 upsample)
-    pub in_height: u32,
-    pub in_width: u32,
-    /// input: dilate: dy's channels; fold: the layer input's channels
-    pub channels: u32,
-    /// input: 1 the layer upsampled x2 before its pad
-    pub upsample: u32,
-    /// input: 1 reflect, 0 zeros
-    pub reflect: u32,
-    pub pad_top: u32,
-    pub pad_left: u32,
-    /// input: rows and columns of the padded gradient (the transposed conv's output)
-    pub grad_height: u32,
-    pub grad_width: u32,
-    /// input: dilate: the layer's stride
-    pub stride: u32,
-    /// input: dilate, rgb_s2: dy's rows and columns
-    pub src_height: u32,
-    pub src_width: u32,
-    /// input: rgb_s2: dy's channels
-    pub src_channels: u32,
-    pub _pad: [u32; 3],
+crate::gpu_struct! {
+    /// Mirrors `ConvBackwardParams` in conv2d_backward.wgsl (tests/kernel_registry.rs checks it field by field).
+    #[derive(Clone, Copy, Debug, Default, PartialEq, bytemuck::Pod, bytemuck::Zeroable)]
+    pub struct ConvBackwardParams {
+        /// input: the layer's physical input rows (before the x2 upsample)
+        pub in_height: u32,
+        pub in_width: u32,
+        /// input: dilate: dy's channels; fold: the layer input's channels
+        pub channels: u32,
+        /// input: 1 the layer upsampled x2 before its pad
+        pub upsample: u32,
+        /// input: 1 reflect, 0 zeros
+        pub reflect: u32,
+        pub pad_top: u32,
+        pub pad_left: u32,
+        /// input: rows and columns of the padded gradient (the transposed conv's output)
+        pub grad_height: u32,
+        pub grad_width: u32,
+        /// input: dilate: the layer's stride
+        pub stride: u32,
+        /// input: dilate, rgb_s2: dy's rows and columns
+        pub src_height: u32,
+        pub src_width: u32,
+        /// input: rgb_s2: dy's channels
+        pub src_channels: u32,
+        pub _pad: [u32; 3],
+    }
 }
 
 /// One frozen conv layer's backward: the transposed conv (as a forward `GpuConv`) and the

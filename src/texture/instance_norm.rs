@@ -27,25 +27,26 @@ pub fn kernels() -> [&'static Kernel; 1] {
     [&INSTANCE_NORM_KERNEL]
 }
 
-/// Mirrors `NormParams` in instance_norm.wgsl (a test checks the sizes agree).
-#[repr(C)]
-#[derive(Clone, Copy, Debug, Default, PartialEq, bytemuck::Pod, bytemuck::Zeroable)]
-pub struct NormParams {
-    /// input: H * W
-    pub pixels: u32,
-    /// input: C
-    pub channels: u32,
-    /// input: D, the style code's length
-    pub style_dim: u32,
-    /// input: 0 none, 1 relu, 2 relu6, 3 sigmoid
-    pub activation: u32,
-    /// input: 1 adds the skip map after the activation
-    pub has_skip: u32,
-    pub epsilon: f32,
-    /// input: pixels per statistics block (forward only; the last block may be shorter)
-    pub block_pixels: u32,
-    /// input: statistics blocks per channel (forward only)
-    pub blocks: u32,
+crate::gpu_struct! {
+    /// Mirrors `NormParams` in instance_norm.wgsl (tests/kernel_registry.rs checks it field by field).
+    #[derive(Clone, Copy, Debug, Default, PartialEq, bytemuck::Pod, bytemuck::Zeroable)]
+    pub struct NormParams {
+        /// input: H * W
+        pub pixels: u32,
+        /// input: C
+        pub channels: u32,
+        /// input: D, the style code's length
+        pub style_dim: u32,
+        /// input: 0 none, 1 relu, 2 relu6, 3 sigmoid
+        pub activation: u32,
+        /// input: 1 adds the skip map after the activation
+        pub has_skip: u32,
+        pub epsilon: f32,
+        /// input: pixels per statistics block (forward only; the last block may be shorter)
+        pub block_pixels: u32,
+        /// input: statistics blocks per channel (forward only)
+        pub blocks: u32,
+    }
 }
 
 /// Pixels per statistics block at least: enough work per workgroup to hide its set-up and the

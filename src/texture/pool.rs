@@ -11,15 +11,16 @@ pub fn kernels() -> [&'static Kernel; 1] {
     [&POOL_KERNEL]
 }
 
-/// Mirrors `PoolParams` in pool.wgsl (a test checks the sizes agree).
-#[repr(C)]
-#[derive(Clone, Copy, Debug, Default, PartialEq, bytemuck::Pod, bytemuck::Zeroable)]
-pub struct PoolParams {
-    /// input: H * W
-    pub pixels: u32,
-    /// input: C
-    pub channels: u32,
-    pub _pad: [u32; 2],
+crate::gpu_struct! {
+    /// Mirrors `PoolParams` in pool.wgsl (tests/kernel_registry.rs checks it field by field).
+    #[derive(Clone, Copy, Debug, Default, PartialEq, bytemuck::Pod, bytemuck::Zeroable)]
+    pub struct PoolParams {
+        /// input: H * W
+        pub pixels: u32,
+        /// input: C
+        pub channels: u32,
+        pub _pad: [u32; 2],
+    }
 }
 
 /// [H, W, C] -> [1, 1, C], the mean over pixels.

@@ -198,13 +198,3 @@ pub fn checked_module(kernel: &stylenet::gpu::Kernel, subgroups: bool) -> naga::
     }
     module
 }
-
-/// The size naga gives the WGSL struct `name`, if the module declares it (params structs are
-/// mirrored in Rust as #[repr(C)], and the two must agree).
-pub fn wgsl_struct_size(module: &naga::Module, name: &str) -> Option<usize> {
-    module
-        .types
-        .iter()
-        .find(|(_, t)| t.name.as_deref() == Some(name))
-        .map(|(_, t)| t.inner.size(module.to_ctx()) as usize)
-}
