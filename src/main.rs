@@ -224,7 +224,7 @@ struct StageArgs {
     /// Weight of the style term (Gram matrices against renders of the target).
     #[arg(long, value_name = "W", default_value_t = stylenet::pipeline::LossWeights::default().style)]
     style_weight: f32,
-    /// Weight of the colour term (mean and spread of the renders' colour against the target's).
+    /// Weight of the colour term (CIELAB mean and spread of the renders against the target's).
     #[arg(long, value_name = "W", default_value_t = stylenet::pipeline::LossWeights::default().colour)]
     colour_weight: f32,
     /// Weight of the geometric fit loss in the joint objective (fit mode).

@@ -57,7 +57,7 @@ pub const MAX_TEXTURE_STRENGTH: f32 = 1.0;
 
 /// The joint objective: `content * L_content + style * L_style + colour * L_colour + fit *
 /// L_fit` (DESIGN 2.3: beta, gamma, and the fit loss unweighted; the colour term is ours:
-/// `loss::view::colour_loss_and_grad`, weight 20 from the tuning pairs of
+/// `loss::view::colour_loss_and_grad`, weight 5 from the tuning pairs of
 /// docs/finetune-ablation.md).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct LossWeights {
@@ -67,9 +67,11 @@ pub struct LossWeights {
     pub fit: f32,
 }
 
-/// The colour term's weight: on the tuning pairs it brings the result's colour statistics
-/// closer to the target's than the feed-forward texture's without holding back the style term.
-pub const COLOUR_WEIGHT: f32 = 20.0;
+/// The colour term's weight (the term is CIELAB / 100 distances since session 11): on the
+/// tuning pairs of docs/finetune-ablation.md 5 kept the judge's colour distance no worse than
+/// the feed-forward texture's on all three, where the squared form at weights 20 and 60 let it
+/// rise on one.
+pub const COLOUR_WEIGHT: f32 = 5.0;
 
 impl Default for LossWeights {
     fn default() -> Self {
@@ -420,10 +422,10 @@ async fn finetune_stage(
 }
 
 /// How far above the feed-forward texture's a kept fine-tuning step's colour term may go, as a
-/// share of it. At 0 the tuning pair ClearcoatWicker -> GlassHurricaneCandleHolder kept its
-/// first step although later ones were closer to the target in the judge's CIELAB colour
-/// (the sRGB term and the judge's Lab distance disagree at this scale).
-pub const COLOUR_TOLERANCE: f32 = 0.25;
+/// share of it. Session 10 allowed 25% because the sRGB term and the judge's CIELAB distance
+/// disagreed; with the term in CIELAB a step may not take the colours further from the
+/// target's at all.
+pub const COLOUR_TOLERANCE: f32 = 0.0;
 
 /// Views and tile side of `style_from_renders`' mosaic (2 x 2 tiles make the predictor's
 /// 256^2 input).
