@@ -89,6 +89,27 @@ pub const MIN_GAIN: f32 = 0.002;
 /// Progress: after step `step` of `steps`, the loss of the renders that step saw.
 pub type OnStep<'a> = dyn FnMut(u32, u32, f32) -> bool + 'a;
 
+/// What `finetune_joint_observed` shows its observer after each step judged: the step, its
+/// loss and named terms, and what that step rendered (for a preview of the result as it is
+/// being fine-tuned).
+pub struct StepView<'a> {
+    /// `step` of `steps` (0 = the feed-forward texture judged).
+    pub step: u32,
+    pub steps: u32,
+    /// The objective of the renders this step saw (perceptual terms plus the fit loss).
+    pub loss: f32,
+    /// Its named terms (`ViewLoss` terms, then "fit" with the geometry path).
+    pub terms: &'a [(&'static str, f32)],
+    /// The texture this step rendered, [H, W, 3] at the working size.
+    pub texture: &'a FeatureMap,
+    /// The positions this step rendered (the source warped by the current affines, in the
+    /// mesh's space); None without the geometry path (the mesh's own positions).
+    pub positions: Option<&'a [[f32; 3]]>,
+}
+
+/// Progress with what each step rendered; returning false cancels.
+pub type OnStepView<'a> = dyn FnMut(&StepView<'_>) -> bool + 'a;
+
 /// What the fine-tuning did.
 #[derive(Clone, Debug, serde::Serialize)]
 pub struct FinetuneReport {
@@ -202,9 +223,7 @@ pub async fn finetune_texture<L: ViewLoss>(
     Ok((texture, report))
 }
 
-/// `finetune_texture`, and with `geometry` (the fit of `mesh`'s source) the geometry path too:
-/// the renders then show the source warped by the current affines (`mesh`'s own positions are
-/// not used), and the best step's affines come back as well.
+/// `finetune_joint_observed` reporting only step, steps and loss.
 #[allow(clippy::too_many_arguments)]
 pub async fn finetune_joint<L: ViewLoss>(
     gpu: &Gpu,
@@ -215,9 +234,43 @@ pub async fn finetune_joint<L: ViewLoss>(
     content: &FeatureMap,
     code: &[f32],
     loss: &mut L,
-    mut geometry: Option<&mut JointGeometry<'_>>,
+    geometry: Option<&mut JointGeometry<'_>>,
     options: &FinetuneOptions,
     on_step: &mut OnStep<'_>,
+) -> Result<(FeatureMap, FinetuneReport, Option<Vec<f32>>), GpuError> {
+    finetune_joint_observed(
+        gpu,
+        net,
+        trainer,
+        mesh,
+        index,
+        content,
+        code,
+        loss,
+        geometry,
+        options,
+        &mut |v: &StepView<'_>| on_step(v.step, v.steps, v.loss),
+    )
+    .await
+}
+
+/// `finetune_texture`, and with `geometry` (the fit of `mesh`'s source) the geometry path too:
+/// the renders then show the source warped by the current affines (`mesh`'s own positions are
+/// not used), and the best step's affines come back as well. `on_step` sees each step judged
+/// (`StepView`).
+#[allow(clippy::too_many_arguments)]
+pub async fn finetune_joint_observed<L: ViewLoss>(
+    gpu: &Gpu,
+    net: &GpuStyleNet,
+    trainer: &GpuTransformTrainer,
+    mesh: &Mesh,
+    index: usize,
+    content: &FeatureMap,
+    code: &[f32],
+    loss: &mut L,
+    mut geometry: Option<&mut JointGeometry<'_>>,
+    options: &FinetuneOptions,
+    on_step: &mut OnStepView<'_>,
 ) -> Result<(FeatureMap, FinetuneReport, Option<Vec<f32>>), GpuError> {
     if index >= mesh.images.len() {
         return Err(GpuError::Limit(format!(
@@ -301,13 +354,25 @@ pub async fn finetune_joint<L: ViewLoss>(
                 _ => true,
             };
             let accepted = best.as_ref().is_none_or(|(b, _, _)| total < *b) && colour_kept;
+            let mut shown = terms.clone();
+            if geometry.is_some() {
+                shown.push(("fit", fit_loss));
+            }
+            let view = StepView {
+                step,
+                steps: options.steps,
+                loss: total,
+                terms: &shown,
+                texture: &texture,
+                positions: geometry.is_some().then_some(positions),
+            };
+            if !on_step(&view) {
+                return Err(GpuError::Cancelled);
+            }
             if accepted {
                 best = Some((total, texture, geometry.as_deref().map(|g| g.affines().to_vec())));
                 report.best_step = step;
                 report.best_terms = named();
-            }
-            if !on_step(step, options.steps, total) {
-                return Err(GpuError::Cancelled);
             }
             report.last_step = step;
             if step == options.steps || stalled(&report.losses, options.patience, options.min_gain) {

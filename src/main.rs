@@ -304,6 +304,8 @@ impl StageArgs {
                 fit: self.fit_weight,
             },
             texture_strength: self.texture_strength,
+            // The CLI shows no previews.
+            preview_every: 0,
         }
     }
 }

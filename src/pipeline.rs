@@ -9,8 +9,8 @@
 //! through the renders (`Outcome::notes` says so).
 
 use crate::error::Error;
-use crate::finetune::{finetune_joint, render_as_is, FinetuneOptions, Finetuner};
-use crate::geometry::fit::{fit_async, FitParams, FitState, FitTrace};
+use crate::finetune::{finetune_joint_observed, render_as_is, FinetuneOptions, Finetuner, StepView};
+use crate::geometry::fit::{fit_async_observed, FitParams, FitState, FitTrace};
 use crate::geometry::joint::{JointGeometry, JOINT_GEOMETRY_LR};
 use crate::gpu::{Gpu, GpuError};
 use crate::loss::view::PerceptualViewLoss;
@@ -50,6 +50,10 @@ pub struct Options {
     /// terms' weights scaled by T. At 1 (the default) the source's code is not computed and the
     /// result is the full restyle.
     pub texture_strength: f32,
+    /// During fine-tuning, a `Progress::Preview` of the result every this many steps (0: none;
+    /// each costs a copy of the mesh and a resize of the texture). The geometric stage's
+    /// preview is reported whatever this says (it is the result as it stands, no copy).
+    pub preview_every: u32,
 }
 
 /// The largest `Options::texture_strength` (the target's style in full).
@@ -97,6 +101,7 @@ impl Default for Options {
             size: DEFAULT_SIZE,
             weights: LossWeights::default(),
             texture_strength: MAX_TEXTURE_STRENGTH,
+            preview_every: 0,
         }
     }
 }
@@ -206,14 +211,33 @@ pub enum GeometryInit {
 /// Progress of a run, reported after each unit of work. Returning false from the callback
 /// cancels the run (it then fails with `GpuError::Cancelled`).
 #[derive(Clone, Copy, Debug)]
-pub enum Progress {
+pub enum Progress<'a> {
+    /// The work before `stage`'s steps ("geometry": sampling both shapes, fitting their parts;
+    /// "texture": the style code; "finetune": renders of the result and the target), `done` of
+    /// `of` parts of it (reported with done = 0 before the first), `what` saying what it is.
+    Prepare {
+        stage: &'static str,
+        what: &'static str,
+        done: u32,
+        of: u32,
+    },
     /// After geometry step `step` of `steps`, with that step's loss.
     Geometry { step: u32, steps: u32, loss: f32 },
     /// `done` of `of` source images restyled (reported once before the first, with done = 0).
     Texture { done: usize, of: usize },
     /// After fine-tuning step `step` of `steps` (0 = the feed-forward texture judged), with
-    /// the perceptual loss of the renders that step saw.
-    Finetune { step: u32, steps: u32, loss: f32 },
+    /// the objective of the renders that step saw and its named terms (the perceptual terms,
+    /// then "fit" with the geometry path; `FinetuneReport::step_terms`).
+    Finetune {
+        step: u32,
+        steps: u32,
+        loss: f32,
+        terms: &'a [(&'static str, f32)],
+    },
+    /// The result as it stands, for a preview: after the geometric stage (the warped source),
+    /// and during fine-tuning every `Options::preview_every` steps (that step's texture on that
+    /// step's shape; its normals are the geometric stage's).
+    Preview { mesh: &'a Mesh },
 }
 
 /// The texture stage's style: the predictor's input (an image already prepared: resized to
@@ -353,6 +377,17 @@ async fn finetune_stage(
         (image.width, image.height),
     );
     let content = crate::texture::stylize::content_input(image, Some(&grid), options.size)?;
+    let mut prepared = |done: u32| {
+        on_progress(Progress::Prepare {
+            stage: "finetune",
+            what: "rendering the result and the target",
+            done,
+            of: 3,
+        })
+    };
+    if !prepared(0) {
+        return Err(GpuError::Cancelled.into());
+    }
     let fopts = FinetuneOptions {
         steps: options.finetune_steps,
         rig: CameraRig::orbit(options.views, 1.6, 45.0),
@@ -368,7 +403,15 @@ async fn finetune_stage(
     // of the unwarped source do not even line up with the warped shape's.
     let content_mesh = &outcome.mesh;
     let (content_rgba, content_coverage) = render_as_is(gpu, content_mesh, &fopts).await?;
+    if !prepared(1) {
+        return Err(GpuError::Cancelled.into());
+    }
+    crate::gpu::yield_now().await;
     let (style_rgba, style_coverage) = render_as_is(gpu, target, &fopts).await?;
+    if !prepared(2) {
+        return Err(GpuError::Cancelled.into());
+    }
+    crate::gpu::yield_now().await;
     let mut loss = PerceptualViewLoss::new(
         gpu,
         &finetuner.weights,
@@ -390,7 +433,33 @@ async fn finetune_stage(
     let mut geometry = fit
         .map(|f| JointGeometry::new(f, source, JOINT_GEOMETRY_LR).map(|g| g.with_fit_weight(w.fit)))
         .transpose()?;
-    let (texture, report, affines) = finetune_joint(
+    if !prepared(3) {
+        return Err(GpuError::Cancelled.into());
+    }
+    let every = options.preview_every;
+    let base = &outcome.mesh;
+    let mut on_step = |v: &StepView<'_>| {
+        let (step, steps, loss, terms) = (v.step, v.steps, v.loss, v.terms);
+        if !on_progress(Progress::Finetune {
+            step,
+            steps,
+            loss,
+            terms,
+        }) {
+            return false;
+        }
+        // Not after the last step: the result itself comes next.
+        if every == 0 || step % every != 0 || step >= steps {
+            return true;
+        }
+        let mut mesh = base.clone();
+        mesh.images[index] = crate::texture::stylize::resized_into(v.texture, image);
+        if let Some(p) = v.positions {
+            mesh.positions = p.to_vec();
+        }
+        on_progress(Progress::Preview { mesh: &mesh })
+    };
+    let (texture, report, affines) = finetune_joint_observed(
         gpu,
         net,
         &finetuner.trainer,
@@ -401,7 +470,7 @@ async fn finetune_stage(
         &mut loss,
         geometry.as_mut(),
         &fopts,
-        &mut |step, steps, loss| on_progress(Progress::Finetune { step, steps, loss }),
+        &mut on_step,
     )
     .await?;
     outcome.mesh.images[index] = crate::texture::stylize::resized_into(&texture, image);
@@ -557,10 +626,29 @@ pub async fn run(
             GeometryInit::Fit => options.fit.total_steps(),
             GeometryInit::Network { .. } => options.fit.steps,
         };
-        let mut on_step = |step, loss| on_progress(Progress::Geometry { step, steps, loss });
+        let what = "sampling both shapes and fitting their parts";
+        // One callback, reached by the step and the preparation reports alike.
+        let report = std::cell::RefCell::new(&mut *on_progress);
+        let prepare = |done, of| {
+            (report.borrow_mut())(Progress::Prepare {
+                stage: "geometry",
+                what,
+                done,
+                of,
+            })
+        };
+        if !prepare(0, crate::geometry::fit::PREPARE_PARTS) {
+            return Err(GpuError::Cancelled.into());
+        }
+        crate::gpu::yield_now().await;
+        let mut on_step = |step, loss| (report.borrow_mut())(Progress::Geometry { step, steps, loss });
         let (warped, trace, mode) = match options.geometry_init {
             GeometryInit::Fit => {
-                let (state, t) = fit_async(gpu, source, target, options.fit, &mut on_step).await?;
+                let (state, t) =
+                    fit_async_observed(gpu, source, target, options.fit, &mut on_step, &mut |done, of| {
+                        prepare(done, of)
+                    })
+                    .await?;
                 let m = state.warp(source).await?;
                 outcome.field = Some(crate::geometry::field::WarpField::Parts {
                     norm: state.norm,
@@ -596,6 +684,9 @@ pub async fn run(
         let mut report = GeometryReport::new(&options.fit, &trace);
         report.mode = mode;
         outcome.geometry = Some(report);
+        if !on_progress(Progress::Preview { mesh: &outcome.mesh }) {
+            return Err(GpuError::Cancelled.into());
+        }
     }
     if options.texture {
         match style {
@@ -604,6 +695,20 @@ pub async fn run(
                 let net = net.ok_or_else(|| {
                     Error::usage("the texture stage needs the style network: load its weights first")
                 })?;
+                let strength = options.texture_strength;
+                let parts = if strength != MAX_TEXTURE_STRENGTH { 2 } else { 1 };
+                let mut prepared = |done| {
+                    on_progress(Progress::Prepare {
+                        stage: "texture",
+                        what: "the style code of the target's texture",
+                        done,
+                        of: parts,
+                    })
+                };
+                if !prepared(0) {
+                    return Err(GpuError::Cancelled.into());
+                }
+                crate::gpu::yield_now().await;
                 if let Some(model) = style.palette_model.take() {
                     style.input = style_from_renders(gpu, &model)
                         .await
@@ -612,15 +717,18 @@ pub async fn run(
                     outcome.notes.push(PALETTE_TARGET_NOTE.into());
                 }
                 outcome.warnings.extend(style.warnings);
-                if !on_progress(Progress::Texture { done: 0, of: 1 }) {
+                let mut code = style_code(gpu, net, &style.input).await?;
+                if !prepared(1) {
                     return Err(GpuError::Cancelled.into());
                 }
                 crate::gpu::yield_now().await;
-                let mut code = style_code(gpu, net, &style.input).await?;
-                let strength = options.texture_strength;
                 if strength != MAX_TEXTURE_STRENGTH {
                     let own = source_style_code(gpu, net, source, source_name).await?;
                     blend_codes(&mut code, &own, strength);
+                    if !prepared(2) {
+                        return Err(GpuError::Cancelled.into());
+                    }
+                    crate::gpu::yield_now().await;
                 }
                 let mut cancelled = false;
                 let (images, reports, warnings) =

@@ -58,6 +58,17 @@ struct Model {
     document: Option<Rc<io::Source>>,
     /// A result's warp, which export applies to joints, pivots and morph targets.
     field: Option<crate::geometry::field::WarpField>,
+    /// A fit-mode result's kept fit, from which `set_result_strength` re-warps it.
+    rewarp: Option<Rc<Rewarp>>,
+}
+
+/// What re-warping a result at another geometry strength needs: the source (unwarped), and
+/// the part field the run ended with (strength 1), in the source's normalized frame.
+struct Rewarp {
+    source: Mesh,
+    norm: crate::geometry::fit::Normalization,
+    ellipsoids: Vec<f32>,
+    affines: Vec<f32>,
 }
 
 impl Model {
@@ -96,6 +107,12 @@ pub struct Viewer {
     /// The model a finished stylize made, moved into the result slot by the next call that
     /// looks at it (the run's future cannot reach the Viewer itself; see the module comment).
     finished: Rc<RefCell<Option<Model>>>,
+    /// The result as a running stylize has it so far (after the geometric stage, during
+    /// fine-tuning), which the result preview shows while the run lasts; dropped when it ends.
+    live: Rc<RefCell<Option<Model>>>,
+    /// Bumped whenever the result slot's model stops being current (a new input, a new run),
+    /// so a re-warp that finishes later does not bring back a stale result.
+    result_generation: Rc<Cell<u32>>,
     /// The texture style network, once the page has handed over its weights.
     style_net: Option<Rc<GpuStyleNet>>,
     /// The joint stage's training mode and loss weights, made with the style network.
@@ -178,6 +195,8 @@ impl Viewer {
             slots,
             run: Rc::new(RunFlags::default()),
             finished: Rc::new(RefCell::new(None)),
+            live: Rc::new(RefCell::new(None)),
+            result_generation: Rc::new(Cell::new(0)),
             style_net: None,
             finetuner: None,
         })
@@ -262,10 +281,12 @@ impl Viewer {
     /// stage; needs `set_style_weights`), and resolves to the result's summary once the result
     /// slot holds it. `options` is a JSON object (each key optional): {"parts": 1..16,
     /// "steps", "points", "seed", "geometry": bool, "texture": bool, "size": texture working
-    /// size}. `on_progress(step, steps, loss, phase)` is called after every geometry step
-    /// (phase "geometry") and every restyled image (phase "texture", loss NaN). Rejects with
-    /// an Error named "AbortError" after `cancel()`, with the error otherwise; the inputs and
-    /// the previous result are kept either way.
+    /// size}. `on_progress(step, steps, loss, phase, extra)` is called as `run_stages` says,
+    /// and with phase "preview" (step and steps those of the phase it comes from) once the
+    /// result preview (`draw("result")` while the run lasts) shows a newer state of the
+    /// result: after the geometric stage and every `PAGE_PREVIEW_EVERY` fine-tuning steps.
+    /// Rejects with an Error named "AbortError" after `cancel()`, with the error otherwise;
+    /// the inputs and the previous result are kept either way (the live preview is dropped).
     pub fn stylize(
         &mut self,
         options: &str,
@@ -288,14 +309,29 @@ impl Viewer {
         } else {
             None
         };
-        let (gpu, renderer, run, finished) = (
+        let (gpu, renderer, run, finished, live) = (
             self.gpu.clone(),
             self.renderer.clone(),
             self.run.clone(),
             self.finished.clone(),
+            self.live.clone(),
         );
+        self.result_generation
+            .set(self.result_generation.get().wrapping_add(1));
         run.start();
         Ok(wasm_bindgen_futures::future_to_promise(async move {
+            let show = |mesh: &Mesh| -> Result<(), JsError> {
+                let model = make_model(
+                    &gpu,
+                    &renderer.borrow(),
+                    mesh.clone(),
+                    "result",
+                    serde_json::Value::Null,
+                    Vec::new(),
+                )?;
+                *live.borrow_mut() = Some(model);
+                Ok(())
+            };
             let outcome = run_stages(
                 &gpu,
                 net.as_deref(),
@@ -305,13 +341,108 @@ impl Viewer {
                 &params,
                 &run,
                 &on_progress,
+                Some(&show),
             )
             .await;
             run.finish();
-            let (mesh, details, warnings, field) = outcome?;
+            live.borrow_mut().take();
+            let (mesh, mut details, warnings, field) = outcome?;
+            let rewarp = match &field {
+                Some(crate::geometry::field::WarpField::Parts {
+                    norm,
+                    ellipsoids,
+                    affines,
+                }) => {
+                    details["geometry_strength"] = serde_json::json!(1.0);
+                    Some(Rc::new(Rewarp {
+                        source,
+                        norm: *norm,
+                        ellipsoids: ellipsoids.clone(),
+                        affines: affines.clone(),
+                    }))
+                }
+                _ => None,
+            };
             let mut model = make_model(&gpu, &renderer.borrow(), mesh, "result", details, warnings)?;
             model.document = document;
             model.field = field;
+            model.rewarp = rewarp;
+            let summary = to_js(&model.info)?;
+            *finished.borrow_mut() = Some(model);
+            Ok(summary)
+        }))
+    }
+
+    /// True when the result can be re-warped at another geometry strength without refitting
+    /// (`set_result_strength`): a fit-mode result of the geometric stage.
+    pub fn result_has_strength(&mut self) -> bool {
+        self.adopt_finished();
+        self.slots[RESULT]
+            .model
+            .as_ref()
+            .is_some_and(|m| m.rewarp.is_some())
+    }
+
+    /// Re-warps the result from the fit its run kept, at geometry `strength` (0 = the
+    /// source's shape, 1 = the fit, up to `geometry::strength::MAX_STRENGTH` exaggerated; each
+    /// part's affine interpolated in polar form, `geometry::strength`): the result preview,
+    /// its summary (`details.geometry_strength`) and `export_result_glb` then give that shape,
+    /// with the run's texture. Resolves to the new summary (no refit: one warp of the source's
+    /// vertices on the GPU). Refused while a stylize runs; a result replaced meanwhile (a new
+    /// input or run) is left as it is, resolving to null.
+    pub fn set_result_strength(&mut self, strength: f32) -> Result<js_sys::Promise, JsValue> {
+        self.run.refuse_while_running()?;
+        let max = crate::geometry::strength::MAX_STRENGTH;
+        if !(0.0..=max).contains(&strength) {
+            return Err(with_kind(
+                js_error(format!(
+                    "geometry strength {strength}: use 0 (the source's shape) to {max}"
+                )),
+                "usage",
+            ));
+        }
+        self.adopt_finished();
+        let model = self.slots[RESULT]
+            .model
+            .as_ref()
+            .ok_or_else(|| js_error("no result yet: run Stylize first"))?;
+        let rewarp = model.rewarp.clone().ok_or_else(|| {
+            js_error("this result has no kept fit to re-warp (its geometric stage did not run in fit mode)")
+        })?;
+        let (mut mesh, mut info, document) = (model.mesh.clone(), model.info.clone(), model.document.clone());
+        let (gpu, renderer, finished) = (self.gpu.clone(), self.renderer.clone(), self.finished.clone());
+        let (generation, current) = (self.result_generation.get(), self.result_generation.clone());
+        Ok(wasm_bindgen_futures::future_to_promise(async move {
+            let affines =
+                crate::geometry::strength::at_strength(&rewarp.affines, &rewarp.ellipsoids, strength);
+            let warped = crate::geometry::fit::warp_mesh(
+                &gpu,
+                &rewarp.source,
+                &rewarp.norm,
+                &rewarp.ellipsoids,
+                &affines,
+            )
+            .await
+            .map_err(|e| with_kind(js_error(format!("re-warping the result: {e}")), "gpu"))?;
+            if current.get() != generation {
+                return Ok(JsValue::NULL);
+            }
+            mesh.positions = warped.positions;
+            mesh.normals = warped.normals;
+            info["details"]["geometry_strength"] = serde_json::json!(strength);
+            let details = info["details"].clone();
+            let warnings = info["warnings"]
+                .as_array()
+                .map(|w| w.iter().filter_map(|v| v.as_str().map(String::from)).collect())
+                .unwrap_or_default();
+            let mut model = make_model(&gpu, &renderer.borrow(), mesh, "result", details, warnings)?;
+            model.document = document;
+            model.field = Some(crate::geometry::field::WarpField::Parts {
+                norm: rewarp.norm,
+                ellipsoids: rewarp.ellipsoids.clone(),
+                affines,
+            });
+            model.rewarp = Some(rewarp);
             let summary = to_js(&model.info)?;
             *finished.borrow_mut() = Some(model);
             Ok(summary)
@@ -351,8 +482,13 @@ impl Viewer {
         self.adopt_finished();
         let camera = orbit_camera(yaw, pitch, zoom, pan_x, pan_y);
         let mut renderer = self.renderer.borrow_mut();
+        let mut live = self.live.borrow_mut();
         let slot = &mut self.slots[index];
-        let Some(model) = &mut slot.model else {
+        let shown = match (index, live.as_mut()) {
+            (RESULT, Some(preview)) => Some(preview),
+            _ => slot.model.as_mut(),
+        };
+        let Some(model) = shown else {
             return Ok(());
         };
         if wireframe {
@@ -389,8 +525,10 @@ impl Viewer {
         self.adopt_finished();
         let camera = orbit_camera(yaw, pitch, zoom, pan_x, pan_y);
         let mut renderer = self.renderer.borrow_mut();
+        let mut live = self.live.borrow_mut();
         let [source, _, result] = &mut self.slots;
-        let (Some(left), Some(right)) = (&mut source.model, &mut result.model) else {
+        let right = live.as_mut().or(result.model.as_mut());
+        let (Some(left), Some(right)) = (source.model.as_mut(), right) else {
             return Ok(());
         };
         if wireframe {
@@ -486,6 +624,8 @@ impl Viewer {
     }
 
     fn clear_result(&mut self) {
+        self.result_generation
+            .set(self.result_generation.get().wrapping_add(1));
         self.finished.borrow_mut().take();
         self.slots[RESULT].model = None;
     }
@@ -520,6 +660,7 @@ fn make_model(
         info,
         document: None,
         field: None,
+        rewarp: None,
     })
 }
 
@@ -699,10 +840,21 @@ fn abort_error() -> JsValue {
     e.into()
 }
 
-/// The stages of a stylize (`pipeline::run`), calling `on_progress(step, steps, loss, phase)`
-/// after every geometry step (phase "geometry") and restyled image (phase "texture", loss NaN),
-/// and stopping at the next of those once `run.cancel` is set. A throwing `on_progress` stops
-/// the run with its error. Returns the result, the details its summary shows, and warnings.
+/// The fine-tuning steps between two previews of the result during a page run (each costs a
+/// copy of the mesh, a resize of the texture and an upload; on SwiftShader a fine-tuning step
+/// of the page's light rig takes seconds, so every other step keeps the preview current).
+const PAGE_PREVIEW_EVERY: u32 = 2;
+
+/// The stages of a stylize (`pipeline::run`), calling `on_progress(step, steps, loss, phase,
+/// extra)` after every unit of work: phase "preparation" (`step` of `steps` parts of the work
+/// before a stage's steps, loss NaN, extra `{ stage, detail }`: the stage it prepares and
+/// what it does), "geometry" (each step), "texture" (each restyled image, loss NaN) and
+/// "finetune" (each step judged, from 0 = the feed-forward texture; extra `{ terms }`: the
+/// objective's named terms, e.g. content, style, colour, fit). With `preview`, the result as
+/// it stands (`Progress::Preview`) goes to it, then `on_progress` is called with phase
+/// "preview" and the step of the phase it came from. Stops at the next report once
+/// `run.cancel` is set; a throwing `on_progress` stops the run with its error. Returns the
+/// result, the details its summary shows, and warnings.
 #[allow(clippy::too_many_arguments)]
 async fn run_stages(
     gpu: &Gpu,
@@ -713,6 +865,7 @@ async fn run_stages(
     params: &RunParams,
     run: &RunFlags,
     on_progress: &js_sys::Function,
+    preview: Option<&dyn Fn(&Mesh) -> Result<(), JsError>>,
 ) -> Result<
     (
         Mesh,
@@ -727,32 +880,70 @@ async fn run_stages(
     } else {
         Err(String::new())
     };
-    let (geometry, texture) = (JsValue::from_str("geometry"), JsValue::from_str("texture"));
     let mut callback_error = None;
-    let mut on_step = |p: Progress| {
-        let args = match p {
-            Progress::Geometry { step, steps, loss } => {
-                Array::of4(&step.into(), &steps.into(), &loss.into(), &geometry)
-            }
-            Progress::Texture { done, of } => Array::of4(
-                &(done as u32).into(),
-                &(of as u32).into(),
-                &f32::NAN.into(),
-                &texture,
-            ),
-            Progress::Finetune { step, steps, loss } => Array::of4(
-                &step.into(),
-                &steps.into(),
-                &loss.into(),
-                &JsValue::from_str("finetune"),
-            ),
+    // The step and steps of the last report, which a preview's report repeats.
+    let mut last = (0u32, 0u32);
+    let mut on_step = |p: Progress<'_>| {
+        let extra = js_sys::Object::new();
+        let set = |key: &str, value: &JsValue| {
+            // Setting a property on a fresh plain object cannot fail.
+            let _ = js_sys::Reflect::set(&extra, &JsValue::from_str(key), value);
         };
+        let (step, steps, loss, phase) = match p {
+            Progress::Prepare {
+                stage,
+                what,
+                done,
+                of,
+            } => {
+                set("stage", &JsValue::from_str(stage));
+                set("detail", &JsValue::from_str(what));
+                (done, of, f32::NAN, "preparation")
+            }
+            Progress::Geometry { step, steps, loss } => (step, steps, loss, "geometry"),
+            Progress::Texture { done, of } => (done as u32, of as u32, f32::NAN, "texture"),
+            Progress::Finetune {
+                step,
+                steps,
+                loss,
+                terms,
+            } => {
+                let named = js_sys::Object::new();
+                for (name, value) in terms {
+                    let _ = js_sys::Reflect::set(
+                        &named,
+                        &JsValue::from_str(name),
+                        &JsValue::from_f64(*value as f64),
+                    );
+                }
+                set("terms", &named);
+                (step, steps, loss, "finetune")
+            }
+            Progress::Preview { mesh } => {
+                let Some(show) = preview else {
+                    return !run.cancel.get();
+                };
+                if let Err(e) = show(mesh) {
+                    callback_error = Some(JsValue::from(e));
+                    return false;
+                }
+                (last.0, last.1, f32::NAN, "preview")
+            }
+        };
+        last = (step, steps);
+        let args = Array::of5(
+            &step.into(),
+            &steps.into(),
+            &loss.into(),
+            &JsValue::from_str(phase),
+            &extra,
+        );
         if let Err(e) = on_progress.apply(&JsValue::NULL, &args) {
             callback_error = Some(e);
             return false;
         }
         if run.panic_for_tests.replace(false) {
-            panic!("panic requested by the page's test hook, at {p:?}");
+            panic!("panic requested by the page's test hook, at {phase} {step}/{steps}");
         }
         !run.cancel.get()
     };
@@ -769,6 +960,7 @@ async fn run_stages(
         size: params.size,
         weights: pipeline::LossWeights::default(),
         texture_strength: params.texture_strength,
+        preview_every: if preview.is_some() { PAGE_PREVIEW_EVERY } else { 0 },
     };
     let names = ["the source", "the target"];
     let outcome = pipeline::run(
@@ -1050,6 +1242,7 @@ impl Stylizer {
                 &params,
                 &run,
                 &on_progress,
+                None,
             )
             .await;
             run.finish();

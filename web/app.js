@@ -3,9 +3,14 @@
 // drew, data-loaded-source / data-loaded-target naming the model each preview shows,
 // data-demo-ms and data-load-ms-<slot> with timings; data-stylize ("running", "done",
 // "cancelled", "failed"), data-stylize-step, data-loss-points, data-stylize-ms and
-// data-steps-per-second for the last run; data-draws-<slot> counts each preview's draws.
+// data-steps-per-second for the last run; data-draws-<slot> counts each preview's draws;
+// data-phases lists the phases the last run reported, data-loss-series the loss plot's series
+// and their points, data-previews the live result previews (by the phase they came from);
+// data-geometry-strength the strength the result shows, data-strength-applied how many re-warps
+// finished. window.stylenetProgress holds the last run's progress reports.
 // The module is imported dynamically so that a fresh instance can replace one that crashed.
 import { DEFAULT_VIEW, attachOrbit } from './orbit.js';
+import { progressClock } from './stylenet.js';
 
 const MODULE = './pkg/stylenet.js';
 
@@ -22,6 +27,8 @@ const syncEl = document.getElementById('view-sync');
 const wireframeEl = document.getElementById('view-wireframe');
 const compareEl = document.getElementById('view-compare');
 const splitEl = document.getElementById('compare-split');
+const strengthEl = document.getElementById('geometry-strength');
+const strengthValueEl = document.getElementById('geometry-strength-value');
 // The settings form's inputs: locked while a run uses them.
 const optionEls = [...document.querySelectorAll('#controls .options input, #controls .options select')];
 
@@ -327,6 +334,44 @@ function showResult(info, glb = null) {
   compareEl.disabled = !info;
   updateCompare();
   updateDownload();
+  updateStrength();
+}
+
+// The geometry-strength slider works on a fit-mode result, outside a run.
+function updateStrength() {
+  strengthEl.disabled = !resultGlb || !!run || !viewer?.result_has_strength();
+  strengthValueEl.textContent = Number(strengthEl.value).toFixed(2);
+}
+
+// Re-warps the result at the slider's strength from the fit its run kept (no refit), one at a
+// time: a drag that moves on while one is in flight applies only its latest value. Once none
+// is pending, the result is exported again so Download saves what the preview shows.
+let strengthJob = null;
+let strengthWanted = null;
+function applyStrength() {
+  strengthWanted = Number(strengthEl.value);
+  strengthValueEl.textContent = strengthWanted.toFixed(2);
+  strengthJob ??= (async () => {
+    try {
+      let info = null;
+      while (strengthWanted !== null) {
+        const s = strengthWanted;
+        strengthWanted = null;
+        info = (await viewer.set_result_strength(s)) ?? null;
+        if (!info) return; // replaced meanwhile (a new input or run)
+        document.body.dataset.geometryStrength = String(s);
+        requestDraw('result');
+      }
+      showResult(info, viewer.export_result_glb());
+      document.body.dataset.strengthApplied = String(Number(document.body.dataset.strengthApplied ?? 0) + 1);
+    } catch (e) {
+      if (isCrash(e)) loadFiles(null, [], `the stylizer crashed (${message(e)})`);
+      else showStatus(`error: geometry strength: ${message(e)}`, true);
+    } finally {
+      strengthJob = null;
+    }
+  })();
+  return strengthJob;
 }
 
 // The compare controls and overlay follow the checkbox and the split.
@@ -358,6 +403,8 @@ function describeResult(info, bytes) {
   } else {
     lines.push(`texture: ${t ?? 'kept'}`);
   }
+  const s = info.details?.geometry_strength;
+  if (Number.isFinite(s) && s !== 1) lines.push(`geometry strength ${s.toFixed(2)} (re-warped from the fit)`);
   const f = info.details?.finetune;
   if (f && typeof f === 'object' && f.losses?.length) {
     const best = f.losses[f.best_step];
@@ -414,8 +461,22 @@ async function ensureStyleWeights() {
   viewer.set_style_weights(predict, transform);
 }
 
-// The loss per step as a polyline, scaled to the range seen so far.
-function drawLossPlot(losses, steps) {
+// The loss plot's series: the geometric fit's loss, then fine-tuning's objective and each of
+// its named terms, each in its own colour. Geometry keeps the accent colour.
+const SERIES_COLOURS = {
+  geometry: '#6aa7ff',
+  'fine-tuning': '#e6e6e6',
+  content: '#f0a04b',
+  style: '#e5689a',
+  colour: '#7bc96f',
+  fit: '#b48cf0',
+};
+const seriesColour = (name) => SERIES_COLOURS[name] ?? '#e5d36b';
+
+// Every phase's losses per step: the geometry segment (its `steps`) then the fine-tuning one
+// (`finetuneSteps` + 1 judged), side by side; each series scaled to its own range (their
+// magnitudes differ by orders), with a legend giving first -> last.
+function drawLossPlot(plot) {
   const ctx = lossPlotEl.getContext('2d');
   const dpr = window.devicePixelRatio || 1;
   const w = Math.round(lossPlotEl.clientWidth * dpr) || lossPlotEl.width;
@@ -426,24 +487,66 @@ function drawLossPlot(losses, steps) {
   }
   ctx.fillStyle = '#1c1f26';
   ctx.fillRect(0, 0, w, h);
-  ctx.font = `${11 * dpr}px system-ui, sans-serif`;
+  ctx.font = `${10 * dpr}px system-ui, sans-serif`;
   ctx.fillStyle = '#9aa3b2';
-  const finite = losses.filter(Number.isFinite);
-  if (finite.length === 0) {
+  const entries = Object.entries(plot.series).filter(([, values]) => values.some(Number.isFinite));
+  document.body.dataset.lossSeries = entries.map(([name, values]) => `${name}:${values.length}`).join(',');
+  if (entries.length === 0) {
     ctx.fillText('loss per step', 6 * dpr, 14 * dpr);
     return;
   }
-  const lo = Math.min(...finite);
-  const hi = Math.max(...finite);
   const pad = 6 * dpr;
-  const x = (i) => pad + ((w - 2 * pad) * i) / Math.max(1, steps - 1);
-  const y = (v) => h - pad - ((h - 2 * pad - 14 * dpr) * (v - lo)) / Math.max(1e-12, hi - lo);
-  ctx.strokeStyle = '#6aa7ff';
-  ctx.lineWidth = 1.5 * dpr;
-  ctx.beginPath();
-  losses.forEach((v, i) => (i === 0 ? ctx.moveTo(x(i), y(v)) : ctx.lineTo(x(i), y(v))));
-  ctx.stroke();
-  ctx.fillText(`loss ${finite[0].toFixed(4)} → ${finite[finite.length - 1].toFixed(4)}  (step ${losses.length})`, pad, 14 * dpr);
+  const legendRows = Math.ceil(entries.length / 2);
+  const top = pad + legendRows * 12 * dpr;
+  const g = plot.steps ?? 0;
+  const f = plot.finetuneSteps === null ? 0 : plot.finetuneSteps + 1;
+  const units = Math.max(1, g + f);
+  const geometryWidth = ((w - 2 * pad) * g) / units;
+  // Where step i of a series falls: its phase's segment, split into its steps.
+  const x = (name, i) =>
+    name === 'geometry'
+      ? pad + (geometryWidth * i) / Math.max(1, g - 1)
+      : pad + geometryWidth + ((w - 2 * pad - geometryWidth) * i) / Math.max(1, f - 1);
+  if (g > 0 && f > 0) {
+    ctx.fillStyle = '#3a404d';
+    ctx.fillRect(Math.round(pad + geometryWidth), top, dpr, h - top - pad);
+  }
+  entries.forEach(([name, values], n) => {
+    const finite = values.filter(Number.isFinite);
+    const lo = Math.min(...finite);
+    const hi = Math.max(...finite);
+    const y = (v) => h - pad - ((h - pad - top) * (v - lo)) / Math.max(1e-12, hi - lo);
+    ctx.strokeStyle = seriesColour(name);
+    ctx.lineWidth = (name === 'geometry' ? 1.5 : 1.25) * dpr;
+    ctx.beginPath();
+    values.forEach((v, i) => (i === 0 ? ctx.moveTo(x(name, i), y(v)) : ctx.lineTo(x(name, i), y(v))));
+    if (values.length === 1) ctx.lineTo(x(name, 0) + 3 * dpr, y(values[0]));
+    ctx.stroke();
+    const digits = Math.abs(finite[0]) >= 100 ? 1 : 4;
+    ctx.fillStyle = seriesColour(name);
+    ctx.fillText(
+      `${name} ${finite[0].toFixed(digits)} → ${finite[finite.length - 1].toFixed(digits)}`,
+      pad + (n % 2) * ((w - 2 * pad) / 2),
+      pad + 9 * dpr + Math.floor(n / 2) * 12 * dpr,
+    );
+  });
+}
+
+const PHASE_NAMES = { preparation: 'preparation', geometry: 'geometry', texture: 'texture', finetune: 'fine-tuning' };
+const seconds = (ms) => `${(ms / 1000).toFixed(ms < 10_000 ? 1 : 0)} s`;
+
+// The progress line: the phase and its count, then its time and the estimate of what is left
+// of it, and the run's time so far (ticking between reports, see onStylizeClick).
+function progressLine(r, now = performance.now()) {
+  const count = {
+    preparation: () => `preparing ${PHASE_NAMES[r.stage] ?? r.stage}: ${r.detail} (${r.step}/${r.steps})`,
+    geometry: () => `geometry: step ${r.step} / ${r.steps}, loss ${r.loss.toFixed(4)}`,
+    texture: () => (r.step < r.steps ? `texture: restyling image ${r.step + 1} of ${r.steps}` : `texture: ${r.steps} image(s) restyled`),
+    finetune: () => `fine-tuning: step ${r.step} / ${r.steps}, loss ${r.loss.toFixed(3)}`,
+  }[r.phase]?.() ?? `${r.phase}: ${r.step} / ${r.steps}`;
+  const since = Math.max(0, now - r.at);
+  const left = r.remaining === null ? '' : r.remaining > 0 ? `, about ${seconds(Math.max(0, r.remaining - since))} left` : '';
+  return `${count} · ${seconds(r.phaseElapsed + since)} in this phase${left} · ${seconds(r.elapsed + since)} in all`;
 }
 
 // The settings form is locked while a run uses it (the run read it when it started).
@@ -469,24 +572,44 @@ async function onStylizeClick() {
     showStatus('Cancelling after the current step…');
     return;
   }
-  // Loads already asked for go first, so the run fits what the previews show.
+  // Loads already asked for go first, so the run fits what the previews show; so does a
+  // re-warp in flight (it would otherwise land on the new run's result).
   await queue;
+  await strengthJob;
   const options = readOptions();
   runCount += 1;
   const id = runCount;
   run = { id, cancelled: false };
   lockOptions(true);
   updateDownload();
+  updateStrength();
   stylizeEl.textContent = 'Cancel';
   stylizeEl.classList.add('running');
   document.body.dataset.stylize = 'running';
   document.body.dataset.stylizeStep = '0';
   document.body.dataset.lossPoints = '0';
+  document.body.dataset.phases = '';
+  document.body.dataset.previews = '';
   const losses = [];
-  drawLossPlot(losses, options.steps);
+  const plot = {
+    steps: options.geometry ? options.steps : 0,
+    finetuneSteps: options.texture && options.finetune_steps > 0 ? options.finetune_steps : null,
+    series: { geometry: losses },
+  };
+  drawLossPlot(plot);
+  const reports = [];
+  window.stylenetProgress = reports;
   const started = performance.now();
+  const clock = progressClock();
   let firstStepAt = null;
   let lastStepAt = null;
+  let lastReport = null;
+  let lastPhase = null;
+  const previews = [];
+  // The time in the progress line goes on between reports (when the main thread is free).
+  run.ticker = setInterval(() => {
+    if (run?.id === id && lastReport) progressTextEl.textContent = progressLine(lastReport);
+  }, 500);
   try {
     if (options.texture) await ensureStyleWeights();
     const stages = [
@@ -494,29 +617,49 @@ async function onStylizeClick() {
       options.texture && 'texture',
       options.texture && options.finetune_steps > 0 && 'fine-tuning',
     ].filter(Boolean);
-    setProgress(0, Math.max(1, options.steps || 1), options.geometry ? 'preparing: sampling both shapes, fitting parts…' : 'preparing…');
+    setProgress(0, 1, 'preparing…');
     showStatus(`Stylizing: ${stages.join(', then ') || 'nothing'}…`);
     await yieldToBrowser();
-    const info = await viewer.stylize(JSON.stringify(options), (step, steps, loss, phase) => {
+    const info = await viewer.stylize(JSON.stringify(options), (step, steps, loss, phase, extra) => {
       if (run?.id !== id) return;
+      if (phase === 'preview') {
+        // The result preview shows the run's result so far (the viewer draws it while the run lasts).
+        previews.push(lastPhase);
+        document.body.dataset.previews = previews.join(',');
+        document.querySelector('#result-slot .preview').classList.add('live');
+        document.getElementById('result-live').hidden = false;
+        requestDraw('result');
+        return;
+      }
+      const r = { ...clock({ step, steps, loss, phase, ...extra }), at: performance.now() };
+      reports.push(r);
+      lastReport = r;
+      const name = phase === 'preparation' ? `preparation:${extra.stage}` : phase;
+      if (name !== lastPhase) {
+        lastPhase = name;
+        document.body.dataset.phases = [document.body.dataset.phases, name].filter(Boolean).join(',');
+      }
+      // The bar shows the current phase (fine-tuning judges steps 0..steps).
+      if (phase === 'finetune') setProgress(step + 1, steps + 1, progressLine(r));
+      else setProgress(step, Math.max(1, steps), progressLine(r));
       if (phase === 'finetune') {
         document.body.dataset.finetuneStep = `${step}/${steps}`;
-        progressTextEl.textContent = `fine-tuning: step ${step} / ${steps}, loss ${loss.toFixed(3)}`;
-        return;
-      }
-      if (phase === 'texture') {
-        // The texture stage reports images restyled, not steps; the loss plot stays as it is.
+        plot.finetuneSteps = steps;
+        const series = plot.series;
+        (series['fine-tuning'] ??= []).push(loss);
+        for (const [term, value] of Object.entries(extra.terms ?? {})) (series[term] ??= []).push(value);
+        drawLossPlot(plot);
+      } else if (phase === 'texture') {
         document.body.dataset.textureImages = `${step}/${steps}`;
-        progressTextEl.textContent = step < steps ? `texture: restyling image ${step + 1} of ${steps}` : `texture: ${steps} image(s) restyled`;
-        return;
+      } else if (phase === 'geometry') {
+        firstStepAt ??= performance.now();
+        lastStepAt = performance.now();
+        losses.push(loss);
+        plot.steps = steps;
+        drawLossPlot(plot);
+        document.body.dataset.stylizeStep = String(step);
+        document.body.dataset.lossPoints = String(losses.length);
       }
-      firstStepAt ??= performance.now();
-      lastStepAt = performance.now();
-      losses.push(loss);
-      setProgress(step, steps, `step ${step} / ${steps}`);
-      drawLossPlot(losses, steps);
-      document.body.dataset.stylizeStep = String(step);
-      document.body.dataset.lossPoints = String(losses.length);
     });
     if (run?.id !== id) return;
     const ms = performance.now() - started;
@@ -530,14 +673,18 @@ async function onStylizeClick() {
     showResult(info, glb);
     sizeCanvas('result');
     draw('result');
+    setProgress(1, 1, lastReport ? `done: ${progressLine(lastReport, lastReport.at)}`.replace(/, about [^·]* left/, '') : 'done');
     document.body.dataset.stylizeMs = String(Math.round(ms));
     document.body.dataset.stepsPerSecond = perSecond.toFixed(2);
     showStatus(
       `Stylized in ${(ms / 1000).toFixed(1)} s${preparation}. Download result saves it.`,
     );
     endRun(id, 'done');
+    // The slider's strength applies to the new result too (the run fits at strength 1).
+    if (Number(strengthEl.value) !== 1 && viewer.result_has_strength()) applyStrength();
   } catch (e) {
     if (run?.id !== id) return;
+    endLive();
     if (e?.name === 'AbortError') {
       endRun(id, 'cancelled');
       showStatus('Stylize cancelled; your models and the previous result are kept.');
@@ -554,9 +701,19 @@ async function onStylizeClick() {
   }
 }
 
+// The result preview stops showing a run's result so far.
+function endLive() {
+  document.querySelector('#result-slot .preview').classList.remove('live');
+  document.getElementById('result-live').hidden = true;
+  requestDraw('result');
+}
+
 function endRun(id, state) {
   if (run?.id !== id) return;
+  clearInterval(run.ticker);
   run = null;
+  endLive();
+  updateStrength();
   lockOptions(false);
   updateDownload();
   stylizeEl.textContent = 'Stylize';
@@ -644,7 +801,8 @@ async function main() {
   downloadEl.addEventListener('click', download);
   stylizeEl.disabled = false;
   stylizeEl.addEventListener('click', onStylizeClick);
-  drawLossPlot([], 1);
+  strengthEl.addEventListener('input', applyStrength);
+  drawLossPlot({ steps: 0, finetuneSteps: null, series: {} });
 }
 
 main();

@@ -10,8 +10,9 @@
 // Attributes: parts, steps, points, seed, size, finetune-steps (numbers), geometry and texture ("false" turns a
 // stage off), weights (the folder of the style network's files): the options of stylize;
 // absent ones take its defaults. previews="false" leaves the previews out (no canvas, nothing
-// drawn); it can be changed at any time. Events (bubbling): `stylenet-progress` {step, steps, loss,
-// phase}, `stylenet-done`
+// drawn); it can be changed at any time. Events (bubbling): `stylenet-progress` (detail: the
+// report stylize() gives onProgress: step, steps, loss, phase, elapsed, phaseElapsed, remaining,
+// ...), `stylenet-done`
 // {glb: Uint8Array, url}, `stylenet-error` {error} (also after a cancel, with an AbortError).
 // State for scripts and tests: the `state` property and attribute ("idle", "running", "done",
 // "cancelled", "failed"). Styles come from a constructed stylesheet, not a <style> element, so
@@ -46,6 +47,20 @@ function formatBytes(n) {
   if (n < 1000) return `${n} B`;
   if (n < 1e6) return `${(n / 1e3).toFixed(n < 1e4 ? 1 : 0)} kB`;
   return `${(n / 1e6).toFixed(n < 1e7 ? 1 : 0)} MB`;
+}
+
+// One line for a progress report of stylize(): the phase, its count, the loss, the phase's
+// elapsed time and the estimate of what is left of it.
+const seconds = (ms) => `${(ms / 1000).toFixed(ms < 10_000 ? 1 : 0)} s`;
+function describeProgress({ step, steps, loss, phase, stage, detail, phaseElapsed, remaining }) {
+  const count = {
+    preparation: `preparing ${stage === 'finetune' ? 'fine-tuning' : stage}: ${detail} (${step}/${steps})`,
+    geometry: `geometry: step ${step} / ${steps}, loss ${loss.toFixed(4)}`,
+    texture: `texture: ${step} of ${steps} image(s) restyled`,
+    finetune: `fine-tuning: step ${step} / ${steps}, loss ${loss.toFixed(4)}`,
+  }[phase] ?? `${phase}: ${step} / ${steps}`;
+  const left = remaining === null || remaining === undefined ? '' : remaining > 0 ? `, about ${seconds(remaining)} left` : '';
+  return `${count}\n${seconds(phaseElapsed ?? 0)} in this phase${left}`;
 }
 
 let sheet = null;
@@ -177,15 +192,11 @@ export class StylenetStylizer extends HTMLElement {
         options: this.options,
         weights: this.getAttribute('weights') ?? undefined,
         signal: controller.signal,
-        onProgress: ({ step, steps, loss, phase }) => {
-          progress.max = steps;
-          progress.value = step;
-          this.#status(
-            phase === 'texture'
-              ? `texture: ${step} of ${steps} image(s) restyled`
-              : `${phase === 'finetune' ? 'fine-tuning ' : ''}step ${step} / ${steps}, loss ${loss.toFixed(4)}`,
-          );
-          this.dispatchEvent(new CustomEvent('stylenet-progress', { detail: { step, steps, loss, phase }, bubbles: true }));
+        onProgress: (report) => {
+          progress.max = Math.max(1, report.steps);
+          progress.value = report.step;
+          this.#status(describeProgress(report));
+          this.dispatchEvent(new CustomEvent('stylenet-progress', { detail: report, bubbles: true }));
         },
       });
       if (this.#url) URL.revokeObjectURL(this.#url);

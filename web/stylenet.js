@@ -93,9 +93,18 @@ async function modelFiles(input, what) {
  *   (default 8), steps (40: the direct solve's iterations, the rest refining on the GPU loss), points (2048), seed (1), geometry (true), texture (true), size:
  *   the texture stage's working size (512), finetune_steps: joint fine-tuning of the texture
  *   through renders of the result (10, over 4 views of 128^2; 0 turns it off)
- * @param {(p: {step: number, steps: number, loss: number, phase: string}) => void} [args.onProgress]
- *   after each geometry step (phase "geometry"), each restyled image (phase "texture", loss NaN)
- *   and each fine-tuning step (phase "finetune")
+ * @param {(p: {step: number, steps: number, loss: number, phase: string, stage?: string,
+ *   detail?: string, terms?: Object<string, number>, elapsed: number, phaseElapsed: number,
+ *   remaining: number|null}) => void} [args.onProgress]
+ *   after each unit of work: each part of the work before a stage's steps (phase "preparation",
+ *   `stage` the stage it prepares: "geometry", "texture" or "finetune", `detail` what it does,
+ *   step of steps parts, loss NaN), each geometry step (phase "geometry"), each restyled image
+ *   (phase "texture", loss NaN) and each fine-tuning step judged (phase "finetune", from step 0
+ *   = the feed-forward texture; `terms` the objective's named terms, e.g. content, style,
+ *   colour, fit). Every call also has `elapsed` (ms since this call's turn came, engine start
+ *   and the weights' fetch included), `phaseElapsed` (ms since its phase began) and `remaining`
+ *   (an estimate of the ms left in this phase from its pace so far; null before a first unit is
+ *   done). Phases may gain kinds later: treat an unknown `phase` as progress without steps.
  * @param {string|URL} [args.weights] the folder serving style_predict.safetensors and
  *   style_transform.safetensors (default: weights/ beside web/)
  * @param {AbortSignal} [args.signal] aborting stops the run after its current step and rejects
@@ -151,7 +160,34 @@ async function loadWeights(stylizer, base) {
   stylizer.set_style_weights(predict, transform);
 }
 
+// The timing fields of onProgress (see stylize): `report` as the engine gives it, with
+// elapsed, phaseElapsed and remaining added. A phase begins where the report before its first
+// one ended (a preparation phase per stage it prepares). Exported for the page (web/app.js).
+export function progressClock(now = () => performance.now()) {
+  const start = now();
+  let last = start;
+  let key = null;
+  let phaseStart = start;
+  return (report) => {
+    const t = now();
+    const k = report.phase === 'preparation' ? `preparation:${report.stage}` : report.phase;
+    if (k !== key) {
+      key = k;
+      phaseStart = last;
+    }
+    last = t;
+    // Fine-tuning judges steps 0..steps: steps + 1 units.
+    const [done, total] = report.phase === 'finetune' ? [report.step + 1, report.steps + 1] : [report.step, report.steps];
+    const phaseElapsed = t - phaseStart;
+    let remaining = null;
+    if (done >= total && total > 0) remaining = 0;
+    else if (done > 0) remaining = (phaseElapsed / done) * (total - done);
+    return { ...report, elapsed: t - start, phaseElapsed, remaining };
+  };
+}
+
 async function run(sourceFiles, targetFiles, optionsJson, weightsUrl, onProgress, signal) {
+  const clock = progressClock();
   signal?.throwIfAborted();
   const stylizer = await getEngine();
   signal?.throwIfAborted();
@@ -181,7 +217,9 @@ async function run(sourceFiles, targetFiles, optionsJson, weightsUrl, onProgress
     });
     globalThis.addEventListener('error', onCrash);
     globalThis.addEventListener('unhandledrejection', onCrash);
-    const progress = onProgress ? (step, steps, loss, phase) => onProgress({ step, steps, loss, phase }) : () => {};
+    const progress = onProgress
+      ? (step, steps, loss, phase, extra) => onProgress(clock({ step, steps, loss, phase, ...extra }))
+      : () => {};
     return await Promise.race([stylizer.stylize(optionsJson, progress), crashed]);
   } catch (e) {
     if (e instanceof WebAssembly.RuntimeError || stylizer.device_lost?.()) dropEngine();

@@ -178,8 +178,10 @@ pub fn run_with_progress(
     ));
     let mut texture_started = false;
     let mut finetune_started = false;
-    let mut on_progress = |p| {
+    let mut on_progress = |p: Progress<'_>| {
         match p {
+            // The bars show steps; what comes before them and the previews are the page's.
+            Progress::Prepare { .. } | Progress::Preview { .. } => {}
             Progress::Geometry { step, loss, .. } => {
                 bar.set_position(step as u64);
                 bar.set_message(format!("{loss:.4}"));
@@ -192,7 +194,9 @@ pub fn run_with_progress(
                 bar.set_length(of as u64);
                 bar.set_position(done as u64);
             }
-            Progress::Finetune { step, steps, loss } => {
+            Progress::Finetune {
+                step, steps, loss, ..
+            } => {
                 if !finetune_started {
                     finetune_started = true;
                     bar.set_style(style_bar(

@@ -821,6 +821,34 @@ pub async fn fit_async<'a>(
     params: FitParams,
     on_step: &mut dyn FnMut(u32, f32) -> bool,
 ) -> Result<(FitState<'a>, FitTrace), Error> {
+    fit_async_observed(gpu, source, target, params, on_step, &mut |_, _| true).await
+}
+
+/// How many parts `fit_async_observed` reports its preparation in (sampling, the global
+/// affine, the two mixtures, the symmetry planes and detail probe, the starting field judged).
+pub const PREPARE_PARTS: u32 = 6;
+
+/// `fit_async`, also calling `on_prepare(done, PREPARE_PARTS)` after each part of the work
+/// before the first step, and yielding to the event loop there (so the page paints and takes a
+/// Cancel during it); returning false cancels.
+pub async fn fit_async_observed<'a>(
+    gpu: &'a Gpu,
+    source: &Mesh,
+    target: &Mesh,
+    params: FitParams,
+    on_step: &mut dyn FnMut(u32, f32) -> bool,
+    on_prepare: &mut dyn FnMut(u32, u32) -> bool,
+) -> Result<(FitState<'a>, FitTrace), Error> {
+    let mut prepared = 0;
+    macro_rules! prepared {
+        () => {
+            prepared += 1;
+            if !on_prepare(prepared, PREPARE_PARTS) {
+                return Err(GpuError::Cancelled.into());
+            }
+            crate::gpu::yield_now().await;
+        };
+    }
     let k = params.parts;
     skinning::validate_parts(k, LAMBDA)?;
     if params.points < 16 * k {
@@ -842,6 +870,7 @@ pub async fn fit_async<'a>(
         },
     )
     .await?;
+    prepared!();
     let frame = align::align_target(&p, &target.positions, &q_raw, params.target_yaw)?;
     let q: Vec<[f32; 3]> = q_raw.iter().map(|x| frame.apply(*x)).collect();
     // The global affine, the start of every part's, from a denser cloud than the GPU's (the
@@ -854,7 +883,9 @@ pub async fn fit_async<'a>(
     let p_dense: Vec<[f32; 3]> = dense(source, 2)?.iter().map(|x| ns.apply(*x)).collect();
     let q_dense: Vec<[f32; 3]> = dense(target, 3)?.iter().map(|x| frame.apply(*x)).collect();
     let (global, _) = eval::fit_affine(&p_dense, &q_dense, 50);
+    prepared!();
     let e_source = fit_gaussian_mixture(&p, k, params.em_iterations)?;
+    prepared!();
     let carried = map_ellipsoids(&e_source, &global);
     // EM on the target started from the source's parts carried over by the global affine:
     // farthest-point starts on two different shapes give two unrelated decompositions (a
@@ -880,6 +911,7 @@ pub async fn fit_async<'a>(
     let e_skin = skinning_ellipsoids(&e_source, params.weight_width);
     let e_matched = skinning_ellipsoids(&e_matched, params.weight_width);
     let (_, target_labels) = crate::reference::skinning::skinning_forward(&q, &e_matched, LAMBDA)?;
+    prepared!();
     let (source_plane, _) = align::detect_symmetry_plane(&p)?;
     let (target_plane, _) = align::detect_symmetry_plane(&q)?;
     let per_part = (params.points / k).max(1);
@@ -910,10 +942,13 @@ pub async fn fit_async<'a>(
         detail.change(source, &moved)
     };
     let detail_allowance = (1.5 * affine_detail).max(affine_detail + 0.05);
+    prepared!();
     let matched = affines_between(&e_source, &e_matched_em);
     let (t_global, _, _) = problem.evaluate(&e, &globals, false).await?;
     let (t_matched, _, _) = problem.evaluate(&e, &matched, false).await?;
     let matched_init = params.init == FitInit::Best && problem.total(t_matched) < problem.total(t_global);
+    prepared!();
+    debug_assert_eq!(prepared, PREPARE_PARTS);
     let mut a = if matched_init { matched } else { globals.clone() };
     let mut losses = Vec::with_capacity(params.total_steps() as usize + 1);
     let mut solved = 0;

@@ -56,9 +56,29 @@ export async function testEmbed({ context, origin, root, validateGlb, logs }) {
     if (r.violations.length) throw new Error(`CSP violations: ${r.violations.join('; ')}`);
 
     if (!r.first.isUint8Array) throw new Error('stylize() did not resolve to a Uint8Array');
-    const steps = r.first.progress.map((p) => p.step);
-    if (steps.length !== 10 || steps[9] !== 10 || r.first.progress.some((p) => p.steps !== 10 || !Number.isFinite(p.loss))) {
+    const geometry = r.first.progress.filter((p) => p.phase === 'geometry');
+    const steps = geometry.map((p) => p.step);
+    if (steps.length !== 10 || steps[9] !== 10 || geometry.some((p) => p.steps !== 10 || !Number.isFinite(p.loss))) {
       throw new Error(`onProgress calls: ${JSON.stringify(r.first.progress)}`);
+    }
+    // The preparation before them, in parts, then the steps; every report timed, in order.
+    const preparation = r.first.progress.filter((p) => p.phase === 'preparation');
+    const order = r.first.progress.map((p) => p.phase).join();
+    if (
+      preparation.length < 2 || preparation.some((p) => p.stage !== 'geometry' || !p.detail || p.steps !== preparation[0].steps) ||
+      preparation.map((p) => p.step).join() !== [...preparation.keys()].join() || order !== `${'preparation,'.repeat(preparation.length)}${Array(10).fill('geometry').join()}`
+    ) {
+      throw new Error(`preparation reports: ${JSON.stringify(r.first.progress)}`);
+    }
+    let before = 0;
+    for (const p of r.first.progress) {
+      if (!(p.elapsed >= before && p.phaseElapsed >= 0 && p.phaseElapsed <= p.elapsed && (p.remaining === null || p.remaining >= 0))) {
+        throw new Error(`progress timing: ${JSON.stringify(p)} after ${before}`);
+      }
+      before = p.elapsed;
+    }
+    if (geometry.at(-1).remaining !== 0 || preparation.at(-1).remaining !== 0 || !(geometry[4].remaining > 0)) {
+      throw new Error(`estimates: geometry ${geometry.map((p) => p.remaining)}, preparation ${preparation.map((p) => p.remaining)}`);
     }
     const glb = new Uint8Array(Buffer.from(r.first.glb, 'base64'));
     const warnings = await validateGlb(glb, 'the GLB from stylize()');
@@ -72,7 +92,14 @@ export async function testEmbed({ context, origin, root, validateGlb, logs }) {
     if (r.abort.name !== 'AbortError') throw new Error(`abort gave ${JSON.stringify(r.abort)}`);
     if (r.abort.lastStep > 5) throw new Error(`abort at step 3 stopped only at step ${r.abort.lastStep}`);
     if (r.preAborted.name !== 'AbortError') throw new Error(`pre-aborted signal gave ${JSON.stringify(r.preAborted)}`);
-    console.log(`  ok abort rejects with an AbortError (stopped at step ${r.abort.lastStep}); a pre-aborted signal too`);
+    const seen = r.abortPreparation.seen;
+    if (r.abortPreparation.name !== 'AbortError' || seen.some((s) => s.startsWith('geometry')) || seen.at(-1) !== 'preparation:1') {
+      throw new Error(`abort during the preparation: ${JSON.stringify(r.abortPreparation)}`);
+    }
+    console.log(
+      `  ok abort rejects with an AbortError (stopped at step ${r.abort.lastStep}; during the preparation, after ` +
+        `${seen.join(' ')}); a pre-aborted signal too`,
+    );
     const expectations = [
       ['badInput', 'source.glb: '],
       ['badOptions', 'parts is 40'],
@@ -88,8 +115,12 @@ export async function testEmbed({ context, origin, root, validateGlb, logs }) {
 
     // Both stages through the module API.
     const phases = r.texture.phases;
-    const geometry = phases.filter((p) => p.startsWith('geometry:'));
-    if (geometry.join() !== 'geometry:1/3,geometry:2/3,geometry:3/3' || phases.at(-1) !== 'texture:1/1') {
+    const geometrySteps = phases.filter((p) => p.startsWith('geometry:'));
+    const textureParts = phases.slice(phases.lastIndexOf('geometry:3/3') + 1);
+    if (
+      geometrySteps.join() !== 'geometry:1/3,geometry:2/3,geometry:3/3' || phases.at(-1) !== 'texture:1/1' ||
+      textureParts.slice(0, 2).join() !== 'preparation:0/1,preparation:1/1'
+    ) {
       throw new Error(`phases of a stylize with texture: ${phases.join(', ')}`);
     }
     if (!r.texture.differs) throw new Error('the texture stage left the GLB as the geometry-only run made it');
@@ -122,12 +153,19 @@ export async function testEmbed({ context, origin, root, validateGlb, logs }) {
       throw new Error(`download link: ${JSON.stringify(fromLink)}`);
     }
     const events = await page.evaluate(() => window.embedElementEvents);
-    if (!events.done || events.progress !== 8 || events.textureProgress < 1 || events.finetuneProgress !== 2) {
+    if (!events.done || events.progress !== 8 || events.preparation < 3 || events.textureProgress < 1 || events.finetuneProgress !== 2) {
       throw new Error(
-        `element events: ${events.progress} geometry, ${events.textureProgress} texture and ${events.finetuneProgress} ` +
-          `fine-tuning progress, done ${!!events.done}`,
+        `element events: ${events.preparation} preparation, ${events.progress} geometry, ${events.textureProgress} texture and ` +
+          `${events.finetuneProgress} fine-tuning progress, done ${!!events.done}`,
       );
     }
+    // Its status line names each phase with its time and, mid-phase, what is left.
+    const lines = events.status;
+    for (const want of ['preparing geometry: ', 'geometry: step 4 / 8', 'texture: ', 'preparing fine-tuning: ', 'fine-tuning: step 1 / 1']) {
+      const line = lines.find((l) => l.startsWith(want));
+      if (!line || !/\d s in this phase/.test(line)) throw new Error(`element status for "${want}": ${line} (of ${lines.length} lines)`);
+    }
+    if (!lines.find((l) => l.startsWith('geometry: step 4 / 8')).includes(' left')) throw new Error('no estimate mid-geometry in the element status');
     const elementGlb = new Uint8Array(Buffer.from(events.done, 'base64'));
     await validateGlb(elementGlb, 'the GLB from <stylenet-stylizer>');
     const progress = await element.locator('progress').evaluate((p) => [p.value, p.max]);

@@ -35,14 +35,17 @@ async function outcome(f) {
 }
 
 // What <stylenet-stylizer> hands its page (embed.checks.mjs drives the element itself).
-const elementEvents = { done: null, progress: 0, textureProgress: 0, finetuneProgress: 0, errors: [] };
+const elementEvents = { done: null, progress: 0, preparation: 0, textureProgress: 0, finetuneProgress: 0, errors: [], status: [] };
 window.embedElementEvents = elementEvents;
 const element = document.querySelector('stylenet-stylizer');
 element.addEventListener('stylenet-done', (e) => (elementEvents.done = base64(e.detail.glb)));
 element.addEventListener('stylenet-progress', (e) => {
   if (e.detail.phase === 'texture') elementEvents.textureProgress += 1;
   else if (e.detail.phase === 'finetune') elementEvents.finetuneProgress += 1;
+  else if (e.detail.phase === 'preparation') elementEvents.preparation += 1;
   else elementEvents.progress += 1;
+  // What the element shows for it, once it has handled the report.
+  queueMicrotask(() => elementEvents.status.push(element.shadowRoot.querySelector('.status').textContent));
 });
 element.addEventListener('stylenet-error', (e) => elementEvents.errors.push(e.detail.error?.name));
 
@@ -75,13 +78,30 @@ async function main() {
       target,
       options: { ...QUICK, steps: 2000 },
       signal: controller.signal,
-      onProgress: ({ step }) => {
+      onProgress: ({ step, phase }) => {
+        if (phase !== 'geometry') return;
         lastStep = step;
         if (step === 3) controller.abort();
       },
     }),
   );
   out.abort.lastStep = lastStep;
+  // Abort during the preparation: no geometry step runs.
+  const early = new AbortController();
+  const seen = [];
+  out.abortPreparation = await outcome(() =>
+    stylize({
+      source,
+      target,
+      options: QUICK,
+      signal: early.signal,
+      onProgress: ({ phase, step }) => {
+        seen.push(`${phase}:${step}`);
+        if (phase === 'preparation' && step === 1) early.abort();
+      },
+    }),
+  );
+  out.abortPreparation.seen = seen;
   // An already-aborted signal rejects before any work.
   out.preAborted = await outcome(() => stylize({ source, target, signal: AbortSignal.abort() }));
   // Bad input and bad options reject with messages naming them; the engine stays usable.

@@ -183,6 +183,9 @@ async function main() {
     const t2 = Date.now();
     await testViewer(page);
     timings.viewer = Date.now() - t2;
+    const t3 = Date.now();
+    await testStrength(page, tmp);
+    timings.strength = Date.now() - t3;
     await testCancel(page, tmp);
     timings.embed = await testEmbed({ context, origin: `http://127.0.0.1:${server.port}`, root: ROOT, validateGlb, logs });
 
@@ -422,6 +425,7 @@ async function main() {
     console.log('\ntimings (headless Chromium, WebGPU on SwiftShader):');
     console.log(`  page load to demo drawn: ${timings.demo} ms`);
     console.log(`  viewer checks (compare, sync, wireframe, keys): ${timings.viewer} ms`);
+    console.log(`  geometry strength checks (3 re-warps, 4 downloads): ${timings.strength} ms`);
     const st = timings.stylize;
     console.log(
       `  stylize of the demo pair (${st.steps} steps, ${st.points} points, ${st.parts} parts): ` +
@@ -512,6 +516,18 @@ async function testStylize(page, tmp, sourceStats) {
   if ((await page.textContent('#stylize')).trim() !== 'Cancel') throw new Error('Stylize did not become Cancel');
   const locked = await lockedOptions(page);
   if (locked.locked !== locked.total || locked.total < 8) throw new Error(`options locked during the run: ${locked.locked} of ${locked.total}`);
+  // The result preview shows the run's result so far: once the geometric stage is done, the
+  // warped source (the result slot was empty before this run), labelled as a preview.
+  await page.waitForFunction(() => (document.body.dataset.previews ?? '').includes('geometry'), null, { timeout: 120_000 });
+  const live = await inspectCanvas(page, 'result');
+  const liveState = { state: await bodyData(page, 'stylize'), label: await page.isVisible('#result-live') };
+  if (liveState.state === 'running') {
+    assertRendered(live, 'live result preview during the run');
+    if (!liveState.label) throw new Error('the live result preview is not labelled as a preview');
+    if (live.hash === sourceStats.hash) throw new Error('the live result preview is the source itself');
+  } else {
+    console.log('  note: the run ended before the live preview could be inspected');
+  }
   try {
     await page.waitForFunction(() => ['done', 'failed', 'cancelled'].includes(document.body.dataset.stylize), null, {
       timeout: 120_000,
@@ -523,13 +539,40 @@ async function testStylize(page, tmp, sourceStats) {
   if (state !== 'done') throw new Error(`stylize ended ${state}: ${await page.textContent('#status')}`);
   const wall = Date.now() - t;
   const progress = await page.$eval('#progress', (p) => ({ value: p.value, max: p.max }));
-  if (progress.max !== QUICK.steps || progress.value !== QUICK.steps) {
-    throw new Error(`progress ${progress.value}/${progress.max}, want ${QUICK.steps}/${QUICK.steps}`);
+  if (progress.value !== progress.max) throw new Error(`progress ${progress.value}/${progress.max} after the run`);
+  // Every phase reported, in order, each with its name, elapsed times and an estimate of what
+  // is left of it (0 once its last unit is done).
+  const phases = await bodyData(page, 'phases');
+  const wantPhases = 'preparation:geometry,geometry,preparation:texture,texture,preparation:finetune,finetune';
+  if (phases !== wantPhases) throw new Error(`phases reported: ${phases}, want ${wantPhases}`);
+  const reports = await page.evaluate(() => window.stylenetProgress.map(({ at, ...r }) => r));
+  let previous = 0;
+  for (const r of reports) {
+    const ok = typeof r.phase === 'string' && r.phase.length > 0 && Number.isFinite(r.elapsed) && r.elapsed >= previous &&
+      Number.isFinite(r.phaseElapsed) && r.phaseElapsed >= 0 && r.phaseElapsed <= r.elapsed + 1e-6 &&
+      (r.remaining === null || (Number.isFinite(r.remaining) && r.remaining >= 0)) &&
+      (r.phase !== 'preparation' || (r.stage && r.detail));
+    if (!ok) throw new Error(`progress report ${JSON.stringify(r)} (after elapsed ${previous})`);
+    previous = r.elapsed;
   }
+  const lastOf = (name) => reports.filter((r) => (r.phase === 'preparation' ? `preparation:${r.stage}` : r.phase) === name).at(-1);
+  for (const name of wantPhases.split(',')) {
+    if (lastOf(name)?.remaining !== 0) throw new Error(`the last ${name} report leaves ${lastOf(name)?.remaining} ms`);
+  }
+  const midGeometry = reports.filter((r) => r.phase === 'geometry' && r.step > 0 && r.step < r.steps);
+  if (midGeometry.length === 0 || midGeometry.some((r) => !(r.remaining > 0))) {
+    throw new Error(`geometry estimates mid-phase: ${midGeometry.map((r) => r.remaining)}`);
+  }
+  console.log(
+    `  ok progress: ${reports.length} reports over ${wantPhases.split(',').length} phases, each named and timed ` +
+      `(${(previous / 1000).toFixed(1)} s in all), estimates mid-phase, 0 left at each phase's end`,
+  );
   // The texture stage ran after the geometric one: its progress text, and the result says what
   // it restyled.
   const progressText = await page.textContent('#progress-text');
-  if (!progressText.startsWith('fine-tuning: step 1 / 1, loss ')) throw new Error(`progress text: ${progressText}`);
+  if (!progressText.startsWith('done: fine-tuning: step 1 / 1, loss ') || !progressText.includes(' in all')) {
+    throw new Error(`progress text: ${progressText}`);
+  }
   if ((await bodyData(page, 'finetuneStep')) !== '1/1') throw new Error(`fine-tuning progress ${await bodyData(page, 'finetuneStep')}`);
   if ((await bodyData(page, 'textureImages')) !== '1/1') throw new Error(`texture progress ${await bodyData(page, 'textureImages')}`);
   const resultInfo = await page.textContent('#result-info');
@@ -558,6 +601,29 @@ async function testStylize(page, tmp, sourceStats) {
     throw new Error(`loss plot has ${await bodyData(page, 'lossPoints')} points, want ${QUICK.steps}`);
   }
   if (plot.columns < plot.width / 2) throw new Error(`loss plot line spans ${plot.columns} of ${plot.width} columns`);
+  // Fine-tuning's objective and each of its terms are plotted too (one step: steps 0 and 1).
+  const series = await bodyData(page, 'lossSeries');
+  const wantSeries = `geometry:${QUICK.steps},fine-tuning:2,content:2,style:2,colour:2,fit:2`;
+  if (series !== wantSeries) throw new Error(`loss plot series ${series}, want ${wantSeries}`);
+  const termPixels = await page.$eval('#loss-plot', (c) => {
+    const { data } = c.getContext('2d').getImageData(0, 0, c.width, c.height);
+    // content #f0a04b, style #e5689a, colour #7bc96f, fit #b48cf0 (as web/app.js draws them).
+    const colours = { content: [240, 160, 75], style: [229, 104, 154], colour: [123, 201, 111], fit: [180, 140, 240] };
+    const counts = Object.fromEntries(Object.keys(colours).map((k) => [k, 0]));
+    for (let i = 0; i < data.length; i += 4) {
+      for (const [k, [r, g, b]] of Object.entries(colours)) {
+        if (Math.abs(data[i] - r) < 30 && Math.abs(data[i + 1] - g) < 30 && Math.abs(data[i + 2] - b) < 30) counts[k]++;
+      }
+    }
+    return counts;
+  });
+  if (Object.values(termPixels).some((n) => n < 20)) throw new Error(`fine-tuning terms drawn: ${JSON.stringify(termPixels)} pixels`);
+  // The live previews: after the geometric stage and during fine-tuning (step 0 of 1); the
+  // preview label is gone with the run.
+  const previews = await bodyData(page, 'previews');
+  if (previews !== 'geometry,finetune') throw new Error(`live previews from ${previews}, want geometry,finetune`);
+  if (await page.isVisible('#result-live')) throw new Error('the live preview label stays after the run');
+  console.log(`  ok loss plot series ${series} (term pixels ${JSON.stringify(termPixels)}); live previews from ${previews}`);
   const result = await inspectCanvas(page, 'result');
   assertRendered(result, 'result preview');
   if (result.hash === sourceStats.hash) throw new Error('the result preview is identical to the source preview');
@@ -587,6 +653,59 @@ async function testStylize(page, tmp, sourceStats) {
   const warnings = await validateGlb(new Uint8Array(await readFile(saved)), 'the result GLB');
   console.log(`  ok result download ("${label}"): ${size} bytes, 0 validator errors, ${warnings} warnings`);
   return { ms, stepsPerSecond, ...QUICK };
+}
+
+// Saves the result through the Download button; returns its bytes and the button's label.
+async function downloadResult(page, tmp, name) {
+  const label = (await page.textContent('#download')).trim();
+  const [download] = await Promise.all([page.waitForEvent('download', { timeout: 60_000 }), page.click('#download')]);
+  const saved = path.join(tmp, name);
+  await download.saveAs(saved);
+  return { bytes: new Uint8Array(await readFile(saved)), label };
+}
+
+// The geometry-strength slider re-warps the result from its kept fit: the preview, the summary
+// and the download change with it (0: the source's shape, 1.5: exaggerated), and back at 1 the
+// preview is the run's result again.
+async function testStrength(page, tmp) {
+  if (await page.isDisabled('#geometry-strength')) throw new Error('the geometry strength slider is disabled with a fit-mode result');
+  if ((await page.inputValue('#geometry-strength')) !== '1') throw new Error('the geometry strength slider does not start at 1');
+  const setStrength = async (v) => {
+    const applied = Number((await bodyData(page, 'strengthApplied')) ?? 0);
+    await page.$eval('#geometry-strength', (e, value) => {
+      e.value = String(value);
+      e.dispatchEvent(new Event('input', { bubbles: true }));
+    }, v);
+    await page.waitForFunction((n) => Number(document.body.dataset.strengthApplied ?? 0) > n, applied, { timeout: 30_000 });
+    if (Number(await bodyData(page, 'geometryStrength')) !== v) throw new Error(`strength ${v} shows ${await bodyData(page, 'geometryStrength')}`);
+    await nextFrames(page);
+    const download = await downloadResult(page, tmp, `strength-${v}.glb`);
+    if (download.label !== `Download result (GLB, ${formatBytes(download.bytes.byteLength)})`) {
+      throw new Error(`Download label "${download.label}" for a ${download.bytes.byteLength}-byte GLB at strength ${v}`);
+    }
+    return { shot: await canvasPixels(page, 'result'), ...download, info: await page.textContent('#result-info') };
+  };
+  const base = { shot: await canvasPixels(page, 'result'), ...(await downloadResult(page, tmp, 'strength-base.glb')) };
+  const zero = await setStrength(0);
+  const more = await setStrength(1.5);
+  const same = (a, b) => a.byteLength === b.byteLength && a.every((v, i) => v === b[i]);
+  const diffs = { zero: meanDiff(base.shot, zero.shot), more: meanDiff(base.shot, more.shot), zeroMore: meanDiff(zero.shot, more.shot) };
+  if (!(diffs.zero > 1 && diffs.more > 1 && diffs.zeroMore > 1)) throw new Error(`strength 0 / 1.5 previews differ by ${JSON.stringify(diffs)}`);
+  if (same(zero.bytes, base.bytes) || same(more.bytes, base.bytes) || same(zero.bytes, more.bytes)) {
+    throw new Error('the downloaded GLB did not change with the geometry strength');
+  }
+  if (!zero.info.includes('geometry strength 0.00') || !more.info.includes('geometry strength 1.50')) {
+    throw new Error(`result info at strength 0 / 1.5: ${zero.info} / ${more.info}`);
+  }
+  await validateGlb(zero.bytes, 'the result GLB at strength 0');
+  await validateGlb(more.bytes, 'the result GLB at strength 1.5');
+  const back = await setStrength(1);
+  const backDiff = meanDiff(base.shot, back.shot);
+  if (backDiff > 1) throw new Error(`strength back at 1 differs from the run's result by ${backDiff.toFixed(2)}`);
+  console.log(
+    `  ok geometry strength: 0 and 1.5 change the preview (${diffs.zero.toFixed(1)}, ${diffs.more.toFixed(1)}) and the ` +
+      `download (${zero.bytes.byteLength} / ${more.bytes.byteLength} bytes, valid), 1 gives the result back (diff ${backDiff.toFixed(2)})`,
+  );
 }
 
 // A second, long run: a load during it is refused, Cancel stops it, and the page keeps its
