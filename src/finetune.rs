@@ -312,6 +312,9 @@ pub async fn finetune_joint_observed<L: ViewLoss>(
         for step in 0..=options.steps {
             let step_start = crate::gpu::now_ms();
             let mut t = step_start;
+            // A cancel (`Gpu::request_cancel`) is taken between the step's GPU round trips, not
+            // only at the end of a step (a step of the page's light rig takes seconds on a CPU
+            // adapter).
             let code_gpu = gpu.storage("finetune code", &code)?;
             let mut enc = gpu.encoder();
             let (out, tape) = trainer.transform_train(gpu, &mut enc, net, &content_map, &code_gpu)?;
@@ -319,6 +322,7 @@ pub async fn finetune_joint_observed<L: ViewLoss>(
             let texture = out.download(gpu).await?;
             textures[index] = to_texture(&texture);
             lap(&mut report.phase_ms, "transformer", &mut t);
+            gpu.check_cancel()?;
             let (positions, fit_loss) = match geometry.as_deref_mut() {
                 Some(g) => {
                     let (p, l) = g.evaluate().await?;
@@ -329,12 +333,15 @@ pub async fn finetune_joint_observed<L: ViewLoss>(
             };
             let positions = positions.as_deref().unwrap_or(&mesh.positions);
             lap(&mut report.phase_ms, "fit", &mut t);
+            gpu.check_cancel()?;
             let (rendered, render_tape) = renderer.forward(gpu, positions, &textures).await?;
             lap(&mut report.phase_ms, "render", &mut t);
+            gpu.check_cancel()?;
             let (perceptual, terms, d_rgba) = loss
                 .loss_and_grad(gpu, &rendered.rgba, &rendered.coverage)
                 .await?;
             lap(&mut report.phase_ms, "loss", &mut t);
+            gpu.check_cancel()?;
             let total = perceptual + fit_loss;
             if !total.is_finite() {
                 return Err(GpuError::Failed(format!(
@@ -382,11 +389,13 @@ pub async fn finetune_joint_observed<L: ViewLoss>(
             // Back through the renderer to the texture, then through the transformer.
             let grads = renderer.backward(gpu, &render_tape, &d_rgba).await?;
             lap(&mut report.phase_ms, "render_backward", &mut t);
+            gpu.check_cancel()?;
             if let Some(g) = geometry.as_deref_mut() {
                 report
                     .geometry_render_grads
                     .push(g.step(&grads.dpositions).await?);
                 lap(&mut report.phase_ms, "geometry_step", &mut t);
+                gpu.check_cancel()?;
             }
             let dtex = &grads.dtextures[index];
             let d_output: Vec<f32> = dtex.chunks_exact(4).flat_map(|p| [p[0], p[1], p[2]]).collect();
@@ -416,6 +425,7 @@ pub async fn finetune_joint_observed<L: ViewLoss>(
             }
             write_projections(gpu, net, &projections)?;
             lap(&mut report.phase_ms, "transformer_backward", &mut t);
+            gpu.check_cancel()?;
             report.step_ms.push(crate::gpu::now_ms() - step_start);
             crate::gpu::yield_now().await;
         }

@@ -318,6 +318,7 @@ impl Viewer {
         );
         self.result_generation
             .set(self.result_generation.get().wrapping_add(1));
+        gpu.clear_cancel();
         run.start();
         Ok(wasm_bindgen_futures::future_to_promise(async move {
             let show = |mesh: &Mesh| -> Result<(), JsError> {
@@ -449,9 +450,13 @@ impl Viewer {
         }))
     }
 
-    /// Asks a running stylize to stop after its current step. No effect when none runs.
+    /// Asks a running stylize to stop after its current step (within a fine-tuning step, at
+    /// its next GPU round trip). No effect when none runs.
     pub fn cancel(&self) {
-        self.run.cancel.set(true);
+        if self.run.running.get() {
+            self.run.cancel.set(true);
+            self.gpu.request_cancel();
+        }
     }
 
     /// True while a stylize runs.
@@ -1231,6 +1236,7 @@ impl Stylizer {
         };
         let (gpu, run) = (self.gpu.clone(), self.run.clone());
         let document = self.source_document.clone();
+        gpu.clear_cancel();
         run.start();
         Ok(wasm_bindgen_futures::future_to_promise(async move {
             let outcome = run_stages(
@@ -1253,9 +1259,12 @@ impl Stylizer {
         }))
     }
 
-    /// Asks a running stylize to stop after its current step.
+    /// Asks a running stylize to stop after its current step (as `Viewer::cancel`).
     pub fn cancel(&self) {
-        self.run.cancel.set(true);
+        if self.run.running.get() {
+            self.run.cancel.set(true);
+            self.gpu.request_cancel();
+        }
     }
 
     /// Times the style network alone on this browser's GPU (`texture::bench::bench_networks`):
@@ -1277,6 +1286,7 @@ impl Stylizer {
             return Err(js_error(format!("bench runs {runs}: expected 1 to 20")));
         }
         let (gpu, run) = (self.gpu.clone(), self.run.clone());
+        gpu.clear_cancel();
         run.start();
         Ok(wasm_bindgen_futures::future_to_promise(async move {
             let runs = runs as usize;

@@ -143,5 +143,28 @@ fn finetuning_through_the_renderer_moves_the_texture_toward_the_target_renders()
     ));
     assert!(matches!(cancelled, Err(GpuError::Cancelled)));
     assert_eq!(projections(&gpu, &net), before);
+    // A cancel asked of the device (the page's Cancel) stops it within the first step, before
+    // any step is reported; projections restored too.
+    gpu.request_cancel();
+    let mut reported = 0;
+    let cancelled = pollster::block_on(finetune_texture(
+        &gpu,
+        &net,
+        &trainer,
+        &source,
+        0,
+        &content,
+        &start,
+        &mut loss,
+        &options,
+        &mut |_, _, _| {
+            reported += 1;
+            true
+        },
+    ));
+    gpu.clear_cancel();
+    assert!(matches!(cancelled, Err(GpuError::Cancelled)));
+    assert_eq!(reported, 0);
+    assert_eq!(projections(&gpu, &net), before);
     gpu.take_errors().unwrap();
 }

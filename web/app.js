@@ -274,7 +274,8 @@ function download() {
 // The Download button says what it saves, and is usable only when that exists.
 function updateDownload() {
   downloadEl.textContent = resultGlb ? `Download result (GLB, ${formatBytes(resultGlb.byteLength)})` : 'Download result (none yet)';
-  downloadEl.disabled = !resultGlb || !!run;
+  // While a re-warp is in flight the GLB is the previous strength's: wait for the new one.
+  downloadEl.disabled = !resultGlb || !!run || !!strengthJob;
 }
 
 // A new module instance and viewer on the same canvases, showing the demo pair.
@@ -369,8 +370,10 @@ function applyStrength() {
       else showStatus(`error: geometry strength: ${message(e)}`, true);
     } finally {
       strengthJob = null;
+      updateDownload();
     }
   })();
+  updateDownload();
   return strengthJob;
 }
 

@@ -61,6 +61,9 @@ pub struct Gpu {
     lost: Arc<Mutex<Option<String>>>,
     /// While on (`profile_start`), every dispatch writes timestamps around its pass.
     profile: Mutex<Option<PassProfile>>,
+    /// Set by `request_cancel` (the page's Cancel): long work checks it between its GPU round
+    /// trips (`check_cancel`), so a cancel need not wait for a whole step.
+    cancel: std::sync::atomic::AtomicBool,
 }
 
 /// Timestamps around each pass recorded while profiling: two queries per pass, in order.
@@ -143,6 +146,7 @@ impl Gpu {
             errors,
             lost,
             profile: Mutex::new(None),
+            cancel: std::sync::atomic::AtomicBool::new(false),
         })
     }
 
@@ -158,6 +162,25 @@ impl Gpu {
             wgpu::Backend::BrowserWebGpu => format!("WebGPU ({name})"),
             b if self.info.driver_info.is_empty() => format!("{name} ({b:?})"),
             b => format!("{name} ({b:?}, {})", self.info.driver_info),
+        }
+    }
+
+    /// Asks the work in progress on this device to stop at its next `check_cancel`; it stays
+    /// asked until `clear_cancel` (which a caller does before starting new work).
+    pub fn request_cancel(&self) {
+        self.cancel.store(true, std::sync::atomic::Ordering::Relaxed);
+    }
+
+    pub fn clear_cancel(&self) {
+        self.cancel.store(false, std::sync::atomic::Ordering::Relaxed);
+    }
+
+    /// `GpuError::Cancelled` once `request_cancel` was called.
+    pub fn check_cancel(&self) -> Result<(), GpuError> {
+        if self.cancel.load(std::sync::atomic::Ordering::Relaxed) {
+            Err(GpuError::Cancelled)
+        } else {
+            Ok(())
         }
     }
 

@@ -563,9 +563,10 @@ async function testStylize(page, tmp, sourceStats) {
   if (midGeometry.length === 0 || midGeometry.some((r) => !(r.remaining > 0))) {
     throw new Error(`geometry estimates mid-phase: ${midGeometry.map((r) => r.remaining)}`);
   }
+  const phaseSeconds = wantPhases.split(',').map((name) => `${name} ${(lastOf(name).phaseElapsed / 1000).toFixed(1)} s`);
   console.log(
     `  ok progress: ${reports.length} reports over ${wantPhases.split(',').length} phases, each named and timed ` +
-      `(${(previous / 1000).toFixed(1)} s in all), estimates mid-phase, 0 left at each phase's end`,
+      `(${(previous / 1000).toFixed(1)} s in all: ${phaseSeconds.join(', ')}), estimates mid-phase, 0 left at each phase's end`,
   );
   // The texture stage ran after the geometric one: its progress text, and the result says what
   // it restyled.
@@ -738,8 +739,10 @@ async function testCancel(page, tmp) {
     throw new Error(`a load refused during a run is not shown at its zone: ${JSON.stringify(refused)}`);
   }
   if ((await bodyData(page, 'loadedSource')) !== loadedBefore) throw new Error('a load during a stylize changed the source');
+  const cancelAt = Date.now();
   await page.click('#stylize');
   await page.waitForFunction(() => document.body.dataset.stylize !== 'running', null, { timeout: 30_000 });
+  const cancelMs = Date.now() - cancelAt;
   const state = await bodyData(page, 'stylize');
   if (state !== 'cancelled') throw new Error(`after Cancel the run is ${state}: ${await page.textContent('#status')}`);
   const status = await page.textContent('#status');
@@ -754,7 +757,7 @@ async function testCancel(page, tmp) {
   assertRendered(after, 'result preview after Cancel');
   if (after.hash !== before.hash) console.log('  note: result preview changed slightly after Cancel');
   console.log(
-    `  ok Cancel at step ${await bodyData(page, 'stylizeStep')}: options and Download locked during the run, a load ` +
+    `  ok Cancel at step ${await bodyData(page, 'stylizeStep')} (geometry; ${cancelMs} ms from the click): options and Download locked during the run, a load ` +
       'during it refused at its zone; after Cancel options unlocked, models, result and Download kept',
   );
 
