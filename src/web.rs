@@ -850,6 +850,9 @@ fn abort_error() -> JsValue {
 /// of the page's light rig takes seconds, so every other step keeps the preview current).
 const PAGE_PREVIEW_EVERY: u32 = 2;
 
+/// Where a page run's result so far goes (`Progress::Preview`): the Viewer's live preview.
+type ShowPreview<'a> = &'a dyn Fn(&Mesh) -> Result<(), JsError>;
+
 /// The stages of a stylize (`pipeline::run`), calling `on_progress(step, steps, loss, phase,
 /// extra)` after every unit of work: phase "preparation" (`step` of `steps` parts of the work
 /// before a stage's steps, loss NaN, extra `{ stage, detail }`: the stage it prepares and
@@ -870,7 +873,7 @@ async fn run_stages(
     params: &RunParams,
     run: &RunFlags,
     on_progress: &js_sys::Function,
-    preview: Option<&dyn Fn(&Mesh) -> Result<(), JsError>>,
+    preview: Option<ShowPreview<'_>>,
 ) -> Result<
     (
         Mesh,
