@@ -528,12 +528,14 @@ async function testStylize(page, tmp, sourceStats) {
   } else {
     console.log('  note: the run ended before the live preview could be inspected');
   }
+  // A guard against a hang, not a speed bar: on this 2-core machine the run takes 75-105 s
+  // (SwiftShader; most of it the fine-tuning step), and more when other work loads it.
   try {
     await page.waitForFunction(() => ['done', 'failed', 'cancelled'].includes(document.body.dataset.stylize), null, {
-      timeout: 120_000,
+      timeout: 300_000,
     });
   } catch (e) {
-    throw new Error(`stylize did not finish: ${await page.textContent('#status')}`);
+    throw new Error(`stylize did not finish: ${await page.textContent('#status')} (progress: ${await page.textContent('#progress-text')})`);
   }
   const state = await bodyData(page, 'stylize');
   if (state !== 'done') throw new Error(`stylize ended ${state}: ${await page.textContent('#status')}`);
