@@ -41,7 +41,10 @@ function decodePng(buf) {
 // What a canvas shows on screen, and whether it is a real render: the right size, background
 // at the corners, a plausible share of model pixels, and many distinct colours (texture and
 // lighting). A blank, uniform or unpainted canvas fails every one of these but the size.
-async function inspectCanvas(page, slot) {
+// `duringRun`: a page screenshot of the canvas's box rather than the element's, since a run keeps
+// the main thread busy for seconds at a time and the element screenshot waits for two quiet
+// animation frames in a row ("element stable"), which may not come within its timeout.
+async function inspectCanvas(page, slot, { duringRun = false } = {}) {
   const canvas = page.locator(`#${slot}-canvas`);
   const dims = await canvas.evaluate((c) => ({
     width: c.width,
@@ -49,7 +52,9 @@ async function inspectCanvas(page, slot) {
     expectWidth: Math.max(1, Math.round(c.clientWidth * devicePixelRatio)),
     expectHeight: Math.max(1, Math.round(c.clientHeight * devicePixelRatio)),
   }));
-  const png = decodePng(await canvas.screenshot());
+  const png = decodePng(
+    duringRun ? await page.screenshot({ clip: await canvas.boundingBox(), timeout: 120_000 }) : await canvas.screenshot(),
+  );
   let covered = 0;
   const colours = new Set();
   let hash = 0;
@@ -519,7 +524,7 @@ async function testStylize(page, tmp, sourceStats) {
   // The result preview shows the run's result so far: once the geometric stage is done, the
   // warped source (the result slot was empty before this run), labelled as a preview.
   await page.waitForFunction(() => (document.body.dataset.previews ?? '').includes('geometry'), null, { timeout: 120_000 });
-  const live = await inspectCanvas(page, 'result');
+  const live = await inspectCanvas(page, 'result', { duringRun: true });
   const liveState = { state: await bodyData(page, 'stylize'), label: await page.isVisible('#result-live') };
   if (liveState.state === 'running') {
     assertRendered(live, 'live result preview during the run');
