@@ -534,10 +534,11 @@ async function testStylize(page, tmp, sourceStats) {
     console.log('  note: the run ended before the live preview could be inspected');
   }
   // A guard against a hang, not a speed bar: on this 2-core machine the run takes 75-105 s
-  // (SwiftShader; most of it the fine-tuning step), and more when other work loads it.
+  // (SwiftShader; most of it the fine-tuning step), and 260 s was seen with other builds
+  // loading it.
   try {
     await page.waitForFunction(() => ['done', 'failed', 'cancelled'].includes(document.body.dataset.stylize), null, {
-      timeout: 300_000,
+      timeout: 600_000,
     });
   } catch (e) {
     throw new Error(`stylize did not finish: ${await page.textContent('#status')} (progress: ${await page.textContent('#progress-text')})`);
