@@ -89,6 +89,27 @@ pub const MIN_GAIN: f32 = 0.002;
 /// Progress: after step `step` of `steps`, the loss of the renders that step saw.
 pub type OnStep<'a> = dyn FnMut(u32, u32, f32) -> bool + 'a;
 
+/// What `finetune_joint_observed` shows its observer after each step judged: the step, its
+/// loss and named terms, and what that step rendered (for a preview of the result as it is
+/// being fine-tuned).
+pub struct StepView<'a> {
+    /// `step` of `steps` (0 = the feed-forward texture judged).
+    pub step: u32,
+    pub steps: u32,
+    /// The objective of the renders this step saw (perceptual terms plus the fit loss).
+    pub loss: f32,
+    /// Its named terms (`ViewLoss` terms, then "fit" with the geometry path).
+    pub terms: &'a [(&'static str, f32)],
+    /// The texture this step rendered, [H, W, 3] at the working size.
+    pub texture: &'a FeatureMap,
+    /// The positions this step rendered (the source warped by the current affines, in the
+    /// mesh's space); None without the geometry path (the mesh's own positions).
+    pub positions: Option<&'a [[f32; 3]]>,
+}
+
+/// Progress with what each step rendered; returning false cancels.
+pub type OnStepView<'a> = dyn FnMut(&StepView<'_>) -> bool + 'a;
+
 /// What the fine-tuning did.
 #[derive(Clone, Debug, serde::Serialize)]
 pub struct FinetuneReport {
@@ -202,9 +223,7 @@ pub async fn finetune_texture<L: ViewLoss>(
     Ok((texture, report))
 }
 
-/// `finetune_texture`, and with `geometry` (the fit of `mesh`'s source) the geometry path too:
-/// the renders then show the source warped by the current affines (`mesh`'s own positions are
-/// not used), and the best step's affines come back as well.
+/// `finetune_joint_observed` reporting only step, steps and loss.
 #[allow(clippy::too_many_arguments)]
 pub async fn finetune_joint<L: ViewLoss>(
     gpu: &Gpu,
@@ -215,9 +234,43 @@ pub async fn finetune_joint<L: ViewLoss>(
     content: &FeatureMap,
     code: &[f32],
     loss: &mut L,
-    mut geometry: Option<&mut JointGeometry<'_>>,
+    geometry: Option<&mut JointGeometry<'_>>,
     options: &FinetuneOptions,
     on_step: &mut OnStep<'_>,
+) -> Result<(FeatureMap, FinetuneReport, Option<Vec<f32>>), GpuError> {
+    finetune_joint_observed(
+        gpu,
+        net,
+        trainer,
+        mesh,
+        index,
+        content,
+        code,
+        loss,
+        geometry,
+        options,
+        &mut |v: &StepView<'_>| on_step(v.step, v.steps, v.loss),
+    )
+    .await
+}
+
+/// `finetune_texture`, and with `geometry` (the fit of `mesh`'s source) the geometry path too:
+/// the renders then show the source warped by the current affines (`mesh`'s own positions are
+/// not used), and the best step's affines come back as well. `on_step` sees each step judged
+/// (`StepView`).
+#[allow(clippy::too_many_arguments)]
+pub async fn finetune_joint_observed<L: ViewLoss>(
+    gpu: &Gpu,
+    net: &GpuStyleNet,
+    trainer: &GpuTransformTrainer,
+    mesh: &Mesh,
+    index: usize,
+    content: &FeatureMap,
+    code: &[f32],
+    loss: &mut L,
+    mut geometry: Option<&mut JointGeometry<'_>>,
+    options: &FinetuneOptions,
+    on_step: &mut OnStepView<'_>,
 ) -> Result<(FeatureMap, FinetuneReport, Option<Vec<f32>>), GpuError> {
     if index >= mesh.images.len() {
         return Err(GpuError::Limit(format!(
@@ -259,6 +312,9 @@ pub async fn finetune_joint<L: ViewLoss>(
         for step in 0..=options.steps {
             let step_start = crate::gpu::now_ms();
             let mut t = step_start;
+            // A cancel (`Gpu::request_cancel`) is taken between the step's GPU round trips, not
+            // only at the end of a step (a step of the page's light rig takes seconds on a CPU
+            // adapter).
             let code_gpu = gpu.storage("finetune code", &code)?;
             let mut enc = gpu.encoder();
             let (out, tape) = trainer.transform_train(gpu, &mut enc, net, &content_map, &code_gpu)?;
@@ -266,6 +322,7 @@ pub async fn finetune_joint<L: ViewLoss>(
             let texture = out.download(gpu).await?;
             textures[index] = to_texture(&texture);
             lap(&mut report.phase_ms, "transformer", &mut t);
+            gpu.check_cancel()?;
             let (positions, fit_loss) = match geometry.as_deref_mut() {
                 Some(g) => {
                     let (p, l) = g.evaluate().await?;
@@ -276,12 +333,15 @@ pub async fn finetune_joint<L: ViewLoss>(
             };
             let positions = positions.as_deref().unwrap_or(&mesh.positions);
             lap(&mut report.phase_ms, "fit", &mut t);
+            gpu.check_cancel()?;
             let (rendered, render_tape) = renderer.forward(gpu, positions, &textures).await?;
             lap(&mut report.phase_ms, "render", &mut t);
+            gpu.check_cancel()?;
             let (perceptual, terms, d_rgba) = loss
                 .loss_and_grad(gpu, &rendered.rgba, &rendered.coverage)
                 .await?;
             lap(&mut report.phase_ms, "loss", &mut t);
+            gpu.check_cancel()?;
             let total = perceptual + fit_loss;
             if !total.is_finite() {
                 return Err(GpuError::Failed(format!(
@@ -301,13 +361,25 @@ pub async fn finetune_joint<L: ViewLoss>(
                 _ => true,
             };
             let accepted = best.as_ref().is_none_or(|(b, _, _)| total < *b) && colour_kept;
+            let mut shown = terms.clone();
+            if geometry.is_some() {
+                shown.push(("fit", fit_loss));
+            }
+            let view = StepView {
+                step,
+                steps: options.steps,
+                loss: total,
+                terms: &shown,
+                texture: &texture,
+                positions: geometry.is_some().then_some(positions),
+            };
+            if !on_step(&view) {
+                return Err(GpuError::Cancelled);
+            }
             if accepted {
                 best = Some((total, texture, geometry.as_deref().map(|g| g.affines().to_vec())));
                 report.best_step = step;
                 report.best_terms = named();
-            }
-            if !on_step(step, options.steps, total) {
-                return Err(GpuError::Cancelled);
             }
             report.last_step = step;
             if step == options.steps || stalled(&report.losses, options.patience, options.min_gain) {
@@ -317,11 +389,13 @@ pub async fn finetune_joint<L: ViewLoss>(
             // Back through the renderer to the texture, then through the transformer.
             let grads = renderer.backward(gpu, &render_tape, &d_rgba).await?;
             lap(&mut report.phase_ms, "render_backward", &mut t);
+            gpu.check_cancel()?;
             if let Some(g) = geometry.as_deref_mut() {
                 report
                     .geometry_render_grads
                     .push(g.step(&grads.dpositions).await?);
                 lap(&mut report.phase_ms, "geometry_step", &mut t);
+                gpu.check_cancel()?;
             }
             let dtex = &grads.dtextures[index];
             let d_output: Vec<f32> = dtex.chunks_exact(4).flat_map(|p| [p[0], p[1], p[2]]).collect();
@@ -351,6 +425,7 @@ pub async fn finetune_joint<L: ViewLoss>(
             }
             write_projections(gpu, net, &projections)?;
             lap(&mut report.phase_ms, "transformer_backward", &mut t);
+            gpu.check_cancel()?;
             report.step_ms.push(crate::gpu::now_ms() - step_start);
             crate::gpu::yield_now().await;
         }
