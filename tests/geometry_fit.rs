@@ -202,3 +202,165 @@ fn unfold_leaves_no_triangle_turned_over() {
     let (same, share) = fit::unfold(&source, &vertices, &ellipsoids, &gentle, &global, &probe, 1.0).unwrap();
     assert_eq!((same, share), (gentle, 1.0));
 }
+
+/// Two separate flat shells side by side: a unit square A (16 x 16 quads) and a smaller
+/// square B to its right (`x` in [1.1, 1.5]), one mesh with no edge between them.
+fn two_shells() -> stylenet::Mesh {
+    use stylenet::geometry::sample::grid_mesh;
+    let mut mesh = grid_mesh(16, 16);
+    let small = grid_mesh(4, 4);
+    let offset = mesh.positions.len() as u32;
+    mesh.positions.extend(
+        small
+            .positions
+            .iter()
+            .map(|p| [1.1 + 0.4 * p[0], 0.3 + 0.4 * p[1], 0.0]),
+    );
+    mesh.normals.extend(&small.normals);
+    mesh.uvs.extend(&small.uvs);
+    mesh.triangles
+        .extend(small.triangles.iter().map(|t| t.map(|i| i + offset)));
+    mesh.weld();
+    mesh
+}
+
+/// Two parts of the same size, part `i` centred at `centres[i]` in the plane z = 0.
+fn two_parts(centres: [[f32; 2]; 2]) -> Vec<f32> {
+    use stylenet::geometry::skinning::ellipsoid;
+    centres
+        .iter()
+        .flat_map(|c| ellipsoid([c[0], c[1], 0.0], [1.0, 0.0, 0.0, 0.0], [-2.3; 3]))
+        .collect()
+}
+
+const IDENTITY: [f32; 12] = [1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0];
+
+/// `geometry::shells`: a part that belongs to one shell does not move the other, though its
+/// Gaussian weight reaches across the gap; the part field (`field::WarpField`) moves the
+/// vertices exactly as the warp does and a point off the mesh as its nearest shell.
+#[test]
+fn a_part_on_one_shell_does_not_move_another() {
+    use glam::Vec3;
+    use stylenet::geometry::field::WarpField;
+    use stylenet::geometry::shells::{vertex_components, ShellWeights, Shells};
+    use stylenet::geometry::skinning::LAMBDA;
+    let mesh = two_shells();
+    let (shell, count) = vertex_components(&mesh);
+    assert_eq!(count, 2);
+    let on_b = |v: usize| shell[v] == shell[mesh.positions.len() - 1];
+    // Part 0 on A, part 1 on B; part 1's weight reaches A's right edge.
+    let ellipsoids = two_parts([[0.6, 0.5], [1.3, 0.5]]);
+    let (weights, _) = reference::skinning::skinning_forward(&mesh.positions, &ellipsoids, LAMBDA).unwrap();
+    let reach = (0..mesh.positions.len())
+        .filter(|&v| !on_b(v))
+        .map(|v| weights[v * 2 + 1])
+        .fold(0.0f32, f32::max);
+    assert!(reach > 0.3, "part 1 should reach shell A (max weight {reach})");
+    let shells = Shells::new(&mesh, &mesh.positions, &weights, 2);
+    let a = shell[0];
+    let b = shell[mesh.positions.len() - 1];
+    assert_eq!(*shells.shell_weights(a), ShellWeights::Parts(vec![true, false]));
+    assert_eq!(*shells.shell_weights(b), ShellWeights::Parts(vec![false, true]));
+    // Part 1 lifts by 0.2 in y; part 0 stays.
+    let mut lift = IDENTITY;
+    lift[7] = 0.2;
+    let affines: Vec<f32> = [IDENTITY, lift].concat();
+    let (restricted, labels) = shells
+        .skinning(&mesh.positions, &shells.vertex_shell, &ellipsoids)
+        .unwrap();
+    let (warped, _) =
+        reference::warp::warp_forward(&mesh.positions, &mesh.normals, &restricted, &affines).unwrap();
+    let (free, _) =
+        reference::warp::warp_forward(&mesh.positions, &mesh.normals, &weights, &affines).unwrap();
+    for (v, (p, q)) in mesh.positions.iter().zip(&warped).enumerate() {
+        let expect = if on_b(v) { [p[0], p[1] + 0.2, p[2]] } else { *p };
+        assert!(
+            Vec3::from(*q).distance(Vec3::from(expect)) < 1e-6,
+            "vertex {v}: {q:?} vs {expect:?}"
+        );
+        assert_eq!(labels[v], on_b(v) as u32);
+    }
+    let moved = (0..mesh.positions.len())
+        .filter(|&v| !on_b(v))
+        .map(|v| free[v][1] - mesh.positions[v][1])
+        .fold(0.0f32, f32::max);
+    assert!(moved > 0.05, "without shells part 1 moves A by {moved}");
+    // The field: the vertices as the warp moves them; points off the mesh as their nearest
+    // vertex's shell, with the Jacobian of that shell's weights.
+    let field = WarpField::Parts {
+        norm: Normalization {
+            centre: [0.0; 3],
+            scale: 1.0,
+        },
+        ellipsoids: ellipsoids.clone(),
+        affines: affines.clone(),
+        shells: Some(shells.clone()),
+    };
+    for (p, q) in mesh.positions.iter().zip(&warped) {
+        assert!(field.eval(Vec3::from(*p)).0.distance(Vec3::from(*q)) < 1e-5);
+    }
+    let joint = Vec3::new(1.2, 0.5, 0.1);
+    let (y, j) = field.eval(joint);
+    assert!(y.distance(joint + Vec3::new(0.0, 0.2, 0.0)) < 1e-5, "{y}");
+    assert!(j.abs_diff_eq(glam::Mat3::IDENTITY, 1e-5), "{j}");
+    let inside = Vec3::new(0.9, 0.4, 0.05);
+    let (_, j) = field.eval(inside);
+    let h = 1e-3;
+    for c in 0..3 {
+        let mut d = Vec3::ZERO;
+        d[c] = h;
+        let fd = (field.eval(inside + d).0 - field.eval(inside - d).0) / (2.0 * h);
+        assert!(fd.distance(j.col(c)) < 1e-3, "column {c}: {fd} vs {}", j.col(c));
+    }
+}
+
+/// A shell that no part belongs to moves by one affine: the blend of the parts' at its mean
+/// weights, so it keeps its shape up to an affine (it cannot fold) where the Gaussian
+/// weights would bend it.
+#[test]
+fn a_shell_without_parts_moves_by_one_affine() {
+    use glam::Vec3;
+    use stylenet::geometry::shells::{ShellWeights, Shells};
+    use stylenet::geometry::skinning::LAMBDA;
+    let mesh = two_shells();
+    let ellipsoids = two_parts([[0.6, 0.5], [0.95, 0.5]]);
+    let (weights, _) = reference::skinning::skinning_forward(&mesh.positions, &ellipsoids, LAMBDA).unwrap();
+    let shells = Shells::new(&mesh, &mesh.positions, &weights, 2);
+    let b = shells.vertex_shell[mesh.positions.len() - 1];
+    let ShellWeights::Fixed(mean) = shells.shell_weights(b).clone() else {
+        panic!("B owns no part: {:?}", shells.shell_weights(b))
+    };
+    assert_eq!(*shells.shell_weights(shells.vertex_shell[0]), ShellWeights::All);
+    assert!(
+        (mean[0] + mean[1] - 1.0).abs() < 1e-5 && mean[1] > mean[0],
+        "{mean:?}"
+    );
+    // Part 1 stretches x by 1.5 about the origin and turns a little.
+    let turn = [1.5f32, -0.2, 0.0, 0.1, 0.2, 1.0, 0.0, -0.1, 0.0, 0.0, 1.0, 0.0];
+    let affines: Vec<f32> = [IDENTITY, turn].concat();
+    let (restricted, _) = shells
+        .skinning(&mesh.positions, &shells.vertex_shell, &ellipsoids)
+        .unwrap();
+    let (warped, _) =
+        reference::warp::warp_forward(&mesh.positions, &mesh.normals, &restricted, &affines).unwrap();
+    let blended: Vec<f32> = (0..12)
+        .map(|i| mean[0] * IDENTITY[i] + mean[1] * turn[i])
+        .collect();
+    let blended: [f32; 12] = blended.try_into().unwrap();
+    let (free, _) =
+        reference::warp::warp_forward(&mesh.positions, &mesh.normals, &weights, &affines).unwrap();
+    let mut bent = 0.0f32;
+    for v in (0..mesh.positions.len()).filter(|&v| shells.vertex_shell[v] == b) {
+        let expect = stylenet::geometry::eval::apply_affine(&blended, mesh.positions[v]);
+        assert!(Vec3::from(warped[v]).distance(Vec3::from(expect)) < 1e-5);
+        bent = bent.max(Vec3::from(free[v]).distance(Vec3::from(expect)));
+    }
+    assert!(
+        bent > 0.01,
+        "the Gaussian weights vary over B (off one affine by {bent})"
+    );
+    // Shell A takes the Gaussian weights unchanged.
+    for v in (0..mesh.positions.len()).filter(|&v| shells.vertex_shell[v] != b) {
+        assert_eq!(warped[v], free[v]);
+    }
+}
