@@ -235,12 +235,11 @@ fn two_parts(centres: [[f32; 2]; 2]) -> Vec<f32> {
 
 const IDENTITY: [f32; 12] = [1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0];
 
-/// `geometry::shells` in the part field (`field::WarpField`): the vertices move exactly as the
-/// warp with the shells' weights moves them, a point off the mesh (a joint) as its nearest
-/// vertex's shell, with that shell's Jacobian (one blended affine's by shell B, the Gaussian
-/// weights' by shell A, checked against finite differences).
+/// `geometry::shells`: a part that belongs to one shell does not move the other, though its
+/// Gaussian weight reaches across the gap; the part field (`field::WarpField`) moves the
+/// vertices exactly as the warp does and a point off the mesh as its nearest shell.
 #[test]
-fn the_part_field_follows_the_shells() {
+fn a_part_on_one_shell_does_not_move_another() {
     use glam::Vec3;
     use stylenet::geometry::field::WarpField;
     use stylenet::geometry::shells::{vertex_components, ShellWeights, Shells};
@@ -248,20 +247,46 @@ fn the_part_field_follows_the_shells() {
     let mesh = two_shells();
     let (shell, count) = vertex_components(&mesh);
     assert_eq!(count, 2);
-    assert_ne!(shell[0], shell[mesh.positions.len() - 1]);
-    let ellipsoids = two_parts([[0.6, 0.5], [0.95, 0.5]]);
+    let on_b = |v: usize| shell[v] == shell[mesh.positions.len() - 1];
+    // Part 0 on A, part 1 on B; part 1's weight reaches A's right edge.
+    let ellipsoids = two_parts([[0.6, 0.5], [1.3, 0.5]]);
     let (weights, _) = reference::skinning::skinning_forward(&mesh.positions, &ellipsoids, LAMBDA).unwrap();
+    let reach = (0..mesh.positions.len())
+        .filter(|&v| !on_b(v))
+        .map(|v| weights[v * 2 + 1])
+        .fold(0.0f32, f32::max);
+    assert!(reach > 0.3, "part 1 should reach shell A (max weight {reach})");
     let shells = Shells::new(&mesh, &mesh.positions, &weights, 2);
-    let ShellWeights::Fixed(mean) = shells.shell_weights(shell[mesh.positions.len() - 1]).clone() else {
-        panic!("B owns no part")
-    };
-    let turn = [1.5f32, -0.2, 0.0, 0.1, 0.2, 1.0, 0.0, -0.1, 0.0, 0.0, 1.0, 0.0];
-    let affines: Vec<f32> = [IDENTITY, turn].concat();
-    let (restricted, _) = shells
+    let a = shell[0];
+    let b = shell[mesh.positions.len() - 1];
+    assert_eq!(*shells.shell_weights(a), ShellWeights::Parts(vec![true, false]));
+    assert_eq!(*shells.shell_weights(b), ShellWeights::Parts(vec![false, true]));
+    // Part 1 lifts by 0.2 in y; part 0 stays.
+    let mut lift = IDENTITY;
+    lift[7] = 0.2;
+    let affines: Vec<f32> = [IDENTITY, lift].concat();
+    let (restricted, labels) = shells
         .skinning(&mesh.positions, &shells.vertex_shell, &ellipsoids)
         .unwrap();
     let (warped, _) =
         reference::warp::warp_forward(&mesh.positions, &mesh.normals, &restricted, &affines).unwrap();
+    let (free, _) =
+        reference::warp::warp_forward(&mesh.positions, &mesh.normals, &weights, &affines).unwrap();
+    for (v, (p, q)) in mesh.positions.iter().zip(&warped).enumerate() {
+        let expect = if on_b(v) { [p[0], p[1] + 0.2, p[2]] } else { *p };
+        assert!(
+            Vec3::from(*q).distance(Vec3::from(expect)) < 1e-6,
+            "vertex {v}: {q:?} vs {expect:?}"
+        );
+        assert_eq!(labels[v], on_b(v) as u32);
+    }
+    let moved = (0..mesh.positions.len())
+        .filter(|&v| !on_b(v))
+        .map(|v| free[v][1] - mesh.positions[v][1])
+        .fold(0.0f32, f32::max);
+    assert!(moved > 0.05, "without shells part 1 moves A by {moved}");
+    // The field: the vertices as the warp moves them; points off the mesh as their nearest
+    // vertex's shell, with the Jacobian of that shell's weights.
     let field = WarpField::Parts {
         norm: Normalization {
             centre: [0.0; 3],
@@ -272,40 +297,20 @@ fn the_part_field_follows_the_shells() {
         shells: Some(shells.clone()),
     };
     for (p, q) in mesh.positions.iter().zip(&warped) {
-        let y = field.eval(Vec3::from(*p)).0;
-        assert!(y.distance(Vec3::from(*q)) < 1e-5, "{y} vs {q:?}");
+        assert!(field.eval(Vec3::from(*p)).0.distance(Vec3::from(*q)) < 1e-5);
     }
-    // A joint just off shell B: B's one affine, and its linear part as the Jacobian.
-    let blended: Vec<f32> = (0..12)
-        .map(|i| mean[0] * IDENTITY[i] + mean[1] * turn[i])
-        .collect();
-    let blended: [f32; 12] = blended.try_into().unwrap();
-    let joint = [1.3f32, 0.5, 0.1];
-    let (y, j) = field.eval(Vec3::from(joint));
-    let expect = Vec3::from(stylenet::geometry::eval::apply_affine(&blended, joint));
-    assert!(y.distance(expect) < 1e-5, "{y} vs {expect}");
-    let l = glam::Mat3::from_cols_array(&[
-        blended[0],
-        blended[4],
-        blended[8],
-        blended[1],
-        blended[5],
-        blended[9],
-        blended[2],
-        blended[6],
-        blended[10],
-    ]);
-    assert!(j.abs_diff_eq(l, 1e-5), "{j} vs {l}");
-    // Off shell A: the Gaussian weights' field, whose Jacobian includes their gradient.
-    for inside in [Vec3::new(0.9, 0.4, 0.05), joint.into()] {
-        let (_, j) = field.eval(inside);
-        let h = 1e-3;
-        for c in 0..3 {
-            let mut d = Vec3::ZERO;
-            d[c] = h;
-            let fd = (field.eval(inside + d).0 - field.eval(inside - d).0) / (2.0 * h);
-            assert!(fd.distance(j.col(c)) < 1e-3, "column {c}: {fd} vs {}", j.col(c));
-        }
+    let joint = Vec3::new(1.2, 0.5, 0.1);
+    let (y, j) = field.eval(joint);
+    assert!(y.distance(joint + Vec3::new(0.0, 0.2, 0.0)) < 1e-5, "{y}");
+    assert!(j.abs_diff_eq(glam::Mat3::IDENTITY, 1e-5), "{j}");
+    let inside = Vec3::new(0.9, 0.4, 0.05);
+    let (_, j) = field.eval(inside);
+    let h = 1e-3;
+    for c in 0..3 {
+        let mut d = Vec3::ZERO;
+        d[c] = h;
+        let fd = (field.eval(inside + d).0 - field.eval(inside - d).0) / (2.0 * h);
+        assert!(fd.distance(j.col(c)) < 1e-3, "column {c}: {fd} vs {}", j.col(c));
     }
 }
 

@@ -74,7 +74,8 @@ impl WarpField {
 
 /// phi(x) and its Jacobian for the part field at a normalized point `x` (f64 throughout: the
 /// Jacobian includes the weights' gradient, w_k (grad l_k - sum_j w_j grad l_j)), the weights
-/// taken by `rule`: the Gaussians', or fixed weights (no gradient).
+/// taken by `rule`: a softmax over the allowed parts only (the renormalized Gaussians), or
+/// fixed weights (no gradient).
 fn parts_eval(ellipsoids: &[f32], affines: &[f32], rule: &ShellWeights, x: DVec3) -> (DVec3, DMat3) {
     let k = (ellipsoids.len() / ELLIPSOID_STRIDE).min(affines.len() / AFFINE_STRIDE);
     if k == 0 {
@@ -91,16 +92,20 @@ fn parts_eval(ellipsoids: &[f32], affines: &[f32], rule: &ShellWeights, x: DVec3
         logits.push(-u.dot(u) / (2.0 * lambda) - f.log_scale.as_dvec3().element_sum());
         grads.push(-(r * (inv_s * u)) / lambda);
     }
+    if let ShellWeights::Parts(allowed) = rule {
+        for (l, &a) in logits.iter_mut().zip(allowed) {
+            if !a {
+                *l = f64::NEG_INFINITY;
+            }
+        }
+    }
     let best = logits.iter().cloned().fold(f64::NEG_INFINITY, f64::max);
     let e: Vec<f64> = logits.iter().map(|l| (l - best).exp()).collect();
     let total: f64 = e.iter().sum();
     let mut w: Vec<f64> = e.iter().map(|v| v / total).collect();
-    match rule {
-        ShellWeights::Fixed(fixed) if fixed.len() == k => {
-            w = fixed.iter().map(|&v| v as f64).collect();
-            grads.iter_mut().for_each(|g| *g = DVec3::ZERO);
-        }
-        _ => {}
+    if let ShellWeights::Fixed(fixed) = rule {
+        w = fixed.iter().map(|&v| v as f64).collect();
+        grads.iter_mut().for_each(|g| *g = DVec3::ZERO);
     }
     let mean_grad = grads
         .iter()

@@ -906,9 +906,7 @@ pub async fn fit_async<'a>(
     // its own parts. They need the ellipsoids fixed (the restricted weights are computed once).
     let shells = if params.shells && params.ellipsoid_lr == 0.0 {
         let (w, _) = crate::reference::skinning::skinning_forward(&vertices, &e_skin, LAMBDA)?;
-        let shells = Shells::new(source, &vertices, &w, k as usize);
-        log::info!("fit: shells {}", shells.summary());
-        Some(shells).filter(|s| !s.is_trivial())
+        Some(Shells::new(source, &vertices, &w, k as usize)).filter(|s| !s.is_trivial())
     } else {
         None
     };

@@ -1,21 +1,21 @@
-//! The source's shells (connected components of its welded triangles) and how each takes its
-//! skinning weights. A part belongs to the shell that holds most of its skinning mass; a shell
-//! that no part belongs to (an eye, a wheel, a button) takes the same weights everywhere, its
-//! area-weighted mean ones, so it moves by one blended affine; a shell that some part belongs
-//! to keeps every part's Gaussian weights. A mesh of one shell is unchanged.
+//! The source's shells (connected components of its welded triangles) and which parts may
+//! move each one. A part belongs to the shell that holds most of its skinning mass; a shell
+//! that some parts belong to takes its weights from those parts only (the Gaussian weights of
+//! the others dropped and the rest renormalized: a softmax over the shell's parts), and a
+//! shell that no part belongs to (an eye, a wheel) takes the same weights everywhere, its
+//! area-weighted mean ones, so it moves by one blended affine. A mesh of one shell is
+//! unchanged.
 //!
 //! Why: a model whose pieces are separate shells (a truck's wheels and body) gets parts whose
-//! weights reach across them: a wheel sits where several parts blend, the solved parts pull it
-//! apart, and the folds `fit::unfold` then mends give back what the parts gained
-//! (docs/geometry-quality.md, session 11). Restricting the shells that own parts to their own
-//! parts as well was measured and not kept: KenneyCharacter's limbs, each one part's shell,
-//! then moved by that part alone (tuning set, in-family recovered 0.689 against 0.710).
+//! weights reach across them, so the part that fits a wheel also pulls the body's wheel arch
+//! and the two fold against each other there (docs/geometry-quality.md, session 11). Within a
+//! shell the restricted weights are as smooth as the unrestricted ones.
 //!
-//! Off the mesh (a joint, a pivot) a point takes the rule of its nearest source vertex's shell
+//! Off the mesh (a joint, a pivot) a point takes the shell of its nearest source vertex
 //! (`Shells::shell_of`), so the field stays evaluable everywhere; it is smooth except on the
 //! surfaces halfway between two shells.
 //!
-//! Owns only the bookkeeping: the Gaussian weights themselves come from `reference::skinning`.
+//! Owns only the bookkeeping: the weights themselves come from `reference::skinning`.
 
 use crate::mesh::Mesh;
 
@@ -24,6 +24,8 @@ use crate::mesh::Mesh;
 pub enum ShellWeights {
     /// every part's Gaussian weight, as without shells
     All,
+    /// only the parts marked [K] (those that belong to the shell), renormalized
+    Parts(Vec<bool>),
     /// [K] the same weights everywhere on the shell (it belongs to no part): its area-weighted
     /// mean weights, so the shell moves by one blended affine and cannot fold
     Fixed(Vec<f32>),
@@ -117,8 +119,10 @@ impl Shells {
                 let row = &owned[c * parts..(c + 1) * parts];
                 let m = &mass[c * parts..(c + 1) * parts];
                 let total: f64 = m.iter().sum();
-                if row.iter().any(|&o| o) {
+                if row.iter().all(|&o| o) {
                     ShellWeights::All
+                } else if row.iter().any(|&o| o) {
+                    ShellWeights::Parts(row.to_vec())
                 } else if total > 0.0 {
                     ShellWeights::Fixed(m.iter().map(|v| (v / total) as f32).collect())
                 } else {
@@ -159,17 +163,6 @@ impl Shells {
             .unwrap_or(0)
     }
 
-    /// "C shells: a moved by one affine, b by every part", for logs.
-    pub fn summary(&self) -> String {
-        let count = |f: fn(&ShellWeights) -> bool| self.weights.iter().filter(|w| f(w)).count();
-        format!(
-            "{} shells: {} moved by one affine, {} by every part",
-            self.weights.len(),
-            count(|w| matches!(w, ShellWeights::Fixed(_))),
-            count(|w| matches!(w, ShellWeights::All)),
-        )
-    }
-
     /// How shell `c` takes its weights (`All` for a shell it does not have).
     pub fn shell_weights(&self, c: u32) -> &ShellWeights {
         self.weights.get(c as usize).unwrap_or(&ShellWeights::All)
@@ -177,15 +170,23 @@ impl Shells {
 
     /// Applies the shells to `weights` ([P, K], every part's Gaussian weight, rows summing to
     /// 1) in place, each point on shell `point_shells[i]`, and returns the argmax labels [P]
-    /// (first part of largest weight, as the skinning kernels give them).
+    /// (first part of largest weight, as the skinning kernels give them). A row whose
+    /// allowed parts all weigh 0 (underflow far from every one of them) keeps its weights.
     pub fn restrict(&self, weights: &mut [f32], point_shells: &[u32]) -> Vec<u32> {
         let k = self.parts.max(1);
         let mut labels = Vec::with_capacity(point_shells.len());
         for (row, &c) in weights.chunks_exact_mut(k).zip(point_shells) {
             match self.shell_weights(c) {
                 ShellWeights::All => {}
-                ShellWeights::Fixed(fixed) if fixed.len() == row.len() => row.copy_from_slice(fixed),
-                ShellWeights::Fixed(_) => {}
+                ShellWeights::Parts(allowed) => {
+                    let total: f32 = row.iter().zip(allowed).filter(|(_, &a)| a).map(|(w, _)| *w).sum();
+                    if total > 0.0 {
+                        for (w, &a) in row.iter_mut().zip(allowed) {
+                            *w = if a { *w / total } else { 0.0 };
+                        }
+                    }
+                }
+                ShellWeights::Fixed(fixed) => row.copy_from_slice(fixed),
             }
             let mut best = 0;
             for (i, w) in row.iter().enumerate() {
