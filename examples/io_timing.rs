@@ -45,7 +45,6 @@ fn main() -> Result<(), String> {
                 ellipsoids: stylenet::geometry::skinning::ellipsoid([0.0; 3], [1.0, 0.0, 0.0, 0.0], [0.0; 3])
                     .to_vec(),
                 affines: vec![1.1, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0],
-                shells: None,
             };
             let mut warped = m.mesh.clone();
             for p in warped.positions.iter_mut() {

@@ -7,7 +7,7 @@
 //! `tune` (the default) runs the tuning models (Fox, Duck, CesiumMan, KenneyCharacter), `eval`
 //! the six evaluation models, never used for tuning. Fit settings come from
 //! FitParams::default(), overridable through STYLENET_FIT_{PARTS,STEPS,ADAM,WIDTH,PARTW,STIFF,
-//! SMOOTH,REG,LR,RETRIES,SHELLS}; STYLENET_KNOWN_SEEDS (default 2) seeds per in-family style; STYLENET_KNOWN_OUT=DIR
+//! SMOOTH,REG,LR,RETRIES}; STYLENET_KNOWN_SEEDS (default 2) seeds per in-family style; STYLENET_KNOWN_OUT=DIR
 //! also writes DIR/<case>.{target,result}.glb for contact sheets. STYLENET_KNOWN_FULL=1 runs
 //! the whole default `stylize` (texture stage and joint fine-tuning, which moves the part
 //! affines too) instead of the geometric stage alone, and scores its geometry.
@@ -69,7 +69,6 @@ fn main() -> Result<(), String> {
         affine_regularization: env("REG").unwrap_or(d.affine_regularization),
         lr: env("LR").unwrap_or(d.lr),
         fold_retries: env("RETRIES").unwrap_or(d.fold_retries),
-        shells: env::<u32>("SHELLS").map(|v| v != 0).unwrap_or(d.shells),
         ..d
     };
     let seeds: u64 = std::env::var("STYLENET_KNOWN_SEEDS")

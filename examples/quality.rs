@@ -85,7 +85,6 @@ fn main() -> Result<(), String> {
         part_weight: env("PARTW").unwrap_or(d.part_weight),
         stiffness: env("STIFF").unwrap_or(d.stiffness),
         fold_retries: env("RETRIES").unwrap_or(d.fold_retries),
-        shells: env::<u32>("SHELLS").map(|v| v != 0).unwrap_or(d.shells),
         smoothness: env("SMOOTH").unwrap_or(d.smoothness),
         ..d
     };

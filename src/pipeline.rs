@@ -566,7 +566,6 @@ pub async fn run(
                     norm: state.norm,
                     ellipsoids: state.ellipsoids.clone(),
                     affines: state.affines.clone(),
-                    shells: state.shells.clone(),
                 });
                 if options.finetune && options.finetune_geometry {
                     fit_state = Some(state);

@@ -8,7 +8,6 @@
 //! the warped vertices (network mode), `Samples` interpolates their displacements instead.
 
 use crate::geometry::fit::Normalization;
-use crate::geometry::shells::{ShellWeights, Shells};
 use crate::geometry::skinning::{ELLIPSOID_STRIDE, LAMBDA};
 use crate::geometry::warp::AFFINE_STRIDE;
 use crate::mesh::Mesh;
@@ -20,14 +19,11 @@ const SAMPLE_NEIGHBOURS: usize = 8;
 #[derive(Clone, Debug, PartialEq)]
 pub enum WarpField {
     /// The part field in the source's normalized frame (`norm`): [K, 10] ellipsoids (the
-    /// skinning weights, lambda = `LAMBDA`) and [K, 12] affines; with `shells`, a point takes
-    /// the weights of its nearest source vertex's shell (`geometry::shells`), as the warp of
-    /// the mesh does.
+    /// skinning weights, lambda = `LAMBDA`) and [K, 12] affines.
     Parts {
         norm: Normalization,
         ellipsoids: Vec<f32>,
         affines: Vec<f32>,
-        shells: Option<Shells>,
     },
     /// Vertex positions before and after the warp: a point moves as its nearest vertices do
     /// (inverse-distance weighted), and the Jacobian is the identity plus the least-squares
@@ -57,13 +53,9 @@ impl WarpField {
                 norm,
                 ellipsoids,
                 affines,
-                shells,
             } => {
                 let x = Vec3::from(norm.apply(p.into()));
-                let rule = shells
-                    .as_ref()
-                    .map_or(&ShellWeights::All, |s| s.shell_weights(s.shell_of(x.into())));
-                let (y, j) = parts_eval(ellipsoids, affines, rule, x.as_dvec3());
+                let (y, j) = parts_eval(ellipsoids, affines, x.as_dvec3());
                 // The normalization is a uniform scale and a shift: it cancels in the Jacobian.
                 (Vec3::from(norm.invert(y.as_vec3().into())), j.as_mat3())
             }
@@ -73,10 +65,8 @@ impl WarpField {
 }
 
 /// phi(x) and its Jacobian for the part field at a normalized point `x` (f64 throughout: the
-/// Jacobian includes the weights' gradient, w_k (grad l_k - sum_j w_j grad l_j)), the weights
-/// taken by `rule`: a softmax over the allowed parts only (the renormalized Gaussians), or
-/// fixed weights (no gradient).
-fn parts_eval(ellipsoids: &[f32], affines: &[f32], rule: &ShellWeights, x: DVec3) -> (DVec3, DMat3) {
+/// Jacobian includes the weights' gradient, w_k (grad l_k - sum_j w_j grad l_j)).
+fn parts_eval(ellipsoids: &[f32], affines: &[f32], x: DVec3) -> (DVec3, DMat3) {
     let k = (ellipsoids.len() / ELLIPSOID_STRIDE).min(affines.len() / AFFINE_STRIDE);
     if k == 0 {
         return (x, DMat3::IDENTITY);
@@ -92,21 +82,10 @@ fn parts_eval(ellipsoids: &[f32], affines: &[f32], rule: &ShellWeights, x: DVec3
         logits.push(-u.dot(u) / (2.0 * lambda) - f.log_scale.as_dvec3().element_sum());
         grads.push(-(r * (inv_s * u)) / lambda);
     }
-    if let ShellWeights::Parts(allowed) = rule {
-        for (l, &a) in logits.iter_mut().zip(allowed) {
-            if !a {
-                *l = f64::NEG_INFINITY;
-            }
-        }
-    }
     let best = logits.iter().cloned().fold(f64::NEG_INFINITY, f64::max);
     let e: Vec<f64> = logits.iter().map(|l| (l - best).exp()).collect();
     let total: f64 = e.iter().sum();
-    let mut w: Vec<f64> = e.iter().map(|v| v / total).collect();
-    if let ShellWeights::Fixed(fixed) = rule {
-        w = fixed.iter().map(|&v| v as f64).collect();
-        grads.iter_mut().for_each(|g| *g = DVec3::ZERO);
-    }
+    let w: Vec<f64> = e.iter().map(|v| v / total).collect();
     let mean_grad = grads
         .iter()
         .zip(&w)
@@ -199,7 +178,6 @@ mod tests {
             },
             ellipsoids,
             affines,
-            shells: None,
         }
     }
 
@@ -209,7 +187,6 @@ mod tests {
             norm,
             ellipsoids,
             affines,
-            ..
         } = field()
         else {
             unreachable!()

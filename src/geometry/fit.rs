@@ -29,7 +29,6 @@ use crate::error::Error;
 use crate::geometry::chamfer::{self, Plane, DEFAULT_EPS};
 use crate::geometry::ellipsoid_surface::{self, unit_sphere_samples};
 use crate::geometry::sample::sample_mesh;
-use crate::geometry::shells::Shells;
 use crate::geometry::skinning::{self, ellipsoid, ELLIPSOID_STRIDE, LAMBDA, MAX_PARTS};
 use crate::geometry::warp::{self, AFFINE_STRIDE};
 use crate::geometry::{align, eval, solve, strength};
@@ -96,9 +95,6 @@ pub struct FitParams {
     /// re-solves with a stronger smoothness when the solved field folds the source or loses
     /// detail, before `unfold` draws the folding parts towards the global affine
     pub fold_retries: u32,
-    /// a source of separate shells takes each shell's weights from its own parts
-    /// (`geometry::shells`); needs `ellipsoid_lr` 0
-    pub shells: bool,
 }
 
 /// How the part affines start.
@@ -138,7 +134,6 @@ impl Default for FitParams {
             smoothness: 0.0,
             strength: 1.0,
             fold_retries: FOLD_RETRIES,
-            shells: true,
         }
     }
 }
@@ -517,19 +512,12 @@ pub(crate) async fn samples(
     seed: u32,
     norm: &Normalization,
 ) -> Result<Vec<[f32; 3]>, GpuError> {
-    Ok(samples_on(gpu, mesh, count, seed, norm).await?.0)
-}
-
-/// `samples` with the triangle each sample lies on.
-pub(crate) async fn samples_on(
-    gpu: &Gpu,
-    mesh: &Mesh,
-    count: u32,
-    seed: u32,
-    norm: &Normalization,
-) -> Result<(Vec<[f32; 3]>, Vec<u32>), GpuError> {
-    let s = sample_mesh(gpu, mesh, count, seed).await?;
-    Ok((s.points.iter().map(|p| norm.apply(*p)).collect(), s.triangle_ids))
+    Ok(sample_mesh(gpu, mesh, count, seed)
+        .await?
+        .points
+        .iter()
+        .map(|p| norm.apply(*p))
+        .collect())
 }
 
 /// One evaluation of the fit loss and its gradient on the GPU: (loss terms, d_ellipsoids,
@@ -542,9 +530,6 @@ pub(crate) struct Problem<'a> {
     pub(crate) count: u32,
     pub(crate) source: wgpu::Buffer,
     pub(crate) source_labels: Option<wgpu::Buffer>,
-    /// [P, K] the source samples' skinning weights when they are not the ellipsoids' own
-    /// (`geometry::shells`; the ellipsoids then get no gradient)
-    pub(crate) source_weights: Option<wgpu::Buffer>,
     pub(crate) normals: wgpu::Buffer,
     pub(crate) target: wgpu::Buffer,
     pub(crate) target_labels: wgpu::Buffer,
@@ -582,7 +567,6 @@ impl<'a> Problem<'a> {
             source_labels: p_labels
                 .map(|l| gpu.storage("fit source labels", l))
                 .transpose()?,
-            source_weights: None,
             normals: gpu.storage("fit source normals", &vec![[0.0f32, 1.0, 0.0]; p.len()])?,
             target: gpu.storage("fit target samples", q)?,
             target_labels: gpu.storage("fit target labels", q_labels)?,
@@ -608,8 +592,16 @@ impl<'a> Problem<'a> {
         let mut enc = gpu.encoder();
         let skin = skinning::skinning_forward(gpu, &mut enc, &self.source, n, &eb, k, LAMBDA)?;
         let source_labels = self.source_labels.as_ref().unwrap_or(&skin.labels);
-        let weights = self.source_weights.as_ref().unwrap_or(&skin.weights);
-        let warped = warp::warp_forward(gpu, &mut enc, &self.source, &self.normals, weights, &ab, n, k)?;
+        let warped = warp::warp_forward(
+            gpu,
+            &mut enc,
+            &self.source,
+            &self.normals,
+            &skin.weights,
+            &ab,
+            n,
+            k,
+        )?;
         let fit = chamfer::chamfer_forward(
             gpu,
             &mut enc,
@@ -689,7 +681,7 @@ impl<'a> Problem<'a> {
                 gpu,
                 &mut enc,
                 &self.source,
-                weights,
+                &skin.weights,
                 &ab,
                 &d_warped,
                 n,
@@ -697,9 +689,7 @@ impl<'a> Problem<'a> {
                 &d_weights,
                 &d_a,
             )?;
-            if self.source_weights.is_none() {
-                skinning::skinning_backward(gpu, &mut enc, &self.source, &eb, &skin, &d_weights, &d_e)?;
-            }
+            skinning::skinning_backward(gpu, &mut enc, &self.source, &eb, &skin, &d_weights, &d_e)?;
         }
         gpu.submit(enc);
         let mut terms = [0.0f32; 5];
@@ -799,21 +789,17 @@ pub struct FitState<'a> {
     /// (every part at the global affine when the direct solver is off)
     pub globals: Vec<f32>,
     pub params: FitParams,
-    /// the source's shells when it has several that take different weights
-    /// (`geometry::shells`); None: every vertex takes every part's Gaussian weight
-    pub shells: Option<Shells>,
 }
 
 impl FitState<'_> {
     /// The fitted field applied to every vertex of `source`, in the source's frame.
     pub async fn warp(&self, source: &Mesh) -> Result<Mesh, GpuError> {
-        warp_mesh_within(
+        warp_mesh(
             self.problem.gpu,
             source,
             &self.norm,
             &self.ellipsoids,
             &self.affines,
-            self.shells.as_ref(),
         )
         .await
     }
@@ -844,7 +830,7 @@ pub async fn fit_async<'a>(
         )));
     }
     let ns = Normalization::of(source)?;
-    let (p, p_triangles) = samples_on(gpu, source, params.points, params.seed, &ns).await?;
+    let p = samples(gpu, source, params.points, params.seed, &ns).await?;
     let q_raw = samples(
         gpu,
         target,
@@ -865,11 +851,7 @@ pub async fn fit_async<'a>(
         let n = params.points.max(GLOBAL_AFFINE_POINTS);
         Ok(crate::reference::sample::sample_surface(mesh, n, params.seed.wrapping_add(salt))?.points)
     };
-    let p_dense_samples = {
-        let n = params.points.max(GLOBAL_AFFINE_POINTS);
-        crate::reference::sample::sample_surface(source, n, params.seed.wrapping_add(2))?
-    };
-    let p_dense: Vec<[f32; 3]> = p_dense_samples.points.iter().map(|x| ns.apply(*x)).collect();
+    let p_dense: Vec<[f32; 3]> = dense(source, 2)?.iter().map(|x| ns.apply(*x)).collect();
     let q_dense: Vec<[f32; 3]> = dense(target, 3)?.iter().map(|x| frame.apply(*x)).collect();
     let (global, _) = eval::fit_affine(&p_dense, &q_dense, 50);
     let e_source = fit_gaussian_mixture(&p, k, params.em_iterations)?;
@@ -900,35 +882,13 @@ pub async fn fit_async<'a>(
     let (_, target_labels) = crate::reference::skinning::skinning_forward(&q, &e_matched, LAMBDA)?;
     let (source_plane, _) = align::detect_symmetry_plane(&p)?;
     let (target_plane, _) = align::detect_symmetry_plane(&q)?;
-    // The source's own vertices (normalized), to check the field for folds and lost detail.
-    let vertices: Vec<[f32; 3]> = source.positions.iter().map(|x| ns.apply(*x)).collect();
-    // Shells (`geometry::shells`): a mesh of separate pieces takes each piece's weights from
-    // its own parts. They need the ellipsoids fixed (the restricted weights are computed once).
-    let shells = if params.shells && params.ellipsoid_lr == 0.0 {
-        let (w, _) = crate::reference::skinning::skinning_forward(&vertices, &e_skin, LAMBDA)?;
-        Some(Shells::new(source, &vertices, &w, k as usize)).filter(|s| !s.is_trivial())
-    } else {
-        None
-    };
-    // The GPU samples' weights and labels under the shells.
-    let p_skin = match &shells {
-        Some(s) => Some(s.skinning(&p, &s.sample_shells(source, &p_triangles), &e_skin)?),
-        None => None,
-    };
     let per_part = (params.points / k).max(1);
     let problem = Problem {
         gpu,
         parts: k,
         count: params.points,
         source: gpu.storage("fit source samples", &p)?,
-        source_labels: p_skin
-            .as_ref()
-            .map(|(_, l)| gpu.storage("fit source labels", l))
-            .transpose()?,
-        source_weights: p_skin
-            .as_ref()
-            .map(|(w, _)| gpu.storage("fit source weights", w))
-            .transpose()?,
+        source_labels: None,
         normals: gpu.storage("fit source normals", &vec![[0.0f32, 1.0, 0.0]; p.len()])?,
         target: gpu.storage("fit target samples", &q)?,
         target_labels: gpu.storage("fit target labels", &target_labels)?,
@@ -942,6 +902,8 @@ pub async fn fit_async<'a>(
     let mut e = e_skin;
     let mut globals: Vec<f32> = (0..k).flat_map(|_| global).collect();
     let global_field = globals.clone();
+    // The source's own vertices (normalized), to check the field for folds and lost detail.
+    let vertices: Vec<[f32; 3]> = source.positions.iter().map(|x| ns.apply(*x)).collect();
     let detail = eval::DetailProbe::new(source);
     let affine_detail = {
         let moved: Vec<[f32; 3]> = vertices.iter().map(|x| eval::apply_affine(&global, *x)).collect();
@@ -957,14 +919,7 @@ pub async fn fit_async<'a>(
     let mut solved = 0;
     if params.steps > 0 {
         // The direct solver on the dense clouds (less sampling noise than the GPU's).
-        let (p_weights, p_labels) = match &shells {
-            Some(s) => s.skinning(
-                &p_dense,
-                &s.sample_shells(source, &p_dense_samples.triangle_ids),
-                &e,
-            )?,
-            None => crate::reference::skinning::skinning_forward(&p_dense, &e, LAMBDA)?,
-        };
+        let (p_weights, p_labels) = crate::reference::skinning::skinning_forward(&p_dense, &e, LAMBDA)?;
         let (_, q_labels) = crate::reference::skinning::skinning_forward(&q_dense, &e_matched, LAMBDA)?;
         let mut solve_params = solve::SolveParams {
             iterations: params.steps,
@@ -972,10 +927,7 @@ pub async fn fit_async<'a>(
             stiffness: params.stiffness,
             smoothness: params.smoothness,
         };
-        let (v_weights, _) = match &shells {
-            Some(s) => s.skinning(&vertices, &s.vertex_shell, &e)?,
-            None => crate::reference::skinning::skinning_forward(&vertices, &e, LAMBDA)?,
-        };
+        let (v_weights, _) = crate::reference::skinning::skinning_forward(&vertices, &e, LAMBDA)?;
         let mut attempt = 0;
         // Iterations of the first solve: one progress step each (re-solves against folds run
         // their own budget, between progress steps).
@@ -1096,7 +1048,7 @@ pub async fn fit_async<'a>(
         }
     }
     // Whatever the re-solves and the Adam steps left, the field returned never folds.
-    let (unfolded, share) = unfold_within(
+    let (unfolded, share) = unfold(
         source,
         &vertices,
         &e,
@@ -1104,7 +1056,6 @@ pub async fn fit_async<'a>(
         &global_field,
         &detail,
         detail_allowance,
-        shells.as_ref(),
     )?;
     if share < 1.0 {
         log::info!("fit: the solved field folds or loses detail; kept {share:.3} of the folding parts' departure from the global affine");
@@ -1124,7 +1075,6 @@ pub async fn fit_async<'a>(
             affines: a,
             globals,
             params,
-            shells,
         },
         FitTrace {
             losses,
@@ -1161,35 +1111,8 @@ pub fn unfold(
     detail: &eval::DetailProbe,
     allowance: f32,
 ) -> Result<(Vec<f32>, f32), Error> {
-    unfold_within(
-        source,
-        vertices,
-        ellipsoids,
-        affines,
-        global_field,
-        detail,
-        allowance,
-        None,
-    )
-}
-
-/// `unfold` for a field whose weights follow the source's `shells` (None: `unfold`).
-#[allow(clippy::too_many_arguments)]
-pub fn unfold_within(
-    source: &Mesh,
-    vertices: &[[f32; 3]],
-    ellipsoids: &[f32],
-    affines: &[f32],
-    global_field: &[f32],
-    detail: &eval::DetailProbe,
-    allowance: f32,
-    shells: Option<&Shells>,
-) -> Result<(Vec<f32>, f32), Error> {
     let k = ellipsoids.len() / ELLIPSOID_STRIDE;
-    let (weights, _) = match shells {
-        Some(s) => s.skinning(vertices, &s.vertex_shell, ellipsoids)?,
-        None => crate::reference::skinning::skinning_forward(vertices, ellipsoids, LAMBDA)?,
-    };
+    let (weights, _) = crate::reference::skinning::skinning_forward(vertices, ellipsoids, LAMBDA)?;
     let mut t = vec![1.0f32; k];
     for _ in 0..=UNFOLD_HALVINGS {
         let field: Vec<f32> = affines
@@ -1268,19 +1191,6 @@ pub async fn warp_mesh(
     ellipsoids: &[f32],
     affines: &[f32],
 ) -> Result<Mesh, GpuError> {
-    warp_mesh_within(gpu, source, norm, ellipsoids, affines, None).await
-}
-
-/// `warp_mesh` with the weights following the source's `shells` (computed on the CPU,
-/// `Shells::skinning`; None: the GPU's skinning weights, as `warp_mesh`).
-pub async fn warp_mesh_within(
-    gpu: &Gpu,
-    source: &Mesh,
-    norm: &Normalization,
-    ellipsoids: &[f32],
-    affines: &[f32],
-    shells: Option<&Shells>,
-) -> Result<Mesh, GpuError> {
     let k = (ellipsoids.len() / ELLIPSOID_STRIDE) as u32;
     if affines.len() != k as usize * AFFINE_STRIDE {
         return Err(GpuError::Limit(format!(
@@ -1300,15 +1210,7 @@ pub async fn warp_mesh_within(
     let ab = gpu.storage("warp affines", affines)?;
     let mut enc = gpu.encoder();
     let skin = skinning::skinning_forward(gpu, &mut enc, &pb, n, &eb, k, LAMBDA)?;
-    let restricted = match shells {
-        Some(s) => Some(gpu.storage(
-            "warp shell weights",
-            &s.skinning(&positions, &s.vertex_shell, ellipsoids)?.0,
-        )?),
-        None => None,
-    };
-    let weights = restricted.as_ref().unwrap_or(&skin.weights);
-    let warped = warp::warp_forward(gpu, &mut enc, &pb, &nb, weights, &ab, n, k)?;
+    let warped = warp::warp_forward(gpu, &mut enc, &pb, &nb, &skin.weights, &ab, n, k)?;
     gpu.submit(enc);
     let p: Vec<[f32; 3]> = gpu.read(&warped.points).await?;
     let nrm: Vec<[f32; 3]> = gpu.read(&warped.normals).await?;

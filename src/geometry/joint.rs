@@ -54,14 +54,8 @@ impl<'a> JointGeometry<'a> {
         let normals = gpu.storage("joint vertex normals", &source.normals)?;
         let ellipsoids = gpu.storage("joint ellipsoids", &state.ellipsoids)?;
         let mut enc = gpu.encoder();
-        let mut skin = skinning::skinning_forward(gpu, &mut enc, &points, count, &ellipsoids, parts, LAMBDA)?;
+        let skin = skinning::skinning_forward(gpu, &mut enc, &points, count, &ellipsoids, parts, LAMBDA)?;
         gpu.submit(enc);
-        // Weights that follow the source's shells, as the fit's (`geometry::shells`).
-        if let Some(s) = &state.shells {
-            let (w, labels) = s.skinning(&positions, &s.vertex_shell, &state.ellipsoids)?;
-            skin.weights = gpu.storage("joint shell weights", &w)?;
-            skin.labels = gpu.storage("joint shell labels", &labels)?;
-        }
         let adam = Adam::new(state.affines.len(), lr);
         Ok(JointGeometry {
             grad: vec![0.0; state.affines.len()],
@@ -185,13 +179,12 @@ impl<'a> JointGeometry<'a> {
 
     /// `source` warped by `affines` (say, the best step's), in its own frame.
     pub async fn mesh(&self, source: &Mesh, affines: &[f32]) -> Result<Mesh, GpuError> {
-        crate::geometry::fit::warp_mesh_within(
+        crate::geometry::fit::warp_mesh(
             self.state.problem.gpu,
             source,
             &self.state.norm,
             &self.state.ellipsoids,
             affines,
-            self.state.shells.as_ref(),
         )
         .await
     }

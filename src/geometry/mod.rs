@@ -14,7 +14,6 @@ pub mod network;
 pub mod network_init;
 pub mod sample;
 pub mod shapes;
-pub mod shells;
 pub mod skinning;
 pub mod solve;
 pub mod strength;
