@@ -42,6 +42,7 @@ fn short(path: &str) -> String {
 }
 
 fn main() -> Result<(), String> {
+    env_logger::Builder::from_env(env_logger::Env::default().default_filter_or("warn")).init();
     let args: Vec<String> = std::env::args().skip(1).collect();
     let models: Vec<&str> = match args.first().map(String::as_str) {
         None | Some("tune") => TUNE.to_vec(),

@@ -202,3 +202,52 @@ fn unfold_leaves_no_triangle_turned_over() {
     let (same, share) = fit::unfold(&source, &vertices, &ellipsoids, &gentle, &global, &probe, 1.0).unwrap();
     assert_eq!((same, share), (gentle, 1.0));
 }
+
+/// `fit::unfold` gives back what it took from a part that did not need it: a field whose
+/// one part (a 3x stretch in z over the +x end) changes the demo source's dihedral angles
+/// far past the bar, with a third part beside it (a 5% stretch in y). While detail is over
+/// the bar every part is halved, the gentle one too; then it takes its whole departure back,
+/// and the strong one does not.
+#[test]
+fn unfold_gives_back_what_a_part_did_not_need_to_lose() {
+    use stylenet::geometry::eval::DetailProbe;
+    use stylenet::geometry::skinning::{ellipsoid, LAMBDA};
+    let (source, _) = stylenet::demo::demo_pair();
+    let norm = Normalization::of(&source).unwrap();
+    let vertices: Vec<[f32; 3]> = source.positions.iter().map(|p| norm.apply(*p)).collect();
+    let part = |x: f32, y: f32| ellipsoid([x, y, 0.0], [0.0, 0.0, 0.0, 1.0], [-1.5; 3]);
+    let ellipsoids: Vec<f32> = [part(-0.1, 0.0), part(0.35, 0.0), part(-0.1, 0.4)].concat();
+    let identity = [1.0f32, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0];
+    let strong = [1.0f32, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 3.0, 0.0];
+    let gentle = [1.0f32, 0.0, 0.0, 0.0, 0.0, 1.05, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0];
+    let field: Vec<f32> = [identity, strong, gentle].concat();
+    let global: Vec<f32> = [identity, identity, identity].concat();
+    let (weights, _) = reference::skinning::skinning_forward(&vertices, &ellipsoids, LAMBDA).unwrap();
+    let warp = |field: &[f32]| {
+        reference::warp::warp_forward(&vertices, &source.normals, &weights, field)
+            .unwrap()
+            .0
+    };
+    let probe = DetailProbe::new(&source);
+    // A bar of its own, tighter than `eval::detail_allowance`'s, that the field is over.
+    let allowance = 0.02;
+    let before = probe.change(&source, &warp(&field));
+    assert!(before > allowance, "the test field should lose detail ({before})");
+    let (unfolded, share) = fit::unfold(
+        &source,
+        &vertices,
+        &ellipsoids,
+        &field,
+        &global,
+        &probe,
+        allowance,
+    )
+    .unwrap();
+    assert!(probe.change(&source, &warp(&unfolded)) <= allowance);
+    assert!(share < 1.0, "the strong part keeps {share} of its departure");
+    assert_eq!(
+        &unfolded[24..36],
+        &gentle,
+        "the gentle part keeps its whole departure"
+    );
+}

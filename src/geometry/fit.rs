@@ -1090,6 +1090,9 @@ pub async fn fit_async<'a>(
 
 /// Halvings per part in `unfold` before every part falls back to the global affine.
 const UNFOLD_HALVINGS: u32 = 8;
+/// Bisection steps per part by which `unfold` gives each part back what it can of its
+/// departure after the halvings (0: none).
+const UNFOLD_REGROW_STEPS: u32 = 4;
 /// A part takes part in a fold where its weight at one of the folded triangle's corners is at
 /// least this.
 const UNFOLD_WEIGHT: f32 = 0.1;
@@ -1100,8 +1103,10 @@ const UNFOLD_WEIGHT: f32 = 0.1;
 /// `UNFOLD_WEIGHT` at a corner of a turned triangle is halved (the parts far from the fold keep
 /// their whole departure); while it changes the dihedral angles by more than `allowance`,
 /// every t is. After `UNFOLD_HALVINGS` rounds every part is the global affine, which folds
-/// nothing. `vertices` are the source's, normalized; returns the affines and the smallest t
-/// (1: `affines` as they were).
+/// nothing. Then each part in turn takes back what it can (`UNFOLD_REGROW_STEPS`), so a part
+/// that was halved only for sharing a fold with another keeps its departure. `vertices` are
+/// the source's, normalized; returns the affines and the smallest t (1: `affines` as they
+/// were).
 pub fn unfold(
     source: &Mesh,
     vertices: &[[f32; 3]],
@@ -1113,18 +1118,46 @@ pub fn unfold(
 ) -> Result<(Vec<f32>, f32), Error> {
     let k = ellipsoids.len() / ELLIPSOID_STRIDE;
     let (weights, _) = crate::reference::skinning::skinning_forward(vertices, ellipsoids, LAMBDA)?;
-    let mut t = vec![1.0f32; k];
-    for _ in 0..=UNFOLD_HALVINGS {
-        let field: Vec<f32> = affines
+    let at = |t: &[f32]| -> Vec<f32> {
+        affines
             .iter()
             .zip(global_field)
             .enumerate()
             .map(|(i, (a, g))| g + t[i / AFFINE_STRIDE] * (a - g))
-            .collect();
-        let (warped, _) = crate::reference::warp::warp_forward(vertices, &source.normals, &weights, &field)?;
+            .collect()
+    };
+    // The folded triangles of the field at `t`, and whether it is kept (none, detail kept).
+    let judge = |t: &[f32]| -> Result<(Vec<usize>, bool), Error> {
+        let (warped, _) = crate::reference::warp::warp_forward(vertices, &source.normals, &weights, &at(t))?;
         let folded = crate::geometry::known::flipped_list(&source.triangles, vertices, &warped);
-        if folded.is_empty() && detail.change(source, &warped) <= allowance {
-            return Ok((field, t.iter().copied().fold(1.0, f32::min)));
+        let kept = folded.is_empty() && detail.change(source, &warped) <= allowance;
+        Ok((folded, kept))
+    };
+    let mut t = vec![1.0f32; k];
+    for _ in 0..=UNFOLD_HALVINGS {
+        let (folded, kept) = judge(&t)?;
+        if kept {
+            // Halving every part at a fold also halves the parts that only shared it with
+            // the one that folds: each part in turn (the others as they are) gets back what it
+            // can of its departure, its whole one if that keeps the field, else by bisection
+            // between its t and 1.
+            for part in 0..k {
+                let (mut lo, mut hi) = (t[part], 1.0f32);
+                let mut trial = t.clone();
+                for step in 0..UNFOLD_REGROW_STEPS {
+                    if hi <= lo {
+                        break;
+                    }
+                    trial[part] = if step == 0 { hi } else { 0.5 * (lo + hi) };
+                    if judge(&trial)?.1 {
+                        lo = trial[part];
+                    } else {
+                        hi = trial[part];
+                    }
+                }
+                t[part] = lo;
+            }
+            return Ok((at(&t), t.iter().copied().fold(1.0, f32::min)));
         }
         let mut halve = vec![folded.is_empty(); k];
         for &f in &folded {
