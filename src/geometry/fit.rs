@@ -1128,6 +1128,10 @@ const UNFOLD_HALVINGS: u32 = 8;
 /// Bisection steps per part by which `unfold` gives each part back what it can of its
 /// departure after the halvings (0: none).
 const UNFOLD_REGROW_STEPS: u32 = 4;
+/// The share of the detail allowance the give-back may use: it stops short of the limit, which
+/// the fit measures against its own global affine and an evaluation against another (one
+/// evaluation case came out 0.059 against a 0.058 limit when it went to the edge).
+const UNFOLD_REGROW_DETAIL: f32 = 0.95;
 /// A part takes part in a fold where its weight at one of the folded triangle's corners is at
 /// least this.
 const UNFOLD_WEIGHT: f32 = 0.1;
@@ -1162,7 +1166,7 @@ pub fn unfold(
             .collect()
     };
     // The folded triangles of the field at `t`, and whether it is kept (none, detail kept).
-    let judge = |t: &[f32]| -> Result<(Vec<usize>, bool), Error> {
+    let judge = |t: &[f32], allowance: f32| -> Result<(Vec<usize>, bool), Error> {
         let (warped, _) = crate::reference::warp::warp_forward(vertices, &source.normals, &weights, &at(t))?;
         let folded = crate::geometry::known::flipped_list(&source.triangles, vertices, &warped);
         let kept = folded.is_empty() && detail.change(source, &warped) <= allowance;
@@ -1170,7 +1174,7 @@ pub fn unfold(
     };
     let mut t = vec![1.0f32; k];
     for _ in 0..=UNFOLD_HALVINGS {
-        let (folded, kept) = judge(&t)?;
+        let (folded, kept) = judge(&t, allowance)?;
         if kept {
             // Halving every part at a fold also halves the parts that only shared it with
             // the one that folds: each part in turn (the others as they are) gets back what it
@@ -1184,7 +1188,7 @@ pub fn unfold(
                         break;
                     }
                     trial[part] = if step == 0 { hi } else { 0.5 * (lo + hi) };
-                    if judge(&trial)?.1 {
+                    if judge(&trial, UNFOLD_REGROW_DETAIL * allowance)?.1 {
                         lo = trial[part];
                     } else {
                         hi = trial[part];
