@@ -587,7 +587,9 @@ fn stylize_texture(
     let gpu = stylenet::gpu::Gpu::new_blocking()?;
     eprintln!("adapter: {}", gpu.describe());
     let t = Instant::now();
-    let net = stylenet::texture::network::GpuStyleNet::upload(&gpu, &weights)?;
+    let mut net = stylenet::texture::network::GpuStyleNet::upload(&gpu, &weights)?;
+    // One pass of each network: kernels that compile fast beat kernels that run fast.
+    net.variant = stylenet::texture::conv2d::ConvVariant::best_for_few_passes(&gpu);
     let upload_ms = ms(t);
     let t = Instant::now();
     let out =

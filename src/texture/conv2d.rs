@@ -283,6 +283,19 @@ impl ConvVariant {
         }
     }
 
+    /// For a network run only a few times in a process (one stylization, no fine-tuning):
+    /// `best`, but the generic co-lanes kernels instead of the unrolled entries, whose compile
+    /// costs more than they save in a few passes. `stylize-texture` at 384^2 on lavapipe, the
+    /// same minutes: 10.0-10.6 s against 64-68 s with `MESA_SHADER_CACHE_DISABLE=true`, 2.8-3.0 s
+    /// against 16-18 s with Mesa's cache warm, peak RSS 288 against 780 MB; the demo's whole
+    /// stylize, 20 fine-tuning steps, still favours the unrolled entries (41.8 s against 64.4 s).
+    pub fn best_for_few_passes(gpu: &Gpu) -> ConvVariant {
+        match ConvVariant::best(gpu) {
+            ConvVariant::CoLanesUnrolled => ConvVariant::CoLanes,
+            v => v,
+        }
+    }
+
     pub fn name(self) -> &'static str {
         match self {
             ConvVariant::Tiled => "tiled",
