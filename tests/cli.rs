@@ -47,9 +47,11 @@ fn demo_convert_and_inspect_write_valid_files_and_json() {
         .map(|v| v.as_f64().unwrap())
         .collect();
     assert_eq!(
-        (losses.len(), f["views"].as_u64(), f["view_size"].as_u64()),
-        (11, Some(4), Some(128))
+        (f["views"].as_u64(), f["view_size"].as_u64()),
+        (Some(4), Some(128))
     );
+    // At most 10 steps; the early stop waits at least 2 x patience (6) of them.
+    assert!((7..=11).contains(&losses.len()), "fine-tuning: {losses:?}");
     let best = losses[f["best_step"].as_u64().unwrap() as usize];
     assert!(best < 0.95 * losses[0], "fine-tuning: {losses:?}");
     // Its geometry path ran too (fit mode): the fit loss is part of every step's total.
