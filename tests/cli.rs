@@ -62,10 +62,13 @@ fn demo_convert_and_inspect_write_valid_files_and_json() {
         .map(|v| v.as_f64().unwrap())
         .collect();
     assert!(
-        fit.len() == 11 && fit.iter().all(|v| *v > 0.0 && v.is_finite()),
+        fit.len() == losses.len() && fit.iter().all(|v| *v > 0.0 && v.is_finite()),
         "{fit:?}"
     );
-    assert_eq!(f["geometry_render_grads"].as_array().map(Vec::len), Some(10));
+    assert_eq!(
+        f["geometry_render_grads"].as_array().map(Vec::len),
+        Some(losses.len() - 1)
+    );
 
     let converted = dir.join("converted.glb");
     let out = stylenet(&["convert", tgt.to_str().unwrap(), converted.to_str().unwrap()]);
