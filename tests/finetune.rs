@@ -103,22 +103,17 @@ fn finetuning_through_the_renderer_moves_the_texture_toward_the_target_renders()
     let mut loss = MatchRenders {
         target: goal_renders.rgba,
     };
+    // One fine-tuning of the source's texture, reporting to `on_step`.
+    let mut run = |on_step: &mut stylenet::finetune::OnStep<'_>| {
+        pollster::block_on(finetune_texture(
+            &gpu, &net, &trainer, &source, 0, &content, &start, &mut loss, &options, on_step,
+        ))
+    };
     let mut seen = Vec::new();
-    let (texture, report) = pollster::block_on(finetune_texture(
-        &gpu,
-        &net,
-        &trainer,
-        &source,
-        0,
-        &content,
-        &start,
-        &mut loss,
-        &options,
-        &mut |step, steps, l| {
-            seen.push((step, steps, l));
-            true
-        },
-    ))
+    let (texture, report) = run(&mut |step, steps, l| {
+        seen.push((step, steps, l));
+        true
+    })
     .unwrap();
     eprintln!("fine-tuning losses: {:?}", report.losses);
     assert_eq!(report.losses.len(), 13);
@@ -129,39 +124,17 @@ fn finetuning_through_the_renderer_moves_the_texture_toward_the_target_renders()
     // The shared net's projections are restored.
     assert_eq!(projections(&gpu, &net), before);
     // Cancel: the callback's false stops the run with Cancelled, projections restored too.
-    let cancelled = pollster::block_on(finetune_texture(
-        &gpu,
-        &net,
-        &trainer,
-        &source,
-        0,
-        &content,
-        &start,
-        &mut loss,
-        &options,
-        &mut |step, _, _| step < 2,
-    ));
+    let cancelled = run(&mut |step, _, _| step < 2);
     assert!(matches!(cancelled, Err(GpuError::Cancelled)));
     assert_eq!(projections(&gpu, &net), before);
     // A cancel asked of the device (the page's Cancel) stops it within the first step, before
     // any step is reported; projections restored too.
     gpu.request_cancel();
     let mut reported = 0;
-    let cancelled = pollster::block_on(finetune_texture(
-        &gpu,
-        &net,
-        &trainer,
-        &source,
-        0,
-        &content,
-        &start,
-        &mut loss,
-        &options,
-        &mut |_, _, _| {
-            reported += 1;
-            true
-        },
-    ));
+    let cancelled = run(&mut |_, _, _| {
+        reported += 1;
+        true
+    });
     gpu.clear_cancel();
     assert!(matches!(cancelled, Err(GpuError::Cancelled)));
     assert_eq!(reported, 0);

@@ -601,12 +601,10 @@ impl<'a> Editor<'a> {
             return;
         }
         let mut input = self.src.json.clone();
-        let mut output = std::mem::take(&mut self.root);
         for (key, refs) in [("accessors", accessor_refs as Refs), ("bufferViews", view_refs)] {
-            let drop = replaced(&mut input, &mut output, key, refs);
-            renumber(&mut output, key, &drop, refs);
+            let drop = replaced(&mut input, &mut self.root, key, refs);
+            renumber(&mut self.root, key, &drop, refs);
         }
-        self.root = output;
         // The bytes the remaining views cover, as merged ranges, each moved by a multiple of 4
         // so every accessor keeps its alignment.
         let mut ranges: Vec<(usize, usize)> = list_of(&self.root, "bufferViews")
